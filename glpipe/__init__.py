@@ -1,0 +1,53 @@
+"""glpipe: the classic lighting/shading/depth/texture pipeline in GLSL on a headless
+OpenGL context, beside a pure-NumPy reference that matches it pixel for pixel.
+
+    scene = glpipe.load_scene("examples/red_in_green.toml")
+    frame = glpipe.render(scene, width=512, height=512, backend="gl")   # or "reference"
+
+Importing glpipe does not import OpenGL; the GL path is loaded on the first GL render.
+"""
+from __future__ import annotations
+
+from .errors import BackendError, GlpipeError, MeshError, SceneError, ShaderError
+from .frame import Frame
+from .scene import Camera, Light, Material, MATERIAL_PRESETS, Mesh, Object, Scene
+from . import primitives
+
+__version__ = "0.1.0"
+
+BACKEND_NAMES = ("gl", "egl", "osmesa", "reference")
+
+
+def render(scene: Scene, width: int | None = None, height: int | None = None,
+           backend: str = "gl", shaders=None, depth_only: bool = False) -> Frame:
+    """Render ``scene`` at width x height (default: the scene's size).
+
+    backend: "gl" (EGL unless $GLPIPE_BACKEND says "osmesa"), "egl", "osmesa", or
+    "reference" (the NumPy renderer). ``shaders`` is a directory of GLSL files to use
+    instead of the shipped ones (GL backends only). ``depth_only`` writes no colour.
+    """
+    if backend == "reference":
+        import reference
+        return reference.render(scene, width, height, depth_only=depth_only)
+    if backend not in BACKEND_NAMES:
+        raise BackendError(f"unknown backend {backend!r}; use one of {', '.join(BACKEND_NAMES)}")
+    from .gl.renderer import render as gl_render
+    return gl_render(scene, width, height, backend=None if backend == "gl" else backend,
+                     shaders=shaders, depth_only=depth_only)
+
+
+def load_scene(path) -> Scene:
+    """Load a TOML scene file (see the README for the schema)."""
+    from .scenefile import load_scene as _load
+    return _load(path)
+
+
+def compare(a: Frame, b: Frame, **policy):
+    """Compare two frames pixel by pixel; see ``glpipe.comparison.compare_frames``."""
+    from .comparison import compare_frames
+    return compare_frames(a, b, **policy)
+
+
+__all__ = ["render", "load_scene", "compare", "Frame", "Scene", "Object", "Mesh", "Material",
+           "Light", "Camera", "MATERIAL_PRESETS", "primitives", "GlpipeError", "SceneError",
+           "MeshError", "ShaderError", "BackendError"]

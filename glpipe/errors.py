@@ -1,0 +1,26 @@
+"""One exception hierarchy for everything glpipe refuses.
+
+Every error says what was wrong, where (file, line or key path) and what to do.
+``SceneError`` derives from ``ValueError`` so that bad scene values can be caught
+the way the scene model's contract promises ("a clear ValueError").
+"""
+
+
+class GlpipeError(Exception):
+    """Base class of every error glpipe raises on purpose."""
+
+
+class SceneError(GlpipeError, ValueError):
+    """A scene value or scene file is invalid."""
+
+
+class MeshError(GlpipeError, ValueError):
+    """A mesh is malformed (bad indices, non-finite positions, ...)."""
+
+
+class ShaderError(GlpipeError):
+    """A GLSL file is missing, includes itself, or fails to compile or link."""
+
+
+class BackendError(GlpipeError, RuntimeError):
+    """No headless OpenGL context could be created, or the driver refused a request."""

@@ -1,0 +1,41 @@
+"""The result of a render, the same for every backend."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True, eq=False)
+class Frame:
+    """color: (H, W, 4) uint8 RGBA, row 0 = top of the image, alpha 255 where drawn.
+    depth: (H, W) float32 window depth (pseudodepth) in [0, 1]; 1 where nothing was drawn.
+    backend: which renderer made it ("egl", "osmesa" or "reference").
+    renderer: the GL_RENDERER string, or "glpipe reference (NumPy)".
+    timings: seconds per stage, for benchmarks.
+    """
+
+    color: np.ndarray
+    depth: np.ndarray
+    backend: str
+    renderer: str = ""
+    near: float = 0.1
+    far: float = 100.0
+    timings: dict = field(default_factory=dict)
+
+    @property
+    def width(self) -> int:
+        return self.color.shape[1]
+
+    @property
+    def height(self) -> int:
+        return self.color.shape[0]
+
+    def linear_depth(self) -> np.ndarray:
+        """Eye-space distance (-z_eye) per pixel from the pseudodepth; ``far`` where empty."""
+        from .transforms import linear_depth
+        return linear_depth(self.depth, self.near, self.far).astype(np.float32)
+
+    def save(self, path) -> None:
+        from PIL import Image
+        Image.fromarray(np.ascontiguousarray(self.color[..., :3])).save(path)

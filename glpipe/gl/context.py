@@ -1,0 +1,182 @@
+"""Headless OpenGL contexts: EGL (default) or OSMesa, each Mesa's llvmpipe on a machine
+without a GPU, the vendor's driver where there is one.
+
+One context per backend per process, created on first use and reused; a forked child
+notices the pid change and creates its own.
+"""
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import os
+import weakref
+
+import moderngl
+
+from ..errors import BackendError
+
+BACKENDS = ("egl", "osmesa")
+APT_PACKAGES = "libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6"
+APT_HINT = f"sudo apt-get install -y {APT_PACKAGES}"
+
+_contexts: dict[str, "GLContext"] = {}
+
+
+class GLContext:
+    """A moderngl context plus the GPU objects glpipe caches on it (programs, mesh buffers)."""
+
+    def __init__(self, ctx: moderngl.Context, backend: str, keepalive=None):
+        self.ctx = ctx
+        self.backend = backend
+        self.pid = os.getpid()
+        self._keepalive = keepalive
+        self.programs: dict = {}
+        self.meshes: dict = {}        # id(mesh) -> (mesh weakref, vbo)
+        self.framebuffers: dict = {}  # (w, h) -> fbo
+        self.renderer = ctx.info["GL_RENDERER"]
+        self.version = ctx.info["GL_VERSION"]
+        self.max_size = min(ctx.info["GL_MAX_RENDERBUFFER_SIZE"], *ctx.info["GL_MAX_VIEWPORT_DIMS"])
+
+    def make_current(self):
+        """Make this context current on the calling thread (EGL and OSMesa may alternate)."""
+        if self.backend == "osmesa":
+            lib, handle, buf = self._keepalive
+            if not lib.OSMesaMakeCurrent(handle, buf, 0x1401, 2, 2):
+                raise BackendError("OSMesa: OSMesaMakeCurrent failed")
+        else:
+            self.ctx.mglo.__enter__()
+
+    def mesh_buffer(self, mesh, build):
+        entry = self.meshes.get(id(mesh))
+        if entry is not None and entry[0]() is mesh:
+            return entry[1]
+        if entry is not None:       # id reused by a new mesh: drop the stale buffer
+            entry[1].release()
+        vbo = build(mesh)
+        self.meshes[id(mesh)] = (weakref.ref(mesh, lambda _r, k=id(mesh): self._drop_mesh(k)), vbo)
+        return vbo
+
+    def _drop_mesh(self, key):
+        entry = self.meshes.pop(key, None)
+        if entry is not None and self.pid == os.getpid():
+            try:
+                entry[1].release()
+            except Exception:  # context already gone at interpreter exit
+                pass
+
+    def release(self):
+        for _ref, vbo in list(self.meshes.values()):
+            vbo.release()
+        self.meshes.clear()
+        for p in self.programs.values():
+            p.release()
+        self.programs.clear()
+        for fbo in self.framebuffers.values():
+            for a in fbo.color_attachments + ([fbo.depth_attachment] if fbo.depth_attachment else []):
+                a.release()
+            fbo.release()
+        self.framebuffers.clear()
+        self.ctx.release()
+
+
+def _egl() -> GLContext:
+    ctx = moderngl.create_context(standalone=True, backend="egl", require=330)
+    return GLContext(ctx, "egl")
+
+
+# OSMesa constants from GL/osmesa.h
+_OSMESA_FORMAT, _OSMESA_RGBA, _OSMESA_DEPTH_BITS = 0x22, 0x1908, 0x30
+_OSMESA_PROFILE, _OSMESA_CORE_PROFILE = 0x33, 0x34
+_OSMESA_MAJOR, _OSMESA_MINOR = 0x36, 0x37
+
+
+class _OSMesaLoader:
+    """moderngl loader over OSMesaGetProcAddress (moderngl attaches to a current context)."""
+
+    def __init__(self, lib):
+        self.lib = lib
+
+    def load_opengl_function(self, name):
+        return self.lib.OSMesaGetProcAddress(name.encode()) or 0
+
+    def release(self):
+        pass
+
+
+def _osmesa() -> GLContext:
+    path = ctypes.util.find_library("OSMesa") or "libOSMesa.so.8"
+    try:
+        lib = ctypes.CDLL(path)
+    except OSError as e:
+        raise BackendError(f"OSMesa: cannot load {path} ({e})") from None
+    lib.OSMesaCreateContextAttribs.restype = ctypes.c_void_p
+    lib.OSMesaCreateContextAttribs.argtypes = [ctypes.POINTER(ctypes.c_int), ctypes.c_void_p]
+    lib.OSMesaMakeCurrent.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int, ctypes.c_int, ctypes.c_int]
+    lib.OSMesaGetProcAddress.restype = ctypes.c_void_p
+    lib.OSMesaGetProcAddress.argtypes = [ctypes.c_char_p]
+    lib.OSMesaDestroyContext.argtypes = [ctypes.c_void_p]
+    attrs = (ctypes.c_int * 11)(_OSMESA_FORMAT, _OSMESA_RGBA, _OSMESA_DEPTH_BITS, 24,
+                                _OSMESA_PROFILE, _OSMESA_CORE_PROFILE, _OSMESA_MAJOR, 3, _OSMESA_MINOR, 3, 0)
+    handle = lib.OSMesaCreateContextAttribs(attrs, None)
+    if not handle:
+        raise BackendError("OSMesa: OSMesaCreateContextAttribs failed for a 3.3 core profile")
+    # glpipe renders into its own framebuffer objects; OSMesa only needs some buffer to be current.
+    buf = (ctypes.c_ubyte * 16)()
+    if not lib.OSMesaMakeCurrent(handle, buf, 0x1401, 2, 2):  # GL_UNSIGNED_BYTE
+        raise BackendError("OSMesa: OSMesaMakeCurrent failed")
+    moderngl.init_context(loader=_OSMesaLoader(lib))
+    ctx = moderngl.get_context()
+    return GLContext(ctx, "osmesa", keepalive=(lib, handle, buf))
+
+
+def resolve_backend(backend: str | None) -> str:
+    b = (backend or os.environ.get("GLPIPE_BACKEND") or "egl").lower()
+    if b == "gl":
+        b = os.environ.get("GLPIPE_BACKEND", "egl").lower()
+        if b in ("gl", "reference"):
+            b = "egl"
+    if b not in BACKENDS:
+        raise BackendError(f"unknown GL backend {b!r}; use one of {', '.join(BACKENDS)} "
+                           "(argument backend= or environment variable GLPIPE_BACKEND)")
+    return b
+
+
+def _missing_libraries() -> list[str]:
+    wanted = {"EGL": "libegl1", "OSMesa": "libosmesa6", "GL": "libgl1"}
+    return [f"lib{name} (Debian package {pkg})" for name, pkg in wanted.items()
+            if ctypes.util.find_library(name) is None]
+
+
+def get_context(backend: str | None = None) -> GLContext:
+    """The process's context for ``backend`` ('egl' or 'osmesa'; default $GLPIPE_BACKEND or egl)."""
+    name = resolve_backend(backend)
+    ctx = _contexts.get(name)
+    if ctx is not None and ctx.pid == os.getpid():
+        return ctx
+    try:
+        ctx = {"egl": _egl, "osmesa": _osmesa}[name]()
+    except BackendError as e:
+        raise BackendError(_no_backend_message(name, str(e))) from None
+    except Exception as e:  # moderngl/glcontext raise plain Exceptions
+        raise BackendError(_no_backend_message(name, f"{type(e).__name__}: {e}")) from None
+    _contexts[name] = ctx
+    return ctx
+
+
+def _no_backend_message(name: str, detail: str) -> str:
+    missing = _missing_libraries()
+    other = "osmesa" if name == "egl" else "egl"
+    lines = [f"cannot create a headless OpenGL 3.3 context with the {name} backend: {detail}"]
+    if missing:
+        lines.append("missing libraries: " + ", ".join(missing))
+    lines.append(f"install Mesa's headless GL: {APT_HINT}")
+    lines.append(f"or try the other backend: GLPIPE_BACKEND={other}, or backend='reference' for the "
+                 "NumPy renderer")
+    return "\n".join(lines)
+
+
+def release_all() -> None:
+    for name in list(_contexts):
+        ctx = _contexts.pop(name)
+        if ctx.pid == os.getpid():
+            ctx.release()

@@ -1,0 +1,160 @@
+"""The GL path: the scene drawn by the GLSL shaders in ``shaders/`` into an offscreen
+framebuffer, colour and depth read back into NumPy.
+
+Same signature and output as ``reference.render``: ``render(scene, width, height) -> Frame``.
+"""
+from __future__ import annotations
+
+import time
+
+import moderngl
+import numpy as np
+
+from ..errors import BackendError, ShaderError
+from ..frame import Frame
+from ..prepare import Prepared, prepare
+from ..scene import MAX_LIGHTS, Scene
+from ..shaders import format_compile_error, load_shader
+from .context import GLContext, get_context
+
+_QUALIFIER = {"flat": "flat", "perspective": "smooth", "linear": "noperspective"}
+_PROGRAMS = {"flat": "vertex_lit", "gouraud": "vertex_lit", "phong": "phong"}
+
+
+def _program(gl: GLContext, shading: str, interpolation: str, shader_dir) -> moderngl.Program:
+    qualifier = "flat" if shading == "flat" else _QUALIFIER[interpolation]
+    base = _PROGRAMS[shading]
+    defines = {"INTERP": qualifier}
+    vs = load_shader(f"{base}.vert", shader_dir, defines)
+    fs = load_shader(f"{base}.frag", shader_dir, defines)
+    key = (vs, fs)
+    prog = gl.programs.get(key)
+    if prog is None:
+        try:
+            prog = gl.ctx.program(vertex_shader=vs.text, fragment_shader=fs.text)
+        except moderngl.Error as e:
+            msg = str(e)
+            stage, src = ("fragment", fs) if "fragment" in msg.lower() else ("vertex", vs)
+            if "link" in msg.lower() and "compile" not in msg.lower():
+                stage = "program (link)"
+            raise ShaderError(format_compile_error(stage, src, msg)) from None
+        gl.programs[key] = prog
+    return prog
+
+
+def _mesh_vbo(gl: GLContext, mesh):
+    def build(m):
+        p, n, _t = m.corners()
+        return gl.ctx.buffer(np.ascontiguousarray(np.hstack([p, n]), dtype=np.float32))
+    return gl.mesh_buffer(mesh, build)
+
+
+def _framebuffer(gl: GLContext, width: int, height: int) -> moderngl.Framebuffer:
+    fbo = gl.framebuffers.get((width, height))
+    if fbo is None:
+        if width > gl.max_size or height > gl.max_size:
+            raise BackendError(f"image size {width}x{height} exceeds the driver's maximum "
+                               f"framebuffer size {gl.max_size}x{gl.max_size} ({gl.renderer}); "
+                               "render a smaller image")
+        # Free the previous size: keeping one framebuffer bounds memory over many sizes.
+        for old in gl.framebuffers.values():
+            for a in old.color_attachments:
+                a.release()
+            old.depth_attachment.release()
+            old.release()
+        gl.framebuffers.clear()
+        color = gl.ctx.renderbuffer((width, height), components=4)
+        depth = gl.ctx.depth_renderbuffer((width, height))
+        fbo = gl.ctx.framebuffer(color_attachments=[color], depth_attachment=depth)
+        gl.framebuffers[(width, height)] = fbo
+    return fbo
+
+
+def _set(prog: moderngl.Program, name: str, value) -> None:
+    if name in prog:
+        u = prog[name]
+        if isinstance(value, np.ndarray):
+            u.write(np.ascontiguousarray(value, dtype=np.float32).tobytes())
+        else:
+            u.value = value
+
+
+def _lighting_uniforms(prog, prep: Prepared, material) -> None:
+    L = prep.lights
+    n = len(L)
+    def pad(a, cols):
+        out = np.zeros((MAX_LIGHTS, cols) if cols else (MAX_LIGHTS,), np.float32)
+        out[:n] = a
+        return out
+    _set(prog, "u_num_lights", n)
+    _set(prog, "u_light_position", pad(L.position, 4))
+    _set(prog, "u_light_ambient", pad(L.ambient, 3))
+    _set(prog, "u_light_diffuse", pad(L.diffuse, 3))
+    _set(prog, "u_light_specular", pad(L.specular, 3))
+    _set(prog, "u_light_spot_direction", pad(L.spot_direction, 3))
+    _set(prog, "u_light_spot_cos_cutoff", pad(L.spot_cos_cutoff, 0))
+    _set(prog, "u_light_spot_exponent", pad(L.spot_exponent, 0))
+    _set(prog, "u_light_attenuation", pad(L.attenuation, 3))
+    _set(prog, "u_global_ambient", prep.global_ambient)
+    _set(prog, "u_mat_ambient", np.asarray(material.ambient, np.float32))
+    _set(prog, "u_mat_diffuse", np.asarray(material.diffuse, np.float32))
+    _set(prog, "u_mat_specular", np.asarray(material.specular, np.float32))
+    _set(prog, "u_mat_emission", np.asarray(material.emission, np.float32))
+    _set(prog, "u_mat_shininess", float(np.float32(material.shininess)))
+
+
+def render(scene: Scene, width: int | None = None, height: int | None = None,
+           backend: str | None = None, shaders=None, depth_only: bool = False) -> Frame:
+    """Draw ``scene`` with OpenGL. Returns a ``Frame`` (colour row 0 = top, window depth)."""
+    t0 = time.perf_counter()
+    gl = get_context(backend)
+    prep = prepare(scene, width, height, depth_only)
+    gl.make_current()
+    ctx = gl.ctx
+    fbo = _framebuffer(gl, prep.width, prep.height)
+    fbo.use()
+    ctx.viewport = (0, 0, prep.width, prep.height)
+    ctx.provoking_vertex = moderngl.FIRST_VERTEX_CONVENTION
+    ctx.front_face = "ccw"
+    ctx.depth_mask = True
+    bg = prep.background
+    ctx.clear(float(bg[0]), float(bg[1]), float(bg[2]), 0.0, depth=1.0)
+    ctx.enable(moderngl.DEPTH_TEST)
+    fbo.color_mask = (not depth_only,) * 4
+    t1 = time.perf_counter()
+    for draw in prep.draws:
+        obj = draw.obj
+        if obj.mesh.n_faces == 0:
+            continue
+        prog = _program(gl, obj.shading, obj.interpolation, shaders)
+        _set(prog, "u_modelview", draw.modelview.T)      # GLSL matrices are column-major
+        _set(prog, "u_projection", draw.projection.T)
+        _set(prog, "u_normal_matrix", draw.normal_matrix.T)
+        _set(prog, "u_two_sided", bool(obj.two_sided))
+        _lighting_uniforms(prog, prep, obj.material)
+        if obj.cull == "none":
+            ctx.disable(moderngl.CULL_FACE)
+        else:
+            ctx.enable(moderngl.CULL_FACE)
+            ctx.cull_face = obj.cull
+        ctx.depth_func = "<" if obj.depth_func == "less" else "<="
+        vbo = _mesh_vbo(gl, obj.mesh)
+        attrs = [n for n in ("a_position", "a_normal") if n in prog]
+        fmt = "3f 3f" if attrs == ["a_position", "a_normal"] else ("3f 12x" if attrs == ["a_position"] else None)
+        if fmt is None:
+            raise ShaderError(f"the {obj.shading} program must declare `in vec3 a_position`; "
+                              "check your shader copy")
+        vao = ctx.vertex_array(prog, [(vbo, fmt, *attrs)])
+        vao.render(moderngl.TRIANGLES)
+        vao.release()
+    t2 = time.perf_counter()
+    color = np.empty((prep.height, prep.width, 4), np.uint8)
+    depth = np.empty((prep.height, prep.width), np.float32)
+    fbo.read_into(color, components=4, alignment=1)
+    fbo.read_into(depth, attachment=-1, alignment=1, dtype="f4")
+    err = ctx.error
+    if err != "GL_NO_ERROR":
+        raise BackendError(f"OpenGL reported {err} while rendering {scene.name!r}")
+    t3 = time.perf_counter()
+    return Frame(color[::-1], depth[::-1], gl.backend, gl.renderer, scene.camera.near,
+                 scene.camera.far, {"setup": t1 - t0, "draw": t2 - t1, "readback": t3 - t2})

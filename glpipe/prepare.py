@@ -1,0 +1,103 @@
+"""The numbers both renderers draw from, computed once on the CPU in float64 and
+rounded to float32: per-object matrices and eye-space light parameters.
+
+Handing both backends the same float32 values is what lets the reference match the
+driver: the remaining differences are the GPU's arithmetic, not our set-up.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .scene import Object, Scene, check_size
+
+
+@dataclass(frozen=True)
+class Lights:
+    """Eye-space lights, L rows each (L <= MAX_LIGHTS), float32.
+
+    position:        (L, 4) w = 1 point light position; w = 0 unit vector towards a directional light
+    ambient/diffuse/specular: (L, 3) RGB intensities
+    spot_direction:  (L, 3) unit vector the spot points along
+    spot_cos_cutoff: (L,) cos(cutoff); -1 where the light is not a spot
+    spot_exponent:   (L,)
+    attenuation:     (L, 3) constant, linear, quadratic
+    """
+
+    position: np.ndarray
+    ambient: np.ndarray
+    diffuse: np.ndarray
+    specular: np.ndarray
+    spot_direction: np.ndarray
+    spot_cos_cutoff: np.ndarray
+    spot_exponent: np.ndarray
+    attenuation: np.ndarray
+
+    def __len__(self):
+        return len(self.position)
+
+
+@dataclass(frozen=True)
+class DrawCall:
+    """One object ready to draw: float32 matrices and its scene ``Object``.
+
+    modelview:     (4, 4) object -> eye
+    projection:    (4, 4) eye -> clip
+    normal_matrix: (3, 3) (modelview 3x3)^-T
+    """
+
+    obj: Object
+    modelview: np.ndarray
+    projection: np.ndarray
+    normal_matrix: np.ndarray
+
+
+@dataclass(frozen=True)
+class Prepared:
+    width: int
+    height: int
+    draws: tuple
+    lights: Lights
+    global_ambient: np.ndarray   # (3,) float32
+    background: np.ndarray       # (3,) float32
+    depth_only: bool = False
+
+
+def _unit(v) -> np.ndarray:
+    v = np.asarray(v, dtype=np.float64)
+    return v / np.linalg.norm(v)
+
+
+def prepare(scene: Scene, width: int | None = None, height: int | None = None,
+            depth_only: bool = False) -> Prepared:
+    width, height = check_size(width or scene.width, height or scene.height)
+    view = scene.camera.view_matrix()
+    proj = scene.camera.projection_matrix(width, height)
+    draws = []
+    for obj in scene.objects:
+        mv = view @ obj.model_matrix()
+        draws.append(DrawCall(obj, mv.astype(np.float32), proj.astype(np.float32),
+                              np.linalg.inv(mv[:3, :3]).T.astype(np.float32)))
+    rows = {k: [] for k in Lights.__dataclass_fields__}
+    for li in scene.lights:
+        if li.is_directional:
+            rows["position"].append([*(view[:3, :3] @ -_unit(li.direction)), 0.0])
+        else:
+            rows["position"].append([*(view @ [*li.position, 1.0])[:3], 1.0])
+        rows["ambient"].append(li.ambient)
+        rows["diffuse"].append(li.diffuse)
+        rows["specular"].append(li.specular)
+        rows["spot_direction"].append(view[:3, :3] @ _unit(li.spot_direction)
+                                      if any(li.spot_direction) else [0.0, 0.0, -1.0])
+        rows["spot_cos_cutoff"].append(-1.0 if li.spot_cutoff == 180.0
+                                       else math.cos(math.radians(li.spot_cutoff)))
+        rows["spot_exponent"].append(li.spot_exponent)
+        rows["attenuation"].append(li.attenuation)
+    shapes = {"position": (0, 4), "spot_cos_cutoff": (0,), "spot_exponent": (0,)}
+    lights = Lights(**{k: np.asarray(v, np.float32).reshape(-1, *shapes.get(k, (0, 3))[1:])
+                       for k, v in rows.items()})
+    return Prepared(width, height, tuple(draws), lights,
+                    np.asarray(scene.global_ambient, np.float32),
+                    np.asarray(scene.background, np.float32), depth_only)

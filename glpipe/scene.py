@@ -1,0 +1,353 @@
+"""The scene model both renderers read: plain Python and NumPy, nothing from OpenGL.
+
+Coordinate spaces: a ``Mesh`` lives in object space; ``Object.model_matrix()`` maps
+object -> world; ``Camera.view_matrix()`` maps world -> eye; lights are given in world
+space and lit in eye space by both renderers.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+from . import transforms
+from .errors import MeshError, SceneError
+
+SHADING_MODES = ("flat", "gouraud", "phong")
+INTERPOLATIONS = ("perspective", "linear")
+CULL_MODES = ("back", "front", "none")
+DEPTH_FUNCS = ("less", "lequal")
+MAX_LIGHTS = 8
+
+
+def _finite(name: str, value) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise SceneError(f"{name} must be a number, got {value!r}") from None
+    if not math.isfinite(v):
+        raise SceneError(f"{name} must be finite, got {value!r}")
+    return v
+
+
+def _vec(name: str, value, n: int) -> tuple[float, ...]:
+    if isinstance(value, (str, bytes)) or not hasattr(value, "__len__"):
+        raise SceneError(f"{name} must be a list of {n} numbers, got {value!r}")
+    if len(value) != n:
+        raise SceneError(f"{name} must have {n} components, got {len(value)}: {list(value)!r}")
+    return tuple(_finite(f"{name}[{i}]", v) for i, v in enumerate(value))
+
+
+def _choice(name: str, value, choices: Sequence[str]) -> str:
+    if value not in choices:
+        raise SceneError(f"{name} must be one of {', '.join(choices)}; got {value!r}")
+    return value
+
+
+# --------------------------------------------------------------------------- mesh
+@dataclass(frozen=True, eq=False)
+class Mesh:
+    """The lecture's mesh: separate lists, and faces whose corners index into them.
+
+    positions:      (V, 3) float32, object space
+    normals:        (N, 3) float32, unit length, object space
+    texcoords:      (T, 2) float32 (s, t); may have 0 rows
+    face_positions: (F, 3) int32, per corner an index into ``positions``
+    face_normals:   (F, 3) int32, per corner an index into ``normals``
+    face_texcoords: (F, 3) int32 into ``texcoords``, or None when the mesh has none
+    closed:         True for meshes that bound a volume (back faces are culled by default)
+
+    Faces are triangles, wound counter-clockwise seen from outside. Polygons are
+    triangulated as a fan from their first corner, so a flat-shaded polygon keeps its
+    first vertex as every triangle's first (provoking) vertex.
+    """
+
+    positions: np.ndarray
+    normals: np.ndarray
+    face_positions: np.ndarray
+    face_normals: np.ndarray
+    texcoords: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.float32))
+    face_texcoords: np.ndarray | None = None
+    closed: bool = True
+    name: str = "mesh"
+
+    def __post_init__(self):
+        def arr(attr, dtype, cols):
+            a = np.ascontiguousarray(getattr(self, attr), dtype=dtype)
+            if a.ndim != 2 or a.shape[1] != cols:
+                raise MeshError(f"mesh {self.name!r}: {attr} must have shape (n, {cols}), got {a.shape}")
+            object.__setattr__(self, attr, a)
+            return a
+
+        pos = arr("positions", np.float32, 3)
+        nrm = arr("normals", np.float32, 3)
+        tex = arr("texcoords", np.float32, 2)
+        for attr, target, length in (
+            ("face_positions", "positions", len(pos)),
+            ("face_normals", "normals", len(nrm)),
+        ):
+            f = arr(attr, np.int32, 3)
+            _check_indices(self.name, attr, f, target, length)
+        if self.face_texcoords is not None:
+            f = arr("face_texcoords", np.int32, 3)
+            _check_indices(self.name, "face_texcoords", f, "texcoords", len(tex))
+        if len(self.face_normals) != len(self.face_positions):
+            raise MeshError(f"mesh {self.name!r}: face_normals has {len(self.face_normals)} faces, "
+                            f"face_positions {len(self.face_positions)}")
+        for attr, a in (("positions", pos), ("normals", nrm), ("texcoords", tex)):
+            bad = ~np.isfinite(a).all(axis=1)
+            if bad.any():
+                i = int(np.argmax(bad))
+                raise MeshError(f"mesh {self.name!r}: {attr}[{i}] = {a[i].tolist()} is not finite; "
+                                "every coordinate must be a finite number")
+
+    @property
+    def n_faces(self) -> int:
+        return len(self.face_positions)
+
+    def corners(self):
+        """Per-corner arrays (3F rows): positions (3F,3), normals (3F,3), texcoords (3F,2)."""
+        p = self.positions[self.face_positions.reshape(-1)]
+        n = self.normals[self.face_normals.reshape(-1)]
+        if self.face_texcoords is not None and len(self.texcoords):
+            t = self.texcoords[self.face_texcoords.reshape(-1)]
+        else:
+            t = np.zeros((len(p), 2), np.float32)
+        return p, n, t
+
+
+def _check_indices(name, attr, faces, target, length):
+    if faces.size and (faces.min() < 0 or faces.max() >= length):
+        bad = faces[(faces < 0) | (faces >= length)][0]
+        raise MeshError(f"mesh {name!r}: {attr} refers to {target}[{int(bad)}] but {target} has "
+                        f"{length} entries")
+
+
+def newell_normal(polygon: np.ndarray) -> np.ndarray:
+    """Newell's method: the (unnormalised) normal of a planar or near-planar polygon.
+
+    ``polygon`` is (k, 3), corners in counter-clockwise order; the result points to the
+    side from which the corners appear counter-clockwise, with length twice the area.
+    """
+    p = np.asarray(polygon, dtype=np.float64)
+    q = np.roll(p, -1, axis=0)
+    return np.array([
+        np.sum((p[:, 1] - q[:, 1]) * (p[:, 2] + q[:, 2])),
+        np.sum((p[:, 2] - q[:, 2]) * (p[:, 0] + q[:, 0])),
+        np.sum((p[:, 0] - q[:, 0]) * (p[:, 1] + q[:, 1])),
+    ])
+
+
+# ----------------------------------------------------------------------- material
+@dataclass(frozen=True)
+class Material:
+    """The lecture's 9 reflection coefficients (RGB ambient, diffuse, specular),
+    the Phong exponent f and an emitted colour, all in linear [0, 1] units."""
+
+    ambient: tuple = (0.2, 0.2, 0.2)
+    diffuse: tuple = (0.8, 0.8, 0.8)
+    specular: tuple = (0.0, 0.0, 0.0)
+    shininess: float = 32.0
+    emission: tuple = (0.0, 0.0, 0.0)
+
+    def __post_init__(self):
+        for k in ("ambient", "diffuse", "specular", "emission"):
+            object.__setattr__(self, k, _vec(f"material.{k}", getattr(self, k), 3))
+        f = _finite("material.shininess", self.shininess)
+        if f < 0:
+            raise SceneError(f"material.shininess must be >= 0 (the Phong exponent), got {f}")
+        object.__setattr__(self, "shininess", f)
+
+
+MATERIAL_PRESETS: dict[str, Material] = {
+    # ρs = 0.5: the lecture's slightly shiny plastic; ρs = 0.9: its highly shiny surface.
+    "plastic": Material((0.6, 0.6, 0.6), (0.6, 0.6, 0.6), (0.5, 0.5, 0.5), 32.0),
+    "shiny": Material((0.6, 0.6, 0.6), (0.6, 0.6, 0.6), (0.9, 0.9, 0.9), 100.0),
+    "matte": Material((0.8, 0.8, 0.8), (0.8, 0.8, 0.8), (0.0, 0.0, 0.0), 1.0),
+    "white": Material((1.0, 1.0, 1.0), (1.0, 1.0, 1.0), (0.0, 0.0, 0.0), 1.0),
+    # The lecture's sphere that is 30% red, 45% green, 25% blue in white light (K = 1).
+    "rgb_30_45_25": Material((0.3, 0.45, 0.25), (0.3, 0.45, 0.25), (0.0, 0.0, 0.0), 1.0),
+    "red_plastic": Material((0.8, 0.2, 0.1), (0.8, 0.2, 0.1), (0.5, 0.5, 0.5), 32.0),
+}
+
+
+# -------------------------------------------------------------------------- light
+@dataclass(frozen=True)
+class Light:
+    """A point light (``position``) or a directional light (``direction``, the way the
+    light travels), in world space, with RGB ambient, diffuse and specular intensities.
+
+    Spotlights and attenuation follow OpenGL's fixed-function semantics: the three
+    terms of a light are multiplied by 1/(kc + kl·d + kq·d²) and by the spot factor
+    max(-ŝ·d̂_spot, 0)^spot_exponent, 0 outside ``spot_cutoff`` degrees; a cutoff of 180
+    means no spot. Directional lights are never attenuated.
+    """
+
+    position: tuple | None = None
+    direction: tuple | None = None
+    ambient: tuple = (0.0, 0.0, 0.0)
+    diffuse: tuple = (1.0, 1.0, 1.0)
+    specular: tuple = (1.0, 1.0, 1.0)
+    spot_direction: tuple = (0.0, 0.0, -1.0)
+    spot_cutoff: float = 180.0
+    spot_exponent: float = 0.0
+    attenuation: tuple = (1.0, 0.0, 0.0)
+
+    def __post_init__(self):
+        if (self.position is None) == (self.direction is None):
+            raise SceneError("a light needs exactly one of position (point light) or "
+                             "direction (directional light)")
+        if self.position is not None:
+            object.__setattr__(self, "position", _vec("light.position", self.position, 3))
+        if self.direction is not None:
+            d = _vec("light.direction", self.direction, 3)
+            if not any(d):
+                raise SceneError("light.direction must not be the zero vector")
+            object.__setattr__(self, "direction", d)
+        for k in ("ambient", "diffuse", "specular", "spot_direction", "attenuation"):
+            object.__setattr__(self, k, _vec(f"light.{k}", getattr(self, k), 3))
+        cut = _finite("light.spot_cutoff", self.spot_cutoff)
+        if not (0.0 <= cut <= 90.0 or cut == 180.0):
+            raise SceneError(f"light.spot_cutoff must be in [0, 90] degrees or 180 (no spot), got {cut}")
+        object.__setattr__(self, "spot_cutoff", cut)
+        e = _finite("light.spot_exponent", self.spot_exponent)
+        if e < 0:
+            raise SceneError(f"light.spot_exponent must be >= 0, got {e}")
+        object.__setattr__(self, "spot_exponent", e)
+        if any(a < 0 for a in self.attenuation) or not any(self.attenuation):
+            raise SceneError(f"light.attenuation (constant, linear, quadratic) must be >= 0 and "
+                             f"not all zero, got {list(self.attenuation)}")
+        if cut != 180.0 and not any(self.spot_direction):
+            raise SceneError("light.spot_direction must not be the zero vector")
+
+    @property
+    def is_directional(self) -> bool:
+        return self.direction is not None
+
+
+# ------------------------------------------------------------------------- camera
+@dataclass(frozen=True)
+class Camera:
+    """Look-at camera: eye, target, up in world space; vertical field of view in
+    degrees; near and far clip distances (> 0) along the view direction."""
+
+    eye: tuple = (0.0, 0.0, 4.0)
+    target: tuple = (0.0, 0.0, 0.0)
+    up: tuple = (0.0, 1.0, 0.0)
+    fov_y: float = 45.0
+    near: float = 0.1
+    far: float = 100.0
+
+    def __post_init__(self):
+        for k in ("eye", "target", "up"):
+            object.__setattr__(self, k, _vec(f"camera.{k}", getattr(self, k), 3))
+        fov = _finite("camera.fov_y", self.fov_y)
+        if not 0.0 < fov < 180.0:
+            raise SceneError(f"camera.fov_y must be in (0, 180) degrees, got {fov}")
+        near = _finite("camera.near", self.near)
+        far = _finite("camera.far", self.far)
+        if near <= 0:
+            raise SceneError(f"camera.near must be > 0, got {near}")
+        if far <= near:
+            raise SceneError(f"camera.far must be > camera.near ({near}), got {far}")
+        object.__setattr__(self, "fov_y", fov)
+        object.__setattr__(self, "near", near)
+        object.__setattr__(self, "far", far)
+        view_dir = np.subtract(self.target, self.eye)
+        if not np.any(view_dir):
+            raise SceneError("camera.target must differ from camera.eye")
+        if np.linalg.norm(np.cross(view_dir, self.up)) == 0:
+            raise SceneError("camera.up must not be parallel to the view direction (target - eye)")
+
+    def view_matrix(self) -> np.ndarray:
+        return transforms.look_at(self.eye, self.target, self.up)
+
+    def projection_matrix(self, width: int, height: int) -> np.ndarray:
+        return transforms.perspective(self.fov_y, width / height, self.near, self.far)
+
+
+# ------------------------------------------------------------------------- object
+@dataclass(frozen=True, eq=False)
+class Object:
+    """A mesh drawn with a material, a model transform and per-object pipeline options.
+
+    The model transform scales (a number or [sx, sy, sz]), then rotates by ``rotate``
+    degrees about x, then y, then z, then translates.
+    """
+
+    mesh: Mesh
+    material: Material = Material()
+    translate: tuple = (0.0, 0.0, 0.0)
+    rotate: tuple = (0.0, 0.0, 0.0)
+    scale: tuple | float = 1.0
+    shading: str = "gouraud"
+    interpolation: str = "perspective"
+    cull: str | None = None          # None: "back" for closed meshes, "none" for open ones
+    two_sided: bool = False
+    depth_func: str = "less"
+
+    def __post_init__(self):
+        if not isinstance(self.mesh, Mesh):
+            raise SceneError(f"object.mesh must be a Mesh, got {type(self.mesh).__name__}")
+        if not isinstance(self.material, Material):
+            raise SceneError(f"object.material must be a Material, got {type(self.material).__name__}")
+        object.__setattr__(self, "translate", _vec("object.translate", self.translate, 3))
+        object.__setattr__(self, "rotate", _vec("object.rotate", self.rotate, 3))
+        s = self.scale
+        if isinstance(s, (int, float)) and not isinstance(s, bool):
+            s = (s, s, s)
+        s = _vec("object.scale", s, 3)
+        if any(c == 0 for c in s):
+            raise SceneError(f"object.scale must not have a zero component, got {list(s)}")
+        object.__setattr__(self, "scale", s)
+        _choice("object.shading", self.shading, SHADING_MODES)
+        _choice("object.interpolation", self.interpolation, INTERPOLATIONS)
+        if self.cull is None:
+            object.__setattr__(self, "cull", "back" if self.mesh.closed else "none")
+        _choice("object.cull", self.cull, CULL_MODES)
+        if not isinstance(self.two_sided, bool):
+            raise SceneError(f"object.two_sided must be true or false, got {self.two_sided!r}")
+        _choice("object.depth_func", self.depth_func, DEPTH_FUNCS)
+
+    def model_matrix(self) -> np.ndarray:
+        return transforms.model_matrix(self.translate, self.rotate, self.scale)
+
+
+# -------------------------------------------------------------------------- scene
+@dataclass(frozen=True, eq=False)
+class Scene:
+    """Everything a render needs. ``width``/``height`` are the default image size."""
+
+    objects: tuple = ()
+    lights: tuple = ()
+    camera: Camera = Camera()
+    background: tuple = (0.0, 0.0, 0.0)
+    global_ambient: tuple = (0.0, 0.0, 0.0)
+    width: int = 512
+    height: int = 512
+    name: str = "scene"
+    description: str = ""
+
+    def __post_init__(self):
+        object.__setattr__(self, "objects", tuple(self.objects))
+        object.__setattr__(self, "lights", tuple(self.lights))
+        object.__setattr__(self, "background", _vec("background", self.background, 3))
+        object.__setattr__(self, "global_ambient", _vec("global_ambient", self.global_ambient, 3))
+        if len(self.lights) > MAX_LIGHTS:
+            raise SceneError(f"a scene may have at most {MAX_LIGHTS} lights, got {len(self.lights)}")
+        for i, o in enumerate(self.objects):
+            if not isinstance(o, Object):
+                raise SceneError(f"objects[{i}] must be an Object, got {type(o).__name__}")
+        for i, li in enumerate(self.lights):
+            if not isinstance(li, Light):
+                raise SceneError(f"lights[{i}] must be a Light, got {type(li).__name__}")
+        check_size(self.width, self.height)
+
+
+def check_size(width, height) -> tuple[int, int]:
+    for name, v in (("width", width), ("height", height)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+            raise SceneError(f"image {name} must be a positive integer, got {v!r}")
+    return int(width), int(height)

@@ -1,0 +1,520 @@
+"""Scene files: TOML in, ``glpipe.scene.Scene`` out.
+
+    scene = load_scene("examples/red_in_green.toml")
+
+Every key the loader accepts is defined once, in :data:`SCHEMA`::
+
+    SCHEMA[section][key] = (kind, default, doc)
+
+Sections: ``"scene"`` (top-level keys), ``"camera"`` (the ``[camera]`` table),
+``"lights"`` (each ``[[lights]]`` table), ``"materials"`` (each ``[materials.NAME]``
+table, and an inline ``material = {...}`` table of an object), ``"objects"`` (each
+``[[objects]]`` table) and ``"mesh_params.<mesh>"`` (the ``[objects.mesh_params]``
+table of an object whose ``mesh`` is ``<mesh>``; built from the primitive's signature).
+``kind`` is a :class:`Kind`; ``str(kind)`` says in words what a value must look like.
+A default of ``REQUIRED`` means the key must be given; ``None`` means "not set".
+
+Every error is a :class:`~glpipe.errors.SceneError` whose message starts with
+``<file>: <key path>: `` (``<file>: line N: `` for TOML syntax errors), e.g.
+``scene.toml: objects[2].material.diffuse: must have 3 components, got 2: [0.1, 0.2]``.
+Array indices in key paths count from 0: ``objects[0]`` is the first ``[[objects]]``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import inspect
+import math
+import os
+import re
+import tomllib
+from pathlib import Path
+from typing import Any, Callable, NamedTuple
+
+from . import primitives
+from .errors import MeshError, SceneError
+from .scene import (CULL_MODES, DEPTH_FUNCS, INTERPOLATIONS, MATERIAL_PRESETS, MAX_LIGHTS,
+                    SHADING_MODES, Camera, Light, Material, Object, Scene)
+
+__all__ = ["load_scene", "SCHEMA", "Kind", "REQUIRED"]
+
+
+class _Required:
+    def __repr__(self):
+        return "REQUIRED"
+
+
+REQUIRED = _Required()
+
+
+class _Fail(Exception):
+    """Internal: a problem at a key path; ``load_scene`` adds the file name."""
+
+    def __init__(self, path: str, message: str):
+        super().__init__(path, message)
+        self.path, self.message = path, message
+
+
+def _fail(path: str, message: str):
+    raise _Fail(path, message)
+
+
+def _show(value) -> str:
+    """A value as an error message quotes it."""
+    if isinstance(value, dict):
+        keys = ", ".join(value)
+        return f"a table {{{keys}}}" if keys else "an empty table {}"
+    if isinstance(value, list):
+        return repr(value)
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float, str)):
+        return repr(value)
+    return f"{value!r} ({type(value).__name__})"
+
+
+# ------------------------------------------------------------------------- kinds
+class Kind(NamedTuple):
+    """How a value must look (``name``, for messages and docs) and how it is checked:
+    ``parse(path, value)`` returns the value for the scene model or raises."""
+
+    name: str
+    parse: Callable[[str, Any], Any] | None
+
+    def __str__(self):
+        return self.name
+
+
+def _number(path, value, minimum=None, strict=False):
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        _fail(path, f"must be a number, got {_show(value)}")
+    v = float(value)
+    if not math.isfinite(v):
+        _fail(path, f"must be finite, got {_show(value)}")
+    if minimum is not None and (v <= minimum if strict else v < minimum):
+        _fail(path, f"must be {'>' if strict else '>='} {minimum:g}, got {_show(value)}")
+    return v
+
+
+def _vector(path, value, n=3, minimum=None, what="numbers"):
+    if not isinstance(value, list):
+        _fail(path, f"must be a list of {n} {what}, got {_show(value)}")
+    if len(value) != n:
+        _fail(path, f"must have {n} components, got {len(value)}: {_show(value)}")
+    return tuple(_number(f"{path}[{i}]", v, minimum) for i, v in enumerate(value))
+
+
+def _positive_int(path, value):
+    if isinstance(value, bool) or not isinstance(value, int):
+        _fail(path, f"must be a positive integer, got {_show(value)}")
+    if value < 1:
+        _fail(path, f"must be a positive integer, got {_show(value)}")
+    return value
+
+
+def _integer(path, value):
+    if isinstance(value, bool) or not isinstance(value, int):
+        _fail(path, f"must be an integer, got {_show(value)}")
+    return value
+
+
+def _string(path, value):
+    if not isinstance(value, str):
+        _fail(path, f"must be a string, got {_show(value)}")
+    return value
+
+
+def _bool(path, value):
+    if not isinstance(value, bool):
+        _fail(path, f"must be true or false, got {_show(value)}")
+    return value
+
+
+def _choice_kind(choices) -> Kind:
+    def parse(path, value):
+        if not isinstance(value, str):
+            _fail(path, f"must be one of {_quoted(choices)}; got {_show(value)}")
+        if value not in choices:
+            _fail(path, f"must be one of {_quoted(choices)}; got {_show(value)}"
+                  f"{_suggest(value, choices)}")
+        return value
+    return Kind(" | ".join(f'"{c}"' for c in choices), parse)
+
+
+def _scale(path, value):
+    if isinstance(value, list):
+        s = _vector(path, value)
+    else:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            _fail(path, f"must be a number or a list of 3 numbers, got {_show(value)}")
+        s = (_number(path, value),) * 3
+    if any(c == 0 for c in s):
+        _fail(path, f"must not be zero (in any component), got {_show(value)}")
+    return s
+
+
+def _quoted(names) -> str:
+    return ", ".join(f'"{n}"' for n in names)
+
+
+def _suggest(word, candidates, before=" ", after="") -> str:
+    """A "(did you mean 'x'?)" hint when a candidate is close to ``word``, else an empty string."""
+    close = difflib.get_close_matches(str(word), [str(c) for c in candidates], n=1, cutoff=0.6)
+    return f"{before}(did you mean {close[0]!r}?){after}" if close else ""
+
+
+COLOR = Kind("[r, g, b], each >= 0", lambda p, v: _vector(p, v, minimum=0.0))
+VEC3 = Kind("[x, y, z]", _vector)
+ATTENUATION = Kind("[constant, linear, quadratic], each >= 0", lambda p, v: _vector(p, v, minimum=0.0))
+NUMBER = Kind("number", _number)
+NONNEG = Kind("number >= 0", lambda p, v: _number(p, v, minimum=0.0))
+POSITIVE = Kind("number > 0", lambda p, v: _number(p, v, minimum=0.0, strict=True))
+POSITIVE_INT = Kind("integer >= 1", _positive_int)
+MESH_INT = Kind("integer (the mesh sets the minimum)", _integer)
+STRING = Kind("string", _string)
+BOOL = Kind("true | false", _bool)
+SCALE = Kind("number or [sx, sy, sz], non-zero", _scale)
+MESH = Kind(" | ".join(f'"{m}"' for m in primitives.PRIMITIVES), None)
+MATERIAL_REF = Kind("material name (from [materials] or a preset) or inline table", None)
+PRESET = Kind(" | ".join(f'"{m}"' for m in MATERIAL_PRESETS), None)
+TABLE = Kind("table", None)
+ARRAY_OF_TABLES = Kind("array of tables", None)
+TABLE_OF_TABLES = Kind("table of tables", None)
+
+
+def _default(cls, name):
+    f = {f.name: f for f in dataclasses.fields(cls)}[name]
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    if f.default_factory is not dataclasses.MISSING:  # pragma: no cover - none today
+        return f.default_factory()
+    return REQUIRED
+
+
+# ------------------------------------------------------------------------ schema
+_SCENE_KEYS = {
+    "description": (STRING, _default(Scene, "description"),
+                    "One sentence saying what a correct image of the scene shows."),
+    "width": (POSITIVE_INT, _default(Scene, "width"), "Default image width in pixels."),
+    "height": (POSITIVE_INT, _default(Scene, "height"), "Default image height in pixels."),
+    "background": (COLOR, _default(Scene, "background"),
+                   "Colour of pixels no object covers."),
+    "global_ambient": (COLOR, _default(Scene, "global_ambient"),
+                       "Ambient light present without any light source (times each material's ambient)."),
+    "camera": (TABLE, {}, "The [camera] table; every key optional."),
+    "lights": (ARRAY_OF_TABLES, [], f"[[lights]] tables, at most {MAX_LIGHTS}."),
+    "materials": (TABLE_OF_TABLES, {}, "[materials.NAME] tables, named materials objects can use."),
+    "objects": (ARRAY_OF_TABLES, [], "[[objects]] tables, drawn in order."),
+}
+
+_CAMERA_KEYS = {
+    "eye": (VEC3, _default(Camera, "eye"), "Camera position, world space."),
+    "target": (VEC3, _default(Camera, "target"), "Point the camera looks at, world space."),
+    "up": (VEC3, _default(Camera, "up"), "Up direction; must not be parallel to target - eye."),
+    "fov_y": (NUMBER, _default(Camera, "fov_y"), "Vertical field of view in degrees, in (0, 180)."),
+    "near": (NUMBER, _default(Camera, "near"), "Near clip distance along the view direction, > 0."),
+    "far": (NUMBER, _default(Camera, "far"), "Far clip distance, > near."),
+}
+
+_LIGHT_KEYS = {
+    "position": (VEC3, None, "Point light position, world space (give position or direction)."),
+    "direction": (VEC3, None, "Directional light: the way the light travels, world space, non-zero."),
+    "ambient": (COLOR, _default(Light, "ambient"), "Ambient intensity (times the material's ambient)."),
+    "diffuse": (COLOR, _default(Light, "diffuse"), "Diffuse intensity (times the material's diffuse)."),
+    "specular": (COLOR, _default(Light, "specular"), "Specular intensity (times the material's specular)."),
+    "spot_direction": (VEC3, _default(Light, "spot_direction"),
+                       "Spotlight axis, world space (used when spot_cutoff != 180)."),
+    "spot_cutoff": (NUMBER, _default(Light, "spot_cutoff"),
+                    "Spotlight half-angle in degrees, in [0, 90]; 180 = not a spot."),
+    "spot_exponent": (NONNEG, _default(Light, "spot_exponent"),
+                      "Spotlight falloff: the spot factor is cos(angle)^spot_exponent."),
+    "attenuation": (ATTENUATION, _default(Light, "attenuation"),
+                    "Point light falloff 1/(constant + linear*d + quadratic*d^2); not all zero."),
+}
+
+_MATERIAL_KEYS = {
+    "preset": (PRESET, None, "Start from this built-in material; the other keys override it."),
+    "ambient": (COLOR, _default(Material, "ambient"), "Ambient reflection coefficients."),
+    "diffuse": (COLOR, _default(Material, "diffuse"), "Diffuse reflection coefficients."),
+    "specular": (COLOR, _default(Material, "specular"),
+                 "Specular reflection coefficients (equal r, g, b: highlights the light's colour)."),
+    "shininess": (NONNEG, _default(Material, "shininess"), "Phong exponent f, >= 0."),
+    "emission": (COLOR, _default(Material, "emission"), "Colour the surface emits, added unlit."),
+}
+
+_OBJECT_KEYS = {
+    "mesh": (MESH, REQUIRED, "Built-in mesh name."),
+    "mesh_params": (TABLE, {}, "Parameters for the mesh (see mesh_params.<mesh>)."),
+    "material": (MATERIAL_REF, None,
+                 "Material name ([materials] first, then presets) or inline table; default: grey."),
+    "shading": (_choice_kind(SHADING_MODES), _default(Object, "shading"),
+                "flat: one colour per face; gouraud: lit per vertex; phong: lit per pixel."),
+    "interpolation": (_choice_kind(INTERPOLATIONS), _default(Object, "interpolation"),
+                      "How vertex outputs are interpolated across a triangle."),
+    "cull": (_choice_kind(CULL_MODES), None,
+             "Faces to cull; default back for closed meshes, none for open ones (plane)."),
+    "two_sided": (BOOL, _default(Object, "two_sided"), "Light back faces with the flipped normal."),
+    "depth_func": (_choice_kind(DEPTH_FUNCS), _default(Object, "depth_func"), "Depth test."),
+    "translate": (VEC3, _default(Object, "translate"), "Translation, applied last."),
+    "rotate": (VEC3, _default(Object, "rotate"),
+               "Rotation in degrees about x, then y, then z (after scaling)."),
+    "scale": (SCALE, _default(Object, "scale"), "Uniform (number) or per-axis [sx, sy, sz] scale."),
+}
+
+_MESH_PARAM_DOCS = {
+    "slices": "Segments around the axis (longitude).",
+    "stacks": "Segments from pole to pole (latitude).",
+    "radius": "Radius.",
+    "major_segments": "Segments around the ring.",
+    "minor_segments": "Segments around the tube.",
+    "major_radius": "Distance from the centre to the middle of the tube.",
+    "minor_radius": "Radius of the tube.",
+    "tessellation": "Each flat face is split into tessellation x tessellation quads.",
+    "size": "Edge length.",
+    "width": "Width along x.",
+    "height": "Wall height.",
+    "roof": "Height of the roof ridge above the walls.",
+    "depth": "Length along z.",
+}
+
+
+def _mesh_param_keys(fn) -> dict:
+    keys = {}
+    for p in inspect.signature(fn).parameters.values():
+        if p.kind not in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) or p.default is p.empty:
+            continue
+        if isinstance(p.default, int) and not isinstance(p.default, bool):
+            kind = MESH_INT
+        else:
+            kind = POSITIVE
+        keys[p.name] = (kind, p.default, _MESH_PARAM_DOCS.get(p.name, f"See primitives.{fn.__name__}."))
+    return keys
+
+
+SCHEMA: dict[str, dict[str, tuple]] = {
+    "scene": _SCENE_KEYS,
+    "camera": _CAMERA_KEYS,
+    "lights": _LIGHT_KEYS,
+    "materials": _MATERIAL_KEYS,
+    "objects": _OBJECT_KEYS,
+    **{f"mesh_params.{name}": _mesh_param_keys(fn) for name, fn in primitives.PRIMITIVES.items()},
+}
+
+
+# ------------------------------------------------------------------------ loader
+def _join(path: str, key: str) -> str:
+    if not re.fullmatch(r"[A-Za-z0-9_-]+", key):
+        key = '"' + key.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    return f"{path}.{key}" if path else key
+
+
+def _check_keys(path: str, table: dict, keys: dict, what: str):
+    for k in table:
+        if k not in keys:
+            _fail(_join(path, k), f"unknown key {k!r}{_suggest(k, keys)}; valid keys in {what} "
+                  f"are: {', '.join(keys)}")
+
+
+def _table(path, value, what):
+    if not isinstance(value, dict):
+        _fail(path, f"must be a table ({what}), got {_show(value)}")
+    return value
+
+
+def _array_of_tables(path, value, header):
+    if isinstance(value, dict):
+        _fail(path, f"must be an array of tables (write [[{header}]] for each one), got {_show(value)}")
+    if not isinstance(value, list):
+        _fail(path, f"must be an array of tables (write [[{header}]] for each one), got {_show(value)}")
+    for i, item in enumerate(value):
+        if not isinstance(item, dict):
+            _fail(f"{path}[{i}]", f"must be a table, got {_show(item)}")
+    return value
+
+
+def _parse_keys(path: str, table: dict, keys: dict, skip=()) -> dict:
+    """Parse the keys of ``table`` whose kind has a parser (tables, meshes and material
+    references are the caller's), except ``skip``; returns constructor keyword arguments."""
+    out = {}
+    for k, (kind, _default_value, _doc) in keys.items():
+        if k in table and k not in skip and kind.parse is not None:
+            out[k] = kind.parse(_join(path, k), table[k])
+    return out
+
+
+_MODEL_FIELD = re.compile(r"^(?:material|light|camera|object)\.(\w+)((?:\[\d+\])*)\s*(.*)$", re.S)
+
+
+def _model(path: str, build: Callable[..., Any], kw: dict):
+    """``build(**kw)`` (a scene-model constructor); its validation errors are re-raised at
+    ``path``: "material.diffuse must ..." becomes "<path>.diffuse: must ...", with the
+    offending value appended when the model's message does not quote it."""
+    try:
+        return build(**kw)
+    except (SceneError, MeshError) as e:
+        msg = str(e)
+        m = _MODEL_FIELD.match(msg)
+        if not m:
+            raise _Fail(path, msg) from e
+        field, index, rest = m.groups()
+        rest = rest or "is invalid"
+        if not index and field in kw:
+            v = kw[field]
+            shown = _show(list(v) if isinstance(v, tuple) else v)
+            if shown not in rest:
+                rest = f"{rest}; got {shown}"
+        raise _Fail(_join(path, field) + index, rest) from e
+
+
+class _Loader:
+    def __init__(self, doc: dict):
+        self.doc = doc
+        self.materials: dict[str, Material] = {}
+
+    def scene(self, name: str) -> Scene:
+        doc = self.doc
+        _check_keys("", doc, _SCENE_KEYS, "the top level")
+        kw = _parse_keys("", doc, _SCENE_KEYS)
+        camera = self.camera(doc["camera"]) if "camera" in doc else Camera()
+        lights_doc = _array_of_tables("lights", doc.get("lights", []), "lights")
+        if len(lights_doc) > MAX_LIGHTS:
+            _fail("lights", f"a scene may have at most {MAX_LIGHTS} lights, got {len(lights_doc)}")
+        lights = [self.light(f"lights[{i}]", t) for i, t in enumerate(lights_doc)]
+        mats = _table("materials", doc.get("materials", {}), "one [materials.NAME] table per material")
+        for mname, mt in mats.items():
+            p = _join("materials", mname)
+            self.materials[mname] = self.material(
+                p, _table(p, mt, "material keys: " + ", ".join(_MATERIAL_KEYS)))
+        objs_doc = _array_of_tables("objects", doc.get("objects", []), "objects")
+        objects = [self.object(f"objects[{i}]", t) for i, t in enumerate(objs_doc)]
+        return _model("", Scene, dict(objects=objects, lights=lights, camera=camera,
+                                      name=name, **kw))
+
+    def camera(self, value) -> Camera:
+        t = _table("camera", value, "camera keys: " + ", ".join(_CAMERA_KEYS))
+        _check_keys("camera", t, _CAMERA_KEYS, "[camera]")
+        kw = _parse_keys("camera", t, _CAMERA_KEYS)
+        return _model("camera", Camera, kw)
+
+    def light(self, path, t) -> Light:
+        _check_keys(path, t, _LIGHT_KEYS, "[[lights]]")
+        if ("position" in t) == ("direction" in t):
+            _fail(path, "give exactly one of position (a point light) or direction (a directional "
+                  "light, the way the light travels)" + (", not both" if "position" in t else ""))
+        kw = _parse_keys(path, t, _LIGHT_KEYS)
+        return _model(path, Light, kw)
+
+    def material(self, path, t) -> Material:
+        _check_keys(path, t, _MATERIAL_KEYS, "a material")
+        base = {}
+        if "preset" in t:
+            preset = t["preset"]
+            if not isinstance(preset, str) or preset not in MATERIAL_PRESETS:
+                _fail(_join(path, "preset"), f"unknown preset {_show(preset)}"
+                      f"{_suggest(preset, MATERIAL_PRESETS) if isinstance(preset, str) else ''}; "
+                      f"presets are {', '.join(MATERIAL_PRESETS)}")
+            base = dataclasses.asdict(MATERIAL_PRESETS[preset])
+        kw = {**base, **_parse_keys(path, t, _MATERIAL_KEYS)}
+        return _model(path, Material, kw)
+
+    def material_ref(self, path, value) -> Material:
+        if isinstance(value, dict):
+            return self.material(path, value)
+        if not isinstance(value, str):
+            _fail(path, f"must be a material name or an inline table, got {_show(value)}")
+        if value in self.materials:
+            return self.materials[value]
+        if value in MATERIAL_PRESETS:
+            return MATERIAL_PRESETS[value]
+        names = list(self.materials) + [n for n in MATERIAL_PRESETS if n not in self.materials]
+        own = (f"materials defined in this file: {', '.join(self.materials)}; "
+               if self.materials else "this file defines no [materials]; ")
+        _fail(path, f"unknown material {value!r}{_suggest(value, names)}; {own}"
+              f"presets: {', '.join(MATERIAL_PRESETS)}")
+
+    def mesh(self, path, t):
+        if "mesh" not in t:
+            _fail(_join(path, "mesh"), f"missing; every object needs a mesh, one of "
+                  f"{', '.join(primitives.PRIMITIVES)}")
+        name = t["mesh"]
+        mpath = _join(path, "mesh")
+        if not isinstance(name, str):
+            _fail(mpath, f"must be a mesh name ({', '.join(primitives.PRIMITIVES)}), got {_show(name)}")
+        if name not in primitives.PRIMITIVES:
+            _fail(mpath, f"unknown mesh {name!r}{_suggest(name, primitives.PRIMITIVES)}; "
+                  f"built-in meshes are {', '.join(primitives.PRIMITIVES)}")
+        keys = SCHEMA[f"mesh_params.{name}"]
+        ppath = _join(path, "mesh_params")
+        params_doc = _table(ppath, t.get("mesh_params", {}),
+                            f"parameters for {name}: {', '.join(keys) or 'none'}")
+        _check_keys(ppath, params_doc, keys, f"mesh_params for {name!r}")
+        params = _parse_keys(ppath, params_doc, keys)
+        try:
+            return primitives.make(name, **params)
+        except (SceneError, MeshError) as e:
+            msg = str(e)
+            m = re.match(rf"^{re.escape(name)} (\w+) (.*)$", msg, re.S)
+            if m and m.group(1) in keys:
+                raise _Fail(_join(ppath, m.group(1)), m.group(2)) from e
+            raise _Fail(mpath, msg) from e
+
+    def object(self, path, t) -> Object:
+        _check_keys(path, t, _OBJECT_KEYS, "[[objects]]")
+        mesh = self.mesh(path, t)
+        kw = _parse_keys(path, t, _OBJECT_KEYS)
+        if "material" in t:
+            kw["material"] = self.material_ref(_join(path, "material"), t["material"])
+        return _model(path, Object, dict(mesh=mesh, **kw))
+
+
+_TOML_POS = re.compile(r"\(at line (\d+), column (\d+)\)")
+
+
+def _read(label: str, path: Path) -> dict:
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise SceneError(f"{label}: no such scene file (looked for {path.resolve()})") from None
+    except IsADirectoryError:
+        raise SceneError(f"{label}: is a directory, not a scene file") from None
+    except OSError as e:
+        raise SceneError(f"{label}: cannot read the scene file: {e.strerror or e}") from None
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        line = data[:e.start].count(b"\n") + 1
+        raise SceneError(f"{label}: line {line}: not valid UTF-8 (TOML files must be UTF-8)") from None
+    if text.startswith("\ufeff"):
+        text = text[1:]
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        msg = str(e)
+        m = _TOML_POS.search(msg)
+        if m:
+            line = int(m.group(1))
+            lines = text.splitlines()
+            src = lines[line - 1] if 0 < line <= len(lines) else ""
+            where = f"line {line}"
+            detail = f"invalid TOML: {msg}" + (f"\n    {line} | {src}" if src.strip() else "")
+        else:
+            where, detail = "end of file", f"invalid TOML: {msg}"
+        raise SceneError(f"{label}: {where}: {detail}") from None
+
+
+def load_scene(path) -> Scene:
+    """Load a TOML scene file (schema: :data:`SCHEMA`). The scene's name is the file stem.
+
+    Raises ``SceneError`` (a ``ValueError``) for a missing file, invalid TOML, an unknown
+    key or any bad value; the message starts with ``<file>: <key path>: ``.
+    """
+    label = os.fspath(path)
+    if isinstance(label, bytes):
+        label = os.fsdecode(label)
+    p = Path(label)
+    doc = _read(label, p)
+    try:
+        return _Loader(doc).scene(p.stem)
+    except _Fail as f:
+        where = f.path or "(top level)"
+        raise SceneError(f"{label}: {where}: {f.message}") from f.__cause__

@@ -1,0 +1,138 @@
+"""Loading GLSL files: one cached loader, ``#include`` resolved with ``#line`` directives.
+
+Each file gets a source-string number; ``#line N S`` directives are emitted around
+every include so the driver's messages ("S:N(col): error ...") map back to the user's
+file and line. Nothing here imports OpenGL.
+"""
+from __future__ import annotations
+
+import os
+import re
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+from .errors import ShaderError
+
+GLSL_VERSION = "#version 330 core"
+_INCLUDE = re.compile(r'^\s*#\s*include\s+"([^"]+)"\s*$')
+_INCLUDE_ANY = re.compile(r"^\s*#\s*include\b")
+# Mesa: "0:12(5): error: ...";  other drivers: "ERROR: 0:12: ..."
+_MSG = re.compile(r"(?:ERROR:\s*)?(\d+):(\d+)(?:\((\d+)\))?:?\s*(.*)")
+
+
+def packaged_shader_dir() -> Path:
+    """The shipped shaders: inside the wheel (glpipe/shaders) or the repo's shaders/."""
+    here = Path(__file__).resolve().parent
+    for cand in (here / "shaders", here.parent / "shaders"):
+        if (cand / "lighting.glsl").is_file():
+            return cand
+    raise ShaderError(f"glpipe's shaders are missing: looked in {here / 'shaders'} and "
+                      f"{here.parent / 'shaders'}; reinstall glpipe")
+
+
+def shader_dir(override: str | os.PathLike | None = None) -> Path:
+    """The directory shaders are read from: ``override``, else $GLPIPE_SHADERS, else the shipped ones."""
+    d = override or os.environ.get("GLPIPE_SHADERS")
+    if not d:
+        return packaged_shader_dir()
+    p = Path(d).expanduser().resolve()
+    if not p.is_dir():
+        raise ShaderError(f"shader directory {p} does not exist; create it with "
+                          f"`glpipe shaders export {p}` or unset GLPIPE_SHADERS")
+    return p
+
+
+@dataclass(frozen=True)
+class ShaderSource:
+    """A resolved shader: ``text`` for the driver; ``files[i]`` is the path of source string i."""
+
+    text: str
+    files: tuple[Path, ...]
+
+    def locate(self, string_no: int, line: int) -> tuple[Path | None, int]:
+        if 0 <= string_no < len(self.files):
+            return self.files[string_no], line
+        return None, line
+
+
+def _resolve(path: Path, files: list[Path], chain: tuple[Path, ...], out: list[str]) -> None:
+    if path in chain:
+        cycle = " -> ".join(str(p.name) for p in chain + (path,))
+        raise ShaderError(f"include cycle: {cycle}; remove one of these #include lines")
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except FileNotFoundError:
+        raise ShaderError(f"shader file {path} not found") from None
+    if path not in files:
+        files.append(path)
+    idx = files.index(path)
+    out.append(f"#line 1 {idx}")
+    for lineno, line in enumerate(lines, start=1):
+        m = _INCLUDE.match(line)
+        if m:
+            target = (path.parent / m.group(1)).resolve()
+            if not target.is_file():
+                where = " <- ".join(f"{p.name}" for p in reversed(chain + (path,)))
+                raise ShaderError(f"{path}:{lineno}: #include \"{m.group(1)}\" not found "
+                                  f"(looked for {target}; included from {where}); "
+                                  "check the file name or copy the file into the shader directory")
+            _resolve(target, files, chain + (path,), out)
+            out.append(f"#line {lineno + 1} {idx}")
+        elif _INCLUDE_ANY.match(line):
+            raise ShaderError(f'{path}:{lineno}: malformed #include, write #include "file.glsl"')
+        else:
+            out.append(line)
+
+
+def _stamp(directory: Path) -> tuple:
+    return tuple(sorted((p.name, p.stat().st_mtime_ns, p.stat().st_size)
+                        for p in directory.glob("*") if p.suffix in (".glsl", ".vert", ".frag")))
+
+
+@lru_cache(maxsize=256)
+def _load(path: Path, defines: tuple[tuple[str, str], ...], stamp: tuple) -> ShaderSource:
+    files: list[Path] = []
+    body: list[str] = []
+    _resolve(path, files, (), body)
+    head = [GLSL_VERSION] + [f"#define {k} {v}" for k, v in defines]
+    return ShaderSource("\n".join(head + body) + "\n", tuple(files))
+
+
+def load_shader(name: str, directory: str | os.PathLike | None = None,
+                defines: dict[str, str] | None = None) -> ShaderSource:
+    """Resolve shader ``name`` from the shader directory, with ``defines`` after ``#version``.
+
+    Cached on the contents' modification stamps, so an edited file is re-read on the
+    next call and an unchanged one costs a stat per file.
+    """
+    d = shader_dir(directory)
+    path = (d / name).resolve()
+    if not path.is_file():
+        raise ShaderError(f"shader {name!r} not found in {d}; the shipped shaders are in "
+                          f"{packaged_shader_dir()} (`glpipe shaders export DIR` copies them)")
+    return _load(path, tuple(sorted((defines or {}).items())), _stamp(d))
+
+
+def format_compile_error(stage: str, source: ShaderSource, log: str, context: int = 2) -> str:
+    """Turn a driver log into "file:line: message" lines with the offending lines numbered."""
+    parts = [f"{stage} shader failed to compile or link:"]
+    for raw in log.strip().splitlines():
+        m = _MSG.match(raw.strip())
+        if not m:
+            parts.append(f"  {raw.strip()}")
+            continue
+        s, line, col, msg = int(m.group(1)), int(m.group(2)), m.group(3), m.group(4)
+        path, line = source.locate(s, line)
+        if path is None:
+            parts.append(f"  {raw.strip()}")
+            continue
+        parts.append(f"{path}:{line}{':' + col if col else ''}: {msg}")
+        try:
+            lines = path.read_text(encoding="utf-8").splitlines()
+        except OSError:
+            continue
+        for k in range(max(1, line - context), min(len(lines), line + context) + 1):
+            mark = ">" if k == line else " "
+            parts.append(f"  {mark}{k:5d} | {lines[k - 1]}")
+    return "\n".join(parts)

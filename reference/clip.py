@@ -1,0 +1,145 @@
+"""Clipping in homogeneous coordinates, after the projection and before the division.
+
+Done the way Mesa's draw module does it for llvmpipe, so the new vertices are the same
+bit for bit:
+* six planes, in this order: x <= w, x >= -w, y <= w, y >= -w, z >= -w (near),
+  z <= w (far); a triangle is clipped only against the planes at least one of its
+  original corners is outside of (distance < 0), and dropped when all corners are
+  outside one plane;
+* Sutherland-Hodgman per plane: each vertex is kept if its distance is >= 0, and an
+  edge with one end inside and one outside gets a new vertex, interpolated from the
+  end nearer the plane, ``new = A + t·(B - A)`` with ``t = d_A / (d_A - d_B)``;
+* every attribute of the new vertex uses the same t — the lecture's example: a vertex
+  40% of the way from V0 to V1 gets 60% of V0's colour and 40% of V1's;
+* the clipped polygon is emitted as a fan (v0, v[i-1], v[i]), so its first vertex
+  stays first (flat shading copies the provoking vertex's values to all corners first).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+F32 = np.float32
+# (sign of x, y, z) per plane; distance = sign·coord + w
+PLANES = ((0, -1), (0, +1), (1, -1), (1, +1), (2, +1), (2, -1))
+PLANE_NAMES = ("right", "left", "top", "bottom", "near", "far")
+
+
+@dataclass(frozen=True)
+class Clipped:
+    """Triangles after clipping (T' rows).
+
+    pos_clip: (T', 3, 4) float32 clip-space corners
+    values:   (T', 3, K) float32 per-corner attributes
+    source:   (T',) int64 index of the input triangle each one came from
+    """
+
+    pos_clip: np.ndarray
+    values: np.ndarray
+    source: np.ndarray
+
+
+def lerp_vertex(out: np.ndarray, inside: np.ndarray, t) -> np.ndarray:
+    """``out + t·(inside - out)`` in float32: the point a fraction t from ``out`` to ``inside``."""
+    t = np.asarray(t, F32)
+    with np.errstate(invalid="ignore", over="ignore"):   # NaN stays NaN, as in the driver
+        return (out + t[..., None] * (inside - out)).astype(F32)
+
+
+def plane_distance(pos: np.ndarray, plane: int) -> np.ndarray:
+    axis, sign = PLANES[plane]
+    return (F32(sign) * pos[..., axis] + pos[..., 3]).astype(F32)
+
+
+def _clip_plane(poly: np.ndarray, count: np.ndarray, plane: int, linear: bool):
+    """One Sutherland-Hodgman pass over padded polygons (P, V, D) with ``count`` corners.
+
+    For the edge from ``prev`` to ``cur``: ``prev`` is kept when its distance is >= 0; a
+    new vertex is made when exactly one of the two is inside. It is interpolated from
+    whichever end is nearer the plane (A) towards the other (B), t = d_A / (d_A - d_B),
+    which keeps t small and the new vertex accurate. Screen-linear attributes use the
+    matching parameter measured in NDC instead.
+    """
+    P, V, D = poly.shape
+    idx = np.arange(V)
+    valid = idx[None, :] < count[:, None]
+    nxt = np.where(idx[None, :] + 1 < count[:, None], idx[None, :] + 1, 0)
+    d0 = np.where(valid, plane_distance(poly[..., :4], plane), 0).astype(F32)   # prev
+    d1 = np.take_along_axis(d0, nxt, axis=1)                                   # cur
+    v1 = np.take_along_axis(poly, nxt[..., None], axis=1)
+    prev_in = d0 >= 0
+    crosses = valid & np.where(prev_in, d1 < 0, ~(d1 < 0))
+    going_out = d1 < 0
+    a_is_cur = np.where(going_out, -d1 < d0, ~(-d0 < d1))
+    A = np.where(a_is_cur[..., None], v1, poly)
+    B = np.where(a_is_cur[..., None], poly, v1)
+    dA = np.where(a_is_cur, d1, d0)
+    dB = np.where(a_is_cur, d0, d1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = np.where(crosses, dA / (dA - dB), 0).astype(F32)
+    inter = lerp_vertex(A, B, t)
+    if linear and D > 4:
+        inter[..., 4:] = lerp_vertex(A[..., 4:], B[..., 4:], _screen_t(A, B, inter, t))
+    slots = np.stack([valid & prev_in, crosses], axis=2).reshape(P, 2 * V)
+    verts = np.stack([poly, inter], axis=2).reshape(P, 2 * V, D)
+    new_count = slots.sum(axis=1)
+    order = np.argsort(~slots, axis=1, kind="stable")[:, :V + 1]
+    return np.take_along_axis(verts, order[..., None], axis=1), new_count
+
+
+def _screen_t(A, B, new, t):
+    """The interpolation parameter of ``new`` between A and B measured in NDC x (or y
+    when A and B share x), for ``noperspective`` attributes."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        result = t.copy()
+        done = np.zeros(t.shape, bool)
+        for k in (0, 1):
+            use = ~done & (B[..., k] != A[..., k])
+            a_c = A[..., k] / A[..., 3]
+            b_c = B[..., k] / B[..., 3]
+            n_c = new[..., k] / new[..., 3]
+            result = np.where(use, (n_c - a_c) / (b_c - a_c), result).astype(F32)
+            done |= use
+    return result
+
+
+def clip_triangles(pos_clip: np.ndarray, values: np.ndarray, linear: bool = False) -> Clipped:
+    """(T, 3, 4) clip-space corners and (T, 3, K) attributes -> clipped triangles.
+
+    linear=True: the attributes are screen-linear (``noperspective``).
+    """
+    pos_clip = pos_clip.astype(F32, copy=False)
+    K = values.shape[2]
+    with np.errstate(invalid="ignore"):
+        outside = np.stack([plane_distance(pos_clip, p) < 0 for p in range(6)], axis=-1)  # (T,3,6)
+    mask = outside.any(axis=1)                  # planes each triangle must be clipped against
+    rejected = outside.all(axis=1).any(axis=1)
+    finite = np.isfinite(pos_clip).all(axis=(1, 2))   # the driver discards NaN/inf distances
+    simple = ~mask.any(axis=1) & finite
+    hard = np.nonzero(mask.any(axis=1) & ~rejected & finite)[0]
+    pos_out, val_out, src_out = [pos_clip[simple]], [values[simple]], [np.nonzero(simple)[0]]
+    if len(hard):
+        poly = np.concatenate([pos_clip[hard], values[hard]], axis=2).astype(F32)
+        count = np.full(len(hard), 3)
+        for plane in range(6):
+            sel = np.nonzero(mask[hard, plane] & (count >= 3))[0]
+            grown = np.concatenate([poly, np.zeros_like(poly[:, :1])], axis=1)
+            if len(sel):
+                p, c = _clip_plane(poly[sel], count[sel], plane, linear)
+                grown[sel] = p
+                count[sel] = c
+            poly = grown
+        for k in range(1, poly.shape[1] - 1):   # fan (v0, v[k], v[k+1])
+            ok = count >= k + 2
+            if not ok.any():
+                continue
+            tri = np.stack([poly[ok, 0], poly[ok, k], poly[ok, k + 1]], axis=1)
+            pos_out.append(tri[..., :4])
+            val_out.append(tri[..., 4:])
+            src_out.append(hard[ok])
+    source = np.concatenate(src_out).astype(np.int64)
+    # keep the driver's emission order: triangles of one input triangle stay together, in order
+    order = np.argsort(source, kind="stable")
+    return Clipped(np.concatenate(pos_out).astype(F32).reshape(-1, 3, 4)[order],
+                   np.concatenate(val_out).astype(F32).reshape(-1, 3, K)[order], source[order])

@@ -1,0 +1,71 @@
+"""Attribute interpolation from plane equations, the way the driver sets them up.
+
+For each triangle and attribute a, set-up computes (in float32, from the unsnapped
+window positions of its corners in set-up order)
+
+    ooa  = 1 / (dx01*dy20 - dy01*dx20)
+    dadx = (a0 - a1)*dy20*ooa - (a2 - a0)*dy01*ooa
+    dady = (a2 - a0)*dx01*ooa - (a0 - a1)*dx20*ooa
+    a_origin = a0 - (dadx*(x0 - 0.5) + dady*(y0 - 0.5))
+
+and a fragment at pixel (px, py) reads a_origin + dadx*px + dady*py. Depth and 1/w are
+interpolated this way (linear in window space). A perspective-correct attribute is
+set up as a/w and divided by the interpolated 1/w per fragment: the lecture's hyperbolic
+interpolation lerp(a_A/w_A, a_B/w_B, f) / lerp(1/w_A, 1/w_B, f).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+F32 = np.float32
+
+
+@dataclass(frozen=True)
+class Planes:
+    """Per-triangle plane equations for K channels: origin, dadx, dady each (T, K) float32."""
+
+    origin: np.ndarray
+    dadx: np.ndarray
+    dady: np.ndarray
+
+
+def plane_setup(window: np.ndarray, values: np.ndarray) -> Planes:
+    """window (T, 3, 4) float32 corners; values (T, 3, K) float32 per corner -> Planes."""
+    w = window.astype(F32, copy=False)
+    v = values.astype(F32, copy=False)
+    x0, y0 = w[:, 0, 0:1], w[:, 0, 1:2]
+    dx01, dy01 = x0 - w[:, 1, 0:1], y0 - w[:, 1, 1:2]
+    dx20, dy20 = w[:, 2, 0:1] - x0, w[:, 2, 1:2] - y0
+    with np.errstate(divide="ignore"):
+        ooa = F32(1.0) / (dx01 * dy20 - dy01 * dx20)
+    dy20_ooa, dy01_ooa = dy20 * ooa, dy01 * ooa
+    dx20_ooa, dx01_ooa = dx20 * ooa, dx01 * ooa
+    da01 = v[:, 0] - v[:, 1]
+    da20 = v[:, 2] - v[:, 0]
+    dadx = da01 * dy20_ooa - da20 * dy01_ooa
+    dady = da20 * dx01_ooa - da01 * dx20_ooa
+    origin = v[:, 0] - (dadx * (x0 - F32(0.5)) + dady * (y0 - F32(0.5)))
+    return Planes(origin.astype(F32), dadx.astype(F32), dady.astype(F32))
+
+
+def evaluate(planes: Planes, tri: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Plane values at pixels: tri, x, y (n,) -> (n, K) float32."""
+    fx = x.astype(F32)[:, None]
+    fy = y.astype(F32)[:, None]
+    return (planes.origin[tri] + planes.dadx[tri] * fx + planes.dady[tri] * fy).astype(F32)
+
+
+def interpolate(window: np.ndarray, values: np.ndarray, tri: np.ndarray, x: np.ndarray,
+                y: np.ndarray, perspective: bool = True) -> np.ndarray:
+    """Per-corner ``values`` (T, 3, K) interpolated at fragments (tri, x, y) -> (n, K).
+
+    perspective=True: hyperbolic (GLSL ``smooth``); False: screen-linear (``noperspective``).
+    """
+    if not perspective:
+        return evaluate(plane_setup(window, values), tri, x, y)
+    oow = window[:, :, 3:4]
+    planes = plane_setup(window, (values * oow).astype(F32))
+    oow_frag = evaluate(plane_setup(window, oow), tri, x, y)
+    return (evaluate(planes, tri, x, y) * (F32(1.0) / oow_frag)).astype(F32)
