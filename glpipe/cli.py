@@ -76,9 +76,20 @@ def cmd_compare(args) -> int:
     from PIL import Image
 
     from .comparison import compare_arrays
-    a = np.asarray(Image.open(args.a).convert("RGBA"))
-    b = np.asarray(Image.open(args.b).convert("RGBA"))
-    result = compare_arrays(a, b, color_tolerance=args.tolerance)
+    def load(path):
+        try:
+            with Image.open(path) as im:
+                return np.asarray(im.convert("RGBA"))
+        except FileNotFoundError:
+            raise GlpipeError(f"{path}: no such image file") from None
+        except OSError as e:  # PIL.UnidentifiedImageError is an OSError
+            raise GlpipeError(f"{path}: cannot read the image ({e})") from None
+
+    a, b = load(args.a), load(args.b)
+    try:
+        result = compare_arrays(a, b, color_tolerance=args.tolerance)
+    except ValueError as e:  # different sizes
+        raise GlpipeError(f"{args.a} vs {args.b}: {e}") from None
     print(result.summary())
     if args.diff:
         _save_png(Path(args.diff), result.diff_image)

@@ -9,10 +9,12 @@ The default policy, and why:
   polynomial approximations and its plane evaluation order differs from NumPy's, so a
   value lying within a few ulps of a rounding boundary (k + 0.5)/255 may land on the
   other side. Such a difference is at most one step.
-* depth within 8/(2^24-1) where both cover a pixel: the same plane-equation depth is
-  evaluated in a different float32 order, a few units of the 24-bit buffer apart.
-  (A depth difference can also flip which of two nearly coincident surfaces wins; that
-  shows up as a colour difference and fails the colour test, as it should.)
+* depth within 1/(2^24-1) where both cover a pixel: the reference evaluates depth with
+  the driver's own float32 operations (fused multiply-adds where the driver fuses), so
+  depth is bit-identical in every example; the one unit allowed covers the emulated
+  fused multiply-add, which rounds twice (float64, then float32) and can differ from a
+  true fused operation on an exact tie. (A depth difference would also change which of
+  two nearly coincident surfaces wins; that shows up as a colour difference.)
 Textured scenes get their own tolerance (see the texture module) when they exist.
 """
 from __future__ import annotations
@@ -22,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 COLOR_TOLERANCE = 1          # 8-bit steps per channel
-DEPTH_TOLERANCE = 8.0 / ((1 << 24) - 1)
+DEPTH_TOLERANCE = 1.0 / ((1 << 24) - 1)
 COVERAGE_TOLERANCE = 0       # pixels
 
 

@@ -196,8 +196,7 @@ PRIMITIVES = {"sphere": sphere, "torus": torus, "cube": cube, "plane": plane, "b
 
 def make(name: str, **params) -> Mesh:
     if name not in PRIMITIVES:
-        raise SceneError(f"unknown mesh {name!r}; built-in meshes are {', '.join(PRIMITIVES)} "
-                         "(or give a path to an .obj file)")
+        raise SceneError(f"unknown mesh {name!r}; built-in meshes are {', '.join(PRIMITIVES)}")
     try:
         return PRIMITIVES[name](**params)
     except TypeError as e:

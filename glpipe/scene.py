@@ -23,6 +23,8 @@ MAX_LIGHTS = 8
 
 
 def _finite(name: str, value) -> float:
+    if isinstance(value, (bool, np.bool_)):
+        raise SceneError(f"{name} must be a number, got {value!r}")
     try:
         v = float(value)
     except (TypeError, ValueError):
@@ -33,11 +35,18 @@ def _finite(name: str, value) -> float:
 
 
 def _vec(name: str, value, n: int) -> tuple[float, ...]:
-    if isinstance(value, (str, bytes)) or not hasattr(value, "__len__"):
+    if isinstance(value, (str, bytes, dict)) or not hasattr(value, "__len__"):
         raise SceneError(f"{name} must be a list of {n} numbers, got {value!r}")
     if len(value) != n:
         raise SceneError(f"{name} must have {n} components, got {len(value)}: {list(value)!r}")
     return tuple(_finite(f"{name}[{i}]", v) for i, v in enumerate(value))
+
+
+def _color(name: str, value) -> tuple[float, ...]:
+    c = _vec(name, value, 3)
+    if any(v < 0 for v in c):
+        raise SceneError(f"{name} must not be negative, got {list(c)}")
+    return c
 
 
 def _choice(name: str, value, choices: Sequence[str]) -> str:
@@ -57,7 +66,8 @@ class Mesh:
     face_positions: (F, 3) int32, per corner an index into ``positions``
     face_normals:   (F, 3) int32, per corner an index into ``normals``
     face_texcoords: (F, 3) int32 into ``texcoords``, or None when the mesh has none
-    closed:         True for meshes that bound a volume (back faces are culled by default)
+    closed:         True (the default) for meshes that bound a volume: their back faces are
+                    culled unless the object says otherwise; pass False for open meshes
 
     Faces are triangles, wound counter-clockwise seen from outside. Polygons are
     triangulated as a fan from their first corner, so a flat-shaded polygon keeps its
@@ -154,7 +164,7 @@ class Material:
 
     def __post_init__(self):
         for k in ("ambient", "diffuse", "specular", "emission"):
-            object.__setattr__(self, k, _vec(f"material.{k}", getattr(self, k), 3))
+            object.__setattr__(self, k, _color(f"material.{k}", getattr(self, k)))
         f = _finite("material.shininess", self.shininess)
         if f < 0:
             raise SceneError(f"material.shininess must be >= 0 (the Phong exponent), got {f}")
@@ -204,9 +214,11 @@ class Light:
         if self.direction is not None:
             d = _vec("light.direction", self.direction, 3)
             if not any(d):
-                raise SceneError("light.direction must not be the zero vector")
+                raise SceneError(f"light.direction must not be the zero vector, got {list(d)}")
             object.__setattr__(self, "direction", d)
-        for k in ("ambient", "diffuse", "specular", "spot_direction", "attenuation"):
+        for k in ("ambient", "diffuse", "specular"):
+            object.__setattr__(self, k, _color(f"light.{k}", getattr(self, k)))
+        for k in ("spot_direction", "attenuation"):
             object.__setattr__(self, k, _vec(f"light.{k}", getattr(self, k), 3))
         cut = _finite("light.spot_cutoff", self.spot_cutoff)
         if not (0.0 <= cut <= 90.0 or cut == 180.0):
@@ -257,9 +269,12 @@ class Camera:
         object.__setattr__(self, "far", far)
         view_dir = np.subtract(self.target, self.eye)
         if not np.any(view_dir):
-            raise SceneError("camera.target must differ from camera.eye")
+            raise SceneError(f"camera.target must differ from camera.eye, both are {list(self.eye)}")
+        if not np.any(self.up):
+            raise SceneError("camera.up must not be the zero vector")
         if np.linalg.norm(np.cross(view_dir, self.up)) == 0:
-            raise SceneError("camera.up must not be parallel to the view direction (target - eye)")
+            raise SceneError(f"camera.up {list(self.up)} must not be parallel to the view direction "
+                             f"(target - eye = {view_dir.tolist()})")
 
     def view_matrix(self) -> np.ndarray:
         return transforms.look_at(self.eye, self.target, self.up)
@@ -333,8 +348,8 @@ class Scene:
     def __post_init__(self):
         object.__setattr__(self, "objects", tuple(self.objects))
         object.__setattr__(self, "lights", tuple(self.lights))
-        object.__setattr__(self, "background", _vec("background", self.background, 3))
-        object.__setattr__(self, "global_ambient", _vec("global_ambient", self.global_ambient, 3))
+        object.__setattr__(self, "background", _color("background", self.background))
+        object.__setattr__(self, "global_ambient", _color("global_ambient", self.global_ambient))
         if len(self.lights) > MAX_LIGHTS:
             raise SceneError(f"a scene may have at most {MAX_LIGHTS} lights, got {len(self.lights)}")
         for i, o in enumerate(self.objects):
@@ -343,7 +358,9 @@ class Scene:
         for i, li in enumerate(self.lights):
             if not isinstance(li, Light):
                 raise SceneError(f"lights[{i}] must be a Light, got {type(li).__name__}")
-        check_size(self.width, self.height)
+        w, h = check_size(self.width, self.height)
+        object.__setattr__(self, "width", w)
+        object.__setattr__(self, "height", h)
 
 
 def check_size(width, height) -> tuple[int, int]:

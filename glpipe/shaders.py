@@ -127,12 +127,47 @@ def format_compile_error(stage: str, source: ShaderSource, log: str, context: in
         if path is None:
             parts.append(f"  {raw.strip()}")
             continue
+        texts = {p: _lines(p) for p in source.files}
+        others: list[Path] = []
+        if s == 0 and len(source.files) > 1:
+            path, others = _mesa_string0(source.files, texts, line, msg)
         parts.append(f"{path}:{line}{':' + col if col else ''}: {msg}")
-        try:
-            lines = path.read_text(encoding="utf-8").splitlines()
-        except OSError:
-            continue
+        lines = texts[path]
         for k in range(max(1, line - context), min(len(lines), line + context) + 1):
             mark = ">" if k == line else " "
             parts.append(f"  {mark}{k:5d} | {lines[k - 1]}")
+        for o in others:
+            parts.append(f"  (or {o}:{line}: the driver names no file for this message)")
+            parts.append(f"  >{line:5d} | {texts[o][line - 1]}")
     return "\n".join(parts)
+
+
+def _lines(path: Path) -> list[str]:
+    try:
+        return path.read_text(encoding="utf-8").splitlines()
+    except OSError:
+        return []
+
+
+_QUOTED = re.compile(r"[`'\"]([A-Za-z_]\w*)'")
+
+
+def _mesa_string0(files, texts, line: int, msg: str) -> tuple[Path, list[Path]]:
+    """Where a message reported in source string 0 really is.
+
+    Mesa reports many expression errors ("`x' undeclared", "no function with name 'f'")
+    with source string 0 whatever ``#line`` said (its parser's location merge drops the
+    string number), though the line number is right. So every file with that many lines
+    is a candidate; one whose line contains the quoted identifier wins, else string 0
+    stays first and the others are listed.
+    """
+    cands = [p for p in files if len(texts[p]) >= line] or [files[0]]
+    names = _QUOTED.findall(msg)
+    if names:
+        hit = [p for p in cands
+               if any(re.search(rf"\b{re.escape(n)}\b", texts[p][line - 1]) for n in names)]
+        if hit:
+            cands = hit
+    if files[0] in cands:
+        return files[0], [p for p in cands if p != files[0]]
+    return cands[0], cands[1:]

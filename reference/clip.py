@@ -33,11 +33,14 @@ class Clipped:
     pos_clip: (T', 3, 4) float32 clip-space corners
     values:   (T', 3, K) float32 per-corner attributes
     source:   (T',) int64 index of the input triangle each one came from
+    made:     (T', 3) bool, corners created by clipping (the driver computes their window
+              position with a separate multiply and add; original corners use a fused one)
     """
 
     pos_clip: np.ndarray
     values: np.ndarray
     source: np.ndarray
+    made: np.ndarray
 
 
 def lerp_vertex(out: np.ndarray, inside: np.ndarray, t) -> np.ndarray:
@@ -79,8 +82,9 @@ def _clip_plane(poly: np.ndarray, count: np.ndarray, plane: int, linear: bool):
     with np.errstate(invalid="ignore", divide="ignore"):
         t = np.where(crosses, dA / (dA - dB), 0).astype(F32)
     inter = lerp_vertex(A, B, t)
-    if linear and D > 4:
-        inter[..., 4:] = lerp_vertex(A[..., 4:], B[..., 4:], _screen_t(A, B, inter, t))
+    inter[..., 4] = 1.0                                  # column 4 marks corners made here
+    if linear and D > 5:
+        inter[..., 5:] = lerp_vertex(A[..., 5:], B[..., 5:], _screen_t(A, B, inter, t))
     slots = np.stack([valid & prev_in, crosses], axis=2).reshape(P, 2 * V)
     verts = np.stack([poly, inter], axis=2).reshape(P, 2 * V, D)
     new_count = slots.sum(axis=1)
@@ -119,8 +123,10 @@ def clip_triangles(pos_clip: np.ndarray, values: np.ndarray, linear: bool = Fals
     simple = ~mask.any(axis=1) & finite
     hard = np.nonzero(mask.any(axis=1) & ~rejected & finite)[0]
     pos_out, val_out, src_out = [pos_clip[simple]], [values[simple]], [np.nonzero(simple)[0]]
+    made_out = [np.zeros((int(simple.sum()), 3), bool)]
     if len(hard):
-        poly = np.concatenate([pos_clip[hard], values[hard]], axis=2).astype(F32)
+        flag = np.zeros((len(hard), 3, 1), F32)
+        poly = np.concatenate([pos_clip[hard], flag, values[hard]], axis=2).astype(F32)
         count = np.full(len(hard), 3)
         for plane in range(6):
             sel = np.nonzero(mask[hard, plane] & (count >= 3))[0]
@@ -136,10 +142,12 @@ def clip_triangles(pos_clip: np.ndarray, values: np.ndarray, linear: bool = Fals
                 continue
             tri = np.stack([poly[ok, 0], poly[ok, k], poly[ok, k + 1]], axis=1)
             pos_out.append(tri[..., :4])
-            val_out.append(tri[..., 4:])
+            made_out.append(tri[..., 4] != 0)
+            val_out.append(tri[..., 5:])
             src_out.append(hard[ok])
     source = np.concatenate(src_out).astype(np.int64)
     # keep the driver's emission order: triangles of one input triangle stay together, in order
     order = np.argsort(source, kind="stable")
     return Clipped(np.concatenate(pos_out).astype(F32).reshape(-1, 3, 4)[order],
-                   np.concatenate(val_out).astype(F32).reshape(-1, 3, K)[order], source[order])
+                   np.concatenate(val_out).astype(F32).reshape(-1, 3, K)[order], source[order],
+                   np.concatenate(made_out).reshape(-1, 3)[order])

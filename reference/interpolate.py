@@ -8,7 +8,8 @@ window positions of its corners in set-up order)
     dady = (a2 - a0)*dx01*ooa - (a0 - a1)*dx20*ooa
     a_origin = a0 - (dadx*(x0 - 0.5) + dady*(y0 - 0.5))
 
-and a fragment at pixel (px, py) reads a_origin + dadx*px + dady*py. Depth and 1/w are
+and a fragment at pixel (px, py) reads fma(dady, py, fma(dadx, px, a_origin)) — the
+driver's fused multiply-adds, emulated exactly in float64. Depth and 1/w are
 interpolated this way (linear in window space). A perspective-correct attribute is
 set up as a/w and divided by the interpolated 1/w per fragment: the lecture's hyperbolic
 interpolation lerp(a_A/w_A, a_B/w_B, f) / lerp(1/w_A, 1/w_B, f).
@@ -50,11 +51,18 @@ def plane_setup(window: np.ndarray, values: np.ndarray) -> Planes:
     return Planes(origin.astype(F32), dadx.astype(F32), dady.astype(F32))
 
 
+def fma(a, b, c) -> np.ndarray:
+    """float32 fused multiply-add: the float32 product is exact in float64, so one
+    rounding of the float64 sum to float32 is the fused result (bar a double-rounding
+    tie, rarer than one in a million)."""
+    return (np.asarray(a, np.float64) * np.asarray(b, np.float64) + np.asarray(c, np.float64)).astype(F32)
+
+
 def evaluate(planes: Planes, tri: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Plane values at pixels: tri, x, y (n,) -> (n, K) float32."""
     fx = x.astype(F32)[:, None]
     fy = y.astype(F32)[:, None]
-    return (planes.origin[tri] + planes.dadx[tri] * fx + planes.dady[tri] * fy).astype(F32)
+    return fma(planes.dady[tri], fy, fma(planes.dadx[tri], fx, planes.origin[tri]))
 
 
 def interpolate(window: np.ndarray, values: np.ndarray, tri: np.ndarray, x: np.ndarray,

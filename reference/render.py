@@ -44,7 +44,7 @@ def draw_object(fb: FrameBuffer, draw: DrawCall, prep: Prepared, order_base: int
     t = _lap(timings, "vertex", t)
     linear = draw.obj.interpolation == "linear" and draw.obj.shading != "flat"
     clipped = clip.clip_triangles(verts.pos_clip.reshape(T, 3, 4), values, linear=linear)
-    window = transform.viewport_transform(clipped.pos_clip, fb.width, fb.height)
+    window = transform.viewport_transform(clipped.pos_clip, fb.width, fb.height, clipped.made)
     t = _lap(timings, "clip", t)
     tris = rasterize.setup(window, fb.width, fb.height, draw.obj.cull)
     frags = rasterize.coverage(tris)

@@ -48,16 +48,21 @@ def vertex_stage(pos_object: np.ndarray, normal_object: np.ndarray, modelview: n
     return Vertices(pos_eye4[:, :3], normal_eye, pos_clip)
 
 
-def viewport_transform(pos_clip: np.ndarray, width: int, height: int) -> np.ndarray:
+def viewport_transform(pos_clip: np.ndarray, width: int, height: int, made=None) -> np.ndarray:
     """Clip -> window: perspective division then the viewport transform.
 
     Returns (..., 4) float32 [x_window, y_window, z_window, 1/w_clip], y up, pixel
-    centres at +0.5, depth range [0, 1]. The driver computes 1/w once and multiplies,
-    then scales and offsets as separate float32 operations.
+    centres at +0.5, depth range [0, 1]. The driver computes 1/w once and multiplies;
+    a vertex from the vertex shader is then scaled and offset with one fused
+    multiply-add, a vertex made by clipping (``made`` True) with a multiply and an add.
     """
-    oow = (F32(1.0) / pos_clip[..., 3]).astype(F32)
-    scale = np.array([width / 2.0, height / 2.0, 0.5], F32)
-    offset = np.array([width / 2.0, height / 2.0, 0.5], F32)
-    ndc = pos_clip[..., :3] * oow[..., None]
-    xyz_window = ndc * scale + offset
-    return np.concatenate([xyz_window, oow[..., None]], axis=-1).astype(F32)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        oow = (F32(1.0) / pos_clip[..., 3]).astype(F32)
+        scale = np.array([width / 2.0, height / 2.0, 0.5], F32)
+        offset = np.array([width / 2.0, height / 2.0, 0.5], F32)
+        ndc = (pos_clip[..., :3] * oow[..., None]).astype(F32)
+        fused = (ndc.astype(np.float64) * scale + offset).astype(F32)
+        if made is not None and np.any(made):
+            separate = (ndc * scale + offset).astype(F32)
+            fused = np.where(np.asarray(made)[..., None], separate, fused)
+    return np.concatenate([fused, oow[..., None]], axis=-1).astype(F32)

@@ -151,7 +151,7 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
     color = np.empty((prep.height, prep.width, 4), np.uint8)
     depth = np.empty((prep.height, prep.width), np.float32)
     fbo.read_into(color, components=4, alignment=1)
-    fbo.read_into(depth, attachment=-1, alignment=1, dtype="f4")
+    fbo.read_into(depth, components=1, attachment=-1, alignment=1, dtype="f4")
     err = ctx.error
     if err != "GL_NO_ERROR":
         raise BackendError(f"OpenGL reported {err} while rendering {scene.name!r}")
