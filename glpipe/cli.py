@@ -135,10 +135,17 @@ def example_dir() -> Path:
     raise GlpipeError("the example scenes are missing; pass scene files explicitly")
 
 
+_progress_open = False   # a progress bar is on stderr without its newline yet
+
+
 def _progress(i: int, n: int, label: str) -> None:
+    global _progress_open
+    if not sys.stderr.isatty():     # no \r-redrawn bar in logs and captured output
+        return
     width = 30
     done = int(width * i / max(n, 1))
     sys.stderr.write(f"\r[{'#' * done}{'.' * (width - done)}] {i}/{n} {label[:40]:<40}")
+    _progress_open = i < n
     if i == n:
         sys.stderr.write("\n")
     sys.stderr.flush()
@@ -257,10 +264,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    global _progress_open
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
     except GlpipeError as e:
+        if _progress_open:           # end the bar's line so the error starts its own
+            sys.stderr.write("\n")
+            _progress_open = False
         print(f"glpipe: error: {e}", file=sys.stderr)
         return 2
 

@@ -9,7 +9,6 @@ from __future__ import annotations
 import os
 import re
 from dataclasses import dataclass
-from functools import lru_cache
 from pathlib import Path
 
 from .errors import ShaderError
@@ -85,18 +84,45 @@ def _resolve(path: Path, files: list[Path], chain: tuple[Path, ...], out: list[s
             out.append(line)
 
 
-def _stamp(directory: Path) -> tuple:
-    return tuple(sorted((p.name, p.stat().st_mtime_ns, p.stat().st_size)
-                        for p in directory.glob("*") if p.suffix in (".glsl", ".vert", ".frag")))
+def _stamp(files) -> tuple:
+    out = []
+    for p in files:
+        try:
+            st = p.stat()
+            out.append((str(p), st.st_mtime_ns, st.st_size))
+        except OSError:
+            out.append((str(p), None, None))
+    return tuple(out)
 
 
-@lru_cache(maxsize=256)
-def _load(path: Path, defines: tuple[tuple[str, str], ...], stamp: tuple) -> ShaderSource:
+_cache: dict = {}
+
+
+def _load(path: Path, defines: tuple[tuple[str, str], ...]) -> ShaderSource:
+    """Resolve ``path``; re-used while none of the files it read (itself and every
+    include, wherever they live) has changed size or modification time."""
+    key = (path, defines)
+    hit = _cache.get(key)
+    if hit is not None and _stamp(hit.files) == hit_stamp(key):
+        return hit
     files: list[Path] = []
     body: list[str] = []
     _resolve(path, files, (), body)
     head = [GLSL_VERSION] + [f"#define {k} {v}" for k, v in defines]
-    return ShaderSource("\n".join(head + body) + "\n", tuple(files))
+    src = ShaderSource("\n".join(head + body) + "\n", tuple(files))
+    if len(_cache) > 256:
+        _cache.clear()
+        _stamps.clear()
+    _cache[key] = src
+    _stamps[key] = _stamp(src.files)
+    return src
+
+
+_stamps: dict = {}
+
+
+def hit_stamp(key) -> tuple:
+    return _stamps.get(key, ())
 
 
 def load_shader(name: str, directory: str | os.PathLike | None = None,
@@ -111,7 +137,7 @@ def load_shader(name: str, directory: str | os.PathLike | None = None,
     if not path.is_file():
         raise ShaderError(f"shader {name!r} not found in {d}; the shipped shaders are in "
                           f"{packaged_shader_dir()} (`glpipe shaders export DIR` copies them)")
-    return _load(path, tuple(sorted((defines or {}).items())), _stamp(d))
+    return _load(path, tuple(sorted((defines or {}).items())))
 
 
 def format_compile_error(stage: str, source: ShaderSource, log: str, context: int = 2) -> str:

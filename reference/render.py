@@ -60,7 +60,8 @@ def draw_object(fb: FrameBuffer, draw: DrawCall, prep: Prepared, order_base: int
         f = visible
         fb.color[pixel[f]] = shade.fragment_colors(draw, prep, win, vals, tris.front,
                                                    frags.tri[f], frags.x[f], frags.y[f])
-    fb.drawn[pixel[visible]] = True
+    if not prep.depth_only:
+        fb.drawn[pixel[visible]] = True
     _lap(timings, "shade", t)
     return T
 

@@ -27,8 +27,9 @@ def gl_context():
 
 
 def _live_contexts():
+    """Every GL context the library holds, the default (EGL) one last so it stays current."""
     mod = sys.modules.get("glpipe.gl.context")
-    return list(mod._contexts.values()) if mod else []
+    return sorted(mod._contexts.values(), key=lambda c: c.backend == "egl") if mod else []
 
 
 @pytest.fixture(autouse=True)

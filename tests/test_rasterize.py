@@ -60,6 +60,8 @@ def id_renderer(gl_context):
         return img[..., 0] + (img[..., 1] << 8) + (img[..., 2] << 16) - 1, z   # row 0 = bottom
 
     yield draw
+    gl_context.make_current()
+    ctx.detect_framebuffer(0).use()
     for f in fbos.values():
         f.color_attachments[0].release()
         f.depth_attachment.release()

@@ -20,6 +20,7 @@ APT_PACKAGES = "libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6"
 APT_HINT = f"sudo apt-get install -y {APT_PACKAGES}"
 
 _contexts: dict[str, "GLContext"] = {}
+_current: list = [None]     # the GLContext made current last in this process
 
 
 class GLContext:
@@ -38,13 +39,28 @@ class GLContext:
         self.max_size = min(ctx.info["GL_MAX_RENDERBUFFER_SIZE"], *ctx.info["GL_MAX_VIEWPORT_DIMS"])
 
     def make_current(self):
-        """Make this context current on the calling thread (EGL and OSMesa may alternate)."""
+        """Make this context current on the calling thread (EGL and OSMesa may alternate).
+
+        Both libraries dispatch through Mesa's shared GL API table. After OSMesa was made
+        current, EGL still believes its context is current and would skip the switch, so
+        the EGL context is released and made current again explicitly.
+        """
+        if _current[0] is self:
+            return
         if self.backend == "osmesa":
             lib, handle, buf = self._keepalive
             if not lib.OSMesaMakeCurrent(handle, buf, 0x1401, 2, 2):
                 raise BackendError("OSMesa: OSMesaMakeCurrent failed")
         else:
-            self.ctx.mglo.__enter__()
+            prev = _current[0]
+            if prev is not None and prev.backend == "osmesa":
+                # unbind OSMesa first, or EGL's release would flush into OSMesa's context
+                prev._keepalive[0].OSMesaMakeCurrent(None, None, 0, 0, 0)
+            egl, dpy, draw, read, ectx = self._keepalive
+            egl.eglMakeCurrent(dpy, None, None, None)
+            if not egl.eglMakeCurrent(dpy, draw, read, ectx):
+                raise BackendError("EGL: eglMakeCurrent failed when switching back from OSMesa")
+        _current[0] = self
 
     def mesh_buffer(self, mesh, build):
         entry = self.meshes.get(id(mesh))
@@ -81,7 +97,17 @@ class GLContext:
 
 def _egl() -> GLContext:
     ctx = moderngl.create_context(standalone=True, backend="egl", require=330)
-    return GLContext(ctx, "egl")
+    egl = ctypes.CDLL(ctypes.util.find_library("EGL") or "libEGL.so.1")
+    for fn in ("eglGetCurrentDisplay", "eglGetCurrentContext", "eglGetCurrentSurface"):
+        getattr(egl, fn).restype = ctypes.c_void_p
+    egl.eglGetCurrentSurface.argtypes = [ctypes.c_int]
+    egl.eglMakeCurrent.argtypes = [ctypes.c_void_p] * 4
+    # moderngl leaves its standalone context current: remember it to switch back to it
+    state = (egl, egl.eglGetCurrentDisplay(), egl.eglGetCurrentSurface(0x3059),
+             egl.eglGetCurrentSurface(0x305A), egl.eglGetCurrentContext())
+    gl = GLContext(ctx, "egl", keepalive=state)
+    _current[0] = gl
+    return gl
 
 
 # OSMesa constants from GL/osmesa.h
@@ -126,7 +152,9 @@ def _osmesa() -> GLContext:
         raise BackendError("OSMesa: OSMesaMakeCurrent failed")
     moderngl.init_context(loader=_OSMesaLoader(lib))
     ctx = moderngl.get_context()
-    return GLContext(ctx, "osmesa", keepalive=(lib, handle, buf))
+    gl = GLContext(ctx, "osmesa", keepalive=(lib, handle, buf))
+    _current[0] = gl
+    return gl
 
 
 def resolve_backend(backend: str | None) -> str:
@@ -179,4 +207,6 @@ def release_all() -> None:
     for name in list(_contexts):
         ctx = _contexts.pop(name)
         if ctx.pid == os.getpid():
+            ctx.make_current()
             ctx.release()
+    _current[0] = None

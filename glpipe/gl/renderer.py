@@ -56,16 +56,22 @@ def _framebuffer(gl: GLContext, width: int, height: int) -> moderngl.Framebuffer
             raise BackendError(f"image size {width}x{height} exceeds the driver's maximum "
                                f"framebuffer size {gl.max_size}x{gl.max_size} ({gl.renderer}); "
                                "render a smaller image")
-        # Free the previous size: keeping one framebuffer bounds memory over many sizes.
+        # a framebuffer left bound and then deleted by other moderngl code would make
+        # moderngl's re-bind after creation fail: start from the default binding
+        gl.ctx.detect_framebuffer(0).use()
+        color = gl.ctx.renderbuffer((width, height), components=4)
+        depth = gl.ctx.depth_renderbuffer((width, height))
+        fbo = gl.ctx.framebuffer(color_attachments=[color], depth_attachment=depth)
+        # Bind the new one before freeing the old: moderngl re-binds the previously bound
+        # framebuffer after creating one, which must not be a deleted name.
+        fbo.use()
+        # One framebuffer at a time bounds memory over renders of many sizes.
         for old in gl.framebuffers.values():
             for a in old.color_attachments:
                 a.release()
             old.depth_attachment.release()
             old.release()
         gl.framebuffers.clear()
-        color = gl.ctx.renderbuffer((width, height), components=4)
-        depth = gl.ctx.depth_renderbuffer((width, height))
-        fbo = gl.ctx.framebuffer(color_attachments=[color], depth_attachment=depth)
         gl.framebuffers[(width, height)] = fbo
     return fbo
 
@@ -111,7 +117,12 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
     prep = prepare(scene, width, height, depth_only)
     gl.make_current()
     ctx = gl.ctx
+    stale = ctx.error          # reading it clears a GL error someone else left behind
+    if stale != "GL_NO_ERROR":
+        raise BackendError(f"a GL error ({stale}) was pending before glpipe started rendering; "
+                           "check the moderngl calls made on this context before render()")
     fbo = _framebuffer(gl, prep.width, prep.height)
+    fbo.color_mask = (True,) * 4     # glClear obeys the colour mask
     fbo.use()
     ctx.viewport = (0, 0, prep.width, prep.height)
     ctx.provoking_vertex = moderngl.FIRST_VERTEX_CONVENTION
@@ -120,7 +131,9 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
     bg = prep.background
     ctx.clear(float(bg[0]), float(bg[1]), float(bg[2]), 0.0, depth=1.0)
     ctx.enable(moderngl.DEPTH_TEST)
-    fbo.color_mask = (not depth_only,) * 4
+    if depth_only:
+        fbo.color_mask = (False,) * 4
+        fbo.use()                    # moderngl applies a framebuffer's mask when it is bound
     t1 = time.perf_counter()
     for draw in prep.draws:
         obj = draw.obj

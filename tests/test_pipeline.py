@@ -1,0 +1,200 @@
+"""Shading models, interpolation, clipping, culling, depth functions and light types:
+every feature rendered by both backends and compared pixel by pixel."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import glpipe
+from conftest import render_pair
+from glpipe import MATERIAL_PRESETS, Camera, Light, Material, Mesh, Object, Scene, primitives
+
+LIGHTS = [Light(position=(3, 4, 5), ambient=(0.1, 0.1, 0.1)),
+          Light(direction=(-1, -0.5, -1), diffuse=(0.2, 0.3, 0.6), specular=(0.2, 0.3, 0.6))]
+
+
+def assert_match(scene, w=160, h=120):
+    gl, ref = render_pair(scene, w, h)
+    result = glpipe.compare(gl, ref)
+    assert result.coverage_mismatch == 0, result.summary()
+    assert result, result.summary()
+    return gl, ref, result
+
+
+def sphere_scene(shading, slices=10, stacks=6, **obj):
+    return Scene(objects=[Object(primitives.sphere(slices, stacks), MATERIAL_PRESETS["red_plastic"],
+                                 shading=shading, **obj)],
+                 lights=LIGHTS, camera=Camera(eye=(0, 0.4, 3.2)))
+
+
+@pytest.mark.parametrize("shading", ["flat", "gouraud", "phong"])
+def test_shading_models_match(shading, gl_context):
+    assert_match(sphere_scene(shading))
+
+
+def test_flat_shading_is_constant_per_face(gl_context):
+    """Every pixel of a triangle has the colour lit at the triangle's first vertex."""
+    from reference import rasterize, transform
+    from glpipe.prepare import prepare
+    scene = sphere_scene("flat")
+    gl, ref, _ = assert_match(scene)
+    draw = prepare(scene, 160, 120).draws[0]
+    pos, nrm, _ = draw.obj.mesh.corners()
+    v = transform.vertex_stage(pos, nrm, draw.modelview, draw.projection, draw.normal_matrix)
+    win = transform.viewport_transform(v.pos_clip.reshape(-1, 3, 4), 160, 120)
+    tris = rasterize.setup(win, 160, 120, "back")
+    f = rasterize.coverage(tris)
+    img = gl.color[::-1].reshape(-1, 4)        # row 0 = bottom, as the fragments
+    colours = img[f.y * 160 + f.x, :3]
+    for t in np.unique(f.tri):
+        c = colours[f.tri == t]
+        assert (c == c[0]).all()
+
+
+def test_shading_models_differ_where_they_should(gl_context):
+    flat, gouraud, phong = (glpipe.render(sphere_scene(s), 160, 120, backend="reference")
+                            for s in ("flat", "gouraud", "phong"))
+    n_flat = len(np.unique(flat.color.reshape(-1, 4), axis=0))
+    n_gouraud = len(np.unique(gouraud.color.reshape(-1, 4), axis=0))
+    assert n_flat < 80 < n_gouraud           # ~60 visible faces vs a smooth ramp
+    # the coarse sphere's Gouraud highlight is smeared over whole triangles; Phong keeps
+    # a small, bright, round one
+    def highlight(frame):
+        g = frame.color[..., 1].astype(int)
+        return g.max(), (g > 0.8 * g.max()).sum()
+    peak_g, area_g = highlight(gouraud)
+    peak_p, area_p = highlight(phong)
+    assert peak_p >= peak_g and area_p < area_g
+
+
+@pytest.mark.parametrize("shading", ["gouraud", "phong"])
+def test_screen_linear_interpolation_matches_and_differs(shading, gl_context):
+    def scene(interp):
+        return Scene(objects=[Object(primitives.plane(1), Material(diffuse=(0.9, 0.9, 0.9)),
+                                     scale=(2, 1, 40), translate=(0, -0.5, -20), shading=shading,
+                                     interpolation=interp)],
+                     lights=[Light(position=(0, 1, 18), attenuation=(0.2, 0.0, 0.01))],
+                     camera=Camera(eye=(0, 0, 0.5), target=(0, -0.3, -5), near=0.1, far=100))
+    _, persp, _ = assert_match(scene("perspective"))
+    _, linear, _ = assert_match(scene("linear"))
+    # Gouraud interpolates the colour itself, so screen-linear weights show strongly;
+    # Phong interpolates position and normal, which lighting then flattens out
+    assert np.abs(persp.color.astype(int) - linear.color.astype(int)).max() > {"gouraud": 20, "phong": 3}[shading]
+
+
+def test_floor_through_the_near_plane_to_the_horizon(gl_context):
+    scene = Scene(objects=[Object(primitives.plane(4), MATERIAL_PRESETS["plastic"], scale=200,
+                                  shading="phong")],
+                  lights=[Light(position=(0, 3, -2), attenuation=(1, 0, 0.01))],
+                  camera=Camera(eye=(0, 1, 0), target=(0, 0.6, -5), near=0.5, far=150))
+    gl, _, result = assert_match(scene, 200, 150)
+    assert result.coverage_a > 0.3 * 200 * 150
+
+
+@pytest.mark.parametrize("cull", ["none", "front"])
+def test_camera_inside_a_sphere(cull, gl_context):
+    scene = Scene(objects=[Object(primitives.sphere(24, 12), MATERIAL_PRESETS["plastic"], scale=3,
+                                  cull=cull, two_sided=True, shading="gouraud")],
+                  lights=[Light(position=(0.5, 0.5, 0.5), ambient=(0.1, 0.1, 0.1))],
+                  camera=Camera(eye=(0, 0, 0.5), target=(0, 0, -1)))
+    gl, _, result = assert_match(scene)
+    assert result.coverage_a == 160 * 120
+
+
+def test_back_culling_hides_the_inside_and_none_shows_it(gl_context):
+    base = dict(mesh=primitives.sphere(16, 8), material=MATERIAL_PRESETS["plastic"], scale=3)
+    cam = Camera(eye=(0, 0, 0.5), target=(0, 0, -1))
+    back = Scene(objects=[Object(**base, cull="back")], lights=LIGHTS, camera=cam)
+    none = Scene(objects=[Object(**base, cull="none")], lights=LIGHTS, camera=cam)
+    assert assert_match(back)[2].coverage_a == 0
+    assert assert_match(none)[2].coverage_a == 160 * 120
+
+
+@pytest.mark.parametrize("shading", ["flat", "gouraud", "phong"])
+def test_two_sided_lighting_lights_the_back_of_an_open_surface(shading, gl_context):
+    """A plane seen from below, lit from below: its normal points up, away from the light;
+    two-sided lighting reverses it on the back face."""
+    def scene(two_sided):
+        return Scene(objects=[Object(primitives.plane(4), Material(ambient=(0, 0, 0), diffuse=(0.2, 0.8, 0.3)),
+                                     shading=shading, two_sided=two_sided)],
+                     lights=[Light(position=(0.3, -2, 0.5))],
+                     camera=Camera(eye=(0, -2, 2.5), target=(0, 0, 0)))
+    _, dark, _ = assert_match(scene(False))
+    _, lit, _ = assert_match(scene(True))
+    assert dark.color[..., 1].max() == 0 and lit.color[..., 1].max() > 150
+
+
+def _soup_mesh(n, seed, spread=3.0):
+    rng = np.random.default_rng(seed)
+    centres = rng.uniform(-spread, spread, (n, 1, 3))
+    pos = centres + rng.normal(scale=0.6, size=(n, 3, 3))
+    nrm = rng.normal(size=(n * 3, 3))
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    idx = np.arange(n * 3).reshape(-1, 3)
+    return Mesh(pos.reshape(-1, 3), nrm, idx, idx, closed=False, name="soup")
+
+
+@pytest.mark.parametrize("shading", ["flat", "gouraud", "phong"])
+def test_lit_soup_crossing_near_and_far_planes(shading, gl_context):
+    """Random lit triangles around the eye: through the near plane, the far plane and
+    behind the eye. Clipped vertices carry interpolated colours (or normals)."""
+    scene = Scene(objects=[Object(_soup_mesh(400, 5), MATERIAL_PRESETS["shiny"], shading=shading,
+                                  cull="none", two_sided=True)],
+                  lights=LIGHTS, camera=Camera(eye=(0, 0, 0), target=(0, 0, -1), near=0.6, far=2.5))
+    assert_match(scene)
+
+
+def test_faces_in_any_order_give_the_same_image(gl_context):
+    """The lecture: with a depth buffer faces can be scanned in any order."""
+    mesh = primitives.sphere(100, 51)               # 10,000 faces
+    assert mesh.n_faces == 10000
+    perm = np.random.default_rng(1).permutation(mesh.n_faces)
+    shuffled = Mesh(mesh.positions, mesh.normals, mesh.face_positions[perm], mesh.face_normals[perm],
+                    closed=True, name="shuffled")
+    def scene(m):
+        return Scene(objects=[Object(m, MATERIAL_PRESETS["plastic"], cull="none")], lights=LIGHTS,
+                     camera=Camera(eye=(0, 0, 3)))
+    gl_a, ref_a, _ = assert_match(scene(mesh))
+    gl_b, ref_b, _ = assert_match(scene(shuffled))
+    assert np.array_equal(gl_a.color, gl_b.color) and np.array_equal(ref_a.color, ref_b.color)
+    assert np.array_equal(gl_a.depth, gl_b.depth) and np.array_equal(ref_a.depth, ref_b.depth)
+
+
+@pytest.mark.parametrize("depth_func,winner", [("less", 0), ("lequal", 1)])
+def test_coincident_quads_resolve_the_same_way(depth_func, winner, gl_context):
+    quad = primitives.plane(3)
+    colours = [Material(ambient=(0, 0, 0), diffuse=(0, 0, 0), emission=(1, 0, 0)),
+               Material(ambient=(0, 0, 0), diffuse=(0, 0, 0), emission=(0, 0, 1))]
+    scene = Scene(objects=[Object(quad, colours[i], rotate=(60, 10, 0), depth_func=depth_func)
+                           for i in range(2)], camera=Camera(eye=(0, 0, 3)))
+    gl, ref, result = assert_match(scene)
+    assert np.array_equal(gl.color, ref.color)
+    covered = gl.color[..., 3] > 0
+    channel = 0 if winner == 0 else 2
+    assert (gl.color[covered][:, channel] == 255).all()
+
+
+def test_eight_lights_of_every_type(gl_context):
+    lights = [Light(position=(np.cos(a) * 3, 1.5, np.sin(a) * 3), diffuse=(0.3, 0.2 + 0.1 * (i % 3), 0.1 * i),
+                    specular=(0.2, 0.2, 0.2), attenuation=(1, 0.1, 0.02),
+                    **({"spot_direction": (-np.cos(a), -0.5, -np.sin(a)), "spot_cutoff": 35, "spot_exponent": 4}
+                       if i % 2 else {}))
+              for i, a in enumerate(np.linspace(0, 2 * np.pi, 7, endpoint=False))]
+    lights.append(Light(direction=(0, -1, 0), diffuse=(0.1, 0.1, 0.1)))
+    scene = Scene(objects=[Object(primitives.torus(40, 20), MATERIAL_PRESETS["shiny"], shading="phong"),
+                           Object(primitives.plane(6), MATERIAL_PRESETS["matte"], translate=(0, -0.5, 0),
+                                  scale=4, shading="gouraud")],
+                  lights=lights, camera=Camera(eye=(0, 2.5, 3.5)))
+    assert_match(scene)
+
+
+def test_depth_only_mode_and_linear_depth(backend):
+    scene = sphere_scene("gouraud", 32, 16)
+    frame = glpipe.render(scene, 96, 64, backend=backend, depth_only=True)
+    assert (frame.color[..., 3] == 0).all()
+    assert frame.depth.min() < 1.0
+    dist = frame.linear_depth()
+    drawn = frame.depth < 1
+    # the sphere of radius 1 centred 3.22 units away: visible distances within [2.2, 3.3]
+    assert 2.1 < dist[drawn].min() < 2.4 and dist[drawn].max() < 3.4
+    assert np.allclose(dist[~drawn], scene.camera.far)

@@ -1,0 +1,288 @@
+"""Each reference stage against numbers worked by hand, and against the driver where the
+stage must be bit-exact (the vertex transform)."""
+from __future__ import annotations
+
+import math
+
+import moderngl
+import numpy as np
+import pytest
+
+import glpipe
+from glpipe import Camera, Light, Material, Object, Scene, primitives, transforms
+from glpipe.prepare import prepare
+from reference import clip, depth, interpolate, lighting, output, rasterize, transform
+
+F32 = np.float32
+
+
+def _lights(scene):
+    return prepare(scene, 8, 8).lights
+
+
+def _one_light_scene(**light):
+    return Scene(lights=[Light(**light)], camera=Camera(eye=(0, 0, 5)))
+
+
+# ----------------------------------------------------------------- lighting
+def test_red_object_in_green_light_lecture_numbers():
+    """ρa = ρd = (0.8, 0.2, 0.1), Id = Is = (0.15, 0.7, 0.15), lambert = 1:
+    diffuse = (0.12, 0.14, 0.015), i.e. (31, 36, 4) in 8 bits."""
+    mat = Material(ambient=(0.8, 0.2, 0.1), diffuse=(0.8, 0.2, 0.1), specular=(0, 0, 0))
+    scene = _one_light_scene(direction=(0, 0, -1), ambient=(0, 0, 0), diffuse=(0.15, 0.7, 0.15),
+                             specular=(0.15, 0.7, 0.15))
+    # eye space: the surface faces the eye and the (directional) light shines straight at it
+    c = lighting.phong_lighting(np.array([[0, 0, -5.0]], F32), np.array([[0, 0, 1.0]], F32), mat,
+                                _lights(scene), np.zeros(3, F32))
+    np.testing.assert_allclose(c[0], [0.12, 0.14, 0.015], rtol=1e-6)
+    assert output.quantize_color(c)[0].tolist() == [31, 36, 4]
+
+
+def test_sphere_30_45_25_in_white_light():
+    mat = Material(ambient=(0, 0, 0), diffuse=(0.3, 0.45, 0.25), specular=(0, 0, 0))
+    scene = _one_light_scene(direction=(0, 0, -1), diffuse=(1, 1, 1), specular=(1, 1, 1))
+    c = lighting.phong_lighting(np.array([[0, 0, -5.0]], F32), np.array([[0, 0, 1.0]], F32), mat,
+                                _lights(scene), np.zeros(3, F32))
+    np.testing.assert_allclose(c[0], [0.3, 0.45, 0.25], rtol=1e-6)
+
+
+def test_lambert_and_specular_terms():
+    """Light at 60° from the normal: lambert = cos 60° = 0.5. The half-way vector of the
+    unit vectors to the light and the eye gives phong = cos 30°; specular is yellow
+    (the light's colour) even on a red surface."""
+    mat = Material(ambient=(0, 0, 0), diffuse=(1, 0, 0), specular=(1, 1, 1), shininess=2)
+    s = (math.sin(math.radians(60)), 0, math.cos(math.radians(60)))
+    scene = Scene(lights=[Light(direction=tuple(-v for v in s), diffuse=(1, 1, 0), specular=(1, 1, 0))],
+                  camera=Camera(eye=(0, 0, 5)))
+    c = lighting.phong_lighting(np.array([[0, 0, -5.0]], F32), np.array([[0, 0, 1.0]], F32), mat,
+                                _lights(scene), np.zeros(3, F32))[0]
+    lambert = 0.5
+    phong = math.cos(math.radians(30)) ** 2
+    np.testing.assert_allclose(c, [min(1, lambert + phong), phong, 0], rtol=1e-5)
+
+
+def test_no_highlight_when_light_is_behind_the_surface():
+    mat = Material(ambient=(0, 0, 0), diffuse=(1, 1, 1), specular=(1, 1, 1), shininess=1)
+    scene = _one_light_scene(direction=(0, 0, 1))   # travels away from the eye: lights the back
+    c = lighting.phong_lighting(np.array([[0, 0, -5.0]], F32), np.array([[0, 0, 1.0]], F32), mat,
+                                _lights(scene), np.zeros(3, F32))
+    assert c.tolist() == [[0.0, 0.0, 0.0]]
+
+
+def test_spot_and_attenuation_follow_fixed_function_gl():
+    mat = Material(ambient=(0, 0, 0), diffuse=(1, 1, 1), specular=(0, 0, 0))
+    # eye at (0,0,5) looking at the origin; a point light 2 units above the point (0,0,0)
+    scene = _one_light_scene(position=(0, 2, 0), spot_direction=(0, -1, 0), spot_cutoff=30,
+                             spot_exponent=2, attenuation=(1, 0.5, 0.25))
+    L = _lights(scene)
+    pts = np.array([[0, 0, -5.0], [1.0, 0, -5.0], [3.0, 0, -5.0]], F32)   # eye space
+    nrm = np.tile(np.array([[0, 1.0, 0]], F32), (3, 1))
+    c = lighting.phong_lighting(pts, nrm, mat, L, np.zeros(3, F32))[:, 0]
+    d0 = 2.0
+    assert c[0] == pytest.approx(1 / (1 + 0.5 * d0 + 0.25 * d0 ** 2), rel=1e-5)
+    d1 = math.hypot(1, 2)
+    cos1 = 2 / d1                                     # 26.6° from the spot axis: inside
+    assert c[1] == pytest.approx(cos1 ** 2 * cos1 / (1 + 0.5 * d1 + 0.25 * d1 ** 2), rel=1e-5)
+    assert c[2] == 0.0                                # 56° from the axis: outside the cone
+
+
+# ---------------------------------------------------------------- transform
+def test_vertex_stage_is_bit_exact_with_the_driver(gl_context):
+    """Transform feedback of the same GLSL mat4 products: identical float32 bits."""
+    ctx = gl_context.ctx
+    gl_context.make_current()
+    prog = ctx.program(vertex_shader="""#version 330 core
+uniform mat4 u_modelview; uniform mat4 u_projection; uniform mat3 u_normal_matrix;
+in vec3 a_position; in vec3 a_normal;
+out vec4 v_clip; out vec3 v_eye; out vec3 v_normal;
+void main() { vec4 e = u_modelview * vec4(a_position, 1.0); v_eye = e.xyz;
+  v_clip = u_projection * e; v_normal = u_normal_matrix * a_normal; gl_Position = v_clip; }""",
+                       varyings=["v_clip", "v_eye", "v_normal"])
+    rng = np.random.default_rng(7)
+    pos = rng.normal(size=(5000, 3)).astype(F32)
+    nrm = rng.normal(size=(5000, 3)).astype(F32)
+    obj = Object(primitives.cube(), translate=(0.3, -1, 2), rotate=(10, 20, 30), scale=(2, 0.5, 1))
+    scene = Scene(objects=[obj], camera=Camera(eye=(1, 2, 6), fov_y=50))
+    draw = prepare(scene, 320, 200).draws[0]
+    prog["u_modelview"].write(draw.modelview.T.tobytes())
+    prog["u_projection"].write(draw.projection.T.tobytes())
+    prog["u_normal_matrix"].write(draw.normal_matrix.T.tobytes())
+    vbo = ctx.buffer(np.hstack([pos, nrm]).tobytes())
+    out = ctx.buffer(reserve=len(pos) * 10 * 4)
+    vao = ctx.vertex_array(prog, [(vbo, "3f 3f", "a_position", "a_normal")])
+    fbo = ctx.simple_framebuffer((4, 4))
+    fbo.use()
+    vao.transform(out, moderngl.POINTS, vertices=len(pos))
+    got = np.frombuffer(out.read(), F32).reshape(-1, 10)
+    ctx.detect_framebuffer(0).use()           # never leave a deleted framebuffer bound
+    for o in (vao, vbo, out, prog, fbo):
+        o.release()
+    v = transform.vertex_stage(pos, nrm, draw.modelview, draw.projection, draw.normal_matrix)
+    assert np.array_equal(got[:, 0:4], v.pos_clip)
+    assert np.array_equal(got[:, 4:7], v.pos_eye)
+    assert np.array_equal(got[:, 7:10], v.normal_eye)
+
+
+def test_normals_use_inverse_transpose_under_non_uniform_scale():
+    """A sphere scaled (3, 1, 1) is an ellipsoid: the eye-space normal must stay
+    perpendicular to the surface, which M itself would not give."""
+    mesh = primitives.sphere(16, 8)
+    obj = Object(mesh, scale=(3, 1, 1), rotate=(0, 25, 0))
+    scene = Scene(objects=[obj], camera=Camera(eye=(0, 0, 10)))
+    draw = prepare(scene, 64, 64).draws[0]
+    pos, nrm, _ = mesh.corners()
+    v = transform.vertex_stage(pos, nrm, draw.modelview, draw.projection, draw.normal_matrix)
+    tris = v.pos_eye.reshape(-1, 3, 3)
+    edges = tris[:, 1] - tris[:, 0]             # lies in the surface, near vertex 0
+    n0 = v.normal_eye.reshape(-1, 3, 3)[:, 0]
+    # the exact normal of the transformed surface at vertex 0 is M^-T n
+    m3 = draw.modelview[:3, :3].astype(np.float64)
+    exact = (np.linalg.inv(m3).T @ nrm.reshape(-1, 3, 3)[:, 0].T).T
+    cos = np.einsum("ij,ij->i", n0, exact) / np.linalg.norm(n0, axis=1) / np.linalg.norm(exact, axis=1)
+    assert cos.min() > 0.99999
+    wrong = (m3 @ nrm.reshape(-1, 3, 3)[:, 0].T).T      # transforming by M tilts the normals
+    cos_wrong = np.einsum("ij,ij->i", wrong, exact) / np.linalg.norm(wrong, axis=1) / np.linalg.norm(exact, axis=1)
+    assert cos_wrong.min() < 0.9
+    assert np.isfinite(edges).all()
+
+
+def test_viewport_transform_maps_ndc_corners_to_pixel_edges():
+    P = np.array([[-1, -1, -1, 1], [1, 1, 1, 1], [0, 0, 0, 2]], F32)
+    win = transform.viewport_transform(P, 640, 480)
+    assert win[0].tolist() == [0, 0, 0, 1]
+    assert win[1].tolist() == [640, 480, 1, 1]
+    assert win[2].tolist() == [320, 240, 0.5, 0.5]
+
+
+def test_linear_depth_inverts_the_pseudodepth():
+    near, far = 0.5, 40.0
+    proj = transforms.perspective(60, 1.0, near, far)
+    z_eye = -np.array([0.5, 1.0, 7.0, 40.0])
+    clip_ = proj @ np.vstack([np.zeros((2, 4)), z_eye, np.ones(4)])
+    d_window = (clip_[2] / clip_[3]) * 0.5 + 0.5
+    a, b = proj[2, 2], proj[2, 3]
+    np.testing.assert_allclose((a * z_eye + b) / (-z_eye), clip_[2] / clip_[3])  # the lecture's d(Pz)
+    np.testing.assert_allclose(transforms.linear_depth(d_window, near, far), -z_eye, rtol=1e-12)
+
+
+# --------------------------------------------------------------------- clip
+def test_clip_vertex_40_percent_gets_60_40_colour():
+    """The lecture's example: A is 40% of the way from V0 to V1, so its colour is
+    60% of V0's and 40% of V1's."""
+    v0 = np.array([1.0, 0.0, 0.0, 0.2, 0.4, 0.6], F32)
+    v1 = np.array([0.0, 1.0, 1.0, 0.8, 0.1, 0.0], F32)
+    a = clip.lerp_vertex(v0, v1, 0.4)
+    np.testing.assert_allclose(a[3:], 0.6 * v0[3:] + 0.4 * v1[3:], rtol=1e-6)
+
+
+def test_clip_against_near_plane_interpolates_every_attribute():
+    """V0 is behind the near plane (z < -w); the plane cuts V0V1 and V0V2 40% of the way
+    from V0; the new corners carry 60%/40% blends of the colours."""
+    # near-plane distance d = z + w: V0 -0.4, V1 and V2 +0.6, so t = 0.4 / (0.4 + 0.6)
+    pos = np.array([[[0, 0, -1.4, 1.0], [0, 0.5, -0.4, 1.0], [0.5, 0, -0.4, 1.0]]], F32)
+    col = np.array([[[1, 0, 0], [0, 1, 0], [0, 0, 1]]], F32)
+    c = clip.clip_triangles(pos, col)
+    assert len(c.source) == 2                      # a quad: two fan triangles
+    verts = c.values.reshape(-1, 3)
+    for expected in ([0.6, 0.4, 0.0], [0.6, 0.0, 0.4]):
+        assert np.isclose(verts, expected, atol=1e-6).all(axis=1).any()
+    assert (c.pos_clip[..., 2] + c.pos_clip[..., 3] >= -1e-7).all()
+    assert c.made.sum() == 3                        # each fan triangle has the new corners
+
+
+def test_clip_drops_outside_and_keeps_inside():
+    inside = [[0, 0, 0, 1], [0.5, 0, 0, 1], [0, 0.5, 0, 1]]
+    outside = [[2, 0, 0, 1], [3, 0, 0, 1], [2, 1, 0, 1]]
+    behind = [[0, 0, 0, -1], [0.5, 0, 0, -1], [0, 0.5, 0, -1]]
+    c = clip.clip_triangles(np.array([inside, outside, behind], F32), np.zeros((3, 3, 1), F32))
+    assert c.source.tolist() == [0]
+    assert np.array_equal(c.pos_clip[0], np.array(inside, F32))
+
+
+# -------------------------------------------------------------- interpolate
+def test_hyperbolic_interpolation_walks_the_lecture_derivation():
+    """A scanline from projected a (of A, w_A) to projected b (of B, w_B): at screen
+    fraction f the attribute is lerp(S_A/w_A, S_B/w_B, f) / lerp(1/w_A, 1/w_B, f), which
+    is the value at the 3D point R(f) = A + (B - A)·g(f) that projects to it."""
+    A = np.array([-1.0, 0.0, -2.0])     # eye space
+    B = np.array([1.0, 0.0, -6.0])
+    S_A, S_B = 0.0, 1.0
+    proj = transforms.perspective(90, 1.0, 0.5, 10.0)
+    alpha = proj @ np.append(A, 1)
+    beta = proj @ np.append(B, 1)
+    a_x, b_x = alpha[0] / alpha[3], beta[0] / beta[3]
+    for f in (0.0, 0.25, 0.5, 0.9, 1.0):
+        x = a_x + (b_x - a_x) * f                       # screen-space point at fraction f
+        s = np.interp(f, [0, 1], [S_A / alpha[3], S_B / beta[3]]) / np.interp(f, [0, 1], [1 / alpha[3], 1 / beta[3]])
+        # g: the 3D fraction whose projection is x
+        g = f * alpha[3] / (f * alpha[3] + (1 - f) * beta[3])
+        R = A + (B - A) * g
+        r = proj @ np.append(R, 1)
+        assert r[0] / r[3] == pytest.approx(x)
+        assert s == pytest.approx(S_A + (S_B - S_A) * g)
+    # and the reference's plane-equation interpolation agrees along a real triangle
+    tri_clip = np.array([[alpha, beta, proj @ np.array([-1.0, 1.0, -2.0, 1.0])]], F32)
+    win = transform.viewport_transform(tri_clip, 64, 64)
+    vals = np.array([[[S_A], [S_B], [S_A]]], F32)
+    px = np.array([20, 30, 40])
+    py = np.full(3, int(win[0, 0, 1]))
+    got = interpolate.interpolate(win, vals, np.zeros(3, int), px, py)[:, 0]
+    # expected: project each pixel centre back onto the triangle's plane, read s there
+    for k, x_pix in enumerate(px):
+        x_ndc = (x_pix + 0.5) / 32 - 1
+        y_ndc = (py[k] + 0.5) / 32 - 1
+        # the plane z = -2 - 2(x + 1) * ... solve for the eye point on the triangle's plane
+        P0, P1, P2 = A, B, np.array([-1.0, 1.0, -2.0])
+        n = np.cross(P1 - P0, P2 - P0)
+        d = np.array([x_ndc * 1.0, y_ndc * 1.0, -1.0])   # fov 90: ray through the pixel
+        t = np.dot(n, P0) / np.dot(n, d)
+        P = d * t
+        bary = np.linalg.lstsq(np.stack([P1 - P0, P2 - P0], 1), P - P0, rcond=None)[0]
+        s_true = S_A + bary[0] * (S_B - S_A)
+        assert got[k] == pytest.approx(s_true, abs=2e-5)
+
+
+# -------------------------------------------------------------- rasterize/depth
+def test_snap_to_eight_subpixel_bits_rounds_half_to_even():
+    xy = np.array([[0.5, 0.5], [1.5 + 1 / 512, 0.5], [1.5 + 3 / 512, 0.5]], F32)
+    assert rasterize.snap(xy)[:, 0].tolist() == [0, 256, 258]
+
+
+def test_zero_area_and_culled_triangles_are_dropped():
+    ccw = [[10, 10, 0.5, 1], [20, 10, 0.5, 1], [10, 20, 0.5, 1]]
+    cw = [ccw[0], ccw[2], ccw[1]]
+    flat = [[10, 10, 0.5, 1], [20, 20, 0.5, 1], [30, 30, 0.5, 1]]
+    win = np.array([ccw, cw, flat], F32)
+    assert rasterize.setup(win, 64, 64, "none").source.tolist() == [0, 1]
+    assert rasterize.setup(win, 64, 64, "back").source.tolist() == [0]
+    assert rasterize.setup(win, 64, 64, "front").source.tolist() == [1]
+
+
+def test_depth_quantization_and_ties():
+    assert depth.quantize(np.array([0.0, 1.0, 0.5], F32)).tolist() == [0, 2 ** 24 - 1, 2 ** 23]
+    zbuf = np.full(2, depth.DEPTH_MAX, np.int64)
+    pixel = np.array([0, 0, 1, 1])
+    zq = np.array([100, 100, 50, 40])
+    order = np.array([0, 1, 2, 3])
+    assert sorted(depth.resolve(pixel, zq, order, zbuf.copy(), "less").tolist()) == [0, 3]
+    assert sorted(depth.resolve(pixel, zq, order, zbuf.copy(), "lequal").tolist()) == [1, 3]
+    zbuf[:] = 100
+    assert depth.resolve(pixel[:2], zq[:2], order[:2], zbuf.copy(), "less").tolist() == []
+    assert depth.resolve(pixel[:2], zq[:2], order[:2], zbuf.copy(), "lequal").tolist() == [1]
+
+
+def test_output_quantisation():
+    c = np.array([[0.0, 0.5, 1.0], [-0.2, 1.7, 0.501 / 255]], F32)
+    assert output.quantize_color(c).tolist() == [[0, 128, 255], [0, 255, 1]]
+
+
+def test_reference_imports_nothing_from_opengl():
+    import subprocess
+    import sys
+    code = ("import sys, glpipe, reference, glpipe.scenefile, glpipe.comparison; "
+            "s = glpipe.load_scene('examples/red_in_green.toml'); "
+            "glpipe.render(s, 32, 32, backend='reference'); "
+            "bad = [m for m in sys.modules if m.split('.')[0] in ('moderngl', 'glcontext', '_moderngl') "
+            "or m.startswith('glpipe.gl')]; print(bad); assert not bad, bad")
+    from conftest import ROOT
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
