@@ -1,0 +1,55 @@
+"""The scene-file reference page, generated from the loader's own definitions.
+
+    python -m glpipe.schema_doc > docs/scene-format.md
+
+tests/test_docs.py fails when the committed page differs from what this prints, so
+the documentation cannot drift from what the loader accepts.
+"""
+from __future__ import annotations
+
+from .scenefile import REQUIRED, SCHEMA
+
+_TITLES = {
+    "scene": "Top level",
+    "camera": "`[camera]`",
+    "lights": "`[[lights]]`",
+    "materials": "`[materials.NAME]` and inline `material = {...}`",
+    "objects": "`[[objects]]`",
+}
+
+
+def _default(value) -> str:
+    if value is REQUIRED:
+        return "**required**"
+    if value is None:
+        return "not set"
+    if isinstance(value, tuple):
+        return "[" + ", ".join(repr(v) for v in value) + "]"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return f'"{value}"'
+    return repr(value)
+
+
+def schema_markdown() -> str:
+    lines = ["# Scene file reference", "",
+             "Generated from `glpipe.scenefile.SCHEMA` by `python -m glpipe.schema_doc`; "
+             "do not edit by hand.", "",
+             "Unknown keys are errors (with a \"did you mean\" suggestion); every error names "
+             "the file and the key path, e.g. `objects[2].material.diffuse`.", ""]
+    for section, keys in SCHEMA.items():
+        if section in _TITLES:
+            title = _TITLES[section]
+        else:
+            title = f"`[objects.mesh_params]` for `mesh = \"{section.split('.', 1)[1]}\"`"
+        lines += [f"## {title}", "", "| key | value | default | meaning |", "|---|---|---|---|"]
+        for key, (kind, default, doc) in keys.items():
+            kind_s = str(kind).replace("|", "\\|")
+            lines.append(f"| `{key}` | {kind_s} | {_default(default)} | {doc} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    print(schema_markdown(), end="")
