@@ -123,9 +123,15 @@ def test_all_examples_present():
             "interpenetrating", "shading_models", "barn", "torus_spot"} <= names
 
 
+# Scenes that cross the view volume on purpose (they show clipping or a receding floor).
+CLIPPING_EXAMPLES = {"interpolation"}
+
+
 def test_examples_inside_frustum_and_camera_outside_objects():
     import numpy as np
     for path in EXAMPLES:
+        if path.stem in CLIPPING_EXAMPLES:
+            continue
         s = load_scene(path)
         vp = s.camera.projection_matrix(s.width, s.height) @ s.camera.view_matrix()
         for i, o in enumerate(s.objects):
