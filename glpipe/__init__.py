@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from .errors import BackendError, GlpipeError, MeshError, SceneError, ShaderError
 from .frame import Frame
-from .scene import Camera, Light, Material, MATERIAL_PRESETS, Mesh, Object, Scene
+from .scene import Camera, Light, Material, MATERIAL_PRESETS, Mesh, Object, Scene, Texture
 from . import primitives
 
 __version__ = "0.1.0"
@@ -48,6 +48,6 @@ def compare(a: Frame, b: Frame, **policy):
     return compare_frames(a, b, **policy)
 
 
-__all__ = ["render", "load_scene", "compare", "Frame", "Scene", "Object", "Mesh", "Material",
+__all__ = ["render", "load_scene", "compare", "Frame", "Scene", "Object", "Mesh", "Material", "Texture",
            "Light", "Camera", "MATERIAL_PRESETS", "primitives", "GlpipeError", "SceneError",
            "MeshError", "ShaderError", "BackendError"]

@@ -20,6 +20,11 @@ INTERPOLATIONS = ("perspective", "linear")
 CULL_MODES = ("back", "front", "none")
 DEPTH_FUNCS = ("less", "lequal")
 MAX_LIGHTS = 8
+TEXTURE_USES = ("color", "ambient", "diffuse", "specular", "bump")
+TEXTURE_FILTERS = ("nearest", "linear")
+TEXTURE_WRAPS = ("repeat", "clamp", "mirror")
+TEXTURE_INTERPOLATIONS = ("perspective", "affine")
+PROCEDURAL_TEXTURES = ("radial", "checker", "bricks", "wood")
 
 
 def _finite(name: str, value) -> float:
@@ -183,6 +188,59 @@ MATERIAL_PRESETS: dict[str, Material] = {
 }
 
 
+# ------------------------------------------------------------------------ texture
+@dataclass(frozen=True, eq=False)
+class Texture:
+    """A texture and what it does to the surface (the lecture's three uses).
+
+    source: a procedural texture's name (radial, checker, bricks, wood) or an image path
+    image:  (H, W, 4) float32 texels in [0, 1] (tex = col / max), row 0 = the image's
+            bottom, so s = x / x_max and t = y / y_max with (0, 0) at the bottom-left, as
+            in OpenGL; None for procedural textures
+    use:    color     added to the surface colour as emission (the face glows);
+            ambient | diffuse | specular: multiplies those reflection coefficients;
+            bump      the red channel is a height field tilting the normal (Blinn)
+    filter: nearest | linear;  wrap: repeat | clamp | mirror
+    interpolation: perspective (hyperbolic) or affine (screen-linear) texture coordinates
+    scale:  repetitions along s and t (the coordinates are multiplied by it)
+    params: the procedural texture's parameters (see glpipe.procedural)
+    bump_height: how far the heights tilt the normal (bump use only)
+    """
+
+    source: str
+    image: np.ndarray | None = None
+    use: str = "diffuse"
+    filter: str = "linear"
+    wrap: str = "repeat"
+    interpolation: str = "perspective"
+    scale: tuple = (1.0, 1.0)
+    params: dict = field(default_factory=dict)
+    bump_height: float = 1.0
+
+    def __post_init__(self):
+        _choice("texture.use", self.use, TEXTURE_USES)
+        _choice("texture.filter", self.filter, TEXTURE_FILTERS)
+        _choice("texture.wrap", self.wrap, TEXTURE_WRAPS)
+        _choice("texture.interpolation", self.interpolation, TEXTURE_INTERPOLATIONS)
+        object.__setattr__(self, "scale", _vec("texture.scale", self.scale, 2))
+        object.__setattr__(self, "bump_height", _finite("texture.bump_height", self.bump_height))
+        if self.image is None:
+            if self.source not in PROCEDURAL_TEXTURES:
+                raise SceneError(f"texture.source {self.source!r} is not a procedural texture "
+                                 f"({', '.join(PROCEDURAL_TEXTURES)}) and no image was given")
+        else:
+            img = np.ascontiguousarray(self.image, dtype=np.float32)
+            if img.ndim != 3 or img.shape[2] != 4 or img.shape[0] < 1 or img.shape[1] < 1:
+                raise SceneError(f"texture {self.source!r}: image must be (H, W, 4), got {img.shape}")
+            if not np.isfinite(img).all():
+                raise SceneError(f"texture {self.source!r}: image has non-finite texels")
+            object.__setattr__(self, "image", img)
+
+    @property
+    def is_procedural(self) -> bool:
+        return self.image is None
+
+
 # -------------------------------------------------------------------------- light
 @dataclass(frozen=True)
 class Light:
@@ -302,12 +360,23 @@ class Object:
     cull: str | None = None          # None: "back" for closed meshes, "none" for open ones
     two_sided: bool = False
     depth_func: str = "less"
+    textures: tuple = ()
 
     def __post_init__(self):
         if not isinstance(self.mesh, Mesh):
             raise SceneError(f"object.mesh must be a Mesh, got {type(self.mesh).__name__}")
         if not isinstance(self.material, Material):
             raise SceneError(f"object.material must be a Material, got {type(self.material).__name__}")
+        object.__setattr__(self, "textures", tuple(self.textures))
+        uses = [t.use for t in self.textures if isinstance(t, Texture)]
+        if len(uses) != len(self.textures):
+            raise SceneError("object.textures must be Texture objects")
+        dup = {u for u in uses if uses.count(u) > 1}
+        if dup:
+            raise SceneError(f"object.textures: at most one texture per use; {sorted(dup)} appear twice")
+        if self.textures and (self.mesh.face_texcoords is None or not len(self.mesh.texcoords)):
+            raise SceneError(f"object has textures but mesh {self.mesh.name!r} has no texture "
+                             "coordinates")
         object.__setattr__(self, "translate", _vec("object.translate", self.translate, 3))
         object.__setattr__(self, "rotate", _vec("object.rotate", self.rotate, 3))
         s = self.scale
