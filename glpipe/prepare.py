@@ -101,3 +101,44 @@ def prepare(scene: Scene, width: int | None = None, height: int | None = None,
     return Prepared(width, height, tuple(draws), lights,
                     np.asarray(scene.global_ambient, np.float32),
                     np.asarray(scene.background, np.float32), depth_only)
+
+
+# ----------------------------------------------------------------- textures
+TEXTURE_SLOTS = {"color": 0, "ambient": 1, "diffuse": 2, "specular": 3, "bump": 4}
+
+
+@dataclass(frozen=True)
+class TextureSlot:
+    """One texture of an object, in the form both renderers use.
+
+    slot: 0 color, 1 ambient, 2 diffuse, 3 specular, 4 bump (the shaders' SLOT_*)
+    kind: 0 for an image, else the procedural texture's kind (glpipe.procedural.KINDS)
+    p0, p1: (4,) float32 procedural parameters; color_a, color_b: (3,) float32
+    scale: (2,) float32 repetitions; affine: screen-linear texture coordinates
+    """
+
+    slot: int
+    texture: object
+    kind: int
+    p0: np.ndarray
+    p1: np.ndarray
+    color_a: np.ndarray
+    color_b: np.ndarray
+    scale: np.ndarray
+    affine: bool
+
+
+def texture_slots(obj: Object) -> tuple:
+    from .procedural import KINDS, pack_params
+    slots = []
+    for tex in obj.textures:
+        if tex.is_procedural:
+            p0, p1, ca, cb = pack_params(tex.source, tex.params)
+            kind = KINDS[tex.source]
+        else:
+            p0 = p1 = np.zeros(4, np.float32)
+            ca = cb = np.zeros(3, np.float32)
+            kind = 0
+        slots.append(TextureSlot(TEXTURE_SLOTS[tex.use], tex, kind, p0, p1, ca, cb,
+                                 np.asarray(tex.scale, np.float32), tex.interpolation == "affine"))
+    return tuple(sorted(slots, key=lambda s: s.slot))

@@ -34,7 +34,8 @@ from typing import Any, Callable, NamedTuple
 from . import primitives
 from .errors import MeshError, SceneError
 from .scene import (CULL_MODES, DEPTH_FUNCS, INTERPOLATIONS, MATERIAL_PRESETS, MAX_LIGHTS,
-                    SHADING_MODES, Camera, Light, Material, Object, Scene)
+                    PROCEDURAL_TEXTURES, SHADING_MODES, TEXTURE_FILTERS, TEXTURE_INTERPOLATIONS,
+                    TEXTURE_USES, TEXTURE_WRAPS, Camera, Light, Material, Object, Scene, Texture)
 
 __all__ = ["load_scene", "SCHEMA", "Kind", "REQUIRED"]
 
@@ -259,6 +260,23 @@ _OBJECT_KEYS = {
     "rotate": (VEC3, _default(Object, "rotate"),
                "Rotation in degrees about x, then y, then z (after scaling)."),
     "scale": (SCALE, _default(Object, "scale"), "Uniform (number) or per-axis [sx, sy, sz] scale."),
+    "textures": (ARRAY_OF_TABLES, [], "[[objects.textures]] tables, at most one per use."),
+}
+
+_TEXTURE_KEYS = {
+    "source": (Kind(" | ".join(f'"{p}"' for p in PROCEDURAL_TEXTURES) + " | image path", None), REQUIRED,
+               "A procedural texture's name, or an image file (PNG, JPEG; path relative to the scene file)."),
+    "use": (_choice_kind(TEXTURE_USES), _default(Texture, "use"),
+            "color: added as emission (the face glows); ambient/diffuse/specular: multiplies those "
+            "coefficients; bump: the red channel is a height map tilting the normal (Phong shading)."),
+    "filter": (_choice_kind(TEXTURE_FILTERS), _default(Texture, "filter"), "Image texture filtering."),
+    "wrap": (_choice_kind(TEXTURE_WRAPS), _default(Texture, "wrap"), "Image texture wrapping outside [0, 1]."),
+    "interpolation": (_choice_kind(TEXTURE_INTERPOLATIONS), _default(Texture, "interpolation"),
+                      "perspective: hyperbolic (correct); affine: screen-linear, the warped look."),
+    "scale": (Kind("[repeat_s, repeat_t]", lambda p, v: _vector(p, v, n=2)), _default(Texture, "scale"),
+              "Repetitions along s and t."),
+    "params": (TABLE, {}, "The procedural texture's parameters (see the procedural textures table)."),
+    "bump_height": (NUMBER, _default(Texture, "bump_height"), "Strength of a bump map."),
 }
 
 _MESH_PARAM_DOCS = {
@@ -297,6 +315,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
     "lights": _LIGHT_KEYS,
     "materials": _MATERIAL_KEYS,
     "objects": _OBJECT_KEYS,
+    "textures": _TEXTURE_KEYS,
     **{f"mesh_params.{name}": _mesh_param_keys(fn) for name, fn in primitives.PRIMITIVES.items()},
 }
 
@@ -367,8 +386,9 @@ def _model(path: str, build: Callable[..., Any], kw: dict):
 
 
 class _Loader:
-    def __init__(self, doc: dict):
+    def __init__(self, doc: dict, base_dir: Path = Path(".")):
         self.doc = doc
+        self.base_dir = base_dir
         self.materials: dict[str, Material] = {}
 
     def scene(self, name: str) -> Scene:
@@ -458,12 +478,48 @@ class _Loader:
                 raise _Fail(_join(ppath, m.group(1)), m.group(2)) from e
             raise _Fail(mpath, msg) from e
 
+    def texture(self, path, t) -> Texture:
+        from .procedural import pack_params
+        from .textures import load_image
+        _check_keys(path, t, _TEXTURE_KEYS, "[[objects.textures]]")
+        if "source" not in t:
+            _fail(_join(path, "source"), "missing; give a procedural texture "
+                  f"({', '.join(PROCEDURAL_TEXTURES)}) or an image path")
+        src = t["source"]
+        spath = _join(path, "source")
+        if not isinstance(src, str) or not src:
+            _fail(spath, f"must be a procedural texture name or an image path, got {_show(src)}")
+        kw = _parse_keys(path, t, _TEXTURE_KEYS, skip=("source", "params"))
+        params = _table(_join(path, "params"), t.get("params", {}), "procedural texture parameters")
+        if src in PROCEDURAL_TEXTURES:
+            try:
+                pack_params(src, params)
+            except SceneError as e:
+                raise _Fail(_join(path, "params"), str(e)) from e
+            return _model(path, Texture, dict(source=src, params=params, **kw))
+        if params:
+            _fail(_join(path, "params"), "only procedural textures take params; "
+                  f"{src!r} is an image")
+        image_path = (self.base_dir / src)
+        if not image_path.is_file():
+            hint = _suggest(src, PROCEDURAL_TEXTURES)
+            _fail(spath, f"{src!r} is neither a procedural texture ({', '.join(PROCEDURAL_TEXTURES)})"
+                  f"{hint} nor an image file (looked for {image_path})")
+        try:
+            image = load_image(image_path)
+        except SceneError as e:
+            raise _Fail(spath, str(e)) from e
+        return _model(path, Texture, dict(source=str(image_path), image=image, **kw))
+
     def object(self, path, t) -> Object:
         _check_keys(path, t, _OBJECT_KEYS, "[[objects]]")
         mesh = self.mesh(path, t)
         kw = _parse_keys(path, t, _OBJECT_KEYS)
         if "material" in t:
             kw["material"] = self.material_ref(_join(path, "material"), t["material"])
+        tpath = _join(path, "textures")
+        textures = _array_of_tables(tpath, t.get("textures", []), "objects.textures")
+        kw["textures"] = [self.texture(f"{tpath}[{i}]", tt) for i, tt in enumerate(textures)]
         return _model(path, Object, dict(mesh=mesh, **kw))
 
 
@@ -514,7 +570,7 @@ def load_scene(path) -> Scene:
     p = Path(label)
     doc = _read(label, p)
     try:
-        return _Loader(doc).scene(p.stem)
+        return _Loader(doc, p.parent).scene(p.stem)
     except _Fail as f:
         where = f.path or "(top level)"
         raise SceneError(f"{label}: {where}: {f.message}") from f.__cause__

@@ -16,6 +16,8 @@ from .errors import ShaderError
 GLSL_VERSION = "#version 330 core"
 _INCLUDE = re.compile(r'^\s*#\s*include\s+"([^"]+)"\s*$')
 _INCLUDE_ANY = re.compile(r"^\s*#\s*include\b")
+_COND_OPEN = re.compile(r"^\s*#\s*if(def|ndef)?\b")
+_COND_CLOSE = re.compile(r"^\s*#\s*endif\b")
 # Mesa: "0:12(5): error: ...";  other drivers: "ERROR: 0:12: ..."
 _MSG = re.compile(r"(?:ERROR:\s*)?(\d+):(\d+)(?:\((\d+)\))?:?\s*(.*)")
 
@@ -67,8 +69,18 @@ def _resolve(path: Path, files: list[Path], chain: tuple[Path, ...], out: list[s
         files.append(path)
     idx = files.index(path)
     out.append(f"#line 1 {idx}")
+    depth = 0
     for lineno, line in enumerate(lines, start=1):
+        if _COND_OPEN.match(line):
+            depth += 1
+        elif _COND_CLOSE.match(line):
+            depth = max(0, depth - 1)
         m = _INCLUDE.match(line)
+        if m and depth:
+            # the driver ignores #line inside a block it skips, so every line after the
+            # include would be misnumbered in error messages
+            raise ShaderError(f'{path}:{lineno}: #include "{m.group(1)}" inside an #if/#ifdef block; '
+                              "move it outside the block (an unused include costs nothing)")
         if m:
             target = (path.parent / m.group(1)).resolve()
             if not target.is_file():

@@ -55,7 +55,7 @@ def plane_distance(pos: np.ndarray, plane: int) -> np.ndarray:
     return (F32(sign) * pos[..., axis] + pos[..., 3]).astype(F32)
 
 
-def _clip_plane(poly: np.ndarray, count: np.ndarray, plane: int, linear: bool):
+def _clip_plane(poly: np.ndarray, count: np.ndarray, plane: int, linear: np.ndarray):
     """One Sutherland-Hodgman pass over padded polygons (P, V, D) with ``count`` corners.
 
     For the edge from ``prev`` to ``cur``: ``prev`` is kept when its distance is >= 0; a
@@ -83,8 +83,9 @@ def _clip_plane(poly: np.ndarray, count: np.ndarray, plane: int, linear: bool):
         t = np.where(crosses, dA / (dA - dB), 0).astype(F32)
     inter = lerp_vertex(A, B, t)
     inter[..., 4] = 1.0                                  # column 4 marks corners made here
-    if linear and D > 5:
-        inter[..., 5:] = lerp_vertex(A[..., 5:], B[..., 5:], _screen_t(A, B, inter, t))
+    if linear.any():
+        cols = 5 + np.nonzero(linear)[0]
+        inter[..., cols] = lerp_vertex(A[..., cols], B[..., cols], _screen_t(A, B, inter, t))
     slots = np.stack([valid & prev_in, crosses], axis=2).reshape(P, 2 * V)
     verts = np.stack([poly, inter], axis=2).reshape(P, 2 * V, D)
     new_count = slots.sum(axis=1)
@@ -108,13 +109,15 @@ def _screen_t(A, B, new, t):
     return result
 
 
-def clip_triangles(pos_clip: np.ndarray, values: np.ndarray, linear: bool = False) -> Clipped:
+def clip_triangles(pos_clip: np.ndarray, values: np.ndarray, linear=None) -> Clipped:
     """(T, 3, 4) clip-space corners and (T, 3, K) attributes -> clipped triangles.
 
-    linear=True: the attributes are screen-linear (``noperspective``).
+    linear: (K,) bool, the attributes that are screen-linear (``noperspective``); a bool
+    applies to all of them.
     """
     pos_clip = pos_clip.astype(F32, copy=False)
     K = values.shape[2]
+    linear = np.broadcast_to(np.asarray(False if linear is None else linear, bool), (K,))
     with np.errstate(invalid="ignore"):
         outside = np.stack([plane_distance(pos_clip, p) < 0 for p in range(6)], axis=-1)  # (T,3,6)
     mask = outside.any(axis=1)                  # planes each triangle must be clipped against

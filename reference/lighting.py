@@ -1,12 +1,15 @@
 """Lighting stage: the lecture's Phong model, vectorised over vertices or fragments.
 
-Mirrors ``shaders/lighting.glsl`` term by term, in float32:
+Mirrors ``shaders/lighting.glsl`` term by term, in float32. ``light_terms`` sums the light
+arriving at each point,
 
-    I = emission + global_ambient*rho_a
-        + sum_i atten_i * spot_i * (Ia*rho_a + Id*rho_d*lambert + Is*rho_s*phong^f)
+    A = sum_i atten_i*spot_i*Ia,   D = sum_i atten_i*spot_i*Id*lambert,   S = sum_i atten_i*spot_i*Is*phong^f
 
-lambert = max(s.m / (|s||m|), 0); h = s_hat + v_hat (the eye at the eye-space origin);
-phong = max(h.m / (|h||m|), 0); the specular term is 0 where lambert is 0. Clamped to [0, 1].
+with lambert = max(s.m / (|s||m|), 0), h = s_hat + v_hat (the eye at the eye-space origin),
+phong = max(h.m / (|h||m|), 0), and the specular term 0 where lambert is 0;
+``combine_lighting`` applies the material:
+
+    I = emission + global_ambient*rho_a + A*rho_a + D*rho_d + S*rho_s,  clamped to [0, 1].
 """
 from __future__ import annotations
 
@@ -28,23 +31,21 @@ def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.einsum("ij,ij->i", a, b).astype(F32)
 
 
-def phong_lighting(pos_eye: np.ndarray, normal_eye: np.ndarray, material: Material,
-                   lights: Lights, global_ambient: np.ndarray) -> np.ndarray:
-    """(n, 3) eye-space positions and normals -> (n, 3) float32 RGB in [0, 1]."""
+def light_terms(pos_eye: np.ndarray, normal_eye: np.ndarray, shininess: float, lights: Lights):
+    """(n, 3) eye-space positions and normals -> A, D, S: (n, 3) float32 each."""
     pos_eye = pos_eye.astype(F32, copy=False)
     m = _normalize(normal_eye.astype(F32, copy=False))
     v = _normalize(-pos_eye)
-    rho_a = np.asarray(material.ambient, F32)
-    rho_d = np.asarray(material.diffuse, F32)
-    rho_s = np.asarray(material.specular, F32)
-    f = F32(material.shininess)
-    color = np.broadcast_to(np.asarray(material.emission, F32) + global_ambient * rho_a,
-                            pos_eye.shape).astype(F32)
+    f = F32(shininess)
+    n = len(pos_eye)
+    A = np.zeros((n, 3), F32)
+    D = np.zeros((n, 3), F32)
+    S = np.zeros((n, 3), F32)
     for i in range(len(lights)):
         lp = lights.position[i]
         if lp[3] == 0.0:
             s = np.broadcast_to(lp[:3], pos_eye.shape)
-            factor = np.ones(len(pos_eye), F32)
+            factor = np.ones(n, F32)
         else:
             s = (lp[:3] - pos_eye).astype(F32)
             d = np.sqrt(_dot(s, s)).astype(F32)
@@ -62,8 +63,28 @@ def phong_lighting(pos_eye: np.ndarray, normal_eye: np.ndarray, material: Materi
         h_len = np.sqrt(_dot(h, h)).astype(F32)
         with np.errstate(invalid="ignore", divide="ignore"):
             phong = np.where(h_len > 0, np.maximum(_dot(h, m) / h_len, F32(0)), F32(0)).astype(F32)
-        spec = np.where(lambert > 0, F32(1) if f == 0 else np.power(phong, f), F32(0)).astype(F32)
-        color = color + factor[:, None] * (lights.ambient[i] * rho_a
-                                           + lights.diffuse[i] * rho_d * lambert[:, None]
-                                           + lights.specular[i] * rho_s * spec[:, None])
-    return np.clip(color, 0.0, 1.0).astype(F32)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            spec = np.where(lambert > 0, F32(1) if f == 0 else np.power(phong, f), F32(0)).astype(F32)
+        A = A + factor[:, None] * lights.ambient[i]
+        D = D + (factor * lambert)[:, None] * lights.diffuse[i]
+        S = S + (factor * spec)[:, None] * lights.specular[i]
+    return A.astype(F32), D.astype(F32), S.astype(F32)
+
+
+def combine_lighting(A, D, S, rho_a, rho_d, rho_s, emission, global_ambient) -> np.ndarray:
+    """The material applied to the light terms; every argument broadcasts to (n, 3)."""
+    c = emission + global_ambient * rho_a + A * rho_a + D * rho_d + S * rho_s
+    return np.clip(np.asarray(c, F32), 0.0, 1.0).astype(F32)
+
+
+def material_arrays(material: Material):
+    return (np.asarray(material.ambient, F32), np.asarray(material.diffuse, F32),
+            np.asarray(material.specular, F32), np.asarray(material.emission, F32))
+
+
+def phong_lighting(pos_eye: np.ndarray, normal_eye: np.ndarray, material: Material,
+                   lights: Lights, global_ambient: np.ndarray) -> np.ndarray:
+    """(n, 3) eye-space positions and normals -> (n, 3) float32 RGB in [0, 1]."""
+    A, D, S = light_terms(pos_eye, normal_eye, material.shininess, lights)
+    rho_a, rho_d, rho_s, emission = material_arrays(material)
+    return combine_lighting(A, D, S, rho_a, rho_d, rho_s, emission, global_ambient)

@@ -10,10 +10,11 @@ import time
 import numpy as np
 
 from glpipe.frame import Frame
-from glpipe.prepare import DrawCall, Prepared, prepare
+from glpipe.prepare import DrawCall, Prepared, prepare, texture_slots
 from glpipe.scene import Scene
 
 from . import clip, depth, output, rasterize, shade, transform
+from .interpolate import interpolate
 
 F32 = np.float32
 RENDERER = "glpipe reference (NumPy)"
@@ -34,23 +35,25 @@ def draw_object(fb: FrameBuffer, draw: DrawCall, prep: Prepared, order_base: int
     """Run one object through the pipeline into ``fb``; returns how many triangles it had."""
     mesh = draw.obj.mesh
     t = time.perf_counter()
+    slots = texture_slots(draw.obj)
     pos, nrm, _tex = mesh.corners()
     verts = transform.vertex_stage(pos, nrm, draw.modelview, draw.projection, draw.normal_matrix)
     T = mesh.n_faces
-    values = shade.vertex_values(draw, prep, verts.pos_eye, verts.normal_eye).reshape(T, 3, -1)
-    if draw.obj.shading == "flat":
-        # the provoking (first) vertex's values on every corner survive clipping unchanged
-        values = np.repeat(values[:, :1], 3, axis=1)
+    outs = shade.vertex_outputs(draw, prep, verts, mesh, slots)
+    values = outs.values.reshape(T, 3, -1)
+    if outs.flat.any():
+        # the provoking (first) vertex's flat values on every corner survive clipping unchanged
+        values = values.copy()
+        values[:, :, outs.flat] = values[:, :1, outs.flat]
     t = _lap(timings, "vertex", t)
-    linear = draw.obj.interpolation == "linear" and draw.obj.shading != "flat"
-    clipped = clip.clip_triangles(verts.pos_clip.reshape(T, 3, 4), values, linear=linear)
+    clipped = clip.clip_triangles(verts.pos_clip.reshape(T, 3, 4), values, linear=outs.linear)
     window = transform.viewport_transform(clipped.pos_clip, fb.width, fb.height, clipped.made)
     t = _lap(timings, "clip", t)
     tris = rasterize.setup(window, fb.width, fb.height, draw.obj.cull)
     frags = rasterize.coverage(tris)
     t = _lap(timings, "rasterize", t)
     win = tris.window
-    z = shade.interpolate(win, win[:, :, 2:3], frags.tri, frags.x, frags.y, perspective=False)[:, 0]
+    z = interpolate(win, win[:, :, 2:3], frags.tri, frags.x, frags.y, perspective=False)[:, 0]
     pixel = frags.y * fb.width + frags.x
     order = order_base + clipped.source[tris.source[frags.tri]]
     visible = depth.resolve(pixel, depth.quantize(z), order, fb.zbuf, draw.obj.depth_func)
@@ -58,7 +61,7 @@ def draw_object(fb: FrameBuffer, draw: DrawCall, prep: Prepared, order_base: int
     if not prep.depth_only and len(visible):
         vals = clipped.values[tris.source[:, None], tris.corners]
         f = visible
-        fb.color[pixel[f]] = shade.fragment_colors(draw, prep, win, vals, tris.front,
+        fb.color[pixel[f]] = shade.fragment_colors(draw, prep, outs, slots, win, vals, tris.front,
                                                    frags.tri[f], frags.x[f], frags.y[f])
     if not prep.depth_only:
         fb.drawn[pixel[visible]] = True

@@ -1,51 +1,121 @@
-"""Shading models: which values reach the fragment and how the colour is made.
+"""Shading models: which values the vertex stage hands on, how each is interpolated, and
+how the fragment colour is made.
 
-* flat:    lit per vertex; every fragment takes the colour of the triangle's first
+* flat:    lit per vertex; every fragment takes the values of the triangle's first
            (provoking) vertex — GLSL ``flat`` with the first-vertex convention.
 * gouraud: lit per vertex; the colours are interpolated (perspective-correct, or
            screen-linear with ``interpolation = "linear"``).
 * phong:   eye-space position and normal interpolated; lit per fragment.
-Two-sided lighting lights back faces with the normal reversed.
+Two-sided lighting lights back faces with the normal reversed. With textures, flat and
+Gouraud hand on the light terms (A, D, S) instead of a colour, and the fragment applies
+the textured material to them; Phong also hands on texture coordinates and tangents.
+A bump map needs a per-fragment normal: under flat and Gouraud shading it has no effect.
 """
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
 from glpipe.prepare import DrawCall, Prepared
 
-from . import lighting
-from .interpolate import interpolate  # noqa: F401  (re-used by render)
+from . import lighting, texture
+from .interpolate import interpolate
+from .transform import mat_vec
 
 F32 = np.float32
 
 
-def vertex_values(draw: DrawCall, prep: Prepared, pos_eye, normal_eye) -> np.ndarray:
-    """Per-corner values (n, K) the vertex shader hands on for this object's shading."""
+@dataclass(frozen=True)
+class VertexOutputs:
+    """What the vertex stage hands on, per corner.
+
+    values: (n, K) float32; columns: name -> slice into the K columns
+    linear: (K,) bool, screen-linear (``noperspective``) columns
+    flat:   (K,) bool, constant (provoking-vertex) columns
+    """
+
+    values: np.ndarray
+    columns: dict
+    linear: np.ndarray
+    flat: np.ndarray
+
+
+def vertex_outputs(draw: DrawCall, prep: Prepared, verts, mesh, slots) -> VertexOutputs:
     obj = draw.obj
+    parts = []          # (name, array (n, c), mode) with mode object | smooth | linear
     if obj.shading == "phong":
-        return np.hstack([pos_eye, normal_eye]).astype(F32)
-    front = lighting.phong_lighting(pos_eye, normal_eye, obj.material, prep.lights, prep.global_ambient)
-    if obj.two_sided:
-        back = lighting.phong_lighting(pos_eye, -normal_eye, obj.material, prep.lights, prep.global_ambient)
+        parts += [("pos", verts.pos_eye, "object"), ("normal", verts.normal_eye, "object")]
+        if slots:
+            from glpipe.textures import corner_tangents
+            ts, tt = corner_tangents(mesh)
+            m3 = draw.modelview[:3, :3]
+            parts += [("tangent_s", mat_vec(m3, ts), "object"), ("tangent_t", mat_vec(m3, tt), "object")]
+    elif slots:
+        shin, L = obj.material.shininess, prep.lights
+        A, D, S = lighting.light_terms(verts.pos_eye, verts.normal_eye, shin, L)
+        if obj.two_sided:
+            Ab, Db, Sb = lighting.light_terms(verts.pos_eye, -verts.normal_eye, shin, L)
+        else:
+            Ab, Db, Sb = A, D, S
+        parts += [(k, v, "object") for k, v in (("A", A), ("D", D), ("S", S),
+                                                ("A_back", Ab), ("D_back", Db), ("S_back", Sb))]
     else:
-        back = front
-    return np.hstack([front, back]).astype(F32)
+        front = lighting.phong_lighting(verts.pos_eye, verts.normal_eye, obj.material, prep.lights,
+                                        prep.global_ambient)
+        back = (lighting.phong_lighting(verts.pos_eye, -verts.normal_eye, obj.material, prep.lights,
+                                        prep.global_ambient) if obj.two_sided else front)
+        parts += [("color", front, "object"), ("color_back", back, "object")]
+    if slots:
+        _p, _n, st = mesh.corners()
+        parts += [("st", st, "smooth"), ("st_affine", st, "linear")]
+    columns, linear, flat, k = {}, [], [], 0
+    for name, arr, mode in parts:
+        c = arr.shape[1]
+        columns[name] = slice(k, k + c)
+        k += c
+        if mode == "object":
+            mode = {"flat": "flat"}.get(obj.shading, "linear" if obj.interpolation == "linear" else "smooth")
+        linear += [mode == "linear"] * c
+        flat += [mode == "flat"] * c
+    values = np.hstack([a.astype(F32) for _, a, _ in parts])
+    return VertexOutputs(values, columns, np.array(linear), np.array(flat))
 
 
-def fragment_colors(draw: DrawCall, prep: Prepared, window, values, front, tri, x, y) -> np.ndarray:
+def fragment_colors(draw: DrawCall, prep: Prepared, outs: VertexOutputs, slots, window, values,
+                    front, tri, x, y) -> np.ndarray:
     """Colours (n, 3) of visible fragments (tri, x, y) of set-up triangles.
 
     window (T, 3, 4) and values (T, 3, K) are in set-up corner order; front (T,) bool.
     """
     obj = draw.obj
-    facing = front[tri]
-    if obj.shading == "flat":
-        v = values[tri, 0]                      # corner 0 is the provoking vertex
-    else:
-        v = interpolate(window, values, tri, x, y, perspective=obj.interpolation == "perspective")
+    v = np.empty((len(tri), values.shape[2]), F32)
+    smooth = ~outs.linear & ~outs.flat
+    for mask, persp in ((smooth, True), (outs.linear, False)):
+        if mask.any():
+            v[:, mask] = interpolate(window, values[:, :, mask], tri, x, y, perspective=persp)
+    if outs.flat.any():
+        v[:, outs.flat] = values[tri, 0][:, outs.flat]      # corner 0 is the provoking vertex
+    col = {name: v[:, s] for name, s in outs.columns.items()}
+    facing = front[tri][:, None]
+    L, ga = prep.lights, prep.global_ambient
     if obj.shading == "phong":
-        normal = v[:, 3:6]
+        normal = col["normal"]
         if obj.two_sided:
-            normal = np.where(facing[:, None], normal, -normal)
-        return lighting.phong_lighting(v[:, 0:3], normal, obj.material, prep.lights, prep.global_ambient)
-    return np.where(facing[:, None], v[:, 0:3], v[:, 3:6])
+            normal = np.where(facing, normal, -normal)
+        if not slots:
+            return lighting.phong_lighting(col["pos"], normal, obj.material, L, ga)
+        normal = texture.bump_normal(slots, normal, col["tangent_s"], col["tangent_t"], col["st"],
+                                     col["st_affine"])
+        rho_a, rho_d, rho_s, emission = texture.textured_material(slots, obj.material, col["st"],
+                                                                  col["st_affine"])
+        A, D, S = lighting.light_terms(col["pos"], normal, obj.material.shininess, L)
+        return lighting.combine_lighting(A, D, S, rho_a, rho_d, rho_s, emission, ga)
+    if not slots:
+        return np.where(facing, col["color"], col["color_back"])
+    rho_a, rho_d, rho_s, emission = texture.textured_material(slots, obj.material, col["st"],
+                                                              col["st_affine"])
+    front_c = lighting.combine_lighting(col["A"], col["D"], col["S"], rho_a, rho_d, rho_s, emission, ga)
+    back_c = lighting.combine_lighting(col["A_back"], col["D_back"], col["S_back"], rho_a, rho_d, rho_s,
+                                       emission, ga)
+    return np.where(facing, front_c, back_c)

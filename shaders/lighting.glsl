@@ -1,6 +1,6 @@
-// lighting.glsl — provides phong_lighting(pos_eye, normal_eye): the lecture's Phong model with coloured
-// lights, the 9 reflection coefficients and OpenGL spot/attenuation; expects eye-space inputs and the
-// u_mat_* / u_light_* uniforms declared here (glpipe sets them from the scene).
+// lighting.glsl — provides light_terms() (the summed ambient, diffuse and specular light reaching a
+// surface point) and phong_lighting() (the lecture's Phong model with the 9 reflection coefficients);
+// expects eye-space inputs and the u_mat_* / u_light_* uniforms declared here (glpipe sets them).
 
 #define MAX_LIGHTS 8
 
@@ -22,14 +22,17 @@ uniform float u_light_spot_cos_cutoff[MAX_LIGHTS]; // -1: not a spotlight
 uniform float u_light_spot_exponent[MAX_LIGHTS];
 uniform vec3 u_light_attenuation[MAX_LIGHTS];      // constant, linear, quadratic
 
-// I = emission + global_ambient*rho_a
-//     + sum_i atten_i*spot_i*(Ia*rho_a + Id*rho_d*lambert + Is*rho_s*phong^f), clamped to [0, 1].
-// The specular term is 0 where lambert is 0: a light behind the surface makes no highlight.
-vec3 phong_lighting(vec3 pos_eye, vec3 normal_eye)
+// The light arriving at a point, before the material's coefficients multiply it:
+//   A = sum_i atten_i*spot_i*Ia,  D = sum_i atten_i*spot_i*Id*lambert,  S = sum_i atten_i*spot_i*Is*phong^f
+// lambert = max(s.m/(|s||m|), 0); phong = max(h.m/(|h||m|), 0) with h = s_hat + v_hat; the
+// specular term is 0 where lambert is 0 (a light behind the surface makes no highlight).
+void light_terms(vec3 pos_eye, vec3 normal_eye, out vec3 A, out vec3 D, out vec3 S)
 {
     vec3 m = normalize(normal_eye);
     vec3 v = normalize(-pos_eye);             // the eye sits at the origin of eye space
-    vec3 color = u_mat_emission + u_global_ambient * u_mat_ambient;
+    A = vec3(0.0);
+    D = vec3(0.0);
+    S = vec3(0.0);
     for (int i = 0; i < u_num_lights; ++i) {
         vec3 s;
         float factor = 1.0;
@@ -54,9 +57,21 @@ vec3 phong_lighting(vec3 pos_eye, vec3 normal_eye)
         float spec = 0.0;
         if (lambert > 0.0)
             spec = (u_mat_shininess == 0.0) ? 1.0 : pow(phong, u_mat_shininess);
-        color += factor * (u_light_ambient[i] * u_mat_ambient
-                           + u_light_diffuse[i] * u_mat_diffuse * lambert
-                           + u_light_specular[i] * u_mat_specular * spec);
+        A += factor * u_light_ambient[i];
+        D += factor * lambert * u_light_diffuse[i];
+        S += factor * spec * u_light_specular[i];
     }
-    return clamp(color, 0.0, 1.0);
+}
+
+// I = emission + global_ambient*rho_a + A*rho_a + D*rho_d + S*rho_s, clamped to [0, 1].
+vec3 combine_lighting(vec3 A, vec3 D, vec3 S, vec3 rho_a, vec3 rho_d, vec3 rho_s, vec3 emission)
+{
+    return clamp(emission + u_global_ambient * rho_a + A * rho_a + D * rho_d + S * rho_s, 0.0, 1.0);
+}
+
+vec3 phong_lighting(vec3 pos_eye, vec3 normal_eye)
+{
+    vec3 A, D, S;
+    light_terms(pos_eye, normal_eye, A, D, S);
+    return combine_lighting(A, D, S, u_mat_ambient, u_mat_diffuse, u_mat_specular, u_mat_emission);
 }

@@ -1,5 +1,6 @@
-// phong.vert — provides Phong shading's inputs: the eye-space position and normal, interpolated with the
-// INTERP qualifier; expects a_position and a_normal in object space.
+// phong.vert — provides Phong shading's inputs: the eye-space position and normal (and, with TEXTURED,
+// texture coordinates and the surface tangents along s and t), interpolated with the INTERP qualifier;
+// expects a_position and a_normal (a_texcoord, a_tangent_s, a_tangent_t) in object space.
 #include "transform.glsl"
 
 in vec3 a_position;
@@ -8,10 +9,27 @@ in vec3 a_normal;
 INTERP out vec3 v_pos_eye;
 INTERP out vec3 v_normal_eye;
 
+#ifdef TEXTURED
+in vec2 a_texcoord;
+in vec3 a_tangent_s;
+in vec3 a_tangent_t;
+smooth out vec2 v_st;
+noperspective out vec2 v_st_affine;
+INTERP out vec3 v_tangent_s;
+INTERP out vec3 v_tangent_t;
+#endif
+
 void main()
 {
     vec4 pos_eye = u_modelview * vec4(a_position, 1.0);
     gl_Position = u_projection * pos_eye;
     v_pos_eye = pos_eye.xyz;
     v_normal_eye = u_normal_matrix * a_normal;
+#ifdef TEXTURED
+    v_st = a_texcoord;
+    v_st_affine = a_texcoord;
+    // tangents are directions in the surface: they transform with the modelview itself
+    v_tangent_s = mat3(u_modelview) * a_tangent_s;
+    v_tangent_t = mat3(u_modelview) * a_tangent_t;
+#endif
 }

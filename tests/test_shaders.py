@@ -86,10 +86,12 @@ def test_defines_follow_version_in_shipped_shader():
     assert lines[2] == "#line 1 0"
     assert "#include" not in src.text
     names = [p.name for p in src.files]
-    assert names == ["phong.frag", "lighting.glsl"]
+    assert names == ["phong.frag", "lighting.glsl", "texturing.glsl", "procedural.glsl"]
     body = (packaged_shader_dir() / "lighting.glsl").read_text(encoding="utf-8")
     assert body.splitlines()[27] in src.text   # included text is there verbatim
-    assert "#line 4 0" in lines                # phong.frag's #include is on line 3
+    frag = (packaged_shader_dir() / "phong.frag").read_text(encoding="utf-8").splitlines()
+    k = next(i for i, line in enumerate(frag, 1) if line.strip() == '#include "lighting.glsl"')
+    assert f"#line {k + 1} 0" in lines         # phong.frag resumes after its first #include
 
 
 def test_no_defines(tmp_path):
@@ -243,7 +245,9 @@ def test_error_in_top_level_vert_maps_to_it(gl_context, tmp_path, capsys):
 
 def test_context_works_after_failed_compile(gl_context, tmp_path, capsys):
     d = export(tmp_path / "sh", capsys)
-    insert_line(d / "phong.frag", 13, "    this is not glsl;")
+    main_line = next(i for i, t in enumerate((d / "phong.frag").read_text().splitlines(), 1)
+                     if t.startswith("void main()"))
+    insert_line(d / "phong.frag", main_line + 2, "    this is not glsl;")
     with pytest.raises(ShaderError):
         glpipe.render(scene("phong"), 64, 64, backend="gl", shaders=d)
     gl = glpipe.render(scene("phong"), 64, 64, backend="gl")
@@ -268,9 +272,9 @@ def test_glpipe_shaders_edited_copy_changes_gl_render(gl_context, tmp_path, monk
     d = export(tmp_path / "sh", capsys)
     light = d / "lighting.glsl"
     text = light.read_text(encoding="utf-8")
-    assert "    return clamp(color, 0.0, 1.0);" in text
-    light.write_text(text.replace("    return clamp(color, 0.0, 1.0);",
-                                  "    return vec3(1.0, 0.0, 0.0);"), encoding="utf-8")
+    old = "    return clamp(emission + u_global_ambient * rho_a + A * rho_a + D * rho_d + S * rho_s, 0.0, 1.0);"
+    assert old in text
+    light.write_text(text.replace(old, "    return vec3(1.0, 0.0, 0.0);"), encoding="utf-8")
     before = glpipe.render(scene("phong"), 64, 64, backend="gl")
     monkeypatch.setenv("GLPIPE_SHADERS", str(d))
     for shading in ("phong", "gouraud", "flat"):

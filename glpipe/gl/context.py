@@ -37,6 +37,7 @@ class GLContext:
         self.renderer = ctx.info["GL_RENDERER"]
         self.version = ctx.info["GL_VERSION"]
         self.max_size = min(ctx.info["GL_MAX_RENDERBUFFER_SIZE"], *ctx.info["GL_MAX_VIEWPORT_DIMS"])
+        self.max_texture_size = ctx.info["GL_MAX_TEXTURE_SIZE"]
 
     def make_current(self):
         """Make this context current on the calling thread (EGL and OSMesa may alternate).
@@ -62,15 +63,20 @@ class GLContext:
                 raise BackendError("EGL: eglMakeCurrent failed when switching back from OSMesa")
         _current[0] = self
 
-    def mesh_buffer(self, mesh, build):
-        entry = self.meshes.get(id(mesh))
-        if entry is not None and entry[0]() is mesh:
+    def mesh_buffer(self, key, build, key_object=None):
+        """A GPU object built once per scene object (a mesh, a texture) and kept while the
+        object lives: ``key`` is the object or a (tag, object) pair; ``build(object)``
+        makes the GPU object. It is released when the object is garbage-collected."""
+        obj = key_object if key_object is not None else key
+        cache_key = (key[0], id(obj)) if isinstance(key, tuple) else id(obj)
+        entry = self.meshes.get(cache_key)
+        if entry is not None and entry[0]() is obj:
             return entry[1]
-        if entry is not None:       # id reused by a new mesh: drop the stale buffer
+        if entry is not None:       # id reused by a new object: drop the stale GPU object
             entry[1].release()
-        vbo = build(mesh)
-        self.meshes[id(mesh)] = (weakref.ref(mesh, lambda _r, k=id(mesh): self._drop_mesh(k)), vbo)
-        return vbo
+        gpu = build(obj)
+        self.meshes[cache_key] = (weakref.ref(obj, lambda _r, k=cache_key: self._drop_mesh(k)), gpu)
+        return gpu
 
     def _drop_mesh(self, key):
         entry = self.meshes.pop(key, None)

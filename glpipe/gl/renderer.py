@@ -12,7 +12,7 @@ import numpy as np
 
 from ..errors import BackendError, ShaderError
 from ..frame import Frame
-from ..prepare import Prepared, prepare
+from ..prepare import Prepared, prepare, texture_slots
 from ..scene import MAX_LIGHTS, Scene
 from ..shaders import format_compile_error, load_shader
 from .context import GLContext, get_context
@@ -21,10 +21,13 @@ _QUALIFIER = {"flat": "flat", "perspective": "smooth", "linear": "noperspective"
 _PROGRAMS = {"flat": "vertex_lit", "gouraud": "vertex_lit", "phong": "phong"}
 
 
-def _program(gl: GLContext, shading: str, interpolation: str, shader_dir) -> moderngl.Program:
+def _program(gl: GLContext, shading: str, interpolation: str, shader_dir,
+             textured: bool = False) -> moderngl.Program:
     qualifier = "flat" if shading == "flat" else _QUALIFIER[interpolation]
     base = _PROGRAMS[shading]
     defines = {"INTERP": qualifier}
+    if textured:
+        defines["TEXTURED"] = "1"
     vs = load_shader(f"{base}.vert", shader_dir, defines)
     fs = load_shader(f"{base}.frag", shader_dir, defines)
     key = (vs, fs)
@@ -43,10 +46,72 @@ def _program(gl: GLContext, shading: str, interpolation: str, shader_dir) -> mod
 
 
 def _mesh_vbo(gl: GLContext, mesh):
+    """Per-corner positions and normals (3F rows of 6 float32), cached on the context."""
     def build(m):
         p, n, _t = m.corners()
         return gl.ctx.buffer(np.ascontiguousarray(np.hstack([p, n]), dtype=np.float32))
     return gl.mesh_buffer(mesh, build)
+
+
+def _texture_vbo(gl: GLContext, mesh):
+    """Per-corner texture coordinates and s/t tangents (3F rows of 8 float32)."""
+    from ..textures import corner_tangents
+    def build(m):
+        _p, _n, t = m.corners()
+        ts, tt = corner_tangents(m)
+        return gl.ctx.buffer(np.ascontiguousarray(np.hstack([t, ts, tt]), dtype=np.float32))
+    return gl.mesh_buffer(("tex", mesh), build, key_object=mesh)
+
+
+_FILTERS = {"nearest": moderngl.NEAREST, "linear": moderngl.LINEAR}
+
+
+def _gl_texture(gl: GLContext, tex) -> moderngl.Texture:
+    """The float32 RGBA texture of an image texture, cached on the context."""
+    def build(t):
+        h, w = t.image.shape[:2]
+        if w > gl.max_texture_size or h > gl.max_texture_size:
+            raise BackendError(f"texture {t.source!r} is {w}x{h}, larger than the driver's maximum "
+                               f"texture size {gl.max_texture_size}; scale the image down")
+        obj = gl.ctx.texture((w, h), 4, np.ascontiguousarray(t.image, np.float32).tobytes(), dtype="f4")
+        return obj
+    gtex = gl.mesh_buffer(("image", tex), build, key_object=tex)
+    gtex.filter = (_FILTERS[tex.filter], _FILTERS[tex.filter])
+    # mirror is folded into [0, 1] by the shader, then looked up clamped
+    gtex.repeat_x = gtex.repeat_y = tex.wrap == "repeat"
+    return gtex
+
+
+def _texture_uniforms(gl: GLContext, prog, slots) -> None:
+    on = [False] * 5
+    kind = [0] * 5
+    scale = np.ones((5, 2), np.float32)
+    affine = [False] * 5
+    mirror = [False] * 5
+    p0 = np.zeros((5, 4), np.float32)
+    p1 = np.zeros((5, 4), np.float32)
+    ca = np.zeros((5, 3), np.float32)
+    cb = np.zeros((5, 3), np.float32)
+    names = ["u_tex_color", "u_tex_ambient", "u_tex_diffuse", "u_tex_specular", "u_tex_bump"]
+    bump_height = 0.0
+    for s in slots:
+        i = s.slot
+        on[i], kind[i], affine[i] = True, s.kind, s.affine
+        scale[i], p0[i], p1[i], ca[i], cb[i] = s.scale, s.p0, s.p1, s.color_a, s.color_b
+        mirror[i] = s.texture.wrap == "mirror"
+        if s.slot == 4:
+            bump_height = float(np.float32(s.texture.bump_height))
+        if s.kind == 0:
+            _gl_texture(gl, s.texture).use(location=i)
+        if names[i] in prog:
+            prog[names[i]].value = i
+    for name, value in (("u_tex_on", on), ("u_tex_kind", kind), ("u_tex_affine", affine),
+                        ("u_tex_mirror", mirror)):
+        _set(prog, name, value)
+    for name, arr in (("u_tex_scale", scale), ("u_tex_p0", p0), ("u_tex_p1", p1),
+                      ("u_tex_color_a", ca), ("u_tex_color_b", cb)):
+        _set(prog, name, arr)
+    _set(prog, "u_bump_height", bump_height)
 
 
 def _framebuffer(gl: GLContext, width: int, height: int) -> moderngl.Framebuffer:
@@ -77,12 +142,20 @@ def _framebuffer(gl: GLContext, width: int, height: int) -> moderngl.Framebuffer
 
 
 def _set(prog: moderngl.Program, name: str, value) -> None:
-    if name in prog:
-        u = prog[name]
-        if isinstance(value, np.ndarray):
-            u.write(np.ascontiguousarray(value, dtype=np.float32).tobytes())
-        else:
-            u.value = value
+    """Set a uniform the program uses (the compiler drops unused ones, and trims arrays
+    to the highest element used)."""
+    if name not in prog:
+        return
+    u = prog[name]
+    n = getattr(u, "array_length", 1)
+    if isinstance(value, np.ndarray):
+        if n > 1 or (value.ndim > 1 and len(value) > 1 and u.dimension == value.shape[-1]):
+            value = value[:n]
+        u.write(np.ascontiguousarray(value, dtype=np.float32).tobytes())
+    elif isinstance(value, list):
+        u.value = value[:n] if n > 1 else value[0]
+    else:
+        u.value = value
 
 
 def _lighting_uniforms(prog, prep: Prepared, material) -> None:
@@ -107,6 +180,28 @@ def _lighting_uniforms(prog, prep: Prepared, material) -> None:
     _set(prog, "u_mat_specular", np.asarray(material.specular, np.float32))
     _set(prog, "u_mat_emission", np.asarray(material.emission, np.float32))
     _set(prog, "u_mat_shininess", float(np.float32(material.shininess)))
+
+
+def _vertex_buffers(gl: GLContext, prog, mesh, textured: bool):
+    """moderngl buffer formats binding only the attributes the program uses (the
+    compiler drops unused ones, and binding a missing name is an error)."""
+    def fmt(layout):
+        parts, names = [], []
+        for name, size in layout:
+            if name in prog:
+                parts.append(f"{size}f")
+                names.append(name)
+            else:
+                parts.append(f"{4 * size}x")
+        return (" ".join(parts), *names) if names else None
+    out = []
+    base = fmt([("a_position", 3), ("a_normal", 3)])
+    out.append((_mesh_vbo(gl, mesh), *base))
+    if textured:
+        extra = fmt([("a_texcoord", 2), ("a_tangent_s", 3), ("a_tangent_t", 3)])
+        if extra:
+            out.append((_texture_vbo(gl, mesh), *extra))
+    return out
 
 
 def render(scene: Scene, width: int | None = None, height: int | None = None,
@@ -139,7 +234,8 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
         obj = draw.obj
         if obj.mesh.n_faces == 0:
             continue
-        prog = _program(gl, obj.shading, obj.interpolation, shaders)
+        slots = texture_slots(obj)
+        prog = _program(gl, obj.shading, obj.interpolation, shaders, textured=bool(slots))
         _set(prog, "u_modelview", draw.modelview.T)      # GLSL matrices are column-major
         _set(prog, "u_projection", draw.projection.T)
         _set(prog, "u_normal_matrix", draw.normal_matrix.T)
@@ -151,13 +247,12 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
             ctx.enable(moderngl.CULL_FACE)
             ctx.cull_face = obj.cull
         ctx.depth_func = "<" if obj.depth_func == "less" else "<="
-        vbo = _mesh_vbo(gl, obj.mesh)
-        attrs = [n for n in ("a_position", "a_normal") if n in prog]
-        fmt = "3f 3f" if attrs == ["a_position", "a_normal"] else ("3f 12x" if attrs == ["a_position"] else None)
-        if fmt is None:
+        if "a_position" not in prog:
             raise ShaderError(f"the {obj.shading} program must declare `in vec3 a_position`; "
                               "check your shader copy")
-        vao = ctx.vertex_array(prog, [(vbo, fmt, *attrs)])
+        if slots:
+            _texture_uniforms(gl, prog, slots)
+        vao = ctx.vertex_array(prog, _vertex_buffers(gl, prog, obj.mesh, bool(slots)))
         vao.render(moderngl.TRIANGLES)
         vao.release()
     t2 = time.perf_counter()

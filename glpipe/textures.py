@@ -1,0 +1,112 @@
+"""Image textures: files read with Pillow into float32 texels, nothing from OpenGL.
+
+Texel values are the file's values divided by the format's maximum (the lecture's
+``tex = col / max``): 255 for 8-bit images, 65535 for 16-bit greyscale. Rows are stored
+bottom row first, so s = x / x_max and t = y / y_max with (0, 0) at the image's
+bottom-left corner, as in OpenGL. Greyscale images repeat their value in R, G and B;
+images without alpha get alpha 1. (Pillow reads 16-bit *colour* PNGs as 8-bit RGB, so
+those lose their low byte; 16-bit greyscale keeps all 16 bits.)
+"""
+from __future__ import annotations
+
+import os
+import weakref
+from pathlib import Path
+
+import numpy as np
+
+from .errors import SceneError
+
+# Refuse before decoding: a 16k x 16k texture is 4 GiB as float32 RGBA.
+MAX_TEXTURE_PIXELS = 64 * 1024 * 1024
+
+_cache: dict = {}
+
+
+def load_image(path: str | os.PathLike) -> np.ndarray:
+    """Read an image file -> (H, W, 4) float32 texels in [0, 1], row 0 = bottom.
+
+    Cached per path and modification time.
+    """
+    from PIL import Image
+
+    p = Path(path)
+    try:
+        st = p.stat()
+    except OSError:
+        raise SceneError(f"texture image {p} not found") from None
+    key = (str(p.resolve()), st.st_mtime_ns, st.st_size)
+    hit = _cache.get(key)
+    if hit is not None:
+        return hit
+    try:
+        with Image.open(p) as im:
+            w, h = im.size
+            if w * h > MAX_TEXTURE_PIXELS:
+                raise SceneError(f"texture image {p} is {w}x{h} pixels, more than the "
+                                 f"{MAX_TEXTURE_PIXELS} glpipe accepts; scale it down")
+            texels = _to_float(im)
+    except SceneError:
+        raise
+    except Exception as e:  # Pillow raises many types for corrupt or unsupported files
+        raise SceneError(f"texture image {p} cannot be read: {e}") from None
+    texels = np.ascontiguousarray(texels[::-1])
+    texels.setflags(write=False)
+    if len(_cache) > 64:
+        _cache.clear()
+    _cache[key] = texels
+    return texels
+
+
+def _to_float(im) -> np.ndarray:
+    mode = im.mode
+    if mode in ("I;16", "I;16B", "I;16L", "I;16N"):
+        a = np.asarray(im, dtype=np.uint16).astype(np.float32) / np.float32(65535)
+        return _grey(a)
+    if mode == "I":
+        a = np.asarray(im, dtype=np.int32).astype(np.float32) / np.float32(65535)
+        return _grey(np.clip(a, 0, 1))
+    if mode == "F":
+        return _grey(np.clip(np.asarray(im, dtype=np.float32), 0, 1))
+    if mode in ("1", "L", "LA"):
+        im = im.convert("LA")
+        a = np.asarray(im, dtype=np.float32) / np.float32(255)
+        out = np.empty(a.shape[:2] + (4,), np.float32)
+        out[..., :3] = a[..., :1]
+        out[..., 3] = a[..., 1]
+        return out
+    return np.asarray(im.convert("RGBA"), dtype=np.float32) / np.float32(255)
+
+
+def _grey(a: np.ndarray) -> np.ndarray:
+    out = np.ones(a.shape + (4,), np.float32)
+    out[..., :3] = a[..., None]
+    return out
+
+
+_frames: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def corner_tangents(mesh) -> tuple[np.ndarray, np.ndarray]:
+    """Per-corner surface tangents along s and t, object space: (3F, 3) float32 each.
+
+    For each face, P_s = dP/ds and P_t = dP/dt from its positions and texture
+    coordinates (the same vectors for the face's three corners); zero where the
+    texture coordinates are degenerate.
+    """
+    hit = _frames.get(mesh)
+    if hit is not None:
+        return hit
+    p, _n, t = mesh.corners()
+    p = p.reshape(-1, 3, 3).astype(np.float64)
+    t = t.reshape(-1, 3, 2).astype(np.float64)
+    dp1, dp2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
+    dt1, dt2 = t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]
+    det = dt1[:, 0] * dt2[:, 1] - dt2[:, 0] * dt1[:, 1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(det != 0, 1.0 / det, 0.0)[:, None]
+    ts = (dp1 * dt2[:, 1:2] - dp2 * dt1[:, 1:2]) * r
+    tt = (dp2 * dt1[:, 0:1] - dp1 * dt2[:, 0:1]) * r
+    out = (np.repeat(ts, 3, axis=0).astype(np.float32), np.repeat(tt, 3, axis=0).astype(np.float32))
+    _frames[mesh] = out
+    return out

@@ -1,0 +1,82 @@
+// texturing.glsl — provides the five texture slots (color, ambient, diffuse, specular, bump) and
+// textured_material() / bump_normal(); expects texture coordinates in v_st (perspective-correct) and
+// v_st_affine (screen-linear) from the vertex shader, and the u_tex_* uniforms glpipe sets.
+#include "procedural.glsl"
+
+#define SLOT_COLOR 0
+#define SLOT_AMBIENT 1
+#define SLOT_DIFFUSE 2
+#define SLOT_SPECULAR 3
+#define SLOT_BUMP 4
+
+uniform sampler2D u_tex_color;
+uniform sampler2D u_tex_ambient;
+uniform sampler2D u_tex_diffuse;
+uniform sampler2D u_tex_specular;
+uniform sampler2D u_tex_bump;
+
+uniform bool u_tex_on[5];
+uniform int u_tex_kind[5];         // 0: image, else procedural_texture's kind
+uniform vec2 u_tex_scale[5];       // repetitions along s and t
+uniform bool u_tex_affine[5];      // screen-linear (affine) texture coordinates
+uniform bool u_tex_mirror[5];      // mirrored repeat, folded into [0, 1] before a clamped lookup
+uniform vec4 u_tex_p0[5];
+uniform vec4 u_tex_p1[5];
+uniform vec3 u_tex_color_a[5];
+uniform vec3 u_tex_color_b[5];
+uniform float u_bump_height;
+
+// the lookup coordinate of a slot: texture coordinates times the repetitions
+vec2 tex_coord(int slot, vec2 st_persp, vec2 st_affine)
+{
+    return (u_tex_affine[slot] ? st_affine : st_persp) * u_tex_scale[slot];
+}
+
+vec4 tex_lookup(int slot, sampler2D image, vec2 u)
+{
+    if (u_tex_kind[slot] != 0)
+        return procedural_texture(u_tex_kind[slot], u, u_tex_p0[slot], u_tex_p1[slot],
+                                  u_tex_color_a[slot], u_tex_color_b[slot]);
+    if (u_tex_mirror[slot])
+        u = 1.0 - abs(fract(u * 0.5) * 2.0 - 1.0);
+    return texture(image, u);
+}
+
+// The material with its textures applied: color adds to the emission (the face glows),
+// ambient/diffuse/specular multiply those coefficients.
+void textured_material(vec2 st_persp, vec2 st_affine, out vec3 rho_a, out vec3 rho_d, out vec3 rho_s,
+                       out vec3 emission)
+{
+    rho_a = u_mat_ambient;
+    rho_d = u_mat_diffuse;
+    rho_s = u_mat_specular;
+    emission = u_mat_emission;
+    if (u_tex_on[SLOT_COLOR])
+        emission += tex_lookup(SLOT_COLOR, u_tex_color, tex_coord(SLOT_COLOR, st_persp, st_affine)).rgb;
+    if (u_tex_on[SLOT_AMBIENT])
+        rho_a *= tex_lookup(SLOT_AMBIENT, u_tex_ambient, tex_coord(SLOT_AMBIENT, st_persp, st_affine)).rgb;
+    if (u_tex_on[SLOT_DIFFUSE])
+        rho_d *= tex_lookup(SLOT_DIFFUSE, u_tex_diffuse, tex_coord(SLOT_DIFFUSE, st_persp, st_affine)).rgb;
+    if (u_tex_on[SLOT_SPECULAR])
+        rho_s *= tex_lookup(SLOT_SPECULAR, u_tex_specular, tex_coord(SLOT_SPECULAR, st_persp, st_affine)).rgb;
+}
+
+// Blinn's bump mapping: the height h (the bump texture's red channel) tilts the normal,
+// n' = n + k*(h_s (n x P_t) - h_t (n x P_s)) with P_s, P_t the surface tangents along s and t
+// and h_s, h_t central differences one texel (1/256 for procedural heights) apart.
+vec3 bump_normal(vec3 normal_eye, vec3 tangent_s, vec3 tangent_t, vec2 st_persp, vec2 st_affine)
+{
+    if (!u_tex_on[SLOT_BUMP])
+        return normal_eye;
+    vec2 u = tex_coord(SLOT_BUMP, st_persp, st_affine);
+    vec2 step_u = (u_tex_kind[SLOT_BUMP] != 0) ? vec2(1.0 / 256.0) : 1.0 / vec2(textureSize(u_tex_bump, 0));
+    float h_px = tex_lookup(SLOT_BUMP, u_tex_bump, u + vec2(step_u.x, 0.0)).r;
+    float h_mx = tex_lookup(SLOT_BUMP, u_tex_bump, u - vec2(step_u.x, 0.0)).r;
+    float h_py = tex_lookup(SLOT_BUMP, u_tex_bump, u + vec2(0.0, step_u.y)).r;
+    float h_my = tex_lookup(SLOT_BUMP, u_tex_bump, u - vec2(0.0, step_u.y)).r;
+    // d h / d s = d h / d u * scale
+    float h_s = (h_px - h_mx) / (2.0 * step_u.x) * u_tex_scale[SLOT_BUMP].x;
+    float h_t = (h_py - h_my) / (2.0 * step_u.y) * u_tex_scale[SLOT_BUMP].y;
+    vec3 n = normalize(normal_eye);
+    return n + u_bump_height * (h_s * cross(n, tangent_t) - h_t * cross(n, tangent_s));
+}
