@@ -15,6 +15,7 @@ _TITLES = {
     "lights": "`[[lights]]`",
     "materials": "`[materials.NAME]` and inline `material = {...}`",
     "objects": "`[[objects]]`",
+    "textures": "`[[objects.textures]]`",
 }
 
 
@@ -48,6 +49,13 @@ def schema_markdown() -> str:
             kind_s = str(kind).replace("|", "\\|")
             lines.append(f"| `{key}` | {kind_s} | {_default(default)} | {doc} |")
         lines.append("")
+    from .procedural import DEFAULTS
+    lines += ["## Procedural textures: `params` of `[[objects.textures]]`", "",
+              "| source | parameter | default | meaning |", "|---|---|---|---|"]
+    for kind, params in DEFAULTS.items():
+        for name, (default, doc) in params.items():
+            lines.append(f"| `{kind}` | `{name}` | {_default(tuple(default) if isinstance(default, list) else default)} | {doc} |")
+    lines.append("")
     return "\n".join(lines)
 
 

@@ -467,7 +467,10 @@ def test_schema_keys():
     assert set(SCHEMA["materials"]) == {"preset", "ambient", "diffuse", "specular", "shininess",
                                         "emission"}
     assert set(SCHEMA["objects"]) == {"mesh", "mesh_params", "material", "shading", "interpolation",
-                                      "cull", "two_sided", "depth_func", "translate", "rotate", "scale"}
+                                      "cull", "two_sided", "depth_func", "translate", "rotate", "scale",
+                                      "textures"}
+    assert set(SCHEMA["textures"]) == {"source", "use", "filter", "wrap", "interpolation", "scale",
+                                       "params", "bump_height"}
     assert SCHEMA["objects"]["mesh"][1] is REQUIRED
 
 
