@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .comparison import policy_for
 from .errors import GlpipeError
 
 
@@ -58,7 +59,7 @@ def cmd_check(args) -> int:
     scene = glpipe.load_scene(args.scene)
     gl = _render(scene, args.size, args.gl_backend, args.shaders)
     ref = _render(scene, args.size, "reference", None)
-    result = glpipe.compare(gl, ref)
+    result = glpipe.compare(gl, ref, **policy_for(scene))
     print(f"{args.scene}: {gl.backend} ({gl.renderer}) vs reference")
     print(result.summary())
     diff_path = Path(args.diff or Path(args.scene).with_suffix(".diff.png").name)
@@ -162,7 +163,7 @@ def cmd_gallery(args) -> int:
         scene = glpipe.load_scene(path)
         gl = _render(scene, args.size, args.gl_backend, args.shaders)
         ref = _render(scene, args.size, "reference", None)
-        result = glpipe.compare(gl, ref)
+        result = glpipe.compare(gl, ref, **policy_for(scene))
         stem = path.stem
         _save_png(out / f"{stem}.gl.png", gl.color[..., :3])
         _save_png(out / f"{stem}.reference.png", ref.color[..., :3])

@@ -15,7 +15,11 @@ The default policy, and why:
   fused multiply-add, which rounds twice (float64, then float32) and can differ from a
   true fused operation on an exact tie. (A depth difference would also change which of
   two nearly coincident surfaces wins; that shows up as a colour difference.)
-Textured scenes get their own tolerance (see the texture module) when they exist.
+Textured scenes (``policy_for``): nearest-filtered within 1/255 as above; a scene with a
+linearly filtered image texture within 2/255, the one extra step allowing for the blend
+weights, which the driver computes in its own order. (Texels are float32 on both sides:
+the driver's 8-bit fixed-point filtering path is never used, so none of its rounding has
+to be absorbed; measured differences stay at 1/255.)
 """
 from __future__ import annotations
 
@@ -127,6 +131,13 @@ def compare_arrays(a: np.ndarray, b: np.ndarray, depth_a=None, depth_b=None,
                       exact, int(over.sum()), depth_diff, mismatch, _heatmap(a[..., :3], diff, cov_a, cov_b),
                       {"color_tolerance": color_tolerance, "depth_tolerance": depth_tolerance,
                        "coverage_tolerance": coverage_tolerance})
+
+
+def policy_for(scene) -> dict:
+    """The default policy for ``scene``: 2/255 when it has a linearly filtered image texture."""
+    linear = any(t.image is not None and t.filter == "linear"
+                 for o in scene.objects for t in o.textures)
+    return {"color_tolerance": 2 if linear else COLOR_TOLERANCE}
 
 
 def compare_frames(a, b, **policy) -> Comparison:

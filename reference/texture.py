@@ -8,10 +8,11 @@ driver filters them in float32 arithmetic, which this module reproduces:
 * lookup coordinate u = st * scale (per texture), in texture space [0, 1] per repeat;
 * mirror: u folded into [0, 1] as 1 - |fract(u/2)*2 - 1| (shaders/texturing.glsl), then
   looked up clamped;
-* nearest: texel floor(u * size), wrapped (repeat: modulo size) or clamped to the edge;
-* linear: c = u * size - 0.5 (clamp: min(u * size, size) - 0.5, then max(c, 0)),
-  i0 = floor(c), weight = c - i0, texels i0 and i0 + 1 wrapped or clamped, blended
-  a + w * (b - a) along s, then along t.
+* nearest: texel floor(u * size), wrapped (repeat: the low bits for a power-of-two
+  size, else trunc(min(fract(u), 1 - 2^-24) * size)) or clamped to the edge;
+* linear: c = u * size - 0.5 (repeat with other sizes: fract(u) * size - 0.5; clamp:
+  min(u * size, size) - 0.5, then max(c, 0)), i0 = floor(c), weight = c - i0, texels
+  i0 and i0 + 1 wrapped or clamped, blended a + w * (b - a) along s, then along t.
 """
 from __future__ import annotations
 
@@ -24,6 +25,9 @@ def mirror_fold(u: np.ndarray) -> np.ndarray:
     h = (u * F32(0.5)).astype(F32)
     f = (h - np.floor(h)).astype(F32)
     return (F32(1.0) - np.abs(f * F32(2.0) - F32(1.0))).astype(F32)
+
+
+_BELOW_ONE = F32(1.0 - 2.0 ** -24)
 
 
 def _ifloor(x: np.ndarray) -> np.ndarray:
@@ -44,11 +48,22 @@ def _axis(u: np.ndarray, size: int, filt: str, wrap: str):
     for NaN, and NaN converts to the integer -2^31.
     """
     n = F32(size)
+    pot = size & (size - 1) == 0
     if filt == "nearest":
+        if wrap == "repeat" and not pot:
+            # fract, clamped below 1 (NaN gives the bound), times the size, truncated
+            with np.errstate(invalid="ignore"):
+                f = (u - np.floor(u)).astype(F32)
+            f = np.where(np.isnan(f), _BELOW_ONE, np.minimum(f, _BELOW_ONE))
+            return _ifloor((f * n).astype(F32)), None, None
         c = _ifloor((u * n).astype(F32))
-        i = np.mod(c, size) if wrap == "repeat" else np.clip(c, 0, size - 1)
+        i = np.bitwise_and(c, size - 1) if wrap == "repeat" else np.clip(c, 0, size - 1)
         return i, None, None
-    if wrap == "repeat":
+    if wrap == "repeat" and not pot:
+        with np.errstate(invalid="ignore"):
+            f = (u - np.floor(u)).astype(F32)
+        c = ((f * n).astype(F32) - F32(0.5)).astype(F32)
+    elif wrap == "repeat":
         c = ((u * n).astype(F32) - F32(0.5)).astype(F32)
     else:
         un = (u * n).astype(F32)
@@ -58,8 +73,12 @@ def _axis(u: np.ndarray, size: int, filt: str, wrap: str):
         w = (c - np.floor(c)).astype(F32)
     i0 = _ifloor(c)
     i1 = i0 + 1
-    if wrap == "repeat":
-        i0, i1 = np.mod(i0, size), np.mod(i1, size)
+    if wrap == "repeat" and not pot:
+        i0 = np.where(i0 < 0, size - 1, i0)
+        i1 = np.where(i1 == size, 0, i1)
+        i0, i1 = np.mod(i0, size), np.mod(i1, size)     # NaN's -2^31 stays in range
+    elif wrap == "repeat":
+        i0, i1 = np.bitwise_and(i0, size - 1), np.bitwise_and(i1, size - 1)
     else:
         i0, i1 = np.clip(i0, 0, size - 1), np.clip(i1, 0, size - 1)
     return i0, i1, w

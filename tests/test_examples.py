@@ -9,6 +9,7 @@ import pytest
 
 import glpipe
 from conftest import EXAMPLES
+from glpipe.comparison import policy_for
 
 
 @pytest.mark.parametrize("gl_backend", ["egl", "osmesa"])
@@ -18,7 +19,7 @@ def test_example_matches_reference(path, gl_backend, gl_context):
     assert scene.description, f"{path.name} must say what a correct image shows"
     gl = glpipe.render(scene, backend=gl_backend)
     ref = glpipe.render(scene, backend="reference")
-    result = glpipe.compare(gl, ref)
+    result = glpipe.compare(gl, ref, **policy_for(scene))
     print(f"\n{path.stem} [{gl_backend}] {result.summary()}")
     assert result.coverage_a > 0.02 * result.width * result.height, "the scene draws almost nothing"
     assert result.coverage_mismatch == 0

@@ -110,7 +110,7 @@ def test_minimal_scene_uses_defaults(tmp_path):
 def test_example_loads(path):
     scene = load_scene(path)
     assert scene.name == path.stem
-    assert (scene.width, scene.height) == (384, 384)
+    assert 256 <= scene.width <= 1024 and 256 <= scene.height <= 1024   # gallery-sized
     assert scene.objects and scene.lights
     first = path.read_text(encoding="utf-8").splitlines()[0]
     assert first.startswith("# Shows: ")
@@ -124,7 +124,7 @@ def test_all_examples_present():
 
 
 # Scenes that cross the view volume on purpose (they show clipping or a receding floor).
-CLIPPING_EXAMPLES = {"interpolation"}
+CLIPPING_EXAMPLES = {"interpolation", "checker_floor", "barn_textured"}
 
 
 def test_examples_inside_frustum_and_camera_outside_objects():

@@ -1,0 +1,29 @@
+"""Writes the example textures (run once; the PNGs are committed): python make_textures.py"""
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+here = Path(__file__).parent
+
+# barn_wall.png: red boards with white trim and an X brace, 96 x 64 (not a power of two):
+# straight lines that show whether a texture is interpolated correctly
+h, w = 64, 96
+y, x = np.mgrid[0:h, 0:w]
+img = np.zeros((h, w, 3), np.uint8)
+img[...] = (150, 30, 25)
+img[(x % 12) == 0] = (110, 20, 18)                       # board joints
+trim = (x < 4) | (x >= w - 4) | (y < 4) | (y >= h - 4)
+brace = (np.abs(x * h / w - y) < 2.5) | (np.abs(x * h / w - (h - 1 - y)) < 2.5)
+img[trim | brace] = (235, 230, 220)
+Image.fromarray(img).save(here / "barn_wall.png")
+
+# bumps16.png: a 16-bit greyscale height field of round bumps, 64 x 64
+y, x = (np.mgrid[0:64, 0:64] + 0.5) / 16.0
+r = np.hypot(x % 1 - 0.5, y % 1 - 0.5)
+height = np.clip(1 - r / 0.45, 0, 1) ** 0.5
+Image.fromarray((height * 65535).astype(np.uint16)).save(here / "bumps16.png")
+
+# grey_rings.png: an 8-bit greyscale image, 50 x 30
+y, x = np.mgrid[0:30, 0:50]
+Image.fromarray(((np.hypot(x - 25, y - 15) * 20) % 256).astype(np.uint8)).save(here / "grey_rings.png")
