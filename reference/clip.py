@@ -35,12 +35,14 @@ class Clipped:
     source:   (T',) int64 index of the input triangle each one came from
     made:     (T', 3) bool, corners created by clipping (the driver computes their window
               position with a separate multiply and add; original corners use a fused one)
+    unchanged: True when no triangle needed clipping (the output is the input)
     """
 
     pos_clip: np.ndarray
     values: np.ndarray
     source: np.ndarray
     made: np.ndarray
+    unchanged: bool = False
 
 
 def lerp_vertex(out: np.ndarray, inside: np.ndarray, t) -> np.ndarray:
@@ -118,13 +120,23 @@ def clip_triangles(pos_clip: np.ndarray, values: np.ndarray, linear=None) -> Cli
     pos_clip = pos_clip.astype(F32, copy=False)
     K = values.shape[2]
     linear = np.broadcast_to(np.asarray(False if linear is None else linear, bool), (K,))
+    x, y, z, w = pos_clip[..., 0], pos_clip[..., 1], pos_clip[..., 2], pos_clip[..., 3]
     with np.errstate(invalid="ignore"):
-        outside = np.stack([plane_distance(pos_clip, p) < 0 for p in range(6)], axis=-1)  # (T,3,6)
-    mask = outside.any(axis=1)                  # planes each triangle must be clipped against
-    rejected = outside.all(axis=1).any(axis=1)
+        # the driver's clip mask: bit p set where the distance to plane p is < 0
+        # (w - x < 0 is exactly x > w in floats)
+        code = ((x > w).view(np.uint8) | ((-x > w).view(np.uint8) << 1) | ((y > w).view(np.uint8) << 2)
+                | ((-y > w).view(np.uint8) << 3) | ((-z > w).view(np.uint8) << 4)
+                | ((z > w).view(np.uint8) << 5))
+    any_out = code[:, 0] | code[:, 1] | code[:, 2]      # planes the triangle must be clipped against
+    rejected = (code[:, 0] & code[:, 1] & code[:, 2]) != 0
+    mask = ((any_out[:, None] >> np.arange(6, dtype=np.uint8)) & 1).astype(bool)
     finite = np.isfinite(pos_clip).all(axis=(1, 2))   # the driver discards NaN/inf distances
-    simple = ~mask.any(axis=1) & finite
-    hard = np.nonzero(mask.any(axis=1) & ~rejected & finite)[0]
+    needs = any_out != 0
+    if not needs.any() and finite.all():
+        return Clipped(pos_clip, values.astype(F32, copy=False), np.arange(len(pos_clip)),
+                       np.zeros(pos_clip.shape[:2], bool), unchanged=True)
+    simple = ~needs & finite
+    hard = np.nonzero(needs & ~rejected & finite)[0]
     pos_out, val_out, src_out = [pos_clip[simple]], [values[simple]], [np.nonzero(simple)[0]]
     made_out = [np.zeros((int(simple.sum()), 3), bool)]
     if len(hard):
@@ -150,7 +162,7 @@ def clip_triangles(pos_clip: np.ndarray, values: np.ndarray, linear=None) -> Cli
             src_out.append(hard[ok])
     source = np.concatenate(src_out).astype(np.int64)
     # keep the driver's emission order: triangles of one input triangle stay together, in order
-    order = np.argsort(source, kind="stable")
+    order = np.argsort(source, kind="stable") if len(hard) else slice(None)
     return Clipped(np.concatenate(pos_out).astype(F32).reshape(-1, 3, 4)[order],
                    np.concatenate(val_out).astype(F32).reshape(-1, 3, K)[order], source[order],
                    np.concatenate(made_out).reshape(-1, 3)[order])

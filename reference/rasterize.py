@@ -26,8 +26,8 @@ FIXED_ONE = 1 << SUBPIXEL_BITS
 # bottom edge on screen). Measured: tests/test_rasterize.py draws thousands of triangles
 # with shared edges and vertices on pixel centres; the other convention misses ~100 pixels.
 BOTTOM_EDGE_RULE = False
-# Candidate pixels tested per batch: bounds memory (~100 bytes per candidate).
-CANDIDATES_PER_BATCH = 1 << 22
+# Candidate pixels tested per block: bounds memory (about 40 bytes per candidate).
+CANDIDATES_PER_BATCH = 1 << 21
 
 
 @dataclass(frozen=True)
@@ -82,13 +82,17 @@ def setup(window: np.ndarray, width: int, height: int, cull: str = "none") -> Tr
     """(T, 3, 4) window-space corners -> oriented, culled triangles with edge functions."""
     window = window.astype(F32, copy=False)
     T = len(window)
-    finite = np.isfinite(window[..., :3]).all(axis=(1, 2))
-    # Coordinates beyond what the 32-bit fixed-point set-up can hold are dropped, as
-    # the driver's guard band would clip them; clip.py keeps real scenes inside it.
-    with np.errstate(invalid="ignore"):
-        finite &= (np.abs(window[..., :2]) < 2 ** 22).all(axis=(1, 2))
-    xy = np.zeros((T, 3, 2), np.int64)
-    xy[finite] = snap(window[finite, :, :2])
+    # column by column: NumPy reductions over a length-3 axis are slow
+    with np.errstate(invalid="ignore", over="ignore"):
+        # finite, and within what the 32-bit fixed-point set-up can hold (clipping keeps
+        # real scenes far inside it); NaN fails the comparisons
+        finite = np.ones(T, bool)
+        for k in range(3):
+            finite &= np.isfinite(window[:, k, 2])
+            for j in range(2):
+                finite &= np.abs(window[:, k, j]) < 2 ** 22
+        xy = snap(window[..., :2])
+    xy[~finite] = 0
     x, y = xy[..., 0], xy[..., 1]
     dx01, dy01 = x[:, 0] - x[:, 1], y[:, 0] - y[:, 1]
     dx20, dy20 = x[:, 2] - x[:, 0], y[:, 2] - y[:, 0]
@@ -101,14 +105,18 @@ def setup(window: np.ndarray, width: int, height: int, cull: str = "none") -> Tr
     elif cull == "front":
         keep &= ~front
     idx = np.nonzero(keep)[0]
-    corners = np.tile(np.arange(3), (len(idx), 1))
     # Clockwise in the driver's sense (front-facing here): swap corners 1 and 2, as the
     # driver does under the first-vertex provoking convention, so corner 0 stays first.
     swap = front[idx]
-    corners[swap] = [0, 2, 1]
-    rows = idx[:, None]
-    xs, ys = x[rows, corners], y[rows, corners]
-    win = window[rows, corners]
+    corners = np.empty((len(idx), 3), np.int64)
+    corners[:, 0] = 0
+    corners[:, 1] = np.where(swap, 2, 1)
+    corners[:, 2] = np.where(swap, 1, 2)
+    sw = swap[:, None]
+    xk, yk, wk = x[idx], y[idx], window[idx]
+    xs = np.where(sw, xk[:, [0, 2, 1]], xk)
+    ys = np.where(sw, yk[:, [0, 2, 1]], yk)
+    win = np.where(sw[:, :, None], wk[:, [0, 2, 1]], wk)
     nxt = [1, 2, 0]
     dcdx = ys - ys[:, nxt]
     dcdy = xs - xs[:, nxt]
@@ -116,8 +124,13 @@ def setup(window: np.ndarray, width: int, height: int, cull: str = "none") -> Tr
     rule_dir = (dcdy < 0) if BOTTOM_EDGE_RULE else (dcdy > 0)
     c = c + ((dcdx < 0) | ((dcdx == 0) & rule_dir))
     adj = 1 if BOTTOM_EDGE_RULE else 0
-    bbox = np.stack([xs.min(1) >> SUBPIXEL_BITS, (ys.min(1) + adj) >> SUBPIXEL_BITS,
-                     (xs.max(1) - 1) >> SUBPIXEL_BITS, (ys.max(1) - 1 + adj) >> SUBPIXEL_BITS], axis=1)
+    def lo(a):
+        return np.minimum(np.minimum(a[:, 0], a[:, 1]), a[:, 2])
+
+    def hi(a):
+        return np.maximum(np.maximum(a[:, 0], a[:, 1]), a[:, 2])
+    bbox = np.stack([lo(xs) >> SUBPIXEL_BITS, (lo(ys) + adj) >> SUBPIXEL_BITS,
+                     (hi(xs) - 1) >> SUBPIXEL_BITS, (hi(ys) - 1 + adj) >> SUBPIXEL_BITS], axis=1)
     bbox[:, 0] = np.maximum(bbox[:, 0], 0)
     bbox[:, 1] = np.maximum(bbox[:, 1], 0)
     bbox[:, 2] = np.minimum(bbox[:, 2], width - 1)
@@ -126,42 +139,49 @@ def setup(window: np.ndarray, width: int, height: int, cull: str = "none") -> Tr
                          dcdy << SUBPIXEL_BITS, bbox)
 
 
-def _batches(counts: np.ndarray, limit: int):
-    """Split triangle indices into consecutive runs whose candidate counts sum to ~limit."""
-    ends = np.cumsum(counts)
-    start = 0
-    n = len(counts)
-    while start < n:
-        base = ends[start - 1] if start else 0
-        stop = int(np.searchsorted(ends, base + limit, side="right"))
-        stop = max(stop, start + 1)
-        yield start, min(stop, n)
-        start = stop
+def _bucket(n: np.ndarray) -> np.ndarray:
+    """ceil(log2(n)) for n >= 1: the power-of-two bucket a bounding-box side falls in."""
+    return np.ceil(np.log2(np.maximum(n, 1))).astype(np.int64)
 
 
 def coverage(tris: TriangleSetup) -> Fragments:
-    """Every pixel centre strictly inside (or on an inclusive edge of) each triangle."""
-    bw = tris.bbox[:, 2] - tris.bbox[:, 0] + 1
-    bh = tris.bbox[:, 3] - tris.bbox[:, 1] + 1
-    counts = np.where((bw > 0) & (bh > 0), bw * bh, 0)
-    out_t, out_x, out_y = [], [], []
-    for a, b in _batches(counts, CANDIDATES_PER_BATCH):
-        cnt = counts[a:b]
-        total = int(cnt.sum())
-        if total == 0:
-            continue
-        t = np.repeat(np.arange(a, b), cnt)
-        local = np.arange(total) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-        w = bw[t]
-        px = tris.bbox[t, 0] + local % w
-        py = tris.bbox[t, 1] + local // w
-        inside = np.ones(total, bool)
-        for e in range(3):
-            inside &= (tris.c[t, e] - tris.dcdx[t, e] * px + tris.dcdy[t, e] * py) > 0
-        out_t.append(t[inside])
-        out_x.append(px[inside])
-        out_y.append(py[inside])
-    if not out_t:
+    """Every pixel centre strictly inside (or on an inclusive edge of) each triangle.
+
+    Triangles are grouped by the power-of-two size of their bounding box; a group is
+    tested as a dense (triangles, rows, columns) block by broadcasting the edge
+    functions, E = E0 - dcdx·x + dcdy·y, with no per-candidate gathers. Padding a box
+    to the bucket size costs at most 4x the candidates; ``CANDIDATES_PER_BATCH`` bounds
+    the memory of one block.
+    """
+    x0, y0 = tris.bbox[:, 0], tris.bbox[:, 1]
+    bw = tris.bbox[:, 2] - x0 + 1
+    bh = tris.bbox[:, 3] - y0 + 1
+    live = np.nonzero((bw > 0) & (bh > 0))[0]
+    if len(live) == 0:
         z = np.zeros(0, np.int64)
         return Fragments(z, z, z)
+    # edge functions at each box's lower-left pixel
+    e0 = tris.c - tris.dcdx * x0[:, None] + tris.dcdy * y0[:, None]
+    key = _bucket(bw[live]) * 64 + _bucket(bh[live])
+    order = live[np.argsort(key, kind="stable")]
+    key = np.sort(key, kind="stable")
+    starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+    ends = np.r_[starts[1:], len(key)]
+    out_t, out_x, out_y = [], [], []
+    for a, b in zip(starts, ends):
+        kw, kh = divmod(int(key[a]), 64)
+        cw, ch = 1 << kw, 1 << kh
+        step = max(1, CANDIDATES_PER_BATCH // (cw * ch))
+        lx = np.arange(cw, dtype=np.int64)[None, None, :]
+        ly = np.arange(ch, dtype=np.int64)[None, :, None]
+        for c0 in range(a, b, step):
+            g = order[c0:min(b, c0 + step)]
+            inside = (lx < bw[g][:, None, None]) & (ly < bh[g][:, None, None])
+            for e in range(3):
+                inside &= (e0[g, e][:, None, None] - tris.dcdx[g, e][:, None, None] * lx
+                           + tris.dcdy[g, e][:, None, None] * ly) > 0
+            ti, yy, xx = np.nonzero(inside)
+            out_t.append(g[ti])
+            out_x.append(x0[g][ti] + xx)
+            out_y.append(y0[g][ti] + yy)
     return Fragments(np.concatenate(out_t), np.concatenate(out_x), np.concatenate(out_y))

@@ -31,23 +31,46 @@ class FrameBuffer:
         self.zbuf = np.full(n, depth.DEPTH_MAX, np.int64)   # cleared to 1.0
 
 
+# Faces per chunk: an object is clipped, rasterized, depth-tested and shaded this many
+# faces at a time, in draw order, which bounds memory whatever the mesh size. A chunk
+# costs roughly 3 corners x (4 + K) floats x a handful of temporaries per face plus
+# its fragments; 2^17 faces stays near 200 MB for the widest (textured Phong) layout.
+FACES_PER_CHUNK = 1 << 17
+
+
 def draw_object(fb: FrameBuffer, draw: DrawCall, prep: Prepared, order_base: int, timings: dict) -> int:
     """Run one object through the pipeline into ``fb``; returns how many triangles it had."""
     mesh = draw.obj.mesh
     t = time.perf_counter()
     slots = texture_slots(draw.obj)
-    pos, nrm, _tex = mesh.corners()
-    verts = transform.vertex_stage(pos, nrm, draw.modelview, draw.projection, draw.normal_matrix)
+    vin = transform.vertex_input(mesh)
+    verts = transform.vertex_stage(vin.positions, vin.normals, draw.modelview, draw.projection,
+                                   draw.normal_matrix)
+    outs = shade.vertex_outputs(draw, prep, verts, vin, mesh, slots)
+    # window positions of the distinct vertices, for triangles that need no clipping
+    window_vertex = transform.viewport_transform(verts.pos_clip, fb.width, fb.height)
+    t = _lap(timings, "vertex", t)
     T = mesh.n_faces
-    outs = shade.vertex_outputs(draw, prep, verts, mesh, slots)
-    values = outs.values.reshape(T, 3, -1)
+    for a in range(0, T, FACES_PER_CHUNK):
+        b = min(T, a + FACES_PER_CHUNK)
+        _draw_faces(fb, draw, prep, outs, slots, verts, window_vertex, a, b, order_base, timings)
+    return T
+
+
+def _draw_faces(fb, draw, prep, outs, slots, verts, window_vertex, a, b, order_base, timings):
+    """Faces a..b of one object: clip, rasterize, depth test, shade."""
+    t = time.perf_counter()
+    values = outs.corners(a, b)
     if outs.flat.any():
         # the provoking (first) vertex's flat values on every corner survive clipping unchanged
-        values = values.copy()
         values[:, :, outs.flat] = values[:, :1, outs.flat]
+    pos_clip = verts.pos_clip[outs.corner_vertex[3 * a:3 * b]].reshape(b - a, 3, 4)
     t = _lap(timings, "vertex", t)
-    clipped = clip.clip_triangles(verts.pos_clip.reshape(T, 3, 4), values, linear=outs.linear)
-    window = transform.viewport_transform(clipped.pos_clip, fb.width, fb.height, clipped.made)
+    clipped = clip.clip_triangles(pos_clip, values, linear=outs.linear)
+    if clipped.unchanged:
+        window = window_vertex[outs.corner_vertex[3 * a:3 * b]].reshape(b - a, 3, 4)
+    else:
+        window = transform.viewport_transform(clipped.pos_clip, fb.width, fb.height, clipped.made)
     t = _lap(timings, "clip", t)
     tris = rasterize.setup(window, fb.width, fb.height, draw.obj.cull)
     frags = rasterize.coverage(tris)
@@ -55,7 +78,7 @@ def draw_object(fb: FrameBuffer, draw: DrawCall, prep: Prepared, order_base: int
     win = tris.window
     z = interpolate(win, win[:, :, 2:3], frags.tri, frags.x, frags.y, perspective=False)[:, 0]
     pixel = frags.y * fb.width + frags.x
-    order = order_base + clipped.source[tris.source[frags.tri]]
+    order = order_base + a + clipped.source[tris.source[frags.tri]]
     visible = depth.resolve(pixel, depth.quantize(z), order, fb.zbuf, draw.obj.depth_func)
     t = _lap(timings, "depth", t)
     if not prep.depth_only and len(visible):
@@ -66,7 +89,6 @@ def draw_object(fb: FrameBuffer, draw: DrawCall, prep: Prepared, order_base: int
     if not prep.depth_only:
         fb.drawn[pixel[visible]] = True
     _lap(timings, "shade", t)
-    return T
 
 
 def _lap(timings: dict, stage: str, t0: float) -> float:

@@ -28,58 +28,75 @@ F32 = np.float32
 
 @dataclass(frozen=True)
 class VertexOutputs:
-    """What the vertex stage hands on, per corner.
+    """What the vertex stage hands on.
 
-    values: (n, K) float32; columns: name -> slice into the K columns
+    unique: (V', Ku) float32 values per distinct vertex; corner_vertex: (3F,) its index
+    per face corner; corner_extra(a, b): per-corner columns of faces a..b (the face
+    tangents, which belong to a face, not a vertex), or None
+    columns: name -> slice into the K = Ku + Kc columns
     linear: (K,) bool, screen-linear (``noperspective``) columns
     flat:   (K,) bool, constant (provoking-vertex) columns
     """
 
-    values: np.ndarray
+    unique: np.ndarray
+    corner_vertex: np.ndarray
+    corner_extra: object
     columns: dict
     linear: np.ndarray
     flat: np.ndarray
 
+    def corners(self, a: int, b: int) -> np.ndarray:
+        """(b - a, 3, K) values of the corners of faces a..b."""
+        v = self.unique[self.corner_vertex[3 * a:3 * b]]
+        if self.corner_extra is not None:
+            v = np.hstack([v, self.corner_extra(a, b)])
+        return v.reshape(b - a, 3, -1)
 
-def vertex_outputs(draw: DrawCall, prep: Prepared, verts, mesh, slots) -> VertexOutputs:
+
+def vertex_outputs(draw: DrawCall, prep: Prepared, verts, vin, mesh, slots) -> VertexOutputs:
+    """verts: the vertex stage's outputs per distinct vertex (vin: reference.transform.VertexInput)."""
     obj = draw.obj
     parts = []          # (name, array (n, c), mode) with mode object | smooth | linear
+    extra = []          # per-corner parts
     if obj.shading == "phong":
         parts += [("pos", verts.pos_eye, "object"), ("normal", verts.normal_eye, "object")]
         if slots:
-            from glpipe.textures import corner_tangents
-            ts, tt = corner_tangents(mesh)
-            m3 = draw.modelview[:3, :3]
-            parts += [("tangent_s", mat_vec(m3, ts), "object"), ("tangent_t", mat_vec(m3, tt), "object")]
+            extra += [("tangent_s", 3, "object"), ("tangent_t", 3, "object")]
     elif slots:
         shin, L = obj.material.shininess, prep.lights
         A, D, S = lighting.light_terms(verts.pos_eye, verts.normal_eye, shin, L)
+        parts += [(k, v, "object") for k, v in (("A", A), ("D", D), ("S", S))]
         if obj.two_sided:
             Ab, Db, Sb = lighting.light_terms(verts.pos_eye, -verts.normal_eye, shin, L)
-        else:
-            Ab, Db, Sb = A, D, S
-        parts += [(k, v, "object") for k, v in (("A", A), ("D", D), ("S", S),
-                                                ("A_back", Ab), ("D_back", Db), ("S_back", Sb))]
+            parts += [(k, v, "object") for k, v in (("A_back", Ab), ("D_back", Db), ("S_back", Sb))]
     else:
         front = lighting.phong_lighting(verts.pos_eye, verts.normal_eye, obj.material, prep.lights,
                                         prep.global_ambient)
-        back = (lighting.phong_lighting(verts.pos_eye, -verts.normal_eye, obj.material, prep.lights,
-                                        prep.global_ambient) if obj.two_sided else front)
-        parts += [("color", front, "object"), ("color_back", back, "object")]
+        parts += [("color", front, "object")]
+        if obj.two_sided:      # one-sided objects use the front colour on both sides
+            back = lighting.phong_lighting(verts.pos_eye, -verts.normal_eye, obj.material, prep.lights,
+                                           prep.global_ambient)
+            parts += [("color_back", back, "object")]
     if slots:
-        _p, _n, st = mesh.corners()
-        parts += [("st", st, "smooth"), ("st_affine", st, "linear")]
+        parts += [("st", vin.texcoords, "smooth"), ("st_affine", vin.texcoords, "linear")]
     columns, linear, flat, k = {}, [], [], 0
-    for name, arr, mode in parts:
-        c = arr.shape[1]
-        columns[name] = slice(k, k + c)
-        k += c
+    for name, width, mode in [(n, a.shape[1], m) for n, a, m in parts] + extra:
+        columns[name] = slice(k, k + width)
+        k += width
         if mode == "object":
             mode = {"flat": "flat"}.get(obj.shading, "linear" if obj.interpolation == "linear" else "smooth")
-        linear += [mode == "linear"] * c
-        flat += [mode == "flat"] * c
-    values = np.hstack([a.astype(F32) for _, a, _ in parts])
-    return VertexOutputs(values, columns, np.array(linear), np.array(flat))
+        linear += [mode == "linear"] * width
+        flat += [mode == "flat"] * width
+    unique = np.hstack([a.astype(F32) for _, a, _ in parts])
+    corner_extra = None
+    if extra:
+        from glpipe.textures import corner_tangents
+        ts, tt = corner_tangents(mesh)
+        m3 = draw.modelview[:3, :3]
+
+        def corner_extra(a, b):
+            return np.hstack([mat_vec(m3, ts[3 * a:3 * b]), mat_vec(m3, tt[3 * a:3 * b])]).astype(F32)
+    return VertexOutputs(unique, vin.corner_vertex, corner_extra, columns, np.array(linear), np.array(flat))
 
 
 def fragment_colors(draw: DrawCall, prep: Prepared, outs: VertexOutputs, slots, window, values,
@@ -112,10 +129,12 @@ def fragment_colors(draw: DrawCall, prep: Prepared, outs: VertexOutputs, slots, 
         A, D, S = lighting.light_terms(col["pos"], normal, obj.material.shininess, L)
         return lighting.combine_lighting(A, D, S, rho_a, rho_d, rho_s, emission, ga)
     if not slots:
-        return np.where(facing, col["color"], col["color_back"])
+        return np.where(facing, col["color"], col["color_back"]) if obj.two_sided else col["color"]
     rho_a, rho_d, rho_s, emission = texture.textured_material(slots, obj.material, col["st"],
                                                               col["st_affine"])
     front_c = lighting.combine_lighting(col["A"], col["D"], col["S"], rho_a, rho_d, rho_s, emission, ga)
+    if not obj.two_sided:
+        return front_c
     back_c = lighting.combine_lighting(col["A_back"], col["D_back"], col["S_back"], rho_a, rho_d, rho_s,
                                        emission, ga)
     return np.where(facing, front_c, back_c)
