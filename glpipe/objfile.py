@@ -73,7 +73,7 @@ import numpy as np
 from .errors import MeshError, SceneError
 from .scene import Material, Mesh
 
-__all__ = ["load_obj", "load_mtl", "ObjModel", "ObjGroup", "MtlMaterial"]
+__all__ = ["load_obj", "load_mtl", "ObjModel", "ObjGroup", "MtlMaterial", "submesh"]
 
 _SKIP, _OTHER, _V, _VT, _VN, _F = range(6)
 _KIND_WORD = {_V: "v", _VT: "vt", _VN: "vn", _F: "f"}
@@ -251,8 +251,9 @@ class _Source:
             cont &= nl > 0
             if cont.any():
                 arr = buf.copy()
-                arr[nl[cont]] = 32
                 arr[nl[cont] - 1] = 32
+                cont[-1] = False                      # a backslash at the end continues nothing
+                arr[nl[cont]] = 32
                 data = arr.tobytes()
                 buf = np.frombuffer(data, np.uint8)
                 physical_nl = nl
@@ -353,8 +354,12 @@ def _tokens(block: bytes):
     starts = np.flatnonzero(begin)
     ends = np.flatnonzero(finish) + 1
     nl = np.flatnonzero(b == 10)
-    line = np.searchsorted(nl, starts)
-    first = np.searchsorted(line, np.arange(len(nl)))
+    line_start = np.zeros(len(b), bool)
+    line_start[0] = True
+    line_start[nl[:-1] + 1] = True
+    first = np.flatnonzero(line_start[starts])        # lines whose keyword is in column 0
+    if len(first) != len(nl):                         # some are indented
+        first = np.searchsorted(np.searchsorted(nl, starts), np.arange(len(nl)))
     counts = np.diff(np.append(first, len(starts))) - 1
     return b, starts, ends, first, counts
 
@@ -624,6 +629,9 @@ class _ObjParser:
                               f'{_FORM_NAMES[form]}) in "{src.text(i)}"; every corner of a face must '
                               "have the same form")
             nums = [int(p) if p else 0 for p in parts]
+            for value, word in zip(nums, ("v", "vt" if form != 3 else "vn", "vn")):
+                if abs(value) >= 2 ** 31:
+                    raise _Bad(i, f'{_LIST_NAMES[word][0]} index {value} out of range in "{src.text(i)}"')
             v = nums[0]
             t = nums[1] if form in (1, 2) else 0
             n = nums[2] if form in (2, 3) else 0
@@ -780,8 +788,14 @@ def load_obj(path, crease_angle: float | None = None, smooth: bool | None = None
                   computed normal; False: flat (one Newell normal per polygon)
     closed:       the mesh's closed flag; None detects a watertight surface
     """
-    if smooth not in (None, True, False):
-        raise MeshError(f"load_obj: smooth must be True, False or None, got {smooth!r}")
+    if smooth is not None:
+        if not isinstance(smooth, (bool, np.bool_)):
+            raise MeshError(f"load_obj: smooth must be True, False or None, got {smooth!r}")
+        smooth = bool(smooth)
+    if closed is not None:
+        if not isinstance(closed, (bool, np.bool_)):
+            raise MeshError(f"load_obj: closed must be True, False or None, got {closed!r}")
+        closed = bool(closed)
     cos_t = None
     if crease_angle is not None:
         if isinstance(crease_angle, bool) or not isinstance(crease_angle, (int, float, np.number)) \
@@ -802,9 +816,9 @@ def load_obj(path, crease_angle: float | None = None, smooth: bool | None = None
 
 def _build(p: _ObjParser, src: _Source, cos_t, smooth, closed) -> ObjModel:
     errors: list[_Bad] = []
+    # If a statement line is bad, the lines after it are not classified, but every
+    # error the bulk parsers find before it is still genuine: report the first of all.
     _run(p.statements, errors)
-    if errors:      # the bulk kinds of indented lines are only known once this ran
-        raise errors[0]
     v = _run(lambda: p.numbers(_V), errors)
     vt = _run(lambda: p.numbers(_VT), errors)
     vn = _run(lambda: p.numbers(_VN), errors)

@@ -111,6 +111,15 @@ class Mesh:
         if len(self.face_normals) != len(self.face_positions):
             raise MeshError(f"mesh {self.name!r}: face_normals has {len(self.face_normals)} faces, "
                             f"face_positions {len(self.face_positions)}")
+        # read-only: renderers cache GPU buffers per mesh, so a mesh never changes under them
+        for attr in ("positions", "normals", "texcoords", "face_positions", "face_normals",
+                     "face_texcoords"):
+            a = getattr(self, attr)
+            if a is not None:
+                if a.base is not None or a.flags.writeable:
+                    a = a.copy() if a.base is not None and not a.flags.owndata else a
+                    a.setflags(write=False)
+                    object.__setattr__(self, attr, a)
         for attr, a in (("positions", pos), ("normals", nrm), ("texcoords", tex)):
             bad = ~np.isfinite(a).all(axis=1)
             if bad.any():
@@ -432,8 +441,16 @@ class Scene:
         object.__setattr__(self, "height", h)
 
 
+# No driver renders larger than this per side (GL_MAX_VIEWPORT_DIMS of current ones is
+# 16384 or 32768); the GL path also checks its own driver's limit.
+MAX_IMAGE_SIDE = 32768
+
+
 def check_size(width, height) -> tuple[int, int]:
     for name, v in (("width", width), ("height", height)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
             raise SceneError(f"image {name} must be a positive integer, got {v!r}")
+        if v > MAX_IMAGE_SIDE:
+            raise SceneError(f"image {name} {v} is larger than {MAX_IMAGE_SIDE} pixels, more than any "
+                             "GL driver renders; render a smaller image")
     return int(width), int(height)

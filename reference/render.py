@@ -5,10 +5,12 @@ Same signature and output as the GL path (``glpipe.gl.renderer.render``):
 """
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
 
+from glpipe.errors import BackendError
 from glpipe.frame import Frame
 from glpipe.prepare import DrawCall, Prepared, prepare, texture_slots
 from glpipe.scene import Scene
@@ -20,11 +22,29 @@ F32 = np.float32
 RENDERER = "glpipe reference (NumPy)"
 
 
+# Bytes per pixel the reference holds at once: float32 colour, int64 depth, coverage,
+# the 8-bit output and a depth image, plus slack for fragments of a chunk.
+BYTES_PER_PIXEL = 12 + 8 + 1 + 4 + 4 + 24
+
+
+def _available_memory() -> int | None:
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
 class FrameBuffer:
     """Colour (H*W, 3) float32, coverage mask and the 24-bit depth buffer, row 0 = bottom."""
 
     def __init__(self, prep: Prepared):
         n = prep.width * prep.height
+        need = n * BYTES_PER_PIXEL
+        avail = _available_memory()
+        if avail is not None and need > avail:
+            raise BackendError(f"a {prep.width}x{prep.height} reference render needs about "
+                               f"{need / 2**30:.1f} GiB, more than the {avail / 2**30:.1f} GiB of free "
+                               "memory; render a smaller image")
         self.width, self.height = prep.width, prep.height
         self.color = np.broadcast_to(prep.background, (n, 3)).astype(F32)
         self.drawn = np.zeros(n, bool)
