@@ -87,6 +87,7 @@ class Mesh:
     face_texcoords: np.ndarray | None = None
     closed: bool = True
     name: str = "mesh"
+    source: str | None = None      # the file it was read from, if any
 
     def __post_init__(self):
         def arr(attr, dtype, cols):

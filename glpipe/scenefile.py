@@ -175,7 +175,7 @@ MESH_INT = Kind("integer (the mesh sets the minimum)", _integer)
 STRING = Kind("string", _string)
 BOOL = Kind("true | false", _bool)
 SCALE = Kind("number or [sx, sy, sz], non-zero", _scale)
-MESH = Kind(" | ".join(f'"{m}"' for m in primitives.PRIMITIVES), None)
+MESH = Kind(" | ".join(f'"{m}"' for m in primitives.PRIMITIVES) + ' | "path.obj"', None)
 MATERIAL_REF = Kind("material name (from [materials] or a preset) or inline table", None)
 PRESET = Kind(" | ".join(f'"{m}"' for m in MATERIAL_PRESETS), None)
 TABLE = Kind("table", None)
@@ -244,10 +244,12 @@ _MATERIAL_KEYS = {
 }
 
 _OBJECT_KEYS = {
-    "mesh": (MESH, REQUIRED, "Built-in mesh name."),
+    "mesh": (MESH, REQUIRED, "Built-in mesh name, or a Wavefront .obj file (path relative to the "
+             "scene file; one object per usemtl material, with the MTL's materials and maps)."),
     "mesh_params": (TABLE, {}, "Parameters for the mesh (see mesh_params.<mesh>)."),
     "material": (MATERIAL_REF, None,
-                 "Material name ([materials] first, then presets) or inline table; default: grey."),
+                 "Material name ([materials] first, then presets) or inline table; default: grey "
+                 "(for .obj meshes: the MTL material, which this key overrides)."),
     "shading": (_choice_kind(SHADING_MODES), _default(Object, "shading"),
                 "flat: one colour per face; gouraud: lit per vertex; phong: lit per pixel."),
     "interpolation": (_choice_kind(INTERPOLATIONS), _default(Object, "interpolation"),
@@ -309,6 +311,15 @@ def _mesh_param_keys(fn) -> dict:
     return keys
 
 
+_OBJ_PARAMS = {
+    "smooth": (BOOL, None, "Compute missing normals smooth (area-weighted) instead of flat (Newell); "
+               "default: smooth inside the file's `s` groups."),
+    "crease_angle": (NONNEG, None, "Smooth, but faces meeting at more than this angle (degrees) keep "
+                     "separate normals."),
+    "closed": (BOOL, None, "Whether back faces are culled by default; default: true when the surface "
+               "is watertight."),
+}
+
 SCHEMA: dict[str, dict[str, tuple]] = {
     "scene": _SCENE_KEYS,
     "camera": _CAMERA_KEYS,
@@ -317,6 +328,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
     "objects": _OBJECT_KEYS,
     "textures": _TEXTURE_KEYS,
     **{f"mesh_params.{name}": _mesh_param_keys(fn) for name, fn in primitives.PRIMITIVES.items()},
+    "mesh_params.obj": _OBJ_PARAMS,
 }
 
 
@@ -406,7 +418,7 @@ class _Loader:
             self.materials[mname] = self.material(
                 p, _table(p, mt, "material keys: " + ", ".join(_MATERIAL_KEYS)))
         objs_doc = _array_of_tables("objects", doc.get("objects", []), "objects")
-        objects = [self.object(f"objects[{i}]", t) for i, t in enumerate(objs_doc)]
+        objects = [o for i, t in enumerate(objs_doc) for o in self.object(f"objects[{i}]", t)]
         return _model("", Scene, dict(objects=objects, lights=lights, camera=camera,
                                       name=name, **kw))
 
@@ -460,6 +472,8 @@ class _Loader:
         mpath = _join(path, "mesh")
         if not isinstance(name, str):
             _fail(mpath, f"must be a mesh name ({', '.join(primitives.PRIMITIVES)}), got {_show(name)}")
+        if name.lower().endswith(".obj"):
+            return self.obj_mesh(path, t, name)
         if name not in primitives.PRIMITIVES:
             _fail(mpath, f"unknown mesh {name!r}{_suggest(name, primitives.PRIMITIVES)}; "
                   f"built-in meshes are {', '.join(primitives.PRIMITIVES)}")
@@ -511,7 +525,30 @@ class _Loader:
             raise _Fail(spath, str(e)) from e
         return _model(path, Texture, dict(source=str(image_path), image=image, **kw))
 
-    def object(self, path, t) -> Object:
+    def obj_mesh(self, path, t, name):
+        """An .obj file -> [(mesh, MtlMaterial or None)], one per material group."""
+        from .objfile import load_obj
+        mpath = _join(path, "mesh")
+        ppath = _join(path, "mesh_params")
+        params_doc = _table(ppath, t.get("mesh_params", {}), f"parameters for .obj meshes: {', '.join(_OBJ_PARAMS)}")
+        _check_keys(ppath, params_doc, _OBJ_PARAMS, "mesh_params for an .obj mesh")
+        params = _parse_keys(ppath, params_doc, _OBJ_PARAMS)
+        file = self.base_dir / name
+        if not file.is_file():
+            _fail(mpath, f"{name!r} is not a built-in mesh and no such file (looked for {file})")
+        try:
+            model = load_obj(file, **params)
+        except (SceneError, MeshError) as e:
+            raise _Fail(mpath, str(e)) from e
+        parts = []
+        for mesh, mtl_name in model.split():
+            object.__setattr__(mesh, "source", str(file.resolve()))
+            parts.append((mesh, model.materials.get(mtl_name) if mtl_name else None))
+        return parts
+
+    def object(self, path, t) -> list:
+        """One [[objects]] table -> its Objects (several for an .obj with several materials)."""
+        from .textures import load_image
         _check_keys(path, t, _OBJECT_KEYS, "[[objects]]")
         mesh = self.mesh(path, t)
         kw = _parse_keys(path, t, _OBJECT_KEYS)
@@ -520,7 +557,26 @@ class _Loader:
         tpath = _join(path, "textures")
         textures = _array_of_tables(tpath, t.get("textures", []), "objects.textures")
         kw["textures"] = [self.texture(f"{tpath}[{i}]", tt) for i, tt in enumerate(textures)]
-        return _model(path, Object, dict(mesh=mesh, **kw))
+        if not isinstance(mesh, list):
+            return [_model(path, Object, dict(mesh=mesh, **kw))]
+        objects = []
+        for m, mtl in mesh:
+            okw = dict(kw)
+            if mtl is not None and "material" not in t:
+                okw["material"] = mtl.material
+            if mtl is not None and not textures and m.face_texcoords is not None:
+                texs = []
+                for use, img in mtl.maps.items():
+                    try:
+                        image = load_image(img)
+                    except SceneError as e:
+                        raise _Fail(_join(path, "mesh"), f"{mtl.where}: {e}") from e
+                    texs.append(Texture(source=img, image=image, use=use,
+                                        scale=mtl.scales.get(use, (1.0, 1.0)),
+                                        bump_height=mtl.bump_height if use == "bump" else 1.0))
+                okw["textures"] = texs
+            objects.append(_model(path, Object, dict(mesh=m, **okw)))
+        return objects
 
 
 _TOML_POS = re.compile(r"\(at line (\d+), column (\d+)\)")

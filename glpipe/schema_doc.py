@@ -42,6 +42,8 @@ def schema_markdown() -> str:
     for section, keys in SCHEMA.items():
         if section in _TITLES:
             title = _TITLES[section]
+        elif section == "mesh_params.obj":
+            title = "`[objects.mesh_params]` for `mesh = \"model.obj\"`"
         else:
             title = f"`[objects.mesh_params]` for `mesh = \"{section.split('.', 1)[1]}\"`"
         lines += [f"## {title}", "", "| key | value | default | meaning |", "|---|---|---|---|"]

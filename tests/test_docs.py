@@ -1,0 +1,36 @@
+"""The docs say what the code does."""
+from __future__ import annotations
+
+import re
+
+from conftest import ROOT
+from glpipe.schema_doc import schema_markdown
+
+
+def test_scene_reference_page_is_generated_from_the_loader():
+    page = (ROOT / "docs" / "scene-format.md").read_text()
+    assert page == schema_markdown(), "run: python -m glpipe.schema_doc > docs/scene-format.md"
+
+
+def test_readme_commands_exist():
+    readme = (ROOT / "README.md").read_text()
+    for script in re.findall(r"\./(scripts/[\w-]+\.sh)", readme):
+        assert (ROOT / script).is_file(), script
+    assert "./scripts/render-examples.sh" in readme and "./scripts/test.sh" in readme
+
+
+def test_readme_example_scene_loads(tmp_path):
+    import glpipe
+    readme = (ROOT / "README.md").read_text()
+    toml = re.search(r"```toml\n(.*?)```", readme, re.S).group(1)
+    p = tmp_path / "readme.toml"
+    p.write_text(toml)
+    scene = glpipe.load_scene(p)
+    assert len(scene.objects) >= 1
+
+
+def test_every_shader_says_what_it_provides_and_expects():
+    for f in sorted((ROOT / "shaders").iterdir()):
+        if f.suffix in (".glsl", ".vert", ".frag"):
+            head = " ".join(f.read_text().splitlines()[:4])
+            assert head.startswith(f"// {f.name}") and "provides" in head and "expects" in head, f.name
