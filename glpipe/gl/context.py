@@ -21,6 +21,19 @@ APT_HINT = f"sudo apt-get install -y {APT_PACKAGES}"
 
 _contexts: dict[str, "GLContext"] = {}
 _current: list = [None]     # the GLContext made current last in this process
+_inherited_gl = [False]     # this process was forked from one that had started GL
+
+
+def _after_fork_in_child():
+    # Mesa's driver threads (llvmpipe's rasterizer pool) do not survive fork(): a child
+    # that touches GL set up by its parent hangs. Forget the parent's contexts and refuse.
+    if _contexts:
+        _inherited_gl[0] = True
+    _contexts.clear()
+    _current[0] = None
+
+
+os.register_at_fork(after_in_child=_after_fork_in_child)
 
 
 class GLContext:
@@ -94,7 +107,7 @@ class GLContext:
             p.release()
         self.programs.clear()
         for fbo in self.framebuffers.values():
-            for a in fbo.color_attachments + ([fbo.depth_attachment] if fbo.depth_attachment else []):
+            for a in list(fbo.color_attachments) + ([fbo.depth_attachment] if fbo.depth_attachment else []):
                 a.release()
             fbo.release()
         self.framebuffers.clear()
@@ -187,6 +200,11 @@ def get_context(backend: str | None = None) -> GLContext:
     ctx = _contexts.get(name)
     if ctx is not None and ctx.pid == os.getpid():
         return ctx
+    if _inherited_gl[0]:
+        raise BackendError("this process was forked from one that had already started OpenGL; "
+                           "Mesa's driver threads do not survive fork(), so a GL context here would "
+                           "hang. Start workers with multiprocessing's 'spawn' or 'forkserver' method "
+                           "(glpipe batch does), or fork before the first GL render")
     try:
         ctx = {"egl": _egl, "osmesa": _osmesa}[name]()
     except BackendError as e:
