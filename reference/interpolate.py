@@ -59,10 +59,18 @@ def fma(a, b, c) -> np.ndarray:
 
 
 def evaluate(planes: Planes, tri: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Plane values at pixels: tri, x, y (n,) -> (n, K) float32."""
-    fx = x.astype(F32)[:, None]
-    fy = y.astype(F32)[:, None]
-    return fma(planes.dady[tri], fy, fma(planes.dadx[tri], fx, planes.origin[tri]))
+    """Plane values at pixels: tri, x, y (n,) -> (n, K) float32.
+
+    The two fused multiply-adds in float64: the float32 operands' products are exact
+    there, so rounding each sum to float32 gives the fused result.
+    """
+    fx = x.astype(np.float64)[:, None]
+    fy = y.astype(np.float64)[:, None]
+    a = (np.take(planes.dadx, tri, axis=0) * fx).astype(np.float64)
+    a += np.take(planes.origin, tri, axis=0)
+    a = a.astype(F32).astype(np.float64)
+    a += np.take(planes.dady, tri, axis=0) * fy
+    return a.astype(F32)
 
 
 def interpolate(window: np.ndarray, values: np.ndarray, tri: np.ndarray, x: np.ndarray,
