@@ -218,7 +218,7 @@ def _uset(prog, name, value):
 
 class Minimal:
     """The floor: a hand-written moderngl program with glpipe's resolved shader text, the
-    uniforms set once, the per-corner VBO uploaded once, one fbo, read_into preallocated
+    uniforms set once, the same indexed vertex buffers uploaded once, one fbo, read_into preallocated
     arrays. Shares glpipe's context (same driver; a second EGL context on this thread
     would break glpipe's make_current, see the README)."""
 
@@ -243,12 +243,13 @@ class Minimal:
     def buffers(self, mesh, textured: bool):
         key = (id(mesh), textured)
         if key not in self.vbos:
-            p, n, t = mesh.corners()
-            bufs = [self.ctx.buffer(np.ascontiguousarray(np.hstack([p, n]), np.float32))]
+            from glpipe.geometry import vertex_input, vertex_tangents
+            v = vertex_input(mesh)     # the distinct vertices, drawn indexed like glpipe does
+            bufs = [self.ctx.buffer(np.ascontiguousarray(np.hstack([v.positions, v.normals]), np.float32)),
+                    self.ctx.buffer(v.corner_vertex.astype(np.uint32))]
             if textured:
-                from glpipe.textures import corner_tangents
-                ts, tt = corner_tangents(mesh)
-                bufs.append(self.ctx.buffer(np.ascontiguousarray(np.hstack([t, ts, tt]), np.float32)))
+                ts, tt = vertex_tangents(mesh)
+                bufs.append(self.ctx.buffer(np.ascontiguousarray(np.hstack([v.texcoords, ts, tt]), np.float32)))
             self.vbos[key] = bufs
         return self.vbos[key]
 
@@ -324,8 +325,8 @@ class Minimal:
             return (" ".join(parts), *names)
         content = [(bufs[0], *fmt([("a_position", 3), ("a_normal", 3)]))]
         if textured:
-            content.append((bufs[1], *fmt([("a_texcoord", 2), ("a_tangent_s", 3), ("a_tangent_t", 3)])))
-        self.vao = ctx.vertex_array(prog, content)
+            content.append((bufs[2], *fmt([("a_texcoord", 2), ("a_tangent_s", 3), ("a_tangent_t", 3)])))
+        self.vao = ctx.vertex_array(prog, content, index_buffer=bufs[1], index_element_size=4)
         self.fbo = ctx.framebuffer(color_attachments=[ctx.renderbuffer((w, h), components=4)],
                                    depth_attachment=ctx.depth_renderbuffer((w, h)))
         self.color = np.empty((h, w, 4), np.uint8)

@@ -10,7 +10,6 @@ those lose their low byte; 16-bit greyscale keeps all 16 bits.)
 from __future__ import annotations
 
 import os
-import weakref
 from pathlib import Path
 
 import numpy as np
@@ -31,10 +30,11 @@ def load_image(path: str | os.PathLike) -> np.ndarray:
     from PIL import Image
 
     p = Path(path)
+    shown = _printable(str(p))
     try:
         st = p.stat()
-    except OSError:
-        raise SceneError(f"texture image {p} not found") from None
+    except (OSError, ValueError):               # ValueError: a NUL in the name
+        raise SceneError(f"texture image {shown} not found") from None
     key = (str(p.resolve()), st.st_mtime_ns, st.st_size)
     hit = _cache.get(key)
     if hit is not None:
@@ -43,19 +43,27 @@ def load_image(path: str | os.PathLike) -> np.ndarray:
         with Image.open(p) as im:
             w, h = im.size
             if w * h > MAX_TEXTURE_PIXELS:
-                raise SceneError(f"texture image {p} is {w}x{h} pixels, more than the "
+                raise SceneError(f"texture image {shown} is {w}x{h} pixels, more than the "
                                  f"{MAX_TEXTURE_PIXELS} glpipe accepts; scale it down")
             texels = _to_float(im)
     except SceneError:
         raise
     except Exception as e:  # Pillow raises many types for corrupt or unsupported files
-        raise SceneError(f"texture image {p} cannot be read: {e}") from None
+        raise SceneError(f"texture image {shown} cannot be read: {e}") from None
     texels = np.ascontiguousarray(texels[::-1])
     texels.setflags(write=False)
     if len(_cache) > 64:
         _cache.clear()
     _cache[key] = texels
     return texels
+
+
+def _printable(name: str) -> str:
+    """A path as a message can show it (names read with surrogateescape included)."""
+    try:
+        return name.encode("utf-8", "surrogateescape").decode("utf-8", "replace")
+    except UnicodeEncodeError:
+        return name.encode("utf-8", "backslashreplace").decode("utf-8")
 
 
 def _to_float(im) -> np.ndarray:
@@ -81,32 +89,4 @@ def _to_float(im) -> np.ndarray:
 def _grey(a: np.ndarray) -> np.ndarray:
     out = np.ones(a.shape + (4,), np.float32)
     out[..., :3] = a[..., None]
-    return out
-
-
-_frames: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
-
-
-def corner_tangents(mesh) -> tuple[np.ndarray, np.ndarray]:
-    """Per-corner surface tangents along s and t, object space: (3F, 3) float32 each.
-
-    For each face, P_s = dP/ds and P_t = dP/dt from its positions and texture
-    coordinates (the same vectors for the face's three corners); zero where the
-    texture coordinates are degenerate.
-    """
-    hit = _frames.get(mesh)
-    if hit is not None:
-        return hit
-    p, _n, t = mesh.corners()
-    p = p.reshape(-1, 3, 3).astype(np.float64)
-    t = t.reshape(-1, 3, 2).astype(np.float64)
-    dp1, dp2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
-    dt1, dt2 = t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]
-    det = dt1[:, 0] * dt2[:, 1] - dt2[:, 0] * dt1[:, 1]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        r = np.where(det != 0, 1.0 / det, 0.0)[:, None]
-    ts = (dp1 * dt2[:, 1:2] - dp2 * dt1[:, 1:2]) * r
-    tt = (dp2 * dt1[:, 0:1] - dp1 * dt2[:, 0:1]) * r
-    out = (np.repeat(ts, 3, axis=0).astype(np.float32), np.repeat(tt, 3, axis=0).astype(np.float32))
-    _frames[mesh] = out
     return out

@@ -111,6 +111,17 @@ def _screen_t(A, B, new, t):
     return result
 
 
+def clip_codes(pos_clip: np.ndarray) -> np.ndarray:
+    """The driver's clip mask per vertex: (..., 4) clip coordinates -> (...) uint8 with
+    bit p set where the distance to plane p is < 0 (w - x < 0 is exactly x > w in floats).
+    NaN compares false everywhere, so a non-finite vertex needs ``np.isfinite`` too."""
+    x, y, z, w = pos_clip[..., 0], pos_clip[..., 1], pos_clip[..., 2], pos_clip[..., 3]
+    with np.errstate(invalid="ignore"):
+        return ((x > w).view(np.uint8) | ((-x > w).view(np.uint8) << 1) | ((y > w).view(np.uint8) << 2)
+                | ((-y > w).view(np.uint8) << 3) | ((-z > w).view(np.uint8) << 4)
+                | ((z > w).view(np.uint8) << 5))
+
+
 def clip_triangles(pos_clip: np.ndarray, values: np.ndarray, linear=None) -> Clipped:
     """(T, 3, 4) clip-space corners and (T, 3, K) attributes -> clipped triangles.
 
@@ -120,13 +131,7 @@ def clip_triangles(pos_clip: np.ndarray, values: np.ndarray, linear=None) -> Cli
     pos_clip = pos_clip.astype(F32, copy=False)
     K = values.shape[2]
     linear = np.broadcast_to(np.asarray(False if linear is None else linear, bool), (K,))
-    x, y, z, w = pos_clip[..., 0], pos_clip[..., 1], pos_clip[..., 2], pos_clip[..., 3]
-    with np.errstate(invalid="ignore"):
-        # the driver's clip mask: bit p set where the distance to plane p is < 0
-        # (w - x < 0 is exactly x > w in floats)
-        code = ((x > w).view(np.uint8) | ((-x > w).view(np.uint8) << 1) | ((y > w).view(np.uint8) << 2)
-                | ((-y > w).view(np.uint8) << 3) | ((-z > w).view(np.uint8) << 4)
-                | ((z > w).view(np.uint8) << 5))
+    code = clip_codes(pos_clip)
     any_out = code[:, 0] | code[:, 1] | code[:, 2]      # planes the triangle must be clipped against
     rejected = (code[:, 0] & code[:, 1] & code[:, 2]) != 0
     mask = ((any_out[:, None] >> np.arange(6, dtype=np.uint8)) & 1).astype(bool)

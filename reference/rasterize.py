@@ -78,10 +78,30 @@ def snap(xy_window: np.ndarray) -> np.ndarray:
     return np.rint(v).astype(np.int64)
 
 
-def setup(window: np.ndarray, width: int, height: int, cull: str = "none") -> TriangleSetup:
-    """(T, 3, 4) window-space corners -> oriented, culled triangles with edge functions."""
+def vertex_fixed(window: np.ndarray):
+    """Snapped x, y (..., 2) int64 and a usable flag (...) for window positions (..., 4):
+    finite, and within what the 32-bit fixed-point set-up holds (clipping keeps real
+    scenes far inside it)."""
+    with np.errstate(invalid="ignore", over="ignore"):
+        ok = (np.isfinite(window[..., 2]) & (np.abs(window[..., 0]) < 2 ** 22)
+              & (np.abs(window[..., 1]) < 2 ** 22))
+        xy = snap(window[..., :2])
+    xy[~ok] = 0
+    return xy, ok
+
+
+def setup(window: np.ndarray, width: int, height: int, cull: str = "none", fixed=None) -> TriangleSetup:
+    """(T, 3, 4) window-space corners -> oriented, culled triangles with edge functions.
+
+    fixed: optional (xy (T, 3, 2) int64, ok (T, 3) bool) from ``vertex_fixed``, when the
+    caller snapped shared vertices once.
+    """
     window = window.astype(F32, copy=False)
     T = len(window)
+    if fixed is not None:
+        xy, ok = fixed
+        finite = ok[:, 0] & ok[:, 1] & ok[:, 2]
+        return _setup(window, xy, finite, width, height, cull)
     # column by column: NumPy reductions over a length-3 axis are slow
     with np.errstate(invalid="ignore", over="ignore"):
         # finite, and within what the 32-bit fixed-point set-up can hold (clipping keeps
@@ -93,6 +113,10 @@ def setup(window: np.ndarray, width: int, height: int, cull: str = "none") -> Tr
                 finite &= np.abs(window[:, k, j]) < 2 ** 22
         xy = snap(window[..., :2])
     xy[~finite] = 0
+    return _setup(window, xy, finite, width, height, cull)
+
+
+def _setup(window, xy, finite, width, height, cull) -> TriangleSetup:
     x, y = xy[..., 0], xy[..., 1]
     dx01, dy01 = x[:, 0] - x[:, 1], y[:, 0] - y[:, 1]
     dx20, dy20 = x[:, 2] - x[:, 0], y[:, 2] - y[:, 0]

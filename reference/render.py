@@ -67,45 +67,64 @@ def draw_object(fb: FrameBuffer, draw: DrawCall, prep: Prepared, order_base: int
     verts = transform.vertex_stage(vin.positions, vin.normals, draw.modelview, draw.projection,
                                    draw.normal_matrix)
     outs = shade.vertex_outputs(draw, prep, verts, vin, mesh, slots)
-    # window positions of the distinct vertices, for triangles that need no clipping
+    # per distinct vertex: clip codes, window position, snapped position — a triangle
+    # none of whose corners is outside the view volume uses them as they are
+    codes = clip.clip_codes(verts.pos_clip)
+    codes[~np.isfinite(verts.pos_clip).all(axis=1)] = 0xFF
     window_vertex = transform.viewport_transform(verts.pos_clip, fb.width, fb.height)
+    fixed_vertex = rasterize.vertex_fixed(window_vertex)
+    per_vertex = (codes, window_vertex, fixed_vertex)
     t = _lap(timings, "vertex", t)
     T = mesh.n_faces
     for a in range(0, T, FACES_PER_CHUNK):
         b = min(T, a + FACES_PER_CHUNK)
-        _draw_faces(fb, draw, prep, outs, slots, verts, window_vertex, a, b, order_base, timings)
+        _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base, timings)
     return T
 
 
-def _draw_faces(fb, draw, prep, outs, slots, verts, window_vertex, a, b, order_base, timings):
+# Visible fragments shaded at a time: bounds memory when a few triangles cover a big image.
+FRAGMENTS_PER_BATCH = 1 << 20
+
+
+def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base, timings):
     """Faces a..b of one object: clip, rasterize, depth test, shade."""
     t = time.perf_counter()
-    values = outs.corners(a, b)
-    if outs.flat.any():
-        # the provoking (first) vertex's flat values on every corner survive clipping unchanged
-        values[:, :, outs.flat] = values[:, :1, outs.flat]
-    pos_clip = verts.pos_clip[outs.corner_vertex[3 * a:3 * b]].reshape(b - a, 3, 4)
-    t = _lap(timings, "vertex", t)
-    clipped = clip.clip_triangles(pos_clip, values, linear=outs.linear)
-    if clipped.unchanged:
-        window = window_vertex[outs.corner_vertex[3 * a:3 * b]].reshape(b - a, 3, 4)
+    codes, window_vertex, (xy_vertex, ok_vertex) = per_vertex
+    cv = outs.corner_vertex[3 * a:3 * b].reshape(b - a, 3)
+    if not codes[cv].any():
+        # nothing to clip: corners straight from the distinct vertices
+        window = window_vertex[cv]
+        t = _lap(timings, "clip", t)
+        tris = rasterize.setup(window, fb.width, fb.height, draw.obj.cull, fixed=(xy_vertex[cv], ok_vertex[cv]))
+        source = tris.source
+        corner_values = None
     else:
+        values = outs.corners(a, b)
+        if outs.flat.any():
+            # the provoking (first) vertex's flat values on every corner survive clipping unchanged
+            values[:, :, outs.flat] = values[:, :1, outs.flat]
+        clipped = clip.clip_triangles(verts.pos_clip[cv], values, linear=outs.linear)
         window = transform.viewport_transform(clipped.pos_clip, fb.width, fb.height, clipped.made)
-    t = _lap(timings, "clip", t)
-    tris = rasterize.setup(window, fb.width, fb.height, draw.obj.cull)
+        t = _lap(timings, "clip", t)
+        tris = rasterize.setup(window, fb.width, fb.height, draw.obj.cull)
+        source = clipped.source[tris.source]
+        corner_values = clipped.values
     frags = rasterize.coverage(tris)
     t = _lap(timings, "rasterize", t)
     win = tris.window
     z = interpolate(win, win[:, :, 2:3], frags.tri, frags.x, frags.y, perspective=False)[:, 0]
     pixel = frags.y * fb.width + frags.x
-    order = order_base + a + clipped.source[tris.source[frags.tri]]
+    order = order_base + a + source[frags.tri]
     visible = depth.resolve(pixel, depth.quantize(z), order, fb.zbuf, draw.obj.depth_func)
     t = _lap(timings, "depth", t)
     if not prep.depth_only and len(visible):
-        vals = clipped.values[tris.source[:, None], tris.corners]
-        f = visible
-        fb.color[pixel[f]] = shade.fragment_colors(draw, prep, outs, slots, win, vals, tris.front,
-                                                   frags.tri[f], frags.x[f], frags.y[f])
+        if corner_values is None:
+            vals = outs.unique[cv[tris.source[:, None], tris.corners]]
+        else:
+            vals = corner_values[tris.source[:, None], tris.corners]
+        for f in (visible[i:i + FRAGMENTS_PER_BATCH] for i in range(0, len(visible), FRAGMENTS_PER_BATCH)):
+            fb.color[pixel[f]] = shade.fragment_colors(draw, prep, outs, slots, win, vals, tris.front,
+                                                       frags.tri[f], frags.x[f], frags.y[f])
     if not prep.depth_only:
         fb.drawn[pixel[visible]] = True
     _lap(timings, "shade", t)

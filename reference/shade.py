@@ -30,38 +30,36 @@ F32 = np.float32
 class VertexOutputs:
     """What the vertex stage hands on.
 
-    unique: (V', Ku) float32 values per distinct vertex; corner_vertex: (3F,) its index
-    per face corner; corner_extra(a, b): per-corner columns of faces a..b (the face
-    tangents, which belong to a face, not a vertex), or None
-    columns: name -> slice into the K = Ku + Kc columns
+    unique: (V', K) float32 values per distinct vertex; corner_vertex: (3F,) its index
+    per face corner
+    columns: name -> slice into the K columns
     linear: (K,) bool, screen-linear (``noperspective``) columns
     flat:   (K,) bool, constant (provoking-vertex) columns
     """
 
     unique: np.ndarray
     corner_vertex: np.ndarray
-    corner_extra: object
     columns: dict
     linear: np.ndarray
     flat: np.ndarray
 
     def corners(self, a: int, b: int) -> np.ndarray:
         """(b - a, 3, K) values of the corners of faces a..b."""
-        v = self.unique[self.corner_vertex[3 * a:3 * b]]
-        if self.corner_extra is not None:
-            v = np.hstack([v, self.corner_extra(a, b)])
-        return v.reshape(b - a, 3, -1)
+        return self.unique[self.corner_vertex[3 * a:3 * b]].reshape(b - a, 3, -1)
 
 
 def vertex_outputs(draw: DrawCall, prep: Prepared, verts, vin, mesh, slots) -> VertexOutputs:
     """verts: the vertex stage's outputs per distinct vertex (vin: reference.transform.VertexInput)."""
     obj = draw.obj
     parts = []          # (name, array (n, c), mode) with mode object | smooth | linear
-    extra = []          # per-corner parts
+    uses = {s.texture.use for s in slots}
     if obj.shading == "phong":
         parts += [("pos", verts.pos_eye, "object"), ("normal", verts.normal_eye, "object")]
-        if slots:
-            extra += [("tangent_s", 3, "object"), ("tangent_t", 3, "object")]
+        if "bump" in uses:
+            from glpipe.geometry import vertex_tangents
+            ts, tt = vertex_tangents(mesh)
+            m3 = draw.modelview[:3, :3]
+            parts += [("tangent_s", mat_vec(m3, ts), "object"), ("tangent_t", mat_vec(m3, tt), "object")]
     elif slots:
         shin, L = obj.material.shininess, prep.lights
         A, D, S = lighting.light_terms(verts.pos_eye, verts.normal_eye, shin, L)
@@ -77,10 +75,12 @@ def vertex_outputs(draw: DrawCall, prep: Prepared, verts, vin, mesh, slots) -> V
             back = lighting.phong_lighting(verts.pos_eye, -verts.normal_eye, obj.material, prep.lights,
                                            prep.global_ambient)
             parts += [("color_back", back, "object")]
-    if slots:
-        parts += [("st", vin.texcoords, "smooth"), ("st_affine", vin.texcoords, "linear")]
+    if any(not s.affine for s in slots):
+        parts += [("st", vin.texcoords, "smooth")]
+    if any(s.affine for s in slots):
+        parts += [("st_affine", vin.texcoords, "linear")]
     columns, linear, flat, k = {}, [], [], 0
-    for name, width, mode in [(n, a.shape[1], m) for n, a, m in parts] + extra:
+    for name, width, mode in [(n, a.shape[1], m) for n, a, m in parts]:
         columns[name] = slice(k, k + width)
         k += width
         if mode == "object":
@@ -88,15 +88,7 @@ def vertex_outputs(draw: DrawCall, prep: Prepared, verts, vin, mesh, slots) -> V
         linear += [mode == "linear"] * width
         flat += [mode == "flat"] * width
     unique = np.hstack([a.astype(F32) for _, a, _ in parts])
-    corner_extra = None
-    if extra:
-        from glpipe.textures import corner_tangents
-        ts, tt = corner_tangents(mesh)
-        m3 = draw.modelview[:3, :3]
-
-        def corner_extra(a, b):
-            return np.hstack([mat_vec(m3, ts[3 * a:3 * b]), mat_vec(m3, tt[3 * a:3 * b])]).astype(F32)
-    return VertexOutputs(unique, vin.corner_vertex, corner_extra, columns, np.array(linear), np.array(flat))
+    return VertexOutputs(unique, vin.corner_vertex, columns, np.array(linear), np.array(flat))
 
 
 def fragment_colors(draw: DrawCall, prep: Prepared, outs: VertexOutputs, slots, window, values,
@@ -114,6 +106,8 @@ def fragment_colors(draw: DrawCall, prep: Prepared, outs: VertexOutputs, slots, 
     if outs.flat.any():
         v[:, outs.flat] = values[tri, 0][:, outs.flat]      # corner 0 is the provoking vertex
     col = {name: v[:, s] for name, s in outs.columns.items()}
+    col.setdefault("st", col.get("st_affine"))
+    col.setdefault("st_affine", col.get("st"))
     facing = front[tri][:, None]
     L, ga = prep.lights, prep.global_ambient
     if obj.shading == "phong":
@@ -122,8 +116,9 @@ def fragment_colors(draw: DrawCall, prep: Prepared, outs: VertexOutputs, slots, 
             normal = np.where(facing, normal, -normal)
         if not slots:
             return lighting.phong_lighting(col["pos"], normal, obj.material, L, ga)
-        normal = texture.bump_normal(slots, normal, col["tangent_s"], col["tangent_t"], col["st"],
-                                     col["st_affine"])
+        if "tangent_s" in col:
+            normal = texture.bump_normal(slots, normal, col["tangent_s"], col["tangent_t"], col["st"],
+                                         col["st_affine"])
         rho_a, rho_d, rho_s, emission = texture.textured_material(slots, obj.material, col["st"],
                                                                   col["st_affine"])
         A, D, S = lighting.light_terms(col["pos"], normal, obj.material.shininess, L)

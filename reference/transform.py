@@ -7,51 +7,13 @@ bit-for-bit against transform feedback (tests/test_reference_stages.py).
 """
 from __future__ import annotations
 
-import weakref
 from dataclasses import dataclass
 
 import numpy as np
 
 F32 = np.float32
-_unique: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
-
-
-@dataclass(frozen=True)
-class VertexInput:
-    """The distinct vertices of a mesh: each distinct (position, normal, texcoord) triple
-    of the faces' corners, processed once however many faces share it.
-
-    corner_vertex: (3F,) int64, the distinct vertex of each face corner
-    positions (V', 3), normals (V', 3), texcoords (V', 2): float32, object space
-    """
-
-    corner_vertex: np.ndarray
-    positions: np.ndarray
-    normals: np.ndarray
-    texcoords: np.ndarray
-
-
-def vertex_input(mesh) -> VertexInput:
-    """Per-mesh distinct vertices (cached while the mesh lives). A GPU runs the vertex
-    shader once per corner here (non-indexed draws); the results are the same per
-    distinct input, so the reference computes each once."""
-    hit = _unique.get(mesh)
-    if hit is not None:
-        return hit
-    fp = mesh.face_positions.reshape(-1).astype(np.int64)
-    fn = mesh.face_normals.reshape(-1).astype(np.int64)
-    has_tex = mesh.face_texcoords is not None and len(mesh.texcoords)
-    ft = mesh.face_texcoords.reshape(-1).astype(np.int64) if has_tex else np.zeros_like(fp)
-    n_n, n_t = max(len(mesh.normals), 1), max(len(mesh.texcoords), 1)
-    key = (fp * n_n + fn) * n_t + ft
-    uniq, corner_vertex = np.unique(key, return_inverse=True)
-    first = np.zeros(len(uniq), np.int64)
-    first[corner_vertex[::-1]] = np.arange(len(key))[::-1]   # a corner of each distinct vertex
-    tex = (mesh.texcoords[ft[first]] if has_tex else np.zeros((len(uniq), 2), F32))
-    out = VertexInput(corner_vertex.reshape(-1).astype(np.int64), mesh.positions[fp[first]],
-                      mesh.normals[fn[first]], np.ascontiguousarray(tex, F32))
-    _unique[mesh] = out
-    return out
+# The distinct vertices of a mesh, shared with the GL path (which draws them indexed).
+from glpipe.geometry import VertexInput, vertex_input  # noqa: E402,F401
 
 
 def mat_vec(m: np.ndarray, v: np.ndarray) -> np.ndarray:

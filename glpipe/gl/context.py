@@ -59,21 +59,25 @@ class GLContext:
         current, EGL still believes its context is current and would skip the switch, so
         the EGL context is released and made current again explicitly.
         """
-        if _current[0] is self:
-            return
         if self.backend == "osmesa":
             lib, handle, buf = self._keepalive
+            if _current[0] is self and lib.OSMesaGetCurrentContext() == handle:
+                return
             if not lib.OSMesaMakeCurrent(handle, buf, 0x1401, 2, 2):
                 raise BackendError("OSMesa: OSMesaMakeCurrent failed")
         else:
+            egl, dpy, draw, read, ectx = self._keepalive
+            # another library (pyrender, a user's own moderngl context) may have made its
+            # EGL context current since: ask EGL, not only our own bookkeeping
+            if _current[0] is self and egl.eglGetCurrentContext() == ectx:
+                return
             prev = _current[0]
             if prev is not None and prev.backend == "osmesa":
                 # unbind OSMesa first, or EGL's release would flush into OSMesa's context
                 prev._keepalive[0].OSMesaMakeCurrent(None, None, 0, 0, 0)
-            egl, dpy, draw, read, ectx = self._keepalive
-            egl.eglMakeCurrent(dpy, None, None, None)
+                egl.eglMakeCurrent(dpy, None, None, None)
             if not egl.eglMakeCurrent(dpy, draw, read, ectx):
-                raise BackendError("EGL: eglMakeCurrent failed when switching back from OSMesa")
+                raise BackendError("EGL: eglMakeCurrent failed when switching back to glpipe's context")
         _current[0] = self
 
     def mesh_buffer(self, key, build, key_object=None):
@@ -160,6 +164,7 @@ def _osmesa() -> GLContext:
     lib.OSMesaGetProcAddress.restype = ctypes.c_void_p
     lib.OSMesaGetProcAddress.argtypes = [ctypes.c_char_p]
     lib.OSMesaDestroyContext.argtypes = [ctypes.c_void_p]
+    lib.OSMesaGetCurrentContext.restype = ctypes.c_void_p
     attrs = (ctypes.c_int * 11)(_OSMESA_FORMAT, _OSMESA_RGBA, _OSMESA_DEPTH_BITS, 24,
                                 _OSMESA_PROFILE, _OSMESA_CORE_PROFILE, _OSMESA_MAJOR, 3, _OSMESA_MINOR, 3, 0)
     handle = lib.OSMesaCreateContextAttribs(attrs, None)

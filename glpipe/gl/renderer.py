@@ -12,6 +12,7 @@ import numpy as np
 
 from ..errors import BackendError, ShaderError
 from ..frame import Frame
+from ..geometry import vertex_input, vertex_tangents
 from ..prepare import Prepared, prepare, texture_slots
 from ..scene import MAX_LIGHTS, Scene
 from ..shaders import format_compile_error, load_shader
@@ -46,20 +47,26 @@ def _program(gl: GLContext, shading: str, interpolation: str, shader_dir,
 
 
 def _mesh_vbo(gl: GLContext, mesh):
-    """Per-corner positions and normals (3F rows of 6 float32), cached on the context."""
+    """Positions and normals of the mesh's distinct vertices (V' rows of 6 float32)."""
     def build(m):
-        p, n, _t = m.corners()
-        return gl.ctx.buffer(np.ascontiguousarray(np.hstack([p, n]), dtype=np.float32))
+        v = vertex_input(m)
+        return gl.ctx.buffer(np.ascontiguousarray(np.hstack([v.positions, v.normals]), dtype=np.float32))
     return gl.mesh_buffer(mesh, build)
 
 
-def _texture_vbo(gl: GLContext, mesh):
-    """Per-corner texture coordinates and s/t tangents (3F rows of 8 float32)."""
-    from ..textures import corner_tangents
+def _index_buffer(gl: GLContext, mesh):
+    """The faces as uint32 indices into the distinct vertices (3F)."""
     def build(m):
-        _p, _n, t = m.corners()
-        ts, tt = corner_tangents(m)
-        return gl.ctx.buffer(np.ascontiguousarray(np.hstack([t, ts, tt]), dtype=np.float32))
+        return gl.ctx.buffer(vertex_input(m).corner_vertex.astype(np.uint32))
+    return gl.mesh_buffer(("index", mesh), build, key_object=mesh)
+
+
+def _texture_vbo(gl: GLContext, mesh):
+    """Texture coordinates and s/t tangents of the distinct vertices (V' rows of 8 float32)."""
+    def build(m):
+        ts, tt = vertex_tangents(m)
+        return gl.ctx.buffer(np.ascontiguousarray(np.hstack([vertex_input(m).texcoords, ts, tt]),
+                                                  dtype=np.float32))
     return gl.mesh_buffer(("tex", mesh), build, key_object=mesh)
 
 
@@ -252,7 +259,8 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
                               "check your shader copy")
         if slots:
             _texture_uniforms(gl, prog, slots)
-        vao = ctx.vertex_array(prog, _vertex_buffers(gl, prog, obj.mesh, bool(slots)))
+        vao = ctx.vertex_array(prog, _vertex_buffers(gl, prog, obj.mesh, bool(slots)),
+                               index_buffer=_index_buffer(gl, obj.mesh), index_element_size=4)
         vao.render(moderngl.TRIANGLES)
         vao.release()
     t2 = time.perf_counter()
