@@ -227,14 +227,13 @@ class Minimal:
         self.programs = {}
         self.vbos = {}
 
-    def program(self, base: str, textured: bool):
+    def program(self, base: str, slots):
         import moderngl  # noqa: F401
+        from glpipe.gl.renderer import texture_defines
         from glpipe.shaders import load_shader
-        key = (base, textured)
+        key = (base, tuple(sorted(texture_defines(slots).items())))
         if key not in self.programs:
-            defines = {"INTERP": "smooth"}
-            if textured:
-                defines["TEXTURED"] = "1"
+            defines = {"INTERP": "smooth", **texture_defines(slots)}
             vs = load_shader(f"{base}.vert", None, defines).text
             fs = load_shader(f"{base}.frag", None, defines).text
             self.programs[key] = self.ctx.program(vertex_shader=vs, fragment_shader=fs)
@@ -270,7 +269,7 @@ class Minimal:
         slots = texture_slots(obj)
         textured = bool(slots)
         base = "phong" if obj.shading == "phong" else "vertex_lit"
-        prog = self.program(base, textured)
+        prog = self.program(base, slots)
         _uset(prog, "u_modelview", draw.modelview.T)
         _uset(prog, "u_projection", draw.projection.T)
         _uset(prog, "u_normal_matrix", draw.normal_matrix.T)
@@ -292,15 +291,10 @@ class Minimal:
         self.texture = None
         if textured:
             s = slots[0]
-            on, kind = [False] * 5, [0] * 5
             scale = np.ones((5, 2), np.float32)
             p0, p1 = np.zeros((5, 4), np.float32), np.zeros((5, 4), np.float32)
             ca, cb = np.zeros((5, 3), np.float32), np.zeros((5, 3), np.float32)
-            on[s.slot], kind[s.slot] = True, s.kind
             scale[s.slot], p0[s.slot], p1[s.slot], ca[s.slot], cb[s.slot] = s.scale, s.p0, s.p1, s.color_a, s.color_b
-            for name, val in (("u_tex_on", on), ("u_tex_kind", kind), ("u_tex_affine", [False] * 5),
-                              ("u_tex_mirror", [False] * 5)):
-                _uset(prog, name, val)
             for name, arr in (("u_tex_scale", scale), ("u_tex_p0", p0), ("u_tex_p1", p1),
                               ("u_tex_color_a", ca), ("u_tex_color_b", cb)):
                 _uset(prog, name, arr)

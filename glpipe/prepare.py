@@ -7,6 +7,7 @@ driver: the remaining differences are the GPU's arithmetic, not our set-up.
 from __future__ import annotations
 
 import math
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -70,9 +71,24 @@ def _unit(v) -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
+_prepared: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
 def prepare(scene: Scene, width: int | None = None, height: int | None = None,
             depth_only: bool = False) -> Prepared:
+    """The float32 matrices and eye-space lights of ``scene`` at this size (scenes are
+    immutable, so the result is kept while the scene lives)."""
     width, height = check_size(width or scene.width, height or scene.height)
+    per_scene = _prepared.get(scene)
+    if per_scene is None:
+        per_scene = _prepared[scene] = {}
+    hit = per_scene.get((width, height, depth_only))
+    if hit is None:
+        hit = per_scene[(width, height, depth_only)] = _prepare(scene, width, height, depth_only)
+    return hit
+
+
+def _prepare(scene: Scene, width: int, height: int, depth_only: bool) -> Prepared:
     view = scene.camera.view_matrix()
     proj = scene.camera.projection_matrix(width, height)
     draws = []

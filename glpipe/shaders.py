@@ -144,12 +144,24 @@ def load_shader(name: str, directory: str | os.PathLike | None = None,
     Cached on the contents' modification stamps, so an edited file is re-read on the
     next call and an unchanged one costs a stat per file.
     """
+    key = (name, os.fspath(directory) if directory else os.environ.get("GLPIPE_SHADERS"),
+           tuple(sorted((defines or {}).items())))
+    hit = _fast.get(key)
+    if hit is not None and _stamp(hit.files) == _stamps.get((hit.files[0], key[2])):
+        return hit           # the same files, unchanged: one stat per file
     d = shader_dir(directory)
     path = (d / name).resolve()
     if not path.is_file():
         raise ShaderError(f"shader {name!r} not found in {d}; the shipped shaders are in "
                           f"{packaged_shader_dir()} (`glpipe shaders export DIR` copies them)")
-    return _load(path, tuple(sorted((defines or {}).items())))
+    src = _load(path, key[2])
+    if len(_fast) > 256:
+        _fast.clear()
+    _fast[key] = src
+    return src
+
+
+_fast: dict = {}
 
 
 def format_compile_error(stage: str, source: ShaderSource, log: str, context: int = 2) -> str:

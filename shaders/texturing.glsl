@@ -15,11 +15,10 @@ uniform sampler2D u_tex_diffuse;
 uniform sampler2D u_tex_specular;
 uniform sampler2D u_tex_bump;
 
-uniform bool u_tex_on[5];
-uniform int u_tex_kind[5];         // 0: image, else procedural_texture's kind
+// Which slots exist, and each one's kind, coordinates and wrap, are compile-time choices
+// (glpipe defines TEX_<USE>, TEX_<USE>_KIND, TEX_<USE>_AFFINE, TEX_<USE>_MIRROR): the driver
+// then runs only the lookups an object uses. The parameters are uniforms.
 uniform vec2 u_tex_scale[5];       // repetitions along s and t
-uniform bool u_tex_affine[5];      // screen-linear (affine) texture coordinates
-uniform bool u_tex_mirror[5];      // mirrored repeat, folded into [0, 1] before a clamped lookup
 uniform vec4 u_tex_p0[5];
 uniform vec4 u_tex_p1[5];
 uniform vec3 u_tex_color_a[5];
@@ -27,20 +26,25 @@ uniform vec3 u_tex_color_b[5];
 uniform float u_bump_height;
 
 // the lookup coordinate of a slot: texture coordinates times the repetitions
-vec2 tex_coord(int slot, vec2 st_persp, vec2 st_affine)
+vec2 tex_coord(int slot, bool affine, vec2 st_persp, vec2 st_affine)
 {
-    return (u_tex_affine[slot] ? st_affine : st_persp) * u_tex_scale[slot];
+    return (affine ? st_affine : st_persp) * u_tex_scale[slot];
 }
 
-vec4 tex_lookup(int slot, sampler2D image, vec2 u)
+// kind 0: the image, folded into [0, 1] first for mirrored repeat (then looked up clamped)
+vec4 tex_lookup(int slot, int kind, bool mirror, sampler2D image, vec2 u)
 {
-    if (u_tex_kind[slot] != 0)
-        return procedural_texture(u_tex_kind[slot], u, u_tex_p0[slot], u_tex_p1[slot],
-                                  u_tex_color_a[slot], u_tex_color_b[slot]);
-    if (u_tex_mirror[slot])
+    if (kind != 0)
+        return procedural_texture(kind, u, u_tex_p0[slot], u_tex_p1[slot], u_tex_color_a[slot],
+                                  u_tex_color_b[slot]);
+    if (mirror)
         u = 1.0 - abs(fract(u * 0.5) * 2.0 - 1.0);
     return texture(image, u);
 }
+
+#define TEX_SAMPLE(USE, SLOT, IMAGE) \
+    tex_lookup(SLOT, TEX_##USE##_KIND, TEX_##USE##_MIRROR != 0, IMAGE, \
+               tex_coord(SLOT, TEX_##USE##_AFFINE != 0, st_persp, st_affine))
 
 // The material with its textures applied: color adds to the emission (the face glows),
 // ambient/diffuse/specular multiply those coefficients.
@@ -51,14 +55,18 @@ void textured_material(vec2 st_persp, vec2 st_affine, out vec3 rho_a, out vec3 r
     rho_d = u_mat_diffuse;
     rho_s = u_mat_specular;
     emission = u_mat_emission;
-    if (u_tex_on[SLOT_COLOR])
-        emission += tex_lookup(SLOT_COLOR, u_tex_color, tex_coord(SLOT_COLOR, st_persp, st_affine)).rgb;
-    if (u_tex_on[SLOT_AMBIENT])
-        rho_a *= tex_lookup(SLOT_AMBIENT, u_tex_ambient, tex_coord(SLOT_AMBIENT, st_persp, st_affine)).rgb;
-    if (u_tex_on[SLOT_DIFFUSE])
-        rho_d *= tex_lookup(SLOT_DIFFUSE, u_tex_diffuse, tex_coord(SLOT_DIFFUSE, st_persp, st_affine)).rgb;
-    if (u_tex_on[SLOT_SPECULAR])
-        rho_s *= tex_lookup(SLOT_SPECULAR, u_tex_specular, tex_coord(SLOT_SPECULAR, st_persp, st_affine)).rgb;
+#ifdef TEX_COLOR
+    emission += TEX_SAMPLE(COLOR, SLOT_COLOR, u_tex_color).rgb;
+#endif
+#ifdef TEX_AMBIENT
+    rho_a *= TEX_SAMPLE(AMBIENT, SLOT_AMBIENT, u_tex_ambient).rgb;
+#endif
+#ifdef TEX_DIFFUSE
+    rho_d *= TEX_SAMPLE(DIFFUSE, SLOT_DIFFUSE, u_tex_diffuse).rgb;
+#endif
+#ifdef TEX_SPECULAR
+    rho_s *= TEX_SAMPLE(SPECULAR, SLOT_SPECULAR, u_tex_specular).rgb;
+#endif
 }
 
 // Blinn's bump mapping: the height h (the bump texture's red channel) tilts the normal,
@@ -66,17 +74,20 @@ void textured_material(vec2 st_persp, vec2 st_affine, out vec3 rho_a, out vec3 r
 // and h_s, h_t central differences one texel (1/256 for procedural heights) apart.
 vec3 bump_normal(vec3 normal_eye, vec3 tangent_s, vec3 tangent_t, vec2 st_persp, vec2 st_affine)
 {
-    if (!u_tex_on[SLOT_BUMP])
-        return normal_eye;
-    vec2 u = tex_coord(SLOT_BUMP, st_persp, st_affine);
-    vec2 step_u = (u_tex_kind[SLOT_BUMP] != 0) ? vec2(1.0 / 256.0) : 1.0 / vec2(textureSize(u_tex_bump, 0));
-    float h_px = tex_lookup(SLOT_BUMP, u_tex_bump, u + vec2(step_u.x, 0.0)).r;
-    float h_mx = tex_lookup(SLOT_BUMP, u_tex_bump, u - vec2(step_u.x, 0.0)).r;
-    float h_py = tex_lookup(SLOT_BUMP, u_tex_bump, u + vec2(0.0, step_u.y)).r;
-    float h_my = tex_lookup(SLOT_BUMP, u_tex_bump, u - vec2(0.0, step_u.y)).r;
+#ifdef TEX_BUMP
+    vec2 u = tex_coord(SLOT_BUMP, TEX_BUMP_AFFINE != 0, st_persp, st_affine);
+    vec2 step_u = (TEX_BUMP_KIND != 0) ? vec2(1.0 / 256.0) : 1.0 / vec2(textureSize(u_tex_bump, 0));
+    bool mirror = TEX_BUMP_MIRROR != 0;
+    float h_px = tex_lookup(SLOT_BUMP, TEX_BUMP_KIND, mirror, u_tex_bump, u + vec2(step_u.x, 0.0)).r;
+    float h_mx = tex_lookup(SLOT_BUMP, TEX_BUMP_KIND, mirror, u_tex_bump, u - vec2(step_u.x, 0.0)).r;
+    float h_py = tex_lookup(SLOT_BUMP, TEX_BUMP_KIND, mirror, u_tex_bump, u + vec2(0.0, step_u.y)).r;
+    float h_my = tex_lookup(SLOT_BUMP, TEX_BUMP_KIND, mirror, u_tex_bump, u - vec2(0.0, step_u.y)).r;
     // d h / d s = d h / d u * scale
     float h_s = (h_px - h_mx) / (2.0 * step_u.x) * u_tex_scale[SLOT_BUMP].x;
     float h_t = (h_py - h_my) / (2.0 * step_u.y) * u_tex_scale[SLOT_BUMP].y;
     vec3 n = normalize(normal_eye);
     return n + u_bump_height * (h_s * cross(n, tangent_t) - h_t * cross(n, tangent_s));
+#else
+    return normal_eye;
+#endif
 }

@@ -22,13 +22,25 @@ _QUALIFIER = {"flat": "flat", "perspective": "smooth", "linear": "noperspective"
 _PROGRAMS = {"flat": "vertex_lit", "gouraud": "vertex_lit", "phong": "phong"}
 
 
+def texture_defines(slots) -> dict:
+    """The preprocessor defines that compile an object's texture slots into the shaders."""
+    defines = {}
+    if slots:
+        defines["TEXTURED"] = "1"
+        for s in slots:
+            use = s.texture.use.upper()
+            defines[f"TEX_{use}"] = "1"
+            defines[f"TEX_{use}_KIND"] = str(s.kind)
+            defines[f"TEX_{use}_AFFINE"] = "1" if s.affine else "0"
+            defines[f"TEX_{use}_MIRROR"] = "1" if s.texture.wrap == "mirror" else "0"
+    return defines
+
+
 def _program(gl: GLContext, shading: str, interpolation: str, shader_dir,
-             textured: bool = False) -> moderngl.Program:
+             slots=()) -> moderngl.Program:
     qualifier = "flat" if shading == "flat" else _QUALIFIER[interpolation]
     base = _PROGRAMS[shading]
-    defines = {"INTERP": qualifier}
-    if textured:
-        defines["TEXTURED"] = "1"
+    defines = {"INTERP": qualifier, **texture_defines(slots)}
     vs = load_shader(f"{base}.vert", shader_dir, defines)
     fs = load_shader(f"{base}.frag", shader_dir, defines)
     key = (vs, fs)
@@ -90,11 +102,7 @@ def _gl_texture(gl: GLContext, tex) -> moderngl.Texture:
 
 
 def _texture_uniforms(gl: GLContext, prog, slots) -> None:
-    on = [False] * 5
-    kind = [0] * 5
     scale = np.ones((5, 2), np.float32)
-    affine = [False] * 5
-    mirror = [False] * 5
     p0 = np.zeros((5, 4), np.float32)
     p1 = np.zeros((5, 4), np.float32)
     ca = np.zeros((5, 3), np.float32)
@@ -103,18 +111,13 @@ def _texture_uniforms(gl: GLContext, prog, slots) -> None:
     bump_height = 0.0
     for s in slots:
         i = s.slot
-        on[i], kind[i], affine[i] = True, s.kind, s.affine
         scale[i], p0[i], p1[i], ca[i], cb[i] = s.scale, s.p0, s.p1, s.color_a, s.color_b
-        mirror[i] = s.texture.wrap == "mirror"
         if s.slot == 4:
             bump_height = float(np.float32(s.texture.bump_height))
         if s.kind == 0:
             _gl_texture(gl, s.texture).use(location=i)
         if names[i] in prog:
             prog[names[i]].value = i
-    for name, value in (("u_tex_on", on), ("u_tex_kind", kind), ("u_tex_affine", affine),
-                        ("u_tex_mirror", mirror)):
-        _set(prog, name, value)
     for name, arr in (("u_tex_scale", scale), ("u_tex_p0", p0), ("u_tex_p1", p1),
                       ("u_tex_color_a", ca), ("u_tex_color_b", cb)):
         _set(prog, name, arr)
@@ -242,7 +245,7 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
         if obj.mesh.n_faces == 0:
             continue
         slots = texture_slots(obj)
-        prog = _program(gl, obj.shading, obj.interpolation, shaders, textured=bool(slots))
+        prog = _program(gl, obj.shading, obj.interpolation, shaders, slots)
         _set(prog, "u_modelview", draw.modelview.T)      # GLSL matrices are column-major
         _set(prog, "u_projection", draw.projection.T)
         _set(prog, "u_normal_matrix", draw.normal_matrix.T)
