@@ -78,6 +78,7 @@ __all__ = ["load_obj", "load_mtl", "ObjModel", "ObjGroup", "MtlMaterial", "subme
 _SKIP, _OTHER, _V, _VT, _VN, _F = range(6)
 _KIND_WORD = {_V: "v", _VT: "vt", _VN: "vn", _F: "f"}
 _WORD_KIND = {v: k for k, v in _KIND_WORD.items()}
+_FLOAT32_MAX = float(np.finfo(np.float32).max)   # Mesh arrays are float32
 _CHUNK = 1 << 17                        # lines per vectorised chunk (bounds temporaries)
 
 # Statements that are valid OBJ but draw nothing here (lines, points, free-form
@@ -291,6 +292,22 @@ class _Source:
         return b"".join([d[a:b] for a, b in zip(s, e)])
 
 
+def _is_file(p: Path) -> bool:
+    """Path.is_file(), but False (not OSError/ValueError) for a name too long or with a NUL."""
+    try:
+        return p.is_file()
+    except (OSError, ValueError):
+        return False
+
+
+def _printable(name: str) -> str:
+    """A file name read with surrogateescape (bytes that are not UTF-8), as a message shows it."""
+    try:
+        return name.encode("utf-8", "surrogateescape").decode("utf-8", "replace")
+    except UnicodeEncodeError:                   # a surrogate surrogateescape did not make
+        return name.encode("utf-8", "backslashreplace").decode("utf-8")
+
+
 def _strip_comment(line: bytes) -> bytes:
     """Drop a comment: a line starting with '#', or '#' after whitespace."""
     s = line.strip()
@@ -432,11 +449,12 @@ class _ObjParser:
     def _mtllib(self, i: int, rest: bytes):
         base = self.src.path.parent
         whole = rest.decode("utf-8", "surrogateescape").replace("\\", "/")
-        names = [whole] if (base / whole).is_file() else whole.split()
+        names = [whole] if _is_file(base / whole) else whole.split()
         for n in names:
             p = base / n
-            if not p.is_file():
-                raise _Bad(i, f'mtllib: material library "{n}" not found (looked for {p.absolute()})')
+            if not _is_file(p):
+                raise _Bad(i, f'mtllib: material library "{_printable(n)}" not found (looked for '
+                              f"{_printable(str(p.absolute()))})")
             key = os.path.abspath(p)
             if key in self._loaded:
                 continue
@@ -460,15 +478,18 @@ class _ObjParser:
             if got is None:
                 got = np.array([self._slow_numbers(i, word) for i in sub.tolist()], np.float64)
                 got = got.reshape(len(sub), cols)
-            bad = ~np.isfinite(got).all(axis=1)
+            bad = ~(np.abs(got) <= _FLOAT32_MAX).all(axis=1)       # NaN compares False
             if bad.any():
                 k = int(np.argmax(bad))
-                raise _Bad(int(sub[k]), self._nonfinite(word, a + k, int(sub[k])))
+                raise _Bad(int(sub[k]), self._nonfinite(word, a + k, int(sub[k]), got[k]))
             out[a:a + len(sub)] = got
         return out
 
-    def _nonfinite(self, word, k, i):
+    def _nonfinite(self, word, k, i, row):
         what = _LIST_NAMES[word][0]
+        if np.isfinite(row).all():          # finite, but beyond what a float32 Mesh holds
+            return (f'{word} ({what} {k + 1}) has a value beyond +-{_FLOAT32_MAX:.4g} in '
+                    f'"{self.src.text(i)}"; meshes are float32, every number must fit one')
         return (f'{word} ({what} {k + 1}) has a non-finite value in "{self.src.text(i)}"; '
                 "every number must be finite")
 
@@ -1044,9 +1065,12 @@ def _map_args(src, i, word, line: bytes):
                 vals.append(t.decode("utf-8", "replace"))
             k += 1
         if not vals or (name == "-mm" and len(vals) != 2) or (
-                name in ("-bm", "-boost") and not all(math.isfinite(x) for x in vals)):
+                name in ("-o", "-s", "-t", "-bm", "-boost", "-mm")
+                and not all(abs(x) <= _FLOAT32_MAX for x in vals)):        # NaN compares False
+            finite = (", each finite (within +-3.4e38)"
+                      if name in ("-o", "-s", "-t", "-bm", "-boost", "-mm") else "")
             raise src.error(i, f'{word}: option {name} needs {"1 to 3 numbers" if n == 3 else n} '
-                               f'value(s) before the file name, got "{src.text(i)}"')
+                               f'value(s) before the file name{finite}, got "{src.text(i)}"')
         opts[name] = vals
     if k >= len(toks):
         raise src.error(i, f'{word} needs an image file name like "{word} wood.png", got "{src.text(i)}"')

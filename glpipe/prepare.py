@@ -78,7 +78,8 @@ def prepare(scene: Scene, width: int | None = None, height: int | None = None,
             depth_only: bool = False) -> Prepared:
     """The float32 matrices and eye-space lights of ``scene`` at this size (scenes are
     immutable, so the result is kept while the scene lives)."""
-    width, height = check_size(width or scene.width, height or scene.height)
+    width, height = check_size(scene.width if width is None else width,
+                               scene.height if height is None else height)
     per_scene = _prepared.get(scene)
     if per_scene is None:
         per_scene = _prepared[scene] = {}

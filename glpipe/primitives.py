@@ -50,6 +50,27 @@ def _need_int(name, value, minimum):
     return int(value)
 
 
+def _need_positive(name, value):
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise SceneError(f"{name} must be a number > 0, got {value!r}")
+    v = float(value)
+    if not (math.isfinite(v) and v > 0):
+        raise SceneError(f"{name} must be a finite number > 0, got {value!r}")
+    return v
+
+
+# Refused before any array is made: a built-in mesh this large is a typo (slices = 6400000)
+# or hostile, and would take minutes and gigabytes to build.
+MAX_TRIANGLES = 4_000_000
+
+
+def _check_triangles(name, triangles, **params):
+    if triangles > MAX_TRIANGLES:
+        given = ", ".join(f"{k}={v}" for k, v in params.items())
+        raise SceneError(f"{name} {given} would make {triangles} triangles, more than the "
+                         f"{MAX_TRIANGLES} a built-in mesh may have; use smaller values")
+
+
 def sphere(slices: int = 32, stacks: int = 16, radius: float = 1.0) -> Mesh:
     """Unit-radius latitude/longitude sphere about the origin; 2·slices·(stacks-1) triangles.
 
@@ -58,6 +79,8 @@ def sphere(slices: int = 32, stacks: int = 16, radius: float = 1.0) -> Mesh:
     """
     slices = _need_int("sphere slices", slices, 3)
     stacks = _need_int("sphere stacks", stacks, 2)
+    radius = _need_positive("sphere radius", radius)
+    _check_triangles("sphere", 2 * slices * (stacks - 1), slices=slices, stacks=stacks)
     theta = np.linspace(0.0, math.pi, stacks + 1)          # from the north pole
     phi = np.linspace(0.0, 2.0 * math.pi, slices + 1)
     th, ph = np.meshgrid(theta, phi, indexing="ij")
@@ -75,6 +98,9 @@ def torus(major_segments: int = 48, minor_segments: int = 24, major_radius: floa
     """Torus about the y axis; 2·major·minor triangles; s along the ring, t around the tube."""
     mu = _need_int("torus major_segments", major_segments, 3)
     mv = _need_int("torus minor_segments", minor_segments, 3)
+    major_radius = _need_positive("torus major_radius", major_radius)
+    minor_radius = _need_positive("torus minor_radius", minor_radius)
+    _check_triangles("torus", 2 * mu * mv, major_segments=mu, minor_segments=mv)
     u = np.linspace(0.0, 2 * math.pi, mu + 1)
     v = np.linspace(0.0, 2 * math.pi, mv + 1)
     uu, vv = np.meshgrid(u, v, indexing="ij")
@@ -132,6 +158,8 @@ class _PolygonBuilder:
 def cube(tessellation: int = 1, size: float = 2.0) -> Mesh:
     """Axis-aligned cube of edge ``size`` about the origin; each face its own (s, t) square."""
     n = _need_int("cube tessellation", tessellation, 1)
+    size = _need_positive("cube size", size)
+    _check_triangles("cube", 12 * n * n, tessellation=n)
     h = size / 2.0
     b = _PolygonBuilder()
     for axis in range(3):
@@ -156,6 +184,8 @@ def plane(tessellation: int = 1, size: float = 2.0) -> Mesh:
     towards the viewer.
     """
     n = _need_int("plane tessellation", tessellation, 1)
+    size = _need_positive("plane size", size)
+    _check_triangles("plane", 2 * n * n, tessellation=n)
     h = size / 2.0
     b = _PolygonBuilder()
     b.add_grid((-h, 0.0, h), (size, 0.0, 0.0), (0.0, 0.0, -size), n, outward_hint=(0, 1, 0))
@@ -170,6 +200,10 @@ def barn(tessellation: int = 1, width: float = 1.0, height: float = 1.0, roof: f
     roof planes and floor are rectangles split into ``tessellation``² quads.
     """
     n = _need_int("barn tessellation", tessellation, 1)
+    width, height, depth = (_need_positive(f"barn {k}", v) for k, v in
+                            (("width", width), ("height", height), ("depth", depth)))
+    roof = _need_positive("barn roof", roof)
+    _check_triangles("barn", 6 + 10 * n * n, tessellation=n)
     w, d = width / 2.0, depth / 2.0
     pent = np.array([(-w, 0, 0), (w, 0, 0), (w, height, 0), (0, height + roof, 0), (-w, height, 0)])
     tex = [((p[0] + w) / width, p[1] / (height + roof)) for p in pent]

@@ -80,14 +80,23 @@ def _suggest(word, candidates) -> str:
 def _number(where: str, value) -> float:
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (Real, np.integer, np.floating)):
         raise SceneError(f"{where} must be a number, got {value!r}")
-    v = float(value)
+    try:
+        v = float(value)
+    except OverflowError:                       # an integer beyond any float
+        v = math.inf
     if not math.isfinite(v):
         raise SceneError(f"{where} must be finite, got {value!r}")
+    if abs(v) > _FLOAT32_MAX:                   # the shader's uniforms are float32
+        raise SceneError(f"{where} must be within +-{_FLOAT32_MAX:.4g} (float32), got {value!r}")
     return v
 
 
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
 def _numbers(where: str, value, count: int, what: str) -> list[float]:
-    if isinstance(value, (str, bytes, dict)) or not hasattr(value, "__len__"):
+    if isinstance(value, (str, bytes, dict)) or not hasattr(value, "__len__") or (
+            isinstance(value, np.ndarray) and value.ndim != 1):
         raise SceneError(f"{where} must be {what} ({count} numbers), got {value!r}")
     if len(value) != count:
         raise SceneError(f"{where} must be {what}: {count} numbers, got {len(value)} ({list(value)!r})")

@@ -27,20 +27,28 @@ TEXTURE_INTERPOLATIONS = ("perspective", "affine")
 PROCEDURAL_TEXTURES = ("radial", "checker", "bricks", "wood")
 
 
+# Both renderers compute in float32: a number beyond its range would be inf there.
+MAX_FLOAT = float(np.finfo(np.float32).max)
+
+
 def _finite(name: str, value) -> float:
     if isinstance(value, (bool, np.bool_)):
         raise SceneError(f"{name} must be a number, got {value!r}")
     try:
         v = float(value)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise SceneError(f"{name} must be a number, got {value!r}") from None
     if not math.isfinite(v):
         raise SceneError(f"{name} must be finite, got {value!r}")
+    if abs(v) > MAX_FLOAT:
+        raise SceneError(f"{name} must be within +-{MAX_FLOAT:.4g} (float32, what the renderers "
+                         f"compute in), got {value!r}")
     return v
 
 
 def _vec(name: str, value, n: int) -> tuple[float, ...]:
-    if isinstance(value, (str, bytes, dict)) or not hasattr(value, "__len__"):
+    if isinstance(value, (str, bytes, dict)) or not hasattr(value, "__len__") or (
+            isinstance(value, np.ndarray) and value.ndim != 1):
         raise SceneError(f"{name} must be a list of {n} numbers, got {value!r}")
     if len(value) != n:
         raise SceneError(f"{name} must have {n} components, got {len(value)}: {list(value)!r}")
@@ -54,8 +62,18 @@ def _color(name: str, value) -> tuple[float, ...]:
     return c
 
 
+def _items(name: str, value) -> tuple:
+    """A list/tuple (any iterable but a string or a mapping) as a tuple."""
+    if isinstance(value, (str, bytes, dict)) or isinstance(value, np.ndarray) and value.ndim != 1:
+        raise SceneError(f"{name} must be a list, got {value!r}")
+    try:
+        return tuple(value)
+    except TypeError:
+        raise SceneError(f"{name} must be a list, got {value!r}") from None
+
+
 def _choice(name: str, value, choices: Sequence[str]) -> str:
-    if value not in choices:
+    if not isinstance(value, str) or value not in choices:     # (`in` on an array is ambiguous)
         raise SceneError(f"{name} must be one of {', '.join(choices)}; got {value!r}")
     return value
 
@@ -90,8 +108,41 @@ class Mesh:
     source: str | None = None      # the file it was read from, if any
 
     def __post_init__(self):
+        if not isinstance(self.name, str):
+            raise MeshError(f"mesh.name must be a string, got {self.name!r}")
+        if not isinstance(self.closed, (bool, np.bool_)):
+            raise MeshError(f"mesh {self.name!r}: closed must be True or False, got {self.closed!r}")
+        object.__setattr__(self, "closed", bool(self.closed))
+
         def arr(attr, dtype, cols):
-            a = np.ascontiguousarray(getattr(self, attr), dtype=dtype)
+            value = getattr(self, attr)
+            what = "integer indices" if dtype is np.int32 else "numbers"
+            try:
+                a = np.asarray(value)
+                if dtype is np.int32 and a.size:
+                    # checked before the cast, which would wrap 2**32 + 1 to 1 or truncate 1.5
+                    if a.dtype.kind == "O":
+                        a = a.astype(np.int64)
+                    if a.dtype.kind == "f" and np.isfinite(a).all() and (a == np.round(a)).all():
+                        a = a.astype(np.int64)
+                    if a.dtype.kind not in "iu":
+                        raise MeshError(f"mesh {self.name!r}: {attr} must be {what}, got an array of "
+                                        f"{a.dtype}")
+                    lo, hi = a.min(), a.max()
+                    if lo < -2 ** 31 or hi >= 2 ** 31:
+                        bad = int(lo if lo < -2 ** 31 else hi)
+                        raise MeshError(f"mesh {self.name!r}: {attr} has index {bad}, beyond any "
+                                        "array this mesh can have")
+                if a.size and a.dtype.kind not in "fiuO":      # not complex, strings, bools
+                    raise MeshError(f"mesh {self.name!r}: {attr} must be {what}, got an array of "
+                                    f"{a.dtype}")
+                with np.errstate(over="ignore", invalid="ignore"):    # inf is reported below
+                    a = np.ascontiguousarray(a, dtype=dtype)
+            except (TypeError, ValueError, OverflowError) as e:
+                if isinstance(e, MeshError):
+                    raise
+                raise MeshError(f"mesh {self.name!r}: {attr} must be an (n, {cols}) array of {what}, "
+                                f"got {value!r:.80}") from None
             if a.ndim != 2 or a.shape[1] != cols:
                 raise MeshError(f"mesh {self.name!r}: {attr} must have shape (n, {cols}), got {a.shape}")
             object.__setattr__(self, attr, a)
@@ -228,6 +279,9 @@ class Texture:
     bump_height: float = 1.0
 
     def __post_init__(self):
+        if not isinstance(self.source, str):
+            raise SceneError(f"texture.source must be a string (a procedural texture's name or an "
+                             f"image path), got {self.source!r}")
         _choice("texture.use", self.use, TEXTURE_USES)
         _choice("texture.filter", self.filter, TEXTURE_FILTERS)
         _choice("texture.wrap", self.wrap, TEXTURE_WRAPS)
@@ -238,8 +292,18 @@ class Texture:
             if self.source not in PROCEDURAL_TEXTURES:
                 raise SceneError(f"texture.source {self.source!r} is not a procedural texture "
                                  f"({', '.join(PROCEDURAL_TEXTURES)}) and no image was given")
+            from .procedural import pack_params
+            pack_params(self.source, self.params)      # bad parameters fail here, not at render
         else:
-            img = np.ascontiguousarray(self.image, dtype=np.float32)
+            try:
+                img = np.asarray(self.image)
+                if img.dtype.kind not in "fiu":
+                    raise TypeError(img.dtype)
+                with np.errstate(over="ignore", invalid="ignore"):   # inf is reported below
+                    img = np.ascontiguousarray(img, dtype=np.float32)
+            except (TypeError, ValueError, OverflowError):
+                raise SceneError(f"texture {self.source!r}: image must be an (H, W, 4) array of "
+                                 f"numbers, got {self.image!r:.80}") from None
             if img.ndim != 3 or img.shape[2] != 4 or img.shape[0] < 1 or img.shape[1] < 1:
                 raise SceneError(f"texture {self.source!r}: image must be (H, W, 4), got {img.shape}")
             if not np.isfinite(img).all():
@@ -377,7 +441,7 @@ class Object:
             raise SceneError(f"object.mesh must be a Mesh, got {type(self.mesh).__name__}")
         if not isinstance(self.material, Material):
             raise SceneError(f"object.material must be a Material, got {type(self.material).__name__}")
-        object.__setattr__(self, "textures", tuple(self.textures))
+        object.__setattr__(self, "textures", _items("object.textures", self.textures))
         uses = [t.use for t in self.textures if isinstance(t, Texture)]
         if len(uses) != len(self.textures):
             raise SceneError("object.textures must be Texture objects")
@@ -425,8 +489,13 @@ class Scene:
     description: str = ""
 
     def __post_init__(self):
-        object.__setattr__(self, "objects", tuple(self.objects))
-        object.__setattr__(self, "lights", tuple(self.lights))
+        object.__setattr__(self, "objects", _items("objects", self.objects))
+        object.__setattr__(self, "lights", _items("lights", self.lights))
+        if not isinstance(self.camera, Camera):
+            raise SceneError(f"camera must be a Camera, got {type(self.camera).__name__}")
+        for k in ("name", "description"):
+            if not isinstance(getattr(self, k), str):
+                raise SceneError(f"scene.{k} must be a string, got {getattr(self, k)!r}")
         object.__setattr__(self, "background", _color("background", self.background))
         object.__setattr__(self, "global_ambient", _color("global_ambient", self.global_ambient))
         if len(self.lights) > MAX_LIGHTS:

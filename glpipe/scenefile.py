@@ -33,7 +33,7 @@ from typing import Any, Callable, NamedTuple
 
 from . import primitives
 from .errors import MeshError, SceneError
-from .scene import (CULL_MODES, DEPTH_FUNCS, INTERPOLATIONS, MATERIAL_PRESETS, MAX_LIGHTS,
+from .scene import (CULL_MODES, DEPTH_FUNCS, INTERPOLATIONS, MATERIAL_PRESETS, MAX_FLOAT, MAX_LIGHTS,
                     PROCEDURAL_TEXTURES, SHADING_MODES, TEXTURE_FILTERS, TEXTURE_INTERPOLATIONS,
                     TEXTURE_USES, TEXTURE_WRAPS, Camera, Light, Material, Object, Scene, Texture)
 
@@ -89,9 +89,15 @@ class Kind(NamedTuple):
 def _number(path, value, minimum=None, strict=False):
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         _fail(path, f"must be a number, got {_show(value)}")
-    v = float(value)
+    try:
+        v = float(value)
+    except OverflowError:                       # an integer beyond any float
+        v = math.inf
     if not math.isfinite(v):
         _fail(path, f"must be finite, got {_show(value)}")
+    if abs(v) > MAX_FLOAT:
+        _fail(path, f"must be within +-{MAX_FLOAT:.4g} (float32, what the renderers compute in), "
+                    f"got {_show(value)}")
     if minimum is not None and (v <= minimum if strict else v < minimum):
         _fail(path, f"must be {'>' if strict else '>='} {minimum:g}, got {_show(value)}")
     return v
@@ -333,6 +339,14 @@ SCHEMA: dict[str, dict[str, tuple]] = {
 
 
 # ------------------------------------------------------------------------ loader
+def _is_file(p: Path) -> bool:
+    """Path.is_file(), but False (not OSError/ValueError) for a name too long or with a NUL."""
+    try:
+        return p.is_file()
+    except (OSError, ValueError):
+        return False
+
+
 def _join(path: str, key: str) -> str:
     if not re.fullmatch(r"[A-Za-z0-9_-]+", key):
         key = '"' + key.replace("\\", "\\\\").replace('"', '\\"') + '"'
@@ -515,7 +529,7 @@ class _Loader:
             _fail(_join(path, "params"), "only procedural textures take params; "
                   f"{src!r} is an image")
         image_path = (self.base_dir / src)
-        if not image_path.is_file():
+        if not _is_file(image_path):
             hint = _suggest(src, PROCEDURAL_TEXTURES)
             _fail(spath, f"{src!r} is neither a procedural texture ({', '.join(PROCEDURAL_TEXTURES)})"
                   f"{hint} nor an image file (looked for {image_path})")
@@ -534,7 +548,7 @@ class _Loader:
         _check_keys(ppath, params_doc, _OBJ_PARAMS, "mesh_params for an .obj mesh")
         params = _parse_keys(ppath, params_doc, _OBJ_PARAMS)
         file = self.base_dir / name
-        if not file.is_file():
+        if not _is_file(file):
             _fail(mpath, f"{name!r} is not a built-in mesh and no such file (looked for {file})")
         try:
             model = load_obj(file, **params)
@@ -571,9 +585,12 @@ class _Loader:
                         image = load_image(img)
                     except SceneError as e:
                         raise _Fail(_join(path, "mesh"), f"{mtl.where}: {e}") from e
-                    texs.append(Texture(source=img, image=image, use=use,
-                                        scale=mtl.scales.get(use, (1.0, 1.0)),
-                                        bump_height=mtl.bump_height if use == "bump" else 1.0))
+                    try:
+                        texs.append(Texture(source=img, image=image, use=use,
+                                            scale=mtl.scales.get(use, (1.0, 1.0)),
+                                            bump_height=mtl.bump_height if use == "bump" else 1.0))
+                    except SceneError as e:
+                        raise _Fail(_join(path, "mesh"), f"{mtl.where}: {e}") from e
                 okw["textures"] = texs
             objects.append(_model(path, Object, dict(mesh=m, **okw)))
         return objects
