@@ -1,4 +1,4 @@
-"""The ``glpipe`` command line: render, check, compare, gallery, info, shaders export."""
+"""The ``glpipe`` command line: render, check, compare, gallery, batch, watch, info, shaders export."""
 from __future__ import annotations
 
 import argparse
@@ -153,32 +153,33 @@ def _progress(i: int, n: int, label: str) -> None:
 
 
 def cmd_gallery(args) -> int:
-    import glpipe
+    from .batch import Progress, render_batch, state
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
     scenes = [Path(p) for p in args.scenes] or sorted(example_dir().glob("*.toml"))
-    rows, failed = [], 0
-    for i, path in enumerate(scenes):
-        _progress(i, len(scenes), path.name)
-        scene = glpipe.load_scene(path)
-        gl = _render(scene, args.size, args.gl_backend, args.shaders)
-        ref = _render(scene, args.size, "reference", None)
-        result = glpipe.compare(gl, ref, **policy_for(scene))
-        stem = path.stem
-        _save_png(out / f"{stem}.gl.png", gl.color[..., :3])
-        _save_png(out / f"{stem}.reference.png", ref.color[..., :3])
-        _save_png(out / f"{stem}.diff.png", result.diff_image)
-        failed += not result
-        rows.append({"scene": stem, "description": scene.description, "renderer": gl.renderer,
-                     "backend": gl.backend, **result.as_dict(),
-                     "gl_ms": 1000 * sum(gl.timings.values()), "reference_ms": 1000 * sum(ref.timings.values())})
-    _progress(len(scenes), len(scenes), "done")
+    # GL, reference and the comparison per scene in the worker pool; the page here
+    results = render_batch(scenes, out, size=args.size, backend="both", jobs=args.jobs,
+                           shaders=args.shaders, gl_backend=args.gl_backend,
+                           on_result=Progress(label="glpipe gallery", plain=False))
+    rows, errors, failed = [], [], 0
+    for r in results:
+        if state(r) == "ERROR":
+            errors.append(r["error"])
+            continue
+        failed += not r["ok"]
+        m = r["meta"]
+        rows.append({"scene": r["scene"], "description": m["description"], "renderer": m["renderer"],
+                     "backend": m["backend"], **r["figures"],
+                     "gl_ms": m["gl_ms"], "reference_ms": m["reference_ms"]})
     (out / "results.json").write_text(json.dumps(rows, indent=2, default=str))
     _write_index(out, rows)
     for r in rows:
         print(f"{'ok  ' if r['ok'] else 'FAIL'} {r['scene']:<24} exact {100 * r['exact_fraction']:.3f}%  "
               f"max diff {r['max_color_diff']}/255  coverage {r['coverage_a']} vs {r['coverage_b']}")
     print(f"wrote {len(rows)} scenes to {out}/ (open {out / 'index.html'})")
+    if errors:
+        more = f" ({len(errors)} of {len(results)} scenes failed)" if len(results) > 1 else ""
+        raise GlpipeError("\n".join(errors) + more)
     return 1 if failed else 0
 
 
@@ -195,7 +196,9 @@ def _write_index(out: Path, rows) -> None:
 <figure><img src="{s}.reference.png" alt="{s} reference"><figcaption>reference (NumPy)</figcaption></figure>
 <figure><img src="{s}.diff.png" alt="{s} diff"><figcaption>difference (amplified)</figcaption></figure>
 </div>
-<table><tr><th>exact pixels</th><td class="exact">{100 * r['exact_fraction']:.3f}%</td>
+<table class="figures" data-ok="{'true' if r['ok'] else 'false'}" data-exact-fraction="{r['exact_fraction']!r}" \
+data-max-color-diff="{r['max_color_diff']}" data-coverage-a="{r['coverage_a']}" data-coverage-b="{r['coverage_b']}" \
+data-coverage-mismatch="{r['coverage_mismatch']}"><tr><th>exact pixels</th><td class="exact">{100 * r['exact_fraction']:.3f}%</td>
 <th>max colour diff</th><td class="maxdiff">{r['max_color_diff']}/255</td>
 <th>coverage GL / ref</th><td class="coverage">{r['coverage_a']} / {r['coverage_b']}</td>
 <th>GL / ref time</th><td>{r['gl_ms']:.1f} ms / {r['reference_ms']:.1f} ms</td></tr></table>
@@ -248,8 +251,14 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("-o", "--output", default="out/gallery")
     g.add_argument("--size", type=_size, metavar="WxH")
     g.add_argument("--gl-backend", default="gl", choices=["gl", "egl", "osmesa"])
+    g.add_argument("-j", "--jobs", type=int, metavar="N",
+                   help="worker processes, one GL context each (default: one per core)")
     shaders_opt(g)
     g.set_defaults(func=cmd_gallery)
+
+    from . import batch, watch
+    batch.add_parser(sub, _size, shaders_opt)
+    watch.add_parser(sub, _size, shaders_opt)
 
     i = sub.add_parser("info", help="print the GL backend, renderer and version")
     i.add_argument("--backend", default="gl", choices=["gl", "egl", "osmesa"])

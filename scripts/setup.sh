@@ -5,10 +5,16 @@
 #   bash scripts/setup.sh              # from any directory
 #   source scripts/setup.sh            # same, and sets GLPIPE_ROOT / GLPIPE_VENV_DIR
 #
+#   bash scripts/setup.sh --with-browser   # also the test suite's headless browser
+#
 # Environment:
 #   GLPIPE_VENV    where the virtual environment lives (default: <repo>/.venv)
 #   GLPIPE_PYTHON  the interpreter to create it with (default: the first of
 #                  python3.11 python3.12 python3.13 python3 that is >= 3.11)
+#   GLPIPE_SETUP_TEST=1  set up for the tests: also Debian's `chromium`, which the
+#                  gallery's browser test drives headless (the default when this file
+#                  is sourced by scripts/test.sh, or given --with-browser; as root it
+#                  is installed, otherwise the apt line is printed and that test skips)
 #
 # A second run does nothing unless pyproject.toml changed since the last install
 # (its sha256 is kept in <venv>/.glpipe-install-stamp) or the venv is missing/broken.
@@ -19,6 +25,15 @@ case "$GLPIPE_VENV_DIR" in
     /*) ;;
     *) GLPIPE_VENV_DIR="$PWD/$GLPIPE_VENV_DIR" ;;   # relative to where we were called from
 esac
+# Setting up for the tests? (--with-browser, GLPIPE_SETUP_TEST=1, or sourced by test.sh)
+GLPIPE_SETUP_TEST="${GLPIPE_SETUP_TEST:-0}"
+for _glpipe_arg in "$@"; do
+    [ "$_glpipe_arg" = "--with-browser" ] && GLPIPE_SETUP_TEST=1
+done
+unset _glpipe_arg
+if [ "${BASH_SOURCE[1]:-}" != "" ] && [ "$(basename "${BASH_SOURCE[1]}")" = "test.sh" ]; then
+    GLPIPE_SETUP_TEST=1
+fi
 
 glpipe_setup() (
     # A subshell: `cd` and the helpers below don't leak into a shell that sources us.
@@ -26,6 +41,7 @@ glpipe_setup() (
     VENV="$GLPIPE_VENV_DIR"
     STAMP="$VENV/.glpipe-install-stamp"
     APT_PKGS="libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6"
+    TEST_APT_PKGS="chromium"     # only with GLPIPE_SETUP_TEST=1 (scripts/test.sh)
     MIN_PY="3.11"
 
     say() { echo "glpipe setup: $*" >&2; }
@@ -70,6 +86,19 @@ glpipe_setup() (
         fi
     else
         say "no dpkg-query (not Debian/Ubuntu?): make sure EGL (Mesa) and OSMesa libraries are installed"
+    fi
+
+    # --- 1b. For the tests: headless Chromium (the gallery's browser test) -------
+    if [ "$GLPIPE_SETUP_TEST" = 1 ] && command -v dpkg-query >/dev/null 2>&1; then
+        status="$(dpkg-query -W -f='${Status}' "$TEST_APT_PKGS" 2>/dev/null || true)"
+        if [ "$status" != "install ok installed" ]; then
+            if is_root; then
+                apt_install $TEST_APT_PKGS
+            else
+                say "the gallery's browser test needs Debian's chromium (it skips without it; CI needs it):"
+                echo "    sudo apt-get install -y $TEST_APT_PKGS" >&2
+            fi
+        fi
     fi
 
     # --- 2. A Python >= 3.11 ---------------------------------------------------

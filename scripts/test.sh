@@ -4,6 +4,8 @@
 # pytest's status.
 set -euo pipefail
 
+# the tests also need headless Chromium (the gallery page is checked in a real browser)
+export GLPIPE_SETUP_TEST=1
 # shellcheck source=scripts/setup.sh
 source "$(dirname "${BASH_SOURCE[0]}")/setup.sh"
 cd "$GLPIPE_ROOT"

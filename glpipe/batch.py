@@ -1,0 +1,420 @@
+"""Rendering many scene files at once: a pool of worker processes, one GL context each.
+
+    from glpipe.batch import render_batch
+    results = render_batch(["a.toml", "b.toml"], "out/", size=(256, 256), backend="both")
+
+Each worker is a fresh process (the "forkserver" start method where the platform has
+it, else "spawn"), so no GL state is inherited from the parent; it creates its GL
+context on its first scene and reuses it (and its compiled programs) for every scene
+after. ``jobs=1`` renders in the calling process. With a ``distributed.Client`` the same
+tasks run on a Dask cluster; the workers must see the scene files and the output
+directory at the same paths (one machine, or a shared filesystem), and should run one
+thread each (``--nthreads 1``; several threads in one worker are serialised).
+
+As with any multiprocessing pool, a script that calls ``render_batch`` with jobs > 1
+must guard its top level with ``if __name__ == "__main__":`` (each worker imports the
+main module). The workers get the caller's environment as it is when the batch starts
+($GLPIPE_SHADERS, $GLPIPE_BACKEND, Mesa's variables) and, unless $LP_NUM_THREADS is
+set, llvmpipe threads = cores / workers.
+
+Results come back in the order of ``paths``, whatever order the scenes finished in.
+A scene that fails (a bad file, a shader that does not compile) is reported in its
+result with its error; the others still render.
+"""
+from __future__ import annotations
+
+import multiprocessing
+import os
+import sys
+import threading
+import time
+import traceback
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from pathlib import Path
+from typing import Callable, Iterable
+
+from .errors import GlpipeError
+
+BACKENDS = ("gl", "reference", "both")
+GL_BACKENDS = ("gl", "egl", "osmesa")
+# modules the fork server imports once, so each worker forked from it starts warm
+_PRELOAD = ["numpy", "PIL.Image", "moderngl", "glpipe", "glpipe.batch", "glpipe.cli",
+            "glpipe.scenefile", "glpipe.comparison", "glpipe.gl.renderer", "reference"]
+
+
+def default_jobs() -> int:
+    """One worker per core this process may run on."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def start_method() -> str:
+    """"forkserver" where available (workers fork from a clean server that never touched
+    GL, and start in milliseconds once it runs), else "spawn". Never "fork": a forked
+    child would inherit the parent's GL context and driver threads."""
+    return "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
+
+
+# ------------------------------------------------------------------------ one scene
+def output_names(stem: str, backend: str) -> list[str]:
+    """The PNG files one scene writes: ``stem.png`` for one backend, and
+    ``stem.gl.png``, ``stem.reference.png``, ``stem.diff.png`` for both (the gallery's)."""
+    if backend == "both":
+        return [f"{stem}.gl.png", f"{stem}.reference.png", f"{stem}.diff.png"]
+    return [f"{stem}.png"]
+
+
+def render_one(path, out_dir, size=None, backend="gl", shaders=None, gl_backend="gl") -> dict:
+    """Render one scene file and write its PNGs into ``out_dir``; never raises.
+
+    Returns {"scene": stem, "path", "ok", "error", "paths", "figures", "meta"}:
+    ``ok`` is False when the scene failed (``error`` says why) or, for
+    ``backend="both"``, when GL and the reference disagree; ``figures`` is the
+    comparison's ``as_dict()`` for "both", else None; ``meta`` holds the description,
+    GL renderer, backend and per-backend milliseconds.
+    """
+    import glpipe
+    from .cli import _save_png
+    from .comparison import policy_for
+    path = Path(path)
+    out_dir = Path(out_dir)
+    res = {"scene": path.stem, "path": str(path), "ok": False, "error": None, "paths": [],
+           "figures": None, "meta": {}}
+    t0 = time.perf_counter()
+    try:
+        scene = glpipe.load_scene(path)
+        w, h = size or (scene.width, scene.height)
+        meta = {"description": scene.description}
+        names = output_names(path.stem, backend)
+        if backend == "both":
+            gl = glpipe.render(scene, w, h, backend=gl_backend, shaders=shaders)
+            ref = glpipe.render(scene, w, h, backend="reference")
+            result = glpipe.compare(gl, ref, **policy_for(scene))
+            images = [gl.color[..., :3], ref.color[..., :3], result.diff_image]
+            res["figures"] = result.as_dict()
+            meta.update(renderer=gl.renderer, backend=gl.backend,
+                        gl_ms=1000 * sum(gl.timings.values()),
+                        reference_ms=1000 * sum(ref.timings.values()))
+            agree = bool(result)
+        else:
+            frame = glpipe.render(scene, w, h, shaders=shaders if backend != "reference" else None,
+                                  backend=gl_backend if backend == "gl" else "reference")
+            images = [frame.color[..., :3]]
+            meta.update(renderer=frame.renderer, backend=frame.backend,
+                        ms=1000 * sum(frame.timings.values()))
+            agree = True
+        for name, img in zip(names, images):
+            _save_png(out_dir / name, img)
+            res["paths"].append(str(out_dir / name))
+        res["meta"] = meta
+        res["ok"] = agree
+        if not agree:
+            res["error"] = "GL and the reference disagree"
+    except GlpipeError as e:
+        res["error"] = str(e)
+    except Exception as e:  # a bug, not a bad scene: keep the traceback
+        res["error"] = (f"unexpected {type(e).__name__}: {e}\n"
+                        + "".join(traceback.format_exception(e)).rstrip())
+    res["seconds"] = time.perf_counter() - t0
+    res["pid"] = os.getpid()
+    return res
+
+
+def _worker_init(lp_threads: int | None, environ: dict | None = None) -> None:
+    # A fork server was started with the environment of its first use; give each
+    # worker the caller's environment of now ($GLPIPE_SHADERS, $GLPIPE_BACKEND, Mesa's).
+    if environ is not None:
+        os.environ.clear()
+        os.environ.update(environ)
+    # llvmpipe starts one rasterizer thread per core in every context; with one
+    # process per core that oversubscribes the CPUs. Set before the (lazy) context.
+    if lp_threads and "LP_NUM_THREADS" not in os.environ:
+        os.environ["LP_NUM_THREADS"] = str(lp_threads)
+
+
+# ----------------------------------------------------------- Dask: a context per thread
+_dask_lock = threading.Lock()
+_dask_local = threading.local()
+
+
+def _render_one_dask(*args, **kw) -> dict:
+    """``render_one`` on a Dask worker. Worker threads are not the thread that made a GL
+    context current, and glpipe keeps one context per process, so each worker thread
+    gets its own contexts, swapped in under a lock (GL renders in one process are
+    serialised; llvmpipe is multithreaded itself)."""
+    from .gl import context as C
+    with _dask_lock:
+        saved, saved_current = dict(C._contexts), C._current[0]
+        C._contexts.clear()
+        C._contexts.update(getattr(_dask_local, "contexts", {}))
+        C._current[0] = getattr(_dask_local, "current", None)
+        try:
+            return render_one(*args, **kw)
+        finally:
+            _dask_local.contexts, _dask_local.current = dict(C._contexts), C._current[0]
+            C._contexts.clear()
+            C._contexts.update(saved)
+            C._current[0] = saved_current
+
+
+# ------------------------------------------------------------------------- the batch
+def _check_paths(paths) -> list[Path]:
+    paths = [Path(p).absolute() for p in paths]
+    seen: dict[str, Path] = {}
+    for p in paths:
+        if p.stem in seen:
+            raise GlpipeError(f"{seen[p.stem]} and {p} would write the same files ({p.stem}.*); "
+                              "render them into different output directories")
+        seen[p.stem] = p
+    return paths
+
+
+def render_batch(paths: Iterable, out_dir, size=None, backend: str = "gl", jobs: int | None = None,
+                 client=None, shaders=None, gl_backend: str = "gl",
+                 on_result: Callable[[int, int, int, dict], None] | None = None) -> list[dict]:
+    """Render every scene file in ``paths`` into ``out_dir``; one result dict per scene,
+    in the order of ``paths`` (see ``render_one`` for the keys).
+
+    backend: "gl", "reference" or "both" (GL, reference and the comparison: the
+    gallery's files). jobs: worker processes (default: one per core; 1 renders here,
+    in this process). client: a ``distributed.Client``; the scenes then run on its
+    cluster instead of a local pool. on_result(done, total, index, result) is called in
+    this process as each scene finishes (in finishing order; ``index`` into ``paths``),
+    for progress displays.
+    """
+    if backend not in BACKENDS:
+        raise GlpipeError(f"unknown batch backend {backend!r}; use one of {', '.join(BACKENDS)}")
+    if gl_backend not in GL_BACKENDS:
+        raise GlpipeError(f"unknown GL backend {gl_backend!r}; use one of {', '.join(GL_BACKENDS)}")
+    paths = _check_paths(paths)
+    out_dir = Path(out_dir).absolute()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if shaders is not None:
+        from .shaders import shader_dir
+        shaders = str(shader_dir(shaders))   # absolute, checked once here
+    kw = dict(size=tuple(size) if size else None, backend=backend, shaders=shaders,
+              gl_backend=gl_backend)
+    n = len(paths)
+    results: list = [None] * n
+    done = 0
+
+    def finished(i, res):
+        nonlocal done
+        results[i] = res
+        done += 1
+        if on_result is not None:
+            on_result(done, n, i, res)
+
+    if not paths:
+        return []
+    if client is not None:
+        _run_dask(client, paths, out_dir, kw, finished)
+        return results
+    jobs = default_jobs() if jobs is None else int(jobs)
+    if jobs < 1:
+        raise GlpipeError(f"jobs must be at least 1, got {jobs}")
+    jobs = min(jobs, n)
+    if jobs == 1:
+        for i, p in enumerate(paths):
+            finished(i, render_one(p, out_dir, **kw))
+        return results
+    _run_pool(jobs, paths, out_dir, kw, finished)
+    return results
+
+
+def _pool(jobs: int) -> ProcessPoolExecutor:
+    method = start_method()
+    ctx = multiprocessing.get_context(method)
+    if method == "forkserver":
+        ctx.set_forkserver_preload(_PRELOAD)   # only takes effect before the server starts
+    lp = max(1, default_jobs() // jobs)
+    return ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_worker_init,
+                               initargs=(lp, dict(os.environ)))
+
+
+def _run_pool(jobs, paths, out_dir, kw, finished) -> None:
+    pending = set(range(len(paths)))
+    ex = _pool(jobs)
+    crashed = False
+    try:
+        futs = {ex.submit(render_one, paths[i], out_dir, **kw): i for i in sorted(pending)}
+        left = set(futs)
+        while left:
+            ready, left = wait(left, return_when=FIRST_COMPLETED)
+            for f in ready:
+                try:
+                    res = f.result()
+                except BrokenProcessPool:
+                    crashed = True
+                    continue
+                finished(futs[f], res)
+                pending.discard(futs[f])
+    finally:
+        ex.shutdown(wait=True, cancel_futures=True)
+    if not crashed:
+        return
+    # A worker died (the driver crashed, the OOM killer): that breaks the whole pool and
+    # does not say which scene did it. Render what is left one scene per process, so
+    # only the culprit fails.
+    from concurrent.futures import ThreadPoolExecutor
+
+    def alone(i):
+        one = _pool(1)
+        try:
+            return one.submit(render_one, paths[i], out_dir, **kw).result()
+        except BrokenProcessPool:
+            return {"scene": paths[i].stem, "path": str(paths[i]), "ok": False, "paths": [],
+                    "error": "the worker process rendering it died; render it alone with "
+                             "`glpipe render` to see why", "figures": None, "meta": {}}
+        finally:
+            one.shutdown(wait=True)
+
+    with ThreadPoolExecutor(jobs) as threads:
+        retry = {threads.submit(alone, i): i for i in sorted(pending)}
+        for f in retry:
+            finished(retry[f], f.result())
+
+
+def _run_dask(client, paths, out_dir, kw, finished) -> None:
+    from distributed import as_completed
+    futs = client.map(_render_one_dask, [str(p) for p in paths], out_dir=str(out_dir), pure=False,
+                      key=[f"glpipe-render-{p.stem}-{os.urandom(4).hex()}" for p in paths], **kw)
+    index = {f.key: i for i, f in enumerate(futs)}
+    try:
+        for f in as_completed(futs):
+            i = index[f.key]
+            try:
+                res = f.result()
+            except Exception as e:   # the task itself died (worker lost, unpicklable, ...)
+                res = {"scene": paths[i].stem, "path": str(paths[i]), "ok": False, "paths": [],
+                       "error": f"dask task failed: {type(e).__name__}: {e}", "figures": None,
+                       "meta": {}}
+            finished(i, res)
+    finally:
+        client.cancel([f for f in futs if not f.done()])
+
+
+# ---------------------------------------------------------------------- progress
+def state(res: dict) -> str:
+    """"ok", "DIFFER" (rendered, but GL and the reference disagree) or "ERROR"."""
+    if res["ok"]:
+        return "ok"
+    return "DIFFER" if res.get("figures") and res["paths"] else "ERROR"
+
+
+class Progress:
+    """An on_result callback: a redrawn bar on a TTY, else (unless ``plain=False``) one
+    plain line per scene, both on stderr; plain lines come in the order of the scene
+    list (a scene is shown once all before it have finished), so logs are the same from
+    run to run."""
+
+    def __init__(self, stream=None, label: str = "glpipe", plain: bool = True):
+        self.stream = stream or sys.stderr
+        self.tty = self.stream.isatty()
+        self.label = label
+        self.plain = plain            # False: nothing at all when not on a TTY
+        self._ready: dict = {}
+        self._shown = 0
+
+    def __call__(self, done: int, total: int, index: int, res: dict) -> None:
+        from . import cli
+        if self.tty:
+            cli._progress(done, total, res["scene"])
+            return
+        if not self.plain:
+            return
+        self._ready[index] = res
+        while self._shown in self._ready:
+            r = self._ready.pop(self._shown)
+            self._shown += 1
+            self.stream.write(f"{self.label}: [{self._shown}/{total}] {r['scene']} {state(r)} "
+                              f"({r.get('seconds', 0):.2f} s)\n")
+            self.stream.flush()
+
+
+# ----------------------------------------------------------------------- the command
+def _client_for(args):
+    """(client, cleanup) for --dask ADDRESS / --dask-local N, or (None, None)."""
+    if not (args.dask or args.dask_local):
+        return None, None
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:
+        raise GlpipeError("--dask needs Dask distributed: pip install 'glpipe[dask]' "
+                          "(or pip install 'dask[distributed]')") from None
+    if args.dask_local:
+        if args.dask_local < 1:
+            raise GlpipeError(f"--dask-local needs at least 1 worker, got {args.dask_local}")
+        cluster = LocalCluster(n_workers=args.dask_local, threads_per_worker=1, processes=True,
+                               dashboard_address=":0")
+        client = Client(cluster)
+
+        def cleanup():
+            client.close()
+            cluster.close()
+        return client, cleanup
+    try:
+        client = Client(args.dask, timeout=30)
+    except Exception as e:
+        raise GlpipeError(f"cannot connect to the Dask scheduler at {args.dask}: {e}") from None
+    return client, client.close
+
+
+def cmd_batch(args) -> int:
+    t0 = time.perf_counter()
+    paths = [Path(p) for p in args.scenes]
+    out = Path(args.output)
+    progress = Progress(label="glpipe batch")
+    client, cleanup = _client_for(args)
+    try:
+        results = render_batch(paths, out, size=args.size, backend=args.backend, jobs=args.jobs,
+                               client=client, shaders=args.shaders, gl_backend=args.gl_backend,
+                               on_result=progress)
+    except KeyboardInterrupt:
+        print("\nglpipe batch: interrupted", file=sys.stderr)
+        return 130
+    finally:
+        if cleanup:
+            cleanup()
+    failed = [r for r in results if not r["ok"]]
+    for r in results:
+        f = r["figures"]
+        if state(r) != "ERROR":
+            figs = (f"  exact {100 * f['exact_fraction']:.3f}%  max diff {f['max_color_diff']}/255  "
+                    f"coverage {f['coverage_a']} vs {f['coverage_b']}") if f else ""
+            files = "" if f else " " + ", ".join(Path(p).name for p in r["paths"])
+            print(f"{state(r):<6} {r['scene']:<24}{files}{figs}")
+        else:
+            first, *rest = r["error"].splitlines() or [""]
+            print(f"ERROR  {r['scene']}: {first}")
+            for line in rest:
+                print(f"       {line}")
+    where = (f"Dask ({args.dask or f'local cluster, {args.dask_local} workers'})" if client is not None
+             else f"{min(args.jobs or default_jobs(), max(len(paths), 1))} process(es)")
+    print(f"rendered {len(results) - len(failed)} of {len(results)} scenes into {out}/ "
+          f"in {time.perf_counter() - t0:.2f} s with {where}"
+          + (f"; {len(failed)} failed" if failed else ""))
+    return 1 if failed else 0
+
+
+def add_parser(sub, size_type, shaders_opt) -> None:
+    b = sub.add_parser("batch", help="render many scene files in parallel (one GL context per core)")
+    b.add_argument("scenes", nargs="+", metavar="SCENE", help="scene files (.toml)")
+    b.add_argument("-o", "--output", required=True, metavar="DIR", help="where the PNGs go")
+    b.add_argument("--size", type=size_type, metavar="WxH")
+    b.add_argument("--backend", default="gl", choices=BACKENDS,
+                   help="gl: SCENE.png; reference: SCENE.png from the NumPy renderer; both: "
+                        "SCENE.gl.png, SCENE.reference.png, SCENE.diff.png and the comparison")
+    b.add_argument("--gl-backend", default="gl", choices=GL_BACKENDS)
+    b.add_argument("-j", "--jobs", type=int, metavar="N",
+                   help=f"worker processes (default: one per core, here {default_jobs()})")
+    d = b.add_mutually_exclusive_group()
+    d.add_argument("--dask", metavar="ADDRESS", help="run on the Dask scheduler at ADDRESS "
+                   "(workers must see the scene files and DIR at the same paths)")
+    d.add_argument("--dask-local", type=int, metavar="N", help="run on a local Dask cluster of N "
+                   "worker processes")
+    shaders_opt(b)
+    b.set_defaults(func=cmd_batch)

@@ -1,0 +1,333 @@
+"""``glpipe watch``: re-render a scene whenever it, its textures/meshes or a shader changes.
+
+    glpipe watch scene.toml -o out.png [--size WxH] [--backend gl] [--shaders DIR]
+
+Each render is GL, compared with the reference (one line of figures), written
+atomically to the output PNG. A broken scene or shader prints its error and keeps the
+last good image; a file that is missing or half-written (an editor saving by rename)
+is retried on the next change. Ctrl-C stops it (exit status 0).
+
+How changes are noticed: ``watchfiles`` (inotify and friends) wakes the loop on any
+change in the folders of the files the scene depends on; the loop then compares each
+dependency's stamp (inode, size, modification time, and for small files a checksum)
+with the stamps at the last render, so events for unrelated files (the output PNG
+itself) are ignored, and a change that happened while rendering or between two
+watchers is not missed. The loop also wakes every ``poll`` seconds without an event,
+so filesystems without change notification work too, only more slowly.
+"""
+from __future__ import annotations
+
+import os
+import sys
+import time
+import zlib
+from pathlib import Path
+
+from .errors import GlpipeError
+
+SHADER_SUFFIXES = (".glsl", ".vert", ".frag")
+_HASH_LIMIT = 1 << 20        # checksum files up to 1 MiB (scene files, shaders)
+MAX_BYSTANDERS = 500         # files next to a scene that does not load, watched by stat
+
+
+# ---------------------------------------------------------------- what a scene reads
+def _as_path(value) -> Path | None:
+    if isinstance(value, (str, os.PathLike)) and str(value):
+        return Path(value)
+    return None
+
+
+def scene_dependencies(scene_path, scene=None) -> set[Path]:
+    """The files a loaded scene was made from: the scene file, image textures, and the
+    mesh files of meshes that record where they came from."""
+    deps = {Path(scene_path).absolute()}
+    if scene is None:
+        return deps
+    base = Path(scene_path).absolute().parent
+    for extra in ("files", "sources", "dependencies"):   # if the scene model ever lists them
+        for v in getattr(scene, extra, None) or ():
+            p = _as_path(v)
+            if p is not None:
+                deps.add(base / p)
+    for obj in getattr(scene, "objects", ()):
+        for tex in getattr(obj, "textures", ()):
+            if getattr(tex, "image", None) is not None:
+                p = _as_path(getattr(tex, "source", None))
+                if p is not None:
+                    deps.add(base / p)                     # absolute already: base is ignored
+        mesh = getattr(obj, "mesh", None)
+        for attr in ("source_path", "path", "source", "file", "mtl_path"):
+            p = _as_path(getattr(mesh, attr, None))
+            if p is not None and p.suffix:
+                deps.add(base / p)
+                if p.suffix.lower() == ".obj":
+                    deps |= _mtllibs(base / p)
+    return deps
+
+
+def _mtllibs(obj_path: Path) -> set[Path]:
+    """The material libraries an OBJ file names (``mtllib a.mtl b.mtl``)."""
+    found = set()
+    try:
+        with open(obj_path, encoding="utf-8", errors="replace") as f:
+            for line in f:
+                if line.startswith("mtllib"):
+                    found.update(obj_path.parent / n.replace("\\", "/") for n in line.split()[1:])
+    except OSError:
+        pass
+    return found
+
+
+def shader_dependencies(shaders=None) -> tuple[set[Path], set[Path]]:
+    """(files, folders) for the shaders in use: every shader file in the shader folder,
+    plus any file a compiled program read elsewhere (an ``#include "../x.glsl"``)."""
+    from . import shaders as S
+    files: set[Path] = set()
+    dirs: set[Path] = set()
+    try:
+        d = S.shader_dir(shaders)
+    except GlpipeError:
+        d = Path(shaders).absolute() if shaders else None
+    if d is not None:
+        dirs.add(d)
+        try:
+            files.update(p for p in d.iterdir() if p.suffix in SHADER_SUFFIXES)
+        except OSError:
+            pass
+    for src in list(getattr(S, "_cache", {}).values()):   # what the compiled programs read
+        files.update(Path(f) for f in getattr(src, "files", ()))
+    return files, dirs
+
+
+def _stamp(p: Path, checksum: bool = True):
+    try:
+        st = p.stat()
+    except OSError:
+        return None
+    crc = None
+    if checksum and st.st_size <= _HASH_LIMIT:
+        try:
+            crc = zlib.crc32(p.read_bytes())
+        except OSError:
+            return None
+    return (st.st_ino, st.st_size, st.st_mtime_ns, crc)
+
+
+# ------------------------------------------------------------------------- watcher
+class Watcher:
+    """The render loop's state: what the scene depends on and what was last rendered."""
+
+    def __init__(self, scene_path, output, size=None, backend="gl", shaders=None, out=None, err=None):
+        self.scene_path = Path(scene_path).absolute()
+        self.output = Path(output).absolute()
+        self.size = size
+        self.backend = backend
+        self.shaders = shaders
+        self.out = out or sys.stdout
+        self.err = err or sys.stderr
+        self.scene_deps: set[Path] = {self.scene_path}
+        self.loaded = False          # the last attempt loaded the scene
+        self.renders = 0             # attempts
+        self.good = 0                # attempts that wrote the image
+        self.last_ok: bool | None = None
+
+    # what to watch
+    def files(self) -> dict[Path, bool]:
+        """Every file to watch -> whether to checksum it (not for the bystanders below)."""
+        files = dict.fromkeys(self.scene_deps, True)
+        if self.backend != "reference":
+            files.update(dict.fromkeys(shader_dependencies(self.shaders)[0], True))
+        if not self.loaded:
+            # the scene did not load: we cannot know what it will read (a texture that is
+            # missing now), so any file next to it counts, except our own output
+            try:
+                for i, p in enumerate(self.scene_path.parent.iterdir()):
+                    if i >= MAX_BYSTANDERS:
+                        break
+                    if p not in files and not self._ours(p) and p.is_file():
+                        files[p] = False
+            except OSError:
+                pass
+        return files
+
+    def _ours(self, p: Path) -> bool:
+        return p == self.output or (p.parent == self.output.parent
+                                    and p.name.startswith(f".{self.output.name}."))
+
+    def folders(self) -> set[Path]:
+        dirs = {p.parent for p in self.files()} | {self.scene_path.parent}
+        if self.backend != "reference":
+            dirs |= shader_dependencies(self.shaders)[1]
+        return {d for d in dirs if d.is_dir()}
+
+    def stamps(self) -> dict:
+        return {p: _stamp(p, check) for p, check in sorted(self.files().items())}
+
+    def render_and_restamp(self, before: dict) -> dict:
+        """Render; return the stamps to compare the next wake-up with: ``before`` (taken
+        before rendering, so a change made during the render is not lost) for the files
+        still watched, fresh stamps for files the render added (a scene that now loads
+        watches its textures instead of its whole folder)."""
+        self.render()
+        after = self.stamps()
+        return {p: before.get(p, st) for p, st in after.items()}
+
+    def say(self, text: str) -> None:
+        self.out.write(text + "\n")
+        self.out.flush()
+
+    def error(self, text: str) -> None:
+        self.err.write(text + "\n")
+        self.err.flush()
+
+    # one render
+    def render(self) -> bool:
+        """Load, render, compare, write. Any error is printed; returns whether the
+        image was written."""
+        import glpipe
+        from .cli import _save_png
+        from .comparison import policy_for
+        self.renders += 1
+        n = self.renders
+        t0 = time.perf_counter()
+        try:
+            scene = glpipe.load_scene(self.scene_path)
+        except GlpipeError as e:
+            self.loaded = False
+            return self._failed(n, e)
+        except Exception as e:     # never let a surprise end the watch
+            self.loaded = False
+            return self._failed(n, e)
+        self.loaded = True
+        self.scene_deps = scene_dependencies(self.scene_path, scene)
+        try:
+            w, h = self.size or (scene.width, scene.height)
+            if self.backend == "reference":
+                frame = glpipe.render(scene, w, h, backend="reference")
+                figures = ""
+            else:
+                self._clear_gl_error()
+                frame = glpipe.render(scene, w, h, backend=self.backend, shaders=self.shaders)
+                ref = glpipe.render(scene, w, h, backend="reference")
+                r = glpipe.compare(frame, ref, **policy_for(scene))
+                figures = (f" {'AGREE' if r else 'DIFFER'} exact {100 * r.exact_fraction:.3f}%  "
+                           f"max diff {r.max_color_diff}/255  coverage {r.coverage_a} vs {r.coverage_b}")
+            _save_png(self.output, frame.color[..., :3])
+        except Exception as e:
+            return self._failed(n, e)
+        self.good += 1
+        self.last_ok = True
+        self.say(f"[{n}] {self.output.name}: {frame.width}x{frame.height} {frame.backend}{figures} "
+                 f"({time.perf_counter() - t0:.2f} s)")
+        return True
+
+    def _clear_gl_error(self) -> None:
+        # a failed compile can leave a GL error behind, which the renderer would then
+        # refuse to start over; this process owns the context, so clear it
+        try:
+            from .gl.context import _contexts, resolve_backend
+            ctx = _contexts.get(resolve_backend(None if self.backend == "gl" else self.backend))
+            if ctx is not None and ctx.pid == os.getpid():
+                ctx.make_current()
+                ctx.ctx.error
+        except Exception:
+            pass
+
+    def _failed(self, n: int, e: BaseException) -> bool:
+        self.last_ok = False
+        kind = "" if isinstance(e, GlpipeError) else f"{type(e).__name__}: "
+        keep = (f"; keeping the last good image {self.output.name}" if self.good
+                else "; no image written yet")
+        self.error(f"[{n}] error: {kind}{e}")
+        self.error(f"[{n}] waiting for the next change{keep}")
+        return False
+
+
+def watch(scene_path, output, size=None, backend: str = "gl", shaders=None, *,
+          stop_event=None, max_renders: int | None = None, poll: float = 0.5,
+          notify: bool = True, out=None, err=None) -> Watcher:
+    """Render ``scene_path`` to ``output`` now and after every change, until
+    ``stop_event`` (anything with ``is_set()``) is set, ``max_renders`` attempts were
+    made, or Ctrl-C (KeyboardInterrupt propagates to the caller). ``notify=False``
+    polls every ``poll`` seconds instead of using watchfiles' change notification
+    (also what happens when watchfiles is not installed). Returns the Watcher
+    (``renders``, ``good``, ``last_ok``)."""
+    watchfiles = None
+    if notify:
+        try:
+            import watchfiles
+        except ImportError:     # stamps alone, polled
+            pass
+    if shaders is not None and backend != "reference":
+        from .shaders import shader_dir
+        shaders = str(shader_dir(shaders))     # a missing folder is an error up front
+    w = Watcher(scene_path, output, size, backend, shaders, out, err)
+
+    def stopped() -> bool:
+        return bool((stop_event is not None and stop_event.is_set())
+                    or (max_renders is not None and w.renders >= max_renders))
+
+    last = w.render_and_restamp(w.stamps())
+    if not stopped():
+        how = ("" if watchfiles is not None else
+               f", polling every {poll:g} s" + ("" if not notify else
+                                                " (pip install 'glpipe[watch]' to react at once)"))
+        w.say(f"watching {len(w.files())} files{how}; Ctrl-C stops")
+    while not stopped():
+        folders = w.folders()
+        if watchfiles is None or not folders:
+            wakeups = _sleeps(poll, stop_event)
+        else:
+            # any event in these folders (or a poll timeout) wakes us; stamps decide
+            wakeups = watchfiles.watch(*sorted(folders), stop_event=stop_event, recursive=False,
+                                       debounce=200, step=30, rust_timeout=int(poll * 1000),
+                                       yield_on_timeout=True, raise_interrupt=True)
+        restart = False
+        try:
+            for _changes in wakeups:
+                if stopped():
+                    break
+                now = w.stamps()
+                if now != last:
+                    last = w.render_and_restamp(now)
+                if w.folders() != folders:
+                    restart = True      # new folders to watch: a new watcher
+                    break
+        finally:
+            wakeups.close()
+        if not restart:
+            break                       # stopped, or the watcher ended on stop_event
+    return w
+
+
+def _sleeps(poll: float, stop_event):
+    while True:
+        if stop_event is not None and stop_event.wait(poll):
+            return
+        if stop_event is None:
+            time.sleep(poll)
+        yield set()
+
+
+def cmd_watch(args) -> int:
+    try:
+        w = watch(args.scene, args.output, size=args.size, backend=args.backend, shaders=args.shaders,
+                  max_renders=1 if args.once else None)
+    except KeyboardInterrupt:
+        print("\nglpipe watch: stopped", file=sys.stderr)
+        return 0
+    if args.once:
+        return 0 if w.last_ok else 1
+    return 0
+
+
+def add_parser(sub, size_type, shaders_opt) -> None:
+    p = sub.add_parser("watch", help="re-render a scene whenever it, its textures or a shader "
+                       "changes (compared with the reference each time)")
+    p.add_argument("scene")
+    p.add_argument("-o", "--output", required=True)
+    p.add_argument("--size", type=size_type, metavar="WxH")
+    p.add_argument("--backend", default="gl", choices=["gl", "egl", "osmesa", "reference"])
+    p.add_argument("--once", action="store_true", help="render once and exit (1 if it failed)")
+    shaders_opt(p)
+    p.set_defaults(func=cmd_watch)
