@@ -200,10 +200,11 @@ def coverage(tris: TriangleSetup) -> Fragments:
         ly = np.arange(ch, dtype=np.int64)[None, :, None]
         for c0 in range(a, b, step):
             g = order[c0:min(b, c0 + step)]
+            e0g, dxg, dyg = e0[g], tris.dcdx[g], tris.dcdy[g]
             inside = (lx < bw[g][:, None, None]) & (ly < bh[g][:, None, None])
             for e in range(3):
-                inside &= (e0[g, e][:, None, None] - tris.dcdx[g, e][:, None, None] * lx
-                           + tris.dcdy[g, e][:, None, None] * ly) > 0
+                # E0 - dcdx*x + dcdy*y: a row term and a column term, one full-size sum
+                inside &= (e0g[:, e, None, None] - dxg[:, e, None, None] * lx) + dyg[:, e, None, None] * ly > 0
             ti, yy, xx = np.nonzero(inside)
             out_t.append(g[ti])
             out_x.append(x0[g][ti] + xx)
