@@ -1,0 +1,56 @@
+"""Faults: a GL backend that cannot start says what to do; an interrupted gallery run
+leaves every earlier file intact."""
+from __future__ import annotations
+
+import pytest
+
+import glpipe
+from conftest import ROOT
+from glpipe import cli
+from glpipe.errors import BackendError
+
+
+def test_backend_that_cannot_start_gives_one_message_with_the_fix(monkeypatch):
+    from glpipe.gl import context
+    monkeypatch.setattr(context, "_contexts", {})
+
+    def broken(*a, **k):
+        raise RuntimeError("eglInitialize failed")
+    monkeypatch.setattr(context.moderngl, "create_context", broken)
+    monkeypatch.setattr(context.ctypes.util, "find_library", lambda name: None)
+    with pytest.raises(BackendError) as e:
+        context.get_context("egl")
+    msg = str(e.value)
+    assert "eglInitialize failed" in msg
+    assert "apt-get install -y libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6" in msg
+    assert "libEGL" in msg and "GLPIPE_BACKEND=osmesa" in msg and "reference" in msg
+    with pytest.raises(BackendError, match="unknown GL backend 'vulkan'"):
+        context.get_context("vulkan")
+
+
+def test_interrupted_gallery_keeps_the_previous_files(tmp_path, monkeypatch, gl_context):
+    scenes = [str(ROOT / "examples" / n) for n in ("red_in_green.toml", "barn.toml")]
+    out = tmp_path / "gallery"
+    assert cli.main(["gallery", *scenes, "-o", str(out), "--size", "48x48", "--jobs", "1"]) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    calls = {"n": 0}
+    from PIL import Image
+
+    original = Image.Image.save
+
+    def dying_save(self, fp, *a, **k):
+        calls["n"] += 1
+        if calls["n"] == 3:                 # part-way through the second run
+            with open(fp, "wb") as f:
+                f.write(b"\x89PNG half")
+            raise KeyboardInterrupt
+        return original(self, fp, *a, **k)
+    monkeypatch.setattr(Image.Image, "save", dying_save)
+    with pytest.raises(KeyboardInterrupt):
+        cli.main(["gallery", *scenes, "-o", str(out), "--size", "64x64", "--jobs", "1"])
+    after = {p.name: p for p in out.iterdir()}
+    assert not [n for n in after if n.endswith(".tmp")], "a temporary file was left behind"
+    for name, data in before.items():
+        current = after[name].read_bytes()
+        # every file is either the old one or a complete new one, never a truncated one
+        assert current == data or current.startswith(b"\x89PNG\r\n") and len(current) > 100, name
