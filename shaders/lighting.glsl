@@ -12,6 +12,10 @@ uniform float u_mat_shininess;
 uniform vec3 u_global_ambient;
 
 uniform int u_num_lights;
+// glpipe defines NUM_LIGHTS, the scene's light count, so the driver can unroll the loop
+#ifndef NUM_LIGHTS
+#define NUM_LIGHTS u_num_lights
+#endif
 // Eye space. w = 0: directional, xyz = unit vector towards the light; w = 1: point light position.
 uniform vec4 u_light_position[MAX_LIGHTS];
 uniform vec3 u_light_ambient[MAX_LIGHTS];
@@ -33,7 +37,7 @@ void light_terms(vec3 pos_eye, vec3 normal_eye, out vec3 A, out vec3 D, out vec3
     A = vec3(0.0);
     D = vec3(0.0);
     S = vec3(0.0);
-    for (int i = 0; i < u_num_lights; ++i) {
+    for (int i = 0; i < NUM_LIGHTS; ++i) {
         vec3 s;
         float factor = 1.0;
         if (u_light_position[i].w == 0.0) {

@@ -37,10 +37,12 @@ def texture_defines(slots) -> dict:
 
 
 def _program(gl: GLContext, shading: str, interpolation: str, shader_dir,
-             slots=()) -> moderngl.Program:
+             slots=(), num_lights: int | None = None) -> moderngl.Program:
     qualifier = "flat" if shading == "flat" else _QUALIFIER[interpolation]
     base = _PROGRAMS[shading]
     defines = {"INTERP": qualifier, **texture_defines(slots)}
+    if num_lights is not None:
+        defines["NUM_LIGHTS"] = str(num_lights)
     vs = load_shader(f"{base}.vert", shader_dir, defines)
     fs = load_shader(f"{base}.frag", shader_dir, defines)
     key = (vs, fs)
@@ -159,9 +161,10 @@ def _set(prog: moderngl.Program, name: str, value) -> None:
     u = prog[name]
     n = getattr(u, "array_length", 1)
     if isinstance(value, np.ndarray):
-        if n > 1 or (value.ndim > 1 and len(value) > 1 and u.dimension == value.shape[-1]):
-            value = value[:n]
-        u.write(np.ascontiguousarray(value, dtype=np.float32).tobytes())
+        value = np.ascontiguousarray(value, dtype=np.float32)
+        if value.size != n * u.dimension:           # an array the compiler trimmed
+            value = value.reshape(-1, u.dimension)[:n]
+        u.write(np.ascontiguousarray(value).tobytes())
     elif isinstance(value, list):
         u.value = value[:n] if n > 1 else value[0]
     else:
@@ -245,7 +248,7 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
         if obj.mesh.n_faces == 0:
             continue
         slots = texture_slots(obj)
-        prog = _program(gl, obj.shading, obj.interpolation, shaders, slots)
+        prog = _program(gl, obj.shading, obj.interpolation, shaders, slots, len(prep.lights))
         _set(prog, "u_modelview", draw.modelview.T)      # GLSL matrices are column-major
         _set(prog, "u_projection", draw.projection.T)
         _set(prog, "u_normal_matrix", draw.normal_matrix.T)
