@@ -205,7 +205,7 @@ data-max-color-diff="{r['max_color_diff']}" data-coverage-a="{r['coverage_a']}" 
 data-coverage-mismatch="{r['coverage_mismatch']}"><tr><th>exact pixels</th><td class="exact">{100 * r['exact_fraction']:.3f}%</td>
 <th>max colour diff</th><td class="maxdiff">{r['max_color_diff']}/255</td>
 <th>coverage GL / ref</th><td class="coverage">{r['coverage_a']} / {r['coverage_b']}</td>
-<th>GL / ref time</th><td>{r['gl_ms']:.1f} ms / {r['reference_ms']:.1f} ms</td></tr></table>
+<th title="the first render of the scene in its worker: the GL time includes compiling the shaders">GL / ref time (first render)</th><td>{r['gl_ms']:.1f} ms / {r['reference_ms']:.1f} ms</td></tr></table>
 </section>""")
     page = f"""<!doctype html><html><head><meta charset="utf-8"><title>glpipe gallery</title>
 <style>body{{font-family:sans-serif;margin:2em;background:#fafafa}} section{{background:#fff;padding:1em;margin:1em 0;border-left:6px solid #2a2}}
