@@ -94,14 +94,15 @@ def setup(window: np.ndarray, width: int, height: int, cull: str = "none", fixed
     """(T, 3, 4) window-space corners -> oriented, culled triangles with edge functions.
 
     fixed: optional (xy (T, 3, 2) int64, ok (T, 3) bool) from ``vertex_fixed``, when the
-    caller snapped shared vertices once.
+    caller snapped shared vertices once; ``window`` may then be a function of the kept
+    triangles' indices, so culled triangles are never gathered.
     """
-    window = window.astype(F32, copy=False)
-    T = len(window)
     if fixed is not None:
         xy, ok = fixed
         finite = ok[:, 0] & ok[:, 1] & ok[:, 2]
         return _setup(window, xy, finite, width, height, cull)
+    window = window.astype(F32, copy=False)
+    T = len(window)
     # column by column: NumPy reductions over a length-3 axis are slow
     with np.errstate(invalid="ignore", over="ignore"):
         # finite, and within what the 32-bit fixed-point set-up can hold (clipping keeps
@@ -137,7 +138,8 @@ def _setup(window, xy, finite, width, height, cull) -> TriangleSetup:
     corners[:, 1] = np.where(swap, 2, 1)
     corners[:, 2] = np.where(swap, 1, 2)
     sw = swap[:, None]
-    xk, yk, wk = x[idx], y[idx], window[idx]
+    xk, yk = x[idx], y[idx]
+    wk = window(idx) if callable(window) else window[idx]
     xs = np.where(sw, xk[:, [0, 2, 1]], xk)
     ys = np.where(sw, yk[:, [0, 2, 1]], yk)
     win = np.where(sw[:, :, None], wk[:, [0, 2, 1]], wk)

@@ -93,9 +93,9 @@ def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base
     cv = outs.corner_vertex[3 * a:3 * b].reshape(b - a, 3)
     if not codes[cv].any():
         # nothing to clip: corners straight from the distinct vertices
-        window = window_vertex[cv]
         t = _lap(timings, "clip", t)
-        tris = rasterize.setup(window, fb.width, fb.height, draw.obj.cull, fixed=(xy_vertex[cv], ok_vertex[cv]))
+        tris = rasterize.setup(lambda kept: window_vertex[cv[kept]], fb.width, fb.height, draw.obj.cull,
+                               fixed=(xy_vertex[cv], ok_vertex[cv]))
         source = tris.source
         corner_values = None
     else:
