@@ -127,6 +127,7 @@ class Watcher:
         self.err = err or sys.stderr
         self.scene_deps: set[Path] = {self.scene_path}
         self.loaded = False          # the last attempt loaded the scene
+        self.loaded_stamps: dict = {}  # stamps of the files the last load read
         self.renders = 0             # attempts
         self.good = 0                # attempts that wrote the image
         self.last_ok: bool | None = None
@@ -168,9 +169,10 @@ class Watcher:
         before rendering, so a change made during the render is not lost) for the files
         still watched, fresh stamps for files the render added (a scene that now loads
         watches its textures instead of its whole folder)."""
+        self.loaded_stamps = {}
         self.render()
         after = self.stamps()
-        return {p: before.get(p, st) for p, st in after.items()}
+        return {p: before.get(p, self.loaded_stamps.get(p, st)) for p, st in after.items()}
 
     def say(self, text: str) -> None:
         self.out.write(text + "\n")
@@ -200,6 +202,9 @@ class Watcher:
             return self._failed(n, e)
         self.loaded = True
         self.scene_deps = scene_dependencies(self.scene_path, scene)
+        # stamp what was just read, before rendering: an edit made while this render runs
+        # (or right after it writes the image) then shows up as a change
+        self.loaded_stamps = self.stamps()
         try:
             w, h = self.size or (scene.width, scene.height)
             if self.backend == "reference":
