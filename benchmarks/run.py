@@ -309,18 +309,10 @@ class Minimal:
                 _uset(prog, "u_tex_diffuse", s.slot)
         bufs = self.buffers(obj.mesh, textured)
 
-        def fmt(layout):
-            parts, names = [], []
-            for name, size in layout:
-                if name in prog:
-                    parts.append(f"{size}f")
-                    names.append(name)
-                else:
-                    parts.append(f"{4 * size}x")
-            return (" ".join(parts), *names)
-        content = [(bufs[0], *fmt([("a_position", 3), ("a_normal", 3)]))]
+        from glpipe.gl.renderer import BASE_LAYOUT, TEXTURE_LAYOUT, buffer_format
+        content = [(bufs[0], *buffer_format(prog, BASE_LAYOUT))]
         if textured:
-            content.append((bufs[2], *fmt([("a_texcoord", 2), ("a_tangent_s", 3), ("a_tangent_t", 3)])))
+            content.append((bufs[2], *buffer_format(prog, TEXTURE_LAYOUT)))
         self.vao = ctx.vertex_array(prog, content, index_buffer=bufs[1], index_element_size=4)
         self.fbo = ctx.framebuffer(color_attachments=[ctx.renderbuffer((w, h), components=4)],
                                    depth_attachment=ctx.depth_renderbuffer((w, h)))
@@ -625,30 +617,28 @@ def scaling(rows, sphere_labels, sizes, shadings):
     """Per backend and shading: time ratios along triangles (at 512²) and pixels (at 100k)."""
     out = []
     tri_meshes = [m for m in sphere_labels if m != "sphere-1k"] if "sphere-1M" in sphere_labels else sphere_labels
+
+    def curve(backend, sh, axis, pts):
+        """pts: (size measure, time, label) along one axis -> one row, or None."""
+        pts = [p for p in pts if p[1]]
+        if len(pts) < 2:
+            return None
+        steps = [f"{pts[i + 1][1] / pts[i][1]:.2f}x" for i in range(len(pts) - 1)]
+        (p1, t1, m1), (p2, t2, m2) = pts[0], pts[-1]
+        per10 = (t2 / t1) ** (1 / math.log10(p2 / p1))
+        return {"backend": backend, "shading": sh, "axis": axis, "range": f"{m1} -> {m2}",
+                "steps": " -> ".join(steps), "per10x": per10, "pass": per10 <= T_SCALE}
+
     for backend in BACKENDS:
         for sh in shadings:
-            # triangles
-            pts = [(find(rows, m, 512, sh), m) for m in tri_meshes]
-            pts = [(r["tris"], backend_time(r, backend), m) for r, m in pts if r is not None]
-            pts = [p for p in pts if p[1]]
-            if len(pts) >= 2:
-                steps = [f"{pts[i + 1][1] / pts[i][1]:.2f}x" for i in range(len(pts) - 1)]
-                (p1, t1, m1), (p2, t2, m2) = pts[0], pts[-1]
-                per10 = (t2 / t1) ** (1 / math.log10(p2 / p1))
-                out.append({"backend": backend, "shading": sh, "axis": "triangles @512²",
-                            "range": f"{m1} -> {m2}", "steps": " -> ".join(steps), "per10x": per10,
-                            "pass": per10 <= T_SCALE})
-            # pixels
-            pts = [(find(rows, "sphere-100k", s, sh), s) for s in sizes]
-            pts = [(s * s, backend_time(r, backend), s) for r, s in pts if r is not None]
-            pts = [p for p in pts if p[1]]
-            if len(pts) >= 2:
-                steps = [f"{pts[i + 1][1] / pts[i][1]:.2f}x" for i in range(len(pts) - 1)]
-                (p1, t1, s1), (p2, t2, s2) = pts[0], pts[-1]
-                per10 = (t2 / t1) ** (1 / math.log10(p2 / p1))
-                out.append({"backend": backend, "shading": sh, "axis": "pixels @100k",
-                            "range": f"{s1}² -> {s2}²", "steps": " -> ".join(steps), "per10x": per10,
-                            "pass": per10 <= T_SCALE})
+            tri = [(find(rows, m, 512, sh), m) for m in tri_meshes]
+            pix = [(find(rows, "sphere-100k", s, sh), s) for s in sizes]
+            for row in (curve(backend, sh, "triangles @512²",
+                              [(r["tris"], backend_time(r, backend), m) for r, m in tri if r is not None]),
+                        curve(backend, sh, "pixels @100k",
+                              [(s * s, backend_time(r, backend), f"{s}²") for r, s in pix if r is not None])):
+                if row is not None:
+                    out.append(row)
     return out
 
 

@@ -485,6 +485,18 @@ def run_check(ctx: CheckContext, scene_or_path, size=None, name=None, backend="g
     failures = []       # [{"kind", "title", "summary", "images": [(label, filename, array)], "figures"}]
     pending = []        # goldens to write in update mode: (path, bytes, action, summary)
 
+    def missing(what, path, data, images, **extra):
+        """A golden that does not exist: written in update mode, else a failure."""
+        if ctx.update:
+            pending.append((path, data, "created", f"{w}x{h}" + (" float32" if what == "depth" else "")))
+        else:
+            failures.append({
+                "kind": "missing", "title": f"no golden {what} {shown(path)}",
+                "summary": f"create it with: {fix}",
+                "message": f"golden {what} {shown(path)} does not exist; create it with:\n    {fix}",
+                "images": images, "figures": {"width": w, "height": h}, **extra,
+            })
+
     # 1. GL against the reference: the golden cannot absorb a driver bug
     if reference and backend != "reference":
         ref = glpipe.render(scene, w, h, backend="reference")
@@ -509,15 +521,7 @@ def run_check(ctx: CheckContext, scene_or_path, size=None, name=None, backend="g
 
     # 2. the golden image
     if not png_path.is_file():
-        if ctx.update:
-            pending.append((png_path, png_bytes(actual), "created", f"{w}x{h}"))
-        else:
-            failures.append({
-                "kind": "missing", "title": f"no golden image {shown(png_path)}",
-                "summary": f"create it with: {fix}",
-                "message": f"golden image {shown(png_path)} does not exist; create it with:\n    {fix}",
-                "images": [("actual", "actual.png", actual)], "figures": {"width": w, "height": h},
-            })
+        missing("image", png_path, png_bytes(actual), [("actual", "actual.png", actual)])
     else:
         golden = load_png(png_path)
         try:
@@ -548,16 +552,9 @@ def run_check(ctx: CheckContext, scene_or_path, size=None, name=None, backend="g
     if depth:
         dactual = np.asarray(frame.depth, np.float32)
         if not npy_path.is_file():
-            if ctx.update:
-                pending.append((npy_path, npy_bytes(dactual), "created", f"{w}x{h} float32"))
-            else:
-                failures.append({
-                    "kind": "missing", "title": f"no golden depth {shown(npy_path)}",
-                    "summary": f"create it with: {fix}",
-                    "message": f"golden depth {shown(npy_path)} does not exist; create it with:\n    {fix}",
-                    "images": [("actual depth", "depth-actual.png", _depth_views(dactual, dactual)[0])],
-                    "figures": {"width": w, "height": h}, "arrays": [("depth-actual.npy", dactual)],
-                })
+            missing("depth", npy_path, npy_bytes(dactual),
+                    [("actual depth", "depth-actual.png", _depth_views(dactual, dactual)[0])],
+                    arrays=[("depth-actual.npy", dactual)])
         else:
             dgolden = load_npy(npy_path)
             try:

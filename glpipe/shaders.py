@@ -107,61 +107,42 @@ def _stamp(files) -> tuple:
     return tuple(out)
 
 
-_cache: dict = {}
-
-
 def _load(path: Path, defines: tuple[tuple[str, str], ...]) -> ShaderSource:
-    """Resolve ``path``; re-used while none of the files it read (itself and every
-    include, wherever they live) has changed size or modification time."""
-    key = (path, defines)
-    hit = _cache.get(key)
-    if hit is not None and _stamp(hit.files) == hit_stamp(key):
-        return hit
+    """Resolve ``path`` and its includes into one source with ``defines`` after ``#version``."""
     files: list[Path] = []
     body: list[str] = []
     _resolve(path, files, (), body)
     head = [GLSL_VERSION] + [f"#define {k} {v}" for k, v in defines]
-    src = ShaderSource("\n".join(head + body) + "\n", tuple(files))
-    if len(_cache) > 256:
-        _cache.clear()
-        _stamps.clear()
-    _cache[key] = src
-    _stamps[key] = _stamp(src.files)
-    return src
+    return ShaderSource("\n".join(head + body) + "\n", tuple(files))
 
 
-_stamps: dict = {}
-
-
-def hit_stamp(key) -> tuple:
-    return _stamps.get(key, ())
+# (name, directory as given, working directory, defines) -> (ShaderSource, stamp of its files)
+_cache: dict = {}
 
 
 def load_shader(name: str, directory: str | os.PathLike | None = None,
                 defines: dict[str, str] | None = None) -> ShaderSource:
     """Resolve shader ``name`` from the shader directory, with ``defines`` after ``#version``.
 
-    Cached on the contents' modification stamps, so an edited file is re-read on the
-    next call and an unchanged one costs a stat per file.
+    Cached on the modification stamps of every file it read (itself and every include,
+    wherever they live), so an edited file is re-read on the next call and an unchanged
+    one costs a stat per file.
     """
     key = (name, os.fspath(directory) if directory else os.environ.get("GLPIPE_SHADERS"),
-           tuple(sorted((defines or {}).items())))
-    hit = _fast.get(key)
-    if hit is not None and _stamp(hit.files) == _stamps.get((hit.files[0], key[2])):
-        return hit           # the same files, unchanged: one stat per file
+           os.getcwd(), tuple(sorted((defines or {}).items())))
+    hit = _cache.get(key)
+    if hit is not None and _stamp(hit[0].files) == hit[1]:
+        return hit[0]
     d = shader_dir(directory)
     path = (d / name).resolve()
     if not path.is_file():
         raise ShaderError(f"shader {name!r} not found in {d}; the shipped shaders are in "
                           f"{packaged_shader_dir()} (`glpipe shaders export DIR` copies them)")
-    src = _load(path, key[2])
-    if len(_fast) > 256:
-        _fast.clear()
-    _fast[key] = src
+    src = _load(path, key[3])
+    if len(_cache) > 256:
+        _cache.clear()
+    _cache[key] = (src, _stamp(src.files))
     return src
-
-
-_fast: dict = {}
 
 
 def format_compile_error(stage: str, source: ShaderSource, log: str, context: int = 2) -> str:

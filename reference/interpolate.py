@@ -51,13 +51,6 @@ def plane_setup(window: np.ndarray, values: np.ndarray) -> Planes:
     return Planes(origin.astype(F32), dadx.astype(F32), dady.astype(F32))
 
 
-def fma(a, b, c) -> np.ndarray:
-    """float32 fused multiply-add: the float32 product is exact in float64, so one
-    rounding of the float64 sum to float32 is the fused result (bar a double-rounding
-    tie, rarer than one in a million)."""
-    return (np.asarray(a, np.float64) * np.asarray(b, np.float64) + np.asarray(c, np.float64)).astype(F32)
-
-
 def evaluate(planes: Planes, tri: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Plane values at pixels: tri, x, y (n,) -> (n, K) float32.
 

@@ -97,23 +97,11 @@ def setup(window: np.ndarray, width: int, height: int, cull: str = "none", fixed
     caller snapped shared vertices once; ``window`` may then be a function of the kept
     triangles' indices, so culled triangles are never gathered.
     """
-    if fixed is not None:
-        xy, ok = fixed
-        finite = ok[:, 0] & ok[:, 1] & ok[:, 2]
-        return _setup(window, xy, finite, width, height, cull)
-    window = window.astype(F32, copy=False)
-    T = len(window)
-    # column by column: NumPy reductions over a length-3 axis are slow
-    with np.errstate(invalid="ignore", over="ignore"):
-        # finite, and within what the 32-bit fixed-point set-up can hold (clipping keeps
-        # real scenes far inside it); NaN fails the comparisons
-        finite = np.ones(T, bool)
-        for k in range(3):
-            finite &= np.isfinite(window[:, k, 2])
-            for j in range(2):
-                finite &= np.abs(window[:, k, j]) < 2 ** 22
-        xy = snap(window[..., :2])
-    xy[~finite] = 0
+    if fixed is None:
+        window = window.astype(F32, copy=False)
+        fixed = vertex_fixed(window)
+    xy, ok = fixed
+    finite = ok[:, 0] & ok[:, 1] & ok[:, 2]
     return _setup(window, xy, finite, width, height, cull)
 
 

@@ -12,6 +12,7 @@ import numpy as np
 
 from glpipe.errors import BackendError
 from glpipe.frame import Frame
+from glpipe.geometry import vertex_input
 from glpipe.prepare import DrawCall, Prepared, prepare, texture_slots
 from glpipe.scene import Scene
 
@@ -63,7 +64,7 @@ def draw_object(fb: FrameBuffer, draw: DrawCall, prep: Prepared, order_base: int
     mesh = draw.obj.mesh
     t = time.perf_counter()
     slots = texture_slots(draw.obj)
-    vin = transform.vertex_input(mesh)
+    vin = vertex_input(mesh)
     verts = transform.vertex_stage(vin.positions, vin.normals, draw.modelview, draw.projection,
                                    draw.normal_matrix)
     outs = shade.vertex_outputs(draw, prep, verts, vin, mesh, slots)
@@ -144,7 +145,7 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
     fb = FrameBuffer(prep)
     order_base = 0
     for draw in prep.draws:
-        order_base += draw_object(fb, draw, prep, order_base, timings) * 4
+        order_base += draw_object(fb, draw, prep, order_base, timings)
     t = time.perf_counter()
     color, depth_img = output.resolve(fb)
     _lap(timings, "output", t)

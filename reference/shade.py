@@ -49,7 +49,7 @@ class VertexOutputs:
 
 
 def vertex_outputs(draw: DrawCall, prep: Prepared, verts, vin, mesh, slots) -> VertexOutputs:
-    """verts: the vertex stage's outputs per distinct vertex (vin: reference.transform.VertexInput)."""
+    """verts: the vertex stage's outputs per distinct vertex (vin: glpipe.geometry.VertexInput)."""
     obj = draw.obj
     parts = []          # (name, array (n, c), mode) with mode object | smooth | linear
     uses = {s.texture.use for s in slots}

@@ -12,8 +12,6 @@ from dataclasses import dataclass
 import numpy as np
 
 F32 = np.float32
-# The distinct vertices of a mesh, shared with the GL path (which draws them indexed).
-from glpipe.geometry import VertexInput, vertex_input  # noqa: E402,F401
 
 
 def mat_vec(m: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -28,7 +26,8 @@ def mat_vec(m: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Vertices:
-    """Per-corner vertex-stage outputs for one object (n = 3 * faces rows).
+    """Vertex-stage outputs for one object, one row per distinct vertex
+    (glpipe.geometry.vertex_input).
 
     pos_eye:    (n, 3) float32 eye-space position
     normal_eye: (n, 3) float32 eye-space normal, not normalised (the lighting does it)
@@ -42,7 +41,7 @@ class Vertices:
 
 def vertex_stage(pos_object: np.ndarray, normal_object: np.ndarray, modelview: np.ndarray,
                  projection: np.ndarray, normal_matrix: np.ndarray) -> Vertices:
-    """Object-space corners -> eye space (positions, M^-T normals) and clip space."""
+    """Object-space vertices -> eye space (positions, M^-T normals) and clip space."""
     ones = np.ones((len(pos_object), 1), F32)
     pos_eye4 = mat_vec(modelview, np.hstack([pos_object.astype(F32), ones]))
     pos_clip = mat_vec(projection, pos_eye4)

@@ -195,23 +195,28 @@ def _lighting_uniforms(prog, prep: Prepared, material) -> None:
     _set(prog, "u_mat_shininess", float(np.float32(material.shininess)))
 
 
+# The per-vertex buffers: (attribute, float32 count) in buffer order.
+BASE_LAYOUT = (("a_position", 3), ("a_normal", 3))
+TEXTURE_LAYOUT = (("a_texcoord", 2), ("a_tangent_s", 3), ("a_tangent_t", 3))
+
+
+def buffer_format(prog, layout):
+    """A moderngl (format, *names) binding only the attributes ``prog`` uses (the compiler
+    drops unused ones, and binding a missing name is an error); None if it uses none."""
+    parts, names = [], []
+    for name, size in layout:
+        if name in prog:
+            parts.append(f"{size}f")
+            names.append(name)
+        else:
+            parts.append(f"{4 * size}x")
+    return (" ".join(parts), *names) if names else None
+
+
 def _vertex_buffers(gl: GLContext, prog, mesh, textured: bool):
-    """moderngl buffer formats binding only the attributes the program uses (the
-    compiler drops unused ones, and binding a missing name is an error)."""
-    def fmt(layout):
-        parts, names = [], []
-        for name, size in layout:
-            if name in prog:
-                parts.append(f"{size}f")
-                names.append(name)
-            else:
-                parts.append(f"{4 * size}x")
-        return (" ".join(parts), *names) if names else None
-    out = []
-    base = fmt([("a_position", 3), ("a_normal", 3)])
-    out.append((_mesh_vbo(gl, mesh), *base))
+    out = [(_mesh_vbo(gl, mesh), *buffer_format(prog, BASE_LAYOUT))]
     if textured:
-        extra = fmt([("a_texcoord", 2), ("a_tangent_s", 3), ("a_tangent_t", 3)])
+        extra = buffer_format(prog, TEXTURE_LAYOUT)
         if extra:
             out.append((_texture_vbo(gl, mesh), *extra))
     return out
