@@ -25,7 +25,8 @@ F32 = np.float32
 
 @dataclass(frozen=True)
 class Planes:
-    """Per-triangle plane equations for K channels: origin, dadx, dady each (T, K) float32."""
+    """Per-triangle plane equations for K channels: origin, dadx, dady each (T, K)
+    float32, column-major (each channel's T values contiguous)."""
 
     origin: np.ndarray
     dadx: np.ndarray
@@ -33,37 +34,46 @@ class Planes:
 
 
 def plane_setup(window: np.ndarray, values: np.ndarray) -> Planes:
-    """window (T, 3, 4) float32 corners; values (T, 3, K) float32 per corner -> Planes."""
-    w = window.astype(F32, copy=False)
-    v = values.astype(F32, copy=False)
-    x0, y0 = w[:, 0, 0:1], w[:, 0, 1:2]
-    dx01, dy01 = x0 - w[:, 1, 0:1], y0 - w[:, 1, 1:2]
-    dx20, dy20 = w[:, 2, 0:1] - x0, w[:, 2, 1:2] - y0
+    """window (T, 3, 4) float32 corners; values (T, 3, K) float32 per corner -> Planes.
+
+    Computed channel by channel over all triangles: (3, K, T) views, so a ``values``
+    array that is a transposed (K, 3, T) block is read in memory order.
+    """
+    w = window.astype(F32, copy=False).transpose(1, 2, 0)     # (3 corners, 4, T)
+    v = values.astype(F32, copy=False).transpose(1, 2, 0)     # (3 corners, K, T)
+    x0, y0 = w[0, 0], w[0, 1]
+    dx01, dy01 = x0 - w[1, 0], y0 - w[1, 1]
+    dx20, dy20 = w[2, 0] - x0, w[2, 1] - y0
     with np.errstate(divide="ignore"):
         ooa = F32(1.0) / (dx01 * dy20 - dy01 * dx20)
     dy20_ooa, dy01_ooa = dy20 * ooa, dy01 * ooa
     dx20_ooa, dx01_ooa = dx20 * ooa, dx01 * ooa
-    da01 = v[:, 0] - v[:, 1]
-    da20 = v[:, 2] - v[:, 0]
+    da01 = v[0] - v[1]
+    da20 = v[2] - v[0]
     dadx = da01 * dy20_ooa - da20 * dy01_ooa
     dady = da20 * dx01_ooa - da01 * dx20_ooa
-    origin = v[:, 0] - (dadx * (x0 - F32(0.5)) + dady * (y0 - F32(0.5)))
-    return Planes(origin.astype(F32), dadx.astype(F32), dady.astype(F32))
+    origin = v[0] - (dadx * (x0 - F32(0.5)) + dady * (y0 - F32(0.5)))
+    return Planes(origin.astype(F32, copy=False).T, dadx.astype(F32, copy=False).T,
+                  dady.astype(F32, copy=False).T)
 
 
 def evaluate(planes: Planes, tri: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Plane values at pixels: tri, x, y (n,) -> (n, K) float32.
+    """Plane values at pixels: tri, x, y (n,) -> (n, K) float32 (column-major).
 
     The two fused multiply-adds in float64: the float32 operands' products are exact
     there, so rounding each sum to float32 gives the fused result.
     """
-    fx = x.astype(np.float64)[:, None]
-    fy = y.astype(np.float64)[:, None]
-    a = (np.take(planes.dadx, tri, axis=0) * fx).astype(np.float64)
-    a += np.take(planes.origin, tri, axis=0)
-    a = a.astype(F32).astype(np.float64)
-    a += np.take(planes.dady, tri, axis=0) * fy
-    return a.astype(F32)
+    fx = x.astype(np.float64)
+    fy = y.astype(np.float64)
+    K = planes.origin.shape[1]
+    out = np.empty((K, len(tri)), F32)
+    for k in range(K):
+        a = np.take(planes.dadx[:, k], tri) * fx
+        a += np.take(planes.origin[:, k], tri)
+        a = a.astype(F32).astype(np.float64)
+        a += np.take(planes.dady[:, k], tri) * fy
+        out[k] = a
+    return out.T
 
 
 def interpolate(window: np.ndarray, values: np.ndarray, tri: np.ndarray, x: np.ndarray,
@@ -74,7 +84,11 @@ def interpolate(window: np.ndarray, values: np.ndarray, tri: np.ndarray, x: np.n
     """
     if not perspective:
         return evaluate(plane_setup(window, values), tri, x, y)
-    oow = window[:, :, 3:4]
-    planes = plane_setup(window, (values * oow).astype(F32))
-    oow_frag = evaluate(plane_setup(window, oow), tri, x, y)
-    return (evaluate(planes, tri, x, y) * (F32(1.0) / oow_frag)).astype(F32)
+    K = values.shape[2]
+    oow = window[:, :, 3].T                                   # (3, T)
+    # a/w for each channel and 1/w itself, set up and evaluated together
+    stacked = np.empty((K + 1, 3, len(window)), F32)
+    stacked[:K] = values.transpose(2, 1, 0) * oow
+    stacked[K] = oow
+    at = evaluate(plane_setup(window, stacked.transpose(2, 1, 0)), tri, x, y)
+    return (at[:, :K] * (F32(1.0) / at[:, K:])).astype(F32, copy=False)

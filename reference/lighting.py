@@ -21,54 +21,58 @@ from glpipe.scene import Material
 F32 = np.float32
 
 
-def _normalize(v: np.ndarray) -> np.ndarray:
-    n = np.sqrt(np.einsum("ij,ij->i", v, v)).astype(F32)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return (v / n[:, None]).astype(F32)
-
+# Vectors are handled component-major, (3, n): each arithmetic step then runs over whole
+# columns of n values rather than n rows of 3, several times faster in NumPy.
 
 def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.einsum("ij,ij->i", a, b).astype(F32)
+    """(3, n) x (3, n) -> (n,) float32, summed x, y, z in order like the driver's dot."""
+    return (a[0] * b[0] + a[1] * b[1] + a[2] * b[2]).astype(F32, copy=False)
+
+
+def _normalize(v: np.ndarray) -> np.ndarray:
+    """(3, n) -> (3, n) unit vectors (NaN for a zero vector, as GLSL's normalize)."""
+    n = np.sqrt(_dot(v, v))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return (v / n).astype(F32, copy=False)
 
 
 def light_terms(pos_eye: np.ndarray, normal_eye: np.ndarray, shininess: float, lights: Lights):
     """(n, 3) eye-space positions and normals -> A, D, S: (n, 3) float32 each."""
-    pos_eye = pos_eye.astype(F32, copy=False)
-    m = _normalize(normal_eye.astype(F32, copy=False))
-    v = _normalize(-pos_eye)
+    p = pos_eye.astype(F32, copy=False).T
+    m = _normalize(normal_eye.astype(F32, copy=False).T)
+    v = _normalize(-p)
     f = F32(shininess)
-    n = len(pos_eye)
-    A = np.zeros((n, 3), F32)
-    D = np.zeros((n, 3), F32)
-    S = np.zeros((n, 3), F32)
+    n = p.shape[1]
+    A = np.zeros((3, n), F32)
+    D = np.zeros((3, n), F32)
+    S = np.zeros((3, n), F32)
     for i in range(len(lights)):
         lp = lights.position[i]
         if lp[3] == 0.0:
-            s = np.broadcast_to(lp[:3], pos_eye.shape)
+            s = np.broadcast_to(lp[:3, None], p.shape)
             factor = np.ones(n, F32)
         else:
-            s = (lp[:3] - pos_eye).astype(F32)
-            d = np.sqrt(_dot(s, s)).astype(F32)
+            s = (lp[:3, None] - p).astype(F32, copy=False)
+            d = np.sqrt(_dot(s, s))
             k = lights.attenuation[i]
-            factor = (F32(1.0) / (k[0] + k[1] * d + k[2] * d * d)).astype(F32)
-        s_hat = _normalize(np.ascontiguousarray(s))
+            factor = (F32(1.0) / (k[0] + k[1] * d + k[2] * d * d)).astype(F32, copy=False)
+        s_hat = _normalize(s)
         cos_cut = lights.spot_cos_cutoff[i]
         if cos_cut > -1.0:
-            c = _dot(-s_hat, np.broadcast_to(lights.spot_direction[i], s_hat.shape))
+            c = _dot(-s_hat, np.broadcast_to(lights.spot_direction[i][:, None], s_hat.shape))
             e = lights.spot_exponent[i]
             spot = np.ones_like(c) if e == 0 else np.power(np.maximum(c, F32(0)), e).astype(F32)
             factor = np.where(c < cos_cut, F32(0), factor * spot).astype(F32)
         lambert = np.maximum(_dot(s_hat, m), F32(0))
-        h = (s_hat + v).astype(F32)
-        h_len = np.sqrt(_dot(h, h)).astype(F32)
+        h = (s_hat + v).astype(F32, copy=False)
+        h_len = np.sqrt(_dot(h, h))
         with np.errstate(invalid="ignore", divide="ignore"):
             phong = np.where(h_len > 0, np.maximum(_dot(h, m) / h_len, F32(0)), F32(0)).astype(F32)
-        with np.errstate(invalid="ignore", divide="ignore"):
             spec = np.where(lambert > 0, F32(1) if f == 0 else np.power(phong, f), F32(0)).astype(F32)
-        A = A + factor[:, None] * lights.ambient[i]
-        D = D + (factor * lambert)[:, None] * lights.diffuse[i]
-        S = S + (factor * spec)[:, None] * lights.specular[i]
-    return A.astype(F32), D.astype(F32), S.astype(F32)
+        A += factor * lights.ambient[i][:, None]
+        D += (factor * lambert) * lights.diffuse[i][:, None]
+        S += (factor * spec) * lights.specular[i][:, None]
+    return A.T, D.T, S.T
 
 
 def combine_lighting(A, D, S, rho_a, rho_d, rho_s, emission, global_ambient) -> np.ndarray:

@@ -13,18 +13,24 @@ F32 = np.float32
 
 
 def quantize_color(c: np.ndarray) -> np.ndarray:
-    # A NaN colour (only from vertices exactly on the eye plane, w = 0, which clipping
-    # then cuts away) is written as 0, like the driver's min/max clamp does.
-    c = np.nan_to_num(c.astype(F32), nan=0.0)
-    c = np.clip(c, F32(0), F32(1))
+    """(n, 3) float colours -> (n, 3) uint8."""
+    # fmax/fmin drop a NaN colour (only from vertices exactly on the eye plane, w = 0,
+    # which clipping then cuts away) to 0, like the driver's min/max clamp does.
+    c = np.fmin(np.fmax(c.astype(F32, copy=False), F32(0)), F32(1))
     return np.rint(c * F32(255)).astype(np.uint8)
 
 
+def pack_rgba(c: np.ndarray, alpha: int) -> np.ndarray:
+    """(n, 3) float colours -> (n,) uint32 holding the RGBA8 bytes in memory order."""
+    rgba = np.empty((len(c), 4), np.uint8)
+    rgba[:, :3] = quantize_color(c)
+    rgba[:, 3] = alpha
+    return rgba.view(np.uint32)[:, 0]
+
+
 def resolve(fb):
+    """The framebuffer -> (H, W, 4) uint8 colour and (H, W) float32 depth, top row first."""
     h, w = fb.height, fb.width
-    rgba = np.empty((h * w, 4), np.uint8)
-    rgba[:, :3] = quantize_color(fb.color)
-    rgba[:, 3] = np.where(fb.drawn, 255, 0)
-    color = rgba.reshape(h, w, 4)[::-1]
+    color = fb.rgba.view(np.uint8).reshape(h, w, 4)[::-1]
     depth_img = to_window_depth(fb.zbuf).reshape(h, w)[::-1]
     return color, depth_img

@@ -26,8 +26,6 @@ FIXED_ONE = 1 << SUBPIXEL_BITS
 # bottom edge on screen). Measured: tests/test_rasterize.py draws thousands of triangles
 # with shared edges and vertices on pixel centres; the other convention misses ~100 pixels.
 BOTTOM_EDGE_RULE = False
-# Candidate pixels tested per block: bounds memory (about 40 bytes per candidate).
-CANDIDATES_PER_BATCH = 1 << 21
 
 
 @dataclass(frozen=True)
@@ -37,14 +35,18 @@ class TriangleSetup:
     source:     (T,) int64 index of each triangle in the input array
     corners:    (T, 3) int64 input corner (0, 1, 2) found at each set-up position; the
                 driver swaps two corners of clockwise triangles
+    corner_vertex: (T, 3) int64 row of the window-position array (``setup``'s input,
+                flattened to (V, 4)) of each set-up corner
     window:     (T, 3, 4) float32 [x, y, z, 1/w] per corner, in set-up order
     front:      (T,) bool, counter-clockwise in the window (y up): gl_FrontFacing
     c, dcdx, dcdy: (T, 3) int64 edge-function constants and per-pixel steps
     bbox:       (T, 4) int64 inclusive pixel bounds x0, y0, x1, y1, clipped to the image
+    The (T, 3) and (T, 4) arrays are column-major (each column contiguous).
     """
 
     source: np.ndarray
     corners: np.ndarray
+    corner_vertex: np.ndarray
     window: np.ndarray
     front: np.ndarray
     c: np.ndarray
@@ -90,29 +92,29 @@ def vertex_fixed(window: np.ndarray):
     return xy, ok
 
 
-def setup(window: np.ndarray, width: int, height: int, cull: str = "none", fixed=None) -> TriangleSetup:
-    """(T, 3, 4) window-space corners -> oriented, culled triangles with edge functions.
+def setup(window: np.ndarray, width: int, height: int, cull: str = "none",
+          corner_vertex: np.ndarray | None = None, fixed=None) -> TriangleSetup:
+    """Window-space triangles -> oriented, culled triangles with edge functions.
 
-    fixed: optional (xy (T, 3, 2) int64, ok (T, 3) bool) from ``vertex_fixed``, when the
-    caller snapped shared vertices once; ``window`` may then be a function of the kept
-    triangles' indices, so culled triangles are never gathered.
+    window: (T, 3, 4) float32 [x, y, z, 1/w] per corner; or, with ``corner_vertex``
+    (T, 3) int64, (V, 4) per distinct vertex, each corner naming its row — shared
+    vertices are then snapped once and culled triangles never gathered.
+    fixed: ``vertex_fixed(window)`` when the caller already has it.
     """
-    if fixed is None:
-        window = window.astype(F32, copy=False)
-        fixed = vertex_fixed(window)
-    xy, ok = fixed
-    finite = ok[:, 0] & ok[:, 1] & ok[:, 2]
-    return _setup(window, xy, finite, width, height, cull)
-
-
-def _setup(window, xy, finite, width, height, cull) -> TriangleSetup:
-    x, y = xy[..., 0], xy[..., 1]
-    dx01, dy01 = x[:, 0] - x[:, 1], y[:, 0] - y[:, 1]
-    dx20, dy20 = x[:, 2] - x[:, 0], y[:, 2] - y[:, 0]
+    if corner_vertex is None:
+        window = np.asarray(window, F32).reshape(-1, 4)
+        corner_vertex = np.arange(len(window), dtype=np.int64).reshape(-1, 3)
+    xy, ok = vertex_fixed(window) if fixed is None else fixed
+    # component-major (3, T): every step below is a whole row of T values
+    x_v, y_v = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])
+    cv = np.ascontiguousarray(corner_vertex.T)
+    x, y = np.take(x_v, cv), np.take(y_v, cv)
+    dx01, dy01 = x[0] - x[1], y[0] - y[1]
+    dx20, dy20 = x[2] - x[0], y[2] - y[0]
     area = dx01 * dy20 - dx20 * dy01
     # With y up, a counter-clockwise (front-facing) triangle has negative driver area.
     front = area < 0
-    keep = finite & (area != 0)
+    keep = (area != 0) & np.take(ok, cv).all(axis=0)
     if cull == "back":
         keep &= front
     elif cull == "front":
@@ -121,82 +123,98 @@ def _setup(window, xy, finite, width, height, cull) -> TriangleSetup:
     # Clockwise in the driver's sense (front-facing here): swap corners 1 and 2, as the
     # driver does under the first-vertex provoking convention, so corner 0 stays first.
     swap = front[idx]
-    corners = np.empty((len(idx), 3), np.int64)
-    corners[:, 0] = 0
-    corners[:, 1] = np.where(swap, 2, 1)
-    corners[:, 2] = np.where(swap, 1, 2)
-    sw = swap[:, None]
-    xk, yk = x[idx], y[idx]
-    wk = window(idx) if callable(window) else window[idx]
-    xs = np.where(sw, xk[:, [0, 2, 1]], xk)
-    ys = np.where(sw, yk[:, [0, 2, 1]], yk)
-    win = np.where(sw[:, :, None], wk[:, [0, 2, 1]], wk)
+    cv = cv[:, idx]
+    cv_setup = np.stack([cv[0], np.where(swap, cv[2], cv[1]), np.where(swap, cv[1], cv[2])])
+    corners = np.stack([np.zeros(len(idx), np.int64), np.where(swap, 2, 1), np.where(swap, 1, 2)])
+    xs, ys = np.take(x_v, cv_setup), np.take(y_v, cv_setup)
     nxt = [1, 2, 0]
-    dcdx = ys - ys[:, nxt]
-    dcdy = xs - xs[:, nxt]
+    dcdx = ys - ys[nxt]
+    dcdy = xs - xs[nxt]
     c = dcdx * xs - dcdy * ys
     rule_dir = (dcdy < 0) if BOTTOM_EDGE_RULE else (dcdy > 0)
-    c = c + ((dcdx < 0) | ((dcdx == 0) & rule_dir))
+    c += (dcdx < 0) | ((dcdx == 0) & rule_dir)
     adj = 1 if BOTTOM_EDGE_RULE else 0
-    def lo(a):
-        return np.minimum(np.minimum(a[:, 0], a[:, 1]), a[:, 2])
-
-    def hi(a):
-        return np.maximum(np.maximum(a[:, 0], a[:, 1]), a[:, 2])
-    bbox = np.stack([lo(xs) >> SUBPIXEL_BITS, (lo(ys) + adj) >> SUBPIXEL_BITS,
-                     (hi(xs) - 1) >> SUBPIXEL_BITS, (hi(ys) - 1 + adj) >> SUBPIXEL_BITS], axis=1)
-    bbox[:, 0] = np.maximum(bbox[:, 0], 0)
-    bbox[:, 1] = np.maximum(bbox[:, 1], 0)
-    bbox[:, 2] = np.minimum(bbox[:, 2], width - 1)
-    bbox[:, 3] = np.minimum(bbox[:, 3], height - 1)
-    return TriangleSetup(idx, corners, win, front[idx], c, dcdx << SUBPIXEL_BITS,
-                         dcdy << SUBPIXEL_BITS, bbox)
+    bbox = np.stack([np.maximum(xs.min(axis=0) >> SUBPIXEL_BITS, 0),
+                     np.maximum((ys.min(axis=0) + adj) >> SUBPIXEL_BITS, 0),
+                     np.minimum((xs.max(axis=0) - 1) >> SUBPIXEL_BITS, width - 1),
+                     np.minimum((ys.max(axis=0) - 1 + adj) >> SUBPIXEL_BITS, height - 1)])
+    return TriangleSetup(idx, corners.T, cv_setup.T, np.take(window, cv_setup.T, axis=0), front[idx],
+                         c.T, (dcdx << SUBPIXEL_BITS).T, (dcdy << SUBPIXEL_BITS).T, bbox.T)
 
 
-def _bucket(n: np.ndarray) -> np.ndarray:
-    """ceil(log2(n)) for n >= 1: the power-of-two bucket a bounding-box side falls in."""
-    return np.ceil(np.log2(np.maximum(n, 1))).astype(np.int64)
+# Below this, integers and their sums are exact in float64 and a correctly rounded quotient
+# never reaches the next integer, so floor(a / d) in float64 is the integer floor division
+# (several times faster in NumPy). Clipped scenes stay far below it: |A| < 2^50 for any
+# triangle inside a 32768² viewport.
+_FLOAT_EXACT = 2.0 ** 51
 
 
 def coverage(tris: TriangleSetup) -> Fragments:
     """Every pixel centre strictly inside (or on an inclusive edge of) each triangle.
 
-    Triangles are grouped by the power-of-two size of their bounding box; a group is
-    tested as a dense (triangles, rows, columns) block by broadcasting the edge
-    functions, E = E0 - dcdx·x + dcdy·y, with no per-candidate gathers. Padding a box
-    to the bucket size costs at most 4x the candidates; ``CANDIDATES_PER_BATCH`` bounds
-    the memory of one block.
+    Scanline spans. On row py, edge e is E(px) = A - dcdx·px with A = c + dcdy·py, and
+    E > 0 is one exact integer bound with q = floor((A - 1) / |dcdx|):
+    px <= q where dcdx > 0 (a right edge), px >= -q where dcdx < 0 (a left edge); a
+    horizontal edge (dcdx = 0) bounds the rows instead, the same way in py. Every
+    triangle has a right and a left edge; its third edge is right, left or horizontal,
+    so triangles are grouped by that and each row takes the tightest bounds of its
+    edges and the box. The work is one division per edge and row plus one write per
+    fragment: small triangles cost no padding, big ones no per-pixel tests.
     """
-    x0, y0 = tris.bbox[:, 0], tris.bbox[:, 1]
-    bw = tris.bbox[:, 2] - x0 + 1
-    bh = tris.bbox[:, 3] - y0 + 1
-    live = np.nonzero((bw > 0) & (bh > 0))[0]
-    if len(live) == 0:
-        z = np.zeros(0, np.int64)
-        return Fragments(z, z, z)
-    # edge functions at each box's lower-left pixel
-    e0 = tris.c - tris.dcdx * x0[:, None] + tris.dcdy * y0[:, None]
-    key = _bucket(bw[live]) * 64 + _bucket(bh[live])
-    order = live[np.argsort(key, kind="stable")]
-    key = np.sort(key, kind="stable")
-    starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
-    ends = np.r_[starts[1:], len(key)]
-    out_t, out_x, out_y = [], [], []
-    for a, b in zip(starts, ends):
-        kw, kh = divmod(int(key[a]), 64)
-        cw, ch = 1 << kw, 1 << kh
-        step = max(1, CANDIDATES_PER_BATCH // (cw * ch))
-        lx = np.arange(cw, dtype=np.int64)[None, None, :]
-        ly = np.arange(ch, dtype=np.int64)[None, :, None]
-        for c0 in range(a, b, step):
-            g = order[c0:min(b, c0 + step)]
-            e0g, dxg, dyg = e0[g], tris.dcdx[g], tris.dcdy[g]
-            inside = (lx < bw[g][:, None, None]) & (ly < bh[g][:, None, None])
-            for e in range(3):
-                # E0 - dcdx*x + dcdy*y: a row term and a column term, one full-size sum
-                inside &= (e0g[:, e, None, None] - dxg[:, e, None, None] * lx) + dyg[:, e, None, None] * ly > 0
-            ti, yy, xx = np.nonzero(inside)
-            out_t.append(g[ti])
-            out_x.append(x0[g][ti] + xx)
-            out_y.append(y0[g][ti] + yy)
-    return Fragments(np.concatenate(out_t), np.concatenate(out_x), np.concatenate(out_y))
+    n_tri = len(tris)
+    x0, y0, x1, y1 = (tris.bbox[:, i] for i in range(4))
+    tri = np.arange(n_tri)
+
+    def pick(v, slot):
+        """v[t, slot[t]] for (T, 3) column-major v."""
+        return np.take(v.T.ravel(), slot * n_tri + tri)
+
+    dcdx = [tris.dcdx[:, e] for e in range(3)]
+    first_right = np.where(dcdx[0] > 0, 0, np.where(dcdx[1] > 0, 1, 2))
+    first_left = np.where(dcdx[0] < 0, 0, np.where(dcdx[1] < 0, 1, 2))
+    slots = (first_right, first_left, 3 - first_right - first_left)
+    third_dcdx = pick(tris.dcdx, slots[2])
+    third_kind = np.where(third_dcdx > 0, 0, np.where(third_dcdx < 0, 1, 2))   # right/left/horizontal
+
+    # a horizontal third edge: c + dcdy·py > 0 limits the rows
+    cm1, dy = pick(tris.c, slots[2]) - 1, pick(tris.dcdy, slots[2])
+    flat = third_kind == 2
+    q = cm1 // np.maximum(np.abs(dy), 1)
+    y0 = np.where(flat & (dy > 0), np.maximum(y0, -q), y0)
+    y1 = np.where(flat & (dy < 0), np.minimum(y1, q), y1)
+    rows_per_tri = np.maximum(y1 - y0 + 1, 0) * (x1 >= x0)
+
+    # triangles sorted by their third edge's kind; one row per (triangle, scanline)
+    order = np.argsort(third_kind, kind="stable")
+    rows_sorted = rows_per_tri[order]
+    row_tri = np.repeat(order, rows_sorted)
+    row_first = np.cumsum(rows_sorted) - rows_sorted
+    py = np.arange(len(row_tri), dtype=np.int64) - np.repeat(row_first - y0[order], rows_sorted)
+    kinds_end = np.cumsum(np.bincount(third_kind, weights=rows_per_tri, minlength=3)).astype(np.int64)
+
+    # |A - 1| <= |c - 1| + |dcdy|·py with py inside the image
+    a_max = (np.abs(tris.c).max(initial=0) + 1
+             + np.abs(tris.dcdy).max(initial=0) * max(int(tris.bbox[:, 3].max(initial=0)), 0))
+    exact_in_float = a_max + np.abs(tris.dcdx).max(initial=0) < _FLOAT_EXACT
+    numeric = np.float64 if exact_in_float else np.int64
+    py_n = py.astype(numeric)
+
+    def bound(v_slot, rows=slice(None)):
+        """q = floor((A - 1) / |dcdx|) on ``rows`` for the edge in ``slot`` of each triangle."""
+        rt = row_tri[rows]
+        cm1, dy, d = (np.take(pick(v, v_slot).astype(numeric), rt)
+                      for v in (tris.c - 1, tris.dcdy, np.maximum(np.abs(tris.dcdx), 1)))
+        a = cm1 + dy * py_n[rows]
+        return np.floor(a / d, out=a) if exact_in_float else a // d
+
+    hi = np.minimum(np.take(x1, row_tri), bound(slots[0]))
+    neg_lo = np.minimum(-np.take(x0, row_tri), bound(slots[1]))
+    right_rows, left_rows = slice(0, kinds_end[0]), slice(kinds_end[0], kinds_end[1])
+    hi[right_rows] = np.minimum(hi[right_rows], bound(slots[2], right_rows))
+    neg_lo[left_rows] = np.minimum(neg_lo[left_rows], bound(slots[2], left_rows))
+    hi, neg_lo = hi.astype(np.int64), neg_lo.astype(np.int64)
+    run = np.maximum(hi + neg_lo + 1, 0)
+    frag_row = np.repeat(np.arange(len(run)), run)
+    run_first = np.cumsum(run) - run
+    x = np.arange(len(frag_row), dtype=np.int64) - np.take(run_first + neg_lo, frag_row)
+    return Fragments(np.take(row_tri, frag_row), x, np.take(py, frag_row))

@@ -23,9 +23,9 @@ F32 = np.float32
 RENDERER = "glpipe reference (NumPy)"
 
 
-# Bytes per pixel the reference holds at once: float32 colour, int64 depth, coverage,
-# the 8-bit output and a depth image, plus slack for fragments of a chunk.
-BYTES_PER_PIXEL = 12 + 8 + 1 + 4 + 4 + 24
+# Bytes per pixel the reference holds at once: packed RGBA8 colour, int64 depth, the
+# per-draw depth-resolve keys, the float32 depth image, plus slack for a chunk's fragments.
+BYTES_PER_PIXEL = 4 + 8 + 8 + 4 + 24
 
 
 def _available_memory() -> int | None:
@@ -36,7 +36,8 @@ def _available_memory() -> int | None:
 
 
 class FrameBuffer:
-    """Colour (H*W, 3) float32, coverage mask and the 24-bit depth buffer, row 0 = bottom."""
+    """The colour buffer, RGBA8 packed in one uint32 per pixel (alpha 0 until a fragment
+    is written), and the 24-bit depth buffer (H*W,) int64; row 0 = bottom."""
 
     def __init__(self, prep: Prepared):
         n = prep.width * prep.height
@@ -47,8 +48,8 @@ class FrameBuffer:
                                f"{need / 2**30:.1f} GiB, more than the {avail / 2**30:.1f} GiB of free "
                                "memory; render a smaller image")
         self.width, self.height = prep.width, prep.height
-        self.color = np.broadcast_to(prep.background, (n, 3)).astype(F32)
-        self.drawn = np.zeros(n, bool)
+        background = output.pack_rgba(np.asarray(prep.background, F32)[None], alpha=0)
+        self.rgba = np.full(n, background[0], np.uint32)
         self.zbuf = np.full(n, depth.DEPTH_MAX, np.int64)   # cleared to 1.0
 
 
@@ -90,15 +91,15 @@ FRAGMENTS_PER_BATCH = 1 << 20
 def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base, timings):
     """Faces a..b of one object: clip, rasterize, depth test, shade."""
     t = time.perf_counter()
-    codes, window_vertex, (xy_vertex, ok_vertex) = per_vertex
+    codes, window_vertex, fixed_vertex = per_vertex
     cv = outs.corner_vertex[3 * a:3 * b].reshape(b - a, 3)
-    if not codes[cv].any():
+    if not codes.any() or not np.take(codes, cv).any():
         # nothing to clip: corners straight from the distinct vertices
         t = _lap(timings, "clip", t)
-        tris = rasterize.setup(lambda kept: window_vertex[cv[kept]], fb.width, fb.height, draw.obj.cull,
-                               fixed=(xy_vertex[cv], ok_vertex[cv]))
+        tris = rasterize.setup(window_vertex, fb.width, fb.height, draw.obj.cull, corner_vertex=cv,
+                               fixed=fixed_vertex)
         source = tris.source
-        corner_values = None
+        vertex_values = outs.unique
     else:
         values = outs.corners(a, b)
         if outs.flat.any():
@@ -109,26 +110,28 @@ def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base
         t = _lap(timings, "clip", t)
         tris = rasterize.setup(window, fb.width, fb.height, draw.obj.cull)
         source = clipped.source[tris.source]
-        corner_values = clipped.values
+        vertex_values = clipped.values.reshape(-1, clipped.values.shape[2])
     frags = rasterize.coverage(tris)
     t = _lap(timings, "rasterize", t)
     win = tris.window
     z = interpolate(win, win[:, :, 2:3], frags.tri, frags.x, frags.y, perspective=False)[:, 0]
     pixel = frags.y * fb.width + frags.x
-    order = order_base + a + source[frags.tri]
+    order = np.take(order_base + a + source, frags.tri)
     visible = depth.resolve(pixel, depth.quantize(z), order, fb.zbuf, draw.obj.depth_func)
     t = _lap(timings, "depth", t)
     if not prep.depth_only and len(visible):
-        if corner_values is None:
-            vals = outs.unique[cv[tris.source[:, None], tris.corners]]
-        else:
-            vals = corner_values[tris.source[:, None], tris.corners]
+        vals = _corner_values(vertex_values, tris.corner_vertex)
         for f in (visible[i:i + FRAGMENTS_PER_BATCH] for i in range(0, len(visible), FRAGMENTS_PER_BATCH)):
-            fb.color[pixel[f]] = shade.fragment_colors(draw, prep, outs, slots, win, vals, tris.front,
-                                                       frags.tri[f], frags.x[f], frags.y[f])
-    if not prep.depth_only:
-        fb.drawn[pixel[visible]] = True
+            colors = shade.fragment_colors(draw, prep, outs, slots, win, vals, tris.front,
+                                           frags.tri[f], frags.x[f], frags.y[f])
+            fb.rgba[pixel[f]] = output.pack_rgba(colors, alpha=255)
     _lap(timings, "shade", t)
+
+
+def _corner_values(vertex_values: np.ndarray, corner_vertex: np.ndarray) -> np.ndarray:
+    """(V, K) values per vertex, (T, 3) vertex per corner -> (T, 3, K), a view of a
+    (K, 3, T) block so the plane set-up reads each channel contiguously."""
+    return np.take(np.ascontiguousarray(vertex_values.T), corner_vertex.T, axis=1).transpose(2, 1, 0)
 
 
 def _lap(timings: dict, stage: str, t0: float) -> float:

@@ -87,7 +87,8 @@ def vertex_outputs(draw: DrawCall, prep: Prepared, verts, vin, mesh, slots) -> V
             mode = {"flat": "flat"}.get(obj.shading, "linear" if obj.interpolation == "linear" else "smooth")
         linear += [mode == "linear"] * width
         flat += [mode == "flat"] * width
-    unique = np.hstack([a.astype(F32) for _, a, _ in parts])
+    # column-major (V', K): each channel contiguous, as the plane set-up reads them
+    unique = np.concatenate([a.astype(F32).T for _, a, _ in parts], axis=0).T
     return VertexOutputs(unique, vin.corner_vertex, columns, np.array(linear), np.array(flat))
 
 
@@ -98,7 +99,7 @@ def fragment_colors(draw: DrawCall, prep: Prepared, outs: VertexOutputs, slots, 
     window (T, 3, 4) and values (T, 3, K) are in set-up corner order; front (T,) bool.
     """
     obj = draw.obj
-    v = np.empty((len(tri), values.shape[2]), F32)
+    v = np.empty((len(tri), values.shape[2]), F32, order="F")
     smooth = ~outs.linear & ~outs.flat
     for mask, persp in ((smooth, True), (outs.linear, False)):
         if mask.any():

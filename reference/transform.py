@@ -18,10 +18,11 @@ def mat_vec(m: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Rows of ``v`` (n, k) transformed by float32 matrix ``m`` (r, k) the way GLSL does it."""
     m = m.astype(F32, copy=False)
     v = v.astype(F32, copy=False)
-    out = m[:, 0][None, :] * v[:, 0:1]
+    # component-major: each product is a whole column, the rows stay in memory order
+    out = m[:, 0, None] * v[:, 0]
     for k in range(1, m.shape[1]):
-        out = out + m[:, k][None, :] * v[:, k:k + 1]
-    return out
+        out = out + m[:, k, None] * v[:, k]
+    return out.T
 
 
 @dataclass(frozen=True)

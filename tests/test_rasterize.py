@@ -178,3 +178,42 @@ def test_shared_edges_cover_every_pixel_once():
     f = rasterize.coverage(rasterize.setup(win, W, H))
     counts = np.bincount(f.y * W + f.x, minlength=W * H)
     assert (counts == 1).all()
+
+
+def _edge_test_everywhere(t: rasterize.TriangleSetup, width: int, height: int) -> set:
+    """The definition the scanline spans must reproduce: every pixel of the image where
+    all three edge functions are > 0, inside the triangle's bounding box."""
+    px = np.arange(width)[None, None, :]
+    py = np.arange(height)[None, :, None]
+    inside = np.ones((len(t), height, width), bool)
+    for e in range(3):
+        E = t.c[:, e, None, None] - t.dcdx[:, e, None, None] * px + t.dcdy[:, e, None, None] * py
+        inside &= E > 0
+    x0, y0, x1, y1 = (t.bbox[:, i, None, None] for i in range(4))
+    inside &= (px >= x0) & (px <= x1) & (py >= y0) & (py <= y1)
+    ti, yy, xx = np.nonzero(inside)
+    return set(zip(ti.tolist(), xx.tolist(), yy.tolist()))
+
+
+@pytest.mark.parametrize("huge", [False, True], ids=["on-screen", "huge"])
+@pytest.mark.parametrize("float_division", [True, False], ids=["float", "integer"])
+def test_spans_equal_the_edge_test_at_every_pixel(monkeypatch, huge, float_division):
+    """Coverage from spans (float64 floor division, or integer division when the edge
+    values could exceed float64's exact range) = the per-pixel edge-function test."""
+    if not float_division:
+        monkeypatch.setattr(rasterize, "_FLOAT_EXACT", 0.0)
+    rng = np.random.default_rng(7)
+    W, H = 48, 40
+    P = soup(rng, 400, W, H).reshape(-1, 3, 4)
+    if huge:       # corners up to 2^21 pixels away: edge values far beyond 2^53
+        far = rng.random((len(P), 3)) < 0.4
+        P[..., :2] = np.where(far[..., None], P[..., :2] * rng.uniform(2e4, 8e4, (len(P), 3, 1)), P[..., :2])
+    win = transform.viewport_transform(P, W, H)
+    t = rasterize.setup(win, W, H)
+    assert len(t) > 300
+    if huge:
+        assert np.abs(t.c).max() > 2 ** 53
+    f = rasterize.coverage(t)
+    got = list(zip(f.tri.tolist(), f.x.tolist(), f.y.tolist()))
+    assert len(got) == len(set(got)), "a fragment was emitted twice"
+    assert set(got) == _edge_test_everywhere(t, W, H)
