@@ -2,6 +2,7 @@
 forked workers get their own context, and the same scene gives the same bits."""
 from __future__ import annotations
 
+import dataclasses
 import gc
 import hashlib
 import subprocess
@@ -134,3 +135,31 @@ def test_same_bits_across_processes(gl_context):
     here = " ".join(hashlib.sha256(glpipe.render(scene, 64, 64, backend=b).color.tobytes()).hexdigest()
                     for b in ("egl", "reference"))
     assert runs == {here + "\n"}
+
+
+def test_an_unchanged_scene_drawn_again_uploads_nothing(gl_context, monkeypatch):
+    """Buffers, vertex arrays, textures, programs and uniforms all come from the caches."""
+    from glpipe.gl import renderer
+    scene = _scene(3)
+    first = glpipe.render(scene, 32, 32, backend="gl")
+    made = []
+    for name in ("buffer", "vertex_array", "texture", "program", "framebuffer"):
+        real = getattr(gl_context.ctx, name)
+        monkeypatch.setattr(gl_context.ctx, name, lambda *a, _n=name, _r=real, **k: made.append(_n) or _r(*a, **k))
+    monkeypatch.setattr(renderer, "_set", lambda prog, name, value: made.append(name))
+    again = glpipe.render(scene, 32, 32, backend="gl")
+    assert made == []
+    assert (again.color == first.color).all()
+
+
+def test_scenes_sharing_a_program_each_get_their_own_uniforms(gl_context):
+    """The uniform cache is keyed by the draw: alternating scenes that compile to the same
+    program still render their own images."""
+    def scene(colour, eye):
+        return Scene(objects=[Object(primitives.sphere(12, 8), dataclasses.replace(MATERIAL_PRESETS["plastic"], diffuse=colour))],
+                     lights=[Light(position=(2, 3, 4))], camera=Camera(eye=eye))
+    a, b = scene((0.8, 0.1, 0.1), (0, 0.5, 4)), scene((0.1, 0.1, 0.8), (0.5, 0, 3))
+    images = [glpipe.render(s, 48, 48, backend="gl").color for s in (a, b, a, b)]
+    assert not (images[0] == images[1]).all()
+    assert (images[0] == images[2]).all() and (images[1] == images[3]).all()
+    assert (images[0] == glpipe.render(a, 48, 48, backend="reference").color).mean() > 0.99

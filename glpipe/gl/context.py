@@ -47,6 +47,7 @@ class GLContext:
         self.programs: dict = {}
         self.meshes: dict = {}        # id(mesh) -> (mesh weakref, vbo)
         self.framebuffers: dict = {}  # (w, h) -> fbo
+        self.uniforms_from: dict = {}  # id(program) -> (Prepared, DrawCall) its uniforms hold
         self.renderer = ctx.info["GL_RENDERER"]
         self.version = ctx.info["GL_VERSION"]
         self.max_size = min(ctx.info["GL_MAX_RENDERBUFFER_SIZE"], *ctx.info["GL_MAX_VIEWPORT_DIMS"])
@@ -110,6 +111,7 @@ class GLContext:
         for p in self.programs.values():
             p.release()
         self.programs.clear()
+        self.uniforms_from.clear()
         for fbo in self.framebuffers.values():
             for a in list(fbo.color_attachments) + ([fbo.depth_attachment] if fbo.depth_attachment else []):
                 a.release()

@@ -116,10 +116,7 @@ def _texture_uniforms(gl: GLContext, prog, slots) -> None:
         scale[i], p0[i], p1[i], ca[i], cb[i] = s.scale, s.p0, s.p1, s.color_a, s.color_b
         if s.slot == 4:
             bump_height = float(np.float32(s.texture.bump_height))
-        if s.kind == 0:
-            _gl_texture(gl, s.texture).use(location=i)
-        if names[i] in prog:
-            prog[names[i]].value = i
+        _set(prog, names[i], i)
     for name, arr in (("u_tex_scale", scale), ("u_tex_p0", p0), ("u_tex_p1", p1),
                       ("u_tex_color_a", ca), ("u_tex_color_b", cb)):
         _set(prog, name, arr)
@@ -153,12 +150,18 @@ def _framebuffer(gl: GLContext, width: int, height: int) -> moderngl.Framebuffer
     return fbo
 
 
+def _bind_textures(gl: GLContext, slots) -> None:
+    for s in slots:
+        if s.kind == 0:
+            _gl_texture(gl, s.texture).use(location=s.slot)
+
+
 def _set(prog: moderngl.Program, name: str, value) -> None:
     """Set a uniform the program uses (the compiler drops unused ones, and trims arrays
     to the highest element used)."""
-    if name not in prog:
+    u = prog.get(name, None)     # not ``name in prog``: moderngl would iterate its members
+    if u is None:
         return
-    u = prog[name]
     n = getattr(u, "array_length", 1)
     if isinstance(value, np.ndarray):
         value = np.ascontiguousarray(value, dtype=np.float32)
@@ -205,7 +208,7 @@ def buffer_format(prog, layout):
     drops unused ones, and binding a missing name is an error); None if it uses none."""
     parts, names = [], []
     for name, size in layout:
-        if name in prog:
+        if prog.get(name, None) is not None:
             parts.append(f"{size}f")
             names.append(name)
         else:
@@ -220,6 +223,35 @@ def _vertex_buffers(gl: GLContext, prog, mesh, textured: bool):
         if extra:
             out.append((_texture_vbo(gl, mesh), *extra))
     return out
+
+
+def _upload_uniforms(gl: GLContext, prog, prep: Prepared, draw, slots) -> None:
+    """The draw's matrices, lights, material and texture parameters; skipped when this
+    program's uniforms already hold exactly this draw's (an unchanged scene drawn again)."""
+    last = gl.uniforms_from.get(id(prog))
+    if last is not None and last[0] is prep and last[1] is draw:
+        return
+    _set(prog, "u_modelview", draw.modelview.T)      # GLSL matrices are column-major
+    _set(prog, "u_projection", draw.projection.T)
+    _set(prog, "u_normal_matrix", draw.normal_matrix.T)
+    _set(prog, "u_two_sided", bool(draw.obj.two_sided))
+    _lighting_uniforms(prog, prep, draw.obj.material)
+    if slots:
+        _texture_uniforms(gl, prog, slots)
+    gl.uniforms_from[id(prog)] = (prep, draw)
+
+
+def _vertex_array(gl: GLContext, prog, obj) -> moderngl.VertexArray:
+    """The program bound to the object's mesh buffers, cached while the mesh lives."""
+    if prog.get("a_position", None) is None:
+        raise ShaderError(f"the {obj.shading} program must declare `in vec3 a_position`; "
+                          "check your shader copy")
+    textured = bool(texture_slots(obj))
+
+    def build(mesh):
+        return gl.ctx.vertex_array(prog, _vertex_buffers(gl, prog, mesh, textured),
+                                   index_buffer=_index_buffer(gl, mesh), index_element_size=4)
+    return gl.mesh_buffer((("vao", id(prog), textured), obj.mesh), build, key_object=obj.mesh)
 
 
 def render(scene: Scene, width: int | None = None, height: int | None = None,
@@ -254,26 +286,15 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
             continue
         slots = texture_slots(obj)
         prog = _program(gl, obj.shading, obj.interpolation, shaders, slots, len(prep.lights))
-        _set(prog, "u_modelview", draw.modelview.T)      # GLSL matrices are column-major
-        _set(prog, "u_projection", draw.projection.T)
-        _set(prog, "u_normal_matrix", draw.normal_matrix.T)
-        _set(prog, "u_two_sided", bool(obj.two_sided))
-        _lighting_uniforms(prog, prep, obj.material)
+        _upload_uniforms(gl, prog, prep, draw, slots)
         if obj.cull == "none":
             ctx.disable(moderngl.CULL_FACE)
         else:
             ctx.enable(moderngl.CULL_FACE)
             ctx.cull_face = obj.cull
         ctx.depth_func = "<" if obj.depth_func == "less" else "<="
-        if "a_position" not in prog:
-            raise ShaderError(f"the {obj.shading} program must declare `in vec3 a_position`; "
-                              "check your shader copy")
-        if slots:
-            _texture_uniforms(gl, prog, slots)
-        vao = ctx.vertex_array(prog, _vertex_buffers(gl, prog, obj.mesh, bool(slots)),
-                               index_buffer=_index_buffer(gl, obj.mesh), index_element_size=4)
-        vao.render(moderngl.TRIANGLES)
-        vao.release()
+        _bind_textures(gl, slots)
+        _vertex_array(gl, prog, obj).render(moderngl.TRIANGLES)
     t2 = time.perf_counter()
     color = np.empty((prep.height, prep.width, 4), np.uint8)
     depth = np.empty((prep.height, prep.width), np.float32)
