@@ -42,10 +42,9 @@ def resolve(pixel: np.ndarray, zq: np.ndarray, order: np.ndarray, zbuf: np.ndarr
     key = (zq << _ORDER_BITS) | rank
     best = np.full(zbuf.shape, np.iinfo(np.int64).max, np.int64)
     np.minimum.at(best, pixel, key)
-    winner = best[pixel] == key
-    idx = np.nonzero(winner)[0]
     # the same triangle covers a pixel once, so (pixel, key) identifies one fragment
-    passed = zq[idx] < zbuf[pixel[idx]] if func == "less" else zq[idx] <= zbuf[pixel[idx]]
-    idx = idx[passed]
-    zbuf[pixel[idx]] = zq[idx]
-    return idx
+    idx = np.flatnonzero(np.take(best, pixel) == key)
+    z, p = np.take(zq, idx), np.take(pixel, idx)
+    passed = np.flatnonzero(z < np.take(zbuf, p) if func == "less" else z <= np.take(zbuf, p))
+    zbuf[np.take(p, passed)] = np.take(z, passed)
+    return np.take(idx, passed)

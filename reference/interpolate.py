@@ -68,11 +68,11 @@ def evaluate(planes: Planes, tri: np.ndarray, x: np.ndarray, y: np.ndarray) -> n
     K = planes.origin.shape[1]
     out = np.empty((K, len(tri)), F32)
     for k in range(K):
-        a = np.take(planes.dadx[:, k], tri) * fx
-        a += np.take(planes.origin[:, k], tri)
-        a = a.astype(F32).astype(np.float64)
-        a += np.take(planes.dady[:, k], tri) * fy
-        out[k] = a
+        inner = np.take(planes.dadx[:, k], tri) * fx
+        inner += np.take(planes.origin[:, k], tri)
+        outer = np.take(planes.dady[:, k], tri) * fy
+        outer += inner.astype(F32)                  # the inner fma, rounded to float32
+        out[k] = outer
     return out.T
 
 
