@@ -375,7 +375,10 @@ def worker_reference(job: dict) -> dict:
     if job.get("save"):
         np.savez(job["save"], color=f.color, depth=f.depth)
     del f
+    # a fast row gets more runs: its median then steadies against the load of a shared machine
     reps = job["repeats"] if warm < job["slow_s"] else max(1, job["repeats"] - 1)
+    if warm < job["slow_s"] / 3:
+        reps = 2 * job["repeats"] + 1
     if warm > job["very_slow_s"]:
         reps = 1
     times, stages = [], []

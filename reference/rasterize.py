@@ -114,7 +114,9 @@ def setup(window: np.ndarray, width: int, height: int, cull: str = "none",
     area = dx01 * dy20 - dx20 * dy01
     # With y up, a counter-clockwise (front-facing) triangle has negative driver area.
     front = area < 0
-    keep = (area != 0) & np.take(ok, cv).all(axis=0)
+    keep = area != 0
+    if not ok.all():
+        keep &= np.take(ok, cv).all(axis=0)
     if cull == "back":
         keep &= front
     elif cull == "front":
@@ -144,8 +146,8 @@ def setup(window: np.ndarray, width: int, height: int, cull: str = "none",
 
 # Below this, integers and their sums are exact in float64 and a correctly rounded quotient
 # never reaches the next integer, so floor(a / d) in float64 is the integer floor division
-# (several times faster in NumPy). Clipped scenes stay far below it: |A| < 2^50 for any
-# triangle inside a 32768² viewport.
+# (several times faster in NumPy). Clipped scenes stay far below it: |A| < 2^48 for any
+# triangle inside a 32768² viewport; beyond it the integer division is used.
 _FLOAT_EXACT = 2.0 ** 51
 
 
@@ -178,10 +180,10 @@ def coverage(tris: TriangleSetup) -> Fragments:
 
     # a horizontal third edge: c + dcdy·py > 0 limits the rows
     cm1, dy = pick(tris.c, slots[2]) - 1, pick(tris.dcdy, slots[2])
-    flat = third_kind == 2
+    horizontal = third_kind == 2
     q = cm1 // np.maximum(np.abs(dy), 1)
-    y0 = np.where(flat & (dy > 0), np.maximum(y0, -q), y0)
-    y1 = np.where(flat & (dy < 0), np.minimum(y1, q), y1)
+    y0 = np.where(horizontal & (dy > 0), np.maximum(y0, -q), y0)
+    y1 = np.where(horizontal & (dy < 0), np.minimum(y1, q), y1)
     rows_per_tri = np.maximum(y1 - y0 + 1, 0) * (x1 >= x0)
 
     # triangles sorted by their third edge's kind; one row per (triangle, scanline)
@@ -199,10 +201,10 @@ def coverage(tris: TriangleSetup) -> Fragments:
     numeric = np.float64 if exact_in_float else np.int64
     py_n = py.astype(numeric)
 
-    def bound(v_slot, rows=slice(None)):
-        """q = floor((A - 1) / |dcdx|) on ``rows`` for the edge in ``slot`` of each triangle."""
+    def bound(slot, rows=slice(None)):
+        """q = floor((A - 1) / |dcdx|) on ``rows`` for each triangle's edge number ``slot``."""
         rt = row_tri[rows]
-        cm1, dy, d = (np.take(pick(v, v_slot).astype(numeric), rt)
+        cm1, dy, d = (np.take(pick(v, slot).astype(numeric), rt)
                       for v in (tris.c - 1, tris.dcdy, np.maximum(np.abs(tris.dcdx), 1)))
         a = cm1 + dy * py_n[rows]
         return np.floor(a / d, out=a) if exact_in_float else a // d
