@@ -227,14 +227,14 @@ class Minimal:
         self.programs = {}
         self.vbos = {}
 
-    def program(self, base: str, slots, num_lights: int):
+    def program(self, base: str, slots, lights):
         import moderngl  # noqa: F401
-        from glpipe.gl.renderer import texture_defines
+        from glpipe.gl.renderer import light_defines, texture_defines
         from glpipe.shaders import load_shader
-        key = (base, tuple(sorted(texture_defines(slots).items())), num_lights)
+        # the same defines glpipe compiles with: texture slots, the light count and kinds
+        defines = {"INTERP": "smooth", **light_defines(lights), **texture_defines(slots)}
+        key = (base, tuple(sorted(defines.items())))
         if key not in self.programs:
-            # the same defines glpipe compiles with: texture slots and the light count
-            defines = {"INTERP": "smooth", "NUM_LIGHTS": str(num_lights), **texture_defines(slots)}
             vs = load_shader(f"{base}.vert", None, defines).text
             fs = load_shader(f"{base}.frag", None, defines).text
             self.programs[key] = self.ctx.program(vertex_shader=vs, fragment_shader=fs)
@@ -270,7 +270,7 @@ class Minimal:
         slots = texture_slots(obj)
         textured = bool(slots)
         base = "phong" if obj.shading == "phong" else "vertex_lit"
-        prog = self.program(base, slots, len(prep.lights))
+        prog = self.program(base, slots, prep.lights)
         _uset(prog, "u_modelview", draw.modelview.T)
         _uset(prog, "u_projection", draw.projection.T)
         _uset(prog, "u_normal_matrix", draw.normal_matrix.T)

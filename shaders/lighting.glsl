@@ -12,9 +12,23 @@ uniform float u_mat_shininess;
 uniform vec3 u_global_ambient;
 
 uniform int u_num_lights;
-// glpipe defines NUM_LIGHTS, the scene's light count, so the driver can unroll the loop
+// glpipe defines NUM_LIGHTS, the scene's light count, so the driver can unroll the loop, and
+// LIGHTS_POINT / LIGHTS_DIRECTIONAL / LIGHTS_SPOT / LIGHTS_ATTENUATED as 0 or 1 (whether any light
+// is of that kind) so only the paths the scene uses are compiled; each one left undefined means 1.
 #ifndef NUM_LIGHTS
 #define NUM_LIGHTS u_num_lights
+#endif
+#ifndef LIGHTS_POINT
+#define LIGHTS_POINT 1
+#endif
+#ifndef LIGHTS_DIRECTIONAL
+#define LIGHTS_DIRECTIONAL 1
+#endif
+#ifndef LIGHTS_SPOT
+#define LIGHTS_SPOT 1
+#endif
+#ifndef LIGHTS_ATTENUATED
+#define LIGHTS_ATTENUATED 1
 #endif
 // Eye space. w = 0: directional, xyz = unit vector towards the light; w = 1: point light position.
 uniform vec4 u_light_position[MAX_LIGHTS];
@@ -38,22 +52,30 @@ void light_terms(vec3 pos_eye, vec3 normal_eye, out vec3 A, out vec3 D, out vec3
     D = vec3(0.0);
     S = vec3(0.0);
     for (int i = 0; i < NUM_LIGHTS; ++i) {
-        vec3 s;
+        vec3 s = u_light_position[i].xyz;
         float factor = 1.0;
-        if (u_light_position[i].w == 0.0) {
-            s = u_light_position[i].xyz;
-        } else {
-            s = u_light_position[i].xyz - pos_eye;
+#if LIGHTS_POINT
+#if LIGHTS_DIRECTIONAL
+        if (u_light_position[i].w != 0.0)
+#endif
+        {
+            s -= pos_eye;
+#if LIGHTS_ATTENUATED
+            // without attenuation k = (1, 0, 0) and the factor is exactly 1
             float d = length(s);
             vec3 k = u_light_attenuation[i];
             factor = 1.0 / (k.x + k.y * d + k.z * d * d);
+#endif
         }
+#endif
         vec3 s_hat = normalize(s);
+#if LIGHTS_SPOT
         if (u_light_spot_cos_cutoff[i] > -1.0) {
             float c = dot(-s_hat, u_light_spot_direction[i]);
             factor *= (c < u_light_spot_cos_cutoff[i]) ? 0.0
                     : ((u_light_spot_exponent[i] == 0.0) ? 1.0 : pow(max(c, 0.0), u_light_spot_exponent[i]));
         }
+#endif
         float lambert = max(dot(s_hat, m), 0.0);
         vec3 h = s_hat + v;                   // half-way vector of the unit vectors
         float h_len = length(h);

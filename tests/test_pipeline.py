@@ -198,3 +198,42 @@ def test_depth_only_mode_and_linear_depth(backend):
     # the sphere of radius 1 centred 3.22 units away: visible distances within [2.2, 3.3]
     assert 2.1 < dist[drawn].min() < 2.4 and dist[drawn].max() < 3.4
     assert np.allclose(dist[~drawn], scene.camera.far)
+
+
+LIGHT_KINDS = {
+    "directional": [Light(direction=(-1, -0.5, -1))],
+    "point": [Light(position=(3, 4, 5))],
+    "attenuated": [Light(position=(1, 2, 2), attenuation=(0.5, 0.2, 0.05))],
+    "spot": [Light(position=(0, 0, 3), spot_direction=(0, 0, -1), spot_cutoff=12, spot_exponent=4)],
+    "mixed": [Light(position=(3, 4, 5)), Light(direction=(1, 0, 1), diffuse=(0.2, 0.2, 0.6)),
+              Light(position=(-2, 1, 2), spot_direction=(1, -0.3, -1), spot_cutoff=40)],
+}
+
+
+@pytest.mark.parametrize("shading", ["gouraud", "phong"])
+@pytest.mark.parametrize("kind", list(LIGHT_KINDS))
+def test_lighting_compiled_for_the_scenes_light_kinds_changes_no_bit(gl_context, monkeypatch, kind, shading):
+    """Leaving out the light paths no light takes (glpipe.gl.renderer.light_defines) gives the
+    image the shader with every path gives, bit for bit."""
+    from glpipe.gl import renderer
+    scene = Scene(objects=[Object(primitives.sphere(24, 12), MATERIAL_PRESETS["red_plastic"], shading=shading)],
+                  lights=LIGHT_KINDS[kind], camera=Camera(eye=(0, 0.4, 3.2)))
+    defines = renderer.light_defines(glpipe.prepare.prepare(scene, 96, 96).lights)
+    if kind != "mixed":
+        assert sum(defines[k] == "1" for k in ("LIGHTS_DIRECTIONAL", "LIGHTS_SPOT", "LIGHTS_ATTENUATED")) <= 1
+    specialised = glpipe.render(scene, 96, 96, backend="gl")
+    monkeypatch.setattr(renderer, "light_defines", lambda lights: {"NUM_LIGHTS": str(len(lights))})
+    every_path = glpipe.render(scene, 96, 96, backend="gl")
+    assert (specialised.color == every_path.color).all()
+    assert (specialised.color[..., 3] > 0).mean() > 0.2
+
+
+@pytest.mark.xfail(strict=True, reason="known: at a vertex on the terminator the reference's lambert is "
+                   "+3e-8 and the driver's 0 (llvmpipe's normalize and dot round differently, not emulated), "
+                   "so the specular term switches on at one and off at the other")
+def test_gouraud_specular_at_the_terminator(gl_context):
+    """Under Gouraud shading one vertex whose light lies exactly along its tangent plane
+    (lambert within 1e-7 of 0) lights its triangles with or without the highlight."""
+    scene = Scene(objects=[Object(primitives.sphere(24, 12), MATERIAL_PRESETS["red_plastic"], shading="gouraud")],
+                  lights=[Light(direction=(1, 0, 1), diffuse=(0.2, 0.2, 0.6))], camera=Camera(eye=(0, 0.4, 3.2)))
+    assert_match(scene, 96, 96)

@@ -220,7 +220,8 @@ def test_syntax_error_in_included_file_maps_to_its_line(gl_context, tmp_path, ca
 def test_undeclared_identifier_in_included_file_maps_to_its_line(gl_context, tmp_path, capsys):
     """Mesa gives this kind of error string 0; the loader still names lighting.glsl."""
     d = export(tmp_path / "sh", capsys)
-    line = 31
+    lines = (d / "lighting.glsl").read_text(encoding="utf-8").splitlines()
+    line = lines.index("    vec3 m = normalize(normal_eye);") + 2     # inside light_terms()
     insert_line(d / "lighting.glsl", line, "    vec3 q = normalise_typo(normal_eye);")
     msg = _compile_error(d, "phong")
     path = (d / "lighting.glsl").resolve()

@@ -36,13 +36,26 @@ def texture_defines(slots) -> dict:
     return defines
 
 
+def light_defines(lights) -> dict:
+    """The defines that compile the scene's light count and kinds into lighting.glsl
+    (``lights``: glpipe.prepare.Lights): a path no light takes is left out, which spares
+    the driver evaluating it for every fragment."""
+    point = lights.position[:, 3] != 0
+    attenuated = point & (lights.attenuation != np.array([1, 0, 0], np.float32)).any(axis=1)
+    flag = {True: "1", False: "0"}
+    return {"NUM_LIGHTS": str(len(lights)), "LIGHTS_POINT": flag[bool(point.any())],
+            "LIGHTS_DIRECTIONAL": flag[bool((~point).any())],
+            "LIGHTS_SPOT": flag[bool((lights.spot_cos_cutoff > -1).any())],
+            "LIGHTS_ATTENUATED": flag[bool(attenuated.any())]}
+
+
 def _program(gl: GLContext, shading: str, interpolation: str, shader_dir,
-             slots=(), num_lights: int | None = None) -> moderngl.Program:
+             slots=(), lights=None) -> moderngl.Program:
     qualifier = "flat" if shading == "flat" else _QUALIFIER[interpolation]
     base = _PROGRAMS[shading]
     defines = {"INTERP": qualifier, **texture_defines(slots)}
-    if num_lights is not None:
-        defines["NUM_LIGHTS"] = str(num_lights)
+    if lights is not None:
+        defines.update(light_defines(lights))
     vs = load_shader(f"{base}.vert", shader_dir, defines)
     fs = load_shader(f"{base}.frag", shader_dir, defines)
     key = (vs, fs)
@@ -285,7 +298,7 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
         if obj.mesh.n_faces == 0:
             continue
         slots = texture_slots(obj)
-        prog = _program(gl, obj.shading, obj.interpolation, shaders, slots, len(prep.lights))
+        prog = _program(gl, obj.shading, obj.interpolation, shaders, slots, prep.lights)
         _upload_uniforms(gl, prog, prep, draw, slots)
         if obj.cull == "none":
             ctx.disable(moderngl.CULL_FACE)
