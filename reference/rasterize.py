@@ -200,12 +200,12 @@ def coverage(tris: TriangleSetup) -> Fragments:
     exact_in_float = a_max + np.abs(tris.dcdx).max(initial=0) < _FLOAT_EXACT
     numeric = np.float64 if exact_in_float else np.int64
     py_n = py.astype(numeric)
+    per_edge = (tris.c - 1, tris.dcdy, np.maximum(np.abs(tris.dcdx), 1))   # A - 1 at py = 0, dcdy, |dcdx|
 
     def bound(slot, rows=slice(None)):
         """q = floor((A - 1) / |dcdx|) on ``rows`` for each triangle's edge number ``slot``."""
         rt = row_tri[rows]
-        cm1, dy, d = (np.take(pick(v, slot).astype(numeric), rt)
-                      for v in (tris.c - 1, tris.dcdy, np.maximum(np.abs(tris.dcdx), 1)))
+        cm1, dy, d = (np.take(pick(v, slot).astype(numeric), rt) for v in per_edge)
         a = cm1 + dy * py_n[rows]
         return np.floor(a / d, out=a) if exact_in_float else a // d
 

@@ -254,12 +254,12 @@ def _upload_uniforms(gl: GLContext, prog, prep: Prepared, draw, slots) -> None:
     gl.uniforms_from[id(prog)] = (prep, draw)
 
 
-def _vertex_array(gl: GLContext, prog, obj) -> moderngl.VertexArray:
+def _vertex_array(gl: GLContext, prog, obj, slots) -> moderngl.VertexArray:
     """The program bound to the object's mesh buffers, cached while the mesh lives."""
     if prog.get("a_position", None) is None:
         raise ShaderError(f"the {obj.shading} program must declare `in vec3 a_position`; "
                           "check your shader copy")
-    textured = bool(texture_slots(obj))
+    textured = bool(slots)
 
     def build(mesh):
         return gl.ctx.vertex_array(prog, _vertex_buffers(gl, prog, mesh, textured),
@@ -307,7 +307,7 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
             ctx.cull_face = obj.cull
         ctx.depth_func = "<" if obj.depth_func == "less" else "<="
         _bind_textures(gl, slots)
-        _vertex_array(gl, prog, obj).render(moderngl.TRIANGLES)
+        _vertex_array(gl, prog, obj, slots).render(moderngl.TRIANGLES)
     t2 = time.perf_counter()
     color = np.empty((prep.height, prep.width, 4), np.uint8)
     depth = np.empty((prep.height, prep.width), np.float32)
