@@ -1,4 +1,4 @@
-"""Time glpipe.objfile.load_obj on a generated 1,000,000-triangle OBJ.
+"""Time glpipe.formats.objfile.load_obj on a generated 1,000,000-triangle OBJ.
 
     python benchmarks/obj_load.py [--n 708] [--keep DIR]
 
@@ -25,7 +25,7 @@ import numpy as np
 
 CHILD = r"""
 import resource, sys, time
-from glpipe.objfile import load_obj
+from glpipe.formats.objfile import load_obj
 kw = eval(sys.argv[2])
 t = time.perf_counter()
 m = load_obj(sys.argv[1], **kw).mesh

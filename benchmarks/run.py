@@ -11,7 +11,7 @@ and the scaling figures; writes results.md, results.json and scaling.png to benc
 Per row:
   GL       glpipe.render(scene, w, h, backend="gl") end to end (prepare, uniforms, draw, colour
            and depth readback): median of N frames after a warm-up frame
-  minimal  the same shaders (glpipe.shaders.load_shader), uniforms set once, the same per-corner
+  minimal  the same shaders (glpipe.gl.shaders.load_shader), uniforms set once, the same per-corner
            VBO uploaded once, one fbo, colour (RGBA8) + depth (f4) read_into preallocated
            arrays: the floor for the GL path. Frames are interleaved with GL's (ABAB...), so
            load from other processes hits both alike; its image is checked equal to glpipe's.
@@ -76,7 +76,7 @@ def build_scene(mesh, kind: str, shading: str, texture: str | None, image_path: 
     if texture == "checker":
         tex = (Texture("checker", use="diffuse", scale=(8, 8)),)
     elif texture == "image":
-        from glpipe.textures import load_image
+        from glpipe.formats.textures import load_image
         tex = (Texture(source=image_path, image=load_image(image_path), use="diffuse", scale=(4, 4)),)
     mat = Material((0.8, 0.25, 0.15), (0.8, 0.25, 0.15), (0.5, 0.5, 0.5), 32.0)
     if kind == "terrain":
@@ -160,8 +160,8 @@ def write_image(path: Path, size: int) -> None:
 
 def make_meshes(labels, with_obj: bool, log) -> dict:
     """label -> (Mesh, npz path, extra info). Spheres are built fresh each run; the OBJ is
-    generated once into benchmarks/.cache/ and loaded with glpipe.objfile.load_obj."""
-    from glpipe import primitives
+    generated once into benchmarks/.cache/ and loaded with glpipe.formats.objfile.load_obj."""
+    from glpipe.scene import primitives
     CACHE.mkdir(parents=True, exist_ok=True)
     out = {}
     for label in labels:
@@ -174,9 +174,9 @@ def make_meshes(labels, with_obj: bool, log) -> dict:
         out[label] = (mesh, p, info)
     if with_obj:
         try:
-            from glpipe.objfile import load_obj
+            from glpipe.formats.objfile import load_obj
         except ImportError as e:
-            log(f"note: glpipe.objfile.load_obj is not available ({e}); OBJ rows skipped")
+            log(f"note: glpipe.formats.objfile.load_obj is not available ({e}); OBJ rows skipped")
             return out
         n = TERRAIN_CELLS
         obj_path = CACHE / f"terrain-{n}.obj"
@@ -230,7 +230,7 @@ class Minimal:
     def program(self, base: str, slots, lights):
         import moderngl  # noqa: F401
         from glpipe.gl.renderer import light_defines, texture_defines
-        from glpipe.shaders import load_shader
+        from glpipe.gl.shaders import load_shader
         # the same defines glpipe compiles with: texture slots, the light count and kinds
         defines = {"INTERP": "smooth", **light_defines(lights), **texture_defines(slots)}
         key = (base, tuple(sorted(defines.items())))
@@ -243,7 +243,7 @@ class Minimal:
     def buffers(self, mesh, textured: bool):
         key = (id(mesh), textured)
         if key not in self.vbos:
-            from glpipe.geometry import vertex_input, vertex_tangents
+            from glpipe.scene.geometry import vertex_input, vertex_tangents
             v = vertex_input(mesh)     # the distinct vertices, drawn indexed like glpipe does
             bufs = [self.ctx.buffer(np.ascontiguousarray(np.hstack([v.positions, v.normals]), np.float32)),
                     self.ctx.buffer(v.corner_vertex.astype(np.uint32))]
@@ -261,8 +261,8 @@ class Minimal:
     def setup(self, scene, w: int, h: int):
         """Everything once: program, uniforms, VBO, VAO, fbo, output arrays."""
         import moderngl
-        from glpipe.prepare import prepare, texture_slots
-        from glpipe.scene import MAX_LIGHTS
+        from glpipe.scene.prepare import prepare, texture_slots
+        from glpipe.scene.model import MAX_LIGHTS
         ctx = self.ctx
         prep = prepare(scene, w, h)
         draw = prep.draws[0]

@@ -8,10 +8,10 @@ Importing glpipe does not import OpenGL; the GL path is loaded on the first GL r
 """
 from __future__ import annotations
 
-from .errors import BackendError, GlpipeError, MeshError, SceneError, ShaderError
-from .frame import Frame
-from .scene import Camera, Light, Material, MATERIAL_PRESETS, Mesh, Object, Scene, Texture
-from . import primitives
+from glpipe.errors import BackendError, GlpipeError, MeshError, SceneError, ShaderError
+from glpipe.frame import Frame
+from glpipe.scene.model import Camera, Light, Material, MATERIAL_PRESETS, Mesh, Object, Scene, Texture
+from glpipe.scene import primitives
 
 __version__ = "0.1.0"
 
@@ -27,24 +27,24 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
     instead of the shipped ones (GL backends only). ``depth_only`` writes no colour.
     """
     if backend == "reference":
-        import reference
+        from glpipe import reference
         return reference.render(scene, width, height, depth_only=depth_only)
     if backend not in BACKEND_NAMES:
         raise BackendError(f"unknown backend {backend!r}; use one of {', '.join(BACKEND_NAMES)}")
-    from .gl.renderer import render as gl_render
+    from glpipe.gl.renderer import render as gl_render
     return gl_render(scene, width, height, backend=None if backend == "gl" else backend,
                      shaders=shaders, depth_only=depth_only)
 
 
 def load_scene(path) -> Scene:
     """Load a TOML scene file (see the README for the schema)."""
-    from .scenefile import load_scene as _load
+    from glpipe.formats.scenefile import load_scene as _load
     return _load(path)
 
 
 def compare(a: Frame, b: Frame, **policy):
-    """Compare two frames pixel by pixel; see ``glpipe.comparison.compare_frames``."""
-    from .comparison import compare_frames
+    """Compare two frames pixel by pixel; see ``glpipe.testing.comparison.compare_frames``."""
+    from glpipe.testing.comparison import compare_frames
     return compare_frames(a, b, **policy)
 
 

@@ -33,7 +33,7 @@ class Frame:
 
     def linear_depth(self) -> np.ndarray:
         """Eye-space distance (-z_eye) per pixel from the pseudodepth; ``far`` where empty."""
-        from .transforms import linear_depth
+        from glpipe.scene.transforms import linear_depth
         return linear_depth(self.depth, self.near, self.far).astype(np.float32)
 
     def save(self, path) -> None:

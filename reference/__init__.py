@@ -7,7 +7,16 @@ transform.viewport_transform (perspective division, viewport), rasterize (set-up
 coverage), interpolate, depth, shade, output.
 
 ``render(scene, width=None, height=None) -> glpipe.Frame`` has the GL path's signature.
+
+It is imported as ``glpipe.reference``: the folder sits at the top of the repository and is
+shipped inside glpipe (``glpipe/reference`` links to it), so a user's own ``reference``
+module can never shadow it.
 """
+if __name__ != "glpipe.reference":
+    # Imported a second time under another name, its module-level state (caches) would be a
+    # second copy; say where it lives instead.
+    raise ImportError(f"import the reference renderer as glpipe.reference, not {__name__!r}")
+
 from .render import render, RENDERER
 
 __all__ = ["render", "RENDERER"]

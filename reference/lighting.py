@@ -15,8 +15,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from glpipe.prepare import Lights
-from glpipe.scene import Material
+from glpipe.scene.prepare import Lights
+from glpipe.scene.model import Material
 
 F32 = np.float32
 

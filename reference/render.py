@@ -12,9 +12,9 @@ import numpy as np
 
 from glpipe.errors import BackendError
 from glpipe.frame import Frame
-from glpipe.geometry import vertex_input
-from glpipe.prepare import DrawCall, Prepared, prepare, texture_slots
-from glpipe.scene import Scene
+from glpipe.scene.geometry import vertex_input
+from glpipe.scene.prepare import DrawCall, Prepared, prepare, texture_slots
+from glpipe.scene.model import Scene
 
 from . import clip, depth, output, rasterize, shade, transform
 from .interpolate import interpolate

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from glpipe.prepare import DrawCall, Prepared
+from glpipe.scene.prepare import DrawCall, Prepared
 
 from . import lighting, texture
 from .interpolate import interpolate
@@ -49,14 +49,14 @@ class VertexOutputs:
 
 
 def vertex_outputs(draw: DrawCall, prep: Prepared, verts, vin, mesh, slots) -> VertexOutputs:
-    """verts: the vertex stage's outputs per distinct vertex (vin: glpipe.geometry.VertexInput)."""
+    """verts: the vertex stage's outputs per distinct vertex (vin: glpipe.scene.geometry.VertexInput)."""
     obj = draw.obj
     parts = []          # (name, array (n, c), mode) with mode object | smooth | linear
     uses = {s.texture.use for s in slots}
     if obj.shading == "phong":
         parts += [("pos", verts.pos_eye, "object"), ("normal", verts.normal_eye, "object")]
         if "bump" in uses:
-            from glpipe.geometry import vertex_tangents
+            from glpipe.scene.geometry import vertex_tangents
             ts, tt = vertex_tangents(mesh)
             m3 = draw.modelview[:3, :3]
             parts += [("tangent_s", mat_vec(m3, ts), "object"), ("tangent_t", mat_vec(m3, tt), "object")]

@@ -1,5 +1,5 @@
 """Texturing stage: image lookups with the driver's filtering and wrapping, procedural
-textures (glpipe.procedural, the NumPy twin of shaders/procedural.glsl), and the
+textures (glpipe.scene.procedural, the NumPy twin of shaders/procedural.glsl), and the
 texture uses: colour (added as emission), reflection coefficients, bump map.
 
 Image textures are float32 texels on both sides (glpipe uploads them as RGBA32F), so the
@@ -107,8 +107,8 @@ def sample_image(texels: np.ndarray, u: np.ndarray, filt: str, wrap: str) -> np.
 
 
 def lookup(slot, u: np.ndarray) -> np.ndarray:
-    """One texture slot (glpipe.prepare.TextureSlot) at lookup coordinates u (n, 2) -> (n, 4)."""
-    from glpipe.procedural import procedural_texture
+    """One texture slot (glpipe.scene.prepare.TextureSlot) at lookup coordinates u (n, 2) -> (n, 4)."""
+    from glpipe.scene.procedural import procedural_texture
     if slot.kind:
         return procedural_texture(slot.kind, u, slot.p0, slot.p1, slot.color_a, slot.color_b)
     tex = slot.texture

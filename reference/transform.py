@@ -28,7 +28,7 @@ def mat_vec(m: np.ndarray, v: np.ndarray) -> np.ndarray:
 @dataclass(frozen=True)
 class Vertices:
     """Vertex-stage outputs for one object, one row per distinct vertex
-    (glpipe.geometry.vertex_input).
+    (glpipe.scene.geometry.vertex_input).
 
     pos_eye:    (n, 3) float32 eye-space position
     normal_eye: (n, 3) float32 eye-space normal, not normalised (the lighting does it)

@@ -17,8 +17,8 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 import glpipe  # noqa: E402
-from glpipe.batch import render_batch  # noqa: E402
-from glpipe.cli import main  # noqa: E402
+from glpipe.tools.batch import render_batch  # noqa: E402
+from glpipe.tools.cli import main  # noqa: E402
 
 EX = ROOT / "examples"
 
@@ -101,7 +101,7 @@ def test_render_batch_uses_worker_processes_and_keeps_order(gl_context, scenes, 
         scene = glpipe.load_scene(p)
         gl = glpipe.render(scene, 48, 48, backend="gl")
         ref = glpipe.render(scene, 48, 48, backend="reference")
-        assert r["figures"] == glpipe.compare(gl, ref, **glpipe.comparison.policy_for(scene)).as_dict()
+        assert r["figures"] == glpipe.compare(gl, ref, **glpipe.testing.comparison.policy_for(scene)).as_dict()
         assert [Path(f).name for f in r["paths"]] == [f"{p.stem}.{k}.png" for k in ("gl", "reference", "diff")]
         assert np.array_equal(png(r["paths"][1]), ref.color[..., :3])
 

@@ -1,4 +1,4 @@
-"""The ``glpipe`` command line, called in-process (``glpipe.cli.main``) and once as
+"""The ``glpipe`` command line, called in-process (``glpipe.tools.cli.main``) and once as
 ``python -m glpipe``. Small image sizes keep the file fast."""
 from __future__ import annotations
 
@@ -19,8 +19,8 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 import glpipe  # noqa: E402
-from glpipe.cli import main  # noqa: E402
-from glpipe.shaders import packaged_shader_dir  # noqa: E402
+from glpipe.tools.cli import main  # noqa: E402
+from glpipe.gl.shaders import packaged_shader_dir  # noqa: E402
 
 EX = ROOT / "examples"
 RED_IN_GREEN = EX / "red_in_green.toml"

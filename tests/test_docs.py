@@ -4,12 +4,12 @@ from __future__ import annotations
 import re
 
 from conftest import ROOT
-from glpipe.schema_doc import schema_markdown
+from glpipe.formats.schema_doc import schema_markdown
 
 
 def test_scene_reference_page_is_generated_from_the_loader():
     page = (ROOT / "docs" / "scene-format.md").read_text()
-    assert page == schema_markdown(), "run: python -m glpipe.schema_doc > docs/scene-format.md"
+    assert page == schema_markdown(), "run: python -m glpipe.formats.schema_doc > docs/scene-format.md"
 
 
 def test_readme_commands_exist():

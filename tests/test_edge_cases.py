@@ -6,7 +6,8 @@ import pytest
 
 import glpipe
 from conftest import render_pair
-from glpipe import MATERIAL_PRESETS, Camera, Light, Mesh, Object, Scene, primitives
+from glpipe import MATERIAL_PRESETS, Camera, Light, Mesh, Object, Scene
+from glpipe.scene import primitives
 
 
 def agree(scene, w=64, h=48):

@@ -1,6 +1,6 @@
 """Every example scene, GL against the reference, pixel by pixel.
 
-Policy (glpipe.comparison): coverage identical, colour within 1/255 per channel, depth
+Policy (glpipe.testing.comparison): coverage identical, colour within 1/255 per channel, depth
 within 8 units of the 24-bit buffer. The exact-match fraction is printed with -s.
 """
 from __future__ import annotations
@@ -9,7 +9,7 @@ import pytest
 
 import glpipe
 from conftest import EXAMPLES
-from glpipe.comparison import policy_for
+from glpipe.testing.comparison import policy_for
 
 
 @pytest.mark.parametrize("gl_backend", ["egl", "osmesa"])

@@ -6,7 +6,7 @@ import pytest
 
 import glpipe
 from conftest import ROOT
-from glpipe import cli
+from glpipe.tools import cli
 from glpipe.errors import BackendError
 
 

@@ -49,16 +49,16 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 import glpipe  # noqa: E402
-import reference  # noqa: E402
+from glpipe import reference  # noqa: E402
 from glpipe import (Camera, GlpipeError, Light, Material, MATERIAL_PRESETS, Mesh, MeshError,  # noqa: E402
                     Object, Scene, SceneError, Texture, primitives)
-from glpipe.objfile import load_mtl, load_obj  # noqa: E402
-from glpipe.procedural import DEFAULTS as PROCEDURAL_DEFAULTS, pack_params  # noqa: E402
-from glpipe.scene import (CULL_MODES, DEPTH_FUNCS, INTERPOLATIONS, PROCEDURAL_TEXTURES,  # noqa: E402
+from glpipe.formats.objfile import load_mtl, load_obj  # noqa: E402
+from glpipe.scene.procedural import DEFAULTS as PROCEDURAL_DEFAULTS, pack_params  # noqa: E402
+from glpipe.scene.model import (CULL_MODES, DEPTH_FUNCS, INTERPOLATIONS, PROCEDURAL_TEXTURES,  # noqa: E402
                           SHADING_MODES, TEXTURE_FILTERS, TEXTURE_INTERPOLATIONS, TEXTURE_USES,
                           TEXTURE_WRAPS)
-from glpipe.scenefile import SCHEMA, load_scene  # noqa: E402
-from glpipe.textures import MAX_TEXTURE_PIXELS, load_image  # noqa: E402
+from glpipe.formats.scenefile import SCHEMA, load_scene  # noqa: E402
+from glpipe.formats.textures import MAX_TEXTURE_PIXELS, load_image  # noqa: E402
 
 # Extreme accepted values (a scale of 1e-30, a translation of 1e38) overflow float32 in the
 # renderers' matrices, and corrupt files make Pillow warn: expected noise, not failures.
@@ -1074,7 +1074,7 @@ def test_python_api_fuzz():
 _RSS_PROBE = textwrap.dedent("""
     import resource, sys, time
     import numpy, PIL.Image
-    from glpipe.textures import load_image
+    from glpipe.formats.textures import load_image
     from glpipe.errors import SceneError
     before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     t = time.perf_counter()

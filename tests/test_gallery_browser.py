@@ -26,8 +26,8 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 import glpipe  # noqa: E402
-from glpipe.cli import main  # noqa: E402
-from glpipe.comparison import policy_for  # noqa: E402
+from glpipe.tools.cli import main  # noqa: E402
+from glpipe.testing.comparison import policy_for  # noqa: E402
 
 EX = ROOT / "examples"
 # gouraud, flat + textured, phong + textured, and flat/gouraud/phong side by side

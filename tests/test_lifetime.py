@@ -13,7 +13,8 @@ import pytest
 
 import glpipe
 from conftest import ROOT
-from glpipe import MATERIAL_PRESETS, Camera, Light, Object, Scene, Texture, primitives
+from glpipe import MATERIAL_PRESETS, Camera, Light, Object, Scene, Texture
+from glpipe.scene import primitives
 
 N_RENDERS = 10_000
 

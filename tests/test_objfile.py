@@ -1,4 +1,4 @@
-"""Wavefront OBJ / MTL loading: glpipe.objfile."""
+"""Wavefront OBJ / MTL loading: glpipe.formats.objfile."""
 from __future__ import annotations
 
 import math
@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from glpipe import objfile
+from glpipe.formats import objfile
 from glpipe.errors import MeshError
-from glpipe.objfile import MtlMaterial, ObjModel, load_mtl, load_obj
-from glpipe.scene import Material, Mesh, newell_normal
+from glpipe.formats.objfile import MtlMaterial, ObjModel, load_mtl, load_obj
+from glpipe.scene.model import Material, Mesh, newell_normal
 
 DATA = Path(__file__).resolve().parent / "data" / "obj"
 

@@ -7,7 +7,8 @@ import pytest
 
 import glpipe
 from conftest import render_pair
-from glpipe import MATERIAL_PRESETS, Camera, Light, Material, Mesh, Object, Scene, primitives
+from glpipe import MATERIAL_PRESETS, Camera, Light, Material, Mesh, Object, Scene
+from glpipe.scene import primitives
 
 LIGHTS = [Light(position=(3, 4, 5), ambient=(0.1, 0.1, 0.1)),
           Light(direction=(-1, -0.5, -1), diffuse=(0.2, 0.3, 0.6), specular=(0.2, 0.3, 0.6))]
@@ -34,8 +35,8 @@ def test_shading_models_match(shading, gl_context):
 
 def test_flat_shading_is_constant_per_face(gl_context):
     """Every pixel of a triangle has the colour lit at the triangle's first vertex."""
-    from reference import rasterize, transform
-    from glpipe.prepare import prepare
+    from glpipe.reference import rasterize, transform
+    from glpipe.scene.prepare import prepare
     scene = sphere_scene("flat")
     gl, ref, _ = assert_match(scene)
     draw = prepare(scene, 160, 120).draws[0]
@@ -218,7 +219,7 @@ def test_lighting_compiled_for_the_scenes_light_kinds_changes_no_bit(gl_context,
     from glpipe.gl import renderer
     scene = Scene(objects=[Object(primitives.sphere(24, 12), MATERIAL_PRESETS["red_plastic"], shading=shading)],
                   lights=LIGHT_KINDS[kind], camera=Camera(eye=(0, 0.4, 3.2)))
-    defines = renderer.light_defines(glpipe.prepare.prepare(scene, 96, 96).lights)
+    defines = renderer.light_defines(glpipe.scene.prepare.prepare(scene, 96, 96).lights)
     if kind != "mixed":
         assert sum(defines[k] == "1" for k in ("LIGHTS_DIRECTIONAL", "LIGHTS_SPOT", "LIGHTS_ATTENUATED")) <= 1
     specialised = glpipe.render(scene, 96, 96, backend="gl")

@@ -1,10 +1,10 @@
-"""Procedural textures: shaders/procedural.glsl on llvmpipe against glpipe.procedural in NumPy,
+"""Procedural textures: shaders/procedural.glsl on llvmpipe against glpipe.scene.procedural in NumPy,
 bit for bit, plus parameter packing and what the textures look like.
 
 The driver is llvmpipe (LLVM, float32 SIMD). The GLSL uses only operations that llvmpipe rounds
 exactly like IEEE float32 (+, -, *, /, sqrt, floor, fract, min, comparisons, integer ops), and
 llvmpipe computes a*b + c as two roundings (no fused multiply-add: checked below); it also runs
-with subnormals flushed to zero (DAZ/FTZ), which glpipe.procedural mirrors. So the two
+with subnormals flushed to zero (DAZ/FTZ), which glpipe.scene.procedural mirrors. So the two
 implementations agree exactly — on every pixel, for every kind, including the pixels that sit on
 checker edges, mortar lines and ring boundaries. Nothing here is compared with a tolerance.
 """
@@ -22,8 +22,8 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from glpipe.errors import SceneError  # noqa: E402
-from glpipe.procedural import DEFAULTS, KINDS, pack_params, procedural_texture  # noqa: E402
-from glpipe.shaders import load_shader  # noqa: E402
+from glpipe.scene.procedural import DEFAULTS, KINDS, pack_params, procedural_texture  # noqa: E402
+from glpipe.gl.shaders import load_shader  # noqa: E402
 
 GLSL = ROOT / "shaders" / "procedural.glsl"
 W = H = 256
@@ -200,7 +200,7 @@ def test_llvmpipe_arithmetic_no_fma_exact_fract_denormals_flushed(ctx):
     """The premises of the bit-exact mirror: llvmpipe does not contract a*b + c into an fma
     (the emulated fma differs on a good share of random operands, the two-rounding result on
     none); fract(x) is exactly x - floor(x), 1.0 for a tiny negative x; and subnormal operands
-    count as zero (DAZ/FTZ): floor(-1e-45) is 0 on llvmpipe, which glpipe.procedural mirrors."""
+    count as zero (DAZ/FTZ): floor(-1e-45) is 0 on llvmpipe, which glpipe.scene.procedural mirrors."""
     rng = np.random.default_rng(11)
     a = rng.standard_normal((H, W, 4)).astype(F32)
     a[: H // 2, :, 3] = -rng.uniform(0.0, 1e-7, (H // 2, W)).astype(F32)   # fract(-tiny) rounds to 1

@@ -17,7 +17,7 @@ import pytest
 from PIL import Image
 
 import glpipe
-from glpipe import regression as rg
+from glpipe.testing import regression as rg
 
 pytest_plugins = ["pytester"]
 
@@ -246,7 +246,7 @@ def test_a_run_killed_while_writing_leaves_the_golden_intact(proj, frame, monkey
     before = golden(proj).read_bytes()
     proj.makeconftest("""
 import os
-import glpipe.regression as rg
+import glpipe.testing.regression as rg
 
 if os.environ.get("KILL_DURING_WRITE"):
     def half_then_die(f, data):
@@ -377,7 +377,7 @@ def test_call_wins(render_regression):
 
 def test_reference_check_catches_a_shader_edit_the_golden_absorbed(proj, monkeypatch):
     shaders = proj.path / "my-shaders"
-    from glpipe.cli import main as glpipe_main
+    from glpipe.tools.cli import main as glpipe_main
     assert glpipe_main(["shaders", "export", str(shaders)]) == 0
     lighting = shaders / "lighting.glsl"
     text = lighting.read_text()

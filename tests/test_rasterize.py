@@ -11,8 +11,8 @@ import moderngl
 import numpy as np
 import pytest
 
-from reference import clip, depth, rasterize, transform
-from reference.interpolate import interpolate
+from glpipe.reference import clip, depth, rasterize, transform
+from glpipe.reference.interpolate import interpolate
 
 ID_VS = """#version 330 core
 in vec4 a_pos;

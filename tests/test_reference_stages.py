@@ -9,9 +9,11 @@ import numpy as np
 import pytest
 
 import glpipe
-from glpipe import Camera, Light, Material, Object, Scene, primitives, transforms
-from glpipe.prepare import prepare
-from reference import clip, depth, interpolate, lighting, output, rasterize, transform
+from glpipe import Camera, Light, Material, Object, Scene
+from glpipe.scene import primitives
+from glpipe.scene import transforms
+from glpipe.scene.prepare import prepare
+from glpipe.reference import clip, depth, interpolate, lighting, output, rasterize, transform
 
 F32 = np.float32
 
@@ -279,7 +281,7 @@ def test_output_quantisation():
 def test_reference_imports_nothing_from_opengl():
     import subprocess
     import sys
-    code = ("import sys, glpipe, reference, glpipe.scenefile, glpipe.comparison; "
+    code = ("import sys, glpipe, glpipe.reference, glpipe.formats.scenefile, glpipe.testing.comparison; "
             "s = glpipe.load_scene('examples/red_in_green.toml'); "
             "glpipe.render(s, 32, 32, backend='reference'); "
             "bad = [m for m in sys.modules if m.split('.')[0] in ('moderngl', 'glcontext', '_moderngl') "

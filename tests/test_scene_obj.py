@@ -5,7 +5,7 @@ import pytest
 
 import glpipe
 from conftest import ROOT, render_pair
-from glpipe.comparison import policy_for
+from glpipe.testing.comparison import policy_for
 
 
 def test_vase_example_uses_the_mtl(gl_context):

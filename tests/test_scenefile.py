@@ -1,4 +1,4 @@
-"""Scene files (glpipe.scenefile): loading, schema and error messages. Pure Python, no GL."""
+"""Scene files (glpipe.formats.scenefile): loading, schema and error messages. Pure Python, no GL."""
 from __future__ import annotations
 
 import math
@@ -14,7 +14,7 @@ if str(ROOT) not in sys.path:
 
 import glpipe  # noqa: E402
 from glpipe import MATERIAL_PRESETS, SceneError  # noqa: E402
-from glpipe.scenefile import REQUIRED, SCHEMA, Kind, load_scene  # noqa: E402
+from glpipe.formats.scenefile import REQUIRED, SCHEMA, Kind, load_scene  # noqa: E402
 
 EXAMPLES = sorted((ROOT / "examples").glob("*.toml"))
 

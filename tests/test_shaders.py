@@ -1,4 +1,4 @@
-"""The GLSL loader (glpipe.shaders): #include with #line directives, errors, caching, and
+"""The GLSL loader (glpipe.gl.shaders): #include with #line directives, errors, caching, and
 compile errors mapped back to file:line with the real driver."""
 from __future__ import annotations
 
@@ -16,8 +16,8 @@ if str(ROOT) not in sys.path:
 
 import glpipe  # noqa: E402
 from glpipe import Camera, Light, Material, Object, Scene, ShaderError, primitives  # noqa: E402
-from glpipe.cli import main  # noqa: E402
-from glpipe.shaders import (GLSL_VERSION, format_compile_error, load_shader,  # noqa: E402
+from glpipe.tools.cli import main  # noqa: E402
+from glpipe.gl.shaders import (GLSL_VERSION, format_compile_error, load_shader,  # noqa: E402
                             packaged_shader_dir)
 
 RED_IN_GREEN = ROOT / "examples" / "red_in_green.toml"

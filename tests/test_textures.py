@@ -1,7 +1,7 @@
 """Textures on both backends, pixel by pixel: every filter, wrap mode, interpolation and
 use; image formats; minification and magnification.
 
-Policy for textured scenes (glpipe.comparison.policy_for): coverage identical, nearest
+Policy for textured scenes (glpipe.testing.comparison.policy_for): coverage identical, nearest
 within 1/255, linear within 2/255. Image texels are float32 on both sides and filtered in
 float32 arithmetic by the driver, so the measured differences are those of untextured
 scenes (at most 1/255).
@@ -14,9 +14,10 @@ from PIL import Image
 
 import glpipe
 from conftest import ROOT, render_pair
-from glpipe import Camera, Light, Material, Object, Scene, Texture, primitives
-from glpipe.comparison import policy_for
-from glpipe.textures import load_image
+from glpipe import Camera, Light, Material, Object, Scene, Texture
+from glpipe.scene import primitives
+from glpipe.testing.comparison import policy_for
+from glpipe.formats.textures import load_image
 
 WHITE = Material(ambient=(1, 1, 1), diffuse=(1, 1, 1), specular=(0.6, 0.6, 0.6), shininess=20)
 LIGHTS = [Light(position=(2, 3, 3), ambient=(0.2, 0.2, 0.2))]

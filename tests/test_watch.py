@@ -25,8 +25,8 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 import glpipe  # noqa: E402
-from glpipe.cli import main  # noqa: E402
-from glpipe.watch import scene_dependencies, watch  # noqa: E402
+from glpipe.tools.cli import main  # noqa: E402
+from glpipe.tools.watch import scene_dependencies, watch  # noqa: E402
 
 EX = ROOT / "examples"
 WAIT = 20.0          # seconds for any one expected line

@@ -13,7 +13,7 @@ import weakref
 
 import moderngl
 
-from ..errors import BackendError
+from glpipe.errors import BackendError
 
 BACKENDS = ("egl", "osmesa")
 APT_PACKAGES = "libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6"

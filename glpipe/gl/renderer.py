@@ -10,13 +10,13 @@ import time
 import moderngl
 import numpy as np
 
-from ..errors import BackendError, ShaderError
-from ..frame import Frame
-from ..geometry import vertex_input, vertex_tangents
-from ..prepare import Prepared, prepare, texture_slots
-from ..scene import MAX_LIGHTS, Scene
-from ..shaders import format_compile_error, load_shader
-from .context import GLContext, get_context
+from glpipe.errors import BackendError, ShaderError
+from glpipe.frame import Frame
+from glpipe.scene.geometry import vertex_input, vertex_tangents
+from glpipe.scene.prepare import Prepared, prepare, texture_slots
+from glpipe.scene.model import MAX_LIGHTS, Scene
+from glpipe.gl.shaders import format_compile_error, load_shader
+from glpipe.gl.context import GLContext, get_context
 
 _QUALIFIER = {"flat": "flat", "perspective": "smooth", "linear": "noperspective"}
 _PROGRAMS = {"flat": "vertex_lit", "gouraud": "vertex_lit", "phong": "phong"}
@@ -38,7 +38,7 @@ def texture_defines(slots) -> dict:
 
 def light_defines(lights) -> dict:
     """The defines that compile the scene's light count and kinds into lighting.glsl
-    (``lights``: glpipe.prepare.Lights): a path no light takes is left out, which spares
+    (``lights``: glpipe.scene.prepare.Lights): a path no light takes is left out, which spares
     the driver evaluating it for every fragment."""
     point = lights.position[:, 3] != 0
     attenuated = point & (lights.attenuation != np.array([1, 0, 0], np.float32)).any(axis=1)

@@ -12,8 +12,8 @@ from typing import Sequence
 
 import numpy as np
 
-from . import transforms
-from .errors import MeshError, SceneError
+from glpipe.scene import transforms
+from glpipe.errors import MeshError, SceneError
 
 SHADING_MODES = ("flat", "gouraud", "phong")
 INTERPOLATIONS = ("perspective", "linear")
@@ -264,7 +264,7 @@ class Texture:
     filter: nearest | linear;  wrap: repeat | clamp | mirror
     interpolation: perspective (hyperbolic) or affine (screen-linear) texture coordinates
     scale:  repetitions along s and t (the coordinates are multiplied by it)
-    params: the procedural texture's parameters (see glpipe.procedural)
+    params: the procedural texture's parameters (see glpipe.scene.procedural)
     bump_height: how far the heights tilt the normal (bump use only)
     """
 
@@ -292,7 +292,7 @@ class Texture:
             if self.source not in PROCEDURAL_TEXTURES:
                 raise SceneError(f"texture.source {self.source!r} is not a procedural texture "
                                  f"({', '.join(PROCEDURAL_TEXTURES)}) and no image was given")
-            from .procedural import pack_params
+            from glpipe.scene.procedural import pack_params
             pack_params(self.source, self.params)      # bad parameters fail here, not at render
         else:
             try:

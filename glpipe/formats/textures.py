@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import SceneError
+from glpipe.errors import SceneError
 
 # Refuse before decoding: a 16k x 16k texture is 4 GiB as float32 RGBA.
 MAX_TEXTURE_PIXELS = 64 * 1024 * 1024

@@ -1,13 +1,13 @@
 """The scene-file reference page, generated from the loader's own definitions.
 
-    python -m glpipe.schema_doc > docs/scene-format.md
+    python -m glpipe.formats.schema_doc > docs/scene-format.md
 
 tests/test_docs.py fails when the committed page differs from what this prints, so
 the documentation cannot drift from what the loader accepts.
 """
 from __future__ import annotations
 
-from .scenefile import REQUIRED, SCHEMA
+from glpipe.formats.scenefile import REQUIRED, SCHEMA
 
 _TITLES = {
     "scene": "Top level",
@@ -35,7 +35,7 @@ def _default(value) -> str:
 
 def schema_markdown() -> str:
     lines = ["# Scene file reference", "",
-             "Generated from `glpipe.scenefile.SCHEMA` by `python -m glpipe.schema_doc`; "
+             "Generated from `glpipe.formats.scenefile.SCHEMA` by `python -m glpipe.formats.schema_doc`; "
              "do not edit by hand.", "",
              "Unknown keys are errors (with a \"did you mean\" suggestion); every error names "
              "the file and the key path, e.g. `objects[2].material.diffuse`.", ""]
@@ -51,7 +51,7 @@ def schema_markdown() -> str:
             kind_s = str(kind).replace("|", "\\|")
             lines.append(f"| `{key}` | {kind_s} | {_default(default)} | {doc} |")
         lines.append("")
-    from .procedural import DEFAULTS
+    from glpipe.scene.procedural import DEFAULTS
     lines += ["## Procedural textures: `params` of `[[objects.textures]]`", "",
               "| source | parameter | default | meaning |", "|---|---|---|---|"]
     for kind, params in DEFAULTS.items():

@@ -11,7 +11,7 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-from .errors import ShaderError
+from glpipe.errors import ShaderError
 
 GLSL_VERSION = "#version 330 core"
 _INCLUDE = re.compile(r'^\s*#\s*include\s+"([^"]+)"\s*$')
@@ -24,12 +24,12 @@ _MSG = re.compile(r"(?:ERROR:\s*)?(\d+):(\d+)(?:\((\d+)\))?:?\s*(.*)")
 
 def packaged_shader_dir() -> Path:
     """The shipped shaders: inside the wheel (glpipe/shaders) or the repo's shaders/."""
-    here = Path(__file__).resolve().parent
-    for cand in (here / "shaders", here.parent / "shaders"):
+    pkg = Path(__file__).resolve().parent.parent   # glpipe/
+    for cand in (pkg / "shaders", pkg.parent / "shaders"):
         if (cand / "lighting.glsl").is_file():
             return cand
-    raise ShaderError(f"glpipe's shaders are missing: looked in {here / 'shaders'} and "
-                      f"{here.parent / 'shaders'}; reinstall glpipe")
+    raise ShaderError(f"glpipe's shaders are missing: looked in {pkg / 'shaders'} and "
+                      f"{pkg.parent / 'shaders'}; reinstall glpipe")
 
 
 def shader_dir(override: str | os.PathLike | None = None) -> Path:

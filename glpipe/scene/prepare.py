@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .scene import Object, Scene, check_size
+from glpipe.scene.model import Object, Scene, check_size
 
 
 @dataclass(frozen=True)
@@ -129,7 +129,7 @@ class TextureSlot:
     """One texture of an object, in the form both renderers use.
 
     slot: 0 color, 1 ambient, 2 diffuse, 3 specular, 4 bump (the shaders' SLOT_*)
-    kind: 0 for an image, else the procedural texture's kind (glpipe.procedural.KINDS)
+    kind: 0 for an image, else the procedural texture's kind (glpipe.scene.procedural.KINDS)
     p0, p1: (4,) float32 procedural parameters; color_a, color_b: (3,) float32
     scale: (2,) float32 repetitions; affine: screen-linear texture coordinates
     """
@@ -146,7 +146,7 @@ class TextureSlot:
 
 
 def texture_slots(obj: Object) -> tuple:
-    from .procedural import KINDS, pack_params
+    from glpipe.scene.procedural import KINDS, pack_params
     slots = []
     for tex in obj.textures:
         if tex.is_procedural:

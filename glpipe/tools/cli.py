@@ -12,8 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .comparison import policy_for
-from .errors import GlpipeError
+from glpipe.testing.comparison import policy_for
+from glpipe.errors import GlpipeError
+from glpipe.formats.files import save_png
+from glpipe.tools import batch, gallery, progress, watch
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -25,19 +27,6 @@ def _size(text: str) -> tuple[int, int]:
         return w, h
     except ValueError:
         raise argparse.ArgumentTypeError(f"size must look like 512x512, got {text!r}") from None
-
-
-def _save_png(path: Path, rgb: np.ndarray) -> None:
-    """Write atomically: a temporary file then a rename, so no truncated PNG is left."""
-    from PIL import Image
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        Image.fromarray(np.ascontiguousarray(rgb)).save(tmp, format="PNG")
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
 
 
 def _render(scene, size, backend, shaders):
@@ -52,7 +41,7 @@ def cmd_render(args) -> int:
     t = time.perf_counter()
     frame = _render(scene, args.size, args.backend, args.shaders)
     out = Path(args.output)
-    _save_png(out, frame.color[..., :3])
+    save_png(out, frame.color[..., :3])
     print(f"{out}: {frame.width}x{frame.height}, {frame.backend} ({frame.renderer}), "
           f"{time.perf_counter() - t:.3f} s")
     return 0
@@ -67,7 +56,7 @@ def cmd_check(args) -> int:
     print(f"{args.scene}: {gl.backend} ({gl.renderer}) vs reference")
     print(result.summary())
     diff_path = Path(args.diff or Path(args.scene).with_suffix(".diff.png").name)
-    _save_png(diff_path, result.diff_image)
+    save_png(diff_path, result.diff_image)
     print(f"diff image: {diff_path}")
     if not result:
         print("The GL image and the reference disagree. If you are experimenting with your own "
@@ -80,7 +69,7 @@ def cmd_check(args) -> int:
 def cmd_compare(args) -> int:
     from PIL import Image
 
-    from .comparison import compare_arrays
+    from glpipe.testing.comparison import compare_arrays
     def load(path):
         try:
             with Image.open(path) as im:
@@ -97,13 +86,13 @@ def cmd_compare(args) -> int:
         raise GlpipeError(f"{args.a} vs {args.b}: {e}") from None
     print(result.summary())
     if args.diff:
-        _save_png(Path(args.diff), result.diff_image)
+        save_png(Path(args.diff), result.diff_image)
         print(f"diff image: {args.diff}")
     return 0 if result else 1
 
 
 def cmd_info(args) -> int:
-    from .gl.context import get_context
+    from glpipe.gl.context import get_context
     gl = get_context(args.backend if args.backend != "gl" else None)
     print(f"backend:  {gl.backend}")
     print(f"renderer: {gl.renderer}")
@@ -114,7 +103,7 @@ def cmd_info(args) -> int:
 
 
 def cmd_shaders_export(args) -> int:
-    from .shaders import packaged_shader_dir
+    from glpipe.gl.shaders import packaged_shader_dir
     src = packaged_shader_dir()
     dst = Path(args.directory)
     dst.mkdir(parents=True, exist_ok=True)
@@ -130,93 +119,6 @@ def cmd_shaders_export(args) -> int:
     print(f"copied {len(copied)} shader files to {dst}; use them with --shaders {dst} "
           f"or GLPIPE_SHADERS={dst}")
     return 0
-
-
-def example_dir() -> Path:
-    here = Path(__file__).resolve().parent
-    for cand in (here / "examples", here.parent / "examples"):
-        if cand.is_dir():
-            return cand
-    raise GlpipeError("the example scenes are missing; pass scene files explicitly")
-
-
-_progress_open = False   # a progress bar is on stderr without its newline yet
-
-
-def _progress(i: int, n: int, label: str) -> None:
-    global _progress_open
-    if not sys.stderr.isatty():     # no \r-redrawn bar in logs and captured output
-        return
-    width = 30
-    done = int(width * i / max(n, 1))
-    sys.stderr.write(f"\r[{'#' * done}{'.' * (width - done)}] {i}/{n} {label[:40]:<40}")
-    _progress_open = i < n
-    if i == n:
-        sys.stderr.write("\n")
-    sys.stderr.flush()
-
-
-def cmd_gallery(args) -> int:
-    from .batch import Progress, render_batch, state
-    out = Path(args.output)
-    out.mkdir(parents=True, exist_ok=True)
-    scenes = [Path(p) for p in args.scenes] or sorted(example_dir().glob("*.toml"))
-    # GL, reference and the comparison per scene in the worker pool; the page here
-    results = render_batch(scenes, out, size=args.size, backend="both", jobs=args.jobs,
-                           shaders=args.shaders, gl_backend=args.gl_backend,
-                           on_result=Progress(label="glpipe gallery", plain=False))
-    rows, errors, failed = [], [], 0
-    for r in results:
-        if state(r) == "ERROR":
-            errors.append(r["error"])
-            continue
-        failed += not r["ok"]
-        m = r["meta"]
-        rows.append({"scene": r["scene"], "description": m["description"], "renderer": m["renderer"],
-                     "backend": m["backend"], **r["figures"],
-                     "gl_ms": m["gl_ms"], "reference_ms": m["reference_ms"]})
-    (out / "results.json").write_text(json.dumps(rows, indent=2, default=str))
-    _write_index(out, rows)
-    for r in rows:
-        print(f"{'ok  ' if r['ok'] else 'FAIL'} {r['scene']:<24} exact {100 * r['exact_fraction']:.3f}%  "
-              f"max diff {r['max_color_diff']}/255  coverage {r['coverage_a']} vs {r['coverage_b']}")
-    print(f"wrote {len(rows)} scenes to {out}/ (open {out / 'index.html'})")
-    if errors:
-        more = f" ({len(errors)} of {len(results)} scenes failed)" if len(results) > 1 else ""
-        raise GlpipeError("\n".join(errors) + more)
-    return 1 if failed else 0
-
-
-def _write_index(out: Path, rows) -> None:
-    cards = []
-    for r in rows:
-        s = html.escape(r["scene"])
-        status = "agree" if r["ok"] else "DIFFER"
-        cards.append(f"""<section class="{'ok' if r['ok'] else 'bad'}" data-scene="{s}">
-<h2>{s} <small>{status}</small></h2>
-<p class="desc">{html.escape(r['description'] or '')}</p>
-<div class="imgs">
-<figure><img src="{s}.gl.png" alt="{s} GL"><figcaption>GL: {html.escape(r['renderer'])}</figcaption></figure>
-<figure><img src="{s}.reference.png" alt="{s} reference"><figcaption>reference (NumPy)</figcaption></figure>
-<figure><img src="{s}.diff.png" alt="{s} diff"><figcaption>difference (amplified)</figcaption></figure>
-</div>
-<table class="figures" data-ok="{'true' if r['ok'] else 'false'}" data-exact-fraction="{r['exact_fraction']!r}" \
-data-max-color-diff="{r['max_color_diff']}" data-coverage-a="{r['coverage_a']}" data-coverage-b="{r['coverage_b']}" \
-data-coverage-mismatch="{r['coverage_mismatch']}"><tr><th>exact pixels</th><td class="exact">{100 * r['exact_fraction']:.3f}%</td>
-<th>max colour diff</th><td class="maxdiff">{r['max_color_diff']}/255</td>
-<th>coverage GL / ref</th><td class="coverage">{r['coverage_a']} / {r['coverage_b']}</td>
-<th title="the first render of the scene in its worker: the GL time includes compiling the shaders">GL / ref time (first render)</th><td>{r['gl_ms']:.1f} ms / {r['reference_ms']:.1f} ms</td></tr></table>
-</section>""")
-    page = f"""<!doctype html><html><head><meta charset="utf-8"><title>glpipe gallery</title>
-<style>body{{font-family:sans-serif;margin:2em;background:#fafafa}} section{{background:#fff;padding:1em;margin:1em 0;border-left:6px solid #2a2}}
-section.bad{{border-color:#c22}} .imgs{{display:flex;gap:1em}} figure{{margin:0}} img{{max-width:320px;image-rendering:pixelated}}
-td,th{{padding:0 .6em;text-align:left}} small{{color:#666}}</style></head><body>
-<h1>glpipe gallery</h1><p>Each scene rendered by the GLSL shaders and by the NumPy reference, compared pixel by pixel.</p>
-{''.join(cards)}
-</body></html>"""
-    tmp = out / ".index.html.tmp"
-    tmp.write_text(page, encoding="utf-8")
-    os.replace(tmp, out / "index.html")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -258,9 +160,8 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("-j", "--jobs", type=int, metavar="N",
                    help="worker processes, one GL context each (default: one per core)")
     shaders_opt(g)
-    g.set_defaults(func=cmd_gallery)
+    g.set_defaults(func=gallery.cmd_gallery)
 
-    from . import batch, watch
     batch.add_parser(sub, _size, shaders_opt)
     watch.add_parser(sub, _size, shaders_opt)
 
@@ -278,14 +179,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    global _progress_open
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
     except GlpipeError as e:
-        if _progress_open:           # end the bar's line so the error starts its own
-            sys.stderr.write("\n")
-            _progress_open = False
+        progress.end_line()
         print(f"glpipe: error: {e}", file=sys.stderr)
         return 2
 

@@ -22,7 +22,7 @@ from numbers import Real
 
 import numpy as np
 
-from .errors import SceneError
+from glpipe.errors import SceneError
 
 __all__ = ["KINDS", "DEFAULTS", "pack_params", "procedural_texture"]
 

@@ -10,8 +10,8 @@ import math
 
 import numpy as np
 
-from .errors import SceneError
-from .scene import Mesh, newell_normal
+from glpipe.errors import SceneError
+from glpipe.scene.model import Mesh, newell_normal
 
 
 def _grid_faces(rows: int, cols: int, wrap_cols: bool):

@@ -7,7 +7,7 @@ installed (``-p no:glpipe`` turns it off). A test is a few lines::
         render_regression.check("scenes/barn.toml", size=(256, 256))
 
 ``check`` renders with GL, compares with ``<test dir>/golden/<test name>.png`` and checks
-GL against the NumPy reference too (see ``glpipe.regression`` for the policy, set per
+GL against the NumPy reference too (see ``glpipe.testing.regression`` for the policy, set per
 call or in ``[tool.glpipe]`` of the rootdir's pyproject.toml).
 
 Options: ``--glpipe-update`` writes missing or changed goldens; ``--glpipe-results DIR``
@@ -23,8 +23,8 @@ from pathlib import Path
 
 import pytest
 
-from . import regression as _rg
-from .errors import GlpipeError
+from glpipe.testing import regression as _rg
+from glpipe.errors import GlpipeError
 
 
 class _State:
@@ -108,7 +108,7 @@ class RenderRegression:
         ``<golden dir>/<name>.png`` (default name: the test's, parameters sanitised); with
         ``depth=True`` also ``<name>.depth.npy``. ``reference=True`` also renders with the
         NumPy reference and fails when GL disagrees with it. Tolerances: see
-        ``glpipe.regression``. Raises AssertionError naming the largest difference, where
+        ``glpipe.testing.regression``. Raises AssertionError naming the largest difference, where
         it is, and the run's HTML report.
         """
         __tracebackhide__ = True

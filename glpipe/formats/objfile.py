@@ -1,6 +1,6 @@
 """Wavefront OBJ meshes and their MTL material libraries.
 
-``load_obj(path)`` reads an ``.obj`` file into one :class:`~glpipe.scene.Mesh` (every
+``load_obj(path)`` reads an ``.obj`` file into one :class:`~glpipe.scene.model.Mesh` (every
 group together), the usemtl groups as face ranges of that mesh (:class:`ObjGroup`,
 ``ObjModel.split()`` gives one Mesh per material) and the materials of its mtllib files
 (:class:`MtlMaterial`). ``load_mtl(path)`` reads a material library on its own.
@@ -70,8 +70,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import MeshError, SceneError
-from .scene import Material, Mesh
+from glpipe.errors import MeshError, SceneError
+from glpipe.scene.model import Material, Mesh
 
 __all__ = ["load_obj", "load_mtl", "ObjModel", "ObjGroup", "MtlMaterial", "submesh"]
 

@@ -23,7 +23,7 @@ import time
 import zlib
 from pathlib import Path
 
-from .errors import GlpipeError
+from glpipe.errors import GlpipeError
 
 SHADER_SUFFIXES = (".glsl", ".vert", ".frag")
 _HASH_LIMIT = 1 << 20        # checksum files up to 1 MiB (scene files, shaders)
@@ -81,7 +81,7 @@ def _mtllibs(obj_path: Path) -> set[Path]:
 def shader_dependencies(shaders=None) -> tuple[set[Path], set[Path]]:
     """(files, folders) for the shaders in use: every shader file in the shader folder,
     plus any file a compiled program read elsewhere (an ``#include "../x.glsl"``)."""
-    from . import shaders as S
+    from glpipe.gl import shaders as S
     files: set[Path] = set()
     dirs: set[Path] = set()
     try:
@@ -187,8 +187,8 @@ class Watcher:
         """Load, render, compare, write. Any error is printed; returns whether the
         image was written."""
         import glpipe
-        from .cli import _save_png
-        from .comparison import policy_for
+        from glpipe.formats.files import save_png
+        from glpipe.testing.comparison import policy_for
         self.renders += 1
         n = self.renders
         t0 = time.perf_counter()
@@ -217,7 +217,7 @@ class Watcher:
                 r = glpipe.compare(frame, ref, **policy_for(scene))
                 figures = (f" {'AGREE' if r else 'DIFFER'} exact {100 * r.exact_fraction:.3f}%  "
                            f"max diff {r.max_color_diff}/255  coverage {r.coverage_a} vs {r.coverage_b}")
-            _save_png(self.output, frame.color[..., :3])
+            save_png(self.output, frame.color[..., :3])
         except Exception as e:
             return self._failed(n, e)
         self.good += 1
@@ -230,7 +230,7 @@ class Watcher:
         # a failed compile can leave a GL error behind, which the renderer would then
         # refuse to start over; this process owns the context, so clear it
         try:
-            from .gl.context import _contexts, resolve_backend
+            from glpipe.gl.context import _contexts, resolve_backend
             ctx = _contexts.get(resolve_backend(None if self.backend == "gl" else self.backend))
             if ctx is not None and ctx.pid == os.getpid():
                 ctx.make_current()
@@ -264,7 +264,7 @@ def watch(scene_path, output, size=None, backend: str = "gl", shaders=None, *,
         except ImportError:     # stamps alone, polled
             pass
     if shaders is not None and backend != "reference":
-        from .shaders import shader_dir
+        from glpipe.gl.shaders import shader_dir
         shaders = str(shader_dir(shaders))     # a missing folder is an error up front
     w = Watcher(scene_path, output, size, backend, shaders, out, err)
 

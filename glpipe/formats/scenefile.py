@@ -1,4 +1,4 @@
-"""Scene files: TOML in, ``glpipe.scene.Scene`` out.
+"""Scene files: TOML in, ``glpipe.scene.model.Scene`` out.
 
     scene = load_scene("examples/red_in_green.toml")
 
@@ -31,9 +31,9 @@ import tomllib
 from pathlib import Path
 from typing import Any, Callable, NamedTuple
 
-from . import primitives
-from .errors import MeshError, SceneError
-from .scene import (CULL_MODES, DEPTH_FUNCS, INTERPOLATIONS, MATERIAL_PRESETS, MAX_FLOAT, MAX_LIGHTS,
+from glpipe.scene import primitives
+from glpipe.errors import MeshError, SceneError
+from glpipe.scene.model import (CULL_MODES, DEPTH_FUNCS, INTERPOLATIONS, MATERIAL_PRESETS, MAX_FLOAT, MAX_LIGHTS,
                     PROCEDURAL_TEXTURES, SHADING_MODES, TEXTURE_FILTERS, TEXTURE_INTERPOLATIONS,
                     TEXTURE_USES, TEXTURE_WRAPS, Camera, Light, Material, Object, Scene, Texture)
 
@@ -507,8 +507,8 @@ class _Loader:
             raise _Fail(mpath, msg) from e
 
     def texture(self, path, t) -> Texture:
-        from .procedural import pack_params
-        from .textures import load_image
+        from glpipe.scene.procedural import pack_params
+        from glpipe.formats.textures import load_image
         _check_keys(path, t, _TEXTURE_KEYS, "[[objects.textures]]")
         if "source" not in t:
             _fail(_join(path, "source"), "missing; give a procedural texture "
@@ -541,7 +541,7 @@ class _Loader:
 
     def obj_mesh(self, path, t, name):
         """An .obj file -> [(mesh, MtlMaterial or None)], one per material group."""
-        from .objfile import load_obj
+        from glpipe.formats.objfile import load_obj
         mpath = _join(path, "mesh")
         ppath = _join(path, "mesh_params")
         params_doc = _table(ppath, t.get("mesh_params", {}), f"parameters for .obj meshes: {', '.join(_OBJ_PARAMS)}")
@@ -562,7 +562,7 @@ class _Loader:
 
     def object(self, path, t) -> list:
         """One [[objects]] table -> its Objects (several for an .obj with several materials)."""
-        from .textures import load_image
+        from glpipe.formats.textures import load_image
         _check_keys(path, t, _OBJECT_KEYS, "[[objects]]")
         mesh = self.mesh(path, t)
         kw = _parse_keys(path, t, _OBJECT_KEYS)

@@ -1,6 +1,6 @@
 """Rendering many scene files at once: a pool of worker processes, one GL context each.
 
-    from glpipe.batch import render_batch
+    from glpipe.tools.batch import render_batch
     results = render_batch(["a.toml", "b.toml"], "out/", size=(256, 256), backend="both")
 
 Each worker is a fresh process (the "forkserver" start method where the platform has
@@ -34,13 +34,14 @@ from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Callable, Iterable
 
-from .errors import GlpipeError
+from glpipe.errors import GlpipeError
+from glpipe.tools.progress import Progress, state
 
 BACKENDS = ("gl", "reference", "both")
 GL_BACKENDS = ("gl", "egl", "osmesa")
 # modules the fork server imports once, so each worker forked from it starts warm
-_PRELOAD = ["numpy", "PIL.Image", "moderngl", "glpipe", "glpipe.batch", "glpipe.cli",
-            "glpipe.scenefile", "glpipe.comparison", "glpipe.gl.renderer", "reference"]
+_PRELOAD = ["numpy", "PIL.Image", "moderngl", "glpipe", "glpipe.tools.batch", "glpipe.formats.files",
+            "glpipe.formats.scenefile", "glpipe.testing.comparison", "glpipe.gl.renderer", "glpipe.reference"]
 
 
 def default_jobs() -> int:
@@ -77,8 +78,8 @@ def render_one(path, out_dir, size=None, backend="gl", shaders=None, gl_backend=
     GL renderer, backend and per-backend milliseconds.
     """
     import glpipe
-    from .cli import _save_png
-    from .comparison import policy_for
+    from glpipe.formats.files import save_png
+    from glpipe.testing.comparison import policy_for
     path = Path(path)
     out_dir = Path(out_dir)
     res = {"scene": path.stem, "path": str(path), "ok": False, "error": None, "paths": [],
@@ -107,7 +108,7 @@ def render_one(path, out_dir, size=None, backend="gl", shaders=None, gl_backend=
                         ms=1000 * sum(frame.timings.values()))
             agree = True
         for name, img in zip(names, images):
-            _save_png(out_dir / name, img)
+            save_png(out_dir / name, img)
             res["paths"].append(str(out_dir / name))
         res["meta"] = meta
         res["ok"] = agree
@@ -145,7 +146,7 @@ def _render_one_dask(*args, **kw) -> dict:
     context current, and glpipe keeps one context per process, so each worker thread
     gets its own contexts, swapped in under a lock (GL renders in one process are
     serialised; llvmpipe is multithreaded itself)."""
-    from .gl import context as C
+    from glpipe.gl import context as C
     with _dask_lock:
         saved, saved_current = dict(C._contexts), C._current[0]
         C._contexts.clear()
@@ -193,7 +194,7 @@ def render_batch(paths: Iterable, out_dir, size=None, backend: str = "gl", jobs:
     out_dir = Path(out_dir).absolute()
     out_dir.mkdir(parents=True, exist_ok=True)
     if shaders is not None:
-        from .shaders import shader_dir
+        from glpipe.gl.shaders import shader_dir
         shaders = str(shader_dir(shaders))   # absolute, checked once here
     kw = dict(size=tuple(size) if size else None, backend=backend, shaders=shaders,
               gl_backend=gl_backend)
@@ -295,44 +296,6 @@ def _run_dask(client, paths, out_dir, kw, finished) -> None:
             finished(i, res)
     finally:
         client.cancel([f for f in futs if not f.done()])
-
-
-# ---------------------------------------------------------------------- progress
-def state(res: dict) -> str:
-    """"ok", "DIFFER" (rendered, but GL and the reference disagree) or "ERROR"."""
-    if res["ok"]:
-        return "ok"
-    return "DIFFER" if res.get("figures") and res["paths"] else "ERROR"
-
-
-class Progress:
-    """An on_result callback: a redrawn bar on a TTY, else (unless ``plain=False``) one
-    plain line per scene, both on stderr; plain lines come in the order of the scene
-    list (a scene is shown once all before it have finished), so logs are the same from
-    run to run."""
-
-    def __init__(self, stream=None, label: str = "glpipe", plain: bool = True):
-        self.stream = stream or sys.stderr
-        self.tty = self.stream.isatty()
-        self.label = label
-        self.plain = plain            # False: nothing at all when not on a TTY
-        self._ready: dict = {}
-        self._shown = 0
-
-    def __call__(self, done: int, total: int, index: int, res: dict) -> None:
-        from . import cli
-        if self.tty:
-            cli._progress(done, total, res["scene"])
-            return
-        if not self.plain:
-            return
-        self._ready[index] = res
-        while self._shown in self._ready:
-            r = self._ready.pop(self._shown)
-            self._shown += 1
-            self.stream.write(f"{self.label}: [{self._shown}/{total}] {r['scene']} {state(r)} "
-                              f"({r.get('seconds', 0):.2f} s)\n")
-            self.stream.flush()
 
 
 # ----------------------------------------------------------------------- the command

@@ -3,7 +3,7 @@
 A check renders a scene with a GL backend and compares it with a golden PNG (and, with
 ``depth=True``, a golden ``.depth.npy``); by default it also renders the scene with the
 NumPy reference and checks GL against it with the project's policy
-(``glpipe.comparison.policy_for``), so a golden can never silently absorb a driver bug.
+(``glpipe.testing.comparison.policy_for``), so a golden can never silently absorb a driver bug.
 
 The golden comparison's policy, per call or from ``[tool.glpipe]`` in the rootdir's
 pyproject.toml (a call's argument wins, then the file, then the default):
@@ -40,8 +40,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .comparison import DEPTH_TOLERANCE, compare_arrays, compare_frames, policy_for
-from .errors import GlpipeError
+from glpipe.testing.comparison import DEPTH_TOLERANCE, compare_arrays, compare_frames, policy_for
+from glpipe.errors import GlpipeError
 
 REPORT_NAME = "glpipe-report.html"
 MARKER = ".glpipe-results"          # marks a results directory glpipe may clear
@@ -450,7 +450,7 @@ def run_check(ctx: CheckContext, scene_or_path, size=None, name=None, backend="g
               depth_tolerance=None, reference=True, flip=None) -> CheckResult:
     """Render, compare with the golden(s) and the reference, update or record failures."""
     import glpipe
-    from .scene import Scene
+    from glpipe.scene.model import Scene
 
     if isinstance(scene_or_path, Scene):
         scene = scene_or_path
