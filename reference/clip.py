@@ -10,7 +10,9 @@ bit for bit:
   edge with one end inside and one outside gets a new vertex, interpolated from the
   end nearer the plane, ``new = A + t·(B - A)`` with ``t = d_A / (d_A - d_B)``;
 * every attribute of the new vertex uses the same t — the lecture's example: a vertex
-  40% of the way from V0 to V1 gets 60% of V0's colour and 40% of V1's;
+  40% of the way from V0 to V1 gets 60% of V0's colour and 40% of V1's; screen-linear
+  attributes use the t measured on the screen instead, as the GL specification requires
+  (there the driver's own clipper divides 0 by 0 for some edges: see ``_screen_t``);
 * the clipped polygon is emitted as a fan (v0, v[i-1], v[i]), so its first vertex
   stays first (flat shading copies the provoking vertex's values to all corners first).
 """
@@ -64,7 +66,7 @@ def _clip_plane(poly: np.ndarray, count: np.ndarray, plane: int, linear: np.ndar
     new vertex is made when exactly one of the two is inside. It is interpolated from
     whichever end is nearer the plane (A) towards the other (B), t = d_A / (d_A - d_B),
     which keeps t small and the new vertex accurate. Screen-linear attributes use the
-    matching parameter measured in NDC instead.
+    matching parameter measured on the screen instead (``_screen_t``).
     """
     P, V, D = poly.shape
     idx = np.arange(V)
@@ -87,7 +89,7 @@ def _clip_plane(poly: np.ndarray, count: np.ndarray, plane: int, linear: np.ndar
     inter[..., 4] = 1.0                                  # column 4 marks corners made here
     if linear.any():
         cols = 5 + np.nonzero(linear)[0]
-        inter[..., cols] = lerp_vertex(A[..., cols], B[..., cols], _screen_t(A, B, inter, t))
+        inter[..., cols] = lerp_vertex(A[..., cols], B[..., cols], _screen_t(B, inter, t))
     slots = np.stack([valid & prev_in, crosses], axis=2).reshape(P, 2 * V)
     verts = np.stack([poly, inter], axis=2).reshape(P, 2 * V, D)
     new_count = slots.sum(axis=1)
@@ -95,20 +97,22 @@ def _clip_plane(poly: np.ndarray, count: np.ndarray, plane: int, linear: np.ndar
     return np.take_along_axis(verts, order[..., None], axis=1), new_count
 
 
-def _screen_t(A, B, new, t):
-    """The interpolation parameter of ``new`` between A and B measured in NDC x (or y
-    when A and B share x), for ``noperspective`` attributes."""
-    with np.errstate(invalid="ignore", divide="ignore"):
-        result = t.copy()
-        done = np.zeros(t.shape, bool)
-        for k in (0, 1):
-            use = ~done & (B[..., k] != A[..., k])
-            a_c = A[..., k] / A[..., 3]
-            b_c = B[..., k] / B[..., 3]
-            n_c = new[..., k] / new[..., 3]
-            result = np.where(use, (n_c - a_c) / (b_c - a_c), result).astype(F32)
-            done |= use
-    return result
+def _screen_t(B, new, t):
+    """The parameter of ``new = A + t·(B - A)`` measured on the screen, for screen-linear
+    (``noperspective``) attributes: the GL specification's "t adjusted to vary linearly
+    in screen space".
+
+    ndc(new) - ndc(A) = t·w_B/w_new · (ndc(B) - ndc(A)) in x and y alike, so the screen
+    parameter is t·w_B/w_new: no difference of NDC coordinates, which is 0/0 for an edge
+    lying on a plane clipped earlier (both ends at NDC x = ±1) and loses every digit for
+    an edge nearly along one. (Mesa's clipper takes that difference, draw_pipe_clip.c
+    interp(); the GL path therefore never declares noperspective, see shaders/vertex_lit.vert.)
+    w_new = 0 only at the clip-space origin, which has no screen position: the clip-space
+    t is kept there.
+    """
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        s = (t * B[..., 3]) / new[..., 3]
+    return np.where(np.isfinite(s), s, t).astype(F32)
 
 
 def clip_codes(pos_clip: np.ndarray) -> np.ndarray:

@@ -1,6 +1,7 @@
 // phong.vert — provides Phong shading's inputs: the eye-space position and normal (and, with TEXTURED,
-// texture coordinates and the surface tangents along s and t), interpolated with the INTERP qualifier;
-// expects a_position and a_normal (a_texcoord, a_tangent_s, a_tangent_t) in object space.
+// texture coordinates and the surface tangents along s and t), interpolated with the INTERP qualifier
+// (flat | smooth) and, with SCREEN_LINEAR 1, sent as value·w for a screen-linear result (see
+// vertex_lit.vert); expects a_position and a_normal (a_texcoord, a_tangent_s, a_tangent_t) in object space.
 #include "transform.glsl"
 
 in vec3 a_position;
@@ -8,13 +9,14 @@ in vec3 a_normal;
 
 INTERP out vec3 v_pos_eye;
 INTERP out vec3 v_normal_eye;
+smooth out float v_w;               // clip w: the fragment shader divides the value·w varyings by it
 
 #ifdef TEXTURED
 in vec2 a_texcoord;
 in vec3 a_tangent_s;
 in vec3 a_tangent_t;
 smooth out vec2 v_st;
-noperspective out vec2 v_st_affine;
+smooth out vec2 v_st_affine;      // st·w: screen-linear st
 INTERP out vec3 v_tangent_s;
 INTERP out vec3 v_tangent_t;
 #endif
@@ -27,9 +29,18 @@ void main()
     v_normal_eye = u_normal_matrix * a_normal;
 #ifdef TEXTURED
     v_st = a_texcoord;
-    v_st_affine = a_texcoord;
+    v_st_affine = a_texcoord * gl_Position.w;
     // tangents are directions in the surface: they transform with the modelview itself
     v_tangent_s = mat3(u_modelview) * a_tangent_s;
     v_tangent_t = mat3(u_modelview) * a_tangent_t;
+#endif
+    v_w = gl_Position.w;
+#if SCREEN_LINEAR
+    v_pos_eye *= gl_Position.w;
+    v_normal_eye *= gl_Position.w;
+#ifdef TEXTURED
+    v_tangent_s *= gl_Position.w;
+    v_tangent_t *= gl_Position.w;
+#endif
 #endif
 }

@@ -1,7 +1,14 @@
 // vertex_lit.vert — provides flat and Gouraud shading: lights every vertex in eye space and passes the
-// colour on with the INTERP qualifier (flat | smooth | noperspective, defined by glpipe); with TEXTURED
-// defined it passes the light terms and texture coordinates instead, for the fragment shader to
-// combine with the textured material; expects a_position, a_normal (and a_texcoord) in object space.
+// colour on with the INTERP qualifier (flat | smooth, defined by glpipe); with TEXTURED defined it passes
+// the light terms and texture coordinates instead, for the fragment shader to combine with the textured
+// material; expects a_position, a_normal (and a_texcoord) in object space.
+// Screen-linear values (SCREEN_LINEAR 1, and v_st_affine always) are not declared noperspective: they
+// are sent as value·w, perspective-correct, beside w itself, and the fragment shader divides. The
+// quotient is the screen-linear value (perspective weights are the screen weights times w / w_fragment),
+// and clipping then interpolates them in clip space, as every smooth value. The driver's own
+// noperspective clipping measures its parameter in NDC, which is 0/0 for an edge lying on a plane
+// clipped earlier (Mesa, draw_pipe_clip.c, interp()): the new vertex, and every pixel of its
+// triangles, would get NaN.
 #include "transform.glsl"
 #include "lighting.glsl"
 
@@ -13,7 +20,7 @@ in vec3 a_normal;
 #ifdef TEXTURED
 in vec2 a_texcoord;
 smooth out vec2 v_st;
-noperspective out vec2 v_st_affine;
+smooth out vec2 v_st_affine;      // st·w
 INTERP out vec3 v_A;
 INTERP out vec3 v_D;
 INTERP out vec3 v_S;
@@ -24,6 +31,7 @@ INTERP out vec3 v_S_back;
 INTERP out vec3 v_color;
 INTERP out vec3 v_color_back;
 #endif
+smooth out float v_w;               // clip w
 
 void main()
 {
@@ -32,7 +40,7 @@ void main()
     vec3 normal_eye = u_normal_matrix * a_normal;
 #ifdef TEXTURED
     v_st = a_texcoord;
-    v_st_affine = a_texcoord;
+    v_st_affine = a_texcoord * gl_Position.w;
     light_terms(pos_eye.xyz, normal_eye, v_A, v_D, v_S);
     if (u_two_sided) {
         light_terms(pos_eye.xyz, -normal_eye, v_A_back, v_D_back, v_S_back);
@@ -44,5 +52,19 @@ void main()
 #else
     v_color = phong_lighting(pos_eye.xyz, normal_eye);
     v_color_back = u_two_sided ? phong_lighting(pos_eye.xyz, -normal_eye) : v_color;
+#endif
+    v_w = gl_Position.w;
+#if SCREEN_LINEAR
+#ifdef TEXTURED
+    v_A *= gl_Position.w;
+    v_D *= gl_Position.w;
+    v_S *= gl_Position.w;
+    v_A_back *= gl_Position.w;
+    v_D_back *= gl_Position.w;
+    v_S_back *= gl_Position.w;
+#else
+    v_color *= gl_Position.w;
+    v_color_back *= gl_Position.w;
+#endif
 #endif
 }

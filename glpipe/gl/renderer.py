@@ -18,7 +18,10 @@ from ..scene import MAX_LIGHTS, Scene
 from ..shaders import format_compile_error, load_shader
 from .context import GLContext, get_context
 
-_QUALIFIER = {"flat": "flat", "perspective": "smooth", "linear": "noperspective"}
+# "linear" is not GLSL noperspective: the shaders send value·w and w, perspective-correct, and
+# divide per fragment (SCREEN_LINEAR), since the driver's noperspective clipping makes NaN for an
+# edge lying on an earlier clip plane (see shaders/vertex_lit.vert)
+_QUALIFIER = {"flat": "flat", "perspective": "smooth", "linear": "smooth"}
 _PROGRAMS = {"flat": "vertex_lit", "gouraud": "vertex_lit", "phong": "phong"}
 
 
@@ -53,7 +56,8 @@ def _program(gl: GLContext, shading: str, interpolation: str, shader_dir,
              slots=(), lights=None) -> moderngl.Program:
     qualifier = "flat" if shading == "flat" else _QUALIFIER[interpolation]
     base = _PROGRAMS[shading]
-    defines = {"INTERP": qualifier, **texture_defines(slots)}
+    screen_linear = shading != "flat" and interpolation == "linear"
+    defines = {"INTERP": qualifier, "SCREEN_LINEAR": "1" if screen_linear else "0", **texture_defines(slots)}
     if lights is not None:
         defines.update(light_defines(lights))
     vs = load_shader(f"{base}.vert", shader_dir, defines)
