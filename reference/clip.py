@@ -10,9 +10,10 @@ bit for bit:
   edge with one end inside and one outside gets a new vertex, interpolated from the
   end nearer the plane, ``new = A + t·(B - A)`` with ``t = d_A / (d_A - d_B)``;
 * every attribute of the new vertex uses the same t — the lecture's example: a vertex
-  40% of the way from V0 to V1 gets 60% of V0's colour and 40% of V1's; screen-linear
-  attributes use the t measured on the screen instead, as the GL specification requires
-  (there the driver's own clipper divides 0 by 0 for some edges: see ``_screen_t``);
+  40% of the way from V0 to V1 gets 60% of V0's colour and 40% of V1's;
+* a screen-linear (``noperspective``) attribute a is clipped as the pair (a·w, w) and
+  divided at the end (``clip_triangles``), which is the GL specification's "t adjusted
+  to vary linearly in screen space" (Mesa's own clipper is not: see ``_screen_linear``);
 * the clipped polygon is emitted as a fan (v0, v[i-1], v[i]), so its first vertex
   stays first (flat shading copies the provoking vertex's values to all corners first).
 """
@@ -59,14 +60,13 @@ def plane_distance(pos: np.ndarray, plane: int) -> np.ndarray:
     return (F32(sign) * pos[..., axis] + pos[..., 3]).astype(F32)
 
 
-def _clip_plane(poly: np.ndarray, count: np.ndarray, plane: int, linear: np.ndarray):
+def _clip_plane(poly: np.ndarray, count: np.ndarray, plane: int):
     """One Sutherland-Hodgman pass over padded polygons (P, V, D) with ``count`` corners.
 
     For the edge from ``prev`` to ``cur``: ``prev`` is kept when its distance is >= 0; a
     new vertex is made when exactly one of the two is inside. It is interpolated from
     whichever end is nearer the plane (A) towards the other (B), t = d_A / (d_A - d_B),
-    which keeps t small and the new vertex accurate. Screen-linear attributes use the
-    matching parameter measured on the screen instead (``_screen_t``).
+    which keeps t small and the new vertex accurate.
     """
     P, V, D = poly.shape
     idx = np.arange(V)
@@ -87,9 +87,6 @@ def _clip_plane(poly: np.ndarray, count: np.ndarray, plane: int, linear: np.ndar
         t = np.where(crosses, dA / (dA - dB), 0).astype(F32)
     inter = lerp_vertex(A, B, t)
     inter[..., 4] = 1.0                                  # column 4 marks corners made here
-    if linear.any():
-        cols = 5 + np.nonzero(linear)[0]
-        inter[..., cols] = lerp_vertex(A[..., cols], B[..., cols], _screen_t(B, inter, t))
     slots = np.stack([valid & prev_in, crosses], axis=2).reshape(P, 2 * V)
     verts = np.stack([poly, inter], axis=2).reshape(P, 2 * V, D)
     new_count = slots.sum(axis=1)
@@ -97,22 +94,24 @@ def _clip_plane(poly: np.ndarray, count: np.ndarray, plane: int, linear: np.ndar
     return np.take_along_axis(verts, order[..., None], axis=1), new_count
 
 
-def _screen_t(B, new, t):
-    """The parameter of ``new = A + t·(B - A)`` measured on the screen, for screen-linear
-    (``noperspective``) attributes: the GL specification's "t adjusted to vary linearly
-    in screen space".
+def _screen_linear(values_w: np.ndarray, pos_clip: np.ndarray) -> np.ndarray:
+    """Screen-linear attributes of corners made by clipping: (..., L) a·w clipped as
+    any attribute, (..., 4) their clip positions -> (..., L) a = (a·w)/w.
 
-    ndc(new) - ndc(A) = t·w_B/w_new · (ndc(B) - ndc(A)) in x and y alike, so the screen
-    parameter is t·w_B/w_new: no difference of NDC coordinates, which is 0/0 for an edge
-    lying on a plane clipped earlier (both ends at NDC x = ±1) and loses every digit for
-    an edge nearly along one. (Mesa's clipper takes that difference, draw_pipe_clip.c
-    interp(); the GL path therefore never declares noperspective, see shaders/vertex_lit.vert.)
-    w_new = 0 only at the clip-space origin, which has no screen position: the clip-space
-    t is kept there.
+    Why this is the screen-linear value: a point ``P = Σ λ_i V_i`` of the triangle (clip
+    space) has screen weights ``μ_i = λ_i·w_i / Σ λ_j·w_j``, so ``Σ μ_i·a_i = Σ λ_i·(a_i·w_i)
+    / w_P``. On one edge that is ``a_A + s·(a_B - a_A)`` with ``s = t·w_B/w_P``, the GL
+    specification's screen-space t; the pair (a·w, w) is also right when a corner made
+    against an earlier plane has w <= 0 (it lies behind the eye and has no screen
+    position, and no finite a), which the per-edge s is not. Every corner that survives
+    all planes has w >= near > 0.
+    Mesa's clipper instead measures s as a difference of NDC x (or y) of the edge's ends
+    (draw_pipe_clip.c, interp(), ``t_nopersp``): 0/0 = NaN for an edge lying on a plane
+    clipped earlier, where both ends have NDC x = ±1 but different clip x; so the GL path
+    never declares noperspective (shaders/vertex_lit.vert).
     """
-    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        s = (t * B[..., 3]) / new[..., 3]
-    return np.where(np.isfinite(s), s, t).astype(F32)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return (values_w / pos_clip[..., 3:4]).astype(F32)
 
 
 def clip_codes(pos_clip: np.ndarray) -> np.ndarray:
@@ -130,7 +129,9 @@ def clip_triangles(pos_clip: np.ndarray, values: np.ndarray, linear=None) -> Cli
     """(T, 3, 4) clip-space corners and (T, 3, K) attributes -> clipped triangles.
 
     linear: (K,) bool, the attributes that are screen-linear (``noperspective``); a bool
-    applies to all of them.
+    applies to all of them. They are clipped as a·w (extra columns, after the K) and
+    divided by w at the corners clipping makes (``_screen_linear``); kept corners keep
+    their own values.
     """
     pos_clip = pos_clip.astype(F32, copy=False)
     K = values.shape[2]
@@ -150,13 +151,15 @@ def clip_triangles(pos_clip: np.ndarray, values: np.ndarray, linear=None) -> Cli
     made_out = [np.zeros((int(simple.sum()), 3), bool)]
     if len(hard):
         flag = np.zeros((len(hard), 3, 1), F32)
-        poly = np.concatenate([pos_clip[hard], flag, values[hard]], axis=2).astype(F32)
+        lin = np.nonzero(linear)[0]
+        values_w = values[hard][..., lin] * pos_clip[hard][..., 3:4]
+        poly = np.concatenate([pos_clip[hard], flag, values[hard], values_w], axis=2).astype(F32)
         count = np.full(len(hard), 3)
         for plane in range(6):
             sel = np.nonzero(mask[hard, plane] & (count >= 3))[0]
             grown = np.concatenate([poly, np.zeros_like(poly[:, :1])], axis=1)
             if len(sel):
-                p, c = _clip_plane(poly[sel], count[sel], plane, linear)
+                p, c = _clip_plane(poly[sel], count[sel], plane)
                 grown[sel] = p
                 count[sel] = c
             poly = grown
@@ -165,9 +168,14 @@ def clip_triangles(pos_clip: np.ndarray, values: np.ndarray, linear=None) -> Cli
             if not ok.any():
                 continue
             tri = np.stack([poly[ok, 0], poly[ok, k], poly[ok, k + 1]], axis=1)
+            made = tri[..., 4] != 0
+            val = tri[..., 5:5 + K]
+            if len(lin):
+                val[..., lin] = np.where(made[..., None], _screen_linear(tri[..., 5 + K:], tri[..., :4]),
+                                         val[..., lin])
             pos_out.append(tri[..., :4])
-            made_out.append(tri[..., 4] != 0)
-            val_out.append(tri[..., 5:])
+            made_out.append(made)
+            val_out.append(val)
             src_out.append(hard[ok])
     source = np.concatenate(src_out).astype(np.int64)
     # keep the driver's emission order: triangles of one input triangle stay together, in order
