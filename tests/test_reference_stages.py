@@ -199,6 +199,72 @@ def test_clip_drops_outside_and_keeps_inside():
     assert np.array_equal(c.pos_clip[0], np.array(inside, F32))
 
 
+def _screen_linear_truth(tri_clip, tri_values, points_clip):
+    """float64: the screen-linear value at clip-space points of a triangle, from the
+    triangle's corners alone: P = Σ λ_i V_i (Σ λ_i = 1), screen weights λ_i·w_i / w_P."""
+    V = tri_clip.astype(np.float64)
+    M = np.vstack([V.T, np.ones(3)])                               # (5, 3)
+    rhs = np.hstack([points_clip.astype(np.float64), np.ones((len(points_clip), 1))])
+    lam = np.linalg.lstsq(M, rhs.T, rcond=None)[0].T                # (n, 3)
+    mu = lam * V[:, 3]
+    return (mu @ tri_values.astype(np.float64)) / mu.sum(axis=1, keepdims=True)
+
+
+def _knife_edge_triangles(n, seed):
+    """Triangles far bigger than the view volume, many with corners behind the eye and
+    corners put exactly on a plane (x = ±w, y = ±w, z = -w): clipping against one plane
+    makes edges that lie on it, and the next plane cuts those edges."""
+    rng = np.random.default_rng(seed)
+    pos = rng.uniform(-4, 4, (n, 3, 4)).astype(F32)
+    pos[..., 3] = rng.uniform(-1, 3, (n, 3))
+    on = rng.integers(0, 4, (n, 3))                    # 0: free; 1: x = ±w; 2: y = ±w; 3: z = -w
+    sign = rng.choice([-1, 1], (n, 3)).astype(F32)
+    pos[..., 0] = np.where(on == 1, sign * pos[..., 3], pos[..., 0])
+    pos[..., 1] = np.where(on == 2, sign * pos[..., 3], pos[..., 1])
+    pos[..., 2] = np.where(on == 3, -pos[..., 3], pos[..., 2])
+    return pos, rng.uniform(-1, 1, (n, 3, 2)).astype(F32)
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_clip_screen_linear_attributes_are_the_screen_interpolation_of_the_corners(seed):
+    """The GL specification: a clipped vertex's noperspective attribute is its edge's end
+    values interpolated with t "adjusted to vary linearly in screen space" -- never a NaN.
+    Mesa's clipper measures that t from the NDC x of the edge's ends, 0/0 for an edge lying
+    on a plane clipped earlier (draw_pipe_clip.c, interp()); the reference copied it."""
+    pos, vals = _knife_edge_triangles(3000, seed)
+    c = clip.clip_triangles(pos, vals, linear=True)
+    assert c.made.any() and len(c.source) > len(pos) // 2
+    assert np.isfinite(c.values).all()
+    made = c.made
+    got = c.values[made]
+    truth = np.concatenate([_screen_linear_truth(pos[s], vals[s], c.pos_clip[t][m])
+                            for t, (s, m) in enumerate(zip(c.source, made)) if m.any()])
+    # float32: the clip lerps of a·w and the division by w_new, each a few ulps of
+    # max|a_i·w_i| / w_new; surviving corners have w_new >= 0 and never w_new << max w_i
+    # here except near the eye, so the bound is relative to that ratio
+    w_new = c.pos_clip[made][:, 3].astype(np.float64)
+    w_max = np.abs(pos[c.source]).max(axis=(1, 2))[np.nonzero(made)[0]]
+    bound = 1e-5 * (1 + w_max / np.maximum(w_new, 1e-6))
+    assert (np.abs(got - truth).max(axis=1) <= bound).all()
+    # corners the clipper kept keep their own values, bit for bit
+    kept = ~made
+    assert np.isin(c.values[kept].view(np.uint64), vals.reshape(-1, 2).view(np.uint64)).all()
+
+
+def test_clip_screen_linear_on_an_edge_lying_on_the_right_plane():
+    """The knife edge by hand: the right plane makes corners P, Q on x = w; the near plane
+    then cuts the edge PQ, whose ends both have NDC x = 1 (the driver's t = 0/0). The
+    corner made there has the screen-linear value of the original triangle."""
+    pos = np.array([[[3.0, 0.0, 0.0, 1.0], [0.0, 0.0, 0.0, 1.0], [0.5, 0.5, -3.0, 0.5]]], F32)
+    vals = np.array([[[1.0], [0.0], [0.5]]], F32)
+    c = clip.clip_triangles(pos, vals, linear=True)
+    x_ndc = c.pos_clip[..., 0] / c.pos_clip[..., 3]
+    on_both = c.made & np.isclose(x_ndc, 1) & np.isclose(c.pos_clip[..., 2], -c.pos_clip[..., 3])
+    assert on_both.any()
+    truth = _screen_linear_truth(pos[0], vals[0], c.pos_clip[on_both])
+    np.testing.assert_allclose(c.values[on_both], truth, rtol=1e-5, atol=1e-6)
+
+
 # -------------------------------------------------------------- interpolate
 def test_hyperbolic_interpolation_walks_the_lecture_derivation():
     """A scanline from projected a (of A, w_A) to projected b (of B, w_B): at screen
