@@ -11,9 +11,14 @@ bit for bit:
   end nearer the plane, ``new = A + t·(B - A)`` with ``t = d_A / (d_A - d_B)``;
 * every attribute of the new vertex uses the same t — the lecture's example: a vertex
   40% of the way from V0 to V1 gets 60% of V0's colour and 40% of V1's;
-* a screen-linear (``noperspective``) attribute a is clipped as the pair (a·w, w) and
-  divided at the end (``clip_triangles``), which is the GL specification's "t adjusted
-  to vary linearly in screen space" (Mesa's own clipper is not: see ``_screen_linear``);
+* screen-linear (``noperspective``) attributes arrive here as a·w beside w (see
+  ``reference.shade``), so they are clipped like every other: the GL specification's
+  "t adjusted to vary linearly in screen space" without a t measured on the screen.
+  Mesa's clipper measures that t as a difference of NDC x (or y) of the edge's ends
+  (draw_pipe_clip.c, interp(), ``t_nopersp``): 0/0 = NaN for an edge lying on a plane
+  clipped earlier, where both ends have NDC x = ±1 but different clip x, and the new
+  vertex and its triangles get NaN. The GL path never declares noperspective for that
+  reason (shaders/vertex_lit.vert);
 * the clipped polygon is emitted as a fan (v0, v[i-1], v[i]), so its first vertex
   stays first (flat shading copies the provoking vertex's values to all corners first).
 """
@@ -94,26 +99,6 @@ def _clip_plane(poly: np.ndarray, count: np.ndarray, plane: int):
     return np.take_along_axis(verts, order[..., None], axis=1), new_count
 
 
-def _screen_linear(values_w: np.ndarray, pos_clip: np.ndarray) -> np.ndarray:
-    """Screen-linear attributes of corners made by clipping: (..., L) a·w clipped as
-    any attribute, (..., 4) their clip positions -> (..., L) a = (a·w)/w.
-
-    Why this is the screen-linear value: a point ``P = Σ λ_i V_i`` of the triangle (clip
-    space) has screen weights ``μ_i = λ_i·w_i / Σ λ_j·w_j``, so ``Σ μ_i·a_i = Σ λ_i·(a_i·w_i)
-    / w_P``. On one edge that is ``a_A + s·(a_B - a_A)`` with ``s = t·w_B/w_P``, the GL
-    specification's screen-space t; the pair (a·w, w) is also right when a corner made
-    against an earlier plane has w <= 0 (it lies behind the eye and has no screen
-    position, and no finite a), which the per-edge s is not. Every corner that survives
-    all planes has w >= near > 0.
-    Mesa's clipper instead measures s as a difference of NDC x (or y) of the edge's ends
-    (draw_pipe_clip.c, interp(), ``t_nopersp``): 0/0 = NaN for an edge lying on a plane
-    clipped earlier, where both ends have NDC x = ±1 but different clip x; so the GL path
-    never declares noperspective (shaders/vertex_lit.vert).
-    """
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return (values_w / pos_clip[..., 3:4]).astype(F32)
-
-
 def clip_codes(pos_clip: np.ndarray) -> np.ndarray:
     """The driver's clip mask per vertex: (..., 4) clip coordinates -> (...) uint8 with
     bit p set where the distance to plane p is < 0 (w - x < 0 is exactly x > w in floats).
@@ -125,17 +110,10 @@ def clip_codes(pos_clip: np.ndarray) -> np.ndarray:
                 | ((z > w).view(np.uint8) << 5))
 
 
-def clip_triangles(pos_clip: np.ndarray, values: np.ndarray, linear=None) -> Clipped:
-    """(T, 3, 4) clip-space corners and (T, 3, K) attributes -> clipped triangles.
-
-    linear: (K,) bool, the attributes that are screen-linear (``noperspective``); a bool
-    applies to all of them. They are clipped as a·w (extra columns, after the K) and
-    divided by w at the corners clipping makes (``_screen_linear``); kept corners keep
-    their own values.
-    """
+def clip_triangles(pos_clip: np.ndarray, values: np.ndarray) -> Clipped:
+    """(T, 3, 4) clip-space corners and (T, 3, K) attributes -> clipped triangles."""
     pos_clip = pos_clip.astype(F32, copy=False)
     K = values.shape[2]
-    linear = np.broadcast_to(np.asarray(False if linear is None else linear, bool), (K,))
     code = clip_codes(pos_clip)
     any_out = code[:, 0] | code[:, 1] | code[:, 2]      # planes the triangle must be clipped against
     rejected = (code[:, 0] & code[:, 1] & code[:, 2]) != 0
@@ -151,9 +129,7 @@ def clip_triangles(pos_clip: np.ndarray, values: np.ndarray, linear=None) -> Cli
     made_out = [np.zeros((int(simple.sum()), 3), bool)]
     if len(hard):
         flag = np.zeros((len(hard), 3, 1), F32)
-        lin = np.nonzero(linear)[0]
-        values_w = values[hard][..., lin] * pos_clip[hard][..., 3:4]
-        poly = np.concatenate([pos_clip[hard], flag, values[hard], values_w], axis=2).astype(F32)
+        poly = np.concatenate([pos_clip[hard], flag, values[hard]], axis=2).astype(F32)
         count = np.full(len(hard), 3)
         for plane in range(6):
             sel = np.nonzero(mask[hard, plane] & (count >= 3))[0]
@@ -168,14 +144,9 @@ def clip_triangles(pos_clip: np.ndarray, values: np.ndarray, linear=None) -> Cli
             if not ok.any():
                 continue
             tri = np.stack([poly[ok, 0], poly[ok, k], poly[ok, k + 1]], axis=1)
-            made = tri[..., 4] != 0
-            val = tri[..., 5:5 + K]
-            if len(lin):
-                val[..., lin] = np.where(made[..., None], _screen_linear(tri[..., 5 + K:], tri[..., :4]),
-                                         val[..., lin])
             pos_out.append(tri[..., :4])
-            made_out.append(made)
-            val_out.append(val)
+            made_out.append(tri[..., 4] != 0)
+            val_out.append(tri[..., 5:])
             src_out.append(hard[ok])
     source = np.concatenate(src_out).astype(np.int64)
     # keep the driver's emission order: triangles of one input triangle stay together, in order

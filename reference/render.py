@@ -105,7 +105,7 @@ def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base
         if outs.flat.any():
             # the provoking (first) vertex's flat values on every corner survive clipping unchanged
             values[:, :, outs.flat] = values[:, :1, outs.flat]
-        clipped = clip.clip_triangles(verts.pos_clip[cv], values, linear=outs.linear)
+        clipped = clip.clip_triangles(verts.pos_clip[cv], values)
         window = transform.viewport_transform(clipped.pos_clip, fb.width, fb.height, clipped.made)
         t = _lap(timings, "clip", t)
         tris = rasterize.setup(window, fb.width, fb.height, draw.obj.cull)

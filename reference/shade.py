@@ -5,6 +5,11 @@ how the fragment colour is made.
            (provoking) vertex — GLSL ``flat`` with the first-vertex convention.
 * gouraud: lit per vertex; the colours are interpolated (perspective-correct, or
            screen-linear with ``interpolation = "linear"``).
+A screen-linear value a is handed on as a·w (w: the vertex's clip w) beside w itself,
+both clipped and interpolated perspective-correctly, and a = (a·w)/w per fragment, as
+the shaders do: perspective weights are the screen weights scaled by w_i/w_fragment, so
+the quotient is the screen-linear interpolation, and no clipped vertex needs the t
+measured on the screen that Mesa's clipper gets wrong (see ``reference.clip``).
 * phong:   eye-space position and normal interpolated; lit per fragment.
 Two-sided lighting lights back faces with the normal reversed. With textures, flat and
 Gouraud hand on the light terms (A, D, S) instead of a colour, and the fragment applies
@@ -33,7 +38,8 @@ class VertexOutputs:
     unique: (V', K) float32 values per distinct vertex; corner_vertex: (3F,) its index
     per face corner
     columns: name -> slice into the K columns
-    linear: (K,) bool, screen-linear (``noperspective``) columns
+    linear: (K,) bool, screen-linear (``noperspective``) columns, holding a·w; they are
+            interpolated perspective-correctly and divided by the "w" column's value
     flat:   (K,) bool, constant (provoking-vertex) columns
     """
 
@@ -79,12 +85,17 @@ def vertex_outputs(draw: DrawCall, prep: Prepared, verts, vin, mesh, slots) -> V
         parts += [("st", vin.texcoords, "smooth")]
     if any(s.affine for s in slots):
         parts += [("st_affine", vin.texcoords, "linear")]
+    object_mode = {"flat": "flat"}.get(obj.shading, "linear" if obj.interpolation == "linear" else "smooth")
+    parts = [(n, a, object_mode if m == "object" else m) for n, a, m in parts]
+    w_clip = verts.pos_clip[:, 3:4]
+    if any(m == "linear" for _, _, m in parts):
+        # one float32 product, as the shader's ``v *= gl_Position.w``
+        parts = [(n, (a.astype(F32) * w_clip).astype(F32) if m == "linear" else a, m) for n, a, m in parts]
+        parts.append(("w", w_clip, "smooth"))
     columns, linear, flat, k = {}, [], [], 0
     for name, width, mode in [(n, a.shape[1], m) for n, a, m in parts]:
         columns[name] = slice(k, k + width)
         k += width
-        if mode == "object":
-            mode = {"flat": "flat"}.get(obj.shading, "linear" if obj.interpolation == "linear" else "smooth")
         linear += [mode == "linear"] * width
         flat += [mode == "flat"] * width
     # column-major (V', K): each channel contiguous, as the plane set-up reads them
@@ -100,10 +111,11 @@ def fragment_colors(draw: DrawCall, prep: Prepared, outs: VertexOutputs, slots, 
     """
     obj = draw.obj
     v = np.empty((len(tri), values.shape[2]), F32, order="F")
-    smooth = ~outs.linear & ~outs.flat
-    for mask, persp in ((smooth, True), (outs.linear, False)):
-        if mask.any():
-            v[:, mask] = interpolate(window, values[:, :, mask], tri, x, y, perspective=persp)
+    smooth = ~outs.flat
+    if smooth.any():
+        v[:, smooth] = interpolate(window, values[:, :, smooth], tri, x, y)
+    if outs.linear.any():
+        v[:, outs.linear] /= v[:, outs.columns["w"]]
     if outs.flat.any():
         v[:, outs.flat] = values[tri, 0][:, outs.flat]      # corner 0 is the provoking vertex
     col = {name: v[:, s] for name, s in outs.columns.items()}

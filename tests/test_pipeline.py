@@ -82,6 +82,54 @@ def test_screen_linear_interpolation_matches_and_differs(shading, gl_context):
     assert np.abs(persp.color.astype(int) - linear.color.astype(int)).max() > {"gouraud": 20, "phong": 3}[shading]
 
 
+@pytest.mark.parametrize("shading", ["gouraud", "phong"])
+def test_screen_linear_plane_clipped_on_every_side_keeps_its_emission(shading, gl_context):
+    """Issue 12.1: a 100-unit plane cut by the side planes and the near plane, with
+    ``interpolation = "linear"``. The driver's noperspective clipper makes NaN on edges lying
+    on an earlier plane (Mesa draw_pipe_clip.c, interp()): both backends drew those pixels
+    black (Gouraud), or GL emission + ambient and the reference black (Phong). The
+    emission makes any pixel darker than it impossible."""
+    emission = (0.2, 0.1, 0.3)
+    scene = Scene(objects=[Object(primitives.plane(1), Material(emission=emission), scale=100,
+                                  shading=shading, interpolation="linear")],
+                  lights=[Light(direction=(0, -1, -0.5))], camera=Camera(eye=(0, 1, 3)))
+    gl, ref, result = assert_match(scene, 64, 48)
+    covered = ref.color[..., 3] > 0
+    assert covered.sum() > 0.5 * 64 * 48
+    floor = np.rint(np.array(emission) * 255) - 1
+    for frame in (gl, ref):
+        assert (frame.color[covered][:, :3] >= floor).all()
+
+
+def test_screen_linear_phong_checker_on_a_near_clipped_plane(gl_context):
+    """Issue 12.1: Phong, ``interpolation = "linear"``, a checker used as colour, on a plane
+    through the near plane (84 % exact, 651 pixels over before)."""
+    scene = Scene(objects=[Object(primitives.plane(1), Material(), scale=10, shading="phong",
+                                  interpolation="linear", textures=(glpipe.Texture("checker", use="color"),))],
+                  lights=[Light(position=(0, 3, 0))], camera=Camera(eye=(0, 0.5, 2), target=(0, 0, -3)))
+    _, ref, result = assert_match(scene, 64, 64)
+    assert result.exact_fraction == 1.0      # bit-identical interpolation: see reference/shade.py
+    assert result.coverage_a > 0.4 * 64 * 64
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("shading", ["gouraud", "phong"])
+def test_screen_linear_soup_around_the_eye(shading, seed, gl_context):
+    """Random lit triangles around the eye, ``interpolation = "linear"`` and an affine
+    texture: cut by every plane, with corners behind the eye; edges made on one plane
+    are cut by the next."""
+    mesh = _soup_mesh(300, 100 + seed, spread=4.0)
+    tc = np.random.default_rng(seed).uniform(0, 1, (len(mesh.positions), 2))
+    mesh = Mesh(mesh.positions, mesh.normals, mesh.face_positions, mesh.face_normals, texcoords=tc,
+                face_texcoords=mesh.face_positions, closed=False, name="soup")
+    tex = (glpipe.Texture("checker", use="diffuse", interpolation="affine", scale=(4, 4)),) if seed % 2 else ()
+    scene = Scene(objects=[Object(mesh, MATERIAL_PRESETS["shiny"], shading=shading, interpolation="linear",
+                                  cull="none", two_sided=True, textures=tex)],
+                  lights=LIGHTS, camera=Camera(eye=(0, 0, 0), target=(0.3, -0.2, -1), near=0.3, far=6))
+    _, ref, _ = assert_match(scene)
+    assert ref.color[..., 3].astype(bool).mean() > 0.3
+
+
 def test_floor_through_the_near_plane_to_the_horizon(gl_context):
     scene = Scene(objects=[Object(primitives.plane(4), MATERIAL_PRESETS["plastic"], scale=200,
                                   shading="phong")],

@@ -225,44 +225,96 @@ def _knife_edge_triangles(n, seed):
     return pos, rng.uniform(-1, 1, (n, 3, 2)).astype(F32)
 
 
+def _clip_screen_linear(pos, vals):
+    """Screen-linear values through the clipper the way the reference renders them: a·w
+    and w as ordinary attributes, then a = (a·w)/w at every corner."""
+    w = pos[..., 3:4]
+    c = clip.clip_triangles(pos, np.concatenate([vals * w, w], axis=2).astype(F32))
+    return c, c.values[..., :-1] / c.values[..., -1:]
+
+
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_clip_screen_linear_attributes_are_the_screen_interpolation_of_the_corners(seed):
     """The GL specification: a clipped vertex's noperspective attribute is its edge's end
     values interpolated with t "adjusted to vary linearly in screen space" -- never a NaN.
     Mesa's clipper measures that t from the NDC x of the edge's ends, 0/0 for an edge lying
-    on a plane clipped earlier (draw_pipe_clip.c, interp()); the reference copied it."""
+    on a plane clipped earlier (draw_pipe_clip.c, interp()); the reference copied it. The
+    random triangles also make corners behind the eye (w <= 0) that a later plane cuts
+    away, where no per-edge screen t exists."""
     pos, vals = _knife_edge_triangles(3000, seed)
-    c = clip.clip_triangles(pos, vals, linear=True)
+    c, got = _clip_screen_linear(pos, vals)
     assert c.made.any() and len(c.source) > len(pos) // 2
-    assert np.isfinite(c.values).all()
-    made = c.made
-    got = c.values[made]
-    truth = np.concatenate([_screen_linear_truth(pos[s], vals[s], c.pos_clip[t][m])
-                            for t, (s, m) in enumerate(zip(c.source, made)) if m.any()])
-    # float32: the clip lerps of a·w and the division by w_new, each a few ulps of
-    # max|a_i·w_i| / w_new; surviving corners have w_new >= 0 and never w_new << max w_i
-    # here except near the eye, so the bound is relative to that ratio
-    w_new = c.pos_clip[made][:, 3].astype(np.float64)
-    w_max = np.abs(pos[c.source]).max(axis=(1, 2))[np.nonzero(made)[0]]
-    bound = 1e-5 * (1 + w_max / np.maximum(w_new, 1e-6))
-    assert (np.abs(got - truth).max(axis=1) <= bound).all()
-    # corners the clipper kept keep their own values, bit for bit
-    kept = ~made
-    assert np.isin(c.values[kept].view(np.uint64), vals.reshape(-1, 2).view(np.uint64)).all()
+    assert np.isfinite(got).all()
+    truth = np.empty_like(got, dtype=np.float64)
+    for t in range(len(c.source)):
+        truth[t] = _screen_linear_truth(pos[c.source[t]], vals[c.source[t]], c.pos_clip[t])
+    # float32: the clip lerps of a·w and the final division, each a few ulps of
+    # max|a_i·w_i| / w_corner (|a| <= 1); surviving corners have w_corner >= 0
+    w_corner = c.pos_clip[..., 3].astype(np.float64)
+    w_max = np.abs(pos[c.source][..., 3]).max(axis=1)[:, None]
+    bound = 1e-5 * (1 + w_max / np.maximum(w_corner, 1e-6))
+    assert (np.abs(got - truth).max(axis=2) <= bound).all()
 
 
 def test_clip_screen_linear_on_an_edge_lying_on_the_right_plane():
-    """The knife edge by hand: the right plane makes corners P, Q on x = w; the near plane
-    then cuts the edge PQ, whose ends both have NDC x = 1 (the driver's t = 0/0). The
-    corner made there has the screen-linear value of the original triangle."""
+    """The knife edge by hand: the right plane makes corners on x = w; the near plane then
+    cuts an edge between two of them, whose ends both have NDC x = 1 (the driver's t =
+    0/0). The corner made there has the screen-linear value of the original triangle."""
     pos = np.array([[[3.0, 0.0, 0.0, 1.0], [0.0, 0.0, 0.0, 1.0], [0.5, 0.5, -3.0, 0.5]]], F32)
     vals = np.array([[[1.0], [0.0], [0.5]]], F32)
-    c = clip.clip_triangles(pos, vals, linear=True)
+    c, got = _clip_screen_linear(pos, vals)
     x_ndc = c.pos_clip[..., 0] / c.pos_clip[..., 3]
     on_both = c.made & np.isclose(x_ndc, 1) & np.isclose(c.pos_clip[..., 2], -c.pos_clip[..., 3])
     assert on_both.any()
     truth = _screen_linear_truth(pos[0], vals[0], c.pos_clip[on_both])
-    np.testing.assert_allclose(c.values[on_both], truth, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(got[on_both], truth, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_screen_linear_gouraud_through_clip_planes_is_the_screen_interpolation(seed):
+    """Every pixel of a Gouraud triangle with ``interpolation = "linear"`` that crosses
+    the side planes and reaches behind the eye has the screen-linear blend of its three
+    corner colours, worked in float64 from the corners alone (before: NaN, drawn black,
+    on every triangle fanned from a corner made on an edge lying on an earlier plane)."""
+    from glpipe import Mesh
+    from glpipe.geometry import vertex_input
+    rng = np.random.default_rng(seed)
+    w, h = 64, 48
+    for _ in range(40):           # a triangle that clipping cuts on several planes and still shows
+        pos = rng.uniform(-30, 30, (3, 3)) + (0, 0, -5)
+        pos[rng.integers(3), 2] = rng.uniform(0.5, 10)          # one corner behind the eye
+        nrm = rng.normal(size=(3, 3))
+        nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+        mesh = Mesh(pos, nrm, [[0, 1, 2]], [[0, 1, 2]], closed=False, name="tri")
+        scene = Scene(objects=[Object(mesh, Material(diffuse=(0.9, 0.6, 0.3), ambient=(0.1, 0.1, 0.1)),
+                                      shading="gouraud", interpolation="linear", cull="none")],
+                      lights=[Light(position=(0, 2, -3), ambient=(0.2, 0.2, 0.2))],
+                      camera=Camera(eye=(0, 0, 0), target=(0, 0, -1), near=0.5, far=80))
+        draw = prepare(scene, w, h).draws[0]
+        v = transform.vertex_stage(vertex_input(mesh).positions, vertex_input(mesh).normals,
+                                   draw.modelview, draw.projection, draw.normal_matrix)
+        codes = clip.clip_codes(v.pos_clip)
+        frame = glpipe.render(scene, w, h, backend="reference")
+        covered = frame.color[..., 3] > 0
+        if bin(int(np.bitwise_or.reduce(codes))).count("1") >= 3 and covered.sum() > 200:
+            break
+    else:
+        raise AssertionError(f"seed {seed}: no triangle cut by 3 planes that covers 200 pixels")
+    corner_color = lighting.phong_lighting(v.pos_eye, v.normal_eye, draw.obj.material,
+                                           prepare(scene, w, h).lights, prepare(scene, w, h).global_ambient)
+    rows, cols = np.nonzero(covered)
+    xy_ndc = np.stack([(cols + 0.5) / w * 2 - 1, ((h - 1 - rows) + 0.5) / h * 2 - 1], axis=1)
+    V = v.pos_clip.astype(np.float64)
+    # clip barycentrics of the point seen through each pixel centre: x - X·w = y - Y·w = 0
+    M = np.stack([np.stack([V[:, 0] - X * V[:, 3], V[:, 1] - Y * V[:, 3], np.ones(3)])
+                  for X, Y in xy_ndc])
+    lam = np.linalg.solve(M, np.broadcast_to([[0.0], [0.0], [1.0]], (len(M), 3, 1)))[..., 0]
+    mu = lam * V[:, 3]
+    truth = (mu @ corner_color.astype(np.float64)) / mu.sum(axis=1, keepdims=True)
+    expected = np.rint(np.clip(truth, 0, 1) * 255)
+    got = frame.color[rows, cols, :3].astype(np.float64)
+    # one step: float32 rounding next to a (k + 0.5)/255 boundary
+    assert np.abs(got - expected).max() <= 1
 
 
 # -------------------------------------------------------------- interpolate
