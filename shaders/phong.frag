@@ -16,7 +16,7 @@ uniform bool u_two_sided;
 INTERP in vec3 v_pos_eye;
 INTERP in vec3 v_normal_eye;
 smooth in float v_w;
-#if SCREEN_LINEAR
+#ifdef SCREEN_LINEAR
 #define SCREEN(v) ((v) / v_w)
 #else
 #define SCREEN(v) (v)

@@ -1,6 +1,6 @@
 // phong.vert — provides Phong shading's inputs: the eye-space position and normal (and, with TEXTURED,
 // texture coordinates and the surface tangents along s and t), interpolated with the INTERP qualifier
-// (flat | smooth) and, with SCREEN_LINEAR 1, sent as value·w for a screen-linear result (see
+// (flat | smooth) and, with SCREEN_LINEAR defined, sent as value·w for a screen-linear result (see
 // vertex_lit.vert); expects a_position and a_normal (a_texcoord, a_tangent_s, a_tangent_t) in object space.
 #include "transform.glsl"
 
@@ -35,7 +35,7 @@ void main()
     v_tangent_t = mat3(u_modelview) * a_tangent_t;
 #endif
     v_w = gl_Position.w;
-#if SCREEN_LINEAR
+#ifdef SCREEN_LINEAR
     v_pos_eye *= gl_Position.w;
     v_normal_eye *= gl_Position.w;
 #ifdef TEXTURED

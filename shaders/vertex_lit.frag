@@ -20,7 +20,7 @@ INTERP in vec3 v_color;
 INTERP in vec3 v_color_back;
 #endif
 smooth in float v_w;
-#if SCREEN_LINEAR
+#ifdef SCREEN_LINEAR
 #define SCREEN(v) ((v) / v_w)
 #else
 #define SCREEN(v) (v)

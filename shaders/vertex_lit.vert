@@ -2,7 +2,7 @@
 // colour on with the INTERP qualifier (flat | smooth, defined by glpipe); with TEXTURED defined it passes
 // the light terms and texture coordinates instead, for the fragment shader to combine with the textured
 // material; expects a_position, a_normal (and a_texcoord) in object space.
-// Screen-linear values (SCREEN_LINEAR 1, and v_st_affine always) are not declared noperspective: they
+// Screen-linear values (SCREEN_LINEAR defined, and v_st_affine always) are not declared noperspective: they
 // are sent as value·w, perspective-correct, beside w itself, and the fragment shader divides. The
 // quotient is the screen-linear value (perspective weights are the screen weights times w / w_fragment),
 // and clipping then interpolates them in clip space, as every smooth value. The driver's own
@@ -54,7 +54,7 @@ void main()
     v_color_back = u_two_sided ? phong_lighting(pos_eye.xyz, -normal_eye) : v_color;
 #endif
     v_w = gl_Position.w;
-#if SCREEN_LINEAR
+#ifdef SCREEN_LINEAR
 #ifdef TEXTURED
     v_A *= gl_Position.w;
     v_D *= gl_Position.w;

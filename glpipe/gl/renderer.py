@@ -56,8 +56,9 @@ def _program(gl: GLContext, shading: str, interpolation: str, shader_dir,
              slots=(), lights=None) -> moderngl.Program:
     qualifier = "flat" if shading == "flat" else _QUALIFIER[interpolation]
     base = _PROGRAMS[shading]
-    screen_linear = shading != "flat" and interpolation == "linear"
-    defines = {"INTERP": qualifier, "SCREEN_LINEAR": "1" if screen_linear else "0", **texture_defines(slots)}
+    defines = {"INTERP": qualifier, **texture_defines(slots)}
+    if shading != "flat" and interpolation == "linear":
+        defines["SCREEN_LINEAR"] = "1"
     if lights is not None:
         defines.update(light_defines(lights))
     vs = load_shader(f"{base}.vert", shader_dir, defines)
