@@ -96,8 +96,8 @@ def test_gallery_page_in_headless_chromium(gl_context, tmp_path, capsys):
     assert main(["shaders", "export", str(shaders)]) == 0
     frag = shaders / "phong.frag"
     src = frag.read_text(encoding="utf-8")
-    edited = src.replace("f_color = vec4(phong_lighting(v_pos_eye, n), 1.0);",
-                         "f_color = vec4(phong_lighting(v_pos_eye, n) * 0.97, 1.0);")
+    edited = src.replace("f_color = vec4(phong_lighting(pos_eye, n), 1.0);",
+                         "f_color = vec4(phong_lighting(pos_eye, n) * 0.97, 1.0);")
     assert edited != src, "phong.frag changed: update the edit this test makes"
     frag.write_text(edited, encoding="utf-8")
 
