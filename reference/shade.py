@@ -5,16 +5,16 @@ how the fragment colour is made.
            (provoking) vertex — GLSL ``flat`` with the first-vertex convention.
 * gouraud: lit per vertex; the colours are interpolated (perspective-correct, or
            screen-linear with ``interpolation = "linear"``).
-A screen-linear value a is handed on as a·w (w: the vertex's clip w) beside w itself,
-both clipped and interpolated perspective-correctly, and a = (a·w)/w per fragment, as
-the shaders do: perspective weights are the screen weights scaled by w_i/w_fragment, so
-the quotient is the screen-linear interpolation, and no clipped vertex needs the t
-measured on the screen that Mesa's clipper gets wrong (see ``reference.clip``).
 * phong:   eye-space position and normal interpolated; lit per fragment.
 Two-sided lighting lights back faces with the normal reversed. With textures, flat and
 Gouraud hand on the light terms (A, D, S) instead of a colour, and the fragment applies
 the textured material to them; Phong also hands on texture coordinates and tangents.
 A bump map needs a per-fragment normal: under flat and Gouraud shading it has no effect.
+A screen-linear value a is handed on as a·w (w: the vertex's clip w) beside w itself,
+both clipped and interpolated perspective-correctly, and a = (a·w)/w per fragment, as
+the shaders do: perspective weights are the screen weights scaled by w_i/w_fragment, so
+the quotient is the screen-linear interpolation, and no clipped vertex needs the t
+measured on the screen that Mesa's clipper gets wrong (see ``reference.clip``).
 """
 from __future__ import annotations
 
