@@ -11,6 +11,14 @@ bit for bit:
   end nearer the plane, ``new = A + t·(B - A)`` with ``t = d_A / (d_A - d_B)``;
 * every attribute of the new vertex uses the same t — the lecture's example: a vertex
   40% of the way from V0 to V1 gets 60% of V0's colour and 40% of V1's;
+* screen-linear (``noperspective``) attributes arrive here as a·w beside w (see
+  ``reference.shade``), so they are clipped like every other: the GL specification's
+  "t adjusted to vary linearly in screen space" without a t measured on the screen.
+  Mesa's clipper measures that t as a difference of NDC x (or y) of the edge's ends
+  (draw_pipe_clip.c, interp(), ``t_nopersp``): 0/0 = NaN for an edge lying on a plane
+  clipped earlier, where both ends have NDC x = ±1 but different clip x, and the new
+  vertex and its triangles get NaN. The GL path never declares noperspective for that
+  reason (shaders/vertex_lit.vert);
 * the clipped polygon is emitted as a fan (v0, v[i-1], v[i]), so its first vertex
   stays first (flat shading copies the provoking vertex's values to all corners first).
 """
@@ -57,14 +65,13 @@ def plane_distance(pos: np.ndarray, plane: int) -> np.ndarray:
     return (F32(sign) * pos[..., axis] + pos[..., 3]).astype(F32)
 
 
-def _clip_plane(poly: np.ndarray, count: np.ndarray, plane: int, linear: np.ndarray):
+def _clip_plane(poly: np.ndarray, count: np.ndarray, plane: int):
     """One Sutherland-Hodgman pass over padded polygons (P, V, D) with ``count`` corners.
 
     For the edge from ``prev`` to ``cur``: ``prev`` is kept when its distance is >= 0; a
     new vertex is made when exactly one of the two is inside. It is interpolated from
     whichever end is nearer the plane (A) towards the other (B), t = d_A / (d_A - d_B),
-    which keeps t small and the new vertex accurate. Screen-linear attributes use the
-    matching parameter measured in NDC instead.
+    which keeps t small and the new vertex accurate.
     """
     P, V, D = poly.shape
     idx = np.arange(V)
@@ -85,30 +92,11 @@ def _clip_plane(poly: np.ndarray, count: np.ndarray, plane: int, linear: np.ndar
         t = np.where(crosses, dA / (dA - dB), 0).astype(F32)
     inter = lerp_vertex(A, B, t)
     inter[..., 4] = 1.0                                  # column 4 marks corners made here
-    if linear.any():
-        cols = 5 + np.nonzero(linear)[0]
-        inter[..., cols] = lerp_vertex(A[..., cols], B[..., cols], _screen_t(A, B, inter, t))
     slots = np.stack([valid & prev_in, crosses], axis=2).reshape(P, 2 * V)
     verts = np.stack([poly, inter], axis=2).reshape(P, 2 * V, D)
     new_count = slots.sum(axis=1)
     order = np.argsort(~slots, axis=1, kind="stable")[:, :V + 1]
     return np.take_along_axis(verts, order[..., None], axis=1), new_count
-
-
-def _screen_t(A, B, new, t):
-    """The interpolation parameter of ``new`` between A and B measured in NDC x (or y
-    when A and B share x), for ``noperspective`` attributes."""
-    with np.errstate(invalid="ignore", divide="ignore"):
-        result = t.copy()
-        done = np.zeros(t.shape, bool)
-        for k in (0, 1):
-            use = ~done & (B[..., k] != A[..., k])
-            a_c = A[..., k] / A[..., 3]
-            b_c = B[..., k] / B[..., 3]
-            n_c = new[..., k] / new[..., 3]
-            result = np.where(use, (n_c - a_c) / (b_c - a_c), result).astype(F32)
-            done |= use
-    return result
 
 
 def clip_codes(pos_clip: np.ndarray) -> np.ndarray:
@@ -122,15 +110,10 @@ def clip_codes(pos_clip: np.ndarray) -> np.ndarray:
                 | ((z > w).view(np.uint8) << 5))
 
 
-def clip_triangles(pos_clip: np.ndarray, values: np.ndarray, linear=None) -> Clipped:
-    """(T, 3, 4) clip-space corners and (T, 3, K) attributes -> clipped triangles.
-
-    linear: (K,) bool, the attributes that are screen-linear (``noperspective``); a bool
-    applies to all of them.
-    """
+def clip_triangles(pos_clip: np.ndarray, values: np.ndarray) -> Clipped:
+    """(T, 3, 4) clip-space corners and (T, 3, K) attributes -> clipped triangles."""
     pos_clip = pos_clip.astype(F32, copy=False)
     K = values.shape[2]
-    linear = np.broadcast_to(np.asarray(False if linear is None else linear, bool), (K,))
     code = clip_codes(pos_clip)
     any_out = code[:, 0] | code[:, 1] | code[:, 2]      # planes the triangle must be clipped against
     rejected = (code[:, 0] & code[:, 1] & code[:, 2]) != 0
@@ -152,7 +135,7 @@ def clip_triangles(pos_clip: np.ndarray, values: np.ndarray, linear=None) -> Cli
             sel = np.nonzero(mask[hard, plane] & (count >= 3))[0]
             grown = np.concatenate([poly, np.zeros_like(poly[:, :1])], axis=1)
             if len(sel):
-                p, c = _clip_plane(poly[sel], count[sel], plane, linear)
+                p, c = _clip_plane(poly[sel], count[sel], plane)
                 grown[sel] = p
                 count[sel] = c
             poly = grown
