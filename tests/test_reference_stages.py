@@ -279,7 +279,7 @@ def test_screen_linear_gouraud_through_clip_planes_is_the_screen_interpolation(s
     corner colours, worked in float64 from the corners alone (before: NaN, drawn black,
     on every triangle fanned from a corner made on an edge lying on an earlier plane)."""
     from glpipe import Mesh
-    from glpipe.geometry import vertex_input
+    from glpipe.scene.geometry import vertex_input
     rng = np.random.default_rng(seed)
     w, h = 64, 48
     for _ in range(40):           # a triangle that clipping cuts on several planes and still shows
