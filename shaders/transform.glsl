@@ -3,4 +3,4 @@
 
 uniform mat4 u_modelview;      // object -> eye
 uniform mat4 u_projection;     // eye -> clip
-uniform mat3 u_normal_matrix;  // (modelview 3x3)^-T: object normals -> eye normals
+uniform mat3 u_normal_matrix;  // (modelview 3x3)^-T times a power of two: object normals -> eye normals (normalise them)

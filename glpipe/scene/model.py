@@ -6,6 +6,7 @@ space and lit in eye space by both renderers.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Sequence
@@ -53,6 +54,14 @@ def _vec(name: str, value, n: int) -> tuple[float, ...]:
     if len(value) != n:
         raise SceneError(f"{name} must have {n} components, got {len(value)}: {list(value)!r}")
     return tuple(_finite(f"{name}[{i}]", v) for i, v in enumerate(value))
+
+
+def _within_world(name: str, point) -> None:
+    d = math.sqrt(sum(c * c for c in point))
+    if d > transforms.WORLD_LIMIT:
+        raise SceneError(f"{name} {list(point)} is {d:.3g} from the origin, beyond "
+                         f"{transforms.WORLD_LIMIT:.3g} (2^61): the renderers light in float32, where "
+                         "eye-space distances that large overflow when squared")
 
 
 def _color(name: str, value) -> tuple[float, ...]:
@@ -182,6 +191,13 @@ class Mesh:
     @property
     def n_faces(self) -> int:
         return len(self.face_positions)
+
+    @functools.cached_property
+    def radius(self) -> float:
+        """The largest distance of a vertex from the object-space origin (0 for no vertices)."""
+        if not len(self.positions):
+            return 0.0
+        return float(np.sqrt(np.square(self.positions, dtype=np.float64).sum(axis=1).max()))
 
     def corners(self):
         """Per-corner arrays (3F rows): positions (3F,3), normals (3F,3), texcoords (3F,2)."""
@@ -343,6 +359,7 @@ class Light:
                              "direction (directional light)")
         if self.position is not None:
             object.__setattr__(self, "position", _vec("light.position", self.position, 3))
+            _within_world("light.position", self.position)
         if self.direction is not None:
             d = _vec("light.direction", self.direction, 3)
             if not any(d):
@@ -387,6 +404,7 @@ class Camera:
     def __post_init__(self):
         for k in ("eye", "target", "up"):
             object.__setattr__(self, k, _vec(f"camera.{k}", getattr(self, k), 3))
+        _within_world("camera.eye", self.eye)
         fov = _finite("camera.fov_y", self.fov_y)
         if not 0.0 < fov < 180.0:
             raise SceneError(f"camera.fov_y must be in (0, 180) degrees, got {fov}")
@@ -460,6 +478,7 @@ class Object:
         if any(c == 0 for c in s):
             raise SceneError(f"object.scale must not have a zero component, got {list(s)}")
         object.__setattr__(self, "scale", s)
+        self._check_transform()
         _choice("object.shading", self.shading, SHADING_MODES)
         _choice("object.interpolation", self.interpolation, INTERPOLATIONS)
         if self.cull is None:
@@ -471,6 +490,22 @@ class Object:
 
     def model_matrix(self) -> np.ndarray:
         return transforms.model_matrix(self.translate, self.rotate, self.scale)
+
+    def _check_transform(self):
+        """Refuse a transform the float32 renderers cannot carry out (see
+        glpipe.scene.transforms: SCALE_LIMIT, WORLD_LIMIT, MAX_CONDITION)."""
+        problem = transforms.stretch_problem(self.scale)
+        if problem:
+            raise SceneError(f"object.scale {list(self.scale)} {problem}")
+        # the rotation keeps lengths, so sigma_max is the largest |scale|
+        spread = max(abs(c) for c in self.scale) * self.mesh.radius
+        shift = math.sqrt(sum(c * c for c in self.translate))
+        if shift + spread > transforms.WORLD_LIMIT:
+            key = "translate" if shift >= spread else "scale"
+            raise SceneError(f"object.{key} {list(getattr(self, key))} puts mesh {self.mesh.name!r} "
+                             f"(radius {self.mesh.radius:.3g}) up to {shift + spread:.3g} from the origin, "
+                             f"beyond {transforms.WORLD_LIMIT:.3g} (2^61): the renderers light in "
+                             "float32, where eye-space distances that large overflow when squared")
 
 
 # -------------------------------------------------------------------------- scene

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from glpipe.scene import transforms
 from glpipe.scene.model import Object, Scene, check_size
 
 
@@ -46,7 +47,7 @@ class DrawCall:
 
     modelview:     (4, 4) object -> eye
     projection:    (4, 4) eye -> clip
-    normal_matrix: (3, 3) (modelview 3x3)^-T
+    normal_matrix: (3, 3) (modelview 3x3)^-T, scaled by a power of two (transforms.normal_matrix)
     """
 
     obj: Object
@@ -96,7 +97,7 @@ def _prepare(scene: Scene, width: int, height: int, depth_only: bool) -> Prepare
     for obj in scene.objects:
         mv = view @ obj.model_matrix()
         draws.append(DrawCall(obj, mv.astype(np.float32), proj.astype(np.float32),
-                              np.linalg.inv(mv[:3, :3]).T.astype(np.float32)))
+                              transforms.normal_matrix(mv).astype(np.float32)))
     rows = {k: [] for k in Lights.__dataclass_fields__}
     for li in scene.lights:
         if li.is_directional:

@@ -66,8 +66,17 @@ def perspective(fov_y_deg: float, aspect: float, near: float, far: float) -> np.
 
 
 def normal_matrix(modelview: np.ndarray) -> np.ndarray:
-    """M^-T of the modelview's upper 3x3: keeps normals perpendicular under non-uniform scale."""
-    return np.linalg.inv(modelview[:3, :3]).T
+    """M^-T of the modelview's upper 3x3, which keeps normals perpendicular under non-uniform
+    scale, times the power of two that brings its largest entry into [0.5, 1).
+
+    Only a normal's direction counts (the lighting normalises it), but its length, 1/scale,
+    is interpolated per fragment with 1/w: for an object scaled by 5e17 that is ~1e-36 and
+    the driver flushes the products below 2^-126 to zero where NumPy keeps them (they
+    differed by 5/255). A power of two changes no bit of the normalised normal.
+    """
+    m = np.linalg.inv(np.asarray(modelview, np.float64)[:3, :3]).T
+    _, exponent = np.frexp(np.abs(m).max())
+    return np.ldexp(m, -int(exponent))
 
 
 def linear_depth(depth_window, near: float, far: float):
@@ -78,3 +87,40 @@ def linear_depth(depth_window, near: float, far: float):
     d = np.asarray(depth_window, dtype=np.float64)
     z_ndc = 2.0 * d - 1.0
     return (2.0 * far * near) / ((far + near) - z_ndc * (far - near))
+
+
+# ------------------------------------------------------------ float32 limits
+# Both renderers light in float32, and the lighting squares eye-space lengths (normalize,
+# length: dot(v, v)): a length above ~2^64 overflows float32 (max ~2^128) when squared, and
+# one below ~2^-63 squares into the subnormals the driver flushes to zero while NumPy keeps
+# them. Normals are M^-T n, of length between 1/sigma_max and 1/sigma_min of the model's
+# 3x3 (its singular values), so sigma must stay within SCALE_LIMIT..1/SCALE_LIMIT; world
+# positions (objects' reach, the eye, point lights) within WORLD_LIMIT keep every
+# eye-space difference below 2^63 (a light to a vertex: four such terms), whose square fits.
+SCALE_LIMIT = 2.0 ** 60
+WORLD_LIMIT = 2.0 ** 61
+# A 3x3 matrix whose condition number (sigma_max / sigma_min) exceeds ~2^24 / 3 is singular
+# at float32 precision: rounding each entry (relative error 2^-24) can move its smallest
+# singular value to zero. 2^20 keeps that rounding within 3 * 2^-4 of sigma_min, and keeps
+# the float64 inverse behind the normal matrix (error ~cond * 2^-53) far below float32's.
+MAX_CONDITION = 2.0 ** 20
+
+
+def stretch_problem(sigma) -> str | None:
+    """Why a model matrix whose 3x3 part has singular values ``sigma`` cannot be used by the
+    float32 renderers, in words, or None when it can.
+
+    For model_matrix() the singular values are exactly |scale| (a rotation keeps lengths):
+    taken from the scale, not from an SVD, whose float64 result for a condition number
+    beyond 2^53 would itself be rounding noise.
+    """
+    hi, lo = max(abs(float(v)) for v in sigma), min(abs(float(v)) for v in sigma)
+    if hi > SCALE_LIMIT or lo < 1.0 / SCALE_LIMIT:
+        return (f"has magnitudes from {lo:.3g} to {hi:.3g}; keep them within {1 / SCALE_LIMIT:.3g} to "
+                f"{SCALE_LIMIT:.3g} (2^-60 to 2^60): the renderers light in float32, where the "
+                "normals (of length 1/scale) or the positions would overflow or vanish when squared")
+    if hi / lo > MAX_CONDITION:
+        return (f"stretches one axis {hi / lo:.3g} times more than another; keep the ratio within "
+                f"{MAX_CONDITION:.3g} (2^20): beyond it the float32 matrices the renderers use are "
+                "singular at float32 precision (24 bits); flatten the mesh itself instead")
+    return None
