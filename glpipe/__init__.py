@@ -8,6 +8,8 @@ Importing glpipe does not import OpenGL; the GL path is loaded on the first GL r
 """
 from __future__ import annotations
 
+import dataclasses
+
 from glpipe.errors import BackendError, GlpipeError, MeshError, SceneError, ShaderError
 from glpipe.frame import Frame
 from glpipe.scene.model import Camera, Light, Material, MATERIAL_PRESETS, Mesh, Object, Scene, Texture
@@ -19,13 +21,23 @@ BACKEND_NAMES = ("gl", "egl", "osmesa", "reference")
 
 
 def render(scene: Scene, width: int | None = None, height: int | None = None,
-           backend: str = "gl", shaders=None, depth_only: bool = False) -> Frame:
+           backend: str = "gl", shaders=None, depth_only: bool = False,
+           camera: Camera | None = None) -> Frame:
     """Render ``scene`` at width x height (default: the scene's size).
 
     backend: "gl" (EGL unless $GLPIPE_BACKEND says "osmesa"), "egl", "osmesa", or
     "reference" (the NumPy renderer). ``shaders`` is a directory of GLSL files to use
     instead of the shipped ones (GL backends only). ``depth_only`` writes no colour.
+    ``camera`` renders the scene through that camera instead of its own (scenes are
+    immutable: this is ``dataclasses.replace(scene, camera=camera)``, so meshes and
+    textures the renderer holds for the scene's objects are reused).
     """
+    if camera is not None:
+        if not isinstance(camera, Camera):
+            raise SceneError(f"render: camera must be a glpipe.Camera, got {type(camera).__name__}")
+        if not isinstance(scene, Scene):
+            raise SceneError(f"render: scene must be a glpipe.Scene, got {type(scene).__name__}")
+        scene = dataclasses.replace(scene, camera=camera)
     if backend == "reference":
         from glpipe import reference
         return reference.render(scene, width, height, depth_only=depth_only)

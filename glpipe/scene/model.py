@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import functools
 import math
+import os
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Sequence
 
 import numpy as np
@@ -98,8 +100,9 @@ class Mesh:
     face_positions: (F, 3) int32, per corner an index into ``positions``
     face_normals:   (F, 3) int32, per corner an index into ``normals``
     face_texcoords: (F, 3) int32 into ``texcoords``, or None when the mesh has none
-    closed:         True (the default) for meshes that bound a volume: their back faces are
-                    culled unless the object says otherwise; pass False for open meshes
+    closed:         whether the mesh bounds a volume: its back faces are culled unless the
+                    object says otherwise. None (the default) detects it (``is_closed``);
+                    True or False says so, e.g. False for a closed mesh seen from inside
 
     Faces are triangles, wound counter-clockwise seen from outside. Polygons are
     triangulated as a fan from their first corner, so a flat-shaded polygon keeps its
@@ -112,16 +115,16 @@ class Mesh:
     face_normals: np.ndarray
     texcoords: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.float32))
     face_texcoords: np.ndarray | None = None
-    closed: bool = True
+    closed: bool | None = None
     name: str = "mesh"
     source: str | None = None      # the file it was read from, if any
 
     def __post_init__(self):
         if not isinstance(self.name, str):
             raise MeshError(f"mesh.name must be a string, got {self.name!r}")
-        if not isinstance(self.closed, (bool, np.bool_)):
-            raise MeshError(f"mesh {self.name!r}: closed must be True or False, got {self.closed!r}")
-        object.__setattr__(self, "closed", bool(self.closed))
+        if self.closed is not None and not isinstance(self.closed, (bool, np.bool_)):
+            raise MeshError(f"mesh {self.name!r}: closed must be True, False or None (detect it), "
+                            f"got {self.closed!r}")
 
         def arr(attr, dtype, cols):
             value = getattr(self, attr)
@@ -187,6 +190,8 @@ class Mesh:
                 i = int(np.argmax(bad))
                 raise MeshError(f"mesh {self.name!r}: {attr}[{i}] = {a[i].tolist()} is not finite; "
                                 "every coordinate must be a finite number")
+        closed = is_closed(self.face_positions, self.positions) if self.closed is None else self.closed
+        object.__setattr__(self, "closed", bool(closed))
 
     @property
     def n_faces(self) -> int:
@@ -208,6 +213,39 @@ class Mesh:
         else:
             t = np.zeros((len(p), 2), np.float32)
         return p, n, t
+
+
+def is_closed(face_positions: np.ndarray, positions: np.ndarray) -> bool:
+    """Whether the triangles bound a volume: every edge is shared by exactly two faces that
+    run along it in opposite directions (a consistently wound, watertight surface).
+
+    Corners are compared by position, not by index, so vertices duplicated along a seam
+    (for texture coordinates, or a sphere's poles) still join: positions are rounded to
+    2^-19 of the mesh's extent, about 32 float32 steps, far above the rounding that makes
+    two copies of one point differ and far below any edge a renderer shows. Triangles
+    with two corners at one position cover no pixels and are left out. A mesh without
+    other triangles is not closed. (Two copies that straddle a rounding boundary make the
+    mesh count as open: drawn without culling, the safe side.)
+    """
+    faces = np.asarray(face_positions, np.int64).reshape(-1, 3)
+    if not len(faces):
+        return False
+    pos = np.asarray(positions, np.float64)
+    radius = float(np.abs(pos).max()) if len(pos) else 0.0
+    cell = radius * 2.0 ** -19 if radius > 0 else 1.0
+    grid = np.rint(pos / cell).astype(np.int64) + (1 << 19)     # each in 0..2^20: 21 bits
+    _, weld = np.unique((grid[:, 0] << 42) | (grid[:, 1] << 21) | grid[:, 2], return_inverse=True)
+    corner = weld.reshape(-1)[faces]
+    corner = corner[(corner[:, 0] != corner[:, 1]) & (corner[:, 1] != corner[:, 2])
+                    & (corner[:, 2] != corner[:, 0])]
+    if not len(corner):
+        return False
+    a, b = corner.ravel(), np.roll(corner, -1, axis=1).ravel()
+    n = int(weld.max()) + 1
+    forward = np.sort(a * n + b)
+    if (forward[1:] == forward[:-1]).any():    # an edge run twice the same way: not a 2-manifold
+        return False
+    return bool(np.array_equal(forward, np.sort(b * n + a)))
 
 
 def _check_indices(name, attr, faces, target, length):
@@ -284,7 +322,7 @@ class Texture:
     bump_height: how far the heights tilt the normal (bump use only)
     """
 
-    source: str
+    source: str | os.PathLike
     image: np.ndarray | None = None
     use: str = "diffuse"
     filter: str = "linear"
@@ -295,19 +333,35 @@ class Texture:
     bump_height: float = 1.0
 
     def __post_init__(self):
-        if not isinstance(self.source, str):
-            raise SceneError(f"texture.source must be a string (a procedural texture's name or an "
-                             f"image path), got {self.source!r}")
+        if isinstance(self.source, os.PathLike):
+            object.__setattr__(self, "source", os.fspath(self.source))
+        if not isinstance(self.source, str) or not self.source:
+            raise SceneError(f"texture.source must be a string or a path (a procedural texture's "
+                             f"name or an image file), got {self.source!r}")
         _choice("texture.use", self.use, TEXTURE_USES)
         _choice("texture.filter", self.filter, TEXTURE_FILTERS)
         _choice("texture.wrap", self.wrap, TEXTURE_WRAPS)
         _choice("texture.interpolation", self.interpolation, TEXTURE_INTERPOLATIONS)
         object.__setattr__(self, "scale", _vec("texture.scale", self.scale, 2))
         object.__setattr__(self, "bump_height", _finite("texture.bump_height", self.bump_height))
+        if self.image is None and self.source not in PROCEDURAL_TEXTURES:
+            # an image file, read as the scene file reads one (a path relative to the working
+            # directory here, to the scene file there)
+            if self.params:
+                raise SceneError(f"texture.params: only procedural textures take params; "
+                                 f"{self.source!r} is an image")
+            from glpipe.formats.textures import load_image
+            path = Path(self.source)
+            try:
+                is_file = path.is_file()
+            except (OSError, ValueError):          # a name too long, or with a NUL
+                is_file = False
+            if not is_file:
+                raise SceneError(f"texture.source {self.source!r} is neither a procedural texture "
+                                 f"({', '.join(PROCEDURAL_TEXTURES)}) nor an image file (looked for "
+                                 f"{path.absolute()}); or pass the texels as image=")
+            object.__setattr__(self, "image", load_image(path))
         if self.image is None:
-            if self.source not in PROCEDURAL_TEXTURES:
-                raise SceneError(f"texture.source {self.source!r} is not a procedural texture "
-                                 f"({', '.join(PROCEDURAL_TEXTURES)}) and no image was given")
             from glpipe.scene.procedural import pack_params
             pack_params(self.source, self.params)      # bad parameters fail here, not at render
         else:

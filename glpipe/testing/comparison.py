@@ -27,6 +27,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from glpipe.errors import GlpipeError
+
 COLOR_TOLERANCE = 1          # 8-bit steps per channel
 DEPTH_TOLERANCE = 1.0 / ((1 << 24) - 1)
 COVERAGE_TOLERANCE = 0       # pixels
@@ -104,9 +106,7 @@ def compare_arrays(a: np.ndarray, b: np.ndarray, depth_a=None, depth_b=None,
     """Compare two (H, W, 3|4) uint8 images; alpha > 0 marks coverage when present."""
     a = np.asarray(a)
     b = np.asarray(b)
-    if a.shape[:2] != b.shape[:2]:
-        raise ValueError(f"images differ in size: {a.shape[1]}x{a.shape[0]} vs {b.shape[1]}x{b.shape[0]}; "
-                         "render both at the same --size")
+    _same_size("images", a.shape, b.shape)
     h, w = a.shape[:2]
     cov_a = a[..., 3] > 0 if a.shape[2] == 4 else np.ones((h, w), bool)
     cov_b = b[..., 3] > 0 if b.shape[2] == 4 else np.ones((h, w), bool)
@@ -142,4 +142,22 @@ def policy_for(scene) -> dict:
 
 def compare_frames(a, b, **policy) -> Comparison:
     """Compare two ``Frame``s: coverage, colour per channel, and depth."""
+    _same_size("frames", a.color.shape, b.color.shape)
     return compare_arrays(a.color, b.color, a.depth, b.depth, **policy)
+
+
+class SizeMismatch(GlpipeError, ValueError):
+    """Two images or frames of different sizes were compared. ``sizes`` says which, in
+    words ("16x12 vs 4x4"), for callers (the CLI) that word the remedy their own way."""
+
+    def __init__(self, message: str, sizes: str):
+        super().__init__(message)
+        self.sizes = sizes
+
+
+def _same_size(what: str, shape_a, shape_b) -> None:
+    if tuple(shape_a[:2]) != tuple(shape_b[:2]):
+        sizes = f"{shape_a[1]}x{shape_a[0]} vs {shape_b[1]}x{shape_b[0]}"
+        raise SizeMismatch(f"the {what} differ in size: {sizes} (width x height); compare {what} of "
+                           "one size, e.g. render both with the same width and height "
+                           "(glpipe.render(scene, width, height))", sizes)

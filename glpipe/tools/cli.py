@@ -69,7 +69,7 @@ def cmd_check(args) -> int:
 def cmd_compare(args) -> int:
     from PIL import Image
 
-    from glpipe.testing.comparison import compare_arrays
+    from glpipe.testing.comparison import SizeMismatch, compare_arrays
     def load(path):
         try:
             with Image.open(path) as im:
@@ -82,8 +82,9 @@ def cmd_compare(args) -> int:
     a, b = load(args.a), load(args.b)
     try:
         result = compare_arrays(a, b, color_tolerance=args.tolerance)
-    except ValueError as e:  # different sizes
-        raise GlpipeError(f"{args.a} vs {args.b}: {e}") from None
+    except SizeMismatch as e:
+        raise GlpipeError(f"{args.a} vs {args.b}: images differ in size: {e.sizes}; "
+                          "render both at the same --size") from None
     print(result.summary())
     if args.diff:
         save_png(Path(args.diff), result.diff_image)
