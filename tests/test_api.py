@@ -220,7 +220,7 @@ def _near_extreme(label):
 
 @pytest.mark.parametrize("label", [
     # 5e17 and 2^59 Phong differed by 5/255 and 11/255 before the normal matrix was scaled
-    "uniform 5e17 phong", "uniform 5.764607523034235e17 gouraud", "uniform 1e-18 phong",
+    "uniform 5e17 phong", "uniform 5.764607523034235e17 phong", "uniform 1e-18 phong",
     "uniform 8.673617379884035e-19 flat", "flattened phong", "flattened gouraud", "far phong",
 ])
 def test_near_extreme_transforms_agree_on_both_backends(label, gl_context):
