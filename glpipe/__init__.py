@@ -8,7 +8,8 @@ Importing glpipe does not import OpenGL; the GL path is loaded on the first GL r
 """
 from __future__ import annotations
 
-from glpipe.errors import BackendError, GlpipeError, MeshError, SceneError, ShaderError
+from glpipe.errors import (BackendError, GlpipeError, MeshError, OutOfMemoryError, SceneError, ShaderError,
+                           UsageError)
 from glpipe.frame import Frame
 from glpipe.scene.model import Camera, Light, Material, MATERIAL_PRESETS, Mesh, Object, Scene, Texture
 from glpipe.scene import primitives
@@ -26,14 +27,24 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
     "reference" (the NumPy renderer). ``shaders`` is a directory of GLSL files to use
     instead of the shipped ones (GL backends only). ``depth_only`` writes no colour.
     """
-    if backend == "reference":
-        from glpipe import reference
-        return reference.render(scene, width, height, depth_only=depth_only)
     if backend not in BACKEND_NAMES:
         raise BackendError(f"unknown backend {backend!r}; use one of {', '.join(BACKEND_NAMES)}")
-    from glpipe.gl.renderer import render as gl_render
-    return gl_render(scene, width, height, backend=None if backend == "gl" else backend,
-                     shaders=shaders, depth_only=depth_only)
+    try:
+        if backend == "reference":
+            from glpipe import reference
+            return reference.render(scene, width, height, depth_only=depth_only)
+        from glpipe.gl.renderer import render as gl_render
+        return gl_render(scene, width, height, backend=None if backend == "gl" else backend,
+                         shaders=shaders, depth_only=depth_only)
+    except MemoryError as e:
+        if isinstance(e, GlpipeError):
+            raise
+        # NumPy's _ArrayMemoryError or the GL upload's MemoryError under a memory limit
+        # (ulimit -v, a container): say which render and what to do, not where it broke
+        w, h = width or getattr(scene, "width", "?"), height or getattr(scene, "height", "?")
+        raise OutOfMemoryError(f"{getattr(scene, 'name', None) or 'scene'}: out of memory rendering "
+                               f"{w}x{h} with backend {backend!r}; render at a smaller size or "
+                               "give the process more memory") from e
 
 
 def load_scene(path) -> Scene:
@@ -50,4 +61,4 @@ def compare(a: Frame, b: Frame, **policy):
 
 __all__ = ["render", "load_scene", "compare", "Frame", "Scene", "Object", "Mesh", "Material", "Texture",
            "Light", "Camera", "MATERIAL_PRESETS", "primitives", "GlpipeError", "SceneError",
-           "MeshError", "ShaderError", "BackendError"]
+           "MeshError", "ShaderError", "BackendError", "UsageError", "OutOfMemoryError"]

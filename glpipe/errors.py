@@ -24,3 +24,12 @@ class ShaderError(GlpipeError):
 
 class BackendError(GlpipeError, RuntimeError):
     """No headless OpenGL context could be created, or the driver refused a request."""
+
+
+class UsageError(GlpipeError, ValueError):
+    """A command-line option or argument is wrong (the CLI exits 2 for these, 1 for other errors)."""
+
+
+class OutOfMemoryError(GlpipeError, MemoryError):
+    """A render or a file needed more memory than the process may have (``ulimit -v``, a
+    container's limit); still a ``MemoryError`` for code that catches those."""

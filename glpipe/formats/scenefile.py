@@ -61,7 +61,14 @@ def _fail(path: str, message: str):
 
 
 def _show(value) -> str:
-    """A value as an error message quotes it."""
+    """A value as an error message quotes it, cut to about 100 characters."""
+    text = _show_whole(value)
+    if len(text) > 100 and not isinstance(value, int):     # long integers: abbreviate_numbers
+        text = f"{text[:60]}...{text[-20:]} ({len(text)} characters)"
+    return text
+
+
+def _show_whole(value) -> str:
     if isinstance(value, dict):
         keys = ", ".join(value)
         return f"a table {{{keys}}}" if keys else "an empty table {}"
@@ -92,7 +99,7 @@ def _number(path, value, minimum=None, strict=False):
     try:
         v = float(value)
     except OverflowError:                       # an integer beyond any float
-        v = math.inf
+        v = MAX_FLOAT * 2
     if not math.isfinite(v):
         _fail(path, f"must be finite, got {_show(value)}")
     if abs(v) > MAX_FLOAT:
@@ -617,6 +624,10 @@ def _read(label: str, path: Path) -> dict:
         text = text[1:]
     try:
         return tomllib.loads(text)
+    except RecursionError:
+        # tomllib parses nested arrays and inline tables recursively
+        raise SceneError(f"{label}: invalid TOML: arrays or inline tables nested too deeply to read "
+                         "(hundreds of levels; a scene needs a few)") from None
     except tomllib.TOMLDecodeError as e:
         msg = str(e)
         m = _TOML_POS.search(msg)
@@ -629,6 +640,26 @@ def _read(label: str, path: Path) -> dict:
         else:
             where, detail = "end of file", f"invalid TOML: {msg}"
         raise SceneError(f"{label}: {where}: {detail}") from None
+    except ValueError:
+        # not a TOMLDecodeError: int() refused an integer longer than Python's limit
+        # (sys.get_int_max_str_digits(), 4300 by default)
+        m = _LONG_NUMBER.search(text)
+        where = f"line {text.count(chr(10), 0, m.start()) + 1}: " if m else ""
+        digits = f"an integer of {len(m.group().replace('_', ''))} digits" if m else "an integer too long"
+        raise SceneError(f"{label}: {where}invalid TOML: {digits} is more than glpipe reads; "
+                         "scene numbers need a few digits") from None
+
+
+_LONG_NUMBER = re.compile(r"[0-9][0-9_]{40,}")   # 41+ digits: abbreviated in messages
+
+
+def abbreviate_numbers(message: str) -> str:
+    """``message`` with every run of more than 40 digits cut to its first and last few
+    digits and its length, so a 4300-digit value does not fill the terminal."""
+    def cut(m):
+        d = m.group()
+        return f"{d[:8]}...{d[-4:]} ({len(d.replace('_', ''))} digits)"
+    return _LONG_NUMBER.sub(cut, message)
 
 
 def load_scene(path) -> Scene:
@@ -646,4 +677,7 @@ def load_scene(path) -> Scene:
         return _Loader(doc, p.parent).scene(p.stem)
     except _Fail as f:
         where = f.path or "(top level)"
-        raise SceneError(f"{label}: {where}: {f.message}") from f.__cause__
+        raise SceneError(abbreviate_numbers(f"{label}: {where}: {f.message}")) from f.__cause__
+    except RecursionError:
+        raise SceneError(f"{label}: values nested too deeply to check (hundreds of levels; a scene "
+                         "needs a few)") from None

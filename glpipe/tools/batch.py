@@ -363,21 +363,46 @@ def cmd_batch(args) -> int:
     return 1 if failed else 0
 
 
-def add_parser(sub, size_type, shaders_opt) -> None:
-    b = sub.add_parser("batch", help="render many scene files in parallel (one GL context per core)")
+def add_parser(sub, size_type, shaders_opt, parents=(), output_dir=str, jobs_type=int) -> None:
+    import argparse
+
+    class BackendAction(argparse.Action):
+        """--backend (and --gl-backend, its old name): gl, egl or osmesa choose the GL
+        library, reference the NumPy renderer, both adds the reference and the comparison
+        to the GL render, so `--backend both --backend osmesa` compares OSMesa with the
+        reference. Sets args.backend (gl, reference, both) and args.gl_backend."""
+
+        def __call__(self, parser, ns, value, option_string=None):
+            if value in GL_BACKENDS:
+                ns.gl_backend = value
+                if ns.backend != "both":
+                    ns.backend = "gl"
+            else:
+                ns.backend = value
+
+    b = sub.add_parser("batch", parents=list(parents),
+                       help="render many scene files in parallel (one GL context per core)",
+                       description="Render many scene files in parallel, one process and GL "
+                                   "context per core.")
     b.add_argument("scenes", nargs="+", metavar="SCENE", help="scene files (.toml)")
-    b.add_argument("-o", "--output", required=True, metavar="DIR", help="where the PNGs go")
-    b.add_argument("--size", type=size_type, metavar="WxH")
-    b.add_argument("--backend", default="gl", choices=BACKENDS,
-                   help="gl: SCENE.png; reference: SCENE.png from the NumPy renderer; both: "
-                        "SCENE.gl.png, SCENE.reference.png, SCENE.diff.png and the comparison")
-    b.add_argument("--gl-backend", default="gl", choices=GL_BACKENDS)
-    b.add_argument("-j", "--jobs", type=int, metavar="N",
+    b.add_argument("-o", "--output", required=True, metavar="DIR", type=output_dir,
+                   help="where the PNGs go")
+    b.add_argument("--size", type=size_type, metavar="WxH",
+                   help="image size in pixels, width x height (default: each scene's own)")
+    b.add_argument("--backend", "--gl-backend", action=BackendAction,
+                   choices=GL_BACKENDS + ("reference", "both"),
+                   help="gl (EGL, or $GLPIPE_BACKEND), egl, osmesa: SCENE.png from that GL "
+                        "library; reference: SCENE.png from the NumPy renderer; both: "
+                        "SCENE.gl.png, SCENE.reference.png, SCENE.diff.png and the comparison "
+                        "(with a GL library named too, as in --backend both --backend osmesa). "
+                        "--gl-backend is the old name")
+    b.set_defaults(backend="gl", gl_backend="gl")
+    b.add_argument("-j", "--jobs", type=jobs_type, metavar="N",
                    help=f"worker processes (default: one per core, here {default_jobs()})")
     d = b.add_mutually_exclusive_group()
     d.add_argument("--dask", metavar="ADDRESS", help="run on the Dask scheduler at ADDRESS "
                    "(workers must see the scene files and DIR at the same paths)")
-    d.add_argument("--dask-local", type=int, metavar="N", help="run on a local Dask cluster of N "
+    d.add_argument("--dask-local", type=jobs_type, metavar="N", help="run on a local Dask cluster of N "
                    "worker processes")
     shaders_opt(b)
     b.set_defaults(func=cmd_batch)

@@ -1,7 +1,13 @@
-"""The ``glpipe`` command line: render, check, compare, gallery, batch, watch, info, shaders export."""
+"""The glpipe command line: render, check, compare, gallery, batch, watch, info, shaders export.
+
+Exit status: 0 success, 1 a failure (a bad scene, images that disagree, a file that
+cannot be written), 2 a usage error (a wrong option or argument), 130 Ctrl-C. Every
+error is one line on stderr; ``--debug`` adds the traceback.
+"""
 from __future__ import annotations
 
 import argparse
+import errno
 import html
 import json
 import os
@@ -13,20 +19,100 @@ from pathlib import Path
 import numpy as np
 
 from glpipe.testing.comparison import policy_for
-from glpipe.errors import GlpipeError
+from glpipe.errors import GlpipeError, UsageError
 from glpipe.formats.files import save_png
 from glpipe.tools import batch, gallery, progress, watch
 
+DESCRIPTION = ("Render scene files with GLSL on headless OpenGL and with the NumPy reference, "
+               "and compare them pixel by pixel.")
+EPILOG = ("exit status: 0 success, 1 failure, 2 usage error, 130 interrupted. "
+          "Errors are one line; --debug adds the traceback.")
+
+
+def abbreviate(text: str, keep: int = 40) -> str:
+    """``text`` cut to about ``keep`` characters for a message (a 5000-digit --size stays
+    readable): the start, the end and how much was left out."""
+    text = str(text)
+    if len(text) <= keep:
+        return repr(text)
+    return repr(text[:keep // 2]) + f"...({len(text) - keep} characters)..." + repr(text[-keep // 4:])
+
 
 def _size(text: str) -> tuple[int, int]:
+    parts = text.lower().split("x")
+    if len(parts) != 2 or not all(p.strip().isascii() and p.strip().isdigit() for p in parts):
+        raise argparse.ArgumentTypeError(f"size must look like 512x512 (width x height in pixels), "
+                                         f"got {abbreviate(text)}")
+    if any(len(p.strip()) > 6 for p in parts):     # int() of 5000 digits would raise
+        raise argparse.ArgumentTypeError(f"size {abbreviate(text)} is too large; width and height "
+                                         "are pixels, like 512x512")
+    w, h = int(parts[0]), int(parts[1])
+    if w < 1 or h < 1:
+        raise argparse.ArgumentTypeError(f"width and height must be positive, got {text!r}; "
+                                         "for example 512x512")
+    return w, h
+
+
+def _tolerance(text: str) -> int:
     try:
-        w, h = text.lower().split("x")
-        w, h = int(w), int(h)
-        if w < 1 or h < 1:
-            raise ValueError
-        return w, h
+        v = int(text) if len(text) <= 6 else None
     except ValueError:
-        raise argparse.ArgumentTypeError(f"size must look like 512x512, got {text!r}") from None
+        v = None
+    if v is None or not 0 <= v <= 255:
+        raise argparse.ArgumentTypeError(f"must be a whole number of 8-bit steps from 0 to 255, "
+                                         f"got {abbreviate(text)}")
+    return v
+
+
+def _jobs(text: str) -> int:
+    try:
+        v = int(text) if len(text) <= 6 else None
+    except ValueError:
+        v = None
+    if v is None or v < 1:
+        raise argparse.ArgumentTypeError(f"must be a whole number of processes, at least 1, "
+                                         f"got {abbreviate(text)}")
+    return v
+
+
+def _blocking_file(path: Path) -> Path | None:
+    """The first existing ancestor of ``path`` that is not a folder (so ``path`` cannot be made)."""
+    for parent in path.absolute().parents:
+        try:
+            if parent.exists():
+                return None if parent.is_dir() else parent
+        except OSError:
+            return None
+    return None
+
+
+def output_file(text: str) -> str:
+    """argparse type of an output file option: a name that can be a file."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("needs a file name, like out.png (got an empty name)")
+    p = Path(text)
+    if text.endswith(("/", os.sep)) or p.is_dir():
+        raise argparse.ArgumentTypeError(f"{p.absolute()} is a folder; name a file in it, like "
+                                         f"{p / 'out.png'}")
+    blocker = _blocking_file(p)
+    if blocker is not None:
+        raise argparse.ArgumentTypeError(f"{blocker} is a file, so {p.absolute()} cannot be created "
+                                         "in it; choose another path")
+    return text
+
+
+def output_dir(text: str) -> str:
+    """argparse type of an output folder option: a name that can be a folder."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("needs a folder name (got an empty name)")
+    p = Path(text)
+    if p.exists() and not p.is_dir():
+        raise argparse.ArgumentTypeError(f"{p.absolute()} is a file, not a folder; choose a folder")
+    blocker = _blocking_file(p)
+    if blocker is not None:
+        raise argparse.ArgumentTypeError(f"{blocker} is a file, so {p.absolute()} cannot be created "
+                                         "in it; choose another folder")
+    return text
 
 
 def _render(scene, size, backend, shaders):
@@ -76,6 +162,9 @@ def cmd_compare(args) -> int:
                 return np.asarray(im.convert("RGBA"))
         except FileNotFoundError:
             raise GlpipeError(f"{path}: no such image file") from None
+        except Image.DecompressionBombError as e:   # the header claims a size no one can decode
+            raise GlpipeError(f"{path}: refusing to decode it: {e}; compare smaller images "
+                              "(or crops)") from None
         except OSError as e:  # PIL.UnidentifiedImageError is an OSError
             raise GlpipeError(f"{path}: cannot read the image ({e})") from None
 
@@ -92,8 +181,10 @@ def cmd_compare(args) -> int:
 
 
 def cmd_info(args) -> int:
+    import glpipe
     from glpipe.gl.context import get_context
     gl = get_context(args.backend if args.backend != "gl" else None)
+    print(f"glpipe:   {glpipe.__version__}")
     print(f"backend:  {gl.backend}")
     print(f"renderer: {gl.renderer}")
     print(f"version:  {gl.version}")
@@ -106,6 +197,9 @@ def cmd_shaders_export(args) -> int:
     from glpipe.gl.shaders import packaged_shader_dir
     src = packaged_shader_dir()
     dst = Path(args.directory)
+    if dst.exists() and dst.resolve() == src.resolve():
+        raise UsageError(f"{dst.resolve()} is the shipped shader folder itself; export into "
+                         "another folder and edit the copies there")
     dst.mkdir(parents=True, exist_ok=True)
     copied = []
     for f in sorted(src.iterdir()):
@@ -121,71 +215,191 @@ def cmd_shaders_export(args) -> int:
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        # one line, like glpipe's other errors (argparse would print the usage first)
+        self.exit(2, f"{self.prog}: error: {message} ({self.prog} --help lists the options)\n")
+
+
+GL_CHOICES = ["gl", "egl", "osmesa"]
+GL_HELP = ("the GL library: gl (EGL, or $GLPIPE_BACKEND), egl or osmesa; both run Mesa's llvmpipe "
+           "where there is no GPU")
+SCENE_HELP = "a TOML scene file (docs/scene-format.md lists every key)"
+SIZE_HELP = "image size in pixels, width x height (default: the scene's width and height)"
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="glpipe", description=__doc__)
-    sub = p.add_subparsers(dest="command", required=True)
+    import glpipe
+    p = _Parser(prog="glpipe", description=DESCRIPTION, epilog=EPILOG)
+    p.add_argument("--version", action="version", version=f"glpipe {glpipe.__version__}",
+                   help="print glpipe's version and exit")
+    debug_help = "on an error, print the Python traceback too (for bug reports)"
+    # default SUPPRESS: a subcommand's default must not reset `glpipe --debug render ...`
+    p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=debug_help)
+    debug = _Parser(add_help=False)
+    debug.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=debug_help)
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def add(name, **kw):
+        return sub.add_parser(name, parents=[debug], **kw)
 
     def shaders_opt(sp):
         sp.add_argument("--shaders", metavar="DIR", help="use the GLSL files in DIR (default: "
-                        "$GLPIPE_SHADERS or the shipped ones)")
+                        "$GLPIPE_SHADERS or the shipped ones; GL only, the reference does not "
+                        "follow edited shaders)")
 
-    r = sub.add_parser("render", help="render a scene file to a PNG")
-    r.add_argument("scene")
-    r.add_argument("-o", "--output", required=True)
-    r.add_argument("--backend", default="gl", choices=["gl", "egl", "osmesa", "reference"])
-    r.add_argument("--size", type=_size, metavar="WxH")
+    r = add("render", help="render a scene file to a PNG", description="Render a scene file to a PNG.")
+    r.add_argument("scene", help=SCENE_HELP)
+    r.add_argument("-o", "--output", required=True, type=output_file, metavar="PNG",
+                   help="the PNG to write")
+    r.add_argument("--backend", default="gl", choices=GL_CHOICES + ["reference"],
+                   help=GL_HELP + "; or reference, the NumPy renderer")
+    r.add_argument("--size", type=_size, metavar="WxH", help=SIZE_HELP)
     shaders_opt(r)
     r.set_defaults(func=cmd_render)
 
-    c = sub.add_parser("check", help="render with GL and the reference and compare pixel by pixel")
-    c.add_argument("scene")
-    c.add_argument("--size", type=_size, metavar="WxH")
-    c.add_argument("--diff", metavar="PNG", help="where to write the diff image")
-    c.add_argument("--gl-backend", default="gl", choices=["gl", "egl", "osmesa"])
+    c = add("check", help="render with GL and the reference and compare pixel by pixel",
+            description="Render a scene with GL and with the reference and compare them; "
+                        "exit 1 when they disagree.")
+    c.add_argument("scene", help=SCENE_HELP)
+    c.add_argument("--size", type=_size, metavar="WxH", help=SIZE_HELP)
+    c.add_argument("--diff", metavar="PNG", type=output_file,
+                   help="where to write the diff image (default: SCENE.diff.png in this folder)")
+    c.add_argument("--backend", "--gl-backend", dest="gl_backend", default="gl", choices=GL_CHOICES,
+                   help=GL_HELP + " (--gl-backend is the old name)")
     shaders_opt(c)
     c.set_defaults(func=cmd_check)
 
-    m = sub.add_parser("compare", help="compare two PNG images pixel by pixel")
-    m.add_argument("a")
-    m.add_argument("b")
-    m.add_argument("--diff", metavar="PNG")
-    m.add_argument("--tolerance", type=int, default=1, help="per-channel tolerance in 8-bit steps")
+    m = add("compare", help="compare two images pixel by pixel",
+            description="Compare two images pixel by pixel; exit 1 when they differ.")
+    m.add_argument("a", metavar="A", help="the first image (PNG or any format Pillow reads)")
+    m.add_argument("b", metavar="B", help="the second image, the same size as A")
+    m.add_argument("--diff", metavar="PNG", type=output_file, help="where to write the diff image")
+    m.add_argument("--tolerance", type=_tolerance, default=1, metavar="N",
+                   help="per-channel tolerance in 8-bit steps, 0 to 255 (default: 1)")
     m.set_defaults(func=cmd_compare)
 
-    g = sub.add_parser("gallery", help="render every example with both backends, diffs and index.html")
-    g.add_argument("scenes", nargs="*", help="scene files (default: the shipped examples)")
-    g.add_argument("-o", "--output", default="out/gallery")
-    g.add_argument("--size", type=_size, metavar="WxH")
-    g.add_argument("--gl-backend", default="gl", choices=["gl", "egl", "osmesa"])
-    g.add_argument("-j", "--jobs", type=int, metavar="N",
+    g = add("gallery", help="render every example with both backends, diffs and index.html",
+            description="Render scenes with GL and the reference, write their diffs, "
+                        "results.json and index.html.")
+    g.add_argument("scenes", nargs="*", metavar="SCENE", help="scene files (default: the shipped examples)")
+    g.add_argument("-o", "--output", default="out/gallery", type=output_dir, metavar="DIR",
+                   help="the folder to write into (default: out/gallery)")
+    g.add_argument("--size", type=_size, metavar="WxH", help=SIZE_HELP)
+    g.add_argument("--backend", "--gl-backend", dest="gl_backend", default="gl", choices=GL_CHOICES,
+                   help=GL_HELP + " (--gl-backend is the old name)")
+    g.add_argument("-j", "--jobs", type=_jobs, metavar="N",
                    help="worker processes, one GL context each (default: one per core)")
     shaders_opt(g)
     g.set_defaults(func=gallery.cmd_gallery)
 
-    batch.add_parser(sub, _size, shaders_opt)
-    watch.add_parser(sub, _size, shaders_opt)
+    batch.add_parser(sub, _size, shaders_opt, parents=[debug], output_dir=output_dir, jobs_type=_jobs)
+    watch.add_parser(sub, _size, shaders_opt, parents=[debug], output_file=output_file)
 
-    i = sub.add_parser("info", help="print the GL backend, renderer and version")
-    i.add_argument("--backend", default="gl", choices=["gl", "egl", "osmesa"])
+    i = add("info", help="print glpipe's version and the GL backend, renderer and version",
+            description="Print glpipe's version and the GL backend, renderer and version in use.")
+    i.add_argument("--backend", default="gl", choices=GL_CHOICES, help=GL_HELP)
     i.set_defaults(func=cmd_info)
 
-    s = sub.add_parser("shaders", help="shader files")
-    ssub = s.add_subparsers(dest="shaders_command", required=True)
-    e = ssub.add_parser("export", help="copy the shipped shaders to DIR to edit them")
-    e.add_argument("directory")
-    e.add_argument("--force", action="store_true")
+    s = add("shaders", help="shader files", description="Shader files.")
+    ssub = s.add_subparsers(dest="shaders_command", required=True, metavar="ACTION")
+    e = ssub.add_parser("export", parents=[debug], help="copy the shipped shaders to DIR to edit them",
+                        description="Copy the shipped shaders into DIR to edit them; use them "
+                                    "with --shaders DIR.")
+    e.add_argument("directory", metavar="DIR", type=output_dir, help="the folder to copy them into")
+    e.add_argument("--force", action="store_true", help="overwrite files already in DIR")
     e.set_defaults(func=cmd_shaders_export)
     return p
 
 
+def _backends_from_environment(args) -> None:
+    """$GLPIPE_BACKEND=reference: what `gl` means for render, watch and batch (the
+    reference); a usage error where a GL library is needed (check, gallery, info)."""
+    env = os.environ.get("GLPIPE_BACKEND", "").strip().lower()
+    if env != "reference":
+        return
+    cmd = args.command
+    if cmd in ("render", "watch") and args.backend == "gl":
+        args.backend = "reference"
+        return
+    if cmd == "batch" and args.backend == "gl" and args.gl_backend == "gl":
+        args.backend = "reference"
+        return
+    needs_gl = {"check": lambda: args.gl_backend, "gallery": lambda: args.gl_backend,
+                "info": lambda: args.backend,
+                "batch": lambda: args.gl_backend if args.backend == "both" else None}
+    if cmd in needs_gl and needs_gl[cmd]() == "gl":
+        raise UsageError(f"GLPIPE_BACKEND=reference names no GL library, and glpipe {cmd} needs one "
+                         "(it compares GL with the reference); set GLPIPE_BACKEND to egl or osmesa, "
+                         "or unset it")
+
+
+def _warn_ignored_shaders(args) -> None:
+    if getattr(args, "shaders", None) and getattr(args, "backend", None) == "reference":
+        # the reference implements the shipped shaders' lighting in NumPy; it cannot read GLSL
+        print(f"glpipe: warning: --shaders {args.shaders} is not used: the reference renderer does "
+              "not follow edited shaders (yet); --backend gl renders with them", file=sys.stderr)
+
+
+def _os_error_message(e: OSError) -> str:
+    """One line for an OSError that escaped: the path, what the system said, what to do."""
+    name = e.filename or ""
+    what = e.strerror or str(e)
+    folder = Path(name).parent if name else None
+    if isinstance(e, PermissionError) or e.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
+        return (f"cannot write {name} ({what}); choose an output folder you can write to"
+                if name else f"{what}; choose an output folder you can write to")
+    if isinstance(e, (FileExistsError, NotADirectoryError)) and name:
+        return f"{name} is a file where a folder is needed ({what}); choose another output path"
+    if e.errno == errno.ENOSPC:
+        return f"no space left on the device holding {folder or name}; free some space or write elsewhere"
+    return f"{name}: {what}" if name else what
+
+
+def _error(message: str, debug: bool) -> None:
+    progress.end_line()
+    if debug:
+        import traceback
+        traceback.print_exc()
+    print(f"glpipe: error: {message}", file=sys.stderr)
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    debug = getattr(args, "debug", False)
     try:
-        return args.func(args)
-    except GlpipeError as e:
-        progress.end_line()
-        print(f"glpipe: error: {e}", file=sys.stderr)
+        _backends_from_environment(args)
+        _warn_ignored_shaders(args)
+        rc = args.func(args)
+        sys.stdout.flush()      # a closed pipe shows here, inside the handlers below
+        return rc
+    except UsageError as e:
+        _error(str(e), debug)
         return 2
+    except GlpipeError as e:
+        _error(str(e), debug)
+        return 1
+    except KeyboardInterrupt:
+        _error("interrupted", debug)
+        return 130
+    except BrokenPipeError:
+        # the reader went away (`glpipe info | head -1`): as the Python docs advise, send the
+        # rest of stdout to devnull so the interpreter's own flush at exit cannot fail
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+        except (OSError, ValueError, AttributeError):    # stdout is no real file (tests)
+            pass
+        return 1
+    except MemoryError as e:
+        size = getattr(args, "size", None)
+        asked = f" at {size[0]}x{size[1]}" if size else ""
+        _error(f"out of memory{asked}; render at a smaller --size or give the process more "
+               f"memory ({type(e).__name__})", debug)
+        return 1
+    except OSError as e:
+        _error(_os_error_message(e), debug)
+        return 1
 
 
 if __name__ == "__main__":

@@ -326,13 +326,20 @@ def cmd_watch(args) -> int:
     return 0
 
 
-def add_parser(sub, size_type, shaders_opt) -> None:
-    p = sub.add_parser("watch", help="re-render a scene whenever it, its textures or a shader "
-                       "changes (compared with the reference each time)")
-    p.add_argument("scene")
-    p.add_argument("-o", "--output", required=True)
-    p.add_argument("--size", type=size_type, metavar="WxH")
-    p.add_argument("--backend", default="gl", choices=["gl", "egl", "osmesa", "reference"])
+def add_parser(sub, size_type, shaders_opt, parents=(), output_file=str) -> None:
+    p = sub.add_parser("watch", parents=list(parents),
+                       help="re-render a scene whenever it, its textures or a shader "
+                       "changes (compared with the reference each time)",
+                       description="Re-render a scene whenever it, its meshes, its textures or a "
+                                   "shader changes, and compare it with the reference each time.")
+    p.add_argument("scene", help="a TOML scene file")
+    p.add_argument("-o", "--output", required=True, type=output_file, metavar="PNG",
+                   help="the PNG to write after each render")
+    p.add_argument("--size", type=size_type, metavar="WxH",
+                   help="image size in pixels, width x height (default: the scene's)")
+    p.add_argument("--backend", default="gl", choices=["gl", "egl", "osmesa", "reference"],
+                   help="gl (EGL, or $GLPIPE_BACKEND), egl or osmesa: the GL library; "
+                        "reference: the NumPy renderer")
     p.add_argument("--once", action="store_true", help="render once and exit (1 if it failed)")
     shaders_opt(p)
     p.set_defaults(func=cmd_watch)
