@@ -102,6 +102,18 @@ _INT_LUT = _lut(b"0123456789-/f" + _SEP)
 _DIGIT_LUT = _lut(b"0123456789")
 _SLASH_OK_BEFORE_MINUS = _lut(b"/" + _SEP)
 _INT_RE = re.compile(rb"[+-]?[0-9]+")
+# An OBJ number: ASCII digits, an optional point and exponent. Python's float() also takes
+# "1_0" (10), surrounding whitespace and non-ASCII digits; OBJ readers do not. inf and nan
+# pass here to be refused with their own message (every number must be finite).
+_FLOAT_RE = re.compile(rb"[+-]?(?:(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?|inf|infinity|nan)",
+                       re.IGNORECASE)
+
+
+def obj_float(token: bytes) -> float:
+    """``float(token)`` for an OBJ or MTL number; ValueError for what OBJ does not allow."""
+    if not _FLOAT_RE.fullmatch(token):
+        raise ValueError(f"not an OBJ number: {token!r}")
+    return float(token)
 _FORM_NAMES = ("v", "v/vt", "v/vt/vn", "v//vn")
 _FORM_PARTS = np.array([1, 2, 3, 2])
 _FACE_EXAMPLE = '"f 1/1/1 2/2/2 3/3/3"'
@@ -233,7 +245,8 @@ class _Source:
         try:
             data = self.path.read_bytes()
         except FileNotFoundError:
-            raise MeshError(f"{self.label}: no such {what} file") from None
+            raise MeshError(f"{self.label}: no such {what} file (looked for "
+                            f"{self.path.absolute()})") from None
         except IsADirectoryError:
             raise MeshError(f"{self.label}: is a directory, not an {what} file") from None
         except OSError as e:
@@ -429,6 +442,8 @@ class _ObjParser:
                     s = 1
                 else:
                     try:
+                        if not _INT_RE.fullmatch(arg.encode()):    # int() takes "1_0"
+                            raise ValueError(arg)
                         s = int(arg)
                     except ValueError:
                         raise _Bad(i, f's needs a smoothing group number, "on" or "off" like "s 1", '
@@ -528,7 +543,7 @@ class _ObjParser:
         vals = []
         for t in toks:
             try:
-                vals.append(float(t))
+                vals.append(obj_float(t))
             except ValueError:
                 raise _Bad(i, f'{word}: "{t.decode("utf-8", "replace")}" is not a number in '
                               f'"{self.src.text(i)}"; {expected}') from None
@@ -1033,7 +1048,7 @@ def _mtl_numbers(src, i, word, args, allowed, expected):
     if len(args) not in allowed:
         raise src.error(i, f'{expected}, got "{src.text(i)}"')
     try:
-        vals = [float(a) for a in args]
+        vals = [obj_float(a) for a in args]
     except ValueError:
         raise src.error(i, f'{expected}, got "{src.text(i)}"') from None
     if not all(math.isfinite(x) for x in vals):
@@ -1058,7 +1073,7 @@ def _map_args(src, i, word, line: bytes):
             t = toks[k]
             if name in ("-o", "-s", "-t", "-bm", "-boost", "-mm"):
                 try:
-                    vals.append(float(t))
+                    vals.append(obj_float(t))
                 except ValueError:
                     break
             else:

@@ -556,7 +556,7 @@ class _Loader:
         params = _parse_keys(ppath, params_doc, _OBJ_PARAMS)
         file = self.base_dir / name
         if not _is_file(file):
-            _fail(mpath, f"{name!r} is not a built-in mesh and no such file (looked for {file})")
+            _fail(mpath, f"{name!r} is not a built-in mesh and no such file (looked for {file.absolute()})")
         try:
             model = load_obj(file, **params)
         except (SceneError, MeshError) as e:

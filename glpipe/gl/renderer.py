@@ -10,7 +10,7 @@ import time
 import moderngl
 import numpy as np
 
-from glpipe.errors import BackendError, ShaderError
+from glpipe.errors import BackendError, OutOfMemoryError, ShaderError
 from glpipe.frame import Frame
 from glpipe.scene.geometry import vertex_input, vertex_tangents
 from glpipe.scene.prepare import Prepared, prepare, texture_slots
@@ -146,9 +146,27 @@ def _framebuffer(gl: GLContext, width: int, height: int) -> moderngl.Framebuffer
         # a framebuffer left bound and then deleted by other moderngl code would make
         # moderngl's re-bind after creation fail: start from the default binding
         gl.ctx.detect_framebuffer(0).use()
-        color = gl.ctx.renderbuffer((width, height), components=4)
-        depth = gl.ctx.depth_renderbuffer((width, height))
-        fbo = gl.ctx.framebuffer(color_attachments=[color], depth_attachment=depth)
+        color = depth = None
+        try:
+            color = gl.ctx.renderbuffer((width, height), components=4)
+            depth = gl.ctx.depth_renderbuffer((width, height))
+            fbo = gl.ctx.framebuffer(color_attachments=[color], depth_attachment=depth)
+        except moderngl.Error as e:
+            # Mesa could not allocate the storage (a memory limit: ulimit -v, a container),
+            # so the attachments are incomplete; reading the error clears it for the next render
+            gl_error = gl.ctx.error
+            for buf in (color, depth):
+                if buf is not None:
+                    buf.release()
+            gl.ctx.detect_framebuffer(0).use()
+            why = f"{e}" + ("" if gl_error == "GL_NO_ERROR" else f", {gl_error}")
+            # within the maximum size, an incomplete renderbuffer attachment is storage Mesa
+            # failed to allocate
+            memory = gl_error == "GL_OUT_OF_MEMORY" or "INCOMPLETE_ATTACHMENT" in why
+            cls = OutOfMemoryError if memory else BackendError
+            raise cls(f"the driver could not allocate a {width}x{height} framebuffer ({why})"
+                      + ("; out of memory: render at a smaller size or give the process more memory"
+                         if memory else "")) from None
         # Bind the new one before freeing the old: moderngl re-binds the previously bound
         # framebuffer after creating one, which must not be a deleted name.
         fbo.use()

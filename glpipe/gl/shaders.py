@@ -145,32 +145,93 @@ def load_shader(name: str, directory: str | os.PathLike | None = None,
     return src
 
 
+# Mesa's no_matching_function_error() (src/compiler/glsl/ast_function.cpp) follows
+# "no matching function for call to `f(...)'; candidates are:" with one message per
+# overload, at the same location, each "error:    <prototype>" (print_function_prototypes)
+_CANDIDATE = re.compile(r"(?:error|warning):\s{3,}(\S.*)")
+
+
 def format_compile_error(stage: str, source: ShaderSource, log: str, context: int = 2) -> str:
-    """Turn a driver log into "file:line: message" lines with the offending lines numbered."""
-    parts = [f"{stage} shader failed to compile or link:"]
+    """Turn a driver log into "file:line: message" lines with the offending lines numbered.
+
+    Messages about the same line share one excerpt; a "candidates are:" list is folded
+    under its error; where the driver names no file (Mesa's string 0) the other files
+    with that line are listed once per line and the reason is said once at the end."""
+    records: list = []          # [raw] or [s, line, col, msg, candidates]
     for raw in log.strip().splitlines():
         m = _MSG.match(raw.strip())
         if not m:
-            parts.append(f"  {raw.strip()}")
+            records.append([raw.strip()])
             continue
         s, line, col, msg = int(m.group(1)), int(m.group(2)), m.group(3), m.group(4)
+        head = records[-1] if records and len(records[-1]) > 1 else None
+        cand = _CANDIDATE.fullmatch(msg)
+        if (cand and head is not None and head[:3] == [s, line, col]
+                and head[3].rstrip().endswith("candidates are:")):
+            head[4].append(cand.group(1).strip())
+            continue
+        records.append([s, line, col, msg, []])
+
+    texts = {p: _lines(p) for p in source.files}
+    parts = [f"{stage} shader failed to compile or link:"]
+    groups: list = []           # consecutive messages about one line: (where, [text lines])
+    pinned: dict = {}           # line -> the file a string-0 message there was found in
+    for r in records:
+        if len(r) == 1:
+            groups.append((None, [f"  {r[0]}"]))
+            continue
+        s, line, col, msg, cands = r
         path, line = source.locate(s, line)
         if path is None:
-            parts.append(f"  {raw.strip()}")
+            groups.append((None, [f"  {s}:{line}{'(' + col + ')' if col else ''}: {msg}"]))
             continue
-        texts = {p: _lines(p) for p in source.files}
         others: list[Path] = []
         if s == 0 and len(source.files) > 1:
             path, others = _mesa_string0(source.files, texts, line, msg)
-        parts.append(f"{path}:{line}{':' + col if col else ''}: {msg}")
+            if not others:
+                pinned[line] = path
+            elif pinned.get(line) in [path] + others:
+                # an earlier message on this line named an identifier found in one file;
+                # Mesa's messages about one expression share its line
+                path, others = pinned[line], []
+        out = [f"{path}:{line}{':' + col if col else ''}: {msg}"]
+        if cands:
+            out.extend(_pack(cands))
+        where = (path, line, tuple(others))
+        if groups and groups[-1][0] == where:
+            groups[-1][1].extend(out)
+        else:
+            groups.append((where, out))
+    guessed = False
+    for where, out in groups:
+        parts.extend(out)
+        if where is None:
+            continue
+        path, line, others = where
         lines = texts[path]
         for k in range(max(1, line - context), min(len(lines), line + context) + 1):
             mark = ">" if k == line else " "
             parts.append(f"  {mark}{k:5d} | {lines[k - 1]}")
         for o in others:
-            parts.append(f"  (or {o}:{line}: the driver names no file for this message)")
+            guessed = True
+            parts.append(f"  (or {o}:{line}: line {line} of another file, see the note below)")
             parts.append(f"  >{line:5d} | {texts[o][line - 1]}")
+    if guessed:
+        parts.append("note: the driver names no file for the messages followed by \"(or ...)\" "
+                     "(Mesa reports them in source string 0): the file first named is glpipe's guess")
     return "\n".join(parts)
+
+
+def _pack(items: list[str], width: int = 100, indent: str = "      ") -> list[str]:
+    """``items`` joined by "; " into lines of about ``width``, never splitting an item."""
+    lines, cur = [], ""
+    for it in items:
+        if cur and len(indent) + len(cur) + 2 + len(it) > width:
+            lines.append(indent + cur + ";")
+            cur = it
+        else:
+            cur = f"{cur}; {it}" if cur else it
+    return lines + [indent + cur]
 
 
 def _lines(path: Path) -> list[str]:

@@ -29,22 +29,22 @@ EPILOG = ("exit status: 0 success, 1 failure, 2 usage error, 130 interrupted. "
           "Errors are one line; --debug adds the traceback.")
 
 
-def abbreviate(text: str, keep: int = 40) -> str:
+def abbreviate(text, keep: int = 40) -> str:
     """``text`` cut to about ``keep`` characters for a message (a 5000-digit --size stays
-    readable): the start, the end and how much was left out."""
+    readable): its start, its end and how much was left out."""
     text = str(text)
     if len(text) <= keep:
-        return repr(text)
-    return repr(text[:keep // 2]) + f"...({len(text) - keep} characters)..." + repr(text[-keep // 4:])
+        return text
+    return f"{text[:keep // 2]}...({len(text) - keep} characters)...{text[-(keep // 4):]}"
 
 
 def _size(text: str) -> tuple[int, int]:
     parts = text.lower().split("x")
     if len(parts) != 2 or not all(p.strip().isascii() and p.strip().isdigit() for p in parts):
         raise argparse.ArgumentTypeError(f"size must look like 512x512 (width x height in pixels), "
-                                         f"got {abbreviate(text)}")
+                                         f"got {abbreviate(text)!r}")
     if any(len(p.strip()) > 6 for p in parts):     # int() of 5000 digits would raise
-        raise argparse.ArgumentTypeError(f"size {abbreviate(text)} is too large; width and height "
+        raise argparse.ArgumentTypeError(f"size {abbreviate(text)!r} is too large; width and height "
                                          "are pixels, like 512x512")
     w, h = int(parts[0]), int(parts[1])
     if w < 1 or h < 1:
@@ -60,7 +60,7 @@ def _tolerance(text: str) -> int:
         v = None
     if v is None or not 0 <= v <= 255:
         raise argparse.ArgumentTypeError(f"must be a whole number of 8-bit steps from 0 to 255, "
-                                         f"got {abbreviate(text)}")
+                                         f"got {abbreviate(text)!r}")
     return v
 
 
@@ -71,7 +71,7 @@ def _jobs(text: str) -> int:
         v = None
     if v is None or v < 1:
         raise argparse.ArgumentTypeError(f"must be a whole number of processes, at least 1, "
-                                         f"got {abbreviate(text)}")
+                                         f"got {abbreviate(text)!r}")
     return v
 
 
@@ -399,6 +399,10 @@ def main(argv=None) -> int:
         return 1
     except OSError as e:
         _error(_os_error_message(e), debug)
+        return 1
+    except Exception as e:      # a bug in glpipe: still one line, the traceback with --debug
+        _error(f"unexpected {type(e).__name__}: {abbreviate(e, 200)}; this is a bug in "
+               "glpipe: rerun with --debug and report the traceback", debug)
         return 1
 
 

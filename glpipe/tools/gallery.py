@@ -42,7 +42,8 @@ def cmd_gallery(args) -> int:
     for r in rows:
         print(f"{'ok  ' if r['ok'] else 'FAIL'} {r['scene']:<24} exact {100 * r['exact_fraction']:.3f}%  "
               f"max diff {r['max_color_diff']}/255  coverage {r['coverage_a']} vs {r['coverage_b']}")
-    print(f"wrote {len(rows)} scenes to {out}/ (open {out / 'index.html'})")
+    if rows:        # with none, the error below is the whole story
+        print(f"wrote {len(rows)} scenes to {out}/ (open {out / 'index.html'})")
     if errors:
         more = f" ({len(errors)} of {len(results)} scenes failed)" if len(results) > 1 else ""
         raise GlpipeError("\n".join(errors) + more)
