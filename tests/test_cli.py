@@ -78,7 +78,10 @@ def test_render_bad_size_errors_clearly(tmp_path, capsys, size):
     assert e.value.code == 2
     err = capsys.readouterr().err
     assert "Traceback" not in err
-    assert f"size must look like 512x512, got {size!r}" in err
+    if size == "0x64":
+        assert f"width and height must be positive, got {size!r}" in err
+    else:
+        assert f"size must look like 512x512, got {size!r}" in err
     assert not out.exists()
 
 
@@ -129,7 +132,7 @@ def test_compare_one_pixel_off_by_three(tmp_path, capsys, two_images):
 def test_compare_different_sizes_is_a_clear_error(tmp_path, capsys, two_images):
     a, _b, _ = two_images
     small = save(tmp_path / "small.png", np.zeros((4, 4, 3), np.uint8))
-    assert main(["compare", str(a), str(small)]) == 2
+    assert main(["compare", str(a), str(small)]) == 1
     line = only_error_line(capsys.readouterr().err)
     assert "differ in size" in line and "16x12" in line and "4x4" in line
 
@@ -137,7 +140,7 @@ def test_compare_different_sizes_is_a_clear_error(tmp_path, capsys, two_images):
 def test_compare_missing_image_is_a_clear_error(tmp_path, capsys, two_images):
     a, _b, _ = two_images
     missing = tmp_path / "nope.png"
-    assert main(["compare", str(a), str(missing)]) == 2
+    assert main(["compare", str(a), str(missing)]) == 1
     assert str(missing) in only_error_line(capsys.readouterr().err)
 
 
@@ -202,10 +205,10 @@ def test_shaders_export_copies_and_does_not_overwrite(tmp_path, capsys):
 # ------------------------------------------------------------------------- errors
 @pytest.mark.parametrize("cmd", [["render", "{f}", "-o", "{o}"], ["check", "{f}"],
                                  ["gallery", "{f}", "-o", "{o}"]])
-def test_missing_scene_file_exit_2_one_line(tmp_path, capsys, cmd):
+def test_missing_scene_file_exit_1_one_line(tmp_path, capsys, cmd):
     missing = tmp_path / "no_such_scene.toml"
     argv = [a.format(f=missing, o=tmp_path / "o.png") for a in cmd]
-    assert main(argv) == 2
+    assert main(argv) == 1      # a failure; 2 is for usage errors
     line = only_error_line(capsys.readouterr().err)
     assert str(missing) in line
 
@@ -221,7 +224,7 @@ def test_python_dash_m_glpipe(tmp_path):
     assert png(out).shape == (24, 40, 3)
     r = subprocess.run([sys.executable, "-m", "glpipe", "render", str(tmp_path / "missing.toml"),
                         "-o", str(out)], capture_output=True, text=True, timeout=60, env=env)
-    assert r.returncode == 2
+    assert r.returncode == 1
     assert only_error_line(r.stderr)
     r = subprocess.run([sys.executable, "-m", "glpipe", "--help"], capture_output=True, text=True,
                        timeout=60, env=env)

@@ -46,8 +46,8 @@ def test_interrupted_gallery_keeps_the_previous_files(tmp_path, monkeypatch, gl_
             raise KeyboardInterrupt
         return original(self, fp, *a, **k)
     monkeypatch.setattr(Image.Image, "save", dying_save)
-    with pytest.raises(KeyboardInterrupt):
-        cli.main(["gallery", *scenes, "-o", str(out), "--size", "64x64", "--jobs", "1"])
+    # Ctrl-C: exit status 130, one line (tests/test_messages.py)
+    assert cli.main(["gallery", *scenes, "-o", str(out), "--size", "64x64", "--jobs", "1"]) == 130
     after = {p.name: p for p in out.iterdir()}
     assert not [n for n in after if n.endswith(".tmp")], "a temporary file was left behind"
     for name, data in before.items():

@@ -192,7 +192,7 @@ def test_watch_once_and_missing_shader_dir(tmp_path, capsys):
     assert "[1] o.png: 48x48 reference" in capsys.readouterr().out
     assert main(["watch", str(tmp_path / "nope.toml"), "-o", str(out), "--once"]) == 1
     assert "no such scene file" in capsys.readouterr().err
-    assert main(["watch", str(scene), "-o", str(out), "--shaders", str(tmp_path / "none")]) == 2
+    assert main(["watch", str(scene), "-o", str(out), "--shaders", str(tmp_path / "none")]) == 1
     assert "does not exist" in capsys.readouterr().err
 
 

@@ -34,7 +34,7 @@ from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Callable, Iterable
 
-from glpipe.errors import GlpipeError
+from glpipe.errors import GlpipeError, UsageError
 from glpipe.tools.progress import Progress, state
 
 BACKENDS = ("gl", "reference", "both")
@@ -167,7 +167,7 @@ def _check_paths(paths) -> list[Path]:
     seen: dict[str, Path] = {}
     for p in paths:
         if p.stem in seen:
-            raise GlpipeError(f"{seen[p.stem]} and {p} would write the same files ({p.stem}.*); "
+            raise UsageError(f"{seen[p.stem]} and {p} would write the same files ({p.stem}.*); "
                               "render them into different output directories")
         seen[p.stem] = p
     return paths
@@ -187,9 +187,9 @@ def render_batch(paths: Iterable, out_dir, size=None, backend: str = "gl", jobs:
     for progress displays.
     """
     if backend not in BACKENDS:
-        raise GlpipeError(f"unknown batch backend {backend!r}; use one of {', '.join(BACKENDS)}")
+        raise UsageError(f"unknown batch backend {backend!r}; use one of {', '.join(BACKENDS)}")
     if gl_backend not in GL_BACKENDS:
-        raise GlpipeError(f"unknown GL backend {gl_backend!r}; use one of {', '.join(GL_BACKENDS)}")
+        raise UsageError(f"unknown GL backend {gl_backend!r}; use one of {', '.join(GL_BACKENDS)}")
     paths = _check_paths(paths)
     out_dir = Path(out_dir).absolute()
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -216,7 +216,7 @@ def render_batch(paths: Iterable, out_dir, size=None, backend: str = "gl", jobs:
         return results
     jobs = default_jobs() if jobs is None else int(jobs)
     if jobs < 1:
-        raise GlpipeError(f"jobs must be at least 1, got {jobs}")
+        raise UsageError(f"jobs must be at least 1, got {jobs}")
     jobs = min(jobs, n)
     if jobs == 1:
         for i, p in enumerate(paths):
@@ -310,7 +310,7 @@ def _client_for(args):
                           "(or pip install 'dask[distributed]')") from None
     if args.dask_local:
         if args.dask_local < 1:
-            raise GlpipeError(f"--dask-local needs at least 1 worker, got {args.dask_local}")
+            raise UsageError(f"--dask-local needs at least 1 worker, got {args.dask_local}")
         cluster = LocalCluster(n_workers=args.dask_local, threads_per_worker=1, processes=True,
                                dashboard_address=":0")
         client = Client(cluster)

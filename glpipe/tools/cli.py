@@ -41,8 +41,8 @@ def abbreviate(text, keep: int = 40) -> str:
 def _size(text: str) -> tuple[int, int]:
     parts = text.lower().split("x")
     if len(parts) != 2 or not all(p.strip().isascii() and p.strip().isdigit() for p in parts):
-        raise argparse.ArgumentTypeError(f"size must look like 512x512 (width x height in pixels), "
-                                         f"got {abbreviate(text)!r}")
+        raise argparse.ArgumentTypeError(f"size must look like 512x512, got {abbreviate(text)!r} "
+                                         "(width x height in pixels)")
     if any(len(p.strip()) > 6 for p in parts):     # int() of 5000 digits would raise
         raise argparse.ArgumentTypeError(f"size {abbreviate(text)!r} is too large; width and height "
                                          "are pixels, like 512x512")
