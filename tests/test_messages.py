@@ -302,6 +302,14 @@ def test_obj_number_with_underscore_is_refused(tmp_path):
     assert load_obj(f).mesh.positions[0].tolist() == [10.0, -0.5, 5.0]
 
 
+def test_obj_face_index_of_5000_digits(tmp_path):
+    f = tmp_path / "big.obj"
+    f.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 " + "3" * 5000 + "\n")
+    with pytest.raises(MeshError, match=r"big\.obj:4: vertex index of 5000 digits out of range") as e:
+        load_obj(f)
+    assert len(str(e.value)) < 300
+
+
 def test_missing_obj_is_named_by_absolute_path(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "s.toml").write_text('[[objects]]\nmesh = "models/nope.obj"\n')

@@ -664,6 +664,11 @@ class _ObjParser:
                 raise _Bad(i, f'face corners mix forms ("{c0}" is {_FORM_NAMES[form0]}, "{cs}" is '
                               f'{_FORM_NAMES[form]}) in "{src.text(i)}"; every corner of a face must '
                               "have the same form")
+            for p, word in zip(parts, ("v", "vt" if form != 3 else "vn", "vn")):
+                digits = len(p.lstrip(b"+-").lstrip(b"0"))
+                if digits > 40:      # printed whole below; and int() refuses 4300+ digits
+                    raise _Bad(i, f'{_LIST_NAMES[word][0]} index of {digits} digits out of range in '
+                                  f'"{src.text(i)}"')
             nums = [int(p) if p else 0 for p in parts]
             for value, word in zip(nums, ("v", "vt" if form != 3 else "vn", "vn")):
                 if abs(value) >= 2 ** 31:

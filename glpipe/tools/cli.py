@@ -347,8 +347,9 @@ def _os_error_message(e: OSError) -> str:
     what = e.strerror or str(e)
     folder = Path(name).parent if name else None
     if isinstance(e, PermissionError) or e.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
-        return (f"cannot write {name} ({what}); choose an output folder you can write to"
-                if name else f"{what}; choose an output folder you can write to")
+        # named by its folder: the file may be a temporary name the write started with
+        return (f"cannot create files in {folder} ({what}); choose an output folder you can "
+                "write to" if name else f"{what}; choose an output folder you can write to")
     if isinstance(e, (FileExistsError, NotADirectoryError)) and name:
         return f"{name} is a file where a folder is needed ({what}); choose another output path"
     if e.errno == errno.ENOSPC:
@@ -394,8 +395,8 @@ def main(argv=None) -> int:
     except MemoryError as e:
         size = getattr(args, "size", None)
         asked = f" at {size[0]}x{size[1]}" if size else ""
-        _error(f"out of memory{asked}; render at a smaller --size or give the process more "
-               f"memory ({type(e).__name__})", debug)
+        _error(f"out of memory{asked}; render at a smaller --size, use smaller textures or "
+               f"meshes, or give the process more memory ({type(e).__name__})", debug)
         return 1
     except OSError as e:
         _error(_os_error_message(e), debug)
