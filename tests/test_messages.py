@@ -124,15 +124,17 @@ def _limit_memory(mib):
 
 
 def test_reference_render_out_of_memory(tmp_path):
-    r = run_cli("render", RED_IN_GREEN, "-o", tmp_path / "m.png", "--size", "8000x8000",
+    r = run_cli("render", RED_IN_GREEN, "-o", tmp_path / "m.png", "--size", "16000x16000",
                 "--backend", "reference", env={"OPENBLAS_NUM_THREADS": "1"},
                 preexec_fn=_limit_memory(1024))
     assert r.returncode == 1, r.stderr
-    one_line(r.stderr, "out of memory", "8000x8000", "smaller")
+    one_line(r.stderr, "out of memory", "16000x16000", "smaller")
 
 
 def test_gl_render_out_of_memory(gl_context, tmp_path):
-    size = min(16000, gl_context.max_size)
+    if gl_context.max_size < 16000:
+        pytest.skip(f"the driver's largest framebuffer ({gl_context.max_size}) fits in the limit")
+    size = 16000
     r = run_cli("render", RED_IN_GREEN, "-o", tmp_path / "m.png", "--size", f"{size}x{size}",
                 env={"OPENBLAS_NUM_THREADS": "1"}, preexec_fn=_limit_memory(2048))
     assert r.returncode == 1, r.stderr
