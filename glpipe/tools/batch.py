@@ -34,7 +34,7 @@ from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Callable, Iterable
 
-from glpipe.errors import GlpipeError
+from glpipe.errors import GlpipeError, UsageError
 from glpipe.tools.progress import Progress, state
 
 BACKENDS = ("gl", "reference", "both")
@@ -167,7 +167,7 @@ def _check_paths(paths) -> list[Path]:
     seen: dict[str, Path] = {}
     for p in paths:
         if p.stem in seen:
-            raise GlpipeError(f"{seen[p.stem]} and {p} would write the same files ({p.stem}.*); "
+            raise UsageError(f"{seen[p.stem]} and {p} would write the same files ({p.stem}.*); "
                               "render them into different output directories")
         seen[p.stem] = p
     return paths
@@ -187,9 +187,9 @@ def render_batch(paths: Iterable, out_dir, size=None, backend: str = "gl", jobs:
     for progress displays.
     """
     if backend not in BACKENDS:
-        raise GlpipeError(f"unknown batch backend {backend!r}; use one of {', '.join(BACKENDS)}")
+        raise UsageError(f"unknown batch backend {backend!r}; use one of {', '.join(BACKENDS)}")
     if gl_backend not in GL_BACKENDS:
-        raise GlpipeError(f"unknown GL backend {gl_backend!r}; use one of {', '.join(GL_BACKENDS)}")
+        raise UsageError(f"unknown GL backend {gl_backend!r}; use one of {', '.join(GL_BACKENDS)}")
     paths = _check_paths(paths)
     out_dir = Path(out_dir).absolute()
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -216,7 +216,7 @@ def render_batch(paths: Iterable, out_dir, size=None, backend: str = "gl", jobs:
         return results
     jobs = default_jobs() if jobs is None else int(jobs)
     if jobs < 1:
-        raise GlpipeError(f"jobs must be at least 1, got {jobs}")
+        raise UsageError(f"jobs must be at least 1, got {jobs}")
     jobs = min(jobs, n)
     if jobs == 1:
         for i, p in enumerate(paths):
@@ -310,7 +310,7 @@ def _client_for(args):
                           "(or pip install 'dask[distributed]')") from None
     if args.dask_local:
         if args.dask_local < 1:
-            raise GlpipeError(f"--dask-local needs at least 1 worker, got {args.dask_local}")
+            raise UsageError(f"--dask-local needs at least 1 worker, got {args.dask_local}")
         cluster = LocalCluster(n_workers=args.dask_local, threads_per_worker=1, processes=True,
                                dashboard_address=":0")
         client = Client(cluster)
@@ -363,21 +363,46 @@ def cmd_batch(args) -> int:
     return 1 if failed else 0
 
 
-def add_parser(sub, size_type, shaders_opt) -> None:
-    b = sub.add_parser("batch", help="render many scene files in parallel (one GL context per core)")
+def add_parser(sub, size_type, shaders_opt, parents=(), output_dir=str, jobs_type=int) -> None:
+    import argparse
+
+    class BackendAction(argparse.Action):
+        """--backend (and --gl-backend, its old name): gl, egl or osmesa choose the GL
+        library, reference the NumPy renderer, both adds the reference and the comparison
+        to the GL render, so `--backend both --backend osmesa` compares OSMesa with the
+        reference. Sets args.backend (gl, reference, both) and args.gl_backend."""
+
+        def __call__(self, parser, ns, value, option_string=None):
+            if value in GL_BACKENDS:
+                ns.gl_backend = value
+                if ns.backend != "both":
+                    ns.backend = "gl"
+            else:
+                ns.backend = value
+
+    b = sub.add_parser("batch", parents=list(parents),
+                       help="render many scene files in parallel (one GL context per core)",
+                       description="Render many scene files in parallel, one process and GL "
+                                   "context per core.")
     b.add_argument("scenes", nargs="+", metavar="SCENE", help="scene files (.toml)")
-    b.add_argument("-o", "--output", required=True, metavar="DIR", help="where the PNGs go")
-    b.add_argument("--size", type=size_type, metavar="WxH")
-    b.add_argument("--backend", default="gl", choices=BACKENDS,
-                   help="gl: SCENE.png; reference: SCENE.png from the NumPy renderer; both: "
-                        "SCENE.gl.png, SCENE.reference.png, SCENE.diff.png and the comparison")
-    b.add_argument("--gl-backend", default="gl", choices=GL_BACKENDS)
-    b.add_argument("-j", "--jobs", type=int, metavar="N",
+    b.add_argument("-o", "--output", required=True, metavar="DIR", type=output_dir,
+                   help="where the PNGs go")
+    b.add_argument("--size", type=size_type, metavar="WxH",
+                   help="image size in pixels, width x height (default: each scene's own)")
+    b.add_argument("--backend", "--gl-backend", action=BackendAction,
+                   choices=GL_BACKENDS + ("reference", "both"),
+                   help="gl (EGL, or $GLPIPE_BACKEND), egl, osmesa: SCENE.png from that GL "
+                        "library; reference: SCENE.png from the NumPy renderer; both: "
+                        "SCENE.gl.png, SCENE.reference.png, SCENE.diff.png and the comparison "
+                        "(with a GL library named too, as in --backend both --backend osmesa). "
+                        "--gl-backend is the old name")
+    b.set_defaults(backend="gl", gl_backend="gl")
+    b.add_argument("-j", "--jobs", type=jobs_type, metavar="N",
                    help=f"worker processes (default: one per core, here {default_jobs()})")
     d = b.add_mutually_exclusive_group()
     d.add_argument("--dask", metavar="ADDRESS", help="run on the Dask scheduler at ADDRESS "
                    "(workers must see the scene files and DIR at the same paths)")
-    d.add_argument("--dask-local", type=int, metavar="N", help="run on a local Dask cluster of N "
+    d.add_argument("--dask-local", type=jobs_type, metavar="N", help="run on a local Dask cluster of N "
                    "worker processes")
     shaders_opt(b)
     b.set_defaults(func=cmd_batch)
