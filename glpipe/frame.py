@@ -37,5 +37,7 @@ class Frame:
         return linear_depth(self.depth, self.near, self.far).astype(np.float32)
 
     def save(self, path) -> None:
-        from PIL import Image
-        Image.fromarray(np.ascontiguousarray(self.color[..., :3])).save(path)
+        """Write the colour image, atomically, in the format the extension names (.png,
+        .jpg, .webp, .bmp, .tif); RGBA with its alpha mask, except JPEG, which has none."""
+        from glpipe.formats.files import save_image
+        save_image(path, self.color)

@@ -1,24 +1,338 @@
-"""Files glpipe reads and writes: every image it writes goes through here.
+"""Files glpipe writes: every write (images, goldens, reports, index.html, results.json)
+goes through here.
 
-Writes are atomic (a temporary file in the target's folder, then one rename), so a
-reader never sees a half-written file and a failed write leaves the old one intact.
+A write goes to a temporary file in the target's own folder (so the final rename never
+crosses filesystems), named ``.<name>.<host>-<pid>-<random>.tmp`` (two processes, even
+on two machines sharing the folder, never share one), is fsynced, and replaces the
+target in one ``os.replace``. A reader sees the old file or the new one, never a
+truncated one; a failed write (a full disk, an exception, Ctrl-C) removes its temporary
+file and leaves the old target as it was; a killed process's temporary file is removed
+by the next write of the same target on the same machine.
+
+``AtomicSet`` replaces several files as one step as far as a filesystem allows: every
+new file is written completely first, then all are renamed in the caller's order, so a
+failure while writing leaves the whole previous set in place.
+
+Images are written in the format their extension names (``IMAGE_FORMATS``); an unknown
+or missing extension is refused with the list. Outputs that are one of the run's inputs
+are refused by ``refuse_inputs``.
 """
 from __future__ import annotations
 
+import contextlib
+import hashlib
+import io
 import os
+import re
+import secrets
+import shutil
+import socket
 from pathlib import Path
+from typing import Iterable
 
 import numpy as np
 
+from glpipe.errors import GlpipeError
 
-def save_png(path: Path, rgb: np.ndarray) -> None:
-    """Write atomically: a temporary file then a rename, so no truncated PNG is left."""
-    from PIL import Image
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+# extension -> Pillow format. JPEG has no alpha channel: RGBA is written as its RGB.
+IMAGE_FORMATS = {".png": "PNG", ".jpg": "JPEG", ".jpeg": "JPEG", ".webp": "WEBP", ".bmp": "BMP",
+                 ".tif": "TIFF", ".tiff": "TIFF"}
+_NO_ALPHA = {"JPEG"}
+# glpipe's images are compared pixel by pixel: keep them as exact as each format allows
+_SAVE_OPTIONS = {"JPEG": {"quality": 95}, "WEBP": {"lossless": True}, "PNG": {}, "BMP": {},
+                 "TIFF": {"compression": "tiff_deflate"}}
+
+
+class OutputPathError(GlpipeError, ValueError):
+    """An output path glpipe refuses before writing anything (a folder, an input of the
+    run, an unknown image extension)."""
+
+
+class WriteError(GlpipeError, OSError):
+    """Writing a file failed (full disk, no permission, ...); the previous file is intact.
+    Also an ``OSError``, with the cause's ``errno``, for callers that catch those."""
+
+    def __init__(self, message: str, err: int | None = None):
+        super().__init__(message)
+        self.errno = err
+
+    def __str__(self) -> str:
+        return self.args[0]
+
+
+def _host_tag() -> str:
+    return hashlib.sha1(socket.gethostname().encode("utf-8", "surrogateescape")).hexdigest()[:6]
+
+
+_HOST = _host_tag()
+
+
+def unique_suffix() -> str:
+    """``<host>-<pid>-<random>``: unique among every process writing into one folder."""
+    return f"{_HOST}-{os.getpid()}-{secrets.token_hex(4)}"
+
+
+def _glob_escape(name: str) -> str:
+    return re.sub(r"([*?\[])", r"[\1]", name)
+
+
+def _pid_alive(pid: int) -> bool:
     try:
-        Image.fromarray(np.ascontiguousarray(rgb)).save(tmp, format="PNG")
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def stale_owner_dead(name: str) -> bool:
+    """Whether a temporary name made by ``unique_suffix`` belongs to a process of this
+    machine that no longer runs (another machine's pids cannot be checked: kept)."""
+    m = re.search(r"([0-9a-f]{6})-(\d+)-[0-9a-f]{8}(?:\.tmp)?$", name)
+    if not m or m.group(1) != _HOST:
+        return False
+    pid = int(m.group(2))
+    return pid != os.getpid() and not _pid_alive(pid)
+
+
+def remove_stale_temps(path) -> list[Path]:
+    """Remove temporary files left beside ``path`` by a dead process of this machine."""
+    path = Path(path)
+    removed = []
+    try:
+        candidates = list(path.parent.glob(f".{_glob_escape(path.name)}.*.tmp"))
+    except OSError:
+        return removed
+    for tmp in candidates:
+        if stale_owner_dead(tmp.name):
+            with contextlib.suppress(FileNotFoundError):
+                tmp.unlink()
+                removed.append(tmp)
+    return removed
+
+
+def check_output(path) -> Path:
+    """The output ``path`` as a Path, refused up front when it cannot be a file: empty, a
+    folder (``-o /tmp``), or under a path that is a file."""
+    if path is None or str(path) == "":
+        raise OutputPathError("the output path is empty; name a file, e.g. -o out.png")
+    path = Path(path)
+    if path.is_dir():
+        raise OutputPathError(f"{path}: is a folder; name a file inside it, e.g. {path / 'out.png'}")
+    for parent in path.absolute().parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise OutputPathError(f"{path}: {parent} is a file, not a folder; choose another output path")
+            break
+    return path
+
+
+def _describe(e: OSError) -> str:
+    return e.strerror or str(e)
+
+
+def _mkdir_parent(path: Path) -> None:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise WriteError(f"{path}: cannot create its folder {path.parent} ({_describe(e)})", e.errno) from None
+
+
+def _write_all(f, data: bytes) -> None:
+    f.write(data)
+
+
+def write_temp(path, data: bytes, writer=None, fsync: bool = True) -> Path:
+    """Write ``data`` completely to a new temporary file beside ``path`` and return it
+    (not yet renamed: ``os.replace(tmp, path)`` or an ``AtomicSet`` does that). On any
+    failure the temporary file is removed and nothing else changed.
+
+    ``writer(file, data)`` does the writing (a test seam)."""
+    path = check_output(path)
+    _mkdir_parent(path)
+    remove_stale_temps(path)
+    tmp = path.with_name(f".{path.name}.{unique_suffix()}.tmp")
+    try:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)   # honours the umask
+    except OSError as e:
+        raise WriteError(f"{path}: cannot write here ({_describe(e)})", e.errno) from None
+    try:
+        with os.fdopen(fd, "wb") as f:
+            (writer or _write_all)(f, data)
+            f.flush()
+            # without it, a power cut after the rename can leave an empty file where the
+            # old one was (delayed allocation); the rename itself is not fsynced: losing it
+            # leaves the previous, complete file
+            if fsync:
+                os.fsync(f.fileno())
+    except BaseException as e:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        if isinstance(e, OSError) and not isinstance(e, WriteError):
+            raise WriteError(f"{path}: writing failed ({_describe(e)}); the previous file is "
+                             "unchanged", e.errno) from e
         raise
+    return tmp
+
+
+def _replace(tmp: Path, path: Path) -> None:
+    try:
+        os.replace(tmp, path)
+    except OSError as e:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise WriteError(f"{path}: cannot replace it ({_describe(e)}); the previous file is "
+                         "unchanged", e.errno) from None
+
+
+def write_bytes(path, data: bytes, writer=None, fsync: bool = True) -> Path:
+    """Write ``data`` to ``path`` atomically (see the module's docstring)."""
+    path = Path(path)
+    _replace(write_temp(path, data, writer, fsync), path)
+    return path
+
+
+def write_text(path, text: str, fsync: bool = True) -> Path:
+    return write_bytes(path, text.encode("utf-8"), fsync=fsync)
+
+
+def image_format(path) -> str:
+    """The Pillow format ``path``'s extension names; an OutputPathError listing the
+    supported extensions otherwise."""
+    ext = Path(path).suffix.lower()
+    fmt = IMAGE_FORMATS.get(ext)
+    if fmt is None:
+        what = f"{ext!r} is not an image format glpipe writes" if ext else "has no extension"
+        raise OutputPathError(f"{path}: {what}; end the name with one of "
+                              f"{', '.join(IMAGE_FORMATS)} (the extension picks the format)")
+    return fmt
+
+
+def image_format_checked(path) -> Path:
+    """``check_output`` and ``image_format`` in one: a Path glpipe can write an image to."""
+    path = check_output(path)
+    image_format(path)
+    return path
+
+
+def encode_image(image: np.ndarray, fmt: str = "PNG") -> bytes:
+    """An (H, W), (H, W, 3) or (H, W, 4) uint8 image encoded in memory (so a failure
+    while encoding writes nothing). RGBA keeps its alpha except in JPEG."""
+    from PIL import Image
+    arr = np.ascontiguousarray(image)
+    if arr.dtype != np.uint8:
+        raise GlpipeError(f"images are written from uint8 arrays, got {arr.dtype}")
+    if arr.ndim == 3 and arr.shape[2] == 4 and fmt in _NO_ALPHA:
+        arr = np.ascontiguousarray(arr[..., :3])
+    buf = io.BytesIO()
+    Image.fromarray(arr).save(buf, format=fmt, **_SAVE_OPTIONS.get(fmt, {}))
+    return buf.getvalue()
+
+
+def save_image(path, image: np.ndarray, writer=None) -> Path:
+    """Write ``image`` atomically in the format ``path``'s extension names."""
+    path = check_output(path)
+    return write_bytes(path, encode_image(image, image_format(path)), writer)
+
+
+def save_png(path, image: np.ndarray) -> Path:
+    """Kept for callers of the PNG-only days: the extension decides, as in ``save_image``."""
+    return save_image(path, image)
+
+
+# ------------------------------------------------------------------ several files at once
+class AtomicSet:
+    """New versions of several files, replaced together::
+
+        with AtomicSet() as s:
+            s.add_bytes(out / "index.html", page)
+            s.add_bytes(out / "results.json", data)     # renamed last
+        # leaving the block without an exception renames them all, in the order added
+
+    Every file is complete on disk before the first rename, so a failure while writing
+    (a full disk) leaves the previous set untouched; the renames that follow do not
+    allocate space. ``add_file`` adopts a file already written elsewhere on the same
+    filesystem (a staging folder)."""
+
+    def __init__(self):
+        self._pending: list[tuple[Path, Path, bool]] = []   # (source, target, source is a temp)
+
+    def add_bytes(self, path, data: bytes) -> None:
+        path = Path(path)
+        self._pending.append((write_temp(path, data), path, True))
+
+    def add_file(self, source, path) -> None:
+        self._pending.append((Path(source), check_output(path), False))
+
+    def commit(self) -> None:
+        pending, self._pending = self._pending, []
+        for i, (src, dst, _) in enumerate(pending):
+            try:
+                os.replace(src, dst)
+            except OSError as e:
+                self._pending = pending[i + 1:]
+                self.abort()
+                raise WriteError(f"{dst}: cannot replace it ({_describe(e)})", e.errno) from None
+
+    def abort(self) -> None:
+        for src, _, temp in self._pending:
+            if temp:
+                with contextlib.suppress(OSError):
+                    os.unlink(src)
+        self._pending = []
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, kind, value, tb):
+        if kind is None:
+            self.commit()
+        else:
+            self.abort()
+        return False
+
+
+def make_staging_dir(parent, label: str) -> Path:
+    """A new private folder ``parent/.<label>.<host>-<pid>-<random>`` to render into before
+    an ``AtomicSet`` moves the files into ``parent``; folders of dead processes of the same
+    label are removed first."""
+    parent = Path(parent)
+    with contextlib.suppress(OSError):
+        for old in parent.glob(f".{_glob_escape(label)}.*"):
+            if old.is_dir() and not old.is_symlink() and stale_owner_dead(old.name):
+                shutil.rmtree(old, ignore_errors=True)
+    d = parent / f".{label}.{unique_suffix()}"
+    try:
+        d.mkdir(parents=True)
+    except OSError as e:
+        raise WriteError(f"{parent}: cannot create a folder in it ({_describe(e)})", e.errno) from None
+    return d
+
+
+# ----------------------------------------------------------------------- outputs vs inputs
+def _key(p: Path):
+    """(device, inode) for an existing file (hard links, symlinks and case-insensitive
+    names alike, as os.path.samefile), else the resolved path."""
+    try:
+        st = p.stat()
+        return ("inode", st.st_dev, st.st_ino)
+    except OSError:
+        return ("path", str(p.resolve(strict=False)))
+
+
+def refuse_inputs(outputs: Iterable, inputs: Iterable, what: str = "output") -> None:
+    """Raise OutputPathError if any of ``outputs`` is the same file as one of ``inputs``
+    (a scene, texture, mesh, shader or image the run reads), before anything is written.
+    One stat per path, so a gallery of hundreds of scenes checks in linear time."""
+    known = {}
+    for p in inputs:
+        if p is not None and str(p) != "":
+            known.setdefault(_key(Path(p)), Path(p))
+    for out in outputs:
+        if out is None or str(out) == "":
+            continue
+        hit = known.get(_key(Path(out)))
+        if hit is not None:
+            raise OutputPathError(f"{out}: the {what} would overwrite {hit}, an input of this run; "
+                                  "choose another output path")

@@ -12,7 +12,9 @@ call or in ``[tool.glpipe]`` of the rootdir's pyproject.toml).
 
 Options: ``--glpipe-update`` writes missing or changed goldens; ``--glpipe-results DIR``
 (default ``<rootdir>/glpipe-results``) is where failures' images, figures and the run's
-``glpipe-report.html`` go. Ini option ``glpipe_golden_dir`` (default ``golden``, relative
+``glpipe-report.html`` go; glpipe lists the files it makes there in ``.glpipe-results``
+and deletes only those at the next run, and refuses a folder that is neither empty nor
+its own. Ini option ``glpipe_golden_dir`` (default ``golden``, relative
 to each test file's directory). Works under pytest-xdist: each worker renders with its
 own GL context and writes to its own subdirectory; the controller writes the report.
 """
@@ -71,7 +73,12 @@ def pytest_configure(config):
     else:
         results = _results_dir(config)
         worker = "main"
-        _rg.clear_results(results)       # this run's report lists this run's failures only
+        try:
+            # this run's report lists this run's failures only; only glpipe's own files go,
+            # and a folder that is neither empty nor glpipe's is refused before any test
+            _rg.clear_results(results)
+        except GlpipeError as e:
+            raise pytest.UsageError(f"--glpipe-results: {e}") from None
     config.stash[_STATE] = _State(config, results, worker, policy)
 
 

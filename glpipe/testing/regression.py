@@ -18,8 +18,10 @@ pyproject.toml (a call's argument wins, then the file, then the default):
 * ``flip``: a threshold on NVIDIA FLIP's mean error (the ``flip-evaluator`` package,
   ``pip install 'glpipe[flip]'``); when set, it replaces the colour/pixels/position test.
 
-Everything written is written atomically (a temporary file in the same directory, then
-``os.replace``), so an interrupted run never leaves a truncated golden.
+Everything written is written atomically (``glpipe.formats.files``: a unique temporary
+file in the same directory, then ``os.replace``), so an interrupted run never leaves a
+truncated golden. In the results folder glpipe keeps a manifest of the files it made and
+deletes only those; it refuses a folder that is neither empty nor its own.
 """
 from __future__ import annotations
 
@@ -31,9 +33,7 @@ import io
 import json
 import os
 import re
-import secrets
 import shlex
-import shutil
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -42,9 +42,10 @@ import numpy as np
 
 from glpipe.testing.comparison import DEPTH_TOLERANCE, compare_arrays, compare_frames, policy_for
 from glpipe.errors import GlpipeError
+from glpipe.formats import files
 
 REPORT_NAME = "glpipe-report.html"
-MARKER = ".glpipe-results"          # marks a results directory glpipe may clear
+MARKER = ".glpipe-results"          # the manifest: the files glpipe made in a results folder
 FIGURES = "figures.json"
 UPDATES = "_updates"
 UPDATE_OPTION = "--glpipe-update"
@@ -152,67 +153,27 @@ def _write_all(f, data: bytes) -> None:
     f.write(data)
 
 
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
-def _temp_files(path: Path):
-    return path.parent.glob(f".{glob_escape(path.name)}.*.tmp")
-
-
 def glob_escape(name: str) -> str:
     return re.sub(r"([*?\[])", r"[\1]", name)
 
 
-def remove_stale_temps(path: Path) -> list[Path]:
-    """Remove temporary files left beside ``path`` by a process that no longer runs."""
-    removed = []
-    for tmp in _temp_files(path):
-        m = re.search(r"\.(\d+)-[0-9a-f]+\.tmp$", tmp.name)
-        if m and int(m.group(1)) != os.getpid() and not _pid_alive(int(m.group(1))):
-            with contextlib.suppress(FileNotFoundError):
-                tmp.unlink()
-                removed.append(tmp)
-    return removed
+remove_stale_temps = files.remove_stale_temps
 
 
 def write_atomic(path, data: bytes, writer=None) -> Path:
-    """Write ``data`` to ``path`` through a temporary file in the same directory and a rename.
+    """Write ``data`` to ``path`` through ``glpipe.formats.files.write_bytes`` (a unique
+    temporary file in the same folder, fsync, one rename).
 
     ``writer(file, data)`` does the writing (a test seam). If it raises, the temporary file
     is removed and ``path`` is left as it was; if the process is killed, the old ``path``
     is intact and the next write removes the dead process's temporary file.
     """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    remove_stale_temps(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}-{secrets.token_hex(4)}.tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)   # honours the umask
-    try:
-        with os.fdopen(fd, "wb") as f:
-            (writer or _write_all)(f, data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-    return path
+    return files.write_bytes(path, data, writer=writer or _write_all)
 
 
 def png_bytes(image: np.ndarray) -> bytes:
     """Encode an (H, W, 3|4) uint8 image as PNG in memory (so a crash while encoding writes nothing)."""
-    from PIL import Image
-    buf = io.BytesIO()
-    Image.fromarray(np.ascontiguousarray(image)).save(buf, format="PNG")
-    return buf.getvalue()
+    return files.encode_image(image, "PNG")
 
 
 def npy_bytes(array: np.ndarray) -> bytes:
@@ -609,42 +570,41 @@ def _record_dirname(nodeid: str, name: str, golden: Path) -> str:
     return f"{sanitize(name.replace('/', '_'), 80)}-{_short_hash(nodeid + chr(0) + str(golden))}"
 
 
-def _ensure_results_dir(ctx: CheckContext) -> Path:
-    ctx.results_dir.mkdir(parents=True, exist_ok=True)
-    marker = ctx.results_dir / MARKER
-    if not marker.exists():
-        with contextlib.suppress(OSError):
-            marker.write_text("written by glpipe's pytest plugin; cleared at the start of each run\n")
-    wdir = ctx.results_dir / sanitize(ctx.worker)
-    wdir.mkdir(exist_ok=True)
-    return wdir
+def _ensure_results_dir(ctx: CheckContext) -> tuple[ResultsDir, str]:
+    """The results folder, claimed, and this worker's subfolder in it (relative)."""
+    rd = ResultsDir(ctx.results_dir)
+    rd.claim()
+    wdir = sanitize(ctx.worker)
+    rd.mkdir(wdir)
+    return rd, wdir
 
 
 def _write_record(ctx: CheckContext, name: str, golden: Path, failures: list) -> Path:
-    d = _ensure_results_dir(ctx) / _record_dirname(ctx.nodeid, name, golden)
-    if d.exists():
-        shutil.rmtree(d)
-    d.mkdir()
+    rd, wdir = _ensure_results_dir(ctx)
+    rel = f"{wdir}/{_record_dirname(ctx.nodeid, name, golden)}"
+    rd.remove_under(rel)           # an earlier record of this check: only glpipe's files in it
+    d = rd.mkdir(rel)
     out = []
     for f in failures:
         imgs = []
         for label, fname, arr in f["images"]:
-            save_png(d / fname, arr)
+            rd.write(f"{rel}/{fname}", png_bytes(arr))
             imgs.append({"label": label, "file": _rel(d / fname, ctx.results_dir)})
         for fname, arr in f.get("arrays", []):
-            save_npy(d / fname, arr)
+            rd.write(f"{rel}/{fname}", npy_bytes(arr))
         out.append({"kind": f["kind"], "title": f["title"], "summary": f["summary"],
                     "message": f["message"], "images": imgs, "figures": _jsonable(f["figures"])})
     record = {"nodeid": ctx.nodeid, "name": name, "golden": str(golden), "worker": ctx.worker,
               "failures": out}
-    write_atomic(d / FIGURES, json.dumps(record, indent=2).encode())
+    rd.write(f"{rel}/{FIGURES}", json.dumps(record, indent=2).encode())
     return d
 
 
 def _write_updates(ctx: CheckContext, name: str, golden: Path, updated: list) -> None:
-    d = _ensure_results_dir(ctx) / UPDATES
-    d.mkdir(exist_ok=True)
-    write_atomic(d / f"{_record_dirname(ctx.nodeid, name, golden)}.json", json.dumps(updated, indent=2).encode())
+    rd, wdir = _ensure_results_dir(ctx)
+    rd.mkdir(f"{wdir}/{UPDATES}")
+    rd.write(f"{wdir}/{UPDATES}/{_record_dirname(ctx.nodeid, name, golden)}.json",
+             json.dumps(updated, indent=2).encode())
 
 
 def _jsonable(obj):
@@ -662,31 +622,170 @@ def _jsonable(obj):
 # ---------------------------------------------------------------------------------------
 # the run's results directory and report
 
+class ResultsDir:
+    """A results folder and its manifest (``MARKER``): every file and folder glpipe made
+    in it, one JSON line each, recorded before it is made. glpipe writes only into a
+    folder that is new, empty or has a manifest, and deletes only what the manifest lists
+    (so a folder of the user's, or a user's file put inside glpipe's folder, survives).
+
+    xdist workers share one manifest: each entry is one ``O_APPEND`` write of one short
+    line, which a local filesystem does not interleave."""
+
+    HEADER = "# glpipe results folder: the paths below are glpipe's; it deletes only those\n"
+
+    def __init__(self, root):
+        self.root = Path(root)
+        self.manifest = self.root / MARKER
+
+    # ownership
+    def state(self) -> str:
+        """"absent", "empty", "ours" or "foreign"."""
+        if not self.root.exists():
+            return "absent"
+        if not self.root.is_dir():
+            return "foreign"
+        if self.manifest.is_file() and not self.manifest.is_symlink():
+            try:
+                with open(self.manifest, encoding="utf-8") as f:
+                    head = f.readline()
+            except (OSError, UnicodeDecodeError):
+                return "foreign"
+            # empty: another process is creating it (between its O_EXCL and its write)
+            return "ours" if head in ("", self.HEADER) else "foreign"
+        others = [n for n in os.listdir(self.root) if not n.startswith(MARKER + ".")]
+        return "foreign" if others else "empty"
+
+    def refusal(self) -> str:
+        legacy = self.manifest.is_file()
+        why = ("has a .glpipe-results marker of an older glpipe, without the list of its own "
+               "files" if legacy else "is not empty and is not a glpipe results folder")
+        return (f"{self.root} {why}; glpipe will not write or delete anything in it: pass "
+                f"--glpipe-results with a new or empty folder (or delete this one yourself)")
+
+    def claim(self) -> None:
+        """Make the folder glpipe's (new or empty) or check that it is; GlpipeError if not."""
+        st = self.state()
+        if st == "ours":
+            return
+        if st == "foreign":
+            raise GlpipeError(self.refusal())
+        try:
+            self.root.mkdir(parents=True, exist_ok=True)
+            fd = os.open(self.manifest, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+        except FileExistsError:      # another worker claimed it first
+            if self.state() != "ours":
+                raise GlpipeError(self.refusal()) from None
+            return
+        except OSError as e:
+            raise GlpipeError(f"{self.root}: cannot create the results folder ({e.strerror})") from None
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(self.HEADER)
+
+    # entries
+    def _record(self, kind: str, rel: str) -> None:
+        line = json.dumps({kind: rel}) + "\n"
+        fd = os.open(self.manifest, os.O_WRONLY | os.O_APPEND)
+        try:
+            os.write(fd, line.encode("utf-8"))
+        finally:
+            os.close(fd)
+
+    def entries(self) -> list[tuple[str, str]]:
+        """[(kind "f" or "d", relative path)] as listed, unsafe entries left out."""
+        out = []
+        try:
+            text = self.manifest.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError):
+            return out
+        for line in text.splitlines()[1:]:
+            with contextlib.suppress(ValueError, AttributeError):
+                (kind, rel), = json.loads(line).items()
+                if kind in ("f", "d") and self._safe(rel):
+                    out.append((kind, rel))
+        return out
+
+    def _safe(self, rel: str) -> bool:
+        """A relative path inside the folder whose parents are real folders, not links
+        (a link put in place of one of glpipe's folders must not lead a delete outside)."""
+        parts = rel.split("/")
+        if not rel or rel.startswith("/") or any(p in ("", ".", "..") for p in parts):
+            return False
+        p = self.root
+        for part in parts[:-1]:
+            p = p / part
+            if p.is_symlink():
+                return False
+        return True
+
+    def mkdir(self, rel: str) -> Path:
+        p = self.root
+        done = []
+        for part in rel.split("/"):
+            done.append(part)
+            p = p / part
+            if not p.is_dir():
+                self._record("d", "/".join(done))
+                p.mkdir(exist_ok=True)
+        return p
+
+    def write(self, rel: str, data: bytes) -> Path:
+        self._record("f", rel)
+        return write_atomic(self.root / rel, data)
+
+    def remove_under(self, prefix: str = "") -> None:
+        """Delete the listed files under ``prefix`` (everything: ""), then the listed
+        folders that are left empty; whatever else is there stays."""
+        entries = self.entries()
+        inside = (lambda rel: True) if not prefix else (
+            lambda rel: rel == prefix or rel.startswith(prefix + "/"))
+        for kind, rel in entries:
+            if kind == "f" and inside(rel):
+                p = self.root / rel
+                if p.is_symlink() or p.is_file():
+                    with contextlib.suppress(OSError):
+                        p.unlink()
+        for rel in sorted({r for k, r in entries if k == "d" and inside(r)},
+                          key=lambda r: r.count("/"), reverse=True):
+            with contextlib.suppress(OSError):
+                (self.root / rel).rmdir()      # only when empty
+
+    def reset(self) -> None:
+        """Start a run: delete what the last run listed; the manifest keeps only folders
+        that are still there (a user's file inside them kept them)."""
+        self.remove_under("")
+        keep = [(k, r) for k, r in self.entries() if (self.root / r).exists() or (self.root / r).is_symlink()]
+        files.write_text(self.manifest, self.HEADER + "".join(json.dumps({k: r}) + "\n" for k, r in keep))
+
+    def listed(self, kind: str = "f") -> list[Path]:
+        return [self.root / r for k, r in self.entries() if k == kind]
+
+
 def clear_results(results_dir: Path) -> None:
-    """Remove a previous run's records and report, only from a directory glpipe marked."""
-    results_dir = Path(results_dir)
-    if not (results_dir / MARKER).is_file():
-        return
-    for entry in results_dir.iterdir():
-        if entry.is_dir() and not entry.is_symlink() and (
-                entry.name in ("main", UPDATES) or re.fullmatch(r"gw\d+", entry.name)):
-            shutil.rmtree(entry, ignore_errors=True)
-    with contextlib.suppress(FileNotFoundError):
-        (results_dir / REPORT_NAME).unlink()
+    """Remove a previous run's records and report: only the files glpipe's manifest lists.
+    A folder that exists, is not empty and is not glpipe's is refused (GlpipeError)."""
+    rd = ResultsDir(results_dir)
+    st = rd.state()
+    if st == "foreign":
+        raise GlpipeError(rd.refusal())
+    if st == "ours":
+        rd.reset()
 
 
 def collect(results_dir: Path) -> tuple[list, list]:
-    """(failure records, updates) written by every worker of this run, sorted by test id."""
-    results_dir = Path(results_dir)
+    """(failure records, updates) written by every worker of this run, sorted by test id:
+    only files the manifest lists, so nothing of the user's is read as a record."""
+    rd = ResultsDir(results_dir)
     records, updates = [], []
-    if not results_dir.is_dir():
+    if rd.state() != "ours":
         return records, updates
-    for f in sorted(results_dir.glob(f"*/*/{FIGURES}")):
-        with contextlib.suppress(OSError, ValueError):
-            records.append(json.loads(f.read_text()))
-    for f in sorted(results_dir.glob(f"*/{UPDATES}/*.json")):
-        with contextlib.suppress(OSError, ValueError):
-            updates.extend(json.loads(f.read_text()))
+    for f in sorted(set(rd.listed("f"))):
+        rel = f.relative_to(rd.root).parts
+        if len(rel) == 3 and rel[2] == FIGURES:
+            with contextlib.suppress(OSError, ValueError):
+                records.append(json.loads(f.read_text()))
+        elif len(rel) == 3 and rel[1] == UPDATES and f.suffix == ".json":
+            with contextlib.suppress(OSError, ValueError):
+                updates.extend(json.loads(f.read_text()))
     records.sort(key=lambda r: (r["nodeid"], r["name"]))
     updates.sort(key=lambda u: (u["nodeid"], u["path"]))
     return records, updates
@@ -721,5 +820,6 @@ def write_report(results_dir: Path, records: list, updates: list) -> Path:
     page = (f'<!doctype html><html><head><meta charset="utf-8"><title>glpipe render regressions</title>'
             f'<style>{_CSS}</style></head><body><h1>glpipe render regressions</h1>'
             f'<p>{len(records)} failing checks, {len(updates)} goldens written.</p>{"".join(parts)}</body></html>')
-    results_dir.mkdir(parents=True, exist_ok=True)
-    return write_atomic(results_dir / REPORT_NAME, page.encode("utf-8"))
+    rd = ResultsDir(results_dir)
+    rd.claim()
+    return rd.write(REPORT_NAME, page.encode("utf-8"))

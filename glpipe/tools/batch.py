@@ -71,25 +71,31 @@ def output_names(stem: str, backend: str) -> list[str]:
 def render_one(path, out_dir, size=None, backend="gl", shaders=None, gl_backend="gl") -> dict:
     """Render one scene file and write its PNGs into ``out_dir``; never raises.
 
-    Returns {"scene": stem, "path", "ok", "error", "paths", "figures", "meta"}:
+    Returns {"scene": stem, "path", "ok", "error", "paths", "figures", "meta", "inputs"}:
     ``ok`` is False when the scene failed (``error`` says why) or, for
     ``backend="both"``, when GL and the reference disagree; ``figures`` is the
     comparison's ``as_dict()`` for "both", else None; ``meta`` holds the description,
-    GL renderer, backend and per-backend milliseconds.
+    GL renderer, backend and per-backend milliseconds; ``inputs`` the files the scene
+    read. An output that would overwrite one of those inputs fails the scene unwritten.
     """
     import glpipe
-    from glpipe.formats.files import save_png
+    from glpipe.formats.files import refuse_inputs, save_image
     from glpipe.testing.comparison import policy_for
+    from glpipe.tools.watch import run_inputs
     path = Path(path)
     out_dir = Path(out_dir)
     res = {"scene": path.stem, "path": str(path), "ok": False, "error": None, "paths": [],
-           "figures": None, "meta": {}}
+           "figures": None, "meta": {}, "inputs": [str(path)]}
     t0 = time.perf_counter()
     try:
         scene = glpipe.load_scene(path)
         w, h = size or (scene.width, scene.height)
         meta = {"description": scene.description}
         names = output_names(path.stem, backend)
+        inputs = run_inputs(path, scene, shaders, "reference" if backend == "reference" else "gl")
+        res["inputs"] = sorted(str(p) for p in inputs)
+        # before rendering: a texture or mesh beside the scene may carry an output's name
+        refuse_inputs([out_dir / n for n in names], inputs)
         if backend == "both":
             gl = glpipe.render(scene, w, h, backend=gl_backend, shaders=shaders)
             ref = glpipe.render(scene, w, h, backend="reference")
@@ -108,7 +114,7 @@ def render_one(path, out_dir, size=None, backend="gl", shaders=None, gl_backend=
                         ms=1000 * sum(frame.timings.values()))
             agree = True
         for name, img in zip(names, images):
-            save_png(out_dir / name, img)
+            save_image(out_dir / name, img)
             res["paths"].append(str(out_dir / name))
         res["meta"] = meta
         res["ok"] = agree
@@ -192,6 +198,11 @@ def render_batch(paths: Iterable, out_dir, size=None, backend: str = "gl", jobs:
         raise GlpipeError(f"unknown GL backend {gl_backend!r}; use one of {', '.join(GL_BACKENDS)}")
     paths = _check_paths(paths)
     out_dir = Path(out_dir).absolute()
+    from glpipe.formats.files import OutputPathError, refuse_inputs
+    if out_dir.exists() and not out_dir.is_dir():
+        raise OutputPathError(f"{out_dir}: is a file; the output must be a folder (new or existing)")
+    # one scene's PNG over another scene file (each scene's own textures: in render_one)
+    refuse_inputs([out_dir / n for p in paths for n in output_names(p.stem, backend)], paths)
     out_dir.mkdir(parents=True, exist_ok=True)
     if shaders is not None:
         from glpipe.gl.shaders import shader_dir

@@ -14,7 +14,7 @@ import numpy as np
 
 from glpipe.testing.comparison import policy_for
 from glpipe.errors import GlpipeError
-from glpipe.formats.files import save_png
+from glpipe.formats.files import check_output, image_format, refuse_inputs, save_image
 from glpipe.tools import batch, gallery, progress, watch
 
 
@@ -37,11 +37,13 @@ def _render(scene, size, backend, shaders):
 
 def cmd_render(args) -> int:
     import glpipe
+    out = check_output(args.output)
     scene = glpipe.load_scene(args.scene)
+    refuse_inputs([out], watch.run_inputs(args.scene, scene, args.shaders, args.backend))
+    image_format(out)
     t = time.perf_counter()
     frame = _render(scene, args.size, args.backend, args.shaders)
-    out = Path(args.output)
-    save_png(out, frame.color[..., :3])
+    save_image(out, frame.color[..., :3])
     print(f"{out}: {frame.width}x{frame.height}, {frame.backend} ({frame.renderer}), "
           f"{time.perf_counter() - t:.3f} s")
     return 0
@@ -49,14 +51,17 @@ def cmd_render(args) -> int:
 
 def cmd_check(args) -> int:
     import glpipe
+    diff_path = check_output(args.diff or Path(args.scene).with_suffix(".diff.png").name)
     scene = glpipe.load_scene(args.scene)
+    refuse_inputs([diff_path], watch.run_inputs(args.scene, scene, args.shaders, args.gl_backend),
+                  what="diff image")
+    image_format(diff_path)
     gl = _render(scene, args.size, args.gl_backend, args.shaders)
     ref = _render(scene, args.size, "reference", None)
     result = glpipe.compare(gl, ref, **policy_for(scene))
     print(f"{args.scene}: {gl.backend} ({gl.renderer}) vs reference")
     print(result.summary())
-    diff_path = Path(args.diff or Path(args.scene).with_suffix(".diff.png").name)
-    save_png(diff_path, result.diff_image)
+    save_image(diff_path, result.diff_image)
     print(f"diff image: {diff_path}")
     if not result:
         print("The GL image and the reference disagree. If you are experimenting with your own "
@@ -79,6 +84,9 @@ def cmd_compare(args) -> int:
         except OSError as e:  # PIL.UnidentifiedImageError is an OSError
             raise GlpipeError(f"{path}: cannot read the image ({e})") from None
 
+    if args.diff is not None:
+        refuse_inputs([check_output(args.diff)], [args.a, args.b], what="diff image")
+        image_format(args.diff)
     a, b = load(args.a), load(args.b)
     try:
         result = compare_arrays(a, b, color_tolerance=args.tolerance)
@@ -86,7 +94,7 @@ def cmd_compare(args) -> int:
         raise GlpipeError(f"{args.a} vs {args.b}: {e}") from None
     print(result.summary())
     if args.diff:
-        save_png(Path(args.diff), result.diff_image)
+        save_image(Path(args.diff), result.diff_image)
         print(f"diff image: {args.diff}")
     return 0 if result else 1
 

@@ -3,8 +3,9 @@ from __future__ import annotations
 
 import html
 import json
-import os
+import shutil
 from pathlib import Path
+from urllib.parse import quote
 
 from glpipe.errors import GlpipeError
 
@@ -18,27 +19,41 @@ def example_dir() -> Path:
 
 
 def cmd_gallery(args) -> int:
-    from glpipe.tools.batch import render_batch
+    from glpipe.formats.files import OutputPathError, make_staging_dir, refuse_inputs
+    from glpipe.tools.batch import output_names, render_batch
     from glpipe.tools.progress import Progress, state
     out = Path(args.output)
-    out.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise OutputPathError(f"{out}: is a file; the gallery's output must be a folder")
     scenes = [Path(p) for p in args.scenes] or sorted(example_dir().glob("*.toml"))
-    # GL, reference and the comparison per scene in the worker pool; the page here
-    results = render_batch(scenes, out, size=args.size, backend="both", jobs=args.jobs,
-                           shaders=args.shaders, gl_backend=args.gl_backend,
-                           on_result=Progress(label="glpipe gallery", plain=False))
-    rows, errors, failed = [], [], 0
-    for r in results:
-        if state(r) == "ERROR":
-            errors.append(r["error"])
-            continue
-        failed += not r["ok"]
-        m = r["meta"]
-        rows.append({"scene": r["scene"], "description": m["description"], "renderer": m["renderer"],
-                     "backend": m["backend"], **r["figures"],
-                     "gl_ms": m["gl_ms"], "reference_ms": m["reference_ms"]})
-    (out / "results.json").write_text(json.dumps(rows, indent=2, default=str))
-    write_index(out, rows)
+    pages = [out / "index.html", out / "results.json"]
+    refuse_inputs([out / n for p in scenes for n in output_names(p.stem, "both")] + pages, scenes)
+    out.mkdir(parents=True, exist_ok=True)
+    # Render into a private folder beside the old gallery; only when every new file is
+    # complete are they renamed into place (a failure before leaves the old gallery whole)
+    stage = make_staging_dir(out, "glpipe-gallery")
+    try:
+        # GL, reference and the comparison per scene in the worker pool; the page here
+        results = render_batch(scenes, stage, size=args.size, backend="both", jobs=args.jobs,
+                               shaders=args.shaders, gl_backend=args.gl_backend,
+                               on_result=Progress(label="glpipe gallery", plain=False))
+        rows, errors, failed, moves, inputs = [], [], 0, [], []
+        for r in results:
+            inputs += r.get("inputs") or [r["path"]]
+            if state(r) == "ERROR":
+                errors.append(r["error"])
+                continue
+            failed += not r["ok"]
+            moves += [(Path(p), out / Path(p).name) for p in r["paths"]]
+            m = r["meta"]
+            rows.append({"scene": r["scene"], "description": m["description"], "renderer": m["renderer"],
+                         "backend": m["backend"], **r["figures"],
+                         "gl_ms": m["gl_ms"], "reference_ms": m["reference_ms"]})
+        # the textures and meshes the scenes read are known now, before anything moves
+        refuse_inputs([dst for _, dst in moves] + pages, inputs)
+        write_gallery(out, rows, moves)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
     for r in rows:
         print(f"{'ok  ' if r['ok'] else 'FAIL'} {r['scene']:<24} exact {100 * r['exact_fraction']:.3f}%  "
               f"max diff {r['max_color_diff']}/255  coverage {r['coverage_a']} vs {r['coverage_b']}")
@@ -49,7 +64,38 @@ def cmd_gallery(args) -> int:
     return 1 if failed else 0
 
 
+def write_gallery(out: Path, rows, moves=()) -> None:
+    """Put a new gallery in place: ``moves`` (staged image, final path) pairs, then
+    index.html, then results.json, as one AtomicSet.
+
+    Every new file is complete before the first rename, so a failure while writing (a
+    full disk) leaves the previous images, index.html and results.json untouched and
+    consistent. The renames then go images, index.html, results.json: results.json is the
+    record scripts read, renamed last, so a results.json never describes a page or images
+    that are not in place yet (a process killed between two renames leaves at worst a new
+    page over an old results.json, which is rewritten by the next run)."""
+    from glpipe.formats.files import AtomicSet
+    with AtomicSet() as s:
+        for src, dst in moves:
+            s.add_file(src, dst)
+        s.add_bytes(out / "index.html", index_html(rows).encode("utf-8"))
+        s.add_bytes(out / "results.json", json.dumps(rows, indent=2, default=str).encode("utf-8"))
+
+
 def write_index(out: Path, rows) -> None:
+    """Write ``out/index.html`` alone, atomically."""
+    from glpipe.formats.files import write_text
+    write_text(Path(out) / "index.html", index_html(rows))
+
+
+def _src(name: str) -> str:
+    """A file name as an attribute value: URL-quoted (``#``, ``%``, ``?`` are URL syntax),
+    then HTML-escaped."""
+    return html.escape(quote(name, safe=""))
+
+
+def index_html(rows) -> str:
+    """The gallery page for ``rows`` (the rows of results.json)."""
     cards = []
     for r in rows:
         s = html.escape(r["scene"])
@@ -58,9 +104,9 @@ def write_index(out: Path, rows) -> None:
 <h2>{s} <small>{status}</small></h2>
 <p class="desc">{html.escape(r['description'] or '')}</p>
 <div class="imgs">
-<figure><img src="{s}.gl.png" alt="{s} GL"><figcaption>GL: {html.escape(r['renderer'])}</figcaption></figure>
-<figure><img src="{s}.reference.png" alt="{s} reference"><figcaption>reference (NumPy)</figcaption></figure>
-<figure><img src="{s}.diff.png" alt="{s} diff"><figcaption>difference (amplified)</figcaption></figure>
+<figure><img src="{_src(r['scene'] + '.gl.png')}" alt="{s} GL"><figcaption>GL: {html.escape(r['renderer'])}</figcaption></figure>
+<figure><img src="{_src(r['scene'] + '.reference.png')}" alt="{s} reference"><figcaption>reference (NumPy)</figcaption></figure>
+<figure><img src="{_src(r['scene'] + '.diff.png')}" alt="{s} diff"><figcaption>difference (amplified)</figcaption></figure>
 </div>
 <table class="figures" data-ok="{'true' if r['ok'] else 'false'}" data-exact-fraction="{r['exact_fraction']!r}" \
 data-max-color-diff="{r['max_color_diff']}" data-coverage-a="{r['coverage_a']}" data-coverage-b="{r['coverage_b']}" \
@@ -76,6 +122,4 @@ td,th{{padding:0 .6em;text-align:left}} small{{color:#666}}</style></head><body>
 <h1>glpipe gallery</h1><p>Each scene rendered by the GLSL shaders and by the NumPy reference, compared pixel by pixel.</p>
 {''.join(cards)}
 </body></html>"""
-    tmp = out / ".index.html.tmp"
-    tmp.write_text(page, encoding="utf-8")
-    os.replace(tmp, out / "index.html")
+    return page

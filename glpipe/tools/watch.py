@@ -99,6 +99,15 @@ def shader_dependencies(shaders=None) -> tuple[set[Path], set[Path]]:
     return files, dirs
 
 
+def run_inputs(scene_path, scene=None, shaders=None, backend: str = "gl") -> set[Path]:
+    """Every file a render of the scene reads (the scene's files and, for GL, the shaders):
+    what an output must not overwrite."""
+    files = scene_dependencies(scene_path, scene)
+    if backend != "reference":
+        files |= shader_dependencies(shaders)[0]
+    return files
+
+
 def _stamp(p: Path, checksum: bool = True):
     try:
         st = p.stat()
@@ -187,7 +196,7 @@ class Watcher:
         """Load, render, compare, write. Any error is printed; returns whether the
         image was written."""
         import glpipe
-        from glpipe.formats.files import save_png
+        from glpipe.formats.files import refuse_inputs, save_image
         from glpipe.testing.comparison import policy_for
         self.renders += 1
         n = self.renders
@@ -217,7 +226,9 @@ class Watcher:
                 r = glpipe.compare(frame, ref, **policy_for(scene))
                 figures = (f" {'AGREE' if r else 'DIFFER'} exact {100 * r.exact_fraction:.3f}%  "
                            f"max diff {r.max_color_diff}/255  coverage {r.coverage_a} vs {r.coverage_b}")
-            save_png(self.output, frame.color[..., :3])
+            # the scene may have come to name the output as a texture since the start
+            refuse_inputs([self.output], run_inputs(self.scene_path, scene, self.shaders, self.backend))
+            save_image(self.output, frame.color[..., :3])
         except Exception as e:
             return self._failed(n, e)
         self.good += 1
@@ -266,6 +277,9 @@ def watch(scene_path, output, size=None, backend: str = "gl", shaders=None, *,
     if shaders is not None and backend != "reference":
         from glpipe.gl.shaders import shader_dir
         shaders = str(shader_dir(shaders))     # a missing folder is an error up front
+    from glpipe.formats.files import check_output, image_format, refuse_inputs
+    refuse_inputs([check_output(output)], [scene_path])   # a folder or the scene: refused now
+    image_format(output)                                  # so is an unknown extension
     w = Watcher(scene_path, output, size, backend, shaders, out, err)
 
     def stopped() -> bool:
