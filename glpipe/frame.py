@@ -38,6 +38,6 @@ class Frame:
 
     def save(self, path) -> None:
         """Write the colour image, atomically, in the format the extension names (.png,
-        .jpg, .webp, .bmp, .tif); RGBA with its alpha mask, except JPEG, which has none."""
+        .jpg, .webp, .bmp, .tif); RGBA with its alpha mask, except JPEG and BMP (RGB)."""
         from glpipe.formats.files import save_image
         save_image(path, self.color)

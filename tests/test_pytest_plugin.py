@@ -224,6 +224,71 @@ def test_named(render_regression):
 
 
 # ---------------------------------------------------------------------------------------
+# the results folder: glpipe deletes only what its manifest lists
+
+def test_a_project_folder_as_results_is_refused_and_kept(proj, frame):
+    """issue 12 #4: --glpipe-results . then --glpipe-update used to delete the project's main/."""
+    keep = proj.path / "main" / "keep" / "data.txt"
+    keep.parent.mkdir(parents=True)
+    keep.write_text("mine")
+    write_test(proj)
+    for extra in ([], ["--glpipe-update"], ["--glpipe-update"]):
+        r = proj.runpytest("-q", "--glpipe-results", ".", *extra)
+        assert r.ret == pytest.ExitCode.USAGE_ERROR
+        assert "is not empty and is not a glpipe results folder" in r.stderr.str()
+    assert keep.read_text() == "mine"
+    assert not (proj.path / rg.MARKER).exists() and not golden(proj).exists()
+    (proj.path / rg.MARKER).write_text("written by glpipe's pytest plugin; cleared at the start of each run\n")
+    r = proj.runpytest("-q", "--glpipe-results", ".", "--glpipe-update")     # an older glpipe's marker
+    assert r.ret == pytest.ExitCode.USAGE_ERROR and "older glpipe" in r.stderr.str()
+    assert keep.read_text() == "mine"
+
+
+def test_only_files_in_the_manifest_are_deleted(proj, frame):
+    put_golden(golden(proj), frame.color[..., :3] // 2)
+    write_test(proj)
+    proj.runpytest("-q").assert_outcomes(failed=1)
+    results = proj.path / "glpipe-results"
+    [rec] = [p for p in (results / "main").iterdir() if p.is_dir()]
+    glpipes = sorted(p.name for p in rec.iterdir())
+    assert "figures.json" in glpipes and "actual.png" in glpipes
+    mine = [results / "notes.txt", results / "main" / "keep" / "data.txt", rec / "mine.txt"]
+    for m in mine:
+        m.parent.mkdir(parents=True, exist_ok=True)
+        m.write_text("mine")
+    put_golden(golden(proj), frame.color)
+    proj.runpytest("-q").assert_outcomes(passed=1)
+    assert all(m.read_text() == "mine" for m in mine)
+    assert sorted(p.name for p in rec.iterdir()) == ["mine.txt"]      # glpipe's files gone
+    assert not (results / rg.REPORT_NAME).exists()
+    # a failure again: the report lists glpipe's record only, not the user's files
+    put_golden(golden(proj), frame.color[..., :3] // 2)
+    proj.runpytest("-q").assert_outcomes(failed=1)
+    records, _ = rg.collect(results)
+    assert [r["nodeid"] for r in records] == ["test_scene.py::test_red"]
+    assert all(m.read_text() == "mine" for m in mine)
+
+
+def test_manifest_entries_never_lead_outside(tmp_path):
+    outside = tmp_path / "outside"
+    (outside / "rec").mkdir(parents=True)
+    (outside / "rec" / "a.png").write_text("mine")
+    (tmp_path / "victim.txt").write_text("mine")
+    rd = rg.ResultsDir(tmp_path / "res")
+    rd.claim()
+    rd.mkdir("main/rec")
+    rd.write("main/rec/a.png", b"glpipe's")
+    shutil.rmtree(tmp_path / "res" / "main")
+    (tmp_path / "res" / "main").symlink_to(outside)          # a link put where main/ was
+    with open(rd.manifest, "a") as f:                          # and hostile entries
+        f.write('{"f": "../victim.txt"}\n{"f": "/etc/hostname"}\n{"d": ".."}\n')
+    rg.clear_results(tmp_path / "res")
+    assert (outside / "rec" / "a.png").read_text() == "mine"
+    assert (tmp_path / "victim.txt").read_text() == "mine"
+    assert (tmp_path / "res" / "main").is_symlink()
+
+
+# ---------------------------------------------------------------------------------------
 # atomic updates
 
 def test_a_writer_failing_midway_leaves_the_golden_and_no_temp_file(tmp_path):

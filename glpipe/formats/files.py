@@ -34,12 +34,12 @@ import numpy as np
 
 from glpipe.errors import GlpipeError
 
-# extension -> Pillow format. JPEG has no alpha channel: RGBA is written as its RGB.
+# extension -> Pillow format. JPEG and BMP keep no alpha: RGBA is written as its RGB.
 IMAGE_FORMATS = {".png": "PNG", ".jpg": "JPEG", ".jpeg": "JPEG", ".webp": "WEBP", ".bmp": "BMP",
                  ".tif": "TIFF", ".tiff": "TIFF"}
-_NO_ALPHA = {"JPEG"}
+_NO_ALPHA = {"JPEG", "BMP"}   # BMP: most readers (Pillow too) ignore a 32-bit BMP's alpha
 # glpipe's images are compared pixel by pixel: keep them as exact as each format allows
-_SAVE_OPTIONS = {"JPEG": {"quality": 95}, "WEBP": {"lossless": True}, "PNG": {}, "BMP": {},
+_SAVE_OPTIONS = {"JPEG": {"quality": 95}, "WEBP": {"lossless": True, "exact": True}, "PNG": {}, "BMP": {},
                  "TIFF": {"compression": "tiff_deflate"}}
 
 
@@ -230,10 +230,10 @@ def encode_image(image: np.ndarray, fmt: str = "PNG") -> bytes:
     return buf.getvalue()
 
 
-def save_image(path, image: np.ndarray, writer=None) -> Path:
+def save_image(path, image: np.ndarray, writer=None, fsync: bool = True) -> Path:
     """Write ``image`` atomically in the format ``path``'s extension names."""
     path = check_output(path)
-    return write_bytes(path, encode_image(image, image_format(path)), writer)
+    return write_bytes(path, encode_image(image, image_format(path)), writer, fsync)
 
 
 def save_png(path, image: np.ndarray) -> Path:
@@ -262,8 +262,19 @@ class AtomicSet:
         path = Path(path)
         self._pending.append((write_temp(path, data), path, True))
 
-    def add_file(self, source, path) -> None:
-        self._pending.append((Path(source), check_output(path), False))
+    def add_file(self, source, path, fsync: bool = True) -> None:
+        """Adopt ``source`` (fsynced now, unless told it already is) as ``path``'s new version."""
+        source = Path(source)
+        if fsync:
+            try:
+                fd = os.open(source, os.O_RDONLY)
+                try:
+                    os.fsync(fd)
+                finally:
+                    os.close(fd)
+            except OSError as e:
+                raise WriteError(f"{source}: cannot sync it ({_describe(e)})", e.errno) from None
+        self._pending.append((source, check_output(path), False))
 
     def commit(self) -> None:
         pending, self._pending = self._pending, []
@@ -314,11 +325,13 @@ def make_staging_dir(parent, label: str) -> Path:
 def _key(p: Path):
     """(device, inode) for an existing file (hard links, symlinks and case-insensitive
     names alike, as os.path.samefile), else the resolved path."""
-    try:
-        st = p.stat()
-        return ("inode", st.st_dev, st.st_ino)
-    except OSError:
-        return ("path", str(p.resolve(strict=False)))
+    for q in (p, p.resolve(strict=False)):   # "new/../a.png" is a.png once new/ is made
+        try:
+            st = q.stat()
+            return ("inode", st.st_dev, st.st_ino)
+        except OSError:
+            pass
+    return ("path", str(p.resolve(strict=False)))
 
 
 def refuse_inputs(outputs: Iterable, inputs: Iterable, what: str = "output") -> None:

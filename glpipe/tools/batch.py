@@ -114,7 +114,10 @@ def render_one(path, out_dir, size=None, backend="gl", shaders=None, gl_backend=
                         ms=1000 * sum(frame.timings.values()))
             agree = True
         for name, img in zip(names, images):
-            save_image(out_dir / name, img)
+            # not fsynced: a batch's images can be rendered again, and an fsync costs ~9 ms
+            # per 200 KB write on a disk (benchmarks/concurrent_writes.py); the gallery
+            # syncs its staged images once, before it moves them into place
+            save_image(out_dir / name, img, fsync=False)
             res["paths"].append(str(out_dir / name))
         res["meta"] = meta
         res["ok"] = agree
