@@ -197,6 +197,23 @@ def write_text(path, text: str, fsync: bool = True) -> Path:
     return write_bytes(path, text.encode("utf-8"), fsync=fsync)
 
 
+def copy_file(source, path) -> Path:
+    """Copy ``source`` to ``path`` atomically, with its permission bits and times (as
+    ``shutil.copy2``, which writes the target in place)."""
+    source, path = Path(source), Path(path)
+    try:
+        data = source.read_bytes()
+    except OSError as e:
+        raise GlpipeError(f"{source}: cannot read it ({_describe(e)})") from None
+    tmp = write_temp(path, data)
+    try:
+        shutil.copystat(source, tmp)
+    except OSError:
+        pass            # a filesystem without modes or times: the copy is still whole
+    _replace(tmp, path)
+    return path
+
+
 def image_format(path) -> str:
     """The Pillow format ``path``'s extension names; an OutputPathError listing the
     supported extensions otherwise."""

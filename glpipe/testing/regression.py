@@ -153,10 +153,6 @@ def _write_all(f, data: bytes) -> None:
     f.write(data)
 
 
-def glob_escape(name: str) -> str:
-    return re.sub(r"([*?\[])", r"[\1]", name)
-
-
 remove_stale_temps = files.remove_stale_temps
 
 

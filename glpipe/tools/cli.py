@@ -5,7 +5,6 @@ import argparse
 import html
 import json
 import os
-import shutil
 import sys
 import time
 from pathlib import Path
@@ -14,7 +13,7 @@ import numpy as np
 
 from glpipe.testing.comparison import policy_for
 from glpipe.errors import GlpipeError
-from glpipe.formats.files import check_output, image_format, refuse_inputs, save_image
+from glpipe.formats.files import check_output, copy_file, image_format, refuse_inputs, save_image
 from glpipe.tools import batch, gallery, progress, watch
 
 
@@ -122,7 +121,7 @@ def cmd_shaders_export(args) -> int:
             if target.exists() and not args.force:
                 print(f"skip {target} (exists; --force overwrites)")
                 continue
-            shutil.copy2(f, target)
+            copy_file(f, target)
             copied.append(target.name)
     print(f"copied {len(copied)} shader files to {dst}; use them with --shaders {dst} "
           f"or GLPIPE_SHADERS={dst}")
