@@ -41,8 +41,11 @@ def test_interrupted_gallery_keeps_the_previous_files(tmp_path, monkeypatch, gl_
     def dying_save(self, fp, *a, **k):
         calls["n"] += 1
         if calls["n"] == 3:                 # part-way through the second run
-            with open(fp, "wb") as f:
-                f.write(b"\x89PNG half")
+            if hasattr(fp, "write"):        # glpipe encodes in memory, then writes the file
+                fp.write(b"\x89PNG half")
+            else:
+                with open(fp, "wb") as f:
+                    f.write(b"\x89PNG half")
             raise KeyboardInterrupt
         return original(self, fp, *a, **k)
     monkeypatch.setattr(Image.Image, "save", dying_save)

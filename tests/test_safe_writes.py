@@ -249,6 +249,28 @@ def test_gallery_set_failing_midway_leaves_the_previous_set_whole(tmp_path, monk
     assert not temps(out)
 
 
+def test_gallery_whose_image_write_fails_keeps_the_previous_gallery(tmp_path, monkeypatch, gl_context,
+                                                                   capsys):
+    """The second of a scene's three images hits a full disk: no results.json of `[]` over
+    the good one (as before), no page without its images: the old set, whole."""
+    out = tmp_path / "g"
+    assert main(["gallery", str(SPHERE), "-o", str(out), "-j", "1", "--size", "16x16"]) == 0
+    before = snapshot(out)
+    calls, real = [], files._write_all
+
+    def flaky(f, data):
+        calls.append(1)
+        if len(calls) == 2:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        real(f, data)
+
+    monkeypatch.setattr(files, "_write_all", flaky)
+    assert main(["gallery", str(SPHERE), "-o", str(out), "-j", "1", "--size", "24x24"]) == 2
+    err = capsys.readouterr().err
+    assert "No space left on device" in err and "previous gallery" in err
+    assert snapshot(out) == before and not temps(out)
+
+
 def _root() -> bool:
     return os.geteuid() == 0 and shutil.which("mount") is not None
 

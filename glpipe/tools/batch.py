@@ -101,7 +101,7 @@ def render_one(path, out_dir, size=None, backend="gl", shaders=None, gl_backend=
             ref = glpipe.render(scene, w, h, backend="reference")
             result = glpipe.compare(gl, ref, **policy_for(scene))
             images = [gl.color[..., :3], ref.color[..., :3], result.diff_image]
-            res["figures"] = result.as_dict()
+            figures = result.as_dict()
             meta.update(renderer=gl.renderer, backend=gl.backend,
                         gl_ms=1000 * sum(gl.timings.values()),
                         reference_ms=1000 * sum(ref.timings.values()))
@@ -112,19 +112,22 @@ def render_one(path, out_dir, size=None, backend="gl", shaders=None, gl_backend=
             images = [frame.color[..., :3]]
             meta.update(renderer=frame.renderer, backend=frame.backend,
                         ms=1000 * sum(frame.timings.values()))
-            agree = True
+            agree, figures = True, None
         for name, img in zip(names, images):
             # not fsynced: a batch's images can be rendered again, and an fsync costs ~9 ms
             # per 200 KB write on a disk (benchmarks/concurrent_writes.py); the gallery
             # syncs its staged images once, before it moves them into place
             save_image(out_dir / name, img, fsync=False)
             res["paths"].append(str(out_dir / name))
-        res["meta"] = meta
+        # only once every image is written: a write that failed half-way (a full disk) is
+        # an ERROR, not a DIFFER with figures and no images
+        res["meta"], res["figures"] = meta, figures
         res["ok"] = agree
         if not agree:
             res["error"] = "GL and the reference disagree"
     except GlpipeError as e:
         res["error"] = str(e)
+        res["write_failed"] = isinstance(e, OSError)      # files.WriteError: a full disk, ...
     except Exception as e:  # a bug, not a bad scene: keep the traceback
         res["error"] = (f"unexpected {type(e).__name__}: {e}\n"
                         + "".join(traceback.format_exception(e)).rstrip())

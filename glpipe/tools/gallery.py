@@ -49,6 +49,11 @@ def cmd_gallery(args) -> int:
             rows.append({"scene": r["scene"], "description": m["description"], "renderer": m["renderer"],
                          "backend": m["backend"], **r["figures"],
                          "gl_ms": m["gl_ms"], "reference_ms": m["reference_ms"]})
+        # a scene that does not load is left out of the new page; an image that could not
+        # be written (a full disk) means no new gallery at all: the old one stays whole
+        unwritten = [r["error"] for r in results if r.get("write_failed")]
+        if unwritten:
+            raise GlpipeError("\n".join(unwritten) + f"; the previous gallery in {out} is unchanged")
         # the textures and meshes the scenes read are known now, before anything moves
         refuse_inputs([dst for _, dst in moves] + pages, inputs)
         write_gallery(out, rows, moves)
