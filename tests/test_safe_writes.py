@@ -271,6 +271,17 @@ def test_gallery_whose_image_write_fails_keeps_the_previous_gallery(tmp_path, mo
     assert snapshot(out) == before and not temps(out)
 
 
+def test_gallery_with_a_broken_scene_keeps_the_previous_gallery(tmp_path, gl_context, capsys):
+    out = tmp_path / "g"
+    assert main(["gallery", str(SPHERE), "-o", str(out), "-j", "1", "--size", "16x16"]) == 0
+    before = snapshot(out)
+    capsys.readouterr()
+    assert main(["gallery", str(tmp_path / "nope.toml"), "-o", str(out), "-j", "1"]) == 2
+    cap = capsys.readouterr()
+    assert "previous gallery" in cap.err and "wrote" not in cap.out
+    assert snapshot(out) == before and not temps(out)
+
+
 def _root() -> bool:
     return os.geteuid() == 0 and shutil.which("mount") is not None
 

@@ -127,7 +127,6 @@ def render_one(path, out_dir, size=None, backend="gl", shaders=None, gl_backend=
             res["error"] = "GL and the reference disagree"
     except GlpipeError as e:
         res["error"] = str(e)
-        res["write_failed"] = isinstance(e, OSError)      # files.WriteError: a full disk, ...
     except Exception as e:  # a bug, not a bad scene: keep the traceback
         res["error"] = (f"unexpected {type(e).__name__}: {e}\n"
                         + "".join(traceback.format_exception(e)).rstrip())

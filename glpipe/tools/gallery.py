@@ -49,11 +49,12 @@ def cmd_gallery(args) -> int:
             rows.append({"scene": r["scene"], "description": m["description"], "renderer": m["renderer"],
                          "backend": m["backend"], **r["figures"],
                          "gl_ms": m["gl_ms"], "reference_ms": m["reference_ms"]})
-        # a scene that does not load is left out of the new page; an image that could not
-        # be written (a full disk) means no new gallery at all: the old one stays whole
-        unwritten = [r["error"] for r in results if r.get("write_failed")]
-        if unwritten:
-            raise GlpipeError("\n".join(unwritten) + f"; the previous gallery in {out} is unchanged")
+        # a failed run (a scene that does not load, an image that could not be written)
+        # puts no new gallery in place: the previous one stays whole, not a page that
+        # lost the failed scenes or a results.json of [] over a good one
+        if errors:
+            more = f" ({len(errors)} of {len(results)} scenes failed)" if len(results) > 1 else ""
+            raise GlpipeError("\n".join(errors) + more + f"; the previous gallery in {out} is unchanged")
         # the textures and meshes the scenes read are known now, before anything moves
         refuse_inputs([dst for _, dst in moves] + pages, inputs)
         write_gallery(out, rows, moves)
@@ -63,9 +64,6 @@ def cmd_gallery(args) -> int:
         print(f"{'ok  ' if r['ok'] else 'FAIL'} {r['scene']:<24} exact {100 * r['exact_fraction']:.3f}%  "
               f"max diff {r['max_color_diff']}/255  coverage {r['coverage_a']} vs {r['coverage_b']}")
     print(f"wrote {len(rows)} scenes to {out}/ (open {out / 'index.html'})")
-    if errors:
-        more = f" ({len(errors)} of {len(results)} scenes failed)" if len(results) > 1 else ""
-        raise GlpipeError("\n".join(errors) + more)
     return 1 if failed else 0
 
 
