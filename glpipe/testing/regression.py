@@ -652,6 +652,8 @@ class ResultsDir:
         return "foreign" if others else "empty"
 
     def refusal(self) -> str:
+        if self.root.exists() and not self.root.is_dir():
+            return f"{self.root} is a file; pass --glpipe-results with a new or empty folder"
         legacy = self.manifest.is_file()
         why = ("has a .glpipe-results marker of an older glpipe, without the list of its own "
                "files" if legacy else "is not empty and is not a glpipe results folder")
