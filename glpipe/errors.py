@@ -33,3 +33,20 @@ class UsageError(GlpipeError, ValueError):
 class OutOfMemoryError(GlpipeError, MemoryError):
     """A render or a file needed more memory than the process may have (``ulimit -v``, a
     container's limit); still a ``MemoryError`` for code that catches those."""
+
+
+class OutputPathError(UsageError):
+    """An output path glpipe refuses before writing anything (a folder, an input of the
+    run, an unknown image extension)."""
+
+
+class WriteError(GlpipeError, OSError):
+    """Writing a file failed (full disk, no permission, ...); the previous file is intact.
+    Also an ``OSError``, with the cause's ``errno``, for callers that catch those."""
+
+    def __init__(self, message: str, err: int | None = None):
+        super().__init__(message)
+        self.errno = err
+
+    def __str__(self) -> str:
+        return self.args[0]

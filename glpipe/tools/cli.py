@@ -11,7 +11,6 @@ import errno
 import html
 import json
 import os
-import shutil
 import sys
 import time
 from pathlib import Path
@@ -20,7 +19,7 @@ import numpy as np
 
 from glpipe.testing.comparison import policy_for
 from glpipe.errors import GlpipeError, UsageError
-from glpipe.formats.files import save_png
+from glpipe.formats.files import check_output, copy_file, image_format, refuse_inputs, save_image
 from glpipe.tools import batch, gallery, progress, watch
 
 DESCRIPTION = ("Render scene files with GLSL on headless OpenGL and with the NumPy reference, "
@@ -123,11 +122,13 @@ def _render(scene, size, backend, shaders):
 
 def cmd_render(args) -> int:
     import glpipe
+    out = check_output(args.output)
     scene = glpipe.load_scene(args.scene)
+    refuse_inputs([out], watch.run_inputs(args.scene, scene, args.shaders, args.backend))
+    image_format(out)
     t = time.perf_counter()
     frame = _render(scene, args.size, args.backend, args.shaders)
-    out = Path(args.output)
-    save_png(out, frame.color[..., :3])
+    save_image(out, frame.color[..., :3])
     print(f"{out}: {frame.width}x{frame.height}, {frame.backend} ({frame.renderer}), "
           f"{time.perf_counter() - t:.3f} s")
     return 0
@@ -135,14 +136,17 @@ def cmd_render(args) -> int:
 
 def cmd_check(args) -> int:
     import glpipe
+    diff_path = check_output(args.diff or Path(args.scene).with_suffix(".diff.png").name)
     scene = glpipe.load_scene(args.scene)
+    refuse_inputs([diff_path], watch.run_inputs(args.scene, scene, args.shaders, args.gl_backend),
+                  what="diff image")
+    image_format(diff_path)
     gl = _render(scene, args.size, args.gl_backend, args.shaders)
     ref = _render(scene, args.size, "reference", None)
     result = glpipe.compare(gl, ref, **policy_for(scene))
     print(f"{args.scene}: {gl.backend} ({gl.renderer}) vs reference")
     print(result.summary())
-    diff_path = Path(args.diff or Path(args.scene).with_suffix(".diff.png").name)
-    save_png(diff_path, result.diff_image)
+    save_image(diff_path, result.diff_image)
     print(f"diff image: {diff_path}")
     if not result:
         print("The GL image and the reference disagree. If you are experimenting with your own "
@@ -168,6 +172,9 @@ def cmd_compare(args) -> int:
         except OSError as e:  # PIL.UnidentifiedImageError is an OSError
             raise GlpipeError(f"{path}: cannot read the image ({e})") from None
 
+    if args.diff is not None:
+        refuse_inputs([check_output(args.diff)], [args.a, args.b], what="diff image")
+        image_format(args.diff)
     a, b = load(args.a), load(args.b)
     try:
         result = compare_arrays(a, b, color_tolerance=args.tolerance)
@@ -176,7 +183,7 @@ def cmd_compare(args) -> int:
                           "render both at the same --size") from None
     print(result.summary())
     if args.diff:
-        save_png(Path(args.diff), result.diff_image)
+        save_image(Path(args.diff), result.diff_image)
         print(f"diff image: {args.diff}")
     return 0 if result else 1
 
@@ -209,7 +216,7 @@ def cmd_shaders_export(args) -> int:
             if target.exists() and not args.force:
                 print(f"skip {target} (exists; --force overwrites)")
                 continue
-            shutil.copy2(f, target)
+            copy_file(f, target)
             copied.append(target.name)
     print(f"copied {len(copied)} shader files to {dst}; use them with --shaders {dst} "
           f"or GLPIPE_SHADERS={dst}")
