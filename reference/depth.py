@@ -18,8 +18,14 @@ _ORDER_BITS = 39
 
 
 def quantize(z_window: np.ndarray) -> np.ndarray:
-    """Window depth in [0, 1] (float32) -> unsigned 24-bit depth-buffer value (int64)."""
-    z = np.clip(z_window.astype(F32), F32(0), F32(1))
+    """Window depth in [0, 1] (float32) -> unsigned 24-bit depth-buffer value (int64).
+
+    Clamped min first, then max, as llvmpipe does (lp_state_fs.c, lp_build_depth_clamp;
+    gallivm's lp_build_clamp is max(min(z, 1), 0), and SSE's min returns its second
+    operand when one is NaN), so a NaN depth — a triangle whose float area is 0 while its
+    snapped area is not, the plane equations then divide by zero — reads as 1.0.
+    """
+    z = np.fmax(np.fmin(z_window.astype(F32), F32(1)), F32(0))
     return np.rint(z * F32(DEPTH_MAX)).astype(np.int64)
 
 

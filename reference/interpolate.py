@@ -44,15 +44,17 @@ def plane_setup(window: np.ndarray, values: np.ndarray) -> Planes:
     x0, y0 = w[0, 0], w[0, 1]
     dx01, dy01 = x0 - w[1, 0], y0 - w[1, 1]
     dx20, dy20 = w[2, 0] - x0, w[2, 1] - y0
-    with np.errstate(divide="ignore"):
+    # a sliver whose float area is 0 but whose snapped area is not gets infinite or NaN
+    # planes, as in the driver (its depth then reads as 1.0: depth.quantize)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         ooa = F32(1.0) / (dx01 * dy20 - dy01 * dx20)
-    dy20_ooa, dy01_ooa = dy20 * ooa, dy01 * ooa
-    dx20_ooa, dx01_ooa = dx20 * ooa, dx01 * ooa
-    da01 = v[0] - v[1]
-    da20 = v[2] - v[0]
-    dadx = da01 * dy20_ooa - da20 * dy01_ooa
-    dady = da20 * dx01_ooa - da01 * dx20_ooa
-    origin = v[0] - (dadx * (x0 - F32(0.5)) + dady * (y0 - F32(0.5)))
+        dy20_ooa, dy01_ooa = dy20 * ooa, dy01 * ooa
+        dx20_ooa, dx01_ooa = dx20 * ooa, dx01 * ooa
+        da01 = v[0] - v[1]
+        da20 = v[2] - v[0]
+        dadx = da01 * dy20_ooa - da20 * dy01_ooa
+        dady = da20 * dx01_ooa - da01 * dx20_ooa
+        origin = v[0] - (dadx * (x0 - F32(0.5)) + dady * (y0 - F32(0.5)))
     return Planes(origin.astype(F32, copy=False).T, dadx.astype(F32, copy=False).T,
                   dady.astype(F32, copy=False).T)
 
@@ -67,12 +69,13 @@ def evaluate(planes: Planes, tri: np.ndarray, x: np.ndarray, y: np.ndarray) -> n
     fy = y.astype(np.float64)
     K = planes.origin.shape[1]
     out = np.empty((K, len(tri)), F32)
-    for k in range(K):
-        inner = np.take(planes.dadx[:, k], tri) * fx
-        inner += np.take(planes.origin[:, k], tri)
-        outer = np.take(planes.dady[:, k], tri) * fy
-        outer += inner.astype(F32)                  # the inner fma, rounded to float32
-        out[k] = outer
+    with np.errstate(invalid="ignore", over="ignore"):     # the NaN planes of plane_setup
+        for k in range(K):
+            inner = np.take(planes.dadx[:, k], tri) * fx
+            inner += np.take(planes.origin[:, k], tri)
+            outer = np.take(planes.dady[:, k], tri) * fy
+            outer += inner.astype(F32)                  # the inner fma, rounded to float32
+            out[k] = outer
     return out.T
 
 

@@ -10,13 +10,18 @@ What makes it match llvmpipe pixel for pixel:
   added to the constant of edges the fill rule makes inclusive, so a pixel on an edge
   shared by two triangles belongs to exactly one of them;
 * the bounding box is computed the same way, which also excludes pixels that lie
-  exactly on a right or top vertex.
+  exactly on a right or top vertex;
+* with culling on, a triangle in a batch of the draw that needed clipping is culled
+  twice: first by the float sign of its window-space area (``float_area``), then by the
+  snapped one above (``draw_pipeline_faces`` says which triangles).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
+
+from .clip import clip_codes
 
 F32 = np.float32
 SUBPIXEL_BITS = 8
@@ -26,6 +31,17 @@ FIXED_ONE = 1 << SUBPIXEL_BITS
 # bottom edge on screen). Measured: tests/test_rasterize.py draws thousands of triangles
 # with shared edges and vertices on pixel centres; the other convention misses ~100 pixels.
 BOTTOM_EDGE_RULE = False
+
+# The driver's draw module cuts a draw into batches and sends a batch through its
+# pipeline stages (clip, then cull) when any vertex of the batch is outside the view
+# volume, and straight to the rasterizer's set-up otherwise (Mesa,
+# draw_pt_fetch_shade_pipeline_llvm.c, llvm_pipeline_generic: ``if (clipped) opt |=
+# PT_PIPELINE``). A batch is a vsplit segment (draw_pt_vsplit.c, draw_split_tmp.h):
+# 1024 indices for an indexed draw, 4096 vertices for an array draw, trimmed to whole
+# triangles. Measured: the batch boundary falls exactly there
+# (tests/test_rasterize.py::test_float_cull_reaches_exactly_one_batch).
+BATCH_TRIANGLES_INDEXED = 1023 // 3
+BATCH_TRIANGLES_ARRAYS = 4095 // 3
 
 
 @dataclass(frozen=True)
@@ -92,14 +108,54 @@ def vertex_fixed(window: np.ndarray):
     return xy, ok
 
 
+def draw_pipeline_faces(face_outside: np.ndarray, batch: int = BATCH_TRIANGLES_INDEXED) -> np.ndarray:
+    """(T,) bool per face of one draw, in draw order: a corner is outside the view volume
+    (``driver_outside``) -> (T,) bool: the face is in a batch the draw module runs
+    through its pipeline, where culling also goes by the float area."""
+    face_outside = np.asarray(face_outside, bool)
+    T = len(face_outside)
+    if T == 0 or not face_outside.any():
+        return np.zeros(T, bool)
+    per_batch = np.logical_or.reduceat(face_outside, np.arange(0, T, batch))
+    return np.repeat(per_batch, batch)[:T]
+
+
+def driver_outside(pos_clip: np.ndarray, codes: np.ndarray | None = None) -> np.ndarray:
+    """(..., 4) clip-space positions -> (...) bool, the vertex's clip mask is non-zero:
+    outside a plane, or NaN anywhere (the draw module's generated clip test compares
+    unordered, so a NaN sets bits; an infinite w with finite x, y, z sets none).
+    codes: ``clip.clip_codes(pos_clip)`` when the caller already has it."""
+    codes = clip_codes(pos_clip) if codes is None else codes
+    return (codes != 0) | np.isnan(pos_clip).any(axis=-1)
+
+
+def float_area(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """(3, T) float32 window x, y per corner, in the order the triangle was drawn ->
+    (T,) float32 the draw module's determinant (Mesa, draw_pipe_cull.c, cull_tri):
+    e = v0 - v2, f = v1 - v2, det = e.x·f.y - e.y·f.x, each operation rounded to
+    float32 (no fused multiply-add: the function is compiled C for baseline x86-64).
+    It is the snapped area's negative up to rounding: a front-facing triangle has det > 0;
+    zero counts as back-facing (cull_tri's zero-area branch)."""
+    x = x.astype(F32, copy=False)
+    y = y.astype(F32, copy=False)
+    ex, ey = x[0] - x[2], y[0] - y[2]
+    fx, fy = x[1] - x[2], y[1] - y[2]
+    with np.errstate(invalid="ignore", over="ignore"):
+        return (ex * fy - ey * fx).astype(F32)
+
+
 def setup(window: np.ndarray, width: int, height: int, cull: str = "none",
-          corner_vertex: np.ndarray | None = None, fixed=None) -> TriangleSetup:
+          corner_vertex: np.ndarray | None = None, fixed=None,
+          float_cull: np.ndarray | None = None) -> TriangleSetup:
     """Window-space triangles -> oriented, culled triangles with edge functions.
 
     window: (T, 3, 4) float32 [x, y, z, 1/w] per corner; or, with ``corner_vertex``
     (T, 3) int64, (V, 4) per distinct vertex, each corner naming its row — shared
     vertices are then snapped once and culled triangles never gathered.
     fixed: ``vertex_fixed(window)`` when the caller already has it.
+    float_cull: (T,) bool, the triangles the draw module culls first, by the sign of
+    ``float_area``, when ``cull`` is not "none": those of batches that needed clipping
+    (``draw_pipeline_faces``).
     """
     if corner_vertex is None:
         window = np.asarray(window, F32).reshape(-1, 4)
@@ -121,6 +177,14 @@ def setup(window: np.ndarray, width: int, height: int, cull: str = "none",
         keep &= front
     elif cull == "front":
         keep &= ~front
+    if cull != "none" and float_cull is not None and float_cull.any():
+        # the draw module's cull stage sees the corners in draw order, before any swap
+        xw, yw = np.asarray(window, F32)[:, 0], np.asarray(window, F32)[:, 1]
+        det = float_area(np.take(xw, cv), np.take(yw, cv))
+        # cull_tri: a zero determinant is back-facing, not dropped (measured: such a
+        # sliver is drawn under front culling); NaN comes only from unusable corners
+        float_front = det > 0
+        keep &= ~float_cull | (float_front if cull == "back" else ~float_front)
     idx = np.nonzero(keep)[0]
     # Clockwise in the driver's sense (front-facing here): swap corners 1 and 2, as the
     # driver does under the first-vertex provoking convention, so corner 0 stays first.

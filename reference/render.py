@@ -72,6 +72,14 @@ def draw_object(fb: FrameBuffer, draw: DrawCall, prep: Prepared, order_base: int
     # per distinct vertex: clip codes, window position, snapped position — a triangle
     # none of whose corners is outside the view volume uses them as they are
     codes = clip.clip_codes(verts.pos_clip)
+    float_cull = None
+    if draw.obj.cull != "none":
+        # faces in a batch of this draw that the driver runs through its draw pipeline,
+        # whose cull stage goes by the float area before the set-up's snapped one
+        outside = rasterize.driver_outside(verts.pos_clip, codes)
+        if outside.any():
+            face_outside = np.take(outside, outs.corner_vertex).reshape(-1, 3).any(axis=1)
+            float_cull = rasterize.draw_pipeline_faces(face_outside)
     codes[~np.isfinite(verts.pos_clip).all(axis=1)] = 0xFF
     window_vertex = transform.viewport_transform(verts.pos_clip, fb.width, fb.height)
     fixed_vertex = rasterize.vertex_fixed(window_vertex)
@@ -80,7 +88,8 @@ def draw_object(fb: FrameBuffer, draw: DrawCall, prep: Prepared, order_base: int
     T = mesh.n_faces
     for a in range(0, T, FACES_PER_CHUNK):
         b = min(T, a + FACES_PER_CHUNK)
-        _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base, timings)
+        _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base, timings,
+                    None if float_cull is None else float_cull[a:b])
     return T
 
 
@@ -88,8 +97,9 @@ def draw_object(fb: FrameBuffer, draw: DrawCall, prep: Prepared, order_base: int
 FRAGMENTS_PER_BATCH = 1 << 20
 
 
-def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base, timings):
-    """Faces a..b of one object: clip, rasterize, depth test, shade."""
+def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base, timings, float_cull=None):
+    """Faces a..b of one object: clip, rasterize, depth test, shade. float_cull: (b - a,)
+    bool, the faces the driver also culls by their float area (``rasterize.setup``)."""
     t = time.perf_counter()
     codes, window_vertex, fixed_vertex = per_vertex
     cv = outs.corner_vertex[3 * a:3 * b].reshape(b - a, 3)
@@ -97,7 +107,7 @@ def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base
         # nothing to clip: corners straight from the distinct vertices
         t = _lap(timings, "clip", t)
         tris = rasterize.setup(window_vertex, fb.width, fb.height, draw.obj.cull, corner_vertex=cv,
-                               fixed=fixed_vertex)
+                               fixed=fixed_vertex, float_cull=float_cull)
         source = tris.source
         vertex_values = outs.unique
     else:
@@ -108,7 +118,8 @@ def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base
         clipped = clip.clip_triangles(verts.pos_clip[cv], values, linear=outs.linear)
         window = transform.viewport_transform(clipped.pos_clip, fb.width, fb.height, clipped.made)
         t = _lap(timings, "clip", t)
-        tris = rasterize.setup(window, fb.width, fb.height, draw.obj.cull)
+        tris = rasterize.setup(window, fb.width, fb.height, draw.obj.cull,
+                               float_cull=None if float_cull is None else float_cull[clipped.source])
         source = clipped.source[tris.source]
         vertex_values = clipped.values.reshape(-1, clipped.values.shape[2])
     frags = rasterize.coverage(tris)

@@ -110,6 +110,77 @@ def test_back_culling_hides_the_inside_and_none_shows_it(gl_context):
     assert assert_match(none)[2].coverage_a == 160 * 120
 
 
+def _sliver_scene(faces, positions, cull="back"):
+    """An open mesh of ``faces`` (F, 3) on ``positions`` (object space, z = 0), unlit,
+    in front of the default camera."""
+    mesh = Mesh(np.asarray(positions, np.float32), np.array([[0, 0, 1]], np.float32),
+                np.asarray(faces), np.zeros_like(np.asarray(faces)), closed=False, name="slivers")
+    white = Material(ambient=(0, 0, 0), diffuse=(0, 0, 0), specular=(0, 0, 0), emission=(1, 1, 1))
+    return Scene(objects=[Object(mesh, white, cull=cull)], lights=[], camera=Camera(eye=(0, 0, 3)))
+
+
+def _scene_sliver(W, H, cull):
+    """(3, 3) object-space sliver at z = 0 that covers pixels by its snapped area and is
+    culled by its non-zero float area in the draw pipeline: test_rasterize.slivers mapped
+    back through the scene's transform, checked on the window positions the reference
+    computes for it."""
+    from test_rasterize import slivers
+    from glpipe.prepare import prepare
+    from reference import rasterize, transform
+    draw = prepare(_sliver_scene([[0, 0, 0]], [[0, 0, 0]]), W, H).draws[0]
+
+    def window(pos):
+        v = transform.vertex_stage(pos.reshape(-1, 3), np.zeros((pos.size // 3, 3), np.float32),
+                                   draw.modelview, draw.projection, draw.normal_matrix)
+        return transform.viewport_transform(v.pos_clip, W, H).reshape(*pos.shape[:-1], 4)
+
+    origin, x_axis, y_axis = window(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32))[:, :2].astype(np.float64)
+    S = slivers(np.random.default_rng(7), 4000, W, H)
+    xy_window = (S[..., :2].astype(np.float64) + 1) / 2 * [W, H]
+    pos = np.zeros((len(S), 3, 3), np.float32)
+    pos[..., :2] = np.linalg.solve(np.stack([x_axis - origin, y_axis - origin], axis=1),
+                                   (xy_window - origin).reshape(-1, 2).T).T.reshape(-1, 3, 2)
+    win = window(pos)
+    snapped = rasterize.setup(win, W, H, cull)
+    covering = np.unique(snapped.source[rasterize.coverage(snapped).tri])
+    decisive = np.setdiff1d(covering, rasterize.setup(win, W, H, cull, float_cull=np.ones(len(S), bool)).source)
+    # a zero float area makes the depth plane NaN, which fails the depth test (reference/depth.py)
+    decisive = decisive[rasterize.float_area(win[decisive, :, 0].T, win[decisive, :, 1].T) != 0]
+    assert len(decisive)
+    return pos[decisive[0]]
+
+
+# A face with two equal corners, one corner far right of the view: it needs clipping and covers nothing.
+CLIPPED_DEGENERATE_OBJECT = np.array([[0.2, 0.2, 0], [0.2, 0.2, 0], [30, 0.5, 0]], np.float32)
+
+
+@pytest.mark.parametrize("cull", ["back", "front"])
+def test_sliver_after_a_clipped_face_is_culled_as_the_driver_does(cull, gl_context):
+    """Issue 12, through both renderers: a face that needs clipping sends its batch of the
+    draw through the driver's draw pipeline, whose cull stage culls a sliver by its float
+    area although its snapped area says it faces the other way. Alone, the sliver is drawn."""
+    W, H = 64, 48
+    sliver = _scene_sliver(W, H, cull)
+    alone = _sliver_scene([[0, 1, 2]], sliver, cull)
+    after_clipped = _sliver_scene([[0, 1, 2], [3, 4, 5]], np.concatenate([CLIPPED_DEGENERATE_OBJECT, sliver]), cull)
+    gl_alone, _, _ = assert_match(alone, W, H)
+    gl_after, _, _ = assert_match(after_clipped, W, H)
+    assert (gl_alone.color[..., 3] > 0).sum() > 0 and (gl_after.color[..., 3] > 0).sum() == 0
+
+
+@pytest.mark.parametrize("at", [339, 340, 341], ids=["same-batch", "last-of-batch", "next-batch"])
+def test_float_culling_reaches_one_batch_of_an_indexed_draw(at, gl_context):
+    """The GL path draws a mesh with 32-bit indices: the driver's draw module takes it in
+    batches of 1023 indices (341 faces); only the batch of the clipped face is culled by
+    float area. Zero-area faces inside the view fill the gap."""
+    W, H = 64, 48
+    sliver = _scene_sliver(W, H, "back")
+    positions = np.concatenate([CLIPPED_DEGENERATE_OBJECT, sliver, [[0, 0, 0]]])
+    faces = np.concatenate([[[0, 1, 2]], np.full((at - 1, 3), 6), [[3, 4, 5]]])
+    gl, _, _ = assert_match(_sliver_scene(faces, positions), W, H)
+    assert ((gl.color[..., 3] > 0).sum() > 0) == (at >= 341)
+
+
 @pytest.mark.parametrize("shading", ["flat", "gouraud", "phong"])
 def test_two_sided_lighting_lights_the_back_of_an_open_surface(shading, gl_context):
     """A plane seen from below, lit from below: its normal points up, away from the light;

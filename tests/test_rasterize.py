@@ -34,7 +34,8 @@ def id_renderer(gl_context):
     prog = ctx.program(vertex_shader=ID_VS, fragment_shader=ID_FS)
     fbos = {}
 
-    def draw(pos_clip: np.ndarray, width: int, height: int, depth_test: bool = False):
+    def draw(pos_clip: np.ndarray, width: int, height: int, depth_test: bool = False, cull: str = "none",
+             depth_func: str = "<"):
         gl_context.make_current()
         key = (width, height)
         if key not in fbos:
@@ -45,10 +46,15 @@ def id_renderer(gl_context):
         fbo.use()
         ctx.viewport = (0, 0, width, height)
         ctx.provoking_vertex = moderngl.FIRST_VERTEX_CONVENTION
-        ctx.disable(moderngl.CULL_FACE)
+        ctx.front_face = "ccw"
+        if cull == "none":
+            ctx.disable(moderngl.CULL_FACE)
+        else:
+            ctx.enable(moderngl.CULL_FACE)
+            ctx.cull_face = cull
         if depth_test:
             ctx.enable(moderngl.DEPTH_TEST)
-            ctx.depth_func = "<"
+            ctx.depth_func = depth_func
         else:
             ctx.disable(moderngl.DEPTH_TEST)
         ctx.clear(0, 0, 0, 0, depth=1.0)
@@ -57,6 +63,7 @@ def id_renderer(gl_context):
         z = np.frombuffer(fbo.read(components=1, attachment=-1, dtype="f4"), np.float32).reshape(height, width)
         vao.release()
         vbo.release()
+        ctx.disable(moderngl.CULL_FACE)
         return img[..., 0] + (img[..., 1] << 8) + (img[..., 2] << 16) - 1, z   # row 0 = bottom
 
     yield draw
@@ -69,11 +76,18 @@ def id_renderer(gl_context):
     prog.release()
 
 
-def reference_ids(pos_clip: np.ndarray, width: int, height: int, depth_test: bool = False):
+def reference_ids(pos_clip: np.ndarray, width: int, height: int, depth_test: bool = False,
+                  cull: str = "none", float_cull: str = "driver", depth_func: str = "less"):
+    """The ID image of one array draw (``glDrawArrays``). float_cull: which triangles are
+    also culled by their float area: "driver" those of batches that need clipping (the
+    driver's rule), "none" or "all" to show a test would see a rule other than that."""
     tris = pos_clip.reshape(-1, 3, 4).astype(np.float32)
     c = clip.clip_triangles(tris, np.zeros((len(tris), 3, 1), np.float32))
     win = transform.viewport_transform(c.pos_clip, width, height, c.made)
-    t = rasterize.setup(win, width, height, "none")
+    pipeline = {"driver": lambda: rasterize.draw_pipeline_faces(rasterize.driver_outside(tris).any(axis=1),
+                                                                rasterize.BATCH_TRIANGLES_ARRAYS),
+                "none": lambda: np.zeros(len(tris), bool), "all": lambda: np.ones(len(tris), bool)}[float_cull]()
+    t = rasterize.setup(win, width, height, cull, float_cull=pipeline[c.source])
     f = rasterize.coverage(t)
     src = c.source[t.source[f.tri]]
     pixel = f.y * width + f.x
@@ -81,16 +95,57 @@ def reference_ids(pos_clip: np.ndarray, width: int, height: int, depth_test: boo
     zimg = np.full(width * height, depth.DEPTH_MAX, np.int64)
     if depth_test:
         z = interpolate(t.window, t.window[:, :, 2:3], f.tri, f.x, f.y, perspective=False)[:, 0]
-        vis = depth.resolve(pixel, depth.quantize(z), src, zimg, "less")
+        vis = depth.resolve(pixel, depth.quantize(z), src, zimg, depth_func)
         ids[pixel[vis]] = src[vis]
     else:
         np.maximum.at(ids, pixel, src)
     return ids.reshape(height, width), depth.to_window_depth(zimg).reshape(height, width)
 
 
-def soup(rng, n, width, height, *, z_range=(-0.9, 0.9), w_range=(1.0, 1.0), margin=4):
+def slivers(rng, n, width, height, *, z_range=(-0.9, 0.9), margin=0):
+    """(n, 3, 4) float32 clip-space slivers (w = 1): two corners a, b a few pixels apart
+    (mostly on pixel centres, along a direction of small integer steps, so the segment
+    crosses pixel centres), the third a hair off the segment between them, in random
+    corner order. Their float and snapped areas are tiny and of random sign each: a hair
+    under 1/512 pixel is lost or flipped by the snapping, one of ~1e-5 pixel decides the
+    float area only through its float32 rounding, and a fifth lie exactly on the segment
+    (float area 0) at a point the snapping moves off it. With margin 0 every corner is
+    inside the viewport (no clipping), else within ``margin`` pixels of it."""
+    lo_x, hi_x, lo_y, hi_y = 0.5 - margin, width - 0.5 + margin, 0.5 - margin, height - 0.5 + margin
+    a = np.stack([rng.integers(0, int(hi_x - lo_x) + 1, n) + lo_x,
+                  rng.integers(0, int(hi_y - lo_y) + 1, n) + lo_y], axis=1)
+    step = rng.integers(-3, 4, (n, 2))
+    step[(step == 0).all(axis=1), 0] = 1
+    d = step * rng.integers(2, 8, (n, 1))
+    b = a + d
+    for k, (lo, hi) in enumerate(((lo_x, hi_x), (lo_y, hi_y))):
+        out = (b[:, k] < lo) | (b[:, k] > hi)        # |d| <= half the range: the mirror fits,
+        b[out, k] = a[out, k] - d[out, k]
+        b[:, k] = np.clip(b[:, k], lo, hi)            # a viewport too small for that
+    off_grid = rng.random(n) < 0.3
+    a[off_grid] += rng.uniform(-0.5, 0.5, (off_grid.sum(), 2))
+    b[off_grid] += rng.uniform(-0.5, 0.5, (off_grid.sum(), 2))
+    along = (b - a) / np.linalg.norm(b - a, axis=1, keepdims=True)
+    hair = np.where(rng.random(n) < 0.5, rng.uniform(-1e-3, 1e-3, n), rng.uniform(-2e-5, 2e-5, n))
+    t = rng.uniform(0.05, 0.95, n)
+    on_segment = ~off_grid & (rng.random(n) < 0.3)   # t = k/4096: c is exact in float32
+    t[on_segment] = rng.integers(205, 3891, on_segment.sum()) / 4096
+    hair[on_segment] = 0
+    c = a + t[:, None] * (b - a) + hair[:, None] * np.stack([-along[:, 1], along[:, 0]], 1)
+    xy = np.take_along_axis(np.stack([a, b, c], axis=1),
+                            rng.permuted(np.tile(np.arange(3), (n, 1)), axis=1)[..., None], axis=1)
+    P = np.zeros((n, 3, 4))
+    P[..., 0] = xy[..., 0] / width * 2 - 1
+    P[..., 1] = xy[..., 1] / height * 2 - 1
+    P[..., 2] = rng.uniform(*z_range, (n, 3))
+    P[..., 3] = 1.0
+    return P.astype(np.float32)
+
+
+def soup(rng, n, width, height, *, z_range=(-0.9, 0.9), w_range=(1.0, 1.0), margin=4, n_slivers=0):
     """Random triangles on a half-pixel grid (vertices on pixel centres and edges), half of
-    them sharing an edge with their predecessor, some nudged off the grid, some tiny."""
+    them sharing an edge with their predecessor, some nudged off the grid, some tiny;
+    plus ``n_slivers`` slivers (``slivers``) at random places in the draw."""
     gx = rng.integers(-2 * margin, 2 * (width + margin), size=(n, 3))
     gy = rng.integers(-2 * margin, 2 * (height + margin), size=(n, 3))
     xw, yw = gx / 2.0, gy / 2.0
@@ -105,45 +160,161 @@ def soup(rng, n, width, height, *, z_range=(-0.9, 0.9), w_range=(1.0, 1.0), marg
     P[..., 2] = rng.uniform(*z_range, (n, 3))
     P[..., 3] = 1.0
     P[1::2, 0], P[1::2, 1] = P[0::2, 1], P[0::2, 0]          # shared edges, opposite winding
+    if n_slivers:
+        P = np.concatenate([P, slivers(rng, n_slivers, width, height, z_range=z_range, margin=margin)])
+        P = P[rng.permutation(len(P))]
+        n = len(P)
     P *= rng.uniform(*w_range, (n, 3, 1))                     # same NDC point, different w
     return P.reshape(-1, 4).astype(np.float32)
 
 
+CULLS = ["none", "back", "front"]
+
+
+@pytest.mark.parametrize("cull", CULLS)
 @pytest.mark.parametrize("seed", range(6))
-def test_random_soup_coverage_is_identical(id_renderer, seed):
+def test_random_soup_coverage_is_identical(id_renderer, seed, cull):
+    """600 triangles and 200 slivers in one draw that needs clipping (corners up to 4
+    pixels outside), so the driver culls in its draw pipeline."""
     rng = np.random.default_rng(seed)
     W, H = 64, 48
-    P = soup(rng, 600, W, H)
-    gl_ids, _ = id_renderer(P, W, H)
-    ref_ids, _ = reference_ids(P, W, H)
+    P = soup(rng, 600, W, H, n_slivers=200)
+    gl_ids, _ = id_renderer(P, W, H, cull=cull)
+    ref_ids, _ = reference_ids(P, W, H, cull=cull)
     bad = np.argwhere(gl_ids != ref_ids)
     assert len(bad) == 0, f"{len(bad)} pixels differ, first (row from bottom, col): {bad[:5].tolist()}"
 
 
+@pytest.mark.parametrize("cull", CULLS)
 @pytest.mark.parametrize("seed", range(4))
-def test_soup_crossing_near_far_and_behind_the_eye(id_renderer, seed):
+def test_soup_crossing_near_far_and_behind_the_eye(id_renderer, seed, cull):
     """Triangles through the near and far planes, and with corners behind the eye (w < 0)."""
     rng = np.random.default_rng(100 + seed)
     W, H = 80, 60
-    P = soup(rng, 500, W, H, z_range=(-2.5, 2.5), w_range=(-0.6, 2.0), margin=20)
-    gl_ids, _ = id_renderer(P, W, H)
-    ref_ids, _ = reference_ids(P, W, H)
+    P = soup(rng, 500, W, H, z_range=(-2.5, 2.5), w_range=(-0.6, 2.0), margin=20, n_slivers=150)
+    gl_ids, _ = id_renderer(P, W, H, cull=cull)
+    ref_ids, _ = reference_ids(P, W, H, cull=cull)
     assert (gl_ids != ref_ids).sum() == 0
 
 
+@pytest.mark.parametrize("cull", CULLS)
 @pytest.mark.parametrize("seed", range(3))
-def test_soup_depth_buffer(id_renderer, seed):
+def test_soup_depth_buffer(id_renderer, seed, cull):
     """With the depth test on, the visible triangle and the stored depth match the driver's."""
     rng = np.random.default_rng(200 + seed)
     W, H = 64, 64
-    P = soup(rng, 800, W, H, z_range=(-1.2, 1.2), w_range=(0.5, 2.0))
-    gl_ids, gl_z = id_renderer(P, W, H, depth_test=True)
-    ref_ids, ref_z = reference_ids(P, W, H, depth_test=True)
+    P = soup(rng, 800, W, H, z_range=(-1.2, 1.2), w_range=(0.5, 2.0), n_slivers=200)
+    gl_ids, gl_z = id_renderer(P, W, H, depth_test=True, cull=cull)
+    ref_ids, ref_z = reference_ids(P, W, H, depth_test=True, cull=cull)
     covered = gl_ids >= 0
     assert ((gl_ids >= 0) == (ref_ids >= 0)).all()
     # the driver's float32 operations reproduced: depth is bit-identical
     assert np.abs(gl_z - ref_z)[covered].max() == 0
     assert (gl_ids == ref_ids).all()
+
+
+# A triangle with two equal corners, one corner right of the view volume: it needs
+# clipping (so its batch goes through the draw module's pipeline) and covers nothing.
+CLIPPED_DEGENERATE = np.array([[[0.1, 0.1, 0, 1], [0.1, 0.1, 0, 1], [3.0, 0.5, 0, 1]]], np.float32)
+
+
+def _decisive_slivers(P: np.ndarray, width: int, height: int, cull: str) -> np.ndarray:
+    """Rows of the (n, 3, 4) slivers P that cover a pixel when culled by their snapped
+    area alone and are culled by their float area (the draw pipeline's rule)."""
+    win = transform.viewport_transform(P, width, height)
+    snapped = rasterize.setup(win, width, height, cull)
+    covering = np.unique(snapped.source[rasterize.coverage(snapped).tri])
+    both = rasterize.setup(win, width, height, cull, float_cull=np.ones(len(P), bool))
+    return np.setdiff1d(covering, both.source)
+
+
+def _issue_sliver(width, height):
+    """A sliver inside the view whose snapped area says front-facing and whose float area
+    says back-facing, covering one pixel: the first such one of a seeded search."""
+    S = slivers(np.random.default_rng(12), 4000, width, height)
+    win = transform.viewport_transform(S, width, height)
+    det = rasterize.float_area(win[..., 0].T, win[..., 1].T)
+    for i in _decisive_slivers(S, width, height, "back"):
+        t = rasterize.setup(win[i:i + 1], width, height, "back")
+        if len(t) and t.front[0] and det[i] < 0 and len(rasterize.coverage(t)) == 1:
+            return S[i:i + 1]
+    raise AssertionError("the search found no such sliver")
+
+
+def test_sliver_after_a_clipped_triangle_is_culled_by_its_float_area(id_renderer):
+    """Issue 12: in a draw where a triangle needs clipping the driver culls in its draw
+    module (draw_pipe_cull.c, cull_tri: the float determinant of the window corners)
+    before the rasterizer's set-up culls by the snapped area. A sliver whose two areas
+    disagree is dropped there, drawn when alone (no clipping, set-up culling only) and
+    drawn with culling off."""
+    W, H = 64, 48
+    sliver = _issue_sliver(W, H)
+    after_clipped = np.concatenate([CLIPPED_DEGENERATE, sliver])
+    for P, cull, drawn in [(sliver, "back", 1), (after_clipped, "none", 1), (after_clipped, "back", 0)]:
+        gl_ids, _ = id_renderer(P, W, H, cull=cull)
+        ref_ids, _ = reference_ids(P, W, H, cull=cull)
+        assert (gl_ids == len(P) - 1).sum() == drawn, (cull, len(P))
+        assert (gl_ids == ref_ids).all(), (cull, len(P))
+
+
+@pytest.mark.parametrize("last_batched", [True, False], ids=["same-batch", "next-batch"])
+def test_float_cull_reaches_exactly_one_batch(id_renderer, last_batched):
+    """The draw module decides per batch of an array draw (4095 vertices): the sliver is
+    culled by its float area only in the batch of the clipped triangle."""
+    W, H = 64, 48
+    sliver = _issue_sliver(W, H)
+    k = rasterize.BATCH_TRIANGLES_ARRAYS - (1 if last_batched else 0)
+    filler = np.tile(np.array([[[-0.5, -0.5, 0, 1]]], np.float32), (k - 1, 3, 1))   # zero area, inside
+    P = np.concatenate([CLIPPED_DEGENERATE, filler, sliver])
+    gl_ids, _ = id_renderer(P, W, H, cull="back")
+    ref_ids, _ = reference_ids(P, W, H, cull="back")
+    assert (gl_ids == k).sum() == (0 if last_batched else 1)
+    assert (gl_ids == ref_ids).all()
+
+
+@pytest.mark.parametrize("cull", ["back", "front"])
+@pytest.mark.parametrize("layout", ["inside", "clipped-first", "clipped-second"])
+@pytest.mark.parametrize("seed", range(2))
+def test_slivers_with_culling_in_draws_with_and_without_clipping(id_renderer, seed, layout, cull):
+    """3000 slivers in one draw of three batches: all inside, so no batch needs clipping
+    and the set-up culls alone; or with a clipped triangle in the first or the second
+    batch, which the draw pipeline then culls by float area too, the others not. Culling
+    every sliver by its snapped area alone, or every one by its float area too, changes
+    pixels: the test tells the driver's rule from both."""
+    W, H = 96, 72
+    rng = np.random.default_rng(300 + seed)
+    S = slivers(rng, 3000, W, H)
+    assert not rasterize.driver_outside(S).any()
+    assert len(_decisive_slivers(S, W, H, cull)) > 50
+    at = {"inside": None, "clipped-first": 0, "clipped-second": rasterize.BATCH_TRIANGLES_ARRAYS + 35}[layout]
+    P = S if at is None else np.concatenate([S[:at], CLIPPED_DEGENERATE, S[at:]])
+    gl_ids, _ = id_renderer(P, W, H, cull=cull)
+    ref_ids, _ = reference_ids(P, W, H, cull=cull)
+    assert (gl_ids == ref_ids).all(), f"{(gl_ids != ref_ids).sum()} pixels differ"
+    for other, differs in (("none", at is not None), ("all", True)):
+        other_ids, _ = reference_ids(P, W, H, cull=cull, float_cull=other)
+        assert ((gl_ids != other_ids).sum() > 0) == differs, other
+
+
+@pytest.mark.parametrize("func", ["less", "lequal"])
+def test_a_zero_float_area_has_depth_one(id_renderer, func):
+    """A sliver whose corners lie exactly on a line in float32, but not once snapped: the
+    set-up's plane equations divide by its zero float area, its depth is NaN, and the
+    driver's depth clamp makes that 1.0, so it fails "less" against the cleared buffer
+    and passes "lequal" (reference/depth.py, quantize)."""
+    W, H = 64, 48
+    a, b = np.array([10.5, 10.5]), np.array([22.5, 14.5])
+    c = a + (0.5 + 2.0 ** -12) * (b - a)                    # exact in float32, on segment a-b
+    P = np.zeros((1, 3, 4), np.float32)
+    P[0, :, :2] = np.stack([a, b, c]) / [W / 2, H / 2] - 1
+    P[0, :, 2:] = [0.2, 1]
+    win = transform.viewport_transform(P, W, H)
+    assert rasterize.float_area(win[..., 0].T, win[..., 1].T)[0] == 0
+    assert len(rasterize.coverage(rasterize.setup(win, W, H))) == 3
+    gl_ids, gl_z = id_renderer(P, W, H, depth_test=True, depth_func={"less": "<", "lequal": "<="}[func])
+    ref_ids, ref_z = reference_ids(P, W, H, depth_test=True, depth_func=func)
+    assert (gl_ids >= 0).sum() == (3 if func == "lequal" else 0)
+    assert (gl_ids == ref_ids).all() and (gl_z == ref_z).all() and (gl_z == 1).all()
 
 
 def test_the_other_fill_convention_is_detected(id_renderer, monkeypatch):
