@@ -37,9 +37,10 @@ BOTTOM_EDGE_RULE = False
 # volume, and straight to the rasterizer's set-up otherwise (Mesa,
 # draw_pt_fetch_shade_pipeline_llvm.c, llvm_pipeline_generic: ``if (clipped) opt |=
 # PT_PIPELINE``). A batch is a vsplit segment (draw_pt_vsplit.c, draw_split_tmp.h):
-# 1024 indices for an indexed draw, 4096 vertices for an array draw, trimmed to whole
-# triangles. Measured: the batch boundary falls exactly there
-# (tests/test_rasterize.py::test_float_cull_reaches_exactly_one_batch).
+# 1024 indices for an indexed draw (the GL path's meshes), 4096 vertices for an array
+# draw, trimmed to whole triangles. Measured: the boundary falls exactly there
+# (tests/test_pipeline.py::test_float_culling_reaches_one_batch_of_an_indexed_draw,
+# tests/test_rasterize.py::test_float_cull_reaches_exactly_one_batch).
 BATCH_TRIANGLES_INDEXED = 1023 // 3
 BATCH_TRIANGLES_ARRAYS = 4095 // 3
 
@@ -121,9 +122,10 @@ def draw_pipeline_faces(face_outside: np.ndarray, batch: int = BATCH_TRIANGLES_I
 
 
 def driver_outside(pos_clip: np.ndarray, codes: np.ndarray | None = None) -> np.ndarray:
-    """(..., 4) clip-space positions -> (...) bool, the vertex's clip mask is non-zero:
-    outside a plane, or NaN anywhere (the draw module's generated clip test compares
-    unordered, so a NaN sets bits; an infinite w with finite x, y, z sets none).
+    """(..., 4) clip-space positions -> (...) bool, the driver's clip mask is non-zero:
+    outside a plane, or NaN in any component. Measured: a NaN x, y, z or w sends the
+    batch through the pipeline, an infinite w with finite x, y, z does not (unlike
+    ``clip.clip_codes`` plus a finiteness test, which decide what clipping does).
     codes: ``clip.clip_codes(pos_clip)`` when the caller already has it."""
     codes = clip_codes(pos_clip) if codes is None else codes
     return (codes != 0) | np.isnan(pos_clip).any(axis=-1)
@@ -178,13 +180,15 @@ def setup(window: np.ndarray, width: int, height: int, cull: str = "none",
     elif cull == "front":
         keep &= ~front
     if cull != "none" and float_cull is not None and float_cull.any():
-        # the draw module's cull stage sees the corners in draw order, before any swap
-        xw, yw = np.asarray(window, F32)[:, 0], np.asarray(window, F32)[:, 1]
-        det = float_area(np.take(xw, cv), np.take(yw, cv))
+        # the draw module's cull stage sees the corners in draw order, before any swap;
+        # only triangles the snapped area keeps can change
+        rows = np.flatnonzero(keep & float_cull)
+        cv_rows = cv[:, rows]
+        det = float_area(np.take(window[:, 0], cv_rows), np.take(window[:, 1], cv_rows))
         # cull_tri: a zero determinant is back-facing, not dropped (measured: such a
         # sliver is drawn under front culling); NaN comes only from unusable corners
         float_front = det > 0
-        keep &= ~float_cull | (float_front if cull == "back" else ~float_front)
+        keep[rows] = float_front if cull == "back" else ~float_front
     idx = np.nonzero(keep)[0]
     # Clockwise in the driver's sense (front-facing here): swap corners 1 and 2, as the
     # driver does under the first-vertex provoking convention, so corner 0 stays first.

@@ -272,6 +272,28 @@ def test_float_cull_reaches_exactly_one_batch(id_renderer, last_batched):
     assert (gl_ids == ref_ids).all()
 
 
+def test_the_float_area_is_rounded_unfused(id_renderer, monkeypatch):
+    """The cull stage's ``ex*fy - ey*fx`` rounds each product (compiled C, no FMA): among
+    slivers whose float area has another sign when the first product is fused, the driver
+    follows the unfused one every time."""
+    W, H = 64, 48
+    S = slivers(np.random.default_rng(21), 150000, W, H)
+    unfused = _decisive_slivers(S, W, H, "back")
+
+    def fused(x, y):
+        ex, ey, fx, fy = x[0] - x[2], y[0] - y[2], x[1] - x[2], y[1] - y[2]
+        return (ex.astype(np.float64) * fy - (ey * fx).astype(np.float64)).astype(np.float32)
+    monkeypatch.setattr(rasterize, "float_area", fused)
+    differ = np.setxor1d(unfused, _decisive_slivers(S, W, H, "back"))
+    monkeypatch.undo()
+    assert len(differ) >= 5
+    for i in differ[:12]:
+        P = np.concatenate([CLIPPED_DEGENERATE, S[i:i + 1]])
+        gl_ids, _ = id_renderer(P, W, H, cull="back")
+        ref_ids, _ = reference_ids(P, W, H, cull="back")
+        assert (gl_ids == ref_ids).all() and ((gl_ids == 1).any() != (i in unfused))
+
+
 @pytest.mark.parametrize("cull", ["back", "front"])
 @pytest.mark.parametrize("layout", ["inside", "clipped-first", "clipped-second"])
 @pytest.mark.parametrize("seed", range(2))
