@@ -174,8 +174,8 @@ def _scene_sliver(W, H, cull):
     back through the scene's transform, checked on the window positions the reference
     computes for it."""
     from test_rasterize import slivers
-    from glpipe.prepare import prepare
-    from reference import rasterize, transform
+    from glpipe.scene.prepare import prepare
+    from glpipe.reference import rasterize, transform
     draw = prepare(_sliver_scene([[0, 0, 0]], [[0, 0, 0]]), W, H).draws[0]
 
     def window(pos):
