@@ -164,5 +164,5 @@ def test_texture_errors(tmp_path):
     (tmp_path / "bad.png").write_bytes(b"not a png")
     with pytest.raises(glpipe.SceneError, match="cannot be read"):
         load_image(tmp_path / "bad.png")
-    with pytest.raises(glpipe.SceneError, match="not found"):
+    with pytest.raises(glpipe.SceneError, match=f"{tmp_path / 'missing.png'}: no such texture image"):
         load_image(tmp_path / "missing.png")

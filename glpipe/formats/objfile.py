@@ -71,6 +71,7 @@ from pathlib import Path
 import numpy as np
 
 from glpipe.errors import MeshError, SceneError
+from glpipe.formats.inputs import exists, read_bytes
 from glpipe.scene.model import Material, Mesh
 
 __all__ = ["load_obj", "load_mtl", "ObjModel", "ObjGroup", "MtlMaterial", "submesh"]
@@ -230,14 +231,9 @@ class _Source:
     def __init__(self, path, what: str):
         self.path = Path(path)
         self.label = str(path)
-        try:
-            data = self.path.read_bytes()
-        except FileNotFoundError:
-            raise MeshError(f"{self.label}: no such {what} file") from None
-        except IsADirectoryError:
-            raise MeshError(f"{self.label}: is a directory, not an {what} file") from None
-        except OSError as e:
-            raise MeshError(f"{self.label}: cannot read the {what} file: {e.strerror}") from None
+        # a FIFO or device is refused before it is opened (it would block the read);
+        # a missing file is named by its absolute path
+        data = read_bytes(self.path, f"{what} file", MeshError)
         if data.startswith(b"\xef\xbb\xbf"):
             data = data[3:]
         if b"\r" in data:
@@ -290,14 +286,6 @@ class _Source:
         s, e = self.starts[first].tolist(), (self.ends[last] + 1).tolist()
         d = self.data
         return b"".join([d[a:b] for a, b in zip(s, e)])
-
-
-def _is_file(p: Path) -> bool:
-    """Path.is_file(), but False (not OSError/ValueError) for a name too long or with a NUL."""
-    try:
-        return p.is_file()
-    except (OSError, ValueError):
-        return False
 
 
 def _printable(name: str) -> str:
@@ -449,10 +437,10 @@ class _ObjParser:
     def _mtllib(self, i: int, rest: bytes):
         base = self.src.path.parent
         whole = rest.decode("utf-8", "surrogateescape").replace("\\", "/")
-        names = [whole] if _is_file(base / whole) else whole.split()
+        names = [whole] if exists(base / whole) else whole.split()
         for n in names:
             p = base / n
-            if not _is_file(p):
+            if not exists(p):       # a FIFO or directory is there: load_mtl says which
                 raise _Bad(i, f'mtllib: material library "{_printable(n)}" not found (looked for '
                               f"{_printable(str(p.absolute()))})")
             key = os.path.abspath(p)

@@ -33,6 +33,7 @@ from typing import Any, Callable, NamedTuple
 
 from glpipe.scene import primitives
 from glpipe.errors import MeshError, SceneError
+from glpipe.formats.inputs import exists, read_bytes
 from glpipe.scene.model import (CULL_MODES, DEPTH_FUNCS, INTERPOLATIONS, MATERIAL_PRESETS, MAX_FLOAT, MAX_LIGHTS,
                     PROCEDURAL_TEXTURES, SHADING_MODES, TEXTURE_FILTERS, TEXTURE_INTERPOLATIONS,
                     TEXTURE_USES, TEXTURE_WRAPS, Camera, Light, Material, Object, Scene, Texture)
@@ -339,14 +340,6 @@ SCHEMA: dict[str, dict[str, tuple]] = {
 
 
 # ------------------------------------------------------------------------ loader
-def _is_file(p: Path) -> bool:
-    """Path.is_file(), but False (not OSError/ValueError) for a name too long or with a NUL."""
-    try:
-        return p.is_file()
-    except (OSError, ValueError):
-        return False
-
-
 def _join(path: str, key: str) -> str:
     if not re.fullmatch(r"[A-Za-z0-9_-]+", key):
         key = '"' + key.replace("\\", "\\\\").replace('"', '\\"') + '"'
@@ -529,10 +522,12 @@ class _Loader:
             _fail(_join(path, "params"), "only procedural textures take params; "
                   f"{src!r} is an image")
         image_path = (self.base_dir / src)
-        if not _is_file(image_path):
+        # only a missing file can be a mistyped procedural name; anything else that is
+        # there (a FIFO, a directory) is refused by load_image, saying what it is
+        if not exists(image_path):
             hint = _suggest(src, PROCEDURAL_TEXTURES)
             _fail(spath, f"{src!r} is neither a procedural texture ({', '.join(PROCEDURAL_TEXTURES)})"
-                  f"{hint} nor an image file (looked for {image_path})")
+                  f"{hint} nor an image file (looked for {os.path.abspath(image_path)})")
         try:
             image = load_image(image_path)
         except SceneError as e:
@@ -548,8 +543,8 @@ class _Loader:
         _check_keys(ppath, params_doc, _OBJ_PARAMS, "mesh_params for an .obj mesh")
         params = _parse_keys(ppath, params_doc, _OBJ_PARAMS)
         file = self.base_dir / name
-        if not _is_file(file):
-            _fail(mpath, f"{name!r} is not a built-in mesh and no such file (looked for {file})")
+        if not exists(file):
+            _fail(mpath, f"{name!r} is not a built-in mesh and no such file (looked for {os.path.abspath(file)})")
         try:
             model = load_obj(file, **params)
         except (SceneError, MeshError) as e:
@@ -600,14 +595,8 @@ _TOML_POS = re.compile(r"\(at line (\d+), column (\d+)\)")
 
 
 def _read(label: str, path: Path) -> dict:
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise SceneError(f"{label}: no such scene file (looked for {path.resolve()})") from None
-    except IsADirectoryError:
-        raise SceneError(f"{label}: is a directory, not a scene file") from None
-    except OSError as e:
-        raise SceneError(f"{label}: cannot read the scene file: {e.strerror or e}") from None
+    # refuses a FIFO, a directory or a device before opening it; names the absolute path
+    data = read_bytes(path, "scene file", SceneError)
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as e:

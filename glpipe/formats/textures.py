@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from glpipe.errors import SceneError
+from glpipe.formats.inputs import check_regular, open_input
 
 # Refuse before decoding: a 16k x 16k texture is 4 GiB as float32 RGBA.
 MAX_TEXTURE_PIXELS = 64 * 1024 * 1024
@@ -31,6 +32,8 @@ def load_image(path: str | os.PathLike) -> np.ndarray:
 
     p = Path(path)
     shown = _printable(str(p))
+    # a FIFO or device would block Pillow's open forever: only regular files, by absolute path
+    check_regular(p, "texture image", SceneError)
     try:
         st = p.stat()
     except (OSError, ValueError):               # ValueError: a NUL in the name
@@ -40,7 +43,7 @@ def load_image(path: str | os.PathLike) -> np.ndarray:
     if hit is not None:
         return hit
     try:
-        with Image.open(p) as im:
+        with open_input(p, "texture image", "rb", SceneError) as f, Image.open(f) as im:
             w, h = im.size
             if w * h > MAX_TEXTURE_PIXELS:
                 raise SceneError(f"texture image {shown} is {w}x{h} pixels, more than the "

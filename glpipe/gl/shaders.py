@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from glpipe.errors import ShaderError
+from glpipe.formats.inputs import exists, read_text
 
 GLSL_VERSION = "#version 330 core"
 _INCLUDE = re.compile(r'^\s*#\s*include\s+"([^"]+)"\s*$')
@@ -61,10 +62,8 @@ def _resolve(path: Path, files: list[Path], chain: tuple[Path, ...], out: list[s
     if path in chain:
         cycle = " -> ".join(str(p.name) for p in chain + (path,))
         raise ShaderError(f"include cycle: {cycle}; remove one of these #include lines")
-    try:
-        lines = path.read_text(encoding="utf-8").splitlines()
-    except FileNotFoundError:
-        raise ShaderError(f"shader file {path} not found") from None
+    # a FIFO named as a shader or include would block the read forever: refused unopened
+    lines = read_text(path, "shader file", ShaderError).splitlines()
     if path not in files:
         files.append(path)
     idx = files.index(path)
@@ -83,7 +82,7 @@ def _resolve(path: Path, files: list[Path], chain: tuple[Path, ...], out: list[s
                               "move it outside the block (an unused include costs nothing)")
         if m:
             target = (path.parent / m.group(1)).resolve()
-            if not target.is_file():
+            if not exists(target):  # something else there (a FIFO) is refused by the read
                 where = " <- ".join(f"{p.name}" for p in reversed(chain + (path,)))
                 raise ShaderError(f"{path}:{lineno}: #include \"{m.group(1)}\" not found "
                                   f"(looked for {target}; included from {where}); "
@@ -135,7 +134,7 @@ def load_shader(name: str, directory: str | os.PathLike | None = None,
         return hit[0]
     d = shader_dir(directory)
     path = (d / name).resolve()
-    if not path.is_file():
+    if not exists(path):
         raise ShaderError(f"shader {name!r} not found in {d}; the shipped shaders are in "
                           f"{packaged_shader_dir()} (`glpipe shaders export DIR` copies them)")
     src = _load(path, key[3])
@@ -175,8 +174,8 @@ def format_compile_error(stage: str, source: ShaderSource, log: str, context: in
 
 def _lines(path: Path) -> list[str]:
     try:
-        return path.read_text(encoding="utf-8").splitlines()
-    except OSError:
+        return read_text(path, "shader file", ShaderError).splitlines()
+    except ShaderError:     # gone or replaced since the compile: show the message alone
         return []
 
 

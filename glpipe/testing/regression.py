@@ -42,6 +42,7 @@ import numpy as np
 
 from glpipe.testing.comparison import DEPTH_TOLERANCE, compare_arrays, compare_frames, policy_for
 from glpipe.errors import GlpipeError
+from glpipe.formats.inputs import exists, open_input, read_text
 
 REPORT_NAME = "glpipe-report.html"
 MARKER = ".glpipe-results"          # marks a results directory glpipe may clear
@@ -83,10 +84,10 @@ def validate_policy(values: dict, where: str) -> dict:
 def load_config(rootdir) -> dict:
     """The ``[tool.glpipe]`` table of ``rootdir/pyproject.toml``, validated ({} if none)."""
     path = Path(rootdir) / "pyproject.toml"
-    if not path.is_file():
+    if not exists(path):
         return {}
     try:
-        with open(path, "rb") as f:
+        with open_input(path, "project file (pyproject.toml)") as f:    # not a FIFO
             doc = tomllib.load(f)
     except tomllib.TOMLDecodeError as e:
         raise GlpipeError(f"{path}: invalid TOML: {e}") from None
@@ -233,7 +234,7 @@ def load_png(path) -> np.ndarray:
     """A golden PNG as (H, W, 3) uint8."""
     from PIL import Image
     try:
-        with Image.open(path) as im:
+        with open_input(path, "golden image") as f, Image.open(f) as im:   # not a FIFO
             return np.asarray(im.convert("RGB"))
     except OSError as e:
         raise GlpipeError(f"{path}: cannot read the golden image ({e}); delete it and run with "
@@ -242,7 +243,8 @@ def load_png(path) -> np.ndarray:
 
 def load_npy(path) -> np.ndarray:
     try:
-        return np.load(path, allow_pickle=False)
+        with open_input(path, "golden depth") as f:                    # not a FIFO
+            return np.load(f, allow_pickle=False)
     except (OSError, ValueError) as e:
         raise GlpipeError(f"{path}: cannot read the golden depth ({e}); delete it and run with "
                           f"{UPDATE_OPTION}") from None
@@ -520,7 +522,7 @@ def run_check(ctx: CheckContext, scene_or_path, size=None, name=None, backend="g
     ref_failed = bool(failures)
 
     # 2. the golden image
-    if not png_path.is_file():
+    if not exists(png_path):        # anything there (a FIFO) is refused by load_png, not replaced
         missing("image", png_path, png_bytes(actual), [("actual", "actual.png", actual)])
     else:
         golden = load_png(png_path)
@@ -551,7 +553,7 @@ def run_check(ctx: CheckContext, scene_or_path, size=None, name=None, backend="g
     # 3. the golden depth
     if depth:
         dactual = np.asarray(frame.depth, np.float32)
-        if not npy_path.is_file():
+        if not exists(npy_path):
             missing("depth", npy_path, npy_bytes(dactual),
                     [("actual depth", "depth-actual.png", _depth_views(dactual, dactual)[0])],
                     arrays=[("depth-actual.npy", dactual)])
@@ -682,11 +684,11 @@ def collect(results_dir: Path) -> tuple[list, list]:
     if not results_dir.is_dir():
         return records, updates
     for f in sorted(results_dir.glob(f"*/*/{FIGURES}")):
-        with contextlib.suppress(OSError, ValueError):
-            records.append(json.loads(f.read_text()))
+        with contextlib.suppress(GlpipeError, ValueError):
+            records.append(json.loads(read_text(f, "results record")))
     for f in sorted(results_dir.glob(f"*/{UPDATES}/*.json")):
-        with contextlib.suppress(OSError, ValueError):
-            updates.extend(json.loads(f.read_text()))
+        with contextlib.suppress(GlpipeError, ValueError):
+            updates.extend(json.loads(read_text(f, "results record")))
     records.sort(key=lambda r: (r["nodeid"], r["name"]))
     updates.sort(key=lambda u: (u["nodeid"], u["path"]))
     return records, updates

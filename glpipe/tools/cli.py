@@ -15,6 +15,7 @@ import numpy as np
 from glpipe.testing.comparison import policy_for
 from glpipe.errors import GlpipeError
 from glpipe.formats.files import save_png
+from glpipe.formats.inputs import open_input
 from glpipe.tools import batch, gallery, progress, watch
 
 
@@ -72,10 +73,9 @@ def cmd_compare(args) -> int:
     from glpipe.testing.comparison import compare_arrays
     def load(path):
         try:
-            with Image.open(path) as im:
+            # a FIFO (`compare <(cmd) b.png`) would block Pillow forever: refused unopened
+            with open_input(path, "image file") as f, Image.open(f) as im:
                 return np.asarray(im.convert("RGBA"))
-        except FileNotFoundError:
-            raise GlpipeError(f"{path}: no such image file") from None
         except OSError as e:  # PIL.UnidentifiedImageError is an OSError
             raise GlpipeError(f"{path}: cannot read the image ({e})") from None
 
