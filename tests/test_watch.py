@@ -260,3 +260,83 @@ def test_dependencies_include_obj_and_mtl(tmp_path):
     except glpipe.SceneError as e:
         pytest.skip(f"this scene loader reads no .obj meshes: {e}")
     assert scene_dependencies(scene, loaded) == {scene.absolute(), tmp_path / "m.obj", tmp_path / "m.mtl"}
+
+
+# --------------------------------------------- issue 12, item 11: what a watch depends on
+def _sink(lines):
+    class Sink:
+        def write(self, s):
+            lines.append(s)
+
+        def flush(self):
+            pass
+    return Sink()
+
+
+def test_broken_scene_watches_only_what_its_load_read(tmp_path):
+    """A scene that fails to load depends on the files it looked for (here the scene and
+    a texture it names that is missing), not on every file beside it."""
+    from glpipe.tools.watch import Watcher
+    scene = tmp_path / "s.toml"
+    scene.write_text(SCENE.format(colour="[0.8, 0.1, 0.1]")
+                     + 'textures = [{ source = "later.png" }]\n', encoding="utf-8")
+    (tmp_path / "notes.txt").write_text("a bystander")
+    (tmp_path / "other.toml").write_text("")
+    lines: list[str] = []
+    w = Watcher(scene, tmp_path / "o.png", backend="reference", out=_sink(lines), err=_sink(lines))
+    assert w.render() is False, "".join(lines)
+    assert set(w.files()) == {scene.absolute(), (tmp_path / "later.png").absolute()}
+    # the texture it waits for appears: that is a change, and the scene then loads
+    before = w.stamps()
+    Image.fromarray(np.full((4, 4, 3), 200, np.uint8)).save(tmp_path / "later.png")
+    assert w.stamps() != before
+    assert w.render() is True, "".join(lines)
+
+
+def test_own_outputs_are_never_dependencies(tmp_path):
+    """The output image (even one the scene reads back as a texture) and a log the reports
+    are written into (by inode: a hard link to it too) never count as changes."""
+    from glpipe.tools.watch import Watcher
+    out = tmp_path / "o.png"
+    Image.fromarray(np.full((4, 4, 3), 90, np.uint8)).save(out)
+    scene = tmp_path / "s.toml"
+    scene.write_text(SCENE.format(colour="[0.8, 0.1, 0.1]")
+                     + 'textures = [{ source = "o.png" }]\n', encoding="utf-8")
+    log = tmp_path / "watch.log"
+    with open(log, "w") as f:
+        w = Watcher(scene, out, backend="reference", out=f, err=f)
+        assert w.render() is True, log.read_text()
+        assert set(w.files()) == {scene.absolute()}
+        os.link(log, tmp_path / "same.log")
+        assert w.is_own(log) and w.is_own(tmp_path / "same.log") and w.is_own(out)
+        assert not w.is_own(scene)
+
+
+def test_watch_does_not_rerender_on_its_own_log(tmp_path):
+    """The issue's loop: `glpipe watch s.toml -o w.png > watch.log` with s.toml broken
+    reported the same error again and again (128 times in 8 s), each report a change to
+    the folder it watched. One report, then nothing until a real change."""
+    scene = tmp_path / "s.toml"
+    scene.write_text("[camera\n", encoding="utf-8")
+    log = tmp_path / "watch.log"
+    env = {k: v for k, v in os.environ.items() if k != "GLPIPE_SHADERS"}
+    env["PYTHONUNBUFFERED"] = "1"
+    with open(log, "w") as f:
+        p = subprocess.Popen([sys.executable, "-m", "glpipe", "watch", "s.toml", "-o", "w.png"],
+                             cwd=tmp_path, env=env, stdout=f, stderr=subprocess.STDOUT)
+    try:
+        deadline = time.monotonic() + WAIT
+        while "watching" not in log.read_text() and p.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert "watching" in log.read_text(), log.read_text()
+        # long enough for several loops (the watcher debounces for 0.2 s) had it looped
+        time.sleep(2.0)
+        reports = re.findall(r"^\[\d+\] error:", log.read_text(), re.M)
+        assert len(reports) == 1, log.read_text()
+    finally:
+        p.send_signal(signal.SIGINT)
+        try:
+            p.wait(timeout=WAIT)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()

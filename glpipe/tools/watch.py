@@ -14,20 +14,28 @@ with the stamps at the last render, so events for unrelated files (the output PN
 itself) are ignored, and a change that happened while rendering or between two
 watchers is not missed. The loop also wakes every ``poll`` seconds without an event,
 so filesystems without change notification work too, only more slowly.
+
+What counts as a dependency: every file the last load looked for (found or not,
+recorded by ``glpipe.formats.inputs``), plus the shader files. A scene that failed to
+load depends only on what that load read (a missing texture it names, the scene file),
+never on its neighbours. watch's own outputs never count: the output image and its
+temporary files, and a log it writes into (stdout or stderr redirected to a file in the
+watched folder, recognised by inode), else each report would trigger the next.
 """
 from __future__ import annotations
 
 import os
+import stat
 import sys
 import time
 import zlib
 from pathlib import Path
 
 from glpipe.errors import GlpipeError
+from glpipe.formats.inputs import open_input, read_bytes, recording
 
 SHADER_SUFFIXES = (".glsl", ".vert", ".frag")
 _HASH_LIMIT = 1 << 20        # checksum files up to 1 MiB (scene files, shaders)
-MAX_BYSTANDERS = 500         # files next to a scene that does not load, watched by stat
 
 
 # ---------------------------------------------------------------- what a scene reads
@@ -69,11 +77,11 @@ def _mtllibs(obj_path: Path) -> set[Path]:
     """The material libraries an OBJ file names (``mtllib a.mtl b.mtl``)."""
     found = set()
     try:
-        with open(obj_path, encoding="utf-8", errors="replace") as f:
+        with open_input(obj_path, "OBJ file", "r", errors="replace") as f:   # never a FIFO
             for line in f:
                 if line.startswith("mtllib"):
                     found.update(obj_path.parent / n.replace("\\", "/") for n in line.split()[1:])
-    except OSError:
+    except (GlpipeError, OSError):
         pass
     return found
 
@@ -102,15 +110,30 @@ def shader_dependencies(shaders=None) -> tuple[set[Path], set[Path]]:
 def _stamp(p: Path, checksum: bool = True):
     try:
         st = p.stat()
-    except OSError:
+    except (OSError, ValueError):
         return None
     crc = None
-    if checksum and st.st_size <= _HASH_LIMIT:
+    # only a regular file is read: a dependency replaced by a FIFO must not block the loop
+    if checksum and stat.S_ISREG(st.st_mode) and st.st_size <= _HASH_LIMIT:
         try:
-            crc = zlib.crc32(p.read_bytes())
-        except OSError:
+            crc = zlib.crc32(read_bytes(p, "watched file"))
+        except GlpipeError:
             return None
-    return (st.st_ino, st.st_size, st.st_mtime_ns, crc)
+    return (st.st_ino, st.st_size, st.st_mtime_ns, st.st_mode, crc)
+
+
+def _regular_ids(streams) -> set[tuple[int, int]]:
+    """(device, inode) of each stream (or fd) that writes into a regular file: a log."""
+    ids = set()
+    for s in streams:
+        try:
+            fd = s if isinstance(s, int) else s.fileno()
+            st = os.fstat(fd)
+        except (AttributeError, OSError, ValueError):     # no fd (a StringIO, pytest's capture)
+            continue
+        if stat.S_ISREG(st.st_mode):
+            ids.add((st.st_dev, st.st_ino))
+    return ids
 
 
 # ------------------------------------------------------------------------- watcher
@@ -126,6 +149,8 @@ class Watcher:
         self.out = out or sys.stdout
         self.err = err or sys.stderr
         self.scene_deps: set[Path] = {self.scene_path}
+        # the files our own reports go to (fd 1 and 2 too: `watch ... > watch.log 2>&1`)
+        self.log_ids = _regular_ids((self.out, self.err, 1, 2))
         self.loaded = False          # the last attempt loaded the scene
         self.loaded_stamps: dict = {}  # stamps of the files the last load read
         self.renders = 0             # attempts
@@ -134,26 +159,27 @@ class Watcher:
 
     # what to watch
     def files(self) -> dict[Path, bool]:
-        """Every file to watch -> whether to checksum it (not for the bystanders below)."""
+        """Every file to watch -> whether to checksum it: what the last load looked for
+        (all it read when it failed) and the shaders, less watch's own outputs."""
         files = dict.fromkeys(self.scene_deps, True)
         if self.backend != "reference":
             files.update(dict.fromkeys(shader_dependencies(self.shaders)[0], True))
-        if not self.loaded:
-            # the scene did not load: we cannot know what it will read (a texture that is
-            # missing now), so any file next to it counts, except our own output
-            try:
-                for i, p in enumerate(self.scene_path.parent.iterdir()):
-                    if i >= MAX_BYSTANDERS:
-                        break
-                    if p not in files and not self._ours(p) and p.is_file():
-                        files[p] = False
-            except OSError:
-                pass
-        return files
+        return {p: check for p, check in files.items() if not self.is_own(p)}
 
-    def _ours(self, p: Path) -> bool:
-        return p == self.output or (p.parent == self.output.parent
-                                    and p.name.startswith(f".{self.output.name}."))
+    def is_own(self, p: Path) -> bool:
+        """Whether ``p`` is something watch writes: the output image, its temporary files,
+        or the log its reports are redirected to (by inode, whatever the name)."""
+        p = Path(p).absolute()
+        if p == self.output or (p.parent == self.output.parent
+                                and p.name.startswith(f".{self.output.name}.")):
+            return True
+        if self.log_ids:
+            try:
+                st = p.stat()
+            except (OSError, ValueError):
+                return False
+            return (st.st_dev, st.st_ino) in self.log_ids
+        return False
 
     def folders(self) -> set[Path]:
         dirs = {p.parent for p in self.files()} | {self.scene_path.parent}
@@ -192,16 +218,18 @@ class Watcher:
         self.renders += 1
         n = self.renders
         t0 = time.perf_counter()
-        try:
-            scene = glpipe.load_scene(self.scene_path)
-        except GlpipeError as e:
+        with recording() as read:      # every file the load looks for, found or not
+            try:
+                scene = glpipe.load_scene(self.scene_path)
+            except Exception as e:     # GlpipeError, or a surprise: never end the watch
+                scene, failure = None, e
+        if scene is None:
+            # what it read is all it can depend on: a change elsewhere cannot mend it
             self.loaded = False
-            return self._failed(n, e)
-        except Exception as e:     # never let a surprise end the watch
-            self.loaded = False
-            return self._failed(n, e)
+            self.scene_deps = {self.scene_path} | read
+            return self._failed(n, failure)
         self.loaded = True
-        self.scene_deps = scene_dependencies(self.scene_path, scene)
+        self.scene_deps = scene_dependencies(self.scene_path, scene) | read
         # stamp what was just read, before rendering: an edit made while this render runs
         # (or right after it writes the image) then shows up as a change
         self.loaded_stamps = self.stamps()
