@@ -123,7 +123,8 @@ def test_mtl_fifo(tmp_path):
     f = fifo(tmp_path / "m.mtl")
     with pytest.raises(SceneError) as e:
         glpipe.load_scene(scene_with(tmp_path, mesh="m.obj"))
-    refused_as_fifo(e, f)
+    msg = refused_as_fifo(e, f)
+    assert "m.obj:1: mtllib:" in msg, msg    # the statement that named it
 
 
 def test_mtl_map_kd_fifo(tmp_path):
@@ -158,7 +159,8 @@ def test_shader_and_include_fifo(tmp_path):
     inc = fifo(tmp_path / "inc.glsl")
     with pytest.raises(ShaderError) as e:
         load_shader("y.frag", tmp_path)
-    refused_as_fifo(e, inc)
+    msg = refused_as_fifo(e, inc)
+    assert 'y.frag:1: #include "inc.glsl":' in msg, msg
 
 
 def test_golden_fifo(tmp_path):

@@ -71,7 +71,7 @@ from pathlib import Path
 import numpy as np
 
 from glpipe.errors import MeshError, SceneError
-from glpipe.formats.inputs import exists, read_bytes
+from glpipe.formats.inputs import check_regular, exists, read_bytes
 from glpipe.scene.model import Material, Mesh
 
 __all__ = ["load_obj", "load_mtl", "ObjModel", "ObjGroup", "MtlMaterial", "submesh"]
@@ -440,9 +440,13 @@ class _ObjParser:
         names = [whole] if exists(base / whole) else whole.split()
         for n in names:
             p = base / n
-            if not exists(p):       # a FIFO or directory is there: load_mtl says which
+            if not exists(p):
                 raise _Bad(i, f'mtllib: material library "{_printable(n)}" not found (looked for '
                               f"{_printable(str(p.absolute()))})")
+            try:            # a FIFO or a directory there: said at this line, before opening
+                check_regular(p, "MTL file", MeshError)
+            except MeshError as e:
+                raise _Bad(i, f"mtllib: {e}") from None
             key = os.path.abspath(p)
             if key in self._loaded:
                 continue

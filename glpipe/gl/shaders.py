@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from glpipe.errors import ShaderError
-from glpipe.formats.inputs import exists, read_text
+from glpipe.formats.inputs import check_regular, exists, read_text
 
 GLSL_VERSION = "#version 330 core"
 _INCLUDE = re.compile(r'^\s*#\s*include\s+"([^"]+)"\s*$')
@@ -82,11 +82,15 @@ def _resolve(path: Path, files: list[Path], chain: tuple[Path, ...], out: list[s
                               "move it outside the block (an unused include costs nothing)")
         if m:
             target = (path.parent / m.group(1)).resolve()
-            if not exists(target):  # something else there (a FIFO) is refused by the read
+            if not exists(target):
                 where = " <- ".join(f"{p.name}" for p in reversed(chain + (path,)))
                 raise ShaderError(f"{path}:{lineno}: #include \"{m.group(1)}\" not found "
                                   f"(looked for {target}; included from {where}); "
                                   "check the file name or copy the file into the shader directory")
+            try:            # a FIFO or a directory there: said at the #include, unopened
+                check_regular(target, "shader file", ShaderError)
+            except ShaderError as e:
+                raise ShaderError(f'{path}:{lineno}: #include "{m.group(1)}": {e}') from None
             _resolve(target, files, chain + (path,), out)
             out.append(f"#line {lineno + 1} {idx}")
         elif _INCLUDE_ANY.match(line):
