@@ -20,6 +20,7 @@ import numpy as np
 from glpipe.testing.comparison import policy_for
 from glpipe.errors import GlpipeError, UsageError
 from glpipe.formats.files import check_output, copy_file, image_format, refuse_inputs, save_image
+from glpipe.formats.inputs import open_input
 from glpipe.tools import batch, gallery, progress, watch
 
 DESCRIPTION = ("Render scene files with GLSL on headless OpenGL and with the NumPy reference, "
@@ -162,10 +163,9 @@ def cmd_compare(args) -> int:
     from glpipe.testing.comparison import SizeMismatch, compare_arrays
     def load(path):
         try:
-            with Image.open(path) as im:
+            # a FIFO (`compare <(cmd) b.png`) would block Pillow forever: refused unopened
+            with open_input(path, "image file") as f, Image.open(f) as im:
                 return np.asarray(im.convert("RGBA"))
-        except FileNotFoundError:
-            raise GlpipeError(f"{path}: no such image file") from None
         except Image.DecompressionBombError as e:   # the header claims a size no one can decode
             raise GlpipeError(f"{path}: refusing to decode it: {e}; compare smaller images "
                               "(or crops)") from None
