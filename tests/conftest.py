@@ -37,11 +37,14 @@ def _no_gl_errors():
     """Fail a test that leaves a GL error behind (or starts with one left by another)."""
     for c in _live_contexts():
         c.make_current()
-        assert c.ctx.error == "GL_NO_ERROR", f"GL error pending before the test ({c.backend})"
+        err = c.ctx.error
+        c.release_current()      # a test may render from other threads
+        assert err == "GL_NO_ERROR", f"GL error pending before the test ({c.backend})"
     yield
     for c in _live_contexts():
         c.make_current()
         err = c.ctx.error
+        c.release_current()
         assert err == "GL_NO_ERROR", f"the test left {err} on the {c.backend} context"
 
 

@@ -1,14 +1,22 @@
 """Headless OpenGL contexts: EGL (default) or OSMesa, each Mesa's llvmpipe on a machine
 without a GPU, the vendor's driver where there is one.
 
-One context per backend per process, created on first use and reused; a forked child
-notices the pid change and creates its own.
+One context per backend per process, created on first use and shared by every thread:
+a render holds the context's lock and makes it current in its thread only for the length
+of the render (EGL binds a context to one thread at a time, and OSMesa would let two
+threads draw into one context at once). ``benchmarks/threads.py`` measured this against
+one context per thread: as fast or faster (llvmpipe already rasterises on every core, and
+moderngl holds the GIL while the driver works), with one set of programs and buffers.
+A forked child notices the pid change and refuses (Mesa's threads do not survive fork()).
 """
 from __future__ import annotations
 
+import collections
+import contextlib
 import ctypes
 import ctypes.util
 import os
+import threading
 import weakref
 
 import moderngl
@@ -18,10 +26,15 @@ from glpipe.errors import BackendError
 BACKENDS = ("egl", "osmesa")
 APT_PACKAGES = "libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6"
 APT_HINT = f"sudo apt-get install -y {APT_PACKAGES}"
+# Compiled programs kept per context (least recently used dropped first): llvmpipe's
+# JIT code is a few hundred KiB to a few MiB per program, and edited shaders (``watch``)
+# or scenes with ever new light/texture combinations would otherwise add programs forever.
+MAX_PROGRAMS = 64
 
 _contexts: dict[str, "GLContext"] = {}
-_current: list = [None]     # the GLContext made current last in this process
+_create_lock = [threading.RLock()]   # moderngl.init_context sets a process-wide default
 _inherited_gl = [False]     # this process was forked from one that had started GL
+_tls = threading.local()    # .current: the glpipe context whose GL calls this thread makes
 
 
 def _after_fork_in_child():
@@ -30,56 +43,166 @@ def _after_fork_in_child():
     if _contexts:
         _inherited_gl[0] = True
     _contexts.clear()
-    _current[0] = None
+    _create_lock[0] = threading.RLock()   # a parent's thread may have held it at fork()
+    _tls.current = None
 
 
 os.register_at_fork(after_in_child=_after_fork_in_child)
 
+_EGL_ERRORS = {0x3001: "EGL_NOT_INITIALIZED", 0x3002: "EGL_BAD_ACCESS", 0x3003: "EGL_BAD_ALLOC",
+               0x3006: "EGL_BAD_CONTEXT", 0x3008: "EGL_BAD_DISPLAY", 0x3009: "EGL_BAD_MATCH",
+               0x300D: "EGL_BAD_SURFACE"}
+
+
+def _thread_name(t) -> str:
+    return f"{t.name!r}" + ("" if t.is_alive() else " (finished)")
+
 
 class GLContext:
-    """A moderngl context plus the GPU objects glpipe caches on it (programs, mesh buffers)."""
+    """A moderngl context plus the GPU objects glpipe caches on it (programs, mesh buffers).
+
+    Thread-safe: ``glpipe.render`` takes ``lock`` and binds the context to the calling
+    thread for the length of the render. ``make_current()`` binds it to the calling thread
+    until ``release_current()``, for moderngl calls of your own on ``.ctx``; meanwhile a
+    render from another thread is refused with a message that says so.
+    """
 
     def __init__(self, ctx: moderngl.Context, backend: str, keepalive=None):
         self.ctx = ctx
         self.backend = backend
         self.pid = os.getpid()
         self._keepalive = keepalive
-        self.programs: dict = {}
+        self.lock = threading.RLock()
+        self.bound_thread = None      # the threading.Thread it is current in, if any
+        self.programs: collections.OrderedDict = collections.OrderedDict()  # (vs, fs) -> program, LRU
         self.meshes: dict = {}        # id(mesh) -> (mesh weakref, vbo)
         self.framebuffers: dict = {}  # (w, h) -> fbo
-        self.uniforms_from: dict = {}  # id(program) -> (Prepared, DrawCall) its uniforms hold
+        self.uniforms_from: dict = {}  # id(program) -> weakrefs to the (Prepared, DrawCall) its uniforms hold
+        self._doomed: list = []       # GPU objects of dead scene objects, released when next current
         self.renderer = ctx.info["GL_RENDERER"]
         self.version = ctx.info["GL_VERSION"]
         self.max_size = min(ctx.info["GL_MAX_RENDERBUFFER_SIZE"], *ctx.info["GL_MAX_VIEWPORT_DIMS"])
         self.max_texture_size = ctx.info["GL_MAX_TEXTURE_SIZE"]
 
-    def make_current(self):
-        """Make this context current on the calling thread (EGL and OSMesa may alternate).
+    # ------------------------------------------------------------ binding to threads
+    def _native_current(self) -> bool:
+        """The library (EGL or OSMesa) says this context is current in the calling thread."""
+        if self.backend == "osmesa":
+            lib, handle, _buf = self._keepalive
+            return lib.OSMesaGetCurrentContext() == handle
+        egl, _dpy, _draw, _read, ectx = self._keepalive
+        return egl.eglGetCurrentContext() == ectx
 
-        Both libraries dispatch through Mesa's shared GL API table. After OSMesa was made
-        current, EGL still believes its context is current and would skip the switch, so
-        the EGL context is released and made current again explicitly.
-        """
+    def _bind(self) -> None:
+        """Make the context current in the calling thread (the caller holds ``lock``)."""
+        me = threading.current_thread()
+        owner = self.bound_thread
+        if owner is not None and owner is not me:
+            if owner.is_alive() or self.backend == "egl":
+                raise BackendError(
+                    f"glpipe's {self.backend} context is current in thread {_thread_name(owner)} "
+                    f"(made current there with make_current()), and an OpenGL context can be current "
+                    f"in one thread at a time: call release_current() in that thread before rendering "
+                    f"from thread {me.name!r}")
+            self.bound_thread = None   # OSMesa: a finished thread's binding went with it
+        here = getattr(_tls, "current", None)
+        if here is self and self._native_current():
+            self.bound_thread = me
+            return
+        if here is not None and here is not self:
+            # EGL's and OSMesa's contexts share Mesa's dispatch table: one glpipe context
+            # per thread at a time, the other released properly (or EGL would skip a switch)
+            here._unbind()
         if self.backend == "osmesa":
             lib, handle, buf = self._keepalive
-            if _current[0] is self and lib.OSMesaGetCurrentContext() == handle:
-                return
             if not lib.OSMesaMakeCurrent(handle, buf, 0x1401, 2, 2):
-                raise BackendError("OSMesa: OSMesaMakeCurrent failed")
+                raise BackendError(f"OSMesa: OSMesaMakeCurrent failed in thread {me.name!r}")
         else:
             egl, dpy, draw, read, ectx = self._keepalive
-            # another library (pyrender, a user's own moderngl context) may have made its
-            # EGL context current since: ask EGL, not only our own bookkeeping
-            if _current[0] is self and egl.eglGetCurrentContext() == ectx:
-                return
-            prev = _current[0]
-            if prev is not None and prev.backend == "osmesa":
-                # unbind OSMesa first, or EGL's release would flush into OSMesa's context
-                prev._keepalive[0].OSMesaMakeCurrent(None, None, 0, 0, 0)
+            if self._native_current():
+                # EGL believes it is current but another library may have switched the
+                # dispatch since: release and bind again, or EGL would skip the switch
                 egl.eglMakeCurrent(dpy, None, None, None)
             if not egl.eglMakeCurrent(dpy, draw, read, ectx):
-                raise BackendError("EGL: eglMakeCurrent failed when switching back to glpipe's context")
-        _current[0] = self
+                code = egl.eglGetError()
+                raise BackendError(f"EGL: eglMakeCurrent of glpipe's context failed in thread "
+                                   f"{me.name!r} ({_EGL_ERRORS.get(code, hex(code))}); "
+                                   "is it current in a thread of another library?")
+        self.bound_thread = me
+        _tls.current = self
+
+    def _unbind(self) -> None:
+        if self.backend == "osmesa":
+            self._keepalive[0].OSMesaMakeCurrent(None, None, 0, 0, 0)
+        else:
+            egl, dpy = self._keepalive[:2]
+            egl.eglMakeCurrent(dpy, None, None, None)
+        self.bound_thread = None
+        if getattr(_tls, "current", None) is self:
+            _tls.current = None
+
+    def make_current(self):
+        """Make this context current in the calling thread until ``release_current()``
+        (for moderngl calls of your own on ``.ctx``; glpipe's renders need no call)."""
+        with self.lock:
+            self._bind()
+            self._release_doomed()
+
+    def release_current(self):
+        """Undo ``make_current()`` in the calling thread, so other threads can render."""
+        with self.lock:
+            if self.bound_thread is threading.current_thread():
+                self._unbind()
+
+    @contextlib.contextmanager
+    def bound(self):
+        """Hold the lock and the binding for one render. A binding this thread made with
+        ``make_current()`` is kept; another library's EGL context current in this thread
+        before is current again after."""
+        with self.lock:
+            me = threading.current_thread()
+            kept = self.bound_thread is me and self._native_current()
+            before = None if kept else getattr(_tls, "current", None)
+            foreign = None
+            if not kept and before is None and self.backend == "egl":
+                egl = self._keepalive[0]
+                other = egl.eglGetCurrentContext()
+                if other and other != self._keepalive[4]:
+                    foreign = (egl.eglGetCurrentDisplay(), egl.eglGetCurrentSurface(0x3059),
+                               egl.eglGetCurrentSurface(0x305A), other)
+            self._bind()
+            try:
+                self._release_doomed()
+                yield self
+            finally:
+                if not kept:
+                    self._unbind()
+                    if foreign is not None:
+                        self._keepalive[0].eglMakeCurrent(*foreign)
+                    elif before is not None and before.bound_thread is None:
+                        with contextlib.suppress(BackendError):
+                            before._bind()
+
+    # ------------------------------------------------------------ cached GPU objects
+    def program(self, key, build):
+        """The compiled program for ``key`` (its shader sources), built once; at most
+        ``MAX_PROGRAMS`` kept, the least recently used released with its vertex arrays."""
+        prog = self.programs.get(key)
+        if prog is not None:
+            self.programs.move_to_end(key)
+            return prog
+        prog = build()
+        self.programs[key] = prog
+        while len(self.programs) > MAX_PROGRAMS:
+            self._drop_program(self.programs.popitem(last=False)[1])
+        return prog
+
+    def _drop_program(self, prog) -> None:
+        pid = id(prog)
+        self.uniforms_from.pop(pid, None)
+        for k in [k for k in self.meshes if isinstance(k[0], tuple) and k[0][:2] == ("vao", pid)]:
+            self.meshes.pop(k)[1].release()
+        prog.release()
 
     def mesh_buffer(self, key, build, key_object=None):
         """A GPU object built once per scene object (a mesh, a texture) and kept while the
@@ -91,33 +214,64 @@ class GLContext:
         if entry is not None and entry[0]() is obj:
             return entry[1]
         if entry is not None:       # id reused by a new object: drop the stale GPU object
+            del self.meshes[cache_key]
             entry[1].release()
         gpu = build(obj)
-        self.meshes[cache_key] = (weakref.ref(obj, lambda _r, k=cache_key: self._drop_mesh(k)), gpu)
+        self.meshes[cache_key] = (weakref.ref(obj, lambda r, k=cache_key: self._drop_mesh(k, r)), gpu)
         return gpu
 
-    def _drop_mesh(self, key):
-        entry = self.meshes.pop(key, None)
-        if entry is not None and self.pid == os.getpid():
-            try:
-                entry[1].release()
-            except Exception:  # context already gone at interpreter exit
-                pass
+    def _drop_mesh(self, key, ref):
+        # A weakref callback: it runs in whichever thread drops the last reference, maybe
+        # while another thread renders or with no context current here, so the GPU object
+        # is only queued; the next render (or make_current) releases it.
+        entry = self.meshes.get(key)
+        if entry is not None and entry[0] is ref:
+            self.meshes.pop(key, None)
+            self._doomed.append(entry[1])
+
+    def _release_doomed(self) -> None:
+        while self._doomed:
+            gpu = self._doomed.pop()
+            if self.pid == os.getpid():
+                gpu.release()
+
+    def cache_stats(self) -> dict:
+        """What the context holds: counts of cached GPU objects (programs, buffers, textures
+        and vertex arrays of live scene objects, framebuffers, queued releases)."""
+        return {"programs": len(self.programs), "objects": len(self.meshes),
+                "framebuffers": len(self.framebuffers), "uniform_sets": len(self.uniforms_from),
+                "queued_releases": len(self._doomed)}
 
     def release(self):
-        for _ref, vbo in list(self.meshes.values()):
-            vbo.release()
-        self.meshes.clear()
-        for p in self.programs.values():
-            p.release()
-        self.programs.clear()
-        self.uniforms_from.clear()
-        for fbo in self.framebuffers.values():
-            for a in list(fbo.color_attachments) + ([fbo.depth_attachment] if fbo.depth_attachment else []):
-                a.release()
-            fbo.release()
-        self.framebuffers.clear()
-        self.ctx.release()
+        with self.lock:
+            if self.bound_thread is not None and self.bound_thread is not threading.current_thread() \
+                    and self.backend == "egl":
+                raise BackendError(f"cannot release glpipe's egl context: it is current in thread "
+                                   f"{_thread_name(self.bound_thread)}; call release_current() there first")
+            self.bound_thread = None
+            self._bind()
+            self._release_doomed()
+            for _ref, vbo in list(self.meshes.values()):
+                vbo.release()
+            self.meshes.clear()
+            for p in self.programs.values():
+                p.release()
+            self.programs.clear()
+            self.uniforms_from.clear()
+            for fbo in self.framebuffers.values():
+                for a in list(fbo.color_attachments) + ([fbo.depth_attachment] if fbo.depth_attachment else []):
+                    a.release()
+                fbo.release()
+            self.framebuffers.clear()
+            if self.backend == "osmesa":
+                self.ctx.release()
+                self._unbind()
+                self._keepalive[0].OSMesaDestroyContext(self._keepalive[1])
+            else:
+                self.ctx.release()    # glcontext unbinds and destroys the EGL context
+                self.bound_thread = None
+                if getattr(_tls, "current", None) is self:
+                    _tls.current = None
 
 
 def _egl() -> GLContext:
@@ -127,12 +281,11 @@ def _egl() -> GLContext:
         getattr(egl, fn).restype = ctypes.c_void_p
     egl.eglGetCurrentSurface.argtypes = [ctypes.c_int]
     egl.eglMakeCurrent.argtypes = [ctypes.c_void_p] * 4
+    egl.eglGetError.restype = ctypes.c_int
     # moderngl leaves its standalone context current: remember it to switch back to it
     state = (egl, egl.eglGetCurrentDisplay(), egl.eglGetCurrentSurface(0x3059),
              egl.eglGetCurrentSurface(0x305A), egl.eglGetCurrentContext())
-    gl = GLContext(ctx, "egl", keepalive=state)
-    _current[0] = gl
-    return gl
+    return GLContext(ctx, "egl", keepalive=state)
 
 
 # OSMesa constants from GL/osmesa.h
@@ -178,9 +331,7 @@ def _osmesa() -> GLContext:
         raise BackendError("OSMesa: OSMesaMakeCurrent failed")
     moderngl.init_context(loader=_OSMesaLoader(lib))
     ctx = moderngl.get_context()
-    gl = GLContext(ctx, "osmesa", keepalive=(lib, handle, buf))
-    _current[0] = gl
-    return gl
+    return GLContext(ctx, "osmesa", keepalive=(lib, handle, buf))
 
 
 def resolve_backend(backend: str | None) -> str:
@@ -202,23 +353,53 @@ def _missing_libraries() -> list[str]:
 
 
 def get_context(backend: str | None = None) -> GLContext:
-    """The process's context for ``backend`` ('egl' or 'osmesa'; default $GLPIPE_BACKEND or egl)."""
+    """The process's context for ``backend`` ('egl' or 'osmesa'; default $GLPIPE_BACKEND or
+    egl), shared by all threads (see ``GLContext``)."""
     name = resolve_backend(backend)
     ctx = _contexts.get(name)
-    if ctx is not None and ctx.pid == os.getpid():
+    if ctx is not None and ctx.pid == os.getpid() and _usable(ctx):
         return ctx
+    with _create_lock[0]:
+        ctx = _contexts.get(name)
+        if ctx is not None and ctx.pid == os.getpid() and _usable(ctx):
+            return ctx
+        ctx = _contexts[name] = create_context(name)
+    return ctx
+
+
+def _usable(ctx: GLContext) -> bool:
+    # An EGL context left current (make_current() without release_current()) by a thread
+    # that has ended can never be made current again: EGL keeps it bound to that thread
+    # (Mesa src/egl/main/eglcontext.c, _eglCheckMakeCurrent: EGL_BAD_ACCESS when
+    # ctx->Binding is another thread). Abandon it for a new one; OSMesa has no such rule.
+    t = ctx.bound_thread
+    return t is None or t.is_alive() or ctx.backend != "egl"
+
+
+def create_context(backend: str | None = None) -> GLContext:
+    """A new context of its own for ``backend``, not the process's shared one: pass it to
+    ``glpipe.gl.renderer.render(..., context=)``; ``release()`` it when done."""
+    name = resolve_backend(backend)
     if _inherited_gl[0]:
         raise BackendError("this process was forked from one that had already started OpenGL; "
                            "Mesa's driver threads do not survive fork(), so a GL context here would "
                            "hang. Start workers with multiprocessing's 'spawn' or 'forkserver' method "
                            "(glpipe batch does), or fork before the first GL render")
+    here = getattr(_tls, "current", None)
+    if here is not None:
+        here._unbind()      # creating a context makes it current: leave this thread's dispatch clean
     try:
-        ctx = {"egl": _egl, "osmesa": _osmesa}[name]()
+        with _create_lock[0]:
+            ctx = {"egl": _egl, "osmesa": _osmesa}[name]()
     except BackendError as e:
         raise BackendError(_no_backend_message(name, str(e))) from None
     except Exception as e:  # moderngl/glcontext raise plain Exceptions
         raise BackendError(_no_backend_message(name, f"{type(e).__name__}: {e}")) from None
-    _contexts[name] = ctx
+    _tls.current = ctx
+    ctx._unbind()           # bound only while a render (or make_current) uses it
+    if here is not None:
+        with contextlib.suppress(BackendError):
+            here._bind()
     return ctx
 
 
@@ -235,9 +416,8 @@ def _no_backend_message(name: str, detail: str) -> str:
 
 
 def release_all() -> None:
+    """Release the process's contexts (a later render creates new ones)."""
     for name in list(_contexts):
         ctx = _contexts.pop(name)
-        if ctx.pid == os.getpid():
-            ctx.make_current()
+        if ctx.pid == os.getpid() and _usable(ctx):
             ctx.release()
-    _current[0] = None

@@ -6,6 +6,7 @@ Same signature and output as ``reference.render``: ``render(scene, width, height
 from __future__ import annotations
 
 import time
+import weakref
 
 import moderngl
 import numpy as np
@@ -58,19 +59,17 @@ def _program(gl: GLContext, shading: str, interpolation: str, shader_dir,
         defines.update(light_defines(lights))
     vs = load_shader(f"{base}.vert", shader_dir, defines)
     fs = load_shader(f"{base}.frag", shader_dir, defines)
-    key = (vs, fs)
-    prog = gl.programs.get(key)
-    if prog is None:
+
+    def build():
         try:
-            prog = gl.ctx.program(vertex_shader=vs.text, fragment_shader=fs.text)
+            return gl.ctx.program(vertex_shader=vs.text, fragment_shader=fs.text)
         except moderngl.Error as e:
             msg = str(e)
             stage, src = ("fragment", fs) if "fragment" in msg.lower() else ("vertex", vs)
             if "link" in msg.lower() and "compile" not in msg.lower():
                 stage = "program (link)"
             raise ShaderError(format_compile_error(stage, src, msg)) from None
-        gl.programs[key] = prog
-    return prog
+    return gl.program((vs, fs), build)
 
 
 def _mesh_vbo(gl: GLContext, mesh):
@@ -242,7 +241,7 @@ def _upload_uniforms(gl: GLContext, prog, prep: Prepared, draw, slots) -> None:
     """The draw's matrices, lights, material and texture parameters; skipped when this
     program's uniforms already hold exactly this draw's (an unchanged scene drawn again)."""
     last = gl.uniforms_from.get(id(prog))
-    if last is not None and last[0] is prep and last[1] is draw:
+    if last is not None and last[0]() is prep and last[1]() is draw:
         return
     _set(prog, "u_modelview", draw.modelview.T)      # GLSL matrices are column-major
     _set(prog, "u_projection", draw.projection.T)
@@ -251,7 +250,9 @@ def _upload_uniforms(gl: GLContext, prog, prep: Prepared, draw, slots) -> None:
     _lighting_uniforms(prog, prep, draw.obj.material)
     if slots:
         _texture_uniforms(gl, prog, slots)
-    gl.uniforms_from[id(prog)] = (prep, draw)
+    # weak references: a strong one would keep the last scene drawn with each program
+    # alive, with its meshes and textures (and their GPU objects)
+    gl.uniforms_from[id(prog)] = (weakref.ref(prep), weakref.ref(draw))
 
 
 def _vertex_array(gl: GLContext, prog, obj, slots) -> moderngl.VertexArray:
@@ -268,12 +269,20 @@ def _vertex_array(gl: GLContext, prog, obj, slots) -> moderngl.VertexArray:
 
 
 def render(scene: Scene, width: int | None = None, height: int | None = None,
-           backend: str | None = None, shaders=None, depth_only: bool = False) -> Frame:
-    """Draw ``scene`` with OpenGL. Returns a ``Frame`` (colour row 0 = top, window depth)."""
+           backend: str | None = None, shaders=None, depth_only: bool = False,
+           context: GLContext | None = None) -> Frame:
+    """Draw ``scene`` with OpenGL. Returns a ``Frame`` (colour row 0 = top, window depth).
+
+    Thread-safe: renders share the process's context for ``backend``, one at a time
+    (``context`` draws on one of your own from ``glpipe.gl.context.create_context``)."""
     t0 = time.perf_counter()
-    gl = get_context(backend)
+    gl = context if context is not None else get_context(backend)
     prep = prepare(scene, width, height, depth_only)
-    gl.make_current()
+    with gl.bound():
+        return _draw(gl, scene, prep, shaders, depth_only, t0)
+
+
+def _draw(gl: GLContext, scene: Scene, prep: Prepared, shaders, depth_only: bool, t0: float) -> Frame:
     ctx = gl.ctx
     stale = ctx.error          # reading it clears a GL error someone else left behind
     if stale != "GL_NO_ERROR":

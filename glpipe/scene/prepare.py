@@ -6,7 +6,9 @@ driver: the remaining differences are the GPU's arithmetic, not our set-up.
 """
 from __future__ import annotations
 
+import collections
 import math
+import threading
 import weakref
 from dataclasses import dataclass
 
@@ -71,22 +73,48 @@ def _unit(v) -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
+# Per scene (dropped with it), the last few sizes it was prepared at: enough for an
+# unchanged scene drawn again to reuse its Prepared (the GL path then skips its uniform
+# uploads), bounded for a scene rendered at thousands of sizes.
+SIZES_PER_SCENE = 8
 _prepared: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+_prepared_lock = threading.Lock()   # renders from several threads share the cache
 
 
 def prepare(scene: Scene, width: int | None = None, height: int | None = None,
             depth_only: bool = False) -> Prepared:
     """The float32 matrices and eye-space lights of ``scene`` at this size (scenes are
-    immutable, so the result is kept while the scene lives)."""
+    immutable, so the result is kept while the scene lives, for its last few sizes)."""
     width, height = check_size(scene.width if width is None else width,
                                scene.height if height is None else height)
-    per_scene = _prepared.get(scene)
-    if per_scene is None:
-        per_scene = _prepared[scene] = {}
-    hit = per_scene.get((width, height, depth_only))
-    if hit is None:
-        hit = per_scene[(width, height, depth_only)] = _prepare(scene, width, height, depth_only)
+    key = (width, height, depth_only)
+    with _prepared_lock:
+        per_scene = _prepared.get(scene)
+        hit = per_scene.get(key) if per_scene is not None else None
+        if hit is not None:
+            per_scene.move_to_end(key)
+            return hit
+    hit = _prepare(scene, width, height, depth_only)
+    with _prepared_lock:
+        per_scene = _prepared.get(scene)
+        if per_scene is None:
+            per_scene = _prepared[scene] = collections.OrderedDict()
+        hit = per_scene.setdefault(key, hit)    # another thread's, if it was first
+        while len(per_scene) > SIZES_PER_SCENE:
+            per_scene.popitem(last=False)
     return hit
+
+
+def cached_sizes(scene: Scene) -> int:
+    """How many sizes of ``scene`` the cache holds (at most SIZES_PER_SCENE)."""
+    with _prepared_lock:
+        return len(_prepared.get(scene, ()))
+
+
+def cached_scenes() -> int:
+    """How many live scenes the cache holds entries for."""
+    with _prepared_lock:
+        return len(_prepared)
 
 
 def _prepare(scene: Scene, width: int, height: int, depth_only: bool) -> Prepared:

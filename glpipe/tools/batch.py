@@ -26,7 +26,6 @@ from __future__ import annotations
 import multiprocessing
 import os
 import sys
-import threading
 import time
 import traceback
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -136,29 +135,11 @@ def _worker_init(lp_threads: int | None, environ: dict | None = None) -> None:
         os.environ["LP_NUM_THREADS"] = str(lp_threads)
 
 
-# ----------------------------------------------------------- Dask: a context per thread
-_dask_lock = threading.Lock()
-_dask_local = threading.local()
-
-
+# ----------------------------------------------------------- Dask: worker threads
 def _render_one_dask(*args, **kw) -> dict:
-    """``render_one`` on a Dask worker. Worker threads are not the thread that made a GL
-    context current, and glpipe keeps one context per process, so each worker thread
-    gets its own contexts, swapped in under a lock (GL renders in one process are
-    serialised; llvmpipe is multithreaded itself)."""
-    from glpipe.gl import context as C
-    with _dask_lock:
-        saved, saved_current = dict(C._contexts), C._current[0]
-        C._contexts.clear()
-        C._contexts.update(getattr(_dask_local, "contexts", {}))
-        C._current[0] = getattr(_dask_local, "current", None)
-        try:
-            return render_one(*args, **kw)
-        finally:
-            _dask_local.contexts, _dask_local.current = dict(C._contexts), C._current[0]
-            C._contexts.clear()
-            C._contexts.update(saved)
-            C._current[0] = saved_current
+    """``render_one`` on a Dask worker thread: glpipe.render is thread-safe (the threads
+    of a worker process share its GL context, one render at a time)."""
+    return render_one(*args, **kw)
 
 
 # ------------------------------------------------------------------------- the batch
