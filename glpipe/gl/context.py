@@ -190,17 +190,17 @@ class GLContext:
         prog = self.programs.get(key)
         if prog is not None:
             self.programs.move_to_end(key)
-            return prog
-        prog = build()
-        self.programs[key] = prog
-        while len(self.programs) > MAX_PROGRAMS:
+        else:
+            prog = self.programs[key] = build()
+        while len(self.programs) > max(MAX_PROGRAMS, 1):
             self._drop_program(self.programs.popitem(last=False)[1])
         return prog
 
     def _drop_program(self, prog) -> None:
         pid = id(prog)
         self.uniforms_from.pop(pid, None)
-        for k in [k for k in self.meshes if isinstance(k[0], tuple) and k[0][:2] == ("vao", pid)]:
+        for k in [k for k in self.meshes if isinstance(k, tuple) and isinstance(k[0], tuple)
+                  and k[0][:2] == ("vao", pid)]:
             self.meshes.pop(k)[1].release()
         prog.release()
 
@@ -236,9 +236,10 @@ class GLContext:
                 gpu.release()
 
     def cache_stats(self) -> dict:
-        """What the context holds: counts of cached GPU objects (programs, buffers, textures
-        and vertex arrays of live scene objects, framebuffers, queued releases)."""
+        """What the context holds: counts of cached GPU objects (programs; buffers, textures
+        and vertex arrays of live scene objects, and their bytes; framebuffers; queued releases)."""
         return {"programs": len(self.programs), "objects": len(self.meshes),
+                "bytes": sum(_gpu_bytes(e[1]) for e in list(self.meshes.values())),
                 "framebuffers": len(self.framebuffers), "uniform_sets": len(self.uniforms_from),
                 "queued_releases": len(self._doomed)}
 
@@ -272,6 +273,15 @@ class GLContext:
                 self.bound_thread = None
                 if getattr(_tls, "current", None) is self:
                     _tls.current = None
+
+
+def _gpu_bytes(obj) -> int:
+    """The bytes of a cached buffer or texture (vertex arrays hold none of their own)."""
+    if isinstance(obj, moderngl.Buffer):
+        return obj.size
+    if isinstance(obj, moderngl.Texture):
+        return obj.width * obj.height * obj.components * 4     # glpipe's textures are f4
+    return 0
 
 
 def _egl() -> GLContext:
