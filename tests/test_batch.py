@@ -215,3 +215,81 @@ def test_workers_see_the_callers_environment_now(gl_context, scenes, tmp_path, m
     monkeypatch.delenv("GLPIPE_SHADERS")
     shipped = glpipe.render(glpipe.load_scene(p), 48, 48, backend="gl").color[..., :3]
     assert not np.array_equal(mine, shipped)
+
+
+# ------------------------------------------------------------ workers die with the parent
+def _children_of() -> dict[int, set[int]]:
+    """ppid -> pids of the live (non-zombie) processes, from /proc (psutil if installed)."""
+    try:
+        import psutil
+    except ImportError:
+        psutil = None
+    kids: dict[int, set[int]] = {}
+    if psutil is not None:
+        for p in psutil.process_iter(["ppid", "status"]):
+            if p.info["status"] != psutil.STATUS_ZOMBIE:
+                kids.setdefault(p.info["ppid"], set()).add(p.pid)
+        return kids
+    for d in os.listdir("/proc"):
+        if not d.isdigit():
+            continue
+        try:
+            stat = Path(f"/proc/{d}/stat").read_text()
+        except OSError:
+            continue
+        state, ppid = stat.rsplit(")", 1)[1].split()[:2]
+        if state not in ("Z", "X"):
+            kids.setdefault(int(ppid), set()).add(int(d))
+    return kids
+
+
+def _descendants(pid: int) -> set[int]:
+    kids, found, todo = _children_of(), set(), [pid]
+    while todo:
+        for c in kids.get(todo.pop(), ()):
+            if c not in found:
+                found.add(c)
+                todo.append(c)
+    return found
+
+
+def _alive(pids) -> set[int]:
+    live = set().union(*_children_of().values())
+    return {p for p in pids if p in live}
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_kill_9_of_the_parent_takes_the_workers_forkserver_and_tracker_with_it(scenes, tmp_path):
+    """Before: the workers blocked on a queue they hold both ends of, and kept the fork
+    server and the resource tracker alive with them, forever."""
+    import signal
+    import subprocess
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    # a slow render (the reference at a large size), so the workers are busy when the parent dies
+    cmd = [sys.executable, "-c", "import sys; from glpipe.tools.cli import main; sys.exit(main())",
+           "batch", *map(str, scenes), "-o", str(tmp_path / "out"), "-j", "2",
+           "--backend", "reference", "--size", "1500x1500"]
+    proc = subprocess.Popen(cmd, env=env, start_new_session=True, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 60
+        family: set[int] = set()
+        # parent -> fork server + resource tracker; fork server -> the two workers
+        while time.monotonic() < deadline and len(family) < 4:
+            family = _descendants(proc.pid)
+            time.sleep(0.1)
+        assert len(family) >= 4, f"the batch did not start its workers: {family}"
+        time.sleep(0.5)              # the workers are inside their first render
+        proc.kill()
+        proc.wait()
+        deadline = time.monotonic() + 8
+        while _alive(family) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not _alive(family), f"processes left behind by the killed batch: {_alive(family)}"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)   # only this test's own session
+        except ProcessLookupError:
+            pass

@@ -124,7 +124,35 @@ def render_one(path, out_dir, size=None, backend="gl", shaders=None, gl_backend=
     return res
 
 
+def _exit_with_parent() -> None:
+    """Exit this worker when the process that started the pool dies (``kill -9`` included).
+
+    A pool worker blocks on its task queue, whose write end it holds itself, so it never
+    sees its parent go; while it lives, it also keeps the fork server (which stops when
+    the last holder of its "alive" pipe is gone) and the resource tracker (which stops at
+    EOF on its pipe) alive. multiprocessing gives every spawned or forkserver child a
+    sentinel: a pipe whose only write end stays in the parent, so it reads EOF exactly when
+    the parent is gone. A worker forked from the fork server has the fork server as its
+    parent process, so neither os.getppid() nor PR_SET_PDEATHSIG would watch the right
+    process. A thread waits on the sentinel; once the workers are gone, the fork server and
+    the resource tracker read EOF and stop by themselves. (The thread gets the interpreter
+    at the next bytecode, so a worker exits after the NumPy or GL call it is in.)
+    """
+    parent = multiprocessing.parent_process()
+    if parent is None:
+        return
+    sentinel = parent.sentinel
+
+    def watch():
+        from multiprocessing.connection import wait as wait_ready
+        wait_ready([sentinel])
+        os._exit(1)
+
+    threading.Thread(target=watch, name="glpipe-exit-with-parent", daemon=True).start()
+
+
 def _worker_init(lp_threads: int | None, environ: dict | None = None) -> None:
+    _exit_with_parent()
     # A fork server was started with the environment of its first use; give each
     # worker the caller's environment of now ($GLPIPE_SHADERS, $GLPIPE_BACKEND, Mesa's).
     if environ is not None:
