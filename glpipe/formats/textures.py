@@ -10,6 +10,8 @@ those lose their low byte; 16-bit greyscale keeps all 16 bits.)
 from __future__ import annotations
 
 import os
+import threading
+from collections import OrderedDict
 from pathlib import Path
 
 import numpy as np
@@ -19,13 +21,70 @@ from glpipe.errors import SceneError
 # Refuse before decoding: a 16k x 16k texture is 4 GiB as float32 RGBA.
 MAX_TEXTURE_PIXELS = 64 * 1024 * 1024
 
-_cache: dict = {}
+# Decoded images are kept, most recently used first, up to this many bytes of texels
+# (float32 RGBA: 16 bytes a pixel, so 512 MiB holds one 5792² image or 32 of 1024²). An
+# image bigger than the budget is not kept. $GLPIPE_TEXTURE_CACHE_MB or
+# ``set_cache_budget`` changes it; 0 turns the cache off.
+DEFAULT_CACHE_BYTES = 512 * 2**20
+CACHE_ENV = "GLPIPE_TEXTURE_CACHE_MB"
+
+_cache: "OrderedDict[tuple, np.ndarray]" = OrderedDict()
+_cache_lock = threading.Lock()
+_budget: int | None = None          # set_cache_budget's value; None: the environment's
+
+
+def set_cache_budget(nbytes: int | None) -> None:
+    """Keep at most ``nbytes`` of decoded texels (None: $GLPIPE_TEXTURE_CACHE_MB, else
+    512 MiB). Evicts at once what no longer fits."""
+    global _budget
+    if nbytes is not None and (isinstance(nbytes, bool) or not isinstance(nbytes, int) or nbytes < 0):
+        raise SceneError(f"the texture cache budget must be a whole number of bytes >= 0, got {nbytes!r}")
+    _budget = nbytes
+    with _cache_lock:
+        _evict(cache_budget())
+
+
+def cache_budget() -> int:
+    """The texture cache's byte budget now."""
+    if _budget is not None:
+        return _budget
+    raw = os.environ.get(CACHE_ENV)
+    if raw is None or raw.strip() == "":
+        return DEFAULT_CACHE_BYTES
+    try:
+        mb = float(raw)
+    except ValueError:
+        mb = -1.0
+    if not (0 <= mb < 2**40):
+        raise SceneError(f"${CACHE_ENV} = {raw[:40]!r} is not a size in MiB; set it to a number "
+                         "such as 512 (0 turns the texture cache off)")
+    return int(mb * 2**20)
+
+
+def cache_bytes() -> int:
+    """Bytes of texels the cache holds now."""
+    with _cache_lock:
+        return sum(a.nbytes for a in _cache.values())
+
+
+def clear_cache() -> None:
+    with _cache_lock:
+        _cache.clear()
+
+
+def _evict(budget: int) -> None:
+    total = sum(a.nbytes for a in _cache.values())
+    while _cache and total > budget:
+        _, old = _cache.popitem(last=False)
+        total -= old.nbytes
 
 
 def load_image(path: str | os.PathLike) -> np.ndarray:
     """Read an image file -> (H, W, 4) float32 texels in [0, 1], row 0 = bottom.
 
-    Cached per path and modification time.
+    Cached (see ``DEFAULT_CACHE_BYTES``) per file: its path, device, inode, size,
+    modification and status-change times, so a file replaced by another of the same size
+    and modification time (``cp -p``, ``tar x``, ``rsync -t``) is read again.
     """
     from PIL import Image
 
@@ -35,10 +94,13 @@ def load_image(path: str | os.PathLike) -> np.ndarray:
         st = p.stat()
     except (OSError, ValueError):               # ValueError: a NUL in the name
         raise SceneError(f"texture image {shown} not found") from None
-    key = (str(p.resolve()), st.st_mtime_ns, st.st_size)
-    hit = _cache.get(key)
-    if hit is not None:
-        return hit
+    key = (str(p.resolve()), st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)
+    budget = cache_budget()
+    with _cache_lock:
+        hit = _cache.get(key)
+        if hit is not None:
+            _cache.move_to_end(key)
+            return hit
     try:
         with Image.open(p) as im:
             w, h = im.size
@@ -50,11 +112,12 @@ def load_image(path: str | os.PathLike) -> np.ndarray:
         raise
     except Exception as e:  # Pillow raises many types for corrupt or unsupported files
         raise SceneError(f"texture image {shown} cannot be read: {e}") from None
-    texels = np.ascontiguousarray(texels[::-1])
     texels.setflags(write=False)
-    if len(_cache) > 64:
-        _cache.clear()
-    _cache[key] = texels
+    if texels.nbytes <= budget:
+        with _cache_lock:
+            _cache[key] = texels
+            _cache.move_to_end(key)
+            _evict(budget)
     return texels
 
 
@@ -67,26 +130,35 @@ def _printable(name: str) -> str:
 
 
 def _to_float(im) -> np.ndarray:
+    """Texels (H, W, 4) float32, bottom row first. The rows are flipped on the integer
+    array and divided straight into the result, so decoding holds one float32 image."""
     mode = im.mode
     if mode in ("I;16", "I;16B", "I;16L", "I;16N"):
-        a = np.asarray(im, dtype=np.uint16).astype(np.float32) / np.float32(65535)
-        return _grey(a)
+        return _grey(np.asarray(im, dtype=np.uint16)[::-1], np.float32(65535))
     if mode == "I":
-        a = np.asarray(im, dtype=np.int32).astype(np.float32) / np.float32(65535)
-        return _grey(np.clip(a, 0, 1))
+        a = np.asarray(im, dtype=np.int32)[::-1].astype(np.float32)
+        a /= np.float32(65535)
+        return _grey(np.clip(a, 0, 1, out=a), None)
     if mode == "F":
-        return _grey(np.clip(np.asarray(im, dtype=np.float32), 0, 1))
+        a = np.asarray(im, dtype=np.float32)[::-1]
+        return _grey(np.clip(a, 0, 1), None)
+    out = np.empty((im.size[1], im.size[0], 4), np.float32)
     if mode in ("1", "L", "LA"):
-        im = im.convert("LA")
-        a = np.asarray(im, dtype=np.float32) / np.float32(255)
-        out = np.empty(a.shape[:2] + (4,), np.float32)
-        out[..., :3] = a[..., :1]
-        out[..., 3] = a[..., 1]
+        a = np.asarray(im.convert("LA"))[::-1]
+        np.divide(a[..., :1], np.float32(255), out=out[..., :1], dtype=np.float32)
+        out[..., 1:3] = out[..., :1]
+        np.divide(a[..., 1], np.float32(255), out=out[..., 3], dtype=np.float32)
         return out
-    return np.asarray(im.convert("RGBA"), dtype=np.float32) / np.float32(255)
+    a = np.asarray(im.convert("RGBA"))[::-1]
+    np.divide(a, np.float32(255), out=out, dtype=np.float32)
+    return out
 
 
-def _grey(a: np.ndarray) -> np.ndarray:
+def _grey(a: np.ndarray, scale) -> np.ndarray:
     out = np.ones(a.shape + (4,), np.float32)
-    out[..., :3] = a[..., None]
+    if scale is None:
+        out[..., :3] = a[..., None]
+    else:
+        np.divide(a[..., None], scale, out=out[..., :1], dtype=np.float32)
+        out[..., 1:3] = out[..., :1]
     return out
