@@ -144,10 +144,16 @@ def _to_float(im) -> np.ndarray:
         return _grey(np.clip(a, 0, 1), None)
     out = np.empty((im.size[1], im.size[0], 4), np.float32)
     if mode in ("1", "L", "LA"):
-        a = np.asarray(im.convert("LA"))[::-1]
-        np.divide(a[..., :1], np.float32(255), out=out[..., :1], dtype=np.float32)
-        out[..., 1:3] = out[..., :1]
-        np.divide(a[..., 1], np.float32(255), out=out[..., 3], dtype=np.float32)
+        a = np.asarray(im if mode == "LA" else im.convert("L"))[::-1]
+        grey = a[..., 0] if mode == "LA" else a
+        # R, G and B each divided again: copying R into G and B would make NumPy take a
+        # temporary copy of the interleaved source (half the float image)
+        for c in range(3):
+            np.divide(grey, np.float32(255), out=out[..., c], dtype=np.float32)
+        if mode == "LA":
+            np.divide(a[..., 1], np.float32(255), out=out[..., 3], dtype=np.float32)
+        else:
+            out[..., 3] = 1
         return out
     a = np.asarray(im.convert("RGBA"))[::-1]
     np.divide(a, np.float32(255), out=out, dtype=np.float32)
@@ -156,9 +162,9 @@ def _to_float(im) -> np.ndarray:
 
 def _grey(a: np.ndarray, scale) -> np.ndarray:
     out = np.ones(a.shape + (4,), np.float32)
-    if scale is None:
-        out[..., :3] = a[..., None]
-    else:
-        np.divide(a[..., None], scale, out=out[..., :1], dtype=np.float32)
-        out[..., 1:3] = out[..., :1]
+    for c in range(3):
+        if scale is None:
+            out[..., c] = a
+        else:
+            np.divide(a, scale, out=out[..., c], dtype=np.float32)
     return out
