@@ -28,22 +28,36 @@ def to_window_depth(zq: np.ndarray) -> np.ndarray:
     return (zq.astype(np.float64) / DEPTH_MAX).astype(F32)
 
 
+KEY_NONE = np.iinfo(np.int64).max
+
+
 def resolve(pixel: np.ndarray, zq: np.ndarray, order: np.ndarray, zbuf: np.ndarray,
-            func: str = "less") -> np.ndarray:
+            func: str = "less", scratch: np.ndarray | None = None) -> np.ndarray:
     """Indices of the fragments that are visible after this draw.
 
     pixel: (n,) flat pixel index; zq: (n,) quantised depth; order: (n,) draw order of
     each fragment's triangle (< 2^39); zbuf: (H*W,) int64 depth buffer, updated in place.
+    scratch: an (H*W,) int64 array filled with KEY_NONE to use for the per-pixel keys
+    (it is left so again), instead of a new one per call.
     Returns one fragment index per pixel whose depth test passed.
+
+    Fragments may come in pieces of a draw, one call each, provided every piece's
+    triangles precede the next piece's in draw order: the first of equally near
+    fragments still wins for ``less`` (a later piece needs a strictly nearer one), the
+    last for ``lequal``.
     """
     if len(pixel) == 0:
         return np.zeros(0, np.int64)
     rank = order if func == "less" else ((1 << _ORDER_BITS) - 1 - order)
     key = (zq << _ORDER_BITS) | rank
-    best = np.full(zbuf.shape, np.iinfo(np.int64).max, np.int64)
+    del rank
+    best = np.full(zbuf.shape, KEY_NONE, np.int64) if scratch is None else scratch
     np.minimum.at(best, pixel, key)
     # the same triangle covers a pixel once, so (pixel, key) identifies one fragment
     idx = np.flatnonzero(np.take(best, pixel) == key)
+    del key
+    if scratch is not None:
+        scratch[pixel] = KEY_NONE
     z, p = np.take(zq, idx), np.take(pixel, idx)
     passed = np.flatnonzero(z < np.take(zbuf, p) if func == "less" else z <= np.take(zbuf, p))
     zbuf[np.take(p, passed)] = np.take(z, passed)

@@ -163,6 +163,74 @@ def coverage(tris: TriangleSetup) -> Fragments:
     edges and the box. The work is one division per edge and row plus one write per
     fragment: small triangles cost no padding, big ones no per-pixel tests.
     """
+    spans = _spans(tris)
+    return _fragments(*spans)
+
+
+def coverage_chunks(tris: TriangleSetup, max_fragments: int):
+    """``coverage`` in pieces of at most ``max_fragments`` fragments (or one scanline of
+    one triangle, if that is longer): yields (lo, hi, fragments) where every fragment's
+    triangle is in lo..hi-1 and ``fragments.tri`` counts from lo.
+
+    Pieces come in set-up order (a piece's triangles all precede the next piece's, a
+    triangle split between pieces by whole rows), so depth-testing piece after piece
+    keeps the draw order a single resolve would give. Memory: spans are made for at most
+    ``max_fragments`` rows at once (a triangle's rows, if it has more), fragments for at
+    most ``max_fragments``.
+    """
+    max_fragments = max(int(max_fragments), 1)
+    n_tri = len(tris)
+    # rows of each triangle's box: an upper bound of its spans, known before making them
+    box_rows = (np.maximum(tris.bbox[:, 3] - tris.bbox[:, 1] + 1, 0)
+                * (tris.bbox[:, 2] >= tris.bbox[:, 0]))
+    ends = np.cumsum(box_rows)
+    lo = 0
+    while lo < n_tri:
+        before = ends[lo - 1] if lo else 0
+        hi = max(int(np.searchsorted(ends, before + max_fragments, side="right")), lo + 1)
+        row_tri, py, hi_x, neg_lo = _spans(_take(tris, lo, hi))
+        run = np.maximum(hi_x + neg_lo + 1, 0)
+        if int(run.sum()) <= max_fragments:
+            yield lo, hi, _fragments(row_tri, py, hi_x, neg_lo)
+        else:
+            # rows in triangle order (each triangle's rows consecutive), cut at whole rows
+            by_tri = np.argsort(row_tri, kind="stable")
+            row_tri, py, hi_x, neg_lo, run = (np.take(v, by_tri) for v in (row_tri, py, hi_x, neg_lo, run))
+            cum = np.cumsum(run)
+            a = 0
+            while a < len(run):
+                done = cum[a - 1] if a else 0
+                b = max(int(np.searchsorted(cum, done + max_fragments, side="right")), a + 1)
+                part = slice(a, b)
+                t0, t1 = int(row_tri[a]), int(row_tri[b - 1]) + 1
+                f = _fragments(row_tri[part] - t0, py[part], hi_x[part], neg_lo[part])
+                yield lo + t0, lo + t1, f
+                a = b
+        lo = hi
+
+
+def _take(tris: TriangleSetup, lo: int, hi: int) -> TriangleSetup:
+    """Rows lo..hi-1 of a set-up (its (T, k) arrays stay column-major)."""
+    if lo == 0 and hi == len(tris):
+        return tris
+    cols = lambda v: np.asfortranarray(v[lo:hi])   # noqa: E731
+    return TriangleSetup(tris.source[lo:hi], cols(tris.corners), cols(tris.corner_vertex),
+                         tris.window[lo:hi], tris.front[lo:hi], cols(tris.c), cols(tris.dcdx),
+                         cols(tris.dcdy), cols(tris.bbox))
+
+
+def _fragments(row_tri, py, hi, neg_lo) -> Fragments:
+    """Fragments of spans: row r covers pixels -neg_lo[r]..hi[r] of row py[r]."""
+    run = np.maximum(hi + neg_lo + 1, 0)
+    frag_row = np.repeat(np.arange(len(run)), run)
+    run_first = np.cumsum(run) - run
+    x = np.arange(len(frag_row), dtype=np.int64) - np.take(run_first + neg_lo, frag_row)
+    return Fragments(np.take(row_tri, frag_row), x, np.take(py, frag_row))
+
+
+def _spans(tris: TriangleSetup):
+    """(row_tri, py, hi, neg_lo): one row per (triangle, scanline) it may cover, its pixels
+    -neg_lo..hi (none where hi < -neg_lo); rows grouped by the third edge's kind."""
     n_tri = len(tris)
     x0, y0, x1, y1 = (tris.bbox[:, i] for i in range(4))
     tri = np.arange(n_tri)
@@ -214,9 +282,4 @@ def coverage(tris: TriangleSetup) -> Fragments:
     right_rows, left_rows = slice(0, kinds_end[0]), slice(kinds_end[0], kinds_end[1])
     hi[right_rows] = np.minimum(hi[right_rows], bound(slots[2], right_rows))
     neg_lo[left_rows] = np.minimum(neg_lo[left_rows], bound(slots[2], left_rows))
-    hi, neg_lo = hi.astype(np.int64), neg_lo.astype(np.int64)
-    run = np.maximum(hi + neg_lo + 1, 0)
-    frag_row = np.repeat(np.arange(len(run)), run)
-    run_first = np.cumsum(run) - run
-    x = np.arange(len(frag_row), dtype=np.int64) - np.take(run_first + neg_lo, frag_row)
-    return Fragments(np.take(row_tri, frag_row), x, np.take(py, frag_row))
+    return row_tri, py, hi.astype(np.int64), neg_lo.astype(np.int64)

@@ -51,6 +51,7 @@ class FrameBuffer:
         background = output.pack_rgba(np.asarray(prep.background, F32)[None], alpha=0)
         self.rgba = np.full(n, background[0], np.uint32)
         self.zbuf = np.full(n, depth.DEPTH_MAX, np.int64)   # cleared to 1.0
+        self.depth_keys = np.full(n, depth.KEY_NONE, np.int64)   # depth.resolve's scratch
 
 
 # Faces per chunk: an object is clipped, rasterized, depth-tested and shaded this many
@@ -84,7 +85,11 @@ def draw_object(fb: FrameBuffer, draw: DrawCall, prep: Prepared, order_base: int
     return T
 
 
-# Visible fragments shaded at a time: bounds memory when a few triangles cover a big image.
+# Fragments rasterized, depth-tested and shaded at a time (and scanlines spanned at a
+# time): every per-fragment array of a draw is cut to this many, so a face chunk whose
+# triangles cover billions of pixels costs what this many do (BYTES_PER_FRAGMENT each).
+FRAGMENTS_PER_CHUNK = 1 << 21
+# Visible fragments shaded at a time: bounds the shading temporaries (tens of floats each).
 FRAGMENTS_PER_BATCH = 1 << 20
 
 
@@ -111,21 +116,30 @@ def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base
         tris = rasterize.setup(window, fb.width, fb.height, draw.obj.cull)
         source = clipped.source[tris.source]
         vertex_values = clipped.values.reshape(-1, clipped.values.shape[2])
-    frags = rasterize.coverage(tris)
     t = _lap(timings, "rasterize", t)
     win = tris.window
-    z = interpolate(win, win[:, :, 2:3], frags.tri, frags.x, frags.y, perspective=False)[:, 0]
-    pixel = frags.y * fb.width + frags.x
-    order = np.take(order_base + a + source, frags.tri)
-    visible = depth.resolve(pixel, depth.quantize(z), order, fb.zbuf, draw.obj.depth_func)
-    t = _lap(timings, "depth", t)
-    if not prep.depth_only and len(visible):
-        vals = _corner_values(vertex_values, tris.corner_vertex)
-        for f in (visible[i:i + FRAGMENTS_PER_BATCH] for i in range(0, len(visible), FRAGMENTS_PER_BATCH)):
-            colors = shade.fragment_colors(draw, prep, outs, slots, win, vals, tris.front,
-                                           frags.tri[f], frags.x[f], frags.y[f])
-            fb.rgba[pixel[f]] = output.pack_rgba(colors, alpha=255)
-    _lap(timings, "shade", t)
+    order_tri = order_base + a + source
+    vals = None
+    # Pieces in set-up order, each piece's triangles before the next's: depth-testing them
+    # one after another resolves every pixel as one resolve of the whole draw would.
+    for lo, hi, frags in rasterize.coverage_chunks(tris, FRAGMENTS_PER_CHUNK):
+        t = _lap(timings, "rasterize", t)
+        win_p = win[lo:hi]
+        z = interpolate(win_p, win_p[:, :, 2:3], frags.tri, frags.x, frags.y, perspective=False)[:, 0]
+        pixel = frags.y * fb.width + frags.x
+        order = np.take(order_tri[lo:hi], frags.tri)
+        visible = depth.resolve(pixel, depth.quantize(z), order, fb.zbuf, draw.obj.depth_func,
+                                scratch=fb.depth_keys)
+        del z, order
+        t = _lap(timings, "depth", t)
+        if not prep.depth_only and len(visible):
+            if vals is None:
+                vals = _corner_values(vertex_values, tris.corner_vertex)
+            for f in (visible[i:i + FRAGMENTS_PER_BATCH] for i in range(0, len(visible), FRAGMENTS_PER_BATCH)):
+                colors = shade.fragment_colors(draw, prep, outs, slots, win_p, vals[lo:hi],
+                                               tris.front[lo:hi], frags.tri[f], frags.x[f], frags.y[f])
+                fb.rgba[pixel[f]] = output.pack_rgba(colors, alpha=255)
+        t = _lap(timings, "shade", t)
 
 
 def _corner_values(vertex_values: np.ndarray, corner_vertex: np.ndarray) -> np.ndarray:

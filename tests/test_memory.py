@@ -96,3 +96,58 @@ def test_the_texture_cache_budget_comes_from_the_environment(fresh_cache, tmp_pa
     monkeypatch.setenv(textures.CACHE_ENV, "lots")
     with pytest.raises(textures.SceneError, match=textures.CACHE_ENV):
         textures.cache_budget()
+
+
+# ------------------------------------------------------------- the reference in chunks
+def _soup(n: int, seed: int, depth_func: str, shading: str, textured: bool):
+    """n random overlapping triangles, some crossing the near plane, each drawn twice in
+    one object (the copy with other normals, so another colour: equal depths, the draw
+    order decides) and once more in a second object of another material."""
+    import glpipe
+    rng = np.random.default_rng(seed)
+    centre = rng.uniform([-1.5, -1.2, -2.5], [1.5, 1.2, 2.9], (n, 1, 3))
+    pos = centre + rng.uniform(-0.9, 0.9, (n, 3, 3))
+    pos = np.stack([pos, pos], axis=1).reshape(-1, 3).astype(np.float32)    # each one twice in a row
+    nrm = rng.normal(size=pos.shape)
+    nrm = (nrm / np.linalg.norm(nrm, axis=1, keepdims=True)).astype(np.float32)
+    st = rng.uniform(0, 3, (len(pos), 2)).astype(np.float32)
+    tex = (glpipe.Texture("checker", use="diffuse", scale=(4.0, 4.0)),) if textured else ()
+    objs = []
+    for faces, diffuse in ((np.arange(6 * n), (0.9, 0.3, 0.2)), (np.arange(3 * n), (0.2, 0.4, 0.9))):
+        f = faces.astype(np.int32).reshape(-1, 3)
+        mesh = glpipe.Mesh(pos, nrm, f, f, texcoords=st, face_texcoords=f if textured else None,
+                           closed=False)
+        objs.append(glpipe.Object(mesh, glpipe.Material(diffuse=diffuse, specular=(0.4, 0.4, 0.4),
+                                                        shininess=12.0),
+                                  shading=shading, cull="none", depth_func=depth_func, textures=tex))
+    return glpipe.Scene(objects=tuple(objs), lights=(glpipe.Light(position=(2.0, 3.0, 4.0)),),
+                        camera=glpipe.Camera(eye=(0.0, 0.0, 3.0), near=0.5), width=96, height=80)
+
+
+@pytest.mark.parametrize("depth_func,shading,textured", [("less", "gouraud", False),
+                                                         ("lequal", "phong", True),
+                                                         ("less", "flat", True)])
+def test_a_render_in_small_chunks_is_bit_identical(monkeypatch, depth_func, shading, textured):
+    """Pieces far smaller than a triangle (split between scanlines), far smaller than the
+    face chunk, and a face chunk of a few faces: the same bits as one piece per draw."""
+    import importlib
+    import glpipe
+    R = importlib.import_module("glpipe.reference.render")
+    scene = _soup(60, 3 + len(shading), depth_func, shading, textured)
+    whole = glpipe.render(scene, backend="reference")
+    assert (whole.color[..., 3] > 0).sum() > 3000
+    pieces = []
+    real = R.rasterize.coverage_chunks
+
+    def counting(tris, max_fragments):
+        for piece in real(tris, max_fragments):
+            pieces.append(len(piece[2]))
+            yield piece
+    monkeypatch.setattr(R.rasterize, "coverage_chunks", counting)
+    monkeypatch.setattr(R, "FRAGMENTS_PER_CHUNK", 61)
+    monkeypatch.setattr(R, "FRAGMENTS_PER_BATCH", 17)
+    monkeypatch.setattr(R, "FACES_PER_CHUNK", 7)
+    small = glpipe.render(scene, backend="reference")
+    assert len(pieces) > 500 and max(pieces) <= 96     # a row of one triangle may exceed 61
+    assert np.array_equal(small.color, whole.color)
+    assert np.array_equal(small.depth, whole.depth)
