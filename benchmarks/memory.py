@@ -9,8 +9,10 @@ Each case runs in a fresh subprocess and prints its peak resident set (VmHWM fro
 /proc/self/status, which counts NumPy's buffers and Pillow's alike), its wall time and,
 for the texture, what stays resident once the scene and frame are deleted.
 
-  soup      200,000 random triangles (each ~0.5 % of the image, seed 12), 1920x1080,
-            cull = "none", Gouraud, one light: ~2 billion fragments
+  soup      200,000 random triangles (corners within +-0.12 of a centre, seed 12),
+            1920x1080, cull = "none", Gouraud, one light: about 0.2 billion fragments
+  soupbig   the same with corners within +-0.4: about 2.4 billion fragments, the size of
+            the issue's soup (11.8 GiB in one array before chunking)
   big4096   a Phong, textured (linear filter) plane filling a 4096² image: 16.7 M fragments
             in two triangles
   barn4096  examples/barn_textured.toml at 4096²
@@ -29,7 +31,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-CASES = ("soup", "big4096", "barn4096", "tex8192")
+CASES = ("soup", "soupbig", "big4096", "barn4096", "tex8192")
 
 
 def _status(key: str) -> int:
@@ -40,13 +42,13 @@ def _status(key: str) -> int:
     return -1
 
 
-def _soup_scene():
+def _soup_scene(half_extent: float):
     import numpy as np
     import glpipe
     rng = np.random.default_rng(12)
     n = 200_000
     centre = rng.uniform([-1.6, -0.9, -1.0], [1.6, 0.9, 1.0], (n, 1, 3))
-    pos = (centre + rng.uniform(-0.12, 0.12, (n, 3, 3))).reshape(-1, 3).astype(np.float32)
+    pos = (centre + rng.uniform(-half_extent, half_extent, (n, 3, 3))).reshape(-1, 3).astype(np.float32)
     nrm = rng.normal(size=(3 * n, 3))
     nrm = (nrm / np.linalg.norm(nrm, axis=1, keepdims=True)).astype(np.float32)
     faces = np.arange(3 * n, dtype=np.int32).reshape(n, 3)
@@ -88,8 +90,8 @@ def run_case(name: str) -> dict:
     base = _status("VmRSS")
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        if name == "soup":
-            scene = _soup_scene()
+        if name in ("soup", "soupbig"):
+            scene = _soup_scene(0.12 if name == "soup" else 0.4)
             size = (1920, 1080)
         elif name == "big4096":
             scene, size = glpipe.load_scene(_plane_toml(tmp, None, 4096)), (4096, 4096)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import os
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -24,15 +25,136 @@ RENDERER = "glpipe reference (NumPy)"
 
 
 # Bytes per pixel the reference holds at once: packed RGBA8 colour, int64 depth, the
-# per-draw depth-resolve keys, the float32 depth image, plus slack for a chunk's fragments.
-BYTES_PER_PIXEL = 4 + 8 + 8 + 4 + 24
+# depth resolve's int64 keys, the float32 depth image and the colour image read back.
+BYTES_PER_PIXEL = 4 + 8 + 8 + 4 + 4
+# Fragments rasterized, depth-tested and shaded at a time (and scanlines spanned at a
+# time): every per-fragment array of a draw is cut to this many, so a face chunk whose
+# triangles cover billions of pixels costs what this many do (BYTES_PER_FRAGMENT each).
+FRAGMENTS_PER_CHUNK = 1 << 21
+# Visible fragments shaded at a time: bounds the shading temporaries (tens of floats each).
+FRAGMENTS_PER_BATCH = 1 << 20
 
 
-def _available_memory() -> int | None:
+# Bytes per fragment of a chunk at its peak (coverage's spans and pixels, the depth
+# plane's float64 terms, keys, the shading batch's share), measured with VmHWM on
+# benchmarks/memory.py's scenes (about 100) and rounded up.
+BYTES_PER_FRAGMENT = 160
+# Where the memory controller's files are, and this process's cgroup (tests point them
+# at a folder of their own).
+CGROUP_ROOT = "/sys/fs/cgroup"
+PROC_SELF = "/proc/self"
+_UNLIMITED = 1 << 60          # cgroup v1 writes "no limit" as about 2^63
+
+
+def _read_int(path: str) -> int | None:
+    try:
+        text = Path(path).read_text(encoding="ascii").strip()
+    except (OSError, UnicodeDecodeError):
+        return None
+    return int(text) if text.isdigit() else None
+
+
+def _stat_field(path: str, key: str) -> int | None:
+    """A figure from a "key value" file (memory.stat, /proc/meminfo, /proc/self/status)."""
+    try:
+        lines = Path(path).read_text(encoding="ascii", errors="replace").splitlines()
+    except OSError:
+        return None
+    for line in lines:
+        parts = line.replace(":", " ").split()
+        if len(parts) >= 2 and parts[0] == key and parts[1].isdigit():
+            return int(parts[1]) * (1024 if parts[2:3] == ["kB"] else 1)
+    return None
+
+
+def _free_physical() -> int | None:
+    avail = _stat_field("/proc/meminfo", "MemAvailable")   # free plus reclaimable page cache
+    if avail is not None:
+        return avail
     try:
         return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
     except (ValueError, OSError, AttributeError):
         return None
+
+
+def _address_space_headroom() -> int | None:
+    """RLIMIT_AS (``ulimit -v``) minus what this process has mapped already."""
+    try:
+        import resource
+        soft, _ = resource.getrlimit(resource.RLIMIT_AS)
+    except (ImportError, ValueError, OSError):
+        return None
+    if soft == resource.RLIM_INFINITY or soft < 0:
+        return None
+    used = _stat_field(f"{PROC_SELF}/status", "VmSize") or 0
+    return max(soft - used, 0)
+
+
+def _cgroup_headroom() -> int | None:
+    """memory.max - memory.current (v2), or the hierarchical limit - usage (v1), of this
+    process's cgroup and its ancestors, counting inactive page cache as reclaimable."""
+    try:
+        lines = Path(PROC_SELF, "cgroup").read_text(encoding="utf-8", errors="replace").splitlines()
+    except OSError:
+        return None
+    best = None
+
+    def take(limit, used, reclaimable):
+        nonlocal best
+        if limit is None or used is None or limit >= _UNLIMITED:
+            return
+        room = max(limit - used + (reclaimable or 0), 0)
+        best = room if best is None else min(best, room)
+
+    for line in lines:
+        hier, _, rest = line.partition(":")
+        controllers, _, path = rest.partition(":")
+        rel = path.strip().lstrip("/")
+        if hier == "0" and controllers == "":                       # v2
+            for mount in (CGROUP_ROOT, os.path.join(CGROUP_ROOT, "unified")):
+                d = os.path.join(mount, rel)
+                # the limits of every ancestor apply; the namespace's root is the mount
+                while True:
+                    limit = _read_int(os.path.join(d, "memory.max"))     # None: "max"
+                    if limit is not None:
+                        take(limit, _read_int(os.path.join(d, "memory.current")),
+                             _stat_field(os.path.join(d, "memory.stat"), "inactive_file"))
+                    if os.path.normpath(d) == os.path.normpath(mount):
+                        break
+                    d = os.path.dirname(d)
+        elif "memory" in controllers.split(","):                   # v1
+            mount = os.path.join(CGROUP_ROOT, "memory")
+            d = os.path.join(mount, rel)
+            if not os.path.isdir(d):       # a container sees its own cgroup as the mount
+                d = mount
+            stat = os.path.join(d, "memory.stat")
+            limit = _stat_field(stat, "hierarchical_memory_limit")
+            if limit is None:
+                limit = _read_int(os.path.join(d, "memory.limit_in_bytes"))
+            take(limit, _read_int(os.path.join(d, "memory.usage_in_bytes")),
+                 _stat_field(stat, "total_inactive_file"))
+    return best
+
+
+def available_memory() -> tuple[int, str] | None:
+    """(bytes, which limit) this process may still allocate: the least of the free physical
+    memory, the room under RLIMIT_AS and the room under its cgroup's memory limit; None
+    when none can be read."""
+    found = [(v, what) for v, what in ((_free_physical(), "free memory"),
+                                       (_address_space_headroom(), "room under the address-space "
+                                                                   "limit (RLIMIT_AS, ulimit -v)"),
+                                       (_cgroup_headroom(), "room under the cgroup's memory limit "
+                                                            "(memory.max)"))
+             if v is not None]
+    return min(found) if found else None
+
+
+def memory_needed(width: int, height: int) -> int:
+    """About what a width x height reference render holds at its peak: the pixel buffers,
+    and one chunk of fragments (at most FRAGMENTS_PER_CHUNK; an image of n pixels is
+    counted with 16 n of them, the overdraw above which a chunk is rarely full)."""
+    n = width * height
+    return n * BYTES_PER_PIXEL + min(FRAGMENTS_PER_CHUNK, 16 * n) * BYTES_PER_FRAGMENT
 
 
 class FrameBuffer:
@@ -41,12 +163,12 @@ class FrameBuffer:
 
     def __init__(self, prep: Prepared):
         n = prep.width * prep.height
-        need = n * BYTES_PER_PIXEL
-        avail = _available_memory()
-        if avail is not None and need > avail:
+        need = memory_needed(prep.width, prep.height)
+        avail = available_memory()
+        if avail is not None and need > avail[0]:
             raise BackendError(f"a {prep.width}x{prep.height} reference render needs about "
-                               f"{need / 2**30:.1f} GiB, more than the {avail / 2**30:.1f} GiB of free "
-                               "memory; render a smaller image")
+                               f"{_gib(need)} GiB, more than the {_gib(avail[0])} GiB of {avail[1]}; "
+                               "render a smaller image or free memory")
         self.width, self.height = prep.width, prep.height
         background = output.pack_rgba(np.asarray(prep.background, F32)[None], alpha=0)
         self.rgba = np.full(n, background[0], np.uint32)
@@ -83,14 +205,6 @@ def draw_object(fb: FrameBuffer, draw: DrawCall, prep: Prepared, order_base: int
         b = min(T, a + FACES_PER_CHUNK)
         _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base, timings)
     return T
-
-
-# Fragments rasterized, depth-tested and shaded at a time (and scanlines spanned at a
-# time): every per-fragment array of a draw is cut to this many, so a face chunk whose
-# triangles cover billions of pixels costs what this many do (BYTES_PER_FRAGMENT each).
-FRAGMENTS_PER_CHUNK = 1 << 21
-# Visible fragments shaded at a time: bounds the shading temporaries (tens of floats each).
-FRAGMENTS_PER_BATCH = 1 << 20
 
 
 def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base, timings):
@@ -148,6 +262,10 @@ def _corner_values(vertex_values: np.ndarray, corner_vertex: np.ndarray) -> np.n
     return np.take(np.ascontiguousarray(vertex_values.T), corner_vertex.T, axis=1).transpose(2, 1, 0)
 
 
+def _gib(nbytes: int) -> str:
+    return f"{nbytes / 2**30:.2f}"
+
+
 def _lap(timings: dict, stage: str, t0: float) -> float:
     t1 = time.perf_counter()
     timings[stage] = timings.get(stage, 0.0) + t1 - t0
@@ -159,11 +277,19 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
     """Render ``scene`` with the NumPy pipeline. Returns a ``Frame`` like the GL path's."""
     timings: dict = {}
     prep = prepare(scene, width, height, depth_only)
-    fb = FrameBuffer(prep)
-    order_base = 0
-    for draw in prep.draws:
-        order_base += draw_object(fb, draw, prep, order_base, timings)
-    t = time.perf_counter()
-    color, depth_img = output.resolve(fb)
+    try:
+        fb = FrameBuffer(prep)
+        order_base = 0
+        for draw in prep.draws:
+            order_base += draw_object(fb, draw, prep, order_base, timings)
+        t = time.perf_counter()
+        color, depth_img = output.resolve(fb)
+    except MemoryError:
+        # the estimate passed, yet an allocation failed (another process took the memory,
+        # a huge mesh): a message, not a traceback
+        avail = available_memory()
+        left = f"; {_gib(avail[0])} GiB of {avail[1]} left" if avail else ""
+        raise BackendError(f"the {prep.width}x{prep.height} reference render ran out of memory{left}; "
+                           "render a smaller image or free memory") from None
     _lap(timings, "output", t)
     return Frame(color, depth_img, "reference", RENDERER, scene.camera.near, scene.camera.far, timings)

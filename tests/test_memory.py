@@ -151,3 +151,82 @@ def test_a_render_in_small_chunks_is_bit_identical(monkeypatch, depth_func, shad
     assert len(pieces) > 500 and max(pieces) <= 96     # a row of one triangle may exceed 61
     assert np.array_equal(small.color, whole.color)
     assert np.array_equal(small.depth, whole.depth)
+
+
+# ------------------------------------------------------------ the memory check's limits
+_UNDER_RLIMIT = r"""
+import resource, sys
+import glpipe
+from glpipe.scene import primitives
+scene = glpipe.Scene(objects=(glpipe.Object(primitives.sphere()),), lights=(glpipe.Light(position=(1, 2, 3)),))
+glpipe.render(scene, 32, 32, backend="reference")               # everything imported, warm
+vm = [int(l.split()[1]) * 1024 for l in open("/proc/self/status") if l.startswith("VmSize:")][0]
+limit = vm + 200 * 2**20
+resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
+glpipe.render(scene, 48, 48, backend="reference")               # small renders still fit
+try:
+    glpipe.render(scene, 4096, 4096, backend="reference")        # about 0.75 GiB
+except glpipe.BackendError as e:
+    print("BackendError:", e)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc/self/status")
+def test_a_render_too_big_for_rlimit_as_is_a_backend_error():
+    """Before: only free physical memory was checked, and the render died with a
+    MemoryError traceback from NumPy."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    r = subprocess.run([sys.executable, "-c", _UNDER_RLIMIT], env=env, capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "Traceback" not in r.stderr
+    lines = r.stdout.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("BackendError: a 4096x4096 reference render needs")
+    assert "RLIMIT_AS" in lines[0] and "render a smaller image" in lines[0]
+
+
+def _fake_proc(tmp_path, cgroup_line):
+    proc = tmp_path / "proc"
+    proc.mkdir()
+    (proc / "cgroup").write_text(cgroup_line + "\n")
+    (proc / "status").write_text("VmSize:\t  1000 kB\n")
+    return proc
+
+
+@pytest.mark.parametrize("version", [1, 2])
+def test_the_memory_check_reads_the_cgroup_limit(tmp_path, monkeypatch, version):
+    import importlib
+    import glpipe
+    R = importlib.import_module("glpipe.reference.render")
+    root = tmp_path / "cgroup"
+    mib = 2**20
+    if version == 2:
+        proc = _fake_proc(tmp_path, "0::/box/job")
+        outer, inner = root / "box", root / "box" / "job"
+        inner.mkdir(parents=True)
+        (outer / "memory.max").write_text(f"{300 * mib}\n")      # the tighter one is the parent's
+        (outer / "memory.current").write_text(f"{100 * mib}\n")
+        (inner / "memory.max").write_text("max\n")
+        (inner / "memory.current").write_text(f"{90 * mib}\n")
+        (inner / "memory.stat").write_text(f"anon 1\ninactive_file {10 * mib}\n")
+        (outer / "memory.stat").write_text(f"inactive_file {20 * mib}\n")
+        expected = 220 * mib
+    else:
+        proc = _fake_proc(tmp_path, "4:memory:/box\n3:cpu:/")
+        d = root / "memory" / "box"
+        d.mkdir(parents=True)
+        (d / "memory.limit_in_bytes").write_text("9223372036854771712\n")
+        (d / "memory.stat").write_text(f"hierarchical_memory_limit {256 * mib}\n"
+                                       f"total_inactive_file {4 * mib}\n")
+        (d / "memory.usage_in_bytes").write_text(f"{60 * mib}\n")
+        expected = 200 * mib
+    monkeypatch.setattr(R, "CGROUP_ROOT", str(root))
+    monkeypatch.setattr(R, "PROC_SELF", str(proc))
+    assert R._cgroup_headroom() == expected
+    assert R.available_memory() == (expected, "room under the cgroup's memory limit (memory.max)")
+    from glpipe.scene import primitives
+    scene = glpipe.Scene(objects=(glpipe.Object(primitives.sphere()),))
+    with pytest.raises(glpipe.BackendError, match=r"4096x4096 .* needs about 0\.75 GiB, more than the "
+                                                  r"0\.\d+ GiB of room under the cgroup's memory limit"):
+        glpipe.render(scene, 4096, 4096, backend="reference")
+    assert glpipe.render(scene, 16, 16, backend="reference").color[..., 3].any()
