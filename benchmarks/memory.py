@@ -16,6 +16,7 @@ for the texture, what stays resident once the scene and frame are deleted.
   big4096   a Phong, textured (linear filter) plane filling a 4096² image: 16.7 M fragments
             in two triangles
   barn4096  examples/barn_textured.toml at 4096²
+  sphere4m  a 4,000,000-triangle Phong sphere (the most a built-in mesh may have) at 4096²
   tex8192   a Phong quad textured with an 8192² PNG (a greyscale gradient, a 66 KiB file), reference
             render at 256²; resident memory before and after deleting the scene and frame
 """
@@ -31,7 +32,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-CASES = ("soup", "soupbig", "big4096", "barn4096", "tex8192")
+CASES = ("soup", "soupbig", "big4096", "barn4096", "sphere4m", "tex8192")
 
 
 def _status(key: str) -> int:
@@ -97,6 +98,12 @@ def run_case(name: str) -> dict:
             scene, size = glpipe.load_scene(_plane_toml(tmp, None, 4096)), (4096, 4096)
         elif name == "barn4096":
             scene, size = glpipe.load_scene(ROOT / "examples" / "barn_textured.toml"), (4096, 4096)
+        elif name == "sphere4m":
+            mesh = glpipe.primitives.sphere(slices=2000, stacks=1001)
+            obj = glpipe.Object(mesh, glpipe.Material(specular=(0.5, 0.5, 0.5)), shading="phong")
+            scene = glpipe.Scene(objects=(obj,), lights=(glpipe.Light(position=(3.0, 4.0, 5.0)),),
+                                 camera=glpipe.Camera(eye=(0.0, 0.0, 2.6)))
+            size = (4096, 4096)
         elif name == "tex8192":
             from PIL import Image
             ramp = np.linspace(0, 255, 8192).astype(np.uint8)

@@ -25,7 +25,9 @@ def quantize(z_window: np.ndarray) -> np.ndarray:
 
 def to_window_depth(zq: np.ndarray) -> np.ndarray:
     """24-bit depth values -> float32 window depth, as glReadPixels returns them."""
-    return (zq.astype(np.float64) / DEPTH_MAX).astype(F32)
+    z = zq.astype(np.float64)
+    z /= DEPTH_MAX                  # in place: one float64 image, not two
+    return z.astype(F32)
 
 
 KEY_NONE = np.iinfo(np.int64).max

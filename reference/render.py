@@ -144,7 +144,7 @@ def available_memory() -> tuple[int, str] | None:
                                        (_address_space_headroom(), "room under the address-space "
                                                                    "limit (RLIMIT_AS, ulimit -v)"),
                                        (_cgroup_headroom(), "room under the cgroup's memory limit "
-                                                            "(memory.max)"))
+                                                            "(memory.max or memory.limit_in_bytes)"))
              if v is not None]
     return min(found) if found else None
 
@@ -282,6 +282,7 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
         order_base = 0
         for draw in prep.draws:
             order_base += draw_object(fb, draw, prep, order_base, timings)
+        fb.depth_keys = None            # freed before the read-back's images are made
         t = time.perf_counter()
         color, depth_img = output.resolve(fb)
     except MemoryError:

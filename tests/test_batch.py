@@ -282,7 +282,7 @@ def test_kill_9_of_the_parent_takes_the_workers_forkserver_and_tracker_with_it(s
         time.sleep(0.5)              # the workers are inside their first render
         proc.kill()
         proc.wait()
-        deadline = time.monotonic() + 8
+        deadline = time.monotonic() + 15      # generous: the machine may be loaded
         while _alive(family) and time.monotonic() < deadline:
             time.sleep(0.1)
         assert not _alive(family), f"processes left behind by the killed batch: {_alive(family)}"

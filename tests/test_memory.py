@@ -223,7 +223,8 @@ def test_the_memory_check_reads_the_cgroup_limit(tmp_path, monkeypatch, version)
     monkeypatch.setattr(R, "CGROUP_ROOT", str(root))
     monkeypatch.setattr(R, "PROC_SELF", str(proc))
     assert R._cgroup_headroom() == expected
-    assert R.available_memory() == (expected, "room under the cgroup's memory limit (memory.max)")
+    assert R.available_memory() == (expected, "room under the cgroup's memory limit "
+                                              "(memory.max or memory.limit_in_bytes)")
     from glpipe.scene import primitives
     scene = glpipe.Scene(objects=(glpipe.Object(primitives.sphere()),))
     with pytest.raises(glpipe.BackendError, match=r"4096x4096 .* needs about 0\.75 GiB, more than the "
