@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import os
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -24,15 +25,136 @@ RENDERER = "glpipe reference (NumPy)"
 
 
 # Bytes per pixel the reference holds at once: packed RGBA8 colour, int64 depth, the
-# per-draw depth-resolve keys, the float32 depth image, plus slack for a chunk's fragments.
-BYTES_PER_PIXEL = 4 + 8 + 8 + 4 + 24
+# depth resolve's int64 keys, the float32 depth image and the colour image read back.
+BYTES_PER_PIXEL = 4 + 8 + 8 + 4 + 4
+# Fragments rasterized, depth-tested and shaded at a time (and scanlines spanned at a
+# time): every per-fragment array of a draw is cut to this many, so a face chunk whose
+# triangles cover billions of pixels costs what this many do (BYTES_PER_FRAGMENT each).
+FRAGMENTS_PER_CHUNK = 1 << 21
+# Visible fragments shaded at a time: bounds the shading temporaries (tens of floats each).
+FRAGMENTS_PER_BATCH = 1 << 20
 
 
-def _available_memory() -> int | None:
+# Bytes per fragment of a chunk at its peak (coverage's spans and pixels, the depth
+# plane's float64 terms, keys, the shading batch's share), measured with VmHWM on
+# benchmarks/memory.py's scenes (about 100) and rounded up.
+BYTES_PER_FRAGMENT = 160
+# Where the memory controller's files are, and this process's cgroup (tests point them
+# at a folder of their own).
+CGROUP_ROOT = "/sys/fs/cgroup"
+PROC_SELF = "/proc/self"
+_UNLIMITED = 1 << 60          # cgroup v1 writes "no limit" as about 2^63
+
+
+def _read_int(path: str) -> int | None:
+    try:
+        text = Path(path).read_text(encoding="ascii").strip()
+    except (OSError, UnicodeDecodeError):
+        return None
+    return int(text) if text.isdigit() else None
+
+
+def _stat_field(path: str, key: str) -> int | None:
+    """A figure from a "key value" file (memory.stat, /proc/meminfo, /proc/self/status)."""
+    try:
+        lines = Path(path).read_text(encoding="ascii", errors="replace").splitlines()
+    except OSError:
+        return None
+    for line in lines:
+        parts = line.replace(":", " ").split()
+        if len(parts) >= 2 and parts[0] == key and parts[1].isdigit():
+            return int(parts[1]) * (1024 if parts[2:3] == ["kB"] else 1)
+    return None
+
+
+def _free_physical() -> int | None:
+    avail = _stat_field("/proc/meminfo", "MemAvailable")   # free plus reclaimable page cache
+    if avail is not None:
+        return avail
     try:
         return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
     except (ValueError, OSError, AttributeError):
         return None
+
+
+def _address_space_headroom() -> int | None:
+    """RLIMIT_AS (``ulimit -v``) minus what this process has mapped already."""
+    try:
+        import resource
+        soft, _ = resource.getrlimit(resource.RLIMIT_AS)
+    except (ImportError, ValueError, OSError):
+        return None
+    if soft == resource.RLIM_INFINITY or soft < 0:
+        return None
+    used = _stat_field(f"{PROC_SELF}/status", "VmSize") or 0
+    return max(soft - used, 0)
+
+
+def _cgroup_headroom() -> int | None:
+    """memory.max - memory.current (v2), or the hierarchical limit - usage (v1), of this
+    process's cgroup and its ancestors, counting inactive page cache as reclaimable."""
+    try:
+        lines = Path(PROC_SELF, "cgroup").read_text(encoding="utf-8", errors="replace").splitlines()
+    except OSError:
+        return None
+    best = None
+
+    def take(limit, used, reclaimable):
+        nonlocal best
+        if limit is None or used is None or limit >= _UNLIMITED:
+            return
+        room = max(limit - used + (reclaimable or 0), 0)
+        best = room if best is None else min(best, room)
+
+    for line in lines:
+        hier, _, rest = line.partition(":")
+        controllers, _, path = rest.partition(":")
+        rel = path.strip().lstrip("/")
+        if hier == "0" and controllers == "":                       # v2
+            for mount in (CGROUP_ROOT, os.path.join(CGROUP_ROOT, "unified")):
+                d = os.path.join(mount, rel)
+                # the limits of every ancestor apply; the namespace's root is the mount
+                while True:
+                    limit = _read_int(os.path.join(d, "memory.max"))     # None: "max"
+                    if limit is not None:
+                        take(limit, _read_int(os.path.join(d, "memory.current")),
+                             _stat_field(os.path.join(d, "memory.stat"), "inactive_file"))
+                    if os.path.normpath(d) == os.path.normpath(mount):
+                        break
+                    d = os.path.dirname(d)
+        elif "memory" in controllers.split(","):                   # v1
+            mount = os.path.join(CGROUP_ROOT, "memory")
+            d = os.path.join(mount, rel)
+            if not os.path.isdir(d):       # a container sees its own cgroup as the mount
+                d = mount
+            stat = os.path.join(d, "memory.stat")
+            limit = _stat_field(stat, "hierarchical_memory_limit")
+            if limit is None:
+                limit = _read_int(os.path.join(d, "memory.limit_in_bytes"))
+            take(limit, _read_int(os.path.join(d, "memory.usage_in_bytes")),
+                 _stat_field(stat, "total_inactive_file"))
+    return best
+
+
+def available_memory() -> tuple[int, str] | None:
+    """(bytes, which limit) this process may still allocate: the least of the free physical
+    memory, the room under RLIMIT_AS and the room under its cgroup's memory limit; None
+    when none can be read."""
+    found = [(v, what) for v, what in ((_free_physical(), "free memory"),
+                                       (_address_space_headroom(), "room under the address-space "
+                                                                   "limit (RLIMIT_AS, ulimit -v)"),
+                                       (_cgroup_headroom(), "room under the cgroup's memory limit "
+                                                            "(memory.max or memory.limit_in_bytes)"))
+             if v is not None]
+    return min(found) if found else None
+
+
+def memory_needed(width: int, height: int) -> int:
+    """About what a width x height reference render holds at its peak: the pixel buffers,
+    and one chunk of fragments (at most FRAGMENTS_PER_CHUNK; an image of n pixels is
+    counted with 16 n of them, the overdraw above which a chunk is rarely full)."""
+    n = width * height
+    return n * BYTES_PER_PIXEL + min(FRAGMENTS_PER_CHUNK, 16 * n) * BYTES_PER_FRAGMENT
 
 
 class FrameBuffer:
@@ -41,16 +163,17 @@ class FrameBuffer:
 
     def __init__(self, prep: Prepared):
         n = prep.width * prep.height
-        need = n * BYTES_PER_PIXEL
-        avail = _available_memory()
-        if avail is not None and need > avail:
+        need = memory_needed(prep.width, prep.height)
+        avail = available_memory()
+        if avail is not None and need > avail[0]:
             raise BackendError(f"a {prep.width}x{prep.height} reference render needs about "
-                               f"{need / 2**30:.1f} GiB, more than the {avail / 2**30:.1f} GiB of free "
-                               "memory; render a smaller image")
+                               f"{_gib(need)} GiB, more than the {_gib(avail[0])} GiB of {avail[1]}; "
+                               "render a smaller image or free memory")
         self.width, self.height = prep.width, prep.height
         background = output.pack_rgba(np.asarray(prep.background, F32)[None], alpha=0)
         self.rgba = np.full(n, background[0], np.uint32)
         self.zbuf = np.full(n, depth.DEPTH_MAX, np.int64)   # cleared to 1.0
+        self.depth_keys = np.full(n, depth.KEY_NONE, np.int64)   # depth.resolve's scratch
 
 
 # Faces per chunk: an object is clipped, rasterized, depth-tested and shaded this many
@@ -93,10 +216,6 @@ def draw_object(fb: FrameBuffer, draw: DrawCall, prep: Prepared, order_base: int
     return T
 
 
-# Visible fragments shaded at a time: bounds memory when a few triangles cover a big image.
-FRAGMENTS_PER_BATCH = 1 << 20
-
-
 def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base, timings, float_cull=None):
     """Faces a..b of one object: clip, rasterize, depth test, shade. float_cull: (b - a,)
     bool, the faces the driver also culls by their float area (``rasterize.setup``)."""
@@ -122,27 +241,40 @@ def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base
                                float_cull=None if float_cull is None else float_cull[clipped.source])
         source = clipped.source[tris.source]
         vertex_values = clipped.values.reshape(-1, clipped.values.shape[2])
-    frags = rasterize.coverage(tris)
     t = _lap(timings, "rasterize", t)
     win = tris.window
-    z = interpolate(win, win[:, :, 2:3], frags.tri, frags.x, frags.y, perspective=False)[:, 0]
-    pixel = frags.y * fb.width + frags.x
-    order = np.take(order_base + a + source, frags.tri)
-    visible = depth.resolve(pixel, depth.quantize(z), order, fb.zbuf, draw.obj.depth_func)
-    t = _lap(timings, "depth", t)
-    if not prep.depth_only and len(visible):
-        vals = _corner_values(vertex_values, tris.corner_vertex)
-        for f in (visible[i:i + FRAGMENTS_PER_BATCH] for i in range(0, len(visible), FRAGMENTS_PER_BATCH)):
-            colors = shade.fragment_colors(draw, prep, outs, slots, win, vals, tris.front,
-                                           frags.tri[f], frags.x[f], frags.y[f])
-            fb.rgba[pixel[f]] = output.pack_rgba(colors, alpha=255)
-    _lap(timings, "shade", t)
+    order_tri = order_base + a + source
+    vals = None
+    # Pieces in set-up order, each piece's triangles before the next's: depth-testing them
+    # one after another resolves every pixel as one resolve of the whole draw would.
+    for lo, hi, frags in rasterize.coverage_chunks(tris, FRAGMENTS_PER_CHUNK):
+        t = _lap(timings, "rasterize", t)
+        win_p = win[lo:hi]
+        z = interpolate(win_p, win_p[:, :, 2:3], frags.tri, frags.x, frags.y, perspective=False)[:, 0]
+        pixel = frags.y * fb.width + frags.x
+        order = np.take(order_tri[lo:hi], frags.tri)
+        visible = depth.resolve(pixel, depth.quantize(z), order, fb.zbuf, draw.obj.depth_func,
+                                scratch=fb.depth_keys)
+        del z, order
+        t = _lap(timings, "depth", t)
+        if not prep.depth_only and len(visible):
+            if vals is None:
+                vals = _corner_values(vertex_values, tris.corner_vertex)
+            for f in (visible[i:i + FRAGMENTS_PER_BATCH] for i in range(0, len(visible), FRAGMENTS_PER_BATCH)):
+                colors = shade.fragment_colors(draw, prep, outs, slots, win_p, vals[lo:hi],
+                                               tris.front[lo:hi], frags.tri[f], frags.x[f], frags.y[f])
+                fb.rgba[pixel[f]] = output.pack_rgba(colors, alpha=255)
+        t = _lap(timings, "shade", t)
 
 
 def _corner_values(vertex_values: np.ndarray, corner_vertex: np.ndarray) -> np.ndarray:
     """(V, K) values per vertex, (T, 3) vertex per corner -> (T, 3, K), a view of a
     (K, 3, T) block so the plane set-up reads each channel contiguously."""
     return np.take(np.ascontiguousarray(vertex_values.T), corner_vertex.T, axis=1).transpose(2, 1, 0)
+
+
+def _gib(nbytes: int) -> str:
+    return f"{nbytes / 2**30:.2f}"
 
 
 def _lap(timings: dict, stage: str, t0: float) -> float:
@@ -156,11 +288,20 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
     """Render ``scene`` with the NumPy pipeline. Returns a ``Frame`` like the GL path's."""
     timings: dict = {}
     prep = prepare(scene, width, height, depth_only)
-    fb = FrameBuffer(prep)
-    order_base = 0
-    for draw in prep.draws:
-        order_base += draw_object(fb, draw, prep, order_base, timings)
-    t = time.perf_counter()
-    color, depth_img = output.resolve(fb)
+    try:
+        fb = FrameBuffer(prep)
+        order_base = 0
+        for draw in prep.draws:
+            order_base += draw_object(fb, draw, prep, order_base, timings)
+        fb.depth_keys = None            # freed before the read-back's images are made
+        t = time.perf_counter()
+        color, depth_img = output.resolve(fb)
+    except MemoryError:
+        # the estimate passed, yet an allocation failed (another process took the memory,
+        # a huge mesh): a message, not a traceback
+        avail = available_memory()
+        left = f"; {_gib(avail[0])} GiB of {avail[1]} left" if avail else ""
+        raise BackendError(f"the {prep.width}x{prep.height} reference render ran out of memory{left}; "
+                           "render a smaller image or free memory") from None
     _lap(timings, "output", t)
     return Frame(color, depth_img, "reference", RENDERER, scene.camera.near, scene.camera.far, timings)
