@@ -99,7 +99,7 @@ def run_case(name: str) -> dict:
         elif name == "barn4096":
             scene, size = glpipe.load_scene(ROOT / "examples" / "barn_textured.toml"), (4096, 4096)
         elif name == "sphere4m":
-            mesh = glpipe.primitives.sphere(slices=2000, stacks=1001)
+            mesh = glpipe.scene.primitives.sphere(slices=2000, stacks=1001)
             obj = glpipe.Object(mesh, glpipe.Material(specular=(0.5, 0.5, 0.5)), shading="phong")
             scene = glpipe.Scene(objects=(obj,), lights=(glpipe.Light(position=(3.0, 4.0, 5.0)),),
                                  camera=glpipe.Camera(eye=(0.0, 0.0, 2.6)))

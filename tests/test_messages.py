@@ -128,7 +128,8 @@ def test_reference_render_out_of_memory(tmp_path):
                 "--backend", "reference", env={"OPENBLAS_NUM_THREADS": "1"},
                 preexec_fn=_limit_memory(1024))
     assert r.returncode == 1, r.stderr
-    one_line(r.stderr, "out of memory", "16000x16000", "smaller")
+    # refused before allocating, naming the limit it measured (reference/render.py memory check)
+    one_line(r.stderr, "16000x16000", "RLIMIT_AS", "smaller")
 
 
 def test_gl_render_out_of_memory(gl_context, tmp_path):
