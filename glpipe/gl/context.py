@@ -425,6 +425,15 @@ def _no_backend_message(name: str, detail: str) -> str:
     return "\n".join(lines)
 
 
+def clear_error(backend: str | None = None) -> None:
+    """Drop a GL error left on this process's context for ``backend`` (a failed compile
+    leaves one, which the renderer would refuse to start over); nothing if there is none."""
+    ctx = _contexts.get(resolve_backend(backend))
+    if ctx is not None and ctx.pid == os.getpid():
+        with ctx.bound():
+            ctx.ctx.error
+
+
 def release_all() -> None:
     """Release the process's contexts (a later render creates new ones)."""
     for name in list(_contexts):

@@ -148,6 +148,12 @@ def load_shader(name: str, directory: str | os.PathLike | None = None,
     return src
 
 
+def loaded_files() -> set[Path]:
+    """Every file (shader or include, wherever it lives) that the shaders loaded so far read:
+    what a watcher must watch for the programs it has compiled."""
+    return {Path(f) for src, _ in list(_cache.values()) for f in src.files}
+
+
 # Mesa's no_matching_function_error() (src/compiler/glsl/ast_function.cpp) follows
 # "no matching function for call to `f(...)'; candidates are:" with one message per
 # overload, at the same location, each "error:    <prototype>" (print_function_prototypes)

@@ -102,8 +102,7 @@ def shader_dependencies(shaders=None) -> tuple[set[Path], set[Path]]:
             files.update(p for p in d.iterdir() if p.suffix in SHADER_SUFFIXES)
         except OSError:
             pass
-    for src in list(getattr(S, "_cache", {}).values()):   # what the compiled programs read
-        files.update(Path(f) for f in getattr(src, "files", ()))
+    files.update(S.loaded_files())     # what the compiled programs read, includes too
     return files, dirs
 
 
@@ -268,14 +267,8 @@ class Watcher:
     def _clear_gl_error(self) -> None:
         # a failed compile can leave a GL error behind, which the renderer would then
         # refuse to start over; this process owns the context, so clear it
-        try:
-            from glpipe.gl.context import _contexts, resolve_backend
-            ctx = _contexts.get(resolve_backend(None if self.backend == "gl" else self.backend))
-            if ctx is not None and ctx.pid == os.getpid():
-                ctx.make_current()
-                ctx.ctx.error
-        except Exception:
-            pass
+        from glpipe.gl.context import clear_error
+        clear_error(None if self.backend == "gl" else self.backend)
 
     def _failed(self, n: int, e: BaseException) -> bool:
         self.last_ok = False
