@@ -23,7 +23,7 @@ BACKEND_NAMES = ("gl", "egl", "osmesa", "reference")
 
 def render(scene: Scene, width: int | None = None, height: int | None = None,
            backend: str = "gl", shaders=None, depth_only: bool = False,
-           camera: Camera | None = None) -> Frame:
+           camera: Camera | None = None, passes=()) -> Frame:
     """Render ``scene`` at width x height (default: the scene's size).
 
     backend: "gl" (EGL unless $GLPIPE_BACKEND says "osmesa"), "egl", "osmesa", or
@@ -32,6 +32,8 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
     ``camera`` renders the scene through that camera instead of its own (scenes are
     immutable: this is ``dataclasses.replace(scene, camera=camera)``, so meshes and
     textures the renderer holds for the scene's objects are reused).
+    ``passes``: any of "object_id", "face_id", "normal", "texcoord" (``glpipe.frame.PASSES``),
+    drawn in the same render and returned as the frame's fields of those names.
     """
     if camera is not None:
         if not isinstance(camera, Camera):
@@ -44,10 +46,10 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
     try:
         if backend == "reference":
             from glpipe import reference
-            return reference.render(scene, width, height, depth_only=depth_only)
+            return reference.render(scene, width, height, depth_only=depth_only, passes=passes)
         from glpipe.gl.renderer import render as gl_render
         return gl_render(scene, width, height, backend=None if backend == "gl" else backend,
-                         shaders=shaders, depth_only=depth_only)
+                         shaders=shaders, depth_only=depth_only, passes=passes)
     except MemoryError as e:
         if isinstance(e, GlpipeError):
             raise

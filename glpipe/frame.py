@@ -5,6 +5,45 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+# The per-pixel outputs ``render(..., passes=...)`` can add to a frame, in one render: each is
+# the value of the fragment that won the depth test (the one whose colour is in ``color``),
+# never anti-aliased.
+PASSES = ("object_id", "face_id", "normal", "texcoord")
+
+
+def unit_normals(normal_eye: np.ndarray, covered: np.ndarray) -> np.ndarray:
+    """The normal pass from the interpolated eye-space normals both renderers read back
+    (bit for bit the same): (H, W, 3) float32 scaled to unit length where ``covered``, 0
+    elsewhere. Done here, once for both, in float32: v * (1 / sqrt(dot(v, v))), the dot summed
+    x, y, z in order. GLSL's normalize() in llvmpipe differed from this and from v / sqrt(...) by
+    up to 2^-23 in up to 1 pixel in 8 of the examples (benchmarks/passes_agreement.py), so the
+    shaders write the normal unnormalised and the renderers agree exactly."""
+    v = np.asarray(normal_eye, np.float32)
+    d = (v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1] + v[..., 2] * v[..., 2]).astype(np.float32)
+    with np.errstate(invalid="ignore", divide="ignore"):     # empty pixels: 0 * inf, dropped
+        rsq = (np.float32(1) / np.sqrt(d)).astype(np.float32)
+        return np.where(covered[..., None], v * rsq[..., None], np.float32(0)).astype(np.float32)
+
+
+def check_passes(passes, depth_only: bool = False) -> tuple:
+    """``passes`` (names from PASSES, or a comma-separated string) as a tuple; a UsageError
+    naming the unknown one otherwise."""
+    from glpipe.errors import UsageError
+    if passes is None:
+        return ()
+    if isinstance(passes, str):
+        passes = [p.strip() for p in passes.split(",") if p.strip()]
+    out = []
+    for p in passes:
+        if p not in PASSES:
+            raise UsageError(f"passes: unknown pass {p!r}; use any of {', '.join(PASSES)}")
+        if p not in out:
+            out.append(p)
+    if out and depth_only:
+        raise UsageError("passes: a depth_only render draws no fragments' values; "
+                         "leave out depth_only or the passes")
+    return tuple(out)
+
 
 @dataclass(frozen=True, eq=False)
 class Frame:
@@ -13,6 +52,13 @@ class Frame:
     backend: which renderer made it ("egl", "osmesa" or "reference").
     renderer: the GL_RENDERER string, or "glpipe reference (NumPy)".
     timings: seconds per stage, for benchmarks.
+    object_id, face_id, normal, texcoord: the passes, None unless asked (``PASSES``):
+      object_id (H, W) int32, the object's index in ``scene.objects``, -1 where empty;
+      face_id (H, W) int32, the triangle's index in its mesh's faces, -1 where empty;
+      normal (H, W, 3) float32, the interpolated eye-space normal (as the lighting receives
+        it, before a two-sided flip or a bump map), normalised; 0 where empty;
+      texcoord (H, W, 2) float32, the mesh's (s, t) interpolated perspective-correctly
+        (0 for a mesh without texture coordinates, and where empty).
     """
 
     color: np.ndarray
@@ -22,6 +68,10 @@ class Frame:
     near: float = 0.1
     far: float = 100.0
     timings: dict = field(default_factory=dict)
+    object_id: np.ndarray | None = None
+    face_id: np.ndarray | None = None
+    normal: np.ndarray | None = None
+    texcoord: np.ndarray | None = None
 
     @property
     def width(self) -> int:
@@ -36,8 +86,35 @@ class Frame:
         from glpipe.scene.transforms import linear_depth
         return linear_depth(self.depth, self.near, self.far).astype(np.float32)
 
-    def save(self, path) -> None:
-        """Write the colour image, atomically, in the format the extension names (.png,
-        .jpg, .webp, .bmp, .tif); RGBA with its alpha mask, except JPEG and BMP (RGB)."""
-        from glpipe.formats.files import save_image
-        save_image(path, self.color)
+    @property
+    def mask(self) -> np.ndarray:
+        """(H, W) bool: where a fragment passed the depth test. alpha > 0 (every colour
+        write sets alpha 255, the clear leaves 0) or depth < 1 (depth-only frames write no
+        colour; a fragment exactly at the far plane drawn there with lequal is then missed).
+        With the object_id pass it is exactly object_id >= 0."""
+        if self.object_id is not None:
+            return self.object_id >= 0
+        return (self.color[..., 3] > 0) | (self.depth < 1)
+
+    def save(self, path, what: str = "color") -> None:
+        """Write one of the frame's images, atomically, in the format the extension names.
+
+        what = "color": .png, .jpg, .webp, .bmp, .tif; RGBA with its alpha mask, except JPEG
+        and BMP (RGB); .npy: the (H, W, 4) uint8 array.
+        what = "depth": .npy, the float32 window depth as it is; .png, 16-bit greyscale,
+        round(depth * 65535) (window depth, not linear: 65535 = the far plane and empty
+        pixels; ``glpipe.formats.files.load_depth_png`` reads it back to within 1/131070).
+        what = a pass name (``PASSES``): .npy, the array as it is (int32 or float32).
+        """
+        from glpipe.formats.files import save_frame_image
+        save_frame_image(path, self, what)
+
+    def to_pil(self):
+        """The colour image as an RGBA ``PIL.Image.Image``."""
+        from PIL import Image
+        return Image.fromarray(np.ascontiguousarray(self.color))     # (H, W, 4) uint8: mode RGBA
+
+    def _repr_png_(self) -> bytes:
+        """PNG bytes of the colour image: a Jupyter notebook shows a frame as its picture."""
+        from glpipe.formats.files import encode_image
+        return encode_image(self.color, "PNG")

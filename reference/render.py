@@ -11,12 +11,12 @@ import time
 import numpy as np
 
 from glpipe.errors import BackendError
-from glpipe.frame import Frame
+from glpipe.frame import Frame, check_passes
 from glpipe.scene.geometry import vertex_input
 from glpipe.scene.prepare import DrawCall, Prepared, prepare, texture_slots
 from glpipe.scene.model import Scene
 
-from . import clip, depth, output, rasterize, shade, transform
+from . import clip, depth, output, passes as passes_mod, rasterize, shade, transform
 from .interpolate import interpolate
 
 F32 = np.float32
@@ -60,15 +60,17 @@ class FrameBuffer:
 FACES_PER_CHUNK = 1 << 17
 
 
-def draw_object(fb: FrameBuffer, draw: DrawCall, prep: Prepared, order_base: int, timings: dict) -> int:
-    """Run one object through the pipeline into ``fb``; returns how many triangles it had."""
+def draw_object(fb: FrameBuffer, draw: DrawCall, prep: Prepared, order_base: int, timings: dict,
+                pass_buffers=None, object_id: int = -1) -> int:
+    """Run one object through the pipeline into ``fb``; returns how many triangles it had.
+    pass_buffers: a ``reference.passes.PassBuffers`` to write too, as object ``object_id``."""
     mesh = draw.obj.mesh
     t = time.perf_counter()
     slots = texture_slots(draw.obj)
     vin = vertex_input(mesh)
     verts = transform.vertex_stage(vin.positions, vin.normals, draw.modelview, draw.projection,
                                    draw.normal_matrix)
-    outs = shade.vertex_outputs(draw, prep, verts, vin, mesh, slots)
+    outs = shade.vertex_outputs(draw, prep, verts, vin, mesh, slots, passes=pass_buffers is not None)
     # per distinct vertex: clip codes, window position, snapped position — a triangle
     # none of whose corners is outside the view volume uses them as they are
     codes = clip.clip_codes(verts.pos_clip)
@@ -89,7 +91,7 @@ def draw_object(fb: FrameBuffer, draw: DrawCall, prep: Prepared, order_base: int
     for a in range(0, T, FACES_PER_CHUNK):
         b = min(T, a + FACES_PER_CHUNK)
         _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base, timings,
-                    None if float_cull is None else float_cull[a:b])
+                    None if float_cull is None else float_cull[a:b], pass_buffers, object_id)
     return T
 
 
@@ -97,7 +99,8 @@ def draw_object(fb: FrameBuffer, draw: DrawCall, prep: Prepared, order_base: int
 FRAGMENTS_PER_BATCH = 1 << 20
 
 
-def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base, timings, float_cull=None):
+def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base, timings, float_cull=None,
+                pass_buffers=None, object_id=-1):
     """Faces a..b of one object: clip, rasterize, depth test, shade. float_cull: (b - a,)
     bool, the faces the driver also culls by their float area (``rasterize.setup``)."""
     t = time.perf_counter()
@@ -136,6 +139,10 @@ def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base
             colors = shade.fragment_colors(draw, prep, outs, slots, win, vals, tris.front,
                                            frags.tri[f], frags.x[f], frags.y[f])
             fb.rgba[pixel[f]] = output.pack_rgba(colors, alpha=255)
+            if pass_buffers is not None:
+                tri_f = frags.tri[f]
+                passes_mod.write_fragments(pass_buffers, outs, win, vals, tri_f, pixel[f], frags.x[f],
+                                           frags.y[f], object_id, a + np.take(source, tri_f))
     _lap(timings, "shade", t)
 
 
@@ -152,15 +159,20 @@ def _lap(timings: dict, stage: str, t0: float) -> float:
 
 
 def render(scene: Scene, width: int | None = None, height: int | None = None,
-           depth_only: bool = False) -> Frame:
-    """Render ``scene`` with the NumPy pipeline. Returns a ``Frame`` like the GL path's."""
+           depth_only: bool = False, passes=()) -> Frame:
+    """Render ``scene`` with the NumPy pipeline. Returns a ``Frame`` like the GL path's
+    (``passes``: see ``reference.passes``)."""
     timings: dict = {}
+    passes = check_passes(passes, depth_only)
     prep = prepare(scene, width, height, depth_only)
     fb = FrameBuffer(prep)
+    pass_buffers = passes_mod.PassBuffers(prep.width * prep.height, passes) if passes else None
     order_base = 0
-    for draw in prep.draws:
-        order_base += draw_object(fb, draw, prep, order_base, timings)
+    for object_id, draw in enumerate(prep.draws):
+        order_base += draw_object(fb, draw, prep, order_base, timings, pass_buffers, object_id)
     t = time.perf_counter()
     color, depth_img = output.resolve(fb)
     _lap(timings, "output", t)
-    return Frame(color, depth_img, "reference", RENDERER, scene.camera.near, scene.camera.far, timings)
+    fields = pass_buffers.resolve(prep.width, prep.height) if pass_buffers is not None else {}
+    return Frame(color, depth_img, "reference", RENDERER, scene.camera.near, scene.camera.far, timings,
+                 **fields)

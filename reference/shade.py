@@ -54,8 +54,10 @@ class VertexOutputs:
         return self.unique[self.corner_vertex[3 * a:3 * b]].reshape(b - a, 3, -1)
 
 
-def vertex_outputs(draw: DrawCall, prep: Prepared, verts, vin, mesh, slots) -> VertexOutputs:
-    """verts: the vertex stage's outputs per distinct vertex (vin: glpipe.scene.geometry.VertexInput)."""
+def vertex_outputs(draw: DrawCall, prep: Prepared, verts, vin, mesh, slots,
+                   passes: bool = False) -> VertexOutputs:
+    """verts: the vertex stage's outputs per distinct vertex (vin: glpipe.scene.geometry.VertexInput);
+    passes: add the columns of ``reference.passes`` (after the colour's, which keep their values)."""
     obj = draw.obj
     parts = []          # (name, array (n, c), mode) with mode object | smooth | linear
     uses = {s.texture.use for s in slots}
@@ -85,6 +87,9 @@ def vertex_outputs(draw: DrawCall, prep: Prepared, verts, vin, mesh, slots) -> V
         parts += [("st", vin.texcoords, "smooth")]
     if any(s.affine for s in slots):
         parts += [("st_affine", vin.texcoords, "linear")]
+    if passes:
+        from .passes import pass_columns
+        parts += pass_columns(verts.normal_eye, vin.texcoords)
     object_mode = {"flat": "flat"}.get(obj.shading, "linear" if obj.interpolation == "linear" else "smooth")
     parts = [(n, a, object_mode if m == "object" else m) for n, a, m in parts]
     w_clip = verts.pos_clip[:, 3:4]

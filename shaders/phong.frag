@@ -22,7 +22,19 @@ smooth in float v_w;
 #define SCREEN(v) (v)
 #endif
 
+#ifdef PASSES
+// render(passes=...): extra colour attachments of the same draw, so the depth test picks one
+// fragment for the colour and every pass alike (see glpipe/gl/renderer.py, PASS_ATTACHMENTS)
+layout(location = 0) out vec4 f_color;
+layout(location = 1) out int f_object_id;
+layout(location = 2) out int f_face_id;       // gl_PrimitiveID: the face's index in the draw
+layout(location = 3) out vec4 f_normal;       // eye space, as interpolated (glpipe normalises it)
+layout(location = 4) out vec4 f_texcoord;
+uniform int u_object_id;
+smooth in vec2 v_pass_st;
+#else
 out vec4 f_color;
+#endif
 
 void main()
 {
@@ -38,5 +50,11 @@ void main()
     f_color = vec4(combine_lighting(A, D, S, rho_a, rho_d, rho_s, emission), 1.0);
 #else
     f_color = vec4(phong_lighting(pos_eye, n), 1.0);
+#endif
+#ifdef PASSES
+    f_object_id = u_object_id;
+    f_face_id = gl_PrimitiveID;
+    f_normal = vec4(normal_eye, 0.0);
+    f_texcoord = vec4(v_pass_st, 0.0, 0.0);
 #endif
 }

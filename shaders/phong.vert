@@ -21,6 +21,14 @@ INTERP out vec3 v_tangent_s;
 INTERP out vec3 v_tangent_t;
 #endif
 
+#ifdef PASSES
+// the normal and texcoord passes (glpipe's render(passes=...)): st always perspective-correct
+#ifndef TEXTURED
+in vec2 a_texcoord;
+#endif
+smooth out vec2 v_pass_st;
+#endif
+
 void main()
 {
     vec4 pos_eye = u_modelview * vec4(a_position, 1.0);
@@ -35,6 +43,9 @@ void main()
     v_tangent_t = mat3(u_modelview) * a_tangent_t;
 #endif
     v_w = gl_Position.w;
+#ifdef PASSES
+    v_pass_st = a_texcoord;
+#endif
 #ifdef SCREEN_LINEAR
     v_pos_eye *= gl_Position.w;
     v_normal_eye *= gl_Position.w;

@@ -33,6 +33,16 @@ INTERP out vec3 v_color_back;
 #endif
 smooth out float v_w;               // clip w
 
+#ifdef PASSES
+// the normal and texcoord passes (glpipe's render(passes=...)): the normal interpolated like the
+// colour (INTERP, value·w under SCREEN_LINEAR), st always perspective-correct
+#ifndef TEXTURED
+in vec2 a_texcoord;
+#endif
+INTERP out vec3 v_pass_normal;
+smooth out vec2 v_pass_st;
+#endif
+
 void main()
 {
     vec4 pos_eye = u_modelview * vec4(a_position, 1.0);
@@ -54,7 +64,14 @@ void main()
     v_color_back = u_two_sided ? phong_lighting(pos_eye.xyz, -normal_eye) : v_color;
 #endif
     v_w = gl_Position.w;
+#ifdef PASSES
+    v_pass_normal = normal_eye;
+    v_pass_st = a_texcoord;
+#endif
 #ifdef SCREEN_LINEAR
+#ifdef PASSES
+    v_pass_normal *= gl_Position.w;
+#endif
 #ifdef TEXTURED
     v_A *= gl_Position.w;
     v_D *= gl_Position.w;

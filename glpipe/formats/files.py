@@ -242,6 +242,96 @@ def save_png(path, image: np.ndarray) -> Path:
     return save_image(path, image)
 
 
+# ------------------------------------------------------------------ a frame's other images
+DEPTH_PNG_MAX = 65535
+
+
+def encode_array(array: np.ndarray) -> bytes:
+    """``array`` in NumPy's .npy format (dtype and shape kept; no pickled objects)."""
+    buf = io.BytesIO()
+    np.save(buf, np.ascontiguousarray(array), allow_pickle=False)
+    return buf.getvalue()
+
+
+def encode_depth_png(depth_window: np.ndarray) -> bytes:
+    """(H, W) window depth in [0, 1] -> a 16-bit greyscale PNG of round(depth * 65535)."""
+    from PIL import Image
+    d = np.clip(np.nan_to_num(np.asarray(depth_window, np.float64), nan=1.0), 0.0, 1.0)
+    q = np.rint(d * DEPTH_PNG_MAX).astype(np.uint16)
+    buf = io.BytesIO()
+    # a uint16 array is Pillow's mode I;16, which it writes as a 16-bit greyscale PNG
+    Image.fromarray(np.ascontiguousarray(q.astype("<u2"))).save(buf, format="PNG")
+    return buf.getvalue()
+
+
+def load_depth_png(path) -> np.ndarray:
+    """A depth PNG written by ``Frame.save(path, "depth")`` -> (H, W) float32 window depth."""
+    from PIL import Image
+    with Image.open(path) as im:
+        q = np.asarray(im).astype(np.float64)
+    return (q / DEPTH_PNG_MAX).astype(np.float32)
+
+
+def save_frame_image(path, frame, what: str = "color") -> Path:
+    """Write ``frame``'s ``what`` ("color", "depth" or a pass name) atomically in the format
+    the extension names; see ``glpipe.Frame.save``."""
+    path = check_output(path)
+    return write_bytes(path, encode_frame_image(path, frame, what))
+
+
+def encode_frame_image(path, frame, what: str = "color") -> bytes:
+    """The bytes ``save_frame_image`` writes to ``path``, made in memory."""
+    from glpipe.frame import PASSES
+    path = Path(path)
+    ext = path.suffix.lower()
+    if what == "color":
+        data = encode_array(frame.color) if ext == ".npy" else encode_image(frame.color, image_format(path))
+    elif what == "depth":
+        if ext not in (".npy", ".png"):
+            raise OutputPathError(f"{path}: depth is written as .png (16-bit) or .npy; "
+                                  "end the name with one of them")
+        data = encode_array(frame.depth) if ext == ".npy" else encode_depth_png(frame.depth)
+    elif what in PASSES:
+        value = getattr(frame, what)
+        if value is None:
+            raise GlpipeError(f"{path}: this frame has no {what} pass; render it with "
+                              f"passes=({what!r},)")
+        if ext != ".npy":
+            raise OutputPathError(f"{path}: the {what} pass is written as .npy (its int32 or float32 "
+                                  "values kept exactly); end the name with .npy")
+        data = encode_array(value)
+    else:
+        raise GlpipeError(f"Frame.save: unknown image {what!r}; use color, depth or one of "
+                          f"{', '.join(PASSES)}")
+    return data
+
+
+def beside_paths(image_path, names) -> dict:
+    """The files ``glpipe render --passes`` writes beside ``image_path`` (out.png): name ->
+    [paths], out.<pass>.npy for each pass, out.depth.png and out.depth.npy for "depth"."""
+    image_path = Path(image_path)
+    stem = image_path.with_suffix("")
+    out = {}
+    for n in names:
+        exts = (".png", ".npy") if n == "depth" else (".npy",)
+        out[n] = [stem.with_name(f"{stem.name}.{n}{e}") for e in exts]
+    return out
+
+
+def save_frame_set(image_path, frame, names) -> list[Path]:
+    """The colour image at ``image_path`` and ``beside_paths(image_path, names)``, replaced
+    as one set (``AtomicSet``): a failure leaves every previous file as it was."""
+    image_path = check_output(image_path)
+    paths = [image_path]
+    with AtomicSet() as s:
+        for n, targets in beside_paths(image_path, names).items():
+            for t in targets:
+                s.add_bytes(t, encode_frame_image(t, frame, n))
+                paths.append(t)
+        s.add_bytes(image_path, encode_image(frame.color[..., :3], image_format(image_path)))
+    return paths
+
+
 # ------------------------------------------------------------------ several files at once
 class AtomicSet:
     """New versions of several files, replaced together::

@@ -12,7 +12,7 @@ import moderngl
 import numpy as np
 
 from glpipe.errors import BackendError, OutOfMemoryError, ShaderError
-from glpipe.frame import Frame
+from glpipe.frame import Frame, check_passes, unit_normals
 from glpipe.scene.geometry import vertex_input, vertex_tangents
 from glpipe.scene.prepare import Prepared, prepare, texture_slots
 from glpipe.scene.model import MAX_LIGHTS, Scene
@@ -54,10 +54,13 @@ def light_defines(lights) -> dict:
 
 
 def _program(gl: GLContext, shading: str, interpolation: str, shader_dir,
-             slots=(), lights=None) -> moderngl.Program:
+             slots=(), lights=None, passes: bool = False) -> moderngl.Program:
     qualifier = "flat" if shading == "flat" else _QUALIFIER[interpolation]
     base = _PROGRAMS[shading]
     defines = {"INTERP": qualifier, **texture_defines(slots)}
+    if passes:
+        # only when passes are asked: a frame without them compiles today's program
+        defines["PASSES"] = "1"
     if shading != "flat" and interpolation == "linear":
         defines["SCREEN_LINEAR"] = "1"
     if lights is not None:
@@ -140,8 +143,16 @@ def _texture_uniforms(gl: GLContext, prog, slots) -> None:
     _set(prog, "u_bump_height", bump_height)
 
 
-def _framebuffer(gl: GLContext, width: int, height: int) -> moderngl.Framebuffer:
-    fbo = gl.framebuffers.get((width, height))
+# The passes' colour attachments 1..4 (the fragment outputs of shaders/*.frag under PASSES):
+# (name, components, dtype, clear value). Textures, not renderbuffers: moderngl clears with
+# glClear, whose result on an integer buffer is undefined, so they are cleared by an upload.
+PASS_ATTACHMENTS = (("object_id", 1, "i4", -1), ("face_id", 1, "i4", -1),
+                    ("normal", 4, "f4", 0.0), ("texcoord", 4, "f4", 0.0))
+
+
+def _framebuffer(gl: GLContext, width: int, height: int, passes: bool = False) -> moderngl.Framebuffer:
+    key = (width, height, "passes") if passes else (width, height)
+    fbo = gl.framebuffers.get(key)
     if fbo is None:
         if width > gl.max_size or height > gl.max_size:
             raise BackendError(f"image size {width}x{height} exceeds the driver's maximum "
@@ -154,7 +165,11 @@ def _framebuffer(gl: GLContext, width: int, height: int) -> moderngl.Framebuffer
         try:
             color = gl.ctx.renderbuffer((width, height), components=4)
             depth = gl.ctx.depth_renderbuffer((width, height))
-            fbo = gl.ctx.framebuffer(color_attachments=[color], depth_attachment=depth)
+            extra = []
+            for _, comps, dtype, _ in (PASS_ATTACHMENTS if passes else ()):
+                extra.append(gl.ctx.texture((width, height), comps, dtype=dtype))
+                extra[-1].filter = (moderngl.NEAREST, moderngl.NEAREST)
+            fbo = gl.ctx.framebuffer(color_attachments=[color, *extra], depth_attachment=depth)
         except moderngl.Error as e:
             # Mesa could not allocate the storage (a memory limit: ulimit -v, a container),
             # so the attachments are incomplete; reading the error clears it for the next render
@@ -181,8 +196,32 @@ def _framebuffer(gl: GLContext, width: int, height: int) -> moderngl.Framebuffer
             old.depth_attachment.release()
             old.release()
         gl.framebuffers.clear()
-        gl.framebuffers[(width, height)] = fbo
+        gl.framebuffers[key] = fbo
     return fbo
+
+
+def _clear_passes(fbo: moderngl.Framebuffer, width: int, height: int) -> None:
+    for tex, (_, comps, dtype, value) in zip(fbo.color_attachments[1:], PASS_ATTACHMENTS):
+        tex.write(np.full((height, width, comps), value, np.dtype(dtype)).tobytes())
+
+
+def _read_passes(fbo: moderngl.Framebuffer, width: int, height: int, passes) -> dict:
+    """The asked passes, row 0 = top, as Frame fields (normal (H, W, 3), texcoord (H, W, 2))."""
+    out = {}
+    for i, (name, comps, dtype, _) in enumerate(PASS_ATTACHMENTS, start=1):
+        if name not in passes:
+            continue
+        arr = np.empty((height, width, comps), np.dtype(dtype))
+        fbo.read_into(arr, components=comps, attachment=i, alignment=1, dtype=dtype)
+        arr = arr[::-1]
+        out[name] = {"object_id": lambda a: a[..., 0], "face_id": lambda a: a[..., 0],
+                     "normal": lambda a: a[..., :3], "texcoord": lambda a: a[..., :2]}[name](arr).copy()
+    if "normal" in out:
+        # where drawn: the object id attachment is written with every fragment
+        ids = np.empty((height, width, 1), np.int32)
+        fbo.read_into(ids, components=1, attachment=1, alignment=1, dtype="i4")
+        out["normal"] = unit_normals(out["normal"], ids[::-1, :, 0] >= 0)
+    return out
 
 
 def _bind_textures(gl: GLContext, slots) -> None:
@@ -278,12 +317,12 @@ def _upload_uniforms(gl: GLContext, prog, prep: Prepared, draw, slots) -> None:
     gl.uniforms_from[id(prog)] = (weakref.ref(prep), weakref.ref(draw))
 
 
-def _vertex_array(gl: GLContext, prog, obj, slots) -> moderngl.VertexArray:
+def _vertex_array(gl: GLContext, prog, obj, slots, passes: bool = False) -> moderngl.VertexArray:
     """The program bound to the object's mesh buffers, cached while the mesh lives."""
     if prog.get("a_position", None) is None:
         raise ShaderError(f"the {obj.shading} program must declare `in vec3 a_position`; "
                           "check your shader copy")
-    textured = bool(slots)
+    textured = bool(slots) or passes     # the texcoord pass reads a_texcoord
 
     def build(mesh):
         return gl.ctx.vertex_array(prog, _vertex_buffers(gl, prog, mesh, textured),
@@ -293,26 +332,32 @@ def _vertex_array(gl: GLContext, prog, obj, slots) -> moderngl.VertexArray:
 
 def render(scene: Scene, width: int | None = None, height: int | None = None,
            backend: str | None = None, shaders=None, depth_only: bool = False,
-           context: GLContext | None = None) -> Frame:
+           context: GLContext | None = None, passes=()) -> Frame:
     """Draw ``scene`` with OpenGL. Returns a ``Frame`` (colour row 0 = top, window depth).
+    ``passes``: names from ``glpipe.frame.PASSES``, drawn in the same draws as the colour.
 
     Thread-safe: renders share the process's context for ``backend``, one at a time
     (``context`` draws on one of your own from ``glpipe.gl.context.create_context``)."""
     t0 = time.perf_counter()
+    passes = check_passes(passes, depth_only)
     gl = context if context is not None else get_context(backend)
     prep = prepare(scene, width, height, depth_only)
     with gl.bound():
-        return _draw(gl, scene, prep, shaders, depth_only, t0)
+        return _draw(gl, scene, prep, shaders, depth_only, t0, passes)
 
 
-def _draw(gl: GLContext, scene: Scene, prep: Prepared, shaders, depth_only: bool, t0: float) -> Frame:
+def _draw(gl: GLContext, scene: Scene, prep: Prepared, shaders, depth_only: bool, t0: float,
+          passes=()) -> Frame:
     ctx = gl.ctx
     stale = ctx.error          # reading it clears a GL error someone else left behind
     if stale != "GL_NO_ERROR":
         raise BackendError(f"a GL error ({stale}) was pending before glpipe started rendering; "
                            "check the moderngl calls made on this context before render()")
-    fbo = _framebuffer(gl, prep.width, prep.height)
-    fbo.color_mask = (True,) * 4     # glClear obeys the colour mask
+    fbo = _framebuffer(gl, prep.width, prep.height, bool(passes))
+    if passes:
+        fbo.color_mask = ((True,) * 4,) * len(fbo.color_attachments)   # moderngl: one per attachment
+    else:
+        fbo.color_mask = (True,) * 4     # glClear obeys the colour mask
     fbo.use()
     ctx.viewport = (0, 0, prep.width, prep.height)
     ctx.provoking_vertex = moderngl.FIRST_VERTEX_CONVENTION
@@ -321,17 +366,21 @@ def _draw(gl: GLContext, scene: Scene, prep: Prepared, shaders, depth_only: bool
     bg = prep.background
     ctx.clear(float(bg[0]), float(bg[1]), float(bg[2]), 0.0, depth=1.0)
     ctx.enable(moderngl.DEPTH_TEST)
+    if passes:
+        _clear_passes(fbo, prep.width, prep.height)
     if depth_only:
         fbo.color_mask = (False,) * 4
         fbo.use()                    # moderngl applies a framebuffer's mask when it is bound
     t1 = time.perf_counter()
-    for draw in prep.draws:
+    for object_id, draw in enumerate(prep.draws):
         obj = draw.obj
         if obj.mesh.n_faces == 0:
             continue
         slots = texture_slots(obj)
-        prog = _program(gl, obj.shading, obj.interpolation, shaders, slots, prep.lights)
+        prog = _program(gl, obj.shading, obj.interpolation, shaders, slots, prep.lights, bool(passes))
         _upload_uniforms(gl, prog, prep, draw, slots)
+        if passes:
+            _set(prog, "u_object_id", object_id)     # the object's index in scene.objects
         if obj.cull == "none":
             ctx.disable(moderngl.CULL_FACE)
         else:
@@ -339,15 +388,16 @@ def _draw(gl: GLContext, scene: Scene, prep: Prepared, shaders, depth_only: bool
             ctx.cull_face = obj.cull
         ctx.depth_func = "<" if obj.depth_func == "less" else "<="
         _bind_textures(gl, slots)
-        _vertex_array(gl, prog, obj, slots).render(moderngl.TRIANGLES)
+        _vertex_array(gl, prog, obj, slots, bool(passes)).render(moderngl.TRIANGLES)
     t2 = time.perf_counter()
     color = np.empty((prep.height, prep.width, 4), np.uint8)
     depth = np.empty((prep.height, prep.width), np.float32)
     fbo.read_into(color, components=4, alignment=1)
     fbo.read_into(depth, components=1, attachment=-1, alignment=1, dtype="f4")
+    fields = _read_passes(fbo, prep.width, prep.height, passes) if passes else {}
     err = ctx.error
     if err != "GL_NO_ERROR":
         raise BackendError(f"OpenGL reported {err} while rendering {scene.name!r}")
     t3 = time.perf_counter()
     return Frame(color[::-1], depth[::-1], gl.backend, gl.renderer, scene.camera.near,
-                 scene.camera.far, {"setup": t1 - t0, "draw": t2 - t1, "readback": t3 - t2})
+                 scene.camera.far, {"setup": t1 - t0, "draw": t2 - t1, "readback": t3 - t2}, **fields)

@@ -19,7 +19,8 @@ import numpy as np
 
 from glpipe.testing.comparison import policy_for
 from glpipe.errors import GlpipeError, UsageError
-from glpipe.formats.files import check_output, copy_file, image_format, refuse_inputs, save_image
+from glpipe.formats.files import (beside_paths, check_output, copy_file, image_format, refuse_inputs,
+                                  save_frame_set, save_image)
 from glpipe.formats.inputs import open_input
 from glpipe.tools import batch, gallery, progress, watch
 
@@ -115,21 +116,40 @@ def output_dir(text: str) -> str:
     return text
 
 
-def _render(scene, size, backend, shaders):
+def _render(scene, size, backend, shaders, passes=()):
     import glpipe
     w, h = size or (scene.width, scene.height)
-    return glpipe.render(scene, w, h, backend=backend, shaders=shaders)
+    return glpipe.render(scene, w, h, backend=backend, shaders=shaders, passes=passes)
+
+
+# `glpipe render --passes`: the render passes, and "depth", which every render has
+BESIDE_NAMES = ("object_id", "face_id", "normal", "texcoord", "depth")
+
+
+def _passes(text: str) -> tuple:
+    names = [p.strip() for p in text.split(",") if p.strip()]
+    bad = [p for p in names if p not in BESIDE_NAMES]
+    if bad or not names:
+        raise argparse.ArgumentTypeError(f"unknown pass {abbreviate(bad[0]) if bad else text!r}; give a "
+                                         f"comma-separated list of {', '.join(BESIDE_NAMES)}")
+    return tuple(dict.fromkeys(names))
 
 
 def cmd_render(args) -> int:
     import glpipe
     out = check_output(args.output)
     scene = glpipe.load_scene(args.scene)
-    refuse_inputs([out], watch.run_inputs(args.scene, scene, args.shaders, args.backend))
+    beside = args.passes or ()
+    extra = [p for paths in beside_paths(out, beside).values() for p in paths]
+    refuse_inputs([out, *extra], watch.run_inputs(args.scene, scene, args.shaders, args.backend))
     image_format(out)
     t = time.perf_counter()
-    frame = _render(scene, args.size, args.backend, args.shaders)
-    save_image(out, frame.color[..., :3])
+    frame = _render(scene, args.size, args.backend, args.shaders,
+                    tuple(p for p in beside if p != "depth"))
+    if beside:
+        save_frame_set(out, frame, beside)
+    else:
+        save_image(out, frame.color[..., :3])
     print(f"{out}: {frame.width}x{frame.height}, {frame.backend} ({frame.renderer}), "
           f"{time.perf_counter() - t:.3f} s")
     return 0
@@ -263,6 +283,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--backend", default="gl", choices=GL_CHOICES + ["reference"],
                    help=GL_HELP + "; or reference, the NumPy renderer")
     r.add_argument("--size", type=_size, metavar="WxH", help=SIZE_HELP)
+    r.add_argument("--passes", type=_passes, metavar="LIST",
+                   help="also write these, comma-separated, beside the image (out.png -> out.<name>.npy): "
+                        "object_id, face_id, normal, texcoord; depth writes out.depth.png (16-bit) and "
+                        "out.depth.npy")
     shaders_opt(r)
     r.set_defaults(func=cmd_render)
 
