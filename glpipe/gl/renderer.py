@@ -162,10 +162,10 @@ def _framebuffer(gl: GLContext, width: int, height: int, passes: bool = False) -
         # moderngl's re-bind after creation fail: start from the default binding
         gl.ctx.detect_framebuffer(0).use()
         color = depth = None
+        extra = []
         try:
             color = gl.ctx.renderbuffer((width, height), components=4)
             depth = gl.ctx.depth_renderbuffer((width, height))
-            extra = []
             for _, comps, dtype, _ in (PASS_ATTACHMENTS if passes else ()):
                 extra.append(gl.ctx.texture((width, height), comps, dtype=dtype))
                 extra[-1].filter = (moderngl.NEAREST, moderngl.NEAREST)
@@ -174,7 +174,7 @@ def _framebuffer(gl: GLContext, width: int, height: int, passes: bool = False) -
             # Mesa could not allocate the storage (a memory limit: ulimit -v, a container),
             # so the attachments are incomplete; reading the error clears it for the next render
             gl_error = gl.ctx.error
-            for buf in (color, depth):
+            for buf in (color, depth, *extra):
                 if buf is not None:
                     buf.release()
             gl.ctx.detect_framebuffer(0).use()

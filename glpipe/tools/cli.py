@@ -146,12 +146,11 @@ def cmd_render(args) -> int:
     t = time.perf_counter()
     frame = _render(scene, args.size, args.backend, args.shaders,
                     tuple(p for p in beside if p != "depth"))
-    if beside:
-        save_frame_set(out, frame, beside)
-    else:
+    written = save_frame_set(out, frame, beside)[1:] if beside else []
+    if not beside:
         save_image(out, frame.color[..., :3])
     print(f"{out}: {frame.width}x{frame.height}, {frame.backend} ({frame.renderer}), "
-          f"{time.perf_counter() - t:.3f} s")
+          f"{time.perf_counter() - t:.3f} s" + (f"; also {', '.join(p.name for p in written)}" if written else ""))
     return 0
 
 
