@@ -16,7 +16,7 @@ def unit_normals(normal_eye: np.ndarray, covered: np.ndarray) -> np.ndarray:
     (bit for bit the same): (H, W, 3) float32 scaled to unit length where ``covered``, 0
     elsewhere. Done here, once for both, in float32: v * (1 / sqrt(dot(v, v))), the dot summed
     x, y, z in order. GLSL's normalize() in llvmpipe differed from this and from v / sqrt(...) by
-    up to 2^-23 in up to 1 pixel in 8 of the examples (benchmarks/passes_agreement.py), so the
+    up to 2^-23 in up to 1 drawn pixel in 14 of the examples (benchmarks/passes_agreement.py), so the
     shaders write the normal unnormalised and the renderers agree exactly."""
     v = np.asarray(normal_eye, np.float32)
     d = (v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1] + v[..., 2] * v[..., 2]).astype(np.float32)
