@@ -134,7 +134,8 @@ def test_a_render_in_small_chunks_is_bit_identical(monkeypatch, depth_func, shad
     import glpipe
     R = importlib.import_module("glpipe.reference.render")
     scene = _soup(60, 3 + len(shading), depth_func, shading, textured)
-    whole = glpipe.render(scene, backend="reference")
+    passes = ("object_id", "face_id", "normal", "texcoord")
+    whole = glpipe.render(scene, backend="reference", passes=passes)
     assert (whole.color[..., 3] > 0).sum() > 3000
     pieces = []
     real = R.rasterize.coverage_chunks
@@ -147,10 +148,12 @@ def test_a_render_in_small_chunks_is_bit_identical(monkeypatch, depth_func, shad
     monkeypatch.setattr(R, "FRAGMENTS_PER_CHUNK", 61)
     monkeypatch.setattr(R, "FRAGMENTS_PER_BATCH", 17)
     monkeypatch.setattr(R, "FACES_PER_CHUNK", 7)
-    small = glpipe.render(scene, backend="reference")
+    small = glpipe.render(scene, backend="reference", passes=passes)
     assert len(pieces) > 500 and max(pieces) <= 96     # a row of one triangle may exceed 61
     assert np.array_equal(small.color, whole.color)
     assert np.array_equal(small.depth, whole.depth)
+    for name in passes:             # the passes follow the pieces' triangles too
+        assert np.array_equal(getattr(small, name), getattr(whole, name)), name
 
 
 # ------------------------------------------------------------ the memory check's limits
