@@ -37,10 +37,12 @@ def test_one_scene_at_thousands_of_sizes_keeps_a_few(gl_context):
     assert gl_context.cache_stats()["framebuffers"] == 1
     # the sizes drawn last are kept: an unchanged scene drawn again reuses its Prepared
     assert P.prepare(scene, 63, 3) is P.prepare(scene, 63, 3)
+    gc.collect()        # earlier tests' dead scenes leave the count first, not in the middle
     n = P.cached_scenes()
+    alive = weakref.ref(scene)
     del scene
     gc.collect()
-    assert P.cached_scenes() == n - 1
+    assert alive() is None and P.cached_scenes() == n - 1
 
 
 def test_hundreds_of_deleted_scenes_leave_nothing_on_the_context(gl_context):
