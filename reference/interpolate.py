@@ -33,8 +33,13 @@ class Planes:
     dady: np.ndarray
 
 
-def plane_setup(window: np.ndarray, values: np.ndarray) -> Planes:
+def plane_setup(window: np.ndarray, values: np.ndarray, pixel_offset: float = 0.5) -> Planes:
     """window (T, 3, 4) float32 corners; values (T, 3, K) float32 per corner -> Planes.
+
+    pixel_offset: what set-up subtracts from the first corner's x, y: 0.5 (pixel centres
+    at integer plane coordinates); 0 under multisampling, where the driver evaluates at
+    the pixel's corner plus the sample's or the centre's offset (lp_state_setup.c,
+    init_args: ``(!key->multisample && key->pixel_center_half) ? 0.5 : 0.0``).
 
     Computed channel by channel over all triangles: (3, K, T) views, so a ``values``
     array that is a transposed (K, 3, T) block is read in memory order.
@@ -54,7 +59,8 @@ def plane_setup(window: np.ndarray, values: np.ndarray) -> Planes:
         da20 = v[2] - v[0]
         dadx = da01 * dy20_ooa - da20 * dy01_ooa
         dady = da20 * dx01_ooa - da01 * dx20_ooa
-        origin = v[0] - (dadx * (x0 - F32(0.5)) + dady * (y0 - F32(0.5)))
+        off = F32(pixel_offset)
+        origin = v[0] - (dadx * (x0 - off) + dady * (y0 - off))
     return Planes(origin.astype(F32, copy=False).T, dadx.astype(F32, copy=False).T,
                   dady.astype(F32, copy=False).T)
 
@@ -80,18 +86,20 @@ def evaluate(planes: Planes, tri: np.ndarray, x: np.ndarray, y: np.ndarray) -> n
 
 
 def interpolate(window: np.ndarray, values: np.ndarray, tri: np.ndarray, x: np.ndarray,
-                y: np.ndarray, perspective: bool = True) -> np.ndarray:
+                y: np.ndarray, perspective: bool = True, pixel_offset: float = 0.5) -> np.ndarray:
     """Per-corner ``values`` (T, 3, K) interpolated at fragments (tri, x, y) -> (n, K).
 
     perspective=True: hyperbolic (GLSL ``smooth``); False: screen-linear (``noperspective``).
+    x, y are plane coordinates: integer pixels with the default ``pixel_offset`` (see
+    ``plane_setup``), pixel + 0.5 or pixel + sample position with ``pixel_offset=0``.
     """
     if not perspective:
-        return evaluate(plane_setup(window, values), tri, x, y)
+        return evaluate(plane_setup(window, values, pixel_offset), tri, x, y)
     K = values.shape[2]
     oow = window[:, :, 3].T                                   # (3, T)
     # a/w for each channel and 1/w itself, set up and evaluated together
     stacked = np.empty((K + 1, 3, len(window)), F32)
     stacked[:K] = values.transpose(2, 1, 0) * oow
     stacked[K] = oow
-    at = evaluate(plane_setup(window, stacked.transpose(2, 1, 0)), tri, x, y)
+    at = evaluate(plane_setup(window, stacked.transpose(2, 1, 0), pixel_offset), tri, x, y)
     return (at[:, :K] * (F32(1.0) / at[:, K:])).astype(F32, copy=False)

@@ -14,9 +14,9 @@ from glpipe.errors import BackendError
 from glpipe.frame import Frame
 from glpipe.scene.geometry import vertex_input
 from glpipe.scene.prepare import DrawCall, Prepared, prepare, texture_slots
-from glpipe.scene.model import Scene
+from glpipe.scene.model import Scene, check_samples
 
-from . import clip, depth, output, rasterize, shade, transform
+from . import clip, depth, msaa, output, rasterize, shade, transform
 from .interpolate import interpolate
 
 F32 = np.float32
@@ -100,6 +100,10 @@ FRAGMENTS_PER_BATCH = 1 << 20
 def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base, timings, float_cull=None):
     """Faces a..b of one object: clip, rasterize, depth test, shade. float_cull: (b - a,)
     bool, the faces the driver also culls by their float area (``rasterize.setup``)."""
+    if isinstance(fb, msaa.SampleFrameBuffer):
+        msaa.draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base,
+                        lambda stage, t0: _lap(timings, stage, t0), float_cull)
+        return
     t = time.perf_counter()
     codes, window_vertex, fixed_vertex = per_vertex
     cv = outs.corner_vertex[3 * a:3 * b].reshape(b - a, 3)
@@ -152,8 +156,15 @@ def _lap(timings: dict, stage: str, t0: float) -> float:
 
 
 def render(scene: Scene, width: int | None = None, height: int | None = None,
-           depth_only: bool = False) -> Frame:
-    """Render ``scene`` with the NumPy pipeline. Returns a ``Frame`` like the GL path's."""
+           depth_only: bool = False, samples: int | None = None) -> Frame:
+    """Render ``scene`` with the NumPy pipeline. Returns a ``Frame`` like the GL path's.
+
+    samples: multisample anti-aliasing, 1, 2 or 4 samples per pixel (None: the scene's);
+    the colour is resolved, the depth is sample 0's (see ``msaa``)."""
+    samples = check_samples(scene.samples if samples is None else samples)
+    if samples > 1:
+        color, depth_img, timings = _render_samples(scene, width, height, depth_only, samples, msaa.resolve)
+        return Frame(color, depth_img, "reference", RENDERER, scene.camera.near, scene.camera.far, timings)
     timings: dict = {}
     prep = prepare(scene, width, height, depth_only)
     fb = FrameBuffer(prep)
@@ -164,3 +175,29 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
     color, depth_img = output.resolve(fb)
     _lap(timings, "output", t)
     return Frame(color, depth_img, "reference", RENDERER, scene.camera.near, scene.camera.far, timings)
+
+
+def _render_samples(scene, width, height, depth_only, samples, read):
+    timings: dict = {}
+    prep = prepare(scene, width, height, depth_only)
+    fb = msaa.SampleFrameBuffer(prep, samples, BYTES_PER_PIXEL, _available_memory())
+    order_base = 0
+    for draw in prep.draws:
+        order_base += draw_object(fb, draw, prep, order_base, timings)
+    t = time.perf_counter()
+    color, depth_img = read(fb)
+    _lap(timings, "output", t)
+    return color, depth_img, timings
+
+
+def render_samples(scene: Scene, width: int | None = None, height: int | None = None,
+                   samples: int | None = None, depth_only: bool = False):
+    """The unresolved sample buffers of a multisample render: (S, H, W, 4) uint8 colour and
+    (S, H, W) float32 depth, top row first (``glpipe.gl.renderer.render_samples`` reads
+    the same from the driver)."""
+    samples = check_samples(scene.samples if samples is None else samples)
+    if samples == 1:
+        frame = render(scene, width, height, depth_only, samples=1)
+        return frame.color[None], frame.depth[None]
+    color, depth_img, _ = _render_samples(scene, width, height, depth_only, samples, msaa.sample_images)
+    return color, depth_img

@@ -104,16 +104,17 @@ def vertex_outputs(draw: DrawCall, prep: Prepared, verts, vin, mesh, slots) -> V
 
 
 def fragment_colors(draw: DrawCall, prep: Prepared, outs: VertexOutputs, slots, window, values,
-                    front, tri, x, y) -> np.ndarray:
+                    front, tri, x, y, pixel_offset: float = 0.5) -> np.ndarray:
     """Colours (n, 3) of visible fragments (tri, x, y) of set-up triangles.
 
     window (T, 3, 4) and values (T, 3, K) are in set-up corner order; front (T,) bool.
+    x, y and pixel_offset: plane coordinates, as ``interpolate.interpolate`` takes them.
     """
     obj = draw.obj
     v = np.empty((len(tri), values.shape[2]), F32, order="F")
     smooth = ~outs.flat
     if smooth.any():
-        v[:, smooth] = interpolate(window, values[:, :, smooth], tri, x, y)
+        v[:, smooth] = interpolate(window, values[:, :, smooth], tri, x, y, pixel_offset=pixel_offset)
     if outs.linear.any():
         v[:, outs.linear] /= v[:, outs.columns["w"]]
     if outs.flat.any():

@@ -35,7 +35,7 @@ from glpipe.scene import primitives
 from glpipe.errors import MeshError, SceneError
 from glpipe.formats.inputs import exists, read_bytes
 from glpipe.scene.model import (CULL_MODES, DEPTH_FUNCS, INTERPOLATIONS, MATERIAL_PRESETS, MAX_FLOAT, MAX_LIGHTS,
-                    PROCEDURAL_TEXTURES, SHADING_MODES, TEXTURE_FILTERS, TEXTURE_INTERPOLATIONS,
+                    PROCEDURAL_TEXTURES, SAMPLE_COUNTS, SHADING_MODES, TEXTURE_FILTERS, TEXTURE_INTERPOLATIONS,
                     TEXTURE_USES, TEXTURE_WRAPS, Camera, Light, Material, Object, Scene, Texture)
 
 __all__ = ["load_scene", "SCHEMA", "Kind", "REQUIRED"]
@@ -127,6 +127,12 @@ def _positive_int(path, value):
     return value
 
 
+def _samples(path, value):
+    if isinstance(value, bool) or not isinstance(value, int) or value not in SAMPLE_COUNTS:
+        _fail(path, f"must be 1, 2 or 4 (samples per pixel; 1 = no anti-aliasing), got {_show(value)}")
+    return value
+
+
 def _integer(path, value):
     if isinstance(value, bool) or not isinstance(value, int):
         _fail(path, f"must be an integer, got {_show(value)}")
@@ -185,6 +191,7 @@ NUMBER = Kind("number", _number)
 NONNEG = Kind("number >= 0", lambda p, v: _number(p, v, minimum=0.0))
 POSITIVE = Kind("number > 0", lambda p, v: _number(p, v, minimum=0.0, strict=True))
 POSITIVE_INT = Kind("integer >= 1", _positive_int)
+SAMPLES = Kind("1 | 2 | 4", _samples)
 MESH_INT = Kind("integer (the mesh sets the minimum)", _integer)
 STRING = Kind("string", _string)
 BOOL = Kind("true | false", _bool)
@@ -212,6 +219,8 @@ _SCENE_KEYS = {
                     "One sentence saying what a correct image of the scene shows."),
     "width": (POSITIVE_INT, _default(Scene, "width"), "Default image width in pixels."),
     "height": (POSITIVE_INT, _default(Scene, "height"), "Default image height in pixels."),
+    "samples": (SAMPLES, _default(Scene, "samples"),
+                "Multisample anti-aliasing: samples per pixel (1 = none). llvmpipe has 4 only."),
     "background": (COLOR, _default(Scene, "background"),
                    "Colour of pixels no object covers."),
     "global_ambient": (COLOR, _default(Scene, "global_ambient"),

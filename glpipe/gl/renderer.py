@@ -15,7 +15,7 @@ from glpipe.errors import BackendError, OutOfMemoryError, ShaderError
 from glpipe.frame import Frame
 from glpipe.scene.geometry import vertex_input, vertex_tangents
 from glpipe.scene.prepare import Prepared, prepare, texture_slots
-from glpipe.scene.model import MAX_LIGHTS, Scene
+from glpipe.scene.model import MAX_LIGHTS, Scene, check_samples
 from glpipe.gl.shaders import format_compile_error, load_shader
 from glpipe.gl.context import GLContext, get_context
 
@@ -140,8 +140,13 @@ def _texture_uniforms(gl: GLContext, prog, slots) -> None:
     _set(prog, "u_bump_height", bump_height)
 
 
-def _framebuffer(gl: GLContext, width: int, height: int) -> moderngl.Framebuffer:
-    fbo = gl.framebuffers.get((width, height))
+def _framebuffer(gl: GLContext, width: int, height: int, samples: int = 1,
+                 keep=()) -> moderngl.Framebuffer:
+    """The framebuffer for renders at width x height (with ``samples`` > 1: multisample
+    textures, which the resolve blits from and ``render_samples`` reads sample by sample).
+    keep: keys of cached framebuffers that must outlive this one's creation."""
+    key = (width, height) if samples == 1 else (width, height, samples)
+    fbo = gl.framebuffers.get(key)
     if fbo is None:
         if width > gl.max_size or height > gl.max_size:
             raise BackendError(f"image size {width}x{height} exceeds the driver's maximum "
@@ -152,8 +157,12 @@ def _framebuffer(gl: GLContext, width: int, height: int) -> moderngl.Framebuffer
         gl.ctx.detect_framebuffer(0).use()
         color = depth = None
         try:
-            color = gl.ctx.renderbuffer((width, height), components=4)
-            depth = gl.ctx.depth_renderbuffer((width, height))
+            if samples == 1:
+                color = gl.ctx.renderbuffer((width, height), components=4)
+                depth = gl.ctx.depth_renderbuffer((width, height))
+            else:
+                color = gl.ctx.texture((width, height), 4, samples=samples)
+                depth = gl.ctx.depth_texture((width, height), samples=samples)
             fbo = gl.ctx.framebuffer(color_attachments=[color], depth_attachment=depth)
         except moderngl.Error as e:
             # Mesa could not allocate the storage (a memory limit: ulimit -v, a container),
@@ -174,14 +183,15 @@ def _framebuffer(gl: GLContext, width: int, height: int) -> moderngl.Framebuffer
         # Bind the new one before freeing the old: moderngl re-binds the previously bound
         # framebuffer after creating one, which must not be a deleted name.
         fbo.use()
-        # One framebuffer at a time bounds memory over renders of many sizes.
-        for old in gl.framebuffers.values():
+        # One framebuffer at a time (with its resolve target under multisampling) bounds
+        # memory over renders of many sizes.
+        for old_key in [k for k in gl.framebuffers if k not in keep]:
+            old = gl.framebuffers.pop(old_key)
             for a in old.color_attachments:
                 a.release()
             old.depth_attachment.release()
             old.release()
-        gl.framebuffers.clear()
-        gl.framebuffers[(width, height)] = fbo
+        gl.framebuffers[key] = fbo
     return fbo
 
 
@@ -293,25 +303,159 @@ def _vertex_array(gl: GLContext, prog, obj, slots) -> moderngl.VertexArray:
 
 def render(scene: Scene, width: int | None = None, height: int | None = None,
            backend: str | None = None, shaders=None, depth_only: bool = False,
-           context: GLContext | None = None) -> Frame:
+           context: GLContext | None = None, samples: int | None = None) -> Frame:
     """Draw ``scene`` with OpenGL. Returns a ``Frame`` (colour row 0 = top, window depth).
 
+    samples: multisample anti-aliasing, 1, 2 or 4 (None: the scene's): drawn into a
+    multisample framebuffer, the colour resolved by a blit, the depth that of sample 0.
     Thread-safe: renders share the process's context for ``backend``, one at a time
     (``context`` draws on one of your own from ``glpipe.gl.context.create_context``)."""
     t0 = time.perf_counter()
+    samples = check_samples(scene.samples if samples is None else samples)
     gl = context if context is not None else get_context(backend)
     prep = prepare(scene, width, height, depth_only)
     with gl.bound():
-        return _draw(gl, scene, prep, shaders, depth_only, t0)
+        return _draw(gl, scene, prep, shaders, depth_only, t0, samples)
 
 
-def _draw(gl: GLContext, scene: Scene, prep: Prepared, shaders, depth_only: bool, t0: float) -> Frame:
+def render_samples(scene: Scene, width: int | None = None, height: int | None = None,
+                   samples: int | None = None, backend: str | None = None, shaders=None,
+                   depth_only: bool = False, context: GLContext | None = None):
+    """The unresolved sample buffers of a multisample render, read sample by sample with
+    ``texelFetch``: (S, H, W, 4) uint8 colour and (S, H, W) float32 depth, top row first
+    (``glpipe.reference.render.render_samples`` computes the same)."""
+    samples = check_samples(scene.samples if samples is None else samples)
+    gl = context if context is not None else get_context(backend)
+    prep = prepare(scene, width, height, depth_only)
+    with gl.bound():
+        if samples == 1:
+            frame = _draw(gl, scene, prep, shaders, depth_only, time.perf_counter(), 1)
+            return frame.color[None], frame.depth[None]
+        _draw(gl, scene, prep, shaders, depth_only, time.perf_counter(), samples)
+        return _read_samples(gl, prep.width, prep.height, samples)
+
+
+_FULLSCREEN_VS = """#version 330
+void main() { gl_Position = vec4(float((gl_VertexID & 1) << 2) - 1.0, float((gl_VertexID & 2) << 1) - 1.0, 0.0, 1.0); }
+"""
+_FETCH_COLOR_FS = """#version 330
+uniform sampler2DMS u_samples; uniform int u_sample; out vec4 o_color;
+void main() { o_color = texelFetch(u_samples, ivec2(gl_FragCoord.xy), u_sample); }
+"""
+_FETCH_DEPTH_FS = """#version 330
+uniform sampler2DMS u_samples; uniform int u_sample; out vec4 o_depth;
+void main() { o_depth = vec4(texelFetch(u_samples, ivec2(gl_FragCoord.xy), u_sample).r); }
+"""
+_COUNT_FS = """#version 400
+out vec4 o_color;
+void main() { o_color = vec4(float(gl_NumSamples) / 255.0); }
+"""
+
+
+def _helper_program(gl: GLContext, fs: str) -> moderngl.Program:
+    return gl.program(("glpipe-msaa", fs), lambda: gl.ctx.program(vertex_shader=_FULLSCREEN_VS,
+                                                                   fragment_shader=fs))
+
+
+def _fullscreen(gl: GLContext, prog) -> None:
+    ctx = gl.ctx
+    ctx.disable(moderngl.DEPTH_TEST | moderngl.CULL_FACE | moderngl.BLEND)
+    vao = gl.ctx.vertex_array(prog, [])
+    try:
+        vao.render(moderngl.TRIANGLES, vertices=3)
+    finally:
+        vao.release()
+
+
+def _read_samples(gl: GLContext, width: int, height: int, samples: int):
+    """Each sample of the multisample framebuffer, fetched by a full-screen pass into the
+    single-sample one (colour: unorm8 -> float -> unorm8 gives back the same bytes; depth:
+    into a float32 texture)."""
+    ctx = gl.ctx
+    msaa = gl.framebuffers[(width, height, samples)]
+    single = gl.framebuffers[(width, height)]
+    color = np.empty((samples, height, width, 4), np.uint8)
+    depth = np.empty((samples, height, width), np.float32)
+    fetch_c = _helper_program(gl, _FETCH_COLOR_FS)
+    fetch_d = _helper_program(gl, _FETCH_DEPTH_FS)
+    depth_tex = ctx.texture((width, height), 1, dtype="f4")
+    depth_fbo = ctx.framebuffer(color_attachments=[depth_tex])
+    try:
+        ctx.viewport = (0, 0, width, height)
+        for s in range(samples):
+            single.use()
+            msaa.color_attachments[0].use(location=0)
+            fetch_c["u_samples"].value = 0
+            fetch_c["u_sample"].value = s
+            _fullscreen(gl, fetch_c)
+            single.read_into(color[s], components=4, alignment=1)
+            depth_fbo.use()
+            msaa.depth_attachment.use(location=0)
+            fetch_d["u_samples"].value = 0
+            fetch_d["u_sample"].value = s
+            _fullscreen(gl, fetch_d)
+            depth_fbo.read_into(depth[s], components=1, alignment=1, dtype="f4")
+    finally:
+        single.use()
+        depth_fbo.release()
+        depth_tex.release()
+    err = ctx.error
+    if err != "GL_NO_ERROR":
+        raise BackendError(f"OpenGL reported {err} while reading the samples of a {samples}x render")
+    return color[:, ::-1], depth[:, ::-1]
+
+
+_driver_samples: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def driver_samples(gl: GLContext, samples: int) -> int:
+    """How many samples the driver gives a framebuffer asked for ``samples`` (Mesa's state
+    tracker takes the smallest count the driver has that is at least the one asked:
+    llvmpipe gives 4 for 2), seen by a fragment shader's ``gl_NumSamples``; the count asked
+    where the driver has no GLSL 4.00."""
+    known = _driver_samples.setdefault(gl, {})
+    if samples not in known:
+        ctx = gl.ctx
+        try:
+            prog = _helper_program(gl, _COUNT_FS)
+        except moderngl.Error:
+            known[samples] = samples
+            return samples
+        tex = ctx.texture((1, 1), 4, samples=samples)
+        fbo = ctx.framebuffer(color_attachments=[tex])
+        out = ctx.texture((1, 1), 4)
+        out_fbo = ctx.framebuffer(color_attachments=[out])
+        try:
+            fbo.use()
+            ctx.viewport = (0, 0, 1, 1)
+            _fullscreen(gl, prog)
+            ctx.copy_framebuffer(out_fbo, fbo)
+            known[samples] = int(np.frombuffer(out_fbo.read(components=4), np.uint8)[0])
+        finally:
+            for obj in (fbo, tex, out_fbo, out):
+                obj.release()
+            ctx.detect_framebuffer(0).use()
+    return known[samples]
+
+
+def _draw(gl: GLContext, scene: Scene, prep: Prepared, shaders, depth_only: bool, t0: float,
+          samples: int = 1) -> Frame:
     ctx = gl.ctx
     stale = ctx.error          # reading it clears a GL error someone else left behind
     if stale != "GL_NO_ERROR":
         raise BackendError(f"a GL error ({stale}) was pending before glpipe started rendering; "
                            "check the moderngl calls made on this context before render()")
-    fbo = _framebuffer(gl, prep.width, prep.height)
+    resolved = None
+    if samples > 1:
+        given = driver_samples(gl, samples)
+        if given != samples:
+            raise BackendError(f"samples = {samples}: the driver ({gl.renderer}) gives {given} samples "
+                               f"per pixel when {samples} are asked, which the reference would not "
+                               f"reproduce; use samples = {given}")
+        resolved = _framebuffer(gl, prep.width, prep.height)
+        fbo = _framebuffer(gl, prep.width, prep.height, samples, keep=((prep.width, prep.height),))
+    else:
+        fbo = _framebuffer(gl, prep.width, prep.height)
     fbo.color_mask = (True,) * 4     # glClear obeys the colour mask
     fbo.use()
     ctx.viewport = (0, 0, prep.width, prep.height)
@@ -343,6 +487,13 @@ def _draw(gl: GLContext, scene: Scene, prep: Prepared, shaders, depth_only: bool
     t2 = time.perf_counter()
     color = np.empty((prep.height, prep.width, 4), np.uint8)
     depth = np.empty((prep.height, prep.width), np.float32)
+    if resolved is not None:
+        # glBlitFramebuffer: the colour averaged over the samples, the depth of sample 0
+        # (Mesa's blitter: util_make_fs_msaa_resolve; the depth blit fetches sample 0)
+        resolved.color_mask = (True,) * 4
+        ctx.copy_framebuffer(resolved, fbo)
+        fbo = resolved
+        fbo.use()
     fbo.read_into(color, components=4, alignment=1)
     fbo.read_into(depth, components=1, attachment=-1, alignment=1, dtype="f4")
     err = ctx.error

@@ -576,8 +576,10 @@ class Scene:
     height: int = 512
     name: str = "scene"
     description: str = ""
+    samples: int = 1
 
     def __post_init__(self):
+        object.__setattr__(self, "samples", check_samples(self.samples, "scene.samples"))
         object.__setattr__(self, "objects", _items("objects", self.objects))
         object.__setattr__(self, "lights", _items("lights", self.lights))
         if not isinstance(self.camera, Camera):
@@ -603,6 +605,19 @@ class Scene:
 # No driver renders larger than this per side (GL_MAX_VIEWPORT_DIMS of current ones is
 # 16384 or 32768); the GL path also checks its own driver's limit.
 MAX_IMAGE_SIDE = 32768
+
+
+# Multisample counts a render may ask for: the standard patterns (Direct3D / Vulkan),
+# which the reference reproduces; llvmpipe has 4 only (lp_rast.c, lp_sample_pos_4x).
+SAMPLE_COUNTS = (1, 2, 4)
+
+
+def check_samples(value, where: str = "samples") -> int:
+    """A multisample count: 1 (no anti-aliasing), 2 or 4 -> int; anything else is refused."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or int(value) not in SAMPLE_COUNTS:
+        raise SceneError(f"{where} must be 1, 2 or 4 (samples per pixel; 1 = no anti-aliasing), "
+                         f"got {value!r}")
+    return int(value)
 
 
 def check_size(width, height) -> tuple[int, int]:
