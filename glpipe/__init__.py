@@ -23,7 +23,7 @@ BACKEND_NAMES = ("gl", "egl", "osmesa", "reference")
 
 def render(scene: Scene, width: int | None = None, height: int | None = None,
            backend: str = "gl", shaders=None, depth_only: bool = False,
-           camera: Camera | None = None) -> Frame:
+           camera: Camera | None = None, samples: int | None = None) -> Frame:
     """Render ``scene`` at width x height (default: the scene's size).
 
     backend: "gl" (EGL unless $GLPIPE_BACKEND says "osmesa"), "egl", "osmesa", or
@@ -31,7 +31,9 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
     instead of the shipped ones (GL backends only). ``depth_only`` writes no colour.
     ``camera`` renders the scene through that camera instead of its own (scenes are
     immutable: this is ``dataclasses.replace(scene, camera=camera)``, so meshes and
-    textures the renderer holds for the scene's objects are reused).
+    textures the renderer holds for the scene's objects are reused). ``samples``: multisample
+    anti-aliasing, 1, 2 or 4 samples per pixel (None: the scene's ``samples``, 1 by default);
+    the colour is resolved, ``frame.depth`` is sample 0's.
     """
     if camera is not None:
         if not isinstance(camera, Camera):
@@ -39,15 +41,18 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
         if not isinstance(scene, Scene):
             raise SceneError(f"render: scene must be a glpipe.Scene, got {type(scene).__name__}")
         scene = dataclasses.replace(scene, camera=camera)
+    if samples is not None:
+        from glpipe.scene.model import check_samples
+        samples = check_samples(samples, "render: samples")
     if backend not in BACKEND_NAMES:
         raise BackendError(f"unknown backend {backend!r}; use one of {', '.join(BACKEND_NAMES)}")
     try:
         if backend == "reference":
             from glpipe import reference
-            return reference.render(scene, width, height, depth_only=depth_only)
+            return reference.render(scene, width, height, depth_only=depth_only, samples=samples)
         from glpipe.gl.renderer import render as gl_render
         return gl_render(scene, width, height, backend=None if backend == "gl" else backend,
-                         shaders=shaders, depth_only=depth_only)
+                         shaders=shaders, depth_only=depth_only, samples=samples)
     except MemoryError as e:
         if isinstance(e, GlpipeError):
             raise

@@ -332,7 +332,7 @@ def render_samples(scene: Scene, width: int | None = None, height: int | None = 
             frame = _draw(gl, scene, prep, shaders, depth_only, time.perf_counter(), 1)
             return frame.color[None], frame.depth[None]
         _draw(gl, scene, prep, shaders, depth_only, time.perf_counter(), samples)
-        return _read_samples(gl, prep.width, prep.height, samples)
+        return read_samples(gl, gl.framebuffers[(prep.width, prep.height, samples)])
 
 
 _FULLSCREEN_VS = """#version 330
@@ -367,41 +367,42 @@ def _fullscreen(gl: GLContext, prog) -> None:
         vao.release()
 
 
-def _read_samples(gl: GLContext, width: int, height: int, samples: int):
-    """Each sample of the multisample framebuffer, fetched by a full-screen pass into the
-    single-sample one (colour: unorm8 -> float -> unorm8 gives back the same bytes; depth:
-    into a float32 texture)."""
+def read_samples(gl: GLContext, fbo: moderngl.Framebuffer):
+    """Every sample of a multisample framebuffer whose attachments are multisample textures
+    (as ``render`` makes them), fetched by full-screen passes into single-sample targets
+    (colour: unorm8 -> float -> unorm8 gives back the same bytes; depth: into float32, as the
+    sampler converts it). Returns (S, H, W, 4) uint8 and (S, H, W) float32, top row first."""
     ctx = gl.ctx
-    msaa = gl.framebuffers[(width, height, samples)]
-    single = gl.framebuffers[(width, height)]
+    tex = fbo.color_attachments[0]
+    (width, height), samples = tex.size, tex.samples
     color = np.empty((samples, height, width, 4), np.uint8)
     depth = np.empty((samples, height, width), np.float32)
     fetch_c = _helper_program(gl, _FETCH_COLOR_FS)
     fetch_d = _helper_program(gl, _FETCH_DEPTH_FS)
-    depth_tex = ctx.texture((width, height), 1, dtype="f4")
-    depth_fbo = ctx.framebuffer(color_attachments=[depth_tex])
+    made = [ctx.texture((width, height), 4), ctx.texture((width, height), 1, dtype="f4")]
+    made += [ctx.framebuffer(color_attachments=[made[0]]), ctx.framebuffer(color_attachments=[made[1]])]
+    color_fbo, depth_fbo = made[2], made[3]
     try:
-        ctx.viewport = (0, 0, width, height)
         for s in range(samples):
-            single.use()
-            msaa.color_attachments[0].use(location=0)
-            fetch_c["u_samples"].value = 0
-            fetch_c["u_sample"].value = s
-            _fullscreen(gl, fetch_c)
-            single.read_into(color[s], components=4, alignment=1)
-            depth_fbo.use()
-            msaa.depth_attachment.use(location=0)
-            fetch_d["u_samples"].value = 0
-            fetch_d["u_sample"].value = s
-            _fullscreen(gl, fetch_d)
-            depth_fbo.read_into(depth[s], components=1, alignment=1, dtype="f4")
+            for target, prog, source, out in ((color_fbo, fetch_c, tex, color),
+                                              (depth_fbo, fetch_d, fbo.depth_attachment, depth)):
+                target.use()
+                ctx.viewport = (0, 0, width, height)
+                source.use(location=0)
+                prog["u_samples"].value = 0
+                prog["u_sample"].value = s
+                _fullscreen(gl, prog)
+                if out is color:
+                    target.read_into(out[s], components=4, alignment=1)
+                else:
+                    target.read_into(out[s], components=1, alignment=1, dtype="f4")
     finally:
-        single.use()
-        depth_fbo.release()
-        depth_tex.release()
+        ctx.detect_framebuffer(0).use()
+        for obj in reversed(made):
+            obj.release()
     err = ctx.error
     if err != "GL_NO_ERROR":
-        raise BackendError(f"OpenGL reported {err} while reading the samples of a {samples}x render")
+        raise BackendError(f"OpenGL reported {err} while reading the samples of a {samples}x framebuffer")
     return color[:, ::-1], depth[:, ::-1]
 
 
