@@ -460,7 +460,7 @@ def test_schema_shape():
 
 def test_schema_keys():
     assert set(SCHEMA["scene"]) == {"background", "global_ambient", "width", "height", "description",
-                                    "camera", "lights", "materials", "objects"}
+                                    "camera", "lights", "materials", "objects", "samples"}
     assert set(SCHEMA["camera"]) == {"eye", "target", "up", "fov_y", "near", "far"}
     assert set(SCHEMA["lights"]) == {"position", "direction", "ambient", "diffuse", "specular",
                                      "spot_direction", "spot_cutoff", "spot_exponent", "attenuation"}
