@@ -241,3 +241,15 @@ def test_two_samples_where_the_driver_gives_four(gl_context):
         return
     with pytest.raises(glpipe.BackendError, match=f"gives {given} samples .* use samples = {given}"):
         glpipe.render(_edge_scene(2), 16, 16)
+
+
+def test_depth_only_multisampled(gl_context):
+    """depth_only with 4 samples: no colour (the background, alpha 0), sample 0's depth, on
+    both backends alike; the depth equals a colour render's."""
+    scene = glpipe.load_scene(EXAMPLES[0])
+    glpipe.render(scene, 32, 24, samples=4)                 # colour left in the resolve target
+    gl = glpipe.render(scene, 32, 24, samples=4, depth_only=True)
+    ref = glpipe.render(scene, 32, 24, samples=4, depth_only=True, backend="reference")
+    assert np.array_equal(gl.depth, ref.depth)
+    assert np.array_equal(gl.depth, glpipe.render(scene, 32, 24, samples=4).depth)
+    assert (gl.color[..., 3] == 0).all() and np.array_equal(gl.color, ref.color)

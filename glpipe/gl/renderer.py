@@ -448,6 +448,9 @@ def _draw(gl: GLContext, scene: Scene, prep: Prepared, shaders, depth_only: bool
                            "check the moderngl calls made on this context before render()")
     resolved = None
     if samples > 1:
+        if samples > ctx.max_samples:
+            raise BackendError(f"samples = {samples}: the driver ({gl.renderer}) offers at most "
+                               f"{ctx.max_samples} samples per pixel; use a smaller count")
         given = driver_samples(gl, samples)
         if given != samples:
             raise BackendError(f"samples = {samples}: the driver ({gl.renderer}) gives {given} samples "
