@@ -253,3 +253,10 @@ def test_depth_only_multisampled(gl_context):
     assert np.array_equal(gl.depth, ref.depth)
     assert np.array_equal(gl.depth, glpipe.render(scene, 32, 24, samples=4).depth)
     assert (gl.color[..., 3] == 0).all() and np.array_equal(gl.color, ref.color)
+
+
+def test_reference_two_samples():
+    """2 samples on the reference (standard positions (0.75, 0.75), (0.25, 0.25); llvmpipe
+    has no 2-sample mode to check them against): coverage halves along the edge."""
+    soft = glpipe.render(_edge_scene(2), 48, 48, backend="reference")
+    assert set(np.unique(soft.color[..., 3])) == {0, 128, 255}
