@@ -12,7 +12,7 @@ import dataclasses
 
 from glpipe.errors import (BackendError, GlpipeError, MeshError, OutOfMemoryError, SceneError, ShaderError,
                            UsageError)
-from glpipe.frame import Frame
+from glpipe.frame import PASSES, Frame
 from glpipe.scene.model import Camera, Light, Material, MATERIAL_PRESETS, Mesh, Object, Scene, Texture
 from glpipe.scene import primitives
 
@@ -23,7 +23,7 @@ BACKEND_NAMES = ("gl", "egl", "osmesa", "reference")
 
 def render(scene: Scene, width: int | None = None, height: int | None = None,
            backend: str = "gl", shaders=None, depth_only: bool = False,
-           camera: Camera | None = None, passes=()) -> Frame:
+           camera: Camera | None = None, passes=(), samples: int | None = None) -> Frame:
     """Render ``scene`` at width x height (default: the scene's size).
 
     backend: "gl" (EGL unless $GLPIPE_BACKEND says "osmesa"), "egl", "osmesa", or
@@ -34,6 +34,9 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
     textures the renderer holds for the scene's objects are reused).
     ``passes``: any of "object_id", "face_id", "normal", "texcoord" (``glpipe.frame.PASSES``),
     drawn in the same render and returned as the frame's fields of those names.
+    ``samples``: multisample anti-aliasing, 1, 2 or 4 samples per pixel (None: the scene's ``samples``, 1 by default);
+    the colour is resolved, ``frame.depth`` is sample 0's; passes are never
+    anti-aliased: with ``samples`` > 1 they come from a single-sample render of the same scene.
     """
     if camera is not None:
         if not isinstance(camera, Camera):
@@ -41,15 +44,18 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
         if not isinstance(scene, Scene):
             raise SceneError(f"render: scene must be a glpipe.Scene, got {type(scene).__name__}")
         scene = dataclasses.replace(scene, camera=camera)
+    if samples is not None:
+        from glpipe.scene.model import check_samples
+        samples = check_samples(samples, "render: samples")
     if backend not in BACKEND_NAMES:
         raise BackendError(f"unknown backend {backend!r}; use one of {', '.join(BACKEND_NAMES)}")
     try:
-        if backend == "reference":
-            from glpipe import reference
-            return reference.render(scene, width, height, depth_only=depth_only, passes=passes)
-        from glpipe.gl.renderer import render as gl_render
-        return gl_render(scene, width, height, backend=None if backend == "gl" else backend,
-                         shaders=shaders, depth_only=depth_only, passes=passes)
+        if passes and (samples if samples is not None else scene.samples) > 1:
+            # passes are never anti-aliased: they come from a single-sample render
+            frame = _draw(scene, width, height, backend, shaders, depth_only, (), samples)
+            ids = _draw(scene, width, height, backend, shaders, False, passes, 1)
+            return dataclasses.replace(frame, **{p: getattr(ids, p) for p in PASSES})
+        return _draw(scene, width, height, backend, shaders, depth_only, passes, samples)
     except MemoryError as e:
         if isinstance(e, GlpipeError):
             raise
@@ -59,6 +65,15 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
         raise OutOfMemoryError(f"{getattr(scene, 'name', None) or 'scene'}: out of memory rendering "
                                f"{w}x{h} with backend {backend!r}; render at a smaller size or "
                                "give the process more memory") from e
+
+
+def _draw(scene, width, height, backend, shaders, depth_only, passes, samples) -> Frame:
+    if backend == "reference":
+        from glpipe import reference
+        return reference.render(scene, width, height, depth_only=depth_only, passes=passes, samples=samples)
+    from glpipe.gl.renderer import render as gl_render
+    return gl_render(scene, width, height, backend=None if backend == "gl" else backend, shaders=shaders,
+                     depth_only=depth_only, passes=passes, samples=samples)
 
 
 def load_scene(path) -> Scene:

@@ -215,3 +215,22 @@ def test_cli_passes_write_files_beside_the_image(tmp_path):
     assert np.array_equal(np.load(tmp_path / "out.depth.npy"), f.depth)
     bad = subprocess.run(cmd[:-1] + ["normals"], capture_output=True, text=True, cwd=tmp_path)
     assert bad.returncode == 2 and "unknown pass 'normals'" in bad.stderr
+
+
+@pytest.mark.parametrize("backend", ["gl", "reference"])
+def test_passes_of_an_antialiased_render_are_the_single_sample_ones(backend, request):
+    """Passes are never anti-aliased: with samples=4 the colour is the resolved MSAA image and
+    the passes are those of the single-sample render; the backends' own renderers refuse the
+    pair rather than guess."""
+    if backend == "gl":
+        request.getfixturevalue("gl_context")
+    scene = glpipe.load_scene(ROOT / "examples" / "interpenetrating.toml")
+    aa = glpipe.render(scene, 48, 40, backend=backend, samples=4, passes=("object_id", "normal"))
+    msaa = glpipe.render(scene, 48, 40, backend=backend, samples=4)
+    single = glpipe.render(scene, 48, 40, backend=backend, passes=("object_id", "normal"))
+    assert np.array_equal(aa.color, msaa.color) and not np.array_equal(aa.color, single.color)
+    assert np.array_equal(aa.object_id, single.object_id)
+    assert np.array_equal(aa.normal, single.normal)
+    with pytest.raises(glpipe.UsageError, match="single-sample"):
+        from glpipe import reference
+        reference.render(scene, 48, 40, samples=4, passes=("object_id",))
