@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import moderngl
 import numpy as np
+from PIL import Image
 import pytest
 
 import glpipe
@@ -260,3 +261,16 @@ def test_reference_two_samples():
     has no 2-sample mode to check them against): coverage halves along the edge."""
     soft = glpipe.render(_edge_scene(2), 48, 48, backend="reference")
     assert set(np.unique(soft.color[..., 3])) == {0, 128, 255}
+
+
+def test_cli_samples_option(tmp_path, gl_context):
+    """`glpipe render/check --samples 4` anti-alias; the check compares the MSAA images."""
+    from glpipe.tools.cli import main
+    scene = str(next(p for p in EXAMPLES if p.stem == "red_in_green"))
+    assert main(["render", scene, "-o", str(tmp_path / "a.png"), "--size", "40x32", "--samples", "4"]) == 0
+    assert main(["render", scene, "-o", str(tmp_path / "b.png"), "--size", "40x32"]) == 0
+    a, b = (np.asarray(Image.open(tmp_path / n)) for n in ("a.png", "b.png"))
+    assert not np.array_equal(a, b)
+    expected = glpipe.render(glpipe.load_scene(scene), 40, 32, samples=4).color[..., :3]
+    assert np.array_equal(a, expected)
+    assert main(["check", scene, "--size", "40x32", "--samples", "4", "--diff", str(tmp_path / "d.png")]) == 0

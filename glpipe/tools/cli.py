@@ -116,10 +116,13 @@ def output_dir(text: str) -> str:
     return text
 
 
-def _render(scene, size, backend, shaders, passes=()):
+SAMPLES_HELP = "multisample anti-aliasing: 1, 2 or 4 samples per pixel (default: the scene's samples, 1 unless it says)"
+
+
+def _render(scene, size, backend, shaders, passes=(), samples=None):
     import glpipe
     w, h = size or (scene.width, scene.height)
-    return glpipe.render(scene, w, h, backend=backend, shaders=shaders, passes=passes)
+    return glpipe.render(scene, w, h, backend=backend, shaders=shaders, passes=passes, samples=samples)
 
 
 # `glpipe render --passes`: the render passes, and "depth", which every render has
@@ -145,7 +148,7 @@ def cmd_render(args) -> int:
     image_format(out)
     t = time.perf_counter()
     frame = _render(scene, args.size, args.backend, args.shaders,
-                    tuple(p for p in beside if p != "depth"))
+                    tuple(p for p in beside if p != "depth"), args.samples)
     written = save_frame_set(out, frame, beside)[1:] if beside else []
     if not beside:
         save_image(out, frame.color[..., :3])
@@ -161,8 +164,8 @@ def cmd_check(args) -> int:
     refuse_inputs([diff_path], watch.run_inputs(args.scene, scene, args.shaders, args.gl_backend),
                   what="diff image")
     image_format(diff_path)
-    gl = _render(scene, args.size, args.gl_backend, args.shaders)
-    ref = _render(scene, args.size, "reference", None)
+    gl = _render(scene, args.size, args.gl_backend, args.shaders, samples=args.samples)
+    ref = _render(scene, args.size, "reference", None, samples=args.samples)
     result = glpipe.compare(gl, ref, **policy_for(scene))
     print(f"{args.scene}: {gl.backend} ({gl.renderer}) vs reference")
     print(result.summary())
@@ -282,6 +285,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--backend", default="gl", choices=GL_CHOICES + ["reference"],
                    help=GL_HELP + "; or reference, the NumPy renderer")
     r.add_argument("--size", type=_size, metavar="WxH", help=SIZE_HELP)
+    r.add_argument("--samples", type=int, choices=[1, 2, 4], help=SAMPLES_HELP)
     r.add_argument("--passes", type=_passes, metavar="LIST",
                    help="also write these, comma-separated, beside the image (out.png -> out.<name>.npy): "
                         "object_id, face_id, normal, texcoord; depth writes out.depth.png (16-bit) and "
@@ -294,6 +298,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "exit 1 when they disagree.")
     c.add_argument("scene", help=SCENE_HELP)
     c.add_argument("--size", type=_size, metavar="WxH", help=SIZE_HELP)
+    c.add_argument("--samples", type=int, choices=[1, 2, 4], help=SAMPLES_HELP)
     c.add_argument("--diff", metavar="PNG", type=output_file,
                    help="where to write the diff image (default: SCENE.diff.png in this folder)")
     c.add_argument("--backend", "--gl-backend", dest="gl_backend", default="gl", choices=GL_CHOICES,
