@@ -18,12 +18,12 @@ from glpipe.scene import primitives
 
 __version__ = "0.1.0"
 
-BACKEND_NAMES = ("gl", "egl", "osmesa", "reference")
+BACKEND_NAMES = ("gl", "egl", "egl-surfaceless", "osmesa", "reference")
 
 
 def render(scene: Scene, width: int | None = None, height: int | None = None,
            backend: str = "gl", shaders=None, depth_only: bool = False,
-           camera: Camera | None = None) -> Frame:
+           camera: Camera | None = None, device: int | None = None) -> Frame:
     """Render ``scene`` at width x height (default: the scene's size).
 
     backend: "gl" (EGL unless $GLPIPE_BACKEND says "osmesa"), "egl", "osmesa", or
@@ -31,7 +31,9 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
     instead of the shipped ones (GL backends only). ``depth_only`` writes no colour.
     ``camera`` renders the scene through that camera instead of its own (scenes are
     immutable: this is ``dataclasses.replace(scene, camera=camera)``, so meshes and
-    textures the renderer holds for the scene's objects are reused).
+    textures the renderer holds for the scene's objects are reused). ``device`` renders on
+    that EGL device (``glpipe doctor`` lists them; default $GLPIPE_EGL_DEVICE, else the
+    first device that works), GL backends only.
     """
     if camera is not None:
         if not isinstance(camera, Camera):
@@ -39,24 +41,66 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
         if not isinstance(scene, Scene):
             raise SceneError(f"render: scene must be a glpipe.Scene, got {type(scene).__name__}")
         scene = dataclasses.replace(scene, camera=camera)
-    if backend not in BACKEND_NAMES:
-        raise BackendError(f"unknown backend {backend!r}; use one of {', '.join(BACKEND_NAMES)}")
+    _check_backend(backend, device)
     try:
         if backend == "reference":
             from glpipe import reference
             return reference.render(scene, width, height, depth_only=depth_only)
         from glpipe.gl.renderer import render as gl_render
         return gl_render(scene, width, height, backend=None if backend == "gl" else backend,
-                         shaders=shaders, depth_only=depth_only)
+                         shaders=shaders, depth_only=depth_only, device=device)
     except MemoryError as e:
-        if isinstance(e, GlpipeError):
-            raise
-        # NumPy's _ArrayMemoryError or the GL upload's MemoryError under a memory limit
-        # (ulimit -v, a container): say which render and what to do, not where it broke
-        w, h = width or getattr(scene, "width", "?"), height or getattr(scene, "height", "?")
-        raise OutOfMemoryError(f"{getattr(scene, 'name', None) or 'scene'}: out of memory rendering "
-                               f"{w}x{h} with backend {backend!r}; render at a smaller size or "
-                               "give the process more memory") from e
+        _out_of_memory(e, scene, width, height, backend)
+
+
+def render_views(scene: Scene, cameras, width: int | None = None, height: int | None = None,
+                 backend: str = "gl", shaders=None, depth_only: bool = False,
+                 device: int | None = None) -> list[Frame]:
+    """Render ``scene`` once per camera of ``cameras`` (an iterable of ``glpipe.Camera``):
+    a list of Frames, the i-th identical to ``render(scene, camera=cameras[i], ...)``.
+
+    On GL the meshes, textures and compiled programs are uploaded once and only the
+    view-dependent uniforms change between views; the context is held for the whole list
+    (thread-safe: renders from other threads wait for it). The reference renders each view.
+    Stack them yourself where one array is wanted: ``np.stack([f.color for f in frames])``.
+    """
+    if not isinstance(scene, Scene):
+        raise SceneError(f"render_views: scene must be a glpipe.Scene, got {type(scene).__name__}")
+    cameras = list(cameras)
+    for i, cam in enumerate(cameras):
+        if not isinstance(cam, Camera):
+            raise SceneError(f"render_views: cameras[{i}] must be a glpipe.Camera, got {type(cam).__name__}")
+    _check_backend(backend, device)
+    try:
+        if backend == "reference":
+            from glpipe import reference
+            return [reference.render(dataclasses.replace(scene, camera=cam), width, height,
+                                     depth_only=depth_only) for cam in cameras]
+        from glpipe.gl.renderer import render_views as gl_views
+        return gl_views(scene, cameras, width, height, backend=None if backend == "gl" else backend,
+                        shaders=shaders, depth_only=depth_only, device=device)
+    except MemoryError as e:
+        _out_of_memory(e, scene, width, height, backend)
+
+
+def _check_backend(backend, device) -> None:
+    if backend not in BACKEND_NAMES:
+        raise BackendError(f"unknown backend {backend!r}; use one of {', '.join(BACKEND_NAMES)}")
+    if device is not None and backend == "reference":
+        raise BackendError(f"device={device!r} selects an EGL device, and backend 'reference' uses none; "
+                           "drop device= or use backend='gl'")
+
+
+def _out_of_memory(e: MemoryError, scene, width, height, backend):
+    """Called in the except clause of a MemoryError: re-raise it as one line saying what to do."""
+    if isinstance(e, GlpipeError):
+        raise e
+    # NumPy's _ArrayMemoryError or the GL upload's MemoryError under a memory limit
+    # (ulimit -v, a container): say which render and what to do, not where it broke
+    w, h = width or getattr(scene, "width", "?"), height or getattr(scene, "height", "?")
+    raise OutOfMemoryError(f"{getattr(scene, 'name', None) or 'scene'}: out of memory rendering "
+                           f"{w}x{h} with backend {backend!r}; render at a smaller size or "
+                           "give the process more memory") from e
 
 
 def load_scene(path) -> Scene:
@@ -71,6 +115,6 @@ def compare(a: Frame, b: Frame, **policy):
     return compare_frames(a, b, **policy)
 
 
-__all__ = ["render", "load_scene", "compare", "Frame", "Scene", "Object", "Mesh", "Material", "Texture",
+__all__ = ["render", "render_views", "load_scene", "compare", "Frame", "Scene", "Object", "Mesh", "Material", "Texture",
            "Light", "Camera", "MATERIAL_PRESETS", "primitives", "GlpipeError", "SceneError",
            "MeshError", "ShaderError", "BackendError", "UsageError", "OutOfMemoryError"]

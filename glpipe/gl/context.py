@@ -14,6 +14,7 @@ from __future__ import annotations
 import collections
 import contextlib
 import ctypes
+import dataclasses
 import ctypes.util
 import os
 import threading
@@ -23,7 +24,10 @@ import moderngl
 
 from glpipe.errors import BackendError
 
-BACKENDS = ("egl", "osmesa")
+BACKENDS = ("egl", "egl-surfaceless", "osmesa")
+# Tried in this order when the user names no backend (neither backend= nor $GLPIPE_BACKEND):
+# an EGL device (a GPU, or Mesa's software device), EGL's surfaceless platform, OSMesa.
+FALLBACK_CHAIN = ("egl", "egl-surfaceless", "osmesa")
 APT_PACKAGES = "libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6"
 APT_HINT = f"sudo apt-get install -y {APT_PACKAGES}"
 # Compiled programs kept per context (least recently used dropped first): llvmpipe's
@@ -32,6 +36,7 @@ APT_HINT = f"sudo apt-get install -y {APT_PACKAGES}"
 MAX_PROGRAMS = 64
 
 _contexts: dict[str, "GLContext"] = {}
+_chosen = [None]            # the backend the fallback chain took in this process
 _create_lock = [threading.RLock()]   # moderngl.init_context sets a process-wide default
 _inherited_gl = [False]     # this process was forked from one that had started GL
 _tls = threading.local()    # .current: the glpipe context whose GL calls this thread makes
@@ -67,9 +72,11 @@ class GLContext:
     render from another thread is refused with a message that says so.
     """
 
-    def __init__(self, ctx: moderngl.Context, backend: str, keepalive=None):
+    def __init__(self, ctx: moderngl.Context, backend: str, keepalive=None, device: int | None = None):
         self.ctx = ctx
         self.backend = backend
+        self.device = device          # the EGL device index (backend "egl"), else None
+        self.fallback: list = []      # (backend, why it failed) the fallback chain skipped first
         self.pid = os.getpid()
         self._keepalive = keepalive
         self.lock = threading.RLock()
@@ -98,7 +105,7 @@ class GLContext:
         me = threading.current_thread()
         owner = self.bound_thread
         if owner is not None and owner is not me:
-            if owner.is_alive() or self.backend == "egl":
+            if owner.is_alive() or self.backend != "osmesa":
                 raise BackendError(
                     f"glpipe's {self.backend} context is current in thread {_thread_name(owner)} "
                     f"(made current there with make_current()), and an OpenGL context can be current "
@@ -164,7 +171,7 @@ class GLContext:
             kept = self.bound_thread is me and self._native_current()
             before = None if kept else getattr(_tls, "current", None)
             foreign = None
-            if not kept and before is None and self.backend == "egl":
+            if not kept and before is None and self.backend != "osmesa":
                 egl = self._keepalive[0]
                 other = egl.eglGetCurrentContext()
                 if other and other != self._keepalive[4]:
@@ -246,7 +253,7 @@ class GLContext:
     def release(self):
         with self.lock:
             if self.bound_thread is not None and self.bound_thread is not threading.current_thread() \
-                    and self.backend == "egl":
+                    and self.backend != "osmesa":
                 raise BackendError(f"cannot release glpipe's egl context: it is current in thread "
                                    f"{_thread_name(self.bound_thread)}; call release_current() there first")
             self.bound_thread = None
@@ -268,6 +275,14 @@ class GLContext:
                 self.ctx.release()
                 self._unbind()
                 self._keepalive[0].OSMesaDestroyContext(self._keepalive[1])
+            elif self.backend == "egl-surfaceless":
+                self.ctx.release()
+                egl, dpy, _draw, _read, ectx = self._keepalive
+                egl.eglMakeCurrent(dpy, None, None, None)
+                egl.eglDestroyContext(dpy, ectx)    # not eglTerminate: the display is shared
+                self.bound_thread = None
+                if getattr(_tls, "current", None) is self:
+                    _tls.current = None
             else:
                 self.ctx.release()    # glcontext unbinds and destroys the EGL context
                 self.bound_thread = None
@@ -284,18 +299,167 @@ def _gpu_bytes(obj) -> int:
     return 0
 
 
-def _egl() -> GLContext:
-    ctx = moderngl.create_context(standalone=True, backend="egl", require=330)
-    egl = ctypes.CDLL(ctypes.util.find_library("EGL") or "libEGL.so.1")
-    for fn in ("eglGetCurrentDisplay", "eglGetCurrentContext", "eglGetCurrentSurface"):
+# EGL constants from EGL/egl.h and EGL/eglext.h
+_EGL_EXTENSIONS, _EGL_NONE = 0x3055, 0x3038
+_EGL_DRM_DEVICE_FILE_EXT, _EGL_DRM_RENDER_NODE_FILE_EXT = 0x3233, 0x3377
+_EGL_PLATFORM_SURFACELESS_MESA = 0x31DD
+_EGL_SURFACE_TYPE, _EGL_PBUFFER_BIT, _EGL_RENDERABLE_TYPE, _EGL_OPENGL_BIT = 0x3033, 0x1, 0x3040, 0x8
+_EGL_OPENGL_API = 0x30A2
+_EGL_CONTEXT_MAJOR_VERSION, _EGL_CONTEXT_MINOR_VERSION = 0x3098, 0x30FB
+_EGL_CONTEXT_OPENGL_PROFILE_MASK, _EGL_CONTEXT_OPENGL_CORE_PROFILE_BIT = 0x30FD, 0x1
+
+
+def egl_library():
+    """libEGL (glvnd's dispatcher) through ctypes, with the signatures glpipe calls."""
+    path = ctypes.util.find_library("EGL") or "libEGL.so.1"
+    try:
+        egl = ctypes.CDLL(path)
+    except OSError as e:
+        raise BackendError(f"EGL: cannot load {path} ({e}); install it: sudo apt-get install -y libegl1") from None
+    for fn in ("eglGetCurrentDisplay", "eglGetCurrentContext", "eglGetCurrentSurface", "eglGetProcAddress",
+               "eglCreateContext"):
         getattr(egl, fn).restype = ctypes.c_void_p
     egl.eglGetCurrentSurface.argtypes = [ctypes.c_int]
     egl.eglMakeCurrent.argtypes = [ctypes.c_void_p] * 4
     egl.eglGetError.restype = ctypes.c_int
+    egl.eglGetProcAddress.argtypes = [ctypes.c_char_p]
+    egl.eglQueryString.restype = ctypes.c_char_p
+    egl.eglQueryString.argtypes = [ctypes.c_void_p, ctypes.c_int]
+    egl.eglInitialize.argtypes = [ctypes.c_void_p, ctypes.POINTER(ctypes.c_int), ctypes.POINTER(ctypes.c_int)]
+    egl.eglChooseConfig.argtypes = [ctypes.c_void_p, ctypes.POINTER(ctypes.c_int), ctypes.POINTER(ctypes.c_void_p),
+                                    ctypes.c_int, ctypes.POINTER(ctypes.c_int)]
+    egl.eglBindAPI.argtypes = [ctypes.c_uint]
+    egl.eglCreateContext.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.POINTER(ctypes.c_int)]
+    egl.eglDestroyContext.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
+    return egl
+
+
+def _egl_error(egl) -> str:
+    code = egl.eglGetError()
+    return _EGL_ERRORS.get(code, hex(code))
+
+
+def _egl_ext(egl, name: str, restype, *argtypes):
+    addr = egl.eglGetProcAddress(name.encode())
+    if not addr:
+        raise BackendError(f"EGL: {name} is missing (libEGL too old, or no EGL vendor library); "
+                           "install glvnd's EGL and Mesa's: sudo apt-get install -y libegl1 libegl-mesa0")
+    return ctypes.CFUNCTYPE(restype, *argtypes)(addr)
+
+
+@dataclasses.dataclass(frozen=True)
+class EGLDevice:
+    """One device EGL_EXT_device_enumeration reports: its index (``device=``,
+    $GLPIPE_EGL_DEVICE), its extensions, and the DRM nodes it names (none for Mesa's
+    software device, EGL_MESA_device_software)."""
+
+    index: int
+    extensions: tuple
+    drm_device: str | None
+    render_node: str | None
+
+    @property
+    def software(self) -> bool:
+        return "EGL_MESA_device_software" in self.extensions
+
+    def describe(self) -> str:
+        what = "Mesa software renderer (llvmpipe)" if self.software else "GPU"
+        nodes = ", ".join(n for n in (self.drm_device, self.render_node) if n)
+        return f"device {self.index}: {what}" + (f" ({nodes})" if nodes else "")
+
+
+def egl_devices() -> list[EGLDevice]:
+    """The EGL devices (eglQueryDevicesEXT), in EGL's order: the indices ``device=`` takes."""
+    egl = egl_library()
+    exts = (egl.eglQueryString(None, _EGL_EXTENSIONS) or b"").decode().split()
+    if "EGL_EXT_device_enumeration" not in exts and "EGL_EXT_device_base" not in exts:
+        raise BackendError("EGL: the library offers no EGL_EXT_device_enumeration, so devices cannot be "
+                           "listed; install glvnd's EGL and Mesa's: sudo apt-get install -y libegl1 libegl-mesa0")
+    query = _egl_ext(egl, "eglQueryDevicesEXT", ctypes.c_uint, ctypes.c_int,
+                     ctypes.POINTER(ctypes.c_void_p), ctypes.POINTER(ctypes.c_int))
+    string = _egl_ext(egl, "eglQueryDeviceStringEXT", ctypes.c_char_p, ctypes.c_void_p, ctypes.c_int)
+    n = ctypes.c_int(0)
+    if not query(0, None, ctypes.byref(n)):
+        raise BackendError(f"EGL: eglQueryDevicesEXT failed ({_egl_error(egl)})")
+    handles = (ctypes.c_void_p * max(n.value, 1))()
+    if n.value and not query(n.value, handles, ctypes.byref(n)):
+        raise BackendError(f"EGL: eglQueryDevicesEXT failed ({_egl_error(egl)})")
+    out = []
+    for i in range(n.value):
+        dev_exts = tuple((string(handles[i], _EGL_EXTENSIONS) or b"").decode().split())
+        drm = string(handles[i], _EGL_DRM_DEVICE_FILE_EXT) if "EGL_EXT_device_drm" in dev_exts else None
+        node = (string(handles[i], _EGL_DRM_RENDER_NODE_FILE_EXT)
+                if "EGL_EXT_device_drm_render_node" in dev_exts else None)
+        egl.eglGetError()        # a string the device does not have leaves EGL_BAD_PARAMETER
+        out.append(EGLDevice(i, dev_exts, drm.decode() if drm else None, node.decode() if node else None))
+    return out
+
+
+def _device_list(devices) -> str:
+    return "; ".join(d.describe() for d in devices) or "none"
+
+
+def _egl(device: int | None = None) -> GLContext:
+    # glcontext's EGL backend opens the display of EGL device ``device_index`` on the device
+    # platform (eglQueryDevicesEXT, then eglGetPlatformDisplayEXT(EGL_PLATFORM_DEVICE_EXT))
+    if device is not None:
+        devices = egl_devices()
+        if not 0 <= device < len(devices):
+            raise BackendError(f"EGL device {device} does not exist: found {len(devices)} "
+                               f"({_device_list(devices)}); set GLPIPE_EGL_DEVICE or device= to one of those")
+    ctx = moderngl.create_context(standalone=True, backend="egl", require=330, device_index=device or 0)
+    egl = egl_library()
     # moderngl leaves its standalone context current: remember it to switch back to it
     state = (egl, egl.eglGetCurrentDisplay(), egl.eglGetCurrentSurface(0x3059),
              egl.eglGetCurrentSurface(0x305A), egl.eglGetCurrentContext())
-    return GLContext(ctx, "egl", keepalive=state)
+    return GLContext(ctx, "egl", keepalive=state, device=device or 0)
+
+
+class _EGLLoader:
+    """moderngl loader over eglGetProcAddress (EGL_KHR_client_get_all_proc_addresses: core
+    GL functions too)."""
+
+    def __init__(self, egl):
+        self.egl = egl
+
+    def load_opengl_function(self, name):
+        return self.egl.eglGetProcAddress(name.encode()) or 0
+
+    def release(self):
+        pass
+
+
+def _egl_surfaceless() -> GLContext:
+    """A 3.3 core context on Mesa's surfaceless platform (EGL_MESA_platform_surfaceless):
+    no device, no window system, rendering into glpipe's framebuffer objects."""
+    egl = egl_library()
+    exts = (egl.eglQueryString(None, _EGL_EXTENSIONS) or b"").decode().split()
+    if "EGL_MESA_platform_surfaceless" not in exts:
+        raise BackendError("EGL: no EGL_MESA_platform_surfaceless (Mesa's EGL vendor library is missing); "
+                           "install it: sudo apt-get install -y libegl-mesa0")
+    get_display = _egl_ext(egl, "eglGetPlatformDisplayEXT", ctypes.c_void_p, ctypes.c_uint, ctypes.c_void_p,
+                           ctypes.POINTER(ctypes.c_int))
+    dpy = get_display(_EGL_PLATFORM_SURFACELESS_MESA, None, None)
+    major, minor = ctypes.c_int(), ctypes.c_int()
+    if not dpy or not egl.eglInitialize(dpy, ctypes.byref(major), ctypes.byref(minor)):
+        raise BackendError(f"EGL surfaceless: eglInitialize failed ({_egl_error(egl)})")
+    attrs = (ctypes.c_int * 5)(_EGL_SURFACE_TYPE, _EGL_PBUFFER_BIT, _EGL_RENDERABLE_TYPE, _EGL_OPENGL_BIT, _EGL_NONE)
+    config, n = ctypes.c_void_p(), ctypes.c_int()
+    if not egl.eglChooseConfig(dpy, attrs, ctypes.byref(config), 1, ctypes.byref(n)) or n.value < 1:
+        raise BackendError(f"EGL surfaceless: no desktop-GL config ({_egl_error(egl)})")
+    if not egl.eglBindAPI(_EGL_OPENGL_API):
+        raise BackendError(f"EGL surfaceless: eglBindAPI(EGL_OPENGL_API) failed ({_egl_error(egl)})")
+    cattrs = (ctypes.c_int * 7)(_EGL_CONTEXT_MAJOR_VERSION, 3, _EGL_CONTEXT_MINOR_VERSION, 3,
+                                _EGL_CONTEXT_OPENGL_PROFILE_MASK, _EGL_CONTEXT_OPENGL_CORE_PROFILE_BIT, _EGL_NONE)
+    ectx = egl.eglCreateContext(dpy, config, None, cattrs)
+    if not ectx:
+        raise BackendError(f"EGL surfaceless: eglCreateContext for a 3.3 core profile failed ({_egl_error(egl)})")
+    if not egl.eglMakeCurrent(dpy, None, None, ectx):      # EGL_KHR_surfaceless_context
+        err = _egl_error(egl)
+        egl.eglDestroyContext(dpy, ectx)
+        raise BackendError(f"EGL surfaceless: eglMakeCurrent without a surface failed ({err})")
+    moderngl.init_context(loader=_EGLLoader(egl))
+    return GLContext(moderngl.get_context(), "egl-surfaceless", keepalive=(egl, dpy, None, None, ectx))
 
 
 # OSMesa constants from GL/osmesa.h
@@ -344,16 +508,41 @@ def _osmesa() -> GLContext:
     return GLContext(ctx, "osmesa", keepalive=(lib, handle, buf))
 
 
-def resolve_backend(backend: str | None) -> str:
-    b = (backend or os.environ.get("GLPIPE_BACKEND") or "egl").lower()
+def named_backend(backend: str | None) -> str | None:
+    """The GL backend the user named (backend= other than 'gl', else $GLPIPE_BACKEND), or
+    None when they named none: then the fallback chain picks one."""
+    b = (backend or "gl").strip().lower()
     if b == "gl":
-        b = os.environ.get("GLPIPE_BACKEND", "egl").lower()
-        if b in ("gl", "reference"):
-            b = "egl"
+        b = os.environ.get("GLPIPE_BACKEND", "").strip().lower()
+        if b in ("", "gl", "reference"):
+            return None
     if b not in BACKENDS:
         raise BackendError(f"unknown GL backend {b!r}; use one of {', '.join(BACKENDS)} "
                            "(argument backend= or environment variable GLPIPE_BACKEND)")
     return b
+
+
+def resolve_backend(backend: str | None) -> str:
+    """The backend a render with ``backend`` uses: the one named, else the one the fallback
+    chain took in this process (egl before it has run)."""
+    return named_backend(backend) or _chosen[0] or FALLBACK_CHAIN[0]
+
+
+def requested_device(device: int | None = None) -> int | None:
+    """``device`` or $GLPIPE_EGL_DEVICE (None when neither names one)."""
+    if device is None:
+        text = os.environ.get("GLPIPE_EGL_DEVICE", "").strip()
+        if not text:
+            return None
+        try:
+            device = int(text)
+        except ValueError:
+            raise BackendError(f"GLPIPE_EGL_DEVICE={text!r} is not a device index; set it to 0, 1, ... "
+                               "(`glpipe doctor` lists the EGL devices) or unset it") from None
+    if isinstance(device, bool) or not isinstance(device, int) or device < 0:
+        raise BackendError(f"device={device!r}: an EGL device is a number 0, 1, ...; "
+                           "`glpipe doctor` lists the EGL devices")
+    return device
 
 
 def _missing_libraries() -> list[str]:
@@ -362,19 +551,65 @@ def _missing_libraries() -> list[str]:
             if ctypes.util.find_library(name) is None]
 
 
-def get_context(backend: str | None = None) -> GLContext:
-    """The process's context for ``backend`` ('egl' or 'osmesa'; default $GLPIPE_BACKEND or
-    egl), shared by all threads (see ``GLContext``)."""
-    name = resolve_backend(backend)
-    ctx = _contexts.get(name)
-    if ctx is not None and ctx.pid == os.getpid() and _usable(ctx):
+def _live(ctx) -> bool:
+    return ctx is not None and ctx.pid == os.getpid() and _usable(ctx)
+
+
+def _shared(key: str, make) -> GLContext:
+    ctx = _contexts.get(key)
+    if _live(ctx):
         return ctx
     with _create_lock[0]:
-        ctx = _contexts.get(name)
-        if ctx is not None and ctx.pid == os.getpid() and _usable(ctx):
-            return ctx
-        ctx = _contexts[name] = create_context(name)
+        ctx = _contexts.get(key)
+        if not _live(ctx):
+            ctx = _contexts[key] = make()
     return ctx
+
+
+def get_context(backend: str | None = None, device: int | None = None) -> GLContext:
+    """The process's context for ``backend`` ('egl', 'egl-surfaceless' or 'osmesa'; default
+    $GLPIPE_BACKEND), shared by all threads (see ``GLContext``). ``device`` (default
+    $GLPIPE_EGL_DEVICE) is an EGL device index (``egl_devices()``).
+
+    Naming neither a backend nor a device runs the fallback chain once per process: an EGL
+    device, then EGL's surfaceless platform, then OSMesa. A step it skips is said on stderr,
+    kept in ``GLContext.fallback`` (``glpipe info``), and the Frame's ``backend`` names the
+    one it took."""
+    name = named_backend(backend)
+    dev = requested_device(device)
+    if dev is not None:
+        if name not in (None, "egl"):
+            raise BackendError(f"device {dev} selects an EGL device, and backend {name!r} uses none; "
+                               "use backend 'egl' (or 'gl') with a device, or drop the device")
+        return _shared("egl" if dev == 0 else f"egl:{dev}", lambda: create_context("egl", device=dev))
+    if name is not None:
+        return _shared(name, lambda: create_context(name))
+    ctx = _contexts.get(_chosen[0]) if _chosen[0] else None
+    if _live(ctx):
+        return ctx
+    _refuse_after_fork()        # not a reason to try the next backend
+    with _create_lock[0]:
+        failed = []
+        for step in FALLBACK_CHAIN:
+            ctx = _contexts.get(step)
+            if not _live(ctx):
+                try:
+                    ctx = _create(step)
+                except Exception as e:      # BackendError, or glcontext's plain Exception
+                    failed.append((step, (str(e) if isinstance(e, BackendError)
+                                          else f"{type(e).__name__}: {e}").splitlines()[0]))
+                    continue
+                _contexts[step] = ctx
+            ctx.fallback = failed
+            _chosen[0] = step
+            if failed:
+                import sys
+                print(f"glpipe: notice: rendering with {step} ({ctx.renderer}): "
+                      + "; ".join(f"{n} failed: {why}" for n, why in failed)
+                      + "; set GLPIPE_BACKEND to choose a backend", file=sys.stderr)
+            return ctx
+        detail = "; ".join(f"{n}: {why}" for n, why in failed)
+        raise BackendError(_no_backend_message(FALLBACK_CHAIN[0], f"every backend failed ({detail})"))
 
 
 def _usable(ctx: GLContext) -> bool:
@@ -383,39 +618,57 @@ def _usable(ctx: GLContext) -> bool:
     # (Mesa src/egl/main/eglcontext.c, _eglCheckMakeCurrent: EGL_BAD_ACCESS when
     # ctx->Binding is another thread). Abandon it for a new one; OSMesa has no such rule.
     t = ctx.bound_thread
-    return t is None or t.is_alive() or ctx.backend != "egl"
+    return t is None or t.is_alive() or ctx.backend == "osmesa"
 
 
-def create_context(backend: str | None = None) -> GLContext:
-    """A new context of its own for ``backend``, not the process's shared one: pass it to
-    ``glpipe.gl.renderer.render(..., context=)``; ``release()`` it when done."""
-    name = resolve_backend(backend)
+def _refuse_after_fork() -> None:
     if _inherited_gl[0]:
         raise BackendError("this process was forked from one that had already started OpenGL; "
                            "Mesa's driver threads do not survive fork(), so a GL context here would "
                            "hang. Start workers with multiprocessing's 'spawn' or 'forkserver' method "
                            "(glpipe batch does), or fork before the first GL render")
+
+
+def _create(name: str, device: int | None = None) -> GLContext:
+    """A new context for the backend ``name``, unbound; raises what the library raised."""
+    _refuse_after_fork()
     here = getattr(_tls, "current", None)
     if here is not None:
         here._unbind()      # creating a context makes it current: leave this thread's dispatch clean
     try:
         with _create_lock[0]:
-            ctx = {"egl": _egl, "osmesa": _osmesa}[name]()
+            if name == "egl":
+                ctx = _egl(device)
+            else:
+                ctx = {"egl-surfaceless": _egl_surfaceless, "osmesa": _osmesa}[name]()
+        _tls.current = ctx
+        ctx._unbind()           # bound only while a render (or make_current) uses it
+    finally:
+        if here is not None:
+            with contextlib.suppress(BackendError):
+                here._bind()
+    return ctx
+
+
+def create_context(backend: str | None = None, device: int | None = None) -> GLContext:
+    """A new context of its own for ``backend``, not the process's shared one: pass it to
+    ``glpipe.gl.renderer.render(..., context=)``; ``release()`` it when done."""
+    name = resolve_backend(backend)
+    if device is not None and name != "egl":
+        raise BackendError(f"device {device} selects an EGL device, and backend {name!r} uses none")
+    try:
+        return _create(name, device)
     except BackendError as e:
+        if _inherited_gl[0] or "does not exist: found" in str(e):
+            raise
         raise BackendError(_no_backend_message(name, str(e))) from None
     except Exception as e:  # moderngl/glcontext raise plain Exceptions
         raise BackendError(_no_backend_message(name, f"{type(e).__name__}: {e}")) from None
-    _tls.current = ctx
-    ctx._unbind()           # bound only while a render (or make_current) uses it
-    if here is not None:
-        with contextlib.suppress(BackendError):
-            here._bind()
-    return ctx
 
 
 def _no_backend_message(name: str, detail: str) -> str:
     missing = _missing_libraries()
-    other = "osmesa" if name == "egl" else "egl"
+    other = "egl" if name == "osmesa" else "osmesa"
     lines = [f"cannot create a headless OpenGL 3.3 context with the {name} backend: {detail}"]
     if missing:
         lines.append("missing libraries: " + ", ".join(missing))
@@ -431,3 +684,4 @@ def release_all() -> None:
         ctx = _contexts.pop(name)
         if ctx.pid == os.getpid() and _usable(ctx):
             ctx.release()
+    _chosen[0] = None

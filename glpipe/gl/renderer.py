@@ -5,6 +5,7 @@ Same signature and output as ``reference.render``: ``render(scene, width, height
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 import weakref
 
@@ -202,9 +203,25 @@ def _set(prog: moderngl.Program, name: str, value) -> None:
         value = np.ascontiguousarray(value, dtype=np.float32)
         if value.size != n * u.dimension:           # an array the compiler trimmed
             value = value.reshape(-1, u.dimension)[:n]
-        u.write(np.ascontiguousarray(value).tobytes())
+        value = np.ascontiguousarray(value).tobytes()
     elif isinstance(value, list):
-        u.value = value[:n] if n > 1 else value[0]
+        value = value[:n] if n > 1 else value[0]
+    # What this program's uniforms hold (moderngl's per-object ``extra``): a camera change
+    # (render_views) then writes only the view-dependent uniforms, not the lights' colours,
+    # the material and the texture parameters again.
+    held = prog.extra if isinstance(prog.extra, dict) else None
+    if held is None:
+        held = prog.extra = {}
+    if name in held and type(held[name]) is type(value) and held[name] == value:
+        return
+    _write_uniform(u, name, value)
+    held[name] = value
+
+
+def _write_uniform(u, name: str, value) -> None:
+    """The one place a uniform is written (tests count the writes)."""
+    if isinstance(value, bytes):
+        u.write(value)
     else:
         u.value = value
 
@@ -293,16 +310,37 @@ def _vertex_array(gl: GLContext, prog, obj, slots) -> moderngl.VertexArray:
 
 def render(scene: Scene, width: int | None = None, height: int | None = None,
            backend: str | None = None, shaders=None, depth_only: bool = False,
-           context: GLContext | None = None) -> Frame:
+           context: GLContext | None = None, device: int | None = None) -> Frame:
     """Draw ``scene`` with OpenGL. Returns a ``Frame`` (colour row 0 = top, window depth).
 
     Thread-safe: renders share the process's context for ``backend``, one at a time
-    (``context`` draws on one of your own from ``glpipe.gl.context.create_context``)."""
+    (``context`` draws on one of your own from ``glpipe.gl.context.create_context``).
+    ``device``: the EGL device to render on (see ``glpipe.gl.context.egl_devices``)."""
     t0 = time.perf_counter()
-    gl = context if context is not None else get_context(backend)
+    gl = context if context is not None else get_context(backend, device=device)
     prep = prepare(scene, width, height, depth_only)
     with gl.bound():
         return _draw(gl, scene, prep, shaders, depth_only, t0)
+
+
+def render_views(scene: Scene, cameras, width: int | None = None, height: int | None = None,
+                 backend: str | None = None, shaders=None, depth_only: bool = False,
+                 context: GLContext | None = None, device: int | None = None) -> list:
+    """``render`` of ``scene`` through each camera of ``cameras``, one Frame per camera.
+
+    The context is bound once for the whole list (other threads' renders wait until it
+    ends), and the meshes, textures and programs uploaded for the first view serve every
+    view: between views only the uniforms whose values change are written (modelview,
+    normal matrix and the eye-space light positions and spot directions)."""
+    t0 = time.perf_counter()
+    gl = context if context is not None else get_context(backend, device=device)
+    frames = []
+    with gl.bound():
+        for camera in cameras:
+            view = dataclasses.replace(scene, camera=camera)
+            frames.append(_draw(gl, view, prepare(view, width, height, depth_only), shaders, depth_only, t0))
+            t0 = time.perf_counter()
+    return frames
 
 
 def _draw(gl: GLContext, scene: Scene, prep: Prepared, shaders, depth_only: bool, t0: float) -> Frame:
