@@ -1,4 +1,4 @@
-"""The glpipe command line: render, check, compare, gallery, batch, watch, info, shaders export.
+"""The glpipe command line: render, check, compare, gallery, batch, watch, info, doctor, shaders export.
 
 Exit status: 0 success, 1 a failure (a bad scene, images that disagree, a file that
 cannot be written), 2 a usage error (a wrong option or argument), 130 Ctrl-C. Every
@@ -21,7 +21,7 @@ from glpipe.testing.comparison import policy_for
 from glpipe.errors import GlpipeError, UsageError
 from glpipe.formats.files import check_output, copy_file, image_format, refuse_inputs, save_image
 from glpipe.formats.inputs import open_input
-from glpipe.tools import batch, gallery, progress, watch
+from glpipe.tools import batch, doctor, gallery, progress, watch
 
 DESCRIPTION = ("Render scene files with GLSL on headless OpenGL and with the NumPy reference, "
                "and compare them pixel by pixel.")
@@ -193,7 +193,9 @@ def cmd_info(args) -> int:
     from glpipe.gl.context import get_context
     gl = get_context(args.backend if args.backend != "gl" else None)
     print(f"glpipe:   {glpipe.__version__}")
-    print(f"backend:  {gl.backend}")
+    print(f"backend:  {gl.backend}" + (f" (EGL device {gl.device})" if gl.device is not None else ""))
+    for name, why in gl.fallback:      # the fallback chain's skipped steps: never silent
+        print(f"fallback: {name} failed: {why}")
     print(f"renderer: {gl.renderer}")
     print(f"version:  {gl.version}")
     print(f"vendor:   {gl.ctx.info['GL_VENDOR']}")
@@ -229,9 +231,10 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} ({self.prog} --help lists the options)\n")
 
 
-GL_CHOICES = ["gl", "egl", "osmesa"]
-GL_HELP = ("the GL library: gl (EGL, or $GLPIPE_BACKEND), egl or osmesa; both run Mesa's llvmpipe "
-           "where there is no GPU")
+GL_CHOICES = ["gl", "egl", "egl-surfaceless", "osmesa"]
+GL_HELP = ("the GL library: gl ($GLPIPE_BACKEND, else the first that works of an EGL device, EGL "
+           "surfaceless and OSMesa), egl, egl-surfaceless or osmesa; all run Mesa's llvmpipe where "
+           "there is no GPU")
 SCENE_HELP = "a TOML scene file (docs/scene-format.md lists every key)"
 SIZE_HELP = "image size in pixels, width x height (default: the scene's width and height)"
 
@@ -308,6 +311,8 @@ def build_parser() -> argparse.ArgumentParser:
             description="Print glpipe's version and the GL backend, renderer and version in use.")
     i.add_argument("--backend", default="gl", choices=GL_CHOICES, help=GL_HELP)
     i.set_defaults(func=cmd_info)
+
+    doctor.add_parser(sub, parents=[debug])
 
     s = add("shaders", help="shader files", description="Shader files.")
     ssub = s.add_subparsers(dest="shaders_command", required=True, metavar="ACTION")
