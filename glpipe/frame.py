@@ -10,7 +10,8 @@ import numpy as np
 class Frame:
     """color: (H, W, 4) uint8 RGBA, row 0 = top of the image, alpha 255 where drawn.
     depth: (H, W) float32 window depth (pseudodepth) in [0, 1]; 1 where nothing was drawn.
-    backend: which renderer made it ("egl", "osmesa" or "reference").
+    backend: which renderer made it ("egl", "egl-surfaceless", "osmesa" or "reference"; with
+             backend="gl", the step of the fallback chain that was taken).
     renderer: the GL_RENDERER string, or "glpipe reference (NumPy)".
     timings: seconds per stage, for benchmarks.
     """

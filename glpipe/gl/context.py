@@ -1,5 +1,6 @@
-"""Headless OpenGL contexts: EGL (default) or OSMesa, each Mesa's llvmpipe on a machine
-without a GPU, the vendor's driver where there is one.
+"""Headless OpenGL contexts: EGL on a device (default), EGL surfaceless or OSMesa, each
+Mesa's llvmpipe on a machine without a GPU, the vendor's driver where there is one. With
+no backend named, ``get_context`` tries them in that order and says which it took.
 
 One context per backend per process, created on first use and shared by every thread:
 a render holds the context's lock and makes it current in its thread only for the length
@@ -14,9 +15,10 @@ from __future__ import annotations
 import collections
 import contextlib
 import ctypes
-import dataclasses
 import ctypes.util
+import dataclasses
 import os
+import sys
 import threading
 import weakref
 
@@ -603,7 +605,6 @@ def get_context(backend: str | None = None, device: int | None = None) -> GLCont
             ctx.fallback = failed
             _chosen[0] = step
             if failed:
-                import sys
                 print(f"glpipe: notice: rendering with {step} ({ctx.renderer}): "
                       + "; ".join(f"{n} failed: {why}" for n, why in failed)
                       + "; set GLPIPE_BACKEND to choose a backend", file=sys.stderr)
