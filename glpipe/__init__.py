@@ -38,7 +38,9 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
             raise SceneError(f"render: camera must be a glpipe.Camera, got {type(camera).__name__}")
         if not isinstance(scene, Scene):
             raise SceneError(f"render: scene must be a glpipe.Scene, got {type(scene).__name__}")
-        scene = dataclasses.replace(scene, camera=camera)
+        # a camera with intrinsics brings its image size (K is in that image's pixels)
+        size = {"width": None, "height": None} if camera.intrinsics_size else {}
+        scene = dataclasses.replace(scene, camera=camera, **size)
     if backend not in BACKEND_NAMES:
         raise BackendError(f"unknown backend {backend!r}; use one of {', '.join(BACKEND_NAMES)}")
     try:

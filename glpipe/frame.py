@@ -13,6 +13,7 @@ class Frame:
     backend: which renderer made it ("egl", "osmesa" or "reference").
     renderer: the GL_RENDERER string, or "glpipe reference (NumPy)".
     timings: seconds per stage, for benchmarks.
+    projection: the camera's, "perspective" or "orthographic" (how depth maps to distance).
     """
 
     color: np.ndarray
@@ -22,6 +23,7 @@ class Frame:
     near: float = 0.1
     far: float = 100.0
     timings: dict = field(default_factory=dict)
+    projection: str = "perspective"
 
     @property
     def width(self) -> int:
@@ -34,7 +36,8 @@ class Frame:
     def linear_depth(self) -> np.ndarray:
         """Eye-space distance (-z_eye) per pixel from the pseudodepth; ``far`` where empty."""
         from glpipe.scene.transforms import linear_depth
-        return linear_depth(self.depth, self.near, self.far).astype(np.float32)
+        return linear_depth(self.depth, self.near, self.far,
+                            self.projection == "orthographic").astype(np.float32)
 
     def save(self, path) -> None:
         """Write the colour image, atomically, in the format the extension names (.png,

@@ -163,4 +163,5 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
     t = time.perf_counter()
     color, depth_img = output.resolve(fb)
     _lap(timings, "output", t)
-    return Frame(color, depth_img, "reference", RENDERER, scene.camera.near, scene.camera.far, timings)
+    return Frame(color, depth_img, "reference", RENDERER, scene.camera.near, scene.camera.far, timings,
+                 projection=scene.camera.projection)

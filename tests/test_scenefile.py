@@ -461,14 +461,16 @@ def test_schema_shape():
 def test_schema_keys():
     assert set(SCHEMA["scene"]) == {"background", "global_ambient", "width", "height", "description",
                                     "camera", "lights", "materials", "objects"}
-    assert set(SCHEMA["camera"]) == {"eye", "target", "up", "fov_y", "near", "far"}
+    assert set(SCHEMA["camera"]) == {"eye", "target", "up", "fov_y", "near", "far", "projection",
+                                     "ortho_height", "camera_to_world", "world_to_camera", "axes",
+                                     "intrinsics"}
     assert set(SCHEMA["lights"]) == {"position", "direction", "ambient", "diffuse", "specular",
                                      "spot_direction", "spot_cutoff", "spot_exponent", "attenuation"}
     assert set(SCHEMA["materials"]) == {"preset", "ambient", "diffuse", "specular", "shininess",
                                         "emission"}
     assert set(SCHEMA["objects"]) == {"mesh", "mesh_params", "material", "shading", "interpolation",
                                       "cull", "two_sided", "depth_func", "translate", "rotate", "scale",
-                                      "textures"}
+                                      "textures", "model"}
     assert set(SCHEMA["textures"]) == {"source", "use", "filter", "wrap", "interpolation", "scale",
                                        "params", "bump_height"}
     assert SCHEMA["objects"]["mesh"][1] is REQUIRED

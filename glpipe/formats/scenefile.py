@@ -34,7 +34,7 @@ from typing import Any, Callable, NamedTuple
 from glpipe.scene import primitives
 from glpipe.errors import MeshError, SceneError
 from glpipe.formats.inputs import exists, read_bytes
-from glpipe.scene.model import (CULL_MODES, DEPTH_FUNCS, INTERPOLATIONS, MATERIAL_PRESETS, MAX_FLOAT, MAX_LIGHTS,
+from glpipe.scene.model import (AXES, DEFAULT_SIZE, PROJECTIONS, CULL_MODES, DEPTH_FUNCS, INTERPOLATIONS, MATERIAL_PRESETS, MAX_FLOAT, MAX_LIGHTS,
                     PROCEDURAL_TEXTURES, SHADING_MODES, TEXTURE_FILTERS, TEXTURE_INTERPOLATIONS,
                     TEXTURE_USES, TEXTURE_WRAPS, Camera, Light, Material, Object, Scene, Texture)
 
@@ -178,6 +178,21 @@ def _suggest(word, candidates, before=" ", after="") -> str:
     return f"{before}(did you mean {close[0]!r}?){after}" if close else ""
 
 
+def _matrix4(path, value):
+    if not isinstance(value, list) or len(value) != 4:
+        _fail(path, f"must be a 4x4 matrix, a list of 4 rows of 4 numbers, got {_show(value)}")
+    return tuple(_vector(f"{path}[{i}]", row, n=4) for i, row in enumerate(value))
+
+
+def _intrinsics(path, value):
+    if isinstance(value, list) and len(value) == 3:
+        return tuple(_vector(f"{path}[{i}]", row) for i, row in enumerate(value))
+    if isinstance(value, list) and len(value) == 4:
+        return _vector(path, value, n=4)
+    _fail(path, f"must be [fx, fy, cx, cy] or a 3x3 K [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], got "
+                f"{_show(value)}")
+
+
 COLOR = Kind("[r, g, b], each >= 0", lambda p, v: _vector(p, v, minimum=0.0))
 VEC3 = Kind("[x, y, z]", _vector)
 ATTENUATION = Kind("[constant, linear, quadratic], each >= 0", lambda p, v: _vector(p, v, minimum=0.0))
@@ -189,6 +204,8 @@ MESH_INT = Kind("integer (the mesh sets the minimum)", _integer)
 STRING = Kind("string", _string)
 BOOL = Kind("true | false", _bool)
 SCALE = Kind("number or [sx, sy, sz], non-zero", _scale)
+MATRIX4 = Kind("4x4 matrix [[a, b, c, d], ...], row by row", _matrix4)
+INTRINSICS = Kind("[fx, fy, cx, cy] | [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]", _intrinsics)
 MESH = Kind(" | ".join(f'"{m}"' for m in primitives.PRIMITIVES) + ' | "path.obj"', None)
 MATERIAL_REF = Kind("material name (from [materials] or a preset) or inline table", None)
 PRESET = Kind(" | ".join(f'"{m}"' for m in MATERIAL_PRESETS), None)
@@ -210,8 +227,10 @@ def _default(cls, name):
 _SCENE_KEYS = {
     "description": (STRING, _default(Scene, "description"),
                     "One sentence saying what a correct image of the scene shows."),
-    "width": (POSITIVE_INT, _default(Scene, "width"), "Default image width in pixels."),
-    "height": (POSITIVE_INT, _default(Scene, "height"), "Default image height in pixels."),
+    "width": (POSITIVE_INT, DEFAULT_SIZE, "Default image width in pixels (required with "
+              "camera.intrinsics: the width K is for)."),
+    "height": (POSITIVE_INT, DEFAULT_SIZE, "Default image height in pixels (required with "
+               "camera.intrinsics)."),
     "background": (COLOR, _default(Scene, "background"),
                    "Colour of pixels no object covers."),
     "global_ambient": (COLOR, _default(Scene, "global_ambient"),
@@ -229,6 +248,22 @@ _CAMERA_KEYS = {
     "fov_y": (NUMBER, _default(Camera, "fov_y"), "Vertical field of view in degrees, in (0, 180)."),
     "near": (NUMBER, _default(Camera, "near"), "Near clip distance along the view direction, > 0."),
     "far": (NUMBER, _default(Camera, "far"), "Far clip distance, > near."),
+    "projection": (_choice_kind(PROJECTIONS), _default(Camera, "projection"),
+                   "perspective, or orthographic: parallel rays, a view volume ortho_height high "
+                   "(and ortho_height x width/height wide) centred on the view axis."),
+    "ortho_height": (POSITIVE, _default(Camera, "ortho_height"),
+                     "Height of the orthographic view volume, world units."),
+    "camera_to_world": (MATRIX4, None, "The camera's pose, instead of eye/target/up: its axes "
+                        "(see axes) and position in world space; a rotation and a translation."),
+    "world_to_camera": (MATRIX4, None, "The inverse pose (the view matrix, OpenCV's extrinsics "
+                        "[R | t]), instead of camera_to_world."),
+    "axes": (_choice_kind(AXES), None, "The camera axes of the pose: opengl (x right, y up, looks "
+             "down -z) or opencv (x right, y down, looks down +z); default opencv with intrinsics, "
+             "else opengl."),
+    "intrinsics": (INTRINSICS, None, "OpenCV pinhole intrinsics in pixels of the scene's width x "
+                   "height image (give both): pixel (u, v), row v from the top, has its centre at "
+                   "(u, v); replaces fov_y. Without a pose the camera sits at the world origin "
+                   "in OpenCV axes."),
 }
 
 _LIGHT_KEYS = {
@@ -276,6 +311,8 @@ _OBJECT_KEYS = {
     "rotate": (VEC3, _default(Object, "rotate"),
                "Rotation in degrees about x, then y, then z (after scaling)."),
     "scale": (SCALE, _default(Object, "scale"), "Uniform (number) or per-axis [sx, sy, sz] scale."),
+    "model": (MATRIX4, None, "The object -> world matrix, instead of translate/rotate/scale: row by "
+              "row, for column vectors (translation in the last column, last row [0, 0, 0, 1])."),
     "textures": (ARRAY_OF_TABLES, [], "[[objects.textures]] tables, at most one per use."),
 }
 
@@ -421,7 +458,7 @@ class _Loader:
         doc = self.doc
         _check_keys("", doc, _SCENE_KEYS, "the top level")
         kw = _parse_keys("", doc, _SCENE_KEYS)
-        camera = self.camera(doc["camera"]) if "camera" in doc else Camera()
+        camera = self.camera(doc["camera"], doc) if "camera" in doc else Camera()
         lights_doc = _array_of_tables("lights", doc.get("lights", []), "lights")
         if len(lights_doc) > MAX_LIGHTS:
             _fail("lights", f"a scene may have at most {MAX_LIGHTS} lights, got {len(lights_doc)}")
@@ -436,10 +473,26 @@ class _Loader:
         return _model("", Scene, dict(objects=objects, lights=lights, camera=camera,
                                       name=name, **kw))
 
-    def camera(self, value) -> Camera:
+    def camera(self, value, doc) -> Camera:
         t = _table("camera", value, "camera keys: " + ", ".join(_CAMERA_KEYS))
         _check_keys("camera", t, _CAMERA_KEYS, "[camera]")
         kw = _parse_keys("camera", t, _CAMERA_KEYS)
+        posed = [k for k in ("camera_to_world", "world_to_camera", "intrinsics") if k in t]
+        if "camera_to_world" in t and "world_to_camera" in t:
+            _fail("camera.world_to_camera", "give camera_to_world or world_to_camera, not both "
+                  "(one is the other's inverse)")
+        for k in ("eye", "target", "up"):
+            if k in t and posed:
+                _fail(_join("camera", k), f"not with camera.{posed[0]}: the camera's place comes "
+                      "from its pose (or, for intrinsics alone, the world origin)")
+        if "intrinsics" in t:
+            if "fov_y" in t:
+                _fail("camera.fov_y", "not with camera.intrinsics: fy sets the field of view")
+            missing = [k for k in ("width", "height") if k not in doc]
+            if missing:
+                _fail("camera.intrinsics", f"give the image's {' and '.join(missing)} at the top "
+                      "level: K is in pixels of one image size")
+            kw["intrinsics_size"] = (doc["width"], doc["height"])
         return _model("camera", Camera, kw)
 
     def light(self, path, t) -> Light:
@@ -566,6 +619,10 @@ class _Loader:
         """One [[objects]] table -> its Objects (several for an .obj with several materials)."""
         from glpipe.formats.textures import load_image
         _check_keys(path, t, _OBJECT_KEYS, "[[objects]]")
+        both = [k for k in ("translate", "rotate", "scale") if k in t]
+        if "model" in t and both:
+            _fail(_join(path, both[0]), "not with model: the model matrix is the whole object -> "
+                  "world transform; give one or the other")
         mesh = self.mesh(path, t)
         kw = _parse_keys(path, t, _OBJECT_KEYS)
         if "material" in t:

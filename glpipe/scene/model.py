@@ -443,10 +443,75 @@ class Light:
 
 
 # ------------------------------------------------------------------------- camera
+PROJECTIONS = ("perspective", "orthographic")
+AXES = ("opengl", "opencv")
+# OpenCV camera axes (x right, y down, z forward) -> OpenGL eye axes (x right, y up, z
+# backward): a sign flip of y and z, exact in any precision.
+OPENCV_TO_OPENGL = np.diag([1.0, -1.0, -1.0, 1.0])
+# How far a pose's 3x3 may be from a rotation (max |R^T R - I|): poses stored in float32
+# (calibration files, NeRF-style transforms) are off by a few 2^-24; a pose with scale or
+# shear would change the eye-space distances the lighting uses, so it is refused.
+POSE_TOLERANCE = 1e-5
+
+
+def _matrix(name: str, value, rows: int, cols: int) -> tuple:
+    """A rows x cols matrix (nested lists, tuples or an array) as a tuple of row tuples."""
+    if isinstance(value, (str, bytes, dict)):
+        raise SceneError(f"{name} must be a {rows}x{cols} matrix (a list of {rows} rows of {cols} "
+                         f"numbers), got {value!r:.80}")
+    try:
+        a = np.asarray(value, dtype=object)
+    except (TypeError, ValueError):
+        a = None
+    if a is None or a.shape != (rows, cols):
+        shape = "" if a is None else f" of shape {a.shape}"
+        raise SceneError(f"{name} must be a {rows}x{cols} matrix (a list of {rows} rows of {cols} "
+                         f"numbers), got {value!r:.80}{shape}")
+    return tuple(tuple(_finite(f"{name}[{i}][{j}]", a[i, j]) for j in range(cols))
+                 for i in range(rows))
+
+
+def _affine_row(name: str, m: np.ndarray) -> None:
+    if not np.array_equal(m[3], [0.0, 0.0, 0.0, 1.0]):
+        raise SceneError(f"{name} must have the last row [0, 0, 0, 1] (an affine transform), got "
+                         f"{m[3].tolist()}")
+
+
+def _rigid_view(name: str, m: np.ndarray, world_to_camera: bool) -> np.ndarray:
+    """Check that ``m`` is a rigid pose and return world -> camera (its own axes)."""
+    _affine_row(name, m)
+    r = m[:3, :3]
+    off = float(np.abs(r.T @ r - np.eye(3)).max())
+    if off > POSE_TOLERANCE or np.linalg.det(r) < 0:
+        raise SceneError(f"{name} must have a rotation as its upper 3x3 (orthonormal, determinant "
+                         f"+1: a camera pose has no scale, shear or mirroring), got one {off:.3g} "
+                         f"from orthonormal with determinant {np.linalg.det(r):.3g}")
+    if world_to_camera:
+        return m.copy()
+    view = np.eye(4)
+    view[:3, :3] = r.T                       # the exact inverse of a rotation
+    view[:3, 3] = -(r.T @ m[:3, 3])
+    return view
+
+
 @dataclass(frozen=True)
 class Camera:
     """Look-at camera: eye, target, up in world space; vertical field of view in
-    degrees; near and far clip distances (> 0) along the view direction."""
+    degrees; near and far clip distances (> 0) along the view direction.
+
+    projection:      "perspective", or "orthographic": parallel projection of a view
+                     volume ``ortho_height`` world units high (and ortho_height x aspect wide),
+                     centred on the view axis
+    camera_to_world / world_to_camera: a 4x4 pose (give at most one) instead of eye,
+                     target and up, which are then derived from it; ``axes`` says the
+                     camera's own axes in it: "opengl" (x right, y up, looking down -z) or
+                     "opencv" (x right, y down, looking down +z)
+    intrinsics:      (fx, fy, cx, cy) in pixels, OpenCV's pinhole K for an image of
+                     ``intrinsics_size`` (width, height): pixel (u, v) (column u, row v from
+                     the top) has its centre at (u, v); fov_y is derived from fy. Without a
+                     pose the camera sits at the world origin in OpenCV axes. Use
+                     ``Camera.from_intrinsics`` and ``Camera.from_pose``.
+    """
 
     eye: tuple = (0.0, 0.0, 4.0)
     target: tuple = (0.0, 0.0, 0.0)
@@ -454,8 +519,51 @@ class Camera:
     fov_y: float = 45.0
     near: float = 0.1
     far: float = 100.0
+    projection: str = "perspective"
+    ortho_height: float = 2.0
+    camera_to_world: tuple | None = None
+    world_to_camera: tuple | None = None
+    axes: str | None = None              # None: "opencv" with intrinsics, else "opengl"
+    intrinsics: tuple | None = None
+    intrinsics_size: tuple | None = None
 
     def __post_init__(self):
+        _choice("camera.projection", self.projection, PROJECTIONS)
+        oh = _finite("camera.ortho_height", self.ortho_height)
+        if oh <= 0:
+            raise SceneError(f"camera.ortho_height must be > 0 (the orthographic view volume's "
+                             f"height in world units), got {oh}")
+        object.__setattr__(self, "ortho_height", oh)
+        if self.intrinsics is not None:
+            self._check_intrinsics()
+        elif self.intrinsics_size is not None:
+            raise SceneError("camera.intrinsics_size is the image size of camera.intrinsics; give "
+                             "both or neither")
+        if self.axes is not None:
+            _choice("camera.axes", self.axes, AXES)
+        if self.camera_to_world is not None and self.world_to_camera is not None:
+            raise SceneError("camera: give camera_to_world or world_to_camera, not both (one is "
+                             "the other's inverse)")
+        view = None
+        axes = self.axes or ("opencv" if self.intrinsics is not None else "opengl")
+        for key, w2c in (("camera_to_world", False), ("world_to_camera", True)):
+            if getattr(self, key) is not None:
+                m = _matrix(f"camera.{key}", getattr(self, key), 4, 4)
+                object.__setattr__(self, key, m)
+                view = _rigid_view(f"camera.{key}", np.array(m), w2c)
+        if view is None and self.intrinsics is not None:
+            view = np.eye(4)                     # identity extrinsics, OpenCV axes
+        if view is not None:
+            if axes == "opencv":
+                view = OPENCV_TO_OPENGL @ view
+            pose = np.linalg.inv(view)
+            eye = pose[:3, 3]
+            # (+ 0.0: no -0.0 in the derived vectors)
+            object.__setattr__(self, "eye", tuple(float(c) + 0.0 for c in eye))
+            object.__setattr__(self, "target", tuple(float(c) + 0.0 for c in eye - pose[:3, 2]))
+            object.__setattr__(self, "up", tuple(float(c) + 0.0 for c in pose[:3, 1]))
+        # the world -> eye matrix the renderers use (None: look_at of eye, target, up)
+        object.__setattr__(self, "_view", view)
         for k in ("eye", "target", "up"):
             object.__setattr__(self, k, _vec(f"camera.{k}", getattr(self, k), 3))
         _within_world("camera.eye", self.eye)
@@ -471,6 +579,8 @@ class Camera:
         object.__setattr__(self, "fov_y", fov)
         object.__setattr__(self, "near", near)
         object.__setattr__(self, "far", far)
+        if view is not None:
+            return
         view_dir = np.subtract(self.target, self.eye)
         if not np.any(view_dir):
             raise SceneError(f"camera.target must differ from camera.eye, both are {list(self.eye)}")
@@ -480,10 +590,89 @@ class Camera:
             raise SceneError(f"camera.up {list(self.up)} must not be parallel to the view direction "
                              f"(target - eye = {view_dir.tolist()})")
 
+    def _check_intrinsics(self):
+        k = self.intrinsics
+        if isinstance(k, np.ndarray) and k.shape == (3, 3) or (
+                not isinstance(k, (str, bytes, dict)) and hasattr(k, "__len__") and len(k) == 3):
+            m = _matrix("camera.intrinsics", k, 3, 3)
+            if m[0][1] != 0 or m[1][0] != 0 or m[2] != (0.0, 0.0, 1.0):
+                raise SceneError(f"camera.intrinsics K must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] "
+                                 f"(no skew), got {[list(r) for r in m]}")
+            k = (m[0][0], m[1][1], m[0][2], m[1][2])
+        fx, fy, cx, cy = _vec("camera.intrinsics", k, 4)
+        if fx <= 0 or fy <= 0:
+            raise SceneError(f"camera.intrinsics: fx and fy must be > 0 (focal lengths in pixels), "
+                             f"got fx={fx}, fy={fy}")
+        object.__setattr__(self, "intrinsics", (fx, fy, cx, cy))
+        if self.intrinsics_size is None:
+            raise SceneError("camera.intrinsics_size: K is for one image size; give its (width, "
+                             "height) in pixels")
+        size = _items("camera.intrinsics_size", self.intrinsics_size)
+        if len(size) != 2:
+            raise SceneError(f"camera.intrinsics_size must be (width, height), got {list(size)}")
+        object.__setattr__(self, "intrinsics_size", check_size(*size))
+        if self.projection != "perspective":
+            raise SceneError("camera.projection must be perspective with camera.intrinsics (K is a "
+                             "pinhole camera's); drop the intrinsics for an orthographic camera")
+        object.__setattr__(self, "fov_y", math.degrees(2.0 * math.atan2(size[1] / 2.0, fy)))
+
+    @classmethod
+    def from_intrinsics(cls, fx, fy=None, cx=None, cy=None, width=None, height=None,
+                        near: float = 0.1, far: float = 100.0, pose=None, *,
+                        world_to_camera=None, axes: str = "opencv") -> "Camera":
+        """A pinhole camera from OpenCV intrinsics: ``fx, fy, cx, cy`` in pixels, or a 3x3 K
+        as ``fx`` (then leave fy, cx, cy out), for an image ``width`` x ``height``.
+
+        OpenCV's conventions: camera axes x right, y down, z forward; pixel (u, v) (column
+        u, row v counted from the top) has its centre at (u, v), so a camera-space point
+        (X, Y, Z) lands at u = fx X/Z + cx, v = fy Y/Z + cy. ``pose`` is the camera-to-world
+        4x4 (where the camera is), or give ``world_to_camera`` (the extrinsics [R | t]);
+        ``axes`` says the camera axes those use. With neither, the camera sits at the world
+        origin in OpenCV axes (identity extrinsics). Render at width x height: the scene
+        takes that size, and another size is an error (K is in pixels of this image).
+        """
+        if fy is None and cx is None and cy is None:
+            k = fx
+        else:
+            if None in (fy, cx, cy):
+                raise SceneError("Camera.from_intrinsics: give fx, fy, cx and cy, or a 3x3 K alone")
+            k = (fx, fy, cx, cy)
+        if width is None or height is None:
+            raise SceneError("Camera.from_intrinsics: give the image width and height K is for")
+        return cls(near=near, far=far, camera_to_world=pose, world_to_camera=world_to_camera,
+                   axes=axes, intrinsics=k, intrinsics_size=(width, height))
+
+    @classmethod
+    def from_pose(cls, camera_to_world=None, world_to_camera=None, axes: str = "opengl",
+                  **kw) -> "Camera":
+        """A camera placed by a 4x4 pose: ``camera_to_world`` (the camera's position and
+        orientation in the world) or ``world_to_camera`` (the view matrix, its inverse),
+        exactly one. ``axes``: "opengl" (the camera looks down its -z, y up) or "opencv" (it
+        looks down +z, y down). Other keywords (fov_y, near, far, projection, ...) as for
+        ``Camera``."""
+        if (camera_to_world is None) == (world_to_camera is None):
+            raise SceneError("Camera.from_pose: give exactly one of camera_to_world or "
+                             "world_to_camera")
+        return cls(camera_to_world=camera_to_world, world_to_camera=world_to_camera,
+                   axes=axes, **kw)
+
     def view_matrix(self) -> np.ndarray:
+        view = self.__dict__.get("_view")
+        if view is not None:
+            return view.copy()
         return transforms.look_at(self.eye, self.target, self.up)
 
     def projection_matrix(self, width: int, height: int) -> np.ndarray:
+        if self.intrinsics is not None:
+            if (width, height) != self.intrinsics_size:
+                w, h = self.intrinsics_size
+                raise SceneError(f"camera.intrinsics are for a {w}x{h} image, not {width}x{height}: "
+                                 f"render at {w}x{h}, or scale fx, cx by the width ratio and fy, cy "
+                                 "by the height ratio for the new size")
+            return transforms.intrinsics_projection(*self.intrinsics, width, height,
+                                                    self.near, self.far)
+        if self.projection == "orthographic":
+            return transforms.orthographic(self.ortho_height, width / height, self.near, self.far)
         return transforms.perspective(self.fov_y, width / height, self.near, self.far)
 
 
@@ -493,7 +682,9 @@ class Object:
     """A mesh drawn with a material, a model transform and per-object pipeline options.
 
     The model transform scales (a number or [sx, sy, sz]), then rotates by ``rotate``
-    degrees about x, then y, then z, then translates.
+    degrees about x, then y, then z, then translates. Or ``model``: the object -> world
+    4x4 matrix itself (rows of the matrix that multiplies column vectors, translation in
+    the last column, last row [0, 0, 0, 1]), instead of translate, rotate and scale.
     """
 
     mesh: Mesh
@@ -507,6 +698,7 @@ class Object:
     two_sided: bool = False
     depth_func: str = "less"
     textures: tuple = ()
+    model: tuple | None = None
 
     def __post_init__(self):
         if not isinstance(self.mesh, Mesh):
@@ -532,7 +724,10 @@ class Object:
         if any(c == 0 for c in s):
             raise SceneError(f"object.scale must not have a zero component, got {list(s)}")
         object.__setattr__(self, "scale", s)
-        self._check_transform()
+        if self.model is not None:
+            self._check_model()
+        else:
+            self._check_transform()
         _choice("object.shading", self.shading, SHADING_MODES)
         _choice("object.interpolation", self.interpolation, INTERPOLATIONS)
         if self.cull is None:
@@ -543,7 +738,32 @@ class Object:
         _choice("object.depth_func", self.depth_func, DEPTH_FUNCS)
 
     def model_matrix(self) -> np.ndarray:
+        if self.model is not None:
+            return np.array(self.model, dtype=np.float64)
         return transforms.model_matrix(self.translate, self.rotate, self.scale)
+
+    def _check_model(self):
+        """The checks of ``_check_transform`` for a matrix given whole: its 3x3's singular
+        values (from an SVD; for translate/rotate/scale they are |scale|) and its reach."""
+        if (self.translate, self.rotate, self.scale) != ((0.0,) * 3, (0.0,) * 3, (1.0,) * 3):
+            raise SceneError("object.model must not be given with translate, rotate or scale (the "
+                             "matrix is the whole object -> world transform): give one or the other")
+        m = _matrix("object.model", self.model, 4, 4)
+        object.__setattr__(self, "model", m)
+        a = np.array(m)
+        _affine_row("object.model", a)
+        sigma = np.linalg.svd(a[:3, :3], compute_uv=False)
+        problem = transforms.stretch_problem(sigma)
+        if problem:
+            raise SceneError(f"object.model 3x3 part, with singular values "
+                             f"{[float(f'{v:.3g}') for v in sigma]}, {problem}")
+        spread = float(sigma.max()) * self.mesh.radius
+        shift = float(np.linalg.norm(a[:3, 3]))
+        if shift + spread > transforms.WORLD_LIMIT:
+            raise SceneError(f"object.model puts mesh {self.mesh.name!r} (radius {self.mesh.radius:.3g}) "
+                             f"up to {shift + spread:.3g} from the origin, beyond "
+                             f"{transforms.WORLD_LIMIT:.3g} (2^61): the renderers light in float32, "
+                             "where eye-space distances that large overflow when squared")
 
     def _check_transform(self):
         """Refuse a transform the float32 renderers cannot carry out (see
@@ -565,15 +785,16 @@ class Object:
 # -------------------------------------------------------------------------- scene
 @dataclass(frozen=True, eq=False)
 class Scene:
-    """Everything a render needs. ``width``/``height`` are the default image size."""
+    """Everything a render needs. ``width``/``height`` are the default image size: by
+    default the camera's intrinsics_size when it has intrinsics (which must match), else 512."""
 
     objects: tuple = ()
     lights: tuple = ()
     camera: Camera = Camera()
     background: tuple = (0.0, 0.0, 0.0)
     global_ambient: tuple = (0.0, 0.0, 0.0)
-    width: int = 512
-    height: int = 512
+    width: int | None = None
+    height: int | None = None
     name: str = "scene"
     description: str = ""
 
@@ -595,10 +816,19 @@ class Scene:
         for i, li in enumerate(self.lights):
             if not isinstance(li, Light):
                 raise SceneError(f"lights[{i}] must be a Light, got {type(li).__name__}")
-        w, h = check_size(self.width, self.height)
+        size = self.camera.intrinsics_size or (DEFAULT_SIZE, DEFAULT_SIZE)
+        w, h = check_size(size[0] if self.width is None else self.width,
+                          size[1] if self.height is None else self.height)
+        if self.camera.intrinsics_size not in (None, (w, h)):
+            cw, ch = self.camera.intrinsics_size
+            raise SceneError(f"scene size {w}x{h} differs from the {cw}x{ch} image of "
+                             "camera.intrinsics (K is in that image's pixels): leave width and "
+                             f"height out, give {cw}x{ch}, or scale K to the new size")
         object.__setattr__(self, "width", w)
         object.__setattr__(self, "height", h)
 
+
+DEFAULT_SIZE = 512
 
 # No driver renders larger than this per side (GL_MAX_VIEWPORT_DIMS of current ones is
 # 16384 or 32768); the GL path also checks its own driver's limit.

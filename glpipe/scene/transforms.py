@@ -65,6 +65,32 @@ def perspective(fov_y_deg: float, aspect: float, near: float, far: float) -> np.
     return np.array([[f / aspect, 0, 0, 0], [0, f, 0, 0], [0, 0, a, b], [0, 0, -1.0, 0]])
 
 
+def intrinsics_projection(fx: float, fy: float, cx: float, cy: float, width: int, height: int,
+                          near: float, far: float) -> np.ndarray:
+    """Eye -> clip for OpenCV intrinsics (pixels) of a width x height image: an asymmetric
+    frustum (glFrustum's third column) when the principal point is off centre.
+
+    OpenCV's pixel (u, v), v counted from the top, has its centre at (u, v); GL's window
+    pixel centres sit at +0.5 with y up, so K's (u, v) is window (u + 0.5, height - v - 0.5):
+    x_ndc = 2 (u + 0.5) / width - 1 and y_ndc = 1 - 2 (v + 0.5) / height, with
+    u = fx X/Z + cx, v = fy Y/Z + cy, and OpenCV's camera (X, Y, Z) = (x, -y, -z) of eye
+    space. Depth as ``perspective``.
+    """
+    a = -(far + near) / (far - near)
+    b = -2.0 * far * near / (far - near)
+    return np.array([[2.0 * fx / width, 0, 1.0 - 2.0 * (cx + 0.5) / width, 0],
+                     [0, 2.0 * fy / height, 2.0 * (cy + 0.5) / height - 1.0, 0],
+                     [0, 0, a, b], [0, 0, -1.0, 0]])
+
+
+def orthographic(height: float, aspect: float, near: float, far: float) -> np.ndarray:
+    """Eye -> clip (glOrtho) of a view volume ``height`` high and height x aspect wide,
+    centred on the view axis, from ``near`` to ``far`` along -z. Clip w is 1: depth is
+    linear in z_eye, z_ndc = (-2 z_eye - (far + near)) / (far - near)."""
+    return np.array([[2.0 / (height * aspect), 0, 0, 0], [0, 2.0 / height, 0, 0],
+                     [0, 0, -2.0 / (far - near), -(far + near) / (far - near)], [0, 0, 0, 1.0]])
+
+
 def normal_matrix(modelview: np.ndarray) -> np.ndarray:
     """M^-T of the modelview's upper 3x3, which keeps normals perpendicular under non-uniform
     scale, times the power of two that brings its largest entry into [0.5, 1).
@@ -79,12 +105,15 @@ def normal_matrix(modelview: np.ndarray) -> np.ndarray:
     return np.ldexp(m, -int(exponent))
 
 
-def linear_depth(depth_window, near: float, far: float):
+def linear_depth(depth_window, near: float, far: float, orthographic: bool = False):
     """Invert the pseudodepth: window depth in [0, 1] -> positive eye-space distance -z_eye.
 
-    ``depth_window`` = 1 (nothing drawn) maps to ``far``.
+    ``depth_window`` = 1 (nothing drawn) maps to ``far``. ``orthographic``: the depth of
+    ``orthographic()``, linear in z_eye, so the distance is near + d (far - near).
     """
     d = np.asarray(depth_window, dtype=np.float64)
+    if orthographic:
+        return near + d * (far - near)
     z_ndc = 2.0 * d - 1.0
     return (2.0 * far * near) / ((far + near) - z_ndc * (far - near))
 
