@@ -185,7 +185,7 @@ def _matrix4(path, value):
 
 
 def _intrinsics(path, value):
-    if isinstance(value, list) and len(value) == 3:
+    if isinstance(value, list) and len(value) == 3 and all(isinstance(r, list) for r in value):
         return tuple(_vector(f"{path}[{i}]", row) for i, row in enumerate(value))
     if isinstance(value, list) and len(value) == 4:
         return _vector(path, value, n=4)
