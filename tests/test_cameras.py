@@ -219,6 +219,19 @@ def test_orthographic_both_backends_agree():
     assert_agree(ortho_scene(), W, H)
 
 
+def test_clipped_by_an_asymmetric_frustum_and_an_orthographic_box_both_agree():
+    """Objects cut by the near plane and the frustum's sides (the clipping path, and float
+    culling in the clipped batches) under an off-centre K and an orthographic volume."""
+    objects = (Object(primitives.sphere(24, 12), MATERIAL_PRESETS["red_plastic"], shading="phong",
+                      scale=1.2),
+               Object(primitives.plane(), MATERIAL_PRESETS["plastic"], translate=(0, -1, 0), scale=6))
+    view = transforms.look_at((0.3, 0.4, 1.6), (0, 0, 0), (0, 1, 0))
+    cam = Camera.from_intrinsics(**K, width=W, height=H, near=0.6, far=8.0, world_to_camera=CV @ view)
+    assert_agree(Scene(objects=objects, lights=LIGHTS, camera=cam))
+    ortho = Camera(eye=(0.3, 0.4, 1.6), projection="orthographic", ortho_height=1.5, near=1.0, far=3.0)
+    assert_agree(Scene(objects=objects, lights=LIGHTS, camera=ortho), W, H)
+
+
 def test_orthographic_and_perspective_of_one_scene_differ_and_both_agree():
     ortho = ortho_scene()
     persp = dataclasses.replace(ortho, camera=dataclasses.replace(ortho.camera, projection="perspective"))
