@@ -31,7 +31,8 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
     instead of the shipped ones (GL backends only). ``depth_only`` writes no colour.
     ``camera`` renders the scene through that camera instead of its own (scenes are
     immutable: this is ``dataclasses.replace(scene, camera=camera)``, so meshes and
-    textures the renderer holds for the scene's objects are reused).
+    textures the renderer holds for the scene's objects are reused); a camera with
+    intrinsics brings its image size (``Camera.from_intrinsics``).
     """
     if camera is not None:
         if not isinstance(camera, Camera):

@@ -147,6 +147,10 @@ def test_intrinsics_size_is_the_image_size():
         Camera.from_intrinsics(-1.0, 1.0, 0.0, 0.0, 10, 10)
     with pytest.raises(SceneError, match="no skew"):
         Camera.from_intrinsics([[1.0, 0.5, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], width=10, height=10)
+    with pytest.raises(SceneError, match=r"camera.intrinsics .* give 2 fx / width = 6.25e-32, beyond"):
+        Camera.from_intrinsics(1e-30, 1.0, 0.0, 0.0, 32, 32)
+    with pytest.raises(SceneError, match=r"camera.intrinsics .* give 2 \(cy \+ 0.5\) / height = 2e\+38"):
+        Camera.from_intrinsics(1.0, 1.0, 0.0, 1e38, 1, 1)
     with pytest.raises(SceneError, match="projection must be perspective"):
         Camera(intrinsics=(1, 1, 0, 0), intrinsics_size=(10, 10), projection="orthographic")
 
@@ -206,6 +210,10 @@ def test_pose_errors_name_the_key():
         Camera.from_pose(np.eye(4), axes="vulkan")
     with pytest.raises(SceneError, match=r"camera.camera_to_world must be a 4x4 matrix"):
         Camera.from_pose(np.eye(3))
+    far = np.eye(4)
+    far[2, 3] = 2.0 ** 62
+    with pytest.raises(SceneError, match=r"camera.world_to_camera places the camera at \[0.0, 0.0, -4.61e\+18\]"):
+        Camera.from_pose(world_to_camera=far)
 
 
 # ----------------------------------------------------------------- orthographic
@@ -289,6 +297,11 @@ def test_orthographic_errors():
         Camera(projection="ortho")
     with pytest.raises(SceneError, match="camera.ortho_height must be > 0"):
         Camera(projection="orthographic", ortho_height=0)
+    with pytest.raises(SceneError, match="camera.ortho_height must be within 2\\^-100 to 2\\^100"):
+        Camera(projection="orthographic", ortho_height=5e-324)
+    # (found by tests/test_fuzz.py: the projection divided by tan(fov_y/2) = 0)
+    with pytest.raises(SceneError, match="camera.fov_y 5e-324 degrees is too narrow"):
+        Camera(fov_y=5e-324)
 
 
 # ------------------------------------------------------------------ model matrix

@@ -363,6 +363,12 @@ _VALID_BY_KIND = {
     "true | false": st.booleans(),
     "number or [sx, sy, sz], non-zero": st.one_of(st.floats(-3.0, 3.0), _vec(3, -3.0, 3.0)),
     "[repeat_s, repeat_t]": _vec(2, -8.0, 8.0),
+    # poses and model matrices: a rigid one (identity rotation), or any 4 rows of 4
+    "4x4 matrix [[a, b, c, d], ...], row by row": st.one_of(
+        _vec(3, -10.0, 10.0).map(lambda t: [[1.0, 0.0, 0.0, t[0]], [0.0, 1.0, 0.0, t[1]],
+                                            [0.0, 0.0, 1.0, t[2]], [0.0, 0.0, 0.0, 1.0]]),
+        st.lists(_vec(4, -3.0, 3.0), min_size=4, max_size=4)),
+    "[fx, fy, cx, cy] or [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]": _vec(4, -10.0, 600.0),
 }
 
 
@@ -848,6 +854,18 @@ def _vecs(n, lo=-10.0, hi=10.0):
                               max_size=n))
 
 
+def _matrices(n):
+    """n x n matrices: a rigid one (a rotation about z and a translation; for n = 3 a K),
+    any rows of floats, arrays, or rows of the wrong length."""
+    def rigid(a, t):
+        c, s_ = math.cos(a), math.sin(a)
+        m = [[c, -s_, 0.0, t[0]], [s_, c, 0.0, t[1]], [0.0, 0.0, 1.0, t[2]], [0.0, 0.0, 0.0, 1.0]]
+        return m if n == 4 else [[abs(t[0]) + 1, 0.0, t[1]], [0.0, abs(t[2]) + 1, t[0]], [0.0, 0.0, 1.0]]
+    return st.one_of(st.builds(rigid, st.floats(-7, 7), _vec(3, -20, 20)),
+                     st.lists(_vecs(n, -3, 3), min_size=n, max_size=n),
+                     hnp.arrays(np.float64, (n, n)), st.lists(_vecs(n - 1), min_size=n, max_size=n))
+
+
 def _num(lo=-200.0, hi=200.0):
     return st.one_of(st.floats(lo, hi), st.integers(int(lo), int(hi)),
                      st.sampled_from([1e308, 1e-308, 5e-324, -0.0, 180.0, 90.0]), st.floats())
@@ -920,7 +938,16 @@ API_CASES = {
                               "attenuation": _or_weird(_vecs(3, -0.5, 2.0))})),
     "Camera": (Camera, _kwargs({"eye": _or_weird(_vecs(3)), "target": _or_weird(_vecs(3)),
                                 "up": _or_weird(_vecs(3)), "fov_y": _or_weird(_num(-10, 200)),
-                                "near": _or_weird(_num(-1, 10)), "far": _or_weird(_num(-1, 1000))})),
+                                "near": _or_weird(_num(-1, 10)), "far": _or_weird(_num(-1, 1000)),
+                                "projection": _or_weird(st.sampled_from(["perspective", "orthographic"])),
+                                "ortho_height": _or_weird(_num(-1, 10)),
+                                "camera_to_world": st.one_of(st.none(), _or_weird(_matrices(4))),
+                                "world_to_camera": st.one_of(st.none(), _or_weird(_matrices(4))),
+                                "axes": st.one_of(st.none(), _or_weird(st.sampled_from(["opengl", "opencv"]))),
+                                "intrinsics": st.one_of(st.none(), _or_weird(st.one_of(
+                                    _vecs(4, -5, 40), _matrices(3)))),
+                                "intrinsics_size": st.one_of(st.none(), _or_weird(st.sampled_from(
+                                    [(16, 16), (8, 16), [16, 16], (0, 16), (16,), (16.0, 16)])))})),
     "Texture": (Texture, st.fixed_dictionaries({
         "source": _or_weird(st.sampled_from(list(PROCEDURAL_TEXTURES) + ["img.png", "Checker", ""])),
     }, optional={
@@ -947,6 +974,7 @@ API_CASES = {
         "cull": st.one_of(st.none(), _or_weird(st.sampled_from(CULL_MODES))),
         "two_sided": _or_weird(st.booleans()), "depth_func": _or_weird(st.sampled_from(DEPTH_FUNCS)),
         "textures": _or_weird(st.lists(st.sampled_from(_TEXTURES), max_size=3)),
+        "model": st.one_of(st.none(), _or_weird(_matrices(4))),
     }).map(lambda kw: {"mesh": _SPHERE, **kw})),
     "Scene": (Scene, _kwargs({
         "objects": _or_weird(st.lists(st.sampled_from([Object(_SPHERE),
@@ -1014,6 +1042,7 @@ def check_constructed(name, thing):
         for k in ("eye", "target", "up"):
             _finite_tuple(getattr(thing, k), 3)
         assert 0 < thing.fov_y < 180 and 0 < thing.near < thing.far
+        assert thing.ortho_height > 0 and np.isfinite(thing.view_matrix()).all()
     elif name == "Texture":
         _finite_tuple(thing.scale, 2)
         assert isinstance(thing.source, str)

@@ -452,6 +452,9 @@ OPENCV_TO_OPENGL = np.diag([1.0, -1.0, -1.0, 1.0])
 # (calibration files, NeRF-style transforms) are off by a few 2^-24; a pose with scale or
 # shear would change the eye-space distances the lighting uses, so it is refused.
 POSE_TOLERANCE = 1e-5
+# Projection matrix entries (1/tan(fov_y/2), 2/ortho_height, 2 fx/width, ...) must stay far
+# inside float32, beyond any aspect ratio (at most 2^15): within 2^-100..2^100 they do.
+PROJECTION_LIMIT = 2.0 ** 100
 
 
 def _matrix(name: str, value, rows: int, cols: int) -> tuple:
@@ -533,6 +536,9 @@ class Camera:
         if oh <= 0:
             raise SceneError(f"camera.ortho_height must be > 0 (the orthographic view volume's "
                              f"height in world units), got {oh}")
+        if not 1 / PROJECTION_LIMIT <= oh <= PROJECTION_LIMIT:
+            raise SceneError(f"camera.ortho_height must be within 2^-100 to 2^100 (its projection "
+                             f"matrix is float32), got {oh}")
         object.__setattr__(self, "ortho_height", oh)
         if self.intrinsics is not None:
             self._check_intrinsics()
@@ -551,6 +557,14 @@ class Camera:
                 m = _matrix(f"camera.{key}", getattr(self, key), 4, 4)
                 object.__setattr__(self, key, m)
                 view = _rigid_view(f"camera.{key}", np.array(m), w2c)
+                position = -(view[:3, :3].T @ view[:3, 3])
+                d = float(np.linalg.norm(position))
+                if d > transforms.WORLD_LIMIT:
+                    raise SceneError(f"camera.{key} places the camera at "
+                                     f"{[float(f'{c:.3g}') + 0.0 for c in position]}, {d:.3g} from the "
+                                     f"origin, beyond {transforms.WORLD_LIMIT:.3g} (2^61): the renderers "
+                                     "light in float32, where eye-space distances that large overflow "
+                                     "when squared")
         if view is None and self.intrinsics is not None:
             view = np.eye(4)                     # identity extrinsics, OpenCV axes
         if view is not None:
@@ -570,6 +584,10 @@ class Camera:
         fov = _finite("camera.fov_y", self.fov_y)
         if not 0.0 < fov < 180.0:
             raise SceneError(f"camera.fov_y must be in (0, 180) degrees, got {fov}")
+        if math.tan(math.radians(fov) / 2.0) < 1 / PROJECTION_LIMIT:
+            raise SceneError(f"camera.fov_y {fov} degrees is too narrow: its projection (1/tan(fov_y/2) "
+                             f"> 2^100) overflows the float32 renderers; use at least "
+                             f"{math.degrees(2 * math.atan(1 / PROJECTION_LIMIT)):.3g} degrees")
         near = _finite("camera.near", self.near)
         far = _finite("camera.far", self.far)
         if near <= 0:
@@ -611,6 +629,16 @@ class Camera:
         if len(size) != 2:
             raise SceneError(f"camera.intrinsics_size must be (width, height), got {list(size)}")
         object.__setattr__(self, "intrinsics_size", check_size(*size))
+        w, h = self.intrinsics_size
+        # the focal terms may be neither huge nor tiny; the principal point's, not huge
+        for what, v, lo in (("2 fx / width", 2 * fx / w, 1 / PROJECTION_LIMIT),
+                            ("2 fy / height", 2 * fy / h, 1 / PROJECTION_LIMIT),
+                            ("2 (cx + 0.5) / width", 2 * (cx + 0.5) / w, 0.0),
+                            ("2 (cy + 0.5) / height", 2 * (cy + 0.5) / h, 0.0)):
+            if abs(v) > PROJECTION_LIMIT or abs(v) < lo:
+                raise SceneError(f"camera.intrinsics {[fx, fy, cx, cy]} for a {w}x{h} image give "
+                                 f"{what} = {v:.3g}, beyond 2^-100..2^100: the float32 projection "
+                                 "matrix cannot hold it; check the units (pixels)")
         if self.projection != "perspective":
             raise SceneError("camera.projection must be perspective with camera.intrinsics (K is a "
                              "pinhole camera's); drop the intrinsics for an orthographic camera")
