@@ -133,16 +133,43 @@ def test_off_centre_principal_point_both_backends_agree():
         assert abs(cols.mean() - K["cx"]) < 0.05 and abs(rows.mean() - K["cy"]) < 0.05
 
 
-def test_intrinsics_size_is_the_image_size():
-    cam = Camera.from_intrinsics(**K, width=W, height=H)
-    scene = Scene(camera=cam)
-    with pytest.raises(SceneError, match=r"camera.intrinsics are for a 160x120 image, not 80x60"):
-        glpipe.render(scene, 80, 60, backend="reference")
-    with pytest.raises(SceneError, match=r"scene size 512x512 differs from the 160x120 image"):
-        Scene(camera=cam, width=512, height=512)
+def test_intrinsics_size_is_the_default_and_another_size_rescales_k(backend):
+    """K is for W x H: the scene takes that size; at another size K is rescaled about the
+    pixel edges (fx' = fx s, cx' = (cx + 0.5) s - 0.5), the same as that K given by hand."""
+    w2c = CV @ transforms.look_at((0, 0.3, 4), (0, 0, 0), (0, 1, 0))
+    cam = Camera.from_intrinsics(**K, width=W, height=H, near=0.5, far=20.0, world_to_camera=w2c)
+    scene = Scene(objects=two_objects(), lights=LIGHTS, camera=cam)
+    assert (scene.width, scene.height) == (W, H)
+    s = 0.5
+    halved = Camera.from_intrinsics(K["fx"] * s, K["fy"] * s, (K["cx"] + 0.5) * s - 0.5,
+                                    (K["cy"] + 0.5) * s - 0.5, W // 2, H // 2, near=0.5, far=20.0,
+                                    world_to_camera=w2c)
+    np.testing.assert_array_equal(cam.projection_matrix(W // 2, H // 2).astype(np.float32),
+                                  halved.projection_matrix(W // 2, H // 2).astype(np.float32))
+    a = glpipe.render(scene, W // 2, H // 2, backend=backend)
+    b = glpipe.render(dataclasses.replace(scene, camera=halved, width=None, height=None), backend=backend)
+    assert (b.width, b.height) == (W // 2, H // 2)
+    assert np.array_equal(a.color, b.color) and (a.color[..., 3] > 0).any()
     # a camera override brings its size along
-    frame = glpipe.render(Scene(objects=two_objects()), camera=cam, backend="reference")
+    frame = glpipe.render(Scene(objects=two_objects()), camera=cam, backend=backend)
     assert (frame.width, frame.height) == (W, H)
+
+
+def test_rescaled_k_projects_points_like_opencv():
+    """At twice the size, a point K puts at (u, v) lands at ((u + 0.5) 2 - 0.5, ...)."""
+    rng = np.random.default_rng(8)
+    pts = np.column_stack([rng.uniform(-2, 2, 100), rng.uniform(-1.5, 1.5, 100), rng.uniform(2, 9, 100)])
+    cam = Camera.from_intrinsics(**K, width=W, height=H, near=0.5, far=20.0)
+    scene = Scene(objects=[Object(point_mesh(pts.astype(np.float32)))], camera=cam,
+                  width=2 * W, height=2 * H)
+    xy, (X, Y, Z) = snapped_window(scene)[0], snapped_window(scene)[1].T
+    u = (K["fx"] * X / Z + K["cx"] + 0.5) * 2 - 0.5
+    v = (K["fy"] * Y / Z + K["cy"] + 0.5) * 2 - 0.5
+    assert np.abs(xy[:, 0] - 256 * u).max() <= 1
+    assert np.abs(xy[:, 1] - 256 * (2 * H - 1 - v)).max() <= 1
+
+
+def test_intrinsics_errors():
     with pytest.raises(SceneError, match="fx and fy must be > 0"):
         Camera.from_intrinsics(-1.0, 1.0, 0.0, 0.0, 10, 10)
     with pytest.raises(SceneError, match="no skew"):

@@ -255,8 +255,8 @@ _CAMERA_KEYS = {
                      "Height of the orthographic view volume, world units."),
     "camera_to_world": (MATRIX4, None, "The camera's pose, instead of eye/target/up: its axes "
                         "(see axes) and position in world space; a rotation and a translation."),
-    "world_to_camera": (MATRIX4, None, "The inverse pose (the view matrix, OpenCV's extrinsics "
-                        "[R | t]), instead of camera_to_world."),
+    "world_to_camera": (MATRIX4, None, "The inverse pose (the view matrix; OpenCV's extrinsics "
+                        "R and t), instead of camera_to_world."),
     "axes": (_choice_kind(AXES), None, "The camera axes of the pose: opengl (x right, y up, looks "
              "down -z) or opencv (x right, y down, looks down +z); default opencv with intrinsics, "
              "else opengl."),

@@ -656,8 +656,9 @@ class Camera:
         (X, Y, Z) lands at u = fx X/Z + cx, v = fy Y/Z + cy. ``pose`` is the camera-to-world
         4x4 (where the camera is), or give ``world_to_camera`` (the extrinsics [R | t]);
         ``axes`` says the camera axes those use. With neither, the camera sits at the world
-        origin in OpenCV axes (identity extrinsics). Render at width x height: the scene
-        takes that size, and another size is an error (K is in pixels of this image).
+        origin in OpenCV axes (identity extrinsics). A scene with this camera renders at
+        width x height by default; at another size K is rescaled to it (the same view; see
+        ``projection_matrix``).
         """
         if fy is None and cx is None and cy is None:
             k = fx
@@ -692,12 +693,11 @@ class Camera:
 
     def projection_matrix(self, width: int, height: int) -> np.ndarray:
         if self.intrinsics is not None:
-            if (width, height) != self.intrinsics_size:
-                w, h = self.intrinsics_size
-                raise SceneError(f"camera.intrinsics are for a {w}x{h} image, not {width}x{height}: "
-                                 f"render at {w}x{h}, or scale fx, cx by the width ratio and fy, cy "
-                                 "by the height ratio for the new size")
-            return transforms.intrinsics_projection(*self.intrinsics, width, height,
+            # At another size K is rescaled about the pixel edges (fx' = fx W'/W,
+            # cx' = (cx + 0.5) W'/W - 0.5, and so for y), which leaves every entry of the
+            # projection as it is at the size K is for: the same view, stretched if the
+            # aspect ratio changes.
+            return transforms.intrinsics_projection(*self.intrinsics, *self.intrinsics_size,
                                                     self.near, self.far)
         if self.projection == "orthographic":
             return transforms.orthographic(self.ortho_height, width / height, self.near, self.far)
@@ -814,7 +814,7 @@ class Object:
 @dataclass(frozen=True, eq=False)
 class Scene:
     """Everything a render needs. ``width``/``height`` are the default image size: by
-    default the camera's intrinsics_size when it has intrinsics (which must match), else 512."""
+    default the camera's intrinsics_size when it has intrinsics, else 512."""
 
     objects: tuple = ()
     lights: tuple = ()
@@ -847,11 +847,6 @@ class Scene:
         size = self.camera.intrinsics_size or (DEFAULT_SIZE, DEFAULT_SIZE)
         w, h = check_size(size[0] if self.width is None else self.width,
                           size[1] if self.height is None else self.height)
-        if self.camera.intrinsics_size not in (None, (w, h)):
-            cw, ch = self.camera.intrinsics_size
-            raise SceneError(f"scene size {w}x{h} differs from the {cw}x{ch} image of "
-                             "camera.intrinsics (K is in that image's pixels): leave width and "
-                             f"height out, give {cw}x{ch}, or scale K to the new size")
         object.__setattr__(self, "width", w)
         object.__setattr__(self, "height", h)
 
