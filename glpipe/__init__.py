@@ -32,7 +32,8 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
     instead of the shipped ones (GL backends only). ``depth_only`` writes no colour.
     ``camera`` renders the scene through that camera instead of its own (scenes are
     immutable: this is ``dataclasses.replace(scene, camera=camera)``, so meshes and
-    textures the renderer holds for the scene's objects are reused).
+    textures the renderer holds for the scene's objects are reused); a camera with
+    intrinsics brings its image size (``Camera.from_intrinsics``).
     ``passes``: any of "object_id", "face_id", "normal", "texcoord" (``glpipe.frame.PASSES``),
     drawn in the same render and returned as the frame's fields of those names.
     ``samples``: multisample anti-aliasing, 1, 2 or 4 samples per pixel (None: the scene's ``samples``, 1 by default);
@@ -47,7 +48,9 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
             raise SceneError(f"render: camera must be a glpipe.Camera, got {type(camera).__name__}")
         if not isinstance(scene, Scene):
             raise SceneError(f"render: scene must be a glpipe.Scene, got {type(scene).__name__}")
-        scene = dataclasses.replace(scene, camera=camera)
+        # a camera with intrinsics brings its image size (K is in that image's pixels)
+        size = {"width": None, "height": None} if camera.intrinsics_size else {}
+        scene = dataclasses.replace(scene, camera=camera, **size)
     if samples is not None:
         from glpipe.scene.model import check_samples
         samples = check_samples(samples, "render: samples")

@@ -60,6 +60,7 @@ class Frame:
         it, before a two-sided flip or a bump map), normalised; 0 where empty;
       texcoord (H, W, 2) float32, the mesh's (s, t) interpolated perspective-correctly
         (0 for a mesh without texture coordinates, and where empty).
+    projection: the camera's, "perspective" or "orthographic" (how depth maps to distance).
     """
 
     color: np.ndarray
@@ -73,6 +74,7 @@ class Frame:
     face_id: np.ndarray | None = None
     normal: np.ndarray | None = None
     texcoord: np.ndarray | None = None
+    projection: str = "perspective"
 
     @property
     def width(self) -> int:
@@ -85,7 +87,8 @@ class Frame:
     def linear_depth(self) -> np.ndarray:
         """Eye-space distance (-z_eye) per pixel from the pseudodepth; ``far`` where empty."""
         from glpipe.scene.transforms import linear_depth
-        return linear_depth(self.depth, self.near, self.far).astype(np.float32)
+        return linear_depth(self.depth, self.near, self.far,
+                            self.projection == "orthographic").astype(np.float32)
 
     @property
     def mask(self) -> np.ndarray:
