@@ -87,8 +87,13 @@ def material_arrays(material: Material):
 
 
 def phong_lighting(pos_eye: np.ndarray, normal_eye: np.ndarray, material: Material,
-                   lights: Lights, global_ambient: np.ndarray) -> np.ndarray:
-    """(n, 3) eye-space positions and normals -> (n, 3) float32 RGB in [0, 1]."""
+                   lights: Lights, global_ambient: np.ndarray, colors=None) -> np.ndarray:
+    """(n, 3) eye-space positions and normals -> (n, 3) float32 RGB in [0, 1].
+
+    colors: (n, 3) per-vertex colours standing for rho_a and rho_d (lighting.glsl's
+    phong_lighting_rgb), or None for the material's."""
     A, D, S = light_terms(pos_eye, normal_eye, material.shininess, lights)
     rho_a, rho_d, rho_s, emission = material_arrays(material)
+    if colors is not None:
+        rho_a = rho_d = np.asarray(colors, F32)
     return combine_lighting(A, D, S, rho_a, rho_d, rho_s, emission, global_ambient)

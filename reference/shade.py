@@ -59,6 +59,10 @@ def vertex_outputs(draw: DrawCall, prep: Prepared, verts, vin, mesh, slots) -> V
     obj = draw.obj
     parts = []          # (name, array (n, c), mode) with mode object | smooth | linear
     uses = {s.texture.use for s in slots}
+    colors = vin.colors
+    if colors is not None and (obj.shading == "phong" or slots):
+        # applied per fragment (phong_lighting_rgb / textured_material), so handed on
+        parts += [("rgb", colors, "object")]
     if obj.shading == "phong":
         parts += [("pos", verts.pos_eye, "object"), ("normal", verts.normal_eye, "object")]
         if "bump" in uses:
@@ -75,11 +79,11 @@ def vertex_outputs(draw: DrawCall, prep: Prepared, verts, vin, mesh, slots) -> V
             parts += [(k, v, "object") for k, v in (("A_back", Ab), ("D_back", Db), ("S_back", Sb))]
     else:
         front = lighting.phong_lighting(verts.pos_eye, verts.normal_eye, obj.material, prep.lights,
-                                        prep.global_ambient)
+                                        prep.global_ambient, colors)
         parts += [("color", front, "object")]
         if obj.two_sided:      # one-sided objects use the front colour on both sides
             back = lighting.phong_lighting(verts.pos_eye, -verts.normal_eye, obj.material, prep.lights,
-                                           prep.global_ambient)
+                                           prep.global_ambient, colors)
             parts += [("color_back", back, "object")]
     if any(not s.affine for s in slots):
         parts += [("st", vin.texcoords, "smooth")]
@@ -128,18 +132,18 @@ def fragment_colors(draw: DrawCall, prep: Prepared, outs: VertexOutputs, slots, 
         if obj.two_sided:
             normal = np.where(facing, normal, -normal)
         if not slots:
-            return lighting.phong_lighting(col["pos"], normal, obj.material, L, ga)
+            return lighting.phong_lighting(col["pos"], normal, obj.material, L, ga, col.get("rgb"))
         if "tangent_s" in col:
             normal = texture.bump_normal(slots, normal, col["tangent_s"], col["tangent_t"], col["st"],
                                          col["st_affine"])
         rho_a, rho_d, rho_s, emission = texture.textured_material(slots, obj.material, col["st"],
-                                                                  col["st_affine"])
+                                                                  col["st_affine"], col.get("rgb"))
         A, D, S = lighting.light_terms(col["pos"], normal, obj.material.shininess, L)
         return lighting.combine_lighting(A, D, S, rho_a, rho_d, rho_s, emission, ga)
     if not slots:
         return np.where(facing, col["color"], col["color_back"]) if obj.two_sided else col["color"]
     rho_a, rho_d, rho_s, emission = texture.textured_material(slots, obj.material, col["st"],
-                                                              col["st_affine"])
+                                                              col["st_affine"], col.get("rgb"))
     front_c = lighting.combine_lighting(col["A"], col["D"], col["S"], rho_a, rho_d, rho_s, emission, ga)
     if not obj.two_sided:
         return front_c

@@ -119,11 +119,14 @@ def lookup_coords(slot, st_persp: np.ndarray, st_affine: np.ndarray) -> np.ndarr
     return ((st_affine if slot.affine else st_persp) * slot.scale).astype(F32)
 
 
-def textured_material(slots, material, st_persp, st_affine):
+def textured_material(slots, material, st_persp, st_affine, colors=None):
     """The material with its textures applied, per fragment: rho_a, rho_d, rho_s, emission
-    (each (n, 3) float32 or broadcastable)."""
+    (each (n, 3) float32 or broadcastable). colors: (n, 3) vertex colours standing for the
+    material's ambient and diffuse, or None."""
     rho = {"ambient": np.asarray(material.ambient, F32), "diffuse": np.asarray(material.diffuse, F32),
            "specular": np.asarray(material.specular, F32)}
+    if colors is not None:
+        rho["ambient"] = rho["diffuse"] = np.asarray(colors, F32)
     emission = np.asarray(material.emission, F32)
     for slot in slots:
         use = slot.texture.use

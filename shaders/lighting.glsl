@@ -101,3 +101,14 @@ vec3 phong_lighting(vec3 pos_eye, vec3 normal_eye)
     light_terms(pos_eye, normal_eye, A, D, S);
     return combine_lighting(A, D, S, u_mat_ambient, u_mat_diffuse, u_mat_specular, u_mat_emission);
 }
+
+#ifdef VERTEX_COLOR
+// A mesh with per-vertex colours (glpipe defines VERTEX_COLOR for it alone): the colour is both
+// rho_a and rho_d, as GL's colour material with GL_AMBIENT_AND_DIFFUSE.
+vec3 phong_lighting_rgb(vec3 pos_eye, vec3 normal_eye, vec3 rgb)
+{
+    vec3 A, D, S;
+    light_terms(pos_eye, normal_eye, A, D, S);
+    return combine_lighting(A, D, S, rgb, rgb, u_mat_specular, u_mat_emission);
+}
+#endif

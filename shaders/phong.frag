@@ -16,6 +16,9 @@ uniform bool u_two_sided;
 INTERP in vec3 v_pos_eye;
 INTERP in vec3 v_normal_eye;
 smooth in float v_w;
+#ifdef VERTEX_COLOR
+INTERP in vec3 v_rgb;
+#endif
 #ifdef SCREEN_LINEAR
 #define SCREEN(v) ((v) / v_w)
 #else
@@ -33,9 +36,15 @@ void main()
     vec2 st_affine = v_st_affine / v_w;
     n = bump_normal(n, SCREEN(v_tangent_s), SCREEN(v_tangent_t), v_st, st_affine);
     vec3 rho_a, rho_d, rho_s, emission, A, D, S;
+#ifdef VERTEX_COLOR
+    textured_material(v_st, st_affine, SCREEN(v_rgb), rho_a, rho_d, rho_s, emission);
+#else
     textured_material(v_st, st_affine, rho_a, rho_d, rho_s, emission);
+#endif
     light_terms(pos_eye, n, A, D, S);
     f_color = vec4(combine_lighting(A, D, S, rho_a, rho_d, rho_s, emission), 1.0);
+#elif defined(VERTEX_COLOR)
+    f_color = vec4(phong_lighting_rgb(pos_eye, n, SCREEN(v_rgb)), 1.0);
 #else
     f_color = vec4(phong_lighting(pos_eye, n), 1.0);
 #endif

@@ -11,6 +11,11 @@ INTERP out vec3 v_pos_eye;
 INTERP out vec3 v_normal_eye;
 smooth out float v_w;               // clip w: the fragment shader divides the value·w varyings by it
 
+#ifdef VERTEX_COLOR
+in vec3 a_color;
+INTERP out vec3 v_rgb;              // the vertex colour: rho_a and rho_d per fragment
+#endif
+
 #ifdef TEXTURED
 in vec2 a_texcoord;
 in vec3 a_tangent_s;
@@ -35,6 +40,12 @@ void main()
     v_tangent_t = mat3(u_modelview) * a_tangent_t;
 #endif
     v_w = gl_Position.w;
+#ifdef VERTEX_COLOR
+    v_rgb = a_color;
+#ifdef SCREEN_LINEAR
+    v_rgb *= gl_Position.w;
+#endif
+#endif
 #ifdef SCREEN_LINEAR
     v_pos_eye *= gl_Position.w;
     v_normal_eye *= gl_Position.w;

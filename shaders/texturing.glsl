@@ -48,11 +48,22 @@ vec4 tex_lookup(int slot, int kind, bool mirror, sampler2D image, vec2 u)
 
 // The material with its textures applied: color adds to the emission (the face glows),
 // ambient/diffuse/specular multiply those coefficients.
+// With VERTEX_COLOR the vertex colour rgb stands for the material's ambient and diffuse.
+#ifdef VERTEX_COLOR
+void textured_material(vec2 st_persp, vec2 st_affine, vec3 rgb, out vec3 rho_a, out vec3 rho_d,
+                       out vec3 rho_s, out vec3 emission)
+#else
 void textured_material(vec2 st_persp, vec2 st_affine, out vec3 rho_a, out vec3 rho_d, out vec3 rho_s,
                        out vec3 emission)
+#endif
 {
+#ifdef VERTEX_COLOR
+    rho_a = rgb;
+    rho_d = rgb;
+#else
     rho_a = u_mat_ambient;
     rho_d = u_mat_diffuse;
+#endif
     rho_s = u_mat_specular;
     emission = u_mat_emission;
 #ifdef TEX_COLOR

@@ -20,6 +20,9 @@ INTERP in vec3 v_color;
 INTERP in vec3 v_color_back;
 #endif
 smooth in float v_w;
+#if defined(VERTEX_COLOR) && defined(TEXTURED)
+INTERP in vec3 v_rgb;
+#endif
 #ifdef SCREEN_LINEAR
 #define SCREEN(v) ((v) / v_w)
 #else
@@ -32,7 +35,11 @@ void main()
 {
 #ifdef TEXTURED
     vec3 rho_a, rho_d, rho_s, emission;
+#ifdef VERTEX_COLOR
+    textured_material(v_st, v_st_affine / v_w, SCREEN(v_rgb), rho_a, rho_d, rho_s, emission);
+#else
     textured_material(v_st, v_st_affine / v_w, rho_a, rho_d, rho_s, emission);
+#endif
     f_color = gl_FrontFacing
         ? vec4(combine_lighting(SCREEN(v_A), SCREEN(v_D), SCREEN(v_S), rho_a, rho_d, rho_s, emission), 1.0)
         : vec4(combine_lighting(SCREEN(v_A_back), SCREEN(v_D_back), SCREEN(v_S_back), rho_a, rho_d, rho_s,

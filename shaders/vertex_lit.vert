@@ -32,6 +32,12 @@ INTERP out vec3 v_color;
 INTERP out vec3 v_color_back;
 #endif
 smooth out float v_w;               // clip w
+#ifdef VERTEX_COLOR
+in vec3 a_color;                    // rho_a and rho_d of this vertex
+#ifdef TEXTURED
+INTERP out vec3 v_rgb;              // applied per fragment with the textured material
+#endif
+#endif
 
 void main()
 {
@@ -49,11 +55,20 @@ void main()
         v_D_back = v_D;
         v_S_back = v_S;
     }
+#elif defined(VERTEX_COLOR)
+    v_color = phong_lighting_rgb(pos_eye.xyz, normal_eye, a_color);
+    v_color_back = u_two_sided ? phong_lighting_rgb(pos_eye.xyz, -normal_eye, a_color) : v_color;
 #else
     v_color = phong_lighting(pos_eye.xyz, normal_eye);
     v_color_back = u_two_sided ? phong_lighting(pos_eye.xyz, -normal_eye) : v_color;
 #endif
     v_w = gl_Position.w;
+#if defined(VERTEX_COLOR) && defined(TEXTURED)
+    v_rgb = a_color;
+#ifdef SCREEN_LINEAR
+    v_rgb *= gl_Position.w;
+#endif
+#endif
 #ifdef SCREEN_LINEAR
 #ifdef TEXTURED
     v_A *= gl_Position.w;

@@ -7,8 +7,9 @@ group together), the usemtl groups as face ranges of that mesh (:class:`ObjGroup
 
 What is read
 ------------
-``v x y z [w]`` (``w`` is a curve weight and ignored; ``v x y z r g b`` vertex colours
-are accepted and ignored), ``vt u [v [w]]`` (``v`` defaults to 0, ``w`` is ignored),
+``v x y z [w]`` (``w`` is a curve weight and ignored), ``v x y z r g b`` (vertex
+colours: ``Mesh.colors``, the ambient and diffuse coefficients in place of the
+material's; used when every v line has them), ``vt u [v [w]]`` (``v`` defaults to 0, ``w`` is ignored),
 ``vn x y z`` (normalised on load), ``f`` with corners ``v``, ``v/vt``, ``v//vn`` or
 ``v/vt/vn`` (every corner of one face in the same form), ``o``, ``g``, ``usemtl``,
 ``mtllib`` (names relative to the .obj's folder; several per line), ``s`` (smoothing
@@ -74,7 +75,7 @@ from glpipe.errors import MeshError, SceneError
 from glpipe.formats.inputs import check_regular, exists, read_bytes
 from glpipe.scene.model import Material, Mesh
 
-__all__ = ["load_obj", "load_mtl", "ObjModel", "ObjGroup", "MtlMaterial", "submesh"]
+__all__ = ["load_obj", "load_mtl", "ObjModel", "ObjGroup", "MtlMaterial", "submesh", "compute_normals"]
 
 _SKIP, _OTHER, _V, _VT, _VN, _F = range(6)
 _KIND_WORD = {_V: "v", _VT: "vt", _VN: "vn", _F: "f"}
@@ -120,7 +121,8 @@ _FORM_PARTS = np.array([1, 2, 3, 2])
 _FACE_EXAMPLE = '"f 1/1/1 2/2/2 3/3/3"'
 _NUMBER_SPECS = {
     # statement: (allowed counts, what is expected, columns kept)
-    "v": ((3, 4, 6), 'v needs 3 coordinates like "v 1.0 2.0 3.0" (optionally w, or r g b)', 3),
+    # v keeps x y z, the 3 numbers after them (w, or r g b) and, last, how many the line had
+    "v": ((3, 4, 6), 'v needs 3 coordinates like "v 1.0 2.0 3.0" (optionally w, or r g b)', 7),
     "vt": ((1, 2, 3), 'vt needs 1 to 3 numbers like "vt 0.5 0.5"', 2),
     "vn": ((3,), 'vn needs 3 numbers like "vn 0.0 0.0 1.0"', 3),
 }
@@ -233,7 +235,11 @@ def submesh(mesh: Mesh, faces, name: str | None = None) -> Mesh:
         tex, ft = compact(mesh.face_texcoords, mesh.texcoords)
     else:
         tex, ft = np.zeros((0, 2), np.float32), None
-    return Mesh(pos, nrm, fp, fn, tex, ft, closed=mesh.closed, name=name or mesh.name)
+    colors = None
+    if mesh.colors is not None:
+        used = np.unique(mesh.face_positions[faces])
+        colors = mesh.colors[used]
+    return Mesh(pos, nrm, fp, fn, tex, ft, closed=mesh.closed, name=name or mesh.name, colors=colors)
 
 
 # ------------------------------------------------------------------------- source
@@ -518,12 +524,14 @@ class _ObjParser:
             got = np.zeros((len(idx), cols))
             k = min(cols, int(counts[0]))
             got[:, :k] = rows[:, :k]
-            return got
-        off = np.cumsum(counts) - counts
-        got = np.zeros((len(idx), cols))
-        for c in range(cols):
-            has = counts > c
-            got[has, c] = vals[off[has] + c]
+        else:
+            off = np.cumsum(counts) - counts
+            got = np.zeros((len(idx), cols))
+            for c in range(cols):
+                has = counts > c
+                got[has, c] = vals[off[has] + c]
+        if word == "v":
+            got[:, -1] = counts
         return got
 
     def _slow_numbers(self, i, word):
@@ -538,7 +546,10 @@ class _ObjParser:
             except ValueError:
                 raise _Bad(i, f'{word}: "{t.decode("utf-8", "replace")}" is not a number in '
                               f'"{self.src.text(i)}"; {expected}') from None
+        n = len(vals)
         vals = vals[:cols] + [0.0] * (cols - min(cols, len(vals)))
+        if word == "v":
+            vals[-1] = float(n)
         return vals
 
     # ---- f
@@ -800,6 +811,41 @@ def _computed_normals(pos, counts, cv, c0, c1, c2, tri_poly, need, smooth_key, c
     return (np.concatenate(rows) if rows else np.zeros((0, 3))), index
 
 
+def compute_normals(positions, polygons, smooth: bool = True, crease_angle: float | None = None):
+    """Normals for a mesh of polygons as ``load_obj`` computes them for faces without ``vn``.
+
+    positions (V, 3); polygons (P, k) vertex indices, k >= 3, counter-clockwise, fan
+    triangulated from the first corner. ``smooth=False``: one Newell normal per polygon;
+    ``smooth=True``: per vertex, the normalised sum of the polygons' area-weighted
+    normals; ``crease_angle`` (degrees, implies smooth): per corner, only the polygons
+    within that angle of the corner's own. Returns (normals (N, 3) unit, face_normals
+    (T, 3) int: per triangle corner an index into normals, T = P*(k-2)).
+    """
+    pos = np.asarray(positions, np.float64)
+    poly = np.asarray(polygons, np.int64)
+    n_poly, k = poly.shape
+    cos_t = None
+    if crease_angle is not None:
+        if isinstance(crease_angle, bool) or not isinstance(crease_angle, (int, float, np.number)) \
+                or not math.isfinite(crease_angle) or not 0 <= crease_angle <= 180:
+            raise MeshError(f"crease_angle must be a number of degrees in [0, 180], got {crease_angle!r}")
+        if smooth is False:
+            raise MeshError("crease_angle needs smooth normals; it cannot be combined with smooth=False")
+        cos_t = math.cos(math.radians(crease_angle)) - 1e-6
+        smooth = True
+    counts = np.full(n_poly, k, np.int64)
+    cv = poly.reshape(-1)
+    tri_poly = np.repeat(np.arange(n_poly), k - 2)
+    j = np.tile(np.arange(1, k - 1), n_poly)
+    c0 = tri_poly * k
+    c1 = c0 + j
+    c2 = c1 + 1
+    key = np.full(n_poly, 1 if smooth else 0, np.int64)
+    rows, index = _computed_normals(pos, counts, cv, c0, c1, c2, tri_poly, np.ones(len(cv), bool),
+                                    key, cos_t)
+    return rows, np.stack([index[c0], index[c1], index[c2]], axis=1)
+
+
 def _is_closed(fp: np.ndarray, nv: int) -> bool:
     if not len(fp):
         return False
@@ -857,6 +903,7 @@ def _build(p: _ObjParser, src: _Source, cos_t, smooth, closed) -> ObjModel:
     faces = _run(p.faces, errors)
     if errors:
         raise min(errors, key=lambda e: e.index)
+    v, colors = _vertex_colors(p, v)
     poly_line, counts, rv, rt, rn = faces
     if not len(counts):
         raise MeshError(f"{src.label}: no faces; a mesh needs f statements like {_FACE_EXAMPLE} "
@@ -926,9 +973,30 @@ def _build(p: _ObjParser, src: _Source, cos_t, smooth, closed) -> ObjModel:
     fn = np.stack([cn[c0], cn[c1], cn[c2]], axis=1)
     if closed is None:
         closed = _is_closed(fp, len(v))
-    mesh = Mesh(v, normals, fp, fn, tex, ft, closed=bool(closed), name=src.path.stem)
+    mesh = Mesh(v, normals, fp, fn, tex, ft, closed=bool(closed), name=src.path.stem, colors=colors)
     return ObjModel(mesh=mesh, groups=_groups(p, poly_line, tri_poly), materials=dict(known),
                     path=str(src.path))
+
+
+def _vertex_colors(p: _ObjParser, v: np.ndarray):
+    """Split the v rows into positions and ``v x y z r g b`` colours (None unless every
+    v line has them: a file mixing coloured and plain vertices has no colour for the
+    plain ones, and keeps its material, as before colours were read)."""
+    has = v[:, -1] == 6
+    if not has.any():
+        return v[:, :3], None
+    if not has.all():
+        i = int(np.flatnonzero(p.kinds == _V)[int(np.argmin(has))])
+        warnings.warn(f"{p.src.label}:{p.src.lineno(i)}: vertex colours ignored: some v lines have "
+                      "r g b and others (like this one) do not; give them on every v line",
+                      stacklevel=4)
+        return v[:, :3], None
+    rgb = v[:, 3:6]
+    if (rgb < 0).any():
+        k = int(np.argmax((rgb < 0).any(axis=1)))
+        i = int(np.flatnonzero(p.kinds == _V)[k])
+        raise _Bad(i, f'vertex colour (r g b) must not be negative, got "{p.src.text(i)}"')
+    return v[:, :3], rgb
 
 
 def _groups(p: _ObjParser, poly_line, tri_poly) -> tuple:

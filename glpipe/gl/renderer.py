@@ -54,10 +54,13 @@ def light_defines(lights) -> dict:
 
 
 def _program(gl: GLContext, shading: str, interpolation: str, shader_dir,
-             slots=(), lights=None) -> moderngl.Program:
+             slots=(), lights=None, colored: bool = False) -> moderngl.Program:
     qualifier = "flat" if shading == "flat" else _QUALIFIER[interpolation]
     base = _PROGRAMS[shading]
     defines = {"INTERP": qualifier, **texture_defines(slots)}
+    if colored:
+        # only meshes with per-vertex colours: every other program keeps its exact text
+        defines["VERTEX_COLOR"] = "1"
     if shading != "flat" and interpolation == "linear":
         defines["SCREEN_LINEAR"] = "1"
     if lights is not None:
@@ -99,6 +102,13 @@ def _texture_vbo(gl: GLContext, mesh):
         return gl.ctx.buffer(np.ascontiguousarray(np.hstack([vertex_input(m).texcoords, ts, tt]),
                                                   dtype=np.float32))
     return gl.mesh_buffer(("tex", mesh), build, key_object=mesh)
+
+
+def _color_vbo(gl: GLContext, mesh):
+    """Per-vertex colours of the distinct vertices (V' rows of 3 float32)."""
+    def build(m):
+        return gl.ctx.buffer(np.ascontiguousarray(vertex_input(m).colors, dtype=np.float32))
+    return gl.mesh_buffer(("color", mesh), build, key_object=mesh)
 
 
 _FILTERS = {"nearest": moderngl.NEAREST, "linear": moderngl.LINEAR}
@@ -236,6 +246,7 @@ def _lighting_uniforms(prog, prep: Prepared, material) -> None:
 # The per-vertex buffers: (attribute, float32 count) in buffer order.
 BASE_LAYOUT = (("a_position", 3), ("a_normal", 3))
 TEXTURE_LAYOUT = (("a_texcoord", 2), ("a_tangent_s", 3), ("a_tangent_t", 3))
+COLOR_LAYOUT = (("a_color", 3),)
 
 
 def buffer_format(prog, layout):
@@ -257,6 +268,10 @@ def _vertex_buffers(gl: GLContext, prog, mesh, textured: bool):
         extra = buffer_format(prog, TEXTURE_LAYOUT)
         if extra:
             out.append((_texture_vbo(gl, mesh), *extra))
+    if mesh.colors is not None:
+        extra = buffer_format(prog, COLOR_LAYOUT)
+        if extra:
+            out.append((_color_vbo(gl, mesh), *extra))
     return out
 
 
@@ -330,7 +345,8 @@ def _draw(gl: GLContext, scene: Scene, prep: Prepared, shaders, depth_only: bool
         if obj.mesh.n_faces == 0:
             continue
         slots = texture_slots(obj)
-        prog = _program(gl, obj.shading, obj.interpolation, shaders, slots, prep.lights)
+        prog = _program(gl, obj.shading, obj.interpolation, shaders, slots, prep.lights,
+                        obj.mesh.colors is not None)
         _upload_uniforms(gl, prog, prep, draw, slots)
         if obj.cull == "none":
             ctx.disable(moderngl.CULL_FACE)

@@ -22,12 +22,14 @@ class VertexInput:
 
     corner_vertex: (3F,) int64, the distinct vertex of each face corner (the index buffer)
     positions (V', 3), normals (V', 3), texcoords (V', 2): float32, object space
+    colors (V', 3) float32, or None for a mesh without per-vertex colours
     """
 
     corner_vertex: np.ndarray
     positions: np.ndarray
     normals: np.ndarray
     texcoords: np.ndarray
+    colors: np.ndarray | None = None
 
 
 def vertex_input(mesh) -> VertexInput:
@@ -45,10 +47,14 @@ def vertex_input(mesh) -> VertexInput:
     first = np.zeros(len(uniq), np.int64)
     first[corner_vertex[::-1]] = np.arange(len(key))[::-1]   # a corner of each distinct vertex
     tex = (mesh.texcoords[ft[first]] if has_tex else np.zeros((len(uniq), 2), F32))
+    # colours belong to positions, so the (position, normal, texcoord) key already tells them apart
+    colors = getattr(mesh, "colors", None)
     out = VertexInput(corner_vertex.reshape(-1).astype(np.int64), mesh.positions[fp[first]],
-                      mesh.normals[fn[first]], np.ascontiguousarray(tex, F32))
-    for a in (out.corner_vertex, out.positions, out.normals, out.texcoords):
-        a.setflags(write=False)
+                      mesh.normals[fn[first]], np.ascontiguousarray(tex, F32),
+                      None if colors is None else np.ascontiguousarray(colors[fp[first]], F32))
+    for a in (out.corner_vertex, out.positions, out.normals, out.texcoords, out.colors):
+        if a is not None:
+            a.setflags(write=False)
     _cache[mesh] = out
     return out
 

@@ -103,6 +103,9 @@ class Mesh:
     closed:         whether the mesh bounds a volume: its back faces are culled unless the
                     object says otherwise. None (the default) detects it (``is_closed``);
                     True or False says so, e.g. False for a closed mesh seen from inside
+    colors:         (V, 3) float32 per position, or None: per-vertex colours, used as the
+                    ambient and diffuse coefficients in place of the material's (GL's colour
+                    material, GL_AMBIENT_AND_DIFFUSE); linear, >= 0
 
     Faces are triangles, wound counter-clockwise seen from outside. Polygons are
     triangulated as a fan from their first corner, so a flat-shaded polygon keeps its
@@ -118,6 +121,7 @@ class Mesh:
     closed: bool | None = None
     name: str = "mesh"
     source: str | None = None      # the file it was read from, if any
+    colors: np.ndarray | None = None
 
     def __post_init__(self):
         if not isinstance(self.name, str):
@@ -172,19 +176,30 @@ class Mesh:
         if self.face_texcoords is not None:
             f = arr("face_texcoords", np.int32, 3)
             _check_indices(self.name, "face_texcoords", f, "texcoords", len(tex))
+        if self.colors is not None:
+            col = arr("colors", np.float32, 3)
+            if len(col) != len(pos):
+                raise MeshError(f"mesh {self.name!r}: colors has {len(col)} rows but positions has "
+                                f"{len(pos)}; give one colour per position")
+            if col.size and not (col >= 0).all():      # NaN fails too; said as non-finite below
+                i = int(np.argmax(~(col >= 0).all(axis=1)))
+                if np.isfinite(col[i]).all():
+                    raise MeshError(f"mesh {self.name!r}: colors[{i}] = {col[i].tolist()} is negative; "
+                                    "colours are reflection coefficients, >= 0")
         if len(self.face_normals) != len(self.face_positions):
             raise MeshError(f"mesh {self.name!r}: face_normals has {len(self.face_normals)} faces, "
                             f"face_positions {len(self.face_positions)}")
         # read-only: renderers cache GPU buffers per mesh, so a mesh never changes under them
         for attr in ("positions", "normals", "texcoords", "face_positions", "face_normals",
-                     "face_texcoords"):
+                     "face_texcoords", "colors"):
             a = getattr(self, attr)
             if a is not None:
                 if a.base is not None or a.flags.writeable:
                     a = a.copy() if a.base is not None and not a.flags.owndata else a
                     a.setflags(write=False)
                     object.__setattr__(self, attr, a)
-        for attr, a in (("positions", pos), ("normals", nrm), ("texcoords", tex)):
+        for attr, a in (("positions", pos), ("normals", nrm), ("texcoords", tex),
+                        ("colors", self.colors if self.colors is not None else tex)):
             bad = ~np.isfinite(a).all(axis=1)
             if bad.any():
                 i = int(np.argmax(bad))
@@ -196,6 +211,67 @@ class Mesh:
     @property
     def n_faces(self) -> int:
         return len(self.face_positions)
+
+    @classmethod
+    def from_arrays(cls, positions, faces, normals=None, texcoords=None, colors=None,
+                    smooth: bool = True, crease_angle: float | None = None,
+                    closed: bool | None = None, name: str = "mesh") -> "Mesh":
+        """A mesh from per-vertex arrays, as trimesh, Open3D or pyrender hold them.
+
+        positions: (V, 3); faces: (F, k) indices into them, k >= 3, counter-clockwise seen
+        from outside (polygons triangulated as a fan from their first corner);
+        normals: (V, 3) per vertex, or None to compute them as the OBJ loader does
+        (``smooth=False``: one Newell normal per face; ``smooth=True``: per vertex, the
+        normalised sum of the area-weighted face normals around it; ``crease_angle``
+        degrees: smooth except across sharper edges); texcoords: (V, 2) or None;
+        colors: (V, 3) or (V, 4) per vertex (alpha dropped), floats in [0, 1] or
+        integers 0..255 (divided by 255), or None; closed: None detects it.
+        """
+        from glpipe.formats.objfile import compute_normals
+        what = f"Mesh.from_arrays ({name!r})"
+        try:
+            pos = np.asarray(positions, dtype=np.float64)
+            f = np.asarray(faces)
+        except (TypeError, ValueError):
+            raise MeshError(f"{what}: positions and faces must be arrays of numbers") from None
+        if pos.ndim != 2 or pos.shape[1] != 3:
+            raise MeshError(f"{what}: positions must have shape (V, 3), got {pos.shape}")
+        if f.ndim != 2 or f.shape[1] < 3 or (f.size and f.dtype.kind not in "iu"):
+            raise MeshError(f"{what}: faces must be an (F, k) integer array with k >= 3 corners, "
+                            f"got shape {f.shape} of {f.dtype}")
+        f = f.astype(np.int64)
+        if f.size and (f.min() < 0 or f.max() >= len(pos)):
+            bad = int(f[(f < 0) | (f >= len(pos))][0])
+            raise MeshError(f"{what}: faces refer to vertex {bad} but positions has {len(pos)} rows")
+        k = f.shape[1]
+        tri = np.concatenate([f[:, [0, j, j + 1]] for j in range(1, k - 1)], axis=1).reshape(-1, 3) \
+            if k > 3 else f
+        if normals is None:
+            nrm, face_normals = compute_normals(pos, f, smooth=smooth, crease_angle=crease_angle)
+        else:
+            nrm = np.asarray(normals, dtype=np.float64)
+            if nrm.shape != pos.shape:
+                raise MeshError(f"{what}: normals must have the shape of positions {pos.shape}, "
+                                f"got {nrm.shape}")
+            length = np.linalg.norm(nrm, axis=1, keepdims=True)
+            nrm = nrm / np.where(length > 0, length, 1.0)
+            face_normals = tri
+        tex, face_tex = np.zeros((0, 2), np.float32), None
+        if texcoords is not None:
+            tex = np.asarray(texcoords, dtype=np.float64)
+            if tex.shape != (len(pos), 2):
+                raise MeshError(f"{what}: texcoords must have shape ({len(pos)}, 2), got {tex.shape}")
+            face_tex = tri
+        return cls(pos, nrm, tri, face_normals, tex, face_tex, closed=closed, name=name,
+                   colors=None if colors is None else vertex_colors(colors, len(pos), what))
+
+    @classmethod
+    def from_trimesh(cls, mesh, smooth: bool | None = None, name: str | None = None) -> "Mesh":
+        """A ``trimesh.Trimesh`` as a Mesh: positions, faces, its vertex normals (computed
+        here as ``from_arrays`` does when ``smooth`` is given), UVs and vertex colours.
+        See glpipe.formats.meshes for materials and whole files."""
+        from glpipe.formats.meshes import mesh_from_trimesh
+        return mesh_from_trimesh(mesh, smooth=smooth, name=name)
 
     @functools.cached_property
     def radius(self) -> float:
@@ -213,6 +289,21 @@ class Mesh:
         else:
             t = np.zeros((len(p), 2), np.float32)
         return p, n, t
+
+
+def vertex_colors(colors, n: int, what: str = "mesh") -> np.ndarray:
+    """(n, 3) float32 colours from (n, 3) or (n, 4) floats in [0, 1] or integers 0..255."""
+    try:
+        c = np.asarray(colors)
+    except (TypeError, ValueError):
+        raise MeshError(f"{what}: colors must be an (n, 3) or (n, 4) array of numbers") from None
+    if c.ndim != 2 or c.shape[1] not in (3, 4) or c.shape[0] != n or (c.size and c.dtype.kind not in "fiu"):
+        raise MeshError(f"{what}: colors must have shape ({n}, 3) or ({n}, 4) (one per position), "
+                        f"got {c.shape} of {c.dtype}")
+    if c.dtype.kind in "iu":
+        # 8-bit colours, as PLY files and trimesh store them
+        return (c[:, :3].astype(np.float64) / 255.0).astype(np.float32)
+    return c[:, :3].astype(np.float32)
 
 
 def is_closed(face_positions: np.ndarray, positions: np.ndarray) -> bool:
