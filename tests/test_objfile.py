@@ -84,9 +84,11 @@ def test_corner_form_v_vt_vn(tmp_path):
 
 
 def test_vertex_w_colours_and_texcoord_forms(tmp_path):
-    m = load(tmp_path, "v 0 0 0 1\nv 1 0 0 0.5\nv 0 1 0 1 0 0\nvt 0.25\nvt 0.5 0.75 1\nvt 1 1\n"
-                       "f 1/1 2/2 3/3\n").mesh
+    with pytest.warns(UserWarning, match="vertex colours ignored"):   # rgb on one v line only
+        m = load(tmp_path, "v 0 0 0 1\nv 1 0 0 0.5\nv 0 1 0 1 0 0\nvt 0.25\nvt 0.5 0.75 1\nvt 1 1\n"
+                           "f 1/1 2/2 3/3\n").mesh
     np.testing.assert_allclose(m.positions, [[0, 0, 0], [1, 0, 0], [0, 1, 0]])   # w, rgb ignored
+    assert m.colors is None
     np.testing.assert_allclose(m.texcoords, [[0.25, 0], [0.5, 0.75], [1, 1]])
 
 

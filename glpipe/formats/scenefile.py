@@ -189,7 +189,8 @@ MESH_INT = Kind("integer (the mesh sets the minimum)", _integer)
 STRING = Kind("string", _string)
 BOOL = Kind("true | false", _bool)
 SCALE = Kind("number or [sx, sy, sz], non-zero", _scale)
-MESH = Kind(" | ".join(f'"{m}"' for m in primitives.PRIMITIVES) + ' | "path.obj"', None)
+MESH = Kind(" | ".join(f'"{m}"' for m in primitives.PRIMITIVES)
+            + ' | "path.obj" | "path.ply" | "path.stl" | "path.off" | "path.glb" | "path.gltf"', None)
 MATERIAL_REF = Kind("material name (from [materials] or a preset) or inline table", None)
 PRESET = Kind(" | ".join(f'"{m}"' for m in MATERIAL_PRESETS), None)
 TABLE = Kind("table", None)
@@ -259,7 +260,10 @@ _MATERIAL_KEYS = {
 
 _OBJECT_KEYS = {
     "mesh": (MESH, REQUIRED, "Built-in mesh name, or a Wavefront .obj file (path relative to the "
-             "scene file; one object per usemtl material, with the MTL's materials and maps)."),
+             "scene file; one object per usemtl material, with the MTL's materials and maps), or a "
+             "PLY, STL, OFF, glTF or GLB file read by trimesh (`pip install 'glpipe[formats]'`; one "
+             "object per geometry, with the file's vertex colours, materials and base colour "
+             "texture: see glpipe.formats.meshes)."),
     "mesh_params": (TABLE, {}, "Parameters for the mesh (see mesh_params.<mesh>)."),
     "material": (MATERIAL_REF, None,
                  "Material name ([materials] first, then presets) or inline table; default: grey "
@@ -334,6 +338,15 @@ _OBJ_PARAMS = {
                "is watertight."),
 }
 
+_FILE_PARAMS = {
+    "smooth": (BOOL, None, "Compute the normals smooth (area-weighted) or flat (Newell) instead of using "
+               "the file's; default: the file's vertex normals, else smooth."),
+    "crease_angle": (NONNEG, None, "Computed normals smooth, but faces meeting at more than this angle "
+                     "(degrees) keep separate normals."),
+    "closed": (BOOL, None, "Whether back faces are culled by default; default: true when the surface "
+               "is watertight."),
+}
+
 SCHEMA: dict[str, dict[str, tuple]] = {
     "scene": _SCENE_KEYS,
     "camera": _CAMERA_KEYS,
@@ -343,6 +356,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
     "textures": _TEXTURE_KEYS,
     **{f"mesh_params.{name}": _mesh_param_keys(fn) for name, fn in primitives.PRIMITIVES.items()},
     "mesh_params.obj": _OBJ_PARAMS,
+    "mesh_params.file": _FILE_PARAMS,
 }
 
 
@@ -488,6 +502,9 @@ class _Loader:
             _fail(mpath, f"must be a mesh name ({', '.join(primitives.PRIMITIVES)}), got {_show(name)}")
         if name.lower().endswith(".obj"):
             return self.obj_mesh(path, t, name)
+        from glpipe.formats.meshes import is_mesh_file
+        if is_mesh_file(name):
+            return self.file_mesh(path, t, name)
         if name not in primitives.PRIMITIVES:
             _fail(mpath, f"unknown mesh {name!r}{_suggest(name, primitives.PRIMITIVES)}; "
                   f"built-in meshes are {', '.join(primitives.PRIMITIVES)}")
@@ -562,6 +579,23 @@ class _Loader:
             parts.append((mesh, model.materials.get(mtl_name) if mtl_name else None))
         return parts
 
+    def file_mesh(self, path, t, name):
+        """A PLY/STL/OFF/glTF/GLB file -> [MeshPart], one per geometry (glpipe.formats.meshes)."""
+        from glpipe.formats.meshes import load_mesh_file
+        mpath = _join(path, "mesh")
+        ppath = _join(path, "mesh_params")
+        params_doc = _table(ppath, t.get("mesh_params", {}),
+                            f"parameters for mesh files: {', '.join(_FILE_PARAMS)}")
+        _check_keys(ppath, params_doc, _FILE_PARAMS, "mesh_params for a mesh file")
+        params = _parse_keys(ppath, params_doc, _FILE_PARAMS)
+        file = self.base_dir / name
+        if not exists(file):
+            _fail(mpath, f"{name!r} is not a built-in mesh and no such file (looked for {file.absolute()})")
+        try:
+            return load_mesh_file(file, **params)
+        except (SceneError, MeshError) as e:
+            raise _Fail(mpath, str(e)) from e
+
     def object(self, path, t) -> list:
         """One [[objects]] table -> its Objects (several for an .obj with several materials)."""
         from glpipe.formats.textures import load_image
@@ -575,6 +609,13 @@ class _Loader:
         kw["textures"] = [self.texture(f"{tpath}[{i}]", tt) for i, tt in enumerate(textures)]
         if not isinstance(mesh, list):
             return [_model(path, Object, dict(mesh=mesh, **kw))]
+        from glpipe.formats.meshes import MeshPart
+        if mesh and isinstance(mesh[0], MeshPart):
+            # the file's material and textures unless the scene gives its own
+            return [_model(path, Object, dict(kw, mesh=part.mesh, **(
+                {"material": part.material} if part.material is not None and "material" not in t else {}),
+                **({"textures": list(part.textures)} if part.textures and not textures else {})))
+                for part in mesh]
         objects = []
         for m, mtl in mesh:
             okw = dict(kw)

@@ -44,6 +44,9 @@ def schema_markdown() -> str:
             title = _TITLES[section]
         elif section == "mesh_params.obj":
             title = "`[objects.mesh_params]` for `mesh = \"model.obj\"`"
+        elif section == "mesh_params.file":
+            title = ("`[objects.mesh_params]` for `mesh = \"model.ply\"` (and .stl, .off, .glb, "
+                     ".gltf)")
         else:
             title = f"`[objects.mesh_params]` for `mesh = \"{section.split('.', 1)[1]}\"`"
         lines += [f"## {title}", "", "| key | value | default | meaning |", "|---|---|---|---|"]

@@ -61,6 +61,18 @@ def load_image(path: str | os.PathLike) -> np.ndarray:
     return texels
 
 
+def texels_from_pil(im) -> np.ndarray:
+    """A Pillow image already in memory (a glTF's texture) as ``load_image`` makes texels:
+    (H, W, 4) float32 in [0, 1], row 0 = bottom, read-only."""
+    w, h = im.size
+    if w * h > MAX_TEXTURE_PIXELS:
+        raise SceneError(f"texture image of {w}x{h} pixels, more than the {MAX_TEXTURE_PIXELS} "
+                         "glpipe accepts; scale it down")
+    texels = np.ascontiguousarray(_to_float(im)[::-1])
+    texels.setflags(write=False)
+    return texels
+
+
 def _printable(name: str) -> str:
     """A path as a message can show it (names read with surrogateescape included)."""
     try:

@@ -1,0 +1,252 @@
+"""Meshes from PLY, STL, OFF and glTF/GLB files, read by trimesh (the optional extra
+``pip install 'glpipe[formats]'``; trimesh is imported only when such a file is read).
+
+``load_mesh_file(path)`` -> a list of :class:`MeshPart` (one per geometry of the file's
+scene, each moved by its node's transform into the file's frame), each with the Mesh, the
+file's material mapped onto the lecture's coefficients (None where the file has none) and
+its textures. ``mesh_from_trimesh`` / ``Mesh.from_trimesh`` convert one ``trimesh.Trimesh``.
+Every byte is read through glpipe.formats.inputs (regular files only, FIFOs refused
+unopened), including a .gltf's external buffers and images.
+
+What is kept
+------------
+* positions and faces; STL's triangle soup is welded by trimesh (``process=True``), so
+  smooth normals and closedness work across its triangles;
+* normals: the file's vertex normals where it has them (PLY nx/ny/nz, glTF NORMAL) and
+  neither ``smooth`` nor ``crease_angle`` is given; otherwise computed as the OBJ loader
+  computes them (``glpipe.formats.objfile.compute_normals``; smooth by default);
+* texture coordinates (trimesh turns glTF's top-left origin into OBJ's bottom-left);
+* per-vertex colours (PLY red/green/blue, glTF COLOR_0, OFF's) as ``Mesh.colors``,
+  8-bit values divided by 255; face colours are not kept.
+
+glTF materials (metallic-roughness) onto the 9 coefficients
+-----------------------------------------------------------
+base colour b (baseColorFactor, which trimesh stores as 8-bit), metallic m, roughness r
+(glTF defaults 1 and 1):
+
+* diffuse  rho_d = b * (1 - m)        (metals have no diffuse reflection)
+* ambient  rho_a = rho_d              (as the lecture's materials: ambient = diffuse)
+* specular rho_s = 0.04 * (1 - m) + b * m   (the reflectance at normal incidence, F0)
+* shininess f = 2 / alpha^2 - 2, alpha = r^2, at least 1 (the Blinn-Phong exponent whose
+  highlight matches a Beckmann lobe of that width, Walter et al. 2007)
+* emission = emissiveFactor; the base colour's alpha is ignored (glpipe does not blend).
+
+The baseColorTexture is kept as the "diffuse" and "ambient" textures (they multiply rho_d
+and rho_a), texel = value / 255 like every glpipe image texture (no sRGB decoding). The
+metallic-roughness, normal, occlusion and emissive textures are not used. With vertex
+colours the colours times b * (1 - m) stand for rho_a and rho_d (glTF multiplies COLOR_0
+by the base colour). Other trimesh materials (SimpleMaterial, from an OBJ or MTL read by
+trimesh) map Ka, Kd, Ks / 255 and the glossiness as the Phong exponent.
+"""
+from __future__ import annotations
+
+import io
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from glpipe.errors import MeshError
+from glpipe.formats.inputs import check_regular, read_bytes
+from glpipe.scene.model import Material, Mesh, Texture
+
+__all__ = ["MESH_FORMATS", "MeshPart", "load_mesh_file", "mesh_from_trimesh", "material_from_trimesh",
+           "is_mesh_file", "require_trimesh"]
+
+# read through trimesh (OBJ has glpipe's own loader, glpipe.formats.objfile)
+MESH_FORMATS = (".ply", ".stl", ".off", ".glb", ".gltf")
+INSTALL_HINT = "pip install 'glpipe[formats]'"
+
+
+def is_mesh_file(name) -> bool:
+    """Whether ``name`` ends in one of MESH_FORMATS (any case)."""
+    return isinstance(name, (str, os.PathLike)) and str(name).lower().endswith(MESH_FORMATS)
+
+
+def require_trimesh(what: str = "reading PLY, STL, OFF and glTF/GLB meshes"):
+    """The trimesh module, or a MeshError saying how to install it."""
+    try:
+        import trimesh
+    except ImportError:
+        raise MeshError(f"{what} needs trimesh, which is not installed; install it with "
+                        f"{INSTALL_HINT}") from None
+    return trimesh
+
+
+@dataclass(frozen=True, eq=False)
+class MeshPart:
+    """One geometry of a mesh file: its Mesh, its material (None: the file gives none;
+    use the scene's) and its textures (Texture objects, empty if none)."""
+
+    mesh: Mesh
+    material: Material | None = None
+    textures: tuple = ()
+
+
+def _resolver_class(trimesh):
+    class CheckedResolver(trimesh.resolvers.Resolver):
+        """A .gltf's external buffers and images, read through glpipe.formats.inputs and
+        only from the file's folder or below."""
+
+        def __init__(self, folder: Path):
+            self.folder = folder.resolve()
+
+        def get(self, name):
+            path = (self.folder / str(name).strip()).resolve()
+            if not path.is_relative_to(self.folder):
+                raise MeshError(f"{path}: a glTF file may refer only to files in its own folder "
+                                f"({self.folder}) or below; move the file there")
+            return read_bytes(path, "glTF resource", MeshError)
+
+        def namespaced(self, namespace):
+            return CheckedResolver(self.folder / namespace)
+
+        def keys(self):
+            return iter(())
+
+        def write(self, name, data):
+            raise MeshError("glpipe reads mesh files; it writes nothing next to them")
+
+    return CheckedResolver
+
+
+def load_mesh_file(path, smooth: bool | None = None, crease_angle: float | None = None,
+                   closed: bool | None = None) -> list[MeshPart]:
+    """Read a PLY, STL, OFF, glTF or GLB file (see the module docstring)."""
+    p = Path(os.fspath(path))
+    ext = p.suffix.lower()
+    if ext not in MESH_FORMATS:
+        raise MeshError(f"{p}: not a mesh format read through trimesh ({', '.join(MESH_FORMATS)}); "
+                        "OBJ files are read by glpipe.formats.objfile.load_obj")
+    trimesh = require_trimesh(f"reading {p.name}")
+    check_regular(p, "mesh file", MeshError)
+    data = read_bytes(p, "mesh file", MeshError)
+    try:
+        scene = trimesh.load(io.BytesIO(data), file_type=ext[1:], force="scene",
+                             resolver=_resolver_class(trimesh)(p.absolute().parent))
+    except MeshError:
+        raise
+    except Exception as e:      # trimesh raises many types for a corrupt file
+        raise MeshError(f"{p.absolute()}: trimesh cannot read this {ext[1:].upper()} file: "
+                        f"{type(e).__name__}: {e}") from None
+    parts = []
+    for node in scene.graph.nodes_geometry:
+        transform, geometry_name = scene.graph[node]
+        tm = scene.geometry.get(geometry_name)
+        if not isinstance(tm, trimesh.Trimesh) or not len(tm.faces):
+            continue                     # points and lines draw nothing here
+        if not np.allclose(transform, np.eye(4)):
+            tm = tm.copy()
+            tm.apply_transform(transform)
+        label = p.stem if len(scene.graph.nodes_geometry) == 1 else f"{p.stem}[{node}]"
+        mesh = mesh_from_trimesh(tm, smooth=smooth, crease_angle=crease_angle, closed=closed,
+                                 name=label)
+        object.__setattr__(mesh, "source", str(p.resolve()))
+        material, textures = material_from_trimesh(getattr(tm.visual, "material", None), label)
+        if textures and mesh.face_texcoords is None:
+            textures = ()               # a texture without coordinates cannot be looked up
+        parts.append(MeshPart(mesh, material, textures))
+    if not parts:
+        raise MeshError(f"{p.absolute()}: no triangles; a mesh file needs faces (point clouds and "
+                        "lines are not drawn)")
+    return parts
+
+
+def _file_normals(tm) -> bool:
+    # trimesh keeps normals read from the file in its cache; it computes them only when asked
+    cache = getattr(tm, "_cache", None)
+    try:
+        return cache is not None and "vertex_normals" in cache
+    except TypeError:
+        return False
+
+
+def mesh_from_trimesh(tm, smooth: bool | None = None, crease_angle: float | None = None,
+                      closed: bool | None = None, name: str | None = None) -> Mesh:
+    """A ``trimesh.Trimesh`` as a Mesh (see the module docstring for what is kept)."""
+    trimesh = require_trimesh("Mesh.from_trimesh")
+    if not isinstance(tm, trimesh.Trimesh):
+        raise MeshError(f"Mesh.from_trimesh needs a trimesh.Trimesh, got {type(tm).__name__} "
+                        "(for a trimesh.Scene, use glpipe.formats.meshes.load_mesh_file or "
+                        "scene.to_geometry())")
+    name = name or (tm.metadata.get("name") if isinstance(tm.metadata, dict) else None) or "mesh"
+    normals = None
+    if smooth is None and crease_angle is None and _file_normals(tm):
+        normals = np.asarray(tm.vertex_normals, np.float64)
+    visual = tm.visual
+    uv = getattr(visual, "uv", None) if getattr(visual, "kind", None) == "texture" else None
+    if uv is not None and len(uv) != len(tm.vertices):
+        uv = None
+    colors = None
+    if getattr(visual, "kind", None) == "vertex":
+        colors = np.asarray(visual.vertex_colors)
+    elif getattr(visual, "kind", None) == "texture":
+        attr = getattr(visual, "vertex_attributes", None) or {}
+        if "color" in attr and len(attr["color"]) == len(tm.vertices):
+            colors = np.asarray(attr["color"])
+    if colors is not None:
+        from glpipe.scene.model import vertex_colors
+        colors = vertex_colors(colors, len(tm.vertices), f"mesh {name!r}")
+        factor = _pbr_diffuse(getattr(visual, "material", None))
+        if factor is not None:
+            colors = (colors * factor).astype(np.float32)
+    return Mesh.from_arrays(np.asarray(tm.vertices), np.asarray(tm.faces), normals=normals,
+                            texcoords=None if uv is None else np.asarray(uv, np.float64),
+                            colors=colors, smooth=True if smooth is None else smooth,
+                            crease_angle=crease_angle, closed=closed, name=name)
+
+
+def _pbr(material):
+    """(base colour rgb, metallic, roughness) of a trimesh PBRMaterial, glTF defaults filled."""
+    base = material.baseColorFactor
+    if base is None:
+        rgb = np.ones(3)
+    else:
+        base = np.asarray(base)
+        rgb = base[:3] / 255.0 if base.dtype.kind in "iu" else base[:3].astype(np.float64)
+    m = 1.0 if material.metallicFactor is None else float(material.metallicFactor)
+    r = 1.0 if material.roughnessFactor is None else float(material.roughnessFactor)
+    return rgb, min(max(m, 0.0), 1.0), min(max(r, 0.0), 1.0)
+
+
+def _pbr_diffuse(material):
+    import trimesh
+    if isinstance(material, trimesh.visual.material.PBRMaterial):
+        rgb, m, _ = _pbr(material)
+        return rgb * (1.0 - m)
+    return None
+
+
+def material_from_trimesh(material, label: str = "mesh"):
+    """(Material or None, textures) for a trimesh material (see the module docstring)."""
+    import trimesh
+    from glpipe.formats.textures import texels_from_pil
+    mat_mod = trimesh.visual.material
+    if isinstance(material, mat_mod.PBRMaterial):
+        rgb, m, r = _pbr(material)
+        diffuse = rgb * (1.0 - m)
+        specular = 0.04 * (1.0 - m) + rgb * m
+        alpha = r * r
+        shininess = max(2.0 / alpha ** 2 - 2.0, 1.0) if alpha > 0 else 1024.0
+        emission = (np.zeros(3) if material.emissiveFactor is None
+                    else np.clip(np.asarray(material.emissiveFactor, np.float64)[:3], 0, None))
+        mat = Material(ambient=tuple(diffuse), diffuse=tuple(diffuse), specular=tuple(specular),
+                       shininess=min(shininess, 1024.0), emission=tuple(emission))
+        image = material.baseColorTexture
+    elif isinstance(material, mat_mod.SimpleMaterial):
+        def c(v):
+            v = np.asarray(v)
+            return tuple((v[:3] / 255.0) if v.dtype.kind in "iu" else v[:3].astype(np.float64))
+        mat = Material(ambient=c(material.ambient), diffuse=c(material.diffuse),
+                       specular=c(material.specular), shininess=float(material.glossiness or 1.0))
+        image = material.image
+    else:
+        return None, ()
+    textures = ()
+    if image is not None:
+        texels = texels_from_pil(image)
+        name = f"{label} base colour"
+        textures = (Texture(source=name, image=texels, use="diffuse"),
+                    Texture(source=name, image=texels, use="ambient"))
+    return mat, textures
