@@ -31,12 +31,15 @@ import tomllib
 from pathlib import Path
 from typing import Any, Callable, NamedTuple
 
+import numpy as np
+
 from glpipe.scene import primitives
 from glpipe.errors import MeshError, SceneError
 from glpipe.formats.inputs import exists, read_bytes
 from glpipe.scene.model import (CULL_MODES, DEPTH_FUNCS, INTERPOLATIONS, MATERIAL_PRESETS, MAX_FLOAT, MAX_LIGHTS,
                     PROCEDURAL_TEXTURES, SHADING_MODES, TEXTURE_FILTERS, TEXTURE_INTERPOLATIONS,
-                    TEXTURE_USES, TEXTURE_WRAPS, Camera, Light, Material, Object, Scene, Texture)
+                    TEXTURE_USES, TEXTURE_WRAPS, Camera, Light, Material, Object, Scene, Texture,
+                    check_size)
 
 __all__ = ["load_scene", "SCHEMA", "Kind", "REQUIRED"]
 
@@ -711,3 +714,61 @@ def load_scene(path) -> Scene:
     except RecursionError:
         raise SceneError(f"{label}: values nested too deeply to check (hundreds of levels; a scene "
                          "needs a few)") from None
+
+
+MESH_FILE_SUFFIXES = (".obj", ".ply", ".stl", ".off", ".glb", ".gltf")
+
+
+def is_mesh_path(path) -> bool:
+    """Whether ``path`` names a mesh file (OBJ, or a format trimesh reads) rather than a scene."""
+    return os.fspath(path).lower().endswith(MESH_FILE_SUFFIXES) if isinstance(path, (str, os.PathLike)) \
+        else False
+
+
+def scene_from_mesh_file(path, width: int = 512, height: int = 512) -> Scene:
+    """A scene of one mesh file, as ``mesh = "file"`` in a scene file reads it (the file's
+    materials, textures and vertex colours; several objects for several materials or
+    geometries), framed for a look at it:
+
+    * camera: fov_y 45 degrees, looking at the centre c of the world-space bounding box
+      from c + d*(1, 1, 2)/sqrt(6) (y up, as OBJ and glTF are), d such that the box's
+      bounding sphere (radius r) fits the narrower of the two fields of view with a 5%
+      margin; near = (d - r)/2, far = d + 2r;
+    * one directional light from over the camera's upper left shoulder (white, with
+      ambient 0.3 so the unlit side still shows the material);
+    * background black, no global ambient.
+    """
+    import dataclasses
+    p = Path(os.fspath(path))
+    label = str(p)
+    if not is_mesh_path(p):
+        raise SceneError(f"{label}: not a mesh file ({', '.join(MESH_FILE_SUFFIXES)})")
+    w, h = check_size(width, height)
+    doc = {"width": w, "height": h, "objects": [{"mesh": p.name}]}
+    try:
+        scene = _Loader(doc, p.parent).scene(p.stem)
+    except _Fail as f:
+        raise SceneError(abbreviate_numbers(f"{label}: {f.message}")) from f.__cause__
+    pts = [o.mesh.positions for o in scene.objects if len(o.mesh.positions)]
+    if not pts:
+        raise SceneError(f"{label}: the mesh has no vertices to frame")
+    allp = np.concatenate(pts).astype(np.float64)
+    lo, hi = allp.min(axis=0), allp.max(axis=0)
+    centre = (lo + hi) / 2
+    radius = max(float(np.linalg.norm(hi - lo)) / 2, 1e-6)
+    fov_y = 45.0
+    half_y = math.radians(fov_y) / 2
+    half = min(half_y, math.atan(math.tan(half_y) * w / h))       # the narrower field of view
+    dist = 1.05 * radius / math.sin(half)
+    back = np.array([1.0, 1.0, 2.0]) / math.sqrt(6.0)
+    eye = centre + dist * back
+    right = np.cross([0.0, 1.0, 0.0], back)
+    right /= np.linalg.norm(right)
+    up = np.cross(back, right)
+    towards_light = back + 0.5 * up - 0.5 * right
+    camera = Camera(eye=tuple(eye), target=tuple(centre), up=(0.0, 1.0, 0.0), fov_y=fov_y,
+                    near=(dist - radius) / 2, far=dist + 2 * radius)
+    light = Light(direction=tuple(-towards_light / np.linalg.norm(towards_light)),
+                  ambient=(0.3, 0.3, 0.3), diffuse=(1.0, 1.0, 1.0), specular=(1.0, 1.0, 1.0))
+    return dataclasses.replace(scene, camera=camera, lights=(light,),
+                               description=f"{p.name}, framed by glpipe render")

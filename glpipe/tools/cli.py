@@ -123,8 +123,14 @@ def _render(scene, size, backend, shaders):
 
 def cmd_render(args) -> int:
     import glpipe
+    from glpipe.formats.scenefile import is_mesh_path, scene_from_mesh_file
     out = check_output(args.output)
-    scene = glpipe.load_scene(args.scene)
+    if is_mesh_path(args.scene):
+        # a model file on its own: framed by a default camera and light, with its own materials
+        w, h = args.size or (512, 512)
+        scene = scene_from_mesh_file(args.scene, w, h)
+    else:
+        scene = glpipe.load_scene(args.scene)
     refuse_inputs([out], watch.run_inputs(args.scene, scene, args.shaders, args.backend))
     image_format(out)
     t = time.perf_counter()
@@ -256,8 +262,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "$GLPIPE_SHADERS or the shipped ones; GL only, the reference does not "
                         "follow edited shaders)")
 
-    r = add("render", help="render a scene file to a PNG", description="Render a scene file to a PNG.")
-    r.add_argument("scene", help=SCENE_HELP)
+    r = add("render", help="render a scene file (or a mesh file) to a PNG",
+            description="Render a scene file to a PNG; or a mesh file (.obj, .ply, .stl, .off, .glb, "
+                        ".gltf) on its own, framed by a default camera and light, with its materials.")
+    r.add_argument("scene", help=SCENE_HELP + ", or a mesh file: .obj, or .ply/.stl/.off/.glb/.gltf "
+                   "(those need pip install 'glpipe[formats]')")
     r.add_argument("-o", "--output", required=True, type=output_file, metavar="PNG",
                    help="the PNG to write")
     r.add_argument("--backend", default="gl", choices=GL_CHOICES + ["reference"],
