@@ -1,7 +1,8 @@
 // phong.vert — provides Phong shading's inputs: the eye-space position and normal (and, with TEXTURED,
 // texture coordinates and the surface tangents along s and t), interpolated with the INTERP qualifier
 // (flat | smooth) and, with SCREEN_LINEAR defined, sent as value·w for a screen-linear result (see
-// vertex_lit.vert); expects a_position and a_normal (a_texcoord, a_tangent_s, a_tangent_t) in object space.
+// vertex_lit.vert); expects a_position and a_normal (a_texcoord, a_tangent_s, a_tangent_t; a_color
+// with VERTEX_COLOR) in object space.
 #include "transform.glsl"
 
 in vec3 a_position;

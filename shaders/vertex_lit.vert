@@ -1,7 +1,8 @@
 // vertex_lit.vert — provides flat and Gouraud shading: lights every vertex in eye space and passes the
 // colour on with the INTERP qualifier (flat | smooth, defined by glpipe); with TEXTURED defined it passes
 // the light terms and texture coordinates instead, for the fragment shader to combine with the textured
-// material; expects a_position, a_normal (and a_texcoord) in object space.
+// material; expects a_position, a_normal (and a_texcoord; a_color, the vertex's rho_a and rho_d, with
+// VERTEX_COLOR) in object space.
 // Screen-linear values (SCREEN_LINEAR defined, and v_st_affine always) are not declared noperspective: they
 // are sent as value·w, perspective-correct, beside w itself, and the fragment shader divides. The
 // quotient is the screen-linear value (perspective weights are the screen weights times w / w_fragment),

@@ -731,9 +731,9 @@ def scene_from_mesh_file(path, width: int = 512, height: int = 512) -> Scene:
     geometries), framed for a look at it:
 
     * camera: fov_y 45 degrees, looking at the centre c of the world-space bounding box
-      from c + d*(1, 1, 2)/sqrt(6) (y up, as OBJ and glTF are), d such that the box's
-      bounding sphere (radius r) fits the narrower of the two fields of view with a 5%
-      margin; near = (d - r)/2, far = d + 2r;
+      from c + d*(1, 1, 2)/sqrt(6) (y up, as OBJ and glTF are), d such that the sphere
+      about c through the farthest vertex (radius r) fits the narrower of the two fields
+      of view with a 5% margin; near = (d - r)/2, far = d + 2r;
     * one directional light from over the camera's upper left shoulder (white, with
       ambient 0.3 so the unlit side still shows the material);
     * background black, no global ambient.
@@ -755,7 +755,9 @@ def scene_from_mesh_file(path, width: int = 512, height: int = 512) -> Scene:
     allp = np.concatenate(pts).astype(np.float64)
     lo, hi = allp.min(axis=0), allp.max(axis=0)
     centre = (lo + hi) / 2
-    radius = max(float(np.linalg.norm(hi - lo)) / 2, 1e-6)
+    # the farthest vertex from the box's centre: a sphere holding every vertex, tighter than
+    # the box's own (a sphere's box corners lie sqrt(3) times farther out than its surface)
+    radius = max(float(np.sqrt(np.square(allp - centre).sum(axis=1).max())), 1e-6)
     fov_y = 45.0
     half_y = math.radians(fov_y) / 2
     half = min(half_y, math.atan(math.tan(half_y) * w / h))       # the narrower field of view
