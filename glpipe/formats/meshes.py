@@ -143,7 +143,9 @@ def load_mesh_file(path, smooth: bool | None = None, crease_angle: float | None 
         mesh = mesh_from_trimesh(tm, smooth=smooth, crease_angle=crease_angle, closed=closed,
                                  name=label)
         object.__setattr__(mesh, "source", str(p.resolve()))
-        material, textures = material_from_trimesh(getattr(tm.visual, "material", None), label)
+        # the textures' source is the file they came from (what `glpipe watch` follows)
+        material, textures = material_from_trimesh(getattr(tm.visual, "material", None),
+                                                   str(p.resolve()))
         if textures and mesh.face_texcoords is None:
             textures = ()               # a texture without coordinates cannot be looked up
         parts.append(MeshPart(mesh, material, textures))
@@ -218,8 +220,9 @@ def _pbr_diffuse(material):
     return None
 
 
-def material_from_trimesh(material, label: str = "mesh"):
-    """(Material or None, textures) for a trimesh material (see the module docstring)."""
+def material_from_trimesh(material, source: str = "mesh"):
+    """(Material or None, textures) for a trimesh material (see the module docstring);
+    ``source`` names the textures (the file they were read from)."""
     import trimesh
     from glpipe.formats.textures import texels_from_pil
     mat_mod = trimesh.visual.material
@@ -246,7 +249,6 @@ def material_from_trimesh(material, label: str = "mesh"):
     textures = ()
     if image is not None:
         texels = texels_from_pil(image)
-        name = f"{label} base colour"
-        textures = (Texture(source=name, image=texels, use="diffuse"),
-                    Texture(source=name, image=texels, use="ambient"))
+        textures = (Texture(source=source, image=texels, use="diffuse"),
+                    Texture(source=source, image=texels, use="ambient"))
     return mat, textures
