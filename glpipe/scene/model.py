@@ -553,6 +553,10 @@ class Camera:
         fov = _finite("camera.fov_y", self.fov_y)
         if not 0.0 < fov < 180.0:
             raise SceneError(f"camera.fov_y must be in (0, 180) degrees, got {fov}")
+        if 1.0 / max(math.tan(math.radians(fov) / 2.0), 1e-300) > MAX_FLOAT:
+            # the projection's focal length 1/tan(fov/2) would be inf (or 1/0) in float32
+            raise SceneError(f"camera.fov_y {fov} degrees is too narrow for float32 (the focal length "
+                             "1/tan(fov_y/2) overflows); use at least 1e-36 degrees")
         near = _finite("camera.near", self.near)
         far = _finite("camera.far", self.far)
         if near <= 0:
