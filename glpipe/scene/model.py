@@ -266,12 +266,14 @@ class Mesh:
                    colors=None if colors is None else vertex_colors(colors, len(pos), what))
 
     @classmethod
-    def from_trimesh(cls, mesh, smooth: bool | None = None, name: str | None = None) -> "Mesh":
-        """A ``trimesh.Trimesh`` as a Mesh: positions, faces, its vertex normals (computed
-        here as ``from_arrays`` does when ``smooth`` is given), UVs and vertex colours.
-        See glpipe.formats.meshes for materials and whole files."""
+    def from_trimesh(cls, mesh, smooth: bool | None = None, crease_angle: float | None = None,
+                     closed: bool | None = None, name: str | None = None) -> "Mesh":
+        """A ``trimesh.Trimesh`` as a Mesh: positions, faces, the normals the file gave it
+        (computed as ``from_arrays`` does when it has none, or when ``smooth`` or
+        ``crease_angle`` is given), UVs and vertex colours. See glpipe.formats.meshes, which
+        also maps materials and reads whole files (``load_mesh_file``)."""
         from glpipe.formats.meshes import mesh_from_trimesh
-        return mesh_from_trimesh(mesh, smooth=smooth, name=name)
+        return mesh_from_trimesh(mesh, smooth=smooth, crease_angle=crease_angle, closed=closed, name=name)
 
     @functools.cached_property
     def radius(self) -> float:
