@@ -386,3 +386,17 @@ def test_cli_renders_a_mesh_file_framed(tmp_path, gl_context, ext, capsys):
     scene = glpipe.formats.scenefile.scene_from_mesh_file(tmp_path / f"m.{ext}", 80, 64)
     gl, ref = render_pair(scene)
     assert glpipe.compare(gl, ref, **policy_for(scene))
+
+
+def test_gltf_vertex_colours_are_multiplied_by_the_base_colour(tmp_path):
+    """glTF multiplies COLOR_0 by the base colour: the colours standing for rho_a and rho_d are
+    COLOR_0 * b * (1 - m)."""
+    import trimesh
+    v = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
+    mat = trimesh.visual.material.PBRMaterial(baseColorFactor=[0.5, 1.0, 1.0, 1.0], metallicFactor=0.5)
+    visual = trimesh.visual.TextureVisuals(uv=v[:, :2], material=mat)
+    visual.vertex_attributes["color"] = np.tile([255, 51, 0, 255], (4, 1)).astype(np.uint8)
+    trimesh.Trimesh(v, [[0, 1, 2], [0, 2, 3]], visual=visual, process=False).export(tmp_path / "c.glb")
+    from glpipe.formats.meshes import load_mesh_file
+    (part,) = load_mesh_file(tmp_path / "c.glb")
+    np.testing.assert_allclose(part.mesh.colors, np.tile([128 / 255 * 0.5, 0.2 * 0.5, 0], (4, 1)), rtol=1e-6)
