@@ -400,3 +400,12 @@ def test_gltf_vertex_colours_are_multiplied_by_the_base_colour(tmp_path):
     from glpipe.formats.meshes import load_mesh_file
     (part,) = load_mesh_file(tmp_path / "c.glb")
     np.testing.assert_allclose(part.mesh.colors, np.tile([128 / 255 * 0.5, 0.2 * 0.5, 0], (4, 1)), rtol=1e-6)
+
+
+def test_cli_mesh_file_errors(tmp_path, capsys):
+    from glpipe.tools.cli import main
+    assert main(["render", str(tmp_path / "nope.stl"), "-o", str(tmp_path / "o.png")]) == 1
+    assert "nope.stl: no such mesh file" in capsys.readouterr().err
+    os.mkfifo(tmp_path / "f.ply")
+    assert main(["render", str(tmp_path / "f.ply"), "-o", str(tmp_path / "o.png")]) == 1
+    assert "FIFO" in capsys.readouterr().err

@@ -35,7 +35,7 @@ import numpy as np
 
 from glpipe.scene import primitives
 from glpipe.errors import MeshError, SceneError
-from glpipe.formats.inputs import exists, read_bytes
+from glpipe.formats.inputs import check_regular, exists, read_bytes
 from glpipe.scene.model import (CULL_MODES, DEPTH_FUNCS, INTERPOLATIONS, MATERIAL_PRESETS, MAX_FLOAT, MAX_LIGHTS,
                     PROCEDURAL_TEXTURES, SHADING_MODES, TEXTURE_FILTERS, TEXTURE_INTERPOLATIONS,
                     TEXTURE_USES, TEXTURE_WRAPS, Camera, Light, Material, Object, Scene, Texture,
@@ -744,6 +744,7 @@ def scene_from_mesh_file(path, width: int = 512, height: int = 512) -> Scene:
     if not is_mesh_path(p):
         raise SceneError(f"{label}: not a mesh file ({', '.join(MESH_FILE_SUFFIXES)})")
     w, h = check_size(width, height)
+    check_regular(p, "mesh file", SceneError)       # missing, a folder, a FIFO: said as such
     doc = {"width": w, "height": h, "objects": [{"mesh": p.name}]}
     try:
         scene = _Loader(doc, p.parent).scene(p.stem)
