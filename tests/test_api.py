@@ -240,3 +240,11 @@ def test_normal_matrix_is_scaled_by_a_power_of_two_only():
     ratio = scaled / exact
     assert np.allclose(ratio, ratio.flat[0], rtol=0) and np.log2(ratio.flat[0]).is_integer()
     assert 0.5 <= np.abs(scaled).max() < 1
+
+
+def test_camera_fov_too_narrow_for_float32_is_refused():
+    # 1/tan(fov/2) would divide by zero (5e-324) or overflow float32 (1e-37) in the projection
+    for fov in (5e-324, 1e-37):
+        with pytest.raises(glpipe.SceneError, match="camera.fov_y .* too narrow"):
+            glpipe.Camera(fov_y=fov)
+    glpipe.render(glpipe.Scene(camera=glpipe.Camera(fov_y=1e-36)), 8, 8, backend="reference")
