@@ -1,7 +1,8 @@
 // phong.vert — provides Phong shading's inputs: the eye-space position and normal (and, with TEXTURED,
 // texture coordinates and the surface tangents along s and t), interpolated with the INTERP qualifier
 // (flat | smooth) and, with SCREEN_LINEAR defined, sent as value·w for a screen-linear result (see
-// vertex_lit.vert); expects a_position and a_normal (a_texcoord, a_tangent_s, a_tangent_t) in object space.
+// vertex_lit.vert); expects a_position and a_normal (a_texcoord, a_tangent_s, a_tangent_t; a_color
+// with VERTEX_COLOR) in object space.
 #include "transform.glsl"
 
 in vec3 a_position;
@@ -10,6 +11,11 @@ in vec3 a_normal;
 INTERP out vec3 v_pos_eye;
 INTERP out vec3 v_normal_eye;
 smooth out float v_w;               // clip w: the fragment shader divides the value·w varyings by it
+
+#ifdef VERTEX_COLOR
+in vec3 a_color;
+INTERP out vec3 v_rgb;              // the vertex colour: rho_a and rho_d per fragment
+#endif
 
 #ifdef TEXTURED
 in vec2 a_texcoord;
@@ -45,6 +51,12 @@ void main()
     v_w = gl_Position.w;
 #ifdef PASSES
     v_pass_st = a_texcoord;
+#endif
+#ifdef VERTEX_COLOR
+    v_rgb = a_color;
+#ifdef SCREEN_LINEAR
+    v_rgb *= gl_Position.w;
+#endif
 #endif
 #ifdef SCREEN_LINEAR
     v_pos_eye *= gl_Position.w;

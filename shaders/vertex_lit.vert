@@ -1,7 +1,8 @@
 // vertex_lit.vert — provides flat and Gouraud shading: lights every vertex in eye space and passes the
 // colour on with the INTERP qualifier (flat | smooth, defined by glpipe); with TEXTURED defined it passes
 // the light terms and texture coordinates instead, for the fragment shader to combine with the textured
-// material; expects a_position, a_normal (and a_texcoord) in object space.
+// material; expects a_position, a_normal (and a_texcoord; a_color, the vertex's rho_a and rho_d, with
+// VERTEX_COLOR) in object space.
 // Screen-linear values (SCREEN_LINEAR defined, and v_st_affine always) are not declared noperspective: they
 // are sent as value·w, perspective-correct, beside w itself, and the fragment shader divides. The
 // quotient is the screen-linear value (perspective weights are the screen weights times w / w_fragment),
@@ -32,6 +33,12 @@ INTERP out vec3 v_color;
 INTERP out vec3 v_color_back;
 #endif
 smooth out float v_w;               // clip w
+#ifdef VERTEX_COLOR
+in vec3 a_color;                    // rho_a and rho_d of this vertex
+#ifdef TEXTURED
+INTERP out vec3 v_rgb;              // applied per fragment with the textured material
+#endif
+#endif
 
 #ifdef PASSES
 // the normal and texcoord passes (glpipe's render(passes=...)): the normal interpolated like the
@@ -59,6 +66,9 @@ void main()
         v_D_back = v_D;
         v_S_back = v_S;
     }
+#elif defined(VERTEX_COLOR)
+    v_color = phong_lighting_rgb(pos_eye.xyz, normal_eye, a_color);
+    v_color_back = u_two_sided ? phong_lighting_rgb(pos_eye.xyz, -normal_eye, a_color) : v_color;
 #else
     v_color = phong_lighting(pos_eye.xyz, normal_eye);
     v_color_back = u_two_sided ? phong_lighting(pos_eye.xyz, -normal_eye) : v_color;
@@ -67,6 +77,12 @@ void main()
 #ifdef PASSES
     v_pass_normal = normal_eye;
     v_pass_st = a_texcoord;
+#endif
+#if defined(VERTEX_COLOR) && defined(TEXTURED)
+    v_rgb = a_color;
+#ifdef SCREEN_LINEAR
+    v_rgb *= gl_Position.w;
+#endif
 #endif
 #ifdef SCREEN_LINEAR
 #ifdef PASSES

@@ -234,3 +234,19 @@ def test_passes_of_an_antialiased_render_are_the_single_sample_ones(backend, req
     with pytest.raises(glpipe.UsageError, match="single-sample"):
         from glpipe import reference
         reference.render(scene, 48, 40, samples=4, passes=("object_id",))
+
+
+def test_passes_of_a_vertex_coloured_mesh(gl_context):
+    """The pass columns and the colour columns travel side by side (both compiled in):
+    the colour is the one without passes, and the passes agree between the backends."""
+    base = primitives.sphere(24, 12)
+    mesh = dataclasses.replace(base, colors=((base.positions + 1) / 2).astype(np.float32))
+    for shading in ("flat", "gouraud", "phong"):
+        scene = Scene(objects=(Object(mesh, shading=shading),), lights=(Light(position=(2, 3, 4)),),
+                      camera=Camera(eye=(0, 0.5, 3)))
+        gl, ref = both(scene, 48, 40, passes=("object_id", "face_id", "normal"))
+        plain = glpipe.render(scene, 48, 40)
+        assert np.array_equal(gl.color, plain.color), shading
+        assert glpipe.compare(gl, ref), shading
+        for name in ("object_id", "face_id", "normal"):
+            assert np.array_equal(getattr(gl, name), getattr(ref, name)), (shading, name)

@@ -31,12 +31,15 @@ import tomllib
 from pathlib import Path
 from typing import Any, Callable, NamedTuple
 
+import numpy as np
+
 from glpipe.scene import primitives
 from glpipe.errors import MeshError, SceneError
-from glpipe.formats.inputs import exists, read_bytes
+from glpipe.formats.inputs import check_regular, exists, read_bytes
 from glpipe.scene.model import (AXES, DEFAULT_SIZE, PROJECTIONS, CULL_MODES, DEPTH_FUNCS, INTERPOLATIONS, MATERIAL_PRESETS, MAX_FLOAT, MAX_LIGHTS,
                     PROCEDURAL_TEXTURES, SAMPLE_COUNTS, SHADING_MODES, TEXTURE_FILTERS, TEXTURE_INTERPOLATIONS,
-                    TEXTURE_USES, TEXTURE_WRAPS, Camera, Light, Material, Object, Scene, Texture)
+                    TEXTURE_USES, TEXTURE_WRAPS, Camera, Light, Material, Object, Scene, Texture,
+                    check_size)
 
 __all__ = ["load_scene", "SCHEMA", "Kind", "REQUIRED"]
 
@@ -213,7 +216,8 @@ BOOL = Kind("true | false", _bool)
 SCALE = Kind("number or [sx, sy, sz], non-zero", _scale)
 MATRIX4 = Kind("4x4 matrix [[a, b, c, d], ...], row by row", _matrix4)
 INTRINSICS = Kind("[fx, fy, cx, cy] or [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]", _intrinsics)
-MESH = Kind(" | ".join(f'"{m}"' for m in primitives.PRIMITIVES) + ' | "path.obj"', None)
+MESH = Kind(" | ".join(f'"{m}"' for m in primitives.PRIMITIVES)
+            + ' | "path.obj" | "path.ply" | "path.stl" | "path.off" | "path.glb" | "path.gltf"', None)
 MATERIAL_REF = Kind("material name (from [materials] or a preset) or inline table", None)
 PRESET = Kind(" | ".join(f'"{m}"' for m in MATERIAL_PRESETS), None)
 TABLE = Kind("table", None)
@@ -303,7 +307,10 @@ _MATERIAL_KEYS = {
 
 _OBJECT_KEYS = {
     "mesh": (MESH, REQUIRED, "Built-in mesh name, or a Wavefront .obj file (path relative to the "
-             "scene file; one object per usemtl material, with the MTL's materials and maps)."),
+             "scene file; one object per usemtl material, with the MTL's materials and maps), or a "
+             "PLY, STL, OFF, glTF or GLB file read by trimesh (`pip install 'glpipe[formats]'`; one "
+             "object per geometry, with the file's vertex colours, materials and base colour "
+             "texture: see glpipe.formats.meshes)."),
     "mesh_params": (TABLE, {}, "Parameters for the mesh (see mesh_params.<mesh>)."),
     "material": (MATERIAL_REF, None,
                  "Material name ([materials] first, then presets) or inline table; default: grey "
@@ -380,6 +387,15 @@ _OBJ_PARAMS = {
                "is watertight."),
 }
 
+_FILE_PARAMS = {
+    "smooth": (BOOL, None, "Compute the normals smooth (area-weighted) or flat (Newell) instead of using "
+               "the file's; default: the file's vertex normals, else smooth."),
+    "crease_angle": (NONNEG, None, "Computed normals smooth, but faces meeting at more than this angle "
+                     "(degrees) keep separate normals."),
+    "closed": (BOOL, None, "Whether back faces are culled by default; default: true when the surface "
+               "is watertight."),
+}
+
 SCHEMA: dict[str, dict[str, tuple]] = {
     "scene": _SCENE_KEYS,
     "camera": _CAMERA_KEYS,
@@ -389,6 +405,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
     "textures": _TEXTURE_KEYS,
     **{f"mesh_params.{name}": _mesh_param_keys(fn) for name, fn in primitives.PRIMITIVES.items()},
     "mesh_params.obj": _OBJ_PARAMS,
+    "mesh_params.file": _FILE_PARAMS,
 }
 
 
@@ -550,6 +567,9 @@ class _Loader:
             _fail(mpath, f"must be a mesh name ({', '.join(primitives.PRIMITIVES)}), got {_show(name)}")
         if name.lower().endswith(".obj"):
             return self.obj_mesh(path, t, name)
+        from glpipe.formats.meshes import is_mesh_file
+        if is_mesh_file(name):
+            return self.file_mesh(path, t, name)
         if name not in primitives.PRIMITIVES:
             _fail(mpath, f"unknown mesh {name!r}{_suggest(name, primitives.PRIMITIVES)}; "
                   f"built-in meshes are {', '.join(primitives.PRIMITIVES)}")
@@ -624,6 +644,23 @@ class _Loader:
             parts.append((mesh, model.materials.get(mtl_name) if mtl_name else None))
         return parts
 
+    def file_mesh(self, path, t, name):
+        """A PLY/STL/OFF/glTF/GLB file -> [MeshPart], one per geometry (glpipe.formats.meshes)."""
+        from glpipe.formats.meshes import load_mesh_file
+        mpath = _join(path, "mesh")
+        ppath = _join(path, "mesh_params")
+        params_doc = _table(ppath, t.get("mesh_params", {}),
+                            f"parameters for mesh files: {', '.join(_FILE_PARAMS)}")
+        _check_keys(ppath, params_doc, _FILE_PARAMS, "mesh_params for a mesh file")
+        params = _parse_keys(ppath, params_doc, _FILE_PARAMS)
+        file = self.base_dir / name
+        if not exists(file):
+            _fail(mpath, f"{name!r} is not a built-in mesh and no such file (looked for {file.absolute()})")
+        try:
+            return load_mesh_file(file, **params)
+        except (SceneError, MeshError) as e:
+            raise _Fail(mpath, str(e)) from e
+
     def object(self, path, t) -> list:
         """One [[objects]] table -> its Objects (several for an .obj with several materials)."""
         from glpipe.formats.textures import load_image
@@ -641,6 +678,13 @@ class _Loader:
         kw["textures"] = [self.texture(f"{tpath}[{i}]", tt) for i, tt in enumerate(textures)]
         if not isinstance(mesh, list):
             return [_model(path, Object, dict(mesh=mesh, **kw))]
+        from glpipe.formats.meshes import MeshPart
+        if mesh and isinstance(mesh[0], MeshPart):
+            # the file's material and textures unless the scene gives its own
+            return [_model(path, Object, dict(kw, mesh=part.mesh, **(
+                {"material": part.material} if part.material is not None and "material" not in t else {}),
+                **({"textures": list(part.textures)} if part.textures and not textures else {})))
+                for part in mesh]
         objects = []
         for m, mtl in mesh:
             okw = dict(kw)
@@ -736,3 +780,64 @@ def load_scene(path) -> Scene:
     except RecursionError:
         raise SceneError(f"{label}: values nested too deeply to check (hundreds of levels; a scene "
                          "needs a few)") from None
+
+
+MESH_FILE_SUFFIXES = (".obj", ".ply", ".stl", ".off", ".glb", ".gltf")
+
+
+def is_mesh_path(path) -> bool:
+    """Whether ``path`` names a mesh file (OBJ, or a format trimesh reads) rather than a scene."""
+    return os.fspath(path).lower().endswith(MESH_FILE_SUFFIXES) if isinstance(path, (str, os.PathLike)) \
+        else False
+
+
+def scene_from_mesh_file(path, width: int = 512, height: int = 512) -> Scene:
+    """A scene of one mesh file, as ``mesh = "file"`` in a scene file reads it (the file's
+    materials, textures and vertex colours; several objects for several materials or
+    geometries), framed for a look at it:
+
+    * camera: fov_y 45 degrees, looking at the centre c of the world-space bounding box
+      from c + d*(1, 1, 2)/sqrt(6) (y up, as OBJ and glTF are), d such that the sphere
+      about c through the farthest vertex (radius r) fits the narrower of the two fields
+      of view with a 5% margin; near = (d - r)/2, far = d + 2r;
+    * one directional light from over the camera's upper left shoulder (white, with
+      ambient 0.3 so the unlit side still shows the material);
+    * background black, no global ambient.
+    """
+    import dataclasses
+    p = Path(os.fspath(path))
+    label = str(p)
+    if not is_mesh_path(p):
+        raise SceneError(f"{label}: not a mesh file ({', '.join(MESH_FILE_SUFFIXES)})")
+    w, h = check_size(width, height)
+    check_regular(p, "mesh file", SceneError)       # missing, a folder, a FIFO: said as such
+    doc = {"width": w, "height": h, "objects": [{"mesh": p.name}]}
+    try:
+        scene = _Loader(doc, p.parent).scene(p.stem)
+    except _Fail as f:
+        raise SceneError(abbreviate_numbers(f"{label}: {f.message}")) from f.__cause__
+    pts = [o.mesh.positions for o in scene.objects if len(o.mesh.positions)]
+    if not pts:
+        raise SceneError(f"{label}: the mesh has no vertices to frame")
+    allp = np.concatenate(pts).astype(np.float64)
+    lo, hi = allp.min(axis=0), allp.max(axis=0)
+    centre = (lo + hi) / 2
+    # the farthest vertex from the box's centre: a sphere holding every vertex, tighter than
+    # the box's own (a sphere's box corners lie sqrt(3) times farther out than its surface)
+    radius = max(float(np.sqrt(np.square(allp - centre).sum(axis=1).max())), 1e-6)
+    fov_y = 45.0
+    half_y = math.radians(fov_y) / 2
+    half = min(half_y, math.atan(math.tan(half_y) * w / h))       # the narrower field of view
+    dist = 1.05 * radius / math.sin(half)
+    back = np.array([1.0, 1.0, 2.0]) / math.sqrt(6.0)
+    eye = centre + dist * back
+    right = np.cross([0.0, 1.0, 0.0], back)
+    right /= np.linalg.norm(right)
+    up = np.cross(back, right)
+    towards_light = back + 0.5 * up - 0.5 * right
+    camera = Camera(eye=tuple(eye), target=tuple(centre), up=(0.0, 1.0, 0.0), fov_y=fov_y,
+                    near=(dist - radius) / 2, far=dist + 2 * radius)
+    light = Light(direction=tuple(-towards_light / np.linalg.norm(towards_light)),
+                  ambient=(0.3, 0.3, 0.3), diffuse=(1.0, 1.0, 1.0), specular=(1.0, 1.0, 1.0))
+    return dataclasses.replace(scene, camera=camera, lights=(light,),
+                               description=f"{p.name}, framed by glpipe render")
