@@ -34,3 +34,16 @@ def test_every_shader_says_what_it_provides_and_expects():
         if f.suffix in (".glsl", ".vert", ".frag"):
             head = " ".join(f.read_text().splitlines()[:4])
             assert head.startswith(f"// {f.name}") and "provides" in head and "expects" in head, f.name
+
+
+def test_readme_glpipe_side_of_the_pyrender_comparison_runs(gl_context):
+    """The README's side-by-side for pyrender users: the glpipe block runs as written and
+    says what it claims (the camera lands the sphere's centre at the image centre)."""
+    import numpy as np
+    readme = (ROOT / "README.md").read_text()
+    block = re.search(r"```python\n# glpipe\n(.*?)```", readme, re.S).group(1)
+    ns: dict = {}
+    exec(compile(block, "README.md (glpipe side of the pyrender comparison)", "exec"), ns)
+    assert ns["color"].shape == (480, 640, 3)
+    assert ns["seg"][240, 320] == 0 and ns["seg"][0, 0] == -1
+    assert abs(float(ns["depth"][240, 320]) - 2.0) < 0.01       # the unit sphere's front, 3 away
