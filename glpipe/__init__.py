@@ -28,7 +28,8 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
 
     backend: "gl" (EGL unless $GLPIPE_BACKEND says "osmesa"), "egl", "osmesa", or
     "reference" (the NumPy renderer). ``shaders`` is a directory of GLSL files to use
-    instead of the shipped ones (GL backends only). ``depth_only`` writes no colour.
+    instead of the shipped ones (with "reference", its vertex and fragment stages are the CPU
+    model of those shaders, glpipe.reference.glsl). ``depth_only`` writes no colour.
     ``camera`` renders the scene through that camera instead of its own (scenes are
     immutable: this is ``dataclasses.replace(scene, camera=camera)``, so meshes and
     textures the renderer holds for the scene's objects are reused).
@@ -44,7 +45,7 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
     try:
         if backend == "reference":
             from glpipe import reference
-            return reference.render(scene, width, height, depth_only=depth_only)
+            return reference.render(scene, width, height, depth_only=depth_only, shaders=shaders)
         from glpipe.gl.renderer import render as gl_render
         return gl_render(scene, width, height, backend=None if backend == "gl" else backend,
                          shaders=shaders, depth_only=depth_only)

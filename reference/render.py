@@ -60,15 +60,23 @@ class FrameBuffer:
 FACES_PER_CHUNK = 1 << 17
 
 
-def draw_object(fb: FrameBuffer, draw: DrawCall, prep: Prepared, order_base: int, timings: dict) -> int:
-    """Run one object through the pipeline into ``fb``; returns how many triangles it had."""
+def draw_object(fb: FrameBuffer, draw: DrawCall, prep: Prepared, order_base: int, timings: dict,
+                program=None) -> int:
+    """Run one object through the pipeline into ``fb``; returns how many triangles it had.
+
+    program: the CPU model of the object's shaders (``glsl.ProgramModel``) as the programmable
+    stages, or None for the hand-written model of the stock shaders (``transform``, ``shade``)."""
     mesh = draw.obj.mesh
     t = time.perf_counter()
     slots = texture_slots(draw.obj)
     vin = vertex_input(mesh)
-    verts = transform.vertex_stage(vin.positions, vin.normals, draw.modelview, draw.projection,
-                                   draw.normal_matrix)
-    outs = shade.vertex_outputs(draw, prep, verts, vin, mesh, slots)
+    if program is None:
+        verts = transform.vertex_stage(vin.positions, vin.normals, draw.modelview, draw.projection,
+                                       draw.normal_matrix)
+        outs = shade.vertex_outputs(draw, prep, verts, vin, mesh, slots)
+    else:
+        pos_clip, outs = program.vertex(draw, prep, slots, vin, mesh)
+        verts = transform.Vertices(None, None, pos_clip)
     # per distinct vertex: clip codes, window position, snapped position — a triangle
     # none of whose corners is outside the view volume uses them as they are
     codes = clip.clip_codes(verts.pos_clip)
@@ -89,7 +97,7 @@ def draw_object(fb: FrameBuffer, draw: DrawCall, prep: Prepared, order_base: int
     for a in range(0, T, FACES_PER_CHUNK):
         b = min(T, a + FACES_PER_CHUNK)
         _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base, timings,
-                    None if float_cull is None else float_cull[a:b])
+                    None if float_cull is None else float_cull[a:b], program)
     return T
 
 
@@ -97,7 +105,8 @@ def draw_object(fb: FrameBuffer, draw: DrawCall, prep: Prepared, order_base: int
 FRAGMENTS_PER_BATCH = 1 << 20
 
 
-def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base, timings, float_cull=None):
+def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base, timings, float_cull=None,
+                program=None):
     """Faces a..b of one object: clip, rasterize, depth test, shade. float_cull: (b - a,)
     bool, the faces the driver also culls by their float area (``rasterize.setup``)."""
     t = time.perf_counter()
@@ -128,6 +137,10 @@ def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base
     z = interpolate(win, win[:, :, 2:3], frags.tri, frags.x, frags.y, perspective=False)[:, 0]
     pixel = frags.y * fb.width + frags.x
     order = np.take(order_base + a + source, frags.tri)
+    if program is not None:
+        _program_fragments(fb, draw, prep, outs, slots, tris, vertex_values, frags, z, pixel, order,
+                           program, timings, t)
+        return
     visible = depth.resolve(pixel, depth.quantize(z), order, fb.zbuf, draw.obj.depth_func)
     t = _lap(timings, "depth", t)
     if not prep.depth_only and len(visible):
@@ -136,6 +149,41 @@ def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base
             colors = shade.fragment_colors(draw, prep, outs, slots, win, vals, tris.front,
                                            frags.tri[f], frags.x[f], frags.y[f])
             fb.rgba[pixel[f]] = output.pack_rgba(colors, alpha=255)
+    _lap(timings, "shade", t)
+
+
+def _program_fragments(fb, draw, prep, outs, slots, tris, vertex_values, frags, z, pixel, order, program,
+                       timings, t):
+    """Depth test and fragment shader of the CPU model. A shader that can discard runs before
+    the depth test (a discarded fragment writes no depth, so a farther one may win the pixel);
+    one that cannot runs on the visible fragments only, as the hand-written path does."""
+    win = tris.window
+    vals = _corner_values(vertex_values, tris.corner_vertex)
+    zq = depth.quantize(z)
+
+    def shade_batch(f):
+        return program.fragment(draw, prep, outs, slots, win, vals, tris.front, frags.tri[f], frags.x[f],
+                                frags.y[f])
+    if program.discards:
+        n = len(pixel)
+        rgba = np.empty((n, 4), F32)
+        kept = np.empty(n, bool)
+        for i in range(0, n, FRAGMENTS_PER_BATCH):
+            f = np.arange(i, min(n, i + FRAGMENTS_PER_BATCH))
+            rgba[f], killed = shade_batch(f)
+            kept[f] = ~killed
+        sel = np.flatnonzero(kept)
+        visible = sel[depth.resolve(pixel[sel], zq[sel], order[sel], fb.zbuf, draw.obj.depth_func)]
+        if not prep.depth_only and len(visible):
+            fb.rgba[pixel[visible]] = output.quantize_color(rgba[visible]).view(np.uint32)[:, 0]
+        _lap(timings, "shade", t)
+        return
+    visible = depth.resolve(pixel, zq, order, fb.zbuf, draw.obj.depth_func)
+    t = _lap(timings, "depth", t)
+    if not prep.depth_only and len(visible):
+        for f in (visible[i:i + FRAGMENTS_PER_BATCH] for i in range(0, len(visible), FRAGMENTS_PER_BATCH)):
+            rgba, _ = shade_batch(f)
+            fb.rgba[pixel[f]] = output.quantize_color(rgba).view(np.uint32)[:, 0]
     _lap(timings, "shade", t)
 
 
@@ -151,15 +199,36 @@ def _lap(timings: dict, stage: str, t0: float) -> float:
     return t1
 
 
+# Whether the shipped shaders run as their CPU model too (True) or as the hand-written model
+# (False); both give the same bits (tests/test_glsl_model.py), the hand-written one in less
+# time (benchmarks/glsl_model.py).
+STOCK_RUNS_GLSL = False
+
+
+def uses_glsl(shaders) -> bool:
+    """Whether a render with ``shaders`` (a directory, or None) runs the CPU model of the GLSL:
+    a shader directory given or in $GLPIPE_SHADERS, else ``STOCK_RUNS_GLSL``."""
+    return bool(shaders or os.environ.get("GLPIPE_SHADERS")) or STOCK_RUNS_GLSL
+
+
 def render(scene: Scene, width: int | None = None, height: int | None = None,
-           depth_only: bool = False) -> Frame:
-    """Render ``scene`` with the NumPy pipeline. Returns a ``Frame`` like the GL path's."""
+           depth_only: bool = False, shaders=None) -> Frame:
+    """Render ``scene`` with the NumPy pipeline. Returns a ``Frame`` like the GL path's.
+
+    shaders: a directory of GLSL files (None: $GLPIPE_SHADERS, else the shipped ones); with
+    one given, the vertex and fragment stages are the CPU model of those shaders
+    (``reference.glsl``)."""
     timings: dict = {}
     prep = prepare(scene, width, height, depth_only)
     fb = FrameBuffer(prep)
     order_base = 0
+    glsl = uses_glsl(shaders)
     for draw in prep.draws:
-        order_base += draw_object(fb, draw, prep, order_base, timings)
+        program = None
+        if glsl and draw.obj.mesh.n_faces:
+            from .glsl import program_model
+            program = program_model(draw, prep, texture_slots(draw.obj), shaders)
+        order_base += draw_object(fb, draw, prep, order_base, timings, program)
     t = time.perf_counter()
     color, depth_img = output.resolve(fb)
     _lap(timings, "output", t)

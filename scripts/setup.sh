@@ -40,7 +40,7 @@ glpipe_setup() (
     ROOT="$GLPIPE_ROOT"
     VENV="$GLPIPE_VENV_DIR"
     STAMP="$VENV/.glpipe-install-stamp"
-    APT_PKGS="libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6"
+    APT_PKGS="libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6 glslang-tools spirv-tools"
     TEST_APT_PKGS="chromium"     # only with GLPIPE_SETUP_TEST=1 (scripts/test.sh)
     MIN_PY="3.11"
 

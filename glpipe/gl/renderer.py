@@ -18,50 +18,19 @@ from glpipe.scene.prepare import Prepared, prepare, texture_slots
 from glpipe.scene.model import MAX_LIGHTS, Scene
 from glpipe.gl.shaders import format_compile_error, load_shader
 from glpipe.gl.context import GLContext, get_context
+from glpipe.gl.programs import (PROGRAMS, QUALIFIER, light_defines, program_defines, texture_defines,
+                                uniform_values)
 
-# "linear" is not GLSL noperspective: the shaders send value·w and w, perspective-correct, and
-# divide per fragment (SCREEN_LINEAR), since the driver's noperspective clipping makes NaN for an
-# edge lying on an earlier clip plane (see shaders/vertex_lit.vert)
-_QUALIFIER = {"flat": "flat", "perspective": "smooth", "linear": "smooth"}
-_PROGRAMS = {"flat": "vertex_lit", "gouraud": "vertex_lit", "phong": "phong"}
-
-
-def texture_defines(slots) -> dict:
-    """The preprocessor defines that compile an object's texture slots into the shaders."""
-    defines = {}
-    if slots:
-        defines["TEXTURED"] = "1"
-        for s in slots:
-            use = s.texture.use.upper()
-            defines[f"TEX_{use}"] = "1"
-            defines[f"TEX_{use}_KIND"] = str(s.kind)
-            defines[f"TEX_{use}_AFFINE"] = "1" if s.affine else "0"
-            defines[f"TEX_{use}_MIRROR"] = "1" if s.texture.wrap == "mirror" else "0"
-    return defines
-
-
-def light_defines(lights) -> dict:
-    """The defines that compile the scene's light count and kinds into lighting.glsl
-    (``lights``: glpipe.scene.prepare.Lights): a path no light takes is left out, which spares
-    the driver evaluating it for every fragment."""
-    point = lights.position[:, 3] != 0
-    attenuated = point & (lights.attenuation != np.array([1, 0, 0], np.float32)).any(axis=1)
-    flag = {True: "1", False: "0"}
-    return {"NUM_LIGHTS": str(len(lights)), "LIGHTS_POINT": flag[bool(point.any())],
-            "LIGHTS_DIRECTIONAL": flag[bool((~point).any())],
-            "LIGHTS_SPOT": flag[bool((lights.spot_cos_cutoff > -1).any())],
-            "LIGHTS_ATTENUATED": flag[bool(attenuated.any())]}
+# the program definitions (files, defines, uniform values) are shared with the reference's CPU
+# model of the shaders: glpipe.gl.programs
+_QUALIFIER, _PROGRAMS = QUALIFIER, PROGRAMS
 
 
 def _program(gl: GLContext, shading: str, interpolation: str, shader_dir,
              slots=(), lights=None) -> moderngl.Program:
-    qualifier = "flat" if shading == "flat" else _QUALIFIER[interpolation]
     base = _PROGRAMS[shading]
-    defines = {"INTERP": qualifier, **texture_defines(slots)}
-    if shading != "flat" and interpolation == "linear":
-        defines["SCREEN_LINEAR"] = "1"
-    if lights is not None:
-        defines.update(light_defines(lights))
+    defines = program_defines(shading, interpolation, slots,
+                              None if lights is None else light_defines(lights))
     vs = load_shader(f"{base}.vert", shader_dir, defines)
     fs = load_shader(f"{base}.frag", shader_dir, defines)
 
@@ -118,26 +87,6 @@ def _gl_texture(gl: GLContext, tex) -> moderngl.Texture:
     # mirror is folded into [0, 1] by the shader, then looked up clamped
     gtex.repeat_x = gtex.repeat_y = tex.wrap == "repeat"
     return gtex
-
-
-def _texture_uniforms(gl: GLContext, prog, slots) -> None:
-    scale = np.ones((5, 2), np.float32)
-    p0 = np.zeros((5, 4), np.float32)
-    p1 = np.zeros((5, 4), np.float32)
-    ca = np.zeros((5, 3), np.float32)
-    cb = np.zeros((5, 3), np.float32)
-    names = ["u_tex_color", "u_tex_ambient", "u_tex_diffuse", "u_tex_specular", "u_tex_bump"]
-    bump_height = 0.0
-    for s in slots:
-        i = s.slot
-        scale[i], p0[i], p1[i], ca[i], cb[i] = s.scale, s.p0, s.p1, s.color_a, s.color_b
-        if s.slot == 4:
-            bump_height = float(np.float32(s.texture.bump_height))
-        _set(prog, names[i], i)
-    for name, arr in (("u_tex_scale", scale), ("u_tex_p0", p0), ("u_tex_p1", p1),
-                      ("u_tex_color_a", ca), ("u_tex_color_b", cb)):
-        _set(prog, name, arr)
-    _set(prog, "u_bump_height", bump_height)
 
 
 def _framebuffer(gl: GLContext, width: int, height: int) -> moderngl.Framebuffer:
@@ -209,30 +158,6 @@ def _set(prog: moderngl.Program, name: str, value) -> None:
         u.value = value
 
 
-def _lighting_uniforms(prog, prep: Prepared, material) -> None:
-    L = prep.lights
-    n = len(L)
-    def pad(a, cols):
-        out = np.zeros((MAX_LIGHTS, cols) if cols else (MAX_LIGHTS,), np.float32)
-        out[:n] = a
-        return out
-    _set(prog, "u_num_lights", n)
-    _set(prog, "u_light_position", pad(L.position, 4))
-    _set(prog, "u_light_ambient", pad(L.ambient, 3))
-    _set(prog, "u_light_diffuse", pad(L.diffuse, 3))
-    _set(prog, "u_light_specular", pad(L.specular, 3))
-    _set(prog, "u_light_spot_direction", pad(L.spot_direction, 3))
-    _set(prog, "u_light_spot_cos_cutoff", pad(L.spot_cos_cutoff, 0))
-    _set(prog, "u_light_spot_exponent", pad(L.spot_exponent, 0))
-    _set(prog, "u_light_attenuation", pad(L.attenuation, 3))
-    _set(prog, "u_global_ambient", prep.global_ambient)
-    _set(prog, "u_mat_ambient", np.asarray(material.ambient, np.float32))
-    _set(prog, "u_mat_diffuse", np.asarray(material.diffuse, np.float32))
-    _set(prog, "u_mat_specular", np.asarray(material.specular, np.float32))
-    _set(prog, "u_mat_emission", np.asarray(material.emission, np.float32))
-    _set(prog, "u_mat_shininess", float(np.float32(material.shininess)))
-
-
 # The per-vertex buffers: (attribute, float32 count) in buffer order.
 BASE_LAYOUT = (("a_position", 3), ("a_normal", 3))
 TEXTURE_LAYOUT = (("a_texcoord", 2), ("a_tangent_s", 3), ("a_tangent_t", 3))
@@ -266,13 +191,8 @@ def _upload_uniforms(gl: GLContext, prog, prep: Prepared, draw, slots) -> None:
     last = gl.uniforms_from.get(id(prog))
     if last is not None and last[0]() is prep and last[1]() is draw:
         return
-    _set(prog, "u_modelview", draw.modelview.T)      # GLSL matrices are column-major
-    _set(prog, "u_projection", draw.projection.T)
-    _set(prog, "u_normal_matrix", draw.normal_matrix.T)
-    _set(prog, "u_two_sided", bool(draw.obj.two_sided))
-    _lighting_uniforms(prog, prep, draw.obj.material)
-    if slots:
-        _texture_uniforms(gl, prog, slots)
+    for name, value in uniform_values(prep, draw, slots).items():
+        _set(prog, name, value)
     # weak references: a strong one would keep the last scene drawn with each program
     # alive, with its meshes and textures (and their GPU objects)
     gl.uniforms_from[id(prog)] = (weakref.ref(prep), weakref.ref(draw))

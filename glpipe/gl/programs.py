@@ -1,0 +1,106 @@
+"""What a draw's program is, in terms both renderers use: which shader files, the
+preprocessor defines glpipe compiles them with, and the uniform values it sets (float32, as
+the GL program receives them). Nothing here imports OpenGL: the GL path
+(glpipe.gl.renderer) and the reference's CPU model of the shaders (glpipe.reference.glsl)
+read the same definitions, so both run the same program on the same numbers.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from glpipe.scene.model import MAX_LIGHTS
+
+# "linear" is not GLSL noperspective: the shaders send value·w and w, perspective-correct, and
+# divide per fragment (SCREEN_LINEAR), since the driver's noperspective clipping makes NaN for an
+# edge lying on an earlier clip plane (see shaders/vertex_lit.vert)
+QUALIFIER = {"flat": "flat", "perspective": "smooth", "linear": "smooth"}
+PROGRAMS = {"flat": "vertex_lit", "gouraud": "vertex_lit", "phong": "phong"}
+SAMPLER_NAMES = ("u_tex_color", "u_tex_ambient", "u_tex_diffuse", "u_tex_specular", "u_tex_bump")
+
+
+def texture_defines(slots) -> dict:
+    """The preprocessor defines that compile an object's texture slots into the shaders."""
+    defines = {}
+    if slots:
+        defines["TEXTURED"] = "1"
+        for s in slots:
+            use = s.texture.use.upper()
+            defines[f"TEX_{use}"] = "1"
+            defines[f"TEX_{use}_KIND"] = str(s.kind)
+            defines[f"TEX_{use}_AFFINE"] = "1" if s.affine else "0"
+            defines[f"TEX_{use}_MIRROR"] = "1" if s.texture.wrap == "mirror" else "0"
+    return defines
+
+
+def light_defines(lights) -> dict:
+    """The defines that compile the scene's light count and kinds into lighting.glsl
+    (``lights``: glpipe.scene.prepare.Lights): a path no light takes is left out, which spares
+    the driver evaluating it for every fragment."""
+    point = lights.position[:, 3] != 0
+    attenuated = point & (lights.attenuation != np.array([1, 0, 0], np.float32)).any(axis=1)
+    flag = {True: "1", False: "0"}
+    return {"NUM_LIGHTS": str(len(lights)), "LIGHTS_POINT": flag[bool(point.any())],
+            "LIGHTS_DIRECTIONAL": flag[bool((~point).any())],
+            "LIGHTS_SPOT": flag[bool((lights.spot_cos_cutoff > -1).any())],
+            "LIGHTS_ATTENUATED": flag[bool(attenuated.any())]}
+
+
+def program_defines(shading: str, interpolation: str, slots=(), light_defs: dict | None = None) -> dict:
+    """All the defines of an object's program (``light_defs``: ``light_defines(lights)``)."""
+    qualifier = "flat" if shading == "flat" else QUALIFIER[interpolation]
+    defines = {"INTERP": qualifier, **texture_defines(slots)}
+    if shading != "flat" and interpolation == "linear":
+        defines["SCREEN_LINEAR"] = "1"
+    if light_defs is not None:
+        defines.update(light_defs)
+    return defines
+
+
+def program_files(shading: str) -> tuple[str, str]:
+    base = PROGRAMS[shading]
+    return f"{base}.vert", f"{base}.frag"
+
+
+def uniform_values(prep, draw, slots) -> dict:
+    """name -> value of every uniform glpipe sets for ``draw``: float32 arrays (matrices
+    column-major, as GLSL stores them: row i is column i), Python ints and bools."""
+    out = {"u_modelview": draw.modelview.T, "u_projection": draw.projection.T,
+           "u_normal_matrix": draw.normal_matrix.T, "u_two_sided": bool(draw.obj.two_sided)}
+    material = draw.obj.material
+    L = prep.lights
+    n = len(L)
+
+    def pad(a, cols):
+        full = np.zeros((MAX_LIGHTS, cols) if cols else (MAX_LIGHTS,), np.float32)
+        full[:n] = a
+        return full
+    out.update({
+        "u_num_lights": n,
+        "u_light_position": pad(L.position, 4), "u_light_ambient": pad(L.ambient, 3),
+        "u_light_diffuse": pad(L.diffuse, 3), "u_light_specular": pad(L.specular, 3),
+        "u_light_spot_direction": pad(L.spot_direction, 3),
+        "u_light_spot_cos_cutoff": pad(L.spot_cos_cutoff, 0),
+        "u_light_spot_exponent": pad(L.spot_exponent, 0), "u_light_attenuation": pad(L.attenuation, 3),
+        "u_global_ambient": prep.global_ambient,
+        "u_mat_ambient": np.asarray(material.ambient, np.float32),
+        "u_mat_diffuse": np.asarray(material.diffuse, np.float32),
+        "u_mat_specular": np.asarray(material.specular, np.float32),
+        "u_mat_emission": np.asarray(material.emission, np.float32),
+        "u_mat_shininess": float(np.float32(material.shininess)),
+    })
+    if slots:
+        scale = np.ones((5, 2), np.float32)
+        p0 = np.zeros((5, 4), np.float32)
+        p1 = np.zeros((5, 4), np.float32)
+        ca = np.zeros((5, 3), np.float32)
+        cb = np.zeros((5, 3), np.float32)
+        bump_height = 0.0
+        for s in slots:
+            i = s.slot
+            scale[i], p0[i], p1[i], ca[i], cb[i] = s.scale, s.p0, s.p1, s.color_a, s.color_b
+            if s.slot == 4:
+                bump_height = float(np.float32(s.texture.bump_height))
+            out[SAMPLER_NAMES[i]] = i
+        out.update({"u_tex_scale": scale, "u_tex_p0": p0, "u_tex_p1": p1, "u_tex_color_a": ca,
+                    "u_tex_color_b": cb, "u_bump_height": bump_height})
+    return out

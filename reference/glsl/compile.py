@@ -1,0 +1,153 @@
+"""GLSL -> SPIR-V with the Khronos reference front end, then simplified for the CPU model.
+
+The resolved source glpipe hands the driver (``glpipe.gl.shaders.load_shader``: includes
+inlined, defines after ``#version``, ``#line N S`` around every include) goes to
+
+    glslangValidator -G --aml -g --stdin -S <stage>     # OpenGL SPIR-V, locations auto-assigned
+    spirv-opt --skip-validation <PASSES>                 # inline, mem2reg (SSA with OpPhi), fold
+
+Two changes to the text first, neither a parse of GLSL: every ``#line`` directive becomes an
+empty line, so glslang's line numbers (in its messages and in OpLine) are physical lines of
+the resolved text, which ``LineMap`` maps back to (file, line) through those same directives
+(glslang's OpLine keeps no source-string number); and backslash line continuations are joined,
+with empty lines after the joined line to keep the numbering: GLSL 4.20 added them and Mesa
+accepts them in every version, glslang only from 420.
+
+The passes are spirv-opt's -O list without ``simplify-instructions`` and ``if-conversion``:
+``simplify-instructions`` (spirv-opt 2023.1) rewrites ``a * b + c`` into ``Fma``, a fused
+operation llvmpipe does not make (see glpipe/scene/procedural.py), so the CPU model would
+round differently from the driver.
+"""
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+from glpipe.errors import BackendError, ShaderError
+
+from . import spirv
+
+_LINE = re.compile(r"^\s*#\s*line\s+(\d+)(?:\s+(\d+))?\s*$")
+_MSG = re.compile(r"^(ERROR|WARNING):\s*(?:(\d+):(\d+):)?\s*(.*)$")
+STAGES = {"vertex": "vert", "fragment": "frag"}
+
+PASSES = ("--wrap-opkill --eliminate-dead-branches --merge-return --inline-entry-points-exhaustive "
+          "--eliminate-dead-functions --eliminate-dead-code-aggressive --private-to-local "
+          "--eliminate-local-single-block --eliminate-local-single-store --eliminate-dead-code-aggressive "
+          "--scalar-replacement=100 --convert-local-access-chains --eliminate-local-single-block "
+          "--eliminate-local-single-store --eliminate-dead-code-aggressive --ssa-rewrite "
+          "--eliminate-dead-code-aggressive --ccp --eliminate-dead-code-aggressive --eliminate-dead-branches "
+          "--redundancy-elimination --combine-access-chains --scalar-replacement=100 "
+          "--convert-local-access-chains --eliminate-local-single-block --eliminate-local-single-store "
+          "--eliminate-dead-code-aggressive --ssa-rewrite --eliminate-dead-code-aggressive --vector-dce "
+          "--eliminate-dead-inserts --eliminate-dead-branches --copy-propagate-arrays "
+          "--eliminate-dead-code-aggressive --merge-blocks --redundancy-elimination "
+          "--eliminate-dead-branches --merge-blocks").split()
+
+
+class LineMap:
+    """Physical line of the resolved text -> (file, line) by its ``#line N S`` directives."""
+
+    def __init__(self, source):
+        self.files = source.files
+        self.map: dict[int, tuple] = {}
+        string, nxt = None, None
+        for k, text in enumerate(source.text.split("\n"), start=1):
+            m = _LINE.match(text)
+            if m:
+                nxt = int(m.group(1))
+                string = int(m.group(2)) if m.group(2) else string
+                continue
+            if nxt is not None:
+                self.map[k] = (string, nxt)
+                nxt += 1
+
+    def where(self, physical: int | None) -> str:
+        """"file:line" for a physical line ("the defines glpipe adds" before the first file)."""
+        if physical is None:
+            return "(unknown line)"
+        s_line = self.map.get(physical)
+        if s_line is None:
+            return f"<glpipe's #version and #define lines>:{physical}"
+        s, line = s_line
+        if s is not None and 0 <= s < len(self.files):
+            return f"{self.files[s]}:{line}"
+        return f"<string {s}>:{line}"
+
+
+def glslang_text(text: str) -> str:
+    """The resolved text as glslang reads it: #line directives blanked, continuations joined."""
+    lines = text.split("\n")
+    out = []
+    i = 0
+    while i < len(lines):
+        cur = lines[i]
+        joined = 0
+        while cur.endswith("\\") and i + 1 < len(lines):
+            i += 1
+            joined += 1
+            cur = cur[:-1] + lines[i]
+        out.append("" if _LINE.match(cur) else cur)
+        out.extend([""] * joined)
+        i += 1
+    return "\n".join(out)
+
+
+def _tool(name: str, package: str) -> str:
+    path = shutil.which(name)
+    if path is None:
+        raise BackendError(f"{name} not found: the reference's CPU model of the shaders needs it; install "
+                           f"Debian's {package} (scripts/setup.sh does) or put {name} on PATH")
+    return path
+
+
+_cache: dict = {}
+
+
+def compile_stage(source, stage: str) -> tuple[spirv.Module, LineMap]:
+    """``source``: a glpipe.gl.shaders.ShaderSource; stage "vertex" | "fragment"."""
+    key = (stage, source.text, source.files)
+    hit = _cache.get(key)
+    if hit is not None:
+        return hit
+    lines = LineMap(source)
+    glslang = _tool("glslangValidator", "glslang-tools")
+    opt = _tool("spirv-opt", "spirv-tools")
+    with tempfile.TemporaryDirectory(prefix="glpipe-glsl-") as tmp:
+        raw, simple = Path(tmp) / "raw.spv", Path(tmp) / "opt.spv"
+        p = subprocess.run([glslang, "-G", "--aml", "-g", "--stdin", "-S", STAGES[stage], "-o", str(raw)],
+                           input=glslang_text(source.text), capture_output=True, text=True)
+        if p.returncode != 0 or not raw.is_file():
+            raise ShaderError(_format_errors(stage, p.stdout + p.stderr, lines))
+        q = subprocess.run([opt, "--skip-validation", *PASSES, str(raw), "-o", str(simple)],
+                           capture_output=True, text=True)
+        if q.returncode != 0:
+            raise ShaderError(f"{stage} shader {source.files[0]}: spirv-opt failed on glslang's output "
+                              f"({(q.stderr or q.stdout).strip()[:300]}); report this with the shader")
+        module = spirv.parse(simple.read_bytes())
+    if len(_cache) > 64:
+        _cache.clear()
+    _cache[key] = (module, lines)
+    return module, lines
+
+
+def _format_errors(stage: str, log: str, lines: LineMap) -> str:
+    msgs = []
+    for raw in log.splitlines():
+        m = _MSG.match(raw.strip())
+        if not m or m.group(1) != "ERROR":
+            continue
+        text = m.group(4).strip()
+        if m.group(3) is None:
+            if "compilation errors" in text or "compilation terminated" in text:
+                continue
+            msgs.append(text)
+        elif "compilation terminated" not in text:
+            msgs.append(f"{lines.where(int(m.group(3)))}: {text}")
+    if not msgs:
+        msgs = [log.strip().splitlines()[-1] if log.strip() else "glslang failed with no message"]
+    return (f"{stage} shader does not compile for the CPU model (glslang): " + "; ".join(msgs)
+            + "; fix the shader (the GL driver would refuse it too) or report a glslang/Mesa difference")

@@ -1,0 +1,702 @@
+"""Run a SPIR-V entry point over many invocations at once in NumPy.
+
+Every invocation is a lane. A value is an array whose LAST axis is the lane axis, of length
+N (varying) or 1 (uniform: constants, uniforms and what is computed from them only), so
+NumPy's broadcasting mixes the two: float/int/bool scalars (L,), vectors (n, L), matrices
+(columns, rows, L); arrays and structs are Python lists of their elements.
+
+Control flow is masks over the structured CFG spirv-opt leaves (OpSelectionMerge,
+OpLoopMerge): both sides of a selection run under their lanes' masks, a loop repeats while
+any lane is in it, and each lane leaves by its own break, continue, return or discard.
+OpPhi picks, per lane, the value of the edge that lane came in by. Instructions compute
+all lanes; inside a loop a result keeps its previous value on lanes not running this
+iteration (so a value read after the loop is the one of the iteration its lane left in).
+
+Arithmetic is float32 throughout, in the operations and order the SPIR-V says, and the
+built-ins are those of the hand-written reference (reference/lighting.py, reference/shade.py,
+glpipe/scene/procedural.py), which are llvmpipe's: no fused multiply-add unless the shader
+calls fma(); dot(a, b) summed x, y, z, w in order; normalize(v) = v / sqrt(dot(v, v));
+length(v) = sqrt(dot(v, v)); inversesqrt(x) = 1 / sqrt(x); fract(x) = x - floor(x);
+pow = powf; subnormal results of arithmetic flushed to zero as llvmpipe's DAZ/FTZ does.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from glpipe.errors import ShaderError
+
+from .optable import GLSL_STD_450
+
+F32 = np.float32
+_TINY = np.finfo(np.float32).tiny
+
+
+def ftz(x):
+    """Flush subnormal float32 results to (signed) zero, as llvmpipe runs with DAZ/FTZ."""
+    sub = np.abs(x) < _TINY
+    if sub.any():
+        sub &= x != 0
+        if sub.any():
+            x = np.where(sub, x * F32(0), x)
+    return x
+
+
+def _lanes(*vals):
+    return max(v.shape[-1] for v in vals)
+
+
+def _where(mask, new, old):
+    """new on ``mask`` lanes, old elsewhere, through lists (arrays, structs)."""
+    if isinstance(new, list):
+        return [_where(mask, a, b) for a, b in zip(new, old)]
+    return np.where(mask, new, old)
+
+
+def zero(m, type_id, n):
+    """The zero value of a SPIR-V type with ``n`` lanes."""
+    t = m.types[type_id]
+    if t.kind == "float":
+        return np.zeros(n, F32)
+    if t.kind == "int":
+        return np.zeros(n, np.int32 if t.signed else np.uint32)
+    if t.kind == "bool":
+        return np.zeros(n, bool)
+    if t.kind == "vector":
+        return np.stack([zero(m, t.of[0], n)] * t.n)
+    if t.kind == "matrix":
+        return np.stack([zero(m, t.of[0], n)] * t.n)
+    if t.kind == "array":
+        return [zero(m, t.of[0], n) for _ in range(t.n)]
+    if t.kind == "struct":
+        return [zero(m, k, n) for k in t.of]
+    return None
+
+
+class Unsupported(Exception):
+    pass
+
+
+class Machine:
+    """One entry point of a module, run by ``run(inputs, uniforms, samplers, n)``.
+
+    inputs: id of an Input variable -> value; uniforms: id -> value; samplers: id -> callable
+    (coords (2, L) float32 -> (4, L) float32, with .size (w, h)). After ``run``: ``outputs``
+    (Output variable id -> value), ``killed`` ((N,) bool, lanes that executed discard).
+    """
+
+    def __init__(self, module, lines, stage_file: str):
+        self.m = module
+        self.lines = lines
+        self.file = stage_file
+        self.consts: dict = {}
+        for cid in module.constants:
+            self.consts[cid] = self._constant(cid)
+        fn = module.functions.get(module.entry)
+        if fn is None:
+            raise ShaderError(f"{stage_file}: no entry point in the compiled shader")
+        for f in module.functions.values():
+            for b in f.blocks.values():
+                for ins in b.body:
+                    if ins.op == "FunctionCall":
+                        self._fail(ins, "a function call the optimiser could not inline (recursion?)")
+        self.fn = fn
+        self.discards = any(b.terminator is not None and b.terminator.op in ("Kill", "TerminateInvocation")
+                            for b in fn.blocks.values())
+
+    # ------------------------------------------------------------------ errors
+    def _fail(self, ins, what: str):
+        line = ins.line if ins is not None else None
+        raise ShaderError(f"{self.lines.where(line)}: {what} is not supported by the reference's CPU "
+                          f"model of the shaders ({self.file}); rewrite it with the constructs the README "
+                          "lists, or render with --backend gl")
+
+    # ------------------------------------------------------------------ constants
+    def _constant(self, cid):
+        type_id, raw = self.m.constants[cid]
+        return self._const_value(type_id, raw)
+
+    def _const_value(self, type_id, raw):
+        t = self.m.types[type_id]
+        if raw is None:
+            return self.zero(type_id, 1)
+        if isinstance(raw, bool):
+            return np.array([raw])
+        if raw and raw[0] == "composite":
+            parts = [self.consts[c] if c in self.consts else self._constant(c) for c in raw[1:]]
+            if t.kind in ("vector", "matrix"):
+                return np.stack(parts)
+            return parts
+        if t.kind == "float":
+            return np.array([raw[0]], np.uint32).view(F32)
+        if t.kind == "int":
+            return np.array([raw[0]], np.uint32).view(np.int32 if t.signed else np.uint32)
+        if t.kind == "bool":
+            return np.array([bool(raw[0])])
+        raise ShaderError(f"{self.file}: a constant of type {t.kind} is not supported by the CPU model")
+
+    def zero(self, type_id, n):
+        return zero(self.m, type_id, n)
+
+    # ------------------------------------------------------------------ run
+    def run(self, inputs: dict, uniforms: dict, samplers: dict, n: int):
+        self.n = n
+        self.vals = dict(self.consts)
+        self.mem: dict = {}          # variable id -> value (every storage class)
+        for vid, (ptype, storage) in self.m.variables.items():
+            tid = self.m.pointee(ptype)
+            if storage == "Input":
+                if vid not in inputs:
+                    raise ShaderError(f"{self.file}: input {self.m.name(vid)} has no value")
+                self.mem[vid] = inputs[vid]
+            elif storage == "UniformConstant" and self.m.types[tid].kind in ("sampled_image", "image"):
+                self.mem[vid] = samplers.get(vid)
+            elif storage in ("UniformConstant", "Uniform"):
+                self.mem[vid] = uniforms[vid] if vid in uniforms else self.zero(tid, 1)
+            else:
+                self.mem[vid] = self.zero(tid, 1)
+        self.edges: dict = {}        # block -> [(from block, mask)]
+        self.killed = np.zeros(n, bool)
+        self.loops: list = []        # (merge, continue) of the enclosing loops
+        self.depth = 0
+        with np.errstate(all="ignore"):
+            start = self.fn.entry
+            self.edges[start] = [(None, np.ones(n, bool))]
+            self._walk(start, None)
+        self.outputs = {vid: self.mem[vid] for vid, (_, s) in self.m.variables.items() if s == "Output"}
+        return self.outputs
+
+    def _arrival(self, b):
+        got = self.edges.pop(b, [])
+        mask = np.zeros(self.n, bool)
+        for _, m in got:
+            mask |= m
+        return mask, got
+
+    def _exits(self, b, stop):
+        if b == stop:
+            return True
+        return any(b == merge or b == cont for merge, cont in self.loops)
+
+    def _edge(self, frm, to, mask):
+        self.edges.setdefault(to, []).append((frm, mask))
+
+    def _walk(self, b, stop):
+        """Run from block ``b`` (its arrivals recorded) until lanes reach ``stop`` or leave by an
+        enclosing loop's merge/continue, a return or a discard."""
+        while b is not None and not self._exits(b, stop):
+            block = self.fn.blocks[b]
+            if block.merge is not None and block.merge[0] == "loop":
+                b = self._loop(block)
+                continue
+            mask, got = self._arrival(b)
+            if not mask.any():
+                b = self._skip(block, stop)
+                continue
+            self._block(block, mask, got)
+            b = self._terminate(block, mask, stop)
+
+    def _skip(self, block, stop):
+        """No lane reaches this block: go on where its construct rejoins (nothing to run)."""
+        if block.merge is not None:
+            return block.merge[1]
+        t = block.terminator
+        if t.op == "Branch":
+            return t.operands[0]
+        return None
+
+    def _loop(self, header):
+        merge, cont = header.merge[1], header.merge[2]
+        self.loops.append((merge, cont))
+        self.depth += 1
+        while True:
+            mask, got = self._arrival(header.label)
+            if not mask.any():
+                break
+            self._block(header, mask, got)
+            nxt = self._terminate(header, mask, cont, in_header=True)
+            if nxt is not None:
+                self._walk(nxt, cont)
+            if cont != header.label and cont in self.edges:
+                self.loops[-1] = (merge, None)     # the continue construct runs until the back edge
+                self._walk(cont, header.label)
+                self.loops[-1] = (merge, cont)
+        self.depth -= 1
+        self.loops.pop()
+        return merge
+
+    def _terminate(self, block, mask, stop, in_header=False):
+        t = block.terminator
+        op = t.op
+        if op == "Branch":
+            self._edge(block.label, t.operands[0], mask)
+            return t.operands[0]
+        if op == "BranchConditional":
+            c = self.vals[t.operands[0]]
+            yes, no = mask & c, mask & ~c
+            a, b = t.operands[1], t.operands[2]
+            self._edge(block.label, a, yes)
+            self._edge(block.label, b, no)
+            merge = block.merge[1] if block.merge is not None and block.merge[0] == "selection" else None
+            if merge is None:
+                # a conditional branch without a selection: a loop's header or a break/continue
+                # test; at most one target stays inside
+                inner = [x for x in (a, b) if not self._exits(x, stop)]
+                if len(inner) > 1:
+                    self._fail(t, "unstructured control flow")
+                return inner[0] if inner else None
+            for target, m in ((a, yes), (b, no)):
+                if m.any() and target in self.edges:
+                    self._walk(target, merge)
+                elif target in self.edges and target != merge:
+                    self.edges.pop(target, None)
+            return merge
+        if op == "Switch":
+            sel = self.vals[t.operands[0]]
+            default = t.operands[1]
+            pairs = list(zip(t.operands[2::2], t.operands[3::2]))
+            rest = mask.copy()
+            targets = []
+            for lit, target in pairs:
+                m = mask & (sel == np.array(lit, np.uint32).astype(sel.dtype))
+                rest &= ~m
+                self._edge(block.label, target, m)
+                targets.append(target)
+            self._edge(block.label, default, rest)
+            targets.append(default)
+            merge = block.merge[1] if block.merge is not None else stop
+            for target in dict.fromkeys(targets):
+                if target in self.edges and not self._exits(target, merge):
+                    self._walk(target, merge)
+            return merge
+        if op in ("Return", "ReturnValue"):
+            return None
+        if op in ("Kill", "TerminateInvocation"):
+            self.killed |= mask
+            return None
+        if op == "Unreachable":
+            return None
+        self._fail(t, f"the instruction Op{op}")
+
+    def _block(self, block, mask, got):
+        full = bool(mask.all())
+        merge_old = self.depth > 0 and not full
+        vals = self.vals
+        for ins in block.body:
+            try:
+                if ins.op == "Phi":
+                    v = self._phi(ins, got)
+                elif ins.op == "Store":
+                    self._store(ins.operands[0], vals[ins.operands[1]], None if full else mask)
+                    continue
+                else:
+                    v = self._exec(ins, mask)
+            except (Unsupported, KeyError, IndexError) as e:
+                self._fail(ins, f"Op{ins.op}" + (f" ({e})" if isinstance(e, Unsupported) and str(e) else ""))
+            if ins.result is None:
+                continue
+            if merge_old and ins.result in vals and not isinstance(v, tuple):
+                v = _where(mask, v, vals[ins.result])
+            vals[ins.result] = v
+
+    def _phi(self, ins, got):
+        pairs = dict(zip(ins.operands[1::2], ins.operands[0::2]))     # parent -> value id
+        out = None
+        for parent, m in got:
+            if parent not in pairs or not m.any():
+                continue
+            v = self.vals.get(pairs[parent])
+            if v is None:
+                continue
+            out = v if out is None else _where(m, v, out)
+        if out is None:
+            out = self.zero(ins.type_id, 1)
+        return out
+
+    # ------------------------------------------------------------------ memory
+    def _pointer(self, pid):
+        v = self.vals.get(pid)
+        if isinstance(v, tuple):
+            return v
+        if pid in self.mem:
+            return (pid, ())
+        raise Unsupported(f"pointer %{pid}")
+
+    def _load(self, pid):
+        root, path = self._pointer(pid)
+        return _get(self.mem[root], path)
+
+    def _store(self, pid, value, mask):
+        root, path = self._pointer(pid)
+        self.mem[root] = _set(self.mem[root], path, value, mask)
+
+    # ------------------------------------------------------------------ instructions
+    def _exec(self, ins, mask):
+        op = ins.op
+        o = ins.operands
+        V = self.vals
+        f = _OPS.get(op)
+        if f is not None:
+            return f(*[V[i] for i in o])
+        if op == "Load":
+            return self._load(o[0])
+        if op in ("AccessChain", "InBoundsAccessChain"):
+            root, path = self._pointer(o[0])
+            idx = []
+            for i in o[1:]:
+                v = V[i]
+                idx.append(int(v[0]) if v.shape[-1] == 1 else v)
+            return (root, path + tuple(idx))
+        if op == "Variable":
+            tid = self.m.pointee(ins.type_id)
+            init = V[o[1]] if len(o) > 1 else self.zero(tid, 1)
+            self.mem[ins.result] = init
+            return (ins.result, ())
+        if op == "CompositeExtract":
+            return _get(V[o[0]], tuple(o[1:]))
+        if op == "CompositeInsert":
+            return _set(V[o[1]], tuple(o[2:]), V[o[0]], None)
+        if op == "CompositeConstruct":
+            t = self.m.types[ins.type_id]
+            parts = [V[i] for i in o]
+            if t.kind == "vector":
+                comps = []
+                for p in parts:
+                    comps.extend([p] if p.ndim == 1 else list(p))
+                return np.stack(np.broadcast_arrays(*comps))
+            if t.kind == "matrix":
+                return np.stack(np.broadcast_arrays(*parts))
+            return parts
+        if op == "VectorShuffle":
+            a, b = V[o[0]], V[o[1]]
+            both = np.concatenate(np.broadcast_arrays(a, b) if a.shape[-1] != b.shape[-1] else (a, b))
+            sel = [k if k != 0xFFFFFFFF else 0 for k in o[2:]]
+            return both[sel]
+        if op == "VectorExtractDynamic":
+            v, i = V[o[0]], V[o[1]]
+            return _get(v, (int(i[0]) if i.shape[-1] == 1 else i,))
+        if op == "VectorInsertDynamic":
+            v, x, i = V[o[0]], V[o[1]], V[o[2]]
+            return _set(v, (int(i[0]) if i.shape[-1] == 1 else i,), x, None)
+        if op == "CopyObject":
+            return V[o[0]]
+        if op == "Select":
+            return _select(V[o[0]], V[o[1]], V[o[2]])
+        if op == "ExtInst":
+            if o[0] != self.m.ext_glsl:
+                raise Unsupported(f"extended instruction set {self.m.ext_sets.get(o[0])}")
+            name = GLSL_STD_450.get(o[1], str(o[1]))
+            g = _EXT.get(name)
+            if g is None:
+                raise Unsupported(f"the built-in {name}")
+            return g(*[V[i] for i in o[2:]])
+        if op in ("ConvertFToS", "ConvertFToU", "ConvertSToF", "ConvertUToF", "Bitcast", "SConvert",
+                  "UConvert", "FConvert"):
+            return self._convert(op, ins.type_id, V[o[0]])
+        if op in ("SampledImage",):
+            return V[o[0]]
+        if op == "Image":
+            return V[o[0]]
+        if op in ("ImageSampleImplicitLod", "ImageSampleExplicitLod"):
+            sampler = V[o[0]]
+            coords = V[o[1]]
+            if len(o) > 2 and o[2] & ~0x3:      # Bias 0x1, Lod 0x2: no mipmaps in glpipe, no effect
+                raise Unsupported("texture() with offsets or gradients")
+            return _sample(sampler, coords)
+        if op in ("ImageQuerySizeLod", "ImageQuerySize"):
+            sampler = V[o[0]]
+            w, h = (1, 1) if sampler is None else sampler.size
+            return np.array([[w], [h]], np.int32)
+        if op == "Undef":
+            return self.zero(ins.type_id, 1)
+        if op in ("DPdx", "DPdy", "Fwidth", "DPdxFine", "DPdyFine", "FwidthFine", "DPdxCoarse",
+                  "DPdyCoarse", "FwidthCoarse"):
+            raise Unsupported("derivatives (dFdx, dFdy, fwidth)")
+        raise Unsupported("")
+
+    def _convert(self, op, type_id, x):
+        t = self.m.types[type_id]
+        elem = self.m.types[t.of[0]] if t.kind == "vector" else t
+        if op == "Bitcast":
+            dt = F32 if elem.kind == "float" else (np.int32 if elem.signed else np.uint32)
+            return np.ascontiguousarray(x).view(dt)
+        if elem.kind == "float":
+            return x.astype(F32)
+        dt = np.int32 if elem.signed else np.uint32
+        if x.dtype == F32:
+            # cvttps2dq: truncation, NaN and out-of-range values become 0x80000000
+            t_ = np.trunc(x)
+            bad = ~np.isfinite(t_) | (t_ >= 2.0 ** 31) | (t_ < -(2.0 ** 31))
+            if elem.signed:
+                return np.where(bad, np.int32(-2 ** 31), np.where(bad, 0, t_).astype(np.int32))
+            return np.where(bad, 0, t_).astype(np.int64).astype(np.uint32)
+        return x.astype(dt)
+
+
+# ---------------------------------------------------------------------- values by path
+def _get(v, path):
+    for k in path:
+        if isinstance(k, np.ndarray):          # an index that differs per lane
+            if isinstance(v, list):
+                out = v[0]
+                for j in range(1, len(v)):
+                    out = _where(k == j, v[j], out)
+                v = out
+            else:
+                kk = np.clip(k, 0, v.shape[0] - 1)
+                b = np.broadcast_to(v, v.shape[:-1] + (max(v.shape[-1], kk.shape[-1]),))
+                v = np.take_along_axis(b, kk.reshape((1,) + (1,) * (b.ndim - 2) + (-1,)).astype(np.intp), 0)[0]
+        else:
+            v = v[k]
+    return v
+
+
+def _set(v, path, value, mask):
+    """A copy of ``v`` with ``value`` at ``path`` (on ``mask`` lanes only, None: all)."""
+    if not path:
+        return value if mask is None else _where(mask, value, v)
+    k, rest = path[0], path[1:]
+    if isinstance(k, np.ndarray):
+        out = v
+        for j in range(len(v)):
+            sel = k == j
+            m = sel if mask is None else (sel & mask)
+            if m.any():
+                out = _set(out, (j,) + rest, value, m)
+        return out
+    if isinstance(v, list):
+        out = list(v)
+        out[k] = _set(v[k], rest, value, mask)
+        return out
+    sub = _set(v[k], rest, value, mask)
+    lanes = max(v.shape[-1], np.shape(sub)[-1])
+    out = np.array(np.broadcast_to(v, v.shape[:-1] + (lanes,)))
+    out[k] = sub
+    return out
+
+
+def _select(c, a, b):
+    if isinstance(a, list):
+        return [_select(c, x, y) for x, y in zip(a, b)]
+    return np.where(c, a, b)
+
+
+def _sample(sampler, coords):
+    if sampler is None:
+        # an unbound unit samples as GL's incomplete texture: (0, 0, 0, 1)
+        n = coords.shape[-1]
+        return np.stack([np.zeros(n, F32)] * 3 + [np.ones(n, F32)])
+    return sampler(coords)
+
+
+# ---------------------------------------------------------------------- arithmetic
+def _fadd(a, b):
+    return ftz(a + b)
+
+
+def _fsub(a, b):
+    return ftz(a - b)
+
+
+def _fmul(a, b):
+    return ftz(a * b)
+
+
+def _fdiv(a, b):
+    return ftz(a / b)
+
+
+def _dot(a, b):
+    s = a[0] * b[0]
+    for k in range(1, a.shape[0]):
+        s = s + a[k] * b[k]
+    return ftz(s)
+
+
+def _mat_vec(m, v):
+    # col0*x + col1*y + ...: llvmpipe's mat * vec (reference/transform.py mat_vec)
+    out = m[0] * v[0]
+    for k in range(1, m.shape[0]):
+        out = out + m[k] * v[k]
+    return ftz(out)
+
+
+def _vec_mat(v, m):
+    return np.stack(np.broadcast_arrays(*[_dot(v, m[c]) for c in range(m.shape[0])]))
+
+
+def _mat_mat(a, b):
+    return np.stack(np.broadcast_arrays(*[_mat_vec(a, b[c]) for c in range(b.shape[0])]))
+
+
+def _outer(a, b):
+    return np.stack(np.broadcast_arrays(*[ftz(a * b[c]) for c in range(b.shape[0])]))
+
+
+def _fmod(x, y):
+    # GLSL mod(x, y) = x - y * floor(x / y), three roundings
+    return _fsub(x, _fmul(y, np.floor(_fdiv(x, y))))
+
+
+def _frem(x, y):
+    return ftz(np.fmod(x, y))
+
+
+def _sdiv(a, b):
+    q = np.abs(a.astype(np.int64)) // np.where(b == 0, 1, np.abs(b.astype(np.int64)))
+    q = np.where((a < 0) != (b < 0), -q, q)
+    # division by zero is undefined in GLSL; this model gives -1 (unmeasured on the driver)
+    return np.where(b == 0, -1, q).astype(np.int32)
+
+
+def _udiv(a, b):
+    return np.where(b == 0, np.uint32(0xFFFFFFFF), a // np.where(b == 0, 1, b)).astype(a.dtype)
+
+
+def _srem(a, b):
+    bb = np.where(b == 0, 1, b)
+    return (a - _sdiv(a, bb) * bb).astype(np.int32)
+
+
+def _smod(a, b):
+    return np.mod(a, np.where(b == 0, 1, b)).astype(a.dtype)
+
+
+def _shift_mask(b):
+    return (b.astype(np.int64) & 31).astype(np.uint32)
+
+
+_OPS = {
+    "FAdd": _fadd, "FSub": _fsub, "FMul": _fmul, "FDiv": _fdiv, "FNegate": np.negative,
+    "FMod": _fmod, "FRem": _frem,
+    "IAdd": lambda a, b: a + b, "ISub": lambda a, b: a - b, "IMul": lambda a, b: a * b,
+    "SNegate": np.negative, "SDiv": _sdiv, "UDiv": _udiv, "SRem": _srem, "SMod": _smod,
+    "UMod": lambda a, b: np.where(b == 0, a, a % np.where(b == 0, 1, b)).astype(a.dtype),
+    "VectorTimesScalar": lambda v, s: ftz(v * s), "MatrixTimesScalar": lambda m, s: ftz(m * s),
+    "MatrixTimesVector": _mat_vec, "VectorTimesMatrix": _vec_mat, "MatrixTimesMatrix": _mat_mat,
+    "OuterProduct": _outer, "Dot": _dot, "Transpose": lambda m: np.swapaxes(m, 0, 1).copy(),
+    "Any": lambda v: v.any(axis=0), "All": lambda v: v.all(axis=0),
+    "IsNan": np.isnan, "IsInf": np.isinf,
+    "LogicalEqual": np.equal, "LogicalNotEqual": np.not_equal, "LogicalOr": np.logical_or,
+    "LogicalAnd": np.logical_and, "LogicalNot": np.logical_not,
+    "IEqual": np.equal, "INotEqual": np.not_equal,
+    "UGreaterThan": np.greater, "SGreaterThan": np.greater, "UGreaterThanEqual": np.greater_equal,
+    "SGreaterThanEqual": np.greater_equal, "ULessThan": np.less, "SLessThan": np.less,
+    "ULessThanEqual": np.less_equal, "SLessThanEqual": np.less_equal,
+    "FOrdEqual": np.equal, "FUnordNotEqual": np.not_equal,
+    "FOrdNotEqual": lambda a, b: (a < b) | (a > b), "FUnordEqual": lambda a, b: ~((a < b) | (a > b)),
+    "FOrdLessThan": np.less, "FOrdGreaterThan": np.greater, "FOrdLessThanEqual": np.less_equal,
+    "FOrdGreaterThanEqual": np.greater_equal,
+    "FUnordLessThan": lambda a, b: ~(a >= b), "FUnordGreaterThan": lambda a, b: ~(a <= b),
+    "FUnordLessThanEqual": lambda a, b: ~(a > b), "FUnordGreaterThanEqual": lambda a, b: ~(a < b),
+    "ShiftLeftLogical": lambda a, b: np.left_shift(a, _shift_mask(b).astype(a.dtype)),
+    "ShiftRightLogical": lambda a, b: np.right_shift(a.view(np.uint32), _shift_mask(b)).view(a.dtype),
+    "ShiftRightArithmetic": lambda a, b: np.right_shift(a.view(np.int32), _shift_mask(b).astype(np.int32)).view(a.dtype),
+    "BitwiseOr": np.bitwise_or, "BitwiseXor": np.bitwise_xor, "BitwiseAnd": np.bitwise_and,
+    "Not": np.invert,
+}
+
+
+# ---------------------------------------------------------------------- GLSL.std.450
+def _sqrt(x):
+    return np.sqrt(x)
+
+
+def _length(v):
+    if v.ndim == 1:
+        return np.abs(v)
+    return np.sqrt(_dot(v, v))
+
+
+def _normalize(v):
+    # v / |v| (reference/lighting.py _normalize): NaN for a zero vector, as on the driver
+    if v.ndim == 1:
+        return _fdiv(v, np.abs(v))
+    return _fdiv(v, np.sqrt(_dot(v, v)))
+
+
+def _cross(a, b):
+    # np.cross's order (reference/texture.py bump_normal): a1*b2 - a2*b1, ...
+    return np.stack(np.broadcast_arrays(_fsub(_fmul(a[1], b[2]), _fmul(a[2], b[1])),
+                                        _fsub(_fmul(a[2], b[0]), _fmul(a[0], b[2])),
+                                        _fsub(_fmul(a[0], b[1]), _fmul(a[1], b[0]))))
+
+
+def _fma(a, b, c):
+    # exact product in float64, one rounding of the sum to float32 (reference/interpolate.py)
+    return ftz((a.astype(np.float64) * b + c).astype(F32))
+
+
+def _smoothstep(e0, e1, x):
+    t = np.minimum(np.maximum(_fdiv(_fsub(x, e0), _fsub(e1, e0)), F32(0)), F32(1))
+    return _fmul(_fmul(t, t), _fsub(F32(3), _fmul(F32(2), t)))
+
+
+def _mix(x, y, a):
+    # x + (y - x) * a: llvmpipe's lerp (gallivm lp_build_lerp), two roundings
+    return _fadd(x, _fmul(_fsub(y, x), a))
+
+
+def _det(m):
+    n = m.shape[0]
+    if n == 2:
+        return _fsub(_fmul(m[0][0], m[1][1]), _fmul(m[1][0], m[0][1]))
+    out = None
+    for c in range(n):
+        minor = np.stack([np.delete(m[k], 0, axis=0) for k in range(n) if k != c])
+        term = _fmul(m[c][0], _det(minor))
+        out = term if out is None else (_fsub(out, term) if c % 2 else _fadd(out, term))
+    return out
+
+
+def _inverse(m):
+    n = m.shape[0]
+    d = _det(m)
+    cols = []
+    for c in range(n):          # inverse[c][r] = cofactor(r, c) / det
+        col = []
+        for r in range(n):
+            minor = np.stack([np.delete(m[k], c, axis=0) for k in range(n) if k != r])
+            cof = _det(minor) if n > 2 else minor[0][0]
+            if (r + c) % 2:
+                cof = -cof
+            col.append(_fdiv(cof, d))
+        cols.append(np.stack(np.broadcast_arrays(*col)))
+    return np.stack(np.broadcast_arrays(*cols))
+
+
+def _refract(i, n, eta):
+    d = _dot(n, i)
+    k = _fsub(F32(1), _fmul(_fmul(eta, eta), _fsub(F32(1), _fmul(d, d))))
+    r = _fsub(_fmul(eta, i), _fmul(_fadd(_fmul(eta, d), np.sqrt(k)), n))
+    return np.where(k < 0, F32(0), r)
+
+
+_RAD = F32(np.pi / 180)
+_DEG = F32(180 / np.pi)
+
+_EXT = {
+    "Round": np.rint, "RoundEven": np.rint, "Trunc": np.trunc, "FAbs": np.abs, "SAbs": np.abs,
+    "FSign": lambda x: np.sign(x).astype(F32), "SSign": np.sign, "Floor": np.floor, "Ceil": np.ceil,
+    "Fract": lambda x: _fsub(x, np.floor(x)),
+    "Radians": lambda x: _fmul(x, _RAD), "Degrees": lambda x: _fmul(x, _DEG),
+    "Sin": np.sin, "Cos": np.cos, "Tan": np.tan, "Asin": np.arcsin, "Acos": np.arccos, "Atan": np.arctan,
+    "Sinh": np.sinh, "Cosh": np.cosh, "Tanh": np.tanh, "Asinh": np.arcsinh, "Acosh": np.arccosh,
+    "Atanh": np.arctanh, "Atan2": np.arctan2,
+    "Pow": lambda x, y: ftz(np.power(x, y)), "Exp": lambda x: ftz(np.exp(x)), "Log": np.log,
+    "Exp2": lambda x: ftz(np.exp2(x)), "Log2": np.log2, "Sqrt": _sqrt,
+    "InverseSqrt": lambda x: _fdiv(F32(1), np.sqrt(x)),
+    "Determinant": _det, "MatrixInverse": _inverse,
+    "FMin": np.minimum, "UMin": np.minimum, "SMin": np.minimum, "NMin": np.fmin,
+    "FMax": np.maximum, "UMax": np.maximum, "SMax": np.maximum, "NMax": np.fmax,
+    "FClamp": lambda x, a, b: np.minimum(np.maximum(x, a), b),
+    "UClamp": lambda x, a, b: np.minimum(np.maximum(x, a), b),
+    "SClamp": lambda x, a, b: np.minimum(np.maximum(x, a), b),
+    "NClamp": lambda x, a, b: np.fmin(np.fmax(x, a), b),
+    "FMix": _mix, "Step": lambda e, x: np.where(x < e, F32(0), F32(1)),
+    "SmoothStep": _smoothstep, "Fma": _fma,
+    "Length": _length, "Distance": lambda a, b: _length(_fsub(a, b)), "Cross": _cross,
+    "Normalize": _normalize,
+    "FaceForward": lambda n, i, nref: np.where(_dot(nref, i) < 0, n, -n),
+    "Reflect": lambda i, n: _fsub(i, _fmul(_fmul(F32(2), _dot(n, i)), n)),
+    "Refract": _refract,
+}

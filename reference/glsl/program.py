@@ -1,0 +1,278 @@
+"""The CPU model of one draw's program: glpipe's vertex and fragment shaders (or the user's, from
+the shader directory in use) compiled by ``compile`` and run by ``execute``, as the
+reference's programmable stages. The fixed-function stages around them (vertex fetch,
+clipping, set-up, rasterization, interpolation, depth test, output) stay the reference's own.
+
+Interface, as the GL path binds it (glpipe.gl.renderer): attributes by name (a_position,
+a_normal; a_texcoord, a_tangent_s, a_tangent_t when the object has textures; any other, or
+one with no buffer bound, reads GL's default (0, 0, 0, 1)); uniforms by name with the values
+``glpipe.gl.programs.uniform_values`` gives the GL program (one glpipe does not set is 0, as
+in GL); varyings matched by name, interpolated as the fragment shader declares them
+(``flat`` or ``smooth``); the fragment colour is the output at location 0.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from glpipe.errors import ShaderError
+from glpipe.gl.programs import program_defines, program_files, light_defines, uniform_values
+from glpipe.gl.shaders import load_shader
+
+from ..interpolate import interpolate
+from ..shade import VertexOutputs
+from ..texture import sample_image
+from . import spirv
+from .compile import compile_stage
+from .execute import F32, Machine, zero
+
+_DEFAULT_ATTRIBUTE = np.array([0, 0, 0, 1], F32)
+
+
+class Stage:
+    def __init__(self, source, stage: str):
+        module, lines = compile_stage(source, stage)
+        self.module, self.lines = module, lines
+        # a Machine holds one run's state: a fresh one per run keeps renders in threads apart
+        self.discards = Machine(module, lines, str(source.files[0])).discards
+        self.file = source.files[0]
+        self.vars = {}          # (storage, name or builtin) -> variable id
+        for vid, (ptype, storage) in module.variables.items():
+            key = module.builtin(vid) or module.name(vid)
+            self.vars[(storage, key)] = vid
+
+    def run(self, inputs, uniforms, samplers, n):
+        machine = Machine(self.module, self.lines, str(self.file))
+        return machine.run(inputs, uniforms, samplers, n), machine.killed
+
+    def type_of(self, vid):
+        return self.module.pointee(self.module.variables[vid][0])
+
+    def uniforms(self, values: dict) -> dict:
+        out = {}
+        m = self.module
+        for vid, (ptype, storage) in m.variables.items():
+            if storage not in ("UniformConstant", "Uniform"):
+                continue
+            name = m.name(vid)
+            tid = m.pointee(ptype)
+            if m.types[tid].kind in ("sampled_image", "image", "sampler"):
+                continue
+            if name in values:
+                out[vid] = _convert(m, tid, values[name], name, self.file)
+        return out
+
+    def samplers(self, values: dict, slots) -> dict:
+        out = {}
+        m = self.module
+        by_unit = {s.slot: s for s in slots if s.kind == 0}
+        for vid, (ptype, storage) in m.variables.items():
+            if storage == "UniformConstant" and m.types[m.pointee(ptype)].kind in ("sampled_image", "image"):
+                unit = int(values.get(m.name(vid), 0))
+                slot = by_unit.get(unit)
+                out[vid] = None if slot is None else _Sampler(slot.texture)
+        return out
+
+
+class _Sampler:
+    """texture() on a unit glpipe binds: the reference's exact sampler (reference.texture)."""
+
+    def __init__(self, tex):
+        self.tex = tex
+        h, w = tex.image.shape[:2]
+        self.size = (w, h)
+        # mirror is folded by the shader and then looked up clamped (as glpipe sets the GL texture)
+        self.wrap = "clamp" if tex.wrap == "mirror" else tex.wrap
+
+    def __call__(self, coords):
+        u = np.ascontiguousarray(coords[:2].T, F32)
+        return sample_image(self.tex.image, u, self.tex.filter, self.wrap).T
+
+
+def _convert(m, tid, value, name, file):
+    """A uniform's value as glpipe sets it -> the executor's layout for SPIR-V type ``tid``."""
+    t = m.types[tid]
+    if t.kind == "float":
+        return np.array([np.float32(np.asarray(value).reshape(-1)[0])], F32)
+    if t.kind == "int":
+        return np.array([int(np.asarray(value).reshape(-1)[0])], np.int32 if t.signed else np.uint32)
+    if t.kind == "bool":
+        return np.array([bool(np.asarray(value).reshape(-1)[0])])
+    if t.kind == "vector":
+        e = m.types[t.of[0]]
+        dt = {"float": F32, "bool": bool}.get(e.kind, np.int32 if e.signed else np.uint32)
+        return np.asarray(value).astype(dt).reshape(-1)[:t.n].reshape(t.n, 1)
+    if t.kind == "matrix":
+        rows = m.types[t.of[0]].n
+        return np.asarray(value, F32).reshape(t.n, rows)[..., None].copy()
+    if t.kind == "array":
+        arr = np.asarray(value)
+        elems = [_convert(m, t.of[0], arr[k], name, file) for k in range(min(t.n, len(arr)))]
+        while len(elems) < t.n:
+            elems.append(zero(m, t.of[0], 1))
+        return elems
+    raise ShaderError(f"{file}: uniform {name}: glpipe sets it, but its type ({t.kind}) is not the one "
+                      "glpipe's shaders declare; declare it as in the shipped shaders")
+
+
+class ProgramModel:
+    """The CPU model of the program glpipe would build for an object."""
+
+    def __init__(self, vs_source, fs_source):
+        self.vs = Stage(vs_source, "vertex")
+        self.fs = Stage(fs_source, "fragment")
+        self.discards = self.fs.discards
+        fm = self.fs.module
+        self.varyings = []      # (name, fs var id, vs var id, components, flat)
+        for vid, (ptype, storage) in fm.variables.items():
+            if storage != "Input" or fm.builtin(vid):
+                continue
+            name = fm.name(vid)
+            vs_vid = self.vs.vars.get(("Output", name))
+            if vs_vid is None:
+                raise ShaderError(f"{fs_source.files[0]}: input {name} is not written by the vertex shader "
+                                  f"{vs_source.files[0]} (the GL link would fail); declare `out ... {name}` there")
+            t = fm.types[fm.pointee(ptype)]
+            if t.kind == "vector" and fm.types[t.of[0]].kind == "float":
+                comps = t.n
+            elif t.kind == "float":
+                comps = 0
+            else:
+                raise ShaderError(f"{self.fs.lines.where(fm.line_of.get(vid))}: input {name}: only float "
+                                  "scalar and vector varyings are supported by the reference's CPU model")
+            deco = fm.decorations.get(vid, {})
+            if spirv.DECORATION_NOPERSPECTIVE in deco:
+                raise ShaderError(f"{self.fs.lines.where(fm.line_of.get(vid))}: input {name}: noperspective is "
+                                  "not supported by the reference's CPU model; send value*w and divide, as "
+                                  "glpipe's shaders do (shaders/vertex_lit.vert)")
+            self.varyings.append((name, vid, vs_vid, comps, spirv.DECORATION_FLAT in deco))
+        self.frag_out = None
+        for vid, (ptype, storage) in fm.variables.items():
+            if storage == "Output" and not fm.builtin(vid):
+                if fm.decorations.get(vid, {}).get(spirv.DECORATION_LOCATION, (0,))[0] == 0:
+                    self.frag_out = vid
+        if self.frag_out is None:
+            raise ShaderError(f"{fs_source.files[0]}: no fragment colour output (out vec4 at location 0)")
+
+    # ------------------------------------------------------------------ vertex stage
+    def vertex(self, draw, prep, slots, vin, mesh):
+        """-> (pos_clip (V', 4) float32, VertexOutputs) per distinct vertex."""
+        n = len(vin.positions)
+        st = self.vs
+        data = {"a_position": vin.positions, "a_normal": vin.normals}
+        if slots:
+            from glpipe.scene.geometry import vertex_tangents
+            ts, tt = vertex_tangents(mesh)
+            data.update(a_texcoord=vin.texcoords, a_tangent_s=ts, a_tangent_t=tt)
+        inputs = {}
+        for vid, (ptype, storage) in st.module.variables.items():
+            if storage != "Input":
+                continue
+            b = st.module.builtin(vid)
+            if b in ("VertexId", "VertexIndex"):
+                inputs[vid] = np.arange(n, dtype=np.int32)
+                continue
+            if b in ("InstanceId", "InstanceIndex"):
+                inputs[vid] = np.zeros(1, np.int32)
+                continue
+            t = st.module.types[st.type_of(vid)]
+            comps = t.n if t.kind == "vector" else 1
+            src = data.get(st.module.name(vid))
+            if src is None:
+                col = _DEFAULT_ATTRIBUTE[:comps].reshape(comps, 1)
+            else:
+                src = np.asarray(src, F32)
+                col = np.empty((comps, n), F32)
+                k = min(comps, src.shape[1])
+                col[:k] = src[:, :k].T
+                col[k:] = _DEFAULT_ATTRIBUTE[k:comps, None]
+            inputs[vid] = col if t.kind == "vector" else col[0]
+        values = uniform_values(prep, draw, slots)
+        outs, _ = st.run(inputs, st.uniforms(values), st.samplers(values, slots), n)
+        pos = self._position(outs, n)
+        parts, columns, flat, k = [], {}, [], 0
+        for name, _, vs_vid, comps, is_flat in self.varyings:
+            v = np.broadcast_to(outs[vs_vid], ((comps,) if comps else ()) + (n,))
+            v = v.reshape(-1, n)
+            parts.append(v.astype(F32))
+            columns[name] = slice(k, k + v.shape[0])
+            flat += [is_flat] * v.shape[0]
+            k += v.shape[0]
+        unique = (np.concatenate(parts, axis=0) if parts else np.zeros((0, n), F32)).T
+        return pos, VertexOutputs(unique, vin.corner_vertex, columns, np.zeros(k, bool), np.array(flat, bool))
+
+    def _position(self, outs, n):
+        m = self.vs.module
+        for vid, (ptype, storage) in m.variables.items():
+            if storage != "Output":
+                continue
+            if m.builtin(vid) == "Position":
+                p = outs[vid]
+                break
+            t = m.types[m.pointee(ptype)]
+            if t.kind == "struct":
+                hit = [k for k in range(t.n) if m.builtin(m.pointee(ptype), k) == "Position"]
+                if hit:
+                    p = outs[vid][hit[0]]
+                    break
+        else:
+            raise ShaderError(f"{self.vs.file}: the vertex shader writes no gl_Position")
+        return np.ascontiguousarray(np.broadcast_to(p, (4, n)).T, F32)
+
+    # ------------------------------------------------------------------ fragment stage
+    def fragment(self, draw, prep, outs, slots, window, values, front, tri, x, y):
+        """-> (rgba (n, 4) float32, killed (n,) bool) for fragments (tri, x, y)."""
+        n = len(tri)
+        v = np.empty((n, values.shape[2]), F32, order="F")
+        smooth = ~outs.flat
+        if smooth.any():
+            v[:, smooth] = interpolate(window, values[:, :, smooth], tri, x, y)
+        if outs.flat.any():
+            v[:, outs.flat] = values[tri, 0][:, outs.flat]      # corner 0 is the provoking vertex
+        st = self.fs
+        inputs = {}
+        for name, vid, _, comps, _ in self.varyings:
+            col = v[:, outs.columns[name]].T
+            inputs[vid] = np.ascontiguousarray(col) if comps else np.ascontiguousarray(col[0])
+        for vid, (ptype, storage) in st.module.variables.items():
+            if storage != "Input":
+                continue
+            b = st.module.builtin(vid)
+            if b == "FrontFacing":
+                inputs[vid] = front[tri]
+            elif b == "FragCoord":
+                zw = interpolate(window, window[:, :, 2:4], tri, x, y, perspective=False)
+                inputs[vid] = np.stack([(x + F32(0.5)).astype(F32), (y + F32(0.5)).astype(F32),
+                                        zw[:, 0], zw[:, 1]])
+            elif b is not None:
+                raise ShaderError(f"{st.lines.where(st.module.line_of.get(vid))}: the built-in input "
+                                  f"gl_{b} is not supported by the reference's CPU model")
+        uvals = uniform_values(prep, draw, slots)
+        res, killed = st.run(inputs, st.uniforms(uvals), st.samplers(uvals, slots), n)
+        c = res[self.frag_out]
+        comps = c.shape[0] if c.ndim == 2 else 1
+        c = np.broadcast_to(c.reshape(comps, -1), (comps, n))
+        rgba = np.zeros((n, 4), F32)
+        rgba[:, 3] = 1
+        rgba[:, :min(comps, 4)] = c[:4].T
+        return rgba, killed
+
+
+_models: dict = {}
+
+
+def program_model(draw, prep, slots, shaders) -> ProgramModel:
+    """The CPU model of the program glpipe builds for ``draw.obj`` from shader directory ``shaders``
+    (None: $GLPIPE_SHADERS, else the shipped shaders), compiled once per resolved source."""
+    obj = draw.obj
+    defines = program_defines(obj.shading, obj.interpolation, slots, light_defines(prep.lights))
+    vs_name, fs_name = program_files(obj.shading)
+    vs = load_shader(vs_name, shaders, defines)
+    fs = load_shader(fs_name, shaders, defines)
+    key = (vs.text, fs.text, vs.files, fs.files)
+    hit = _models.get(key)
+    if hit is None:
+        hit = ProgramModel(vs, fs)
+        if len(_models) > 64:
+            _models.clear()
+        _models[key] = hit
+    return hit
