@@ -30,9 +30,19 @@ from .optable import GLSL_STD_450
 F32 = np.float32
 _TINY = np.finfo(np.float32).tiny
 
+# llvmpipe runs shaders, vertex shaders included, with the x86 DAZ and FTZ flags set
+# (util_fpstate_set_denorms_to_zero: Mesa's draw_pt.c draw_vbo() and lp_rast.c), so a subnormal
+# operand reads as 0 and a subnormal result is 0; the CPU model does the same. The hand-written
+# lighting (reference/lighting.py, reference/transform.py) does not, so where a value is
+# subnormal (pow(phong, 128) < 1.2e-38) it differs from the driver in the last bits of a colour
+# far below 1/255; tests/test_glsl_model.py compares the two with this off.
+FLUSH_SUBNORMALS = True
+
 
 def ftz(x):
-    """Flush subnormal float32 results to (signed) zero, as llvmpipe runs with DAZ/FTZ."""
+    """Subnormal float32 values flushed to (signed) zero, as the driver's DAZ/FTZ."""
+    if not FLUSH_SUBNORMALS:
+        return x
     sub = np.abs(x) < _TINY
     if sub.any():
         sub &= x != 0
@@ -43,6 +53,15 @@ def ftz(x):
 
 def _lanes(*vals):
     return max(v.shape[-1] for v in vals)
+
+
+def _daz(v):
+    """A loaded input or uniform as the driver's DAZ reads it: subnormal floats as zero."""
+    if isinstance(v, list):
+        return [_daz(x) for x in v]
+    if isinstance(v, np.ndarray) and v.dtype == np.float32:
+        return ftz(v)
+    return v
 
 
 def _where(mask, new, old):
@@ -147,11 +166,11 @@ class Machine:
             if storage == "Input":
                 if vid not in inputs:
                     raise ShaderError(f"{self.file}: input {self.m.name(vid)} has no value")
-                self.mem[vid] = inputs[vid]
+                self.mem[vid] = _daz(inputs[vid])
             elif storage == "UniformConstant" and self.m.types[tid].kind in ("sampled_image", "image"):
                 self.mem[vid] = samplers.get(vid)
             elif storage in ("UniformConstant", "Uniform"):
-                self.mem[vid] = uniforms[vid] if vid in uniforms else self.zero(tid, 1)
+                self.mem[vid] = _daz(uniforms[vid]) if vid in uniforms else self.zero(tid, 1)
             else:
                 self.mem[vid] = self.zero(tid, 1)
         self.edges: dict = {}        # block -> [(from block, mask)]
@@ -506,18 +525,18 @@ def _fdiv(a, b):
 
 
 def _dot(a, b):
-    s = a[0] * b[0]
+    s = ftz(a[0] * b[0])
     for k in range(1, a.shape[0]):
-        s = s + a[k] * b[k]
-    return ftz(s)
+        s = ftz(s + ftz(a[k] * b[k]))
+    return s
 
 
 def _mat_vec(m, v):
     # col0*x + col1*y + ...: llvmpipe's mat * vec (reference/transform.py mat_vec)
-    out = m[0] * v[0]
+    out = ftz(m[0] * v[0])
     for k in range(1, m.shape[0]):
-        out = out + m[k] * v[k]
-    return ftz(out)
+        out = ftz(out + ftz(m[k] * v[k]))
+    return out
 
 
 def _vec_mat(v, m):

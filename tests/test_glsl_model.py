@@ -1,0 +1,232 @@
+"""The reference's CPU model of the GLSL (glpipe.reference.glsl).
+
+* The CPU model of the stock shaders equals the hand-written model (reference/lighting.py,
+  shade.py, texture.py, glpipe/scene/procedural.py) bit for bit: vertex outputs and the
+  float fragment colours before quantisation, on every example and on lit random-triangle
+  soups through every program variant (flat, Gouraud, Phong; textured; every light kind;
+  screen-linear; two-sided).
+* User edits of the shaders, GL against the CPU model of the edited files, under the policy.
+* Compile errors and unsupported constructs name the file and line.
+"""
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import glpipe
+from glpipe import Camera, Light, Mesh, Object, Scene, Texture, MATERIAL_PRESETS, primitives
+from glpipe.errors import ShaderError
+from glpipe.gl.shaders import packaged_shader_dir
+from glpipe.reference import output, shade, transform
+from glpipe.reference.glsl import execute, program_model
+from glpipe.scene.geometry import vertex_input
+from glpipe.scene.prepare import prepare, texture_slots
+from glpipe.testing.comparison import policy_for
+
+from conftest import EXAMPLES
+
+STOCK = packaged_shader_dir()
+# hand-written column -> the stock shaders' varying
+_VARYING = {"pos": "v_pos_eye", "normal": "v_normal_eye"}
+
+
+def _bits(a):
+    return np.ascontiguousarray(np.asarray(a, np.float32)).view(np.uint32)
+
+
+def _same(a, b) -> bool:
+    return a.shape == b.shape and np.array_equal(_bits(a), _bits(b))
+
+
+def _vertex_outputs_equal(scene, width=96, height=96):
+    prep = prepare(scene, width, height)
+    for draw in prep.draws:
+        mesh = draw.obj.mesh
+        if mesh.n_faces == 0:
+            continue
+        slots = texture_slots(draw.obj)
+        vin = vertex_input(mesh)
+        verts = transform.vertex_stage(vin.positions, vin.normals, draw.modelview, draw.projection,
+                                       draw.normal_matrix)
+        hand = shade.vertex_outputs(draw, prep, verts, vin, mesh, slots)
+        pos_clip, model = program_model(draw, prep, slots, STOCK).vertex(draw, prep, slots, vin, mesh)
+        assert _same(verts.pos_clip, pos_clip), f"{scene.name}: gl_Position differs"
+        for name, cols in hand.columns.items():
+            var = _VARYING.get(name, f"v_{name}")
+            assert var in model.columns, f"{scene.name}: no varying {var}"
+            assert _same(hand.unique[:, cols], model.unique[:, model.columns[var]]), \
+                f"{scene.name}: vertex output {name} ({var}) differs"
+            assert (hand.flat[cols] == model.flat[model.columns[var]]).all()
+
+
+def _fragment_colors(scene, shaders, monkeypatch, width=96, height=96):
+    """Every float colour the reference quantises (the background first), in order."""
+    got = []
+    real = output.quantize_color
+
+    def record(c):
+        got.append(np.array(c, np.float32))
+        return real(c)
+    monkeypatch.setattr(output, "quantize_color", record)
+    frame = glpipe.render(scene, width, height, backend="reference", shaders=shaders)
+    monkeypatch.setattr(output, "quantize_color", real)
+    return got, frame
+
+
+def assert_model_equals_hand_written(scene, monkeypatch, width=96, height=96):
+    # the hand-written model does not flush subnormals as the driver and the CPU model do
+    # (reference/glsl/execute.py FLUSH_SUBNORMALS; test_model_flushes_subnormals_as_the_driver)
+    monkeypatch.setattr(execute, "FLUSH_SUBNORMALS", False)
+    _vertex_outputs_equal(scene, width, height)
+    hand, a = _fragment_colors(scene, None, monkeypatch, width, height)
+    model, b = _fragment_colors(scene, STOCK, monkeypatch, width, height)
+    assert len(hand) == len(model)
+    for h, m in zip(hand, model):
+        assert m.shape[1] in (3, 4) and _same(h, m[:, :3]), f"{scene.name}: a fragment colour differs"
+        assert m.shape[1] == 3 or (m[:, 3] == 1).all()
+    assert np.array_equal(a.color, b.color) and np.array_equal(a.depth, b.depth)
+    return b
+
+
+@pytest.mark.parametrize("path", EXAMPLES, ids=lambda p: p.stem)
+def test_stock_model_equals_hand_written_on_examples(path, monkeypatch):
+    scene = glpipe.load_scene(path)
+    frame = assert_model_equals_hand_written(scene, monkeypatch, 128, 96)
+    assert frame.color[..., 3].any()
+
+
+def _soup(n, seed, spread=1.5):
+    rng = np.random.default_rng(seed)
+    centres = rng.uniform(-spread, spread, (n, 1, 3))
+    pos = centres + rng.normal(scale=0.5, size=(n, 3, 3))
+    nrm = rng.normal(size=(n * 3, 3))
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    tc = rng.uniform(-1, 2, (n * 3, 2))
+    idx = np.arange(n * 3).reshape(-1, 3)
+    return Mesh(pos.reshape(-1, 3), nrm, idx, idx, texcoords=tc, face_texcoords=idx, closed=False,
+                name="soup")
+
+
+_LIGHT_KINDS = {
+    "directional": [Light(direction=(-0.4, -0.5, -1.0))],
+    "point": [Light(position=(1.0, 2.0, 3.0), ambient=(0.1, 0.1, 0.1))],
+    "attenuated": [Light(position=(-1.0, 1.0, 2.0), attenuation=(1.0, 0.2, 0.05))],
+    "spot": [Light(position=(0.0, 0.0, 4.0), spot_direction=(0.0, 0.0, -1.0), spot_cutoff=25.0,
+                   spot_exponent=8.0)],
+    "mixed": [Light(direction=(0.3, 0.4, 1.0), diffuse=(0.3, 0.3, 0.6)),
+              Light(position=(2.0, -1.0, 2.0), attenuation=(1.0, 0.1, 0.0), specular=(0.5, 0.5, 0.5)),
+              Light(position=(-2.0, 2.0, 3.0), spot_direction=(0.5, -0.5, -1.0), spot_cutoff=40.0)],
+}
+
+_TEXTURES = {
+    "none": (),
+    "procedural": (Texture("checker", use="diffuse", scale=(3, 3)),
+                   Texture("wood", use="color", scale=(1, 1), interpolation="affine")),
+    "bump": (Texture("bricks", use="bump", scale=(2, 2), bump_height=0.02),
+             Texture("radial", use="specular", wrap="mirror")),
+}
+
+
+def _variant_scene(shading, lights, textures, interpolation="perspective", two_sided=True, seed=0):
+    mat = MATERIAL_PRESETS["shiny"]
+    return Scene(objects=[Object(_soup(120, seed), mat, shading=shading, interpolation=interpolation,
+                                 cull="none", two_sided=two_sided, textures=_TEXTURES[textures]),
+                          Object(primitives.sphere(12, 8), MATERIAL_PRESETS["plastic"], shading=shading,
+                                 translate=(0.5, 0.3, 0.5), scale=0.6, textures=_TEXTURES[textures])],
+                 lights=_LIGHT_KINDS[lights], global_ambient=(0.05, 0.05, 0.05),
+                 camera=Camera(eye=(0, 0, 4), target=(0, 0, 0), near=1.0, far=8.0),
+                 name=f"{shading}-{lights}-{textures}-{interpolation}")
+
+
+@pytest.mark.parametrize("lights", list(_LIGHT_KINDS))
+@pytest.mark.parametrize("shading", ["flat", "gouraud", "phong"])
+def test_stock_model_equals_hand_written_per_light_kind(shading, lights, monkeypatch):
+    assert_model_equals_hand_written(_variant_scene(shading, lights, "none"), monkeypatch)
+
+
+@pytest.mark.parametrize("interpolation", ["perspective", "linear"])
+@pytest.mark.parametrize("textures", ["procedural", "bump"])
+@pytest.mark.parametrize("shading", ["flat", "gouraud", "phong"])
+def test_stock_model_equals_hand_written_textured(shading, textures, interpolation, monkeypatch):
+    scene = _variant_scene(shading, "mixed", textures, interpolation, seed=1)
+    assert_model_equals_hand_written(scene, monkeypatch)
+
+
+def test_stock_model_equals_hand_written_one_sided_screen_linear(monkeypatch):
+    for shading in ("gouraud", "phong"):
+        scene = _variant_scene(shading, "point", "none", "linear", two_sided=False, seed=2)
+        assert_model_equals_hand_written(scene, monkeypatch)
+
+
+def _transform_feedback(gl_context, vs_text, fs_text, names, sizes, values, attributes):
+    """The GL program's vertex outputs ``names`` for vertices ``attributes`` (name -> (n, k))."""
+    import moderngl
+    from glpipe.gl.renderer import _set
+    ctx = gl_context.ctx
+    gl_context.make_current()
+    prog = ctx.program(vertex_shader=vs_text, fragment_shader=fs_text, varyings=names)
+    for name, value in values.items():
+        _set(prog, name, value)
+    used = [(k, a) for k, a in attributes.items() if prog.get(k, None) is not None]
+    data = np.hstack([np.asarray(a, np.float32) for _, a in used])
+    fmt = " ".join(f"{a.shape[1]}f" for _, a in used)
+    vbo = ctx.buffer(np.ascontiguousarray(data).tobytes())
+    n = len(data)
+    out = ctx.buffer(reserve=n * sum(sizes) * 4)
+    vao = ctx.vertex_array(prog, [(vbo, fmt, *[k for k, _ in used])])
+    fbo = ctx.simple_framebuffer((4, 4))
+    fbo.use()
+    vao.transform(out, moderngl.POINTS, vertices=n)
+    got = np.frombuffer(out.read(), np.float32).reshape(n, -1)
+    ctx.detect_framebuffer(0).use()
+    for o in (vao, vbo, out, prog, fbo):
+        o.release()
+    res, k = {}, 0
+    for name, s in zip(names, sizes):
+        res[name] = got[:, k:k + s]
+        k += s
+    return res
+
+
+def test_model_flushes_subnormals_as_the_driver(gl_context):
+    """The stock vertex shader by transform feedback on llvmpipe against its CPU model: where a
+    value is subnormal in the hand-written model (a specular pow(phong, 128), a clip x of
+    1.3e-39 in radial_sphere), the driver and the CPU model have 0. (Elsewhere the driver's
+    vertex lighting differs from both models in the last bits: see the README.)"""
+    from glpipe.gl.programs import light_defines, program_defines, program_files, uniform_values
+    from glpipe.gl.shaders import load_shader
+    tiny = np.finfo(np.float32).tiny
+    for scene, name in ((_variant_scene("flat", "mixed", "procedural", seed=1), "S"),
+                        (glpipe.load_scene(Path(EXAMPLES[0]).parent / "radial_sphere.toml"), None)):
+        prep = prepare(scene, 96, 96)
+        draw = prep.draws[0]
+        slots = texture_slots(draw.obj)
+        vin = vertex_input(draw.obj.mesh)
+        defines = program_defines(draw.obj.shading, draw.obj.interpolation, slots, light_defines(prep.lights))
+        vs, fs = (load_shader(f, STOCK, defines) for f in program_files(draw.obj.shading))
+        pos_clip, model = program_model(draw, prep, slots, STOCK).vertex(draw, prep, slots, vin, draw.obj.mesh)
+        verts = transform.vertex_stage(vin.positions, vin.normals, draw.modelview, draw.projection,
+                                       draw.normal_matrix)
+        hand = shade.vertex_outputs(draw, prep, verts, vin, draw.obj.mesh, slots)
+        attributes = {"a_position": vin.positions, "a_normal": vin.normals}
+        if slots:
+            from glpipe.scene.geometry import vertex_tangents
+            ts, tt = vertex_tangents(draw.obj.mesh)
+            attributes.update(a_texcoord=vin.texcoords, a_tangent_s=ts, a_tangent_t=tt)
+        names = ["gl_Position"] + ([f"v_{name}"] if name else [])
+        sizes = [4] + ([3] if name else [])
+        gl = _transform_feedback(gl_context, vs.text, fs.text, names, sizes, uniform_values(prep, draw, slots),
+                                 attributes)
+        if name:
+            h = hand.unique[:, hand.columns[name]]
+            m = model.unique[:, model.columns[f"v_{name}"]]
+            g = gl[f"v_{name}"]
+        else:
+            h, m, g = verts.pos_clip, pos_clip, gl["gl_Position"]
+        sub = (h != 0) & (np.abs(h) < tiny)
+        assert sub.any(), f"{scene.name}: no subnormal to test"
+        assert (g[sub] == 0).all() and (m[sub] == 0).all()
+        assert _same(gl["gl_Position"], pos_clip)
