@@ -230,3 +230,107 @@ def test_model_flushes_subnormals_as_the_driver(gl_context):
         assert sub.any(), f"{scene.name}: no subnormal to test"
         assert (g[sub] == 0).all() and (m[sub] == 0).all()
         assert _same(gl["gl_Position"], pos_clip)
+
+
+# ---------------------------------------------------------------------------- user edits
+# (file, the stock text, its replacement): what a user experimenting with the shaders writes
+_PHONG_END = "    f_color = vec4(phong_lighting(pos_eye, n), 1.0);\n"
+EDITS = {
+    "toon": [("lighting.glsl", "float lambert = max(dot(s_hat, m), 0.0);",
+              "float lambert = floor(max(dot(s_hat, m), 0.0) * 4.0) / 4.0;")],
+    "rim": [("phong.frag", _PHONG_END, _PHONG_END +
+             "    f_color.rgb += vec3(0.3, 0.3, 0.5) * pow(1.0 - max(dot(normalize(n), normalize(-pos_eye)),"
+             " 0.0), 3.0);\n")],
+    "fog": [("phong.frag", _PHONG_END, _PHONG_END +
+             "    float fog = clamp((length(pos_eye) - 3.0) / 3.0, 0.0, 1.0);\n"
+             "    f_color.rgb = mix(f_color.rgb, vec3(0.5, 0.6, 0.7), fog);\n")],
+    "cutout": [("phong.frag", _PHONG_END, _PHONG_END +
+                "    if (fract(pos_eye.x * 3.0) < 0.3)\n        discard;\n")],
+    "loop_break": [("phong.frag", _PHONG_END, _PHONG_END +
+                    "    float acc = 0.0;\n"
+                    "    for (int i = 0; i < u_num_lights + 6; ++i) {\n"
+                    "        if (acc > 0.6)\n            break;\n"
+                    "        if (i == 1 && pos_eye.y > 0.0)\n            continue;\n"
+                    "        acc += 0.15 * abs(normalize(n).x) + 0.05;\n"
+                    "    }\n"
+                    "    f_color.rgb *= 0.4 + acc;\n")],
+    "struct_out": [("phong.frag", "void main()\n",
+                    "struct Tint { vec3 color; float amount; };\n"
+                    "void tint_of(vec3 n, out Tint t, inout float k)\n{\n"
+                    "    t.color = abs(normalize(n));\n    t.amount = n.z > 0.0 ? 0.25 : 0.5;\n    k *= 0.9;\n}\n"
+                    "void main()\n"),
+                   ("phong.frag", _PHONG_END, _PHONG_END +
+                    "    Tint t;\n    float k = 1.0;\n    tint_of(n, t, k);\n"
+                    "    f_color.rgb = mix(f_color.rgb, t.color, t.amount) * k;\n")],
+    "smoothstep": [("phong.frag", _PHONG_END, _PHONG_END +
+                    "    f_color.rgb *= smoothstep(-1.0, 0.8, pos_eye.y);\n")],
+    "frag_coord": [("phong.frag", _PHONG_END, _PHONG_END +
+                    "    if (mod(gl_FragCoord.x, 8.0) < 4.0)\n        f_color.rgb *= 0.5;\n")],
+    "hemisphere": [("vertex_lit.vert", "    v_color = phong_lighting(pos_eye.xyz, normal_eye);\n",
+                    "    float up = 0.5 + 0.5 * normalize(normal_eye).y;\n"
+                    "    v_color = mix(vec3(0.1, 0.1, 0.25), vec3(0.9, 0.85, 0.6), up);\n")],
+    "normals": [("vertex_lit.vert", "    v_color = phong_lighting(pos_eye.xyz, normal_eye);\n",
+                 "    v_color = normalize(normal_eye) * 0.5 + 0.5;\n")],
+}
+
+
+def edited_shaders(tmp_path, edit) -> Path:
+    d = tmp_path / f"shaders-{edit}"
+    shutil.copytree(STOCK, d)
+    for name, old, new in EDITS[edit]:
+        p = d / name
+        text = p.read_text()
+        assert old in text, f"the stock {name} changed: update the {edit} edit"
+        p.write_text(text.replace(old, new, 1))
+    return d
+
+
+def _edit_scene(shading):
+    return Scene(objects=[Object(primitives.sphere(40, 20), MATERIAL_PRESETS["plastic"], shading=shading),
+                          Object(primitives.torus(24, 12, 0.9, 0.3), MATERIAL_PRESETS["shiny"], shading=shading,
+                                 translate=(0.6, -0.4, 1.2), rotate=(60, 0, 20), scale=0.6)],
+                 lights=[Light(position=(2.0, 3.0, 4.0)), Light(direction=(-1.0, 0.5, 0.5), diffuse=(0.3, 0.3, 0.4))],
+                 camera=Camera(eye=(0, 0.3, 4.0), target=(0, 0, 0)), name=f"edits-{shading}")
+
+
+@pytest.mark.parametrize("edit", list(EDITS))
+def test_user_edit_gl_matches_cpu_model(edit, tmp_path, gl_context):
+    d = edited_shaders(tmp_path, edit)
+    shading = "gouraud" if any(f == "vertex_lit.vert" for f, _, _ in EDITS[edit]) else "phong"
+    scene = _edit_scene(shading)
+    gl = glpipe.render(scene, 96, 96, backend="gl", shaders=d)
+    ref = glpipe.render(scene, 96, 96, backend="reference", shaders=d)
+    stock = glpipe.render(scene, 96, 96, backend="reference")
+    result = glpipe.compare(gl, ref, **policy_for(scene))
+    assert result, f"{edit}:\n{result.summary()}"
+    # the edit shows: the CPU model follows the edited files, not the stock shaders
+    assert not np.array_equal(ref.color, stock.color)
+
+
+def _reference_error(d, shading="phong"):
+    with pytest.raises(ShaderError) as e:
+        glpipe.render(_edit_scene(shading), 32, 32, backend="reference", shaders=d)
+    return str(e.value)
+
+
+def test_compile_error_names_the_included_file_and_line(tmp_path):
+    d = tmp_path / "broken"
+    shutil.copytree(STOCK, d)
+    p = d / "lighting.glsl"
+    lines = p.read_text().split("\n")
+    k = next(i for i, l in enumerate(lines) if "float lambert" in l)
+    lines[k] = lines[k].replace("max(dot(s_hat, m), 0.0)", "max(dot(s_hat, m), undeclared_thing)")
+    p.write_text("\n".join(lines))
+    msg = _reference_error(d)
+    assert f"{p}:{k + 1}:" in msg and "undeclared_thing" in msg and "\n" not in msg
+
+
+def test_unsupported_construct_names_file_line_and_construct(tmp_path):
+    d = tmp_path / "derivs"
+    shutil.copytree(STOCK, d)
+    p = d / "phong.frag"
+    text = p.read_text().replace(_PHONG_END, _PHONG_END + "    f_color.rgb += vec3(dFdx(pos_eye.x));\n", 1)
+    p.write_text(text)
+    line = text.split("\n").index("    f_color.rgb += vec3(dFdx(pos_eye.x));") + 1
+    msg = _reference_error(d)
+    assert f"{p}:{line}:" in msg and "derivatives" in msg and "not supported" in msg

@@ -31,7 +31,8 @@ from glpipe.errors import BackendError, ShaderError
 from . import spirv
 
 _LINE = re.compile(r"^\s*#\s*line\s+(\d+)(?:\s+(\d+))?\s*$")
-_MSG = re.compile(r"^(ERROR|WARNING):\s*(?:(\d+):(\d+):)?\s*(.*)$")
+# glslang: "ERROR: stdin:91: 'x' : undeclared identifier" (the name is "stdin" or a string number)
+_MSG = re.compile(r"^(ERROR|WARNING):\s*(?:([^:\s]+):(\d+):)?\s*(.*)$")
 STAGES = {"vertex": "vert", "fragment": "frag"}
 
 PASSES = ("--wrap-opkill --eliminate-dead-branches --merge-return --inline-entry-points-exhaustive "
@@ -147,6 +148,8 @@ def _format_errors(stage: str, log: str, lines: LineMap) -> str:
             msgs.append(text)
         elif "compilation terminated" not in text:
             msgs.append(f"{lines.where(int(m.group(3)))}: {text}")
+    located = [m for m in msgs if not m.startswith("Linking")]
+    msgs = located or msgs
     if not msgs:
         msgs = [log.strip().splitlines()[-1] if log.strip() else "glslang failed with no message"]
     return (f"{stage} shader does not compile for the CPU model (glslang): " + "; ".join(msgs)
