@@ -334,3 +334,12 @@ def test_unsupported_construct_names_file_line_and_construct(tmp_path):
     line = text.split("\n").index("    f_color.rgb += vec3(dFdx(pos_eye.x));") + 1
     msg = _reference_error(d)
     assert f"{p}:{line}:" in msg and "derivatives" in msg and "not supported" in msg
+
+
+def test_check_with_edited_shaders_compares_gl_with_their_cpu_model(tmp_path, capsys, gl_context):
+    from glpipe.tools.cli import main
+    d = edited_shaders(tmp_path, "toon")
+    scene = Path(EXAMPLES[0]).parent / "red_in_green.toml"
+    rc = main(["check", str(scene), "--shaders", str(d), "--size", "64x48", "--diff", str(tmp_path / "d.png")])
+    out = capsys.readouterr().out
+    assert rc == 0 and "AGREE" in out and "CPU model" in out

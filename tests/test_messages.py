@@ -278,12 +278,22 @@ def test_glpipe_backend_reference_for_check_is_a_usage_error(monkeypatch, capsys
     one_line(capsys.readouterr().err, "GLPIPE_BACKEND", "egl or osmesa")
 
 
-def test_reference_with_shaders_says_they_are_not_used(tmp_path, capsys):
+def test_reference_with_shaders_runs_them(tmp_path, capsys):
+    """--backend reference --shaders DIR runs the CPU model of DIR (glpipe.reference.glsl): an edit
+    shows in the image, and nothing is said about DIR being unused."""
     assert main(["shaders", "export", str(tmp_path / "sh")]) == 0
     capsys.readouterr()
-    assert main(["render", str(RED_IN_GREEN), "-o", str(tmp_path / "x.png"), "--size", "16x16",
-                 "--backend", "reference", "--shaders", str(tmp_path / "sh")]) == 0
-    one_line(capsys.readouterr().err, "--shaders", "not used", "reference")
+    args = ["--size", "16x16", "--backend", "reference", "--shaders", str(tmp_path / "sh")]
+    assert main(["render", str(RED_IN_GREEN), "-o", str(tmp_path / "x.png"), *args]) == 0
+    assert "not used" not in capsys.readouterr().err
+    frag = tmp_path / "sh" / "vertex_lit.frag"
+    frag.write_text(frag.read_text().replace("f_color = vec4(SCREEN(gl_FrontFacing ? v_color : v_color_back), 1.0);",
+                                             "f_color = vec4(1.0, 0.0, 1.0, 1.0);"))
+    assert main(["render", str(RED_IN_GREEN), "-o", str(tmp_path / "y.png"), *args]) == 0
+    from PIL import Image
+    a, b = (np.asarray(Image.open(tmp_path / f)) for f in ("x.png", "y.png"))
+    assert (b.reshape(-1, b.shape[-1])[:, :3] == (255, 0, 255)).all(axis=1).any()
+    assert not np.array_equal(a, b)
 
 
 # ------------------------------------------------------------------------------ OBJ

@@ -135,6 +135,11 @@ def cmd_render(args) -> int:
     return 0
 
 
+def _reference_runs_glsl(shaders) -> bool:
+    from glpipe.reference.render import uses_glsl
+    return uses_glsl(shaders)
+
+
 def cmd_check(args) -> int:
     import glpipe
     diff_path = check_output(args.diff or Path(args.scene).with_suffix(".diff.png").name)
@@ -143,16 +148,16 @@ def cmd_check(args) -> int:
                   what="diff image")
     image_format(diff_path)
     gl = _render(scene, args.size, args.gl_backend, args.shaders)
-    ref = _render(scene, args.size, "reference", None)
+    # the reference runs the CPU model of the same shaders (glpipe.reference.glsl)
+    ref = _render(scene, args.size, "reference", args.shaders)
     result = glpipe.compare(gl, ref, **policy_for(scene))
-    print(f"{args.scene}: {gl.backend} ({gl.renderer}) vs reference")
+    model = " (CPU model of the shaders in use)" if _reference_runs_glsl(args.shaders) else ""
+    print(f"{args.scene}: {gl.backend} ({gl.renderer}) vs reference{model}")
     print(result.summary())
     save_image(diff_path, result.diff_image)
     print(f"diff image: {diff_path}")
     if not result:
-        print("The GL image and the reference disagree. If you are experimenting with your own "
-              "shaders, the reference does not know about your edit: use `glpipe render "
-              "--backend gl` to look at it.", file=sys.stderr)
+        print("The GL image and the reference disagree: the diff image shows where.", file=sys.stderr)
         return 1
     return 0
 
@@ -342,13 +347,6 @@ def _backends_from_environment(args) -> None:
                          "or unset it")
 
 
-def _warn_ignored_shaders(args) -> None:
-    if getattr(args, "shaders", None) and getattr(args, "backend", None) == "reference":
-        # the reference implements the shipped shaders' lighting in NumPy; it cannot read GLSL
-        print(f"glpipe: warning: --shaders {args.shaders} is not used: the reference renderer does "
-              "not follow edited shaders (yet); --backend gl renders with them", file=sys.stderr)
-
-
 def _os_error_message(e: OSError) -> str:
     """One line for an OSError that escaped: the path, what the system said, what to do."""
     name = e.filename or ""
@@ -378,7 +376,6 @@ def main(argv=None) -> int:
     debug = getattr(args, "debug", False)
     try:
         _backends_from_environment(args)
-        _warn_ignored_shaders(args)
         rc = args.func(args)
         sys.stdout.flush()      # a closed pipe shows here, inside the handlers below
         return rc

@@ -107,11 +107,17 @@ def shader_dependencies(shaders=None) -> tuple[set[Path], set[Path]]:
     return files, dirs
 
 
+def _reads_shaders(backend, shaders) -> bool:
+    """GL reads the shaders; the reference does when it runs their CPU model."""
+    from glpipe.reference.render import uses_glsl
+    return backend != "reference" or uses_glsl(shaders)
+
+
 def run_inputs(scene_path, scene=None, shaders=None, backend: str = "gl") -> set[Path]:
     """Every file a render of the scene reads (the scene's files and, for GL, the shaders):
     what an output must not overwrite."""
     files = scene_dependencies(scene_path, scene)
-    if backend != "reference":
+    if _reads_shaders(backend, shaders):
         files |= shader_dependencies(shaders)[0]
     return files
 
@@ -171,7 +177,7 @@ class Watcher:
         """Every file to watch -> whether to checksum it: what the last load looked for
         (all it read when it failed) and the shaders, less watch's own outputs."""
         files = dict.fromkeys(self.scene_deps, True)
-        if self.backend != "reference":
+        if _reads_shaders(self.backend, self.shaders):
             files.update(dict.fromkeys(shader_dependencies(self.shaders)[0], True))
         return {p: check for p, check in files.items() if not self.is_own(p)}
 
@@ -192,7 +198,7 @@ class Watcher:
 
     def folders(self) -> set[Path]:
         dirs = {p.parent for p in self.files()} | {self.scene_path.parent}
-        if self.backend != "reference":
+        if _reads_shaders(self.backend, self.shaders):
             dirs |= shader_dependencies(self.shaders)[1]
         return {d for d in dirs if d.is_dir()}
 
@@ -245,12 +251,12 @@ class Watcher:
         try:
             w, h = self.size or (scene.width, scene.height)
             if self.backend == "reference":
-                frame = glpipe.render(scene, w, h, backend="reference")
+                frame = glpipe.render(scene, w, h, backend="reference", shaders=self.shaders)
                 figures = ""
             else:
                 self._clear_gl_error()
                 frame = glpipe.render(scene, w, h, backend=self.backend, shaders=self.shaders)
-                ref = glpipe.render(scene, w, h, backend="reference")
+                ref = glpipe.render(scene, w, h, backend="reference", shaders=self.shaders)
                 r = glpipe.compare(frame, ref, **policy_for(scene))
                 figures = (f" {'AGREE' if r else 'DIFFER'} exact {100 * r.exact_fraction:.3f}%  "
                            f"max diff {r.max_color_diff}/255  coverage {r.coverage_a} vs {r.coverage_b}")
@@ -302,7 +308,7 @@ def watch(scene_path, output, size=None, backend: str = "gl", shaders=None, *,
             import watchfiles
         except ImportError:     # stamps alone, polled
             pass
-    if shaders is not None and backend != "reference":
+    if shaders is not None:
         from glpipe.gl.shaders import shader_dir
         shaders = str(shader_dir(shaders))     # a missing folder is an error up front
     from glpipe.formats.files import check_output, image_format, refuse_inputs
