@@ -343,3 +343,14 @@ def test_check_with_edited_shaders_compares_gl_with_their_cpu_model(tmp_path, ca
     rc = main(["check", str(scene), "--shaders", str(d), "--size", "64x48", "--diff", str(tmp_path / "d.png")])
     out = capsys.readouterr().out
     assert rc == 0 and "AGREE" in out and "CPU model" in out
+
+
+def test_endless_loop_is_an_error_not_a_hang(tmp_path, monkeypatch):
+    monkeypatch.setattr(execute, "MAX_LOOP_TRIPS", 50)
+    d = tmp_path / "endless"
+    shutil.copytree(STOCK, d)
+    p = d / "phong.frag"
+    p.write_text(p.read_text().replace(_PHONG_END, _PHONG_END + "    float k = 0.0;\n"
+                                       "    while (k >= 0.0)\n        k += 1.0;\n    f_color.r += k;\n", 1))
+    msg = _reference_error(d)
+    assert f"{p}:" in msg and "loop ran 50 times" in msg

@@ -286,12 +286,12 @@ def test_glpipe_shaders_edited_copy_changes_gl_render(gl_context, tmp_path, monk
         assert np.all(f.color[~covered][:, :3] == 0)
     assert not np.all(before.color[before.color[..., 3] > 0][:, :3] == (255, 0, 0))
 
+    # check runs the reference on the CPU model of the same (edited) shaders: they agree
     diff = tmp_path / "d.png"
     rc = main(["check", str(RED_IN_GREEN), "--size", "64x64", "--diff", str(diff)])
     out, err = capsys.readouterr()
-    assert rc == 1
-    assert "DIFFER" in out
-    assert "--backend gl" in err
+    assert rc == 0, out + err
+    assert "AGREE" in out and "CPU model" in out
     assert diff.is_file()
 
     monkeypatch.delenv("GLPIPE_SHADERS")

@@ -91,6 +91,9 @@ def zero(m, type_id, n):
     return None
 
 
+MAX_LOOP_TRIPS = 1 << 16     # a loop no lane leaves would hang the model (and the GPU)
+
+
 class Unsupported(Exception):
     pass
 
@@ -227,10 +230,16 @@ class Machine:
         merge, cont = header.merge[1], header.merge[2]
         self.loops.append((merge, cont))
         self.depth += 1
+        trips = 0
         while True:
             mask, got = self._arrival(header.label)
             if not mask.any():
                 break
+            trips += 1
+            if trips > MAX_LOOP_TRIPS:
+                where = self.lines.where(header.terminator.line if header.terminator else None)
+                raise ShaderError(f"{where}: a loop ran {MAX_LOOP_TRIPS} times for some invocation "
+                                  f"({self.file}); the CPU model stops there rather than hang: bound the loop")
             self._block(header, mask, got)
             nxt = self._terminate(header, mask, cont, in_header=True)
             if nxt is not None:
