@@ -441,6 +441,10 @@ def test_call_wins(render_regression):
 # GL against the reference
 
 def test_reference_check_catches_a_shader_edit_the_golden_absorbed(proj, monkeypatch):
+    """Edited shaders (GLPIPE_SHADERS): the reference runs their CPU model, so GL and the reference
+    agree and a golden of the edited image passes. A GL image that really differs (here the GL
+    program is given a wrong diffuse colour, as a driver bug would) is caught by the reference
+    check even when the golden absorbed it."""
     shaders = proj.path / "my-shaders"
     from glpipe.tools.cli import main as glpipe_main
     assert glpipe_main(["shaders", "export", str(shaders)]) == 0
@@ -450,8 +454,21 @@ def test_reference_check_catches_a_shader_edit_the_golden_absorbed(proj, monkeyp
     lighting.write_text(text.replace("S * rho_s, 0.0, 1.0);", "S * rho_s, 0.0, 1.0) * 0.5;"))
     monkeypatch.setenv("GLPIPE_SHADERS", str(shaders))
     edited = glpipe.render(glpipe.load_scene(SCENE), *SIZE, backend="gl")
-    put_golden(golden(proj), edited.color)       # a deliberately wrong golden: matches the edited GL
+    put_golden(golden(proj), edited.color)
     write_test(proj)
+    proj.runpytest("-q").assert_outcomes(passed=1)
+
+    from glpipe.gl import renderer
+    real = renderer.uniform_values
+
+    def wrong(prep, draw, slots):
+        values = real(prep, draw, slots)
+        values["u_mat_diffuse"] = values["u_mat_diffuse"] * np.float32(0.5)
+        return values
+    monkeypatch.setattr(renderer, "uniform_values", wrong)
+    broken = glpipe.render(glpipe.load_scene(SCENE), *SIZE, backend="gl")
+    assert not np.array_equal(broken.color, edited.color)
+    put_golden(golden(proj), broken.color)       # a deliberately wrong golden: matches the broken GL
     r = proj.runpytest("-q")
     r.assert_outcomes(failed=1)
     text = out(r)
@@ -465,8 +482,8 @@ def test_reference_check_catches_a_shader_edit_the_golden_absorbed(proj, monkeyp
     r.assert_outcomes(failed=1)
     assert "--glpipe-update: not writing golden/test_red.png" in out(r)
     assert not golden(proj).exists()
-    # with the reference check off, the edited render is compared with the golden only
-    put_golden(golden(proj), edited.color)
+    # with the reference check off, the GL render is compared with the golden only
+    put_golden(golden(proj), broken.color)
     write_test(proj, body="render_regression.check('scene.toml', size=(48, 48), reference=False)")
     proj.runpytest("-q").assert_outcomes(passed=1)
 

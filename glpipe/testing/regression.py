@@ -469,8 +469,9 @@ def run_check(ctx: CheckContext, scene_or_path, size=None, name=None, backend="g
                             f"{rc.max_color_diff}/255 at (x={rc.max_diff_at[0]}, y={rc.max_diff_at[1]}), "
                             f"{rc.coverage_mismatch} pixels covered by only one, {rc.over_tolerance} "
                             f"over {rc.policy['color_tolerance']}/255\n" + rc.summary() +
-                            "\n  (edited shaders? the reference does not know about your edit: "
-                            "pass reference=False to compare with the golden only)"),
+                            "\n  (the reference ran the CPU model of the shaders in use when they are "
+                            "edited: the difference is the driver's or the model's; reference=False "
+                            "compares with the golden only)"),
                 "images": [("GL", "gl.png", frame.color[..., :3]),
                            ("reference (NumPy)", "reference.png", ref.color[..., :3]),
                            ("difference (amplified)", "reference-diff.png", rc.diff_image)],
