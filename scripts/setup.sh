@@ -64,7 +64,8 @@ glpipe_setup() (
             || die "apt-get install -y $* failed; run it by hand to see why, then rerun"
     }
 
-    # --- 1. Debian packages for headless GL (EGL via Mesa, and OSMesa) ----------
+    # --- 1. Debian packages for headless GL (EGL via Mesa, and OSMesa), and glslang + spirv-opt
+    #        for the reference's CPU model of the shaders (glpipe/reference/glsl) ---------
     if command -v dpkg-query >/dev/null 2>&1; then
         missing=""
         for pkg in $APT_PKGS; do

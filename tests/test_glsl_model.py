@@ -354,3 +354,13 @@ def test_endless_loop_is_an_error_not_a_hang(tmp_path, monkeypatch):
                                        "    while (k >= 0.0)\n        k += 1.0;\n    f_color.r += k;\n", 1))
     msg = _reference_error(d)
     assert f"{p}:" in msg and "loop ran 50 times" in msg
+
+
+def test_glpipe_shaders_makes_the_reference_run_the_edit(tmp_path, monkeypatch):
+    d = edited_shaders(tmp_path, "normals")
+    scene = _edit_scene("gouraud")
+    stock = glpipe.render(scene, 48, 48, backend="reference")
+    monkeypatch.setenv("GLPIPE_SHADERS", str(d))
+    edited = glpipe.render(scene, 48, 48, backend="reference")
+    assert np.array_equal(edited.color, glpipe.render(scene, 48, 48, backend="reference", shaders=d).color)
+    assert not np.array_equal(edited.color, stock.color)
