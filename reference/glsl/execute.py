@@ -14,10 +14,15 @@ iteration (so a value read after the loop is the one of the iteration its lane l
 
 Arithmetic is float32 throughout, in the operations and order the SPIR-V says, and the
 built-ins are those of the hand-written reference (reference/lighting.py, reference/shade.py,
-glpipe/scene/procedural.py), which are llvmpipe's: no fused multiply-add unless the shader
-calls fma(); dot(a, b) summed x, y, z, w in order; normalize(v) = v / sqrt(dot(v, v));
-length(v) = sqrt(dot(v, v)); inversesqrt(x) = 1 / sqrt(x); fract(x) = x - floor(x);
-pow = powf; subnormal results of arithmetic flushed to zero as llvmpipe's DAZ/FTZ does.
+glpipe/scene/procedural.py), so the CPU model of the stock shaders equals it bit for bit: no
+fused multiply-add unless the shader calls fma() (llvmpipe does not fuse); dot(a, b) summed
+x, y, z, w in order; normalize(v) = v / sqrt(dot(v, v)); length(v) = sqrt(dot(v, v));
+inversesqrt(x) = 1 / sqrt(x); fract(x) = x - floor(x); pow = powf; subnormal results flushed
+to zero as llvmpipe's DAZ/FTZ does. +, -, *, /, sqrt, floor, min, max and comparisons are the
+driver's to the bit; its normalize, length, pow, inversesqrt, exp2 and log2 are its own
+approximations, equal to these in 11-90% of results (a fragment shader on llvmpipe: pow =
+powf 11%, normalize = v / sqrt(dot) 60%, length 88%, inversesqrt 87%) and a few ulps away
+otherwise, which the comparison policy's 1/255 absorbs.
 """
 from __future__ import annotations
 
