@@ -274,6 +274,61 @@ EDITS = {
 }
 
 
+# many of the language features at once, each lane taking its own path
+_LANGUAGE = """
+struct Band { vec3 tint; float width; };
+const float SCALE = 3.0;
+float bands(float x, inout int hits)
+{
+    float acc = 0.0;
+    int n = int(mod(floor(abs(x) * SCALE), 4.0)) + 1;      // 1..4 iterations, per lane
+    for (int i = 0; i < n; ++i) {
+        for (int j = 0; j < 3; ++j) {
+            if (j > i)
+                break;
+            acc += 0.03;
+            hits += 1;
+        }
+    }
+    int k = 0;
+    do {
+        k++;
+        if ((k & 1) == 0)
+            continue;
+        acc += 0.01;
+    } while (k < n);
+    return acc;
+}
+"""
+_LANGUAGE_MAIN = """
+    vec3 nn = normalize(n);
+    int hits = 0;
+    float b = bands(pos_eye.x + pos_eye.y, hits);
+    Band table[3] = Band[3](Band(vec3(1.0, 0.2, 0.2), 0.1), Band(vec3(0.2, 1.0, 0.2), 0.2),
+                            Band(vec3(0.2, 0.2, 1.0), 0.3));
+    int pick = hits % 3;
+    vec3 c = table[pick].tint * table[pick].width;
+    switch (hits) {
+    case 1: c += vec3(0.05); break;
+    case 3: c.r += 0.1;
+    case 6: c.g += 0.1; break;
+    default: c.b += 0.05;
+    }
+    uint bits = uint(hits) * 2654435761u;
+    c += float(bits >> 30) * 0.02;
+    mat3 m = mat3(1.0, 0.1, 0.0, 0.0, 1.0, 0.2, 0.3, 0.0, 1.0);
+    vec3 r = reflect(-nn, vec3(0.0, 0.0, 1.0)) + inverse(m) * nn * determinant(m) + transpose(m)[0];
+    vec3 t = refract(vec3(0.0, 0.0, -1.0), nn, 0.9);
+    c += 0.05 * abs(r) + 0.05 * abs(t) + 0.02 * faceforward(nn, vec3(0.0, 0.0, -1.0), nn);
+    c += 0.1 * clamp(cross(nn, vec3(0.0, 1.0, 0.0)), 0.0, 1.0) + step(0.0, nn.y) * 0.05;
+    c = mix(c, vec3(b), 0.3) + 0.02 * (sin(pos_eye.x * 4.0) + cos(pos_eye.y * 3.0))
+        + 0.01 * atan(pos_eye.y, pos_eye.x) + 0.01 * distance(pos_eye, vec3(0.0));
+    f_color.rgb = 0.5 * f_color.rgb + 0.5 * clamp(c, 0.0, 1.0);
+"""
+EDITS["language"] = [("phong.frag", "void main()\n", _LANGUAGE + "void main()\n"),
+                     ("phong.frag", _PHONG_END, _PHONG_END + _LANGUAGE_MAIN)]
+
+
 def edited_shaders(tmp_path, edit) -> Path:
     d = tmp_path / f"shaders-{edit}"
     shutil.copytree(STOCK, d)
