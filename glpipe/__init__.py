@@ -29,7 +29,8 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
 
     backend: "gl" (EGL unless $GLPIPE_BACKEND says "osmesa"), "egl", "osmesa", or
     "reference" (the NumPy renderer). ``shaders`` is a directory of GLSL files to use
-    instead of the shipped ones (GL backends only). ``depth_only`` writes no colour.
+    instead of the shipped ones (with "reference", its vertex and fragment stages are the CPU
+    model of those shaders, glpipe.reference.glsl). ``depth_only`` writes no colour.
     ``camera`` renders the scene through that camera instead of its own (scenes are
     immutable: this is ``dataclasses.replace(scene, camera=camera)``, so meshes and
     textures the renderer holds for the scene's objects are reused); a camera with
@@ -88,7 +89,7 @@ def render_views(scene: Scene, cameras, width: int | None = None, height: int | 
         if backend == "reference":
             from glpipe import reference
             return [reference.render(dataclasses.replace(scene, camera=cam), width, height,
-                                     depth_only=depth_only) for cam in cameras]
+                                     depth_only=depth_only, shaders=shaders) for cam in cameras]
         from glpipe.gl.renderer import render_views as gl_views
         return gl_views(scene, cameras, width, height, backend=None if backend == "gl" else backend,
                         shaders=shaders, depth_only=depth_only, device=device)
@@ -119,7 +120,8 @@ def _out_of_memory(e: MemoryError, scene, width, height, backend):
 def _draw(scene, width, height, backend, shaders, depth_only, passes, samples, device=None) -> Frame:
     if backend == "reference":
         from glpipe import reference
-        return reference.render(scene, width, height, depth_only=depth_only, passes=passes, samples=samples)
+        return reference.render(scene, width, height, depth_only=depth_only, passes=passes, samples=samples,
+                                shaders=shaders)
     from glpipe.gl.renderer import render as gl_render
     return gl_render(scene, width, height, backend=None if backend == "gl" else backend, shaders=shaders,
                      depth_only=depth_only, passes=passes, samples=samples, device=device)

@@ -184,16 +184,22 @@ FACES_PER_CHUNK = 1 << 17
 
 
 def draw_object(fb: FrameBuffer, draw: DrawCall, prep: Prepared, order_base: int, timings: dict,
-                pass_buffers=None, object_id: int = -1) -> int:
+                pass_buffers=None, object_id: int = -1, program=None) -> int:
     """Run one object through the pipeline into ``fb``; returns how many triangles it had.
-    pass_buffers: a ``reference.passes.PassBuffers`` to write too, as object ``object_id``."""
+    pass_buffers: a ``reference.passes.PassBuffers`` to write too, as object ``object_id``.
+    program: the CPU model of the object's shaders (``glsl.ProgramModel``) as the programmable
+    stages, or None for the hand-written model of the stock shaders (``transform``, ``shade``)."""
     mesh = draw.obj.mesh
     t = time.perf_counter()
     slots = texture_slots(draw.obj)
     vin = vertex_input(mesh)
-    verts = transform.vertex_stage(vin.positions, vin.normals, draw.modelview, draw.projection,
-                                   draw.normal_matrix)
-    outs = shade.vertex_outputs(draw, prep, verts, vin, mesh, slots, passes=pass_buffers is not None)
+    if program is None:
+        verts = transform.vertex_stage(vin.positions, vin.normals, draw.modelview, draw.projection,
+                                       draw.normal_matrix)
+        outs = shade.vertex_outputs(draw, prep, verts, vin, mesh, slots, passes=pass_buffers is not None)
+    else:
+        pos_clip, outs = program.vertex(draw, prep, slots, vin, mesh)
+        verts = transform.Vertices(None, None, pos_clip)
     # per distinct vertex: clip codes, window position, snapped position — a triangle
     # none of whose corners is outside the view volume uses them as they are
     codes = clip.clip_codes(verts.pos_clip)
@@ -214,12 +220,12 @@ def draw_object(fb: FrameBuffer, draw: DrawCall, prep: Prepared, order_base: int
     for a in range(0, T, FACES_PER_CHUNK):
         b = min(T, a + FACES_PER_CHUNK)
         _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base, timings,
-                    None if float_cull is None else float_cull[a:b], pass_buffers, object_id)
+                    None if float_cull is None else float_cull[a:b], pass_buffers, object_id, program)
     return T
 
 
 def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base, timings, float_cull=None,
-                pass_buffers=None, object_id=-1):
+                pass_buffers=None, object_id=-1, program=None):
     """Faces a..b of one object: clip, rasterize, depth test, shade. float_cull: (b - a,)
     bool, the faces the driver also culls by their float area (``rasterize.setup``)."""
     if isinstance(fb, msaa.SampleFrameBuffer):
@@ -260,6 +266,12 @@ def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base
         z = interpolate(win_p, win_p[:, :, 2:3], frags.tri, frags.x, frags.y, perspective=False)[:, 0]
         pixel = frags.y * fb.width + frags.x
         order = np.take(order_tri[lo:hi], frags.tri)
+        if program is not None:
+            if vals is None:
+                vals = _corner_values(vertex_values, tris.corner_vertex)
+            t = _program_fragments(fb, draw, prep, outs, slots, win_p, vals[lo:hi], tris.front[lo:hi],
+                                   frags, z, pixel, order, program, timings, t)
+            continue
         visible = depth.resolve(pixel, depth.quantize(z), order, fb.zbuf, draw.obj.depth_func,
                                 scratch=fb.depth_keys)
         del z, order
@@ -279,6 +291,40 @@ def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base
         t = _lap(timings, "shade", t)
 
 
+def _program_fragments(fb, draw, prep, outs, slots, win, vals, front, frags, z, pixel, order, program,
+                       timings, t) -> float:
+    """Depth test and fragment shader of the CPU model on one piece of a draw (its triangles'
+    ``win``, ``vals``, ``front``). A shader that can discard runs before the depth test (a
+    discarded fragment writes no depth, so a farther one may win the pixel); one that cannot
+    runs on the visible fragments only, as the hand-written path does."""
+    zq = depth.quantize(z)
+
+    def shade_batch(f):
+        return program.fragment(draw, prep, outs, slots, win, vals, front, frags.tri[f], frags.x[f],
+                                frags.y[f])
+    if program.discards:
+        n = len(pixel)
+        rgba = np.empty((n, 4), F32)
+        kept = np.empty(n, bool)
+        for i in range(0, n, FRAGMENTS_PER_BATCH):
+            f = np.arange(i, min(n, i + FRAGMENTS_PER_BATCH))
+            rgba[f], killed = shade_batch(f)
+            kept[f] = ~killed
+        sel = np.flatnonzero(kept)
+        visible = sel[depth.resolve(pixel[sel], zq[sel], order[sel], fb.zbuf, draw.obj.depth_func,
+                                    scratch=fb.depth_keys)]
+        if not prep.depth_only and len(visible):
+            fb.rgba[pixel[visible]] = output.quantize_color(rgba[visible]).view(np.uint32)[:, 0]
+        return _lap(timings, "shade", t)
+    visible = depth.resolve(pixel, zq, order, fb.zbuf, draw.obj.depth_func, scratch=fb.depth_keys)
+    t = _lap(timings, "depth", t)
+    if not prep.depth_only and len(visible):
+        for f in (visible[i:i + FRAGMENTS_PER_BATCH] for i in range(0, len(visible), FRAGMENTS_PER_BATCH)):
+            rgba, _ = shade_batch(f)
+            fb.rgba[pixel[f]] = output.quantize_color(rgba).view(np.uint32)[:, 0]
+    return _lap(timings, "shade", t)
+
+
 def _corner_values(vertex_values: np.ndarray, corner_vertex: np.ndarray) -> np.ndarray:
     """(V, K) values per vertex, (T, 3) vertex per corner -> (T, 3, K), a view of a
     (K, 3, T) block so the plane set-up reads each channel contiguously."""
@@ -295,14 +341,34 @@ def _lap(timings: dict, stage: str, t0: float) -> float:
     return t1
 
 
+# Whether the shipped shaders run as their CPU model too (True) or as the hand-written model
+# (False); both give the same bits (tests/test_glsl_model.py), the hand-written one in less
+# time (benchmarks/glsl_model.py).
+STOCK_RUNS_GLSL = False
+
+
+def uses_glsl(shaders) -> bool:
+    """Whether a render with ``shaders`` (a directory, or None) runs the CPU model of the GLSL:
+    a shader directory given or in $GLPIPE_SHADERS, else ``STOCK_RUNS_GLSL``."""
+    return bool(shaders or os.environ.get("GLPIPE_SHADERS")) or STOCK_RUNS_GLSL
+
+
 def render(scene: Scene, width: int | None = None, height: int | None = None,
-           depth_only: bool = False, passes=(), samples: int | None = None) -> Frame:
+           depth_only: bool = False, passes=(), samples: int | None = None, shaders=None) -> Frame:
     """Render ``scene`` with the NumPy pipeline. Returns a ``Frame`` like the GL path's
     (``passes``: see ``reference.passes``).
+
+    shaders: a directory of GLSL files (None: $GLPIPE_SHADERS, else the shipped ones); with
+    one given, the vertex and fragment stages are the CPU model of those shaders
+    (``reference.glsl``).
 
     samples: multisample anti-aliasing, 1, 2 or 4 samples per pixel (None: the scene's);
     the colour is resolved, the depth is sample 0's (see ``msaa``); passes are single-sample only."""
     samples = check_samples(scene.samples if samples is None else samples)
+    glsl = uses_glsl(shaders)
+    if glsl and (samples > 1 or passes):
+        raise UsageError("the reference's CPU model of edited shaders draws single-sample colour and "
+                         "depth only: render it with samples=1 and no passes (the GL backends do both)")
     if samples > 1:
         if passes:
             raise UsageError("passes are single-sample (never anti-aliased): render them with samples=1 "
@@ -318,7 +384,11 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
         pass_buffers = passes_mod.PassBuffers(prep.width * prep.height, passes) if passes else None
         order_base = 0
         for object_id, draw in enumerate(prep.draws):
-            order_base += draw_object(fb, draw, prep, order_base, timings, pass_buffers, object_id)
+            program = None
+            if glsl and draw.obj.mesh.n_faces:
+                from .glsl import program_model
+                program = program_model(draw, prep, texture_slots(draw.obj), shaders)
+            order_base += draw_object(fb, draw, prep, order_base, timings, pass_buffers, object_id, program)
         fb.depth_keys = None            # freed before the read-back's images are made
         t = time.perf_counter()
         color, depth_img = output.resolve(fb)

@@ -40,7 +40,7 @@ glpipe_setup() (
     ROOT="$GLPIPE_ROOT"
     VENV="$GLPIPE_VENV_DIR"
     STAMP="$VENV/.glpipe-install-stamp"
-    APT_PKGS="libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6"
+    APT_PKGS="libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6 glslang-tools spirv-tools"
     TEST_APT_PKGS="chromium"     # only with GLPIPE_SETUP_TEST=1 (scripts/test.sh)
     MIN_PY="3.11"
 
@@ -64,7 +64,8 @@ glpipe_setup() (
             || die "apt-get install -y $* failed; run it by hand to see why, then rerun"
     }
 
-    # --- 1. Debian packages for headless GL (EGL via Mesa, and OSMesa) ----------
+    # --- 1. Debian packages for headless GL (EGL via Mesa, and OSMesa), and glslang + spirv-opt
+    #        for the reference's CPU model of the shaders (glpipe/reference/glsl) ---------
     if command -v dpkg-query >/dev/null 2>&1; then
         missing=""
         for pkg in $APT_PKGS; do
