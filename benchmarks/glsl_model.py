@@ -30,7 +30,7 @@ def main(argv=None) -> int:
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--mesh", default="sphere-100k", choices=list(SPHERES))
     args = ap.parse_args(argv)
-    from glpipe import primitives
+    from glpipe.scene import primitives
     from glpipe.gl.shaders import packaged_shader_dir
     from glpipe.reference import render
     stock = packaged_shader_dir()
