@@ -131,8 +131,26 @@ def load_scene(path) -> Scene:
     return _load(path)
 
 
-def compare(a: Frame, b: Frame, **policy):
-    """Compare two frames pixel by pixel; see ``glpipe.testing.comparison.compare_frames``."""
+def compare(a: Frame, b, mode: str | None = None, **policy):
+    """Compare a frame with what it should be, pixel by pixel.
+
+    mode "exact": ``b`` is a Frame (the reference's render), compared under the policy of
+    ``glpipe.testing.comparison.compare_frames``; "conformance": ``b`` is the allowed set
+    (``glpipe.testing.conformance.allowed_for(scene, a)``) or the Scene itself, and every
+    pixel of ``a`` must lie in it (``glpipe.testing.conformance.check``). None: conformance
+    when ``b`` is an allowed set or a Scene, else exact for llvmpipe (``a.renderer``) and
+    conformance, which then needs the scene, for any other renderer."""
+    from glpipe.testing import conformance
+    if mode is None:
+        mode = ("conformance" if isinstance(b, (conformance.Allowed, Scene))
+                else conformance.default_mode(a))
+    conformance.check_mode(mode, "compare")
+    if mode == "conformance":
+        if isinstance(b, Frame):
+            raise UsageError(f"compare: conformance mode (the default for {a.renderer or 'this renderer'}) "
+                             "checks against what the specification allows, not a frame: pass the scene "
+                             "(glpipe.compare(frame, scene)) or mode='exact'")
+        return conformance.check(a, b, **policy)
     from glpipe.testing.comparison import compare_frames
     return compare_frames(a, b, **policy)
 

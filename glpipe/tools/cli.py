@@ -171,9 +171,18 @@ def cmd_check(args) -> int:
                   what="diff image")
     image_format(diff_path)
     gl = _render(scene, args.size, args.gl_backend, args.shaders, samples=args.samples)
-    ref = _render(scene, args.size, "reference", None, samples=args.samples)
-    result = glpipe.compare(gl, ref, **policy_for(scene))
-    print(f"{args.scene}: {gl.backend} ({gl.renderer}) vs reference")
+    from glpipe.testing.conformance import default_mode
+    mode = args.mode or default_mode(gl)
+    if mode == "conformance":
+        if (args.samples or scene.samples) > 1:
+            raise UsageError("check --mode conformance models single-sample renders; use --samples 1 "
+                             "or --mode exact")
+        result = glpipe.compare(gl, scene, mode="conformance")
+        print(f"{args.scene}: {gl.backend} ({gl.renderer}) vs what the GL specification allows")
+    else:
+        ref = _render(scene, args.size, "reference", None, samples=args.samples)
+        result = glpipe.compare(gl, ref, mode="exact", **policy_for(scene))
+        print(f"{args.scene}: {gl.backend} ({gl.renderer}) vs reference")
     print(result.summary())
     save_image(diff_path, result.diff_image)
     print(f"diff image: {diff_path}")
@@ -315,6 +324,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="where to write the diff image (default: SCENE.diff.png in this folder)")
     c.add_argument("--backend", "--gl-backend", dest="gl_backend", default="gl", choices=GL_CHOICES,
                    help=GL_HELP + " (--gl-backend is the old name)")
+    c.add_argument("--mode", choices=["exact", "conformance"], default=None,
+                   help="exact: pixel for pixel against the reference (the default on the llvmpipe it "
+                        "reproduces); conformance: every pixel within what the GL specification allows "
+                        "(the default on any other renderer; single-sample only)")
     shaders_opt(c)
     c.set_defaults(func=cmd_check)
 
