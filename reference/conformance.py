@@ -245,12 +245,12 @@ def _draw_fragments(draw, prep, W, H, snap):
         py = y0[tri] + k // nx[tri]
         f = _classify(xy, area2, ambiguous, edge_id, tri, px, py, slack, snap)
         if f is not None:
-            t, fx, fy, definite, near = f
+            t, fx, fy, definite, near, amb = f
             z_lo, z_hi = _depth_interval(window, t, fx, fy, snap)
             c_lo, c_hi, reason, value = _colour_interval(draw, preps, outs, slots, window, vals, front, K,
                                                          t, fx, fy, snap)
             yield {"pixel": fy * W + fx, "tri": t, "order": source[t], "definite": definite,
-                   "near_edge": near, "edge_id": edge_id[t], "z_lo": z_lo, "z_hi": z_hi,
+                   "near_edge": near, "ambiguous": amb, "edge_id": edge_id[t], "z_lo": z_lo, "z_hi": z_hi,
                    "c_lo": c_lo, "c_hi": c_hi, "reason": reason, "value": value}
         lo = hi
 
@@ -267,7 +267,8 @@ def _edge_ids(window):
 
 def _classify(xy, area2, ambiguous, edge_id, tri, px, py, slack, snap):
     """Which box pixels each triangle surely / maybe covers: (tri, x, y, definite, near)
-    for the candidates, near: (n, 3) bool, the centre lies in edge k's band."""
+    for the candidates, near: (n, 3) bool, the centre lies in edge k's band; ambiguous:
+    (n,) bool, the triangle may be dropped or face either way."""
     cx, cy = px + 0.5, py + 0.5
     p = xy[tri]                                          # (n, 3, 2)
     q = p[:, [1, 2, 0]]
@@ -294,7 +295,7 @@ def _classify(xy, area2, ambiguous, edge_id, tri, px, py, slack, snap):
     definite = (inside > band).all(axis=1) & ~amb
     near = np.abs(inside) <= band
     c = np.flatnonzero(candidate)
-    return tri[c], px[c], py[c], definite[c], near[c] & ~amb[c][:, None]
+    return tri[c], px[c], py[c], definite[c], near[c] & ~amb[c][:, None], amb[c]
 
 
 def _depth_interval(window, tri, x, y, snap):
@@ -456,8 +457,10 @@ def _watertight(f, n):
     amb_free = near.any(axis=1) & ~f["definite"]
     key = f["edge_id"] * n + f["pixel"][:, None]          # (m, 3)
     # (edge, pixel) pairs counted over all candidates: >= 2 means both sides are there
-    flat_key = key.ravel()
-    uniq, inv, counts = np.unique(flat_key, return_inverse=True, return_counts=True)
-    shared = (counts[inv] >= 2).reshape(key.shape)
+    # only triangles that surely exist count as the other side (a sliver may be culled)
+    solid = ~f["ambiguous"]
+    _, inv, counts = np.unique(key[solid].ravel(), return_inverse=True, return_counts=True)
+    shared = np.zeros(key.shape, bool)
+    shared[solid] = (counts[inv] >= 2).reshape(-1, 3)
     # an edge whose band does not hold the centre must have it strictly inside
     return amb_free & np.where(near, shared, True).all(axis=1)
