@@ -223,7 +223,9 @@ def _draw_fragments(draw, prep, W, H, snap):
     idx = np.flatnonzero(keep)
     window, vals, source, xy = window[idx], vals[idx], source[idx], xy[idx]
     area2, ambiguous, front = area2[idx], ambiguous[idx], front[idx]
-    edge_id = _edge_ids(window)
+    edge_id, forward = _edge_ids(window)
+    # which side of its edge (in the edge's canonical direction) each triangle lies on
+    edge_side = np.where(forward == (area2 > 0)[:, None], 1, -1).astype(np.int8)
     # float32 window positions stand for the exact ones: their error (a few ulps of
     # coordinates below W + H) is far inside the band
     slack = 2.0 ** -18 * (W + H)
@@ -250,19 +252,20 @@ def _draw_fragments(draw, prep, W, H, snap):
             c_lo, c_hi, reason, value = _colour_interval(draw, preps, outs, slots, window, vals, front, K,
                                                          t, fx, fy, snap)
             yield {"pixel": fy * W + fx, "tri": t, "order": source[t], "definite": definite,
-                   "near_edge": near, "ambiguous": amb, "edge_id": edge_id[t], "z_lo": z_lo, "z_hi": z_hi,
+                   "near_edge": near, "ambiguous": amb, "edge_id": edge_id[t], "edge_side": edge_side[t], "z_lo": z_lo, "z_hi": z_hi,
                    "c_lo": c_lo, "c_hi": c_hi, "reason": reason, "value": value}
         lo = hi
 
 
 def _edge_ids(window):
     """(T, 3) int64: an id per edge (corner k to k+1) shared by triangles whose window
-    positions of its ends are bit-identical (shared vertices transform identically)."""
+    positions of its ends are bit-identical (shared vertices transform identically), and
+    (T, 3) bool: the edge runs in its canonical direction (lower end first)."""
     xy = np.ascontiguousarray(window[:, :, :2]).view(np.uint64)[..., 0]      # (T, 3) both floats' bits
     a, b = xy, xy[:, [1, 2, 0]]
     pairs = np.stack([np.minimum(a, b), np.maximum(a, b)], axis=2).reshape(-1, 2)
     _, inv = np.unique(pairs, axis=0, return_inverse=True)
-    return inv.reshape(-1, 3).astype(np.int64)
+    return inv.reshape(-1, 3).astype(np.int64), a < b
 
 
 def _classify(xy, area2, ambiguous, edge_id, tri, px, py, slack, snap):
@@ -408,10 +411,11 @@ def _resolve(parts, W, H, background):
     # depth "less" against the cleared 1.0: a fragment at the far plane may fail it
     drawable = f["z_lo"] < 1.0
     definite = f["definite"] & (f["z_hi"] < 1.0)
-    grouped = _watertight(f, n) & (f["z_hi"] < 1.0) & ~definite
+    grouped, z_sure = _watertight(f, n)
+    grouped &= (z_sure < 1.0) & ~definite
     sure = definite | grouped
     min_sure = np.full(n, np.inf)
-    np.minimum.at(min_sure, pixel[sure], f["z_hi"][sure])
+    np.minimum.at(min_sure, pixel[sure], z_sure[sure])
     possible = drawable & (f["z_lo"] <= np.take(min_sure, pixel))
     p = np.flatnonzero(possible)
     pix = pixel[p]
@@ -451,16 +455,31 @@ def _resolve(parts, W, H, background):
 
 
 def _watertight(f, n):
-    """(m,) bool: a candidate fragment whose only bands are those of edges shared with
-    another triangle that is also a candidate at the pixel: one of them covers it."""
+    """(m,) bool and (m,) float64: a candidate fragment whose centre is in the band of exactly one edge,
+    an edge shared with a triangle on its other side that is a candidate at the pixel with
+    that same edge its only band: one of the two covers the pixel (any consistent rule is
+    watertight); the depth up to which the pair surely reaches (the farther z_hi).
+    Near a vertex (two bands) nothing is assumed."""
     near = f["near_edge"]
-    amb_free = near.any(axis=1) & ~f["definite"]
-    key = f["edge_id"] * n + f["pixel"][:, None]          # (m, 3)
-    # (edge, pixel) pairs counted over all candidates: >= 2 means both sides are there
-    # only triangles that surely exist count as the other side (a sliver may be culled)
-    solid = ~f["ambiguous"]
-    _, inv, counts = np.unique(key[solid].ravel(), return_inverse=True, return_counts=True)
-    shared = np.zeros(key.shape, bool)
-    shared[solid] = (counts[inv] >= 2).reshape(-1, 3)
-    # an edge whose band does not hold the centre must have it strictly inside
-    return amb_free & np.where(near, shared, True).all(axis=1)
+    one = (near.sum(axis=1) == 1) & ~f["definite"] & ~f["ambiguous"]
+    k = np.argmax(near, axis=1)
+    rows = np.flatnonzero(one)
+    edge = f["edge_id"][rows, k[rows]]
+    side = f["edge_side"][rows, k[rows]]
+    key = edge * n + f["pixel"][rows]
+    # both sides of the (edge, pixel) present
+    pos = np.unique(key[side > 0])
+    neg = np.unique(key[side < 0])
+    out = np.zeros(len(near), bool)
+    out[rows] = np.isin(key, pos) & np.isin(key, neg)
+    # either of the pair may be the one drawn: the pixel is surely reached only as near
+    # as the farther of the two
+    z_sure = np.array(f["z_hi"], np.float64, copy=True)
+    g = np.flatnonzero(out)
+    if len(g):
+        gkey = f["edge_id"][g, k[g]] * n + f["pixel"][g]
+        uniq, inv = np.unique(gkey, return_inverse=True)
+        far = np.full(len(uniq), -np.inf)
+        np.maximum.at(far, inv, f["z_hi"][g])
+        z_sure[g] = far[inv]
+    return out, z_sure
