@@ -276,3 +276,13 @@ def test_cli_check_mode_conformance(tmp_path, gl_context):
     rc = main(["check", str(ROOT / "examples" / "checker_floor.toml"), "--size", "64x64", "--mode",
                "conformance", "--diff", str(diff)])
     assert rc == 0 and diff.exists()
+
+
+@pytest.mark.parametrize("name", ["barn_textured", "vase_obj"])
+def test_full_size_shared_edges_conform(name, gl_context):
+    """At the examples' own sizes: a pixel in the band of a crease (barn_textured: the two
+    faces' depths differ) may show the farther face of the pair, and an edge both of whose
+    triangles lie on one side (vase_obj) covers nothing beyond it for sure."""
+    scene = glpipe.load_scene(ROOT / "examples" / f"{name}.toml")
+    result = glpipe.compare(glpipe.render(scene), scene)
+    assert result, result.summary()
