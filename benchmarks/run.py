@@ -347,6 +347,194 @@ class Minimal:
         self.texture = None
 
 
+# ----------------------------------------------------------------------------- independent minimal
+# Written by hand from the lecture's formulas, not from glpipe's shader files: one point light
+# (no attenuation, no spot), Blinn-Phong per vertex (gouraud) or per fragment (phong), with the
+# procedural checker multiplying the diffuse coefficient in the textured rows.
+_IND_HEAD = """#version 330
+uniform mat4 mv;
+uniform mat4 proj;
+uniform mat3 nmat;
+uniform vec3 light_eye;
+uniform vec3 ka, kd, ks, ke, ga, la, ld, ls;
+uniform float shininess;
+uniform vec2 tex_scale;
+vec3 shade(vec3 p, vec3 nrm, vec3 rho_d) {
+    vec3 n = normalize(nrm);
+    vec3 e = normalize(-p);
+    vec3 l = normalize(light_eye - p);
+    float diff = max(dot(l, n), 0.0);
+    vec3 h = l + e;
+    float hl = length(h);
+    float spec = diff > 0.0 ? pow(hl > 0.0 ? max(dot(h, n) / hl, 0.0) : 0.0, shininess) : 0.0;
+    return clamp(ke + ga * ka + la * ka + diff * ld * rho_d + spec * ls * ks, 0.0, 1.0);
+}
+"""
+IND_GOURAUD_VS = _IND_HEAD + """
+in vec3 pos;
+in vec3 nrm;
+smooth out vec3 color;
+void main() {
+    vec4 p = mv * vec4(pos, 1.0);
+    gl_Position = proj * p;
+    color = shade(p.xyz, nmat * nrm, kd);
+}
+"""
+IND_GOURAUD_FS = """#version 330
+smooth in vec3 color;
+out vec4 frag;
+void main() { frag = vec4(color, 1.0); }
+"""
+IND_PHONG_VS = """#version 330
+uniform mat4 mv;
+uniform mat4 proj;
+uniform mat3 nmat;
+in vec3 pos;
+in vec3 nrm;
+#ifdef CHECKER
+in vec2 st;
+smooth out vec2 v_st;
+#endif
+smooth out vec3 v_pos;
+smooth out vec3 v_nrm;
+void main() {
+    vec4 p = mv * vec4(pos, 1.0);
+    gl_Position = proj * p;
+    v_pos = p.xyz;
+    v_nrm = nmat * nrm;
+#ifdef CHECKER
+    v_st = st;
+#endif
+}
+"""
+IND_PHONG_FS = _IND_HEAD + """
+smooth in vec3 v_pos;
+smooth in vec3 v_nrm;
+#ifdef CHECKER
+smooth in vec2 v_st;
+#endif
+out vec4 frag;
+void main() {
+    vec3 rho_d = kd;
+#ifdef CHECKER
+    ivec2 cell = ivec2(floor(v_st * tex_scale));
+    rho_d *= ((cell.x + cell.y) & 1) == 0 ? vec3(1.0) : vec3(0.0);
+#endif
+    frag = vec4(shade(v_pos, v_nrm, rho_d), 1.0);
+}
+"""
+
+
+def _with_define(src: str, name: str | None) -> str:
+    return src if name is None else src.replace("#version 330\n", f"#version 330\n#define {name} 1\n", 1)
+
+
+class Independent:
+    """The floor for target 1: a single-purpose moderngl program for the benchmark scene with
+    its own GLSL (above), its uniforms set once, its indexed vertex buffers uploaded once, one
+    fbo, colour + depth read_into preallocated arrays. Only the benchmark's scenes: one object,
+    one point light without attenuation, no texture or the checker on the diffuse coefficient.
+    Shares glpipe's context, as Minimal does."""
+
+    def __init__(self, ctx):
+        self.ctx = ctx
+        self.programs = {}
+        self.bufs = {}
+
+    def _program(self, shading: str, checker: bool):
+        key = (shading, checker)
+        if key not in self.programs:
+            d = "CHECKER" if checker else None
+            vs, fs = ((IND_GOURAUD_VS, IND_GOURAUD_FS) if shading == "gouraud" else (IND_PHONG_VS, IND_PHONG_FS))
+            self.programs[key] = self.ctx.program(vertex_shader=_with_define(vs, d),
+                                                  fragment_shader=_with_define(fs, d))
+        return self.programs[key]
+
+    def _buffers(self, mesh, checker: bool):
+        key = (id(mesh), checker)
+        if key not in self.bufs:
+            from glpipe.scene.geometry import vertex_input
+            v = vertex_input(mesh)
+            cols = [v.positions, v.normals] + ([v.texcoords] if checker else [])
+            self.bufs[key] = (self.ctx.buffer(np.ascontiguousarray(np.hstack(cols), np.float32)),
+                              self.ctx.buffer(v.corner_vertex.astype(np.uint32)))
+        return self.bufs[key]
+
+    def release_mesh(self, mesh):
+        for key in [k for k in self.bufs if k[0] == id(mesh)]:
+            for b in self.bufs.pop(key):
+                b.release()
+
+    def setup(self, scene, w: int, h: int):
+        import moderngl
+        obj, light, cam = scene.objects[0], scene.lights[0], scene.camera
+        tex = obj.textures
+        checker = bool(tex)
+        if tex and (len(tex) > 1 or tex[0].image is not None or tex[0].use != "diffuse"):
+            raise ValueError("Independent draws no texture but the procedural checker on the diffuse")
+        prog = self._program(obj.shading, checker)
+        f32 = lambda a: np.asarray(a, np.float64).astype(np.float32)   # noqa: E731
+        view = cam.view_matrix()
+        mv = view @ obj.model_matrix()
+        # the normal matrix: inverse transpose of the modelview's upper 3x3
+        nmat = np.linalg.inv(mv[:3, :3]).T
+        prog["mv"].write(f32(mv).T.tobytes())
+        prog["proj"].write(f32(cam.projection_matrix(w, h)).T.tobytes())
+        prog["nmat"].write(f32(nmat).T.tobytes())
+        m = obj.material
+        vals = {"light_eye": (view @ [*light.position, 1.0])[:3], "ka": m.ambient, "kd": m.diffuse,
+                "ks": m.specular, "ke": m.emission, "ga": scene.global_ambient, "la": light.ambient,
+                "ld": light.diffuse, "ls": light.specular}
+        for name, value in vals.items():
+            if name in prog:
+                prog[name].value = tuple(float(x) for x in f32(value))
+        prog["shininess"].value = float(np.float32(m.shininess))
+        if checker:
+            prog["tex_scale"].value = tuple(float(x) for x in f32(tex[0].scale))
+        vbo, ibo = self._buffers(obj.mesh, checker)
+        fmt = ("3f 3f 2f", "pos", "nrm", "st") if checker else ("3f 3f", "pos", "nrm")
+        self.vao = self.ctx.vertex_array(prog, [(vbo, *fmt)], index_buffer=ibo, index_element_size=4)
+        self.fbo = self.ctx.framebuffer(color_attachments=[self.ctx.renderbuffer((w, h), components=4)],
+                                        depth_attachment=self.ctx.depth_renderbuffer((w, h)))
+        self.color = np.empty((h, w, 4), np.uint8)
+        self.depth = np.empty((h, w), np.float32)
+        self.flags = moderngl.DEPTH_TEST | (moderngl.CULL_FACE if obj.cull != "none" else 0)
+        # llvmpipe's triangle setup orders the vertices by the provoking-vertex convention
+        # and the depth plane rounds accordingly (see benchmarks/views.py); glpipe draws with
+        # the first-vertex convention
+        self.ctx.provoking_vertex = moderngl.FIRST_VERTEX_CONVENTION
+        self.bg = tuple(float(c) for c in f32(scene.background))
+        self.size = (w, h)
+
+    def frame(self):
+        ctx = self.ctx
+        self.fbo.use()
+        ctx.viewport = (0, 0, *self.size)
+        ctx.clear(*self.bg, 0.0, depth=1.0)
+        ctx.enable_only(self.flags)
+        ctx.depth_func = "<"
+        self.vao.render()
+        self.fbo.read_into(self.color, components=4, alignment=1)
+        self.fbo.read_into(self.depth, components=1, attachment=-1, alignment=1, dtype="f4")
+        return self.color, self.depth
+
+    def matches(self, scene, frame) -> tuple[bool, str]:
+        """This program's image against glpipe's frame under the comparison policy."""
+        import glpipe
+        from glpipe.testing.comparison import policy_for
+        c, d = self.frame()
+        mine = glpipe.Frame(c[::-1].copy(), d[::-1].copy(), "independent", "", scene.camera.near, scene.camera.far)
+        res = glpipe.compare(frame, mine, **policy_for(scene))
+        return bool(res), str(res)
+
+    def teardown(self):
+        self.vao.release()
+        for a in self.fbo.color_attachments:
+            a.release()
+        self.fbo.depth_attachment.release()
+        self.fbo.release()
+
+
 # ----------------------------------------------------------------------------- workers
 def _vm_hwm() -> int | None:
     """VmHWM of /proc/self/status in bytes (the mm's own peak, a cross-check of ru_maxrss)."""
@@ -491,18 +679,23 @@ def run_worker(kind: str, job, timeout: float):
 
 
 # ----------------------------------------------------------------------------- GL timing
-def time_gl(scene, w: int, minimal: Minimal | None, n_min: int, n_max: int, budget: float):
-    """glpipe GL end to end, interleaved with the minimal program's frames."""
+def time_gl(scene, w: int, minimal: Minimal | None, n_min: int, n_max: int, budget: float,
+            independent: Independent | None = None):
+    """glpipe GL end to end, interleaved with the minimal program's and the independent
+    program's frames (A B C A B C ...), so load from other processes hits all alike."""
     import glpipe
     frame = glpipe.render(scene, w, w, backend="gl")          # warm-up: VBO upload, fbo, program
     if minimal is not None:
         minimal.setup(scene, w, w)
         minimal.frame()
+    if independent is not None:
+        independent.setup(scene, w, w)
+        independent.frame()
     t0 = time.perf_counter()
     frame = glpipe.render(scene, w, w, backend="gl")
     est = time.perf_counter() - t0
     n = int(min(n_max, max(n_min, budget // max(est, 1e-4))))
-    gl_t, min_t, stages = [], [], []
+    gl_t, min_t, ind_t, stages = [], [], [], []
     for _ in range(n):
         t0 = time.perf_counter()
         frame = glpipe.render(scene, w, w, backend="gl")
@@ -512,6 +705,10 @@ def time_gl(scene, w: int, minimal: Minimal | None, n_min: int, n_max: int, budg
             t0 = time.perf_counter()
             minimal.frame()
             min_t.append(time.perf_counter() - t0)
+        if independent is not None:
+            t0 = time.perf_counter()
+            independent.frame()
+            ind_t.append(time.perf_counter() - t0)
     res = {"gl": {"median": statistics.median(gl_t), "min": min(gl_t), "max": max(gl_t), "n": n,
                   "stages": {k: statistics.median(s[k] for s in stages) for k in GL_STAGES}}}
     if minimal is not None:
@@ -520,6 +717,11 @@ def time_gl(scene, w: int, minimal: Minimal | None, n_min: int, n_max: int, budg
                           "same_image": bool(np.array_equal(c[::-1], frame.color) and
                                              np.array_equal(d[::-1], frame.depth))}
         minimal.teardown()
+    if independent is not None:
+        ok, why = independent.matches(scene, frame)
+        res["independent"] = {"median": statistics.median(ind_t), "min": min(ind_t), "max": max(ind_t),
+                              "n": n, "same_image": ok, "compare": why}
+        independent.teardown()
     return res, frame
 
 
@@ -778,7 +980,12 @@ def main():
     import glpipe  # noqa: F401
     from glpipe.gl.context import get_context
     gl = get_context()
+    # the floors' moderngl calls need glpipe's context current in this thread; glpipe's renders
+    # keep a binding made so (glpipe.gl.context.GLContext.bound), which spares them ~3 us of
+    # eglMakeCurrent per frame (benchmarks/README.md)
+    gl.make_current()
     minimal = Minimal(gl.ctx)
+    independent = Independent(gl.ctx)
     meshes = make_meshes(sphere_labels, with_obj, log)
     image_path = CACHE / f"image-{IMAGE_SIZE}.png"
     if not image_path.exists():
@@ -811,7 +1018,7 @@ def main():
         shading, texture = texture_of(sh)
         scene = build_scene(mesh, kind, shading, texture, str(image_path))
         t0 = time.perf_counter()
-        res, frame = time_gl(scene, size, minimal, *gl_n)
+        res, frame = time_gl(scene, size, minimal, *gl_n, independent=independent if texture != "image" else None)
         row = {"mesh": label, "tris": mesh.n_faces, "size": size, "shading": sh, **res}
         if not args.no_reference:
             heavy = label == "sphere-1M" and size == 2048 and sh != "gouraud"
@@ -841,6 +1048,7 @@ def main():
         del frame
         if plan.index((label, size, sh)) == len(plan) - 1 or plan[plan.index((label, size, sh)) + 1][0] != label:
             minimal.release_mesh(mesh)
+            independent.release_mesh(mesh)
 
     if pyr_jobs:
         log(f"pyrender: {len(pyr_jobs)} renders in a subprocess ...")
