@@ -86,6 +86,8 @@ class GLContext:
         self.programs: collections.OrderedDict = collections.OrderedDict()  # (vs, fs) -> program, LRU
         self.meshes: dict = {}        # id(mesh) -> (mesh weakref, vbo)
         self.framebuffers: dict = {}  # (w, h) -> fbo
+        self.readback: dict = {}      # (w, h) -> [(colour, depth) arrays renders read into], see renderer
+        self.draw_plans: dict = {}    # id(Prepared) -> what its draws looked up, see renderer
         self.uniforms_from: dict = {}  # id(program) -> weakrefs to the (Prepared, DrawCall) its uniforms hold
         self._doomed: list = []       # GPU objects of dead scene objects, released when next current
         self.renderer = ctx.info["GL_RENDERER"]
@@ -273,6 +275,8 @@ class GLContext:
                     a.release()
                 fbo.release()
             self.framebuffers.clear()
+            self.readback.clear()
+            self.draw_plans.clear()
             if self.backend == "osmesa":
                 self.ctx.release()
                 self._unbind()

@@ -6,6 +6,8 @@ Same signature and output as ``reference.render``: ``render(scene, width, height
 from __future__ import annotations
 
 import dataclasses
+import os
+import sys
 import time
 import weakref
 
@@ -17,7 +19,7 @@ from glpipe.frame import Frame, check_passes, unit_normals
 from glpipe.scene.geometry import vertex_input, vertex_tangents
 from glpipe.scene.prepare import Prepared, prepare, texture_slots
 from glpipe.scene.model import MAX_LIGHTS, Scene, check_samples
-from glpipe.gl.shaders import format_compile_error, load_shader
+from glpipe.gl.shaders import files_stamp, format_compile_error, load_shader, source_files
 from glpipe.gl.context import GLContext, get_context
 
 # "linear" is not GLSL noperspective: the shaders send value·w and w, perspective-correct, and
@@ -56,6 +58,13 @@ def light_defines(lights) -> dict:
 
 def _program(gl: GLContext, shading: str, interpolation: str, shader_dir,
              slots=(), lights=None, passes: bool = False, colored: bool = False) -> moderngl.Program:
+    return gl.program(*_program_sources(gl, shading, interpolation, shader_dir, slots, lights, passes, colored))
+
+
+def _program_sources(gl: GLContext, shading: str, interpolation: str, shader_dir,
+                     slots=(), lights=None, passes: bool = False, colored: bool = False):
+    """The program's cache key (its resolved vertex and fragment ShaderSources) and a function
+    that compiles it."""
     qualifier = "flat" if shading == "flat" else _QUALIFIER[interpolation]
     base = _PROGRAMS[shading]
     defines = {"INTERP": qualifier, **texture_defines(slots)}
@@ -81,7 +90,7 @@ def _program(gl: GLContext, shading: str, interpolation: str, shader_dir,
             if "link" in msg.lower() and "compile" not in msg.lower():
                 stage = "program (link)"
             raise ShaderError(format_compile_error(stage, src, msg)) from None
-    return gl.program((vs, fs), build)
+    return (vs, fs), build
 
 
 def _mesh_vbo(gl: GLContext, mesh):
@@ -374,6 +383,70 @@ def _vertex_array(gl: GLContext, prog, obj, slots, passes: bool = False) -> mode
     return gl.mesh_buffer((("vao", id(prog), textured), obj.mesh), build, key_object=obj.mesh)
 
 
+@dataclasses.dataclass
+class _Plan:
+    """What the draws of one Prepared use, looked up once: per drawn object (its index, the
+    DrawCall, texture slots, program key and builder, program, vertex array)."""
+    prep: weakref.ref
+    where: tuple          # the shader directory, $GLPIPE_SHADERS, the working directory, passes
+    files: list           # the distinct shader files the programs were read from
+    stamp: tuple          # their files_stamp when they were loaded
+    items: list
+
+
+def _draw_plan(gl: GLContext, prep: Prepared, shaders, passes: bool) -> list:
+    """Per drawn object of ``prep``: (object_id, draw, slots, program, vertex array). Kept per
+    Prepared (which a scene keeps per size), so an unchanged scene drawn again does not derive
+    its texture slots and defines, resolve its shaders or look up its vertex arrays: it stats
+    the shader files (an edited file is compiled on the next render, as ``load_shader``
+    promises) and checks each program is still the one cached. The caller holds ``gl.lock``."""
+    where = (None if shaders is None else os.fspath(shaders), os.environ.get("GLPIPE_SHADERS"),
+             os.getcwd(), passes)
+    plan = gl.draw_plans.get(id(prep))
+    if plan is not None and plan.prep() is prep and plan.where == where \
+            and files_stamp(plan.files) == plan.stamp:
+        items = []
+        for object_id, draw, slots, key, build, prog, vao in plan.items:
+            if gl.program(key, build) is not prog:   # evicted (MAX_PROGRAMS) and compiled again
+                break
+            items.append((object_id, draw, slots, prog, vao))
+        else:
+            return items
+    while True:
+        items = []
+        for object_id, draw in enumerate(prep.draws):
+            obj = draw.obj
+            if obj.mesh.n_faces == 0:
+                continue
+            slots = texture_slots(obj)
+            key, build = _program_sources(gl, obj.shading, obj.interpolation, shaders, slots, prep.lights,
+                                          passes, obj.mesh.colors is not None)
+            items.append((object_id, draw, slots, key, build))
+        # stamped before the programs are looked up again: an edit after this stamp is seen by
+        # the next render, one before it by load_shader now (then the keys differ: once more)
+        files = source_files([s for it in items for s in it[3]])
+        stamp = files_stamp(files)
+        again = [_program_sources(gl, d.obj.shading, d.obj.interpolation, shaders, sl, prep.lights, passes,
+                                  d.obj.mesh.colors is not None)[0] for _, d, sl, _, _ in items]
+        if again == [it[3] for it in items]:
+            break
+    full = []
+    for object_id, draw, slots, key, build in items:
+        prog = gl.program(key, build)
+        vao = _vertex_array(gl, prog, draw.obj, slots, passes)
+        full.append((object_id, draw, slots, key, build, prog, vao))
+    # a weak reference, dropped with the Prepared: a strong one would keep the scene's
+    # meshes alive in the context after the scene is gone
+    key = id(prep)
+
+    def forget(ref, key=key, plans=gl.draw_plans):
+        hit = plans.get(key)
+        if hit is not None and hit.prep is ref:
+            plans.pop(key, None)
+    gl.draw_plans[key] = _Plan(weakref.ref(prep, forget), where, files, stamp, full)
+    return [(o, d, sl, p, v) for o, d, sl, _, _, p, v in full]
+
+
 def render(scene: Scene, width: int | None = None, height: int | None = None,
            backend: str | None = None, shaders=None, depth_only: bool = False,
            context: GLContext | None = None, passes=(), samples: int | None = None,
@@ -539,6 +612,37 @@ def render_views(scene: Scene, cameras, width: int | None = None, height: int | 
     return frames
 
 
+# Readback arrays are reused once no frame holds them: a fresh 2 MB pair per 512² frame cost
+# ~0.5 ms of page faults here (glibc trims the freed pair off the heap top, so the next one is
+# faulted in again), a third of a small frame. At most READBACK_POOL pairs of the last size
+# are kept, only up to READBACK_POOL_PIXELS (larger frames pay the faults, small beside their
+# drawing), so the pool holds at most ~24 MB.
+READBACK_POOL = 3
+READBACK_POOL_PIXELS = 1024 * 1024
+# sys.getrefcount of a pooled array nobody else holds: the pool's tuple and the call's argument
+_POOL_FREE = 2
+
+
+def readback_arrays(gl: GLContext, width: int, height: int):
+    """(H, W, 4) uint8 and (H, W) float32 arrays for one frame's colour and depth. A returned
+    pair is never handed out again while anything refers to either array (a Frame, a view of
+    it, a memoryview): frames never share memory. The caller holds ``gl.lock``."""
+    if width * height > READBACK_POOL_PIXELS:
+        return np.empty((height, width, 4), np.uint8), np.empty((height, width), np.float32)
+    pool = gl.readback.get((width, height))
+    if pool is None:
+        gl.readback.clear()          # one size at a time, as the framebuffer
+        pool = gl.readback[(width, height)] = []
+    for pair in pool:
+        # numpy views (frame.color is color[::-1]) hold the array they view as their base
+        if sys.getrefcount(pair[0]) == _POOL_FREE and sys.getrefcount(pair[1]) == _POOL_FREE:
+            return pair
+    pair = (np.empty((height, width, 4), np.uint8), np.empty((height, width), np.float32))
+    if len(pool) < READBACK_POOL:
+        pool.append(pair)
+    return pair
+
+
 def _draw(gl: GLContext, scene: Scene, prep: Prepared, shaders, depth_only: bool, t0: float,
           samples: int = 1, passes=()) -> Frame:
     ctx = gl.ctx
@@ -578,13 +682,8 @@ def _draw(gl: GLContext, scene: Scene, prep: Prepared, shaders, depth_only: bool
         fbo.color_mask = (False,) * 4
         fbo.use()                    # moderngl applies a framebuffer's mask when it is bound
     t1 = time.perf_counter()
-    for object_id, draw in enumerate(prep.draws):
+    for object_id, draw, slots, prog, vao in _draw_plan(gl, prep, shaders, bool(passes)):
         obj = draw.obj
-        if obj.mesh.n_faces == 0:
-            continue
-        slots = texture_slots(obj)
-        prog = _program(gl, obj.shading, obj.interpolation, shaders, slots, prep.lights, bool(passes),
-                        obj.mesh.colors is not None)
         _upload_uniforms(gl, prog, prep, draw, slots)
         if passes:
             _set(prog, "u_object_id", object_id)     # the object's index in scene.objects
@@ -595,10 +694,9 @@ def _draw(gl: GLContext, scene: Scene, prep: Prepared, shaders, depth_only: bool
             ctx.cull_face = obj.cull
         ctx.depth_func = "<" if obj.depth_func == "less" else "<="
         _bind_textures(gl, slots)
-        _vertex_array(gl, prog, obj, slots, bool(passes)).render(moderngl.TRIANGLES)
+        vao.render(moderngl.TRIANGLES)
     t2 = time.perf_counter()
-    color = np.empty((prep.height, prep.width, 4), np.uint8)
-    depth = np.empty((prep.height, prep.width), np.float32)
+    color, depth = readback_arrays(gl, prep.width, prep.height)
     if resolved is not None:
         # glBlitFramebuffer: the colour averaged over the samples, the depth of sample 0
         # (Mesa's blitter: util_make_fs_msaa_resolve; the depth blit fetches sample 0)

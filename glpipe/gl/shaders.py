@@ -148,6 +148,24 @@ def load_shader(name: str, directory: str | os.PathLike | None = None,
     return src
 
 
+def source_files(sources) -> list[str]:
+    """The distinct files (as strings) the ShaderSources ``sources`` were read from."""
+    return list(dict.fromkeys(str(f) for src in sources for f in src.files))
+
+
+def files_stamp(files) -> tuple:
+    """(mtime_ns, size) per file of ``files`` (strings; None for one that is gone), one stat
+    each: equal stamps at two times mean ``load_shader`` gives the same sources at both."""
+    out = []
+    for f in files:
+        try:
+            st = os.stat(f)
+            out.append((st.st_mtime_ns, st.st_size))
+        except OSError:
+            out.append(None)
+    return tuple(out)
+
+
 def loaded_files() -> set[Path]:
     """Every file (shader or include, wherever it lives) that the shaders loaded so far read:
     what a watcher must watch for the programs it has compiled."""
