@@ -227,12 +227,14 @@ class Minimal:
         self.programs = {}
         self.vbos = {}
 
-    def program(self, base: str, slots, lights):
+    def program(self, base: str, slots, lights, two_sided: bool = False):
         import moderngl  # noqa: F401
         from glpipe.gl.renderer import light_defines, texture_defines
         from glpipe.gl.shaders import load_shader
-        # the same defines glpipe compiles with: texture slots, the light count and kinds
+        # the same defines glpipe compiles with: texture slots, the light count and kinds, sides
         defines = {"INTERP": "smooth", **light_defines(lights), **texture_defines(slots)}
+        if base == "vertex_lit" and not two_sided:
+            defines["SINGLE_SIDED"] = "1"
         key = (base, tuple(sorted(defines.items())))
         if key not in self.programs:
             vs = load_shader(f"{base}.vert", None, defines).text
@@ -270,7 +272,7 @@ class Minimal:
         slots = texture_slots(obj)
         textured = bool(slots)
         base = "phong" if obj.shading == "phong" else "vertex_lit"
-        prog = self.program(base, slots, prep.lights)
+        prog = self.program(base, slots, prep.lights, obj.two_sided)
         _uset(prog, "u_modelview", draw.modelview.T)
         _uset(prog, "u_projection", draw.projection.T)
         _uset(prog, "u_normal_matrix", draw.normal_matrix.T)

@@ -12,12 +12,16 @@ smooth in vec2 v_st_affine;       // st·w
 INTERP in vec3 v_A;
 INTERP in vec3 v_D;
 INTERP in vec3 v_S;
+#ifndef SINGLE_SIDED
 INTERP in vec3 v_A_back;
 INTERP in vec3 v_D_back;
 INTERP in vec3 v_S_back;
+#endif
 #else
 INTERP in vec3 v_color;
+#ifndef SINGLE_SIDED
 INTERP in vec3 v_color_back;
+#endif
 #endif
 smooth in float v_w;
 #if defined(VERTEX_COLOR) && defined(TEXTURED)
@@ -53,12 +57,20 @@ void main()
 #else
     textured_material(v_st, v_st_affine / v_w, rho_a, rho_d, rho_s, emission);
 #endif
+#ifdef SINGLE_SIDED
+    f_color = vec4(combine_lighting(SCREEN(v_A), SCREEN(v_D), SCREEN(v_S), rho_a, rho_d, rho_s, emission), 1.0);
+#else
     f_color = gl_FrontFacing
         ? vec4(combine_lighting(SCREEN(v_A), SCREEN(v_D), SCREEN(v_S), rho_a, rho_d, rho_s, emission), 1.0)
         : vec4(combine_lighting(SCREEN(v_A_back), SCREEN(v_D_back), SCREEN(v_S_back), rho_a, rho_d, rho_s,
                                 emission), 1.0);
+#endif
+#else
+#ifdef SINGLE_SIDED
+    f_color = vec4(SCREEN(v_color), 1.0);
 #else
     f_color = vec4(SCREEN(gl_FrontFacing ? v_color : v_color_back), 1.0);
+#endif
 #endif
 #ifdef PASSES
     f_object_id = u_object_id;

@@ -3,6 +3,8 @@
 // the light terms and texture coordinates instead, for the fragment shader to combine with the textured
 // material; expects a_position, a_normal (and a_texcoord; a_color, the vertex's rho_a and rho_d, with
 // VERTEX_COLOR) in object space.
+// SINGLE_SIDED (glpipe defines it for an object that is not two-sided) leaves out the back faces' colour:
+// without it the back colour is computed per vertex and interpolated beside the front one.
 // Screen-linear values (SCREEN_LINEAR defined, and v_st_affine always) are not declared noperspective: they
 // are sent as value·w, perspective-correct, beside w itself, and the fragment shader divides. The
 // quotient is the screen-linear value (perspective weights are the screen weights times w / w_fragment),
@@ -25,12 +27,16 @@ smooth out vec2 v_st_affine;      // st·w
 INTERP out vec3 v_A;
 INTERP out vec3 v_D;
 INTERP out vec3 v_S;
+#ifndef SINGLE_SIDED
 INTERP out vec3 v_A_back;
 INTERP out vec3 v_D_back;
 INTERP out vec3 v_S_back;
+#endif
 #else
 INTERP out vec3 v_color;
+#ifndef SINGLE_SIDED
 INTERP out vec3 v_color_back;
+#endif
 #endif
 smooth out float v_w;               // clip w
 #ifdef VERTEX_COLOR
@@ -59,6 +65,7 @@ void main()
     v_st = a_texcoord;
     v_st_affine = a_texcoord * gl_Position.w;
     light_terms(pos_eye.xyz, normal_eye, v_A, v_D, v_S);
+#ifndef SINGLE_SIDED
     if (u_two_sided) {
         light_terms(pos_eye.xyz, -normal_eye, v_A_back, v_D_back, v_S_back);
     } else {
@@ -66,12 +73,17 @@ void main()
         v_D_back = v_D;
         v_S_back = v_S;
     }
+#endif
 #elif defined(VERTEX_COLOR)
     v_color = phong_lighting_rgb(pos_eye.xyz, normal_eye, a_color);
+#ifndef SINGLE_SIDED
     v_color_back = u_two_sided ? phong_lighting_rgb(pos_eye.xyz, -normal_eye, a_color) : v_color;
+#endif
 #else
     v_color = phong_lighting(pos_eye.xyz, normal_eye);
+#ifndef SINGLE_SIDED
     v_color_back = u_two_sided ? phong_lighting(pos_eye.xyz, -normal_eye) : v_color;
+#endif
 #endif
     v_w = gl_Position.w;
 #ifdef PASSES
@@ -92,12 +104,16 @@ void main()
     v_A *= gl_Position.w;
     v_D *= gl_Position.w;
     v_S *= gl_Position.w;
+#ifndef SINGLE_SIDED
     v_A_back *= gl_Position.w;
     v_D_back *= gl_Position.w;
     v_S_back *= gl_Position.w;
+#endif
 #else
     v_color *= gl_Position.w;
+#ifndef SINGLE_SIDED
     v_color_back *= gl_Position.w;
+#endif
 #endif
 #endif
 }

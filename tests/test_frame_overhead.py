@@ -4,6 +4,7 @@ per prepared scene, while shader edits and GLPIPE_SHADERS still take effect on t
 Counted, never timed (benchmarks/run.py has the figures)."""
 from __future__ import annotations
 
+import dataclasses
 import gc
 import os
 import shutil
@@ -11,6 +12,7 @@ import shutil
 import numpy as np
 
 import glpipe
+import glpipe.scene.prepare
 from glpipe import Camera, Light, Material, Object, Scene, Texture, primitives
 from glpipe.gl import renderer
 from glpipe.gl.shaders import packaged_shader_dir
@@ -105,3 +107,21 @@ def test_plans_are_dropped_with_their_scenes(gl_context):
         glpipe.render(_scene(("flat", "gouraud", "phong")[i % 3]), backend="gl")
     gc.collect()
     assert len(gl_context.draw_plans) <= start + 1
+
+
+def test_one_sided_objects_compile_without_the_back_colour(gl_context):
+    def defines_of(scene):
+        glpipe.render(scene, backend="gl")
+        plan = gl_context.draw_plans[id(glpipe.scene.prepare.prepare(scene))]
+        vs, fs = plan.items[0][3]
+        return vs.text, fs.text
+    for shading in ("flat", "gouraud"):
+        one = _scene(shading)
+        vs, fs = defines_of(one)
+        assert "#define SINGLE_SIDED 1" in vs and "#define SINGLE_SIDED 1" in fs
+        two = Scene(objects=[dataclasses.replace(one.objects[0], two_sided=True)], lights=one.lights,
+                    camera=one.camera, width=48, height=40)
+        assert "#define SINGLE_SIDED" not in defines_of(two)[0]
+        # the same image either way for front faces (a closed sphere shows no back face)
+        a, b = glpipe.render(one, backend="gl"), glpipe.render(two, backend="gl")
+        assert np.array_equal(a.color, b.color) and np.array_equal(a.depth, b.depth)

@@ -57,12 +57,15 @@ def light_defines(lights) -> dict:
 
 
 def _program(gl: GLContext, shading: str, interpolation: str, shader_dir,
-             slots=(), lights=None, passes: bool = False, colored: bool = False) -> moderngl.Program:
-    return gl.program(*_program_sources(gl, shading, interpolation, shader_dir, slots, lights, passes, colored))
+             slots=(), lights=None, passes: bool = False, colored: bool = False,
+             two_sided: bool = True) -> moderngl.Program:
+    return gl.program(*_program_sources(gl, shading, interpolation, shader_dir, slots, lights, passes, colored,
+                                        two_sided))
 
 
 def _program_sources(gl: GLContext, shading: str, interpolation: str, shader_dir,
-                     slots=(), lights=None, passes: bool = False, colored: bool = False):
+                     slots=(), lights=None, passes: bool = False, colored: bool = False,
+                     two_sided: bool = True):
     """The program's cache key (its resolved vertex and fragment ShaderSources) and a function
     that compiles it."""
     qualifier = "flat" if shading == "flat" else _QUALIFIER[interpolation]
@@ -76,6 +79,10 @@ def _program_sources(gl: GLContext, shading: str, interpolation: str, shader_dir
         defines["VERTEX_COLOR"] = "1"
     if shading != "flat" and interpolation == "linear":
         defines["SCREEN_LINEAR"] = "1"
+    if base == "vertex_lit" and not two_sided:
+        # the back colour would be lit per vertex (a select evaluates both sides) and
+        # interpolated for nothing: a sixth of the 10k-triangle Gouraud frame (benchmarks/run.py)
+        defines["SINGLE_SIDED"] = "1"
     if lights is not None:
         defines.update(light_defines(lights))
     vs = load_shader(f"{base}.vert", shader_dir, defines)
@@ -420,14 +427,14 @@ def _draw_plan(gl: GLContext, prep: Prepared, shaders, passes: bool) -> list:
                 continue
             slots = texture_slots(obj)
             key, build = _program_sources(gl, obj.shading, obj.interpolation, shaders, slots, prep.lights,
-                                          passes, obj.mesh.colors is not None)
+                                          passes, obj.mesh.colors is not None, obj.two_sided)
             items.append((object_id, draw, slots, key, build))
         # stamped before the programs are looked up again: an edit after this stamp is seen by
         # the next render, one before it by load_shader now (then the keys differ: once more)
         files = source_files([s for it in items for s in it[3]])
         stamp = files_stamp(files)
         again = [_program_sources(gl, d.obj.shading, d.obj.interpolation, shaders, sl, prep.lights, passes,
-                                  d.obj.mesh.colors is not None)[0] for _, d, sl, _, _ in items]
+                                  d.obj.mesh.colors is not None, d.obj.two_sided)[0] for _, d, sl, _, _ in items]
         if again == [it[3] for it in items]:
             break
     full = []
