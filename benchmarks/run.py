@@ -60,7 +60,7 @@ T_GL_MIN = 1.15
 T_PYR_GL = 6.0
 T_REF_GOURAUD = 5.0
 T_REF_TEXTURED = 8.0
-T_SCALE = 12.0
+T_SCALE = 10.0                    # issue 16 target 3: 10x triangles or pixels costs <= 10x
 T_MEM_BYTES = 1.5e9
 
 
@@ -767,13 +767,14 @@ def pf(ok: bool | None) -> str:
 def ms(x) -> str:
     if x is None:
         return "-"
-    return f"{x * 1e3:.1f}" if x < 10 else f"{x * 1e3:.0f}"
+    return f"{x * 1e3:.2f}" if x < 3e-3 else f"{x * 1e3:.1f}" if x < 10 else f"{x * 1e3:.0f}"
 
 
 def fmt_table(rows) -> list[str]:
-    head = ("| mesh | tris | size | shading | GL ms | minimal ms | GL/min (<=1.15) | pyrender ms | "
+    head = ("| mesh | tris | size | shading | GL ms | minimal ms | GL/min (<=1.15) | independent ms | "
+            "GL/indep (<=1.15) | pyrender ms | "
             "pyr/GL (>=6) | ref ms | ref vertex/clip/raster/depth/shade/output ms | ref/GL | ref peak RSS MB |")
-    lines = [head, "|" + "---|" * 13]
+    lines = [head, "|" + "---|" * 15]
     for r in rows:
         g = r["gl"]["median"]
         mn = r.get("minimal")
@@ -782,6 +783,10 @@ def fmt_table(rows) -> list[str]:
         gm = f"{g / mn['median']:.2f} {pf(g / mn['median'] <= T_GL_MIN)}" if mn else "-"
         if mn and not mn["same_image"]:
             gm += " (image differs!)"
+        ind = r.get("independent")
+        gi = f"{g / ind['median']:.2f} {pf(g / ind['median'] <= T_GL_MIN)}" if ind else "-"
+        if ind and not ind["same_image"]:
+            gi += " (image differs!)"
         if "median" in pyr:
             pyr_ms, pg = ms(pyr["median"]), f"{pyr['median'] / g:.1f} {pf(pyr['median'] / g >= T_PYR_GL)}"
         else:
@@ -796,7 +801,7 @@ def fmt_table(rows) -> list[str]:
             ref_ms = (ref.get("skipped") and "skipped") or (ref.get("error") and "error") or "-"
             st, rg, rss = (ref.get("skipped") or ref.get("error") or "-")[:60], "-", "-"
         lines.append(f"| {r['mesh']} | {r['tris']:,} | {r['size']}² | {r['shading']} | {ms(g)} | "
-                     f"{ms(mn['median']) if mn else '-'} | {gm} | {pyr_ms} | {pg} | {ref_ms} | {st} | {rg} | {rss} |")
+                     f"{ms(mn['median']) if mn else '-'} | {gm} | {ms(ind['median']) if ind else '-'} | {gi} | {pyr_ms} | {pg} | {ref_ms} | {st} | {rg} | {rss} |")
     return lines
 
 
@@ -812,12 +817,13 @@ def backend_time(r, backend):
         return None
     if backend == "gl":
         return r["gl"]["median"]
-    d = r.get({"minimal": "minimal", "pyrender": "pyrender", "reference": "reference"}[backend]) or {}
+    d = r.get(backend) or {}
     return d.get("median")
 
 
-BACKENDS = ("gl", "minimal", "pyrender", "reference")
-BACKEND_LABEL = {"gl": "glpipe GL", "minimal": "minimal moderngl", "pyrender": "pyrender", "reference": "reference"}
+BACKENDS = ("gl", "minimal", "independent", "pyrender", "reference")
+BACKEND_LABEL = {"gl": "glpipe GL", "minimal": "minimal moderngl", "independent": "independent moderngl",
+                 "pyrender": "pyrender", "reference": "reference"}
 
 
 def scaling(rows, sphere_labels, sizes, shadings):
@@ -861,6 +867,18 @@ def targets(rows, scal):
                            f"worst {worst[0]:.2f} ({worst[1]['mesh']} {worst[1]['size']}² {worst[1]['shading']}); "
                            f"on best-of-N frames instead of medians {n_ok_min}/{len(ratios)} pass",
                   "pass": n_ok == len(ratios)})
+    ind = [(r["gl"]["median"] / r["independent"]["median"], r) for r in rows if r.get("independent")]
+    if ind:
+        n_ok = sum(x <= T_GL_MIN for x, _ in ind)
+        n_ok_min = sum(r["gl"]["min"] / r["independent"]["min"] <= T_GL_MIN for _, r in ind)
+        worst = max(ind, key=lambda x: x[0])
+        miss = [f"{r['mesh']} {r['size']}² {r['shading']} {x:.2f}" for x, r in ind if x > T_GL_MIN]
+        t.append({"target": f"1. glpipe GL / independent minimal program <= {T_GL_MIN} at every row",
+                  "value": f"{n_ok}/{len(ind)} rows pass; median {statistics.median(x for x, _ in ind):.2f}, "
+                           f"worst {worst[0]:.2f} ({worst[1]['mesh']} {worst[1]['size']}² {worst[1]['shading']}); "
+                           f"on best-of-N frames {n_ok_min}/{len(ind)} pass"
+                           + (f"; misses: {', '.join(miss)}" if miss else ""),
+                  "pass": n_ok == len(ind)})
     pr = [(r["pyrender"]["median"] / r["gl"]["median"], r) for r in rows if (r.get("pyrender") or {}).get("median")]
     if pr:
         n_ok = sum(x >= T_PYR_GL for x, _ in pr)
@@ -899,7 +917,8 @@ def plot(rows, sphere_labels, sizes, shadings, path: Path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     fig, axes = plt.subplots(1, 2, figsize=(13, 5.2))
-    colors = {"gl": "tab:blue", "minimal": "tab:green", "pyrender": "tab:orange", "reference": "tab:red"}
+    colors = {"gl": "tab:blue", "minimal": "tab:green", "independent": "tab:olive", "pyrender": "tab:orange",
+              "reference": "tab:red"}
     styles = {"gouraud": "-", "phong": "--", "textured": ":"}
     marks = {"gouraud": "o", "phong": "s", "textured": "^"}
     for backend in BACKENDS:
@@ -956,8 +975,10 @@ def main():
         sphere_labels = ["sphere-1k", "sphere-10k", "sphere-100k"]
         sizes = [256, 512]
         shadings = ["gouraud", "phong"]
-        extra = [("sphere-100k", 512, "textured"), ("sphere-100k", 512, "image")]
-        gl_n = (3, 8, 0.25)
+        # target 1's rows: Phong + texture at the small sizes too
+        extra = [(m, sz, "textured") for m in ("sphere-1k", "sphere-10k") for sz in (256, 512)]
+        extra += [("sphere-100k", 512, "textured"), ("sphere-100k", 512, "image")]
+        gl_n = (15, 40, 0.25)
         ref_rep = dict(repeats=2, slow_s=0.3, very_slow_s=1.0)
         pyr_n = dict(n_min=2, n_max=5, budget_s=0.25)
         ref_timeout = args.ref_timeout or 30
@@ -1102,7 +1123,7 @@ def main():
     for t in tg:
         out.append(f"| {t['target']} | {t['value']} | {pf(t['pass'])} |")
     out.append("")
-    out.append("## Scaling (time ratio per step; per 10x = (t2/t1)^(1/log10(n2/n1)), target <= 12x)")
+    out.append("## Scaling (time ratio per step; per 10x = (t2/t1)^(1/log10(n2/n1)), target <= 10x)")
     out.append("")
     out.append("| backend | shading | axis | range | steps | per 10x | |")
     out.append("|---|---|---|---|---|---|---|")
@@ -1116,6 +1137,9 @@ def main():
     out.append(f"Checks: the minimal program's colour+depth equal glpipe's bit for bit in "
                f"{sum(1 for r in rows if r.get('minimal') and r['minimal']['same_image'])}/{len(rows)} rows"
                + (f" (differs: {', '.join(r['mesh'] + ' ' + str(r['size']) + ' ' + r['shading'] for r in bad)})" if bad else "")
+               + f"; the independent program's equal glpipe's under glpipe.testing.comparison.policy_for in "
+               + f"{sum(1 for r in rows if r.get('independent') and r['independent']['same_image'])}/"
+               + f"{sum(1 for r in rows if r.get('independent'))} rows"
                + (f"; glpipe.compare(GL, reference) passes in {len(checked) - len(diff)}/{len(checked)} rows <= 512²"
                   if checked else "") + ".")
     text = "\n".join(out)
@@ -1125,9 +1149,9 @@ def main():
                                                       "log": lines_log}, indent=1, default=float))
     try:
         plot(rows, [m for m in sphere_labels if m in meshes], sizes, shadings, out_dir / "scaling.png")
-        print(f"\nwrote {out_dir.relative_to(ROOT)}/results.md, results.json, scaling.png")
+        print(f"\nwrote {out_dir}/results.md, results.json, scaling.png")
     except ImportError:
-        print(f"\nwrote {out_dir.relative_to(ROOT)}/results.md, results.json (no matplotlib: no plot)")
+        print(f"\nwrote {out_dir}/results.md, results.json (no matplotlib: no plot)")
 
 
 if __name__ == "__main__":
