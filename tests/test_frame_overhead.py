@@ -125,3 +125,18 @@ def test_one_sided_objects_compile_without_the_back_colour(gl_context):
         # the same image either way for front faces (a closed sphere shows no back face)
         a, b = glpipe.render(one, backend="gl"), glpipe.render(two, backend="gl")
         assert np.array_equal(a.color, b.color) and np.array_equal(a.depth, b.depth)
+
+
+def test_plan_survives_its_program_being_evicted(gl_context, monkeypatch):
+    from glpipe.gl import context as C
+    scene = _scene("phong")
+    first = glpipe.render(scene, backend="gl")
+    monkeypatch.setattr(C, "MAX_PROGRAMS", 1)
+    # other programs push this scene's out of the (now one-entry) cache, releasing it
+    others = [_scene("gouraud"), _scene("flat", (Texture("checker", use="diffuse"),))]
+    for other in others:
+        glpipe.render(other, backend="gl")
+    again = glpipe.render(scene, backend="gl")
+    assert np.array_equal(again.color, first.color) and np.array_equal(again.depth, first.depth)
+    plan = gl_context.draw_plans[id(glpipe.scene.prepare.prepare(scene))]
+    assert plan.short[0][3] is next(reversed(gl_context.programs.values()))

@@ -88,6 +88,7 @@ class GLContext:
         self.framebuffers: dict = {}  # (w, h) -> fbo
         self.readback: dict = {}      # (w, h) -> [(colour, depth) arrays renders read into], see renderer
         self.draw_plans: dict = {}    # id(Prepared) -> what its draws looked up, see renderer
+        self.programs_dropped = 0     # programs released so far: a draw plan's programs are live while it is unchanged
         self.uniforms_from: dict = {}  # id(program) -> weakrefs to the (Prepared, DrawCall) its uniforms hold
         self._doomed: list = []       # GPU objects of dead scene objects, released when next current
         self.renderer = ctx.info["GL_RENDERER"]
@@ -208,6 +209,7 @@ class GLContext:
         return prog
 
     def _drop_program(self, prog) -> None:
+        self.programs_dropped += 1
         pid = id(prog)
         self.uniforms_from.pop(pid, None)
         for k in [k for k in self.meshes if isinstance(k, tuple) and isinstance(k[0], tuple)
@@ -269,6 +271,7 @@ class GLContext:
             for p in self.programs.values():
                 p.release()
             self.programs.clear()
+            self.programs_dropped += 1
             self.uniforms_from.clear()
             for fbo in self.framebuffers.values():
                 for a in list(fbo.color_attachments) + ([fbo.depth_attachment] if fbo.depth_attachment else []):

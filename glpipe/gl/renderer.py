@@ -398,7 +398,9 @@ class _Plan:
     where: tuple          # the shader directory, $GLPIPE_SHADERS, the working directory, passes
     files: list           # the distinct shader files the programs were read from
     stamp: tuple          # their files_stamp when they were loaded
+    dropped: int          # gl.programs_dropped then: unchanged, every program in items is live
     items: list
+    short: list           # (object_id, draw, slots, program, vertex array) per item
 
 
 def _draw_plan(gl: GLContext, prep: Prepared, shaders, passes: bool) -> list:
@@ -406,18 +408,24 @@ def _draw_plan(gl: GLContext, prep: Prepared, shaders, passes: bool) -> list:
     Prepared (which a scene keeps per size), so an unchanged scene drawn again does not derive
     its texture slots and defines, resolve its shaders or look up its vertex arrays: it stats
     the shader files (an edited file is compiled on the next render, as ``load_shader``
-    promises) and checks each program is still the one cached. The caller holds ``gl.lock``."""
+    promises) and, if any program was released since (``GLContext.programs_dropped``), that
+    each is still the one cached. The caller holds ``gl.lock``."""
     where = (None if shaders is None else os.fspath(shaders), os.environ.get("GLPIPE_SHADERS"),
              os.getcwd(), passes)
     plan = gl.draw_plans.get(id(prep))
     if plan is not None and plan.prep() is prep and plan.where == where \
             and files_stamp(plan.files) == plan.stamp:
+        if plan.dropped == gl.programs_dropped:
+            for it in plan.items:
+                gl.programs.move_to_end(it[3])       # still the most recently used (LRU)
+            return plan.short
         items = []
         for object_id, draw, slots, key, build, prog, vao in plan.items:
             if gl.program(key, build) is not prog:   # evicted (MAX_PROGRAMS) and compiled again
                 break
             items.append((object_id, draw, slots, prog, vao))
         else:
+            plan.dropped = gl.programs_dropped
             return items
     while True:
         items = []
@@ -450,8 +458,9 @@ def _draw_plan(gl: GLContext, prep: Prepared, shaders, passes: bool) -> list:
         hit = plans.get(key)
         if hit is not None and hit.prep is ref:
             plans.pop(key, None)
-    gl.draw_plans[key] = _Plan(weakref.ref(prep, forget), where, files, stamp, full)
-    return [(o, d, sl, p, v) for o, d, sl, _, _, p, v in full]
+    short = [(o, d, sl, p, v) for o, d, sl, _, _, p, v in full]
+    gl.draw_plans[key] = _Plan(weakref.ref(prep, forget), where, files, stamp, gl.programs_dropped, full, short)
+    return short
 
 
 def render(scene: Scene, width: int | None = None, height: int | None = None,
