@@ -410,8 +410,12 @@ def _draw_plan(gl: GLContext, prep: Prepared, shaders, passes: bool) -> list:
     the shader files (an edited file is compiled on the next render, as ``load_shader``
     promises) and, if any program was released since (``GLContext.programs_dropped``), that
     each is still the one cached. The caller holds ``gl.lock``."""
-    where = (None if shaders is None else os.fspath(shaders), os.environ.get("GLPIPE_SHADERS"),
-             os.getcwd(), passes)
+    named = None if shaders is None else os.fspath(shaders)
+    env = os.environ.get("GLPIPE_SHADERS")
+    # the working directory matters to a relative shader directory only (a lookup after a
+    # frame costs microseconds here, as each environment variable read does)
+    d = named or env                     # as shader_dir picks it
+    where = (named, env, os.getcwd() if d and not os.path.isabs(d) else None, passes)
     plan = gl.draw_plans.get(id(prep))
     if plan is not None and plan.prep() is prep and plan.where == where \
             and files_stamp(plan.files) == plan.stamp:
