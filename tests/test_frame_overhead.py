@@ -140,3 +140,21 @@ def test_plan_survives_its_program_being_evicted(gl_context, monkeypatch):
     assert np.array_equal(again.color, first.color) and np.array_equal(again.depth, first.depth)
     plan = gl_context.draw_plans[id(glpipe.scene.prepare.prepare(scene))]
     assert plan.short[0][3] is next(reversed(gl_context.programs.values()))
+
+
+def test_relative_shader_directory_follows_the_working_directory(gl_context, tmp_path, monkeypatch):
+    scene = _scene("phong")
+    for name, red in (("a", True), ("b", False)):
+        d = tmp_path / name / "sh"
+        shutil.copytree(packaged_shader_dir(), d)
+        if red:
+            light = d / "lighting.glsl"
+            old = "    return clamp(emission + u_global_ambient * rho_a + A * rho_a + D * rho_d + S * rho_s, 0.0, 1.0);"
+            light.write_text(light.read_text(encoding="utf-8").replace(old, "    return vec3(1.0, 0.0, 0.0);"),
+                             encoding="utf-8")
+    monkeypatch.chdir(tmp_path / "a")
+    red = glpipe.render(scene, backend="gl", shaders="sh")
+    monkeypatch.chdir(tmp_path / "b")
+    plain = glpipe.render(scene, backend="gl", shaders="sh")
+    assert np.array_equal(plain.color, glpipe.render(scene, backend="gl").color)
+    assert not np.array_equal(plain.color, red.color)
