@@ -639,8 +639,17 @@ def render_views(scene: Scene, cameras, width: int | None = None, height: int | 
 # drawing), so the pool holds at most ~24 MB.
 READBACK_POOL = 3
 READBACK_POOL_PIXELS = 1024 * 1024
-# sys.getrefcount of a pooled array nobody else holds: the pool's tuple and the call's argument
-_POOL_FREE = 2
+
+
+def _refs_when_free() -> int:
+    """sys.getrefcount of an array held by a tuple alone, as readback_arrays asks it (2 on
+    CPython 3.11: the tuple and the call's argument), measured, not assumed: an interpreter
+    that counts the argument differently must not see a held array as free."""
+    pair = (np.empty(1), np.empty(1))
+    return sys.getrefcount(pair[0])
+
+
+_POOL_FREE = _refs_when_free()
 
 
 def readback_arrays(gl: GLContext, width: int, height: int):
