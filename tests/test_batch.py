@@ -202,9 +202,11 @@ def test_workers_see_the_callers_environment_now(gl_context, scenes, tmp_path, m
     assert main(["shaders", "export", str(sh)]) == 0
     frag = sh / "vertex_lit.frag"
     text = frag.read_text(encoding="utf-8")
-    line = "f_color = vec4(SCREEN(gl_FrontFacing ? v_color : v_color_back), 1.0);"
-    assert line in text, "vertex_lit.frag changed: update the edit this test makes"
-    edited = text.replace(line, "f_color = vec4(1.0 - SCREEN(gl_FrontFacing ? v_color : v_color_back), 1.0);")
+    # the one-sided objects' line (SINGLE_SIDED) and the two-sided one
+    line, line2 = "f_color = vec4(SCREEN(v_color), 1.0);", "f_color = vec4(SCREEN(gl_FrontFacing ? v_color : v_color_back), 1.0);"
+    assert line in text and line2 in text, "vertex_lit.frag changed: update the edit this test makes"
+    edited = text.replace(line, "f_color = vec4(1.0 - SCREEN(v_color), 1.0);").replace(
+        line2, "f_color = vec4(1.0 - SCREEN(gl_FrontFacing ? v_color : v_color_back), 1.0);")
     frag.write_text(edited, encoding="utf-8")
     monkeypatch.setenv("GLPIPE_SHADERS", str(sh))
     results = render_batch(scenes[:2], tmp_path / "o", size=(48, 48), jobs=2)
