@@ -633,8 +633,9 @@ def render_views(scene: Scene, cameras, width: int | None = None, height: int | 
 
 
 # Readback arrays are reused once no frame holds them: a fresh 2 MB pair per 512² frame cost
-# ~0.5 ms of page faults here (glibc trims the freed pair off the heap top, so the next one is
-# faulted in again), a third of a small frame. At most READBACK_POOL pairs of the last size
+# ~0.5 ms here, a third of a small frame, in page faults (240 minor faults a frame, getrusage):
+# glibc's malloc gives a freed pair back to the kernel (its trim and mmap thresholds; raising
+# both with mallopt removed the faults too) and the next pair is faulted in again. At most READBACK_POOL pairs of the last size
 # are kept, only up to READBACK_POOL_PIXELS (larger frames pay the faults, small beside their
 # drawing), so the pool holds at most ~24 MB.
 READBACK_POOL = 3
