@@ -288,8 +288,11 @@ def test_reference_with_shaders_runs_them(tmp_path, capsys):
     assert main(["render", str(RED_IN_GREEN), "-o", str(tmp_path / "x.png"), *args]) == 0
     assert "not used" not in capsys.readouterr().err
     frag = tmp_path / "sh" / "vertex_lit.frag"
-    frag.write_text(frag.read_text().replace("f_color = vec4(SCREEN(gl_FrontFacing ? v_color : v_color_back), 1.0);",
-                                             "f_color = vec4(1.0, 0.0, 1.0, 1.0);"))
+    # both the two-sided and the one-sided (SINGLE_SIDED) colour lines
+    frag.write_text(frag.read_text()
+                    .replace("f_color = vec4(SCREEN(gl_FrontFacing ? v_color : v_color_back), 1.0);",
+                             "f_color = vec4(1.0, 0.0, 1.0, 1.0);")
+                    .replace("f_color = vec4(SCREEN(v_color), 1.0);", "f_color = vec4(1.0, 0.0, 1.0, 1.0);"))
     assert main(["render", str(RED_IN_GREEN), "-o", str(tmp_path / "y.png"), *args]) == 0
     from PIL import Image
     a, b = (np.asarray(Image.open(tmp_path / f)) for f in ("x.png", "y.png"))

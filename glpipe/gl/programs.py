@@ -46,7 +46,7 @@ def light_defines(lights) -> dict:
 
 
 def program_defines(shading: str, interpolation: str, slots=(), light_defs: dict | None = None,
-                    passes: bool = False, colored: bool = False) -> dict:
+                    passes: bool = False, colored: bool = False, two_sided: bool = True) -> dict:
     """All the defines of an object's program (``light_defs``: ``light_defines(lights)``;
     ``passes``: the ID/normal/texcoord outputs; ``colored``: the mesh has per-vertex colours).
     Each is compiled in only where it is used, so every other program keeps its exact text."""
@@ -58,6 +58,10 @@ def program_defines(shading: str, interpolation: str, slots=(), light_defs: dict
         defines["VERTEX_COLOR"] = "1"
     if shading != "flat" and interpolation == "linear":
         defines["SCREEN_LINEAR"] = "1"
+    if PROGRAMS[shading] == "vertex_lit" and not two_sided:
+        # the back colour would be lit per vertex (a select evaluates both sides) and
+        # interpolated for nothing: a sixth of the 10k-triangle Gouraud frame (benchmarks/run.py)
+        defines["SINGLE_SIDED"] = "1"
     if light_defs is not None:
         defines.update(light_defs)
     return defines

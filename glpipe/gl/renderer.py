@@ -6,6 +6,8 @@ Same signature and output as ``reference.render``: ``render(scene, width, height
 from __future__ import annotations
 
 import dataclasses
+import os
+import sys
 import time
 import weakref
 
@@ -17,7 +19,7 @@ from glpipe.frame import Frame, check_passes, unit_normals
 from glpipe.scene.geometry import vertex_input, vertex_tangents
 from glpipe.scene.prepare import Prepared, prepare, texture_slots
 from glpipe.scene.model import MAX_LIGHTS, Scene, check_samples
-from glpipe.gl.shaders import format_compile_error, load_shader
+from glpipe.gl.shaders import files_stamp, format_compile_error, load_shader, source_files
 from glpipe.gl.context import GLContext, get_context
 from glpipe.gl.programs import (PROGRAMS, QUALIFIER, light_defines, program_defines, texture_defines,
                                 uniform_values)
@@ -28,10 +30,21 @@ _QUALIFIER, _PROGRAMS = QUALIFIER, PROGRAMS
 
 
 def _program(gl: GLContext, shading: str, interpolation: str, shader_dir,
-             slots=(), lights=None, passes: bool = False, colored: bool = False) -> moderngl.Program:
+             slots=(), lights=None, passes: bool = False, colored: bool = False,
+             two_sided: bool = True) -> moderngl.Program:
+    return gl.program(*_program_sources(gl, shading, interpolation, shader_dir, slots, lights, passes, colored,
+                                        two_sided))
+
+
+def _program_sources(gl: GLContext, shading: str, interpolation: str, shader_dir,
+                     slots=(), lights=None, passes: bool = False, colored: bool = False,
+                     two_sided: bool = True):
+    """The program's cache key (its resolved vertex and fragment ShaderSources) and a function
+    that compiles it."""
     base = _PROGRAMS[shading]
     defines = program_defines(shading, interpolation, slots,
-                              None if lights is None else light_defines(lights), passes=passes, colored=colored)
+                              None if lights is None else light_defines(lights), passes=passes, colored=colored,
+                              two_sided=two_sided)
     vs = load_shader(f"{base}.vert", shader_dir, defines)
     fs = load_shader(f"{base}.frag", shader_dir, defines)
 
@@ -44,7 +57,7 @@ def _program(gl: GLContext, shading: str, interpolation: str, shader_dir,
             if "link" in msg.lower() and "compile" not in msg.lower():
                 stage = "program (link)"
             raise ShaderError(format_compile_error(stage, src, msg)) from None
-    return gl.program((vs, fs), build)
+    return (vs, fs), build
 
 
 def _mesh_vbo(gl: GLContext, mesh):
@@ -288,6 +301,83 @@ def _vertex_array(gl: GLContext, prog, obj, slots, passes: bool = False) -> mode
     return gl.mesh_buffer((("vao", id(prog), textured), obj.mesh), build, key_object=obj.mesh)
 
 
+@dataclasses.dataclass
+class _Plan:
+    """What the draws of one Prepared use, looked up once: per drawn object (its index, the
+    DrawCall, texture slots, program key and builder, program, vertex array)."""
+    prep: weakref.ref
+    where: tuple          # the shader directory, $GLPIPE_SHADERS, the working directory, passes
+    files: list           # the distinct shader files the programs were read from
+    stamp: tuple          # their files_stamp when they were loaded
+    dropped: int          # gl.programs_dropped then: unchanged, every program in items is live
+    items: list
+    short: list           # (object_id, draw, slots, program, vertex array) per item
+
+
+def _draw_plan(gl: GLContext, prep: Prepared, shaders, passes: bool) -> list:
+    """Per drawn object of ``prep``: (object_id, draw, slots, program, vertex array). Kept per
+    Prepared (which a scene keeps per size), so an unchanged scene drawn again does not derive
+    its texture slots and defines, resolve its shaders or look up its vertex arrays: it stats
+    the shader files (an edited file is compiled on the next render, as ``load_shader``
+    promises) and, if any program was released since (``GLContext.programs_dropped``), that
+    each is still the one cached. The caller holds ``gl.lock``."""
+    named = None if shaders is None else os.fspath(shaders)
+    env = os.environ.get("GLPIPE_SHADERS")
+    # the working directory matters to a relative shader directory only (a lookup after a
+    # frame costs microseconds here, as each environment variable read does)
+    d = named or env                     # as shader_dir picks it
+    where = (named, env, os.getcwd() if d and not os.path.isabs(d) else None, passes)
+    plan = gl.draw_plans.get(id(prep))
+    if plan is not None and plan.prep() is prep and plan.where == where \
+            and files_stamp(plan.files) == plan.stamp:
+        if plan.dropped == gl.programs_dropped:
+            for it in plan.items:
+                gl.programs.move_to_end(it[3])       # still the most recently used (LRU)
+            return plan.short
+        items = []
+        for object_id, draw, slots, key, build, prog, vao in plan.items:
+            if gl.program(key, build) is not prog:   # evicted (MAX_PROGRAMS) and compiled again
+                break
+            items.append((object_id, draw, slots, prog, vao))
+        else:
+            plan.dropped = gl.programs_dropped
+            return items
+    while True:
+        items = []
+        for object_id, draw in enumerate(prep.draws):
+            obj = draw.obj
+            if obj.mesh.n_faces == 0:
+                continue
+            slots = texture_slots(obj)
+            key, build = _program_sources(gl, obj.shading, obj.interpolation, shaders, slots, prep.lights,
+                                          passes, obj.mesh.colors is not None, obj.two_sided)
+            items.append((object_id, draw, slots, key, build))
+        # stamped before the programs are looked up again: an edit after this stamp is seen by
+        # the next render, one before it by load_shader now (then the keys differ: once more)
+        files = source_files([s for it in items for s in it[3]])
+        stamp = files_stamp(files)
+        again = [_program_sources(gl, d.obj.shading, d.obj.interpolation, shaders, sl, prep.lights, passes,
+                                  d.obj.mesh.colors is not None, d.obj.two_sided)[0] for _, d, sl, _, _ in items]
+        if again == [it[3] for it in items]:
+            break
+    full = []
+    for object_id, draw, slots, key, build in items:
+        prog = gl.program(key, build)
+        vao = _vertex_array(gl, prog, draw.obj, slots, passes)
+        full.append((object_id, draw, slots, key, build, prog, vao))
+    # a weak reference, dropped with the Prepared: a strong one would keep the scene's
+    # meshes alive in the context after the scene is gone
+    key = id(prep)
+
+    def forget(ref, key=key, plans=gl.draw_plans):
+        hit = plans.get(key)
+        if hit is not None and hit.prep is ref:
+            plans.pop(key, None)
+    short = [(o, d, sl, p, v) for o, d, sl, _, _, p, v in full]
+    gl.draw_plans[key] = _Plan(weakref.ref(prep, forget), where, files, stamp, gl.programs_dropped, full, short)
+    return short
+
+
 def render(scene: Scene, width: int | None = None, height: int | None = None,
            backend: str | None = None, shaders=None, depth_only: bool = False,
            context: GLContext | None = None, passes=(), samples: int | None = None,
@@ -453,6 +543,47 @@ def render_views(scene: Scene, cameras, width: int | None = None, height: int | 
     return frames
 
 
+# Readback arrays are reused once no frame holds them: a fresh 2 MB pair per 512² frame cost
+# ~0.5 ms here, a third of a small frame, in page faults (240 minor faults a frame, getrusage):
+# glibc's malloc gives a freed pair back to the kernel (its trim and mmap thresholds; raising
+# both with mallopt removed the faults too) and the next pair is faulted in again. At most READBACK_POOL pairs of the last size
+# are kept, only up to READBACK_POOL_PIXELS (larger frames pay the faults, small beside their
+# drawing), so the pool holds at most ~24 MB.
+READBACK_POOL = 3
+READBACK_POOL_PIXELS = 1024 * 1024
+
+
+def _refs_when_free() -> int:
+    """sys.getrefcount of an array held by a tuple alone, as readback_arrays asks it (2 on
+    CPython 3.11: the tuple and the call's argument), measured, not assumed: an interpreter
+    that counts the argument differently must not see a held array as free."""
+    pair = (np.empty(1), np.empty(1))
+    return sys.getrefcount(pair[0])
+
+
+_POOL_FREE = _refs_when_free()
+
+
+def readback_arrays(gl: GLContext, width: int, height: int):
+    """(H, W, 4) uint8 and (H, W) float32 arrays for one frame's colour and depth. A returned
+    pair is never handed out again while anything refers to either array (a Frame, a view of
+    it, a memoryview): frames never share memory. The caller holds ``gl.lock``."""
+    if width * height > READBACK_POOL_PIXELS:
+        return np.empty((height, width, 4), np.uint8), np.empty((height, width), np.float32)
+    pool = gl.readback.get((width, height))
+    if pool is None:
+        gl.readback.clear()          # one size at a time, as the framebuffer
+        pool = gl.readback[(width, height)] = []
+    for pair in pool:
+        # numpy views (frame.color is color[::-1]) hold the array they view as their base
+        if sys.getrefcount(pair[0]) == _POOL_FREE and sys.getrefcount(pair[1]) == _POOL_FREE:
+            return pair
+    pair = (np.empty((height, width, 4), np.uint8), np.empty((height, width), np.float32))
+    if len(pool) < READBACK_POOL:
+        pool.append(pair)
+    return pair
+
+
 def _draw(gl: GLContext, scene: Scene, prep: Prepared, shaders, depth_only: bool, t0: float,
           samples: int = 1, passes=()) -> Frame:
     ctx = gl.ctx
@@ -492,13 +623,8 @@ def _draw(gl: GLContext, scene: Scene, prep: Prepared, shaders, depth_only: bool
         fbo.color_mask = (False,) * 4
         fbo.use()                    # moderngl applies a framebuffer's mask when it is bound
     t1 = time.perf_counter()
-    for object_id, draw in enumerate(prep.draws):
+    for object_id, draw, slots, prog, vao in _draw_plan(gl, prep, shaders, bool(passes)):
         obj = draw.obj
-        if obj.mesh.n_faces == 0:
-            continue
-        slots = texture_slots(obj)
-        prog = _program(gl, obj.shading, obj.interpolation, shaders, slots, prep.lights, bool(passes),
-                        obj.mesh.colors is not None)
         _upload_uniforms(gl, prog, prep, draw, slots)
         if passes:
             _set(prog, "u_object_id", object_id)     # the object's index in scene.objects
@@ -509,10 +635,9 @@ def _draw(gl: GLContext, scene: Scene, prep: Prepared, shaders, depth_only: bool
             ctx.cull_face = obj.cull
         ctx.depth_func = "<" if obj.depth_func == "less" else "<="
         _bind_textures(gl, slots)
-        _vertex_array(gl, prog, obj, slots, bool(passes)).render(moderngl.TRIANGLES)
+        vao.render(moderngl.TRIANGLES)
     t2 = time.perf_counter()
-    color = np.empty((prep.height, prep.width, 4), np.uint8)
-    depth = np.empty((prep.height, prep.width), np.float32)
+    color, depth = readback_arrays(gl, prep.width, prep.height)
     if resolved is not None:
         # glBlitFramebuffer: the colour averaged over the samples, the depth of sample 0
         # (Mesa's blitter: util_make_fs_msaa_resolve; the depth blit fetches sample 0)

@@ -267,7 +267,7 @@ def program_model(draw, prep, slots, shaders) -> ProgramModel:
     (None: $GLPIPE_SHADERS, else the shipped shaders), compiled once per resolved source."""
     obj = draw.obj
     defines = program_defines(obj.shading, obj.interpolation, slots, light_defines(prep.lights),
-                              colored=obj.mesh.colors is not None)
+                              colored=obj.mesh.colors is not None, two_sided=bool(obj.two_sided))
     vs_name, fs_name = program_files(obj.shading)
     vs = load_shader(vs_name, shaders, defines)
     fs = load_shader(fs_name, shaders, defines)
