@@ -127,6 +127,18 @@ def _draw(scene, width, height, backend, shaders, depth_only, passes, samples, d
                      depth_only=depth_only, passes=passes, samples=samples, device=device)
 
 
+def probe(scene: Scene, x: int, y: int, width: int | None = None, height: int | None = None, shaders=None):
+    """What the shaders computed at pixel (x, y) (row 0 = top): the fragment that won the depth
+    test there, run through the reference's CPU model of the shaders in use (``shaders``: a
+    directory; None: $GLPIPE_SHADERS, else the shipped ones). Returns a
+    ``glpipe.tools.probe.ProbeResult``: its inputs, every named local and intermediate with its
+    source line (``.rows``, ``.value(name)``), its colour, and the vertex shader's outputs at the
+    triangle's corners (``.corners``); ``print(result.format())`` lists them. SceneError where
+    nothing is drawn. ``glpipe.tools.probe.probe_variable`` gives one variable over the image."""
+    from glpipe.tools.probe import probe as _probe
+    return _probe(scene, x, y, width, height, shaders)
+
+
 def load_scene(path) -> Scene:
     """Load a TOML scene file (see the README for the schema)."""
     from glpipe.formats.scenefile import load_scene as _load
@@ -139,6 +151,6 @@ def compare(a: Frame, b: Frame, **policy):
     return compare_frames(a, b, **policy)
 
 
-__all__ = ["render", "render_views", "load_scene", "compare", "Frame", "Scene", "Object", "Mesh", "Material", "Texture",
+__all__ = ["render", "render_views", "probe", "load_scene", "compare", "Frame", "Scene", "Object", "Mesh", "Material", "Texture",
            "Light", "Camera", "MATERIAL_PRESETS", "primitives", "GlpipeError", "SceneError",
            "MeshError", "ShaderError", "BackendError", "UsageError", "OutOfMemoryError"]

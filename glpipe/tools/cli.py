@@ -22,7 +22,7 @@ from glpipe.errors import GlpipeError, UsageError
 from glpipe.formats.files import (beside_paths, check_output, copy_file, image_format, refuse_inputs,
                                   save_frame_set, save_image)
 from glpipe.formats.inputs import open_input
-from glpipe.tools import batch, doctor, gallery, progress, watch
+from glpipe.tools import batch, doctor, gallery, probe, progress, watch
 
 DESCRIPTION = ("Render scene files with GLSL on headless OpenGL and with the NumPy reference, "
                "and compare them pixel by pixel.")
@@ -348,6 +348,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     batch.add_parser(sub, _size, shaders_opt, parents=[debug], output_dir=output_dir, jobs_type=_jobs)
     watch.add_parser(sub, _size, shaders_opt, parents=[debug], output_file=output_file)
+    probe.add_parser(sub, _size, parents=[debug], output_file=output_file)
 
     i = add("info", help="print glpipe's version and the GL backend, renderer and version",
             description="Print glpipe's version and the GL backend, renderer and version in use.")

@@ -108,9 +108,15 @@ def _tool(name: str, package: str) -> str:
 _cache: dict = {}
 
 
-def compile_stage(source, stage: str) -> tuple[spirv.Module, LineMap]:
-    """``source``: a glpipe.gl.shaders.ShaderSource; stage "vertex" | "fragment"."""
-    key = (stage, source.text, source.files)
+def compile_stage(source, stage: str, optimise: bool = True) -> tuple[spirv.Module, LineMap]:
+    """``source``: a glpipe.gl.shaders.ShaderSource; stage "vertex" | "fragment".
+
+    optimise=False: glslang's module as it is, for the probe (glpipe.tools.probe): spirv-opt's
+    inlining drops the OpName of every inlined function's locals and mem2reg those of the entry
+    point's, so only the unoptimised module still names them; its arithmetic is the same
+    instructions in the same order (the passes above fold constants exactly and move values,
+    they change no float operation), run with ``Machine(calls=True)``."""
+    key = (stage, source.text, source.files, optimise)
     hit = _cache.get(key)
     if hit is not None:
         return hit
@@ -124,8 +130,10 @@ def compile_stage(source, stage: str) -> tuple[spirv.Module, LineMap]:
         if p.returncode != 0 or not raw.is_file():
             raise ShaderError(_format_errors(stage, p.stdout + p.stderr, lines))
         q = subprocess.run([opt, "--skip-validation", *PASSES, str(raw), "-o", str(simple)],
-                           capture_output=True, text=True)
-        if q.returncode != 0:
+                           capture_output=True, text=True) if optimise else None
+        if q is None:
+            simple = raw
+        elif q.returncode != 0:
             raise ShaderError(f"{stage} shader {source.files[0]}: spirv-opt failed on glslang's output "
                               f"({(q.stderr or q.stdout).strip()[:300]}); report this with the shader")
         module = spirv.parse(simple.read_bytes())

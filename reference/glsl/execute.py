@@ -111,8 +111,12 @@ class Machine:
     (Output variable id -> value), ``killed`` ((N,) bool, lanes that executed discard).
     """
 
-    def __init__(self, module, lines, stage_file: str):
+    def __init__(self, module, lines, stage_file: str, calls: bool = False, trace=None):
+        """calls: run OpFunctionCall (the probe's unoptimised module, whose functions keep their
+        locals' OpNames); trace: a ``Trace`` recording named stores and intermediate results."""
         self.m = module
+        self.trace = trace
+        self._ret = None
         self.lines = lines
         self.file = stage_file
         self.consts: dict = {}
@@ -124,7 +128,7 @@ class Machine:
         for f in module.functions.values():
             for b in f.blocks.values():
                 for ins in b.body:
-                    if ins.op == "FunctionCall":
+                    if ins.op == "FunctionCall" and not calls:
                         self._fail(ins, "a function call the optimiser could not inline (recursion?)")
         self.fn = fn
         self.discards = any(b.terminator is not None and b.terminator.op in ("Kill", "TerminateInvocation")
@@ -302,6 +306,8 @@ class Machine:
                     self._walk(target, merge)
             return merge
         if op in ("Return", "ReturnValue"):
+            if op == "ReturnValue" and self._ret is not None:
+                self._ret[0] = _where(mask, self.vals[t.operands[0]], self._ret[0])
             return None
         if op in ("Kill", "TerminateInvocation"):
             self.killed |= mask
@@ -320,16 +326,41 @@ class Machine:
                     v = self._phi(ins, got)
                 elif ins.op == "Store":
                     self._store(ins.operands[0], vals[ins.operands[1]], None if full else mask)
+                    if self.trace is not None:
+                        self.trace.store(self, ins, mask)
                     continue
+                elif ins.op == "FunctionCall":
+                    v = self._call(ins, mask)
                 else:
                     v = self._exec(ins, mask)
             except (Unsupported, KeyError, IndexError) as e:
                 self._fail(ins, f"Op{ins.op}" + (f" ({e})" if isinstance(e, Unsupported) and str(e) else ""))
             if ins.result is None:
                 continue
-            if merge_old and ins.result in vals and not isinstance(v, tuple):
+            if merge_old and ins.result in vals and not isinstance(v, tuple) and v is not None:
                 v = _where(mask, v, vals[ins.result])
             vals[ins.result] = v
+            if self.trace is not None:
+                self.trace.value(self, ins, v, mask)
+
+    def _call(self, ins, mask):
+        """OpFunctionCall on ``mask`` lanes: the callee's CFG walked like the entry point's, its
+        parameters bound to the arguments (glslang passes every parameter as a pointer to a
+        Function variable, so out/inout write through), ReturnValue gathered per lane."""
+        fn = self.m.functions[ins.operands[0]]
+        for param, arg in zip(fn.params, ins.operands[1:]):
+            self.vals[param] = self.vals[arg]
+        saved = (self.fn, self.loops, self._ret)
+        t = self.m.types[ins.type_id]
+        self._ret = None if t.kind == "void" else [self.zero(ins.type_id, 1)]
+        self.fn, self.loops = fn, []
+        self.edges[fn.entry] = [(None, mask)]
+        self._walk(fn.entry, None)
+        for label in fn.blocks:
+            self.edges.pop(label, None)
+        ret = self._ret
+        self.fn, self.loops, self._ret = saved
+        return None if ret is None else ret[0]
 
     def _phi(self, ins, got):
         pairs = dict(zip(ins.operands[1::2], ins.operands[0::2]))     # parent -> value id
@@ -357,6 +388,10 @@ class Machine:
     def _load(self, pid):
         root, path = self._pointer(pid)
         return _get(self.mem[root], path)
+
+    def load(self, pid):
+        """The value a pointer (a variable, a parameter, an access chain) points at, now."""
+        return self._load(pid)
 
     def _store(self, pid, value, mask):
         root, path = self._pointer(pid)

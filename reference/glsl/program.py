@@ -29,11 +29,11 @@ _DEFAULT_ATTRIBUTE = np.array([0, 0, 0, 1], F32)
 
 
 class Stage:
-    def __init__(self, source, stage: str):
-        module, lines = compile_stage(source, stage)
+    def __init__(self, source, stage: str, optimise: bool = True):
+        module, lines = compile_stage(source, stage, optimise)
         self.module, self.lines = module, lines
         # a Machine holds one run's state: a fresh one per run keeps renders in threads apart
-        self.discards = Machine(module, lines, str(source.files[0])).discards
+        self.discards = Machine(module, lines, str(source.files[0]), calls=not optimise).discards
         self.file = source.files[0]
         self.vars = {}          # (storage, name or builtin) -> variable id
         for vid, (ptype, storage) in module.variables.items():
@@ -118,6 +118,7 @@ class ProgramModel:
     """The CPU model of the program glpipe would build for an object."""
 
     def __init__(self, vs_source, fs_source):
+        self.sources = (vs_source, fs_source)      # the probe compiles them unoptimised
         self.vs = Stage(vs_source, "vertex")
         self.fs = Stage(fs_source, "fragment")
         self.discards = self.fs.discards
@@ -224,30 +225,8 @@ class ProgramModel:
     def fragment(self, draw, prep, outs, slots, window, values, front, tri, x, y):
         """-> (rgba (n, 4) float32, killed (n,) bool) for fragments (tri, x, y)."""
         n = len(tri)
-        v = np.empty((n, values.shape[2]), F32, order="F")
-        smooth = ~outs.flat
-        if smooth.any():
-            v[:, smooth] = interpolate(window, values[:, :, smooth], tri, x, y)
-        if outs.flat.any():
-            v[:, outs.flat] = values[tri, 0][:, outs.flat]      # corner 0 is the provoking vertex
         st = self.fs
-        inputs = {}
-        for name, vid, _, comps, _ in self.varyings:
-            col = v[:, outs.columns[name]].T
-            inputs[vid] = np.ascontiguousarray(col) if comps else np.ascontiguousarray(col[0])
-        for vid, (ptype, storage) in st.module.variables.items():
-            if storage != "Input":
-                continue
-            b = st.module.builtin(vid)
-            if b == "FrontFacing":
-                inputs[vid] = front[tri]
-            elif b == "FragCoord":
-                zw = interpolate(window, window[:, :, 2:4], tri, x, y, perspective=False)
-                inputs[vid] = np.stack([(x + F32(0.5)).astype(F32), (y + F32(0.5)).astype(F32),
-                                        zw[:, 0], zw[:, 1]])
-            elif b is not None:
-                raise ShaderError(f"{st.lines.where(st.module.line_of.get(vid))}: the built-in input "
-                                  f"gl_{b} is not supported by the reference's CPU model")
+        inputs = self.fragment_inputs(outs, window, values, front, tri, x, y)
         uvals = uniform_values(prep, draw, slots)
         res, killed = st.run(inputs, st.uniforms(uvals), st.samplers(uvals, slots), n)
         c = res[self.frag_out]
@@ -257,6 +236,44 @@ class ProgramModel:
         rgba[:, 3] = 1
         rgba[:, :min(comps, 4)] = c[:4].T
         return rgba, killed
+
+    def fragment_inputs(self, outs, window, values, front, tri, x, y, stage=None) -> dict:
+        """The fragment shader's inputs (Input variable id -> value) for fragments (tri, x, y):
+        the varyings interpolated as declared, gl_FragCoord, gl_FrontFacing. ``stage``: another
+        compilation of the same fragment shader (the probe's unoptimised one), whose variables
+        have other ids: its inputs are matched by name."""
+        n = len(tri)
+        v = np.empty((n, values.shape[2]), F32, order="F")
+        smooth = ~outs.flat
+        if smooth.any():
+            v[:, smooth] = interpolate(window, values[:, :, smooth], tri, x, y)
+        if outs.flat.any():
+            v[:, outs.flat] = values[tri, 0][:, outs.flat]      # corner 0 is the provoking vertex
+        st = self.fs if stage is None else stage
+        inputs = {}
+        for name, vid, _, comps, _ in self.varyings:
+            if stage is not None:
+                vid = stage.vars[("Input", name)]
+            col = v[:, outs.columns[name]].T
+            inputs[vid] = np.ascontiguousarray(col) if comps else np.ascontiguousarray(col[0])
+        for vid, (ptype, storage) in st.module.variables.items():
+            if storage != "Input":
+                continue
+            b = st.module.builtin(vid)
+            if b is None and vid not in inputs:
+                # declared, unused, so the optimised module dropped it: GL's default for it
+                t = st.module.types[st.type_of(vid)]
+                inputs[vid] = np.zeros((t.n, 1) if t.kind == "vector" else 1, F32)
+            if b == "FrontFacing":
+                inputs[vid] = front[tri]
+            elif b == "FragCoord":
+                zw = interpolate(window, window[:, :, 2:4], tri, x, y, perspective=False)
+                inputs[vid] = np.stack([(x + F32(0.5)).astype(F32), (y + F32(0.5)).astype(F32),
+                                        zw[:, 0], zw[:, 1]])
+            elif b is not None:
+                raise ShaderError(f"{st.lines.where(st.module.line_of.get(vid))}: the built-in input "
+                                  f"gl_{b} is not supported by the reference's CPU model")
+        return inputs
 
 
 _models: dict = {}

@@ -82,6 +82,7 @@ class Module:
     ext_sets: dict = field(default_factory=dict)
     strings: dict = field(default_factory=dict)
     line_of: dict = field(default_factory=dict)       # id -> physical line where it was defined
+    param_types: dict = field(default_factory=dict)   # function parameter id -> its type id
 
     def name(self, i: int) -> str:
         return self.names.get(i, f"%{i}")
@@ -176,6 +177,7 @@ def parse(binary: bytes) -> Module:
             fn = Function(result, {}, 0, [])
         elif name == "FunctionParameter":
             fn.params.append(result)
+            m.param_types[result] = type_id
         elif name == "FunctionEnd":
             m.functions[fn.id] = fn
             fn = block = None
