@@ -261,6 +261,7 @@ class _Fragment:
     killed: bool
     packed: int             # the colour as the frame buffer holds it
     zq: int
+    rgba: np.ndarray        # the optimised model's colour, float32
 
 
 class _Recorder:
@@ -292,7 +293,7 @@ class _Recorder:
                                 perspective=False)[:, 0]
                 self.found.append(_Fragment(self.draw_index, self, w1, values[t:t + 1].copy(),
                                             front[t:t + 1].copy(), int(x[i]), int(y[i]), bool(killed[i]),
-                                            int(packed[i]), int(depth.quantize(z)[0])))
+                                            int(packed[i]), int(depth.quantize(z)[0]), rgba[i].copy()))
         if self.variable is not None:
             self.variable.collect(self, outs, window, values, front, tri, x, y, killed, packed)
         return rgba, killed
@@ -361,6 +362,7 @@ class ProbeResult:
     shader: str
     rows: list = field(default_factory=list)
     corners: list = field(default_factory=list)
+    model_color: np.ndarray | None = None   # the render's (optimised) model's colour: equals ``color``
 
     def values(self, name: str) -> list:
         """Every recorded value of ``name`` (an input, a variable, or an intermediate's
@@ -442,7 +444,7 @@ def probe(scene, x: int, y: int, width: int | None = None, height: int | None = 
     color = np.asarray(_lane(res[frag_out]), F32) if frag_out is not None else np.zeros(4, F32)
     return ProbeResult(x, y, win.draw_index, _face(rec, win), bool(win.front[0]),
                        float(depth.to_window_depth(np.array([win.zq]))[0]), color, str(stage.file), rows,
-                       _corners(rec, win))
+                       _corners(rec, win), win.rgba)
 
 
 def _nearest(fb, W, H, x, yb) -> str:

@@ -150,6 +150,19 @@ def _regular_ids(streams) -> set[tuple[int, int]]:
     return ids
 
 
+def where_differ(r, scene_path="SCENE") -> str:
+    """Where a comparison breaks the policy, for watch's line: the box of those pixels, the
+    largest difference and the probe command that shows what the CPU model computed there."""
+    import numpy as np
+    ys, xs = np.nonzero(r.mismatch)
+    if not len(xs):
+        return ""
+    x, y = r.max_diff_at
+    return (f"; {len(xs)} pixels differ in x {xs.min()}..{xs.max()}, y {ys.min()}..{ys.max()} (row 0 = top), "
+            f"the most at x={x}, y={y}: `glpipe probe {scene_path} --pixel {x},{y}` shows what the model "
+            "computed there")
+
+
 # ------------------------------------------------------------------------- watcher
 class Watcher:
     """The render loop's state: what the scene depends on and what was last rendered."""
@@ -259,6 +272,10 @@ class Watcher:
                 r = glpipe.compare(frame, ref, **policy_for(scene))
                 figures = (f" {'AGREE' if r else 'DIFFER'} exact {100 * r.exact_fraction:.3f}%  "
                            f"max diff {r.max_color_diff}/255  coverage {r.coverage_a} vs {r.coverage_b}")
+                from glpipe.reference.render import uses_glsl
+                if uses_glsl(self.shaders):
+                    figures += "  (reference: the CPU model of the shaders in use)"
+                figures += where_differ(r, self.scene_path)
             # the scene may have come to name the output as a texture since the start
             refuse_inputs([self.output], run_inputs(self.scene_path, scene, self.shaders, self.backend))
             save_image(self.output, frame.color[..., :3])
