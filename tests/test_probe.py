@@ -160,3 +160,67 @@ def test_gouraud_probe_lists_the_interpolated_colour():
     v = np.asarray(r.value("v_color"), np.float32)
     assert np.array_equal(r.color[:3].view(np.uint32), v[:3].view(np.uint32))
     assert all("v_color" in c.outputs for c in r.corners)
+
+
+def _readme_workflow():
+    """The sh block, the edit and the test file of the README's "Experimenting with shaders"."""
+    readme = (ROOT / "README.md").read_text()
+    section = readme.split("## Experimenting with shaders\n", 1)[1].split("\n## ", 1)[0]
+    sh = section.split("```sh\n", 1)[1].split("```", 1)[0]
+    commands = [ln for ln in sh.splitlines() if ln.strip() and not ln.startswith("#")]
+    edit = [ln[1:].strip() for ln in sh.splitlines() if ln.startswith("#     ")]
+    test_file = section.split("```python\n", 1)[1].split("```", 1)[0]
+    return commands, edit, test_file
+
+
+def test_readme_workflow_runs_on_a_toon_edit(tmp_path, gl_context):
+    import shlex
+    commands, (before, after), test_file = _readme_workflow()
+    (tmp_path / "examples").symlink_to(ROOT / "examples")        # as in a clone's root
+    (tmp_path / "test_toon.py").write_text(test_file)
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+           "PYTEST_ADDOPTS": "-p no:cacheprovider -p no:hypothesispytest -p no:anyio"}
+    env.pop("GLPIPE_SHADERS", None)
+    outputs = []
+    for line in commands:
+        words = shlex.split(line)
+        run_env = dict(env)
+        while "=" in words[0]:
+            k, v = words.pop(0).split("=", 1)
+            run_env[k] = v
+        if words[0] == "glpipe":
+            argv = [sys.executable, "-m", "glpipe", *words[1:]]
+            if words[1] == "watch":
+                argv.append("--once")           # the README's watch runs until Ctrl-C
+        else:
+            assert words[0] == "pytest", line
+            argv = [sys.executable, "-m", "pytest", *words[1:]]
+        p = subprocess.run(argv, cwd=tmp_path, env=run_env, capture_output=True, text=True, timeout=300)
+        assert p.returncode == 0, f"{line}\n{p.stdout[-2000:]}\n{p.stderr[-2000:]}"
+        outputs.append((words, p.stdout))
+        if words[1:3] == ["shaders", "export"]:
+            lighting = tmp_path / words[3] / "lighting.glsl"
+            text = lighting.read_text()
+            assert text.count(before) == 1
+            lighting.write_text(text.replace(before, after))
+    by = {" ".join(w[:2]) + (" --var" if "--var" in w else ""): out for w, out in outputs}
+    assert "AGREE" in by["glpipe watch"] and "CPU model of the shaders in use" in by["glpipe watch"]
+    lam = re.findall(r"= lambert +float +([0-9.e-]+)", by["glpipe probe"])
+    assert lam and all(float(v) * 4 == int(float(v) * 4) for v in lam), by["glpipe probe"]   # the bands
+    assert (tmp_path / "lambert.png").is_file()
+    assert "AGREE" in by["glpipe check"]
+    assert (tmp_path / "golden" / "test_toon.png").is_file()
+
+
+def test_watch_says_where_gl_and_the_model_differ():
+    from glpipe.testing.comparison import compare_arrays
+    from glpipe.tools.watch import where_differ
+    a = np.zeros((20, 30, 4), np.uint8)
+    a[..., 3] = 255
+    b = a.copy()
+    b[5:8, 10:14, 0] = 9
+    b[6, 12, 0] = 40
+    msg = where_differ(compare_arrays(a, b), "s.toml")
+    assert "12 pixels differ in x 10..13, y 5..7 (row 0 = top), the most at x=12, y=6" in msg
+    assert "glpipe probe s.toml --pixel 12,6" in msg
+    assert where_differ(compare_arrays(a, a)) == ""
