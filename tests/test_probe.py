@@ -224,3 +224,34 @@ def test_watch_says_where_gl_and_the_model_differ():
     assert "12 pixels differ in x 10..13, y 5..7 (row 0 = top), the most at x=12, y=6" in msg
     assert "glpipe probe s.toml --pixel 12,6" in msg
     assert where_differ(compare_arrays(a, a)) == ""
+
+
+def test_discarding_shader_probes_the_fragment_behind_the_cut(tmp_path):
+    # a cut-out: the sphere's nearer fragments are discarded in stripes, so the depth test's
+    # winner there is the cube behind it, or the sphere's own inside (a closed mesh: culled)
+    from glpipe.gl.shaders import packaged_shader_dir
+    d = tmp_path / "cut"
+    shutil.copytree(packaged_shader_dir(), d)
+    frag = d / "phong.frag"
+    end = "#ifdef PASSES\n    f_object_id"
+    text = frag.read_text()
+    assert text.count(end) == 1
+    frag.write_text(text.replace(end, "    if (fract(pos_eye.x * 3.0) < 0.3)\n        discard;\n" + end))
+    scene = glpipe.load_scene(EXAMPLES / "interpenetrating.toml")
+    from glpipe.tools.probe import probe_variable
+    size = 96
+    values = probe_variable(scene, "f_color", size, size, shaders=d)
+    ref = glpipe.render(scene, size, size, backend="reference", shaders=d)
+    drawn = ref.color[..., 3] > 0
+    assert np.array_equal(np.isfinite(values[..., 0]), drawn)
+    rgb = np.rint(np.clip(values[drawn][:, :3], 0, 1) * np.float32(255)).astype(np.uint8)
+    assert np.array_equal(rgb, ref.color[drawn][:, :3])
+    pos = probe_variable(scene, "pos_eye", size, size, shaders=d)
+    kept = pos[drawn][:, 0]
+    kept = kept[np.isfinite(kept)]      # the cube's pixels: Gouraud, no pos_eye
+    assert len(kept) > 100
+    frac = kept * np.float32(3) - np.floor(kept * np.float32(3))
+    assert (frac >= np.float32(0.3)).all()          # no winner is a discarded fragment
+    ys, xs = np.nonzero(drawn)
+    r = glpipe.probe(scene, int(xs[len(xs) // 2]), int(ys[len(ys) // 2]), size, size, shaders=d)
+    assert np.array_equal(r.color.view(np.uint32), r.model_color.view(np.uint32))
