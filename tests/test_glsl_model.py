@@ -381,14 +381,16 @@ def test_compile_error_names_the_included_file_and_line(tmp_path):
 
 
 def test_unsupported_construct_names_file_line_and_construct(tmp_path):
-    d = tmp_path / "derivs"
+    # (derivatives were the construct here until the model ran them: tests/test_glsl_derivatives.py)
+    d = tmp_path / "offsets"
     shutil.copytree(STOCK, d)
     p = d / "phong.frag"
-    text = p.read_text().replace(_PHONG_END, _PHONG_END + "    f_color.rgb += vec3(dFdx(pos_eye.x));\n", 1)
+    edit = "    f_color.rgb += textureOffset(u_tex_color, pos_eye.xy, ivec2(1, 0)).rgb;"
+    text = p.read_text().replace(_PHONG_END, _PHONG_END + edit + "\n", 1)
     p.write_text(text)
-    line = text.split("\n").index("    f_color.rgb += vec3(dFdx(pos_eye.x));") + 1
+    line = text.split("\n").index(edit) + 1
     msg = _reference_error(d)
-    assert f"{p}:{line}:" in msg and "derivatives" in msg and "not supported" in msg
+    assert f"{p}:{line}:" in msg and "offsets or gradients" in msg and "not supported" in msg
 
 
 def test_check_with_edited_shaders_compares_gl_with_their_cpu_model(tmp_path, capsys, gl_context):

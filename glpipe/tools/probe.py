@@ -25,7 +25,7 @@ from glpipe.gl.programs import uniform_values
 from glpipe.reference import depth, output
 from glpipe.reference.glsl import program_model
 from glpipe.reference.glsl.execute import Machine
-from glpipe.reference.glsl.program import Stage
+from glpipe.reference.glsl.program import Stage, quad_lanes
 from glpipe.reference.interpolate import interpolate
 from glpipe.reference.render import FrameBuffer, draw_object
 from glpipe.scene.prepare import prepare, texture_slots
@@ -110,8 +110,8 @@ class Trace:
     intermediate result of a one-lane run; or, with ``only``, the last value stored to
     variables of that name on every lane (``final``, ``assigned``)."""
 
-    def __init__(self, module, lines, only: str | None = None):
-        self.m, self.lines, self.only = module, lines, only
+    def __init__(self, module, lines, only: str | None = None, lane: int = 0):
+        self.m, self.lines, self.only, self.lane = module, lines, only, lane
         self.rows: list[Row] = []
         self.expr: dict = {}            # result id -> expression text
         self.named: dict = {}           # pointer id -> the named pointer it points into
@@ -151,10 +151,11 @@ class Trace:
             self.final = v.copy() if self.final is None else np.where(mask, v, self.final)
             self.assigned = mask.copy() if self.assigned is None else (self.assigned | mask)
             return
-        if not mask[0]:
+        if not mask[self.lane]:
             return
         tid = self.m.pointee(self._ptr_type(named))
-        self.rows.append(Row("local", name, type_name(self.m, tid), _lane(machine.load(named)), self._where(ins)))
+        self.rows.append(Row("local", name, type_name(self.m, tid), _lane(machine.load(named), self.lane),
+                             self._where(ins)))
 
     def _ptr_type(self, pid):
         if pid in self.m.variables:
@@ -174,12 +175,12 @@ class Trace:
             self.expr[ins.result] = self.m.names.get(ins.result, f"%{ins.result}")
             return
         self.expr[ins.result] = self._describe(ins)
-        if self.only is not None or op in _MOVES or v is None or not mask[0]:
+        if self.only is not None or op in _MOVES or v is None or not mask[self.lane]:
             return
         if isinstance(v, tuple):
             return
-        self.rows.append(Row("value", self.expr[ins.result], type_name(self.m, ins.type_id), _lane(v),
-                             self._where(ins)))
+        self.rows.append(Row("value", self.expr[ins.result], type_name(self.m, ins.type_id),
+                             _lane(v, self.lane), self._where(ins)))
 
     def _chain_text(self, o) -> str:
         text = self._text(o[0])
@@ -304,12 +305,18 @@ def _debug_stage(model):
 
 
 def _run_debug(rec, stage, outs, window, values, front, tri, x, y, only=None):
+    """The unoptimised fragment shader on fragments (tri, x, y) (on their whole 2x2 quads when it
+    takes derivatives, as the render does) -> (trace, inputs, outputs, pick: each fragment's lane)."""
+    if stage.derivatives:
+        tri, x, y, pick = quad_lanes(tri, x, y)
+    else:
+        pick = np.arange(len(tri))
     inputs = rec.model.fragment_inputs(outs, window, values, front, tri, x, y, stage=stage)
     uvals = uniform_values(rec.prep, rec.draw, rec.slots)
-    trace = Trace(stage.module, stage.lines, only)
+    trace = Trace(stage.module, stage.lines, only, lane=int(pick[0]))
     machine = Machine(stage.module, stage.lines, str(stage.file), calls=True, trace=trace)
     res = machine.run(inputs, stage.uniforms(uvals), stage.samplers(uvals, rec.slots), len(tri))
-    return trace, inputs, res, machine
+    return trace, inputs, res, pick
 
 
 def _render(scene, width, height, shaders, pixel, variable=None):
@@ -431,17 +438,18 @@ def probe(scene, x: int, y: int, width: int | None = None, height: int | None = 
     rec = win.recorder
     stage = _debug_stage(rec.model)
     one = np.zeros(1, np.intp)
-    trace, inputs, res, _ = _run_debug(rec, stage, rec.outs, win.window, win.values, win.front, one,
-                                       np.array([win.x]), np.array([win.y]))
+    trace, inputs, res, pick = _run_debug(rec, stage, rec.outs, win.window, win.values, win.front, one,
+                                          np.array([win.x]), np.array([win.y]))
+    lane = int(pick[0])
     m = stage.module
     rows = []
     for vid, value in inputs.items():
         name = m.builtin(vid)
         name = f"gl_{name}" if name else m.name(vid)
-        rows.append(Row("input", name, type_name(m, m.pointee(m.variables[vid][0])), _lane(value)))
+        rows.append(Row("input", name, type_name(m, m.pointee(m.variables[vid][0])), _lane(value, lane)))
     rows += trace.rows
     frag_out = stage.vars.get(("Output", rec.model.fs.module.name(rec.model.frag_out)))
-    color = np.asarray(_lane(res[frag_out]), F32) if frag_out is not None else np.zeros(4, F32)
+    color = np.asarray(_lane(res[frag_out], lane), F32) if frag_out is not None else np.zeros(4, F32)
     return ProbeResult(x, y, win.draw_index, _face(rec, win), bool(win.front[0]),
                        float(depth.to_window_depth(np.array([win.zq]))[0]), color, str(stage.file), rows,
                        _corners(rec, win), win.rgba)
@@ -497,15 +505,18 @@ class _Variable:
         stage = self.stages.get(id(rec.model))
         if stage is None:
             stage = self.stages[id(rec.model)] = _debug_stage(rec.model)
-        trace, inputs, _, _ = _run_debug(rec, stage, outs, window, values, front, tri, x, y, only=self.name)
+        trace, inputs, _, pick = _run_debug(rec, stage, outs, window, values, front, tri, x, y, only=self.name)
         n = len(tri)
         val, assigned = trace.final, trace.assigned
         if val is None:
             vid = stage.vars.get(("Input", self.name))
             if vid is not None:
-                val, assigned = np.broadcast_to(inputs[vid], np.shape(inputs[vid])[:-1] + (n,)), np.ones(n, bool)
+                lanes = int(pick[-1]) + 1 if n else 0
+                val = np.broadcast_to(inputs[vid], np.shape(inputs[vid])[:-1] + (max(lanes, 1),))
+                assigned = np.ones(val.shape[-1], bool)
         if val is None:
             return
+        val, assigned = np.asarray(val)[..., pick], assigned[pick]
         self.found_name = True
         val = np.asarray(val)
         val = val.reshape(-1, n).astype(F32)

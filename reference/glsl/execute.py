@@ -476,9 +476,10 @@ class Machine:
             return np.array([[w], [h]], np.int32)
         if op == "Undef":
             return self.zero(ins.type_id, 1)
-        if op in ("DPdx", "DPdy", "Fwidth", "DPdxFine", "DPdyFine", "FwidthFine", "DPdxCoarse",
-                  "DPdyCoarse", "FwidthCoarse"):
-            raise Unsupported("derivatives (dFdx, dFdy, fwidth)")
+        if op in _DERIVATIVES:
+            if self.n % 4:
+                raise Unsupported("derivatives (dFdx, dFdy, fwidth) outside a fragment shader's 2x2 quads")
+            return _DERIVATIVES[op](V[o[0]])
         raise Unsupported("")
 
     def _convert(self, op, type_id, x):
@@ -662,6 +663,45 @@ _OPS = {
     "BitwiseOr": np.bitwise_or, "BitwiseXor": np.bitwise_xor, "BitwiseAnd": np.bitwise_and,
     "Not": np.invert,
 }
+
+
+# ---------------------------------------------------------------------- derivatives
+# The fragment stage runs derivative-taking shaders on whole 2x2 quads (``ProgramModel.fragment``:
+# helper lanes at the pixels of the quad the triangle does not cover, its plane equations
+# extrapolated), four consecutive lanes per quad in lp_bld_quad.h's order: 0 top-left,
+# 1 top-right, 2 bottom-left, 3 bottom-right, where llvmpipe's "top" row is the smaller y of
+# its framebuffer, which for glpipe's FBO is GL's window y (no flip: Mesa flips only
+# window-system buffers), so lanes 0, 1 are at even y and 2, 3 at y + 1. llvmpipe turns
+# dFdx, dFdy and their Fine and Coarse forms alike into lp_build_ddx / lp_build_ddy (gallivm
+# lp_bld_nir.c), which subtract per row and per column of the quad (lp_bld_quad.c:
+# swizzle_left/right = TL TL BL BL / TR TR BR BR, swizzle_top/bottom = TL TR TL TR / BL BR BL BR);
+# fwidth is |dFdx| + |dFdy| (glsl_to_nir). A value the same on every lane has derivative 0.
+def _quads(v):
+    return v.reshape(v.shape[:-1] + (-1, 2, 2))          # (..., quad, row, column)
+
+
+def _ddx(v):
+    if v.shape[-1] == 1:
+        return ftz(v - v)
+    q = _quads(v)
+    d = q[..., 1:2] - q[..., 0:1]                         # right - left, per row
+    return ftz(np.broadcast_to(d, q.shape).reshape(v.shape))
+
+
+def _ddy(v):
+    if v.shape[-1] == 1:
+        return ftz(v - v)
+    q = _quads(v)
+    d = q[..., 1:2, :] - q[..., 0:1, :]                   # bottom (y + 1) - top (y), per column
+    return ftz(np.broadcast_to(d, q.shape).reshape(v.shape))
+
+
+def _fwidth(v):
+    return ftz(np.abs(_ddx(v)) + np.abs(_ddy(v)))
+
+
+_DERIVATIVES = {"DPdx": _ddx, "DPdxFine": _ddx, "DPdxCoarse": _ddx, "DPdy": _ddy, "DPdyFine": _ddy,
+                "DPdyCoarse": _ddy, "Fwidth": _fwidth, "FwidthFine": _fwidth, "FwidthCoarse": _fwidth}
 
 
 # ---------------------------------------------------------------------- GLSL.std.450

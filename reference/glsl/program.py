@@ -34,6 +34,9 @@ class Stage:
         self.module, self.lines = module, lines
         # a Machine holds one run's state: a fresh one per run keeps renders in threads apart
         self.discards = Machine(module, lines, str(source.files[0]), calls=not optimise).discards
+        # dFdx/dFdy/fwidth: the fragment stage then runs whole 2x2 quads (execute._ddx)
+        self.derivatives = any(ins.op.startswith(("DPd", "Fwidth")) for f in module.functions.values()
+                               for b in f.blocks.values() for ins in b.body)
         self.file = source.files[0]
         self.vars = {}          # (storage, name or builtin) -> variable id
         for vid, (ptype, storage) in module.variables.items():
@@ -226,12 +229,15 @@ class ProgramModel:
         """-> (rgba (n, 4) float32, killed (n,) bool) for fragments (tri, x, y)."""
         n = len(tri)
         st = self.fs
-        inputs = self.fragment_inputs(outs, window, values, front, tri, x, y)
+        tri4, x4, y4, pick = quad_lanes(tri, x, y) if st.derivatives else (tri, x, y, None)
+        inputs = self.fragment_inputs(outs, window, values, front, tri4, x4, y4)
         uvals = uniform_values(prep, draw, slots)
-        res, killed = st.run(inputs, st.uniforms(uvals), st.samplers(uvals, slots), n)
+        res, killed = st.run(inputs, st.uniforms(uvals), st.samplers(uvals, slots), len(tri4))
         c = res[self.frag_out]
         comps = c.shape[0] if c.ndim == 2 else 1
-        c = np.broadcast_to(c.reshape(comps, -1), (comps, n))
+        c = np.broadcast_to(c.reshape(comps, -1), (comps, len(tri4)))
+        if pick is not None:
+            c, killed = c[:, pick], killed[pick]
         rgba = np.zeros((n, 4), F32)
         rgba[:, 3] = 1
         rgba[:, :min(comps, 4)] = c[:4].T
@@ -274,6 +280,18 @@ class ProgramModel:
                 raise ShaderError(f"{st.lines.where(st.module.line_of.get(vid))}: the built-in input "
                                   f"gl_{b} is not supported by the reference's CPU model")
         return inputs
+
+
+def quad_lanes(tri, x, y):
+    """Fragments (tri, x, y) -> the lanes of their 2x2 quads (each fragment's own quad, four
+    lanes in execute._ddx's order, the others helper invocations of the same triangle) and, per
+    fragment, the index of its own lane: (tri4, x4, y4, pick)."""
+    n = len(tri)
+    x0, y0 = x - (x & 1), y - (y & 1)
+    dx = np.tile(np.array([0, 1, 0, 1], x0.dtype), n)
+    dy = np.tile(np.array([0, 0, 1, 1], y0.dtype), n)
+    pick = 4 * np.arange(n) + (x & 1) + 2 * (y & 1)
+    return np.repeat(tri, 4), np.repeat(x0, 4) + dx, np.repeat(y0, 4) + dy, pick
 
 
 _models: dict = {}
