@@ -255,3 +255,14 @@ def test_discarding_shader_probes_the_fragment_behind_the_cut(tmp_path):
     ys, xs = np.nonzero(drawn)
     r = glpipe.probe(scene, int(xs[len(xs) // 2]), int(ys[len(ys) // 2]), size, size, shaders=d)
     assert np.array_equal(r.color.view(np.uint32), r.model_color.view(np.uint32))
+
+
+def test_probe_usage_errors(tmp_path, capsys):
+    scene = str(EXAMPLES / "red_in_green.toml")
+    assert cli.main(["probe", scene]) == 2                                   # neither --pixel nor --var
+    assert cli.main(["probe", scene, "--var", "lambert"]) == 2               # --var without -o
+    assert cli.main(["probe", scene, "--var", "lambert", "-o", str(tmp_path / "v.png"), "--npy"]) == 2
+    assert cli.main(["probe", scene, "--pixel", "500,3"]) == 2               # outside the image
+    err = capsys.readouterr().err
+    assert "name the output v.npy" in err and "outside the 384x384 image" in err
+    assert not (tmp_path / "v.png").exists()

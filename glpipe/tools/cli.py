@@ -289,8 +289,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     def shaders_opt(sp):
         sp.add_argument("--shaders", metavar="DIR", help="use the GLSL files in DIR (default: "
-                        "$GLPIPE_SHADERS or the shipped ones; GL only, the reference does not "
-                        "follow edited shaders)")
+                        "$GLPIPE_SHADERS or the shipped ones); the reference then runs their CPU model")
 
     r = add("render", help="render a scene file (or a mesh file) to a PNG",
             description="Render a scene file to a PNG; or a mesh file (.obj, .ply, .stl, .off, .glb, "

@@ -638,6 +638,9 @@ def cmd_probe(args) -> int:
         raise UsageError("probe --var NAME: give -o FILE (an image, or .npy with --npy)")
     if args.var is None and (args.output is not None or args.npy):
         raise UsageError("probe: -o and --npy go with --var NAME")
+    if args.npy and Path(args.output).suffix.lower() != ".npy":
+        raise UsageError(f"probe --npy writes NumPy's .npy format: name the output {Path(args.output).stem}.npy "
+                         f"(got {args.output}), or drop --npy for an image")
     scene = glpipe.load_scene(args.scene)
     w, h = args.size or (None, None)
     if args.var is None:
