@@ -183,15 +183,8 @@ class Trace:
                              _lane(v, self.lane), self._where(ins)))
 
     def _chain_text(self, o) -> str:
-        text = self._text(o[0])
-        base_t = None
-        for i in o[1:]:
-            if i in self.m.constants:
-                text += f"[{_const_text(self.m, i)}]"
-            else:
-                text += f"[{self._text(i)}]"
-        del base_t
-        return text
+        # member indices show as [k] too: SPIR-V's access chains index structs by number
+        return self._text(o[0]) + "".join(f"[{self._text(i)}]" for i in o[1:])
 
     def _describe(self, ins) -> str:
         op, o = ins.op, ins.operands
@@ -495,7 +488,7 @@ def _face(rec, win):
 
 # ---------------------------------------------------------------------- one variable, every pixel
 class _Variable:
-    def __init__(self, name, n_pixels, width):
+    def __init__(self, name, width):
         self.name, self.width = name, width
         self.parts = []             # (pixel, zq, killed, packed, value (C, n), assigned, order)
         self.stages = {}
@@ -532,7 +525,7 @@ def probe_variable(scene, name: str, width: int | None = None, height: int | Non
     where no fragment was drawn or the variable was not assigned."""
     prep0 = prepare(scene, width, height, True)
     W, H = prep0.width, prep0.height
-    var = _Variable(name, W * H, W)
+    var = _Variable(name, W)
     prep, fb, _ = _render(scene, width, height, shaders, None, var)
     if not var.found_name:
         raise UsageError(f"--var {name}: no fragment shader variable or input of that name was assigned in "
