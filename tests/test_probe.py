@@ -266,3 +266,26 @@ def test_probe_usage_errors(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "name the output v.npy" in err and "outside the 384x384 image" in err
     assert not (tmp_path / "v.png").exists()
+
+
+def test_watch_line_says_where_gl_differs_from_the_model(tmp_path, monkeypatch, gl_context):
+    import io
+    from glpipe.gl.shaders import packaged_shader_dir
+    from glpipe.tools.watch import Watcher
+    real = glpipe.render
+
+    def gl_off_by_ten(scene, *a, backend="gl", **kw):
+        frame = real(scene, *a, backend=backend, **kw)
+        if backend != "reference":          # a GL image really different from the model's
+            color = frame.color.copy()
+            color[10:12, 20:23, 1] = np.minimum(color[10:12, 20:23, 1].astype(int) + 10, 255).astype(np.uint8)
+            frame = dataclasses.replace(frame, color=color)
+        return frame
+    monkeypatch.setattr(glpipe, "render", gl_off_by_ten)
+    out = io.StringIO()
+    w = Watcher(EXAMPLES / "red_in_green.toml", tmp_path / "w.png", size=(48, 32),
+                shaders=packaged_shader_dir(), out=out, err=io.StringIO())
+    assert w.render()
+    line = out.getvalue()
+    assert "DIFFER" in line and "(reference: the CPU model of the shaders in use)" in line, line
+    assert "in x 20..22, y 10..11 (row 0 = top)" in line and "--pixel 20,10" in line, line
