@@ -22,7 +22,7 @@ from glpipe.errors import GlpipeError, UsageError
 from glpipe.formats.files import (beside_paths, check_output, copy_file, image_format, refuse_inputs,
                                   save_frame_set, save_image)
 from glpipe.formats.inputs import open_input
-from glpipe.tools import batch, doctor, gallery, progress, watch
+from glpipe.tools import batch, doctor, gallery, probe, progress, watch
 
 DESCRIPTION = ("Render scene files with GLSL on headless OpenGL and with the NumPy reference, "
                "and compare them pixel by pixel.")
@@ -302,8 +302,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     def shaders_opt(sp):
         sp.add_argument("--shaders", metavar="DIR", help="use the GLSL files in DIR (default: "
-                        "$GLPIPE_SHADERS or the shipped ones; GL only, the reference does not "
-                        "follow edited shaders)")
+                        "$GLPIPE_SHADERS or the shipped ones); the reference then runs their CPU model")
 
     r = add("render", help="render a scene file (or a mesh file) to a PNG",
             description="Render a scene file to a PNG; or a mesh file (.obj, .ply, .stl, .off, .glb, "
@@ -365,6 +364,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     batch.add_parser(sub, _size, shaders_opt, parents=[debug], output_dir=output_dir, jobs_type=_jobs)
     watch.add_parser(sub, _size, shaders_opt, parents=[debug], output_file=output_file)
+    probe.add_parser(sub, _size, parents=[debug], output_file=output_file)
 
     i = add("info", help="print glpipe's version and the GL backend, renderer and version",
             description="Print glpipe's version and the GL backend, renderer and version in use.")

@@ -111,8 +111,12 @@ class Machine:
     (Output variable id -> value), ``killed`` ((N,) bool, lanes that executed discard).
     """
 
-    def __init__(self, module, lines, stage_file: str):
+    def __init__(self, module, lines, stage_file: str, calls: bool = False, trace=None):
+        """calls: run OpFunctionCall (the probe's unoptimised module, whose functions keep their
+        locals' OpNames); trace: a ``Trace`` recording named stores and intermediate results."""
         self.m = module
+        self.trace = trace
+        self._ret = None
         self.lines = lines
         self.file = stage_file
         self.consts: dict = {}
@@ -124,7 +128,7 @@ class Machine:
         for f in module.functions.values():
             for b in f.blocks.values():
                 for ins in b.body:
-                    if ins.op == "FunctionCall":
+                    if ins.op == "FunctionCall" and not calls:
                         self._fail(ins, "a function call the optimiser could not inline (recursion?)")
         self.fn = fn
         self.discards = any(b.terminator is not None and b.terminator.op in ("Kill", "TerminateInvocation")
@@ -302,6 +306,8 @@ class Machine:
                     self._walk(target, merge)
             return merge
         if op in ("Return", "ReturnValue"):
+            if op == "ReturnValue" and self._ret is not None:
+                self._ret[0] = _where(mask, self.vals[t.operands[0]], self._ret[0])
             return None
         if op in ("Kill", "TerminateInvocation"):
             self.killed |= mask
@@ -320,16 +326,41 @@ class Machine:
                     v = self._phi(ins, got)
                 elif ins.op == "Store":
                     self._store(ins.operands[0], vals[ins.operands[1]], None if full else mask)
+                    if self.trace is not None:
+                        self.trace.store(self, ins, mask)
                     continue
+                elif ins.op == "FunctionCall":
+                    v = self._call(ins, mask)
                 else:
                     v = self._exec(ins, mask)
             except (Unsupported, KeyError, IndexError) as e:
                 self._fail(ins, f"Op{ins.op}" + (f" ({e})" if isinstance(e, Unsupported) and str(e) else ""))
             if ins.result is None:
                 continue
-            if merge_old and ins.result in vals and not isinstance(v, tuple):
+            if merge_old and ins.result in vals and not isinstance(v, tuple) and v is not None:
                 v = _where(mask, v, vals[ins.result])
             vals[ins.result] = v
+            if self.trace is not None:
+                self.trace.value(self, ins, v, mask)
+
+    def _call(self, ins, mask):
+        """OpFunctionCall on ``mask`` lanes: the callee's CFG walked like the entry point's, its
+        parameters bound to the arguments (glslang passes every parameter as a pointer to a
+        Function variable, so out/inout write through), ReturnValue gathered per lane."""
+        fn = self.m.functions[ins.operands[0]]
+        for param, arg in zip(fn.params, ins.operands[1:]):
+            self.vals[param] = self.vals[arg]
+        saved = (self.fn, self.loops, self._ret)
+        t = self.m.types[ins.type_id]
+        self._ret = None if t.kind == "void" else [self.zero(ins.type_id, 1)]
+        self.fn, self.loops = fn, []
+        self.edges[fn.entry] = [(None, mask)]
+        self._walk(fn.entry, None)
+        for label in fn.blocks:
+            self.edges.pop(label, None)
+        ret = self._ret
+        self.fn, self.loops, self._ret = saved
+        return None if ret is None else ret[0]
 
     def _phi(self, ins, got):
         pairs = dict(zip(ins.operands[1::2], ins.operands[0::2]))     # parent -> value id
@@ -357,6 +388,10 @@ class Machine:
     def _load(self, pid):
         root, path = self._pointer(pid)
         return _get(self.mem[root], path)
+
+    def load(self, pid):
+        """The value a pointer (a variable, a parameter, an access chain) points at, now."""
+        return self._load(pid)
 
     def _store(self, pid, value, mask):
         root, path = self._pointer(pid)
@@ -441,9 +476,10 @@ class Machine:
             return np.array([[w], [h]], np.int32)
         if op == "Undef":
             return self.zero(ins.type_id, 1)
-        if op in ("DPdx", "DPdy", "Fwidth", "DPdxFine", "DPdyFine", "FwidthFine", "DPdxCoarse",
-                  "DPdyCoarse", "FwidthCoarse"):
-            raise Unsupported("derivatives (dFdx, dFdy, fwidth)")
+        if op in _DERIVATIVES:
+            if self.n % 4:
+                raise Unsupported("derivatives (dFdx, dFdy, fwidth) outside a fragment shader's 2x2 quads")
+            return _DERIVATIVES[op](V[o[0]])
         raise Unsupported("")
 
     def _convert(self, op, type_id, x):
@@ -627,6 +663,45 @@ _OPS = {
     "BitwiseOr": np.bitwise_or, "BitwiseXor": np.bitwise_xor, "BitwiseAnd": np.bitwise_and,
     "Not": np.invert,
 }
+
+
+# ---------------------------------------------------------------------- derivatives
+# The fragment stage runs derivative-taking shaders on whole 2x2 quads (``ProgramModel.fragment``:
+# helper lanes at the pixels of the quad the triangle does not cover, its plane equations
+# extrapolated), four consecutive lanes per quad in lp_bld_quad.h's order: 0 top-left,
+# 1 top-right, 2 bottom-left, 3 bottom-right, where llvmpipe's "top" row is the smaller y of
+# its framebuffer, which for glpipe's FBO is GL's window y (no flip: Mesa flips only
+# window-system buffers), so lanes 0, 1 are at even y and 2, 3 at y + 1. llvmpipe turns
+# dFdx, dFdy and their Fine and Coarse forms alike into lp_build_ddx / lp_build_ddy (gallivm
+# lp_bld_nir.c), which subtract per row and per column of the quad (lp_bld_quad.c:
+# swizzle_left/right = TL TL BL BL / TR TR BR BR, swizzle_top/bottom = TL TR TL TR / BL BR BL BR);
+# fwidth is |dFdx| + |dFdy| (glsl_to_nir). A value the same on every lane has derivative 0.
+def _quads(v):
+    return v.reshape(v.shape[:-1] + (-1, 2, 2))          # (..., quad, row, column)
+
+
+def _ddx(v):
+    if v.shape[-1] == 1:
+        return ftz(v - v)
+    q = _quads(v)
+    d = q[..., 1:2] - q[..., 0:1]                         # right - left, per row
+    return ftz(np.broadcast_to(d, q.shape).reshape(v.shape))
+
+
+def _ddy(v):
+    if v.shape[-1] == 1:
+        return ftz(v - v)
+    q = _quads(v)
+    d = q[..., 1:2, :] - q[..., 0:1, :]                   # bottom (y + 1) - top (y), per column
+    return ftz(np.broadcast_to(d, q.shape).reshape(v.shape))
+
+
+def _fwidth(v):
+    return ftz(np.abs(_ddx(v)) + np.abs(_ddy(v)))
+
+
+_DERIVATIVES = {"DPdx": _ddx, "DPdxFine": _ddx, "DPdxCoarse": _ddx, "DPdy": _ddy, "DPdyFine": _ddy,
+                "DPdyCoarse": _ddy, "Fwidth": _fwidth, "FwidthFine": _fwidth, "FwidthCoarse": _fwidth}
 
 
 # ---------------------------------------------------------------------- GLSL.std.450

@@ -29,11 +29,14 @@ _DEFAULT_ATTRIBUTE = np.array([0, 0, 0, 1], F32)
 
 
 class Stage:
-    def __init__(self, source, stage: str):
-        module, lines = compile_stage(source, stage)
+    def __init__(self, source, stage: str, optimise: bool = True):
+        module, lines = compile_stage(source, stage, optimise)
         self.module, self.lines = module, lines
         # a Machine holds one run's state: a fresh one per run keeps renders in threads apart
-        self.discards = Machine(module, lines, str(source.files[0])).discards
+        self.discards = Machine(module, lines, str(source.files[0]), calls=not optimise).discards
+        # dFdx/dFdy/fwidth: the fragment stage then runs whole 2x2 quads (execute._ddx)
+        self.derivatives = any(ins.op.startswith(("DPd", "Fwidth")) for f in module.functions.values()
+                               for b in f.blocks.values() for ins in b.body)
         self.file = source.files[0]
         self.vars = {}          # (storage, name or builtin) -> variable id
         for vid, (ptype, storage) in module.variables.items():
@@ -118,6 +121,7 @@ class ProgramModel:
     """The CPU model of the program glpipe would build for an object."""
 
     def __init__(self, vs_source, fs_source):
+        self.sources = (vs_source, fs_source)      # the probe compiles them unoptimised
         self.vs = Stage(vs_source, "vertex")
         self.fs = Stage(fs_source, "fragment")
         self.discards = self.fs.discards
@@ -224,21 +228,48 @@ class ProgramModel:
     def fragment(self, draw, prep, outs, slots, window, values, front, tri, x, y):
         """-> (rgba (n, 4) float32, killed (n,) bool) for fragments (tri, x, y)."""
         n = len(tri)
+        st = self.fs
+        tri4, x4, y4, pick = quad_lanes(tri, x, y) if st.derivatives else (tri, x, y, None)
+        inputs = self.fragment_inputs(outs, window, values, front, tri4, x4, y4)
+        uvals = uniform_values(prep, draw, slots)
+        res, killed = st.run(inputs, st.uniforms(uvals), st.samplers(uvals, slots), len(tri4))
+        c = res[self.frag_out]
+        comps = c.shape[0] if c.ndim == 2 else 1
+        c = np.broadcast_to(c.reshape(comps, -1), (comps, len(tri4)))
+        if pick is not None:
+            c, killed = c[:, pick], killed[pick]
+        rgba = np.zeros((n, 4), F32)
+        rgba[:, 3] = 1
+        rgba[:, :min(comps, 4)] = c[:4].T
+        return rgba, killed
+
+    def fragment_inputs(self, outs, window, values, front, tri, x, y, stage=None) -> dict:
+        """The fragment shader's inputs (Input variable id -> value) for fragments (tri, x, y):
+        the varyings interpolated as declared, gl_FragCoord, gl_FrontFacing. ``stage``: another
+        compilation of the same fragment shader (the probe's unoptimised one), whose variables
+        have other ids: its inputs are matched by name."""
+        n = len(tri)
         v = np.empty((n, values.shape[2]), F32, order="F")
         smooth = ~outs.flat
         if smooth.any():
             v[:, smooth] = interpolate(window, values[:, :, smooth], tri, x, y)
         if outs.flat.any():
             v[:, outs.flat] = values[tri, 0][:, outs.flat]      # corner 0 is the provoking vertex
-        st = self.fs
+        st = self.fs if stage is None else stage
         inputs = {}
         for name, vid, _, comps, _ in self.varyings:
+            if stage is not None:
+                vid = stage.vars[("Input", name)]
             col = v[:, outs.columns[name]].T
             inputs[vid] = np.ascontiguousarray(col) if comps else np.ascontiguousarray(col[0])
         for vid, (ptype, storage) in st.module.variables.items():
             if storage != "Input":
                 continue
             b = st.module.builtin(vid)
+            if b is None and vid not in inputs:
+                # declared, unused, so the optimised module dropped it: GL's default for it
+                t = st.module.types[st.type_of(vid)]
+                inputs[vid] = np.zeros((t.n, 1) if t.kind == "vector" else 1, F32)
             if b == "FrontFacing":
                 inputs[vid] = front[tri]
             elif b == "FragCoord":
@@ -248,15 +279,19 @@ class ProgramModel:
             elif b is not None:
                 raise ShaderError(f"{st.lines.where(st.module.line_of.get(vid))}: the built-in input "
                                   f"gl_{b} is not supported by the reference's CPU model")
-        uvals = uniform_values(prep, draw, slots)
-        res, killed = st.run(inputs, st.uniforms(uvals), st.samplers(uvals, slots), n)
-        c = res[self.frag_out]
-        comps = c.shape[0] if c.ndim == 2 else 1
-        c = np.broadcast_to(c.reshape(comps, -1), (comps, n))
-        rgba = np.zeros((n, 4), F32)
-        rgba[:, 3] = 1
-        rgba[:, :min(comps, 4)] = c[:4].T
-        return rgba, killed
+        return inputs
+
+
+def quad_lanes(tri, x, y):
+    """Fragments (tri, x, y) -> the lanes of their 2x2 quads (each fragment's own quad, four
+    lanes in execute._ddx's order, the others helper invocations of the same triangle) and, per
+    fragment, the index of its own lane: (tri4, x4, y4, pick)."""
+    n = len(tri)
+    x0, y0 = x - (x & 1), y - (y & 1)
+    dx = np.tile(np.array([0, 1, 0, 1], x0.dtype), n)
+    dy = np.tile(np.array([0, 0, 1, 1], y0.dtype), n)
+    pick = 4 * np.arange(n) + (x & 1) + 2 * (y & 1)
+    return np.repeat(tri, 4), np.repeat(x0, 4) + dx, np.repeat(y0, 4) + dy, pick
 
 
 _models: dict = {}
