@@ -601,8 +601,14 @@ def test_load_obj_fuzz():
             return
         parts = check_obj_model(model)
         if render == 0:
-            render_sanely(Scene(objects=[Object(m, cull="none") for m, _ in parts],
-                                lights=[Light(position=(1, 2, 3))]))
+            # a mesh may load and still be refused as an object (its reach beyond the 2^61
+            # the float32 lighting carries): a SceneError saying so, never anything else
+            scene, err = attempt(lambda: Scene(objects=[Object(m, cull="none") for m, _ in parts],
+                                               lights=[Light(position=(1, 2, 3))]))
+            if err is None:
+                render_sanely(scene)
+            else:
+                assert isinstance(err, SceneError) and "2^61" in str(err), err
 
     prop()
     count.report()
