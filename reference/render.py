@@ -17,8 +17,8 @@ from glpipe.scene.geometry import vertex_input
 from glpipe.scene.prepare import DrawCall, Prepared, prepare, texture_slots
 from glpipe.scene.model import Scene, check_samples
 
-from . import clip, depth, msaa, output, passes as passes_mod, rasterize, shade, transform
-from .interpolate import interpolate
+from . import clip, depth, msaa, output, parallel, passes as passes_mod, rasterize, shade, transform
+from .interpolate import evaluate, plane_setup
 
 F32 = np.float32
 RENDERER = "glpipe reference (NumPy)"
@@ -257,26 +257,65 @@ def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base
     for lo, hi, frags in rasterize.coverage_chunks(tris, FRAGMENTS_PER_CHUNK):
         t = _lap(timings, "rasterize", t)
         win_p = win[lo:hi]
-        z = interpolate(win_p, win_p[:, :, 2:3], frags.tri, frags.x, frags.y, perspective=False)[:, 0]
-        pixel = frags.y * fb.width + frags.x
-        order = np.take(order_tri[lo:hi], frags.tri)
-        visible = depth.resolve(pixel, depth.quantize(z), order, fb.zbuf, draw.obj.depth_func,
-                                scratch=fb.depth_keys)
-        del z, order
+        zq, pixel, order = depth_inputs(win_p, frags, order_tri[lo:hi], fb.width)
+        visible = depth.resolve(pixel, zq, order, fb.zbuf, draw.obj.depth_func, scratch=fb.depth_keys)
+        del zq, order
         t = _lap(timings, "depth", t)
         if not prep.depth_only and len(visible):
             if vals is None:
                 vals = _corner_values(vertex_values, tris.corner_vertex)
+            vals_p, front_p, face_p = vals[lo:hi], tris.front[lo:hi], a + source[lo:hi]
             for f in (visible[i:i + FRAGMENTS_PER_BATCH] for i in range(0, len(visible), FRAGMENTS_PER_BATCH)):
-                colors = shade.fragment_colors(draw, prep, outs, slots, win_p, vals[lo:hi],
-                                               tris.front[lo:hi], frags.tri[f], frags.x[f], frags.y[f])
-                fb.rgba[pixel[f]] = output.pack_rgba(colors, alpha=255)
-                if pass_buffers is not None:
-                    tri_f = frags.tri[f]
-                    passes_mod.write_fragments(pass_buffers, outs, win_p, vals[lo:hi], tri_f, pixel[f],
-                                               frags.x[f], frags.y[f], object_id,
-                                               a + np.take(source[lo:hi], tri_f))
+
+                def shade_part(t0, t1, f):
+                    tri_f = frags.tri[f] - t0 if t0 else frags.tri[f]
+                    w_t, v_t = win_p[t0:t1], vals_p[t0:t1]
+                    colors = shade.fragment_colors(draw, prep, outs, slots, w_t, v_t, front_p[t0:t1],
+                                                   tri_f, frags.x[f], frags.y[f])
+                    fb.rgba[pixel[f]] = output.pack_rgba(colors, alpha=255)
+                    if pass_buffers is not None:
+                        passes_mod.write_fragments(pass_buffers, outs, w_t, v_t, tri_f, pixel[f],
+                                                   frags.x[f], frags.y[f], object_id,
+                                                   np.take(face_p[t0:t1], tri_f))
+
+                for_triangle_parts(shade_part, frags.tri[f], hi - lo, f)
         t = _lap(timings, "shade", t)
+
+
+def depth_inputs(win_p: np.ndarray, frags, order_tri: np.ndarray, width: int):
+    """(zq, pixel, order) per fragment of a piece: the quantised window depth (screen-linear
+    plane of z), the flat pixel index and the draw order, computed over fragment slices."""
+    planes = plane_setup(win_p, win_p[:, :, 2:3])
+    n = len(frags)
+    zq, pixel, order = (np.empty(n, np.int64) for _ in range(3))
+
+    def part(a, b):
+        tri = frags.tri[a:b]
+        zq[a:b] = depth.quantize(evaluate(planes, tri, frags.x[a:b], frags.y[a:b])[:, 0])
+        np.multiply(frags.y[a:b], width, out=pixel[a:b])
+        pixel[a:b] += frags.x[a:b]
+        np.take(order_tri, tri, out=order[a:b])
+
+    parallel.map_slices(part, n)
+    return zq, pixel, order
+
+
+def for_triangle_parts(fn, tri: np.ndarray, n_tri: int, items: np.ndarray) -> None:
+    """fn(t0, t1, items_part) for parts of ``items`` (one per fragment, ``tri`` its
+    triangle among n_tri) grouped by triangle ranges t0..t1 of about equal fragment counts,
+    over the threads of ``parallel``: each part sets up only its own triangles' planes.
+    Every fragment is in exactly one part, in its original order there."""
+    cuts = parallel.bounds(len(tri))
+    if len(cuts) == 1:
+        fn(0, n_tri, items)
+        return
+    per_tri = np.cumsum(np.bincount(tri, minlength=n_tri))
+    splits = np.searchsorted(per_tri, [b for _, b in cuts[:-1]], side="left") + 1
+    edges = [0, *np.minimum(splits, n_tri).tolist(), n_tri]
+    part_of = np.searchsorted(splits, tri, side="right")
+    jobs = [(edges[j], edges[j + 1], items[part_of == j]) for j in range(len(cuts))]
+    jobs = [job for job in jobs if len(job[2])]
+    parallel.run_slices(lambda j, _: fn(*jobs[j]), [(j, j + 1) for j in range(len(jobs))])
 
 
 def _corner_values(vertex_values: np.ndarray, corner_vertex: np.ndarray) -> np.ndarray:
