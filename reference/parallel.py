@@ -101,3 +101,26 @@ def run_slices(fn, cuts: list[tuple[int, int]]) -> list:
 def map_slices(fn, n: int) -> list:
     """fn(a, b) over 0..n cut by ``bounds``; results in slice order."""
     return run_slices(fn, bounds(n))
+
+
+def run_blocks(fn, blocks: list) -> None:
+    """fn(*block) for every block, the blocks dealt in contiguous groups to the threads
+    (blocks small enough that their temporaries stay in cache: each must write only what
+    no other block writes)."""
+    k = 1 if getattr(_local, "worker", False) else min(threads(), len(blocks))
+    if k <= 1:
+        for block in blocks:
+            fn(*block)
+        return
+    cuts = [(len(blocks) * j // k, len(blocks) * (j + 1) // k) for j in range(k)]
+
+    def group(g0, g1):
+        for block in blocks[g0:g1]:
+            fn(*block)
+
+    run_slices(group, [c for c in cuts if c[1] > c[0]])
+
+
+def fragment_blocks(n: int, size: int) -> list[tuple[int, int]]:
+    """0..n in blocks of ``size``."""
+    return [(a, min(a + size, n)) for a in range(0, n, size)]

@@ -278,44 +278,57 @@ def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base
                                                    frags.x[f], frags.y[f], object_id,
                                                    np.take(face_p[t0:t1], tri_f))
 
-                for_triangle_parts(shade_part, frags.tri[f], hi - lo, f)
+                tri_f = frags.tri[f]
+                parallel.run_blocks(lambda a_, b_, t0, t1: shade_part(t0, t1, f[a_:b_]),
+                                    triangle_blocks(tri_f))
         t = _lap(timings, "shade", t)
 
 
 def depth_inputs(win_p: np.ndarray, frags, order_tri: np.ndarray, width: int):
     """(zq, pixel, order) per fragment of a piece: the quantised window depth (screen-linear
-    plane of z), the flat pixel index and the draw order, computed over fragment slices."""
+    plane of z), the flat pixel index and the draw order, in blocks over the threads."""
     planes = plane_setup(win_p, win_p[:, :, 2:3])
     n = len(frags)
     zq, pixel, order = (np.empty(n, np.int64) for _ in range(3))
 
-    def part(a, b):
+    def block(a, b):
         tri = frags.tri[a:b]
         zq[a:b] = depth.quantize(evaluate(planes, tri, frags.x[a:b], frags.y[a:b])[:, 0])
         np.multiply(frags.y[a:b], width, out=pixel[a:b])
         pixel[a:b] += frags.x[a:b]
         np.take(order_tri, tri, out=order[a:b])
 
-    parallel.map_slices(part, n)
+    parallel.run_blocks(block, parallel.fragment_blocks(n, FRAGMENTS_PER_BLOCK))
     return zq, pixel, order
 
 
-def for_triangle_parts(fn, tri: np.ndarray, n_tri: int, items: np.ndarray) -> None:
-    """fn(t0, t1, items_part) for parts of ``items`` (one per fragment, ``tri`` its
-    triangle among n_tri) grouped by triangle ranges t0..t1 of about equal fragment counts,
-    over the threads of ``parallel``: each part sets up only its own triangles' planes.
-    Every fragment is in exactly one part, in its original order there."""
-    cuts = parallel.bounds(len(tri))
-    if len(cuts) == 1:
-        fn(0, n_tri, items)
-        return
-    per_tri = np.cumsum(np.bincount(tri, minlength=n_tri))
-    splits = np.searchsorted(per_tri, [b for _, b in cuts[:-1]], side="left") + 1
-    edges = [0, *np.minimum(splits, n_tri).tolist(), n_tri]
-    part_of = np.searchsorted(splits, tri, side="right")
-    jobs = [(edges[j], edges[j + 1], items[part_of == j]) for j in range(len(cuts))]
-    jobs = [job for job in jobs if len(job[2])]
-    parallel.run_slices(lambda j, _: fn(*jobs[j]), [(j, j + 1) for j in range(len(jobs))])
+# Fragments interpolated and shaded at a time: small enough that a block's temporaries
+# (tens of arrays of this many floats) stay in the cache, the whole-array passes then
+# cost a third less than over a million fragments (measured at 2048², Phong + texture),
+# large enough that the per-call work (Python, the block's triangles' planes) is small.
+FRAGMENTS_PER_BLOCK = 1 << 16
+
+
+def triangle_blocks(tri: np.ndarray, size: int | None = None) -> list[tuple[int, int, int, int]]:
+    """Blocks (a, b, t0, t1) of about ``size`` fragments, each with the range t0..t1 of the
+    set-up triangles its fragments ``tri[a:b]`` belong to, so a block sets up the planes of
+    its own triangles only. Coverage emits each triangle's fragments together, in a few
+    runs of ascending triangles (one per kind of third edge): blocks are cut there too."""
+    n = len(tri)
+    if n == 0:
+        return []
+    size = size or FRAGMENTS_PER_BLOCK
+    breaks = np.flatnonzero(tri[1:] < tri[:-1]) + 1
+    runs = len(breaks) <= n // size + 8
+    cuts = sorted({*range(0, n, size), *breaks.tolist()}) if runs else list(range(0, n, size))
+    blocks = []
+    for a, b in zip(cuts, cuts[1:] + [n]):
+        if runs:         # ascending within the block
+            t0, t1 = int(tri[a]), int(tri[b - 1]) + 1
+        else:
+            t0, t1 = int(tri[a:b].min()), int(tri[a:b].max()) + 1
+        blocks.append((a, b, t0, t1))
+    return blocks
 
 
 def _corner_values(vertex_values: np.ndarray, corner_vertex: np.ndarray) -> np.ndarray:

@@ -18,8 +18,9 @@ parallel = importlib.import_module("glpipe.reference.parallel")
 
 @pytest.fixture
 def small_slices(monkeypatch):
-    """Slices of a few hundred fragments, unaligned, so the small test images split too."""
+    """Slices and blocks of a few hundred fragments, unaligned, so the small test images split too."""
     monkeypatch.setattr(parallel, "MIN_PER_SLICE", 200)
+    monkeypatch.setattr(importlib.import_module("glpipe.reference.render"), "FRAGMENTS_PER_BLOCK", 300)
     monkeypatch.setattr(parallel, "ALIGN", 7)
 
 
