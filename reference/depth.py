@@ -25,8 +25,10 @@ def quantize(z_window: np.ndarray) -> np.ndarray:
     operand when one is NaN), so a NaN depth — a triangle whose float area is 0 while its
     snapped area is not, the plane equations then divide by zero — reads as 1.0.
     """
-    z = np.fmax(np.fmin(z_window.astype(F32), F32(1)), F32(0))
-    return np.rint(z * F32(DEPTH_MAX)).astype(np.int64)
+    z = np.fmin(z_window.astype(F32, copy=False), F32(1))
+    np.fmax(z, F32(0), out=z)       # in place: one float32 temporary per fragment, not four
+    z *= F32(DEPTH_MAX)
+    return np.rint(z, out=z).astype(np.int64)
 
 
 def to_window_depth(zq: np.ndarray) -> np.ndarray:

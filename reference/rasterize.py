@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import parallel
 from .clip import clip_codes
 
 F32 = np.float32
@@ -288,12 +289,26 @@ def _take(tris: TriangleSetup, lo: int, hi: int) -> TriangleSetup:
 
 
 def _fragments(row_tri, py, hi, neg_lo) -> Fragments:
-    """Fragments of spans: row r covers pixels -neg_lo[r]..hi[r] of row py[r]."""
+    """Fragments of spans: row r covers pixels -neg_lo[r]..hi[r] of row py[r]; made in
+    groups of whole rows over the threads of ``reference.parallel``."""
     run = np.maximum(hi + neg_lo + 1, 0)
-    frag_row = np.repeat(np.arange(len(run)), run)
-    run_first = np.cumsum(run) - run
-    x = np.arange(len(frag_row), dtype=np.int64) - np.take(run_first + neg_lo, frag_row)
-    return Fragments(np.take(row_tri, frag_row), x, np.take(py, frag_row))
+    ends = np.cumsum(run)
+    n = int(ends[-1]) if len(ends) else 0
+    first_x = ends - run + neg_lo          # fragment index minus x along each row
+    tri, x, y = (np.empty(n, np.int64) for _ in range(3))
+    cuts = parallel.bounds(n)
+    rows = [0, *np.searchsorted(ends, [b for _, b in cuts[:-1]], side="left").tolist(), len(run)]
+
+    def part(r0, r1):
+        f0 = int(ends[r0 - 1]) if r0 else 0
+        f1 = int(ends[r1 - 1]) if r1 else 0
+        frag_row = np.repeat(np.arange(r0, r1), run[r0:r1])
+        np.subtract(np.arange(f0, f1, dtype=np.int64), np.take(first_x, frag_row), out=x[f0:f1])
+        np.take(row_tri, frag_row, out=tri[f0:f1])
+        np.take(py, frag_row, out=y[f0:f1])
+
+    parallel.run_slices(part, [(r0, r1) for r0, r1 in zip(rows, rows[1:]) if r1 > r0])
+    return Fragments(tri, x, y)
 
 
 def _spans(tris: TriangleSetup):
