@@ -55,6 +55,17 @@ def _get_pool() -> ThreadPoolExecutor:
         return _pool
 
 
+def _forget_pool_in_child():
+    """A forked child has the pool object but none of its threads: work handed to it would
+    never run. The child makes its own on first use."""
+    global _pool, _pool_lock
+    _pool, _pool_lock = None, threading.Lock()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_pool_in_child)
+
+
 def _in_worker(fn, a, b):
     _local.worker = True
     try:

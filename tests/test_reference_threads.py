@@ -3,6 +3,8 @@ the single-threaded image bit for bit, and renders from other threads' pools sti
 from __future__ import annotations
 
 import importlib
+import multiprocessing
+import os
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -93,6 +95,31 @@ def test_slices_run_inline_inside_a_worker(monkeypatch):
     inner = parallel.run_slices(lambda a, b: parallel.bounds(100), [(0, 1), (1, 2)])
     assert inner[0] == [(0, 50), (50, 100)]     # the calling thread may split
     assert inner[1] == [(0, 100)]               # a worker runs its own slices inline
+
+
+def _render_in_child(path, queue):
+    frame = glpipe.render(glpipe.load_scene(path), backend="reference")
+    queue.put(frame.color.tobytes())
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="no fork on this platform")
+def test_a_forked_child_renders_on_threads_of_its_own(monkeypatch, small_slices):
+    """The pool's threads do not survive fork(): a child that used the parent's pool object
+    would wait forever for its slices."""
+    monkeypatch.setenv(parallel.THREADS_ENV, "3")
+    scene_path = EXAMPLES[0]
+    parent = glpipe.render(glpipe.load_scene(scene_path), backend="reference")   # the pool is started
+    ctx = multiprocessing.get_context("fork")
+    queue = ctx.Queue()
+    child = ctx.Process(target=_render_in_child, args=(scene_path, queue))
+    child.start()
+    try:
+        color = queue.get(timeout=60)
+    finally:
+        child.join(10)
+        if child.is_alive():
+            child.kill()
+    assert color == parent.color.tobytes()
 
 
 @pytest.mark.parametrize("value", ["0", "two", "-1"])
