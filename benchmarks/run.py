@@ -778,6 +778,9 @@ def main():
     import glpipe  # noqa: F401
     from glpipe.gl.context import get_context
     gl = get_context()
+    # the minimal program's own moderngl calls need the context current in this thread
+    # (glpipe binds it only for the length of each render)
+    gl.make_current()
     minimal = Minimal(gl.ctx)
     meshes = make_meshes(sphere_labels, with_obj, log)
     image_path = CACHE / f"image-{IMAGE_SIZE}.png"

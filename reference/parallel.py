@@ -1,17 +1,17 @@
-"""One frame on every core: per-fragment work run over slices in a private thread pool.
+"""One frame on every core: per-fragment work run in blocks over a private thread pool.
 
 NumPy releases the GIL inside its loops, so threads running the same whole-array code on
-disjoint slices of the fragments use several cores. Only work whose result per element
+disjoint blocks of the fragments use several cores. Only work whose result per element
 does not depend on the other elements is split (interpolation, shading, texturing: each
 visible fragment writes its own pixel), so the image is bit for bit the single-threaded
 one; the depth resolve, whose ties go by draw order, stays on the calling thread.
 
-GLPIPE_REFERENCE_THREADS sets the number of slices (default ``os.cpu_count()``; 1 runs
-everything on the calling thread, as before). The pool is this module's own, created on
-first use, and its workers never wait on it: the calling thread runs the first slice
-itself and then waits for the others, which are plain NumPy work, so renders from many
-threads at once (or from another pool's workers) share it without deadlock; a slice
-that itself asks for slices (a render from inside a worker) runs them inline.
+GLPIPE_REFERENCE_THREADS sets the number of threads (default ``os.cpu_count()``; 1 runs
+everything on the calling thread). The pool is this module's own, created on first use,
+and its workers never wait on it: the calling thread works through the blocks itself
+beside them and then waits only for blocks already running, which are plain NumPy work,
+so renders from many threads at once (or from another pool's workers) share it without
+deadlock; a block that itself asks for blocks runs them inline.
 """
 from __future__ import annotations
 
@@ -23,12 +23,11 @@ from concurrent.futures import ThreadPoolExecutor
 from glpipe.errors import UsageError
 
 THREADS_ENV = "GLPIPE_REFERENCE_THREADS"
-# Below this many elements per slice, handing a slice to another thread costs more than
-# it saves (a few tens of microseconds against ~1 ns per element and pass).
-MIN_PER_SLICE = 1 << 15
-# Slice bounds are multiples of this, so every slice of a float32/int64 array starts on the
-# same alignment as the whole array's (NumPy's SIMD loops then take the same path).
-ALIGN = 1024
+# Fragments per block of ``run_blocks``: small enough that a block's temporaries (tens of
+# arrays of this many values) stay in the cache, so the whole-array passes cost a third
+# less than over a million fragments (measured at 2048², Phong + texture, one thread),
+# large enough that the per-call work (Python, a block's triangles' planes) stays small.
+BLOCK_FRAGMENTS = 1 << 16
 
 _pool: ThreadPoolExecutor | None = None
 _pool_lock = threading.Lock()
@@ -36,7 +35,7 @@ _local = threading.local()
 
 
 def threads() -> int:
-    """How many slices per-fragment work is cut into (GLPIPE_REFERENCE_THREADS)."""
+    """How many threads work on one frame's blocks (GLPIPE_REFERENCE_THREADS)."""
     text = os.environ.get(THREADS_ENV, "").strip()
     if not text:
         return max(os.cpu_count() or 1, 1)
@@ -74,62 +73,54 @@ def _in_worker(fn, a, b):
         _local.worker = False
 
 
-def bounds(n: int, parts: int | None = None) -> list[tuple[int, int]]:
-    """0..n cut into at most ``parts`` (default ``threads()``) slices of at least
-    MIN_PER_SLICE elements, their bounds multiples of ALIGN."""
-    parts = threads() if parts is None else parts
-    parts = max(1, min(parts, n // MIN_PER_SLICE))
-    if parts == 1 or getattr(_local, "worker", False):
-        return [(0, n)]
-    step = -(-n // parts)
-    step = -(-step // ALIGN) * ALIGN
-    return [(a, min(a + step, n)) for a in range(0, n, step)]
-
-
-def run_slices(fn, cuts: list[tuple[int, int]]) -> list:
-    """fn(a, b) for each slice in ``cuts``, the first on the calling thread, the others in
-    the pool (with the caller's context: NumPy's errstate); results in slice order. Every
-    slice has finished when it returns; the first exception raised is re-raised."""
-    if len(cuts) <= 1 or getattr(_local, "worker", False):
-        return [fn(a, b) for a, b in cuts]
-    pool = _get_pool()
-    futures = [pool.submit(contextvars.copy_context().run, _in_worker, fn, a, b) for a, b in cuts[1:]]
-    results, error = [], None
-    try:
-        results.append(fn(*cuts[0]))
-    except BaseException as exc:       # the others still finish before this returns
-        error = exc
-    for fut in futures:
-        try:
-            results.append(fut.result())
-        except BaseException as exc:
-            error = error or exc
-    if error is not None:
-        raise error
-    return results
-
-
-def map_slices(fn, n: int) -> list:
-    """fn(a, b) over 0..n cut by ``bounds``; results in slice order."""
-    return run_slices(fn, bounds(n))
-
-
 def run_blocks(fn, blocks: list) -> None:
-    """fn(*block) for every block, the blocks dealt in contiguous groups to the threads
-    (blocks small enough that their temporaries stay in cache: each must write only what
-    no other block writes)."""
+    """fn(*block) for every block, each block run once by whichever thread takes it next:
+    the calling thread and up to threads() - 1 pool workers take blocks from a shared count
+    until none is left (blocks small enough that their temporaries stay in the cache; each
+    must write only what no other block writes). A worker the system has not scheduled yet
+    leaves its blocks to the others, and one that never started is cancelled, so a loaded
+    machine costs waiting for at most one block per worker."""
     k = 1 if getattr(_local, "worker", False) else min(threads(), len(blocks))
     if k <= 1:
         for block in blocks:
             fn(*block)
         return
-    cuts = [(len(blocks) * j // k, len(blocks) * (j + 1) // k) for j in range(k)]
+    lock = threading.Lock()
+    state = {"next": 0}
+    n = len(blocks)
 
-    def group(g0, g1):
-        for block in blocks[g0:g1]:
-            fn(*block)
+    def take() -> int:
+        with lock:
+            i = state["next"]
+            state["next"] = i + 1 if i < n else n
+            return i
 
-    run_slices(group, [c for c in cuts if c[1] > c[0]])
+    def loop(_a=None, _b=None):
+        try:
+            while (i := take()) < n:
+                fn(*blocks[i])
+        except BaseException:
+            with lock:
+                state["next"] = n          # the others stop after their current block
+            raise
+
+    pool = _get_pool()
+    futures = [pool.submit(contextvars.copy_context().run, _in_worker, loop, None, None)
+               for _ in range(k - 1)]
+    error = None
+    try:
+        loop()
+    except BaseException as exc:
+        error = exc
+    for fut in futures:
+        if fut.cancel():
+            continue
+        try:
+            fut.result()
+        except BaseException as exc:
+            error = error or exc
+    if error is not None:
+        raise error
 
 
 def fragment_blocks(n: int, size: int) -> list[tuple[int, int]]:

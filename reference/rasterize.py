@@ -290,14 +290,14 @@ def _take(tris: TriangleSetup, lo: int, hi: int) -> TriangleSetup:
 
 def _fragments(row_tri, py, hi, neg_lo) -> Fragments:
     """Fragments of spans: row r covers pixels -neg_lo[r]..hi[r] of row py[r]; made in
-    groups of whole rows over the threads of ``reference.parallel``."""
+    blocks of whole rows over the threads of ``reference.parallel``."""
     run = np.maximum(hi + neg_lo + 1, 0)
     ends = np.cumsum(run)
     n = int(ends[-1]) if len(ends) else 0
     first_x = ends - run + neg_lo          # fragment index minus x along each row
     tri, x, y = (np.empty(n, np.int64) for _ in range(3))
-    cuts = parallel.bounds(n)
-    rows = [0, *np.searchsorted(ends, [b for _, b in cuts[:-1]], side="left").tolist(), len(run)]
+    cuts = range(parallel.BLOCK_FRAGMENTS, n, parallel.BLOCK_FRAGMENTS)
+    rows = [0, *np.searchsorted(ends, cuts, side="left").tolist(), len(run)]
 
     def part(r0, r1):
         f0 = int(ends[r0 - 1]) if r0 else 0
@@ -307,7 +307,7 @@ def _fragments(row_tri, py, hi, neg_lo) -> Fragments:
         np.take(row_tri, frag_row, out=tri[f0:f1])
         np.take(py, frag_row, out=y[f0:f1])
 
-    parallel.run_slices(part, [(r0, r1) for r0, r1 in zip(rows, rows[1:]) if r1 > r0])
+    parallel.run_blocks(part, [(r0, r1) for r0, r1 in zip(rows, rows[1:]) if r1 > r0])
     return Fragments(tri, x, y)
 
 

@@ -298,15 +298,8 @@ def depth_inputs(win_p: np.ndarray, frags, order_tri: np.ndarray, width: int):
         pixel[a:b] += frags.x[a:b]
         np.take(order_tri, tri, out=order[a:b])
 
-    parallel.run_blocks(block, parallel.fragment_blocks(n, FRAGMENTS_PER_BLOCK))
+    parallel.run_blocks(block, parallel.fragment_blocks(n, parallel.BLOCK_FRAGMENTS))
     return zq, pixel, order
-
-
-# Fragments interpolated and shaded at a time: small enough that a block's temporaries
-# (tens of arrays of this many floats) stay in the cache, the whole-array passes then
-# cost a third less than over a million fragments (measured at 2048², Phong + texture),
-# large enough that the per-call work (Python, the block's triangles' planes) is small.
-FRAGMENTS_PER_BLOCK = 1 << 16
 
 
 def triangle_blocks(tri: np.ndarray, size: int | None = None) -> list[tuple[int, int, int, int]]:
@@ -317,7 +310,7 @@ def triangle_blocks(tri: np.ndarray, size: int | None = None) -> list[tuple[int,
     n = len(tri)
     if n == 0:
         return []
-    size = size or FRAGMENTS_PER_BLOCK
+    size = size or parallel.BLOCK_FRAGMENTS
     breaks = np.flatnonzero(tri[1:] < tri[:-1]) + 1
     runs = len(breaks) <= n // size + 8
     cuts = sorted({*range(0, n, size), *breaks.tolist()}) if runs else list(range(0, n, size))

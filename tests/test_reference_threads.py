@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib
 import multiprocessing
 import os
+import threading
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -20,10 +21,8 @@ parallel = importlib.import_module("glpipe.reference.parallel")
 
 @pytest.fixture
 def small_slices(monkeypatch):
-    """Slices and blocks of a few hundred fragments, unaligned, so the small test images split too."""
-    monkeypatch.setattr(parallel, "MIN_PER_SLICE", 200)
-    monkeypatch.setattr(importlib.import_module("glpipe.reference.render"), "FRAGMENTS_PER_BLOCK", 300)
-    monkeypatch.setattr(parallel, "ALIGN", 7)
+    """Blocks of a few hundred fragments, so the small test images split too."""
+    monkeypatch.setattr(parallel, "BLOCK_FRAGMENTS", 300)
 
 
 def render_with(monkeypatch, threads, scene, w=None, h=None, **kw):
@@ -88,13 +87,33 @@ def test_renders_from_a_callers_pool_finish_and_agree(monkeypatch, small_slices)
         assert_same(expected, frame)
 
 
-def test_slices_run_inline_inside_a_worker(monkeypatch):
-    monkeypatch.setattr(parallel, "MIN_PER_SLICE", 1)
-    monkeypatch.setattr(parallel, "ALIGN", 1)
+def test_blocks_run_inline_inside_a_worker(monkeypatch):
+    """A block that asks for blocks itself (a render from inside a worker) runs them on its own
+    thread: a worker never waits on the pool."""
     monkeypatch.setenv(parallel.THREADS_ENV, "2")
-    inner = parallel.run_slices(lambda a, b: parallel.bounds(100), [(0, 1), (1, 2)])
-    assert inner[0] == [(0, 50), (50, 100)]     # the calling thread may split
-    assert inner[1] == [(0, 100)]               # a worker runs its own slices inline
+    seen = {}
+
+    def outer(i):
+        inner = []
+        parallel.run_blocks(lambda j: inner.append(threading.current_thread().name), [(j,) for j in range(4)])
+        seen[i] = (threading.current_thread().name, inner)
+
+    parallel.run_blocks(outer, [(i,) for i in range(8)])
+    assert sorted(seen) == list(range(8))
+    for name, inner in seen.values():
+        if name.startswith("glpipe-reference"):
+            assert inner == [name] * 4
+
+
+def test_an_error_in_a_block_is_raised_after_the_others_stop(monkeypatch):
+    monkeypatch.setenv(parallel.THREADS_ENV, "3")
+
+    def block(i):
+        if i == 5:
+            raise MemoryError("block 5")
+
+    with pytest.raises(MemoryError, match="block 5"):
+        parallel.run_blocks(block, [(i,) for i in range(40)])
 
 
 def _render_in_child(path, queue):
