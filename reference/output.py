@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import parallel
 from .depth import to_window_depth
 
 F32 = np.float32
@@ -32,5 +33,10 @@ def resolve(fb):
     """The framebuffer -> (H, W, 4) uint8 colour and (H, W) float32 depth, top row first."""
     h, w = fb.height, fb.width
     color = fb.rgba.view(np.uint8).reshape(h, w, 4)[::-1]
-    depth_img = to_window_depth(fb.zbuf).reshape(h, w)[::-1]
-    return color, depth_img
+    depth_img = np.empty(h * w, F32)
+
+    def block(a, b):        # cache-sized blocks over the threads: its float64 temporary stays small
+        depth_img[a:b] = to_window_depth(fb.zbuf[a:b])
+
+    parallel.run_blocks(block, parallel.fragment_blocks(h * w, 4 * parallel.BLOCK_FRAGMENTS))
+    return color, depth_img.reshape(h, w)[::-1]
