@@ -17,8 +17,8 @@ from glpipe.scene.geometry import vertex_input
 from glpipe.scene.prepare import DrawCall, Prepared, prepare, texture_slots
 from glpipe.scene.model import Scene, check_samples
 
-from . import clip, depth, msaa, output, passes as passes_mod, rasterize, shade, transform
-from .interpolate import interpolate
+from . import clip, depth, msaa, output, parallel, passes as passes_mod, rasterize, shade, transform
+from .interpolate import evaluate, plane_setup
 
 F32 = np.float32
 RENDERER = "glpipe reference (NumPy)"
@@ -263,42 +263,45 @@ def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base
     for lo, hi, frags in rasterize.coverage_chunks(tris, FRAGMENTS_PER_CHUNK):
         t = _lap(timings, "rasterize", t)
         win_p = win[lo:hi]
-        z = interpolate(win_p, win_p[:, :, 2:3], frags.tri, frags.x, frags.y, perspective=False)[:, 0]
-        pixel = frags.y * fb.width + frags.x
-        order = np.take(order_tri[lo:hi], frags.tri)
+        zq, pixel, order = depth_inputs(win_p, frags, order_tri[lo:hi], fb.width)
         if program is not None:
             if vals is None:
                 vals = _corner_values(vertex_values, tris.corner_vertex)
             t = _program_fragments(fb, draw, prep, outs, slots, win_p, vals[lo:hi], tris.front[lo:hi],
-                                   frags, z, pixel, order, program, timings, t)
+                                   frags, zq, pixel, order, program, timings, t)
             continue
-        visible = depth.resolve(pixel, depth.quantize(z), order, fb.zbuf, draw.obj.depth_func,
-                                scratch=fb.depth_keys)
-        del z, order
+        visible = depth.resolve(pixel, zq, order, fb.zbuf, draw.obj.depth_func, scratch=fb.depth_keys)
+        del zq, order
         t = _lap(timings, "depth", t)
         if not prep.depth_only and len(visible):
             if vals is None:
                 vals = _corner_values(vertex_values, tris.corner_vertex)
+            vals_p, front_p, face_p = vals[lo:hi], tris.front[lo:hi], a + source[lo:hi]
             for f in (visible[i:i + FRAGMENTS_PER_BATCH] for i in range(0, len(visible), FRAGMENTS_PER_BATCH)):
-                colors = shade.fragment_colors(draw, prep, outs, slots, win_p, vals[lo:hi],
-                                               tris.front[lo:hi], frags.tri[f], frags.x[f], frags.y[f])
-                fb.rgba[pixel[f]] = output.pack_rgba(colors, alpha=255)
-                if pass_buffers is not None:
-                    tri_f = frags.tri[f]
-                    passes_mod.write_fragments(pass_buffers, outs, win_p, vals[lo:hi], tri_f, pixel[f],
-                                               frags.x[f], frags.y[f], object_id,
-                                               a + np.take(source[lo:hi], tri_f))
+
+                def shade_part(t0, t1, f):
+                    tri_f = frags.tri[f] - t0 if t0 else frags.tri[f]
+                    w_t, v_t = win_p[t0:t1], vals_p[t0:t1]
+                    colors = shade.fragment_colors(draw, prep, outs, slots, w_t, v_t, front_p[t0:t1],
+                                                   tri_f, frags.x[f], frags.y[f])
+                    fb.rgba[pixel[f]] = output.pack_rgba(colors, alpha=255)
+                    if pass_buffers is not None:
+                        passes_mod.write_fragments(pass_buffers, outs, w_t, v_t, tri_f, pixel[f],
+                                                   frags.x[f], frags.y[f], object_id,
+                                                   np.take(face_p[t0:t1], tri_f))
+
+                tri_f = frags.tri[f]
+                parallel.run_blocks(lambda a_, b_, t0, t1: shade_part(t0, t1, f[a_:b_]),
+                                    triangle_blocks(tri_f))
         t = _lap(timings, "shade", t)
 
 
-def _program_fragments(fb, draw, prep, outs, slots, win, vals, front, frags, z, pixel, order, program,
+def _program_fragments(fb, draw, prep, outs, slots, win, vals, front, frags, zq, pixel, order, program,
                        timings, t) -> float:
     """Depth test and fragment shader of the CPU model on one piece of a draw (its triangles'
     ``win``, ``vals``, ``front``). A shader that can discard runs before the depth test (a
     discarded fragment writes no depth, so a farther one may win the pixel); one that cannot
     runs on the visible fragments only, as the hand-written path does."""
-    zq = depth.quantize(z)
-
     def shade_batch(f):
         return program.fragment(draw, prep, outs, slots, win, vals, front, frags.tri[f], frags.x[f],
                                 frags.y[f])
@@ -323,6 +326,46 @@ def _program_fragments(fb, draw, prep, outs, slots, win, vals, front, frags, z, 
             rgba, _ = shade_batch(f)
             fb.rgba[pixel[f]] = output.quantize_color(rgba).view(np.uint32)[:, 0]
     return _lap(timings, "shade", t)
+
+
+def depth_inputs(win_p: np.ndarray, frags, order_tri: np.ndarray, width: int):
+    """(zq, pixel, order) per fragment of a piece: the quantised window depth (screen-linear
+    plane of z), the flat pixel index and the draw order, in blocks over the threads."""
+    planes = plane_setup(win_p, win_p[:, :, 2:3])
+    n = len(frags)
+    zq, pixel, order = (np.empty(n, np.int64) for _ in range(3))
+
+    def block(a, b):
+        tri = frags.tri[a:b]
+        zq[a:b] = depth.quantize(evaluate(planes, tri, frags.x[a:b], frags.y[a:b])[:, 0])
+        np.multiply(frags.y[a:b], width, out=pixel[a:b])
+        pixel[a:b] += frags.x[a:b]
+        np.take(order_tri, tri, out=order[a:b])
+
+    parallel.run_blocks(block, parallel.fragment_blocks(n, parallel.BLOCK_FRAGMENTS))
+    return zq, pixel, order
+
+
+def triangle_blocks(tri: np.ndarray, size: int | None = None) -> list[tuple[int, int, int, int]]:
+    """Blocks (a, b, t0, t1) of about ``size`` fragments, each with the range t0..t1 of the
+    set-up triangles its fragments ``tri[a:b]`` belong to, so a block sets up the planes of
+    its own triangles only. Coverage emits each triangle's fragments together, in a few
+    runs of ascending triangles (one per kind of third edge): blocks are cut there too."""
+    n = len(tri)
+    if n == 0:
+        return []
+    size = size or parallel.BLOCK_FRAGMENTS
+    breaks = np.flatnonzero(tri[1:] < tri[:-1]) + 1
+    runs = len(breaks) <= n // size + 8
+    cuts = sorted({*range(0, n, size), *breaks.tolist()}) if runs else list(range(0, n, size))
+    blocks = []
+    for a, b in zip(cuts, cuts[1:] + [n]):
+        if runs:         # ascending within the block
+            t0, t1 = int(tri[a]), int(tri[b - 1]) + 1
+        else:
+            t0, t1 = int(tri[a:b].min()), int(tri[a:b].max()) + 1
+        blocks.append((a, b, t0, t1))
+    return blocks
 
 
 def _corner_values(vertex_values: np.ndarray, corner_vertex: np.ndarray) -> np.ndarray:

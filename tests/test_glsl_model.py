@@ -83,10 +83,13 @@ def assert_model_equals_hand_written(scene, monkeypatch, width=96, height=96):
     _vertex_outputs_equal(scene, width, height)
     hand, a = _fragment_colors(scene, None, monkeypatch, width, height)
     model, b = _fragment_colors(scene, STOCK, monkeypatch, width, height)
-    assert len(hand) == len(model)
-    for h, m in zip(hand, model):
-        assert m.shape[1] in (3, 4) and _same(h, m[:, :3]), f"{scene.name}: a fragment colour differs"
-        assert m.shape[1] == 3 or (m[:, 3] == 1).all()
+    # the hand-written path shades in blocks (reference/parallel.py), the model in batches:
+    # the same colours in the same order, quantised in differently sized calls
+    assert all(m.shape[1] in (3, 4) for m in model)
+    assert all(m.shape[1] == 3 or (m[:, 3] == 1).all() for m in model)
+    h = np.concatenate([c[:, :3] for c in hand]) if hand else np.zeros((0, 3), np.float32)
+    m = np.concatenate([c[:, :3] for c in model]) if model else np.zeros((0, 3), np.float32)
+    assert _same(h, m), f"{scene.name}: a fragment colour differs"
     assert np.array_equal(a.color, b.color) and np.array_equal(a.depth, b.depth)
     return b
 
