@@ -109,12 +109,15 @@ class RenderRegression:
 
     def check(self, scene_or_path, size=None, name=None, backend="gl", color_tolerance=None,
               pixels=None, position_tolerance=None, depth=False, depth_tolerance=None,
-              reference=True, flip=None) -> None:
+              reference=True, flip=None, mode=None) -> None:
         """Render ``scene_or_path`` (a ``Scene`` or a scene file relative to the test file)
         at ``size`` = (width, height) with ``backend`` and compare it with the golden
         ``<golden dir>/<name>.png`` (default name: the test's, parameters sanitised); with
         ``depth=True`` also ``<name>.depth.npy``. ``reference=True`` also renders with the
-        NumPy reference and fails when GL disagrees with it. Tolerances: see
+        NumPy reference and fails when GL disagrees with it. ``mode``: "exact" or
+        "conformance" (default: exact on llvmpipe, conformance on any other driver; in
+        conformance mode GL must lie within what the GL specification allows and the golden
+        is the reference's image: one golden for every driver). Tolerances: see
         ``glpipe.testing.regression``. Raises AssertionError naming the largest difference, where
         it is, and the run's HTML report.
         """
@@ -132,7 +135,8 @@ class RenderRegression:
         result = _rg.run_check(ctx, scene_or_path, size=size, name=key, backend=backend,
                                color_tolerance=color_tolerance, pixels=pixels,
                                position_tolerance=position_tolerance, depth=depth,
-                               depth_tolerance=depth_tolerance, reference=reference, flip=flip)
+                               depth_tolerance=depth_tolerance, reference=reference, flip=flip,
+                               mode=mode)
         if not result.ok:
             raise AssertionError(result.message)
 

@@ -16,7 +16,17 @@ pyproject.toml (a call's argument wins, then the file, then the default):
   actual -> golden, so a feature present in only one image fails (default 0);
 * ``depth_tolerance``: absolute, on the window depth (default one unit of 2^-24);
 * ``flip``: a threshold on NVIDIA FLIP's mean error (the ``flip-evaluator`` package,
-  ``pip install 'glpipe[flip]'``); when set, it replaces the colour/pixels/position test.
+  ``pip install 'glpipe[flip]'``); when set, it replaces the colour/pixels/position test;
+* ``mode``: ``"exact"`` or ``"conformance"`` (default: ``glpipe.testing.conformance.default_mode``
+  of the GL frame: exact on the llvmpipe the reference reproduces, conformance elsewhere).
+
+Modes. ``exact``: the GL frame is compared with the reference (``policy_for``) and with the
+golden. ``conformance`` (one golden for every driver): the GL frame must lie, pixel by pixel,
+within the set the GL specification allows for the scene (``glpipe.reference.conformance``),
+and the golden is the reference's image: the reference's render is compared with the golden
+under the same policy (it guards the scene and the reference), and ``--glpipe-update``
+writes the reference's image, never a driver's. The reference's image is what exact mode's
+GL frame matches on llvmpipe, so one set of goldens serves both modes and every driver.
 
 Everything written is written atomically (``glpipe.formats.files``: a unique temporary
 file in the same directory, then ``os.replace``), so an interrupted run never leaves a
@@ -53,7 +63,7 @@ UPDATE_OPTION = "--glpipe-update"
 
 # [tool.glpipe] keys and their types
 CONFIG_KEYS = {"color_tolerance": int, "pixels": int, "position_tolerance": int,
-               "depth_tolerance": float, "flip": float}
+               "depth_tolerance": float, "flip": float, "mode": str}
 
 
 # ---------------------------------------------------------------------------------------
@@ -70,6 +80,13 @@ def validate_policy(values: dict, where: str) -> dict:
         if value is None:
             continue
         kind = CONFIG_KEYS[key]
+        if kind is str:
+            from glpipe.testing.conformance import MODES
+            if not isinstance(value, str) or value not in MODES:
+                raise GlpipeError(f"{where}: {key} must be one of {', '.join(repr(m) for m in MODES)}, "
+                                  f"got {value!r}")
+            out[key] = value
+            continue
         if isinstance(value, bool) or not isinstance(value, (int, float)) or (
                 kind is int and not float(value).is_integer()):
             raise GlpipeError(f"{where}: {key} must be {'an integer' if kind is int else 'a number'}, "
@@ -406,8 +423,9 @@ def _rel(path: Path, base: Path) -> str:
 
 def run_check(ctx: CheckContext, scene_or_path, size=None, name=None, backend="gl",
               color_tolerance=None, pixels=None, position_tolerance=None, depth=False,
-              depth_tolerance=None, reference=True, flip=None) -> CheckResult:
-    """Render, compare with the golden(s) and the reference, update or record failures."""
+              depth_tolerance=None, reference=True, flip=None, mode=None) -> CheckResult:
+    """Render, compare with the golden(s) and the reference, update or record failures
+    (``mode``: see the module's docstring)."""
     import glpipe
     from glpipe.scene.model import Scene
 
@@ -428,7 +446,7 @@ def run_check(ctx: CheckContext, scene_or_path, size=None, name=None, backend="g
 
     call = validate_policy({"color_tolerance": color_tolerance, "pixels": pixels,
                             "position_tolerance": position_tolerance, "depth_tolerance": depth_tolerance,
-                            "flip": flip}, "render_regression.check()")
+                            "flip": flip, "mode": mode}, "render_regression.check()")
     policy = {"color_tolerance": policy_for(scene)["color_tolerance"], "pixels": 0,
               "position_tolerance": 0, "depth_tolerance": DEPTH_TOLERANCE, "flip": None}
     policy.update(ctx.config)
@@ -437,7 +455,11 @@ def run_check(ctx: CheckContext, scene_or_path, size=None, name=None, backend="g
     name = name if name is not None else default_name(ctx.nodeid)
     png_path, npy_path = golden_paths(ctx.golden_dir, name)
     frame = glpipe.render(scene, w, h, backend=backend)
-    actual = frame.color[..., :3]
+    mode = _resolve_mode(policy.get("mode"), frame, backend, reference)
+    ref = glpipe.render(scene, w, h, backend="reference") if mode == "conformance" else None
+    # conformance mode: the goldens hold the reference's render, whatever driver runs
+    golden_frame = ref if ref is not None else frame
+    actual = golden_frame.color[..., :3]
     shown = lambda p: _rel(p, ctx.rootdir)   # noqa: E731
     fix = update_command(ctx.nodeid, ctx.rootdir, ctx.invocation_dir)
 
@@ -457,7 +479,11 @@ def run_check(ctx: CheckContext, scene_or_path, size=None, name=None, backend="g
             })
 
     # 1. GL against the reference: the golden cannot absorb a driver bug
-    if reference and backend != "reference":
+    if mode == "conformance":
+        conf = _conformance_failure(scene, frame, ref)
+        if conf is not None:
+            failures.append(conf)
+    elif reference and backend != "reference":
         ref = glpipe.render(scene, w, h, backend="reference")
         rc = compare_frames(frame, ref, **policy_for(scene))
         if not rc:
@@ -503,14 +529,15 @@ def run_check(ctx: CheckContext, scene_or_path, size=None, name=None, backend="g
             else:
                 failures.append({
                     "kind": "golden", "title": f"differs from {shown(png_path)}", "summary": summary,
-                    "message": (f"the render differs from the golden {shown(png_path)}: {summary}\n"
+                    "message": (f"the {'reference ' if mode == 'conformance' else ''}render differs "
+                                f"from the golden {shown(png_path)}: {summary}\n"
                                 f"  if the change is intended, update it: {fix}"),
                     "images": images, "figures": figures,
                 })
 
     # 3. the golden depth
     if depth:
-        dactual = np.asarray(frame.depth, np.float32)
+        dactual = np.asarray(golden_frame.depth, np.float32)
         if not exists(npy_path):
             missing("depth", npy_path, npy_bytes(dactual),
                     [("actual depth", "depth-actual.png", _depth_views(dactual, dactual)[0])],
@@ -553,9 +580,47 @@ def run_check(ctx: CheckContext, scene_or_path, size=None, name=None, backend="g
         result.ok = False
         result.record_dir = _write_record(ctx, name, png_path, failures)
         body = "\n".join(f["message"] for f in failures)
+        if mode == "conformance":
+            body += "\n  (conformance mode: the golden is the reference's image, the GL frame is checked " \
+                    "against what the GL specification allows)"
         result.message = (f"render regression {ctx.nodeid} (golden {shown(png_path)}):\n{body}\n"
                           f"report: {ctx.report_path} (images in {result.record_dir})")
     return result
+
+
+def _resolve_mode(asked, frame, backend, reference) -> str:
+    """The check's mode: the call's or [tool.glpipe]'s, else the GL frame's default."""
+    from glpipe.testing.conformance import default_mode
+    if backend == "reference":
+        return "exact"               # the reference against its own goldens
+    if not reference:
+        if asked == "conformance":
+            raise GlpipeError("render_regression.check(): mode='conformance' checks GL against the "
+                              "reference's allowed set; reference=False works only with mode='exact'")
+        return "exact"
+    return asked or default_mode(frame)
+
+
+def _conformance_failure(scene, frame, ref):
+    """None when the GL frame lies within what the specification allows; else the failure,
+    naming each violating pixel (the first ``REPORTED_PIXELS``): value, interval and why."""
+    from glpipe.testing import conformance
+    res = conformance.check(frame, scene)
+    if res:
+        return None
+    text = res.summary()
+    return {
+        "kind": "conformance",
+        "title": f"GL is outside what the GL specification allows ({frame.renderer})",
+        "summary": text,
+        "message": f"GL is outside what the GL specification allows for the scene:\n{text}",
+        "pixels": list(res.reports),
+        "images": [("GL", "gl.png", frame.color[..., :3]),
+                   ("reference (NumPy)", "reference.png", ref.color[..., :3]),
+                   ("violations red, \"may be either\" blue, driver defects orange",
+                    "conformance-diff.png", res.diff_image)],
+        "figures": res.as_dict(),
+    }
 
 
 def _depth_views(a, g):
@@ -592,7 +657,8 @@ def _write_record(ctx: CheckContext, name: str, golden: Path, failures: list) ->
         for fname, arr in f.get("arrays", []):
             rd.write(f"{rel}/{fname}", npy_bytes(arr))
         out.append({"kind": f["kind"], "title": f["title"], "summary": f["summary"],
-                    "message": f["message"], "images": imgs, "figures": _jsonable(f["figures"])})
+                    "message": f["message"], "images": imgs, "figures": _jsonable(f["figures"]),
+                    "pixels": list(f.get("pixels", []))})
     record = {"nodeid": ctx.nodeid, "name": name, "golden": str(golden), "worker": ctx.worker,
               "failures": out}
     rd.write(f"{rel}/{FIGURES}", json.dumps(record, indent=2).encode())
@@ -796,7 +862,29 @@ _CSS = """body{font-family:sans-serif;margin:2em;background:#fafafa}
 section{background:#fff;padding:1em;margin:1em 0;border-left:6px solid #c22}
 .cmp{margin:.6em 0}.imgs{display:flex;gap:1em;flex-wrap:wrap}figure{margin:0}
 img{width:256px;image-rendering:pixelated;border:1px solid #ccc;background:#222}
-pre{white-space:pre-wrap;background:#f4f4f4;padding:.5em}small{color:#666}"""
+pre{white-space:pre-wrap;background:#f4f4f4;padding:.5em}small{color:#666}
+table.pixels{border-collapse:collapse;margin:.5em 0}table.pixels td,table.pixels th{border:1px solid #ccc;
+padding:.1em .4em;font-family:monospace;text-align:left}"""
+
+
+_PIXEL_LINE = re.compile(r"\((\d+), (\d+)\)(?: row 0 = top)?:? (.*)", re.S)
+
+
+def _pixel_table(lines: list) -> str:
+    """A conformance failure's violating pixels, one row each: where, the GL value, the
+    allowed interval and why (the lines ``glpipe.testing.conformance.check`` writes)."""
+    if not lines:
+        return ""
+    esc = html.escape
+    rows = []
+    for line in lines:
+        m = _PIXEL_LINE.match(line)
+        x, y, what = m.groups() if m else ("", "", line)
+        rows.append(f"<tr><td>{esc(x)}</td><td>{esc(y)}</td><td>{esc(what)}</td></tr>")
+    return ('<table class="pixels"><caption>failing pixels (first '
+            f'{len(lines)}; row 0 = top): GL value, allowed interval, why</caption>'
+            '<tr><th>x</th><th>y</th><th>GL value, allowed interval and why</th></tr>'
+            f'{"".join(rows)}</table>')
 
 
 def write_report(results_dir: Path, records: list, updates: list) -> Path:
@@ -810,7 +898,8 @@ def write_report(results_dir: Path, records: list, updates: list) -> Path:
             figs = "".join(f'<figure><img src="{esc(i["file"])}" alt="{esc(i["label"])}">'
                            f'<figcaption>{esc(i["label"])}</figcaption></figure>' for i in f["images"])
             cmps.append(f'<div class="cmp {esc(f["kind"])}"><h3>{esc(f["title"])}</h3>'
-                        f'<pre>{esc(f["summary"])}</pre><div class="imgs">{figs}</div></div>')
+                        f'<pre>{esc(f["summary"])}</pre>{_pixel_table(f.get("pixels", []))}'
+                        f'<div class="imgs">{figs}</div></div>')
         parts.append(f'<section class="failure" data-nodeid="{esc(r["nodeid"])}">'
                      f'<h2>{esc(r["nodeid"])} <small>{esc(r["name"])} ({esc(r["worker"])})</small></h2>'
                      f'<p>golden: <code>{esc(r["golden"])}</code></p>{"".join(cmps)}</section>')
