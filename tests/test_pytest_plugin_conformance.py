@@ -115,6 +115,8 @@ def test_mutated_gl_frame_fails_naming_pixel_value_interval_and_reason(proj, ref
     assert "conformance-diff.png" in page and "may be either" in page
     diff = next((proj.path / "glpipe-results").rglob("conformance-diff.png"))
     assert tuple(read_png(diff)[24, 24]) == (255, 0, 0)
+    either = np.argwhere(a.coverage == 2)                 # "may be either": coloured apart, blue
+    assert len(either) and all(tuple(read_png(diff)[y, x]) == (0, 64, 255) for y, x in either)
     # exact mode (the default on llvmpipe) fails the same frame through the reference comparison
     write_test(proj, args="")
     r = proj.runpytest_subprocess("-q")
