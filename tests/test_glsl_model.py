@@ -435,3 +435,84 @@ def test_stock_model_equals_hand_written_with_vertex_colours(shading, textures, 
                         np.ptp(o.mesh.positions, axis=0).clip(1e-6)).astype(np.float32)))
         for o in scene.objects)
     assert_model_equals_hand_written(dataclasses.replace(scene, objects=objs), monkeypatch)
+
+
+# ------------------------------------------------- what GLSL leaves undefined, as the driver does it
+_UNDEFINED_VS = """in vec3 a_f;
+in vec2 a_i;
+uniform int u_max;
+uniform int u_min;
+out vec4 v_f;
+out vec4 v_f2;
+flat out ivec4 v_i;
+flat out ivec4 v_i2;
+flat out uvec4 v_u;
+void main() {
+    v_f = vec4(min(a_f.x, a_f.y), max(a_f.x, a_f.y), clamp(a_f.x, a_f.y, a_f.z), a_f.x / a_f.y);
+    v_f2 = vec4(mod(a_f.x, a_f.y), a_f.z / a_f.x, 0.0, 0.0);
+    int i = int(a_i.x), j = int(a_i.y);
+    v_i = ivec4(i / j, i % j, u_max + i, u_max * i);
+    v_i2 = ivec4(u_min / j, u_min % j, -u_min, u_min - i);
+    uint ui = uint(i), uj = uint(j);
+    v_u = uvec4(ui / uj, ui % uj, uint(u_max) * 3u + ui, 0u - ui);
+    gl_Position = vec4(0.0, 0.0, 0.0, 1.0);
+}
+"""
+_UNDEFINED_FS = "out vec4 f_color;\nvoid main() { f_color = vec4(1.0); }\n"
+_NAN, _INF = np.float32("nan"), np.float32("inf")
+# per vertex (a, b, c): NaN in each operand position of min/max/clamp; x/0, 0/0, -x/0, -x/-0, inf/inf
+_UNDEFINED_F = np.array([[_NAN, 1, 2], [1, _NAN, 2], [_NAN, _NAN, _NAN], [0.5, _NAN, 1], [0.5, 0, _NAN],
+                         [_NAN, 0, 1], [1, 0, 0], [0, 0, 0], [-1, 0, 0], [-1, -0.0, 0], [_INF, _INF, 1],
+                         [1, _INF, -_INF]], np.float32)
+# per vertex (i, j): division and remainder by zero, negative operands, INT_MIN / -1, wrapping
+_UNDEFINED_I = np.array([[7, 0], [-7, 0], [0, 0], [7, 2], [-7, 2], [7, -2], [-7, -2], [1, -1], [2, 1],
+                         [-1, 3], [3, -1], [5, 0]], np.float32)
+_UNDEFINED_OUT = {"v_f": np.float32, "v_f2": np.float32, "v_i": np.int32, "v_i2": np.int32, "v_u": np.uint32}
+_UNDEFINED_U = {"u_max": 2147483647, "u_min": -2147483648}
+
+
+def _undefined_model(tmp_path):
+    """The CPU model of _UNDEFINED_VS: output name -> (vertices, 4), run with warnings as errors
+    (int32 wrapping must be silent)."""
+    import warnings
+    from glpipe.gl.shaders import load_shader
+    from glpipe.reference.glsl.program import Stage
+    (tmp_path / "undefined.vert").write_text(_UNDEFINED_VS)
+    st = Stage(load_shader("undefined.vert", tmp_path), "vertex")
+    inputs = {st.vars[("Input", "a_f")]: _UNDEFINED_F.T.copy(), st.vars[("Input", "a_i")]: _UNDEFINED_I.T.copy()}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        outs, _ = st.run(inputs, st.uniforms(_UNDEFINED_U), {}, len(_UNDEFINED_F))
+    n = len(_UNDEFINED_F)
+    return {k: np.ascontiguousarray(np.broadcast_to(outs[st.vars[("Output", k)]], (4, n)).T).astype(dt)
+            for k, dt in _UNDEFINED_OUT.items()}
+
+
+def test_undefined_arithmetic_as_the_driver(gl_context, tmp_path):
+    """NaN in min/max/clamp, float and integer division and remainder by zero, `%` on negative
+    ints, int/uint wrapping: the driver's results by transform feedback equal the CPU model's
+    bit for bit (the measured table is in the README's CPU-model section)."""
+    from glpipe.gl.shaders import GLSL_VERSION
+    names = list(_UNDEFINED_OUT)
+    gl = _transform_feedback(gl_context, GLSL_VERSION + "\n" + _UNDEFINED_VS, GLSL_VERSION + "\n" + _UNDEFINED_FS,
+                             names, [4] * len(names), _UNDEFINED_U, {"a_f": _UNDEFINED_F, "a_i": _UNDEFINED_I})
+    model = _undefined_model(tmp_path)
+    for name, dt in _UNDEFINED_OUT.items():
+        g = np.ascontiguousarray(gl[name]).view(dt)
+        bad = np.flatnonzero((g.view(np.uint32) != model[name].view(np.uint32)).any(axis=1))
+        assert bad.size == 0, (f"{name}: driver {g[bad].tolist()} model {model[name][bad].tolist()} "
+                               f"for inputs {_UNDEFINED_F[bad].tolist()} / {_UNDEFINED_I[bad].tolist()}")
+
+
+def test_undefined_arithmetic_documented_values(tmp_path):
+    """The README table's entries, from the CPU model alone (runs where there is no GL)."""
+    m = _undefined_model(tmp_path)
+    f, i, i2, u = m["v_f"], m["v_i"], m["v_i2"], m["v_u"]
+    assert f[0, :3].tolist() == [1, 1, 1] and f[1, :3].tolist() == [1, 1, 1]      # min/max/clamp(NaN, 1, 2)
+    assert f[3, 2] == 0.5 and f[4, 2] == 0.5 and f[5, 2] == 0                     # NaN bound; clamp(NaN, 0, 1)
+    assert np.isnan(f[2]).all()                                                    # all NaN: NaN
+    assert f[6, 3] == _INF and np.isnan(f[7, 3]) and f[8, 3] == -_INF and f[9, 3] == _INF
+    assert (i[[0, 1, 2, 11], 0] == 0).all() and (i[[0, 1, 2, 11], 1] == -1).all()  # int / 0, int % 0
+    assert (u[[0, 1, 2, 11], :2] == 0xFFFFFFFF).all()                               # uint / 0, uint % 0
+    assert i[5, 1] == 7 and i[4, 1] == 1 and i[9, 1] == 0                          # % as unsigned bits
+    assert i[0, 2] == -2147483642 and i2[7, 0] == -2147483648 and i2[0, 2] == -2147483648   # wrapping

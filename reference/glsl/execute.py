@@ -610,24 +610,30 @@ def _frem(x, y):
     return ftz(np.fmod(x, y))
 
 
+# Integer division and remainder as llvmpipe computes them where GLSL leaves the result undefined
+# (measured by tests/test_glsl_model.py::test_undefined_arithmetic_as_the_driver; README "CPU
+# model"): gallivm's do_int_divide (lp_bld_nir.c) gives 0 for a signed and 0xFFFFFFFF for an
+# unsigned division by zero, do_int_mod 0xFFFFFFFF for either remainder by zero; INT_MIN / -1
+# wraps to INT_MIN. GLSL's `%` on int (SPIR-V OpSMod from glslang) reaches the driver from Mesa's
+# GLSL compiler as an unsigned remainder of the two's-complement bit patterns (7 % -2 == 7,
+# -7 % 2 == 1, -1 % 3 == 0), so SMod and SRem here are that too.
 def _sdiv(a, b):
-    q = np.abs(a.astype(np.int64)) // np.where(b == 0, 1, np.abs(b.astype(np.int64)))
-    q = np.where((a < 0) != (b < 0), -q, q)
-    # division by zero is undefined in GLSL; this model gives -1 (unmeasured on the driver)
-    return np.where(b == 0, -1, q).astype(np.int32)
+    a64, b64 = a.astype(np.int64), b.astype(np.int64)
+    q = np.abs(a64) // np.where(b64 == 0, 1, np.abs(b64))
+    q = np.where((a64 < 0) != (b64 < 0), -q, q)
+    return np.where(b64 == 0, 0, q).astype(np.int32)      # INT_MIN / -1: 2^31 wraps to INT_MIN
 
 
 def _udiv(a, b):
     return np.where(b == 0, np.uint32(0xFFFFFFFF), a // np.where(b == 0, 1, b)).astype(a.dtype)
 
 
-def _srem(a, b):
-    bb = np.where(b == 0, 1, b)
-    return (a - _sdiv(a, bb) * bb).astype(np.int32)
-
-
-def _smod(a, b):
-    return np.mod(a, np.where(b == 0, 1, b)).astype(a.dtype)
+def _int_remainder(a, b):
+    """The driver's `%` on int or uint: the unsigned remainder of the bit patterns, ~0 by zero."""
+    dt = np.result_type(a, b)
+    ua, ub = np.asarray(a).astype(dt).view(np.uint32), np.asarray(b).astype(dt).view(np.uint32)
+    r = np.where(ub == 0, np.uint32(0xFFFFFFFF), ua % np.where(ub == 0, np.uint32(1), ub)).astype(np.uint32)
+    return r.view(dt)
 
 
 def _shift_mask(b):
@@ -638,8 +644,8 @@ _OPS = {
     "FAdd": _fadd, "FSub": _fsub, "FMul": _fmul, "FDiv": _fdiv, "FNegate": np.negative,
     "FMod": _fmod, "FRem": _frem,
     "IAdd": lambda a, b: a + b, "ISub": lambda a, b: a - b, "IMul": lambda a, b: a * b,
-    "SNegate": np.negative, "SDiv": _sdiv, "UDiv": _udiv, "SRem": _srem, "SMod": _smod,
-    "UMod": lambda a, b: np.where(b == 0, a, a % np.where(b == 0, 1, b)).astype(a.dtype),
+    "SNegate": np.negative, "SDiv": _sdiv, "UDiv": _udiv, "SRem": _int_remainder, "SMod": _int_remainder,
+    "UMod": _int_remainder,
     "VectorTimesScalar": lambda v, s: ftz(v * s), "MatrixTimesScalar": lambda m, s: ftz(m * s),
     "MatrixTimesVector": _mat_vec, "VectorTimesMatrix": _vec_mat, "MatrixTimesMatrix": _mat_mat,
     "OuterProduct": _outer, "Dot": _dot, "Transpose": lambda m: np.swapaxes(m, 0, 1).copy(),
@@ -794,9 +800,12 @@ _EXT = {
     "Exp2": lambda x: ftz(np.exp2(x)), "Log2": np.log2, "Sqrt": _sqrt,
     "InverseSqrt": lambda x: _fdiv(F32(1), np.sqrt(x)),
     "Determinant": _det, "MatrixInverse": _inverse,
-    "FMin": np.minimum, "UMin": np.minimum, "SMin": np.minimum, "NMin": np.fmin,
-    "FMax": np.maximum, "UMax": np.maximum, "SMax": np.maximum, "NMax": np.fmax,
-    "FClamp": lambda x, a, b: np.minimum(np.maximum(x, a), b),
+    # min/max/clamp with a NaN operand: llvmpipe returns the other operand, in either position
+    # (measured: test_undefined_arithmetic_as_the_driver; gallivm lp_build_min_ext/lp_build_max_ext
+    # with GALLIVM_NAN_RETURN_OTHER), and clamp is max then min, so clamp(NaN, lo, hi) == lo
+    "FMin": np.fmin, "UMin": np.minimum, "SMin": np.minimum, "NMin": np.fmin,
+    "FMax": np.fmax, "UMax": np.maximum, "SMax": np.maximum, "NMax": np.fmax,
+    "FClamp": lambda x, a, b: np.fmin(np.fmax(x, a), b),
     "UClamp": lambda x, a, b: np.minimum(np.maximum(x, a), b),
     "SClamp": lambda x, a, b: np.minimum(np.maximum(x, a), b),
     "NClamp": lambda x, a, b: np.fmin(np.fmax(x, a), b),
