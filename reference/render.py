@@ -248,6 +248,10 @@ def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base
             # the provoking (first) vertex's flat values on every corner survive clipping unchanged
             values[:, :, outs.flat] = values[:, :1, outs.flat]
         clipped = clip.clip_triangles(verts.pos_clip[cv], values)
+        if outs.flat.any():
+            # and bit for bit: a flat int varying's bits may read as a NaN, which the clipper's
+            # arithmetic would not keep
+            clipped.values[:, :, outs.flat] = values[clipped.source][:, :1, outs.flat]
         window = transform.viewport_transform(clipped.pos_clip, fb.width, fb.height, clipped.made)
         t = _lap(timings, "clip", t)
         tris = rasterize.setup(window, fb.width, fb.height, draw.obj.cull,

@@ -328,6 +328,17 @@ _LANGUAGE_MAIN = """
 EDITS["language"] = [("phong.frag", "void main()\n", _LANGUAGE + "void main()\n"),
                      ("phong.frag", _PHONG_END, _PHONG_END + _LANGUAGE_MAIN)]
 
+# flat integer varyings from the vertex shader, bits exact: a band index, gl_VertexID % 5, and a
+# uint whose bits read as a float32 signalling NaN (0x7F800001 + id), which float arithmetic quietens
+EDITS["flat_int"] = [("phong.vert", "void main()\n{\n",
+                      "flat out ivec2 v_band;\nflat out uint v_tag;\nvoid main()\n{\n"
+                      "    v_band = ivec2(int(floor(a_position.x * 4.0)), gl_VertexID % 5);\n"
+                      "    v_tag = 0x7F800001u + uint(gl_VertexID);\n"),
+                     ("phong.frag", "void main()\n", "flat in ivec2 v_band;\nflat in uint v_tag;\nvoid main()\n"),
+                     ("phong.frag", _PHONG_END, _PHONG_END +
+                      "    f_color.rgb *= 0.6 + 0.1 * float((v_band.x + v_band.y) & 3) + 0.03 * float((v_tag >> 1) & 7u)\n"
+                      "        + 0.2 * float((v_tag >> 22) & 1u);\n")]
+
 
 def edited_shaders(tmp_path, edit) -> Path:
     d = tmp_path / f"shaders-{edit}"
@@ -516,3 +527,18 @@ def test_undefined_arithmetic_documented_values(tmp_path):
     assert (u[[0, 1, 2, 11], :2] == 0xFFFFFFFF).all()                               # uint / 0, uint % 0
     assert i[5, 1] == 7 and i[4, 1] == 1 and i[9, 1] == 0                          # % as unsigned bits
     assert i[0, 2] == -2147483642 and i2[7, 0] == -2147483648 and i2[0, 2] == -2147483648   # wrapping
+
+
+
+def test_flat_int_varying_through_the_clipper(tmp_path, gl_context):
+    """The flat_int edit with the near plane cutting both objects: the clipper's new vertices
+    carry the provoking vertex's int bits unchanged (reference/render.py restores the flat
+    columns after clipping), so GL and the CPU model still agree under the policy."""
+    d = edited_shaders(tmp_path, "flat_int")
+    scene = _edit_scene("phong")
+    scene = Scene(objects=scene.objects, lights=scene.lights,
+                  camera=Camera(eye=(0, 0.3, 4.0), target=(0, 0, 0), near=3.6), name="edits-flat-int-clipped")
+    gl = glpipe.render(scene, 96, 96, backend="gl", shaders=d)
+    ref = glpipe.render(scene, 96, 96, backend="reference", shaders=d)
+    result = glpipe.compare(gl, ref, **policy_for(scene))
+    assert result, result.summary()

@@ -127,6 +127,7 @@ class ProgramModel:
         self.discards = self.fs.discards
         fm = self.fs.module
         self.varyings = []      # (name, fs var id, vs var id, components, flat)
+        self.int_varyings = {}  # name -> NumPy dtype of a flat int/uint varying
         for vid, (ptype, storage) in fm.variables.items():
             if storage != "Input" or fm.builtin(vid):
                 continue
@@ -136,14 +137,16 @@ class ProgramModel:
                 raise ShaderError(f"{fs_source.files[0]}: input {name} is not written by the vertex shader "
                                   f"{vs_source.files[0]} (the GL link would fail); declare `out ... {name}` there")
             t = fm.types[fm.pointee(ptype)]
-            if t.kind == "vector" and fm.types[t.of[0]].kind == "float":
-                comps = t.n
-            elif t.kind == "float":
-                comps = 0
-            else:
-                raise ShaderError(f"{self.fs.lines.where(fm.line_of.get(vid))}: input {name}: only float "
-                                  "scalar and vector varyings are supported by the reference's CPU model")
+            e = fm.types[t.of[0]] if t.kind == "vector" else t
+            comps = t.n if t.kind == "vector" else 0
             deco = fm.decorations.get(vid, {})
+            if e.kind == "int" and spirv.DECORATION_FLAT in deco:
+                # carried through the float32 columns as their bit patterns, never interpolated
+                self.int_varyings[name] = np.int32 if e.signed else np.uint32
+            elif e.kind != "float" or t.kind not in ("vector", "float", "int"):
+                raise ShaderError(f"{self.fs.lines.where(fm.line_of.get(vid))}: input {name}: only float "
+                                  "and flat int/uint scalar and vector varyings are supported by the "
+                                  "reference's CPU model")
             if spirv.DECORATION_NOPERSPECTIVE in deco:
                 raise ShaderError(f"{self.fs.lines.where(fm.line_of.get(vid))}: input {name}: noperspective is "
                                   "not supported by the reference's CPU model; send value*w and divide, as "
@@ -199,7 +202,8 @@ class ProgramModel:
         for name, _, vs_vid, comps, is_flat in self.varyings:
             v = np.broadcast_to(outs[vs_vid], ((comps,) if comps else ()) + (n,))
             v = v.reshape(-1, n)
-            parts.append(v.astype(F32))
+            dt = self.int_varyings.get(name)
+            parts.append(np.ascontiguousarray(v.astype(dt)).view(F32) if dt else v.astype(F32))
             columns[name] = slice(k, k + v.shape[0])
             flat += [is_flat] * v.shape[0]
             k += v.shape[0]
@@ -260,8 +264,11 @@ class ProgramModel:
         for name, vid, _, comps, _ in self.varyings:
             if stage is not None:
                 vid = stage.vars[("Input", name)]
-            col = v[:, outs.columns[name]].T
-            inputs[vid] = np.ascontiguousarray(col) if comps else np.ascontiguousarray(col[0])
+            col = np.ascontiguousarray(v[:, outs.columns[name]].T)
+            dt = self.int_varyings.get(name)
+            if dt:
+                col = col.view(dt)          # the vertex shader's bits (a float view would meet DAZ)
+            inputs[vid] = col if comps else np.ascontiguousarray(col[0])
         for vid, (ptype, storage) in st.module.variables.items():
             if storage != "Input":
                 continue
