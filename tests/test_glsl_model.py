@@ -338,6 +338,14 @@ EDITS["flat_int"] = [("phong.vert", "void main()\n{\n",
                      ("phong.frag", _PHONG_END, _PHONG_END +
                       "    f_color.rgb *= 0.6 + 0.1 * float((v_band.x + v_band.y) & 3) + 0.03 * float((v_tag >> 1) & 7u)\n"
                       "        + 0.2 * float((v_tag >> 22) & 1u);\n")]
+# a noperspective varying: linear in window space, where smooth would be perspective-correct
+_NOPERSPECTIVE = [("phong.vert", "void main()\n{\n",
+                   "noperspective out vec2 v_screen;\nvoid main()\n{\n"
+                   "    v_screen = a_position.xz * 2.0;\n"),
+                  ("phong.frag", "void main()\n", "noperspective in vec2 v_screen;\nvoid main()\n"),
+                  ("phong.frag", _PHONG_END, _PHONG_END +
+                   "    f_color.rgb = mix(f_color.rgb, vec3(fract(v_screen), 0.5), 0.7);\n")]
+EDITS["noperspective"] = _NOPERSPECTIVE
 
 
 def edited_shaders(tmp_path, edit) -> Path:
@@ -542,3 +550,24 @@ def test_flat_int_varying_through_the_clipper(tmp_path, gl_context):
     ref = glpipe.render(scene, 96, 96, backend="reference", shaders=d)
     result = glpipe.compare(gl, ref, **policy_for(scene))
     assert result, result.summary()
+
+
+def test_noperspective_varying_is_screen_linear(tmp_path, gl_context):
+    """A floor plane seen at a grazing angle (unclipped), its noperspective varying: GL and the
+    CPU model agree under the policy, and the same shader with `smooth` differs from both far
+    beyond it (so the model really interpolates in window space)."""
+    d = edited_shaders(tmp_path, "noperspective")
+    smooth = tmp_path / "smooth"
+    shutil.copytree(d, smooth)
+    for name in ("phong.vert", "phong.frag"):
+        p = smooth / name
+        p.write_text(p.read_text().replace("noperspective ", "smooth "))
+    scene = Scene(objects=[Object(primitives.plane(1, 2.0), MATERIAL_PRESETS["plastic"], shading="phong")],
+                  lights=[Light(position=(2.0, 3.0, 4.0))],
+                  camera=Camera(eye=(0, 0.6, 1.9), target=(0, 0, -0.2), near=0.5), name="noperspective-floor")
+    gl = glpipe.render(scene, 96, 96, backend="gl", shaders=d)
+    ref = glpipe.render(scene, 96, 96, backend="reference", shaders=d)
+    result = glpipe.compare(gl, ref, **policy_for(scene))
+    assert result, result.summary()
+    ref_smooth = glpipe.render(scene, 96, 96, backend="reference", shaders=smooth)
+    assert not glpipe.compare(gl, ref_smooth, **policy_for(scene))

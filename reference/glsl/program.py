@@ -26,6 +26,7 @@ from .compile import compile_stage
 from .execute import F32, Machine, zero
 
 _DEFAULT_ATTRIBUTE = np.array([0, 0, 0, 1], F32)
+_W_CLIP = " w_clip"          # the hidden column beside noperspective varyings (no GLSL name has a space)
 
 
 class Stage:
@@ -128,6 +129,13 @@ class ProgramModel:
         fm = self.fs.module
         self.varyings = []      # (name, fs var id, vs var id, components, flat)
         self.int_varyings = {}  # name -> NumPy dtype of a flat int/uint varying
+        # noperspective varyings: carried as value·w beside the clip w (the column _W_CLIP),
+        # clipped and interpolated perspective-correctly, then divided by the interpolated w: a
+        # value linear in window space, on a clipped triangle too, as the GL specification says
+        # (section 13.5.1: t adjusted to vary linearly in screen space; reference/clip.py). The
+        # driver measures that t from NDC x or y instead, 0/0 on an edge along a plane clipped
+        # earlier (draw_pipe_clip.c interp()): there it may give NaN where this gives the value.
+        self.noperspective = set()
         for vid, (ptype, storage) in fm.variables.items():
             if storage != "Input" or fm.builtin(vid):
                 continue
@@ -147,10 +155,8 @@ class ProgramModel:
                 raise ShaderError(f"{self.fs.lines.where(fm.line_of.get(vid))}: input {name}: only float "
                                   "and flat int/uint scalar and vector varyings are supported by the "
                                   "reference's CPU model")
-            if spirv.DECORATION_NOPERSPECTIVE in deco:
-                raise ShaderError(f"{self.fs.lines.where(fm.line_of.get(vid))}: input {name}: noperspective is "
-                                  "not supported by the reference's CPU model; send value*w and divide, as "
-                                  "glpipe's shaders do (shaders/vertex_lit.vert)")
+            if spirv.DECORATION_NOPERSPECTIVE in deco and name not in self.int_varyings:
+                self.noperspective.add(name)
             self.varyings.append((name, vid, vs_vid, comps, spirv.DECORATION_FLAT in deco))
         self.frag_out = None
         for vid, (ptype, storage) in fm.variables.items():
@@ -198,17 +204,28 @@ class ProgramModel:
         values = uniform_values(prep, draw, slots)
         outs, _ = st.run(inputs, st.uniforms(values), st.samplers(values, slots), n)
         pos = self._position(outs, n)
-        parts, columns, flat, k = [], {}, [], 0
+        parts, columns, flat, linear, k = [], {}, [], [], 0
         for name, _, vs_vid, comps, is_flat in self.varyings:
             v = np.broadcast_to(outs[vs_vid], ((comps,) if comps else ()) + (n,))
             v = v.reshape(-1, n)
             dt = self.int_varyings.get(name)
-            parts.append(np.ascontiguousarray(v.astype(dt)).view(F32) if dt else v.astype(F32))
+            if dt:
+                v = np.ascontiguousarray(v.astype(dt)).view(F32)
+            elif name in self.noperspective:
+                v = (v * pos[:, 3]).astype(F32)
+            parts.append(v.astype(F32, copy=False))
             columns[name] = slice(k, k + v.shape[0])
             flat += [is_flat] * v.shape[0]
+            linear += [name in self.noperspective] * v.shape[0]
             k += v.shape[0]
+        if self.noperspective:
+            parts.append(pos[:, 3][None].astype(F32))
+            columns[_W_CLIP] = slice(k, k + 1)
+            flat.append(False)
+            linear.append(False)
+            k += 1
         unique = (np.concatenate(parts, axis=0) if parts else np.zeros((0, n), F32)).T
-        return pos, VertexOutputs(unique, vin.corner_vertex, columns, np.zeros(k, bool), np.array(flat, bool))
+        return pos, VertexOutputs(unique, vin.corner_vertex, columns, np.array(linear, bool), np.array(flat, bool))
 
     def _position(self, outs, n):
         m = self.vs.module
@@ -257,6 +274,8 @@ class ProgramModel:
         smooth = ~outs.flat
         if smooth.any():
             v[:, smooth] = interpolate(window, values[:, :, smooth], tri, x, y)
+        if outs.linear.any():
+            v[:, outs.linear] /= v[:, outs.columns[_W_CLIP]]
         if outs.flat.any():
             v[:, outs.flat] = values[tri, 0][:, outs.flat]      # corner 0 is the provoking vertex
         st = self.fs if stage is None else stage
