@@ -571,3 +571,29 @@ def test_noperspective_varying_is_screen_linear(tmp_path, gl_context):
     assert result, result.summary()
     ref_smooth = glpipe.render(scene, 96, 96, backend="reference", shaders=smooth)
     assert not glpipe.compare(gl, ref_smooth, **policy_for(scene))
+
+
+def test_texel_fetch_gl_matches_cpu_model(tmp_path, gl_context):
+    """texelFetch on an image texture's unit at per-pixel integer coordinates, some outside the
+    12x8 image (negative and past the edge: (0, 0, 0, 0) on the driver and in the model)."""
+    d = tmp_path / "fetch"
+    shutil.copytree(STOCK, d)
+    p = d / "phong.frag"
+    text = p.read_text()
+    end = "#ifdef PASSES\n    f_object_id"          # after both branches: the textured one runs
+    assert end in text
+    p.write_text(text.replace(end, "#ifdef TEXTURED\n    ivec2 texel = ivec2(floor(gl_FragCoord.xy / 6.0)) - ivec2(2);\n"
+                              "    f_color.rgb = mix(f_color.rgb, texelFetch(u_tex_color, texel, 0).rgb, 0.8);\n"
+                              "#endif\n" + end, 1))
+    img = np.random.default_rng(1).random((8, 12, 4)).astype(np.float32)
+    img[..., 3] = 1
+    scene = Scene(objects=[Object(primitives.plane(1, 2.0), MATERIAL_PRESETS["plastic"], shading="phong",
+                                  textures=(Texture("img", image=img, use="color", filter="nearest"),),
+                                  rotate=(70, 0, 0))],
+                  lights=[Light(position=(2.0, 3.0, 4.0))], camera=Camera(eye=(0, 0, 3), target=(0, 0, 0)),
+                  name="texel-fetch")
+    gl = glpipe.render(scene, 96, 96, backend="gl", shaders=d)
+    ref = glpipe.render(scene, 96, 96, backend="reference", shaders=d)
+    result = glpipe.compare(gl, ref, **policy_for(scene))
+    assert result, result.summary()
+    assert not np.array_equal(ref.color, glpipe.render(scene, 96, 96, backend="reference").color)

@@ -470,6 +470,14 @@ class Machine:
             if len(o) > 2 and o[2] & ~0x3:      # Bias 0x1, Lod 0x2: no mipmaps in glpipe, no effect
                 raise Unsupported("texture() with offsets or gradients")
             return _sample(sampler, coords)
+        if op == "ImageFetch":
+            # texelFetch(unit, ivec2, lod): texel (x, y), row 0 = t 0, no filtering or wrapping
+            if len(o) > 2 and o[2] & ~0x2:
+                raise Unsupported("texelFetch with offsets")
+            sampler, coords = V[o[0]], V[o[1]]
+            if sampler is None:
+                return _sample(None, coords)
+            return sampler.fetch(coords, V[o[3]] if len(o) > 3 and o[2] & 0x2 else None)
         if op in ("ImageQuerySizeLod", "ImageQuerySize"):
             sampler = V[o[0]]
             w, h = (1, 1) if sampler is None else sampler.size

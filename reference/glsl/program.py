@@ -91,6 +91,20 @@ class _Sampler:
         u = np.ascontiguousarray(coords[:2].T, F32)
         return sample_image(self.tex.image, u, self.tex.filter, self.wrap).T
 
+    def fetch(self, coords, lod):
+        """texelFetch at integer texel coordinates (2, n): glpipe's textures have one level, and
+        a texel outside the image or a lod other than 0 reads as (0, 0, 0, 0), as llvmpipe's
+        fetch does for out-of-bounds texels (GLSL leaves them undefined)."""
+        w, h = self.size
+        x = np.asarray(coords[0]).astype(np.int64)
+        y = np.asarray(coords[1]).astype(np.int64)
+        x, y = np.broadcast_arrays(x, y)
+        inside = (x >= 0) & (x < w) & (y >= 0) & (y < h)
+        if lod is not None:
+            inside = inside & (np.asarray(lod) == 0)
+        t = self.tex.image[np.where(inside, y, 0), np.where(inside, x, 0)].astype(F32)
+        return np.where(inside[:, None], t, F32(0)).T
+
 
 def _convert(m, tid, value, name, file):
     """A uniform's value as glpipe sets it -> the executor's layout for SPIR-V type ``tid``."""
