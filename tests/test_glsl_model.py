@@ -331,6 +331,25 @@ _LANGUAGE_MAIN = """
 EDITS["language"] = [("phong.frag", "void main()\n", _LANGUAGE + "void main()\n"),
                      ("phong.frag", _PHONG_END, _PHONG_END + _LANGUAGE_MAIN)]
 
+# flat integer varyings from the vertex shader, bits exact: a band index, gl_VertexID % 5, and a
+# uint whose bits read as a float32 signalling NaN (0x7F800001 + id), which float arithmetic quietens
+EDITS["flat_int"] = [("phong.vert", "void main()\n{\n",
+                      "flat out ivec2 v_band;\nflat out uint v_tag;\nvoid main()\n{\n"
+                      "    v_band = ivec2(int(floor(a_position.x * 4.0)), gl_VertexID % 5);\n"
+                      "    v_tag = 0x7F800001u + uint(gl_VertexID);\n"),
+                     ("phong.frag", "void main()\n", "flat in ivec2 v_band;\nflat in uint v_tag;\nvoid main()\n"),
+                     ("phong.frag", _PHONG_END, _PHONG_END +
+                      "    f_color.rgb *= 0.6 + 0.1 * float((v_band.x + v_band.y) & 3) + 0.03 * float((v_tag >> 1) & 7u)\n"
+                      "        + 0.2 * float((v_tag >> 22) & 1u);\n")]
+# a noperspective varying: linear in window space, where smooth would be perspective-correct
+_NOPERSPECTIVE = [("phong.vert", "void main()\n{\n",
+                   "noperspective out vec2 v_screen;\nvoid main()\n{\n"
+                   "    v_screen = a_position.xz * 2.0;\n"),
+                  ("phong.frag", "void main()\n", "noperspective in vec2 v_screen;\nvoid main()\n"),
+                  ("phong.frag", _PHONG_END, _PHONG_END +
+                   "    f_color.rgb = mix(f_color.rgb, vec3(fract(v_screen), 0.5), 0.7);\n")]
+EDITS["noperspective"] = _NOPERSPECTIVE
+
 
 def edited_shaders(tmp_path, edit) -> Path:
     d = tmp_path / f"shaders-{edit}"
@@ -438,3 +457,146 @@ def test_stock_model_equals_hand_written_with_vertex_colours(shading, textures, 
                         np.ptp(o.mesh.positions, axis=0).clip(1e-6)).astype(np.float32)))
         for o in scene.objects)
     assert_model_equals_hand_written(dataclasses.replace(scene, objects=objs), monkeypatch)
+
+
+# ------------------------------------------------- what GLSL leaves undefined, as the driver does it
+_UNDEFINED_VS = """in vec3 a_f;
+in vec2 a_i;
+uniform int u_max;
+uniform int u_min;
+out vec4 v_f;
+out vec4 v_f2;
+flat out ivec4 v_i;
+flat out ivec4 v_i2;
+flat out uvec4 v_u;
+void main() {
+    v_f = vec4(min(a_f.x, a_f.y), max(a_f.x, a_f.y), clamp(a_f.x, a_f.y, a_f.z), a_f.x / a_f.y);
+    v_f2 = vec4(mod(a_f.x, a_f.y), a_f.z / a_f.x, 0.0, 0.0);
+    int i = int(a_i.x), j = int(a_i.y);
+    v_i = ivec4(i / j, i % j, u_max + i, u_max * i);
+    v_i2 = ivec4(u_min / j, u_min % j, -u_min, u_min - i);
+    uint ui = uint(i), uj = uint(j);
+    v_u = uvec4(ui / uj, ui % uj, uint(u_max) * 3u + ui, 0u - ui);
+    gl_Position = vec4(0.0, 0.0, 0.0, 1.0);
+}
+"""
+_UNDEFINED_FS = "out vec4 f_color;\nvoid main() { f_color = vec4(1.0); }\n"
+_NAN, _INF = np.float32("nan"), np.float32("inf")
+# per vertex (a, b, c): NaN in each operand position of min/max/clamp; x/0, 0/0, -x/0, -x/-0, inf/inf
+_UNDEFINED_F = np.array([[_NAN, 1, 2], [1, _NAN, 2], [_NAN, _NAN, _NAN], [0.5, _NAN, 1], [0.5, 0, _NAN],
+                         [_NAN, 0, 1], [1, 0, 0], [0, 0, 0], [-1, 0, 0], [-1, -0.0, 0], [_INF, _INF, 1],
+                         [1, _INF, -_INF]], np.float32)
+# per vertex (i, j): division and remainder by zero, negative operands, INT_MIN / -1, wrapping
+_UNDEFINED_I = np.array([[7, 0], [-7, 0], [0, 0], [7, 2], [-7, 2], [7, -2], [-7, -2], [1, -1], [2, 1],
+                         [-1, 3], [3, -1], [5, 0]], np.float32)
+_UNDEFINED_OUT = {"v_f": np.float32, "v_f2": np.float32, "v_i": np.int32, "v_i2": np.int32, "v_u": np.uint32}
+_UNDEFINED_U = {"u_max": 2147483647, "u_min": -2147483648}
+
+
+def _undefined_model(tmp_path):
+    """The CPU model of _UNDEFINED_VS: output name -> (vertices, 4), run with warnings as errors
+    (int32 wrapping must be silent)."""
+    import warnings
+    from glpipe.gl.shaders import load_shader
+    from glpipe.reference.glsl.program import Stage
+    (tmp_path / "undefined.vert").write_text(_UNDEFINED_VS)
+    st = Stage(load_shader("undefined.vert", tmp_path), "vertex")
+    inputs = {st.vars[("Input", "a_f")]: _UNDEFINED_F.T.copy(), st.vars[("Input", "a_i")]: _UNDEFINED_I.T.copy()}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        outs, _ = st.run(inputs, st.uniforms(_UNDEFINED_U), {}, len(_UNDEFINED_F))
+    n = len(_UNDEFINED_F)
+    return {k: np.ascontiguousarray(np.broadcast_to(outs[st.vars[("Output", k)]], (4, n)).T).astype(dt)
+            for k, dt in _UNDEFINED_OUT.items()}
+
+
+def test_undefined_arithmetic_as_the_driver(gl_context, tmp_path):
+    """NaN in min/max/clamp, float and integer division and remainder by zero, `%` on negative
+    ints, int/uint wrapping: the driver's results by transform feedback equal the CPU model's
+    bit for bit (the measured table is in the README's CPU-model section)."""
+    from glpipe.gl.shaders import GLSL_VERSION
+    names = list(_UNDEFINED_OUT)
+    gl = _transform_feedback(gl_context, GLSL_VERSION + "\n" + _UNDEFINED_VS, GLSL_VERSION + "\n" + _UNDEFINED_FS,
+                             names, [4] * len(names), _UNDEFINED_U, {"a_f": _UNDEFINED_F, "a_i": _UNDEFINED_I})
+    model = _undefined_model(tmp_path)
+    for name, dt in _UNDEFINED_OUT.items():
+        g = np.ascontiguousarray(gl[name]).view(dt)
+        bad = np.flatnonzero((g.view(np.uint32) != model[name].view(np.uint32)).any(axis=1))
+        assert bad.size == 0, (f"{name}: driver {g[bad].tolist()} model {model[name][bad].tolist()} "
+                               f"for inputs {_UNDEFINED_F[bad].tolist()} / {_UNDEFINED_I[bad].tolist()}")
+
+
+def test_undefined_arithmetic_documented_values(tmp_path):
+    """The README table's entries, from the CPU model alone (runs where there is no GL)."""
+    m = _undefined_model(tmp_path)
+    f, i, i2, u = m["v_f"], m["v_i"], m["v_i2"], m["v_u"]
+    assert f[0, :3].tolist() == [1, 1, 1] and f[1, :3].tolist() == [1, 1, 1]      # min/max/clamp(NaN, 1, 2)
+    assert f[3, 2] == 0.5 and f[4, 2] == 0.5 and f[5, 2] == 0                     # NaN bound; clamp(NaN, 0, 1)
+    assert np.isnan(f[2]).all()                                                    # all NaN: NaN
+    assert f[6, 3] == _INF and np.isnan(f[7, 3]) and f[8, 3] == -_INF and f[9, 3] == _INF
+    assert (i[[0, 1, 2, 11], 0] == 0).all() and (i[[0, 1, 2, 11], 1] == -1).all()  # int / 0, int % 0
+    assert (u[[0, 1, 2, 11], :2] == 0xFFFFFFFF).all()                               # uint / 0, uint % 0
+    assert i[5, 1] == 7 and i[4, 1] == 1 and i[9, 1] == 0                          # % as unsigned bits
+    assert i[0, 2] == -2147483642 and i2[7, 0] == -2147483648 and i2[0, 2] == -2147483648   # wrapping
+
+
+
+def test_flat_int_varying_through_the_clipper(tmp_path, gl_context):
+    """The flat_int edit with the near plane cutting both objects: the clipper's new vertices
+    carry the provoking vertex's int bits unchanged (reference/render.py restores the flat
+    columns after clipping), so GL and the CPU model still agree under the policy."""
+    d = edited_shaders(tmp_path, "flat_int")
+    scene = _edit_scene("phong")
+    scene = Scene(objects=scene.objects, lights=scene.lights,
+                  camera=Camera(eye=(0, 0.3, 4.0), target=(0, 0, 0), near=3.6), name="edits-flat-int-clipped")
+    gl = glpipe.render(scene, 96, 96, backend="gl", shaders=d)
+    ref = glpipe.render(scene, 96, 96, backend="reference", shaders=d)
+    result = glpipe.compare(gl, ref, **policy_for(scene))
+    assert result, result.summary()
+
+
+def test_noperspective_varying_is_screen_linear(tmp_path, gl_context):
+    """A floor plane seen at a grazing angle (unclipped), its noperspective varying: GL and the
+    CPU model agree under the policy, and the same shader with `smooth` differs from both far
+    beyond it (so the model really interpolates in window space)."""
+    d = edited_shaders(tmp_path, "noperspective")
+    smooth = tmp_path / "smooth"
+    shutil.copytree(d, smooth)
+    for name in ("phong.vert", "phong.frag"):
+        p = smooth / name
+        p.write_text(p.read_text().replace("noperspective ", "smooth "))
+    scene = Scene(objects=[Object(primitives.plane(1, 2.0), MATERIAL_PRESETS["plastic"], shading="phong")],
+                  lights=[Light(position=(2.0, 3.0, 4.0))],
+                  camera=Camera(eye=(0, 0.6, 1.9), target=(0, 0, -0.2), near=0.5), name="noperspective-floor")
+    gl = glpipe.render(scene, 96, 96, backend="gl", shaders=d)
+    ref = glpipe.render(scene, 96, 96, backend="reference", shaders=d)
+    result = glpipe.compare(gl, ref, **policy_for(scene))
+    assert result, result.summary()
+    ref_smooth = glpipe.render(scene, 96, 96, backend="reference", shaders=smooth)
+    assert not glpipe.compare(gl, ref_smooth, **policy_for(scene))
+
+
+def test_texel_fetch_gl_matches_cpu_model(tmp_path, gl_context):
+    """texelFetch on an image texture's unit at per-pixel integer coordinates, some outside the
+    12x8 image (negative and past the edge: (0, 0, 0, 0) on the driver and in the model)."""
+    d = tmp_path / "fetch"
+    shutil.copytree(STOCK, d)
+    p = d / "phong.frag"
+    text = p.read_text()
+    end = "#ifdef PASSES\n    f_object_id"          # after both branches: the textured one runs
+    assert end in text
+    p.write_text(text.replace(end, "#ifdef TEXTURED\n    ivec2 texel = ivec2(floor(gl_FragCoord.xy / 6.0)) - ivec2(2);\n"
+                              "    f_color.rgb = mix(f_color.rgb, texelFetch(u_tex_color, texel, 0).rgb, 0.8);\n"
+                              "#endif\n" + end, 1))
+    img = np.random.default_rng(1).random((8, 12, 4)).astype(np.float32)
+    img[..., 3] = 1
+    scene = Scene(objects=[Object(primitives.plane(1, 2.0), MATERIAL_PRESETS["plastic"], shading="phong",
+                                  textures=(Texture("img", image=img, use="color", filter="nearest"),),
+                                  rotate=(70, 0, 0))],
+                  lights=[Light(position=(2.0, 3.0, 4.0))], camera=Camera(eye=(0, 0, 3), target=(0, 0, 0)),
+                  name="texel-fetch")
+    gl = glpipe.render(scene, 96, 96, backend="gl", shaders=d)
+    ref = glpipe.render(scene, 96, 96, backend="reference", shaders=d)
+    result = glpipe.compare(gl, ref, **policy_for(scene))
+    assert result, result.summary()
+    assert not np.array_equal(ref.color, glpipe.render(scene, 96, 96, backend="reference").color)

@@ -26,6 +26,7 @@ from .compile import compile_stage
 from .execute import F32, Machine, zero
 
 _DEFAULT_ATTRIBUTE = np.array([0, 0, 0, 1], F32)
+_W_CLIP = " w_clip"          # the hidden column beside noperspective varyings (no GLSL name has a space)
 
 
 class Stage:
@@ -90,6 +91,20 @@ class _Sampler:
         u = np.ascontiguousarray(coords[:2].T, F32)
         return sample_image(self.tex.image, u, self.tex.filter, self.wrap).T
 
+    def fetch(self, coords, lod):
+        """texelFetch at integer texel coordinates (2, n): glpipe's textures have one level, and
+        a texel outside the image or a lod other than 0 reads as (0, 0, 0, 0), as llvmpipe's
+        fetch does for out-of-bounds texels (GLSL leaves them undefined)."""
+        w, h = self.size
+        x = np.asarray(coords[0]).astype(np.int64)
+        y = np.asarray(coords[1]).astype(np.int64)
+        x, y = np.broadcast_arrays(x, y)
+        inside = (x >= 0) & (x < w) & (y >= 0) & (y < h)
+        if lod is not None:
+            inside = inside & (np.asarray(lod) == 0)
+        t = self.tex.image[np.where(inside, y, 0), np.where(inside, x, 0)].astype(F32)
+        return np.where(inside[:, None], t, F32(0)).T
+
 
 def _convert(m, tid, value, name, file):
     """A uniform's value as glpipe sets it -> the executor's layout for SPIR-V type ``tid``."""
@@ -127,6 +142,14 @@ class ProgramModel:
         self.discards = self.fs.discards
         fm = self.fs.module
         self.varyings = []      # (name, fs var id, vs var id, components, flat)
+        self.int_varyings = {}  # name -> NumPy dtype of a flat int/uint varying
+        # noperspective varyings: carried as value·w beside the clip w (the column _W_CLIP),
+        # clipped and interpolated perspective-correctly, then divided by the interpolated w: a
+        # value linear in window space, on a clipped triangle too, as the GL specification says
+        # (section 13.5.1: t adjusted to vary linearly in screen space; reference/clip.py). The
+        # driver measures that t from NDC x or y instead, 0/0 on an edge along a plane clipped
+        # earlier (draw_pipe_clip.c interp()): there it may give NaN where this gives the value.
+        self.noperspective = set()
         for vid, (ptype, storage) in fm.variables.items():
             if storage != "Input" or fm.builtin(vid):
                 continue
@@ -136,18 +159,18 @@ class ProgramModel:
                 raise ShaderError(f"{fs_source.files[0]}: input {name} is not written by the vertex shader "
                                   f"{vs_source.files[0]} (the GL link would fail); declare `out ... {name}` there")
             t = fm.types[fm.pointee(ptype)]
-            if t.kind == "vector" and fm.types[t.of[0]].kind == "float":
-                comps = t.n
-            elif t.kind == "float":
-                comps = 0
-            else:
-                raise ShaderError(f"{self.fs.lines.where(fm.line_of.get(vid))}: input {name}: only float "
-                                  "scalar and vector varyings are supported by the reference's CPU model")
+            e = fm.types[t.of[0]] if t.kind == "vector" else t
+            comps = t.n if t.kind == "vector" else 0
             deco = fm.decorations.get(vid, {})
-            if spirv.DECORATION_NOPERSPECTIVE in deco:
-                raise ShaderError(f"{self.fs.lines.where(fm.line_of.get(vid))}: input {name}: noperspective is "
-                                  "not supported by the reference's CPU model; send value*w and divide, as "
-                                  "glpipe's shaders do (shaders/vertex_lit.vert)")
+            if e.kind == "int" and spirv.DECORATION_FLAT in deco:
+                # carried through the float32 columns as their bit patterns, never interpolated
+                self.int_varyings[name] = np.int32 if e.signed else np.uint32
+            elif e.kind != "float" or t.kind not in ("vector", "float", "int"):
+                raise ShaderError(f"{self.fs.lines.where(fm.line_of.get(vid))}: input {name}: only float "
+                                  "and flat int/uint scalar and vector varyings are supported by the "
+                                  "reference's CPU model")
+            if spirv.DECORATION_NOPERSPECTIVE in deco and name not in self.int_varyings:
+                self.noperspective.add(name)
             self.varyings.append((name, vid, vs_vid, comps, spirv.DECORATION_FLAT in deco))
         self.frag_out = None
         for vid, (ptype, storage) in fm.variables.items():
@@ -195,16 +218,28 @@ class ProgramModel:
         values = uniform_values(prep, draw, slots)
         outs, _ = st.run(inputs, st.uniforms(values), st.samplers(values, slots), n)
         pos = self._position(outs, n)
-        parts, columns, flat, k = [], {}, [], 0
+        parts, columns, flat, linear, k = [], {}, [], [], 0
         for name, _, vs_vid, comps, is_flat in self.varyings:
             v = np.broadcast_to(outs[vs_vid], ((comps,) if comps else ()) + (n,))
             v = v.reshape(-1, n)
-            parts.append(v.astype(F32))
+            dt = self.int_varyings.get(name)
+            if dt:
+                v = np.ascontiguousarray(v.astype(dt)).view(F32)
+            elif name in self.noperspective:
+                v = (v * pos[:, 3]).astype(F32)
+            parts.append(v.astype(F32, copy=False))
             columns[name] = slice(k, k + v.shape[0])
             flat += [is_flat] * v.shape[0]
+            linear += [name in self.noperspective] * v.shape[0]
             k += v.shape[0]
+        if self.noperspective:
+            parts.append(pos[:, 3][None].astype(F32))
+            columns[_W_CLIP] = slice(k, k + 1)
+            flat.append(False)
+            linear.append(False)
+            k += 1
         unique = (np.concatenate(parts, axis=0) if parts else np.zeros((0, n), F32)).T
-        return pos, VertexOutputs(unique, vin.corner_vertex, columns, np.zeros(k, bool), np.array(flat, bool))
+        return pos, VertexOutputs(unique, vin.corner_vertex, columns, np.array(linear, bool), np.array(flat, bool))
 
     def _position(self, outs, n):
         m = self.vs.module
@@ -253,6 +288,8 @@ class ProgramModel:
         smooth = ~outs.flat
         if smooth.any():
             v[:, smooth] = interpolate(window, values[:, :, smooth], tri, x, y)
+        if outs.linear.any():
+            v[:, outs.linear] /= v[:, outs.columns[_W_CLIP]]
         if outs.flat.any():
             v[:, outs.flat] = values[tri, 0][:, outs.flat]      # corner 0 is the provoking vertex
         st = self.fs if stage is None else stage
@@ -260,8 +297,11 @@ class ProgramModel:
         for name, vid, _, comps, _ in self.varyings:
             if stage is not None:
                 vid = stage.vars[("Input", name)]
-            col = v[:, outs.columns[name]].T
-            inputs[vid] = np.ascontiguousarray(col) if comps else np.ascontiguousarray(col[0])
+            col = np.ascontiguousarray(v[:, outs.columns[name]].T)
+            dt = self.int_varyings.get(name)
+            if dt:
+                col = col.view(dt)          # the vertex shader's bits (a float view would meet DAZ)
+            inputs[vid] = col if comps else np.ascontiguousarray(col[0])
         for vid, (ptype, storage) in st.module.variables.items():
             if storage != "Input":
                 continue
