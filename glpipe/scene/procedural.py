@@ -177,13 +177,20 @@ _WOBBLE_GAIN = _F(5.1875)      # 83/16, exact; ~3*sqrt(3) so the cubic wobble pe
 _TINY = np.finfo(np.float32).tiny
 
 
-def _z(x):
-    """Flush subnormals to (signed) zero, as llvmpipe's DAZ/FTZ does."""
-    x = np.asarray(x, np.float32)
-    sub = (x != 0) & (np.abs(x) < _TINY)
+def flush_subnormals(x: np.ndarray) -> np.ndarray:
+    """Subnormal float32 values flushed to (signed) zero, as llvmpipe's DAZ/FTZ does (Mesa
+    util_fpstate_set_denorms_to_zero, set for its vertex and fragment stages); the dtype is
+    kept, so integer values pass unchanged."""
+    sub = np.abs(x) < _TINY
     if sub.any():
-        x = np.where(sub, np.copysign(_F(0), x), x).astype(np.float32)
+        sub &= x != 0
+        if sub.any():
+            x = np.where(sub, x * _F(0), x)
     return x
+
+
+def _z(x):
+    return flush_subnormals(np.asarray(x, np.float32))
 
 
 def _add(a, b):

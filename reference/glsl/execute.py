@@ -29,11 +29,11 @@ from __future__ import annotations
 import numpy as np
 
 from glpipe.errors import ShaderError
+from glpipe.scene.procedural import flush_subnormals
 
 from .optable import GLSL_STD_450
 
 F32 = np.float32
-_TINY = np.finfo(np.float32).tiny
 
 # llvmpipe runs shaders, vertex shaders included, with the x86 DAZ and FTZ flags set
 # (util_fpstate_set_denorms_to_zero: Mesa's draw_pt.c draw_vbo() and lp_rast.c), so a subnormal
@@ -46,14 +46,7 @@ FLUSH_SUBNORMALS = True
 
 def ftz(x):
     """Subnormal float32 values flushed to (signed) zero, as the driver's DAZ/FTZ."""
-    if not FLUSH_SUBNORMALS:
-        return x
-    sub = np.abs(x) < _TINY
-    if sub.any():
-        sub &= x != 0
-        if sub.any():
-            x = np.where(sub, x * F32(0), x)
-    return x
+    return flush_subnormals(x) if FLUSH_SUBNORMALS else x
 
 
 def _lanes(*vals):
