@@ -216,7 +216,38 @@ def _uset(prog, name, value):
         u.write(a[: n * u.dimension].tobytes())
 
 
-class Minimal:
+class _Floor:
+    """What both hand-made floors share: one frame drawn and read back into preallocated
+    arrays (``self.texture``, if not None, bound first), and the release of what setup made."""
+
+    texture = None
+
+    def frame(self):
+        ctx = self.ctx
+        self.fbo.use()
+        ctx.viewport = (0, 0, *self.size)
+        ctx.clear(*self.bg, 0.0, depth=1.0)
+        ctx.enable_only(self.flags)
+        ctx.depth_func = "<"
+        if self.texture is not None:
+            self.texture.use(location=self.tex_unit)
+        self.vao.render()
+        self.fbo.read_into(self.color, components=4, alignment=1)
+        self.fbo.read_into(self.depth, components=1, attachment=-1, alignment=1, dtype="f4")
+        return self.color, self.depth
+
+    def teardown(self):
+        self.vao.release()
+        for a in self.fbo.color_attachments:
+            a.release()
+        self.fbo.depth_attachment.release()
+        self.fbo.release()
+        if self.texture is not None:
+            self.texture.release()
+        self.texture = None
+
+
+class Minimal(_Floor):
     """The floor: a hand-written moderngl program with glpipe's resolved shader text, the
     uniforms set once, the same indexed vertex buffers uploaded once, one fbo, read_into preallocated
     arrays. Shares glpipe's context (same driver; a second EGL context on this thread
@@ -324,29 +355,6 @@ class Minimal:
         self.bg = tuple(float(c) for c in prep.background)
         self.size = (w, h)
 
-    def frame(self):
-        ctx = self.ctx
-        self.fbo.use()
-        ctx.viewport = (0, 0, *self.size)
-        ctx.clear(*self.bg, 0.0, depth=1.0)
-        ctx.enable_only(self.flags)
-        ctx.depth_func = "<"
-        if self.texture is not None:
-            self.texture.use(location=self.tex_unit)
-        self.vao.render()
-        self.fbo.read_into(self.color, components=4, alignment=1)
-        self.fbo.read_into(self.depth, components=1, attachment=-1, alignment=1, dtype="f4")
-        return self.color, self.depth
-
-    def teardown(self):
-        self.vao.release()
-        for a in self.fbo.color_attachments:
-            a.release()
-        self.fbo.depth_attachment.release()
-        self.fbo.release()
-        if self.texture is not None:
-            self.texture.release()
-        self.texture = None
 
 
 # ----------------------------------------------------------------------------- independent minimal
@@ -431,7 +439,7 @@ def _with_define(src: str, name: str | None) -> str:
     return src if name is None else src.replace("#version 330\n", f"#version 330\n#define {name} 1\n", 1)
 
 
-class Independent:
+class Independent(_Floor):
     """The floor for target 1: a single-purpose moderngl program for the benchmark scene with
     its own GLSL (above), its uniforms set once, its indexed vertex buffers uploaded once, one
     fbo, colour + depth read_into preallocated arrays. Only the benchmark's scenes: one object,
@@ -508,18 +516,6 @@ class Independent:
         self.bg = tuple(float(c) for c in f32(scene.background))
         self.size = (w, h)
 
-    def frame(self):
-        ctx = self.ctx
-        self.fbo.use()
-        ctx.viewport = (0, 0, *self.size)
-        ctx.clear(*self.bg, 0.0, depth=1.0)
-        ctx.enable_only(self.flags)
-        ctx.depth_func = "<"
-        self.vao.render()
-        self.fbo.read_into(self.color, components=4, alignment=1)
-        self.fbo.read_into(self.depth, components=1, attachment=-1, alignment=1, dtype="f4")
-        return self.color, self.depth
-
     def matches(self, scene, frame) -> tuple[bool, str]:
         """This program's image against glpipe's frame under the comparison policy."""
         import glpipe
@@ -529,12 +525,6 @@ class Independent:
         res = glpipe.compare(frame, mine, **policy_for(scene))
         return bool(res), str(res)
 
-    def teardown(self):
-        self.vao.release()
-        for a in self.fbo.color_attachments:
-            a.release()
-        self.fbo.depth_attachment.release()
-        self.fbo.release()
 
 
 # ----------------------------------------------------------------------------- workers
