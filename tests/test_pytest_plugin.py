@@ -604,3 +604,30 @@ def test_golden_names_cannot_escape_the_golden_dir(tmp_path):
         with pytest.raises(glpipe.GlpipeError, match="relative path"):
             rg.golden_paths(tmp_path, bad)
     assert rg.golden_paths(tmp_path, "a/b.png") == (tmp_path / "a" / "b.png", tmp_path / "a" / "b.depth.npy")
+
+
+def test_workers_claiming_one_results_folder_at_once_keep_its_manifest_whole(tmp_path):
+    """xdist workers claim the results folder together: the manifest must appear with its
+    header or not at all (created empty and written after, one worker's first entry could
+    land before the header, and another then refused the folder as foreign)."""
+    import threading
+    for round_ in range(150):
+        root = tmp_path / f"r{round_}"
+        errors, start = [], threading.Barrier(6)
+
+        def worker(i):
+            try:
+                d = rg.ResultsDir(root)
+                start.wait()
+                d.claim()
+                d.write(f"w{i}.txt", b"x")
+            except Exception as e:          # noqa: BLE001 - the test reports any
+                errors.append(e)
+        threads = [threading.Thread(target=worker, args=(i,)) for i in range(6)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        assert not errors, errors
+        d = rg.ResultsDir(root)
+        assert d.state() == "ours" and sorted(r for _, r in d.entries()) == [f"w{i}.txt" for i in range(6)]

@@ -709,15 +709,18 @@ class ResultsDir:
             return "absent"
         if not self.root.is_dir():
             return "foreign"
+        # Listed before the manifest is looked at: glpipe's own files appear only after its
+        # manifest, so files seen here with no manifest after are someone else's (looked at
+        # the other way round, another worker's manifest and first file could both appear
+        # in between). A manifest being made shows as its temporary file (.MARKER.*.tmp).
+        others = [n for n in os.listdir(self.root) if not n.startswith((MARKER + ".", "." + MARKER + "."))]
         if self.manifest.is_file() and not self.manifest.is_symlink():
             try:
                 with open(self.manifest, encoding="utf-8") as f:
                     head = f.readline()
             except (OSError, UnicodeDecodeError):
                 return "foreign"
-            # empty: another process is creating it (between its O_EXCL and its write)
-            return "ours" if head in ("", self.HEADER) else "foreign"
-        others = [n for n in os.listdir(self.root) if not n.startswith(MARKER + ".")]
+            return "ours" if head == self.HEADER else "foreign"
         return "foreign" if others else "empty"
 
     def refusal(self) -> str:
@@ -738,15 +741,23 @@ class ResultsDir:
             raise GlpipeError(self.refusal())
         try:
             self.root.mkdir(parents=True, exist_ok=True)
-            fd = os.open(self.manifest, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+        except OSError as e:
+            raise GlpipeError(f"{self.root}: cannot create the results folder ({e.strerror})") from None
+        # The manifest appears whole, its header in it, or not at all (a link of a complete
+        # temporary file): created empty and written after, another xdist worker could
+        # append its first entry before the header, which then overwrote it, and a third
+        # read the entry as the folder's first line and refused the folder as foreign.
+        tmp = files.write_temp(self.manifest, self.HEADER.encode("utf-8"), fsync=False)
+        try:
+            os.link(tmp, self.manifest)
         except FileExistsError:      # another worker claimed it first
             if self.state() != "ours":
                 raise GlpipeError(self.refusal()) from None
-            return
         except OSError as e:
             raise GlpipeError(f"{self.root}: cannot create the results folder ({e.strerror})") from None
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(self.HEADER)
+        finally:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
 
     # entries
     def _record(self, kind: str, rel: str) -> None:
