@@ -153,7 +153,11 @@ def compare(a: Frame, b, mode: str | None = None, **policy):
     (``glpipe.testing.conformance.allowed_for(scene, a)``) or the Scene itself, and every
     pixel of ``a`` must lie in it (``glpipe.testing.conformance.check``). None: conformance
     when ``b`` is an allowed set or a Scene, else exact for llvmpipe (``a.renderer``) and
-    conformance, which then needs the scene, for any other renderer."""
+    conformance, which then needs the scene, for any other renderer. Conformance mode's
+    options (``policy``): ``subpixel_bits`` (default: the frame's driver's GL_SUBPIXEL_BITS,
+    ``a.subpixel_bits``, or the GL minimum 4 where it is unknown), and for multisampled
+    frames ``sample_positions``, ``resolve`` and ``shading_position``
+    (``glpipe.reference.conformance.allowed``)."""
     from glpipe.testing import conformance
     if mode is None:
         mode = ("conformance" if isinstance(b, (conformance.Allowed, Scene))

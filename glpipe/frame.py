@@ -61,6 +61,11 @@ class Frame:
       texcoord (H, W, 2) float32, the mesh's (s, t) interpolated perspective-correctly
         (0 for a mesh without texture coordinates, and where empty).
     projection: the camera's, "perspective" or "orthographic" (how depth maps to distance).
+    subpixel_bits: the driver's GL_SUBPIXEL_BITS (the reference: the 8 of the llvmpipe it
+      models); None where unknown (a frame built from a saved image). Conformance mode's
+      default: the coverage and sampling freedoms follow it (4, the GL minimum, when None).
+    samples: samples per pixel of the colour and depth (1, or the MSAA count); the passes of
+      a multisampled frame come from a single-sample render.
     """
 
     color: np.ndarray
@@ -75,6 +80,8 @@ class Frame:
     normal: np.ndarray | None = None
     texcoord: np.ndarray | None = None
     projection: str = "perspective"
+    subpixel_bits: int | None = None
+    samples: int = 1
 
     @property
     def width(self) -> int:

@@ -5,13 +5,18 @@ Freedoms modelled, and why:
 
 * Coverage (GL 4.6 §14.6.1): a rasterizer may snap window x, y to a grid of at least 4
   sub-pixel bits, and says how many it uses in GL_SUBPIXEL_BITS; each vertex coordinate
-  may move by up to half a step, ``snap`` = 2^-(bits+1) pixel (1/32 at the minimum, 1/512
-  at the 8 bits llvmpipe, softpipe and desktop GPUs report, the default ``SUBPIXEL_BITS``); an edge through two moved vertices moves at a point X by at most
+  may move by up to half a step, ``snap`` = 2^-(bits+1) pixel (1/32 at the minimum 4, the
+  default ``SUBPIXEL_BITS`` where the driver is unknown; 1/512 at the 8 bits llvmpipe and
+  desktop GPUs report; softpipe reports 4; ``glpipe.testing.conformance`` takes the frame's
+  ``Frame.subpixel_bits``); an edge through two moved vertices moves at a point X by at most
   snap·(|n_x| + |n_y|)·(|1 - t| + |t|) (n: the edge's unit normal, t: where X
   projects on it). A pixel centre within that band of an edge (or exactly on it: any
   consistent fill rule is allowed) "may be either". Watertightness is required of every
   rule: where the band is that of an edge the triangle shares with a neighbour that also
   may cover the pixel, the pixel is covered by one of the two (not free to stay empty).
+  A point farther than snap·√2 from the triangle is never covered (each corner moves by at
+  most snap in x and y), which bounds the bands past the corners and along a degenerate
+  triangle's line.
   A triangle whose area is within the snapping's reach of 0 may be culled or not, and
   under face culling may face either way: all its pixels "may be either".
 * Depth: the plane evaluated at the pixel centre in float64, widened by what the snapped
@@ -39,8 +44,31 @@ Freedoms modelled, and why:
     arithmetic of the shading (fewer than 64 roundings of at most 4 ulp each, on terms
     whose sum before the clamp is at most 4): 1024·2^-24.
 
-Not modelled (out of scope here): multisampling, passes, user shaders (the CPU model of
-the GLSL can feed this later), and lines/points. Driver defects: a ``reason`` flag
+* Multisampling (``samples`` > 1): every sample is classified, depth-tested (its depth
+  plane at the sample position) and watertight-paired as a pixel of its own, at
+  ``STANDARD_SAMPLE_POSITIONS`` (an assumption: GL 4.6 §14.3.1 leaves the positions to the
+  implementation; these are Direct3D's and Vulkan's standard ones, llvmpipe's, and the
+  desktop GPUs' default; pass ``sample_positions`` for others). The shading, once per
+  (triangle, pixel) or per sample, may be evaluated "anywhere within the pixel" (GL 4.6
+  §14.6.6), so its sampling position moves by ±(0.5 + snap) px (the centre and the corners
+  of three nested boxes, ±snap, half and all of that reach, with the other perturbations,
+  are evaluated: exact for a linear value, not a bound for a peak or a texture aliased
+  inside the pixel); ``shading_position="centre"`` assumes the pixel
+  centre instead (Direct3D's rule and llvmpipe's; far narrower where the colour changes
+  steeply). The resolve (glBlitFramebuffer, GL 4.6 §18.3.1: colour "resolved in an
+  implementation-dependent manner", depth "between the minimum and maximum depth values in
+  the pixel"): ``resolve="mean"`` assumes the samples' 8-bit values averaged and converted
+  to 8 bits (either neighbour at a tie), what every implementation we know does;
+  ``"hull"`` allows anything between the samples' extremes. Alpha, the covered fraction,
+  lies between the surely and the possibly covered samples' counts; depth within the hull
+  of the samples' intervals.
+* Passes (``ids=True``): per pixel, the (object, face) of every fragment that may win its
+  depth test, and the clear value -1 where the pixel is not surely covered (single-sample,
+  as the passes are). The depth pass is the frame's depth, checked against the depth
+  interval; normals and texture coordinates are not modelled.
+
+Not modelled (out of scope here): user shaders (the CPU model of the GLSL can feed this
+later), the normal and texcoord passes, and lines/points. Driver defects: a ``reason`` flag
 ``DRIVER_DEFECT`` is reserved for pixels where a known defect of the driver in use is
 reported instead of copied; no defect is registered now (see ``DRIVER_DEFECTS``).
 """
@@ -59,7 +87,25 @@ from . import clip, shade, transform
 F32 = np.float32
 
 SUBPIXEL_BITS_MIN = 4                               # GL 4.6 §14.6.1 (GL_SUBPIXEL_BITS >= 4)
-SUBPIXEL_BITS = 8                                   # what llvmpipe, softpipe and desktop GPUs report
+# the default where the driver is unknown (a saved image): the minimum, which holds for every
+# conformant driver; a Frame from GL carries its driver's GL_SUBPIXEL_BITS (8 on llvmpipe,
+# softpipe and desktop GPUs), which ``glpipe.testing.conformance`` passes here
+SUBPIXEL_BITS = SUBPIXEL_BITS_MIN
+# Multisampling: the standard sample positions (pixels from the lower-left corner, y up),
+# those of Direct3D 10.1+ and Vulkan's standardSampleLocations, which llvmpipe
+# (lp_sample_pos_4x) and the desktop GPUs' GL drivers use by default; GL leaves them to the
+# implementation (GL 4.6 §14.3.1, GetMultisamplefv(SAMPLE_POSITION)): pass others as
+# ``sample_positions``.
+STANDARD_SAMPLE_POSITIONS = {
+    2: ((0.75, 0.75), (0.25, 0.25)),
+    4: ((0.375, 0.125), (0.875, 0.375), (0.125, 0.625), (0.625, 0.875)),
+}
+RESOLVES = ("mean", "hull")
+# where a multisampled pixel's shader inputs may be evaluated: "anywhere" in the pixel (GL 4.6
+# §14.6.6), or at its "centre" (Direct3D's rule for inputs without centroid/sample, and
+# llvmpipe's: narrower, but an assumption beyond the GL specification)
+SHADING_POSITIONS = ("anywhere", "centre")
+EDGE_REACH = 1.0                                    # px: a "may be either" pixel's centre to an edge
 DEPTH_UNITS = 4.0                                   # units of 2^-24: 1 quantisation + float32 plane
 ROUND_ABS = 1024.0 * 2.0 ** -24                     # colour, absolute, before the 8-bit conversion
 LIGHT_NUDGE = 2.0 ** -16                            # relative move of each light position
@@ -94,15 +140,64 @@ def reason_text(flags: int) -> str:
 
 
 @dataclass(frozen=True, eq=False)
+class AllowedIds:
+    """The passes' allowed set (single-sample, as the passes are): per pixel the (object,
+    face) of every fragment that may win its depth test, and the clear value -1 where the
+    pixel may stay empty.
+
+    pixel: (m,) int64 flat index, top row first (y * W + x), sorted; object_id, face_id:
+    (m,) int64, the object's index in scene.objects and the face's in its mesh (through
+    clipping); clear: (H, W) bool, -1 is allowed (the pixel is not surely covered)."""
+
+    pixel: np.ndarray
+    object_id: np.ndarray
+    face_id: np.ndarray
+    clear: np.ndarray
+
+    def contains(self, object_id=None, face_id=None) -> np.ndarray:
+        """(H, W) bool: the frame's ids (either or both (H, W) arrays) lie in the set."""
+        shape = self.clear.shape
+        n = shape[0] * shape[1]
+        got = np.arange(n, dtype=np.int64)
+        want = self.pixel
+        for mine, theirs in ((object_id, self.object_id), (face_id, self.face_id)):
+            if mine is None:
+                continue
+            mine = np.asarray(mine, np.int64).reshape(-1)
+            top = int(max(theirs.max(initial=0), mine.max(initial=0))) + 2
+            if (int(got.max(initial=0)) + 1) * top >= 2 ** 62:
+                raise ValueError("conformance: too many ids to check at once")
+            got = got * top + (mine + 1)
+            want = want * top + (theirs + 1)
+        drawn = np.isin(got, want)
+        empty = np.ones(n, bool)
+        for mine in (object_id, face_id):
+            if mine is not None:
+                empty &= np.asarray(mine).reshape(-1) == -1
+        return (drawn | (empty & self.clear.reshape(-1))).reshape(shape)
+
+
+@dataclass(frozen=True, eq=False)
 class Allowed:
     """What the specification allows per pixel, images top row first (as ``Frame``).
 
-    coverage: (H, W) uint8, NOT_COVERED (0) / COVERED (1) / EITHER (2)
+    coverage: (H, W) uint8, NOT_COVERED (0) / COVERED (1) / EITHER (2); multisampled: COVERED
+        where a sample surely is, NOT_COVERED where none may be
     depth_lo, depth_hi: (H, W) float64 window depth in [0, 1], the interval the winning
-        fragment's depth may have (1.0, the clear value, where nothing may be drawn)
+        fragment's depth may have (1.0, the clear value, where nothing may be drawn);
+        multisampled: the hull of the pixel's samples' (the depth resolve's freedom)
     color_lo, color_hi: (H, W, 3) uint8, per channel the inclusive interval of 8-bit values
     reason: (H, W) uint16, bit set of the flags above (``reason_text``)
     value: (H, W, 3) float32, the colour the unperturbed shading gives in [0, 1] (for reports)
+    edge_distance: (H, W) float32, px from the pixel centre to the nearest projected edge of
+        a triangle that may cover it (inf where none); single-sample only
+    edge_crossing: (H, W) int8, the axis across that nearest edge (1: x, the edge is mostly
+        vertical; 0: y), -1 where none; edge_nearest: (H, W) int64 its edge id
+    ids: ``AllowedIds`` of the passes, when asked (``allowed(..., ids=True)``)
+    samples: samples per pixel modelled; alpha_lo, alpha_hi: (H, W) uint8, the resolved
+        alpha's interval (the covered fraction) where samples > 1, else None;
+        sample_coverage: (S, H, W) uint8, each sample's class
+    subpixel_bits: the GL_SUBPIXEL_BITS it was computed for
     """
 
     coverage: np.ndarray
@@ -112,6 +207,15 @@ class Allowed:
     color_hi: np.ndarray
     reason: np.ndarray
     value: np.ndarray
+    edge_distance: np.ndarray | None = None
+    edge_crossing: np.ndarray | None = None
+    edge_nearest: np.ndarray | None = None
+    ids: AllowedIds | None = None
+    samples: int = 1
+    alpha_lo: np.ndarray | None = None
+    alpha_hi: np.ndarray | None = None
+    sample_coverage: np.ndarray | None = None
+    subpixel_bits: int = SUBPIXEL_BITS
 
     @property
     def width(self) -> int:
@@ -123,14 +227,29 @@ class Allowed:
 
     def widths(self) -> dict:
         """Tightness figures: over covered pixels, the fraction whose colour interval is at
-        most 2/255 wide (all channels) and the 99th percentile width; "may be either" pixels."""
+        most 2/255 wide (all channels) and the 99th percentile width; "may be either" pixels,
+        and where they lie: ``either_off_edge`` of them farther than ``EDGE_REACH`` from
+        every projected edge, ``either_runs`` pairs of them side by side across the edge
+        nearest both (a band two pixels wide); ``edges_ok`` when both are 0."""
         cov = self.coverage == COVERED
+        if self.sample_coverage is not None:
+            cov = (self.sample_coverage == COVERED).all(axis=0)     # every sample surely covered
+        either = self.coverage == EITHER
         w = (self.color_hi.astype(np.int16) - self.color_lo.astype(np.int16)).max(axis=2)
         wc = w[cov]
-        return {"covered": int(cov.sum()), "either": int((self.coverage == EITHER).sum()),
-                "within_2": float(np.mean(wc <= 2)) if wc.size else 1.0,
-                "p99_width": int(np.percentile(wc, 99, method="higher")) if wc.size else 0,
-                "max_width": int(wc.max()) if wc.size else 0}
+        out = {"covered": int(cov.sum()), "either": int(either.sum()),
+               "within_2": float(np.mean(wc <= 2)) if wc.size else 1.0,
+               "p99_width": int(np.percentile(wc, 99, method="higher")) if wc.size else 0,
+               "max_width": int(wc.max()) if wc.size else 0}
+        if self.edge_distance is not None:
+            off = int((either & ~(self.edge_distance <= EDGE_REACH)).sum())
+            runs = 0
+            for axis, (a, b) in ((1, (np.s_[:, :-1], np.s_[:, 1:])), (0, (np.s_[:-1, :], np.s_[1:, :]))):
+                pair = (either[a] & either[b] & (self.edge_nearest[a] == self.edge_nearest[b])
+                        & (self.edge_crossing[a] == axis) & (self.edge_crossing[b] == axis))
+                runs += int(pair.sum())
+            out.update(either_off_edge=off, either_runs=runs, edges_ok=off == 0 and runs == 0)
+        return out
 
 
 def vertex_snap(subpixel_bits: int) -> float:
@@ -138,32 +257,81 @@ def vertex_snap(subpixel_bits: int) -> float:
     return 0.5 / (1 << int(subpixel_bits))
 
 
-def allowed(scene, width: int | None = None, height: int | None = None,
-            subpixel_bits: int = SUBPIXEL_BITS) -> Allowed:
-    """The allowed set of a single-sample colour render of ``scene`` (see the module).
+def sample_positions_for(samples: int, sample_positions=None) -> np.ndarray:
+    """(S, 2) float64 sample positions from the pixel's lower-left corner (window y up):
+    ``sample_positions`` as given, else the standard ones (``STANDARD_SAMPLE_POSITIONS``);
+    the pixel centre alone for one sample."""
+    from glpipe.errors import UsageError
+    if sample_positions is not None:
+        pos = np.asarray(sample_positions, np.float64)
+        if pos.shape != (samples, 2) or not ((pos >= 0) & (pos < 1)).all():
+            raise UsageError(f"conformance: sample_positions must be {samples} (x, y) pairs in [0, 1), "
+                             f"got shape {pos.shape}")
+        return pos
+    if samples == 1:
+        return np.array([[0.5, 0.5]])
+    if samples not in STANDARD_SAMPLE_POSITIONS:
+        raise UsageError(f"conformance: no standard sample positions for {samples} samples; "
+                         f"pass sample_positions")
+    return np.asarray(STANDARD_SAMPLE_POSITIONS[samples], np.float64)
 
-    subpixel_bits: the driver's GL_SUBPIXEL_BITS (the specification's minimum is 4);
-    the snapping band of edges and of the attribute sampling position follows it."""
+
+def allowed(scene, width: int | None = None, height: int | None = None,
+            subpixel_bits: int = SUBPIXEL_BITS, samples: int = 1, sample_positions=None,
+            resolve: str = "mean", ids: bool = False, shading_position: str = "anywhere") -> Allowed:
+    """The allowed set of a colour render of ``scene`` (see the module).
+
+    subpixel_bits: the driver's GL_SUBPIXEL_BITS (the specification's minimum, 4, the
+    default, holds for every driver); the snapping band of edges and of the attribute
+    sampling position follows it.
+    samples > 1: multisampled, each sample classified at ``sample_positions`` (default the
+    standard ones) and the pixel resolved by ``resolve``: "mean" (the samples averaged, as
+    every implementation we know does) or "hull" (anything between the samples' extremes:
+    what GL 4.6 §18.3.1 literally allows, "resolved in an implementation-dependent manner").
+    shading_position (samples > 1): "anywhere" in the pixel (the specification), or the
+    "centre" (``SHADING_POSITIONS``).
+    ids: also the passes' sets (``Allowed.ids``; single-sample, as the passes are)."""
+    from glpipe.errors import UsageError
     if subpixel_bits < SUBPIXEL_BITS_MIN:
-        from glpipe.errors import UsageError
         raise UsageError(f"conformance: subpixel_bits={subpixel_bits} is below the GL minimum of "
                          f"{SUBPIXEL_BITS_MIN}; pass the driver's GL_SUBPIXEL_BITS")
+    if shading_position not in SHADING_POSITIONS:
+        raise UsageError(f"conformance: shading_position must be one of {', '.join(SHADING_POSITIONS)}, "
+                         f"got {shading_position!r}")
+    if resolve not in RESOLVES:
+        raise UsageError(f"conformance: resolve must be one of {', '.join(RESOLVES)}, got {resolve!r}")
+    samples = int(samples)
+    offsets = sample_positions_for(samples, sample_positions)
     snap = vertex_snap(subpixel_bits)
     prep = prepare(scene, width, height, False)
     W, H = prep.width, prep.height
-    parts = []
-    order = edge_base = 0
-    for draw in prep.draws:
+    parts, colour_parts = [], []
+    order = edge_base = colours = 0
+    for object_index, draw in enumerate(prep.draws):
         top = edge_base
-        for f in _draw_fragments(draw, prep, W, H, snap):
+        for f in _draw_fragments(draw, prep, W, H, snap, offsets,
+                                 snap + (0.5 if shading_position == "anywhere" else 0.0)):
             f["order"] = f["order"] + order
+            f["object"] = np.full(len(f["order"]), object_index, np.int64)
             top = max(top, edge_base + int(f["edge_id"].max(initial=-1)) + 1)
             f["edge_id"] = f["edge_id"] + edge_base      # edges are shared within one object
+            if "colour" in f:                             # multisampled: one shading per (triangle, pixel)
+                colour = f.pop("colour")
+                f["cidx"] = f["cidx"] + colours
+                colours += len(colour["c_lo"])
+                colour_parts.append(colour)
             parts.append(f)
         order += draw.obj.mesh.n_faces
         edge_base = top
     background = np.asarray(prep.background, np.float64)
-    return _resolve(parts, W, H, background)
+    if samples == 1:
+        out = _resolve(parts, W, H, background, ids=ids)
+        return dataclasses.replace(out, subpixel_bits=int(subpixel_bits))
+    out = _resolve_samples(parts, colour_parts, W, H, background, samples, resolve)
+    if ids:
+        single = allowed(scene, width, height, subpixel_bits, ids=True)   # the passes: single-sample
+        out = dataclasses.replace(out, ids=single.ids)
+    return dataclasses.replace(out, subpixel_bits=int(subpixel_bits))
 
 
 def _light_variants(prep):
@@ -184,7 +352,7 @@ def _light_variants(prep):
     return out
 
 
-def _draw_fragments(draw, prep, W, H, snap):
+def _draw_fragments(draw, prep, W, H, snap, offsets=None, shading_reach=None):
     """Candidate fragments of one object: dicts of per-fragment arrays (see ``_resolve``)."""
     obj = draw.obj
     mesh = obj.mesh
@@ -226,6 +394,9 @@ def _draw_fragments(draw, prep, W, H, snap):
     edge_id, forward = _edge_ids(window)
     # which side of its edge (in the edge's canonical direction) each triangle lies on
     edge_side = np.where(forward == (area2 > 0)[:, None], 1, -1).astype(np.int8)
+    # the axis a run across each edge goes along: x (1) for a mostly vertical edge, else y (0)
+    d_edge = xy[:, [1, 2, 0]] - xy
+    crossing = (np.abs(d_edge[..., 1]) > np.abs(d_edge[..., 0])).astype(np.int8)
     # float32 window positions stand for the exact ones: their error (a few ulps of
     # coordinates below W + H) is far inside the band
     slack = 2.0 ** -18 * (W + H)
@@ -245,16 +416,69 @@ def _draw_fragments(draw, prep, W, H, snap):
         k = np.arange(len(tri)) - np.repeat(np.cumsum(boxes[sl]) - boxes[sl], boxes[sl])
         px = x0[tri] + k % nx[tri]
         py = y0[tri] + k // nx[tri]
-        f = _classify(xy, area2, ambiguous, edge_id, tri, px, py, slack, snap)
-        if f is not None:
-            t, fx, fy, definite, near, amb = f
-            z_lo, z_hi = _depth_interval(window, t, fx, fy, snap)
-            c_lo, c_hi, reason, value = _colour_interval(draw, preps, outs, slots, window, vals, front, K,
-                                                         t, fx, fy, snap)
-            yield {"pixel": fy * W + fx, "tri": t, "order": source[t], "definite": definite,
-                   "near_edge": near, "ambiguous": amb, "edge_id": edge_id[t], "edge_side": edge_side[t], "z_lo": z_lo, "z_hi": z_hi,
-                   "c_lo": c_lo, "c_hi": c_hi, "reason": reason, "value": value}
+        if offsets is None or len(offsets) == 1:
+            f = _classify(xy, area2, ambiguous, edge_id, tri, px, py, slack, snap)
+            if f is not None:
+                c, definite, near, amb, edist, ek = f
+                t, fx, fy = tri[c], px[c], py[c]
+                z_lo, z_hi = _depth_interval(window, t, fx, fy, snap)
+                c_lo, c_hi, reason, value = _colour_interval(draw, preps, outs, slots, window, vals, front, K,
+                                                             t, fx, fy, snap)
+                yield {"pixel": fy * W + fx, "tri": t, "order": source[t], "face": source[t],
+                       "definite": definite, "near_edge": near, "ambiguous": amb, "edge_id": edge_id[t],
+                       "edge_side": edge_side[t], "z_lo": z_lo, "z_hi": z_hi,
+                       "c_lo": c_lo, "c_hi": c_hi, "reason": reason, "value": value,
+                       "edge_dist": edist, "edge_near": edge_id[t, ek], "edge_axis": crossing[t, ek]}
+        else:
+            yield from _sample_fragments(draw, preps, outs, slots, window, vals, front, K, source, xy, area2,
+                                         ambiguous, edge_id, edge_side, tri, px, py, slack, snap, offsets, W,
+                                         shading_reach)
         lo = hi
+
+
+def _sample_fragments(draw, preps, outs, slots, window, vals, front, K, source, xy, area2, ambiguous,
+                      edge_id, edge_side, tri, px, py, slack, snap, offsets, W, shading_reach):
+    """One chunk of box pixels, multisampled: each sample classified at its position (its
+    coverage band and depth plane there), and one colour interval per candidate (triangle,
+    pixel), over the whole pixel: GL 4.6 §14.6.6 lets an implementation evaluate the
+    associated data "anywhere within the pixel including the fragment center or any of the
+    sample locations", so the sampling position moves by half a pixel (plus the snapping);
+    ``shading_reach`` px in x and y from the centre."""
+    per = []
+    for s, (ox, oy) in enumerate(offsets):
+        f = _classify(xy, area2, ambiguous, edge_id, tri, px, py, slack, snap, ox, oy)
+        if f is not None:
+            per.append((s, ox, oy, f))
+    if not per:
+        return
+    union = np.unique(np.concatenate([f[0] for _, _, _, f in per]))
+    t, fx, fy = tri[union], px[union], py[union]
+    # rings of evaluation points: the box's corners alone miss what a texture aliased
+    # within the pixel (a checker far off) shows nearer the centre, so also at a half and at
+    # the single-sample reach: never narrower than the single-sample set
+    # and where the centre lies outside the triangle (a sample covered, the centre not) the
+    # snapped corners move the extrapolated planes by snap·Σ|b_i| (b: the centre's
+    # barycentrics; 1 inside), far more for a sliver
+    plane = snap * _barycentric_sum(window, t, fx, fy)
+    box = shading_reach - snap
+    reaches = [plane] + ([plane + 0.5 * box, plane + box] if box > 0 else [])
+    rings = [_colour_interval(draw, preps, outs, slots, window, vals, front, K, t, fx, fy, r) for r in reaches]
+    c_lo = np.min([r[0] for r in rings], axis=0)
+    c_hi = np.max([r[1] for r in rings], axis=0)
+    reason = np.bitwise_or.reduce([r[2] for r in rings], axis=0)
+    value = rings[0][3]
+    colour = {"c_lo": c_lo, "c_hi": c_hi, "reason": reason, "value": value}
+    frags = []
+    for s, ox, oy, (c, definite, near, amb, _d, _k) in per:
+        ts = tri[c]
+        z_lo, z_hi = _depth_interval(window, ts, px[c], py[c], snap, ox, oy)
+        frags.append({"pixel": py[c] * W + px[c], "sample": np.full(len(c), s, np.int8), "tri": ts,
+                      "order": source[ts], "face": source[ts], "definite": definite, "near_edge": near,
+                      "ambiguous": amb, "edge_id": edge_id[ts], "edge_side": edge_side[ts],
+                      "z_lo": z_lo, "z_hi": z_hi, "cidx": np.searchsorted(union, c)})
+    out = {k: np.concatenate([f[k] for f in frags]) for k in frags[0]}
+    out["colour"] = colour
+    yield out
 
 
 def _edge_ids(window):
@@ -268,11 +492,14 @@ def _edge_ids(window):
     return inv.reshape(-1, 3).astype(np.int64), a < b
 
 
-def _classify(xy, area2, ambiguous, edge_id, tri, px, py, slack, snap):
-    """Which box pixels each triangle surely / maybe covers: (tri, x, y, definite, near)
-    for the candidates, near: (n, 3) bool, the centre lies in edge k's band; ambiguous:
-    (n,) bool, the triangle may be dropped or face either way."""
-    cx, cy = px + 0.5, py + 0.5
+def _classify(xy, area2, ambiguous, edge_id, tri, px, py, slack, snap, ox=0.5, oy=0.5):
+    """Which box pixels each triangle surely / maybe covers at the point (ox, oy) of the
+    pixel (the centre, or a sample position): (c, definite, near, ambiguous, distance,
+    nearest) for the candidates, c their indexes into tri / px / py; near: (n, 3) bool, the
+    point lies in edge k's band; ambiguous: (n,) bool, the triangle may be dropped or face
+    either way; distance: (n,) px from the point to the nearest of the triangle's edges (as
+    segments), nearest: (n,) which edge (0..2)."""
+    cx, cy = px + ox, py + oy
     p = xy[tri]                                          # (n, 3, 2)
     q = p[:, [1, 2, 0]]
     d = q - p
@@ -298,16 +525,45 @@ def _classify(xy, area2, ambiguous, edge_id, tri, px, py, slack, snap):
     definite = (inside > band).all(axis=1) & ~amb
     near = np.abs(inside) <= band
     c = np.flatnonzero(candidate)
-    return tri[c], px[c], py[c], definite[c], near[c] & ~amb[c][:, None], amb[c]
+    with np.errstate(invalid="ignore"):
+        tc = np.clip(np.nan_to_num(t[c]), 0.0, 1.0)
+        seg = np.hypot(rx[c] - tc * d[c][..., 0], ry[c] - tc * d[c][..., 1])
+    nearest = np.argmin(seg, axis=1)
+    distance = seg[np.arange(len(c)), nearest]
+    # the snapped triangle lies within snap·√2 of the exact one (each corner moves by at
+    # most snap in x and y): a point farther from it is never covered, whatever the lines'
+    # bands say (they run on past the corners; a degenerate triangle's do along its line)
+    within = (distance <= np.sqrt(2.0) * snap + slack) | (inside[c] >= 0).all(axis=1)
+    within |= amb[c] & ((dist[c] >= 0).all(axis=1) | (dist[c] <= 0).all(axis=1))
+    if not within.all():
+        keep = np.flatnonzero(within)
+        c, nearest, distance = c[keep], nearest[keep], distance[keep]
+    return c, definite[c], near[c] & ~amb[c][:, None], amb[c], distance.astype(F32), nearest
 
 
-def _depth_interval(window, tri, x, y, snap):
+def _barycentric_sum(window, tri, x, y):
+    """(n,) Σ|b_i| of the pixel centres in their triangles (1 inside; huge, capped at 2^20,
+    for a point far outside a sliver)."""
+    w = window[tri].astype(np.float64)
+    x0, y0 = w[:, 0, 0], w[:, 0, 1]
+    e1x, e1y = w[:, 1, 0] - x0, w[:, 1, 1] - y0
+    e2x, e2y = w[:, 2, 0] - x0, w[:, 2, 1] - y0
+    rx, ry = x + 0.5 - x0, y + 0.5 - y0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        det = e1x * e2y - e2x * e1y
+        b1 = (rx * e2y - e2x * ry) / det
+        b2 = (e1x * ry - rx * e1y) / det
+        total = np.abs(1 - b1 - b2) + np.abs(b1) + np.abs(b2)
+    return np.where(np.isfinite(total), np.minimum(total, 2.0 ** 20), 2.0 ** 20)
+
+
+def _depth_interval(window, tri, x, y, snap, ox=0.5, oy=0.5):
     w = window[tri].astype(np.float64)                   # (n, 3, 4)
     x0, y0 = w[:, 0, 0], w[:, 0, 1]
     e1x, e1y = w[:, 1, 0] - x0, w[:, 1, 1] - y0
     e2x, e2y = w[:, 2, 0] - x0, w[:, 2, 1] - y0
     det = e1x * e2y - e2x * e1y
-    rx, ry = x + 0.5 - x0, y + 0.5 - y0
+    rx, ry = x + ox - x0, y + oy - y0
     with np.errstate(divide="ignore", invalid="ignore"):
         b1 = (rx * e2y - e2x * ry) / det
         b2 = (e1x * ry - rx * e1y) / det
@@ -397,15 +653,18 @@ def to_8bit_interval(lo, hi):
     return np.clip(lo8, 0, 255).astype(np.uint8), np.clip(hi8, 0, 255).astype(np.uint8)
 
 
-def _resolve(parts, W, H, background):
+def _resolve(parts, W, H, background, ids: bool = False):
     n = W * H
     bg_lo, bg_hi = to_8bit_interval(background, background)
     if not parts:
         cov = np.zeros((H, W), np.uint8)
         one = np.ones((H, W))
+        none = np.zeros(0, np.int64)
         return Allowed(cov, one, one.copy(), np.broadcast_to(bg_lo, (H, W, 3)).copy(),
                        np.broadcast_to(bg_hi, (H, W, 3)).copy(), np.zeros((H, W), np.uint16),
-                       np.broadcast_to(background.astype(F32), (H, W, 3)).copy())
+                       np.broadcast_to(background.astype(F32), (H, W, 3)).copy(),
+                       np.full((H, W), np.inf, F32), np.full((H, W), -1, np.int8), np.full((H, W), -1, np.int64),
+                       AllowedIds(none, none, none, np.ones((H, W), bool)) if ids else None)
     f = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     pixel = f["pixel"]
     # depth "less" against the cleared 1.0: a fragment at the far plane may fail it
@@ -451,7 +710,66 @@ def _resolve(parts, W, H, background):
     pick = p[f["z_lo"][p] == np.take(first, pix)]
     value[pixel[pick]] = f["value"][pick]
     flip = lambda a: a.reshape((H, W) + a.shape[1:])[::-1].copy()   # noqa: E731  row 0 = top
-    return Allowed(flip(cov), flip(z_lo), flip(z_hi), flip(lo), flip(hi), flip(reason), flip(value))
+    edges = {}
+    if "edge_dist" in f:
+        # where the "may be either" pixels lie: the nearest projected edge of any candidate
+        dist = np.full(n, np.inf, F32)
+        np.minimum.at(dist, pixel, f["edge_dist"])
+        at = np.flatnonzero(f["edge_dist"] == np.take(dist, pixel))
+        nearest = np.full(n, -1, np.int64)
+        crossing = np.full(n, -1, np.int8)
+        nearest[pixel[at]] = f["edge_near"][at]
+        crossing[pixel[at]] = f["edge_axis"][at]
+        edges = {"edge_distance": flip(dist), "edge_crossing": flip(crossing), "edge_nearest": flip(nearest)}
+    id_set = None
+    if ids:
+        top = (H - 1 - pix // W) * W + pix % W             # row 0 = top, as the Frame's passes
+        rows = np.unique(np.stack([top, f["object"][p], f["face"][p]], axis=1), axis=0)
+        id_set = AllowedIds(rows[:, 0].copy(), rows[:, 1].copy(), rows[:, 2].copy(), flip(~covered))
+    return Allowed(flip(cov), flip(z_lo), flip(z_hi), flip(lo), flip(hi), flip(reason), flip(value),
+                   ids=id_set, **edges)
+
+
+def _resolve_samples(parts, colour_parts, W, H, background, samples, resolve):
+    """Multisampled: each sample resolved as a pixel of its own (its candidates, depth winners,
+    watertight pairs), then the pixel's resolved colour, alpha and depth from its samples'."""
+    colour = {k: np.concatenate([c[k] for c in colour_parts]) for k in ("c_lo", "c_hi", "reason", "value")} \
+        if colour_parts else None
+    per = []
+    for s in range(samples):
+        fs = []
+        for part in parts:
+            keep = np.flatnonzero(part["sample"] == s)
+            if not len(keep):
+                continue
+            f = {k: v[keep] for k, v in part.items() if k not in ("sample", "cidx")}
+            ci = part["cidx"][keep]
+            for k in ("c_lo", "c_hi", "reason", "value"):
+                f[k] = colour[k][ci]
+            fs.append(f)
+        per.append(_resolve(fs, W, H, background))
+    cov_s = np.stack([a.coverage for a in per])
+    lo_s = np.stack([a.color_lo for a in per]).astype(np.float64)
+    hi_s = np.stack([a.color_hi for a in per]).astype(np.float64)
+    sure = (cov_s == COVERED).sum(axis=0)
+    maybe = (cov_s != NOT_COVERED).sum(axis=0)
+    if resolve == "mean":
+        # each sample an 8-bit value, their mean converted back as any colour (either
+        # neighbour at a tie)
+        lo, hi = to_8bit_interval(lo_s.mean(axis=0) / 255.0, hi_s.mean(axis=0) / 255.0)
+        a_lo, a_hi = to_8bit_interval(sure / samples, maybe / samples)
+    else:
+        lo, hi = lo_s.min(axis=0).astype(np.uint8), hi_s.max(axis=0).astype(np.uint8)
+        a_lo = np.where(sure == samples, 255, 0).astype(np.uint8)
+        a_hi = np.where(maybe > 0, 255, 0).astype(np.uint8)
+    cov = np.where(sure > 0, COVERED, np.where(maybe > 0, EITHER, NOT_COVERED)).astype(np.uint8)
+    reason = np.bitwise_or.reduce(np.stack([a.reason for a in per]), axis=0)
+    reason[(maybe > sure) & (cov != NOT_COVERED)] |= EDGE
+    z_lo = np.min([a.depth_lo for a in per], axis=0)
+    z_hi = np.max([a.depth_hi for a in per], axis=0)
+    value = np.mean([a.value for a in per], axis=0).astype(F32)
+    return Allowed(cov, z_lo, z_hi, lo, hi, reason, value, samples=samples, alpha_lo=a_lo, alpha_hi=a_hi,
+                   sample_coverage=cov_s)
 
 
 def _watertight(f, n):

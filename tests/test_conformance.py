@@ -63,13 +63,23 @@ def cases():
     return out
 
 
+PASSES = ("object_id", "face_id")
+
+
 def violations_per_case() -> dict:
-    """{case: [violations, renderer]} for this process's GL driver (run in a subprocess)."""
+    """{case: [violations, renderer, summary]} for this process's GL driver (run in a
+    subprocess), each frame with the id passes; "<case>@4x" with 4 samples where the driver
+    multisamples (softpipe does not: GL_MAX_SAMPLES 1)."""
+    from glpipe.gl.context import get_context
     report = {}
     for name, scene in cases():
-        frame = glpipe.render(scene, SIZE, SIZE)
+        frame = glpipe.render(scene, SIZE, SIZE, passes=PASSES)
         result = glpipe.compare(frame, scene, mode="conformance")
         report[name] = [result.violations, frame.renderer, result.summary()]
+        if get_context().ctx.max_samples >= 4:
+            frame = glpipe.render(scene, SIZE, SIZE, samples=4, passes=PASSES)
+            result = glpipe.compare(frame, scene, mode="conformance")
+            report[name + "@4x"] = [result.violations, frame.renderer, result.summary()]
     return report
 
 
@@ -77,8 +87,19 @@ def violations_per_case() -> dict:
 
 @pytest.mark.parametrize("name, scene", cases(), ids=[c[0] for c in cases()])
 def test_llvmpipe_conforms(name, scene, gl_context):
-    frame = glpipe.render(scene, SIZE, SIZE)
+    frame = glpipe.render(scene, SIZE, SIZE, passes=PASSES)
     result = glpipe.compare(frame, scene)          # b a Scene: conformance mode
+    assert result, result.summary()
+    assert result.subpixel_bits == frame.subpixel_bits == gl_context.ctx.info["GL_SUBPIXEL_BITS"]
+
+
+@pytest.mark.parametrize("name, scene", cases(), ids=[c[0] for c in cases()])
+def test_llvmpipe_msaa_conforms(name, scene, gl_context):
+    """4x MSAA: per-sample coverage and depth at the standard positions, the resolved colour
+    and alpha (the covered fraction), and the single-sample passes beside them."""
+    frame = glpipe.render(scene, SIZE, SIZE, samples=4, passes=PASSES)
+    result = glpipe.compare(frame, scene)
+    assert frame.samples == result.samples == 4
     assert result, result.summary()
 
 
@@ -116,6 +137,8 @@ def test_other_drivers_conform(driver, driver_reports):
     failing = {k: v for k, v in report.items() if v[0] and (driver, k) not in KNOWN_DEFECTS}
     assert not failing, "\n".join(v[2] for v in failing.values())
     renderers = {v[1] for v in report.values()}
+    multisampled = [k for k in report if k.endswith("@4x")]
+    assert len(multisampled) == (0 if driver == "softpipe" else len(cases()))
     if driver == "softpipe":
         assert renderers == {"softpipe"}
     if driver == "llvmpipe-128":
@@ -234,16 +257,46 @@ def test_light_at_vertex_gate_is_free():
     assert (allowed.color_hi.astype(int) - allowed.color_lo)[gate].max() > 20
 
 
-def test_either_pixels_only_along_edges():
-    """A "may be either" pixel has its centre within the snapping band of an edge: at 8
-    sub-pixel bits, never more than one pixel wide across an edge."""
-    for name in ("sphere_30_45_25", "interpenetrating", "red_in_green"):
-        allowed = model.allowed(glpipe.load_scene(ROOT / "examples" / f"{name}.toml"), SIZE, SIZE)
+@pytest.mark.parametrize("bits", [4, 8])
+def test_either_pixels_only_along_edges(bits):
+    """A "may be either" pixel has its centre within the snapping band of an edge: within
+    1 px of a projected edge and never two pixels wide across it (``Allowed.widths``), at
+    the minimum 4 sub-pixel bits as at 8."""
+    for path in EXAMPLES:
+        allowed = model.allowed(glpipe.load_scene(path), SIZE, SIZE, subpixel_bits=bits)
         either = allowed.coverage == model.EITHER
         assert ((allowed.reason[either] & model.EDGE) > 0).all()
-        # no 2x2 block of "either" pixels: the band is narrower than a pixel
-        blocks = either[1:, 1:] & either[:-1, 1:] & either[1:, :-1] & either[:-1, :-1]
-        assert not blocks.any(), name
+        w = allowed.widths()
+        assert w["edges_ok"] and w["either_off_edge"] == 0 and w["either_runs"] == 0, (path.stem, w)
+        if bits == 8:
+            # no 2x2 block of "either" pixels at all; at 4 bits two distinct edges a pixel
+            # apart (interpolation: two at x = 31.52 and 32.52) make two 1-px bands side by
+            # side, which the per-edge run count above tells apart from one 2-px band
+            blocks = either[1:, 1:] & either[:-1, 1:] & either[1:, :-1] & either[:-1, :-1]
+            assert not blocks.any(), path.stem
+
+
+def test_either_run_and_off_edge_pixels_are_counted():
+    """The edge checks of ``widths`` can fail: a second "may be either" pixel beside one,
+    across its edge, is a run; one in the middle of a face is off every edge."""
+    allowed = model.allowed(glpipe.load_scene(ROOT / "examples" / "red_in_green.toml"), SIZE, SIZE, 8)
+    ys, xs = np.nonzero(allowed.coverage == model.EITHER)
+    y, x = ys[0], xs[0]
+    dx, dy = (1, 0) if allowed.edge_crossing[y, x] == 1 else (0, 1)
+    cov = allowed.coverage.copy()
+    cov[y + dy, x + dx] = model.EITHER
+    near = allowed.edge_nearest.copy()
+    near[y + dy, x + dx] = near[y, x]
+    crossing = allowed.edge_crossing.copy()
+    crossing[y + dy, x + dx] = crossing[y, x]
+    w = dataclasses.replace(allowed, coverage=cov, edge_nearest=near, edge_crossing=crossing).widths()
+    assert w["either_runs"] >= 1 and not w["edges_ok"]
+    allowed = model.allowed(glpipe.load_scene(ROOT / "examples" / "barn.toml"), SIZE, SIZE, 8)   # large faces
+    inner = np.argwhere((allowed.coverage == model.COVERED) & (allowed.edge_distance > 1.5))[0]
+    cov = allowed.coverage.copy()
+    cov[tuple(inner)] = model.EITHER
+    w = dataclasses.replace(allowed, coverage=cov).widths()
+    assert w["either_off_edge"] == 1 and not w["edges_ok"]
 
 
 def test_rounding_tie_allows_both_neighbours():
@@ -286,3 +339,162 @@ def test_full_size_shared_edges_conform(name, gl_context):
     scene = glpipe.load_scene(ROOT / "examples" / f"{name}.toml")
     result = glpipe.compare(glpipe.render(scene), scene)
     assert result, result.summary()
+
+
+# --- sub-pixel precision: the driver's own, the GL minimum where it is unknown -----------
+
+def test_reference_frame_says_its_subpixel_bits():
+    frame = _ref(light_at_vertex_cube())
+    assert frame.subpixel_bits == 8 and frame.samples == 1
+
+
+def test_unknown_driver_gets_the_minimum_and_a_4_bit_frame_passes():
+    """A frame whose driver is unknown (a saved image) is checked at 4 sub-pixel bits, the
+    GL minimum: a coverage a 4-bit rasterizer may give but an 8-bit one may not passes then,
+    and fails at 8 (given, or the frame's own)."""
+    scene = glpipe.load_scene(ROOT / "examples" / "sphere_30_45_25.toml")
+    frame = _ref(scene)
+    a4 = conformance.allowed_for(scene, frame, subpixel_bits=4)
+    a8 = conformance.allowed_for(scene, frame, subpixel_bits=8)
+    # pixels surely covered at 8 bits that the 4-bit band lets a driver leave empty
+    only4 = (a4.coverage == model.EITHER) & (a8.coverage == model.COVERED)
+    assert only4.sum() >= 3
+    background = frame.color[a8.coverage == model.NOT_COVERED][0]
+    color, depth = frame.color.copy(), frame.depth.copy()
+    color[only4] = background
+    depth[only4] = 1.0
+    flipped = dataclasses.replace(frame, color=color, depth=depth, subpixel_bits=None)
+    assert (color != frame.color).any()
+    result = glpipe.compare(flipped, scene, mode="conformance")
+    assert result and result.subpixel_bits == 4, result.summary()
+    strict = glpipe.compare(flipped, scene, mode="conformance", subpixel_bits=8)
+    assert not strict and strict.coverage_violations > 0
+    assert not glpipe.compare(dataclasses.replace(flipped, subpixel_bits=8), scene)
+
+
+def test_cli_check_subpixel_bits(tmp_path, gl_context, capsys):
+    from glpipe.tools.cli import main
+    rc = main(["check", str(ROOT / "examples" / "red_in_green.toml"), "--size", "32x32", "--mode",
+               "conformance", "--subpixel-bits", "5", "--diff", str(tmp_path / "d.png")])
+    assert rc == 0 and "5 sub-pixel bits" in capsys.readouterr().out
+    rc = main(["check", str(ROOT / "examples" / "red_in_green.toml"), "--size", "32x32", "--mode",
+               "conformance", "--diff", str(tmp_path / "d.png")])
+    assert rc == 0 and f"{gl_context.ctx.info['GL_SUBPIXEL_BITS']} sub-pixel bits" in capsys.readouterr().out
+
+
+def test_plugin_subpixel_bits_setting_is_checked():
+    from glpipe.testing import regression
+    assert regression.validate_policy({"subpixel_bits": 6}, "t") == {"subpixel_bits": 6}
+    with pytest.raises(glpipe.GlpipeError, match="at least 4"):
+        regression.validate_policy({"subpixel_bits": 3}, "t")
+
+
+# --- multisampling -----------------------------------------------------------------------
+
+def _ref4(scene):
+    return glpipe.render(scene, SIZE, SIZE, samples=4, backend="reference")
+
+
+def test_msaa_one_pixel_shift_fails():
+    scene = glpipe.load_scene(ROOT / "examples" / "red_in_green.toml")
+    frame = _ref4(scene)
+    assert glpipe.compare(frame, scene)
+    shifted = dataclasses.replace(frame, color=np.roll(frame.color, 1, axis=1), depth=np.roll(frame.depth, 1, axis=1))
+    result = glpipe.compare(shifted, scene)
+    assert not result and result.coverage_violations > 0
+
+
+def test_msaa_two_steps_on_a_flat_region_fail():
+    scene = glpipe.load_scene(ROOT / "examples" / "barn.toml")
+    frame = _ref4(scene)
+    allowed = conformance.allowed_for(scene, frame)
+    full = (allowed.sample_coverage == model.COVERED).all(axis=0)
+    narrow = ((allowed.color_hi.astype(int) - allowed.color_lo).max(axis=2) <= 1) & full
+    ys, xs = np.nonzero(narrow)
+    y, x = ys[len(ys) // 2], xs[len(xs) // 2]
+    color = frame.color.copy()
+    color[y, x, :3] = np.minimum(color[y, x, :3].astype(int) + 2, 255)
+    result = conformance.check(_with_color(frame, color), allowed)
+    assert not result and result.color_violations == 1 and "by 2" in result.summary()
+
+
+def test_msaa_alpha_is_the_covered_fraction():
+    """An edge pixel's alpha says how many samples are covered: a fully covered one there
+    (or one sample too few inside) is a coverage violation, reported with the interval."""
+    scene = glpipe.load_scene(ROOT / "examples" / "red_in_green.toml")
+    frame = _ref4(scene)
+    allowed = conformance.allowed_for(scene, frame)
+    assert allowed.alpha_lo is not None
+    partial = np.argwhere((allowed.alpha_hi < 191) & (allowed.alpha_lo > 0))
+    assert len(partial)
+    y, x = partial[0]
+    color = frame.color.copy()
+    color[y, x, 3] = 255
+    result = conformance.check(_with_color(frame, color), allowed)
+    assert not result and result.coverage_violations == 1
+    assert "covered fraction of 4 samples" in result.summary()
+
+
+def test_msaa_sample_positions_are_modelled():
+    """The standard positions are what llvmpipe uses: with the pattern mirrored, its frame's
+    edge pixels have the wrong covered fractions."""
+    scene = glpipe.load_scene(ROOT / "examples" / "sphere_30_45_25.toml")
+    frame = glpipe.render(scene, SIZE, SIZE, samples=4, backend="reference")
+    mirrored = [(x, 1 - y) for x, y in model.STANDARD_SAMPLE_POSITIONS[4]]
+    assert glpipe.compare(frame, scene)
+    assert not glpipe.compare(frame, scene, sample_positions=mirrored)
+    assert glpipe.compare(frame, scene, resolve="hull")        # the looser resolve contains it
+
+
+def test_msaa_frame_checked_against_its_own_sample_count():
+    scene = glpipe.load_scene(ROOT / "examples" / "barn.toml")
+    single = conformance.allowed_for(scene, width=SIZE, height=SIZE, samples=1)
+    with pytest.raises(glpipe.UsageError, match="4 samples per pixel"):
+        conformance.check(_ref4(scene), single)
+
+
+# --- passes ------------------------------------------------------------------------------
+
+def _ids_frame(scene):
+    return glpipe.render(scene, SIZE, SIZE, backend="reference", passes=PASSES)
+
+
+def test_wrong_face_id_fails():
+    scene = glpipe.load_scene(ROOT / "examples" / "sphere_30_45_25.toml")
+    frame = _ids_frame(scene)
+    allowed = conformance.allowed_for(scene, frame)
+    assert allowed.ids is not None and conformance.check(frame, allowed)
+    face = frame.face_id.copy()
+    y, x = SIZE // 2, SIZE // 2
+    face[y, x] = (face[y, x] + 40) % scene.objects[0].mesh.n_faces
+    result = conformance.check(dataclasses.replace(frame, face_id=face), allowed)
+    assert not result and result.id_violations == 1 and result.mismatch[y, x]
+    assert tuple(result.diff_image[y, x]) == (255, 0, 0)
+    assert f"({x}, {y}) row 0 = top: object 0, face {face[y, x]} is not among" in result.summary()
+
+
+def test_wrong_object_id_and_missing_id_fail():
+    scene = glpipe.load_scene(ROOT / "examples" / "interpenetrating.toml")
+    frame = _ids_frame(scene)
+    allowed = conformance.allowed_for(scene, frame)
+    assert conformance.check(frame, allowed)
+    sure = np.argwhere((allowed.coverage == model.COVERED) & (allowed.reason == 0))
+    y, x = sure[len(sure) // 2]
+    obj = frame.object_id.copy()
+    obj[y, x] = 1 - obj[y, x]                           # the other object
+    assert not conformance.check(dataclasses.replace(frame, object_id=obj, face_id=None), allowed)
+    obj[y, x] = -1                                      # empty where it is surely covered
+    result = conformance.check(dataclasses.replace(frame, object_id=obj, face_id=None), allowed)
+    assert not result and result.id_violations == 1
+
+
+def test_depth_tie_lets_either_id_win():
+    """Where two fragments' depths are within each other's intervals, both ids are allowed."""
+    scene = soup_scene(1)
+    frame = _ids_frame(scene)
+    allowed = conformance.allowed_for(scene, frame)
+    ids = allowed.ids
+    per_pixel = np.bincount(ids.pixel, minlength=SIZE * SIZE).reshape(SIZE, SIZE)
+    tie = (per_pixel > 1) & (allowed.coverage == model.COVERED) & ((allowed.reason & model.DEPTH_TIE) > 0)
+    assert tie.any()
+    assert conformance.check(frame, allowed)

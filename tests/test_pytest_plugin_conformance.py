@@ -96,13 +96,16 @@ def test_mutated_gl_frame_fails_naming_pixel_value_interval_and_reason(proj, ref
     golden(proj).parent.mkdir()
     Image.fromarray(np.ascontiguousarray(ref.color[..., :3])).save(golden(proj))
     proj.makeconftest(MUTATE)
+    # the minimum sub-pixel precision rather than the driver's 8 bits (which leave no
+    # "may be either" pixel on this sphere at 48x48): [tool.glpipe] reaches the check
+    (proj.path / "pyproject.toml").write_text("[tool.glpipe]\nsubpixel_bits = 4\n")
     write_test(proj)
     r = proj.runpytest_subprocess("-q")
     r.assert_outcomes(failed=1)
     text = r.stdout.str()
-    assert "GL is outside what the GL specification allows" in text
+    assert "GL is outside what the GL specification allows" in text and "; 4 sub-pixel bits" in text
     from glpipe.reference.conformance import allowed
-    a = allowed(glpipe.load_scene(SCENE), *SIZE)
+    a = allowed(glpipe.load_scene(SCENE), *SIZE, subpixel_bits=4)
     lo, hi = int(a.color_lo[24, 24, 0]), int(a.color_hi[24, 24, 0])
     gl = int(ref.color[24, 24, 0]) + 3
     line = f"R {gl} outside [{lo}, {hi}] by {gl - hi}; shading value"
@@ -118,6 +121,7 @@ def test_mutated_gl_frame_fails_naming_pixel_value_interval_and_reason(proj, ref
     either = np.argwhere(a.coverage == 2)                 # "may be either": coloured apart, blue
     assert len(either) and all(tuple(read_png(diff)[y, x]) == (0, 64, 255) for y, x in either)
     # exact mode (the default on llvmpipe) fails the same frame through the reference comparison
+    (proj.path / "pyproject.toml").write_text("")
     write_test(proj, args="")
     r = proj.runpytest_subprocess("-q")
     r.assert_outcomes(failed=1)
@@ -160,3 +164,32 @@ def test_the_golden_guards_the_reference_in_conformance_mode(proj, ref):
     r = proj.runpytest("-q")
     r.assert_outcomes(failed=1)
     assert "reference=False works only with mode='exact'" in r.stdout.str()
+
+
+def test_multisampled_scene_in_conformance_mode(proj):
+    """A 4x MSAA scene: the reference's resolved image is the golden, the GL frame passes
+    against the multisampled allowed set; a raised pixel fails with its row in the report
+    and red in the conformance diff image, the partially covered edge pixels blue."""
+    text = (proj.path / "scene.toml").read_text()
+    (proj.path / "scene.toml").write_text("samples = 4\n" + text)
+    scene = glpipe.load_scene(proj.path / "scene.toml")
+    assert scene.samples == 4
+    (proj.path / "pyproject.toml").write_text("[tool.glpipe]\nsubpixel_bits = 4\n")
+    write_test(proj)
+    proj.runpytest("-q", "--glpipe-update").assert_outcomes(passed=1)
+    ref4 = glpipe.render(scene, *SIZE, backend="reference")
+    np.testing.assert_array_equal(read_png(golden(proj)), ref4.color[..., :3])
+    proj.runpytest_subprocess("-q").assert_outcomes(passed=1)
+    proj.makeconftest(MUTATE)
+    r = proj.runpytest_subprocess("-q")
+    r.assert_outcomes(failed=1)
+    assert "GL is outside what the GL specification allows" in r.stdout.str()
+    assert "4 samples" in r.stdout.str() and "(24, 24) row 0 = top: R " in r.stdout.str()
+    page = (proj.path / "glpipe-results" / rg.REPORT_NAME).read_text()
+    assert "<td>24</td><td>24</td><td>R " in page and "conformance-diff.png" in page
+    diff = read_png(next((proj.path / "glpipe-results").rglob("conformance-diff.png")))
+    assert tuple(diff[24, 24]) == (255, 0, 0)
+    from glpipe.testing.conformance import allowed_for
+    a = allowed_for(scene, ref4, subpixel_bits=4)
+    either = np.argwhere((a.coverage == 2) | (a.alpha_lo != a.alpha_hi))
+    assert len(either) and all(tuple(diff[y, x]) == (0, 64, 255) for y, x in either)

@@ -93,6 +93,8 @@ class GLContext:
         self._doomed: list = []       # GPU objects of dead scene objects, released when next current
         self.renderer = ctx.info["GL_RENDERER"]
         self.version = ctx.info["GL_VERSION"]
+        # conformance mode's snapping band (Frame.subpixel_bits); 4 is the GL minimum
+        self.subpixel_bits = int(ctx.info.get("GL_SUBPIXEL_BITS") or 4)
         self.max_size = min(ctx.info["GL_MAX_RENDERBUFFER_SIZE"], *ctx.info["GL_MAX_VIEWPORT_DIMS"])
         self.max_texture_size = ctx.info["GL_MAX_TEXTURE_SIZE"]
 

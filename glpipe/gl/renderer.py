@@ -654,4 +654,5 @@ def _draw(gl: GLContext, scene: Scene, prep: Prepared, shaders, depth_only: bool
     t3 = time.perf_counter()
     return Frame(color[::-1], depth[::-1], gl.backend, gl.renderer, scene.camera.near,
                  scene.camera.far, {"setup": t1 - t0, "draw": t2 - t1, "readback": t3 - t2},
-                 projection=scene.camera.projection, **fields)
+                 projection=scene.camera.projection, subpixel_bits=gl.subpixel_bits, samples=samples,
+                 **fields)

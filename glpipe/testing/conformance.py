@@ -39,9 +39,11 @@ def check_mode(mode: str, where: str = "mode") -> str:
 class Conformance:
     """What ``check`` found. Truthy when no pixel is outside its allowed set.
 
-    violations: pixels outside (coverage, colour or depth); defects: pixels a registered
+    violations: pixels outside (coverage, colour, depth or the passes' ids); defects: pixels a registered
     driver defect explains (reported, not counted as violations); either: "may be either"
-    pixels. mismatch: (H, W) bool, the violating pixels. diff_image: (H, W, 3) uint8:
+    pixels (multisampled: also those with a sample that may be either, whose alpha is free);
+    id_violations: pixels whose object_id / face_id no fragment that may win there has.
+    mismatch: (H, W) bool, the violating pixels. diff_image: (H, W, 3) uint8:
     violations red, defects orange, "may be either" pixels blue, the rest the frame dimmed.
     reports: one line per violating pixel (the first ``REPORTED_PIXELS``, nearest first).
     widths: ``Allowed.widths()``, the tightness of the allowed set.
@@ -61,6 +63,9 @@ class Conformance:
     reports: tuple = ()
     widths: dict = field(default_factory=dict)
     renderer: str = ""
+    id_violations: int = 0
+    samples: int = 1
+    subpixel_bits: int = model.SUBPIXEL_BITS_MIN
 
     def __bool__(self) -> bool:
         return self.ok
@@ -70,7 +75,8 @@ class Conformance:
         lines = [f"{'CONFORMS' if self.ok else 'VIOLATES'}: {self.width}x{self.height} ({self.renderer or 'frame'}), "
                  f"{self.violations} pixels outside what the GL specification allows "
                  f"(coverage {self.coverage_violations}, colour {self.color_violations}, "
-                 f"depth {self.depth_violations})",
+                 f"depth {self.depth_violations}, pass ids {self.id_violations}); "
+                 f"{self.subpixel_bits} sub-pixel bits" + (f", {self.samples} samples" if self.samples > 1 else ""),
                  f"  allowed set: {w.get('within_2', 1.0) * 100:.2f}% of {w.get('covered', 0)} covered pixels "
                  f"at most 2/255 wide; {self.either} pixels may be covered or not"]
         if self.defects:
@@ -83,41 +89,77 @@ class Conformance:
     def as_dict(self) -> dict:
         return {k: getattr(self, k) for k in ("ok", "width", "height", "violations", "coverage_violations",
                                               "color_violations", "depth_violations", "defects", "either",
-                                              "widths")}
+                                              "widths", "id_violations", "samples", "subpixel_bits")}
 
 
-def allowed_for(scene, frame=None, width=None, height=None, subpixel_bits: int = model.SUBPIXEL_BITS) -> Allowed:
-    """The allowed set of ``scene`` at the frame's size (or width x height)."""
+def frame_subpixel_bits(frame) -> int:
+    """The GL_SUBPIXEL_BITS of the driver that made ``frame`` (``Frame.subpixel_bits``), or
+    the specification's minimum, 4, where that is unknown (a frame from a saved image)."""
+    bits = getattr(frame, "subpixel_bits", None)
+    return int(bits) if bits else model.SUBPIXEL_BITS_MIN
+
+
+def allowed_for(scene, frame=None, width=None, height=None, subpixel_bits: int | None = None,
+                samples: int | None = None, sample_positions=None, resolve: str = "mean",
+                ids: bool | None = None, shading_position: str = "anywhere") -> Allowed:
+    """The allowed set of ``scene`` at the frame's size (or width x height).
+
+    subpixel_bits: default the frame's driver's (``frame_subpixel_bits``), 4 without a frame;
+    samples: default the frame's (``Frame.samples``), else the scene's; ids: the passes' sets
+    too (default: when the frame has an object_id or face_id pass). sample_positions,
+    resolve and shading_position: see ``glpipe.reference.conformance.allowed``."""
     if frame is not None:
         height, width = frame.color.shape[:2]
-    if getattr(scene, "samples", 1) > 1:
-        raise UsageError("conformance mode models single-sample renders; check a multisampled scene "
-                         "with mode='exact' or render it with samples=1")
-    return model.allowed(scene, width, height, subpixel_bits)
+    if subpixel_bits is None:
+        subpixel_bits = frame_subpixel_bits(frame)
+    if samples is None:
+        samples = getattr(frame, "samples", None) or getattr(scene, "samples", 1)
+    if ids is None:
+        ids = frame is not None and (getattr(frame, "object_id", None) is not None
+                                     or getattr(frame, "face_id", None) is not None)
+    return model.allowed(scene, width, height, subpixel_bits, samples=samples,
+                         sample_positions=sample_positions, resolve=resolve, ids=ids,
+                         shading_position=shading_position)
 
 
-def check(frame, expected, subpixel_bits: int = model.SUBPIXEL_BITS) -> Conformance:
-    """Check ``frame`` (a ``Frame``) against ``expected``: an ``Allowed`` or the scene itself."""
-    allowed = expected if isinstance(expected, Allowed) else allowed_for(expected, frame,
-                                                                        subpixel_bits=subpixel_bits)
+def check(frame, expected, subpixel_bits: int | None = None, **allowed_options) -> Conformance:
+    """Check ``frame`` (a ``Frame``) against ``expected``: an ``Allowed`` or the scene itself
+    (then ``allowed_for(scene, frame, subpixel_bits=..., **allowed_options)``)."""
+    if isinstance(expected, Allowed):
+        allowed = expected
+    else:
+        allowed = allowed_for(expected, frame, subpixel_bits=subpixel_bits, **allowed_options)
     color = np.asarray(frame.color)
     if color.shape[:2] != allowed.coverage.shape:
         from glpipe.testing.comparison import SizeMismatch
         sizes = f"{color.shape[1]}x{color.shape[0]} vs {allowed.width}x{allowed.height}"
         raise SizeMismatch(f"the frame and the allowed set differ in size: {sizes} (width x height); "
                            "compute the allowed set at the frame's size (check(frame, scene))", sizes)
+    frame_samples = getattr(frame, "samples", None)
+    if frame_samples and frame_samples != allowed.samples:
+        raise UsageError(f"conformance: the frame has {frame_samples} samples per pixel, the allowed set "
+                         f"models {allowed.samples}; compute it with samples={frame_samples} "
+                         "(check(frame, scene) does)")
     rgb = color[..., :3].astype(np.int16)
-    cov = color[..., 3] > 0
+    alpha = color[..., 3]
+    cov = alpha > 0
     lo, hi = allowed.color_lo.astype(np.int16), allowed.color_hi.astype(np.int16)
     bad_cov = (((allowed.coverage == model.COVERED) & ~cov)
                | ((allowed.coverage == model.NOT_COVERED) & cov))
+    if allowed.alpha_lo is not None:
+        # multisampled: the resolved alpha is the covered fraction of the samples
+        bad_cov |= (alpha < allowed.alpha_lo) | (alpha > allowed.alpha_hi)
     outside = np.maximum(lo - rgb, rgb - hi)                     # (H, W, 3) > 0 where outside
     bad_col = (outside > 0).any(axis=2) & ~bad_cov
     depth = np.asarray(frame.depth, np.float64)
     # the frame's depth is float32 of a 24-bit value: half a unit of reading back
     tol = 0.5 / ((1 << 24) - 1)
     bad_z = cov & ~bad_cov & ((depth < allowed.depth_lo - tol) | (depth > allowed.depth_hi + tol))
-    bad = bad_cov | bad_col | bad_z
+    object_id, face_id = getattr(frame, "object_id", None), getattr(frame, "face_id", None)
+    bad_id = np.zeros_like(bad_cov)
+    if allowed.ids is not None and (object_id is not None or face_id is not None):
+        bad_id = ~allowed.ids.contains(object_id, face_id)
+    bad = bad_cov | bad_col | bad_z | bad_id
     defect = np.zeros_like(bad)
     defect_text = np.full(bad.shape, "", object)
     renderer = getattr(frame, "renderer", "") or ""
@@ -127,21 +169,45 @@ def check(frame, expected, subpixel_bits: int = model.SUBPIXEL_BITS) -> Conforma
             defect |= hit
             defect_text[hit] = text
     violating = bad & ~defect
-    reports = _reports(violating, rgb, cov, lo, hi, outside, depth, allowed, bad_cov, bad_z)
+    reports = _reports(violating, rgb, cov, lo, hi, outside, depth, allowed, bad_cov, bad_z, alpha)
+    if len(reports) < REPORTED_PIXELS:
+        reports += _id_reports(violating & bad_id & ~bad_cov & ~bad_col & ~bad_z, allowed.ids, object_id,
+                               face_id)[:REPORTED_PIXELS - len(reports)]
     reports += tuple(f"({x}, {y}) driver defect: {defect_text[y, x]}"
                      for y, x in zip(*np.nonzero(defect)))[:REPORTED_PIXELS]
     img = (color[..., :3].astype(np.float32) * 0.25).astype(np.uint8)
-    img[allowed.coverage == model.EITHER] = (0, 64, 255)
+    either = allowed.coverage == model.EITHER
+    if allowed.alpha_lo is not None:
+        either |= allowed.alpha_lo != allowed.alpha_hi      # a sample that may be either
+    img[either] = (0, 64, 255)
     img[defect] = (255, 160, 0)
     img[violating] = (255, 0, 0)
     return Conformance(not violating.any(), allowed.width, allowed.height, int(violating.sum()),
                        int((bad_cov & ~defect).sum()), int((bad_col & ~defect).sum()),
                        int((bad_z & ~defect).sum()), int(defect.sum()),
-                       int((allowed.coverage == model.EITHER).sum()), violating, img, reports,
-                       allowed.widths(), renderer)
+                       int(either.sum()), violating, img, reports,
+                       allowed.widths(), renderer, int((bad_id & ~defect).sum()), allowed.samples,
+                       allowed.subpixel_bits)
 
 
-def _reports(violating, rgb, cov, lo, hi, outside, depth, allowed, bad_cov, bad_z) -> tuple:
+def _id_reports(bad, ids, object_id, face_id) -> tuple:
+    """One line per pixel whose pass ids no fragment that may win there has."""
+    ys, xs = np.nonzero(bad)
+    lines = []
+    width = bad.shape[1]
+    for y, x in list(zip(ys, xs))[:REPORTED_PIXELS]:
+        got = ", ".join(f"{name} {int(a[y, x])}" for name, a in (("object", object_id), ("face", face_id))
+                        if a is not None)
+        at = slice(*np.searchsorted(ids.pixel, [y * width + x, y * width + x + 1]))
+        may = [f"({int(o)}, {int(f)})" for o, f in zip(ids.object_id[at], ids.face_id[at])][:8]
+        if ids.clear[y, x]:
+            may.append("empty (-1)")
+        lines.append(f"({x}, {y}) row 0 = top: {got} is not among the fragments that may win there "
+                     f"(object, face): {', '.join(may) or 'none'}")
+    return tuple(lines)
+
+
+def _reports(violating, rgb, cov, lo, hi, outside, depth, allowed, bad_cov, bad_z, alpha) -> tuple:
     """One line per violating pixel, worst first: the GL value, the allowed set and why."""
     ys, xs = np.nonzero(violating)
     if not len(ys):
@@ -151,7 +217,10 @@ def _reports(violating, rgb, cov, lo, hi, outside, depth, allowed, bad_cov, bad_
     for y, x in zip(ys[worst], xs[worst]):
         why = reason_text(int(allowed.reason[y, x]))
         where = f"({x}, {y}) row 0 = top"
-        if bad_cov[y, x]:
+        if bad_cov[y, x] and allowed.alpha_lo is not None:
+            lines.append(f"{where}: alpha {int(alpha[y, x])} (covered fraction of {allowed.samples} samples) "
+                         f"outside [{allowed.alpha_lo[y, x]}, {allowed.alpha_hi[y, x]}]")
+        elif bad_cov[y, x]:
             must = "covered" if allowed.coverage[y, x] == model.COVERED else "not covered"
             lines.append(f"{where}: {'covered' if cov[y, x] else 'not covered'}, must be {must}")
         elif bad_z[y, x]:

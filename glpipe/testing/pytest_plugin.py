@@ -109,7 +109,7 @@ class RenderRegression:
 
     def check(self, scene_or_path, size=None, name=None, backend="gl", color_tolerance=None,
               pixels=None, position_tolerance=None, depth=False, depth_tolerance=None,
-              reference=True, flip=None, mode=None) -> None:
+              reference=True, flip=None, mode=None, subpixel_bits=None) -> None:
         """Render ``scene_or_path`` (a ``Scene`` or a scene file relative to the test file)
         at ``size`` = (width, height) with ``backend`` and compare it with the golden
         ``<golden dir>/<name>.png`` (default name: the test's, parameters sanitised); with
@@ -117,7 +117,8 @@ class RenderRegression:
         NumPy reference and fails when GL disagrees with it. ``mode``: "exact" or
         "conformance" (default: exact on llvmpipe, conformance on any other driver; in
         conformance mode GL must lie within what the GL specification allows and the golden
-        is the reference's image: one golden for every driver). Tolerances: see
+        is the reference's image: one golden for every driver; ``subpixel_bits``: the
+        GL_SUBPIXEL_BITS it assumes, default the GL driver's own). Tolerances: see
         ``glpipe.testing.regression``. Raises AssertionError naming the largest difference, where
         it is, and the run's HTML report.
         """
@@ -136,7 +137,7 @@ class RenderRegression:
                                color_tolerance=color_tolerance, pixels=pixels,
                                position_tolerance=position_tolerance, depth=depth,
                                depth_tolerance=depth_tolerance, reference=reference, flip=flip,
-                               mode=mode)
+                               mode=mode, subpixel_bits=subpixel_bits)
         if not result.ok:
             raise AssertionError(result.message)
 

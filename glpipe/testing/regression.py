@@ -18,7 +18,9 @@ pyproject.toml (a call's argument wins, then the file, then the default):
 * ``flip``: a threshold on NVIDIA FLIP's mean error (the ``flip-evaluator`` package,
   ``pip install 'glpipe[flip]'``); when set, it replaces the colour/pixels/position test;
 * ``mode``: ``"exact"`` or ``"conformance"`` (default: ``glpipe.testing.conformance.default_mode``
-  of the GL frame: exact on the llvmpipe the reference reproduces, conformance elsewhere).
+  of the GL frame: exact on the llvmpipe the reference reproduces, conformance elsewhere);
+* ``subpixel_bits``: conformance mode's GL_SUBPIXEL_BITS (default: the GL driver's own,
+  ``Frame.subpixel_bits``; at least 4).
 
 Modes. ``exact``: the GL frame is compared with the reference (``policy_for``) and with the
 golden. ``conformance`` (one golden for every driver): the GL frame must lie, pixel by pixel,
@@ -63,7 +65,7 @@ UPDATE_OPTION = "--glpipe-update"
 
 # [tool.glpipe] keys and their types
 CONFIG_KEYS = {"color_tolerance": int, "pixels": int, "position_tolerance": int,
-               "depth_tolerance": float, "flip": float, "mode": str}
+               "depth_tolerance": float, "flip": float, "mode": str, "subpixel_bits": int}
 
 
 # ---------------------------------------------------------------------------------------
@@ -93,6 +95,9 @@ def validate_policy(values: dict, where: str) -> dict:
                               f"got {value!r}")
         if not np.isfinite(value) or value < 0:
             raise GlpipeError(f"{where}: {key} must be >= 0, got {value!r}")
+        if key == "subpixel_bits" and value < 4:
+            raise GlpipeError(f"{where}: subpixel_bits is a GL_SUBPIXEL_BITS, at least 4 (the GL minimum); "
+                              f"got {value!r}")
         if key == "flip" and not 0 < value <= 1:
             raise GlpipeError(f"{where}: flip is a threshold on the mean FLIP error, in (0, 1]; got {value!r}")
         out[key] = kind(value)
@@ -423,7 +428,8 @@ def _rel(path: Path, base: Path) -> str:
 
 def run_check(ctx: CheckContext, scene_or_path, size=None, name=None, backend="gl",
               color_tolerance=None, pixels=None, position_tolerance=None, depth=False,
-              depth_tolerance=None, reference=True, flip=None, mode=None) -> CheckResult:
+              depth_tolerance=None, reference=True, flip=None, mode=None,
+              subpixel_bits=None) -> CheckResult:
     """Render, compare with the golden(s) and the reference, update or record failures
     (``mode``: see the module's docstring)."""
     import glpipe
@@ -446,7 +452,8 @@ def run_check(ctx: CheckContext, scene_or_path, size=None, name=None, backend="g
 
     call = validate_policy({"color_tolerance": color_tolerance, "pixels": pixels,
                             "position_tolerance": position_tolerance, "depth_tolerance": depth_tolerance,
-                            "flip": flip, "mode": mode}, "render_regression.check()")
+                            "flip": flip, "mode": mode, "subpixel_bits": subpixel_bits},
+                           "render_regression.check()")
     policy = {"color_tolerance": policy_for(scene)["color_tolerance"], "pixels": 0,
               "position_tolerance": 0, "depth_tolerance": DEPTH_TOLERANCE, "flip": None}
     policy.update(ctx.config)
@@ -480,7 +487,7 @@ def run_check(ctx: CheckContext, scene_or_path, size=None, name=None, backend="g
 
     # 1. GL against the reference: the golden cannot absorb a driver bug
     if mode == "conformance":
-        conf = _conformance_failure(scene, frame, ref)
+        conf = _conformance_failure(scene, frame, ref, policy.get("subpixel_bits"))
         if conf is not None:
             failures.append(conf)
     elif reference and backend != "reference":
@@ -601,11 +608,12 @@ def _resolve_mode(asked, frame, backend, reference) -> str:
     return asked or default_mode(frame)
 
 
-def _conformance_failure(scene, frame, ref):
+def _conformance_failure(scene, frame, ref, subpixel_bits=None):
     """None when the GL frame lies within what the specification allows; else the failure,
-    naming each violating pixel (the first ``REPORTED_PIXELS``): value, interval and why."""
+    naming each violating pixel (the first ``REPORTED_PIXELS``): value, interval and why.
+    subpixel_bits: None, the GL driver's (``Frame.subpixel_bits``)."""
     from glpipe.testing import conformance
-    res = conformance.check(frame, scene)
+    res = conformance.check(frame, scene, subpixel_bits=subpixel_bits)
     if res:
         return None
     text = res.summary()

@@ -178,15 +178,14 @@ def cmd_check(args) -> int:
     gl = _render(scene, args.size, args.gl_backend, args.shaders, samples=args.samples)
     from glpipe.testing.conformance import default_mode
     mode = args.mode or default_mode(gl)
+    if args.subpixel_bits is not None and mode != "conformance":
+        raise UsageError("check --subpixel-bits is a conformance-mode setting; add --mode conformance")
     if mode == "conformance":
-        if (args.samples or scene.samples) > 1:
-            raise UsageError("check --mode conformance models single-sample renders; use --samples 1 "
-                             "or --mode exact")
         if _reference_runs_glsl(args.shaders):
             raise UsageError("check --mode conformance models the shipped shaders' lighting; with "
                              "--shaders (or GLPIPE_SHADERS) use --mode exact, which runs the CPU model "
                              "of the shaders in use")
-        result = glpipe.compare(gl, scene, mode="conformance")
+        result = glpipe.compare(gl, scene, mode="conformance", subpixel_bits=args.subpixel_bits)
         print(f"{args.scene}: {gl.backend} ({gl.renderer}) vs what the GL specification allows")
     else:
         # the reference runs the CPU model of the same shaders (glpipe.reference.glsl)
@@ -335,7 +334,10 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--mode", choices=["exact", "conformance"], default=None,
                    help="exact: pixel for pixel against the reference (the default on the llvmpipe it "
                         "reproduces); conformance: every pixel within what the GL specification allows "
-                        "(the default on any other renderer; single-sample only)")
+                        "(the default on any other renderer; multisampled and single-sample)")
+    c.add_argument("--subpixel-bits", type=int, metavar="N", default=None,
+                   help="conformance mode: the GL_SUBPIXEL_BITS to allow for (default: the driver's own; "
+                        "at least 4, the GL minimum)")
     shaders_opt(c)
     c.set_defaults(func=cmd_check)
 
