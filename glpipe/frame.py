@@ -65,7 +65,9 @@ class Frame:
       models); None where unknown (a frame built from a saved image). Conformance mode's
       default: the coverage and sampling freedoms follow it (4, the GL minimum, when None).
     samples: samples per pixel of the colour and depth (1, or the MSAA count); the passes of
-      a multisampled frame come from a single-sample render.
+      a multisampled frame come from a single-sample render. None: unknown.
+    sample_positions: multisampled, the driver's sample positions ((x, y) in pixels from the
+      pixel's lower-left corner, y up, as gl_SamplePosition reads them); None where unknown.
     """
 
     color: np.ndarray
@@ -81,7 +83,8 @@ class Frame:
     texcoord: np.ndarray | None = None
     projection: str = "perspective"
     subpixel_bits: int | None = None
-    samples: int = 1
+    samples: int | None = None
+    sample_positions: tuple | None = None
 
     @property
     def width(self) -> int:

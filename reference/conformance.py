@@ -70,7 +70,7 @@ Freedoms modelled, and why:
 Not modelled (out of scope here): user shaders (the CPU model of the GLSL can feed this
 later), the normal and texcoord passes, and lines/points. Driver defects: a ``reason`` flag
 ``DRIVER_DEFECT`` is reserved for pixels where a known defect of the driver in use is
-reported instead of copied; no defect is registered now (see ``DRIVER_DEFECTS``).
+reported instead of copied (``DRIVER_DEFECTS``: softpipe's empty frames with gl_PrimitiveID).
 """
 from __future__ import annotations
 
@@ -128,9 +128,22 @@ REASONS = {EDGE: "triangle edge", DEPTH_TIE: "depth tie", LIGHT_GATE: "specular 
            SAMPLE_POSITION: "sampling position", TEXEL: "texture filtering", ROUNDING: "rounding tie",
            UNDEFINED: "undefined (NaN)", DRIVER_DEFECT: "driver defect"}
 
+def _draws_nothing_with_primitive_id(frame, allowed) -> np.ndarray:
+    """softpipe rasterizes nothing for a fragment shader that reads gl_PrimitiveID without
+    a geometry shader (measured with a 3-line shader: the same draw without it fills the
+    triangle; GL_NO_ERROR either way), which the face_id pass does: a frame with id passes
+    that drew no pixel at all."""
+    has_ids = getattr(frame, "object_id", None) is not None or getattr(frame, "face_id", None) is not None
+    empty = not (np.asarray(frame.color)[..., 3] > 0).any() and (np.asarray(frame.depth) >= 1).all()
+    return np.full(allowed.coverage.shape, has_ids and empty)
+
+
 # Known driver defects: (GL_RENDERER substring, predicate(frame, allowed) -> (H, W) bool, text).
-# Empty: the noperspective NaN glpipe used to meet is avoided in the shaders (README).
-DRIVER_DEFECTS: list = []
+# (The noperspective NaN glpipe used to meet is avoided in the shaders, README.)
+DRIVER_DEFECTS: list = [
+    ("softpipe", _draws_nothing_with_primitive_id,
+     "softpipe draws nothing when the fragment shader reads gl_PrimitiveID (the face_id pass)"),
+]
 
 
 def reason_text(flags: int) -> str:

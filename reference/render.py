@@ -423,7 +423,7 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
         color, depth_img, timings = _render_samples(scene, width, height, depth_only, samples, msaa.resolve)
         return Frame(color, depth_img, "reference", RENDERER, scene.camera.near, scene.camera.far, timings,
                      projection=scene.camera.projection, subpixel_bits=rasterize.SUBPIXEL_BITS,
-                     samples=samples)
+                     samples=samples, sample_positions=msaa.SAMPLE_POSITIONS[samples])
     timings: dict = {}
     passes = check_passes(passes, depth_only)
     prep = prepare(scene, width, height, depth_only)
@@ -450,7 +450,8 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
     _lap(timings, "output", t)
     fields = pass_buffers.resolve(prep.width, prep.height) if pass_buffers is not None else {}
     return Frame(color, depth_img, "reference", RENDERER, scene.camera.near, scene.camera.far, timings,
-                 projection=scene.camera.projection, subpixel_bits=rasterize.SUBPIXEL_BITS, **fields)
+                 projection=scene.camera.projection, subpixel_bits=rasterize.SUBPIXEL_BITS, samples=1,
+                 **fields)
 
 
 def _render_samples(scene, width, height, depth_only, samples, read):

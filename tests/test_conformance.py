@@ -73,13 +73,13 @@ def violations_per_case() -> dict:
     from glpipe.gl.context import get_context
     report = {}
     for name, scene in cases():
-        frame = glpipe.render(scene, SIZE, SIZE, passes=PASSES)
-        result = glpipe.compare(frame, scene, mode="conformance")
-        report[name] = [result.violations, frame.renderer, result.summary()]
-        if get_context().ctx.max_samples >= 4:
-            frame = glpipe.render(scene, SIZE, SIZE, samples=4, passes=PASSES)
+        for key, options in ((name, {}), (name + "+ids", {"passes": PASSES}),
+                             (name + "@4x", {"samples": 4, "passes": PASSES})):
+            if options.get("samples", 1) > get_context().ctx.max_samples:
+                continue
+            frame = glpipe.render(scene, SIZE, SIZE, **options)
             result = glpipe.compare(frame, scene, mode="conformance")
-            report[name + "@4x"] = [result.violations, frame.renderer, result.summary()]
+            report[key] = [result.violations, frame.renderer, result.summary(), result.defects]
     return report
 
 
@@ -139,6 +139,10 @@ def test_other_drivers_conform(driver, driver_reports):
     renderers = {v[1] for v in report.values()}
     multisampled = [k for k in report if k.endswith("@4x")]
     assert len(multisampled) == (0 if driver == "softpipe" else len(cases()))
+    # softpipe draws nothing with the id passes (gl_PrimitiveID): reported as its defect
+    ids = [v for k, v in report.items() if k.endswith("+ids")]
+    assert len(ids) == len(cases())
+    assert all(v[3] > 0 for v in ids) if driver == "softpipe" else not any(v[3] for v in ids)
     if driver == "softpipe":
         assert renderers == {"softpipe"}
     if driver == "llvmpipe-128":
@@ -444,6 +448,17 @@ def test_msaa_sample_positions_are_modelled():
     assert glpipe.compare(frame, scene)
     assert not glpipe.compare(frame, scene, sample_positions=mirrored)
     assert glpipe.compare(frame, scene, resolve="hull")        # the looser resolve contains it
+
+
+def test_gl_frame_carries_the_driver_sample_positions(gl_context):
+    """llvmpipe's gl_SamplePosition reads the standard pattern the model assumes, and a
+    frame's own positions are what its check uses."""
+    scene = glpipe.load_scene(ROOT / "examples" / "sphere_30_45_25.toml")
+    frame = glpipe.render(scene, SIZE, SIZE, samples=4)
+    assert frame.sample_positions == model.STANDARD_SAMPLE_POSITIONS[4]
+    assert glpipe.compare(frame, scene)
+    mirrored = tuple((x, 1 - y) for x, y in frame.sample_positions)
+    assert not glpipe.compare(dataclasses.replace(frame, sample_positions=mirrored), scene)
 
 
 def test_msaa_frame_checked_against_its_own_sample_count():

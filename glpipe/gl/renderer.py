@@ -523,6 +523,52 @@ def driver_samples(gl: GLContext, samples: int) -> int:
     return known[samples]
 
 
+_POSITION_FS = """#version 400
+out vec4 o_color;
+void main() { o_color = vec4(gl_SamplePosition, 0.0, 1.0); }
+"""
+_FETCH_POSITION_FS = """#version 400
+uniform sampler2DMS u_tex;
+out vec4 o_color;
+void main() { o_color = texelFetch(u_tex, ivec2(0, 0), int(gl_FragCoord.x)); }
+"""
+_driver_positions: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def driver_sample_positions(gl: GLContext, samples: int):
+    """The driver's sample positions for ``samples`` (a tuple of (x, y) in pixels from the
+    pixel's lower-left corner, y up), as a per-sample-shaded pass sees them in
+    ``gl_SamplePosition`` (GL 4.6 §14.3.1 leaves them to the implementation; conformance mode
+    models the frame's, ``Frame.sample_positions``); None where the driver has no GLSL 4.00."""
+    known = _driver_positions.setdefault(gl, {})
+    if samples not in known:
+        ctx = gl.ctx
+        try:
+            write = _helper_program(gl, _POSITION_FS)
+            fetch = _helper_program(gl, _FETCH_POSITION_FS)
+        except moderngl.Error:
+            known[samples] = None
+            return None
+        made = [ctx.texture((1, 1), 4, samples=samples, dtype="f4"), ctx.texture((samples, 1), 4, dtype="f4")]
+        made += [ctx.framebuffer(color_attachments=[made[0]]), ctx.framebuffer(color_attachments=[made[1]])]
+        try:
+            made[2].use()
+            ctx.viewport = (0, 0, 1, 1)
+            _fullscreen(gl, write)
+            made[3].use()
+            ctx.viewport = (0, 0, samples, 1)
+            made[0].use(location=0)
+            fetch["u_tex"].value = 0
+            _fullscreen(gl, fetch)
+            got = np.frombuffer(made[3].read(components=4, dtype="f4"), np.float32).reshape(samples, 4)
+            known[samples] = tuple((float(x), float(y)) for x, y in got[:, :2])
+        finally:
+            ctx.detect_framebuffer(0).use()
+            for obj in reversed(made):
+                obj.release()
+    return known[samples]
+
+
 def render_views(scene: Scene, cameras, width: int | None = None, height: int | None = None,
                  backend: str | None = None, shaders=None, depth_only: bool = False,
                  context: GLContext | None = None, device: int | None = None) -> list:
@@ -591,7 +637,7 @@ def _draw(gl: GLContext, scene: Scene, prep: Prepared, shaders, depth_only: bool
     if stale != "GL_NO_ERROR":
         raise BackendError(f"a GL error ({stale}) was pending before glpipe started rendering; "
                            "check the moderngl calls made on this context before render()")
-    resolved = None
+    resolved = positions = None
     if samples > 1:
         if samples > ctx.max_samples:
             raise BackendError(f"samples = {samples}: the driver ({gl.renderer}) offers at most "
@@ -601,6 +647,7 @@ def _draw(gl: GLContext, scene: Scene, prep: Prepared, shaders, depth_only: bool
             raise BackendError(f"samples = {samples}: the driver ({gl.renderer}) gives {given} samples "
                                f"per pixel when {samples} are asked, which the reference would not "
                                f"reproduce; use samples = {given}")
+        positions = driver_sample_positions(gl, samples)
         resolved = _framebuffer(gl, prep.width, prep.height)
         fbo = _framebuffer(gl, prep.width, prep.height, samples, keep=((prep.width, prep.height),))
     else:
@@ -655,4 +702,4 @@ def _draw(gl: GLContext, scene: Scene, prep: Prepared, shaders, depth_only: bool
     return Frame(color[::-1], depth[::-1], gl.backend, gl.renderer, scene.camera.near,
                  scene.camera.far, {"setup": t1 - t0, "draw": t2 - t1, "readback": t3 - t2},
                  projection=scene.camera.projection, subpixel_bits=gl.subpixel_bits, samples=samples,
-                 **fields)
+                 sample_positions=positions, **fields)

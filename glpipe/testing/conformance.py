@@ -105,7 +105,8 @@ def allowed_for(scene, frame=None, width=None, height=None, subpixel_bits: int |
     """The allowed set of ``scene`` at the frame's size (or width x height).
 
     subpixel_bits: default the frame's driver's (``frame_subpixel_bits``), 4 without a frame;
-    samples: default the frame's (``Frame.samples``), else the scene's; ids: the passes' sets
+    samples: default the frame's (``Frame.samples``), else the scene's; sample_positions:
+    default the frame's driver's (``Frame.sample_positions``), else the standard ones; ids: the passes' sets
     too (default: when the frame has an object_id or face_id pass). sample_positions,
     resolve and shading_position: see ``glpipe.reference.conformance.allowed``."""
     if frame is not None:
@@ -114,6 +115,8 @@ def allowed_for(scene, frame=None, width=None, height=None, subpixel_bits: int |
         subpixel_bits = frame_subpixel_bits(frame)
     if samples is None:
         samples = getattr(frame, "samples", None) or getattr(scene, "samples", 1)
+    if sample_positions is None and samples > 1:
+        sample_positions = getattr(frame, "sample_positions", None)   # the driver's, where known
     if ids is None:
         ids = frame is not None and (getattr(frame, "object_id", None) is not None
                                      or getattr(frame, "face_id", None) is not None)
