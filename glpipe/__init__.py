@@ -145,7 +145,7 @@ def load_scene(path) -> Scene:
     return _load(path)
 
 
-def compare(a: Frame, b, mode: str | None = None, **policy):
+def compare(a: Frame, b, mode: str | None = None, scene=None, **policy):
     """Compare a frame with what it should be, pixel by pixel.
 
     mode "exact": ``b`` is a Frame (the reference's render), compared under the policy of
@@ -153,7 +153,11 @@ def compare(a: Frame, b, mode: str | None = None, **policy):
     (``glpipe.testing.conformance.allowed_for(scene, a)``) or the Scene itself, and every
     pixel of ``a`` must lie in it (``glpipe.testing.conformance.check``). None: conformance
     when ``b`` is an allowed set or a Scene, else exact for llvmpipe (``a.renderer``) and
-    conformance, which then needs the scene, for any other renderer."""
+    conformance, which then needs the scene, for any other renderer.
+
+    Driver defects (``glpipe.reference.conformance.DRIVER_DEFECTS``): pixels a known defect of
+    ``a.renderer`` explains are reported as the driver's, with the reason, and not counted, in
+    conformance mode always and in exact mode when ``scene`` (the scene both render) is given."""
     from glpipe.testing import conformance
     if mode is None:
         mode = ("conformance" if isinstance(b, (conformance.Allowed, Scene))
@@ -166,7 +170,7 @@ def compare(a: Frame, b, mode: str | None = None, **policy):
                              "(glpipe.compare(frame, scene)) or mode='exact'")
         return conformance.check(a, b, **policy)
     from glpipe.testing.comparison import compare_frames
-    return compare_frames(a, b, **policy)
+    return compare_frames(a, b, scene=scene, **policy)
 
 
 __all__ = ["render", "render_views", "probe", "load_scene", "compare", "Frame", "Scene", "Object", "Mesh", "Material", "Texture",

@@ -40,9 +40,14 @@ Freedoms modelled, and why:
     whose sum before the clamp is at most 4): 1024·2^-24.
 
 Not modelled (out of scope here): multisampling, passes, user shaders (the CPU model of
-the GLSL can feed this later), and lines/points. Driver defects: a ``reason`` flag
-``DRIVER_DEFECT`` is reserved for pixels where a known defect of the driver in use is
-reported instead of copied; no defect is registered now (see ``DRIVER_DEFECTS``).
+the GLSL can feed this later), and lines/points.
+
+Driver defects (``DRIVER_DEFECTS``): where a known defect of the driver in use explains a
+pixel, the allowed set stays what the specification requires and the check reports the pixel
+as the driver's defect, with the reason, instead of counting it as a violation (or copying
+it). Each defect computes the set its driver makes (``allowed(..., lit_as_back=True)`` for
+softpipe's facing defect); a pixel is the defect's when it lies in that set and outside the
+specification's, so a defect never hides an error it does not explain.
 """
 from __future__ import annotations
 
@@ -77,14 +82,11 @@ SAMPLE_POSITION = 8  # the attribute sampling position (steep gradient, texel or
 TEXEL = 16          # texture filtering precision (texel boundary, bilinear weight)
 ROUNDING = 32       # the 8-bit conversion of a value at (or within rounding of) a tie
 UNDEFINED = 64      # the shading is NaN: the specification leaves the result undefined
-DRIVER_DEFECT = 128  # a known defect of the driver (reported, not copied); none registered
+DRIVER_DEFECT = 128  # a known defect of the driver (reported, not copied): DRIVER_DEFECTS
 REASONS = {EDGE: "triangle edge", DEPTH_TIE: "depth tie", LIGHT_GATE: "specular gate / spot cutoff",
            SAMPLE_POSITION: "sampling position", TEXEL: "texture filtering", ROUNDING: "rounding tie",
            UNDEFINED: "undefined (NaN)", DRIVER_DEFECT: "driver defect"}
 
-# Known driver defects: (GL_RENDERER substring, predicate(frame, allowed) -> (H, W) bool, text).
-# Empty: the noperspective NaN glpipe used to meet is avoided in the shaders (README).
-DRIVER_DEFECTS: list = []
 
 
 def reason_text(flags: int) -> str:
@@ -103,6 +105,8 @@ class Allowed:
     color_lo, color_hi: (H, W, 3) uint8, per channel the inclusive interval of 8-bit values
     reason: (H, W) uint16, bit set of the flags above (``reason_text``)
     value: (H, W, 3) float32, the colour the unperturbed shading gives in [0, 1] (for reports)
+    scene, subpixel_bits: what it was computed from (``allowed`` sets them), so a driver
+        defect (``DRIVER_DEFECTS``) can compute the set its driver makes of the same scene
     """
 
     coverage: np.ndarray
@@ -112,6 +116,8 @@ class Allowed:
     color_hi: np.ndarray
     reason: np.ndarray
     value: np.ndarray
+    scene: object = dataclasses.field(default=None, repr=False)
+    subpixel_bits: int = SUBPIXEL_BITS
 
     @property
     def width(self) -> int:
@@ -139,11 +145,14 @@ def vertex_snap(subpixel_bits: int) -> float:
 
 
 def allowed(scene, width: int | None = None, height: int | None = None,
-            subpixel_bits: int = SUBPIXEL_BITS) -> Allowed:
+            subpixel_bits: int = SUBPIXEL_BITS, lit_as_back: bool = False) -> Allowed:
     """The allowed set of a single-sample colour render of ``scene`` (see the module).
 
     subpixel_bits: the driver's GL_SUBPIXEL_BITS (the specification's minimum is 4);
-    the snapping band of edges and of the attribute sampling position follows it."""
+    the snapping band of edges and of the attribute sampling position follows it.
+    lit_as_back: not what the specification allows but what softpipe's defect makes
+    (``DRIVER_DEFECTS``): every fragment of a two-sided Phong object lit as a back face
+    (its normal negated), whichever way it faces; culling still follows the true facing."""
     if subpixel_bits < SUBPIXEL_BITS_MIN:
         from glpipe.errors import UsageError
         raise UsageError(f"conformance: subpixel_bits={subpixel_bits} is below the GL minimum of "
@@ -155,7 +164,7 @@ def allowed(scene, width: int | None = None, height: int | None = None,
     order = edge_base = 0
     for draw in prep.draws:
         top = edge_base
-        for f in _draw_fragments(draw, prep, W, H, snap):
+        for f in _draw_fragments(draw, prep, W, H, snap, lit_as_back):
             f["order"] = f["order"] + order
             top = max(top, edge_base + int(f["edge_id"].max(initial=-1)) + 1)
             f["edge_id"] = f["edge_id"] + edge_base      # edges are shared within one object
@@ -163,7 +172,8 @@ def allowed(scene, width: int | None = None, height: int | None = None,
         order += draw.obj.mesh.n_faces
         edge_base = top
     background = np.asarray(prep.background, np.float64)
-    return _resolve(parts, W, H, background)
+    return dataclasses.replace(_resolve(parts, W, H, background), scene=scene,
+                               subpixel_bits=int(subpixel_bits))
 
 
 def _light_variants(prep):
@@ -184,7 +194,7 @@ def _light_variants(prep):
     return out
 
 
-def _draw_fragments(draw, prep, W, H, snap):
+def _draw_fragments(draw, prep, W, H, snap, lit_as_back=False):
     """Candidate fragments of one object: dicts of per-fragment arrays (see ``_resolve``)."""
     obj = draw.obj
     mesh = obj.mesh
@@ -223,6 +233,8 @@ def _draw_fragments(draw, prep, W, H, snap):
     idx = np.flatnonzero(keep)
     window, vals, source, xy = window[idx], vals[idx], source[idx], xy[idx]
     area2, ambiguous, front = area2[idx], ambiguous[idx], front[idx]
+    # the facing the shading sees: the true one, or "back" everywhere under softpipe's defect
+    lit_front = front & ~(lit_as_back and obj.two_sided and obj.shading == "phong")
     edge_id, forward = _edge_ids(window)
     # which side of its edge (in the edge's canonical direction) each triangle lies on
     edge_side = np.where(forward == (area2 > 0)[:, None], 1, -1).astype(np.int8)
@@ -249,7 +261,7 @@ def _draw_fragments(draw, prep, W, H, snap):
         if f is not None:
             t, fx, fy, definite, near, amb = f
             z_lo, z_hi = _depth_interval(window, t, fx, fy, snap)
-            c_lo, c_hi, reason, value = _colour_interval(draw, preps, outs, slots, window, vals, front, K,
+            c_lo, c_hi, reason, value = _colour_interval(draw, preps, outs, slots, window, vals, lit_front, K,
                                                          t, fx, fy, snap)
             yield {"pixel": fy * W + fx, "tri": t, "order": source[t], "definite": definite,
                    "near_edge": near, "ambiguous": amb, "edge_id": edge_id[t], "edge_side": edge_side[t], "z_lo": z_lo, "z_hi": z_hi,
@@ -483,3 +495,52 @@ def _watertight(f, n):
         np.maximum.at(far, inv, f["z_hi"][g])
         z_sure[g] = far[inv]
     return out, z_sure
+
+
+def outside(frame, allowed: Allowed) -> dict:
+    """Where ``frame`` (a ``Frame``) leaves ``allowed``: (H, W) bool masks "coverage",
+    "color", "depth" (each pixel in one of them at most, coverage first) and "any", and
+    "by", (H, W, 3) int16, how many 8-bit steps each channel lies outside (> 0 outside)."""
+    color = np.asarray(frame.color)
+    rgb = color[..., :3].astype(np.int16)
+    cov = color[..., 3] > 0
+    lo, hi = allowed.color_lo.astype(np.int16), allowed.color_hi.astype(np.int16)
+    bad_cov = (((allowed.coverage == COVERED) & ~cov)
+               | ((allowed.coverage == NOT_COVERED) & cov))
+    by = np.maximum(lo - rgb, rgb - hi)
+    bad_col = (by > 0).any(axis=2) & ~bad_cov
+    depth = np.asarray(frame.depth, np.float64)
+    # the frame's depth is float32 of a 24-bit value: half a unit of reading back
+    tol = 0.5 / ((1 << 24) - 1)
+    bad_z = cov & ~bad_cov & ((depth < allowed.depth_lo - tol) | (depth > allowed.depth_hi + tol))
+    return {"coverage": bad_cov, "color": bad_col, "depth": bad_z, "any": bad_cov | bad_col | bad_z,
+            "by": by}
+
+
+def _softpipe_front_facing(frame, spec: Allowed) -> np.ndarray:
+    """The pixels softpipe's facing defect explains: within the set of the scene rendered
+    with two-sided Phong objects lit as back faces everywhere, outside the specification's."""
+    scene = spec.scene
+    none = np.zeros(spec.coverage.shape, bool)
+    if scene is None or not any(o.two_sided and o.shading == "phong" for o in scene.objects):
+        return none
+    bad = outside(frame, spec)["any"]
+    if not bad.any():
+        return none
+    defect = allowed(scene, spec.width, spec.height, spec.subpixel_bits, lit_as_back=True)
+    return bad & ~outside(frame, defect)["any"]
+
+
+# Known driver defects: (GL_RENDERER substring, predicate(frame, allowed) -> (H, W) bool, text).
+# ``allowed`` is the specification's set (it carries its scene); the predicate marks the pixels
+# the defect explains and the specification does not allow. The noperspective NaN of clipped
+# corners glpipe's shaders used to meet is avoided there (shaders/vertex_lit.vert) and is not one.
+SOFTPIPE_FRONT_FACING = (
+    "softpipe reads gl_FrontFacing as the float 1.0 where the shader uses it as a boolean (~0): "
+    "!gl_FrontFacing is then true on front faces too, and the front faces of a two-sided Phong object "
+    "are lit as back faces (Mesa src/gallium/auxiliary/nir/nir_to_tgsi.c, ntt_setup_inputs(): the TGSI "
+    "FACE input is converted with SGE, a float 1.0/0.0, not to a native-integer boolean ~0/0; the TGSI "
+    "softpipe runs, SOFTPIPE_DEBUG=fs on Mesa 22.3.6, shows SGE then NOT); the specification requires "
+    "gl_FrontFacing to be true exactly on front-facing fragments (GLSL 4.60 §7.1; facing as OpenGL 4.6 "
+    "§14.6.1 defines it), so front faces lit with their own normal")
+DRIVER_DEFECTS: list = [("softpipe", _softpipe_front_facing, SOFTPIPE_FRONT_FACING)]

@@ -64,13 +64,32 @@ def cases():
 
 
 def violations_per_case() -> dict:
-    """{case: [violations, renderer]} for this process's GL driver (run in a subprocess)."""
+    """{case: [violations, renderer, summary, driver-defect pixels]} for this process's GL
+    driver (run in a subprocess)."""
     report = {}
     for name, scene in cases():
         frame = glpipe.render(scene, SIZE, SIZE)
         result = glpipe.compare(frame, scene, mode="conformance")
-        report[name] = [result.violations, frame.renderer, result.summary()]
+        report[name] = [result.violations, frame.renderer, result.summary(), result.defects]
     return report
+
+
+def softpipe_vase(out_dir) -> dict:
+    """Run in the softpipe process: the vase frame saved (out_dir/vase.npz) for the tests
+    in this one, and `glpipe check` on it in both modes: {mode: [exit status, output]}."""
+    import contextlib
+    import io
+    from glpipe.tools.cli import main
+    frame = glpipe.render(glpipe.load_scene(ROOT / "examples" / "vase_obj.toml"), SIZE, SIZE)
+    np.savez(Path(out_dir) / "vase.npz", color=frame.color, depth=frame.depth, renderer=frame.renderer)
+    out = {}
+    for mode in ("conformance", "exact"):
+        buf = io.StringIO()
+        with contextlib.redirect_stdout(buf):
+            rc = main(["check", str(ROOT / "examples" / "vase_obj.toml"), "--size", f"{SIZE}x{SIZE}",
+                       "--mode", mode, "--diff", str(Path(out_dir) / f"vase-{mode}.diff.png")])
+        out[mode] = [rc, buf.getvalue()]
+    return out
 
 
 # --- llvmpipe in this process (the default driver) --------------------------------------
@@ -88,33 +107,44 @@ DRIVERS = {"llvmpipe-128": {"LP_NATIVE_VECTOR_WIDTH": "128"},
            "llvmpipe-sse4.1": {"GALLIUM_OVERRIDE_CPU_CAPS": "sse4.1"},
            "softpipe": {"GALLIUM_DRIVER": "softpipe"},
            "osmesa": {"GLPIPE_BACKEND": "osmesa"}}
-# softpipe lights front faces of two-sided Phong objects as back faces: it evaluates
-# `u_two_sided && !gl_FrontFacing` (shaders/phong.frag) as true on counter-clockwise
-# triangles, while gl_FrontFacing alone reads correctly (measured with a 3-line shader);
-# a driver defect, so conformance mode must report it, not pass it.
-KNOWN_DEFECTS = {("softpipe", "vase_obj")}
+# softpipe lights front faces of two-sided Phong objects as back faces (vase_obj): a driver
+# defect registered in glpipe.reference.conformance.DRIVER_DEFECTS, so its pixels are reported
+# as the driver's and every case must still show 0 violations.
 
 
 @pytest.fixture(scope="module")
-def driver_reports(gl_context):
+def softpipe_dir(tmp_path_factory):
+    return tmp_path_factory.mktemp("softpipe")
+
+
+@pytest.fixture(scope="module")
+def driver_reports(gl_context, softpipe_dir):
     out = {}
     for driver, env in DRIVERS.items():
+        extra = (" print('VASE' + json.dumps(t.softpipe_vase(%r)));" % str(softpipe_dir)
+                 if driver == "softpipe" else "")
         code = ("import json, sys; sys.path.insert(0, %r); import test_conformance as t; "
-                "print('REPORT' + json.dumps(t.violations_per_case()))" % str(ROOT / "tests"))
+                "print('REPORT' + json.dumps(t.violations_per_case()));" % str(ROOT / "tests")) + extra
         proc = subprocess.run([sys.executable, "-c", code], env={**os.environ, **env, "PYTHONPATH": str(ROOT)},
                               capture_output=True, text=True, timeout=600, cwd=ROOT)
         line = [ln for ln in proc.stdout.splitlines() if ln.startswith("REPORT")]
         if proc.returncode or not line:
             pytest.fail(f"{driver}: {proc.stderr[-2000:]}")
         out[driver] = json.loads(line[0][len("REPORT"):])
+        vase = [ln for ln in proc.stdout.splitlines() if ln.startswith("VASE")]
+        if vase:
+            out["softpipe vase cli"] = json.loads(vase[0][len("VASE"):])
     return out
 
 
 @pytest.mark.parametrize("driver", list(DRIVERS))
 def test_other_drivers_conform(driver, driver_reports):
     report = driver_reports[driver]
-    failing = {k: v for k, v in report.items() if v[0] and (driver, k) not in KNOWN_DEFECTS}
+    failing = {k: v for k, v in report.items() if v[0]}
     assert not failing, "\n".join(v[2] for v in failing.values())
+    defective = {k: v[3] for k, v in report.items() if v[3]}
+    # only softpipe's facing defect is registered, and only vase_obj has a two-sided Phong object
+    assert defective.keys() == ({"vase_obj"} if driver == "softpipe" else set()), defective
     renderers = {v[1] for v in report.values()}
     if driver == "softpipe":
         assert renderers == {"softpipe"}
@@ -123,8 +153,66 @@ def test_other_drivers_conform(driver, driver_reports):
 
 
 def test_softpipe_two_sided_defect_is_reported(driver_reports):
-    """The defect above shows as violations (and goes when it is fixed: then drop it)."""
-    assert driver_reports["softpipe"]["vase_obj"][0] > 0
+    """vase_obj on softpipe: 0 violations, its two-sided front faces reported as the driver's
+    defect with the reason naming Mesa's function (and gone when Mesa fixes it: then the
+    registration can go too)."""
+    violations, renderer, summary, defects = driver_reports["softpipe"]["vase_obj"]
+    assert violations == 0 and defects > 500, summary
+    assert "driver defect: softpipe reads gl_FrontFacing" in summary
+    assert "nir_to_tgsi.c, ntt_setup_inputs()" in summary and "specification requires" in summary
+
+
+@pytest.mark.parametrize("mode", ["conformance", "exact"])
+def test_cli_check_reports_the_softpipe_defect(mode, driver_reports):
+    """`glpipe check` in both modes on softpipe: passes, and says which pixels are the driver's."""
+    rc, text = driver_reports["softpipe vase cli"][mode]
+    assert rc == 0, text
+    assert "pixels show a known driver defect" in text and "ntt_setup_inputs()" in text, text
+
+
+def _softpipe_vase(softpipe_dir):
+    data = np.load(softpipe_dir / "vase.npz")
+    assert str(data["renderer"]) == "softpipe"
+    return glpipe.Frame(color=data["color"], depth=data["depth"], backend="egl", renderer="softpipe")
+
+
+def test_softpipe_defect_hides_no_other_error(driver_reports, softpipe_dir):
+    """+3/255 on a pixel the defect does not explain (the Gouraud floor), and on a defect
+    pixel (beyond what the defect makes there): each a violation, in both modes."""
+    scene = glpipe.load_scene(ROOT / "examples" / "vase_obj.toml")
+    frame = _softpipe_vase(softpipe_dir)
+    allowed = conformance.allowed_for(scene, frame)
+    clean = conformance.check(frame, allowed)
+    assert clean and clean.defects > 500
+    ref = _ref(scene)
+    assert glpipe.compare(frame, ref, mode="exact", scene=scene)
+    assert not glpipe.compare(frame, ref, mode="exact")        # without the scene no defect is known
+    floor = _ref(dataclasses.replace(scene, objects=scene.objects[1:])).color[..., 3] > 0
+    ids = glpipe.render(scene, SIZE, SIZE, backend="reference", passes=("object_id",)).object_id
+    ys, xs = np.nonzero(floor & (ids == 1) & ~clean.mismatch)
+    dy, dx = np.nonzero(conformance.driver_defects(frame, allowed)[0])
+    for y, x in ((ys[len(ys) // 2], xs[len(xs) // 2]), (dy[len(dy) // 2], dx[len(dx) // 2])):
+        color = frame.color.copy()
+        color[y, x, :3] = np.where(color[y, x, :3] > 127, color[y, x, :3] - 3, color[y, x, :3] + 3)
+        bad = _with_color(frame, color)
+        result = conformance.check(bad, allowed)
+        assert not result and result.mismatch[y, x] and result.violations == 1, result.summary()
+        exact = glpipe.compare(bad, ref, mode="exact", scene=scene)
+        assert not exact and exact.mismatch[y, x], exact.summary()
+
+
+def test_correct_frame_shows_no_softpipe_defect(gl_context):
+    """llvmpipe's vase, labelled softpipe: the defect's predicate finds nothing to explain (it
+    marks only pixels outside what the specification allows)."""
+    scene = glpipe.load_scene(ROOT / "examples" / "vase_obj.toml")
+    frame = glpipe.render(scene, SIZE, SIZE)
+    result = conformance.check(dataclasses.replace(frame, renderer="softpipe"), scene)
+    assert result and result.defects == 0
+    spec = conformance.allowed_for(scene, frame)
+    assert not model.DRIVER_DEFECTS[0][1](dataclasses.replace(frame, renderer="softpipe"), spec).any()
+    # the defect's own set does differ from the specification's on the vase's front faces
+    back = model.allowed(scene, SIZE, SIZE, lit_as_back=True)
+    assert model.outside(frame, back)["color"].sum() > 500
 
 
 # --- mutations of a correct frame must fail ------------------------------------------------

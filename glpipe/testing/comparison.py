@@ -23,6 +23,7 @@ to be absorbed; measured differences stay at 1/255.)
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -45,6 +46,8 @@ class Comparison:
     max_depth_diff: largest |depth_a - depth_b| where both cover (None for images).
     mismatch: (H, W) bool, pixels that break the policy. diff_image: (H, W, 3) uint8
     heatmap (amplified so a 1/255 difference is visible; coverage mismatches magenta).
+    defects: pixels a registered driver defect explains (``compare_frames(..., scene=)``): left
+    out of the verdict and of ``mismatch``, drawn orange; defect_reports: their reasons.
     """
 
     ok: bool
@@ -61,6 +64,8 @@ class Comparison:
     mismatch: np.ndarray = field(repr=False)
     diff_image: np.ndarray = field(repr=False)
     policy: dict = field(default_factory=dict)
+    defects: int = 0
+    defect_reports: tuple = ()
 
     def __bool__(self) -> bool:
         return self.ok
@@ -79,15 +84,20 @@ class Comparison:
             lines.append(f"  depth: max difference {self.max_depth_diff:.3g} "
                          f"({self.max_depth_diff * ((1 << 24) - 1):.1f} units of 2^-24; allowed "
                          f"{self.policy.get('depth_tolerance', 0) * ((1 << 24) - 1):.0f})")
+        if self.defects:
+            lines.append(f"  {self.defects} pixels show a known driver defect (reported, left out of the "
+                         "figures above; the reference renders what the specification requires):")
+            lines += [f"    {r}" for r in self.defect_reports]
         return "\n".join(lines)
 
     def as_dict(self) -> dict:
         return {k: getattr(self, k) for k in ("ok", "width", "height", "coverage_a", "coverage_b",
                                               "coverage_mismatch", "max_color_diff", "max_diff_at",
-                                              "exact_fraction", "over_tolerance", "max_depth_diff")}
+                                              "exact_fraction", "over_tolerance", "max_depth_diff",
+                                              "defects")}
 
 
-def _heatmap(a_rgb, diff, cov_a, cov_b):
+def _heatmap(a_rgb, diff, cov_a, cov_b, defect=None):
     grey = (a_rgb.astype(np.float32).mean(axis=2) * 0.25).astype(np.uint8)
     img = np.repeat(grey[..., None], 3, axis=2)
     d = diff.max(axis=2)
@@ -97,40 +107,45 @@ def _heatmap(a_rgb, diff, cov_a, cov_b):
     img[hot] = np.stack([level[hot], np.zeros_like(level[hot]), np.zeros_like(level[hot])], axis=1)
     only = cov_a != cov_b
     img[only] = (255, 0, 255)
+    if defect is not None:
+        img[defect] = (255, 160, 0)          # a driver defect's pixels, as conformance mode draws them
     return img
 
 
 def compare_arrays(a: np.ndarray, b: np.ndarray, depth_a=None, depth_b=None,
                    color_tolerance: int = COLOR_TOLERANCE, depth_tolerance: float = DEPTH_TOLERANCE,
-                   coverage_tolerance: int = COVERAGE_TOLERANCE) -> Comparison:
-    """Compare two (H, W, 3|4) uint8 images; alpha > 0 marks coverage when present."""
+                   coverage_tolerance: int = COVERAGE_TOLERANCE, exclude=None) -> Comparison:
+    """Compare two (H, W, 3|4) uint8 images; alpha > 0 marks coverage when present.
+    exclude: (H, W) bool, pixels left out of every figure and of the verdict (a driver
+    defect's, counted in ``defects``)."""
     a = np.asarray(a)
     b = np.asarray(b)
     _same_size("images", a.shape, b.shape)
     h, w = a.shape[:2]
     cov_a = a[..., 3] > 0 if a.shape[2] == 4 else np.ones((h, w), bool)
     cov_b = b[..., 3] > 0 if b.shape[2] == 4 else np.ones((h, w), bool)
-    both = cov_a & cov_b
+    keep = np.ones((h, w), bool) if exclude is None else ~np.asarray(exclude, bool)
+    both = cov_a & cov_b & keep
     diff = np.abs(a[..., :3].astype(np.int16) - b[..., :3].astype(np.int16)).astype(np.uint8)
     dmax = diff.max(axis=2)
     dmax_both = np.where(both, dmax, 0)
     max_diff = int(dmax_both.max()) if both.any() else 0
     y, x = np.unravel_index(int(np.argmax(dmax_both)), (h, w))
     over = both & (dmax > color_tolerance)
-    mismatch = over | (cov_a != cov_b)
+    mismatch = over | ((cov_a != cov_b) & keep)
     depth_diff = None
     if depth_a is not None and depth_b is not None:
         dd = np.abs(depth_a.astype(np.float64) - depth_b.astype(np.float64))
         depth_diff = float(dd[both].max()) if both.any() else 0.0
         mismatch |= both & (dd > depth_tolerance)
     exact = float(np.mean(np.all(a[..., :3] == b[..., :3], axis=2) & (cov_a == cov_b)))
-    cov_mis = int((cov_a != cov_b).sum())
+    cov_mis = int(((cov_a != cov_b) & keep).sum())
     ok = (cov_mis <= coverage_tolerance and not over.any()
           and (depth_diff is None or depth_diff <= depth_tolerance))
     return Comparison(ok, w, h, int(cov_a.sum()), int(cov_b.sum()), cov_mis, max_diff, (int(x), int(y)),
-                      exact, int(over.sum()), depth_diff, mismatch, _heatmap(a[..., :3], diff, cov_a, cov_b),
+                      exact, int(over.sum()), depth_diff, mismatch, _heatmap(a[..., :3], diff, cov_a, cov_b, ~keep),
                       {"color_tolerance": color_tolerance, "depth_tolerance": depth_tolerance,
-                       "coverage_tolerance": coverage_tolerance})
+                       "coverage_tolerance": coverage_tolerance}, int((~keep).sum()))
 
 
 def policy_for(scene) -> dict:
@@ -140,10 +155,26 @@ def policy_for(scene) -> dict:
     return {"color_tolerance": 2 if linear else COLOR_TOLERANCE}
 
 
-def compare_frames(a, b, **policy) -> Comparison:
-    """Compare two ``Frame``s: coverage, colour per channel, and depth."""
+def compare_frames(a, b, scene=None, **policy) -> Comparison:
+    """Compare two ``Frame``s: coverage, colour per channel, and depth.
+
+    scene: the scene both render (single-sample, the shipped shaders). With it, pixels of
+    ``a`` that differ and that a registered defect of ``a``'s driver explains
+    (``glpipe.reference.conformance.DRIVER_DEFECTS``: outside what the specification allows,
+    inside what the defect makes) are reported as the driver's defect and left out of the
+    verdict, as conformance mode does; without it every difference counts."""
     _same_size("frames", a.color.shape, b.color.shape)
-    return compare_arrays(a.color, b.color, a.depth, b.depth, **policy)
+    result = compare_arrays(a.color, b.color, a.depth, b.depth, **policy)
+    if result or scene is None or getattr(scene, "samples", 1) > 1:
+        return result
+    from glpipe.testing import conformance
+    if not any(name in (a.renderer or "") for name, _, _ in conformance.model.DRIVER_DEFECTS):
+        return result
+    defect, text = conformance.driver_defects(a, conformance.allowed_for(scene, a), result.mismatch)
+    if not defect.any():
+        return result
+    out = compare_arrays(a.color, b.color, a.depth, b.depth, exclude=defect, **policy)
+    return dataclasses.replace(out, defect_reports=conformance.defect_reports(defect, text))
 
 
 class SizeMismatch(GlpipeError, ValueError):

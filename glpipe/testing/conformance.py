@@ -44,6 +44,7 @@ class Conformance:
     pixels. mismatch: (H, W) bool, the violating pixels. diff_image: (H, W, 3) uint8:
     violations red, defects orange, "may be either" pixels blue, the rest the frame dimmed.
     reports: one line per violating pixel (the first ``REPORTED_PIXELS``, nearest first).
+    defect_reports: the driver defects' reasons (how many pixels each) and the first pixels.
     widths: ``Allowed.widths()``, the tightness of the allowed set.
     """
 
@@ -61,6 +62,7 @@ class Conformance:
     reports: tuple = ()
     widths: dict = field(default_factory=dict)
     renderer: str = ""
+    defect_reports: tuple = ()
 
     def __bool__(self) -> bool:
         return self.ok
@@ -74,7 +76,9 @@ class Conformance:
                  f"  allowed set: {w.get('within_2', 1.0) * 100:.2f}% of {w.get('covered', 0)} covered pixels "
                  f"at most 2/255 wide; {self.either} pixels may be covered or not"]
         if self.defects:
-            lines.append(f"  {self.defects} pixels show a known driver defect (reported, not copied)")
+            lines.append(f"  {self.defects} pixels show a known driver defect (reported, not counted as "
+                         "violations; the allowed set is what the specification requires):")
+            lines += [f"    {r}" for r in self.defect_reports]
         lines += [f"  {r}" for r in self.reports]
         if self.violations > len(self.reports):
             lines.append(f"  ... and {self.violations - len(self.reports)} more")
@@ -109,27 +113,14 @@ def check(frame, expected, subpixel_bits: int = model.SUBPIXEL_BITS) -> Conforma
     rgb = color[..., :3].astype(np.int16)
     cov = color[..., 3] > 0
     lo, hi = allowed.color_lo.astype(np.int16), allowed.color_hi.astype(np.int16)
-    bad_cov = (((allowed.coverage == model.COVERED) & ~cov)
-               | ((allowed.coverage == model.NOT_COVERED) & cov))
-    outside = np.maximum(lo - rgb, rgb - hi)                     # (H, W, 3) > 0 where outside
-    bad_col = (outside > 0).any(axis=2) & ~bad_cov
-    depth = np.asarray(frame.depth, np.float64)
-    # the frame's depth is float32 of a 24-bit value: half a unit of reading back
-    tol = 0.5 / ((1 << 24) - 1)
-    bad_z = cov & ~bad_cov & ((depth < allowed.depth_lo - tol) | (depth > allowed.depth_hi + tol))
-    bad = bad_cov | bad_col | bad_z
-    defect = np.zeros_like(bad)
-    defect_text = np.full(bad.shape, "", object)
-    renderer = getattr(frame, "renderer", "") or ""
-    for name, predicate, text in model.DRIVER_DEFECTS:
-        if name in renderer:
-            hit = predicate(frame, allowed) & bad
-            defect |= hit
-            defect_text[hit] = text
+    out = model.outside(frame, allowed)
+    bad_cov, bad_z, outside = out["coverage"], out["depth"], out["by"]
+    bad_col, bad = out["color"], out["any"]
+    defect, defect_text = driver_defects(frame, allowed, bad)
     violating = bad & ~defect
+    depth = np.asarray(frame.depth, np.float64)
     reports = _reports(violating, rgb, cov, lo, hi, outside, depth, allowed, bad_cov, bad_z)
-    reports += tuple(f"({x}, {y}) driver defect: {defect_text[y, x]}"
-                     for y, x in zip(*np.nonzero(defect)))[:REPORTED_PIXELS]
+    renderer = getattr(frame, "renderer", "") or ""
     img = (color[..., :3].astype(np.float32) * 0.25).astype(np.uint8)
     img[allowed.coverage == model.EITHER] = (0, 64, 255)
     img[defect] = (255, 160, 0)
@@ -138,7 +129,43 @@ def check(frame, expected, subpixel_bits: int = model.SUBPIXEL_BITS) -> Conforma
                        int((bad_cov & ~defect).sum()), int((bad_col & ~defect).sum()),
                        int((bad_z & ~defect).sum()), int(defect.sum()),
                        int((allowed.coverage == model.EITHER).sum()), violating, img, reports,
-                       allowed.widths(), renderer)
+                       allowed.widths(), renderer, defect_reports(defect, defect_text))
+
+
+def driver_defects(frame, allowed: Allowed, among=None) -> tuple:
+    """(H, W) bool: the pixels (of ``among``, default all) a registered defect of the frame's
+    driver (``model.DRIVER_DEFECTS``, matched on ``frame.renderer``) explains, and (H, W)
+    object, each one's reason. ``allowed`` is the specification's set of the frame's scene."""
+    defect = np.zeros(allowed.coverage.shape, bool)
+    text = np.full(defect.shape, "", object)
+    if among is not None and not np.any(among):
+        return defect, text
+    renderer = getattr(frame, "renderer", "") or ""
+    for name, predicate, reason in model.DRIVER_DEFECTS:
+        if name in renderer:
+            hit = predicate(frame, allowed) & ~defect
+            if among is not None:
+                hit &= among
+            defect |= hit
+            text[hit] = reason
+    return defect, text
+
+
+def defect_reports(defect, text) -> tuple:
+    """Lines naming the defect pixels: the first one of each reason, how many share it, and
+    the first ``REPORTED_PIXELS`` pixels."""
+    ys, xs = np.nonzero(defect)
+    if not len(ys):
+        return ()
+    lines = []
+    reasons = text[ys, xs]
+    for reason in dict.fromkeys(reasons):
+        n = int(np.sum(reasons == reason))
+        lines.append(f"{n} pixels: driver defect: {reason}")
+    pixels = ", ".join(f"({x}, {y})" for y, x in list(zip(ys, xs))[:REPORTED_PIXELS])
+    more = f" and {len(ys) - REPORTED_PIXELS} more" if len(ys) > REPORTED_PIXELS else ""
+    lines.append(f"driver defect pixels (row 0 = top): {pixels}{more}")
+    return tuple(lines)
 
 
 def _reports(violating, rgb, cov, lo, hi, outside, depth, allowed, bad_cov, bad_z) -> tuple:
