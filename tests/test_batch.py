@@ -295,3 +295,20 @@ def test_kill_9_of_the_parent_takes_the_workers_forkserver_and_tracker_with_it(s
             os.killpg(proc.pid, signal.SIGKILL)   # only this test's own session
         except ProcessLookupError:
             pass
+
+
+def test_output_over_another_scenes_texture_is_refused_before_writing(scenes, tmp_path, capsys):
+    """Scene s1's texture lives in the output folder under the name scene s0's image gets:
+    refused before any scene renders, naming both scenes; the texture is left as it was."""
+    out = tmp_path / "o"
+    out.mkdir()
+    texture = out / f"{scenes[0].stem}.png"
+    Image.fromarray(np.full((4, 4, 3), (10, 200, 30), np.uint8)).save(texture)
+    before = texture.read_bytes()
+    textured = scenes[1].read_text() + f'\n[[objects.textures]]\nsource = "{texture.as_posix()}"\nuse = "color"\n'
+    scenes[1].write_text(textured)
+    assert main(["batch", *map(str, scenes), "-o", str(out), "--jobs", "1", "--backend", "reference"]) != 0
+    err = capsys.readouterr().err
+    assert str(scenes[0]) in err and str(scenes[1]) in err and "nothing was written" in err, err
+    assert texture.read_bytes() == before
+    assert sorted(p.name for p in out.iterdir()) == [texture.name]

@@ -194,6 +194,37 @@ def _check_paths(paths) -> list[Path]:
     return paths
 
 
+def _refuse_cross_scene(paths, out_dir: Path, backend: str, shaders) -> None:
+    """One scene's output over another scene's texture, mesh or material file in ``out_dir``:
+    refused before anything is written, naming both scenes. (A scene's output over its own
+    inputs fails that scene alone, in ``render_one``.) Workers render in any order, so the
+    other scene could otherwise read the overwritten file, or have read it already. Only an
+    output that exists already can be an input, so a new or empty folder costs nothing; else
+    every scene is loaded here once (~15 ms per example scene)."""
+    import glpipe
+    from glpipe.formats.files import OutputPathError, _key
+    from glpipe.tools.watch import run_inputs
+    existing = {}
+    for p in paths:
+        for n in output_names(p.stem, backend):
+            out = out_dir / n
+            if os.path.lexists(out):
+                existing[_key(out)] = (out, p)
+    if not existing:
+        return
+    for p in paths:
+        try:
+            scene = glpipe.load_scene(p)
+        except GlpipeError:
+            continue                    # its own render reports why
+        for inp in run_inputs(p, scene, shaders, "reference" if backend == "reference" else "gl"):
+            hit = existing.get(_key(inp))
+            if hit is not None and hit[1] != p:
+                raise OutputPathError(f"{hit[0]}: the output of {hit[1]} would overwrite {inp}, an input of "
+                                      f"{p}; nothing was written. Render into another folder (-o) or "
+                                      "rename one of the two")
+
+
 def render_batch(paths: Iterable, out_dir, size=None, backend: str = "gl", jobs: int | None = None,
                  client=None, shaders=None, gl_backend: str = "gl",
                  on_result: Callable[[int, int, int, dict], None] | None = None) -> list[dict]:
@@ -218,10 +249,11 @@ def render_batch(paths: Iterable, out_dir, size=None, backend: str = "gl", jobs:
         raise OutputPathError(f"{out_dir}: is a file; the output must be a folder (new or existing)")
     # one scene's PNG over another scene file (each scene's own textures: in render_one)
     refuse_inputs([out_dir / n for p in paths for n in output_names(p.stem, backend)], paths)
-    out_dir.mkdir(parents=True, exist_ok=True)
     if shaders is not None:
         from glpipe.gl.shaders import shader_dir
         shaders = str(shader_dir(shaders))   # absolute, checked once here
+    _refuse_cross_scene(paths, out_dir, backend, shaders)
+    out_dir.mkdir(parents=True, exist_ok=True)
     kw = dict(size=tuple(size) if size else None, backend=backend, shaders=shaders,
               gl_backend=gl_backend)
     n = len(paths)
