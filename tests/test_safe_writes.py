@@ -204,6 +204,65 @@ def enospc_after(n_bytes: int):
     return writer
 
 
+def _record_syncs(monkeypatch, tmp_path):
+    """os.fsync and os.replace recorded in order: ("fsync", "dir" or "file", path) and
+    ("replace", target)."""
+    import stat
+    calls = []
+    real_fsync, real_replace = os.fsync, os.replace
+
+    def fsync(fd):
+        st = os.fstat(fd)
+        kind = "dir" if stat.S_ISDIR(st.st_mode) else "file"
+        where = next((str(p) for p in [tmp_path, *tmp_path.rglob("*")]
+                      if p.stat().st_ino == st.st_ino), "?") if kind == "dir" else "file"
+        calls.append(("fsync", kind, where))
+        real_fsync(fd)
+
+    def replace(src, dst):
+        real_replace(src, dst)
+        calls.append(("replace", str(dst)))
+
+    monkeypatch.setattr(os, "fsync", fsync)
+    monkeypatch.setattr(os, "replace", replace)
+    return calls
+
+
+@pytest.mark.skipif(os.name == "nt", reason="a folder cannot be opened to fsync it on Windows")
+def test_a_write_fsyncs_the_file_then_renames_then_fsyncs_the_folder(tmp_path, monkeypatch):
+    """POSIX: the rename is an entry in the folder, made durable only by syncing the folder
+    after it; and a write asked not to sync (a batch's images) syncs neither."""
+    calls = _record_syncs(monkeypatch, tmp_path)
+    (tmp_path / "d").mkdir()
+    target = tmp_path / "d" / "a.txt"
+    files.write_bytes(target, b"one")
+    assert calls == [("fsync", "file", "file"), ("replace", str(target)), ("fsync", "dir", str(target.parent))]
+    calls.clear()
+    files.write_bytes(target, b"two", fsync=False)
+    assert calls == [("replace", str(target))]
+    calls.clear()
+    with files.AtomicSet() as s:
+        s.add_bytes(tmp_path / "d" / "x.html", b"x")
+        s.add_bytes(tmp_path / "y.json", b"y")
+    assert calls == [("fsync", "file", "file"), ("fsync", "file", "file"),
+                     ("replace", str(tmp_path / "d" / "x.html")), ("replace", str(tmp_path / "y.json")),
+                     ("fsync", "dir", str(tmp_path / "d")), ("fsync", "dir", str(tmp_path))]
+
+
+def test_a_folder_that_cannot_be_synced_is_no_error(tmp_path, monkeypatch):
+    def refuse(fd):
+        raise OSError(errno.EINVAL, "Invalid argument")
+    monkeypatch.setattr(os, "fsync", refuse)
+    files.fsync_dir(tmp_path)                # EINVAL: the filesystem does not sync folders
+
+    def broken(fd):
+        raise OSError(errno.EIO, "Input/output error")
+    monkeypatch.setattr(os, "fsync", broken)
+    if os.name != "nt":
+        with pytest.raises(GlpipeError, match="syncing the folder failed"):
+            files.fsync_dir(tmp_path)
+
+
 def test_a_failed_write_keeps_the_old_file_and_leaves_no_temp(tmp_path):
     (tmp_path / "r.json").write_text('["old"]')
     with pytest.raises(files.WriteError, match="No space left on device.*previous file is unchanged") as e:

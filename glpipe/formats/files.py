@@ -4,7 +4,8 @@ goes through here.
 A write goes to a temporary file in the target's own folder (so the final rename never
 crosses filesystems), named ``.<name>.<host>-<pid>-<random>.tmp`` (two processes, even
 on two machines sharing the folder, never share one), is fsynced, and replaces the
-target in one ``os.replace``. A reader sees the old file or the new one, never a
+target in one ``os.replace``, and the folder is fsynced after it (POSIX), so the rename
+survives a crash too. A reader sees the old file or the new one, never a
 truncated one; a failed write (a full disk, an exception, Ctrl-C) removes its temporary
 file and leaves the old target as it was; a killed process's temporary file is removed
 by the next write of the same target on the same machine.
@@ -20,6 +21,7 @@ are refused by ``refuse_inputs``.
 from __future__ import annotations
 
 import contextlib
+import errno
 import hashlib
 import io
 import os
@@ -146,8 +148,8 @@ def write_temp(path, data: bytes, writer=None, fsync: bool = True) -> Path:
             (writer or _write_all)(f, data)
             f.flush()
             # without it, a power cut after the rename can leave an empty file where the
-            # old one was (delayed allocation); the rename itself is not fsynced: losing it
-            # leaves the previous, complete file
+            # old one was (delayed allocation); the rename is made durable after it
+            # (``fsync_dir``)
             if fsync:
                 os.fsync(f.fileno())
     except BaseException as e:
@@ -160,7 +162,34 @@ def write_temp(path, data: bytes, writer=None, fsync: bool = True) -> Path:
     return tmp
 
 
-def _replace(tmp: Path, path: Path) -> None:
+# errors of fsync on a folder that mean "this filesystem or platform cannot", not "it failed"
+_DIR_SYNC_UNSUPPORTED = {errno.EINVAL, errno.ENOTSUP, errno.EOPNOTSUPP, errno.EBADF, errno.EACCES,
+                         errno.EPERM, errno.EISDIR, errno.EROFS}
+
+
+def fsync_dir(folder) -> None:
+    """fsync a folder, so a rename in it survives a crash (POSIX: a rename is an entry in the
+    folder, which fsync of the file does not write). Skipped where folders cannot be opened
+    (Windows) or the filesystem does not sync them; a real I/O error is a WriteError."""
+    if os.name == "nt":
+        return
+    try:
+        fd = os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    except OSError as e:
+        if e.errno in _DIR_SYNC_UNSUPPORTED:
+            return
+        raise WriteError(f"{folder}: cannot open the folder to sync it ({_describe(e)})", e.errno) from None
+    try:
+        os.fsync(fd)
+    except OSError as e:
+        if e.errno not in _DIR_SYNC_UNSUPPORTED:
+            raise WriteError(f"{folder}: syncing the folder failed ({_describe(e)}); the file was "
+                             "renamed but may not survive a crash", e.errno) from None
+    finally:
+        os.close(fd)
+
+
+def _replace(tmp: Path, path: Path, fsync: bool = True) -> None:
     try:
         os.replace(tmp, path)
     except OSError as e:
@@ -168,12 +197,14 @@ def _replace(tmp: Path, path: Path) -> None:
             os.unlink(tmp)
         raise WriteError(f"{path}: cannot replace it ({_describe(e)}); the previous file is "
                          "unchanged", e.errno) from None
+    if fsync:
+        fsync_dir(path.parent)
 
 
 def write_bytes(path, data: bytes, writer=None, fsync: bool = True) -> Path:
     """Write ``data`` to ``path`` atomically (see the module's docstring)."""
     path = Path(path)
-    _replace(write_temp(path, data, writer, fsync), path)
+    _replace(write_temp(path, data, writer, fsync), path, fsync)
     return path
 
 
@@ -376,6 +407,9 @@ class AtomicSet:
                 self._pending = pending[i + 1:]
                 self.abort()
                 raise WriteError(f"{dst}: cannot replace it ({_describe(e)})", e.errno) from None
+        # the renames made durable once all are done: each target folder synced once
+        for folder in dict.fromkeys(dst.parent for _, dst, _ in pending):
+            fsync_dir(folder)
 
     def abort(self) -> None:
         for src, _, temp in self._pending:
