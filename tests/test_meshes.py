@@ -410,3 +410,21 @@ def test_cli_mesh_file_errors(tmp_path, capsys):
     os.mkfifo(tmp_path / "f.ply")
     assert main(["render", str(tmp_path / "f.ply"), "-o", str(tmp_path / "o.png")]) == 1
     assert "FIFO" in capsys.readouterr().err
+
+
+def test_check_and_watch_take_a_mesh_file_as_render_does(tmp_path, capsys, gl_context):
+    """`glpipe check` and `glpipe watch` take the mesh file `glpipe render` takes, framed the
+    same way (they used to read it as TOML: "invalid TOML" at its first line)."""
+    from PIL import Image
+    from glpipe.tools.cli import main
+    obj = tmp_path / "tet.obj"
+    obj.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 3 2\nf 1 2 4\nf 1 4 3\nf 2 3 4\n")
+    size = ["--size", "40x32"]
+    assert main(["render", str(obj), "-o", str(tmp_path / "r.png"), *size]) == 0
+    assert main(["check", str(obj), "--diff", str(tmp_path / "d.png"), *size]) == 0
+    out = capsys.readouterr().out
+    assert "AGREE" in out and "TOML" not in out
+    assert main(["watch", str(obj), "-o", str(tmp_path / "w.png"), "--once", *size]) == 0
+    assert "[1] w.png: 40x32" in capsys.readouterr().out
+    with Image.open(tmp_path / "r.png") as a, Image.open(tmp_path / "w.png") as b:
+        assert np.array_equal(np.asarray(a), np.asarray(b))

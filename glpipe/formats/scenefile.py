@@ -791,6 +791,18 @@ def is_mesh_path(path) -> bool:
         else False
 
 
+MESH_FILE_SIZE = (512, 512)        # a mesh file's image without --size
+
+
+def load_scene_or_mesh(path, size=None) -> Scene:
+    """A scene file, or a mesh file on its own (``scene_from_mesh_file``, framed at ``size``
+    or ``MESH_FILE_SIZE``): what `glpipe render`, `check` and `watch` take."""
+    if is_mesh_path(path):
+        return scene_from_mesh_file(path, *(size or MESH_FILE_SIZE))
+    from glpipe import load_scene
+    return load_scene(path)
+
+
 def scene_from_mesh_file(path, width: int = 512, height: int = 512) -> Scene:
     """A scene of one mesh file, as ``mesh = "file"`` in a scene file reads it (the file's
     materials, textures and vertex colours; several objects for several materials or

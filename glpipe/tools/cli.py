@@ -140,14 +140,10 @@ def _passes(text: str) -> tuple:
 
 def cmd_render(args) -> int:
     import glpipe
-    from glpipe.formats.scenefile import is_mesh_path, scene_from_mesh_file
+    from glpipe.formats.scenefile import load_scene_or_mesh
     out = check_output(args.output)
-    if is_mesh_path(args.scene):
-        # a model file on its own: framed by a default camera and light, with its own materials
-        w, h = args.size or (512, 512)
-        scene = scene_from_mesh_file(args.scene, w, h)
-    else:
-        scene = glpipe.load_scene(args.scene)
+    # a model file on its own: framed by a default camera and light, with its own materials
+    scene = load_scene_or_mesh(args.scene, args.size)
     beside = args.passes or ()
     extra = [p for paths in beside_paths(out, beside).values() for p in paths]
     refuse_inputs([out, *extra], watch.run_inputs(args.scene, scene, args.shaders, args.backend))
@@ -170,8 +166,9 @@ def _reference_runs_glsl(shaders) -> bool:
 
 def cmd_check(args) -> int:
     import glpipe
+    from glpipe.formats.scenefile import load_scene_or_mesh
     diff_path = check_output(args.diff or Path(args.scene).with_suffix(".diff.png").name)
-    scene = glpipe.load_scene(args.scene)
+    scene = load_scene_or_mesh(args.scene, args.size)
     refuse_inputs([diff_path], watch.run_inputs(args.scene, scene, args.shaders, args.gl_backend),
                   what="diff image")
     image_format(diff_path)
@@ -325,9 +322,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=cmd_render)
 
     c = add("check", help="render with GL and the reference and compare pixel by pixel",
-            description="Render a scene with GL and with the reference and compare them; "
-                        "exit 1 when they disagree.")
-    c.add_argument("scene", help=SCENE_HELP)
+            description="Render a scene (or a mesh file on its own, framed as render frames it) with "
+                        "GL and with the reference and compare them; exit 1 when they disagree.")
+    c.add_argument("scene", help=SCENE_HELP + ", or a mesh file (as render takes it)")
     c.add_argument("--size", type=_size, metavar="WxH", help=SIZE_HELP)
     c.add_argument("--samples", type=int, choices=[1, 2, 4], help=SAMPLES_HELP)
     c.add_argument("--diff", metavar="PNG", type=output_file,

@@ -241,13 +241,14 @@ class Watcher:
         image was written."""
         import glpipe
         from glpipe.formats.files import refuse_inputs, save_image
+        from glpipe.formats.scenefile import load_scene_or_mesh
         from glpipe.testing.comparison import policy_for
         self.renders += 1
         n = self.renders
         t0 = time.perf_counter()
         with recording() as read:      # every file the load looks for, found or not
             try:
-                scene = glpipe.load_scene(self.scene_path)
+                scene = load_scene_or_mesh(self.scene_path, self.size)
             except Exception as e:     # GlpipeError, or a surprise: never end the watch
                 scene, failure = None, e
         if scene is None:
@@ -390,7 +391,8 @@ def add_parser(sub, size_type, shaders_opt, parents=(), output_file=str) -> None
                        "changes (compared with the reference each time)",
                        description="Re-render a scene whenever it, its meshes, its textures or a "
                                    "shader changes, and compare it with the reference each time.")
-    p.add_argument("scene", help="a TOML scene file")
+    p.add_argument("scene", help="a TOML scene file, or a mesh file (as render takes it: .obj, .ply, "
+                   ".stl, .off, .glb, .gltf), re-rendered when it or its materials and textures change")
     p.add_argument("-o", "--output", required=True, type=output_file, metavar="PNG",
                    help="the PNG to write after each render")
     p.add_argument("--size", type=size_type, metavar="WxH",
