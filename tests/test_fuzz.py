@@ -32,6 +32,7 @@ import tempfile
 import textwrap
 import threading
 import time
+import warnings
 import zlib
 from io import BytesIO
 from pathlib import Path
@@ -593,7 +594,18 @@ def test_load_obj_fuzz():
         folder, data = case
         path = folder / "fuzz.obj"
         path.write_bytes(data)
-        model, err = attempt(load_obj, str(path), **options)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            model, err = attempt(load_obj, str(path), **options)
+        # the one warning load_obj gives: a file mixing "v x y z r g b" and plain v lines (the
+        # generator and the mutations make such files on purpose); it names the file and a v
+        # line, and the mesh then has no colours
+        for w in caught:
+            m = re.match(rf"{re.escape(str(path))}:(\d+): vertex colours ignored: ", str(w.message))
+            assert w.category is UserWarning and m, w
+            line = data.split(b"\n")[int(m.group(1)) - 1]
+            assert line.split()[:1] == [b"v"], (m.group(1), line)
+            assert err is not None or model.mesh.colors is None
         count(err is None)
         if err is not None:
             # an error in a material library names that library
