@@ -145,7 +145,7 @@ def load_scene(path) -> Scene:
     return _load(path)
 
 
-def compare(a: Frame, b, mode: str | None = None, scene=None, **policy):
+def compare(a: Frame, b, mode: str | None = None, scene=None, shaders=None, **policy):
     """Compare a frame with what it should be, pixel by pixel.
 
     mode "exact": ``b`` is a Frame (the reference's render), compared under the policy of
@@ -157,7 +157,8 @@ def compare(a: Frame, b, mode: str | None = None, scene=None, **policy):
 
     Driver defects (``glpipe.reference.conformance.DRIVER_DEFECTS``): pixels a known defect of
     ``a.renderer`` explains are reported as the driver's, with the reason, and not counted, in
-    conformance mode always and in exact mode when ``scene`` (the scene both render) is given."""
+    conformance mode always and in exact mode when ``scene`` (the scene both render; ``shaders``
+    the directory ``b`` was rendered with, None for $GLPIPE_SHADERS or the shipped ones) is given."""
     from glpipe.testing import conformance
     if mode is None:
         mode = ("conformance" if isinstance(b, (conformance.Allowed, Scene))
@@ -170,7 +171,7 @@ def compare(a: Frame, b, mode: str | None = None, scene=None, **policy):
                              "(glpipe.compare(frame, scene)) or mode='exact'")
         return conformance.check(a, b, **policy)
     from glpipe.testing.comparison import compare_frames
-    return compare_frames(a, b, scene=scene, **policy)
+    return compare_frames(a, b, scene=scene, shaders=shaders, **policy)
 
 
 __all__ = ["render", "render_views", "probe", "load_scene", "compare", "Frame", "Scene", "Object", "Mesh", "Material", "Texture",

@@ -24,6 +24,8 @@ bit for bit:
 """
 from __future__ import annotations
 
+import contextlib
+import contextvars
 from dataclasses import dataclass
 
 import numpy as np
@@ -65,7 +67,7 @@ def plane_distance(pos: np.ndarray, plane: int) -> np.ndarray:
     return (F32(sign) * pos[..., axis] + pos[..., 3]).astype(F32)
 
 
-def _clip_plane(poly: np.ndarray, count: np.ndarray, plane: int):
+def _clip_plane(poly: np.ndarray, count: np.ndarray, plane: int, mesa=None):
     """One Sutherland-Hodgman pass over padded polygons (P, V, D) with ``count`` corners.
 
     For the edge from ``prev`` to ``cur``: ``prev`` is kept when its distance is >= 0; a
@@ -91,6 +93,8 @@ def _clip_plane(poly: np.ndarray, count: np.ndarray, plane: int):
     with np.errstate(invalid="ignore", divide="ignore"):
         t = np.where(crosses, dA / (dA - dB), 0).astype(F32)
     inter = lerp_vertex(A, B, t)
+    if mesa is not None:
+        inter = _mesa_noperspective(A, B, inter, t, *mesa)
     inter[..., 4] = 1.0                                  # column 4 marks corners made here
     slots = np.stack([valid & prev_in, crosses], axis=2).reshape(P, 2 * V)
     verts = np.stack([poly, inter], axis=2).reshape(P, 2 * V, D)
@@ -110,9 +114,52 @@ def clip_codes(pos_clip: np.ndarray) -> np.ndarray:
                 | ((z > w).view(np.uint8) << 5))
 
 
-def clip_triangles(pos_clip: np.ndarray, values: np.ndarray) -> Clipped:
-    """(T, 3, 4) clip-space corners and (T, 3, K) attributes -> clipped triangles."""
+# Set (``driver_noperspective()``) only to compute what a driver defect makes: noperspective
+# values of the clipper's new vertices as Mesa's draw module computes them, not as the
+# specification says (``DRIVER_DEFECTS`` in reference/conformance.py).
+_MESA_NOPERSPECTIVE = contextvars.ContextVar("glpipe_mesa_noperspective", default=False)
+
+
+@contextlib.contextmanager
+def driver_noperspective():
+    """Within it, ``clip_triangles(..., noperspective=...)`` gives the new vertices'
+    noperspective values Mesa's weight: draw_pipe_clip.c interp()'s ``t_nopersp``, the
+    fraction of the edge in NDC x (or y when the ends' clip x are equal), which is 0/0 = NaN
+    on an edge lying along a plane clipped earlier (both ends at NDC x = ±1, clip x unequal)."""
+    token = _MESA_NOPERSPECTIVE.set(True)
+    try:
+        yield
+    finally:
+        _MESA_NOPERSPECTIVE.reset(token)
+
+
+def _mesa_noperspective(A, B, inter, t, linear, w_col):
+    """Mesa's noperspective values at new vertices ``inter`` (from A towards B, weight t):
+    a = a_A + t_nopersp·(a_B - a_A) for the value a·w columns ``linear`` beside w in w_col."""
+    pA, pB, pD = A[..., :4], B[..., :4], inter[..., :4]
+    k = np.where(pA[..., 0] != pB[..., 0], 0, np.where(pA[..., 1] != pB[..., 1], 1, -1))
+    kk = np.maximum(k, 0)[..., None]
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        def ndc(p):
+            return (np.take_along_axis(p, kk, axis=-1)[..., 0] / p[..., 3]).astype(F32)
+        cA, cB, cD = ndc(pA), ndc(pB), ndc(pD)
+        t_np = np.where(k >= 0, ((cD - cA) / (cB - cA)).astype(F32), t).astype(F32)
+        cols = 5 + np.flatnonzero(linear)
+        w = 5 + w_col
+        aA = (A[..., cols] / A[..., w:w + 1]).astype(F32)
+        aB = (B[..., cols] / B[..., w:w + 1]).astype(F32)
+        a = (aA + t_np[..., None] * (aB - aA)).astype(F32)
+        inter[..., cols] = (a * inter[..., w:w + 1]).astype(F32)
+    return inter
+
+
+def clip_triangles(pos_clip: np.ndarray, values: np.ndarray, noperspective=None) -> Clipped:
+    """(T, 3, 4) clip-space corners and (T, 3, K) attributes -> clipped triangles.
+
+    noperspective: (linear (K,) bool, w column): the columns a GLSL ``noperspective`` varying
+    sends as a·w beside its clip w; used only within ``driver_noperspective()``."""
     pos_clip = pos_clip.astype(F32, copy=False)
+    mesa = noperspective if noperspective is not None and _MESA_NOPERSPECTIVE.get() else None
     K = values.shape[2]
     code = clip_codes(pos_clip)
     any_out = code[:, 0] | code[:, 1] | code[:, 2]      # planes the triangle must be clipped against
@@ -135,7 +182,7 @@ def clip_triangles(pos_clip: np.ndarray, values: np.ndarray) -> Clipped:
             sel = np.nonzero(mask[hard, plane] & (count >= 3))[0]
             grown = np.concatenate([poly, np.zeros_like(poly[:, :1])], axis=1)
             if len(sel):
-                p, c = _clip_plane(poly[sel], count[sel], plane)
+                p, c = _clip_plane(poly[sel], count[sel], plane, mesa)
                 grown[sel] = p
                 count[sel] = c
             poly = grown

@@ -53,6 +53,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -531,10 +532,66 @@ def _softpipe_front_facing(frame, spec: Allowed) -> np.ndarray:
     return bad & ~outside(frame, defect)["any"]
 
 
-# Known driver defects: (GL_RENDERER substring, predicate(frame, allowed) -> (H, W) bool, text).
-# ``allowed`` is the specification's set (it carries its scene); the predicate marks the pixels
-# the defect explains and the specification does not allow. The noperspective NaN of clipped
-# corners glpipe's shaders used to meet is avoided there (shaders/vertex_lit.vert) and is not one.
+def _agrees(frame, other, color_tolerance: int = 1) -> np.ndarray:
+    """(H, W) bool: same coverage, colour within ``color_tolerance`` per channel and depth
+    within one unit of 2^-24 where both cover (exact mode's policy, per pixel)."""
+    a, b = np.asarray(frame.color), np.asarray(other.color)
+    ca, cb = a[..., 3] > 0, b[..., 3] > 0
+    diff = np.abs(a[..., :3].astype(np.int16) - b[..., :3].astype(np.int16)).max(axis=2)
+    dz = np.abs(np.asarray(frame.depth, np.float64) - np.asarray(other.depth, np.float64))
+    both = ca & cb
+    return (ca == cb) & ~(both & ((diff > color_tolerance) | (dz > 1.0 / ((1 << 24) - 1))))
+
+
+def _softpipe_front_facing_exact(frame, ref, scene, shaders, policy) -> np.ndarray:
+    """Exact mode: the same pixels as conformance mode (``_softpipe_front_facing``), for the
+    shipped shaders, whose lighting that model computes."""
+    from .render import uses_glsl
+    if uses_glsl(shaders) or getattr(scene, "samples", 1) > 1:
+        return np.zeros(np.asarray(frame.color).shape[:2], bool)
+    H, W = np.asarray(frame.color).shape[:2]
+    return _softpipe_front_facing(frame, allowed(scene, W, H))
+
+
+def _noperspective_clip_exact(frame, ref, scene, shaders, policy) -> np.ndarray:
+    """Exact mode with edited shaders: the pixels where ``frame`` shows what the scene's render
+    with Mesa's noperspective clipping (``clip.driver_noperspective``) shows and the
+    reference, which follows the specification, does not."""
+    from . import clip
+    from .render import render, uses_glsl
+    none = np.zeros(np.asarray(frame.color).shape[:2], bool)
+    if not uses_glsl(shaders):
+        return none             # the shipped shaders send value·w and declare no noperspective
+    H, W = none.shape
+    with clip.driver_noperspective():
+        defect = render(scene, W, H, shaders=shaders)
+    if np.array_equal(defect.color, ref.color):
+        return none
+    tol = int(policy.get("color_tolerance", 1))
+    return _agrees(frame, defect, tol) & ~_agrees(frame, ref, tol)
+
+
+class DriverDefect(NamedTuple):
+    """A known defect of a driver, reported instead of copied.
+
+    renderer: GL_RENDERER substrings of the drivers that have it; text: the reason, naming
+    the driver's function and what the specification requires.
+    predicate(frame, allowed) -> (H, W) bool, conformance mode: ``allowed`` is the
+    specification's set (it carries its scene); the pixels the defect explains and the
+    specification does not allow. None where conformance mode cannot meet it.
+    exact(frame, ref, scene, shaders, policy) -> (H, W) bool, exact mode: ``ref`` the
+    reference's frame of ``scene`` (with ``shaders``); the pixels where the frame shows what
+    the defect makes and the reference differs beyond ``policy``. None: not in exact mode."""
+
+    renderer: tuple
+    predicate: object
+    text: str
+    exact: object = None
+
+    def applies_to(self, renderer: str) -> bool:
+        return any(r in (renderer or "") for r in self.renderer)
+
+
 SOFTPIPE_FRONT_FACING = (
     "softpipe reads gl_FrontFacing as the float 1.0 where the shader uses it as a boolean (~0): "
     "!gl_FrontFacing is then true on front faces too, and the front faces of a two-sided Phong object "
@@ -543,4 +600,17 @@ SOFTPIPE_FRONT_FACING = (
     "softpipe runs, SOFTPIPE_DEBUG=fs on Mesa 22.3.6, shows SGE then NOT); the specification requires "
     "gl_FrontFacing to be true exactly on front-facing fragments (GLSL 4.60 §7.1; facing as OpenGL 4.6 "
     "§14.6.1 defines it), so front faces lit with their own normal")
-DRIVER_DEFECTS: list = [("softpipe", _softpipe_front_facing, SOFTPIPE_FRONT_FACING)]
+NOPERSPECTIVE_CLIP_NAN = (
+    "Mesa's clipper gives a noperspective varying NaN at the vertices it makes on an edge lying along "
+    "a plane clipped earlier, and so on every pixel of their triangles (Mesa "
+    "src/gallium/auxiliary/draw/draw_pipe_clip.c, interp(), the t_nopersp block: the weight is the "
+    "fraction of the edge in NDC x, or y where the ends' clip x are equal, 0/0 when both ends lie at "
+    "NDC x = ±1 with different clip x; llvmpipe and softpipe share it, Mesa 22.3.6); the specification "
+    "requires the value interpolated linearly in window space (OpenGL 4.6 §13.5.1), which the reference "
+    "shows")
+# The noperspective NaN is met only by edited shaders (--shaders): the shipped ones send a·w and
+# divide (shaders/vertex_lit.vert), so conformance mode, which models those, never sees it.
+DRIVER_DEFECTS: list = [
+    DriverDefect(("softpipe",), _softpipe_front_facing, SOFTPIPE_FRONT_FACING, _softpipe_front_facing_exact),
+    DriverDefect(("llvmpipe", "softpipe"), None, NOPERSPECTIVE_CLIP_NAN, _noperspective_clip_exact),
+]

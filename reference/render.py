@@ -247,7 +247,9 @@ def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base
         if outs.flat.any():
             # the provoking (first) vertex's flat values on every corner survive clipping unchanged
             values[:, :, outs.flat] = values[:, :1, outs.flat]
-        clipped = clip.clip_triangles(verts.pos_clip[cv], values)
+        w_clip = outs.columns.get(" w_clip")        # beside a GLSL program's noperspective varyings
+        clipped = clip.clip_triangles(verts.pos_clip[cv], values,
+                                      None if w_clip is None else (outs.linear, w_clip.start))
         if outs.flat.any():
             # and bit for bit: a flat int varying's bits may read as a NaN, which the clipper's
             # arithmetic would not keep

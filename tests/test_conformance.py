@@ -209,7 +209,7 @@ def test_correct_frame_shows_no_softpipe_defect(gl_context):
     result = conformance.check(dataclasses.replace(frame, renderer="softpipe"), scene)
     assert result and result.defects == 0
     spec = conformance.allowed_for(scene, frame)
-    assert not model.DRIVER_DEFECTS[0][1](dataclasses.replace(frame, renderer="softpipe"), spec).any()
+    assert not model.DRIVER_DEFECTS[0].predicate(dataclasses.replace(frame, renderer="softpipe"), spec).any()
     # the defect's own set does differ from the specification's on the vase's front faces
     back = model.allowed(scene, SIZE, SIZE, lit_as_back=True)
     assert model.outside(frame, back)["color"].sum() > 500

@@ -576,6 +576,78 @@ def test_noperspective_varying_is_screen_linear(tmp_path, gl_context):
     assert not glpipe.compare(gl, ref_smooth, **policy_for(scene))
 
 
+# a noperspective varying that is 1 on every vertex, shown magenta wherever it is not (a NaN)
+_NOPERSPECTIVE_ONE = [("phong.vert", "void main()\n{\n",
+                       "noperspective out float v_one;\nvoid main()\n{\n    v_one = 1.0 + 0.01 * a_position.x;\n"),
+                      ("phong.frag", "void main()\n", "noperspective in float v_one;\nvoid main()\n"),
+                      ("phong.frag", _PHONG_END, _PHONG_END +
+                       "    if (!(v_one > 0.0 && v_one < 2.0)) f_color = vec4(1.0, 0.0, 1.0, 1.0);\n")]
+EDITS["noperspective_one"] = _NOPERSPECTIVE_ONE
+
+
+def _clipped_everywhere_plane() -> Scene:
+    """Issue 12.1's plane, cut by the side planes and then the near plane."""
+    return Scene(objects=[Object(primitives.plane(1), glpipe.Material(emission=(0.2, 0.1, 0.3)), scale=100,
+                                 shading="phong")],
+                 lights=[Light(direction=(0, -1, -0.5))], camera=Camera(eye=(0, 1, 3)), name="np-clipped")
+
+
+def _magenta(frame):
+    c = frame.color
+    return (c[..., 0] == 255) & (c[..., 1] == 0) & (c[..., 2] == 255)
+
+
+def test_driver_noperspective_nan_is_reported_not_copied(tmp_path, gl_context, capsys):
+    """An edited shader's noperspective varying on a plane clipped by a side plane and then the
+    near plane: the driver's clipper makes NaN there (Mesa draw_pipe_clip.c interp()); the
+    reference shows what the specification requires, its model of the clipper
+    (clip.driver_noperspective) the driver's image bit for bit, and exact mode reports those
+    pixels as the driver's defect; a +3/255 error elsewhere still fails."""
+    from glpipe.reference import clip
+    from glpipe.tools.cli import main
+    d = edited_shaders(tmp_path, "noperspective_one")
+    scene = _clipped_everywhere_plane()
+    gl = glpipe.render(scene, 64, 48, backend="gl", shaders=d)
+    ref = glpipe.render(scene, 64, 48, backend="reference", shaders=d)
+    nan = _magenta(gl)
+    assert nan.sum() > 300 and not _magenta(ref).any()
+    with clip.driver_noperspective():
+        driver = glpipe.render(scene, 64, 48, backend="reference", shaders=d)
+    assert np.array_equal(driver.color, gl.color)
+    assert not glpipe.compare(gl, ref, mode="exact")            # the difference is not copied
+    result = glpipe.compare(gl, ref, mode="exact", scene=scene, shaders=d)
+    assert result and result.defects == nan.sum(), result.summary()
+    assert "draw_pipe_clip.c, interp()" in result.summary()
+    ys, xs = np.nonzero((gl.color[..., 3] > 0) & ~nan)
+    y, x = ys[len(ys) // 2], xs[len(xs) // 2]
+    color = gl.color.copy()
+    color[y, x, :3] = np.where(color[y, x, :3] > 127, color[y, x, :3] - 3, color[y, x, :3] + 3)
+    import dataclasses
+    bad = glpipe.compare(dataclasses.replace(gl, color=color), ref, mode="exact", scene=scene, shaders=d)
+    assert not bad and bad.mismatch[y, x] and bad.mismatch.sum() == 1, bad.summary()
+    assert main(["check", str(_scene_file(tmp_path, scene)), "--size", "64x48", "--shaders", str(d),
+                 "--diff", str(tmp_path / "d.png")]) == 0
+    assert "known driver defect" in capsys.readouterr().out
+
+
+def _scene_file(tmp_path, scene) -> Path:
+    p = tmp_path / "np.toml"
+    p.write_text('''width = 64
+height = 48
+[camera]
+eye = [0.0, 1.0, 3.0]
+[[lights]]
+direction = [0.0, -1.0, -0.5]
+[[objects]]
+mesh = "plane"
+material = { emission = [0.2, 0.1, 0.3] }
+scale = 100
+shading = "phong"
+''')
+    assert glpipe.load_scene(p).camera == scene.camera
+    return p
+
+
 def test_texel_fetch_gl_matches_cpu_model(tmp_path, gl_context):
     """texelFetch on an image texture's unit at per-pixel integer coordinates, some outside the
     12x8 image (negative and past the edge: (0, 0, 0, 0) on the driver and in the model)."""

@@ -155,22 +155,24 @@ def policy_for(scene) -> dict:
     return {"color_tolerance": 2 if linear else COLOR_TOLERANCE}
 
 
-def compare_frames(a, b, scene=None, **policy) -> Comparison:
+def compare_frames(a, b, scene=None, shaders=None, **policy) -> Comparison:
     """Compare two ``Frame``s: coverage, colour per channel, and depth.
 
-    scene: the scene both render (single-sample, the shipped shaders). With it, pixels of
-    ``a`` that differ and that a registered defect of ``a``'s driver explains
-    (``glpipe.reference.conformance.DRIVER_DEFECTS``: outside what the specification allows,
-    inside what the defect makes) are reported as the driver's defect and left out of the
-    verdict, as conformance mode does; without it every difference counts."""
+    scene: the scene both render (``b`` the reference's frame of it, with ``shaders``: None
+    for $GLPIPE_SHADERS or the shipped ones). With it, pixels of ``a`` that differ and that a
+    registered defect of ``a``'s driver explains (``glpipe.reference.conformance.DRIVER_DEFECTS``:
+    the defect makes them, the specification does not allow them) are reported as the driver's
+    defect and left out of the verdict, as conformance mode does; without it every difference
+    counts."""
     _same_size("frames", a.color.shape, b.color.shape)
     result = compare_arrays(a.color, b.color, a.depth, b.depth, **policy)
-    if result or scene is None or getattr(scene, "samples", 1) > 1:
+    if result or scene is None:
         return result
     from glpipe.testing import conformance
-    if not any(name in (a.renderer or "") for name, _, _ in conformance.model.DRIVER_DEFECTS):
+    if not any(d.exact is not None and d.applies_to(a.renderer) for d in conformance.model.DRIVER_DEFECTS):
         return result
-    defect, text = conformance.driver_defects(a, conformance.allowed_for(scene, a), result.mismatch)
+    defect, text = conformance.exact_driver_defects(a, b, scene, shaders, {**result.policy, **policy},
+                                                    result.mismatch)
     if not defect.any():
         return result
     out = compare_arrays(a.color, b.color, a.depth, b.depth, exclude=defect, **policy)

@@ -141,13 +141,31 @@ def driver_defects(frame, allowed: Allowed, among=None) -> tuple:
     if among is not None and not np.any(among):
         return defect, text
     renderer = getattr(frame, "renderer", "") or ""
-    for name, predicate, reason in model.DRIVER_DEFECTS:
-        if name in renderer:
-            hit = predicate(frame, allowed) & ~defect
+    for d in model.DRIVER_DEFECTS:
+        if d.predicate is not None and d.applies_to(renderer):
+            hit = d.predicate(frame, allowed) & ~defect
             if among is not None:
                 hit &= among
             defect |= hit
-            text[hit] = reason
+            text[hit] = d.text
+    return defect, text
+
+
+def exact_driver_defects(frame, ref, scene, shaders=None, policy=None, among=None) -> tuple:
+    """Exact mode's ``driver_defects``: ``ref`` is the reference's frame of ``scene`` (with
+    ``shaders``, None for $GLPIPE_SHADERS or the shipped ones), ``policy`` the comparison's."""
+    defect = np.zeros(np.asarray(frame.color).shape[:2], bool)
+    text = np.full(defect.shape, "", object)
+    if among is not None and not np.any(among):
+        return defect, text
+    renderer = getattr(frame, "renderer", "") or ""
+    for d in model.DRIVER_DEFECTS:
+        if d.exact is not None and d.applies_to(renderer):
+            hit = d.exact(frame, ref, scene, shaders, dict(policy or {})) & ~defect
+            if among is not None:
+                hit &= among
+            defect |= hit
+            text[hit] = d.text
     return defect, text
 
 

@@ -485,9 +485,8 @@ def run_check(ctx: CheckContext, scene_or_path, size=None, name=None, backend="g
             failures.append(conf)
     elif reference and backend != "reference":
         ref = glpipe.render(scene, w, h, backend="reference")
-        from glpipe.reference.render import uses_glsl
-        # a known driver defect is reported as such with the shipped shaders (it models those)
-        rc = compare_frames(frame, ref, scene=None if uses_glsl(None) else scene, **policy_for(scene))
+        # a known driver defect is reported as such (DRIVER_DEFECTS), not counted
+        rc = compare_frames(frame, ref, scene=scene, **policy_for(scene))
         if not rc:
             failures.append({
                 "kind": "reference",

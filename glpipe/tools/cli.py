@@ -188,9 +188,8 @@ def cmd_check(args) -> int:
     else:
         # the reference runs the CPU model of the same shaders (glpipe.reference.glsl)
         ref = _render(scene, args.size, "reference", args.shaders, samples=args.samples)
-        # with the shipped shaders a known driver defect is reported as such (its model is of those)
-        defects_of = None if _reference_runs_glsl(args.shaders) else scene
-        result = glpipe.compare(gl, ref, mode="exact", scene=defects_of, **policy_for(scene))
+        # a known driver defect is reported as such (DRIVER_DEFECTS), not counted
+        result = glpipe.compare(gl, ref, mode="exact", scene=scene, shaders=args.shaders, **policy_for(scene))
         model = " (CPU model of the shaders in use)" if _reference_runs_glsl(args.shaders) else ""
         print(f"{args.scene}: {gl.backend} ({gl.renderer}) vs reference{model}")
     print(result.summary())
