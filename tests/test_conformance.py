@@ -374,3 +374,19 @@ def test_full_size_shared_edges_conform(name, gl_context):
     scene = glpipe.load_scene(ROOT / "examples" / f"{name}.toml")
     result = glpipe.compare(glpipe.render(scene), scene)
     assert result, result.summary()
+
+
+def test_watch_and_batch_compare_on_softpipe(tmp_path):
+    """`glpipe watch` and `glpipe batch --backend both` compare in exact mode on any driver
+    (they refused every render on softpipe: compare() defaulted to conformance mode, which
+    needs the scene), the vase's defect pixels reported, not counted."""
+    code = ("import sys; from glpipe.tools.cli import main; "
+            "sys.exit(main(sys.argv[1:3] + ['-o', sys.argv[3], '--size', '32x32'] + sys.argv[4:]))")
+    vase = str(ROOT / "examples" / "vase_obj.toml")
+    env = {**os.environ, "GALLIUM_DRIVER": "softpipe", "PYTHONPATH": str(ROOT)}
+    expect = {"watch": "pixels a known driver defect, not counted", "batch": "ok     vase_obj"}
+    for argv in (["watch", vase, str(tmp_path / "w.png"), "--once"],
+                 ["batch", vase, str(tmp_path / "b"), "--backend", "both", "--jobs", "1"]):
+        proc = subprocess.run([sys.executable, "-c", code, *argv], env=env, capture_output=True, text=True,
+                              timeout=300, cwd=tmp_path)
+        assert proc.returncode == 0 and expect[argv[0]] in proc.stdout, proc.stdout + proc.stderr

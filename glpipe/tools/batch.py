@@ -99,7 +99,9 @@ def render_one(path, out_dir, size=None, backend="gl", shaders=None, gl_backend=
         if backend == "both":
             gl = glpipe.render(scene, w, h, backend=gl_backend, shaders=shaders)
             ref = glpipe.render(scene, w, h, backend="reference")
-            result = glpipe.compare(gl, ref, **policy_for(scene))
+            # exact mode on every driver (the gallery shows its figures), known driver defects
+            # reported as such
+            result = glpipe.compare(gl, ref, mode="exact", scene=scene, shaders=shaders, **policy_for(scene))
             images = [gl.color[..., :3], ref.color[..., :3], result.diff_image]
             figures = result.as_dict()
             meta.update(renderer=gl.renderer, backend=gl.backend,

@@ -270,9 +270,14 @@ class Watcher:
                 self._clear_gl_error()
                 frame = glpipe.render(scene, w, h, backend=self.backend, shaders=self.shaders)
                 ref = glpipe.render(scene, w, h, backend="reference", shaders=self.shaders)
-                r = glpipe.compare(frame, ref, **policy_for(scene))
+                # exact mode on every driver (the figures are its figures; conformance mode would
+                # need no reference frame), known driver defects reported as such
+                r = glpipe.compare(frame, ref, mode="exact", scene=scene, shaders=self.shaders,
+                                   **policy_for(scene))
                 figures = (f" {'AGREE' if r else 'DIFFER'} exact {100 * r.exact_fraction:.3f}%  "
                            f"max diff {r.max_color_diff}/255  coverage {r.coverage_a} vs {r.coverage_b}")
+                if r.defects:
+                    figures += f"  ({r.defects} pixels a known driver defect, not counted)"
                 from glpipe.reference.render import uses_glsl
                 if uses_glsl(self.shaders):
                     figures += "  (reference: the CPU model of the shaders in use)"
