@@ -555,20 +555,22 @@ def _softpipe_front_facing_exact(frame, ref, scene, shaders, policy) -> np.ndarr
 
 def _noperspective_clip_exact(frame, ref, scene, shaders, policy) -> np.ndarray:
     """Exact mode with edited shaders: the pixels where ``frame`` shows what the scene's render
-    with Mesa's noperspective clipping (``clip.driver_noperspective``) shows and the
-    reference, which follows the specification, does not."""
+    with Mesa's noperspective clipping (``clip.driver_noperspective``) shows and the render the
+    specification requires (both the CPU model of ``shaders``) does not. Both are rendered
+    here, not taken from ``ref``, which a caller may have rendered with other shaders."""
     from . import clip
     from .render import render, uses_glsl
     none = np.zeros(np.asarray(frame.color).shape[:2], bool)
     if not uses_glsl(shaders):
         return none             # the shipped shaders send value·w and declare no noperspective
     H, W = none.shape
+    spec = render(scene, W, H, shaders=shaders)
     with clip.driver_noperspective():
         defect = render(scene, W, H, shaders=shaders)
-    if np.array_equal(defect.color, ref.color):
+    if np.array_equal(defect.color, spec.color) and np.array_equal(defect.depth, spec.depth):
         return none
     tol = int(policy.get("color_tolerance", 1))
-    return _agrees(frame, defect, tol) & ~_agrees(frame, ref, tol)
+    return _agrees(frame, defect, tol) & ~_agrees(frame, spec, tol) & ~_agrees(spec, defect, tol)
 
 
 class DriverDefect(NamedTuple):

@@ -618,11 +618,16 @@ def test_driver_noperspective_nan_is_reported_not_copied(tmp_path, gl_context, c
     result = glpipe.compare(gl, ref, mode="exact", scene=scene, shaders=d)
     assert result and result.defects == nan.sum(), result.summary()
     assert "draw_pipe_clip.c, interp()" in result.summary()
+    # a reference of other shaders (dimmed): the defect still explains only the NaN pixels
+    import dataclasses
+    dim = dataclasses.replace(ref, color=np.concatenate([(ref.color[..., :3] * 0.9).astype(np.uint8),
+                                                         ref.color[..., 3:]], axis=2))
+    other = glpipe.compare(gl, dim, mode="exact", scene=scene, shaders=d)
+    assert not other and other.defects == nan.sum(), other.summary()
     ys, xs = np.nonzero((gl.color[..., 3] > 0) & ~nan)
     y, x = ys[len(ys) // 2], xs[len(xs) // 2]
     color = gl.color.copy()
     color[y, x, :3] = np.where(color[y, x, :3] > 127, color[y, x, :3] - 3, color[y, x, :3] + 3)
-    import dataclasses
     bad = glpipe.compare(dataclasses.replace(gl, color=color), ref, mode="exact", scene=scene, shaders=d)
     assert not bad and bad.mismatch[y, x] and bad.mismatch.sum() == 1, bad.summary()
     assert main(["check", str(_scene_file(tmp_path, scene)), "--size", "64x48", "--shaders", str(d),

@@ -101,7 +101,8 @@ def render_one(path, out_dir, size=None, backend="gl", shaders=None, gl_backend=
             ref = glpipe.render(scene, w, h, backend="reference")
             # exact mode on every driver (the gallery shows its figures), known driver defects
             # reported as such
-            result = glpipe.compare(gl, ref, mode="exact", scene=scene, shaders=shaders, **policy_for(scene))
+            # (``ref`` is of the shipped shaders: shaders=None says so)
+            result = glpipe.compare(gl, ref, mode="exact", scene=scene, shaders=None, **policy_for(scene))
             images = [gl.color[..., :3], ref.color[..., :3], result.diff_image]
             figures = result.as_dict()
             meta.update(renderer=gl.renderer, backend=gl.backend,
