@@ -145,7 +145,7 @@ def load_scene(path) -> Scene:
     return _load(path)
 
 
-def compare(a: Frame, b, mode: str | None = None, **policy):
+def compare(a: Frame, b, mode: str | None = None, scene=None, shaders=None, **policy):
     """Compare a frame with what it should be, pixel by pixel.
 
     mode "exact": ``b`` is a Frame (the reference's render), compared under the policy of
@@ -157,7 +157,12 @@ def compare(a: Frame, b, mode: str | None = None, **policy):
     options (``policy``): ``subpixel_bits`` (default: the frame's driver's GL_SUBPIXEL_BITS,
     ``a.subpixel_bits``, or the GL minimum 4 where it is unknown), and for multisampled
     frames ``sample_positions``, ``resolve`` and ``shading_position``
-    (``glpipe.reference.conformance.allowed``)."""
+    (``glpipe.reference.conformance.allowed``).
+
+    Driver defects (``glpipe.reference.conformance.DRIVER_DEFECTS``): pixels a known defect of
+    ``a.renderer`` explains are reported as the driver's, with the reason, and not counted, in
+    conformance mode always and in exact mode when ``scene`` (the scene both render; ``shaders``
+    the directory ``b`` was rendered with, None for $GLPIPE_SHADERS or the shipped ones) is given."""
     from glpipe.testing import conformance
     if mode is None:
         mode = ("conformance" if isinstance(b, (conformance.Allowed, Scene))
@@ -170,7 +175,7 @@ def compare(a: Frame, b, mode: str | None = None, **policy):
                              "(glpipe.compare(frame, scene)) or mode='exact'")
         return conformance.check(a, b, **policy)
     from glpipe.testing.comparison import compare_frames
-    return compare_frames(a, b, **policy)
+    return compare_frames(a, b, scene=scene, shaders=shaders, **policy)
 
 
 __all__ = ["render", "render_views", "probe", "load_scene", "compare", "Frame", "Scene", "Object", "Mesh", "Material", "Texture",

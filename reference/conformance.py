@@ -68,14 +68,21 @@ Freedoms modelled, and why:
   interval; normals and texture coordinates are not modelled.
 
 Not modelled (out of scope here): user shaders (the CPU model of the GLSL can feed this
-later), the normal and texcoord passes, and lines/points. Driver defects: a ``reason`` flag
-``DRIVER_DEFECT`` is reserved for pixels where a known defect of the driver in use is
-reported instead of copied (``DRIVER_DEFECTS``: softpipe's empty frames with gl_PrimitiveID).
+later), the normal and texcoord passes, and lines/points.
+
+Driver defects (``DRIVER_DEFECTS``): where a known defect of the driver in use explains a
+pixel, the allowed set stays what the specification requires and the check reports the pixel
+as the driver's defect, with the reason, instead of counting it as a violation (or copying
+it). Each defect computes the set its driver makes (``allowed(..., lit_as_back=True)`` for
+softpipe's facing defect; an empty frame for softpipe's gl_PrimitiveID defect); a pixel is
+the defect's when it lies in that set and outside the specification's, so a defect never
+hides an error it does not explain.
 """
 from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -123,7 +130,7 @@ SAMPLE_POSITION = 8  # the attribute sampling position (steep gradient, texel or
 TEXEL = 16          # texture filtering precision (texel boundary, bilinear weight)
 ROUNDING = 32       # the 8-bit conversion of a value at (or within rounding of) a tie
 UNDEFINED = 64      # the shading is NaN: the specification leaves the result undefined
-DRIVER_DEFECT = 128  # a known defect of the driver (reported, not copied); none registered
+DRIVER_DEFECT = 128  # a known defect of the driver (reported, not copied): DRIVER_DEFECTS
 REASONS = {EDGE: "triangle edge", DEPTH_TIE: "depth tie", LIGHT_GATE: "specular gate / spot cutoff",
            SAMPLE_POSITION: "sampling position", TEXEL: "texture filtering", ROUNDING: "rounding tie",
            UNDEFINED: "undefined (NaN)", DRIVER_DEFECT: "driver defect"}
@@ -137,13 +144,6 @@ def _draws_nothing_with_primitive_id(frame, allowed) -> np.ndarray:
     empty = not (np.asarray(frame.color)[..., 3] > 0).any() and (np.asarray(frame.depth) >= 1).all()
     return np.full(allowed.coverage.shape, has_ids and empty)
 
-
-# Known driver defects: (GL_RENDERER substring, predicate(frame, allowed) -> (H, W) bool, text).
-# (The noperspective NaN glpipe used to meet is avoided in the shaders, README.)
-DRIVER_DEFECTS: list = [
-    ("softpipe", _draws_nothing_with_primitive_id,
-     "softpipe draws nothing when the fragment shader reads gl_PrimitiveID (the face_id pass)"),
-]
 
 
 def reason_text(flags: int) -> str:
@@ -210,7 +210,8 @@ class Allowed:
     samples: samples per pixel modelled; alpha_lo, alpha_hi: (H, W) uint8, the resolved
         alpha's interval (the covered fraction) where samples > 1, else None;
         sample_coverage: (S, H, W) uint8, each sample's class
-    subpixel_bits: the GL_SUBPIXEL_BITS it was computed for
+    scene, subpixel_bits: what it was computed from (``allowed`` sets them), so a driver
+        defect (``DRIVER_DEFECTS``) can compute the set its driver makes of the same scene
     """
 
     coverage: np.ndarray
@@ -228,6 +229,7 @@ class Allowed:
     alpha_lo: np.ndarray | None = None
     alpha_hi: np.ndarray | None = None
     sample_coverage: np.ndarray | None = None
+    scene: object = dataclasses.field(default=None, repr=False)
     subpixel_bits: int = SUBPIXEL_BITS
 
     @property
@@ -291,7 +293,8 @@ def sample_positions_for(samples: int, sample_positions=None) -> np.ndarray:
 
 def allowed(scene, width: int | None = None, height: int | None = None,
             subpixel_bits: int = SUBPIXEL_BITS, samples: int = 1, sample_positions=None,
-            resolve: str = "mean", ids: bool = False, shading_position: str = "anywhere") -> Allowed:
+            resolve: str = "mean", ids: bool = False, shading_position: str = "anywhere",
+            lit_as_back: bool = False) -> Allowed:
     """The allowed set of a colour render of ``scene`` (see the module).
 
     subpixel_bits: the driver's GL_SUBPIXEL_BITS (the specification's minimum, 4, the
@@ -303,7 +306,10 @@ def allowed(scene, width: int | None = None, height: int | None = None,
     what GL 4.6 §18.3.1 literally allows, "resolved in an implementation-dependent manner").
     shading_position (samples > 1): "anywhere" in the pixel (the specification), or the
     "centre" (``SHADING_POSITIONS``).
-    ids: also the passes' sets (``Allowed.ids``; single-sample, as the passes are)."""
+    ids: also the passes' sets (``Allowed.ids``; single-sample, as the passes are).
+    lit_as_back: not what the specification allows but what softpipe's defect makes
+    (``DRIVER_DEFECTS``): every fragment of a two-sided Phong object lit as a back face
+    (its normal negated), whichever way it faces; culling still follows the true facing."""
     from glpipe.errors import UsageError
     if subpixel_bits < SUBPIXEL_BITS_MIN:
         raise UsageError(f"conformance: subpixel_bits={subpixel_bits} is below the GL minimum of "
@@ -323,7 +329,7 @@ def allowed(scene, width: int | None = None, height: int | None = None,
     for object_index, draw in enumerate(prep.draws):
         top = edge_base
         for f in _draw_fragments(draw, prep, W, H, snap, offsets,
-                                 snap + (0.5 if shading_position == "anywhere" else 0.0)):
+                                 snap + (0.5 if shading_position == "anywhere" else 0.0), lit_as_back):
             f["order"] = f["order"] + order
             f["object"] = np.full(len(f["order"]), object_index, np.int64)
             top = max(top, edge_base + int(f["edge_id"].max(initial=-1)) + 1)
@@ -339,12 +345,12 @@ def allowed(scene, width: int | None = None, height: int | None = None,
     background = np.asarray(prep.background, np.float64)
     if samples == 1:
         out = _resolve(parts, W, H, background, ids=ids)
-        return dataclasses.replace(out, subpixel_bits=int(subpixel_bits))
+        return dataclasses.replace(out, scene=scene, subpixel_bits=int(subpixel_bits))
     out = _resolve_samples(parts, colour_parts, W, H, background, samples, resolve)
     if ids:
         single = allowed(scene, width, height, subpixel_bits, ids=True)   # the passes: single-sample
         out = dataclasses.replace(out, ids=single.ids)
-    return dataclasses.replace(out, subpixel_bits=int(subpixel_bits))
+    return dataclasses.replace(out, scene=scene, subpixel_bits=int(subpixel_bits))
 
 
 def _light_variants(prep):
@@ -365,7 +371,7 @@ def _light_variants(prep):
     return out
 
 
-def _draw_fragments(draw, prep, W, H, snap, offsets=None, shading_reach=None):
+def _draw_fragments(draw, prep, W, H, snap, offsets=None, shading_reach=None, lit_as_back=False):
     """Candidate fragments of one object: dicts of per-fragment arrays (see ``_resolve``)."""
     obj = draw.obj
     mesh = obj.mesh
@@ -404,6 +410,8 @@ def _draw_fragments(draw, prep, W, H, snap, offsets=None, shading_reach=None):
     idx = np.flatnonzero(keep)
     window, vals, source, xy = window[idx], vals[idx], source[idx], xy[idx]
     area2, ambiguous, front = area2[idx], ambiguous[idx], front[idx]
+    # the facing the shading sees: the true one, or "back" everywhere under softpipe's defect
+    lit_front = front & ~(lit_as_back and obj.two_sided and obj.shading == "phong")
     edge_id, forward = _edge_ids(window)
     # which side of its edge (in the edge's canonical direction) each triangle lies on
     edge_side = np.where(forward == (area2 > 0)[:, None], 1, -1).astype(np.int8)
@@ -435,7 +443,7 @@ def _draw_fragments(draw, prep, W, H, snap, offsets=None, shading_reach=None):
                 c, definite, near, amb, edist, ek = f
                 t, fx, fy = tri[c], px[c], py[c]
                 z_lo, z_hi = _depth_interval(window, t, fx, fy, snap)
-                c_lo, c_hi, reason, value = _colour_interval(draw, preps, outs, slots, window, vals, front, K,
+                c_lo, c_hi, reason, value = _colour_interval(draw, preps, outs, slots, window, vals, lit_front, K,
                                                              t, fx, fy, snap)
                 yield {"pixel": fy * W + fx, "tri": t, "order": source[t], "face": source[t],
                        "definite": definite, "near_edge": near, "ambiguous": amb, "edge_id": edge_id[t],
@@ -443,7 +451,7 @@ def _draw_fragments(draw, prep, W, H, snap, offsets=None, shading_reach=None):
                        "c_lo": c_lo, "c_hi": c_hi, "reason": reason, "value": value,
                        "edge_dist": edist, "edge_near": edge_id[t, ek], "edge_axis": crossing[t, ek]}
         else:
-            yield from _sample_fragments(draw, preps, outs, slots, window, vals, front, K, source, xy, area2,
+            yield from _sample_fragments(draw, preps, outs, slots, window, vals, lit_front, K, source, xy, area2,
                                          ambiguous, edge_id, edge_side, tri, px, py, slack, snap, offsets, W,
                                          shading_reach)
         lo = hi
@@ -814,3 +822,142 @@ def _watertight(f, n):
         np.maximum.at(far, inv, f["z_hi"][g])
         z_sure[g] = far[inv]
     return out, z_sure
+
+
+def outside(frame, allowed: Allowed) -> dict:
+    """Where ``frame`` (a ``Frame``) leaves ``allowed``: (H, W) bool masks "coverage",
+    "color", "depth" (each pixel in one of them at most, coverage first), "ids" (the passes'
+    object_id / face_id no fragment that may win there has) and "any", and "by", (H, W, 3)
+    int16, how many 8-bit steps each channel lies outside (> 0 outside)."""
+    color = np.asarray(frame.color)
+    rgb = color[..., :3].astype(np.int16)
+    alpha = color[..., 3]
+    cov = alpha > 0
+    lo, hi = allowed.color_lo.astype(np.int16), allowed.color_hi.astype(np.int16)
+    bad_cov = (((allowed.coverage == COVERED) & ~cov)
+               | ((allowed.coverage == NOT_COVERED) & cov))
+    if allowed.alpha_lo is not None:
+        # multisampled: the resolved alpha is the covered fraction of the samples
+        bad_cov |= (alpha < allowed.alpha_lo) | (alpha > allowed.alpha_hi)
+    by = np.maximum(lo - rgb, rgb - hi)
+    bad_col = (by > 0).any(axis=2) & ~bad_cov
+    depth = np.asarray(frame.depth, np.float64)
+    # the frame's depth is float32 of a 24-bit value: half a unit of reading back
+    tol = 0.5 / ((1 << 24) - 1)
+    bad_z = cov & ~bad_cov & ((depth < allowed.depth_lo - tol) | (depth > allowed.depth_hi + tol))
+    object_id, face_id = getattr(frame, "object_id", None), getattr(frame, "face_id", None)
+    bad_id = np.zeros_like(bad_cov)
+    if allowed.ids is not None and (object_id is not None or face_id is not None):
+        bad_id = ~allowed.ids.contains(object_id, face_id)
+    return {"coverage": bad_cov, "color": bad_col, "depth": bad_z, "ids": bad_id,
+            "any": bad_cov | bad_col | bad_z | bad_id, "by": by}
+
+
+def _softpipe_front_facing(frame, spec: Allowed) -> np.ndarray:
+    """The pixels softpipe's facing defect explains: within the set of the scene rendered
+    with two-sided Phong objects lit as back faces everywhere, outside the specification's."""
+    scene = spec.scene
+    none = np.zeros(spec.coverage.shape, bool)
+    if scene is None or not any(o.two_sided and o.shading == "phong" for o in scene.objects):
+        return none
+    if spec.samples > 1:
+        return none             # softpipe has no multisampling (GL_MAX_SAMPLES 1)
+    bad = outside(frame, spec)["any"]
+    if not bad.any():
+        return none
+    defect = allowed(scene, spec.width, spec.height, spec.subpixel_bits, lit_as_back=True)
+    return bad & ~outside(frame, defect)["any"]
+
+
+def _agrees(frame, other, color_tolerance: int = 1) -> np.ndarray:
+    """(H, W) bool: same coverage, colour within ``color_tolerance`` per channel and depth
+    within one unit of 2^-24 where both cover (exact mode's policy, per pixel)."""
+    a, b = np.asarray(frame.color), np.asarray(other.color)
+    ca, cb = a[..., 3] > 0, b[..., 3] > 0
+    diff = np.abs(a[..., :3].astype(np.int16) - b[..., :3].astype(np.int16)).max(axis=2)
+    dz = np.abs(np.asarray(frame.depth, np.float64) - np.asarray(other.depth, np.float64))
+    both = ca & cb
+    return (ca == cb) & ~(both & ((diff > color_tolerance) | (dz > 1.0 / ((1 << 24) - 1))))
+
+
+def _softpipe_front_facing_exact(frame, ref, scene, shaders, policy) -> np.ndarray:
+    """Exact mode: the same pixels as conformance mode (``_softpipe_front_facing``), for the
+    shipped shaders, whose lighting that model computes."""
+    from .render import uses_glsl
+    if uses_glsl(shaders) or getattr(scene, "samples", 1) > 1:
+        return np.zeros(np.asarray(frame.color).shape[:2], bool)
+    H, W = np.asarray(frame.color).shape[:2]
+    # at the reference's precision (8 bits, llvmpipe's), the one exact mode compares with: at
+    # a coarser one a pixel the defect changes may lie in both sets and go unexplained
+    bits = getattr(ref, "subpixel_bits", None) or 8
+    return _softpipe_front_facing(frame, allowed(scene, W, H, bits))
+
+
+def _noperspective_clip_exact(frame, ref, scene, shaders, policy) -> np.ndarray:
+    """Exact mode with edited shaders: the pixels where ``frame`` shows what the scene's render
+    with Mesa's noperspective clipping (``clip.driver_noperspective``) shows and the render the
+    specification requires (both the CPU model of ``shaders``) does not. Both are rendered
+    here, not taken from ``ref``, which a caller may have rendered with other shaders."""
+    from . import clip
+    from .render import render, uses_glsl
+    none = np.zeros(np.asarray(frame.color).shape[:2], bool)
+    if not uses_glsl(shaders):
+        return none             # the shipped shaders send value·w and declare no noperspective
+    H, W = none.shape
+    spec = render(scene, W, H, shaders=shaders)
+    with clip.driver_noperspective():
+        defect = render(scene, W, H, shaders=shaders)
+    if np.array_equal(defect.color, spec.color) and np.array_equal(defect.depth, spec.depth):
+        return none
+    tol = int(policy.get("color_tolerance", 1))
+    return _agrees(frame, defect, tol) & ~_agrees(frame, spec, tol) & ~_agrees(spec, defect, tol)
+
+
+class DriverDefect(NamedTuple):
+    """A known defect of a driver, reported instead of copied.
+
+    renderer: GL_RENDERER substrings of the drivers that have it; text: the reason, naming
+    the driver's function and what the specification requires.
+    predicate(frame, allowed) -> (H, W) bool, conformance mode: ``allowed`` is the
+    specification's set (it carries its scene); the pixels the defect explains and the
+    specification does not allow. None where conformance mode cannot meet it.
+    exact(frame, ref, scene, shaders, policy) -> (H, W) bool, exact mode: ``ref`` the
+    reference's frame of ``scene`` (with ``shaders``); the pixels where the frame shows what
+    the defect makes and the reference differs beyond ``policy``. None: not in exact mode."""
+
+    renderer: tuple
+    predicate: object
+    text: str
+    exact: object = None
+
+    def applies_to(self, renderer: str) -> bool:
+        return any(r in (renderer or "") for r in self.renderer)
+
+
+SOFTPIPE_FRONT_FACING = (
+    "softpipe reads gl_FrontFacing as the float 1.0 where the shader uses it as a boolean (~0): "
+    "!gl_FrontFacing is then true on front faces too, and the front faces of a two-sided Phong object "
+    "are lit as back faces (Mesa src/gallium/auxiliary/nir/nir_to_tgsi.c, ntt_setup_inputs(): the TGSI "
+    "FACE input is converted with SGE, a float 1.0/0.0, not to a native-integer boolean ~0/0; the TGSI "
+    "softpipe runs, SOFTPIPE_DEBUG=fs on Mesa 22.3.6, shows SGE then NOT); the specification requires "
+    "gl_FrontFacing to be true exactly on front-facing fragments (GLSL 4.60 §7.1; facing as OpenGL 4.6 "
+    "§14.6.1 defines it), so front faces lit with their own normal")
+NOPERSPECTIVE_CLIP_NAN = (
+    "Mesa's clipper gives a noperspective varying NaN at the vertices it makes on an edge lying along "
+    "a plane clipped earlier, and so on every pixel of their triangles (Mesa "
+    "src/gallium/auxiliary/draw/draw_pipe_clip.c, interp(), the t_nopersp block: the weight is the "
+    "fraction of the edge in NDC x, or y where the ends' clip x are equal, 0/0 when both ends lie at "
+    "NDC x = ±1 with different clip x; llvmpipe and softpipe share it, Mesa 22.3.6); the specification "
+    "requires the value interpolated linearly in window space (OpenGL 4.6 §13.5.1), which the reference "
+    "shows")
+SOFTPIPE_PRIMITIVE_ID = (
+    "softpipe draws nothing when the fragment shader reads gl_PrimitiveID without a geometry shader "
+    "(the face_id pass; the same draw without it fills the triangle, and GL reports no error); the "
+    "specification requires gl_PrimitiveID to count the primitives of the draw (GLSL 4.60 §7.1)")
+# The noperspective NaN is met only by edited shaders (--shaders): the shipped ones send a·w and
+# divide (shaders/vertex_lit.vert), so conformance mode, which models those, never sees it.
+DRIVER_DEFECTS: list = [
+    DriverDefect(("softpipe",), _softpipe_front_facing, SOFTPIPE_FRONT_FACING, _softpipe_front_facing_exact),
+    DriverDefect(("llvmpipe", "softpipe"), None, NOPERSPECTIVE_CLIP_NAN, _noperspective_clip_exact),
+    DriverDefect(("softpipe",), _draws_nothing_with_primitive_id, SOFTPIPE_PRIMITIVE_ID),
+]

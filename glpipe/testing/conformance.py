@@ -46,6 +46,7 @@ class Conformance:
     mismatch: (H, W) bool, the violating pixels. diff_image: (H, W, 3) uint8:
     violations red, defects orange, "may be either" pixels blue, the rest the frame dimmed.
     reports: one line per violating pixel (the first ``REPORTED_PIXELS``, nearest first).
+    defect_reports: the driver defects' reasons (how many pixels each) and the first pixels.
     widths: ``Allowed.widths()``, the tightness of the allowed set.
     """
 
@@ -66,6 +67,7 @@ class Conformance:
     id_violations: int = 0
     samples: int = 1
     subpixel_bits: int = model.SUBPIXEL_BITS_MIN
+    defect_reports: tuple = ()
 
     def __bool__(self) -> bool:
         return self.ok
@@ -80,7 +82,9 @@ class Conformance:
                  f"  allowed set: {w.get('within_2', 1.0) * 100:.2f}% of {w.get('covered', 0)} covered pixels "
                  f"at most 2/255 wide; {self.either} pixels may be covered or not"]
         if self.defects:
-            lines.append(f"  {self.defects} pixels show a known driver defect (reported, not copied)")
+            lines.append(f"  {self.defects} pixels show a known driver defect (reported, not counted as "
+                         "violations; the allowed set is what the specification requires):")
+            lines += [f"    {r}" for r in self.defect_reports]
         lines += [f"  {r}" for r in self.reports]
         if self.violations > len(self.reports):
             lines.append(f"  ... and {self.violations - len(self.reports)} more")
@@ -147,37 +151,18 @@ def check(frame, expected, subpixel_bits: int | None = None, **allowed_options) 
     alpha = color[..., 3]
     cov = alpha > 0
     lo, hi = allowed.color_lo.astype(np.int16), allowed.color_hi.astype(np.int16)
-    bad_cov = (((allowed.coverage == model.COVERED) & ~cov)
-               | ((allowed.coverage == model.NOT_COVERED) & cov))
-    if allowed.alpha_lo is not None:
-        # multisampled: the resolved alpha is the covered fraction of the samples
-        bad_cov |= (alpha < allowed.alpha_lo) | (alpha > allowed.alpha_hi)
-    outside = np.maximum(lo - rgb, rgb - hi)                     # (H, W, 3) > 0 where outside
-    bad_col = (outside > 0).any(axis=2) & ~bad_cov
-    depth = np.asarray(frame.depth, np.float64)
-    # the frame's depth is float32 of a 24-bit value: half a unit of reading back
-    tol = 0.5 / ((1 << 24) - 1)
-    bad_z = cov & ~bad_cov & ((depth < allowed.depth_lo - tol) | (depth > allowed.depth_hi + tol))
+    out = model.outside(frame, allowed)
+    bad_cov, bad_z, outside = out["coverage"], out["depth"], out["by"]
+    bad_col, bad_id, bad = out["color"], out["ids"], out["any"]
     object_id, face_id = getattr(frame, "object_id", None), getattr(frame, "face_id", None)
-    bad_id = np.zeros_like(bad_cov)
-    if allowed.ids is not None and (object_id is not None or face_id is not None):
-        bad_id = ~allowed.ids.contains(object_id, face_id)
-    bad = bad_cov | bad_col | bad_z | bad_id
-    defect = np.zeros_like(bad)
-    defect_text = np.full(bad.shape, "", object)
-    renderer = getattr(frame, "renderer", "") or ""
-    for name, predicate, text in model.DRIVER_DEFECTS:
-        if name in renderer:
-            hit = predicate(frame, allowed) & bad
-            defect |= hit
-            defect_text[hit] = text
+    defect, defect_text = driver_defects(frame, allowed, bad)
     violating = bad & ~defect
+    depth = np.asarray(frame.depth, np.float64)
     reports = _reports(violating, rgb, cov, lo, hi, outside, depth, allowed, bad_cov, bad_z, alpha)
     if len(reports) < REPORTED_PIXELS:
         reports += _id_reports(violating & bad_id & ~bad_cov & ~bad_col & ~bad_z, allowed.ids, object_id,
                                face_id)[:REPORTED_PIXELS - len(reports)]
-    reports += tuple(f"({x}, {y}) driver defect: {defect_text[y, x]}"
-                     for y, x in zip(*np.nonzero(defect)))[:REPORTED_PIXELS]
+    renderer = getattr(frame, "renderer", "") or ""
     img = (color[..., :3].astype(np.float32) * 0.25).astype(np.uint8)
     either = allowed.coverage == model.EITHER
     if allowed.alpha_lo is not None:
@@ -190,7 +175,61 @@ def check(frame, expected, subpixel_bits: int | None = None, **allowed_options) 
                        int((bad_z & ~defect).sum()), int(defect.sum()),
                        int(either.sum()), violating, img, reports,
                        allowed.widths(), renderer, int((bad_id & ~defect).sum()), allowed.samples,
-                       allowed.subpixel_bits)
+                       allowed.subpixel_bits, defect_reports(defect, defect_text))
+
+
+def driver_defects(frame, allowed: Allowed, among=None) -> tuple:
+    """(H, W) bool: the pixels (of ``among``, default all) a registered defect of the frame's
+    driver (``model.DRIVER_DEFECTS``, matched on ``frame.renderer``) explains, and (H, W)
+    object, each one's reason. ``allowed`` is the specification's set of the frame's scene."""
+    defect = np.zeros(allowed.coverage.shape, bool)
+    text = np.full(defect.shape, "", object)
+    if among is not None and not np.any(among):
+        return defect, text
+    renderer = getattr(frame, "renderer", "") or ""
+    for d in model.DRIVER_DEFECTS:
+        if d.predicate is not None and d.applies_to(renderer):
+            hit = d.predicate(frame, allowed) & ~defect
+            if among is not None:
+                hit &= among
+            defect |= hit
+            text[hit] = d.text
+    return defect, text
+
+
+def exact_driver_defects(frame, ref, scene, shaders=None, policy=None, among=None) -> tuple:
+    """Exact mode's ``driver_defects``: ``ref`` is the reference's frame of ``scene`` (with
+    ``shaders``, None for $GLPIPE_SHADERS or the shipped ones), ``policy`` the comparison's."""
+    defect = np.zeros(np.asarray(frame.color).shape[:2], bool)
+    text = np.full(defect.shape, "", object)
+    if among is not None and not np.any(among):
+        return defect, text
+    renderer = getattr(frame, "renderer", "") or ""
+    for d in model.DRIVER_DEFECTS:
+        if d.exact is not None and d.applies_to(renderer):
+            hit = d.exact(frame, ref, scene, shaders, dict(policy or {})) & ~defect
+            if among is not None:
+                hit &= among
+            defect |= hit
+            text[hit] = d.text
+    return defect, text
+
+
+def defect_reports(defect, text) -> tuple:
+    """Lines naming the defect pixels: the first one of each reason, how many share it, and
+    the first ``REPORTED_PIXELS`` pixels."""
+    ys, xs = np.nonzero(defect)
+    if not len(ys):
+        return ()
+    lines = []
+    reasons = text[ys, xs]
+    for reason in dict.fromkeys(reasons):
+        n = int(np.sum(reasons == reason))
+        lines.append(f"{n} pixels: driver defect: {reason}")
+    pixels = ", ".join(f"({x}, {y})" for y, x in list(zip(ys, xs))[:REPORTED_PIXELS])
+    more = f" and {len(ys) - REPORTED_PIXELS} more" if len(ys) > REPORTED_PIXELS else ""
+    lines.append(f"driver defect pixels (row 0 = top): {pixels}{more}")
+    return tuple(lines)
 
 
 def _id_reports(bad, ids, object_id, face_id) -> tuple:

@@ -492,7 +492,8 @@ def run_check(ctx: CheckContext, scene_or_path, size=None, name=None, backend="g
             failures.append(conf)
     elif reference and backend != "reference":
         ref = glpipe.render(scene, w, h, backend="reference")
-        rc = compare_frames(frame, ref, **policy_for(scene))
+        # a known driver defect is reported as such (DRIVER_DEFECTS), not counted
+        rc = compare_frames(frame, ref, scene=scene, **policy_for(scene))
         if not rc:
             failures.append({
                 "kind": "reference",
