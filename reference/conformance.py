@@ -65,6 +65,9 @@ ROUND_ABS = 1024.0 * 2.0 ** -24                     # colour, absolute, before t
 LIGHT_NUDGE = 2.0 ** -16                            # relative move of each light position
 TEXEL_NUDGE = 2.0 ** -9                             # texels: half a step of 8 sub-texel bits
 MAX_FRAGMENTS = 1 << 20                             # candidate fragments handled at a time
+# the colour model: "glsl", the interval execution of the shaders (reference.conformance_colour,
+# a proven bound); "hull", the perturbed stock shading (stock shaders only)
+COLOUR_MODEL = "glsl"
 
 # coverage classes
 NOT_COVERED, COVERED, EITHER = 0, 1, 2
@@ -139,11 +142,23 @@ def vertex_snap(subpixel_bits: int) -> float:
 
 
 def allowed(scene, width: int | None = None, height: int | None = None,
-            subpixel_bits: int = SUBPIXEL_BITS) -> Allowed:
+            subpixel_bits: int = SUBPIXEL_BITS, shaders=None, colour: str | None = None) -> Allowed:
     """The allowed set of a single-sample colour render of ``scene`` (see the module).
 
     subpixel_bits: the driver's GL_SUBPIXEL_BITS (the specification's minimum is 4);
-    the snapping band of edges and of the attribute sampling position follows it."""
+    the snapping band of edges and of the attribute sampling position follows it.
+    shaders: the shader directory the GL render used (None: $GLPIPE_SHADERS, else the shipped
+    shaders). colour: "glsl" (the interval execution of the shaders, a proven bound) or
+    "hull" (the perturbed stock shading, stock shaders only); None: ``COLOUR_MODEL``, and
+    always "glsl" with edited shaders."""
+    if colour is None:
+        colour = COLOUR_MODEL
+    if colour not in ("glsl", "hull"):
+        from glpipe.errors import UsageError
+        raise UsageError(f"conformance: colour={colour!r}; use 'glsl' or 'hull'")
+    from .render import uses_glsl
+    if shaders or uses_glsl(shaders):
+        colour = "glsl"
     if subpixel_bits < SUBPIXEL_BITS_MIN:
         from glpipe.errors import UsageError
         raise UsageError(f"conformance: subpixel_bits={subpixel_bits} is below the GL minimum of "
@@ -155,7 +170,7 @@ def allowed(scene, width: int | None = None, height: int | None = None,
     order = edge_base = 0
     for draw in prep.draws:
         top = edge_base
-        for f in _draw_fragments(draw, prep, W, H, snap):
+        for f in _draw_fragments(draw, prep, W, H, snap, colour, shaders):
             f["order"] = f["order"] + order
             top = max(top, edge_base + int(f["edge_id"].max(initial=-1)) + 1)
             f["edge_id"] = f["edge_id"] + edge_base      # edges are shared within one object
@@ -184,27 +199,42 @@ def _light_variants(prep):
     return out
 
 
-def _draw_fragments(draw, prep, W, H, snap):
+def _draw_fragments(draw, prep, W, H, snap, colour="hull", shaders=None):
     """Candidate fragments of one object: dicts of per-fragment arrays (see ``_resolve``)."""
     obj = draw.obj
     mesh = obj.mesh
     slots = texture_slots(obj)
     vin = vertex_input(mesh)
-    verts = transform.vertex_stage(vin.positions, vin.normals, draw.modelview, draw.projection,
-                                   draw.normal_matrix)
-    preps = [prep] + _light_variants(prep)
-    outs = [shade.vertex_outputs(draw, p, verts, vin, mesh, slots) for p in preps]
     T = mesh.n_faces
-    K = outs[0].unique.shape[1]
-    cv = outs[0].corner_vertex.reshape(T, 3)
-    values = np.concatenate([o.corners(0, T) for o in outs], axis=2)
-    flat = np.tile(outs[0].flat, len(outs))
-    if flat.any():
-        values[:, :, flat] = values[:, :1, flat]
-    clipped = clip.clip_triangles(verts.pos_clip[cv], values)
+    stage = None
+    if colour == "glsl":
+        # the interval execution of the object's GLSL (reference.conformance_colour)
+        from . import conformance_colour
+        from .glsl import program_model
+        program = program_model(draw, prep, slots, shaders)
+        pos_clip, ivo = conformance_colour.vertex_intervals(program, draw, prep, slots, vin, mesh)
+        stage = conformance_colour.FragmentStage(program, draw, prep, slots)
+        values = ivo.corners()
+        cv = vin.corner_vertex.reshape(T, 3)
+    else:
+        verts = transform.vertex_stage(vin.positions, vin.normals, draw.modelview, draw.projection,
+                                       draw.normal_matrix)
+        pos_clip = verts.pos_clip
+        preps = [prep] + _light_variants(prep)
+        outs = [shade.vertex_outputs(draw, p, verts, vin, mesh, slots) for p in preps]
+        K = outs[0].unique.shape[1]
+        cv = outs[0].corner_vertex.reshape(T, 3)
+        values = np.concatenate([o.corners(0, T) for o in outs], axis=2)
+        flat = np.tile(outs[0].flat, len(outs))
+        if flat.any():
+            values[:, :, flat] = values[:, :1, flat]
+    clipped = clip.clip_triangles(pos_clip[cv], values)
     window = transform.viewport_transform(clipped.pos_clip, W, H, clipped.made)
-    finite = np.isfinite(window).all(axis=(1, 2)) & np.isfinite(clipped.values).all(axis=(1, 2))
-    window, vals, source = window[finite], clipped.values[finite], clipped.source[finite]
+    cvals = clipped.values if stage is None else conformance_colour.widen_clipped(clipped.values, clipped.made, ivo)
+    finite = np.isfinite(window).all(axis=(1, 2))
+    if stage is None:
+        finite &= np.isfinite(cvals).all(axis=(1, 2))
+    window, vals, source = window[finite], cvals[finite], clipped.source[finite]
     if not len(window):
         return
     xy = window[:, :, :2].astype(np.float64)
@@ -248,9 +278,23 @@ def _draw_fragments(draw, prep, W, H, snap):
         f = _classify(xy, area2, ambiguous, edge_id, tri, px, py, slack, snap)
         if f is not None:
             t, fx, fy, definite, near, amb = f
+            if stage is None:
+                c_lo, c_hi, reason, value = _colour_interval(draw, preps, outs, slots, window, vals, front, K,
+                                                             t, fx, fy, snap)
+            else:
+                c_lo, c_hi, reason, value, k_may, k_must = _colour_interval_glsl(
+                    stage, ivo, window, vals, front, amb, t, fx, fy, snap, W + H)
+                # a fragment the shader surely discards is no candidate; one it may discard may
+                # be missing: never a sure cover, nor half of a watertight pair
+                keep = ~k_must
+                t, fx, fy, definite, near, amb = t[keep], fx[keep], fy[keep], definite[keep], near[keep], amb[keep]
+                c_lo, c_hi, reason, value, k_may = c_lo[keep], c_hi[keep], reason[keep], value[keep], k_may[keep]
+                definite = definite & ~k_may
+                amb = amb | k_may
+                if not len(t):
+                    lo = hi
+                    continue
             z_lo, z_hi = _depth_interval(window, t, fx, fy, snap)
-            c_lo, c_hi, reason, value = _colour_interval(draw, preps, outs, slots, window, vals, front, K,
-                                                         t, fx, fy, snap)
             yield {"pixel": fy * W + fx, "tri": t, "order": source[t], "definite": definite,
                    "near_edge": near, "ambiguous": amb, "edge_id": edge_id[t], "edge_side": edge_side[t], "z_lo": z_lo, "z_hi": z_hi,
                    "c_lo": c_lo, "c_hi": c_hi, "reason": reason, "value": value}
@@ -372,6 +416,19 @@ def _colour_interval(draw, preps, outs, slots, window, vals, front, K, tri, x, y
     lo[nan], hi[nan] = 0.0, 1.0
     reason[nan] |= UNDEFINED
     return np.clip(lo, 0, 1), np.clip(hi, 0, 1), reason, np.nan_to_num(value)
+
+
+def _colour_interval_glsl(stage, ivo, window, vals, front, amb, tri, x, y, snap, size):
+    """Per fragment, from the interval execution of the object's shaders: colour lo, hi (n, 3)
+    in [0, 1], reason flags, a representative value, and whether the shader may / must discard."""
+    c_lo, c_hi, flags, k_may, k_must, value = stage.run(ivo, window, vals, front, amb, tri, x, y, snap, size)
+    wide = (c_hi - c_lo).max(axis=1) * 255 >= 0.5
+    reason = np.zeros(len(tri), np.uint16)
+    reason[wide & flags["compared"]] |= LIGHT_GATE
+    reason[wide & flags["texel"]] |= TEXEL
+    reason[wide & ~flags["compared"] & ~flags["texel"]] |= SAMPLE_POSITION
+    reason[flags["undefined"]] |= UNDEFINED
+    return c_lo, c_hi, reason, value, k_may, k_must
 
 
 def _st_nudge(slots) -> float:

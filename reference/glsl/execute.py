@@ -63,7 +63,11 @@ def _daz(v):
 
 
 def _where(mask, new, old):
-    """new on ``mask`` lanes, old elsewhere, through lists (arrays, structs)."""
+    """new on ``mask`` lanes, old elsewhere, through lists (arrays, structs). A mask with a
+    ``where`` of its own (the interval model's may/must lanes, ``intervals.Lanes``) decides."""
+    own = getattr(mask, "where", None)
+    if own is not None:
+        return own(new, old)
     if isinstance(new, list):
         return [_where(mask, a, b) for a, b in zip(new, old)]
     return np.where(mask, new, old)
@@ -179,21 +183,32 @@ class Machine:
             else:
                 self.mem[vid] = self.zero(tid, 1)
         self.edges: dict = {}        # block -> [(from block, mask)]
-        self.killed = np.zeros(n, bool)
+        self.killed = self._no_lanes()
         self.loops: list = []        # (merge, continue) of the enclosing loops
         self.depth = 0
         with np.errstate(all="ignore"):
             start = self.fn.entry
-            self.edges[start] = [(None, np.ones(n, bool))]
+            self.edges[start] = [(None, self._all_lanes(n))]
             self._walk(start, None)
         self.outputs = {vid: self.mem[vid] for vid, (_, s) in self.m.variables.items() if s == "Output"}
         return self.outputs
 
+    # lane sets: bool arrays here; the interval model (``intervals``) overrides these three
+    def _all_lanes(self, n):
+        return np.ones(n, bool)
+
+    def _no_lanes(self):
+        return np.zeros(self.n, bool)
+
+    def _split(self, mask, c):
+        """The lanes of ``mask`` a conditional branch on ``c`` sends to its true and false targets."""
+        return mask & c, mask & ~c
+
     def _arrival(self, b):
         got = self.edges.pop(b, [])
-        mask = np.zeros(self.n, bool)
+        mask = self._no_lanes()
         for _, m in got:
-            mask |= m
+            mask = mask | m
         return mask, got
 
     def _exits(self, b, stop):
@@ -262,7 +277,7 @@ class Machine:
             return t.operands[0]
         if op == "BranchConditional":
             c = self.vals[t.operands[0]]
-            yes, no = mask & c, mask & ~c
+            yes, no = self._split(mask, c)
             a, b = t.operands[1], t.operands[2]
             self._edge(block.label, a, yes)
             self._edge(block.label, b, no)
@@ -303,7 +318,7 @@ class Machine:
                 self._ret[0] = _where(mask, self.vals[t.operands[0]], self._ret[0])
             return None
         if op in ("Kill", "TerminateInvocation"):
-            self.killed |= mask
+            self.killed = self.killed | mask
             return None
         if op == "Unreachable":
             return None

@@ -44,8 +44,9 @@ class Stage:
             key = module.builtin(vid) or module.name(vid)
             self.vars[(storage, key)] = vid
 
-    def run(self, inputs, uniforms, samplers, n):
-        machine = Machine(self.module, self.lines, str(self.file))
+    def run(self, inputs, uniforms, samplers, n, machine=Machine):
+        """machine: the executor class (``intervals.IntervalMachine`` for conformance mode)."""
+        machine = machine(self.module, self.lines, str(self.file))
         return machine.run(inputs, uniforms, samplers, n), machine.killed
 
     def type_of(self, vid):
@@ -183,6 +184,35 @@ class ProgramModel:
     # ------------------------------------------------------------------ vertex stage
     def vertex(self, draw, prep, slots, vin, mesh):
         """-> (pos_clip (V', 4) float32, VertexOutputs) per distinct vertex."""
+        st = self.vs
+        inputs, uniforms, samplers, n = self.vertex_inputs(draw, prep, slots, vin, mesh)
+        outs, _ = st.run(inputs, uniforms, samplers, n)
+        pos = self._position(outs, n)
+        parts, columns, flat, linear, k = [], {}, [], [], 0
+        for name, _, vs_vid, comps, is_flat in self.varyings:
+            v = np.broadcast_to(outs[vs_vid], ((comps,) if comps else ()) + (n,))
+            v = v.reshape(-1, n)
+            dt = self.int_varyings.get(name)
+            if dt:
+                v = np.ascontiguousarray(v.astype(dt)).view(F32)
+            elif name in self.noperspective:
+                v = (v * pos[:, 3]).astype(F32)
+            parts.append(v.astype(F32, copy=False))
+            columns[name] = slice(k, k + v.shape[0])
+            flat += [is_flat] * v.shape[0]
+            linear += [name in self.noperspective] * v.shape[0]
+            k += v.shape[0]
+        if self.noperspective:
+            parts.append(pos[:, 3][None].astype(F32))
+            columns[_W_CLIP] = slice(k, k + 1)
+            flat.append(False)
+            linear.append(False)
+            k += 1
+        unique = (np.concatenate(parts, axis=0) if parts else np.zeros((0, n), F32)).T
+        return pos, VertexOutputs(unique, vin.corner_vertex, columns, np.array(linear, bool), np.array(flat, bool))
+
+    def vertex_inputs(self, draw, prep, slots, vin, mesh):
+        """The vertex stage's (inputs, uniforms, samplers, vertex count) for one draw."""
         n = len(vin.positions)
         st = self.vs
         data = {"a_position": vin.positions, "a_normal": vin.normals}
@@ -216,30 +246,7 @@ class ProgramModel:
                 col[k:] = _DEFAULT_ATTRIBUTE[k:comps, None]
             inputs[vid] = col if t.kind == "vector" else col[0]
         values = uniform_values(prep, draw, slots)
-        outs, _ = st.run(inputs, st.uniforms(values), st.samplers(values, slots), n)
-        pos = self._position(outs, n)
-        parts, columns, flat, linear, k = [], {}, [], [], 0
-        for name, _, vs_vid, comps, is_flat in self.varyings:
-            v = np.broadcast_to(outs[vs_vid], ((comps,) if comps else ()) + (n,))
-            v = v.reshape(-1, n)
-            dt = self.int_varyings.get(name)
-            if dt:
-                v = np.ascontiguousarray(v.astype(dt)).view(F32)
-            elif name in self.noperspective:
-                v = (v * pos[:, 3]).astype(F32)
-            parts.append(v.astype(F32, copy=False))
-            columns[name] = slice(k, k + v.shape[0])
-            flat += [is_flat] * v.shape[0]
-            linear += [name in self.noperspective] * v.shape[0]
-            k += v.shape[0]
-        if self.noperspective:
-            parts.append(pos[:, 3][None].astype(F32))
-            columns[_W_CLIP] = slice(k, k + 1)
-            flat.append(False)
-            linear.append(False)
-            k += 1
-        unique = (np.concatenate(parts, axis=0) if parts else np.zeros((0, n), F32)).T
-        return pos, VertexOutputs(unique, vin.corner_vertex, columns, np.array(linear, bool), np.array(flat, bool))
+        return inputs, st.uniforms(values), st.samplers(values, slots), n
 
     def _position(self, outs, n):
         m = self.vs.module

@@ -1,0 +1,287 @@
+"""Conformance mode's colour intervals from the GLSL the scene uses (the stock shaders or the
+user's edited ones): the vertex shader run over intervals (``glsl.intervals``) per vertex, its
+outputs clipped and interpolated over the attribute sampling freedom, the fragment shader run
+over intervals per candidate fragment. ``reference.conformance`` calls ``vertex_intervals`` and
+``fragment_intervals`` from its ``_draw_fragments``.
+
+Interpolation bound. A fragment's input interval is the hull, over the four corners of the
+pixel centre moved by ±snap in x and y (the sampling freedom ``conformance.allowed`` models),
+of sum_i b_i [lo_i, hi_i] (b_i: the perspective-correct barycentrics at that point, screen-space
+ones for ``noperspective``; each corner's value interval from the vertex stage): a
+perspective-correct attribute is a linear-fractional function of the sample position, whose
+extremes over a box are at its corners. The driver's float32 set-up and evaluation of the plane
+equations add an error the GL specification does not bound; the bound used is that of about 8
+float32 roundings of the plane's terms: for corner values c_i, e(c) = 2^-21 (max_i |c_i| +
+G (W + H) (max_i c_i - min_i c_i)) (G: the sum of the barycentrics' screen gradients, so the
+second term is the size of the gradients times the window coordinates); a screen-linear
+attribute a is off by e(a), a perspective-correct one, the quotient of the planes of a/w and
+1/w, by (e(a/w) + |a| e(1/w)) / (1/w at the fragment) plus 3 ulp. Clipping's new corners (float32 lerps) add 2^-21 of the triangle's largest value.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from glpipe.errors import ShaderError
+from glpipe.gl.programs import uniform_values
+
+from .glsl import intervals as ivm
+from .glsl.program import _W_CLIP
+
+F32 = np.float32
+LANES = 1 << 14                 # fragments per interval run (each SSA value holds LANES complex128)
+INTERP_REL = 2.0 ** -21
+CLIP_REL = 2.0 ** -21
+U32 = 2.0 ** -23
+WIDE = 0.5 / 255                # a width that can change an 8-bit result: worth a reason flag
+
+
+@dataclass(frozen=True)
+class IntervalOutputs:
+    """The vertex stage's outputs per distinct vertex as intervals: lo, hi (V', K) float64;
+    columns: varying name -> slice; flat, linear (noperspective, holding value·w beside the
+    _W_CLIP column), ints (flat int varyings, exact) (K,) bool."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+    corner_vertex: np.ndarray
+    columns: dict
+    flat: np.ndarray
+    linear: np.ndarray
+    ints: np.ndarray
+
+    @property
+    def K(self) -> int:
+        return self.lo.shape[1]
+
+    def corners(self) -> np.ndarray:
+        """(T, 3, 2K) per face corner: lo columns then hi columns, flat ones the provoking vertex's."""
+        cv = self.corner_vertex.reshape(-1, 3)
+        v = np.concatenate([self.lo[cv], self.hi[cv]], axis=2)
+        flat = np.concatenate([self.flat, self.flat])
+        if flat.any():
+            v[:, :, flat] = v[:, :1, flat]
+        return v
+
+
+def vertex_intervals(program, draw, prep, slots, vin, mesh):
+    """-> (pos_clip (V', 4) float32 of the exact CPU model, IntervalOutputs)."""
+    pos, _ = program.vertex(draw, prep, slots, vin, mesh)
+    inputs, uniforms, samplers, n = program.vertex_inputs(draw, prep, slots, vin, mesh)
+    outs, _ = ivm.run_stage(program.vs, inputs, uniforms, samplers, n)
+    w = ivm.iv(pos[:, 3].astype(np.float64))
+    los, his, columns, flat, linear, ints, k = [], [], {}, [], [], [], 0
+    for name, _, vs_vid, comps, is_flat in program.varyings:
+        v = outs[vs_vid]
+        v = np.broadcast_to(v, ((comps,) if comps else ()) + (n,)).reshape(-1, n)
+        is_int = name in program.int_varyings
+        if is_int:
+            lo, hi = ivm.lo_hi(v)
+            if not np.array_equal(lo, hi) or (np.abs(lo) >= 2 ** 24).any():
+                raise ShaderError(f"{program.vs.file}: the flat int varying {name} depends on a float "
+                                  "interval or passes 2^24; the conformance model carries exact small "
+                                  "integers only")
+        elif name in program.noperspective:
+            v = ivm._mul(ivm.iv(*ivm.lo_hi(v)), w)
+        lo, hi = ivm.lo_hi(v)
+        los.append(lo)
+        his.append(hi)
+        c = lo.shape[0]
+        columns[name] = slice(k, k + c)
+        flat += [is_flat] * c
+        linear += [name in program.noperspective] * c
+        ints += [is_int] * c
+        k += c
+    if program.noperspective:
+        los.append(pos[:, 3][None].astype(np.float64))
+        his.append(pos[:, 3][None].astype(np.float64))
+        columns[_W_CLIP] = slice(k, k + 1)
+        flat.append(False)
+        linear.append(False)
+        ints.append(False)
+        k += 1
+    lo = np.concatenate(los, axis=0).T if los else np.zeros((n, 0))
+    hi = np.concatenate(his, axis=0).T if his else np.zeros((n, 0))
+    return pos, IntervalOutputs(np.ascontiguousarray(lo), np.ascontiguousarray(hi), vin.corner_vertex,
+                                columns, np.array(flat, bool), np.array(linear, bool), np.array(ints, bool))
+
+
+def widen_clipped(values, made, outs: IntervalOutputs):
+    """Clipped corner values (T', 3, 2K) float32 -> float64 bounds again outward: the float32
+    store of a float64 bound (2^-23 of it), and on triangles with corners made by clipping the
+    float32 lerp (CLIP_REL of the triangle's largest value)."""
+    K = outs.K
+    v = values.astype(np.float64)
+    lo, hi = v[:, :, :K], v[:, :, K:]
+    keep = outs.ints
+    mag = np.maximum(np.abs(lo), np.abs(hi))
+    err = mag * 2.0 ** -23 + 2.0 ** -149
+    tri_made = made.any(axis=1)
+    if tri_made.any():
+        err = err + np.where(tri_made[:, None, None], CLIP_REL * mag.max(axis=1, keepdims=True), 0.0)
+    err[:, :, keep] = 0.0
+    return np.concatenate([lo - err, hi + err], axis=2)
+
+
+def _barycentrics(w, px, py):
+    """Screen-space barycentrics (n, 3) of points (px, py) in triangles w (n, 3, >=2), float64,
+    and their screen gradients' magnitude sum (n,)."""
+    x0, y0 = w[:, 0, 0], w[:, 0, 1]
+    e1x, e1y = w[:, 1, 0] - x0, w[:, 1, 1] - y0
+    e2x, e2y = w[:, 2, 0] - x0, w[:, 2, 1] - y0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        det = e1x * e2y - e2x * e1y
+        rx, ry = px - x0, py - y0
+        b1 = (rx * e2y - e2x * ry) / det
+        b2 = (e1x * ry - rx * e1y) / det
+        g = (np.abs(e2y) + np.abs(e2x) + np.abs(e1y) + np.abs(e1x) + np.abs(e2y - e1y)
+             + np.abs(e2x - e1x)) / np.abs(det)
+    return np.stack([1 - b1 - b2, b1, b2], axis=1), g
+
+
+def _weighted(b, lo, hi):
+    """sum_i b_i [lo_i, hi_i] for b (n, 3), lo/hi (n, 3, K) -> (n, K) bounds."""
+    bb = b[:, :, None]
+    with np.errstate(invalid="ignore"):
+        a, c = bb * lo, bb * hi
+    return np.minimum(a, c).sum(axis=1), np.maximum(a, c).sum(axis=1)
+
+
+def _interpolate(outs: IntervalOutputs, w, vals, x, y, snap, size):
+    """Fragment input bounds (n, K) over the sampling freedom, as the module says."""
+    K = outs.K
+    lo_c, hi_c = vals[:, :, :K], vals[:, :, K:]
+    oow = w[:, :, 3]
+    smooth = ~outs.flat & ~outs.linear
+    lin = outs.linear
+    if lin.any():
+        # noperspective: (value·w) / w per corner, then screen-linear
+        wc = outs.columns[_W_CLIP]
+        dl, dh = ivm.lo_hi(ivm._div(ivm.iv(lo_c[:, :, lin], hi_c[:, :, lin]),
+                                    ivm.iv(lo_c[:, :, wc], hi_c[:, :, wc])))
+    lo = np.full((len(x), K), np.inf)
+    hi = np.full((len(x), K), -np.inf)
+    g = None
+    for sx in (-snap, snap):
+        for sy in (-snap, snap):
+            lam, g = _barycentrics(w, x + 0.5 + sx, y + 0.5 + sy)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                q = lam * oow
+                b = q / q.sum(axis=1, keepdims=True)
+            if smooth.any():
+                a, c = _weighted(b, lo_c[:, :, smooth], hi_c[:, :, smooth])
+                lo[:, smooth] = np.fmin(lo[:, smooth], a)
+                hi[:, smooth] = np.fmax(hi[:, smooth], c)
+            if lin.any():
+                a, c = _weighted(lam, dl, dh)
+                lo[:, lin] = np.fmin(lo[:, lin], a)
+                hi[:, lin] = np.fmax(hi[:, lin], c)
+    # the plane of a (or of a/w) from its corner values c_i in float32: errors of about 8 roundings
+    # of max |c_i| (the value, the origin) and of the gradients times the window coordinates,
+    # G * (W + H) * (max c_i - min c_i); a perspective-correct a then divides by the plane of 1/w
+    mag = np.maximum(np.abs(lo), np.abs(hi))
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        gs = (g * size)[:, None]
+        o = np.abs(oow)[:, :, None]
+        p_lo, p_hi = lo_c * o, hi_c * o
+        e_p = np.maximum(np.abs(p_lo), np.abs(p_hi)).max(axis=1) + gs * (p_hi.max(axis=1) - p_lo.min(axis=1))
+        e_q = np.abs(oow).max(axis=1)[:, None] + gs * (oow.max(axis=1) - oow.min(axis=1))[:, None]
+        q = (lam * oow).sum(axis=1)[:, None]
+        persp = (e_p + mag * e_q) / q + 3 * U32 * mag / INTERP_REL
+        screen = np.maximum(np.abs(lo_c), np.abs(hi_c)).max(axis=1) + gs * (hi_c.max(axis=1) - lo_c.min(axis=1))
+    err = INTERP_REL * np.where(lin[None, :], screen, persp)
+    lo, hi = lo - err, hi + err
+    flat = outs.flat
+    if flat.any():
+        lo[:, flat], hi[:, flat] = lo_c[:, 0, flat], hi_c[:, 0, flat]
+    bad = ~(np.isfinite(lo) & np.isfinite(hi))
+    lo[bad], hi[bad] = -np.inf, np.inf
+    return lo, hi
+
+
+def _screen(w, col, x, y, snap, size):
+    """A screen-linear window quantity (z, 1/w) over the sampling freedom: (n,) bounds."""
+    v = w[:, :, col]
+    lo = np.full(len(x), np.inf)
+    hi = np.full(len(x), -np.inf)
+    for sx in (-snap, snap):
+        for sy in (-snap, snap):
+            lam, g = _barycentrics(w, x + 0.5 + sx, y + 0.5 + sy)
+            s = (lam * v).sum(axis=1)
+            lo, hi = np.fmin(lo, s), np.fmax(hi, s)
+    err = INTERP_REL * np.abs(v).max(axis=1) * (1 + g * size)
+    return lo - err, hi + err
+
+
+class FragmentStage:
+    """The fragment shader of one draw over intervals, with its uniforms and samplers set."""
+
+    def __init__(self, program, draw, prep, slots):
+        self.program = program
+        st = program.fs
+        values = uniform_values(prep, draw, slots)
+        self.uniforms = st.uniforms(values)
+        self.samplers = st.samplers(values, slots)
+
+    def run(self, outs: IntervalOutputs, window, vals, front, ambiguous, tri, x, y, snap, size):
+        """-> colour lo, hi (n, 3) in [0, 1] (float64), flags dict of (n,) bool (compared, texel,
+        undefined), killed may, must (n,) bool, value (n, 3) the intervals' midpoints."""
+        n = len(tri)
+        c_lo, c_hi = np.zeros((n, 3)), np.zeros((n, 3))
+        flags = {k: np.zeros(n, bool) for k in ("compared", "texel", "undefined")}
+        k_may, k_must = np.zeros(n, bool), np.zeros(n, bool)
+        for a in range(0, n, LANES):
+            s = slice(a, min(n, a + LANES))
+            r = self._chunk(outs, window, vals, front, ambiguous, tri[s], x[s], y[s], snap, size)
+            c_lo[s], c_hi[s], f, k_may[s], k_must[s] = r
+            for key in flags:
+                flags[key][s] = f[key]
+        value = ((c_lo + c_hi) / 2).astype(F32)
+        return c_lo, c_hi, flags, k_may, k_must, value
+
+    def _chunk(self, outs, window, vals, front, ambiguous, tri, x, y, snap, size):
+        program, st = self.program, self.program.fs
+        n = len(tri)
+        w = window[tri].astype(np.float64)
+        fx, fy = x.astype(np.float64), y.astype(np.float64)
+        lo, hi = _interpolate(outs, w, vals[tri], fx, fy, snap, size)
+        inputs = {}
+        for name, vid, _, comps, _ in program.varyings:
+            cols = outs.columns[name]
+            if name in program.int_varyings:
+                v = lo[:, cols].T.astype(np.int64).astype(program.int_varyings[name])
+            else:
+                v = ivm.iv(lo[:, cols].T, hi[:, cols].T)
+            inputs[vid] = v if comps else np.ascontiguousarray(v[0])
+        for vid, (ptype, storage) in st.module.variables.items():
+            if storage != "Input":
+                continue
+            b = st.module.builtin(vid)
+            if b is None and vid not in inputs:
+                t = st.module.types[st.type_of(vid)]
+                inputs[vid] = np.zeros((t.n, 1) if t.kind == "vector" else 1, F32)
+            elif b == "FrontFacing":
+                inputs[vid] = np.where(ambiguous, ivm.MAYBE, ivm.code(front[tri])).astype(np.uint8)
+            elif b == "FragCoord":
+                zl, zh = _screen(w, 2, fx, fy, snap, size)
+                wl, wh = _screen(w, 3, fx, fy, snap, size)
+                inputs[vid] = np.stack([ivm.iv(fx + 0.5), ivm.iv(fy + 0.5), ivm.iv(zl, zh), ivm.iv(wl, wh)])
+            elif b is not None:
+                raise ShaderError(f"{st.lines.where(st.module.line_of.get(vid))}: the built-in input "
+                                  f"gl_{b} is not supported by the conformance model of the shaders")
+        res, m = ivm.run_stage(st, inputs, self.uniforms, self.samplers, n)
+        c = res[program.frag_out]
+        comps = c.shape[0] if c.ndim == 2 else 1
+        c = np.broadcast_to(c.reshape(comps, -1), (comps, n))
+        clo, chi = ivm.lo_hi(c[:3])
+        if comps < 3:
+            clo = np.concatenate([clo, np.zeros((3 - comps, n))])
+            chi = np.concatenate([chi, np.zeros((3 - comps, n))])
+        undefined = ~(np.isfinite(clo) & np.isfinite(chi)).all(axis=0)
+        # the fixed-point conversion clamps to [0, 1] (NaN: undefined, any value)
+        clo = np.where(undefined[None], 0.0, np.clip(clo, 0, 1))
+        chi = np.where(undefined[None], 1.0, np.clip(chi, 0, 1))
+        flags = {"compared": m.compared, "texel": m.texel, "undefined": undefined}
+        killed = ivm.Lanes.of(m.killed)
+        return clo.T, chi.T, flags, killed.may.copy(), killed.must.copy()
