@@ -191,7 +191,8 @@ def _interpolate(outs: IntervalOutputs, w, vals, x, y, snap, size):
         persp = (e_p + mag * e_q) / q + 3 * U32 * mag / INTERP_REL
         screen = np.maximum(np.abs(lo_c), np.abs(hi_c)).max(axis=1) + gs * (hi_c.max(axis=1) - lo_c.min(axis=1))
     err = INTERP_REL * np.where(lin[None, :], screen, persp)
-    lo, hi = lo - err, hi + err
+    with np.errstate(invalid="ignore"):
+        lo, hi = lo - err, hi + err
     flat = outs.flat
     if flat.any():
         lo[:, flat], hi[:, flat] = lo_c[:, 0, flat], hi_c[:, 0, flat]
@@ -233,7 +234,7 @@ class FragmentStage:
         k_may, k_must = np.zeros(n, bool), np.zeros(n, bool)
         for a in range(0, n, LANES):
             s = slice(a, min(n, a + LANES))
-            r = self._chunk(outs, window, vals, front, ambiguous, tri[s], x[s], y[s], snap, size)
+            r = self._chunk(outs, window, vals, front, ambiguous[s], tri[s], x[s], y[s], snap, size)
             c_lo[s], c_hi[s], f, k_may[s], k_must[s] = r
             for key in flags:
                 flags[key][s] = f[key]
