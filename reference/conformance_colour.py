@@ -10,12 +10,17 @@ of sum_i b_i [lo_i, hi_i] (b_i: the perspective-correct barycentrics at that poi
 ones for ``noperspective``; each corner's value interval from the vertex stage): a
 perspective-correct attribute is a linear-fractional function of the sample position, whose
 extremes over a box are at its corners. The driver's float32 set-up and evaluation of the plane
-equations add an error the GL specification does not bound; the bound used is that of about 8
-float32 roundings of the plane's terms: for corner values c_i, e(c) = 2^-21 (max_i |c_i| +
-G (W + H) (max_i c_i - min_i c_i)) (G: the sum of the barycentrics' screen gradients, so the
-second term is the size of the gradients times the window coordinates); a screen-linear
-attribute a is off by e(a), a perspective-correct one, the quotient of the planes of a/w and
-1/w, by (e(a/w) + |a| e(1/w)) / (1/w at the fragment) plus 3 ulp. Clipping's new corners (float32 lerps) add 2^-21 of the triangle's largest value.
+equations add an error the GL specification does not bound. The bound used counts the float32
+roundings of a plane evaluated from the window origin, as llvmpipe's set-up does
+(``reference.interpolate``): for corner values c_i, the gradients' two products and difference
+(about 4 ulp of |grad c| each) times the window coordinate, and about 4 more roundings of terms
+that size in the origin and the evaluation: 8 * 2^-24 |grad c| (W + H) with |grad c|_1 <= G/2
+(max c_i - min c_i) (G: the sum of the three barycentrics' screen gradients), plus 4 roundings
+of terms the size of the largest |c_i| (the corner's a/w, the origin, the two evaluation steps):
+    e(c) = 2^-22 (max_i |c_i| + G (W + H) (max_i c_i - min_i c_i)).
+A screen-linear attribute a is off by e(a); a perspective-correct one, the quotient of the planes
+of a/w and 1/w, by (e(a/w) + |a| e(1/w)) / (1/w at the fragment) plus 3 ulp. (llvmpipe's own
+float32 results stay within a fifth of that: benchmarks/conformance_widths.py's note.) Clipping's new corners (float32 lerps) add 2^-21 of the triangle's largest value.
 """
 from __future__ import annotations
 
@@ -31,7 +36,8 @@ from .glsl.program import _W_CLIP
 
 F32 = np.float32
 LANES = 1 << 14                 # fragments per interval run (each SSA value holds LANES complex128)
-INTERP_REL = 2.0 ** -21
+INTERP_VALUE = 2.0 ** -22       # the plane's value terms: 4 roundings of the largest corner value
+INTERP_GRADIENT = 2.0 ** -22    # its gradient terms: 8 roundings of |grad a| (W + H), |grad a| <= G/2 spread
 CLIP_REL = 2.0 ** -21
 U32 = 2.0 ** -23
 WIDE = 0.5 / 255                # a width that can change an 8-bit result: worth a reason flag
@@ -177,20 +183,21 @@ def _interpolate(outs: IntervalOutputs, w, vals, x, y, snap, size):
                 a, c = _weighted(lam, dl, dh)
                 lo[:, lin] = np.fmin(lo[:, lin], a)
                 hi[:, lin] = np.fmax(hi[:, lin], c)
-    # the plane of a (or of a/w) from its corner values c_i in float32: errors of about 8 roundings
-    # of max |c_i| (the value, the origin) and of the gradients times the window coordinates,
-    # G * (W + H) * (max c_i - min c_i); a perspective-correct a then divides by the plane of 1/w
+    # the plane of a (or of a/w) from its corner values c_i in float32 (the module's count)
     mag = np.maximum(np.abs(lo), np.abs(hi))
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         gs = (g * size)[:, None]
         o = np.abs(oow)[:, :, None]
         p_lo, p_hi = lo_c * o, hi_c * o
-        e_p = np.maximum(np.abs(p_lo), np.abs(p_hi)).max(axis=1) + gs * (p_hi.max(axis=1) - p_lo.min(axis=1))
-        e_q = np.abs(oow).max(axis=1)[:, None] + gs * (oow.max(axis=1) - oow.min(axis=1))[:, None]
+        e_p = (INTERP_VALUE * np.maximum(np.abs(p_lo), np.abs(p_hi)).max(axis=1)
+               + INTERP_GRADIENT * gs * (p_hi.max(axis=1) - p_lo.min(axis=1)))
+        e_q = (INTERP_VALUE * np.abs(oow).max(axis=1) + INTERP_GRADIENT * g * size
+               * (oow.max(axis=1) - oow.min(axis=1)))[:, None]
         q = (lam * oow).sum(axis=1)[:, None]
-        persp = (e_p + mag * e_q) / q + 3 * U32 * mag / INTERP_REL
-        screen = np.maximum(np.abs(lo_c), np.abs(hi_c)).max(axis=1) + gs * (hi_c.max(axis=1) - lo_c.min(axis=1))
-    err = INTERP_REL * np.where(lin[None, :], screen, persp)
+        persp = (e_p + mag * e_q) / q + 3 * U32 * mag
+        screen = (INTERP_VALUE * np.maximum(np.abs(lo_c), np.abs(hi_c)).max(axis=1)
+                  + INTERP_GRADIENT * gs * (hi_c.max(axis=1) - lo_c.min(axis=1)))
+    err = np.where(lin[None, :], screen, persp)
     with np.errstate(invalid="ignore"):
         lo, hi = lo - err, hi + err
     flat = outs.flat
@@ -211,7 +218,7 @@ def _screen(w, col, x, y, snap, size):
             lam, g = _barycentrics(w, x + 0.5 + sx, y + 0.5 + sy)
             s = (lam * v).sum(axis=1)
             lo, hi = np.fmin(lo, s), np.fmax(hi, s)
-    err = INTERP_REL * np.abs(v).max(axis=1) * (1 + g * size)
+    err = INTERP_VALUE * np.abs(v).max(axis=1) + INTERP_GRADIENT * g * size * (v.max(axis=1) - v.min(axis=1))
     return lo - err, hi + err
 
 
