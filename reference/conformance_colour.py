@@ -40,6 +40,8 @@ INTERP_VALUE = 2.0 ** -22       # the plane's value terms: 4 roundings of the la
 INTERP_GRADIENT = 2.0 ** -22    # its gradient terms: 8 roundings of |grad a| (W + H), |grad a| <= G/2 spread
 CLIP_REL = 2.0 ** -21
 U32 = 2.0 ** -23
+REFINE_WIDTH = 1.0 / 255        # fragments wider than this run again over sub-boxes of the sampling box
+REFINE_SPLITS = (2, 4)          # 2x2, then 4x4 sub-boxes
 WIDE = 0.5 / 255                # a width that can change an 8-bit result: worth a reason flag
 
 
@@ -154,7 +156,7 @@ def _weighted(b, lo, hi):
     return np.minimum(a, c).sum(axis=1), np.maximum(a, c).sum(axis=1)
 
 
-def _interpolate(outs: IntervalOutputs, w, vals, x, y, snap, size):
+def _interpolate(outs: IntervalOutputs, w, vals, x, y, box, size):
     """Fragment input bounds (n, K) over the sampling freedom, as the module says."""
     K = outs.K
     lo_c, hi_c = vals[:, :, :K], vals[:, :, K:]
@@ -169,8 +171,8 @@ def _interpolate(outs: IntervalOutputs, w, vals, x, y, snap, size):
     lo = np.full((len(x), K), np.inf)
     hi = np.full((len(x), K), -np.inf)
     g = None
-    for sx in (-snap, snap):
-        for sy in (-snap, snap):
+    for sx in box[:2]:
+        for sy in box[2:]:
             lam, g = _barycentrics(w, x + 0.5 + sx, y + 0.5 + sy)
             with np.errstate(divide="ignore", invalid="ignore"):
                 q = lam * oow
@@ -208,13 +210,13 @@ def _interpolate(outs: IntervalOutputs, w, vals, x, y, snap, size):
     return lo, hi
 
 
-def _screen(w, col, x, y, snap, size):
+def _screen(w, col, x, y, box, size):
     """A screen-linear window quantity (z, 1/w) over the sampling freedom: (n,) bounds."""
     v = w[:, :, col]
     lo = np.full(len(x), np.inf)
     hi = np.full(len(x), -np.inf)
-    for sx in (-snap, snap):
-        for sy in (-snap, snap):
+    for sx in box[:2]:
+        for sy in box[2:]:
             lam, g = _barycentrics(w, x + 0.5 + sx, y + 0.5 + sy)
             s = (lam * v).sum(axis=1)
             lo, hi = np.fmin(lo, s), np.fmax(hi, s)
@@ -241,19 +243,54 @@ class FragmentStage:
         k_may, k_must = np.zeros(n, bool), np.zeros(n, bool)
         for a in range(0, n, LANES):
             s = slice(a, min(n, a + LANES))
-            r = self._chunk(outs, window, vals, front, ambiguous[s], tri[s], x[s], y[s], snap, size)
+            r = self._refined(outs, window, vals, front, ambiguous[s], tri[s], x[s], y[s], snap, size)
             c_lo[s], c_hi[s], f, k_may[s], k_must[s] = r
             for key in flags:
                 flags[key][s] = f[key]
         value = ((c_lo + c_hi) / 2).astype(F32)
         return c_lo, c_hi, flags, k_may, k_must, value
 
-    def _chunk(self, outs, window, vals, front, ambiguous, tri, x, y, snap, size):
+    def _refined(self, outs, window, vals, front, ambiguous, tri, x, y, snap, size):
+        """The fragments over the whole sampling box, then the wide ones again over 2x2 and 4x4
+        sub-boxes: a box's interval run suffers the dependency problem (a highlight's
+        pow(dot(h, m) / |h|, shininess) of independent boxes h and m) in proportion to its size,
+        and the sub-boxes cover the box, so the hull of their results bounds it too."""
+        clo, chi, flags, k_may, k_must = self._chunk(outs, window, vals, front, ambiguous, tri, x, y,
+                                                     (-snap, snap, -snap, snap), size)
+        for k in REFINE_SPLITS:
+            idx = np.flatnonzero((chi - clo).max(axis=1) > REFINE_WIDTH)
+            if not len(idx):
+                break
+            edges = np.linspace(-snap, snap, k + 1)
+            lo = np.full((len(idx), 3), np.inf)
+            hi = np.full((len(idx), 3), -np.inf)
+            f_any = {key: np.zeros(len(idx), bool) for key in flags}
+            may, must = np.zeros(len(idx), bool), np.ones(len(idx), bool)
+            for i in range(k):
+                for j in range(k):
+                    box = (edges[i], edges[i + 1], edges[j], edges[j + 1])
+                    a, b, f, m1, m2 = self._chunk(outs, window, vals, front, ambiguous[idx], tri[idx], x[idx],
+                                                  y[idx], box, size)
+                    lo, hi = np.minimum(lo, a), np.maximum(hi, b)
+                    for key in f_any:
+                        f_any[key] |= f[key]
+                    may |= m1
+                    must &= m2
+            # both are bounds: keep their intersection
+            clo[idx] = np.maximum(clo[idx], lo)
+            chi[idx] = np.minimum(chi[idx], hi)
+            for key in flags:
+                flags[key][idx] &= f_any[key]
+            k_may[idx] &= may
+            k_must[idx] |= must
+        return clo, chi, flags, k_may, k_must
+
+    def _chunk(self, outs, window, vals, front, ambiguous, tri, x, y, box, size):
         program, st = self.program, self.program.fs
         n = len(tri)
         w = window[tri].astype(np.float64)
         fx, fy = x.astype(np.float64), y.astype(np.float64)
-        lo, hi = _interpolate(outs, w, vals[tri], fx, fy, snap, size)
+        lo, hi = _interpolate(outs, w, vals[tri], fx, fy, box, size)
         inputs = {}
         for name, vid, _, comps, _ in program.varyings:
             cols = outs.columns[name]
@@ -272,8 +309,8 @@ class FragmentStage:
             elif b == "FrontFacing":
                 inputs[vid] = np.where(ambiguous, ivm.MAYBE, ivm.code(front[tri])).astype(np.uint8)
             elif b == "FragCoord":
-                zl, zh = _screen(w, 2, fx, fy, snap, size)
-                wl, wh = _screen(w, 3, fx, fy, snap, size)
+                zl, zh = _screen(w, 2, fx, fy, box, size)
+                wl, wh = _screen(w, 3, fx, fy, box, size)
                 inputs[vid] = np.stack([ivm.iv(fx + 0.5), ivm.iv(fy + 0.5), ivm.iv(zl, zh), ivm.iv(wl, wh)])
             elif b is not None:
                 raise ShaderError(f"{st.lines.where(st.module.line_of.get(vid))}: the built-in input "

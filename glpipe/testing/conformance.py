@@ -86,20 +86,25 @@ class Conformance:
                                               "widths")}
 
 
-def allowed_for(scene, frame=None, width=None, height=None, subpixel_bits: int = model.SUBPIXEL_BITS) -> Allowed:
-    """The allowed set of ``scene`` at the frame's size (or width x height)."""
+def allowed_for(scene, frame=None, width=None, height=None, subpixel_bits: int = model.SUBPIXEL_BITS,
+                shaders=None) -> Allowed:
+    """The allowed set of ``scene`` at the frame's size (or width x height). shaders: the shader
+    directory the frame was rendered with (None: $GLPIPE_SHADERS, else the shipped shaders); the
+    colour intervals come from the interval execution of those shaders."""
     if frame is not None:
         height, width = frame.color.shape[:2]
     if getattr(scene, "samples", 1) > 1:
         raise UsageError("conformance mode models single-sample renders; check a multisampled scene "
                          "with mode='exact' or render it with samples=1")
-    return model.allowed(scene, width, height, subpixel_bits)
+    return model.allowed(scene, width, height, subpixel_bits, shaders=shaders)
 
 
-def check(frame, expected, subpixel_bits: int = model.SUBPIXEL_BITS) -> Conformance:
-    """Check ``frame`` (a ``Frame``) against ``expected``: an ``Allowed`` or the scene itself."""
+def check(frame, expected, subpixel_bits: int = model.SUBPIXEL_BITS, shaders=None) -> Conformance:
+    """Check ``frame`` (a ``Frame``) against ``expected``: an ``Allowed`` or the scene itself
+    (then ``shaders``: the shader directory the frame was rendered with, see ``allowed_for``)."""
     allowed = expected if isinstance(expected, Allowed) else allowed_for(expected, frame,
-                                                                        subpixel_bits=subpixel_bits)
+                                                                        subpixel_bits=subpixel_bits,
+                                                                        shaders=shaders)
     color = np.asarray(frame.color)
     if color.shape[:2] != allowed.coverage.shape:
         from glpipe.testing.comparison import SizeMismatch

@@ -182,11 +182,8 @@ def cmd_check(args) -> int:
         if (args.samples or scene.samples) > 1:
             raise UsageError("check --mode conformance models single-sample renders; use --samples 1 "
                              "or --mode exact")
-        if _reference_runs_glsl(args.shaders):
-            raise UsageError("check --mode conformance models the shipped shaders' lighting; with "
-                             "--shaders (or GLPIPE_SHADERS) use --mode exact, which runs the CPU model "
-                             "of the shaders in use")
-        result = glpipe.compare(gl, scene, mode="conformance")
+        # the colour intervals come from the interval execution of the shaders in use
+        result = glpipe.compare(gl, scene, mode="conformance", shaders=args.shaders)
         print(f"{args.scene}: {gl.backend} ({gl.renderer}) vs what the GL specification allows")
     else:
         # the reference runs the CPU model of the same shaders (glpipe.reference.glsl)

@@ -704,7 +704,8 @@ class IntervalMachine(Machine):
 
     def __init__(self, module, lines, stage_file: str, calls: bool = False, trace=None):
         super().__init__(module, lines, stage_file, calls=False, trace=None)
-        self._log: list = []          # (target label or None, may mask) of lanes leaving constructs
+        self._log: list = []          # (target label, None: a return, "kill"; may mask) of lanes leaving constructs
+        self._open: list = []         # the loops being run, innermost last
 
     # ---------------------------------------------------------- lane sets
     def _all_lanes(self, n):
@@ -726,14 +727,55 @@ class IntervalMachine(Machine):
     def _edge(self, frm, to, mask):
         if any(to == m or to == c for m, c in self.loops):
             self._log.append((to, Lanes.of(mask).may))
+        top = self._open[-1] if self._open else None
+        if top is not None and to == top["merge"]:
+            self._exit_snapshot(top, Lanes.of(mask))
         super()._edge(frm, to, mask)
+
+    # A lane that may leave a loop at this iteration goes on into the next as a lane that surely
+    # runs it (its continuing copy), so the loop's own state (counters, accumulators) stays
+    # narrow; the copy that left keeps the state of its exit: the hull of the state at every
+    # exit such a lane may take is put back after the loop.
+    def _exit_snapshot(self, top, lanes):
+        uncertain = lanes.may & ~lanes.must
+        if top["snap"] is None:
+            if not uncertain.any():
+                return
+            top["snap"] = (dict(self.vals), dict(self.mem))
+            top["snap_lanes"] = np.zeros(self.n, bool)
+        have = top["snap_lanes"]
+        e = lanes.may
+        for cur, snap in ((self.vals, top["snap"][0]), (self.mem, top["snap"][1])):
+            for k, v in cur.items():
+                old = snap.get(k)
+                if old is v or isinstance(v, tuple) or not isinstance(v, (np.ndarray, list)):
+                    continue
+                snap[k] = v if old is None or isinstance(old, tuple) else blend(e & have, e & ~have, v, old)
+        top["snap_lanes"] = have | e
+
+    def _arrival(self, b):
+        mask, got = super()._arrival(b)
+        top = self._open[-1] if self._open else None
+        if top is not None and b == top["header"]:
+            if top["trips"]:
+                # promote the continuing copies, unless the lane may have left beyond the loop
+                # (a return, an enclosing loop's break or continue) on the way
+                esc = np.zeros(self.n, bool)
+                for target, may in self._log[top["start"]:]:
+                    if target not in (top["merge"], top["cont"], "kill"):
+                        esc |= may
+                mask = Lanes.of(mask)
+                mask = Lanes(mask.may, mask.must | (mask.may & top["entry"] & ~esc))
+            top["trips"] += 1
+        return mask, got
 
     def _join(self, start, entry, merge, inside=()):
         """Lanes that surely entered a construct and may not have left it on the way arrive at
         its merge surely (a maybe branch inside made them "may" on each side)."""
         esc = np.zeros(self.n, bool)
         for target, may in self._log[start:]:
-            if target not in inside:
+            # a discarded lane's state no longer matters: its copy that goes on surely arrives
+            if target not in inside and target != "kill":
                 esc |= may
         must = Lanes.of(entry).must & ~esc
         if must.any() and merge is not None:
@@ -742,7 +784,7 @@ class IntervalMachine(Machine):
     def _terminate(self, block, mask, stop, in_header=False):
         t = block.terminator
         if t.op in ("Kill", "TerminateInvocation", "Return", "ReturnValue"):
-            self._log.append((None, Lanes.of(mask).may))
+            self._log.append(("kill" if t.op in ("Kill", "TerminateInvocation") else None, Lanes.of(mask).may))
             if t.op == "ReturnValue":
                 self._fail(t, "a function's return value")
         if t.op == "Switch":
@@ -765,7 +807,21 @@ class IntervalMachine(Machine):
         for _, m in self.edges.get(header.label, []):
             entry = entry | m
         start = len(self._log)
-        merge = super()._loop(header)
+        top = {"header": header.label, "merge": header.merge[1], "cont": header.merge[2], "trips": 0,
+               "entry": Lanes.of(entry).must, "start": start, "snap": None, "snap_lanes": None}
+        self._open.append(top)
+        try:
+            merge = super()._loop(header)
+        finally:
+            self._open.pop()
+        if top["snap"] is not None:
+            have = top["snap_lanes"]
+            for cur, snap in ((self.vals, top["snap"][0]), (self.mem, top["snap"][1])):
+                for k, old in snap.items():
+                    v = cur.get(k)
+                    if old is v or isinstance(old, tuple) or v is None or isinstance(v, tuple):
+                        continue
+                    cur[k] = blend(np.zeros(self.n, bool), have, old, v)
         self._join(start, entry, merge, inside=(header.merge[1], header.merge[2]))
         return merge
 
@@ -799,6 +855,7 @@ class IntervalMachine(Machine):
         self.compared = np.zeros(n, bool)
         self.texel = np.zeros(n, bool)
         self._log = []
+        self._open = []
         out = super().run({k: to_model(v) for k, v in inputs.items()},
                           {k: to_model(v) for k, v in uniforms.items()}, samplers, n)
         return out
