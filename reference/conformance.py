@@ -19,28 +19,37 @@ Freedoms modelled, and why:
   evaluation and the 24-bit quantisation (``DEPTH_UNITS`` units of 2^-24). Any fragment
   whose interval reaches below the upper end of a fragment that surely covers the pixel
   may win its depth test (ties within the intervals are free).
-* Colour: the stock shading (``reference.shade``, ``reference.lighting``) evaluated under
-  a set of perturbations whose hull stands for the driver's freedoms, then widened by a
-  rounding bound and converted to 8 bits with either neighbour at a tie:
-  - the attribute sampling position: the pixel centre moved by ±snap in x and y
-    (the four corners): the change snapped vertices make to a plane (perspective-correct
-    barycentrics included) is at most (|da/dx| + |da/dy|)·snap for a point inside
-    the triangle, which the corners reach for a linear attribute;
-  - the lighting's comparisons (lambert > 0 gating the specular term, the spot cutoff):
-    GLSL's ±0.5 ulp (+, -, *), 2.5 ulp (/), 2 ulp (inversesqrt) and 3 ulp (exp2/log2, so
-    pow) are a backward error of a few ulps in the inputs; every light position moved by
-    ±LIGHT_NUDGE (relative) along each axis (six evaluations) makes both outcomes appear
-    wherever the operands of a comparison are within that of each other (a light on a
-    face's plane), while moving a smooth result by far less than an 8-bit step;
-  - texture filtering: coordinates moved by ±TEXEL_NUDGE texels (8 sub-texel bits for the
-    bilinear weights; a nearest sample within that of a texel boundary may take either
-    texel);
-  - rounding: every value widened by ``ROUND_ABS`` absolute, a bound on the float32
-    arithmetic of the shading (fewer than 64 roundings of at most 4 ulp each, on terms
-    whose sum before the clamp is at most 4): 1024·2^-24.
+* Colour (``COLOUR_MODEL`` "glsl", the default, and always with edited shaders): the GLSL
+  the scene uses, the stock shaders or the user's, run over intervals
+  (``reference.glsl.intervals``, ``reference.conformance_colour``), a proven bound under the
+  precision GLSL 4.50 section 4.7.1 requires of each operation (+, -, * correctly rounded, /
+  2.5 ulp, inversesqrt 2 ulp, exp2/log2 3 ulp, pow, sqrt and the rest inherited from their
+  definitions). The vertex shader runs over intervals per vertex; its outputs are clipped and
+  interpolated over the attribute sampling position (the pixel centre moved by ±snap in x
+  and y: the change snapped vertices make to a plane is at most (|da/dx| + |da/dy|)·snap,
+  and a perspective-correct attribute, linear-fractional in the position, takes its extremes
+  at the box's corners), widened by a bound on the float32 plane set-up and evaluation; the
+  fragment shader runs over those intervals. Where a comparison's operand intervals overlap
+  (the specular gate, a spot cutoff, a user's ``step`` or ``if``) both outcomes are allowed
+  (``LIGHT_GATE``): both sides of a branch run, stores and phis hull, a possible discard
+  leaves the fragment "may be missing". Texture lookups take every texel (nearest) or the
+  filter at the corners of the weight box (bilinear, 8 sub-texel bits) the coordinate
+  interval reaches (``TEXEL``). Fragments whose interval is wider than 1/255 run again over
+  2x2 and 4x4 sub-boxes of the sampling box, against the dependency problem of interval
+  arithmetic. NaN or an undefined result (x/0, log of a non-positive) is any value
+  (``UNDEFINED``). Unsupported constructs (trigonometric built-ins, an index or switch on an
+  int derived from a float interval) raise a ``ShaderError`` naming file:line.
+* Colour, ``colour="hull"`` (the model before; stock shaders only, not a proven bound): the
+  stock shading (``reference.shade``, ``reference.lighting``) evaluated under a set of
+  perturbations whose hull stands for the driver's freedoms:
+  - the attribute sampling position: the four corners of the ±snap box;
+  - the lighting's comparisons: every light position moved by ±LIGHT_NUDGE (relative) along
+    each axis (six evaluations);
+  - texture filtering: coordinates moved by ±TEXEL_NUDGE texels;
+  - rounding: every value widened by ``ROUND_ABS`` absolute (1024·2^-24).
+* Either colour model then converts to 8 bits with either neighbour at a tie.
 
-Not modelled (out of scope here): multisampling, passes, user shaders (the CPU model of
-the GLSL can feed this later), and lines/points. Driver defects: a ``reason`` flag
+Not modelled (out of scope here): multisampling, passes, and lines/points. Driver defects: a ``reason`` flag
 ``DRIVER_DEFECT`` is reserved for pixels where a known defect of the driver in use is
 reported instead of copied; no defect is registered now (see ``DRIVER_DEFECTS``).
 """
@@ -75,13 +84,13 @@ NOT_COVERED, COVERED, EITHER = 0, 1, 2
 # reason flags (Allowed.reason), why a pixel's set is wider than one value
 EDGE = 1            # a pixel centre within the snapping band of an edge
 DEPTH_TIE = 2       # more than one fragment may win the depth test
-LIGHT_GATE = 4      # a lighting comparison (specular gate, spot cutoff) may go either way
+LIGHT_GATE = 4      # a comparison (specular gate, spot cutoff, a shader's step or if) may go either way
 SAMPLE_POSITION = 8  # the attribute sampling position (steep gradient, texel or cutoff boundary)
 TEXEL = 16          # texture filtering precision (texel boundary, bilinear weight)
 ROUNDING = 32       # the 8-bit conversion of a value at (or within rounding of) a tie
 UNDEFINED = 64      # the shading is NaN: the specification leaves the result undefined
 DRIVER_DEFECT = 128  # a known defect of the driver (reported, not copied); none registered
-REASONS = {EDGE: "triangle edge", DEPTH_TIE: "depth tie", LIGHT_GATE: "specular gate / spot cutoff",
+REASONS = {EDGE: "triangle edge", DEPTH_TIE: "depth tie", LIGHT_GATE: "a comparison either way (specular gate, spot cutoff, step)",
            SAMPLE_POSITION: "sampling position", TEXEL: "texture filtering", ROUNDING: "rounding tie",
            UNDEFINED: "undefined (NaN)", DRIVER_DEFECT: "driver defect"}
 

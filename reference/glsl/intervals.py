@@ -753,31 +753,50 @@ class IntervalMachine(Machine):
                 snap[k] = v if old is None or isinstance(old, tuple) else blend(e & have, e & ~have, v, old)
         top["snap_lanes"] = have | e
 
+    def _beyond(self, top, start):
+        """Lanes that may have left beyond loop ``top`` (a return, an enclosing loop's break or
+        continue) since log entry ``start``."""
+        esc = np.zeros(self.n, bool)
+        for target, may in self._log[start:]:
+            if target not in (top["merge"], top["cont"], "kill"):
+                esc |= may
+        return esc
+
     def _arrival(self, b):
         mask, got = super()._arrival(b)
         top = self._open[-1] if self._open else None
-        if top is not None and b == top["header"]:
+        if top is None:
+            return mask, got
+        if b == top["header"]:
             if top["trips"]:
                 # promote the continuing copies, unless the lane may have left beyond the loop
-                # (a return, an enclosing loop's break or continue) on the way
-                esc = np.zeros(self.n, bool)
-                for target, may in self._log[top["start"]:]:
-                    if target not in (top["merge"], top["cont"], "kill"):
-                        esc |= may
                 mask = Lanes.of(mask)
-                mask = Lanes(mask.may, mask.must | (mask.may & top["entry"] & ~esc))
+                mask = Lanes(mask.may, mask.must | (mask.may & top["entry"] & ~self._beyond(top, top["start"])))
             top["trips"] += 1
+            top["iter"] = Lanes.of(mask).must
+            top["iter_start"] = len(self._log)
+        elif b == top["cont"] and top.get("iter") is not None:
+            # a lane surely in this iteration surely reaches its continue block (after a maybe
+            # break, its continuing copy), unless it may have left beyond the loop
+            mask = Lanes.of(mask)
+            mask = Lanes(mask.may, mask.must | (mask.may & top["iter"] & ~self._beyond(top, top["iter_start"])))
         return mask, got
 
     def _join(self, start, entry, merge, inside=()):
         """Lanes that surely entered a construct and may not have left it on the way arrive at
         its merge surely (a maybe branch inside made them "may" on each side)."""
         esc = np.zeros(self.n, bool)
+        top = self._open[-1] if self._open else None
         for target, may in self._log[start:]:
-            # a discarded lane's state no longer matters: its copy that goes on surely arrives
-            if target not in inside and target != "kill":
-                esc |= may
-        must = Lanes.of(entry).must & ~esc
+            # a discarded lane's state no longer matters, and a lane that may break out of the
+            # loop left its state in the exit snapshot: their copies that go on surely arrive
+            if target in inside or target == "kill" or (top is not None and target == top["merge"]):
+                continue
+            esc |= may
+        arrive = np.zeros(self.n, bool)
+        for _, m in self.edges.get(merge, []) if merge is not None else []:
+            arrive |= Lanes.of(m).may
+        must = Lanes.of(entry).must & ~esc & arrive      # a lane that surely left never arrives
         if must.any() and merge is not None:
             self.edges.setdefault(merge, []).append((None, Lanes(must, must)))
 
