@@ -20,7 +20,7 @@ of terms the size of the largest |c_i| (the corner's a/w, the origin, the two ev
     e(c) = 2^-22 (max_i |c_i| + G (W + H) (max_i c_i - min_i c_i)).
 A screen-linear attribute a is off by e(a); a perspective-correct one, the quotient of the planes
 of a/w and 1/w, by (e(a/w) + |a| e(1/w)) / (1/w at the fragment) plus 3 ulp. (llvmpipe's own
-float32 results stay within a fifth of that: benchmarks/conformance_widths.py's note.) Clipping's new corners (float32 lerps) add 2^-21 of the triangle's largest value.
+float32 results stay within a quarter of it on the examples: benchmarks/interpolation_error.py.) Clipping's new corners (float32 lerps) add 2^-21 of the triangle's largest value.
 """
 from __future__ import annotations
 
