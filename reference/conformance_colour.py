@@ -42,7 +42,6 @@ CLIP_REL = 2.0 ** -21
 U32 = 2.0 ** -23
 REFINE_WIDTH = 1.0 / 255        # fragments wider than this run again over sub-boxes of the sampling box
 REFINE_SPLITS = (2, 4)          # 2x2, then 4x4 sub-boxes
-WIDE = 0.5 / 255                # a width that can change an 8-bit result: worth a reason flag
 
 
 @dataclass(frozen=True)

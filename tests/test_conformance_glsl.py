@@ -106,6 +106,14 @@ def test_stock_frame_fails_the_edited_allowed_set(tmp_path, gl_context):
     assert not result and result.color_violations > 20
 
 
+def test_cli_check_conformance_with_edited_shaders(tmp_path, capsys, gl_context):
+    from glpipe.tools.cli import main
+    d = user_shaders(tmp_path, "toon")
+    rc = main(["check", str(ROOT / "examples" / "sphere_30_45_25.toml"), "--shaders", str(d), "--size", "48x48",
+               "--mode", "conformance", "--diff", str(tmp_path / "d.png")])
+    assert rc == 0, capsys.readouterr()
+
+
 def test_maybe_gate_and_discard_are_free(tmp_path):
     """Where the step's operand straddles its edge both outcomes are allowed (LIGHT_GATE); a
     fragment the shader may discard leaves its pixel "may be either" or the background allowed."""

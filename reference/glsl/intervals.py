@@ -559,9 +559,8 @@ def _all(v):
 
 
 def _select(c, a, b):
+    """OpSelect: a where c is true, b where false, their hull where it may be either."""
     c = np.asarray(c)
-    if isinstance(a, list):
-        return blend(c == MAYBE, c == TRUE, a, b)
     return blend(c == MAYBE, c == TRUE, a, b)
 
 
@@ -601,9 +600,6 @@ _FLOAT_OPS = {
 }
 _BOOL_OPS = {"LogicalEqual": _lequal, "LogicalNotEqual": lambda a, b: _not(_lequal(a, b)),
              "LogicalOr": _or, "LogicalAnd": _and, "LogicalNot": _not, "Any": _any, "All": _all}
-
-_WIDE = None       # marker: the result is any value
-
 
 def _wide_like(x):
     lo, _ = lo_hi(x)
