@@ -157,7 +157,8 @@ def compare(a: Frame, b, mode: str | None = None, scene=None, shaders=None, **po
     options (``policy``): ``subpixel_bits`` (default: the frame's driver's GL_SUBPIXEL_BITS,
     ``a.subpixel_bits``, or the GL minimum 4 where it is unknown), and for multisampled
     frames ``sample_positions``, ``resolve`` and ``shading_position``
-    (``glpipe.reference.conformance.allowed``).
+    (``glpipe.reference.conformance.allowed``); ``shaders``: the shader directory ``a`` was
+    rendered with, whose interval execution gives the colour intervals.
 
     Driver defects (``glpipe.reference.conformance.DRIVER_DEFECTS``): pixels a known defect of
     ``a.renderer`` explains are reported as the driver's, with the reason, and not counted, in
@@ -173,7 +174,7 @@ def compare(a: Frame, b, mode: str | None = None, scene=None, shaders=None, **po
             raise UsageError(f"compare: conformance mode (the default for {a.renderer or 'this renderer'}) "
                              "checks against what the specification allows, not a frame: pass the scene "
                              "(glpipe.compare(frame, scene)) or mode='exact'")
-        return conformance.check(a, b, **policy)
+        return conformance.check(a, b, shaders=shaders, **policy)
     from glpipe.testing.comparison import compare_frames
     return compare_frames(a, b, scene=scene, shaders=shaders, **policy)
 

@@ -24,25 +24,35 @@ Freedoms modelled, and why:
   evaluation and the 24-bit quantisation (``DEPTH_UNITS`` units of 2^-24). Any fragment
   whose interval reaches below the upper end of a fragment that surely covers the pixel
   may win its depth test (ties within the intervals are free).
-* Colour: the stock shading (``reference.shade``, ``reference.lighting``) evaluated under
-  a set of perturbations whose hull stands for the driver's freedoms, then widened by a
-  rounding bound and converted to 8 bits with either neighbour at a tie:
-  - the attribute sampling position: the pixel centre moved by ±snap in x and y
-    (the four corners): the change snapped vertices make to a plane (perspective-correct
-    barycentrics included) is at most (|da/dx| + |da/dy|)·snap for a point inside
-    the triangle, which the corners reach for a linear attribute;
-  - the lighting's comparisons (lambert > 0 gating the specular term, the spot cutoff):
-    GLSL's ±0.5 ulp (+, -, *), 2.5 ulp (/), 2 ulp (inversesqrt) and 3 ulp (exp2/log2, so
-    pow) are a backward error of a few ulps in the inputs; every light position moved by
-    ±LIGHT_NUDGE (relative) along each axis (six evaluations) makes both outcomes appear
-    wherever the operands of a comparison are within that of each other (a light on a
-    face's plane), while moving a smooth result by far less than an 8-bit step;
-  - texture filtering: coordinates moved by ±TEXEL_NUDGE texels (8 sub-texel bits for the
-    bilinear weights; a nearest sample within that of a texel boundary may take either
-    texel);
-  - rounding: every value widened by ``ROUND_ABS`` absolute, a bound on the float32
-    arithmetic of the shading (fewer than 64 roundings of at most 4 ulp each, on terms
-    whose sum before the clamp is at most 4): 1024·2^-24.
+* Colour (``COLOUR_MODEL`` "glsl", the default, and always with edited shaders): the GLSL
+  the scene uses, the stock shaders or the user's, run over intervals
+  (``reference.glsl.intervals``, ``reference.conformance_colour``), a proven bound under the
+  precision GLSL 4.50 section 4.7.1 requires of each operation (+, -, * correctly rounded, /
+  2.5 ulp, inversesqrt 2 ulp, exp2/log2 3 ulp, pow, sqrt and the rest inherited from their
+  definitions). The vertex shader runs over intervals per vertex; its outputs are clipped and
+  interpolated over the attribute sampling position (the pixel centre moved by ±snap in x
+  and y: the change snapped vertices make to a plane is at most (|da/dx| + |da/dy|)·snap,
+  and a perspective-correct attribute, linear-fractional in the position, takes its extremes
+  at the box's corners), widened by a bound on the float32 plane set-up and evaluation; the
+  fragment shader runs over those intervals. Where a comparison's operand intervals overlap
+  (the specular gate, a spot cutoff, a user's ``step`` or ``if``) both outcomes are allowed
+  (``LIGHT_GATE``): both sides of a branch run, stores and phis hull, a possible discard
+  leaves the fragment "may be missing". Texture lookups take every texel (nearest) or the
+  filter at the corners of the weight box (bilinear, 8 sub-texel bits) the coordinate
+  interval reaches (``TEXEL``). Fragments whose interval is wider than 1/255 run again over
+  2x2 and 4x4 sub-boxes of the sampling box, against the dependency problem of interval
+  arithmetic. NaN or an undefined result (x/0, log of a non-positive) is any value
+  (``UNDEFINED``). Unsupported constructs (trigonometric built-ins, an index or switch on an
+  int derived from a float interval) raise a ``ShaderError`` naming file:line.
+* Colour, ``colour="hull"`` (the model before; stock shaders only, not a proven bound): the
+  stock shading (``reference.shade``, ``reference.lighting``) evaluated under a set of
+  perturbations whose hull stands for the driver's freedoms:
+  - the attribute sampling position: the four corners of the ±snap box;
+  - the lighting's comparisons: every light position moved by ±LIGHT_NUDGE (relative) along
+    each axis (six evaluations);
+  - texture filtering: coordinates moved by ±TEXEL_NUDGE texels;
+  - rounding: every value widened by ``ROUND_ABS`` absolute (1024·2^-24).
+* Either colour model then converts to 8 bits with either neighbour at a tie.
 
 * Multisampling (``samples`` > 1): every sample is classified, depth-tested (its depth
   plane at the sample position) and watertight-paired as a pixel of its own, at
@@ -67,8 +77,12 @@ Freedoms modelled, and why:
   as the passes are). The depth pass is the frame's depth, checked against the depth
   interval; normals and texture coordinates are not modelled.
 
-Not modelled (out of scope here): user shaders (the CPU model of the GLSL can feed this
-later), the normal and texcoord passes, and lines/points.
+Multisampled frames take their colour intervals from the ``colour="hull"`` model (stock
+shaders only; edited shaders with samples > 1 are refused): the interval execution's sampling
+box is the single-sample ±snap one.
+
+Not modelled (out of scope here): multisampled renders with edited shaders, the normal and
+texcoord passes, and lines/points.
 
 Driver defects (``DRIVER_DEFECTS``): where a known defect of the driver in use explains a
 pixel, the allowed set stays what the specification requires and the check reports the pixel
@@ -118,6 +132,9 @@ ROUND_ABS = 1024.0 * 2.0 ** -24                     # colour, absolute, before t
 LIGHT_NUDGE = 2.0 ** -16                            # relative move of each light position
 TEXEL_NUDGE = 2.0 ** -9                             # texels: half a step of 8 sub-texel bits
 MAX_FRAGMENTS = 1 << 20                             # candidate fragments handled at a time
+# the colour model: "glsl", the interval execution of the shaders (reference.conformance_colour,
+# a proven bound); "hull", the perturbed stock shading (stock shaders only)
+COLOUR_MODEL = "glsl"
 
 # coverage classes
 NOT_COVERED, COVERED, EITHER = 0, 1, 2
@@ -125,13 +142,13 @@ NOT_COVERED, COVERED, EITHER = 0, 1, 2
 # reason flags (Allowed.reason), why a pixel's set is wider than one value
 EDGE = 1            # a pixel centre within the snapping band of an edge
 DEPTH_TIE = 2       # more than one fragment may win the depth test
-LIGHT_GATE = 4      # a lighting comparison (specular gate, spot cutoff) may go either way
+LIGHT_GATE = 4      # a comparison (specular gate, spot cutoff, a shader's step or if) may go either way
 SAMPLE_POSITION = 8  # the attribute sampling position (steep gradient, texel or cutoff boundary)
 TEXEL = 16          # texture filtering precision (texel boundary, bilinear weight)
 ROUNDING = 32       # the 8-bit conversion of a value at (or within rounding of) a tie
 UNDEFINED = 64      # the shading is NaN: the specification leaves the result undefined
 DRIVER_DEFECT = 128  # a known defect of the driver (reported, not copied): DRIVER_DEFECTS
-REASONS = {EDGE: "triangle edge", DEPTH_TIE: "depth tie", LIGHT_GATE: "specular gate / spot cutoff",
+REASONS = {EDGE: "triangle edge", DEPTH_TIE: "depth tie", LIGHT_GATE: "a comparison either way (specular gate, spot cutoff, step)",
            SAMPLE_POSITION: "sampling position", TEXEL: "texture filtering", ROUNDING: "rounding tie",
            UNDEFINED: "undefined (NaN)", DRIVER_DEFECT: "driver defect"}
 
@@ -294,7 +311,7 @@ def sample_positions_for(samples: int, sample_positions=None) -> np.ndarray:
 def allowed(scene, width: int | None = None, height: int | None = None,
             subpixel_bits: int = SUBPIXEL_BITS, samples: int = 1, sample_positions=None,
             resolve: str = "mean", ids: bool = False, shading_position: str = "anywhere",
-            lit_as_back: bool = False) -> Allowed:
+            lit_as_back: bool = False, shaders=None, colour: str | None = None) -> Allowed:
     """The allowed set of a colour render of ``scene`` (see the module).
 
     subpixel_bits: the driver's GL_SUBPIXEL_BITS (the specification's minimum, 4, the
@@ -309,8 +326,24 @@ def allowed(scene, width: int | None = None, height: int | None = None,
     ids: also the passes' sets (``Allowed.ids``; single-sample, as the passes are).
     lit_as_back: not what the specification allows but what softpipe's defect makes
     (``DRIVER_DEFECTS``): every fragment of a two-sided Phong object lit as a back face
-    (its normal negated), whichever way it faces; culling still follows the true facing."""
+    (its normal negated), whichever way it faces; culling still follows the true facing.
+    shaders: the shader directory the GL render used (None: $GLPIPE_SHADERS, else the shipped
+    shaders). colour: "glsl" (the interval execution of the shaders, a proven bound) or
+    "hull" (the perturbed stock shading, stock shaders only); None: ``COLOUR_MODEL`` for a
+    single-sample render, "hull" for a multisampled one, and always "glsl" with edited shaders."""
     from glpipe.errors import UsageError
+    from .render import uses_glsl
+    edited = bool(shaders) or uses_glsl(shaders)
+    if colour is None:
+        colour = "hull" if int(samples) > 1 and not edited else COLOUR_MODEL
+    if colour not in ("glsl", "hull"):
+        raise UsageError(f"conformance: colour={colour!r}; use 'glsl' or 'hull'")
+    if edited:
+        colour = "glsl"
+    if colour == "glsl" and int(samples) > 1:
+        raise UsageError("conformance: a multisampled render's colour intervals come from the stock "
+                         "shading (colour='hull'); with edited shaders (--shaders, GLPIPE_SHADERS) check "
+                         "a multisampled render in exact mode, or render it with samples=1")
     if subpixel_bits < SUBPIXEL_BITS_MIN:
         raise UsageError(f"conformance: subpixel_bits={subpixel_bits} is below the GL minimum of "
                          f"{SUBPIXEL_BITS_MIN}; pass the driver's GL_SUBPIXEL_BITS")
@@ -329,7 +362,7 @@ def allowed(scene, width: int | None = None, height: int | None = None,
     for object_index, draw in enumerate(prep.draws):
         top = edge_base
         for f in _draw_fragments(draw, prep, W, H, snap, offsets,
-                                 snap + (0.5 if shading_position == "anywhere" else 0.0), lit_as_back):
+                                 snap + (0.5 if shading_position == "anywhere" else 0.0), lit_as_back, colour, shaders):
             f["order"] = f["order"] + order
             f["object"] = np.full(len(f["order"]), object_index, np.int64)
             top = max(top, edge_base + int(f["edge_id"].max(initial=-1)) + 1)
@@ -371,27 +404,42 @@ def _light_variants(prep):
     return out
 
 
-def _draw_fragments(draw, prep, W, H, snap, offsets=None, shading_reach=None, lit_as_back=False):
+def _draw_fragments(draw, prep, W, H, snap, offsets=None, shading_reach=None, lit_as_back=False, colour="hull", shaders=None):
     """Candidate fragments of one object: dicts of per-fragment arrays (see ``_resolve``)."""
     obj = draw.obj
     mesh = obj.mesh
     slots = texture_slots(obj)
     vin = vertex_input(mesh)
-    verts = transform.vertex_stage(vin.positions, vin.normals, draw.modelview, draw.projection,
-                                   draw.normal_matrix)
-    preps = [prep] + _light_variants(prep)
-    outs = [shade.vertex_outputs(draw, p, verts, vin, mesh, slots) for p in preps]
     T = mesh.n_faces
-    K = outs[0].unique.shape[1]
-    cv = outs[0].corner_vertex.reshape(T, 3)
-    values = np.concatenate([o.corners(0, T) for o in outs], axis=2)
-    flat = np.tile(outs[0].flat, len(outs))
-    if flat.any():
-        values[:, :, flat] = values[:, :1, flat]
-    clipped = clip.clip_triangles(verts.pos_clip[cv], values)
+    stage = None
+    if colour == "glsl":
+        # the interval execution of the object's GLSL (reference.conformance_colour)
+        from . import conformance_colour
+        from .glsl import program_model
+        program = program_model(draw, prep, slots, shaders)
+        pos_clip, ivo = conformance_colour.vertex_intervals(program, draw, prep, slots, vin, mesh)
+        stage = conformance_colour.FragmentStage(program, draw, prep, slots)
+        values = ivo.corners()
+        cv = vin.corner_vertex.reshape(T, 3)
+    else:
+        verts = transform.vertex_stage(vin.positions, vin.normals, draw.modelview, draw.projection,
+                                       draw.normal_matrix)
+        pos_clip = verts.pos_clip
+        preps = [prep] + _light_variants(prep)
+        outs = [shade.vertex_outputs(draw, p, verts, vin, mesh, slots) for p in preps]
+        K = outs[0].unique.shape[1]
+        cv = outs[0].corner_vertex.reshape(T, 3)
+        values = np.concatenate([o.corners(0, T) for o in outs], axis=2)
+        flat = np.tile(outs[0].flat, len(outs))
+        if flat.any():
+            values[:, :, flat] = values[:, :1, flat]
+    clipped = clip.clip_triangles(pos_clip[cv], values)
     window = transform.viewport_transform(clipped.pos_clip, W, H, clipped.made)
-    finite = np.isfinite(window).all(axis=(1, 2)) & np.isfinite(clipped.values).all(axis=(1, 2))
-    window, vals, source = window[finite], clipped.values[finite], clipped.source[finite]
+    cvals = clipped.values if stage is None else conformance_colour.widen_clipped(clipped.values, clipped.made, ivo)
+    finite = np.isfinite(window).all(axis=(1, 2))
+    if stage is None:
+        finite &= np.isfinite(cvals).all(axis=(1, 2))
+    window, vals, source = window[finite], cvals[finite], clipped.source[finite]
     if not len(window):
         return
     xy = window[:, :, :2].astype(np.float64)
@@ -439,17 +487,34 @@ def _draw_fragments(draw, prep, W, H, snap, offsets=None, shading_reach=None, li
         py = y0[tri] + k // nx[tri]
         if offsets is None or len(offsets) == 1:
             f = _classify(xy, area2, ambiguous, edge_id, tri, px, py, slack, snap)
-            if f is not None:
-                c, definite, near, amb, edist, ek = f
-                t, fx, fy = tri[c], px[c], py[c]
-                z_lo, z_hi = _depth_interval(window, t, fx, fy, snap)
+            if f is None:
+                lo = hi
+                continue
+            c, definite, near, amb, edist, ek = f
+            t, fx, fy = tri[c], px[c], py[c]
+            if stage is None:
                 c_lo, c_hi, reason, value = _colour_interval(draw, preps, outs, slots, window, vals, lit_front, K,
                                                              t, fx, fy, snap)
-                yield {"pixel": fy * W + fx, "tri": t, "order": source[t], "face": source[t],
-                       "definite": definite, "near_edge": near, "ambiguous": amb, "edge_id": edge_id[t],
-                       "edge_side": edge_side[t], "z_lo": z_lo, "z_hi": z_hi,
-                       "c_lo": c_lo, "c_hi": c_hi, "reason": reason, "value": value,
-                       "edge_dist": edist, "edge_near": edge_id[t, ek], "edge_axis": crossing[t, ek]}
+            else:
+                c_lo, c_hi, reason, value, k_may, k_must = _colour_interval_glsl(
+                    stage, ivo, window, vals, lit_front, amb, t, fx, fy, snap, W + H)
+                # a fragment the shader surely discards is no candidate; one it may discard may
+                # be missing: never a sure cover, nor half of a watertight pair
+                keep = ~k_must
+                t, fx, fy, definite, near, amb = t[keep], fx[keep], fy[keep], definite[keep], near[keep], amb[keep]
+                c_lo, c_hi, reason, value, k_may = c_lo[keep], c_hi[keep], reason[keep], value[keep], k_may[keep]
+                edist, ek = edist[keep], ek[keep]
+                definite = definite & ~k_may
+                amb = amb | k_may
+                if not len(t):
+                    lo = hi
+                    continue
+            z_lo, z_hi = _depth_interval(window, t, fx, fy, snap)
+            yield {"pixel": fy * W + fx, "tri": t, "order": source[t], "face": source[t],
+                   "definite": definite, "near_edge": near, "ambiguous": amb, "edge_id": edge_id[t],
+                   "edge_side": edge_side[t], "z_lo": z_lo, "z_hi": z_hi,
+                   "c_lo": c_lo, "c_hi": c_hi, "reason": reason, "value": value,
+                   "edge_dist": edist, "edge_near": edge_id[t, ek], "edge_axis": crossing[t, ek]}
         else:
             yield from _sample_fragments(draw, preps, outs, slots, window, vals, lit_front, K, source, xy, area2,
                                          ambiguous, edge_id, edge_side, tri, px, py, slack, snap, offsets, W,
@@ -649,6 +714,19 @@ def _colour_interval(draw, preps, outs, slots, window, vals, front, K, tri, x, y
     lo[nan], hi[nan] = 0.0, 1.0
     reason[nan] |= UNDEFINED
     return np.clip(lo, 0, 1), np.clip(hi, 0, 1), reason, np.nan_to_num(value)
+
+
+def _colour_interval_glsl(stage, ivo, window, vals, front, amb, tri, x, y, snap, size):
+    """Per fragment, from the interval execution of the object's shaders: colour lo, hi (n, 3)
+    in [0, 1], reason flags, a representative value, and whether the shader may / must discard."""
+    c_lo, c_hi, flags, k_may, k_must, value = stage.run(ivo, window, vals, front, amb, tri, x, y, snap, size)
+    wide = (c_hi - c_lo).max(axis=1) * 255 >= 0.5
+    reason = np.zeros(len(tri), np.uint16)
+    reason[wide & flags["compared"]] |= LIGHT_GATE
+    reason[wide & flags["texel"]] |= TEXEL
+    reason[wide & ~flags["compared"] & ~flags["texel"]] |= SAMPLE_POSITION
+    reason[flags["undefined"]] |= UNDEFINED
+    return c_lo, c_hi, reason, value, k_may, k_must
 
 
 def _st_nudge(slots) -> float:

@@ -105,14 +105,18 @@ def frame_subpixel_bits(frame) -> int:
 
 def allowed_for(scene, frame=None, width=None, height=None, subpixel_bits: int | None = None,
                 samples: int | None = None, sample_positions=None, resolve: str = "mean",
-                ids: bool | None = None, shading_position: str = "anywhere") -> Allowed:
+                ids: bool | None = None, shading_position: str = "anywhere", shaders=None,
+                colour: str | None = None) -> Allowed:
     """The allowed set of ``scene`` at the frame's size (or width x height).
 
     subpixel_bits: default the frame's driver's (``frame_subpixel_bits``), 4 without a frame;
     samples: default the frame's (``Frame.samples``), else the scene's; sample_positions:
     default the frame's driver's (``Frame.sample_positions``), else the standard ones; ids: the passes' sets
     too (default: when the frame has an object_id or face_id pass). sample_positions,
-    resolve and shading_position: see ``glpipe.reference.conformance.allowed``."""
+    resolve and shading_position: see ``glpipe.reference.conformance.allowed``. shaders: the
+    shader directory the frame was rendered with (None: $GLPIPE_SHADERS, else the shipped
+    shaders); the colour intervals come from the interval execution of those shaders
+    (colour: "glsl" or "hull", see ``glpipe.reference.conformance.allowed``)."""
     if frame is not None:
         height, width = frame.color.shape[:2]
     if subpixel_bits is None:
@@ -126,7 +130,7 @@ def allowed_for(scene, frame=None, width=None, height=None, subpixel_bits: int |
                                      or getattr(frame, "face_id", None) is not None)
     return model.allowed(scene, width, height, subpixel_bits, samples=samples,
                          sample_positions=sample_positions, resolve=resolve, ids=ids,
-                         shading_position=shading_position)
+                         shading_position=shading_position, shaders=shaders, colour=colour)
 
 
 def check(frame, expected, subpixel_bits: int | None = None, **allowed_options) -> Conformance:

@@ -178,11 +178,10 @@ def cmd_check(args) -> int:
     if args.subpixel_bits is not None and mode != "conformance":
         raise UsageError("check --subpixel-bits is a conformance-mode setting; add --mode conformance")
     if mode == "conformance":
-        if _reference_runs_glsl(args.shaders):
-            raise UsageError("check --mode conformance models the shipped shaders' lighting; with "
-                             "--shaders (or GLPIPE_SHADERS) use --mode exact, which runs the CPU model "
-                             "of the shaders in use")
-        result = glpipe.compare(gl, scene, mode="conformance", subpixel_bits=args.subpixel_bits)
+        # the colour intervals come from the interval execution of the shaders in use
+        # (multisampled renders: the stock shading's, edited shaders refused there)
+        result = glpipe.compare(gl, scene, mode="conformance", subpixel_bits=args.subpixel_bits,
+                                shaders=args.shaders)
         print(f"{args.scene}: {gl.backend} ({gl.renderer}) vs what the GL specification allows")
     else:
         # the reference runs the CPU model of the same shaders (glpipe.reference.glsl)
