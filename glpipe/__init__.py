@@ -122,9 +122,16 @@ def _draw(scene, width, height, backend, shaders, depth_only, passes, samples, d
         from glpipe import reference
         return reference.render(scene, width, height, depth_only=depth_only, passes=passes, samples=samples,
                                 shaders=shaders)
-    from glpipe.gl.renderer import render as gl_render
-    return gl_render(scene, width, height, backend=None if backend == "gl" else backend, shaders=shaders,
-                     depth_only=depth_only, passes=passes, samples=samples, device=device)
+    gl_render = _gl_render[0]
+    if gl_render is None:       # the GL path is imported on the first GL render
+        from glpipe.gl.renderer import render as gl_render
+        _gl_render[0] = gl_render
+    # positional: render(scene, width, height, backend, shaders, depth_only, context, passes, samples, device)
+    return gl_render(scene, width, height, None if backend == "gl" else backend, shaders, depth_only, None,
+                     passes, samples, device)
+
+
+_gl_render: list = [None]
 
 
 def probe(scene: Scene, x: int, y: int, width: int | None = None, height: int | None = None, shaders=None):

@@ -17,7 +17,9 @@ uniform sampler2D u_tex_bump;
 
 // Which slots exist, and each one's kind, coordinates and wrap, are compile-time choices
 // (glpipe defines TEX_<USE>, TEX_<USE>_KIND, TEX_<USE>_AFFINE, TEX_<USE>_MIRROR): the driver
-// then runs only the lookups an object uses. The parameters are uniforms.
+// then runs only the lookups an object uses. A procedural slot's two colours are constants too
+// (TEX_<USE>_COLOR_A/B: vec3 literals; for an image slot the u_tex_color_* uniforms, unused);
+// the other parameters are uniforms.
 uniform vec2 u_tex_scale[5];       // repetitions along s and t
 uniform vec4 u_tex_p0[5];
 uniform vec4 u_tex_p1[5];
@@ -32,11 +34,10 @@ vec2 tex_coord(int slot, bool affine, vec2 st_persp, vec2 st_affine)
 }
 
 // kind 0: the image, folded into [0, 1] first for mirrored repeat (then looked up clamped)
-vec4 tex_lookup(int slot, int kind, bool mirror, sampler2D image, vec2 u)
+vec4 tex_lookup(int slot, int kind, bool mirror, sampler2D image, vec2 u, vec3 color_a, vec3 color_b)
 {
     if (kind != 0)
-        return procedural_texture(kind, u, u_tex_p0[slot], u_tex_p1[slot], u_tex_color_a[slot],
-                                  u_tex_color_b[slot]);
+        return procedural_texture(kind, u, u_tex_p0[slot], u_tex_p1[slot], color_a, color_b);
     if (mirror)
         u = 1.0 - abs(fract(u * 0.5) * 2.0 - 1.0);
     return texture(image, u);
@@ -44,7 +45,8 @@ vec4 tex_lookup(int slot, int kind, bool mirror, sampler2D image, vec2 u)
 
 #define TEX_SAMPLE(USE, SLOT, IMAGE) \
     tex_lookup(SLOT, TEX_##USE##_KIND, TEX_##USE##_MIRROR != 0, IMAGE, \
-               tex_coord(SLOT, TEX_##USE##_AFFINE != 0, st_persp, st_affine))
+               tex_coord(SLOT, TEX_##USE##_AFFINE != 0, st_persp, st_affine), \
+               TEX_##USE##_COLOR_A, TEX_##USE##_COLOR_B)
 
 // The material with its textures applied: color adds to the emission (the face glows),
 // ambient/diffuse/specular multiply those coefficients.
@@ -89,10 +91,14 @@ vec3 bump_normal(vec3 normal_eye, vec3 tangent_s, vec3 tangent_t, vec2 st_persp,
     vec2 u = tex_coord(SLOT_BUMP, TEX_BUMP_AFFINE != 0, st_persp, st_affine);
     vec2 step_u = (TEX_BUMP_KIND != 0) ? vec2(1.0 / 256.0) : 1.0 / vec2(textureSize(u_tex_bump, 0));
     bool mirror = TEX_BUMP_MIRROR != 0;
-    float h_px = tex_lookup(SLOT_BUMP, TEX_BUMP_KIND, mirror, u_tex_bump, u + vec2(step_u.x, 0.0)).r;
-    float h_mx = tex_lookup(SLOT_BUMP, TEX_BUMP_KIND, mirror, u_tex_bump, u - vec2(step_u.x, 0.0)).r;
-    float h_py = tex_lookup(SLOT_BUMP, TEX_BUMP_KIND, mirror, u_tex_bump, u + vec2(0.0, step_u.y)).r;
-    float h_my = tex_lookup(SLOT_BUMP, TEX_BUMP_KIND, mirror, u_tex_bump, u - vec2(0.0, step_u.y)).r;
+    float h_px = tex_lookup(SLOT_BUMP, TEX_BUMP_KIND, mirror, u_tex_bump, u + vec2(step_u.x, 0.0),
+                              TEX_BUMP_COLOR_A, TEX_BUMP_COLOR_B).r;
+    float h_mx = tex_lookup(SLOT_BUMP, TEX_BUMP_KIND, mirror, u_tex_bump, u - vec2(step_u.x, 0.0),
+                              TEX_BUMP_COLOR_A, TEX_BUMP_COLOR_B).r;
+    float h_py = tex_lookup(SLOT_BUMP, TEX_BUMP_KIND, mirror, u_tex_bump, u + vec2(0.0, step_u.y),
+                              TEX_BUMP_COLOR_A, TEX_BUMP_COLOR_B).r;
+    float h_my = tex_lookup(SLOT_BUMP, TEX_BUMP_KIND, mirror, u_tex_bump, u - vec2(0.0, step_u.y),
+                              TEX_BUMP_COLOR_A, TEX_BUMP_COLOR_B).r;
     // d h / d s = d h / d u * scale
     float h_s = (h_px - h_mx) / (2.0 * step_u.x) * u_tex_scale[SLOT_BUMP].x;
     float h_t = (h_py - h_my) / (2.0 * step_u.y) * u_tex_scale[SLOT_BUMP].y;

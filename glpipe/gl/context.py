@@ -89,6 +89,10 @@ class GLContext:
         self.readback: dict = {}      # (w, h) -> [(colour, depth) arrays renders read into], see renderer
         self.draw_plans: dict = {}    # id(Prepared) -> what its draws looked up, see renderer
         self.programs_dropped = 0     # programs released so far: a draw plan's programs are live while it is unchanged
+        # bumped by every render that looks anything up and by every release of a cached object:
+        # while it is unchanged, nothing glpipe holds on this context was made, dropped or rebound
+        # (glpipe.gl.renderer's repeat of the last render relies on it)
+        self.generation = 0
         self.uniforms_from: dict = {}  # id(program) -> weakrefs to the (Prepared, DrawCall) its uniforms hold
         self._doomed: list = []       # GPU objects of dead scene objects, released when next current
         self.renderer = ctx.info["GL_RENDERER"]
@@ -210,6 +214,7 @@ class GLContext:
 
     def _drop_program(self, prog) -> None:
         self.programs_dropped += 1
+        self.generation += 1
         pid = id(prog)
         self.uniforms_from.pop(pid, None)
         for k in [k for k in self.meshes if isinstance(k, tuple) and isinstance(k[0], tuple)
@@ -243,6 +248,8 @@ class GLContext:
             self._doomed.append(entry[1])
 
     def _release_doomed(self) -> None:
+        if self._doomed:
+            self.generation += 1
         while self._doomed:
             gpu = self._doomed.pop()
             if self.pid == os.getpid():
@@ -272,6 +279,7 @@ class GLContext:
                 p.release()
             self.programs.clear()
             self.programs_dropped += 1
+            self.generation += 1
             self.uniforms_from.clear()
             for fbo in self.framebuffers.values():
                 for a in list(fbo.color_attachments) + ([fbo.depth_attachment] if fbo.depth_attachment else []):

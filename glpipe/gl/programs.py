@@ -18,8 +18,22 @@ PROGRAMS = {"flat": "vertex_lit", "gouraud": "vertex_lit", "phong": "phong"}
 SAMPLER_NAMES = ("u_tex_color", "u_tex_ambient", "u_tex_diffuse", "u_tex_specular", "u_tex_bump")
 
 
+def glsl_float(x) -> str:
+    """A GLSL literal of the float32 value of ``x``: the shortest decimal that reads back as that
+    float64 (a float32 is one exactly), so the compiler's rounding to float32 gives it exactly."""
+    return repr(float(np.float32(x)))
+
+
+def glsl_vec3(v) -> str:
+    return "vec3(" + ", ".join(glsl_float(c) for c in v) + ")"
+
+
 def texture_defines(slots) -> dict:
-    """The preprocessor defines that compile an object's texture slots into the shaders."""
+    """The preprocessor defines that compile an object's texture slots into the shaders. A
+    procedural texture's two colours are constants of the program (TEX_<USE>_COLOR_A/B): the
+    scene fixes them, and the driver then folds the products with white and black (the checker
+    read them from uniforms at 7-9 % of a Phong + checker frame, benchmarks/run.py); an image
+    slot names the uniforms there, which it does not read."""
     defines = {}
     if slots:
         defines["TEXTURED"] = "1"
@@ -29,6 +43,12 @@ def texture_defines(slots) -> dict:
             defines[f"TEX_{use}_KIND"] = str(s.kind)
             defines[f"TEX_{use}_AFFINE"] = "1" if s.affine else "0"
             defines[f"TEX_{use}_MIRROR"] = "1" if s.texture.wrap == "mirror" else "0"
+            if s.kind != 0:
+                defines[f"TEX_{use}_COLOR_A"] = glsl_vec3(s.color_a)
+                defines[f"TEX_{use}_COLOR_B"] = glsl_vec3(s.color_b)
+            else:
+                defines[f"TEX_{use}_COLOR_A"] = f"u_tex_color_a[{s.slot}]"
+                defines[f"TEX_{use}_COLOR_B"] = f"u_tex_color_b[{s.slot}]"
     return defines
 
 

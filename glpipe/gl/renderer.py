@@ -8,6 +8,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import sys
+import threading
 import time
 import weakref
 
@@ -391,15 +392,204 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
     (``context`` draws on one of your own from ``glpipe.gl.context.create_context``).
     ``device``: the EGL device to render on (see ``glpipe.gl.context.egl_devices``)."""
     t0 = time.perf_counter()
+    plain = not passes and not depth_only
+    if plain:
+        args = (width, height, backend, shaders, context, samples, device)
+        again = _repeat[0]
+        if again is not None and again.scene() is scene and again.args == args:
+            frame = _render_again(again, scene, t0)
+            if frame is not None:
+                return frame
     passes = check_passes(passes, depth_only)
     samples = check_samples(scene.samples if samples is None else samples)
     if passes and samples > 1:
         raise UsageError("passes are single-sample (never anti-aliased): render them with samples=1 "
                          "(glpipe.render does so itself)")
+    remember = None
+    if plain and samples == 1:
+        remember = (args, _inputs(backend, shaders, context, device))
     gl = context if context is not None else get_context(backend, device=device)
     prep = prepare(scene, width, height, depth_only)
     with gl.bound():
-        return _draw(gl, scene, prep, shaders, depth_only, t0, samples, passes)
+        return _draw(gl, scene, prep, shaders, depth_only, t0, samples, passes, remember)
+
+
+# ---------------------------------------------------------------- the same render again
+# Rendering an unchanged scene again (a loop of frames, a regression suite's goldens) looks
+# nothing up: the last plain render (colour, single-sample, no passes) is kept here with what its
+# draws used, and the next render of the same scene object with the same arguments replays it.
+# What could make a lookup come out otherwise is checked each time, cheapest first: the
+# arguments; the environment variables and working directory the context and shader files are
+# chosen by (_inputs); the shader files' stamps (an edit is compiled on the next render, as
+# load_shader promises); and GLContext.generation, bumped by every other render and every release
+# of a cached object, so no program, vertex array, texture or framebuffer in it was dropped or
+# replaced and each program's uniforms are still this scene's. The GL state is set in full each
+# time: other moderngl code may change it between renders. Weak references only: a strong one
+# would keep the last scene's meshes (and their GPU buffers) alive after the scene is gone.
+@dataclasses.dataclass(eq=False)
+class _Repeat:
+    scene: weakref.ref
+    args: tuple           # render's arguments (width, height, backend, shaders, context, samples, device)
+    inputs: tuple         # _inputs(...) then
+    gl: weakref.ref       # the GLContext
+    generation: int       # gl.generation after the render
+    files: list           # the shader files and their stamp (the draw plan's)
+    stamp: tuple
+    prep: weakref.ref
+    plan: weakref.ref
+    fbo: moderngl.Framebuffer
+    size: tuple           # (width, height)
+    viewport: tuple       # (0, 0, width, height)
+    clear: tuple          # the background, alpha 0
+    draws: tuple          # per draw: (program, vertex array, enable_only flags, cull face or None,
+    #                        depth func, ((texture, unit), ...), index into plan.short if its
+    #                        program also draws another object (its uniforms then change per draw))
+    shared: bool          # a program draws several objects: prep and plan must still be live
+    frame_fields: dict    # Frame's fields but the arrays and timings
+
+
+_repeat: list = [None]
+os.register_at_fork(after_in_child=lambda: _repeat.__setitem__(0, None))
+
+
+# os.environ's own mapping (bytes -> bytes on POSIX), which os.environ.get reads through three
+# Python calls: a render checks three variables, and right after a frame (its caches cold) that
+# was 11 us of a 0.5 ms frame here. Only compared with what the same lookup gave before.
+_ENV = os.environ._data if os.name == "posix" and isinstance(getattr(os.environ, "_data", None), dict) else None
+
+
+def _getenv(name: str):
+    return _ENV.get(name.encode()) if _ENV is not None else os.environ.get(name)
+
+
+def _inputs(backend, shaders, context, device) -> tuple:
+    """What besides render's arguments chooses the context and the shader files: the names of
+    the environment variables get_context and the shader loader read for these arguments, with
+    their values (_getenv), and the working directory where the shader directory is a relative
+    path (None where it is not)."""
+    names = []
+    if context is None and (backend is None or backend == "gl"):
+        names.append("GLPIPE_BACKEND")
+    if context is None and device is None:
+        names.append("GLPIPE_EGL_DEVICE")
+    if shaders is None:
+        names.append("GLPIPE_SHADERS")
+    where = shaders if shaders is not None else os.environ.get("GLPIPE_SHADERS")
+    relative = bool(where) and not os.path.isabs(where)
+    return (tuple(n.encode() if _ENV is not None else n for n in names),
+            tuple(_getenv(n) for n in names), os.getcwd() if relative else None)
+
+
+def _remember(gl: GLContext, scene: Scene, prep: Prepared, fbo, remember: tuple) -> None:
+    plan = gl.draw_plans.get(id(prep))
+    if plan is None:
+        return
+    progs = [it[3] for it in plan.short]
+    draws = []
+    for k, (_, draw, slots, prog, vao) in enumerate(plan.short):
+        obj = draw.obj
+        culled = obj.cull != "none"
+        draws.append((prog, vao, moderngl.DEPTH_TEST | (moderngl.CULL_FACE if culled else 0),
+                      obj.cull if culled else None, "<" if obj.depth_func == "less" else "<=",
+                      tuple((_gl_texture(gl, s.texture), s.slot) for s in slots if s.kind == 0),
+                      k if progs.count(prog) > 1 else None))
+    bg = prep.background
+    cam = scene.camera
+    _repeat[0] = _Repeat(weakref.ref(scene), remember[0], remember[1], weakref.ref(gl), gl.generation,
+                         plan.files, plan.stamp, weakref.ref(prep), weakref.ref(plan), fbo,
+                         (prep.width, prep.height), (0, 0, prep.width, prep.height),
+                         (float(bg[0]), float(bg[1]), float(bg[2]), 0.0),
+                         tuple(draws), any(d[6] is not None for d in draws),
+                         {f.name: None for f in dataclasses.fields(Frame)}
+                         | {"backend": gl.backend, "renderer": gl.renderer, "near": cam.near, "far": cam.far,
+                            "projection": cam.projection})
+
+
+def _render_again(again: _Repeat, scene: Scene, t0: float) -> Frame | None:
+    """The render ``again`` describes, done again; None where anything it used may have
+    changed (the caller then renders in full). One function, its checks inline: right after a
+    frame every Python call costs several times what it does in a loop of its own."""
+    env_names, env_values, cwd = again.inputs
+    get = _ENV.get if _ENV is not None else os.environ.get
+    for name, value in zip(env_names, env_values):
+        if get(name) != value:
+            return None
+    if cwd is not None and os.getcwd() != cwd:
+        return None
+    stat = os.stat
+    for f, was in zip(again.files, again.stamp):     # files_stamp, inline
+        try:
+            st = stat(f)
+        except OSError:
+            return None
+        if was is None or st.st_mtime_ns != was[0] or st.st_size != was[1]:
+            return None
+    gl = again.gl()
+    if gl is None or (again.shared and (again.prep() is None or again.plan() is None)):
+        return None
+    with gl.lock:
+        if gl.generation != again.generation:
+            return None
+        if gl.bound_thread is threading.current_thread() and gl._native_current():
+            # bound by make_current(): kept, as gl.bound() keeps it
+            if gl._doomed:
+                gl._release_doomed()
+                if gl.generation != again.generation:
+                    return None
+            return _draw_again(gl, again, scene, t0)
+        if gl.bound_thread is not None:
+            return None                  # current in another thread: the full render says so
+        with gl.bound():
+            if gl.generation != again.generation:     # bound() released something
+                return None
+            return _draw_again(gl, again, scene, t0)
+
+
+def _draw_again(gl: GLContext, again: _Repeat, scene: Scene, t0: float) -> Frame:
+    """_draw's calls for a plain render, with what it looked up taken from ``again``."""
+    ctx = gl.ctx
+    stale = ctx.error
+    if stale != "GL_NO_ERROR":
+        raise BackendError(_STALE.format(stale))
+    fbo = again.fbo
+    fbo.use()
+    ctx.viewport = again.viewport
+    ctx.provoking_vertex = moderngl.FIRST_VERTEX_CONVENTION
+    ctx.front_face = "ccw"
+    ctx.depth_mask = True
+    ctx.clear(*again.clear, depth=1.0)
+    t1 = time.perf_counter()
+    for prog, vao, flags, cull, func, textures, shared in again.draws:
+        if shared is not None:
+            _, draw, slots, _, _ = again.plan().short[shared]
+            _upload_uniforms(gl, prog, again.prep(), draw, slots)
+        ctx.enable_only(flags)
+        if cull is not None:
+            ctx.cull_face = cull
+        ctx.depth_func = func
+        for tex, unit in textures:
+            tex.use(location=unit)
+        vao.render(moderngl.TRIANGLES)
+    t2 = time.perf_counter()
+    width, height = again.size
+    color, depth = readback_arrays(gl, width, height)
+    # the Frame before the readback, which waits for the driver's threads: after that wait
+    # every Python step costs several times more (its caches are cold)
+    frame = _new(Frame)
+    # Frame's fields set as its (frozen) __init__ sets them, without its object.__setattr__ per
+    # field (tests/test_frame_overhead.py compares the two field by field)
+    timings = {"setup": t1 - t0, "draw": t2 - t1}
+    frame.__dict__.update(again.frame_fields, color=color[::-1], depth=depth[::-1], timings=timings)
+    fbo.read_into(color, components=4, alignment=1)
+    fbo.read_into(depth, components=1, attachment=-1, alignment=1, dtype="f4")
+    err = ctx.error
+    if err != "GL_NO_ERROR":
+        raise BackendError(f"OpenGL reported {err} while rendering {scene.name!r}")
+    timings["readback"] = time.perf_counter() - t2
+    return frame
+
+
+_new = object.__new__
 
 
 def render_samples(scene: Scene, width: int | None = None, height: int | None = None,
@@ -584,13 +774,18 @@ def readback_arrays(gl: GLContext, width: int, height: int):
     return pair
 
 
+_STALE = ("a GL error ({}) was pending before glpipe started rendering; "
+          "check the moderngl calls made on this context before render()")
+
+
 def _draw(gl: GLContext, scene: Scene, prep: Prepared, shaders, depth_only: bool, t0: float,
-          samples: int = 1, passes=()) -> Frame:
+          samples: int = 1, passes=(), remember: tuple | None = None) -> Frame:
+    """remember: (render's arguments, their _inputs) to keep this render for _render_again."""
     ctx = gl.ctx
+    gl.generation += 1         # what it looks up may replace what an earlier render used
     stale = ctx.error          # reading it clears a GL error someone else left behind
     if stale != "GL_NO_ERROR":
-        raise BackendError(f"a GL error ({stale}) was pending before glpipe started rendering; "
-                           "check the moderngl calls made on this context before render()")
+        raise BackendError(_STALE.format(stale))
     resolved = None
     if samples > 1:
         if samples > ctx.max_samples:
@@ -616,7 +811,6 @@ def _draw(gl: GLContext, scene: Scene, prep: Prepared, shaders, depth_only: bool
     ctx.depth_mask = True
     bg = prep.background
     ctx.clear(float(bg[0]), float(bg[1]), float(bg[2]), 0.0, depth=1.0)
-    ctx.enable(moderngl.DEPTH_TEST)
     if passes:
         _clear_passes(fbo, prep.width, prep.height)
     if depth_only:
@@ -628,10 +822,11 @@ def _draw(gl: GLContext, scene: Scene, prep: Prepared, shaders, depth_only: bool
         _upload_uniforms(gl, prog, prep, draw, slots)
         if passes:
             _set(prog, "u_object_id", object_id)     # the object's index in scene.objects
+        # enable_only: blending or rasterizer discard left on by other moderngl code would change the image
         if obj.cull == "none":
-            ctx.disable(moderngl.CULL_FACE)
+            ctx.enable_only(moderngl.DEPTH_TEST)
         else:
-            ctx.enable(moderngl.CULL_FACE)
+            ctx.enable_only(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
             ctx.cull_face = obj.cull
         ctx.depth_func = "<" if obj.depth_func == "less" else "<="
         _bind_textures(gl, slots)
@@ -652,6 +847,8 @@ def _draw(gl: GLContext, scene: Scene, prep: Prepared, shaders, depth_only: bool
     if err != "GL_NO_ERROR":
         raise BackendError(f"OpenGL reported {err} while rendering {scene.name!r}")
     t3 = time.perf_counter()
+    if remember is not None and resolved is None and not passes and not depth_only:
+        _remember(gl, scene, prep, fbo, remember)
     return Frame(color[::-1], depth[::-1], gl.backend, gl.renderer, scene.camera.near,
                  scene.camera.far, {"setup": t1 - t0, "draw": t2 - t1, "readback": t3 - t2},
                  projection=scene.camera.projection, **fields)
