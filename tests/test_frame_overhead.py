@@ -158,3 +158,249 @@ def test_relative_shader_directory_follows_the_working_directory(gl_context, tmp
     plain = glpipe.render(scene, backend="gl", shaders="sh")
     assert np.array_equal(plain.color, glpipe.render(scene, backend="gl").color)
     assert not np.array_equal(plain.color, red.color)
+
+
+# ------------------------------------------------------------------ the same render again
+# glpipe.gl.renderer._Repeat: the last plain render replayed when the same scene is rendered
+# again with the same arguments. Each test below changes one thing the replay depends on and
+# checks the image is the one a full render gives (the replay dropped first), not the replayed one.
+
+def _replays(monkeypatch) -> list:
+    """Counts the renders that replayed the last one."""
+    calls = []
+    real = renderer._draw_again
+    monkeypatch.setattr(renderer, "_draw_again", lambda *a: calls.append(1) or real(*a))
+    return calls
+
+
+def _full(scene, **kw):
+    renderer._repeat[0] = None
+    return glpipe.render(scene, backend="gl", **kw)
+
+
+def _same(a, b) -> bool:
+    return np.array_equal(a.color, b.color) and np.array_equal(a.depth, b.depth)
+
+
+def test_unchanged_scene_replays_the_last_render_with_the_same_frame(gl_context, monkeypatch):
+    scene = _scene("phong", (Texture("checker", use="diffuse", scale=(4, 4)),))
+    first = _full(scene)
+    replays = _replays(monkeypatch)
+    plans = []
+    real_plan = renderer._draw_plan
+    monkeypatch.setattr(renderer, "_draw_plan", lambda *a: plans.append(1) or real_plan(*a))
+    again = glpipe.render(scene, backend="gl")
+    assert replays == [1] and plans == []
+    # the same Frame a full render makes, field by field (the replay builds it without __init__)
+    assert type(again) is glpipe.Frame
+    for f in dataclasses.fields(glpipe.Frame):
+        x, y = getattr(again, f.name), getattr(first, f.name)
+        if isinstance(x, np.ndarray):
+            assert x.dtype == y.dtype and x.shape == y.shape and np.array_equal(x, y), f.name
+        elif f.name == "timings":
+            assert set(x) == set(y) and all(v >= 0 for v in x.values())
+        else:
+            assert x == y, f.name
+    try:
+        again.color = None
+    except dataclasses.FrozenInstanceError:
+        pass
+    else:
+        raise AssertionError("a replayed Frame must be frozen like any other")
+    # bound with make_current(): the binding is kept, the replay taken all the same
+    gl_context.make_current()
+    try:
+        kept = glpipe.render(scene, backend="gl")
+    finally:
+        gl_context.release_current()
+    assert replays == [1, 1] and _same(kept, first)
+
+
+def test_replay_follows_a_changed_scene(gl_context, monkeypatch):
+    scene = _scene()
+    glpipe.render(scene, backend="gl")
+    first = glpipe.render(scene, backend="gl")
+    obj = dataclasses.replace(scene.objects[0], material=Material(diffuse=(0.1, 0.9, 0.2)))
+    other = dataclasses.replace(scene, objects=(obj,))
+    replays = _replays(monkeypatch)
+    got = glpipe.render(other, backend="gl")
+    assert replays == [] and not _same(got, first) and _same(got, _full(other))
+
+
+def test_replay_follows_a_changed_camera(gl_context, monkeypatch):
+    scene = _scene()
+    first = glpipe.render(scene, backend="gl")
+    glpipe.render(scene, backend="gl")
+    replays = _replays(monkeypatch)
+    cam = Camera(eye=(0.6, 0.2, 4.0))
+    got = glpipe.render(scene, camera=cam, backend="gl")
+    assert replays == [] and not _same(got, first) and _same(got, _full(scene, camera=cam))
+    # and back: the first scene again is drawn with its own matrices, not the moved camera's
+    assert _same(glpipe.render(scene, backend="gl"), first)
+
+
+def test_replay_follows_changed_lights(gl_context, monkeypatch):
+    scene = _scene("phong")
+    first = glpipe.render(scene, backend="gl")
+    glpipe.render(scene, backend="gl")
+    replays = _replays(monkeypatch)
+    lit = dataclasses.replace(scene, lights=(Light(position=(-3.0, 1.0, 5.0), diffuse=(0.2, 0.4, 1.0)),))
+    got = glpipe.render(lit, backend="gl")
+    assert replays == [] and not _same(got, first) and _same(got, _full(lit))
+
+
+def test_replay_follows_a_changed_size(gl_context, monkeypatch):
+    scene = _scene()
+    glpipe.render(scene, backend="gl")
+    first = glpipe.render(scene, backend="gl")
+    replays = _replays(monkeypatch)
+    got = glpipe.render(scene, 64, 40, backend="gl")
+    assert replays == [] and got.color.shape == (40, 64, 4) and _same(got, _full(scene, width=64, height=40))
+    again = glpipe.render(scene, backend="gl")       # the scene's own size: drawn again in full
+    assert replays == [] and _same(again, first)
+
+
+def test_replay_follows_an_edited_shader_file(gl_context, tmp_path, monkeypatch):
+    d = tmp_path / "sh"
+    shutil.copytree(packaged_shader_dir(), d)
+    scene = _scene("phong")
+    glpipe.render(scene, backend="gl", shaders=d)
+    replays = _replays(monkeypatch)
+    before = glpipe.render(scene, backend="gl", shaders=d)
+    assert replays == [1]
+    light = d / "lighting.glsl"
+    text = light.read_text(encoding="utf-8")
+    old = "    return clamp(emission + u_global_ambient * rho_a + A * rho_a + D * rho_d + S * rho_s, 0.0, 1.0);"
+    light.write_text(text.replace(old, "    return vec3(1.0, 0.0, 0.0);"), encoding="utf-8")
+    st = light.stat()                         # a new stamp even on a coarse-mtime filesystem
+    os.utime(light, ns=(st.st_atime_ns, st.st_mtime_ns + 5_000_000_000))
+    after = glpipe.render(scene, backend="gl", shaders=d)
+    covered = after.color[..., 3] > 0
+    assert replays == [1] and not _same(after, before)
+    assert covered.sum() > 100 and np.all(after.color[covered][:, :3] == (255, 0, 0))
+    light.unlink()                            # a file gone: drawn in full, which says so
+    try:
+        glpipe.render(scene, backend="gl", shaders=d)
+    except glpipe.ShaderError as e:
+        assert "lighting.glsl" in str(e)
+    else:
+        raise AssertionError("a render with an include deleted must fail")
+    assert replays == [1]
+
+
+def test_replay_follows_the_shader_directory_variable(gl_context, tmp_path, monkeypatch):
+    d = tmp_path / "sh"
+    shutil.copytree(packaged_shader_dir(), d)
+    light = d / "lighting.glsl"
+    old = "    return clamp(emission + u_global_ambient * rho_a + A * rho_a + D * rho_d + S * rho_s, 0.0, 1.0);"
+    light.write_text(light.read_text(encoding="utf-8").replace(old, "    return vec3(1.0, 0.0, 0.0);"),
+                     encoding="utf-8")
+    scene = _scene("phong")
+    monkeypatch.delenv("GLPIPE_SHADERS", raising=False)
+    glpipe.render(scene, backend="gl")
+    plain = glpipe.render(scene, backend="gl")
+    replays = _replays(monkeypatch)
+    monkeypatch.setenv("GLPIPE_SHADERS", str(d))
+    red = glpipe.render(scene, backend="gl")
+    assert replays == [] and not _same(red, plain) and _same(red, _full(scene))
+    monkeypatch.delenv("GLPIPE_SHADERS")
+    assert _same(glpipe.render(scene, backend="gl"), plain)
+
+
+def test_no_replay_after_another_draw_on_the_context(gl_context, monkeypatch):
+    # render_views draws through the same programs without becoming the last render: their
+    # matrices are then the last view's, and a replay would draw the scene from there
+    scene = _scene("phong")
+    glpipe.render(scene, backend="gl")
+    first = glpipe.render(scene, backend="gl")
+    replays = _replays(monkeypatch)
+    moved = glpipe.render_views(scene, [Camera(eye=(1.0, 0.5, 4.0))], backend="gl")[0]
+    got = glpipe.render(scene, backend="gl")
+    assert replays == [] and not _same(moved, first) and _same(got, first)
+
+
+def test_replay_sets_the_gl_state_other_code_changed(gl_context, monkeypatch):
+    import moderngl
+    scene = _scene("phong")
+    glpipe.render(scene, backend="gl")
+    first = glpipe.render(scene, backend="gl")
+    replays = _replays(monkeypatch)
+    gl_context.make_current()
+    try:
+        ctx = gl_context.ctx
+        other = ctx.simple_framebuffer((8, 8))
+        other.use()
+        ctx.viewport = (0, 0, 3, 3)
+        ctx.enable_only(moderngl.BLEND | moderngl.CULL_FACE)
+        ctx.blend_func = moderngl.ONE, moderngl.ONE
+        ctx.cull_face = "front"
+        ctx.front_face = "cw"
+        ctx.depth_func = ">"
+        ctx.provoking_vertex = moderngl.LAST_VERTEX_CONVENTION
+        got = glpipe.render(scene, backend="gl")
+        ctx.blend_func = moderngl.DEFAULT_BLENDING
+        other.release()
+    finally:
+        gl_context.release_current()
+    assert replays == [1] and _same(got, first)
+
+
+def _redden(light):
+    old = "    return clamp(emission + u_global_ambient * rho_a + A * rho_a + D * rho_d + S * rho_s, 0.0, 1.0);"
+    text = light.read_text(encoding="utf-8")
+    assert old in text
+    return text.replace(old, "    return vec3(1.0, 0.0, 0.0);")
+
+
+def _all_red(frame) -> bool:
+    covered = frame.color[..., 3] > 0
+    return covered.sum() > 100 and bool(np.all(frame.color[covered][:, :3] == (255, 0, 0)))
+
+
+def test_replay_stats_the_shader_files_where_they_are_not_watched(gl_context, tmp_path, monkeypatch):
+    # a network or FUSE filesystem (no inotify events for changes made elsewhere): a stat per file
+    from glpipe.gl import shaders
+    monkeypatch.setattr(shaders.WATCH, "watch", lambda files: False)
+    d = tmp_path / "sh"
+    shutil.copytree(packaged_shader_dir(), d)
+    scene = _scene("phong")
+    glpipe.render(scene, backend="gl", shaders=d)
+    assert renderer._repeat[0].watched is False
+    replays = _replays(monkeypatch)
+    before = glpipe.render(scene, backend="gl", shaders=d)
+    light = d / "lighting.glsl"
+    light.write_text(_redden(light), encoding="utf-8")
+    st = light.stat()
+    os.utime(light, ns=(st.st_atime_ns, st.st_mtime_ns + 5_000_000_000))
+    after = glpipe.render(scene, backend="gl", shaders=d)
+    assert replays == [1] and _all_red(after) and not _same(after, before)
+
+
+def test_replay_watches_a_shader_file_replaced_at_the_same_path(gl_context, tmp_path, monkeypatch):
+    # an editor that writes a new file and renames it over the old one, with the old time and
+    # size (cp -p): the stamps agree, so the replay goes on, and must watch the new file from then on
+    d = tmp_path / "sh"
+    shutil.copytree(packaged_shader_dir(), d)
+    scene = _scene("phong")
+    glpipe.render(scene, backend="gl", shaders=d)
+    if not renderer._repeat[0].watched:
+        import pytest
+        pytest.skip(f"no inotify for {tmp_path}: the stat path is tested above")
+    replays = _replays(monkeypatch)
+    before = glpipe.render(scene, backend="gl", shaders=d)
+    light = d / "lighting.glsl"
+    st = light.stat()
+    fresh = d / "lighting.glsl.new"
+    fresh.write_bytes(light.read_bytes())
+    os.utime(fresh, ns=(st.st_atime_ns, st.st_mtime_ns))
+    os.replace(fresh, light)
+    same = glpipe.render(scene, backend="gl", shaders=d)
+    assert replays == [1, 1] and _same(same, before)
+    text = _redden(light)
+    with open(light, "r+", encoding="utf-8") as f:        # in place: the new file's inode
+        f.write(text)
+        f.truncate()
+    st = light.stat()
+    os.utime(light, ns=(st.st_atime_ns, st.st_mtime_ns + 5_000_000_000))
+    after = glpipe.render(scene, backend="gl", shaders=d)
+    assert replays == [1, 1] and _all_red(after)

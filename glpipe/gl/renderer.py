@@ -20,7 +20,7 @@ from glpipe.frame import Frame, check_passes, unit_normals
 from glpipe.scene.geometry import vertex_input, vertex_tangents
 from glpipe.scene.prepare import Prepared, prepare, texture_slots
 from glpipe.scene.model import MAX_LIGHTS, Scene, check_samples
-from glpipe.gl.shaders import files_stamp, format_compile_error, load_shader, source_files
+from glpipe.gl.shaders import WATCH, files_stamp, format_compile_error, load_shader, source_files
 from glpipe.gl.context import GLContext, get_context
 from glpipe.gl.programs import (PROGRAMS, QUALIFIER, light_defines, program_defines, texture_defines,
                                 uniform_values)
@@ -435,6 +435,8 @@ class _Repeat:
     generation: int       # gl.generation after the render
     files: list           # the shader files and their stamp (the draw plan's)
     stamp: tuple
+    watched: bool         # the files are under glpipe.gl.shaders.WATCH (inotify): no stat while
+    seen: int             # WATCH.seen is still this (no event since they were last stat'ed)
     prep: weakref.ref
     plan: weakref.ref
     fbo: moderngl.Framebuffer
@@ -495,8 +497,14 @@ def _remember(gl: GLContext, scene: Scene, prep: Prepared, fbo, remember: tuple)
                       k if progs.count(prog) > 1 else None))
     bg = prep.background
     cam = scene.camera
+    with WATCH.lock:
+        # watched first, stat'ed after: an edit before the watch shows in the stamp, one after in an event
+        watched = WATCH.watch(plan.files)
+        WATCH.poll()
+        watched = watched and files_stamp(plan.files) == plan.stamp
+        seen = WATCH.seen
     _repeat[0] = _Repeat(weakref.ref(scene), remember[0], remember[1], weakref.ref(gl), gl.generation,
-                         plan.files, plan.stamp, weakref.ref(prep), weakref.ref(plan), fbo,
+                         plan.files, plan.stamp, watched, seen, weakref.ref(prep), weakref.ref(plan), fbo,
                          (prep.width, prep.height), (0, 0, prep.width, prep.height),
                          (float(bg[0]), float(bg[1]), float(bg[2]), 0.0),
                          tuple(draws), any(d[6] is not None for d in draws),
@@ -516,14 +524,22 @@ def _render_again(again: _Repeat, scene: Scene, t0: float) -> Frame | None:
             return None
     if cwd is not None and os.getcwd() != cwd:
         return None
-    stat = os.stat
-    for f, was in zip(again.files, again.stamp):     # files_stamp, inline
-        try:
-            st = stat(f)
-        except OSError:
-            return None
-        if was is None or st.st_mtime_ns != was[0] or st.st_size != was[1]:
-            return None
+    if again.watched:
+        # one poll of the inotify queue instead of a stat per file (6 for a program: 17 us of a
+        # 0.5 ms frame right after the last one)
+        watch = WATCH
+        with watch.lock:
+            watch.poll()
+            if again.seen != watch.seen:
+                # some watched file changed: watch these anew (one may be a new file at the same
+                # path) and stat them, as without a watch
+                again.watched = watch.watch(again.files)
+                watch.poll()
+                if files_stamp(again.files) != again.stamp:
+                    return None
+                again.seen = watch.seen
+    elif files_stamp(again.files) != again.stamp:
+        return None
     gl = again.gl()
     if gl is None or (again.shared and (again.prep() is None or again.plan() is None)):
         return None

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import re
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -290,3 +291,107 @@ def _mesa_string0(files, texts, line: int, msg: str) -> tuple[Path, list[Path]]:
     if files[0] in cands:
         return files[0], [p for p in cands if p != files[0]]
     return cands[0], cands[1:]
+
+
+# ------------------------------------------------------------------ watching the files
+# Linux filesystem types whose changes made on this machine inotify reports (statfs f_type):
+# ext2/3/4, xfs, btrfs, tmpfs, overlayfs, f2fs, zfs, ramfs. A network or FUSE filesystem (NFS,
+# 9p, virtiofs, a host's edits seen in a VM) may change a file with no event here: its files
+# are stat'ed on every render instead.
+_LOCAL_FS = {0xEF53, 0x58465342, 0x9123683E, 0x01021994, 0x794C7630, 0xF2F52010, 0x2FC12FC1, 0x858458F6}
+# IN_MODIFY | IN_ATTRIB (utime, chmod, the link count of a file replaced by a rename or
+# deleted) | IN_CLOSE_WRITE | IN_DELETE_SELF | IN_MOVE_SELF
+_WATCH_MASK = 0x2 | 0x4 | 0x8 | 0x400 | 0x800
+_IN_IGNORED = 0x8000
+_MAX_WATCHES = 512
+
+
+class FileWatch:
+    """Whether any of a set of files may have changed, from inotify events instead of a stat per
+    file: ``watch(files)`` (under ``lock``) adds the files and says whether all of them are
+    watched (Linux, a local filesystem, inotify available, fewer than _MAX_WATCHES); ``seen``
+    counts the batches of events read so far (``poll()`` reads what arrived), so a caller that
+    noted ``seen`` after checking its files' stamps needs no stat while it is unchanged.
+    Any event at all counts, for any watched file: the caller then stats its own files again."""
+
+    def __init__(self):
+        import threading
+        self.lock = threading.Lock()
+        self.seen = 0
+        self._fd = None           # the inotify descriptor; -1: not available in this process
+        self._poll = None
+        self._wds: set = set()
+        self._fs: dict = {}       # directory -> whether its filesystem is local
+
+    def _start(self) -> bool:
+        if self._fd is None:
+            self._fd = -1
+            if not sys.platform.startswith("linux"):
+                return False
+            try:
+                import ctypes
+                import select
+                libc = ctypes.CDLL(None, use_errno=True)
+                fd = libc.inotify_init1(os.O_NONBLOCK | os.O_CLOEXEC)
+                if fd < 0:
+                    return False
+                self._libc, self._statfs_buf = libc, ctypes.create_string_buffer(256)
+                self._poll = select.poll()
+                self._poll.register(fd, select.POLLIN)
+                self._fd = fd
+            except (OSError, AttributeError):
+                return False
+        return self._fd >= 0
+
+    def _local(self, path: str) -> bool:
+        d = os.path.dirname(path)
+        known = self._fs.get(d)
+        if known is None:
+            ok = self._libc.statfs(os.fsencode(d), self._statfs_buf) == 0
+            f_type = int.from_bytes(self._statfs_buf.raw[:8], sys.byteorder) & 0xFFFFFFFF
+            known = self._fs[d] = ok and f_type in _LOCAL_FS
+        return known
+
+    def watch(self, files) -> bool:
+        """Add a watch on each of ``files`` (strings) as it is now (a file replaced since is
+        watched anew). The caller holds ``lock``."""
+        if not self._start():
+            return False
+        for f in files:
+            if not self._local(f) or len(self._wds) >= _MAX_WATCHES:
+                return False
+            wd = self._libc.inotify_add_watch(self._fd, os.fsencode(f), _WATCH_MASK)
+            if wd < 0:
+                return False
+            self._wds.add(wd)
+        return True
+
+    def poll(self) -> None:
+        """Read the events that arrived (``seen`` + 1 if any). The caller holds ``lock``."""
+        if self._fd is None or self._fd < 0 or not self._poll.poll(0):
+            return
+        self.seen += 1
+        while True:
+            try:
+                data = os.read(self._fd, 65536)
+            except BlockingIOError:
+                return
+            i = 0
+            while i + 16 <= len(data):         # struct inotify_event: wd, mask, cookie, len, name
+                wd, mask, _cookie, n = (int.from_bytes(data[i + k:i + k + 4], sys.byteorder) for k in (0, 4, 8, 12))
+                if mask & _IN_IGNORED:          # the file is gone (its watch with it)
+                    self._wds.discard(wd)
+                i += 16 + n
+
+    def _after_fork(self) -> None:
+        # a child shares the parent's inotify queue: reading it would take the parent's events
+        if self._fd is not None and self._fd >= 0:
+            try:
+                os.close(self._fd)
+            except OSError:
+                pass
+        self.__init__()
+
+
+WATCH = FileWatch()
+os.register_at_fork(after_in_child=WATCH._after_fork)
