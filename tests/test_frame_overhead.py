@@ -174,8 +174,12 @@ def _replays(monkeypatch) -> list:
 
 
 def _full(scene, **kw):
+    """A render with no replay to take (the next render of the same scene keeps this one)."""
     renderer._repeat[0] = None
-    return glpipe.render(scene, backend="gl", **kw)
+    renderer._last_full[0] = None
+    frame = glpipe.render(scene, backend="gl", **kw)
+    assert renderer._repeat[0] is None
+    return frame
 
 
 def _same(a, b) -> bool:
@@ -186,6 +190,9 @@ def test_unchanged_scene_replays_the_last_render_with_the_same_frame(gl_context,
     scene = _scene("phong", (Texture("checker", use="diffuse", scale=(4, 4)),))
     first = _full(scene)
     replays = _replays(monkeypatch)
+    # the first render of a scene is not kept (a loop over cameras would never replay it), the second is
+    assert _same(glpipe.render(scene, backend="gl"), first) and replays == []
+    assert renderer._repeat[0] is not None and renderer._repeat[0].scene() is scene
     plans = []
     real_plan = renderer._draw_plan
     monkeypatch.setattr(renderer, "_draw_plan", lambda *a: plans.append(1) or real_plan(*a))
@@ -265,6 +272,7 @@ def test_replay_follows_an_edited_shader_file(gl_context, tmp_path, monkeypatch)
     shutil.copytree(packaged_shader_dir(), d)
     scene = _scene("phong")
     glpipe.render(scene, backend="gl", shaders=d)
+    glpipe.render(scene, backend="gl", shaders=d)        # the second is kept
     replays = _replays(monkeypatch)
     before = glpipe.render(scene, backend="gl", shaders=d)
     assert replays == [1]
@@ -365,6 +373,7 @@ def test_replay_stats_the_shader_files_where_they_are_not_watched(gl_context, tm
     shutil.copytree(packaged_shader_dir(), d)
     scene = _scene("phong")
     glpipe.render(scene, backend="gl", shaders=d)
+    glpipe.render(scene, backend="gl", shaders=d)
     assert renderer._repeat[0].watched is False
     replays = _replays(monkeypatch)
     before = glpipe.render(scene, backend="gl", shaders=d)
@@ -382,6 +391,7 @@ def test_replay_watches_a_shader_file_replaced_at_the_same_path(gl_context, tmp_
     d = tmp_path / "sh"
     shutil.copytree(packaged_shader_dir(), d)
     scene = _scene("phong")
+    glpipe.render(scene, backend="gl", shaders=d)
     glpipe.render(scene, backend="gl", shaders=d)
     if not renderer._repeat[0].watched:
         import pytest

@@ -407,7 +407,13 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
                          "(glpipe.render does so itself)")
     remember = None
     if plain and samples == 1:
-        remember = (args, _inputs(backend, shaders, context, device))
+        # kept from the second full render of a scene on: a loop over cameras or scenes, each
+        # drawn once, does not pay for keeping what it never replays
+        last = _last_full[0]
+        if last is not None and last[0]() is scene and last[1] == args:
+            remember = (args, _inputs(backend, shaders, context, device))
+        else:
+            _last_full[0] = (weakref.ref(scene), args)
     gl = context if context is not None else get_context(backend, device=device)
     prep = prepare(scene, width, height, depth_only)
     with gl.bound():
@@ -451,7 +457,8 @@ class _Repeat:
 
 
 _repeat: list = [None]
-os.register_at_fork(after_in_child=lambda: _repeat.__setitem__(0, None))
+_last_full: list = [None]       # (weakref to the scene, args) of the last full plain render
+os.register_at_fork(after_in_child=lambda: (_repeat.__setitem__(0, None), _last_full.__setitem__(0, None)))
 
 
 # os.environ's own mapping (bytes -> bytes on POSIX), which os.environ.get reads through three
