@@ -75,9 +75,14 @@ def test_unchanged_scene_is_not_looked_up_again(gl_context, monkeypatch):
         f = glpipe.render(scene, backend="gl")
         assert np.array_equal(f.color, first.color) and np.array_equal(f.depth, first.depth)
     assert calls == []
-    # a camera change is a new prepared scene: looked up once, then reused
+    # a camera change is a new prepared scene of the same objects and light kinds: its matrices
+    # are new, its programs, texture slots and vertex arrays those of the last plan (a _Shape)
     moved = glpipe.render(scene, camera=Camera(eye=(0.5, 0.0, 4.0)), backend="gl")
-    assert calls and not np.array_equal(moved.color, first.color)
+    assert calls == [] and not np.array_equal(moved.color, first.color)
+    gl_context.plan_shapes.clear()
+    renderer._repeat[0] = renderer._last_full[0] = None
+    looked_up = glpipe.render(scene, camera=Camera(eye=(0.5, 0.0, 4.0)), backend="gl")
+    assert calls and _same(looked_up, moved)
 
 
 def test_edited_shader_file_is_used_by_the_next_render_of_the_same_scene(gl_context, tmp_path):
@@ -232,6 +237,12 @@ def test_replay_follows_a_changed_scene(gl_context, monkeypatch):
     replays = _replays(monkeypatch)
     got = glpipe.render(other, backend="gl")
     assert replays == [] and not _same(got, first) and _same(got, _full(other))
+    # another mesh with the same program: its own vertex arrays, not the last plan's
+    glpipe.render(scene, backend="gl")
+    boxed = dataclasses.replace(scene, objects=(dataclasses.replace(scene.objects[0], mesh=primitives.cube()),))
+    got = glpipe.render(boxed, backend="gl")
+    gl_context.plan_shapes.clear()
+    assert replays == [] and not _same(got, first) and _same(got, _full(boxed))
 
 
 def test_replay_follows_a_changed_camera(gl_context, monkeypatch):
@@ -414,3 +425,51 @@ def test_replay_watches_a_shader_file_replaced_at_the_same_path(gl_context, tmp_
     os.utime(light, ns=(st.st_atime_ns, st.st_mtime_ns + 5_000_000_000))
     after = glpipe.render(scene, backend="gl", shaders=d)
     assert replays == [1, 1] and _all_red(after)
+
+
+def _plan_lookups(monkeypatch) -> list:
+    calls = []
+    real = renderer._program_sources
+    monkeypatch.setattr(renderer, "_program_sources", lambda *a, **k: calls.append(1) or real(*a, **k))
+    return calls
+
+
+def test_camera_change_keeps_the_programs_until_the_light_kinds_change(gl_context, monkeypatch):
+    scene = _scene("phong")
+    glpipe.render(scene, backend="gl")
+    calls = _plan_lookups(monkeypatch)
+    moved = glpipe.render(scene, camera=Camera(eye=(0.0, 1.0, 4.0)), backend="gl")
+    assert calls == []
+    # the same lights, moved (new eye-space positions, the same kinds): the same programs
+    lights = (Light(position=(-2.0, 1.0, 4.0)),)
+    glpipe.render(dataclasses.replace(scene, lights=lights), backend="gl")
+    assert calls == []
+    # a spot light is another program (LIGHTS_SPOT): looked up, and its image a full render's
+    spot = dataclasses.replace(scene, lights=(Light(position=(0.0, 0.0, 5.0), spot_direction=(0.0, 0.0, -1.0),
+                                                    spot_cutoff=8.0),))
+    got = glpipe.render(spot, backend="gl")
+    assert calls
+    gl_context.plan_shapes.clear()
+    assert _same(got, _full(spot)) and not _same(got, glpipe.render(scene, backend="gl"))
+    assert not _same(moved, glpipe.render(scene, backend="gl"))
+
+
+def test_camera_change_after_a_shader_edit_compiles_the_edited_file(gl_context, tmp_path, monkeypatch):
+    d = tmp_path / "sh"
+    shutil.copytree(packaged_shader_dir(), d)
+    scene = _scene("phong")
+    glpipe.render(scene, backend="gl", shaders=d)
+    light = d / "lighting.glsl"
+    light.write_text(_redden(light), encoding="utf-8")
+    st = light.stat()
+    os.utime(light, ns=(st.st_atime_ns, st.st_mtime_ns + 5_000_000_000))
+    moved = glpipe.render(scene, camera=Camera(eye=(0.0, 1.0, 4.0)), backend="gl", shaders=d)
+    assert _all_red(moved)
+
+
+def test_shapes_are_dropped_with_their_objects(gl_context):
+    gc.collect()
+    for i in range(10):
+        glpipe.render(_scene(("flat", "gouraud", "phong")[i % 3]), backend="gl")
+    gc.collect()
+    assert len(gl_context.plan_shapes) <= 1

@@ -88,6 +88,7 @@ class GLContext:
         self.framebuffers: dict = {}  # (w, h) -> fbo
         self.readback: dict = {}      # (w, h) -> [(colour, depth) arrays renders read into], see renderer
         self.draw_plans: dict = {}    # id(Prepared) -> what its draws looked up, see renderer
+        self.plan_shapes: dict = {}   # (shaders, objects, light kinds) -> a plan less its draws, see renderer
         self.programs_dropped = 0     # programs released so far: a draw plan's programs are live while it is unchanged
         # bumped by every render that looks anything up and by every release of a cached object:
         # while it is unchanged, nothing glpipe holds on this context was made, dropped or rebound
@@ -288,6 +289,7 @@ class GLContext:
             self.framebuffers.clear()
             self.readback.clear()
             self.draw_plans.clear()
+            self.plan_shapes.clear()
             if self.backend == "osmesa":
                 self.ctx.release()
                 self._unbind()

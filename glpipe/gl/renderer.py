@@ -315,6 +315,32 @@ class _Plan:
     short: list           # (object_id, draw, slots, program, vertex array) per item
 
 
+@dataclasses.dataclass(eq=False)
+class _Shape:
+    """A draw plan without its draws: what serves every Prepared of the same objects and light
+    kinds (another camera), while the objects live (weak references) and the files are unchanged."""
+    objects: list         # weak references to the drawn objects, in scene order
+    files: list
+    stamp: tuple
+    dropped: int          # gl.programs_dropped then
+    items: list           # (object_id, slots, program key, builder, program, vertex array)
+
+
+MAX_SHAPES = 64
+
+
+def _keep_shape(gl: GLContext, key, objects, files, stamp, full) -> None:
+    def forget(ref, key=key, shapes=gl.plan_shapes):
+        hit = shapes.get(key)
+        if hit is not None and any(r is ref for r in hit.objects):
+            shapes.pop(key, None)
+    gl.plan_shapes.pop(key, None)
+    gl.plan_shapes[key] = _Shape([weakref.ref(o, forget) for o in objects], files, stamp, gl.programs_dropped,
+                                 [(o, sl, k, b, p, v) for o, _, sl, k, b, p, v in full])
+    while len(gl.plan_shapes) > MAX_SHAPES:
+        gl.plan_shapes.pop(next(iter(gl.plan_shapes)))
+
+
 def _draw_plan(gl: GLContext, prep: Prepared, shaders, passes: bool) -> list:
     """Per drawn object of ``prep``: (object_id, draw, slots, program, vertex array). Kept per
     Prepared (which a scene keeps per size), so an unchanged scene drawn again does not derive
@@ -343,29 +369,44 @@ def _draw_plan(gl: GLContext, prep: Prepared, shaders, passes: bool) -> list:
         else:
             plan.dropped = gl.programs_dropped
             return items
-    while True:
-        items = []
-        for object_id, draw in enumerate(prep.draws):
-            obj = draw.obj
-            if obj.mesh.n_faces == 0:
-                continue
-            slots = texture_slots(obj)
-            key, build = _program_sources(gl, obj.shading, obj.interpolation, shaders, slots, prep.lights,
-                                          passes, obj.mesh.colors is not None, obj.two_sided)
-            items.append((object_id, draw, slots, key, build))
-        # stamped before the programs are looked up again: an edit after this stamp is seen by
-        # the next render, one before it by load_shader now (then the keys differ: once more)
-        files = source_files([s for it in items for s in it[3]])
-        stamp = files_stamp(files)
-        again = [_program_sources(gl, d.obj.shading, d.obj.interpolation, shaders, sl, prep.lights, passes,
-                                  d.obj.mesh.colors is not None, d.obj.two_sided)[0] for _, d, sl, _, _ in items]
-        if again == [it[3] for it in items]:
-            break
-    full = []
-    for object_id, draw, slots, key, build in items:
-        prog = gl.program(key, build)
-        vao = _vertex_array(gl, prog, draw.obj, slots, passes)
-        full.append((object_id, draw, slots, key, build, prog, vao))
+    # The same objects and light kinds under another camera (render_views, render(camera=...)):
+    # the programs, texture slots and vertex arrays of the last such plan, with this one's draws
+    objects = tuple(d.obj for d in prep.draws)
+    shape_key = (where, tuple(map(id, objects)), tuple(sorted(light_defines(prep.lights).items())))
+    shape = gl.plan_shapes.get(shape_key)
+    full = None
+    if shape is not None and shape.dropped == gl.programs_dropped and files_stamp(shape.files) == shape.stamp \
+            and all(r() is o for r, o in zip(shape.objects, objects)):
+        files, stamp = shape.files, shape.stamp
+        full = []
+        for object_id, slots, key, build, prog, vao in shape.items:
+            gl.programs.move_to_end(key)                 # still the most recently used (LRU)
+            full.append((object_id, prep.draws[object_id], slots, key, build, prog, vao))
+    if full is None:
+        while True:
+            items = []
+            for object_id, draw in enumerate(prep.draws):
+                obj = draw.obj
+                if obj.mesh.n_faces == 0:
+                    continue
+                slots = texture_slots(obj)
+                key, build = _program_sources(gl, obj.shading, obj.interpolation, shaders, slots, prep.lights,
+                                              passes, obj.mesh.colors is not None, obj.two_sided)
+                items.append((object_id, draw, slots, key, build))
+            # stamped before the programs are looked up again: an edit after this stamp is seen by
+            # the next render, one before it by load_shader now (then the keys differ: once more)
+            files = source_files([s for it in items for s in it[3]])
+            stamp = files_stamp(files)
+            again = [_program_sources(gl, d.obj.shading, d.obj.interpolation, shaders, sl, prep.lights, passes,
+                                      d.obj.mesh.colors is not None, d.obj.two_sided)[0] for _, d, sl, _, _ in items]
+            if again == [it[3] for it in items]:
+                break
+        full = []
+        for object_id, draw, slots, key, build in items:
+            prog = gl.program(key, build)
+            vao = _vertex_array(gl, prog, draw.obj, slots, passes)
+            full.append((object_id, draw, slots, key, build, prog, vao))
+        _keep_shape(gl, shape_key, objects, files, stamp, full)
     # a weak reference, dropped with the Prepared: a strong one would keep the scene's
     # meshes alive in the context after the scene is gone
     key = id(prep)
