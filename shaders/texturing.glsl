@@ -17,9 +17,10 @@ uniform sampler2D u_tex_bump;
 
 // Which slots exist, and each one's kind, coordinates and wrap, are compile-time choices
 // (glpipe defines TEX_<USE>, TEX_<USE>_KIND, TEX_<USE>_AFFINE, TEX_<USE>_MIRROR): the driver
-// then runs only the lookups an object uses. A procedural slot's two colours are constants too
-// (TEX_<USE>_COLOR_A/B: vec3 literals; for an image slot the u_tex_color_* uniforms, unused);
-// the other parameters are uniforms.
+// then runs only the lookups an object uses. TEX_<USE>_COLOR_A/B are a procedural slot's two
+// colours: vec3 literals where each component of both is 0 or 1 (the products then fold away),
+// else the u_tex_color_* uniforms (so other colours share one program). The other parameters
+// are uniforms.
 uniform vec2 u_tex_scale[5];       // repetitions along s and t
 uniform vec4 u_tex_p0[5];
 uniform vec4 u_tex_p1[5];

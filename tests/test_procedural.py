@@ -439,3 +439,37 @@ def test_wood_rings_are_concentric_smooth_and_bent_by_the_wobble():
     np.testing.assert_allclose(c, c[0], atol=1e-4)
     bent = _tex("wood", {}, ring)[:, 0]
     assert bent.max() - bent.min() > 0.1
+
+
+def test_zero_one_colours_are_compiled_in_and_draw_what_the_uniforms_draw(gl_context, monkeypatch):
+    # TEX_<USE>_COLOR_A/B: vec3 literals where every component is 0 or 1, else the uniforms;
+    # either form must give the same bits (the driver folds x*1 and x*0, which are exact)
+    import glpipe
+    from glpipe import Camera, Light, Material, Object, Scene, Texture, primitives
+    from glpipe.gl import programs, renderer
+    from glpipe.scene.prepare import texture_slots
+
+    def scene(kind, a, b, use="diffuse"):
+        tex = Texture(kind, use=use, scale=(3, 2), params={"color_a": a, "color_b": b})
+        return Scene(objects=[Object(primitives.sphere(24, 12), Material(), shading="phong", textures=(tex,))],
+                     lights=[Light(position=(3.0, 4.0, 5.0))], camera=Camera(eye=(0.0, 0.0, 3.0)),
+                     width=48, height=40)
+
+    def defines(s):
+        return programs.texture_defines(texture_slots(s.objects[0]))
+    d = defines(scene("checker", [1, 1, 1], [0, 0, 0]))
+    assert d["TEX_DIFFUSE_COLOR_A"] == "vec3(1.0, 1.0, 1.0)" and d["TEX_DIFFUSE_COLOR_B"] == "vec3(0.0, 0.0, 0.0)"
+    d = defines(scene("checker", [1, 0.5, 1], [0, 0, 0]))
+    assert d["TEX_DIFFUSE_COLOR_A"] == "u_tex_color_a[2]" and d["TEX_DIFFUSE_COLOR_B"] == "u_tex_color_b[2]"
+    real = programs._binary
+    for kind, use in (("checker", "diffuse"), ("radial", "ambient"), ("bricks", "specular"), ("wood", "color"),
+                      ("checker", "bump")):
+        s = scene(kind, [1, 0, 1], [0, 1, 0], use)
+        assert defines(s)[f"TEX_{use.upper()}_COLOR_A"] == "vec3(1.0, 0.0, 1.0)"
+        baked = glpipe.render(s, backend="gl")
+        monkeypatch.setattr(programs, "_binary", lambda c: False)
+        renderer._repeat[0] = None
+        uniform = glpipe.render(s, backend="gl")
+        monkeypatch.setattr(programs, "_binary", real)
+        assert (baked.color[..., 3] > 0).sum() > 100
+        assert np.array_equal(baked.color, uniform.color) and np.array_equal(baked.depth, uniform.depth), (kind, use)

@@ -28,12 +28,20 @@ def glsl_vec3(v) -> str:
     return "vec3(" + ", ".join(glsl_float(c) for c in v) + ")"
 
 
+def _binary(color) -> bool:
+    return all(c == 0.0 or c == 1.0 for c in np.asarray(color, np.float32))
+
+
 def texture_defines(slots) -> dict:
-    """The preprocessor defines that compile an object's texture slots into the shaders. A
-    procedural texture's two colours are constants of the program (TEX_<USE>_COLOR_A/B): the
-    scene fixes them, and the driver then folds the products with white and black (the checker
-    read them from uniforms at 7-9 % of a Phong + checker frame, benchmarks/run.py); an image
-    slot names the uniforms there, which it does not read."""
+    """The preprocessor defines that compile an object's texture slots into the shaders.
+
+    A procedural texture's two colours are constants of the program (TEX_<USE>_COLOR_A/B,
+    vec3 literals) where every component of both is 0 or 1 (the checker's white and black, the
+    primaries): the driver then folds the products with them away (read from uniforms they
+    cost 7-9 % of a Phong + checker frame, benchmarks/run.py). Other colours stay uniforms
+    (the macros name them), so scenes that differ only in colour share one program: a new
+    program compiles in 0.2-0.7 s here against a frame's milliseconds, and at most 8 x 8 pairs
+    of 0/1 colours exist per slot."""
     defines = {}
     if slots:
         defines["TEXTURED"] = "1"
@@ -43,7 +51,7 @@ def texture_defines(slots) -> dict:
             defines[f"TEX_{use}_KIND"] = str(s.kind)
             defines[f"TEX_{use}_AFFINE"] = "1" if s.affine else "0"
             defines[f"TEX_{use}_MIRROR"] = "1" if s.texture.wrap == "mirror" else "0"
-            if s.kind != 0:
+            if s.kind != 0 and _binary(s.color_a) and _binary(s.color_b):
                 defines[f"TEX_{use}_COLOR_A"] = glsl_vec3(s.color_a)
                 defines[f"TEX_{use}_COLOR_B"] = glsl_vec3(s.color_b)
             else:
