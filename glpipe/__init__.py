@@ -44,6 +44,13 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
     that EGL device (``glpipe doctor`` lists them; default $GLPIPE_EGL_DEVICE, else the
     first device that works), GL backends only.
     """
+    gl_render = _gl_render[0]
+    if gl_render is not None and backend == "gl" and camera is None and samples is None and not passes:
+        # the common call, once the GL path is loaded: what the lines below would do, in one call
+        try:
+            return gl_render(scene, width, height, None, shaders, depth_only, None, (), None, device)
+        except MemoryError as e:
+            _out_of_memory(e, scene, width, height, backend)
     if camera is not None:
         if not isinstance(camera, Camera):
             raise SceneError(f"render: camera must be a glpipe.Camera, got {type(camera).__name__}")

@@ -489,6 +489,7 @@ class _Repeat:
     fbo: moderngl.Framebuffer
     size: tuple           # (width, height)
     viewport: tuple       # (0, 0, width, height)
+    pool: list            # gl.readback's pairs of arrays for this size (readback_arrays)
     clear: tuple          # the background, alpha 0
     draws: tuple          # per draw: (program, vertex array, enable_only flags, cull face or None,
     #                        depth func, ((texture, unit), ...), index into plan.short if its
@@ -554,6 +555,7 @@ def _remember(gl: GLContext, scene: Scene, prep: Prepared, fbo, remember: tuple)
     _repeat[0] = _Repeat(weakref.ref(scene), remember[0], remember[1], weakref.ref(gl), gl.generation,
                          plan.files, plan.stamp, watched, seen, weakref.ref(prep), weakref.ref(plan), fbo,
                          (prep.width, prep.height), (0, 0, prep.width, prep.height),
+                         gl.readback.get((prep.width, prep.height), []),
                          (float(bg[0]), float(bg[1]), float(bg[2]), 0.0),
                          tuple(draws), any(d[6] is not None for d in draws),
                          {f.name: None for f in dataclasses.fields(Frame)}
@@ -566,10 +568,8 @@ def _render_again(again: _Repeat, scene: Scene, t0: float) -> Frame | None:
     changed (the caller then renders in full). One function, its checks inline: right after a
     frame every Python call costs several times what it does in a loop of its own."""
     env_names, env_values, cwd = again.inputs
-    get = _ENV.get if _ENV is not None else os.environ.get
-    for name, value in zip(env_names, env_values):
-        if get(name) != value:
-            return None
+    if tuple(map(_ENV.get if _ENV is not None else os.environ.get, env_names)) != env_values:
+        return None
     if cwd is not None and os.getcwd() != cwd:
         return None
     if again.watched:
@@ -635,8 +635,12 @@ def _draw_again(gl: GLContext, again: _Repeat, scene: Scene, t0: float) -> Frame
             tex.use(location=unit)
         vao.render(moderngl.TRIANGLES)
     t2 = time.perf_counter()
-    width, height = again.size
-    color, depth = readback_arrays(gl, width, height)
+    for pair in again.pool:          # readback_arrays, inline: the first pair nothing holds
+        if sys.getrefcount(pair[0]) == _POOL_FREE and sys.getrefcount(pair[1]) == _POOL_FREE:
+            color, depth = pair
+            break
+    else:
+        color, depth = readback_arrays(gl, *again.size)
     # the Frame before the readback, which waits for the driver's threads: after that wait
     # every Python step costs several times more (its caches are cold)
     frame = _new(Frame)
