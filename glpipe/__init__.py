@@ -44,6 +44,13 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
     that EGL device (``glpipe doctor`` lists them; default $GLPIPE_EGL_DEVICE, else the
     first device that works), GL backends only.
     """
+    gl_render = _gl_render[0]
+    if gl_render is not None and backend == "gl" and camera is None and samples is None and not passes:
+        # the common call, once the GL path is loaded: what the lines below would do, in one call
+        try:
+            return gl_render(scene, width, height, None, shaders, depth_only, None, (), None, device)
+        except MemoryError as e:
+            _out_of_memory(e, scene, width, height, backend)
     if camera is not None:
         if not isinstance(camera, Camera):
             raise SceneError(f"render: camera must be a glpipe.Camera, got {type(camera).__name__}")
@@ -122,9 +129,16 @@ def _draw(scene, width, height, backend, shaders, depth_only, passes, samples, d
         from glpipe import reference
         return reference.render(scene, width, height, depth_only=depth_only, passes=passes, samples=samples,
                                 shaders=shaders)
-    from glpipe.gl.renderer import render as gl_render
-    return gl_render(scene, width, height, backend=None if backend == "gl" else backend, shaders=shaders,
-                     depth_only=depth_only, passes=passes, samples=samples, device=device)
+    gl_render = _gl_render[0]
+    if gl_render is None:       # the GL path is imported on the first GL render
+        from glpipe.gl.renderer import render as gl_render
+        _gl_render[0] = gl_render
+    # positional: render(scene, width, height, backend, shaders, depth_only, context, passes, samples, device)
+    return gl_render(scene, width, height, None if backend == "gl" else backend, shaders, depth_only, None,
+                     passes, samples, device)
+
+
+_gl_render: list = [None]
 
 
 def probe(scene: Scene, x: int, y: int, width: int | None = None, height: int | None = None, shaders=None):
