@@ -72,3 +72,64 @@ def resolve(pixel: np.ndarray, zq: np.ndarray, order: np.ndarray, zbuf: np.ndarr
     passed = np.flatnonzero(z < np.take(zbuf, p) if func == "less" else z <= np.take(zbuf, p))
     zbuf[np.take(p, passed)] = np.take(z, passed)
     return np.take(idx, passed)
+
+
+# The single-sample frame buffer keeps its depth as one int64 key per pixel, the buffer's
+# depth above _ORDER_BITS bits of rank: (zq << _ORDER_BITS) | rank. A fragment's key is made
+# the same way from its draw order, so one ``np.minimum.at`` of the fragments' keys into the
+# buffer is the depth test and the resolve of equally near fragments at once, whatever the
+# order of the fragments within the call (the keys of one pixel are all distinct), and a
+# fragment is visible after it when the buffer holds its own key. Which of equally near
+# fragments wins goes by the rank: under "less" rank = order + 1, so the first one drawn
+# wins and one as near as the buffer (whose rank is at most an earlier fragment's, or 0)
+# fails; under "lequal" rank = 2^39 - 2 - order, so the last one wins and one as near as
+# the buffer (rank at least a later order's, or 2^39 - 1) passes. Before a draw whose
+# function differs from the one the keys were made for, every pixel's rank is set to that
+# function's neutral value (``KeyDepthBuffer.use``): the depth stays, the draw order of
+# earlier draws no longer matters, as in the driver's buffer.
+_RANK_MASK = (1 << _ORDER_BITS) - 1
+MAX_ORDER = (1 << _ORDER_BITS) - 3          # orders 0..MAX_ORDER keep ranks off the neutral ones
+_NEUTRAL_RANK = {"less": 0, "lequal": _RANK_MASK}
+
+
+def key_ranks(order: np.ndarray, func: str) -> np.ndarray:
+    """(n,) draw orders (<= MAX_ORDER) -> (n,) int64 ranks of ``func``'s keys."""
+    order = np.asarray(order, np.int64)
+    return order + 1 if func == "less" else (_RANK_MASK - 1) - order
+
+
+def fragment_keys(zq: np.ndarray, rank: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """(n,) quantised depth and rank -> (n,) int64 keys (in ``out`` if given; zq may be it)."""
+    key = np.left_shift(zq, _ORDER_BITS, out=out)
+    key |= rank
+    return key
+
+
+class KeyDepthBuffer:
+    """The 24-bit depth buffer as keys (H*W,) int64, cleared to 1.0."""
+
+    def __init__(self, n: int):
+        self.func = "less"
+        self.keys = np.full(n, (DEPTH_MAX << _ORDER_BITS) | _NEUTRAL_RANK["less"], np.int64)
+
+    def use(self, func: str) -> None:
+        """Make the keys ``func``'s, before a draw with that depth function."""
+        if func != self.func:
+            self.keys &= ~_RANK_MASK
+            self.keys |= _NEUTRAL_RANK[func]
+            self.func = func
+
+    def depth(self, a: int = 0, b: int | None = None) -> np.ndarray:
+        """The quantised depth of pixels a..b (int64)."""
+        return self.keys[a:b] >> _ORDER_BITS
+
+
+def resolve_keys(pixel: np.ndarray, key: np.ndarray, keys: np.ndarray) -> np.ndarray:
+    """Depth-test fragments (pixel, key) against the buffer ``keys`` (updated in place) ->
+    indices, ascending, of the fragments that hold their pixel after the call.
+
+    A draw's fragments may come in any pieces, in any order: the buffer ends the same.
+    The visible ones of a piece are those that hold their pixel so far (a later piece may
+    take it), so writing their colour after each piece leaves the final holder's colour."""
+    np.minimum.at(keys, pixel, key)
+    return np.flatnonzero(np.take(keys, pixel) == key)

@@ -71,8 +71,8 @@ def evaluate(planes: Planes, tri: np.ndarray, x: np.ndarray, y: np.ndarray) -> n
     The two fused multiply-adds in float64: the float32 operands' products are exact
     there, so rounding each sum to float32 gives the fused result.
     """
-    fx = x.astype(np.float64)
-    fy = y.astype(np.float64)
+    fx = x.astype(np.float64, copy=False)
+    fy = y.astype(np.float64, copy=False)
     K = planes.origin.shape[1]
     out = np.empty((K, len(tri)), F32)
     with np.errstate(invalid="ignore", over="ignore"):     # the NaN planes of plane_setup
@@ -85,6 +85,24 @@ def evaluate(planes: Planes, tri: np.ndarray, x: np.ndarray, y: np.ndarray) -> n
     return out.T
 
 
+def perspective_planes(window: np.ndarray, values: np.ndarray, pixel_offset: float = 0.5) -> Planes:
+    """The planes of a perspective-correct interpolation of ``values`` (T, 3, K): a/w for
+    each channel and 1/w itself (K + 1 channels), for ``evaluate_perspective``."""
+    K = values.shape[2]
+    oow = window[:, :, 3].T                                   # (3, T)
+    stacked = np.empty((K + 1, 3, len(window)), F32)
+    stacked[:K] = values.transpose(2, 1, 0) * oow
+    stacked[K] = oow
+    return plane_setup(window, stacked.transpose(2, 1, 0), pixel_offset)
+
+
+def evaluate_perspective(planes: Planes, tri: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``perspective_planes`` at fragments -> (n, K) float32: (a/w) / (1/w)."""
+    at = evaluate(planes, tri, x, y)
+    K = at.shape[1] - 1
+    return (at[:, :K] * (F32(1.0) / at[:, K:])).astype(F32, copy=False)
+
+
 def interpolate(window: np.ndarray, values: np.ndarray, tri: np.ndarray, x: np.ndarray,
                 y: np.ndarray, perspective: bool = True, pixel_offset: float = 0.5) -> np.ndarray:
     """Per-corner ``values`` (T, 3, K) interpolated at fragments (tri, x, y) -> (n, K).
@@ -95,11 +113,5 @@ def interpolate(window: np.ndarray, values: np.ndarray, tri: np.ndarray, x: np.n
     """
     if not perspective:
         return evaluate(plane_setup(window, values, pixel_offset), tri, x, y)
-    K = values.shape[2]
-    oow = window[:, :, 3].T                                   # (3, T)
     # a/w for each channel and 1/w itself, set up and evaluated together
-    stacked = np.empty((K + 1, 3, len(window)), F32)
-    stacked[:K] = values.transpose(2, 1, 0) * oow
-    stacked[K] = oow
-    at = evaluate(plane_setup(window, stacked.transpose(2, 1, 0), pixel_offset), tri, x, y)
-    return (at[:, :K] * (F32(1.0) / at[:, K:])).astype(F32, copy=False)
+    return evaluate_perspective(perspective_planes(window, values, pixel_offset), tri, x, y)

@@ -36,7 +36,7 @@ def resolve(fb):
     depth_img = np.empty(h * w, F32)
 
     def block(a, b):        # cache-sized blocks over the threads: its float64 temporary stays small
-        depth_img[a:b] = to_window_depth(fb.zbuf[a:b])
+        depth_img[a:b] = to_window_depth(fb.depth.depth(a, b))
 
     parallel.run_blocks(block, parallel.fragment_blocks(h * w, 4 * parallel.BLOCK_FRAGMENTS))
     return color, depth_img.reshape(h, w)[::-1]

@@ -236,16 +236,49 @@ def coverage(tris: TriangleSetup) -> Fragments:
     return _fragments(*spans)
 
 
+@dataclass(frozen=True)
+class Spans:
+    """Scanline spans of set-up triangles: span r covers pixels first_x[r] .. first_x[r] +
+    run[r] - 1 of row py[r] (window coordinates, row 0 = bottom) for triangle row_tri[r];
+    every run > 0. All (n,) int64."""
+
+    row_tri: np.ndarray
+    py: np.ndarray
+    first_x: np.ndarray
+    run: np.ndarray
+
+    def __len__(self):
+        return len(self.row_tri)
+
+    def fragments(self) -> int:
+        return int(self.run.sum())
+
+    def take(self, rows) -> "Spans":
+        return Spans(*(np.take(v, rows) for v in (self.row_tri, self.py, self.first_x, self.run)))
+
+
+def _nonempty(row_tri, py, hi, neg_lo) -> Spans:
+    run = hi + neg_lo + 1
+    keep = np.flatnonzero(run > 0)
+    return Spans(np.take(row_tri, keep), np.take(py, keep), -np.take(neg_lo, keep), np.take(run, keep))
+
+
 def coverage_chunks(tris: TriangleSetup, max_fragments: int):
     """``coverage`` in pieces of at most ``max_fragments`` fragments (or one scanline of
     one triangle, if that is longer): yields (lo, hi, fragments) where every fragment's
-    triangle is in lo..hi-1 and ``fragments.tri`` counts from lo.
+    triangle is in lo..hi-1 and ``fragments.tri`` counts from lo (``span_chunks``' pieces)."""
+    for lo, hi, spans in span_chunks(tris, max_fragments):
+        yield lo, hi, _fragments(spans.row_tri, spans.py, spans.first_x + spans.run - 1, -spans.first_x)
+
+
+def span_chunks(tris: TriangleSetup, max_fragments: int):
+    """The spans of ``coverage`` in pieces of at most ``max_fragments`` fragments (or one
+    scanline of one triangle, if that is longer): yields (lo, hi, spans) where every span's
+    triangle is in lo..hi-1 and ``spans.row_tri`` counts from lo.
 
     Pieces come in set-up order (a piece's triangles all precede the next piece's, a
-    triangle split between pieces by whole rows), so depth-testing piece after piece
-    keeps the draw order a single resolve would give. Memory: spans are made for at most
-    ``max_fragments`` rows at once (a triangle's rows, if it has more), fragments for at
-    most ``max_fragments``.
+    triangle split between pieces by whole rows). Memory: spans are made for at most
+    ``max_fragments`` rows at once (a triangle's rows, if it has more).
     """
     max_fragments = max(int(max_fragments), 1)
     n_tri = len(tris)
@@ -257,23 +290,20 @@ def coverage_chunks(tris: TriangleSetup, max_fragments: int):
     while lo < n_tri:
         before = ends[lo - 1] if lo else 0
         hi = max(int(np.searchsorted(ends, before + max_fragments, side="right")), lo + 1)
-        row_tri, py, hi_x, neg_lo = _spans(_take(tris, lo, hi))
-        run = np.maximum(hi_x + neg_lo + 1, 0)
-        if int(run.sum()) <= max_fragments:
-            yield lo, hi, _fragments(row_tri, py, hi_x, neg_lo)
+        spans = _nonempty(*_spans(_take(tris, lo, hi)))
+        if spans.fragments() <= max_fragments:
+            yield lo, hi, spans
         else:
             # rows in triangle order (each triangle's rows consecutive), cut at whole rows
-            by_tri = np.argsort(row_tri, kind="stable")
-            row_tri, py, hi_x, neg_lo, run = (np.take(v, by_tri) for v in (row_tri, py, hi_x, neg_lo, run))
-            cum = np.cumsum(run)
+            spans = spans.take(np.argsort(spans.row_tri, kind="stable"))
+            cum = np.cumsum(spans.run)
             a = 0
-            while a < len(run):
+            while a < len(spans):
                 done = cum[a - 1] if a else 0
                 b = max(int(np.searchsorted(cum, done + max_fragments, side="right")), a + 1)
-                part = slice(a, b)
-                t0, t1 = int(row_tri[a]), int(row_tri[b - 1]) + 1
-                f = _fragments(row_tri[part] - t0, py[part], hi_x[part], neg_lo[part])
-                yield lo + t0, lo + t1, f
+                part = spans.take(np.arange(a, b))
+                t0, t1 = int(part.row_tri[0]), int(part.row_tri[-1]) + 1
+                yield lo + t0, lo + t1, Spans(part.row_tri - t0, part.py, part.first_x, part.run)
                 a = b
         lo = hi
 

@@ -24,15 +24,23 @@ F32 = np.float32
 RENDERER = "glpipe reference (NumPy)"
 
 
-# Bytes per pixel the reference holds at once: packed RGBA8 colour, int64 depth, the
-# depth resolve's int64 keys, the float32 depth image and the colour image read back.
-BYTES_PER_PIXEL = 4 + 8 + 8 + 4 + 4
+# Bytes per pixel the reference holds at once: packed RGBA8 colour, the int64 depth keys
+# (depth.KeyDepthBuffer), the float32 depth image and the colour image read back.
+BYTES_PER_PIXEL = 4 + 8 + 4 + 4
+# Bytes per sample of a multisample render (msaa): colour, int64 depth, the resolve's
+# int64 keys, the depth and colour images read back.
+BYTES_PER_SAMPLE = 4 + 8 + 8 + 4 + 4
 # Fragments rasterized, depth-tested and shaded at a time (and scanlines spanned at a
 # time): every per-fragment array of a draw is cut to this many, so a face chunk whose
 # triangles cover billions of pixels costs what this many do (BYTES_PER_FRAGMENT each).
 FRAGMENTS_PER_CHUNK = 1 << 21
 # Visible fragments shaded at a time: bounds the shading temporaries (tens of floats each).
 FRAGMENTS_PER_BATCH = 1 << 20
+# A piece's fragments are depth-tested and shaded in row bands (``row_bands``), up to this
+# many per thread (more bands than threads even out the work of busy and idle cores), each
+# of at least this many fragments (a band costs a few dozen NumPy calls).
+BANDS_PER_THREAD = 4
+BAND_MIN_FRAGMENTS = 1 << 15
 
 
 # Bytes per fragment of a chunk at its peak (coverage's spans and pixels, the depth
@@ -159,7 +167,7 @@ def memory_needed(width: int, height: int) -> int:
 
 class FrameBuffer:
     """The colour buffer, RGBA8 packed in one uint32 per pixel (alpha 0 until a fragment
-    is written), and the 24-bit depth buffer (H*W,) int64; row 0 = bottom."""
+    is written), and the 24-bit depth buffer as keys (``depth.KeyDepthBuffer``); row 0 = bottom."""
 
     def __init__(self, prep: Prepared):
         n = prep.width * prep.height
@@ -172,8 +180,12 @@ class FrameBuffer:
         self.width, self.height = prep.width, prep.height
         background = output.pack_rgba(np.asarray(prep.background, F32)[None], alpha=0)
         self.rgba = np.full(n, background[0], np.uint32)
-        self.zbuf = np.full(n, depth.DEPTH_MAX, np.int64)   # cleared to 1.0
-        self.depth_keys = np.full(n, depth.KEY_NONE, np.int64)   # depth.resolve's scratch
+        self.depth = depth.KeyDepthBuffer(n)
+
+    @property
+    def zbuf(self) -> np.ndarray:
+        """(H*W,) int64 the quantised depth per pixel (a new array)."""
+        return self.depth.depth()
 
 
 # Faces per chunk: an object is clipped, rasterized, depth-tested and shaded this many
@@ -191,6 +203,8 @@ def draw_object(fb: FrameBuffer, draw: DrawCall, prep: Prepared, order_base: int
     stages, or None for the hand-written model of the stock shaders (``transform``, ``shade``)."""
     mesh = draw.obj.mesh
     t = time.perf_counter()
+    if isinstance(fb, FrameBuffer):
+        fb.depth.use(draw.obj.depth_func)
     slots = texture_slots(draw.obj)
     vin = vertex_input(mesh)
     if program is None:
@@ -262,42 +276,128 @@ def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base
     win = tris.window
     order_tri = order_base + a + source
     vals = None
-    # Pieces in set-up order, each piece's triangles before the next's: depth-testing them
-    # one after another resolves every pixel as one resolve of the whole draw would.
-    for lo, hi, frags in rasterize.coverage_chunks(tris, FRAGMENTS_PER_CHUNK):
-        t = _lap(timings, "rasterize", t)
-        win_p = win[lo:hi]
-        zq, pixel, order = depth_inputs(win_p, frags, order_tri[lo:hi], fb.width)
-        if program is not None:
+    if program is not None:
+        # Pieces in set-up order, each piece's triangles before the next's: depth-testing
+        # them one after another resolves every pixel as one resolve of the whole draw would.
+        for lo, hi, frags in rasterize.coverage_chunks(tris, FRAGMENTS_PER_CHUNK):
+            t = _lap(timings, "rasterize", t)
+            win_p = win[lo:hi]
+            zq, pixel, order = depth_inputs(win_p, frags, order_tri[lo:hi], fb.width)
             if vals is None:
                 vals = _corner_values(vertex_values, tris.corner_vertex)
             t = _program_fragments(fb, draw, prep, outs, slots, win_p, vals[lo:hi], tris.front[lo:hi],
                                    frags, zq, pixel, order, program, timings, t)
+        return
+    shading = not prep.depth_only
+    if shading:
+        vals = _corner_values(vertex_values, tris.corner_vertex)
+    for lo, hi, spans in rasterize.span_chunks(tris, FRAGMENTS_PER_CHUNK):
+        t = _lap(timings, "rasterize", t)
+        if len(spans) == 0:
             continue
-        visible = depth.resolve(pixel, zq, order, fb.zbuf, draw.obj.depth_func, scratch=fb.depth_keys)
-        del zq, order
+        # the piece's triangles that cover a pixel, renumbered 0..: only they are set up
+        used = np.zeros(hi - lo, bool)
+        used[spans.row_tri] = True
+        ids = np.flatnonzero(used)
+        if len(ids) < hi - lo:
+            renumber = np.cumsum(used) - 1
+            spans = rasterize.Spans(np.take(renumber, spans.row_tri), spans.py, spans.first_x, spans.run)
+        ids += lo
+        win_u = np.take(win, ids, axis=0)
+        piece = _Piece(depth_planes=plane_setup(win_u, win_u[:, :, 2:3]),
+                       rank=depth.key_ranks(np.take(order_tri, ids), draw.obj.depth_func))
+        if shading:
+            vals_u = np.take(vals, ids, axis=0)
+            piece.window, piece.values, piece.front = win_u, vals_u, np.take(tris.front, ids)
+            piece.planes = shade.fragment_planes(outs, win_u, vals_u)
+            if pass_buffers is not None:
+                piece.face = a + np.take(source, ids)
         t = _lap(timings, "depth", t)
-        if not prep.depth_only and len(visible):
-            if vals is None:
-                vals = _corner_values(vertex_values, tris.corner_vertex)
-            vals_p, front_p, face_p = vals[lo:hi], tris.front[lo:hi], a + source[lo:hi]
-            for f in (visible[i:i + FRAGMENTS_PER_BATCH] for i in range(0, len(visible), FRAGMENTS_PER_BATCH)):
+        order, bands = row_bands(spans, fb.height)
+        laps = []
 
-                def shade_part(t0, t1, f):
-                    tri_f = frags.tri[f] - t0 if t0 else frags.tri[f]
-                    w_t, v_t = win_p[t0:t1], vals_p[t0:t1]
-                    colors = shade.fragment_colors(draw, prep, outs, slots, w_t, v_t, front_p[t0:t1],
-                                                   tri_f, frags.x[f], frags.y[f])
-                    fb.rgba[pixel[f]] = output.pack_rgba(colors, alpha=255)
-                    if pass_buffers is not None:
-                        passes_mod.write_fragments(pass_buffers, outs, w_t, v_t, tri_f, pixel[f],
-                                                   frags.x[f], frags.y[f], object_id,
-                                                   np.take(face_p[t0:t1], tri_f))
+        def band(s0, s1):
+            part = spans if order is None else spans.take(order[s0:s1])
+            laps.append(_draw_band(fb, draw, prep, outs, slots, piece, part, pass_buffers, object_id))
 
-                tri_f = frags.tri[f]
-                parallel.run_blocks(lambda a_, b_, t0, t1: shade_part(t0, t1, f[a_:b_]),
-                                    triangle_blocks(tri_f))
-        t = _lap(timings, "shade", t)
+        parallel.run_blocks(band, bands)
+        # stage times summed over the threads (their wall time with one thread)
+        for lap in laps:
+            for stage, secs in lap.items():
+                timings[stage] = timings.get(stage, 0.0) + secs
+        t = time.perf_counter()
+
+
+class _Piece:
+    """What every band of a piece reads: its covering triangles' depth planes and ranks,
+    and (when shading) their corners, values, facing, shading planes and faces."""
+
+    def __init__(self, depth_planes, rank):
+        self.depth_planes, self.rank = depth_planes, rank
+        self.window = self.values = self.front = self.planes = self.face = None
+
+
+def row_bands(spans, height: int) -> tuple[np.ndarray | None, list[tuple[int, int]]]:
+    """The spans grouped in bands of whole image rows, about equal in fragments, as many as
+    the threads can use (one with one thread): (order, ranges), the span indices band after
+    band (None: as they are) and each band's s0..s1 in them. A pixel is in one band, so the
+    bands are depth-tested and shaded apart, in any order, on any thread, to the same image."""
+    n = spans.fragments()
+    k = min(parallel.threads() * BANDS_PER_THREAD, n // BAND_MIN_FRAGMENTS, 255)
+    if k <= 1:
+        return None, [(0, len(spans))]
+    per_row = np.bincount(spans.py, weights=spans.run, minlength=height)
+    cuts = np.searchsorted(np.cumsum(per_row), np.arange(1, k) * (n / k), side="left")
+    band_of = np.searchsorted(cuts, spans.py, side="right").astype(np.uint8)
+    order = np.argsort(band_of, kind="stable")
+    ends = np.cumsum(np.bincount(band_of, minlength=k)).tolist()
+    return order, [(s0, s1) for s0, s1 in zip([0, *ends[:-1]], ends) if s1 > s0]
+
+
+def _draw_band(fb, draw, prep, outs, slots, piece, spans, pass_buffers, object_id) -> dict:
+    """Depth test and shade the fragments of ``spans`` (one band of a piece), in blocks of
+    about parallel.BLOCK_FRAGMENTS fragments (whole spans): each block's arrays stay in the
+    cache. Returns the seconds spent per stage."""
+    laps: dict = {}
+    t = time.perf_counter()
+    width = fb.width
+    cum = np.cumsum(spans.run)
+    n = int(cum[-1])
+    cuts = np.searchsorted(cum, np.arange(parallel.BLOCK_FRAGMENTS, n, parallel.BLOCK_FRAGMENTS),
+                           side="left") + 1
+    rows = [0, *cuts.tolist(), len(spans)]
+    py_f = spans.py.astype(np.float64)
+    for r0, r1 in zip(rows, rows[1:]):
+        if r1 <= r0:
+            continue
+        run = spans.run[r0:r1]
+        f0 = int(cum[r0 - 1]) if r0 else 0
+        m = int(cum[r1 - 1]) - f0
+        # fragment j of the block is pixel first_x + (j - the span's first j) of its row
+        x_off = spans.first_x[r0:r1] - (cum[r0:r1] - run - f0)
+        j = np.arange(m, dtype=np.int64)
+        tri = np.repeat(spans.row_tri[r0:r1], run)
+        pixel = j + np.repeat(spans.py[r0:r1] * width + x_off, run)
+        fx = (j + np.repeat(x_off, run)).astype(np.float64)
+        fy = np.repeat(py_f[r0:r1], run)
+        t = _lap(laps, "rasterize", t)
+        zq = depth.quantize(evaluate(piece.depth_planes, tri, fx, fy)[:, 0])
+        key = depth.fragment_keys(zq, np.take(piece.rank, tri), out=zq)
+        visible = depth.resolve_keys(pixel, key, fb.depth.keys)
+        del zq, key
+        t = _lap(laps, "depth", t)
+        if piece.window is None or len(visible) == 0:
+            continue
+        if len(visible) < m:
+            tri, fx, fy, pixel = (np.take(v, visible) for v in (tri, fx, fy, pixel))
+        colors = shade.fragment_colors(draw, prep, outs, slots, piece.window, piece.values, piece.front,
+                                       tri, fx, fy, planes=piece.planes)
+        fb.rgba[pixel] = output.pack_rgba(colors, alpha=255)
+        if pass_buffers is not None:
+            passes_mod.write_fragments(pass_buffers, outs, piece.window, piece.values, tri, pixel, fx, fy,
+                                       object_id, np.take(piece.face, tri))
+        t = _lap(laps, "shade", t)
+    return laps
 
 
 def _program_fragments(fb, draw, prep, outs, slots, win, vals, front, frags, zq, pixel, order, program,
@@ -306,6 +406,8 @@ def _program_fragments(fb, draw, prep, outs, slots, win, vals, front, frags, zq,
     ``win``, ``vals``, ``front``). A shader that can discard runs before the depth test (a
     discarded fragment writes no depth, so a farther one may win the pixel); one that cannot
     runs on the visible fragments only, as the hand-written path does."""
+    key = depth.fragment_keys(zq, depth.key_ranks(order, draw.obj.depth_func))
+
     def shade_batch(f):
         return program.fragment(draw, prep, outs, slots, win, vals, front, frags.tri[f], frags.x[f],
                                 frags.y[f])
@@ -318,12 +420,11 @@ def _program_fragments(fb, draw, prep, outs, slots, win, vals, front, frags, zq,
             rgba[f], killed = shade_batch(f)
             kept[f] = ~killed
         sel = np.flatnonzero(kept)
-        visible = sel[depth.resolve(pixel[sel], zq[sel], order[sel], fb.zbuf, draw.obj.depth_func,
-                                    scratch=fb.depth_keys)]
+        visible = sel[depth.resolve_keys(pixel[sel], key[sel], fb.depth.keys)]
         if not prep.depth_only and len(visible):
             fb.rgba[pixel[visible]] = output.quantize_color(rgba[visible]).view(np.uint32)[:, 0]
         return _lap(timings, "shade", t)
-    visible = depth.resolve(pixel, zq, order, fb.zbuf, draw.obj.depth_func, scratch=fb.depth_keys)
+    visible = depth.resolve_keys(pixel, key, fb.depth.keys)
     t = _lap(timings, "depth", t)
     if not prep.depth_only and len(visible):
         for f in (visible[i:i + FRAGMENTS_PER_BATCH] for i in range(0, len(visible), FRAGMENTS_PER_BATCH)):
@@ -348,28 +449,6 @@ def depth_inputs(win_p: np.ndarray, frags, order_tri: np.ndarray, width: int):
 
     parallel.run_blocks(block, parallel.fragment_blocks(n, parallel.BLOCK_FRAGMENTS))
     return zq, pixel, order
-
-
-def triangle_blocks(tri: np.ndarray, size: int | None = None) -> list[tuple[int, int, int, int]]:
-    """Blocks (a, b, t0, t1) of about ``size`` fragments, each with the range t0..t1 of the
-    set-up triangles its fragments ``tri[a:b]`` belong to, so a block sets up the planes of
-    its own triangles only. Coverage emits each triangle's fragments together, in a few
-    runs of ascending triangles (one per kind of third edge): blocks are cut there too."""
-    n = len(tri)
-    if n == 0:
-        return []
-    size = size or parallel.BLOCK_FRAGMENTS
-    breaks = np.flatnonzero(tri[1:] < tri[:-1]) + 1
-    runs = len(breaks) <= n // size + 8
-    cuts = sorted({*range(0, n, size), *breaks.tolist()}) if runs else list(range(0, n, size))
-    blocks = []
-    for a, b in zip(cuts, cuts[1:] + [n]):
-        if runs:         # ascending within the block
-            t0, t1 = int(tri[a]), int(tri[b - 1]) + 1
-        else:
-            t0, t1 = int(tri[a:b].min()), int(tri[a:b].max()) + 1
-        blocks.append((a, b, t0, t1))
-    return blocks
 
 
 def _corner_values(vertex_values: np.ndarray, corner_vertex: np.ndarray) -> np.ndarray:
@@ -436,7 +515,6 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
                 from .glsl import program_model
                 program = program_model(draw, prep, texture_slots(draw.obj), shaders)
             order_base += draw_object(fb, draw, prep, order_base, timings, pass_buffers, object_id, program)
-        fb.depth_keys = None            # freed before the read-back's images are made
         t = time.perf_counter()
         color, depth_img = output.resolve(fb)
     except MemoryError:
@@ -455,7 +533,7 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
 def _render_samples(scene, width, height, depth_only, samples, read):
     timings: dict = {}
     prep = prepare(scene, width, height, depth_only)
-    fb = msaa.SampleFrameBuffer(prep, samples, BYTES_PER_PIXEL, available_memory())
+    fb = msaa.SampleFrameBuffer(prep, samples, BYTES_PER_SAMPLE, available_memory())
     order_base = 0
     for draw in prep.draws:
         order_base += draw_object(fb, draw, prep, order_base, timings)

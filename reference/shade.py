@@ -25,7 +25,7 @@ import numpy as np
 from glpipe.scene.prepare import DrawCall, Prepared
 
 from . import lighting, texture
-from .interpolate import interpolate
+from .interpolate import evaluate_perspective, perspective_planes
 from .transform import mat_vec
 
 F32 = np.float32
@@ -112,18 +112,29 @@ def vertex_outputs(draw: DrawCall, prep: Prepared, verts, vin, mesh, slots,
     return VertexOutputs(unique, vin.corner_vertex, columns, np.array(linear), np.array(flat))
 
 
+def fragment_planes(outs: VertexOutputs, window, values, pixel_offset: float = 0.5):
+    """The plane equations ``fragment_colors`` evaluates, for triangles window (T, 3, 4) and
+    values (T, 3, K): set up once, they serve every fragment of those triangles."""
+    smooth = ~outs.flat
+    return perspective_planes(window, values[:, :, smooth], pixel_offset) if smooth.any() else None
+
+
 def fragment_colors(draw: DrawCall, prep: Prepared, outs: VertexOutputs, slots, window, values,
-                    front, tri, x, y, pixel_offset: float = 0.5) -> np.ndarray:
+                    front, tri, x, y, pixel_offset: float = 0.5, planes=None) -> np.ndarray:
     """Colours (n, 3) of visible fragments (tri, x, y) of set-up triangles.
 
     window (T, 3, 4) and values (T, 3, K) are in set-up corner order; front (T,) bool.
-    x, y and pixel_offset: plane coordinates, as ``interpolate.interpolate`` takes them.
+    x, y and pixel_offset: plane coordinates, as ``interpolate.interpolate`` takes them
+    (integers, or the same values as float64). planes: ``fragment_planes`` of these
+    triangles, if the caller has them.
     """
     obj = draw.obj
     v = np.empty((len(tri), values.shape[2]), F32, order="F")
     smooth = ~outs.flat
     if smooth.any():
-        v[:, smooth] = interpolate(window, values[:, :, smooth], tri, x, y, pixel_offset=pixel_offset)
+        if planes is None:
+            planes = fragment_planes(outs, window, values, pixel_offset)
+        v[:, smooth] = evaluate_perspective(planes, tri, x, y)
     if outs.linear.any():
         v[:, outs.linear] /= v[:, outs.columns["w"]]
     if outs.flat.any():

@@ -138,16 +138,16 @@ def test_a_render_in_small_chunks_is_bit_identical(monkeypatch, depth_func, shad
     whole = glpipe.render(scene, backend="reference", passes=passes)
     assert (whole.color[..., 3] > 0).sum() > 3000
     pieces = []
-    real = R.rasterize.coverage_chunks
+    real = R.rasterize.span_chunks
 
     def counting(tris, max_fragments):
         for piece in real(tris, max_fragments):
-            pieces.append(len(piece[2]))
+            pieces.append(piece[2].fragments())
             yield piece
-    monkeypatch.setattr(R.rasterize, "coverage_chunks", counting)
+    monkeypatch.setattr(R.rasterize, "span_chunks", counting)
     monkeypatch.setattr(R, "FRAGMENTS_PER_CHUNK", 61)
-    monkeypatch.setattr(R, "FRAGMENTS_PER_BATCH", 17)
     monkeypatch.setattr(R, "FACES_PER_CHUNK", 7)
+    monkeypatch.setattr(R.parallel, "BLOCK_FRAGMENTS", 13)     # a band's blocks: a few spans each
     small = glpipe.render(scene, backend="reference", passes=passes)
     assert len(pieces) > 500 and max(pieces) <= 96     # a row of one triangle may exceed 61
     assert np.array_equal(small.color, whole.color)
@@ -168,7 +168,7 @@ limit = vm + 200 * 2**20
 resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
 glpipe.render(scene, 48, 48, backend="reference")               # small renders still fit
 try:
-    glpipe.render(scene, 4096, 4096, backend="reference")        # about 0.75 GiB
+    glpipe.render(scene, 4096, 4096, backend="reference")        # about 0.62 GiB
 except glpipe.BackendError as e:
     print("BackendError:", e)
 """
@@ -230,7 +230,7 @@ def test_the_memory_check_reads_the_cgroup_limit(tmp_path, monkeypatch, version)
                                               "(memory.max or memory.limit_in_bytes)")
     from glpipe.scene import primitives
     scene = glpipe.Scene(objects=(glpipe.Object(primitives.sphere()),))
-    with pytest.raises(glpipe.BackendError, match=r"4096x4096 .* needs about 0\.75 GiB, more than the "
+    with pytest.raises(glpipe.BackendError, match=r"4096x4096 .* needs about 0\.62 GiB, more than the "
                                                   r"0\.\d+ GiB of room under the cgroup's memory limit"):
         glpipe.render(scene, 4096, 4096, backend="reference")
     assert glpipe.render(scene, 16, 16, backend="reference").color[..., 3].any()
