@@ -115,7 +115,7 @@ def run_blocks(fn, blocks: list) -> None:
                for _ in range(k - 1)]
     error = None
     try:
-        loop()
+        _in_worker(loop, None, None)      # blocks that ask for blocks run them inline here too
     except BaseException as exc:
         error = exc
     for fut in futures:
@@ -132,3 +132,18 @@ def run_blocks(fn, blocks: list) -> None:
 def fragment_blocks(n: int, size: int) -> list[tuple[int, int]]:
     """0..n in blocks of ``size``."""
     return [(a, min(a + size, n)) for a in range(0, n, size)]
+
+
+def map_blocks(fn, n: int, size: int) -> list:
+    """[fn(a, b) for each block a..b of 0..n of ``size``], in block order, the blocks run
+    over the threads as ``run_blocks`` runs them: for per-element work (a vertex, a triangle)
+    the blocks' results concatenated in this order are the single-threaded arrays."""
+    blocks = fragment_blocks(n, size)
+    results = [None] * len(blocks)
+
+    def one(i, _unused):
+        a, b = blocks[i]
+        results[i] = fn(a, b)
+
+    run_blocks(one, [(i, None) for i in range(len(blocks))])
+    return results

@@ -147,6 +147,15 @@ def float_area(x: np.ndarray, y: np.ndarray) -> np.ndarray:
         return (ex * fy - ey * fx).astype(F32)
 
 
+def _fixed_columns(window, fixed):
+    """(x, y, ok, ok.all()) per vertex, x and y contiguous, from ``vertex_fixed``'s (xy, ok)
+    (or made from ``window``); a 4-tuple is taken as already made (``setup_in_blocks``)."""
+    if fixed is not None and len(fixed) == 4:
+        return fixed
+    xy, ok = vertex_fixed(window) if fixed is None else fixed
+    return np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1]), ok, bool(ok.all())
+
+
 def setup(window: np.ndarray, width: int, height: int, cull: str = "none",
           corner_vertex: np.ndarray | None = None, fixed=None,
           float_cull: np.ndarray | None = None) -> TriangleSetup:
@@ -163,9 +172,8 @@ def setup(window: np.ndarray, width: int, height: int, cull: str = "none",
     if corner_vertex is None:
         window = np.asarray(window, F32).reshape(-1, 4)
         corner_vertex = np.arange(len(window), dtype=np.int64).reshape(-1, 3)
-    xy, ok = vertex_fixed(window) if fixed is None else fixed
+    x_v, y_v, ok, all_ok = _fixed_columns(window if fixed is None else None, fixed)
     # component-major (3, T): every step below is a whole row of T values
-    x_v, y_v = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])
     cv = np.ascontiguousarray(corner_vertex.T)
     x, y = np.take(x_v, cv), np.take(y_v, cv)
     dx01, dy01 = x[0] - x[1], y[0] - y[1]
@@ -174,7 +182,7 @@ def setup(window: np.ndarray, width: int, height: int, cull: str = "none",
     # With y up, a counter-clockwise (front-facing) triangle has negative driver area.
     front = area < 0
     keep = area != 0
-    if not ok.all():
+    if not all_ok:
         keep &= np.take(ok, cv).all(axis=0)
     if cull == "back":
         keep &= front
@@ -211,6 +219,30 @@ def setup(window: np.ndarray, width: int, height: int, cull: str = "none",
                      np.minimum((ys.max(axis=0) - 1 + adj) >> SUBPIXEL_BITS, height - 1)])
     return TriangleSetup(idx, corners.T, cv_setup.T, np.take(window, cv_setup.T, axis=0), front[idx],
                          c.T, (dcdx << SUBPIXEL_BITS).T, (dcdy << SUBPIXEL_BITS).T, bbox.T)
+
+
+def setup_in_blocks(window: np.ndarray, width: int, height: int, cull: str, corner_vertex: np.ndarray,
+                    fixed, float_cull: np.ndarray | None, size: int) -> TriangleSetup:
+    """``setup`` of the triangles ``corner_vertex`` (T, 3) names (rows of the per-vertex
+    ``window``), in blocks of ``size`` triangles over the threads: each triangle is set up
+    on its own, so the blocks' set-ups concatenated in draw order are the whole one."""
+    fixed = _fixed_columns(window if fixed is None else None, fixed)    # once for every block
+    window = np.ascontiguousarray(window)   # rows gathered by every block: copied once, not per block
+
+    def block(a, b):
+        return setup(window, width, height, cull, corner_vertex=corner_vertex[a:b], fixed=fixed,
+                     float_cull=None if float_cull is None else float_cull[a:b])
+
+    parts = parallel.map_blocks(block, len(corner_vertex), max(size, 1))
+    if len(parts) <= 1:
+        return parts[0] if parts else block(0, 0)
+    starts = np.arange(0, len(corner_vertex), max(size, 1))
+    cols = lambda name: np.concatenate([getattr(p, name).T for p in parts], axis=1).T   # noqa: E731
+    return TriangleSetup(np.concatenate([p.source + a for p, a in zip(parts, starts)]),
+                         cols("corners"), cols("corner_vertex"),
+                         np.concatenate([p.window for p in parts], axis=0),
+                         np.concatenate([p.front for p in parts]),
+                         cols("c"), cols("dcdx"), cols("dcdy"), cols("bbox"))
 
 
 # Below this, integers and their sums are exact in float64 and a correctly rounded quotient
@@ -290,7 +322,7 @@ def span_chunks(tris: TriangleSetup, max_fragments: int):
     while lo < n_tri:
         before = ends[lo - 1] if lo else 0
         hi = max(int(np.searchsorted(ends, before + max_fragments, side="right")), lo + 1)
-        spans = _nonempty(*_spans(_take(tris, lo, hi)))
+        spans = _spans_in_blocks(tris, lo, hi)
         if spans.fragments() <= max_fragments:
             yield lo, hi, spans
         else:
@@ -306,6 +338,24 @@ def span_chunks(tris: TriangleSetup, max_fragments: int):
                 yield lo + t0, lo + t1, Spans(part.row_tri - t0, part.py, part.first_x, part.run)
                 a = b
         lo = hi
+
+
+# Triangles per block of ``_spans_in_blocks``.
+SPAN_TRIANGLES_PER_BLOCK = 1 << 13
+
+
+def _spans_in_blocks(tris: TriangleSetup, lo: int, hi: int) -> Spans:
+    """The non-empty spans of triangles lo..hi-1 (row_tri counting from lo), made in blocks
+    of triangles over the threads and concatenated in block order: a triangle's spans are
+    its own, so only the order of the spans (never read for the image) depends on the blocks."""
+    def block(a, b):
+        s = _nonempty(*_spans(_take(tris, lo + a, lo + b)))
+        return Spans(s.row_tri + a, s.py, s.first_x, s.run) if a else s
+
+    parts = parallel.map_blocks(block, hi - lo, SPAN_TRIANGLES_PER_BLOCK)
+    if len(parts) <= 1:
+        return parts[0] if parts else block(0, 0)
+    return Spans(*(np.concatenate([getattr(p, f) for p in parts]) for f in ("row_tri", "py", "first_x", "run")))
 
 
 def _take(tris: TriangleSetup, lo: int, hi: int) -> TriangleSetup:

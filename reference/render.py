@@ -5,6 +5,7 @@ Same signature and output as the GL path (``glpipe.gl.renderer.render``):
 """
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
 from pathlib import Path
@@ -208,9 +209,7 @@ def draw_object(fb: FrameBuffer, draw: DrawCall, prep: Prepared, order_base: int
     slots = texture_slots(draw.obj)
     vin = vertex_input(mesh)
     if program is None:
-        verts = transform.vertex_stage(vin.positions, vin.normals, draw.modelview, draw.projection,
-                                       draw.normal_matrix)
-        outs = shade.vertex_outputs(draw, prep, verts, vin, mesh, slots, passes=pass_buffers is not None)
+        verts, outs = _vertex_stage(draw, prep, vin, mesh, slots, pass_buffers is not None)
     else:
         pos_clip, outs = program.vertex(draw, prep, slots, vin, mesh)
         verts = transform.Vertices(None, None, pos_clip)
@@ -238,6 +237,40 @@ def draw_object(fb: FrameBuffer, draw: DrawCall, prep: Prepared, order_base: int
     return T
 
 
+# Distinct vertices per block of the vertex stage, and set-up triangles per block of the
+# set-up and the spans: blocks of one object's vertices or triangles run over the threads
+# (``parallel.map_blocks``), their results concatenated in order; every value is computed
+# per vertex or per triangle, so the arrays are the single-threaded ones.
+VERTICES_PER_BLOCK = 1 << 13
+TRIANGLES_PER_BLOCK = 1 << 13
+
+
+def _vertex_stage(draw, prep, vin, mesh, slots, passes: bool):
+    """The stock vertex stage (``transform.vertex_stage``, ``shade.vertex_outputs``) of the
+    distinct vertices, in blocks over the threads."""
+    def block(a, b):
+        part = vin if (a, b) == (0, n) else dataclasses.replace(
+            vin, positions=vin.positions[a:b], normals=vin.normals[a:b], texcoords=vin.texcoords[a:b],
+            colors=None if vin.colors is None else vin.colors[a:b])
+        verts = transform.vertex_stage(part.positions, part.normals, draw.modelview, draw.projection,
+                                       draw.normal_matrix)
+        return verts, shade.vertex_outputs(draw, prep, verts, part, mesh, slots, passes=passes)
+
+    n = len(vin.positions)
+    # a bump map's tangents are made from the whole mesh
+    size = n if any(s.texture.use == "bump" for s in slots) else VERTICES_PER_BLOCK
+    parts = parallel.map_blocks(block, n, max(size, 1)) if n else [block(0, 0)]
+    if len(parts) == 1:
+        return parts[0]
+    cat = lambda arrays: np.concatenate(arrays, axis=0)   # noqa: E731
+    verts = transform.Vertices(*(cat([getattr(v, f) for v, _ in parts])
+                                 for f in ("pos_eye", "normal_eye", "pos_clip")))
+    first = parts[0][1]
+    # column-major (V', K), as vertex_outputs makes it
+    unique = np.concatenate([o.unique.T for _, o in parts], axis=1).T
+    return verts, dataclasses.replace(first, unique=unique)
+
+
 def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base, timings, float_cull=None,
                 pass_buffers=None, object_id=-1, program=None):
     """Faces a..b of one object: clip, rasterize, depth test, shade. float_cull: (b - a,)
@@ -252,8 +285,8 @@ def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base
     if not codes.any() or not np.take(codes, cv).any():
         # nothing to clip: corners straight from the distinct vertices
         t = _lap(timings, "clip", t)
-        tris = rasterize.setup(window_vertex, fb.width, fb.height, draw.obj.cull, corner_vertex=cv,
-                               fixed=fixed_vertex, float_cull=float_cull)
+        tris = rasterize.setup_in_blocks(window_vertex, fb.width, fb.height, draw.obj.cull, cv,
+                                         fixed_vertex, float_cull, TRIANGLES_PER_BLOCK)
         source = tris.source
         vertex_values = outs.unique
     else:

@@ -163,3 +163,89 @@ def test_blocks_run_on_pool_threads_and_small_pieces_stay_on_the_caller(monkeypa
     names.clear()
     parallel.run_blocks(block, [(j,) for j in range(parallel.MIN_BLOCKS_FOR_THREADS - 1)])
     assert names and all(n == threading.current_thread().name for n in names), names
+
+
+# ------------------------------------------------- bands, vertex and triangle blocks
+R = importlib.import_module("glpipe.reference.render")
+rasterize = importlib.import_module("glpipe.reference.rasterize")
+
+
+def cut_small(monkeypatch):
+    """Every newly threaded stage cut small: row bands of a few rows, blocks of a few spans
+    in a band, vertex blocks of 5 vertices, set-up and span blocks of 3 triangles."""
+    monkeypatch.setattr(parallel, "BLOCK_FRAGMENTS", 40)
+    monkeypatch.setattr(R, "BAND_MIN_FRAGMENTS", 20)
+    monkeypatch.setattr(R, "BANDS_PER_THREAD", 8)
+    monkeypatch.setattr(R, "VERTICES_PER_BLOCK", 5)
+    monkeypatch.setattr(R, "TRIANGLES_PER_BLOCK", 3)
+    monkeypatch.setattr(rasterize, "SPAN_TRIANGLES_PER_BLOCK", 3)
+
+
+def _ties_scene(depth_funcs=("less", "lequal", "less")):
+    """Stacks of the same tall triangles at one depth, each copy its own colour, drawn by
+    objects of alternating depth functions: which copy holds a pixel goes by draw order only
+    (the first under less, the last under lequal), in every row band the triangles cross;
+    and a fan crossing the near plane (clipped) with back faces culled."""
+    rng = np.random.default_rng(4)
+    objs = []
+    for k, func in enumerate(depth_funcs):
+        # inside the view volume: set up straight from the vertices, in set-up blocks
+        base = np.array([[-0.9 + 0.3 * k, -0.7, -1.5], [0.2 + 0.3 * k, -0.65, -1.5], [-0.2 + 0.3 * k, 0.7, -1.5]],
+                        np.float32)
+        copies = 7
+        pos = np.tile(base, (copies, 1))
+        colors = np.repeat(rng.uniform(0.1, 1.0, (copies, 3)), 3, axis=0).astype(np.float32)
+        idx = np.arange(3 * copies, dtype=np.int32).reshape(-1, 3)
+        nrm = np.tile(np.array([[0, 0, 1]], np.float32), (3 * copies, 1))
+        mesh = Mesh(pos, nrm, idx, idx, closed=False, name=f"stack{k}", colors=colors)
+        objs.append(Object(mesh, MATERIAL_PRESETS["matte"], shading="gouraud", cull="none", depth_func=func))
+    # through the near plane, some faces turned away: clipped, and culled by the float area
+    t = np.linspace(0, 2 * np.pi, 25)[:-1]
+    rim = np.stack([0.8 * np.cos(t), 0.8 * np.sin(t), -0.2 + 1.2 * np.sin(3 * t)], 1)
+    pos = np.vstack([[[0, 0, -1.5]], rim]).astype(np.float32)
+    idx = np.array([[0, i + 1, (i + 1) % 24 + 1] if i % 3 else [0, (i + 1) % 24 + 1, i + 1]
+                    for i in range(24)], np.int32)
+    nrm = np.tile(np.array([[0, 0, 1]], np.float32), (len(pos), 1))
+    objs.append(Object(Mesh(pos, nrm, idx, idx, closed=False, name="fan"), MATERIAL_PRESETS["shiny"],
+                       shading="phong", cull="back"))
+    return Scene(objects=objs, lights=[Light(position=(1, 2, 3))],
+                 camera=Camera(eye=(0, 0, 0.5), target=(0, 0, -1), near=0.6, far=5.0))
+
+
+@pytest.mark.parametrize("scene_of", [_ties_scene, lambda: _ties_scene(("lequal", "lequal", "less"))],
+                         ids=["less-lequal-less", "lequal-lequal-less"])
+def test_bands_and_blocks_give_the_one_block_image(scene_of, monkeypatch):
+    """The frame on one thread in whole stages (one band, one block of each) = the frame
+    with every threaded stage cut in tiny blocks and bands, on 1 and on 3 threads."""
+    scene = scene_of()
+    whole = render_with(monkeypatch, 1, scene, 160, 120)
+    drawn = whole.color[..., 3] > 0
+    assert drawn.sum() > 3000
+    # the stacks' ties are visible: several copies' colours, not one per stack
+    assert len(np.unique(whole.color[drawn].reshape(-1, 4), axis=0)) >= 4
+    with monkeypatch.context() as m:
+        cut_small(m)
+        bands = []
+        real = R.row_bands
+
+        def counting(spans, height):
+            out = real(spans, height)
+            bands.append(len(out[1]))
+            return out
+        m.setattr(R, "row_bands", counting)
+        for threads in (1, 3):
+            assert_same(whole, render_with(m, threads, scene, 160, 120))
+        assert max(bands) >= 8, bands
+
+
+def test_vertex_and_setup_blocks_are_merged_in_draw_order(monkeypatch):
+    """A deliberately wrong merge (the blocks' results in reverse order) is seen: the test
+    above would catch a merge that is not in draw order."""
+    scene = _ties_scene()
+    whole = render_with(monkeypatch, 1, scene, 160, 120)
+    real_map = parallel.map_blocks
+    with monkeypatch.context() as m:
+        cut_small(m)
+        m.setattr(parallel, "map_blocks", lambda fn, n, size: real_map(fn, n, size)[::-1])
+        wrong = render_with(m, 3, scene, 160, 120)
+    assert not np.array_equal(whole.color, wrong.color)
