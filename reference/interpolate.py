@@ -96,11 +96,19 @@ def perspective_planes(window: np.ndarray, values: np.ndarray, pixel_offset: flo
     return plane_setup(window, stacked.transpose(2, 1, 0), pixel_offset)
 
 
-def evaluate_perspective(planes: Planes, tri: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """``perspective_planes`` at fragments -> (n, K) float32: (a/w) / (1/w)."""
-    at = evaluate(planes, tri, x, y)
-    K = at.shape[1] - 1
-    return (at[:, :K] * (F32(1.0) / at[:, K:])).astype(F32, copy=False)
+def evaluate_perspective(planes: Planes, tri: np.ndarray, x: np.ndarray, y: np.ndarray,
+                         out: np.ndarray | None = None) -> np.ndarray:
+    """``perspective_planes`` at fragments -> (n, K) float32: (a/w) / (1/w) (into ``out``,
+    an (n, K) float32 array, if given: column-major, each column is written in place)."""
+    at = evaluate(planes, tri, x, y).T               # (K + 1, n), each channel contiguous
+    K = at.shape[0] - 1
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        recip = F32(1.0) / at[K]
+        if out is None:
+            out = np.empty((len(tri), K), F32, order="F")
+        for k in range(K):
+            np.multiply(at[k], recip, out=out[:, k])
+    return out
 
 
 def interpolate(window: np.ndarray, values: np.ndarray, tri: np.ndarray, x: np.ndarray,

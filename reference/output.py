@@ -5,6 +5,8 @@ The driver converts a float colour to 8 bits as rint(clamp(c, 0, 1) * 255) in fl
 """
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 
 from . import parallel
@@ -14,7 +16,7 @@ F32 = np.float32
 
 
 def quantize_color(c: np.ndarray) -> np.ndarray:
-    """(n, 3) float colours -> (n, 3) uint8."""
+    """(n, 3) (or any shape) float colours -> uint8 of that shape."""
     # fmax/fmin drop a NaN colour (only from vertices exactly on the eye plane, w = 0,
     # which clipping then cuts away) to 0, like the driver's min/max clamp does.
     c = np.fmin(np.fmax(c.astype(F32, copy=False), F32(0)), F32(1))
@@ -23,10 +25,19 @@ def quantize_color(c: np.ndarray) -> np.ndarray:
 
 def pack_rgba(c: np.ndarray, alpha: int) -> np.ndarray:
     """(n, 3) float colours -> (n,) uint32 holding the RGBA8 bytes in memory order."""
-    rgba = np.empty((len(c), 4), np.uint8)
-    rgba[:, :3] = quantize_color(c)
-    rgba[:, 3] = alpha
-    return rgba.view(np.uint32)[:, 0]
+    if sys.byteorder != "little":
+        rgba = np.empty((len(c), 4), np.uint8)
+        rgba[:, :3] = quantize_color(c)
+        rgba[:, 3] = alpha
+        return rgba.view(np.uint32)[:, 0]
+    # channel by channel (a column-major colour is read in memory order), shifted into place
+    packed = np.full(len(c), alpha << 24, np.uint32)
+    for k in range(3):
+        q = quantize_color(c[:, k]).astype(np.uint32)
+        if k:
+            q <<= 8 * k
+        packed |= q
+    return packed
 
 
 def resolve(fb):

@@ -134,7 +134,10 @@ def fragment_colors(draw: DrawCall, prep: Prepared, outs: VertexOutputs, slots, 
     if smooth.any():
         if planes is None:
             planes = fragment_planes(outs, window, values, pixel_offset)
-        v[:, smooth] = evaluate_perspective(planes, tri, x, y)
+        if smooth.all():
+            evaluate_perspective(planes, tri, x, y, out=v)
+        else:
+            v[:, smooth] = evaluate_perspective(planes, tri, x, y)
     if outs.linear.any():
         v[:, outs.linear] /= v[:, outs.columns["w"]]
     if outs.flat.any():
