@@ -60,6 +60,8 @@ T_GL_MIN = 1.15
 T_PYR_GL = 6.0
 T_REF_GOURAUD = 5.0
 T_REF_TEXTURED = 8.0
+T_REF_EVERY = 5.0                 # issue 16 target 2: every row up to 2048²
+T_REF_100K = 2.5                  # and the 100k 512² gouraud row
 T_SCALE = 10.0                    # issue 16 target 3: 10x triangles or pixels costs <= 10x
 T_MEM_BYTES = 1.5e9
 
@@ -884,6 +886,24 @@ def targets(rows, scal):
             x = v / r["gl"]["median"]
             t.append({"target": f"reference / GL <= {lim:g} (sphere-100k 512² {sh}{' = Phong + checker' if sh == 'textured' else ''})",
                       "value": f"{x:.2f} (ref {ms(v)} ms, GL {ms(r['gl']['median'])} ms)", "pass": x <= lim})
+    # issue 16 target 2: the reference within 5x of GL at every row up to 2048², 2.5x at 100k 512² gouraud
+    ref_rows = [(backend_time(r, "reference") / r["gl"]["median"], r) for r in rows
+                if r["size"] <= 2048 and r["shading"] in SHADINGS and backend_time(r, "reference")]
+    if ref_rows:
+        miss = [(x, r) for x, r in ref_rows if x > T_REF_EVERY]
+        worst, wr = max(ref_rows, key=lambda p: p[0])
+        t.append({"target": f"2. reference / GL <= {T_REF_EVERY:g} at every row up to 2048²",
+                  "value": f"{len(ref_rows) - len(miss)}/{len(ref_rows)} rows pass; worst {worst:.2f} "
+                           f"({wr['mesh']} {wr['size']}² {wr['shading']})"
+                           + ("; misses: " + ", ".join(f"{r['mesh']} {r['size']}² {r['shading']} {x:.1f}"
+                                                       for x, r in miss) if miss else ""),
+                  "pass": not miss})
+    r = find(rows, "sphere-100k", 512, "gouraud")
+    v = backend_time(r, "reference")
+    if v:
+        x = v / r["gl"]["median"]
+        t.append({"target": f"2. reference / GL <= {T_REF_100K:g} (sphere-100k 512² gouraud)",
+                  "value": f"{x:.2f} (ref {ms(v)} ms, GL {ms(r['gl']['median'])} ms)", "pass": x <= T_REF_100K})
     if scal:
         n_ok = sum(s["pass"] for s in scal)
         worst = max(scal, key=lambda s: s["per10x"])
@@ -948,6 +968,8 @@ def main():
     ap.add_argument("--ref-timeout", type=float, default=None, help="seconds per reference row (then 'skipped')")
     ap.add_argument("--skip-heavy-ref", action="store_true",
                     help="skip the reference for sphere-1M x 2048² phong/textured rows (reported as skipped)")
+    ap.add_argument("--rows", help="only these rows, comma-separated mesh:size:shading "
+                    "(e.g. sphere-1k:2048:gouraud,sphere-100k:512:textured); they must be in the plan")
     ap.add_argument("--worker", nargs=2, help=argparse.SUPPRESS)
     args = ap.parse_args()
 
@@ -999,6 +1021,10 @@ def main():
     gl.make_current()
     minimal = Minimal(gl.ctx)
     independent = Independent(gl.ctx)
+    wanted_meshes = {r.split(":")[0] for r in (args.rows or "").split(",") if r}
+    if wanted_meshes:              # --rows: only the meshes those rows draw are made
+        sphere_labels = [m for m in sphere_labels if m in wanted_meshes]
+        with_obj = with_obj and any(m.startswith("terrain") for m in wanted_meshes)
     meshes = make_meshes(sphere_labels, with_obj, log)
     image_path = CACHE / f"image-{IMAGE_SIZE}.png"
     if not image_path.exists():
@@ -1022,6 +1048,14 @@ def main():
         if e[0] in meshes and e not in plan:
             plan.append(e)
     plan.sort(key=lambda p: list(meshes).index(p[0]))
+    if args.rows:
+        wanted = [tuple(r.split(":")) for r in args.rows.split(",") if r]
+        wanted = [(m, int(sz), sh) for m, sz, sh in wanted]
+        missing = [w for w in wanted if w not in plan]
+        if missing:
+            sys.exit(f"--rows: {', '.join(':'.join(map(str, w)) for w in missing)} not in this plan "
+                     f"(meshes {', '.join(meshes)}; sizes {sizes}; shadings {shadings}; --quick has fewer)")
+        plan = [p for p in plan if p in wanted]
 
     rows = []
     pyr_jobs = []
