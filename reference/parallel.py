@@ -1,10 +1,12 @@
 """One frame on every core: per-fragment work run in blocks over a private thread pool.
 
 NumPy releases the GIL inside its loops, so threads running the same whole-array code on
-disjoint blocks of the fragments use several cores. Only work whose result per element
-does not depend on the other elements is split (interpolation, shading, texturing: each
-visible fragment writes its own pixel), so the image is bit for bit the single-threaded
-one; the depth resolve, whose ties go by draw order, stays on the calling thread.
+disjoint blocks use several cores. Only work whose result per element does not depend on
+the other elements is split, so the image is bit for bit the single-threaded one: the
+vertex stage by blocks of vertices and the set-up and spans by blocks of triangles
+(``map_blocks``, results concatenated in draw order), and the fragments by row bands of
+the image (``render.row_bands``): a pixel's fragments are all in one band, and the depth
+test of keys (``depth.resolve_keys``) gives the same winner whatever the order of them.
 
 GLPIPE_REFERENCE_THREADS sets the number of threads (default ``os.cpu_count()``; 1 runs
 everything on the calling thread). The pool is this module's own, created on first use,
