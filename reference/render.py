@@ -425,7 +425,7 @@ def _draw_band(fb, draw, prep, outs, slots, piece, spans, pass_buffers, object_i
             tri, fx, fy, pixel = (np.take(v, visible) for v in (tri, fx, fy, pixel))
         colors = shade.fragment_colors(draw, prep, outs, slots, piece.window, piece.values, piece.front,
                                        tri, fx, fy, planes=piece.planes)
-        fb.rgba[pixel] = output.pack_rgba(colors, alpha=255)
+        write_colors(fb, pixel, colors)
         if pass_buffers is not None:
             passes_mod.write_fragments(pass_buffers, outs, piece.window, piece.values, tri, pixel, fx, fy,
                                        object_id, np.take(piece.face, tri))
@@ -455,15 +455,24 @@ def _program_fragments(fb, draw, prep, outs, slots, win, vals, front, frags, zq,
         sel = np.flatnonzero(kept)
         visible = sel[depth.resolve_keys(pixel[sel], key[sel], fb.depth.keys)]
         if not prep.depth_only and len(visible):
-            fb.rgba[pixel[visible]] = output.quantize_color(rgba[visible]).view(np.uint32)[:, 0]
+            write_colors(fb, pixel[visible], rgba[visible])
         return _lap(timings, "shade", t)
     visible = depth.resolve_keys(pixel, key, fb.depth.keys)
     t = _lap(timings, "depth", t)
     if not prep.depth_only and len(visible):
         for f in (visible[i:i + FRAGMENTS_PER_BATCH] for i in range(0, len(visible), FRAGMENTS_PER_BATCH)):
             rgba, _ = shade_batch(f)
-            fb.rgba[pixel[f]] = output.quantize_color(rgba).view(np.uint32)[:, 0]
+            write_colors(fb, pixel[f], rgba)
     return _lap(timings, "shade", t)
+
+
+def write_colors(fb, pixel: np.ndarray, colors: np.ndarray) -> None:
+    """The float colours of fragments into their pixels: (n, 3) RGB with alpha 255 (the
+    hand-written shading), or (n, 4) RGBA as the CPU model's shader wrote it."""
+    if colors.shape[1] == 3:
+        fb.rgba[pixel] = output.pack_rgba(colors, alpha=255)
+    else:
+        fb.rgba[pixel] = output.quantize_color(colors).view(np.uint32)[:, 0]
 
 
 def depth_inputs(win_p: np.ndarray, frags, order_tri: np.ndarray, width: int):

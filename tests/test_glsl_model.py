@@ -10,6 +10,7 @@
 """
 from __future__ import annotations
 
+import importlib
 import shutil
 from pathlib import Path
 
@@ -20,7 +21,9 @@ import glpipe
 from glpipe import Camera, Light, Mesh, Object, Scene, Texture, MATERIAL_PRESETS, primitives
 from glpipe.errors import ShaderError
 from glpipe.gl.shaders import packaged_shader_dir
-from glpipe.reference import output, shade, transform
+from glpipe.reference import shade, transform
+
+R = importlib.import_module("glpipe.reference.render")
 from glpipe.reference.glsl import execute, program_model
 from glpipe.scene.geometry import vertex_input
 from glpipe.scene.prepare import prepare, texture_slots
@@ -63,17 +66,23 @@ def _vertex_outputs_equal(scene, width=96, height=96):
 
 
 def _fragment_colors(scene, shaders, monkeypatch, width=96, height=96):
-    """Every float colour the reference quantises (the background first), in order."""
+    """The float colour last written to each pixel (pixels ascending), and the frame."""
     got = []
-    real = output.quantize_color
+    real = R.write_colors
 
-    def record(c):
-        got.append(np.array(c, np.float32))
-        return real(c)
-    monkeypatch.setattr(output, "quantize_color", record)
+    def record(fb, pixel, colors):
+        got.append((np.array(pixel, np.int64), np.array(colors, np.float32)))
+        return real(fb, pixel, colors)
+    monkeypatch.setattr(R, "write_colors", record)
     frame = glpipe.render(scene, width, height, backend="reference", shaders=shaders)
-    monkeypatch.setattr(output, "quantize_color", real)
-    return got, frame
+    monkeypatch.setattr(R, "write_colors", real)
+    if not got:
+        return np.zeros(0, np.int64), np.zeros((0, 4), np.float32), frame
+    pixel = np.concatenate([p for p, _ in got])
+    colors = np.concatenate([np.pad(c, ((0, 0), (0, 4 - c.shape[1])), constant_values=1) for _, c in got])
+    # a pixel's writes come in draw order (from one thread: its row band's); the last one stays
+    last = len(pixel) - 1 - np.unique(pixel[::-1], return_index=True)[1]
+    return pixel[last], colors[last], frame
 
 
 def assert_model_equals_hand_written(scene, monkeypatch, width=96, height=96):
@@ -81,15 +90,14 @@ def assert_model_equals_hand_written(scene, monkeypatch, width=96, height=96):
     # (reference/glsl/execute.py FLUSH_SUBNORMALS; test_model_flushes_subnormals_as_the_driver)
     monkeypatch.setattr(execute, "FLUSH_SUBNORMALS", False)
     _vertex_outputs_equal(scene, width, height)
-    hand, a = _fragment_colors(scene, None, monkeypatch, width, height)
-    model, b = _fragment_colors(scene, STOCK, monkeypatch, width, height)
-    # the hand-written path shades in blocks (reference/parallel.py), the model in batches:
-    # the same colours in the same order, quantised in differently sized calls
-    assert all(m.shape[1] in (3, 4) for m in model)
-    assert all(m.shape[1] == 3 or (m[:, 3] == 1).all() for m in model)
-    h = np.concatenate([c[:, :3] for c in hand]) if hand else np.zeros((0, 3), np.float32)
-    m = np.concatenate([c[:, :3] for c in model]) if model else np.zeros((0, 3), np.float32)
-    assert _same(h, m), f"{scene.name}: a fragment colour differs"
+    hand_px, hand, a = _fragment_colors(scene, None, monkeypatch, width, height)
+    model_px, model, b = _fragment_colors(scene, STOCK, monkeypatch, width, height)
+    # the hand-written path shades each row band's blocks as they are depth-tested (a pixel
+    # may be written again by a later block), the model whole pieces: the float colour each
+    # pixel keeps is the same, bit for bit
+    assert (model[:, 3] == 1).all()
+    assert np.array_equal(hand_px, model_px)
+    assert _same(hand[:, :3], model[:, :3]), f"{scene.name}: a fragment colour differs"
     assert np.array_equal(a.color, b.color) and np.array_equal(a.depth, b.depth)
     return b
 
