@@ -341,7 +341,7 @@ def span_chunks(tris: TriangleSetup, max_fragments: int):
 
 
 # Triangles per block of ``_spans_in_blocks``.
-SPAN_TRIANGLES_PER_BLOCK = 1 << 13
+SPAN_TRIANGLES_PER_BLOCK = 1 << 15
 
 
 def _spans_in_blocks(tris: TriangleSetup, lo: int, hi: int) -> Spans:

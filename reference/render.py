@@ -241,8 +241,8 @@ def draw_object(fb: FrameBuffer, draw: DrawCall, prep: Prepared, order_base: int
 # set-up and the spans: blocks of one object's vertices or triangles run over the threads
 # (``parallel.map_blocks``), their results concatenated in order; every value is computed
 # per vertex or per triangle, so the arrays are the single-threaded ones.
-VERTICES_PER_BLOCK = 1 << 13
-TRIANGLES_PER_BLOCK = 1 << 13
+VERTICES_PER_BLOCK = 1 << 15
+TRIANGLES_PER_BLOCK = 1 << 15
 
 
 def _vertex_stage(draw, prep, vin, mesh, slots, passes: bool):
