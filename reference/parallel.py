@@ -1,10 +1,12 @@
 """One frame on every core: per-fragment work run in blocks over a private thread pool.
 
 NumPy releases the GIL inside its loops, so threads running the same whole-array code on
-disjoint blocks of the fragments use several cores. Only work whose result per element
-does not depend on the other elements is split (interpolation, shading, texturing: each
-visible fragment writes its own pixel), so the image is bit for bit the single-threaded
-one; the depth resolve, whose ties go by draw order, stays on the calling thread.
+disjoint blocks use several cores. Only work whose result per element does not depend on
+the other elements is split, so the image is bit for bit the single-threaded one: the
+vertex stage by blocks of vertices and the set-up and spans by blocks of triangles
+(``map_blocks``, results concatenated in draw order), and the fragments by row bands of
+the image (``render.row_bands``): a pixel's fragments are all in one band, and the depth
+test of keys (``depth.resolve_keys``) gives the same winner whatever the order of them.
 
 GLPIPE_REFERENCE_THREADS sets the number of threads (default ``os.cpu_count()``; 1 runs
 everything on the calling thread). The pool is this module's own, created on first use,
@@ -115,7 +117,7 @@ def run_blocks(fn, blocks: list) -> None:
                for _ in range(k - 1)]
     error = None
     try:
-        loop()
+        _in_worker(loop, None, None)      # blocks that ask for blocks run them inline here too
     except BaseException as exc:
         error = exc
     for fut in futures:
@@ -132,3 +134,18 @@ def run_blocks(fn, blocks: list) -> None:
 def fragment_blocks(n: int, size: int) -> list[tuple[int, int]]:
     """0..n in blocks of ``size``."""
     return [(a, min(a + size, n)) for a in range(0, n, size)]
+
+
+def map_blocks(fn, n: int, size: int) -> list:
+    """[fn(a, b) for each block a..b of 0..n of ``size``], in block order, the blocks run
+    over the threads as ``run_blocks`` runs them: for per-element work (a vertex, a triangle)
+    the blocks' results concatenated in this order are the single-threaded arrays."""
+    blocks = fragment_blocks(n, size)
+    results = [None] * len(blocks)
+
+    def one(i, _unused):
+        a, b = blocks[i]
+        results[i] = fn(a, b)
+
+    run_blocks(one, [(i, None) for i in range(len(blocks))])
+    return results
