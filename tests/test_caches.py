@@ -82,3 +82,24 @@ def test_the_program_cache_is_bounded_and_evicted_programs_render_the_same(gl_co
     again = [glpipe.render(s, 24, 24, backend="gl").color for s in scenes]
     assert all(np.array_equal(a, b) for a, b in zip(first, again))
     assert len(gl_context.uniforms_from) <= 3
+
+
+def test_evicting_programs_hands_the_freed_heap_back(gl_context, monkeypatch):
+    """A compile frees the driver's working memory onto the malloc heap, which glibc keeps:
+    each eviction hands it back (benchmarks/scenes_rss.py measured the resident set flat with
+    it, 10-15 MB higher after a thousand scenes without), and a cache hit does not pay for it."""
+    import platform
+    from glpipe.gl import context
+    if platform.libc_ver()[0] == "glibc":
+        assert context._malloc_trim is not None
+    context.return_freed_heap()                 # the real call, once
+    monkeypatch.setattr(context, "MAX_PROGRAMS", 3)
+    calls = []
+    monkeypatch.setattr(context, "return_freed_heap", lambda: calls.append(len(gl_context.programs)))
+    scenes = [_scene(i) for i in range(12)]     # 12 programs
+    for s in scenes:
+        glpipe.render(s, 16, 16, backend="gl")
+    assert len(calls) >= 9 and all(n == 3 for n in calls)   # after the evictions, not before
+    n = len(calls)
+    glpipe.render(scenes[-1], 16, 16, backend="gl")          # cached: nothing evicted
+    assert len(calls) == n

@@ -37,6 +37,30 @@ APT_HINT = f"sudo apt-get install -y {APT_PACKAGES}"
 # or scenes with ever new light/texture combinations would otherwise add programs forever.
 MAX_PROGRAMS = 64
 
+
+def _find_malloc_trim():
+    try:
+        fn = ctypes.CDLL(None).malloc_trim      # glibc; musl and macOS have none
+    except (OSError, AttributeError):
+        return None
+    fn.argtypes = [ctypes.c_size_t]
+    fn.restype = ctypes.c_int
+    return fn
+
+
+_malloc_trim = _find_malloc_trim()
+
+
+def return_freed_heap() -> None:
+    """Hand the malloc heap's free pages back to the system (glibc's ``malloc_trim``; nothing
+    where the C library has none). Called when programs are evicted: compiling a program
+    allocates and frees several MB of the driver's (LLVM's) working memory, and glibc keeps
+    those pages, so ever new programs grew the resident set by 10-15 MB over a thousand
+    scenes before it levelled off, with no more memory in use (benchmarks/scenes_rss.py).
+    About 0.7 ms, against ~100 ms for the compile that made the eviction."""
+    if _malloc_trim is not None:
+        _malloc_trim(0)
+
 _contexts: dict[str, "GLContext"] = {}
 _chosen = [None]            # the backend the fallback chain took in this process
 _create_lock = [threading.RLock()]   # moderngl.init_context sets a process-wide default
@@ -204,8 +228,12 @@ class GLContext:
             self.programs.move_to_end(key)
         else:
             prog = self.programs[key] = build()
+        dropped = False
         while len(self.programs) > max(MAX_PROGRAMS, 1):
             self._drop_program(self.programs.popitem(last=False)[1])
+            dropped = True
+        if dropped:
+            return_freed_heap()
         return prog
 
     def _drop_program(self, prog) -> None:
