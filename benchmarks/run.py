@@ -1,8 +1,9 @@
 """glpipe benchmark: the GL path against a hand-written moderngl floor, pyrender and the
 NumPy reference, over mesh size x image size x shading.
 
-    .venv/bin/python benchmarks/run.py            # full table (about 10 minutes on 2 cores)
-    .venv/bin/python benchmarks/run.py --quick    # 1k/10k/100k x 256²/512² x gouraud/phong (< 1 min)
+    .venv/bin/python benchmarks/run.py            # full table (about 10-15 minutes on 2 cores)
+    .venv/bin/python benchmarks/run.py --quick    # 1k/10k/100k x 256²/512² x gouraud/phong (~2 min)
+    .venv/bin/python benchmarks/run.py --rows 1k-256-gouraud,'1M-4096-*'   # some rows only
 
 Prints one table (headed by CPU, cores, GL renderer and date), the targets with PASS/MISS,
 and the scaling figures; writes results.md, results.json and scaling.png to benchmarks/out/
@@ -17,9 +18,12 @@ Per row:
            load from other processes hits both alike; its image is checked equal to glpipe's.
   pyrender OffscreenRenderer.render (colour + depth) of a trimesh mesh of the same triangles,
            in a separate process (PYOPENGL_PLATFORM=egl)
-  ref      the reference renderer: a fresh subprocess per row renders once (warm-up; its
-           ru_maxrss afterwards is the peak-memory column), then a few timed runs; the stage
-           split is the median frame.timings
+  ref      the reference renderer: a fresh subprocess per row renders once (warm-up), then a
+           few timed runs; the stage split is the median frame.timings; its ru_maxrss at the
+           end is the ref peak-memory column
+  GL RSS   a fresh subprocess per row: the row's GL renders (4), then ru_maxrss
+  and below the table, GL RSS over 1,000 distinct scenes through one context
+  (benchmarks/scenes_rss.py, in a fresh process)
 """
 from __future__ import annotations
 
@@ -52,6 +56,7 @@ SPHERES = {
     "sphere-1M": (1000, 501),     # 1,000,000
 }
 TERRAIN_CELLS = 500               # bumpy-terrain OBJ: 2 * 500^2 = 500,000 triangles
+TERRAIN_LABEL = f"terrain-obj-{2 * TERRAIN_CELLS ** 2 // 1000}k"   # as make_meshes names it
 SHADINGS = ("gouraud", "phong", "textured")   # textured = Phong + procedural checker diffuse
 IMAGE_SIZE = 1024                 # the image texture's texels per side
 
@@ -62,6 +67,8 @@ T_REF_GOURAUD = 5.0
 T_REF_TEXTURED = 8.0
 T_SCALE = 10.0                    # issue 16 target 3: 10x triangles or pixels costs <= 10x
 T_MEM_BYTES = 1.5e9
+T_REF_MEM_BYTES = 2e9             # issue 16 target 6: the reference's peak at any row up to 4096²
+MEM_SIZE = 4096                   # the rows at this size are there for target 6's reference memory
 
 
 # ----------------------------------------------------------------------------- scenes
@@ -90,6 +97,25 @@ def build_scene(mesh, kind: str, shading: str, texture: str | None, image_path: 
                   specular=(1.0, 1.0, 1.0))
     return Scene(objects=(obj,), lights=(light,), camera=cam, background=(0.05, 0.05, 0.08),
                  global_ambient=(0.05, 0.05, 0.05), name=f"bench-{kind}-{shading}")
+
+
+def row_label(mesh: str, size: int, shading: str) -> str:
+    """The row's name for --rows: sphere-1k 256² gouraud -> 1k-256-gouraud,
+    terrain-obj-500k 512² phong -> terrain-obj-500k-512-phong."""
+    return f"{mesh.removeprefix('sphere-')}-{size}-{shading}"
+
+
+def select_rows(plan, patterns: str, quick: bool = False):
+    """The plan's rows whose label matches one of the comma-separated names or shell
+    patterns (fnmatch: 1M-4096-*, *-256-gouraud); an unmatched name is an error listing them all."""
+    import fnmatch
+    wanted = [p.strip() for p in patterns.split(",") if p.strip()]
+    labels = [row_label(*p) for p in plan]
+    missing = [w for w in wanted if not fnmatch.filter(labels, w)]
+    if missing or not wanted:
+        raise SystemExit(f"benchmarks/run.py --rows: no row named {', '.join(missing) or repr(patterns)}; "
+                         f"the rows{' of --quick' if quick else ''} are: {', '.join(labels)}")
+    return [p for p, lab in zip(plan, labels) if any(fnmatch.fnmatchcase(lab, w) for w in wanted)]
 
 
 def texture_of(shading: str) -> tuple[str, str | None]:
@@ -569,9 +595,31 @@ def worker_reference(job: dict) -> dict:
         stages.append(f.timings)
         del f
     i = int(np.argsort(times)[len(times) // 2])
+    # the peak over every render of the row (the first one, with the mesh's cached vertex
+    # data built, is usually the highest: peak_rss_first)
     return {"median": statistics.median(times), "min": min(times), "max": max(times), "n": reps,
             "warm": warm, "stages": {k: stages[i].get(k, 0.0) for k in REF_STAGES},
-            "peak_rss": peak, "base_rss": base, "vm_hwm": hwm}
+            "peak_rss": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024, "peak_rss_first": peak,
+            "base_rss": base, "vm_hwm": _vm_hwm(), "vm_hwm_first": hwm}
+
+
+def worker_gl_memory(job: dict) -> dict:
+    """A fresh process: the row's GL renders (the first, then ``renders`` more, as the timed
+    loop draws them) and the process's peak resident set afterwards."""
+    import glpipe
+    from glpipe.gl.context import get_context
+    mesh = load_mesh(job["mesh_npz"])
+    shading, texture = texture_of(job["shading"])
+    scene = build_scene(mesh, job["kind"], shading, texture, job.get("image"))
+    w = job["size"]
+    base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    get_context()
+    ctx_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    for _ in range(1 + job["renders"]):
+        f = glpipe.render(scene, w, w, backend="gl")
+        del f
+    return {"peak_rss": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024, "base_rss": base,
+            "context_rss": ctx_rss, "vm_hwm": _vm_hwm(), "renders": 1 + job["renders"]}
 
 
 def worker_pyrender(jobs: list) -> list:
@@ -670,6 +718,23 @@ def run_worker(kind: str, job, timeout: float):
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def run_scenes_rss(n: int, every: int, warmup: int, timeout: float = 900) -> dict:
+    """benchmarks/scenes_rss.py in a fresh process, with Mesa's on-disk shader cache off:
+    every program is compiled (the most allocation, and the same every run whatever the
+    cache holds)."""
+    env = dict(os.environ, PYTHONUNBUFFERED="1", MESA_SHADER_CACHE_DISABLE="true",
+               PYTHONPATH=os.pathsep.join([str(ROOT)] + ([os.environ["PYTHONPATH"]] if os.environ.get("PYTHONPATH") else [])))
+    cmd = [sys.executable, str(HERE / "scenes_rss.py"), "--scenes", str(n), "--every", str(every),
+           "--warmup", str(warmup), "--json"]
+    try:
+        out = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=ROOT, env=env)
+    except subprocess.TimeoutExpired:
+        return {"error": f"timeout after {timeout:.0f} s"}
+    if out.returncode:
+        return {"error": out.stderr.strip().splitlines()[-1] if out.stderr.strip() else f"exit {out.returncode}"}
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
 # ----------------------------------------------------------------------------- GL timing
 def time_gl(scene, w: int, minimal: Minimal | None, n_min: int, n_max: int, budget: float,
             independent: Independent | None = None):
@@ -763,8 +828,9 @@ def ms(x) -> str:
 def fmt_table(rows) -> list[str]:
     head = ("| mesh | tris | size | shading | GL ms | minimal ms | GL/min (<=1.15) | independent ms | "
             "GL/indep (<=1.15) | pyrender ms | "
-            "pyr/GL (>=6) | ref ms | ref vertex/clip/raster/depth/shade/output ms | ref/GL | ref peak RSS MB |")
-    lines = [head, "|" + "---|" * 15]
+            "pyr/GL (>=6) | ref ms | ref vertex/clip/raster/depth/shade/output ms | ref/GL | GL peak RSS MiB | "
+            "ref peak RSS MiB |")
+    lines = [head, "|" + "---|" * 16]
     for r in rows:
         g = r["gl"]["median"]
         mn = r.get("minimal")
@@ -790,8 +856,10 @@ def fmt_table(rows) -> list[str]:
         else:
             ref_ms = (ref.get("skipped") and "skipped") or (ref.get("error") and "error") or "-"
             st, rg, rss = (ref.get("skipped") or ref.get("error") or "-")[:60], "-", "-"
+        glm = r.get("gl_memory") or {}
+        gl_rss = f"{glm['peak_rss'] / 2**20:.0f}" if "peak_rss" in glm else ("error" if "error" in glm else "-")
         lines.append(f"| {r['mesh']} | {r['tris']:,} | {r['size']}² | {r['shading']} | {ms(g)} | "
-                     f"{ms(mn['median']) if mn else '-'} | {gm} | {ms(ind['median']) if ind else '-'} | {gi} | {pyr_ms} | {pg} | {ref_ms} | {st} | {rg} | {rss} |")
+                     f"{ms(mn['median']) if mn else '-'} | {gm} | {ms(ind['median']) if ind else '-'} | {gi} | {pyr_ms} | {pg} | {ref_ms} | {st} | {rg} | {gl_rss} | {rss} |")
     return lines
 
 
@@ -845,7 +913,7 @@ def scaling(rows, sphere_labels, sizes, shadings):
     return out
 
 
-def targets(rows, scal):
+def targets(rows, scal, scenes_rss=None):
     t = []
     ratios = [(r["gl"]["median"] / r["minimal"]["median"], r) for r in rows if r.get("minimal")]
     if ratios:
@@ -884,13 +952,17 @@ def targets(rows, scal):
             x = v / r["gl"]["median"]
             t.append({"target": f"reference / GL <= {lim:g} (sphere-100k 512² {sh}{' = Phong + checker' if sh == 'textured' else ''})",
                       "value": f"{x:.2f} (ref {ms(v)} ms, GL {ms(r['gl']['median'])} ms)", "pass": x <= lim})
-    if scal:
-        n_ok = sum(s["pass"] for s in scal)
-        worst = max(scal, key=lambda s: s["per10x"])
-        t.append({"target": f"scaling: 10x triangles or pixels costs <= {T_SCALE:g}x",
-                  "value": f"{n_ok}/{len(scal)} curves pass; worst {worst['per10x']:.2f}x per 10x "
-                           f"({BACKEND_LABEL[worst['backend']]} {worst['shading']} {worst['axis']} {worst['range']})",
-                  "pass": n_ok == len(scal)})
+    both = [s for s in scal if s["backend"] in ("gl", "reference")]    # the target's two backends
+    if both:
+        n_ok = sum(s["pass"] for s in both)
+        worst = max(both, key=lambda s: s["per10x"])
+        miss = [f"{BACKEND_LABEL[s['backend']]} {s['shading']} {s['axis']} {s['per10x']:.2f}x" for s in both if not s["pass"]]
+        t.append({"target": f"3. scaling: 10x triangles or pixels costs <= {T_SCALE:g}x (glpipe GL and reference)",
+                  "value": f"{n_ok}/{len(both)} curves pass; worst {worst['per10x']:.2f}x per 10x "
+                           f"({BACKEND_LABEL[worst['backend']]} {worst['shading']} {worst['axis']} {worst['range']})"
+                           + (f"; misses: {', '.join(miss)}" if miss else "")
+                           + "; the floors' and pyrender's curves are in the scaling table",
+                  "pass": n_ok == len(both)})
     mem = [r for r in rows if r["mesh"] == "sphere-1M" and r["size"] == 1024 and (r.get("reference") or {}).get("peak_rss")]
     if mem:
         worst = max(mem, key=lambda r: r["reference"]["peak_rss"])
@@ -899,6 +971,37 @@ def targets(rows, scal):
                   "value": f"max {p / 1e9:.2f} GB = {p / 2**20:.0f} MiB ({worst['shading']}); "
                            + ", ".join(f"{r['shading']} {r['reference']['peak_rss'] / 2**20:.0f} MiB" for r in mem),
                   "pass": p <= T_MEM_BYTES})
+    ref = [r for r in rows if (r.get("reference") or {}).get("peak_rss") and r["size"] <= MEM_SIZE]
+    if ref:
+        worst = max(ref, key=lambda r: r["reference"]["peak_rss"])
+        p = worst["reference"]["peak_rss"]
+        top = max(r["size"] for r in ref)
+        at_top = [r for r in ref if r["size"] == top]
+        n_ok = sum(r["reference"]["peak_rss"] <= T_REF_MEM_BYTES for r in ref)
+        unmeasured = [r for r in rows if r["size"] <= MEM_SIZE and not (r.get("reference") or {}).get("peak_rss")]
+        t.append({"target": f"6. reference peak RSS <= {T_REF_MEM_BYTES / 1e9:g} GB at every row up to {MEM_SIZE}²",
+                  "value": f"{n_ok}/{len(ref)} rows pass; max {p / 1e9:.2f} GB = {p / 2**20:.0f} MiB "
+                           f"({worst['mesh']} {worst['size']}² {worst['shading']}); at {top}²: "
+                           + ", ".join(f"{r['mesh'].removeprefix('sphere-')} {r['shading']} "
+                                       f"{r['reference']['peak_rss'] / 2**20:.0f}" for r in at_top) + " MiB"
+                           + (f" (rows only up to {top}²: not the target's {MEM_SIZE}²)" if top < MEM_SIZE else "")
+                           + (f"; {len(unmeasured)} rows without a figure (skipped or failed)" if unmeasured else ""),
+                  "pass": n_ok == len(ref) and top == MEM_SIZE and not unmeasured})
+    if scenes_rss is not None:
+        if "error" in scenes_rss:
+            t.append({"target": "6. GL RSS flat over 1,000 distinct scenes", "value": scenes_rss["error"], "pass": False})
+        else:
+            r = scenes_rss
+            g, n = r["growth_after_warmup"], r["scenes"]
+            t.append({"target": f"6. GL RSS flat over 1,000 distinct scenes (growth after the first {r['warmup']} "
+                                f"< {r['limit_mb']:g} MB)",
+                      "value": f"{n} scenes ({r['combos']} programs at random, {r['size']}²): "
+                               f"{r['samples'][1][1] / 2**20:.1f} MiB after {r['samples'][1][0]}, "
+                               f"{r['samples'][-1][1] / 2**20:.1f} after {n}; after the first {r['warmup']}: "
+                               f"{g / 1e6:+.2f} MB, slope {r['slope_bytes_per_scene'] * 100 / 1e3:+.0f} kB per 100 scenes; "
+                               f"the context holds {r['cache']['programs']} programs, {r['cache']['objects']} buffers"
+                               + (" (fewer scenes than the target's 1,000)" if n < 1000 else ""),
+                      "pass": bool(r["pass"]) and n >= 1000})
     return t
 
 
@@ -948,12 +1051,20 @@ def main():
     ap.add_argument("--ref-timeout", type=float, default=None, help="seconds per reference row (then 'skipped')")
     ap.add_argument("--skip-heavy-ref", action="store_true",
                     help="skip the reference for sphere-1M x 2048² phong/textured rows (reported as skipped)")
+    ap.add_argument("--rows", metavar="LABELS",
+                    help="only these rows: comma-separated labels mesh-size-shading, e.g. "
+                         "1k-256-gouraud,100k-512-textured,terrain-obj-500k-512-phong (shell patterns too: "
+                         "'1M-4096-*'); with --quick, of the quick rows")
+    ap.add_argument("--no-memory", action="store_true",
+                    help="skip the GL peak-RSS processes per row and the distinct-scenes RSS loop")
+    ap.add_argument("--scenes", type=int, default=None,
+                    help="distinct scenes in the GL RSS loop (default 1000; 200 with --quick)")
     ap.add_argument("--worker", nargs=2, help=argparse.SUPPRESS)
     args = ap.parse_args()
 
     if args.worker:
         kind, job = args.worker[0], json.loads(args.worker[1])
-        res = worker_reference(job) if kind == "ref" else worker_pyrender(job)
+        res = {"ref": worker_reference, "glmem": worker_gl_memory, "pyrender": worker_pyrender}[kind](job)
         print(json.dumps(res))
         return
 
@@ -978,6 +1089,9 @@ def main():
         sizes = [256, 512, 1024, 2048]
         shadings = list(SHADINGS)
         extra = [("sphere-100k", 512, "image"), ("sphere-1M", 1024, "image")]
+        # target 6: the reference's memory up to 4096² (the most fragments: the terrain
+        # fills most of the image; the most triangles: the 1M sphere)
+        extra += [(m, MEM_SIZE, sh) for m in ("sphere-100k", "sphere-1M", TERRAIN_LABEL) for sh in SHADINGS]
         gl_n = (5, 25, 0.6)
         ref_rep = dict(repeats=3, slow_s=1.0, very_slow_s=3.0)
         pyr_n = dict(n_min=2, n_max=12, budget_s=0.8)
@@ -999,7 +1113,18 @@ def main():
     gl.make_current()
     minimal = Minimal(gl.ctx)
     independent = Independent(gl.ctx)
-    meshes = make_meshes(sphere_labels, with_obj, log)
+    plan = [(label, s, sh) for label in sphere_labels + ([TERRAIN_LABEL] if with_obj else [])
+            for sh in shadings for s in sizes]
+    plan += [e for e in extra if e not in plan and (e[0] != TERRAIN_LABEL or with_obj)]
+    if args.rows:
+        plan = select_rows(plan, args.rows, quick)
+    order = sphere_labels + [TERRAIN_LABEL]
+    plan.sort(key=lambda p: order.index(p[0]))      # stable: a mesh's rows together, as listed
+    used = {p[0] for p in plan}
+    meshes = make_meshes([m for m in sphere_labels if m in used], with_obj and TERRAIN_LABEL in used, log)
+    if with_obj and TERRAIN_LABEL in used and TERRAIN_LABEL not in meshes:
+        log(f"note: the terrain mesh is not {TERRAIN_LABEL} or was not loaded; its rows are skipped")
+    plan = [p for p in plan if p[0] in meshes]
     image_path = CACHE / f"image-{IMAGE_SIZE}.png"
     if not image_path.exists():
         write_image(image_path, IMAGE_SIZE)
@@ -1012,16 +1137,6 @@ def main():
             have_pyrender = False
         if not have_pyrender:
             log("note: pyrender is not installed (pip install -r benchmarks/requirements.txt); its columns are empty")
-
-    plan = []
-    for label in meshes:
-        for sh in shadings:
-            for s in sizes:
-                plan.append((label, s, sh))
-    for e in extra:
-        if e[0] in meshes and e not in plan:
-            plan.append(e)
-    plan.sort(key=lambda p: list(meshes).index(p[0]))
 
     rows = []
     pyr_jobs = []
@@ -1076,8 +1191,27 @@ def main():
     for row in rows:
         row.pop("_pyr_key", None)
 
+    scenes_rss = None
+    if not args.no_memory:
+        # GL's peak: a fresh process per row, as the reference's (the benchmark's own process
+        # holds every mesh, the floors' buffers and its high-water mark of earlier rows)
+        log(f"GL memory: {len(rows)} rows, a fresh process each ...")
+        t0 = time.perf_counter()
+        for row in rows:
+            npz = meshes[row["mesh"]][1]
+            row["gl_memory"] = run_worker("glmem", {"mesh_npz": str(npz), "kind": mesh_kind(row["mesh"]),
+                                                    "shading": row["shading"], "size": row["size"],
+                                                    "image": str(image_path), "renders": 3}, 120)
+        log(f"GL memory done in {time.perf_counter() - t0:.0f} s")
+        n_scenes = args.scenes or (200 if quick else 1000)
+        log(f"GL RSS over {n_scenes} distinct scenes (benchmarks/scenes_rss.py, a fresh process) ...")
+        t0 = time.perf_counter()
+        scenes_rss = run_scenes_rss(n_scenes, every=50 if n_scenes < 1000 else 100,
+                                    warmup=100 if n_scenes < 1000 else 200)
+        log(f"GL RSS loop done in {time.perf_counter() - t0:.0f} s")
+
     scal = scaling(rows, [m for m in sphere_labels if m in meshes], sizes, shadings)
-    tg = targets(rows, scal)
+    tg = targets(rows, scal, scenes_rss)
     info["loadavg_end"] = os.getloadavg()
     info["elapsed_s"] = time.perf_counter() - t_start
     info["meshes"] = {k: {"tris": v[0].n_faces, **v[2]} for k, v in meshes.items()}
@@ -1132,11 +1266,24 @@ def main():
                + f"{sum(1 for r in rows if r.get('independent'))} rows"
                + (f"; glpipe.compare(GL, reference) passes in {len(checked) - len(diff)}/{len(checked)} rows <= 512²"
                   if checked else "") + ".")
+    if scenes_rss is not None and "samples" in scenes_rss:
+        r = scenes_rss
+        out.append("")
+        out.append(f"## GL RSS over {r['scenes']} distinct scenes (benchmarks/scenes_rss.py)")
+        out.append("")
+        out.append(f"Each scene its own mesh, material, lights and texture, one of {r['combos']} programs at random "
+                   f"(the context keeps 64), rendered once at {r['size']}² through the one GL context and dropped; "
+                   f"Mesa's shader disk cache {'on' if r['shader_disk_cache'] else 'off'}; {r['seconds']:.0f} s. "
+                   "VmRSS after gc.collect(), MiB:")
+        out.append("")
+        out.append("| scenes | " + " | ".join(str(k) for k, _ in r["samples"]) + " |")
+        out.append("|---|" + "---|" * len(r["samples"]))
+        out.append("| RSS MiB | " + " | ".join(f"{v / 2**20:.1f}" for _, v in r["samples"]) + " |")
     text = "\n".join(out)
     print(text)
     (out_dir / "results.md").write_text(text + "\n")
     (out_dir / "results.json").write_text(json.dumps({"info": info, "rows": rows, "targets": tg, "scaling": scal,
-                                                      "log": lines_log}, indent=1, default=float))
+                                                      "scenes_rss": scenes_rss, "log": lines_log}, indent=1, default=float))
     try:
         plot(rows, [m for m in sphere_labels if m in meshes], sizes, shadings, out_dir / "scaling.png")
         print(f"\nwrote {out_dir}/results.md, results.json, scaling.png")

@@ -123,7 +123,7 @@ def run(n_scenes: int = 1000, every: int = 100, warmup: int = 200, size: int = 6
         slope = float(np.polyfit(x, y, 1)[0])          # bytes per scene
     return {"scenes": n_scenes, "every": every, "warmup": warmup, "size": size, "combos": len(table),
             "samples": samples, "growth_after_warmup": growth, "slope_bytes_per_scene": slope,
-            "pass": None if growth is None else growth < T_FLAT_MB * 1e6, "seconds": elapsed,
+            "pass": None if growth is None else growth < T_FLAT_MB * 1e6, "limit_mb": T_FLAT_MB, "seconds": elapsed,
             "cache": gl.cache_stats(), "peak_rss": _vm_hwm(), "keep_freed_heap": keep_freed_heap,
             "shader_disk_cache": os.environ.get("MESA_SHADER_CACHE_DISABLE", "") not in ("true", "1")}
 
