@@ -21,7 +21,7 @@ Per row:
   ref      the reference renderer: a fresh subprocess per row renders once (warm-up), then a
            few timed runs; the stage split is the median frame.timings; its ru_maxrss at the
            end is the ref peak-memory column
-  GL RSS   a fresh subprocess per row: the row's GL renders (4), then ru_maxrss
+  GL RSS   a fresh subprocess per row: the row's GL render twice, then ru_maxrss
   and below the table, GL RSS over 1,000 distinct scenes through one context
   (benchmarks/scenes_rss.py, in a fresh process)
 """
@@ -580,6 +580,7 @@ def worker_reference(job: dict) -> dict:
     hwm = _vm_hwm()
     if job.get("save"):
         np.savez(job["save"], color=f.color, depth=f.depth)
+    warm_timings = f.timings
     del f
     # a fast row gets more runs: its median then steadies against the load of a shared machine
     reps = job["repeats"] if warm < job["slow_s"] else max(1, job["repeats"] - 1)
@@ -588,6 +589,8 @@ def worker_reference(job: dict) -> dict:
     if warm > job["very_slow_s"]:
         reps = 1
     times, stages = [], []
+    if job.get("one_run"):      # the memory rows: the first render is the figure (and the time)
+        reps, times, stages = 0, [warm], [warm_timings]
     for _ in range(reps):
         t = time.perf_counter()
         f = glpipe.render(scene, w, w, backend="reference")
@@ -597,8 +600,8 @@ def worker_reference(job: dict) -> dict:
     i = int(np.argsort(times)[len(times) // 2])
     # the peak over every render of the row (the first one, with the mesh's cached vertex
     # data built, is usually the highest: peak_rss_first)
-    return {"median": statistics.median(times), "min": min(times), "max": max(times), "n": reps,
-            "warm": warm, "stages": {k: stages[i].get(k, 0.0) for k in REF_STAGES},
+    return {"median": statistics.median(times), "min": min(times), "max": max(times), "n": len(times),
+            "one_run": bool(job.get("one_run")), "warm": warm, "stages": {k: stages[i].get(k, 0.0) for k in REF_STAGES},
             "peak_rss": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024, "peak_rss_first": peak,
             "base_rss": base, "vm_hwm": _vm_hwm(), "vm_hwm_first": hwm}
 
@@ -852,7 +855,7 @@ def fmt_table(rows) -> list[str]:
             rg = f"{ref['median'] / g:.1f}"
             if r.get("ref_matches_gl") is False:
                 rg += " (differs!)"
-            ref_ms, rss = ms(ref["median"]), f"{ref['peak_rss'] / 2**20:.0f}"
+            ref_ms, rss = ms(ref["median"]) + (" (1 run)" if ref.get("one_run") else ""), f"{ref['peak_rss'] / 2**20:.0f}"
         else:
             ref_ms = (ref.get("skipped") and "skipped") or (ref.get("error") and "error") or "-"
             st, rg, rss = (ref.get("skipped") or ref.get("error") or "-")[:60], "-", "-"
@@ -988,7 +991,8 @@ def targets(rows, scal, scenes_rss=None):
                            + (f"; {len(unmeasured)} rows without a figure (skipped or failed)" if unmeasured else ""),
                   "pass": n_ok == len(ref) and top == MEM_SIZE and not unmeasured})
     if scenes_rss is not None:
-        if "error" in scenes_rss:
+        if "error" in scenes_rss or scenes_rss.get("growth_after_warmup") is None:
+            scenes_rss.setdefault("error", f"too few samples after the warm-up of {scenes_rss.get('warmup')} scenes")
             t.append({"target": "6. GL RSS flat over 1,000 distinct scenes", "value": scenes_rss["error"], "pass": False})
         else:
             r = scenes_rss
@@ -1146,7 +1150,13 @@ def main():
         shading, texture = texture_of(sh)
         scene = build_scene(mesh, kind, shading, texture, str(image_path))
         t0 = time.perf_counter()
-        res, frame = time_gl(scene, size, minimal, *gl_n, independent=independent if texture != "image" else None)
+        if size == MEM_SIZE:
+            # the memory rows: 1-1.5 s a GL frame here, and as much for each floor; two GL
+            # frames, no floors (target 1 is about the per-frame overhead of small frames)
+            res, frame = time_gl(scene, size, None, 2, 2, 0.0)
+        else:
+            res, frame = time_gl(scene, size, minimal, *gl_n,
+                                 independent=independent if texture != "image" else None)
         row = {"mesh": label, "tris": mesh.n_faces, "size": size, "shading": sh, **res}
         if not args.no_reference:
             heavy = label == "sphere-1M" and size == 2048 and sh != "gouraud"
@@ -1155,7 +1165,7 @@ def main():
             else:
                 save = str(CACHE / "ref-frame.npz") if size <= 512 else None
                 job = {"mesh_npz": str(npz), "kind": kind, "shading": sh, "size": size,
-                       "image": str(image_path), "save": save, **ref_rep}
+                       "image": str(image_path), "save": save, **ref_rep, "one_run": size == MEM_SIZE}
                 row["reference"] = run_worker("ref", job, ref_timeout)
                 if save and "median" in row["reference"]:
                     d = np.load(save)
@@ -1170,7 +1180,7 @@ def main():
                                            "texture": texture, "image": str(image_path), **pyr_n}))
         rows.append(row)
         ref = row.get("reference", {})
-        log(f"{label:>16} {size:>4}² {sh:<8} GL {ms(row['gl']['median']):>6} ms  min {ms(row['minimal']['median']):>6} ms"
+        log(f"{label:>16} {size:>4}² {sh:<8} GL {ms(row['gl']['median']):>6} ms  min {ms((row.get('minimal') or {}).get('median')):>6} ms"
             f"  ref {ms(ref.get('median')) if 'median' in ref else ref.get('skipped') or ref.get('error') or '-':>6} ms"
             f"  [{time.perf_counter() - t0:.1f} s, total {time.perf_counter() - t_start:.0f} s]")
         del frame
@@ -1201,13 +1211,14 @@ def main():
             npz = meshes[row["mesh"]][1]
             row["gl_memory"] = run_worker("glmem", {"mesh_npz": str(npz), "kind": mesh_kind(row["mesh"]),
                                                     "shading": row["shading"], "size": row["size"],
-                                                    "image": str(image_path), "renders": 3}, 120)
+                                                    "image": str(image_path), "renders": 1}, 120)
         log(f"GL memory done in {time.perf_counter() - t0:.0f} s")
         n_scenes = args.scenes or (200 if quick else 1000)
         log(f"GL RSS over {n_scenes} distinct scenes (benchmarks/scenes_rss.py, a fresh process) ...")
         t0 = time.perf_counter()
-        scenes_rss = run_scenes_rss(n_scenes, every=50 if n_scenes < 1000 else 100,
-                                    warmup=100 if n_scenes < 1000 else 200)
+        every = max(1, n_scenes // 10)
+        warmup = 200 if n_scenes >= 1000 else every * 5      # the program cache fills in ~100
+        scenes_rss = run_scenes_rss(n_scenes, every=every, warmup=warmup)
         log(f"GL RSS loop done in {time.perf_counter() - t0:.0f} s")
 
     scal = scaling(rows, [m for m in sphere_labels if m in meshes], sizes, shadings)
@@ -1259,7 +1270,8 @@ def main():
     checked = [r for r in rows if "ref_matches_gl" in r]
     out.append("")
     out.append(f"Checks: the minimal program's colour+depth equal glpipe's bit for bit in "
-               f"{sum(1 for r in rows if r.get('minimal') and r['minimal']['same_image'])}/{len(rows)} rows"
+               f"{sum(1 for r in rows if r.get('minimal') and r['minimal']['same_image'])}/"
+               f"{sum(1 for r in rows if r.get('minimal'))} rows"
                + (f" (differs: {', '.join(r['mesh'] + ' ' + str(r['size']) + ' ' + r['shading'] for r in bad)})" if bad else "")
                + f"; the independent program's equal glpipe's under glpipe.testing.comparison.policy_for in "
                + f"{sum(1 for r in rows if r.get('independent') and r['independent']['same_image'])}/"
