@@ -1172,7 +1172,7 @@ def main():
                     ref_frame = glpipe.Frame(d["color"], d["depth"], "reference", "", scene.camera.near,
                                              scene.camera.far)
                     row["ref_matches_gl"] = bool(glpipe.compare(frame, ref_frame))
-        if have_pyrender:
+        if have_pyrender and size != MEM_SIZE:     # the memory rows: not pyrender's (seconds a frame)
             pyr_key = (label, size, texture)
             row["_pyr_key"] = pyr_key
             if pyr_key not in [j[0] for j in pyr_jobs]:
@@ -1191,7 +1191,7 @@ def main():
     if pyr_jobs:
         log(f"pyrender: {len(pyr_jobs)} renders in a subprocess ...")
         t0 = time.perf_counter()
-        res = run_worker("pyrender", [j for _, j in pyr_jobs], timeout=max(60, 600 if not quick else 120))
+        res = run_worker("pyrender", [j for _, j in pyr_jobs], timeout=900 if not quick else 120)
         if isinstance(res, dict):            # the whole worker failed or timed out
             res = [res] * len(pyr_jobs)
         by_key = {k: r for (k, _), r in zip(pyr_jobs, res)}

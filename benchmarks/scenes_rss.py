@@ -18,6 +18,13 @@ Printed: the samples, the growth after the warm-up (the first ``--warmup`` scene
 200: the program cache fills to 64 and the driver's pools reach their working size), the
 least-squares slope over the samples after it, and what the context's caches hold at the end
 (glpipe.gl.context.GLContext.cache_stats). PASS when the growth after warm-up is under 5 MB.
+
+``--keep-freed-heap`` turns off the malloc_trim glpipe does when it evicts a program
+(glpipe.gl.context.return_freed_heap), to see the difference: without it the driver's freed
+compile memory stays on glibc's heap and the resident set climbs 10-15 MB over the first
+~1,500 scenes before it levels off. ``MESA_SHADER_CACHE_DISABLE=true`` compiles every
+program (benchmarks/run.py runs this script so); with Mesa's disk cache warm, compiles
+are loads and the figures differ.
 """
 from __future__ import annotations
 
