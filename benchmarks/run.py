@@ -1196,7 +1196,7 @@ def main():
             res = [res] * len(pyr_jobs)
         by_key = {k: r for (k, _), r in zip(pyr_jobs, res)}
         for row in rows:
-            row["pyrender"] = by_key.get(row.pop("_pyr_key"))
+            row["pyrender"] = by_key.get(row.pop("_pyr_key", None))
         log(f"pyrender done in {time.perf_counter() - t0:.0f} s")
     for row in rows:
         row.pop("_pyr_key", None)
