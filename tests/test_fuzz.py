@@ -603,7 +603,13 @@ def test_load_obj_fuzz():
         for w in caught:
             m = re.match(rf"{re.escape(str(path))}:(\d+): vertex colours ignored: ", str(w.message))
             assert w.category is UserWarning and m, w
-            line = data.split(b"\n")[int(m.group(1)) - 1]
+            # the logical line starting there: \r, \n and \r\n end lines, a trailing \ continues one
+            lines = data.removeprefix(b"\xef\xbb\xbf").splitlines()
+            k = int(m.group(1)) - 1
+            line = lines[k]
+            while line.endswith(b"\\") and k + 1 < len(lines):
+                k += 1
+                line = line[:-1] + b" " + lines[k]
             assert line.split()[:1] == [b"v"], (m.group(1), line)
             assert err is not None or model.mesh.colors is None
         count(err is None)
