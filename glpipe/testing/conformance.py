@@ -186,32 +186,28 @@ def driver_defects(frame, allowed: Allowed, among=None) -> tuple:
     """(H, W) bool: the pixels (of ``among``, default all) a registered defect of the frame's
     driver (``model.DRIVER_DEFECTS``, matched on ``frame.renderer``) explains, and (H, W)
     object, each one's reason. ``allowed`` is the specification's set of the frame's scene."""
-    defect = np.zeros(allowed.coverage.shape, bool)
-    text = np.full(defect.shape, "", object)
-    if among is not None and not np.any(among):
-        return defect, text
-    renderer = getattr(frame, "renderer", "") or ""
-    for d in model.DRIVER_DEFECTS:
-        if d.predicate is not None and d.applies_to(renderer):
-            hit = d.predicate(frame, allowed) & ~defect
-            if among is not None:
-                hit &= among
-            defect |= hit
-            text[hit] = d.text
-    return defect, text
+    return _defects(frame, among, lambda d: d.predicate and (lambda: d.predicate(frame, allowed)))
 
 
 def exact_driver_defects(frame, ref, scene, shaders=None, policy=None, among=None) -> tuple:
     """Exact mode's ``driver_defects``: ``ref`` is the reference's frame of ``scene`` (with
     ``shaders``, None for $GLPIPE_SHADERS or the shipped ones), ``policy`` the comparison's."""
+    return _defects(frame, among, lambda d: d.exact and (lambda: d.exact(frame, ref, scene, shaders,
+                                                                         dict(policy or {}))))
+
+
+def _defects(frame, among, mode_predicate) -> tuple:
+    """``driver_defects`` for either mode: ``mode_predicate(defect)`` gives a callable returning
+    the (H, W) pixels that defect explains in this mode, or None where the mode has none."""
     defect = np.zeros(np.asarray(frame.color).shape[:2], bool)
     text = np.full(defect.shape, "", object)
     if among is not None and not np.any(among):
         return defect, text
     renderer = getattr(frame, "renderer", "") or ""
     for d in model.DRIVER_DEFECTS:
-        if d.exact is not None and d.applies_to(renderer):
-            hit = d.exact(frame, ref, scene, shaders, dict(policy or {})) & ~defect
+        pixels = mode_predicate(d)
+        if pixels and d.applies_to(renderer):
+            hit = pixels() & ~defect
             if among is not None:
                 hit &= among
             defect |= hit
