@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import threading
 import time
 from pathlib import Path
 
@@ -164,6 +165,57 @@ def memory_needed(width: int, height: int) -> int:
     counted with 16 n of them, the overdraw above which a chunk is rarely full)."""
     n = width * height
     return n * BYTES_PER_PIXEL + min(FRAGMENTS_PER_CHUNK, 16 * n) * BYTES_PER_FRAGMENT
+
+
+# glibc's malloc hands the free top of its heap back to the kernel once it passes the trim
+# threshold (by default twice the largest block freed lately: a few MB at the small frames),
+# and the next temporaries fault those pages in again, zeroed: 1,355 minor faults and ~1.5 ms
+# of system time in a 5 ms 1k-triangle 256² Gouraud frame, 8,400 faults and 11-13 ms in a
+# 45 ms 512² textured one (getrusage, one thread), every frame, and inside one frame as well.
+# A frame's temporaries are a few hundred NumPy arrays below 32 MB, so a fixed trim threshold of
+# MALLOC_TRIM_BYTES and mmap threshold of MALLOC_MMAP_BYTES (glibc's own ceiling for its
+# dynamic one) keep them in the heap and reuse its pages: no faults after the first frame.
+# The cost is up to MALLOC_TRIM_BYTES of freed memory kept per malloc arena (the calling
+# thread's and each pool worker's). Set on the first reference render, for the process (malloc
+# has one set of thresholds); GLPIPE_REFERENCE_MALLOC=0, or a MALLOC_*_ / glibc.malloc tunable
+# of the user's own, leaves glibc's settings alone.
+MALLOC_ENV = "GLPIPE_REFERENCE_MALLOC"
+MALLOC_TRIM_BYTES = 64 << 20
+MALLOC_MMAP_BYTES = 32 << 20
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3          # glibc's <malloc.h>
+_GLIBC_MALLOC_ENV = ("MALLOC_TRIM_THRESHOLD_", "MALLOC_MMAP_THRESHOLD_", "MALLOC_TOP_PAD_",
+                     "MALLOC_MMAP_MAX_")
+_allocator: dict = {}            # "tuned": the outcome of tune_allocator's first call
+_allocator_lock = threading.Lock()
+
+
+def tune_allocator() -> bool:
+    """Raise glibc's malloc trim and mmap thresholds once per process (see MALLOC_TRIM_BYTES);
+    True when they are raised, False where they are left (not glibc, GLPIPE_REFERENCE_MALLOC=0,
+    the user's own malloc tunables)."""
+    with _allocator_lock:
+        if "tuned" not in _allocator:
+            _allocator["tuned"] = _set_malloc_thresholds()
+        return _allocator["tuned"]
+
+
+def _set_malloc_thresholds() -> bool:
+    text = os.environ.get(MALLOC_ENV, "").strip()
+    if text not in ("", "0", "1"):
+        raise UsageError(f"{MALLOC_ENV}={text!r}: give 1 (raise glibc's malloc trim and mmap thresholds "
+                         "so a frame's temporaries reuse freed pages, the default) or 0 (leave them)")
+    if text == "0" or any(k in os.environ for k in _GLIBC_MALLOC_ENV) \
+            or "glibc.malloc." in os.environ.get("GLIBC_TUNABLES", ""):
+        return False
+    try:
+        import ctypes
+        libc = ctypes.CDLL(None)              # the C library this process runs on
+    except OSError:
+        return False
+    if not hasattr(libc, "gnu_get_libc_version") or not hasattr(libc, "mallopt"):
+        return False                          # musl, macOS, Windows: their own allocators
+    return (libc.mallopt(_M_MMAP_THRESHOLD, MALLOC_MMAP_BYTES) == 1
+            and libc.mallopt(_M_TRIM_THRESHOLD, MALLOC_TRIM_BYTES) == 1)
 
 
 class FrameBuffer:
@@ -534,6 +586,7 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
 
     samples: multisample anti-aliasing, 1, 2 or 4 samples per pixel (None: the scene's);
     the colour is resolved, the depth is sample 0's (see ``msaa``); passes are single-sample only."""
+    tune_allocator()
     samples = check_samples(scene.samples if samples is None else samples)
     glsl = uses_glsl(shaders)
     if glsl and (samples > 1 or passes):
@@ -577,6 +630,7 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
 
 
 def _render_samples(scene, width, height, depth_only, samples, read):
+    tune_allocator()
     timings: dict = {}
     prep = prepare(scene, width, height, depth_only)
     fb = msaa.SampleFrameBuffer(prep, samples, BYTES_PER_SAMPLE, available_memory())
