@@ -32,10 +32,14 @@ def quantize(z_window: np.ndarray) -> np.ndarray:
 
 
 def to_window_depth(zq: np.ndarray) -> np.ndarray:
-    """24-bit depth values -> float32 window depth, as glReadPixels returns them."""
-    z = zq.astype(np.float64)
-    z /= DEPTH_MAX                  # in place: one float64 image, not two
-    return z.astype(F32)
+    """24-bit depth values -> float32 window depth, as glReadPixels returns them: the
+    correctly rounded zq / (2^24 - 1). One float32 division gives it (zq < 2^24 is exact in
+    float32), the very bits of rounding the float64 quotient to float32 (a double rounding
+    through 53 >= 2*24 + 2 bits is innocuous for division; tests/test_depth_readback.py checks
+    all 2^24 values), in half the passes and bytes."""
+    z = zq.astype(F32)
+    z /= F32(DEPTH_MAX)
+    return z
 
 
 KEY_NONE = np.iinfo(np.int64).max

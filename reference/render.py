@@ -146,17 +146,47 @@ def _cgroup_headroom() -> int | None:
     return best
 
 
+_FREE = "free memory"
+_AS_ROOM = "room under the address-space limit (RLIMIT_AS, ulimit -v)"
+_CGROUP_ROOM = "room under the cgroup's memory limit (memory.max or memory.limit_in_bytes)"
+
+
 def available_memory() -> tuple[int, str] | None:
     """(bytes, which limit) this process may still allocate: the least of the free physical
     memory, the room under RLIMIT_AS and the room under its cgroup's memory limit; None
     when none can be read."""
-    found = [(v, what) for v, what in ((_free_physical(), "free memory"),
-                                       (_address_space_headroom(), "room under the address-space "
-                                                                   "limit (RLIMIT_AS, ulimit -v)"),
-                                       (_cgroup_headroom(), "room under the cgroup's memory limit "
-                                                            "(memory.max or memory.limit_in_bytes)"))
-             if v is not None]
+    return _least([(_free_physical(), _FREE), (_address_space_headroom(), _AS_ROOM),
+                   (_cgroup_headroom(), _CGROUP_ROOM)])
+
+
+def _least(readings) -> tuple[int, str] | None:
+    found = [(v, what) for v, what in readings if v is not None]
     return min(found) if found else None
+
+
+# Reading the free memory and the cgroup's room takes a handful of /proc and cgroup files,
+# 0.2-0.8 ms in a render here (each read is a few syscalls; the cgroup's memory.stat is
+# computed by the kernel), a tenth of a small frame. A render that needs at most
+# 1/MEMORY_MARGIN of what a reading less than MEMORY_RECHECK_S old found goes by that reading
+# (taken with the same CGROUP_ROOT and PROC_SELF); any other reads them again. The room under
+# RLIMIT_AS (a getrlimit, and /proc/self/status only when a limit is set) is read every time.
+MEMORY_RECHECK_S = 0.25
+MEMORY_MARGIN = 4
+_last_reading: dict = {}
+
+
+def room_for(need: int) -> tuple[int, str] | None:
+    """available_memory() for a render needing ``need`` bytes, the slow part from a recent
+    reading when the need is small beside it (see MEMORY_RECHECK_S)."""
+    key, now = (CGROUP_ROOT, PROC_SELF), time.monotonic()
+    last = _last_reading.get("slow")
+    if last is not None and last[0] == key and now - last[1] < MEMORY_RECHECK_S \
+            and (last[2] is None or need * MEMORY_MARGIN <= last[2][0]):
+        slow = last[2]
+    else:
+        slow = _least([(_free_physical(), _FREE), (_cgroup_headroom(), _CGROUP_ROOM)])
+        _last_reading["slow"] = (key, now, slow)
+    return _least([slow or (None, ""), (_address_space_headroom(), _AS_ROOM)])
 
 
 def memory_needed(width: int, height: int) -> int:
@@ -225,7 +255,7 @@ class FrameBuffer:
     def __init__(self, prep: Prepared):
         n = prep.width * prep.height
         need = memory_needed(prep.width, prep.height)
-        avail = available_memory()
+        avail = room_for(need)
         if avail is not None and need > avail[0]:
             raise BackendError(f"a {prep.width}x{prep.height} reference render needs about "
                                f"{_gib(need)} GiB, more than the {_gib(avail[0])} GiB of {avail[1]}; "

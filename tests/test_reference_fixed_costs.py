@@ -1,0 +1,112 @@
+"""The reference's fixed per-frame costs (issue 16, small frames): the malloc thresholds that
+stop a frame's temporaries faulting freed pages in again, the memory check's reuse of a
+recent reading, and the float32 depth readback that gives the float64 quotient's bits."""
+from __future__ import annotations
+
+import importlib
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from glpipe.errors import UsageError
+
+ROOT = Path(__file__).resolve().parent.parent
+R = importlib.import_module("glpipe.reference.render")
+depth = importlib.import_module("glpipe.reference.depth")
+
+
+def test_depth_readback_is_the_float64_quotient_rounded_for_every_24_bit_value():
+    zq = np.arange(1 << depth.DEPTH_BITS, dtype=np.int64)
+    want = (zq.astype(np.float64) / depth.DEPTH_MAX).astype(np.float32)
+    got = depth.to_window_depth(zq)
+    assert got.dtype == np.float32
+    assert np.array_equal(got.view(np.uint32), want.view(np.uint32))
+
+
+_FAULTS = r"""
+import resource, sys
+import glpipe
+from glpipe.scene import primitives
+import importlib
+R = importlib.import_module("glpipe.reference.render")
+scene = glpipe.Scene(objects=(glpipe.Object(primitives.sphere(32, 16), shading="phong"),),
+                     lights=(glpipe.Light(position=(1, 2, 3)),))
+for _ in range(2):
+    glpipe.render(scene, 256, 256, backend="reference")
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+glpipe.render(scene, 256, 256, backend="reference")
+print(R.tune_allocator(), resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+"""
+
+
+def _faults(env_extra: dict) -> tuple[str, int]:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_") and k != "GLIBC_TUNABLES"}
+    env.update(PYTHONPATH=str(ROOT), GLPIPE_REFERENCE_THREADS="1", **env_extra)
+    r = subprocess.run([sys.executable, "-c", _FAULTS], env=env, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    tuned, faults = r.stdout.split()
+    return tuned, int(faults)
+
+
+def _glibc() -> bool:
+    try:
+        return (os.confstr("CS_GNU_LIBC_VERSION") or "").startswith("glibc")
+    except (ValueError, OSError, AttributeError):
+        return False
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux") or not _glibc(), reason="glibc's malloc thresholds")
+def test_a_repeated_frame_faults_no_freed_pages_in_again():
+    """Before: the third 256² Phong frame took ~1,500 minor faults (glibc trimmed its heap
+    after each burst of temporaries); with the thresholds raised, a handful at most."""
+    tuned, faults = _faults({})
+    assert tuned == "True"
+    assert faults < 200, faults
+    left, _ = _faults({R.MALLOC_ENV: "0"})
+    assert left == "False"
+
+
+def test_the_malloc_setting_is_checked(monkeypatch):
+    monkeypatch.setattr(R, "_allocator", {})
+    monkeypatch.setenv(R.MALLOC_ENV, "yes")
+    with pytest.raises(UsageError, match="GLPIPE_REFERENCE_MALLOC='yes': give 1 .* or 0"):
+        R.tune_allocator()
+
+
+def test_the_users_own_malloc_tunables_are_left_alone(monkeypatch):
+    monkeypatch.setattr(R, "_allocator", {})
+    monkeypatch.delenv(R.MALLOC_ENV, raising=False)
+    monkeypatch.setenv("MALLOC_TRIM_THRESHOLD_", "131072")
+    assert R.tune_allocator() is False
+
+
+def test_the_memory_check_reuses_a_recent_reading_only_for_a_small_need(monkeypatch):
+    reads = []
+    monkeypatch.setattr(R, "_free_physical", lambda: reads.append(1) or 1000)
+    monkeypatch.setattr(R, "_cgroup_headroom", lambda: None)
+    monkeypatch.setattr(R, "_address_space_headroom", lambda: None)
+    monkeypatch.setattr(R, "_last_reading", {})
+    assert R.room_for(10) == (1000, "free memory") and len(reads) == 1
+    assert R.room_for(250) == (1000, "free memory") and len(reads) == 1     # within the margin
+    R.room_for(251)                                                          # past it: read again
+    assert len(reads) == 2
+    monkeypatch.setattr(R, "CGROUP_ROOT", "/elsewhere")                    # other files: read again
+    R.room_for(10)
+    assert len(reads) == 3
+    monkeypatch.setattr(R, "MEMORY_RECHECK_S", 0.0)                         # too old: read again
+    R.room_for(10)
+    assert len(reads) == 4
+
+
+def test_the_address_space_limit_is_read_every_time(monkeypatch):
+    room = iter([10**9, 100])
+    monkeypatch.setattr(R, "_free_physical", lambda: 10**12)
+    monkeypatch.setattr(R, "_cgroup_headroom", lambda: None)
+    monkeypatch.setattr(R, "_address_space_headroom", lambda: next(room))
+    monkeypatch.setattr(R, "_last_reading", {})
+    assert R.room_for(10)[0] == 10**9
+    assert R.room_for(10) == (100, R._AS_ROOM)
