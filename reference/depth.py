@@ -31,15 +31,14 @@ def quantize(z_window: np.ndarray) -> np.ndarray:
     return np.rint(z, out=z).astype(np.int64)
 
 
-def to_window_depth(zq: np.ndarray) -> np.ndarray:
+def to_window_depth(zq: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """24-bit depth values -> float32 window depth, as glReadPixels returns them: the
-    correctly rounded zq / (2^24 - 1). One float32 division gives it (zq < 2^24 is exact in
-    float32), the very bits of rounding the float64 quotient to float32 (a double rounding
-    through 53 >= 2*24 + 2 bits is innocuous for division; tests/test_depth_readback.py checks
-    all 2^24 values), in half the passes and bytes."""
-    z = zq.astype(F32)
-    z /= F32(DEPTH_MAX)
-    return z
+    correctly rounded zq / (2^24 - 1) (into ``out``, a float32 array, if given). One float32
+    division gives it (zq < 2^24 converts exactly), the very bits of rounding the float64
+    quotient to float32 (a double rounding through 53 >= 2*24 + 2 bits is innocuous for
+    division; tests/test_reference_fixed_costs.py checks all 2^24 values), in one pass with
+    no temporary."""
+    return np.divide(zq, F32(DEPTH_MAX), out=out, dtype=F32, casting="unsafe")
 
 
 KEY_NONE = np.iinfo(np.int64).max

@@ -261,8 +261,7 @@ class FrameBuffer:
                                f"{_gib(need)} GiB, more than the {_gib(avail[0])} GiB of {avail[1]}; "
                                "render a smaller image or free memory")
         self.width, self.height = prep.width, prep.height
-        background = output.pack_rgba(np.asarray(prep.background, F32)[None], alpha=0)
-        self.rgba = np.full(n, background[0], np.uint32)
+        self.rgba = np.full(n, output.pack_pixel(prep.background, alpha=0), np.uint32)
         self.depth = depth.KeyDepthBuffer(n)
 
     @property
