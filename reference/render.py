@@ -244,8 +244,10 @@ def _set_malloc_thresholds() -> bool:
         return False
     if not hasattr(libc, "gnu_get_libc_version") or not hasattr(libc, "mallopt"):
         return False                          # musl, macOS, Windows: their own allocators
-    return (libc.mallopt(_M_MMAP_THRESHOLD, MALLOC_MMAP_BYTES) == 1
-            and libc.mallopt(_M_TRIM_THRESHOLD, MALLOC_TRIM_BYTES) == 1)
+    mallopt = libc.mallopt
+    mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
+    # the mmap threshold first: setting either fixes both (glibc stops adjusting them itself)
+    return mallopt(_M_MMAP_THRESHOLD, MALLOC_MMAP_BYTES) == 1 and mallopt(_M_TRIM_THRESHOLD, MALLOC_TRIM_BYTES) == 1
 
 
 class FrameBuffer:
@@ -662,7 +664,8 @@ def _render_samples(scene, width, height, depth_only, samples, read):
     tune_allocator()
     timings: dict = {}
     prep = prepare(scene, width, height, depth_only)
-    fb = msaa.SampleFrameBuffer(prep, samples, BYTES_PER_SAMPLE, available_memory())
+    need = prep.width * prep.height * samples * BYTES_PER_SAMPLE
+    fb = msaa.SampleFrameBuffer(prep, samples, BYTES_PER_SAMPLE, room_for(need))
     order_base = 0
     for draw in prep.draws:
         order_base += draw_object(fb, draw, prep, order_base, timings)

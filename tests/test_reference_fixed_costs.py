@@ -110,3 +110,13 @@ def test_the_address_space_limit_is_read_every_time(monkeypatch):
     monkeypatch.setattr(R, "_last_reading", {})
     assert R.room_for(10)[0] == 10**9
     assert R.room_for(10) == (100, R._AS_ROOM)
+
+
+def test_the_background_packs_as_a_fragment_colour_does():
+    out = importlib.import_module("glpipe.reference.output")
+    rng = np.random.default_rng(16)
+    colours = rng.uniform(-0.5, 1.5, (300, 3)).astype(np.float32)
+    colours[::7, 1] = np.nan
+    for alpha in (0, 255):
+        want = out.pack_rgba(colours, alpha=alpha)
+        assert [out.pack_pixel(c, alpha) for c in colours] == want.tolist()
