@@ -1,7 +1,8 @@
 """Reference frame times of two versions of the code side by side: fresh subprocesses
 alternating A B, B A, A B, ... (so a shared machine's load hits both alike, and a setting
 made once per process, such as the malloc thresholds, is measured as users get it), each
-rendering every row once to warm up and then FRAMES timed frames.
+rendering every row once to warm up and then FRAMES timed frames (of that scene again, or with
+--new-scenes of a newly made mesh and scene each, as a user rendering each scene once).
 
     .venv/bin/python benchmarks/reference_ab.py /tmp/base . '1k-256-*,10k-512-gouraud' [--rounds 5] [--frames 10]
 
@@ -43,6 +44,9 @@ for row in sys.argv[2].split(","):
     glpipe.render(scene, size, size, backend="reference")
     wall, cpu = [], []
     for _ in range(int(sys.argv[3])):
+        if sys.argv[4] == "1":      # a new mesh and scene: nothing the renderer keeps per mesh or scene helps
+            mesh = primitives.sphere(*bench.SPHERES["sphere-" + mesh_label])
+            scene = bench.build_scene(mesh, "sphere", sh, tex, image)
         t, c = time.perf_counter(), time.process_time()
         glpipe.render(scene, size, size, backend="reference")
         wall.append(time.perf_counter() - t)
@@ -71,6 +75,9 @@ def main():
     ap.add_argument("rows")
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--frames", type=int, default=10)
+    ap.add_argument("--new-scenes", action="store_true",
+                    help="each timed frame renders a newly made mesh and scene (made outside the timing), "
+                         "as a user rendering each scene once; default: the same scene again")
     args = ap.parse_args()
     trees = {"A": os.path.abspath(args.tree_a), "B": os.path.abspath(args.tree_b)}
     rows = expand(args.rows)
@@ -80,7 +87,8 @@ def main():
     for r in range(args.rounds):
         for k in ("A", "B") if r % 2 == 0 else ("B", "A"):
             env = dict(os.environ, PYTHONPATH=trees[k])
-            p = subprocess.run([sys.executable, "-c", CHILD, trees[k], ",".join(rows), str(args.frames)],
+            p = subprocess.run([sys.executable, "-c", CHILD, trees[k], ",".join(rows), str(args.frames),
+                                str(int(args.new_scenes))],
                                env=env, capture_output=True, text=True, cwd=trees[k])
             if p.returncode:
                 raise SystemExit(f"reference_ab.py: tree {k} ({trees[k]}) failed:\n{p.stderr[-3000:]}")
