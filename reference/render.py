@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import threading
 import time
 from pathlib import Path
 
@@ -145,17 +146,47 @@ def _cgroup_headroom() -> int | None:
     return best
 
 
+_FREE = "free memory"
+_AS_ROOM = "room under the address-space limit (RLIMIT_AS, ulimit -v)"
+_CGROUP_ROOM = "room under the cgroup's memory limit (memory.max or memory.limit_in_bytes)"
+
+
 def available_memory() -> tuple[int, str] | None:
     """(bytes, which limit) this process may still allocate: the least of the free physical
     memory, the room under RLIMIT_AS and the room under its cgroup's memory limit; None
     when none can be read."""
-    found = [(v, what) for v, what in ((_free_physical(), "free memory"),
-                                       (_address_space_headroom(), "room under the address-space "
-                                                                   "limit (RLIMIT_AS, ulimit -v)"),
-                                       (_cgroup_headroom(), "room under the cgroup's memory limit "
-                                                            "(memory.max or memory.limit_in_bytes)"))
-             if v is not None]
+    return _least([(_free_physical(), _FREE), (_address_space_headroom(), _AS_ROOM),
+                   (_cgroup_headroom(), _CGROUP_ROOM)])
+
+
+def _least(readings) -> tuple[int, str] | None:
+    found = [(v, what) for v, what in readings if v is not None]
     return min(found) if found else None
+
+
+# Reading the free memory and the cgroup's room takes a handful of /proc and cgroup files,
+# 0.2-0.8 ms in a render here (each read is a few syscalls; the cgroup's memory.stat is
+# computed by the kernel), a tenth of a small frame. A render that needs at most
+# 1/MEMORY_MARGIN of what a reading less than MEMORY_RECHECK_S old found goes by that reading
+# (taken with the same CGROUP_ROOT and PROC_SELF); any other reads them again. The room under
+# RLIMIT_AS (a getrlimit, and /proc/self/status only when a limit is set) is read every time.
+MEMORY_RECHECK_S = 0.25
+MEMORY_MARGIN = 4
+_last_reading: dict = {}
+
+
+def room_for(need: int) -> tuple[int, str] | None:
+    """available_memory() for a render needing ``need`` bytes, the slow part from a recent
+    reading when the need is small beside it (see MEMORY_RECHECK_S)."""
+    key, now = (CGROUP_ROOT, PROC_SELF), time.monotonic()
+    last = _last_reading.get("slow")
+    if last is not None and last[0] == key and now - last[1] < MEMORY_RECHECK_S \
+            and (last[2] is None or need * MEMORY_MARGIN <= last[2][0]):
+        slow = last[2]
+    else:
+        slow = _least([(_free_physical(), _FREE), (_cgroup_headroom(), _CGROUP_ROOM)])
+        _last_reading["slow"] = (key, now, slow)
+    return _least([slow or (None, ""), (_address_space_headroom(), _AS_ROOM)])
 
 
 def memory_needed(width: int, height: int) -> int:
@@ -166,6 +197,59 @@ def memory_needed(width: int, height: int) -> int:
     return n * BYTES_PER_PIXEL + min(FRAGMENTS_PER_CHUNK, 16 * n) * BYTES_PER_FRAGMENT
 
 
+# glibc's malloc hands the free top of its heap back to the kernel once it passes the trim
+# threshold (by default twice the largest block freed lately: a few MB at the small frames),
+# and the next temporaries fault those pages in again, zeroed: 1,355 minor faults and ~1.5 ms
+# of system time in a 5 ms 1k-triangle 256² Gouraud frame, 8,400 faults and 11-13 ms in a
+# 45 ms 512² textured one (getrusage, one thread), every frame, and inside one frame as well.
+# A frame's temporaries are a few hundred NumPy arrays below 32 MB, so a fixed trim threshold of
+# MALLOC_TRIM_BYTES and mmap threshold of MALLOC_MMAP_BYTES (glibc's own ceiling for its
+# dynamic one) keep them in the heap and reuse its pages: no faults after the first frame.
+# The cost is up to MALLOC_TRIM_BYTES of freed memory kept per malloc arena (the calling
+# thread's and each pool worker's). Set on the first reference render, for the process (malloc
+# has one set of thresholds); GLPIPE_REFERENCE_MALLOC=0, or a MALLOC_*_ / glibc.malloc tunable
+# of the user's own, leaves glibc's settings alone.
+MALLOC_ENV = "GLPIPE_REFERENCE_MALLOC"
+MALLOC_TRIM_BYTES = 64 << 20
+MALLOC_MMAP_BYTES = 32 << 20
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3          # glibc's <malloc.h>
+_GLIBC_MALLOC_ENV = ("MALLOC_TRIM_THRESHOLD_", "MALLOC_MMAP_THRESHOLD_", "MALLOC_TOP_PAD_",
+                     "MALLOC_MMAP_MAX_")
+_allocator: dict = {}            # "tuned": the outcome of tune_allocator's first call
+_allocator_lock = threading.Lock()
+
+
+def tune_allocator() -> bool:
+    """Raise glibc's malloc trim and mmap thresholds once per process (see MALLOC_TRIM_BYTES);
+    True when they are raised, False where they are left (not glibc, GLPIPE_REFERENCE_MALLOC=0,
+    the user's own malloc tunables)."""
+    with _allocator_lock:
+        if "tuned" not in _allocator:
+            _allocator["tuned"] = _set_malloc_thresholds()
+        return _allocator["tuned"]
+
+
+def _set_malloc_thresholds() -> bool:
+    text = os.environ.get(MALLOC_ENV, "").strip()
+    if text not in ("", "0", "1"):
+        raise UsageError(f"{MALLOC_ENV}={text!r}: give 1 (raise glibc's malloc trim and mmap thresholds "
+                         "so a frame's temporaries reuse freed pages, the default) or 0 (leave them)")
+    if text == "0" or any(k in os.environ for k in _GLIBC_MALLOC_ENV) \
+            or "glibc.malloc." in os.environ.get("GLIBC_TUNABLES", ""):
+        return False
+    try:
+        import ctypes
+        libc = ctypes.CDLL(None)              # the C library this process runs on
+    except OSError:
+        return False
+    if not hasattr(libc, "gnu_get_libc_version") or not hasattr(libc, "mallopt"):
+        return False                          # musl, macOS, Windows: their own allocators
+    mallopt = libc.mallopt
+    mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
+    # the mmap threshold first: setting either fixes both (glibc stops adjusting them itself)
+    return mallopt(_M_MMAP_THRESHOLD, MALLOC_MMAP_BYTES) == 1 and mallopt(_M_TRIM_THRESHOLD, MALLOC_TRIM_BYTES) == 1
+
+
 class FrameBuffer:
     """The colour buffer, RGBA8 packed in one uint32 per pixel (alpha 0 until a fragment
     is written), and the 24-bit depth buffer as keys (``depth.KeyDepthBuffer``); row 0 = bottom."""
@@ -173,14 +257,13 @@ class FrameBuffer:
     def __init__(self, prep: Prepared):
         n = prep.width * prep.height
         need = memory_needed(prep.width, prep.height)
-        avail = available_memory()
+        avail = room_for(need)
         if avail is not None and need > avail[0]:
             raise BackendError(f"a {prep.width}x{prep.height} reference render needs about "
                                f"{_gib(need)} GiB, more than the {_gib(avail[0])} GiB of {avail[1]}; "
                                "render a smaller image or free memory")
         self.width, self.height = prep.width, prep.height
-        background = output.pack_rgba(np.asarray(prep.background, F32)[None], alpha=0)
-        self.rgba = np.full(n, background[0], np.uint32)
+        self.rgba = np.full(n, output.pack_pixel(prep.background, alpha=0), np.uint32)
         self.depth = depth.KeyDepthBuffer(n)
 
     @property
@@ -534,6 +617,7 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
 
     samples: multisample anti-aliasing, 1, 2 or 4 samples per pixel (None: the scene's);
     the colour is resolved, the depth is sample 0's (see ``msaa``); passes are single-sample only."""
+    tune_allocator()
     samples = check_samples(scene.samples if samples is None else samples)
     glsl = uses_glsl(shaders)
     if glsl and (samples > 1 or passes):
@@ -577,9 +661,11 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
 
 
 def _render_samples(scene, width, height, depth_only, samples, read):
+    tune_allocator()
     timings: dict = {}
     prep = prepare(scene, width, height, depth_only)
-    fb = msaa.SampleFrameBuffer(prep, samples, BYTES_PER_SAMPLE, available_memory())
+    need = prep.width * prep.height * samples * BYTES_PER_SAMPLE
+    fb = msaa.SampleFrameBuffer(prep, samples, BYTES_PER_SAMPLE, room_for(need))
     order_base = 0
     for draw in prep.draws:
         order_base += draw_object(fb, draw, prep, order_base, timings)
