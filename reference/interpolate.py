@@ -65,6 +65,21 @@ def plane_setup(window: np.ndarray, values: np.ndarray, pixel_offset: float = 0.
                   dady.astype(F32, copy=False).T)
 
 
+@dataclass(frozen=True)
+class Runs:
+    """Fragments grouped in runs along rows: run r is ``length[r]`` fragments of triangle
+    ``tri[r]`` in the row of plane coordinate ``y[r]`` (float64), one after another in the
+    fragment arrays. A run's triangle and row are read once for all its fragments
+    (``evaluate_runs``); a length may be 0."""
+
+    tri: np.ndarray
+    y: np.ndarray
+    length: np.ndarray
+
+    def fragment_tri(self) -> np.ndarray:
+        return np.repeat(self.tri, self.length)
+
+
 def evaluate(planes: Planes, tri: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Plane values at pixels: tri, x, y (n,) -> (n, K) float32 (column-major).
 
@@ -77,12 +92,46 @@ def evaluate(planes: Planes, tri: np.ndarray, x: np.ndarray, y: np.ndarray) -> n
     out = np.empty((K, len(tri)), F32)
     with np.errstate(invalid="ignore", over="ignore"):     # the NaN planes of plane_setup
         for k in range(K):
-            inner = np.take(planes.dadx[:, k], tri) * fx
-            inner += np.take(planes.origin[:, k], tri)
-            outer = np.take(planes.dady[:, k], tri) * fy
-            outer += inner.astype(F32)                  # the inner fma, rounded to float32
-            out[k] = outer
+            _fma_pair(np.take(planes.dadx[:, k], tri) * fx, np.take(planes.origin[:, k], tri),
+                      np.take(planes.dady[:, k], tri) * fy, out[k])
     return out.T
+
+
+def _fma_pair(dadx_x: np.ndarray, origin, dady_y: np.ndarray, out: np.ndarray) -> None:
+    """out (float32) = fma(dady, y, fma(dadx, x, origin)) from the exact float64 products
+    dadx*x and dady*y (both overwritten) and origin: each sum rounded to float32."""
+    dadx_x += origin
+    inner = dadx_x.astype(F32)                  # the inner fma, rounded to float32
+    dady_y += inner
+    np.copyto(out, dady_y, casting="same_kind")
+
+
+def _run_terms(planes: Planes, runs: Runs, channels):
+    """Per run and channel: dadx, origin and the exact dady*y, float64 (len(channels), R) each."""
+    pick = lambda a: np.ascontiguousarray(np.take(a, runs.tri, axis=0)[:, channels].T, np.float64)  # noqa: E731
+    dady_y = pick(planes.dady)
+    dady_y *= runs.y.astype(np.float64, copy=False)
+    return pick(planes.dadx), pick(planes.origin), dady_y
+
+
+def evaluate_runs(planes: Planes, runs: Runs, x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """``evaluate`` at fragments given by runs (``Runs``) and their x (n,) -> (n, K) float32
+    (column-major; into ``out``, an (n, K) float32 array with contiguous columns, if given).
+
+    The same values bit for bit as ``evaluate(planes, runs.fragment_tri(), x, y)``: the
+    per-triangle terms and dady*y (exact in float64) are gathered once per run and repeated
+    over its fragments, instead of gathered per fragment.
+    """
+    fx = x.astype(np.float64, copy=False)
+    K = planes.origin.shape[1]
+    if out is None:
+        out = np.empty((len(fx), K), F32, order="F")
+    dadx, origin, dady_y = _run_terms(planes, runs, slice(None))
+    with np.errstate(invalid="ignore", over="ignore"):
+        for k in range(K):
+            _fma_pair(np.repeat(dadx[k], runs.length) * fx, np.repeat(origin[k], runs.length),
+                      np.repeat(dady_y[k], runs.length), out[:, k])
+    return out
 
 
 def perspective_planes(window: np.ndarray, values: np.ndarray, pixel_offset: float = 0.5) -> Planes:
@@ -97,17 +146,33 @@ def perspective_planes(window: np.ndarray, values: np.ndarray, pixel_offset: flo
 
 
 def evaluate_perspective(planes: Planes, tri: np.ndarray, x: np.ndarray, y: np.ndarray,
-                         out: np.ndarray | None = None) -> np.ndarray:
+                         out: np.ndarray | None = None, runs: Runs | None = None) -> np.ndarray:
     """``perspective_planes`` at fragments -> (n, K) float32: (a/w) / (1/w) (into ``out``,
-    an (n, K) float32 array, if given: column-major, each column is written in place)."""
-    at = evaluate(planes, tri, x, y).T               # (K + 1, n), each channel contiguous
-    K = at.shape[0] - 1
+    an (n, K) float32 array, if given: column-major, each column is written in place).
+
+    runs: the fragments as ``Runs`` (then tri and y are not read), the same values from
+    fewer gathers (``evaluate_runs``)."""
+    K = planes.origin.shape[1] - 1
+    n = len(x)
+    if out is None:
+        out = np.empty((n, K), F32, order="F")
+    fx = x.astype(np.float64, copy=False)
+    if runs is None:
+        fy = y.astype(np.float64, copy=False)
+        terms = lambda k: (np.take(planes.dadx[:, k], tri) * fx, np.take(planes.origin[:, k], tri),  # noqa: E731
+                           np.take(planes.dady[:, k], tri) * fy)
+    else:
+        dadx, origin, dady_y = _run_terms(planes, runs, slice(None))
+        terms = lambda k: (np.repeat(dadx[k], runs.length) * fx, np.repeat(origin[k], runs.length),  # noqa: E731
+                           np.repeat(dady_y[k], runs.length))
+    oow = np.empty(n, F32)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        recip = F32(1.0) / at[K]
-        if out is None:
-            out = np.empty((len(tri), K), F32, order="F")
+        _fma_pair(*terms(K), oow)
+        recip = np.divide(F32(1.0), oow, out=oow)
         for k in range(K):
-            np.multiply(at[k], recip, out=out[:, k])
+            column = out[:, k]
+            _fma_pair(*terms(k), column)
+            column *= recip
     return out
 
 

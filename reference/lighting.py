@@ -36,49 +36,124 @@ def _normalize(v: np.ndarray) -> np.ndarray:
         return (v / n).astype(F32, copy=False)
 
 
+def _dot_into(a: np.ndarray, b: np.ndarray, out: np.ndarray, tmp: np.ndarray) -> np.ndarray:
+    """``_dot`` of float32 (3, n) vectors into ``out`` (n,), ``tmp`` (n,) a scratch array."""
+    np.multiply(a[0], b[0], out=out)
+    out += np.multiply(a[1], b[1], out=tmp)
+    out += np.multiply(a[2], b[2], out=tmp)
+    return out
+
+
 def light_terms(pos_eye: np.ndarray, normal_eye: np.ndarray, shininess: float, lights: Lights):
-    """(n, 3) eye-space positions and normals -> A, D, S: (n, 3) float32 each."""
+    """(n, 3) eye-space positions and normals -> A, D, S: (n, 3) float32 each.
+
+    Every value is lighting.glsl's float32 operation, in its order; the work is arranged
+    for few passes over the points, which leaves every result the same: a point light's
+    distance is the length that normalises its direction, a directional light's direction
+    (and the attenuation of a light that has none) is one value for all points, and the
+    specular power is taken where the point is lit only."""
     p = pos_eye.astype(F32, copy=False).T
-    m = _normalize(normal_eye.astype(F32, copy=False).T)
-    v = _normalize(-p)
-    f = F32(shininess)
     n = p.shape[1]
-    A = np.zeros((3, n), F32)
-    D = np.zeros((3, n), F32)
-    S = np.zeros((3, n), F32)
-    for i in range(len(lights)):
-        lp = lights.position[i]
-        if lp[3] == 0.0:
-            s = np.broadcast_to(lp[:3, None], p.shape)
-            factor = np.ones(n, F32)
-        else:
-            s = (lp[:3, None] - p).astype(F32, copy=False)
-            d = np.sqrt(_dot(s, s))
+    tmp = np.empty(n, F32)
+    m = _normalize(normal_eye.astype(F32, copy=False).T)
+    v = _normalize(np.negative(p))
+    f = F32(shininess)
+    A = D = S = None
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        for i in range(len(lights)):
+            lp = lights.position[i]
             k = lights.attenuation[i]
-            factor = (F32(1.0) / (k[0] + k[1] * d + k[2] * d * d)).astype(F32, copy=False)
-        s_hat = _normalize(s)
-        cos_cut = lights.spot_cos_cutoff[i]
-        if cos_cut > -1.0:
-            c = _dot(-s_hat, np.broadcast_to(lights.spot_direction[i][:, None], s_hat.shape))
-            e = lights.spot_exponent[i]
-            spot = np.ones_like(c) if e == 0 else np.power(np.maximum(c, F32(0)), e).astype(F32)
-            factor = np.where(c < cos_cut, F32(0), factor * spot).astype(F32)
-        lambert = np.maximum(_dot(s_hat, m), F32(0))
-        h = (s_hat + v).astype(F32, copy=False)
-        h_len = np.sqrt(_dot(h, h))
-        with np.errstate(invalid="ignore", divide="ignore"):
-            phong = np.where(h_len > 0, np.maximum(_dot(h, m) / h_len, F32(0)), F32(0)).astype(F32)
-            spec = np.where(lambert > 0, F32(1) if f == 0 else np.power(phong, f), F32(0)).astype(F32)
-        A += factor * lights.ambient[i][:, None]
-        D += (factor * lambert) * lights.diffuse[i][:, None]
-        S += (factor * spec) * lights.specular[i][:, None]
+            factor = None                                   # None: 1 at every point
+            if lp[3] == 0.0:
+                s_hat = _normalize(lp[:3, None])            # (3, 1)
+            else:
+                s_hat = np.subtract(lp[:3, None], p)
+                d = np.sqrt(_dot_into(s_hat, s_hat, np.empty(n, F32), tmp))
+                if k[1] == 0 and k[2] == 0 and k[0] != 0 and np.isfinite(d).all():
+                    factor = F32(1.0) / k[0]                # k0 + 0*d + 0*d*d is k0 for a finite d
+                else:
+                    att = np.multiply(k[1], d)
+                    att += k[0]
+                    att += np.multiply(np.multiply(k[2], d, out=tmp), d, out=tmp)
+                    factor = np.divide(F32(1.0), att, out=att)
+                s_hat /= d                                  # _normalize(s): d is its length
+            cos_cut = lights.spot_cos_cutoff[i]
+            if cos_cut > -1.0:
+                c = _dot(-s_hat, np.broadcast_to(lights.spot_direction[i][:, None], s_hat.shape))
+                e = lights.spot_exponent[i]
+                spot = np.ones_like(c) if e == 0 else np.power(np.maximum(c, F32(0)), e).astype(F32)
+                factor = np.where(c < cos_cut, F32(0), spot if factor is None else factor * spot).astype(F32)
+                factor = np.broadcast_to(factor, (n,))
+            lambert = _dot_into(np.broadcast_to(s_hat, m.shape), m, np.empty(n, F32), tmp)
+            np.maximum(lambert, F32(0), out=lambert)
+            h = np.add(s_hat, v, out=s_hat if s_hat.shape == v.shape else None)
+            h_len = np.sqrt(_dot_into(h, h, np.empty(n, F32), tmp))
+            phong = _dot_into(h, m, np.empty(n, F32), tmp)
+            ok = h_len > 0
+            if ok.all():
+                phong /= h_len
+                np.maximum(phong, F32(0), out=phong)
+            else:
+                phong = np.where(ok, np.maximum(phong / h_len, F32(0)), F32(0)).astype(F32)
+            lit = lambert > 0
+            if f == 0:
+                spec = lit.astype(F32)
+            elif lit.all():
+                spec = np.power(phong, f, out=phong)
+            else:
+                # 0 where unlit; and a power whose result underflows costs ~100 times more
+                spec = np.zeros(n, F32)
+                spec[lit] = np.power(phong[lit], f)
+            if factor is not None:
+                lambert = np.multiply(factor, lambert, out=lambert)
+                spec = np.multiply(factor, spec, out=spec)
+            A = _accumulate(A, factor, lights.ambient[i], n)
+            D = _accumulate(D, lambert, lights.diffuse[i], n)
+            S = _accumulate(S, spec, lights.specular[i], n)
+    if A is None:
+        A, D, S = (np.zeros((3, n), F32) for _ in range(3))
     return A.T, D.T, S.T
 
 
+def _accumulate(total, weight, rgb: np.ndarray, n: int) -> np.ndarray:
+    """total + weight * rgb as (3, n): weight (n,), a scalar or None (1); total None: 0, as
+    light_terms' sums start (0 + x turns a -0 term into +0)."""
+    if weight is None:
+        term = rgb[:, None]
+    elif np.ndim(weight) == 0:
+        term = (weight * rgb)[:, None]
+    else:
+        term = weight * rgb[:, None]
+    if total is None:
+        return np.add(np.broadcast_to(term, (3, n)), F32(0.0))
+    total += term
+    return total
+
+
 def combine_lighting(A, D, S, rho_a, rho_d, rho_s, emission, global_ambient) -> np.ndarray:
-    """The material applied to the light terms; every argument broadcasts to (n, 3)."""
-    c = emission + global_ambient * rho_a + A * rho_a + D * rho_d + S * rho_s
-    return np.clip(np.asarray(c, F32), 0.0, 1.0).astype(F32)
+    """The material applied to the light terms; every argument broadcasts to (n, 3).
+
+    Computed component-major ((3, n): (n, 3) arguments transposed, (3,) ones as columns),
+    the sums in lighting.glsl's order (its first sum, emission + global ambient, added to the
+    second term rather than the second to it: the same float)."""
+    args = (A, D, S, rho_a, rho_d, rho_s, emission, global_ambient)
+    if any(np.asarray(a).dtype != F32 or np.ndim(a) not in (1, 2) for a in args):
+        c = emission + global_ambient * rho_a + A * rho_a + D * rho_d + S * rho_s
+        return np.clip(np.asarray(c, F32), 0.0, 1.0).astype(F32)
+    A, D, S, rho_a, rho_d, rho_s, emission, global_ambient = (
+        np.asarray(a).T if np.ndim(a) == 2 else np.asarray(a)[:, None] for a in args)
+    base = emission + global_ambient * rho_a
+    c = _add_into(np.multiply(A, rho_a), base)
+    tmp = np.multiply(D, rho_d)
+    c = _add_into(c, tmp)
+    c = _add_into(c, np.multiply(S, rho_s, out=tmp if tmp.shape == np.broadcast_shapes(S.shape, rho_s.shape)
+                                 else None))
+    return np.clip(c, F32(0.0), F32(1.0), out=c).T
+
+
+def _add_into(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a + b, in a when it has the sum's shape."""
+    return np.add(a, b, out=a if a.shape == np.broadcast_shapes(a.shape, b.shape) else None)
 
 
 def material_arrays(material: Material):

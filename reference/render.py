@@ -19,7 +19,7 @@ from glpipe.scene.prepare import DrawCall, Prepared, prepare, texture_slots
 from glpipe.scene.model import Scene, check_samples
 
 from . import clip, depth, msaa, output, parallel, passes as passes_mod, rasterize, shade, transform
-from .interpolate import evaluate, plane_setup
+from .interpolate import Runs, evaluate, evaluate_runs, plane_setup
 
 F32 = np.float32
 RENDERER = "glpipe reference (NumPy)"
@@ -416,7 +416,8 @@ def _draw_band(fb, draw, prep, outs, slots, piece, spans, pass_buffers, object_i
         fx = (j + np.repeat(x_off, run)).astype(np.float64)
         fy = np.repeat(py_f[r0:r1], run)
         t = _lap(laps, "rasterize", t)
-        zq = depth.quantize(evaluate(piece.depth_planes, tri, fx, fy)[:, 0])
+        runs = Runs(spans.row_tri[r0:r1], py_f[r0:r1], run)
+        zq = depth.quantize(evaluate_runs(piece.depth_planes, runs, fx)[:, 0])
         key = depth.fragment_keys(zq, np.take(piece.rank, tri), out=zq)
         visible = depth.resolve_keys(pixel, key, fb.depth.keys)
         del zq, key
@@ -425,8 +426,10 @@ def _draw_band(fb, draw, prep, outs, slots, piece, spans, pass_buffers, object_i
             continue
         if len(visible) < m:
             tri, fx, fy, pixel = (np.take(v, visible) for v in (tri, fx, fy, pixel))
+            # the visible fragments of each span (visible is ascending)
+            runs = Runs(runs.tri, runs.y, np.diff(np.searchsorted(visible, np.cumsum(run)), prepend=0))
         colors = shade.fragment_colors(draw, prep, outs, slots, piece.window, piece.values, piece.front,
-                                       tri, fx, fy, planes=piece.planes)
+                                       tri, fx, fy, planes=piece.planes, runs=runs)
         write_colors(fb, pixel, colors)
         if pass_buffers is not None:
             passes_mod.write_fragments(pass_buffers, outs, piece.window, piece.values, tri, pixel, fx, fy,

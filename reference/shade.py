@@ -120,13 +120,14 @@ def fragment_planes(outs: VertexOutputs, window, values, pixel_offset: float = 0
 
 
 def fragment_colors(draw: DrawCall, prep: Prepared, outs: VertexOutputs, slots, window, values,
-                    front, tri, x, y, pixel_offset: float = 0.5, planes=None) -> np.ndarray:
+                    front, tri, x, y, pixel_offset: float = 0.5, planes=None, runs=None) -> np.ndarray:
     """Colours (n, 3) of visible fragments (tri, x, y) of set-up triangles.
 
     window (T, 3, 4) and values (T, 3, K) are in set-up corner order; front (T,) bool.
     x, y and pixel_offset: plane coordinates, as ``interpolate.interpolate`` takes them
     (integers, or the same values as float64). planes: ``fragment_planes`` of these
-    triangles, if the caller has them.
+    triangles, if the caller has them. runs: the same fragments as ``interpolate.Runs``
+    (each run's triangle and row read once), or None.
     """
     obj = draw.obj
     v = np.empty((len(tri), values.shape[2]), F32, order="F")
@@ -135,17 +136,18 @@ def fragment_colors(draw: DrawCall, prep: Prepared, outs: VertexOutputs, slots, 
         if planes is None:
             planes = fragment_planes(outs, window, values, pixel_offset)
         if smooth.all():
-            evaluate_perspective(planes, tri, x, y, out=v)
+            evaluate_perspective(planes, tri, x, y, out=v, runs=runs)
         else:
-            v[:, smooth] = evaluate_perspective(planes, tri, x, y)
+            v[:, smooth] = evaluate_perspective(planes, tri, x, y, runs=runs)
     if outs.linear.any():
         v[:, outs.linear] /= v[:, outs.columns["w"]]
     if outs.flat.any():
-        v[:, outs.flat] = values[tri, 0][:, outs.flat]      # corner 0 is the provoking vertex
+        # corner 0 is the provoking vertex
+        v[:, outs.flat] = np.take(values[:, 0][:, outs.flat], tri, axis=0)
     col = {name: v[:, s] for name, s in outs.columns.items()}
     col.setdefault("st", col.get("st_affine"))
     col.setdefault("st_affine", col.get("st"))
-    facing = front[tri][:, None]
+    facing = front[tri][:, None] if obj.two_sided else None
     L, ga = prep.lights, prep.global_ambient
     if obj.shading == "phong":
         normal = col["normal"]

@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from glpipe.scene.procedural import KINDS, flush_subnormals
+
 F32 = np.float32
 
 
@@ -119,10 +121,29 @@ def lookup_coords(slot, st_persp: np.ndarray, st_affine: np.ndarray) -> np.ndarr
     return ((st_affine if slot.affine else st_persp) * slot.scale).astype(F32)
 
 
+def _checker_cells(slot, st_persp: np.ndarray, st_affine: np.ndarray) -> np.ndarray:
+    """(n,) int32 0 where the procedural checker (glpipe.scene.procedural) shows color_a,
+    1 where color_b: the parity of floor(s) + floor(t) of its lookup coordinates, with the
+    same operations as procedural_texture (subnormals flushed, the float-to-int conversion),
+    one coordinate at a time."""
+    st = st_affine if slot.affine else st_persp
+    cell = None
+    with np.errstate(all="ignore"):
+        for j in range(2):
+            u = flush_subnormals(np.multiply(st[:, j], slot.scale[j], dtype=F32))
+            c = np.floor(u, out=u).astype(np.int32)
+            cell = c if cell is None else np.add(cell, c, out=cell)
+    return np.bitwise_and(cell, 1, out=cell)
+
+
 def textured_material(slots, material, st_persp, st_affine, colors=None):
     """The material with its textures applied, per fragment: rho_a, rho_d, rho_s, emission
     (each (n, 3) float32 or broadcastable). colors: (n, 3) vertex colours standing for the
-    material's ambient and diffuse, or None."""
+    material's ambient and diffuse, or None.
+
+    A checker texture on a uniform coefficient takes one of two values per channel, the
+    coefficient times (or, for the colour use, plus) color_a or color_b, made once and
+    picked per fragment: the same floats as the product per fragment."""
     rho = {"ambient": np.asarray(material.ambient, F32), "diffuse": np.asarray(material.diffuse, F32),
            "specular": np.asarray(material.specular, F32)}
     if colors is not None:
@@ -132,12 +153,28 @@ def textured_material(slots, material, st_persp, st_affine, colors=None):
         use = slot.texture.use
         if use == "bump":
             continue
-        value = lookup(slot, lookup_coords(slot, st_persp, st_affine))[:, :3]
-        if use == "color":
-            emission = (emission + value).astype(F32)
+        apply = np.add if use == "color" else np.multiply
+        base = emission if use == "color" else rho[use]
+        if slot.kind == KINDS["checker"] and base.ndim == 1:
+            cells = _checker_cells(slot, st_persp, st_affine)
+            pair = apply(base, np.stack([_a_colour(slot.color_a), _a_colour(slot.color_b)]), dtype=F32)
+            result = np.empty((3, len(cells)), F32)
+            for c in range(3):
+                np.take(pair[:, c], cells, out=result[c])
+            result = result.T
         else:
-            rho[use] = (rho[use] * value).astype(F32)
+            value = lookup(slot, lookup_coords(slot, st_persp, st_affine))[:, :3]
+            result = apply(base, value).astype(F32)
+        if use == "color":
+            emission = result
+        else:
+            rho[use] = result
     return rho["ambient"], rho["diffuse"], rho["specular"], emission
+
+
+def _a_colour(rgb) -> np.ndarray:
+    """A procedural colour as procedural_texture returns it (float32, passed through)."""
+    return np.asarray(rgb, dtype=np.float32).reshape(3)
 
 
 def bump_normal(slots, normal, tangent_s, tangent_t, st_persp, st_affine) -> np.ndarray:
