@@ -127,11 +127,23 @@ def evaluate_runs(planes: Planes, runs: Runs, x: np.ndarray, out: np.ndarray | N
     if out is None:
         out = np.empty((len(fx), K), F32, order="F")
     dadx, origin, dady_y = _run_terms(planes, runs, slice(None))
+    inner = np.empty(len(fx), F32)
     with np.errstate(invalid="ignore", over="ignore"):
         for k in range(K):
-            _fma_pair(np.repeat(dadx[k], runs.length) * fx, np.repeat(origin[k], runs.length),
-                      np.repeat(dady_y[k], runs.length), out[:, k])
+            _run_channel(dadx[k], origin[k], dady_y[k], runs.length, fx, inner, out[:, k])
     return out
+
+
+def _run_channel(dadx, origin, dady_y, length, fx, inner, out) -> None:
+    """``_fma_pair`` of one channel from its per-run terms (R,) float64, repeated over the
+    runs' fragments; inner (n,) float32 a scratch array, out (n,) float32."""
+    a = np.repeat(dadx, length)
+    a *= fx
+    a += np.repeat(origin, length)
+    np.copyto(inner, a, casting="same_kind")         # the inner fma, rounded to float32
+    b = np.repeat(dady_y, length)
+    b += inner
+    np.copyto(out, b, casting="same_kind")
 
 
 def perspective_planes(window: np.ndarray, values: np.ndarray, pixel_offset: float = 0.5) -> Planes:
@@ -157,21 +169,25 @@ def evaluate_perspective(planes: Planes, tri: np.ndarray, x: np.ndarray, y: np.n
     if out is None:
         out = np.empty((n, K), F32, order="F")
     fx = x.astype(np.float64, copy=False)
+    oow = np.empty(n, F32)
     if runs is None:
         fy = y.astype(np.float64, copy=False)
-        terms = lambda k: (np.take(planes.dadx[:, k], tri) * fx, np.take(planes.origin[:, k], tri),  # noqa: E731
-                           np.take(planes.dady[:, k], tri) * fy)
+
+        def channel(k, o):
+            _fma_pair(np.take(planes.dadx[:, k], tri) * fx, np.take(planes.origin[:, k], tri),
+                      np.take(planes.dady[:, k], tri) * fy, o)
     else:
         dadx, origin, dady_y = _run_terms(planes, runs, slice(None))
-        terms = lambda k: (np.repeat(dadx[k], runs.length) * fx, np.repeat(origin[k], runs.length),  # noqa: E731
-                           np.repeat(dady_y[k], runs.length))
-    oow = np.empty(n, F32)
+        inner = np.empty(n, F32)
+
+        def channel(k, o):
+            _run_channel(dadx[k], origin[k], dady_y[k], runs.length, fx, inner, o)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        _fma_pair(*terms(K), oow)
+        channel(K, oow)
         recip = np.divide(F32(1.0), oow, out=oow)
         for k in range(K):
             column = out[:, k]
-            _fma_pair(*terms(k), column)
+            channel(k, column)
             column *= recip
     return out
 

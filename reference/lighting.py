@@ -70,7 +70,9 @@ def light_terms(pos_eye: np.ndarray, normal_eye: np.ndarray, shininess: float, l
                 s_hat = np.subtract(lp[:3, None], p)
                 d = np.sqrt(_dot_into(s_hat, s_hat, np.empty(n, F32), tmp))
                 if k[1] == 0 and k[2] == 0 and k[0] != 0 and np.isfinite(d).all():
-                    factor = F32(1.0) / k[0]                # k0 + 0*d + 0*d*d is k0 for a finite d
+                    # k0 + 0*d + 0*d*d is k0 for a finite d; a factor of 1 changes nothing
+                    factor = F32(1.0) / k[0]
+                    factor = None if factor == 1 else factor
                 else:
                     att = np.multiply(k[1], d)
                     att += k[0]
@@ -107,17 +109,20 @@ def light_terms(pos_eye: np.ndarray, normal_eye: np.ndarray, shininess: float, l
             if factor is not None:
                 lambert = np.multiply(factor, lambert, out=lambert)
                 spec = np.multiply(factor, spec, out=spec)
-            A = _accumulate(A, factor, lights.ambient[i], n)
-            D = _accumulate(D, lambert, lights.diffuse[i], n)
-            S = _accumulate(S, spec, lights.specular[i], n)
+            # lambert and spec are >= +0 or NaN (maximum(x, +0), a power of one, 0 or 1)
+            signless = factor is None or (np.ndim(factor) == 0 and not np.signbit(factor))
+            A = _accumulate(A, factor, lights.ambient[i], n, signless)
+            D = _accumulate(D, lambert, lights.diffuse[i], n, signless)
+            S = _accumulate(S, spec, lights.specular[i], n, signless)
     if A is None:
         A, D, S = (np.zeros((3, n), F32) for _ in range(3))
     return A.T, D.T, S.T
 
 
-def _accumulate(total, weight, rgb: np.ndarray, n: int) -> np.ndarray:
+def _accumulate(total, weight, rgb: np.ndarray, n: int, signless: bool) -> np.ndarray:
     """total + weight * rgb as (3, n): weight (n,), a scalar or None (1); total None: 0, as
-    light_terms' sums start (0 + x turns a -0 term into +0)."""
+    light_terms' sums start. 0 + x is x but for x = -0, which needs a weight or an rgb
+    component with a sign bit: signless says the weight has none (it is >= +0 or NaN)."""
     if weight is None:
         term = rgb[:, None]
     elif np.ndim(weight) == 0:
@@ -125,9 +130,10 @@ def _accumulate(total, weight, rgb: np.ndarray, n: int) -> np.ndarray:
     else:
         term = weight * rgb[:, None]
     if total is None:
+        if signless and not np.signbit(rgb).any():
+            return np.broadcast_to(term, (3, n))   # a (3, 1) term stays one value per channel
         return np.add(np.broadcast_to(term, (3, n)), F32(0.0))
-    total += term
-    return total
+    return np.add(total, term, out=total if total.flags.writeable else None)
 
 
 def combine_lighting(A, D, S, rho_a, rho_d, rho_s, emission, global_ambient) -> np.ndarray:
@@ -141,14 +147,25 @@ def combine_lighting(A, D, S, rho_a, rho_d, rho_s, emission, global_ambient) -> 
         c = emission + global_ambient * rho_a + A * rho_a + D * rho_d + S * rho_s
         return np.clip(np.asarray(c, F32), 0.0, 1.0).astype(F32)
     A, D, S, rho_a, rho_d, rho_s, emission, global_ambient = (
-        np.asarray(a).T if np.ndim(a) == 2 else np.asarray(a)[:, None] for a in args)
+        _column_major(np.asarray(a)) for a in args)
     base = emission + global_ambient * rho_a
     c = _add_into(np.multiply(A, rho_a), base)
     tmp = np.multiply(D, rho_d)
     c = _add_into(c, tmp)
     c = _add_into(c, np.multiply(S, rho_s, out=tmp if tmp.shape == np.broadcast_shapes(S.shape, rho_s.shape)
                                  else None))
+    full = np.broadcast_shapes(*(a.shape for a in (A, D, S, rho_a, rho_d, rho_s, emission)))
+    if c.shape != full:
+        c = np.array(np.broadcast_to(c, full))
     return np.clip(c, F32(0.0), F32(1.0), out=c).T
+
+
+def _column_major(a: np.ndarray) -> np.ndarray:
+    """(n, 3) -> (3, n), (3,) -> (3, 1); and a broadcast (one value per channel) -> (3, 1)."""
+    if a.ndim == 1:
+        return a[:, None]
+    a = a.T
+    return a[:, :1] if a.strides[1] == 0 and a.shape[1] else a
 
 
 def _add_into(a: np.ndarray, b: np.ndarray) -> np.ndarray:
