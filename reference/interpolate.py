@@ -106,12 +106,16 @@ def _fma_pair(dadx_x: np.ndarray, origin, dady_y: np.ndarray, out: np.ndarray) -
     np.copyto(out, dady_y, casting="same_kind")
 
 
-def _run_terms(planes: Planes, runs: Runs, channels):
-    """Per run and channel: dadx, origin and the exact dady*y, float64 (len(channels), R) each."""
-    pick = lambda a: np.ascontiguousarray(np.take(a, runs.tri, axis=0)[:, channels].T, np.float64)  # noqa: E731
-    dady_y = pick(planes.dady)
+def _run_terms(planes: Planes, runs: Runs):
+    """Per channel and run: dadx, origin and the exact dady*y, float64 (K, R) each."""
+    K = planes.origin.shape[1]
+    terms = np.empty((3, K, len(runs.tri)), np.float64)
+    for i, plane in enumerate((planes.dadx, planes.origin, planes.dady)):
+        for k in range(K):
+            terms[i, k] = np.take(plane[:, k], runs.tri)       # a contiguous column each
+    dadx, origin, dady_y = terms
     dady_y *= runs.y.astype(np.float64, copy=False)
-    return pick(planes.dadx), pick(planes.origin), dady_y
+    return dadx, origin, dady_y
 
 
 def evaluate_runs(planes: Planes, runs: Runs, x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
@@ -126,22 +130,37 @@ def evaluate_runs(planes: Planes, runs: Runs, x: np.ndarray, out: np.ndarray | N
     K = planes.origin.shape[1]
     if out is None:
         out = np.empty((len(fx), K), F32, order="F")
-    dadx, origin, dady_y = _run_terms(planes, runs, slice(None))
+    dadx, origin, dady_y = _run_terms(planes, runs)
     inner = np.empty(len(fx), F32)
+    expand = _expander(runs, len(fx))
     with np.errstate(invalid="ignore", over="ignore"):
         for k in range(K):
-            _run_channel(dadx[k], origin[k], dady_y[k], runs.length, fx, inner, out[:, k])
+            _run_channel(dadx[k], origin[k], dady_y[k], expand, fx, inner, out[:, k])
     return out
 
 
-def _run_channel(dadx, origin, dady_y, length, fx, inner, out) -> None:
-    """``_fma_pair`` of one channel from its per-run terms (R,) float64, repeated over the
-    runs' fragments; inner (n,) float32 a scratch array, out (n,) float32."""
-    a = np.repeat(dadx, length)
+# Below this many fragments per run on average, a run's terms are taken per fragment through
+# its run index (np.take, ~1 ns a value) rather than repeated (np.repeat costs a few ns per run).
+SHORT_RUNS = 12
+
+
+def _expander(runs: Runs, n: int):
+    """A function (R,) per-run values -> (n,) the values of the runs' fragments."""
+    if n < SHORT_RUNS * len(runs.length):
+        index = np.repeat(np.arange(len(runs.length)), runs.length)
+        return lambda values: np.take(values, index)
+    return lambda values: np.repeat(values, runs.length)
+
+
+def _run_channel(dadx, origin, dady_y, expand, fx, inner, out) -> None:
+    """``_fma_pair`` of one channel from its per-run terms (R,) float64, expanded to the
+    runs' fragments by ``expand`` (``_expander``); inner (n,) float32 a scratch array, out
+    (n,) float32."""
+    a = expand(dadx)
     a *= fx
-    a += np.repeat(origin, length)
+    a += expand(origin)
     np.copyto(inner, a, casting="same_kind")         # the inner fma, rounded to float32
-    b = np.repeat(dady_y, length)
+    b = expand(dady_y)
     b += inner
     np.copyto(out, b, casting="same_kind")
 
@@ -177,11 +196,12 @@ def evaluate_perspective(planes: Planes, tri: np.ndarray, x: np.ndarray, y: np.n
             _fma_pair(np.take(planes.dadx[:, k], tri) * fx, np.take(planes.origin[:, k], tri),
                       np.take(planes.dady[:, k], tri) * fy, o)
     else:
-        dadx, origin, dady_y = _run_terms(planes, runs, slice(None))
+        dadx, origin, dady_y = _run_terms(planes, runs)
         inner = np.empty(n, F32)
+        expand = _expander(runs, n)
 
         def channel(k, o):
-            _run_channel(dadx[k], origin[k], dady_y[k], runs.length, fx, inner, o)
+            _run_channel(dadx[k], origin[k], dady_y[k], expand, fx, inner, o)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         channel(K, oow)
         recip = np.divide(F32(1.0), oow, out=oow)
