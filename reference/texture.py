@@ -37,6 +37,8 @@ def _ifloor(x: np.ndarray) -> np.ndarray:
     -2^31, the "integer indefinite" of cvtps2dq."""
     with np.errstate(invalid="ignore"):
         f = np.floor(x)
+        if (np.abs(f) < 2.0 ** 31).all():      # the usual case: no NaN, nothing out of range
+            return f.astype(np.int64)
         bad = ~np.isfinite(f) | (np.abs(f) >= 2.0 ** 31)
         return np.where(bad, -(2 ** 31), np.where(bad, 0, f).astype(np.int64))
 
@@ -87,7 +89,30 @@ def _axis(u: np.ndarray, size: int, filt: str, wrap: str):
 
 
 def _lerp(a, b, w):
+    if a.dtype == b.dtype == w.dtype == F32 and a.flags.c_contiguous and b.flags.c_contiguous:
+        # a + w*(b - a), in place in the difference (the sum's operands swapped: the same
+        # float), over the texels' channels flattened (each weight repeated per channel)
+        d = np.subtract(b, a)
+        d.reshape(-1)[...] *= np.repeat(w, d.shape[1])
+        d += a
+        return d
     return (a + w[:, None] * (b - a)).astype(F32)
+
+
+def _texel_rows(texels: np.ndarray):
+    """A function (iy, ix) -> texels[iy, ix] (n, C): by flat index (np.take of whole texels,
+    which costs less than NumPy's two-array indexing) for a C-contiguous image; the indices
+    are in range (``_axis`` wraps or clamps them)."""
+    h, w = texels.shape[:2]
+    if not texels.flags.c_contiguous:
+        return lambda iy, ix: texels[iy, ix]
+    flat = texels.reshape(h * w, -1)
+
+    def rows(iy, ix):
+        index = np.multiply(iy, w, dtype=np.int64)
+        index += ix
+        return np.take(flat, index, axis=0)
+    return rows
 
 
 def sample_image(texels: np.ndarray, u: np.ndarray, filt: str, wrap: str) -> np.ndarray:
@@ -97,14 +122,15 @@ def sample_image(texels: np.ndarray, u: np.ndarray, filt: str, wrap: str) -> np.
         u = mirror_fold(u)
         wrap = "clamp"
     h, w = texels.shape[:2]
+    fetch = _texel_rows(texels)
     if filt == "nearest":
         ix, _, _ = _axis(u[:, 0], w, filt, wrap)
         iy, _, _ = _axis(u[:, 1], h, filt, wrap)
-        return texels[iy, ix].astype(F32)
+        return fetch(iy, ix).astype(F32, copy=False)
     x0, x1, wx = _axis(u[:, 0], w, filt, wrap)
     y0, y1, wy = _axis(u[:, 1], h, filt, wrap)
-    bottom = _lerp(texels[y0, x0], texels[y0, x1], wx)
-    top = _lerp(texels[y1, x0], texels[y1, x1], wx)
+    bottom = _lerp(fetch(y0, x0), fetch(y0, x1), wx)
+    top = _lerp(fetch(y1, x0), fetch(y1, x1), wx)
     return _lerp(bottom, top, wy)
 
 
@@ -164,7 +190,7 @@ def textured_material(slots, material, st_persp, st_affine, colors=None):
             result = result.T
         else:
             value = lookup(slot, lookup_coords(slot, st_persp, st_affine))[:, :3]
-            result = apply(base, value).astype(F32)
+            result = apply(base, value).astype(F32, copy=False)
         if use == "color":
             emission = result
         else:
