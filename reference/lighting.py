@@ -31,9 +31,13 @@ def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def _normalize(v: np.ndarray) -> np.ndarray:
     """(3, n) -> (3, n) unit vectors (NaN for a zero vector, as GLSL's normalize)."""
-    n = np.sqrt(_dot(v, v))
+    if v.dtype != F32:
+        n = np.sqrt(_dot(v, v))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return (v / n).astype(F32, copy=False)
+    n = np.sqrt(_dot_into(v, v, np.empty(v.shape[1:], F32), np.empty(v.shape[1:], F32)))
     with np.errstate(invalid="ignore", divide="ignore"):
-        return (v / n).astype(F32, copy=False)
+        return np.divide(v, n)
 
 
 def _dot_into(a: np.ndarray, b: np.ndarray, out: np.ndarray, tmp: np.ndarray) -> np.ndarray:
@@ -56,7 +60,9 @@ def light_terms(pos_eye: np.ndarray, normal_eye: np.ndarray, shininess: float, l
     n = p.shape[1]
     tmp = np.empty(n, F32)
     m = _normalize(normal_eye.astype(F32, copy=False).T)
-    v = _normalize(np.negative(p))
+    # the unit vector towards the eye (at the origin) is -p_hat; s_hat + (-p_hat) is
+    # s_hat - p_hat, bit for bit, so the negation is never made
+    p_hat = _normalize(p)
     f = F32(shininess)
     A = D = S = None
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
@@ -88,7 +94,7 @@ def light_terms(pos_eye: np.ndarray, normal_eye: np.ndarray, shininess: float, l
                 factor = np.broadcast_to(factor, (n,))
             lambert = _dot_into(np.broadcast_to(s_hat, m.shape), m, np.empty(n, F32), tmp)
             np.maximum(lambert, F32(0), out=lambert)
-            h = np.add(s_hat, v, out=s_hat if s_hat.shape == v.shape else None)
+            h = np.subtract(s_hat, p_hat, out=s_hat if s_hat.shape == p_hat.shape else None)
             h_len = np.sqrt(_dot_into(h, h, np.empty(n, F32), tmp))
             phong = _dot_into(h, m, np.empty(n, F32), tmp)
             ok = h_len > 0

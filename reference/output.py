@@ -30,13 +30,21 @@ def pack_rgba(c: np.ndarray, alpha: int) -> np.ndarray:
         rgba[:, :3] = quantize_color(c)
         rgba[:, 3] = alpha
         return rgba.view(np.uint32)[:, 0]
-    # channel by channel (a column-major colour is read in memory order), shifted into place
-    packed = np.full(len(c), alpha << 24, np.uint32)
+    # channel by channel (a column-major colour is read in memory order), quantised as
+    # quantize_color does in one scratch array, converted straight to uint32 (0..255 either
+    # way), shifted into place
+    scratch = np.empty(len(c), F32)
+    packed = None
     for k in range(3):
-        q = quantize_color(c[:, k]).astype(np.uint32)
+        q = np.fmax(c[:, k].astype(F32, copy=False), F32(0), out=scratch)
+        np.fmin(q, F32(1), out=q)
+        q *= F32(255)
+        q = np.rint(q, out=q).astype(np.uint32)
         if k:
             q <<= 8 * k
-        packed |= q
+            packed |= q
+        else:
+            packed = np.bitwise_or(q, np.uint32(alpha << 24), out=q)
     return packed
 
 
