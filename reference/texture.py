@@ -182,11 +182,12 @@ def textured_material(slots, material, st_persp, st_affine, colors=None):
         apply = np.add if use == "color" else np.multiply
         base = emission if use == "color" else rho[use]
         if slot.kind == KINDS["checker"] and base.ndim == 1:
-            cells = _checker_cells(slot, st_persp, st_affine)
+            odd = _checker_cells(slot, st_persp, st_affine).astype(bool)
             pair = apply(base, np.stack([_a_colour(slot.color_a), _a_colour(slot.color_b)]), dtype=F32)
-            result = np.empty((3, len(cells)), F32)
+            result = np.empty((3, len(odd)), F32)
             for c in range(3):
-                np.take(pair[:, c], cells, out=result[c])
+                result[c].fill(pair[0, c])
+                np.copyto(result[c], pair[1, c], where=odd)
             result = result.T
         else:
             value = lookup(slot, lookup_coords(slot, st_persp, st_affine))[:, :3]
