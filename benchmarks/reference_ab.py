@@ -162,7 +162,8 @@ def check(base, new, args) -> int:
     import glpipe
     cases = []
     for path in sorted((HERE.parent / "examples").glob("*.toml")):
-        cases.append((path.stem, lambda path=path: (glpipe.load_scene(path), None, None, None, ())))
+        w, h = (int(v) for v in args.size.split("x")) if args.size else (None, None)
+        cases.append((path.stem, lambda path=path, w=w, h=h: (glpipe.load_scene(path), w, h, None, ())))
     for i in range(args.random):
         seed = args.seed * 100000 + i
         cases.append((f"random-{seed}", lambda seed=seed: random_scene(seed)))
@@ -233,12 +234,21 @@ def main():
     c = sub.add_parser("check")
     c.add_argument("--random", type=int, default=40, help="generated scenes (besides the examples)")
     c.add_argument("--seed", type=int, default=1)
+    c.add_argument("--size", default=None, help="WxH for the examples (default: their own)")
+    c.add_argument("--block", type=int, default=None,
+                   help="fragments per block (parallel.BLOCK_FRAGMENTS) in both, e.g. 300 to split "
+                        "the small images into many blocks and bands")
     t = sub.add_parser("time")
     t.add_argument("rows", nargs="+", help="mesh:size:shading, e.g. sphere-1k:2048:textured "
                                             "(shadings: gouraud, phong, textured, image)")
     t.add_argument("--frames", type=int, default=5)
     args = ap.parse_args()
     base, new = load_base(Path(args.base)), new_render()
+    if getattr(args, "block", None):
+        for r in (base, new):
+            parallel = importlib.import_module(r.__name__.rpartition(".")[0] + ".parallel")
+            parallel.BLOCK_FRAGMENTS = args.block
+            r.BAND_MIN_FRAGMENTS = min(r.BAND_MIN_FRAGMENTS, args.block)
     sys.exit(check(base, new, args) if args.mode == "check" else time_rows(base, new, args))
 
 
