@@ -32,10 +32,15 @@ def quantize(z_window: np.ndarray) -> np.ndarray:
 
 
 def to_window_depth(zq: np.ndarray) -> np.ndarray:
-    """24-bit depth values -> float32 window depth, as glReadPixels returns them."""
-    z = zq.astype(np.float64)
-    z /= DEPTH_MAX                  # in place: one float64 image, not two
-    return z.astype(F32)
+    """24-bit depth values -> float32 window depth, as glReadPixels returns them: z/(2^24 - 1)
+    rounded to float32. Divided in float32 (z and 2^24 - 1 are exact there, the quotient is
+    rounded once), which is the float64 quotient rounded to float32 for every z in 0..2^24 - 1
+    (tests/test_reference_shading_exact.py checks all of them): z/(2^24 - 1) repeats z's 24
+    bits, so it is never within 2^-25 of a float32 step of a rounding midpoint, far more than
+    the float64 quotient's error."""
+    z = zq.astype(F32)
+    z /= F32(DEPTH_MAX)
+    return z
 
 
 KEY_NONE = np.iinfo(np.int64).max
