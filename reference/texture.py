@@ -156,7 +156,7 @@ def _checker_cells(slot, st_persp: np.ndarray, st_affine: np.ndarray) -> np.ndar
     cell = None
     with np.errstate(all="ignore"):
         for j in range(2):
-            u = flush_subnormals(np.multiply(st[:, j], slot.scale[j], dtype=F32))
+            u = flush_subnormals(np.asarray(st[:, j] * slot.scale[j], F32))   # as lookup_coords
             c = np.floor(u, out=u).astype(np.int32)
             cell = c if cell is None else np.add(cell, c, out=cell)
     return np.bitwise_and(cell, 1, out=cell)
