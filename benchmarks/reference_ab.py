@@ -8,6 +8,7 @@ outside ``reference/`` (glpipe.scene, glpipe.frame) is this checkout's, shared b
     git worktree add --detach /tmp/base main
     python benchmarks/reference_ab.py --base /tmp/base check            # examples + random scenes
     python benchmarks/reference_ab.py --base /tmp/base check --random 60 --seed 3
+    python benchmarks/reference_ab.py --base /tmp/base check --size 1280x960 --block 300   # big; many blocks
     python benchmarks/reference_ab.py --base /tmp/base time sphere-1k:2048:textured sphere-1k:1024:gouraud
 
 check: renders every example (its own size, its samples) and ``--random`` generated scenes
