@@ -65,6 +65,21 @@ def plane_setup(window: np.ndarray, values: np.ndarray, pixel_offset: float = 0.
                   dady.astype(F32, copy=False).T)
 
 
+@dataclass(frozen=True)
+class Runs:
+    """Fragments grouped in runs along rows: run r is ``length[r]`` fragments of triangle
+    ``tri[r]`` in the row of plane coordinate ``y[r]`` (float64), one after another in the
+    fragment arrays. A run's triangle and row are read once for all its fragments
+    (``evaluate_runs``); a length may be 0."""
+
+    tri: np.ndarray
+    y: np.ndarray
+    length: np.ndarray
+
+    def fragment_tri(self) -> np.ndarray:
+        return np.repeat(self.tri, self.length)
+
+
 def evaluate(planes: Planes, tri: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Plane values at pixels: tri, x, y (n,) -> (n, K) float32 (column-major).
 
@@ -77,12 +92,77 @@ def evaluate(planes: Planes, tri: np.ndarray, x: np.ndarray, y: np.ndarray) -> n
     out = np.empty((K, len(tri)), F32)
     with np.errstate(invalid="ignore", over="ignore"):     # the NaN planes of plane_setup
         for k in range(K):
-            inner = np.take(planes.dadx[:, k], tri) * fx
-            inner += np.take(planes.origin[:, k], tri)
-            outer = np.take(planes.dady[:, k], tri) * fy
-            outer += inner.astype(F32)                  # the inner fma, rounded to float32
-            out[k] = outer
+            _fma_pair(np.take(planes.dadx[:, k], tri) * fx, np.take(planes.origin[:, k], tri),
+                      np.take(planes.dady[:, k], tri) * fy, out[k])
     return out.T
+
+
+def _fma_pair(dadx_x: np.ndarray, origin, dady_y: np.ndarray, out: np.ndarray) -> None:
+    """out (float32) = fma(dady, y, fma(dadx, x, origin)) from the exact float64 products
+    dadx*x and dady*y (both overwritten) and origin: each sum rounded to float32."""
+    dadx_x += origin
+    inner = dadx_x.astype(F32)                  # the inner fma, rounded to float32
+    dady_y += inner
+    np.copyto(out, dady_y, casting="same_kind")
+
+
+def _run_terms(planes: Planes, runs: Runs):
+    """Per channel and run: dadx, origin and the exact dady*y, float64 (K, R) each."""
+    K = planes.origin.shape[1]
+    terms = np.empty((3, K, len(runs.tri)), np.float64)
+    for i, plane in enumerate((planes.dadx, planes.origin, planes.dady)):
+        for k in range(K):
+            terms[i, k] = np.take(plane[:, k], runs.tri)       # a contiguous column each
+    dadx, origin, dady_y = terms
+    dady_y *= runs.y.astype(np.float64, copy=False)
+    return dadx, origin, dady_y
+
+
+def evaluate_runs(planes: Planes, runs: Runs, x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """``evaluate`` at fragments given by runs (``Runs``) and their x (n,) -> (n, K) float32
+    (column-major; into ``out``, an (n, K) float32 array with contiguous columns, if given).
+
+    The same values bit for bit as ``evaluate(planes, runs.fragment_tri(), x, y)``: the
+    per-triangle terms and dady*y (exact in float64) are gathered once per run and repeated
+    over its fragments, instead of gathered per fragment.
+    """
+    fx = x.astype(np.float64, copy=False)
+    K = planes.origin.shape[1]
+    if out is None:
+        out = np.empty((len(fx), K), F32, order="F")
+    dadx, origin, dady_y = _run_terms(planes, runs)
+    inner = np.empty(len(fx), F32)
+    expand = _expander(runs, len(fx))
+    with np.errstate(invalid="ignore", over="ignore"):
+        for k in range(K):
+            _run_channel(dadx[k], origin[k], dady_y[k], expand, fx, inner, out[:, k])
+    return out
+
+
+# Below this many fragments per run on average, a run's terms are taken per fragment through
+# its run index (np.take, ~1 ns a value) rather than repeated (np.repeat costs a few ns per run).
+SHORT_RUNS = 12
+
+
+def _expander(runs: Runs, n: int):
+    """A function (R,) per-run values -> (n,) the values of the runs' fragments."""
+    if n < SHORT_RUNS * len(runs.length):
+        index = np.repeat(np.arange(len(runs.length)), runs.length)
+        return lambda values: np.take(values, index)
+    return lambda values: np.repeat(values, runs.length)
+
+
+def _run_channel(dadx, origin, dady_y, expand, fx, inner, out) -> None:
+    """``_fma_pair`` of one channel from its per-run terms (R,) float64, expanded to the
+    runs' fragments by ``expand`` (``_expander``); inner (n,) float32 a scratch array, out
+    (n,) float32."""
+    a = expand(dadx)
+    a *= fx
+    a += expand(origin)
+    np.copyto(inner, a, casting="same_kind")         # the inner fma, rounded to float32
+    b = expand(dady_y)
+    b += inner
+    np.copyto(out, b, casting="same_kind")
 
 
 def perspective_planes(window: np.ndarray, values: np.ndarray, pixel_offset: float = 0.5) -> Planes:
@@ -97,17 +177,38 @@ def perspective_planes(window: np.ndarray, values: np.ndarray, pixel_offset: flo
 
 
 def evaluate_perspective(planes: Planes, tri: np.ndarray, x: np.ndarray, y: np.ndarray,
-                         out: np.ndarray | None = None) -> np.ndarray:
+                         out: np.ndarray | None = None, runs: Runs | None = None) -> np.ndarray:
     """``perspective_planes`` at fragments -> (n, K) float32: (a/w) / (1/w) (into ``out``,
-    an (n, K) float32 array, if given: column-major, each column is written in place)."""
-    at = evaluate(planes, tri, x, y).T               # (K + 1, n), each channel contiguous
-    K = at.shape[0] - 1
+    an (n, K) float32 array, if given: column-major, each column is written in place).
+
+    runs: the fragments as ``Runs`` (then tri and y are not read), the same values from
+    fewer gathers (``evaluate_runs``)."""
+    K = planes.origin.shape[1] - 1
+    n = len(x)
+    if out is None:
+        out = np.empty((n, K), F32, order="F")
+    fx = x.astype(np.float64, copy=False)
+    oow = np.empty(n, F32)
+    if runs is None:
+        fy = y.astype(np.float64, copy=False)
+
+        def channel(k, o):
+            _fma_pair(np.take(planes.dadx[:, k], tri) * fx, np.take(planes.origin[:, k], tri),
+                      np.take(planes.dady[:, k], tri) * fy, o)
+    else:
+        dadx, origin, dady_y = _run_terms(planes, runs)
+        inner = np.empty(n, F32)
+        expand = _expander(runs, n)
+
+        def channel(k, o):
+            _run_channel(dadx[k], origin[k], dady_y[k], expand, fx, inner, o)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        recip = F32(1.0) / at[K]
-        if out is None:
-            out = np.empty((len(tri), K), F32, order="F")
+        channel(K, oow)
+        recip = np.divide(F32(1.0), oow, out=oow)
         for k in range(K):
-            np.multiply(at[k], recip, out=out[:, k])
+            column = out[:, k]
+            channel(k, column)
+            column *= recip
     return out
 
 

@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from glpipe.scene.procedural import KINDS, flush_subnormals
+
 F32 = np.float32
 
 
@@ -35,6 +37,8 @@ def _ifloor(x: np.ndarray) -> np.ndarray:
     -2^31, the "integer indefinite" of cvtps2dq."""
     with np.errstate(invalid="ignore"):
         f = np.floor(x)
+        if (np.abs(f) < 2.0 ** 31).all():      # the usual case: no NaN, nothing out of range
+            return f.astype(np.int64)
         bad = ~np.isfinite(f) | (np.abs(f) >= 2.0 ** 31)
         return np.where(bad, -(2 ** 31), np.where(bad, 0, f).astype(np.int64))
 
@@ -85,7 +89,30 @@ def _axis(u: np.ndarray, size: int, filt: str, wrap: str):
 
 
 def _lerp(a, b, w):
+    if a.dtype == b.dtype == w.dtype == F32 and a.flags.c_contiguous and b.flags.c_contiguous:
+        # a + w*(b - a), in place in the difference (the sum's operands swapped: the same
+        # float), over the texels' channels flattened (each weight repeated per channel)
+        d = np.subtract(b, a)
+        d.reshape(-1)[...] *= np.repeat(w, d.shape[1])
+        d += a
+        return d
     return (a + w[:, None] * (b - a)).astype(F32)
+
+
+def _texel_rows(texels: np.ndarray):
+    """A function (iy, ix) -> texels[iy, ix] (n, C): by flat index (np.take of whole texels,
+    which costs less than NumPy's two-array indexing) for a C-contiguous image; the indices
+    are in range (``_axis`` wraps or clamps them)."""
+    h, w = texels.shape[:2]
+    if not texels.flags.c_contiguous:
+        return lambda iy, ix: texels[iy, ix]
+    flat = texels.reshape(h * w, -1)
+
+    def rows(iy, ix):
+        index = np.multiply(iy, w, dtype=np.int64)
+        index += ix
+        return np.take(flat, index, axis=0)
+    return rows
 
 
 def sample_image(texels: np.ndarray, u: np.ndarray, filt: str, wrap: str) -> np.ndarray:
@@ -95,14 +122,15 @@ def sample_image(texels: np.ndarray, u: np.ndarray, filt: str, wrap: str) -> np.
         u = mirror_fold(u)
         wrap = "clamp"
     h, w = texels.shape[:2]
+    fetch = _texel_rows(texels)
     if filt == "nearest":
         ix, _, _ = _axis(u[:, 0], w, filt, wrap)
         iy, _, _ = _axis(u[:, 1], h, filt, wrap)
-        return texels[iy, ix].astype(F32)
+        return fetch(iy, ix).astype(F32, copy=False)
     x0, x1, wx = _axis(u[:, 0], w, filt, wrap)
     y0, y1, wy = _axis(u[:, 1], h, filt, wrap)
-    bottom = _lerp(texels[y0, x0], texels[y0, x1], wx)
-    top = _lerp(texels[y1, x0], texels[y1, x1], wx)
+    bottom = _lerp(fetch(y0, x0), fetch(y0, x1), wx)
+    top = _lerp(fetch(y1, x0), fetch(y1, x1), wx)
     return _lerp(bottom, top, wy)
 
 
@@ -119,10 +147,29 @@ def lookup_coords(slot, st_persp: np.ndarray, st_affine: np.ndarray) -> np.ndarr
     return ((st_affine if slot.affine else st_persp) * slot.scale).astype(F32)
 
 
+def _checker_cells(slot, st_persp: np.ndarray, st_affine: np.ndarray) -> np.ndarray:
+    """(n,) int32 0 where the procedural checker (glpipe.scene.procedural) shows color_a,
+    1 where color_b: the parity of floor(s) + floor(t) of its lookup coordinates, with the
+    same operations as procedural_texture (subnormals flushed, the float-to-int conversion),
+    one coordinate at a time."""
+    st = st_affine if slot.affine else st_persp
+    cell = None
+    with np.errstate(all="ignore"):
+        for j in range(2):
+            u = flush_subnormals(np.asarray(st[:, j] * slot.scale[j], F32))   # as lookup_coords
+            c = np.floor(u, out=u).astype(np.int32)
+            cell = c if cell is None else np.add(cell, c, out=cell)
+    return np.bitwise_and(cell, 1, out=cell)
+
+
 def textured_material(slots, material, st_persp, st_affine, colors=None):
     """The material with its textures applied, per fragment: rho_a, rho_d, rho_s, emission
     (each (n, 3) float32 or broadcastable). colors: (n, 3) vertex colours standing for the
-    material's ambient and diffuse, or None."""
+    material's ambient and diffuse, or None.
+
+    A checker texture on a uniform coefficient takes one of two values per channel, the
+    coefficient times (or, for the colour use, plus) color_a or color_b, made once and
+    picked per fragment: the same floats as the product per fragment."""
     rho = {"ambient": np.asarray(material.ambient, F32), "diffuse": np.asarray(material.diffuse, F32),
            "specular": np.asarray(material.specular, F32)}
     if colors is not None:
@@ -132,12 +179,29 @@ def textured_material(slots, material, st_persp, st_affine, colors=None):
         use = slot.texture.use
         if use == "bump":
             continue
-        value = lookup(slot, lookup_coords(slot, st_persp, st_affine))[:, :3]
-        if use == "color":
-            emission = (emission + value).astype(F32)
+        apply = np.add if use == "color" else np.multiply
+        base = emission if use == "color" else rho[use]
+        if slot.kind == KINDS["checker"] and base.ndim == 1:
+            odd = _checker_cells(slot, st_persp, st_affine).astype(bool)
+            pair = apply(base, np.stack([_a_colour(slot.color_a), _a_colour(slot.color_b)]), dtype=F32)
+            result = np.empty((3, len(odd)), F32)
+            for c in range(3):
+                result[c].fill(pair[0, c])
+                np.copyto(result[c], pair[1, c], where=odd)
+            result = result.T
         else:
-            rho[use] = (rho[use] * value).astype(F32)
+            value = lookup(slot, lookup_coords(slot, st_persp, st_affine))[:, :3]
+            result = apply(base, value).astype(F32, copy=False)
+        if use == "color":
+            emission = result
+        else:
+            rho[use] = result
     return rho["ambient"], rho["diffuse"], rho["specular"], emission
+
+
+def _a_colour(rgb) -> np.ndarray:
+    """A procedural colour as procedural_texture returns it (float32, passed through)."""
+    return np.asarray(rgb, dtype=np.float32).reshape(3)
 
 
 def bump_normal(slots, normal, tangent_s, tangent_t, st_persp, st_affine) -> np.ndarray:
