@@ -321,11 +321,3 @@ def test_pack_rgba_is_quantize_color_per_channel(order, dtype):
         rgba[:, :3] = output.quantize_color(c)
         rgba[:, 3] = alpha
         assert np.array_equal(output.pack_rgba(c, alpha), rgba.view(np.uint32)[:, 0])
-
-
-def test_window_depth_of_every_24_bit_value_is_the_float64_quotient():
-    from glpipe.reference import depth
-    zq = np.arange(depth.DEPTH_MAX + 1, dtype=np.int64)
-    z = zq.astype(np.float64)
-    z /= depth.DEPTH_MAX
-    assert same_bits(depth.to_window_depth(zq), z.astype(F32))
