@@ -147,32 +147,104 @@ def float_area(x: np.ndarray, y: np.ndarray) -> np.ndarray:
         return (ex * fy - ey * fx).astype(F32)
 
 
-def _fixed_columns(window, fixed):
-    """(x, y, ok, ok.all()) per vertex, x and y contiguous, from ``vertex_fixed``'s (xy, ok)
-    (or made from ``window``); a 4-tuple is taken as already made (``setup_in_blocks``)."""
-    if fixed is not None and len(fixed) == 4:
-        return fixed
+@dataclass(frozen=True)
+class SnappedVertices:
+    """Snapped window positions of distinct vertices, as ``setup`` reads them.
+
+    x, y:   (V,) int64 fixed point (``snap``), contiguous; 0 where unusable
+    ok:     (V,) bool, usable (``vertex_fixed``); all_ok: ok.all()
+    cells:  (V,) int32 or int64, or None: the column and the row of the last pixel centre
+            strictly left of and below the vertex, ``(x - 1) >> SUBPIXEL_BITS`` clamped to
+            -1..width-1 (rows likewise), packed as (column + 1) | (row + 1) << cell_bits.
+            The pixel centres within a triangle's corners' extent are the columns min + 1 ..
+            max of its corners' columns (rows likewise), so it holds one only when its
+            corners' columns and rows are not all equal (``covering_rows``).
+    """
+
+    x: np.ndarray
+    y: np.ndarray
+    ok: np.ndarray
+    all_ok: bool
+    cells: np.ndarray | None = None
+    cell_bits: int = 0
+
+
+def snap_vertices(window: np.ndarray, width: int | None = None, height: int | None = None,
+                  fixed=None) -> SnappedVertices:
+    """``vertex_fixed`` of (V, 4) window positions as ``SnappedVertices``; with the image size,
+    their pixel cells too. fixed: ``vertex_fixed(window)`` when the caller has it."""
     xy, ok = vertex_fixed(window) if fixed is None else fixed
-    return np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1]), ok, bool(ok.all())
+    x, y = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])
+    if width is None:
+        return SnappedVertices(x, y, ok, bool(ok.all()))
+    bits = 16 if max(width, height) < (1 << 15) - 1 else 32
+    dtype = np.int32 if bits == 16 else np.int64
+    cx = np.clip((x - 1) >> SUBPIXEL_BITS, -1, width - 1) + 1
+    cy = np.clip((y - 1) >> SUBPIXEL_BITS, -1, height - 1) + 1
+    cells = cx.astype(dtype)
+    cells |= cy.astype(dtype) << bits
+    return SnappedVertices(x, y, ok, bool(ok.all()), cells, bits)
+
+
+def _snapped(window, fixed) -> SnappedVertices:
+    """``fixed`` as ``SnappedVertices``: one already, ``vertex_fixed``'s (xy, ok), the old
+    4-tuple (x, y, ok, all_ok), or None (made from ``window``)."""
+    if isinstance(fixed, SnappedVertices):
+        return fixed
+    if fixed is not None and len(fixed) == 4:
+        return SnappedVertices(*fixed)
+    return snap_vertices(window, fixed=fixed)
+
+
+def covering_rows(snapped: SnappedVertices, corner_vertex: np.ndarray) -> np.ndarray:
+    """(T,) int64 the triangles of ``corner_vertex`` (T, 3) whose corners' extent holds a
+    pixel centre in the image, in order: the others cover no pixel (a covered centre lies
+    in the closed triangle, so within its corners' x and y ranges, and inside the box).
+    With ``BOTTOM_EDGE_RULE`` only the columns are tested (its box reaches a row of
+    centres on its top corner)."""
+    cells = snapped.cells
+    a = np.take(cells, corner_vertex[:, 0])
+    d = np.take(cells, corner_vertex[:, 1])
+    d ^= a
+    a ^= np.take(cells, corner_vertex[:, 2])
+    d |= a                                        # bits where a corner's cell differs from the first's
+    mask = (1 << snapped.cell_bits) - 1
+    keep = (d & mask) != 0
+    if not BOTTOM_EDGE_RULE:
+        keep &= d > mask
+    return np.flatnonzero(keep)
 
 
 def setup(window: np.ndarray, width: int, height: int, cull: str = "none",
           corner_vertex: np.ndarray | None = None, fixed=None,
-          float_cull: np.ndarray | None = None) -> TriangleSetup:
+          float_cull: np.ndarray | None = None, covering: bool = False) -> TriangleSetup:
     """Window-space triangles -> oriented, culled triangles with edge functions.
 
     window: (T, 3, 4) float32 [x, y, z, 1/w] per corner; or, with ``corner_vertex``
     (T, 3) int64, (V, 4) per distinct vertex, each corner naming its row — shared
     vertices are then snapped once and culled triangles never gathered.
-    fixed: ``vertex_fixed(window)`` when the caller already has it.
+    fixed: ``snap_vertices(window, ...)`` (or ``vertex_fixed(window)``) when the caller has it.
     float_cull: (T,) bool, the triangles the draw module culls first, by the sign of
     ``float_area``, when ``cull`` is not "none": those of batches that needed clipping
     (``draw_pipeline_faces``).
+    covering: drop first the triangles whose corners' extent holds no pixel centre of the
+    image (``covering_rows``; most of a mesh of sub-pixel triangles), and give as ``bbox``
+    the box of the centres within that extent: the same pixels are covered, fewer
+    triangles and rows are set up and spanned.
     """
     if corner_vertex is None:
         window = np.asarray(window, F32).reshape(-1, 4)
         corner_vertex = np.arange(len(window), dtype=np.int64).reshape(-1, 3)
-    x_v, y_v, ok, all_ok = _fixed_columns(window if fixed is None else None, fixed)
+    snapped = _snapped(window if fixed is None else None, fixed)
+    x_v, y_v, ok = snapped.x, snapped.y, snapped.ok
+    rows = None
+    if covering:
+        if snapped.cells is None:
+            snapped = snap_vertices(None, width, height, fixed=(np.stack([x_v, y_v], axis=1), ok))
+        rows = covering_rows(snapped, corner_vertex)
+        corner_vertex = np.take(corner_vertex, rows, axis=0)
+        if float_cull is not None:
+            float_cull = np.take(float_cull, rows)
     # component-major (3, T): every step below is a whole row of T values
     cv = np.ascontiguousarray(corner_vertex.T)
     x, y = np.take(x_v, cv), np.take(y_v, cv)
@@ -182,7 +254,7 @@ def setup(window: np.ndarray, width: int, height: int, cull: str = "none",
     # With y up, a counter-clockwise (front-facing) triangle has negative driver area.
     front = area < 0
     keep = area != 0
-    if not all_ok:
+    if not snapped.all_ok:
         keep &= np.take(ok, cv).all(axis=0)
     if cull == "back":
         keep &= front
@@ -191,14 +263,14 @@ def setup(window: np.ndarray, width: int, height: int, cull: str = "none",
     if cull != "none" and float_cull is not None and float_cull.any():
         # the draw module's cull stage sees the corners in draw order, before any swap;
         # only triangles the snapped area keeps can change
-        rows = np.flatnonzero(keep & float_cull)
-        cv_rows = cv[:, rows]
+        rows_f = np.flatnonzero(keep & float_cull)
+        cv_rows = cv[:, rows_f]
         det = float_area(np.take(window[:, 0], cv_rows), np.take(window[:, 1], cv_rows))
         # cull_tri: a zero determinant is back-facing, not dropped (measured: such a
         # sliver is drawn under front culling); NaN comes only from unusable corners
         float_front = det > 0
-        keep[rows] = float_front if cull == "back" else ~float_front
-    idx = np.nonzero(keep)[0]
+        keep[rows_f] = float_front if cull == "back" else ~float_front
+    idx = np.flatnonzero(keep)
     # Clockwise in the driver's sense (front-facing here): swap corners 1 and 2, as the
     # driver does under the first-vertex provoking convention, so corner 0 stays first.
     swap = front[idx]
@@ -213,25 +285,34 @@ def setup(window: np.ndarray, width: int, height: int, cull: str = "none",
     rule_dir = (dcdy < 0) if BOTTOM_EDGE_RULE else (dcdy > 0)
     c += (dcdx < 0) | ((dcdx == 0) & rule_dir)
     adj = 1 if BOTTOM_EDGE_RULE else 0
-    bbox = np.stack([np.maximum(xs.min(axis=0) >> SUBPIXEL_BITS, 0),
-                     np.maximum((ys.min(axis=0) + adj) >> SUBPIXEL_BITS, 0),
+    if covering:
+        # the first centre at or right of (above) the leftmost (lowest) corner
+        x0 = ((xs.min(axis=0) - 1) >> SUBPIXEL_BITS) + 1
+        y0 = ((ys.min(axis=0) - 1) >> SUBPIXEL_BITS) + 1
+    else:
+        x0 = xs.min(axis=0) >> SUBPIXEL_BITS
+        y0 = (ys.min(axis=0) + adj) >> SUBPIXEL_BITS
+    bbox = np.stack([np.maximum(x0, 0), np.maximum(y0, 0),
                      np.minimum((xs.max(axis=0) - 1) >> SUBPIXEL_BITS, width - 1),
                      np.minimum((ys.max(axis=0) - 1 + adj) >> SUBPIXEL_BITS, height - 1)])
-    return TriangleSetup(idx, corners.T, cv_setup.T, np.take(window, cv_setup.T, axis=0), front[idx],
+    source = idx if rows is None else np.take(rows, idx)
+    return TriangleSetup(source, corners.T, cv_setup.T, np.take(window, cv_setup.T, axis=0), front[idx],
                          c.T, (dcdx << SUBPIXEL_BITS).T, (dcdy << SUBPIXEL_BITS).T, bbox.T)
 
 
 def setup_in_blocks(window: np.ndarray, width: int, height: int, cull: str, corner_vertex: np.ndarray,
-                    fixed, float_cull: np.ndarray | None, size: int) -> TriangleSetup:
+                    fixed, float_cull: np.ndarray | None, size: int, covering: bool = False) -> TriangleSetup:
     """``setup`` of the triangles ``corner_vertex`` (T, 3) names (rows of the per-vertex
     ``window``), in blocks of ``size`` triangles over the threads: each triangle is set up
     on its own, so the blocks' set-ups concatenated in draw order are the whole one."""
-    fixed = _fixed_columns(window if fixed is None else None, fixed)    # once for every block
+    fixed = _snapped(window if fixed is None else None, fixed)    # once for every block
+    if covering and fixed.cells is None:
+        fixed = snap_vertices(None, width, height, fixed=(np.stack([fixed.x, fixed.y], axis=1), fixed.ok))
     window = np.ascontiguousarray(window)   # rows gathered by every block: copied once, not per block
 
     def block(a, b):
         return setup(window, width, height, cull, corner_vertex=corner_vertex[a:b], fixed=fixed,
-                     float_cull=None if float_cull is None else float_cull[a:b])
+                     float_cull=None if float_cull is None else float_cull[a:b], covering=covering)
 
     parts = parallel.map_blocks(block, len(corner_vertex), max(size, 1))
     if len(parts) <= 1:
@@ -446,3 +527,93 @@ def _spans(tris: TriangleSetup):
     hi[right_rows] = np.minimum(hi[right_rows], bound(slots[2], right_rows))
     neg_lo[left_rows] = np.minimum(neg_lo[left_rows], bound(slots[2], left_rows))
     return row_tri, py, hi.astype(np.int64), neg_lo.astype(np.int64)
+
+
+# Rows per block of ``_row_spans``: a triangle's rows are spanned in blocks of up to this
+# many, blocks of equally many rows together as (rows, blocks) arrays.
+SPAN_BLOCK_ROWS = 16
+
+
+def _row_spans(tris: TriangleSetup) -> Spans:
+    """The non-empty spans of set-up triangles (``coverage``'s rule).
+
+    On row py, edge e is E(px) = A - dcdx·px with A = c + dcdy·py, and E > 0 is one exact
+    integer bound with q = floor((A - 1) / |dcdx|): px <= q where dcdx > 0 (a right
+    edge), px >= -q where dcdx < 0 (a left edge); a horizontal edge (dcdx = 0) bounds the
+    rows instead, the same way in py. A row's span is the tightest of its edges' bounds and
+    the box. The rows are cut in blocks of up to SPAN_BLOCK_ROWS; blocks of n rows are
+    spanned together as (n, blocks) arrays, so each step is one whole-array operation on
+    all their rows, reading per-block constants gathered once.
+    """
+    n_tri = len(tris)
+    x0, x1 = tris.bbox[:, 0], tris.bbox[:, 2]
+    y0, y1 = tris.bbox[:, 1].copy(), tris.bbox[:, 3].copy()      # trimmed below
+    kind = []     # per edge: right (dcdx > 0) and left (dcdx < 0)
+    for e in range(3):
+        dcdx = tris.dcdx[:, e]
+        kind.append((dcdx > 0, dcdx < 0))
+        # a horizontal edge: c + dcdy·py > 0 limits the rows
+        flat = np.flatnonzero(dcdx == 0)
+        if len(flat):
+            dy = np.take(tris.dcdy[:, e], flat)
+            q = (np.take(tris.c[:, e], flat) - 1) // np.maximum(np.abs(dy), 1)
+            y0[flat] = np.where(dy > 0, np.maximum(np.take(y0, flat), -q), np.take(y0, flat))
+            y1[flat] = np.where(dy < 0, np.minimum(np.take(y1, flat), q), np.take(y1, flat))
+    rows = np.maximum(y1 - y0 + 1, 0) * (x1 >= x0)
+
+    # |A - 1| <= |c - 1| + |dcdy|·py with py inside the image
+    a_max = (np.abs(tris.c).max(initial=0) + 1
+             + np.abs(tris.dcdy).max(initial=0) * max(int(tris.bbox[:, 3].max(initial=0)), 0))
+    exact_in_float = a_max + np.abs(tris.dcdx).max(initial=0) < _FLOAT_EXACT
+    numeric = np.float64 if exact_in_float else np.int64
+    # per triangle: x1, -x0, then per edge A - 1 at py = 0, dcdy, |dcdx|
+    cols = [x1, -x0]
+    for e in range(3):
+        cols += [tris.c[:, e] - 1, tris.dcdy[:, e], np.maximum(np.abs(tris.dcdx[:, e]), 1)]
+    consts = np.stack(cols, axis=1).astype(numeric)
+    kinds = np.stack([k for pair in kind for k in pair], axis=1)     # (T, 6) right/left per edge
+
+    # blocks of at most SPAN_BLOCK_ROWS rows: (triangle, first row, rows)
+    R = SPAN_BLOCK_ROWS
+    n_blocks = (rows + (R - 1)) // R
+    if n_blocks.max(initial=0) <= 1:
+        blk_tri = np.flatnonzero(rows)
+        blk_y, blk_n = np.take(y0, blk_tri), np.take(rows, blk_tri)
+    else:
+        blk_tri = np.repeat(np.arange(n_tri), n_blocks)
+        first = np.cumsum(n_blocks) - n_blocks
+        j = np.arange(len(blk_tri)) - np.repeat(first, n_blocks)
+        blk_y = np.take(y0, blk_tri) + R * j
+        blk_n = np.minimum(np.take(y1, blk_tri) - blk_y + 1, R)
+    order = np.argsort(blk_n, kind="stable")
+    ends = np.cumsum(np.bincount(blk_n, minlength=R + 1))
+    out = []
+    for n in range(1, R + 1):
+        a, b = int(ends[n - 1]), int(ends[n])
+        if b <= a:
+            continue
+        g = order[a:b]
+        t, yb = np.take(blk_tri, g), np.take(blk_y, g)
+        k = np.take(consts, t, axis=0)
+        kd = np.take(kinds, t, axis=0)
+        py = yb.astype(numeric) + np.arange(n, dtype=numeric)[:, None]     # (n, G)
+        hi = np.repeat(k[None, :, 0], n, axis=0)
+        neg_lo = np.repeat(k[None, :, 1], n, axis=0)
+        for e in range(3):
+            q = py * k[:, 3 + 3 * e]
+            q += k[:, 2 + 3 * e]
+            if exact_in_float:
+                q /= k[:, 4 + 3 * e]
+                np.floor(q, out=q)
+            else:
+                q //= k[:, 4 + 3 * e]
+            np.minimum(hi, q, out=hi, where=kd[:, 2 * e])
+            np.minimum(neg_lo, q, out=neg_lo, where=kd[:, 2 * e + 1])
+        hi += neg_lo
+        keep = hi >= 0                     # run = hi + neg_lo + 1 > 0
+        r, c = np.nonzero(keep)
+        out.append((np.take(t, c), np.take(yb, c) + r, -neg_lo[keep], hi[keep] + 1))
+    if not out:
+        z = np.zeros(0, np.int64)
+        return Spans(z, z, z, z)
+    return Spans(*(np.concatenate([p[f] for p in out]).astype(np.int64, copy=False) for f in range(4)))

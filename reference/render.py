@@ -226,7 +226,7 @@ def draw_object(fb: FrameBuffer, draw: DrawCall, prep: Prepared, order_base: int
             float_cull = rasterize.draw_pipeline_faces(face_outside)
     codes[~np.isfinite(verts.pos_clip).all(axis=1)] = 0xFF
     window_vertex = transform.viewport_transform(verts.pos_clip, fb.width, fb.height)
-    fixed_vertex = rasterize.vertex_fixed(window_vertex)
+    fixed_vertex = rasterize.snap_vertices(window_vertex, fb.width, fb.height)
     per_vertex = (codes, window_vertex, fixed_vertex)
     t = _lap(timings, "vertex", t)
     T = mesh.n_faces
@@ -282,20 +282,35 @@ def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base
     t = time.perf_counter()
     codes, window_vertex, fixed_vertex = per_vertex
     cv = outs.corner_vertex[3 * a:3 * b].reshape(b - a, 3)
-    if not codes.any() or not np.take(codes, cv).any():
-        # nothing to clip: corners straight from the distinct vertices
+    needs = None
+    if codes.any():
+        needs = np.take(codes, cv)
+        needs = (needs[:, 0] | needs[:, 1] | needs[:, 2]) != 0
+        if not needs.any():
+            needs = None
+    # The faces with no corner outside the view volume (codes 0, finite) take their corners
+    # straight from the distinct vertices, the others go through the clipper: the clipper
+    # passes such a face on unchanged and its window position is computed the same way
+    # (transform.viewport_transform), so the split changes no bit, and the depth test of
+    # keys makes the image independent of the order the two groups are drawn in.
+    parts = []
+    direct = None if needs is None else np.flatnonzero(~needs)
+    if direct is None or len(direct):
+        cv_d = cv if direct is None else np.take(cv, direct, axis=0)
+        fc = float_cull if float_cull is None or direct is None else np.take(float_cull, direct)
         t = _lap(timings, "clip", t)
-        tris = rasterize.setup_in_blocks(window_vertex, fb.width, fb.height, draw.obj.cull, cv,
-                                         fixed_vertex, float_cull, TRIANGLES_PER_BLOCK)
-        source = tris.source
-        vertex_values = outs.unique
-    else:
-        values = outs.corners(a, b)
+        tris = rasterize.setup_in_blocks(window_vertex, fb.width, fb.height, draw.obj.cull, cv_d,
+                                         fixed_vertex, fc, TRIANGLES_PER_BLOCK, covering=True)
+        parts.append((tris, tris.source if direct is None else np.take(direct, tris.source), outs.unique))
+        t = _lap(timings, "rasterize", t)
+    if needs is not None:
+        faces = np.flatnonzero(needs)
+        values = outs.unique[cv[faces]]
         if outs.flat.any():
             # the provoking (first) vertex's flat values on every corner survive clipping unchanged
             values[:, :, outs.flat] = values[:, :1, outs.flat]
         w_clip = outs.columns.get(" w_clip")        # beside a GLSL program's noperspective varyings
-        clipped = clip.clip_triangles(verts.pos_clip[cv], values,
+        clipped = clip.clip_triangles(verts.pos_clip[cv[faces]], values,
                                       None if w_clip is None else (outs.linear, w_clip.start))
         if outs.flat.any():
             # and bit for bit: a flat int varying's bits may read as a NaN, which the clipper's
@@ -303,11 +318,22 @@ def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base
             clipped.values[:, :, outs.flat] = values[clipped.source][:, :1, outs.flat]
         window = transform.viewport_transform(clipped.pos_clip, fb.width, fb.height, clipped.made)
         t = _lap(timings, "clip", t)
+        source = faces[clipped.source]
         tris = rasterize.setup(window, fb.width, fb.height, draw.obj.cull,
-                               float_cull=None if float_cull is None else float_cull[clipped.source])
-        source = clipped.source[tris.source]
-        vertex_values = clipped.values.reshape(-1, clipped.values.shape[2])
-    t = _lap(timings, "rasterize", t)
+                               float_cull=None if float_cull is None else float_cull[source],
+                               covering=True)
+        parts.append((tris, source[tris.source], clipped.values.reshape(-1, clipped.values.shape[2])))
+        t = _lap(timings, "rasterize", t)
+    for tris, source, vertex_values in parts:
+        _draw_setup(fb, draw, prep, outs, slots, tris, source, vertex_values, a, order_base, timings,
+                    pass_buffers, object_id, program)
+
+
+def _draw_setup(fb, draw, prep, outs, slots, tris, source, vertex_values, a, order_base, timings,
+                pass_buffers, object_id, program):
+    """Set-up triangles of faces a.. (``source``: each one's face, from a) with their
+    values per vertex (``tris.corner_vertex`` rows): coverage, depth test, shading."""
+    t = time.perf_counter()
     win = tris.window
     order_tri = order_base + a + source
     vals = None

@@ -14,14 +14,20 @@ import numpy as np
 F32 = np.float32
 
 
-def mat_vec(m: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Rows of ``v`` (n, k) transformed by float32 matrix ``m`` (r, k) the way GLSL does it."""
+def mat_vec(m: np.ndarray, v: np.ndarray, w_one: bool = False) -> np.ndarray:
+    """Rows of ``v`` (n, k) transformed by float32 matrix ``m`` (r, k) the way GLSL does it.
+    w_one: ``v`` is (n, k - 1), points with a last component of 1 (whose product with the
+    last column is that column, exactly)."""
     m = m.astype(F32, copy=False)
     v = v.astype(F32, copy=False)
     # component-major: each product is a whole column, the rows stay in memory order
     out = m[:, 0, None] * v[:, 0]
+    tmp = np.empty_like(out)
     for k in range(1, m.shape[1]):
-        out = out + m[:, k, None] * v[:, k]
+        if w_one and k == m.shape[1] - 1:
+            out += m[:, k, None]
+        else:
+            out += np.multiply(m[:, k, None], v[:, k], out=tmp)
     return out.T
 
 
@@ -43,8 +49,7 @@ class Vertices:
 def vertex_stage(pos_object: np.ndarray, normal_object: np.ndarray, modelview: np.ndarray,
                  projection: np.ndarray, normal_matrix: np.ndarray) -> Vertices:
     """Object-space vertices -> eye space (positions, M^-T normals) and clip space."""
-    ones = np.ones((len(pos_object), 1), F32)
-    pos_eye4 = mat_vec(modelview, np.hstack([pos_object.astype(F32), ones]))
+    pos_eye4 = mat_vec(modelview, pos_object, w_one=True)
     pos_clip = mat_vec(projection, pos_eye4)
     normal_eye = mat_vec(normal_matrix, normal_object)
     return Vertices(pos_eye4[:, :3], normal_eye, pos_clip)
@@ -58,13 +63,19 @@ def viewport_transform(pos_clip: np.ndarray, width: int, height: int, made=None)
     a vertex from the vertex shader is then scaled and offset with one fused
     multiply-add, a vertex made by clipping (``made`` True) with a multiply and an add.
     """
+    pos_clip = np.asarray(pos_clip)
+    # written component by component into one C-ordered array: the set-up gathers whole
+    # rows of it
+    out = np.empty(pos_clip.shape[:-1] + (4,), F32)
+    separate = made is not None and np.any(made)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         oow = (F32(1.0) / pos_clip[..., 3]).astype(F32)
-        scale = np.array([width / 2.0, height / 2.0, 0.5], F32)
-        offset = np.array([width / 2.0, height / 2.0, 0.5], F32)
-        ndc = (pos_clip[..., :3] * oow[..., None]).astype(F32)
-        fused = (ndc.astype(np.float64) * scale + offset).astype(F32)
-        if made is not None and np.any(made):
-            separate = (ndc * scale + offset).astype(F32)
-            fused = np.where(np.asarray(made)[..., None], separate, fused)
-    return np.concatenate([fused, oow[..., None]], axis=-1).astype(F32)
+        for j, half in enumerate((width / 2.0, height / 2.0, 0.5)):
+            s = F32(half)               # the scale and the offset
+            ndc = (pos_clip[..., j] * oow).astype(F32)
+            fused = ndc.astype(np.float64) * float(s) + float(s)    # one rounding, to float32 below
+            if separate:
+                fused = np.where(np.asarray(made), (ndc * s + s).astype(F32), fused)
+            out[..., j] = fused
+        out[..., 3] = oow
+    return out
