@@ -173,17 +173,53 @@ def snap_vertices(window: np.ndarray, width: int | None = None, height: int | No
                   fixed=None) -> SnappedVertices:
     """``vertex_fixed`` of (V, 4) window positions as ``SnappedVertices``; with the image size,
     their pixel cells too. fixed: ``vertex_fixed(window)`` when the caller has it."""
-    xy, ok = vertex_fixed(window) if fixed is None else fixed
-    x, y = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])
+    if fixed is not None:
+        xy, ok = fixed
+        x, y = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])
+        snapped = [x.astype(F32), y.astype(F32)]
+    else:
+        # vertex_fixed and snap, a column at a time
+        with np.errstate(invalid="ignore", over="ignore"):
+            ok = np.isfinite(window[:, 2])
+            ok &= np.abs(window[:, 0]) < 2 ** 22
+            ok &= np.abs(window[:, 1]) < 2 ** 22
+            snapped = []
+            for k in range(2):
+                v = window[:, k].astype(F32)
+                v -= F32(0.5)
+                v *= F32(FIXED_ONE)
+                snapped.append(np.rint(v, out=v))
+            x, y = (v.astype(np.int64) for v in snapped)
+    all_ok = bool(ok.all())
+    if not all_ok:
+        x[~ok] = 0
+        y[~ok] = 0
     if width is None:
-        return SnappedVertices(x, y, ok, bool(ok.all()))
+        return SnappedVertices(x, y, ok, all_ok)
     bits = 16 if max(width, height) < (1 << 15) - 1 else 32
-    dtype = np.int32 if bits == 16 else np.int64
-    cx = np.clip((x - 1) >> SUBPIXEL_BITS, -1, width - 1) + 1
-    cy = np.clip((y - 1) >> SUBPIXEL_BITS, -1, height - 1) + 1
-    cells = cx.astype(dtype)
-    cells |= cy.astype(dtype) << bits
-    return SnappedVertices(x, y, ok, bool(ok.all()), cells, bits)
+    cells = [_cells(v, size, bits) for v, size in zip(snapped, (width, height))]
+    packed = cells[0]
+    packed |= cells[1] << bits
+    if not all_ok:
+        packed[~ok] = 0
+    return SnappedVertices(x, y, ok, all_ok, packed, bits)
+
+
+def _cells(v: np.ndarray, size: int, bits: int) -> np.ndarray:
+    """Snapped coordinates (float32, integral) -> ``(v - 1) >> SUBPIXEL_BITS`` clamped to
+    -1..size-1, plus 1, as int32 (bits 16) or int64 (bits 32)."""
+    with np.errstate(invalid="ignore"):         # NaN of unusable vertices: set to 0 after
+        if bits == 32:
+            c = ((v.astype(np.int64) - 1) >> SUBPIXEL_BITS).astype(np.float64)
+        else:
+            # in float32: exact while |v| < 2^24; beyond, the cell is clamped whatever the
+            # rounding (the image is under 2^15 pixels)
+            c = v - F32(1)
+            c *= F32(1.0 / FIXED_ONE)
+            np.floor(c, out=c)
+        np.clip(c, -1, size - 1, out=c)
+        c += 1
+        return c.astype(np.int32 if bits == 16 else np.int64)
 
 
 def _snapped(window, fixed) -> SnappedVertices:
@@ -215,6 +251,12 @@ def covering_rows(snapped: SnappedVertices, corner_vertex: np.ndarray) -> np.nda
     return np.flatnonzero(keep)
 
 
+# ``setup(covering=True)`` tests the first COVERING_SAMPLE triangles, and drops the ones
+# holding no pixel centre only when fewer than COVERING_KEEP of those hold one.
+COVERING_SAMPLE = 1024
+COVERING_KEEP = 0.8
+
+
 def setup(window: np.ndarray, width: int, height: int, cull: str = "none",
           corner_vertex: np.ndarray | None = None, fixed=None,
           float_cull: np.ndarray | None = None, covering: bool = False) -> TriangleSetup:
@@ -241,10 +283,14 @@ def setup(window: np.ndarray, width: int, height: int, cull: str = "none",
     if covering:
         if snapped.cells is None:
             snapped = snap_vertices(None, width, height, fixed=(np.stack([x_v, y_v], axis=1), ok))
-        rows = covering_rows(snapped, corner_vertex)
-        corner_vertex = np.take(corner_vertex, rows, axis=0)
-        if float_cull is not None:
-            float_cull = np.take(float_cull, rows)
+        # a sample first: where nearly every triangle holds a centre (triangles of several
+        # pixels) the test would only cost time
+        sample = corner_vertex[:COVERING_SAMPLE]
+        if len(covering_rows(snapped, sample)) < COVERING_KEEP * len(sample):
+            rows = covering_rows(snapped, corner_vertex)
+            corner_vertex = np.take(corner_vertex, rows, axis=0)
+            if float_cull is not None:
+                float_cull = np.take(float_cull, rows)
     # component-major (3, T): every step below is a whole row of T values
     cv = np.ascontiguousarray(corner_vertex.T)
     x, y = np.take(x_v, cv), np.take(y_v, cv)
@@ -345,8 +391,8 @@ def coverage(tris: TriangleSetup) -> Fragments:
     edges and the box. The work is one division per edge and row plus one write per
     fragment: small triangles cost no padding, big ones no per-pixel tests.
     """
-    spans = _spans(tris)
-    return _fragments(*spans)
+    s = _all_spans(tris)
+    return _fragments(s.row_tri, s.py, s.first_x + s.run - 1, -s.first_x)
 
 
 @dataclass(frozen=True)
@@ -430,7 +476,7 @@ def _spans_in_blocks(tris: TriangleSetup, lo: int, hi: int) -> Spans:
     of triangles over the threads and concatenated in block order: a triangle's spans are
     its own, so only the order of the spans (never read for the image) depends on the blocks."""
     def block(a, b):
-        s = _nonempty(*_spans(_take(tris, lo + a, lo + b)))
+        s = _all_spans(_take(tris, lo + a, lo + b))
         return Spans(s.row_tri + a, s.py, s.first_x, s.run) if a else s
 
     parts = parallel.map_blocks(block, hi - lo, SPAN_TRIANGLES_PER_BLOCK)
@@ -529,91 +575,91 @@ def _spans(tris: TriangleSetup):
     return row_tri, py, hi.astype(np.int64), neg_lo.astype(np.int64)
 
 
-# Rows per block of ``_row_spans``: a triangle's rows are spanned in blocks of up to this
-# many, blocks of equally many rows together as (rows, blocks) arrays.
-SPAN_BLOCK_ROWS = 16
+# Boxes up to this many columns and rows are covered by testing their pixel centres
+# (``_box_spans``); wider or taller ones by scanline bounds (``_scanline_spans``).
+BOX_COLUMNS = 8
+BOX_ROWS = 16
+_BOX_WIDTHS = (2, 4, 8)
+_BOX_HEIGHTS = (2, 4, 8, 16)
+_INT_MIN, _INT_MAX = np.iinfo(np.int64).min, np.iinfo(np.int64).max
 
 
-def _row_spans(tris: TriangleSetup) -> Spans:
-    """The non-empty spans of set-up triangles (``coverage``'s rule).
+def _all_spans(tris: TriangleSetup) -> Spans:
+    """The non-empty spans of set-up triangles: small boxes by ``_box_spans``, the others by
+    ``_spans`` (scanline bounds), concatenated (spans come in no particular order)."""
+    x0, y0, x1, y1 = (tris.bbox[:, i] for i in range(4))
+    w, h = x1 - x0 + 1, y1 - y0 + 1
+    small = (w <= BOX_COLUMNS) & (h <= BOX_ROWS)
+    nonempty = (w > 0) & (h > 0)
+    big = np.flatnonzero(~small & nonempty)
+    parts = []
+    if len(big) < len(tris):
+        parts.append(_box_spans(tris, w, h, small & nonempty))
+    if len(big):
+        s = _nonempty(*_spans(_subset(tris, big)))
+        parts.append(Spans(np.take(big, s.row_tri), s.py, s.first_x, s.run))
+    if len(parts) == 1:
+        return parts[0]
+    return Spans(*(np.concatenate([getattr(p, f) for p in parts]) for f in ("row_tri", "py", "first_x", "run")))
 
-    On row py, edge e is E(px) = A - dcdx·px with A = c + dcdy·py, and E > 0 is one exact
-    integer bound with q = floor((A - 1) / |dcdx|): px <= q where dcdx > 0 (a right
-    edge), px >= -q where dcdx < 0 (a left edge); a horizontal edge (dcdx = 0) bounds the
-    rows instead, the same way in py. A row's span is the tightest of its edges' bounds and
-    the box. The rows are cut in blocks of up to SPAN_BLOCK_ROWS; blocks of n rows are
-    spanned together as (n, blocks) arrays, so each step is one whole-array operation on
-    all their rows, reading per-block constants gathered once.
-    """
-    n_tri = len(tris)
-    x0, x1 = tris.bbox[:, 0], tris.bbox[:, 2]
-    y0, y1 = tris.bbox[:, 1].copy(), tris.bbox[:, 3].copy()      # trimmed below
-    kind = []     # per edge: right (dcdx > 0) and left (dcdx < 0)
+
+def _box_spans(tris: TriangleSetup, w: np.ndarray, h: np.ndarray, small: np.ndarray) -> Spans:
+    """Spans of the triangles ``small`` (T,) bool marks, whose boxes (w, h) are at most
+    BOX_COLUMNS (<= 8) by BOX_ROWS: every pixel centre of the box tested against the three
+    edges, exactly (int64). Boxes are grouped by the powers of two at or above their width
+    and height (wb, hb); a group is tested as (hb, G) arrays, one column of the boxes at a
+    time, a row's covered columns kept as the bits of a byte (they are consecutive: a
+    triangle is convex), whose count is the run and trailing zeros the first column."""
+    n = len(_BOX_HEIGHTS)
+    bucket = (np.searchsorted(_BOX_WIDTHS, w).astype(np.int8) * n + np.searchsorted(_BOX_HEIGHTS, h).astype(np.int8))
+    bucket[~small] = -1
+    order = np.argsort(bucket, kind="stable")
+    n_buckets = len(_BOX_WIDTHS) * n
+    ends = np.cumsum(np.bincount(bucket + 1, minlength=n_buckets + 1))
+    order = order[ends[0]:]                       # the small ones, group after group
+    ends = ends - ends[0]
+    x0, y0 = np.take(tris.bbox[:, 0], order), np.take(tris.bbox[:, 1], order)
+    w, h = np.take(w, order), np.take(h, order)
+    # per edge: E(x0 + j, y0 + k) = c - dcdx·(x0 + j) + dcdy·(y0 + k) > 0  <=>  base + dcdy·k > dcdx·j
+    edges = []
     for e in range(3):
-        dcdx = tris.dcdx[:, e]
-        kind.append((dcdx > 0, dcdx < 0))
-        # a horizontal edge: c + dcdy·py > 0 limits the rows
-        flat = np.flatnonzero(dcdx == 0)
-        if len(flat):
-            dy = np.take(tris.dcdy[:, e], flat)
-            q = (np.take(tris.c[:, e], flat) - 1) // np.maximum(np.abs(dy), 1)
-            y0[flat] = np.where(dy > 0, np.maximum(np.take(y0, flat), -q), np.take(y0, flat))
-            y1[flat] = np.where(dy < 0, np.minimum(np.take(y1, flat), q), np.take(y1, flat))
-    rows = np.maximum(y1 - y0 + 1, 0) * (x1 >= x0)
-
-    # |A - 1| <= |c - 1| + |dcdy|·py with py inside the image
-    a_max = (np.abs(tris.c).max(initial=0) + 1
-             + np.abs(tris.dcdy).max(initial=0) * max(int(tris.bbox[:, 3].max(initial=0)), 0))
-    exact_in_float = a_max + np.abs(tris.dcdx).max(initial=0) < _FLOAT_EXACT
-    numeric = np.float64 if exact_in_float else np.int64
-    # per triangle: x1, -x0, then per edge A - 1 at py = 0, dcdy, |dcdx|
-    cols = [x1, -x0]
-    for e in range(3):
-        cols += [tris.c[:, e] - 1, tris.dcdy[:, e], np.maximum(np.abs(tris.dcdx[:, e]), 1)]
-    consts = np.stack(cols, axis=1).astype(numeric)
-    kinds = np.stack([k for pair in kind for k in pair], axis=1)     # (T, 6) right/left per edge
-
-    # blocks of at most SPAN_BLOCK_ROWS rows: (triangle, first row, rows)
-    R = SPAN_BLOCK_ROWS
-    n_blocks = (rows + (R - 1)) // R
-    if n_blocks.max(initial=0) <= 1:
-        blk_tri = np.flatnonzero(rows)
-        blk_y, blk_n = np.take(y0, blk_tri), np.take(rows, blk_tri)
-    else:
-        blk_tri = np.repeat(np.arange(n_tri), n_blocks)
-        first = np.cumsum(n_blocks) - n_blocks
-        j = np.arange(len(blk_tri)) - np.repeat(first, n_blocks)
-        blk_y = np.take(y0, blk_tri) + R * j
-        blk_n = np.minimum(np.take(y1, blk_tri) - blk_y + 1, R)
-    order = np.argsort(blk_n, kind="stable")
-    ends = np.cumsum(np.bincount(blk_n, minlength=R + 1))
-    out = []
-    for n in range(1, R + 1):
-        a, b = int(ends[n - 1]), int(ends[n])
-        if b <= a:
+        dx, dy = np.take(tris.dcdx[:, e], order), np.take(tris.dcdy[:, e], order)
+        base = np.take(tris.c[:, e], order)
+        base += dy * y0
+        base -= dx * x0
+        edges.append((base, dx, dy))
+    found = []
+    for b in range(n_buckets):
+        lo, hi = int(ends[b]), int(ends[b + 1])
+        if hi <= lo:
             continue
-        g = order[a:b]
-        t, yb = np.take(blk_tri, g), np.take(blk_y, g)
-        k = np.take(consts, t, axis=0)
-        kd = np.take(kinds, t, axis=0)
-        py = yb.astype(numeric) + np.arange(n, dtype=numeric)[:, None]     # (n, G)
-        hi = np.repeat(k[None, :, 0], n, axis=0)
-        neg_lo = np.repeat(k[None, :, 1], n, axis=0)
-        for e in range(3):
-            q = py * k[:, 3 + 3 * e]
-            q += k[:, 2 + 3 * e]
-            if exact_in_float:
-                q /= k[:, 4 + 3 * e]
-                np.floor(q, out=q)
-            else:
-                q //= k[:, 4 + 3 * e]
-            np.minimum(hi, q, out=hi, where=kd[:, 2 * e])
-            np.minimum(neg_lo, q, out=neg_lo, where=kd[:, 2 * e + 1])
-        hi += neg_lo
-        keep = hi >= 0                     # run = hi + neg_lo + 1 > 0
-        r, c = np.nonzero(keep)
-        out.append((np.take(t, c), np.take(yb, c) + r, -neg_lo[keep], hi[keep] + 1))
-    if not out:
-        z = np.zeros(0, np.int64)
-        return Spans(z, z, z, z)
-    return Spans(*(np.concatenate([p[f] for p in out]).astype(np.int64, copy=False) for f in range(4)))
+        wb, hb = _BOX_WIDTHS[b // n], _BOX_HEIGHTS[b % n]
+        k = np.arange(hb)[:, None]
+        rows = [base[lo:hi] + dy[lo:hi] * k for base, dx, dy in edges]        # (hb, G)
+        if hb > 1:
+            rows[0][k >= h[lo:hi]] = _INT_MIN      # rows past the box: no centre passes
+        bits = np.zeros(rows[0].shape, np.uint8)
+        m, t = np.empty(rows[0].shape, bool), np.empty(rows[0].shape, bool)
+        for j in range(wb):
+            cols = [dx[lo:hi] * j for _, dx, _ in edges]
+            if j:
+                cols[0][j >= w[lo:hi]] = _INT_MAX   # columns past the box
+            np.greater(rows[0], cols[0], out=m)
+            m &= np.greater(rows[1], cols[1], out=t)
+            m &= np.greater(rows[2], cols[2], out=t)
+            bits |= m.view(np.uint8) << j
+        nz = np.flatnonzero(bits)
+        row = nz // (hi - lo)
+        found.append((nz - row * (hi - lo) + lo, row, np.take(bits.reshape(-1), nz)))
+    g, row, bits = (np.concatenate([f[i] for f in found]) for i in range(3))
+    first = np.bitwise_count((bits & -bits) - 1).astype(np.int64)    # trailing zeros
+    return Spans(np.take(order, g), np.take(y0, g) + row, np.take(x0, g) + first,
+                 np.bitwise_count(bits).astype(np.int64))
+
+
+def _subset(tris: TriangleSetup, idx: np.ndarray) -> TriangleSetup:
+    """Rows ``idx`` of a set-up (its (T, k) arrays stay column-major)."""
+    cols = lambda v: np.asfortranarray(np.take(v, idx, axis=0))   # noqa: E731
+    return TriangleSetup(np.take(tris.source, idx), cols(tris.corners), cols(tris.corner_vertex),
+                         np.take(tris.window, idx, axis=0), np.take(tris.front, idx), cols(tris.c),
+                         cols(tris.dcdx), cols(tris.dcdy), cols(tris.bbox))
