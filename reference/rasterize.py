@@ -592,12 +592,16 @@ def _all_spans(tris: TriangleSetup) -> Spans:
     small = (w <= BOX_COLUMNS) & (h <= BOX_ROWS)
     nonempty = (w > 0) & (h > 0)
     big = np.flatnonzero(~small & nonempty)
+    small &= nonempty
     parts = []
-    if len(big) < len(tris):
-        parts.append(_box_spans(tris, w, h, small & nonempty))
+    if small.any():
+        parts.append(_box_spans(tris, w, h, small))
     if len(big):
         s = _nonempty(*_spans(_subset(tris, big)))
         parts.append(Spans(np.take(big, s.row_tri), s.py, s.first_x, s.run))
+    if not parts:
+        z = np.zeros(0, np.int64)
+        return Spans(z, z, z, z)
     if len(parts) == 1:
         return parts[0]
     return Spans(*(np.concatenate([getattr(p, f) for p in parts]) for f in ("row_tri", "py", "first_x", "run")))
