@@ -579,8 +579,8 @@ def _spans(tris: TriangleSetup):
 # (``_box_spans``); wider or taller ones by scanline bounds (``_scanline_spans``).
 BOX_COLUMNS = 8
 BOX_ROWS = 16
-_BOX_WIDTHS = (2, 4, 8)
-_BOX_HEIGHTS = (2, 4, 8, 16)
+_BOX_WIDTHS = (1, 2, 4, 8)
+_BOX_HEIGHTS = (1, 2, 4, 8, 16)
 _INT_MIN, _INT_MAX = np.iinfo(np.int64).min, np.iinfo(np.int64).max
 
 

@@ -247,7 +247,8 @@ TRIANGLES_PER_BLOCK = 1 << 15
 
 def _vertex_stage(draw, prep, vin, mesh, slots, passes: bool):
     """The stock vertex stage (``transform.vertex_stage``, ``shade.vertex_outputs``) of the
-    distinct vertices, in blocks over the threads."""
+    distinct vertices, in blocks over the threads. Of the ``Vertices``, only pos_clip is
+    whole when there were several blocks (pos_eye and normal_eye are None)."""
     def block(a, b):
         part = vin if (a, b) == (0, n) else dataclasses.replace(
             vin, positions=vin.positions[a:b], normals=vin.normals[a:b], texcoords=vin.texcoords[a:b],
@@ -262,9 +263,9 @@ def _vertex_stage(draw, prep, vin, mesh, slots, passes: bool):
     parts = parallel.map_blocks(block, n, max(size, 1)) if n else [block(0, 0)]
     if len(parts) == 1:
         return parts[0]
-    cat = lambda arrays: np.concatenate(arrays, axis=0)   # noqa: E731
-    verts = transform.Vertices(*(cat([getattr(v, f) for v, _ in parts])
-                                 for f in ("pos_eye", "normal_eye", "pos_clip")))
+    # the stages after this one read only the clip positions (the eye-space values went into
+    # the outputs): the blocks' eye-space arrays are not joined
+    verts = transform.Vertices(None, None, np.concatenate([v.pos_clip for v, _ in parts], axis=0))
     first = parts[0][1]
     # column-major (V', K), as vertex_outputs makes it
     unique = np.concatenate([o.unique.T for _, o in parts], axis=1).T
@@ -351,7 +352,8 @@ def _draw_setup(fb, draw, prep, outs, slots, tris, source, vertex_values, a, ord
         return
     shading = not prep.depth_only
     if shading:
-        vals = _corner_values(vertex_values, tris.corner_vertex)
+        # (K, V) so a piece gathers its triangles' corners channel by channel
+        values_t = np.ascontiguousarray(vertex_values.T)
     for lo, hi, spans in rasterize.span_chunks(tris, FRAGMENTS_PER_CHUNK):
         t = _lap(timings, "rasterize", t)
         if len(spans) == 0:
@@ -363,16 +365,19 @@ def _draw_setup(fb, draw, prep, outs, slots, tris, source, vertex_values, a, ord
         if len(ids) < hi - lo:
             renumber = np.cumsum(used) - 1
             spans = rasterize.Spans(np.take(renumber, spans.row_tri), spans.py, spans.first_x, spans.run)
-        ids += lo
-        win_u = np.take(win, ids, axis=0)
+            ids += lo
+        else:
+            ids = slice(lo, hi)       # every one (the set-up dropped those holding no centre)
+        take = lambda v: v[ids] if isinstance(ids, slice) else np.take(v, ids, axis=0)   # noqa: E731
+        win_u = take(win)
         piece = _Piece(depth_planes=plane_setup(win_u, win_u[:, :, 2:3]),
-                       rank=depth.key_ranks(np.take(order_tri, ids), draw.obj.depth_func))
+                       rank=depth.key_ranks(take(order_tri), draw.obj.depth_func))
         if shading:
-            vals_u = np.take(vals, ids, axis=0)
-            piece.window, piece.values, piece.front = win_u, vals_u, np.take(tris.front, ids)
+            vals_u = _corner_values(values_t, take(tris.corner_vertex), transposed=True)
+            piece.window, piece.values, piece.front = win_u, vals_u, take(tris.front)
             piece.planes = shade.fragment_planes(outs, win_u, vals_u)
             if pass_buffers is not None:
-                piece.face = a + np.take(source, ids)
+                piece.face = a + take(source)
         t = _lap(timings, "depth", t)
         order, bands = row_bands(spans, fb.height)
         laps = []
@@ -521,10 +526,11 @@ def depth_inputs(win_p: np.ndarray, frags, order_tri: np.ndarray, width: int):
     return zq, pixel, order
 
 
-def _corner_values(vertex_values: np.ndarray, corner_vertex: np.ndarray) -> np.ndarray:
-    """(V, K) values per vertex, (T, 3) vertex per corner -> (T, 3, K), a view of a
-    (K, 3, T) block so the plane set-up reads each channel contiguously."""
-    return np.take(np.ascontiguousarray(vertex_values.T), corner_vertex.T, axis=1).transpose(2, 1, 0)
+def _corner_values(vertex_values: np.ndarray, corner_vertex: np.ndarray, transposed: bool = False) -> np.ndarray:
+    """(V, K) values per vertex (or (K, V) when ``transposed``), (T, 3) vertex per corner ->
+    (T, 3, K), a view of a (K, 3, T) block so the plane set-up reads each channel contiguously."""
+    values_t = vertex_values if transposed else np.ascontiguousarray(vertex_values.T)
+    return np.take(values_t, corner_vertex.T, axis=1).transpose(2, 1, 0)
 
 
 def _gib(nbytes: int) -> str:

@@ -388,13 +388,17 @@ def _edge_test_everywhere(t: rasterize.TriangleSetup, width: int, height: int) -
     return set(zip(ti.tolist(), xx.tolist(), yy.tolist()))
 
 
+@pytest.mark.parametrize("boxes", [True, False], ids=["boxes-and-scanlines", "scanlines"])
 @pytest.mark.parametrize("huge", [False, True], ids=["on-screen", "huge"])
 @pytest.mark.parametrize("float_division", [True, False], ids=["float", "integer"])
-def test_spans_equal_the_edge_test_at_every_pixel(monkeypatch, huge, float_division):
-    """Coverage from spans (float64 floor division, or integer division when the edge
-    values could exceed float64's exact range) = the per-pixel edge-function test."""
+def test_spans_equal_the_edge_test_at_every_pixel(monkeypatch, huge, float_division, boxes):
+    """Coverage from spans (small boxes by testing their centres, the others by scanline
+    bounds: float64 floor division, or integer division when the edge values could exceed
+    float64's exact range) = the per-pixel edge-function test."""
     if not float_division:
         monkeypatch.setattr(rasterize, "_FLOAT_EXACT", 0.0)
+    if not boxes:
+        monkeypatch.setattr(rasterize, "BOX_COLUMNS", 0)
     rng = np.random.default_rng(7)
     W, H = 48, 40
     P = soup(rng, 400, W, H).reshape(-1, 3, 4)
@@ -406,7 +410,77 @@ def test_spans_equal_the_edge_test_at_every_pixel(monkeypatch, huge, float_divis
     assert len(t) > 300
     if huge:
         assert np.abs(t.c).max() > 2 ** 53
+    w, h = t.bbox[:, 2] - t.bbox[:, 0] + 1, t.bbox[:, 3] - t.bbox[:, 1] + 1
+    small = (w > 0) & (h > 0) & (w <= rasterize.BOX_COLUMNS) & (h <= rasterize.BOX_ROWS)
+    assert (small.sum() > (10 if huge else 30) and (~small).sum() > 100) if boxes else not small.any()
     f = rasterize.coverage(t)
     got = list(zip(f.tri.tolist(), f.x.tolist(), f.y.tolist()))
     assert len(got) == len(set(got)), "a fragment was emitted twice"
     assert set(got) == _edge_test_everywhere(t, W, H)
+
+
+def _fragment_set(t: rasterize.TriangleSetup) -> set:
+    f = rasterize.coverage(t)
+    return set(zip(t.source[f.tri].tolist(), f.x.tolist(), f.y.tolist()))
+
+
+@pytest.mark.parametrize("rule", [False, True], ids=["top-left", "bottom-edge"])
+@pytest.mark.parametrize("cull", CULLS)
+@pytest.mark.parametrize("seed", range(3))
+def test_a_covering_set_up_covers_the_same_pixels(monkeypatch, seed, cull, rule):
+    """``setup(covering=True)`` first drops the triangles whose corners' extent holds no pixel
+    centre, and gives the box of the centres within it: the same fragments of the same
+    triangles (shared edges, vertices on centres, slivers, sub-pixel triangles, corners
+    outside the image, float culling), per corner and per distinct vertex."""
+    monkeypatch.setattr(rasterize, "BOTTOM_EDGE_RULE", rule)
+    monkeypatch.setattr(rasterize, "COVERING_KEEP", 2.0)       # always test every triangle
+    rng = np.random.default_rng(40 + seed)
+    W, H = 64, 48
+    P = soup(rng, 500, W, H, n_slivers=150).reshape(-1, 3, 4)
+    # sub-pixel triangles around pixel centres and edges: most hold no centre
+    c = np.stack([rng.integers(-2, 2 * W + 2, 600) / 2, rng.integers(-2, 2 * H + 2, 600) / 2], 1)
+    sub = np.zeros((600, 3, 4), np.float32)
+    sub[..., :2] = c[:, None] + rng.uniform(-0.6, 0.6, (600, 3, 2)) * rng.choice([0.02, 0.3, 1], (600, 1, 1))
+    sub[..., 0] = sub[..., 0] / W * 2 - 1
+    sub[..., 1] = sub[..., 1] / H * 2 - 1
+    sub[..., 2], sub[..., 3] = rng.uniform(-0.5, 0.5, (600, 3)), 1
+    P = np.concatenate([P, sub])[rng.permutation(len(P) + 600)]
+    win = transform.viewport_transform(P, W, H)
+    float_cull = rng.random(len(P)) < 0.5
+    whole = rasterize.setup(win, W, H, cull, float_cull=float_cull)
+    expected = _fragment_set(whole)
+    covering = rasterize.setup(win, W, H, cull, float_cull=float_cull, covering=True)
+    assert len(covering) < 0.8 * len(whole) and len(expected) > 2000
+    assert _fragment_set(covering) == expected
+    # the same through distinct vertices (rasterize.snap_vertices, as the renderer does it)
+    window_v = win.reshape(-1, 4)
+    cv = np.arange(len(window_v)).reshape(-1, 3)
+    per_vertex = rasterize.setup(window_v, W, H, cull, corner_vertex=cv, float_cull=float_cull, covering=True,
+                                 fixed=rasterize.snap_vertices(window_v, W, H))
+    assert np.array_equal(per_vertex.source, covering.source) and np.array_equal(per_vertex.bbox, covering.bbox)
+    # a covering triangle's box lies within the driver's box
+    at = np.searchsorted(whole.source, covering.source)
+    assert (covering.bbox[:, :2] >= whole.bbox[at, :2]).all() and (covering.bbox[:, 2:] == whole.bbox[at, 2:]).all()
+
+
+@pytest.mark.parametrize("size", [(64, 48), (40000, 30)], ids=["small", "wide"])
+def test_snap_vertices_is_vertex_fixed_with_pixel_cells(size):
+    """``snap_vertices``: ``vertex_fixed``'s positions and flags, and each usable vertex's
+    column and row of the last centre left of and below it, clamped to the image."""
+    W, H = size
+    rng = np.random.default_rng(5)
+    n = 20000
+    w = np.zeros((n, 4), np.float32)
+    w[:, 0], w[:, 1] = rng.uniform(-2 * W, 3 * W, n), rng.uniform(-2 * H, 3 * H, n)
+    w[::7, 0] = np.round(w[::7, 0] * 2) / 2                   # on centres and pixel edges
+    w[::5, 1] = np.round(w[::5, 1] * 256) / 256
+    w[::11, 0] = rng.choice([np.nan, np.inf, 1e9, -1e9, 2.0 ** 22, 2.0 ** 24 + 0.5, -2.0 ** 23], len(w[::11]))
+    w[::13, 2] = np.nan
+    w[:, 3] = 1
+    xy, ok = rasterize.vertex_fixed(w)
+    s = rasterize.snap_vertices(w, W, H)
+    assert np.array_equal(s.x, xy[:, 0]) and np.array_equal(s.y, xy[:, 1]) and np.array_equal(s.ok, ok)
+    assert not ok.all() and ok.mean() > 0.8
+    mask = (1 << s.cell_bits) - 1
+    for got, v, size in ((s.cells & mask, xy[:, 0], W), (s.cells >> s.cell_bits, xy[:, 1], H)):
+        assert np.array_equal(got[ok], np.clip((v[ok] - 1) >> rasterize.SUBPIXEL_BITS, -1, size - 1) + 1)
