@@ -17,6 +17,7 @@ What makes it match llvmpipe pixel for pixel:
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -346,26 +347,34 @@ def setup(window: np.ndarray, width: int, height: int, cull: str = "none",
                          c.T, (dcdx << SUBPIXEL_BITS).T, (dcdy << SUBPIXEL_BITS).T, bbox.T)
 
 
-def setup_in_blocks(window: np.ndarray, width: int, height: int, cull: str, corner_vertex: np.ndarray,
-                    fixed, float_cull: np.ndarray | None, size: int, covering: bool = False) -> TriangleSetup:
+def setup_parts(window: np.ndarray, width: int, height: int, cull: str, corner_vertex: np.ndarray,
+                fixed, float_cull: np.ndarray | None, size: int, covering: bool = False) -> list:
     """``setup`` of the triangles ``corner_vertex`` (T, 3) names (rows of the per-vertex
-    ``window``), in blocks of ``size`` triangles over the threads: each triangle is set up
-    on its own, so the blocks' set-ups concatenated in draw order are the whole one."""
+    ``window``), in blocks of ``size`` triangles over the threads: a list of set-ups, one
+    per block in draw order, their ``source`` counting from the first triangle. Each
+    triangle is set up on its own, so together they are the whole set-up."""
     fixed = _snapped(window if fixed is None else None, fixed)    # once for every block
     if covering and fixed.cells is None:
         fixed = snap_vertices(None, width, height, fixed=(np.stack([fixed.x, fixed.y], axis=1), fixed.ok))
     window = np.ascontiguousarray(window)   # rows gathered by every block: copied once, not per block
 
     def block(a, b):
-        return setup(window, width, height, cull, corner_vertex=corner_vertex[a:b], fixed=fixed,
+        tris = setup(window, width, height, cull, corner_vertex=corner_vertex[a:b], fixed=fixed,
                      float_cull=None if float_cull is None else float_cull[a:b], covering=covering)
+        return dataclasses.replace(tris, source=tris.source + a) if a else tris
 
     parts = parallel.map_blocks(block, len(corner_vertex), max(size, 1))
-    if len(parts) <= 1:
-        return parts[0] if parts else block(0, 0)
-    starts = np.arange(0, len(corner_vertex), max(size, 1))
+    return parts if parts else [block(0, 0)]
+
+
+def setup_in_blocks(window: np.ndarray, width: int, height: int, cull: str, corner_vertex: np.ndarray,
+                    fixed, float_cull: np.ndarray | None, size: int, covering: bool = False) -> TriangleSetup:
+    """``setup_parts`` joined into one set-up."""
+    parts = setup_parts(window, width, height, cull, corner_vertex, fixed, float_cull, size, covering)
+    if len(parts) == 1:
+        return parts[0]
     cols = lambda name: np.concatenate([getattr(p, name).T for p in parts], axis=1).T   # noqa: E731
-    return TriangleSetup(np.concatenate([p.source + a for p, a in zip(parts, starts)]),
+    return TriangleSetup(np.concatenate([p.source for p in parts]),
                          cols("corners"), cols("corner_vertex"),
                          np.concatenate([p.window for p in parts], axis=0),
                          np.concatenate([p.front for p in parts]),
