@@ -320,10 +320,14 @@ def setup(window: np.ndarray, width: int, height: int, cull: str = "none",
     idx = np.flatnonzero(keep)
     # Clockwise in the driver's sense (front-facing here): swap corners 1 and 2, as the
     # driver does under the first-vertex provoking convention, so corner 0 stays first.
-    swap = front[idx]
-    cv = cv[:, idx]
+    if len(idx) < len(keep):
+        swap = front[idx]
+        cv = cv[:, idx]
+    else:
+        swap = front
     cv_setup = np.stack([cv[0], np.where(swap, cv[2], cv[1]), np.where(swap, cv[1], cv[2])])
-    corners = np.stack([np.zeros(len(idx), np.int64), np.where(swap, 2, 1), np.where(swap, 1, 2)])
+    s64 = swap.astype(np.int64)
+    corners = np.stack([np.zeros(len(idx), np.int64), 1 + s64, 2 - s64])
     xs, ys = np.take(x_v, cv_setup), np.take(y_v, cv_setup)
     nxt = [1, 2, 0]
     dcdx = ys - ys[nxt]
@@ -343,7 +347,7 @@ def setup(window: np.ndarray, width: int, height: int, cull: str = "none",
                      np.minimum((xs.max(axis=0) - 1) >> SUBPIXEL_BITS, width - 1),
                      np.minimum((ys.max(axis=0) - 1 + adj) >> SUBPIXEL_BITS, height - 1)])
     source = idx if rows is None else np.take(rows, idx)
-    return TriangleSetup(source, corners.T, cv_setup.T, np.take(window, cv_setup.T, axis=0), front[idx],
+    return TriangleSetup(source, corners.T, cv_setup.T, np.take(window, cv_setup.T, axis=0), swap,
                          c.T, (dcdx << SUBPIXEL_BITS).T, (dcdy << SUBPIXEL_BITS).T, bbox.T)
 
 
