@@ -374,7 +374,11 @@ def setup_parts(window: np.ndarray, width: int, height: int, cull: str, corner_v
 def setup_in_blocks(window: np.ndarray, width: int, height: int, cull: str, corner_vertex: np.ndarray,
                     fixed, float_cull: np.ndarray | None, size: int, covering: bool = False) -> TriangleSetup:
     """``setup_parts`` joined into one set-up."""
-    parts = setup_parts(window, width, height, cull, corner_vertex, fixed, float_cull, size, covering)
+    return join(setup_parts(window, width, height, cull, corner_vertex, fixed, float_cull, size, covering))
+
+
+def join(parts: list) -> TriangleSetup:
+    """Set-ups one after another as one (their ``source`` as they are)."""
     if len(parts) == 1:
         return parts[0]
     cols = lambda name: np.concatenate([getattr(p, name).T for p in parts], axis=1).T   # noqa: E731

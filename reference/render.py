@@ -300,7 +300,7 @@ def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base
         cv_d = cv if direct is None else np.take(cv, direct, axis=0)
         fc = float_cull if float_cull is None or direct is None else np.take(float_cull, direct)
         t = _lap(timings, "clip", t)
-        # the blocks' set-ups drawn one after another (not joined: a copy of every one)
+        # the blocks' set-ups drawn one after another (joined, each would be copied)
         for tris in rasterize.setup_parts(window_vertex, fb.width, fb.height, draw.obj.cull, cv_d,
                                           fixed_vertex, fc, TRIANGLES_PER_BLOCK, covering=True):
             parts.append((tris, tris.source if direct is None else np.take(direct, tris.source), outs.unique))
