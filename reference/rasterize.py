@@ -632,7 +632,11 @@ def _box_spans(tris: TriangleSetup, w: np.ndarray, h: np.ndarray, small: np.ndar
     time, a row's covered columns kept as the bits of a byte (they are consecutive: a
     triangle is convex), whose count is the run and trailing zeros the first column."""
     n = len(_BOX_HEIGHTS)
-    bucket = (np.searchsorted(_BOX_WIDTHS, w).astype(np.int8) * n + np.searchsorted(_BOX_HEIGHTS, h).astype(np.int8))
+    bucket = np.where(small, 0, -1).astype(np.int8)     # the index of the first size >= w (h)
+    for size in _BOX_WIDTHS[:-1]:
+        bucket += (w > size).view(np.int8) * np.int8(n)
+    for size in _BOX_HEIGHTS[:-1]:
+        bucket += (h > size).view(np.int8)
     bucket[~small] = -1
     order = np.argsort(bucket, kind="stable")
     n_buckets = len(_BOX_WIDTHS) * n
