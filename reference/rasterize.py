@@ -598,7 +598,6 @@ BOX_COLUMNS = 8
 BOX_ROWS = 16
 _BOX_WIDTHS = (1, 2, 4, 8)
 _BOX_HEIGHTS = (1, 2, 4, 8, 16)
-_INT_MIN, _INT_MAX = np.iinfo(np.int64).min, np.iinfo(np.int64).max
 
 
 def _all_spans(tris: TriangleSetup) -> Spans:
@@ -627,7 +626,7 @@ def _all_spans(tris: TriangleSetup) -> Spans:
 def _box_spans(tris: TriangleSetup, w: np.ndarray, h: np.ndarray, small: np.ndarray) -> Spans:
     """Spans of the triangles ``small`` (T,) bool marks, whose boxes (w, h) are at most
     BOX_COLUMNS (<= 8) by BOX_ROWS: every pixel centre of the box tested against the three
-    edges, exactly (int64). Boxes are grouped by the powers of two at or above their width
+    edges, exactly (int64, or int32 when every value fits). Boxes are grouped by the powers of two at or above their width
     and height (wb, hb); a group is tested as (hb, G) arrays, one column of the boxes at a
     time, a row's covered columns kept as the bits of a byte (they are consecutive: a
     triangle is convex), whose count is the run and trailing zeros the first column."""
@@ -653,22 +652,30 @@ def _box_spans(tris: TriangleSetup, w: np.ndarray, h: np.ndarray, small: np.ndar
         base += dy * y0
         base -= dx * x0
         edges.append((base, dx, dy))
+    # boxes of 8 centres or more in int32 where every row and column value fits (small
+    # triangles): half the bytes per test
+    bound = max((np.abs(b).max(initial=0) + np.abs(dy).max(initial=0) * BOX_ROWS
+                 + np.abs(dx).max(initial=0) * BOX_COLUMNS) for b, dx, dy in edges)
+    narrow = bound < 2 ** 31
     found = []
     for b in range(n_buckets):
         lo, hi = int(ends[b]), int(ends[b + 1])
         if hi <= lo:
             continue
         wb, hb = _BOX_WIDTHS[b // n], _BOX_HEIGHTS[b % n]
-        k = np.arange(hb)[:, None]
-        rows = [base[lo:hi] + dy[lo:hi] * k for base, dx, dy in edges]        # (hb, G)
+        itype = np.int32 if narrow and wb * hb >= 8 else np.int64
+        group = [tuple(v[lo:hi].astype(itype, copy=False) for v in edge) for edge in edges]
+        lowest, highest = np.iinfo(itype).min, np.iinfo(itype).max
+        k = np.arange(hb, dtype=itype)[:, None]
+        rows = [base + dy * k for base, dx, dy in group]        # (hb, G)
         if hb > 1:
-            rows[0][k >= h[lo:hi]] = _INT_MIN      # rows past the box: no centre passes
+            rows[0][k >= h[lo:hi]] = lowest        # rows past the box: no centre passes
         bits = np.zeros(rows[0].shape, np.uint8)
         m, t = np.empty(rows[0].shape, bool), np.empty(rows[0].shape, bool)
         for j in range(wb):
-            cols = [dx[lo:hi] * j for _, dx, _ in edges]
+            cols = [dx * j for _, dx, _ in group]
             if j:
-                cols[0][j >= w[lo:hi]] = _INT_MAX   # columns past the box
+                cols[0][j >= w[lo:hi]] = highest    # columns past the box
             np.greater(rows[0], cols[0], out=m)
             m &= np.greater(rows[1], cols[1], out=t)
             m &= np.greater(rows[2], cols[2], out=t)
