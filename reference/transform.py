@@ -69,11 +69,12 @@ def viewport_transform(pos_clip: np.ndarray, width: int, height: int, made=None)
     out = np.empty(pos_clip.shape[:-1] + (4,), F32)
     separate = made is not None and np.any(made)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        oow = (F32(1.0) / pos_clip[..., 3]).astype(F32)
+        oow = (F32(1.0) / pos_clip[..., 3]).astype(F32, copy=False)
         for j, half in enumerate((width / 2.0, height / 2.0, 0.5)):
             s = F32(half)               # the scale and the offset
-            ndc = (pos_clip[..., j] * oow).astype(F32)
-            fused = ndc.astype(np.float64) * float(s) + float(s)    # one rounding, to float32 below
+            ndc = (pos_clip[..., j] * oow).astype(F32, copy=False)
+            fused = np.multiply(ndc, float(s), dtype=np.float64)
+            fused += float(s)           # exact product, one rounding of the sum, to float32 below
             if separate:
                 fused = np.where(np.asarray(made), (ndc * s + s).astype(F32), fused)
             out[..., j] = fused
