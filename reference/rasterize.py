@@ -10,7 +10,9 @@ What makes it match llvmpipe pixel for pixel:
   added to the constant of edges the fill rule makes inclusive, so a pixel on an edge
   shared by two triangles belongs to exactly one of them;
 * the bounding box is computed the same way, which also excludes pixels that lie
-  exactly on a right or top vertex;
+  exactly on a right or top vertex (the draw path first drops the triangles whose
+  corners' extent holds no pixel centre and tightens the box's low sides to the first
+  centres within it: the same pixels, ``setup(covering=True)``);
 * with culling on, a triangle in a batch of the draw that needed clipping is culled
   twice: first by the float sign of its window-space area (``float_area``), then by the
   snapped one above (``draw_pipeline_faces`` says which triangles).
@@ -399,14 +401,17 @@ _FLOAT_EXACT = 2.0 ** 51
 def coverage(tris: TriangleSetup) -> Fragments:
     """Every pixel centre strictly inside (or on an inclusive edge of) each triangle.
 
-    Scanline spans. On row py, edge e is E(px) = A - dcdx·px with A = c + dcdy·py, and
-    E > 0 is one exact integer bound with q = floor((A - 1) / |dcdx|):
+    As scanline spans, made two ways (``_all_spans``). A box of at most BOX_COLUMNS x
+    BOX_ROWS pixels (most triangles of a large mesh) has each centre tested against the
+    three edges (``_box_spans``: a few byte-wide operations per centre). A larger one goes
+    by scanline bounds (``_spans``): on row py, edge e is E(px) = A - dcdx·px with
+    A = c + dcdy·py, and E > 0 is one exact integer bound with q = floor((A - 1) / |dcdx|):
     px <= q where dcdx > 0 (a right edge), px >= -q where dcdx < 0 (a left edge); a
     horizontal edge (dcdx = 0) bounds the rows instead, the same way in py. Every
     triangle has a right and a left edge; its third edge is right, left or horizontal,
     so triangles are grouped by that and each row takes the tightest bounds of its
-    edges and the box. The work is one division per edge and row plus one write per
-    fragment: small triangles cost no padding, big ones no per-pixel tests.
+    edges and the box: one division per edge and row plus one write per fragment, no
+    per-pixel tests.
     """
     s = _all_spans(tris)
     return _fragments(s.row_tri, s.py, s.first_x + s.run - 1, -s.first_x)
