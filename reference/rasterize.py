@@ -354,11 +354,15 @@ def setup(window: np.ndarray, width: int, height: int, cull: str = "none",
 
 
 def setup_parts(window: np.ndarray, width: int, height: int, cull: str, corner_vertex: np.ndarray,
-                fixed, float_cull: np.ndarray | None, size: int, covering: bool = False) -> list:
+                fixed, float_cull: np.ndarray | None, size: int, covering: bool = False,
+                max_fragments: int | None = None) -> list:
     """``setup`` of the triangles ``corner_vertex`` (T, 3) names (rows of the per-vertex
     ``window``), in blocks of ``size`` triangles over the threads: a list of set-ups, one
     per block in draw order, their ``source`` counting from the first triangle. Each
-    triangle is set up on its own, so together they are the whole set-up."""
+    triangle is set up on its own, so together they are the whole set-up.
+    max_fragments: a list of (set-up, spans) instead, the spans made in the same block
+    (on its thread, from arrays still in the cache) where the set-up's boxes have at most
+    that many rows, else None (``pieces`` makes them)."""
     fixed = _snapped(window if fixed is None else None, fixed)    # once for every block
     if covering and fixed.cells is None:
         fixed = snap_vertices(None, width, height, fixed=(np.stack([fixed.x, fixed.y], axis=1), fixed.ok))
@@ -367,7 +371,11 @@ def setup_parts(window: np.ndarray, width: int, height: int, cull: str, corner_v
     def block(a, b):
         tris = setup(window, width, height, cull, corner_vertex=corner_vertex[a:b], fixed=fixed,
                      float_cull=None if float_cull is None else float_cull[a:b], covering=covering)
-        return dataclasses.replace(tris, source=tris.source + a) if a else tris
+        if a:
+            tris = dataclasses.replace(tris, source=tris.source + a)
+        if max_fragments is None:
+            return tris
+        return tris, (_all_spans(tris) if _box_rows(tris).sum() <= max_fragments else None)
 
     parts = parallel.map_blocks(block, len(corner_vertex), max(size, 1))
     return parts if parts else [block(0, 0)]
@@ -449,7 +457,27 @@ def coverage_chunks(tris: TriangleSetup, max_fragments: int):
     one triangle, if that is longer): yields (lo, hi, fragments) where every fragment's
     triangle is in lo..hi-1 and ``fragments.tri`` counts from lo (``span_chunks``' pieces)."""
     for lo, hi, spans in span_chunks(tris, max_fragments):
-        yield lo, hi, _fragments(spans.row_tri, spans.py, spans.first_x + spans.run - 1, -spans.first_x)
+        yield lo, hi, fragments_of(spans)
+
+
+def fragments_of(spans: Spans) -> Fragments:
+    """The fragments (pixels) of spans, row after row."""
+    return _fragments(spans.row_tri, spans.py, spans.first_x + spans.run - 1, -spans.first_x)
+
+
+def _box_rows(tris: TriangleSetup) -> np.ndarray:
+    """(T,) rows of each triangle's box: an upper bound of its spans, known before making them."""
+    return np.maximum(tris.bbox[:, 3] - tris.bbox[:, 1] + 1, 0) * (tris.bbox[:, 2] >= tris.bbox[:, 0])
+
+
+def pieces(tris: TriangleSetup, spans: Spans | None, max_fragments: int):
+    """``span_chunks``, or the one piece of all of ``spans`` (``setup_parts``' spans of
+    ``tris``, None when there were none) if it has at most ``max_fragments`` fragments."""
+    if spans is not None and spans.fragments() <= max(int(max_fragments), 1):
+        if len(tris):
+            yield 0, len(tris), spans
+        return
+    yield from span_chunks(tris, max_fragments)
 
 
 def span_chunks(tris: TriangleSetup, max_fragments: int):
@@ -463,10 +491,7 @@ def span_chunks(tris: TriangleSetup, max_fragments: int):
     """
     max_fragments = max(int(max_fragments), 1)
     n_tri = len(tris)
-    # rows of each triangle's box: an upper bound of its spans, known before making them
-    box_rows = (np.maximum(tris.bbox[:, 3] - tris.bbox[:, 1] + 1, 0)
-                * (tris.bbox[:, 2] >= tris.bbox[:, 0]))
-    ends = np.cumsum(box_rows)
+    ends = np.cumsum(_box_rows(tris))
     lo = 0
     while lo < n_tri:
         before = ends[lo - 1] if lo else 0

@@ -300,10 +300,12 @@ def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base
         cv_d = cv if direct is None else np.take(cv, direct, axis=0)
         fc = float_cull if float_cull is None or direct is None else np.take(float_cull, direct)
         t = _lap(timings, "clip", t)
-        # the blocks' set-ups drawn one after another (joined, each would be copied)
-        for tris in rasterize.setup_parts(window_vertex, fb.width, fb.height, draw.obj.cull, cv_d,
-                                          fixed_vertex, fc, TRIANGLES_PER_BLOCK, covering=True):
-            parts.append((tris, tris.source if direct is None else np.take(direct, tris.source), outs.unique))
+        # the blocks' set-ups (and their spans) drawn one after another (joined, each would be copied)
+        for tris, spans in rasterize.setup_parts(window_vertex, fb.width, fb.height, draw.obj.cull, cv_d,
+                                                 fixed_vertex, fc, TRIANGLES_PER_BLOCK, covering=True,
+                                                 max_fragments=FRAGMENTS_PER_CHUNK):
+            parts.append((tris, tris.source if direct is None else np.take(direct, tris.source), outs.unique,
+                          spans))
         t = _lap(timings, "rasterize", t)
     if needs is not None:
         faces = np.flatnonzero(needs)
@@ -324,17 +326,18 @@ def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base
         tris = rasterize.setup(window, fb.width, fb.height, draw.obj.cull,
                                float_cull=None if float_cull is None else float_cull[source],
                                covering=True)
-        parts.append((tris, source[tris.source], clipped.values.reshape(-1, clipped.values.shape[2])))
+        parts.append((tris, source[tris.source], clipped.values.reshape(-1, clipped.values.shape[2]), None))
         t = _lap(timings, "rasterize", t)
-    for tris, source, vertex_values in parts:
+    for tris, source, vertex_values, spans in parts:
         _draw_setup(fb, draw, prep, outs, slots, tris, source, vertex_values, a, order_base, timings,
-                    pass_buffers, object_id, program)
+                    pass_buffers, object_id, program, spans)
 
 
 def _draw_setup(fb, draw, prep, outs, slots, tris, source, vertex_values, a, order_base, timings,
-                pass_buffers, object_id, program):
+                pass_buffers, object_id, program, spans=None):
     """Set-up triangles of faces a.. (``source``: each one's face, from a) with their
-    values per vertex (``tris.corner_vertex`` rows): coverage, depth test, shading."""
+    values per vertex (``tris.corner_vertex`` rows): coverage, depth test, shading.
+    spans: all of their spans, if made already (``rasterize.setup_parts``)."""
     t = time.perf_counter()
     win = tris.window
     order_tri = order_base + a + source
@@ -342,7 +345,8 @@ def _draw_setup(fb, draw, prep, outs, slots, tris, source, vertex_values, a, ord
     if program is not None:
         # Pieces in set-up order, each piece's triangles before the next's: depth-testing
         # them one after another resolves every pixel as one resolve of the whole draw would.
-        for lo, hi, frags in rasterize.coverage_chunks(tris, FRAGMENTS_PER_CHUNK):
+        for lo, hi, piece_spans in rasterize.pieces(tris, spans, FRAGMENTS_PER_CHUNK):
+            frags = rasterize.fragments_of(piece_spans)
             t = _lap(timings, "rasterize", t)
             win_p = win[lo:hi]
             zq, pixel, order = depth_inputs(win_p, frags, order_tri[lo:hi], fb.width)
@@ -355,7 +359,7 @@ def _draw_setup(fb, draw, prep, outs, slots, tris, source, vertex_values, a, ord
     if shading:
         # (K, V) so a piece gathers its triangles' corners channel by channel
         values_t = np.ascontiguousarray(vertex_values.T)
-    for lo, hi, spans in rasterize.span_chunks(tris, FRAGMENTS_PER_CHUNK):
+    for lo, hi, spans in rasterize.pieces(tris, spans, FRAGMENTS_PER_CHUNK):
         t = _lap(timings, "rasterize", t)
         if len(spans) == 0:
             continue
