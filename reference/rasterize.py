@@ -10,13 +10,16 @@ What makes it match llvmpipe pixel for pixel:
   added to the constant of edges the fill rule makes inclusive, so a pixel on an edge
   shared by two triangles belongs to exactly one of them;
 * the bounding box is computed the same way, which also excludes pixels that lie
-  exactly on a right or top vertex;
+  exactly on a right or top vertex (the draw path first drops the triangles whose
+  corners' extent holds no pixel centre and tightens the box's low sides to the first
+  centres within it: the same pixels, ``setup(covering=True)``);
 * with culling on, a triangle in a batch of the draw that needed clipping is culled
   twice: first by the float sign of its window-space area (``float_area``), then by the
   snapped one above (``draw_pipeline_faces`` says which triangles).
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -147,32 +150,150 @@ def float_area(x: np.ndarray, y: np.ndarray) -> np.ndarray:
         return (ex * fy - ey * fx).astype(F32)
 
 
-def _fixed_columns(window, fixed):
-    """(x, y, ok, ok.all()) per vertex, x and y contiguous, from ``vertex_fixed``'s (xy, ok)
-    (or made from ``window``); a 4-tuple is taken as already made (``setup_in_blocks``)."""
-    if fixed is not None and len(fixed) == 4:
+@dataclass(frozen=True)
+class SnappedVertices:
+    """Snapped window positions of distinct vertices, as ``setup`` reads them.
+
+    x, y:   (V,) int64 fixed point (``snap``), contiguous; 0 where unusable
+    ok:     (V,) bool, usable (``vertex_fixed``); all_ok: ok.all()
+    cells:  (V,) int32 or int64, or None: the column and the row of the last pixel centre
+            strictly left of and below the vertex, ``(x - 1) >> SUBPIXEL_BITS`` clamped to
+            -1..width-1 (rows likewise), packed as (column + 1) | (row + 1) << cell_bits.
+            The pixel centres within a triangle's corners' extent are the columns min + 1 ..
+            max of its corners' columns (rows likewise), so it holds one only when its
+            corners' columns and rows are not all equal (``covering_rows``).
+    """
+
+    x: np.ndarray
+    y: np.ndarray
+    ok: np.ndarray
+    all_ok: bool
+    cells: np.ndarray | None = None
+    cell_bits: int = 0
+
+
+def snap_vertices(window: np.ndarray, width: int | None = None, height: int | None = None,
+                  fixed=None) -> SnappedVertices:
+    """``vertex_fixed`` of (V, 4) window positions as ``SnappedVertices``; with the image size,
+    their pixel cells too. fixed: ``vertex_fixed(window)`` when the caller has it."""
+    if fixed is not None:
+        xy, ok = fixed
+        x, y = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])
+        snapped = [x.astype(F32), y.astype(F32)]
+    else:
+        # vertex_fixed and snap, a column at a time
+        with np.errstate(invalid="ignore", over="ignore"):
+            ok = np.isfinite(window[:, 2])
+            ok &= np.abs(window[:, 0]) < 2 ** 22
+            ok &= np.abs(window[:, 1]) < 2 ** 22
+            snapped = []
+            for k in range(2):
+                v = window[:, k].astype(F32)
+                v -= F32(0.5)
+                v *= F32(FIXED_ONE)
+                snapped.append(np.rint(v, out=v))
+            x, y = (v.astype(np.int64) for v in snapped)
+    all_ok = bool(ok.all())
+    if not all_ok:
+        x[~ok] = 0
+        y[~ok] = 0
+    if width is None:
+        return SnappedVertices(x, y, ok, all_ok)
+    bits = 16 if max(width, height) < (1 << 15) - 1 else 32
+    cells = [_cells(v, size, bits) for v, size in zip(snapped, (width, height))]
+    packed = cells[0]
+    packed |= cells[1] << bits
+    if not all_ok:
+        packed[~ok] = 0
+    return SnappedVertices(x, y, ok, all_ok, packed, bits)
+
+
+def _cells(v: np.ndarray, size: int, bits: int) -> np.ndarray:
+    """Snapped coordinates (float32, integral) -> ``(v - 1) >> SUBPIXEL_BITS`` clamped to
+    -1..size-1, plus 1, as int32 (bits 16) or int64 (bits 32)."""
+    with np.errstate(invalid="ignore"):         # NaN of unusable vertices: set to 0 after
+        if bits == 32:
+            c = ((v.astype(np.int64) - 1) >> SUBPIXEL_BITS).astype(np.float64)
+        else:
+            # in float32: exact while |v| < 2^24; beyond, the cell is clamped whatever the
+            # rounding (the image is under 2^15 pixels)
+            c = v - F32(1)
+            c *= F32(1.0 / FIXED_ONE)
+            np.floor(c, out=c)
+        np.clip(c, -1, size - 1, out=c)
+        c += 1
+        return c.astype(np.int32 if bits == 16 else np.int64)
+
+
+def _snapped(window, fixed) -> SnappedVertices:
+    """``fixed`` as ``SnappedVertices``: one already, ``vertex_fixed``'s (xy, ok), the old
+    4-tuple (x, y, ok, all_ok), or None (made from ``window``)."""
+    if isinstance(fixed, SnappedVertices):
         return fixed
-    xy, ok = vertex_fixed(window) if fixed is None else fixed
-    return np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1]), ok, bool(ok.all())
+    if fixed is not None and len(fixed) == 4:
+        return SnappedVertices(*fixed)
+    return snap_vertices(window, fixed=fixed)
+
+
+def covering_rows(snapped: SnappedVertices, corner_vertex: np.ndarray) -> np.ndarray:
+    """(T,) int64 the triangles of ``corner_vertex`` (T, 3) whose corners' extent holds a
+    pixel centre in the image, in order: the others cover no pixel (a covered centre lies
+    in the closed triangle, so within its corners' x and y ranges, and inside the box).
+    With ``BOTTOM_EDGE_RULE`` only the columns are tested (its box reaches a row of
+    centres on its top corner)."""
+    cells = snapped.cells
+    a = np.take(cells, corner_vertex[:, 0])
+    d = np.take(cells, corner_vertex[:, 1])
+    d ^= a
+    a ^= np.take(cells, corner_vertex[:, 2])
+    d |= a                                        # bits where a corner's cell differs from the first's
+    mask = (1 << snapped.cell_bits) - 1
+    keep = (d & mask) != 0
+    if not BOTTOM_EDGE_RULE:
+        keep &= d > mask
+    return np.flatnonzero(keep)
+
+
+# ``setup(covering=True)`` tests the first COVERING_SAMPLE triangles, and drops the ones
+# holding no pixel centre only when fewer than COVERING_KEEP of those hold one.
+COVERING_SAMPLE = 1024
+COVERING_KEEP = 0.8
 
 
 def setup(window: np.ndarray, width: int, height: int, cull: str = "none",
           corner_vertex: np.ndarray | None = None, fixed=None,
-          float_cull: np.ndarray | None = None) -> TriangleSetup:
+          float_cull: np.ndarray | None = None, covering: bool = False) -> TriangleSetup:
     """Window-space triangles -> oriented, culled triangles with edge functions.
 
     window: (T, 3, 4) float32 [x, y, z, 1/w] per corner; or, with ``corner_vertex``
     (T, 3) int64, (V, 4) per distinct vertex, each corner naming its row — shared
     vertices are then snapped once and culled triangles never gathered.
-    fixed: ``vertex_fixed(window)`` when the caller already has it.
+    fixed: ``snap_vertices(window, ...)`` (or ``vertex_fixed(window)``) when the caller has it.
     float_cull: (T,) bool, the triangles the draw module culls first, by the sign of
     ``float_area``, when ``cull`` is not "none": those of batches that needed clipping
     (``draw_pipeline_faces``).
+    covering: drop first the triangles whose corners' extent holds no pixel centre of the
+    image (``covering_rows``; most of a mesh of sub-pixel triangles), and give as ``bbox``
+    the box of the centres within that extent: the same pixels are covered, fewer
+    triangles and rows are set up and spanned.
     """
     if corner_vertex is None:
         window = np.asarray(window, F32).reshape(-1, 4)
         corner_vertex = np.arange(len(window), dtype=np.int64).reshape(-1, 3)
-    x_v, y_v, ok, all_ok = _fixed_columns(window if fixed is None else None, fixed)
+    snapped = _snapped(window if fixed is None else None, fixed)
+    x_v, y_v, ok = snapped.x, snapped.y, snapped.ok
+    rows = None
+    if covering:
+        if snapped.cells is None:
+            snapped = snap_vertices(None, width, height, fixed=(np.stack([x_v, y_v], axis=1), ok))
+        # a sample first: where nearly every triangle holds a centre (triangles of several
+        # pixels) the test would only cost time
+        sample = corner_vertex[:COVERING_SAMPLE]
+        if len(covering_rows(snapped, sample)) < COVERING_KEEP * len(sample):
+            rows = covering_rows(snapped, corner_vertex)
+            corner_vertex = np.take(corner_vertex, rows, axis=0)
+            if float_cull is not None:
+                float_cull = np.take(float_cull, rows)
     # component-major (3, T): every step below is a whole row of T values
     cv = np.ascontiguousarray(corner_vertex.T)
     x, y = np.take(x_v, cv), np.take(y_v, cv)
@@ -182,7 +303,7 @@ def setup(window: np.ndarray, width: int, height: int, cull: str = "none",
     # With y up, a counter-clockwise (front-facing) triangle has negative driver area.
     front = area < 0
     keep = area != 0
-    if not all_ok:
+    if not snapped.all_ok:
         keep &= np.take(ok, cv).all(axis=0)
     if cull == "back":
         keep &= front
@@ -191,20 +312,24 @@ def setup(window: np.ndarray, width: int, height: int, cull: str = "none",
     if cull != "none" and float_cull is not None and float_cull.any():
         # the draw module's cull stage sees the corners in draw order, before any swap;
         # only triangles the snapped area keeps can change
-        rows = np.flatnonzero(keep & float_cull)
-        cv_rows = cv[:, rows]
+        rows_f = np.flatnonzero(keep & float_cull)
+        cv_rows = cv[:, rows_f]
         det = float_area(np.take(window[:, 0], cv_rows), np.take(window[:, 1], cv_rows))
         # cull_tri: a zero determinant is back-facing, not dropped (measured: such a
         # sliver is drawn under front culling); NaN comes only from unusable corners
         float_front = det > 0
-        keep[rows] = float_front if cull == "back" else ~float_front
-    idx = np.nonzero(keep)[0]
+        keep[rows_f] = float_front if cull == "back" else ~float_front
+    idx = np.flatnonzero(keep)
     # Clockwise in the driver's sense (front-facing here): swap corners 1 and 2, as the
     # driver does under the first-vertex provoking convention, so corner 0 stays first.
-    swap = front[idx]
-    cv = cv[:, idx]
+    if len(idx) < len(keep):
+        swap = front[idx]
+        cv = cv[:, idx]
+    else:
+        swap = front
     cv_setup = np.stack([cv[0], np.where(swap, cv[2], cv[1]), np.where(swap, cv[1], cv[2])])
-    corners = np.stack([np.zeros(len(idx), np.int64), np.where(swap, 2, 1), np.where(swap, 1, 2)])
+    s64 = swap.astype(np.int64)
+    corners = np.stack([np.zeros(len(idx), np.int64), 1 + s64, 2 - s64])
     xs, ys = np.take(x_v, cv_setup), np.take(y_v, cv_setup)
     nxt = [1, 2, 0]
     dcdx = ys - ys[nxt]
@@ -213,32 +338,61 @@ def setup(window: np.ndarray, width: int, height: int, cull: str = "none",
     rule_dir = (dcdy < 0) if BOTTOM_EDGE_RULE else (dcdy > 0)
     c += (dcdx < 0) | ((dcdx == 0) & rule_dir)
     adj = 1 if BOTTOM_EDGE_RULE else 0
-    bbox = np.stack([np.maximum(xs.min(axis=0) >> SUBPIXEL_BITS, 0),
-                     np.maximum((ys.min(axis=0) + adj) >> SUBPIXEL_BITS, 0),
+    if covering:
+        # the first centre at or right of (above) the leftmost (lowest) corner
+        x0 = ((xs.min(axis=0) - 1) >> SUBPIXEL_BITS) + 1
+        y0 = ((ys.min(axis=0) - 1) >> SUBPIXEL_BITS) + 1
+    else:
+        x0 = xs.min(axis=0) >> SUBPIXEL_BITS
+        y0 = (ys.min(axis=0) + adj) >> SUBPIXEL_BITS
+    bbox = np.stack([np.maximum(x0, 0), np.maximum(y0, 0),
                      np.minimum((xs.max(axis=0) - 1) >> SUBPIXEL_BITS, width - 1),
                      np.minimum((ys.max(axis=0) - 1 + adj) >> SUBPIXEL_BITS, height - 1)])
-    return TriangleSetup(idx, corners.T, cv_setup.T, np.take(window, cv_setup.T, axis=0), front[idx],
+    source = idx if rows is None else np.take(rows, idx)
+    return TriangleSetup(source, corners.T, cv_setup.T, np.take(window, cv_setup.T, axis=0), swap,
                          c.T, (dcdx << SUBPIXEL_BITS).T, (dcdy << SUBPIXEL_BITS).T, bbox.T)
 
 
-def setup_in_blocks(window: np.ndarray, width: int, height: int, cull: str, corner_vertex: np.ndarray,
-                    fixed, float_cull: np.ndarray | None, size: int) -> TriangleSetup:
+def setup_parts(window: np.ndarray, width: int, height: int, cull: str, corner_vertex: np.ndarray,
+                fixed, float_cull: np.ndarray | None, size: int, covering: bool = False,
+                max_fragments: int | None = None) -> list:
     """``setup`` of the triangles ``corner_vertex`` (T, 3) names (rows of the per-vertex
-    ``window``), in blocks of ``size`` triangles over the threads: each triangle is set up
-    on its own, so the blocks' set-ups concatenated in draw order are the whole one."""
-    fixed = _fixed_columns(window if fixed is None else None, fixed)    # once for every block
+    ``window``), in blocks of ``size`` triangles over the threads: a list of set-ups, one
+    per block in draw order, their ``source`` counting from the first triangle. Each
+    triangle is set up on its own, so together they are the whole set-up.
+    max_fragments: a list of (set-up, spans) instead, the spans made in the same block
+    (on its thread, from arrays still in the cache) where the set-up's boxes have at most
+    that many rows, else None (``pieces`` makes them)."""
+    fixed = _snapped(window if fixed is None else None, fixed)    # once for every block
+    if covering and fixed.cells is None:
+        fixed = snap_vertices(None, width, height, fixed=(np.stack([fixed.x, fixed.y], axis=1), fixed.ok))
     window = np.ascontiguousarray(window)   # rows gathered by every block: copied once, not per block
 
     def block(a, b):
-        return setup(window, width, height, cull, corner_vertex=corner_vertex[a:b], fixed=fixed,
-                     float_cull=None if float_cull is None else float_cull[a:b])
+        tris = setup(window, width, height, cull, corner_vertex=corner_vertex[a:b], fixed=fixed,
+                     float_cull=None if float_cull is None else float_cull[a:b], covering=covering)
+        if a:
+            tris = dataclasses.replace(tris, source=tris.source + a)
+        if max_fragments is None:
+            return tris
+        return tris, (_all_spans(tris) if _box_rows(tris).sum() <= max_fragments else None)
 
     parts = parallel.map_blocks(block, len(corner_vertex), max(size, 1))
-    if len(parts) <= 1:
-        return parts[0] if parts else block(0, 0)
-    starts = np.arange(0, len(corner_vertex), max(size, 1))
+    return parts if parts else [block(0, 0)]
+
+
+def setup_in_blocks(window: np.ndarray, width: int, height: int, cull: str, corner_vertex: np.ndarray,
+                    fixed, float_cull: np.ndarray | None, size: int, covering: bool = False) -> TriangleSetup:
+    """``setup_parts`` joined into one set-up."""
+    return join(setup_parts(window, width, height, cull, corner_vertex, fixed, float_cull, size, covering))
+
+
+def join(parts: list) -> TriangleSetup:
+    """Set-ups one after another as one (their ``source`` as they are)."""
+    if len(parts) == 1:
+        return parts[0]
     cols = lambda name: np.concatenate([getattr(p, name).T for p in parts], axis=1).T   # noqa: E731
-    return TriangleSetup(np.concatenate([p.source + a for p, a in zip(parts, starts)]),
+    return TriangleSetup(np.concatenate([p.source for p in parts]),
                          cols("corners"), cols("corner_vertex"),
                          np.concatenate([p.window for p in parts], axis=0),
                          np.concatenate([p.front for p in parts]),
@@ -255,17 +409,20 @@ _FLOAT_EXACT = 2.0 ** 51
 def coverage(tris: TriangleSetup) -> Fragments:
     """Every pixel centre strictly inside (or on an inclusive edge of) each triangle.
 
-    Scanline spans. On row py, edge e is E(px) = A - dcdx·px with A = c + dcdy·py, and
-    E > 0 is one exact integer bound with q = floor((A - 1) / |dcdx|):
+    As scanline spans, made two ways (``_all_spans``). A box of at most BOX_COLUMNS x
+    BOX_ROWS pixels (most triangles of a large mesh) has each centre tested against the
+    three edges (``_box_spans``: a few byte-wide operations per centre). A larger one goes
+    by scanline bounds (``_spans``): on row py, edge e is E(px) = A - dcdx·px with
+    A = c + dcdy·py, and E > 0 is one exact integer bound with q = floor((A - 1) / |dcdx|):
     px <= q where dcdx > 0 (a right edge), px >= -q where dcdx < 0 (a left edge); a
     horizontal edge (dcdx = 0) bounds the rows instead, the same way in py. Every
     triangle has a right and a left edge; its third edge is right, left or horizontal,
     so triangles are grouped by that and each row takes the tightest bounds of its
-    edges and the box. The work is one division per edge and row plus one write per
-    fragment: small triangles cost no padding, big ones no per-pixel tests.
+    edges and the box: one division per edge and row plus one write per fragment, no
+    per-pixel tests.
     """
-    spans = _spans(tris)
-    return _fragments(*spans)
+    s = _all_spans(tris)
+    return _fragments(s.row_tri, s.py, s.first_x + s.run - 1, -s.first_x)
 
 
 @dataclass(frozen=True)
@@ -300,7 +457,27 @@ def coverage_chunks(tris: TriangleSetup, max_fragments: int):
     one triangle, if that is longer): yields (lo, hi, fragments) where every fragment's
     triangle is in lo..hi-1 and ``fragments.tri`` counts from lo (``span_chunks``' pieces)."""
     for lo, hi, spans in span_chunks(tris, max_fragments):
-        yield lo, hi, _fragments(spans.row_tri, spans.py, spans.first_x + spans.run - 1, -spans.first_x)
+        yield lo, hi, fragments_of(spans)
+
+
+def fragments_of(spans: Spans) -> Fragments:
+    """The fragments (pixels) of spans, row after row."""
+    return _fragments(spans.row_tri, spans.py, spans.first_x + spans.run - 1, -spans.first_x)
+
+
+def _box_rows(tris: TriangleSetup) -> np.ndarray:
+    """(T,) rows of each triangle's box: an upper bound of its spans, known before making them."""
+    return np.maximum(tris.bbox[:, 3] - tris.bbox[:, 1] + 1, 0) * (tris.bbox[:, 2] >= tris.bbox[:, 0])
+
+
+def pieces(tris: TriangleSetup, spans: Spans | None, max_fragments: int):
+    """``span_chunks``, or the one piece of all of ``spans`` (``setup_parts``' spans of
+    ``tris``, None when there were none) if it has at most ``max_fragments`` fragments."""
+    if spans is not None and spans.fragments() <= max(int(max_fragments), 1):
+        if len(tris):
+            yield 0, len(tris), spans
+        return
+    yield from span_chunks(tris, max_fragments)
 
 
 def span_chunks(tris: TriangleSetup, max_fragments: int):
@@ -314,10 +491,7 @@ def span_chunks(tris: TriangleSetup, max_fragments: int):
     """
     max_fragments = max(int(max_fragments), 1)
     n_tri = len(tris)
-    # rows of each triangle's box: an upper bound of its spans, known before making them
-    box_rows = (np.maximum(tris.bbox[:, 3] - tris.bbox[:, 1] + 1, 0)
-                * (tris.bbox[:, 2] >= tris.bbox[:, 0]))
-    ends = np.cumsum(box_rows)
+    ends = np.cumsum(_box_rows(tris))
     lo = 0
     while lo < n_tri:
         before = ends[lo - 1] if lo else 0
@@ -349,7 +523,7 @@ def _spans_in_blocks(tris: TriangleSetup, lo: int, hi: int) -> Spans:
     of triangles over the threads and concatenated in block order: a triangle's spans are
     its own, so only the order of the spans (never read for the image) depends on the blocks."""
     def block(a, b):
-        s = _nonempty(*_spans(_take(tris, lo + a, lo + b)))
+        s = _all_spans(_take(tris, lo + a, lo + b))
         return Spans(s.row_tri + a, s.py, s.first_x, s.run) if a else s
 
     parts = parallel.map_blocks(block, hi - lo, SPAN_TRIANGLES_PER_BLOCK)
@@ -446,3 +620,108 @@ def _spans(tris: TriangleSetup):
     hi[right_rows] = np.minimum(hi[right_rows], bound(slots[2], right_rows))
     neg_lo[left_rows] = np.minimum(neg_lo[left_rows], bound(slots[2], left_rows))
     return row_tri, py, hi.astype(np.int64), neg_lo.astype(np.int64)
+
+
+# Boxes up to this many columns and rows are covered by testing their pixel centres
+# (``_box_spans``); wider or taller ones by scanline bounds (``_scanline_spans``).
+BOX_COLUMNS = 8
+BOX_ROWS = 16
+_BOX_WIDTHS = (1, 2, 4, 8)
+_BOX_HEIGHTS = (1, 2, 4, 8, 16)
+
+
+def _all_spans(tris: TriangleSetup) -> Spans:
+    """The non-empty spans of set-up triangles: small boxes by ``_box_spans``, the others by
+    ``_spans`` (scanline bounds), concatenated (spans come in no particular order)."""
+    x0, y0, x1, y1 = (tris.bbox[:, i] for i in range(4))
+    w, h = x1 - x0 + 1, y1 - y0 + 1
+    small = (w <= BOX_COLUMNS) & (h <= BOX_ROWS)
+    nonempty = (w > 0) & (h > 0)
+    big = np.flatnonzero(~small & nonempty)
+    small &= nonempty
+    parts = []
+    if small.any():
+        parts.append(_box_spans(tris, w, h, small))
+    if len(big):
+        s = _nonempty(*_spans(_subset(tris, big)))
+        parts.append(Spans(np.take(big, s.row_tri), s.py, s.first_x, s.run))
+    if not parts:
+        z = np.zeros(0, np.int64)
+        return Spans(z, z, z, z)
+    if len(parts) == 1:
+        return parts[0]
+    return Spans(*(np.concatenate([getattr(p, f) for p in parts]) for f in ("row_tri", "py", "first_x", "run")))
+
+
+def _box_spans(tris: TriangleSetup, w: np.ndarray, h: np.ndarray, small: np.ndarray) -> Spans:
+    """Spans of the triangles ``small`` (T,) bool marks, whose boxes (w, h) are at most
+    BOX_COLUMNS (<= 8) by BOX_ROWS: every pixel centre of the box tested against the three
+    edges, exactly (int64, or int32 when every value fits). Boxes are grouped by the powers of two at or above their width
+    and height (wb, hb); a group is tested as (hb, G) arrays, one column of the boxes at a
+    time, a row's covered columns kept as the bits of a byte (they are consecutive: a
+    triangle is convex), whose count is the run and trailing zeros the first column."""
+    n = len(_BOX_HEIGHTS)
+    bucket = np.where(small, 0, -1).astype(np.int8)     # the index of the first size >= w (h)
+    for size in _BOX_WIDTHS[:-1]:
+        bucket += (w > size).view(np.int8) * np.int8(n)
+    for size in _BOX_HEIGHTS[:-1]:
+        bucket += (h > size).view(np.int8)
+    bucket[~small] = -1
+    order = np.argsort(bucket, kind="stable")
+    n_buckets = len(_BOX_WIDTHS) * n
+    ends = np.cumsum(np.bincount(bucket + 1, minlength=n_buckets + 1))
+    order = order[ends[0]:]                       # the small ones, group after group
+    ends = ends - ends[0]
+    x0, y0 = np.take(tris.bbox[:, 0], order), np.take(tris.bbox[:, 1], order)
+    w, h = np.take(w, order), np.take(h, order)
+    # per edge: E(x0 + j, y0 + k) = c - dcdx·(x0 + j) + dcdy·(y0 + k) > 0  <=>  base + dcdy·k > dcdx·j
+    edges = []
+    for e in range(3):
+        dx, dy = np.take(tris.dcdx[:, e], order), np.take(tris.dcdy[:, e], order)
+        base = np.take(tris.c[:, e], order)
+        base += dy * y0
+        base -= dx * x0
+        edges.append((base, dx, dy))
+    # boxes of 8 centres or more in int32 where every row and column value fits (small
+    # triangles): half the bytes per test
+    bound = max((np.abs(b).max(initial=0) + np.abs(dy).max(initial=0) * BOX_ROWS
+                 + np.abs(dx).max(initial=0) * BOX_COLUMNS) for b, dx, dy in edges)
+    narrow = bound < 2 ** 31
+    found = []
+    for b in range(n_buckets):
+        lo, hi = int(ends[b]), int(ends[b + 1])
+        if hi <= lo:
+            continue
+        wb, hb = _BOX_WIDTHS[b // n], _BOX_HEIGHTS[b % n]
+        itype = np.int32 if narrow and wb * hb >= 8 else np.int64
+        group = [tuple(v[lo:hi].astype(itype, copy=False) for v in edge) for edge in edges]
+        lowest, highest = np.iinfo(itype).min, np.iinfo(itype).max
+        k = np.arange(hb, dtype=itype)[:, None]
+        rows = [base + dy * k for base, dx, dy in group]        # (hb, G)
+        if hb > 1:
+            rows[0][k >= h[lo:hi]] = lowest        # rows past the box: no centre passes
+        bits = np.zeros(rows[0].shape, np.uint8)
+        m, t = np.empty(rows[0].shape, bool), np.empty(rows[0].shape, bool)
+        for j in range(wb):
+            cols = [dx * j for _, dx, _ in group]
+            if j:
+                cols[0][j >= w[lo:hi]] = highest    # columns past the box
+            np.greater(rows[0], cols[0], out=m)
+            m &= np.greater(rows[1], cols[1], out=t)
+            m &= np.greater(rows[2], cols[2], out=t)
+            bits |= m.view(np.uint8) << j
+        nz = np.flatnonzero(bits)
+        row = nz // (hi - lo)
+        found.append((nz - row * (hi - lo) + lo, row, np.take(bits.reshape(-1), nz)))
+    g, row, bits = (np.concatenate([f[i] for f in found]) for i in range(3))
+    first = np.bitwise_count((bits & -bits) - 1).astype(np.int64)    # trailing zeros
+    return Spans(np.take(order, g), np.take(y0, g) + row, np.take(x0, g) + first,
+                 np.bitwise_count(bits).astype(np.int64))
+
+
+def _subset(tris: TriangleSetup, idx: np.ndarray) -> TriangleSetup:
+    """Rows ``idx`` of a set-up (its (T, k) arrays stay column-major)."""
+    cols = lambda v: np.asfortranarray(np.take(v, idx, axis=0))   # noqa: E731
+    return TriangleSetup(np.take(tris.source, idx), cols(tris.corners), cols(tris.corner_vertex),
+                         np.take(tris.window, idx, axis=0), np.take(tris.front, idx), cols(tris.c),
+                         cols(tris.dcdx), cols(tris.dcdy), cols(tris.bbox))

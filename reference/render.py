@@ -309,7 +309,7 @@ def draw_object(fb: FrameBuffer, draw: DrawCall, prep: Prepared, order_base: int
             float_cull = rasterize.draw_pipeline_faces(face_outside)
     codes[~np.isfinite(verts.pos_clip).all(axis=1)] = 0xFF
     window_vertex = transform.viewport_transform(verts.pos_clip, fb.width, fb.height)
-    fixed_vertex = rasterize.vertex_fixed(window_vertex)
+    fixed_vertex = rasterize.snap_vertices(window_vertex, fb.width, fb.height)
     per_vertex = (codes, window_vertex, fixed_vertex)
     t = _lap(timings, "vertex", t)
     T = mesh.n_faces
@@ -330,7 +330,8 @@ TRIANGLES_PER_BLOCK = 1 << 15
 
 def _vertex_stage(draw, prep, vin, mesh, slots, passes: bool):
     """The stock vertex stage (``transform.vertex_stage``, ``shade.vertex_outputs``) of the
-    distinct vertices, in blocks over the threads."""
+    distinct vertices, in blocks over the threads. Of the ``Vertices``, only pos_clip is
+    whole when there were several blocks (pos_eye and normal_eye are None)."""
     def block(a, b):
         part = vin if (a, b) == (0, n) else dataclasses.replace(
             vin, positions=vin.positions[a:b], normals=vin.normals[a:b], texcoords=vin.texcoords[a:b],
@@ -345,9 +346,9 @@ def _vertex_stage(draw, prep, vin, mesh, slots, passes: bool):
     parts = parallel.map_blocks(block, n, max(size, 1)) if n else [block(0, 0)]
     if len(parts) == 1:
         return parts[0]
-    cat = lambda arrays: np.concatenate(arrays, axis=0)   # noqa: E731
-    verts = transform.Vertices(*(cat([getattr(v, f) for v, _ in parts])
-                                 for f in ("pos_eye", "normal_eye", "pos_clip")))
+    # the stages after this one read only the clip positions (the eye-space values went into
+    # the outputs): the blocks' eye-space arrays are not joined
+    verts = transform.Vertices(None, None, np.concatenate([v.pos_clip for v, _ in parts], axis=0))
     first = parts[0][1]
     # column-major (V', K), as vertex_outputs makes it
     unique = np.concatenate([o.unique.T for _, o in parts], axis=1).T
@@ -365,20 +366,38 @@ def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base
     t = time.perf_counter()
     codes, window_vertex, fixed_vertex = per_vertex
     cv = outs.corner_vertex[3 * a:3 * b].reshape(b - a, 3)
-    if not codes.any() or not np.take(codes, cv).any():
-        # nothing to clip: corners straight from the distinct vertices
+    needs = None
+    if codes.any():
+        needs = np.take(codes, cv)
+        needs = (needs[:, 0] | needs[:, 1] | needs[:, 2]) != 0
+        if not needs.any():
+            needs = None
+    # The faces with no corner outside the view volume (codes 0, finite) take their corners
+    # straight from the distinct vertices, the others go through the clipper: the clipper
+    # passes such a face on unchanged and its window position is computed the same way
+    # (transform.viewport_transform), so the split changes no bit, and the depth test of
+    # keys makes the image independent of the order the two groups are drawn in.
+    parts = []
+    direct = None if needs is None else np.flatnonzero(~needs)
+    if direct is None or len(direct):
+        cv_d = cv if direct is None else np.take(cv, direct, axis=0)
+        fc = float_cull if float_cull is None or direct is None else np.take(float_cull, direct)
         t = _lap(timings, "clip", t)
-        tris = rasterize.setup_in_blocks(window_vertex, fb.width, fb.height, draw.obj.cull, cv,
-                                         fixed_vertex, float_cull, TRIANGLES_PER_BLOCK)
-        source = tris.source
-        vertex_values = outs.unique
-    else:
-        values = outs.corners(a, b)
+        # the blocks' set-ups (and their spans) drawn one after another (joined, each would be copied)
+        for tris, spans in rasterize.setup_parts(window_vertex, fb.width, fb.height, draw.obj.cull, cv_d,
+                                                 fixed_vertex, fc, TRIANGLES_PER_BLOCK, covering=True,
+                                                 max_fragments=FRAGMENTS_PER_CHUNK):
+            parts.append((tris, tris.source if direct is None else np.take(direct, tris.source), outs.unique,
+                          spans))
+        t = _lap(timings, "rasterize", t)
+    if needs is not None:
+        faces = np.flatnonzero(needs)
+        values = outs.unique[cv[faces]]
         if outs.flat.any():
             # the provoking (first) vertex's flat values on every corner survive clipping unchanged
             values[:, :, outs.flat] = values[:, :1, outs.flat]
         w_clip = outs.columns.get(" w_clip")        # beside a GLSL program's noperspective varyings
-        clipped = clip.clip_triangles(verts.pos_clip[cv], values,
+        clipped = clip.clip_triangles(verts.pos_clip[cv[faces]], values,
                                       None if w_clip is None else (outs.linear, w_clip.start))
         if outs.flat.any():
             # and bit for bit: a flat int varying's bits may read as a NaN, which the clipper's
@@ -386,18 +405,31 @@ def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base
             clipped.values[:, :, outs.flat] = values[clipped.source][:, :1, outs.flat]
         window = transform.viewport_transform(clipped.pos_clip, fb.width, fb.height, clipped.made)
         t = _lap(timings, "clip", t)
+        source = faces[clipped.source]
         tris = rasterize.setup(window, fb.width, fb.height, draw.obj.cull,
-                               float_cull=None if float_cull is None else float_cull[clipped.source])
-        source = clipped.source[tris.source]
-        vertex_values = clipped.values.reshape(-1, clipped.values.shape[2])
-    t = _lap(timings, "rasterize", t)
+                               float_cull=None if float_cull is None else float_cull[source],
+                               covering=True)
+        parts.append((tris, source[tris.source], clipped.values.reshape(-1, clipped.values.shape[2]), None))
+        t = _lap(timings, "rasterize", t)
+    for tris, source, vertex_values, spans in parts:
+        _draw_setup(fb, draw, prep, outs, slots, tris, source, vertex_values, a, order_base, timings,
+                    pass_buffers, object_id, program, spans)
+
+
+def _draw_setup(fb, draw, prep, outs, slots, tris, source, vertex_values, a, order_base, timings,
+                pass_buffers, object_id, program, spans=None):
+    """Set-up triangles of faces a.. (``source``: each one's face, from a) with their
+    values per vertex (``tris.corner_vertex`` rows): coverage, depth test, shading.
+    spans: all of their spans, if made already (``rasterize.setup_parts``)."""
+    t = time.perf_counter()
     win = tris.window
     order_tri = order_base + a + source
     vals = None
     if program is not None:
         # Pieces in set-up order, each piece's triangles before the next's: depth-testing
         # them one after another resolves every pixel as one resolve of the whole draw would.
-        for lo, hi, frags in rasterize.coverage_chunks(tris, FRAGMENTS_PER_CHUNK):
+        for lo, hi, piece_spans in rasterize.pieces(tris, spans, FRAGMENTS_PER_CHUNK):
+            frags = rasterize.fragments_of(piece_spans)
             t = _lap(timings, "rasterize", t)
             win_p = win[lo:hi]
             zq, pixel, order = depth_inputs(win_p, frags, order_tri[lo:hi], fb.width)
@@ -408,8 +440,9 @@ def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base
         return
     shading = not prep.depth_only
     if shading:
-        vals = _corner_values(vertex_values, tris.corner_vertex)
-    for lo, hi, spans in rasterize.span_chunks(tris, FRAGMENTS_PER_CHUNK):
+        # (K, V) so a piece gathers its triangles' corners channel by channel
+        values_t = np.ascontiguousarray(vertex_values.T)
+    for lo, hi, spans in rasterize.pieces(tris, spans, FRAGMENTS_PER_CHUNK):
         t = _lap(timings, "rasterize", t)
         if len(spans) == 0:
             continue
@@ -420,16 +453,19 @@ def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base
         if len(ids) < hi - lo:
             renumber = np.cumsum(used) - 1
             spans = rasterize.Spans(np.take(renumber, spans.row_tri), spans.py, spans.first_x, spans.run)
-        ids += lo
-        win_u = np.take(win, ids, axis=0)
+            ids += lo
+        else:
+            ids = slice(lo, hi)       # every one (the set-up dropped those holding no centre)
+        take = lambda v: v[ids] if isinstance(ids, slice) else np.take(v, ids, axis=0)   # noqa: E731
+        win_u = take(win)
         piece = _Piece(depth_planes=plane_setup(win_u, win_u[:, :, 2:3]),
-                       rank=depth.key_ranks(np.take(order_tri, ids), draw.obj.depth_func))
+                       rank=depth.key_ranks(take(order_tri), draw.obj.depth_func))
         if shading:
-            vals_u = np.take(vals, ids, axis=0)
-            piece.window, piece.values, piece.front = win_u, vals_u, np.take(tris.front, ids)
+            vals_u = _corner_values(values_t, take(tris.corner_vertex), transposed=True)
+            piece.window, piece.values, piece.front = win_u, vals_u, take(tris.front)
             piece.planes = shade.fragment_planes(outs, win_u, vals_u)
             if pass_buffers is not None:
-                piece.face = a + np.take(source, ids)
+                piece.face = a + take(source)
         t = _lap(timings, "depth", t)
         order, bands = row_bands(spans, fb.height)
         laps = []
@@ -581,10 +617,11 @@ def depth_inputs(win_p: np.ndarray, frags, order_tri: np.ndarray, width: int):
     return zq, pixel, order
 
 
-def _corner_values(vertex_values: np.ndarray, corner_vertex: np.ndarray) -> np.ndarray:
-    """(V, K) values per vertex, (T, 3) vertex per corner -> (T, 3, K), a view of a
-    (K, 3, T) block so the plane set-up reads each channel contiguously."""
-    return np.take(np.ascontiguousarray(vertex_values.T), corner_vertex.T, axis=1).transpose(2, 1, 0)
+def _corner_values(vertex_values: np.ndarray, corner_vertex: np.ndarray, transposed: bool = False) -> np.ndarray:
+    """(V, K) values per vertex (or (K, V) when ``transposed``), (T, 3) vertex per corner ->
+    (T, 3, K), a view of a (K, 3, T) block so the plane set-up reads each channel contiguously."""
+    values_t = vertex_values if transposed else np.ascontiguousarray(vertex_values.T)
+    return np.take(values_t, corner_vertex.T, axis=1).transpose(2, 1, 0)
 
 
 def _gib(nbytes: int) -> str:
