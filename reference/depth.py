@@ -124,12 +124,46 @@ class KeyDepthBuffer:
         return self.keys[a:b] >> _ORDER_BITS
 
 
+# Rounds of ``resolve_keys``' scatter before the pixels still contested go to
+# ``np.minimum.at``: a round settles every pixel whose fragments in the call number one
+# more than the rounds so far at least, so scenes without deep stacks of overlapping
+# fragments in one block (closed meshes, back faces culled or behind) take one or two.
+SCATTER_ROUNDS = 4
+
+
 def resolve_keys(pixel: np.ndarray, key: np.ndarray, keys: np.ndarray) -> np.ndarray:
     """Depth-test fragments (pixel, key) against the buffer ``keys`` (updated in place) ->
     indices, ascending, of the fragments that hold their pixel after the call.
 
     A draw's fragments may come in any pieces, in any order: the buffer ends the same.
     The visible ones of a piece are those that hold their pixel so far (a later piece may
-    take it), so writing their colour after each piece leaves the final holder's colour."""
-    np.minimum.at(keys, pixel, key)
-    return np.flatnonzero(np.take(keys, pixel) == key)
+    take it), so writing their colour after each piece leaves the final holder's colour.
+
+    The buffer ends as ``np.minimum.at(keys, pixel, key)`` leaves it, computed with calls
+    that let other threads run meanwhile (``np.minimum.at`` holds the GIL throughout, a
+    quarter of a frame's work on the fragments): the fragments nearer than their pixel's
+    key are written with a plain scatter, of which one per pixel lands (whichever; any
+    order of the writes will do), and those nearer still than the one that landed are
+    written again, until none is (the keys of one pixel are distinct: a triangle covers a
+    pixel once and its rank is in the key), each round a strictly decreasing key per pixel.
+    """
+    near = np.flatnonzero(key < np.take(keys, pixel))
+    if len(near) == 0:
+        return near
+    p, k = np.take(pixel, near), np.take(key, near)
+    keys[p] = k
+    held = np.take(keys, p)
+    again = np.flatnonzero(k < held)
+    if len(again) == 0:
+        # one round: what landed is final, and every pixel written holds one of ``near``
+        return np.take(near, np.flatnonzero(k == held))
+    p2, k2 = np.take(p, again), np.take(k, again)
+    for _ in range(SCATTER_ROUNDS - 1):
+        keys[p2] = k2
+        sel = np.flatnonzero(k2 < np.take(keys, p2))
+        if len(sel) == 0:
+            break
+        p2, k2 = np.take(p2, sel), np.take(k2, sel)
+    else:
+        np.minimum.at(keys, p2, k2)
+    return np.take(near, np.flatnonzero(np.take(keys, p) == k))

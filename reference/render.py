@@ -395,26 +395,31 @@ def _draw_band(fb, draw, prep, outs, slots, piece, spans, pass_buffers, object_i
     cache. Returns the seconds spent per stage."""
     laps: dict = {}
     t = time.perf_counter()
-    width = fb.width
     cum = np.cumsum(spans.run)
     n = int(cum[-1])
     cuts = np.searchsorted(cum, np.arange(parallel.BLOCK_FRAGMENTS, n, parallel.BLOCK_FRAGMENTS),
                            side="left") + 1
     rows = [0, *cuts.tolist(), len(spans)]
-    py_f = spans.py.astype(np.float64)
+    # per span, what fragment f of the band (counted over the band's spans) adds to its x and
+    # to its pixel: the span's first pixel minus its first fragment
+    x_off = spans.first_x - (cum - spans.run)
+    pixel_off = spans.py * fb.width + x_off
+    x_off_f, py_f = x_off.astype(np.float64), spans.py.astype(np.float64)
     for r0, r1 in zip(rows, rows[1:]):
         if r1 <= r0:
             continue
-        run = spans.run[r0:r1]
         f0 = int(cum[r0 - 1]) if r0 else 0
         m = int(cum[r1 - 1]) - f0
-        # fragment j of the block is pixel first_x + (j - the span's first j) of its row
-        x_off = spans.first_x[r0:r1] - (cum[r0:r1] - run - f0)
-        j = np.arange(m, dtype=np.int64)
-        tri = np.repeat(spans.row_tri[r0:r1], run)
-        pixel = j + np.repeat(spans.py[r0:r1] * width + x_off, run)
-        fx = (j + np.repeat(x_off, run)).astype(np.float64)
-        fy = np.repeat(py_f[r0:r1], run)
+        # the span of each fragment: one np.repeat (which holds the GIL throughout), the rest
+        # gathers that let the other threads run
+        span = np.repeat(np.arange(r0, r1), spans.run[r0:r1])
+        tri = np.take(spans.row_tri, span)
+        pixel = np.take(pixel_off, span)
+        pixel += np.arange(f0, f0 + m, dtype=np.int64)
+        fx = np.take(x_off_f, span)
+        fx += np.arange(f0, f0 + m, dtype=np.float64)
+        fy = np.take(py_f, span)
+        del span
         t = _lap(laps, "rasterize", t)
         zq = depth.quantize(evaluate(piece.depth_planes, tri, fx, fy)[:, 0])
         key = depth.fragment_keys(zq, np.take(piece.rank, tri), out=zq)
