@@ -226,7 +226,9 @@ def draw_object(fb: FrameBuffer, draw: DrawCall, prep: Prepared, order_base: int
             float_cull = rasterize.draw_pipeline_faces(face_outside)
     codes[~np.isfinite(verts.pos_clip).all(axis=1)] = 0xFF
     window_vertex = transform.viewport_transform(verts.pos_clip, fb.width, fb.height)
-    fixed_vertex = rasterize.vertex_fixed(window_vertex)
+    # snapped x, y as contiguous columns, once for every chunk's set-up (not once per chunk:
+    # 8 ms of one thread's work in a 1M-triangle frame)
+    fixed_vertex = rasterize._fixed_columns(None, rasterize.vertex_fixed(window_vertex))
     per_vertex = (codes, window_vertex, fixed_vertex)
     t = _lap(timings, "vertex", t)
     T = mesh.n_faces

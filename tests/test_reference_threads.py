@@ -249,3 +249,65 @@ def test_vertex_and_setup_blocks_are_merged_in_draw_order(monkeypatch):
         m.setattr(parallel, "map_blocks", lambda fn, n, size: real_map(fn, n, size)[::-1])
         wrong = render_with(m, 3, scene, 160, 120)
     assert not np.array_equal(whole.color, wrong.color)
+
+
+# ------------------------------------------------- the depth resolve without np.minimum.at
+depth = importlib.import_module("glpipe.reference.depth")
+
+
+def _resolve_by_minimum_at(pixel, key, keys):
+    """The resolve as it was (np.minimum.at, which holds the GIL): the oracle."""
+    np.minimum.at(keys, pixel, key)
+    return np.flatnonzero(np.take(keys, pixel) == key)
+
+
+def _stacks(rng, n_pix, depth_of_stack, func, order_base=0, ascending=True):
+    """Fragments of stacks: each pixel of 0..n_pix covered by ``depth_of_stack`` triangles,
+    most at one depth (ties: the rank decides), some nearer or farther; keys made as the
+    renderer makes them, fragments in draw order (ascending) or reversed."""
+    pixel = np.repeat(np.arange(n_pix), depth_of_stack)
+    order = order_base + np.tile(np.arange(depth_of_stack), n_pix)
+    zq = np.where(rng.random(len(pixel)) < 0.7, 1000, rng.integers(990, 1010, len(pixel)))
+    key = depth.fragment_keys(zq.astype(np.int64), depth.key_ranks(order, func))
+    if not ascending:
+        pixel, key = pixel[::-1].copy(), key[::-1].copy()
+    return pixel, key
+
+
+@pytest.mark.parametrize("func", ["less", "lequal"])
+@pytest.mark.parametrize("stack", [1, 2, 3, depth.SCATTER_ROUNDS + 3])
+@pytest.mark.parametrize("ascending", [True, False])
+def test_resolve_keys_is_minimum_at(func, stack, ascending):
+    """Stacks of equally near fragments (the first wins under less, the last under lequal),
+    deeper than the scatter's rounds too (the rest go to np.minimum.at), in pieces, against
+    a buffer that already holds nearer and farther keys: the buffer and the visible fragments
+    are np.minimum.at's."""
+    rng = np.random.default_rng(stack * 7 + ascending)
+    n_pix = 500
+    buf = depth.KeyDepthBuffer(n_pix + 100)
+    buf.use(func)
+    buf.keys[:n_pix:3] = depth.fragment_keys(np.full(len(buf.keys[:n_pix:3]), 1000, np.int64),
+                                             depth.key_ranks(np.full(len(buf.keys[:n_pix:3]), 5), func))
+    expected = buf.keys.copy()
+    order_base = 10
+    for piece in range(3):
+        pixel, key = _stacks(rng, n_pix, stack, func, order_base, ascending)
+        order_base += stack
+        perm = rng.permutation(len(pixel)) if piece == 2 else np.arange(len(pixel))
+        pixel, key = pixel[perm], key[perm]
+        want = _resolve_by_minimum_at(pixel, key, expected)
+        got = depth.resolve_keys(pixel, key, buf.keys)
+        assert np.array_equal(buf.keys, expected)
+        assert np.array_equal(got, want)
+
+
+def test_ties_scene_resolves_as_minimum_at_on_threads(monkeypatch):
+    """The frame of stacked equal-depth triangles under less and lequal, cut in bands and
+    blocks over 3 threads, with the scatter resolve = with np.minimum.at."""
+    scene = _ties_scene()
+    with monkeypatch.context() as m:
+        cut_small(m)
+        got = render_with(m, 3, scene, 160, 120)
+        m.setattr(depth, "resolve_keys", _resolve_by_minimum_at)
+        want = render_with(m, 1, scene, 160, 120)
+    assert_same(want, got)
