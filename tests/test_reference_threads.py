@@ -301,12 +301,18 @@ def test_resolve_keys_is_minimum_at(func, stack, ascending):
         assert np.array_equal(got, want)
 
 
-def test_ties_scene_resolves_as_minimum_at_on_threads(monkeypatch):
-    """The frame of stacked equal-depth triangles under less and lequal, cut in bands and
-    blocks over 3 threads, with the scatter resolve = with np.minimum.at."""
+@pytest.mark.parametrize("cut", ["bands", "bands-and-blocks"])
+def test_ties_scene_resolves_as_minimum_at_on_threads(cut, monkeypatch):
+    """The frame of stacked equal-depth triangles under less and lequal, cut in row bands
+    (whole stacks in one block: the scatter needs several rounds) or in bands and tiny
+    blocks, over 3 threads, with the scatter resolve = with np.minimum.at on one thread."""
     scene = _ties_scene()
     with monkeypatch.context() as m:
-        cut_small(m)
+        if cut == "bands":
+            m.setattr(R, "BAND_MIN_FRAGMENTS", 20)
+            m.setattr(R, "BANDS_PER_THREAD", 8)
+        else:
+            cut_small(m)
         got = render_with(m, 3, scene, 160, 120)
         m.setattr(depth, "resolve_keys", _resolve_by_minimum_at)
         want = render_with(m, 1, scene, 160, 120)
