@@ -259,9 +259,9 @@ def _vertex_stage(draw, prep, vin, mesh, slots, passes: bool):
         return verts, shade.vertex_outputs(draw, prep, verts, part, mesh, slots, passes=passes)
 
     n = len(vin.positions)
-    # a bump map's tangents are made from the whole mesh
-    size = n if any(s.texture.use == "bump" for s in slots) else VERTICES_PER_BLOCK
-    parts = parallel.map_blocks(block, n, max(size, 1)) if n else [block(0, 0)]
+    # a bump map's tangents are made from the whole mesh: one block, on this thread
+    whole = not n or any(s.texture.use == "bump" for s in slots)
+    parts = [block(0, n)] if whole else parallel.map_blocks(block, n, VERTICES_PER_BLOCK)
     if len(parts) == 1:
         return parts[0]
     cat = lambda arrays: np.concatenate(arrays, axis=0)   # noqa: E731
