@@ -30,13 +30,19 @@ def pack_rgba(c: np.ndarray, alpha: int) -> np.ndarray:
         rgba[:, :3] = quantize_color(c)
         rgba[:, 3] = alpha
         return rgba.view(np.uint32)[:, 0]
-    # channel by channel (a column-major colour is read in memory order), shifted into place
-    packed = np.full(len(c), alpha << 24, np.uint32)
-    for k in range(3):
-        q = quantize_color(c[:, k]).astype(np.uint32)
-        if k:
-            q <<= 8 * k
-        packed |= q
+    # all three channels in each call (a column-major colour is read in memory order), in
+    # place where it can be: 10 NumPy calls of 3n values, not 27 of n, whose fixed cost held
+    # the GIL for a third of the time on a 2^16-fragment block (quantize_color's arithmetic)
+    q = np.fmax(c.astype(F32, copy=False), F32(0))
+    np.fmin(q, F32(1), out=q)
+    q *= F32(255)
+    np.rint(q, out=q)
+    q = q.astype(np.uint32)          # whole numbers 0..255 (fmax/fmin dropped a NaN to 0)
+    q[:, 1] <<= 8
+    q[:, 2] <<= 16
+    packed = np.bitwise_or(q[:, 0], q[:, 1])
+    packed |= q[:, 2]
+    packed |= np.uint32(alpha << 24)
     return packed
 
 
