@@ -35,13 +35,6 @@ BLOCK_FRAGMENTS = 1 << 16
 # loaded 2-core machine, benchmarks/reference_threads.py); the order of the work, and so
 # the image, is the same either way.
 MIN_BLOCKS_FOR_THREADS = 4
-# ``map_blocks`` cuts its vertices or triangles into this many blocks per thread when its
-# block size would give fewer (a 100k-triangle sphere's 51k vertices and ~50k front faces
-# were two blocks of 2^15, under MIN_BLOCKS_FOR_THREADS, so they ran on one thread: a
-# quarter of the frame), but not below MIN_BLOCK_ITEMS items, whose few dozen NumPy
-# calls would cost more than they share.
-BLOCKS_PER_THREAD = 4
-MIN_BLOCK_ITEMS = 1 << 12
 
 _pool: ThreadPoolExecutor | None = None
 _pool_lock = threading.Lock()
@@ -144,11 +137,10 @@ def fragment_blocks(n: int, size: int) -> list[tuple[int, int]]:
 
 
 def map_blocks(fn, n: int, size: int) -> list:
-    """[fn(a, b) for each block a..b of 0..n of ``size`` (or less: ``block_size``), in block
-    order, the blocks run over the threads as ``run_blocks`` runs them: for per-element work
-    (a vertex, a triangle) the blocks' results concatenated in this order are the
-    single-threaded arrays."""
-    blocks = fragment_blocks(n, block_size(n, size))
+    """[fn(a, b) for each block a..b of 0..n of ``size``], in block order, the blocks run
+    over the threads as ``run_blocks`` runs them: for per-element work (a vertex, a triangle)
+    the blocks' results concatenated in this order are the single-threaded arrays."""
+    blocks = fragment_blocks(n, size)
     results = [None] * len(blocks)
 
     def one(i, _unused):
@@ -157,12 +149,3 @@ def map_blocks(fn, n: int, size: int) -> list:
 
     run_blocks(one, [(i, None) for i in range(len(blocks))])
     return results
-
-
-def block_size(n: int, size: int) -> int:
-    """Items per block of ``map_blocks`` over n items: ``size``, or on several threads less,
-    so that each thread gets BLOCKS_PER_THREAD blocks, but not under MIN_BLOCK_ITEMS."""
-    k = 1 if getattr(_local, "worker", False) else threads()
-    if k <= 1:
-        return size
-    return min(size, max(-(-n // (k * BLOCKS_PER_THREAD)), MIN_BLOCK_ITEMS))

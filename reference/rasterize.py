@@ -233,11 +233,10 @@ def setup_in_blocks(window: np.ndarray, width: int, height: int, cull: str, corn
         return setup(window, width, height, cull, corner_vertex=corner_vertex[a:b], fixed=fixed,
                      float_cull=None if float_cull is None else float_cull[a:b])
 
-    size = parallel.block_size(len(corner_vertex), max(size, 1))     # the blocks map_blocks makes
-    parts = parallel.map_blocks(block, len(corner_vertex), size)
+    parts = parallel.map_blocks(block, len(corner_vertex), max(size, 1))
     if len(parts) <= 1:
         return parts[0] if parts else block(0, 0)
-    starts = np.arange(0, len(corner_vertex), size)
+    starts = np.arange(0, len(corner_vertex), max(size, 1))
     cols = lambda name: np.concatenate([getattr(p, name).T for p in parts], axis=1).T   # noqa: E731
     return TriangleSetup(np.concatenate([p.source + a for p, a in zip(parts, starts)]),
                          cols("corners"), cols("corner_vertex"),

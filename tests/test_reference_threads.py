@@ -172,15 +172,13 @@ rasterize = importlib.import_module("glpipe.reference.rasterize")
 
 def cut_small(monkeypatch):
     """Every newly threaded stage cut small: row bands of a few rows, blocks of a few spans
-    in a band, vertex blocks of 5 vertices, set-up and span blocks of 3 triangles (and
-    map_blocks' share per thread down to 1 item)."""
+    in a band, vertex blocks of 5 vertices, set-up and span blocks of 3 triangles."""
     monkeypatch.setattr(parallel, "BLOCK_FRAGMENTS", 40)
     monkeypatch.setattr(R, "BAND_MIN_FRAGMENTS", 20)
     monkeypatch.setattr(R, "BANDS_PER_THREAD", 8)
     monkeypatch.setattr(R, "VERTICES_PER_BLOCK", 5)
     monkeypatch.setattr(R, "TRIANGLES_PER_BLOCK", 3)
     monkeypatch.setattr(rasterize, "SPAN_TRIANGLES_PER_BLOCK", 3)
-    monkeypatch.setattr(parallel, "MIN_BLOCK_ITEMS", 1)
 
 
 def _ties_scene(depth_funcs=("less", "lequal", "less")):
@@ -324,8 +322,7 @@ def test_ties_scene_resolves_as_minimum_at_on_threads(cut, monkeypatch):
 @pytest.mark.parametrize("name", ["brick_bump", "barn_textured"])
 def test_examples_cut_small_on_threads(name, monkeypatch):
     """Examples with textures and a bump map (whose tangents need the whole mesh in one vertex
-    block, whatever share of the vertices map_blocks would give each thread), every stage cut
-    small, on 3 threads = on one thread in whole stages."""
+    block), every stage cut small, on 3 threads = on one thread in whole stages."""
     scene = glpipe.load_scene(next(p for p in EXAMPLES if p.stem == name))
     whole = render_with(monkeypatch, 1, scene, 160, 120)
     with monkeypatch.context() as m:
