@@ -76,10 +76,11 @@ def resolve(pixel: np.ndarray, zq: np.ndarray, order: np.ndarray, zbuf: np.ndarr
 
 # The single-sample frame buffer keeps its depth as one int64 key per pixel, the buffer's
 # depth above _ORDER_BITS bits of rank: (zq << _ORDER_BITS) | rank. A fragment's key is made
-# the same way from its draw order, so one ``np.minimum.at`` of the fragments' keys into the
-# buffer is the depth test and the resolve of equally near fragments at once, whatever the
-# order of the fragments within the call (the keys of one pixel are all distinct), and a
-# fragment is visible after it when the buffer holds its own key. Which of equally near
+# the same way from its draw order, so keeping each pixel's smallest key (``resolve_keys``,
+# as ``np.minimum.at`` of the fragments' keys into the buffer would) is the depth test and the
+# resolve of equally near fragments at once, whatever the order of the fragments within the
+# call (the keys of one pixel are all distinct), and a fragment is visible after it when the
+# buffer holds its own key. Which of equally near
 # fragments wins goes by the rank: under "less" rank = order + 1, so the first one drawn
 # wins and one as near as the buffer (whose rank is at most an earlier fragment's, or 0)
 # fails; under "lequal" rank = 2^39 - 2 - order, so the last one wins and one as near as
