@@ -128,14 +128,14 @@ class KeyDepthBuffer:
         return self.keys[a:b] >> _ORDER_BITS
 
 
-# Rounds of ``resolve_keys``' scatter before the pixels still contested go to
-# ``np.minimum.at``: a round settles every pixel whose fragments in the call number one
-# more than the rounds so far at least, so scenes without deep stacks of overlapping
-# fragments in one block (closed meshes, back faces culled or behind) take one or two.
+# Rounds of ``resolve_keys``' scatter (on threads) before the pixels still contested go to
+# ``np.minimum.at``: each round settles at least the pixels whose fragments in the call are
+# one more than the rounds so far, so scenes without deep stacks of overlapping fragments in
+# one block (closed meshes, back faces culled or behind) take one or two.
 SCATTER_ROUNDS = 4
 
 
-def resolve_keys(pixel: np.ndarray, key: np.ndarray, keys: np.ndarray) -> np.ndarray:
+def resolve_keys(pixel: np.ndarray, key: np.ndarray, keys: np.ndarray, shared: bool = False) -> np.ndarray:
     """Depth-test fragments (pixel, key) against the buffer ``keys`` (updated in place) ->
     indices, ascending, of the fragments that hold their pixel after the call.
 
@@ -143,31 +143,34 @@ def resolve_keys(pixel: np.ndarray, key: np.ndarray, keys: np.ndarray) -> np.nda
     The visible ones of a piece are those that hold their pixel so far (a later piece may
     take it), so writing their colour after each piece leaves the final holder's colour.
 
-    The buffer ends as ``np.minimum.at(keys, pixel, key)`` leaves it, computed with calls
-    that let other threads run meanwhile (``np.minimum.at`` holds the GIL throughout, a
-    quarter of a frame's work on the fragments): the fragments nearer than their pixel's
-    key are written with a plain scatter, of which one per pixel lands (whichever; any
-    order of the writes will do), and those nearer still than the one that landed are
-    written again, until none is (the keys of one pixel are distinct: a triangle covers a
-    pixel once and its rank is in the key), each round a strictly decreasing key per pixel.
+    shared: other threads run meanwhile (``parallel.shared``). ``np.minimum.at`` holds the
+    GIL throughout (a quarter of the fragments' GIL-held time at 2048²), so the buffer is
+    then brought to what it leaves with calls that release it, for some 30 % more work:
+    each fragment writes the smaller of its key and its pixel's, one write per pixel lands
+    (whichever: any order of the writes will do), and the fragments nearer still than the
+    key that landed are written again until none is (a pixel's keys are distinct: a
+    triangle covers a pixel once and its rank is in the key), a strictly decreasing key per
+    pixel each round; after SCATTER_ROUNDS rounds the pixels still contested (stacks of
+    overlapping fragments in one block) go to ``np.minimum.at``.
     """
-    near = np.flatnonzero(key < np.take(keys, pixel))
-    if len(near) == 0:
-        return near
-    p, k = np.take(pixel, near), np.take(key, near)
-    keys[p] = k
-    held = np.take(keys, p)
-    again = np.flatnonzero(k < held)
-    if len(again) == 0:
-        # one round: what landed is final, and every pixel written holds one of ``near``
-        return np.take(near, np.flatnonzero(k == held))
-    p2, k2 = np.take(p, again), np.take(k, again)
+    if not shared:
+        np.minimum.at(keys, pixel, key)
+        return np.flatnonzero(np.take(keys, pixel) == key)
+    write = np.take(keys, pixel)
+    np.minimum(key, write, out=write)
+    keys[pixel] = write
+    held = np.take(keys, pixel, out=write, mode="clip")   # the indices were checked by the first take
+    again = key < held
+    if not again.any():
+        return np.flatnonzero(held == key)          # one round: what landed is final
+    again = np.flatnonzero(again)
+    p, k = np.take(pixel, again), np.take(key, again)
     for _ in range(SCATTER_ROUNDS - 1):
-        keys[p2] = k2
-        sel = np.flatnonzero(k2 < np.take(keys, p2))
-        if len(sel) == 0:
+        keys[p] = k
+        again = np.flatnonzero(k < np.take(keys, p))
+        if len(again) == 0:
             break
-        p2, k2 = np.take(p2, sel), np.take(k2, sel)
+        p, k = np.take(p, again), np.take(k, again)
     else:
-        np.minimum.at(keys, p2, k2)
-    return np.take(near, np.flatnonzero(np.take(keys, p) == k))
+        np.minimum.at(keys, p, k)
+    return np.flatnonzero(np.take(keys, pixel) == key)

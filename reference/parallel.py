@@ -80,6 +80,13 @@ def _in_worker(fn, a, b):
         _local.worker = False
 
 
+def shared() -> bool:
+    """Whether the calling thread is running a block of ``run_blocks`` beside other threads:
+    a NumPy call that holds the GIL throughout (np.repeat, ufunc.at, a cumsum that casts)
+    then stalls them, and a variant that releases it is worth some more work."""
+    return getattr(_local, "worker", False)
+
+
 def run_blocks(fn, blocks: list) -> None:
     """fn(*block) for every block, each block run once by whichever thread takes it next:
     the calling thread and up to threads() - 1 pool workers take blocks from a shared count

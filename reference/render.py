@@ -360,7 +360,7 @@ def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base
         laps = []
 
         def band(s0, s1):
-            part = spans if order is None else spans.take(order[s0:s1])
+            part = spans.take(order[s0:s1])
             laps.append(_draw_band(fb, draw, prep, outs, slots, piece, part, pass_buffers, object_id))
 
         parallel.run_blocks(band, bands)
@@ -380,21 +380,24 @@ class _Piece:
         self.window = self.values = self.front = self.planes = self.face = None
 
 
-def row_bands(spans, height: int) -> tuple[np.ndarray | None, list[tuple[int, int]]]:
-    """The spans grouped in bands of whole image rows, about equal in fragments, as many as
-    the threads can use (one with one thread): (order, ranges), the span indices band after
-    band (None: as they are) and each band's s0..s1 in them. A pixel is in one band, so the
-    bands are depth-tested and shaded apart, in any order, on any thread, to the same image."""
+def row_bands(spans, height: int) -> tuple[np.ndarray, list[tuple[int, int]]]:
+    """The spans in row order, grouped in bands of whole image rows, about equal in
+    fragments, as many as the threads can use (one with one thread): (order, ranges), the
+    span indices in row order and each band's s0..s1 in them. A pixel is in one band, so the
+    bands are depth-tested and shaded apart, in any order, on any thread, to the same image;
+    in row order a block's fragments read and write a few rows of the frame buffer, which
+    stay in the cache, not rows all over its band."""
     n = spans.fragments()
     k = min(parallel.threads() * BANDS_PER_THREAD, n // BAND_MIN_FRAGMENTS, 255)
+    # stable: within a row the spans keep their order (any order gives the same image)
+    order = np.argsort(spans.py.astype(np.uint16) if height <= 1 << 16 else spans.py, kind="stable")
     if k <= 1:
-        return None, [(0, len(spans))]
+        return order, [(0, len(spans))]
     per_row = np.bincount(spans.py, weights=spans.run, minlength=height)
     cuts = np.searchsorted(np.cumsum(per_row), np.arange(1, k) * (n / k), side="left")
-    band_of = np.searchsorted(cuts, spans.py, side="right").astype(np.uint8)
-    order = np.argsort(band_of, kind="stable")
-    ends = np.cumsum(np.bincount(band_of, minlength=k)).tolist()
-    return order, [(s0, s1) for s0, s1 in zip([0, *ends[:-1]], ends) if s1 > s0]
+    # band b: rows cuts[b - 1] <= py < cuts[b]
+    starts = np.searchsorted(np.take(spans.py, order), cuts, side="left").tolist()
+    return order, [(s0, s1) for s0, s1 in zip([0, *starts], [*starts, len(spans)]) if s1 > s0]
 
 
 def _draw_band(fb, draw, prep, outs, slots, piece, spans, pass_buffers, object_id) -> dict:
@@ -413,25 +416,26 @@ def _draw_band(fb, draw, prep, outs, slots, piece, spans, pass_buffers, object_i
     x_off = spans.first_x - (cum - spans.run)
     pixel_off = spans.py * fb.width + x_off
     x_off_f, py_f = x_off.astype(np.float64), spans.py.astype(np.float64)
+    shared = parallel.shared()
     for r0, r1 in zip(rows, rows[1:]):
         if r1 <= r0:
             continue
         f0 = int(cum[r0 - 1]) if r0 else 0
         m = int(cum[r1 - 1]) - f0
-        # the span of each fragment: one np.repeat (which holds the GIL throughout), the rest
-        # gathers that let the other threads run
-        span = np.repeat(np.arange(r0, r1), spans.run[r0:r1])
-        tri = np.take(spans.row_tri, span)
-        pixel = np.take(pixel_off, span)
+        run = spans.run[r0:r1]
+        if shared:
+            # np.repeat holds the GIL throughout: one repeat, of the span index, then gathers
+            span = np.repeat(np.arange(r0, r1), run)
+            tri, pixel, fx, fy = (np.take(v, span) for v in (spans.row_tri, pixel_off, x_off_f, py_f))
+            del span
+        else:
+            tri, pixel, fx, fy = (np.repeat(v[r0:r1], run) for v in (spans.row_tri, pixel_off, x_off_f, py_f))
         pixel += np.arange(f0, f0 + m, dtype=np.int64)
-        fx = np.take(x_off_f, span)
         fx += np.arange(f0, f0 + m, dtype=np.float64)
-        fy = np.take(py_f, span)
-        del span
         t = _lap(laps, "rasterize", t)
         zq = depth.quantize(evaluate(piece.depth_planes, tri, fx, fy)[:, 0])
         key = depth.fragment_keys(zq, np.take(piece.rank, tri), out=zq)
-        visible = depth.resolve_keys(pixel, key, fb.depth.keys)
+        visible = depth.resolve_keys(pixel, key, fb.depth.keys, shared)
         del zq, key
         t = _lap(laps, "depth", t)
         if piece.window is None or len(visible) == 0:

@@ -255,8 +255,8 @@ def test_vertex_and_setup_blocks_are_merged_in_draw_order(monkeypatch):
 depth = importlib.import_module("glpipe.reference.depth")
 
 
-def _resolve_by_minimum_at(pixel, key, keys):
-    """The resolve as it was (np.minimum.at, which holds the GIL): the oracle."""
+def _resolve_by_minimum_at(pixel, key, keys, shared=False):
+    """The resolve on one thread (np.minimum.at, which holds the GIL): the oracle."""
     np.minimum.at(keys, pixel, key)
     return np.flatnonzero(np.take(keys, pixel) == key)
 
@@ -278,10 +278,10 @@ def _stacks(rng, n_pix, depth_of_stack, func, order_base=0, ascending=True):
 @pytest.mark.parametrize("stack", [1, 2, 3, depth.SCATTER_ROUNDS + 3])
 @pytest.mark.parametrize("ascending", [True, False])
 def test_resolve_keys_is_minimum_at(func, stack, ascending):
-    """Stacks of equally near fragments (the first wins under less, the last under lequal),
-    deeper than the scatter's rounds too (the rest go to np.minimum.at), in pieces, against
-    a buffer that already holds nearer and farther keys: the buffer and the visible fragments
-    are np.minimum.at's."""
+    """The resolve beside other threads (plain scatters): stacks of equally near fragments
+    (the first wins under less, the last under lequal), deeper than the scatter's rounds too
+    (the rest go to np.minimum.at), in pieces, against a buffer that already holds nearer and
+    farther keys: the buffer and the visible fragments are np.minimum.at's."""
     rng = np.random.default_rng(stack * 7 + ascending)
     n_pix = 500
     buf = depth.KeyDepthBuffer(n_pix + 100)
@@ -296,7 +296,7 @@ def test_resolve_keys_is_minimum_at(func, stack, ascending):
         perm = rng.permutation(len(pixel)) if piece == 2 else np.arange(len(pixel))
         pixel, key = pixel[perm], key[perm]
         want = _resolve_by_minimum_at(pixel, key, expected)
-        got = depth.resolve_keys(pixel, key, buf.keys)
+        got = depth.resolve_keys(pixel, key, buf.keys, shared=True)
         assert np.array_equal(buf.keys, expected)
         assert np.array_equal(got, want)
 
