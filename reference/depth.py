@@ -83,8 +83,8 @@ def resolve(pixel: np.ndarray, zq: np.ndarray, order: np.ndarray, zbuf: np.ndarr
 # buffer holds its own key. Which of equally near fragments wins goes by the rank: under
 # "less" rank = order + 1, so the first one drawn wins and one as near as the buffer
 # (whose rank is at most an earlier fragment's, or 0) fails; under "lequal"
-# rank = 2^39 - 2 - order, so the last one wins and one as near as the buffer (rank at least a later
-# order's, or 2^39 - 1) passes. Before a draw whose function differs from the one the keys
+# rank = 2^39 - 2 - order, so the last one wins and one as near as the buffer (rank at
+# least a later order's, or 2^39 - 1) passes. Before a draw whose function differs from the one the keys
 # were made for, every pixel's rank is set to that function's neutral value
 # (``KeyDepthBuffer.use``): the depth stays, the draw order of earlier draws no longer
 # matters, as in the driver's buffer.
@@ -135,7 +135,8 @@ class KeyDepthBuffer:
 SCATTER_ROUNDS = 4
 
 
-def resolve_keys(pixel: np.ndarray, key: np.ndarray, keys: np.ndarray, shared: bool = False) -> np.ndarray:
+def resolve_keys(pixel: np.ndarray, key: np.ndarray, keys: np.ndarray,
+                 shared: bool = False) -> np.ndarray:
     """Depth-test fragments (pixel, key) against the buffer ``keys`` (updated in place) ->
     indices, ascending, of the fragments that hold their pixel after the call.
 
