@@ -40,7 +40,7 @@ FRAGMENTS_PER_BATCH = 1 << 20
 # A piece's fragments are depth-tested and shaded in row bands (``row_bands``), up to this
 # many per thread (more bands than threads even out the work of busy and idle cores), each
 # of at least this many fragments (a band costs a few dozen NumPy calls).
-BANDS_PER_THREAD = 4
+BANDS_PER_THREAD = 2
 BAND_MIN_FRAGMENTS = 1 << 15
 
 
@@ -406,17 +406,22 @@ def _draw_band(fb, draw, prep, outs, slots, piece, spans, pass_buffers, object_i
     cache. Returns the seconds spent per stage."""
     laps: dict = {}
     t = time.perf_counter()
+    shared = parallel.shared()
     cum = np.cumsum(spans.run)
     n = int(cum[-1])
-    cuts = np.searchsorted(cum, np.arange(parallel.BLOCK_FRAGMENTS, n, parallel.BLOCK_FRAGMENTS),
-                           side="left") + 1
+    # blocks about equal in fragments (no small remainder), of at most BLOCK_FRAGMENTS, or
+    # SHARED_BLOCK_FACTOR times that beside other threads: each NumPy call of a block that
+    # waits for the GIL costs a sleep and a wake-up, so fewer, longer calls pay for the
+    # cache misses
+    per = parallel.BLOCK_FRAGMENTS * (parallel.SHARED_BLOCK_FACTOR if shared else 1)
+    k = -(-n // per)
+    cuts = np.searchsorted(cum, np.arange(1, k) * (n / k), side="left") + 1
     rows = [0, *cuts.tolist(), len(spans)]
     # per span, what fragment f of the band (counted over the band's spans) adds to its x and
     # to its pixel: the span's first pixel minus its first fragment
     x_off = spans.first_x - (cum - spans.run)
     pixel_off = spans.py * fb.width + x_off
     x_off_f, py_f = x_off.astype(np.float64), spans.py.astype(np.float64)
-    shared = parallel.shared()
     for r0, r1 in zip(rows, rows[1:]):
         if r1 <= r0:
             continue
