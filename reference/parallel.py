@@ -37,7 +37,7 @@ BLOCK_FRAGMENTS = 1 << 16
 # blocks three times as long, with a third of the calls, gave 2 threads 1.2-1.4x at
 # 1024²-2048² against 1.0-1.2x (benchmarks/reference_threads.py; switches per frame
 # 850 -> 190 at 1k 2048² Gouraud), though fewer of their temporaries stay in the cache.
-SHARED_BLOCK_FACTOR = 3
+SHARED_BLOCK_FACTOR = 2
 # Fewer blocks than this run on the calling thread alone: waking the pool for a small piece
 # cost more than it gave (1k triangles at 512², ~2 blocks: 26 -> 36 ms with 2 threads on a
 # loaded 2-core machine, benchmarks/reference_threads.py); the order of the work, and so
