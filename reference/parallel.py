@@ -31,12 +31,13 @@ THREADS_ENV = "GLPIPE_REFERENCE_THREADS"
 # large enough that the per-call work (Python, a block's triangles' planes) stays small.
 BLOCK_FRAGMENTS = 1 << 16
 # Blocks of a row band run beside other threads (``shared``) are this many times
-# BLOCK_FRAGMENTS: a NumPy call
-# that finds the GIL taken sleeps until it is handed over, and a sleep and a wake-up cost
-# ~60 µs of CPU on this 2-vCPU VM (perf: the scheduler's wake-up and context switch), so
-# blocks three times as long, with a third of the calls, gave 2 threads 1.2-1.4x at
-# 1024²-2048² against 1.0-1.2x (benchmarks/reference_threads.py; switches per frame
-# 850 -> 190 at 1k 2048² Gouraud), though fewer of their temporaries stay in the cache.
+# BLOCK_FRAGMENTS: a NumPy call that finds the GIL taken sleeps until it is handed over,
+# and a sleep and a wake-up cost ~60 µs of CPU on the 2-vCPU VM measured (perf: the
+# scheduler's wake-up and context switch), so half as many calls, each twice as long, pay
+# for the temporaries that no longer stay in the cache: voluntary switches per frame
+# 870 -> 250 at 1k 2048² Gouraud, 2 threads 1.06x -> 1.29x at 1k 1024² Gouraud
+# (benchmarks/reference_threads.py); 3x lost more to cache misses than it saved (100k
+# triangles at 2048²: 1.37x -> 1.07x).
 SHARED_BLOCK_FACTOR = 2
 # Fewer blocks than this run on the calling thread alone: waking the pool for a small piece
 # cost more than it gave (1k triangles at 512², ~2 blocks: 26 -> 36 ms with 2 threads on a

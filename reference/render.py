@@ -38,8 +38,9 @@ FRAGMENTS_PER_CHUNK = 1 << 21
 # Visible fragments shaded at a time: bounds the shading temporaries (tens of floats each).
 FRAGMENTS_PER_BATCH = 1 << 20
 # A piece's fragments are depth-tested and shaded in row bands (``row_bands``), up to this
-# many per thread (more bands than threads even out the work of busy and idle cores), each
-# of at least this many fragments (a band costs a few dozen NumPy calls).
+# many per thread (more bands than threads even out the work of busy and idle cores; 4 made
+# more, shorter blocks, each NumPy call of which may wait for the GIL), each of at least
+# this many fragments (a band costs a few dozen NumPy calls).
 BANDS_PER_THREAD = 2
 BAND_MIN_FRAGMENTS = 1 << 15
 
