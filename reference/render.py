@@ -40,9 +40,11 @@ FRAGMENTS_PER_BATCH = 1 << 20
 # A piece's fragments are depth-tested and shaded in row bands (``row_bands``), up to this
 # many per thread (more bands than threads even out the work of busy and idle cores; 4 made
 # more, shorter blocks, each NumPy call of which may wait for the GIL), each of at least
-# this many fragments (a band costs a few dozen NumPy calls).
+# this many fragments, a full block (a band costs a few dozen NumPy calls; with bands of
+# 2^15, 2 threads took 0.83-0.99x one thread's time at 1k and 100k triangles at 512²,
+# now under MIN_BLOCKS_FOR_THREADS bands, on one thread).
 BANDS_PER_THREAD = 2
-BAND_MIN_FRAGMENTS = 1 << 15
+BAND_MIN_FRAGMENTS = 1 << 16
 
 
 # Bytes per fragment of a chunk at its peak (coverage's spans and pixels, the depth
