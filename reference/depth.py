@@ -109,12 +109,9 @@ def fragment_keys(zq: np.ndarray, rank: np.ndarray, out: np.ndarray | None = Non
 class KeyDepthBuffer:
     """The 24-bit depth buffer as keys (H*W,) int64, cleared to 1.0."""
 
-    CLEAR = (DEPTH_MAX << _ORDER_BITS) | _NEUTRAL_RANK["less"]
-
-    def __init__(self, n: int, cleared: bool = True):
-        """cleared=False: the keys are left unset, for the caller to fill with CLEAR."""
+    def __init__(self, n: int):
         self.func = "less"
-        self.keys = np.full(n, self.CLEAR, np.int64) if cleared else np.empty(n, np.int64)
+        self.keys = np.full(n, (DEPTH_MAX << _ORDER_BITS) | _NEUTRAL_RANK["less"], np.int64)
 
     def use(self, func: str) -> None:
         """Make the keys ``func``'s, before a draw with that depth function."""

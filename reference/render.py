@@ -183,14 +183,10 @@ class FrameBuffer:
                                "render a smaller image or free memory")
         self.width, self.height = prep.width, prep.height
         background = output.pack_rgba(np.asarray(prep.background, F32)[None], alpha=0)
-        self.rgba = np.empty(n, np.uint32)
-        self.depth = depth.KeyDepthBuffer(n, cleared=False)
-
-        def clear(a, b):        # over the threads: touching the new pages is most of the work
-            self.rgba[a:b] = background[0]
-            self.depth.keys[a:b] = depth.KeyDepthBuffer.CLEAR
-
-        parallel.run_blocks(clear, parallel.fragment_blocks(n, 4 * parallel.BLOCK_FRAGMENTS))
+        # on the calling thread: the first touch of the new pages is most of the work, and
+        # touching them from two threads took 3x as long (2048²: 9.6 -> 30 ms)
+        self.rgba = np.full(n, background[0], np.uint32)
+        self.depth = depth.KeyDepthBuffer(n)
 
     @property
     def zbuf(self) -> np.ndarray:
