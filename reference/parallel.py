@@ -157,6 +157,10 @@ def map_blocks(fn, n: int, size: int) -> list:
     over the threads as ``run_blocks`` runs them: for per-element work (a vertex, a triangle)
     the blocks' results concatenated in this order are the single-threaded arrays."""
     blocks = fragment_blocks(n, size)
+    if n < MIN_BLOCKS_FOR_THREADS * size:
+        # fewer than that many full blocks, on this thread: the 100k-triangle sphere's set-up
+        # (3.1 blocks of 2^15) took 0.96x one thread's time on two (its calls wait for the GIL)
+        return [fn(a, b) for a, b in blocks]
     results = [None] * len(blocks)
 
     def one(i, _unused):
