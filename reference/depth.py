@@ -79,17 +79,18 @@ def resolve(pixel: np.ndarray, zq: np.ndarray, order: np.ndarray, zbuf: np.ndarr
 
 # The single-sample frame buffer keeps its depth as one int64 key per pixel, the buffer's
 # depth above _ORDER_BITS bits of rank: (zq << _ORDER_BITS) | rank. A fragment's key is made
-# the same way from its draw order, so one ``np.minimum.at`` of the fragments' keys into the
-# buffer is the depth test and the resolve of equally near fragments at once, whatever the
-# order of the fragments within the call (the keys of one pixel are all distinct), and a
-# fragment is visible after it when the buffer holds its own key. Which of equally near
-# fragments wins goes by the rank: under "less" rank = order + 1, so the first one drawn
-# wins and one as near as the buffer (whose rank is at most an earlier fragment's, or 0)
-# fails; under "lequal" rank = 2^39 - 2 - order, so the last one wins and one as near as
-# the buffer (rank at least a later order's, or 2^39 - 1) passes. Before a draw whose
-# function differs from the one the keys were made for, every pixel's rank is set to that
-# function's neutral value (``KeyDepthBuffer.use``): the depth stays, the draw order of
-# earlier draws no longer matters, as in the driver's buffer.
+# the same way from its draw order, so keeping each pixel's smallest key (``resolve_keys``,
+# as ``np.minimum.at`` of the fragments' keys into the buffer would) is the depth test and the
+# resolve of equally near fragments at once, whatever the order of the fragments within the
+# call (the keys of one pixel are all distinct), and a fragment is visible after it when the
+# buffer holds its own key. Which of equally near fragments wins goes by the rank: under
+# "less" rank = order + 1, so the first one drawn wins and one as near as the buffer
+# (whose rank is at most an earlier fragment's, or 0) fails; under "lequal"
+# rank = 2^39 - 2 - order, so the last one wins and one as near as the buffer (rank at
+# least a later order's, or 2^39 - 1) passes. Before a draw whose function differs from the one the keys
+# were made for, every pixel's rank is set to that function's neutral value
+# (``KeyDepthBuffer.use``): the depth stays, the draw order of earlier draws no longer
+# matters, as in the driver's buffer.
 _RANK_MASK = (1 << _ORDER_BITS) - 1
 MAX_ORDER = (1 << _ORDER_BITS) - 3          # orders 0..MAX_ORDER keep ranks off the neutral ones
 _NEUTRAL_RANK = {"less": 0, "lequal": _RANK_MASK}
@@ -127,12 +128,50 @@ class KeyDepthBuffer:
         return self.keys[a:b] >> _ORDER_BITS
 
 
-def resolve_keys(pixel: np.ndarray, key: np.ndarray, keys: np.ndarray) -> np.ndarray:
+# Rounds of ``resolve_keys``' scatter (on threads) before the pixels still contested go to
+# ``np.minimum.at``: each round settles at least the pixels whose fragments in the call are
+# one more than the rounds so far, so scenes without deep stacks of overlapping fragments in
+# one block (closed meshes, back faces culled or behind) take one or two.
+SCATTER_ROUNDS = 4
+
+
+def resolve_keys(pixel: np.ndarray, key: np.ndarray, keys: np.ndarray,
+                 shared: bool = False) -> np.ndarray:
     """Depth-test fragments (pixel, key) against the buffer ``keys`` (updated in place) ->
     indices, ascending, of the fragments that hold their pixel after the call.
 
     A draw's fragments may come in any pieces, in any order: the buffer ends the same.
     The visible ones of a piece are those that hold their pixel so far (a later piece may
-    take it), so writing their colour after each piece leaves the final holder's colour."""
-    np.minimum.at(keys, pixel, key)
+    take it), so writing their colour after each piece leaves the final holder's colour.
+
+    shared: other threads run meanwhile (``parallel.shared``). ``np.minimum.at`` holds the
+    GIL throughout (a quarter of the fragments' GIL-held time at 2048²), so the buffer is
+    then brought to what it leaves with calls that release it, for some 30 % more work:
+    each fragment writes the smaller of its key and its pixel's, one write per pixel lands
+    (whichever: any order of the writes will do), and the fragments nearer still than the
+    key that landed are written again until none is (a pixel's keys are distinct: a
+    triangle covers a pixel once and its rank is in the key), a strictly decreasing key per
+    pixel each round; after SCATTER_ROUNDS rounds the pixels still contested (stacks of
+    overlapping fragments in one block) go to ``np.minimum.at``.
+    """
+    if not shared:
+        np.minimum.at(keys, pixel, key)
+        return np.flatnonzero(np.take(keys, pixel) == key)
+    write = np.take(keys, pixel)
+    np.minimum(key, write, out=write)
+    keys[pixel] = write
+    held = np.take(keys, pixel, out=write, mode="clip")   # the indices were checked by the first take
+    again = key < held
+    if not again.any():
+        return np.flatnonzero(held == key)          # one round: what landed is final
+    again = np.flatnonzero(again)
+    p, k = np.take(pixel, again), np.take(key, again)
+    for _ in range(SCATTER_ROUNDS - 1):
+        keys[p] = k
+        again = np.flatnonzero(k < np.take(keys, p))
+        if len(again) == 0:
+            break
+        p, k = np.take(p, again), np.take(k, again)
+    else:
+        np.minimum.at(keys, p, k)
     return np.flatnonzero(np.take(keys, pixel) == key)

@@ -30,6 +30,15 @@ THREADS_ENV = "GLPIPE_REFERENCE_THREADS"
 # less than over a million fragments (measured at 2048², Phong + texture, one thread),
 # large enough that the per-call work (Python, a block's triangles' planes) stays small.
 BLOCK_FRAGMENTS = 1 << 16
+# Blocks of a row band run beside other threads (``shared``) are this many times
+# BLOCK_FRAGMENTS: a NumPy call that finds the GIL taken sleeps until it is handed over,
+# and a sleep and a wake-up cost ~60 µs of CPU on the 2-vCPU VM measured (perf: the
+# scheduler's wake-up and context switch), so half as many calls, each twice as long, pay
+# for the temporaries that no longer stay in the cache: voluntary switches per frame
+# 870 -> 250 at 1k 2048² Gouraud, 2 threads 1.06x -> 1.29x at 1k 1024² Gouraud
+# (benchmarks/reference_threads.py); 3x lost more to cache misses than it saved (100k
+# triangles at 2048²: 1.37x -> 1.07x).
+SHARED_BLOCK_FACTOR = 2
 # Fewer blocks than this run on the calling thread alone: waking the pool for a small piece
 # cost more than it gave (1k triangles at 512², ~2 blocks: 26 -> 36 ms with 2 threads on a
 # loaded 2-core machine, benchmarks/reference_threads.py); the order of the work, and so
@@ -78,6 +87,13 @@ def _in_worker(fn, a, b):
         return fn(a, b)
     finally:
         _local.worker = False
+
+
+def shared() -> bool:
+    """Whether the calling thread is running a block of ``run_blocks`` beside other threads:
+    a NumPy call that holds the GIL throughout (np.repeat, ufunc.at, a cumsum that casts)
+    then stalls them, and a variant that releases it is worth some more work."""
+    return getattr(_local, "worker", False)
 
 
 def run_blocks(fn, blocks: list) -> None:
@@ -141,6 +157,10 @@ def map_blocks(fn, n: int, size: int) -> list:
     over the threads as ``run_blocks`` runs them: for per-element work (a vertex, a triangle)
     the blocks' results concatenated in this order are the single-threaded arrays."""
     blocks = fragment_blocks(n, size)
+    if n < MIN_BLOCKS_FOR_THREADS * size:
+        # fewer than that many full blocks, on this thread: the 100k-triangle sphere's set-up
+        # (3.1 blocks of 2^15) took 0.96x one thread's time on two (its calls wait for the GIL)
+        return [fn(a, b) for a, b in blocks]
     results = [None] * len(blocks)
 
     def one(i, _unused):

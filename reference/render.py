@@ -39,10 +39,13 @@ FRAGMENTS_PER_CHUNK = 1 << 21
 # Visible fragments shaded at a time: bounds the shading temporaries (tens of floats each).
 FRAGMENTS_PER_BATCH = 1 << 20
 # A piece's fragments are depth-tested and shaded in row bands (``row_bands``), up to this
-# many per thread (more bands than threads even out the work of busy and idle cores), each
-# of at least this many fragments (a band costs a few dozen NumPy calls).
-BANDS_PER_THREAD = 4
-BAND_MIN_FRAGMENTS = 1 << 15
+# many per thread (more bands than threads even out the work of busy and idle cores; 4 made
+# more, shorter blocks, each NumPy call of which may wait for the GIL), each of at least
+# this many fragments, a full block (a band costs a few dozen NumPy calls; with bands of
+# 2^15, 2 threads took 0.83-0.99x one thread's time at 1k and 100k triangles at 512²,
+# now under MIN_BLOCKS_FOR_THREADS bands, on one thread).
+BANDS_PER_THREAD = 2
+BAND_MIN_FRAGMENTS = 1 << 16
 
 
 # Bytes per fragment of a chunk at its peak (coverage's spans and pixels, the depth
@@ -263,6 +266,8 @@ class FrameBuffer:
                                f"{_gib(need)} GiB, more than the {_gib(avail[0])} GiB of {avail[1]}; "
                                "render a smaller image or free memory")
         self.width, self.height = prep.width, prep.height
+        # on the calling thread: the first touch of the new pages is most of the work, and
+        # touching them from two threads took 3x as long (2048²: 9.6 -> 30 ms)
         self.rgba = np.full(n, output.pack_pixel(prep.background, alpha=0), np.uint32)
         self.depth = depth.KeyDepthBuffer(n)
 
@@ -341,9 +346,9 @@ def _vertex_stage(draw, prep, vin, mesh, slots, passes: bool):
         return verts, shade.vertex_outputs(draw, prep, verts, part, mesh, slots, passes=passes)
 
     n = len(vin.positions)
-    # a bump map's tangents are made from the whole mesh
-    size = n if any(s.texture.use == "bump" for s in slots) else VERTICES_PER_BLOCK
-    parts = parallel.map_blocks(block, n, max(size, 1)) if n else [block(0, 0)]
+    # a bump map's tangents are made from the whole mesh: one block, on this thread
+    whole = not n or any(s.texture.use == "bump" for s in slots)
+    parts = [block(0, n)] if whole else parallel.map_blocks(block, n, VERTICES_PER_BLOCK)
     if len(parts) == 1:
         return parts[0]
     # the stages after this one read only the clip positions (the eye-space values went into
@@ -471,7 +476,7 @@ def _draw_setup(fb, draw, prep, outs, slots, tris, source, vertex_values, a, ord
         laps = []
 
         def band(s0, s1):
-            part = spans if order is None else spans.take(order[s0:s1])
+            part = spans.take(order[s0:s1])
             laps.append(_draw_band(fb, draw, prep, outs, slots, piece, part, pass_buffers, object_id))
 
         parallel.run_blocks(band, bands)
@@ -491,21 +496,24 @@ class _Piece:
         self.window = self.values = self.front = self.planes = self.face = None
 
 
-def row_bands(spans, height: int) -> tuple[np.ndarray | None, list[tuple[int, int]]]:
-    """The spans grouped in bands of whole image rows, about equal in fragments, as many as
-    the threads can use (one with one thread): (order, ranges), the span indices band after
-    band (None: as they are) and each band's s0..s1 in them. A pixel is in one band, so the
-    bands are depth-tested and shaded apart, in any order, on any thread, to the same image."""
+def row_bands(spans, height: int) -> tuple[np.ndarray, list[tuple[int, int]]]:
+    """The spans in row order, grouped in bands of whole image rows, about equal in
+    fragments, as many as the threads can use (one with one thread): (order, ranges), the
+    span indices in row order and each band's s0..s1 in them. A pixel is in one band, so the
+    bands are depth-tested and shaded apart, in any order, on any thread, to the same image;
+    in row order a block's fragments read and write a few rows of the frame buffer, which
+    stay in the cache, not rows all over its band."""
     n = spans.fragments()
     k = min(parallel.threads() * BANDS_PER_THREAD, n // BAND_MIN_FRAGMENTS, 255)
+    # stable: within a row the spans keep their order (any order gives the same image)
+    order = np.argsort(spans.py.astype(np.uint16) if height <= 1 << 16 else spans.py, kind="stable")
     if k <= 1:
-        return None, [(0, len(spans))]
+        return order, [(0, len(spans))]
     per_row = np.bincount(spans.py, weights=spans.run, minlength=height)
     cuts = np.searchsorted(np.cumsum(per_row), np.arange(1, k) * (n / k), side="left")
-    band_of = np.searchsorted(cuts, spans.py, side="right").astype(np.uint8)
-    order = np.argsort(band_of, kind="stable")
-    ends = np.cumsum(np.bincount(band_of, minlength=k)).tolist()
-    return order, [(s0, s1) for s0, s1 in zip([0, *ends[:-1]], ends) if s1 > s0]
+    # band b: rows cuts[b - 1] <= py < cuts[b]
+    starts = np.searchsorted(np.take(spans.py, order), cuts, side="left").tolist()
+    return order, [(s0, s1) for s0, s1 in zip([0, *starts], [*starts, len(spans)]) if s1 > s0]
 
 
 def _draw_band(fb, draw, prep, outs, slots, piece, spans, pass_buffers, object_id) -> dict:
@@ -514,31 +522,42 @@ def _draw_band(fb, draw, prep, outs, slots, piece, spans, pass_buffers, object_i
     cache. Returns the seconds spent per stage."""
     laps: dict = {}
     t = time.perf_counter()
-    width = fb.width
+    shared = parallel.shared()
     cum = np.cumsum(spans.run)
     n = int(cum[-1])
-    cuts = np.searchsorted(cum, np.arange(parallel.BLOCK_FRAGMENTS, n, parallel.BLOCK_FRAGMENTS),
-                           side="left") + 1
+    # blocks about equal in fragments (no small remainder), of at most BLOCK_FRAGMENTS, or
+    # SHARED_BLOCK_FACTOR times that beside other threads: each NumPy call of a block that
+    # waits for the GIL costs a sleep and a wake-up, so fewer, longer calls pay for the
+    # cache misses
+    per = parallel.BLOCK_FRAGMENTS * (parallel.SHARED_BLOCK_FACTOR if shared else 1)
+    k = -(-n // per)
+    cuts = np.searchsorted(cum, np.arange(1, k) * (n / k), side="left") + 1
     rows = [0, *cuts.tolist(), len(spans)]
-    py_f = spans.py.astype(np.float64)
+    # per span, what fragment f of the band (counted over the band's spans) adds to its x and
+    # to its pixel: the span's first pixel minus its first fragment
+    x_off = spans.first_x - (cum - spans.run)
+    pixel_off = spans.py * fb.width + x_off
+    x_off_f, py_f = x_off.astype(np.float64), spans.py.astype(np.float64)
     for r0, r1 in zip(rows, rows[1:]):
         if r1 <= r0:
             continue
-        run = spans.run[r0:r1]
         f0 = int(cum[r0 - 1]) if r0 else 0
         m = int(cum[r1 - 1]) - f0
-        # fragment j of the block is pixel first_x + (j - the span's first j) of its row
-        x_off = spans.first_x[r0:r1] - (cum[r0:r1] - run - f0)
-        j = np.arange(m, dtype=np.int64)
-        tri = np.repeat(spans.row_tri[r0:r1], run)
-        pixel = j + np.repeat(spans.py[r0:r1] * width + x_off, run)
-        fx = (j + np.repeat(x_off, run)).astype(np.float64)
-        fy = np.repeat(py_f[r0:r1], run)
+        run = spans.run[r0:r1]
+        if shared:
+            # np.repeat holds the GIL throughout: one repeat, of the span index, then gathers
+            span = np.repeat(np.arange(r0, r1), run)
+            tri, pixel, fx, fy = (np.take(v, span) for v in (spans.row_tri, pixel_off, x_off_f, py_f))
+            del span
+        else:
+            tri, pixel, fx, fy = (np.repeat(v[r0:r1], run) for v in (spans.row_tri, pixel_off, x_off_f, py_f))
+        pixel += np.arange(f0, f0 + m, dtype=np.int64)
+        fx += np.arange(f0, f0 + m, dtype=np.float64)
         t = _lap(laps, "rasterize", t)
         runs = Runs(spans.row_tri[r0:r1], py_f[r0:r1], run)
         zq = depth.quantize(evaluate_runs(piece.depth_planes, runs, fx)[:, 0])
         key = depth.fragment_keys(zq, np.take(piece.rank, tri), out=zq)
-        visible = depth.resolve_keys(pixel, key, fb.depth.keys)
+        visible = depth.resolve_keys(pixel, key, fb.depth.keys, shared)
         del zq, key
         t = _lap(laps, "depth", t)
         if piece.window is None or len(visible) == 0:
