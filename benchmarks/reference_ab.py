@@ -183,6 +183,16 @@ def check(base, new, args) -> int:
     return 1 if failed else 0
 
 
+def _terrain(label: str):
+    """The benchmark's OBJ terrain (benchmarks/run.py make_meshes: written once to
+    benchmarks/.cache/, then loaded)."""
+    from run import make_meshes
+    meshes = make_meshes([], True, lambda msg: print(msg, file=sys.stderr))
+    if label not in meshes:
+        raise SystemExit(f"no mesh {label!r}: the OBJ rows are {sorted(meshes) or 'unavailable'}")
+    return meshes[label][0]
+
+
 def time_rows(base, new, args) -> int:
     from glpipe.scene.primitives import sphere
     print(f"load average {' '.join(f'{v:.2f}' for v in os.getloadavg())}; {os.cpu_count()} CPUs; "
@@ -201,7 +211,10 @@ def time_rows(base, new, args) -> int:
             if not Path(image).exists():
                 Path(image).parent.mkdir(parents=True, exist_ok=True)
                 write_image(Path(image), IMAGE_SIZE)
-        scene = build_scene(sphere(*SPHERES[mesh_label]), "sphere", glshading, tex, image)
+        if label.startswith("terrain"):
+            scene = build_scene(_terrain(label), "terrain", glshading, tex, image)
+        else:
+            scene = build_scene(sphere(*SPHERES[mesh_label]), "sphere", glshading, tex, image)
         results = {"base": [], "new": []}
         frames = {}
         for who, r in (("base", base), ("new", new)):        # warm-up
@@ -240,7 +253,7 @@ def main():
                    help="fragments per block (parallel.BLOCK_FRAGMENTS) in both, e.g. 300 to split "
                         "the small images into many blocks and bands")
     t = sub.add_parser("time")
-    t.add_argument("rows", nargs="+", help="mesh:size:shading, e.g. sphere-1k:2048:textured "
+    t.add_argument("rows", nargs="+", help="mesh:size:shading, e.g. sphere-1k:2048:textured, terrain-obj-500k:2048:gouraud "
                                             "(shadings: gouraud, phong, textured, image)")
     t.add_argument("--frames", type=int, default=5)
     args = ap.parse_args()

@@ -44,25 +44,65 @@ def plane_setup(window: np.ndarray, values: np.ndarray, pixel_offset: float = 0.
     Computed channel by channel over all triangles: (3, K, T) views, so a ``values``
     array that is a transposed (K, 3, T) block is read in memory order.
     """
-    w = window.astype(F32, copy=False).transpose(1, 2, 0)     # (3 corners, 4, T)
     v = values.astype(F32, copy=False).transpose(1, 2, 0)     # (3 corners, K, T)
-    x0, y0 = w[0, 0], w[0, 1]
-    dx01, dy01 = x0 - w[1, 0], y0 - w[1, 1]
-    dx20, dy20 = w[2, 0] - x0, w[2, 1] - y0
+    return _setup(window, v.shape[1], pixel_offset, lambda a, b, scratch: v[:, :, a:b])
+
+
+# Triangles per step of a set-up: its dozen scratch rows of this many floats per channel
+# stay in the cache (a whole piece's do not, and every pass then goes to memory).
+SETUP_CHUNK = 8192
+
+
+def _setup(window: np.ndarray, C: int, pixel_offset: float, values_of) -> Planes:
+    """``plane_setup`` of C channels: ``values_of(a, b, scratch)`` gives triangles a..b's
+    (3 corners, C, b - a) float32 values (a view, or written into scratch, a (3, C, b - a)
+    array, and returned). Each step is the formula's float32 operation in its order, in
+    steps of SETUP_CHUNK triangles written into a few scratch arrays: the triangle's terms
+    once for all C channels, then two (C, t) arrays besides the planes' own."""
+    w = window.astype(F32, copy=False).transpose(1, 2, 0)     # (3 corners, 4, T)
+    T = w.shape[2]
+    planes = np.empty((3, C, T), F32)                         # origin, dadx, dady
+    step = min(T, SETUP_CHUNK)
+    tri = np.empty((6, step), F32)
+    da01 = np.empty((C, step), F32)
+    da20 = np.empty((C, step), F32)
+    vals = np.empty((3, C, step), F32)
+    off = F32(pixel_offset)
     # a sliver whose float area is 0 but whose snapped area is not gets infinite or NaN
     # planes, as in the driver (its depth then reads as 1.0: depth.quantize)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        ooa = F32(1.0) / (dx01 * dy20 - dy01 * dx20)
-        dy20_ooa, dy01_ooa = dy20 * ooa, dy01 * ooa
-        dx20_ooa, dx01_ooa = dx20 * ooa, dx01 * ooa
-        da01 = v[0] - v[1]
-        da20 = v[2] - v[0]
-        dadx = da01 * dy20_ooa - da20 * dy01_ooa
-        dady = da20 * dx01_ooa - da01 * dx20_ooa
-        off = F32(pixel_offset)
-        origin = v[0] - (dadx * (x0 - off) + dady * (y0 - off))
-    return Planes(origin.astype(F32, copy=False).T, dadx.astype(F32, copy=False).T,
-                  dady.astype(F32, copy=False).T)
+        for a in range(0, T, step):
+            b = min(T, a + step)
+            t = b - a
+            va = values_of(a, b, vals[:, :, :t])
+            x0, y0 = w[0, 0, a:b], w[0, 1, a:b]
+            dx01 = np.subtract(x0, w[1, 0, a:b], out=tri[0, :t])
+            dy01 = np.subtract(y0, w[1, 1, a:b], out=tri[1, :t])
+            dx20 = np.subtract(w[2, 0, a:b], x0, out=tri[2, :t])
+            dy20 = np.subtract(w[2, 1, a:b], y0, out=tri[3, :t])
+            ooa = np.multiply(dx01, dy20, out=tri[4, :t])
+            ooa -= np.multiply(dy01, dx20, out=tri[5, :t])
+            np.divide(F32(1.0), ooa, out=ooa)
+            # dx01*ooa, dy01*ooa, dx20*ooa, dy20*ooa: each difference is read only through them
+            dx01 *= ooa
+            dy01 *= ooa
+            dx20 *= ooa
+            dy20 *= ooa
+            xo = np.subtract(x0, off, out=tri[4, :t])
+            yo = np.subtract(y0, off, out=tri[5, :t])
+            origin, dadx, dady = planes[:, :, a:b]
+            d01, d20 = da01[:, :t], da20[:, :t]
+            np.subtract(va[0], va[1], out=d01)
+            np.subtract(va[2], va[0], out=d20)
+            np.multiply(d01, dy20, out=dadx)                  # dadx = da01*dy20_ooa - da20*dy01_ooa
+            dadx -= np.multiply(d20, dy01, out=origin)
+            np.multiply(d20, dx01, out=dady)                  # dady = da20*dx01_ooa - da01*dx20_ooa
+            dady -= np.multiply(d01, dx20, out=origin)
+            np.multiply(dadx, xo, out=origin)                 # a0 - (dadx*xo + dady*yo)
+            origin += np.multiply(dady, yo, out=d01)
+            np.subtract(va[0], origin, out=origin)
+    origin, dadx, dady = planes
+    return Planes(origin.T, dadx.T, dady.T)
 
 
 @dataclass(frozen=True)
@@ -168,12 +208,34 @@ def _run_channel(dadx, origin, dady_y, expand, fx, inner, out) -> None:
 def perspective_planes(window: np.ndarray, values: np.ndarray, pixel_offset: float = 0.5) -> Planes:
     """The planes of a perspective-correct interpolation of ``values`` (T, 3, K): a/w for
     each channel and 1/w itself (K + 1 channels), for ``evaluate_perspective``."""
-    K = values.shape[2]
-    oow = window[:, :, 3].T                                   # (3, T)
-    stacked = np.empty((K + 1, 3, len(window)), F32)
-    stacked[:K] = values.transpose(2, 1, 0) * oow
-    stacked[K] = oow
-    return plane_setup(window, stacked.transpose(2, 1, 0), pixel_offset)
+    return depth_and_perspective_planes(window, values, pixel_offset, depth=False)[1]
+
+
+def depth_and_perspective_planes(window: np.ndarray, values: np.ndarray | None, pixel_offset: float = 0.5,
+                                 depth: bool = True) -> tuple[Planes | None, Planes | None]:
+    """(the screen-linear plane of window z, ``perspective_planes`` of ``values``) of the
+    triangles window (T, 3, 4), set up together: the same floats as two set-ups, each
+    triangle's terms computed once. values None: no perspective planes; depth False: no
+    depth plane. A ``values`` array that is a transposed (K, 3, T) block is read in memory
+    order."""
+    K = 0 if values is None else values.shape[2]
+    z = 1 if depth else 0
+    C = z + (K + 1 if values is not None else 0)
+    win_t = window.transpose(1, 2, 0)                         # (3 corners, 4, T)
+    vals_t = None if values is None else values.transpose(1, 2, 0)   # (3 corners, K, T)
+
+    def stack(a, b, out):
+        """The set-up's channels of triangles a..b, into out (3, C, b - a)."""
+        oow = win_t[:, 3, a:b]
+        if depth:
+            out[:, 0] = win_t[:, 2, a:b]
+        if vals_t is not None:
+            np.multiply(vals_t[:, :, a:b], oow[:, None], out=out[:, z:z + K])
+            out[:, z + K] = oow
+        return out
+    planes = _setup(window, C, pixel_offset, stack)
+    part = lambda a, b: Planes(planes.origin[:, a:b], planes.dadx[:, a:b], planes.dady[:, a:b])  # noqa: E731
+    return (part(0, 1) if depth else None), (part(z, C) if values is not None else None)
 
 
 def evaluate_perspective(planes: Planes, tri: np.ndarray, x: np.ndarray, y: np.ndarray,

@@ -458,12 +458,12 @@ def _draw_setup(fb, draw, prep, outs, slots, tris, source, vertex_values, a, ord
             ids = slice(lo, hi)       # every one (the set-up dropped those holding no centre)
         take = lambda v: v[ids] if isinstance(ids, slice) else np.take(v, ids, axis=0)   # noqa: E731
         win_u = take(win)
-        piece = _Piece(depth_planes=plane_setup(win_u, win_u[:, :, 2:3]),
-                       rank=depth.key_ranks(take(order_tri), draw.obj.depth_func))
+        vals_u = _corner_values(values_t, take(tris.corner_vertex), transposed=True) if shading else None
+        # the depth plane and the shading's set up together: each triangle's terms once
+        depth_planes, planes = shade.depth_and_fragment_planes(outs, win_u, vals_u)
+        piece = _Piece(depth_planes=depth_planes, rank=depth.key_ranks(take(order_tri), draw.obj.depth_func))
         if shading:
-            vals_u = _corner_values(values_t, take(tris.corner_vertex), transposed=True)
-            piece.window, piece.values, piece.front = win_u, vals_u, take(tris.front)
-            piece.planes = shade.fragment_planes(outs, win_u, vals_u)
+            piece.window, piece.values, piece.front, piece.planes = win_u, vals_u, take(tris.front), planes
             if pass_buffers is not None:
                 piece.face = a + take(source)
         t = _lap(timings, "depth", t)

@@ -25,7 +25,7 @@ import numpy as np
 from glpipe.scene.prepare import DrawCall, Prepared
 
 from . import lighting, texture
-from .interpolate import evaluate_perspective, perspective_planes
+from .interpolate import depth_and_perspective_planes, evaluate_perspective
 from .transform import mat_vec
 
 F32 = np.float32
@@ -115,8 +115,18 @@ def vertex_outputs(draw: DrawCall, prep: Prepared, verts, vin, mesh, slots,
 def fragment_planes(outs: VertexOutputs, window, values, pixel_offset: float = 0.5):
     """The plane equations ``fragment_colors`` evaluates, for triangles window (T, 3, 4) and
     values (T, 3, K): set up once, they serve every fragment of those triangles."""
-    smooth = ~outs.flat
-    return perspective_planes(window, values[:, :, smooth], pixel_offset) if smooth.any() else None
+    return depth_and_fragment_planes(outs, window, values, pixel_offset, depth=False)[1]
+
+
+def depth_and_fragment_planes(outs: VertexOutputs, window, values, pixel_offset: float = 0.5,
+                              depth: bool = True):
+    """(the depth plane, ``fragment_planes``) of the same triangles, set up together
+    (``interpolate.depth_and_perspective_planes``); values None: the depth plane only."""
+    smooth = None if values is None else ~outs.flat
+    if smooth is not None and not smooth.all():
+        # every column smooth (all but flat shading's) is set up from values as they are
+        values = values[:, :, smooth] if smooth.any() else None
+    return depth_and_perspective_planes(window, values, pixel_offset, depth)
 
 
 def fragment_colors(draw: DrawCall, prep: Prepared, outs: VertexOutputs, slots, window, values,
