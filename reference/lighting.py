@@ -75,7 +75,7 @@ def light_terms(pos_eye: np.ndarray, normal_eye: np.ndarray, shininess: float, l
             else:
                 s_hat = np.subtract(lp[:3, None], p)
                 d = np.sqrt(_dot_into(s_hat, s_hat, np.empty(n, F32), tmp))
-                if k[1] == 0 and k[2] == 0 and k[0] != 0 and np.isfinite(d).all():
+                if k[1] == 0 and k[2] == 0 and k[0] != 0 and _finite(d):
                     # k0 + 0*d + 0*d*d is k0 for a finite d; a factor of 1 changes nothing
                     factor = F32(1.0) / k[0]
                     factor = None if factor == 1 else factor
@@ -97,19 +97,19 @@ def light_terms(pos_eye: np.ndarray, normal_eye: np.ndarray, shininess: float, l
             h = np.subtract(s_hat, p_hat, out=s_hat if s_hat.shape == p_hat.shape else None)
             h_len = np.sqrt(_dot_into(h, h, np.empty(n, F32), tmp))
             phong = _dot_into(h, m, np.empty(n, F32), tmp)
-            ok = h_len > 0
-            if ok.all():
+            if _positive(h_len):
                 phong /= h_len
                 np.maximum(phong, F32(0), out=phong)
             else:
-                phong = np.where(ok, np.maximum(phong / h_len, F32(0)), F32(0)).astype(F32)
-            lit = lambert > 0
+                phong = np.where(h_len > 0, np.maximum(phong / h_len, F32(0)), F32(0)).astype(F32)
+            all_lit = _positive(lambert)
             if f == 0:
-                spec = lit.astype(F32)
-            elif lit.all():
+                spec = np.ones(n, F32) if all_lit else (lambert > 0).astype(F32)
+            elif all_lit:
                 spec = np.power(phong, f, out=phong)
             else:
                 # 0 where unlit; and a power whose result underflows costs ~100 times more
+                lit = lambert > 0
                 spec = np.zeros(n, F32)
                 spec[lit] = np.power(phong[lit], f)
             if factor is not None:
@@ -125,14 +125,28 @@ def light_terms(pos_eye: np.ndarray, normal_eye: np.ndarray, shininess: float, l
     return A.T, D.T, S.T
 
 
+def _finite(d: np.ndarray) -> bool:
+    """Every value of d (>= 0 or NaN, such as a length) finite: one reduction, NaN its max."""
+    return len(d) == 0 or bool(d.max() < np.inf)
+
+
+def _positive(a: np.ndarray) -> bool:
+    """Every value of a > 0 (a NaN is not): one reduction, NaN its min."""
+    return len(a) == 0 or bool(a.min() > 0)
+
+
 def _accumulate(total, weight, rgb: np.ndarray, n: int, signless: bool) -> np.ndarray:
     """total + weight * rgb as (3, n): weight (n,), a scalar or None (1); total None: 0, as
     light_terms' sums start. 0 + x is x but for x = -0, which needs a weight or an rgb
-    component with a sign bit: signless says the weight has none (it is >= +0 or NaN)."""
+    component with a sign bit: signless says the weight has none (it is >= +0 or NaN).
+    An rgb of three equal components (a white light) makes one row of products, the same
+    row for all three channels (a (3, n) view of it); a component of 1 none (x * 1 is x)."""
     if weight is None:
         term = rgb[:, None]
     elif np.ndim(weight) == 0:
         term = (weight * rgb)[:, None]
+    elif (rgb.view(np.uint32) == rgb[:1].view(np.uint32)).all():
+        term = weight[None] if rgb[0] == 1 else np.multiply(weight, rgb[0])[None]
     else:
         term = weight * rgb[:, None]
     if total is None:
