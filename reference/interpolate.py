@@ -62,7 +62,7 @@ def _setup(window: np.ndarray, C: int, pixel_offset: float, values_of) -> Planes
     w = window.astype(F32, copy=False).transpose(1, 2, 0)     # (3 corners, 4, T)
     T = w.shape[2]
     planes = np.empty((3, C, T), F32)                         # origin, dadx, dady
-    step = min(T, SETUP_CHUNK)
+    step = max(1, min(T, SETUP_CHUNK))
     tri = np.empty((6, step), F32)
     da01 = np.empty((C, step), F32)
     da20 = np.empty((C, step), F32)

@@ -321,3 +321,118 @@ def test_pack_rgba_is_quantize_color_per_channel(order, dtype):
         rgba[:, :3] = output.quantize_color(c)
         rgba[:, 3] = alpha
         assert np.array_equal(output.pack_rgba(c, alpha), rgba.view(np.uint32)[:, 0])
+
+
+# -------------------------------------------------------------- plane set-up
+def _plain_plane_setup(window, values, pixel_offset=0.5):
+    """interpolate.plane_setup as it was written: the driver's formula, one whole-array
+    float32 operation after another."""
+    w = window.astype(F32).transpose(1, 2, 0)
+    v = values.astype(F32).transpose(1, 2, 0)
+    x0, y0 = w[0, 0], w[0, 1]
+    dx01, dy01 = x0 - w[1, 0], y0 - w[1, 1]
+    dx20, dy20 = w[2, 0] - x0, w[2, 1] - y0
+    with np.errstate(all="ignore"):
+        ooa = F32(1.0) / (dx01 * dy20 - dy01 * dx20)
+        da01, da20 = v[0] - v[1], v[2] - v[0]
+        dadx = da01 * (dy20 * ooa) - da20 * (dy01 * ooa)
+        dady = da20 * (dx01 * ooa) - da01 * (dx20 * ooa)
+        off = F32(pixel_offset)
+        origin = v[0] - (dadx * (x0 - off) + dady * (y0 - off))
+    return origin.T, dadx.T, dady.T
+
+
+def _awkward_triangles(rng, T, K):
+    """Window corners (T, 3, 4) and values (T, 3, K), as a (K, 3, T) block's transpose like
+    render._corner_values makes them: slivers of float area 0, repeated corners,
+    NaN/inf/-0/subnormal values and 1/w."""
+    win = np.empty((T, 3, 4), F32)
+    win[:, :, :2] = rng.uniform(-10, 2100, (T, 3, 2))
+    win[:, :, 2] = rng.uniform(0, 1, (T, 3))
+    win[:, :, 3] = rng.uniform(0.01, 10, (T, 3))
+    win[::7, 2, :2] = win[::7, 0, :2]                           # zero area: 1/0
+    win[1::11, 1, :2] = win[1::11, 0, :2] + F32(1e-3)            # slivers
+    win[2::13, :, 3] = np.nan
+    win[3::17, 1, 3] = np.inf
+    win[4::19, 0, 3] = -0.0
+    win[5::23, 2, 3] = F32(1e-40)
+    win[6::29, 0, 2] = np.nan
+    vals = rng.standard_normal((K, 3, T)).astype(F32)
+    vals[:, :, ::5] *= F32(1e30)                                 # overflowing products
+    vals[vals > 2.5] = np.nan
+    vals[vals < -2.5] = -np.inf
+    vals[np.abs(vals) < 0.02] = -0.0
+    vals[:, 1, 8::31] = F32(-3e-42)
+    vals[:, :, 9::10] = vals[:, :1, 9::10]                      # one value at every corner: zero slopes
+    return win, vals.transpose(2, 1, 0)
+
+
+@pytest.mark.parametrize("T", [0, 1, 7, 3000, 20000])          # one step and several of SETUP_CHUNK
+@pytest.mark.parametrize("pixel_offset", [0.5, 0.0])
+def test_plane_setup_is_the_drivers_formula(T, pixel_offset, monkeypatch):
+    monkeypatch.setattr(interpolate, "SETUP_CHUNK", 4096)
+    rng = np.random.default_rng(T + int(2 * pixel_offset))
+    win, vals = _awkward_triangles(rng, T, 4)
+    planes = interpolate.plane_setup(win, vals, pixel_offset)
+    for got, want in zip((planes.origin, planes.dadx, planes.dady), _plain_plane_setup(win, vals, pixel_offset)):
+        assert same_bits(np.ascontiguousarray(got), np.ascontiguousarray(want))
+    # the depth plane and the perspective ones set up together: z, each a/w, then 1/w
+    with np.errstate(all="ignore"):
+        persp = np.concatenate([vals * win[:, :, 3:4], win[:, :, 3:4]], axis=2)
+    want_z = _plain_plane_setup(win, win[:, :, 2:3], pixel_offset)
+    want_p = _plain_plane_setup(win, persp, pixel_offset)
+    for depth, values, wants in [(True, vals, (want_z, want_p)), (True, None, (want_z, None)),
+                                 (False, vals, (None, want_p))]:
+        got = interpolate.depth_and_perspective_planes(win, values, pixel_offset, depth=depth)
+        for g, w in zip(got, wants):
+            if w is None:
+                assert g is None
+                continue
+            for a, b in zip((g.origin, g.dadx, g.dady), w):
+                assert same_bits(np.ascontiguousarray(a), np.ascontiguousarray(b))
+    if T:
+        assert same_bits(np.ascontiguousarray(interpolate.perspective_planes(win, vals, pixel_offset).dadx),
+                         np.ascontiguousarray(want_p[1]))
+
+
+# ------------------------------------------------------- per-vertex lighting
+_GREY = (0.5, 0.5, 0.5)
+VERTEX_LIGHT_SETS = {
+    # a white point light (benchmarks/run.py's): diffuse and specular terms one row each
+    "white": [((3, 4, 5, 1), (0.1, 0.1, 0.1), _WHITE, _WHITE, (0, 0, -1), -1, 0, (1, 0, 0))],
+    "grey": [((3, 4, 5, 1), (0.1, 0.1, 0.1), _GREY, _GREY, (0, 0, -1), -1, 0, (1, 0, 0))],
+    "grey-then-white": [((3, 4, 5, 1), (0.1, 0.1, 0.1), _GREY, (-0.0, -0.0, -0.0), (0, 0, -1), -1, 0, (1, 0, 0)),
+                        ((0, -1, 0, 0), (0, 0, 0), _WHITE, _WHITE, (0, 0, -1), -1, 0, (1, 0, 0))],
+    "white-attenuated": [((-2, 1, 0, 1), (0.1, 0.1, 0.1), _WHITE, _WHITE, (0, 0, -1), -1, 0, (1, 0.2, 0.05))],
+    # equal as numbers, not as bits: three products, not one row
+    "signed-zeros": [((3, 4, 5, 1), (0.1, 0.1, 0.1), (0.0, -0.0, 0.0), (-0.0, 0.0, 0.0), (0, 0, -1), -1, 0,
+                      (1, 0, 0))],
+}
+
+
+class _VertexMaterial:
+    ambient, diffuse, specular, emission, shininess = (0.8, 0.25, 0.15), (0.8, 0.25, 0.15), _GREY, (0, 0, 0), 32.0
+
+
+@pytest.mark.parametrize("lights", list(VERTEX_LIGHT_SETS), ids=list(VERTEX_LIGHT_SETS))
+@pytest.mark.parametrize("all_lit", [False, True])
+@pytest.mark.parametrize("colors", [False, True])
+def test_vertex_lighting_is_the_formula(lights, all_lit, colors):
+    """phong_lighting (flat and Gouraud shading's per-vertex colour) under white and grey
+    lights, whose terms are one row for three channels, against the plain formula."""
+    rng = np.random.default_rng(len(lights) + 2 * all_lit + colors)
+    pos, nrm = _surface(rng, 3000, all_lit)
+    L = _lights(VERTEX_LIGHT_SETS[lights])
+    ga = np.array([0.05, 0.05, -0.0], F32)
+    rgb = rng.uniform(0, 1, (3000, 3)).astype(F32) if colors else None
+    got = lighting.phong_lighting(pos, nrm, _VertexMaterial, L, ga, rgb)
+    A, D, S = _plain_light_terms(pos, nrm, _VertexMaterial.shininess, L)
+    ra, rd, rs, em = (np.asarray(getattr(_VertexMaterial, k), F32) for k in ("ambient", "diffuse", "specular",
+                                                                            "emission"))
+    if colors:
+        ra = rd = rgb
+    with np.errstate(all="ignore"):
+        want = np.clip(np.asarray(em + ga * ra + A * ra + D * rd + S * rs, F32), 0.0, 1.0).astype(F32)
+    assert same_bits(np.ascontiguousarray(got), want)
+    for g, w in zip(lighting.light_terms(pos, nrm, _VertexMaterial.shininess, L), (A, D, S)):
+        assert same_bits(np.ascontiguousarray(g), np.ascontiguousarray(w))
