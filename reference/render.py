@@ -291,8 +291,16 @@ def draw_object(fb: FrameBuffer, draw: DrawCall, prep: Prepared, order_base: int
         fb.depth.use(draw.obj.depth_func)
     slots = texture_slots(draw.obj)
     vin = vertex_input(mesh)
+    need = None
     if program is None:
-        verts, outs = _vertex_stage(draw, prep, vin, mesh, slots, pass_buffers is not None)
+        # flat and Gouraud shading's outputs of a vertex (its lighting) are made when a
+        # triangle that may cover a pixel centre first uses it (_draw_faces): of a mesh of
+        # sub-pixel triangles most are never lit. Phong's (copies of the eye-space position
+        # and normal) are made here, and so are all under multisampling (msaa.draw_faces
+        # reads them all) and with a bump map (whose tangents come from the whole mesh).
+        lazy = (LAZY_VERTEX_OUTPUTS and isinstance(fb, FrameBuffer) and draw.obj.shading != "phong"
+                and not any(s.texture.use == "bump" for s in slots))
+        verts, outs, need = _vertex_stage(draw, prep, vin, mesh, slots, pass_buffers is not None, lazy)
     else:
         pos_clip, outs = program.vertex(draw, prep, slots, vin, mesh)
         verts = transform.Vertices(None, None, pos_clip)
@@ -316,7 +324,7 @@ def draw_object(fb: FrameBuffer, draw: DrawCall, prep: Prepared, order_base: int
     for a in range(0, T, FACES_PER_CHUNK):
         b = min(T, a + FACES_PER_CHUNK)
         _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base, timings,
-                    None if float_cull is None else float_cull[a:b], pass_buffers, object_id, program)
+                    None if float_cull is None else float_cull[a:b], pass_buffers, object_id, program, need)
     return T
 
 
@@ -326,12 +334,20 @@ def draw_object(fb: FrameBuffer, draw: DrawCall, prep: Prepared, order_base: int
 # per vertex or per triangle, so the arrays are the single-threaded ones.
 VERTICES_PER_BLOCK = 1 << 15
 TRIANGLES_PER_BLOCK = 1 << 15
+# flat and Gouraud shading light a vertex when a set-up triangle first uses it (draw_object)
+LAZY_VERTEX_OUTPUTS = True
 
 
-def _vertex_stage(draw, prep, vin, mesh, slots, passes: bool):
+def _vertex_stage(draw, prep, vin, mesh, slots, passes: bool, lazy: bool = False):
     """The stock vertex stage (``transform.vertex_stage``, ``shade.vertex_outputs``) of the
-    distinct vertices, in blocks over the threads. Of the ``Vertices``, only pos_clip is
-    whole when there were several blocks (pos_eye and normal_eye are None)."""
+    distinct vertices, in blocks over the threads -> (Vertices, VertexOutputs, need). Of the
+    ``Vertices``, only pos_clip is whole when there were several blocks (pos_eye and
+    normal_eye are None). need is None, or with ``lazy`` the function that makes the
+    outputs of the vertices it is given (``_LazyOutputs.need``): until then their rows of
+    ``unique`` hold nothing."""
+    if lazy:
+        return _lazy_vertex_stage(draw, prep, vin, mesh, slots, passes)
+
     def block(a, b):
         part = vin if (a, b) == (0, n) else dataclasses.replace(
             vin, positions=vin.positions[a:b], normals=vin.normals[a:b], texcoords=vin.texcoords[a:b],
@@ -345,20 +361,93 @@ def _vertex_stage(draw, prep, vin, mesh, slots, passes: bool):
     size = n if any(s.texture.use == "bump" for s in slots) else VERTICES_PER_BLOCK
     parts = parallel.map_blocks(block, n, max(size, 1)) if n else [block(0, 0)]
     if len(parts) == 1:
-        return parts[0]
+        return (*parts[0], None)
     # the stages after this one read only the clip positions (the eye-space values went into
     # the outputs): the blocks' eye-space arrays are not joined
     verts = transform.Vertices(None, None, np.concatenate([v.pos_clip for v, _ in parts], axis=0))
     first = parts[0][1]
     # column-major (V', K), as vertex_outputs makes it
     unique = np.concatenate([o.unique.T for _, o in parts], axis=1).T
-    return verts, dataclasses.replace(first, unique=unique)
+    return verts, dataclasses.replace(first, unique=unique), None
+
+
+def _lazy_vertex_stage(draw, prep, vin, mesh, slots, passes: bool):
+    """``_vertex_stage`` with the shading outputs made on demand: the positions and
+    normals of every vertex transformed (in blocks over the threads), the outputs' layout
+    taken from no vertex at all."""
+    n = len(vin.positions)
+
+    def block(a, b):
+        return transform.vertex_stage(vin.positions[a:b], vin.normals[a:b], draw.modelview, draw.projection,
+                                      draw.normal_matrix)
+
+    parts = parallel.map_blocks(block, n, VERTICES_PER_BLOCK) if n else [block(0, 0)]
+    if len(parts) == 1:
+        verts = parts[0]
+    else:
+        # eye space component-major (3, V), as the lighting reads it
+        join = lambda name: np.concatenate([getattr(v, name).T for v in parts], axis=1).T  # noqa: E731
+        verts = transform.Vertices(join("pos_eye"), join("normal_eye"),
+                                   np.concatenate([v.pos_clip for v in parts], axis=0))
+    lazy = _LazyOutputs(draw, prep, vin, mesh, slots, passes, verts)
+    return verts, lazy.outs, lazy.need
+
+
+class _LazyOutputs:
+    """The shading outputs (``shade.vertex_outputs``) of an object's distinct vertices, each
+    made the first time ``need`` is given it, into the rows of ``outs.unique``. Every value
+    is a vertex's own (lit, scaled by its w), so the rows are those the whole mesh's call
+    gives."""
+
+    def __init__(self, draw, prep, vin, mesh, slots, passes, verts):
+        self.args = (draw, prep, mesh, slots, passes)
+        self.vin, self.verts = vin, verts
+        n = len(vin.positions)
+        layout = self._outputs(np.zeros(0, np.int64))
+        # column-major (V', K), as vertex_outputs makes it
+        unique = np.zeros((layout.unique.shape[1], n), np.float32).T
+        self.outs = dataclasses.replace(layout, unique=unique)
+        self.made = np.zeros(n, bool)
+
+    def _outputs(self, ids):
+        draw, prep, mesh, slots, passes = self.args
+        v, vin = self.verts, self.vin
+        verts = transform.Vertices(_rows(v.pos_eye, ids), _rows(v.normal_eye, ids), _rows(v.pos_clip, ids))
+        part = dataclasses.replace(vin, positions=None, normals=None, texcoords=_rows(vin.texcoords, ids),
+                                   colors=None if vin.colors is None else _rows(vin.colors, ids))
+        return shade.vertex_outputs(draw, prep, verts, part, mesh, slots, passes=passes)
+
+    def need(self, vertex_ids: np.ndarray) -> None:
+        """Make the outputs of the vertices vertex_ids (any shape, repeats allowed) not made yet."""
+        todo = np.zeros(len(self.made), bool)
+        todo[vertex_ids.ravel()] = True
+        todo &= ~self.made
+        ids = np.flatnonzero(todo)
+        if len(ids) == 0:
+            return
+        self.made[ids] = True
+        parts = parallel.map_blocks(lambda a, b: (ids[a:b], self._outputs(ids[a:b]).unique), len(ids),
+                                    VERTICES_PER_BLOCK)
+        unique_t = self.outs.unique.T               # (K, V) rows
+        for block_ids, values in parts:
+            unique_t[:, block_ids] = values.T
+
+
+def _rows(a: np.ndarray, ids: np.ndarray) -> np.ndarray:
+    """Rows ids of a (V, c) array, in its layout: a column-major one (the vertex stage's
+    component-major arrays) is gathered column by column, not a row of far-apart values at
+    a time."""
+    if a.flags.f_contiguous and not a.flags.c_contiguous:
+        return np.take(a.T, ids, axis=1).T
+    return np.take(a, ids, axis=0)
 
 
 def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base, timings, float_cull=None,
-                pass_buffers=None, object_id=-1, program=None):
+                pass_buffers=None, object_id=-1, program=None, need=None):
     """Faces a..b of one object: clip, rasterize, depth test, shade. float_cull: (b - a,)
-    bool, the faces the driver also culls by their float area (``rasterize.setup``)."""
+    bool, the faces the driver also culls by their float area (``rasterize.setup``).
+    need: None, or what makes the outputs of the vertices given (``_vertex_stage``), called
+    for the corners of the faces that are set up or clipped before their values are read."""
     if isinstance(fb, msaa.SampleFrameBuffer):
         msaa.draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base,
                         lambda stage, t0: _lap(timings, stage, t0), float_cull)
@@ -390,8 +479,19 @@ def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base
             parts.append((tris, tris.source if direct is None else np.take(direct, tris.source), outs.unique,
                           spans))
         t = _lap(timings, "rasterize", t)
+        if need is not None and not prep.depth_only and parts:
+            need(np.concatenate([tris.corner_vertex.ravel() for tris, *_ in parts]))
+            t = _lap(timings, "vertex", t)
     if needs is not None:
         faces = np.flatnonzero(needs)
+        if need is not None:
+            # not a face with every corner outside one plane, nor one with a corner not finite
+            # (0xFF): the clipper drops those (clip_triangles: rejected, finite), and no value
+            # of theirs reaches its output (their rows hold what they were made with, or 0)
+            corner_codes = np.take(codes, cv[faces])
+            inside = (corner_codes[:, 0] & corner_codes[:, 1] & corner_codes[:, 2]) == 0
+            need(cv[faces][inside])
+            t = _lap(timings, "vertex", t)
         values = outs.unique[cv[faces]]
         if outs.flat.any():
             # the provoking (first) vertex's flat values on every corner survive clipping unchanged

@@ -436,3 +436,37 @@ def test_vertex_lighting_is_the_formula(lights, all_lit, colors):
     assert same_bits(np.ascontiguousarray(got), want)
     for g, w in zip(lighting.light_terms(pos, nrm, _VertexMaterial.shininess, L), (A, D, S)):
         assert same_bits(np.ascontiguousarray(g), np.ascontiguousarray(w))
+
+
+# ------------------------------------------- vertex outputs made on demand
+@pytest.mark.parametrize("shading,textured,two_sided", [("gouraud", False, False), ("flat", False, True),
+                                                        ("gouraud", True, True)])
+def test_vertices_lit_on_demand_give_the_eager_image(shading, textured, two_sided, monkeypatch):
+    """A sphere of sub-pixel triangles, partly clipped by the near plane: its vertices lit
+    only where a set-up triangle uses them (render.LAZY_VERTEX_OUTPUTS, in small blocks over
+    threads) give the image of every vertex lit up front, and most of them are never lit."""
+    import importlib
+    import glpipe
+    from glpipe import MATERIAL_PRESETS, Camera, Light, Object, Scene, Texture
+    from glpipe.scene import primitives
+    R = importlib.import_module("glpipe.reference.render")
+    parallel = importlib.import_module("glpipe.reference.parallel")
+    tex = (Texture("checker", use="diffuse", scale=(4, 4)),) if textured else ()
+    obj = lambda mesh, **kw: Object(mesh, MATERIAL_PRESETS["shiny"], shading=shading, two_sided=two_sided,  # noqa: E731
+                                    cull="none" if two_sided else "back", textures=tex, **kw)
+    # and a square in front, cut by the near plane: its corners reach the image only clipped
+    scene = Scene(objects=[obj(primitives.sphere(300, 150)),
+                           obj(primitives.plane(2, size=1.2), rotate=(60.0, 0.0, 0.0), translate=(0.6, -0.3, 0.85))],
+                  lights=[Light(position=(3, 4, 5), ambient=(0.1, 0.1, 0.1))],
+                  camera=Camera(eye=(0, 0, 3.0), target=(0, 0, 0), near=2.15, far=5.0))
+    monkeypatch.setenv(parallel.THREADS_ENV, "3")
+    monkeypatch.setattr(R, "VERTICES_PER_BLOCK", 997)
+    lit = []
+    real = R._LazyOutputs._outputs
+    monkeypatch.setattr(R._LazyOutputs, "_outputs", lambda self, ids: lit.append(len(ids)) or real(self, ids))
+    lazy = glpipe.render(scene, 40, 30, backend="reference")
+    monkeypatch.setattr(R, "LAZY_VERTEX_OUTPUTS", False)
+    eager = glpipe.render(scene, 40, 30, backend="reference")
+    assert (lazy.color[..., 3] > 0).sum() > 200
+    assert np.array_equal(lazy.color, eager.color) and np.array_equal(lazy.depth, eager.depth)
+    assert 0 < sum(lit) < 301 * 151 // 2
