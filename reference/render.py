@@ -299,6 +299,7 @@ def draw_object(fb: FrameBuffer, draw: DrawCall, prep: Prepared, order_base: int
         # and normal) are made here, and so are all under multisampling (msaa.draw_faces
         # reads them all) and with a bump map (whose tangents come from the whole mesh).
         lazy = (LAZY_VERTEX_OUTPUTS and isinstance(fb, FrameBuffer) and draw.obj.shading != "phong"
+                and mesh.n_faces > LAZY_FACES_PER_PIXEL * fb.width * fb.height
                 and not any(s.texture.use == "bump" for s in slots))
         verts, outs, need = _vertex_stage(draw, prep, vin, mesh, slots, pass_buffers is not None, lazy)
     else:
@@ -335,7 +336,11 @@ def draw_object(fb: FrameBuffer, draw: DrawCall, prep: Prepared, order_base: int
 VERTICES_PER_BLOCK = 1 << 15
 TRIANGLES_PER_BLOCK = 1 << 15
 # flat and Gouraud shading light a vertex when a set-up triangle first uses it (draw_object)
+# for a mesh of more faces than this a pixel: with larger triangles most vertices are used,
+# and making their outputs apart cost more than it saved (a 500k-triangle terrain at 2048²:
+# 24 -> 41 ms; a 1M-triangle sphere at 256²: 45 -> 42 ms)
 LAZY_VERTEX_OUTPUTS = True
+LAZY_FACES_PER_PIXEL = 1.0
 
 
 def _vertex_stage(draw, prep, vin, mesh, slots, passes: bool, lazy: bool = False):

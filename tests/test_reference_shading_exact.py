@@ -461,6 +461,7 @@ def test_vertices_lit_on_demand_give_the_eager_image(shading, textured, two_side
                   camera=Camera(eye=(0, 0, 3.0), target=(0, 0, 0), near=2.15, far=5.0))
     monkeypatch.setenv(parallel.THREADS_ENV, "3")
     monkeypatch.setattr(R, "VERTICES_PER_BLOCK", 997)
+    monkeypatch.setattr(R, "LAZY_FACES_PER_PIXEL", 0.0)          # the square's 8 faces too
     lit = []
     real = R._LazyOutputs._outputs
     monkeypatch.setattr(R._LazyOutputs, "_outputs", lambda self, ids: lit.append(len(ids)) or real(self, ids))
