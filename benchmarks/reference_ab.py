@@ -10,6 +10,7 @@ outside ``reference/`` (glpipe.scene, glpipe.frame) is this checkout's, shared b
     python benchmarks/reference_ab.py --base /tmp/base check --random 60 --seed 3
     python benchmarks/reference_ab.py --base /tmp/base check --size 1280x960 --block 300   # big; many blocks
     python benchmarks/reference_ab.py --base /tmp/base time sphere-1k:2048:textured sphere-1k:1024:gouraud
+    python benchmarks/reference_ab.py --base /tmp/base time terrain-obj-500k:2048:gouraud   # the OBJ terrain
 
 check: renders every example (its own size, its samples) and ``--random`` generated scenes
 (sizes 1x1 to 300x220; flat, Gouraud, Phong; perspective and screen-linear interpolation;
