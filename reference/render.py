@@ -651,15 +651,16 @@ def _draw_band(fb, draw, prep, outs, slots, piece, spans, pass_buffers, object_i
         run = spans.run[r0:r1]
         if shared:
             # np.repeat holds the GIL throughout: one repeat, of the span index, then gathers
-            span = np.repeat(np.arange(r0, r1), run)
-            tri, pixel, fx, fy = (np.take(v, span) for v in (spans.row_tri, pixel_off, x_off_f, py_f))
-            del span
+            # (and the shading's per-span values through the same index: Runs.index)
+            span = np.repeat(np.arange(r1 - r0), run)
+            tri, pixel, fx, fy = (np.take(v[r0:r1], span) for v in (spans.row_tri, pixel_off, x_off_f, py_f))
         else:
+            span = None
             tri, pixel, fx, fy = (np.repeat(v[r0:r1], run) for v in (spans.row_tri, pixel_off, x_off_f, py_f))
         pixel += np.arange(f0, f0 + m, dtype=np.int64)
         fx += np.arange(f0, f0 + m, dtype=np.float64)
         t = _lap(laps, "rasterize", t)
-        runs = Runs(spans.row_tri[r0:r1], py_f[r0:r1], run)
+        runs = Runs(spans.row_tri[r0:r1], py_f[r0:r1], run, span)
         zq = depth.quantize(evaluate_runs(piece.depth_planes, runs, fx)[:, 0])
         key = depth.fragment_keys(zq, np.take(piece.rank, tri), out=zq)
         visible = depth.resolve_keys(pixel, key, fb.depth.keys, shared)
@@ -670,7 +671,8 @@ def _draw_band(fb, draw, prep, outs, slots, piece, spans, pass_buffers, object_i
         if len(visible) < m:
             tri, fx, fy, pixel = (np.take(v, visible) for v in (tri, fx, fy, pixel))
             # the visible fragments of each span (visible is ascending)
-            runs = Runs(runs.tri, runs.y, np.diff(np.searchsorted(visible, np.cumsum(run)), prepend=0))
+            runs = Runs(runs.tri, runs.y, np.diff(np.searchsorted(visible, np.cumsum(run)), prepend=0),
+                        None if span is None else np.take(span, visible))
         colors = shade.fragment_colors(draw, prep, outs, slots, piece.window, piece.values, piece.front,
                                        tri, fx, fy, planes=piece.planes, runs=runs)
         write_colors(fb, pixel, colors)
