@@ -643,6 +643,11 @@ def _draw_band(fb, draw, prep, outs, slots, piece, spans, pass_buffers, object_i
     x_off = spans.first_x - (cum - spans.run)
     pixel_off = spans.py * fb.width + x_off
     x_off_f, py_f = x_off.astype(np.float64), spans.py.astype(np.float64)
+    # the band's fragment numbers, sliced per block (not an arange per block and array)
+    frag_i, frag_f = np.arange(n, dtype=np.int64), np.arange(n, dtype=np.float64)
+    # the fragments' triangles and rows only where a stage reads them per fragment (the
+    # passes; ``fragment_colors`` expands its triangles itself when it needs them)
+    per_fragment = pass_buffers is not None
     for r0, r1 in zip(rows, rows[1:]):
         if r1 <= r0:
             continue
@@ -653,23 +658,29 @@ def _draw_band(fb, draw, prep, outs, slots, piece, spans, pass_buffers, object_i
             # np.repeat holds the GIL throughout: one repeat, of the span index, then gathers
             # (and the shading's per-span values through the same index: Runs.index)
             span = np.repeat(np.arange(r1 - r0), run)
-            tri, pixel, fx, fy = (np.take(v[r0:r1], span) for v in (spans.row_tri, pixel_off, x_off_f, py_f))
+            expand = lambda v: np.take(v, span)      # noqa: E731
         else:
             span = None
-            tri, pixel, fx, fy = (np.repeat(v[r0:r1], run) for v in (spans.row_tri, pixel_off, x_off_f, py_f))
-        pixel += np.arange(f0, f0 + m, dtype=np.int64)
-        fx += np.arange(f0, f0 + m, dtype=np.float64)
+            expand = lambda v: np.repeat(v, run)     # noqa: E731
+        pixel = expand(pixel_off[r0:r1])
+        pixel += frag_i[f0:f0 + m]
+        fx = expand(x_off_f[r0:r1])
+        fx += frag_f[f0:f0 + m]
+        tri, fy = (expand(spans.row_tri[r0:r1]), expand(py_f[r0:r1])) if per_fragment else (None, None)
         t = _lap(laps, "rasterize", t)
         runs = Runs(spans.row_tri[r0:r1], py_f[r0:r1], run, span)
         zq = depth.quantize(evaluate_runs(piece.depth_planes, runs, fx)[:, 0])
-        key = depth.fragment_keys(zq, np.take(piece.rank, tri), out=zq)
+        # each span's rank, expanded: the same keys as the fragments' triangles' ranks
+        key = depth.fragment_keys(zq, expand(np.take(piece.rank, runs.tri)), out=zq)
         visible = depth.resolve_keys(pixel, key, fb.depth.keys, shared)
         del zq, key
         t = _lap(laps, "depth", t)
         if piece.window is None or len(visible) == 0:
             continue
         if len(visible) < m:
-            tri, fx, fy, pixel = (np.take(v, visible) for v in (tri, fx, fy, pixel))
+            fx, pixel = np.take(fx, visible), np.take(pixel, visible)
+            if per_fragment:
+                tri, fy = np.take(tri, visible), np.take(fy, visible)
             # the visible fragments of each span (visible is ascending)
             runs = Runs(runs.tri, runs.y, np.diff(np.searchsorted(visible, np.cumsum(run)), prepend=0),
                         None if span is None else np.take(span, visible))

@@ -137,10 +137,15 @@ def fragment_colors(draw: DrawCall, prep: Prepared, outs: VertexOutputs, slots, 
     x, y and pixel_offset: plane coordinates, as ``interpolate.interpolate`` takes them
     (integers, or the same values as float64). planes: ``fragment_planes`` of these
     triangles, if the caller has them. runs: the same fragments as ``interpolate.Runs``
-    (each run's triangle and row read once), or None.
+    (each run's triangle and row read once), or None; with runs, tri and y may be None:
+    each fragment's triangle is then expanded from the runs only if a flat column or
+    two-sided facing needs it.
     """
     obj = draw.obj
-    v = np.empty((len(tri), values.shape[2]), F32, order="F")
+    if tri is None:
+        if outs.flat.any() or obj.two_sided:
+            tri = runs.fragment_tri()
+    v = np.empty((len(x), values.shape[2]), F32, order="F")
     smooth = ~outs.flat
     if smooth.any():
         if planes is None:
