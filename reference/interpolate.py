@@ -190,24 +190,31 @@ SHORT_RUNS = 12
 
 
 def _expander(runs: Runs, n: int):
-    """A function (R,) per-run values -> (n,) the values of the runs' fragments."""
+    """A function (R,) per-run values, slot (0 or 1) -> (n,) the values of the runs' fragments.
+
+    Gathered through a run index, they are written into one of two (n,) float64 arrays
+    (slot), reused from call to call (np.take with out= and mode="clip": the index is made
+    here or by the caller from the runs, so in range; a gather into an array it is given
+    costs a fifth less than into a new one); np.repeat makes a new array."""
     if runs.index is not None:
-        return lambda values: np.take(values, runs.index)
-    if n < SHORT_RUNS * len(runs.length):
+        index = runs.index
+    elif n < SHORT_RUNS * len(runs.length):
         index = np.repeat(np.arange(len(runs.length)), runs.length)
-        return lambda values: np.take(values, index)
-    return lambda values: np.repeat(values, runs.length)
+    else:
+        return lambda values, slot: np.repeat(values, runs.length)
+    scratch = (np.empty(n), np.empty(n))
+    return lambda values, slot: np.take(values, index, out=scratch[slot], mode="clip")
 
 
 def _run_channel(dadx, origin, dady_y, expand, fx, inner, out) -> None:
     """``_fma_pair`` of one channel from its per-run terms (R,) float64, expanded to the
     runs' fragments by ``expand`` (``_expander``); inner (n,) float32 a scratch array, out
     (n,) float32."""
-    a = expand(dadx)
+    a = expand(dadx, 0)
     a *= fx
-    a += expand(origin)
+    a += expand(origin, 1)
     np.copyto(inner, a, casting="same_kind")         # the inner fma, rounded to float32
-    b = expand(dady_y)
+    b = expand(dady_y, 1)
     b += inner
     np.copyto(out, b, casting="same_kind")
 

@@ -628,6 +628,10 @@ BOX_COLUMNS = 8
 BOX_ROWS = 16
 _BOX_WIDTHS = (1, 2, 4, 8)
 _BOX_HEIGHTS = (1, 2, 4, 8, 16)
+# Box groups wider than this many columns test all their columns in one set of NumPy calls
+# (``_box_spans``); narrower ones column by column, cheaper for the many 1- and 2-column
+# boxes of sub-pixel triangles (100k triangles at 512²: 17 -> 19 ms rasterizing all at once)
+WIDE_BOX = 2
 
 
 def _all_spans(tris: TriangleSetup) -> Spans:
@@ -700,19 +704,30 @@ def _box_spans(tris: TriangleSetup, w: np.ndarray, h: np.ndarray, small: np.ndar
         rows = [base + dy * k for base, dx, dy in group]        # (hb, G)
         if hb > 1:
             rows[0][k >= h[lo:hi]] = lowest        # rows past the box: no centre passes
-        # every column at once, (hb, wb, G): a dozen NumPy calls a group, not eight a column
-        # (their fixed cost was most of the test at 10k triangles, 512²); a row's bits are
-        # its columns' tests packed, column j in bit j
-        j = np.arange(wb, dtype=itype)[:, None]
-        cols = [dx * j for _, dx, _ in group]                   # (wb, G)
-        if wb > 1:
+        if wb <= WIDE_BOX:
+            bits = np.zeros(rows[0].shape, np.uint8)
+            m, t = np.empty(rows[0].shape, bool), np.empty(rows[0].shape, bool)
+            for j in range(wb):
+                cols = [dx * j for _, dx, _ in group]
+                if j:
+                    cols[0][j >= w[lo:hi]] = highest    # columns past the box
+                np.greater(rows[0], cols[0], out=m)
+                m &= np.greater(rows[1], cols[1], out=t)
+                m &= np.greater(rows[2], cols[2], out=t)
+                bits |= m.view(np.uint8) << j
+        else:
+            # every column at once, (hb, wb, G): a dozen NumPy calls a group, not eight a
+            # column (their fixed cost was most of the test at 10k triangles, 512²); a row's
+            # bits are its columns' tests packed, column j in bit j
+            j = np.arange(wb, dtype=itype)[:, None]
+            cols = [dx * j for _, dx, _ in group]                   # (wb, G)
             cols[0][j >= w[lo:hi]] = highest        # columns past the box: no centre passes
-        shape = (hb, wb, hi - lo)
-        m, t = np.empty(shape, bool), np.empty(shape, bool)
-        np.greater(rows[0][:, None], cols[0], out=m)
-        m &= np.greater(rows[1][:, None], cols[1], out=t)
-        m &= np.greater(rows[2][:, None], cols[2], out=t)
-        bits = np.packbits(m, axis=1, bitorder="little")[:, 0]  # (hb, G) uint8
+            shape = (hb, wb, hi - lo)
+            m, t = np.empty(shape, bool), np.empty(shape, bool)
+            np.greater(rows[0][:, None], cols[0], out=m)
+            m &= np.greater(rows[1][:, None], cols[1], out=t)
+            m &= np.greater(rows[2][:, None], cols[2], out=t)
+            bits = np.packbits(m, axis=1, bitorder="little")[:, 0]  # (hb, G) uint8
         nz = np.flatnonzero(bits)
         row = nz // (hi - lo)
         found.append((nz - row * (hi - lo) + lo, row, np.take(bits.reshape(-1), nz)))

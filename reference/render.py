@@ -20,7 +20,7 @@ from glpipe.scene.prepare import DrawCall, Prepared, prepare, texture_slots
 from glpipe.scene.model import Scene, check_samples
 
 from . import clip, depth, msaa, output, parallel, passes as passes_mod, rasterize, shade, transform
-from .interpolate import Runs, evaluate, evaluate_runs, plane_setup
+from .interpolate import SHORT_RUNS, Runs, evaluate, evaluate_runs, plane_setup
 
 F32 = np.float32
 RENDERER = "glpipe reference (NumPy)"
@@ -654,9 +654,11 @@ def _draw_band(fb, draw, prep, outs, slots, piece, spans, pass_buffers, object_i
         f0 = int(cum[r0 - 1]) if r0 else 0
         m = int(cum[r1 - 1]) - f0
         run = spans.run[r0:r1]
-        if shared:
+        if shared or m < SHORT_RUNS * (r1 - r0):
             # np.repeat holds the GIL throughout: one repeat, of the span index, then gathers
-            # (and the shading's per-span values through the same index: Runs.index)
+            # (and the shading's per-span values through the same index: Runs.index). Short
+            # spans take this way on one thread too (a repeat costs a few ns a span): the
+            # index made once serves the depth plane and every shading channel
             span = np.repeat(np.arange(r1 - r0), run)
             expand = lambda v: np.take(v, span)      # noqa: E731
         else:
