@@ -156,8 +156,8 @@ def _run_terms(planes: Planes, runs: Runs):
     K = planes.origin.shape[1]
     terms = np.empty((3, K, len(runs.tri)), np.float64)
     for i, plane in enumerate((planes.dadx, planes.origin, planes.dady)):
-        for k in range(K):
-            terms[i, k] = np.take(plane[:, k], runs.tri)       # a contiguous column each
+        # all K channels in one gather ((K, T) rows contiguous, as set up), not one call each
+        terms[i] = np.take(plane.T, runs.tri, axis=1)
     dadx, origin, dady_y = terms
     dady_y *= runs.y.astype(np.float64, copy=False)
     return dadx, origin, dady_y
