@@ -90,6 +90,14 @@ def test_runs_give_the_per_fragment_planes(mean_run, short_runs, monkeypatch):
     out = np.empty((len(keep), K - 1), F32, order="F")
     interpolate.evaluate_perspective(planes, None, x[keep], None, out=out, runs=sub)
     assert same_bits(out, persp[keep])
+    # the runs' fragments given by their run index (render._draw_band's short spans and
+    # its bands beside other threads), the terms gathered into reused scratch arrays
+    index = np.repeat(np.arange(R), length)
+    by_index = Runs(run_tri, run_y, length, index)
+    assert same_bits(interpolate.evaluate_runs(planes, by_index, x), expect)
+    assert same_bits(interpolate.evaluate_perspective(planes, None, x, None, runs=by_index), persp)
+    sub_index = Runs(run_tri, run_y, sub.length, np.take(index, keep))
+    assert same_bits(interpolate.evaluate_runs(planes, sub_index, x[keep]), expect[keep])
 
 
 # ------------------------------------------------------------------ lighting
@@ -471,3 +479,44 @@ def test_vertices_lit_on_demand_give_the_eager_image(shading, textured, two_side
     assert (lazy.color[..., 3] > 0).sum() > 200
     assert np.array_equal(lazy.color, eager.color) and np.array_equal(lazy.depth, eager.depth)
     assert 0 < sum(lit) < 301 * 151 // 2
+
+
+# --------------------------------------------- a band's fragments, one thread
+@pytest.mark.parametrize("short_runs", [0, 10 ** 9])     # spans expanded by np.repeat, or by one index
+def test_band_fragments_give_the_per_fragment_image(short_runs, monkeypatch):
+    """render._draw_band on one thread, its spans expanded by np.repeat or through one span
+    index (short spans: the index made once serves the pixels, x, the ranks, the depth
+    plane and every shading channel), each fragment's triangle expanded only where read
+    (flat columns, two-sided facing, the passes): the image, depth and passes of blocks of
+    one span each expanded by np.repeat. Two coplanar quads make depth ties that only the
+    ranks resolve; flat and two-sided shading read the fragments' triangles. (The images
+    against the code before: benchmarks/reference_ab.py check.)"""
+    import importlib
+    import glpipe
+    from glpipe import MATERIAL_PRESETS, Camera, Light, Object, Scene, Texture
+    from glpipe.scene import primitives
+    R = importlib.import_module("glpipe.reference.render")
+    parallel = importlib.import_module("glpipe.reference.parallel")
+    monkeypatch.setenv(parallel.THREADS_ENV, "1")
+    tex = (Texture("checker", use="diffuse", scale=(4, 4)),)
+    scene = Scene(objects=[
+        Object(primitives.sphere(24, 12), MATERIAL_PRESETS["shiny"], shading="gouraud"),
+        Object(primitives.plane(3, size=1.4), MATERIAL_PRESETS["shiny"], shading="flat", two_sided=True,
+               cull="none", rotate=(20.0, 0.0, 0.0)),
+        Object(primitives.plane(3, size=1.4), MATERIAL_PRESETS["shiny"], shading="phong", two_sided=True,
+               cull="none", rotate=(20.0, 0.0, 0.0), textures=tex)],
+        lights=[Light(position=(3, 4, 5), ambient=(0.1, 0.1, 0.1))],
+        camera=Camera(eye=(0, 0, 3.0), target=(0, 0, 0)))
+    passes = ("object_id", "face_id", "normal", "texcoord")
+
+    def frame():
+        return glpipe.render(scene, 64, 48, backend="reference", passes=passes)
+    monkeypatch.setattr(R, "SHORT_RUNS", short_runs)
+    got = frame()
+    # the fragments one block of one span each: every array of a block a single span's
+    monkeypatch.setattr(parallel, "BLOCK_FRAGMENTS", 1)
+    monkeypatch.setattr(R, "SHORT_RUNS", 0)
+    one = frame()
+    assert (got.color[..., 3] > 0).sum() > 1000
+    for name in ("color", "depth", *passes):
+        assert same_bits(getattr(got, name), getattr(one, name)), name
