@@ -388,8 +388,9 @@ def _edge_test_everywhere(t: rasterize.TriangleSetup, width: int, height: int) -
     return set(zip(ti.tolist(), xx.tolist(), yy.tolist()))
 
 
-@pytest.mark.parametrize("wide_box", [0, 8], ids=["columns-at-once", "column-by-column"])
-@pytest.mark.parametrize("boxes", [True, False], ids=["boxes-and-scanlines", "scanlines"])
+@pytest.mark.parametrize("boxes,wide_box", [(True, 0), (True, 8), (False, 0)],
+                         ids=["boxes-columns-at-once-and-scanlines", "boxes-column-by-column-and-scanlines",
+                              "scanlines"])
 @pytest.mark.parametrize("huge", [False, True], ids=["on-screen", "huge"])
 @pytest.mark.parametrize("float_division", [True, False], ids=["float", "integer"])
 def test_spans_equal_the_edge_test_at_every_pixel(monkeypatch, huge, float_division, boxes, wide_box):
@@ -397,8 +398,6 @@ def test_spans_equal_the_edge_test_at_every_pixel(monkeypatch, huge, float_divis
     once or column by column, the others by scanline bounds: float64 floor division, or
     integer division when the edge values could exceed float64's exact range) = the
     per-pixel edge-function test."""
-    if not boxes and wide_box:
-        pytest.skip("no boxes: nothing tested column by column")
     monkeypatch.setattr(rasterize, "WIDE_BOX", wide_box)
     if not float_division:
         monkeypatch.setattr(rasterize, "_FLOAT_EXACT", 0.0)
