@@ -643,8 +643,6 @@ def _draw_band(fb, draw, prep, outs, slots, piece, spans, pass_buffers, object_i
     x_off = spans.first_x - (cum - spans.run)
     pixel_off = spans.py * fb.width + x_off
     x_off_f, py_f = x_off.astype(np.float64), spans.py.astype(np.float64)
-    # the band's fragment numbers, sliced per block (not an arange per block and array)
-    frag_i, frag_f = np.arange(n, dtype=np.int64), np.arange(n, dtype=np.float64)
     # the fragments' triangles and rows only where a stage reads them per fragment (the
     # passes; ``fragment_colors`` expands its triangles itself when it needs them)
     per_fragment = pass_buffers is not None
@@ -664,10 +662,12 @@ def _draw_band(fb, draw, prep, outs, slots, piece, spans, pass_buffers, object_i
         else:
             span = None
             expand = lambda v: np.repeat(v, run)     # noqa: E731
+        # the block's fragment numbers made per block, in the cache (a band's, sliced, are
+        # read back from memory at 1024²-2048²: +2 ms rasterizing at 2048²)
         pixel = expand(pixel_off[r0:r1])
-        pixel += frag_i[f0:f0 + m]
+        pixel += np.arange(f0, f0 + m, dtype=np.int64)
         fx = expand(x_off_f[r0:r1])
-        fx += frag_f[f0:f0 + m]
+        fx += np.arange(f0, f0 + m, dtype=np.float64)
         tri, fy = (expand(spans.row_tri[r0:r1]), expand(py_f[r0:r1])) if per_fragment else (None, None)
         t = _lap(laps, "rasterize", t)
         runs = Runs(spans.row_tri[r0:r1], py_f[r0:r1], run, span)
