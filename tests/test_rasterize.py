@@ -388,13 +388,17 @@ def _edge_test_everywhere(t: rasterize.TriangleSetup, width: int, height: int) -
     return set(zip(ti.tolist(), xx.tolist(), yy.tolist()))
 
 
-@pytest.mark.parametrize("boxes", [True, False], ids=["boxes-and-scanlines", "scanlines"])
+@pytest.mark.parametrize("boxes,wide_box", [(True, 0), (True, 8), (False, 0)],
+                         ids=["boxes-columns-at-once-and-scanlines", "boxes-column-by-column-and-scanlines",
+                              "scanlines"])
 @pytest.mark.parametrize("huge", [False, True], ids=["on-screen", "huge"])
 @pytest.mark.parametrize("float_division", [True, False], ids=["float", "integer"])
-def test_spans_equal_the_edge_test_at_every_pixel(monkeypatch, huge, float_division, boxes):
-    """Coverage from spans (small boxes by testing their centres, the others by scanline
-    bounds: float64 floor division, or integer division when the edge values could exceed
-    float64's exact range) = the per-pixel edge-function test."""
+def test_spans_equal_the_edge_test_at_every_pixel(monkeypatch, huge, float_division, boxes, wide_box):
+    """Coverage from spans (small boxes by testing their centres, every column of a group at
+    once or column by column, the others by scanline bounds: float64 floor division, or
+    integer division when the edge values could exceed float64's exact range) = the
+    per-pixel edge-function test."""
+    monkeypatch.setattr(rasterize, "WIDE_BOX", wide_box)
     if not float_division:
         monkeypatch.setattr(rasterize, "_FLOAT_EXACT", 0.0)
     if not boxes:
