@@ -200,7 +200,7 @@ def _fake_proc(tmp_path, cgroup_line):
 def test_the_memory_check_reads_the_cgroup_limit(tmp_path, monkeypatch, version):
     import importlib
     import glpipe
-    R = importlib.import_module("glpipe.reference.render")
+    R = importlib.import_module("glpipe.reference.memory")
     root = tmp_path / "cgroup"
     mib = 2**20
     if version == 2:

@@ -16,6 +16,7 @@ from glpipe.errors import UsageError
 
 ROOT = Path(__file__).resolve().parent.parent
 R = importlib.import_module("glpipe.reference.render")
+M = importlib.import_module("glpipe.reference.memory")
 depth = importlib.import_module("glpipe.reference.depth")
 
 
@@ -33,13 +34,14 @@ import glpipe
 from glpipe.scene import primitives
 import importlib
 R = importlib.import_module("glpipe.reference.render")
+M = importlib.import_module("glpipe.reference.memory")
 scene = glpipe.Scene(objects=(glpipe.Object(primitives.sphere(32, 16), shading="phong"),),
                      lights=(glpipe.Light(position=(1, 2, 3)),))
 for _ in range(2):
     glpipe.render(scene, 256, 256, backend="reference")
 before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
 glpipe.render(scene, 256, 256, backend="reference")
-print(R.tune_allocator(), resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+print(M.tune_allocator(), resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
 """
 
 
@@ -66,50 +68,50 @@ def test_a_repeated_frame_faults_no_freed_pages_in_again():
     tuned, faults = _faults({})
     assert tuned == "True"
     assert faults < 200, faults
-    left, _ = _faults({R.MALLOC_ENV: "0"})
+    left, _ = _faults({M.MALLOC_ENV: "0"})
     assert left == "False"
 
 
 def test_the_malloc_setting_is_checked(monkeypatch):
-    monkeypatch.setattr(R, "_allocator", {})
-    monkeypatch.setenv(R.MALLOC_ENV, "yes")
+    monkeypatch.setattr(M, "_allocator", {})
+    monkeypatch.setenv(M.MALLOC_ENV, "yes")
     with pytest.raises(UsageError, match="GLPIPE_REFERENCE_MALLOC='yes': give 1 .* or 0"):
-        R.tune_allocator()
+        M.tune_allocator()
 
 
 def test_the_users_own_malloc_tunables_are_left_alone(monkeypatch):
-    monkeypatch.setattr(R, "_allocator", {})
-    monkeypatch.delenv(R.MALLOC_ENV, raising=False)
+    monkeypatch.setattr(M, "_allocator", {})
+    monkeypatch.delenv(M.MALLOC_ENV, raising=False)
     monkeypatch.setenv("MALLOC_TRIM_THRESHOLD_", "131072")
-    assert R.tune_allocator() is False
+    assert M.tune_allocator() is False
 
 
 def test_the_memory_check_reuses_a_recent_reading_only_for_a_small_need(monkeypatch):
     reads = []
-    monkeypatch.setattr(R, "_free_physical", lambda: reads.append(1) or 1000)
-    monkeypatch.setattr(R, "_cgroup_headroom", lambda: None)
-    monkeypatch.setattr(R, "_address_space_headroom", lambda: None)
-    monkeypatch.setattr(R, "_last_reading", {})
-    assert R.room_for(10) == (1000, "free memory") and len(reads) == 1
-    assert R.room_for(250) == (1000, "free memory") and len(reads) == 1     # within the margin
-    R.room_for(251)                                                          # past it: read again
+    monkeypatch.setattr(M, "_free_physical", lambda: reads.append(1) or 1000)
+    monkeypatch.setattr(M, "_cgroup_headroom", lambda: None)
+    monkeypatch.setattr(M, "_address_space_headroom", lambda: None)
+    monkeypatch.setattr(M, "_last_reading", {})
+    assert M.room_for(10) == (1000, "free memory") and len(reads) == 1
+    assert M.room_for(250) == (1000, "free memory") and len(reads) == 1     # within the margin
+    M.room_for(251)                                                          # past it: read again
     assert len(reads) == 2
-    monkeypatch.setattr(R, "CGROUP_ROOT", "/elsewhere")                    # other files: read again
-    R.room_for(10)
+    monkeypatch.setattr(M, "CGROUP_ROOT", "/elsewhere")                    # other files: read again
+    M.room_for(10)
     assert len(reads) == 3
-    monkeypatch.setattr(R, "MEMORY_RECHECK_S", 0.0)                         # too old: read again
-    R.room_for(10)
+    monkeypatch.setattr(M, "MEMORY_RECHECK_S", 0.0)                         # too old: read again
+    M.room_for(10)
     assert len(reads) == 4
 
 
 def test_the_address_space_limit_is_read_every_time(monkeypatch):
     room = iter([10**9, 100])
-    monkeypatch.setattr(R, "_free_physical", lambda: 10**12)
-    monkeypatch.setattr(R, "_cgroup_headroom", lambda: None)
-    monkeypatch.setattr(R, "_address_space_headroom", lambda: next(room))
-    monkeypatch.setattr(R, "_last_reading", {})
-    assert R.room_for(10)[0] == 10**9
-    assert R.room_for(10) == (100, R._AS_ROOM)
+    monkeypatch.setattr(M, "_free_physical", lambda: 10**12)
+    monkeypatch.setattr(M, "_cgroup_headroom", lambda: None)
+    monkeypatch.setattr(M, "_address_space_headroom", lambda: next(room))
+    monkeypatch.setattr(M, "_last_reading", {})
+    assert M.room_for(10)[0] == 10**9
+    assert M.room_for(10) == (100, M._AS_ROOM)
 
 
 def test_the_background_packs_as_a_fragment_colour_does():
