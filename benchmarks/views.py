@@ -208,7 +208,7 @@ def main() -> int:
     worst = None
     for i, c in enumerate(cams):              # same images, within the policy, as glpipe's
         color, depth = minimal.render(c)
-        res = glpipe.compare(glpipe.Frame(color, depth, "minimal"), views[i])
+        res = glpipe.compare(glpipe.Frame(color, depth, "minimal"), views[i], mode="exact")
         if not res:
             worst = f"view {i}: {res}"
             break
