@@ -714,10 +714,16 @@ def run_worker(kind: str, job, timeout: float):
            "--worker", kind, json.dumps(job)]
     env = dict(os.environ)
     env["PYTHONUNBUFFERED"] = "1"
+    return _json_of(cmd, env, timeout, "skipped")
+
+
+def _json_of(cmd, env, timeout: float, on_timeout: str) -> dict:
+    """The JSON object a benchmark subprocess prints last; {on_timeout: ...} when it runs out
+    of time, {"error": its last stderr line} when it fails."""
     try:
         out = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=ROOT, env=env)
     except subprocess.TimeoutExpired:
-        return {"skipped": f"timeout after {timeout:.0f} s"}
+        return {on_timeout: f"timeout after {timeout:.0f} s"}
     if out.returncode:
         return {"error": out.stderr.strip().splitlines()[-1] if out.stderr.strip() else f"exit {out.returncode}"}
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -731,13 +737,7 @@ def run_scenes_rss(n: int, every: int, warmup: int, timeout: float = 900) -> dic
                PYTHONPATH=os.pathsep.join([str(ROOT)] + ([os.environ["PYTHONPATH"]] if os.environ.get("PYTHONPATH") else [])))
     cmd = [sys.executable, str(HERE / "scenes_rss.py"), "--scenes", str(n), "--every", str(every),
            "--warmup", str(warmup), "--json"]
-    try:
-        out = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=ROOT, env=env)
-    except subprocess.TimeoutExpired:
-        return {"error": f"timeout after {timeout:.0f} s"}
-    if out.returncode:
-        return {"error": out.stderr.strip().splitlines()[-1] if out.stderr.strip() else f"exit {out.returncode}"}
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    return _json_of(cmd, env, timeout, "error")
 
 
 # ----------------------------------------------------------------------------- GL timing

@@ -23,7 +23,7 @@ from glpipe.reference.glsl import execute
 from glpipe.reference.glsl import intervals as ivm
 from glpipe.testing import conformance
 
-from test_glsl_model import EDITS, STOCK, _PHONG_END, _edit_scene
+from test_glsl_model import EDITS, STOCK, _PHONG_END, _edit_scene, phong_with_line
 
 ROOT = Path(__file__).resolve().parent.parent
 SIZE = 48
@@ -290,28 +290,17 @@ def test_stock_fragment_shader_interval_contains_the_exact_model():
 # --- unsupported constructs -------------------------------------------------------------------
 
 def test_unsupported_builtin_names_file_and_line(tmp_path):
-    d = tmp_path / "trig"
-    shutil.copytree(STOCK, d)
-    p = d / "phong.frag"
-    edit = "    f_color.rgb *= 0.5 + 0.5 * sin(pos_eye.x * 7.0);"
-    text = p.read_text().replace(_PHONG_END, _PHONG_END + edit + "\n", 1)
-    p.write_text(text)
-    line = text.split("\n").index(edit) + 1
+    p, line = phong_with_line(tmp_path / "trig", "    f_color.rgb *= 0.5 + 0.5 * sin(pos_eye.x * 7.0);")
     with pytest.raises(ShaderError) as e:
-        model.allowed(_edit_scene("phong"), 16, 16, shaders=d)
+        model.allowed(_edit_scene("phong"), 16, 16, shaders=p.parent)
     msg = str(e.value)
     assert f"{p}:{line}:" in msg and "Sin" in msg and "conformance model" in msg and "\n" not in msg
 
 
 def test_int_index_from_a_float_interval_is_refused_with_its_line(tmp_path):
-    d = tmp_path / "index"
-    shutil.copytree(STOCK, d)
-    p = d / "phong.frag"
     # a derivative is any value in the model, so the index is every one of 0, 1, 2
-    edit = "    f_color.rgb *= vec3(0.5, 0.7, 0.9)[int(clamp(dFdx(pos_eye.x) * 100.0, 0.0, 2.0))];"
-    text = p.read_text().replace(_PHONG_END, _PHONG_END + edit + "\n", 1)
-    p.write_text(text)
-    line = text.split("\n").index(edit) + 1
+    p, line = phong_with_line(tmp_path / "index", "    f_color.rgb *= vec3(0.5, 0.7, 0.9)"
+                                                  "[int(clamp(dFdx(pos_eye.x) * 100.0, 0.0, 2.0))];")
     with pytest.raises(ShaderError) as e:
-        model.allowed(_edit_scene("phong"), 32, 32, shaders=d)
+        model.allowed(_edit_scene("phong"), 32, 32, shaders=p.parent)
     assert f"{p}:{line}:" in str(e.value) and "index" in str(e.value)

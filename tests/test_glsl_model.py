@@ -410,16 +410,21 @@ def test_compile_error_names_the_included_file_and_line(tmp_path):
     assert f"{p}:{k + 1}:" in msg and "undeclared_thing" in msg and "\n" not in msg
 
 
-def test_unsupported_construct_names_file_line_and_construct(tmp_path):
-    # (derivatives were the construct here until the model ran them: tests/test_glsl_derivatives.py)
-    d = tmp_path / "offsets"
-    shutil.copytree(STOCK, d)
-    p = d / "phong.frag"
-    edit = "    f_color.rgb += textureOffset(u_tex_color, pos_eye.xy, ivec2(1, 0)).rgb;"
+def phong_with_line(folder: Path, edit: str) -> tuple[Path, int]:
+    """A copy of the shipped shaders in ``folder`` whose phong.frag has the line ``edit`` added
+    at the end of main -> (phong.frag's path, the edit's line number)."""
+    shutil.copytree(STOCK, folder)
+    p = folder / "phong.frag"
     text = p.read_text().replace(_PHONG_END, _PHONG_END + edit + "\n", 1)
     p.write_text(text)
-    line = text.split("\n").index(edit) + 1
-    msg = _reference_error(d)
+    return p, text.split("\n").index(edit) + 1
+
+
+def test_unsupported_construct_names_file_line_and_construct(tmp_path):
+    # (derivatives were the construct here until the model ran them: tests/test_glsl_derivatives.py)
+    p, line = phong_with_line(tmp_path / "offsets",
+                              "    f_color.rgb += textureOffset(u_tex_color, pos_eye.xy, ivec2(1, 0)).rgb;")
+    msg = _reference_error(p.parent)
     assert f"{p}:{line}:" in msg and "offsets or gradients" in msg and "not supported" in msg
 
 
