@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -23,7 +22,7 @@ from glpipe.reference.glsl import execute
 from glpipe.reference.glsl import intervals as ivm
 from glpipe.testing import conformance
 
-from test_glsl_model import EDITS, STOCK, _PHONG_END, _edit_scene, phong_with_line
+from test_glsl_model import EDITS, _PHONG_END, _edit_scene, edited_shaders, phong_with_line
 
 ROOT = Path(__file__).resolve().parent.parent
 SIZE = 48
@@ -46,16 +45,7 @@ CASES = ("toon", "rim", "cutout", "loop_break", "fog", "step_gate", "if_bands", 
 
 
 def user_shaders(tmp, edit) -> Path:
-    d = Path(tmp) / f"shaders-{edit}"
-    if d.exists():
-        shutil.rmtree(d)
-    shutil.copytree(STOCK, d)
-    for name, old, new in USER_EDITS[edit]:
-        p = d / name
-        text = p.read_text()
-        assert old in text, f"the stock {name} changed: update the {edit} edit"
-        p.write_text(text.replace(old, new, 1))
-    return d
+    return edited_shaders(tmp, edit, USER_EDITS)
 
 
 def user_edit_report(tmp) -> dict:

@@ -359,10 +359,14 @@ _NOPERSPECTIVE = [("phong.vert", "void main()\n{\n",
 EDITS["noperspective"] = _NOPERSPECTIVE
 
 
-def edited_shaders(tmp_path, edit) -> Path:
-    d = tmp_path / f"shaders-{edit}"
+def edited_shaders(tmp_path, edit, edits=None) -> Path:
+    """A copy of the shipped shaders in tmp_path with ``edits[edit]`` (default EDITS) applied:
+    (file, old text, new text) each; a copy left by an earlier call is replaced."""
+    d = Path(tmp_path) / f"shaders-{edit}"
+    if d.exists():
+        shutil.rmtree(d)
     shutil.copytree(STOCK, d)
-    for name, old, new in EDITS[edit]:
+    for name, old, new in (EDITS if edits is None else edits)[edit]:
         p = d / name
         text = p.read_text()
         assert old in text, f"the stock {name} changed: update the {edit} edit"
