@@ -95,7 +95,8 @@ def vertex_outputs(draw: DrawCall, prep: Prepared, verts, vin, mesh, slots,
         from .passes import pass_columns
         parts += pass_columns(verts.normal_eye, vin.texcoords)
     object_mode = {"flat": "flat"}.get(obj.shading, "linear" if obj.interpolation == "linear" else "smooth")
-    parts = [(n, a, object_mode if m == "object" else m) for n, a, m in parts]
+    copies = uniform_copies(obj, prep, slots) if object_mode == "smooth" else ()
+    parts = [(n, a, "flat" if n in copies else object_mode if m == "object" else m) for n, a, m in parts]
     w_clip = verts.pos_clip[:, 3:4]
     if any(m == "linear" for _, _, m in parts):
         # one float32 product, as the shader's ``v *= gl_Position.w``
@@ -110,6 +111,32 @@ def vertex_outputs(draw: DrawCall, prep: Prepared, verts, vin, mesh, slots,
     # column-major (V', K): each channel contiguous, as the plane set-up reads them
     unique = np.concatenate([a.astype(F32).T for _, a, _ in parts], axis=0).T
     return VertexOutputs(unique, vin.corner_vertex, columns, np.array(linear), np.array(flat))
+
+
+def uniform_copies(obj, prep: Prepared, slots) -> tuple:
+    """The vertex outputs of the stock vertex_lit.vert that the driver does not interpolate.
+
+    Mesa's linker (``nir_link_opt_varyings``, src/compiler/nir/nir_linking_helpers.c, run for
+    every vertex -> fragment pair since llvmpipe sets ``lower_varying_from_uniform``) replaces a
+    fragment input by the uniform when the vertex shader's store of it is, after NIR's
+    optimisations (loop unrolling, ``x * 1.0 -> x``, ``x + 0.0 -> x``, CSE, phi removal), a
+    direct uniform load: the fragment shader then reads the uniform, exactly, where
+    interpolating it would give a value a few ulps off (the a/w plane over the 1/w plane). In
+    the textured Gouraud program that is ``v_A`` (and ``v_A_back``) with one light whose
+    factor is the constant 1 (no spot, no attenuation compiled in): ``A = vec3(0.0) +
+    1.0 * u_light_ambient[0]``. A flat column reads the provoking vertex's value, which is
+    that uniform at every vertex. (The CPU model finds such outputs in any shader:
+    ``glsl.program.ProgramModel``; tests check the two agree.)"""
+    if obj.shading == "phong" or not slots:
+        return ()
+    L = prep.lights
+    if len(L) != 1 or (L.spot_cos_cutoff > -1).any():
+        return ()
+    # glpipe.gl.programs.light_defines compiles the attenuation in for a point light whose
+    # coefficients are not (1, 0, 0)
+    if L.position[0, 3] != 0 and (L.attenuation[0] != np.array([1, 0, 0], np.float32)).any():
+        return ()
+    return ("A", "A_back")
 
 
 def fragment_planes(outs: VertexOutputs, window, values, pixel_offset: float = 0.5):

@@ -694,3 +694,38 @@ def test_texel_fetch_gl_matches_cpu_model(tmp_path, gl_context):
     result = glpipe.compare(gl, ref, **policy_for(scene))
     assert result, result.summary()
     assert not np.array_equal(ref.color, glpipe.render(scene, 96, 96, backend="reference").color)
+
+
+# A varying the vertex shader sets to a uniform component (through `* 1.0 + 0.0`), to a
+# constant, or to an expression of a uniform, shown as its float32 bits in the four channels
+_BITS_OUT = ("    {\n        uint b = floatBitsToUint(v_probe);\n"
+             "        f_color = vec4(float((b >> 24) & 255u), float((b >> 16) & 255u), float((b >> 8) & 255u),"
+             " float(b & 255u)) / 255.0;\n    }\n")
+
+
+def _probe_edit(expr):
+    return [("phong.vert", "void main()\n{\n", f"out float v_probe;\nvoid main()\n{{\n    v_probe = {expr};\n"),
+            ("phong.frag", "void main()\n", "in float v_probe;\nvoid main()\n"),
+            ("phong.frag", _PHONG_END, _PHONG_END + _BITS_OUT)]
+
+
+@pytest.mark.parametrize("expr,copied", [("u_modelview[3].z * 1.0 + 0.0", True), ("0.3", True),
+                                         ("u_modelview[3].z * 0.5", False)])
+def test_uniform_copy_varyings_as_the_driver(tmp_path, gl_context, expr, copied):
+    """Mesa's linker replaces a fragment input whose vertex-shader value is a uniform load or a
+    constant by that value (nir_link_opt_varyings): the fragment reads it exactly, where an
+    interpolated value is a few ulps off. GL and the CPU model agree bit for bit on each form;
+    only the copies are exact everywhere, so the test fails if the model treats either kind as
+    the other."""
+    d = edited_shaders(tmp_path, "probe", {"probe": _probe_edit(expr)})
+    scene = Scene(objects=[Object(primitives.plane(4, 6.0), MATERIAL_PRESETS["plastic"], shading="phong")],
+                  lights=[Light(position=(2.0, 3.0, 4.0))],
+                  camera=Camera(eye=(0, 0.6, 1.9), target=(0, 0, -0.2), near=0.5), name="uniform-copy")
+    gl = glpipe.render(scene, 96, 96, backend="gl", shaders=d)
+    ref = glpipe.render(scene, 96, 96, backend="reference", shaders=d)
+    drawn = gl.color[..., 3] > 0
+    assert drawn.sum() > 1000 and (ref.color[..., 3] > 0).sum() == drawn.sum()
+    bits = lambda f: (f.color.astype(np.uint32) * np.array([1 << 24, 1 << 16, 1 << 8, 1], np.uint32)).sum(-1)
+    g, r = bits(gl)[drawn], bits(ref)[drawn]
+    assert (g == r).all(), f"{(g != r).sum()} of {g.size} pixels differ"
+    assert (len(np.unique(g)) == 1) == copied

@@ -107,6 +107,35 @@ class _Sampler:
         return np.where(inside[:, None], t, F32(0)).T
 
 
+def _randomised(value, rng):
+    """A uniform's or attribute's value (the executor's layout) with every float32 replaced by a
+    random one of either sign (ints and bools kept)."""
+    if isinstance(value, list):
+        return [_randomised(v, rng) for v in value]
+    a = np.asarray(value)
+    if a.dtype != F32:
+        return value
+    r = rng.uniform(0.5, 2.0, a.shape) * rng.choice((-1.0, 1.0), a.shape)
+    return r.astype(F32)
+
+
+def _float_components(uniforms) -> np.ndarray:
+    """Every float32 component of the uniforms, as bits (one flat array, in a fixed order)."""
+    out = []
+
+    def walk(v):
+        if isinstance(v, list):
+            for e in v:
+                walk(e)
+        else:
+            a = np.asarray(v)
+            if a.dtype == F32:
+                out.append(a.reshape(-1).view(np.uint32))
+    for vid in sorted(uniforms):
+        walk(uniforms[vid])
+    return np.concatenate(out) if out else np.zeros(0, np.uint32)
+
+
 def _convert(m, tid, value, name, file):
     """A uniform's value as glpipe sets it -> the executor's layout for SPIR-V type ``tid``."""
     t = m.types[tid]
@@ -188,19 +217,21 @@ class ProgramModel:
         inputs, uniforms, samplers, n = self.vertex_inputs(draw, prep, slots, vin, mesh)
         outs, _ = st.run(inputs, uniforms, samplers, n)
         pos = self._position(outs, n)
+        copies = self.uniform_copies(inputs, uniforms, samplers, n)
         parts, columns, flat, linear, k = [], {}, [], [], 0
         for name, _, vs_vid, comps, is_flat in self.varyings:
             v = np.broadcast_to(outs[vs_vid], ((comps,) if comps else ()) + (n,))
             v = v.reshape(-1, n)
+            copy = copies.get(name, np.zeros(v.shape[0], bool))
             dt = self.int_varyings.get(name)
             if dt:
                 v = np.ascontiguousarray(v.astype(dt)).view(F32)
             elif name in self.noperspective:
-                v = (v * pos[:, 3]).astype(F32)
+                v = np.where(copy[:, None], v, (v * pos[:, 3]).astype(F32))
             parts.append(v.astype(F32, copy=False))
             columns[name] = slice(k, k + v.shape[0])
-            flat += [is_flat] * v.shape[0]
-            linear += [name in self.noperspective] * v.shape[0]
+            flat += list(is_flat | copy)
+            linear += list((name in self.noperspective) & ~copy)
             k += v.shape[0]
         if self.noperspective:
             parts.append(pos[:, 3][None].astype(F32))
@@ -210,6 +241,61 @@ class ProgramModel:
             k += 1
         unique = (np.concatenate(parts, axis=0) if parts else np.zeros((0, n), F32)).T
         return pos, VertexOutputs(unique, vin.corner_vertex, columns, np.array(linear, bool), np.array(flat, bool))
+
+    # vertices and perturbations the link-time analysis below runs the vertex stage on
+    _COPY_VERTICES, _COPY_TRIALS = 4, 2
+
+    def uniform_copies(self, inputs, uniforms, samplers, n) -> dict:
+        """Varying name -> (components,) bool: the components the driver does not interpolate.
+
+        Mesa's linker (``nir_link_opt_varyings``, src/compiler/nir/nir_linking_helpers.c; llvmpipe
+        sets ``lower_varying_from_uniform``) replaces a fragment input by its value when the
+        vertex shader's store of it is, after NIR's optimisations, a constant or a direct
+        uniform load: the fragment shader then reads it exactly instead of interpolating it
+        (which rounds: the a/w plane over the 1/w plane). NIR decides on its optimised IR
+        (``x * 1.0``, ``x + 0.0``, ``max(x, x)`` and unrolled loops reduce to the load); the
+        model decides by running the vertex stage on a few vertices again with every float
+        uniform and every attribute replaced by random values: a component that equals, bit
+        for bit, the same uniform component (or the same value) at every vertex and under
+        every replacement is such a copy. A component that merely happens to be the same at
+        every vertex (a plane's lambert term) changes with the attributes; an expression of
+        uniforms (``2.0 * u``) does not equal a uniform. Int and bool uniforms keep their
+        values (they may steer loops), so a uniform selected by one (``u_i > 0 ? u_a : u_b``)
+        counts as a copy here where NIR, which cannot fold the selection, interpolates it: the
+        one known way this analysis and the driver's part."""
+        float_names = [name for name, _, _, _, _ in self.varyings if name not in self.int_varyings]
+        if not float_names:
+            return {}
+        rng = np.random.default_rng(0x5EED)
+        k = min(n, self._COPY_VERTICES)
+        runs = []
+        first = {vid: (a[..., :k] if np.ndim(a) and np.shape(a)[-1] == n else a) for vid, a in inputs.items()}
+        for trial in range(self._COPY_TRIALS + 1):
+            ins, uni = first, uniforms
+            if trial:
+                ins = {vid: _randomised(a, rng) for vid, a in first.items()}
+                uni = {vid: _randomised(u, rng) for vid, u in uniforms.items()}
+            with np.errstate(all="ignore"):
+                outs, _ = self.vs.run(ins, uni, samplers, k)
+            runs.append((outs, _float_components(uni)))
+        result = {}
+        for name, _, vs_vid, comps, _ in self.varyings:
+            if name in self.int_varyings:
+                continue
+            rows = max(comps, 1)
+            vals = [np.broadcast_to(np.asarray(o[vs_vid], F32), ((comps,) if comps else ()) + (k,))
+                    .reshape(rows, k).view(np.uint32) for o, _ in runs]
+            same = np.logical_and.reduce([(v == v[:, :1]).all(axis=1) for v in vals])
+            const = same & np.logical_and.reduce([(v[:, 0] == vals[0][:, 0]) for v in vals])
+            copy = const.copy()
+            for c in np.flatnonzero(same & ~const):
+                hit = np.ones(len(runs[0][1]), bool)
+                for v, (_, u) in zip(vals, runs):
+                    hit &= u == v[c, 0]
+                copy[c] = hit.any()
+            if copy.any():
+                result[name] = copy
+        return result
 
     def vertex_inputs(self, draw, prep, slots, vin, mesh):
         """The vertex stage's (inputs, uniforms, samplers, vertex count) for one draw."""
