@@ -729,3 +729,26 @@ def test_uniform_copy_varyings_as_the_driver(tmp_path, gl_context, expr, copied)
     g, r = bits(gl)[drawn], bits(ref)[drawn]
     assert (g == r).all(), f"{(g != r).sum()} of {g.size} pixels differ"
     assert (len(np.unique(g)) == 1) == copied
+
+
+def test_min_max_of_zeros_and_nan_do_not_depend_on_the_array():
+    """The model's min/max/clamp of -0.0 and +0.0 (either order) and of NaN give the driver's rule
+    (x86 minps/maxps then isnan(b) ? a, the second operand of equal zeros) at every position of
+    arrays of every length: NumPy's fmin/fmax give the other zero in the scalar tail of a SIMD
+    loop, so the model's verdicts changed with the CPU (an AVX2 machine's 8 lanes against an
+    AVX-512 machine's 16) and with the vertex count."""
+    nan = np.float32("nan")
+    pairs = np.array([[-0.0, 0.0], [0.0, -0.0], [nan, 1.0], [1.0, nan], [nan, nan], [-1.0, -0.0]], np.float32)
+    want_min = np.array([0.0, -0.0, 1.0, 1.0, nan, -1.0], np.float32)
+    want_max = np.array([0.0, -0.0, 1.0, 1.0, nan, -0.0], np.float32)
+    for n in range(1, 70):
+        for k in range(len(pairs)):
+            a = np.full(n, pairs[k, 0], np.float32)
+            b = np.full(n, pairs[k, 1], np.float32)
+            for op, want in (("FMin", want_min[k]), ("FMax", want_max[k]), ("NMin", want_min[k])):
+                got = execute._EXT[op](a, b)
+                assert (got.view(np.uint32) == np.float32(want).view(np.uint32)).all() or \
+                    (np.isnan(want) and np.isnan(got).all()), (op, pairs[k].tolist(), n, got.tolist())
+    x = np.full(13, -1.0, np.float32)
+    got = execute._EXT["FClamp"](x, np.full(13, -0.0, np.float32), np.zeros(13, np.float32))
+    assert (got.view(np.uint32) == 0).all(), got.tolist()     # max(-1, -0) = -0, min(-0, +0) = +0

@@ -574,6 +574,22 @@ def _sample(sampler, coords):
 
 
 # ---------------------------------------------------------------------- arithmetic
+def _driver_min(a, b):
+    """GLSL min as llvmpipe computes it: x86 ``minps(a, b)`` (``a < b ? a : b``, so the second
+    operand of two equal zeros, -0.0 and +0.0, and of a NaN a) and then ``isnan(b) ? a : that``
+    (gallivm lp_build_min_ext, GALLIVM_NAN_RETURN_OTHER); the same on the SSE, AVX2 and AVX-512
+    paths (measured with GALLIUM_OVERRIDE_CPU_CAPS). Not np.fmin: which zero it returns depends
+    on NumPy's SIMD kernel, so on the CPU and on where in the array the value lies (the
+    vectorised body and the scalar tail of one call disagree)."""
+    return np.where(b != b, a, np.where(a < b, a, b))
+
+
+def _driver_max(a, b):
+    """GLSL max as llvmpipe computes it: ``maxps(a, b)`` then ``isnan(b) ? a : that``; see
+    ``_driver_min``."""
+    return np.where(b != b, a, np.where(a > b, a, b))
+
+
 def _fadd(a, b):
     return ftz(a + b)
 
@@ -819,12 +835,14 @@ _EXT = {
     # min/max/clamp with a NaN operand: llvmpipe returns the other operand, in either position
     # (measured: test_undefined_arithmetic_as_the_driver; gallivm lp_build_min_ext/lp_build_max_ext
     # with GALLIVM_NAN_RETURN_OTHER), and clamp is max then min, so clamp(NaN, lo, hi) == lo
-    "FMin": np.fmin, "UMin": np.minimum, "SMin": np.minimum, "NMin": np.fmin,
-    "FMax": np.fmax, "UMax": np.maximum, "SMax": np.maximum, "NMax": np.fmax,
-    "FClamp": lambda x, a, b: np.fmin(np.fmax(x, a), b),
+    "FMin": lambda a, b: _driver_min(a, b), "UMin": np.minimum, "SMin": np.minimum,
+    "NMin": lambda a, b: _driver_min(a, b),
+    "FMax": lambda a, b: _driver_max(a, b), "UMax": np.maximum, "SMax": np.maximum,
+    "NMax": lambda a, b: _driver_max(a, b),
+    "FClamp": lambda x, a, b: _driver_min(_driver_max(x, a), b),
     "UClamp": lambda x, a, b: np.minimum(np.maximum(x, a), b),
     "SClamp": lambda x, a, b: np.minimum(np.maximum(x, a), b),
-    "NClamp": lambda x, a, b: np.fmin(np.fmax(x, a), b),
+    "NClamp": lambda x, a, b: _driver_min(_driver_max(x, a), b),
     "FMix": _mix, "Step": lambda e, x: np.where(x < e, F32(0), F32(1)),
     "SmoothStep": _smoothstep, "Fma": _fma,
     "Length": _length, "Distance": lambda a, b: _length(_fsub(a, b)), "Cross": _cross,
