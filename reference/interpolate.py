@@ -20,6 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import driver
+
 F32 = np.float32
 
 
@@ -144,11 +146,22 @@ def evaluate(planes: Planes, tri: np.ndarray, x: np.ndarray, y: np.ndarray) -> n
 
 def _fma_pair(dadx_x: np.ndarray, origin, dady_y: np.ndarray, out: np.ndarray) -> None:
     """out (float32) = fma(dady, y, fma(dadx, x, origin)) from the exact float64 products
-    dadx*x and dady*y (both overwritten) and origin: each sum rounded to float32."""
+    dadx*x and dady*y (both overwritten) and origin: each sum rounded to float32. Where the
+    driver does not fuse (``driver.current()``), each product is rounded to float32 first."""
+    if not driver.current().fused:
+        _round_to_f32(dadx_x)
+        _round_to_f32(dady_y)
     dadx_x += origin
     inner = dadx_x.astype(F32)                  # the inner fma, rounded to float32
     dady_y += inner
     np.copyto(out, dady_y, casting="same_kind")
+
+
+def _round_to_f32(a: np.ndarray) -> None:
+    """Round float64 values to float32 in place (products of two float32s, exact in float64:
+    the float32 product; a float32 sum of two such values computed in float64 then rounds
+    once more to the float32 sum, double rounding being harmless at 53 against 24 bits)."""
+    np.copyto(a, a.astype(F32))
 
 
 def _run_terms(planes: Planes, runs: Runs):
@@ -210,11 +223,16 @@ def _run_channel(dadx, origin, dady_y, expand, fx, inner, out) -> None:
     """``_fma_pair`` of one channel from its per-run terms (R,) float64, expanded to the
     runs' fragments by ``expand`` (``_expander``); inner (n,) float32 a scratch array, out
     (n,) float32."""
+    fused = driver.current().fused
     a = expand(dadx, 0)
     a *= fx
+    if not fused:
+        _round_to_f32(a)
     a += expand(origin, 1)
     np.copyto(inner, a, casting="same_kind")         # the inner fma, rounded to float32
     b = expand(dady_y, 1)
+    if not fused:
+        _round_to_f32(b)
     b += inner
     np.copyto(out, b, casting="same_kind")
 

@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import driver
+
 F32 = np.float32
 
 
@@ -73,6 +75,10 @@ def viewport_transform(pos_clip: np.ndarray, width: int, height: int, made=None)
         for j, half in enumerate((width / 2.0, height / 2.0, 0.5)):
             s = F32(half)               # the scale and the offset
             ndc = (pos_clip[..., j] * oow).astype(F32, copy=False)
+            if not driver.current().fused:
+                # llvm.fmuladd as a multiply and an add, where the CPU has no FMA3 (reference/driver.py)
+                out[..., j] = ndc * s + s
+                continue
             fused = np.multiply(ndc, float(s), dtype=np.float64)
             fused += float(s)           # exact product, one rounding of the sum, to float32 below
             if separate:

@@ -15,6 +15,7 @@ import weakref
 import moderngl
 import numpy as np
 
+from . import calibrate
 from glpipe.errors import BackendError, OutOfMemoryError, ShaderError, UsageError
 from glpipe.frame import Frame, check_passes, unit_normals
 from glpipe.scene.geometry import vertex_input, vertex_tangents
@@ -456,6 +457,7 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
         else:
             _last_full[0] = (weakref.ref(scene), args)
     gl = context if context is not None else get_context(backend, device=device)
+    calibrate.ensure(gl)
     prep = prepare(scene, width, height, depth_only)
     with gl.bound():
         return _draw(gl, scene, prep, shaders, depth_only, t0, samples, passes, remember)

@@ -1,0 +1,96 @@
+"""The driver's arithmetic where it depends on the CPU: whether llvmpipe fuses a multiply-add.
+
+gallivm builds the plane evaluation of every interpolated value and depth (lp_bld_interp.c,
+``a = a0 + dadx*x + dady*y``) and the viewport transform of a vertex from the vertex shader
+(draw_llvm.c) with ``lp_build_fmuladd``, LLVM's ``llvm.fmuladd``, which LLVM lowers to one fused
+multiply-add (one rounding) where the target has FMA3 and to a multiply and an add (two
+roundings) where it has not. So the same Mesa gives other depths and colours on a CPU without
+FMA3, and on one whose FMA3 llvmpipe is told not to use (``GALLIUM_OVERRIDE_CPU_CAPS=sse4.1``
+or lower clears it, Mesa's util/u_cpu_detect.c): thousands of depths differ by one unit of the
+24-bit buffer per example, and a few colours by a whole checker cell.
+
+The reference follows ``current()``:
+
+* measured: the GL side measures its driver at its first render (``glpipe.gl.calibrate``: a
+  depth-only frame of random triangles, whose depths match the reference's bit for bit under
+  one choice only) and hands the result to ``use_measured``; later reference renders in the
+  process follow the driver last measured;
+* otherwise predicted from this machine: FMA3 in /proc/cpuinfo's flags, and not cleared by
+  ``GALLIUM_OVERRIDE_CPU_CAPS`` (the values below ``avx``).
+
+``using(Arithmetic(...))`` sets it for the renders of one thread (a context variable), as the
+calibration does to render the reference both ways.
+"""
+from __future__ import annotations
+
+import contextlib
+import contextvars
+import os
+from dataclasses import dataclass
+from functools import lru_cache
+
+
+@dataclass(frozen=True)
+class Arithmetic:
+    """fused: llvm.fmuladd is one fused multiply-add (plane evaluation, viewport transform).
+    source: where the choice came from ("measured on <renderer>", "predicted: ...")."""
+
+    fused: bool = True
+    source: str = "default"
+
+
+# GALLIUM_OVERRIDE_CPU_CAPS values that clear AVX, and with it FMA3 (u_cpu_detect.c)
+_NO_FMA_CAPS = ("nosse", "sse", "sse2", "sse3", "ssse3", "sse4.1")
+
+
+@lru_cache(maxsize=None)
+def _predicted(caps: str) -> Arithmetic:
+    flags = set()
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("flags"):
+                    flags = set(line.split(":", 1)[1].split())
+                    break
+    except OSError:
+        return Arithmetic(True, "predicted: /proc/cpuinfo unreadable, FMA3 assumed")
+    if caps in _NO_FMA_CAPS:
+        return Arithmetic(False, f"predicted: GALLIUM_OVERRIDE_CPU_CAPS={caps} clears FMA3")
+    if "fma" not in flags:
+        return Arithmetic(False, "predicted: the CPU has no FMA3")
+    return Arithmetic(True, "predicted: the CPU has FMA3")
+
+
+def predicted() -> Arithmetic:
+    return _predicted(os.environ.get("GALLIUM_OVERRIDE_CPU_CAPS", "").strip())
+
+
+_measured: dict = {}            # renderer string -> Arithmetic, the last measured first
+_local: contextvars.ContextVar = contextvars.ContextVar("glpipe_reference_arithmetic", default=None)
+
+
+def use_measured(renderer: str, arithmetic: Arithmetic) -> None:
+    _measured.pop(renderer, None)
+    _measured[renderer] = arithmetic
+
+
+def measured(renderer: str) -> Arithmetic | None:
+    return _measured.get(renderer)
+
+
+def current() -> Arithmetic:
+    local = _local.get()
+    if local is not None:
+        return local
+    if _measured:
+        return next(reversed(_measured.values()))
+    return predicted()
+
+
+@contextlib.contextmanager
+def using(arithmetic: Arithmetic):
+    token = _local.set(arithmetic)
+    try:
+        yield arithmetic
+    finally:
+        _local.reset(token)
