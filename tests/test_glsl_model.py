@@ -752,3 +752,41 @@ def test_min_max_of_zeros_and_nan_do_not_depend_on_the_array():
     x = np.full(13, -1.0, np.float32)
     got = execute._EXT["FClamp"](x, np.full(13, -0.0, np.float32), np.zeros(13, np.float32))
     assert (got.view(np.uint32) == 0).all(), got.tolist()     # max(-1, -0) = -0, min(-0, +0) = +0
+
+
+_LINK_EDITS = {
+    "type": ("out vec2 v_extra;", "v_extra = a_position.xy;", "in float v_extra;", "v_extra",
+             "declared as type `vec2', but fragment shader input declared as type `float'"),
+    "flat": ("flat out float v_extra;", "v_extra = a_position.x;", "in float v_extra;", "v_extra",
+             "specifies flat interpolation qualifier"),
+    "invariant": ("invariant out float v_extra;", "v_extra = a_position.x;", "in float v_extra;", "v_extra",
+                  "has invariant qualifier, but fragment shader input lacks invariant qualifier"),
+    "signedness": ("flat out int v_extra;", "v_extra = gl_VertexID;", "flat in uint v_extra;", "float(v_extra)",
+                   "declared as type `int', but fragment shader input declared as type `uint'"),
+}
+
+
+@pytest.mark.parametrize("kind", list(_LINK_EDITS))
+@pytest.mark.parametrize("with_driver", [True, False], ids=["driver", "model-only"])
+def test_link_mismatch_is_refused_naming_both_declarations(tmp_path, gl_context, monkeypatch, kind, with_driver):
+    """A varying declared differently in the two stages: GL refuses to link the program; the
+    reference refuses it too, with the driver's message where a GL context is at hand and with
+    its own interface check (the same words, both files and lines) where none is, never with a
+    NumPy error."""
+    from glpipe.reference.glsl import program as P
+    vdecl, vset, fdecl, use, words = _LINK_EDITS[kind]
+    edits = {kind: [("phong.vert", "void main()\n{\n", f"{vdecl}\nvoid main()\n{{\n    {vset}\n"),
+                    ("phong.frag", "void main()\n", f"{fdecl}\nvoid main()\n"),
+                    ("phong.frag", _PHONG_END, _PHONG_END + f"    f_color.r += 0.001 * {use};\n")]}
+    d = edited_shaders(tmp_path, kind, edits)
+    scene = _edit_scene("phong")
+    with pytest.raises(ShaderError, match="link"):
+        glpipe.render(scene, 32, 32, backend="gl", shaders=d)
+    if not with_driver:
+        monkeypatch.setattr(P, "VALIDATORS", [])
+    P._models.clear()
+    with pytest.raises(ShaderError) as e:
+        glpipe.render(scene, 32, 32, backend="reference", shaders=d)
+    text = str(e.value)
+    assert words in text, text
+    assert "phong.frag" in text and (with_driver or "phong.vert" in text), text

@@ -612,7 +612,14 @@ def _shared(key: str, make) -> GLContext:
         ctx = _contexts.get(key)
         if not _live(ctx):
             ctx = _contexts[key] = make()
+            _validate_with(ctx)
     return ctx
+
+
+def _validate_with(ctx) -> None:
+    """With a context at hand, the reference's CPU model asks its driver too (glpipe.gl.validate)."""
+    from glpipe.gl import validate
+    validate.register()
 
 
 def get_context(backend: str | None = None, device: int | None = None) -> GLContext:
@@ -649,6 +656,7 @@ def get_context(backend: str | None = None, device: int | None = None) -> GLCont
                                           else f"{type(e).__name__}: {e}").splitlines()[0]))
                     continue
                 _contexts[step] = ctx
+                _validate_with(ctx)
             ctx.fallback = failed
             _chosen[0] = step
             if failed:

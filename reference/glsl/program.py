@@ -12,6 +12,8 @@ in GL); varyings matched by name, interpolated as the fragment shader declares t
 """
 from __future__ import annotations
 
+import re
+
 import numpy as np
 
 from glpipe.errors import ShaderError
@@ -107,6 +109,36 @@ class _Sampler:
         return np.where(inside[:, None], t, F32(0)).T
 
 
+def _declared(source, lines, name) -> str:
+    """file:line of the first line of the resolved source that declares interface variable
+    ``name`` (an ``in`` or ``out`` declaration ending in it): where a link message points. A
+    text search for a message's location only; the declaration's meaning comes from SPIR-V."""
+    pattern = re.compile(rf"\b(in|out)\b[^;(){{}}]*\b{re.escape(name)}\s*(\[[^\]]*\])?\s*;")
+    for k, text in enumerate(source.text.split("\n"), start=1):
+        if pattern.search(text):
+            return lines.where(k)
+    return f"{source.files[0]}"
+
+
+def _glsl_type(m, tid) -> str:
+    """A SPIR-V type in GLSL's words (vec2, uint, mat3, float[4], struct S), to compare and name."""
+    t = m.types[tid]
+    if t.kind in ("float", "int", "bool"):
+        return {"float": "float", "bool": "bool"}.get(t.kind, "int" if t.signed else "uint")
+    if t.kind == "vector":
+        e = _glsl_type(m, t.of[0])
+        return {"float": "", "int": "i", "uint": "u", "bool": "b"}[e] + f"vec{t.n}"
+    if t.kind == "matrix":
+        rows = m.types[t.of[0]].n
+        return f"mat{t.n}" if rows == t.n else f"mat{t.n}x{rows}"
+    if t.kind == "array":
+        return f"{_glsl_type(m, t.of[0])}[{t.n}]"
+    if t.kind == "struct":
+        members = ", ".join(_glsl_type(m, k) for k in t.of)
+        return f"struct {m.name(tid)} {{{members}}}"
+    return t.kind
+
+
 def _randomised(value, rng):
     """A uniform's or attribute's value (the executor's layout) with every float32 replaced by a
     random one of either sign (ints and bools kept)."""
@@ -188,6 +220,7 @@ class ProgramModel:
             if vs_vid is None:
                 raise ShaderError(f"{fs_source.files[0]}: input {name} is not written by the vertex shader "
                                   f"{vs_source.files[0]} (the GL link would fail); declare `out ... {name}` there")
+            self._check_link(name, vid, vs_vid)
             t = fm.types[fm.pointee(ptype)]
             e = fm.types[t.of[0]] if t.kind == "vector" else t
             comps = t.n if t.kind == "vector" else 0
@@ -209,6 +242,32 @@ class ProgramModel:
                     self.frag_out = vid
         if self.frag_out is None:
             raise ShaderError(f"{fs_source.files[0]}: no fragment colour output (out vec4 at location 0)")
+
+    def _check_link(self, name, fs_vid, vs_vid):
+        """The GLSL 3.30 interface rules Mesa's linker applies to a varying (link_varyings.cpp,
+        cross_validate_types_and_qualifiers): the same type, the same interpolation qualifier
+        (flat, noperspective) and invariant on both sides or neither; each mismatch is refused
+        with both declarations, in the driver's words. ``smooth`` written on one side only is
+        refused by Mesa too, but SPIR-V does not say whether it was written: only the driver
+        (glpipe.gl.validate, with a GL context at hand) catches that one."""
+        vm, fm = self.vs.module, self.fs.module
+        where = f"{_declared(self.sources[0], self.vs.lines, name)} and {_declared(self.sources[1], self.fs.lines, name)}"
+        vt, ft = _glsl_type(vm, vm.pointee(vm.variables[vs_vid][0])), _glsl_type(fm, fm.pointee(fm.variables[fs_vid][0]))
+        if vt != ft:
+            raise ShaderError(f"{where}: vertex shader output `{name}' declared as type `{vt}', but fragment "
+                              f"shader input declared as type `{ft}' (the GL link fails); declare both alike")
+        vd, fd = vm.decorations.get(vs_vid, {}), fm.decorations.get(fs_vid, {})
+        for deco, word in ((spirv.DECORATION_FLAT, "flat"), (spirv.DECORATION_NOPERSPECTIVE, "noperspective")):
+            if (deco in vd) != (deco in fd):
+                a, b = ((f"specifies {word}", "specifies no such") if deco in vd else
+                        ("specifies no such", f"specifies {word}"))
+                raise ShaderError(f"{where}: vertex shader output `{name}' {a} interpolation qualifier, but "
+                                  f"fragment shader input {b} interpolation qualifier (the GL link fails); "
+                                  "qualify both alike")
+        if (spirv.DECORATION_INVARIANT in vd) != (spirv.DECORATION_INVARIANT in fd):
+            a, b = ("has", "lacks") if spirv.DECORATION_INVARIANT in vd else ("lacks", "has")
+            raise ShaderError(f"{where}: vertex shader output `{name}' {a} invariant qualifier, but fragment "
+                              f"shader input {b} invariant qualifier (the GL link fails); qualify both alike")
 
     # ------------------------------------------------------------------ vertex stage
     def vertex(self, draw, prep, slots, vin, mesh):
@@ -430,6 +489,12 @@ def quad_lanes(tri, x, y):
 _models: dict = {}
 
 
+# Callables (vertex ShaderSource, fragment ShaderSource) that raise ShaderError for a program the
+# model must refuse; glpipe.gl.validate adds the GL driver's verdict once a context exists (the
+# reference itself imports nothing from OpenGL).
+VALIDATORS: list = []
+
+
 def program_model(draw, prep, slots, shaders) -> ProgramModel:
     """The CPU model of the program glpipe builds for ``draw.obj`` from shader directory ``shaders``
     (None: $GLPIPE_SHADERS, else the shipped shaders), compiled once per resolved source."""
@@ -442,6 +507,8 @@ def program_model(draw, prep, slots, shaders) -> ProgramModel:
     key = (vs.text, fs.text, vs.files, fs.files)
     hit = _models.get(key)
     if hit is None:
+        for validate in VALIDATORS:
+            validate(vs, fs)
         hit = ProgramModel(vs, fs)
         if len(_models) > 64:
             _models.clear()
