@@ -231,3 +231,17 @@ def test_python_dash_m_glpipe(tmp_path):
     assert r.returncode == 0
     for sub in ("render", "check", "compare", "gallery", "info", "shaders"):
         assert sub in r.stdout
+
+
+def test_check_writes_nothing_unasked(tmp_path, monkeypatch, gl_context, capsys):
+    """`glpipe check` and `compare` in a working directory of their own: without --diff nothing is
+    left behind there (a default SCENE.diff.png once landed in the repository's root); with it,
+    exactly the file asked for."""
+    monkeypatch.chdir(tmp_path)
+    assert main(["check", str(RED_IN_GREEN), "--size", "48x32"]) == 0
+    a = save(tmp_path / "a.png", np.zeros((4, 4, 3)))
+    b = save(tmp_path / "b.png", np.zeros((4, 4, 3)))
+    assert main(["compare", str(a), str(b)]) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.png", "b.png"]
+    assert main(["check", str(RED_IN_GREEN), "--size", "48x32", "--diff", "d.png"]) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.png", "b.png", "d.png"]

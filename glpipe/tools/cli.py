@@ -167,11 +167,13 @@ def _reference_runs_glsl(shaders) -> bool:
 def cmd_check(args) -> int:
     import glpipe
     from glpipe.formats.scenefile import load_scene_or_mesh
-    diff_path = check_output(args.diff or Path(args.scene).with_suffix(".diff.png").name)
+    # a diff image only where asked: check writes nothing into the working directory by itself
+    diff_path = check_output(args.diff) if args.diff is not None else None
     scene = load_scene_or_mesh(args.scene, args.size)
-    refuse_inputs([diff_path], watch.run_inputs(args.scene, scene, args.shaders, args.gl_backend),
-                  what="diff image")
-    image_format(diff_path)
+    if diff_path is not None:
+        refuse_inputs([diff_path], watch.run_inputs(args.scene, scene, args.shaders, args.gl_backend),
+                      what="diff image")
+        image_format(diff_path)
     gl = _render(scene, args.size, args.gl_backend, args.shaders, samples=args.samples)
     from glpipe.testing.conformance import default_mode
     mode = args.mode or default_mode(gl)
@@ -191,10 +193,13 @@ def cmd_check(args) -> int:
         model = " (CPU model of the shaders in use)" if _reference_runs_glsl(args.shaders) else ""
         print(f"{args.scene}: {gl.backend} ({gl.renderer}) vs reference{model}")
     print(result.summary())
-    save_image(diff_path, result.diff_image)
-    print(f"diff image: {diff_path}")
+    if diff_path is not None:
+        save_image(diff_path, result.diff_image)
+        print(f"diff image: {diff_path}")
     if not result:
-        print("The GL image and the reference disagree: the diff image shows where.", file=sys.stderr)
+        where = ("the diff image shows where" if diff_path is not None
+                 else "rerun with --diff PNG for an image of where")
+        print(f"The GL image and the reference disagree: {where}.", file=sys.stderr)
         return 1
     return 0
 
@@ -325,7 +330,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--size", type=_size, metavar="WxH", help=SIZE_HELP)
     c.add_argument("--samples", type=int, choices=[1, 2, 4], help=SAMPLES_HELP)
     c.add_argument("--diff", metavar="PNG", type=output_file,
-                   help="where to write the diff image (default: SCENE.diff.png in this folder)")
+                   help="write the diff image there (none is written without it)")
     c.add_argument("--backend", "--gl-backend", dest="gl_backend", default="gl", choices=GL_CHOICES,
                    help=GL_HELP + " (--gl-backend is the old name)")
     c.add_argument("--mode", choices=["exact", "conformance"], default=None,
