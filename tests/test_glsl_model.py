@@ -790,3 +790,34 @@ def test_link_mismatch_is_refused_naming_both_declarations(tmp_path, gl_context,
     text = str(e.value)
     assert words in text, text
     assert "phong.frag" in text and (with_driver or "phong.vert" in text), text
+
+
+_LINE_EDITS = {
+    "line": [("phong.frag", _PHONG_END, _PHONG_END + "#line 200\n"
+              "    f_color.r = clamp(float(__LINE__ - 200) * 0.25 + 0.5, 0.0, 1.0);\n")],
+    "file": [("phong.frag", _PHONG_END, _PHONG_END + "#line 7 3\n"
+              "    f_color.g = float(__FILE__) * 0.2 + float(__LINE__) * 0.01;\n")],
+    "include_line": [("lighting.glsl", "float lambert = max(dot(s_hat, m), 0.0);",
+                      "float lambert = max(dot(s_hat, m), 0.0) * (float(__LINE__ % 7) * 0.1 + 0.4)"
+                      " * (float(__FILE__) * 0.1 + 0.7);")],
+}
+
+
+@pytest.mark.parametrize("edit", list(_LINE_EDITS))
+def test_line_and_file_as_the_driver(tmp_path, gl_context, edit):
+    """__LINE__ and __FILE__ after the shader's own #line and inside an included file: the CPU
+    model gives them the driver's values (glslang, fed the text with glpipe's #line directives
+    blanked, gave the physical line: DIFFER at 85 % exact)."""
+    d = edited_shaders(tmp_path, edit, _LINE_EDITS)
+    scene = _edit_scene("phong")
+    gl = glpipe.render(scene, 64, 64, backend="gl", shaders=d)
+    ref = glpipe.render(scene, 64, 64, backend="reference", shaders=d)
+    result = glpipe.compare(gl, ref, **policy_for(scene))
+    assert result and result.exact_fraction > 0.995, result.summary()
+
+
+def test_macro_of_line_is_refused(tmp_path):
+    d = edited_shaders(tmp_path, "macro", {"macro": [("phong.frag", _PHONG_END, _PHONG_END +
+                                                      "#define HERE __LINE__\n    f_color.r += float(HERE) * 0.0;\n")]})
+    with pytest.raises(ShaderError, match="macro that expands to __LINE__"):
+        glpipe.render(_edit_scene("phong"), 16, 16, backend="reference", shaders=d)

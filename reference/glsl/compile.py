@@ -79,19 +79,39 @@ class LineMap:
         return f"<string {s}>:{line}"
 
 
-def glslang_text(text: str) -> str:
-    """The resolved text as glslang reads it: #line directives blanked, continuations joined."""
-    lines = text.split("\n")
+_PREDEFINED = re.compile(r"\b__(LINE|FILE)__\b")
+_DEFINE = re.compile(r"^\s*#\s*define\b")
+
+
+def glslang_text(text: str, lines: "LineMap | None" = None) -> str:
+    """The resolved text as glslang reads it: #line directives blanked, continuations joined,
+    and (given the text's LineMap) ``__LINE__`` and ``__FILE__`` replaced by the numbers GLSL
+    gives them there: the line and source-string number that the ``#line`` directives make of
+    that line, glpipe's around its includes and the shader's own alike, as the driver reads
+    them (glslang, fed blanked directives, would give the physical line, and refuses
+    ``__FILE__`` without an extension). A macro whose body names either is expanded where it
+    is used, which this replacement cannot follow: that is refused by name."""
+    rows = text.split("\n")
     out = []
     i = 0
-    while i < len(lines):
-        cur = lines[i]
+    while i < len(rows):
+        first = i + 1
+        cur = rows[i]
         joined = 0
-        while cur.endswith("\\") and i + 1 < len(lines):
+        while cur.endswith("\\") and i + 1 < len(rows):
             i += 1
             joined += 1
-            cur = cur[:-1] + lines[i]
-        out.append("" if _LINE.match(cur) else cur)
+            cur = cur[:-1] + rows[i]
+        if _LINE.match(cur):
+            cur = ""
+        elif lines is not None and _PREDEFINED.search(cur):
+            if _DEFINE.match(cur):
+                raise ShaderError(f"{lines.where(first)}: a macro that expands to __LINE__ or __FILE__ is not "
+                                  "supported by the reference's CPU model (it would take the line of the "
+                                  "#define, not of each use); write __LINE__ / __FILE__ where it is used")
+            string, line = lines.map.get(first, (0, first))
+            cur = _PREDEFINED.sub(lambda m: str(line if m.group(1) == "LINE" else (string or 0)), cur)
+        out.append(cur)
         out.extend([""] * joined)
         i += 1
     return "\n".join(out)
@@ -126,7 +146,7 @@ def compile_stage(source, stage: str, optimise: bool = True) -> tuple[spirv.Modu
     with tempfile.TemporaryDirectory(prefix="glpipe-glsl-") as tmp:
         raw, simple = Path(tmp) / "raw.spv", Path(tmp) / "opt.spv"
         p = subprocess.run([glslang, "-G", "--aml", "-g", "--stdin", "-S", STAGES[stage], "-o", str(raw)],
-                           input=glslang_text(source.text), capture_output=True, text=True)
+                           input=glslang_text(source.text, lines), capture_output=True, text=True)
         if p.returncode != 0 or not raw.is_file():
             raise ShaderError(_format_errors(stage, p.stdout + p.stderr, lines))
         q = subprocess.run([opt, "--skip-validation", *PASSES, str(raw), "-o", str(simple)],
