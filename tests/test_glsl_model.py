@@ -821,3 +821,20 @@ def test_macro_of_line_is_refused(tmp_path):
                                                       "#define HERE __LINE__\n    f_color.r += float(HERE) * 0.0;\n")]})
     with pytest.raises(ShaderError, match="macro that expands to __LINE__"):
         glpipe.render(_edit_scene("phong"), 16, 16, backend="reference", shaders=d)
+
+
+def test_defined_from_a_macro_as_the_driver(tmp_path, gl_context):
+    """`#define NO_FOG !defined(USE_FOG)` then `#if NO_FOG`: Mesa's preprocessor evaluates the
+    `defined` the macro expands to; the CPU model does too (glslang refused the shader)."""
+    edits = {"defined": [("phong.frag", "void main()\n",
+                          "#define USE_FOG 1\n#define NO_FOG !defined(USE_FOG)\n#define NO_RIM (NO_FOG || defined(NOPE))\n"
+                          "void main()\n"),
+                         ("phong.frag", _PHONG_END, _PHONG_END + "#if NO_FOG\n    f_color.r = 1.0;\n#elif !NO_RIM\n"
+                          "    f_color.b = 1.0;\n#endif\n")]}
+    d = edited_shaders(tmp_path, "defined", edits)
+    scene = _edit_scene("phong")
+    gl = glpipe.render(scene, 48, 48, backend="gl", shaders=d)
+    ref = glpipe.render(scene, 48, 48, backend="reference", shaders=d)
+    assert glpipe.compare(gl, ref, **policy_for(scene))
+    drawn = gl.color[..., 3] > 0
+    assert (gl.color[..., 2][drawn] == 255).all() and not (gl.color[..., 0][drawn] == 255).all()

@@ -83,6 +83,42 @@ _PREDEFINED = re.compile(r"\b__(LINE|FILE)__\b")
 _DEFINE = re.compile(r"^\s*#\s*define\b")
 
 
+_COND = re.compile(r"^\s*#\s*(if|elif)\b")
+_OPEN = re.compile(r"^\s*#\s*(if|ifdef|ifndef)\b")
+_CLOSE = re.compile(r"^\s*#\s*endif\b")
+_DEFINED_MACRO = re.compile(r"^\s*#\s*define\s+([A-Za-z_]\w*)\s+(.*\bdefined\b.*)$")
+_UNDEF = re.compile(r"^\s*#\s*undef\s+([A-Za-z_]\w*)")
+
+
+def _defined_macros(rows) -> dict:
+    """Object-like macros whose body uses ``defined``, defined outside every #if block and never
+    #undef'd: name -> body. GLSL leaves ``defined`` produced by a macro's expansion undefined;
+    Mesa's glcpp evaluates it (as C compilers do) and glslang refuses it, so ``_expand_defined``
+    puts the body in place on the #if lines that name such a macro before glslang reads them."""
+    depth, found, undone = 0, {}, set()
+    for row in rows:
+        if _OPEN.match(row):
+            depth += 1
+        elif _CLOSE.match(row):
+            depth = max(0, depth - 1)
+        elif (m := _UNDEF.match(row)):
+            undone.add(m.group(1))
+        elif depth == 0 and (m := _DEFINED_MACRO.match(row)):
+            found[m.group(1)] = m.group(2).split("//")[0].strip()
+    return {k: v for k, v in found.items() if k not in undone}
+
+
+def _expand_defined(row: str, macros: dict) -> str:
+    for _ in range(8):          # macros naming macros, a few levels deep
+        new = row
+        for name, body in macros.items():
+            new = re.sub(rf"\b{name}\b", f"({body})", new)
+        if new == row:
+            break
+        row = new
+    return row
+
+
 def glslang_text(text: str, lines: "LineMap | None" = None) -> str:
     """The resolved text as glslang reads it: #line directives blanked, continuations joined,
     and (given the text's LineMap) ``__LINE__`` and ``__FILE__`` replaced by the numbers GLSL
@@ -92,6 +128,7 @@ def glslang_text(text: str, lines: "LineMap | None" = None) -> str:
     ``__FILE__`` without an extension). A macro whose body names either is expanded where it
     is used, which this replacement cannot follow: that is refused by name."""
     rows = text.split("\n")
+    macros = _defined_macros(rows)
     out = []
     i = 0
     while i < len(rows):
@@ -104,6 +141,8 @@ def glslang_text(text: str, lines: "LineMap | None" = None) -> str:
             cur = cur[:-1] + rows[i]
         if _LINE.match(cur):
             cur = ""
+        elif macros and _COND.match(cur):
+            cur = _expand_defined(cur, macros)
         elif lines is not None and _PREDEFINED.search(cur):
             if _DEFINE.match(cur):
                 raise ShaderError(f"{lines.where(first)}: a macro that expands to __LINE__ or __FILE__ is not "
