@@ -133,17 +133,22 @@ def widen_clipped(values, made, outs: IntervalOutputs):
 
 def _barycentrics(w, px, py):
     """Screen-space barycentrics (n, 3) of points (px, py) in triangles w (n, 3, >=2), float64,
-    and their screen gradients' magnitude sum (n,)."""
+    and their screen gradients' magnitude sum (n,).
+
+    A triangle of zero area in window space (det 0: two corners on one point, or three on a
+    line, as the slivers clipping a polygon fanned across the window leaves) has none: its rows
+    are NaN (g inf), which the callers take as "any value". (Dividing by its det gave ±inf or
+    NaN weights, and 1 - b1 - b2 then inf - inf: NumPy's "invalid value" warning.)"""
     x0, y0 = w[:, 0, 0], w[:, 0, 1]
     e1x, e1y = w[:, 1, 0] - x0, w[:, 1, 1] - y0
     e2x, e2y = w[:, 2, 0] - x0, w[:, 2, 1] - y0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        det = e1x * e2y - e2x * e1y
-        rx, ry = px - x0, py - y0
-        b1 = (rx * e2y - e2x * ry) / det
-        b2 = (e1x * ry - rx * e1y) / det
-        g = (np.abs(e2y) + np.abs(e2x) + np.abs(e1y) + np.abs(e1x) + np.abs(e2y - e1y)
-             + np.abs(e2x - e1x)) / np.abs(det)
+    det = e1x * e2y - e2x * e1y
+    rx, ry = px - x0, py - y0
+    area = det != 0
+    b1 = np.divide(rx * e2y - e2x * ry, det, out=np.full(det.shape, np.nan), where=area)
+    b2 = np.divide(e1x * ry - rx * e1y, det, out=np.full(det.shape, np.nan), where=area)
+    g = np.divide(np.abs(e2y) + np.abs(e2x) + np.abs(e1y) + np.abs(e1x) + np.abs(e2y - e1y)
+                  + np.abs(e2x - e1x), np.abs(det), out=np.full(det.shape, np.inf), where=area)
     return np.stack([1 - b1 - b2, b1, b2], axis=1), g
 
 
@@ -219,8 +224,12 @@ def _screen(w, col, x, y, box, size):
             lam, g = _barycentrics(w, x + 0.5 + sx, y + 0.5 + sy)
             s = (lam * v).sum(axis=1)
             lo, hi = np.fmin(lo, s), np.fmax(hi, s)
-    err = INTERP_VALUE * np.abs(v).max(axis=1) + INTERP_GRADIENT * g * size * (v.max(axis=1) - v.min(axis=1))
-    return lo - err, hi + err
+    # a zero-area triangle (g inf, ``_barycentrics``) has no plane: any value
+    area = np.isfinite(g)
+    err = np.zeros(len(x))
+    err[area] = (INTERP_VALUE * np.abs(v[area]).max(axis=1)
+                 + INTERP_GRADIENT * g[area] * size * (v[area].max(axis=1) - v[area].min(axis=1)))
+    return np.where(area, lo - err, -np.inf), np.where(area, hi + err, np.inf)
 
 
 class FragmentStage:

@@ -618,3 +618,29 @@ def test_watch_and_batch_compare_on_softpipe(tmp_path):
         proc = subprocess.run([sys.executable, "-c", code, *argv], env=env, capture_output=True, text=True,
                               timeout=300, cwd=tmp_path)
         assert proc.returncode == 0 and expect[argv[0]] in proc.stdout, proc.stdout + proc.stderr
+
+
+def test_zero_area_clipped_slivers_warn_nothing(tmp_path):
+    """A cube face filling the window (the eye just in front of it) is clipped into a polygon
+    whose fan has zero-area slivers: their barycentrics were ±inf, 1 - b1 - b2 inf - inf, and
+    NumPy's "invalid value encountered in subtract" leaked before the verdict. Now none does,
+    and a sliver's rows are "any value" as before (the verdict and the allowed set unchanged)."""
+    import warnings
+    for shading in ("flat", "phong"):
+        scene = Scene(objects=(Object(primitives.cube(), Material(), shading=shading),),
+                      lights=(Light(position=(3.0, 4.0, 5.0)),),
+                      camera=Camera(eye=(0.0, 0.0, 1.2), target=(0.0, 0.0, 0.0), near=0.1))
+        frame = glpipe.render(scene, 24, 24, backend="reference")
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            result = glpipe.compare(frame, scene, mode="conformance")
+        assert result, result.summary()
+    path = tmp_path / "cube.toml"
+    path.write_text('[camera]\neye = [0.0, 0.0, 1.2]\nnear = 0.1\n[[lights]]\nposition = [3.0, 4.0, 5.0]\n'
+                    '[[objects]]\nmesh = "cube"\nshading = "flat"\n')
+    run = subprocess.run([sys.executable, "-W", "error", "-m", "glpipe", "check", str(path), "--mode", "conformance",
+                          "--size", "24x24",
+                          "--diff", str(tmp_path / "d.png")], capture_output=True, text=True,
+                         env={**os.environ, "PYTHONPATH": str(ROOT)}, cwd=tmp_path)
+    assert run.returncode == 0, run.stderr
+    assert run.stderr == "", run.stderr
