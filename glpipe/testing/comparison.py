@@ -15,6 +15,16 @@ The default policy, and why:
   fused multiply-add, which rounds twice (float64, then float32) and can differ from a
   true fused operation on an exact tie. (A depth difference would also change which of
   two nearly coincident surfaces wins; that shows up as a colour difference.)
+* alpha within the same 1/255: alpha is coverage (255 where a fragment was written, 0 where
+  none was; multisampled, the covered fraction, which identical coverage makes identical), and
+  a shader's own alpha is a colour channel like the others.
+Colour is compared wherever both images agree on coverage, where neither draws too: there a
+frame shows the clear colour, so a wrong background is a difference (where only one draws, the
+pixel is a coverage mismatch). Frames mark coverage with ``Frame.mask`` (alpha > 0, or depth < 1
+for a depth-only frame, whose colour is only the clear colour).
+Depth images (16-bit PNGs, ``compare_depth``): coverage (65535 = nothing drawn) identical and
+the depth within one step of the file (1/65535): the one unit of 2^-24 the policy allows can
+round to either neighbouring step.
 Textured scenes (``policy_for``): nearest-filtered within 1/255 as above; a scene with a
 linearly filtered image texture within 2/255, the one extra step allowing for the blend
 weights, which the driver computes in its own order. (Texels are float32 on both sides:
@@ -33,6 +43,7 @@ from glpipe.errors import GlpipeError
 COLOR_TOLERANCE = 1          # 8-bit steps per channel
 DEPTH_TOLERANCE = 1.0 / ((1 << 24) - 1)
 COVERAGE_TOLERANCE = 0       # pixels
+DEPTH_PNG_STEPS = 1          # steps of 1/65535 between two 16-bit depth PNGs (``compare_depth``)
 
 
 @dataclass(frozen=True, eq=False)
@@ -40,10 +51,13 @@ class Comparison:
     """What ``compare`` found. Truthy when the two agree within the policy.
 
     coverage_a/b: pixels each image covers; coverage_mismatch: pixels covered by one only.
-    max_color_diff: largest per-channel difference (8-bit steps) over pixels both cover,
-    at ``max_diff_at`` = (x, y), row 0 = top. exact_fraction: fraction of all pixels
-    whose RGBA is identical. over_tolerance: pixels with a channel beyond the tolerance.
+    max_color_diff: largest R, G or B difference (8-bit steps) over the pixels whose coverage
+    agrees (both drawn, or both empty: the clear colour), at ``max_diff_at`` = (x, y), row 0 =
+    top. exact_fraction: fraction of all pixels whose RGBA is identical. over_tolerance: pixels
+    with an R, G or B difference beyond the tolerance. max_alpha_diff, max_alpha_at,
+    alpha_over_tolerance: the same for alpha (8-bit steps; an image without alpha has 255).
     max_depth_diff: largest |depth_a - depth_b| where both cover (None for images).
+    kind: "colour", or "depth" for two depth images (``compare_depth``: no colour figures).
     mismatch: (H, W) bool, pixels that break the policy. diff_image: (H, W, 3) uint8
     heatmap (amplified so a 1/255 difference is visible; coverage mismatches magenta).
     defects: pixels a registered driver defect explains (``compare_frames(..., scene=)``): left
@@ -66,6 +80,10 @@ class Comparison:
     policy: dict = field(default_factory=dict)
     defects: int = 0
     defect_reports: tuple = ()
+    max_alpha_diff: int = 0
+    max_alpha_at: tuple = (0, 0)
+    alpha_over_tolerance: int = 0
+    kind: str = "colour"
 
     def __bool__(self) -> bool:
         return self.ok
@@ -76,10 +94,20 @@ class Comparison:
             f"exact {self.exact_fraction * 100:.3f}% of pixels",
             f"  coverage: {self.coverage_a} vs {self.coverage_b} pixels, {self.coverage_mismatch} "
             f"covered by only one (allowed {self.policy.get('coverage_tolerance', 0)})",
-            f"  colour: max difference {self.max_color_diff}/255 at x={self.max_diff_at[0]}, "
-            f"y={self.max_diff_at[1]} (row 0 = top); {self.over_tolerance} pixels over "
-            f"{self.policy.get('color_tolerance')}/255",
         ]
+        if self.kind == "depth":
+            steps = self.policy.get("depth_steps", DEPTH_PNG_STEPS)
+            lines.append(f"  depth: max difference {self.max_depth_diff * 65535:.0f} steps of 1/65535 at "
+                         f"x={self.max_diff_at[0]}, y={self.max_diff_at[1]} (row 0 = top); "
+                         f"{self.over_tolerance} pixels over {steps}")
+            return "\n".join(lines)
+        lines.append(f"  colour: max difference {self.max_color_diff}/255 at x={self.max_diff_at[0]}, "
+                     f"y={self.max_diff_at[1]} (row 0 = top); {self.over_tolerance} pixels over "
+                     f"{self.policy.get('color_tolerance')}/255")
+        if self.max_alpha_diff:
+            lines.append(f"  alpha: max difference {self.max_alpha_diff}/255 at x={self.max_alpha_at[0]}, "
+                         f"y={self.max_alpha_at[1]} (row 0 = top); {self.alpha_over_tolerance} pixels over "
+                         f"{self.policy.get('color_tolerance')}/255")
         if self.max_depth_diff is not None:
             lines.append(f"  depth: max difference {self.max_depth_diff:.3g} "
                          f"({self.max_depth_diff * ((1 << 24) - 1):.1f} units of 2^-24; allowed "
@@ -94,7 +122,7 @@ class Comparison:
         return {k: getattr(self, k) for k in ("ok", "width", "height", "coverage_a", "coverage_b",
                                               "coverage_mismatch", "max_color_diff", "max_diff_at",
                                               "exact_fraction", "over_tolerance", "max_depth_diff",
-                                              "defects")}
+                                              "defects", "max_alpha_diff", "alpha_over_tolerance")}
 
 
 def _heatmap(a_rgb, diff, cov_a, cov_b, defect=None):
@@ -114,38 +142,78 @@ def _heatmap(a_rgb, diff, cov_a, cov_b, defect=None):
 
 def compare_arrays(a: np.ndarray, b: np.ndarray, depth_a=None, depth_b=None,
                    color_tolerance: int = COLOR_TOLERANCE, depth_tolerance: float = DEPTH_TOLERANCE,
-                   coverage_tolerance: int = COVERAGE_TOLERANCE, exclude=None) -> Comparison:
-    """Compare two (H, W, 3|4) uint8 images; alpha > 0 marks coverage when present.
+                   coverage_tolerance: int = COVERAGE_TOLERANCE, exclude=None,
+                   coverage_a=None, coverage_b=None) -> Comparison:
+    """Compare two (H, W, 3|4) uint8 images: coverage (alpha > 0 where there is alpha, else
+    every pixel; or ``coverage_a``/``coverage_b``, (H, W) bool, as a frame's ``mask``), R, G, B
+    and alpha (255 in an image without it) within ``color_tolerance`` wherever the coverage
+    agrees (both empty included), depth where both cover.
     exclude: (H, W) bool, pixels left out of every figure and of the verdict (a driver
     defect's, counted in ``defects``)."""
     a = np.asarray(a)
     b = np.asarray(b)
     _same_size("images", a.shape, b.shape)
     h, w = a.shape[:2]
-    cov_a = a[..., 3] > 0 if a.shape[2] == 4 else np.ones((h, w), bool)
-    cov_b = b[..., 3] > 0 if b.shape[2] == 4 else np.ones((h, w), bool)
+    alpha_a = a[..., 3] if a.shape[2] == 4 else np.full((h, w), 255, np.uint8)
+    alpha_b = b[..., 3] if b.shape[2] == 4 else np.full((h, w), 255, np.uint8)
+    cov_a = alpha_a > 0 if coverage_a is None else np.asarray(coverage_a, bool)
+    cov_b = alpha_b > 0 if coverage_b is None else np.asarray(coverage_b, bool)
     keep = np.ones((h, w), bool) if exclude is None else ~np.asarray(exclude, bool)
     both = cov_a & cov_b & keep
+    # colour is defined everywhere: where neither image draws it is the clear colour
+    agree = (cov_a == cov_b) & keep
     diff = np.abs(a[..., :3].astype(np.int16) - b[..., :3].astype(np.int16)).astype(np.uint8)
-    dmax = diff.max(axis=2)
-    dmax_both = np.where(both, dmax, 0)
-    max_diff = int(dmax_both.max()) if both.any() else 0
-    y, x = np.unravel_index(int(np.argmax(dmax_both)), (h, w))
-    over = both & (dmax > color_tolerance)
-    mismatch = over | ((cov_a != cov_b) & keep)
+    dmax = np.where(agree, diff.max(axis=2), 0)
+    max_diff = int(dmax.max())
+    y, x = np.unravel_index(int(np.argmax(dmax)), (h, w))
+    over = agree & (dmax > color_tolerance)
+    da = np.where(agree, np.abs(alpha_a.astype(np.int16) - alpha_b.astype(np.int16)), 0).astype(np.uint8)
+    max_da = int(da.max())
+    ay, ax = np.unravel_index(int(np.argmax(da)), (h, w))
+    alpha_over = agree & (da > color_tolerance)
+    mismatch = over | alpha_over | ((cov_a != cov_b) & keep)
     depth_diff = None
     if depth_a is not None and depth_b is not None:
         dd = np.abs(depth_a.astype(np.float64) - depth_b.astype(np.float64))
         depth_diff = float(dd[both].max()) if both.any() else 0.0
         mismatch |= both & (dd > depth_tolerance)
-    exact = float(np.mean(np.all(a[..., :3] == b[..., :3], axis=2) & (cov_a == cov_b)))
+    exact = float(np.mean(np.all(a[..., :3] == b[..., :3], axis=2) & (alpha_a == alpha_b) & (cov_a == cov_b)))
     cov_mis = int(((cov_a != cov_b) & keep).sum())
-    ok = (cov_mis <= coverage_tolerance and not over.any()
+    ok = (cov_mis <= coverage_tolerance and not over.any() and not alpha_over.any()
           and (depth_diff is None or depth_diff <= depth_tolerance))
+    heat = np.concatenate([diff, da[..., None]], axis=2)
     return Comparison(ok, w, h, int(cov_a.sum()), int(cov_b.sum()), cov_mis, max_diff, (int(x), int(y)),
-                      exact, int(over.sum()), depth_diff, mismatch, _heatmap(a[..., :3], diff, cov_a, cov_b, ~keep),
+                      exact, int(over.sum()), depth_diff, mismatch, _heatmap(a[..., :3], heat, cov_a, cov_b, ~keep),
                       {"color_tolerance": color_tolerance, "depth_tolerance": depth_tolerance,
-                       "coverage_tolerance": coverage_tolerance}, int((~keep).sum()))
+                       "coverage_tolerance": coverage_tolerance}, int((~keep).sum()),
+                      max_alpha_diff=max_da, max_alpha_at=(int(ax), int(ay)),
+                      alpha_over_tolerance=int(alpha_over.sum()))
+
+
+def compare_depth(a: np.ndarray, b: np.ndarray, steps: int = DEPTH_PNG_STEPS) -> Comparison:
+    """Compare two (H, W) 16-bit depth images (``Frame.save(path, "depth")``: round(depth *
+    65535), 65535 where nothing was drawn), as integers: coverage (< 65535) identical and the
+    depth within ``steps`` of 1/65535 where both draw (the policy's one unit of 2^-24 may round
+    to either neighbouring step); where neither draws both are 65535. ``max_depth_diff`` is in
+    window depth (steps / 65535)."""
+    a = np.asarray(a).astype(np.int32)
+    b = np.asarray(b).astype(np.int32)
+    _same_size("depth images", a.shape, b.shape)
+    h, w = a.shape[:2]
+    far = 65535
+    cov_a, cov_b = a < far, b < far
+    both = cov_a & cov_b
+    d = np.where(both, np.abs(a - b), 0)
+    y, x = np.unravel_index(int(np.argmax(d)), (h, w))
+    over = both & (d > steps)
+    only = cov_a != cov_b
+    cov_mis = int(only.sum())
+    grey = np.repeat((255 - np.clip(a, 0, far) * 255 // far).astype(np.uint8)[..., None], 3, axis=2)
+    heat = np.minimum(d, 255).astype(np.uint8)[..., None]
+    return Comparison(cov_mis == 0 and not over.any(), w, h, int(cov_a.sum()), int(cov_b.sum()), cov_mis, 0,
+                      (int(x), int(y)), float(np.mean(a == b)), int(over.sum()), float(d.max()) / far,
+                      over | only, _heatmap(grey, heat, cov_a, cov_b),
+                      {"depth_steps": steps, "coverage_tolerance": 0}, kind="depth")
 
 
 def policy_for(scene) -> dict:
@@ -165,7 +233,9 @@ def compare_frames(a, b, scene=None, shaders=None, **policy) -> Comparison:
     defect and left out of the verdict, as conformance mode does; without it every difference
     counts."""
     _same_size("frames", a.color.shape, b.color.shape)
-    result = compare_arrays(a.color, b.color, a.depth, b.depth, **policy)
+    # coverage is the frame's mask: a depth-only frame draws no alpha, only depth < 1
+    masks = {"coverage_a": _mask(a), "coverage_b": _mask(b)}
+    result = compare_arrays(a.color, b.color, a.depth, b.depth, **masks, **policy)
     if result or scene is None:
         return result
     from glpipe.testing import conformance
@@ -175,8 +245,14 @@ def compare_frames(a, b, scene=None, shaders=None, **policy) -> Comparison:
                                                     result.mismatch)
     if not defect.any():
         return result
-    out = compare_arrays(a.color, b.color, a.depth, b.depth, exclude=defect, **policy)
+    out = compare_arrays(a.color, b.color, a.depth, b.depth, exclude=defect, **masks, **policy)
     return dataclasses.replace(out, defect_reports=conformance.defect_reports(defect, text))
+
+
+def _mask(frame) -> np.ndarray:
+    """Where ``frame`` drew: alpha > 0 or depth < 1 (``Frame.mask`` without the id pass, so a
+    frame whose object_id disagreed with its colour could not hide it)."""
+    return (np.asarray(frame.color)[..., 3] > 0) | (np.asarray(frame.depth) < 1)
 
 
 class SizeMismatch(GlpipeError, ValueError):

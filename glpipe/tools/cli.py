@@ -199,27 +199,74 @@ def cmd_check(args) -> int:
     return 0
 
 
-def cmd_compare(args) -> int:
-    from PIL import Image
+_PNG_COLOUR_TYPES = {0: "greyscale", 2: "RGB", 3: "palette", 4: "greyscale with alpha", 6: "RGBA"}
 
-    from glpipe.testing.comparison import SizeMismatch, compare_arrays
-    def load(path):
-        try:
-            # a FIFO (`compare <(cmd) b.png`) would block Pillow forever: refused unopened
-            with open_input(path, "image file") as f, Image.open(f) as im:
-                return np.asarray(im.convert("RGBA"))
-        except Image.DecompressionBombError as e:   # the header claims a size no one can decode
-            raise GlpipeError(f"{path}: refusing to decode it: {e}; compare smaller images "
-                              "(or crops)") from None
-        except OSError as e:  # PIL.UnidentifiedImageError is an OSError
-            raise GlpipeError(f"{path}: cannot read the image ({e})") from None
+
+def _png_header(f) -> tuple | None:
+    """(bit depth, colour type) from a PNG's IHDR, or None for another format. Pillow reads a
+    16-bit colour PNG as 8-bit RGB(A) without saying so; the header does."""
+    head = f.read(26)
+    f.seek(0)
+    if len(head) == 26 and head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR":
+        return head[24], head[25]
+    return None
+
+
+def load_compare_image(path) -> tuple:
+    """``glpipe compare``'s reading of one image: (kind, array, what), kind "colour" with an
+    (H, W, 4) uint8 RGBA array (an image without alpha has 255), or "depth" with the (H, W)
+    integer values of a 16-bit greyscale image (``Frame.save(path, "depth")``, ``render
+    --passes depth``), kept at 16 bits; what says which in words, for messages. An image of
+    more than 8 bits a channel that is not greyscale (a 16-bit RGB PNG) is refused: Pillow
+    would cut it to 8 bits."""
+    from PIL import Image
+    try:
+        # a FIFO (`compare <(cmd) b.png`) would block Pillow forever: refused unopened
+        with open_input(path, "image file") as f:
+            header = _png_header(f)
+            if header is not None and header[0] == 16 and header[1] != 0:
+                raise GlpipeError(f"{path}: a 16-bit {_PNG_COLOUR_TYPES.get(header[1], 'colour')} PNG, which "
+                                  "glpipe compare cannot read at 16 bits (Pillow cuts it to 8); convert both "
+                                  "images to 8 bits, or compare 16-bit greyscale (depth) PNGs")
+            with Image.open(f) as im:
+                mode = im.mode
+                if mode.startswith("I;16") or mode == "I":
+                    q = np.asarray(im).astype(np.int32)
+                    if q.size and (q.min() < 0 or q.max() > 65535):
+                        raise GlpipeError(f"{path}: a {mode} image with values outside 0..65535, neither "
+                                          "colour nor a 16-bit depth PNG; compare 8-bit colour images or "
+                                          "16-bit depth PNGs")
+                    return "depth", q, "a 16-bit greyscale (depth) image"
+                if mode == "F":
+                    raise GlpipeError(f"{path}: a floating-point image (mode F), which glpipe compare does "
+                                      "not read; compare 8-bit colour images or 16-bit depth PNGs "
+                                      "(Frame.save(path, 'depth'))")
+                alpha = "A" in mode or "transparency" in im.info
+                return "colour", np.asarray(im.convert("RGBA")), \
+                    f"an 8-bit colour image ({mode}{'' if alpha else ', no alpha'})"
+    except Image.DecompressionBombError as e:   # the header claims a size no one can decode
+        raise GlpipeError(f"{path}: refusing to decode it: {e}; compare smaller images "
+                          "(or crops)") from None
+    except OSError as e:  # PIL.UnidentifiedImageError is an OSError
+        raise GlpipeError(f"{path}: cannot read the image ({e})") from None
+
+
+def cmd_compare(args) -> int:
+    from glpipe.testing.comparison import SizeMismatch, compare_arrays, compare_depth
 
     if args.diff is not None:
         refuse_inputs([check_output(args.diff)], [args.a, args.b], what="diff image")
         image_format(args.diff)
-    a, b = load(args.a), load(args.b)
+    (kind_a, a, what_a), (kind_b, b, what_b) = load_compare_image(args.a), load_compare_image(args.b)
+    if kind_a != kind_b:
+        raise GlpipeError(f"{args.a} is {what_a} and {args.b} {what_b}: compare images of one kind, two "
+                          "colour images (render -o OUT.png) or two 16-bit depth PNGs (render --passes "
+                          "depth writes OUT.depth.png)")
     try:
-        result = compare_arrays(a, b, color_tolerance=args.tolerance)
+        if kind_a == "depth":
+            result = compare_depth(a, b)
+        else:
+            result = compare_arrays(a, b, color_tolerance=args.tolerance)
     except SizeMismatch as e:
         raise GlpipeError(f"{args.a} vs {args.b}: images differ in size: {e.sizes}; "
                           "render both at the same --size") from None
@@ -339,12 +386,14 @@ def build_parser() -> argparse.ArgumentParser:
     c.set_defaults(func=cmd_check)
 
     m = add("compare", help="compare two images pixel by pixel",
-            description="Compare two images pixel by pixel; exit 1 when they differ.")
+            description="Compare two images pixel by pixel, alpha included; exit 1 when they differ. "
+                        "16-bit greyscale PNGs (render --passes depth) are compared as depth, at 16 bits.")
     m.add_argument("a", metavar="A", help="the first image (PNG or any format Pillow reads)")
     m.add_argument("b", metavar="B", help="the second image, the same size as A")
     m.add_argument("--diff", metavar="PNG", type=output_file, help="where to write the diff image")
     m.add_argument("--tolerance", type=_tolerance, default=1, metavar="N",
-                   help="per-channel tolerance in 8-bit steps, 0 to 255 (default: 1)")
+                   help="per-channel tolerance (R, G, B and alpha) in 8-bit steps, 0 to 255 (default: 1); "
+                        "depth PNGs: one step of 1/65535")
     m.set_defaults(func=cmd_compare)
 
     g = add("gallery", help="render every example with both backends, diffs and index.html",
