@@ -72,6 +72,11 @@ Freedoms modelled, and why:
   ``"hull"`` allows anything between the samples' extremes. Alpha, the covered fraction,
   lies between the surely and the possibly covered samples' counts; depth within the hull
   of the samples' intervals.
+* Alpha, single-sample: every colour write sets the shader's alpha (1, so 255, in the stock
+  shaders) and the clear leaves 0, so a surely covered pixel has 255, a surely empty one 0 and
+  a "may be either" one either, never a value between; edited shaders that write another alpha
+  have its interval from the interval run (``Allowed.drawn_alpha_lo``/``hi``, 8-bit, either
+  neighbour at a tie). ``outside`` counts a wrong alpha as a coverage violation ("alpha").
 * Passes (``ids=True``): per pixel, the (object, face) of every fragment that may win its
   depth test, and the clear value -1 where the pixel is not surely covered (single-sample,
   as the passes are). The depth pass is the frame's depth, checked against the depth
@@ -226,6 +231,9 @@ class Allowed:
     ids: ``AllowedIds`` of the passes, when asked (``allowed(..., ids=True)``)
     samples: samples per pixel modelled; alpha_lo, alpha_hi: (H, W) uint8, the resolved
         alpha's interval (the covered fraction) where samples > 1, else None;
+    drawn_alpha_lo, drawn_alpha_hi: single-sample, (H, W) uint8, the alpha a fragment drawn
+        there may have where a shader writes alpha other than 1 (edited shaders); None: 255,
+        every fragment writes alpha 1 (the alpha is then 255 where drawn, 0 where not);
         sample_coverage: (S, H, W) uint8, each sample's class
     scene, subpixel_bits: what it was computed from (``allowed`` sets them), so a driver
         defect (``DRIVER_DEFECTS``) can compute the set its driver makes of the same scene
@@ -246,6 +254,8 @@ class Allowed:
     alpha_lo: np.ndarray | None = None
     alpha_hi: np.ndarray | None = None
     sample_coverage: np.ndarray | None = None
+    drawn_alpha_lo: np.ndarray | None = None
+    drawn_alpha_hi: np.ndarray | None = None
     scene: object = dataclasses.field(default=None, repr=False)
     subpixel_bits: int = SUBPIXEL_BITS
 
@@ -513,7 +523,9 @@ def _draw_fragments(draw, prep, W, H, snap, offsets=None, shading_reach=None, li
             yield {"pixel": fy * W + fx, "tri": t, "order": source[t], "face": source[t],
                    "definite": definite, "near_edge": near, "ambiguous": amb, "edge_id": edge_id[t],
                    "edge_side": edge_side[t], "z_lo": z_lo, "z_hi": z_hi,
-                   "c_lo": c_lo, "c_hi": c_hi, "reason": reason, "value": value,
+                   "c_lo": c_lo[:, :3], "c_hi": c_hi[:, :3], "reason": reason, "value": value,
+                   "a_lo": c_lo[:, 3] if c_lo.shape[1] == 4 else np.ones(len(t)),
+                   "a_hi": c_hi[:, 3] if c_hi.shape[1] == 4 else np.ones(len(t)),
                    "edge_dist": edist, "edge_near": edge_id[t, ek], "edge_axis": crossing[t, ek]}
         else:
             yield from _sample_fragments(draw, preps, outs, slots, window, vals, lit_front, K, source, xy, area2,
@@ -717,10 +729,12 @@ def _colour_interval(draw, preps, outs, slots, window, vals, front, K, tri, x, y
 
 
 def _colour_interval_glsl(stage, ivo, window, vals, front, amb, tri, x, y, snap, size):
-    """Per fragment, from the interval execution of the object's shaders: colour lo, hi (n, 3)
-    in [0, 1], reason flags, a representative value, and whether the shader may / must discard."""
+    """Per fragment, from the interval execution of the object's shaders: colour lo, hi (n, 4)
+    RGBA in [0, 1] (alpha the shader's), reason flags, a representative value (n, 3), and
+    whether the shader may / must discard."""
     c_lo, c_hi, flags, k_may, k_must, value = stage.run(ivo, window, vals, front, amb, tri, x, y, snap, size)
     wide = (c_hi - c_lo).max(axis=1) * 255 >= 0.5
+    c_lo, c_hi, value = c_lo.copy(), c_hi.copy(), value[:, :3].copy()
     reason = np.zeros(len(tri), np.uint16)
     reason[wide & flags["compared"]] |= LIGHT_GATE
     reason[wide & flags["texel"]] |= TEXEL
@@ -825,8 +839,19 @@ def _resolve(parts, W, H, background, ids: bool = False):
         top = (H - 1 - pix // W) * W + pix % W             # row 0 = top, as the Frame's passes
         rows = np.unique(np.stack([top, f["object"][p], f["face"][p]], axis=1), axis=0)
         id_set = AllowedIds(rows[:, 0].copy(), rows[:, 1].copy(), rows[:, 2].copy(), flip(~covered))
+    drawn = {}
+    if all("a_lo" in q for q in parts):
+        # the alpha a drawn fragment may have: the shader's (1, so 255, for the stock shaders)
+        a_lo8, a_hi8 = to_8bit_interval(np.clip(f["a_lo"][p], 0, 1), np.clip(f["a_hi"][p], 0, 1))
+        if not ((a_lo8 == 255) & (a_hi8 == 255)).all():
+            d_lo = np.full(n, 255, np.uint8)
+            d_hi = np.zeros(n, np.uint8)
+            np.minimum.at(d_lo, pix, a_lo8)
+            np.maximum.at(d_hi, pix, a_hi8)
+            d_hi[count == 0] = 255
+            drawn = {"drawn_alpha_lo": flip(d_lo), "drawn_alpha_hi": flip(d_hi)}
     return Allowed(flip(cov), flip(z_lo), flip(z_hi), flip(lo), flip(hi), flip(reason), flip(value),
-                   ids=id_set, **edges)
+                   ids=id_set, **edges, **drawn)
 
 
 def _resolve_samples(parts, colour_parts, W, H, background, samples, resolve):
@@ -905,21 +930,37 @@ def _watertight(f, n):
 def outside(frame, allowed: Allowed) -> dict:
     """Where ``frame`` (a ``Frame``) leaves ``allowed``: (H, W) bool masks "coverage",
     "color", "depth" (each pixel in one of them at most, coverage first), "ids" (the passes'
-    object_id / face_id no fragment that may win there has) and "any", and "by", (H, W, 3)
-    int16, how many 8-bit steps each channel lies outside (> 0 outside)."""
+    object_id / face_id no fragment that may win there has) and "any", "alpha" (the coverage
+    violations whose alpha is no value the pixel may have though drawn or not as it may be:
+    single-sample neither 255 nor 0, multisampled outside the covered fractions), and "by",
+    (H, W, 3) int16, how many 8-bit steps each channel lies outside (> 0 outside)."""
     color = np.asarray(frame.color)
     rgb = color[..., :3].astype(np.int16)
     alpha = color[..., 3]
     cov = alpha > 0
+    depth = np.asarray(frame.depth, np.float64)
+    if allowed.drawn_alpha_lo is not None:
+        # a shader that may write alpha 0 draws pixels alpha does not show: depth does
+        cov = cov | ((allowed.drawn_alpha_lo == 0) & (depth < 1))
     lo, hi = allowed.color_lo.astype(np.int16), allowed.color_hi.astype(np.int16)
     bad_cov = (((allowed.coverage == COVERED) & ~cov)
                | ((allowed.coverage == NOT_COVERED) & cov))
     if allowed.alpha_lo is not None:
         # multisampled: the resolved alpha is the covered fraction of the samples
-        bad_cov |= (alpha < allowed.alpha_lo) | (alpha > allowed.alpha_hi)
+        bad_alpha = (alpha < allowed.alpha_lo) | (alpha > allowed.alpha_hi)
+    else:
+        # single-sample: every colour write sets alpha 255 (the shader's alpha, 1) and the
+        # clear leaves 0, so a surely covered pixel has 255, a surely empty one 0 and a "may be
+        # either" one either; a shader writing another alpha, that alpha where drawn
+        d_lo, d_hi = allowed.drawn_alpha_lo, allowed.drawn_alpha_hi
+        if d_lo is None:
+            bad_alpha = cov & (alpha != 255)
+        else:
+            bad_alpha = cov & ((alpha < d_lo) | (alpha > d_hi))
+    bad_alpha &= ~bad_cov
+    bad_cov |= bad_alpha
     by = np.maximum(lo - rgb, rgb - hi)
     bad_col = (by > 0).any(axis=2) & ~bad_cov
-    depth = np.asarray(frame.depth, np.float64)
     # the frame's depth is float32 of a 24-bit value: half a unit of reading back
     tol = 0.5 / ((1 << 24) - 1)
     bad_z = cov & ~bad_cov & ((depth < allowed.depth_lo - tol) | (depth > allowed.depth_hi + tol))
@@ -928,7 +969,7 @@ def outside(frame, allowed: Allowed) -> dict:
     if allowed.ids is not None and (object_id is not None or face_id is not None):
         bad_id = ~allowed.ids.contains(object_id, face_id)
     return {"coverage": bad_cov, "color": bad_col, "depth": bad_z, "ids": bad_id,
-            "any": bad_cov | bad_col | bad_z | bad_id, "by": by}
+            "any": bad_cov | bad_col | bad_z | bad_id, "by": by, "alpha": bad_alpha}
 
 
 def _softpipe_front_facing(frame, spec: Allowed) -> np.ndarray:
@@ -952,10 +993,11 @@ def _agrees(frame, other, color_tolerance: int = 1) -> np.ndarray:
     within one unit of 2^-24 where both cover (exact mode's policy, per pixel)."""
     a, b = np.asarray(frame.color), np.asarray(other.color)
     ca, cb = a[..., 3] > 0, b[..., 3] > 0
-    diff = np.abs(a[..., :3].astype(np.int16) - b[..., :3].astype(np.int16)).max(axis=2)
+    # R, G, B and alpha, where both draw and where neither does (the clear colour)
+    diff = np.abs(a.astype(np.int16) - b.astype(np.int16)).max(axis=2)
     dz = np.abs(np.asarray(frame.depth, np.float64) - np.asarray(other.depth, np.float64))
     both = ca & cb
-    return (ca == cb) & ~(both & ((diff > color_tolerance) | (dz > 1.0 / ((1 << 24) - 1))))
+    return (ca == cb) & (diff <= color_tolerance) & ~(both & (dz > 1.0 / ((1 << 24) - 1)))
 
 
 def _softpipe_front_facing_exact(frame, ref, scene, shaders, policy) -> np.ndarray:

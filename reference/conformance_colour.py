@@ -243,10 +243,11 @@ class FragmentStage:
         self.samplers = st.samplers(values, slots)
 
     def run(self, outs: IntervalOutputs, window, vals, front, ambiguous, tri, x, y, snap, size):
-        """-> colour lo, hi (n, 3) in [0, 1] (float64), flags dict of (n,) bool (compared, texel,
-        undefined), killed may, must (n,) bool, value (n, 3) the intervals' midpoints."""
+        """-> colour lo, hi (n, 4) RGBA in [0, 1] (float64; alpha the shader's, 1 where it writes
+        none), flags dict of (n,) bool (compared, texel, undefined), killed may, must (n,) bool,
+        value (n, 4) the intervals' midpoints."""
         n = len(tri)
-        c_lo, c_hi = np.zeros((n, 3)), np.zeros((n, 3))
+        c_lo, c_hi = np.zeros((n, 4)), np.zeros((n, 4))
         flags = {k: np.zeros(n, bool) for k in ("compared", "texel", "undefined")}
         k_may, k_must = np.zeros(n, bool), np.zeros(n, bool)
         for a in range(0, n, LANES):
@@ -270,8 +271,8 @@ class FragmentStage:
             if not len(idx):
                 break
             edges = np.linspace(-snap, snap, k + 1)
-            lo = np.full((len(idx), 3), np.inf)
-            hi = np.full((len(idx), 3), -np.inf)
+            lo = np.full((len(idx), 4), np.inf)
+            hi = np.full((len(idx), 4), -np.inf)
             f_any = {key: np.zeros(len(idx), bool) for key in flags}
             may, must = np.zeros(len(idx), bool), np.ones(len(idx), bool)
             for i in range(k):
@@ -327,10 +328,13 @@ class FragmentStage:
         c = res[program.frag_out]
         comps = c.shape[0] if c.ndim == 2 else 1
         c = np.broadcast_to(c.reshape(comps, -1), (comps, n))
-        clo, chi = ivm.lo_hi(c[:3])
-        if comps < 3:
-            clo = np.concatenate([clo, np.zeros((3 - comps, n))])
-            chi = np.concatenate([chi, np.zeros((3 - comps, n))])
+        clo, chi = ivm.lo_hi(c[:4])
+        if comps < 4:
+            # a missing colour component is 0 and a missing alpha 1 (what the GL path writes:
+            # ``ProgramModel.fragment`` pads the same way)
+            pad = np.zeros((4 - comps, n))
+            pad[-1] = 1.0
+            clo, chi = np.concatenate([clo, pad]), np.concatenate([chi, pad])
         undefined = ~(np.isfinite(clo) & np.isfinite(chi)).all(axis=0)
         # the fixed-point conversion clamps to [0, 1] (NaN: undefined, any value)
         clo = np.where(undefined[None], 0.0, np.clip(clo, 0, 1))

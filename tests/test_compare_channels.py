@@ -19,6 +19,8 @@ if str(ROOT) not in sys.path:
 
 import glpipe  # noqa: E402
 from glpipe import Camera, Light, Material, Object, Scene, primitives  # noqa: E402
+from glpipe.reference import conformance as model  # noqa: E402
+from glpipe.testing import conformance  # noqa: E402
 from glpipe.testing import comparison  # noqa: E402
 from glpipe.tools.cli import main  # noqa: E402
 
@@ -170,6 +172,53 @@ def _frames(scene, gl=True, samples=1):
     return (glpipe.render(scene, SIZE, SIZE, samples=samples) if gl else ref), ref
 
 
+def test_one_pixel_alpha_200_fails_both_modes():
+    """A frame with alpha 200 on one drawn pixel passed both modes."""
+    scene = scene_of(primitives.sphere())
+    frame, ref = _frames(scene, gl=False)
+    ys, xs = np.nonzero(frame.color[..., 3] == 255)
+    y, x = ys[len(ys) // 2], xs[len(xs) // 2]
+    color = frame.color.copy()
+    color[y, x, 3] = 200
+    bad = dataclasses.replace(frame, color=color)
+    exact = glpipe.compare(bad, ref, mode="exact")
+    assert not exact and exact.alpha_over_tolerance == 1 and exact.max_alpha_diff == 55
+    assert f"alpha: max difference 55/255 at x={x}, y={y}" in exact.summary()
+    assert exact.mismatch[y, x] and exact.mismatch.sum() == 1
+    conf = glpipe.compare(bad, scene, mode="conformance")
+    assert not conf and conf.coverage_violations == 1 and conf.alpha_violations == 1
+    assert "of which alpha 1" in conf.summary()
+    assert f"({x}, {y}) row 0 = top: alpha 200, must be 255 (covered)" in conf.summary()
+    # and the frame as it was passes both
+    assert glpipe.compare(frame, ref, mode="exact") and glpipe.compare(frame, scene, mode="conformance")
+
+
+def test_alpha_on_an_empty_or_either_pixel():
+    """Single-sample conformance: 0 where surely not covered, 255 or 0 where it may be either,
+    never a value between."""
+    scene = scene_of(primitives.sphere())
+    frame = glpipe.render(scene, SIZE, SIZE, backend="reference")
+    allowed = conformance.allowed_for(scene, frame, subpixel_bits=4)
+    empty = np.argwhere(allowed.coverage == model.NOT_COVERED)[0]
+    either = np.argwhere(allowed.coverage == model.EITHER)
+    assert len(either)
+    # empty: any alpha but 0 says drawn, a coverage violation
+    for (y, x), value, ok, alpha_bad in ((empty, 128, False, 0), (empty, 0, True, 0), (either[0], 128, False, 1)):
+        color = frame.color.copy()
+        color[y, x, 3] = value
+        result = conformance.check(dataclasses.replace(frame, color=color), allowed)
+        assert bool(result) is ok, result.summary()
+        assert result.coverage_violations == (not ok) and result.alpha_violations == alpha_bad
+    assert "alpha 128, must be 255 or 0 (may be covered or not)" in result.summary()
+    # an "either" pixel drawn (255 with its colour) or empty (0 with the clear colour) passes
+    y, x = either[0]
+    for a in (0, 255):
+        color = frame.color.copy()
+        color[y, x, 3] = a
+        color[y, x, :3] = frame.color[y, x, :3] if a == frame.color[y, x, 3] else allowed.color_lo[y, x]
+        assert conformance.check(dataclasses.replace(frame, color=color), allowed).alpha_violations == 0
+
+
 def test_background_colour_where_nothing_is_drawn_is_compared():
     """Two frames whose clear colours differ: exact mode compared colour only where both drew."""
     a = glpipe.render(scene_of(primitives.sphere()), SIZE, SIZE, backend="reference")
@@ -207,6 +256,39 @@ def test_gl_frames_agree_with_the_reference_alpha_included(gl_context):
     color[y, x, 3] = 255 if color[y, x, 3] >= 191 else color[y, x, 3] + 64
     result = glpipe.compare(dataclasses.replace(gl, color=color), ref, mode="exact")
     assert not result and result.alpha_over_tolerance == 1 and "alpha: max difference" in result.summary()
+
+
+def test_shader_writing_alpha_half_differs_in_both_modes(tmp_path, gl_context):
+    """A fragment shader writing alpha 0.5: GL stores 128 where the stock shaders' reference
+    (and allowed set) has 255, which both modes passed. Against the CPU model of the same
+    shaders, which writes the shader's alpha as GL does, and their allowed set, it passes."""
+    from tests.test_glsl_model import phong_with_line
+    p, _ = phong_with_line(tmp_path / "half-alpha", "    f_color.a = 0.5;")
+    edited = p.parent
+    scene = scene_of(primitives.sphere())
+    gl = glpipe.render(scene, SIZE, SIZE, shaders=edited)
+    drawn = gl.color[..., 3] > 0
+    assert drawn.any() and set(np.unique(gl.color[..., 3][drawn])) <= {127, 128}
+    stock = glpipe.render(scene, SIZE, SIZE, backend="reference")
+    exact = glpipe.compare(gl, stock, mode="exact")
+    assert not exact and exact.coverage_mismatch == 0 and exact.alpha_over_tolerance == int(drawn.sum())
+    assert exact.max_color_diff <= 1 and "alpha: max difference 12" in exact.summary()
+    conf = glpipe.compare(gl, scene, mode="conformance")
+    assert not conf and conf.alpha_violations == int(drawn.sum()) and conf.color_violations == 0
+    assert "alpha 128, must be 255 (covered)" in conf.summary()
+    # the same shaders' reference and allowed set: GL conforms
+    model_ref = glpipe.render(scene, SIZE, SIZE, backend="reference", shaders=edited)
+    assert glpipe.compare(gl, model_ref, mode="exact", scene=scene, shaders=edited)
+    same = glpipe.compare(gl, scene, mode="conformance", shaders=edited)
+    assert same, same.summary()
+    allowed = conformance.allowed_for(scene, gl, shaders=edited)
+    assert allowed.drawn_alpha_lo[drawn].min() == 127 and allowed.drawn_alpha_hi[drawn].max() == 128
+    # ... and there alpha 255 is the violation
+    color = gl.color.copy()
+    y, x = np.argwhere(drawn)[0]
+    color[y, x, 3] = 255
+    bad = conformance.check(dataclasses.replace(gl, color=color), allowed)
+    assert not bad and bad.alpha_violations == 1 and "must be in [127, 128] (covered)" in bad.summary()
 
 
 def test_compare_arrays_without_alpha_is_alpha_255():

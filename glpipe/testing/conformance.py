@@ -39,7 +39,10 @@ def check_mode(mode: str, where: str = "mode") -> str:
 class Conformance:
     """What ``check`` found. Truthy when no pixel is outside its allowed set.
 
-    violations: pixels outside (coverage, colour, depth or the passes' ids); defects: pixels a registered
+    violations: pixels outside (coverage, colour, depth or the passes' ids); alpha_violations: the
+    coverage violations whose alpha is no value the pixel may have (single-sample: neither 0 nor
+    the drawn alpha, 255 or an edited shader's; multisampled: outside the covered fractions);
+    defects: pixels a registered
     driver defect explains (reported, not counted as violations); either: "may be either"
     pixels (multisampled: also those with a sample that may be either, whose alpha is free);
     id_violations: pixels whose object_id / face_id no fragment that may win there has.
@@ -68,6 +71,7 @@ class Conformance:
     samples: int = 1
     subpixel_bits: int = model.SUBPIXEL_BITS_MIN
     defect_reports: tuple = ()
+    alpha_violations: int = 0
 
     def __bool__(self) -> bool:
         return self.ok
@@ -76,7 +80,9 @@ class Conformance:
         w = self.widths
         lines = [f"{'CONFORMS' if self.ok else 'VIOLATES'}: {self.width}x{self.height} ({self.renderer or 'frame'}), "
                  f"{self.violations} pixels outside what the GL specification allows "
-                 f"(coverage {self.coverage_violations}, colour {self.color_violations}, "
+                 f"(coverage {self.coverage_violations}"
+                 + (f" of which alpha {self.alpha_violations}" if self.alpha_violations else "")
+                 + f", colour {self.color_violations}, "
                  f"depth {self.depth_violations}, pass ids {self.id_violations}); "
                  f"{self.subpixel_bits} sub-pixel bits" + (f", {self.samples} samples" if self.samples > 1 else ""),
                  f"  allowed set: {w.get('within_2', 1.0) * 100:.2f}% of {w.get('covered', 0)} covered pixels "
@@ -93,7 +99,8 @@ class Conformance:
     def as_dict(self) -> dict:
         return {k: getattr(self, k) for k in ("ok", "width", "height", "violations", "coverage_violations",
                                               "color_violations", "depth_violations", "defects", "either",
-                                              "widths", "id_violations", "samples", "subpixel_bits")}
+                                              "widths", "id_violations", "samples", "subpixel_bits",
+                                              "alpha_violations")}
 
 
 def frame_subpixel_bits(frame) -> int:
@@ -157,12 +164,12 @@ def check(frame, expected, subpixel_bits: int | None = None, **allowed_options) 
     lo, hi = allowed.color_lo.astype(np.int16), allowed.color_hi.astype(np.int16)
     out = model.outside(frame, allowed)
     bad_cov, bad_z, outside = out["coverage"], out["depth"], out["by"]
-    bad_col, bad_id, bad = out["color"], out["ids"], out["any"]
+    bad_col, bad_id, bad, bad_alpha = out["color"], out["ids"], out["any"], out["alpha"]
     object_id, face_id = getattr(frame, "object_id", None), getattr(frame, "face_id", None)
     defect, defect_text = driver_defects(frame, allowed, bad)
     violating = bad & ~defect
     depth = np.asarray(frame.depth, np.float64)
-    reports = _reports(violating, rgb, cov, lo, hi, outside, depth, allowed, bad_cov, bad_z, alpha)
+    reports = _reports(violating, rgb, cov, lo, hi, outside, depth, allowed, bad_cov, bad_z, alpha, bad_alpha)
     if len(reports) < REPORTED_PIXELS:
         reports += _id_reports(violating & bad_id & ~bad_cov & ~bad_col & ~bad_z, allowed.ids, object_id,
                                face_id)[:REPORTED_PIXELS - len(reports)]
@@ -179,7 +186,8 @@ def check(frame, expected, subpixel_bits: int | None = None, **allowed_options) 
                        int((bad_z & ~defect).sum()), int(defect.sum()),
                        int(either.sum()), violating, img, reports,
                        allowed.widths(), renderer, int((bad_id & ~defect).sum()), allowed.samples,
-                       allowed.subpixel_bits, defect_reports(defect, defect_text))
+                       allowed.subpixel_bits, defect_reports(defect, defect_text),
+                       int((bad_alpha & ~defect).sum()))
 
 
 def driver_defects(frame, allowed: Allowed, among=None) -> tuple:
@@ -249,7 +257,7 @@ def _id_reports(bad, ids, object_id, face_id) -> tuple:
     return tuple(lines)
 
 
-def _reports(violating, rgb, cov, lo, hi, outside, depth, allowed, bad_cov, bad_z, alpha) -> tuple:
+def _reports(violating, rgb, cov, lo, hi, outside, depth, allowed, bad_cov, bad_z, alpha, bad_alpha) -> tuple:
     """One line per violating pixel, worst first: the GL value, the allowed set and why."""
     ys, xs = np.nonzero(violating)
     if not len(ys):
@@ -262,6 +270,16 @@ def _reports(violating, rgb, cov, lo, hi, outside, depth, allowed, bad_cov, bad_
         if bad_cov[y, x] and allowed.alpha_lo is not None:
             lines.append(f"{where}: alpha {int(alpha[y, x])} (covered fraction of {allowed.samples} samples) "
                          f"outside [{allowed.alpha_lo[y, x]}, {allowed.alpha_hi[y, x]}]")
+        elif bad_alpha[y, x]:
+            if allowed.drawn_alpha_lo is None:
+                drawn, why_a = "255", "a single-sample frame has 255 where a fragment was written, 0 where none was"
+            else:
+                d_lo, d_hi = int(allowed.drawn_alpha_lo[y, x]), int(allowed.drawn_alpha_hi[y, x])
+                drawn = f"{d_lo}" if d_lo == d_hi else f"in [{d_lo}, {d_hi}]"
+                why_a = "the alpha the shaders write where a fragment is drawn, 0 where none is"
+            must = (f"{drawn} (covered)" if allowed.coverage[y, x] == model.COVERED
+                    else f"{drawn} or 0 (may be covered or not)")
+            lines.append(f"{where}: alpha {int(alpha[y, x])}, must be {must}: {why_a}")
         elif bad_cov[y, x]:
             must = "covered" if allowed.coverage[y, x] == model.COVERED else "not covered"
             lines.append(f"{where}: {'covered' if cov[y, x] else 'not covered'}, must be {must}")
