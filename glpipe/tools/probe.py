@@ -23,7 +23,7 @@ import numpy as np
 from glpipe.errors import SceneError, UsageError
 from glpipe.gl.programs import uniform_values
 from glpipe.reference import depth, output
-from glpipe.reference.glsl import program_model
+from glpipe.reference.glsl import program_model, spirv
 from glpipe.reference.glsl.execute import Machine
 from glpipe.reference.glsl.program import Stage, quad_lanes
 from glpipe.reference.interpolate import interpolate
@@ -51,25 +51,7 @@ _EXPR_MAX = 60
 
 def type_name(m, tid) -> str:
     """A SPIR-V type as GLSL spells it (vec3, ivec2, mat4, float[8], the struct's name)."""
-    t = m.types[tid]
-    if t.kind == "float":
-        return "float"
-    if t.kind == "int":
-        return "int" if t.signed else "uint"
-    if t.kind == "bool":
-        return "bool"
-    if t.kind == "vector":
-        e = m.types[t.of[0]]
-        prefix = {"float": "", "bool": "b"}.get(e.kind, "i" if e.signed else "u")
-        return f"{prefix}vec{t.n}"
-    if t.kind == "matrix":
-        rows = m.types[t.of[0]].n
-        return f"mat{t.n}" if rows == t.n else f"mat{t.n}x{rows}"
-    if t.kind == "array":
-        return f"{type_name(m, t.of[0])}[{t.n}]"
-    if t.kind == "struct":
-        return m.names.get(tid, "struct")
-    return t.kind
+    return spirv.type_name(m, tid)
 
 
 def format_value(v) -> str:

@@ -120,25 +120,6 @@ def _declared(source, lines, name) -> str:
     return f"{source.files[0]}"
 
 
-def _glsl_type(m, tid) -> str:
-    """A SPIR-V type in GLSL's words (vec2, uint, mat3, float[4], struct S), to compare and name."""
-    t = m.types[tid]
-    if t.kind in ("float", "int", "bool"):
-        return {"float": "float", "bool": "bool"}.get(t.kind, "int" if t.signed else "uint")
-    if t.kind == "vector":
-        e = _glsl_type(m, t.of[0])
-        return {"float": "", "int": "i", "uint": "u", "bool": "b"}[e] + f"vec{t.n}"
-    if t.kind == "matrix":
-        rows = m.types[t.of[0]].n
-        return f"mat{t.n}" if rows == t.n else f"mat{t.n}x{rows}"
-    if t.kind == "array":
-        return f"{_glsl_type(m, t.of[0])}[{t.n}]"
-    if t.kind == "struct":
-        members = ", ".join(_glsl_type(m, k) for k in t.of)
-        return f"struct {m.name(tid)} {{{members}}}"
-    return t.kind
-
-
 def _randomised(value, rng):
     """A uniform's or attribute's value (the executor's layout) with every float32 replaced by a
     random one of either sign (ints and bools kept)."""
@@ -252,7 +233,8 @@ class ProgramModel:
         (glpipe.gl.validate, with a GL context at hand) catches that one."""
         vm, fm = self.vs.module, self.fs.module
         where = f"{_declared(self.sources[0], self.vs.lines, name)} and {_declared(self.sources[1], self.fs.lines, name)}"
-        vt, ft = _glsl_type(vm, vm.pointee(vm.variables[vs_vid][0])), _glsl_type(fm, fm.pointee(fm.variables[fs_vid][0]))
+        vt = spirv.type_name(vm, vm.pointee(vm.variables[vs_vid][0]), members=True)
+        ft = spirv.type_name(fm, fm.pointee(fm.variables[fs_vid][0]), members=True)
         if vt != ft:
             raise ShaderError(f"{where}: vertex shader output `{name}' declared as type `{vt}', but fragment "
                               f"shader input declared as type `{ft}' (the GL link fails); declare both alike")

@@ -232,3 +232,28 @@ def _type(name: str, rest: tuple, m: Module) -> Type:
     if name == "TypeSampler":
         return Type("sampler")
     return Type(name[4:].lower() or name)
+
+
+def type_name(m: Module, tid: int, members: bool = False) -> str:
+    """A SPIR-V type as GLSL spells it (vec3, ivec2, mat4, float[8], the struct's name; with
+    ``members``, a struct's member types too, as interface matching compares them)."""
+    t = m.types[tid]
+    if t.kind == "float":
+        return "float"
+    if t.kind == "int":
+        return "int" if t.signed else "uint"
+    if t.kind == "bool":
+        return "bool"
+    if t.kind == "vector":
+        e = m.types[t.of[0]]
+        prefix = {"float": "", "bool": "b"}.get(e.kind, "i" if e.signed else "u")
+        return f"{prefix}vec{t.n}"
+    if t.kind == "matrix":
+        rows = m.types[t.of[0]].n
+        return f"mat{t.n}" if rows == t.n else f"mat{t.n}x{rows}"
+    if t.kind == "array":
+        return f"{type_name(m, t.of[0], members)}[{t.n}]"
+    if t.kind == "struct":
+        name = m.names.get(tid, "struct")
+        return f"{name} {{{', '.join(type_name(m, k, True) for k in t.of)}}}" if members else name
+    return t.kind
