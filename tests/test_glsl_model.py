@@ -402,7 +402,7 @@ def _reference_error(d, shading="phong"):
     return str(e.value)
 
 
-def test_compile_error_names_the_included_file_and_line(tmp_path):
+def test_compile_error_names_the_included_file_and_line(tmp_path, gl_context, monkeypatch):
     d = tmp_path / "broken"
     shutil.copytree(STOCK, d)
     p = d / "lighting.glsl"
@@ -410,6 +410,14 @@ def test_compile_error_names_the_included_file_and_line(tmp_path):
     k = next(i for i, l in enumerate(lines) if "float lambert" in l)
     lines[k] = lines[k].replace("max(dot(s_hat, m), 0.0)", "max(dot(s_hat, m), undeclared_thing)")
     p.write_text("\n".join(lines))
+    # with a GL context at hand the driver's verdict comes first (glpipe.gl.validate): its
+    # messages as a GL render gives them, with the line excerpt
+    msg = _reference_error(d)
+    assert "GL driver" in msg and f"{p}:{k + 1}:" in msg and "undeclared_thing" in msg
+    # the model's own (glslang's), on one line
+    from glpipe.reference.glsl import program as P
+    monkeypatch.setattr(P, "VALIDATORS", [])
+    P._models.clear()
     msg = _reference_error(d)
     assert f"{p}:{k + 1}:" in msg and "undeclared_thing" in msg and "\n" not in msg
 

@@ -298,14 +298,16 @@ def test_the_float_area_is_rounded_unfused(id_renderer, monkeypatch):
 @pytest.mark.parametrize("layout", ["inside", "clipped-first", "clipped-second"])
 @pytest.mark.parametrize("seed", range(2))
 def test_slivers_with_culling_in_draws_with_and_without_clipping(id_renderer, seed, layout, cull):
-    """3000 slivers in one draw of three batches: all inside, so no batch needs clipping
+    """4000 slivers in one draw of three batches: all inside, so no batch needs clipping
     and the set-up culls alone; or with a clipped triangle in the first or the second
     batch, which the draw pipeline then culls by float area too, the others not. Culling
     every sliver by its snapped area alone, or every one by its float area too, changes
     pixels: the test tells the driver's rule from both."""
     W, H = 96, 72
     rng = np.random.default_rng(300 + seed)
-    S = slivers(rng, 3000, W, H)
+    # 4000 rather than 3000 (still three batches): on the unfused path (a CPU without FMA3,
+    # glpipe.reference.driver) 3000 held only 40 decisive front-facing slivers, 4000 hold 57+
+    S = slivers(rng, 4000, W, H)
     assert not rasterize.driver_outside(S).any()
     assert len(_decisive_slivers(S, W, H, cull)) > 50
     at = {"inside": None, "clipped-first": 0, "clipped-second": rasterize.BATCH_TRIANGLES_ARRAYS + 35}[layout]

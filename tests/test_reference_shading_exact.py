@@ -34,13 +34,21 @@ def same_bits(a, b) -> bool:
 
 # ------------------------------------------------------------- interpolation
 def _plain_evaluate(planes, tri, x, y):
+    """The plane evaluation written out: fused multiply-adds in float64 where the driver fuses
+    on this CPU path (glpipe.reference.driver), each float32 product rounded first where not."""
+    from glpipe.reference import driver
+    fused = driver.current().fused
     fx, fy = x.astype(np.float64), y.astype(np.float64)
     out = np.empty((planes.origin.shape[1], len(tri)), F32)
     with np.errstate(invalid="ignore", over="ignore"):
         for k in range(planes.origin.shape[1]):
             inner = np.take(planes.dadx[:, k], tri) * fx
+            if not fused:
+                inner = inner.astype(F32).astype(np.float64)
             inner += np.take(planes.origin[:, k], tri)
             outer = np.take(planes.dady[:, k], tri) * fy
+            if not fused:
+                outer = outer.astype(F32).astype(np.float64)
             outer += inner.astype(F32)
             out[k] = outer
     return out.T
@@ -58,9 +66,17 @@ def _random_planes(rng, T, K):
     return Planes(col(50.0), col(1e-2), col(3e-3))
 
 
+@pytest.fixture(params=[True, False], ids=["fused", "unfused"])
+def arithmetic(request):
+    """Both of llvmpipe's plane evaluations, whatever this CPU's (glpipe.reference.driver)."""
+    from glpipe.reference import driver
+    with driver.using(driver.Arithmetic(request.param)):
+        yield request.param
+
+
 @pytest.mark.parametrize("mean_run", [2, 5, 40, 300])
 @pytest.mark.parametrize("short_runs", [0, 10 ** 9])       # np.repeat or np.take expansion
-def test_runs_give_the_per_fragment_planes(mean_run, short_runs, monkeypatch):
+def test_runs_give_the_per_fragment_planes(mean_run, short_runs, monkeypatch, arithmetic):
     monkeypatch.setattr(interpolate, "SHORT_RUNS", short_runs)
     rng = np.random.default_rng(mean_run)
     T, K, R = 60, 5, 400
