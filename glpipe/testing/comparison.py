@@ -62,6 +62,10 @@ class Comparison:
     heatmap (amplified so a 1/255 difference is visible; coverage mismatches magenta).
     defects: pixels a registered driver defect explains (``compare_frames(..., scene=)``): left
     out of the verdict and of ``mismatch``, drawn orange; defect_reports: their reasons.
+    undefined: differing pixels whose value the specification leaves undefined (a NaN on the
+    way, normalize of a zero vector, an index out of bounds: ``compare_frames(..., scene=)``
+    asks conformance mode's interval execution), so no renderer's value there is wrong: left
+    out of the verdict and of ``mismatch``, drawn cyan; undefined_reports: their reasons.
     """
 
     ok: bool
@@ -84,6 +88,8 @@ class Comparison:
     max_alpha_at: tuple = (0, 0)
     alpha_over_tolerance: int = 0
     kind: str = "colour"
+    undefined: int = 0
+    undefined_reports: tuple = ()
 
     def __bool__(self) -> bool:
         return self.ok
@@ -116,13 +122,18 @@ class Comparison:
             lines.append(f"  {self.defects} pixels show a known driver defect (reported, left out of the "
                          "figures above; the reference renders what the specification requires):")
             lines += [f"    {r}" for r in self.defect_reports]
+        if self.undefined:
+            lines.append(f"  {self.undefined} pixels differ where the specification leaves the value undefined "
+                         "(reported, left out of the figures above):")
+            lines += [f"    {r}" for r in self.undefined_reports]
         return "\n".join(lines)
 
     def as_dict(self) -> dict:
         return {k: getattr(self, k) for k in ("ok", "width", "height", "coverage_a", "coverage_b",
                                               "coverage_mismatch", "max_color_diff", "max_diff_at",
                                               "exact_fraction", "over_tolerance", "max_depth_diff",
-                                              "defects", "max_alpha_diff", "alpha_over_tolerance")}
+                                              "defects", "max_alpha_diff", "alpha_over_tolerance",
+                                              "undefined")}
 
 
 def _heatmap(a_rgb, diff, cov_a, cov_b, defect=None):
@@ -239,14 +250,21 @@ def compare_frames(a, b, scene=None, shaders=None, **policy) -> Comparison:
     if result or scene is None:
         return result
     from glpipe.testing import conformance
-    if not any(d.exact is not None and d.applies_to(a.renderer) for d in conformance.model.DRIVER_DEFECTS):
+    defect = np.zeros(result.mismatch.shape, bool)
+    reports = ()
+    if any(d.exact is not None and d.applies_to(a.renderer) for d in conformance.model.DRIVER_DEFECTS):
+        defect, text = conformance.exact_driver_defects(a, b, scene, shaders, {**result.policy, **policy},
+                                                        result.mismatch)
+        reports = conformance.defect_reports(defect, text)
+    undefined, why = conformance.exact_undefined(a, b, scene, shaders, result.mismatch & ~defect)
+    if not defect.any() and not undefined.any():
         return result
-    defect, text = conformance.exact_driver_defects(a, b, scene, shaders, {**result.policy, **policy},
-                                                    result.mismatch)
-    if not defect.any():
-        return result
-    out = compare_arrays(a.color, b.color, a.depth, b.depth, exclude=defect, **masks, **policy)
-    return dataclasses.replace(out, defect_reports=conformance.defect_reports(defect, text))
+    out = compare_arrays(a.color, b.color, a.depth, b.depth, exclude=defect | undefined, **masks, **policy)
+    diff = out.diff_image.copy()
+    diff[undefined] = (0, 200, 255)
+    return dataclasses.replace(out, defects=int(defect.sum()), defect_reports=reports, diff_image=diff,
+                               undefined=int(undefined.sum()),
+                               undefined_reports=conformance.undefined_reports(undefined, why))
 
 
 def _mask(frame) -> np.ndarray:

@@ -223,6 +223,53 @@ def _defects(frame, among, mode_predicate) -> tuple:
     return defect, text
 
 
+def undefined_bits() -> int:
+    """The reason bits of ``glpipe.reference.conformance`` that say the specification leaves the
+    pixel's value undefined (a NaN, normalize of a zero vector, an index out of bounds)."""
+    return sum(v for k, v in vars(model).items() if k.startswith("UNDEFINED") and isinstance(v, int))
+
+
+def exact_undefined(frame, ref, scene, shaders=None, among=None) -> tuple:
+    """Exact mode's pixels whose value the specification leaves undefined: (H, W) bool and
+    (H, W) object reason texts. Where a result is undefined (a point light exactly at a vertex:
+    normalize(L - P) of a zero vector) the driver's value cannot be known, so the reference's
+    differs from it by chance, not by a bug: of the pixels ``among`` (the comparison's
+    mismatches), those whose allowed set (conformance mode's interval execution of the shaders
+    in use) is undefined there. A scene the interval model cannot run (an edited shader it
+    refuses, a multisampled frame of edited shaders) marks none."""
+    from glpipe.errors import ShaderError
+    shape = np.asarray(frame.color).shape[:2]
+    none = np.zeros(shape, bool), np.full(shape, "", object)
+    bits = undefined_bits()
+    if not bits or (among is not None and not np.any(among)):
+        return none
+    try:
+        allowed = allowed_for(scene, frame, shaders=shaders, ids=False)
+    except (ShaderError, UsageError):
+        return none
+    hit = (allowed.reason & np.uint16(bits)) != 0
+    if among is not None:
+        hit &= np.asarray(among, bool)
+    text = np.full(shape, "", object)
+    flags = allowed.reason & np.uint16(bits)
+    for value in np.unique(flags[hit]):
+        text[hit & (flags == value)] = reason_text(int(value))
+    return hit, text
+
+
+def undefined_reports(hit, text) -> tuple:
+    """Lines naming the undefined pixels: how many per reason and the first ``REPORTED_PIXELS``."""
+    ys, xs = np.nonzero(hit)
+    if not len(ys):
+        return ()
+    reasons = text[ys, xs]
+    lines = [f"{int(np.sum(reasons == r))} pixels: {r}" for r in dict.fromkeys(reasons)]
+    pixels = ", ".join(f"({x}, {y})" for y, x in list(zip(ys, xs))[:REPORTED_PIXELS])
+    more = f" and {len(ys) - REPORTED_PIXELS} more" if len(ys) > REPORTED_PIXELS else ""
+    lines.append(f"undefined pixels (row 0 = top): {pixels}{more}")
+    return tuple(lines)
+
+
 def defect_reports(defect, text) -> tuple:
     """Lines naming the defect pixels: the first one of each reason, how many share it, and
     the first ``REPORTED_PIXELS`` pixels."""
