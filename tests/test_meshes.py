@@ -428,3 +428,118 @@ def test_check_and_watch_take_a_mesh_file_as_render_does(tmp_path, capsys, gl_co
     assert "[1] w.png: 40x32" in capsys.readouterr().out
     with Image.open(tmp_path / "r.png") as a, Image.open(tmp_path / "w.png") as b:
         assert np.array_equal(np.asarray(a), np.asarray(b))
+
+
+# ------------------------------------------------- bad input refused (issue 22.3, 22.4)
+def _textured_gltf(d):
+    """A textured quad as a .gltf whose image is the external file tex.png."""
+    import json
+    import trimesh
+    from PIL import Image
+    v = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
+    img = Image.fromarray(np.array([[[255, 0, 0], [0, 255, 0]], [[0, 0, 255], [255, 255, 255]]], np.uint8))
+    mat = trimesh.visual.material.PBRMaterial(baseColorTexture=img)
+    visual = trimesh.visual.TextureVisuals(uv=v[:, :2], material=mat)
+    d.mkdir()
+    trimesh.Trimesh(v, [[0, 1, 2], [0, 2, 3]], visual=visual, process=False).export(d / "m.gltf")
+    doc = json.loads((d / "m.gltf").read_text())
+    doc["images"] = [{"uri": "tex.png"}]
+    (d / "m.gltf").write_text(json.dumps(doc))
+    img.save(d / "tex.png")
+    return d / "m.gltf", doc
+
+
+@pytest.mark.parametrize("case", ["missing", "outside", "fifo", "not an image", "glb not an image"])
+def test_gltf_image_that_cannot_be_read_is_an_error(tmp_path, case):
+    """glTF images trimesh cannot read used to be dropped (the model rendered untextured):
+    now a MeshError naming the model, the image and what to do, as for a buffer."""
+    import json
+    from glpipe.formats.meshes import load_mesh_file
+    path, doc = _textured_gltf(tmp_path / "g")
+    (part,) = load_mesh_file(path)
+    assert len(part.textures) == 2                      # the sound file keeps its texture
+    want = {"missing": r"m.gltf: glTF image 0 \(nope.png\): .*nope.png: no such glTF image",
+            "outside": r"m.gltf: glTF image 0 \(\.\./\.\./\.\./\.\./etc/passwd\): .*only to files in its own folder",
+            "fifo": r"m.gltf: glTF image 0 \(tex.png\): .*tex.png: is a FIFO",
+            "not an image": r"m.gltf: glTF image 0 \(tex.png\) is not an image glpipe can read .*; give",
+            "glb not an image": r"m.glb: glTF image 0 \(buffer view \d+\) is not an image glpipe can read"}[case]
+    if case in ("missing", "outside"):
+        doc["images"] = [{"uri": "nope.png" if case == "missing" else "../../../../etc/passwd"}]
+        path.write_text(json.dumps(doc))
+    elif case == "fifo":
+        (path.parent / "tex.png").unlink()
+        os.mkfifo(path.parent / "tex.png")             # would block a plain open() forever
+    elif case == "not an image":
+        (path.parent / "tex.png").write_text("hello")
+    else:
+        import trimesh
+        glb = tmp_path / "m.glb"
+        trimesh.load(path, force="mesh").export(glb)
+        data = bytearray(glb.read_bytes())
+        at = data.find(b"\x89PNG")
+        assert at > 0
+        data[at:at + 8] = b"NOTAPNG!"                  # the embedded image's signature broken
+        glb.write_bytes(bytes(data))
+        path = glb
+    with pytest.raises(glpipe.MeshError, match=want):
+        load_mesh_file(path)
+
+
+_PLY_HEAD = ("ply\nformat {fmt} 1.0\nelement vertex {nv}\nproperty float x\nproperty float y\n"
+             "property float z\nelement face {nf}\nproperty list uchar int vertex_indices\nend_header\n")
+
+
+def _ply(fmt, v, f, nv=None, nf=None, cut=0):
+    import struct
+    head = _PLY_HEAD.format(fmt=fmt, nv=len(v) if nv is None else nv, nf=len(f) if nf is None else nf)
+    if fmt == "ascii":
+        body = "".join(" ".join(str(c) for c in p) + "\n" for p in v)
+        body += "".join(f"{len(x)} " + " ".join(map(str, x)) + "\n" for x in f)
+        data = (head + body).encode()
+    else:
+        o = "<" if fmt == "binary_little_endian" else ">"
+        body = np.asarray(v, o + "f4").tobytes()
+        for x in f:
+            body += struct.pack(o + "B", len(x)) + np.asarray(x, o + "i4").tobytes()
+        data = head.encode() + body
+    return data[:len(data) - cut]
+
+
+_TRI = [[0, 0, 0], [1, 0, 0], [0, 1, 0]]
+
+
+@pytest.mark.parametrize("fmt", ["ascii", "binary_little_endian", "binary_big_endian"])
+@pytest.mark.parametrize("case, kw, want", [
+    ("negative index", dict(f=[[0, 1, -1]]), r"PLY face 0 refers to vertex -1, but the file has vertices 0 to 2"),
+    ("index too large", dict(f=[[0, 1, 2], [0, 1, 3]]), r"PLY face 1 refers to vertex 3, but the file has vertices 0 to 2"),
+    ("faces claimed", dict(nf=10_000_000), r"truncated PLY file: the header says element 'face' has 10000000 rows, "
+                                           r"the file ends after 1"),
+    ("vertices claimed", dict(nv=5, f=[]), r"truncated PLY file: the header says element 'vertex' has 5 rows"),
+    ("cut short", dict(cut=2), r"truncated PLY file: the header says element 'face' has 1 row, the file ends after 0"),
+    ("nan", dict(v=[[0, 0, 0], [1, 0, float("nan")], [0, 1, 0]]), r"PLY vertex 1 has z = nan, not a finite number"),
+    ("inf", dict(v=[[0, 0, 0], [float("-inf"), 0, 0], [0, 1, 0]]), r"PLY vertex 1 has x = -inf, not a finite number"),
+])
+def test_ply_bad_input_is_refused_saying_which(tmp_path, fmt, case, kw, want):
+    """trimesh's PLY reader let these through (a face index -1 wrapped to the last vertex and
+    rendered, a header claiming 10^7 faces with 1 present rendered) or reported them as
+    "no triangles": each is now a MeshError naming the file, the element and the row."""
+    from glpipe.formats.meshes import load_mesh_file
+    ok = tmp_path / "ok.ply"
+    ok.write_bytes(_ply(fmt, _TRI, [[0, 1, 2]]))
+    assert load_mesh_file(ok)[0].mesh.n_faces == 1
+    args = dict(v=_TRI, f=[[0, 1, 2]])
+    args.update(kw)
+    bad = tmp_path / "bad.ply"
+    bad.write_bytes(_ply(fmt, **args))
+    with pytest.raises(glpipe.MeshError, match=r"bad.ply: " + want):
+        load_mesh_file(bad)
+
+
+def test_ply_check_keeps_real_files_and_their_colours(tmp_path):
+    """Files trimesh writes (vertex colours, normals, both encodings) pass the check unchanged."""
+    from glpipe.formats.meshes import load_mesh_file
+    v, f, rgb = _ico(colors=True)
+    for enc in ("ascii", "binary"):
+        _fresh_trimesh(v, f, rgb).export(tmp_path / f"{enc}.ply", encoding=enc)
+        (part,) = load_mesh_file(tmp_path / f"{enc}.ply")
+        assert part.mesh.n_faces == len(f) and part.mesh.colors is not None

@@ -6,7 +6,9 @@ scene, each moved by its node's transform into the file's frame), each with the 
 file's material mapped onto the lecture's coefficients (None where the file has none) and
 its textures. ``mesh_from_trimesh`` / ``Mesh.from_trimesh`` convert one ``trimesh.Trimesh``.
 Every byte is read through glpipe.formats.inputs (regular files only, FIFOs refused
-unopened), including a .gltf's external buffers and images.
+unopened), including a .gltf's external buffers and images; every glTF image is read and
+decoded first (one that cannot be is a MeshError, not a texture dropped), and a PLY file's
+rows are checked first (glpipe.formats.plycheck: indices, truncation, finite positions).
 
 What is kept
 ------------
@@ -92,12 +94,12 @@ def _resolver_class(trimesh):
         def __init__(self, folder: Path):
             self.folder = folder.resolve()
 
-        def get(self, name):
+        def get(self, name, what="glTF resource"):
             path = (self.folder / str(name).strip()).resolve()
             if not path.is_relative_to(self.folder):
                 raise MeshError(f"{path}: a glTF file may refer only to files in its own folder "
                                 f"({self.folder}) or below; move the file there")
-            return read_bytes(path, "glTF resource", MeshError)
+            return read_bytes(path, what, MeshError)
 
         def namespaced(self, namespace):
             return CheckedResolver(self.folder / namespace)
@@ -122,9 +124,14 @@ def load_mesh_file(path, smooth: bool | None = None, crease_angle: float | None 
     trimesh = require_trimesh(f"reading {p.name}")
     check_regular(p, "mesh file", MeshError)
     data = read_bytes(p, "mesh file", MeshError)
+    if ext == ".ply":
+        from glpipe.formats.plycheck import check_ply
+        check_ply(data, p.absolute())       # what trimesh would let through (issue 22.4)
+    resolver = _resolver_class(trimesh)(p.absolute().parent)
+    if ext in (".gltf", ".glb"):
+        _check_gltf_images(data, ext, p.absolute(), resolver)
     try:
-        scene = trimesh.load(io.BytesIO(data), file_type=ext[1:], force="scene",
-                             resolver=_resolver_class(trimesh)(p.absolute().parent))
+        scene = trimesh.load(io.BytesIO(data), file_type=ext[1:], force="scene", resolver=resolver)
     except MeshError:
         raise
     except Exception as e:      # trimesh raises many types for a corrupt file
@@ -153,6 +160,101 @@ def load_mesh_file(path, smooth: bool | None = None, crease_angle: float | None 
         raise MeshError(f"{p.absolute()}: no triangles; a mesh file needs faces (point clouds and "
                         "lines are not drawn)")
     return parts
+
+
+def _gltf_json(data: bytes, ext: str):
+    """(the glTF document, a GLB's binary chunk or None); (None, None) if it cannot be read
+    (trimesh then reports the file)."""
+    import json
+    import struct
+    binary = None
+    try:
+        if ext == ".glb":
+            if len(data) < 20 or data[:4] != b"glTF":
+                return None, None
+            length, kind = struct.unpack_from("<I4s", data, 12)
+            if kind != b"JSON":
+                return None, None
+            text = data[20:20 + length]
+            rest = 20 + length
+            if len(data) >= rest + 8:
+                blen, bkind = struct.unpack_from("<I4s", data, rest)
+                if bkind == b"BIN\0":
+                    binary = data[rest + 8:rest + 8 + blen]
+        else:
+            text = data
+        doc = json.loads(text.decode("utf-8"))
+    except (ValueError, struct.error):
+        return None, None
+    return (doc, binary) if isinstance(doc, dict) else (None, None)
+
+
+def _check_gltf_images(data: bytes, ext: str, path: Path, resolver) -> None:
+    """Every image of a glTF file read and decoded before trimesh loads it: trimesh drops an
+    image it cannot read and the model renders untextured (issue 22.3). A missing file, one
+    outside the model's folder, a FIFO or bytes that are not an image are a MeshError naming
+    the image and the file."""
+    import base64
+    import binascii
+    from urllib.parse import unquote
+    doc, binary = _gltf_json(data, ext)
+    images = doc.get("images") if doc else None
+    if not isinstance(images, list):
+        return
+    from PIL import Image
+    for i, image in enumerate(images):
+        if not isinstance(image, dict):
+            continue
+        uri = image.get("uri")
+        fix = ("give the image as a PNG or JPEG file beside the model, or remove the texture "
+               "that uses it")
+        if isinstance(uri, str):
+            name = f"image {i} ({uri if len(uri) < 60 else uri[:57] + '...'})"
+            if uri.startswith("data:"):
+                try:
+                    blob = base64.b64decode(uri.partition(",")[2], validate=True)
+                except (binascii.Error, ValueError):
+                    raise MeshError(f"{path}: glTF {name}: the data URI is not valid base64; "
+                                    f"{fix}") from None
+            else:
+                try:
+                    blob = resolver.get(unquote(uri), "glTF image")
+                except MeshError as e:
+                    raise MeshError(f"{path}: glTF {name}: {e}") from None
+        elif isinstance(image.get("bufferView"), int):
+            name = f"image {i} (buffer view {image['bufferView']})"
+            blob = _buffer_view(doc, image["bufferView"], binary, resolver)
+            if blob is None:
+                continue                  # a broken buffer is trimesh's to report
+        else:
+            continue
+        try:
+            with Image.open(io.BytesIO(blob)) as im:
+                im.load()
+        except Exception as e:            # PIL raises many types for bytes that are no image
+            why = ("its bytes are in no image format PIL knows" if isinstance(e, Image.UnidentifiedImageError)
+                   else f"{type(e).__name__}: {e}")
+            raise MeshError(f"{path}: glTF {name} is not an image glpipe can read ({why}); "
+                            f"{fix}") from None
+
+
+def _buffer_view(doc, index, binary, resolver):
+    """The bytes of a glTF buffer view, or None where the document does not lead to them."""
+    try:
+        view = doc["bufferViews"][index]
+        buffer = doc["buffers"][view["buffer"]]
+        if "uri" not in buffer:
+            blob = binary
+        elif str(buffer["uri"]).startswith("data:"):
+            import base64
+            blob = base64.b64decode(str(buffer["uri"]).partition(",")[2])
+        else:
+            from urllib.parse import unquote
+            blob = resolver.get(unquote(buffer["uri"]))
+        start = int(view.get("byteOffset", 0))
+        return None if blob is None else blob[start:start + int(view["byteLength"])]
+    except (KeyError, IndexError, TypeError, ValueError, MeshError):
+        return None
 
 
 def _file_normals(tm) -> bool:
