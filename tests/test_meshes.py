@@ -543,3 +543,91 @@ def test_ply_check_keeps_real_files_and_their_colours(tmp_path):
         _fresh_trimesh(v, f, rgb).export(tmp_path / f"{enc}.ply", encoding=enc)
         (part,) = load_mesh_file(tmp_path / f"{enc}.ply")
         assert part.mesh.n_faces == len(f) and part.mesh.colors is not None
+
+
+# -------------------------------------- face colours and materials kept (issue 22.2)
+def _half_red_half_blue():
+    """An icosphere whose faces are red where x > 0 and blue elsewhere (``visual.face_colors``)."""
+    import trimesh
+    tm = trimesh.creation.icosphere(subdivisions=2)
+    fc = np.zeros((len(tm.faces), 4), np.uint8)
+    fc[:, 3] = 255
+    right = tm.triangles_center[:, 0] > 0
+    fc[right, 0] = 255
+    fc[~right, 2] = 255
+    tm.visual.face_colors = fc
+    assert tm.visual.kind == "face"
+    return tm, right
+
+
+def _lit_scene(obj, size=64):
+    return Scene(objects=(obj,), lights=(Light(direction=(0, 0, -1), specular=(0, 0, 0)),),
+                 camera=glpipe.Camera(eye=(0, 0, 4)), width=size, height=size)
+
+
+@pytest.mark.parametrize("shading", ["flat", "gouraud", "phong"])
+def test_face_colours_are_kept_flat_per_face_on_both_backends(tmp_path, gl_context, shading):
+    """trimesh's ``visual.face_colors`` used to draw grey: now each face has its colour (its
+    triangle gets corners of its own), from Mesh.from_trimesh and from a PLY file alike."""
+    tm, right = _half_red_half_blue()
+    tm.export(tmp_path / "fc.ply")
+    from glpipe.formats.meshes import load_mesh_file
+    (part,) = load_mesh_file(tmp_path / "fc.ply")
+    for m in (Mesh.from_trimesh(tm), part.mesh):
+        corner = m.colors[m.face_positions]                         # (F, 3 corners, rgb)
+        assert (corner == corner[:, :1]).all()                      # one colour per face
+        np.testing.assert_array_equal(corner[:, 0], np.where(right[:, None], [1, 0, 0], [0, 0, 1]))
+        assert m.closed                                             # split corners still join
+        scene = _lit_scene(Object(m, shading=shading))
+        gl, ref = render_pair(scene)
+        assert glpipe.compare(gl, ref, **policy_for(scene))
+        left_px, right_px = gl.color[32, 16, :3], gl.color[32, 48, :3]
+        assert left_px[2] > 150 and left_px[0] == 0 and right_px[0] > 150 and right_px[2] == 0
+
+
+def test_cli_renders_face_colours_of_a_ply(tmp_path, gl_context):
+    from PIL import Image
+    from glpipe.tools.cli import main
+    tm, _ = _half_red_half_blue()
+    tm.export(tmp_path / "fc.ply")
+    assert main(["render", str(tmp_path / "fc.ply"), "-o", str(tmp_path / "o.png"), "--size", "64x64"]) == 0
+    img = np.asarray(Image.open(tmp_path / "o.png")).reshape(-1, 3).astype(int)
+    assert (img[:, 0] - img[:, 2] > 100).any() and (img[:, 2] - img[:, 0] > 100).any()
+
+
+def test_mesh_from_trimesh_keeps_the_files_material_and_texture(tmp_path, gl_context):
+    """``Mesh.from_trimesh(trimesh.load("red.glb", force="mesh"))`` drew grey (202): the material
+    is now the mesh's, which an Object given no material draws with, as load_mesh_file does."""
+    import trimesh
+    from glpipe.formats.meshes import load_mesh_file
+    tm = trimesh.creation.icosphere(subdivisions=2)
+    red = trimesh.visual.material.PBRMaterial(baseColorFactor=[253, 9, 9, 255], metallicFactor=0.0)
+    tm.visual = trimesh.visual.TextureVisuals(material=red)
+    tm.export(tmp_path / "red.glb")
+    mesh = Mesh.from_trimesh(trimesh.load(tmp_path / "red.glb", force="mesh"))
+    (part,) = load_mesh_file(tmp_path / "red.glb")
+    assert mesh.material == part.material and mesh.material.diffuse[0] == pytest.approx(253 / 255)
+    obj = Object(mesh)
+    assert obj.material == mesh.material
+    scene = _lit_scene(obj)
+    gl, ref = render_pair(scene)
+    assert glpipe.compare(gl, ref, **policy_for(scene))
+    r, g, b = gl.color[32, 32, :3]
+    assert r > 240 and g < 30 and b < 30
+    grey = Material()
+    assert Object(mesh, material=grey).material == grey           # the object's own wins
+    assert Object(Mesh.from_trimesh(trimesh.creation.box())).material == Material()
+    # a base-colour texture comes along too, and draws as load_mesh_file's does
+    v = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], float)
+    from PIL import Image
+    img = Image.fromarray(np.array([[[255, 0, 0], [0, 255, 0]], [[0, 0, 255], [255, 255, 255]]], np.uint8))
+    mat = trimesh.visual.material.PBRMaterial(baseColorTexture=img, metallicFactor=0.0)
+    trimesh.Trimesh(v, [[0, 1, 2], [0, 2, 3]], process=False,
+                    visual=trimesh.visual.TextureVisuals(uv=(v[:, :2] + 1) / 2, material=mat)).export(tmp_path / "q.glb")
+    quad = Mesh.from_trimesh(trimesh.load(tmp_path / "q.glb", force="mesh"))
+    assert sorted(t.use for t in quad.textures) == ["ambient", "diffuse"]
+    (qpart,) = load_mesh_file(tmp_path / "q.glb")
+    a = glpipe.render(_lit_scene(Object(quad)))
+    b = glpipe.render(_lit_scene(Object(qpart.mesh, qpart.material, textures=qpart.textures)))
+    np.testing.assert_array_equal(a.color, b.color)
+    assert len({tuple(px) for px in a.color[8:56, 8:56, :3].reshape(-1, 3)}) >= 4

@@ -19,7 +19,13 @@ What is kept
   computes them (``glpipe.formats.objfile.compute_normals``; smooth by default);
 * texture coordinates (trimesh turns glTF's top-left origin into OBJ's bottom-left);
 * per-vertex colours (PLY red/green/blue, glTF COLOR_0, OFF's) as ``Mesh.colors``,
-  8-bit values divided by 255; face colours are not kept.
+  8-bit values divided by 255;
+* face colours (``visual.face_colors``: PLY face red/green/blue, OFF's), flat per face:
+  each triangle gets three corners of its own with its face's colour in ``Mesh.colors``
+  (the normals stay shared, so smooth shading stays smooth); alpha dropped;
+* the material and base-colour texture as ``Mesh.material`` / ``Mesh.textures``, which
+  an ``Object`` given no material / textures draws with (``load_mesh_file`` also returns
+  them in each MeshPart).
 
 glTF materials (metallic-roughness) onto the 9 coefficients
 -----------------------------------------------------------
@@ -147,15 +153,11 @@ def load_mesh_file(path, smooth: bool | None = None, crease_angle: float | None 
             tm = tm.copy()
             tm.apply_transform(transform)
         label = p.stem if len(scene.graph.nodes_geometry) == 1 else f"{p.stem}[{node}]"
-        mesh = mesh_from_trimesh(tm, smooth=smooth, crease_angle=crease_angle, closed=closed,
-                                 name=label)
-        object.__setattr__(mesh, "source", str(p.resolve()))
         # the textures' source is the file they came from (what `glpipe watch` follows)
-        material, textures = material_from_trimesh(getattr(tm.visual, "material", None),
-                                                   str(p.resolve()))
-        if textures and mesh.face_texcoords is None:
-            textures = ()               # a texture without coordinates cannot be looked up
-        parts.append(MeshPart(mesh, material, textures))
+        mesh = mesh_from_trimesh(tm, smooth=smooth, crease_angle=crease_angle, closed=closed,
+                                 name=label, source=str(p.resolve()))
+        object.__setattr__(mesh, "source", str(p.resolve()))
+        parts.append(MeshPart(mesh, mesh.material, mesh.textures))
     if not parts:
         raise MeshError(f"{p.absolute()}: no triangles; a mesh file needs faces (point clouds and "
                         "lines are not drawn)")
@@ -267,8 +269,11 @@ def _file_normals(tm) -> bool:
 
 
 def mesh_from_trimesh(tm, smooth: bool | None = None, crease_angle: float | None = None,
-                      closed: bool | None = None, name: str | None = None) -> Mesh:
-    """A ``trimesh.Trimesh`` as a Mesh (see the module docstring for what is kept)."""
+                      closed: bool | None = None, name: str | None = None,
+                      source: str | None = None) -> Mesh:
+    """A ``trimesh.Trimesh`` as a Mesh (see the module docstring for what is kept), with the
+    trimesh material as ``Mesh.material`` and its base-colour texture as ``Mesh.textures``
+    (what an Object that gives none draws with); ``source`` names those textures."""
     trimesh = require_trimesh("Mesh.from_trimesh")
     if not isinstance(tm, trimesh.Trimesh):
         raise MeshError(f"Mesh.from_trimesh needs a trimesh.Trimesh, got {type(tm).__name__} "
@@ -279,26 +284,45 @@ def mesh_from_trimesh(tm, smooth: bool | None = None, crease_angle: float | None
     if smooth is None and crease_angle is None and _file_normals(tm):
         normals = np.asarray(tm.vertex_normals, np.float64)
     visual = tm.visual
-    uv = getattr(visual, "uv", None) if getattr(visual, "kind", None) == "texture" else None
+    kind = getattr(visual, "kind", None)
+    uv = getattr(visual, "uv", None) if kind == "texture" else None
     if uv is not None and len(uv) != len(tm.vertices):
         uv = None
-    colors = None
-    if getattr(visual, "kind", None) == "vertex":
+    colors = face_colors = None
+    if kind == "vertex":
         colors = np.asarray(visual.vertex_colors)
-    elif getattr(visual, "kind", None) == "texture":
+    elif kind == "face":
+        face_colors = np.asarray(visual.face_colors)
+    elif kind == "texture":
         attr = getattr(visual, "vertex_attributes", None) or {}
         if "color" in attr and len(attr["color"]) == len(tm.vertices):
             colors = np.asarray(attr["color"])
+    from glpipe.scene.model import vertex_colors
+    factor = _pbr_diffuse(getattr(visual, "material", None))
     if colors is not None:
-        from glpipe.scene.model import vertex_colors
         colors = vertex_colors(colors, len(tm.vertices), f"mesh {name!r}")
-        factor = _pbr_diffuse(getattr(visual, "material", None))
         if factor is not None:
             colors = (colors * factor).astype(np.float32)
-    return Mesh.from_arrays(np.asarray(tm.vertices), np.asarray(tm.faces), normals=normals,
+    material, textures = material_from_trimesh(getattr(visual, "material", None), source or name)
+    if textures and uv is None:
+        textures = ()               # a texture without coordinates cannot be looked up
+    mesh = Mesh.from_arrays(np.asarray(tm.vertices), np.asarray(tm.faces), normals=normals,
                             texcoords=None if uv is None else np.asarray(uv, np.float64),
                             colors=colors, smooth=True if smooth is None else smooth,
                             crease_angle=crease_angle, closed=closed, name=name)
+    if face_colors is not None:
+        # flat per face: each triangle gets corners of its own carrying its face's colour
+        # (the normals, shared across faces as before, keep smooth shading smooth)
+        rgb = vertex_colors(face_colors, len(tm.faces), f"mesh {name!r} face colours")
+        n = len(mesh.face_positions)
+        mesh = Mesh(mesh.positions[mesh.face_positions.reshape(-1)], mesh.normals,
+                    np.arange(3 * n, dtype=np.int32).reshape(n, 3), mesh.face_normals,
+                    mesh.texcoords, mesh.face_texcoords, closed=mesh.closed, name=name,
+                    colors=np.repeat(rgb, 3, axis=0))
+    if material is not None or textures:
+        object.__setattr__(mesh, "material", material)
+        object.__setattr__(mesh, "textures", tuple(textures))
+    return mesh
 
 
 def _pbr(material):

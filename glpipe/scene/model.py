@@ -106,6 +106,10 @@ class Mesh:
     colors:         (V, 3) float32 per position, or None: per-vertex colours, used as the
                     ambient and diffuse coefficients in place of the material's (GL's colour
                     material, GL_AMBIENT_AND_DIFFUSE); linear, >= 0
+    material:       the Material the mesh came with (``from_trimesh``: the file's), or None;
+                    an Object given no material draws with it
+    textures:       the Textures it came with (a glTF base-colour texture), drawn by an
+                    Object given no textures
 
     Faces are triangles, wound counter-clockwise seen from outside. Polygons are
     triangulated as a fan from their first corner, so a flat-shaded polygon keeps its
@@ -122,8 +126,15 @@ class Mesh:
     name: str = "mesh"
     source: str | None = None      # the file it was read from, if any
     colors: np.ndarray | None = None
+    material: "Material | None" = None
+    textures: tuple = ()
 
     def __post_init__(self):
+        if self.material is not None and not isinstance(self.material, Material):
+            raise MeshError(f"mesh.material must be a Material or None, got {type(self.material).__name__}")
+        object.__setattr__(self, "textures", tuple(_items("mesh.textures", self.textures)))
+        if not all(isinstance(t, Texture) for t in self.textures):
+            raise MeshError("mesh.textures must be Texture objects")
         if not isinstance(self.name, str):
             raise MeshError(f"mesh.name must be a string, got {self.name!r}")
         if self.closed is not None and not isinstance(self.closed, (bool, np.bool_)):
@@ -270,8 +281,10 @@ class Mesh:
                      closed: bool | None = None, name: str | None = None) -> "Mesh":
         """A ``trimesh.Trimesh`` as a Mesh: positions, faces, the normals the file gave it
         (computed as ``from_arrays`` does when it has none, or when ``smooth`` or
-        ``crease_angle`` is given), UVs and vertex colours. See glpipe.formats.meshes, which
-        also maps materials and reads whole files (``load_mesh_file``)."""
+        ``crease_angle`` is given), UVs, vertex colours, face colours (flat per face), and
+        the material and base-colour texture as ``material`` / ``textures`` (an Object given
+        none draws with them). See glpipe.formats.meshes, which also reads whole files
+        (``load_mesh_file``)."""
         from glpipe.formats.meshes import mesh_from_trimesh
         return mesh_from_trimesh(mesh, smooth=smooth, crease_angle=crease_angle, closed=closed, name=name)
 
@@ -809,7 +822,7 @@ class Object:
     """
 
     mesh: Mesh
-    material: Material = Material()
+    material: Material | None = None     # None: the mesh's own (Mesh.material), else Material()
     translate: tuple = (0.0, 0.0, 0.0)
     rotate: tuple = (0.0, 0.0, 0.0)
     scale: tuple | float = 1.0
@@ -818,12 +831,16 @@ class Object:
     cull: str | None = None          # None: "back" for closed meshes, "none" for open ones
     two_sided: bool = False
     depth_func: str = "less"
-    textures: tuple = ()
+    textures: tuple | None = None          # None: the mesh's own (Mesh.textures), else ()
     model: tuple | None = None
 
     def __post_init__(self):
         if not isinstance(self.mesh, Mesh):
             raise SceneError(f"object.mesh must be a Mesh, got {type(self.mesh).__name__}")
+        if self.material is None:
+            object.__setattr__(self, "material", self.mesh.material or Material())
+        if self.textures is None:
+            object.__setattr__(self, "textures", self.mesh.textures)
         if not isinstance(self.material, Material):
             raise SceneError(f"object.material must be a Material, got {type(self.material).__name__}")
         object.__setattr__(self, "textures", _items("object.textures", self.textures))
