@@ -102,10 +102,43 @@ def test_batch_refuses_a_scene_whose_texture_is_its_output(proj, capsys):
 def test_gallery_refuses_to_move_an_image_over_a_scenes_texture(proj, gl_context, capsys):
     (proj / "own.toml").write_text((proj / "own.toml").read_text().replace('"own.png"', '"own.gl.png"'))
     shutil.copy(proj / "own.png", proj / "own.gl.png")
+    (proj / gallery.MARKER).write_text(gallery.MARKER_TEXT)    # a gallery folder, else refused whole
     before = snapshot(proj)
     assert run(["gallery", str(proj / "own.toml"), "-o", str(proj), "-j", "1", "--size", "8x6"]) == 2
     assert "own.gl.png, an input of this run" in capsys.readouterr().err
     assert snapshot(proj) == before and not temps(proj)     # nothing moved, the staging gone
+
+
+@pytest.mark.parametrize("victim", ["index.html", "results.json", "red_in_green.gl.png", "notes.txt"])
+def test_gallery_refuses_a_folder_that_is_not_a_gallery(tmp_path, capsys, victim):
+    """`gallery -o DIR` overwrote an index.html, results.json or SCENE.gl.png it did not make:
+    a non-empty folder without the gallery's mark is now refused before anything is written
+    (a usage error, exit 2), as the pytest plugin refuses a results folder not its own."""
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / victim).write_bytes(b"the user's own file")
+    before = snapshot(out)
+    assert run(["gallery", str(SPHERE), "-o", str(out), "-j", "1", "--size", "8x8"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    assert f"{out}: is not empty ({victim}) and is not a glpipe gallery" in err
+    assert "pass -o with a new or empty folder" in err
+    assert snapshot(out) == before and sorted(os.listdir(out)) == [victim]
+
+
+def test_gallery_writes_into_new_empty_and_its_own_folders(tmp_path, gl_context, capsys):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    for out in (tmp_path / "new", empty):
+        assert run(["gallery", str(SPHERE), "-o", str(out), "-j", "1", "--size", "8x8"]) == 0
+        assert (out / gallery.MARKER).read_text() == gallery.MARKER_TEXT
+        (out / "notes.txt").write_text("mine")                 # a user's file in glpipe's folder
+        assert run(["gallery", str(SPHERE), "-o", str(out), "-j", "1", "--size", "8x8"]) == 0
+        assert (out / "notes.txt").read_text() == "mine"
+    # a gallery an older glpipe wrote (its index.html, no mark) is still one
+    (empty / gallery.MARKER).unlink()
+    assert run(["gallery", str(SPHERE), "-o", str(empty), "-j", "1", "--size", "8x8"]) == 0
+    assert (empty / gallery.MARKER).is_file()
 
 
 def test_refuse_inputs_unit(tmp_path):

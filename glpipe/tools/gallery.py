@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import html
 import json
+import os
 import shutil
 from pathlib import Path
 from urllib.parse import quote
@@ -18,6 +19,59 @@ def example_dir() -> Path:
     raise GlpipeError("the example scenes are missing; pass scene files explicitly")
 
 
+# A gallery folder's mark: glpipe writes into a folder only if it is new, empty or has
+# this file (as the pytest plugin's results folder has its .glpipe-results), so an
+# index.html, results.json or SCENE.gl.png of someone else's is never overwritten.
+MARKER = ".glpipe-gallery"
+MARKER_TEXT = ("# glpipe gallery folder: `glpipe gallery -o` writes index.html, results.json and "
+               "SCENE.{gl,reference,diff}.png here\n")
+# the first bytes of every index.html glpipe wrote: a gallery made before the mark existed
+_PAGE_HEAD = '<!doctype html><html><head><meta charset="utf-8"><title>glpipe gallery</title>'
+
+
+def gallery_state(out: Path) -> str:
+    """"absent", "empty", "ours" (the mark, or a page of an older glpipe) or "foreign"."""
+    if not out.exists():
+        return "absent"
+    others = [n for n in os.listdir(out) if n != MARKER and not n.startswith(".glpipe-gallery.")]
+    mark = out / MARKER
+    if mark.is_file() and not mark.is_symlink():
+        try:
+            with open(mark, encoding="utf-8") as f:
+                if f.readline() == MARKER_TEXT:
+                    return "ours"
+        except (OSError, UnicodeDecodeError):
+            pass
+        return "foreign"
+    if not others:
+        return "empty"
+    page = out / "index.html"
+    try:
+        if page.is_file() and not page.is_symlink():
+            with open(page, "rb") as f:
+                if f.read(len(_PAGE_HEAD)) == _PAGE_HEAD.encode():
+                    return "ours"
+    except OSError:
+        pass
+    return "foreign"
+
+
+def claim_gallery(out: Path) -> None:
+    """Make ``out`` a gallery folder (new or empty) or check that it is one; an
+    OutputPathError (a usage error: exit 2) for a folder of someone else's."""
+    from glpipe.formats.files import OutputPathError, write_text
+    state = gallery_state(out)
+    if state == "foreign":
+        found = sorted(n for n in os.listdir(out) if not n.startswith(".glpipe-gallery."))
+        shown = ", ".join(found[:3]) + (f" and {len(found) - 3} more" if len(found) > 3 else "")
+        raise OutputPathError(f"{out}: is not empty ({shown}) and is not a glpipe gallery; glpipe "
+                              "will not overwrite files it did not make: pass -o with a new or "
+                              "empty folder (or one an earlier `glpipe gallery` wrote)")
+    out.mkdir(parents=True, exist_ok=True)
+    if not (out / MARKER).is_file():
+        write_text(out / MARKER, MARKER_TEXT)
+
+
 def cmd_gallery(args) -> int:
     from glpipe.formats.files import OutputPathError, make_staging_dir, refuse_inputs
     from glpipe.tools.batch import output_names, render_batch
@@ -28,7 +82,7 @@ def cmd_gallery(args) -> int:
     scenes = [Path(p) for p in args.scenes] or sorted(example_dir().glob("*.toml"))
     pages = [out / "index.html", out / "results.json"]
     refuse_inputs([out / n for p in scenes for n in output_names(p.stem, "both")] + pages, scenes)
-    out.mkdir(parents=True, exist_ok=True)
+    claim_gallery(out)
     # Render into a private folder beside the old gallery; only when every new file is
     # complete are they renamed into place (a failure before leaves the old gallery whole)
     stage = make_staging_dir(out, "glpipe-gallery")
