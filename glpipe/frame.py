@@ -5,6 +5,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from glpipe.errors import UsageError
+
 # The per-pixel outputs ``render(..., passes=...)`` can add to a frame, in one render: each is
 # the value of the fragment that won the depth test (the one whose colour is in ``color``),
 # never anti-aliased.
@@ -94,11 +96,48 @@ class Frame:
     def height(self) -> int:
         return self.color.shape[0]
 
-    def linear_depth(self) -> np.ndarray:
-        """Eye-space distance (-z_eye) per pixel from the pseudodepth; ``far`` where empty."""
+    def linear_depth(self, empty="far") -> np.ndarray:
+        """Planar depth per pixel: the distance along the camera's optical axis (-z_eye,
+        OpenCV's Z), not along the pixel's ray (for that, ``range_depth``), inverted from the
+        window depth. (H, W) float32. ``empty``: the value where nothing was drawn (window
+        depth 1): "far" (the far plane's distance, the default) or a number, e.g. 0 as
+        OpenCV and pyrender pipelines use."""
         from glpipe.scene.transforms import linear_depth
-        return linear_depth(self.depth, self.near, self.far,
-                            self.projection == "orthographic").astype(np.float32)
+        z = linear_depth(self.depth, self.near, self.far,
+                         self.projection == "orthographic").astype(np.float32)
+        return self._empty(z, empty, "linear_depth")
+
+    def range_depth(self, camera, empty="far") -> np.ndarray:
+        """Euclidean distance from the camera's centre to the surface along each pixel's ray
+        through its centre (a lidar's or a ray caster's range): ``linear_depth`` times
+        |(x/z, y/z, 1)| of the pixel's eye-space direction, from ``camera`` (the scene's
+        ``Camera``, whose projection made this frame). Orthographic rays are parallel to the
+        axis: the range is the planar depth. (H, W) float32; ``empty`` as for linear_depth
+        (a far-plane pixel's range is its ray's length to the far plane)."""
+        from glpipe.scene.model import Camera
+        if not isinstance(camera, Camera):
+            raise UsageError(f"Frame.range_depth needs the scene's Camera (its projection gives "
+                             f"each pixel's ray), got {type(camera).__name__}")
+        z = linear_depth_far = self.linear_depth()
+        if self.projection != "orthographic":
+            p = camera.projection_matrix(self.width, self.height)
+            h, w = self.height, self.width
+            x_ndc = (np.arange(w, dtype=np.float64) + 0.5) * (2.0 / w) - 1.0
+            y_ndc = 1.0 - (np.arange(h, dtype=np.float64) + 0.5) * (2.0 / h)   # row 0 = top
+            # clip x = p00 x + p02 z, w = -z: x / -z = (x_ndc + p02) / p00 (and so for y)
+            tx = (x_ndc + p[0, 2]) / p[0, 0]
+            ty = (y_ndc + p[1, 2]) / p[1, 1]
+            scale = np.sqrt(1.0 + ty[:, None] ** 2 + tx[None, :] ** 2)
+            z = (linear_depth_far.astype(np.float64) * scale).astype(np.float32)
+        return self._empty(z, empty, "range_depth")
+
+    def _empty(self, z: np.ndarray, empty, what: str) -> np.ndarray:
+        if isinstance(empty, str) and empty == "far":
+            return z
+        if isinstance(empty, bool) or not isinstance(empty, (int, float, np.integer, np.floating)):
+            raise UsageError(f"Frame.{what}: empty must be \"far\" or a number (0 as OpenCV and "
+                             f"pyrender use), got {empty!r}")
+        return np.where(self.depth >= 1.0, np.float32(empty), z).astype(np.float32)
 
     @property
     def mask(self) -> np.ndarray:
@@ -118,6 +157,8 @@ class Frame:
         what = "depth": .npy, the float32 window depth as it is; .png, 16-bit greyscale,
         round(depth * 65535) (window depth, not linear: 65535 = the far plane and empty
         pixels; ``glpipe.formats.files.load_depth_png`` reads it back to within 1/131070).
+        what = "linear_depth": .npy, ``linear_depth()`` (float32 planar depth in the scene's
+        units, ``far`` where empty).
         what = a pass name (``PASSES``): .npy, the array as it is (int32 or float32).
         """
         from glpipe.formats.files import save_frame_image

@@ -438,3 +438,74 @@ model = [{mrows}]
 def test_toml_errors_name_the_key(tmp_path, text, message):
     with pytest.raises(SceneError, match=message):
         load_scene(write(tmp_path, text))
+
+
+# ------------------------------------------- depth conventions (issue 22.9)
+def _wall_scene(**camera):
+    """A wall filling the view at OpenCV Z = 5 (world z = -5), seen by an intrinsics camera
+    with an off-centre principal point."""
+    wall = Mesh.from_arrays([[-20, -20, -5], [20, -20, -5], [20, 20, -5], [-20, 20, -5]],
+                            [[0, 1, 2, 3]])
+    cam = Camera.from_intrinsics(40.0, 44.0, 20.0, 13.0, 48, 32, near=0.5, far=50.0,
+                                 pose=np.diag([1.0, -1.0, -1.0, 1.0]), **camera)   # looking down world -z
+    return Scene(objects=(Object(wall), Object(Mesh.from_arrays([[0, 0, -60], [1, 0, -60], [0, 1, -60]],
+                                                                 [[0, 1, 2]]))),
+                 lights=(Light(direction=(0, 0, -1)),), camera=cam)
+
+
+def test_linear_depth_is_planar_and_range_depth_euclidean(backend):
+    """``linear_depth()`` is planar Z (along the optical axis), not the eye-space distance the
+    README called it; ``range_depth(camera)`` is the Euclidean distance along each pixel's
+    ray, here checked against OpenCV's pinhole (u - cx)/fx, (v - cy)/fy."""
+    scene = _wall_scene()
+    frame = glpipe.render(scene, backend=backend)
+    z = frame.linear_depth()
+    assert z.dtype == np.float32 and z.shape == (32, 48)
+    np.testing.assert_allclose(z, 5.0, rtol=2e-6)
+    v, u = np.mgrid[0:32, 0:48]
+    want = 5.0 * np.sqrt(1 + ((u - 20.0) / 40.0) ** 2 + ((v - 13.0) / 44.0) ** 2)
+    r = frame.range_depth(scene.camera)
+    assert r.dtype == np.float32
+    np.testing.assert_allclose(r, want, rtol=4e-6)
+    assert r[13, 20] == pytest.approx(5.0, rel=2e-6) and r[0, 0] > 5.5
+    # at another size the same view (K rescaled), and its rays
+    half = glpipe.render(scene, 24, 16, backend=backend)
+    v2, u2 = np.mgrid[0:16, 0:24]
+    want2 = 5.0 * np.sqrt(1 + (((u2 + 0.5) * 2 - 0.5 - 20.0) / 40.0) ** 2
+                          + (((v2 + 0.5) * 2 - 0.5 - 13.0) / 44.0) ** 2)
+    np.testing.assert_allclose(half.range_depth(scene.camera), want2, rtol=4e-6)
+
+
+def test_depth_empty_value_far_or_zero(backend):
+    """Empty pixels are ``far`` by default, or any number asked for (0, as OpenCV and pyrender
+    pipelines use), for linear_depth and range_depth alike."""
+    wall = Mesh.from_arrays([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], [[0, 1, 2, 3]])
+    scene = Scene(objects=(Object(wall),), lights=(Light(direction=(0, 0, -1)),),
+                  camera=Camera(eye=(0, 0, 4), far=30.0), width=40, height=40)
+    frame = glpipe.render(scene, backend=backend)
+    empty = ~frame.mask
+    assert empty.any() and (~empty).any()
+    for name, depth in (("linear", frame.linear_depth),
+                        ("range", lambda **kw: frame.range_depth(scene.camera, **kw))):
+        far = depth()
+        if name == "linear":
+            np.testing.assert_allclose(far[empty], 30.0, rtol=1e-6)
+        else:                           # the far plane along the slanted rays: beyond 30
+            assert (far[empty] >= np.float32(30.0) * (1 - 1e-6)).all() and far[0, 0] > 30.5
+        zero = depth(empty=0)
+        assert (zero[empty] == 0).all() and np.array_equal(zero[~empty], far[~empty])
+        assert np.isnan(depth(empty=float("nan"))[empty]).all()
+    with pytest.raises(glpipe.UsageError, match='empty must be "far" or a number'):
+        frame.linear_depth(empty="zero")
+    with pytest.raises(glpipe.UsageError, match="needs the scene's Camera"):
+        frame.range_depth(scene)
+
+
+def test_frame_saves_linear_depth_as_npy(tmp_path):
+    """``frame.save("x.npy", "linear_depth")`` said "unknown image 'linear_depth'"."""
+    scene = _wall_scene()
+    frame = glpipe.render(scene, backend="reference")
+    frame.save(tmp_path / "z.npy", "linear_depth")
+    np.testing.assert_array_equal(np.load(tmp_path / "z.npy"), frame.linear_depth())
+    with pytest.raises(glpipe.UsageError, match=r"z.png: linear_depth is written as .npy"):
+        frame.save(tmp_path / "z.png", "linear_depth")

@@ -322,6 +322,11 @@ def encode_frame_image(path, frame, what: str = "color") -> bytes:
             raise OutputPathError(f"{path}: depth is written as .png (16-bit) or .npy; "
                                   "end the name with one of them")
         data = encode_array(frame.depth) if ext == ".npy" else encode_depth_png(frame.depth)
+    elif what == "linear_depth":
+        if ext != ".npy":
+            raise OutputPathError(f"{path}: linear_depth is written as .npy (float32 distances); "
+                                  "end the name with .npy")
+        data = encode_array(frame.linear_depth())
     elif what in PASSES:
         value = getattr(frame, what)
         if value is None:
@@ -332,8 +337,8 @@ def encode_frame_image(path, frame, what: str = "color") -> bytes:
                                   "values kept exactly); end the name with .npy")
         data = encode_array(value)
     else:
-        raise GlpipeError(f"Frame.save: unknown image {what!r}; use color, depth or one of "
-                          f"{', '.join(PASSES)}")
+        raise GlpipeError(f"Frame.save: unknown image {what!r}; use color, depth, linear_depth "
+                          f"or one of {', '.join(PASSES)}")
     return data
 
 
