@@ -245,3 +245,51 @@ def test_check_writes_nothing_unasked(tmp_path, monkeypatch, gl_context, capsys)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.png", "b.png"]
     assert main(["check", str(RED_IN_GREEN), "--size", "48x32", "--diff", "d.png"]) == 0
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.png", "b.png", "d.png"]
+
+
+# ------------------------------------------------------ --OPTION=-- (issue 22.11)
+def _commands(parser, path=()):
+    """(command path, parser) for every command and sub-command of the CLI."""
+    import argparse
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sp in action.choices.items():
+                yield from _commands(sp, path + (name,))
+    if path:
+        yield path, parser
+
+
+def test_every_option_given_dash_dash_is_a_usage_error(tmp_path, monkeypatch, capsys):
+    """Python 3.11's argparse drops a ``--`` value: ``render --output=--`` was "a bug in glpipe",
+    ``probe --pixel=--`` probed pixel (W, H), ``--size=--`` was accepted. Every option of every
+    command, as ``--OPTION=--``, ``-o=--`` and ``-o--``: exit 2, one line naming the option,
+    and nothing written."""
+    from glpipe.tools.cli import build_parser
+    monkeypatch.chdir(tmp_path)
+    tried = 0
+    for path, parser in _commands(build_parser()):
+        # the command's positionals given (names of files that do not exist), so that only the
+        # option's value can be what is refused
+        positionals = [f"no-such-{a.dest}" for a in parser._actions
+                       if not a.option_strings and a.nargs in (None, "+")]
+        for action in parser._actions:
+            if action.dest in ("help", "version") or not action.option_strings:
+                continue
+            for opt in action.option_strings:
+                forms = [f"{opt}=--"] + ([f"{opt}--"] if not opt.startswith("--") else [])
+                for form in forms:
+                    with pytest.raises(SystemExit) as e:
+                        main([*path, *positionals, form])
+                    err = capsys.readouterr().err
+                    assert e.value.code == 2, (path, form, err)
+                    assert len(err.strip().splitlines()) == 1, (path, form, err)
+                    assert f"glpipe {' '.join(path)}: error: argument {opt}: " in err, (path, form, err)
+                    tried += 1
+    assert tried >= 61                  # every option string of every command, and short forms
+    assert os.listdir(tmp_path) == []
+
+
+def test_dash_dash_still_ends_the_options(tmp_path, capsys):
+    """A bare ``--`` still ends the options (what follows is a file name, even ``--x=--``)."""
+    assert main(["render", "-o", str(tmp_path / "o.png"), "--", "--x=--"]) == 1
+    assert "--x=--: no such scene file" in capsys.readouterr().err

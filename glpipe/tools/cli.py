@@ -324,6 +324,38 @@ class _Parser(argparse.ArgumentParser):
         # one line, like glpipe's other errors (argparse would print the usage first)
         self.exit(2, f"{self.prog}: error: {message} ({self.prog} --help lists the options)\n")
 
+    def parse_known_args(self, args=None, namespace=None):
+        args = sys.argv[1:] if args is None else list(args)
+        # a parser with commands leaves the check to the command's parser, whose error
+        # names it ("glpipe render: error: ..."); glpipe's own options are flags
+        commands = any(isinstance(a, argparse._SubParsersAction) for a in self._actions)
+        for token in () if commands else args:
+            if token == "--":          # what follows is positional
+                break
+            option = _dash_dash_value(token)
+            if option:
+                # Python 3.11's argparse drops a "--" value (the option then gets [] or
+                # nothing, which crashed or was taken as a value): a usage error, for
+                # every option of every command
+                action = self._option_string_actions.get(option)
+                if action is not None and action.nargs == 0:
+                    self.error(f"argument {option}: takes no value, got '--'; write {option} alone")
+                self.error(f"argument {option}: '--' is not a value glpipe can take here "
+                           f"(argparse drops it); give {option} a real value")
+        return super().parse_known_args(args, namespace)
+
+
+def _dash_dash_value(token) -> str | None:
+    """The option of ``--OPTION=--``, ``-o=--`` or ``-o--``; else None."""
+    if not isinstance(token, str) or not token.startswith("-") or token in ("-", "--"):
+        return None
+    if "=" in token:
+        option, _, value = token.partition("=")
+        return option if value == "--" and option not in ("", "-") else None
+    if not token.startswith("--") and len(token) == 4 and token.endswith("--"):
+        return token[:2]                           # -o-- : -o with the value "--"
+    return None
+
 
 GL_CHOICES = ["gl", "egl", "egl-surfaceless", "osmesa"]
 GL_HELP = ("the GL library: gl ($GLPIPE_BACKEND, else the first that works of an EGL device, EGL "
