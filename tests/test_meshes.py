@@ -631,3 +631,15 @@ def test_mesh_from_trimesh_keeps_the_files_material_and_texture(tmp_path, gl_con
     b = glpipe.render(_lit_scene(Object(qpart.mesh, qpart.material, textures=qpart.textures)))
     np.testing.assert_array_equal(a.color, b.color)
     assert len({tuple(px) for px in a.color[8:56, 8:56, :3].reshape(-1, 3)}) >= 4
+
+
+def test_gltf_image_no_texture_uses_is_not_read(tmp_path):
+    """Only images a texture uses (its "source") are read: one reached only through an
+    extension (a KTX2 image beside a PNG fallback) or used by nothing does not refuse the model."""
+    import json
+    from glpipe.formats.meshes import load_mesh_file
+    path, doc = _textured_gltf(tmp_path / "g")
+    doc["images"].append({"uri": "basis.ktx2"})        # missing, and used by no texture's source
+    path.write_text(json.dumps(doc))
+    (part,) = load_mesh_file(path)
+    assert len(part.textures) == 2

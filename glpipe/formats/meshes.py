@@ -203,9 +203,12 @@ def _check_gltf_images(data: bytes, ext: str, path: Path, resolver) -> None:
     images = doc.get("images") if doc else None
     if not isinstance(images, list):
         return
+    # the images a texture uses (its core "source"; one reached only through an extension,
+    # such as a KTX2 image beside a PNG fallback, is the extension's business)
+    used = {t.get("source") for t in doc.get("textures") or () if isinstance(t, dict)}
     from PIL import Image
     for i, image in enumerate(images):
-        if not isinstance(image, dict):
+        if not isinstance(image, dict) or i not in used:
             continue
         uri = image.get("uri")
         fix = ("give the image as a PNG or JPEG file beside the model, or remove the texture "

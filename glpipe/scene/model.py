@@ -815,6 +815,9 @@ class Camera:
 class Object:
     """A mesh drawn with a material, a model transform and per-object pipeline options.
 
+    ``material`` and ``textures`` left out (None) are the mesh's own (``Mesh.material`` /
+    ``Mesh.textures``: a file's, from ``Mesh.from_trimesh``), else ``Material()`` and none.
+
     The model transform scales (a number or [sx, sy, sz]), then rotates by ``rotate``
     degrees about x, then y, then z, then translates. Or ``model``: the object -> world
     4x4 matrix itself (rows of the matrix that multiplies column vectors, translation in
