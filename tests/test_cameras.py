@@ -509,3 +509,26 @@ def test_frame_saves_linear_depth_as_npy(tmp_path):
     np.testing.assert_array_equal(np.load(tmp_path / "z.npy"), frame.linear_depth())
     with pytest.raises(glpipe.UsageError, match=r"z.png: linear_depth is written as .npy"):
         frame.save(tmp_path / "z.png", "linear_depth")
+
+
+def test_cli_writes_linear_depth_and_says_depth_is_window_depth(tmp_path, capsys):
+    """``render --passes linear_depth`` writes the metric (planar) depth as out.linear_depth.npy;
+    ``--help`` says the depth files are window depth."""
+    from glpipe.tools.cli import main
+    toml = tmp_path / "s.toml"
+    toml.write_text("width = 48\nheight = 32\n[camera]\neye = [0.0, 0.0, 3.0]\n"
+                    "[[lights]]\ndirection = [0.0, 0.0, -1.0]\n[[objects]]\nmesh = \"sphere\"\n")
+    out = tmp_path / "out.png"
+    assert main(["render", str(toml), "-o", str(out), "--backend", "reference",
+                 "--passes", "depth,linear_depth"]) == 0
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert names == ["out.depth.npy", "out.depth.png", "out.linear_depth.npy", "out.png", "s.toml"]
+    frame = glpipe.render(load_scene(toml), backend="reference")
+    z = np.load(tmp_path / "out.linear_depth.npy")
+    assert z.dtype == np.float32 and np.array_equal(z, frame.linear_depth())
+    assert 1.9 < z[16, 24] < 2.1 and z[0, 0] == np.float32(frame.far)
+    capsys.readouterr()
+    with pytest.raises(SystemExit):
+        main(["render", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "window depth" in text and "linear_depth writes out.linear_depth.npy" in text

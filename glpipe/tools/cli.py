@@ -125,8 +125,10 @@ def _render(scene, size, backend, shaders, passes=(), samples=None):
     return glpipe.render(scene, w, h, backend=backend, shaders=shaders, passes=passes, samples=samples)
 
 
-# `glpipe render --passes`: the render passes, and "depth", which every render has
-BESIDE_NAMES = ("object_id", "face_id", "normal", "texcoord", "depth")
+# `glpipe render --passes`: the render passes, and "depth" and "linear_depth" (the window depth
+# every render has, and the planar distances made from it)
+BESIDE_NAMES = ("object_id", "face_id", "normal", "texcoord", "depth", "linear_depth")
+_FROM_DEPTH = ("depth", "linear_depth")
 
 
 def _passes(text: str) -> tuple:
@@ -150,7 +152,7 @@ def cmd_render(args) -> int:
     image_format(out)
     t = time.perf_counter()
     frame = _render(scene, args.size, args.backend, args.shaders,
-                    tuple(p for p in beside if p != "depth"), args.samples)
+                    tuple(p for p in beside if p not in _FROM_DEPTH), args.samples)
     written = save_frame_set(out, frame, beside)[1:] if beside else []
     if not beside:
         save_image(out, frame.color[..., :3])
@@ -397,8 +399,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--samples", type=int, choices=[1, 2, 4], help=SAMPLES_HELP)
     r.add_argument("--passes", type=_passes, metavar="LIST",
                    help="also write these, comma-separated, beside the image (out.png -> out.<name>.npy): "
-                        "object_id, face_id, normal, texcoord; depth writes out.depth.png (16-bit) and "
-                        "out.depth.npy")
+                        "object_id, face_id, normal, texcoord; depth writes the window depth (pseudodepth "
+                        "in [0, 1], 1 where empty; not distances) as out.depth.png (16-bit) and "
+                        "out.depth.npy; linear_depth writes out.linear_depth.npy, float32 planar depth "
+                        "(distance along the optical axis) in scene units, the far plane where empty")
     shaders_opt(r)
     r.set_defaults(func=cmd_render)
 
