@@ -205,7 +205,9 @@ def _check_gltf_images(data: bytes, ext: str, path: Path, resolver) -> None:
         return
     # the images a texture uses (its core "source"; one reached only through an extension,
     # such as a KTX2 image beside a PNG fallback, is the extension's business)
-    used = {t.get("source") for t in doc.get("textures") or () if isinstance(t, dict)}
+    textures = doc.get("textures")
+    used = {t.get("source") for t in (textures if isinstance(textures, list) else ())
+            if isinstance(t, dict) and isinstance(t.get("source"), int)}
     from PIL import Image
     for i, image in enumerate(images):
         if not isinstance(image, dict) or i not in used:
