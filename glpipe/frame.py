@@ -59,7 +59,9 @@ class Frame:
       object_id (H, W) int32, the object's index in ``scene.objects``, -1 where empty;
       face_id (H, W) int32, the triangle's index in its mesh's faces, -1 where empty;
       normal (H, W, 3) float32, the interpolated eye-space normal (as the lighting receives
-        it, before a two-sided flip or a bump map), normalised; 0 where empty;
+        it, before a two-sided flip or a bump map), normalised; 0 where empty; always in
+        OpenGL eye axes (x right, y up, z toward the viewer), whatever the camera's ``axes``:
+        ``normal_in("opencv")`` gives it in OpenCV camera axes (x right, y down, z forward);
       texcoord (H, W, 2) float32, the mesh's (s, t) interpolated perspective-correctly
         (0 for a mesh without texture coordinates, and where empty).
     projection: the camera's, "perspective" or "orthographic" (how depth maps to distance).
@@ -130,6 +132,19 @@ class Frame:
             scale = np.sqrt(1.0 + ty[:, None] ** 2 + tx[None, :] ** 2)
             z = (linear_depth_far.astype(np.float64) * scale).astype(np.float32)
         return self._empty(z, empty, "range_depth")
+
+    def normal_in(self, axes: str = "opengl") -> np.ndarray:
+        """The normal pass in the camera axes ``axes`` names: "opengl" (x right, y up, z toward
+        the viewer: ``normal`` as it is) or "opencv" (x right, y down, z forward: y and z
+        negated). (H, W, 3) float32, 0 where empty."""
+        if self.normal is None:
+            raise UsageError("Frame.normal_in: this frame has no normal pass; render it with "
+                             "passes=('normal',)")
+        if axes == "opengl":
+            return self.normal
+        if axes == "opencv":
+            return (self.normal * np.array([1.0, -1.0, -1.0], np.float32)) + np.float32(0.0)
+        raise UsageError(f"Frame.normal_in: axes must be \"opengl\" or \"opencv\", got {axes!r}")
 
     def _empty(self, z: np.ndarray, empty, what: str) -> np.ndarray:
         if isinstance(empty, str) and empty == "far":

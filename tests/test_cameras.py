@@ -532,3 +532,22 @@ def test_cli_writes_linear_depth_and_says_depth_is_window_depth(tmp_path, capsys
         main(["render", "--help"])
     text = " ".join(capsys.readouterr().out.split())
     assert "window depth" in text and "linear_depth writes out.linear_depth.npy" in text
+
+
+def test_normal_pass_axes_are_named_and_opencv_on_request(backend):
+    """The normal pass is in OpenGL eye axes even with an OpenCV camera (the field says so);
+    ``normal_in("opencv")`` gives it in the camera's OpenCV axes: a wall facing the camera has
+    normal (0, 0, 1) in OpenGL eye axes and (0, 0, -1) in OpenCV's (z forward, into the scene)."""
+    scene = _wall_scene()
+    assert scene.camera.intrinsics is not None
+    frame = glpipe.render(scene, backend=backend, passes=("normal",))
+    np.testing.assert_allclose(frame.normal[16, 24], [0, 0, 1], atol=1e-6)
+    assert frame.normal_in("opengl") is frame.normal
+    cv = frame.normal_in("opencv")
+    assert cv.dtype == np.float32
+    np.testing.assert_allclose(cv[16, 24], [0, 0, -1], atol=1e-6)
+    np.testing.assert_array_equal(cv[..., 0], frame.normal[..., 0])
+    with pytest.raises(glpipe.UsageError, match='axes must be "opengl" or "opencv"'):
+        frame.normal_in("OpenCV")
+    with pytest.raises(glpipe.UsageError, match="no normal pass"):
+        glpipe.render(scene, backend=backend).normal_in("opencv")
