@@ -6,7 +6,9 @@ scene, each moved by its node's transform into the file's frame), each with the 
 file's material mapped onto the lecture's coefficients (None where the file has none) and
 its textures. ``mesh_from_trimesh`` / ``Mesh.from_trimesh`` convert one ``trimesh.Trimesh``.
 Every byte is read through glpipe.formats.inputs (regular files only, FIFOs refused
-unopened), including a .gltf's external buffers and images.
+unopened), including a .gltf's external buffers and images; every glTF image is read and
+decoded first (one that cannot be is a MeshError, not a texture dropped), and a PLY file's
+rows are checked first (glpipe.formats.plycheck: indices, truncation, finite positions).
 
 What is kept
 ------------
@@ -17,7 +19,13 @@ What is kept
   computes them (``glpipe.formats.objfile.compute_normals``; smooth by default);
 * texture coordinates (trimesh turns glTF's top-left origin into OBJ's bottom-left);
 * per-vertex colours (PLY red/green/blue, glTF COLOR_0, OFF's) as ``Mesh.colors``,
-  8-bit values divided by 255; face colours are not kept.
+  8-bit values divided by 255;
+* face colours (``visual.face_colors``: PLY face red/green/blue, OFF's), flat per face:
+  each triangle gets three corners of its own with its face's colour in ``Mesh.colors``
+  (the normals stay shared, so smooth shading stays smooth); alpha dropped;
+* the material and base-colour texture as ``Mesh.material`` / ``Mesh.textures``, which
+  an ``Object`` given no material / textures draws with (``load_mesh_file`` also returns
+  them in each MeshPart).
 
 glTF materials (metallic-roughness) onto the 9 coefficients
 -----------------------------------------------------------
@@ -92,12 +100,12 @@ def _resolver_class(trimesh):
         def __init__(self, folder: Path):
             self.folder = folder.resolve()
 
-        def get(self, name):
+        def get(self, name, what="glTF resource"):
             path = (self.folder / str(name).strip()).resolve()
             if not path.is_relative_to(self.folder):
                 raise MeshError(f"{path}: a glTF file may refer only to files in its own folder "
                                 f"({self.folder}) or below; move the file there")
-            return read_bytes(path, "glTF resource", MeshError)
+            return read_bytes(path, what, MeshError)
 
         def namespaced(self, namespace):
             return CheckedResolver(self.folder / namespace)
@@ -122,9 +130,14 @@ def load_mesh_file(path, smooth: bool | None = None, crease_angle: float | None 
     trimesh = require_trimesh(f"reading {p.name}")
     check_regular(p, "mesh file", MeshError)
     data = read_bytes(p, "mesh file", MeshError)
+    if ext == ".ply":
+        from glpipe.formats.plycheck import check_ply
+        check_ply(data, p.absolute())       # what trimesh would let through (issue 22.4)
+    resolver = _resolver_class(trimesh)(p.absolute().parent)
+    if ext in (".gltf", ".glb"):
+        _check_gltf_images(data, ext, p.absolute(), resolver)
     try:
-        scene = trimesh.load(io.BytesIO(data), file_type=ext[1:], force="scene",
-                             resolver=_resolver_class(trimesh)(p.absolute().parent))
+        scene = trimesh.load(io.BytesIO(data), file_type=ext[1:], force="scene", resolver=resolver)
     except MeshError:
         raise
     except Exception as e:      # trimesh raises many types for a corrupt file
@@ -140,19 +153,115 @@ def load_mesh_file(path, smooth: bool | None = None, crease_angle: float | None 
             tm = tm.copy()
             tm.apply_transform(transform)
         label = p.stem if len(scene.graph.nodes_geometry) == 1 else f"{p.stem}[{node}]"
-        mesh = mesh_from_trimesh(tm, smooth=smooth, crease_angle=crease_angle, closed=closed,
-                                 name=label)
-        object.__setattr__(mesh, "source", str(p.resolve()))
         # the textures' source is the file they came from (what `glpipe watch` follows)
-        material, textures = material_from_trimesh(getattr(tm.visual, "material", None),
-                                                   str(p.resolve()))
-        if textures and mesh.face_texcoords is None:
-            textures = ()               # a texture without coordinates cannot be looked up
-        parts.append(MeshPart(mesh, material, textures))
+        mesh = mesh_from_trimesh(tm, smooth=smooth, crease_angle=crease_angle, closed=closed,
+                                 name=label, source=str(p.resolve()))
+        object.__setattr__(mesh, "source", str(p.resolve()))
+        parts.append(MeshPart(mesh, mesh.material, mesh.textures))
     if not parts:
         raise MeshError(f"{p.absolute()}: no triangles; a mesh file needs faces (point clouds and "
                         "lines are not drawn)")
     return parts
+
+
+def _gltf_json(data: bytes, ext: str):
+    """(the glTF document, a GLB's binary chunk or None); (None, None) if it cannot be read
+    (trimesh then reports the file)."""
+    import json
+    import struct
+    binary = None
+    try:
+        if ext == ".glb":
+            if len(data) < 20 or data[:4] != b"glTF":
+                return None, None
+            length, kind = struct.unpack_from("<I4s", data, 12)
+            if kind != b"JSON":
+                return None, None
+            text = data[20:20 + length]
+            rest = 20 + length
+            if len(data) >= rest + 8:
+                blen, bkind = struct.unpack_from("<I4s", data, rest)
+                if bkind == b"BIN\0":
+                    binary = data[rest + 8:rest + 8 + blen]
+        else:
+            text = data
+        doc = json.loads(text.decode("utf-8"))
+    except (ValueError, struct.error):
+        return None, None
+    return (doc, binary) if isinstance(doc, dict) else (None, None)
+
+
+def _check_gltf_images(data: bytes, ext: str, path: Path, resolver) -> None:
+    """Every image of a glTF file read and decoded before trimesh loads it: trimesh drops an
+    image it cannot read and the model renders untextured (issue 22.3). A missing file, one
+    outside the model's folder, a FIFO or bytes that are not an image are a MeshError naming
+    the image and the file."""
+    import base64
+    import binascii
+    from urllib.parse import unquote
+    doc, binary = _gltf_json(data, ext)
+    images = doc.get("images") if doc else None
+    if not isinstance(images, list):
+        return
+    # the images a texture uses (its core "source"; one reached only through an extension,
+    # such as a KTX2 image beside a PNG fallback, is the extension's business)
+    textures = doc.get("textures")
+    used = {t.get("source") for t in (textures if isinstance(textures, list) else ())
+            if isinstance(t, dict) and isinstance(t.get("source"), int)}
+    from PIL import Image
+    for i, image in enumerate(images):
+        if not isinstance(image, dict) or i not in used:
+            continue
+        uri = image.get("uri")
+        fix = ("give the image as a PNG or JPEG file beside the model, or remove the texture "
+               "that uses it")
+        if isinstance(uri, str):
+            name = f"image {i} ({uri if len(uri) < 60 else uri[:57] + '...'})"
+            if uri.startswith("data:"):
+                try:
+                    blob = base64.b64decode(uri.partition(",")[2], validate=True)
+                except (binascii.Error, ValueError):
+                    raise MeshError(f"{path}: glTF {name}: the data URI is not valid base64; "
+                                    f"{fix}") from None
+            else:
+                try:
+                    blob = resolver.get(unquote(uri), "glTF image")
+                except MeshError as e:
+                    raise MeshError(f"{path}: glTF {name}: {e}") from None
+        elif isinstance(image.get("bufferView"), int):
+            name = f"image {i} (buffer view {image['bufferView']})"
+            blob = _buffer_view(doc, image["bufferView"], binary, resolver)
+            if blob is None:
+                continue                  # a broken buffer is trimesh's to report
+        else:
+            continue
+        try:
+            with Image.open(io.BytesIO(blob)) as im:
+                im.load()
+        except Exception as e:            # PIL raises many types for bytes that are no image
+            why = ("its bytes are in no image format PIL knows" if isinstance(e, Image.UnidentifiedImageError)
+                   else f"{type(e).__name__}: {e}")
+            raise MeshError(f"{path}: glTF {name} is not an image glpipe can read ({why}); "
+                            f"{fix}") from None
+
+
+def _buffer_view(doc, index, binary, resolver):
+    """The bytes of a glTF buffer view, or None where the document does not lead to them."""
+    try:
+        view = doc["bufferViews"][index]
+        buffer = doc["buffers"][view["buffer"]]
+        if "uri" not in buffer:
+            blob = binary
+        elif str(buffer["uri"]).startswith("data:"):
+            import base64
+            blob = base64.b64decode(str(buffer["uri"]).partition(",")[2])
+        else:
+            from urllib.parse import unquote
+            blob = resolver.get(unquote(buffer["uri"]))
+        start = int(view.get("byteOffset", 0))
+        return None if blob is None else blob[start:start + int(view["byteLength"])]
+    except (KeyError, IndexError, TypeError, ValueError, MeshError):
+        return None
 
 
 def _file_normals(tm) -> bool:
@@ -165,8 +274,11 @@ def _file_normals(tm) -> bool:
 
 
 def mesh_from_trimesh(tm, smooth: bool | None = None, crease_angle: float | None = None,
-                      closed: bool | None = None, name: str | None = None) -> Mesh:
-    """A ``trimesh.Trimesh`` as a Mesh (see the module docstring for what is kept)."""
+                      closed: bool | None = None, name: str | None = None,
+                      source: str | None = None) -> Mesh:
+    """A ``trimesh.Trimesh`` as a Mesh (see the module docstring for what is kept), with the
+    trimesh material as ``Mesh.material`` and its base-colour texture as ``Mesh.textures``
+    (what an Object that gives none draws with); ``source`` names those textures."""
     trimesh = require_trimesh("Mesh.from_trimesh")
     if not isinstance(tm, trimesh.Trimesh):
         raise MeshError(f"Mesh.from_trimesh needs a trimesh.Trimesh, got {type(tm).__name__} "
@@ -177,26 +289,45 @@ def mesh_from_trimesh(tm, smooth: bool | None = None, crease_angle: float | None
     if smooth is None and crease_angle is None and _file_normals(tm):
         normals = np.asarray(tm.vertex_normals, np.float64)
     visual = tm.visual
-    uv = getattr(visual, "uv", None) if getattr(visual, "kind", None) == "texture" else None
+    kind = getattr(visual, "kind", None)
+    uv = getattr(visual, "uv", None) if kind == "texture" else None
     if uv is not None and len(uv) != len(tm.vertices):
         uv = None
-    colors = None
-    if getattr(visual, "kind", None) == "vertex":
+    colors = face_colors = None
+    if kind == "vertex":
         colors = np.asarray(visual.vertex_colors)
-    elif getattr(visual, "kind", None) == "texture":
+    elif kind == "face":
+        face_colors = np.asarray(visual.face_colors)
+    elif kind == "texture":
         attr = getattr(visual, "vertex_attributes", None) or {}
         if "color" in attr and len(attr["color"]) == len(tm.vertices):
             colors = np.asarray(attr["color"])
+    from glpipe.scene.model import vertex_colors
+    factor = _pbr_diffuse(getattr(visual, "material", None))
     if colors is not None:
-        from glpipe.scene.model import vertex_colors
         colors = vertex_colors(colors, len(tm.vertices), f"mesh {name!r}")
-        factor = _pbr_diffuse(getattr(visual, "material", None))
         if factor is not None:
             colors = (colors * factor).astype(np.float32)
-    return Mesh.from_arrays(np.asarray(tm.vertices), np.asarray(tm.faces), normals=normals,
+    material, textures = material_from_trimesh(getattr(visual, "material", None), source or name)
+    if textures and uv is None:
+        textures = ()               # a texture without coordinates cannot be looked up
+    mesh = Mesh.from_arrays(np.asarray(tm.vertices), np.asarray(tm.faces), normals=normals,
                             texcoords=None if uv is None else np.asarray(uv, np.float64),
                             colors=colors, smooth=True if smooth is None else smooth,
                             crease_angle=crease_angle, closed=closed, name=name)
+    if face_colors is not None:
+        # flat per face: each triangle gets corners of its own carrying its face's colour
+        # (the normals, shared across faces as before, keep smooth shading smooth)
+        rgb = vertex_colors(face_colors, len(tm.faces), f"mesh {name!r} face colours")
+        n = len(mesh.face_positions)
+        mesh = Mesh(mesh.positions[mesh.face_positions.reshape(-1)], mesh.normals,
+                    np.arange(3 * n, dtype=np.int32).reshape(n, 3), mesh.face_normals,
+                    mesh.texcoords, mesh.face_texcoords, closed=mesh.closed, name=name,
+                    colors=np.repeat(rgb, 3, axis=0))
+    if material is not None or textures:
+        object.__setattr__(mesh, "material", material)
+        object.__setattr__(mesh, "textures", tuple(textures))
+    return mesh
 
 
 def _pbr(material):

@@ -125,8 +125,10 @@ def _render(scene, size, backend, shaders, passes=(), samples=None):
     return glpipe.render(scene, w, h, backend=backend, shaders=shaders, passes=passes, samples=samples)
 
 
-# `glpipe render --passes`: the render passes, and "depth", which every render has
-BESIDE_NAMES = ("object_id", "face_id", "normal", "texcoord", "depth")
+# `glpipe render --passes`: the render passes, and "depth" and "linear_depth" (the window depth
+# every render has, and the planar distances made from it)
+BESIDE_NAMES = ("object_id", "face_id", "normal", "texcoord", "depth", "linear_depth")
+_FROM_DEPTH = ("depth", "linear_depth")
 
 
 def _passes(text: str) -> tuple:
@@ -150,7 +152,7 @@ def cmd_render(args) -> int:
     image_format(out)
     t = time.perf_counter()
     frame = _render(scene, args.size, args.backend, args.shaders,
-                    tuple(p for p in beside if p != "depth"), args.samples)
+                    tuple(p for p in beside if p not in _FROM_DEPTH), args.samples)
     written = save_frame_set(out, frame, beside)[1:] if beside else []
     if not beside:
         save_image(out, frame.color[..., :3])
@@ -324,6 +326,38 @@ class _Parser(argparse.ArgumentParser):
         # one line, like glpipe's other errors (argparse would print the usage first)
         self.exit(2, f"{self.prog}: error: {message} ({self.prog} --help lists the options)\n")
 
+    def parse_known_args(self, args=None, namespace=None):
+        args = sys.argv[1:] if args is None else list(args)
+        # a parser with commands leaves the check to the command's parser, whose error
+        # names it ("glpipe render: error: ..."); glpipe's own options are flags
+        commands = any(isinstance(a, argparse._SubParsersAction) for a in self._actions)
+        for token in () if commands else args:
+            if token == "--":          # what follows is positional
+                break
+            option = _dash_dash_value(token)
+            if option:
+                # Python 3.11's argparse drops a "--" value (the option then gets [] or
+                # nothing, which crashed or was taken as a value): a usage error, for
+                # every option of every command
+                action = self._option_string_actions.get(option)
+                if action is not None and action.nargs == 0:
+                    self.error(f"argument {option}: takes no value, got '--'; write {option} alone")
+                self.error(f"argument {option}: '--' is not a value glpipe can take here "
+                           f"(argparse drops it); give {option} a real value")
+        return super().parse_known_args(args, namespace)
+
+
+def _dash_dash_value(token) -> str | None:
+    """The option of ``--OPTION=--``, ``-o=--`` or ``-o--``; else None."""
+    if not isinstance(token, str) or not token.startswith("-") or token in ("-", "--"):
+        return None
+    if "=" in token:
+        option, _, value = token.partition("=")
+        return option if value == "--" and option not in ("", "-") else None
+    if not token.startswith("--") and len(token) == 4 and token.endswith("--"):
+        return token[:2]                           # -o-- : -o with the value "--"
+    return None
+
 
 GL_CHOICES = ["gl", "egl", "egl-surfaceless", "osmesa"]
 GL_HELP = ("the GL library: gl ($GLPIPE_BACKEND, else the first that works of an EGL device, EGL "
@@ -365,8 +399,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--samples", type=int, choices=[1, 2, 4], help=SAMPLES_HELP)
     r.add_argument("--passes", type=_passes, metavar="LIST",
                    help="also write these, comma-separated, beside the image (out.png -> out.<name>.npy): "
-                        "object_id, face_id, normal, texcoord; depth writes out.depth.png (16-bit) and "
-                        "out.depth.npy")
+                        "object_id, face_id, normal, texcoord; depth writes the window depth (pseudodepth "
+                        "in [0, 1], 1 where empty; not distances) as out.depth.png (16-bit) and "
+                        "out.depth.npy; linear_depth writes out.linear_depth.npy, float32 planar depth "
+                        "(distance along the optical axis) in scene units, the far plane where empty")
     shaders_opt(r)
     r.set_defaults(func=cmd_render)
 
