@@ -19,9 +19,12 @@ Freedoms modelled, and why:
   triangle's line.
   A triangle whose area is within the snapping's reach of 0 may be culled or not, and
   under face culling may face either way: all its pixels "may be either".
-* Depth: the plane evaluated at the pixel centre in float64, widened by what the snapped
-  vertices change it by (|dz/dx| + |dz/dy|)·snap·Σ|b_i|, plus the float32
-  evaluation and the 24-bit quantisation (``DEPTH_UNITS`` units of 2^-24). Any fragment
+* Depth (``_depth_interval``, whose docstring has the derivation and the bound per step):
+  every float32 evaluation a conformant driver may make of the window depth: the corners'
+  window z from clip z/w and the viewport transform (``window_error``, from gl_Position's
+  own bounds), the plane through the snapped corners (or the unsnapped ones, or another
+  grid's) at the sample point, its float32 set-up and evaluation in any order, fused or
+  not, and the 24-bit quantisation. Any fragment
   whose interval reaches below the upper end of a fragment that surely covers the pixel
   may win its depth test (ties within the intervals are free).
 * Colour (``COLOUR_MODEL`` "glsl", the default, and always with edited shaders): the GLSL
@@ -127,7 +130,6 @@ RESOLVES = ("mean", "hull")
 # llvmpipe's: narrower, but an assumption beyond the GL specification)
 SHADING_POSITIONS = ("anywhere", "centre")
 EDGE_REACH = 1.0                                    # px: a "may be either" pixel's centre to an edge
-DEPTH_UNITS = 4.0                                   # units of 2^-24: 1 quantisation + float32 plane
 ROUND_ABS = 1024.0 * 2.0 ** -24                     # colour, absolute, before the 8-bit conversion
 LIGHT_NUDGE = 2.0 ** -16                            # relative move of each light position
 TEXEL_NUDGE = 2.0 ** -9                             # texels: half a step of 8 sub-texel bits
@@ -435,11 +437,20 @@ def _draw_fragments(draw, prep, W, H, snap, offsets=None, shading_reach=None, li
             values[:, :, flat] = values[:, :1, flat]
     clipped = clip.clip_triangles(pos_clip[cv], values)
     window = transform.viewport_transform(clipped.pos_clip, W, H, clipped.made)
+    # how far a conformant driver's window corners may lie from these (_depth_interval)
+    if stage is not None and ivo.pos_lo is not None:
+        c_err = clip_error(pos_clip, ivo.pos_lo, ivo.pos_hi)
+    else:
+        c_err = clip_error(pos_clip, draw=draw, positions=vin.positions)
+    tri_err = c_err[cv].max(axis=1)                       # (T, 4): the source triangle's worst corner
+    werr = window_error(clipped.pos_clip, np.broadcast_to(tri_err[clipped.source][:, None, :],
+                                                          clipped.pos_clip.shape), clipped.made, W, H)
+    werr = np.concatenate([werr, exact_window_z(clipped.pos_clip)[..., None]], axis=2)
     cvals = clipped.values if stage is None else conformance_colour.widen_clipped(clipped.values, clipped.made, ivo)
     finite = np.isfinite(window).all(axis=(1, 2))
     if stage is None:
         finite &= np.isfinite(cvals).all(axis=(1, 2))
-    window, vals, source = window[finite], cvals[finite], clipped.source[finite]
+    window, vals, source, werr = window[finite], cvals[finite], clipped.source[finite], werr[finite]
     if not len(window):
         return
     xy = window[:, :, :2].astype(np.float64)
@@ -456,7 +467,7 @@ def _draw_fragments(draw, prep, W, H, snap, offsets=None, shading_reach=None, li
     elif obj.cull == "front":
         keep = ~front | ambiguous
     idx = np.flatnonzero(keep)
-    window, vals, source, xy = window[idx], vals[idx], source[idx], xy[idx]
+    window, vals, source, xy, werr = window[idx], vals[idx], source[idx], xy[idx], werr[idx]
     area2, ambiguous, front = area2[idx], ambiguous[idx], front[idx]
     # the facing the shading sees: the true one, or "back" everywhere under softpipe's defect
     lit_front = front & ~(lit_as_back and obj.two_sided and obj.shading == "phong")
@@ -509,7 +520,7 @@ def _draw_fragments(draw, prep, W, H, snap, offsets=None, shading_reach=None, li
                 if not len(t):
                     lo = hi
                     continue
-            z_lo, z_hi = _depth_interval(window, t, fx, fy, snap)
+            z_lo, z_hi = _depth_interval(window, t, fx, fy, snap, werr=werr, size=max(W, H))
             yield {"pixel": fy * W + fx, "tri": t, "order": source[t], "face": source[t],
                    "definite": definite, "near_edge": near, "ambiguous": amb, "edge_id": edge_id[t],
                    "edge_side": edge_side[t], "z_lo": z_lo, "z_hi": z_hi,
@@ -518,12 +529,12 @@ def _draw_fragments(draw, prep, W, H, snap, offsets=None, shading_reach=None, li
         else:
             yield from _sample_fragments(draw, preps, outs, slots, window, vals, lit_front, K, source, xy, area2,
                                          ambiguous, edge_id, edge_side, tri, px, py, slack, snap, offsets, W,
-                                         shading_reach)
+                                         shading_reach, werr, max(W, H))
         lo = hi
 
 
 def _sample_fragments(draw, preps, outs, slots, window, vals, front, K, source, xy, area2, ambiguous,
-                      edge_id, edge_side, tri, px, py, slack, snap, offsets, W, shading_reach):
+                      edge_id, edge_side, tri, px, py, slack, snap, offsets, W, shading_reach, werr=None, size=None):
     """One chunk of box pixels, multisampled: each sample classified at its position (its
     coverage band and depth plane there), and one colour interval per candidate (triangle,
     pixel), over the whole pixel: GL 4.6 §14.6.6 lets an implementation evaluate the
@@ -557,7 +568,7 @@ def _sample_fragments(draw, preps, outs, slots, window, vals, front, K, source, 
     frags = []
     for s, ox, oy, (c, definite, near, amb, _d, _k) in per:
         ts = tri[c]
-        z_lo, z_hi = _depth_interval(window, ts, px[c], py[c], snap, ox, oy)
+        z_lo, z_hi = _depth_interval(window, ts, px[c], py[c], snap, ox, oy, werr, size)
         frags.append({"pixel": py[c] * W + px[c], "sample": np.full(len(c), s, np.int8), "tri": ts,
                       "order": source[ts], "face": source[ts], "definite": definite, "near_edge": near,
                       "ambiguous": amb, "edge_id": edge_id[ts], "edge_side": edge_side[ts],
@@ -643,27 +654,193 @@ def _barycentric_sum(window, tri, x, y):
     return np.where(np.isfinite(total), np.minimum(total, 2.0 ** 20), 2.0 ** 20)
 
 
-def _depth_interval(window, tri, x, y, snap, ox=0.5, oy=0.5):
+U24 = 2.0 ** -24                                     # float32 unit roundoff (half an ulp, relative)
+DEPTH_QUANTISE = 1.01                               # units of 2^-24: the 24-bit conversion (see _depth_interval)
+CLIP_LERP = 16.0                                    # roundoffs of a vertex made by (repeated) clipping
+
+
+def clip_error(pos_clip, lo=None, hi=None, draw=None, positions=None) -> np.ndarray:
+    """(V, 4) float64: how far any conformant evaluation of gl_Position may lie from the
+    model's float32 ``pos_clip``, per component (absolute).
+
+    From the interval execution of the vertex shader where given (``lo``, ``hi``: every
+    order, fused or not, GLSL 4.50 §4.7.1 allows; the model's value is one of them, so the
+    distance to the farther bound); else from the stock transform ``P·(MV·(p, 1))``: a
+    4-term dot product evaluated in any order, fused or not, is within 4·u·Σ|terms| (u =
+    2^-24; the standard γ_4 bound), the eye position's error passed on through |P|."""
+    pos = np.asarray(pos_clip, np.float64)
+    if lo is not None:
+        return np.maximum(np.abs(hi - pos), np.abs(pos - lo))
+    mv = np.abs(np.asarray(draw.modelview, np.float64))
+    pr = np.abs(np.asarray(draw.projection, np.float64))
+    p1 = np.concatenate([np.abs(np.asarray(positions, np.float64)), np.ones((len(positions), 1))], axis=1)
+    eye_mag = p1 @ mv.T                                  # Σ|MV_ik p_k|
+    eye_err = 4 * U24 * eye_mag
+    eye = np.abs(p1 @ np.asarray(draw.modelview, np.float64).T)
+    return 4 * U24 * ((eye + eye_err) @ pr.T) + eye_err @ pr.T
+
+
+def window_error(pos_clip, err, made, W, H) -> np.ndarray:
+    """(T, 3, 3) float64: how far a conformant driver's window x, y, z of each clipped corner
+    may lie from the model's (``transform.viewport_transform``), from the clip position's
+    error ``err`` (T, 3, 4) (the source triangle's, ``clip_error``).
+
+    Per step, absolute bounds on a component c (x, y or z) of a corner:
+      * clipping (``made``): the new corner is a float32 lerp of two clip positions; with
+        the parameter t's own rounding it stays on the edge (the plane), and the lerp's
+        roundings add CLIP_LERP·u·max(|c|, |w|) of the triangle (a few per plane, repeated
+        over the planes that clip it);
+      * perspective division c/w: correctly rounded or 1/w (2.5 ulp, GLSL's division) then a
+        product: 6·u·|c/w|, and the clip errors e_c, e_w carried through the quotient
+        (e_c + |c/w|·e_w)/|w| (first order; the margin below covers the second);
+      * viewport: ndc·s + o with s, o the half size and centre (x, y) or 0.5 and 0.5 (z,
+        depth range [0, 1]): s·(the ndc error), plus one rounding of the product and one
+        of the sum, fused or not: 2·u·(|s·ndc| + |o|).
+    The bound is from the exact value (``exact_window_z`` for z; x, y: the model's float32
+    value is one such evaluation, so another lies within twice the bound of it, as the caller
+    takes it), plus 2^-10 of itself."""
+    pc = np.asarray(pos_clip, np.float64)
+    err = np.array(err, np.float64, copy=True)
+    mag = np.abs(pc).max(axis=1, keepdims=True)          # (T, 1, 4) the triangle's largest
+    if made is not None and np.any(made):
+        lerp = CLIP_LERP * U24 * np.maximum(mag[..., :3], mag[..., 3:])
+        err[..., :3] += np.where(made[..., None], lerp, 0.0)
+        err[..., 3:] += np.where(made[..., None], CLIP_LERP * U24 * mag[..., 3:], 0.0)
+    w = pc[..., 3:]
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        ndc = pc[..., :3] / w
+        e_ndc = 6 * U24 * np.abs(ndc) + (err[..., :3] + np.abs(ndc) * err[..., 3:]) / np.abs(w)
+        scale = np.array([W / 2.0, H / 2.0, 0.5])
+        # z: the scale 0.5 is exact, one rounding of the sum; x, y: the product's and the sum's
+        rounds = np.array([2.0, 2.0, 1.0]) * U24 * (scale * np.abs(ndc) + scale)
+        e = scale * e_ndc + rounds
+    e = e * (1 + 2.0 ** -10)
+    return np.where(np.isfinite(e), e, np.inf)
+
+
+def exact_window_z(pos_clip) -> np.ndarray:
+    """(T, 3) float64 window z = 0.5·(z/w) + 0.5 of the float32 clip corners, without the
+    float32 roundings of the division and the viewport (``window_error`` bounds those)."""
+    pc = np.asarray(pos_clip, np.float64)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        return 0.5 * (pc[..., 2] / pc[..., 3]) + 0.5
+
+
+def _depth_interval(window, tri, x, y, snap, ox=0.5, oy=0.5, werr=None, size=None):
+    """(z_lo, z_hi) (n,) float64: every window depth a conformant driver may store for the
+    fragments (tri, x, y) of the triangles ``window`` (T, 3, 4) float32 at the point (x + ox,
+    y + oy) (the pixel centre, or a sample position), the 24-bit quantisation included.
+    werr (T, 3, 3 or 4): per corner the bounds of ``window_error`` on x, y, z and, as a
+    fourth channel, the exact window z (``exact_window_z``), which then stands for z_j;
+    size: the viewport's larger side.
+
+    Derivation (u = 2^-24, the float32 unit roundoff; z_j, (x_j, y_j): the model's float32
+    window corners; b_j: the point's screen-space barycentrics in that triangle, S = Σ|b_j|,
+    1 inside; zc = Σ b_j z_j; ∇z the plane's gradient, |∇z|_1 = |dz/dx| + |dz/dy|):
+
+    1. Vertex: the driver's window z_j (and x_j, y_j) come from clip z/w by a perspective
+       division (2.5 ulp allowed) and the viewport transform (z·0.5 + 0.5, fused or not),
+       from a gl_Position computed in any order the GLSL precision allows
+       (``window_error``): each corner's window coordinates within e_j of the model's.
+       Interpolating moves the plane by Σ b_j·δz_j: at most S·max_j e_z,j.
+    2. Sampling position / snapping. The driver rasterizes with its window x, y moved by at
+       most s = snap + max_j e_xy,j (GL_SUBPIXEL_BITS; ``window_error``). Its plane is the
+       one through those moved corners (z_j at v_j + δ_j): z'(p) = zc + Σ b'_j(p)·(−∇z·δ_j)
+       exactly (the two planes differ by a linear function taking −∇z·δ_j at v'_j), with b'
+       the point's barycentrics in the moved triangle. If the plane uses the same corners as
+       the coverage test, the point is inside (b' convex): |z' − zc| <= |∇z|_1·s, and z'
+       lies in [min z_j, max z_j]. If the plane comes from other corners (llvmpipe: set-up
+       from the unsnapped float positions, coverage from the snapped ones; or a finer grid),
+       b' is the point's barycentrics in a triangle within s of the model's, Σ|b'| <=
+       (S + q)/(1 - q) with q = 2√2·s·perimeter/|2A| the relative change of the area the
+       moves make (A: the area); past q = 1/2 that family is dropped and the first
+       (bounded by the corners' z) stands.
+    3. Float32 plane set-up and evaluation, in any order and fused or not: with origin at the
+       window origin (llvmpipe: a0 - (dzdx·x0 + dzdy·y0), then fma(dzdy, y, fma(dzdx, x, o))),
+       at a corner (z0 + dzdx·(x - x0) + dzdy·(y - y0)), or barycentric (z0 + b1·(z1 - z0) +
+       b2·(z2 - z0), or Σ E_j z_j / Σ E_j with edge functions E_j, fixed or float):
+       - the gradient: each of its numerator's two products of a difference (1 rounding
+         each of the differences, the product, the scaling by 1/area) costs 4·u of
+         |z_j - z_0|·|edge|/|2A|, summed <= 4·u·spread·G, G = Σ_edges (|dx| + |dy|)/|2A|
+         (spread: max z_j - min z_j); the subtraction 1·u·|∇z|_1. An error δ in the
+         gradient moves the value by |δ|_1·Dv (Dv: the point's largest distance in x or y
+         from a corner, where the origin absorbs the rest): 5·u·spread·G·Dv;
+       - the area's relative error (it scales the whole gradient, the plane then off by that
+         fraction of zc - z_0, <= S·spread): 3·u·P/|2A| + 6·u (P: the largest
+         |dx_a·dy_b| + |dy_a·dx_b| of two edges; the reciprocal 2.5 ulp) — the barycentric
+         forms' normalisation by their sum has the same;
+       - the origin and the evaluation: each rounding of a term below |∇z|_1·D (D: the
+         largest |x|, |y| of the corners and the viewport) or below max|z_j|: at most 6 of
+         the first (the two products and sums of the origin, the two products or fmas of the
+         evaluation) and 3 of the second (the origin's difference and the evaluation's two
+         sums, or a corner form's and a barycentric form's two sums):
+         6·u·|∇z|_1·D + 3·u·max|z_j|.
+       Not covered: a raw Σ b_j z_j whose weights do not sum to 1 (edge functions in float
+       divided by an area computed apart), which does not even reproduce a constant depth.
+    4. Quantisation to 24 bits: round(z·(2^24 - 1)), the product in float32 (0.5 unit) and
+       either neighbour at a tie (0.5): DEPTH_QUANTISE units of 2^-24 (and reading it back,
+       half a unit, in ``outside``).
+    Every term is a bound of its step's freedom; the steps add. Where the plane is not finite
+    (a sliver whose float area is 0), the corners' z range."""
     w = window[tri].astype(np.float64)                   # (n, 3, 4)
+    n = len(tri)
+    if werr is None:
+        werr = np.zeros((n, 3, 3))
+    else:
+        werr = np.asarray(werr, np.float64)[tri]
+        if werr.shape[2] > 3:                           # the corners' exact window z
+            w[:, :, 2] = np.where(np.isfinite(werr[:, :, 3]), werr[:, :, 3], w[:, :, 2])
+    if size is None:
+        size = 0.0
     x0, y0 = w[:, 0, 0], w[:, 0, 1]
     e1x, e1y = w[:, 1, 0] - x0, w[:, 1, 1] - y0
     e2x, e2y = w[:, 2, 0] - x0, w[:, 2, 1] - y0
     det = e1x * e2y - e2x * e1y
-    rx, ry = x + ox - x0, y + oy - y0
-    with np.errstate(divide="ignore", invalid="ignore"):
+    px, py = x + ox, y + oy
+    rx, ry = px - x0, py - y0
+    z = w[:, :, 2]
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         b1 = (rx * e2y - e2x * ry) / det
         b2 = (e1x * ry - rx * e1y) / det
         b0 = 1 - b1 - b2
-        z = w[:, :, 2]
+        S = np.abs(b0) + np.abs(b1) + np.abs(b2)
         dz1, dz2 = z[:, 1] - z[:, 0], z[:, 2] - z[:, 0]
         dzdx = (dz1 * e2y - dz2 * e1y) / det
         dzdy = (dz2 * e1x - dz1 * e2x) / det
+        grad = np.abs(dzdx) + np.abs(dzdy)
         zc = z[:, 0] + b1 * dz1 + b2 * dz2
-        reach = (np.abs(dzdx) + np.abs(dzdy)) * snap * (np.abs(b0) + np.abs(b1) + np.abs(b2))
-    unit = DEPTH_UNITS * 2.0 ** -24
-    bad = ~np.isfinite(zc) | ~np.isfinite(reach)
-    z_lo = np.where(bad, z.min(axis=1), zc - reach) - unit
-    z_hi = np.where(bad, z.max(axis=1), zc + reach) + unit
+        zmin, zmax = z.min(axis=1), z.max(axis=1)
+        spread = zmax - zmin
+        ez = werr[:, :, 2].max(axis=1)
+        s = snap + 2.0 * werr[:, :, :2].max(axis=(1, 2))
+        # step 2: the plane through the coverage's corners (bounded by the corners' z) or
+        # through other corners within s (Σ|b'| <= (S + q)/(1 - q))
+        d = w[:, [1, 2, 0], :2] - w[:, :, :2]                # edges (n, 3, 2)
+        n1 = np.abs(d).sum(axis=2)                           # |dx| + |dy| per edge
+        q = 2.0 * np.sqrt(2.0) * s * np.hypot(d[..., 0], d[..., 1]).sum(axis=1) / np.abs(det)
+        r_same = grad * s
+        other = q < 0.5
+        r_other = np.where(other, grad * s * (S + q) / np.where(other, 1 - q, 1.0), 0.0)
+        # step 3: float32 set-up and evaluation
+        G = n1.sum(axis=1) / np.abs(det)
+        Dv = np.maximum(np.abs(px[:, None] - w[:, :, 0]), np.abs(py[:, None] - w[:, :, 1])).max(axis=1)
+        D = np.maximum(np.abs(w[:, :, :2]).max(axis=(1, 2)), float(size))
+        cross = np.abs(d[:, :, 0, None] * d[:, None, :, 1]) + np.abs(d[:, :, 1, None] * d[:, None, :, 0])
+        P = cross.reshape(n, 9).max(axis=1)
+        rho = 3 * U24 * P / np.abs(det) + 6 * U24
+        e_plane = (5 * U24 * spread * G * Dv + rho * S * spread + 6 * U24 * grad * D
+                   + 3 * U24 * np.abs(z).max(axis=1))
+        # step 1 and 4
+        e_fixed = S * ez + e_plane + DEPTH_QUANTISE * U24
+        lo_same = np.maximum(zc - r_same, zmin - ez)
+        hi_same = np.minimum(zc + r_same, zmax + ez)
+        z_lo = np.minimum(lo_same, zc - r_other) - e_fixed
+        z_hi = np.maximum(hi_same, zc + r_other) + e_fixed
+    bad = ~np.isfinite(z_lo) | ~np.isfinite(z_hi)
+    if bad.any():
+        pad = DEPTH_QUANTISE * U24 + np.where(np.isfinite(ez), ez, 1.0)
+        z_lo = np.where(bad, zmin - pad, z_lo)
+        z_hi = np.where(bad, zmax + pad, z_hi)
     return z_lo, z_hi
 
 

@@ -57,6 +57,9 @@ class IntervalOutputs:
     flat: np.ndarray
     linear: np.ndarray
     ints: np.ndarray
+    # gl_Position's bounds (V', 4) float64 over every evaluation the GLSL precision allows
+    pos_lo: np.ndarray | None = None
+    pos_hi: np.ndarray | None = None
 
     @property
     def K(self) -> int:
@@ -77,6 +80,7 @@ def vertex_intervals(program, draw, prep, slots, vin, mesh):
     pos, _ = program.vertex(draw, prep, slots, vin, mesh)
     inputs, uniforms, samplers, n = program.vertex_inputs(draw, prep, slots, vin, mesh)
     outs, _ = ivm.run_stage(program.vs, inputs, uniforms, samplers, n)
+    p_lo, p_hi = ivm.lo_hi(program._position(outs, n, raw=True))
     w = ivm.iv(pos[:, 3].astype(np.float64))
     los, his, columns, flat, linear, ints, k = [], [], {}, [], [], [], 0
     for name, _, vs_vid, comps, is_flat in program.varyings:
@@ -111,7 +115,8 @@ def vertex_intervals(program, draw, prep, slots, vin, mesh):
     lo = np.concatenate(los, axis=0).T if los else np.zeros((n, 0))
     hi = np.concatenate(his, axis=0).T if his else np.zeros((n, 0))
     return pos, IntervalOutputs(np.ascontiguousarray(lo), np.ascontiguousarray(hi), vin.corner_vertex,
-                                columns, np.array(flat, bool), np.array(linear, bool), np.array(ints, bool))
+                                columns, np.array(flat, bool), np.array(linear, bool), np.array(ints, bool),
+                                np.ascontiguousarray(p_lo.T), np.ascontiguousarray(p_hi.T))
 
 
 def widen_clipped(values, made, outs: IntervalOutputs):

@@ -248,7 +248,9 @@ class ProgramModel:
         values = uniform_values(prep, draw, slots)
         return inputs, st.uniforms(values), st.samplers(values, slots), n
 
-    def _position(self, outs, n):
+    def _position(self, outs, n, raw=False):
+        """gl_Position (n, 4) float32 from a run's outputs; raw: as the run holds it (an
+        interval run's complex (lo, hi) pairs), (4, n)."""
         m = self.vs.module
         for vid, (ptype, storage) in m.variables.items():
             if storage != "Output":
@@ -264,6 +266,8 @@ class ProgramModel:
                     break
         else:
             raise ShaderError(f"{self.vs.file}: the vertex shader writes no gl_Position")
+        if raw:
+            return np.broadcast_to(p, (4, n))
         return np.ascontiguousarray(np.broadcast_to(p, (4, n)).T, F32)
 
     # ------------------------------------------------------------------ fragment stage
