@@ -98,6 +98,7 @@ hides an error it does not explain.
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -150,9 +151,16 @@ TEXEL = 16          # texture filtering precision (texel boundary, bilinear weig
 ROUNDING = 32       # the 8-bit conversion of a value at (or within rounding of) a tie
 UNDEFINED = 64      # the shading is NaN: the specification leaves the result undefined
 DRIVER_DEFECT = 128  # a known defect of the driver (reported, not copied): DRIVER_DEFECTS
+UNDEFINED_NORMALIZE = 256   # normalize of a vector whose length may be 0: any value
+UNDEFINED_INDEX = 512       # an index out of bounds: any value
 REASONS = {EDGE: "triangle edge", DEPTH_TIE: "depth tie", LIGHT_GATE: "a comparison either way (specular gate, spot cutoff, step)",
            SAMPLE_POSITION: "sampling position", TEXEL: "texture filtering", ROUNDING: "rounding tie",
-           UNDEFINED: "undefined (NaN)", DRIVER_DEFECT: "driver defect"}
+           UNDEFINED: "undefined by the specification (NaN: 0/0, inf - inf, x/0, log or sqrt of a negative; any value)",
+           DRIVER_DEFECT: "driver defect",
+           UNDEFINED_NORMALIZE: "undefined by the specification: normalize of a zero vector (its length may be 0 in "
+                                "float32; GLSL 4.60 §8.5; any value)",
+           UNDEFINED_INDEX: "undefined by the specification: an array or vector index out of bounds (GLSL 4.60 §5.9, "
+                            "robust access not required; any value)"}
 
 def _draws_nothing_with_primitive_id(frame, allowed) -> np.ndarray:
     """softpipe rasterizes nothing for a fragment shader that reads gl_PrimitiveID without
@@ -449,7 +457,10 @@ def _draw_fragments(draw, prep, W, H, snap, offsets=None, shading_reach=None, li
     cvals = clipped.values if stage is None else conformance_colour.widen_clipped(clipped.values, clipped.made, ivo)
     finite = np.isfinite(window).all(axis=(1, 2))
     if stage is None:
-        finite &= np.isfinite(cvals).all(axis=(1, 2))
+        # a triangle whose vertex values are not finite (normalize(L - P) with a light at a
+        # vertex: undefined) is still drawn: its colour is undefined there, any value
+        # (``_colour_interval``'s NaN), not its coverage
+        cvals = np.where(np.isfinite(cvals), cvals, np.nan).astype(cvals.dtype, copy=False)
     window, vals, source, werr = window[finite], cvals[finite], clipped.source[finite], werr[finite]
     if not len(window):
         return
@@ -509,6 +520,13 @@ def _draw_fragments(draw, prep, W, H, snap, offsets=None, shading_reach=None, li
             else:
                 c_lo, c_hi, reason, value, k_may, k_must = _colour_interval_glsl(
                     stage, ivo, window, vals, lit_front, amb, t, fx, fy, snap, W + H)
+                if ivo.undefined is not None:
+                    # the vertex stage's undefined results reach the fragments as unbounded
+                    # inputs: name what made them so
+                    from .glsl import intervals as ivm
+                    for kind, bit in ((ivm.ZERO_NORMALIZE, UNDEFINED_NORMALIZE), (ivm.BAD_INDEX, UNDEFINED_INDEX)):
+                        hit = ivo.undefined[kind][cv].any(axis=1)[source[t]] & ((reason & UNDEFINED) > 0)
+                        reason[hit] = (reason[hit] & ~np.uint16(UNDEFINED)) | bit
                 # a fragment the shader surely discards is no candidate; one it may discard may
                 # be missing: never a sure cover, nor half of a watertight pair
                 keep = ~k_must
@@ -883,7 +901,9 @@ def _colour_interval(draw, preps, outs, slots, window, vals, front, K, tri, x, y
     for flag, cs in groups.items():
         stack = np.stack(cs)
         nan |= np.isnan(stack).any(axis=(0, 2))
-        glo, ghi = np.nanmin(stack, axis=0), np.nanmax(stack, axis=0)
+        with warnings.catch_warnings():          # an all-NaN column: undefined, set below
+            warnings.simplefilter("ignore", RuntimeWarning)
+            glo, ghi = np.nanmin(stack, axis=0), np.nanmax(stack, axis=0)
         spread = (np.maximum(ghi, value) - np.minimum(glo, value)).max(axis=1)
         reason[spread * 255 >= 0.5] |= flag
         lo, hi = np.fmin(lo, glo), np.fmax(hi, ghi)
@@ -902,7 +922,9 @@ def _colour_interval_glsl(stage, ivo, window, vals, front, amb, tri, x, y, snap,
     reason[wide & flags["compared"]] |= LIGHT_GATE
     reason[wide & flags["texel"]] |= TEXEL
     reason[wide & ~flags["compared"] & ~flags["texel"]] |= SAMPLE_POSITION
-    reason[flags["undefined"]] |= UNDEFINED
+    reason[flags["undefined"] & ~flags["undef_normalize"] & ~flags["undef_index"]] |= UNDEFINED
+    reason[flags["undef_normalize"]] |= UNDEFINED_NORMALIZE
+    reason[flags["undef_index"]] |= UNDEFINED_INDEX
     return c_lo, c_hi, reason, value, k_may, k_must
 
 

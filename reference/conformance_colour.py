@@ -42,6 +42,10 @@ CLIP_REL = 2.0 ** -21
 U32 = 2.0 ** -23
 REFINE_WIDTH = 1.0 / 255        # fragments wider than this run again over sub-boxes of the sampling box
 REFINE_SPLITS = (2, 4)          # 2x2, then 4x4 sub-boxes
+# the per-fragment flags of a run: a comparison either way, a lookup over several texels, and
+# a result the specification leaves undefined (any: NaN and the rest; normalize of a vector
+# whose length may be 0; an index out of bounds), the colour then any value
+FLAGS = ("compared", "texel", "undefined", "undef_normalize", "undef_index")
 
 
 @dataclass(frozen=True)
@@ -60,6 +64,9 @@ class IntervalOutputs:
     # gl_Position's bounds (V', 4) float64 over every evaluation the GLSL precision allows
     pos_lo: np.ndarray | None = None
     pos_hi: np.ndarray | None = None
+    # per kind (intervals.NAN, ZERO_NORMALIZE, BAD_INDEX), (V',) bool: the vertex stage's
+    # result was undefined there (its outputs are then any value)
+    undefined: dict | None = None
 
     @property
     def K(self) -> int:
@@ -79,8 +86,14 @@ def vertex_intervals(program, draw, prep, slots, vin, mesh):
     """-> (pos_clip (V', 4) float32 of the exact CPU model, IntervalOutputs)."""
     pos, _ = program.vertex(draw, prep, slots, vin, mesh)
     inputs, uniforms, samplers, n = program.vertex_inputs(draw, prep, slots, vin, mesh)
-    outs, _ = ivm.run_stage(program.vs, inputs, uniforms, samplers, n)
+    outs, vm = ivm.run_stage(program.vs, inputs, uniforms, samplers, n)
     p_lo, p_hi = ivm.lo_hi(program._position(outs, n, raw=True))
+    # a vertex on which a result is undefined (normalize(L - P) with the light at the vertex,
+    # a NaN, an index out of bounds): its outputs any value, which the fragments reading them
+    # take as undefined (``FragmentStage``)
+    undef = np.zeros(n, bool)
+    for m in vm.undefined.values():
+        undef |= m
     w = ivm.iv(pos[:, 3].astype(np.float64))
     los, his, columns, flat, linear, ints, k = [], [], {}, [], [], [], 0
     for name, _, vs_vid, comps, is_flat in program.varyings:
@@ -114,9 +127,14 @@ def vertex_intervals(program, draw, prep, slots, vin, mesh):
         k += 1
     lo = np.concatenate(los, axis=0).T if los else np.zeros((n, 0))
     hi = np.concatenate(his, axis=0).T if his else np.zeros((n, 0))
+    if undef.any():
+        fl = ~np.array(ints, bool)
+        lo, hi = lo.copy(), hi.copy()
+        lo[np.ix_(undef, fl)], hi[np.ix_(undef, fl)] = -np.inf, np.inf
     return pos, IntervalOutputs(np.ascontiguousarray(lo), np.ascontiguousarray(hi), vin.corner_vertex,
                                 columns, np.array(flat, bool), np.array(linear, bool), np.array(ints, bool),
-                                np.ascontiguousarray(p_lo.T), np.ascontiguousarray(p_hi.T))
+                                np.ascontiguousarray(p_lo.T), np.ascontiguousarray(p_hi.T),
+                                {k: v.copy() for k, v in vm.undefined.items()})
 
 
 def widen_clipped(values, made, outs: IntervalOutputs):
@@ -243,7 +261,7 @@ class FragmentStage:
         undefined), killed may, must (n,) bool, value (n, 3) the intervals' midpoints."""
         n = len(tri)
         c_lo, c_hi = np.zeros((n, 3)), np.zeros((n, 3))
-        flags = {k: np.zeros(n, bool) for k in ("compared", "texel", "undefined")}
+        flags = {k: np.zeros(n, bool) for k in FLAGS}
         k_may, k_must = np.zeros(n, bool), np.zeros(n, bool)
         for a in range(0, n, LANES):
             s = slice(a, min(n, a + LANES))
@@ -327,10 +345,20 @@ class FragmentStage:
         if comps < 3:
             clo = np.concatenate([clo, np.zeros((3 - comps, n))])
             chi = np.concatenate([chi, np.zeros((3 - comps, n))])
-        undefined = ~(np.isfinite(clo) & np.isfinite(chi)).all(axis=0)
+        # an input the vertex stage left unbounded (an undefined result there, a NaN that
+        # interpolates as NaN) is undefined here too
+        unbounded_in = ~(np.isfinite(lo) & np.isfinite(hi)).all(axis=1)
+        u = m.undefined
+        undef_normalize = u[ivm.ZERO_NORMALIZE]
+        undef_index = u[ivm.BAD_INDEX]
+        # an undefined result (NaN may go on as NaN past any clamp or comparison) leaves the
+        # fragment's colour undefined: any value
+        undefined = (~(np.isfinite(clo) & np.isfinite(chi)).all(axis=0) | u[ivm.NAN] | undef_normalize
+                     | undef_index | unbounded_in)
         # the fixed-point conversion clamps to [0, 1] (NaN: undefined, any value)
         clo = np.where(undefined[None], 0.0, np.clip(clo, 0, 1))
         chi = np.where(undefined[None], 1.0, np.clip(chi, 0, 1))
-        flags = {"compared": m.compared, "texel": m.texel, "undefined": undefined}
+        flags = {"compared": m.compared, "texel": m.texel, "undefined": undefined,
+                 "undef_normalize": undef_normalize, "undef_index": undef_index}
         killed = ivm.Lanes.of(m.killed)
         return clo.T, chi.T, flags, killed.may.copy(), killed.must.copy()

@@ -294,3 +294,31 @@ def test_int_index_from_a_float_interval_is_refused_with_its_line(tmp_path):
     with pytest.raises(ShaderError) as e:
         model.allowed(_edit_scene("phong"), 32, 32, shaders=p.parent)
     assert f"{p}:{line}:" in str(e.value) and "index" in str(e.value)
+
+
+# --- integer arithmetic and undefined accesses (issue 21 part 3) -----------------------------
+
+# arr[k] with k = 3 past the array (x >= 36 of 48): undefined (GLSL 4.60 §5.9), any value
+OOB_EDIT = ("    float arr[3] = float[3](0.15, 0.5, 0.9); int k = int(gl_FragCoord.x) / 12; "
+            "f_color = vec4(arr[k], 0.0, 0.0, 1.0);")
+
+
+@pytest.mark.parametrize("backend", ["gl", "reference"])
+def test_index_out_of_bounds_is_any_value(backend, tmp_path, request):
+    """Before: the model read arr[0] (or clamped) at k = 3 and llvmpipe's frame violated it."""
+    if backend == "gl":
+        request.getfixturevalue("gl_context")
+    p, _ = phong_with_line(tmp_path / "oob", OOB_EDIT)
+    scene = _edit_scene("phong")
+    frame = glpipe.render(scene, SIZE, SIZE, shaders=p.parent, backend=backend)
+    allowed = model.allowed(scene, SIZE, SIZE, shaders=p.parent)
+    result = conformance.check(frame, allowed)
+    assert result, result.summary()
+    cov = allowed.coverage == model.COVERED
+    right = np.zeros_like(cov)
+    right[:, 37:] = True
+    assert (allowed.color_lo[cov & right] == 0).all() and (allowed.color_hi[cov & right] == 255).all()
+    assert "index out of bounds" in model.reason_text(int(allowed.reason[cov & right][0]))
+    left = np.zeros_like(cov)
+    left[:, :35] = True
+    assert ((allowed.color_hi - allowed.color_lo)[cov & left] <= 2).all()   # in bounds: narrow

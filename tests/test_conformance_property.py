@@ -11,8 +11,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import glpipe
+from glpipe import Camera, Light, Mesh, Object, Scene, MATERIAL_PRESETS
 from glpipe.reference import conformance as model
 from glpipe.reference import transform
+from glpipe.testing import conformance
 
 
 F32 = np.float32
@@ -153,3 +156,55 @@ def test_depth_interval_contains_every_float32_order():
 def test_depth_interval_small_frame_and_slivers():
     outside, total, worst = depth_orders_outside(1, 200, 150, 8000)
     assert outside == 0, f"{outside} of {total} fragments outside, by up to {worst:.1f} units of 2^-24"
+
+
+# --- undefined by the specification: any value ---------------------------------------------
+
+def _light_at_vertex_scene(seed, shading):
+    rng = np.random.default_rng(seed)
+    n = 80
+    pos = (rng.uniform(-1, 1, (n, 1, 3)) + rng.normal(scale=0.5, size=(n, 3, 3))).astype(np.float32)
+    nrm = rng.normal(size=(n * 3, 3))
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    idx = np.arange(n * 3).reshape(-1, 3)
+    mesh = Mesh(pos.reshape(-1, 3), nrm.astype(np.float32), idx, idx, closed=False, name="soup")
+    light = tuple(float(v) for v in pos[rng.integers(n), rng.integers(3)])
+    return Scene(objects=(Object(mesh, MATERIAL_PRESETS["shiny"], shading=shading),),
+                 lights=(Light(position=light, ambient=(0.1, 0.1, 0.1)),), camera=Camera(eye=(0, 0.3, 4.0)),
+                 name=f"light-at-vertex-{seed}")
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_light_at_a_vertex_is_undefined_there_not_a_violation(seed):
+    """normalize(L - P) with L - P = 0 at a Gouraud vertex: the reference's frame is black
+    there (its NaN), which the allowed set excluded; the specification leaves it undefined."""
+    scene = _light_at_vertex_scene(seed, "gouraud")
+    frame = glpipe.render(scene, 96, 72, backend="reference")
+    allowed = model.allowed(scene, 96, 72, subpixel_bits=8)
+    result = conformance.check(frame, allowed)
+    assert result, result.summary()
+    black = (frame.color[..., :3] == 0).all(axis=2) & (frame.color[..., 3] > 0)
+    assert black.any()
+    words = {model.reason_text(int(r)) for r in allowed.reason[black]}
+    assert any("normalize of a zero vector" in w for w in words), words
+    assert (allowed.color_lo[black] == 0).all() and (allowed.color_hi[black] == 255).all()
+
+
+@pytest.mark.parametrize("values, expect", [
+    # normalize of the zero vector, and of one whose dot(x, x) may flush to 0 in float32
+    ([0.0, 0.0, 0.0], "normalize"), ([1e-30, 0.0, 0.0], "normalize"), ([0.3, 0.4, 0.0], None)])
+def test_normalize_undefined_where_the_length_may_be_zero(values, expect):
+    from glpipe.reference.glsl import intervals as ivm
+    v = ivm.iv(np.array(values)[:, None])
+    sink = []
+    ivm._SINKS.append(sink)
+    try:
+        out = ivm._normalize(v)
+    finally:
+        ivm._SINKS.pop()
+    lo, hi = ivm.lo_hi(out)
+    if expect is None:
+        assert not sink and np.isfinite(lo).all() and np.isfinite(hi).all()
+    else:
+        assert any(kind == ivm.ZERO_NORMALIZE for kind, _ in sink)
+        assert (lo == -np.inf).all() and (hi == np.inf).all()

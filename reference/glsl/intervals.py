@@ -66,6 +66,9 @@ FLUSH = 2.0 ** -126               # below this a driver may flush a result to ze
 F32_MAX = float(np.finfo(F32).max)
 SUB_TEXEL = 2.0 ** -9             # texels: half a step of 8 sub-texel bits
 INT_LIMIT = 2.0 ** 31
+# dot(x, x) below this may lose its products below 2^-126 to flushing (up to 4·2^-126, more
+# than the rounding bound's 2^-21 of it), down to 0: normalize is then undefined, length may be 0
+UNDERFLOW = 2.0 ** -90
 
 TRUE, FALSE, MAYBE = np.uint8(1), np.uint8(2), np.uint8(3)
 
@@ -89,10 +92,25 @@ def lo_hi(v):
     return v, v
 
 
+# The running machines' records of undefined results (``IntervalMachine._exec`` opens one per
+# instruction): (kind, mask of the value's elements) appended by the operations below.
+_SINKS: list = []
+NAN, ZERO_NORMALIZE, BAD_INDEX = "nan", "normalize", "index"
+
+
+def _undefined(mask, kind=NAN):
+    """Record that the elements ``mask`` of an operation's result are undefined by the
+    specification (``kind``: what made them so), for the machine running it."""
+    if _SINKS:
+        _SINKS[-1].append((kind, np.asarray(mask, bool)))
+
+
 def _fix(lo, hi):
-    """NaN anywhere: undefined, any value."""
+    """NaN anywhere: undefined, any value (and recorded: a NaN may go on as NaN, which no
+    later clamp or comparison bounds, so the lane's results are then any value)."""
     bad = np.isnan(lo) | np.isnan(hi)
     if bad.any():
+        _undefined(bad)
         lo = np.where(bad, -np.inf, lo)
         hi = np.where(bad, np.inf, hi)
     return iv(lo, hi)
@@ -436,8 +454,10 @@ def _length(v):
         return _abs(v)
     n = v.shape[0]
     _, s_lo, s_hi = _lengths_sq(v)
-    # dot (n products, n - 1 sums) then sqrt: relative (n/2 + 4.5) ulp and a margin
-    return rounded(np.sqrt(s_lo), np.sqrt(s_hi), (n + 5) * U)
+    # dot (n products, n - 1 sums) then sqrt: relative (n/2 + 4.5) ulp and a margin; where the
+    # dot may underflow (products below 2^-126 flushed, or the sum), the length may be 0
+    lo = np.where(s_lo < UNDERFLOW, 0.0, np.sqrt(s_lo))
+    return rounded(lo, np.sqrt(s_hi), (n + 5) * U)
 
 
 def _normalize(v):
@@ -453,7 +473,13 @@ def _normalize(v):
             # x/sqrt(x^2 + S) rises with x, falls with S where x > 0, rises where x < 0
             hi = xh / np.sqrt(xh * xh + np.where(xh >= 0, o_lo, o_hi))
             lo = xl / np.sqrt(xl * xl + np.where(xl >= 0, o_hi, o_lo))
-        zero = ~(s_lo > 0)                                   # the box may hold the zero vector
+        # normalize(x) = x / length(x) is undefined where the length may be 0: the box holds
+        # the zero vector, or dot(x, x) may underflow to 0 in float32 (products below 2^-126
+        # flushed, GLSL 4.60 §4.7.1 allows flushing denormals: ``UNDERFLOW``), or overflow to
+        # inf (x·inversesqrt(inf) = 0, off the exact range): any value
+        zero = ~(s_lo >= UNDERFLOW) | ~(s_hi < F32_MAX)
+        if zero.any():
+            _undefined(np.broadcast_to(zero, np.broadcast(lo, zero).shape), ZERO_NORMALIZE)
         lo = np.where(zero, np.nan, lo)
         # dot, sqrt (from inversesqrt and a division) and the division: (n/2 + 7) ulp
         out.append(rounded(lo, hi, (n + 8) * U))
@@ -702,6 +728,14 @@ class IntervalMachine(Machine):
         super().__init__(module, lines, stage_file, calls=False, trace=None)
         self._log: list = []          # (target label, None: a return, "kill"; may mask) of lanes leaving constructs
         self._open: list = []         # the loops being run, innermost last
+        # result id -> type id (the pointers an access chain starts from, a bit cast's operand)
+        self._rtype = {vid: ptype for vid, (ptype, _) in module.variables.items()}
+        self._rtype.update(module.param_types)
+        for f in module.functions.values():
+            for b in f.blocks.values():
+                for ins in b.body:
+                    if ins.result is not None and ins.type_id is not None:
+                        self._rtype[ins.result] = ins.type_id
 
     # ---------------------------------------------------------- lane sets
     def _all_lanes(self, n):
@@ -869,6 +903,9 @@ class IntervalMachine(Machine):
     def run(self, inputs, uniforms, samplers, n):
         self.compared = np.zeros(n, bool)
         self.texel = np.zeros(n, bool)
+        # lanes on which an operation's result is undefined by the specification, per kind
+        # (NAN, ZERO_NORMALIZE, BAD_INDEX): their outputs are any value
+        self.undefined = {k: np.zeros(n, bool) for k in (NAN, ZERO_NORMALIZE, BAD_INDEX)}
         self._log = []
         self._open = []
         out = super().run({k: to_model(v) for k, v in inputs.items()},
@@ -896,6 +933,51 @@ class IntervalMachine(Machine):
             raise Unsupported("an integer that depends on a float interval and may overflow")
         return iv(lo, hi)
 
+    def _bad_index(self, ins, mask, idx_ids, sizes):
+        """Lanes where an index ``idx_ids[j]`` (exact ints) lies outside [0, sizes[j]) (None:
+        a struct member, constant): GLSL 4.60 §5.9 leaves such an access undefined (a read gives
+        any value, a write may land anywhere; robust access is not required), so the lane's
+        outputs are any value (BAD_INDEX). The machine then runs with those indices at 0, which
+        stand for whatever the driver reads."""
+        V = self.vals
+        saved = {}
+        for i, size in zip(idx_ids, sizes):
+            if size is None:
+                continue
+            k = np.asarray(V[i])
+            if k.dtype == C:
+                continue
+            bad = (k.astype(np.int64) < 0) | (k.astype(np.int64) >= size)
+            if bad.any():
+                lanes = np.broadcast_to(bad, (self.n,)) if bad.shape[-1] in (1, self.n) else np.ones(self.n, bool)
+                self.undefined[BAD_INDEX] |= Lanes.of(mask).may & lanes
+                saved.setdefault(i, V[i])
+                V[i] = np.where(bad, 0, k).astype(k.dtype)
+        return saved
+
+    def _chain_sizes(self, base_id, idx_ids):
+        """The bound of each index of an access chain from ``base_id``: the array length,
+        vector size or column count (None for a struct member, a constant)."""
+        tid = self._rtype.get(base_id)
+        out = []
+        cur = None
+        if tid is not None:
+            t = self.m.types[tid]
+            cur = t.of[0] if t.kind == "pointer" else tid
+        for i in idx_ids:
+            t = self.m.types.get(cur) if cur is not None else None
+            if t is not None and t.kind in ("array", "vector", "matrix"):
+                out.append(int(t.n))
+                cur = t.of[0]
+            elif t is not None and t.kind == "struct":
+                out.append(None)
+                k = np.asarray(self.vals[i]).reshape(-1)
+                cur = t.of[int(k[0])] if k.size and k.dtype != C and 0 <= int(k[0]) < len(t.of) else None
+            else:
+                out.append(None)
+                cur = None
+        return out
+
     def _note(self, may, c):
         """Record the lanes on which comparison result ``c`` (a code) may go either way."""
         if c.shape[-1] == self.n:
@@ -904,6 +986,32 @@ class IntervalMachine(Machine):
 
     # ---------------------------------------------------------- instructions
     def _exec(self, ins, mask):
+        """One instruction (``_exec_op``), and the lanes on which its result is undefined
+        (``_undefined`` records, per kind) added to ``undefined`` where the lane may run it."""
+        sink = []
+        _SINKS.append(sink)
+        try:
+            out = self._exec_op(ins, mask)
+        finally:
+            _SINKS.pop()
+        if sink:
+            may = Lanes.of(mask).may
+            for kind, m in sink:
+                self.undefined[kind] |= may & self._lanes_of(m)
+        return out
+
+    def _lanes_of(self, m):
+        """(n,) bool: the lanes an element mask of a value touches (lanes last, or first for
+        a texture's (L, 4); a broadcast value's mask touches every lane)."""
+        m = np.asarray(m, bool)
+        n = self.n
+        if m.ndim and m.shape[-1] == n:
+            return m.reshape(-1, n).any(axis=0)
+        if m.ndim and m.shape[0] == n:
+            return m.reshape(n, -1).any(axis=1)
+        return np.full(n, bool(m.any()))
+
+    def _exec_op(self, ins, mask):
         op = ins.op
         o = ins.operands
         V = self.vals
@@ -931,7 +1039,16 @@ class IntervalMachine(Machine):
             for i in idx:
                 if _is_iv(V[i]):
                     V[i] = self._exact_int(V[i], ins, "an index")
-            return super()._exec(ins, mask)
+            if op.endswith("AccessChain"):
+                sizes = self._chain_sizes(o[0], idx)
+            else:
+                v = np.asarray(V[o[0]])
+                sizes = [v.shape[0] if v.ndim > 1 else 1]
+            saved = self._bad_index(ins, mask, idx, sizes)
+            try:
+                return super()._exec(ins, mask)
+            finally:
+                V.update(saved)
         if op in _INT_COMPARE or op in ("IAdd", "ISub", "IMul", "SNegate", "BitwiseAnd"):
             args = [V[i] for i in o]
             if not any(_is_iv(a) for a in args):
