@@ -298,9 +298,38 @@ def test_int_index_from_a_float_interval_is_refused_with_its_line(tmp_path):
 
 # --- integer arithmetic and undefined accesses (issue 21 part 3) -----------------------------
 
+INT_EDITS = {
+    # uint wraps modulo 2^32 (GLSL 4.60 §4.1.3): k - 250u for k < 250 is huge, so > 100u
+    "uint_wrap": "    uint k = uint(pos_eye.x*100.0+200.0); uint m = k - 250u; "
+                 "f_color = vec4(0.0, m > 100u ? 1.0 : 0.0, 0.0, 1.0);",
+    # signed overflow wraps too (the low-order 32 bits)
+    "int_overflow": "    int k = int(pos_eye.x*100.0) * 1000000000; f_color = vec4(0.0, k > 0 ? 1.0 : 0.0, 0.0, 1.0);",
+    # uint of a negative float is undefined: any uint
+    "negative_to_uint": "    uint k = uint(pos_eye.x*100.0); f_color = vec4(0.0, k > 5u ? 1.0 : 0.0, 0.0, 1.0);",
+    # int(uint) reads the same 32 bits
+    "uint_to_int": "    uint u = uint(pos_eye.x*100.0+200.0) - 250u; int k = int(u); "
+                   "f_color = vec4(0.0, k < 0 ? 1.0 : 0.0, 0.0, 1.0);",
+}
 # arr[k] with k = 3 past the array (x >= 36 of 48): undefined (GLSL 4.60 §5.9), any value
 OOB_EDIT = ("    float arr[3] = float[3](0.15, 0.5, 0.9); int k = int(gl_FragCoord.x) / 12; "
             "f_color = vec4(arr[k], 0.0, 0.0, 1.0);")
+
+
+@pytest.mark.parametrize("backend", ["gl", "reference"])
+@pytest.mark.parametrize("edit", list(INT_EDITS))
+def test_integer_arithmetic_wraps_as_glsl_defines(edit, backend, tmp_path, request):
+    """Before: the model's integers were signed and unbounded (uint_wrap: 686 pixels 'G 255
+    outside [0, 0]'), overflow and float->int out of range were refused."""
+    if backend == "gl":
+        request.getfixturevalue("gl_context")
+    p, _ = phong_with_line(tmp_path / edit, INT_EDITS[edit])
+    scene = _edit_scene("phong")
+    frame = glpipe.render(scene, SIZE, SIZE, shaders=p.parent, backend=backend)
+    result = conformance.check(frame, model.allowed(scene, SIZE, SIZE, shaders=p.parent))
+    assert result, result.summary()
+    green = frame.color[..., 1][frame.color[..., 3] > 0]
+    if edit in ("uint_wrap", "int_overflow", "uint_to_int"):
+        assert (green == 255).any() and (green == 0).any()      # both outcomes shown, both allowed
 
 
 @pytest.mark.parametrize("backend", ["gl", "reference"])
@@ -322,3 +351,19 @@ def test_index_out_of_bounds_is_any_value(backend, tmp_path, request):
     left = np.zeros_like(cov)
     left[:, :35] = True
     assert ((allowed.color_hi - allowed.color_lo)[cov & left] <= 2).all()   # in bounds: narrow
+
+
+@pytest.mark.parametrize("lo, hi, signed, want", [
+    (-50, -10, False, (2 ** 32 - 50, 2 ** 32 - 10)),      # moved by 2^32
+    (-50, 10, False, (0, 2 ** 32 - 1)),                   # wraps round: the two pieces' hull
+    (2 ** 31 - 5, 2 ** 31 + 5, True, (-2 ** 31, 2 ** 31 - 1)),
+    (2 ** 32 + 3, 2 ** 32 + 9, True, (3, 9)),
+    (0, 2 ** 33, False, (0, 2 ** 32 - 1)),
+    (-2.0 ** 60, 5, True, (-2 ** 31, 2 ** 31 - 1)),       # past 2^53: not exact, the whole range
+])
+def test_int_result_wraps_modulo_2_32(lo, hi, signed, want):
+    from glpipe.reference.glsl.spirv import Type
+    m = ivm.IntervalMachine.__new__(ivm.IntervalMachine)
+    m.m = type("M", (), {"types": {1: Type("int", signed=signed)}})()
+    got = ivm.lo_hi(m._int_result(ivm.iv(np.array([float(lo)]), np.array([float(hi)])), 1))
+    assert (float(got[0][0]), float(got[1][0])) == (float(want[0]), float(want[1]))

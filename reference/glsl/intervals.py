@@ -69,6 +69,7 @@ INT_LIMIT = 2.0 ** 31
 # dot(x, x) below this may lose its products below 2^-126 to flushing (up to 4·2^-126, more
 # than the rounding bound's 2^-21 of it), down to 0: normalize is then undefined, length may be 0
 UNDERFLOW = 2.0 ** -90
+EXACT = 2.0 ** 53                 # integers above this are not exact in the float64 bounds
 
 TRUE, FALSE, MAYBE = np.uint8(1), np.uint8(2), np.uint8(3)
 
@@ -924,14 +925,45 @@ class IntervalMachine(Machine):
         return self.m.types[t.of[0]] if t.kind in ("vector", "matrix") else t
 
     def _int_result(self, v, type_id):
-        """An integer interval as an exact int array again where it is one value."""
-        lo, hi = lo_hi(v)
+        """The integer interval of an exact result range [lo, hi] reduced to the type's values:
+        GLSL 4.60 §4.1.3, + - * wrap modulo 2^32 (the low-order 32 bits) for int and uint alike,
+        so the range is moved by a multiple of 2^32 into [0, 2^32) (uint) or [-2^31, 2^31)
+        (int); a range that then crosses the top wraps round into two pieces, whose hull (one
+        interval is all the model holds) is the type's whole range, as is any range 2^32 wide
+        or past 2^53 (no longer exact in the float64 bounds). An exact int array again where
+        it is one value."""
+        lo, hi = (np.asarray(a, np.float64) for a in lo_hi(v))
+        e = self._type(type_id)
+        base = -INT_LIMIT if e.signed else 0.0
+        top = base + 2.0 ** 32 - 1
+        with np.errstate(invalid="ignore"):
+            full = ~(np.isfinite(lo) & np.isfinite(hi)) | (np.abs(lo) >= EXACT) | (np.abs(hi) >= EXACT)
+            full |= hi - lo >= 2.0 ** 32 - 1
+            k = np.floor((np.where(full, base, lo) - base) / 2.0 ** 32)
+            lo = np.where(full, base, lo - k * 2.0 ** 32)
+            hi = np.where(full, top, hi - k * 2.0 ** 32)
+            wraps = hi > top
+        lo, hi = np.where(wraps, base, lo), np.where(wraps, top, hi)
         if np.array_equal(lo, hi):
-            e = self._type(type_id)
             return lo.astype(np.int64).astype(np.int32 if e.signed else np.uint32)
-        if (np.abs(lo) >= INT_LIMIT).any() or (np.abs(hi) >= INT_LIMIT).any():
-            raise Unsupported("an integer that depends on a float interval and may overflow")
         return iv(lo, hi)
+
+    def _float_to_int(self, x, type_id):
+        """int(f) / uint(f) over an interval: the fraction dropped (trunc, exact); undefined
+        (GLSL 4.60 §4.1.10, §5.4.1: a value out of the type's range, a negative value to uint,
+        NaN or inf) wherever the interval reaches it: the type's whole range there."""
+        lo, hi = lo_hi(x)
+        e = self._type(type_id)
+        with np.errstate(invalid="ignore"):
+            tl, th = np.trunc(lo), np.trunc(hi)
+            if e.signed:
+                ok = (tl >= -INT_LIMIT) & (th < INT_LIMIT)
+                base, top = -INT_LIMIT, INT_LIMIT - 1
+            else:
+                ok = (lo >= 0) & (th < 2.0 ** 32)
+                base, top = 0.0, 2.0 ** 32 - 1
+        ok &= np.isfinite(lo) & np.isfinite(hi)
+        return self._int_result(iv(np.where(ok, tl, base), np.where(ok, th, top)), type_id)
 
     def _bad_index(self, ins, mask, idx_ids, sizes):
         """Lanes where an index ``idx_ids[j]`` (exact ints) lies outside [0, sizes[j]) (None:
@@ -1080,10 +1112,7 @@ class IntervalMachine(Machine):
             return self._int_result(iv(np.where(one, sure, 0.0), np.where(one, sure, m.astype(np.float64))),
                                     ins.type_id)
         if op in ("ConvertFToS", "ConvertFToU"):
-            lo, hi = lo_hi(V[o[0]])
-            if not (np.isfinite(lo).all() and np.isfinite(hi).all()):
-                raise Unsupported("a float-to-int conversion of a value the model cannot bound")
-            return self._int_result(iv(np.trunc(lo), np.trunc(hi)), ins.type_id)
+            return self._float_to_int(V[o[0]], ins.type_id)
         if op in ("ConvertSToF", "ConvertUToF"):
             lo, hi = lo_hi(V[o[0]])
             return rounded(lo, hi, 0.5 * U)
@@ -1091,6 +1120,11 @@ class IntervalMachine(Machine):
             return V[o[0]]
         if op in ("Bitcast", "SConvert", "UConvert"):
             x = V[o[0]]
+            src = self.m.types.get(self._rtype.get(o[0]))
+            src = self.m.types[src.of[0]] if src is not None and src.kind == "vector" else src
+            if _is_iv(x) and src is not None and src.kind == "int" and self._type(ins.type_id).kind == "int":
+                # int(uint) / uint(int): the same 32 bits read as the other type (mod 2^32)
+                return self._int_result(x, ins.type_id)
             if _is_iv(x):
                 lo, hi = lo_hi(x)
                 if not np.array_equal(lo, hi):
