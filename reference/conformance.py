@@ -45,7 +45,9 @@ Freedoms modelled, and why:
   interval reaches (``TEXEL``). Fragments whose interval is wider than 1/255 run again over
   2x2 and 4x4 sub-boxes of the sampling box, against the dependency problem of interval
   arithmetic. NaN or an undefined result (x/0, log of a non-positive) is any value
-  (``UNDEFINED``). Unsupported constructs (trigonometric built-ins, an index or switch on an
+  (``UNDEFINED``), as is normalize of a vector whose length may be 0 (``UNDEFINED_NORMALIZE``:
+  a light exactly at a vertex) and an index out of bounds (``UNDEFINED_INDEX``), for the
+  whole fragment (a NaN may go on as NaN past a later clamp). Unsupported constructs (trigonometric built-ins, an index or switch on an
   int derived from a float interval) raise a ``ShaderError`` naming file:line.
 * Colour, ``colour="hull"`` (the model before; stock shaders only, not a proven bound): the
   stock shading (``reference.shade``, ``reference.lighting``) evaluated under a set of

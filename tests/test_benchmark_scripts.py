@@ -18,6 +18,8 @@ SCRIPTS = [
     ("glsl_model.py", ["--size", "32", "--runs", "1"], "equal"),
     ("small_frames.py", ["--rounds", "1", "--frames", "2"], "| sphere-10k | 512² | textured |"),
     ("reference_threads.py", ["--frames", "1", "--threads", "2", "sphere-1k:64:gouraud"], "| sphere-1k 64² gouraud |"),
+    ("conformance_property.py", ["--scenes", "2", "--backends", "reference,default", "--size", "24x16"],
+     "llvmpipe"),
 ]
 
 

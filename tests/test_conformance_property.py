@@ -8,6 +8,9 @@ depth, a light exactly at a vertex, the near plane clipping, every texture mode 
 2 and 4, the id passes), which runs them at scale on every driver path; here a quick size."""
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -17,8 +20,48 @@ from glpipe.reference import conformance as model
 from glpipe.reference import transform
 from glpipe.testing import conformance
 
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from conformance_property import check_scene, random_scene  # noqa: E402
 
 F32 = np.float32
+QUICK_SEEDS = range(24)
+QUICK_SIZE = (40, 30)
+
+
+# --- the property: a frame lies inside its own allowed set ---------------------------------
+
+@pytest.mark.parametrize("seed", QUICK_SEEDS)
+def test_reference_frame_lies_in_its_allowed_set(seed):
+    r = check_scene(seed, "reference", QUICK_SIZE)
+    assert r["violations"] == 0, r.get("summary")
+
+
+@pytest.mark.parametrize("seed", QUICK_SEEDS)
+def test_llvmpipe_frame_lies_in_its_allowed_set(seed, gl_context):
+    r = check_scene(seed, "gl", QUICK_SIZE)
+    assert r["violations"] == 0, r.get("summary")
+
+
+def test_generator_covers_what_the_property_needs():
+    """The quick seeds meet every feature the property is about."""
+    seen = set()
+    for seed in QUICK_SEEDS:
+        scene, w, h, options = random_scene(seed, QUICK_SIZE)
+        obj = scene.objects[0]
+        seen.add(obj.shading)
+        seen.update(f"use:{t.use}" for t in obj.textures)
+        seen.update("image" if getattr(t, "image", None) is not None else "procedural" for t in obj.textures)
+        seen.add(f"samples:{options.get('samples', 1)}")
+        seen.update("passes" for _ in options.get("passes", ())[:1])
+        seen.add("clipped" if scene.camera.eye == (0, 0, 0) else "outside")
+        pos = np.asarray(obj.mesh.positions, np.float64)
+        light = np.asarray(scene.lights[0].position[:3], np.float64)
+        assert (np.abs(pos - light).max(axis=1) == 0).any(), "the first light sits on a vertex"
+    need = {"flat", "gouraud", "phong", "samples:1", "samples:2", "samples:4", "passes", "clipped", "outside",
+            "image", "procedural"} | {f"use:{u}" for u in ("diffuse", "color", "ambient", "specular", "bump")}
+    assert need <= seen, need - seen
 
 
 # --- depth: every float32 order of evaluation ------------------------------------------------
@@ -188,6 +231,16 @@ def test_light_at_a_vertex_is_undefined_there_not_a_violation(seed):
     words = {model.reason_text(int(r)) for r in allowed.reason[black]}
     assert any("normalize of a zero vector" in w for w in words), words
     assert (allowed.color_lo[black] == 0).all() and (allowed.color_hi[black] == 255).all()
+
+
+def test_light_at_a_vertex_multisampled_keeps_the_triangle():
+    """The multisampled (hull) model dropped a triangle whose vertex values were NaN (a light
+    at a vertex, flat shading): its pixels were 'not covered', and both renderers cover them."""
+    scene, w, h, options = random_scene(10, (64, 48))
+    assert options == {"samples": 2}
+    frame = glpipe.render(scene, w, h, backend="reference", **options)
+    result = glpipe.compare(frame, scene, mode="conformance")
+    assert result, result.summary()
 
 
 @pytest.mark.parametrize("values, expect", [

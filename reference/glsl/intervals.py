@@ -13,7 +13,15 @@ is simpler and as sound. A bool is a uint8 code, bit 0 "may be true", bit 1 "may
 are; one derived from a float interval (a conversion, a hull of two outcomes) is an integer
 interval in the complex form, supported by + - * negate, & with a non-negative constant, min,
 max, comparisons, conversions and select; any other use (an index, a switch, shifts, division)
-is refused with the shader's file:line.
+is refused with the shader's file:line. + - * wrap modulo 2^32 for int and uint (GLSL 4.60
+§4.1.3; ``_int_result``: a range that wraps round is the type's whole range); a float out of
+the type's range converted to it, or a negative one to uint, is any value of the type.
+
+Undefined results. Per lane the machine records (``undefined``, per kind) where an operation's
+result is undefined by the specification: a NaN (``_fix``), normalize of a vector whose length
+may be 0 (``_normalize``), an index out of bounds (GLSL 4.60 §5.9; ``_bad_index``). A NaN may go
+on as NaN past any later clamp or comparison, so the fragment's colour there is any value
+(``reference.conformance_colour``), not the interval the rest of the run would give.
 
 Precision (ulp: of the float32 result, bounded by 2^-23 times its magnitude): + - * and
 conversions correctly rounded (0.5 ulp); / 2.5 ulp (the divisor's magnitude outside
