@@ -261,3 +261,22 @@ def test_normalize_undefined_where_the_length_may_be_zero(values, expect):
     else:
         assert any(kind == ivm.ZERO_NORMALIZE for kind, _ in sink)
         assert (lo == -np.inf).all() and (hi == np.inf).all()
+
+
+@pytest.mark.parametrize("op, args", [
+    ("pow", ([-0.5, -0.1], [2.0, 2.0])), ("log2", ([-1.0, 0.0],)), ("sqrt", ([-1.0, -0.5],)),
+    ("div", ([1.0, 1.0], [-1.0, 1.0])), ("inversesqrt", ([0.0, 1.0],))])
+def test_nan_producing_operations_are_recorded_undefined(op, args):
+    """Every operation the specification leaves undefined is recorded for its lane (the
+    fragment's colour then any value), not only bounded as (-inf, inf) for the next step."""
+    from glpipe.reference.glsl import intervals as ivm
+    fn = {"pow": ivm._pow, "log2": lambda x: ivm._log_like(np.log2, x), "sqrt": ivm._sqrt,
+          "div": ivm._div, "inversesqrt": ivm._inversesqrt}[op]
+    ivs = [ivm.iv(np.array([a[0]]), np.array([a[1]])) for a in args]
+    sink = []
+    ivm._SINKS.append(sink)
+    try:
+        fn(*ivs)
+    finally:
+        ivm._SINKS.pop()
+    assert sink, f"{op} of {args} was not recorded as undefined"

@@ -446,7 +446,9 @@ def _pow(x, y):
     z = _mul(y, _log_like(np.log2, x))
     out = _exp_like(np.exp2, z)
     lo, hi = lo_hi(out)
-    bad = xl < 0
+    bad = xl < 0                    # pow of a negative: undefined (GLSL 4.60 §8.2)
+    if np.any(bad):
+        _undefined(np.broadcast_to(bad, lo.shape))
     return np.where(bad, iv(np.full_like(lo, -np.inf), np.full_like(hi, np.inf)), out)
 
 
