@@ -13,7 +13,15 @@ is simpler and as sound. A bool is a uint8 code, bit 0 "may be true", bit 1 "may
 are; one derived from a float interval (a conversion, a hull of two outcomes) is an integer
 interval in the complex form, supported by + - * negate, & with a non-negative constant, min,
 max, comparisons, conversions and select; any other use (an index, a switch, shifts, division)
-is refused with the shader's file:line.
+is refused with the shader's file:line. + - * wrap modulo 2^32 for int and uint (GLSL 4.60
+§4.1.3; ``_int_result``: a range that wraps round is the type's whole range); a float out of
+the type's range converted to it, or a negative one to uint, is any value of the type.
+
+Undefined results. Per lane the machine records (``undefined``, per kind) where an operation's
+result is undefined by the specification: a NaN (``_fix``), normalize of a vector whose length
+may be 0 (``_normalize``), an index out of bounds (GLSL 4.60 §5.9; ``_bad_index``). A NaN may go
+on as NaN past any later clamp or comparison, so the fragment's colour there is any value
+(``reference.conformance_colour``), not the interval the rest of the run would give.
 
 Precision (ulp: of the float32 result, bounded by 2^-23 times its magnitude): + - * and
 conversions correctly rounded (0.5 ulp); / 2.5 ulp (the divisor's magnitude outside
@@ -66,6 +74,10 @@ FLUSH = 2.0 ** -126               # below this a driver may flush a result to ze
 F32_MAX = float(np.finfo(F32).max)
 SUB_TEXEL = 2.0 ** -9             # texels: half a step of 8 sub-texel bits
 INT_LIMIT = 2.0 ** 31
+# dot(x, x) below this may lose its products below 2^-126 to flushing (up to 4·2^-126, more
+# than the rounding bound's 2^-21 of it), down to 0: normalize is then undefined, length may be 0
+UNDERFLOW = 2.0 ** -90
+EXACT = 2.0 ** 53                 # integers above this are not exact in the float64 bounds
 
 TRUE, FALSE, MAYBE = np.uint8(1), np.uint8(2), np.uint8(3)
 
@@ -89,10 +101,25 @@ def lo_hi(v):
     return v, v
 
 
+# The running machines' records of undefined results (``IntervalMachine._exec`` opens one per
+# instruction): (kind, mask of the value's elements) appended by the operations below.
+_SINKS: list = []
+NAN, ZERO_NORMALIZE, BAD_INDEX = "nan", "normalize", "index"
+
+
+def _undefined(mask, kind=NAN):
+    """Record that the elements ``mask`` of an operation's result are undefined by the
+    specification (``kind``: what made them so), for the machine running it."""
+    if _SINKS:
+        _SINKS[-1].append((kind, np.asarray(mask, bool)))
+
+
 def _fix(lo, hi):
-    """NaN anywhere: undefined, any value."""
+    """NaN anywhere: undefined, any value (and recorded: a NaN may go on as NaN, which no
+    later clamp or comparison bounds, so the lane's results are then any value)."""
     bad = np.isnan(lo) | np.isnan(hi)
     if bad.any():
+        _undefined(bad)
         lo = np.where(bad, -np.inf, lo)
         hi = np.where(bad, np.inf, hi)
     return iv(lo, hi)
@@ -419,7 +446,9 @@ def _pow(x, y):
     z = _mul(y, _log_like(np.log2, x))
     out = _exp_like(np.exp2, z)
     lo, hi = lo_hi(out)
-    bad = xl < 0
+    bad = xl < 0                    # pow of a negative: undefined (GLSL 4.60 §8.2)
+    if np.any(bad):
+        _undefined(np.broadcast_to(bad, lo.shape))
     return np.where(bad, iv(np.full_like(lo, -np.inf), np.full_like(hi, np.inf)), out)
 
 
@@ -436,8 +465,10 @@ def _length(v):
         return _abs(v)
     n = v.shape[0]
     _, s_lo, s_hi = _lengths_sq(v)
-    # dot (n products, n - 1 sums) then sqrt: relative (n/2 + 4.5) ulp and a margin
-    return rounded(np.sqrt(s_lo), np.sqrt(s_hi), (n + 5) * U)
+    # dot (n products, n - 1 sums) then sqrt: relative (n/2 + 4.5) ulp and a margin; where the
+    # dot may underflow (products below 2^-126 flushed, or the sum), the length may be 0
+    lo = np.where(s_lo < UNDERFLOW, 0.0, np.sqrt(s_lo))
+    return rounded(lo, np.sqrt(s_hi), (n + 5) * U)
 
 
 def _normalize(v):
@@ -453,7 +484,13 @@ def _normalize(v):
             # x/sqrt(x^2 + S) rises with x, falls with S where x > 0, rises where x < 0
             hi = xh / np.sqrt(xh * xh + np.where(xh >= 0, o_lo, o_hi))
             lo = xl / np.sqrt(xl * xl + np.where(xl >= 0, o_hi, o_lo))
-        zero = ~(s_lo > 0)                                   # the box may hold the zero vector
+        # normalize(x) = x / length(x) is undefined where the length may be 0: the box holds
+        # the zero vector, or dot(x, x) may underflow to 0 in float32 (products below 2^-126
+        # flushed, GLSL 4.60 §4.7.1 allows flushing denormals: ``UNDERFLOW``), or overflow to
+        # inf (x·inversesqrt(inf) = 0, off the exact range): any value
+        zero = ~(s_lo >= UNDERFLOW) | ~(s_hi < F32_MAX)
+        if zero.any():
+            _undefined(np.broadcast_to(zero, np.broadcast(lo, zero).shape), ZERO_NORMALIZE)
         lo = np.where(zero, np.nan, lo)
         # dot, sqrt (from inversesqrt and a division) and the division: (n/2 + 7) ulp
         out.append(rounded(lo, hi, (n + 8) * U))
@@ -702,6 +739,14 @@ class IntervalMachine(Machine):
         super().__init__(module, lines, stage_file, calls=False, trace=None)
         self._log: list = []          # (target label, None: a return, "kill"; may mask) of lanes leaving constructs
         self._open: list = []         # the loops being run, innermost last
+        # result id -> type id (the pointers an access chain starts from, a bit cast's operand)
+        self._rtype = {vid: ptype for vid, (ptype, _) in module.variables.items()}
+        self._rtype.update(module.param_types)
+        for f in module.functions.values():
+            for b in f.blocks.values():
+                for ins in b.body:
+                    if ins.result is not None and ins.type_id is not None:
+                        self._rtype[ins.result] = ins.type_id
 
     # ---------------------------------------------------------- lane sets
     def _all_lanes(self, n):
@@ -869,6 +914,9 @@ class IntervalMachine(Machine):
     def run(self, inputs, uniforms, samplers, n):
         self.compared = np.zeros(n, bool)
         self.texel = np.zeros(n, bool)
+        # lanes on which an operation's result is undefined by the specification, per kind
+        # (NAN, ZERO_NORMALIZE, BAD_INDEX): their outputs are any value
+        self.undefined = {k: np.zeros(n, bool) for k in (NAN, ZERO_NORMALIZE, BAD_INDEX)}
         self._log = []
         self._open = []
         out = super().run({k: to_model(v) for k, v in inputs.items()},
@@ -887,14 +935,90 @@ class IntervalMachine(Machine):
         return self.m.types[t.of[0]] if t.kind in ("vector", "matrix") else t
 
     def _int_result(self, v, type_id):
-        """An integer interval as an exact int array again where it is one value."""
-        lo, hi = lo_hi(v)
+        """The integer interval of an exact result range [lo, hi] reduced to the type's values:
+        GLSL 4.60 §4.1.3, + - * wrap modulo 2^32 (the low-order 32 bits) for int and uint alike,
+        so the range is moved by a multiple of 2^32 into [0, 2^32) (uint) or [-2^31, 2^31)
+        (int); a range that then crosses the top wraps round into two pieces, whose hull (one
+        interval is all the model holds) is the type's whole range, as is any range 2^32 wide
+        or past 2^53 (no longer exact in the float64 bounds). An exact int array again where
+        it is one value."""
+        lo, hi = (np.asarray(a, np.float64) for a in lo_hi(v))
+        e = self._type(type_id)
+        base = -INT_LIMIT if e.signed else 0.0
+        top = base + 2.0 ** 32 - 1
+        with np.errstate(invalid="ignore"):
+            full = ~(np.isfinite(lo) & np.isfinite(hi)) | (np.abs(lo) >= EXACT) | (np.abs(hi) >= EXACT)
+            full |= hi - lo >= 2.0 ** 32 - 1
+            k = np.floor((np.where(full, base, lo) - base) / 2.0 ** 32)
+            lo = np.where(full, base, lo - k * 2.0 ** 32)
+            hi = np.where(full, top, hi - k * 2.0 ** 32)
+            wraps = hi > top
+        lo, hi = np.where(wraps, base, lo), np.where(wraps, top, hi)
         if np.array_equal(lo, hi):
-            e = self._type(type_id)
             return lo.astype(np.int64).astype(np.int32 if e.signed else np.uint32)
-        if (np.abs(lo) >= INT_LIMIT).any() or (np.abs(hi) >= INT_LIMIT).any():
-            raise Unsupported("an integer that depends on a float interval and may overflow")
         return iv(lo, hi)
+
+    def _float_to_int(self, x, type_id):
+        """int(f) / uint(f) over an interval: the fraction dropped (trunc, exact); undefined
+        (GLSL 4.60 §4.1.10, §5.4.1: a value out of the type's range, a negative value to uint,
+        NaN or inf) wherever the interval reaches it: the type's whole range there."""
+        lo, hi = lo_hi(x)
+        e = self._type(type_id)
+        with np.errstate(invalid="ignore"):
+            tl, th = np.trunc(lo), np.trunc(hi)
+            if e.signed:
+                ok = (tl >= -INT_LIMIT) & (th < INT_LIMIT)
+                base, top = -INT_LIMIT, INT_LIMIT - 1
+            else:
+                ok = (lo >= 0) & (th < 2.0 ** 32)
+                base, top = 0.0, 2.0 ** 32 - 1
+        ok &= np.isfinite(lo) & np.isfinite(hi)
+        return self._int_result(iv(np.where(ok, tl, base), np.where(ok, th, top)), type_id)
+
+    def _bad_index(self, ins, mask, idx_ids, sizes):
+        """Lanes where an index ``idx_ids[j]`` (exact ints) lies outside [0, sizes[j]) (None:
+        a struct member, constant): GLSL 4.60 §5.9 leaves such an access undefined (a read gives
+        any value, a write may land anywhere; robust access is not required), so the lane's
+        outputs are any value (BAD_INDEX). The machine then runs with those indices at 0, which
+        stand for whatever the driver reads."""
+        V = self.vals
+        saved = {}
+        for i, size in zip(idx_ids, sizes):
+            if size is None:
+                continue
+            k = np.asarray(V[i])
+            if k.dtype == C:
+                continue
+            bad = (k.astype(np.int64) < 0) | (k.astype(np.int64) >= size)
+            if bad.any():
+                lanes = np.broadcast_to(bad, (self.n,)) if bad.shape[-1] in (1, self.n) else np.ones(self.n, bool)
+                self.undefined[BAD_INDEX] |= Lanes.of(mask).may & lanes
+                saved.setdefault(i, V[i])
+                V[i] = np.where(bad, 0, k).astype(k.dtype)
+        return saved
+
+    def _chain_sizes(self, base_id, idx_ids):
+        """The bound of each index of an access chain from ``base_id``: the array length,
+        vector size or column count (None for a struct member, a constant)."""
+        tid = self._rtype.get(base_id)
+        out = []
+        cur = None
+        if tid is not None:
+            t = self.m.types[tid]
+            cur = t.of[0] if t.kind == "pointer" else tid
+        for i in idx_ids:
+            t = self.m.types.get(cur) if cur is not None else None
+            if t is not None and t.kind in ("array", "vector", "matrix"):
+                out.append(int(t.n))
+                cur = t.of[0]
+            elif t is not None and t.kind == "struct":
+                out.append(None)
+                k = np.asarray(self.vals[i]).reshape(-1)
+                cur = t.of[int(k[0])] if k.size and k.dtype != C and 0 <= int(k[0]) < len(t.of) else None
+            else:
+                out.append(None)
+                cur = None
+        return out
 
     def _note(self, may, c):
         """Record the lanes on which comparison result ``c`` (a code) may go either way."""
@@ -904,6 +1028,32 @@ class IntervalMachine(Machine):
 
     # ---------------------------------------------------------- instructions
     def _exec(self, ins, mask):
+        """One instruction (``_exec_op``), and the lanes on which its result is undefined
+        (``_undefined`` records, per kind) added to ``undefined`` where the lane may run it."""
+        sink = []
+        _SINKS.append(sink)
+        try:
+            out = self._exec_op(ins, mask)
+        finally:
+            _SINKS.pop()
+        if sink:
+            may = Lanes.of(mask).may
+            for kind, m in sink:
+                self.undefined[kind] |= may & self._lanes_of(m)
+        return out
+
+    def _lanes_of(self, m):
+        """(n,) bool: the lanes an element mask of a value touches (lanes last, or first for
+        a texture's (L, 4); a broadcast value's mask touches every lane)."""
+        m = np.asarray(m, bool)
+        n = self.n
+        if m.ndim and m.shape[-1] == n:
+            return m.reshape(-1, n).any(axis=0)
+        if m.ndim and m.shape[0] == n:
+            return m.reshape(n, -1).any(axis=1)
+        return np.full(n, bool(m.any()))
+
+    def _exec_op(self, ins, mask):
         op = ins.op
         o = ins.operands
         V = self.vals
@@ -931,7 +1081,16 @@ class IntervalMachine(Machine):
             for i in idx:
                 if _is_iv(V[i]):
                     V[i] = self._exact_int(V[i], ins, "an index")
-            return super()._exec(ins, mask)
+            if op.endswith("AccessChain"):
+                sizes = self._chain_sizes(o[0], idx)
+            else:
+                v = np.asarray(V[o[0]])
+                sizes = [v.shape[0] if v.ndim > 1 else 1]
+            saved = self._bad_index(ins, mask, idx, sizes)
+            try:
+                return super()._exec(ins, mask)
+            finally:
+                V.update(saved)
         if op in _INT_COMPARE or op in ("IAdd", "ISub", "IMul", "SNegate", "BitwiseAnd"):
             args = [V[i] for i in o]
             if not any(_is_iv(a) for a in args):
@@ -963,10 +1122,7 @@ class IntervalMachine(Machine):
             return self._int_result(iv(np.where(one, sure, 0.0), np.where(one, sure, m.astype(np.float64))),
                                     ins.type_id)
         if op in ("ConvertFToS", "ConvertFToU"):
-            lo, hi = lo_hi(V[o[0]])
-            if not (np.isfinite(lo).all() and np.isfinite(hi).all()):
-                raise Unsupported("a float-to-int conversion of a value the model cannot bound")
-            return self._int_result(iv(np.trunc(lo), np.trunc(hi)), ins.type_id)
+            return self._float_to_int(V[o[0]], ins.type_id)
         if op in ("ConvertSToF", "ConvertUToF"):
             lo, hi = lo_hi(V[o[0]])
             return rounded(lo, hi, 0.5 * U)
@@ -974,6 +1130,11 @@ class IntervalMachine(Machine):
             return V[o[0]]
         if op in ("Bitcast", "SConvert", "UConvert"):
             x = V[o[0]]
+            src = self.m.types.get(self._rtype.get(o[0]))
+            src = self.m.types[src.of[0]] if src is not None and src.kind == "vector" else src
+            if _is_iv(x) and src is not None and src.kind == "int" and self._type(ins.type_id).kind == "int":
+                # int(uint) / uint(int): the same 32 bits read as the other type (mod 2^32)
+                return self._int_result(x, ins.type_id)
             if _is_iv(x):
                 lo, hi = lo_hi(x)
                 if not np.array_equal(lo, hi):
