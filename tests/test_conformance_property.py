@@ -280,3 +280,28 @@ def test_nan_producing_operations_are_recorded_undefined(op, args):
     finally:
         ivm._SINKS.pop()
     assert sink, f"{op} of {args} was not recorded as undefined"
+
+
+def test_exact_mode_reports_undefined_pixels_apart(gl_context):
+    """Exact mode on the light-at-a-vertex Gouraud soup (seed 3): GL's frame and the reference's
+    differ on the triangles around that vertex, where the specification leaves the colour
+    undefined (normalize of a zero vector), so with the scene known the comparison reports them
+    as such, apart from mismatches, and agrees; a wrong pixel where the colour is defined still
+    makes it DIFFER."""
+    import dataclasses
+    scene = _light_at_vertex_scene(3, "gouraud")
+    gl = glpipe.render(scene, 64, 48, backend="gl")
+    ref = glpipe.render(scene, 64, 48, backend="reference")
+    assert not glpipe.compare(gl, ref)                       # without the scene: every difference counts
+    result = glpipe.compare(gl, ref, mode="exact", scene=scene)
+    assert result, result.summary()
+    assert result.undefined > 20 and "normalize of a zero vector" in result.summary()
+    assert (result.diff_image[~result.mismatch & (np.abs(gl.color.astype(int) - ref.color.astype(int)).max(-1) > 1)]
+            == (0, 200, 255)).all()
+    allowed = model.allowed(scene, 64, 48, subpixel_bits=8)
+    defined = (gl.color[..., 3] > 0) & ((allowed.reason & conformance.undefined_bits()) == 0)
+    y, x = np.argwhere(defined)[0]
+    color = gl.color.copy()
+    color[y, x, 0] ^= 0x40
+    worse = glpipe.compare(dataclasses.replace(gl, color=color), ref, mode="exact", scene=scene)
+    assert not worse and worse.mismatch[y, x] and worse.undefined == result.undefined
