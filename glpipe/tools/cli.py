@@ -1,4 +1,5 @@
-"""The glpipe command line: render, check, compare, gallery, batch, watch, info, doctor, shaders export.
+"""The glpipe command line: render, check, compare, gallery, batch, watch, info, doctor, shader-test,
+shaders export.
 
 Exit status: 0 success, 1 a failure (a bad scene, images that disagree, a file that
 cannot be written), 2 a usage error (a wrong option or argument), 130 Ctrl-C. Every
@@ -281,6 +282,37 @@ SCENE_HELP = "a TOML scene file (docs/scene-format.md lists every key)"
 SIZE_HELP = "image size in pixels, width x height (default: the scene's width and height)"
 
 
+def cmd_shader_test(args) -> int:
+    from glpipe.testing import shader_test as st
+    paths = st.collect(args.paths)
+    missing = [str(p) for p in paths if not p.is_file()]
+    if missing:
+        raise UsageError(f"shader-test: no such file: {missing[0]}")
+    if not paths:
+        raise UsageError(f"shader-test: no .shader_test files under {' '.join(args.paths)}")
+    results, bad = [], 0
+    for path in paths:
+        c = st.run(path, args.backend)
+        results.append(c)
+        for r in c.results:
+            print(f"{r.status} [{r.backend}] {path}" + (f": {r.reason}" if r.reason and r.status != st.PASS else ""))
+            bad += r.status == st.FAIL
+        if c.equal is not None:
+            print(f"{'SAME' if c.equal else 'DIFFER'} [model == driver] {path}"
+                  + (f": first difference at {c.first_difference}" if not c.equal else ""))
+            bad += not c.equal
+    if args.junit:
+        st.junit(results, args.junit)
+    counts = {}
+    for c in results:
+        for r in c.results:
+            counts[(r.backend, r.status)] = counts.get((r.backend, r.status), 0) + 1
+    summary = "; ".join(f"{b}: " + ", ".join(f"{counts.get((b, s), 0)} {s.lower()}" for s in (st.PASS, st.FAIL, st.SKIP))
+                        for b in (("gl", "reference") if args.backend == "both" else (args.backend,)))
+    print(f"{len(results)} tests; {summary}")
+    return 1 if bad else 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     import glpipe
     p = _Parser(prog="glpipe", description=DESCRIPTION, epilog=EPILOG)
@@ -371,6 +403,17 @@ def build_parser() -> argparse.ArgumentParser:
     i.set_defaults(func=cmd_info)
 
     doctor.add_parser(sub, parents=[debug])
+
+    t = add("shader-test", help="run piglit .shader_test files on GL and on the reference's CPU model",
+            description="Run piglit's shader_runner tests (.shader_test files, or folders of them) on the "
+                        "GL driver and through the reference (the CPU model of the test's shaders); print "
+                        "PASS/FAIL/SKIP per test and backend and, with both, whether the model's pixels "
+                        "equal the driver's. Exit 1 when a test fails or the two differ.")
+    t.add_argument("paths", nargs="+", metavar="FILE|DIR", help=".shader_test files or folders of them")
+    t.add_argument("--backend", default="both", choices=["gl", "reference", "both"],
+                   help="gl: the driver; reference: the CPU model; both (default): both, compared")
+    t.add_argument("--junit", metavar="XML", type=output_file, help="also write a JUnit XML report here")
+    t.set_defaults(func=cmd_shader_test)
 
     s = add("shaders", help="shader files", description="Shader files.")
     ssub = s.add_subparsers(dest="shaders_command", required=True, metavar="ACTION")

@@ -83,6 +83,7 @@ class Module:
     strings: dict = field(default_factory=dict)
     line_of: dict = field(default_factory=dict)       # id -> physical line where it was defined
     param_types: dict = field(default_factory=dict)   # function parameter id -> its type id
+    initializers: dict = field(default_factory=dict)  # global variable id -> its initializer's id
 
     def name(self, i: int) -> str:
         return self.names.get(i, f"%{i}")
@@ -173,6 +174,8 @@ def parse(binary: bytes) -> Module:
             m.constants[result] = (type_id, None)
         elif name == "Variable" and fn is None:
             m.variables[result] = (type_id, STORAGE.get(rest[0], str(rest[0])))
+            if len(rest) > 1:       # `uniform int u = 1;`: GL's value until the program sets one
+                m.initializers[result] = rest[1]
         elif name == "Function":
             fn = Function(result, {}, 0, [])
         elif name == "FunctionParameter":
