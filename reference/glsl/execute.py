@@ -179,7 +179,16 @@ class Machine:
             elif storage == "UniformConstant" and self.m.types[tid].kind in ("sampled_image", "image"):
                 self.mem[vid] = samplers.get(vid)
             elif storage in ("UniformConstant", "Uniform"):
-                self.mem[vid] = _daz(uniforms[vid]) if vid in uniforms else self.zero(tid, 1)
+                # a uniform the program does not set keeps its initializer (`uniform int u = 1;`,
+                # GLSL 1.20 4.3.5: the value at link time), else 0, as in GL
+                if vid in uniforms:
+                    self.mem[vid] = _daz(uniforms[vid])
+                elif vid in self.m.initializers:
+                    self.mem[vid] = self.consts[self.m.initializers[vid]]
+                else:
+                    self.mem[vid] = self.zero(tid, 1)
+            elif vid in self.m.initializers:
+                self.mem[vid] = self.consts[self.m.initializers[vid]]
             else:
                 self.mem[vid] = self.zero(tid, 1)
         self.edges: dict = {}        # block -> [(from block, mask)]
