@@ -470,6 +470,13 @@ class Machine:
             if o[0] != self.m.ext_glsl:
                 raise Unsupported(f"extended instruction set {self.m.ext_sets.get(o[0])}")
             name = GLSL_STD_450.get(o[1], str(o[1]))
+            if name in ("Modf", "Frexp"):
+                # modf(x, out i) / frexp(x, out e): the second result through its pointer
+                a, b = (_modf if name == "Modf" else _frexp)(V[o[2]])
+                self._store(o[3], b, None if bool(np.all(mask)) else mask)
+                return a
+            if name in ("ModfStruct", "FrexpStruct"):
+                return list((_modf if name == "ModfStruct" else _frexp)(V[o[2]]))
             g = _EXT.get(name)
             if g is None:
                 raise Unsupported(f"the built-in {name}")
@@ -522,7 +529,16 @@ class Machine:
             bad = ~np.isfinite(t_) | (t_ >= 2.0 ** 31) | (t_ < -(2.0 ** 31))
             if elem.signed:
                 return np.where(bad, np.int32(-2 ** 31), np.where(bad, 0, t_).astype(np.int32))
-            return np.where(bad, 0, t_).astype(np.int64).astype(np.uint32)
+            # LLVM's fptoui on x86 (gallivm emits LLVMBuildFPToUI for f2u32): below 2^31 the signed
+            # cvttps2dq (a negative value keeps its two's-complement bits, uint(-1.0) == 0xFFFFFFFF),
+            # from 2^31 cvttps2dq(x - 2^31) with the top bit flipped, so 4278190080.0 converts
+            # exactly; NaN and values out of both ranges give 0x80000000 (^ 2^31 above: 0)
+            hi = t_ >= 2.0 ** 31
+            t2 = np.where(hi, t_ - 2.0 ** 31, t_)
+            bad2 = ~np.isfinite(t2) | (t2 >= 2.0 ** 31) | (t2 < -(2.0 ** 31))
+            lo = np.where(bad2, np.int64(-2 ** 31), np.where(bad2, 0, t2).astype(np.int64))
+            bits = lo.astype(np.int64) & 0xFFFFFFFF
+            return np.where(hi, bits ^ 0x80000000, bits).astype(np.uint32)
         return x.astype(dt)
 
 
@@ -810,6 +826,17 @@ def _refract(i, n, eta):
     return np.where(k < 0, F32(0), r)
 
 
+def _modf(x):
+    # Mesa (glsl_to_nir, nir_builtin_builder): whole = trunc(x), fraction = x - whole
+    whole = np.trunc(x)
+    return _fsub(x, whole), whole
+
+
+def _frexp(x):
+    m, e = np.frexp(x)
+    return m.astype(F32), e.astype(np.int32)
+
+
 _RAD = F32(np.pi / 180)
 _DEG = F32(180 / np.pi)
 
@@ -841,4 +868,5 @@ _EXT = {
     "FaceForward": lambda n, i, nref: np.where(_dot(nref, i) < 0, n, -n),
     "Reflect": lambda i, n: _fsub(i, _fmul(_fmul(F32(2), _dot(n, i)), n)),
     "Refract": _refract,
+    "Ldexp": lambda x, e: ftz(np.ldexp(x, e).astype(F32)),
 }
