@@ -700,6 +700,9 @@ class GLBackend:
 
     def __exit__(self, *exc):
         try:
+            # unbound first: moderngl rebinds the framebuffer it thinks is current when it makes
+            # the next one, and a deleted one is GL_INVALID_OPERATION (as glpipe's renderer does)
+            self.ctx.detect_framebuffer(0).use()
             for o in self._objs + list(self._textures.values()) + [self.fbo, self.rb]:
                 o.release()
             if self.program is not None:
@@ -1036,8 +1039,8 @@ def _attribute_inputs(stage, data, n):
             inputs[vid] = np.zeros(1, np.int32)
             continue
         if b is not None:
-            raise ShaderError(f"{stage.lines.where(m.line_of.get(vid))}: the built-in vertex input "
-                              f"{_glsl_builtin(b)} is not supported by the reference's CPU model")
+            raise ShaderError(f"{stage.lines.where(m.first_use_line(vid))}: the built-in vertex input "
+                              f"{m.glsl_builtin(vid)} is not supported by the reference's CPU model")
         t = m.types[m.pointee(ptype)]
         if t.kind not in ("vector", "float", "int"):
             raise ShaderError(f"{stage.lines.where(m.line_of.get(vid))}: vertex input {m.name(vid)}: "
@@ -1060,16 +1063,6 @@ def _attribute_inputs(stage, data, n):
             col[k:] = _DEFAULT_ATTRIBUTE[k:comps, None].astype(dt)
         inputs[vid] = col if t.kind == "vector" else col[0]
     return inputs
-
-
-_BUILTIN_NAMES = {"BuiltIn7": "gl_PrimitiveID", "PointCoord": "gl_PointCoord", "BuiltIn9": "gl_SampleId",
-                  "BuiltIn19": "gl_SampleMask", "BuiltIn18": "gl_SamplePosition", "BuiltIn8": "gl_InvocationID",
-                  "BuiltIn9_": "gl_Layer", "BuiltIn10": "gl_ViewportIndex", "ClipDistance": "gl_ClipDistance",
-                  "CullDistance": "gl_CullDistance", "PointSize": "gl_PointSize", "FragDepth": "gl_FragDepth"}
-
-
-def _glsl_builtin(b: str) -> str:
-    return _BUILTIN_NAMES.get(b, f"gl_{b}")
 
 
 def run_reference(test: ShaderTest) -> Result:

@@ -324,8 +324,8 @@ class ProgramModel:
                 inputs[vid] = np.stack([(x + F32(0.5)).astype(F32), (y + F32(0.5)).astype(F32),
                                         zw[:, 0], zw[:, 1]])
             elif b is not None:
-                raise ShaderError(f"{st.lines.where(st.module.line_of.get(vid))}: the built-in input "
-                                  f"gl_{b} is not supported by the reference's CPU model")
+                raise ShaderError(f"{st.lines.where(st.module.first_use_line(vid))}: the built-in input "
+                                  f"{st.module.glsl_builtin(vid)} is not supported by the reference's CPU model")
         return inputs
 
 

@@ -21,8 +21,20 @@ STORAGE = {0: "UniformConstant", 1: "Input", 2: "Uniform", 3: "Output", 4: "Work
            12: "StorageBuffer"}
 DECORATION_BUILTIN, DECORATION_FLAT, DECORATION_NOPERSPECTIVE, DECORATION_LOCATION = 11, 14, 13, 30
 BUILTINS = {0: "Position", 1: "PointSize", 3: "ClipDistance", 4: "CullDistance", 5: "VertexId",
-            6: "InstanceId", 15: "FragCoord", 16: "PointCoord", 17: "FrontFacing", 22: "FragDepth",
-            42: "VertexIndex", 43: "InstanceIndex"}
+            6: "InstanceId", 7: "PrimitiveId", 8: "InvocationId", 9: "Layer", 10: "ViewportIndex",
+            15: "FragCoord", 16: "PointCoord", 17: "FrontFacing", 18: "SampleId", 19: "SamplePosition",
+            20: "SampleMask", 22: "FragDepth", 23: "HelperInvocation", 42: "VertexIndex", 43: "InstanceIndex",
+            4424: "BaseVertex", 4425: "BaseInstance", 4426: "DrawIndex"}
+# the GLSL names of those built-ins, for messages
+GLSL_BUILTINS = {"Position": "gl_Position", "PointSize": "gl_PointSize", "ClipDistance": "gl_ClipDistance",
+                 "CullDistance": "gl_CullDistance", "VertexId": "gl_VertexID", "InstanceId": "gl_InstanceID",
+                 "PrimitiveId": "gl_PrimitiveID", "InvocationId": "gl_InvocationID", "Layer": "gl_Layer",
+                 "ViewportIndex": "gl_ViewportIndex", "FragCoord": "gl_FragCoord", "PointCoord": "gl_PointCoord",
+                 "FrontFacing": "gl_FrontFacing", "SampleId": "gl_SampleID", "SamplePosition": "gl_SamplePosition",
+                 "SampleMask": "gl_SampleMask", "FragDepth": "gl_FragDepth",
+                 "HelperInvocation": "gl_HelperInvocation", "VertexIndex": "gl_VertexID",
+                 "InstanceIndex": "gl_InstanceID", "BaseVertex": "gl_BaseVertex",
+                 "BaseInstance": "gl_BaseInstance", "DrawIndex": "gl_DrawID"}
 
 
 @dataclass(frozen=True)
@@ -92,6 +104,24 @@ class Module:
         d = self.decorations.get(var, {}) if member is None else self.member_decorations.get((var, member), {})
         b = d.get(DECORATION_BUILTIN)
         return BUILTINS.get(b[0], f"BuiltIn{b[0]}") if b else None
+
+    def glsl_builtin(self, var: int, member: int | None = None) -> str | None:
+        """The GLSL name of a built-in variable (gl_PrimitiveID), for messages."""
+        b = self.builtin(var, member)
+        return None if b is None else GLSL_BUILTINS.get(b, f"the SPIR-V built-in {b}")
+
+    def first_use_line(self, var: int) -> int | None:
+        """The line of the first instruction that reads or writes ``var`` (a variable has no
+        OpLine of its own in glslang's output)."""
+        line = self.line_of.get(var)
+        if line is not None:
+            return line
+        for f in self.functions.values():
+            for b in f.blocks.values():
+                for ins in b.body:
+                    if var in ins.operands and ins.line is not None:
+                        return ins.line
+        return None
 
     def pointee(self, ptr_type: int) -> int:
         return self.types[ptr_type].of[0]
