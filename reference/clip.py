@@ -199,5 +199,5 @@ def clip_triangles(pos_clip: np.ndarray, values: np.ndarray, noperspective=None)
     # keep the driver's emission order: triangles of one input triangle stay together, in order
     order = np.argsort(source, kind="stable") if len(hard) else slice(None)
     return Clipped(np.concatenate(pos_out).astype(F32).reshape(-1, 3, 4)[order],
-                   np.concatenate(val_out).astype(F32).reshape(-1, 3, K)[order], source[order],
+                   np.concatenate(val_out).astype(F32).reshape(len(source), 3, K)[order], source[order],
                    np.concatenate(made_out).reshape(-1, 3)[order])
