@@ -23,7 +23,7 @@ from ..shade import VertexOutputs
 from ..texture import sample_image
 from . import spirv
 from .compile import compile_stage
-from .execute import F32, Machine, zero
+from .execute import F32, Machine, _get, _set, zero
 
 _DEFAULT_ATTRIBUTE = np.array([0, 0, 0, 1], F32)
 _W_CLIP = " w_clip"          # the hidden column beside noperspective varyings (no GLSL name has a space)
@@ -151,8 +151,19 @@ class ProgramModel:
         # driver measures that t from NDC x or y instead, 0/0 on an edge along a plane clipped
         # earlier (draw_pipe_clip.c interp()): there it may give NaN where this gives the value.
         self.noperspective = set()
+        # matrices, arrays, structs and interface blocks: carried as their leaves (each vector or
+        # scalar a group of columns), matched as GLSL links them (blocks by block name)
+        self.composites = []    # (name, fs var id, vs var id, fs type id, [(path, comps, int dtype)])
         for vid, (ptype, storage) in fm.variables.items():
             if storage != "Input" or fm.builtin(vid):
+                continue
+            tid = fm.pointee(ptype)
+            if fm.types[tid].kind in ("matrix", "array", "struct"):
+                self.composites.append(self._composite(vid, tid, vs_source, fs_source))
+        for vid, (ptype, storage) in fm.variables.items():
+            if storage != "Input" or fm.builtin(vid):
+                continue
+            if fm.types[fm.pointee(ptype)].kind in ("matrix", "array", "struct"):
                 continue
             name = fm.name(vid)
             vs_vid = self.vs.vars.get(("Output", name))
@@ -181,6 +192,56 @@ class ProgramModel:
         if self.frag_out is None:
             raise ShaderError(f"{fs_source.files[0]}: no fragment colour output (out vec4 at location 0)")
 
+    def _composite(self, vid, tid, vs_source, fs_source):
+        fm, vm = self.fs.module, self.vs.module
+        where = self.fs.lines.where(fm.first_use_line(vid))
+        block = spirv.DECORATION_BLOCK in fm.decorations.get(tid, {})
+        name = fm.name(vid)
+        vs_vid = None
+        for v, (pt, st) in vm.variables.items():
+            if st != "Output":
+                continue
+            vt = vm.pointee(pt)
+            if block:
+                # an interface block links by its block name, not its instance name
+                if vm.types[vt].kind == "struct" and vm.name(vt) == fm.name(tid) and \
+                        spirv.DECORATION_BLOCK in vm.decorations.get(vt, {}):
+                    vs_vid = v
+            elif vm.name(v) == name and not vm.builtin(v):
+                vs_vid = v
+        label = f"block {fm.name(tid)}" if block else name
+        if vs_vid is None:
+            raise ShaderError(f"{where}: input {label} is not written by the vertex shader "
+                              f"{vs_source.files[0]} (the GL link would fail)")
+        flat = spirv.DECORATION_FLAT in fm.decorations.get(vid, {})
+        leaves = []
+
+        def walk(t_id, path, member_flat):
+            t = fm.types[t_id]
+            if t.kind in ("array", "matrix"):
+                for k in range(t.n):
+                    walk(t.of[0], path + (k,), member_flat)
+                return
+            if t.kind == "struct":
+                for k in range(t.n):
+                    mf = spirv.DECORATION_FLAT in fm.member_decorations.get((t_id, k), {})
+                    walk(t.of[k], path + (k,), member_flat or mf)
+                return
+            e = fm.types[t.of[0]] if t.kind == "vector" else t
+            comps = t.n if t.kind == "vector" else 0
+            if e.kind == "int" and (flat or member_flat):
+                leaves.append((path, comps, np.int32 if e.signed else np.uint32, True))
+            elif e.kind == "float" and e.width == 32 and t.kind in ("vector", "float"):
+                leaves.append((path, comps, None, flat or member_flat))
+            else:
+                raise ShaderError(f"{where}: input {label}: a {e.kind} member that is not flat is not "
+                                  "supported by the reference's CPU model")
+        walk(tid, (), False)
+        if spirv.DECORATION_NOPERSPECTIVE in fm.decorations.get(vid, {}):
+            raise ShaderError(f"{where}: input {label}: a noperspective {fm.types[tid].kind} varying is not "
+                              "supported by the reference's CPU model")
+        return (label, vid, vs_vid, tid, leaves)
+
     # ------------------------------------------------------------------ vertex stage
     def vertex(self, draw, prep, slots, vin, mesh):
         """-> (pos_clip (V', 4) float32, VertexOutputs) per distinct vertex."""
@@ -202,6 +263,16 @@ class ProgramModel:
             flat += [is_flat] * v.shape[0]
             linear += [name in self.noperspective] * v.shape[0]
             k += v.shape[0]
+        for label, _, vs_vid, _, leaves in self.composites:
+            for path, comps, dt, is_flat in leaves:
+                v = np.broadcast_to(_get(outs[vs_vid], path), ((comps,) if comps else ()) + (n,)).reshape(-1, n)
+                if dt:
+                    v = np.ascontiguousarray(v.astype(dt)).view(F32)
+                parts.append(v.astype(F32, copy=False))
+                columns[(label, path)] = slice(k, k + v.shape[0])
+                flat += [is_flat] * v.shape[0]
+                linear += [False] * v.shape[0]
+                k += v.shape[0]
         if self.noperspective:
             parts.append(pos[:, 3][None].astype(F32))
             columns[_W_CLIP] = slice(k, k + 1)
@@ -309,6 +380,16 @@ class ProgramModel:
             if dt:
                 col = col.view(dt)          # the vertex shader's bits (a float view would meet DAZ)
             inputs[vid] = col if comps else np.ascontiguousarray(col[0])
+        for label, vid, _, tid, leaves in self.composites:
+            if stage is not None:       # the probe's unoptimised compilation: its own ids, by name
+                vid = stage.vars.get(("Input", self.fs.module.name(vid)), vid)
+            val = zero(self.fs.module, tid, 1)
+            for path, comps, dt, _ in leaves:
+                col = np.ascontiguousarray(v[:, outs.columns[(label, path)]].T)
+                if dt:
+                    col = col.view(dt)
+                val = _set(val, path, col if comps else np.ascontiguousarray(col[0]), None)
+            inputs[vid] = val
         for vid, (ptype, storage) in st.module.variables.items():
             if storage != "Input":
                 continue

@@ -20,6 +20,7 @@ STORAGE = {0: "UniformConstant", 1: "Input", 2: "Uniform", 3: "Output", 4: "Work
            6: "Private", 7: "Function", 8: "Generic", 9: "PushConstant", 10: "AtomicCounter", 11: "Image",
            12: "StorageBuffer"}
 DECORATION_BUILTIN, DECORATION_FLAT, DECORATION_NOPERSPECTIVE, DECORATION_LOCATION = 11, 14, 13, 30
+DECORATION_BLOCK = 2
 BUILTINS = {0: "Position", 1: "PointSize", 3: "ClipDistance", 4: "CullDistance", 5: "VertexId",
             6: "InstanceId", 7: "PrimitiveId", 8: "InvocationId", 9: "Layer", 10: "ViewportIndex",
             15: "FragCoord", 16: "PointCoord", 17: "FrontFacing", 18: "SampleId", 19: "SamplePosition",
