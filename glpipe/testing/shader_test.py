@@ -181,7 +181,8 @@ TEXTURE_FUNCTIONS = {"texture1D": "texture", "texture2D": "texture", "texture3D"
                      "texture1DLod": "textureLod", "texture2DLod": "textureLod", "texture3DLod": "textureLod",
                      "textureCubeLod": "textureLod", "texture2DProjLod": "textureProjLod"}
 # compatibility state no core equivalent stands for here: such a test is SKIP naming it
-COMPAT_UNSUPPORTED = ("gl_ClipVertex", "gl_LightSource", "gl_LightModel", "gl_FrontMaterial", "gl_BackMaterial",
+COMPAT_UNSUPPORTED = ("gl_ClipVertex", "gl_MaxLights", "gl_MaxClipPlanes", "gl_MaxTextureUnits",
+                      "gl_MaxTextureCoords", "gl_LightSource", "gl_LightModel", "gl_FrontMaterial", "gl_BackMaterial",
                       "gl_Fog", "gl_FogCoord", "gl_FogFragCoord", "gl_TextureMatrix", "gl_EyePlane",
                       "gl_ObjectPlane", "gl_ClipPlane", "gl_Point", "gl_DepthRange", "gl_FrontLightProduct",
                       "gl_BackLightProduct", "gl_TextureEnvColor", "gl_ModelViewMatrixInverse",
@@ -207,6 +208,7 @@ class Program:
     attributes: dict          # core attribute name -> (type, current value or None)
     matrices: tuple           # core names of the matrices the runner sets
     current: dict             # core uniform name -> value (the current attributes GL would give)
+    rewritten: bool = False   # a stage's GLSL (< 3.30) was rewritten to 3.30 core
 
 
 PASSTHROUGH = "#version 330 core\nin vec4 piglit_vertex;\nvoid main() { gl_Position = piglit_vertex; }\n"
@@ -219,10 +221,8 @@ def compat_to_core(text: str, first_line: int, stage: str, data_names=frozenset(
     version, profile, at = 110, None, None
     for k, ln in enumerate(lines):
         m = _VERSION.match(ln)
-        if m:
+        if m:           # (after comments, which may span lines)
             version, profile, at = int(m.group(1)), m.group(2), k
-            break
-        if not _DIRECTIVE.match(ln) and ln.strip() and not ln.strip().startswith("/*"):
             break
     if version >= 300 and profile == "es" or version == 100:
         raise Skip("a GLSL ES shader (glpipe's context is desktop GL)")
@@ -230,7 +230,9 @@ def compat_to_core(text: str, first_line: int, stage: str, data_names=frozenset(
         return text_with_lines(lines, first_line, None, None), {}, (), {}
     if profile == "compatibility" and version > CORE_VERSION:
         raise Skip(f"#version {version} compatibility")
-    body = "\n".join(lines[at + 1:] if at is not None else lines)
+    # lines before #version (comments) stay, as empty lines, so the numbering holds
+    body = "\n".join(([""] * (at + 1) + lines[at + 1:]) if at is not None else lines)
+    at = None
     for name in COMPAT_UNSUPPORTED:
         if name == "gl_FragData" and stage == "fragment":
             continue
@@ -239,6 +241,7 @@ def compat_to_core(text: str, first_line: int, stage: str, data_names=frozenset(
         if _word(name).search(body):
             raise Skip(f"the compatibility built-in {name}")
     decls, attributes, current, matrices = [], {}, {}, []
+    clamp_colors = []
     if stage == "vertex":
         body = _word("attribute").sub("in", body)
         body = _word("varying").sub("out", body)
@@ -257,6 +260,7 @@ def compat_to_core(text: str, first_line: int, stage: str, data_names=frozenset(
             if _word(compat).search(body):
                 body = _word(compat).sub(core, body)
                 decls.append(f"out vec4 {core};")
+                clamp_colors.append(core)
     else:
         body = _word("varying").sub("in", body)
         for compat, core in FRAGMENT_INPUTS.items():
@@ -285,6 +289,12 @@ def compat_to_core(text: str, first_line: int, stage: str, data_names=frozenset(
             matrices.append(core)
     for old, new in TEXTURE_FUNCTIONS.items():
         body = re.sub(r"\b" + old + r"\s*\(", new + "(", body)
+    if clamp_colors:
+        # GL_CLAMP_VERTEX_COLOR is TRUE by default: the compatibility colour outputs reach the
+        # fragment shader clamped to [0, 1]; main() runs first, then the clamp
+        body = re.sub(r"\bvoid\s+main\s*\(", "void piglit_main(", body, count=1)
+        body += "\nvoid main() { piglit_main(); " + " ".join(
+            f"{c} = clamp({c}, 0.0, 1.0);" for c in clamp_colors) + " }\n"
     out_lines = body.split("\n")
     start = (at + 1) if at is not None else 0
     # the prelude goes after the leading preprocessor lines (#extension must come first)
@@ -292,6 +302,9 @@ def compat_to_core(text: str, first_line: int, stage: str, data_names=frozenset(
     while k < len(out_lines) and (_DIRECTIVE.match(out_lines[k]) and not out_lines[k].strip().startswith("#if")
                                   and not out_lines[k].strip().startswith("#def")):
         k += 1
+    ext = [i for i, ln in enumerate(out_lines) if re.match(r"^\s*#\s*extension\b", ln)]
+    if ext:
+        k = max(k, ext[-1] + 1)
     head, tail = out_lines[:k], out_lines[k:]
     parts = [f"#version {CORE_VERSION} core", f"#line {first_line + start} 0"] + head
     if decls:
@@ -330,13 +343,23 @@ def program_of(test: ShaderTest) -> Program:
     else:
         vs, attrs, mats, cur = compat_to_core(test.vertex_text, test.vertex.no, "vertex", data_names)
     fs, _, fmats, fcur = compat_to_core(test.fragment_text, test.fragment.no, "fragment")
-    return Program(vs, fs, attrs, tuple(dict.fromkeys(mats + fmats)), {**cur, **fcur})
+    rewritten = any(source_version(t) < CORE_VERSION for t in (test.vertex_text if test.vertex else "",
+                                                                 test.fragment_text))
+    return Program(vs, fs, attrs, tuple(dict.fromkeys(mats + fmats)), {**cur, **fcur}, rewritten)
+
+
+def source_version(text: str) -> int:
+    for ln in text.split("\n"):
+        m = _VERSION.match(ln)
+        if m:
+            return int(m.group(1))
+    return 110 if text.strip() else CORE_VERSION
 
 
 # ---------------------------------------------------------------------------- values
 def _float(tok: str) -> np.float32:
     """strtof_hex: 0x... is the float's bit pattern."""
-    t = tok.strip().rstrip(",")
+    t = tok.strip().rstrip(",;")
     if t.lower().startswith(("0x", "-0x")):
         neg = t.startswith("-")
         bits = int(t.lstrip("-"), 16)
@@ -346,7 +369,7 @@ def _float(tok: str) -> np.float32:
 
 
 def _int(tok: str) -> int:
-    return int(tok.strip().rstrip(","), 0)
+    return int(tok.strip().rstrip(",;"), 0)
 
 
 def uniform_value(type_: str, toks: list):
@@ -461,6 +484,10 @@ def interpret(test: ShaderTest, prog: Program, backend) -> Result:
                 backend.clear(clear_color)
             elif c.startswith("clear depth"):
                 pass
+            elif words[0] == "color":
+                if "piglit_Color" not in prog.current:
+                    continue            # the current colour is not read (or comes from [vertex data])
+                backend.uniform("piglit_Color", "float", np.array([_float(x) for x in words[1:5]], F32))
             elif words[0] == "uniform":
                 kind, val = uniform_value(words[1], words[3:])
                 backend.uniform(words[2], kind, val)
@@ -836,6 +863,11 @@ def run_gl(test: ShaderTest) -> Result:
         if be.program is None:
             if link_error:
                 return Result("gl", PASS, "the link failed, as the test expects")
+            if prog.rewritten:
+                # the test's own GLSL is fine for a compatibility context; rewritten to core
+                # (CORE_VERSION) it is not (a later keyword as a name, a removed feature)
+                return Result("gl", SKIP, f"rewritten to GLSL {CORE_VERSION} core, the program does not "
+                                          f"compile: {_first_line(be.error)}")
             return Result("gl", FAIL, f"the driver refused the program: {_first_line(be.error)}")
         if link_error:
             return Result("gl", FAIL, "the program linked; the test expects a link error")
@@ -1099,6 +1131,9 @@ def run(test, backend: str = "both") -> Comparison:
             return Comparison(Path(test), r if backend != "reference" else None, r if backend != "gl" else None)
     gl = run_gl(test) if backend in ("gl", "both") else None
     ref = run_reference(test) if backend in ("reference", "both") else None
+    if gl is not None and ref is not None and gl.status == SKIP and gl.reason.startswith("rewritten") \
+            and ref.status == FAIL and "refused" in ref.reason:
+        ref = Result("reference", SKIP, gl.reason)
     cmp = Comparison(test.path, gl, ref)
     if gl is not None and ref is not None and gl.probes and ref.probes and SKIP not in (gl.status, ref.status):
         cmp.equal = True

@@ -350,7 +350,10 @@ class Machine:
                     v = self._call(ins, mask)
                 else:
                     v = self._exec(ins, mask)
-            except (Unsupported, KeyError, IndexError) as e:
+            except IndexError:
+                self._fail(ins, f"Op{ins.op} with a constant index outside its array, vector or matrix (GLSL "
+                                "leaves the value undefined; the driver's is its own)")
+            except (Unsupported, KeyError) as e:
                 self._fail(ins, f"Op{ins.op}" + (f" ({e})" if isinstance(e, Unsupported) and str(e) else ""))
             if ins.result is None:
                 continue
