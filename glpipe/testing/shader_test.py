@@ -114,9 +114,13 @@ def parse(path) -> ShaderTest:
 
 def _requirements(lines, kw):
     exts = []
+    in_comment = False
     for ln in lines:
         t = ln.text.split("#")[0].strip()
-        if not t:
+        if in_comment or t.startswith("/*"):
+            in_comment = "*/" not in t
+            continue
+        if not t or t.startswith("//"):
             continue
         m = _VERSION_REQ.match(t)
         if m:
@@ -911,7 +915,8 @@ class ModelBackend:
         self.test, self.prog = test, prog
         self.w, self.h = test.size
         files = (test.path,)
-        self.model = ProgramModel(ShaderSource(prog.vertex, files), ShaderSource(prog.fragment, files))
+        self.model = ProgramModel(ShaderSource(prog.vertex, files), ShaderSource(prog.fragment, files),
+                                  allow_no_output=True)
         self.rgba = np.zeros((self.h, self.w, 4), np.uint8)
         self.values: dict = {}          # uniform name (as set) -> (kind, value)
         for name, value in prog.current.items():
@@ -957,32 +962,31 @@ class ModelBackend:
             if name.endswith("NormalMatrix"):
                 m = np.asarray(m)[:3, :3]
             vals[name] = (f"mat{m.shape[0]}x{m.shape[0]}", np.asarray(m, F32))
-        return uniform_inputs(stage, vals)
+        self._stage = stage
+        return uniform_inputs(stage, vals, self._sampler_for)
+
+    def _sampler_for(self, unit, tid, name):
+        from glpipe.reference.glsl.program import _Sampler
+        m = self._stage.module
+        t = m.types[tid]
+        img_t = m.types[t.of[0]] if t.kind == "sampled_image" else t
+        if img_t.dim != 1:
+            raise Skip(f"the model's samplers are 2D: {name} is not")
+        tex = self.textures.get(unit)
+        if tex is None:
+            return None
+        if tex.min != tex.mag:
+            raise Skip("different minification and magnification filters (the model has one)")
+        if tex.wrap[0] != tex.wrap[1]:
+            raise Skip("different wrap modes in s and t (the model has one)")
+        ns = SimpleNamespace(image=tex.image.astype(F32) / F32(255), filter=tex.min,
+                             wrap="repeat" if tex.wrap[0] == "repeat" else "clamp")
+        return _Sampler(ns)
 
     def _samplers(self, stage):
-        from glpipe.reference.glsl.program import _Sampler
-        m = stage.module
-        out = {}
-        for vid, (ptype, storage) in m.variables.items():
-            t = m.types[m.pointee(ptype)]
-            if storage != "UniformConstant" or t.kind not in ("sampled_image", "image"):
-                continue
-            img_t = m.types[t.of[0]] if t.kind == "sampled_image" else t
-            if img_t.dim != 1:
-                raise Skip(f"the model's samplers are 2D: {m.name(vid)} is not (file {self.test.path.name})")
-            kind, unit = self.values.get(m.name(vid), ("int", np.zeros(1, np.int32)))
-            tex = self.textures.get(int(np.asarray(unit).reshape(-1)[0]))
-            if tex is None:
-                out[vid] = None
-                continue
-            if tex.min != tex.mag:
-                raise Skip("different minification and magnification filters (the model has one)")
-            if tex.wrap[0] != tex.wrap[1]:
-                raise Skip("different wrap modes in s and t (the model has one)")
-            ns = SimpleNamespace(image=tex.image.astype(F32) / F32(255), filter=tex.min,
-                                 wrap="repeat" if tex.wrap[0] == "repeat" else "clamp")
-            out[vid] = _Sampler(ns)
-        return out
+        from glpipe.reference.glsl.model_values import sampler_inputs
+        self._stage = stage
+        return sampler_inputs(stage, self.values, self._sampler_for)
 
     def draw(self, data, mode, projection):
         from glpipe.reference import clip, rasterize, transform
@@ -998,6 +1002,9 @@ class ModelBackend:
         vin = SimpleNamespace(positions=np.zeros((n, 4), F32), corner_vertex=tris_v.reshape(-1))
         vu, fu = self._uniforms(vs, projection), self._uniforms(fs, projection)
         vsamp, fsamp = self._samplers(vs), self._samplers(fs)
+        # arrays of samplers are loaded as uniforms are (an access chain into a list)
+        vu.update({k: v for k, v in vsamp.items() if isinstance(v, list)})
+        fu.update({k: v for k, v in fsamp.items() if isinstance(v, list)})
 
         def vertex_inputs(draw, prep, slots, vin_, mesh):
             return _attribute_inputs(vs, data, n), vu, vsamp, n
@@ -1034,6 +1041,10 @@ class ModelBackend:
             tri4, x4, y4, pick = tri, x, y, None
         inputs = model.fragment_inputs(outs, tris.window, vals, tris.front, tri4, x4, y4)
         res, killed = fs.run(inputs, fu, fsamp, len(tri4))
+        if model.frag_out is None:
+            if not np.all(killed):
+                raise ShaderError(model._no_output + ": the colour the driver writes is undefined")
+            return
         c = res[model.frag_out]
         comps = c.shape[0] if c.ndim == 2 else 1
         c = np.broadcast_to(c.reshape(comps, -1), (comps, len(tri4)))

@@ -497,6 +497,14 @@ class Machine:
             if len(o) > 2 and o[2] & ~0x3:      # Bias 0x1, Lod 0x2: no mipmaps in glpipe, no effect
                 raise Unsupported("texture() with offsets or gradients")
             return _sample(sampler, coords)
+        if op in ("ImageSampleProjImplicitLod", "ImageSampleProjExplicitLod"):
+            # textureProj: Mesa's nir_lower_tex (lower_txp) multiplies the coordinates by rcp(q),
+            # the last component; llvmpipe's rcp is a division
+            sampler, coords = V[o[0]], V[o[1]]
+            if len(o) > 2 and o[2] & ~0x3:
+                raise Unsupported("textureProj() with offsets or gradients")
+            rq = _fdiv(F32(1), coords[-1])
+            return _sample(sampler, np.stack([_fmul(coords[0], rq), _fmul(coords[1], rq)]))
         if op == "ImageFetch":
             # texelFetch(unit, ivec2, lod): texel (x, y), row 0 = t 0, no filtering or wrapping
             if len(o) > 2 and o[2] & ~0x2:

@@ -52,8 +52,49 @@ def _resolve(m, tid, parts):
     return path, tid
 
 
-def uniform_inputs(stage, values: dict) -> dict:
-    """values: GL uniform name -> (kind, NumPy array) -> {variable id: the executor's value}."""
+def _has_sampler(m, tid) -> bool:
+    t = m.types[tid]
+    if t.kind in ("sampled_image", "image", "sampler"):
+        return True
+    return t.kind in ("array", "struct") and any(_has_sampler(m, k) for k in t.of)
+
+
+def _samplers_of(m, tid, name, values, sampler_for):
+    """A sampler, or an array or struct holding samplers, from the units set by name (GL names
+    each sampler by its own path: tex[1], s.tex, s.arr[0].tex)."""
+    t = m.types[tid]
+    if t.kind in ("sampled_image", "image", "sampler"):
+        kind, unit = values.get(name, ("int", np.zeros(1, np.int32)))
+        return sampler_for(int(np.asarray(unit).reshape(-1)[0]), tid, name)
+    if t.kind == "array":
+        out = [_samplers_of(m, t.of[0], f"{name}[{k}]", values, sampler_for) for k in range(t.n)]
+        if name not in values and f"{name}[0]" not in values:
+            pass
+        elif name in values and f"{name}[0]" not in values:       # `uniform int tex 1` sets tex[0]
+            out[0] = _samplers_of(m, t.of[0], name, values, sampler_for)
+        return out
+    if t.kind == "struct":
+        return [_samplers_of(m, t.of[k], f"{name}.{m.member_names.get((tid, k), k)}", values, sampler_for)
+                if _has_sampler(m, t.of[k]) else zero(m, t.of[k], 1) for k in range(t.n)]
+    return zero(m, tid, 1)
+
+
+def sampler_inputs(stage, values: dict, sampler_for) -> dict:
+    """Variables that are samplers or arrays of them -> their samplers: ``sampler_for(unit,
+    sampler type id, GL name)`` gives the one bound to a texture unit."""
+    m = stage.module
+    out = {}
+    for vid, (ptype, storage) in m.variables.items():
+        tid = m.pointee(ptype)
+        if storage == "UniformConstant" and m.types[tid].kind in ("sampled_image", "image", "array") and \
+                _has_sampler(m, tid) and m.types[tid].kind != "struct":
+            out[vid] = _samplers_of(m, tid, m.name(vid), values, sampler_for)
+    return out
+
+
+def uniform_inputs(stage, values: dict, sampler_for=None) -> dict:
+    """values: GL uniform name -> (kind, NumPy array) -> {variable id: the executor's value}.
+    sampler_for: as ``sampler_inputs``, for the samplers inside struct uniforms."""
     m = stage.module
     roots = {}          # name a GL path starts with -> (vid, type id, path prefix)
     for vid, (ptype, storage) in m.variables.items():
@@ -64,26 +105,35 @@ def uniform_inputs(stage, values: dict) -> dict:
         if t.kind in ("sampled_image", "image", "sampler"):
             continue
         name = m.name(vid)
+        if t.kind == "struct" and _has_sampler(m, tid) and sampler_for is not None:
+            base = _samplers_of(m, tid, name, values, sampler_for)
+            roots[name] = (vid, tid, [], base)
+            continue
+        if t.kind == "array" and _has_sampler(m, tid):
+            continue
         if storage == "Uniform" and t.kind == "struct":
             # a uniform block: its members are named alone (an instance name is GL's block name
             # only, not part of a member's name, unless the block is an array)
             for k in range(t.n):
-                roots[m.member_names.get((tid, k), f"%{k}")] = (vid, t.of[k], [k])
+                roots[m.member_names.get((tid, k), f"%{k}")] = (vid, t.of[k], [k], None)
             continue
-        roots[name] = (vid, tid, [])
+        roots[name] = (vid, tid, [], None)
     out: dict = {}
+    for vid, tid, prefix, base in roots.values():
+        if base is not None:
+            out[vid] = base
     for gl_name, (kind, val) in values.items():
         parts = _path(gl_name)
         if not parts or not isinstance(parts[0], str) or parts[0] not in roots:
             continue
-        vid, tid, prefix = roots[parts[0]]
+        vid, tid, prefix, _ = roots[parts[0]]
         hit = _resolve(m, tid, parts[1:])
         if hit is None:
             continue
         path, leaf = hit
         if m.types[leaf].kind == "array":       # `uniform float a 1` sets a[0], as glUniform1fv
             path, leaf = path + [0], m.types[leaf].of[0]
-        if m.types[leaf].kind == "struct":
+        if m.types[leaf].kind in ("struct", "sampled_image", "image", "sampler"):
             continue
         if vid not in out:
             top = m.pointee(m.variables[vid][0])

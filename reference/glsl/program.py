@@ -136,7 +136,9 @@ def _convert(m, tid, value, name, file):
 class ProgramModel:
     """The CPU model of the program glpipe would build for an object."""
 
-    def __init__(self, vs_source, fs_source):
+    def __init__(self, vs_source, fs_source, allow_no_output: bool = False):
+        """allow_no_output: a fragment shader without a colour output is accepted (piglit's
+        shader tests: one that only discards); ``fragment`` then refuses to colour a pixel."""
         self.sources = (vs_source, fs_source)      # the probe compiles them unoptimised
         self.vs = Stage(vs_source, "vertex")
         self.fs = Stage(fs_source, "fragment")
@@ -189,8 +191,9 @@ class ProgramModel:
             if storage == "Output" and not fm.builtin(vid):
                 if fm.decorations.get(vid, {}).get(spirv.DECORATION_LOCATION, (0,))[0] == 0:
                     self.frag_out = vid
-        if self.frag_out is None:
-            raise ShaderError(f"{fs_source.files[0]}: no fragment colour output (out vec4 at location 0)")
+        self._no_output = f"{fs_source.files[0]}: no fragment colour output (out vec4 at location 0)"
+        if self.frag_out is None and not allow_no_output:
+            raise ShaderError(self._no_output)
 
     def _composite(self, vid, tid, vs_source, fs_source):
         fm, vm = self.fs.module, self.vs.module
@@ -346,6 +349,8 @@ class ProgramModel:
         inputs = self.fragment_inputs(outs, window, values, front, tri4, x4, y4)
         uvals = uniform_values(prep, draw, slots)
         res, killed = st.run(inputs, st.uniforms(uvals), st.samplers(uvals, slots), len(tri4))
+        if self.frag_out is None:
+            raise ShaderError(self._no_output)
         c = res[self.frag_out]
         comps = c.shape[0] if c.ndim == 2 else 1
         c = np.broadcast_to(c.reshape(comps, -1), (comps, len(tri4)))
