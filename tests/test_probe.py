@@ -289,3 +289,23 @@ def test_watch_line_says_where_gl_differs_from_the_model(tmp_path, monkeypatch, 
     line = out.getvalue()
     assert "DIFFER" in line and "(reference: the CPU model of the shaders in use)" in line, line
     assert "in x 20..22, y 10..11 (row 0 = top)" in line and "--pixel 20,10" in line, line
+
+
+@pytest.mark.parametrize("example", ["brick_bump", "checker_floor", "radial_sphere", "barn_textured"])
+def test_textured_examples_probe_and_var_equal_the_reference(tmp_path, example):
+    """The stock textured scenes: the probe's module passes a sampler to a function by its
+    global variable (texturing.glsl), which the model refused (OpFunctionCall, KeyError)."""
+    scene_file = EXAMPLES / f"{example}.toml"
+    size = 48
+    npy = tmp_path / "f_color.npy"
+    assert cli.main(["probe", str(scene_file), "--var", "f_color", "-o", str(npy), "--npy",
+                     "--size", f"{size}x{size}"]) == 0
+    values = np.load(npy)
+    ref = glpipe.render(glpipe.load_scene(scene_file), size, size, backend="reference")
+    drawn = ref.color[..., 3] > 0
+    assert drawn.any()
+    assert np.array_equal(np.isfinite(values[..., 0]), drawn)
+    rgb = np.rint(np.clip(values[drawn][:, :3], 0, 1) * np.float32(255)).astype(np.uint8)
+    assert np.array_equal(rgb, ref.color[drawn][:, :3])
+    ys, xs = np.nonzero(drawn)
+    assert cli.main(["probe", str(scene_file), "--pixel", f"{xs[0]},{ys[0]}", "--size", f"{size}x{size}"]) == 0

@@ -369,7 +369,9 @@ class Machine:
         Function variable, so out/inout write through), ReturnValue gathered per lane."""
         fn = self.m.functions[ins.operands[0]]
         for param, arg in zip(fn.params, ins.operands[1:]):
-            self.vals[param] = self.vals[arg]
+            # a global variable passed as it is (glslang passes a sampler, an opaque type, by its
+            # UniformConstant variable, not a copy): a pointer to it
+            self.vals[param] = self.vals[arg] if arg in self.vals else self._pointer(arg)
         saved = (self.fn, self.loops, self._ret)
         t = self.m.types[ins.type_id]
         self._ret = None if t.kind == "void" else [self.zero(ins.type_id, 1)]
