@@ -762,6 +762,9 @@ class GLBackend:
             base, idx = m.group(1), int(m.group(2))
             u = p.get(base, None)
         if u is None or not hasattr(u, "location"):
+            import moderngl
+            if any(isinstance(p.get(k, None), moderngl.UniformBlock) for k in p):
+                raise Skip(f"`uniform ... {name}` into a uniform block (the runner fills no uniform buffers)")
             return          # not an active uniform (shader_runner would fail; the model ignores it too)
         dt = {"float": F32, "int": np.int32, "uint": np.uint32}.get(kind, F32)
         data = np.asarray(val).astype(dt, copy=False)

@@ -125,7 +125,7 @@ def compile_stage(source, stage: str, optimise: bool = True) -> tuple[spirv.Modu
     opt = _tool("spirv-opt", "spirv-tools")
     with tempfile.TemporaryDirectory(prefix="glpipe-glsl-") as tmp:
         raw, simple = Path(tmp) / "raw.spv", Path(tmp) / "opt.spv"
-        p = subprocess.run([glslang, "-G", "--aml", "-g", "--stdin", "-S", STAGES[stage], "-o", str(raw)],
+        p = subprocess.run([glslang, "-G", "--aml", "--amb", "-g", "--stdin", "-S", STAGES[stage], "-o", str(raw)],
                            input=glslang_text(source.text), capture_output=True, text=True)
         if p.returncode != 0 or not raw.is_file():
             raise ShaderError(_format_errors(stage, p.stdout + p.stderr, lines))

@@ -115,7 +115,9 @@ def uniform_inputs(stage, values: dict, sampler_for=None) -> dict:
             # a uniform block: its members are named alone (an instance name is GL's block name
             # only, not part of a member's name, unless the block is an array)
             for k in range(t.n):
-                roots[m.member_names.get((tid, k), f"%{k}")] = (vid, t.of[k], [k], None)
+                member = m.member_names.get((tid, k), f"%{k}")
+                roots[member] = (vid, t.of[k], [k], None)               # an unnamed instance's
+                roots[f"{m.name(tid)}.{member}"] = (vid, t.of[k], [k], None)   # Block.member
             continue
         roots[name] = (vid, tid, [], None)
     out: dict = {}
@@ -124,6 +126,8 @@ def uniform_inputs(stage, values: dict, sampler_for=None) -> dict:
             out[vid] = base
     for gl_name, (kind, val) in values.items():
         parts = _path(gl_name)
+        if len(parts) > 1 and isinstance(parts[1], str) and f"{parts[0]}.{parts[1]}" in roots:
+            parts = [f"{parts[0]}.{parts[1]}"] + parts[2:]
         if not parts or not isinstance(parts[0], str) or parts[0] not in roots:
             continue
         vid, tid, prefix, _ = roots[parts[0]]
