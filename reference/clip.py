@@ -67,19 +67,22 @@ def plane_distance(pos: np.ndarray, plane: int) -> np.ndarray:
     return (F32(sign) * pos[..., axis] + pos[..., 3]).astype(F32)
 
 
-def _clip_plane(poly: np.ndarray, count: np.ndarray, plane: int, mesa=None):
+def _clip_plane(poly: np.ndarray, count: np.ndarray, plane: int, mesa=None, user=()):
     """One Sutherland-Hodgman pass over padded polygons (P, V, D) with ``count`` corners.
 
     For the edge from ``prev`` to ``cur``: ``prev`` is kept when its distance is >= 0; a
     new vertex is made when exactly one of the two is inside. It is interpolated from
     whichever end is nearer the plane (A) towards the other (B), t = d_A / (d_A - d_B),
-    which keeps t small and the new vertex accurate.
+    which keeps t small and the new vertex accurate. Planes 6.. are user clip planes: their
+    distance is the value column ``user[plane - 6]`` (gl_ClipDistance[i], interpolated at
+    new vertices like every value, as Mesa's draw_pipe_clip.c does).
     """
     P, V, D = poly.shape
     idx = np.arange(V)
     valid = idx[None, :] < count[:, None]
     nxt = np.where(idx[None, :] + 1 < count[:, None], idx[None, :] + 1, 0)
-    d0 = np.where(valid, plane_distance(poly[..., :4], plane), 0).astype(F32)   # prev
+    dist = plane_distance(poly[..., :4], plane) if plane < 6 else poly[..., 5 + user[plane - 6]]
+    d0 = np.where(valid, dist, 0).astype(F32)   # prev
     d1 = np.take_along_axis(d0, nxt, axis=1)                                   # cur
     v1 = np.take_along_axis(poly, nxt[..., None], axis=1)
     prev_in = d0 >= 0
@@ -153,18 +156,27 @@ def _mesa_noperspective(A, B, inter, t, linear, w_col):
     return inter
 
 
-def clip_triangles(pos_clip: np.ndarray, values: np.ndarray, noperspective=None) -> Clipped:
+def clip_triangles(pos_clip: np.ndarray, values: np.ndarray, noperspective=None, user=()) -> Clipped:
     """(T, 3, 4) clip-space corners and (T, 3, K) attributes -> clipped triangles.
 
     noperspective: (linear (K,) bool, w column): the columns a GLSL ``noperspective`` varying
-    sends as a·w beside its clip w; used only within ``driver_noperspective()``."""
+    sends as a·w beside its clip w; used only within ``driver_noperspective()``.
+    user: value columns holding enabled user clip distances (gl_ClipDistance[i]), clipped
+    against after the six view-volume planes, in order; a negative distance is outside."""
     pos_clip = pos_clip.astype(F32, copy=False)
     mesa = noperspective if noperspective is not None and _MESA_NOPERSPECTIVE.get() else None
     K = values.shape[2]
     code = clip_codes(pos_clip)
+    user = tuple(user)
+    if user:
+        code = code.astype(np.uint32)
+        for i, col in enumerate(user):
+            with np.errstate(invalid="ignore"):
+                code |= (values[..., col] < 0).astype(np.uint32) << np.uint32(6 + i)
     any_out = code[:, 0] | code[:, 1] | code[:, 2]      # planes the triangle must be clipped against
     rejected = (code[:, 0] & code[:, 1] & code[:, 2]) != 0
-    mask = ((any_out[:, None] >> np.arange(6, dtype=np.uint8)) & 1).astype(bool)
+    n_planes = 6 + len(user)
+    mask = ((any_out[:, None] >> np.arange(n_planes, dtype=any_out.dtype)) & 1).astype(bool)
     finite = np.isfinite(pos_clip).all(axis=(1, 2))   # the driver discards NaN/inf distances
     needs = any_out != 0
     if not needs.any() and finite.all():
@@ -178,11 +190,11 @@ def clip_triangles(pos_clip: np.ndarray, values: np.ndarray, noperspective=None)
         flag = np.zeros((len(hard), 3, 1), F32)
         poly = np.concatenate([pos_clip[hard], flag, values[hard]], axis=2).astype(F32)
         count = np.full(len(hard), 3)
-        for plane in range(6):
+        for plane in range(n_planes):
             sel = np.nonzero(mask[hard, plane] & (count >= 3))[0]
             grown = np.concatenate([poly, np.zeros_like(poly[:, :1])], axis=1)
             if len(sel):
-                p, c = _clip_plane(poly[sel], count[sel], plane, mesa)
+                p, c = _clip_plane(poly[sel], count[sel], plane, mesa, user)
                 grown[sel] = p
                 count[sel] = c
             poly = grown
