@@ -509,15 +509,17 @@ def interpret(test: ShaderTest, prog: Program, backend) -> Result:
                     x, y, rw, rh = -1 + 2 * x / w, -1 + 2 * y / h, 2 * rw / w, 2 * rh / h
                 x, y, rw, rh = F32(x), F32(y), F32(rw), F32(rh)
                 verts = np.array([[x, y, 0, 1], [x + rw, y, 0, 1], [x, y + rh, 0, 1], [x + rw, y + rh, 0, 1]], F32)
-                backend.draw({"piglit_vertex": verts}, "GL_TRIANGLE_STRIP", projection)
+                backend.draw({"piglit_vertex": verts}, "GL_TRIANGLE_STRIP", projection, 4)
             elif c.startswith("draw arrays"):
                 rest = words[2:]
                 if rest[0] == "instanced":
                     raise Skip("`draw arrays instanced`")
                 mode, first, count = rest[0], int(rest[1]), int(rest[2])
-                data = vertex_data(test)
+                data = vertex_data(test) if test.vertex_data else {}      # none: gl_VertexID only
                 data = {k: v[first:first + count] for k, v in data.items()}
-                backend.draw(data, mode, projection)
+                if first and not data:
+                    raise Skip("`draw arrays` with a first vertex but no [vertex data]")
+                backend.draw(data, mode, projection, count if not data else len(next(iter(data.values()))))
             elif c.startswith("ortho"):
                 vals = _floats(c[len("ortho"):])
                 projection = ortho(*vals[:4]) if len(vals) >= 4 else ortho(0, w, 0, h)
@@ -549,6 +551,8 @@ def interpret(test: ShaderTest, prog: Program, backend) -> Result:
                 backend.texparameter(param, value)
             elif c.startswith("link "):
                 pass            # handled when the program is built
+            elif words[0] in ("enable", "disable") and re.match(r"^GL_CLIP_(PLANE|DISTANCE)\d$", words[1]):
+                backend.clip_plane(int(words[1][-1]), words[0] == "enable")
             elif words[0] in ("enable", "disable"):
                 raise Skip(f"`{c}` (pipeline state the runner does not set)")
             else:
@@ -730,6 +734,8 @@ class GLBackend:
         return self
 
     def __exit__(self, *exc):
+        for i in getattr(self, "_clip_on", ()):
+            self.ctx.disable_direct(0x3000 + i)
         try:
             # unbound first: moderngl rebinds the framebuffer it thinks is current when it makes
             # the next one, and a deleted one is GL_INVALID_OPERATION (as glpipe's renderer does)
@@ -752,6 +758,11 @@ class GLBackend:
 
     def clear(self, color):
         self.fbo.clear(*color)
+
+    def clip_plane(self, i, on):
+        GL_CLIP_DISTANCE0 = 0x3000
+        (self.ctx.enable_direct if on else self.ctx.disable_direct)(GL_CLIP_DISTANCE0 + i)
+        self._clip_on = getattr(self, "_clip_on", set()) | {i} if on else getattr(self, "_clip_on", set()) - {i}
 
     def uniform(self, name, kind, val):
         p = self.program
@@ -819,14 +830,13 @@ class GLBackend:
         else:
             raise Skip(f"texparameter {param}")
 
-    def draw(self, data, mode, projection):
+    def draw(self, data, mode, projection, n):
         if self.program is None:
             raise Skip("no program")
         import moderngl
         for name in self.prog.matrices:
             self._matrix(name, projection if "Projection" in name else np.identity(4, F32))
         content = []
-        n = len(next(iter(data.values())))
         for name, arr in data.items():
             a = self.program.get(name, None)
             if a is None or not isinstance(a, moderngl.Attribute):
@@ -919,13 +929,18 @@ class ModelBackend:
         self.w, self.h = test.size
         files = (test.path,)
         self.model = ProgramModel(ShaderSource(prog.vertex, files), ShaderSource(prog.fragment, files),
-                                  allow_no_output=True)
+                                  allow_no_output=True, depth_used=False, clip_distances=True)
+        self.clip_on: set = set()
         self.rgba = np.zeros((self.h, self.w, 4), np.uint8)
         self.values: dict = {}          # uniform name (as set) -> (kind, value)
         for name, value in prog.current.items():
             self.values[name] = ("float", np.asarray(value, F32))
         self.textures: dict = {}
         self._last_unit = 0
+        self._inits = None
+
+    def clip_plane(self, i, on):
+        self.clip_on = (self.clip_on | {i}) if on else (self.clip_on - {i})
 
     def clear(self, color):
         c = np.clip(np.asarray(color, F32), 0, 1)
@@ -958,8 +973,15 @@ class ModelBackend:
 
     # -- stages
     def _uniforms(self, stage, projection):
-        from glpipe.reference.glsl.model_values import uniform_inputs
-        vals = dict(self.values)
+        from glpipe.reference.glsl.model_values import linked_initializers, uniform_inputs
+        if self._inits is None:
+            # from glslang's unoptimised modules: a stage that does not use the uniform has it
+            # removed by the optimiser, initializer and all, but it is still the program's
+            from glpipe.reference.glsl.compile import compile_stage
+            raw = [SimpleNamespace(module=compile_stage(src, st, optimise=False)[0], file=src.files[0])
+                   for src, st in zip(self.model.sources, ("vertex", "fragment"))]
+            self._inits = linked_initializers(raw)
+        vals = {**self._inits, **self.values}
         for name in self.prog.matrices:
             m = projection if "Projection" in name else np.identity(4, F32)
             if name.endswith("NormalMatrix"):
@@ -991,12 +1013,11 @@ class ModelBackend:
         self._stage = stage
         return sampler_inputs(stage, self.values, self._sampler_for)
 
-    def draw(self, data, mode, projection):
+    def draw(self, data, mode, projection, n):
         from glpipe.reference import clip, rasterize, transform
         from glpipe.reference.glsl.program import _W_CLIP, quad_lanes
         from glpipe.reference.output import quantize_color
         model = self.model
-        n = len(next(iter(data.values())))
         tris_v = primitives(mode, n)
         if not len(tris_v):
             return
@@ -1012,20 +1033,25 @@ class ModelBackend:
         def vertex_inputs(draw, prep, slots, vin_, mesh):
             return _attribute_inputs(vs, data, n), vu, vsamp, n
         model.vertex_inputs = vertex_inputs
+        planes = sorted(self.clip_on)
+        if not planes:
+            # llvmpipe clips by every gl_ClipDistance the shader writes when no plane is enabled
+            # (Mesa draw_llvm.c generate_clipmask: num_written_clipdistance && !clip_user ->
+            # ucp_enable = (1 << num_written_clipdistance) - 1); GL says a disabled one is ignored
+            planes = list(range(model.clip_distance_count()))
         try:
-            pos, outs = model.vertex(None, None, None, vin, None)
+            pos, outs = model.vertex(None, None, None, vin, None, clip_distances=planes)
         finally:
             del model.vertex_inputs
-        for vid, (ptype, storage) in vs.module.variables.items():
-            if storage == "Output" and vs.module.builtin(vid) in ("ClipDistance", "CullDistance"):
-                pass
         K = outs.unique.shape[1]
+        user = [outs.columns[(" clip", i)].start for i in planes]
         values = outs.unique[tris_v]                      # (T, 3, K)
         if outs.flat.any():
             # GL's default provoking vertex is the last: its flat values on every corner
             values[:, :, outs.flat] = values[:, 2:3, outs.flat]
         w_clip = outs.columns.get(_W_CLIP)
-        clipped = clip.clip_triangles(pos[tris_v], values, None if w_clip is None else (outs.linear, w_clip.start))
+        clipped = clip.clip_triangles(pos[tris_v], values, None if w_clip is None else (outs.linear, w_clip.start),
+                                      user=user)
         if outs.flat.any():
             clipped.values[:, :, outs.flat] = values[clipped.source][:, 2:3, outs.flat]
         window = transform.viewport_transform(clipped.pos_clip, self.w, self.h, clipped.made)

@@ -143,6 +143,9 @@ def uniform_inputs(stage, values: dict, sampler_for=None) -> dict:
             top = m.pointee(m.variables[vid][0])
             init = m.initializers.get(vid)
             out[vid] = _constant_value(stage, init) if init is not None else zero(m, top, 1)
+        if kind == "value":         # already the executor's value (another stage's initializer)
+            out[vid] = _set(out[vid], tuple(prefix + path), val, None)
+            continue
         try:
             v = _convert(m, leaf, val, gl_name, stage.file)
         except (ValueError, IndexError) as e:
@@ -164,3 +167,16 @@ def _constant_value(stage, cid):
 
 def _np(v):
     return np.asarray(v)
+
+
+def linked_initializers(stages) -> dict:
+    """GL links a uniform declared in several stages into one: an initializer in any stage is
+    the program's value (GLSL 4.3.5). -> {name: ("value", the executor's value)}."""
+    out = {}
+    for st in stages:
+        m = st.module
+        for vid, init in m.initializers.items():
+            ptype, storage = m.variables[vid]
+            if storage == "UniformConstant":
+                out.setdefault(m.name(vid), ("value", _constant_value(st, init)))
+    return out

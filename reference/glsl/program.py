@@ -136,9 +136,13 @@ def _convert(m, tid, value, name, file):
 class ProgramModel:
     """The CPU model of the program glpipe would build for an object."""
 
-    def __init__(self, vs_source, fs_source, allow_no_output: bool = False):
+    def __init__(self, vs_source, fs_source, allow_no_output: bool = False, depth_used: bool = True,
+                 clip_distances: bool = False):
         """allow_no_output: a fragment shader without a colour output is accepted (piglit's
-        shader tests: one that only discards); ``fragment`` then refuses to colour a pixel."""
+        shader tests: one that only discards); ``fragment`` then refuses to colour a pixel.
+        depth_used: the draw depth-tests (glpipe's do), so a gl_FragDepth the model cannot
+        honour is refused rather than ignored. clip_distances: the caller clips by
+        gl_ClipDistance (``vertex(..., clip_distances=...)``), so writing it is not refused."""
         self.sources = (vs_source, fs_source)      # the probe compiles them unoptimised
         self.vs = Stage(vs_source, "vertex")
         self.fs = Stage(fs_source, "fragment")
@@ -155,7 +159,8 @@ class ProgramModel:
         self.noperspective = set()
         # matrices, arrays, structs and interface blocks: carried as their leaves (each vector or
         # scalar a group of columns), matched as GLSL links them (blocks by block name)
-        self.composites = []    # (name, fs var id, vs var id, fs type id, [(path, comps, int dtype)])
+        self.composites = []    # (name, fs var id, vs var id, fs type id, [(path, comps, int dtype, flat, linear)])
+        self._composite_linear = False
         for vid, (ptype, storage) in fm.variables.items():
             if storage != "Input" or fm.builtin(vid):
                 continue
@@ -186,6 +191,7 @@ class ProgramModel:
             if spirv.DECORATION_NOPERSPECTIVE in deco and name not in self.int_varyings:
                 self.noperspective.add(name)
             self.varyings.append((name, vid, vs_vid, comps, spirv.DECORATION_FLAT in deco))
+        self._refuse_unmodelled(depth_used, clip_distances)
         self.frag_out = None
         for vid, (ptype, storage) in fm.variables.items():
             if storage == "Output" and not fm.builtin(vid):
@@ -194,6 +200,47 @@ class ProgramModel:
         self._no_output = f"{fs_source.files[0]}: no fragment colour output (out vec4 at location 0)"
         if self.frag_out is None and not allow_no_output:
             raise ShaderError(self._no_output)
+
+    def _refuse_unmodelled(self, depth_used, clip_distances=False):
+        """Outputs the driver acts on and the model would silently ignore: gl_ClipDistance /
+        gl_CullDistance (llvmpipe clips by them: half a sphere with gl_ClipDistance[0] = x) and,
+        where depth is tested, gl_FragDepth. A ShaderError naming the built-in and its line."""
+        for st, names in ((self.vs, ("CullDistance",) if clip_distances else ("ClipDistance", "CullDistance")),
+                          (self.fs, ("FragDepth",) if depth_used else ())):
+            m = st.module
+            for vid, (ptype, storage) in m.variables.items():
+                if storage != "Output":
+                    continue
+                t = m.types[m.pointee(ptype)]
+                found = [None] if m.builtin(vid) in names else \
+                    [k for k in range(t.n) if t.kind == "struct" and m.builtin(m.pointee(ptype), k) in names]
+                for member in found:
+                    b = m.builtin(vid) if member is None else m.builtin(m.pointee(ptype), member)
+                    if member is not None and not self._member_written(m, vid, member):
+                        continue
+                    raise ShaderError(f"{st.lines.where(m.first_use_line(vid))}: writing "
+                                      f"{spirv.GLSL_BUILTINS.get(b, b)} is not supported by the reference's "
+                                      "CPU model (the driver acts on it; the model would ignore it)")
+
+    @staticmethod
+    def _member_written(m, vid, member):
+        """An access chain into member ``member`` of the block variable ``vid`` is stored to."""
+        chains = {}
+        for f in m.functions.values():
+            for b in f.blocks.values():
+                for ins in b.body:
+                    if ins.op in ("AccessChain", "InBoundsAccessChain") and ins.operands[0] == vid:
+                        c = m.constants.get(ins.operands[1])
+                        if c is not None and c[1] and not isinstance(c[1], bool) and c[1][0] == member:
+                            chains[ins.result] = True
+        for f in m.functions.values():
+            for b in f.blocks.values():
+                for ins in b.body:
+                    if ins.op == "Store" and ins.operands[0] in chains:
+                        return True
+                    if ins.op in ("AccessChain", "InBoundsAccessChain") and ins.operands[0] in chains:
+                        chains[ins.result] = True
+        return False
 
     def _composite(self, vid, tid, vs_source, fs_source):
         fm, vm = self.fs.module, self.vs.module
@@ -219,35 +266,40 @@ class ProgramModel:
         flat = spirv.DECORATION_FLAT in fm.decorations.get(vid, {})
         leaves = []
 
-        def walk(t_id, path, member_flat):
+        linear = spirv.DECORATION_NOPERSPECTIVE in fm.decorations.get(vid, {})
+
+        def walk(t_id, path, member_flat, member_linear):
             t = fm.types[t_id]
             if t.kind in ("array", "matrix"):
                 for k in range(t.n):
-                    walk(t.of[0], path + (k,), member_flat)
+                    walk(t.of[0], path + (k,), member_flat, member_linear)
                 return
             if t.kind == "struct":
                 for k in range(t.n):
-                    mf = spirv.DECORATION_FLAT in fm.member_decorations.get((t_id, k), {})
-                    walk(t.of[k], path + (k,), member_flat or mf)
+                    d = fm.member_decorations.get((t_id, k), {})
+                    walk(t.of[k], path + (k,), member_flat or spirv.DECORATION_FLAT in d,
+                         member_linear or spirv.DECORATION_NOPERSPECTIVE in d)
                 return
             e = fm.types[t.of[0]] if t.kind == "vector" else t
             comps = t.n if t.kind == "vector" else 0
             if e.kind == "int" and (flat or member_flat):
-                leaves.append((path, comps, np.int32 if e.signed else np.uint32, True))
+                leaves.append((path, comps, np.int32 if e.signed else np.uint32, True, False))
             elif e.kind == "float" and e.width == 32 and t.kind in ("vector", "float"):
-                leaves.append((path, comps, None, flat or member_flat))
+                is_flat = flat or member_flat
+                # noperspective: value·w beside the clip w, as the plain varyings (see __init__)
+                leaves.append((path, comps, None, is_flat, (linear or member_linear) and not is_flat))
             else:
                 raise ShaderError(f"{where}: input {label}: a {e.kind} member that is not flat is not "
                                   "supported by the reference's CPU model")
-        walk(tid, (), False)
-        if spirv.DECORATION_NOPERSPECTIVE in fm.decorations.get(vid, {}):
-            raise ShaderError(f"{where}: input {label}: a noperspective {fm.types[tid].kind} varying is not "
-                              "supported by the reference's CPU model")
+        walk(tid, (), False, False)
+        if any(leaf[4] for leaf in leaves):
+            self._composite_linear = True
         return (label, vid, vs_vid, tid, leaves)
 
     # ------------------------------------------------------------------ vertex stage
-    def vertex(self, draw, prep, slots, vin, mesh):
-        """-> (pos_clip (V', 4) float32, VertexOutputs) per distinct vertex."""
+    def vertex(self, draw, prep, slots, vin, mesh, clip_distances=()):
+        """-> (pos_clip (V', 4) float32, VertexOutputs) per distinct vertex. clip_distances: the
+        enabled gl_ClipDistance[i], added as the columns (" clip", i) for the clipper."""
         st = self.vs
         inputs, uniforms, samplers, n = self.vertex_inputs(draw, prep, slots, vin, mesh)
         outs, _ = st.run(inputs, uniforms, samplers, n)
@@ -267,16 +319,25 @@ class ProgramModel:
             linear += [name in self.noperspective] * v.shape[0]
             k += v.shape[0]
         for label, _, vs_vid, _, leaves in self.composites:
-            for path, comps, dt, is_flat in leaves:
+            for path, comps, dt, is_flat, is_linear in leaves:
                 v = np.broadcast_to(_get(outs[vs_vid], path), ((comps,) if comps else ()) + (n,)).reshape(-1, n)
                 if dt:
                     v = np.ascontiguousarray(v.astype(dt)).view(F32)
+                elif is_linear:
+                    v = (v * pos[:, 3]).astype(F32)
                 parts.append(v.astype(F32, copy=False))
                 columns[(label, path)] = slice(k, k + v.shape[0])
                 flat += [is_flat] * v.shape[0]
-                linear += [False] * v.shape[0]
+                linear += [is_linear] * v.shape[0]
                 k += v.shape[0]
-        if self.noperspective:
+        for i in clip_distances:
+            d = self._clip_distance(outs, i)
+            parts.append(np.broadcast_to(d, (n,))[None].astype(F32))
+            columns[(" clip", i)] = slice(k, k + 1)
+            flat.append(False)
+            linear.append(False)
+            k += 1
+        if self.noperspective or self._composite_linear:
             parts.append(pos[:, 3][None].astype(F32))
             columns[_W_CLIP] = slice(k, k + 1)
             flat.append(False)
@@ -321,6 +382,41 @@ class ProgramModel:
             inputs[vid] = col if t.kind == "vector" else col[0]
         values = uniform_values(prep, draw, slots)
         return inputs, st.uniforms(values), st.samplers(values, slots), n
+
+    def clip_distance_count(self) -> int:
+        """The size of the vertex shader's gl_ClipDistance array (0: it writes none)."""
+        m = self.vs.module
+        for vid, (ptype, storage) in m.variables.items():
+            if storage != "Output":
+                continue
+            tid = m.pointee(ptype)
+            t = m.types[tid]
+            if m.builtin(vid) == "ClipDistance":
+                return t.n
+            if t.kind == "struct":
+                for k in range(t.n):
+                    if m.builtin(tid, k) == "ClipDistance" and self._member_written(m, vid, k):
+                        return m.types[t.of[k]].n
+        return 0
+
+    def _clip_distance(self, outs, i):
+        """gl_ClipDistance[i] as the vertex shader wrote it (0 where it did not)."""
+        m = self.vs.module
+        for vid, (ptype, storage) in m.variables.items():
+            if storage != "Output":
+                continue
+            t = m.types[m.pointee(ptype)]
+            if m.builtin(vid) == "ClipDistance":
+                arr = outs[vid]
+            elif t.kind == "struct":
+                hit = [k for k in range(t.n) if m.builtin(m.pointee(ptype), k) == "ClipDistance"]
+                if not hit:
+                    continue
+                arr = outs[vid][hit[0]]
+            else:
+                continue
+            return arr[i] if i < len(arr) else np.zeros(1, F32)
+        return np.zeros(1, F32)
 
     def _position(self, outs, n):
         m = self.vs.module
@@ -389,7 +485,7 @@ class ProgramModel:
             if stage is not None:       # the probe's unoptimised compilation: its own ids, by name
                 vid = stage.vars.get(("Input", self.fs.module.name(vid)), vid)
             val = zero(self.fs.module, tid, 1)
-            for path, comps, dt, _ in leaves:
+            for path, comps, dt, _, _ in leaves:
                 col = np.ascontiguousarray(v[:, outs.columns[(label, path)]].T)
                 if dt:
                     col = col.view(dt)
