@@ -694,3 +694,20 @@ def test_texel_fetch_gl_matches_cpu_model(tmp_path, gl_context):
     result = glpipe.compare(gl, ref, **policy_for(scene))
     assert result, result.summary()
     assert not np.array_equal(ref.color, glpipe.render(scene, 96, 96, backend="reference").color)
+
+
+def test_frag_depth_and_clip_distance_are_refused_not_ignored(tmp_path):
+    """The driver acts on gl_FragDepth and gl_ClipDistance (llvmpipe clips by a written clip
+    distance even with no plane enabled); the model would have ignored them silently."""
+    p, line = phong_with_line(tmp_path / "depth", "    gl_FragDepth = 0.25;")
+    msg = _reference_error(p.parent)
+    assert f"{p}:{line}:" in msg and "gl_FragDepth" in msg and "not supported" in msg
+    d = tmp_path / "clip"
+    shutil.copytree(STOCK, d)
+    v = d / "phong.vert"
+    text = v.read_text().replace("    gl_Position = u_projection * pos_eye;",
+                                 "    gl_Position = u_projection * pos_eye;\n    gl_ClipDistance[0] = a_position.x;", 1)
+    v.write_text(text)
+    msg = _reference_error(d)
+    assert f"{v}:{text.split(chr(10)).index('    gl_ClipDistance[0] = a_position.x;') + 1}:" in msg
+    assert "gl_ClipDistance" in msg

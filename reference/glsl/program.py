@@ -216,15 +216,20 @@ class ProgramModel:
                     [k for k in range(t.n) if t.kind == "struct" and m.builtin(m.pointee(ptype), k) in names]
                 for member in found:
                     b = m.builtin(vid) if member is None else m.builtin(m.pointee(ptype), member)
-                    if member is not None and not self._member_written(m, vid, member):
-                        continue
-                    raise ShaderError(f"{st.lines.where(m.first_use_line(vid))}: writing "
+                    line = m.first_use_line(vid)
+                    if member is not None:
+                        written = self._member_written(m, vid, member)
+                        if not written:
+                            continue
+                        line = written if written is not True else line
+                    raise ShaderError(f"{st.lines.where(line)}: writing "
                                       f"{spirv.GLSL_BUILTINS.get(b, b)} is not supported by the reference's "
                                       "CPU model (the driver acts on it; the model would ignore it)")
 
     @staticmethod
     def _member_written(m, vid, member):
-        """An access chain into member ``member`` of the block variable ``vid`` is stored to."""
+        """An access chain into member ``member`` of the block variable ``vid`` is stored to: the
+        store's line (True if it has none), else False."""
         chains = {}
         for f in m.functions.values():
             for b in f.blocks.values():
@@ -237,7 +242,7 @@ class ProgramModel:
             for b in f.blocks.values():
                 for ins in b.body:
                     if ins.op == "Store" and ins.operands[0] in chains:
-                        return True
+                        return ins.line if ins.line is not None else True
                     if ins.op in ("AccessChain", "InBoundsAccessChain") and ins.operands[0] in chains:
                         chains[ins.result] = True
         return False
