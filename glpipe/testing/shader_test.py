@@ -185,7 +185,7 @@ TEXTURE_FUNCTIONS = {"texture1D": "texture", "texture2D": "texture", "texture3D"
                      "texture1DLod": "textureLod", "texture2DLod": "textureLod", "texture3DLod": "textureLod",
                      "textureCubeLod": "textureLod", "texture2DProjLod": "textureProjLod"}
 # compatibility state no core equivalent stands for here: such a test is SKIP naming it
-COMPAT_UNSUPPORTED = ("gl_ClipVertex", "gl_MaxLights", "gl_MaxClipPlanes", "gl_MaxTextureUnits",
+COMPAT_UNSUPPORTED = ("gl_MaxLights", "gl_MaxClipPlanes", "gl_MaxTextureUnits",
                       "gl_MaxTextureCoords", "gl_LightSource", "gl_LightModel", "gl_FrontMaterial", "gl_BackMaterial",
                       "gl_Fog", "gl_FogCoord", "gl_FogFragCoord", "gl_TextureMatrix", "gl_EyePlane",
                       "gl_ObjectPlane", "gl_ClipPlane", "gl_Point", "gl_DepthRange", "gl_FrontLightProduct",
@@ -195,6 +195,7 @@ COMPAT_UNSUPPORTED = ("gl_ClipVertex", "gl_MaxLights", "gl_MaxClipPlanes", "gl_M
                       "gl_ModelViewProjectionMatrixTranspose", "gl_NormalScale", "shadow1D", "shadow2D",
                       "shadow2DRect", "shadow1DProj", "shadow2DProj", "gl_FragData", "gl_SecondaryColor")
 CORE_VERSION = 330
+CLIP_PLANES = 8             # GL_MAX_CLIP_PLANES of llvmpipe
 
 _VERSION = re.compile(r"^\s*#\s*version\s+(\d+)\s*(\w+)?\s*$")
 _DIRECTIVE = re.compile(r"^\s*(#|//|$)")
@@ -218,9 +219,12 @@ class Program:
 PASSTHROUGH = "#version 330 core\nin vec4 piglit_vertex;\nvoid main() { gl_Position = piglit_vertex; }\n"
 
 
-def compat_to_core(text: str, first_line: int, stage: str, data_names=frozenset()):
+def compat_to_core(text: str, first_line: int, stage: str, data_names=frozenset(), user_clip=False):
     """One stage's source -> (core text, attributes, matrices, current values). ``first_line``:
-    the test-file line of the source's first line; ``data_names``: attributes [vertex data] has."""
+    the test-file line of the source's first line; ``data_names``: attributes [vertex data] has;
+    user_clip: the test clips by user planes (``clip plane``): the vertex shader then writes
+    gl_ClipDistance[i] = dot(gl_ClipVertex, plane i), gl_Position standing in for a clip vertex
+    it does not write, as Mesa lowers them (nir_lower_clip_vs)."""
     lines = text.split("\n")
     version, profile, at = 110, None, None
     for k, ln in enumerate(lines):
@@ -245,7 +249,17 @@ def compat_to_core(text: str, first_line: int, stage: str, data_names=frozenset(
         if _word(name).search(body):
             raise Skip(f"the compatibility built-in {name}")
     decls, attributes, current, matrices = [], {}, {}, []
-    clamp_colors = []
+    clamp_colors, epilogue = [], []
+    if stage == "vertex" and (user_clip or _word("gl_ClipVertex").search(body)) \
+            and not _word("gl_ClipDistance").search(body):
+        clip_vertex = "gl_Position"
+        if _word("gl_ClipVertex").search(body):
+            body = _word("gl_ClipVertex").sub("piglit_ClipVertex", body)
+            decls.append("vec4 piglit_ClipVertex;")
+            clip_vertex = "piglit_ClipVertex"
+        decls.append(f"uniform vec4 piglit_ClipPlane[{CLIP_PLANES}];")
+        epilogue += [f"gl_ClipDistance[{i}] = dot({clip_vertex}, piglit_ClipPlane[{i}]);"
+                     for i in range(CLIP_PLANES)]
     if stage == "vertex":
         body = _word("attribute").sub("in", body)
         body = _word("varying").sub("out", body)
@@ -293,12 +307,12 @@ def compat_to_core(text: str, first_line: int, stage: str, data_names=frozenset(
             matrices.append(core)
     for old, new in TEXTURE_FUNCTIONS.items():
         body = re.sub(r"\b" + old + r"\s*\(", new + "(", body)
-    if clamp_colors:
-        # GL_CLAMP_VERTEX_COLOR is TRUE by default: the compatibility colour outputs reach the
-        # fragment shader clamped to [0, 1]; main() runs first, then the clamp
+    # GL_CLAMP_VERTEX_COLOR is TRUE by default: the compatibility colour outputs reach the
+    # fragment shader clamped to [0, 1]; main() runs first, then the clamp (and the clip distances)
+    epilogue = [f"{c} = clamp({c}, 0.0, 1.0);" for c in clamp_colors] + epilogue
+    if epilogue:
         body = re.sub(r"\bvoid\s+main\s*\(", "void piglit_main(", body, count=1)
-        body += "\nvoid main() { piglit_main(); " + " ".join(
-            f"{c} = clamp({c}, 0.0, 1.0);" for c in clamp_colors) + " }\n"
+        body += "\nvoid main() { piglit_main(); " + " ".join(epilogue) + " }\n"
     out_lines = body.split("\n")
     start = (at + 1) if at is not None else 0
     # the prelude goes after the leading preprocessor lines (#extension must come first)
@@ -343,13 +357,20 @@ def program_of(test: ShaderTest) -> Program:
         for i in sorted(set(re.findall(r"\bgl_TexCoord\s*\[\s*(\d+)\s*\]", test.fragment_text))):
             ff.append(f"\tgl_TexCoord[{i}] = gl_MultiTexCoord{i};")
         ff.append("}")
-        vs, attrs, mats, cur = compat_to_core("\n".join(ff), test.fragment.no - 1, "vertex", data_names)
+        vs, attrs, mats, cur = compat_to_core("\n".join(ff), test.fragment.no - 1, "vertex", data_names,
+                                              user_clip=uses_clip_planes(test))
     else:
-        vs, attrs, mats, cur = compat_to_core(test.vertex_text, test.vertex.no, "vertex", data_names)
+        vs, attrs, mats, cur = compat_to_core(test.vertex_text, test.vertex.no, "vertex", data_names,
+                                              user_clip=uses_clip_planes(test))
     fs, _, fmats, fcur = compat_to_core(test.fragment_text, test.fragment.no, "fragment")
     rewritten = any(source_version(t) < CORE_VERSION for t in (test.vertex_text if test.vertex else "",
                                                                  test.fragment_text))
     return Program(vs, fs, attrs, tuple(dict.fromkeys(mats + fmats)), {**cur, **fcur}, rewritten)
+
+
+def uses_clip_planes(test) -> bool:
+    """The test sets compatibility clip planes (``clip plane``)."""
+    return any(c.text.startswith("clip plane") for c in test.commands)
 
 
 def source_version(text: str) -> int:
@@ -409,6 +430,15 @@ def ortho(l, r, b, t, n=-1.0, f=1.0) -> np.ndarray:
     m[0, 0], m[1, 1], m[2, 2] = 2 / (r - l), 2 / (t - b), -2 / (f - n)
     m[0, 3], m[1, 3], m[2, 3] = -(r + l) / (r - l), -(t + b) / (t - b), -(f + n) / (f - n)
     return m.T.astype(F32)          # columns
+
+
+def frustum(l, r, b, t, n, f) -> np.ndarray:
+    """glFrustum's matrix, column-major."""
+    m = np.zeros((4, 4))
+    m[0, 0], m[1, 1] = 2 * n / (r - l), 2 * n / (t - b)
+    m[0, 2], m[1, 2], m[2, 2], m[3, 2] = (r + l) / (r - l), (t + b) / (t - b), -(f + n) / (f - n), -1
+    m[2, 3] = -2 * f * n / (f - n)
+    return m.T.astype(F32)
 
 
 def rgbw_image(w, h) -> np.ndarray:
@@ -478,6 +508,14 @@ def interpret(test: ShaderTest, prog: Program, backend) -> Result:
     w, h = test.size
     projection = np.identity(4, F32)
     fails = []
+    clip_planes: dict = {}      # compatibility clip planes (eye space, identity modelview)
+    clip_enabled: set = set()
+    user_clip = any(f"piglit_ClipPlane" in t for t in (prog.vertex,))
+
+    def set_clip_planes():
+        for i in range(CLIP_PLANES):
+            plane = clip_planes.get(i, np.zeros(4, F32)) if i in clip_enabled else np.array([0, 0, 0, 1], F32)
+            backend.uniform(f"piglit_ClipPlane[{i}]", "float", plane)
     for ln in test.commands:
         c = ln.text
         words = c.split()
@@ -488,6 +526,15 @@ def interpret(test: ShaderTest, prog: Program, backend) -> Result:
                 backend.clear(clear_color)
             elif c.startswith("clear depth"):
                 pass
+            elif c.startswith("clip plane"):
+                i, *plane = words[2:7]
+                clip_planes[int(i)] = np.array([float(v) for v in plane], F32)
+            elif c.startswith("provoking vertex"):
+                if words[2] not in ("first", "last"):
+                    raise Skip(f"`{c}`")
+                backend.provoking(words[2])
+            elif c.startswith("frustum"):
+                projection = frustum(*_floats(c[len("frustum"):])[:6])
             elif words[0] == "color":
                 if "piglit_Color" not in prog.current:
                     continue            # the current colour is not read (or comes from [vertex data])
@@ -509,6 +556,8 @@ def interpret(test: ShaderTest, prog: Program, backend) -> Result:
                     x, y, rw, rh = -1 + 2 * x / w, -1 + 2 * y / h, 2 * rw / w, 2 * rh / h
                 x, y, rw, rh = F32(x), F32(y), F32(rw), F32(rh)
                 verts = np.array([[x, y, 0, 1], [x + rw, y, 0, 1], [x, y + rh, 0, 1], [x + rw, y + rh, 0, 1]], F32)
+                if user_clip:
+                    set_clip_planes()
                 backend.draw({"piglit_vertex": verts}, "GL_TRIANGLE_STRIP", projection, 4)
             elif c.startswith("draw arrays"):
                 rest = words[2:]
@@ -519,6 +568,8 @@ def interpret(test: ShaderTest, prog: Program, backend) -> Result:
                 data = {k: v[first:first + count] for k, v in data.items()}
                 if first and not data:
                     raise Skip("`draw arrays` with a first vertex but no [vertex data]")
+                if user_clip:
+                    set_clip_planes()
                 backend.draw(data, mode, projection, count if not data else len(next(iter(data.values()))))
             elif c.startswith("ortho"):
                 vals = _floats(c[len("ortho"):])
@@ -553,6 +604,8 @@ def interpret(test: ShaderTest, prog: Program, backend) -> Result:
                 pass            # handled when the program is built
             elif words[0] in ("enable", "disable") and re.match(r"^GL_CLIP_(PLANE|DISTANCE)\d$", words[1]):
                 backend.clip_plane(int(words[1][-1]), words[0] == "enable")
+                i = int(words[1][-1])
+                clip_enabled = (clip_enabled | {i}) if words[0] == "enable" else (clip_enabled - {i})
             elif words[0] in ("enable", "disable"):
                 raise Skip(f"`{c}` (pipeline state the runner does not set)")
             else:
@@ -664,6 +717,18 @@ def primitives(mode: str, n: int) -> np.ndarray:
     raise Skip(f"primitive {mode}")
 
 
+def provoking_corners(mode: str, t: int, first: bool) -> np.ndarray:
+    """(T,) the corner of each ``primitives`` triangle whose vertex provokes (GL 4.5 table 10.2:
+    first-vertex convention: vertex i of strip triangle i, i + 1 of fan triangle i; last: i + 2)."""
+    if not first:
+        return np.full(t, 2)
+    if mode == "GL_TRIANGLE_FAN":
+        return np.ones(t, int)
+    if mode == "GL_TRIANGLE_STRIP":
+        return (np.arange(t) & 1).astype(int)      # odd triangles are (i + 1, i, i + 2)
+    return np.zeros(t, int)
+
+
 # ---------------------------------------------------------------------------- requirements
 def check_requirements(test: ShaderTest, glsl_max=(4, 50), gl_max=(4, 5), extensions=frozenset()):
     if test.unsupported:
@@ -758,6 +823,11 @@ class GLBackend:
 
     def clear(self, color):
         self.fbo.clear(*color)
+
+    def provoking(self, which):
+        import moderngl
+        self.ctx.provoking_vertex = moderngl.FIRST_VERTEX_CONVENTION if which == "first" \
+            else moderngl.LAST_VERTEX_CONVENTION
 
     def clip_plane(self, i, on):
         GL_CLIP_DISTANCE0 = 0x3000
@@ -913,7 +983,8 @@ MODEL_EXTENSIONS = frozenset({"GL_ARB_shading_language_420pack", "GL_ARB_explici
                               "GL_ARB_framebuffer_object", "GL_EXT_framebuffer_object",
                               "GL_ARB_shading_language_100", "GL_ARB_fragment_layer_viewport",
                               "GL_ARB_cull_distance", "GL_ARB_shader_precision", "GL_ARB_compatibility",
-                              "GL_ARB_texture_float", "GL_ARB_texture_rg"})
+                              "GL_ARB_texture_float", "GL_ARB_texture_rg",
+                              "GL_EXT_provoking_vertex", "GL_ARB_provoking_vertex"})
 
 
 class ModelBackend:
@@ -931,6 +1002,7 @@ class ModelBackend:
         self.model = ProgramModel(ShaderSource(prog.vertex, files), ShaderSource(prog.fragment, files),
                                   allow_no_output=True, depth_used=False, clip_distances=True)
         self.clip_on: set = set()
+        self.provoking_corner = 2           # GL's default: the last vertex
         self.rgba = np.zeros((self.h, self.w, 4), np.uint8)
         self.values: dict = {}          # uniform name (as set) -> (kind, value)
         for name, value in prog.current.items():
@@ -941,6 +1013,9 @@ class ModelBackend:
 
     def clip_plane(self, i, on):
         self.clip_on = (self.clip_on | {i}) if on else (self.clip_on - {i})
+
+    def provoking(self, which):
+        self.provoking_corner = 0 if which == "first" else 2
 
     def clear(self, color):
         c = np.clip(np.asarray(color, F32), 0, 1)
@@ -1046,14 +1121,16 @@ class ModelBackend:
         K = outs.unique.shape[1]
         user = [outs.columns[(" clip", i)].start for i in planes]
         values = outs.unique[tris_v]                      # (T, 3, K)
+        pv = provoking_corners(mode, len(tris_v), self.provoking_corner == 0)
+        rows = np.arange(len(tris_v))
         if outs.flat.any():
-            # GL's default provoking vertex is the last: its flat values on every corner
-            values[:, :, outs.flat] = values[:, 2:3, outs.flat]
+            # the provoking vertex's flat values on every corner (GL's default: the last)
+            values[:, :, outs.flat] = values[rows, pv][:, None][:, :, outs.flat]
         w_clip = outs.columns.get(_W_CLIP)
         clipped = clip.clip_triangles(pos[tris_v], values, None if w_clip is None else (outs.linear, w_clip.start),
                                       user=user)
         if outs.flat.any():
-            clipped.values[:, :, outs.flat] = values[clipped.source][:, 2:3, outs.flat]
+            clipped.values[:, :, outs.flat] = values[clipped.source][:, :1, outs.flat]
         window = transform.viewport_transform(clipped.pos_clip, self.w, self.h, clipped.made)
         tris = rasterize.setup(window, self.w, self.h, "none")
         if not len(tris):
@@ -1068,7 +1145,9 @@ class ModelBackend:
             tri4, x4, y4, pick = quad_lanes(tri, x, y)
         else:
             tri4, x4, y4, pick = tri, x, y, None
-        inputs = model.fragment_inputs(outs, tris.window, vals, tris.front, tri4, x4, y4)
+        # gl_PrimitiveID: the triangle's index in the draw (a strip's or fan's i-th triangle)
+        inputs = model.fragment_inputs(outs, tris.window, vals, tris.front, tri4, x4, y4,
+                                       primitive=clipped.source[tris.source])
         res, killed = fs.run(inputs, fu, fsamp, len(tri4))
         if model.frag_out is None:
             if not np.all(killed):

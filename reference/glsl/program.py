@@ -462,11 +462,12 @@ class ProgramModel:
         rgba[:, :min(comps, 4)] = c[:4].T
         return rgba, killed
 
-    def fragment_inputs(self, outs, window, values, front, tri, x, y, stage=None) -> dict:
+    def fragment_inputs(self, outs, window, values, front, tri, x, y, stage=None, primitive=None) -> dict:
         """The fragment shader's inputs (Input variable id -> value) for fragments (tri, x, y):
         the varyings interpolated as declared, gl_FragCoord, gl_FrontFacing. ``stage``: another
         compilation of the same fragment shader (the probe's unoptimised one), whose variables
-        have other ids: its inputs are matched by name."""
+        have other ids: its inputs are matched by name. primitive: per set-up triangle, its
+        primitive's index in the draw (gl_PrimitiveID without a geometry shader), if known."""
         n = len(tri)
         v = np.empty((n, values.shape[2]), F32, order="F")
         smooth = ~outs.flat
@@ -510,6 +511,9 @@ class ProgramModel:
                 zw = interpolate(window, window[:, :, 2:4], tri, x, y, perspective=False)
                 inputs[vid] = np.stack([(x + F32(0.5)).astype(F32), (y + F32(0.5)).astype(F32),
                                         zw[:, 0], zw[:, 1]])
+            elif b == "PrimitiveId" and primitive is not None:
+                # primitive: (T,) the index in its draw of each set-up triangle's primitive
+                inputs[vid] = np.asarray(primitive)[tri].astype(np.int32)
             elif b is not None:
                 raise ShaderError(f"{st.lines.where(st.module.first_use_line(vid))}: the built-in input "
                                   f"{st.module.glsl_builtin(vid)} is not supported by the reference's CPU model")
