@@ -192,8 +192,32 @@ COMPAT_UNSUPPORTED = ("gl_MaxLights", "gl_MaxClipPlanes", "gl_MaxTextureUnits",
                       "gl_BackLightProduct", "gl_TextureEnvColor", "gl_ModelViewMatrixInverse",
                       "gl_ProjectionMatrixInverse", "gl_ModelViewProjectionMatrixInverse",
                       "gl_ModelViewMatrixTranspose", "gl_ProjectionMatrixTranspose",
-                      "gl_ModelViewProjectionMatrixTranspose", "gl_NormalScale", "shadow1D", "shadow2D",
-                      "shadow2DRect", "shadow1DProj", "shadow2DProj", "gl_FragData", "gl_SecondaryColor")
+                      "gl_ModelViewProjectionMatrixTranspose", "gl_NormalScale", "shadow2DRect",
+                      "shadow2DRectProj", "gl_FragData", "gl_SecondaryColor")
+# shadow1D*/shadow2D* return a vec4 by the texture's depth mode (GL_DEPTH_TEXTURE_MODE, gone from
+# core): helpers that take texture()'s float and spread it as the mode says (piglit_DepthMode,
+# set by `texparameter ... depth_mode`; luminance, GL's default, is 0). A 1D shadow texture is a
+# 2D one of height 1 (moderngl makes no 1D textures; nearest or linear, clamped, reads the same).
+SHADOW_HELPERS = {
+    "shadow1D": "vec4 piglit_shadow1D(sampler2DShadow s, vec3 c) { return piglit_depth(texture(s, vec3(c.x, 0.5, c.z))); }",
+    "shadow1DProj": "vec4 piglit_shadow1DProj(sampler2DShadow s, vec4 c) "
+                    "{ return piglit_depth(texture(s, vec3(c.x / c.w, 0.5, c.z / c.w))); }",
+    "shadow2D": "vec4 piglit_shadow2D(sampler2DShadow s, vec3 c) { return piglit_depth(texture(s, c)); }",
+    "shadow2DProj": "vec4 piglit_shadow2DProj(sampler2DShadow s, vec4 c) { return piglit_depth(textureProj(s, c)); }",
+}
+SHADOW_BIAS_HELPERS = {     # the fragment shader's forms with a bias
+    "shadow1D": "vec4 piglit_shadow1D(sampler2DShadow s, vec3 c, float b) "
+                "{ return piglit_depth(texture(s, vec3(c.x, 0.5, c.z), b)); }",
+    "shadow1DProj": "vec4 piglit_shadow1DProj(sampler2DShadow s, vec4 c, float b) "
+                    "{ return piglit_depth(texture(s, vec3(c.x / c.w, 0.5, c.z / c.w), b)); }",
+    "shadow2D": "vec4 piglit_shadow2D(sampler2DShadow s, vec3 c, float b) { return piglit_depth(texture(s, c, b)); }",
+    "shadow2DProj": "vec4 piglit_shadow2DProj(sampler2DShadow s, vec4 c, float b) "
+                    "{ return piglit_depth(textureProj(s, c, b)); }",
+}
+DEPTH_MODES = {"luminance": 0, "intensity": 1, "alpha": 2, "red": 3}
+DEPTH_HELPER = ("uniform int piglit_DepthMode;\nvec4 piglit_depth(float r) { return piglit_DepthMode == 1 ? vec4(r) : "
+                "piglit_DepthMode == 2 ? vec4(0.0, 0.0, 0.0, r) : piglit_DepthMode == 3 ? vec4(r, 0.0, 0.0, 1.0) "
+                ": vec4(r, r, r, 1.0); }")
 CORE_VERSION = 330
 CLIP_PLANES = 8             # GL_MAX_CLIP_PLANES of llvmpipe
 
@@ -305,6 +329,16 @@ def compat_to_core(text: str, first_line: int, stage: str, data_names=frozenset(
             body = _word(compat).sub(core, body)
             decls.append(f"uniform {typ} {core};")
             matrices.append(core)
+    helpers = []
+    for name, helper in SHADOW_HELPERS.items():
+        if re.search(r"\b" + name + r"\s*\(", body):
+            body = re.sub(r"\b" + name + r"\s*\(", f"piglit_{name}(", body)
+            helpers.append(helper)
+            if stage == "fragment":
+                helpers.append(SHADOW_BIAS_HELPERS[name])
+    if helpers:
+        body = _word("sampler1DShadow").sub("sampler2DShadow", body)
+        decls += [DEPTH_HELPER] + helpers
     for old, new in TEXTURE_FUNCTIONS.items():
         body = re.sub(r"\b" + old + r"\s*\(", new + "(", body)
     # GL_CLAMP_VERTEX_COLOR is TRUE by default: the compatibility colour outputs reach the
@@ -468,10 +502,25 @@ def unorm8(img: np.ndarray) -> np.ndarray:
 
 @dataclass
 class Texture:
-    image: np.ndarray               # (H, W, 4) uint8, row 0 = t 0
+    image: np.ndarray               # (H, W, 4) uint8, row 0 = t 0; a depth texture: (H, W) float32
     min: str = "nearest"
     mag: str = "nearest"
     wrap: tuple = ("clamp_to_edge", "clamp_to_edge")
+    compare: str | None = None      # a depth texture's compare function (GL_COMPARE_REF_TO_TEXTURE)
+
+
+DEPTH_BITS = 24                     # moderngl's depth textures are GL_DEPTH_COMPONENT24
+
+
+def depth_image(w, h) -> np.ndarray:
+    """piglit_depth_texture: depth x / (w - 1) in every row, stored as 24-bit unorm."""
+    v = np.broadcast_to((np.arange(w) / max(w - 1, 1)).astype(F32), (h, w))
+    scale = float(2 ** DEPTH_BITS - 1)
+    return (np.rint(v.astype(np.float64) * scale) / scale).astype(F32)
+
+
+_COMPARE = {"greater": ">", "gequal": ">=", "less": "<", "lequal": "<=", "equal": "==", "notequal": "!=",
+            "never": "0", "always": "1"}
 
 
 # ---------------------------------------------------------------------------- results
@@ -595,10 +644,22 @@ def interpret(test: ShaderTest, prog: Program, backend) -> Result:
                 tw, th = int(m.group(3)), int(m.group(4))
                 black, white = _floats(m.group(5)), _floats(m.group(6))
                 backend.texture(int(m.group(1)), Texture(unorm8(checkerboard_image(tw, th, black, white))))
+            elif c.startswith(("texture shadow2D ", "texture shadow1D ")):
+                m = re.match(r"texture shadow([12])D (\d+) \( (\d+)(?: , (\d+))? \)$", _spaced(c))
+                if not m:
+                    raise Skip(f"`{c}`")
+                tw, th = int(m.group(3)), int(m.group(4) or 1)
+                backend.texture(int(m.group(2)), Texture(depth_image(tw, th), compare="greater"))
             elif c.startswith("texparameter "):
                 _, target, param, value = words[:4]
-                if target != "2D":
+                if target not in ("2D", "1D"):
                     raise Skip(f"texparameter on a {target} texture")
+                if param == "depth_mode":
+                    if value not in DEPTH_MODES:
+                        raise Skip(f"depth_mode {value}")
+                    if "piglit_DepthMode" in prog.fragment or "piglit_DepthMode" in prog.vertex:
+                        backend.uniform("piglit_DepthMode", "int", np.array([DEPTH_MODES[value]], np.int32))
+                    continue
                 backend.texparameter(param, value)
             elif c.startswith("link "):
                 pass            # handled when the program is built
@@ -872,7 +933,11 @@ class GLBackend:
 
     def texture(self, unit, tex: Texture):
         h, w = tex.image.shape[:2]
-        t = self.ctx.texture((w, h), 4, np.ascontiguousarray(tex.image).tobytes())
+        if tex.compare is not None:
+            t = self.ctx.depth_texture((w, h), np.ascontiguousarray(tex.image, F32).tobytes())
+            t.compare_func = _COMPARE[tex.compare]
+        else:
+            t = self.ctx.texture((w, h), 4, np.ascontiguousarray(tex.image).tobytes())
         t.filter = (self.ctx.NEAREST, self.ctx.NEAREST)
         t.repeat_x = t.repeat_y = False
         t.use(unit)
@@ -897,6 +962,8 @@ class GLBackend:
             if value not in ("repeat", "clamp_to_edge"):
                 raise Skip(f"texparameter {param} {value}")
             setattr(t, "repeat_x" if param == "wrap_s" else "repeat_y", value == "repeat")
+        elif param == "compare_func" and value in _COMPARE:
+            t.compare_func = _COMPARE[value]
         else:
             raise Skip(f"texparameter {param}")
 
@@ -1040,6 +1107,8 @@ class ModelBackend:
             if value not in ("repeat", "clamp_to_edge"):
                 raise Skip(f"texparameter {param} {value}")
             t.wrap = (value, t.wrap[1]) if param == "wrap_s" else (t.wrap[0], value)
+        elif param == "compare_func" and value in _COMPARE:
+            t.compare = value
         else:
             raise Skip(f"texparameter {param}")
 
@@ -1079,9 +1148,16 @@ class ModelBackend:
             raise Skip("different minification and magnification filters (the model has one)")
         if tex.wrap[0] != tex.wrap[1]:
             raise Skip("different wrap modes in s and t (the model has one)")
-        ns = SimpleNamespace(image=tex.image.astype(F32) / F32(255), filter=tex.min,
-                             wrap="repeat" if tex.wrap[0] == "repeat" else "clamp")
-        return _Sampler(ns)
+        if tex.compare is not None:
+            if tex.min != "nearest":
+                raise Skip("a linearly filtered depth texture (percentage-closer filtering)")
+            img = np.repeat(tex.image[..., None], 4, axis=2)
+        else:
+            img = tex.image.astype(F32) / F32(255)
+        ns = SimpleNamespace(image=img, filter=tex.min, wrap="repeat" if tex.wrap[0] == "repeat" else "clamp")
+        sampler = _Sampler(ns)
+        sampler.compare = tex.compare
+        return sampler
 
     def _samplers(self, stage):
         from glpipe.reference.glsl.model_values import sampler_inputs

@@ -499,6 +499,26 @@ class Machine:
             if len(o) > 2 and o[2] & ~0x3:      # Bias 0x1, Lod 0x2: no mipmaps in glpipe, no effect
                 raise Unsupported("texture() with offsets or gradients")
             return _sample(sampler, coords)
+        if op in ("ImageSampleDrefImplicitLod", "ImageSampleDrefExplicitLod", "ImageSampleProjDrefImplicitLod",
+                  "ImageSampleProjDrefExplicitLod"):
+            # a shadow lookup: the texel's depth compared with the reference (clamped to [0, 1],
+            # the texture's unorm range), 1.0 or 0.0; nearest filtering only
+            sampler, coords, dref = V[o[0]], V[o[1]], V[o[2]]
+            if len(o) > 3 and o[3] & ~0x3:
+                raise Unsupported("a shadow lookup with offsets or gradients")
+            func = getattr(sampler, "compare", None)
+            if sampler is None or func is None:
+                raise Unsupported("a shadow sampler without a depth texture that compares")
+            if "Proj" in op:
+                rq = _fdiv(F32(1), coords[-1])
+                coords = np.stack([_fmul(coords[0], rq), _fmul(coords[1], rq)])
+                dref = _fmul(dref, rq)
+            depth = sampler(coords[:2])[0]
+            r = np.clip(dref, F32(0), F32(1))
+            hit = {"greater": r > depth, "gequal": r >= depth, "less": r < depth, "lequal": r <= depth,
+                   "equal": r == depth, "notequal": r != depth, "never": np.zeros_like(r, bool),
+                   "always": np.ones_like(r, bool)}[func]
+            return np.where(hit, F32(1), F32(0))
         if op in ("ImageSampleProjImplicitLod", "ImageSampleProjExplicitLod"):
             # textureProj: Mesa's nir_lower_tex (lower_txp) multiplies the coordinates by rcp(q),
             # the last component; llvmpipe's rcp is a division
