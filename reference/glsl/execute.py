@@ -588,9 +588,19 @@ def _get(v, path):
                 kk = np.clip(k, 0, v.shape[0] - 1)
                 b = np.broadcast_to(v, v.shape[:-1] + (max(v.shape[-1], kk.shape[-1]),))
                 v = np.take_along_axis(b, kk.reshape((1,) + (1,) * (b.ndim - 2) + (-1,)).astype(np.intp), 0)[0]
+        elif k >= len(v) or k < 0:
+            # a constant index outside the array, vector or matrix: undefined in GLSL (4.60
+            # section 5.11); Mesa reads such an I/O element as zero (nir_lower_io: "known out of
+            # bounds") and makes it undef for locals and vector components (nir_vector_extract),
+            # which llvmpipe's LLVM takes as any value: zero here
+            v = _zero_like(v[0])
         else:
             v = v[k]
     return v
+
+
+def _zero_like(v):
+    return [_zero_like(x) for x in v] if isinstance(v, list) else np.zeros_like(v)
 
 
 def _set(v, path, value, mask):
@@ -598,6 +608,8 @@ def _set(v, path, value, mask):
     if not path:
         return value if mask is None else _where(mask, value, v)
     k, rest = path[0], path[1:]
+    if not isinstance(k, np.ndarray) and (k >= len(v) or k < 0):
+        return v        # a store outside the array is dropped (Mesa removes it, nir_lower_io)
     if isinstance(k, np.ndarray):
         out = v
         for j in range(len(v)):
