@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import re
 import struct
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace as _replace
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -375,7 +375,11 @@ def text_with_lines(lines, first_line, _a, _b):
 
 def program_of(test: ShaderTest) -> Program:
     if test.fragment is None:
-        raise Skip("no fragment shader (fixed-function fragment processing)")
+        if test.vertex is None or not re.search(r"\bgl_FrontColor\b", test.vertex_text):
+            raise Skip("no fragment shader (fixed-function fragment processing, other than the colour)")
+        # fixed-function fragment processing without textures or fog: the interpolated colour
+        test = _replace(test, fragment=Line(test.vertex.no, ""),
+                        fragment_text="void main() { gl_FragColor = gl_Color; }")
     data_names = set()
     if test.vertex_data:
         for col in test.vertex_data[0].text.split():
@@ -434,6 +438,9 @@ def _int(tok: str) -> int:
 def uniform_value(type_: str, toks: list):
     """A uniform's value as shader_runner passes it to glUniform* -> (kind, NumPy array)."""
     t = type_
+    # shader_runner reads up to the type's count into a buffer whose rest is left as it was: a
+    # short list (`uniform vec4 v 0.1 0.9 0.9`) gets zeros here
+    toks = list(toks) + ["0"] * 16
     if t.startswith(("double", "dvec", "dmat")):
         raise Skip("fp64 uniforms (GL_ARB_gpu_shader_fp64)")
     if t.startswith(("int64", "uint64", "i64vec", "u64vec")):
@@ -663,6 +670,8 @@ def interpret(test: ShaderTest, prog: Program, backend) -> Result:
                 backend.texparameter(param, value)
             elif c.startswith("link "):
                 pass            # handled when the program is built
+            elif words[0] == "hint":
+                pass            # llvmpipe ignores hints (the derivative hint: its derivatives are one kind)
             elif words[0] in ("enable", "disable") and re.match(r"^GL_CLIP_(PLANE|DISTANCE)\d$", words[1]):
                 backend.clip_plane(int(words[1][-1]), words[0] == "enable")
                 i = int(words[1][-1])
@@ -914,6 +923,8 @@ class GLBackend:
             data = np.asarray(val, F32)
         if getattr(u, "gl_type", None) in (0x8B56, 0x8B57, 0x8B58, 0x8B59):    # bool types: as ints
             data = (data != 0).astype(np.int32)
+        if data.size != getattr(u, "dimension", data.size):
+            return          # glUniform* of another size: GL_INVALID_OPERATION, nothing is set (so in the model)
         raw = data.tobytes()
         if idx is None and u.array_length > 1:
             cur = bytearray(u.read())

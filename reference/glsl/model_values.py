@@ -146,6 +146,10 @@ def uniform_inputs(stage, values: dict, sampler_for=None) -> dict:
         if kind == "value":         # already the executor's value (another stage's initializer)
             out[vid] = _set(out[vid], tuple(prefix + path), val, None)
             continue
+        t = m.types[leaf]
+        want = t.n * (m.types[t.of[0]].n if t.kind == "matrix" else 1) if t.kind in ("vector", "matrix") else 1
+        if np.asarray(val).size != want:
+            continue        # glUniform* of another size: GL_INVALID_OPERATION, the value stays
         try:
             v = _convert(m, leaf, val, gl_name, stage.file)
         except (ValueError, IndexError) as e:
