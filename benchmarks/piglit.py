@@ -1,6 +1,7 @@
 """piglit's GLSL execution tests on llvmpipe and on the reference's CPU model.
 
     GLPIPE_PIGLIT=/path/to/piglit PYTHONPATH=. python benchmarks/piglit.py [--json OUT] [FOLDER...]
+    GLPIPE_PIGLIT=/path/to/piglit PYTHONPATH=. python benchmarks/piglit.py --generated GENDIR
 
 Runs every ``.shader_test`` under ``tests/spec/glsl-1.10`` ... ``glsl-4.60``'s ``execution/``
 folders (or the folders given, relative to the checkout) with ``glpipe.testing.shader_test`` on
@@ -85,6 +86,10 @@ def main(argv=None) -> int:
     ap.add_argument("folders", nargs="*")
     ap.add_argument("--json", help="write every test's result here")
     ap.add_argument("--limit", type=int, default=0, help="at most this many tests per folder")
+    ap.add_argument("--generated", metavar="DIR",
+                    help="instead: the fs- and vs- tests of GLSL 1.10-1.50 that piglit's "
+                         "generated_tests/gen_builtin_uniform_tests.py wrote under DIR (run it in DIR; "
+                         "under numpy 2 with np.set_printoptions(legacy='1.25') first)")
     ap.add_argument("--timeout", type=float, default=300, help="seconds a test may take (then: a crash)")
     ap.add_argument("-v", "--verbose", action="store_true", help="each test's outcome on stderr")
     args = ap.parse_args(argv)
@@ -96,6 +101,12 @@ def main(argv=None) -> int:
     from glpipe.testing import shader_test as st
     folders = [root / f for f in args.folders] if args.folders else \
         [root / "tests" / "spec" / f / "execution" for f in FOLDERS]
+    pick = None
+    if args.generated:
+        root = Path(args.generated)
+        folders = [root / "spec" / f"glsl-{v}" / "execution" / "built-in-functions"
+                   for v in ("1.10", "1.20", "1.30", "1.40", "1.50")]
+        pick = ("fs-", "vs-")
     runner = _Isolated(args.timeout)
     rows, records = [], []
     skips_all = collections.Counter()
@@ -104,6 +115,8 @@ def main(argv=None) -> int:
         if not folder.is_dir():
             continue
         tests = st.collect([folder])
+        if pick:
+            tests = [t for t in tests if t.name.startswith(pick)]
         if args.limit:
             tests = tests[:args.limit]
         c = collections.Counter()
@@ -129,8 +142,8 @@ def main(argv=None) -> int:
             c["equal"] += rec["equal"] is True
             c["both_ran_probed"] += rec["equal"] is not None
             del skip
-        name = str(folder.relative_to(root / "tests" / "spec")) if (root / "tests" / "spec") in folder.parents \
-            else str(folder)
+        spec = root / ("spec" if args.generated else "tests/spec")
+        name = str(folder.relative_to(spec)) if spec in folder.parents else str(folder)
         rows.append((name, c, skips))
         skips_all.update(skips)
     print(f"| folder | tests | run | skipped | pass on llvmpipe | pass on the model | model == llvmpipe |")

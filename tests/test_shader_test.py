@@ -97,3 +97,21 @@ def test_cli_shader_test_exit_status_and_junit(tmp_path):
     assert main(["shader-test", str(good), "--backend", "reference"]) == 0
     assert main(["shader-test", str(tmp_path), "--junit", str(xml)]) == 1
     assert "<failure" in xml.read_text() and "good.shader_test[gl]" in xml.read_text()
+
+
+def test_corpus_script_prints_the_table(tmp_path):
+    """benchmarks/piglit.py on the project's own tests (GLPIPE_PIGLIT pointing at the checkout)."""
+    import json
+    import os
+    import subprocess
+    import sys
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path / "r.json"
+    env = {**os.environ, "GLPIPE_PIGLIT": str(root), "PYTHONPATH": str(root)}
+    p = subprocess.run([sys.executable, str(root / "benchmarks" / "piglit.py"), "tests/data/shader_tests",
+                        "--json", str(out)], capture_output=True, text=True, env=env, timeout=600)
+    assert p.returncode == 0, p.stderr
+    n = len(FILES)
+    assert f"| {n} | {n} | 0 | {n} | {n} | {n} / {n} |" in p.stdout, p.stdout
+    recs = json.loads(out.read_text())
+    assert len(recs) == n and all(r["equal"] is True for r in recs)
