@@ -104,7 +104,7 @@ def parse(path) -> ShaderTest:
         elif name == "test":
             kw["commands"] = tuple(Line(ln.no, ln.text.split("#")[0].strip()) for ln in lines
                                    if ln.text.split("#")[0].strip())
-        elif name in _OTHER_STAGES or name.rstrip(" passthrough") in _OTHER_STAGES:
+        elif name in _OTHER_STAGES or name.removesuffix(" passthrough") in _OTHER_STAGES:
             kw["unsupported"].append(_OTHER_STAGES.get(name, name))
         else:
             kw["unsupported"].append(f"the [{name}] section")
@@ -259,7 +259,7 @@ def compat_to_core(text: str, first_line: int, stage: str, data_names=frozenset(
     if version >= 300 and profile == "es" or version == 100:
         raise Skip("a GLSL ES shader (glpipe's context is desktop GL)")
     if version > CORE_VERSION and profile != "compatibility":
-        return text_with_lines(lines, first_line, None, None), {}, (), {}
+        return text_with_lines(lines, first_line), {}, (), {}
     if profile == "compatibility" and version > CORE_VERSION:
         raise Skip(f"#version {version} compatibility")
     # lines before #version (comments) stay, as empty lines, so the numbering holds
@@ -365,7 +365,7 @@ def compat_to_core(text: str, first_line: int, stage: str, data_names=frozenset(
     return "\n".join(parts), attributes, tuple(matrices), current
 
 
-def text_with_lines(lines, first_line, _a, _b):
+def text_with_lines(lines, first_line):
     """A shader kept as it is, with a #line after its #version so lines are the file's."""
     for k, ln in enumerate(lines):
         if _VERSION.match(ln):
@@ -939,8 +939,6 @@ class GLBackend:
             cur = bytearray(u.read())
             cur[:len(raw)] = raw
             u.write(bytes(cur))
-        if kind == "int" and getattr(u, "gl_type", None) in _GL_SAMPLERS:
-            pass
 
     def texture(self, unit, tex: Texture):
         h, w = tex.image.shape[:2]
@@ -1008,9 +1006,6 @@ class GLBackend:
     def read(self):
         raw = self.fbo.read(components=4, alignment=1)
         return np.frombuffer(raw, np.uint8).reshape(self.h, self.w, 4)
-
-
-_GL_SAMPLERS = set()
 
 
 def run_gl(test: ShaderTest) -> Result:
