@@ -1331,7 +1331,17 @@ def run(test, backend: str = "both") -> Comparison:
             r = Result(backend, FAIL, f"cannot read the test: {e}")
             return Comparison(Path(test), r if backend != "reference" else None, r if backend != "gl" else None)
     gl = run_gl(test) if backend in ("gl", "both") else None
-    ref = run_reference(test) if backend in ("reference", "both") else None
+    ref = None
+    if backend in ("reference", "both"):
+        try:
+            ref = run_reference(test)
+        except Skip as e:
+            ref = Result("reference", SKIP, str(e))
+        except (GlpipeError, KeyboardInterrupt, MemoryError):
+            raise
+        except Exception as e:      # a bug in the model: this test FAILs saying so, the run goes on
+            ref = Result("reference", FAIL, f"the CPU model crashed ({type(e).__name__}: {str(e)[:200]}); "
+                                            "this is a bug in glpipe: report it with the test")
     if gl is not None and ref is not None and gl.status == SKIP and gl.reason.startswith("rewritten") \
             and ref.status == FAIL and "refused" in ref.reason:
         ref = Result("reference", SKIP, gl.reason)

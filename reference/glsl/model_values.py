@@ -135,6 +135,11 @@ def uniform_inputs(stage, values: dict, sampler_for=None) -> dict:
         if hit is None:
             continue
         path, leaf = hit
+        if kind == "value":         # already the executor's value (another stage's initializer)
+            if vid not in out:
+                out[vid] = zero(m, m.pointee(m.variables[vid][0]), 1)
+            out[vid] = _set(out[vid], tuple(prefix + path), val, None)
+            continue
         if m.types[leaf].kind == "array":       # `uniform float a 1` sets a[0], as glUniform1fv
             path, leaf = path + [0], m.types[leaf].of[0]
         if m.types[leaf].kind in ("struct", "sampled_image", "image", "sampler"):
@@ -143,9 +148,6 @@ def uniform_inputs(stage, values: dict, sampler_for=None) -> dict:
             top = m.pointee(m.variables[vid][0])
             init = m.initializers.get(vid)
             out[vid] = _constant_value(stage, init) if init is not None else zero(m, top, 1)
-        if kind == "value":         # already the executor's value (another stage's initializer)
-            out[vid] = _set(out[vid], tuple(prefix + path), val, None)
-            continue
         t = m.types[leaf]
         want = t.n * (m.types[t.of[0]].n if t.kind == "matrix" else 1) if t.kind in ("vector", "matrix") else 1
         if np.asarray(val).size != want:
