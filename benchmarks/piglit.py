@@ -30,10 +30,13 @@ def reason_class(reason: str) -> str:
     r = re.sub(r"\s*\([^()]*\.shader_test:\d+\)$", "", reason)
     r = re.sub(r"[^\s]*\.shader_test:\d+:\s*", "", r)
     if r.startswith("the CPU model:"):
-        m = re.search(r"(the built-in \w+ [\w_]+|Op\w+|[a-z][^:;(]{8,80}) (?:is|are) not supported", r)
+        m = re.search(r"\((the built-in \w+)\) is not supported", r) or \
+            re.search(r"(the built-in \w+ [\w_]+|writing gl_\w+|Op\w+|[a-z][^:;(]{8,80}) (?:is|are) not supported", r)
         return "model: " + (m.group(1) if m else r[15:90])
     if r.startswith("the command"):
-        return "command " + r.split("`")[1].split()[0] + " ..."
+        return "command `" + " ".join(r.split("`")[1].split()[:2]) + " ...`"
+    if r.startswith("rewritten to GLSL"):
+        return "rewritten to GLSL 3.30 core, the shader no longer compiles"
     if r.startswith("the extension"):
         return "extension " + r.split()[2]
     if r.startswith("`enable") or r.startswith("`disable"):
