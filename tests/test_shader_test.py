@@ -80,13 +80,13 @@ def test_compat_builtins_map_to_core_with_file_lines():
 
 def test_model_error_names_the_construct_and_file_line(tmp_path):
     t = SIMPLE.replace("void main() { gl_FragColor = c; }",
-                       "void main() { gl_FragColor = c * float(gl_PrimitiveID); }").replace("GLSL >= 1.10", "GLSL >= 1.50")
+                       "void main() { gl_FragColor = c * gl_PointCoord.x; }").replace("GLSL >= 1.10", "GLSL >= 1.50")
     t = t.replace("uniform vec4 c;", "#version 150\nuniform vec4 c;\nout vec4 o;").replace("gl_FragColor", "o")
     t = t.replace("void main() { gl_Position = gl_Vertex; }", "#version 150\nin vec4 piglit_vertex;\n"
                   "void main() { gl_Position = piglit_vertex; }")
     r = st.run(_write(tmp_path, t % "0 0 0 1"), "reference").reference
     assert r.status == st.SKIP
-    assert "gl_PrimitiveID" in r.reason and "t.shader_test:" in r.reason, r.reason
+    assert "gl_PointCoord" in r.reason and "t.shader_test:" in r.reason, r.reason
 
 
 def test_cli_shader_test_exit_status_and_junit(tmp_path):
