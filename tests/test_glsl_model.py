@@ -846,3 +846,20 @@ def test_defined_from_a_macro_as_the_driver(tmp_path, gl_context):
     assert glpipe.compare(gl, ref, **policy_for(scene))
     drawn = gl.color[..., 3] > 0
     assert (gl.color[..., 2][drawn] == 255).all() and not (gl.color[..., 0][drawn] == 255).all()
+
+
+def test_frag_depth_and_clip_distance_are_refused_not_ignored(tmp_path):
+    """The driver acts on gl_FragDepth and gl_ClipDistance (llvmpipe clips by a written clip
+    distance even with no plane enabled); the model would have ignored them silently."""
+    p, line = phong_with_line(tmp_path / "depth", "    gl_FragDepth = 0.25;")
+    msg = _reference_error(p.parent)
+    assert f"{p}:{line}:" in msg and "gl_FragDepth" in msg and "not supported" in msg
+    d = tmp_path / "clip"
+    shutil.copytree(STOCK, d)
+    v = d / "phong.vert"
+    text = v.read_text().replace("    gl_Position = u_projection * pos_eye;",
+                                 "    gl_Position = u_projection * pos_eye;\n    gl_ClipDistance[0] = a_position.x;", 1)
+    v.write_text(text)
+    msg = _reference_error(d)
+    assert f"{v}:{text.split(chr(10)).index('    gl_ClipDistance[0] = a_position.x;') + 1}:" in msg
+    assert "gl_ClipDistance" in msg

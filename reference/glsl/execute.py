@@ -179,7 +179,16 @@ class Machine:
             elif storage == "UniformConstant" and self.m.types[tid].kind in ("sampled_image", "image"):
                 self.mem[vid] = samplers.get(vid)
             elif storage in ("UniformConstant", "Uniform"):
-                self.mem[vid] = _daz(uniforms[vid]) if vid in uniforms else self.zero(tid, 1)
+                # a uniform the program does not set keeps its initializer (`uniform int u = 1;`,
+                # GLSL 1.20 4.3.5: the value at link time), else 0, as in GL
+                if vid in uniforms:
+                    self.mem[vid] = _daz(uniforms[vid])
+                elif vid in self.m.initializers:
+                    self.mem[vid] = self.consts[self.m.initializers[vid]]
+                else:
+                    self.mem[vid] = self.zero(tid, 1)
+            elif vid in self.m.initializers:
+                self.mem[vid] = self.consts[self.m.initializers[vid]]
             else:
                 self.mem[vid] = self.zero(tid, 1)
         self.edges: dict = {}        # block -> [(from block, mask)]
@@ -341,7 +350,10 @@ class Machine:
                     v = self._call(ins, mask)
                 else:
                     v = self._exec(ins, mask)
-            except (Unsupported, KeyError, IndexError) as e:
+            except IndexError:
+                self._fail(ins, f"Op{ins.op} with a constant index outside its array, vector or matrix (GLSL "
+                                "leaves the value undefined; the driver's is its own)")
+            except (Unsupported, KeyError) as e:
                 self._fail(ins, f"Op{ins.op}" + (f" ({e})" if isinstance(e, Unsupported) and str(e) else ""))
             if ins.result is None:
                 continue
@@ -357,7 +369,9 @@ class Machine:
         Function variable, so out/inout write through), ReturnValue gathered per lane."""
         fn = self.m.functions[ins.operands[0]]
         for param, arg in zip(fn.params, ins.operands[1:]):
-            self.vals[param] = self.vals[arg]
+            # a global variable passed as it is (glslang passes a sampler, an opaque type, by its
+            # UniformConstant variable, not a copy): a pointer to it
+            self.vals[param] = self.vals[arg] if arg in self.vals else self._pointer(arg)
         saved = (self.fn, self.loops, self._ret)
         t = self.m.types[ins.type_id]
         self._ret = None if t.kind == "void" else [self.zero(ins.type_id, 1)]
@@ -461,6 +475,13 @@ class Machine:
             if o[0] != self.m.ext_glsl:
                 raise Unsupported(f"extended instruction set {self.m.ext_sets.get(o[0])}")
             name = GLSL_STD_450.get(o[1], str(o[1]))
+            if name in ("Modf", "Frexp"):
+                # modf(x, out i) / frexp(x, out e): the second result through its pointer
+                a, b = (_modf if name == "Modf" else _frexp)(V[o[2]])
+                self._store(o[3], b, None if bool(np.all(mask)) else mask)
+                return a
+            if name in ("ModfStruct", "FrexpStruct"):
+                return list((_modf if name == "ModfStruct" else _frexp)(V[o[2]]))
             g = _EXT.get(name)
             if g is None:
                 raise Unsupported(f"the built-in {name}")
@@ -478,6 +499,34 @@ class Machine:
             if len(o) > 2 and o[2] & ~0x3:      # Bias 0x1, Lod 0x2: no mipmaps in glpipe, no effect
                 raise Unsupported("texture() with offsets or gradients")
             return _sample(sampler, coords)
+        if op in ("ImageSampleDrefImplicitLod", "ImageSampleDrefExplicitLod", "ImageSampleProjDrefImplicitLod",
+                  "ImageSampleProjDrefExplicitLod"):
+            # a shadow lookup: the texel's depth compared with the reference (clamped to [0, 1],
+            # the texture's unorm range), 1.0 or 0.0; nearest filtering only
+            sampler, coords, dref = V[o[0]], V[o[1]], V[o[2]]
+            if len(o) > 3 and o[3] & ~0x3:
+                raise Unsupported("a shadow lookup with offsets or gradients")
+            func = getattr(sampler, "compare", None)
+            if sampler is None or func is None:
+                raise Unsupported("a shadow sampler without a depth texture that compares")
+            if "Proj" in op:
+                rq = _fdiv(F32(1), coords[-1])
+                coords = np.stack([_fmul(coords[0], rq), _fmul(coords[1], rq)])
+                dref = _fmul(dref, rq)
+            depth = sampler(coords[:2])[0]
+            r = np.clip(dref, F32(0), F32(1))
+            hit = {"greater": r > depth, "gequal": r >= depth, "less": r < depth, "lequal": r <= depth,
+                   "equal": r == depth, "notequal": r != depth, "never": np.zeros_like(r, bool),
+                   "always": np.ones_like(r, bool)}[func]
+            return np.where(hit, F32(1), F32(0))
+        if op in ("ImageSampleProjImplicitLod", "ImageSampleProjExplicitLod"):
+            # textureProj: Mesa's nir_lower_tex (lower_txp) multiplies the coordinates by rcp(q),
+            # the last component; llvmpipe's rcp is a division
+            sampler, coords = V[o[0]], V[o[1]]
+            if len(o) > 2 and o[2] & ~0x3:
+                raise Unsupported("textureProj() with offsets or gradients")
+            rq = _fdiv(F32(1), coords[-1])
+            return _sample(sampler, np.stack([_fmul(coords[0], rq), _fmul(coords[1], rq)]))
         if op == "ImageFetch":
             # texelFetch(unit, ivec2, lod): texel (x, y), row 0 = t 0, no filtering or wrapping
             if len(o) > 2 and o[2] & ~0x2:
@@ -513,7 +562,16 @@ class Machine:
             bad = ~np.isfinite(t_) | (t_ >= 2.0 ** 31) | (t_ < -(2.0 ** 31))
             if elem.signed:
                 return np.where(bad, np.int32(-2 ** 31), np.where(bad, 0, t_).astype(np.int32))
-            return np.where(bad, 0, t_).astype(np.int64).astype(np.uint32)
+            # LLVM's fptoui on x86 (gallivm emits LLVMBuildFPToUI for f2u32): below 2^31 the signed
+            # cvttps2dq (a negative value keeps its two's-complement bits, uint(-1.0) == 0xFFFFFFFF),
+            # from 2^31 cvttps2dq(x - 2^31) with the top bit flipped, so 4278190080.0 converts
+            # exactly; NaN and values out of both ranges give 0x80000000 (^ 2^31 above: 0)
+            hi = t_ >= 2.0 ** 31
+            t2 = np.where(hi, t_ - 2.0 ** 31, t_)
+            bad2 = ~np.isfinite(t2) | (t2 >= 2.0 ** 31) | (t2 < -(2.0 ** 31))
+            lo = np.where(bad2, np.int64(-2 ** 31), np.where(bad2, 0, t2).astype(np.int64))
+            bits = lo.astype(np.int64) & 0xFFFFFFFF
+            return np.where(hi, bits ^ 0x80000000, bits).astype(np.uint32)
         return x.astype(dt)
 
 
@@ -530,9 +588,19 @@ def _get(v, path):
                 kk = np.clip(k, 0, v.shape[0] - 1)
                 b = np.broadcast_to(v, v.shape[:-1] + (max(v.shape[-1], kk.shape[-1]),))
                 v = np.take_along_axis(b, kk.reshape((1,) + (1,) * (b.ndim - 2) + (-1,)).astype(np.intp), 0)[0]
+        elif k >= len(v) or k < 0:
+            # a constant index outside the array, vector or matrix: undefined in GLSL (4.60
+            # section 5.11); Mesa reads such an I/O element as zero (nir_lower_io: "known out of
+            # bounds") and makes it undef for locals and vector components (nir_vector_extract),
+            # which llvmpipe's LLVM takes as any value: zero here
+            v = _zero_like(v[0])
         else:
             v = v[k]
     return v
+
+
+def _zero_like(v):
+    return [_zero_like(x) for x in v] if isinstance(v, list) else np.zeros_like(v)
 
 
 def _set(v, path, value, mask):
@@ -540,6 +608,8 @@ def _set(v, path, value, mask):
     if not path:
         return value if mask is None else _where(mask, value, v)
     k, rest = path[0], path[1:]
+    if not isinstance(k, np.ndarray) and (k >= len(v) or k < 0):
+        return v        # a store outside the array is dropped (Mesa removes it, nir_lower_io)
     if isinstance(k, np.ndarray):
         out = v
         for j in range(len(v)):
@@ -817,6 +887,17 @@ def _refract(i, n, eta):
     return np.where(k < 0, F32(0), r)
 
 
+def _modf(x):
+    # Mesa (glsl_to_nir, nir_builtin_builder): whole = trunc(x), fraction = x - whole
+    whole = np.trunc(x)
+    return _fsub(x, whole), whole
+
+
+def _frexp(x):
+    m, e = np.frexp(x)
+    return m.astype(F32), e.astype(np.int32)
+
+
 _RAD = F32(np.pi / 180)
 _DEG = F32(180 / np.pi)
 
@@ -850,4 +931,5 @@ _EXT = {
     "FaceForward": lambda n, i, nref: np.where(_dot(nref, i) < 0, n, -n),
     "Reflect": lambda i, n: _fsub(i, _fmul(_fmul(F32(2), _dot(n, i)), n)),
     "Refract": _refract,
+    "Ldexp": lambda x, e: ftz(np.ldexp(x, e).astype(F32)),
 }

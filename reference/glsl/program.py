@@ -25,7 +25,7 @@ from ..shade import VertexOutputs
 from ..texture import sample_image
 from . import spirv
 from .compile import compile_stage
-from .execute import F32, Machine, zero
+from .execute import F32, Machine, _get, _set, zero
 
 _DEFAULT_ATTRIBUTE = np.array([0, 0, 0, 1], F32)
 _W_CLIP = " w_clip"          # the hidden column beside noperspective varyings (no GLSL name has a space)
@@ -178,7 +178,13 @@ def _convert(m, tid, value, name, file):
 class ProgramModel:
     """The CPU model of the program glpipe would build for an object."""
 
-    def __init__(self, vs_source, fs_source):
+    def __init__(self, vs_source, fs_source, allow_no_output: bool = False, depth_used: bool = True,
+                 clip_distances: bool = False):
+        """allow_no_output: a fragment shader without a colour output is accepted (piglit's
+        shader tests: one that only discards); ``fragment`` then refuses to colour a pixel.
+        depth_used: the draw depth-tests (glpipe's do), so a gl_FragDepth the model cannot
+        honour is refused rather than ignored. clip_distances: the caller clips by
+        gl_ClipDistance (``vertex(..., clip_distances=...)``), so writing it is not refused."""
         self.sources = (vs_source, fs_source)      # the probe compiles them unoptimised
         self.vs = Stage(vs_source, "vertex")
         self.fs = Stage(fs_source, "fragment")
@@ -193,8 +199,20 @@ class ProgramModel:
         # driver measures that t from NDC x or y instead, 0/0 on an edge along a plane clipped
         # earlier (draw_pipe_clip.c interp()): there it may give NaN where this gives the value.
         self.noperspective = set()
+        # matrices, arrays, structs and interface blocks: carried as their leaves (each vector or
+        # scalar a group of columns), matched as GLSL links them (blocks by block name)
+        self.composites = []    # (name, fs var id, vs var id, fs type id, [(path, comps, int dtype, flat, linear)])
+        self._composite_linear = False
         for vid, (ptype, storage) in fm.variables.items():
             if storage != "Input" or fm.builtin(vid):
+                continue
+            tid = fm.pointee(ptype)
+            if fm.types[tid].kind in ("matrix", "array", "struct"):
+                self.composites.append(self._composite(vid, tid, vs_source, fs_source))
+        for vid, (ptype, storage) in fm.variables.items():
+            if storage != "Input" or fm.builtin(vid):
+                continue
+            if fm.types[fm.pointee(ptype)].kind in ("matrix", "array", "struct"):
                 continue
             name = fm.name(vid)
             vs_vid = self.vs.vars.get(("Output", name))
@@ -216,13 +234,115 @@ class ProgramModel:
             if spirv.DECORATION_NOPERSPECTIVE in deco and name not in self.int_varyings:
                 self.noperspective.add(name)
             self.varyings.append((name, vid, vs_vid, comps, spirv.DECORATION_FLAT in deco))
+        self._refuse_unmodelled(depth_used, clip_distances)
         self.frag_out = None
         for vid, (ptype, storage) in fm.variables.items():
             if storage == "Output" and not fm.builtin(vid):
                 if fm.decorations.get(vid, {}).get(spirv.DECORATION_LOCATION, (0,))[0] == 0:
                     self.frag_out = vid
-        if self.frag_out is None:
-            raise ShaderError(f"{fs_source.files[0]}: no fragment colour output (out vec4 at location 0)")
+        self._no_output = f"{fs_source.files[0]}: no fragment colour output (out vec4 at location 0)"
+        if self.frag_out is None and not allow_no_output:
+            raise ShaderError(self._no_output)
+
+    def _refuse_unmodelled(self, depth_used, clip_distances=False):
+        """Outputs the driver acts on and the model would silently ignore: gl_ClipDistance /
+        gl_CullDistance (llvmpipe clips by them: half a sphere with gl_ClipDistance[0] = x) and,
+        where depth is tested, gl_FragDepth. A ShaderError naming the built-in and its line."""
+        for st, names in ((self.vs, ("CullDistance",) if clip_distances else ("ClipDistance", "CullDistance")),
+                          (self.fs, ("FragDepth",) if depth_used else ())):
+            m = st.module
+            for vid, (ptype, storage) in m.variables.items():
+                if storage != "Output":
+                    continue
+                t = m.types[m.pointee(ptype)]
+                found = [None] if m.builtin(vid) in names else \
+                    [k for k in range(t.n) if t.kind == "struct" and m.builtin(m.pointee(ptype), k) in names]
+                for member in found:
+                    b = m.builtin(vid) if member is None else m.builtin(m.pointee(ptype), member)
+                    line = m.first_use_line(vid)
+                    if member is not None:
+                        written = self._member_written(m, vid, member)
+                        if not written:
+                            continue
+                        line = written if written is not True else line
+                    raise ShaderError(f"{st.lines.where(line)}: writing "
+                                      f"{spirv.GLSL_BUILTINS.get(b, b)} is not supported by the reference's "
+                                      "CPU model (the driver acts on it; the model would ignore it)")
+
+    @staticmethod
+    def _member_written(m, vid, member):
+        """An access chain into member ``member`` of the block variable ``vid`` is stored to: the
+        store's line (True if it has none), else False."""
+        chains = {}
+        for f in m.functions.values():
+            for b in f.blocks.values():
+                for ins in b.body:
+                    if ins.op in ("AccessChain", "InBoundsAccessChain") and ins.operands[0] == vid:
+                        c = m.constants.get(ins.operands[1])
+                        if c is not None and c[1] and not isinstance(c[1], bool) and c[1][0] == member:
+                            chains[ins.result] = True
+        for f in m.functions.values():
+            for b in f.blocks.values():
+                for ins in b.body:
+                    if ins.op == "Store" and ins.operands[0] in chains:
+                        return ins.line if ins.line is not None else True
+                    if ins.op in ("AccessChain", "InBoundsAccessChain") and ins.operands[0] in chains:
+                        chains[ins.result] = True
+        return False
+
+    def _composite(self, vid, tid, vs_source, fs_source):
+        fm, vm = self.fs.module, self.vs.module
+        where = self.fs.lines.where(fm.first_use_line(vid))
+        block = spirv.DECORATION_BLOCK in fm.decorations.get(tid, {})
+        name = fm.name(vid)
+        vs_vid = None
+        for v, (pt, st) in vm.variables.items():
+            if st != "Output":
+                continue
+            vt = vm.pointee(pt)
+            if block:
+                # an interface block links by its block name, not its instance name
+                if vm.types[vt].kind == "struct" and vm.name(vt) == fm.name(tid) and \
+                        spirv.DECORATION_BLOCK in vm.decorations.get(vt, {}):
+                    vs_vid = v
+            elif vm.name(v) == name and not vm.builtin(v):
+                vs_vid = v
+        label = f"block {fm.name(tid)}" if block else name
+        if vs_vid is None:
+            raise ShaderError(f"{where}: input {label} is not written by the vertex shader "
+                              f"{vs_source.files[0]} (the GL link would fail)")
+        flat = spirv.DECORATION_FLAT in fm.decorations.get(vid, {})
+        leaves = []
+
+        linear = spirv.DECORATION_NOPERSPECTIVE in fm.decorations.get(vid, {})
+
+        def walk(t_id, path, member_flat, member_linear):
+            t = fm.types[t_id]
+            if t.kind in ("array", "matrix"):
+                for k in range(t.n):
+                    walk(t.of[0], path + (k,), member_flat, member_linear)
+                return
+            if t.kind == "struct":
+                for k in range(t.n):
+                    d = fm.member_decorations.get((t_id, k), {})
+                    walk(t.of[k], path + (k,), member_flat or spirv.DECORATION_FLAT in d,
+                         member_linear or spirv.DECORATION_NOPERSPECTIVE in d)
+                return
+            e = fm.types[t.of[0]] if t.kind == "vector" else t
+            comps = t.n if t.kind == "vector" else 0
+            if e.kind == "int" and (flat or member_flat):
+                leaves.append((path, comps, np.int32 if e.signed else np.uint32, True, False))
+            elif e.kind == "float" and e.width == 32 and t.kind in ("vector", "float"):
+                is_flat = flat or member_flat
+                # noperspective: value·w beside the clip w, as the plain varyings (see __init__)
+                leaves.append((path, comps, None, is_flat, (linear or member_linear) and not is_flat))
+            else:
+                raise ShaderError(f"{where}: input {label}: a {e.kind} member that is not flat is not "
+                                  "supported by the reference's CPU model")
+        walk(tid, (), False, False)
+        if any(leaf[4] for leaf in leaves):
+            self._composite_linear = True
+        return (label, vid, vs_vid, tid, leaves)
 
     def _check_link(self, name, fs_vid, vs_vid):
         """The GLSL 3.30 interface rules Mesa's linker applies to a varying (link_varyings.cpp,
@@ -252,8 +372,9 @@ class ProgramModel:
                               f"shader input {b} invariant qualifier (the GL link fails); qualify both alike")
 
     # ------------------------------------------------------------------ vertex stage
-    def vertex(self, draw, prep, slots, vin, mesh):
-        """-> (pos_clip (V', 4) float32, VertexOutputs) per distinct vertex."""
+    def vertex(self, draw, prep, slots, vin, mesh, clip_distances=()):
+        """-> (pos_clip (V', 4) float32, VertexOutputs) per distinct vertex. clip_distances: the
+        enabled gl_ClipDistance[i], added as the columns (" clip", i) for the clipper."""
         st = self.vs
         inputs, uniforms, samplers, n = self.vertex_inputs(draw, prep, slots, vin, mesh)
         outs, _ = st.run(inputs, uniforms, samplers, n)
@@ -274,7 +395,26 @@ class ProgramModel:
             flat += list(is_flat | copy)
             linear += list((name in self.noperspective) & ~copy)
             k += v.shape[0]
-        if self.noperspective:
+        for label, _, vs_vid, _, leaves in self.composites:
+            for path, comps, dt, is_flat, is_linear in leaves:
+                v = np.broadcast_to(_get(outs[vs_vid], path), ((comps,) if comps else ()) + (n,)).reshape(-1, n)
+                if dt:
+                    v = np.ascontiguousarray(v.astype(dt)).view(F32)
+                elif is_linear:
+                    v = (v * pos[:, 3]).astype(F32)
+                parts.append(v.astype(F32, copy=False))
+                columns[(label, path)] = slice(k, k + v.shape[0])
+                flat += [is_flat] * v.shape[0]
+                linear += [is_linear] * v.shape[0]
+                k += v.shape[0]
+        for i in clip_distances:
+            d = self._clip_distance(outs, i)
+            parts.append(np.broadcast_to(d, (n,))[None].astype(F32))
+            columns[(" clip", i)] = slice(k, k + 1)
+            flat.append(False)
+            linear.append(False)
+            k += 1
+        if self.noperspective or self._composite_linear:
             parts.append(pos[:, 3][None].astype(F32))
             columns[_W_CLIP] = slice(k, k + 1)
             flat.append(False)
@@ -375,6 +515,41 @@ class ProgramModel:
         values = uniform_values(prep, draw, slots)
         return inputs, st.uniforms(values), st.samplers(values, slots), n
 
+    def clip_distance_count(self) -> int:
+        """The size of the vertex shader's gl_ClipDistance array (0: it writes none)."""
+        m = self.vs.module
+        for vid, (ptype, storage) in m.variables.items():
+            if storage != "Output":
+                continue
+            tid = m.pointee(ptype)
+            t = m.types[tid]
+            if m.builtin(vid) == "ClipDistance":
+                return t.n
+            if t.kind == "struct":
+                for k in range(t.n):
+                    if m.builtin(tid, k) == "ClipDistance" and self._member_written(m, vid, k):
+                        return m.types[t.of[k]].n
+        return 0
+
+    def _clip_distance(self, outs, i):
+        """gl_ClipDistance[i] as the vertex shader wrote it (0 where it did not)."""
+        m = self.vs.module
+        for vid, (ptype, storage) in m.variables.items():
+            if storage != "Output":
+                continue
+            t = m.types[m.pointee(ptype)]
+            if m.builtin(vid) == "ClipDistance":
+                arr = outs[vid]
+            elif t.kind == "struct":
+                hit = [k for k in range(t.n) if m.builtin(m.pointee(ptype), k) == "ClipDistance"]
+                if not hit:
+                    continue
+                arr = outs[vid][hit[0]]
+            else:
+                continue
+            return arr[i] if i < len(arr) else np.zeros(1, F32)
+        return np.zeros(1, F32)
+
     def _position(self, outs, n, raw=False):
         """gl_Position (n, 4) float32 from a run's outputs; raw: as the run holds it (an
         interval run's complex (lo, hi) pairs), (4, n)."""
@@ -406,6 +581,8 @@ class ProgramModel:
         inputs = self.fragment_inputs(outs, window, values, front, tri4, x4, y4)
         uvals = uniform_values(prep, draw, slots)
         res, killed = st.run(inputs, st.uniforms(uvals), st.samplers(uvals, slots), len(tri4))
+        if self.frag_out is None:
+            raise ShaderError(self._no_output)
         c = res[self.frag_out]
         comps = c.shape[0] if c.ndim == 2 else 1
         c = np.broadcast_to(c.reshape(comps, -1), (comps, len(tri4)))
@@ -416,11 +593,12 @@ class ProgramModel:
         rgba[:, :min(comps, 4)] = c[:4].T
         return rgba, killed
 
-    def fragment_inputs(self, outs, window, values, front, tri, x, y, stage=None) -> dict:
+    def fragment_inputs(self, outs, window, values, front, tri, x, y, stage=None, primitive=None) -> dict:
         """The fragment shader's inputs (Input variable id -> value) for fragments (tri, x, y):
         the varyings interpolated as declared, gl_FragCoord, gl_FrontFacing. ``stage``: another
         compilation of the same fragment shader (the probe's unoptimised one), whose variables
-        have other ids: its inputs are matched by name."""
+        have other ids: its inputs are matched by name. primitive: per set-up triangle, its
+        primitive's index in the draw (gl_PrimitiveID without a geometry shader), if known."""
         n = len(tri)
         v = np.empty((n, values.shape[2]), F32, order="F")
         smooth = ~outs.flat
@@ -440,6 +618,16 @@ class ProgramModel:
             if dt:
                 col = col.view(dt)          # the vertex shader's bits (a float view would meet DAZ)
             inputs[vid] = col if comps else np.ascontiguousarray(col[0])
+        for label, vid, _, tid, leaves in self.composites:
+            if stage is not None:       # the probe's unoptimised compilation: its own ids, by name
+                vid = stage.vars.get(("Input", self.fs.module.name(vid)), vid)
+            val = zero(self.fs.module, tid, 1)
+            for path, comps, dt, _, _ in leaves:
+                col = np.ascontiguousarray(v[:, outs.columns[(label, path)]].T)
+                if dt:
+                    col = col.view(dt)
+                val = _set(val, path, col if comps else np.ascontiguousarray(col[0]), None)
+            inputs[vid] = val
         for vid, (ptype, storage) in st.module.variables.items():
             if storage != "Input":
                 continue
@@ -454,9 +642,12 @@ class ProgramModel:
                 zw = interpolate(window, window[:, :, 2:4], tri, x, y, perspective=False)
                 inputs[vid] = np.stack([(x + F32(0.5)).astype(F32), (y + F32(0.5)).astype(F32),
                                         zw[:, 0], zw[:, 1]])
+            elif b == "PrimitiveId" and primitive is not None:
+                # primitive: (T,) the index in its draw of each set-up triangle's primitive
+                inputs[vid] = np.asarray(primitive)[tri].astype(np.int32)
             elif b is not None:
-                raise ShaderError(f"{st.lines.where(st.module.line_of.get(vid))}: the built-in input "
-                                  f"gl_{b} is not supported by the reference's CPU model")
+                raise ShaderError(f"{st.lines.where(st.module.first_use_line(vid))}: the built-in input "
+                                  f"{st.module.glsl_builtin(vid)} is not supported by the reference's CPU model")
         return inputs
 
 
