@@ -25,26 +25,33 @@ F32 = np.float32
 # columns of n values rather than n rows of 3, several times faster in NumPy.
 
 def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(3, n) x (3, n) -> (n,) float32, summed x, y, z in order like the driver's dot."""
-    return (a[0] * b[0] + a[1] * b[1] + a[2] * b[2]).astype(F32, copy=False)
+    """(3, n) x (3, n) -> (n,) float32 as the driver's dot: x*x' + (y*y' + z*z'), the sum
+    from the last component down (Mesa lowers fdot so: reference/glsl/builtins.py dot)."""
+    return (a[0] * b[0] + (a[1] * b[1] + a[2] * b[2])).astype(F32, copy=False)
 
 
 def _normalize(v: np.ndarray) -> np.ndarray:
-    """(3, n) -> (3, n) unit vectors (NaN for a zero vector, as GLSL's normalize)."""
-    if v.dtype != F32:
-        n = np.sqrt(_dot(v, v))
-        with np.errstate(invalid="ignore", divide="ignore"):
-            return (v / n).astype(F32, copy=False)
-    n = np.sqrt(_dot_into(v, v, np.empty(v.shape[1:], F32), np.empty(v.shape[1:], F32)))
+    """(3, n) -> (3, n) unit vectors as the driver's normalize, v * (1 / sqrt(dot(v, v)))
+    (Mesa's builtin normalize is x * inversesqrt(dot(x, x)); NaN for a zero vector)."""
     with np.errstate(invalid="ignore", divide="ignore"):
-        return np.divide(v, n)
+        if v.dtype != F32:
+            return (v * (1.0 / np.sqrt(_dot(v, v)))).astype(F32, copy=False)
+        n = np.sqrt(_dot_into(v, v, np.empty(v.shape[1:], F32), np.empty(v.shape[1:], F32)))
+        return np.multiply(v, np.divide(F32(1.0), n, out=n))
+
+
+def _pow(x: np.ndarray, y) -> np.ndarray:
+    """GLSL pow as llvmpipe computes it, exp2(y * log2(x)) by gallivm's polynomials
+    (reference/glsl/builtins.py pow), not powf."""
+    from .glsl.builtins import pow as driver_pow
+    return driver_pow(x, F32(y))
 
 
 def _dot_into(a: np.ndarray, b: np.ndarray, out: np.ndarray, tmp: np.ndarray) -> np.ndarray:
     """``_dot`` of float32 (3, n) vectors into ``out`` (n,), ``tmp`` (n,) a scratch array."""
-    np.multiply(a[0], b[0], out=out)
+    np.multiply(a[2], b[2], out=out)
     out += np.multiply(a[1], b[1], out=tmp)
-    out += np.multiply(a[2], b[2], out=tmp)
+    out += np.multiply(a[0], b[0], out=tmp)
     return out
 
 
@@ -84,12 +91,12 @@ def light_terms(pos_eye: np.ndarray, normal_eye: np.ndarray, shininess: float, l
                     att += k[0]
                     att += np.multiply(np.multiply(k[2], d, out=tmp), d, out=tmp)
                     factor = np.divide(F32(1.0), att, out=att)
-                s_hat /= d                                  # _normalize(s): d is its length
+                s_hat *= F32(1.0) / d                       # _normalize(s): d is its length
             cos_cut = lights.spot_cos_cutoff[i]
             if cos_cut > -1.0:
                 c = _dot(-s_hat, np.broadcast_to(lights.spot_direction[i][:, None], s_hat.shape))
                 e = lights.spot_exponent[i]
-                spot = np.ones_like(c) if e == 0 else np.power(np.maximum(c, F32(0)), e).astype(F32)
+                spot = np.ones_like(c) if e == 0 else _pow(np.maximum(c, F32(0)), F32(e))
                 factor = np.where(c < cos_cut, F32(0), spot if factor is None else factor * spot).astype(F32)
                 factor = np.broadcast_to(factor, (n,))
             lambert = _dot_into(np.broadcast_to(s_hat, m.shape), m, np.empty(n, F32), tmp)
@@ -106,12 +113,12 @@ def light_terms(pos_eye: np.ndarray, normal_eye: np.ndarray, shininess: float, l
             if f == 0:
                 spec = np.ones(n, F32) if all_lit else (lambert > 0).astype(F32)
             elif all_lit:
-                spec = np.power(phong, f, out=phong)
+                spec = _pow(phong, f)
             else:
                 # 0 where unlit; and a power whose result underflows costs ~100 times more
                 lit = lambert > 0
                 spec = np.zeros(n, F32)
-                spec[lit] = np.power(phong[lit], f)
+                spec[lit] = _pow(phong[lit], f)
             if factor is not None:
                 lambert = np.multiply(factor, lambert, out=lambert)
                 spec = np.multiply(factor, spec, out=spec)

@@ -225,9 +225,12 @@ def bump_normal(slots, normal, tangent_s, tangent_t, st_persp, st_affine) -> np.
     h_my = lookup(slot, (u - dy).astype(F32))[:, 0]
     h_s = ((h_px - h_mx) / (F32(2.0) * step[0]) * slot.scale[0]).astype(F32)
     h_t = ((h_py - h_my) / (F32(2.0) * step[1]) * slot.scale[1]).astype(F32)
-    length = np.sqrt(np.einsum("ij,ij->i", normal, normal)).astype(F32)
+    # normalize as the driver: n * (1 / sqrt(dot(n, n))), the dot summed z, y, then x
+    # (reference/glsl/builtins.py normalize)
+    sq = normal * normal
+    length = np.sqrt(sq[:, 0] + (sq[:, 1] + sq[:, 2])).astype(F32)
     with np.errstate(invalid="ignore", divide="ignore"):
-        n = (normal / length[:, None]).astype(F32)
+        n = (normal * (F32(1.0) / length)[:, None]).astype(F32)
     k = F32(slot.texture.bump_height)
     tilt = h_s[:, None] * np.cross(n, tangent_t) - h_t[:, None] * np.cross(n, tangent_s)
     return (n + k * tilt.astype(F32)).astype(F32)

@@ -206,12 +206,12 @@ def test_vector_interval_contains_every_result(name):
     b = np.stack([_boxes(rng, n) for _ in range(3)])
     t = _boxes(rng, n, 0.0, 1.0)
     if name == "Dot":
-        out, exact, f32 = ivm._dot(a, b), lambda x, y, _: (x * y).sum(0), lambda x, y, _: execute._dot(x, y)
+        out, exact, f32 = ivm._dot(a, b), lambda x, y, _: (x * y).sum(0), lambda x, y, _: execute._OPS["Dot"](x, y)
     elif name == "Normalize":
         out, exact, f32 = ivm._normalize(a), lambda x, y, _: x / np.sqrt((x * x).sum(0)), \
-            lambda x, y, _: execute._normalize(x)
+            lambda x, y, _: execute._EXT["Normalize"](x)
     elif name == "Length":
-        out, exact, f32 = ivm._length(a), lambda x, y, _: np.sqrt((x * x).sum(0)), lambda x, y, _: execute._length(x)
+        out, exact, f32 = ivm._length(a), lambda x, y, _: np.sqrt((x * x).sum(0)), lambda x, y, _: execute._EXT["Length"](x)
     elif name == "Cross":
         out, exact, f32 = ivm._cross(a, b), lambda x, y, _: np.cross(x.T, y.T).T, lambda x, y, _: execute._cross(x, y)
     elif name == "FMix":
@@ -223,7 +223,7 @@ def test_vector_interval_contains_every_result(name):
         def exact(x, y, _):
             u = np.clip((x + 1) / 3, 0, 1)
             return u * u * (3 - 2 * u)
-        f32 = lambda x, y, _: execute._smoothstep(np.float32(-1), np.float32(2), x)      # noqa: E731
+        f32 = lambda x, y, _: execute._EXT["SmoothStep"](np.float32(-1), np.float32(2), x)      # noqa: E731
     else:
         out = ivm._reflect(a, b)
         exact = lambda x, y, _: x - 2 * (y * x).sum(0) * y                                # noqa: E731

@@ -204,9 +204,9 @@ def _transform_feedback(gl_context, vs_text, fs_text, names, sizes, values, attr
 
 def test_model_flushes_subnormals_as_the_driver(gl_context):
     """The stock vertex shader by transform feedback on llvmpipe against its CPU model: where a
-    value is subnormal in the hand-written model (a specular pow(phong, 128), a clip x of
-    1.3e-39 in radial_sphere), the driver and the CPU model have 0. (Elsewhere the driver's
-    vertex lighting differs from both models in the last bits: see the README.)"""
+    value is subnormal in the hand-written model (a clip x of 1.3e-39 in radial_sphere), the
+    driver and the CPU model have 0; and the vertex lighting (dot, normalize, length, pow as
+    Mesa and gallivm compute them, reference/glsl/builtins.py) is the driver's bit for bit."""
     from glpipe.gl.programs import light_defines, program_defines, program_files, uniform_values
     from glpipe.gl.shaders import load_shader
     tiny = np.finfo(np.float32).tiny
@@ -237,6 +237,12 @@ def test_model_flushes_subnormals_as_the_driver(gl_context):
             g = gl[f"v_{name}"]
         else:
             h, m, g = verts.pos_clip, pos_clip, gl["gl_Position"]
+        if name:
+            # the driver's pow (gallivm's exp2 makes no subnormal: 2^-127 and below are 0) and
+            # its dot, normalize and length: the vertex lighting is the driver's to the bit
+            assert _same(m, g), f"{scene.name}: v_{name} differs from the driver"
+            assert _same(gl["gl_Position"], pos_clip)
+            continue
         sub = (h != 0) & (np.abs(h) < tiny)
         assert sub.any(), f"{scene.name}: no subnormal to test"
         assert (g[sub] == 0).all() and (m[sub] == 0).all()

@@ -102,13 +102,21 @@ def test_runs_give_the_per_fragment_planes(mean_run, short_runs, monkeypatch):
 
 # ------------------------------------------------------------------ lighting
 def _plain_dot(a, b):
-    return (a[0] * b[0] + a[1] * b[1] + a[2] * b[2]).astype(F32, copy=False)
+    # the driver's dot: the products summed from the last component down
+    return (a[0] * b[0] + (a[1] * b[1] + a[2] * b[2])).astype(F32, copy=False)
+
+
+def _plain_pow(x, y):
+    # the driver's pow: gallivm's exp2(y * log2(x)), the CPU model's own function
+    from glpipe.reference.glsl.builtins import pow as driver_pow
+    return driver_pow(x, y)
 
 
 def _plain_normalize(v):
+    # the driver's normalize: v * inversesqrt(dot(v, v)), inversesqrt = 1 / sqrt
     n = np.sqrt(_plain_dot(v, v))
     with np.errstate(invalid="ignore", divide="ignore"):
-        return (v / n).astype(F32, copy=False)
+        return (v * (F32(1.0) / n)).astype(F32, copy=False)
 
 
 def _plain_light_terms(pos_eye, normal_eye, shininess, lights):
@@ -134,13 +142,13 @@ def _plain_light_terms(pos_eye, normal_eye, shininess, lights):
             if cos_cut > -1.0:
                 c = _plain_dot(-s_hat, np.broadcast_to(lights.spot_direction[i][:, None], s_hat.shape))
                 e = lights.spot_exponent[i]
-                spot = np.ones_like(c) if e == 0 else np.power(np.maximum(c, F32(0)), e).astype(F32)
+                spot = np.ones_like(c) if e == 0 else _plain_pow(np.maximum(c, F32(0)), F32(e))
                 factor = np.where(c < cos_cut, F32(0), factor * spot).astype(F32)
             lambert = np.maximum(_plain_dot(s_hat, m), F32(0))
             h = (s_hat + v).astype(F32, copy=False)
             h_len = np.sqrt(_plain_dot(h, h))
             phong = np.where(h_len > 0, np.maximum(_plain_dot(h, m) / h_len, F32(0)), F32(0)).astype(F32)
-            spec = np.where(lambert > 0, F32(1) if f == 0 else np.power(phong, f), F32(0)).astype(F32)
+            spec = np.where(lambert > 0, F32(1) if f == 0 else _plain_pow(phong, F32(f)), F32(0)).astype(F32)
             A += factor * lights.ambient[i][:, None]
             D += (factor * lambert) * lights.diffuse[i][:, None]
             S += (factor * spec) * lights.specular[i][:, None]

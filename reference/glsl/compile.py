@@ -54,6 +54,7 @@ class LineMap:
 
     def __init__(self, source):
         self.files = source.files
+        self.rows = source.text.split("\n")      # physical lines, for what SPIR-V does not say
         self.map: dict[int, tuple] = {}
         string, nxt = None, None
         for k, text in enumerate(source.text.split("\n"), start=1):

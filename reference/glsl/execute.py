@@ -26,11 +26,14 @@ otherwise, which the comparison policy's 1/255 absorbs.
 """
 from __future__ import annotations
 
+import re
+
 import numpy as np
 
 from glpipe.errors import ShaderError
 from glpipe.scene.procedural import flush_subnormals
 
+from . import builtins as _bi
 from .optable import GLSL_STD_450
 
 F32 = np.float32
@@ -96,6 +99,13 @@ def zero(m, type_id, n):
 MAX_LOOP_TRIPS = 1 << 16     # a loop no lane leaves would hang the model (and the GPU)
 
 
+_RECIPROCAL = re.compile(r"(?<![\w.])1(?:\.0*)?(?:[eE][+-]?0*)?[fF]?\s*/(?![/*=])")
+
+
+def _is_one(c) -> bool:
+    return isinstance(c, np.ndarray) and c.dtype == F32 and c.shape == (1,) and c[0] == 1
+
+
 class Unsupported(Exception):
     pass
 
@@ -128,6 +138,19 @@ class Machine:
                     if ins.op == "FunctionCall" and not calls:
                         self._fail(ins, "a function call the optimiser could not inline (recursion?)")
         self.fn = fn
+        # glslang writes m / s as OpMatrixTimesScalar(m, OpFDiv(1.0, s)); Mesa divides each
+        # component, so such a product is run as the division (reference/glsl/builtins.py).
+        # The SPIR-V of a written m * (1.0 / s) is the same; its source line shows the literal
+        # reciprocal, and that product stays a product, as on the driver.
+        self.over = {}
+        rows = getattr(lines, "rows", None) or []
+        for f in module.functions.values():
+            for blk in f.blocks.values():
+                for ins in blk.body:
+                    if ins.op == "FDiv" and _is_one(self.consts.get(ins.operands[0])):
+                        row = rows[ins.line - 1] if ins.line and 0 < ins.line <= len(rows) else ""
+                        if not _RECIPROCAL.search(row):
+                            self.over[ins.result] = ins.operands[1]
         self.discards = any(b.terminator is not None and b.terminator.op in ("Kill", "TerminateInvocation")
                             for b in fn.blocks.values())
 
@@ -410,6 +433,8 @@ class Machine:
         op = ins.op
         o = ins.operands
         V = self.vals
+        if op == "MatrixTimesScalar" and o[1] in self.over:
+            return _bi.matrix_over_scalar(V[o[0]], V[self.over[o[1]]])
         f = _OPS.get(op)
         if f is not None:
             return f(*[V[i] for i in o])
@@ -606,23 +631,12 @@ def _fdiv(a, b):
     return ftz(a / b)
 
 
-def _dot(a, b):
-    s = ftz(a[0] * b[0])
-    for k in range(1, a.shape[0]):
-        s = ftz(s + ftz(a[k] * b[k]))
-    return s
-
-
 def _mat_vec(m, v):
     # col0*x + col1*y + ...: llvmpipe's mat * vec (reference/transform.py mat_vec)
     out = ftz(m[0] * v[0])
     for k in range(1, m.shape[0]):
         out = ftz(out + ftz(m[k] * v[k]))
     return out
-
-
-def _vec_mat(v, m):
-    return np.stack(np.broadcast_arrays(*[_dot(v, m[c]) for c in range(m.shape[0])]))
 
 
 def _mat_mat(a, b):
@@ -679,8 +693,8 @@ _OPS = {
     "SNegate": np.negative, "SDiv": _sdiv, "UDiv": _udiv, "SRem": _int_remainder, "SMod": _int_remainder,
     "UMod": _int_remainder,
     "VectorTimesScalar": lambda v, s: ftz(v * s), "MatrixTimesScalar": lambda m, s: ftz(m * s),
-    "MatrixTimesVector": _mat_vec, "VectorTimesMatrix": _vec_mat, "MatrixTimesMatrix": _mat_mat,
-    "OuterProduct": _outer, "Dot": _dot, "Transpose": lambda m: np.swapaxes(m, 0, 1).copy(),
+    "MatrixTimesVector": _mat_vec, "VectorTimesMatrix": _bi.vec_mat, "MatrixTimesMatrix": _mat_mat,
+    "OuterProduct": _outer, "Dot": _bi.dot, "Transpose": lambda m: np.swapaxes(m, 0, 1).copy(),
     "Any": lambda v: v.any(axis=0), "All": lambda v: v.all(axis=0),
     "IsNan": np.isnan, "IsInf": np.isinf,
     "LogicalEqual": np.equal, "LogicalNotEqual": np.not_equal, "LogicalOr": np.logical_or,
@@ -747,19 +761,6 @@ def _sqrt(x):
     return np.sqrt(x)
 
 
-def _length(v):
-    if v.ndim == 1:
-        return np.abs(v)
-    return np.sqrt(_dot(v, v))
-
-
-def _normalize(v):
-    # v / |v| (reference/lighting.py _normalize): NaN for a zero vector, as on the driver
-    if v.ndim == 1:
-        return _fdiv(v, np.abs(v))
-    return _fdiv(v, np.sqrt(_dot(v, v)))
-
-
 def _cross(a, b):
     # np.cross's order (reference/texture.py bump_normal): a1*b2 - a2*b1, ...
     return np.stack(np.broadcast_arrays(_fsub(_fmul(a[1], b[2]), _fmul(a[2], b[1])),
@@ -767,54 +768,9 @@ def _cross(a, b):
                                         _fsub(_fmul(a[0], b[1]), _fmul(a[1], b[0]))))
 
 
-def _fma(a, b, c):
-    # exact product in float64, one rounding of the sum to float32 (reference/interpolate.py)
-    return ftz((a.astype(np.float64) * b + c).astype(F32))
-
-
-def _smoothstep(e0, e1, x):
-    t = np.minimum(np.maximum(_fdiv(_fsub(x, e0), _fsub(e1, e0)), F32(0)), F32(1))
-    return _fmul(_fmul(t, t), _fsub(F32(3), _fmul(F32(2), t)))
-
-
 def _mix(x, y, a):
     # x + (y - x) * a: llvmpipe's lerp (gallivm lp_build_lerp), two roundings
     return _fadd(x, _fmul(_fsub(y, x), a))
-
-
-def _det(m):
-    n = m.shape[0]
-    if n == 2:
-        return _fsub(_fmul(m[0][0], m[1][1]), _fmul(m[1][0], m[0][1]))
-    out = None
-    for c in range(n):
-        minor = np.stack([np.delete(m[k], 0, axis=0) for k in range(n) if k != c])
-        term = _fmul(m[c][0], _det(minor))
-        out = term if out is None else (_fsub(out, term) if c % 2 else _fadd(out, term))
-    return out
-
-
-def _inverse(m):
-    n = m.shape[0]
-    d = _det(m)
-    cols = []
-    for c in range(n):          # inverse[c][r] = cofactor(r, c) / det
-        col = []
-        for r in range(n):
-            minor = np.stack([np.delete(m[k], c, axis=0) for k in range(n) if k != r])
-            cof = _det(minor) if n > 2 else minor[0][0]
-            if (r + c) % 2:
-                cof = -cof
-            col.append(_fdiv(cof, d))
-        cols.append(np.stack(np.broadcast_arrays(*col)))
-    return np.stack(np.broadcast_arrays(*cols))
-
-
-def _refract(i, n, eta):
-    d = _dot(n, i)
-    k = _fsub(F32(1), _fmul(_fmul(eta, eta), _fsub(F32(1), _fmul(d, d))))
-    r = _fsub(_fmul(eta, i), _fmul(_fadd(_fmul(eta, d), np.sqrt(k)), n))
-    return np.where(k < 0, F32(0), r)
 
 
 _RAD = F32(np.pi / 180)
@@ -822,16 +778,16 @@ _DEG = F32(180 / np.pi)
 
 _EXT = {
     "Round": np.rint, "RoundEven": np.rint, "Trunc": np.trunc, "FAbs": np.abs, "SAbs": np.abs,
-    "FSign": lambda x: np.sign(x).astype(F32), "SSign": np.sign, "Floor": np.floor, "Ceil": np.ceil,
+    "FSign": _bi.sign, "SSign": np.sign, "Floor": np.floor, "Ceil": np.ceil,
     "Fract": lambda x: _fsub(x, np.floor(x)),
     "Radians": lambda x: _fmul(x, _RAD), "Degrees": lambda x: _fmul(x, _DEG),
-    "Sin": np.sin, "Cos": np.cos, "Tan": np.tan, "Asin": np.arcsin, "Acos": np.arccos, "Atan": np.arctan,
-    "Sinh": np.sinh, "Cosh": np.cosh, "Tanh": np.tanh, "Asinh": np.arcsinh, "Acosh": np.arccosh,
-    "Atanh": np.arctanh, "Atan2": np.arctan2,
-    "Pow": lambda x, y: ftz(np.power(x, y)), "Exp": lambda x: ftz(np.exp(x)), "Log": np.log,
-    "Exp2": lambda x: ftz(np.exp2(x)), "Log2": np.log2, "Sqrt": _sqrt,
-    "InverseSqrt": lambda x: _fdiv(F32(1), np.sqrt(x)),
-    "Determinant": _det, "MatrixInverse": _inverse,
+    # gallivm's polynomials and Mesa's expansions (reference/glsl/builtins.py)
+    "Sin": _bi.sin, "Cos": _bi.cos, "Tan": _bi.tan, "Asin": _bi.asin, "Acos": _bi.acos, "Atan": _bi.atan,
+    "Sinh": _bi.sinh, "Cosh": _bi.cosh, "Tanh": _bi.tanh, "Asinh": _bi.asinh, "Acosh": _bi.acosh,
+    "Atanh": _bi.atanh, "Atan2": _bi.atan2,
+    "Pow": _bi.pow, "Exp": _bi.exp, "Log": _bi.log, "Exp2": _bi.exp2, "Log2": _bi.log2, "Sqrt": _sqrt,
+    "InverseSqrt": _bi.inversesqrt,
+    "Determinant": _bi.determinant, "MatrixInverse": _bi.inverse,
     # min/max/clamp with a NaN operand: llvmpipe returns the other operand, in either position
     # (measured: test_undefined_arithmetic_as_the_driver; gallivm lp_build_min_ext/lp_build_max_ext
     # with GALLIVM_NAN_RETURN_OTHER), and clamp is max then min, so clamp(NaN, lo, hi) == lo
@@ -843,11 +799,8 @@ _EXT = {
     "UClamp": lambda x, a, b: np.minimum(np.maximum(x, a), b),
     "SClamp": lambda x, a, b: np.minimum(np.maximum(x, a), b),
     "NClamp": lambda x, a, b: _driver_min(_driver_max(x, a), b),
-    "FMix": _mix, "Step": lambda e, x: np.where(x < e, F32(0), F32(1)),
-    "SmoothStep": _smoothstep, "Fma": _fma,
-    "Length": _length, "Distance": lambda a, b: _length(_fsub(a, b)), "Cross": _cross,
-    "Normalize": _normalize,
-    "FaceForward": lambda n, i, nref: np.where(_dot(nref, i) < 0, n, -n),
-    "Reflect": lambda i, n: _fsub(i, _fmul(_fmul(F32(2), _dot(n, i)), n)),
-    "Refract": _refract,
+    "FMix": _mix, "Step": _bi.step, "SmoothStep": _bi.smoothstep, "Fma": _bi.fma,
+    # Mesa's expansions of these (reference/glsl/builtins.py), not glslang's single instructions
+    "Length": _bi.length, "Distance": _bi.distance, "Cross": _cross, "Normalize": _bi.normalize,
+    "FaceForward": _bi.faceforward, "Reflect": _bi.reflect, "Refract": _bi.refract,
 }

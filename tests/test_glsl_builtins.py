@@ -1,0 +1,104 @@
+"""Every GLSL built-in and operator of benchmarks/builtins_sweep.py: the driver's raw float32
+results by transform feedback against the CPU model's (reference/glsl/builtins.py), bit for
+bit, on a few thousand input vertices per case (the script runs the large sweep)."""
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import ROOT
+
+sys.path.insert(0, str(ROOT / "benchmarks"))
+import builtins_sweep as sweep  # noqa: E402
+
+from glpipe.reference import driver as arith  # noqa: E402
+from glpipe.reference.glsl import builtins as bi  # noqa: E402
+
+N = 2000
+
+# Where the model is not yet the driver's to the bit, and why (README, "The CPU model of the
+# shaders"). Each is expected to fail: a fix shows as an unexpected pass.
+KNOWN = {
+    # nir_atan's polynomial near |x| = 1 (0.03% of inputs, 1 ulp): some rewrite of Mesa's
+    # nir_opt_algebraic on the inexact sum that the model does not find
+    "atan": "nir_atan near |x| = 1: 1 ulp on 0.03% of inputs",
+    "atan2": "nir_atan near |x| = 1: 1 ulp on 0.03% of inputs",
+    # the driver keeps a subnormal input's bits where no arithmetic touches it (abs, a
+    # select); the model reads every input through DAZ
+    "abs": "a subnormal input's bits kept by the driver's bitwise abs",
+    "faceforward": "a subnormal input's bits kept by the driver's select",
+}
+
+
+@pytest.fixture(scope="module")
+def driver(gl_context):
+    d = sweep.Driver(gl_context.ctx, gl_context.make_current)
+    yield d
+    gl_context.make_current()
+    for prog in d._progs.values():
+        prog.release()
+
+
+@pytest.mark.parametrize("name", [k for k in sweep.CASES if k not in KNOWN])
+def test_builtin_bit_identical_to_the_driver(name, driver):
+    r = sweep.sweep(sweep.CASES[name], N, seed=1, driver=driver)
+    assert r.same == r.n, (f"{name}: {r.percent:.4f}% bit-identical, max {r.max_ulp} ulp; worst "
+                           f"component {r.worst[1]}: driver {r.worst[2]!r}, model {r.worst[3]!r} "
+                           f"for inputs {r.worst[0]}")
+
+
+@pytest.mark.parametrize("name", list(KNOWN))
+def test_builtin_known_differences_stay_small(name, driver):
+    """The named exceptions still differ, as documented (a fix fails this: move the case out
+    of KNOWN), and on at most 1% of the results."""
+    r = sweep.sweep(sweep.CASES[name], N, seed=1, driver=driver)
+    assert r.same < r.n, f"{name} is now bit-identical: take it out of KNOWN ({KNOWN[name]})"
+    assert r.percent > 99.0, f"{name}: {r.percent:.4f}% bit-identical"
+
+
+def test_harness_sees_a_one_ulp_difference(driver, monkeypatch):
+    """The comparison can fail: dot(vec3) summed x, y, z in order (the model's old
+    arithmetic) is not the driver's z + y first."""
+    def in_order(a, b):
+        s = bi._mul(a[0], b[0])
+        for k in range(1, a.shape[0]):
+            s = bi._add(s, bi._mul(a[k], b[k]))
+        return s
+    monkeypatch.setattr(bi, "dot", in_order)
+    from glpipe.reference.glsl import execute
+    monkeypatch.setitem(execute._OPS, "Dot", in_order)
+    r = sweep.sweep(sweep.CASES["dot(vec3)"], N, seed=1, driver=driver)
+    assert 0 < r.same < r.n and r.max_ulp >= 1
+
+
+def test_matrix_division_and_written_reciprocal(driver):
+    """m / s is Mesa's per-component division; m * (1.0 / s) written out stays a product of
+    the rounded reciprocal, as on the driver (glslang's SPIR-V is the same for both)."""
+    body = ("mat2 m = mat2(x1.xy, x1.zw);\nmat2 q = m / x0.y;\nr0 = vec4(q[0], q[1]);\n"
+            "mat2 p = m * (1.0 / x0.x);\nr1 = vec4(p[0], p[1]);\n")
+    case = sweep._c("mat/ and mat*(1/s)", body, (-10, 10), outputs=2)
+    r = sweep.sweep(case, N, seed=2, driver=driver)
+    assert r.same == r.n, r.worst
+    # the two are different arithmetic (the test can tell them apart)
+    both = sweep._c("mat/ twice", body.replace("m * (1.0 / x0.x)", "m / x0.x"), (-10, 10), outputs=2)
+    x = sweep.inputs(case, N, 2)
+    a, b = (sweep.model_run(sweep.shader_text(c), x) for c in (case, both))
+    assert (sweep.ulps(a[:, 4:8], b[:, 4:8]) > 0).any()
+
+
+@pytest.mark.parametrize("fused", [True, False])
+def test_polynomials_follow_the_fused_multiply_add_setting(fused):
+    """exp2/log2/sin use llvm.fmuladd: fused or not per ``driver.current().fused`` (the
+    unfused path is llvmpipe's on a CPU without FMA3; checked here against a float64
+    evaluation of the same steps, not against a driver)."""
+    x = np.linspace(-3, 3, 20001, dtype=np.float32)
+    with arith.using(arith.Arithmetic(fused, "test")), np.errstate(all="ignore"):
+        got = bi.exp2(x)
+        poly = bi._polynomial(bi._sub(x, np.floor(x)), bi._EXP2_POLY, fused)
+    other = None
+    with arith.using(arith.Arithmetic(not fused, "test")), np.errstate(all="ignore"):
+        other = bi.exp2(x)
+    assert np.array_equal(got, bi._mul((2.0 ** np.floor(x)).astype(np.float32), poly))
+    assert not np.array_equal(got, other)
