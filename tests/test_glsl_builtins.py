@@ -102,3 +102,37 @@ def test_polynomials_follow_the_fused_multiply_add_setting(fused):
         other = bi.exp2(x)
     assert np.array_equal(got, bi._mul((2.0 ** np.floor(x)).astype(np.float32), poly))
     assert not np.array_equal(got, other)
+
+
+def _round_to_f32(ex):
+    """A Fraction rounded to the nearest float32, ties to even (no double rounding)."""
+    from fractions import Fraction
+    r = np.float32(float(ex))
+    cands = [np.nextafter(r, np.float32(-np.inf)), r, np.nextafter(r, np.float32(np.inf))]
+    return min(cands, key=lambda v: (abs(Fraction(float(v)) - ex), int(np.array(v).view(np.uint32)) & 1))
+
+
+def test_fused_multiply_add_rounds_once():
+    """The model's fused multiply-add (FMA3's vfmadd, used by gallivm's polynomials) is the
+    exact a * b + c rounded once, also where the float64 sum lands exactly halfway between two
+    float32 values (a float64 evaluation alone would round twice there)."""
+    from fractions import Fraction
+    rng = np.random.default_rng(7)
+    a, b, c = (rng.uniform(0, 1, 400000).astype(np.float32) for _ in range(3))
+    b[:200000] = c[:200000] = a[:200000]          # x * x + x lands halfway now and then
+    s = a.astype(np.float64) * b + c
+    mid = np.flatnonzero((s.view(np.uint64) & np.uint64(0x1FFFFFFF)) == np.uint64(0x10000000))
+    assert len(mid) > 5
+    got = bi.fused_multiply_add(a, b, c)
+    twice = s.astype(np.float32)
+    for i in list(mid) + list(rng.integers(0, len(a), 200)):
+        ex = Fraction(float(a[i])) * Fraction(float(b[i])) + Fraction(float(c[i]))
+        assert got[i] == _round_to_f32(ex), (a[i], b[i], c[i])
+    # a case that double rounding gets wrong: (1 + 2^-23) * (1 - 2^-23) 2^-24 + (1 + 2^-23) is
+    # 1 + 2^-23 + 2^-24 - 2^-70, just below halfway; float64 rounds it to halfway, and then
+    # float32's ties-to-even goes up
+    a1, b1, c1 = (np.float32(1 + 2.0 ** -23), np.float32((1 - 2.0 ** -23) * 2.0 ** -24),
+                  np.float32(1 + 2.0 ** -23))
+    one = bi.fused_multiply_add(np.array([a1]), np.array([b1]), np.array([c1]))[0]
+    assert one == np.float32(1 + 2.0 ** -23)
+    assert np.float32(np.float64(a1) * np.float64(b1) + np.float64(c1)) == np.float32(1 + 2.0 ** -22)

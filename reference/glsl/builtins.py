@@ -261,41 +261,49 @@ def _fused() -> bool:
     return driver.current().fused
 
 
-def fused_multiply_add(a, b, c):
+def fused_multiply_add(a, b, c, flush=True):
     """a * b + c rounded once to float32 (x86 vfmadd), flushed as FTZ does. The product of
-    two float32 values is exact in float64; the float64 sum is made round-to-odd (its error
-    by TwoSum, the last bit set where it was inexact and even), after which the rounding to
-    float32 is the correctly rounded one (53 >= 24 + 2 bits)."""
-    p = np.asarray(a, np.float64) * b
-    c = np.asarray(c, np.float64)
-    s = p + c
-    bb = s - p
-    err = (p - (s - bb)) + (c - bb)
-    bits = s.view(np.int64)
-    fix = (err != 0) & ((bits & 1) == 0) & np.isfinite(s)
-    # toward the exact value: +1 ulp in magnitude where err has s's sign, -1 where not
-    step = np.where(np.signbit(err) == np.signbit(s), 1, -1)
-    s = np.where(fix, (bits + step).view(np.float64), s)
-    return _ftz(s.astype(F32))
+    two float32 values is exact in float64, and the float64 sum rounded to float32 is the
+    correctly rounded result except where that sum is exactly halfway between two float32
+    values without being exact (double rounding): there the exact error (TwoSum) decides."""
+    s = np.multiply(a, b, dtype=np.float64)
+    s += c
+    r = s.astype(F32)
+    mid = (s.view(np.uint64) & np.uint64(0x1FFFFFFF)) == np.uint64(0x10000000)
+    if mid.any():
+        shape = s.shape
+        pm = np.multiply(np.broadcast_to(a, shape)[mid], np.broadcast_to(b, shape)[mid], dtype=np.float64)
+        cm = np.broadcast_to(np.asarray(c, np.float64), shape)[mid]
+        sm = s[mid]
+        bb = sm - pm
+        err = (pm - (sm - bb)) + (cm - bb)
+        # nudge the halfway sum toward the exact value by one float64 ulp, then round
+        nudged = np.where(err == 0, sm, np.nextafter(sm, np.where(err > 0, np.inf, -np.inf)))
+        r = np.array(r, copy=True)
+        r[mid] = nudged.astype(F32)
+    return _ftz(r) if flush else r
 
 
-def _mad(a, b, c, fused):
+def _mad(a, b, c, fused, flush=True):
     if fused:
-        return fused_multiply_add(a, b, c)
-    return _add(_mul(a, b), c)
+        return fused_multiply_add(a, b, c, flush)
+    return _add(_mul(a, b), c) if flush else (a * b) + c
 
 
 def _polynomial(x, coeffs, fused):
-    """lp_build_polynomial: even and odd coefficients by Horner in x^2, then odd * x + even."""
+    """lp_build_polynomial: even and odd coefficients by Horner in x^2, then odd * x + even.
+    Used for exp2 (x in [0, 1)) and log2 (x in [0, 1/9)), whose coefficients are all positive
+    and at least 0.0018: a subnormal product added to one cannot change the sum, so the
+    steps inside skip the flush (only the result is flushed)."""
     x2 = _mul(x, x)
     even = odd = None
     for i in range(len(coeffs) - 1, -1, -1):
         c = F32(coeffs[i])
         if i % 2 == 0:
-            even = c if even is None else _mad(x2, even, c, fused)
+            even = c if even is None else _mad(x2, even, c, fused, False)
         else:
-            odd = c if odd is None else _mad(x2, odd, c, fused)
-    return _mad(odd, x, even, fused)
+            odd = c if odd is None else _mad(x2, odd, c, fused, False)
+    return _ftz(_mad(odd, x, even, fused, False))
 
 
 # EXP_POLY_DEGREE 5 and LOG_POLY_DEGREE 4 (lp_bld_arit.c)
@@ -316,10 +324,11 @@ def exp2(x):
     """lp_build_exp2: x clamped to [-126.99999, 128] (NaN kept), 2^floor(x) by the exponent
     bits times the degree-5 polynomial of x - floor(x)."""
     fused = _fused()
-    x = np.where(x != x, x, np.minimum(np.maximum(x, F32(-126.99999)), F32(128.0)))
+    x = np.minimum(np.maximum(x, F32(-126.99999)), F32(128.0))      # NaN stays NaN
     ipart = np.floor(x)
     fpart = _sub(x, ipart)
-    e = ((_cvtt(ipart).astype(np.uint32) + np.uint32(127)) << np.uint32(23)).view(F32)
+    # 2^ipart by its exponent bits (for a NaN x whatever they are: the product is NaN)
+    e = ((ipart.astype(np.int32) + np.int32(127)) << np.int32(23)).view(F32)
     return _mul(e, _polynomial(fpart, _EXP2_POLY, fused))
 
 
