@@ -16,6 +16,7 @@ SCRIPTS = [
     ("views.py", ["--views", "3", "--size", "32", "--repeat", "1", "--no-pyrender"],
      "identical to glpipe's within the policy for all 3 views"),
     ("glsl_model.py", ["--size", "32", "--runs", "1"], "equal"),
+    ("builtins_sweep.py", ["--n", "300", "--markdown", "pow", "normalize(vec3)"], "| `pow` | 2,400 | 100.0000 | 0 |"),
     ("small_frames.py", ["--rounds", "1", "--frames", "2"], "| sphere-10k | 512² | textured |"),
     ("reference_threads.py", ["--frames", "1", "--threads", "2", "sphere-1k:64:gouraud"], "| sphere-1k 64² gouraud |"),
 ]

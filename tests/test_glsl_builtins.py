@@ -136,3 +136,20 @@ def test_fused_multiply_add_rounds_once():
     one = bi.fused_multiply_add(np.array([a1]), np.array([b1]), np.array([c1]))[0]
     assert one == np.float32(1 + 2.0 ** -23)
     assert np.float32(np.float64(a1) * np.float64(b1) + np.float64(c1)) == np.float32(1 + 2.0 ** -22)
+
+
+def test_polynomials_on_the_cpu_path_without_fma(gl_context):
+    """llvmpipe told to run without FMA3 (GALLIUM_OVERRIDE_CPU_CAPS=sse4.1: 128-bit vectors, no
+    FMA) rounds gallivm's multiply-adds twice; the model, told so by reference/driver.py's
+    prediction, does the same, bit for bit (a fresh process: the caps are read at start)."""
+    import os
+    import subprocess
+    names = ["exp2", "log2", "pow", "sin", "cos", "exp"]
+    env = dict(os.environ, PYTHONPATH=str(ROOT), GALLIUM_OVERRIDE_CPU_CAPS="sse4.1")
+    run = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "builtins_sweep.py"), "--n", "1000",
+                          "--markdown", *names], cwd=ROOT, env=env, capture_output=True, text=True,
+                         timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert "fused multiply-add: False" in run.stdout, run.stdout
+    rows = [line for line in run.stdout.splitlines() if line.startswith("| `")]
+    assert len(rows) == len(names) and all("| 100.0000 | 0 |" in r for r in rows), run.stdout

@@ -12,17 +12,14 @@ OpPhi picks, per lane, the value of the edge that lane came in by. Instructions 
 all lanes; inside a loop a result keeps its previous value on lanes not running this
 iteration (so a value read after the loop is the one of the iteration its lane left in).
 
-Arithmetic is float32 throughout, in the operations and order the SPIR-V says, and the
-built-ins are those of the hand-written reference (reference/lighting.py, reference/shade.py,
-glpipe/scene/procedural.py), so the CPU model of the stock shaders equals it bit for bit: no
-fused multiply-add unless the shader calls fma() (llvmpipe does not fuse); dot(a, b) summed
-x, y, z, w in order; normalize(v) = v / sqrt(dot(v, v)); length(v) = sqrt(dot(v, v));
-inversesqrt(x) = 1 / sqrt(x); fract(x) = x - floor(x); pow = powf; subnormal results flushed
-to zero as llvmpipe's DAZ/FTZ does. +, -, *, /, sqrt, floor, min, max and comparisons are the
-driver's to the bit; its normalize, length, pow, inversesqrt, exp2 and log2 are its own
-approximations, equal to these in 11-90% of results (a fragment shader on llvmpipe: pow =
-powf 11%, normalize = v / sqrt(dot) 60%, length 88%, inversesqrt 87%) and a few ulps away
-otherwise, which the comparison policy's 1/255 absorbs.
+Arithmetic is float32 throughout, in the operations and order the SPIR-V says, subnormal
+results flushed to zero as llvmpipe's DAZ/FTZ does; +, -, *, /, sqrt, floor, min, max and
+comparisons are the driver's to the bit. The built-ins are computed as Mesa 22.3 lowers them
+for llvmpipe and gallivm approximates them (``builtins``: dot summed from the last component
+down, normalize = v * (1 / sqrt(dot)), fma() unfused, gallivm's exp2/log2/pow/sin/cos
+polynomials, ...), measured bit for bit against the driver by benchmarks/builtins_sweep.py;
+the hand-written reference (reference/lighting.py, texture.py) takes the same functions, so
+the CPU model of the stock shaders equals it bit for bit.
 """
 from __future__ import annotations
 
