@@ -21,10 +21,6 @@ N = 2000
 # Where the model is not yet the driver's to the bit, and why (README, "The CPU model of the
 # shaders"). Each is expected to fail: a fix shows as an unexpected pass.
 KNOWN = {
-    # nir_atan's polynomial near |x| = 1 (0.03% of inputs, 1 ulp): some rewrite of Mesa's
-    # nir_opt_algebraic on the inexact sum that the model does not find
-    "atan": "nir_atan near |x| = 1: 1 ulp on 0.03% of inputs",
-    "atan2": "nir_atan near |x| = 1: 1 ulp on 0.03% of inputs",
     # the driver keeps a subnormal input's bits where no arithmetic touches it (abs, a
     # select); the model reads every input through DAZ
     "abs": "a subnormal input's bits kept by the driver's bitwise abs",

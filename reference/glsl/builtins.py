@@ -462,11 +462,16 @@ def atan(y_over_x):
     x = _div(_driver_min(a, one), _driver_max(a, one))
     x2 = _mul(x, x)
     powers = [x]
-    for _ in range(5):
-        powers.append(_mul(powers[-1], x2))
-    tmp = _mul(powers[0], F32(_ATAN_POLY[0]))
-    for p, c in zip(powers[1:], _ATAN_POLY[1:]):
-        tmp = _add(tmp, _mul(p, F32(c)))
+    for _ in range(4):
+        powers.append(_mul(powers[-1], x2))          # x, x^3, x^5, x^7, x^9
+    terms = [_mul(p, F32(c)) for p, c in zip(powers, _ATAN_POLY)]
+    # x^11 * c5 with x^11 = x^9 * x^2 used once: nir_opt_algebraic's "propagate constants up
+    # multiplication chains", ('~fmul', ('fmul(is_used_once)', a, b), '#c') -> (a * c) * b,
+    # makes it (x^9 * c5) * x^2
+    terms.append(_mul(_mul(powers[4], F32(_ATAN_POLY[5])), x2))
+    tmp = terms[0]
+    for t in terms[1:]:
+        tmp = _add(tmp, t)
     fix = _add(_mul(tmp, F32(-2)), _PI_2)
     tmp = _add(_mul((one < a).astype(F32), fix), tmp)
     return _mul(tmp, sign(y_over_x))
