@@ -125,6 +125,18 @@ def _cases():
         c.append(_c(f"normalize(vec{n})", "".join(f"r{k}.{v} = normalize(x{k}.{v});\n" for k in range(4)),
                     (-1e3, 1e3), width=4 * n))
     c.append(_c("cross", "r0.xyz = cross(x0.xyz, x1.xyz);\nr1.xyz = cross(x2.xyz, x3.xyz);\n", outputs=2))
+    c.append(_c("negate", "r0 = -x0;\nr1 = x1 * -1.0;\n", outputs=2))
+    c.append(_c("clamp(vec,float)", "r0 = clamp(x0, x1.x, x1.y);\n", outputs=1))
+    c.append(_c("mix(vec,vec,float)", "r0 = mix(x0, x1, x2.x);\n", [(-1e3, 1e3)] * 8 + [(0, 1)] * 8, outputs=1))
+    c.append(_c("mix(bvec)", "r0 = mix(x0, x1, lessThan(x2, x3));\n", outputs=1))
+    c.append(_c("smoothstep(float,float,vec)", "r0 = smoothstep(x1.x, x1.y, x0);\n", (-10, 10), outputs=1))
+    c.append(_c("isnan/isinf", "r0 = vec4(isnan(x0)) + 2.0 * vec4(isinf(x0));\n", outputs=1))
+    c.append(_c("outerProduct", "{ mat4 m_ = outerProduct(x0, x1);\n"
+                "r0 = m_[0]; r1 = m_[1]; r2 = m_[2]; r3 = m_[3]; }\n"))
+    c.append(_c("matrixCompMult", "{ mat4 m_ = matrixCompMult(mat4(x0, x1, x2, x3), mat4(x4, x5, x6, x7));\n"
+                "r0 = m_[0]; r1 = m_[1]; r2 = m_[2]; r3 = m_[3]; }\n"))
+    c.append(_c("transpose", "{ mat4 m_ = transpose(mat4(x0, x1, x2, x3));\n"
+                "r0 = m_[0]; r1 = m_[1]; r2 = m_[2]; r3 = m_[3]; }\n"))
     c.append(_c("faceforward", "r0 = faceforward(x0, x1, x2);\n", outputs=1))
     c.append(_c("reflect", "r0 = reflect(x0, normalize(x1));\nr1 = reflect(x2, x3);\n", outputs=2))
     c.append(_c("refract", "r0 = refract(normalize(x0), normalize(x1), x2.x);\n",

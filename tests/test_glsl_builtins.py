@@ -25,6 +25,9 @@ KNOWN = {
     # select); the model reads every input through DAZ
     "abs": "a subnormal input's bits kept by the driver's bitwise abs",
     "faceforward": "a subnormal input's bits kept by the driver's select",
+    "negate": "a subnormal input's bits kept by the driver's sign flip",
+    "mix(bvec)": "a subnormal input's bits kept by the driver's select",
+    "transpose": "a subnormal input's bits kept by the driver's moves",
 }
 
 
