@@ -145,6 +145,10 @@ def _cases():
         m, mb = _MAT[n], _MATB[n]
         c.append(_c(f"mat{n}/float", _mat_out(n, f"{m} / x7.w"), outputs=n))
         c.append(_c(f"mat{n}*float", _mat_out(n, f"{m} * x7.w"), outputs=n))
+        if n == 3:
+            # a constant divisor: glslang folds 1 / 3.0 into m * 0.33333334; Mesa divides
+            c.append(_c("mat3/3.0, mat2*0.3", _mat_out(3, f"{m} / 3.0") +
+                        "{ mat2 q_ = mat2(x5.xy, x5.zw) * 0.3;\nr3 = vec4(q_[0], q_[1]); }\n", outputs=4))
         c.append(_c(f"mat{n}*mat{n}", _mat_out(n, f"{m} * {mb}"), (-100, 100), outputs=n))
         vec = {2: "x7.xy", 3: "x7.xyz", 4: "x7"}[n]
         pad = {2: ", 0.0, 0.0", 3: ", 0.0", 4: ""}[n]

@@ -99,6 +99,22 @@ MAX_LOOP_TRIPS = 1 << 16     # a loop no lane leaves would hang the model (and t
 _RECIPROCAL = re.compile(r"(?<![\w.])1(?:\.0*)?(?:[eE][+-]?0*)?[fF]?\s*/(?![/*=])")
 
 
+_DIVISOR = re.compile(r"/\s*\(?\s*((?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?)[fF]?(?![\w.])")
+
+
+def _divisor(c, row: str):
+    """The literal d of a ``/ d`` on the source line whose float32 reciprocal is the constant
+    c (glslang's folded 1 / d), as a float32 array, or None."""
+    if not (isinstance(c, np.ndarray) and c.dtype == F32 and c.shape == (1,)) or c[0] == 0:
+        return None
+    with np.errstate(all="ignore"):
+        for m in _DIVISOR.finditer(row):
+            d = F32(float(m.group(1)))
+            if d != 0 and F32(1) / d == c[0]:
+                return np.array([d], F32)
+    return None
+
+
 def _is_one(c) -> bool:
     return isinstance(c, np.ndarray) and c.dtype == F32 and c.shape == (1,) and c[0] == 1
 
@@ -140,14 +156,20 @@ class Machine:
         # The SPIR-V of a written m * (1.0 / s) is the same; its source line shows the literal
         # reciprocal, and that product stays a product, as on the driver.
         self.over = {}
+        self.over_const = {}
         rows = getattr(lines, "rows", None) or []
         for f in module.functions.values():
             for blk in f.blocks.values():
                 for ins in blk.body:
+                    row = rows[ins.line - 1] if ins.line and 0 < ins.line <= len(rows) else ""
                     if ins.op == "FDiv" and _is_one(self.consts.get(ins.operands[0])):
-                        row = rows[ins.line - 1] if ins.line and 0 < ins.line <= len(rows) else ""
                         if not _RECIPROCAL.search(row):
                             self.over[ins.result] = ins.operands[1]
+                    elif ins.op == "MatrixTimesScalar" and ins.operands[1] in self.consts:
+                        # m / 3.0: glslang folds 1 / 3.0 into the constant; the line says 3.0
+                        d = _divisor(self.consts[ins.operands[1]], row)
+                        if d is not None:
+                            self.over_const[ins.result] = d
         self.discards = any(b.terminator is not None and b.terminator.op in ("Kill", "TerminateInvocation")
                             for b in fn.blocks.values())
 
@@ -430,8 +452,11 @@ class Machine:
         op = ins.op
         o = ins.operands
         V = self.vals
-        if op == "MatrixTimesScalar" and o[1] in self.over:
-            return _bi.matrix_over_scalar(V[o[0]], V[self.over[o[1]]])
+        if op == "MatrixTimesScalar":
+            if o[1] in self.over:
+                return _bi.matrix_over_scalar(V[o[0]], V[self.over[o[1]]])
+            if ins.result in self.over_const:
+                return _bi.matrix_over_scalar(V[o[0]], self.over_const[ins.result])
         f = _OPS.get(op)
         if f is not None:
             return f(*[V[i] for i in o])
