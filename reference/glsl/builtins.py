@@ -93,7 +93,13 @@ def normalize(v):
 
 
 def faceforward(n, i, nref):
-    return np.where(dot(nref, i) < 0, n, -n)
+    """dot(Nref, I) < 0 ? N : -N, where the dot's last step x*x' + rest < 0 reaches the driver
+    as x*x' < -rest (nir_opt_algebraic, inexact: ('~flt', ('fadd', a, b), 0.0) ->
+    ('flt', a, ('fneg', b))): a sum that FTZ would flush to -0 still counts as negative."""
+    if nref.ndim == 1:
+        return np.where(_mul(nref, i) < 0, n, -n)
+    rest = dot(nref[1:], i[1:])
+    return np.where(_mul(nref[0], i[0]) < -rest, n, -n)
 
 
 def reflect(i, n):
