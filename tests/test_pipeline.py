@@ -348,12 +348,12 @@ def test_lighting_compiled_for_the_scenes_light_kinds_changes_no_bit(gl_context,
     assert (specialised.color[..., 3] > 0).mean() > 0.2
 
 
-@pytest.mark.xfail(strict=True, reason="known: at a vertex on the terminator the reference's lambert is "
-                   "+3e-8 and the driver's 0 (llvmpipe's normalize and dot round differently, not emulated), "
-                   "so the specular term switches on at one and off at the other")
 def test_gouraud_specular_at_the_terminator(gl_context):
     """Under Gouraud shading one vertex whose light lies exactly along its tangent plane
-    (lambert within 1e-7 of 0) lights its triangles with or without the highlight."""
+    (lambert within 1e-7 of 0) lights its triangles with or without the highlight: the
+    reference's lambert there is the driver's (its dot and normalize are llvmpipe's,
+    reference/glsl/builtins.py; it was +3e-8 against the driver's 0 with v / sqrt(dot) and
+    the dot summed in order)."""
     scene = Scene(objects=[Object(primitives.sphere(24, 12), MATERIAL_PRESETS["red_plastic"], shading="gouraud")],
                   lights=[Light(direction=(1, 0, 1), diffuse=(0.2, 0.2, 0.6))], camera=Camera(eye=(0, 0.4, 3.2)))
     assert_match(scene, 96, 96)
