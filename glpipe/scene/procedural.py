@@ -185,7 +185,8 @@ def flush_subnormals(x: np.ndarray) -> np.ndarray:
     if sub.any():
         sub &= x != 0
         if sub.any():
-            x = np.where(sub, x * _F(0), x)
+            # copysign, not x * 0: the same signed zero, without 0 * inf's warning where x is infinite
+            x = np.where(sub, np.copysign(np.zeros_like(x), x), x)
     return x
 
 
