@@ -32,7 +32,7 @@ from glpipe.errors import ShaderError
 from glpipe.gl.programs import uniform_values
 
 from .glsl import intervals as ivm
-from .glsl.program import _W_CLIP
+from .glsl.program import W_CLIP
 
 F32 = np.float32
 LANES = 1 << 14                 # fragments per interval run (each SSA value holds LANES complex128)
@@ -52,7 +52,7 @@ FLAGS = ("compared", "texel", "undefined", "undef_normalize", "undef_index")
 class IntervalOutputs:
     """The vertex stage's outputs per distinct vertex as intervals: lo, hi (V', K) float64;
     columns: varying name -> slice; flat, linear (noperspective, holding value·w beside the
-    _W_CLIP column), ints (flat int varyings, exact) (K,) bool."""
+    W_CLIP column), ints (flat int varyings, exact) (K,) bool."""
 
     lo: np.ndarray
     hi: np.ndarray
@@ -120,7 +120,7 @@ def vertex_intervals(program, draw, prep, slots, vin, mesh):
     if program.noperspective:
         los.append(pos[:, 3][None].astype(np.float64))
         his.append(pos[:, 3][None].astype(np.float64))
-        columns[_W_CLIP] = slice(k, k + 1)
+        columns[W_CLIP] = slice(k, k + 1)
         flat.append(False)
         linear.append(False)
         ints.append(False)
@@ -192,7 +192,7 @@ def _interpolate(outs: IntervalOutputs, w, vals, x, y, box, size):
     lin = outs.linear
     if lin.any():
         # noperspective: (value·w) / w per corner, then screen-linear
-        wc = outs.columns[_W_CLIP]
+        wc = outs.columns[W_CLIP]
         dl, dh = ivm.lo_hi(ivm._div(ivm.iv(lo_c[:, :, lin], hi_c[:, :, lin]),
                                     ivm.iv(lo_c[:, :, wc], hi_c[:, :, wc])))
     lo = np.full((len(x), K), np.inf)

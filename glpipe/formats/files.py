@@ -452,7 +452,7 @@ def make_staging_dir(parent, label: str) -> Path:
 
 
 # ----------------------------------------------------------------------- outputs vs inputs
-def _key(p: Path):
+def path_key(p: Path):
     """(device, inode) for an existing file (hard links, symlinks and case-insensitive
     names alike, as os.path.samefile), else the resolved path."""
     for q in (p, p.resolve(strict=False)):   # "new/../a.png" is a.png once new/ is made
@@ -471,11 +471,11 @@ def refuse_inputs(outputs: Iterable, inputs: Iterable, what: str = "output") -> 
     known = {}
     for p in inputs:
         if p is not None and str(p) != "":
-            known.setdefault(_key(Path(p)), Path(p))
+            known.setdefault(path_key(Path(p)), Path(p))
     for out in outputs:
         if out is None or str(out) == "":
             continue
-        hit = known.get(_key(Path(out)))
+        hit = known.get(path_key(Path(out)))
         if hit is not None:
             raise OutputPathError(f"{out}: the {what} would overwrite {hit}, an input of this run; "
                                   "choose another output path")

@@ -1141,7 +1141,7 @@ class ModelBackend:
         return uniform_inputs(stage, vals, self._sampler_for)
 
     def _sampler_for(self, unit, tid, name):
-        from glpipe.reference.glsl.program import _Sampler
+        from glpipe.reference.glsl.program import Sampler
         m = self._stage.module
         t = m.types[tid]
         img_t = m.types[t.of[0]] if t.kind == "sampled_image" else t
@@ -1161,7 +1161,7 @@ class ModelBackend:
         else:
             img = tex.image.astype(F32) / F32(255)
         ns = SimpleNamespace(image=img, filter=tex.min, wrap="repeat" if tex.wrap[0] == "repeat" else "clamp")
-        sampler = _Sampler(ns)
+        sampler = Sampler(ns)
         sampler.compare = tex.compare
         return sampler
 
@@ -1172,7 +1172,7 @@ class ModelBackend:
 
     def draw(self, data, mode, projection, n):
         from glpipe.reference import clip, rasterize, transform
-        from glpipe.reference.glsl.program import _W_CLIP, quad_lanes
+        from glpipe.reference.glsl.program import W_CLIP, attribute_inputs, quad_lanes
         from glpipe.reference.output import quantize_color
         model = self.model
         tris_v = primitives(mode, n)
@@ -1188,7 +1188,7 @@ class ModelBackend:
         fu.update({k: v for k, v in fsamp.items() if isinstance(v, list)})
 
         def vertex_inputs(draw, prep, slots, vin_, mesh):
-            return _attribute_inputs(vs, data, n), vu, vsamp, n
+            return attribute_inputs(vs, data, n), vu, vsamp, n
         model.vertex_inputs = vertex_inputs
         planes = sorted(self.clip_on)
         if not planes:
@@ -1208,7 +1208,7 @@ class ModelBackend:
         if outs.flat.any():
             # the provoking vertex's flat values on every corner (GL's default: the last)
             values[:, :, outs.flat] = values[rows, pv][:, None][:, :, outs.flat]
-        w_clip = outs.columns.get(_W_CLIP)
+        w_clip = outs.columns.get(W_CLIP)
         clipped = clip.clip_triangles(pos[tris_v], values, None if w_clip is None else (outs.linear, w_clip.start),
                                       user=user)
         if outs.flat.any():
@@ -1255,47 +1255,6 @@ class ModelBackend:
         sel = idx[last]
         flat_img = self.rgba.reshape(-1, 4)
         flat_img[pixel[sel]] = colors[sel]
-
-
-def _attribute_inputs(stage, data, n):
-    from glpipe.reference.glsl.program import _DEFAULT_ATTRIBUTE
-    m = stage.module
-    inputs = {}
-    for vid, (ptype, storage) in m.variables.items():
-        if storage != "Input":
-            continue
-        b = m.builtin(vid)
-        if b in ("VertexId", "VertexIndex"):
-            inputs[vid] = np.arange(n, dtype=np.int32)
-            continue
-        if b in ("InstanceId", "InstanceIndex"):
-            inputs[vid] = np.zeros(1, np.int32)
-            continue
-        if b is not None:
-            raise ShaderError(f"{stage.lines.where(m.first_use_line(vid))}: the built-in vertex input "
-                              f"{m.glsl_builtin(vid)} is not supported by the reference's CPU model")
-        t = m.types[m.pointee(ptype)]
-        if t.kind not in ("vector", "float", "int"):
-            raise ShaderError(f"{stage.lines.where(m.line_of.get(vid))}: vertex input {m.name(vid)}: "
-                              f"a {t.kind} attribute is not supported by the reference's CPU model")
-        e = m.types[t.of[0]] if t.kind == "vector" else t
-        dt = F32 if e.kind == "float" else (np.int32 if e.signed else np.uint32)
-        comps = t.n if t.kind == "vector" else 1
-        src = data.get(m.name(vid))
-        if src is None:
-            col = _DEFAULT_ATTRIBUTE[:comps].astype(dt).reshape(comps, 1)
-        else:
-            src = np.asarray(src)
-            if e.kind == "float":
-                src = src.astype(F32)
-            else:
-                src = src.view(dt) if src.dtype.itemsize == 4 and src.dtype.kind in "iu" else src.astype(dt)
-            col = np.empty((comps, n), dt)
-            k = min(comps, src.shape[1])
-            col[:k] = src[:, :k].T
-            col[k:] = _DEFAULT_ATTRIBUTE[k:comps, None].astype(dt)
-        inputs[vid] = col if t.kind == "vector" else col[0]
-    return inputs
 
 
 def run_reference(test: ShaderTest) -> Result:

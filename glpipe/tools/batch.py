@@ -205,14 +205,14 @@ def _refuse_cross_scene(paths, out_dir: Path, backend: str, shaders) -> None:
     output that exists already can be an input, so a new or empty folder costs nothing; else
     every scene is loaded here once (~15 ms per example scene)."""
     import glpipe
-    from glpipe.formats.files import OutputPathError, _key
+    from glpipe.formats.files import OutputPathError, path_key
     from glpipe.tools.watch import run_inputs
     existing = {}
     for p in paths:
         for n in output_names(p.stem, backend):
             out = out_dir / n
             if os.path.lexists(out):
-                existing[_key(out)] = (out, p)
+                existing[path_key(out)] = (out, p)
     if not existing:
         return
     for p in paths:
@@ -221,7 +221,7 @@ def _refuse_cross_scene(paths, out_dir: Path, backend: str, shaders) -> None:
         except GlpipeError:
             continue                    # its own render reports why
         for inp in run_inputs(p, scene, shaders, "reference" if backend == "reference" else "gl"):
-            hit = existing.get(_key(inp))
+            hit = existing.get(path_key(inp))
             if hit is not None and hit[1] != p:
                 raise OutputPathError(f"{hit[0]}: the output of {hit[1]} would overwrite {inp}, an input of "
                                       f"{p}; nothing was written. Render into another folder (-o) or "

@@ -28,7 +28,7 @@ from .compile import compile_stage
 from .execute import F32, Machine, _get, _set, zero
 
 _DEFAULT_ATTRIBUTE = np.array([0, 0, 0, 1], F32)
-_W_CLIP = " w_clip"          # the hidden column beside noperspective varyings (no GLSL name has a space)
+W_CLIP = " w_clip"          # the hidden column beside noperspective varyings (no GLSL name has a space)
 
 
 class Stage:
@@ -76,11 +76,11 @@ class Stage:
             if storage == "UniformConstant" and m.types[m.pointee(ptype)].kind in ("sampled_image", "image"):
                 unit = int(values.get(m.name(vid), 0))
                 slot = by_unit.get(unit)
-                out[vid] = None if slot is None else _Sampler(slot.texture)
+                out[vid] = None if slot is None else Sampler(slot.texture)
         return out
 
 
-class _Sampler:
+class Sampler:
     """texture() on a unit glpipe binds: the reference's exact sampler (reference.texture)."""
 
     def __init__(self, tex):
@@ -108,6 +108,48 @@ class _Sampler:
         t = self.tex.image[np.where(inside, y, 0), np.where(inside, x, 0)].astype(F32)
         return np.where(inside[:, None], t, F32(0)).T
 
+
+def attribute_inputs(stage, data, n) -> dict:
+    """The vertex stage's inputs for ``n`` vertices: ``data`` maps an attribute's name to its (n, k)
+    values (float, int or uint columns; a missing one, or missing components, read GL's default
+    (0, 0, 0, 1)); gl_VertexID counts the vertices; any other built-in input is refused by name."""
+    m = stage.module
+    inputs = {}
+    for vid, (ptype, storage) in m.variables.items():
+        if storage != "Input":
+            continue
+        b = m.builtin(vid)
+        if b in ("VertexId", "VertexIndex"):
+            inputs[vid] = np.arange(n, dtype=np.int32)
+            continue
+        if b in ("InstanceId", "InstanceIndex"):
+            inputs[vid] = np.zeros(1, np.int32)
+            continue
+        if b is not None:
+            raise ShaderError(f"{stage.lines.where(m.first_use_line(vid))}: the built-in vertex input "
+                              f"{m.glsl_builtin(vid)} is not supported by the reference's CPU model")
+        t = m.types[m.pointee(ptype)]
+        if t.kind not in ("vector", "float", "int"):
+            raise ShaderError(f"{stage.lines.where(m.line_of.get(vid))}: vertex input {m.name(vid)}: "
+                              f"a {t.kind} attribute is not supported by the reference's CPU model")
+        e = m.types[t.of[0]] if t.kind == "vector" else t
+        dt = F32 if e.kind == "float" else (np.int32 if e.signed else np.uint32)
+        comps = t.n if t.kind == "vector" else 1
+        src = data.get(m.name(vid))
+        if src is None:
+            col = _DEFAULT_ATTRIBUTE[:comps].astype(dt).reshape(comps, 1)
+        else:
+            src = np.asarray(src)
+            if e.kind == "float":
+                src = src.astype(F32)
+            else:
+                src = src.view(dt) if src.dtype.itemsize == 4 and src.dtype.kind in "iu" else src.astype(dt)
+            col = np.empty((comps, n), dt)
+            k = min(comps, src.shape[1])
+            col[:k] = src[:, :k].T
+            col[k:] = _DEFAULT_ATTRIBUTE[k:comps, None].astype(dt)
+        inputs[vid] = col if t.kind == "vector" else col[0]
+    return inputs
 
 def _declared(source, lines, name) -> str:
     """file:line of the first line of the resolved source that declares interface variable
@@ -192,7 +234,7 @@ class ProgramModel:
         fm = self.fs.module
         self.varyings = []      # (name, fs var id, vs var id, components, flat)
         self.int_varyings = {}  # name -> NumPy dtype of a flat int/uint varying
-        # noperspective varyings: carried as value·w beside the clip w (the column _W_CLIP),
+        # noperspective varyings: carried as value·w beside the clip w (the column W_CLIP),
         # clipped and interpolated perspective-correctly, then divided by the interpolated w: a
         # value linear in window space, on a clipped triangle too, as the GL specification says
         # (section 13.5.1: t adjusted to vary linearly in screen space; reference/clip.py). The
@@ -416,7 +458,7 @@ class ProgramModel:
             k += 1
         if self.noperspective or self._composite_linear:
             parts.append(pos[:, 3][None].astype(F32))
-            columns[_W_CLIP] = slice(k, k + 1)
+            columns[W_CLIP] = slice(k, k + 1)
             flat.append(False)
             linear.append(False)
             k += 1
@@ -489,29 +531,7 @@ class ProgramModel:
             from glpipe.scene.geometry import vertex_tangents
             ts, tt = vertex_tangents(mesh)
             data.update(a_texcoord=vin.texcoords, a_tangent_s=ts, a_tangent_t=tt)
-        inputs = {}
-        for vid, (ptype, storage) in st.module.variables.items():
-            if storage != "Input":
-                continue
-            b = st.module.builtin(vid)
-            if b in ("VertexId", "VertexIndex"):
-                inputs[vid] = np.arange(n, dtype=np.int32)
-                continue
-            if b in ("InstanceId", "InstanceIndex"):
-                inputs[vid] = np.zeros(1, np.int32)
-                continue
-            t = st.module.types[st.type_of(vid)]
-            comps = t.n if t.kind == "vector" else 1
-            src = data.get(st.module.name(vid))
-            if src is None:
-                col = _DEFAULT_ATTRIBUTE[:comps].reshape(comps, 1)
-            else:
-                src = np.asarray(src, F32)
-                col = np.empty((comps, n), F32)
-                k = min(comps, src.shape[1])
-                col[:k] = src[:, :k].T
-                col[k:] = _DEFAULT_ATTRIBUTE[k:comps, None]
-            inputs[vid] = col if t.kind == "vector" else col[0]
+        inputs = attribute_inputs(st, data, n)
         values = uniform_values(prep, draw, slots)
         return inputs, st.uniforms(values), st.samplers(values, slots), n
 
@@ -605,7 +625,7 @@ class ProgramModel:
         if smooth.any():
             v[:, smooth] = interpolate(window, values[:, :, smooth], tri, x, y)
         if outs.linear.any():
-            v[:, outs.linear] /= v[:, outs.columns[_W_CLIP]]
+            v[:, outs.linear] /= v[:, outs.columns[W_CLIP]]
         if outs.flat.any():
             v[:, outs.flat] = values[tri, 0][:, outs.flat]      # corner 0 is the provoking vertex
         st = self.fs if stage is None else stage
