@@ -174,6 +174,16 @@ def _randomised(value, rng):
     return r.astype(F32)
 
 
+def _value_bytes(values: dict) -> tuple:
+    """Inputs or uniforms (id -> array or nested lists of arrays) as a hashable key of their bits."""
+    def walk(v):
+        if isinstance(v, list):
+            return tuple(walk(e) for e in v)
+        a = np.asarray(v)
+        return (a.dtype.str, a.shape, a.tobytes())
+    return tuple((vid, walk(values[vid])) for vid in sorted(values))
+
+
 def _float_components(uniforms) -> np.ndarray:
     """Every float32 component of the uniforms, as bits (one flat array, in a fixed order)."""
     out = []
@@ -489,10 +499,17 @@ class ProgramModel:
         float_names = [name for name, _, _, _, _ in self.varyings if name not in self.int_varyings]
         if not float_names:
             return {}
-        rng = np.random.default_rng(0x5EED)
         k = min(n, self._COPY_VERTICES)
-        runs = []
         first = {vid: (a[..., :k] if np.ndim(a) and np.shape(a)[-1] == n else a) for vid, a in inputs.items()}
+        # the analysis sees only these values, so a render of the same draw again (a loop over
+        # frames) reuses its answer instead of running the vertex stage three more times
+        # (a vertex shader that samples a texture is analysed each time: its texels are not in the key)
+        key = None if any(v is not None for v in samplers.values()) else (_value_bytes(first), _value_bytes(uniforms))
+        cache = self.__dict__.setdefault("_copies", {})
+        if key is not None and key in cache:
+            return cache[key]
+        rng = np.random.default_rng(0x5EED)
+        runs = []
         for trial in range(self._COPY_TRIALS + 1):
             ins, uni = first, uniforms
             if trial:
@@ -518,6 +535,10 @@ class ProgramModel:
                 copy[c] = hit.any()
             if copy.any():
                 result[name] = copy
+        if key is not None:
+            if len(cache) > 64:
+                cache.clear()
+            cache[key] = result
         return result
 
     def vertex_inputs(self, draw, prep, slots, vin, mesh):
