@@ -156,6 +156,31 @@ def depth_and_fragment_planes(outs: VertexOutputs, window, values, pixel_offset:
     return depth_and_perspective_planes(window, values, pixel_offset, depth)
 
 
+def _fragment_y(runs, n: int) -> np.ndarray:
+    return np.repeat(runs.y, runs.length) if runs.index is None else np.take(runs.y, runs.index)
+
+
+def _quad_coords(outs: VertexOutputs, values, planes, tri, x, y) -> list:
+    """(st_persp, st_affine) at the top-left, top-right and bottom-left lanes of each fragment's
+    2x2 quad (llvmpipe shades whole quads; the lanes outside the triangle are helpers that read
+    the same plane equations), from which the driver's level of detail is derived."""
+    px = np.floor(x)
+    py = np.floor(y)
+    x0 = (x - np.mod(px, 2)).astype(np.float64)
+    y0 = (y - np.mod(py, 2)).astype(np.float64)
+    smooth = ~outs.flat
+    lanes = []
+    for lx, ly in ((x0, y0), (x0 + 1, y0), (x0, y0 + 1)):
+        v = np.empty((len(x), values.shape[2]), F32, order="F")
+        v[:, smooth] = evaluate_perspective(planes, tri, lx, ly)
+        if outs.linear.any():
+            v[:, outs.linear] /= v[:, outs.columns["w"]]
+        st = v[:, outs.columns["st"]] if "st" in outs.columns else None
+        sta = v[:, outs.columns["st_affine"]] if "st_affine" in outs.columns else None
+        lanes.append((st if st is not None else sta, sta if sta is not None else st))
+    return lanes
+
+
 def fragment_colors(draw: DrawCall, prep: Prepared, outs: VertexOutputs, slots, window, values,
                     front, tri, x, y, pixel_offset: float = 0.5, planes=None, runs=None) -> np.ndarray:
     """Colours (n, 3) of visible fragments (tri, x, y) of set-up triangles.
@@ -189,6 +214,10 @@ def fragment_colors(draw: DrawCall, prep: Prepared, outs: VertexOutputs, slots, 
     col = {name: v[:, s] for name, s in outs.columns.items()}
     col.setdefault("st", col.get("st_affine"))
     col.setdefault("st_affine", col.get("st"))
+    quad = None
+    if slots and texture.needs_quads(slots):
+        quad = _quad_coords(outs, values, planes, tri if tri is not None else runs.fragment_tri(), x,
+                            y if y is not None else _fragment_y(runs, len(x)))
     facing = front[tri][:, None] if obj.two_sided else None
     L, ga = prep.lights, prep.global_ambient
     if obj.shading == "phong":
@@ -199,15 +228,15 @@ def fragment_colors(draw: DrawCall, prep: Prepared, outs: VertexOutputs, slots, 
             return lighting.phong_lighting(col["pos"], normal, obj.material, L, ga, col.get("rgb"))
         if "tangent_s" in col:
             normal = texture.bump_normal(slots, normal, col["tangent_s"], col["tangent_t"], col["st"],
-                                         col["st_affine"])
+                                         col["st_affine"], quad)
         rho_a, rho_d, rho_s, emission = texture.textured_material(slots, obj.material, col["st"],
-                                                                  col["st_affine"], col.get("rgb"))
+                                                                  col["st_affine"], col.get("rgb"), quad)
         A, D, S = lighting.light_terms(col["pos"], normal, obj.material.shininess, L)
         return lighting.combine_lighting(A, D, S, rho_a, rho_d, rho_s, emission, ga)
     if not slots:
         return np.where(facing, col["color"], col["color_back"]) if obj.two_sided else col["color"]
     rho_a, rho_d, rho_s, emission = texture.textured_material(slots, obj.material, col["st"],
-                                                              col["st_affine"], col.get("rgb"))
+                                                              col["st_affine"], col.get("rgb"), quad)
     front_c = lighting.combine_lighting(col["A"], col["D"], col["S"], rho_a, rho_d, rho_s, emission, ga)
     if not obj.two_sided:
         return front_c

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from glpipe.errors import BackendError
 from glpipe.scene.procedural import KINDS, flush_subnormals
 
 F32 = np.float32
@@ -43,7 +44,7 @@ def _ifloor(x: np.ndarray) -> np.ndarray:
         return np.where(bad, -(2 ** 31), np.where(bad, 0, f).astype(np.int64))
 
 
-def _axis(u: np.ndarray, size: int, filt: str, wrap: str):
+def _axis(u: np.ndarray, size: int, filt: str, wrap: str, pot: bool | None = None):
     """Texel indices (and weights for linear) along one axis.
 
     NaN coordinates happen: the driver's clipper computes a screen-linear attribute's
@@ -52,7 +53,8 @@ def _axis(u: np.ndarray, size: int, filt: str, wrap: str):
     for NaN, and NaN converts to the integer -2^31.
     """
     n = F32(size)
-    pot = size & (size - 1) == 0
+    if pot is None:
+        pot = size & (size - 1) == 0
     if filt == "nearest":
         if wrap == "repeat" and not pot:
             # fract, clamped below 1 (NaN gives the bound), times the size, truncated
@@ -115,32 +117,162 @@ def _texel_rows(texels: np.ndarray):
     return rows
 
 
-def sample_image(texels: np.ndarray, u: np.ndarray, filt: str, wrap: str) -> np.ndarray:
-    """texels (H, W, 4) float32, row 0 = t 0; u (n, 2) float32 lookup coordinates -> (n, 4)."""
+def sample_image(texels: np.ndarray, u: np.ndarray, filt: str, wrap: str, pot=None) -> np.ndarray:
+    """texels (H, W, 4) float32, row 0 = t 0; u (n, 2) float32 lookup coordinates -> (n, 4).
+
+    pot: (width, height) power-of-two flags of the texture's level 0, which choose the
+    driver's repeat arithmetic at every level (lp_static_texture_state.pot_width/height);
+    None: this image's own."""
     u = u.astype(F32, copy=False)
     if wrap == "mirror":
         u = mirror_fold(u)
         wrap = "clamp"
     h, w = texels.shape[:2]
+    pot_w, pot_h = (None, None) if pot is None else pot
     fetch = _texel_rows(texels)
     if filt == "nearest":
-        ix, _, _ = _axis(u[:, 0], w, filt, wrap)
-        iy, _, _ = _axis(u[:, 1], h, filt, wrap)
+        ix, _, _ = _axis(u[:, 0], w, filt, wrap, pot_w)
+        iy, _, _ = _axis(u[:, 1], h, filt, wrap, pot_h)
         return fetch(iy, ix).astype(F32, copy=False)
-    x0, x1, wx = _axis(u[:, 0], w, filt, wrap)
-    y0, y1, wy = _axis(u[:, 1], h, filt, wrap)
+    x0, x1, wx = _axis(u[:, 0], w, filt, wrap, pot_w)
+    y0, y1, wy = _axis(u[:, 1], h, filt, wrap, pot_h)
     bottom = _lerp(fetch(y0, x0), fetch(y0, x1), wx)
     top = _lerp(fetch(y1, x0), fetch(y1, x1), wx)
     return _lerp(bottom, top, wy)
 
 
-def lookup(slot, u: np.ndarray) -> np.ndarray:
-    """One texture slot (glpipe.scene.prepare.TextureSlot) at lookup coordinates u (n, 2) -> (n, 4)."""
+def lookup(slot, u: np.ndarray, quad=None) -> np.ndarray:
+    """One texture slot (glpipe.scene.prepare.TextureSlot) at lookup coordinates u (n, 2) -> (n, 4).
+
+    quad: for a texture whose level of detail matters (``needs_quads``), the same lookup's
+    coordinates at the top-left, top-right and bottom-left lanes of each fragment's 2x2 quad
+    (three (n, 2) arrays), from which the driver derives the level of detail."""
     from glpipe.scene.procedural import procedural_texture
     if slot.kind:
         return procedural_texture(slot.kind, u, slot.p0, slot.p1, slot.color_a, slot.color_b)
     tex = slot.texture
-    return sample_image(tex.image, u, tex.filter, tex.wrap)
+    if tex.single_filter is not None and not tex.mipmapped:
+        return sample_image(tex.image, u, tex.single_filter, tex.wrap)
+    if quad is None:
+        raise BackendError(f"texture {tex.source!r}: min_filter {tex.min_filter!r} needs the level of detail, "
+                           "which this caller of reference.texture.lookup does not give (no 2x2 quad)")
+    return sample_mipmapped(tex, u, quad)
+
+
+def needs_quads(slots) -> bool:
+    """Whether a slot's lookups depend on the level of detail (its 2x2 quad's coordinates)."""
+    return any(not s.kind and (s.texture.mipmapped or s.texture.single_filter is None) for s in slots)
+
+
+def _fmax(a, b):
+    """maxps: a > b ? a : b (the second operand where either is NaN), gallivm's lp_build_max."""
+    return np.where(a > b, a, b)
+
+
+def _exponent(x: np.ndarray, bias: int = 0) -> np.ndarray:
+    """lp_build_extract_exponent(x, bias): the float32's biased exponent minus 127, plus bias."""
+    bits = np.ascontiguousarray(x, F32).view(np.uint32)
+    return ((bits >> np.uint32(23)) & np.uint32(0xFF)).astype(np.int64) - 127 + bias
+
+
+def _mantissa(x: np.ndarray) -> np.ndarray:
+    """lp_build_extract_mantissa: the float32's mantissa bits with the exponent of 1.0, in [1, 2)."""
+    bits = np.ascontiguousarray(x, F32).view(np.uint32)
+    return ((bits & np.uint32(0x007FFFFF)) | np.uint32(0x3F800000)).view(F32)
+
+
+def fast_log2(x: np.ndarray) -> np.ndarray:
+    """lp_build_fast_log2: (exponent - 1) + mantissa in float32, log2 made piecewise linear
+    (exact at powers of two, up to 0.086 too low between them)."""
+    return (_exponent(x, -1).astype(F32) + _mantissa(x)).astype(F32)
+
+
+def level_of_detail(tex, quad):
+    """llvmpipe's per-quad level of detail (gallivm lp_bld_sample.c, lp_bld_sample_soa.c; Mesa
+    22.3 with GALLIVM_PERF unset, so rho is not approximated (no "rho_approx"), trilinear is
+    not brilinear (no "brilinear") and the level of detail is one per 2x2 quad (no
+    "no_quad_lod"); GL's default bias 0, min_lod 0 (> 0 is what applies it) and max_lod 1000
+    (>= 15: not applied), so lp_build_lod_selector takes its path without post-log2 steps):
+
+    * rho squared (lp_build_rho, implicit derivatives, no_rho_opt): per quad from the lookup
+      coordinates of its top-left (TL), top-right (TR) and bottom-left (BL) lanes
+      (lp_build_packed_ddx_ddy_twocoord: d/dx = TR - TL, d/dy = BL - TL),
+      rho2 = max((ds/dx*W)^2 + (dt/dx*H)^2, (ds/dy*W)^2 + (dt/dy*H)^2), W x H level 0's size,
+      each product, square and sum a float32 operation;
+    * no mip filter or the nearest mip filter: lod_ipart = (exponent(rho2) + 1) >> 1
+      (lp_build_ilog2_sqrt: round(log2(rho)) from the exponent alone), minified where rho2 > 1;
+    * the linear mip filter: lod = fast_log2(rho2) * 0.5 (``fast_log2``), lod_ipart = floor(lod),
+      lod_fpart = lod - lod_ipart (lp_build_ifloor_fract), minified where lod > 0.
+
+    quad: the folded lookup coordinates (TL, TR, BL), each (n, 2) float32. Returns (lod_ipart
+    (n,) int64, lod_fpart (n,) float32 or None, minified (n,) bool).
+    """
+    tl, tr, bl = quad
+    h, w = tex.image.shape[:2]
+    size = np.array([w, h], F32)
+    with np.errstate(invalid="ignore", over="ignore"):
+        # the fragment shader runs with denormals flushed (as the CPU model's dFdx, execute._ddx)
+        dx = (flush_subnormals((tr - tl).astype(F32)) * size).astype(F32)
+        dy = (flush_subnormals((bl - tl).astype(F32)) * size).astype(F32)
+        dx = (dx * dx).astype(F32)
+        dy = (dy * dy).astype(F32)
+        rho2 = _fmax((dx[:, 0] + dx[:, 1]).astype(F32), (dy[:, 0] + dy[:, 1]).astype(F32))
+        if "mipmap_linear" in tex.min_filter:
+            lod = (fast_log2(rho2) * F32(0.5)).astype(F32)
+            ipart = np.floor(lod)
+            return _ifloor(lod), (lod - ipart).astype(F32), lod > F32(0)
+        return _exponent(rho2, 1) >> 1, None, rho2 > F32(1.0)
+
+
+def sample_mipmapped(tex, u: np.ndarray, quad) -> np.ndarray:
+    """A lookup with llvmpipe's level of detail (``level_of_detail``) and mip filtering
+    (lp_bld_sample_soa.c: RGBA32F textures take the SoA float path): nearest mip filter,
+    level clamp(lod_ipart, 0, last) (lp_build_nearest_mip_level); linear, levels lod_ipart
+    and lod_ipart + 1 clamped to [0, last] with the weight zeroed where either end clamps
+    (lp_build_linear_mip_levels), each level filtered as level 0 is (reference's
+    sample_image, at that level's size, with level 0's power-of-two flags), and the two
+    blended c0 + w * (c1 - c0) with w = max(lod_fpart, 0) (lp_build_lerp, two roundings)."""
+    if tex.min_filter.split("_")[0] != tex.mag_filter:
+        raise BackendError(f"texture {tex.source!r}: min_filter {tex.min_filter!r} with mag_filter "
+                           f"{tex.mag_filter!r}: the reference models a minification filter only with a "
+                           "magnification filter of the same image filter (nearest with nearest_*, linear "
+                           "with linear_*); give mag_filter that one")
+    u = u.astype(F32, copy=False)
+    lanes = [np.asarray(q, F32) for q in quad]
+    wrap = tex.wrap
+    if wrap == "mirror":
+        u = mirror_fold(u)
+        lanes = [mirror_fold(q) for q in lanes]
+        wrap = "clamp"
+    filt = tex.mag_filter            # the image filter (the same for min and mag here)
+    h, w = tex.image.shape[:2]
+    pot = (w & (w - 1) == 0, h & (h - 1) == 0)
+    levels = tex.levels
+    last = len(levels) - 1
+    ipart, fpart, _ = level_of_detail(tex, lanes)
+    if fpart is None:
+        return at_levels(levels, u, np.clip(ipart, 0, last), filt, wrap, pot)
+    level0 = ipart
+    low, high = level0 < 0, level0 >= last
+    weight = np.where(low | high, F32(0), fpart).astype(F32)
+    level0 = np.clip(level0, 0, last)
+    level1 = np.minimum(level0 + 1, last)
+    c0 = at_levels(levels, u, level0, filt, wrap, pot)
+    blend = np.flatnonzero(weight > 0)
+    if len(blend):
+        c1 = at_levels(levels, u[blend], level1[blend], filt, wrap, pot)
+        wb = weight[blend][:, None]
+        c0[blend] = (c0[blend] + (wb * (c1 - c0[blend]).astype(F32)).astype(F32)).astype(F32)
+    return c0
+
+
+def at_levels(levels, u, level, filt, wrap, pot) -> np.ndarray:
+    """sample_image of each lookup u (n, 2) at its level (n,)."""
+    res = np.empty((len(u), 4), F32)
+    for k in np.unique(level):
+        sel = np.flatnonzero(level == k)
+        res[sel] = sample_image(levels[k], u[sel], filt, wrap, pot)
+    return res
 
 
 def lookup_coords(slot, st_persp: np.ndarray, st_affine: np.ndarray) -> np.ndarray:
@@ -162,14 +294,26 @@ def _checker_cells(slot, st_persp: np.ndarray, st_affine: np.ndarray) -> np.ndar
     return np.bitwise_and(cell, 1, out=cell)
 
 
-def textured_material(slots, material, st_persp, st_affine, colors=None):
+def quad_coords(slot, quad, offset=None):
+    """A slot's lookup coordinates at the quad lanes (TL, TR, BL) of ``quad``, a list of
+    three (st_persp, st_affine) pairs, moved by ``offset`` (the bump map's steps) if given."""
+    if quad is None:
+        return None
+    lanes = [lookup_coords(slot, sp, sa) for sp, sa in quad]
+    return lanes if offset is None else [(q + offset).astype(F32) for q in lanes]
+
+
+def textured_material(slots, material, st_persp, st_affine, colors=None, quad=None):
     """The material with its textures applied, per fragment: rho_a, rho_d, rho_s, emission
     (each (n, 3) float32 or broadcastable). colors: (n, 3) vertex colours standing for the
     material's ambient and diffuse, or None.
 
     A checker texture on a uniform coefficient takes one of two values per channel, the
     coefficient times (or, for the colour use, plus) color_a or color_b, made once and
-    picked per fragment: the same floats as the product per fragment."""
+    picked per fragment: the same floats as the product per fragment.
+
+    quad: the texture coordinates at each fragment's quad lanes (``quad_coords``), needed
+    where a slot's level of detail matters (``needs_quads``)."""
     rho = {"ambient": np.asarray(material.ambient, F32), "diffuse": np.asarray(material.diffuse, F32),
            "specular": np.asarray(material.specular, F32)}
     if colors is not None:
@@ -190,7 +334,7 @@ def textured_material(slots, material, st_persp, st_affine, colors=None):
                 np.copyto(result[c], pair[1, c], where=odd)
             result = result.T
         else:
-            value = lookup(slot, lookup_coords(slot, st_persp, st_affine))[:, :3]
+            value = lookup(slot, lookup_coords(slot, st_persp, st_affine), quad_coords(slot, quad))[:, :3]
             result = apply(base, value).astype(F32, copy=False)
         if use == "color":
             emission = result
@@ -204,7 +348,7 @@ def _a_colour(rgb) -> np.ndarray:
     return np.asarray(rgb, dtype=np.float32).reshape(3)
 
 
-def bump_normal(slots, normal, tangent_s, tangent_t, st_persp, st_affine) -> np.ndarray:
+def bump_normal(slots, normal, tangent_s, tangent_t, st_persp, st_affine, quad=None) -> np.ndarray:
     """Blinn's perturbed normal n' = n + k*(h_s (n x P_t) - h_t (n x P_s)), heights from the
     bump slot's red channel, central differences one texel (1/256 for procedural) apart."""
     bump = [s for s in slots if s.texture.use == "bump"]
@@ -219,10 +363,10 @@ def bump_normal(slots, normal, tangent_s, tangent_t, st_persp, st_affine) -> np.
         step = (F32(1.0) / np.array([w, h], F32)).astype(F32)
     dx = np.array([step[0], 0], F32)
     dy = np.array([0, step[1]], F32)
-    h_px = lookup(slot, (u + dx).astype(F32))[:, 0]
-    h_mx = lookup(slot, (u - dx).astype(F32))[:, 0]
-    h_py = lookup(slot, (u + dy).astype(F32))[:, 0]
-    h_my = lookup(slot, (u - dy).astype(F32))[:, 0]
+    h_px = lookup(slot, (u + dx).astype(F32), quad_coords(slot, quad, dx))[:, 0]
+    h_mx = lookup(slot, (u - dx).astype(F32), quad_coords(slot, quad, -dx))[:, 0]
+    h_py = lookup(slot, (u + dy).astype(F32), quad_coords(slot, quad, dy))[:, 0]
+    h_my = lookup(slot, (u - dy).astype(F32), quad_coords(slot, quad, -dy))[:, 0]
     h_s = ((h_px - h_mx) / (F32(2.0) * step[0]) * slot.scale[0]).astype(F32)
     h_t = ((h_py - h_my) / (F32(2.0) * step[1]) * slot.scale[1]).astype(F32)
     # normalize as the driver: n * (1 / sqrt(dot(n, n))), the dot summed z, y, then x

@@ -37,7 +37,7 @@ from glpipe.scene import primitives
 from glpipe.errors import MeshError, SceneError
 from glpipe.formats.inputs import check_regular, exists, read_bytes
 from glpipe.scene.model import (AXES, DEFAULT_SIZE, PROJECTIONS, CULL_MODES, DEPTH_FUNCS, INTERPOLATIONS, MATERIAL_PRESETS, MAX_FLOAT, MAX_LIGHTS,
-                    PROCEDURAL_TEXTURES, SAMPLE_COUNTS, SHADING_MODES, TEXTURE_FILTERS, TEXTURE_INTERPOLATIONS,
+                    PROCEDURAL_TEXTURES, SAMPLE_COUNTS, SHADING_MODES, TEXTURE_FILTERS, TEXTURE_INTERPOLATIONS, TEXTURE_MIN_FILTERS,
                     TEXTURE_USES, TEXTURE_WRAPS, Camera, Light, Material, Object, Scene, Texture,
                     check_size)
 
@@ -338,7 +338,17 @@ _TEXTURE_KEYS = {
     "use": (_choice_kind(TEXTURE_USES), _default(Texture, "use"),
             "color: added as emission (the face glows); ambient/diffuse/specular: multiplies those "
             "coefficients; bump: the red channel is a height map tilting the normal (Phong shading)."),
-    "filter": (_choice_kind(TEXTURE_FILTERS), _default(Texture, "filter"), "Image texture filtering."),
+    "filter": (_choice_kind(TEXTURE_FILTERS), _default(Texture, "filter"),
+               "Image texture filtering: shorthand for min_filter and mag_filter both."),
+    "min_filter": (_choice_kind(TEXTURE_MIN_FILTERS), None,
+                   "Minification filter (GL's six; trilinear = linear_mipmap_linear); the *_mipmap_* ones "
+                   "sample glpipe's mip chain (docs/mipmaps.md); default: filter."),
+    "mag_filter": (_choice_kind(TEXTURE_FILTERS), None, "Magnification filter; default: filter."),
+    "mipmaps": (Kind("[path, ...]", None), [],
+                "The mip chain's levels 1..n as image files (each half the last, down to 1x1; paths "
+                "relative to the scene file); default: glpipe's 2x2 box chain."),
+    "max_anisotropy": (Kind("1", lambda p, v: _number(p, v)), _default(Texture, "max_anisotropy"),
+                       "Only 1: anisotropic filtering is refused (the reference does not model llvmpipe's)."),
     "wrap": (_choice_kind(TEXTURE_WRAPS), _default(Texture, "wrap"), "Image texture wrapping outside [0, 1]."),
     "interpolation": (_choice_kind(TEXTURE_INTERPOLATIONS), _default(Texture, "interpolation"),
                       "perspective: hyperbolic (correct); affine: screen-linear, the warped look."),
@@ -599,7 +609,9 @@ class _Loader:
         spath = _join(path, "source")
         if not isinstance(src, str) or not src:
             _fail(spath, f"must be a procedural texture name or an image path, got {_show(src)}")
-        kw = _parse_keys(path, t, _TEXTURE_KEYS, skip=("source", "params"))
+        kw = _parse_keys(path, t, _TEXTURE_KEYS, skip=("source", "params", "mipmaps"))
+        if "mipmaps" in t:
+            kw["mipmaps"] = self.mipmap_images(_join(path, "mipmaps"), t["mipmaps"])
         params = _table(_join(path, "params"), t.get("params", {}), "procedural texture parameters")
         if src in PROCEDURAL_TEXTURES:
             try:
@@ -622,6 +634,25 @@ class _Loader:
         except SceneError as e:
             raise _Fail(spath, str(e)) from e
         return _model(path, Texture, dict(source=str(image_path), image=image, **kw))
+
+    def mipmap_images(self, path, value) -> list:
+        """[[objects.textures]] mipmaps: a list of image paths -> their texels, level 1 first."""
+        from glpipe.formats.textures import load_image
+        if not isinstance(value, list):
+            _fail(path, f"must be a list of image paths (levels 1, 2, ... of the mip chain), got {_show(value)}")
+        images = []
+        for i, name in enumerate(value):
+            ipath = f"{path}[{i}]"
+            if not isinstance(name, str) or not name:
+                _fail(ipath, f"must be an image path, got {_show(name)}")
+            file = self.base_dir / name
+            if not exists(file):
+                _fail(ipath, f"no such image file (looked for {os.path.abspath(file)})")
+            try:
+                images.append(load_image(file))
+            except SceneError as e:
+                raise _Fail(ipath, str(e)) from e
+        return images
 
     def obj_mesh(self, path, t, name):
         """An .obj file -> [(mesh, MtlMaterial or None)], one per material group."""

@@ -93,7 +93,11 @@ def _color_vbo(gl: GLContext, mesh):
     return gl.mesh_buffer(("color", mesh), build, key_object=mesh)
 
 
-_FILTERS = {"nearest": moderngl.NEAREST, "linear": moderngl.LINEAR}
+_FILTERS = {"nearest": moderngl.NEAREST, "linear": moderngl.LINEAR,
+            "nearest_mipmap_nearest": moderngl.NEAREST_MIPMAP_NEAREST,
+            "linear_mipmap_nearest": moderngl.LINEAR_MIPMAP_NEAREST,
+            "nearest_mipmap_linear": moderngl.NEAREST_MIPMAP_LINEAR,
+            "linear_mipmap_linear": moderngl.LINEAR_MIPMAP_LINEAR}
 
 
 def _gl_texture(gl: GLContext, tex) -> moderngl.Texture:
@@ -104,12 +108,26 @@ def _gl_texture(gl: GLContext, tex) -> moderngl.Texture:
             raise BackendError(f"texture {t.source!r} is {w}x{h}, larger than the driver's maximum "
                                f"texture size {gl.max_texture_size}; scale the image down")
         obj = gl.ctx.texture((w, h), 4, np.ascontiguousarray(t.image, np.float32).tobytes(), dtype="f4")
+        if t.levels:
+            upload_levels(obj, t.levels)
         return obj
     gtex = gl.mesh_buffer(("image", tex), build, key_object=tex)
-    gtex.filter = (_FILTERS[tex.filter], _FILTERS[tex.filter])
+    gtex.filter = (_FILTERS[tex.min_filter], _FILTERS[tex.mag_filter])
     # mirror is folded into [0, 1] by the shader, then looked up clamped
     gtex.repeat_x = gtex.repeat_y = tex.wrap == "repeat"
     return gtex
+
+
+def upload_levels(obj: moderngl.Texture, levels) -> None:
+    """glpipe's mip chain (glpipe.scene.mipmaps) into texture ``obj`` level by level.
+
+    moderngl 5.13 allocates only level 0 and has no call that allocates the others but
+    build_mipmaps (glGenerateMipmap): it is used for the storage only, and every level it
+    wrote is overwritten here, so the driver samples glpipe's texels
+    (tests/test_mipmaps.py reads each level back)."""
+    obj.build_mipmaps(0, len(levels) - 1)
+    for k, level in enumerate(levels):
+        obj.write(np.ascontiguousarray(level, np.float32).tobytes(), level=k)
 
 
 # The passes' colour attachments 1..4 (the fragment outputs of shaders/*.frag under PASSES):

@@ -25,6 +25,9 @@ DEPTH_FUNCS = ("less", "lequal")
 MAX_LIGHTS = 8
 TEXTURE_USES = ("color", "ambient", "diffuse", "specular", "bump")
 TEXTURE_FILTERS = ("nearest", "linear")
+# GL's minification filters; "trilinear" is another name for linear_mipmap_linear
+TEXTURE_MIN_FILTERS = ("nearest", "linear", "nearest_mipmap_nearest", "linear_mipmap_nearest",
+                       "nearest_mipmap_linear", "linear_mipmap_linear", "trilinear")
 TEXTURE_WRAPS = ("repeat", "clamp", "mirror")
 TEXTURE_INTERPOLATIONS = ("perspective", "affine")
 PROCEDURAL_TEXTURES = ("radial", "checker", "bricks", "wood")
@@ -421,7 +424,16 @@ class Texture:
     use:    color     added to the surface colour as emission (the face glows);
             ambient | diffuse | specular: multiplies those reflection coefficients;
             bump      the red channel is a height field tilting the normal (Blinn)
-    filter: nearest | linear;  wrap: repeat | clamp | mirror
+    filter: nearest | linear: shorthand for both min_filter and mag_filter
+    min_filter: GL's minification filter (nearest, linear, nearest_mipmap_nearest,
+            linear_mipmap_nearest, nearest_mipmap_linear, linear_mipmap_linear, also
+            spelled trilinear); None: ``filter``. The mipmap ones sample glpipe's mip chain
+            (glpipe.scene.mipmaps), kept as ``levels``
+    mag_filter: nearest | linear; None: ``filter``
+    mipmaps: the levels 1..n of the chain, each half the last down to 1x1 ((H, W, 4)
+            arrays); empty: glpipe's 2x2 box chain (glpipe.scene.mipmaps.box_chain)
+    max_anisotropy: 1 only (anisotropic filtering is refused: see docs/mipmaps.md)
+    wrap: repeat | clamp | mirror
     interpolation: perspective (hyperbolic) or affine (screen-linear) texture coordinates
     scale:  repetitions along s and t (the coordinates are multiplied by it)
     params: the procedural texture's parameters (see glpipe.scene.procedural)
@@ -437,6 +449,10 @@ class Texture:
     scale: tuple = (1.0, 1.0)
     params: dict = field(default_factory=dict)
     bump_height: float = 1.0
+    min_filter: str | None = None
+    mag_filter: str | None = None
+    mipmaps: tuple = ()
+    max_anisotropy: float = 1.0
 
     def __post_init__(self):
         if isinstance(self.source, os.PathLike):
@@ -446,6 +462,20 @@ class Texture:
                              f"name or an image file), got {self.source!r}")
         _choice("texture.use", self.use, TEXTURE_USES)
         _choice("texture.filter", self.filter, TEXTURE_FILTERS)
+        object.__setattr__(self, "min_filter", "linear_mipmap_linear" if self.min_filter == "trilinear" else
+                           _choice("texture.min_filter", self.filter if self.min_filter is None
+                                   else self.min_filter, TEXTURE_MIN_FILTERS))
+        object.__setattr__(self, "mag_filter", _choice("texture.mag_filter", self.filter if self.mag_filter is None
+                                                       else self.mag_filter, TEXTURE_FILTERS))
+        if isinstance(self.max_anisotropy, bool) or not isinstance(self.max_anisotropy, (int, float)) \
+                or self.max_anisotropy != 1:
+            # llvmpipe's anisotropic filter (lp_build_pmin and its sample loop) is not modelled
+            # by the reference, so the two backends would disagree: refused, not approximated
+            raise SceneError(f"texture.max_anisotropy must be 1 (anisotropic filtering is not supported: the "
+                             f"reference does not reproduce llvmpipe's anisotropic filter, so the backends "
+                             f"would disagree); got {self.max_anisotropy!r}. Use min_filter = "
+                             f"\"linear_mipmap_linear\" for filtered minification")
+        object.__setattr__(self, "mipmaps", tuple(_items("texture.mipmaps", self.mipmaps)))
         _choice("texture.wrap", self.wrap, TEXTURE_WRAPS)
         _choice("texture.interpolation", self.interpolation, TEXTURE_INTERPOLATIONS)
         object.__setattr__(self, "scale", _vec("texture.scale", self.scale, 2))
@@ -485,6 +515,29 @@ class Texture:
             if not np.isfinite(img).all():
                 raise SceneError(f"texture {self.source!r}: image has non-finite texels")
             object.__setattr__(self, "image", img)
+        if self.image is None and self.mipmapped:
+            raise SceneError(f"texture.min_filter {self.min_filter!r} needs an image: procedural textures "
+                             f"({self.source!r}) are computed in the shader, with no texels to mipmap")
+        if self.mipmaps and not self.mipmapped:
+            raise SceneError(f"texture.mipmaps: given, but min_filter {self.min_filter!r} samples level 0 "
+                             "only; use a *_mipmap_* min_filter or leave mipmaps out")
+        levels = ()
+        if self.mipmapped:
+            from glpipe.scene import mipmaps
+            levels = (mipmaps.given_chain(self.source, self.image, self.mipmaps) if self.mipmaps
+                      else mipmaps.box_chain(self.image))
+        object.__setattr__(self, "levels", levels)
+
+    @property
+    def mipmapped(self) -> bool:
+        """Whether the minification filter reads the mip chain."""
+        return "mipmap" in self.min_filter
+
+    @property
+    def single_filter(self) -> str | None:
+        """The one filter of a texture minified and magnified alike from level 0 (the
+        bilinear/nearest lookups of reference.texture.sample_image), else None."""
+        return self.min_filter if self.min_filter == self.mag_filter else None
 
     @property
     def is_procedural(self) -> bool:
