@@ -426,11 +426,26 @@ def _light_variants(prep):
     return out
 
 
+def refuse_level_of_detail(slots) -> None:
+    """Conformance mode has no set yet for a lookup whose level of detail matters (GL 4.6
+    §8.14: lambda within the scale-factor interval, the hull of the blends of the possible
+    level pairs): refused, not answered with the driver's one value."""
+    from glpipe.errors import UsageError
+    for s in slots:
+        t = s.texture
+        if not s.kind and (t.mipmapped or t.single_filter is None):
+            raise UsageError(f"conformance: texture {t.source!r} has min_filter {t.min_filter!r} and mag_filter "
+                             f"{t.mag_filter!r}; conformance mode supports only textures minified and magnified "
+                             "alike from level 0 (filter = \"nearest\" or \"linear\"); compare this scene "
+                             "against the reference in exact mode (docs/mipmaps.md)")
+
+
 def _draw_fragments(draw, prep, W, H, snap, offsets=None, shading_reach=None, lit_as_back=False, colour="hull", shaders=None):
     """Candidate fragments of one object: dicts of per-fragment arrays (see ``_resolve``)."""
     obj = draw.obj
     mesh = obj.mesh
     slots = texture_slots(obj)
+    refuse_level_of_detail(slots)
     vin = vertex_input(mesh)
     T = mesh.n_faces
     stage = None

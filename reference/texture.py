@@ -169,13 +169,13 @@ def _fmax(a, b):
     return np.where(a > b, a, b)
 
 
-def _exponent(x: np.ndarray, bias: int = 0) -> np.ndarray:
+def extract_exponent(x: np.ndarray, bias: int = 0) -> np.ndarray:
     """lp_build_extract_exponent(x, bias): the float32's biased exponent minus 127, plus bias."""
     bits = np.ascontiguousarray(x, F32).view(np.uint32)
     return ((bits >> np.uint32(23)) & np.uint32(0xFF)).astype(np.int64) - 127 + bias
 
 
-def _mantissa(x: np.ndarray) -> np.ndarray:
+def extract_mantissa(x: np.ndarray) -> np.ndarray:
     """lp_build_extract_mantissa: the float32's mantissa bits with the exponent of 1.0, in [1, 2)."""
     bits = np.ascontiguousarray(x, F32).view(np.uint32)
     return ((bits & np.uint32(0x007FFFFF)) | np.uint32(0x3F800000)).view(F32)
@@ -184,7 +184,7 @@ def _mantissa(x: np.ndarray) -> np.ndarray:
 def fast_log2(x: np.ndarray) -> np.ndarray:
     """lp_build_fast_log2: (exponent - 1) + mantissa in float32, log2 made piecewise linear
     (exact at powers of two, up to 0.086 too low between them)."""
-    return (_exponent(x, -1).astype(F32) + _mantissa(x)).astype(F32)
+    return (extract_exponent(x, -1).astype(F32) + extract_mantissa(x)).astype(F32)
 
 
 def level_of_detail(tex, quad):
@@ -221,7 +221,7 @@ def level_of_detail(tex, quad):
             lod = (fast_log2(rho2) * F32(0.5)).astype(F32)
             ipart = np.floor(lod)
             return _ifloor(lod), (lod - ipart).astype(F32), lod > F32(0)
-        return _exponent(rho2, 1) >> 1, None, rho2 > F32(1.0)
+        return extract_exponent(rho2, 1) >> 1, None, rho2 > F32(1.0)
 
 
 def sample_mipmapped(tex, u: np.ndarray, quad) -> np.ndarray:

@@ -472,7 +472,8 @@ def test_schema_keys():
                                       "cull", "two_sided", "depth_func", "translate", "rotate", "scale",
                                       "textures", "model"}
     assert set(SCHEMA["textures"]) == {"source", "use", "filter", "wrap", "interpolation", "scale",
-                                       "params", "bump_height"}
+                                       "params", "bump_height", "min_filter", "mag_filter", "mipmaps",
+                                       "max_anisotropy"}
     assert SCHEMA["objects"]["mesh"][1] is REQUIRED
 
 

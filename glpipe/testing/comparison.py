@@ -229,7 +229,8 @@ def compare_depth(a: np.ndarray, b: np.ndarray, steps: int = DEPTH_PNG_STEPS) ->
 
 def policy_for(scene) -> dict:
     """The default policy for ``scene``: 2/255 when it has a linearly filtered image texture."""
-    linear = any(t.image is not None and t.filter == "linear"
+    linear = any(t.image is not None and (t.mag_filter == "linear" or t.min_filter.startswith("linear")
+                                          or t.min_filter.endswith("mipmap_linear"))
                  for o in scene.objects for t in o.textures)
     return {"color_tolerance": 2 if linear else COLOR_TOLERANCE}
 

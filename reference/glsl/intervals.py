@@ -680,7 +680,7 @@ def sample(sampler, coords):
     safe = lambda a: np.where(finite, a, 0.0)     # noqa: E731
     ul, uh, vl, vh = safe(ul), safe(uh), safe(vl), safe(vh)
     wrap = sampler.wrap
-    nearest = tex.filter == "nearest"
+    nearest = tex.single_filter == "nearest"        # (glsl.program.Sampler refuses the others)
     off = 0.0 if nearest else 0.5
     # texel-space ranges, widened by the sub-texel precision and the float32 scaling u*size
     xs = (ul * w - off - SUB_TEXEL - np.abs(ul * w) * U, uh * w - off + SUB_TEXEL + np.abs(uh * w) * U)

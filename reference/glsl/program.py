@@ -84,6 +84,12 @@ class Sampler:
     """texture() on a unit glpipe binds: the reference's exact sampler (reference.texture)."""
 
     def __init__(self, tex):
+        if tex.mipmapped or tex.single_filter is None:
+            raise ShaderError(f"texture {tex.source!r}: min_filter {tex.min_filter!r} with mag_filter "
+                              f"{tex.mag_filter!r}: the CPU model of edited shaders samples level 0 with one "
+                              "filter only (its texture() has no level of detail yet); render the stock "
+                              "shaders, or give the texture filter = \"nearest\" or \"linear\" "
+                              "(docs/mipmaps.md)")
         self.tex = tex
         h, w = tex.image.shape[:2]
         self.size = (w, h)
@@ -92,7 +98,7 @@ class Sampler:
 
     def __call__(self, coords):
         u = np.ascontiguousarray(coords[:2].T, F32)
-        return sample_image(self.tex.image, u, self.tex.filter, self.wrap).T
+        return sample_image(self.tex.image, u, self.tex.single_filter, self.wrap).T
 
     def fetch(self, coords, lod):
         """texelFetch at integer texel coordinates (2, n): glpipe's textures have one level, and

@@ -1,0 +1,271 @@
+"""Mipmapped texture filtering (docs/mipmaps.md): the scene format, glpipe's mip chain, and the
+reference's level of detail and mip filtering against llvmpipe's, pixel for pixel (exact: no
+tolerance), on receding planes and on seeded random scenes at every minification; mutations of
+the model (a wrong level, a wrong level weight, the brilinear or rho-approximating driver
+options) must fail."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import glpipe
+from glpipe import Camera, Light, Material, Object, Scene, Texture
+from glpipe.errors import SceneError, UsageError
+from glpipe.scene import mipmaps, primitives
+
+WHITE = Material(ambient=(1, 1, 1), diffuse=(1, 1, 1), specular=(0, 0, 0), shininess=1)
+MIN_FILTERS = ("nearest_mipmap_nearest", "linear_mipmap_nearest", "nearest_mipmap_linear", "linear_mipmap_linear")
+WRAPS = ("repeat", "clamp", "mirror")
+
+
+def noise(w, h, seed=0):
+    rng = np.random.default_rng(seed)
+    return (rng.random((h, w, 4)) * 255).round().astype(np.float32) / 255
+
+
+def floor_scene(tex, eye=(0.3, 0.6, 0.0), target=(0.5, 0.3, -4.0), shading="gouraud"):
+    """A textured floor receding to the horizon: every minification from about 1 (near) to the
+    last level (far)."""
+    return Scene(objects=[Object(primitives.plane(4), WHITE, shading=shading, scale=(20, 1, 20), textures=[tex],
+                                 cull="none")],
+                 lights=[Light(direction=(0, -1, 0), ambient=(0.3,) * 3, diffuse=(0.7,) * 3, specular=(0, 0, 0))],
+                 camera=Camera(eye=eye, target=target, near=0.1, far=100))
+
+
+def differing(scene, w=160, h=120):
+    gl = glpipe.render(scene, w, h, backend="gl")
+    ref = glpipe.render(scene, w, h, backend="reference")
+    assert np.array_equal(gl.color[..., 3], ref.color[..., 3])
+    return int((gl.color != ref.color).any(axis=-1).sum()), gl, ref
+
+
+# ------------------------------------------------------------------ model and scene files
+def test_min_filter_names_and_shorthand():
+    img = noise(8, 8)
+    t = Texture("x", image=img, min_filter="trilinear")
+    assert (t.min_filter, t.mag_filter, t.mipmapped) == ("linear_mipmap_linear", "linear", True)
+    t = Texture("x", image=img, filter="nearest")
+    assert (t.min_filter, t.mag_filter, t.mipmapped, t.levels) == ("nearest", "nearest", False, ())
+    t = Texture("x", image=img, filter="nearest", min_filter="linear_mipmap_nearest")
+    assert (t.min_filter, t.mag_filter) == ("linear_mipmap_nearest", "nearest")
+    assert [lv.shape[:2] for lv in t.levels] == [(8, 8), (4, 4), (2, 2), (1, 1)]
+
+
+@pytest.mark.parametrize("kw, words", [
+    (dict(min_filter="linear_mipmap"), "texture.min_filter must be one of"),
+    (dict(mag_filter="linear_mipmap_linear"), "texture.mag_filter must be one of"),
+    (dict(min_filter="trilinear", max_anisotropy=4), "texture.max_anisotropy must be 1"),
+    (dict(mipmaps=[np.zeros((4, 4, 4))]), "samples level 0 only"),
+    (dict(min_filter="trilinear", mipmaps=[np.zeros((4, 3, 4))]), "must be 4x4"),
+    (dict(min_filter="trilinear", mipmaps=[np.zeros((4, 4, 4))]), "2x2, 1x1 missing"),
+    (dict(min_filter="trilinear", mipmaps=[np.zeros((4, 4, 4)), np.zeros((2, 2, 4)), np.zeros((1, 1, 4)),
+                                           np.zeros((1, 1, 4))]), "drop the extra levels"),
+    (dict(min_filter="trilinear", mipmaps=[np.full((4, 4, 4), np.nan), np.zeros((2, 2, 4)),
+                                           np.zeros((1, 1, 4))]), "non-finite"),
+])
+def test_texture_refusals(kw, words):
+    with pytest.raises(SceneError, match=words):
+        Texture("x", image=noise(8, 8), **kw)
+
+
+def test_procedural_texture_refuses_mipmaps():
+    with pytest.raises(SceneError, match="procedural textures"):
+        Texture("checker", min_filter="trilinear")
+
+
+SCENE = """description = "a floor"
+[[objects]]
+mesh = "plane"
+[[objects.textures]]
+source = "tex.png"
+"""
+
+
+def _scene_file(tmp_path, extra, levels=()):
+    from PIL import Image
+    Image.fromarray((noise(8, 8)[..., :3] * 255).astype(np.uint8)).save(tmp_path / "tex.png")
+    for name, (w, h) in levels:
+        Image.fromarray(np.zeros((h, w, 3), np.uint8)).save(tmp_path / name)
+    p = tmp_path / "scene.toml"
+    p.write_text(SCENE + extra)
+    return p
+
+
+def test_scene_file_keys(tmp_path):
+    p = _scene_file(tmp_path, 'min_filter = "trilinear"\nmag_filter = "nearest"\n'
+                    'mipmaps = ["l1.png", "l2.png", "l3.png"]\n',
+                    [("l1.png", (4, 4)), ("l2.png", (2, 2)), ("l3.png", (1, 1))])
+    tex = glpipe.load_scene(p).objects[0].textures[0]
+    assert (tex.min_filter, tex.mag_filter, len(tex.levels)) == ("linear_mipmap_linear", "nearest", 4)
+    assert not tex.levels[1][..., :3].any()          # the user's (black) level, not glpipe's box
+
+
+@pytest.mark.parametrize("extra, levels, words", [
+    ('min_filter = "bilinear"\n', [], "objects[0].textures[0].min_filter"),
+    ('min_filter = "trilinear"\nmax_anisotropy = 16\n', [], "max_anisotropy must be 1"),
+    ('min_filter = "trilinear"\nmipmaps = ["l1.png"]\n', [("l1.png", (3, 4))], "level 1"),
+    ('min_filter = "trilinear"\nmipmaps = ["nope.png"]\n', [], "mipmaps[0]"),
+    ('min_filter = "trilinear"\nmipmaps = "l1.png"\n', [], "must be a list of image paths"),
+])
+def test_scene_file_errors_name_file_and_field(tmp_path, extra, levels, words):
+    p = _scene_file(tmp_path, extra, levels)
+    with pytest.raises(SceneError) as info:
+        glpipe.load_scene(p)
+    msg = str(info.value)
+    assert "scene.toml" in msg and words in msg, msg
+
+
+# ------------------------------------------------------------------ the chain
+def test_box_chain_rule_with_odd_sizes():
+    img = noise(5, 3, seed=3)
+    chain = mipmaps.box_chain(img)
+    assert [lv.shape[:2] for lv in chain] == [(3, 5), (1, 2), (1, 1)]
+    a = img
+    # level 1 (2 x 1): rows 0, 1 of the 3 (row 2 dropped), columns 0..3 (column 4 dropped)
+    for i in range(2):
+        want = ((a[0, 2 * i] + a[0, 2 * i + 1]) + (a[1, 2 * i] + a[1, 2 * i + 1])) * np.float32(0.25)
+        assert np.array_equal(chain[1][0, i], want.astype(np.float32))
+    # level 2 from a 2 x 1 level: the one row counted twice
+    b = chain[1]
+    want = ((b[0, 0] + b[0, 1]) + (b[0, 0] + b[0, 1])) * np.float32(0.25)
+    assert np.array_equal(chain[2][0, 0], want.astype(np.float32))
+    assert mipmaps.level_sizes(12, 5) == [(12, 5), (6, 2), (3, 1), (1, 1)]
+
+
+def test_gl_levels_are_glpipes(gl_context):
+    """Every level the driver holds is glpipe's chain (glGenerateMipmap only allocates them)."""
+    from glpipe.gl import renderer
+    gl_context.make_current()
+    try:
+        for w, h in ((64, 64), (53, 37)):
+            tex = Texture("x", image=noise(w, h), min_filter="trilinear")
+            obj = gl_context.ctx.texture((w, h), 4, tex.image.tobytes(), dtype="f4")
+            try:
+                renderer.upload_levels(obj, tex.levels)
+                for k, lv in enumerate(tex.levels):
+                    back = np.frombuffer(obj.read(level=k), np.float32).reshape(lv.shape)
+                    assert np.array_equal(back, lv), (w, h, k)
+            finally:
+                obj.release()
+    finally:
+        gl_context.release_current()
+
+
+# ------------------------------------------------------------------ GL against the reference
+@pytest.mark.parametrize("wrap", WRAPS)
+@pytest.mark.parametrize("min_filter", MIN_FILTERS)
+def test_floor_exact(min_filter, wrap, gl_context):
+    mag = min_filter.split("_")[0]
+    for w, h in ((64, 64), (53, 37)):
+        tex = Texture("noise", image=noise(w, h), min_filter=min_filter, mag_filter=mag, wrap=wrap,
+                      scale=(6.0, 6.0))
+        n, _, _ = differing(floor_scene(tex))
+        assert n == 0, (min_filter, wrap, w, h, n)
+
+
+def test_user_chain_exact(gl_context):
+    """Levels of their own colour each: a wrong level or weight shows as another grey."""
+    sizes = mipmaps.level_sizes(64, 64)
+    levels = [np.full((h, w, 4), k / 8, np.float32) for k, (w, h) in enumerate(sizes)]
+    for mf in MIN_FILTERS:
+        tex = Texture("levels", image=levels[0], mipmaps=levels[1:], min_filter=mf,
+                      mag_filter=mf.split("_")[0], scale=(6.0, 6.0))
+        n, gl, _ = differing(floor_scene(tex))
+        assert n == 0, mf
+        assert len(np.unique(gl.color[..., 0])) >= 5, "the floor should show several levels"
+
+
+def random_scene(seed):
+    """A seeded random textured quad: any size (power of two or not), filter, wrap, scale,
+    orientation and distance, so the minification runs from magnified to the last level."""
+    rng = np.random.default_rng(seed)
+    w, h = (int(rng.choice([1, 2, 3, 8, 16, 37, 64, 100])) for _ in range(2))
+    mf = str(rng.choice(MIN_FILTERS))
+    tex = Texture("noise", image=noise(w, h, seed), min_filter=mf, mag_filter=mf.split("_")[0],
+                  wrap=str(rng.choice(WRAPS)), scale=tuple(rng.uniform(0.5, 30.0, 2)),
+                  interpolation=str(rng.choice(["perspective", "affine"])))
+    obj = Object(primitives.plane(int(rng.integers(1, 4))), WHITE, shading=str(rng.choice(["gouraud", "phong"])),
+                 scale=(float(rng.uniform(1, 30)), 1, float(rng.uniform(1, 30))), rotate=tuple(rng.uniform(-80, 80, 3)),
+                 translate=(0, 0, float(-rng.uniform(0, 20))), textures=[tex], cull="none")
+    return Scene(objects=[obj], lights=[Light(position=(2, 3, 3), ambient=(0.3,) * 3)],
+                 camera=Camera(eye=(0, 1.0, 3.0), target=(0, 0, -5), near=0.1, far=200))
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_random_scenes_exact(seed, gl_context):
+    n, gl, _ = differing(random_scene(seed), 96, 72)
+    assert n == 0, seed
+
+
+# ------------------------------------------------------------------ mutations must fail
+def _mutated(monkeypatch, change):
+    from glpipe.reference import texture
+    real = texture.level_of_detail
+
+    def wrong(tex, quad):
+        return change(*real(tex, quad))
+    monkeypatch.setattr(texture, "level_of_detail", wrong)
+
+
+@pytest.mark.parametrize("mutation", ["level+1", "weight/2", "weight=0"])
+def test_mutations_fail(mutation, monkeypatch, gl_context):
+    changes = {"level+1": lambda i, f, p: (i + 1, f, p),
+               "weight/2": lambda i, f, p: (i, None if f is None else (f * np.float32(0.5)).astype(np.float32), p),
+               "weight=0": lambda i, f, p: (i, None if f is None else np.zeros_like(f), p)}
+    _mutated(monkeypatch, changes[mutation])
+    mf = "nearest_mipmap_nearest" if mutation == "level+1" else "linear_mipmap_linear"
+    tex = Texture("noise", image=noise(64, 64), min_filter=mf, mag_filter=mf.split("_")[0], scale=(6.0, 6.0))
+    n, _, _ = differing(floor_scene(tex))
+    assert n > 100, (mutation, n)
+
+
+def test_brilinear_or_rho_approximation_would_fail(monkeypatch, gl_context):
+    """The driver's defaults are not brilinear and not rho_approx: a model of those options
+    (lp_build_brilinear_rho on max(|d|) * size) disagrees with the driver."""
+    from glpipe.reference import texture
+    F32 = np.float32
+
+    def brilinear(tex, quad):
+        tl, tr, bl = quad
+        h, w = tex.image.shape[:2]
+        d = np.maximum(np.abs(tr - tl), np.abs(bl - tl)) * np.array([w, h], F32)
+        rho = np.maximum(d[:, 0], d[:, 1]).astype(F32)
+        r = (rho * F32(3.5 / (np.sqrt(2) * 2))).astype(F32)
+        return texture.extract_exponent(r), (texture.extract_mantissa(r) * F32(2) - F32(3)).astype(F32), rho > 1
+    monkeypatch.setattr(texture, "level_of_detail", brilinear)
+    tex = Texture("noise", image=noise(64, 64), min_filter="trilinear", scale=(6.0, 6.0))
+    n, _, _ = differing(floor_scene(tex))
+    assert n > 100, n
+
+
+# ------------------------------------------------------------------ refusals
+def test_conformance_mode_refuses_mipmaps():
+    from glpipe.reference import conformance
+    tex = Texture("noise", image=noise(16, 16), min_filter="trilinear")
+    with pytest.raises(UsageError, match="conformance mode supports only textures"):
+        conformance.allowed(floor_scene(tex), 32, 24)
+
+
+def test_mixed_image_filters_refused_by_reference():
+    from glpipe.errors import BackendError
+    tex = Texture("noise", image=noise(16, 16), min_filter="linear_mipmap_linear", mag_filter="nearest")
+    with pytest.raises(BackendError, match="give mag_filter that one"):
+        glpipe.render(floor_scene(tex), 32, 24, backend="reference")
+
+
+def test_random_scenes_cover_every_minification(monkeypatch, gl_context):
+    """The seeded scenes above reach magnification and deep minification (the levels of detail
+    the reference computed for them, recorded)."""
+    from glpipe.reference import texture
+    real = texture.level_of_detail
+    seen = []
+
+    def record(tex, quad):
+        out = real(tex, quad)
+        seen.append((out[0].min(), out[0].max()))
+        return out
+    monkeypatch.setattr(texture, "level_of_detail", record)
+    for seed in range(12):
+        glpipe.render(random_scene(seed), 96, 72, backend="reference")
+    lo, hi = min(s[0] for s in seen), max(s[1] for s in seen)
+    assert lo < 0 and hi >= 6, (lo, hi)
