@@ -224,14 +224,17 @@ def level_of_detail(tex, quad):
         return extract_exponent(rho2, 1) >> 1, None, rho2 > F32(1.0)
 
 
-def sample_mipmapped(tex, u: np.ndarray, quad) -> np.ndarray:
+def sample_mipmapped(tex, u: np.ndarray, quad, wrap: str | None = None) -> np.ndarray:
     """A lookup with llvmpipe's level of detail (``level_of_detail``) and mip filtering
     (lp_bld_sample_soa.c: RGBA32F textures take the SoA float path): nearest mip filter,
     level clamp(lod_ipart, 0, last) (lp_build_nearest_mip_level); linear, levels lod_ipart
     and lod_ipart + 1 clamped to [0, last] with the weight zeroed where either end clamps
     (lp_build_linear_mip_levels), each level filtered as level 0 is (reference's
     sample_image, at that level's size, with level 0's power-of-two flags), and the two
-    blended c0 + w * (c1 - c0) with w = max(lod_fpart, 0) (lp_build_lerp, two roundings)."""
+    blended c0 + w * (c1 - c0) with w = max(lod_fpart, 0) (lp_build_lerp, two roundings).
+
+    wrap: the wrap of the coordinates as given (None: the texture's; "clamp" for a mirrored
+    texture's coordinates already folded, as the shader passes them)."""
     if tex.min_filter.split("_")[0] != tex.mag_filter:
         raise BackendError(f"texture {tex.source!r}: min_filter {tex.min_filter!r} with mag_filter "
                            f"{tex.mag_filter!r}: the reference models a minification filter only with a "
@@ -239,7 +242,7 @@ def sample_mipmapped(tex, u: np.ndarray, quad) -> np.ndarray:
                            "with linear_*); give mag_filter that one")
     u = u.astype(F32, copy=False)
     lanes = [np.asarray(q, F32) for q in quad]
-    wrap = tex.wrap
+    wrap = tex.wrap if wrap is None else wrap
     if wrap == "mirror":
         u = mirror_fold(u)
         lanes = [mirror_fold(q) for q in lanes]

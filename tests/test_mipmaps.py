@@ -269,3 +269,38 @@ def test_random_scenes_cover_every_minification(monkeypatch, gl_context):
         glpipe.render(random_scene(seed), 96, 72, backend="reference")
     lo, hi = min(s[0] for s in seen), max(s[1] for s in seen)
     assert lo < 0 and hi >= 6, (lo, hi)
+
+
+# ------------------------------------------------------------------ the CPU model of the shaders
+needs_glslang = pytest.mark.skipif(__import__("shutil").which("glslangValidator") is None
+                                   or __import__("shutil").which("spirv-opt") is None,
+                                   reason="the CPU model needs glslang-tools and spirv-tools (scripts/setup.sh)")
+
+
+@needs_glslang
+@pytest.mark.parametrize("min_filter, shading", [("linear_mipmap_linear", "phong"), ("nearest_mipmap_nearest", "gouraud"),
+                                                 ("linear_mipmap_nearest", "gouraud")])
+def test_cpu_model_implicit_lod_exact(min_filter, shading, gl_context):
+    """The stock shaders through the CPU model (texture() with its implicit level of detail,
+    the fragment stage then run in whole quads) give GL's pixels."""
+    from glpipe.gl.shaders import packaged_shader_dir
+    tex = Texture("noise", image=noise(53, 37), min_filter=min_filter, mag_filter=min_filter.split("_")[0],
+                  wrap="mirror", scale=(6.0, 6.0))
+    scene = floor_scene(tex, shading=shading)
+    gl = glpipe.render(scene, 96, 72, backend="gl")
+    model = glpipe.render(scene, 96, 72, backend="reference", shaders=packaged_shader_dir())
+    assert np.array_equal(gl.color, model.color)
+
+
+@needs_glslang
+def test_cpu_model_refuses_texture_lod_on_mipmaps(tmp_path):
+    import shutil
+    from glpipe.errors import ShaderError
+    from glpipe.gl.shaders import packaged_shader_dir
+    d = tmp_path / "shaders"
+    shutil.copytree(packaged_shader_dir(), d)
+    p = d / "texturing.glsl"
+    p.write_text(p.read_text().replace("return texture(image, u);", "return textureLod(image, u, 1.5);"))
+    tex = Texture("noise", image=noise(16, 16), min_filter="trilinear")
+    with pytest.raises(ShaderError, match="textureLod"):
+        glpipe.render(floor_scene(tex), 32, 24, backend="reference", shaders=d)

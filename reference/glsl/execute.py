@@ -543,8 +543,12 @@ class Machine:
         if op in ("ImageSampleImplicitLod", "ImageSampleExplicitLod"):
             sampler = V[o[0]]
             coords = V[o[1]]
-            if len(o) > 2 and o[2] & ~0x3:      # Bias 0x1, Lod 0x2: no mipmaps in glpipe, no effect
+            if len(o) > 2 and o[2] & ~0x3:
                 raise Unsupported("texture() with offsets or gradients")
+            if len(o) > 2 and o[2] & 0x3 and getattr(sampler, "lod", False):
+                # Bias 0x1, Lod 0x2: no effect on a texture without a level of detail (one level,
+                # one filter); the model's mip filtering takes the implicit level of detail only
+                raise Unsupported("textureLod() or a bias on a texture with mipmaps (not modelled yet)")
             return _sample(sampler, coords)
         if op in ("ImageSampleDrefImplicitLod", "ImageSampleDrefExplicitLod", "ImageSampleProjDrefImplicitLod",
                   "ImageSampleProjDrefExplicitLod"):
@@ -572,6 +576,8 @@ class Machine:
             sampler, coords = V[o[0]], V[o[1]]
             if len(o) > 2 and o[2] & ~0x3:
                 raise Unsupported("textureProj() with offsets or gradients")
+            if len(o) > 2 and o[2] & 0x3 and getattr(sampler, "lod", False):
+                raise Unsupported("textureProjLod() or a bias on a texture with mipmaps (not modelled yet)")
             rq = _fdiv(F32(1), coords[-1])
             return _sample(sampler, np.stack([_fmul(coords[0], rq), _fmul(coords[1], rq)]))
         if op == "ImageFetch":

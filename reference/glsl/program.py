@@ -22,7 +22,7 @@ from glpipe.gl.shaders import load_shader
 
 from ..interpolate import interpolate
 from ..shade import VertexOutputs
-from ..texture import sample_image
+from ..texture import needs_quads, sample_image, sample_mipmapped
 from . import spirv
 from .compile import compile_stage
 from .execute import F32, Machine, _get, _set, zero
@@ -40,6 +40,10 @@ class Stage:
         # dFdx/dFdy/fwidth: the fragment stage then runs whole 2x2 quads (execute._ddx)
         self.derivatives = any(ins.op.startswith(("DPd", "Fwidth")) for f in module.functions.values()
                                for b in f.blocks.values() for ins in b.body)
+        # texture() with an implicit level of detail: with a mipmapped texture the fragment stage
+        # runs whole quads too (texture.sample_mipmapped derives the level per quad)
+        self.implicit_lod = any(ins.op in ("ImageSampleImplicitLod", "ImageSampleProjImplicitLod")
+                                for f in module.functions.values() for b in f.blocks.values() for ins in b.body)
         self.file = source.files[0]
         self.vars = {}          # (storage, name or builtin) -> variable id
         for vid, (ptype, storage) in module.variables.items():
@@ -68,7 +72,8 @@ class Stage:
                 out[vid] = _convert(m, tid, values[name], name, self.file)
         return out
 
-    def samplers(self, values: dict, slots) -> dict:
+    def samplers(self, values: dict, slots, quad_lanes: int | None = None) -> dict:
+        """The sampler of each sampler uniform; quad_lanes: see ``Sampler``."""
         out = {}
         m = self.module
         by_unit = {s.slot: s for s in slots if s.kind == 0}
@@ -76,29 +81,42 @@ class Stage:
             if storage == "UniformConstant" and m.types[m.pointee(ptype)].kind in ("sampled_image", "image"):
                 unit = int(values.get(m.name(vid), 0))
                 slot = by_unit.get(unit)
-                out[vid] = None if slot is None else Sampler(slot.texture)
+                out[vid] = None if slot is None else Sampler(slot.texture, quad_lanes)
         return out
 
 
 class Sampler:
     """texture() on a unit glpipe binds: the reference's exact sampler (reference.texture)."""
 
-    def __init__(self, tex):
-        if tex.mipmapped or tex.single_filter is None:
-            raise ShaderError(f"texture {tex.source!r}: min_filter {tex.min_filter!r} with mag_filter "
-                              f"{tex.mag_filter!r}: the CPU model of edited shaders samples level 0 with one "
-                              "filter only (its texture() has no level of detail yet); render the stock "
-                              "shaders, or give the texture filter = \"nearest\" or \"linear\" "
-                              "(docs/mipmaps.md)")
+    def __init__(self, tex, quad_lanes: int | None = None):
+        """quad_lanes: in the fragment stage run as whole 2x2 quads (``quad_lanes``), the number
+        of lanes, whose texture() of a texture with a level of detail (``lod``) derives it per
+        quad as llvmpipe does (reference.texture.sample_mipmapped); None elsewhere."""
         self.tex = tex
+        self.lod = tex.mipmapped or tex.single_filter is None
+        self.quad_lanes = quad_lanes
         h, w = tex.image.shape[:2]
         self.size = (w, h)
         # mirror is folded by the shader and then looked up clamped (as glpipe sets the GL texture)
         self.wrap = "clamp" if tex.wrap == "mirror" else tex.wrap
 
     def __call__(self, coords):
+        if self.lod:
+            return self._with_lod(coords)
         u = np.ascontiguousarray(coords[:2].T, F32)
         return sample_image(self.tex.image, u, self.tex.single_filter, self.wrap).T
+
+    def _with_lod(self, coords):
+        tex = self.tex
+        if self.quad_lanes is None:
+            raise ShaderError(f"texture {tex.source!r}: min_filter {tex.min_filter!r} needs a level of detail, "
+                              "which the CPU model derives only in the fragment stage (a vertex shader's "
+                              "texture() has no derivatives)")
+        n = self.quad_lanes
+        u = np.ascontiguousarray(np.broadcast_to(np.asarray(coords[:2], F32), (2, n)).T, F32)
+        lanes = u.reshape(-1, 4, 2)                 # quad_lanes' order: TL, TR, BL, BR
+        quad = [np.repeat(lanes[:, k], 4, axis=0) for k in range(3)]
+        return sample_mipmapped(tex, u, quad, self.wrap).T
 
     def fetch(self, coords, lod):
         """texelFetch at integer texel coordinates (2, n): glpipe's textures have one level, and
@@ -624,10 +642,12 @@ class ProgramModel:
         """-> (rgba (n, 4) float32, killed (n,) bool) for fragments (tri, x, y)."""
         n = len(tri)
         st = self.fs
-        tri4, x4, y4, pick = quad_lanes(tri, x, y) if st.derivatives else (tri, x, y, None)
+        quads = st.derivatives or (st.implicit_lod and needs_quads(slots))
+        tri4, x4, y4, pick = quad_lanes(tri, x, y) if quads else (tri, x, y, None)
         inputs = self.fragment_inputs(outs, window, values, front, tri4, x4, y4)
         uvals = uniform_values(prep, draw, slots)
-        res, killed = st.run(inputs, st.uniforms(uvals), st.samplers(uvals, slots), len(tri4))
+        res, killed = st.run(inputs, st.uniforms(uvals), st.samplers(uvals, slots, len(tri4) if quads else None),
+                             len(tri4))
         if self.frag_out is None:
             raise ShaderError(self._no_output)
         c = res[self.frag_out]
