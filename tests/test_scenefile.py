@@ -124,7 +124,8 @@ def test_all_examples_present():
 
 
 # Scenes that cross the view volume on purpose (they show clipping or a receding floor).
-CLIPPING_EXAMPLES = {"interpolation", "checker_floor", "barn_textured", "vase_obj"}
+CLIPPING_EXAMPLES = {"interpolation", "checker_floor", "barn_textured", "vase_obj", "checker_floor_bilinear",
+                     "checker_floor_trilinear", "terrain_bilinear", "terrain_trilinear"}
 
 
 def test_examples_inside_frustum_and_camera_outside_objects():

@@ -27,3 +27,18 @@ Image.fromarray((height * 65535).astype(np.uint16)).save(here / "bumps16.png")
 # grey_rings.png: an 8-bit greyscale image, 50 x 30
 y, x = np.mgrid[0:30, 0:50]
 Image.fromarray(((np.hypot(x - 25, y - 15) * 20) % 256).astype(np.uint8)).save(here / "grey_rings.png")
+
+# checker128.png: a 2 x 2 black-and-white checker of 64 x 64 texel cells, 128 x 128 (a power of
+# two, so glpipe's box chain keeps it a checker down to 2 x 2 and the 1 x 1 level is the mean grey)
+y, x = np.mgrid[0:128, 0:128]
+Image.fromarray(np.where(((x // 64) + (y // 64)) % 2 == 0, 255, 0).astype(np.uint8)).save(here / "checker128.png")
+
+# terrain_ground.png: grass with rock streaks and a fine 2-texel grid of pebbles, 128 x 128:
+# high-frequency detail that aliases into noise where the terrain is minified without mipmaps
+rng = np.random.default_rng(7)
+y, x = np.mgrid[0:128, 0:128]
+grass = np.stack([60 + 40 * rng.random((128, 128)), 110 + 60 * rng.random((128, 128)), 40 + 30 * rng.random((128, 128))], -1)
+rock = (np.sin(x / 128 * 2 * np.pi * 3 + 2 * np.sin(y / 128 * 2 * np.pi * 2)) > 0.6)[..., None]
+pebbles = (((x // 2) + (y // 2)) % 2 == 0)[..., None]
+ground = np.where(rock, np.array([150, 140, 130]) + 60 * pebbles, grass * (0.7 + 0.5 * pebbles))
+Image.fromarray(np.clip(ground, 0, 255).astype(np.uint8)).save(here / "terrain_ground.png")
