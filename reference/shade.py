@@ -25,7 +25,7 @@ import numpy as np
 from glpipe.scene.prepare import DrawCall, Prepared
 
 from . import lighting, texture
-from .interpolate import depth_and_perspective_planes, evaluate_perspective
+from .interpolate import Planes, depth_and_perspective_planes, evaluate_perspective
 from .transform import mat_vec
 
 F32 = np.float32
@@ -163,20 +163,32 @@ def _fragment_y(runs, n: int) -> np.ndarray:
 def _quad_coords(outs: VertexOutputs, values, planes, tri, x, y) -> list:
     """(st_persp, st_affine) at the top-left, top-right and bottom-left lanes of each fragment's
     2x2 quad (llvmpipe shades whole quads; the lanes outside the triangle are helpers that read
-    the same plane equations), from which the driver's level of detail is derived."""
+    the same plane equations), from which the driver's level of detail is derived. Only the
+    texture coordinates' planes (and w's, which divides the screen-linear ones) are evaluated."""
     px = np.floor(x)
     py = np.floor(y)
     x0 = (x - np.mod(px, 2)).astype(np.float64)
     y0 = (y - np.mod(py, 2)).astype(np.float64)
-    smooth = ~outs.flat
+    smooth = np.flatnonzero(~outs.flat)
+    index = np.arange(values.shape[2])
+    names = [n for n in ("st", "st_affine") if n in outs.columns]
+    st_cols = {n: [int(c) for c in index[outs.columns[n]]] for n in names}
+    linear = any(outs.linear[c] for cols in st_cols.values() for c in cols)
+    w_cols = [int(c) for c in index[outs.columns["w"]]] if linear else []
+    need = sorted({c for cols in st_cols.values() for c in cols} | set(w_cols))
+    channel = {int(c): k for k, c in enumerate(smooth)}
+    pick = [channel[c] for c in need] + [planes.origin.shape[1] - 1]        # and 1/w, the last
+    sub = Planes(planes.origin[:, pick], planes.dadx[:, pick], planes.dady[:, pick])
+    where = {c: k for k, c in enumerate(need)}
     lanes = []
     for lx, ly in ((x0, y0), (x0 + 1, y0), (x0, y0 + 1)):
-        v = np.empty((len(x), values.shape[2]), F32, order="F")
-        v[:, smooth] = evaluate_perspective(planes, tri, lx, ly)
-        if outs.linear.any():
-            v[:, outs.linear] /= v[:, outs.columns["w"]]
-        st = v[:, outs.columns["st"]] if "st" in outs.columns else None
-        sta = v[:, outs.columns["st_affine"]] if "st_affine" in outs.columns else None
+        v = evaluate_perspective(sub, tri, lx, ly)
+        col = {}
+        for n in names:
+            # a screen-linear column holds a*w: divided by w as fragment_colors divides it
+            col[n] = np.stack([v[:, where[c]] / v[:, where[w_cols[0]]] if outs.linear[c] else v[:, where[c]]
+                               for c in st_cols[n]], axis=1).astype(F32)
+        st, sta = col.get("st"), col.get("st_affine")
         lanes.append((st if st is not None else sta, sta if sta is not None else st))
     return lanes
 

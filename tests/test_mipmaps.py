@@ -185,16 +185,26 @@ def random_scene(seed):
                   wrap=str(rng.choice(WRAPS)), scale=tuple(rng.uniform(0.5, 30.0, 2)),
                   interpolation=str(rng.choice(["perspective", "affine"])))
     obj = Object(primitives.plane(int(rng.integers(1, 4))), WHITE, shading=str(rng.choice(["gouraud", "phong"])),
+                 interpolation=str(rng.choice(["perspective", "perspective", "linear"])),
                  scale=(float(rng.uniform(1, 30)), 1, float(rng.uniform(1, 30))), rotate=tuple(rng.uniform(-80, 80, 3)),
                  translate=(0, 0, float(-rng.uniform(0, 20))), textures=[tex], cull="none")
     return Scene(objects=[obj], lights=[Light(position=(2, 3, 3), ambient=(0.3,) * 3)],
                  camera=Camera(eye=(0, 1.0, 3.0), target=(0, 0, -5), near=0.1, far=200))
 
 
-@pytest.mark.parametrize("seed", range(12))
+@pytest.mark.parametrize("seed", range(16))
 def test_random_scenes_exact(seed, gl_context):
     n, gl, _ = differing(random_scene(seed), 96, 72)
     assert n == 0, seed
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_random_scenes_exact_multisampled(seed, gl_context):
+    """With 4 samples: the same per-quad level of detail, exact."""
+    scene = random_scene(100 + seed)
+    gl = glpipe.render(scene, 64, 48, backend="gl", samples=4)
+    ref = glpipe.render(scene, 64, 48, backend="reference", samples=4)
+    assert np.array_equal(gl.color, ref.color)
 
 
 # ------------------------------------------------------------------ mutations must fail
@@ -265,7 +275,7 @@ def test_random_scenes_cover_every_minification(monkeypatch, gl_context):
         seen.append((out[0].min(), out[0].max()))
         return out
     monkeypatch.setattr(texture, "level_of_detail", record)
-    for seed in range(12):
+    for seed in range(16):
         glpipe.render(random_scene(seed), 96, 72, backend="reference")
     lo, hi = min(s[0] for s in seen), max(s[1] for s in seen)
     assert lo < 0 and hi >= 6, (lo, hi)
