@@ -207,6 +207,17 @@ def level_of_detail(tex, quad):
     quad: the folded lookup coordinates (TL, TR, BL), each (n, 2) float32. Returns (lod_ipart
     (n,) int64, lod_fpart (n,) float32 or None, minified (n,) bool).
     """
+    rho2 = quad_rho2(tex, quad)
+    with np.errstate(invalid="ignore", over="ignore"):
+        if "mipmap_linear" in tex.min_filter:
+            lod = (fast_log2(rho2) * F32(0.5)).astype(F32)
+            ipart = np.floor(lod)
+            return _ifloor(lod), (lod - ipart).astype(F32), lod > F32(0)
+        return extract_exponent(rho2, 1) >> 1, None, rho2 > F32(1.0)
+
+
+def quad_rho2(tex, quad) -> np.ndarray:
+    """rho squared per lookup from its quad's lanes (TL, TR, BL), as ``level_of_detail``."""
     tl, tr, bl = quad
     h, w = tex.image.shape[:2]
     size = np.array([w, h], F32)
@@ -216,15 +227,11 @@ def level_of_detail(tex, quad):
         dy = (flush_subnormals((bl - tl).astype(F32)) * size).astype(F32)
         dx = (dx * dx).astype(F32)
         dy = (dy * dy).astype(F32)
-        rho2 = _fmax((dx[:, 0] + dx[:, 1]).astype(F32), (dy[:, 0] + dy[:, 1]).astype(F32))
-        if "mipmap_linear" in tex.min_filter:
-            lod = (fast_log2(rho2) * F32(0.5)).astype(F32)
-            ipart = np.floor(lod)
-            return _ifloor(lod), (lod - ipart).astype(F32), lod > F32(0)
-        return extract_exponent(rho2, 1) >> 1, None, rho2 > F32(1.0)
+        return _fmax((dx[:, 0] + dx[:, 1]).astype(F32), (dy[:, 0] + dy[:, 1]).astype(F32))
 
 
-def sample_mipmapped(tex, u: np.ndarray, quad, wrap: str | None = None) -> np.ndarray:
+def sample_mipmapped(tex, u: np.ndarray, quad, wrap: str | None = None, lod=None, bias=None,
+                     grad=None) -> np.ndarray:
     """A lookup with llvmpipe's level of detail (``level_of_detail``) and mip filtering
     (lp_bld_sample_soa.c: RGBA32F textures take the SoA float path): nearest mip filter,
     level clamp(lod_ipart, 0, last) (lp_build_nearest_mip_level); linear, levels lod_ipart
@@ -234,25 +241,76 @@ def sample_mipmapped(tex, u: np.ndarray, quad, wrap: str | None = None) -> np.nd
     blended c0 + w * (c1 - c0) with w = max(lod_fpart, 0) (lp_build_lerp, two roundings).
 
     wrap: the wrap of the coordinates as given (None: the texture's; "clamp" for a mirrored
-    texture's coordinates already folded, as the shader passes them)."""
+    texture's coordinates already folded, as the shader passes them). lod (textureLod),
+    bias (texture's bias) or grad ((d/dx, d/dy), textureGrad): (n,) or (n, 2) float32 per
+    lookup, see ``explicit_level_of_detail``."""
     if tex.min_filter.split("_")[0] != tex.mag_filter:
         raise BackendError(f"texture {tex.source!r}: min_filter {tex.min_filter!r} with mag_filter "
                            f"{tex.mag_filter!r}: the reference models a minification filter only with a "
                            "magnification filter of the same image filter (nearest with nearest_*, linear "
                            "with linear_*); give mag_filter that one")
     u = u.astype(F32, copy=False)
-    lanes = [np.asarray(q, F32) for q in quad]
+    lanes = None if quad is None else [np.asarray(q, F32) for q in quad]
     wrap = tex.wrap if wrap is None else wrap
     if wrap == "mirror":
         u = mirror_fold(u)
-        lanes = [mirror_fold(q) for q in lanes]
+        lanes = None if lanes is None else [mirror_fold(q) for q in lanes]
         wrap = "clamp"
+    if lod is None and bias is None and grad is None:
+        ipart, fpart, _ = level_of_detail(tex, lanes)
+    else:
+        ipart, fpart = explicit_level_of_detail(tex, lanes, lod, bias, grad)
+    return mip_levels_lookup(tex, u, wrap, ipart, fpart)
+
+
+def explicit_level_of_detail(tex, quad, lod=None, bias=None, grad=None):
+    """(lod_ipart, lod_fpart or None) of a lookup with an explicit level of detail (textureLod),
+    a bias, or explicit gradients (textureGrad), as lp_build_lod_selector takes them (Mesa 22.3
+    defaults, as ``level_of_detail``):
+
+    * lod: the level of detail as given; bias: fast_log2(rho2) * 0.5 + bias (rho2 from the quad,
+      as ``level_of_detail``); then no shortcut: linear mip filter lod_ipart = floor(lod),
+      lod_fpart = lod - floor(lod) (lp_build_ifloor_fract), nearest mip filter lod_ipart =
+      round-half-even(lod) (lp_build_iround);
+    * grad: rho2 = max((dsdx*W)^2 + (dtdx*H)^2, (dsdy*W)^2 + (dtdy*H)^2) from the given
+      d/dx, d/dy ((n, 2) each; an infinite or NaN rho2 becomes 0), then the shortcut path of
+      ``level_of_detail``.
+
+    lod, bias and grad are per lookup: with them the level of detail is per pixel (measured
+    against llvmpipe: taking each quad's top-left lane's value instead differs), while a bias
+    adds to the quad's rho2 (``quad``, the lanes as for ``level_of_detail``)."""
+    size = np.array(tex.image.shape[1::-1][:2], F32)
+    linear = "mipmap_linear" in tex.min_filter
+    with np.errstate(invalid="ignore", over="ignore"):
+        if grad is not None:
+            dx = (np.asarray(grad[0], F32) * size).astype(F32)
+            dy = (np.asarray(grad[1], F32) * size).astype(F32)
+            dx, dy = (dx * dx).astype(F32), (dy * dy).astype(F32)
+            rho2 = _fmax((dx[:, 0] + dx[:, 1]).astype(F32), (dy[:, 0] + dy[:, 1]).astype(F32))
+            rho2 = np.where(np.isfinite(rho2), rho2, F32(0)).astype(F32)
+            if linear:
+                value = (fast_log2(rho2) * F32(0.5)).astype(F32)
+            else:
+                return extract_exponent(rho2, 1) >> 1, None
+        elif lod is not None:
+            value = np.asarray(lod, F32)
+        else:
+            rho2 = quad_rho2(tex, quad)
+            value = ((fast_log2(rho2) * F32(0.5)).astype(F32) + np.asarray(bias, F32)).astype(F32)
+        if linear:
+            whole = np.floor(value)
+            return _ifloor(value), (value - whole).astype(F32)
+        return _ifloor(np.rint(value)), None
+
+
+def mip_levels_lookup(tex, u, wrap, ipart, fpart) -> np.ndarray:
+    """The lookups u (n, 2) (folded, wrap as given) at their levels: lod_ipart (n,) and, for
+    the linear mip filter, lod_fpart (n,) (see ``sample_mipmapped``)."""
     filt = tex.mag_filter            # the image filter (the same for min and mag here)
     h, w = tex.image.shape[:2]
     pot = (w & (w - 1) == 0, h & (h - 1) == 0)
     levels = tex.levels
     last = len(levels) - 1
-    ipart, fpart, _ = level_of_detail(tex, lanes)
     if fpart is None:
         return at_levels(levels, u, np.clip(ipart, 0, last), filt, wrap, pot)
     level0 = ipart

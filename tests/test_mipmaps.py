@@ -302,15 +302,29 @@ def test_cpu_model_implicit_lod_exact(min_filter, shading, gl_context):
     assert np.array_equal(gl.color, model.color)
 
 
+# GLSL lookups with their level of detail as given, edited into texturing.glsl: constant and varying
+# per pixel (llvmpipe's level of detail is then per pixel, not per quad), a tie of round-half-even
+# (2.5: level 2 for the nearest mip filter), bias, gradients from dFdx/dFdy and made up per pixel
+LOD_EDITS = {"lod2.5": "textureLod(image, u, 2.5)", "lod_var": "textureLod(image, u, u.x * 0.37 - 0.4)",
+             "bias_var": "texture(image, u, u.y * 0.3 - 1.0)",
+             "grad": "textureGrad(image, u, dFdx(u) * 2.0, dFdy(u) * 0.5)",
+             "grad_var": "textureGrad(image, u, vec2(u.x * 0.01, 0.003), vec2(0.0, u.y * 0.02))"}
+
+
 @needs_glslang
-def test_cpu_model_refuses_texture_lod_on_mipmaps(tmp_path):
+@pytest.mark.parametrize("edit", sorted(LOD_EDITS))
+def test_cpu_model_explicit_lod_bias_grad_exact(edit, tmp_path, gl_context):
     import shutil
-    from glpipe.errors import ShaderError
     from glpipe.gl.shaders import packaged_shader_dir
     d = tmp_path / "shaders"
     shutil.copytree(packaged_shader_dir(), d)
     p = d / "texturing.glsl"
-    p.write_text(p.read_text().replace("return texture(image, u);", "return textureLod(image, u, 1.5);"))
-    tex = Texture("noise", image=noise(16, 16), min_filter="trilinear")
-    with pytest.raises(ShaderError, match="textureLod"):
-        glpipe.render(floor_scene(tex), 32, 24, backend="reference", shaders=d)
+    text = p.read_text()
+    assert text.count("return texture(image, u);") == 1, "the stock texturing.glsl changed: update the edit"
+    p.write_text(text.replace("return texture(image, u);", f"return {LOD_EDITS[edit]};"))
+    for mf in ("nearest_mipmap_nearest", "linear_mipmap_linear"):
+        tex = Texture("noise", image=noise(53, 37), min_filter=mf, mag_filter=mf.split("_")[0], scale=(6.0, 6.0))
+        scene = floor_scene(tex)
+        gl = glpipe.render(scene, 96, 72, backend="gl", shaders=d)
+        model = glpipe.render(scene, 96, 72, backend="reference", shaders=d)
+        assert np.array_equal(gl.color, model.color), (edit, mf)

@@ -291,7 +291,8 @@ def test_watch_line_says_where_gl_differs_from_the_model(tmp_path, monkeypatch, 
     assert "in x 20..22, y 10..11 (row 0 = top)" in line and "--pixel 20,10" in line, line
 
 
-@pytest.mark.parametrize("example", ["brick_bump", "checker_floor", "radial_sphere", "barn_textured"])
+@pytest.mark.parametrize("example", ["brick_bump", "checker_floor", "radial_sphere", "barn_textured",
+                                     "terrain_trilinear"])
 def test_textured_examples_probe_and_var_equal_the_reference(tmp_path, example):
     """The stock textured scenes: the probe's module passes a sampler to a function by its
     global variable (texturing.glsl), which the model refused (OpFunctionCall, KeyError)."""

@@ -1160,7 +1160,9 @@ class ModelBackend:
             img = np.repeat(tex.image[..., None], 4, axis=2)
         else:
             img = tex.image.astype(F32) / F32(255)
-        ns = SimpleNamespace(image=img, filter=tex.min, wrap="repeat" if tex.wrap[0] == "repeat" else "clamp")
+        # one level sampled with one filter (the Sampler of a glpipe Texture without mipmaps)
+        ns = SimpleNamespace(image=img, filter=tex.min, single_filter=tex.min, mipmapped=False,
+                             wrap="repeat" if tex.wrap[0] == "repeat" else "clamp")
         sampler = Sampler(ns)
         sampler.compare = tex.compare
         return sampler

@@ -282,7 +282,9 @@ def _debug_stage(model):
 def _run_debug(rec, stage, outs, window, values, front, tri, x, y, only=None):
     """The unoptimised fragment shader on fragments (tri, x, y) (on their whole 2x2 quads when it
     takes derivatives, as the render does) -> (trace, inputs, outputs, pick: each fragment's lane)."""
-    if stage.derivatives:
+    from glpipe.reference.texture import needs_quads
+    quads = stage.derivatives or (stage.samples_levels and needs_quads(rec.slots))     # mipmaps: as the render
+    if quads:
         tri, x, y, pick = quad_lanes(tri, x, y)
     else:
         pick = np.arange(len(tri))
@@ -290,7 +292,8 @@ def _run_debug(rec, stage, outs, window, values, front, tri, x, y, only=None):
     uvals = uniform_values(rec.prep, rec.draw, rec.slots)
     trace = Trace(stage.module, stage.lines, only, lane=int(pick[0]))
     machine = Machine(stage.module, stage.lines, str(stage.file), calls=True, trace=trace)
-    res = machine.run(inputs, stage.uniforms(uvals), stage.samplers(uvals, rec.slots), len(tri))
+    res = machine.run(inputs, stage.uniforms(uvals), stage.samplers(uvals, rec.slots, len(tri) if quads else None),
+                      len(tri))
     return trace, inputs, res, pick
 
 

@@ -543,12 +543,17 @@ class Machine:
         if op in ("ImageSampleImplicitLod", "ImageSampleExplicitLod"):
             sampler = V[o[0]]
             coords = V[o[1]]
-            if len(o) > 2 and o[2] & ~0x3:
-                raise Unsupported("texture() with offsets or gradients")
-            if len(o) > 2 and o[2] & 0x3 and getattr(sampler, "lod", False):
-                # Bias 0x1, Lod 0x2: no effect on a texture without a level of detail (one level,
-                # one filter); the model's mip filtering takes the implicit level of detail only
-                raise Unsupported("textureLod() or a bias on a texture with mipmaps (not modelled yet)")
+            mask = o[2] if len(o) > 2 else 0
+            lod_sampler = getattr(sampler, "lod", False)
+            if mask & ~0x3 and not (mask == 0x4 and lod_sampler):
+                raise Unsupported("texture() with offsets or gradients (gradients: on mipmapped textures only)")
+            if mask and lod_sampler:
+                # Bias 0x1, Lod 0x2, Grad 0x4 (then two operands): the level of detail as given
+                extra = {0x1: "bias", 0x2: "lod"}.get(mask)
+                if extra is not None:
+                    return sampler.explicit(coords, **{extra: V[o[3]]})
+                return sampler.explicit(coords, grad=(V[o[3]], V[o[4]]))
+            # Bias and Lod have no effect on a texture without a level of detail (one level, one filter)
             return _sample(sampler, coords)
         if op in ("ImageSampleDrefImplicitLod", "ImageSampleDrefExplicitLod", "ImageSampleProjDrefImplicitLod",
                   "ImageSampleProjDrefExplicitLod"):

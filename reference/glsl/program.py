@@ -40,9 +40,10 @@ class Stage:
         # dFdx/dFdy/fwidth: the fragment stage then runs whole 2x2 quads (execute._ddx)
         self.derivatives = any(ins.op.startswith(("DPd", "Fwidth")) for f in module.functions.values()
                                for b in f.blocks.values() for ins in b.body)
-        # texture() with an implicit level of detail: with a mipmapped texture the fragment stage
-        # runs whole quads too (texture.sample_mipmapped derives the level per quad)
-        self.implicit_lod = any(ins.op in ("ImageSampleImplicitLod", "ImageSampleProjImplicitLod")
+        # texture(), textureLod(), textureGrad(): with a mipmapped texture the fragment stage runs
+        # whole quads too (texture.sample_mipmapped derives the level from the quad's lanes)
+        self.samples_levels = any(ins.op in ("ImageSampleImplicitLod", "ImageSampleProjImplicitLod",
+                                             "ImageSampleExplicitLod")
                                 for f in module.functions.values() for b in f.blocks.values() for ins in b.body)
         self.file = source.files[0]
         self.vars = {}          # (storage, name or builtin) -> variable id
@@ -105,6 +106,31 @@ class Sampler:
             return self._with_lod(coords)
         u = np.ascontiguousarray(coords[:2].T, F32)
         return sample_image(self.tex.image, u, self.tex.single_filter, self.wrap).T
+
+    def explicit(self, coords, lod=None, bias=None, grad=None):
+        """textureLod (lod), texture with a bias, textureGrad (grad: d/dx, d/dy, each (2, lanes))
+        on a texture with a level of detail (reference.texture.explicit_level_of_detail). The
+        level of detail is then per pixel (measured: llvmpipe's pixels equal the model's with
+        each lane's own lod, bias or gradients, not its quad's top-left lane's); a bias adds to
+        the quad's implicit level of detail."""
+        tex = self.tex
+        if self.quad_lanes is None:
+            raise ShaderError(f"texture {tex.source!r}: a lookup with an explicit level of detail, bias or "
+                              "gradients on a mipmapped texture is modelled in the fragment stage only")
+        n = self.quad_lanes
+        u = np.ascontiguousarray(np.broadcast_to(np.asarray(coords[:2], F32), (2, n)).T, F32)
+
+        def lanes(v, comps=1):
+            v = np.broadcast_to(np.asarray(v, F32), (comps, n) if comps > 1 else (n,))
+            return np.ascontiguousarray(v.T if comps > 1 else v)
+        quad = None
+        if bias is not None:
+            by_quad = u.reshape(-1, 4, 2)               # quad_lanes' order: TL, TR, BL, BR
+            quad = [np.repeat(by_quad[:, k], 4, axis=0) for k in range(3)]
+        return sample_mipmapped(tex, u, quad, self.wrap, lod=None if lod is None else lanes(lod),
+                                bias=None if bias is None else lanes(bias),
+                                grad=None if grad is None else (lanes(np.asarray(grad[0])[:2], 2),
+                                                                lanes(np.asarray(grad[1])[:2], 2))).T
 
     def _with_lod(self, coords):
         tex = self.tex
@@ -642,7 +668,7 @@ class ProgramModel:
         """-> (rgba (n, 4) float32, killed (n,) bool) for fragments (tri, x, y)."""
         n = len(tri)
         st = self.fs
-        quads = st.derivatives or (st.implicit_lod and needs_quads(slots))
+        quads = st.derivatives or (st.samples_levels and needs_quads(slots))
         tri4, x4, y4, pick = quad_lanes(tri, x, y) if quads else (tri, x, y, None)
         inputs = self.fragment_inputs(outs, window, values, front, tri4, x4, y4)
         uvals = uniform_values(prep, draw, slots)
