@@ -328,3 +328,21 @@ def test_cpu_model_explicit_lod_bias_grad_exact(edit, tmp_path, gl_context):
         gl = glpipe.render(scene, 96, 72, backend="gl", shaders=d)
         model = glpipe.render(scene, 96, 72, backend="reference", shaders=d)
         assert np.array_equal(gl.color, model.color), (edit, mf)
+
+
+@pytest.mark.parametrize("use", ["bump", "color", "specular", "ambient"])
+def test_every_texture_use_exact(use, gl_context):
+    """A mipmapped texture in each use (the bump map's four lookups each with its own level of
+    detail, from its quad's coordinates moved by the same step)."""
+    tex = Texture("noise", image=noise(37, 53, seed=5), use=use, min_filter="trilinear", scale=(4.0, 4.0),
+                  bump_height=0.05)
+    import dataclasses
+    base = floor_scene(tex, shading="phong")
+    shiny = Material(ambient=(0.6, 0.6, 0.6), diffuse=(0.8, 0.8, 0.8), specular=(0.9, 0.9, 0.9), shininess=8)
+    scene = Scene(objects=[dataclasses.replace(base.objects[0], material=shiny)], camera=base.camera,
+                  lights=[Light(position=(1, 2, -2), ambient=(0.2,) * 3, specular=(1, 1, 1))])
+    n, gl, _ = differing(scene)
+    assert n == 0, use
+    plain = glpipe.render(Scene(objects=[dataclasses.replace(scene.objects[0], textures=())], camera=scene.camera,
+                                lights=scene.lights), 160, 120, backend="reference")
+    assert (plain.color != gl.color).any(axis=-1).mean() > 0.1, "the texture should show"
