@@ -37,6 +37,9 @@ class Arithmetic:
 
     fused: bool = True
     source: str = "default"
+    # llvmpipe's SIMD width (lp_native_vector_width): 256 shades two 2x2 quads per vector, 128
+    # one, which decides a lookup whose min and mag filters differ (reference.texture.sample_min_mag)
+    vector_bits: int = 256
 
 
 # GALLIUM_OVERRIDE_CPU_CAPS values that clear AVX, and with it FMA3 (u_cpu_detect.c)
@@ -62,7 +65,34 @@ def _predicted(caps: str) -> Arithmetic:
 
 
 def predicted() -> Arithmetic:
-    return _predicted(os.environ.get("GALLIUM_OVERRIDE_CPU_CAPS", "").strip())
+    import dataclasses
+    caps = os.environ.get("GALLIUM_OVERRIDE_CPU_CAPS", "").strip()
+    return dataclasses.replace(_predicted(caps), vector_bits=predicted_vector_bits(caps))
+
+
+def predicted_vector_bits(caps: str) -> int:
+    """lp_native_vector_width: $LP_NATIVE_VECTOR_WIDTH, else 256 with AVX (not cleared by
+    GALLIUM_OVERRIDE_CPU_CAPS), else 128 (gallivm lp_bld_init.c, util/u_cpu_detect.c)."""
+    raw = os.environ.get("LP_NATIVE_VECTOR_WIDTH", "").strip()
+    if raw.isdigit():
+        return min(int(raw), 256)
+    if caps in _NO_FMA_CAPS:
+        return 128
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("flags"):
+                    return 256 if "avx" in line.split(":", 1)[1].split() else 128
+    except OSError:
+        pass
+    return 256
+
+
+def vector_bits_of(renderer: str) -> int | None:
+    """The SIMD width llvmpipe names in its renderer string ("llvmpipe (LLVM 15.0.6, 256 bits)")."""
+    import re
+    m = re.search(r"(\d+) bits\)", renderer or "")
+    return int(m.group(1)) if m else None
 
 
 _measured: dict = {}            # renderer string -> Arithmetic, the last measured first

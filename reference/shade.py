@@ -160,7 +160,7 @@ def _fragment_y(runs, n: int) -> np.ndarray:
     return np.repeat(runs.y, runs.length) if runs.index is None else np.take(runs.y, runs.index)
 
 
-def _quad_coords(outs: VertexOutputs, values, planes, tri, x, y) -> list:
+def _quad_coords(outs: VertexOutputs, values, planes, tri, x, y, partner: bool = False) -> list:
     """(st_persp, st_affine) at the top-left, top-right and bottom-left lanes of each fragment's
     2x2 quad (llvmpipe shades whole quads; the lanes outside the triangle are helpers that read
     the same plane equations), from which the driver's level of detail is derived. Only the
@@ -180,8 +180,13 @@ def _quad_coords(outs: VertexOutputs, values, planes, tri, x, y) -> list:
     pick = [channel[c] for c in need] + [planes.origin.shape[1] - 1]        # and 1/w, the last
     sub = Planes(planes.origin[:, pick], planes.dadx[:, pick], planes.dady[:, pick])
     where = {c: k for k, c in enumerate(need)}
+    positions = [(x0, y0), (x0 + 1, y0), (x0, y0 + 1)]
+    if partner:
+        # the other quad of the 4x2 pixels one 256-bit SIMD vector shades (texture.sample_min_mag)
+        xp = np.where(np.mod(np.floor(x0), 4) == 0, x0 + 2, x0 - 2)
+        positions += [(xp, y0), (xp + 1, y0), (xp, y0 + 1)]
     lanes = []
-    for lx, ly in ((x0, y0), (x0 + 1, y0), (x0, y0 + 1)):
+    for lx, ly in positions:
         v = evaluate_perspective(sub, tri, lx, ly)
         col = {}
         for n in names:
@@ -229,7 +234,7 @@ def fragment_colors(draw: DrawCall, prep: Prepared, outs: VertexOutputs, slots, 
     quad = None
     if slots and texture.needs_quads(slots):
         quad = _quad_coords(outs, values, planes, tri if tri is not None else runs.fragment_tri(), x,
-                            y if y is not None else _fragment_y(runs, len(x)))
+                            y if y is not None else _fragment_y(runs, len(x)), texture.needs_partner_quads(slots))
     facing = front[tri][:, None] if obj.two_sided else None
     L, ga = prep.lights, prep.global_ambient
     if obj.shading == "phong":

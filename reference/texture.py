@@ -117,12 +117,15 @@ def _texel_rows(texels: np.ndarray):
     return rows
 
 
-def sample_image(texels: np.ndarray, u: np.ndarray, filt: str, wrap: str, pot=None) -> np.ndarray:
+def sample_image(texels: np.ndarray, u: np.ndarray, filt: str, wrap: str, pot=None,
+                 nearest_mask=None) -> np.ndarray:
     """texels (H, W, 4) float32, row 0 = t 0; u (n, 2) float32 lookup coordinates -> (n, 4).
 
     pot: (width, height) power-of-two flags of the texture's level 0, which choose the
     driver's repeat arithmetic at every level (lp_static_texture_state.pot_width/height);
-    None: this image's own."""
+    None: this image's own. nearest_mask: (n,) bool, lookups of a linear filter that stand for
+    nearest ones (lp_build_sample_image_linear's linear_mask: each weight made 1 where it is
+    over 0.5, else 0, then the same blends)."""
     u = u.astype(F32, copy=False)
     if wrap == "mirror":
         u = mirror_fold(u)
@@ -136,6 +139,9 @@ def sample_image(texels: np.ndarray, u: np.ndarray, filt: str, wrap: str, pot=No
         return fetch(iy, ix).astype(F32, copy=False)
     x0, x1, wx = _axis(u[:, 0], w, filt, wrap, pot_w)
     y0, y1, wy = _axis(u[:, 1], h, filt, wrap, pot_h)
+    if nearest_mask is not None:
+        wx = np.where(nearest_mask, (wx > F32(0.5)).astype(F32), wx).astype(F32)
+        wy = np.where(nearest_mask, (wy > F32(0.5)).astype(F32), wy).astype(F32)
     bottom = _lerp(fetch(y0, x0), fetch(y0, x1), wx)
     top = _lerp(fetch(y1, x0), fetch(y1, x1), wx)
     return _lerp(bottom, top, wy)
@@ -162,6 +168,14 @@ def lookup(slot, u: np.ndarray, quad=None) -> np.ndarray:
 def needs_quads(slots) -> bool:
     """Whether a slot's lookups depend on the level of detail (its 2x2 quad's coordinates)."""
     return any(not s.kind and (s.texture.mipmapped or s.texture.single_filter is None) for s in slots)
+
+
+def needs_partner_quads(slots) -> bool:
+    """Whether a slot's minification and magnification image filters differ: on 256-bit
+    llvmpipe its lookups depend on the other quad of their SIMD vector (``sample_min_mag``)."""
+    from . import driver
+    return driver.current().vector_bits > 128 and any(
+        not s.kind and s.texture.min_filter.split("_")[0] != s.texture.mag_filter for s in slots)
 
 
 def _fmax(a, b):
@@ -244,11 +258,11 @@ def sample_mipmapped(tex, u: np.ndarray, quad, wrap: str | None = None, lod=None
     texture's coordinates already folded, as the shader passes them). lod (textureLod),
     bias (texture's bias) or grad ((d/dx, d/dy), textureGrad): (n,) or (n, 2) float32 per
     lookup, see ``explicit_level_of_detail``."""
-    if tex.min_filter.split("_")[0] != tex.mag_filter:
+    mixed = tex.min_filter.split("_")[0] != tex.mag_filter
+    if mixed and (lod is not None or bias is not None or grad is not None):
         raise BackendError(f"texture {tex.source!r}: min_filter {tex.min_filter!r} with mag_filter "
-                           f"{tex.mag_filter!r}: the reference models a minification filter only with a "
-                           "magnification filter of the same image filter (nearest with nearest_*, linear "
-                           "with linear_*); give mag_filter that one")
+                           f"{tex.mag_filter!r} and a given level of detail, bias or gradients is not "
+                           "modelled; give both filters the same image filter")
     u = u.astype(F32, copy=False)
     lanes = None if quad is None else [np.asarray(q, F32) for q in quad]
     wrap = tex.wrap if wrap is None else wrap
@@ -256,6 +270,8 @@ def sample_mipmapped(tex, u: np.ndarray, quad, wrap: str | None = None, lod=None
         u = mirror_fold(u)
         lanes = None if lanes is None else [mirror_fold(q) for q in lanes]
         wrap = "clamp"
+    if mixed:
+        return sample_min_mag(tex, u, lanes, wrap)
     if lod is None and bias is None and grad is None:
         ipart, fpart, _ = level_of_detail(tex, lanes)
     else:
@@ -303,36 +319,96 @@ def explicit_level_of_detail(tex, quad, lod=None, bias=None, grad=None):
         return _ifloor(np.rint(value)), None
 
 
-def mip_levels_lookup(tex, u, wrap, ipart, fpart) -> np.ndarray:
+def sample_min_mag(tex, u, lanes, wrap) -> np.ndarray:
+    """A lookup whose minification and magnification image filters differ, as llvmpipe samples
+    it (lp_bld_sample_soa.c, lp_build_sample_soa_code; level of detail as ``level_of_detail``,
+    minified where rho > 1, for the mip filter none too):
+
+    * one quad per SIMD vector (128-bit llvmpipe): a minified quad takes the minification
+      filter (and its mip filter), a magnified one the magnification filter at level 0;
+    * two quads per vector (256-bit: the quads at x and x ^ 2 of a 4x4-aligned block, rows
+      y..y+1): "linear" quads (minified ones if the minification filter is linear, else
+      magnified ones); if either quad of the vector is linear, both are filtered linearly, the
+      other's weights made 0 or 1 (``sample_image``'s nearest_mask; lp_build_sample_mipmap_both),
+      else both nearest (with the mip filter where the minification filter is the nearest one).
+
+    lanes: the quad's TL, TR, BL lookup coordinates and, on the 256-bit path, the partner
+    quad's three after them (folded)."""
+    from . import driver
+    mip = "linear" if tex.min_filter.endswith("mipmap_linear") else (
+        "nearest" if tex.min_filter.endswith("mipmap_nearest") else None)
+    ipart, fpart, minified = level_of_detail(tex, lanes[:3])
+    min_linear = tex.min_filter.startswith("linear")
+    n = len(u)
+    out = np.empty((n, 4), F32)
+    if driver.current().vector_bits <= 128:
+        sel = np.flatnonzero(minified)
+        if len(sel):
+            out[sel] = mip_levels_lookup(tex, u[sel], wrap, ipart[sel], None if fpart is None else fpart[sel],
+                                         tex.min_filter.split("_")[0], mip=mip)
+        sel = np.flatnonzero(~minified)
+        if len(sel):
+            out[sel] = mip_levels_lookup(tex, u[sel], wrap, np.zeros(len(sel), np.int64), None, tex.mag_filter,
+                                         mip=None)
+        return out
+    if len(lanes) < 6:
+        raise BackendError(f"texture {tex.source!r}: min_filter {tex.min_filter!r} with mag_filter "
+                           f"{tex.mag_filter!r} on 256-bit llvmpipe depends on the neighbouring quad, which "
+                           "this lookup was not given (the CPU model of edited shaders does not model it); "
+                           "give both filters the same image filter")
+    _, _, partner_minified = level_of_detail(tex, lanes[3:6])
+    own_linear = minified if min_linear else ~minified
+    partner_linear = partner_minified if min_linear else ~partner_minified
+    both = own_linear | partner_linear
+    sel = np.flatnonzero(both)
+    if len(sel):
+        out[sel] = mip_levels_lookup(tex, u[sel], wrap, ipart[sel], None if fpart is None else fpart[sel], "linear",
+                                     mip=mip, nearest_mask=~own_linear[sel])
+    sel = np.flatnonzero(~both)
+    if len(sel):
+        nearest_mip = None if min_linear else mip
+        out[sel] = mip_levels_lookup(tex, u[sel], wrap, ipart[sel] if nearest_mip else np.zeros(len(sel), np.int64),
+                                     None if fpart is None or nearest_mip != "linear" else fpart[sel], "nearest",
+                                     mip=nearest_mip)
+    return out
+
+
+def mip_levels_lookup(tex, u, wrap, ipart, fpart, filt=None, mip="same", nearest_mask=None) -> np.ndarray:
     """The lookups u (n, 2) (folded, wrap as given) at their levels: lod_ipart (n,) and, for
-    the linear mip filter, lod_fpart (n,) (see ``sample_mipmapped``)."""
-    filt = tex.mag_filter            # the image filter (the same for min and mag here)
+    the linear mip filter, lod_fpart (n,) (see ``sample_mipmapped``). filt: the image filter
+    (None: the texture's, min and mag alike); mip: "linear", "nearest" or None (level 0 only),
+    "same": the texture's; nearest_mask: see ``sample_image``."""
+    filt = tex.mag_filter if filt is None else filt
     h, w = tex.image.shape[:2]
     pot = (w & (w - 1) == 0, h & (h - 1) == 0)
-    levels = tex.levels
+    levels = tex.levels or (tex.image,)
     last = len(levels) - 1
+    if mip is None:
+        return at_levels(levels, u, np.zeros(len(u), np.int64), filt, wrap, pot, nearest_mask)
     if fpart is None:
-        return at_levels(levels, u, np.clip(ipart, 0, last), filt, wrap, pot)
+        return at_levels(levels, u, np.clip(ipart, 0, last), filt, wrap, pot, nearest_mask)
     level0 = ipart
     low, high = level0 < 0, level0 >= last
     weight = np.where(low | high, F32(0), fpart).astype(F32)
     level0 = np.clip(level0, 0, last)
     level1 = np.minimum(level0 + 1, last)
-    c0 = at_levels(levels, u, level0, filt, wrap, pot)
+    c0 = at_levels(levels, u, level0, filt, wrap, pot, nearest_mask)
     blend = np.flatnonzero(weight > 0)
     if len(blend):
-        c1 = at_levels(levels, u[blend], level1[blend], filt, wrap, pot)
+        c1 = at_levels(levels, u[blend], level1[blend], filt, wrap, pot,
+                       None if nearest_mask is None else nearest_mask[blend])
         wb = weight[blend][:, None]
         c0[blend] = (c0[blend] + (wb * (c1 - c0[blend]).astype(F32)).astype(F32)).astype(F32)
     return c0
 
 
-def at_levels(levels, u, level, filt, wrap, pot) -> np.ndarray:
+def at_levels(levels, u, level, filt, wrap, pot, nearest_mask=None) -> np.ndarray:
     """sample_image of each lookup u (n, 2) at its level (n,)."""
     res = np.empty((len(u), 4), F32)
     for k in np.unique(level):
         sel = np.flatnonzero(level == k)
-        res[sel] = sample_image(levels[k], u[sel], filt, wrap, pot)
+        res[sel] = sample_image(levels[k], u[sel], filt, wrap, pot,
+                                None if nearest_mask is None else nearest_mask[sel])
     return res
 
 

@@ -5,6 +5,8 @@ the model (a wrong level, a wrong level weight, the brilinear or rho-approximati
 options) must fail."""
 from __future__ import annotations
 
+import shutil
+
 import numpy as np
 import pytest
 
@@ -16,6 +18,8 @@ from glpipe.scene import mipmaps, primitives
 WHITE = Material(ambient=(1, 1, 1), diffuse=(1, 1, 1), specular=(0, 0, 0), shininess=1)
 MIN_FILTERS = ("nearest_mipmap_nearest", "linear_mipmap_nearest", "nearest_mipmap_linear", "linear_mipmap_linear")
 WRAPS = ("repeat", "clamp", "mirror")
+needs_glslang = pytest.mark.skipif(shutil.which("glslangValidator") is None or shutil.which("spirv-opt") is None,
+                                   reason="the CPU model needs glslang-tools and spirv-tools (scripts/setup.sh)")
 
 
 def noise(w, h, seed=0):
@@ -256,11 +260,33 @@ def test_conformance_mode_refuses_mipmaps():
         conformance.allowed(floor_scene(tex), 32, 24)
 
 
-def test_mixed_image_filters_refused_by_reference():
-    from glpipe.errors import BackendError
+MIXED = [("linear_mipmap_linear", "nearest"), ("nearest_mipmap_nearest", "linear"), ("nearest_mipmap_linear", "linear"),
+         ("linear_mipmap_nearest", "nearest"), ("nearest", "linear"), ("linear", "nearest")]
+
+
+@pytest.mark.parametrize("wrap", WRAPS)
+@pytest.mark.parametrize("min_filter, mag_filter", MIXED)
+def test_min_and_mag_image_filters_differ_exact(min_filter, mag_filter, wrap, gl_context):
+    """Minified quads with the min filter, magnified ones with the mag filter, the floor running
+    through the switch (on 256-bit llvmpipe with the other quad of the SIMD vector taken into
+    account: reference.texture.sample_min_mag)."""
+    for w, h in ((64, 64), (53, 37)):
+        tex = Texture("noise", image=noise(w, h), min_filter=min_filter, mag_filter=mag_filter, wrap=wrap,
+                      scale=(6.0, 6.0))
+        n, _, _ = differing(floor_scene(tex, eye=(0.3, 0.3, 0.0)))
+        assert n == 0, (min_filter, mag_filter, wrap, w, h, n)
+
+
+@needs_glslang
+def test_cpu_model_refuses_mixed_filters_on_256_bits():
+    from glpipe.errors import GlpipeError
+    from glpipe.gl.shaders import packaged_shader_dir
+    from glpipe.reference import driver
+    if driver.current().vector_bits <= 128:
+        pytest.skip("128-bit llvmpipe: one quad per vector, modelled")
     tex = Texture("noise", image=noise(16, 16), min_filter="linear_mipmap_linear", mag_filter="nearest")
-    with pytest.raises(BackendError, match="give mag_filter that one"):
-        glpipe.render(floor_scene(tex), 32, 24, backend="reference")
+    with pytest.raises(GlpipeError, match="neighbouring quad"):
+        glpipe.render(floor_scene(tex), 32, 24, backend="reference", shaders=packaged_shader_dir())
 
 
 def test_random_scenes_cover_every_minification(monkeypatch, gl_context):
@@ -282,9 +308,6 @@ def test_random_scenes_cover_every_minification(monkeypatch, gl_context):
 
 
 # ------------------------------------------------------------------ the CPU model of the shaders
-needs_glslang = pytest.mark.skipif(__import__("shutil").which("glslangValidator") is None
-                                   or __import__("shutil").which("spirv-opt") is None,
-                                   reason="the CPU model needs glslang-tools and spirv-tools (scripts/setup.sh)")
 
 
 @needs_glslang
@@ -314,7 +337,6 @@ LOD_EDITS = {"lod2.5": "textureLod(image, u, 2.5)", "lod_var": "textureLod(image
 @needs_glslang
 @pytest.mark.parametrize("edit", sorted(LOD_EDITS))
 def test_cpu_model_explicit_lod_bias_grad_exact(edit, tmp_path, gl_context):
-    import shutil
     from glpipe.gl.shaders import packaged_shader_dir
     d = tmp_path / "shaders"
     shutil.copytree(packaged_shader_dir(), d)

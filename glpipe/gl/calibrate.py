@@ -46,7 +46,8 @@ def measure(render_gl) -> tuple[driver.Arithmetic | None, dict]:
             ref = reference_render(scene, *SIZE, depth_only=True)
         counts[fused] = int((gl.depth.view(np.uint32) != ref.depth.view(np.uint32)).sum())
     hits = [f for f, c in counts.items() if c == 0]
-    return (driver.Arithmetic(hits[0], f"measured on {gl.renderer}") if len(hits) == 1 else None), counts
+    bits = driver.vector_bits_of(gl.renderer) or driver.predicted().vector_bits
+    return (driver.Arithmetic(hits[0], f"measured on {gl.renderer}", bits) if len(hits) == 1 else None), counts
 
 
 def ensure(context) -> driver.Arithmetic:
@@ -66,7 +67,8 @@ def ensure(context) -> driver.Arithmetic:
         if found is None:
             got = driver.Arithmetic(driver.predicted().fused,
                                     f"{driver.predicted().source}; measured on {renderer}: neither "
-                                    f"choice matches (differing depths {counts})")
+                                    f"choice matches (differing depths {counts})",
+                                    driver.vector_bits_of(renderer) or driver.predicted().vector_bits)
         else:
             got = found
         driver.use_measured(renderer, got)
