@@ -106,7 +106,7 @@ def test_scene_file_keys(tmp_path):
 
 @pytest.mark.parametrize("extra, levels, words", [
     ('min_filter = "bilinear"\n', [], "objects[0].textures[0].min_filter"),
-    ('min_filter = "trilinear"\nmax_anisotropy = 16\n', [], "max_anisotropy must be 1"),
+    ('min_filter = "trilinear"\nmax_anisotropy = 16\n', [], "textures[0].max_anisotropy: must be 1"),
     ('min_filter = "trilinear"\nmipmaps = ["l1.png"]\n', [("l1.png", (3, 4))], "level 1"),
     ('min_filter = "trilinear"\nmipmaps = ["nope.png"]\n', [], "mipmaps[0]"),
     ('min_filter = "trilinear"\nmipmaps = "l1.png"\n', [], "must be a list of image paths"),

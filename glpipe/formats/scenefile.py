@@ -202,6 +202,14 @@ def _intrinsics(path, value):
                 f"{_show(value)}")
 
 
+def _max_anisotropy(path, value):
+    if _number(path, value) != 1:
+        _fail(path, f"must be 1, got {_show(value)}: anisotropic filtering is not supported (the reference "
+                    "does not reproduce llvmpipe's anisotropic filter, so the backends would disagree); use "
+                    'min_filter = "linear_mipmap_linear" for filtered minification')
+    return value
+
+
 COLOR = Kind("[r, g, b], each >= 0", lambda p, v: _vector(p, v, minimum=0.0))
 VEC3 = Kind("[x, y, z]", _vector)
 ATTENUATION = Kind("[constant, linear, quadratic], each >= 0", lambda p, v: _vector(p, v, minimum=0.0))
@@ -347,7 +355,7 @@ _TEXTURE_KEYS = {
     "mipmaps": (Kind("[path, ...]", None), [],
                 "The mip chain's levels 1..n as image files (each half the last, down to 1x1; paths "
                 "relative to the scene file); default: glpipe's 2x2 box chain."),
-    "max_anisotropy": (Kind("1", lambda p, v: _number(p, v)), _default(Texture, "max_anisotropy"),
+    "max_anisotropy": (Kind("1", _max_anisotropy), _default(Texture, "max_anisotropy"),
                        "Only 1: anisotropic filtering is refused (the reference does not model llvmpipe's)."),
     "wrap": (_choice_kind(TEXTURE_WRAPS), _default(Texture, "wrap"), "Image texture wrapping outside [0, 1]."),
     "interpolation": (_choice_kind(TEXTURE_INTERPOLATIONS), _default(Texture, "interpolation"),
