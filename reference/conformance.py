@@ -114,7 +114,7 @@ import numpy as np
 from glpipe.scene.geometry import vertex_input
 from glpipe.scene.prepare import prepare, texture_slots
 
-from . import clip, shade, transform
+from . import clip, shade, texture, transform
 
 F32 = np.float32
 
@@ -352,12 +352,15 @@ def allowed(scene, width: int | None = None, height: int | None = None,
     shaders: the shader directory the GL render used (None: $GLPIPE_SHADERS, else the shipped
     shaders). colour: "glsl" (the interval execution of the shaders, a proven bound) or
     "hull" (the perturbed stock shading, stock shaders only); None: ``COLOUR_MODEL`` for a
-    single-sample render, "hull" for a multisampled one, and always "glsl" with edited shaders."""
+    single-sample render, "hull" for a multisampled one or a scene with a mipmapped texture
+    (its levels allowed per lookup: ``_level_variants``), and always "glsl" with edited shaders."""
     from glpipe.errors import UsageError
     from .render import uses_glsl
     edited = bool(shaders) or uses_glsl(shaders)
     if colour is None:
         colour = "hull" if int(samples) > 1 and not edited else COLOUR_MODEL
+        if not edited and _has_mipmaps(scene):
+            colour = "hull"         # the interval execution has no level of detail (docs/mipmaps.md)
     if colour not in ("glsl", "hull"):
         raise UsageError(f"conformance: colour={colour!r}; use 'glsl' or 'hull'")
     if edited:
@@ -426,17 +429,23 @@ def _light_variants(prep):
     return out
 
 
-def refuse_level_of_detail(slots) -> None:
-    """Conformance mode has no set yet for a lookup whose level of detail matters (GL 4.6
-    §8.14: lambda within the scale-factor interval, the hull of the blends of the possible
-    level pairs): refused, not answered with the driver's one value."""
+def _has_mipmaps(scene) -> bool:
+    return any(not t.is_procedural and t.mipmapped for o in scene.objects for t in o.textures)
+
+
+def refuse_level_of_detail(slots, glsl: bool = False) -> None:
+    """Conformance mode's set for a mipmapped lookup is the hull of the levels GL 4.6 §8.14 allows
+    (``_level_variants``), for the hand-written shading with the same minification and
+    magnification image filter only; a texture whose filters differ, or any mipmapped texture
+    under colour="glsl" (the interval execution), is refused, not answered with the driver's one
+    value."""
     from glpipe.errors import UsageError
     for s in slots:
         t = s.texture
-        if not s.kind and (t.mipmapped or t.single_filter is None):
+        if not s.kind and (t.single_filter is None and (glsl or t.min_filter.split("_")[0] != t.mag_filter)):
             raise UsageError(f"conformance: texture {t.source!r} has min_filter {t.min_filter!r} and mag_filter "
-                             f"{t.mag_filter!r}; conformance mode supports only textures minified and magnified "
-                             "alike from level 0 (filter = \"nearest\" or \"linear\"); compare this scene "
+                             f"{t.mag_filter!r}; conformance mode supports mipmaps only with the same image filter for "
+                             "minification and magnification, and not with colour=\"glsl\"; compare this scene "
                              "against the reference in exact mode (docs/mipmaps.md)")
 
 
@@ -445,7 +454,7 @@ def _draw_fragments(draw, prep, W, H, snap, offsets=None, shading_reach=None, li
     obj = draw.obj
     mesh = obj.mesh
     slots = texture_slots(obj)
-    refuse_level_of_detail(slots)
+    refuse_level_of_detail(slots, glsl=colour == "glsl")
     vin = vertex_input(mesh)
     T = mesh.n_faces
     stage = None
@@ -923,7 +932,9 @@ def _colour_interval(draw, preps, outs, slots, window, vals, front, K, tri, x, y
                 nv[:, :, cs.start] += F32(es) * scale
                 nv[:, :, cs.start + 1] += F32(et) * scale
             variants.append(colours(preps[0], base, nv))
+            variants += _level_variants(slots, lambda nv=nv: colours(preps[0], base, nv))
         groups[TEXEL] = variants
+        groups[TEXEL] += _level_variants(slots, lambda: colours(preps[0], base, v0))
     lo, hi = value.copy(), value.copy()
     reason = np.zeros(len(tri), np.uint16)
     nan = np.isnan(value).any(axis=1)
@@ -957,6 +968,18 @@ def _colour_interval_glsl(stage, ivo, window, vals, front, amb, tri, x, y, snap,
     reason[flags["undef_normalize"]] |= UNDEFINED_NORMALIZE
     reason[flags["undef_index"]] |= UNDEFINED_INDEX
     return c_lo, c_hi, reason, value, k_may, k_must
+
+
+def _level_variants(slots, colours) -> list:
+    """The colours with each mipmapped lookup reading one level alone wherever GL 4.6 §8.14 allows
+    that level for it (texture.forcing_level), one variant per level: their hull holds every
+    blend of two allowed levels (linear mip filter) and every allowed level (nearest)."""
+    n_levels = max((len(s.texture.levels) for s in slots if not s.kind and s.texture.mipmapped), default=0)
+    out = []
+    for k in range(n_levels):
+        with texture.forcing_level(k):
+            out.append(colours())
+    return out
 
 
 def _st_nudge(slots) -> float:

@@ -16,6 +16,9 @@ driver filters them in float32 arithmetic, which this module reproduces:
 """
 from __future__ import annotations
 
+import contextlib
+import contextvars
+
 import numpy as np
 
 from glpipe.errors import BackendError
@@ -276,7 +279,59 @@ def sample_mipmapped(tex, u: np.ndarray, quad, wrap: str | None = None, lod=None
         ipart, fpart, _ = level_of_detail(tex, lanes)
     else:
         ipart, fpart = explicit_level_of_detail(tex, lanes, lod, bias, grad)
-    return mip_levels_lookup(tex, u, wrap, ipart, fpart)
+    out = mip_levels_lookup(tex, u, wrap, ipart, fpart)
+    forced = _FORCED_LEVEL.get()
+    if forced is not None and lanes is not None and lod is None and bias is None and grad is None:
+        lo, hi = allowed_levels(tex, lanes)
+        sel = np.flatnonzero((lo <= forced) & (forced <= hi))
+        if len(sel):
+            out[sel] = mip_levels_lookup(tex, u[sel], wrap, np.full(len(sel), forced, np.int64), None, mip="nearest")
+    return out
+
+
+# conformance mode: the level a lookup reads where the specification allows it (``forcing_level``)
+_FORCED_LEVEL: contextvars.ContextVar = contextvars.ContextVar("glpipe_forced_mip_level", default=None)
+
+# how far below or above log2 of the scale factor bounds lambda is taken: the log2 and the
+# derivative estimates are approximations the specification does not bound (llvmpipe's
+# fast_log2 alone is up to 0.086 below log2)
+LAMBDA_MARGIN = 0.25
+
+
+@contextlib.contextmanager
+def forcing_level(level: int):
+    """Within: a mipmapped lookup (implicit level of detail, same min and mag image filter) reads
+    level ``level`` alone, filtered with its image filter, wherever the specification allows that
+    level for it (``allowed_levels``), and the driver's model elsewhere: conformance mode's
+    variants, whose hull holds every blend of the allowed levels."""
+    token = _FORCED_LEVEL.set(int(level))
+    try:
+        yield
+    finally:
+        _FORCED_LEVEL.reset(token)
+
+
+def allowed_levels(tex, quad):
+    """(lo, hi) (n,) int64: the levels GL 4.6 §8.14 lets a lookup read, from its quad's lanes
+    (TL, TR, BL, folded): the scale factor between max(m_u, m_v) and m_u + m_v (§8.14.1, eq.
+    8.7-8.8: m_u = W max(|ds/dx|, |ds/dy|), m_v = H max(|dt/dx|, |dt/dy|), the derivatives the
+    quad's differences), lambda = log2 of it widened by LAMBDA_MARGIN, and the levels floor(lo)
+    .. ceil(hi) clamped to the chain (nearest: the level nearest lambda; linear: the two around
+    it; magnified: level 0)."""
+    tl, tr, bl = quad[:3]
+    h, w = tex.image.shape[:2]
+    size = np.array([w, h], np.float64)
+    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+        dx = np.abs(tr.astype(np.float64) - tl) * size
+        dy = np.abs(bl.astype(np.float64) - tl) * size
+        m = np.maximum(dx, dy)                       # (n, 2): m_u, m_v
+        lam_lo = np.log2(m.max(axis=1)) - LAMBDA_MARGIN
+        lam_hi = np.log2(m.sum(axis=1)) + LAMBDA_MARGIN
+    last = len(tex.levels) - 1
+    bad = ~np.isfinite(lam_hi)
+    lo = np.where(bad, 0, np.clip(np.floor(np.nan_to_num(lam_lo, nan=0, neginf=-1e9)), 0, last)).astype(np.int64)
+    hi = np.where(bad, last, np.clip(np.ceil(np.nan_to_num(lam_hi, nan=0, neginf=-1e9)), 0, last)).astype(np.int64)
+    return lo, hi
 
 
 def explicit_level_of_detail(tex, quad, lod=None, bias=None, grad=None):

@@ -19,17 +19,7 @@ from glpipe.testing import conformance
 
 ROOT = Path(__file__).resolve().parent.parent
 
-
-
-def _without_level_of_detail(path) -> bool:
-    """Conformance mode refuses textures whose level of detail matters (mipmaps: no GL 4.6 §8.14
-    interval yet, reference.conformance.refuse_level_of_detail; test_mipmaps.py checks the
-    refusal): those examples are checked in exact mode only (test_examples.py)."""
-    return not any(t.mipmapped or t.single_filter is None
-                   for o in glpipe.load_scene(path).objects for t in o.textures)
-
-
-EXAMPLES = [p for p in sorted((ROOT / "examples").glob("*.toml")) if _without_level_of_detail(p)]
+EXAMPLES = sorted((ROOT / "examples").glob("*.toml"))
 SIZE = 64
 
 

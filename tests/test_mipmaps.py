@@ -253,11 +253,38 @@ def test_brilinear_or_rho_approximation_would_fail(monkeypatch, gl_context):
 
 
 # ------------------------------------------------------------------ refusals
-def test_conformance_mode_refuses_mipmaps():
+@pytest.mark.parametrize("case", ["floor", "random0", "random1", "random2", "random3", "msaa"])
+def test_conformance_mode_holds_on_mipmaps(case, gl_context):
+    """The driver's frame lies in conformance mode's set: the hull of the levels GL 4.6 §8.14
+    allows per lookup (reference.texture.allowed_levels)."""
+    if case == "floor" or case == "msaa":
+        scene = floor_scene(Texture("noise", image=noise(64, 64), min_filter="trilinear", scale=(6.0, 6.0)))
+    else:
+        scene = random_scene(int(case[-1]))
+    frame = glpipe.render(scene, 48, 36, samples=4 if case == "msaa" else 1)
+    result = glpipe.compare(frame, scene, mode="conformance")
+    assert result.violations == 0, result.summary()
+
+
+def test_conformance_mode_catches_a_wrong_level(gl_context):
+    """GL given a chain whose levels 2.. are inverted, checked against the scene with glpipe's:
+    the far floor must fall outside the allowed set."""
+    tex = Texture("noise", image=noise(64, 64), min_filter="trilinear", scale=(6.0, 6.0))
+    wrong = Texture("noise", image=tex.image, min_filter="trilinear", scale=(6.0, 6.0),
+                    mipmaps=[lv if k < 1 else 1 - lv for k, lv in enumerate(tex.levels[1:])])
+    frame = glpipe.render(floor_scene(wrong), 64, 48)
+    result = glpipe.compare(frame, floor_scene(tex), mode="conformance")
+    assert result.violations > 100, result.summary()
+
+
+def test_conformance_mode_refusals():
     from glpipe.reference import conformance
     tex = Texture("noise", image=noise(16, 16), min_filter="trilinear")
-    with pytest.raises(UsageError, match="conformance mode supports only textures"):
-        conformance.allowed(floor_scene(tex), 32, 24)
+    with pytest.raises(UsageError, match="not with colour=\"glsl\""):
+        conformance.allowed(floor_scene(tex), 32, 24, colour="glsl")
+    mixed = Texture("noise", image=noise(16, 16), min_filter="trilinear", mag_filter="nearest")
+    with pytest.raises(UsageError, match="same image filter"):
+        conformance.allowed(floor_scene(mixed), 32, 24)
 
 
 MIXED = [("linear_mipmap_linear", "nearest"), ("nearest_mipmap_nearest", "linear"), ("nearest_mipmap_linear", "linear"),
