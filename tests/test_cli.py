@@ -293,3 +293,178 @@ def test_dash_dash_still_ends_the_options(tmp_path, capsys):
     """A bare ``--`` still ends the options (what follows is a file name, even ``--x=--``)."""
     assert main(["render", "-o", str(tmp_path / "o.png"), "--", "--x=--"]) == 1
     assert "--x=--: no such scene file" in capsys.readouterr().err
+
+
+# -------------------------------------------------- render's camera options (issue 22.10)
+CAMERA_SCENE = """
+width = 64
+height = 48
+{camera}
+[[lights]]
+position = [3.0, 4.0, 5.0]
+[[objects]]
+mesh = "sphere"
+mesh_params = {{ slices = 12, stacks = 6 }}
+material = "red_plastic"
+[[objects]]
+mesh = "cube"
+translate = [1.2, -0.4, -0.6]
+scale = 0.5
+material = "shiny"
+"""
+BASE_CAMERA = """[camera]
+eye = [0.5, 1.0, 4.0]
+target = [0.2, 0.0, 0.0]
+up = [0.0, 1.0, 0.0]
+fov_y = 50.0
+near = 0.5
+far = 20.0
+"""
+# an OpenCV world -> camera pose: 5 units in front of the origin, looking back at it, rotated 20
+# degrees about the view axis (rows: R | t)
+_C, _S = np.cos(np.radians(20)), np.sin(np.radians(20))
+POSE_CV = np.array([[_C, -_S, 0, 0.3], [_S, _C, 0, -0.2], [0, 0, 1, 5.0], [0, 0, 0, 1]])
+FLIP = np.diag([1.0, -1.0, -1.0, 1.0])        # OpenCV <-> OpenGL camera axes
+
+
+def _toml_matrix(m) -> str:
+    return "[" + ", ".join("[" + ", ".join(repr(float(v)) for v in row) + "]" for row in m) + "]"
+
+
+def _look_at_view():
+    from glpipe.scene.transforms import look_at
+    return look_at((0.5, 1.0, 4.0), (0.2, 0.0, 0.0), (0.0, 1.0, 0.0))
+
+
+# (options, the [camera] table a scene file says the same with, the image size)
+CAMERA_CASES = {
+    "eye": (["--eye=-1,1.5,3.5"], BASE_CAMERA.replace("[0.5, 1.0, 4.0]", "[-1.0, 1.5, 3.5]"), None),
+    "target+up": (["--target", "0,0.5,0", "--up", "0.3,1,0"],
+                  BASE_CAMERA.replace("[0.2, 0.0, 0.0]", "[0.0, 0.5, 0.0]").replace(
+                      "up = [0.0, 1.0, 0.0]", "up = [0.3, 1.0, 0.0]"), None),
+    "fov": (["--fov", "30"], BASE_CAMERA.replace("50.0", "30.0"), None),
+    "near+far": (["--near", "3.6", "--far", "4.6"],
+                 BASE_CAMERA.replace("0.5\n", "3.6\n").replace("20.0", "4.6"), None),
+    # a lens alone keeps the camera where it was: its view matrix, in OpenGL axes
+    "intrinsics": (["--intrinsics", "60,50,28,20", "--size", "64x48"],
+                   f"[camera]\nworld_to_camera = {_toml_matrix(_look_at_view())}\naxes = \"opengl\"\n"
+                   "intrinsics = [60.0, 50.0, 28.0, 20.0]\nnear = 0.5\nfar = 20.0\n", (64, 48)),
+    "world-to-camera npy": (["--world-to-camera", "{npy}"],
+                            f"[camera]\nworld_to_camera = {_toml_matrix(POSE_CV)}\naxes = \"opencv\"\n"
+                            "fov_y = 50.0\nnear = 0.5\nfar = 20.0\n", None),
+    "world-to-camera text, opengl axes": (["--world-to-camera", "{gl_txt}", "--axes", "opengl"],
+                                          f"[camera]\nworld_to_camera = {_toml_matrix(FLIP @ POSE_CV)}\n"
+                                          "axes = \"opengl\"\nfov_y = 50.0\nnear = 0.5\nfar = 20.0\n", None),
+    "world-to-camera + intrinsics": (["--world-to-camera", "{txt}", "--intrinsics", "70,70,31.5,23.5",
+                                      "--size", "64x48"],
+                                     f"[camera]\nworld_to_camera = {_toml_matrix(POSE_CV)}\n"
+                                     "intrinsics = [70.0, 70.0, 31.5, 23.5]\nnear = 0.5\nfar = 20.0\n",
+                                     (64, 48)),
+}
+
+
+def _matrix_files(tmp_path) -> dict:
+    np.save(tmp_path / "pose.npy", POSE_CV)
+    # text: spaces and commas, a comment; repr keeps every bit of the doubles
+    (tmp_path / "pose.txt").write_text("# world -> camera, OpenCV axes\n" + "\n".join(
+        ", ".join(repr(float(v)) for v in row) for row in POSE_CV) + "\n")
+    (tmp_path / "pose_gl.txt").write_text("\n".join(
+        " ".join(repr(float(v)) for v in row) for row in FLIP @ POSE_CV) + "\n")
+    return {"npy": tmp_path / "pose.npy", "txt": tmp_path / "pose.txt", "gl_txt": tmp_path / "pose_gl.txt"}
+
+
+@pytest.mark.parametrize("case", list(CAMERA_CASES))
+def test_camera_options_render_as_the_scene_files_camera(backend, tmp_path, capsys, case):
+    """Each camera option of `glpipe render` changes the image exactly as the same [camera]
+    fields in the scene file do (and does change it)."""
+    opts, camera, size = CAMERA_CASES[case]
+    files = _matrix_files(tmp_path)
+    opts = [o.format(**files) for o in opts]
+    base = tmp_path / "base.toml"
+    base.write_text(CAMERA_SCENE.format(camera=BASE_CAMERA))
+    same = tmp_path / "same.toml"
+    same.write_text(CAMERA_SCENE.format(camera=camera))
+    run = ["--backend", backend]
+    assert main(["render", str(base), "-o", str(tmp_path / "plain.png"), *run]) == 0
+    assert main(["render", str(base), "-o", str(tmp_path / "opts.png"), *run, *opts]) == 0
+    assert main(["render", str(same), "-o", str(tmp_path / "file.png"), *run]) == 0
+    capsys.readouterr()
+    opts_img, file_img = png(tmp_path / "opts.png"), png(tmp_path / "file.png")
+    assert opts_img.shape[:2] == (48, 64)
+    assert np.array_equal(opts_img, file_img), int((opts_img != file_img).any(axis=2).sum())
+    assert not np.array_equal(opts_img, png(tmp_path / "plain.png"))
+
+
+def test_camera_options_on_a_mesh_file(tmp_path, capsys):
+    """A mesh file on its own: the options change its framing camera, keeping what they do not
+    name (here the target, up, near and far of the framing)."""
+    import dataclasses
+    from glpipe.formats.scenefile import scene_from_mesh_file
+    obj = tmp_path / "tet.obj"
+    obj.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 3 2\nf 1 2 4\nf 1 4 3\nf 2 3 4\n")
+    out = tmp_path / "m.png"
+    assert main(["render", str(obj), "-o", str(out), "--size", "48x40", "--backend", "reference",
+                 "--eye", "0.5,2.5,3", "--fov", "60"]) == 0
+    framed = scene_from_mesh_file(obj, 48, 40)
+    cam = dataclasses.replace(framed.camera, eye=(0.5, 2.5, 3.0), fov_y=60.0)
+    expected = glpipe.render(dataclasses.replace(framed, camera=cam), 48, 40, backend="reference")
+    assert np.array_equal(png(out), expected.color[..., :3])
+    plain = glpipe.render(framed, 48, 40, backend="reference")
+    assert not np.array_equal(png(out), plain.color[..., :3])
+
+
+@pytest.mark.parametrize("opts, says", [
+    (["--eye", "1,2,3", "--world-to-camera", "{npy}"], "--eye is not with --world-to-camera"),
+    (["--up", "0,1,0", "--world-to-camera", "{npy}"], "--up is not with --world-to-camera"),
+    (["--intrinsics", "50,50,32,24", "--size", "64x48", "--fov", "40"], "--fov is not with --intrinsics"),
+    (["--intrinsics", "50,50,32,24"], "--intrinsics needs --size WxH"),
+    (["--axes", "opengl"], "--axes says the axes of --world-to-camera"),
+    (["--eye", "1,2"], "argument --eye: needs 3 comma-separated numbers"),
+    (["--target", "1,inf,0"], "argument --target: 'inf' is not a finite number"),
+    (["--intrinsics", "0,50,32,24", "--size", "64x48"], "argument --intrinsics: fx and fy"),
+    (["--intrinsics", "50,50,32", "--size", "64x48"], "argument --intrinsics: needs 4"),
+    (["--fov", "wide"], "argument --fov: 'wide' is not a finite number"),
+    (["--fov", "180"], "camera.fov_y must be in (0, 180)"),
+    (["--near", "5", "--far", "2"], "camera.far must be > camera.near"),
+    (["--eye", "0.2,0,0"], "camera.target must differ from camera.eye"),
+    (["--up", "0.3,1,4"], "must not be parallel to the view direction"),
+    (["--world-to-camera", "{missing}"], "no.npy: no such --world-to-camera matrix file"),
+    (["--world-to-camera", "{three_by_four}"], "3x4.npy: a matrix of shape (3, 4), not 4x4"),
+    (["--world-to-camera", "{three_rows}"], "3rows.txt: a matrix of shape (3, 4), not 4x4"),
+    (["--world-to-camera", "{ragged}"], "ragged.txt: rows of [3, 4] numbers"),
+    (["--world-to-camera", "{nan}"], "nan.txt: entry [1][2] is nan"),
+    (["--world-to-camera", "{inf}"], "inf.npy: entry [0][3] is inf"),
+    (["--world-to-camera", "{words}"], "words.txt, line 2: 'a b c d' is not a row of numbers"),
+    (["--world-to-camera", "{scaled}"], "must have a rotation as its upper 3x3"),
+    (["--world-to-camera", "{strings}"], "strings.npy: holds <U1 values"),
+])
+def test_camera_option_errors_are_usage_errors(tmp_path, capsys, opts, says):
+    """Bad values, conflicting options and bad matrix files: exit 2, one line that says which
+    option (or which file) and what is wrong, nothing rendered."""
+    scene = tmp_path / "s.toml"
+    scene.write_text(CAMERA_SCENE.format(camera=BASE_CAMERA))
+    np.save(tmp_path / "pose.npy", POSE_CV)
+    np.save(tmp_path / "3x4.npy", POSE_CV[:3])
+    (tmp_path / "3rows.txt").write_text("1 0 0 0\n0 1 0 0\n0 0 1 0\n")
+    (tmp_path / "ragged.txt").write_text("1 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n")
+    (tmp_path / "nan.txt").write_text("1 0 0 0\n0 1 nan 0\n0 0 1 0\n0 0 0 1\n")
+    bad = np.eye(4)
+    bad[0, 3] = np.inf
+    np.save(tmp_path / "inf.npy", bad)
+    (tmp_path / "words.txt").write_text("1 0 0 0\na b c d\n")
+    np.save(tmp_path / "scaled.npy", np.diag([2.0, 2.0, 2.0, 1.0]))
+    np.save(tmp_path / "strings.npy", np.array([["a"] * 4] * 4))
+    names = {"npy": "pose.npy", "missing": "no.npy", "three_by_four": "3x4.npy", "three_rows": "3rows.txt",
+             "ragged": "ragged.txt", "nan": "nan.txt", "inf": "inf.npy", "words": "words.txt",
+             "scaled": "scaled.npy", "strings": "strings.npy"}
+    opts = [o.format(**{k: tmp_path / v for k, v in names.items()}) for o in opts]
+    out = tmp_path / "o.png"
+    try:
+        rc = main(["render", str(scene), "-o", str(out), "--backend", "reference", *opts])
+    except SystemExit as e:
+        rc = e.code
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert says in err, err
+    assert not out.exists()

@@ -23,7 +23,7 @@ from glpipe.errors import GlpipeError, UsageError
 from glpipe.formats.files import (beside_paths, check_output, copy_file, image_format, refuse_inputs,
                                   save_frame_set, save_image)
 from glpipe.formats.inputs import open_input
-from glpipe.tools import batch, doctor, gallery, probe, progress, watch
+from glpipe.tools import batch, camera_options, doctor, gallery, probe, progress, watch
 
 DESCRIPTION = ("Render scene files with GLSL on headless OpenGL and with the NumPy reference, "
                "and compare them pixel by pixel.")
@@ -147,9 +147,14 @@ def cmd_render(args) -> int:
     out = check_output(args.output)
     # a model file on its own: framed by a default camera and light, with its own materials
     scene = load_scene_or_mesh(args.scene, args.size)
+    # --eye, --intrinsics, --world-to-camera...: the scene's camera, changed where asked
+    scene = camera_options.with_camera(args, scene)
     beside = args.passes or ()
     extra = [p for paths in beside_paths(out, beside).values() for p in paths]
-    refuse_inputs([out, *extra], watch.run_inputs(args.scene, scene, args.shaders, args.backend))
+    inputs = watch.run_inputs(args.scene, scene, args.shaders, args.backend)
+    if args.world_to_camera is not None:
+        inputs = [*inputs, Path(args.world_to_camera)]
+    refuse_inputs([out, *extra], inputs)
     image_format(out)
     t = time.perf_counter()
     frame = _render(scene, args.size, args.backend, args.shaders,
@@ -436,6 +441,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "out.depth.npy; linear_depth writes out.linear_depth.npy, float32 planar depth "
                         "(distance along the optical axis) in scene units, the far plane where empty")
     shaders_opt(r)
+    camera_options.add_options(r)
     r.set_defaults(func=cmd_render)
 
     c = add("check", help="render with GL and the reference and compare pixel by pixel",
