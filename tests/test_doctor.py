@@ -139,15 +139,18 @@ def test_doctor_passes_here_and_tries_every_path():
     for path in ("egl device 0: OpenGL", "egl-surfaceless: OpenGL", "osmesa: OpenGL"):
         assert f"ok    {path}" in out, out
     assert "usable GL backends: egl device 0, egl-surfaceless, osmesa" in out
+    assert "ok    glpipe.render(scene) renders with egl" in out and "the same image as the reference" in out
+    assert "glpipe.render(scene) takes egl; all is well" in out and "FAIL" not in out
 
 
 def test_doctor_with_the_vendor_file_hidden_names_the_fix_and_still_finds_osmesa():
     res = _doctor(__EGL_VENDOR_LIBRARY_FILENAMES=MISSING_VENDOR)
-    assert res.returncode == 0, res.stdout
+    assert res.returncode == 1, res.stdout          # the render works, and something is wrong
     assert f"FAIL  EGL vendor file {MISSING_VENDOR} (named by $__EGL_VENDOR_LIBRARY_FILENAMES) does not exist" \
         in res.stdout
     assert "fix: unset __EGL_VENDOR_LIBRARY_FILENAMES" in res.stdout
-    assert "ok    osmesa: OpenGL" in res.stdout and "takes osmesa; 1 problem(s) above" in res.stdout
+    assert "ok    osmesa: OpenGL" in res.stdout
+    assert "glpipe.render(scene) takes osmesa, but 1 problem(s) above" in res.stdout
 
 
 def test_doctor_names_a_vendor_library_that_does_not_load_and_an_empty_vendor_folder(tmp_path):
@@ -206,3 +209,73 @@ def test_doctor_has_help():
     with pytest.raises(SystemExit) as e:
         build_parser().parse_args(["doctor", "--help"])
     assert e.value.code == 0
+
+
+# ------------------------------------------------- doctor tells the truth (issue 22.12)
+@pytest.mark.parametrize("env, says, fix", [
+    ({"GLPIPE_BACKEND": "nonsense"}, "FAIL  GLPIPE_BACKEND='nonsense' is no backend",
+     "or unset GLPIPE_BACKEND"),
+    ({"GLPIPE_EGL_DEVICE": "99"}, "FAIL  GLPIPE_EGL_DEVICE=99 names no EGL device: EGL lists 1 (device 0: ",
+     "fix: export GLPIPE_EGL_DEVICE=0 (0 to 0), or unset GLPIPE_EGL_DEVICE"),
+    ({"GLPIPE_EGL_DEVICE": "-1"}, "FAIL  GLPIPE_EGL_DEVICE='-1' is not a device index",
+     "or unset GLPIPE_EGL_DEVICE"),
+    ({"GLPIPE_EGL_DEVICE": "0", "GLPIPE_BACKEND": "osmesa"},
+     "FAIL  GLPIPE_EGL_DEVICE=0 selects an EGL device, and GLPIPE_BACKEND=osmesa uses none",
+     "fix: unset GLPIPE_EGL_DEVICE (to render with osmesa), or export GLPIPE_BACKEND=egl"),
+    ({"GLPIPE_SHADERS": "/nonexistent/glpipe-shaders"},
+     "FAIL  GLPIPE_SHADERS='/nonexistent/glpipe-shaders' is not a folder (it does not exist)",
+     "fix: glpipe shaders export /nonexistent/glpipe-shaders"),
+])
+def test_doctor_names_a_variable_that_makes_every_render_fail(env, says, fix):
+    """Each of these made every render fail while the doctor exited 0 saying which backend
+    glpipe.render takes: now the variable is named with its fix, the doctor's own render
+    fails with it, and the exit status is 1."""
+    res = _doctor(**env)
+    assert res.returncode == 1, res.stdout
+    assert says in res.stdout and fix in res.stdout, res.stdout
+    assert "FAIL  glpipe.render(scene) fails here: BackendError" in res.stdout \
+        or "FAIL  glpipe.render(scene) fails here: ShaderError" in res.stdout, res.stdout
+    assert "all is well" not in res.stdout and "takes egl" not in res.stdout
+
+
+def _libz() -> str:
+    import ctypes
+    from glpipe.tools.doctor import loaded_file
+    path = loaded_file(ctypes.CDLL("libz.so.1"))
+    assert path and os.path.isfile(path)
+    return path
+
+
+@pytest.mark.parametrize("name, label, symbol, package", [
+    ("libOSMesa.so.8", "libOSMesa", "OSMesaCreateContextAttribs", "libosmesa6"),
+    ("libEGL.so.1", "libEGL", "eglGetProcAddress", "libegl1"),
+])
+def test_doctor_refuses_another_library_under_the_name(tmp_path, name, label, symbol, package):
+    """zlib copied in as libOSMesa.so.8 (or libEGL.so.1) on LD_LIBRARY_PATH loads: the doctor said
+    "ok libOSMesa loads" and then blamed the package. It now says which file loaded, that it is
+    not the library (a function glpipe calls is missing), and that LD_LIBRARY_PATH is the cause."""
+    import shutil
+    shutil.copyfile(_libz(), tmp_path / name)
+    res = _doctor(LD_LIBRARY_PATH=str(tmp_path))
+    out = res.stdout
+    assert res.returncode == 1, out
+    assert f"ok    {label} loads" not in out
+    assert f"FAIL  {name} loads as {tmp_path / name}, which is not {label}: it has no {symbol}" in out, out
+    assert (f"fix: remove {tmp_path} from LD_LIBRARY_PATH (its {name} is another library and hides the "
+            "system's)") in out
+    assert f"apt-get install -y {package}" not in out
+    if label == "libOSMesa":        # EGL is untouched: glpipe still renders, with a problem on the way
+        assert "glpipe.render(scene) takes egl, but 1 problem(s) above" in out
+    else:
+        assert "EGL contexts not tried: libEGL or its vendor library is not usable" in out
+
+
+def test_doctor_refuses_a_vendor_library_that_is_not_one(tmp_path):
+    """An EGL vendor file naming a library that loads and has no __egl_Main (glvnd's entry
+    point) is no EGL vendor."""
+    vendor = tmp_path / "10_z.json"
+    vendor.write_text(json.dumps({"file_format_version": "1.0.0", "ICD": {"library_path": _libz()}}))
+    res = _doctor(__EGL_VENDOR_LIBRARY_FILENAMES=str(vendor))
+    assert res.returncode == 1, res.stdout
+    assert f"FAIL  EGL vendor file {vendor} names {_libz()}, which loads as {_libz()} and is no EGL vendor " \
+           "library (it has no __egl_Main" in res.stdout, res.stdout
