@@ -437,3 +437,168 @@ def test_gl_backend_is_an_alias_of_backend():
     a = p.parse_args(batch + ["--backend", "reference"])
     assert (a.backend, a.gl_backend) == ("reference", "gl")
     assert p.parse_args(batch).backend == "gl"
+
+
+# ------------------------------------------------------------ issue 22.13: messages
+def _stl(count: int, triangles: int = 1, header: bytes = b"glpipe test") -> bytes:
+    tri = np.array([0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 1, 0], "<f4").tobytes() + b"\0\0"
+    return header.ljust(80, b" ") + struct.pack("<I", count) + tri * triangles
+
+
+@pytest.mark.parametrize("count", [0, 2, 10 ** 8, 0xFFFFFFFF])
+@pytest.mark.parametrize("header", [b"glpipe test", b"solid exported"])
+def test_binary_stl_with_a_wrong_triangle_count_says_so(tmp_path, capsys, count, header):
+    """A binary STL whose header's triangle count is wrong went to trimesh's ASCII reader
+    ("ModuleNotFoundError: No module named 'charset_normalizer'", or "no triangles"); the
+    count, the size it needs and the size there is are said instead. A header starting with
+    "solid" (many exporters write one) is still binary: its triangles hold NUL bytes."""
+    pytest.importorskip("trimesh")
+    stl = tmp_path / "part.stl"
+    stl.write_bytes(_stl(count, header=header))
+    assert main(["render", str(stl), "-o", str(tmp_path / "o.png"), "--backend", "reference",
+                 "--size", "16x16"]) == 1
+    line = one_line(capsys.readouterr().err, str(stl), f"a binary STL whose header says {count} triangles",
+                    f"({84 + 50 * count} bytes with the 84-byte header), but the file has 134 bytes, room "
+                    "for 1 triangle", "triangle count (bytes 80-83) is wrong")
+    assert "trimesh" not in line and "charset" not in line
+    assert not (tmp_path / "o.png").exists()
+
+
+def test_stl_files_that_are_right_still_render_and_a_short_one_is_named(tmp_path, capsys):
+    pytest.importorskip("trimesh")
+    good = tmp_path / "good.stl"
+    good.write_bytes(_stl(1, header=b"solid but binary"))
+    ascii_stl = tmp_path / "text.stl"
+    ascii_stl.write_text("solid t\n facet normal 0 0 1\n  outer loop\n   vertex 0 0 0\n   vertex 1 0 0\n"
+                         "   vertex 0 1 0\n  endloop\n endfacet\nendsolid t\n")
+    for f in (good, ascii_stl):
+        assert main(["render", str(f), "-o", str(tmp_path / f"{f.stem}.png"), "--backend", "reference",
+                     "--size", "16x16"]) == 0, capsys.readouterr().err
+    capsys.readouterr()
+    assert np.array_equal(np.asarray(Image.open(tmp_path / "good.png")),
+                          np.asarray(Image.open(tmp_path / "text.png")))
+    short = tmp_path / "short.stl"
+    short.write_bytes(b"\x00" * 40)
+    assert main(["render", str(short), "-o", str(tmp_path / "s.png"), "--backend", "reference"]) == 1
+    one_line(capsys.readouterr().err, "40 bytes, too short for a binary STL", "not ASCII STL")
+
+
+def _tetrahedron(tmp_path) -> Path:
+    obj = tmp_path / "tet.obj"
+    obj.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 3 2\nf 1 2 4\nf 1 4 3\nf 2 3 4\n")
+    return obj
+
+
+def test_probe_takes_a_mesh_file_as_render_does(tmp_path, capsys):
+    """`probe model.glb` said "not valid UTF-8 (TOML files must be UTF-8)": a mesh file is now
+    framed as `render` frames it, and the pixel probed is the one `render` draws."""
+    from glpipe.formats.scenefile import scene_from_mesh_file
+    obj = _tetrahedron(tmp_path)
+    meshes = [obj]
+    trimesh = pytest.importorskip("trimesh")
+    glb = tmp_path / "box.glb"
+    glb.write_bytes(trimesh.creation.box().export(file_type="glb"))
+    meshes.append(glb)
+    for mesh in meshes:
+        assert main(["probe", str(mesh), "--pixel", "16,12", "--size", "32x24"]) == 0
+        out = capsys.readouterr().out
+        assert "pixel (16, 12) (row 0 = top): object 0" in out and "inputs:" in out, out
+        frame = glpipe.render(scene_from_mesh_file(mesh, 32, 24), 32, 24, backend="reference")
+        colour = re.search(r"output colour \(RGBA\): \(([^)]*)\)", out).group(1)
+        rgb = [float(c) for c in colour.split(",")][:3]
+        assert np.allclose(np.round(np.array(rgb) * 255), frame.color[12, 16, :3], atol=1)
+
+
+def test_batch_takes_a_mesh_file_as_render_does(tmp_path, capsys):
+    """`batch model.obj` said "invalid TOML": mesh files render as `glpipe render` renders them."""
+    obj = _tetrahedron(tmp_path)
+    assert main(["batch", str(obj), "-o", str(tmp_path / "out"), "--size", "32x24", "--backend",
+                 "reference", "-j", "1"]) == 0, capsys.readouterr().err
+    assert main(["render", str(obj), "-o", str(tmp_path / "one.png"), "--size", "32x24", "--backend",
+                 "reference"]) == 0
+    capsys.readouterr()
+    assert np.array_equal(np.asarray(Image.open(tmp_path / "out" / "tet.png")),
+                          np.asarray(Image.open(tmp_path / "one.png")))
+
+
+@pytest.mark.parametrize("value", ["-1", " -7"])
+def test_negative_glpipe_egl_device_names_the_variable(monkeypatch, tmp_path, capsys, value):
+    """GLPIPE_EGL_DEVICE=-1 was reported as `device=-1`, an argument nobody gave."""
+    monkeypatch.setenv("GLPIPE_EGL_DEVICE", value)
+    assert main(["render", str(RED_IN_GREEN), "-o", str(tmp_path / "o.png"), "--size", "16x16"]) == 1
+    line = one_line(capsys.readouterr().err, f"GLPIPE_EGL_DEVICE={value.strip()!r} is not a device index",
+                    "or unset it")
+    assert "device=" not in line
+
+
+def test_glpipe_egl_device_with_another_backend_names_the_variable(monkeypatch, tmp_path, capsys):
+    """GLPIPE_EGL_DEVICE=99 with --backend osmesa refused the render as "device 99 selects an
+    EGL device", not saying where the device came from."""
+    monkeypatch.setenv("GLPIPE_EGL_DEVICE", "99")
+    assert main(["render", str(RED_IN_GREEN), "-o", str(tmp_path / "o.png"), "--size", "16x16",
+                 "--backend", "osmesa"]) == 1
+    one_line(capsys.readouterr().err, "GLPIPE_EGL_DEVICE=99 selects an EGL device, and backend 'osmesa' uses none",
+             "unset GLPIPE_EGL_DEVICE to render with osmesa")
+
+
+@pytest.mark.parametrize("where", ["option", "variable"])
+def test_shaders_naming_a_file_says_it_is_a_file(gl_context, monkeypatch, tmp_path, capsys, where):
+    """--shaders (or $GLPIPE_SHADERS) naming a file said the directory "does not exist" and
+    suggested `glpipe shaders export` into that file, which cannot work."""
+    f = tmp_path / "lighting.glsl"
+    f.write_text("// not a folder\n")
+    argv = ["render", str(RED_IN_GREEN), "-o", str(tmp_path / "o.png"), "--size", "16x16"]
+    if where == "option":
+        argv += ["--shaders", str(f)]
+    else:
+        monkeypatch.setenv("GLPIPE_SHADERS", str(f))
+    assert main(argv) == 1
+    line = one_line(capsys.readouterr().err, f"shader directory {f}", "is a file, not a folder",
+                    "`glpipe shaders export DIR` copies the shipped ones into a new folder DIR",
+                    "--shaders" if where == "option" else "GLPIPE_SHADERS")
+    assert "does not exist" not in line and f"export {f}" not in line
+    if where == "option":
+        assert "unset GLPIPE_SHADERS" not in line
+
+
+FRONT_AND_BACK = """
+width = 48
+height = 32
+[[lights]]
+position = [3.0, 4.0, 5.0]
+[[objects]]
+mesh = "sphere"
+mesh_params = { slices = 12, stacks = 6 }
+translate = [-1.1, 0.0, 0.0]
+shading = "phong"
+two_sided = true
+[[objects]]
+mesh = "plane"
+translate = [1.1, 0.0, 0.0]
+rotate = [-60.0, 0.0, 0.0]
+shading = "phong"
+two_sided = true
+"""
+
+
+def test_probe_var_takes_the_built_in_inputs_pixel_lists(tmp_path, capsys):
+    """`probe --pixel` lists gl_FrontFacing among the inputs, and `--var gl_FrontFacing` was
+    refused ("no fragment shader variable or input of that name"). It is now the value the
+    pixel probe shows, at every pixel: 1 on the sphere's front, 0 on the plane's back."""
+    from glpipe.tools.probe import probe
+    scene_file = tmp_path / "s.toml"
+    scene_file.write_text(FRONT_AND_BACK)
+    out = tmp_path / "ff.npy"
+    assert main(["probe", str(scene_file), "--var", "gl_FrontFacing", "-o", str(out), "--npy"]) == 0
+    capsys.readouterr()
+    v = np.load(out)
+    assert v.shape == (32, 48) and set(np.unique(v[np.isfinite(v)])) == {0.0, 1.0}
+    scene = glpipe.load_scene(scene_file)
+    for want in (0.0, 1.0):
+        y, x = map(int, np.argwhere(v == want)[0])
+        p = probe(scene, x, y)
+        assert p.value("gl_FrontFacing") == bool(want) and p.front_facing == bool(want)
+    # a declared input was taken before; a name that is no input still is not
+    assert main(["probe", str(scene_file), "--var", "v_normal_eye", "-o", str(out), "--npy"]) == 0
+    assert main(["probe", str(scene_file), "--var", "gl_NoSuchInput", "-o", str(out), "--npy"]) == 2
+    one_line(capsys.readouterr().err, "--var gl_NoSuchInput: no fragment shader variable or input")

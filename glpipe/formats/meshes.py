@@ -133,6 +133,9 @@ def load_mesh_file(path, smooth: bool | None = None, crease_angle: float | None 
     if ext == ".ply":
         from glpipe.formats.plycheck import check_ply
         check_ply(data, p.absolute())       # what trimesh would let through (issue 22.4)
+    elif ext == ".stl":
+        from glpipe.formats.stlcheck import check_stl
+        check_stl(data, p.absolute())       # a wrong triangle count sends trimesh astray (issue 22.13)
     resolver = _resolver_class(trimesh)(p.absolute().parent)
     if ext in (".gltf", ".glb"):
         _check_gltf_images(data, ext, p.absolute(), resolver)

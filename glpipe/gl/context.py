@@ -586,6 +586,8 @@ def requested_device(device: int | None = None) -> int | None:
         try:
             device = int(text)
         except ValueError:
+            device = -1
+        if device < 0:      # the variable named, not the number it became
             raise BackendError(f"GLPIPE_EGL_DEVICE={text!r} is not a device index; set it to 0, 1, ... "
                                "(`glpipe doctor` lists the EGL devices) or unset it") from None
     if isinstance(device, bool) or not isinstance(device, int) or device < 0:
@@ -635,6 +637,10 @@ def get_context(backend: str | None = None, device: int | None = None) -> GLCont
     dev = requested_device(device)
     if dev is not None:
         if name not in (None, "egl"):
+            if device is None:          # the device came from the environment: say so
+                raise BackendError(f"GLPIPE_EGL_DEVICE={dev} selects an EGL device, and backend {name!r} "
+                                   f"uses none; unset GLPIPE_EGL_DEVICE to render with {name}, or use "
+                                   "backend 'egl' (or 'gl')")
             raise BackendError(f"device {dev} selects an EGL device, and backend {name!r} uses none; "
                                "use backend 'egl' (or 'gl') with a device, or drop the device")
         return _shared("egl" if dev == 0 else f"egl:{dev}", lambda: create_context("egl", device=dev))

@@ -41,8 +41,15 @@ def shader_dir(override: str | os.PathLike | None = None) -> Path:
         return packaged_shader_dir()
     p = Path(d).expanduser().resolve()
     if not p.is_dir():
-        raise ShaderError(f"shader directory {p} does not exist; create it with "
-                          f"`glpipe shaders export {p}` or unset GLPIPE_SHADERS")
+        named = "$GLPIPE_SHADERS" if not override else "--shaders (shaders=)"
+        undo = "unset GLPIPE_SHADERS" if not override else "leave --shaders out for the shipped ones"
+        if p.exists():
+            # exporting into it would fail: a folder is wanted, and p is a file
+            raise ShaderError(f"shader directory {p} (from {named}) is a file, not a folder; name the folder "
+                              f"that holds the GLSL files: `glpipe shaders export DIR` copies the shipped ones "
+                              f"into a new folder DIR to edit; or {undo}")
+        raise ShaderError(f"shader directory {p} (from {named}) does not exist; create it with "
+                          f"`glpipe shaders export {p}`, or {undo}")
     return p
 
 

@@ -81,6 +81,7 @@ def render_one(path, out_dir, size=None, backend="gl", shaders=None, gl_backend=
     import glpipe
     from glpipe.formats.files import refuse_inputs, save_image
     from glpipe.testing.comparison import policy_for
+    from glpipe.formats.scenefile import load_scene_or_mesh
     from glpipe.tools.watch import run_inputs
     path = Path(path)
     out_dir = Path(out_dir)
@@ -88,7 +89,8 @@ def render_one(path, out_dir, size=None, backend="gl", shaders=None, gl_backend=
            "figures": None, "meta": {}, "inputs": [str(path)]}
     t0 = time.perf_counter()
     try:
-        scene = glpipe.load_scene(path)
+        # a mesh file on its own, framed as `glpipe render` frames it
+        scene = load_scene_or_mesh(path, size)
         w, h = size or (scene.width, scene.height)
         meta = {"description": scene.description}
         names = output_names(path.stem, backend)
@@ -197,15 +199,15 @@ def _check_paths(paths) -> list[Path]:
     return paths
 
 
-def _refuse_cross_scene(paths, out_dir: Path, backend: str, shaders) -> None:
+def _refuse_cross_scene(paths, out_dir: Path, backend: str, shaders, size=None) -> None:
     """One scene's output over another scene's texture, mesh or material file in ``out_dir``:
     refused before anything is written, naming both scenes. (A scene's output over its own
     inputs fails that scene alone, in ``render_one``.) Workers render in any order, so the
     other scene could otherwise read the overwritten file, or have read it already. Only an
     output that exists already can be an input, so a new or empty folder costs nothing; else
     every scene is loaded here once (~15 ms per example scene)."""
-    import glpipe
     from glpipe.formats.files import OutputPathError, path_key
+    from glpipe.formats.scenefile import load_scene_or_mesh
     from glpipe.tools.watch import run_inputs
     existing = {}
     for p in paths:
@@ -217,7 +219,7 @@ def _refuse_cross_scene(paths, out_dir: Path, backend: str, shaders) -> None:
         return
     for p in paths:
         try:
-            scene = glpipe.load_scene(p)
+            scene = load_scene_or_mesh(p, size)
         except GlpipeError:
             continue                    # its own render reports why
         for inp in run_inputs(p, scene, shaders, "reference" if backend == "reference" else "gl"):
@@ -255,7 +257,7 @@ def render_batch(paths: Iterable, out_dir, size=None, backend: str = "gl", jobs:
     if shaders is not None:
         from glpipe.gl.shaders import shader_dir
         shaders = str(shader_dir(shaders))   # absolute, checked once here
-    _refuse_cross_scene(paths, out_dir, backend, shaders)
+    _refuse_cross_scene(paths, out_dir, backend, shaders, size)
     out_dir.mkdir(parents=True, exist_ok=True)
     kw = dict(size=tuple(size) if size else None, backend=backend, shaders=shaders,
               gl_backend=gl_backend)
@@ -445,7 +447,9 @@ def add_parser(sub, size_type, shaders_opt, parents=(), output_dir=str, jobs_typ
                        help="render many scene files in parallel (one GL context per core)",
                        description="Render many scene files in parallel, one process and GL "
                                    "context per core.")
-    b.add_argument("scenes", nargs="+", metavar="SCENE", help="scene files (.toml)")
+    b.add_argument("scenes", nargs="+", metavar="SCENE",
+                   help="scene files (.toml), or mesh files on their own (.obj, .ply, .stl, .off, .glb, "
+                        ".gltf), framed as glpipe render frames them")
     b.add_argument("-o", "--output", required=True, metavar="DIR", type=output_dir,
                    help="where the PNGs go")
     b.add_argument("--size", type=size_type, metavar="WxH",

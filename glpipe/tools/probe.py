@@ -469,6 +469,18 @@ def _face(rec, win):
 
 
 # ---------------------------------------------------------------------- one variable, every pixel
+def input_variable(stage, name: str):
+    """The variable id of the fragment shader's input ``name``: a declared ``in``, or a built-in
+    by its GLSL name (gl_FrontFacing, gl_FragCoord), as the --pixel listing names them; the
+    stage keys built-ins by SPIR-V's name, without gl_."""
+    vid = stage.vars.get(("Input", name))
+    if vid is None and name.startswith("gl_"):
+        vid = stage.vars.get(("Input", name[3:]))
+        if vid is not None and not stage.module.builtin(vid):
+            vid = None              # a declared input named FrontFacing is not gl_FrontFacing
+    return vid
+
+
 class _Variable:
     def __init__(self, name, width):
         self.name, self.width = name, width
@@ -484,7 +496,7 @@ class _Variable:
         n = len(tri)
         val, assigned = trace.final, trace.assigned
         if val is None:
-            vid = stage.vars.get(("Input", self.name))
+            vid = input_variable(stage, self.name)
             if vid is not None:
                 lanes = int(pick[-1]) + 1 if n else 0
                 val = np.broadcast_to(inputs[vid], np.shape(inputs[vid])[:-1] + (max(lanes, 1),))
@@ -583,7 +595,8 @@ def add_parser(sub, size_type, parents, output_file):
                                    "shader's inputs, every named local and intermediate with its source line, "
                                    "and the vertex shader's outputs at the triangle's corners; or, with --var, "
                                    "write one variable over the whole image.")
-    p.add_argument("scene", help="a scene file (.toml)")
+    p.add_argument("scene", help="a scene file (.toml), or a mesh file on its own (.obj, .ply, .stl, .off, "
+                                 ".glb, .gltf), framed as glpipe render frames it")
     p.add_argument("--pixel", type=parse_pixel, metavar="X,Y",
                    help="the pixel to probe: x from the left, y from the top (row 0 = top)")
     p.add_argument("--var", metavar="NAME",
@@ -616,7 +629,9 @@ def cmd_probe(args) -> int:
     if args.npy and Path(args.output).suffix.lower() != ".npy":
         raise UsageError(f"probe --npy writes NumPy's .npy format: name the output {Path(args.output).stem}.npy "
                          f"(got {args.output}), or drop --npy for an image")
-    scene = glpipe.load_scene(args.scene)
+    from glpipe.formats.scenefile import load_scene_or_mesh
+    # a mesh file on its own, framed as `glpipe render` frames it
+    scene = load_scene_or_mesh(args.scene, args.size)
     w, h = args.size or (None, None)
     if args.var is None:
         print(probe(scene, *args.pixel, w, h, args.shaders).format())
