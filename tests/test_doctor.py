@@ -235,6 +235,8 @@ def test_doctor_names_a_variable_that_makes_every_render_fail(env, says, fix):
     assert says in res.stdout and fix in res.stdout, res.stdout
     assert "FAIL  glpipe.render(scene) fails here: BackendError" in res.stdout \
         or "FAIL  glpipe.render(scene) fails here: ShaderError" in res.stdout, res.stdout
+    var = next(iter(env)) if len(env) == 1 else "GLPIPE_EGL_DEVICE"
+    assert f"fix: caused by {var}=" in res.stdout, res.stdout       # the render's failure, traced to it
     assert "all is well" not in res.stdout and "takes egl" not in res.stdout
 
 

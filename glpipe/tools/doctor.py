@@ -49,6 +49,7 @@ class Report:
         self.out = out or sys.stdout
         self.problems = 0
         self.egl_devices = None       # EGL's devices once listed (check_contexts)
+        self.causes: list[str] = []   # the variables and files found wrong, for the render's line
 
     def ok(self, text):
         print(f"ok    {text}", file=self.out)
@@ -61,8 +62,10 @@ class Report:
         if fix:
             print(f"      fix: {fix}", file=self.out)
 
-    def fail(self, text, fix):
+    def fail(self, text, fix, cause=None):
         self.problems += 1
+        if cause:
+            self.causes.append(cause)
         print(f"FAIL  {text}", file=self.out)
         print(f"      fix: {fix}", file=self.out)
 
@@ -100,7 +103,7 @@ def check_library(r: Report, label: str, path: str, package: str, symbols) -> bo
     if missing:
         shown = ", ".join(missing[:3]) + (f" and {len(missing) - 3} more" if len(missing) > 3 else "")
         r.fail(f"{path} loads as {where}, which is not {label}: it has no {shown}",
-               _replace(where, path, package))
+               _replace(where, path, package), cause=f"{where} (not {label})")
         return False
     r.ok(f"{label} loads ({where}, has {', '.join(symbols[:2])}, ...)")
     return True
@@ -354,7 +357,8 @@ def check_backend_variable(r: Report) -> str | None:
     if value not in BACKEND_VALUES:
         r.fail(f"GLPIPE_BACKEND={raw!r} is no backend: every glpipe.render() without backend=, and "
                "glpipe render, fails here (unknown GL backend)",
-               f"export GLPIPE_BACKEND=egl (or one of {', '.join(BACKEND_VALUES[2:])}), or unset GLPIPE_BACKEND")
+               f"export GLPIPE_BACKEND=egl (or one of {', '.join(BACKEND_VALUES[2:])}), or unset GLPIPE_BACKEND",
+               cause=f"GLPIPE_BACKEND={raw!r}")
         return None
     if value == "reference":
         r.info("GLPIPE_BACKEND=reference: glpipe render, watch and batch use the NumPy reference; "
@@ -379,23 +383,25 @@ def check_device_variable(r: Report, backend: str | None) -> None:
     if index is None or index < 0:
         r.fail(f"GLPIPE_EGL_DEVICE={raw!r} is not a device index (0, 1, ...): every render with the "
                "gl backend fails here", "export GLPIPE_EGL_DEVICE=0 (EGL's devices are listed above), "
-               "or unset GLPIPE_EGL_DEVICE")
+               "or unset GLPIPE_EGL_DEVICE", cause=f"GLPIPE_EGL_DEVICE={raw!r}")
         return
     if backend not in (None, "egl"):
         r.fail(f"GLPIPE_EGL_DEVICE={text} selects an EGL device, and GLPIPE_BACKEND={backend} uses none: "
                "every render with the gl backend fails here",
-               f"unset GLPIPE_EGL_DEVICE (to render with {backend}), or export GLPIPE_BACKEND=egl")
+               f"unset GLPIPE_EGL_DEVICE (to render with {backend}), or export GLPIPE_BACKEND=egl",
+               cause=f"GLPIPE_EGL_DEVICE={text} with GLPIPE_BACKEND={backend}")
         return
     devices = r.egl_devices
     if devices is None:
         r.fail(f"GLPIPE_EGL_DEVICE={text} selects an EGL device, and EGL does not work here (see above)",
-               "fix EGL as said above, or unset GLPIPE_EGL_DEVICE")
+               "fix EGL as said above, or unset GLPIPE_EGL_DEVICE", cause=f"GLPIPE_EGL_DEVICE={text}")
     elif index >= len(devices):
         listed = "; ".join(d.describe() for d in devices) or "none"
         r.fail(f"GLPIPE_EGL_DEVICE={text} names no EGL device: EGL lists {len(devices)} ({listed}); "
                "every render with the gl backend fails here",
                (f"export GLPIPE_EGL_DEVICE={len(devices) - 1 if devices else 0} (0 to {len(devices) - 1}), "
-                "or unset GLPIPE_EGL_DEVICE") if devices else "unset GLPIPE_EGL_DEVICE")
+                "or unset GLPIPE_EGL_DEVICE") if devices else "unset GLPIPE_EGL_DEVICE",
+               cause=f"GLPIPE_EGL_DEVICE={text}")
     else:
         r.info(f"GLPIPE_EGL_DEVICE={text}: glpipe.render(backend='gl') uses EGL device {index}")
 
@@ -408,7 +414,8 @@ def check_shaders_variable(r: Report) -> None:
     if not os.path.isdir(raw):
         r.fail(f"GLPIPE_SHADERS={raw!r} is not a folder ({'a file' if os.path.exists(raw) else 'it does not exist'}): "
                "every GL render fails here", f"glpipe shaders export {raw if not os.path.exists(raw) else 'DIR'} "
-               "and point GLPIPE_SHADERS at that folder, or unset GLPIPE_SHADERS")
+               "and point GLPIPE_SHADERS at that folder, or unset GLPIPE_SHADERS",
+               cause=f"GLPIPE_SHADERS={raw!r}")
     else:
         r.info(f"GLPIPE_SHADERS={raw}: GL renders use the shaders in that folder")
 
@@ -419,6 +426,7 @@ def check_render(r: Report) -> dict:
     res = _child(_RENDER)
     if "error" in res:
         r.fail(f"glpipe.render(scene) fails here: {res['error']}",
+               f"caused by {'; '.join(r.causes)}: see its fix above" if r.causes else
                "fix the problems above" if r.problems else
                "rerun with --debug, or render with backend='reference' (the NumPy renderer needs no GL)")
         return res
