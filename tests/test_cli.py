@@ -468,3 +468,14 @@ def test_camera_option_errors_are_usage_errors(tmp_path, capsys, opts, says):
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
     assert says in err, err
     assert not out.exists()
+
+
+def test_a_negative_camera_value_without_equals_says_how(tmp_path, capsys):
+    """argparse takes `-1,2,3` in `--eye -1,2,3` for an option: the error says to write --eye=-1,2,3."""
+    with pytest.raises(SystemExit) as e:
+        main(["render", str(RED_IN_GREEN), "-o", str(tmp_path / "o.png"), "--eye", "-1,2,3"])
+    assert e.value.code == 2
+    line = capsys.readouterr().err.strip()
+    assert "argument --eye: expected one argument; a negative number needs the = form, like --eye=-1,2,3" in line
+    assert main(["render", str(RED_IN_GREEN), "-o", str(tmp_path / "o.png"), "--eye=-1,2,3", "--size", "16x16",
+                 "--backend", "reference"]) == 0

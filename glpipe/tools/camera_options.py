@@ -27,6 +27,8 @@ from glpipe.errors import GlpipeError, SceneError, UsageError
 from glpipe.formats.inputs import read_bytes
 
 _PLACE = ("eye", "target", "up")
+# the options whose values may start with "-" (argparse then needs --eye=-1,2,3)
+NUMBER_OPTIONS = ("--eye", "--target", "--up", "--fov", "--near", "--far", "--intrinsics")
 
 
 def _numbers(text: str, count: int, what: str) -> tuple:

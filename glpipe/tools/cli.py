@@ -12,6 +12,7 @@ import errno
 import html
 import json
 import os
+import re
 import sys
 import time
 from pathlib import Path
@@ -330,6 +331,10 @@ def cmd_shaders_export(args) -> int:
 class _Parser(argparse.ArgumentParser):
     def error(self, message):
         # one line, like glpipe's other errors (argparse would print the usage first)
+        m = re.match(r"argument (--[-\w]+): expected one argument$", message)
+        if m and m.group(1) in camera_options.NUMBER_OPTIONS:
+            # `--eye -1,2,3`: argparse takes a value starting with "-" for an option
+            message += f"; a negative number needs the = form, like {m.group(1)}=-1,2,3"
         self.exit(2, f"{self.prog}: error: {message} ({self.prog} --help lists the options)\n")
 
     def parse_known_args(self, args=None, namespace=None):
