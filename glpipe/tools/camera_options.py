@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from glpipe.errors import GlpipeError, SceneError, UsageError
+from glpipe.errors import SceneError, UsageError
 from glpipe.formats.inputs import read_bytes
 
 _PLACE = ("eye", "target", "up")
@@ -103,12 +103,8 @@ def read_matrix(path) -> np.ndarray:
     """The 4x4 float64 matrix in ``path``: a .npy file, or text (4 rows of 4 numbers,
     separated by spaces or commas; # starts a comment). Errors are UsageErrors naming it."""
     label = str(path)
-    try:
-        data = read_bytes(path, "--world-to-camera matrix file", error=UsageError)
-    except UsageError:
-        raise
-    except GlpipeError as e:
-        raise UsageError(str(e)) from None
+    # missing, a folder, a FIFO, unreadable: a UsageError naming the file
+    data = read_bytes(path, "--world-to-camera matrix file", error=UsageError)
     if data[:6] == b"\x93NUMPY":
         try:
             m = np.load(io.BytesIO(data), allow_pickle=False)
