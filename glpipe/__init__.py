@@ -154,7 +154,7 @@ def probe(scene: Scene, x: int, y: int, width: int | None = None, height: int | 
 
 
 def load_scene(path) -> Scene:
-    """Load a TOML scene file (see the README for the schema)."""
+    """Load a TOML scene file (docs/scene-format.md lists every key)."""
     from glpipe.formats.scenefile import load_scene as _load
     return _load(path)
 

@@ -15,6 +15,8 @@
 #                  gallery's browser test drives headless (the default when this file
 #                  is sourced by scripts/test.sh, or given --with-browser; as root it
 #                  is installed, otherwise the apt line is printed and that test skips)
+#   GLPIPE_SETUP_DOCS=1  also the `docs` extra (mkdocs, mkdocs-material, mkdocstrings), which
+#                  scripts/docs.sh sets; once installed it is kept by later runs
 #
 # A second run does nothing unless pyproject.toml changed since the last install
 # (its sha256 is kept in <venv>/.glpipe-install-stamp) or the venv is missing/broken.
@@ -170,20 +172,25 @@ glpipe_setup() (
     fi
 
     # --- 4. pip install -e '.[test]', only when pyproject.toml changed ------------
-    # The stamp also records the repo root: an editable install points at one checkout.
-    want="$("$VENV/bin/python" -c 'import hashlib, sys; print(hashlib.sha256(open(sys.argv[1], "rb").read()).hexdigest(), sys.argv[2])' \
-            "$ROOT/pyproject.toml" "$ROOT")" || die "cannot hash $ROOT/pyproject.toml"
+    # The stamp also records the repo root (an editable install points at one checkout) and
+    # the extras; the docs extra, once asked for (GLPIPE_SETUP_DOCS=1, scripts/docs.sh), stays
+    # in the list, so test.sh and docs.sh run one after the other do not reinstall in turn.
     have="$(cat "$STAMP" 2>/dev/null || true)"
+    extras="test"
+    case "$have" in *" test,docs") extras="test,docs" ;; esac
+    if [ "${GLPIPE_SETUP_DOCS:-0}" = 1 ]; then extras="test,docs"; fi
+    want="$("$VENV/bin/python" -c 'import hashlib, sys; print(hashlib.sha256(open(sys.argv[1], "rb").read()).hexdigest(), sys.argv[2], sys.argv[3])' \
+            "$ROOT/pyproject.toml" "$ROOT" "$extras")" || die "cannot hash $ROOT/pyproject.toml"
     if [ "$want" != "$have" ]; then
-        say "installing glpipe (editable, with test extras) into $VENV"
+        say "installing glpipe (editable, with the $extras extras) into $VENV"
         # PEP 660 editable installs need pip >= 21.3.
         if ! "$VENV/bin/python" -c 'import sys, pip; sys.exit(0 if tuple(int(x) for x in pip.__version__.split(".")[:2]) >= (21, 3) else 1)' 2>/dev/null; then
             "$VENV/bin/python" -m pip install -q --disable-pip-version-check --upgrade pip \
                 || die "upgrading pip in $VENV failed (needs PyPI); rerun when the network is back"
         fi
-        if ! "$VENV/bin/python" -m pip install -q --disable-pip-version-check -e ".[test]"; then
+        if ! "$VENV/bin/python" -m pip install -q --disable-pip-version-check -e ".[$extras]"; then
             rm -f "$STAMP"
-            die "pip install -e '.[test]' into $VENV failed (pip's message is above): check pyproject.toml and access to PyPI, then rerun $0"
+            die "pip install -e '.[$extras]' into $VENV failed (pip's message is above): check pyproject.toml and access to PyPI, then rerun $0"
         fi
         echo "$want" > "$STAMP" || die "cannot write $STAMP"
     fi

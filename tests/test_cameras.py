@@ -455,7 +455,7 @@ def _wall_scene(**camera):
 
 def test_linear_depth_is_planar_and_range_depth_euclidean(backend):
     """``linear_depth()`` is planar Z (along the optical axis), not the eye-space distance the
-    README called it; ``range_depth(camera)`` is the Euclidean distance along each pixel's
+    README once called it; ``range_depth(camera)`` is the Euclidean distance along each pixel's
     ray, here checked against OpenCV's pinhole (u - cx)/fx, (v - cy)/fy."""
     scene = _wall_scene()
     frame = glpipe.render(scene, backend=backend)

@@ -19,11 +19,12 @@ def test_readme_commands_exist():
     assert "./scripts/render-examples.sh" in readme and "./scripts/test.sh" in readme
 
 
-def test_readme_example_scene_loads(tmp_path):
+def test_documented_example_scene_loads(tmp_path):
+    """The minimal scene of docs/reference/scene-files.md is a valid scene file."""
     import glpipe
-    readme = (ROOT / "README.md").read_text()
-    toml = re.search(r"```toml\n(.*?)```", readme, re.S).group(1)
-    p = tmp_path / "readme.toml"
+    page = (ROOT / "docs" / "reference" / "scene-files.md").read_text()
+    toml = re.search(r"```toml\n(.*?)```", page, re.S).group(1)
+    p = tmp_path / "scene-files.toml"
     p.write_text(toml)
     scene = glpipe.load_scene(p)
     assert len(scene.objects) >= 1
@@ -36,14 +37,14 @@ def test_every_shader_says_what_it_provides_and_expects():
             assert head.startswith(f"// {f.name}") and "provides" in head and "expects" in head, f.name
 
 
-def test_readme_glpipe_side_of_the_pyrender_comparison_runs(gl_context):
-    """The README's side-by-side for pyrender users: the glpipe block runs as written and
-    says what it claims (the camera lands the sphere's centre at the image centre)."""
-    import numpy as np
-    readme = (ROOT / "README.md").read_text()
-    block = re.search(r"```python\n# glpipe\n(.*?)```", readme, re.S).group(1)
+def test_glpipe_side_of_the_pyrender_comparison_runs(gl_context):
+    """docs/tutorial/from-pyrender.md, the side-by-side for pyrender users: the glpipe block
+    runs as written and says what it claims (the camera lands the sphere's centre at the
+    image centre)."""
+    page = (ROOT / "docs" / "tutorial" / "from-pyrender.md").read_text()
+    block = re.search(r"```python\n# glpipe\n(.*?)```", page, re.S).group(1)
     ns: dict = {}
-    exec(compile(block, "README.md (glpipe side of the pyrender comparison)", "exec"), ns)
+    exec(compile(block, "docs/tutorial/from-pyrender.md (glpipe side of the pyrender comparison)", "exec"), ns)
     assert ns["color"].shape == (480, 640, 3)
     assert ns["seg"][240, 320] == 0 and ns["seg"][0, 0] == -1
     assert abs(float(ns["depth"][240, 320]) - 2.0) < 0.01       # the unit sphere's front, 3 away

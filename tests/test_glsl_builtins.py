@@ -18,8 +18,8 @@ from glpipe.reference.glsl import builtins as bi  # noqa: E402
 
 N = 2000
 
-# Where the model is not yet the driver's to the bit, and why (README, "The CPU model of the
-# shaders"). Each is expected to fail: a fix shows as an unexpected pass.
+# Where the model is not yet the driver's to the bit, and why (docs/explanation/cpu-model.md,
+# "Still not the driver's"). Each is expected to fail: a fix shows as an unexpected pass.
 KNOWN = {
     # the driver keeps a subnormal input's bits where no arithmetic touches it (abs, a
     # select); the model reads every input through DAZ

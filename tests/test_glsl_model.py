@@ -544,7 +544,7 @@ def _undefined_model(tmp_path):
 def test_undefined_arithmetic_as_the_driver(gl_context, tmp_path):
     """NaN in min/max/clamp, float and integer division and remainder by zero, `%` on negative
     ints, int/uint wrapping: the driver's results by transform feedback equal the CPU model's
-    bit for bit (the measured table is in the README's CPU-model section)."""
+    bit for bit (the measured table is in docs/explanation/cpu-model.md)."""
     from glpipe.gl.shaders import GLSL_VERSION
     names = list(_UNDEFINED_OUT)
     gl = _transform_feedback(gl_context, GLSL_VERSION + "\n" + _UNDEFINED_VS, GLSL_VERSION + "\n" + _UNDEFINED_FS,
@@ -558,7 +558,7 @@ def test_undefined_arithmetic_as_the_driver(gl_context, tmp_path):
 
 
 def test_undefined_arithmetic_documented_values(tmp_path):
-    """The README table's entries, from the CPU model alone (runs where there is no GL)."""
+    """The entries of docs/explanation/cpu-model.md's table, from the CPU model alone (runs where there is no GL)."""
     m = _undefined_model(tmp_path)
     f, i, i2, u = m["v_f"], m["v_i"], m["v_i2"], m["v_u"]
     assert f[0, :3].tolist() == [1, 1, 1] and f[1, :3].tolist() == [1, 1, 1]      # min/max/clamp(NaN, 1, 2)

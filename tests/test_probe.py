@@ -7,7 +7,8 @@
 * The vertex shader's outputs at the triangle's corners are the mesh's vertices transformed.
 * --var writes an image and --npy the values, equal to the model's render.
 * A pixel where nothing is drawn: exit 1, one line.
-* The README's "Experimenting with shaders" commands, on a toon edit in a temporary folder.
+* The commands of docs/how-to/shader-experiments.md ("Experimenting with shaders"), on a toon
+  edit in a temporary folder.
 """
 from __future__ import annotations
 
@@ -162,10 +163,14 @@ def test_gouraud_probe_lists_the_interpolated_colour():
     assert all("v_color" in c.outputs for c in r.corners)
 
 
-def _readme_workflow():
-    """The sh block, the edit and the test file of the README's "Experimenting with shaders"."""
-    readme = (ROOT / "README.md").read_text()
-    section = readme.split("## Experimenting with shaders\n", 1)[1].split("\n## ", 1)[0]
+SHADER_PAGE = ROOT / "docs" / "how-to" / "shader-experiments.md"
+
+
+def _documented_workflow():
+    """The sh block, the edit and the test file of docs/how-to/shader-experiments.md's
+    "Experimenting with shaders" section."""
+    page = SHADER_PAGE.read_text()
+    section = page.split("## Experimenting with shaders", 1)[1].split("\n## ", 1)[0]
     sh = section.split("```sh\n", 1)[1].split("```", 1)[0]
     commands = [ln for ln in sh.splitlines() if ln.strip() and not ln.startswith("#")]
     edit = [ln[1:].strip() for ln in sh.splitlines() if ln.startswith("#     ")]
@@ -173,9 +178,9 @@ def _readme_workflow():
     return commands, edit, test_file
 
 
-def test_readme_workflow_runs_on_a_toon_edit(tmp_path, gl_context):
+def test_documented_workflow_runs_on_a_toon_edit(tmp_path, gl_context):
     import shlex
-    commands, (before, after), test_file = _readme_workflow()
+    commands, (before, after), test_file = _documented_workflow()
     (tmp_path / "examples").symlink_to(ROOT / "examples")        # as in a clone's root
     (tmp_path / "test_toon.py").write_text(test_file)
     env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
@@ -191,7 +196,7 @@ def test_readme_workflow_runs_on_a_toon_edit(tmp_path, gl_context):
         if words[0] == "glpipe":
             argv = [sys.executable, "-m", "glpipe", *words[1:]]
             if words[1] == "watch":
-                argv.append("--once")           # the README's watch runs until Ctrl-C
+                argv.append("--once")           # the page's watch runs until Ctrl-C
         else:
             assert words[0] == "pytest", line
             argv = [sys.executable, "-m", "pytest", *words[1:]]

@@ -8,7 +8,7 @@ fixed-function stages: clipping (``reference.clip``), the viewport transform, th
 rasterization rules (``reference.rasterize``) and interpolation); ``run_both`` adds whether
 the model's pixels equal the driver's at every probe, and the first probe where they do not.
 
-What is supported (README "piglit's shader tests"): ``[require]`` (GLSL/GL versions, profile,
+What is supported (docs/explanation/piglit.md): ``[require]`` (GLSL/GL versions, profile,
 extensions, SIZE), ``[vertex shader]``, ``[vertex shader passthrough]``, ``[fragment shader]``,
 ``[vertex data]``; in ``[test]``: clear color, clear, uniform (scalars, vectors, matrices,
 ``name[i]``, struct members), draw rect (NDC and ortho), draw arrays (triangles, strips,
@@ -158,8 +158,7 @@ def _compare(op, have, want) -> bool:
 
 
 # ---------------------------------------------------------------------------- compat -> core
-# The one place where piglit's compatibility-profile built-ins become core GLSL (README
-# "piglit's shader tests"): a name here is replaced as a whole word and declared in a prelude
+# The one place where piglit's compatibility-profile built-ins become core GLSL (docs/explanation/piglit.md): a name here is replaced as a whole word and declared in a prelude
 # after the shader's #version/#extension lines. Per-vertex attributes are inputs when
 # [vertex data] names them (gl_Vertex always is: draw rect feeds it), otherwise the current
 # value GL would give them, as a uniform the runner sets on both backends.

@@ -1,7 +1,7 @@
 """The reference's CPU model of GLSL: the shaders in use (glpipe's, or a user's edited copies)
 compiled by glslang to SPIR-V (``compile``), read (``spirv``) and run over all vertices or
 fragments of a draw at once in NumPy (``execute``), as the reference's programmable stages
-(``program``). See the README's "The CPU model of the shaders" for the language supported.
+(``program``). See docs/explanation/cpu-model.md for the language supported.
 
 ``ProgramModel`` and ``program_model`` are imported on first use: the hand-written reference
 takes the built-ins' arithmetic from ``builtins`` without loading the program side (which

@@ -177,7 +177,7 @@ class Machine:
     def _fail(self, ins, what: str):
         line = ins.line if ins is not None else None
         raise ShaderError(f"{self.lines.where(line)}: {what} is not supported by the reference's CPU "
-                          f"model of the shaders ({self.file}); rewrite it with the constructs the README "
+                          f"model of the shaders ({self.file}); rewrite it with the constructs docs/explanation/cpu-model.md "
                           "lists, or render with --backend gl")
 
     # ------------------------------------------------------------------ constants
@@ -749,8 +749,8 @@ def _frem(x, y):
 
 
 # Integer division and remainder as llvmpipe computes them where GLSL leaves the result undefined
-# (measured by tests/test_glsl_model.py::test_undefined_arithmetic_as_the_driver; README "CPU
-# model"): gallivm's do_int_divide (lp_bld_nir.c) gives 0 for a signed and 0xFFFFFFFF for an
+# (measured by tests/test_glsl_model.py::test_undefined_arithmetic_as_the_driver; docs/explanation/
+# cpu-model.md): gallivm's do_int_divide (lp_bld_nir.c) gives 0 for a signed and 0xFFFFFFFF for an
 # unsigned division by zero, do_int_mod 0xFFFFFFFF for either remainder by zero; INT_MIN / -1
 # wraps to INT_MIN. GLSL's `%` on int (SPIR-V OpSMod from glslang) reaches the driver from Mesa's
 # GLSL compiler as an unsigned remainder of the two's-complement bit patterns (7 % -2 == 7,
