@@ -1,7 +1,15 @@
-"""The docs say what the code does."""
+"""The docs say what the code does, and every code block in them runs."""
 from __future__ import annotations
 
+import dataclasses
+import os
 import re
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
 
 from conftest import ROOT
 from glpipe.formats.schema_doc import schema_markdown
@@ -48,3 +56,159 @@ def test_glpipe_side_of_the_pyrender_comparison_runs(gl_context):
     assert ns["color"].shape == (480, 640, 3)
     assert ns["seg"][240, 320] == 0 and ns["seg"][0, 0] == -1
     assert abs(float(ns["depth"][240, 320]) - 2.0) < 0.01       # the unit sphere's front, 3 away
+
+
+# ------------------------------------------------------------------ every code block runs
+# The convention is docs/reference/writing-docs.md's ("Every code block runs"): ```python runs
+# (a page's blocks in order, one namespace, in a temporary folder with `examples` linked),
+# ```sh / ```console lines run there through bash, ```text and ```toml do not, and an HTML
+# comment `<!-- docs-test: skip|slow (reason) -->` on the line before a block changes that.
+
+RUN = {"python", "sh", "bash", "console"}
+NOT_RUN = {"text", "toml", "glsl", "json", "yaml", "ini", "html"}
+MARKER = re.compile(r"<!--\s*docs-test:\s*(\w+)\s*(?:\((.*)\))?\s*-->")
+FENCE = re.compile(r"^```(\S*)\s*$")
+
+
+def doc_pages() -> list[Path]:
+    return [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
+
+
+@dataclasses.dataclass
+class Block:
+    page: Path
+    line: int                    # the page's line (1-based) of the block's first line of code
+    lang: str
+    text: str
+    marker: str | None = None    # "skip" or "slow"
+    reason: str | None = None
+
+    @property
+    def where(self) -> str:
+        return f"{self.page.relative_to(ROOT)}:{self.line}"
+
+
+def code_blocks(page: Path) -> list[Block]:
+    """The fenced blocks of a page, top-level fences only (a fence is ``` at a line's start)."""
+    lines = page.read_text().splitlines()
+    blocks, i = [], 0
+    while i < len(lines):
+        m = FENCE.match(lines[i])
+        if not m:
+            i += 1
+            continue
+        start = i + 1
+        end = start
+        while end < len(lines) and lines[end].rstrip() != "```":
+            end += 1
+        assert end < len(lines), f"{page.relative_to(ROOT)}:{i + 1}: a code block that is never closed"
+        prev = next((lines[j] for j in range(i - 1, -1, -1) if lines[j].strip()), "")
+        mk = MARKER.search(prev)
+        blocks.append(Block(page, start + 1, m.group(1), "\n".join(lines[start:end]) + "\n",
+                            mk.group(1) if mk else None, mk.group(2) if mk else None))
+        i = end + 1
+    return blocks
+
+
+def _runnable(page: Path) -> bool:
+    return any(b.lang in RUN and b.marker != "skip" for b in code_blocks(page))
+
+
+def test_every_code_block_says_whether_it_runs():
+    """A fence names its language (```text for what is not run), and every marker is one the
+    docs test knows, with its reason; a skip that names the test running the block names one
+    that exists."""
+    bad = []
+    for page in doc_pages():
+        for b in code_blocks(page):
+            if b.lang not in RUN | NOT_RUN:
+                bad.append(f"{b.where}: ```{b.lang or ''}: use ```python/```sh (run) or ```text (not run)")
+            if b.marker is not None and (b.marker not in ("skip", "slow") or not (b.reason or "").strip()):
+                bad.append(f"{b.where}: docs-test marker {b.marker!r} needs to be skip or slow, with (a reason)")
+            for ref in re.findall(r"(tests/\w+\.py)::(\w+)", b.reason or ""):
+                f = ROOT / ref[0]
+                if not f.is_file() or f"def {ref[1]}(" not in f.read_text():
+                    bad.append(f"{b.where}: the skip names {ref[0]}::{ref[1]}, which does not exist")
+    assert not bad, "\n".join(bad)
+
+
+def _commands(block: Block) -> list[str]:
+    """The shell lines of a block: continuation lines joined, comments and, in a console
+    block, output lines (those without a `$ ` prompt) dropped."""
+    out, pending = [], ""
+    for raw in block.text.splitlines():
+        line = raw.rstrip()
+        if block.lang == "console" and not pending:
+            if not line.startswith("$ "):
+                continue
+            line = line[2:]
+        if pending:
+            line = pending + " " + line.strip()
+            pending = ""
+        if line.endswith("\\"):
+            pending = line[:-1].rstrip()
+            continue
+        if line.strip() and not line.lstrip().startswith("#"):
+            out.append(line.strip())
+    return out
+
+
+def _shims(bin_dir: Path) -> None:
+    """glpipe, python and pytest on PATH as the test suite's own interpreter runs them."""
+    bin_dir.mkdir()
+    for name, args in (("glpipe", "-m glpipe"), ("pytest", "-m pytest"), ("python", ""), ("python3", "")):
+        shim = bin_dir / name
+        shim.write_text(f'#!/bin/sh\nexec {shlex.quote(sys.executable)} {args} "$@"\n')
+        shim.chmod(0o755)
+
+
+def _run_shell(block: Block, cwd: Path, env: dict) -> None:
+    for line in _commands(block):
+        words = shlex.split(line, comments=True)
+        first = next((i for i, w in enumerate(words) if not re.match(r"^\w+=", w)), len(words))
+        if first < len(words) and words[first].startswith("./scripts/"):
+            # setup scripts (apt packages, the venv): CI runs them; here they must exist
+            script = ROOT / words[first]
+            assert script.is_file() and os.access(script, os.X_OK), f"{block.where}: {words[first]} is not an executable script"
+            continue
+        if words[first:first + 2] == ["glpipe", "watch"] and "--once" not in words:
+            line = shlex.join(words) + " --once"            # watch would run until Ctrl-C
+        p = subprocess.run(["bash", "-c", line], cwd=cwd, env=env, capture_output=True, text=True,
+                           timeout=600)
+        assert p.returncode == 0, (f"{block.where}: `{line}` exited {p.returncode}\n"
+                                   f"{p.stdout[-3000:]}\n{p.stderr[-3000:]}")
+
+
+@pytest.mark.parametrize("page", [p for p in doc_pages() if _runnable(p)],
+                         ids=lambda p: str(p.relative_to(ROOT)))
+def test_page_code_blocks_run(page, tmp_path, monkeypatch, gl_context):
+    """Every ```python and ```sh block of the page, in order, as a reader would run them."""
+    work = tmp_path / "work"
+    work.mkdir()
+    (work / "examples").symlink_to(ROOT / "examples")
+    _shims(tmp_path / "bin")
+    env = {**os.environ, "PATH": f"{tmp_path / 'bin'}{os.pathsep}{os.environ.get('PATH', '')}",
+           "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+           "PYTEST_ADDOPTS": "-p no:cacheprovider -p no:hypothesispytest -p no:anyio"}
+    env.pop("GLPIPE_SHADERS", None)
+    monkeypatch.delenv("GLPIPE_SHADERS", raising=False)
+    monkeypatch.chdir(work)
+    slow = os.environ.get("GLPIPE_DOCS_SLOW") == "1"
+    namespace: dict = {"__name__": "__docs__"}
+    ran = 0
+    for b in code_blocks(page):
+        if b.lang not in RUN or b.marker == "skip" or (b.marker == "slow" and not slow):
+            continue
+        ran += 1
+        if b.lang == "python":
+            first = b.text.split("\n", 1)[0]
+            m = re.match(r"#\s*file:\s*(\S+)\s*$", first)
+            if m:
+                (work / m.group(1)).write_text(b.text)
+                continue
+            # padded so a traceback's line number is the page's
+            code = compile("\n" * (b.line - 1) + b.text, str(page.relative_to(ROOT)), "exec")
+            exec(code, namespace)
+        else:
+            _run_shell(b, work, env)
+    assert ran, f"{page.relative_to(ROOT)} has no block to run"
