@@ -212,3 +212,56 @@ def test_page_code_blocks_run(page, tmp_path, monkeypatch, gl_context):
         else:
             _run_shell(b, work, env)
     assert ran, f"{page.relative_to(ROOT)} has no block to run"
+
+
+# ------------------------------------------------------------------ the generated references
+def test_cli_reference_has_every_command_and_option():
+    """The command-line reference is the parser's own help: every command, nested ones too,
+    and every option string of each has its section, so a new option cannot be left out."""
+    import argparse
+    from glpipe.tools import cli_doc
+    from glpipe.tools.cli import build_parser
+    page = cli_doc.cli_markdown()
+    assert "<!-- glpipe-cli-reference -->" in (ROOT / "docs" / "reference" / "cli.md").read_text()
+    names = cli_doc.command_names()
+    assert {"glpipe render", "glpipe check", "glpipe probe", "glpipe shaders export"} <= set(names)
+
+    def walk(parser, prefix):
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for name, sub in action.choices.items():
+                    yield f"{prefix} {name}", sub
+                    yield from walk(sub, f"{prefix} {name}")
+
+    commands = dict(walk(build_parser(), "glpipe"))
+    assert sorted(commands) == sorted(names)
+    for name, sub in commands.items():
+        section = page.split(f"## `{name}` ", 1)[1].split("\n## ", 1)[0]
+        for action in sub._actions:
+            for opt in action.option_strings:
+                assert opt in section, f"{name}: {opt} missing from its section of the CLI reference"
+
+
+def test_strict_site_build_takes_a_page_not_in_the_nav(tmp_path):
+    """mkdocs build --strict, as scripts/docs.sh runs it, on a copy of the docs with one page
+    more that mkdocs.yml does not name: it builds, with that page under "More", and the CLI
+    page holds the parser's help."""
+    pytest.importorskip("mkdocs", reason="the docs extra: pip install -e '.[docs]' (scripts/docs.sh installs it)")
+    import shutil
+    src = tmp_path / "src"
+    src.mkdir()
+    shutil.copytree(ROOT / "docs", src / "docs")
+    (src / "scripts").mkdir()
+    shutil.copy(ROOT / "scripts" / "mkdocs_hooks.py", src / "scripts")
+    shutil.copy(ROOT / "mkdocs.yml", src)
+    for name in ("glpipe", "reference", "shaders", "examples"):
+        (src / name).symlink_to(ROOT / name)
+    (src / "docs" / "not-in-nav.md").write_text("# A page not in the nav\n\nText.\n")
+    env = {**os.environ, "PYTHONPATH": str(src), "NO_MKDOCS_2_WARNING": "1"}
+    p = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(tmp_path / "site")],
+                       cwd=src, env=env, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    home = (tmp_path / "site" / "index.html").read_text()
+    assert "More" in home and "not-in-nav/" in home
+    cli_page = (tmp_path / "site" / "reference" / "cli" / "index.html").read_text()
+    assert "glpipe shaders export" in cli_page and "--subpixel-bits" in cli_page
