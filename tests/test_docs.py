@@ -85,7 +85,11 @@ class Block:
 
     @property
     def where(self) -> str:
-        return f"{self.page.relative_to(ROOT)}:{self.line}"
+        return f"{_name(self.page)}:{self.line}"
+
+
+def _name(page: Path) -> str:
+    return str(page.relative_to(ROOT)) if page.is_relative_to(ROOT) else str(page)
 
 
 def code_blocks(page: Path) -> list[Block]:
@@ -101,7 +105,7 @@ def code_blocks(page: Path) -> list[Block]:
         end = start
         while end < len(lines) and lines[end].rstrip() != "```":
             end += 1
-        assert end < len(lines), f"{page.relative_to(ROOT)}:{i + 1}: a code block that is never closed"
+        assert end < len(lines), f"{_name(page)}:{i + 1}: a code block that is never closed"
         prev = next((lines[j] for j in range(i - 1, -1, -1) if lines[j].strip()), "")
         mk = MARKER.search(prev)
         blocks.append(Block(page, start + 1, m.group(1), "\n".join(lines[start:end]) + "\n",
@@ -179,27 +183,25 @@ def _run_shell(block: Block, cwd: Path, env: dict) -> None:
                                    f"{p.stdout[-3000:]}\n{p.stderr[-3000:]}")
 
 
-@pytest.mark.parametrize("page", [p for p in doc_pages() if _runnable(p)],
-                         ids=lambda p: str(p.relative_to(ROOT)))
-def test_page_code_blocks_run(page, tmp_path, monkeypatch, gl_context):
-    """Every ```python and ```sh block of the page, in order, as a reader would run them."""
+def run_page(page: Path, tmp_path: Path, monkeypatch, slow: bool) -> list[Block]:
+    """Run the page's blocks as the convention says; return those that ran."""
     work = tmp_path / "work"
-    work.mkdir()
+    work.mkdir(parents=True)
     (work / "examples").symlink_to(ROOT / "examples")
     _shims(tmp_path / "bin")
     env = {**os.environ, "PATH": f"{tmp_path / 'bin'}{os.pathsep}{os.environ.get('PATH', '')}",
            "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
            "PYTEST_ADDOPTS": "-p no:cacheprovider -p no:hypothesispytest -p no:anyio"}
     env.pop("GLPIPE_SHADERS", None)
+    env.pop("GLPIPE_DOCS_SLOW", None)
     monkeypatch.delenv("GLPIPE_SHADERS", raising=False)
     monkeypatch.chdir(work)
-    slow = os.environ.get("GLPIPE_DOCS_SLOW") == "1"
     namespace: dict = {"__name__": "__docs__"}
-    ran = 0
+    ran = []
     for b in code_blocks(page):
         if b.lang not in RUN or b.marker == "skip" or (b.marker == "slow" and not slow):
             continue
-        ran += 1
+        ran.append(b)
         if b.lang == "python":
             first = b.text.split("\n", 1)[0]
             m = re.match(r"#\s*file:\s*(\S+)\s*$", first)
@@ -207,11 +209,76 @@ def test_page_code_blocks_run(page, tmp_path, monkeypatch, gl_context):
                 (work / m.group(1)).write_text(b.text)
                 continue
             # padded so a traceback's line number is the page's
-            code = compile("\n" * (b.line - 1) + b.text, str(page.relative_to(ROOT)), "exec")
+            code = compile("\n" * (b.line - 1) + b.text, _name(page), "exec")
             exec(code, namespace)
         else:
             _run_shell(b, work, env)
-    assert ran, f"{page.relative_to(ROOT)} has no block to run"
+    return ran
+
+
+@pytest.mark.parametrize("page", [p for p in doc_pages() if _runnable(p)],
+                         ids=lambda p: str(p.relative_to(ROOT)))
+def test_page_code_blocks_run(page, tmp_path, monkeypatch, gl_context):
+    """Every ```python and ```sh block of the page, in order, as a reader would run them."""
+    ran = run_page(page, tmp_path, monkeypatch, slow=os.environ.get("GLPIPE_DOCS_SLOW") == "1")
+    assert ran, f"{_name(page)} has no block to run"
+
+
+def test_the_block_convention(tmp_path, monkeypatch):
+    """The runner on a page of its own: blocks share a namespace in order, `# file:` writes a
+    file, a console block runs its `$ ` lines only, skip never runs, slow only when asked, and
+    a failing block fails naming the page and line."""
+    page = tmp_path / "page.md"
+    page.write_text("""# A page
+
+```python
+x = 2
+```
+
+```python
+# file: made.py
+raise SystemExit("a file block must not run")
+```
+
+```console
+$ python -c "import sys; sys.exit(0 if open('made.py').read().startswith('# file') else 3)"
+this line is output, not a command
+$ python -c "open('console-ran', 'w').write('yes')"
+```
+
+```text
+exit 1
+```
+
+<!-- docs-test: skip (never) -->
+```python
+raise AssertionError("skipped block ran")
+```
+
+<!-- docs-test: slow (only with GLPIPE_DOCS_SLOW=1) -->
+```sh
+python -c "open('slow-ran', 'w').write('yes')"
+```
+
+```python
+assert x == 2
+y = x + 1
+```
+""")
+    ran = run_page(page, tmp_path / "a", monkeypatch, slow=False)
+    assert [b.lang for b in ran] == ["python", "python", "console", "python"]
+    work = tmp_path / "a" / "work"
+    assert (work / "made.py").is_file() and (work / "console-ran").is_file() and not (work / "slow-ran").exists()
+    ran = run_page(page, tmp_path / "b", monkeypatch, slow=True)
+    assert (tmp_path / "b" / "work" / "slow-ran").is_file() and len(ran) == 5
+    page.write_text(page.read_text() + "\n```python\nassert y == 4\n```\n")
+    with pytest.raises(AssertionError) as e:
+        run_page(page, tmp_path / "c", monkeypatch, slow=False)
+    line = page.read_text().splitlines().index("assert y == 4") + 1
+    assert any(str(f.path) == str(page) and f.lineno + 1 == line for f in e.traceback), e.traceback
+    page.write_text("```sh\nglpipe --no-such-option\n```\n")
+    with pytest.raises(AssertionError, match=r"page.md:2: `glpipe --no-such-option` exited 2"):
+        run_page(page, tmp_path / "d", monkeypatch, slow=False)
 
 
 # ------------------------------------------------------------------ the generated references
