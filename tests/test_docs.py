@@ -27,6 +27,18 @@ def test_readme_commands_exist():
     assert "./scripts/render-examples.sh" in readme and "./scripts/test.sh" in readme
 
 
+def test_readme_is_short_and_its_links_resolve():
+    """The README is a front page (issue 22: at most about 250 lines; the rest is the site in
+    docs/), and every relative link and image in it names a file of the repository (the site's
+    own links are checked by mkdocs build --strict)."""
+    readme = (ROOT / "README.md").read_text()
+    assert len(readme.splitlines()) <= 250, "the README is the front page; move the detail into docs/"
+    targets = re.findall(r"\]\(([^)#\s]+)(?:#[^)]*)?\)", readme)
+    assert targets
+    missing = [t for t in targets if "://" not in t and not (ROOT / t).is_file()]
+    assert not missing, missing
+
+
 def test_documented_example_scene_loads(tmp_path):
     """The minimal scene of docs/reference/scene-files.md is a valid scene file."""
     import glpipe
