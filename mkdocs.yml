@@ -60,6 +60,7 @@ nav:
       - Coming from pyrender: tutorial/from-pyrender.md
   - How-to guides:
       - OpenCV cameras and poses: how-to/opencv-cameras.md
+      - Cameras on the command line: cli-cameras.md
       - Masks, ids and other passes: how-to/passes.md
       - Meshes from arrays and files: how-to/meshes.md
       - Anti-aliasing: how-to/anti-aliasing.md
