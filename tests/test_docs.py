@@ -127,7 +127,7 @@ def code_blocks(page: Path) -> list[Block]:
 
 
 def _runnable(page: Path) -> bool:
-    return any(b.lang in RUN and b.marker != "skip" for b in code_blocks(page))
+    return any((b.lang in RUN or b.text.startswith("# file:")) and b.marker != "skip" for b in code_blocks(page))
 
 
 def test_every_code_block_says_whether_it_runs():
@@ -211,15 +211,17 @@ def run_page(page: Path, tmp_path: Path, monkeypatch, slow: bool) -> list[Block]
     namespace: dict = {"__name__": "__docs__"}
     ran = []
     for b in code_blocks(page):
-        if b.lang not in RUN or b.marker == "skip" or (b.marker == "slow" and not slow):
+        if b.marker == "skip" or (b.marker == "slow" and not slow):
+            continue
+        m = re.match(r"#\s*file:\s*(\S+)\s*$", b.text.split("\n", 1)[0])
+        if m:                          # any language: a file for the commands that follow
+            (work / m.group(1)).write_text(b.text)
+            ran.append(b)
+            continue
+        if b.lang not in RUN:
             continue
         ran.append(b)
         if b.lang == "python":
-            first = b.text.split("\n", 1)[0]
-            m = re.match(r"#\s*file:\s*(\S+)\s*$", first)
-            if m:
-                (work / m.group(1)).write_text(b.text)
-                continue
             # padded so a traceback's line number is the page's
             code = compile("\n" * (b.line - 1) + b.text, _name(page), "exec")
             exec(code, namespace)
