@@ -25,4 +25,6 @@ while [ $# -gt 0 ]; do
     esac
 done
 
+# Material's banner about MkDocs 2.0 is printed on every build; the log has the build's own lines only
+export NO_MKDOCS_2_WARNING=1
 exec "$GLPIPE_VENV_DIR/bin/python" -m mkdocs build --strict --site-dir "$out" ${args[@]+"${args[@]}"}

@@ -39,6 +39,17 @@ def test_readme_is_short_and_its_links_resolve():
     assert not missing, missing
 
 
+def test_ci_builds_the_docs():
+    """.ci/run builds the site with scripts/docs.sh (mkdocs build --strict), which installs the
+    docs extra that pyproject.toml declares."""
+    ci = (ROOT / ".ci" / "run").read_text()
+    assert re.search(r"^bash scripts/docs\.sh\b", ci, re.M), ".ci/run must run scripts/docs.sh"
+    assert "--strict" in (ROOT / "scripts" / "docs.sh").read_text()
+    import tomllib
+    extras = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["optional-dependencies"]
+    assert {re.split(r"[<>=\[]", d)[0] for d in extras["docs"]} >= {"mkdocs", "mkdocs-material", "mkdocstrings"}
+
+
 def test_documented_example_scene_loads(tmp_path):
     """The minimal scene of docs/reference/scene-files.md is a valid scene file."""
     import glpipe
