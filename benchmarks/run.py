@@ -279,7 +279,7 @@ class Minimal(_Floor):
     """The floor: a hand-written moderngl program with glpipe's resolved shader text, the
     uniforms set once, the same indexed vertex buffers uploaded once, one fbo, read_into preallocated
     arrays. Shares glpipe's context (same driver; a second EGL context on this thread
-    would break glpipe's make_current, see the README)."""
+    would break glpipe's make_current, see docs/how-to/backends-and-devices.md)."""
 
     def __init__(self, ctx):
         self.ctx = ctx
