@@ -12,6 +12,7 @@ import errno
 import html
 import json
 import os
+import re
 import sys
 import time
 from pathlib import Path
@@ -23,7 +24,7 @@ from glpipe.errors import GlpipeError, UsageError
 from glpipe.formats.files import (beside_paths, check_output, copy_file, image_format, refuse_inputs,
                                   save_frame_set, save_image)
 from glpipe.formats.inputs import open_input
-from glpipe.tools import batch, doctor, gallery, probe, progress, watch
+from glpipe.tools import batch, camera_options, doctor, gallery, probe, progress, watch
 
 DESCRIPTION = ("Render scene files with GLSL on headless OpenGL and with the NumPy reference, "
                "and compare them pixel by pixel.")
@@ -147,9 +148,14 @@ def cmd_render(args) -> int:
     out = check_output(args.output)
     # a model file on its own: framed by a default camera and light, with its own materials
     scene = load_scene_or_mesh(args.scene, args.size)
+    # --eye, --intrinsics, --world-to-camera...: the scene's camera, changed where asked
+    scene = camera_options.with_camera(args, scene)
     beside = args.passes or ()
     extra = [p for paths in beside_paths(out, beside).values() for p in paths]
-    refuse_inputs([out, *extra], watch.run_inputs(args.scene, scene, args.shaders, args.backend))
+    inputs = watch.run_inputs(args.scene, scene, args.shaders, args.backend)
+    if args.world_to_camera is not None:
+        inputs = [*inputs, Path(args.world_to_camera)]
+    refuse_inputs([out, *extra], inputs)
     image_format(out)
     t = time.perf_counter()
     frame = _render(scene, args.size, args.backend, args.shaders,
@@ -325,6 +331,10 @@ def cmd_shaders_export(args) -> int:
 class _Parser(argparse.ArgumentParser):
     def error(self, message):
         # one line, like glpipe's other errors (argparse would print the usage first)
+        m = re.match(r"argument (--[-\w]+): expected one argument$", message)
+        if m and m.group(1) in camera_options.NUMBER_OPTIONS:
+            # `--eye -1,2,3`: argparse takes a value starting with "-" for an option
+            message += f"; a negative number needs the = form, like {m.group(1)}=-1,2,3"
         self.exit(2, f"{self.prog}: error: {message} ({self.prog} --help lists the options)\n")
 
     def parse_known_args(self, args=None, namespace=None):
@@ -436,6 +446,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "out.depth.npy; linear_depth writes out.linear_depth.npy, float32 planar depth "
                         "(distance along the optical axis) in scene units, the far plane where empty")
     shaders_opt(r)
+    camera_options.add_options(r)
     r.set_defaults(func=cmd_render)
 
     c = add("check", help="render with GL and the reference and compare pixel by pixel",
