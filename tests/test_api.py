@@ -49,6 +49,24 @@ def test_texture_path_renders_like_the_scene_file_texture(image_file):
     assert np.array_equal(a.color, b.color) and a.color[..., 0].max() > 100
 
 
+def test_unreadable_texture_says_what_is_wrong_not_pillows_file_object(tmp_path):
+    """A 0-byte or non-image texture file: the message said "cannot identify image file
+    <_io.BufferedReader name=3>" (Pillow's repr of the open file), which tells the user
+    neither that the file is empty nor what to put there."""
+    empty = tmp_path / "empty.png"
+    empty.write_bytes(b"")
+    with pytest.raises(SceneError) as e:
+        load_image(empty)
+    msg = str(e.value)
+    assert "BufferedReader" not in msg and "empty (0 bytes)" in msg and "empty.png" in msg, msg
+    junk = tmp_path / "junk.png"
+    junk.write_text("not an image\n")
+    with pytest.raises(SceneError) as e:
+        load_image(junk)
+    msg = str(e.value)
+    assert "BufferedReader" not in msg and "not an image file" in msg and "PNG" in msg, msg
+
+
 def test_texture_path_that_is_no_file_says_where_it_looked(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     with pytest.raises(SceneError, match=r"'nope\.jpg' is neither a procedural texture .* nor an "

@@ -104,6 +104,9 @@ def load_image(path: str | os.PathLike) -> np.ndarray:
         if hit is not None:
             _cache.move_to_end(key)
             return hit
+    if st.st_size == 0:
+        raise SceneError(f"texture image {shown} cannot be read: it is empty (0 bytes); save a "
+                         "PNG, JPEG or other image Pillow reads there, or name another file")
     try:
         with open_input(p, "texture image", "rb", SceneError) as f, Image.open(f) as im:
             w, h = im.size
@@ -113,6 +116,11 @@ def load_image(path: str | os.PathLike) -> np.ndarray:
             texels = _to_float(im)
     except SceneError:
         raise
+    except Image.UnidentifiedImageError:
+        # its own text names Pillow's file object ("<_io.BufferedReader name=3>"), not the file
+        raise SceneError(f"texture image {shown} cannot be read: it is not an image file Pillow "
+                         "reads (PNG, JPEG, BMP, TGA, TIFF, ...); check that it is the file you "
+                         "meant") from None
     except Exception as e:  # Pillow raises many types for corrupt or unsupported files
         raise SceneError(f"texture image {shown} cannot be read: {e}") from None
     texels.setflags(write=False)
