@@ -530,7 +530,25 @@ class _OSMesaLoader:
         pass
 
 
+# The software rasterizers OSMesa's screen can be (Mesa's sw_screen_create): any other
+# GALLIUM_DRIVER leaves Mesa 22's OSMesaCreateContextAttribs a context without a screen,
+# and the first call into it dies of SIGSEGV, so it is refused before the library is called.
+OSMESA_GALLIUM_DRIVERS = ("llvmpipe", "softpipe")
+
+# Environment variables that steer Mesa's loaders: set to something wrong, they make a
+# context fail where the packages are all installed, so a failure names them.
+MESA_ENV_VARS = ("GALLIUM_DRIVER", "LIBGL_DRIVERS_PATH", "MESA_LOADER_DRIVER_OVERRIDE",
+                 "__EGL_VENDOR_LIBRARY_FILENAMES", "__EGL_VENDOR_LIBRARY_DIRS", "EGL_PLATFORM",
+                 "LIBGL_ALWAYS_SOFTWARE")
+
+
 def _osmesa() -> GLContext:
+    gallium = os.environ.get("GALLIUM_DRIVER", "")
+    if gallium and gallium not in OSMESA_GALLIUM_DRIVERS:
+        raise BackendError(f"OSMesa: GALLIUM_DRIVER={gallium!r} is not one of its software "
+                           f"rasterizers ({', '.join(OSMESA_GALLIUM_DRIVERS)}); Mesa's OSMesa "
+                           "crashes with it, so glpipe does not start it: unset GALLIUM_DRIVER "
+                           "or set it to llvmpipe")
     path = ctypes.util.find_library("OSMesa") or "libOSMesa.so.8"
     try:
         lib = ctypes.CDLL(path)
@@ -671,7 +689,7 @@ def get_context(backend: str | None = None, device: int | None = None) -> GLCont
                       + "; set GLPIPE_BACKEND to choose a backend", file=sys.stderr)
             return ctx
         detail = "; ".join(f"{n}: {why}" for n, why in failed)
-        raise BackendError(_no_backend_message(FALLBACK_CHAIN[0], f"every backend failed ({detail})"))
+        raise BackendError(no_backend_message(FALLBACK_CHAIN[0], f"every backend failed ({detail})"))
 
 
 def _usable(ctx: GLContext) -> bool:
@@ -723,17 +741,21 @@ def create_context(backend: str | None = None, device: int | None = None) -> GLC
     except BackendError as e:
         if _inherited_gl[0] or "does not exist: found" in str(e):
             raise
-        raise BackendError(_no_backend_message(name, str(e))) from None
+        raise BackendError(no_backend_message(name, str(e))) from None
     except Exception as e:  # moderngl/glcontext raise plain Exceptions
-        raise BackendError(_no_backend_message(name, f"{type(e).__name__}: {e}")) from None
+        raise BackendError(no_backend_message(name, f"{type(e).__name__}: {e}")) from None
 
 
-def _no_backend_message(name: str, detail: str) -> str:
+def no_backend_message(name: str, detail: str) -> str:
     missing = _missing_libraries()
     other = "egl" if name == "osmesa" else "osmesa"
     lines = [f"cannot create a headless OpenGL 3.3 context with the {name} backend: {detail}"]
     if missing:
         lines.append("missing libraries: " + ", ".join(missing))
+    steering = [f"{v}={os.environ[v]!r}" for v in MESA_ENV_VARS if v in os.environ]
+    if steering:
+        lines.append("these environment variables steer Mesa and may be the cause: "
+                     + ", ".join(steering) + "; unset them and try again")
     lines.append(f"install Mesa's headless GL: {APT_HINT}")
     lines.append(f"or try the other backend: GLPIPE_BACKEND={other}, or backend='reference' for the "
                  "NumPy renderer")
