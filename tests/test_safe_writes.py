@@ -305,6 +305,17 @@ def test_a_failed_write_keeps_the_old_file_and_leaves_no_temp(tmp_path):
     assert sorted(os.listdir(tmp_path)) == ["r.json"]      # no 0-byte temp left behind
 
 
+def test_a_failed_first_write_does_not_speak_of_a_previous_file(tmp_path):
+    """`glpipe render -o full-disk/new.png` said "the previous file is unchanged" where there
+    had never been one, and not what to do about a full disk."""
+    with pytest.raises(files.WriteError) as e:
+        files.write_bytes(tmp_path / "new.png", b"x" * 100, writer=enospc_after(0))
+    msg = str(e.value)
+    assert "previous file" not in msg and "nothing was written" in msg, msg
+    assert "free space" in msg, msg
+    assert os.listdir(tmp_path) == []
+
+
 def _rows(tag: str, n: int = 3):
     return [{"scene": f"{tag}{i}", "description": f"{tag} scene", "renderer": "r", "backend": "b",
              "ok": True, "exact_fraction": 1.0, "max_color_diff": 0, "coverage_a": 1, "coverage_b": 1,

@@ -156,8 +156,12 @@ def write_temp(path, data: bytes, writer=None, fsync: bool = True) -> Path:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         if isinstance(e, OSError) and not isinstance(e, WriteError):
-            raise WriteError(f"{path}: writing failed ({_describe(e)}); the previous file is "
-                             "unchanged", e.errno) from e
+            kept = ("the previous file is unchanged" if os.path.lexists(path)
+                    else "nothing was written")
+            fix = ("; free space on that disk or write elsewhere"
+                   if e.errno in (errno.ENOSPC, errno.EDQUOT) else "")
+            raise WriteError(f"{path}: writing failed ({_describe(e)}); {kept}{fix}",
+                             e.errno) from e
         raise
     return tmp
 
