@@ -297,6 +297,65 @@ def test_kill_9_of_the_parent_takes_the_workers_forkserver_and_tracker_with_it(s
             pass
 
 
+def test_ctrl_c_while_the_fork_server_preloads_prints_no_traceback(tmp_path):
+    """Ctrl-C signals the whole process group, the fork server included, and the server
+    spends its first second importing numpy, moderngl and glpipe with Python's default
+    SIGINT handler: `glpipe batch` interrupted then printed the server's KeyboardInterrupt
+    traceback under its own "interrupted". The server must ignore SIGINT from its start
+    (read from /proc while it preloads), and the workers forked from it must still take
+    SIGINT as KeyboardInterrupt, as before."""
+    import subprocess
+    if sys.platform != "linux":
+        pytest.skip("reads /proc/PID/status")
+    code = (
+        "import os, signal\n"
+        "from glpipe.tools import batch\n"
+        "if batch.start_method() != 'forkserver':\n"
+        "    print('SKIP'); raise SystemExit\n"
+        "ex = batch.worker_pool(1)\n"
+        "def server():\n"
+        "    for d in os.listdir('/proc'):\n"
+        "        try:\n"
+        "            status = open(f'/proc/{d}/status').read()\n"
+        "            cmd = open(f'/proc/{d}/cmdline', 'rb').read()\n"
+        "        except OSError:\n"
+        "            continue\n"
+        "        if f'PPid:\\t{os.getpid()}\\n' in status and b'forkserver' in cmd:\n"
+        "            return status\n"
+        "status = server()\n"
+        "if status is None:\n"
+        "    print('server ignores SIGINT: not started by the pool, so by its first task')\n"
+        "else:\n"
+        "    ignored = int(status.split('SigIgn:')[1].split()[0], 16)\n"
+        "    print('server ignores SIGINT:', bool(ignored >> (signal.SIGINT - 1) & 1))\n"
+        "print('worker handler default:', ex.submit(signal.getsignal, signal.SIGINT).result()"
+        " is signal.default_int_handler)\n"
+        "ex.shutdown()\n")
+    r = subprocess.run([sys.executable, "-c", code], env=dict(os.environ, PYTHONPATH=str(ROOT)),
+                       capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    if r.stdout.strip() == "SKIP":
+        pytest.skip("no forkserver start method here")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "server ignores SIGINT: True" in r.stdout, r.stdout
+    assert "worker handler default: True" in r.stdout, r.stdout
+
+
+def test_a_ctrl_c_while_the_workers_start_is_held_back_until_they_have():
+    """Interrupted while a worker was being started, the batch left before the worker had
+    read its arguments, and the worker died printing FileNotFoundError (its semaphores were
+    gone). The pool's first submits run under sigint_deferred: the Ctrl-C is raised after."""
+    import signal
+    from glpipe.tools.batch import sigint_deferred
+    reached = []
+    with pytest.raises(KeyboardInterrupt):
+        with sigint_deferred():
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)                  # the handler runs between bytecodes
+            reached.append("after the signal")
+    assert reached == ["after the signal"]
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
 def test_output_over_another_scenes_texture_is_refused_before_writing(scenes, tmp_path, capsys):
     """Scene s1's texture lives in the output folder under the name scene s0's image gets:
     refused before any scene renders, naming both scenes; the texture is left as it was."""

@@ -23,8 +23,10 @@ result with its error; the others still render.
 """
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import os
+import signal
 import sys
 import threading
 import time
@@ -167,8 +169,52 @@ def _exit_with_parent() -> None:
     threading.Thread(target=watch, name="glpipe-exit-with-parent", daemon=True).start()
 
 
+def _start_fork_server_ignoring_sigint() -> None:
+    """Ctrl-C signals the whole process group. The fork server spends its first second
+    importing _PRELOAD with Python's default SIGINT handler (it ignores SIGINT only after
+    that), so a Ctrl-C then printed its KeyboardInterrupt traceback after glpipe's one-line
+    "interrupted". SIG_IGN survives fork and exec, so a server started while this process
+    ignores SIGINT ignores it from its first instruction (and _worker_init gives each
+    worker Python's handler back). signal.signal works only in the main thread; from
+    another the server starts as before."""
+    from multiprocessing import forkserver
+    if threading.current_thread() is not threading.main_thread():
+        forkserver.ensure_running()
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        forkserver.ensure_running()
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+@contextlib.contextmanager
+def sigint_deferred():
+    """Hold a Ctrl-C back until the block ends, then act on it (KeyboardInterrupt).
+
+    Around the pool's first submits, which start the workers: each start waits for the fork
+    server to fork the worker, and the worker then reads its arguments (the pool's
+    semaphores among them) from this process. Interrupted there, this process left, its
+    semaphores were unlinked, and the worker the server forked next died printing a
+    FileNotFoundError traceback. Held back, the Ctrl-C waits at most for the server's
+    preload (about a second). Only in the main thread (signal handlers live there)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: caught.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if caught and callable(previous):
+        previous(signal.SIGINT, None)
+
+
 def _worker_init(lp_threads: int | None, environ: dict | None = None) -> None:
     _exit_with_parent()
+    # forked from a fork server that ignores SIGINT: take Ctrl-C as KeyboardInterrupt again
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     # A fork server was started with the environment of its first use; give each
     # worker the caller's environment of now ($GLPIPE_SHADERS, $GLPIPE_BACKEND, Mesa's).
     if environ is not None:
@@ -289,11 +335,14 @@ def render_batch(paths: Iterable, out_dir, size=None, backend: str = "gl", jobs:
     return results
 
 
-def _pool(jobs: int) -> ProcessPoolExecutor:
+def worker_pool(jobs: int) -> ProcessPoolExecutor:
+    """The batch's pool of ``jobs`` worker processes (see the module docstring); with the
+    forkserver method its fork server is started here, deaf to Ctrl-C."""
     method = start_method()
     ctx = multiprocessing.get_context(method)
     if method == "forkserver":
         ctx.set_forkserver_preload(_PRELOAD)   # only takes effect before the server starts
+        _start_fork_server_ignoring_sigint()
     lp = max(1, default_jobs() // jobs)
     return ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_worker_init,
                                initargs=(lp, dict(os.environ)))
@@ -301,10 +350,11 @@ def _pool(jobs: int) -> ProcessPoolExecutor:
 
 def _run_pool(jobs, paths, out_dir, kw, finished) -> None:
     pending = set(range(len(paths)))
-    ex = _pool(jobs)
+    ex = worker_pool(jobs)
     crashed = False
     try:
-        futs = {ex.submit(render_one, paths[i], out_dir, **kw): i for i in sorted(pending)}
+        with sigint_deferred():
+            futs = {ex.submit(render_one, paths[i], out_dir, **kw): i for i in sorted(pending)}
         left = set(futs)
         while left:
             ready, left = wait(left, return_when=FIRST_COMPLETED)
@@ -326,7 +376,7 @@ def _run_pool(jobs, paths, out_dir, kw, finished) -> None:
     from concurrent.futures import ThreadPoolExecutor
 
     def alone(i):
-        one = _pool(1)
+        one = worker_pool(1)
         try:
             return one.submit(render_one, paths[i], out_dir, **kw).result()
         except BrokenProcessPool:
