@@ -109,6 +109,26 @@ def test_compare_decompression_bomb(tmp_path, capsys):
     one_line(capsys.readouterr().err, str(bomb), "compare smaller images")
 
 
+def test_compare_and_golden_of_an_empty_or_non_image_file_say_so(tmp_path, capsys):
+    """A 0-byte or text file given to `glpipe compare`, or as a golden, said "cannot identify
+    image file <_io.BufferedReader name=3>": Pillow's name for the open file, not a reason."""
+    from glpipe.errors import GlpipeError
+    from glpipe.testing.regression import load_png
+    ok = tmp_path / "ok.png"
+    Image.new("RGB", (4, 4)).save(ok)
+    empty = tmp_path / "empty.png"
+    empty.write_bytes(b"")
+    text = tmp_path / "text.png"
+    text.write_text("not a png\n")
+    for bad, why in ((empty, "empty (0 bytes)"), (text, "not an image file")):
+        assert main(["compare", str(ok), str(bad)]) == 1
+        line = one_line(capsys.readouterr().err, str(bad), why)
+        assert "BufferedReader" not in line, line
+        with pytest.raises(GlpipeError) as e:
+            load_png(bad)
+        assert why in str(e.value) and "BufferedReader" not in str(e.value), str(e.value)
+
+
 def test_compare_negative_tolerance_is_a_usage_error(tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         main(["compare", "a.png", "b.png", "--tolerance", "-3"])

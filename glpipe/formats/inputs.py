@@ -177,3 +177,20 @@ def read_text(path, what: str, error=GlpipeError, encoding: str = "utf-8") -> st
         line = data[:e.start].count(b"\n") + 1
         raise error(f"{_shown(_absolute(path))}:{line}: not valid {encoding.upper()} "
                     f"(a {what} must be {encoding.upper()} text)") from None
+
+
+def image_read_problem(path, error: Exception) -> str:
+    """Why Pillow could not read the image file ``path``, in words for a message: "it is
+    empty (0 bytes)", "it is not an image file Pillow reads (...)", or Pillow's own text.
+    Pillow's text for an unidentified file names its file object ("cannot identify image
+    file <_io.BufferedReader name=3>"), not the file, when it was given an open file."""
+    from PIL import UnidentifiedImageError
+    try:
+        empty = os.stat(path).st_size == 0
+    except (OSError, ValueError):
+        empty = False
+    if empty:
+        return "it is empty (0 bytes)"
+    if isinstance(error, UnidentifiedImageError):
+        return "it is not an image file Pillow reads (PNG, JPEG, BMP, TGA, TIFF, ...)"
+    return str(error)

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from glpipe.errors import SceneError
-from glpipe.formats.inputs import check_regular, open_input
+from glpipe.formats.inputs import check_regular, image_read_problem, open_input
 
 # Refuse before decoding: a 16k x 16k texture is 4 GiB as float32 RGBA.
 MAX_TEXTURE_PIXELS = 64 * 1024 * 1024
@@ -104,9 +104,6 @@ def load_image(path: str | os.PathLike) -> np.ndarray:
         if hit is not None:
             _cache.move_to_end(key)
             return hit
-    if st.st_size == 0:
-        raise SceneError(f"texture image {shown} cannot be read: it is empty (0 bytes); save a "
-                         "PNG, JPEG or other image Pillow reads there, or name another file")
     try:
         with open_input(p, "texture image", "rb", SceneError) as f, Image.open(f) as im:
             w, h = im.size
@@ -116,13 +113,10 @@ def load_image(path: str | os.PathLike) -> np.ndarray:
             texels = _to_float(im)
     except SceneError:
         raise
-    except Image.UnidentifiedImageError:
-        # its own text names Pillow's file object ("<_io.BufferedReader name=3>"), not the file
-        raise SceneError(f"texture image {shown} cannot be read: it is not an image file Pillow "
-                         "reads (PNG, JPEG, BMP, TGA, TIFF, ...); check that it is the file you "
-                         "meant") from None
     except Exception as e:  # Pillow raises many types for corrupt or unsupported files
-        raise SceneError(f"texture image {shown} cannot be read: {e}") from None
+        raise SceneError(f"texture image {shown} cannot be read: {image_read_problem(p, e)}; "
+                         "save a PNG, JPEG or other image Pillow reads there, or name another "
+                         "file") from None
     texels.setflags(write=False)
     if texels.nbytes <= budget:
         with _cache_lock:

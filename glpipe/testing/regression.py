@@ -55,7 +55,7 @@ import numpy as np
 from glpipe.testing.comparison import DEPTH_TOLERANCE, compare_arrays, compare_frames, policy_for
 from glpipe.errors import GlpipeError
 from glpipe.formats import files
-from glpipe.formats.inputs import exists, open_input, read_text
+from glpipe.formats.inputs import exists, image_read_problem, open_input, read_text
 
 REPORT_NAME = "glpipe-report.html"
 MARKER = ".glpipe-results"          # the manifest: the files glpipe made in a results folder
@@ -216,8 +216,8 @@ def load_png(path) -> np.ndarray:
         with open_input(path, "golden image") as f, Image.open(f) as im:   # not a FIFO
             return np.asarray(im.convert("RGB"))
     except OSError as e:
-        raise GlpipeError(f"{path}: cannot read the golden image ({e}); delete it and run with "
-                          f"{UPDATE_OPTION}") from None
+        raise GlpipeError(f"{path}: cannot read the golden image ({image_read_problem(path, e)}); "
+                          f"delete it and run with {UPDATE_OPTION}") from None
 
 
 def load_npy(path) -> np.ndarray:

@@ -23,7 +23,7 @@ from glpipe.testing.comparison import policy_for
 from glpipe.errors import GlpipeError, UsageError
 from glpipe.formats.files import (beside_paths, check_output, copy_file, image_format, refuse_inputs,
                                   save_frame_set, save_image)
-from glpipe.formats.inputs import open_input
+from glpipe.formats.inputs import image_read_problem, open_input
 from glpipe.tools import batch, camera_options, doctor, gallery, probe, progress, watch
 
 DESCRIPTION = ("Render scene files with GLSL on headless OpenGL and with the NumPy reference, "
@@ -262,7 +262,7 @@ def load_compare_image(path) -> tuple:
         raise GlpipeError(f"{path}: refusing to decode it: {e}; compare smaller images "
                           "(or crops)") from None
     except OSError as e:  # PIL.UnidentifiedImageError is an OSError
-        raise GlpipeError(f"{path}: cannot read the image ({e})") from None
+        raise GlpipeError(f"{path}: cannot read the image ({image_read_problem(path, e)})") from None
 
 
 def cmd_compare(args) -> int:
