@@ -470,6 +470,25 @@ def test_camera_option_errors_are_usage_errors(tmp_path, capsys, opts, says):
     assert not out.exists()
 
 
+def test_fov_on_an_orthographic_scene_is_an_error_not_ignored(tmp_path, capsys):
+    """`glpipe render examples/barn_orthographic.toml --fov 10` wrote the same image as
+    without --fov: a parallel projection has no field of view, and the option was dropped."""
+    scene = tmp_path / "o.toml"
+    scene.write_text('[camera]\nprojection = "orthographic"\northo_height = 3.0\n'
+                     '[[objects]]\nmesh = "sphere"\n')
+    out = tmp_path / "o.png"
+    try:
+        rc = main(["render", str(scene), "-o", str(out), "--backend", "reference", "--size", "16x16",
+                   "--fov", "10"])
+    except SystemExit as e:
+        rc = e.code
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert "--fov" in err and "orthographic" in err and "ortho_height" in err, err
+    assert not out.exists()
+
+
 def test_a_negative_camera_value_without_equals_says_how(tmp_path, capsys):
     """argparse takes `-1,2,3` in `--eye -1,2,3` for an option: the error says to write --eye=-1,2,3."""
     with pytest.raises(SystemExit) as e:

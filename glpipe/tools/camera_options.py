@@ -166,6 +166,10 @@ def camera(args, scene):
     if args.intrinsics is not None and args.size is None:
         raise UsageError("--intrinsics needs --size WxH: fx, fy, cx, cy are pixels of one image size")
     base = scene.camera
+    if args.fov is not None and base.projection == "orthographic":
+        raise UsageError(f"--fov {args.fov:g}: the scene's camera is orthographic (a parallel "
+                         "projection, no field of view); its view height is camera.ortho_height "
+                         f"({base.ortho_height:g}) in the scene file")
     kw = dict(near=base.near, far=base.far, projection=base.projection, ortho_height=base.ortho_height)
     if args.near is not None:
         kw["near"] = args.near
