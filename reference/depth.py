@@ -127,6 +127,12 @@ class KeyDepthBuffer:
         """The quantised depth of pixels a..b (int64)."""
         return self.keys[a:b] >> _ORDER_BITS
 
+    def write_depth(self, pixel: np.ndarray, zq: np.ndarray) -> None:
+        """Set the depth of ``pixel`` (distinct) to ``zq``, with the neutral rank of the keys'
+        function: a later fragment as near passes or fails as against the driver's buffer
+        (``reference.blend``, which depth-tests fragments one layer at a time)."""
+        self.keys[pixel] = (zq << _ORDER_BITS) | _NEUTRAL_RANK[self.func]
+
 
 # Rounds of ``resolve_keys``' scatter (on threads) before the pixels still contested go to
 # ``np.minimum.at``: each round settles at least the pixels whose fragments in the call are

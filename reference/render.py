@@ -15,9 +15,10 @@ from glpipe.errors import BackendError, UsageError
 from glpipe.frame import Frame, check_passes
 from glpipe.scene.geometry import vertex_input
 from glpipe.scene.prepare import DrawCall, Prepared, prepare, texture_slots
+from glpipe.scene import blending
 from glpipe.scene.model import Scene, check_samples
 
-from . import clip, depth, msaa, output, parallel, passes as passes_mod, rasterize, shade, transform
+from . import blend, clip, depth, msaa, output, parallel, passes as passes_mod, rasterize, shade, transform
 from .memory import available_memory, room_for, tune_allocator
 from .interpolate import SHORT_RUNS, Runs, evaluate, evaluate_runs, plane_setup
 
@@ -76,6 +77,9 @@ class FrameBuffer:
         # touching them from two threads took 3x as long (2048²: 9.6 -> 30 ms)
         self.rgba = np.full(n, output.pack_pixel(prep.background, alpha=0), np.uint32)
         self.depth = depth.KeyDepthBuffer(n)
+        # the fragments of the draw of a blended or cut-out object, shaded and kept until the
+        # draw's end (reference.blend then tests and blends them in primitive order); else None
+        self.collect = None
 
     @property
     def zbuf(self) -> np.ndarray:
@@ -133,10 +137,18 @@ def draw_object(fb: FrameBuffer, draw: DrawCall, prep: Prepared, order_base: int
     per_vertex = (codes, window_vertex, fixed_vertex)
     t = _lap(timings, "vertex", t)
     T = mesh.n_faces
+    collect = isinstance(fb, FrameBuffer) and not prep.depth_only and blending.per_fragment(draw.obj)
+    fb.collect = [] if collect else None
     for a in range(0, T, FACES_PER_CHUNK):
         b = min(T, a + FACES_PER_CHUNK)
         _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base, timings,
                     None if float_cull is None else float_cull[a:b], pass_buffers, object_id, program, need)
+    if collect:
+        t = time.perf_counter()
+        parts, fb.collect = fb.collect, None
+        if parts:
+            blend.draw_fragments(fb, draw.obj, *(np.concatenate([q[i] for q in parts]) for i in range(4)))
+        _lap(timings, "blend", t)
     return T
 
 
@@ -478,6 +490,16 @@ def _draw_band(fb, draw, prep, outs, slots, piece, spans, pass_buffers, object_i
         t = _lap(laps, "rasterize", t)
         runs = Runs(spans.row_tri[r0:r1], py_f[r0:r1], run, span)
         zq = depth.quantize(evaluate_runs(piece.depth_planes, runs, fx)[:, 0])
+        if fb.collect is not None:
+            # blended or cut out: every fragment shaded, depth-tested and blended after the draw
+            cols: dict = {}
+            rgb = shade.fragment_colors(draw, prep, outs, slots, piece.window, piece.values, piece.front,
+                                        tri, fx, fy, planes=piece.planes, runs=runs, columns=cols)
+            alpha = blend.fragment_alpha(draw.obj, slots, cols, m)
+            fb.collect.append((pixel, expand(np.take(piece.rank, runs.tri)), zq,
+                               np.concatenate([np.broadcast_to(rgb, (m, 3)), alpha[:, None]], axis=1)))
+            t = _lap(laps, "shade", t)
+            continue
         # each span's rank, expanded: the same keys as the fragments' triangles' ranks
         key = depth.fragment_keys(zq, expand(np.take(piece.rank, runs.tri)), out=zq)
         visible = depth.resolve_keys(pixel, key, fb.depth.keys, shared)
@@ -508,11 +530,20 @@ def _program_fragments(fb, draw, prep, outs, slots, win, vals, front, frags, zq,
     ``win``, ``vals``, ``front``). A shader that can discard runs before the depth test (a
     discarded fragment writes no depth, so a farther one may win the pixel); one that cannot
     runs on the visible fragments only, as the hand-written path does."""
-    key = depth.fragment_keys(zq, depth.key_ranks(order, draw.obj.depth_func))
+    rank = depth.key_ranks(order, draw.obj.depth_func)
 
     def shade_batch(f):
         return program.fragment(draw, prep, outs, slots, win, vals, front, frags.tri[f], frags.x[f],
                                 frags.y[f])
+    if fb.collect is not None:
+        # blended or cut out: every fragment shaded, depth-tested and blended after the draw
+        for i in range(0, len(pixel), FRAGMENTS_PER_BATCH):
+            f = np.arange(i, min(len(pixel), i + FRAGMENTS_PER_BATCH))
+            rgba, killed = shade_batch(f)
+            f, rgba = f[~killed], rgba[~killed]
+            fb.collect.append((pixel[f], rank[f], zq[f], rgba.astype(F32, copy=False)))
+        return _lap(timings, "shade", t)
+    key = depth.fragment_keys(zq, rank)
     if program.discards:
         n = len(pixel)
         rgba = np.empty((n, 4), F32)
@@ -604,6 +635,7 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
     the colour is resolved, the depth is sample 0's (see ``msaa``); passes are single-sample only."""
     tune_allocator()
     samples = check_samples(scene.samples if samples is None else samples)
+    blending.check_samples(scene, samples, passes)
     glsl = uses_glsl(shaders)
     if glsl and (samples > 1 or passes):
         raise UsageError("the reference's CPU model of edited shaders draws single-sample colour and "
@@ -623,7 +655,10 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
         fb = FrameBuffer(prep)
         pass_buffers = passes_mod.PassBuffers(prep.width * prep.height, passes) if passes else None
         order_base = 0
-        for object_id, draw in enumerate(prep.draws):
+        for object_id in blending.draw_order(scene, prep):
+            draw = prep.draws[object_id]
+            if depth_only and not _depth_only_draws(draw, glsl):
+                continue
             program = None
             if glsl and draw.obj.mesh.n_faces:
                 from .glsl import program_model
@@ -643,6 +678,22 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
     return Frame(color, depth_img, "reference", RENDERER, scene.camera.near, scene.camera.far, timings,
                  projection=scene.camera.projection, subpixel_bits=rasterize.SUBPIXEL_BITS, samples=1,
                  **fields)
+
+
+def _depth_only_draws(draw, glsl: bool) -> bool:
+    """Whether a depth-only render draws the object (its fragments write depth): not when it
+    writes none, nor when its alpha, the same for every fragment, is below its cutoff."""
+    obj = draw.obj
+    if not obj.depth_write:
+        return False
+    if obj.alpha_cutoff == 0:
+        return True
+    slots = texture_slots(obj)
+    if glsl or not blend.alpha_is_uniform(obj, slots):
+        raise UsageError("a depth-only reference render of a cut-out object whose alpha comes from a "
+                         "texture (or from edited shaders) is not modelled: render the colour too "
+                         "(depth_only=False), whose depth is the same")
+    return not np.float32(obj.material.opacity) < np.float32(obj.alpha_cutoff)
 
 
 def _render_samples(scene, width, height, depth_only, samples, read):
@@ -666,6 +717,7 @@ def render_samples(scene: Scene, width: int | None = None, height: int | None = 
     (S, H, W) float32 depth, top row first (``glpipe.gl.renderer.render_samples`` reads
     the same from the driver)."""
     samples = check_samples(scene.samples if samples is None else samples)
+    blending.check_samples(scene, samples)
     if samples == 1:
         frame = render(scene, width, height, depth_only, samples=1)
         return frame.color[None], frame.depth[None]

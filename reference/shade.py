@@ -157,7 +157,8 @@ def depth_and_fragment_planes(outs: VertexOutputs, window, values, pixel_offset:
 
 
 def fragment_colors(draw: DrawCall, prep: Prepared, outs: VertexOutputs, slots, window, values,
-                    front, tri, x, y, pixel_offset: float = 0.5, planes=None, runs=None) -> np.ndarray:
+                    front, tri, x, y, pixel_offset: float = 0.5, planes=None, runs=None,
+                    columns: dict | None = None) -> np.ndarray:
     """Colours (n, 3) of visible fragments (tri, x, y) of set-up triangles.
 
     window (T, 3, 4) and values (T, 3, K) are in set-up corner order; front (T,) bool.
@@ -166,7 +167,8 @@ def fragment_colors(draw: DrawCall, prep: Prepared, outs: VertexOutputs, slots, 
     triangles, if the caller has them. runs: the same fragments as ``interpolate.Runs``
     (each run's triangle and row read once), or None; with runs, tri and y may be None:
     each fragment's triangle is then expanded from the runs only if a flat column or
-    two-sided facing needs it.
+    two-sided facing needs it. columns: a dict to fill with the interpolated values by name
+    (``reference.blend`` reads the texture coordinates from it).
     """
     obj = draw.obj
     if tri is None:
@@ -189,6 +191,8 @@ def fragment_colors(draw: DrawCall, prep: Prepared, outs: VertexOutputs, slots, 
     col = {name: v[:, s] for name, s in outs.columns.items()}
     col.setdefault("st", col.get("st_affine"))
     col.setdefault("st_affine", col.get("st"))
+    if columns is not None:
+        columns.update(col)
     facing = front[tri][:, None] if obj.two_sided else None
     L, ga = prep.lights, prep.global_ambient
     if obj.shading == "phong":

@@ -3,6 +3,7 @@
 // phong.vert (value·w varyings divided by v_w here).
 #include "lighting.glsl"
 #include "texturing.glsl"
+#include "alpha.glsl"
 
 #ifdef TEXTURED
 smooth in vec2 v_st;
@@ -59,6 +60,21 @@ void main()
     f_color = vec4(phong_lighting_rgb(pos_eye, n, SCREEN(v_rgb)), 1.0);
 #else
     f_color = vec4(phong_lighting(pos_eye, n), 1.0);
+#endif
+#if defined(ALPHA_OUT) || defined(ALPHA_CUTOFF)
+    // blending and cut-outs (alpha.glsl; glpipe/scene/blending.py)
+#ifdef TEXTURED
+    float alpha = fragment_alpha(v_st, st_affine);
+#else
+    float alpha = fragment_alpha();
+#endif
+#ifdef ALPHA_CUTOFF
+    if (alpha < u_alpha_cutoff)
+        discard;
+#endif
+#ifdef ALPHA_OUT
+    f_color.a = alpha;
+#endif
 #endif
 #ifdef PASSES
     f_object_id = u_object_id;

@@ -5,6 +5,7 @@
 // A bump map needs a normal per fragment, so under flat and Gouraud shading it has no effect.
 #include "lighting.glsl"
 #include "texturing.glsl"
+#include "alpha.glsl"
 
 #ifdef TEXTURED
 smooth in vec2 v_st;
@@ -70,6 +71,21 @@ void main()
     f_color = vec4(SCREEN(v_color), 1.0);
 #else
     f_color = vec4(SCREEN(gl_FrontFacing ? v_color : v_color_back), 1.0);
+#endif
+#endif
+#if defined(ALPHA_OUT) || defined(ALPHA_CUTOFF)
+    // blending and cut-outs (alpha.glsl; glpipe/scene/blending.py)
+#ifdef TEXTURED
+    float alpha = fragment_alpha(v_st, v_st_affine / v_w);
+#else
+    float alpha = fragment_alpha();
+#endif
+#ifdef ALPHA_CUTOFF
+    if (alpha < u_alpha_cutoff)
+        discard;
+#endif
+#ifdef ALPHA_OUT
+    f_color.a = alpha;
 #endif
 #endif
 #ifdef PASSES

@@ -36,7 +36,7 @@ import numpy as np
 from glpipe.scene import primitives
 from glpipe.errors import MeshError, SceneError
 from glpipe.formats.inputs import check_regular, exists, read_bytes
-from glpipe.scene.model import (AXES, DEFAULT_SIZE, PROJECTIONS, CULL_MODES, DEPTH_FUNCS, INTERPOLATIONS, MATERIAL_PRESETS, MAX_FLOAT, MAX_LIGHTS,
+from glpipe.scene.model import (AXES, BLEND_MODES, DEFAULT_SIZE, TRANSPARENCY_ORDERS, PROJECTIONS, CULL_MODES, DEPTH_FUNCS, INTERPOLATIONS, MATERIAL_PRESETS, MAX_FLOAT, MAX_LIGHTS,
                     PROCEDURAL_TEXTURES, SAMPLE_COUNTS, SHADING_MODES, TEXTURE_FILTERS, TEXTURE_INTERPOLATIONS,
                     TEXTURE_USES, TEXTURE_WRAPS, Camera, Light, Material, Object, Scene, Texture,
                     check_size)
@@ -142,6 +142,13 @@ def _integer(path, value):
     return value
 
 
+def _unit(path, value):
+    v = _number(path, value)
+    if not 0.0 <= v <= 1.0:
+        _fail(path, f"must be in [0, 1], got {_show(value)}")
+    return v
+
+
 def _string(path, value):
     if not isinstance(value, str):
         _fail(path, f"must be a string, got {_show(value)}")
@@ -209,6 +216,7 @@ NUMBER = Kind("number", _number)
 NONNEG = Kind("number >= 0", lambda p, v: _number(p, v, minimum=0.0))
 POSITIVE = Kind("number > 0", lambda p, v: _number(p, v, minimum=0.0, strict=True))
 POSITIVE_INT = Kind("integer >= 1", _positive_int)
+UNIT = Kind("number in [0, 1]", _unit)
 SAMPLES = Kind("1 | 2 | 4", _samples)
 MESH_INT = Kind("integer (the mesh sets the minimum)", _integer)
 STRING = Kind("string", _string)
@@ -251,7 +259,11 @@ _SCENE_KEYS = {
     "camera": (TABLE, {}, "The [camera] table; every key optional."),
     "lights": (ARRAY_OF_TABLES, [], f"[[lights]] tables, at most {MAX_LIGHTS}."),
     "materials": (TABLE_OF_TABLES, {}, "[materials.NAME] tables, named materials objects can use."),
-    "objects": (ARRAY_OF_TABLES, [], "[[objects]] tables, drawn in order."),
+    "objects": (ARRAY_OF_TABLES, [], "[[objects]] tables, drawn in order (see transparency)."),
+    "transparency": (_choice_kind(TRANSPARENCY_ORDERS), _default(Scene, "transparency"),
+                     "Draw order: ordered draws the objects as listed; sorted draws the opaque "
+                     "ones first, as listed, then the blended ones back to front by the centres "
+                     "of their bounding boxes in eye space (ties as listed). See docs/blending.md."),
 }
 
 _CAMERA_KEYS = {
@@ -303,6 +315,9 @@ _MATERIAL_KEYS = {
                  "Specular reflection coefficients (equal r, g, b: highlights the light's colour)."),
     "shininess": (NONNEG, _default(Material, "shininess"), "Phong exponent f, >= 0."),
     "emission": (COLOR, _default(Material, "emission"), "Colour the surface emits, added unlit."),
+    "opacity": (UNIT, _default(Material, "opacity"),
+                "The fragments' alpha (times the alpha of a diffuse or color image texture); used by "
+                "an object's blend and alpha_cutoff only."),
 }
 
 _OBJECT_KEYS = {
@@ -330,6 +345,14 @@ _OBJECT_KEYS = {
     "model": (MATRIX4, None, "The object -> world matrix, instead of translate/rotate/scale: row by "
               "row, for column vectors (translation in the last column, last row [0, 0, 0, 1])."),
     "textures": (ARRAY_OF_TABLES, [], "[[objects.textures]] tables, at most one per use."),
+    "blend": (_choice_kind(BLEND_MODES), _default(Object, "blend"),
+              "How the fragments combine with the frame: opaque replaces; alpha: src*a + "
+              "dst*(1 - a); premultiplied: src + dst*(1 - a); additive: src*a + dst; multiply: "
+              "src*dst (see docs/blending.md, also for the frame's alpha channel)."),
+    "alpha_cutoff": (UNIT, _default(Object, "alpha_cutoff"),
+                     "Discard fragments whose alpha is below this (cut-outs); 0 keeps every one."),
+    "depth_write": (BOOL, None, "Whether the object's fragments write the depth buffer; default "
+                    "true for opaque objects, false for blended ones."),
 }
 
 _TEXTURE_KEYS = {

@@ -73,8 +73,20 @@ def light_defines(lights) -> dict:
             "LIGHTS_ATTENUATED": flag[bool(attenuated.any())]}
 
 
+def alpha_defines(obj) -> dict:
+    """The defines of alpha.glsl an object needs: ALPHA_OUT for a blended one, ALPHA_CUTOFF for
+    a cut-out one (glpipe.scene.blending); none for others, whose programs keep their text."""
+    defines = {}
+    if obj.blended:
+        defines["ALPHA_OUT"] = "1"
+    if obj.alpha_cutoff > 0:
+        defines["ALPHA_CUTOFF"] = "1"
+    return defines
+
+
 def program_defines(shading: str, interpolation: str, slots=(), light_defs: dict | None = None,
-                    passes: bool = False, colored: bool = False, two_sided: bool = True) -> dict:
+                    passes: bool = False, colored: bool = False, two_sided: bool = True,
+                    alpha_defs: dict | None = None) -> dict:
     """All the defines of an object's program (``light_defs``: ``light_defines(lights)``;
     ``passes``: the ID/normal/texcoord outputs; ``colored``: the mesh has per-vertex colours).
     Each is compiled in only where it is used, so every other program keeps its exact text."""
@@ -92,6 +104,8 @@ def program_defines(shading: str, interpolation: str, slots=(), light_defs: dict
         defines["SINGLE_SIDED"] = "1"
     if light_defs is not None:
         defines.update(light_defs)
+    if alpha_defs:
+        defines.update(alpha_defs)
     return defines
 
 
@@ -127,6 +141,9 @@ def uniform_values(prep, draw, slots) -> dict:
         "u_mat_emission": np.asarray(material.emission, np.float32),
         "u_mat_shininess": float(np.float32(material.shininess)),
     })
+    if draw.obj.blended or draw.obj.alpha_cutoff > 0:
+        out.update({"u_opacity": float(np.float32(material.opacity)),
+                    "u_alpha_cutoff": float(np.float32(draw.obj.alpha_cutoff))})
     if slots:
         scale = np.ones((5, 2), np.float32)
         p0 = np.zeros((5, 4), np.float32)

@@ -20,10 +20,11 @@ from glpipe.errors import BackendError, OutOfMemoryError, ShaderError, UsageErro
 from glpipe.frame import Frame, check_passes, unit_normals
 from glpipe.scene.geometry import vertex_input, vertex_tangents
 from glpipe.scene.prepare import Prepared, prepare, texture_slots
+from glpipe.scene import blending
 from glpipe.scene.model import MAX_LIGHTS, Scene, check_samples
 from glpipe.gl.shaders import WATCH, files_stamp, format_compile_error, load_shader, source_files
 from glpipe.gl.context import GLContext, get_context
-from glpipe.gl.programs import (PROGRAMS, QUALIFIER, light_defines, program_defines, texture_defines,
+from glpipe.gl.programs import (PROGRAMS, QUALIFIER, alpha_defines, light_defines, program_defines, texture_defines,
                                 uniform_values)
 
 # the program definitions (files, defines, uniform values) are shared with the reference's CPU
@@ -40,13 +41,13 @@ def _program(gl: GLContext, shading: str, interpolation: str, shader_dir,
 
 def _program_sources(gl: GLContext, shading: str, interpolation: str, shader_dir,
                      slots=(), lights=None, passes: bool = False, colored: bool = False,
-                     two_sided: bool = True):
+                     two_sided: bool = True, alpha_defs: dict | None = None):
     """The program's cache key (its resolved vertex and fragment ShaderSources) and a function
     that compiles it."""
     base = _PROGRAMS[shading]
     defines = program_defines(shading, interpolation, slots,
                               None if lights is None else light_defines(lights), passes=passes, colored=colored,
-                              two_sided=two_sided)
+                              two_sided=two_sided, alpha_defs=alpha_defs)
     vs = load_shader(f"{base}.vert", shader_dir, defines)
     fs = load_shader(f"{base}.frag", shader_dir, defines)
 
@@ -117,6 +118,11 @@ def _gl_texture(gl: GLContext, tex) -> moderngl.Texture:
 # glClear, whose result on an integer buffer is undefined, so they are cleared by an upload.
 PASS_ATTACHMENTS = (("object_id", 1, "i4", -1), ("face_id", 1, "i4", -1),
                     ("normal", 4, "f4", 0.0), ("texcoord", 4, "f4", 0.0))
+
+
+# glpipe.scene.blending's factor names
+_GL_FACTORS = {"zero": moderngl.ZERO, "one": moderngl.ONE, "src_alpha": moderngl.SRC_ALPHA,
+               "one_minus_src_alpha": moderngl.ONE_MINUS_SRC_ALPHA, "dst_color": moderngl.DST_COLOR}
 
 
 def _framebuffer(gl: GLContext, width: int, height: int, samples: int = 1, passes: bool = False,
@@ -392,14 +398,16 @@ def _draw_plan(gl: GLContext, prep: Prepared, shaders, passes: bool) -> list:
                     continue
                 slots = texture_slots(obj)
                 key, build = _program_sources(gl, obj.shading, obj.interpolation, shaders, slots, prep.lights,
-                                              passes, obj.mesh.colors is not None, obj.two_sided)
+                                              passes, obj.mesh.colors is not None, obj.two_sided,
+                                              alpha_defines(obj))
                 items.append((object_id, draw, slots, key, build))
             # stamped before the programs are looked up again: an edit after this stamp is seen by
             # the next render, one before it by load_shader now (then the keys differ: once more)
             files = source_files([s for it in items for s in it[3]])
             stamp = files_stamp(files)
             again = [_program_sources(gl, d.obj.shading, d.obj.interpolation, shaders, sl, prep.lights, passes,
-                                      d.obj.mesh.colors is not None, d.obj.two_sided)[0] for _, d, sl, _, _ in items]
+                                      d.obj.mesh.colors is not None, d.obj.two_sided,
+                                      alpha_defines(d.obj))[0] for _, d, sl, _, _ in items]
             if again == [it[3] for it in items]:
                 break
         full = []
@@ -447,8 +455,10 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
     if passes and samples > 1:
         raise UsageError("passes are single-sample (never anti-aliased): render them with samples=1 "
                          "(glpipe.render does so itself)")
+    blending.check_samples(scene, samples, passes)
     remember = None
-    if plain and samples == 1:
+    # the replay (_draw_again) sets no blend state or draw order: blended scenes are drawn in full
+    if plain and samples == 1 and not any(o.blended for o in scene.objects):
         # kept from the second full render of a scene on: a loop over cameras or scenes, each
         # drawn once, does not pay for keeping what it never replays
         last = _last_full[0]
@@ -669,6 +679,7 @@ def render_samples(scene: Scene, width: int | None = None, height: int | None = 
     ``texelFetch``: (S, H, W, 4) uint8 colour and (S, H, W) float32 depth, top row first
     (``glpipe.reference.render.render_samples`` computes the same)."""
     samples = check_samples(scene.samples if samples is None else samples)
+    blending.check_samples(scene, samples)
     gl = context if context is not None else get_context(backend)
     prep = prepare(scene, width, height, depth_only)
     with gl.bound():
@@ -934,20 +945,36 @@ def _draw(gl: GLContext, scene: Scene, prep: Prepared, shaders, depth_only: bool
         fbo.color_mask = (False,) * 4
         fbo.use()                    # moderngl applies a framebuffer's mask when it is bound
     t1 = time.perf_counter()
-    for object_id, draw, slots, prog, vao in _draw_plan(gl, prep, shaders, bool(passes)):
+    plan = _draw_plan(gl, prep, shaders, bool(passes))
+    if scene.transparency != "ordered":
+        rank = {k: i for i, k in enumerate(blending.draw_order(scene, prep))}
+        plan = sorted(plan, key=lambda item: rank[item[0]])
+    for object_id, draw, slots, prog, vao in plan:
         obj = draw.obj
         _upload_uniforms(gl, prog, prep, draw, slots)
         if passes:
             _set(prog, "u_object_id", object_id)     # the object's index in scene.objects
         # enable_only: blending or rasterizer discard left on by other moderngl code would change the image
+        flags = moderngl.DEPTH_TEST | (moderngl.BLEND if obj.blended else 0)
         if obj.cull == "none":
-            ctx.enable_only(moderngl.DEPTH_TEST)
+            ctx.enable_only(flags)
         else:
-            ctx.enable_only(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
+            ctx.enable_only(flags | moderngl.CULL_FACE)
             ctx.cull_face = obj.cull
         ctx.depth_func = "<" if obj.depth_func == "less" else "<="
+        if obj.blended:
+            ctx.blend_equation = moderngl.FUNC_ADD
+            ctx.blend_func = tuple(_GL_FACTORS[f] for f in blending.BLEND_FACTORS[obj.blend])
+        if fbo.depth_mask != obj.depth_write:
+            # moderngl keeps the depth mask per framebuffer and sets glDepthMask from it (the
+            # Context has none); glClear obeys it, so it is back to True after the draws
+            fbo.depth_mask = obj.depth_write
+            fbo.use()
         _bind_textures(gl, slots)
         vao.render(moderngl.TRIANGLES)
+    if not fbo.depth_mask:
+        fbo.depth_mask = True
+        fbo.use()
     t2 = time.perf_counter()
     color, depth = readback_arrays(gl, prep.width, prep.height)
     if resolved is not None:

@@ -28,6 +28,9 @@ TEXTURE_FILTERS = ("nearest", "linear")
 TEXTURE_WRAPS = ("repeat", "clamp", "mirror")
 TEXTURE_INTERPOLATIONS = ("perspective", "affine")
 PROCEDURAL_TEXTURES = ("radial", "checker", "bricks", "wood")
+# How an object's fragments combine with the frame (glpipe.scene.blending says what each does)
+BLEND_MODES = ("opaque", "alpha", "premultiplied", "additive", "multiply")
+TRANSPARENCY_ORDERS = ("ordered", "sorted")
 
 
 # Both renderers compute in float32: a number beyond its range would be inf there.
@@ -380,13 +383,16 @@ def newell_normal(polygon: np.ndarray) -> np.ndarray:
 @dataclass(frozen=True)
 class Material:
     """The lecture's 9 reflection coefficients (RGB ambient, diffuse, specular),
-    the Phong exponent f and an emitted colour, all in linear [0, 1] units."""
+    the Phong exponent f and an emitted colour, all in linear [0, 1] units; ``opacity``
+    in [0, 1] is the fragments' alpha (times a colour or diffuse texture's alpha), which
+    only an object with a ``blend`` other than "opaque" or an ``alpha_cutoff`` uses."""
 
     ambient: tuple = (0.2, 0.2, 0.2)
     diffuse: tuple = (0.8, 0.8, 0.8)
     specular: tuple = (0.0, 0.0, 0.0)
     shininess: float = 32.0
     emission: tuple = (0.0, 0.0, 0.0)
+    opacity: float = 1.0
 
     def __post_init__(self):
         for k in ("ambient", "diffuse", "specular", "emission"):
@@ -395,6 +401,10 @@ class Material:
         if f < 0:
             raise SceneError(f"material.shininess must be >= 0 (the Phong exponent), got {f}")
         object.__setattr__(self, "shininess", f)
+        a = _finite("material.opacity", self.opacity)
+        if not 0.0 <= a <= 1.0:
+            raise SceneError(f"material.opacity must be in [0, 1] (0: invisible, 1: opaque), got {a}")
+        object.__setattr__(self, "opacity", a)
 
 
 MATERIAL_PRESETS: dict[str, Material] = {
@@ -836,6 +846,9 @@ class Object:
     depth_func: str = "less"
     textures: tuple | None = None          # None: the mesh's own (Mesh.textures), else ()
     model: tuple | None = None
+    blend: str = "opaque"
+    alpha_cutoff: float = 0.0        # fragments whose alpha is below it are discarded
+    depth_write: bool | None = None  # None: True for opaque objects, False for blended ones
 
     def __post_init__(self):
         if not isinstance(self.mesh, Mesh):
@@ -877,6 +890,22 @@ class Object:
         if not isinstance(self.two_sided, bool):
             raise SceneError(f"object.two_sided must be true or false, got {self.two_sided!r}")
         _choice("object.depth_func", self.depth_func, DEPTH_FUNCS)
+        _choice("object.blend", self.blend, BLEND_MODES)
+        cut = _finite("object.alpha_cutoff", self.alpha_cutoff)
+        if not 0.0 <= cut <= 1.0:
+            raise SceneError(f"object.alpha_cutoff must be in [0, 1] (fragments of lower alpha are "
+                             f"discarded; 0 keeps all), got {cut}")
+        object.__setattr__(self, "alpha_cutoff", cut)
+        if self.depth_write is None:
+            object.__setattr__(self, "depth_write", self.blend == "opaque")
+        if not isinstance(self.depth_write, (bool, np.bool_)):
+            raise SceneError(f"object.depth_write must be true or false, got {self.depth_write!r}")
+        object.__setattr__(self, "depth_write", bool(self.depth_write))
+
+    @property
+    def blended(self) -> bool:
+        """Whether the object's fragments are blended into the frame (blend != "opaque")."""
+        return self.blend != "opaque"
 
     def model_matrix(self) -> np.ndarray:
         if self.model is not None:
@@ -939,9 +968,11 @@ class Scene:
     name: str = "scene"
     description: str = ""
     samples: int = 1
+    transparency: str = "ordered"    # or "sorted": blended objects last, back to front
 
     def __post_init__(self):
         object.__setattr__(self, "samples", check_samples(self.samples, "scene.samples"))
+        _choice("scene.transparency", self.transparency, TRANSPARENCY_ORDERS)
         object.__setattr__(self, "objects", _items("objects", self.objects))
         object.__setattr__(self, "lights", _items("lights", self.lights))
         if not isinstance(self.camera, Camera):
@@ -956,6 +987,11 @@ class Scene:
         for i, o in enumerate(self.objects):
             if not isinstance(o, Object):
                 raise SceneError(f"objects[{i}] must be an Object, got {type(o).__name__}")
+        cut = [i for i, o in enumerate(self.objects) if o.blended or o.alpha_cutoff > 0]
+        if self.samples > 1 and cut:
+            raise SceneError(f"scene.samples = {self.samples} with blended or cut-out objects (objects "
+                             f"{cut[:5]}): glpipe blends and cuts out in single-sample frames only; "
+                             "use samples = 1 (see docs/blending.md)")
         for i, li in enumerate(self.lights):
             if not isinstance(li, Light):
                 raise SceneError(f"lights[{i}] must be a Light, got {type(li).__name__}")

@@ -17,7 +17,7 @@ import re
 import numpy as np
 
 from glpipe.errors import ShaderError
-from glpipe.gl.programs import program_defines, program_files, light_defines, uniform_values
+from glpipe.gl.programs import alpha_defines, program_defines, program_files, light_defines, uniform_values
 from glpipe.gl.shaders import load_shader
 
 from ..interpolate import interpolate
@@ -718,7 +718,8 @@ def program_model(draw, prep, slots, shaders) -> ProgramModel:
     (None: $GLPIPE_SHADERS, else the shipped shaders), compiled once per resolved source."""
     obj = draw.obj
     defines = program_defines(obj.shading, obj.interpolation, slots, light_defines(prep.lights),
-                              colored=obj.mesh.colors is not None, two_sided=bool(obj.two_sided))
+                              colored=obj.mesh.colors is not None, two_sided=bool(obj.two_sided),
+                              alpha_defs=alpha_defines(obj))
     vs_name, fs_name = program_files(obj.shading)
     vs = load_shader(vs_name, shaders, defines)
     fs = load_shader(fs_name, shaders, defines)

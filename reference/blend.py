@@ -1,0 +1,161 @@
+"""Per-fragment operations of blended and cut-out objects: the alpha test, the depth test in
+primitive order, and llvmpipe's 8-bit blending, bit for bit.
+
+What the driver does (Mesa 22.3 llvmpipe, RGBA8 colour buffer; lp_state_fs.c
+generate_unswizzled_blend, lp_bld_blend_aos.c, lp_bld_blend.c, gallivm lp_bld_arit.c):
+
+* the shader's float colour is converted to unorm8 before blending, as for an opaque draw:
+  rint(c * 255) in float32 (half to even), clamped to 0..255 by the saturating packs (a NaN
+  to 0) -- ``output.quantize_color``;
+* every product of two 8-bit values is ``lp_build_mul_norm``'s: t = a b; t += t >> 8;
+  (t + 128) >> 8 (Jim Blinn's rounding, which equals round(a b / 255) for every pair:
+  tests/test_blending.py checks all 65536);
+* the factor 1 - a is 255 - a (``lp_build_comp``), the terms are added with unsigned
+  saturation (paddusb);
+* the four channels use the same arithmetic, with each channel's own factors
+  (``glpipe.scene.blending.BLEND_FACTORS``).
+
+This was measured against the driver (every pair of 8-bit source and destination values, and
+random float colours around the rounding boundaries and outside [0, 1]): no difference, in
+every mode. No step depends on the CPU's vector extensions: gallivm's lerp (whose rounding
+does, pmulhrsw on SSSE3/AVX2) is not used for these factor pairs.
+
+Fragments of one draw are depth-tested and blended in primitive order per pixel. They are
+sorted by (pixel, primitive); the depth test of each against the buffer as the earlier
+fragments of the draw left it is a segmented running minimum (a fragment that fails leaves
+the depth as it was, so the running minimum over every earlier fragment is the buffer's
+value); the survivors are blended one layer at a time, every pixel with a k-th surviving
+fragment in one vectorised step (a pixel appears once per layer).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from glpipe.scene.blending import BLEND_FACTORS
+from glpipe.scene.model import Object
+
+from . import texture
+from .output import quantize_color
+
+F32 = np.float32
+_Z_BITS = 25          # a 24-bit depth and one spare bit, below the pixel index in a sort key
+
+
+def mul_norm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """gallivm's ``lp_build_mul_norm`` of 8-bit values (any integer arrays, 0..255): a b / 255
+    rounded, as t = a b; t += t >> 8; (t + 128) >> 8."""
+    t = a.astype(np.int32) * b
+    t += t >> 8
+    t += 128
+    return t >> 8
+
+
+def _factor(name: str, src: np.ndarray, dst: np.ndarray, channels: slice) -> np.ndarray | int:
+    alpha = src[:, 3:4]
+    if name == "zero":
+        return 0
+    if name == "one":
+        return 255
+    if name == "src_alpha":
+        return alpha
+    if name == "one_minus_src_alpha":
+        return 255 - alpha
+    if name == "dst_color":
+        return dst[:, channels]
+    raise AssertionError(name)
+
+
+def blend_rgba8(mode: str, src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """(n, 4) uint8 source (the fragments, converted) and destination (the frame) -> (n, 4)
+    uint8, blended as llvmpipe blends ``mode`` into an RGBA8 buffer."""
+    src = src.astype(np.int32)
+    dst = dst.astype(np.int32)
+    out = np.empty(src.shape, np.int32)
+    rgb_s, rgb_d, a_s, a_d = BLEND_FACTORS[mode]
+    for channels, fs, fd in ((slice(0, 3), rgb_s, rgb_d), (slice(3, 4), a_s, a_d)):
+        s, d = src[:, channels], dst[:, channels]
+        term_s = mul_norm(s, _factor(fs, src, dst, channels))
+        term_d = mul_norm(d, _factor(fd, src, dst, channels))
+        np.minimum(term_s + term_d, 255, out=out[:, channels])     # saturating add
+    return out.astype(np.uint8)
+
+
+def fragment_alpha(obj: Object, slots, columns: dict | None, n: int) -> np.ndarray:
+    """(n,) float32 alpha of an object's fragments, as alpha.glsl computes it: the material's
+    opacity times the alpha of the diffuse, then the color image texture (procedural ones
+    are opaque). columns: the fragments' interpolated values (``shade.fragment_colors``'
+    ``columns``), read for the texture coordinates."""
+    a = np.full(n, F32(obj.material.opacity), F32)
+    for use in ("diffuse", "color"):
+        for slot in slots:
+            if slot.texture.use == use and slot.kind == 0:
+                st = columns.get("st", columns.get("st_affine"))
+                st_affine = columns.get("st_affine", st)
+                a *= texture.lookup(slot, texture.lookup_coords(slot, st, st_affine))[:, 3]
+    return a
+
+
+def alpha_is_uniform(obj: Object, slots) -> bool:
+    """Whether every fragment of the object has the material's opacity as its alpha."""
+    return not any(s.texture.use in ("diffuse", "color") and s.kind == 0 for s in slots)
+
+
+def draw_fragments(fb, obj: Object, pixel: np.ndarray, rank: np.ndarray, zq: np.ndarray,
+                   rgba: np.ndarray) -> None:
+    """Every fragment of one draw of ``obj`` into ``fb`` (``reference.render.FrameBuffer``):
+    pixel (n,) flat index, rank (n,) its triangle's depth-key rank (``depth.key_ranks``: in
+    primitive order ascending under "less", descending under "lequal"), zq (n,) quantised
+    depth, rgba (n, 4) float32 the shader's colour and alpha. The alpha test first (a discarded
+    fragment neither blends nor writes depth), then per pixel in primitive order the depth
+    test against the buffer, the depth write (``obj.depth_write``) and the blend."""
+    if obj.alpha_cutoff > 0:
+        # GLSL: `if (alpha < cutoff) discard;` (a NaN alpha is kept)
+        kept = np.flatnonzero(~(rgba[:, 3] < F32(obj.alpha_cutoff)))
+        pixel, rank, zq, rgba = pixel[kept], rank[kept], zq[kept], rgba[kept]
+    if len(pixel) == 0:
+        return
+    less = fb.depth.func == "less"
+    order = np.lexsort((rank if less else -rank, pixel))
+    p, z = pixel[order], zq[order]
+    d0 = np.take(fb.depth.depth(), p)
+    if obj.depth_write:
+        # the running minimum of the draw's earlier fragments at the same pixel (exclusive):
+        # the pixel above the depth, so a new pixel starts afresh; max of the complement
+        # makes the minimum a maximum, which a later (larger) pixel never inherits
+        top = (1 << _Z_BITS) - 1
+        run = np.maximum.accumulate((p << _Z_BITS) | (top - z))
+        incl = top - (run & top)
+        excl = np.empty_like(incl)
+        excl[0] = d0[0]
+        excl[1:] = incl[:-1]
+        start = np.ones(len(p), bool)
+        start[1:] = p[1:] != p[:-1]
+        excl[start] = d0[start]
+        limit = np.minimum(excl, d0)
+    else:
+        limit = d0
+    passed = np.flatnonzero(z < limit if less else z <= limit)
+    if len(passed) == 0:
+        return
+    take = order[passed]
+    p, z = p[passed], z[passed]
+    src = quantize_color(rgba[take])
+    if not obj.blended:
+        src[:, 3] = 255       # an opaque object's shader writes alpha 1 (alpha.glsl: ALPHA_OUT unset)
+    # each surviving fragment's layer: its place among its pixel's survivors
+    n = len(p)
+    start = np.ones(n, bool)
+    start[1:] = p[1:] != p[:-1]
+    first = np.maximum.accumulate(np.where(start, np.arange(n), 0))
+    layer = np.arange(n) - first
+    by_layer = np.argsort(layer, kind="stable")
+    bounds = np.searchsorted(layer[by_layer], np.arange(int(layer.max()) + 2))
+    frame = fb.rgba.view(np.uint8).reshape(-1, 4)
+    for k in range(len(bounds) - 1):
+        sel = by_layer[bounds[k]:bounds[k + 1]]
+        pk = p[sel]
+        frame[pk] = src[sel] if not obj.blended else blend_rgba8(obj.blend, src[sel], frame[pk])
+    if obj.depth_write:
+        # each pixel's last survivor is its nearest (each one passed against the earlier ones)
+        last = np.flatnonzero(np.append(p[1:] != p[:-1], True))
+        fb.depth.write_depth(p[last], z[last])
