@@ -354,7 +354,16 @@ def allowed(scene, width: int | None = None, height: int | None = None,
     "hull" (the perturbed stock shading, stock shaders only); None: ``COLOUR_MODEL`` for a
     single-sample render, "hull" for a multisampled one, and always "glsl" with edited shaders."""
     from glpipe.errors import UsageError
+    from glpipe.scene.blending import per_fragment
     from .render import uses_glsl
+    special = [i for i, o in enumerate(scene.objects) if per_fragment(o)]
+    if special:
+        # each layer's colour set would have to be blended into the set of what lies behind
+        # (and a cut-out's alpha test decided within the alpha's interval): not modelled yet
+        raise UsageError(f"conformance mode does not model blending, alpha cut-outs or objects that "
+                         f"write no depth (objects {special[:5]}): the allowed set of a blend of colour "
+                         "intervals is not computed; check such scenes in exact mode (the reference "
+                         "reproduces llvmpipe's blending bit for bit; see docs/blending.md)")
     edited = bool(shaders) or uses_glsl(shaders)
     if colour is None:
         colour = "hull" if int(samples) > 1 and not edited else COLOUR_MODEL

@@ -27,3 +27,16 @@ Image.fromarray((height * 65535).astype(np.uint16)).save(here / "bumps16.png")
 # grey_rings.png: an 8-bit greyscale image, 50 x 30
 y, x = np.mgrid[0:30, 0:50]
 Image.fromarray(((np.hypot(x - 25, y - 15) * 20) % 256).astype(np.uint8)).save(here / "grey_rings.png")
+
+# leaf.png: an RGBA leaf, 64 x 64: opaque green inside the leaf's outline (a pointed ellipse
+# with a pale midrib and veins), alpha 0 outside, for alpha cut-outs (alpha_cutoff)
+y, x = (np.mgrid[0:64, 0:64] + 0.5) / 32.0 - 1.0          # [-1, 1], y down
+t = (1 - y) / 2                                           # 0 at the bottom tip, 1 at the top
+half_width = 0.62 * np.sin(np.pi * np.clip(t, 0, 1)) ** 0.8
+inside = (np.abs(x) < half_width) & (np.abs(y) < 0.95)
+leaf = np.zeros((64, 64, 4), np.uint8)
+leaf[..., :3] = (40, 120, 30)
+vein = (np.abs(x) < 0.04) | ((np.abs(np.abs(x) * 1.2 - (y + 1) * 0.5 + 0.3) % 0.35) < 0.04)
+leaf[vein & inside, :3] = (120, 190, 80)
+leaf[..., 3] = np.where(inside, 255, 0)
+Image.fromarray(leaf, "RGBA").save(here / "leaf.png")
