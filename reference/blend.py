@@ -8,8 +8,9 @@ generate_unswizzled_blend, lp_bld_blend_aos.c, lp_bld_blend.c, gallivm lp_bld_ar
   rint(c * 255) in float32 (half to even), clamped to 0..255 by the saturating packs (a NaN
   to 0) -- ``output.quantize_color``;
 * every product of two 8-bit values is ``lp_build_mul_norm``'s: t = a b; t += t >> 8;
-  (t + 128) >> 8 (Jim Blinn's rounding, which equals round(a b / 255) for every pair:
-  tests/test_blending.py checks all 65536);
+  (t + 128) >> 8 (Jim Blinn's approximation of round(a b / 255): 1 lower in 24 of the 65536
+  pairs, e.g. 229 x 152 -> 136, not 137; tests/test_blending.py checks all of them, and that
+  the driver gives these values);
 * the factor 1 - a is 255 - a (``lp_build_comp``), the terms are added with unsigned
   saturation (paddusb);
 * the four channels use the same arithmetic, with each channel's own factors
@@ -43,7 +44,7 @@ _Z_BITS = 25          # a 24-bit depth and one spare bit, below the pixel index 
 
 def mul_norm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """gallivm's ``lp_build_mul_norm`` of 8-bit values (any integer arrays, 0..255): a b / 255
-    rounded, as t = a b; t += t >> 8; (t + 128) >> 8."""
+    as t = a b; t += t >> 8; (t + 128) >> 8 (the rounded quotient but for 24 pairs, 1 lower)."""
     t = a.astype(np.int32) * b
     t += t >> 8
     t += 128

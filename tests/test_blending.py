@@ -1,0 +1,249 @@
+"""Blending, alpha cut-outs and draw order: the scene model and files, the driver's 8-bit blend
+against reference/blend.py (every 8-bit pair, random floats), and whole renders GL against the
+reference on random stacks of 1-8 blended layers, exact; mutations that must be seen."""
+from __future__ import annotations
+
+import dataclasses
+
+import moderngl
+import numpy as np
+import pytest
+
+import glpipe
+from glpipe.errors import SceneError, UsageError
+from glpipe.scene import blending, primitives
+from glpipe.scene.model import Light, Material, Object, Scene, Camera
+from glpipe.scene.prepare import prepare
+from glpipe.reference import blend as ref_blend
+from glpipe.reference.output import quantize_color
+
+N = 256
+_VS = "#version 330\nin vec2 p; void main() { gl_Position = vec4(p, 0.0, 1.0); }"
+_FS = ("#version 330\nuniform sampler2D t; out vec4 c;\n"
+       "void main() { c = texelFetch(t, ivec2(gl_FragCoord.xy), 0); }")
+_GL = {"zero": moderngl.ZERO, "one": moderngl.ONE, "src_alpha": moderngl.SRC_ALPHA,
+       "one_minus_src_alpha": moderngl.ONE_MINUS_SRC_ALPHA, "dst_color": moderngl.DST_COLOR}
+
+
+def _driver_blend(gl_context, mode, src, dst):
+    """The driver's blend of float images src over dst (N x N x 4): dst drawn unblended, src
+    blended with glpipe's factors for ``mode``; the RGBA8 result."""
+    gl = gl_context
+    with gl.bound():
+        ctx = gl.ctx
+        prog = ctx.program(vertex_shader=_VS, fragment_shader=_FS)
+        vbo = ctx.buffer(np.array([-1, -1, 3, -1, -1, 3], np.float32).tobytes())
+        vao = ctx.vertex_array(prog, [(vbo, "2f", "p")])
+        rb = ctx.renderbuffer((N, N), components=4)
+        fbo = ctx.framebuffer(color_attachments=[rb])
+        fbo.use()
+        ctx.viewport = (0, 0, N, N)
+        made = [prog, vbo, vao, rb, fbo]
+        try:
+            for img, blended in ((dst, False), (src, True)):
+                tex = ctx.texture((N, N), 4, np.ascontiguousarray(img, np.float32).tobytes(), dtype="f4")
+                made.append(tex)
+                tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
+                tex.use(0)
+                ctx.enable_only(moderngl.BLEND if blended else moderngl.NOTHING)
+                if blended:
+                    ctx.blend_equation = moderngl.FUNC_ADD
+                    ctx.blend_func = tuple(_GL[f] for f in blending.BLEND_FACTORS[mode])
+                vao.render(moderngl.TRIANGLES)
+            return np.frombuffer(fbo.read(components=4), np.uint8).reshape(N, N, 4).copy()
+        finally:
+            ctx.enable_only(moderngl.NOTHING)
+            ctx.detect_framebuffer(0).use()
+            for o in reversed(made):
+                o.release()
+
+
+def test_mul_norm_is_the_rounded_quotient_but_for_24_pairs():
+    """Blinn's t + (t >> 8) + 128 >> 8 is round(a b / 255) for all but 24 of the 65536 pairs,
+    where it is 1 lower (229 * 152 = 34808: 136.502 -> 136): the driver's products are these
+    (test_every_8bit_pair_as_the_driver_blends), not the correctly rounded ones."""
+    a, b = np.meshgrid(np.arange(256), np.arange(256))
+    got = ref_blend.mul_norm(a, b)
+    rounded = (2 * a * b + 255) // 510
+    assert int((got != rounded).sum()) == 24
+    assert (rounded - got).min() == 0 and (rounded - got).max() == 1
+    assert got[152, 229] == 136
+
+
+@pytest.mark.parametrize("mode", list(blending.BLEND_FACTORS))
+def test_every_8bit_pair_as_the_driver_blends(gl_context, mode):
+    """Source x destination over all 65536 8-bit pairs (x: the source, also its alpha; y: the
+    destination), exact values in, so only the blend arithmetic is compared."""
+    v = np.arange(256) / 255.0
+    s, d = np.meshgrid(v, v)
+    src = np.stack([s, 1 - s, np.full_like(s, 0.5), s], -1)
+    dst = np.stack([d, d, 1 - d, d], -1)
+    got = _driver_blend(gl_context, mode, src, dst)
+    want = ref_blend.blend_rgba8(mode, quantize_color(src.reshape(-1, 4)), quantize_color(dst.reshape(-1, 4)))
+    assert (got.reshape(-1, 4) == want).all()
+
+
+@pytest.mark.parametrize("mode", list(blending.BLEND_FACTORS))
+def test_float_colours_as_the_driver_converts_and_blends(gl_context, mode):
+    """Random float colours next to the rounding boundaries (k +- 0.5)/255 and outside [0, 1]."""
+    rng = np.random.default_rng(7)
+
+    def values():
+        k = rng.integers(0, 256, (N, N, 4))
+        v = (k + rng.choice([0.5, 0.4999999, 0.5000001, 0.0, 0.3, -0.5], k.shape)) / 255.0
+        return np.where(rng.random(k.shape) < 0.05, rng.uniform(-1, 3, k.shape), v).astype(np.float32)
+    src, dst = values(), values()
+    got = _driver_blend(gl_context, mode, src, dst).reshape(-1, 4)
+    want = ref_blend.blend_rgba8(mode, quantize_color(src.reshape(-1, 4)), quantize_color(dst.reshape(-1, 4)))
+    assert (got == want).all()
+    plus2 = want.astype(int)
+    plus2[::97, 0] = np.minimum(plus2[::97, 0] + 2, 255)
+    plus2[::97, 0] = np.where(plus2[::97, 0] == want[::97, 0], plus2[::97, 0] - 2, plus2[::97, 0])
+    assert (got != plus2).any()         # a +2/255 error is seen
+
+
+# ---------------------------------------------------------------- scene model and files
+def test_defaults_and_validation():
+    mesh = primitives.make("cube")
+    assert Object(mesh).blend == "opaque" and Object(mesh).depth_write is True
+    assert Object(mesh, blend="alpha").depth_write is False
+    assert Object(mesh, blend="alpha", depth_write=True).depth_write is True
+    assert Material().opacity == 1.0 and Scene().transparency == "ordered"
+    for kw, word in ((dict(blend="glass"), "object.blend"), (dict(alpha_cutoff=1.5), "object.alpha_cutoff"),
+                     (dict(depth_write="yes"), "object.depth_write")):
+        with pytest.raises(SceneError, match=word):
+            Object(mesh, **kw)
+    with pytest.raises(SceneError, match="material.opacity"):
+        Material(opacity=1.2)
+    with pytest.raises(SceneError, match="scene.transparency"):
+        Scene(transparency="weighted")
+    with pytest.raises(SceneError, match="samples"):
+        Scene(objects=[Object(mesh, blend="alpha")], samples=4)
+
+
+@pytest.mark.parametrize("text, where", [
+    ('transparency = "sortd"', "bad.toml: transparency: must be one of"),
+    ('[[objects]]\nmesh = "cube"\nblend = "alpa"', "bad.toml: objects[0].blend: must be one of"),
+    ('[[objects]]\nmesh = "cube"\nalpha_cutoff = 2', "bad.toml: objects[0].alpha_cutoff: must be in [0, 1]"),
+    ('[[objects]]\nmesh = "cube"\nmaterial = { opacity = -1 }', "bad.toml: objects[0].material.opacity: must be"),
+    ('[[objects]]\nmesh = "cube"\ndepth_write = 1', "bad.toml: objects[0].depth_write: must be true or false"),
+])
+def test_scene_file_errors_name_file_and_key(tmp_path, text, where):
+    p = tmp_path / "bad.toml"
+    p.write_text(text)
+    with pytest.raises(SceneError) as e:
+        glpipe.load_scene(p)
+    assert where in str(e.value)
+
+
+def test_scene_file_keys(tmp_path):
+    p = tmp_path / "s.toml"
+    p.write_text('transparency = "sorted"\n[[objects]]\nmesh = "sphere"\nblend = "premultiplied"\n'
+                 'alpha_cutoff = 0.25\nmaterial = { opacity = 0.5 }\n')
+    s = glpipe.load_scene(p)
+    o = s.objects[0]
+    assert (s.transparency, o.blend, o.alpha_cutoff, o.depth_write, o.material.opacity) == \
+        ("sorted", "premultiplied", 0.25, False, 0.5)
+
+
+def test_sorted_order_back_to_front_stable():
+    m = primitives.make("cube")
+    objs = [Object(m, translate=(0, 0, 1), blend="alpha"), Object(m), Object(m, translate=(0, 0, -2), blend="alpha"),
+            Object(m, translate=(1, 0, -2), blend="additive"), Object(m, translate=(0, 0, 0.5))]
+    scene = Scene(objects=objs, camera=Camera(eye=(0, 0, 6)), transparency="sorted")
+    prep = prepare(scene)
+    # opaque 1, 4 as listed; then z_eye: objects 2 and 3 (-8, a tie kept in order), then 0 (-5)
+    assert blending.draw_order(scene, prep) == [1, 4, 2, 3, 0]
+    assert blending.draw_order(dataclasses.replace(scene, transparency="ordered"), prep) == [0, 1, 2, 3, 4]
+
+
+def test_refusals():
+    m = primitives.make("sphere")
+    scene = Scene(objects=[Object(m, blend="alpha")], width=16, height=16)
+    for backend in ("gl", "reference"):
+        with pytest.raises(UsageError, match="single-sample"):
+            glpipe.render(scene, backend=backend, samples=4)
+        with pytest.raises(UsageError, match="passes"):
+            glpipe.render(scene, backend=backend, passes=("object_id",))
+    from glpipe.reference.conformance import allowed
+    with pytest.raises(UsageError, match="conformance mode does not model blending"):
+        allowed(scene)
+
+
+# ---------------------------------------------------------------- whole renders
+MODES = ("alpha", "premultiplied", "additive", "multiply")
+
+
+def random_stack(seed: int, size: int = 48) -> Scene:
+    """1-8 blended quads and spheres stacked in front of an opaque backdrop, each with a random
+    mode, opacity, colour, cull, depth write, cut-off, in random order; sometimes sorted."""
+    rng = np.random.default_rng(seed)
+    plane, sphere = primitives.make("plane"), primitives.make("sphere", slices=16, stacks=8)
+    objs = [Object(primitives.make("cube"), rotate=tuple(rng.uniform(0, 90, 3)), translate=(0, 0, -1.5),
+                   material=Material(diffuse=tuple(rng.uniform(0, 1, 3))))]
+    for _ in range(int(rng.integers(1, 9))):
+        mesh = plane if rng.random() < 0.6 else sphere
+        objs.append(Object(
+            mesh, rotate=(90 + rng.uniform(-40, 40), rng.uniform(-40, 40), rng.uniform(0, 90)),
+            translate=tuple(rng.uniform(-0.4, 0.4, 2)) + (float(rng.uniform(-1, 1.5)),),
+            scale=float(rng.uniform(0.4, 0.9)), blend=str(rng.choice(MODES)),
+            shading=str(rng.choice(["flat", "gouraud", "phong"])),
+            cull=str(rng.choice(["none", "back"])) if mesh is sphere else "none",
+            depth_write=bool(rng.random() < 0.3), alpha_cutoff=float(rng.choice([0.0, 0.0, 0.3])),
+            material=Material(diffuse=tuple(rng.uniform(0, 1, 3)), ambient=tuple(rng.uniform(0, 0.5, 3)),
+                              emission=tuple(rng.uniform(0, 0.3, 3)), specular=(0.5, 0.5, 0.5),
+                              opacity=float(rng.uniform(0.1, 1.0)))))
+    return Scene(objects=objs, lights=(Light(direction=(-0.3, -0.5, -1), specular=(1, 1, 1)),),
+                 camera=Camera(eye=(0, 0, 3)), width=size, height=size,
+                 transparency=str(rng.choice(["ordered", "sorted"])), background=tuple(rng.uniform(0, 1, 3)))
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_random_stacks_exact(seed):
+    scene = random_stack(seed)
+    gl = glpipe.render(scene, backend="gl")
+    ref = glpipe.render(scene, backend="reference")
+    assert (gl.color == ref.color).all(), f"{int((gl.color != ref.color).any(-1).sum())} pixels differ"
+    assert (gl.depth == ref.depth).all()
+    assert len(np.unique(gl.color.reshape(-1, 4), axis=0)) > 3, "the scene draws almost nothing"
+
+
+def test_wrong_layer_order_is_seen():
+    """Two overlapping alpha layers swapped: the reference of the swapped scene is not the GL
+    image (so the order is what the exact agreement checks)."""
+    quad = primitives.make("plane")
+    a = Object(quad, rotate=(90, 0, 0), blend="alpha", material=Material(diffuse=(1, 0, 0), opacity=0.6))
+    b = Object(quad, rotate=(90, 0, 0), translate=(0.2, 0, 0.1), blend="alpha",
+               material=Material(diffuse=(0, 0, 1), opacity=0.6))
+    base = dict(lights=(Light(direction=(0, 0, -1)),), camera=Camera(eye=(0, 0, 3)), width=32, height=32)
+    gl = glpipe.render(Scene(objects=[a, b], **base), backend="gl")
+    assert (gl.color == glpipe.render(Scene(objects=[a, b], **base), backend="reference").color).all()
+    assert (gl.color != glpipe.render(Scene(objects=[b, a], **base), backend="reference").color).any()
+    # sorted: the farther (a, z = 0) first whatever the listing
+    s1 = glpipe.render(Scene(objects=[b, a], transparency="sorted", **base), backend="reference")
+    assert (s1.color == gl.color).all()
+
+
+def test_primitive_order_within_a_draw():
+    """A sphere drawn without culling: its back and front faces blend in the mesh's primitive
+    order; a reference that blended them in another order (reversed faces) differs."""
+    sphere = primitives.make("sphere", slices=12, stacks=6)
+    obj = Object(sphere, cull="none", blend="alpha", material=Material(diffuse=(0.9, 0.5, 0.1), opacity=0.5))
+    base = dict(lights=(Light(direction=(0, -0.5, -1)),), camera=Camera(eye=(0, 0, 3)), width=40, height=40)
+    gl = glpipe.render(Scene(objects=[obj], **base), backend="gl")
+    assert (gl.color == glpipe.render(Scene(objects=[obj], **base), backend="reference").color).all()
+    rev = dataclasses.replace(sphere, face_positions=sphere.face_positions[::-1].copy(),
+                              face_normals=sphere.face_normals[::-1].copy(),
+                              face_texcoords=None if sphere.face_texcoords is None else sphere.face_texcoords[::-1].copy())
+    flipped = glpipe.render(Scene(objects=[dataclasses.replace(obj, mesh=rev)], **base), backend="reference")
+    assert (flipped.color != gl.color).any()
+
+
+def test_frame_alpha_channel():
+    quad = primitives.make("plane")
+    base = dict(lights=(Light(direction=(0, 0, -1)),), camera=Camera(eye=(0, 0, 3)), width=16, height=16)
+    for mode, want in (("alpha", 102), ("premultiplied", 102), ("additive", 0), ("multiply", 0)):
+        obj = Object(quad, rotate=(90, 0, 0), scale=3.0, blend=mode, material=Material(opacity=0.4))
+        for backend in ("gl", "reference"):
+            f = glpipe.render(Scene(objects=[obj], **base), backend=backend)
+            assert (f.color[..., 3] == want).all(), (mode, backend)
