@@ -124,7 +124,8 @@ def test_all_examples_present():
 
 
 # Scenes that cross the view volume on purpose (they show clipping or a receding floor).
-CLIPPING_EXAMPLES = {"interpolation", "checker_floor", "barn_textured", "vase_obj"}
+CLIPPING_EXAMPLES = {"interpolation", "checker_floor", "barn_textured", "vase_obj",
+                     "glass_over_checker", "leaves_cutout", "additive_glow"}
 
 
 def test_examples_inside_frustum_and_camera_outside_objects():
@@ -460,17 +461,17 @@ def test_schema_shape():
 
 def test_schema_keys():
     assert set(SCHEMA["scene"]) == {"background", "global_ambient", "width", "height", "description",
-                                    "camera", "lights", "materials", "objects", "samples"}
+                                    "camera", "lights", "materials", "objects", "samples", "transparency"}
     assert set(SCHEMA["camera"]) == {"eye", "target", "up", "fov_y", "near", "far", "projection",
                                      "ortho_height", "camera_to_world", "world_to_camera", "axes",
                                      "intrinsics"}
     assert set(SCHEMA["lights"]) == {"position", "direction", "ambient", "diffuse", "specular",
                                      "spot_direction", "spot_cutoff", "spot_exponent", "attenuation"}
     assert set(SCHEMA["materials"]) == {"preset", "ambient", "diffuse", "specular", "shininess",
-                                        "emission"}
+                                        "emission", "opacity"}
     assert set(SCHEMA["objects"]) == {"mesh", "mesh_params", "material", "shading", "interpolation",
                                       "cull", "two_sided", "depth_func", "translate", "rotate", "scale",
-                                      "textures", "model"}
+                                      "textures", "model", "blend", "alpha_cutoff", "depth_write"}
     assert set(SCHEMA["textures"]) == {"source", "use", "filter", "wrap", "interpolation", "scale",
                                        "params", "bump_height"}
     assert SCHEMA["objects"]["mesh"][1] is REQUIRED

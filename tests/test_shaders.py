@@ -86,7 +86,7 @@ def test_defines_follow_version_in_shipped_shader():
     assert lines[2] == "#line 1 0"
     assert "#include" not in src.text
     names = [p.name for p in src.files]
-    assert names == ["phong.frag", "lighting.glsl", "texturing.glsl", "procedural.glsl"]
+    assert names == ["phong.frag", "lighting.glsl", "texturing.glsl", "procedural.glsl", "alpha.glsl"]
     body = (packaged_shader_dir() / "lighting.glsl").read_text(encoding="utf-8")
     assert body.splitlines()[27] in src.text   # included text is there verbatim
     frag = (packaged_shader_dir() / "phong.frag").read_text(encoding="utf-8").splitlines()
