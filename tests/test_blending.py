@@ -179,10 +179,17 @@ def random_stack(seed: int, size: int = 48) -> Scene:
     mode, opacity, colour, cull, depth write, cut-off, in random order; sometimes sorted."""
     rng = np.random.default_rng(seed)
     plane, sphere = primitives.make("plane"), primitives.make("sphere", slices=16, stacks=8)
+    # three overlapping quads in one mesh, at heights in random order: layers of one draw,
+    # blended in primitive order whatever their depth
+    quad = np.array([[-1, 0, 1], [1, 0, 1], [1, 0, -1], [-1, 0, -1]], float)
+    shift = [np.array([0.3 * k, h, 0.2 * k]) for k, h in enumerate(rng.permutation([-0.2, 0.0, 0.2]))]
+    stack = glpipe.Mesh.from_arrays(np.concatenate([quad + d for d in shift]),
+                                    np.array([[0, 1, 2, 3], [4, 5, 6, 7], [8, 9, 10, 11]]),
+                                    texcoords=np.tile([[0, 0], [1, 0], [1, 1], [0, 1]], (3, 1)), name="stack")
     objs = [Object(primitives.make("cube"), rotate=tuple(rng.uniform(0, 90, 3)), translate=(0, 0, -1.5),
                    material=Material(diffuse=tuple(rng.uniform(0, 1, 3))))]
     for _ in range(int(rng.integers(1, 9))):
-        mesh = plane if rng.random() < 0.6 else sphere
+        mesh = [plane, sphere, stack][int(rng.integers(0, 3))]
         objs.append(Object(
             mesh, rotate=(90 + rng.uniform(-40, 40), rng.uniform(-40, 40), rng.uniform(0, 90)),
             translate=tuple(rng.uniform(-0.4, 0.4, 2)) + (float(rng.uniform(-1, 1.5)),),
@@ -247,3 +254,57 @@ def test_frame_alpha_channel():
         for backend in ("gl", "reference"):
             f = glpipe.render(Scene(objects=[obj], **base), backend=backend)
             assert (f.color[..., 3] == want).all(), (mode, backend)
+
+
+def test_cpu_model_of_the_shaders_blends_the_same():
+    """The reference running the CPU model of the shipped GLSL (alpha.glsl's discard and alpha
+    included) in place of the hand-written shading: the same frames as the driver's."""
+    from glpipe.gl.shaders import packaged_shader_dir
+    from conftest import ROOT
+    for scene in (random_stack(0), glpipe.load_scene(ROOT / "examples" / "leaves_cutout.toml")):
+        gl = glpipe.render(scene, backend="gl")
+        ref = glpipe.render(scene, backend="reference", shaders=str(packaged_shader_dir()))
+        assert (gl.color == ref.color).all() and (gl.depth == ref.depth).all()
+
+
+def _plus2_in_second_layer(real):
+    def mutated(mode, src, dst):
+        out = real(mode, src, dst)
+        if mutated.calls == 1:
+            out[:, 0] = np.where(out[:, 0] <= 253, out[:, 0] + 2, out[:, 0] - 2)
+        mutated.calls += 1
+        return out
+    mutated.calls = 0
+    return mutated
+
+
+def _layers_reversed(real):
+    def mutated(fb, obj, pixel, rank, zq, rgba):
+        return real(fb, obj, pixel, -rank, zq, rgba)
+    return mutated
+
+
+@pytest.mark.parametrize("mutation", ["plus2", "reversed_layers", "reversed_objects"])
+def test_mutations_are_seen(monkeypatch, mutation):
+    """A reference that is wrong by +2/255 in one blend step, or blends a draw's layers in the
+    opposite primitive order, or draws the objects in the opposite order, disagrees with the
+    driver on the random stacks: the exact comparison above can fail."""
+    seen = 0
+    for seed in range(6):
+        scene = random_stack(seed)
+        gl = glpipe.render(scene, backend="gl")
+        with monkeypatch.context() as m:
+            if mutation == "plus2":
+                m.setattr(ref_blend, "blend_rgba8", _plus2_in_second_layer(ref_blend.blend_rgba8))
+            elif mutation == "reversed_layers":
+                m.setattr(ref_blend, "draw_fragments", _layers_reversed(ref_blend.draw_fragments))
+            else:
+                real = blending.draw_order
+                m.setattr(blending, "draw_order", lambda s, p: real(s, p)[::-1])
+            ref = glpipe.render(scene, backend="reference")
+        seen += bool((gl.color != ref.color).any())
+    # reversed layers change only draws whose own fragments overlap (the three-quad stacks and
+    # unculled spheres) under alpha or premultiplied blending: additive and multiply layers
+    # commute but for saturation, so not every scene shows it
+    need = 3 if mutation == "reversed_layers" else 5
+    assert seen >= need, f"the mutation showed in {seen} of 6 scenes"
