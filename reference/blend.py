@@ -106,19 +106,41 @@ def draw_fragments(fb, obj: Object, pixel: np.ndarray, rank: np.ndarray, zq: np.
     """Every fragment of one draw of ``obj`` into ``fb`` (``reference.render.FrameBuffer``):
     pixel (n,) flat index, rank (n,) its triangle's depth-key rank (``depth.key_ranks``: in
     primitive order ascending under "less", descending under "lequal"), zq (n,) quantised
-    depth, rgba (n, 4) float32 the shader's colour and alpha. The alpha test first (a discarded
-    fragment neither blends nor writes depth), then per pixel in primitive order the depth
-    test against the buffer, the depth write (``obj.depth_write``) and the blend."""
+    depth, rgba (n, 4) float32 the shader's colour and alpha. See ``blend_into``."""
+    blend_into(fb.rgba.view(np.uint8).reshape(-1, 4), fb.depth.depth(), fb.depth.write_depth,
+               fb.depth.func, obj, pixel, rank, zq, rgba)
+
+
+def draw_sample_fragments(fb, obj: Object, index: np.ndarray, rank: np.ndarray, zq: np.ndarray,
+                          rgba: np.ndarray) -> None:
+    """``draw_fragments`` into a multisample buffer (``msaa.SampleFrameBuffer``): index (n,) is
+    sample * H*W + pixel, each covered sample a fragment of its own (the driver blends per
+    sample, the colour shaded once per pixel)."""
+    zbuf = fb.zbuf.reshape(-1)
+
+    def write(index, z):
+        zbuf[index] = z
+    blend_into(fb.rgba.reshape(-1).view(np.uint8).reshape(-1, 4), zbuf, write, obj.depth_func, obj, index,
+               rank, zq, rgba)
+
+
+def blend_into(frame: np.ndarray, depth_now: np.ndarray, write_depth, func: str, obj: Object,
+               pixel: np.ndarray, rank: np.ndarray, zq: np.ndarray, rgba: np.ndarray) -> None:
+    """The per-fragment operations of one draw: frame (N, 4) uint8 the colour buffer (written
+    in place), depth_now (N,) int64 its quantised depth, write_depth(pixel, zq) the depth
+    buffer's writer, func the depth function. The alpha test first (a discarded fragment
+    neither blends nor writes depth), then per pixel in primitive order the depth test against
+    the buffer, the depth write (``obj.depth_write``) and the blend."""
     if obj.alpha_cutoff > 0:
         # GLSL: `if (alpha < cutoff) discard;` (a NaN alpha is kept)
         kept = np.flatnonzero(~(rgba[:, 3] < F32(obj.alpha_cutoff)))
         pixel, rank, zq, rgba = pixel[kept], rank[kept], zq[kept], rgba[kept]
     if len(pixel) == 0:
         return
-    less = fb.depth.func == "less"
+    less = func == "less"
     order = np.lexsort((rank if less else -rank, pixel))
     p, z = pixel[order], zq[order]
-    d0 = np.take(fb.depth.depth(), p)
+    d0 = np.take(depth_now, p)
     if obj.depth_write:
         # the running minimum of the draw's earlier fragments at the same pixel (exclusive):
         # the pixel above the depth, so a new pixel starts afresh; max of the complement
@@ -151,7 +173,6 @@ def draw_fragments(fb, obj: Object, pixel: np.ndarray, rank: np.ndarray, zq: np.
     layer = np.arange(n) - first
     by_layer = np.argsort(layer, kind="stable")
     bounds = np.searchsorted(layer[by_layer], np.arange(int(layer.max()) + 2))
-    frame = fb.rgba.view(np.uint8).reshape(-1, 4)
     for k in range(len(bounds) - 1):
         sel = by_layer[bounds[k]:bounds[k + 1]]
         pk = p[sel]
@@ -159,4 +180,4 @@ def draw_fragments(fb, obj: Object, pixel: np.ndarray, rank: np.ndarray, zq: np.
     if obj.depth_write:
         # each pixel's last survivor is its nearest (each one passed against the earlier ones)
         last = np.flatnonzero(np.append(p[1:] != p[:-1], True))
-        fb.depth.write_depth(p[last], z[last])
+        write_depth(p[last], z[last])

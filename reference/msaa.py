@@ -31,7 +31,9 @@ import numpy as np
 
 from glpipe.errors import BackendError
 
-from . import clip, depth, output, rasterize, shade, transform
+from glpipe.scene import blending
+
+from . import blend, clip, depth, output, rasterize, shade, transform
 from .interpolate import evaluate, plane_setup
 
 F32 = np.float32
@@ -160,6 +162,13 @@ def draw_faces(fb: SampleFrameBuffer, draw, prep, outs, slots, verts, per_vertex
     pixel = y * fb.width + x
     source = tris.source if source_of is None else source_of[tris.source]
     order = np.take(order_base + a + source, tri)
+    if blending.per_fragment(draw.obj) and not prep.depth_only:
+        # blended or cut out: each covered sample blended in primitive order (chunks of a draw
+        # come in primitive order, so one chunk's fragments may go before the next's are made)
+        _blend_samples(fb, draw, prep, outs, slots, tris, vertex_values, tri, x, y, pixel,
+                       sample * n_pix + pixel, depth.quantize(z), order)
+        lap("shade", t)
+        return
     visible = depth.resolve(sample * n_pix + pixel, depth.quantize(z), order, fb.zbuf.reshape(-1),
                             draw.obj.depth_func)
     t = lap("depth", t)
@@ -176,6 +185,23 @@ def draw_faces(fb: SampleFrameBuffer, draw, prep, outs, slots, verts, per_vertex
         packed = output.pack_rgba(colors, alpha=255)
         fb.rgba.reshape(-1)[np.take(sample * n_pix + pixel, visible)] = np.take(packed, inverse.reshape(-1))
     lap("shade", t)
+
+
+def _blend_samples(fb, draw, prep, outs, slots, tris, vertex_values, tri, x, y, pixel, index, zq, order):
+    """Every covered sample of a blended or cut-out draw's chunk: shaded once per (triangle,
+    pixel) at the pixel centre, as the visible ones of an opaque draw are, then alpha-tested,
+    depth-tested and blended per sample (``blend.draw_sample_fragments``)."""
+    n_pix = fb.width * fb.height
+    uniq, first, inverse = np.unique(tri * n_pix + pixel, return_index=True, return_inverse=True)
+    vals = np.take(np.ascontiguousarray(vertex_values.T), tris.corner_vertex.T, axis=1).transpose(2, 1, 0)
+    cols: dict = {}
+    colors = shade.fragment_colors(draw, prep, outs, slots, tris.window, vals, tris.front, tri[first],
+                                   x[first].astype(F32) + F32(0.5), y[first].astype(F32) + F32(0.5),
+                                   pixel_offset=0.0, columns=cols)
+    alpha = blend.fragment_alpha(draw.obj, slots, cols, len(first))
+    rgba = np.concatenate([np.broadcast_to(colors, (len(first), 3)), alpha[:, None]], axis=1)
+    blend.draw_sample_fragments(fb, draw.obj, index, depth.key_ranks(order, draw.obj.depth_func), zq,
+                                rgba[inverse.reshape(-1)])
 
 
 def resolve_samples(rgba: np.ndarray) -> np.ndarray:

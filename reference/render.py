@@ -703,7 +703,10 @@ def _render_samples(scene, width, height, depth_only, samples, read):
     need = prep.width * prep.height * samples * BYTES_PER_SAMPLE
     fb = msaa.SampleFrameBuffer(prep, samples, BYTES_PER_SAMPLE, room_for(need))
     order_base = 0
-    for draw in prep.draws:
+    for object_id in blending.draw_order(scene, prep):
+        draw = prep.draws[object_id]
+        if depth_only and not _depth_only_draws(draw, False):
+            continue
         order_base += draw_object(fb, draw, prep, order_base, timings)
     t = time.perf_counter()
     color, depth_img = read(fb)

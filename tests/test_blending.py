@@ -117,8 +117,6 @@ def test_defaults_and_validation():
         Material(opacity=1.2)
     with pytest.raises(SceneError, match="scene.transparency"):
         Scene(transparency="weighted")
-    with pytest.raises(SceneError, match="samples"):
-        Scene(objects=[Object(mesh, blend="alpha")], samples=4)
 
 
 @pytest.mark.parametrize("text, where", [
@@ -161,8 +159,6 @@ def test_refusals():
     m = primitives.make("sphere")
     scene = Scene(objects=[Object(m, blend="alpha")], width=16, height=16)
     for backend in ("gl", "reference"):
-        with pytest.raises(UsageError, match="single-sample"):
-            glpipe.render(scene, backend=backend, samples=4)
         with pytest.raises(UsageError, match="passes"):
             glpipe.render(scene, backend=backend, passes=("object_id",))
     from glpipe.reference.conformance import allowed
@@ -213,6 +209,22 @@ def test_random_stacks_exact(seed):
     assert (gl.color == ref.color).all(), f"{int((gl.color != ref.color).any(-1).sum())} pixels differ"
     assert (gl.depth == ref.depth).all()
     assert len(np.unique(gl.color.reshape(-1, 4), axis=0)) > 3, "the scene draws almost nothing"
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_random_stacks_multisampled_exact(seed):
+    """At 4 samples the driver blends each covered sample (the colour shaded once per pixel):
+    every sample's colour and depth, and the resolved frame, exactly the reference's."""
+    from glpipe.gl.renderer import render_samples as gl_samples
+    from glpipe.reference.render import render_samples as ref_samples
+    scene = random_stack(100 + seed, size=32)
+    gl_c, gl_d = gl_samples(scene, samples=4)
+    ref_c, ref_d = ref_samples(scene, samples=4)
+    assert (gl_c == ref_c).all() and (gl_d == ref_d).all()
+    gl, ref = glpipe.render(scene, samples=4), glpipe.render(scene, backend="reference", samples=4)
+    assert (gl.color == ref.color).all() and (gl.depth == ref.depth).all()
+    # partly covered edge pixels: the resolve mixes blended samples
+    assert ((gl_c[0] != gl_c[1]).any(-1)).sum() > 10
 
 
 def test_wrong_layer_order_is_seen():

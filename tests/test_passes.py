@@ -136,8 +136,10 @@ def test_normal_is_eye_space():
 def test_passes_change_no_colour_and_compile_only_when_asked():
     from glpipe.gl.renderer import _program  # noqa: F401  (the GL path is importable)
     from glpipe.gl.shaders import load_shader
-    for path in sorted(glob.glob(str(ROOT / "examples" / "*.toml")))[:6]:
-        scene = glpipe.load_scene(path)
+    from glpipe.scene.blending import per_fragment
+    scenes = [glpipe.load_scene(p) for p in sorted(glob.glob(str(ROOT / "examples" / "*.toml")))]
+    # passes are refused for blended and cut-out objects (tests/test_blending.py::test_refusals)
+    for scene in [s for s in scenes if not any(per_fragment(o) for o in s.objects)][:6]:
         plain, with_passes = glpipe.render(scene, 64, 48), glpipe.render(scene, 64, 48, passes=PASSES)
         assert np.array_equal(plain.color, with_passes.color) and np.array_equal(plain.depth, with_passes.depth)
         assert plain.object_id is None and plain.normal is None

@@ -68,14 +68,9 @@ def draw_order(scene, prep) -> list[int]:
 
 
 def check_samples(scene, samples: int, passes=()) -> None:
-    """Refuse multisampling with blended or cut-out objects: the reference blends and
-    discards in single-sample frames only (blending per sample after the coverage test is
-    not modelled yet), so a frame the two backends would not agree on is not made."""
-    ids = [i for i, o in enumerate(scene.objects) if needs_alpha(o)]
-    if samples > 1 and ids:
-        raise UsageError(f"samples = {samples} with blended or cut-out objects (objects {ids[:5]} have a "
-                         "blend other than \"opaque\" or an alpha_cutoff): glpipe blends and cuts out in "
-                         "single-sample frames only; render with samples = 1 (see docs/blending.md)")
+    """Refuse render passes with blended or cut-out objects, or ones that write no depth: which
+    fragment an ID, normal or texture-coordinate pass shows is not defined there. (Both backends
+    blend multisampled frames per sample.)"""
     blended = [i for i, o in enumerate(scene.objects) if per_fragment(o)]
     if passes and blended:
         raise UsageError(f"passes {list(passes)} with blended or cut-out objects, or ones not writing "

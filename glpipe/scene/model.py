@@ -987,11 +987,6 @@ class Scene:
         for i, o in enumerate(self.objects):
             if not isinstance(o, Object):
                 raise SceneError(f"objects[{i}] must be an Object, got {type(o).__name__}")
-        cut = [i for i, o in enumerate(self.objects) if o.blended or o.alpha_cutoff > 0]
-        if self.samples > 1 and cut:
-            raise SceneError(f"scene.samples = {self.samples} with blended or cut-out objects (objects "
-                             f"{cut[:5]}): glpipe blends and cuts out in single-sample frames only; "
-                             "use samples = 1 (see docs/blending.md)")
         for i, li in enumerate(self.lights):
             if not isinstance(li, Light):
                 raise SceneError(f"lights[{i}] must be a Light, got {type(li).__name__}")
