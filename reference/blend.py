@@ -42,43 +42,49 @@ F32 = np.float32
 _Z_BITS = 25          # a 24-bit depth and one spare bit, below the pixel index in a sort key
 
 
-def mul_norm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """gallivm's ``lp_build_mul_norm`` of 8-bit values (any integer arrays, 0..255): a b / 255
-    as t = a b; t += t >> 8; (t + 128) >> 8 (the rounded quotient but for 24 pairs, 1 lower)."""
-    t = a.astype(np.int32) * b
+def mul_norm(a: np.ndarray, b) -> np.ndarray:
+    """gallivm's ``lp_build_mul_norm`` of 8-bit values (integer arrays, 0..255): a b / 255
+    as t = a b; t += t >> 8; (t + 128) >> 8 (the rounded quotient but for 24 pairs, 1 lower).
+    In uint16, as the driver's 16-bit lanes: 255 * 255 + 254 + 128 = 65407 fits."""
+    t = np.multiply(a, b, dtype=np.uint16, casting="unsafe")
     t += t >> 8
     t += 128
-    return t >> 8
+    t >>= 8
+    return t
 
 
-def _factor(name: str, src: np.ndarray, dst: np.ndarray, channels: slice) -> np.ndarray | int:
+def _factors(names: tuple, src: np.ndarray, dst: np.ndarray) -> np.ndarray | int:
+    """(n, 4) uint16 factors: names[0] for the colour channels, names[1] for alpha."""
+    if names[0] == names[1] and names[0] in ("zero", "one"):
+        return 0 if names[0] == "zero" else 255
+    out = np.empty(src.shape, np.uint16)
     alpha = src[:, 3:4]
-    if name == "zero":
-        return 0
-    if name == "one":
-        return 255
-    if name == "src_alpha":
-        return alpha
-    if name == "one_minus_src_alpha":
-        return 255 - alpha
-    if name == "dst_color":
-        return dst[:, channels]
-    raise AssertionError(name)
+    for channels, name in ((slice(0, 3), names[0]), (slice(3, 4), names[1])):
+        if name == "zero":
+            out[:, channels] = 0
+        elif name == "one":
+            out[:, channels] = 255
+        elif name == "src_alpha":
+            out[:, channels] = alpha
+        elif name == "one_minus_src_alpha":
+            out[:, channels] = 255 - alpha
+        elif name == "dst_color":
+            out[:, channels] = dst[:, channels]
+        else:
+            raise AssertionError(name)
+    return out
 
 
 def blend_rgba8(mode: str, src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     """(n, 4) uint8 source (the fragments, converted) and destination (the frame) -> (n, 4)
-    uint8, blended as llvmpipe blends ``mode`` into an RGBA8 buffer."""
-    src = src.astype(np.int32)
-    dst = dst.astype(np.int32)
-    out = np.empty(src.shape, np.int32)
+    uint8, blended as llvmpipe blends ``mode`` into an RGBA8 buffer: each channel
+    mul_norm(s, its source factor) + mul_norm(d, its destination factor), saturated."""
     rgb_s, rgb_d, a_s, a_d = BLEND_FACTORS[mode]
-    for channels, fs, fd in ((slice(0, 3), rgb_s, rgb_d), (slice(3, 4), a_s, a_d)):
-        s, d = src[:, channels], dst[:, channels]
-        term_s = mul_norm(s, _factor(fs, src, dst, channels))
-        term_d = mul_norm(d, _factor(fd, src, dst, channels))
-        np.minimum(term_s + term_d, 255, out=out[:, channels])     # saturating add
-    return out.astype(np.uint8)
+    src16, dst16 = src.astype(np.uint16), dst.astype(np.uint16)
+    total = mul_norm(src16, _factors((rgb_s, a_s), src16, dst16))
+    total += mul_norm(dst16, _factors((rgb_d, a_d), src16, dst16))
+    np.minimum(total, 255, out=total)          # the saturating add (paddusb)
+    return total.astype(np.uint8)
 
 
 def fragment_alpha(obj: Object, slots, columns: dict | None, n: int) -> np.ndarray:
@@ -138,7 +144,13 @@ def blend_into(frame: np.ndarray, depth_now: np.ndarray, write_depth, func: str,
     if len(pixel) == 0:
         return
     less = func == "less"
-    order = np.lexsort((rank if less else -rank, pixel))
+    counts = np.bincount(pixel, minlength=len(depth_now))
+    if counts.max() == 1:
+        # one fragment a pixel (a quad, a sphere with its back faces culled): no order to keep
+        _one_layer(frame, depth_now, write_depth, less, obj, pixel, zq, rgba)
+        return
+    # one int64 key, pixel above the primitive order (a rank is < 2^39; depth.key_ranks)
+    order = np.argsort((pixel << 40) | (rank if less else (1 << 39) - rank))
     p, z = pixel[order], zq[order]
     d0 = np.take(depth_now, p)
     if obj.depth_write:
@@ -162,9 +174,7 @@ def blend_into(frame: np.ndarray, depth_now: np.ndarray, write_depth, func: str,
         return
     take = order[passed]
     p, z = p[passed], z[passed]
-    src = quantize_color(rgba[take])
-    if not obj.blended:
-        src[:, 3] = 255       # an opaque object's shader writes alpha 1 (alpha.glsl: ALPHA_OUT unset)
+    src = _source(obj, rgba[take])
     # each surviving fragment's layer: its place among its pixel's survivors
     n = len(p)
     start = np.ones(n, bool)
@@ -181,3 +191,23 @@ def blend_into(frame: np.ndarray, depth_now: np.ndarray, write_depth, func: str,
         # each pixel's last survivor is its nearest (each one passed against the earlier ones)
         last = np.flatnonzero(np.append(p[1:] != p[:-1], True))
         write_depth(p[last], z[last])
+
+
+def _source(obj: Object, rgba: np.ndarray) -> np.ndarray:
+    """The fragments' colours as the blend reads them: unorm8, an opaque object's alpha 1 (its
+    shader writes 1: alpha.glsl leaves ALPHA_OUT unset)."""
+    src = quantize_color(rgba)
+    if not obj.blended:
+        src[:, 3] = 255
+    return src
+
+
+def _one_layer(frame, depth_now, write_depth, less: bool, obj: Object, pixel, zq, rgba) -> None:
+    """``blend_into`` where no two fragments share a pixel: each tested against the buffer."""
+    d0 = np.take(depth_now, pixel)
+    passed = np.flatnonzero(zq < d0 if less else zq <= d0)
+    p = pixel[passed]
+    src = _source(obj, rgba[passed])
+    frame[p] = src if not obj.blended else blend_rgba8(obj.blend, src, frame[p])
+    if obj.depth_write:
+        write_depth(p, zq[passed])
