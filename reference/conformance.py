@@ -160,6 +160,7 @@ UNDEFINED = 64      # the shading is NaN: the specification leaves the result un
 DRIVER_DEFECT = 128  # a known defect of the driver (reported, not copied): DRIVER_DEFECTS
 UNDEFINED_NORMALIZE = 256   # normalize of a vector whose length may be 0: any value
 UNDEFINED_INDEX = 512       # an index out of bounds: any value
+BLEND = 1024        # blended layers: each layer's result either 8-bit neighbour of the exact blend
 REASONS = {EDGE: "triangle edge", DEPTH_TIE: "depth tie", LIGHT_GATE: "a comparison either way (specular gate, spot cutoff, step)",
            SAMPLE_POSITION: "sampling position", TEXEL: "texture filtering", ROUNDING: "rounding tie",
            UNDEFINED: "undefined by the specification (NaN: 0/0, inf - inf, x/0, log or sqrt of a negative; any value)",
@@ -167,7 +168,9 @@ REASONS = {EDGE: "triangle edge", DEPTH_TIE: "depth tie", LIGHT_GATE: "a compari
            UNDEFINED_NORMALIZE: "undefined by the specification: normalize of a zero vector (its length may be 0 in "
                                 "float32; GLSL 4.60 §8.5; any value)",
            UNDEFINED_INDEX: "undefined by the specification: an array or vector index out of bounds (GLSL 4.60 §5.9, "
-                            "robust access not required; any value)"}
+                            "robust access not required; any value)",
+           BLEND: "blended layers (GL 4.6 §17.3.6: the blend as if in floating point, each layer's result "
+                  "either 8-bit value nearest it)"}
 
 def _draws_nothing_with_primitive_id(frame, allowed) -> np.ndarray:
     """softpipe rasterizes nothing for a fragment shader that reads gl_PrimitiveID without
@@ -354,16 +357,8 @@ def allowed(scene, width: int | None = None, height: int | None = None,
     "hull" (the perturbed stock shading, stock shaders only); None: ``COLOUR_MODEL`` for a
     single-sample render, "hull" for a multisampled one, and always "glsl" with edited shaders."""
     from glpipe.errors import UsageError
-    from glpipe.scene.blending import per_fragment
+    from glpipe.scene import blending
     from .render import uses_glsl
-    special = [i for i, o in enumerate(scene.objects) if per_fragment(o)]
-    if special:
-        # each layer's colour set would have to be blended into the set of what lies behind
-        # (and a cut-out's alpha test decided within the alpha's interval): not modelled yet
-        raise UsageError(f"conformance mode does not model blending, alpha cut-outs or objects that "
-                         f"write no depth (objects {special[:5]}): the allowed set of a blend of colour "
-                         "intervals is not computed; check such scenes in exact mode (the reference "
-                         "reproduces llvmpipe's blending bit for bit; see docs/blending.md)")
     edited = bool(shaders) or uses_glsl(shaders)
     if colour is None:
         colour = "hull" if int(samples) > 1 and not edited else COLOUR_MODEL
@@ -388,9 +383,20 @@ def allowed(scene, width: int | None = None, height: int | None = None,
     snap = vertex_snap(subpixel_bits)
     prep = prepare(scene, width, height, False)
     W, H = prep.width, prep.height
-    parts, colour_parts = [], []
+    draw_order = blending.draw_order(scene, prep)
+    _check_blending(scene, draw_order, samples, colour, ids)
+    parts, colour_parts, blended_parts = [], [], []
     order = edge_base = colours = 0
-    for object_index, draw in enumerate(prep.draws):
+    for object_index in draw_order:
+        draw = prep.draws[object_index]
+        if draw.obj.blended:
+            for f in _draw_fragments(draw, prep, W, H, snap, offsets, snap, lit_as_back, colour, shaders):
+                blended_parts.append({"pixel": f["pixel"], "order": f["order"] + order,
+                                      "mode": np.full(len(f["pixel"]), BLEND_MODES.index(draw.obj.blend)),
+                                      "sure": f["definite"], "z_lo": f["z_lo"], "z_hi": f["z_hi"],
+                                      "c_lo": f["c_lo"], "c_hi": f["c_hi"], "a_lo": f["a_lo"], "a_hi": f["a_hi"]})
+            order += draw.obj.mesh.n_faces
+            continue
         top = edge_base
         for f in _draw_fragments(draw, prep, W, H, snap, offsets,
                                  snap + (0.5 if shading_position == "anywhere" else 0.0), lit_as_back, colour, shaders):
@@ -409,12 +415,53 @@ def allowed(scene, width: int | None = None, height: int | None = None,
     background = np.asarray(prep.background, np.float64)
     if samples == 1:
         out = _resolve(parts, W, H, background, ids=ids)
+        if blended_parts:
+            from . import conformance_blend
+            frags = {k: np.concatenate([q[k] for q in blended_parts]) for k in blended_parts[0]}
+            out = conformance_blend.apply_layers(out, frags, list(BLEND_MODES), W, H)
         return dataclasses.replace(out, scene=scene, subpixel_bits=int(subpixel_bits))
     out = _resolve_samples(parts, colour_parts, W, H, background, samples, resolve)
     if ids:
         single = allowed(scene, width, height, subpixel_bits, ids=True)   # the passes: single-sample
         out = dataclasses.replace(out, ids=single.ids)
     return dataclasses.replace(out, scene=scene, subpixel_bits=int(subpixel_bits))
+
+
+BLEND_MODES = ("alpha", "premultiplied", "additive", "multiply")
+
+
+def _check_blending(scene, draw_order, samples: int, colour: str, ids: bool) -> None:
+    """Refuse what conformance mode does not model of blending and cut-outs
+    (``reference.conformance_blend``), saying why."""
+    from glpipe.errors import UsageError
+    from glpipe.scene.blending import per_fragment
+    objs = scene.objects
+    special = [i for i in draw_order if per_fragment(objs[i])]
+    if not special:
+        return
+    why = None
+    if samples > 1:
+        why = "multisampled (per-sample blending is modelled single-sample only)"
+    elif colour != "glsl":
+        why = "colour='hull' (the alpha and the cut-out's discard come from the interval execution, colour='glsl')"
+    elif ids:
+        why = "the passes (refused for such objects)"
+    else:
+        bad = [i for i in special if objs[i].blended and objs[i].depth_write]
+        if bad:
+            why = f"blended objects that write depth (objects {bad[:5]}; set depth_write = false)"
+        bad = [i for i in special if not objs[i].blended and not objs[i].depth_write]
+        if bad and why is None:
+            why = f"opaque objects that write no depth (objects {bad[:5]})"
+        first = next((k for k, i in enumerate(draw_order) if objs[i].blended), len(draw_order))
+        late = [i for i in draw_order[first:] if not objs[i].blended]
+        if late and why is None:
+            why = (f"opaque objects drawn after blended ones (objects {late[:5]}; use transparency = "
+                   "\"sorted\" or list the blended objects last)")
+    if why is not None:
+        raise UsageError(f"conformance mode does not model blending with {why}: check the scene in exact "
+                         "mode, where the reference reproduces llvmpipe's blending bit for bit "
+                         "(see docs/blending.md)")
 
 
 def _light_variants(prep):

@@ -162,8 +162,14 @@ def test_refusals():
         with pytest.raises(UsageError, match="passes"):
             glpipe.render(scene, backend=backend, passes=("object_id",))
     from glpipe.reference.conformance import allowed
-    with pytest.raises(UsageError, match="conformance mode does not model blending"):
-        allowed(scene)
+    with pytest.raises(UsageError, match="conformance mode does not model blending with multisampled"):
+        allowed(scene, samples=4)
+    with pytest.raises(UsageError, match="blended objects that write depth"):
+        allowed(Scene(objects=[Object(m, blend="alpha", depth_write=True)], width=16, height=16))
+    late = Scene(objects=[Object(m, blend="alpha"), Object(m, translate=(0, 0, -2))], width=16, height=16)
+    with pytest.raises(UsageError, match="opaque objects drawn after blended ones"):
+        allowed(late)
+    allowed(dataclasses.replace(late, transparency="sorted"))       # sorted: the opaque one first
 
 
 # ---------------------------------------------------------------- whole renders
@@ -320,3 +326,55 @@ def test_mutations_are_seen(monkeypatch, mutation):
     # commute but for saturation, so not every scene shows it
     need = 3 if mutation == "reversed_layers" else 5
     assert seen >= need, f"the mutation showed in {seen} of 6 scenes"
+
+
+# ---------------------------------------------------------------- conformance mode
+def _conformance_scene(scene, size=None):
+    """The scene as conformance mode models it: blended objects write no depth."""
+    objs = [dataclasses.replace(o, depth_write=False) if o.blended else o for o in scene.objects]
+    kw = {} if size is None else {"width": size[0], "height": size[1]}
+    return dataclasses.replace(scene, objects=objs, **kw)
+
+
+@pytest.mark.parametrize("name", ["glass_over_checker", "leaves_cutout", "additive_glow"])
+def test_conformance_examples_inside(name):
+    from conftest import ROOT
+    from glpipe.reference.conformance import allowed, outside
+    scene = _conformance_scene(glpipe.load_scene(ROOT / "examples" / f"{name}.toml"), (96, 72))
+    spec = allowed(scene)
+    for backend in ("gl", "reference"):
+        assert not outside(glpipe.render(scene, backend=backend), spec)["any"].any(), backend
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_conformance_random_stacks_sound_and_mutations_fail(seed, monkeypatch):
+    """Both backends' frames of random stacks lie in their allowed sets; a frame with the
+    blended objects drawn in the opposite order, or every green +2/255, does not."""
+    from glpipe.reference.conformance import allowed, outside
+    scene = _conformance_scene(random_stack(seed, size=40))
+    spec = allowed(scene)
+    gl, ref = glpipe.render(scene), glpipe.render(scene, backend="reference")
+    assert not outside(gl, spec)["any"].any() and not outside(ref, spec)["any"].any()
+    plus2 = ref.color.copy()
+    plus2[..., 1] = np.where(plus2[..., 1] <= 253, plus2[..., 1] + 2, plus2[..., 1] - 2)
+    assert outside(dataclasses.replace(ref, color=plus2), spec)["any"].sum() > 50
+    real = blending.draw_order
+    monkeypatch.setattr(blending, "draw_order", lambda s, p: [real(s, p)[0]] + real(s, p)[1:][::-1])
+    swapped = glpipe.render(scene, backend="reference")
+    if (swapped.color != ref.color).any():
+        assert outside(swapped, spec)["any"].sum() > 50
+
+
+def test_conformance_strict_float_reading_excludes_llvmpipe(monkeypatch):
+    """Under the stricter reading (the blend exact, only each layer's result rounded either way)
+    llvmpipe's 8-bit source and alpha put some pixels one step outside; the specification's
+    "precision no lower than the destination's" (the default) allows them."""
+    from conftest import ROOT
+    from glpipe.reference import conformance_blend
+    from glpipe.reference.conformance import allowed, outside
+    scene = _conformance_scene(glpipe.load_scene(ROOT / "examples" / "glass_over_checker.toml"), (96, 72))
+    gl = glpipe.render(scene)
+    assert not outside(gl, allowed(scene))["any"].any()
+    monkeypatch.setattr(conformance_blend, "PRECISION", "float")
+    out = outside(gl, allowed(scene))
+    assert 0 < out["color"].sum() < 100 and out["by"].max() == 1
