@@ -161,6 +161,7 @@ DRIVER_DEFECT = 128  # a known defect of the driver (reported, not copied): DRIV
 UNDEFINED_NORMALIZE = 256   # normalize of a vector whose length may be 0: any value
 UNDEFINED_INDEX = 512       # an index out of bounds: any value
 BLEND = 1024        # blended layers: each layer's result either 8-bit neighbour of the exact blend
+DISCARD = 2048      # the shader may or may not discard the fragment (a cut-out's alpha near its cutoff)
 REASONS = {EDGE: "triangle edge", DEPTH_TIE: "depth tie", LIGHT_GATE: "a comparison either way (specular gate, spot cutoff, step)",
            SAMPLE_POSITION: "sampling position", TEXEL: "texture filtering", ROUNDING: "rounding tie",
            UNDEFINED: "undefined by the specification (NaN: 0/0, inf - inf, x/0, log or sqrt of a negative; any value)",
@@ -169,6 +170,7 @@ REASONS = {EDGE: "triangle edge", DEPTH_TIE: "depth tie", LIGHT_GATE: "a compari
                                 "float32; GLSL 4.60 §8.5; any value)",
            UNDEFINED_INDEX: "undefined by the specification: an array or vector index out of bounds (GLSL 4.60 §5.9, "
                             "robust access not required; any value)",
+           DISCARD: "the shader may or may not discard (alpha_cutoff, discard): the fragment may be missing",
            BLEND: "blended layers (GL 4.6 §17.3.6: the blend as if in floating point, each layer's result "
                   "either 8-bit value nearest it)"}
 
@@ -299,6 +301,8 @@ class Allowed:
                "p99_width": int(np.percentile(wc, 99, method="higher")) if wc.size else 0,
                "max_width": int(wc.max()) if wc.size else 0}
         if self.edge_distance is not None:
+            # a fragment the shader may discard is "either" along the cut-out's outline, not an edge
+            either = either & ((self.reason & DISCARD) == 0)
             off = int((either & ~(self.edge_distance <= EDGE_REACH)).sum())
             runs = 0
             for axis, (a, b) in ((1, (np.s_[:, :-1], np.s_[:, 1:])), (0, (np.s_[:-1, :], np.s_[1:, :]))):
@@ -603,6 +607,7 @@ def _draw_fragments(draw, prep, W, H, snap, offsets=None, shading_reach=None, li
                 edist, ek = edist[keep], ek[keep]
                 definite = definite & ~k_may
                 amb = amb | k_may
+                reason[k_may] |= DISCARD
                 if not len(t):
                     lo = hi
                     continue

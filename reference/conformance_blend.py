@@ -64,7 +64,8 @@ PRECISION = "destination"
 
 
 def _either8(lo, hi):
-    """Values in [0, 255] units -> the 8-bit interval of either neighbour of any of them."""
+    """Bounds in [0, 255] units of real values (floats) -> the 8-bit interval of either
+    neighbour of any value between them, widened by _TOL against the bounds' own rounding."""
     return np.clip(np.floor(lo - _TOL), 0, 255), np.clip(np.ceil(hi + _TOL), 0, 255)
 
 
@@ -91,7 +92,11 @@ def blend_interval(mode: str, c_lo, c_hi, a_lo, a_hi, d_lo8, d_hi8, precision: s
                 "one_minus_src_alpha": (255.0 - a_hi8, 255.0 - a_lo8), "dst_color": (d_lo, d_hi)}[name]
 
     def term(x_lo, x_hi, f):
-        return _either8(x_lo * f[0] / 255.0, x_hi * f[1] / 255.0)
+        # 8-bit operands: the product / 255 floored and ceiled in integers (an exact quotient,
+        # e.g. x * 255 / 255, is its own either neighbour)
+        lo = np.asarray(x_lo * f[0], np.float64).astype(np.int64)
+        hi = np.asarray(x_hi * f[1], np.float64).astype(np.int64)
+        return lo // 255, -((-hi) // 255)
 
     out_lo = np.empty(d_lo8.shape)
     out_hi = np.empty(d_lo8.shape)

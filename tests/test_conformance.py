@@ -66,6 +66,13 @@ def cases():
 PASSES = ("object_id", "face_id")
 
 
+def blends(scene) -> bool:
+    """Whether the scene has blended or cut-out objects: no passes there (refused), and
+    conformance mode models them single-sample only (tests/test_blending.py)."""
+    from glpipe.scene.blending import per_fragment
+    return any(per_fragment(o) for o in scene.objects)
+
+
 def violations_per_case() -> dict:
     """{case: [violations, renderer, summary]} for this process's GL driver (run in a
     subprocess), each frame with the id passes; "<case>@4x" with 4 samples where the driver
@@ -77,7 +84,9 @@ def violations_per_case() -> dict:
                              (name, {})):
             if options.get("samples", 1) > get_context().ctx.max_samples:
                 continue
-            if not options and not report[name + "+ids"][3]:
+            if options and blends(scene):
+                continue
+            if not options and name + "+ids" in report and not report[name + "+ids"][3]:
                 report[name] = report[name + "+ids"]     # the colour was checked with the ids
                 continue
             frame = glpipe.render(scene, SIZE, SIZE, **options)
@@ -108,7 +117,7 @@ def softpipe_vase(out_dir) -> dict:
 
 @pytest.mark.parametrize("name, scene", cases(), ids=[c[0] for c in cases()])
 def test_llvmpipe_conforms(name, scene, gl_context):
-    frame = glpipe.render(scene, SIZE, SIZE, passes=PASSES)
+    frame = glpipe.render(scene, SIZE, SIZE, passes=() if blends(scene) else PASSES)
     result = glpipe.compare(frame, scene)          # b a Scene: conformance mode
     assert result, result.summary()
     assert result.subpixel_bits == frame.subpixel_bits == gl_context.ctx.info["GL_SUBPIXEL_BITS"]
@@ -117,7 +126,12 @@ def test_llvmpipe_conforms(name, scene, gl_context):
 @pytest.mark.parametrize("name, scene", cases(), ids=[c[0] for c in cases()])
 def test_llvmpipe_msaa_conforms(name, scene, gl_context):
     """4x MSAA: per-sample coverage and depth at the standard positions, the resolved colour
-    and alpha (the covered fraction), and the single-sample passes beside them."""
+    and alpha (the covered fraction), and the single-sample passes beside them; a scene with
+    blended or cut-out objects is refused, saying why."""
+    if blends(scene):
+        with pytest.raises(glpipe.errors.UsageError, match="does not model blending with multisampled"):
+            glpipe.compare(glpipe.render(scene, SIZE, SIZE, samples=4), scene)
+        return
     frame = glpipe.render(scene, SIZE, SIZE, samples=4, passes=PASSES)
     result = glpipe.compare(frame, scene)
     assert frame.samples == result.samples == 4
@@ -171,10 +185,11 @@ def test_other_drivers_conform(driver, driver_reports):
     assert defective.keys() == ({"vase_obj"} if driver == "softpipe" else set()), defective
     renderers = {v[1] for v in report.values()}
     multisampled = [k for k in report if k.endswith("@4x")]
-    assert len(multisampled) == (0 if driver == "softpipe" else len(cases()))
+    plain = sum(not blends(scene) for _, scene in cases())      # blending: single-sample, no passes
+    assert len(multisampled) == (0 if driver == "softpipe" else plain)
     # softpipe draws nothing with the id passes (gl_PrimitiveID): reported as its defect
     ids = [v for k, v in report.items() if k.endswith("+ids")]
-    assert len(ids) == len(cases())
+    assert len(ids) == plain
     assert all(v[3] > 0 for v in ids) if driver == "softpipe" else not any(v[3] for v in ids)
     if driver == "softpipe":
         assert renderers == {"softpipe"}
