@@ -378,3 +378,51 @@ def test_conformance_strict_float_reading_excludes_llvmpipe(monkeypatch):
     monkeypatch.setattr(conformance_blend, "PRECISION", "float")
     out = outside(gl, allowed(scene))
     assert 0 < out["color"].sum() < 100 and out["by"].max() == 1
+
+
+# ---------------------------------------------------------------- llvmpipe's CPU paths
+def path_report() -> dict:
+    """Run in a process per llvmpipe path: pixels differing, GL against the reference, in the
+    8-bit pairs of every mode, on random stacks and on the blended examples."""
+    from conftest import ROOT
+    from glpipe.gl.context import get_context
+    out = {"renderer": get_context().renderer, "pairs": 0, "stacks": 0, "examples": 0}
+    v = np.arange(256) / 255.0
+    s, d = np.meshgrid(v, v)
+    src, dst = np.stack([s, 1 - s, 1 - d, s], -1), np.stack([d, d, 1 - d, d], -1)
+    for mode in blending.BLEND_FACTORS:
+        got = _driver_blend(get_context(), mode, src, dst).reshape(-1, 4)
+        want = ref_blend.blend_rgba8(mode, quantize_color(src.reshape(-1, 4)), quantize_color(dst.reshape(-1, 4)))
+        out["pairs"] += int((got != want).any(-1).sum())
+    scenes = [("stacks", random_stack(seed)) for seed in range(4)]
+    scenes += [("examples", glpipe.load_scene(ROOT / "examples" / f"{n}.toml"))
+               for n in ("glass_over_checker", "leaves_cutout", "additive_glow")]
+    for key, scene in scenes:
+        g, r = glpipe.render(scene), glpipe.render(scene, backend="reference")
+        out[key] += int((g.color != r.color).any(-1).sum()) + int((g.depth != r.depth).sum())
+    return out
+
+
+@pytest.mark.parametrize("path, env", [("sse4.1", {"GALLIUM_OVERRIDE_CPU_CAPS": "sse4.1"}),
+                                       ("w128", {"LP_NATIVE_VECTOR_WIDTH": "128"}),
+                                       ("sse2", {"GALLIUM_OVERRIDE_CPU_CAPS": "sse2"})])
+def test_other_cpu_paths_blend_the_same(path, env, tmp_path):
+    """No step of the blend depends on the vector extensions: without FMA3 (sse4.1), on
+    128-bit vectors, and without SSSE3 (sse2, where gallivm's lerp would round otherwise) the
+    driver's frames are the reference's bit for bit. A process per path, each with its own
+    shader cache (Mesa 22.3's cache does not key on these settings)."""
+    import json
+    import os
+    import subprocess
+    import sys
+    from conftest import ROOT
+    code = ("import json, sys; sys.path.insert(0, %r); import test_blending as t; "
+            "print('REPORT' + json.dumps(t.path_report()))" % str(ROOT / "tests"))
+    proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=600,
+                          env={**os.environ, **env, "PYTHONPATH": str(ROOT),
+                               "MESA_SHADER_CACHE_DIR": str(tmp_path / "cache")})
+    line = [ln for ln in proc.stdout.splitlines() if ln.startswith("REPORT")]
+    assert proc.returncode == 0 and line, proc.stderr[-2000:]
+    report = json.loads(line[0][len("REPORT"):])
+    assert report["pairs"] == report["stacks"] == report["examples"] == 0, report
+    assert "128 bits" in report["renderer"], report        # the path asked for was taken
