@@ -426,3 +426,35 @@ def test_other_cpu_paths_blend_the_same(path, env, tmp_path):
     report = json.loads(line[0][len("REPORT"):])
     assert report["pairs"] == report["stacks"] == report["examples"] == 0, report
     assert "128 bits" in report["renderer"], report        # the path asked for was taken
+
+
+def test_repeated_renders_keep_the_per_object_state():
+    """The GL path replays an unchanged scene's draws from its third render on; a scene with
+    an object that writes no depth (or blends) must keep its depth mask and blend state then."""
+    m = primitives.make("sphere")
+    for kw in (dict(depth_write=False), dict(blend="alpha", material=Material(opacity=0.5)),
+               dict(alpha_cutoff=0.5, material=Material(opacity=0.4))):
+        scene = Scene(objects=[Object(m, translate=(0, 0, 1), **kw), Object(primitives.make("cube"))],
+                      lights=(Light(direction=(0, 0, -1)),), width=32, height=32)
+        ref = glpipe.render(scene, backend="reference")
+        for _ in range(4):
+            gl = glpipe.render(scene)
+            assert (gl.color == ref.color).all() and (gl.depth == ref.depth).all(), kw
+
+
+def test_depth_only_frames():
+    """Depth-only: blended objects write no depth, a cut-out object whose alpha is uniform is
+    drawn whole or not at all, as the driver does; a textured cut-out is refused by the reference."""
+    m = primitives.make("sphere")
+    scene = Scene(objects=[Object(m, translate=(0.3, 0, 1), blend="alpha"),
+                           Object(m, translate=(-0.3, 0, 0.5), alpha_cutoff=0.5, material=Material(opacity=0.4)),
+                           Object(m, translate=(0, 0.3, 0.2), alpha_cutoff=0.3, material=Material(opacity=0.4)),
+                           Object(primitives.make("cube"))], width=32, height=32)
+    gl = glpipe.render(scene, depth_only=True)
+    ref = glpipe.render(scene, backend="reference", depth_only=True)
+    assert (gl.depth == ref.depth).all()
+    assert (gl.depth != glpipe.render(dataclasses.replace(scene, objects=scene.objects[3:]), depth_only=True).depth).any()
+    from conftest import ROOT
+    leaves = glpipe.load_scene(ROOT / "examples" / "leaves_cutout.toml")
+    with pytest.raises(UsageError, match="depth-only reference render of a cut-out"):
+        glpipe.render(leaves, 32, 24, backend="reference", depth_only=True)

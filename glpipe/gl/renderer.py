@@ -457,8 +457,9 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
                          "(glpipe.render does so itself)")
     blending.check_samples(scene, samples, passes)
     remember = None
-    # the replay (_draw_again) sets no blend state or draw order: blended scenes are drawn in full
-    if plain and samples == 1 and not any(o.blended for o in scene.objects):
+    # the replay (_draw_again) sets no blend state, depth mask or draw order: scenes with blended,
+    # cut-out or depth-mask-off objects are drawn in full every time
+    if plain and samples == 1 and not any(blending.per_fragment(o) for o in scene.objects):
         # kept from the second full render of a scene on: a loop over cameras or scenes, each
         # drawn once, does not pay for keeping what it never replays
         last = _last_full[0]
