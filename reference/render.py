@@ -138,17 +138,20 @@ def draw_object(fb: FrameBuffer, draw: DrawCall, prep: Prepared, order_base: int
     t = _lap(timings, "vertex", t)
     T = mesh.n_faces
     collect = isinstance(fb, FrameBuffer) and not prep.depth_only and blending.per_fragment(draw.obj)
-    fb.collect = [] if collect else None
     for a in range(0, T, FACES_PER_CHUNK):
         b = min(T, a + FACES_PER_CHUNK)
+        fb.collect = [] if collect else None
         _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base, timings,
                     None if float_cull is None else float_cull[a:b], pass_buffers, object_id, program, need)
-    if collect:
-        t = time.perf_counter()
-        parts, fb.collect = fb.collect, None
-        if parts:
-            blend.draw_fragments(fb, draw.obj, *(np.concatenate([q[i] for q in parts]) for i in range(4)))
-        _lap(timings, "blend", t)
+        if collect:
+            # a chunk's faces all precede the next chunk's: its fragments are tested and blended
+            # before the next chunk's are made (memory: one chunk's fragments at a time)
+            t = time.perf_counter()
+            parts, fb.collect = fb.collect, None
+            if parts:
+                blend.draw_fragments(fb, draw.obj, *(np.concatenate([q[i] for q in parts]) for i in range(4)))
+            _lap(timings, "blend", t)
+    fb.collect = None
     return T
 
 

@@ -458,3 +458,17 @@ def test_depth_only_frames():
     leaves = glpipe.load_scene(ROOT / "examples" / "leaves_cutout.toml")
     with pytest.raises(UsageError, match="depth-only reference render of a cut-out"):
         glpipe.render(leaves, 32, 24, backend="reference", depth_only=True)
+
+
+def test_blending_in_small_chunks_is_the_same(monkeypatch):
+    """An object's faces in chunks (render.FACES_PER_CHUNK), each tested and blended before the
+    next: the frames are those of one chunk per object, and the driver's."""
+    import importlib
+    ref_render = importlib.import_module("glpipe.reference.render")     # the module, not its render()
+    scenes = [random_stack(seed) for seed in (2, 7)]
+    whole = [glpipe.render(s, backend="reference") for s in scenes]
+    monkeypatch.setattr(ref_render, "FACES_PER_CHUNK", 5)
+    for s, w in zip(scenes, whole):
+        small = glpipe.render(s, backend="reference")
+        assert (small.color == w.color).all() and (small.depth == w.depth).all()
+        assert (small.color == glpipe.render(s).color).all()
