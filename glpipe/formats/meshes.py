@@ -37,7 +37,8 @@ base colour b (baseColorFactor, which trimesh stores as 8-bit), metallic m, roug
 * specular rho_s = 0.04 * (1 - m) + b * m   (the reflectance at normal incidence, F0)
 * shininess f = 2 / alpha^2 - 2, alpha = r^2, at least 1 (the Blinn-Phong exponent whose
   highlight matches a Beckmann lobe of that width, Walter et al. 2007)
-* emission = emissiveFactor; the base colour's alpha is ignored (glpipe does not blend).
+* emission = emissiveFactor; baseColorFactor's alpha and alphaMode are not read (give the
+  object a blend or an alpha_cutoff and the material an opacity in the scene: docs/blending.md).
 
 The baseColorTexture is kept as the "diffuse" and "ambient" textures (they multiply rho_d
 and rho_a), texel = value / 255 like every glpipe image texture (no sRGB decoding). The
