@@ -53,26 +53,20 @@ def mul_norm(a: np.ndarray, b) -> np.ndarray:
     return t
 
 
-def _factors(names: tuple, src: np.ndarray, dst: np.ndarray) -> np.ndarray | int:
-    """(n, 4) uint16 factors: names[0] for the colour channels, names[1] for alpha."""
-    if names[0] == names[1] and names[0] in ("zero", "one"):
-        return 0 if names[0] == "zero" else 255
-    out = np.empty(src.shape, np.uint16)
-    alpha = src[:, 3:4]
-    for channels, name in ((slice(0, 3), names[0]), (slice(3, 4), names[1])):
-        if name == "zero":
-            out[:, channels] = 0
-        elif name == "one":
-            out[:, channels] = 255
-        elif name == "src_alpha":
-            out[:, channels] = alpha
-        elif name == "one_minus_src_alpha":
-            out[:, channels] = 255 - alpha
-        elif name == "dst_color":
-            out[:, channels] = dst[:, channels]
-        else:
-            raise AssertionError(name)
-    return out
+def _term(x: np.ndarray, name: str, src: np.ndarray, dst: np.ndarray, channels: slice):
+    """mul_norm(x, factor) of one channel group, or 0: a factor 1 leaves x as it is and 0 makes
+    0 (mul_norm(x, 255) == x and mul_norm(x, 0) == 0 for every x: tests/test_blending.py)."""
+    if name == "zero":
+        return 0
+    if name == "one":
+        return x
+    if name == "src_alpha":
+        return mul_norm(x, src[:, 3:4])
+    if name == "one_minus_src_alpha":
+        return mul_norm(x, 255 - src[:, 3:4])
+    if name == "dst_color":
+        return mul_norm(x, dst[:, channels])
+    raise AssertionError(name)
 
 
 def blend_rgba8(mode: str, src: np.ndarray, dst: np.ndarray) -> np.ndarray:
@@ -81,10 +75,12 @@ def blend_rgba8(mode: str, src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     mul_norm(s, its source factor) + mul_norm(d, its destination factor), saturated."""
     rgb_s, rgb_d, a_s, a_d = BLEND_FACTORS[mode]
     src16, dst16 = src.astype(np.uint16), dst.astype(np.uint16)
-    total = mul_norm(src16, _factors((rgb_s, a_s), src16, dst16))
-    total += mul_norm(dst16, _factors((rgb_d, a_d), src16, dst16))
-    np.minimum(total, 255, out=total)          # the saturating add (paddusb)
-    return total.astype(np.uint8)
+    out = np.empty(src.shape, np.uint16)
+    for channels, fs, fd in ((slice(0, 3), rgb_s, rgb_d), (slice(3, 4), a_s, a_d)):
+        total = np.add(_term(src16[:, channels], fs, src16, dst16, channels),
+                       _term(dst16[:, channels], fd, src16, dst16, channels), dtype=np.uint16)
+        np.minimum(total, 255, out=out[:, channels])          # the saturating add (paddusb)
+    return out.astype(np.uint8)
 
 
 def fragment_alpha(obj: Object, slots, columns: dict | None, n: int) -> np.ndarray:
@@ -113,7 +109,7 @@ def draw_fragments(fb, obj: Object, pixel: np.ndarray, rank: np.ndarray, zq: np.
     pixel (n,) flat index, rank (n,) its triangle's depth-key rank (``depth.key_ranks``: in
     primitive order ascending under "less", descending under "lequal"), zq (n,) quantised
     depth, rgba (n, 4) float32 the shader's colour and alpha. See ``blend_into``."""
-    blend_into(fb.rgba.view(np.uint8).reshape(-1, 4), fb.depth.depth(), fb.depth.write_depth,
+    blend_into(fb.rgba, fb.depth.depth(), fb.depth.write_depth,
                fb.depth.func, obj, pixel, rank, zq, rgba)
 
 
@@ -126,14 +122,14 @@ def draw_sample_fragments(fb, obj: Object, index: np.ndarray, rank: np.ndarray, 
 
     def write(index, z):
         zbuf[index] = z
-    blend_into(fb.rgba.reshape(-1).view(np.uint8).reshape(-1, 4), zbuf, write, obj.depth_func, obj, index,
+    blend_into(fb.rgba.reshape(-1), zbuf, write, obj.depth_func, obj, index,
                rank, zq, rgba)
 
 
 def blend_into(frame: np.ndarray, depth_now: np.ndarray, write_depth, func: str, obj: Object,
                pixel: np.ndarray, rank: np.ndarray, zq: np.ndarray, rgba: np.ndarray) -> None:
-    """The per-fragment operations of one draw: frame (N, 4) uint8 the colour buffer (written
-    in place), depth_now (N,) int64 its quantised depth, write_depth(pixel, zq) the depth
+    """The per-fragment operations of one draw: frame (N,) uint32 the RGBA8 colour buffer, one
+    pixel's bytes per element (written in place), depth_now (N,) int64 its quantised depth, write_depth(pixel, zq) the depth
     buffer's writer, func the depth function. The alpha test first (a discarded fragment
     neither blends nor writes depth), then per pixel in primitive order the depth test against
     the buffer, the depth write (``obj.depth_write``) and the blend."""
@@ -186,7 +182,7 @@ def blend_into(frame: np.ndarray, depth_now: np.ndarray, write_depth, func: str,
     for k in range(len(bounds) - 1):
         sel = by_layer[bounds[k]:bounds[k + 1]]
         pk = p[sel]
-        frame[pk] = src[sel] if not obj.blended else blend_rgba8(obj.blend, src[sel], frame[pk])
+        frame[pk] = _write(obj, src[sel], frame, pk)
     if obj.depth_write:
         # each pixel's last survivor is its nearest (each one passed against the earlier ones)
         last = np.flatnonzero(np.append(p[1:] != p[:-1], True))
@@ -202,12 +198,25 @@ def _source(obj: Object, rgba: np.ndarray) -> np.ndarray:
     return src
 
 
+def _write(obj: Object, src: np.ndarray, frame: np.ndarray, pixel: np.ndarray) -> np.ndarray:
+    """(n,) uint32 what the fragments src (n, 4) uint8 leave in their (distinct) pixels: packed
+    whole pixels, read and written as one uint32 each (a row of 4 bytes per fancy index is
+    several times slower)."""
+    if not obj.blended:
+        return np.ascontiguousarray(src).view(np.uint32)[:, 0]
+    dst = np.take(frame, pixel).view(np.uint8).reshape(-1, 4)
+    return np.ascontiguousarray(blend_rgba8(obj.blend, src, dst)).view(np.uint32)[:, 0]
+
+
 def _one_layer(frame, depth_now, write_depth, less: bool, obj: Object, pixel, zq, rgba) -> None:
     """``blend_into`` where no two fragments share a pixel: each tested against the buffer."""
     d0 = np.take(depth_now, pixel)
-    passed = np.flatnonzero(zq < d0 if less else zq <= d0)
-    p = pixel[passed]
-    src = _source(obj, rgba[passed])
-    frame[p] = src if not obj.blended else blend_rgba8(obj.blend, src, frame[p])
+    ok = zq < d0 if less else zq <= d0
+    if ok.all():                     # in front of everything drawn (a layer over the floor)
+        p, z, src = pixel, zq, _source(obj, rgba)
+    else:
+        passed = np.flatnonzero(ok)
+        p, z, src = pixel[passed], zq[passed], _source(obj, np.take(rgba, passed, axis=0))
+    frame[p] = _write(obj, src, frame, p)
     if obj.depth_write:
-        write_depth(p, zq[passed])
+        write_depth(p, z)

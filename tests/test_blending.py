@@ -68,6 +68,8 @@ def test_mul_norm_is_the_rounded_quotient_but_for_24_pairs():
     assert int((got != rounded).sum()) == 24
     assert (rounded - got).min() == 0 and (rounded - got).max() == 1
     assert got[152, 229] == 136
+    x = np.arange(256)
+    assert (ref_blend.mul_norm(x, 255) == x).all() and (ref_blend.mul_norm(x, 0) == 0).all()
 
 
 @pytest.mark.parametrize("mode", list(blending.BLEND_FACTORS))
