@@ -192,10 +192,17 @@ def random_stack(seed: int, size: int = 48) -> Scene:
                                     texcoords=np.tile([[0, 0], [1, 0], [1, 1], [0, 1]], (3, 1)), name="stack")
     objs = [Object(primitives.make("cube"), rotate=tuple(rng.uniform(0, 90, 3)), translate=(0, 0, -1.5),
                    material=Material(diffuse=tuple(rng.uniform(0, 1, 3))))]
+    from conftest import ROOT
+    from glpipe.formats.textures import load_image
+    leaf = load_image(ROOT / "examples" / "textures" / "leaf.png")
     for _ in range(int(rng.integers(1, 9))):
         mesh = [plane, sphere, stack][int(rng.integers(0, 3))]
+        # a third of the layers take their alpha from the RGBA leaf too (diffuse or color use)
+        textures = () if rng.random() < 0.67 else (
+            glpipe.Texture("leaf.png", image=leaf, use=str(rng.choice(["diffuse", "color"])),
+                           filter=str(rng.choice(["nearest", "linear"])), scale=(2.0, 2.0)),)
         objs.append(Object(
-            mesh, rotate=(90 + rng.uniform(-40, 40), rng.uniform(-40, 40), rng.uniform(0, 90)),
+            mesh, textures=textures, rotate=(90 + rng.uniform(-40, 40), rng.uniform(-40, 40), rng.uniform(0, 90)),
             translate=tuple(rng.uniform(-0.4, 0.4, 2)) + (float(rng.uniform(-1, 1.5)),),
             scale=float(rng.uniform(0.4, 0.9)), blend=str(rng.choice(MODES)),
             shading=str(rng.choice(["flat", "gouraud", "phong"])),
