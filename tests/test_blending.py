@@ -1,0 +1,483 @@
+"""Blending, alpha cut-outs and draw order: the scene model and files, the driver's 8-bit blend
+against reference/blend.py (every 8-bit pair, random floats), and whole renders GL against the
+reference on random stacks of 1-8 blended layers, exact; mutations that must be seen."""
+from __future__ import annotations
+
+import dataclasses
+
+import moderngl
+import numpy as np
+import pytest
+
+import glpipe
+from glpipe.errors import SceneError, UsageError
+from glpipe.scene import blending, primitives
+from glpipe.scene.model import Light, Material, Object, Scene, Camera
+from glpipe.scene.prepare import prepare
+from glpipe.reference import blend as ref_blend
+from glpipe.reference.output import quantize_color
+
+N = 256
+_VS = "#version 330\nin vec2 p; void main() { gl_Position = vec4(p, 0.0, 1.0); }"
+_FS = ("#version 330\nuniform sampler2D t; out vec4 c;\n"
+       "void main() { c = texelFetch(t, ivec2(gl_FragCoord.xy), 0); }")
+_GL = {"zero": moderngl.ZERO, "one": moderngl.ONE, "src_alpha": moderngl.SRC_ALPHA,
+       "one_minus_src_alpha": moderngl.ONE_MINUS_SRC_ALPHA, "dst_color": moderngl.DST_COLOR}
+
+
+def _driver_blend(gl_context, mode, src, dst):
+    """The driver's blend of float images src over dst (N x N x 4): dst drawn unblended, src
+    blended with glpipe's factors for ``mode``; the RGBA8 result."""
+    gl = gl_context
+    with gl.bound():
+        ctx = gl.ctx
+        prog = ctx.program(vertex_shader=_VS, fragment_shader=_FS)
+        vbo = ctx.buffer(np.array([-1, -1, 3, -1, -1, 3], np.float32).tobytes())
+        vao = ctx.vertex_array(prog, [(vbo, "2f", "p")])
+        rb = ctx.renderbuffer((N, N), components=4)
+        fbo = ctx.framebuffer(color_attachments=[rb])
+        fbo.use()
+        ctx.viewport = (0, 0, N, N)
+        made = [prog, vbo, vao, rb, fbo]
+        try:
+            for img, blended in ((dst, False), (src, True)):
+                tex = ctx.texture((N, N), 4, np.ascontiguousarray(img, np.float32).tobytes(), dtype="f4")
+                made.append(tex)
+                tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
+                tex.use(0)
+                ctx.enable_only(moderngl.BLEND if blended else moderngl.NOTHING)
+                if blended:
+                    ctx.blend_equation = moderngl.FUNC_ADD
+                    ctx.blend_func = tuple(_GL[f] for f in blending.BLEND_FACTORS[mode])
+                vao.render(moderngl.TRIANGLES)
+            return np.frombuffer(fbo.read(components=4), np.uint8).reshape(N, N, 4).copy()
+        finally:
+            ctx.enable_only(moderngl.NOTHING)
+            ctx.detect_framebuffer(0).use()
+            for o in reversed(made):
+                o.release()
+
+
+def test_mul_norm_is_the_rounded_quotient_but_for_24_pairs():
+    """Blinn's t + (t >> 8) + 128 >> 8 is round(a b / 255) for all but 24 of the 65536 pairs,
+    where it is 1 lower (229 * 152 = 34808: 136.502 -> 136): the driver's products are these
+    (test_every_8bit_pair_as_the_driver_blends), not the correctly rounded ones."""
+    a, b = np.meshgrid(np.arange(256), np.arange(256))
+    got = ref_blend.mul_norm(a, b)
+    rounded = (2 * a * b + 255) // 510
+    assert int((got != rounded).sum()) == 24
+    assert (rounded - got).min() == 0 and (rounded - got).max() == 1
+    assert got[152, 229] == 136
+    x = np.arange(256)
+    assert (ref_blend.mul_norm(x, 255) == x).all() and (ref_blend.mul_norm(x, 0) == 0).all()
+
+
+@pytest.mark.parametrize("mode", list(blending.BLEND_FACTORS))
+def test_every_8bit_pair_as_the_driver_blends(gl_context, mode):
+    """Source x destination over all 65536 8-bit pairs (x: the source, also its alpha; y: the
+    destination), exact values in, so only the blend arithmetic is compared."""
+    v = np.arange(256) / 255.0
+    s, d = np.meshgrid(v, v)
+    src = np.stack([s, 1 - s, np.full_like(s, 0.5), s], -1)
+    dst = np.stack([d, d, 1 - d, d], -1)
+    got = _driver_blend(gl_context, mode, src, dst)
+    want = ref_blend.blend_rgba8(mode, quantize_color(src.reshape(-1, 4)), quantize_color(dst.reshape(-1, 4)))
+    assert (got.reshape(-1, 4) == want).all()
+
+
+@pytest.mark.parametrize("mode", list(blending.BLEND_FACTORS))
+def test_float_colours_as_the_driver_converts_and_blends(gl_context, mode):
+    """Random float colours next to the rounding boundaries (k +- 0.5)/255 and outside [0, 1]."""
+    rng = np.random.default_rng(7)
+
+    def values():
+        k = rng.integers(0, 256, (N, N, 4))
+        v = (k + rng.choice([0.5, 0.4999999, 0.5000001, 0.0, 0.3, -0.5], k.shape)) / 255.0
+        return np.where(rng.random(k.shape) < 0.05, rng.uniform(-1, 3, k.shape), v).astype(np.float32)
+    src, dst = values(), values()
+    got = _driver_blend(gl_context, mode, src, dst).reshape(-1, 4)
+    want = ref_blend.blend_rgba8(mode, quantize_color(src.reshape(-1, 4)), quantize_color(dst.reshape(-1, 4)))
+    assert (got == want).all()
+    plus2 = want.astype(int)
+    plus2[::97, 0] = np.minimum(plus2[::97, 0] + 2, 255)
+    plus2[::97, 0] = np.where(plus2[::97, 0] == want[::97, 0], plus2[::97, 0] - 2, plus2[::97, 0])
+    assert (got != plus2).any()         # a +2/255 error is seen
+
+
+# ---------------------------------------------------------------- scene model and files
+def test_defaults_and_validation():
+    mesh = primitives.make("cube")
+    assert Object(mesh).blend == "opaque" and Object(mesh).depth_write is True
+    assert Object(mesh, blend="alpha").depth_write is False
+    assert Object(mesh, blend="alpha", depth_write=True).depth_write is True
+    assert Material().opacity == 1.0 and Scene().transparency == "ordered"
+    for kw, word in ((dict(blend="glass"), "object.blend"), (dict(alpha_cutoff=1.5), "object.alpha_cutoff"),
+                     (dict(depth_write="yes"), "object.depth_write")):
+        with pytest.raises(SceneError, match=word):
+            Object(mesh, **kw)
+    with pytest.raises(SceneError, match="material.opacity"):
+        Material(opacity=1.2)
+    with pytest.raises(SceneError, match="scene.transparency"):
+        Scene(transparency="weighted")
+
+
+@pytest.mark.parametrize("text, where", [
+    ('transparency = "sortd"', "bad.toml: transparency: must be one of"),
+    ('[[objects]]\nmesh = "cube"\nblend = "alpa"', "bad.toml: objects[0].blend: must be one of"),
+    ('[[objects]]\nmesh = "cube"\nalpha_cutoff = 2', "bad.toml: objects[0].alpha_cutoff: must be in [0, 1]"),
+    ('[[objects]]\nmesh = "cube"\nmaterial = { opacity = -1 }', "bad.toml: objects[0].material.opacity: must be"),
+    ('[[objects]]\nmesh = "cube"\ndepth_write = 1', "bad.toml: objects[0].depth_write: must be true or false"),
+])
+def test_scene_file_errors_name_file_and_key(tmp_path, text, where):
+    p = tmp_path / "bad.toml"
+    p.write_text(text)
+    with pytest.raises(SceneError) as e:
+        glpipe.load_scene(p)
+    assert where in str(e.value)
+
+
+def test_scene_file_keys(tmp_path):
+    p = tmp_path / "s.toml"
+    p.write_text('transparency = "sorted"\n[[objects]]\nmesh = "sphere"\nblend = "premultiplied"\n'
+                 'alpha_cutoff = 0.25\nmaterial = { opacity = 0.5 }\n')
+    s = glpipe.load_scene(p)
+    o = s.objects[0]
+    assert (s.transparency, o.blend, o.alpha_cutoff, o.depth_write, o.material.opacity) == \
+        ("sorted", "premultiplied", 0.25, False, 0.5)
+
+
+def test_sorted_order_back_to_front_stable():
+    m = primitives.make("cube")
+    objs = [Object(m, translate=(0, 0, 1), blend="alpha"), Object(m), Object(m, translate=(0, 0, -2), blend="alpha"),
+            Object(m, translate=(1, 0, -2), blend="additive"), Object(m, translate=(0, 0, 0.5))]
+    scene = Scene(objects=objs, camera=Camera(eye=(0, 0, 6)), transparency="sorted")
+    prep = prepare(scene)
+    # opaque 1, 4 as listed; then z_eye: objects 2 and 3 (-8, a tie kept in order), then 0 (-5)
+    assert blending.draw_order(scene, prep) == [1, 4, 2, 3, 0]
+    assert blending.draw_order(dataclasses.replace(scene, transparency="ordered"), prep) == [0, 1, 2, 3, 4]
+
+
+def test_refusals():
+    m = primitives.make("sphere")
+    scene = Scene(objects=[Object(m, blend="alpha")], width=16, height=16)
+    for backend in ("gl", "reference"):
+        with pytest.raises(UsageError, match="passes"):
+            glpipe.render(scene, backend=backend, passes=("object_id",))
+    from glpipe.reference.conformance import allowed
+    with pytest.raises(UsageError, match="conformance mode does not model blending with multisampled"):
+        allowed(scene, samples=4)
+    with pytest.raises(UsageError, match="blended objects that write depth"):
+        allowed(Scene(objects=[Object(m, blend="alpha", depth_write=True)], width=16, height=16))
+    late = Scene(objects=[Object(m, blend="alpha"), Object(m, translate=(0, 0, -2))], width=16, height=16)
+    with pytest.raises(UsageError, match="opaque objects drawn after blended ones"):
+        allowed(late)
+    allowed(dataclasses.replace(late, transparency="sorted"))       # sorted: the opaque one first
+
+
+# ---------------------------------------------------------------- whole renders
+MODES = ("alpha", "premultiplied", "additive", "multiply")
+
+
+def random_stack(seed: int, size: int = 48) -> Scene:
+    """1-8 blended quads and spheres stacked in front of an opaque backdrop, each with a random
+    mode, opacity, colour, cull, depth write, cut-off, in random order; sometimes sorted."""
+    rng = np.random.default_rng(seed)
+    plane, sphere = primitives.make("plane"), primitives.make("sphere", slices=16, stacks=8)
+    # three overlapping quads in one mesh, at heights in random order: layers of one draw,
+    # blended in primitive order whatever their depth
+    quad = np.array([[-1, 0, 1], [1, 0, 1], [1, 0, -1], [-1, 0, -1]], float)
+    shift = [np.array([0.3 * k, h, 0.2 * k]) for k, h in enumerate(rng.permutation([-0.2, 0.0, 0.2]))]
+    stack = glpipe.Mesh.from_arrays(np.concatenate([quad + d for d in shift]),
+                                    np.array([[0, 1, 2, 3], [4, 5, 6, 7], [8, 9, 10, 11]]),
+                                    texcoords=np.tile([[0, 0], [1, 0], [1, 1], [0, 1]], (3, 1)), name="stack")
+    objs = [Object(primitives.make("cube"), rotate=tuple(rng.uniform(0, 90, 3)), translate=(0, 0, -1.5),
+                   material=Material(diffuse=tuple(rng.uniform(0, 1, 3))))]
+    from conftest import ROOT
+    from glpipe.formats.textures import load_image
+    leaf = load_image(ROOT / "examples" / "textures" / "leaf.png")
+    for _ in range(int(rng.integers(1, 9))):
+        mesh = [plane, sphere, stack][int(rng.integers(0, 3))]
+        # a third of the layers take their alpha from the RGBA leaf too (diffuse or color use)
+        textures = () if rng.random() < 0.67 else (
+            glpipe.Texture("leaf.png", image=leaf, use=str(rng.choice(["diffuse", "color"])),
+                           filter=str(rng.choice(["nearest", "linear"])), scale=(2.0, 2.0)),)
+        objs.append(Object(
+            mesh, textures=textures, rotate=(90 + rng.uniform(-40, 40), rng.uniform(-40, 40), rng.uniform(0, 90)),
+            translate=tuple(rng.uniform(-0.4, 0.4, 2)) + (float(rng.uniform(-1, 1.5)),),
+            scale=float(rng.uniform(0.4, 0.9)), blend=str(rng.choice(MODES)),
+            shading=str(rng.choice(["flat", "gouraud", "phong"])),
+            cull=str(rng.choice(["none", "back"])) if mesh is sphere else "none",
+            depth_write=bool(rng.random() < 0.3), alpha_cutoff=float(rng.choice([0.0, 0.0, 0.3])),
+            material=Material(diffuse=tuple(rng.uniform(0, 1, 3)), ambient=tuple(rng.uniform(0, 0.5, 3)),
+                              emission=tuple(rng.uniform(0, 0.3, 3)), specular=(0.5, 0.5, 0.5),
+                              opacity=float(rng.uniform(0.1, 1.0)))))
+    return Scene(objects=objs, lights=(Light(direction=(-0.3, -0.5, -1), specular=(1, 1, 1)),),
+                 camera=Camera(eye=(0, 0, 3)), width=size, height=size,
+                 transparency=str(rng.choice(["ordered", "sorted"])), background=tuple(rng.uniform(0, 1, 3)))
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_random_stacks_exact(seed):
+    scene = random_stack(seed)
+    gl = glpipe.render(scene, backend="gl")
+    ref = glpipe.render(scene, backend="reference")
+    assert (gl.color == ref.color).all(), f"{int((gl.color != ref.color).any(-1).sum())} pixels differ"
+    assert (gl.depth == ref.depth).all()
+    assert len(np.unique(gl.color.reshape(-1, 4), axis=0)) > 3, "the scene draws almost nothing"
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_random_stacks_multisampled_exact(seed):
+    """At 4 samples the driver blends each covered sample (the colour shaded once per pixel):
+    every sample's colour and depth, and the resolved frame, exactly the reference's."""
+    from glpipe.gl.renderer import render_samples as gl_samples
+    from glpipe.reference.render import render_samples as ref_samples
+    scene = random_stack(100 + seed, size=32)
+    gl_c, gl_d = gl_samples(scene, samples=4)
+    ref_c, ref_d = ref_samples(scene, samples=4)
+    assert (gl_c == ref_c).all() and (gl_d == ref_d).all()
+    gl, ref = glpipe.render(scene, samples=4), glpipe.render(scene, backend="reference", samples=4)
+    assert (gl.color == ref.color).all() and (gl.depth == ref.depth).all()
+    # partly covered edge pixels: the resolve mixes blended samples
+    assert ((gl_c[0] != gl_c[1]).any(-1)).sum() > 10
+
+
+def test_wrong_layer_order_is_seen():
+    """Two overlapping alpha layers swapped: the reference of the swapped scene is not the GL
+    image (so the order is what the exact agreement checks)."""
+    quad = primitives.make("plane")
+    a = Object(quad, rotate=(90, 0, 0), blend="alpha", material=Material(diffuse=(1, 0, 0), opacity=0.6))
+    b = Object(quad, rotate=(90, 0, 0), translate=(0.2, 0, 0.1), blend="alpha",
+               material=Material(diffuse=(0, 0, 1), opacity=0.6))
+    base = dict(lights=(Light(direction=(0, 0, -1)),), camera=Camera(eye=(0, 0, 3)), width=32, height=32)
+    gl = glpipe.render(Scene(objects=[a, b], **base), backend="gl")
+    assert (gl.color == glpipe.render(Scene(objects=[a, b], **base), backend="reference").color).all()
+    assert (gl.color != glpipe.render(Scene(objects=[b, a], **base), backend="reference").color).any()
+    # sorted: the farther (a, z = 0) first whatever the listing
+    s1 = glpipe.render(Scene(objects=[b, a], transparency="sorted", **base), backend="reference")
+    assert (s1.color == gl.color).all()
+
+
+def test_primitive_order_within_a_draw():
+    """A sphere drawn without culling: its back and front faces blend in the mesh's primitive
+    order; a reference that blended them in another order (reversed faces) differs."""
+    sphere = primitives.make("sphere", slices=12, stacks=6)
+    obj = Object(sphere, cull="none", blend="alpha", material=Material(diffuse=(0.9, 0.5, 0.1), opacity=0.5))
+    base = dict(lights=(Light(direction=(0, -0.5, -1)),), camera=Camera(eye=(0, 0, 3)), width=40, height=40)
+    gl = glpipe.render(Scene(objects=[obj], **base), backend="gl")
+    assert (gl.color == glpipe.render(Scene(objects=[obj], **base), backend="reference").color).all()
+    rev = dataclasses.replace(sphere, face_positions=sphere.face_positions[::-1].copy(),
+                              face_normals=sphere.face_normals[::-1].copy(),
+                              face_texcoords=None if sphere.face_texcoords is None else sphere.face_texcoords[::-1].copy())
+    flipped = glpipe.render(Scene(objects=[dataclasses.replace(obj, mesh=rev)], **base), backend="reference")
+    assert (flipped.color != gl.color).any()
+
+
+def test_frame_alpha_channel():
+    quad = primitives.make("plane")
+    base = dict(lights=(Light(direction=(0, 0, -1)),), camera=Camera(eye=(0, 0, 3)), width=16, height=16)
+    for mode, want in (("alpha", 102), ("premultiplied", 102), ("additive", 0), ("multiply", 0)):
+        obj = Object(quad, rotate=(90, 0, 0), scale=3.0, blend=mode, material=Material(opacity=0.4))
+        for backend in ("gl", "reference"):
+            f = glpipe.render(Scene(objects=[obj], **base), backend=backend)
+            assert (f.color[..., 3] == want).all(), (mode, backend)
+
+
+def test_cpu_model_of_the_shaders_blends_the_same():
+    """The reference running the CPU model of the shipped GLSL (alpha.glsl's discard and alpha
+    included) in place of the hand-written shading: the same frames as the driver's."""
+    from glpipe.gl.shaders import packaged_shader_dir
+    from conftest import ROOT
+    for scene in (random_stack(0), glpipe.load_scene(ROOT / "examples" / "leaves_cutout.toml")):
+        gl = glpipe.render(scene, backend="gl")
+        ref = glpipe.render(scene, backend="reference", shaders=str(packaged_shader_dir()))
+        assert (gl.color == ref.color).all() and (gl.depth == ref.depth).all()
+
+
+def _plus2_in_second_layer(real):
+    def mutated(mode, src, dst):
+        out = real(mode, src, dst)
+        if mutated.calls == 1:
+            out[:, 0] = np.where(out[:, 0] <= 253, out[:, 0] + 2, out[:, 0] - 2)
+        mutated.calls += 1
+        return out
+    mutated.calls = 0
+    return mutated
+
+
+def _layers_reversed(real):
+    def mutated(fb, obj, pixel, rank, zq, rgba):
+        return real(fb, obj, pixel, -rank, zq, rgba)
+    return mutated
+
+
+@pytest.mark.parametrize("mutation", ["plus2", "reversed_layers", "reversed_objects"])
+def test_mutations_are_seen(monkeypatch, mutation):
+    """A reference that is wrong by +2/255 in one blend step, or blends a draw's layers in the
+    opposite primitive order, or draws the objects in the opposite order, disagrees with the
+    driver on the random stacks: the exact comparison above can fail."""
+    seen = 0
+    for seed in range(6):
+        scene = random_stack(seed)
+        gl = glpipe.render(scene, backend="gl")
+        with monkeypatch.context() as m:
+            if mutation == "plus2":
+                m.setattr(ref_blend, "blend_rgba8", _plus2_in_second_layer(ref_blend.blend_rgba8))
+            elif mutation == "reversed_layers":
+                m.setattr(ref_blend, "draw_fragments", _layers_reversed(ref_blend.draw_fragments))
+            else:
+                real = blending.draw_order
+                m.setattr(blending, "draw_order", lambda s, p: real(s, p)[::-1])
+            ref = glpipe.render(scene, backend="reference")
+        seen += bool((gl.color != ref.color).any())
+    # reversed layers change only draws whose own fragments overlap (the three-quad stacks and
+    # unculled spheres) under alpha or premultiplied blending: additive and multiply layers
+    # commute but for saturation, so not every scene shows it
+    need = 3 if mutation == "reversed_layers" else 5
+    assert seen >= need, f"the mutation showed in {seen} of 6 scenes"
+
+
+# ---------------------------------------------------------------- conformance mode
+def _conformance_scene(scene, size=None):
+    """The scene as conformance mode models it: blended objects write no depth."""
+    objs = [dataclasses.replace(o, depth_write=False) if o.blended else o for o in scene.objects]
+    kw = {} if size is None else {"width": size[0], "height": size[1]}
+    return dataclasses.replace(scene, objects=objs, **kw)
+
+
+@pytest.mark.parametrize("name", ["glass_over_checker", "leaves_cutout", "additive_glow"])
+def test_conformance_examples_inside(name):
+    from conftest import ROOT
+    from glpipe.reference.conformance import allowed, outside
+    scene = _conformance_scene(glpipe.load_scene(ROOT / "examples" / f"{name}.toml"), (96, 72))
+    spec = allowed(scene)
+    for backend in ("gl", "reference"):
+        assert not outside(glpipe.render(scene, backend=backend), spec)["any"].any(), backend
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_conformance_random_stacks_sound_and_mutations_fail(seed, monkeypatch):
+    """Both backends' frames of random stacks lie in their allowed sets; a frame with the
+    blended objects drawn in the opposite order, or every green +2/255, does not."""
+    from glpipe.reference.conformance import allowed, outside
+    scene = _conformance_scene(random_stack(seed, size=40))
+    spec = allowed(scene)
+    gl, ref = glpipe.render(scene), glpipe.render(scene, backend="reference")
+    assert not outside(gl, spec)["any"].any() and not outside(ref, spec)["any"].any()
+    plus2 = ref.color.copy()
+    plus2[..., 1] = np.where(plus2[..., 1] <= 253, plus2[..., 1] + 2, plus2[..., 1] - 2)
+    assert outside(dataclasses.replace(ref, color=plus2), spec)["any"].sum() > 50
+    real = blending.draw_order
+    monkeypatch.setattr(blending, "draw_order", lambda s, p: [real(s, p)[0]] + real(s, p)[1:][::-1])
+    swapped = glpipe.render(scene, backend="reference")
+    if (swapped.color != ref.color).any():
+        assert outside(swapped, spec)["any"].sum() > 50
+
+
+def test_conformance_strict_float_reading_excludes_llvmpipe(monkeypatch):
+    """Under the stricter reading (the blend exact, only each layer's result rounded either way)
+    llvmpipe's 8-bit source and alpha put some pixels one step outside; the specification's
+    "precision no lower than the destination's" (the default) allows them."""
+    from conftest import ROOT
+    from glpipe.reference import conformance_blend
+    from glpipe.reference.conformance import allowed, outside
+    scene = _conformance_scene(glpipe.load_scene(ROOT / "examples" / "glass_over_checker.toml"), (96, 72))
+    gl = glpipe.render(scene)
+    assert not outside(gl, allowed(scene))["any"].any()
+    monkeypatch.setattr(conformance_blend, "PRECISION", "float")
+    out = outside(gl, allowed(scene))
+    assert 0 < out["color"].sum() < 100 and out["by"].max() == 1
+
+
+# ---------------------------------------------------------------- llvmpipe's CPU paths
+def path_report() -> dict:
+    """Run in a process per llvmpipe path: pixels differing, GL against the reference, in the
+    8-bit pairs of every mode, on random stacks and on the blended examples."""
+    from conftest import ROOT
+    from glpipe.gl.context import get_context
+    out = {"renderer": get_context().renderer, "pairs": 0, "stacks": 0, "examples": 0}
+    v = np.arange(256) / 255.0
+    s, d = np.meshgrid(v, v)
+    src, dst = np.stack([s, 1 - s, 1 - d, s], -1), np.stack([d, d, 1 - d, d], -1)
+    for mode in blending.BLEND_FACTORS:
+        got = _driver_blend(get_context(), mode, src, dst).reshape(-1, 4)
+        want = ref_blend.blend_rgba8(mode, quantize_color(src.reshape(-1, 4)), quantize_color(dst.reshape(-1, 4)))
+        out["pairs"] += int((got != want).any(-1).sum())
+    scenes = [("stacks", random_stack(seed)) for seed in range(4)]
+    scenes += [("examples", glpipe.load_scene(ROOT / "examples" / f"{n}.toml"))
+               for n in ("glass_over_checker", "leaves_cutout", "additive_glow")]
+    for key, scene in scenes:
+        g, r = glpipe.render(scene), glpipe.render(scene, backend="reference")
+        out[key] += int((g.color != r.color).any(-1).sum()) + int((g.depth != r.depth).sum())
+    return out
+
+
+@pytest.mark.parametrize("path, env", [("sse4.1", {"GALLIUM_OVERRIDE_CPU_CAPS": "sse4.1"}),
+                                       ("w128", {"LP_NATIVE_VECTOR_WIDTH": "128"}),
+                                       ("sse2", {"GALLIUM_OVERRIDE_CPU_CAPS": "sse2"})])
+def test_other_cpu_paths_blend_the_same(path, env, tmp_path):
+    """No step of the blend depends on the vector extensions: without FMA3 (sse4.1), on
+    128-bit vectors, and without SSSE3 (sse2, where gallivm's lerp would round otherwise) the
+    driver's frames are the reference's bit for bit. A process per path, each with its own
+    shader cache (Mesa 22.3's cache does not key on these settings)."""
+    import json
+    import os
+    import subprocess
+    import sys
+    from conftest import ROOT
+    code = ("import json, sys; sys.path.insert(0, %r); import test_blending as t; "
+            "print('REPORT' + json.dumps(t.path_report()))" % str(ROOT / "tests"))
+    proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=600,
+                          env={**os.environ, **env, "PYTHONPATH": str(ROOT),
+                               "MESA_SHADER_CACHE_DIR": str(tmp_path / "cache")})
+    line = [ln for ln in proc.stdout.splitlines() if ln.startswith("REPORT")]
+    assert proc.returncode == 0 and line, proc.stderr[-2000:]
+    report = json.loads(line[0][len("REPORT"):])
+    assert report["pairs"] == report["stacks"] == report["examples"] == 0, report
+    assert "128 bits" in report["renderer"], report        # the path asked for was taken
+
+
+def test_repeated_renders_keep_the_per_object_state():
+    """The GL path replays an unchanged scene's draws from its third render on; a scene with
+    an object that writes no depth (or blends) must keep its depth mask and blend state then."""
+    m = primitives.make("sphere")
+    for kw in (dict(depth_write=False), dict(blend="alpha", material=Material(opacity=0.5)),
+               dict(alpha_cutoff=0.5, material=Material(opacity=0.4))):
+        scene = Scene(objects=[Object(m, translate=(0, 0, 1), **kw), Object(primitives.make("cube"))],
+                      lights=(Light(direction=(0, 0, -1)),), width=32, height=32)
+        ref = glpipe.render(scene, backend="reference")
+        for _ in range(4):
+            gl = glpipe.render(scene)
+            assert (gl.color == ref.color).all() and (gl.depth == ref.depth).all(), kw
+
+
+def test_depth_only_frames():
+    """Depth-only: blended objects write no depth, a cut-out object whose alpha is uniform is
+    drawn whole or not at all, as the driver does; a textured cut-out is refused by the reference."""
+    m = primitives.make("sphere")
+    scene = Scene(objects=[Object(m, translate=(0.3, 0, 1), blend="alpha"),
+                           Object(m, translate=(-0.3, 0, 0.5), alpha_cutoff=0.5, material=Material(opacity=0.4)),
+                           Object(m, translate=(0, 0.3, 0.2), alpha_cutoff=0.3, material=Material(opacity=0.4)),
+                           Object(primitives.make("cube"))], width=32, height=32)
+    gl = glpipe.render(scene, depth_only=True)
+    ref = glpipe.render(scene, backend="reference", depth_only=True)
+    assert (gl.depth == ref.depth).all()
+    assert (gl.depth != glpipe.render(dataclasses.replace(scene, objects=scene.objects[3:]), depth_only=True).depth).any()
+    from conftest import ROOT
+    leaves = glpipe.load_scene(ROOT / "examples" / "leaves_cutout.toml")
+    with pytest.raises(UsageError, match="depth-only reference render of a cut-out"):
+        glpipe.render(leaves, 32, 24, backend="reference", depth_only=True)
+
+
+def test_blending_in_small_chunks_is_the_same(monkeypatch):
+    """An object's faces in chunks (render.FACES_PER_CHUNK), each tested and blended before the
+    next: the frames are those of one chunk per object, and the driver's."""
+    import importlib
+    ref_render = importlib.import_module("glpipe.reference.render")     # the module, not its render()
+    scenes = [random_stack(seed) for seed in (2, 7)]
+    whole = [glpipe.render(s, backend="reference") for s in scenes]
+    monkeypatch.setattr(ref_render, "FACES_PER_CHUNK", 5)
+    for s, w in zip(scenes, whole):
+        small = glpipe.render(s, backend="reference")
+        assert (small.color == w.color).all() and (small.depth == w.depth).all()
+        assert (small.color == glpipe.render(s).color).all()
