@@ -869,3 +869,41 @@ def test_frag_depth_and_clip_distance_are_refused_not_ignored(tmp_path):
     msg = _reference_error(d)
     assert f"{v}:{text.split(chr(10)).index('    gl_ClipDistance[0] = a_position.x;') + 1}:" in msg
     assert "gl_ClipDistance" in msg
+
+
+# a quantity that is exactly 0.0 on about half the fragments, and not a constant to either compiler
+_HALF_ZERO = "floor(fract(pos_eye.x * 4.0) * 2.0)"
+_DIVISION_EDITS = {
+    # llvmpipe: 0.0 / x is +0.0 for every x; IEEE (the model before): NaN where x is 0
+    "zero_dividend": [("phong.frag", _PHONG_END, _PHONG_END +
+                       f"    f_color.r = isnan(0.0 / {_HALF_ZERO}) ? 1.0 : 0.2;\n")],
+    # -0.0 is not the constant llvmpipe tests for: an IEEE division on both, ±inf and NaN
+    "negative_zero_divisor": [("phong.frag", _PHONG_END, _PHONG_END +
+                               f"    float q = {_HALF_ZERO} / -0.0;\n"
+                               "    f_color.rg = vec2(isnan(q) ? 1.0 : 0.1, isinf(q) ? 1.0 : 0.3);\n")],
+}
+
+
+@pytest.mark.parametrize("edit", list(_DIVISION_EDITS))
+def test_division_by_a_literal_zero_as_the_driver(tmp_path, gl_context, edit):
+    d = edited_shaders(tmp_path, edit, _DIVISION_EDITS)
+    scene = _edit_scene("phong")
+    gl = glpipe.render(scene, 64, 64, backend="gl", shaders=d)
+    ref = glpipe.render(scene, 64, 64, backend="reference", shaders=d)
+    result = glpipe.compare(gl, ref, **policy_for(scene))
+    assert result and result.exact_fraction > 0.995, result.summary()
+    if edit == "zero_dividend":
+        drawn = gl.color[..., 3] > 0
+        assert not (gl.color[..., 0][drawn] == 255).any()      # never NaN on the driver
+
+
+@pytest.mark.parametrize("expr", ["pos_eye.x / 0.0", "((pos_eye + 1.0) / 0.).y", "(vec2(pos_eye.x, 1.0) / vec2(0.0, 2.0)).x",
+                                  "(mat2(pos_eye.x) / 0.0)[1].y"])
+def test_division_by_the_constant_zero_is_refused(tmp_path, gl_context, expr):
+    """x / 0.0: the driver compiles it, to LLVM's undef (0.0 in one shader, NaN or inf in another:
+    execute.Machine._literal_zero_division); the model cannot reproduce a register's leftovers,
+    so it refuses, at the line, rather than give IEEE's ±inf (what it did)."""
+    p, line = phong_with_line(tmp_path / "div", f"    f_color.r += 0.001 * {expr};")
+    glpipe.render(_edit_scene("phong"), 16, 16, backend="gl", shaders=p.parent)      # the driver compiles it
+    msg = _reference_error(p.parent)
+    assert f"{p}:{line}:" in msg and "division by the constant 0.0" in msg, msg

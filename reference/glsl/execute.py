@@ -115,6 +115,17 @@ def _divisor(c, row: str):
     return None
 
 
+# "/ 0.0", "/ 0.", "/ (0.0)", "/ 0e0": a literal zero divisor on a source line
+_ZERO_DIVISOR = re.compile(r"/\s*\(?\s*(?:0+\.?0*|\.0+)(?:[eE][+-]?\d+)?[fF]?(?![\w.])")
+
+
+def _zero_components(r, zero):
+    """r with the components ``zero`` ((k,) bool; a scalar's k is 1) set to +0.0."""
+    if r.ndim == 1:
+        return np.where(zero[0], F32(0), r).astype(F32)
+    return np.where(zero.reshape(-1, 1), F32(0), r).astype(F32)
+
+
 def _is_one(c) -> bool:
     return isinstance(c, np.ndarray) and c.dtype == F32 and c.shape == (1,) and c[0] == 1
 
@@ -170,8 +181,51 @@ class Machine:
                         d = _divisor(self.consts[ins.operands[1]], row)
                         if d is not None:
                             self.over_const[ins.result] = d
+        self.zero_over = {}     # FDiv result -> (k,) bool: components whose dividend is the constant +0.0
+        for f in module.functions.values():
+            for blk in f.blocks.values():
+                for ins in blk.body:
+                    self._literal_zero_division(ins, rows)
         self.discards = any(b.terminator is not None and b.terminator.op in ("Kill", "TerminateInvocation")
                             for b in fn.blocks.values())
+
+    def _literal_zero_division(self, ins, rows):
+        """Division with a constant +0.0 operand, as llvmpipe compiles it. gallivm's
+        ``lp_build_div`` (src/gallium/auxiliary/gallivm/lp_bld_arit.c, Mesa 22.3) tests each
+        channel's operands for the LLVM constant null (+0.0; -0.0 is another constant) before it
+        divides: ``a == bld->zero`` returns +0.0 and ``b == bld->zero`` returns LLVM ``undef``.
+        Mesa's GLSL front end folds ``0.0 / x`` to +0.0 before that (opt_algebraic.cpp), the same
+        value. So ``0.0 / x`` is +0.0 for every x (0, NaN and inf included: IEEE says NaN or
+        -0.0), and ``x / 0.0`` has no value at all: LLVM fills an undef with whatever a register
+        holds, so the same shader gave 0.0 on one build and NaN or inf on another (measured
+        through transform feedback and a float framebuffer), as GLSL allows (3.30 section 4.1.4:
+        division by zero results in an unspecified value). Nothing can reproduce that, so the
+        model refuses it; a zero from a uniform is an ordinary IEEE division on both. glslang
+        keeps such a division as an OpFDiv with the constant operand, except ``m / 0.0`` on a
+        matrix, which it writes as m * (1 / 0.0) with the reciprocal folded to +inf."""
+        if ins.op == "MatrixTimesScalar" and ins.operands[1] in self.consts:
+            c = self.consts[ins.operands[1]]
+            row = rows[ins.line - 1] if ins.line and 0 < ins.line <= len(rows) else ""
+            if (isinstance(c, np.ndarray) and c.dtype == F32 and np.isposinf(c).all()
+                    and _ZERO_DIVISOR.search(row)):
+                self._undefined_division(ins)
+            return
+        if ins.op != "FDiv":
+            return
+        a, b = (self.consts.get(i) for i in ins.operands)
+        if a is not None and b is not None:
+            return              # constant / constant: folded by both front ends alike
+        if isinstance(b, np.ndarray) and b.dtype == F32 and (b.view(np.uint32) == 0).any():
+            self._undefined_division(ins)
+        if isinstance(a, np.ndarray) and a.dtype == F32 and (a.view(np.uint32) == 0).any():
+            self.zero_over[ins.result] = (a.view(np.uint32) == 0).reshape(-1)
+
+    def _undefined_division(self, ins):
+        raise ShaderError(f"{self.lines.where(ins.line)}: a division by the constant 0.0 has no defined value on "
+                          "the GL driver (llvmpipe compiles it to LLVM's undef: 0.0, NaN or inf depending on the "
+                          "code around it; GLSL leaves it unspecified), so the reference's CPU model of the shaders "
+                          f"({self.file}) cannot reproduce it; divide by a uniform, or write the value you mean "
+                          "(e.g. 1.0 / 0.0 for +inf, folded to a constant by both compilers)")
 
     # ------------------------------------------------------------------ errors
     def _fail(self, ins, what: str):
@@ -473,7 +527,10 @@ class Machine:
                 return _bi.matrix_over_scalar(V[o[0]], self.over_const[ins.result])
         f = _OPS.get(op)
         if f is not None:
-            return f(*[V[i] for i in o])
+            r = f(*[V[i] for i in o])
+            if op == "FDiv" and ins.result in self.zero_over:
+                r = _zero_components(r, self.zero_over[ins.result])
+            return r
         if op == "Load":
             return self._load(o[0])
         if op in ("AccessChain", "InBoundsAccessChain"):
