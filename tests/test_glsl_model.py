@@ -907,3 +907,32 @@ def test_division_by_the_constant_zero_is_refused(tmp_path, gl_context, expr):
     glpipe.render(_edit_scene("phong"), 16, 16, backend="gl", shaders=p.parent)      # the driver compiles it
     msg = _reference_error(p.parent)
     assert f"{p}:{line}:" in msg and "division by the constant 0.0" in msg, msg
+
+
+_GPU_SHADER5 = [("phong.frag", "#include \"lighting.glsl\"", "#extension GL_ARB_gpu_shader5 : enable\n#include \"lighting.glsl\"")]
+
+
+def test_gpu_shader5_as_the_driver(tmp_path, gl_context):
+    """`#extension GL_ARB_gpu_shader5 : enable` under #version 330: Mesa gives the shader the
+    extension's built-ins; glslang, which knows the extension only in part, refused fma() as
+    an unknown function ("the GL driver would refuse it too")."""
+    edits = {"gs5": _GPU_SHADER5 + [("phong.frag", _PHONG_END, _PHONG_END +
+                                     "    f_color.rg = vec2(fma(f_color.r, 0.5, 0.25), ldexp(f_color.g, -1));\n")]}
+    d = edited_shaders(tmp_path, "gs5", edits)
+    scene = _edit_scene("phong")
+    gl = glpipe.render(scene, 64, 64, backend="gl", shaders=d)
+    ref = glpipe.render(scene, 64, 64, backend="reference", shaders=d)
+    result = glpipe.compare(gl, ref, **policy_for(scene))
+    assert result and result.exact_fraction > 0.995, result.summary()
+
+
+def test_gpu_shader5_function_the_model_lacks_is_named(tmp_path, gl_context):
+    edits = {"gs5": _GPU_SHADER5}
+    d = edited_shaders(tmp_path, "gs5", edits)
+    p = d / "phong.frag"
+    text = p.read_text().replace(_PHONG_END, _PHONG_END + "    f_color.g = float(bitCount(int(pos_eye.x * 100.0))) * 0.1;\n")
+    p.write_text(text)
+    line = text.split("\n").index("    f_color.g = float(bitCount(int(pos_eye.x * 100.0))) * 0.1;") + 1
+    glpipe.render(_edit_scene("phong"), 16, 16, backend="gl", shaders=d)       # the driver compiles it
+    msg = _reference_error(d)
+    assert f"{p}:{line}:" in msg and "bitCount()" in msg and "not supported" in msg, msg

@@ -120,6 +120,29 @@ def _expand_defined(row: str, macros: dict) -> str:
     return row
 
 
+_VERSION = re.compile(r"^\s*#\s*version\s+(\d+)\b")
+_GPU_SHADER5 = re.compile(r"^\s*#\s*extension\s+GL_ARB_gpu_shader5\s*:\s*(enable|require|warn)\b")
+
+
+def _gpu_shader5_version(rows: list) -> None:
+    """GL_ARB_gpu_shader5 enabled under ``#version`` < 400: glslang 12 accepts the directive but
+    knows only part of the extension (\"extension is only partially supported\"), without its
+    built-ins (fma, bitCount, findMSB, ldexp, frexp, bitfieldExtract, textureGather ...), which
+    Mesa gives such a shader (its builtin_functions.cpp: gpu_shader5 or GLSL 4.00). The
+    extension is the GLSL 4.00 feature set below 4.00, so glslang reads the shader as
+    ``#version 400 core``, in place (the line numbers stay). Without a GL context, the model
+    then also accepts the rest of 4.00 (double, subroutines ...), which the driver refuses at
+    a lower version; with one, glpipe.gl.validate has the driver's verdict first."""
+    if not any(_GPU_SHADER5.match(r) for r in rows):
+        return
+    for k, r in enumerate(rows):
+        m = _VERSION.match(r)
+        if m:
+            if int(m.group(1)) < 400:
+                rows[k] = "#version 400 core"
+            return
+
+
 def glslang_text(text: str, lines: "LineMap | None" = None) -> str:
     """The resolved text as glslang reads it: #line directives blanked, continuations joined,
     and (given the text's LineMap) ``__LINE__`` and ``__FILE__`` replaced by the numbers GLSL
@@ -129,6 +152,7 @@ def glslang_text(text: str, lines: "LineMap | None" = None) -> str:
     ``__FILE__`` without an extension). A macro whose body names either is expanded where it
     is used, which this replacement cannot follow: that is refused by name."""
     rows = text.split("\n")
+    _gpu_shader5_version(rows)
     macros = _defined_macros(rows)
     out = []
     i = 0

@@ -130,6 +130,19 @@ def _is_one(c) -> bool:
     return isinstance(c, np.ndarray) and c.dtype == F32 and c.shape == (1,) and c[0] == 1
 
 
+# SPIR-V instruction or GLSL.std.450 name -> the GLSL built-in glslang made it from
+GLSL_FUNCTIONS = {
+    "BitCount": "bitCount()", "BitReverse": "bitfieldReverse()", "BitFieldInsert": "bitfieldInsert()",
+    "BitFieldSExtract": "bitfieldExtract()", "BitFieldUExtract": "bitfieldExtract()",
+    "IAddCarry": "uaddCarry()", "ISubBorrow": "usubBorrow()", "UMulExtended": "umulExtended()",
+    "SMulExtended": "imulExtended()", "ImageGather": "textureGather()", "ImageDrefGather": "textureGather()",
+    "FindILsb": "findLSB()", "FindSMsb": "findMSB()", "FindUMsb": "findMSB()",
+    "PackSnorm4x8": "packSnorm4x8()", "PackUnorm4x8": "packUnorm4x8()", "UnpackSnorm4x8": "unpackSnorm4x8()",
+    "UnpackUnorm4x8": "unpackUnorm4x8()", "InterpolateAtCentroid": "interpolateAtCentroid()",
+    "InterpolateAtSample": "interpolateAtSample()", "InterpolateAtOffset": "interpolateAtOffset()",
+}
+
+
 class Unsupported(Exception):
     pass
 
@@ -228,6 +241,15 @@ class Machine:
                           "(e.g. 1.0 / 0.0 for +inf, folded to a constant by both compilers)")
 
     # ------------------------------------------------------------------ errors
+    def _construct(self, ins) -> str:
+        """The GLSL built-in an instruction is, where SPIR-V names it otherwise (GLSL 4.00 and
+        GL_ARB_gpu_shader5's functions), else the instruction."""
+        name = ins.op
+        if ins.op == "ExtInst" and len(ins.operands) > 1 and ins.operands[0] == self.m.ext_glsl:
+            name = GLSL_STD_450.get(ins.operands[1], "")
+        glsl = GLSL_FUNCTIONS.get(name)
+        return f"the built-in {glsl} (SPIR-V {name})" if glsl else f"Op{ins.op}"
+
     def _fail(self, ins, what: str):
         line = ins.line if ins is not None else None
         raise ShaderError(f"{self.lines.where(line)}: {what} is not supported by the reference's CPU "
@@ -450,7 +472,7 @@ class Machine:
                 self._fail(ins, f"Op{ins.op} with a constant index outside its array, vector or matrix (GLSL "
                                 "leaves the value undefined; the driver's is its own)")
             except (Unsupported, KeyError) as e:
-                self._fail(ins, f"Op{ins.op}" + (f" ({e})" if isinstance(e, Unsupported) and str(e) else ""))
+                self._fail(ins, self._construct(ins) + (f" ({e})" if isinstance(e, Unsupported) and str(e) else ""))
             if ins.result is None:
                 continue
             if merge_old and ins.result in vals and not isinstance(v, tuple) and v is not None:
