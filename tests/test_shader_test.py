@@ -115,3 +115,31 @@ def test_corpus_script_prints_the_table(tmp_path):
     assert f"| {n} | {n} | 0 | {n} | {n} | {n} / {n} |" in p.stdout, p.stdout
     recs = json.loads(out.read_text())
     assert len(recs) == n and all(r["equal"] is True for r in recs)
+
+
+_BLOCK_FS = """#version 330 core
+struct S { float x; };
+layout(%s) uniform B { S s; float y; vec2 v2[2]; float z; mat2 m2; float w; vec3 t; float u; };
+out vec4 f;
+void main() { f = vec4(s.x, y, v2[1]) + vec4(z, m2[1].x, w, t.x + u); }
+"""
+_BLOCK_NAMES = ["s.x", "y", "v2[0]", "z", "m2", "w", "t", "u"]
+_STD140 = [0, 16, 32, 64, 80, 112, 128, 140]
+_STD430 = [0, 4, 8, 24, 32, 48, 64, 76]
+
+
+@pytest.mark.parametrize("layout", ["std140", "shared", "packed"])
+def test_driver_lays_out_shared_and_packed_blocks_as_std430(gl_context, layout):
+    """The layout the runner fills uniform buffers by and compile.py's note states, from the
+    driver itself: Mesa 22.3 gives shared and packed blocks std430's offsets and strides."""
+    ctx = gl_context.ctx
+    gl_context.make_current()
+    prog = ctx.program(vertex_shader="#version 330 core\nvoid main() { gl_Position = vec4(0.0); }",
+                       fragment_shader=_BLOCK_FS % layout)
+    try:
+        gl = st.gl_functions(gl_context)
+        got = [st.block_member_layout(gl, prog.glo, n) for n in _BLOCK_NAMES]
+    finally:
+        prog.release()
+    assert [g[1] for g in got] == (_STD140 if layout == "std140" else _STD430)
+    assert (got[2][2], got[4][3]) == ((16, 16) if layout == "std140" else (8, 8))      # vec2[] and mat2 strides

@@ -24,6 +24,7 @@ of declarations, and ``#line`` keeps every message on the test file's own lines.
 """
 from __future__ import annotations
 
+import ctypes
 import re
 import struct
 from dataclasses import dataclass, field, replace as _replace
@@ -826,6 +827,50 @@ def check_requirements(test: ShaderTest, glsl_max=(4, 50), gl_max=(4, 5), extens
 
 
 # ---------------------------------------------------------------------------- GL backend
+_GL_INVALID_INDEX = 0xFFFFFFFF
+
+
+def gl_functions(glc) -> dict:
+    """The GL entry points moderngl does not wrap, through the context's EGL."""
+    if getattr(glc, "backend", "egl") != "egl":
+        raise Skip("filling a uniform block (the runner takes glGetUniformIndices through EGL)")
+    from glpipe.gl.context import egl_library
+    egl = egl_library()
+    sig = {"glGetUniformIndices": (ctypes.c_uint, ctypes.c_int, ctypes.POINTER(ctypes.c_char_p),
+                                   ctypes.POINTER(ctypes.c_uint)),
+           "glGetActiveUniformsiv": (ctypes.c_uint, ctypes.c_int, ctypes.POINTER(ctypes.c_uint), ctypes.c_uint,
+                                     ctypes.POINTER(ctypes.c_int)),
+           "glGetActiveUniformBlockiv": (ctypes.c_uint, ctypes.c_uint, ctypes.c_uint, ctypes.POINTER(ctypes.c_int)),
+           "glUniformBlockBinding": (ctypes.c_uint, ctypes.c_uint, ctypes.c_uint)}
+    return {k: ctypes.CFUNCTYPE(None, *a)(egl.eglGetProcAddress(k.encode())) for k, a in sig.items()}
+
+
+def block_member_layout(gl, program: int, name: str):
+    """The driver's layout of uniform block member ``name`` (GL's name: ``member``, ``Block.member``,
+    ``a[2]``) in GL program ``program``: (block index, offset, array stride, matrix stride,
+    row major), or None when it is no active block member; ``a[k]`` is ``a[0]`` plus k array strides."""
+    m = re.match(r"^(.*)\[(\d+)\]$", name)
+    if m and int(m.group(2)) > 0:
+        first = block_member_layout(gl, program, f"{m.group(1)}[0]")
+        if first is None:
+            return None
+        b, off, a_stride, m_stride, row_major = first
+        return b, off + int(m.group(2)) * a_stride, a_stride, m_stride, row_major
+    names = (ctypes.c_char_p * 1)(name.encode())
+    idx = (ctypes.c_uint * 1)()
+    gl["glGetUniformIndices"](program, 1, names, idx)
+    if idx[0] == _GL_INVALID_INDEX:
+        return None
+    out = []
+    for pname in (0x8A3A, 0x8A3B, 0x8A3C, 0x8A3D, 0x8A3E):   # BLOCK_INDEX, OFFSET, ARRAY/MATRIX_STRIDE, ROW_MAJOR
+        v = (ctypes.c_int * 1)()
+        gl["glGetActiveUniformsiv"](program, 1, idx, pname, v)
+        out.append(v[0])
+    if out[0] < 0:
+        return None             # a default-block uniform
+    return out[0], out[1], out[2], out[3], bool(out[4])
+
+
 class GLBackend:
     """shader_runner on glpipe's GL context (moderngl): an RGBA8 framebuffer of the test's size."""
 
@@ -841,6 +886,7 @@ class GLBackend:
         self._arrays: dict = {}
         self._last_unit = 0
         self._objs = []
+        self._blocks: dict = {}         # uniform block index -> its buffer
 
     def __enter__(self):
         self._bound = self.glc.bound()
@@ -913,10 +959,8 @@ class GLBackend:
             base, idx = m.group(1), int(m.group(2))
             u = p.get(base, None)
         if u is None or not hasattr(u, "location"):
-            import moderngl
-            if any(isinstance(p.get(k, None), moderngl.UniformBlock) for k in p):
-                raise Skip(f"`uniform ... {name}` into a uniform block (the runner fills no uniform buffers)")
-            return          # not an active uniform (shader_runner would fail; the model ignores it too)
+            self._block_uniform(name, kind, val)
+            return          # else not an active uniform (shader_runner would fail; the model ignores it too)
         dt = {"float": F32, "int": np.int32, "uint": np.uint32}.get(kind, F32)
         data = np.asarray(val).astype(dt, copy=False)
         if kind.startswith("mat"):
@@ -939,6 +983,38 @@ class GLBackend:
             cur = bytearray(u.read())
             cur[:len(raw)] = raw
             u.write(bytes(cur))
+
+    def _block_uniform(self, name, kind, val):
+        """A member of a uniform block, as shader_runner sets one: a buffer per block of the
+        driver's GL_UNIFORM_BLOCK_DATA_SIZE, bound at the block's own index, the value written
+        at the member's GL_UNIFORM_OFFSET with its array and matrix strides (the driver's
+        layout: Mesa lays ``shared`` and ``packed`` blocks out as std430, not as std140)."""
+        gl = gl_functions(self.glc)
+        index = block_member_layout(gl, self.program.glo, name)
+        if index is None:
+            return
+        block, offset, a_stride, m_stride, row_major = index
+        buf = self._blocks.get(block)
+        if buf is None:
+            size = ctypes.c_int()
+            gl["glGetActiveUniformBlockiv"](self.program.glo, block, 0x8A40, ctypes.byref(size))  # DATA_SIZE
+            buf = self._blocks[block] = self.ctx.buffer(reserve=max(size.value, 16))
+            self._objs.append(buf)
+            gl["glUniformBlockBinding"](self.program.glo, block, block)
+            buf.bind_to_uniform_block(block)
+        dt = {"int": np.int32, "uint": np.uint32}.get(kind, F32)
+        data = np.asarray(val).astype(dt, copy=False).reshape(-1)
+        if kind == "bool" or kind.startswith("bvec"):
+            data = (data != 0).astype(np.int32)
+        if kind.startswith(("mat", "dmat")):
+            cols, rows = (int(kind[3]), int(kind[-1])) if "x" in kind else (int(kind[3]),) * 2
+            per = data.reshape(cols, rows)
+            for c in range(cols):
+                for r in range(rows):
+                    at = offset + (r * m_stride + c * 4 if row_major else c * m_stride + r * 4)
+                    buf.write(per[c, r].tobytes(), offset=at)
+        else:
+            buf.write(data.tobytes(), offset=offset)
 
     def texture(self, unit, tex: Texture):
         h, w = tex.image.shape[:2]

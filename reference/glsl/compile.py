@@ -143,6 +143,22 @@ def _gpu_shader5_version(rows: list) -> None:
             return
 
 
+_LAYOUT = re.compile(r"\blayout\s*\(([^()]*)\)")
+_SHARED_PACKED = re.compile(r"\b(shared|packed)\b")
+
+
+def _block_layouts(row: str) -> str:
+    """``layout(shared)`` and ``layout(packed)`` (a block's, or ``layout(shared) uniform;``)
+    as ``std140``: glslang refuses both for SPIR-V ("not allowed when generating SPIR-V"), and
+    std430 on a uniform block below GLSL 4.30. The driver lays such a block out as std430
+    (Mesa 22.3: glGetActiveUniformsiv's offsets, tests/test_shader_test.py), but the CPU model
+    reads a block's members by name and never by offset, so any layout glslang takes gives it
+    the same values."""
+    if "layout" not in row:
+        return row
+    return _LAYOUT.sub(lambda m: "layout(" + _SHARED_PACKED.sub("std140", m.group(1)) + ")", row)
+
+
 def glslang_text(text: str, lines: "LineMap | None" = None) -> str:
     """The resolved text as glslang reads it: #line directives blanked, continuations joined,
     and (given the text's LineMap) ``__LINE__`` and ``__FILE__`` replaced by the numbers GLSL
@@ -175,7 +191,7 @@ def glslang_text(text: str, lines: "LineMap | None" = None) -> str:
                                   "#define, not of each use); write __LINE__ / __FILE__ where it is used")
             string, line = lines.map.get(first, (0, first))
             cur = _PREDEFINED.sub(lambda m: str(line if m.group(1) == "LINE" else (string or 0)), cur)
-        out.append(cur)
+        out.append(_block_layouts(cur))
         out.extend([""] * joined)
         i += 1
     return "\n".join(out)
