@@ -936,3 +936,53 @@ def test_gpu_shader5_function_the_model_lacks_is_named(tmp_path, gl_context):
     glpipe.render(_edit_scene("phong"), 16, 16, backend="gl", shaders=d)       # the driver compiles it
     msg = _reference_error(d)
     assert f"{p}:{line}:" in msg and "bitCount()" in msg and "not supported" in msg, msg
+
+
+_LONG = "a" * 1100
+_MESA_ACCEPTS = {
+    # (declarations before the includes, lines at the end of main)
+    # (one sampler type a shader: the untextured draw leaves every sampler on unit 0)
+    "deprecated_lod_2d": ("", "    f_color.rgb = mix(f_color.rgb, texture2DLod(u_tex_color, pos_eye.xy, 0.0).rgb, 0.5)\n"
+                              "        + texture2D(u_tex_color, n.xy).rgb * 0.1;\n"),
+    "deprecated_lod_cube": ("uniform samplerCube u_cube;\n", "    f_color.rgb += textureCubeLod(u_cube, n, 0.0).rgb * 0.25;\n"),
+    "long_identifier": (f"uniform float u_{_LONG};\n",
+                        f"    float {_LONG} = 0.5 + u_{_LONG};\n    f_color.r *= {_LONG};\n"),
+    "unnamed_declaration": ("float[2];\n", "    const vec3[3];\n    int[2];\n    f_color.g *= 0.5;\n"),
+}
+
+
+@pytest.mark.parametrize("edit", list(_MESA_ACCEPTS))
+def test_valid_shaders_glslang_refused_as_the_driver(tmp_path, gl_context, monkeypatch, edit):
+    """Shaders Mesa compiles and glslang 12 refused ("the GL driver would refuse it too"):
+    compile.mesa_accepts hands glslang the text it reads as Mesa does. The model's own
+    verdict (no driver validation) and its pixels against the driver's."""
+    from glpipe.reference.glsl import program as P
+    head, tail = _MESA_ACCEPTS[edit]
+    edits = {edit: [("phong.frag", '#include "lighting.glsl"', head + '#include "lighting.glsl"'),
+                    ("phong.frag", _PHONG_END, _PHONG_END + tail)]}
+    d = edited_shaders(tmp_path, edit, edits)
+    scene = _edit_scene("phong")
+    gl = glpipe.render(scene, 48, 48, backend="gl", shaders=d)
+    monkeypatch.setattr(P, "VALIDATORS", [])
+    P._models.clear()
+    ref = glpipe.render(scene, 48, 48, backend="reference", shaders=d)
+    result = glpipe.compare(gl, ref, **policy_for(scene))
+    assert result and result.exact_fraction > 0.995, result.summary()
+
+
+def test_texture_offset_on_an_array_shadow_sampler_is_a_construct_not_a_compile_error(tmp_path, gl_context,
+                                                                                        monkeypatch):
+    """textureOffset(sampler2DArrayShadow, ...) is GLSL 1.30 in Mesa, 4.30 in glslang: the model
+    compiles it and then names what it cannot run (glpipe binds no array textures)."""
+    from glpipe.reference.glsl import program as P
+    edits = {"ofs": [("phong.frag", '#include "lighting.glsl"', 'uniform sampler2DArrayShadow u_layers;\n#include "lighting.glsl"'),
+                     ("phong.frag", _PHONG_END, _PHONG_END +
+                      "    f_color.r += textureOffset(u_layers, vec4(pos_eye, 0.5), ivec2(1, 0));\n")]}
+    d = edited_shaders(tmp_path, "ofs", edits)
+    glpipe.render(_edit_scene("phong"), 16, 16, backend="gl", shaders=d)          # the driver compiles it
+    monkeypatch.setattr(P, "VALIDATORS", [])
+    P._models.clear()
+    msg = _reference_error(d)
+    text = (d / "phong.frag").read_text().split("\n")
+    line = next(k for k, t in enumerate(text, 1) if "textureOffset(u_layers" in t)
+    assert f"phong.frag:{line}:" in msg and "does not compile" not in msg and "offsets" in msg, msg

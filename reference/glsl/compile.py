@@ -225,9 +225,17 @@ def compile_stage(source, stage: str, optimise: bool = True) -> tuple[spirv.Modu
     opt = _tool("spirv-opt", "spirv-tools")
     with tempfile.TemporaryDirectory(prefix="glpipe-glsl-") as tmp:
         raw, simple = Path(tmp) / "raw.spv", Path(tmp) / "opt.spv"
-        p = subprocess.run([glslang, "-G", "--aml", "--amb", "-g", "--stdin", "-S", STAGES[stage], "-o", str(raw)],
-                           input=glslang_text(source.text, lines), capture_output=True, text=True)
-        if p.returncode != 0 or not raw.is_file():
+        text, renamed = glslang_text(source.text, lines), {}
+        for _ in range(8):
+            p = subprocess.run([glslang, "-G", "--aml", "--amb", "-g", "--stdin", "-S", STAGES[stage], "-o", str(raw)],
+                               input=text, capture_output=True, text=True)
+            if p.returncode == 0 and raw.is_file():
+                break
+            retried = mesa_accepts(text, p.stdout + p.stderr, renamed)
+            if retried is None:
+                raise ShaderError(_format_errors(stage, p.stdout + p.stderr, lines))
+            text = retried
+        else:
             raise ShaderError(_format_errors(stage, p.stdout + p.stderr, lines))
         q = subprocess.run([opt, "--skip-validation", *PASSES, str(raw), "-o", str(simple)],
                            capture_output=True, text=True) if optimise else None
@@ -237,10 +245,97 @@ def compile_stage(source, stage: str, optimise: bool = True) -> tuple[spirv.Modu
             raise ShaderError(f"{stage} shader {source.files[0]}: spirv-opt failed on glslang's output "
                               f"({(q.stderr or q.stdout).strip()[:300]}); report this with the shader")
         module = spirv.parse(simple.read_bytes())
+    for table in (module.names, module.member_names):
+        for k, v in table.items():
+            if v in renamed:
+                table[k] = renamed[v]       # the user's own long name, as GL names it
     if len(_cache) > 64:
         _cache.clear()
     _cache[key] = (module, lines)
     return module, lines
+
+
+# Shaders Mesa's front end accepts and glslang 12 refuses, each found by glslang's message and
+# handed to glslang again with the one change that makes glslang read what Mesa reads. Only
+# a refused text is changed: a shader glslang takes is compiled as it is.
+_GLSLANG_ERROR = re.compile(r"^ERROR:\s*(?:[^:\s]+:(\d+):)?\s*(.*)$", re.M)
+# the texture functions GLSL 1.30 deprecated: Mesa keeps them in a core profile below GLSL
+# 4.20 (builtin_functions.cpp, deprecated_texture: "moved to compat profile in GLSL 4.20"),
+# texture2DLod and textureCubeLod in the fragment stage too (lod_exists_in_stage: GLSL 1.30
+# on); glslang keeps them only in a compatibility profile. Each is the GLSL 1.30 function.
+_DEPRECATED_TEXTURE = {f"texture{d}{suffix}": f"texture{suffix}" for d in ("1D", "2D", "3D", "Cube")
+                       for suffix in ("", "Lod", "Proj", "ProjLod") if not (d == "Cube" and "Proj" in suffix)}
+_LONG_NAME = re.compile(r"\b[A-Za-z_]\w{1023,}")
+
+
+def mesa_accepts(text: str, log: str, renamed: dict) -> "str | None":
+    """``text`` (what glslang read) changed so that glslang accepts what Mesa accepts, given
+    glslang's error ``log``; None if no error in it is one of those. ``renamed`` collects
+    short name -> the shader's name for the identifiers renamed here."""
+    rows = text.split("\n")
+    changed = False
+    for m in _GLSLANG_ERROR.finditer(log):
+        line, msg = (int(m.group(1)) if m.group(1) else None), m.group(2)
+        if "name too long" in msg:
+            # glslang's limit is 1024 characters (MaxTokenLength); Mesa's lexer has none. The
+            # long names become short unique ones, and the module's names the user's again.
+            def short(n):
+                key = next((k for k, v in renamed.items() if v == n.group(0)), None)
+                if key is None:
+                    key = f"glpipe_long_name_{len(renamed)}_"
+                    renamed[key] = n.group(0)
+                return key
+            new = [_LONG_NAME.sub(short, r) for r in rows]
+            changed |= new != rows
+            rows = new
+        elif "expect an array name" in msg and line and 0 < line <= len(rows):
+            # an unnamed declaration of an array type, `float[2];` (Mesa: "empty declaration",
+            # a warning; ast_to_hir.cpp): glslang takes `float;`, the same nothing
+            new = _UNNAMED_ARRAY.sub(r"\1\2;", rows[line - 1])
+            changed |= new != rows[line - 1]
+            rows[line - 1] = new
+        elif "TextureOffset does not support sampler2DArrayShadow" in msg:
+            # Mesa has textureOffset(sampler2DArrayShadow, ...) from GLSL 1.30
+            # (builtin_functions.cpp: v130 for the TEX_OFFSET sampler2DArrayShadow variant);
+            # glslang from 4.30 only
+            changed |= _set_version(rows, 430)
+        elif "no matching overloaded function found" in msg:
+            name = re.match(r"'(\w+)'", msg)
+            name = name.group(1) if name else ""
+            if name in _DEPRECATED_TEXTURE and _version(rows) < 420 and not _declares(rows, name):
+                new = [re.sub(rf"\b{name}(?=\s*\()", _DEPRECATED_TEXTURE[name], r) for r in rows]
+                changed |= new != rows
+                rows = new
+    return "\n".join(rows) if changed else None
+
+
+# `float[2];`, `const S[3];` as a statement of their own: a type, an array size, nothing else
+_UNNAMED_ARRAY = re.compile(r"(^|[;{}])(\s*(?:[A-Za-z_]\w*\s+)*[A-Za-z_]\w*)\s*\[[^\[\];]*\]\s*;")
+
+
+def _version(rows) -> int:
+    for r in rows:
+        m = _VERSION.match(r)
+        if m:
+            return int(m.group(1))
+    return 110
+
+
+def _set_version(rows, version: int) -> bool:
+    for k, r in enumerate(rows):
+        m = _VERSION.match(r)
+        if m:
+            if int(m.group(1)) >= version:
+                return False
+            rows[k] = f"#version {version} core"
+            return True
+    return False
+
+
+def _declares(rows, name: str) -> bool:
+    """The shader declares a function ``name`` of its own (then it is not the built-in)."""
+    pattern = re.compile(rf"(?<![\w.])(?!return\b)[A-Za-z_]\w*\s+{name}\s*\(")
+    return any(pattern.search(r) for r in rows)
 
 
 def _format_errors(stage: str, log: str, lines: LineMap) -> str:
