@@ -986,3 +986,46 @@ def test_texture_offset_on_an_array_shadow_sampler_is_a_construct_not_a_compile_
     text = (d / "phong.frag").read_text().split("\n")
     line = next(k for k, t in enumerate(text, 1) if "textureOffset(u_layers" in t)
     assert f"phong.frag:{line}:" in msg and "does not compile" not in msg and "offsets" in msg, msg
+
+
+# (declarations before phong.frag's includes, lines at the end of its main, Mesa's words)
+_MESA_REFUSES = {
+    "precision_first": ("highp in vec3 v_pos_eye_again;\n", "", "precision qualifiers must come last"),
+    "precision_parameter": ("float scaled(highp in float x) { return 2.0 * x; }\n", "",
+                            "precision qualifiers must come last"),
+    "prototype_in_body": ("", "    float helper(float x);\n", "declaration of function `helper' not allowed within function body"),
+    "extension_late": ("float early_global = 1.0;\n#extension GL_ARB_gpu_shader5 : enable\n", "",
+                       "#extension directive is not allowed in the middle of a shader"),
+    "reserved_image1DShadow": ("", "    float image1DShadow = 0.5;\n    f_color.r *= image1DShadow;\n",
+                               "illegal use of reserved word `image1DShadow'"),
+    "reserved_packed": ("", "    float packed = 0.5;\n    f_color.r *= packed;\n", "unexpected PACKED_TOK"),
+    "hidden_builtin": ("int sin(int x) { return x; }\n", "    f_color.r = sin(f_color.r) + f_color.g;\n",
+                       "no matching function for call to `sin"),
+    "invariant_all_fragment": ("#pragma STDGL invariant(all)\n", "", "pragma `invariant(all)' cannot be used in a fragment shader"),
+}
+
+
+@pytest.mark.parametrize("with_driver", [True, False], ids=["driver", "model-only"])
+@pytest.mark.parametrize("edit", list(_MESA_REFUSES))
+def test_invalid_shaders_glslang_accepts_are_refused_as_the_driver(tmp_path, gl_context, monkeypatch, edit,
+                                                                   with_driver):
+    """Compile errors of Mesa's front end that glslang lets through (reference/glsl/mesa_rules.py):
+    GL refuses the edit; the reference refuses it too, with a GL context (the driver's verdict)
+    and without one (the model's own check), in the driver's words at phong.frag's line."""
+    from glpipe.reference.glsl import program as P
+    head, tail, words = _MESA_REFUSES[edit]
+    edits = {edit: [("phong.frag", '#include "lighting.glsl"', head + '#include "lighting.glsl"')]
+             + ([("phong.frag", _PHONG_END, _PHONG_END + tail)] if tail else [])}
+    d = edited_shaders(tmp_path, edit, edits)
+    scene = _edit_scene("phong")
+    with pytest.raises(ShaderError) as e:
+        glpipe.render(scene, 16, 16, backend="gl", shaders=d)
+    assert words in str(e.value), str(e.value)
+    if not with_driver:
+        monkeypatch.setattr(P, "VALIDATORS", [])
+    P._models.clear()
+    msg = _reference_error(d)
+    # the line Mesa names: the edit's last line, but the declaration for a reserved word
+    at = (tail.split("\n")[0] if edit.startswith("reserved") else (tail or head).split("\n")[-2])
+    line = (d / "phong.frag").read_text().split("\n").index(at) + 1
+    assert words in msg and f"phong.frag:{line}" in msg, msg

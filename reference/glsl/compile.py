@@ -28,7 +28,7 @@ from pathlib import Path
 
 from glpipe.errors import BackendError, ShaderError
 
-from . import spirv
+from . import mesa_rules, spirv
 
 _LINE = re.compile(r"^\s*#\s*line\s+(\d+)(?:\s+(\d+))?\s*$")
 # glslang: "ERROR: stdin:91: 'x' : undeclared identifier" (the name is "stdin" or a string number)
@@ -227,8 +227,8 @@ def compile_stage(source, stage: str, optimise: bool = True) -> tuple[spirv.Modu
         raw, simple = Path(tmp) / "raw.spv", Path(tmp) / "opt.spv"
         text, renamed = glslang_text(source.text, lines), {}
         for _ in range(8):
-            p = subprocess.run([glslang, "-G", "--aml", "--amb", "-g", "--stdin", "-S", STAGES[stage], "-o", str(raw)],
-                               input=text, capture_output=True, text=True)
+            p = subprocess.run([glslang, "-G", "--aml", "--amb", "-g", "-i", "--stdin", "-S", STAGES[stage],
+                                "-o", str(raw)], input=text, capture_output=True, text=True)
             if p.returncode == 0 and raw.is_file():
                 break
             retried = mesa_accepts(text, p.stdout + p.stderr, renamed)
@@ -237,6 +237,7 @@ def compile_stage(source, stage: str, optimise: bool = True) -> tuple[spirv.Modu
             text = retried
         else:
             raise ShaderError(_format_errors(stage, p.stdout + p.stderr, lines))
+        _mesa_rules(glslang, stage, text, p.stdout, lines)
         q = subprocess.run([opt, "--skip-validation", *PASSES, str(raw), "-o", str(simple)],
                            capture_output=True, text=True) if optimise else None
         if q is None:
@@ -336,6 +337,35 @@ def _declares(rows, name: str) -> bool:
     """The shader declares a function ``name`` of its own (then it is not the built-in)."""
     pattern = re.compile(rf"(?<![\w.])(?!return\b)[A-Za-z_]\w*\s+{name}\s*\(")
     return any(pattern.search(r) for r in rows)
+
+
+def _mesa_rules(glslang: str, stage: str, text: str, ast: str, lines: LineMap) -> None:
+    """Mesa's compile errors that glslang lets through (reference/glsl/mesa_rules.py), on
+    glslang's preprocessed ``text``, as a ShaderError at each file:line."""
+    if not mesa_rules.may_apply(text):
+        return
+    pre = subprocess.run([glslang, "-E", "--stdin", "-S", STAGES[stage]], input=text, capture_output=True, text=True)
+    if pre.returncode != 0:
+        return              # glslang compiled this text: -E cannot fail on it but by a tool fault
+    errors = mesa_rules.check(_physical_rows(pre.stdout), ast, stage)
+    if errors:
+        raise ShaderError(f"{stage} shader does not compile (a rule of Mesa's GLSL compiler that glslang does not "
+                          "check; the GL driver refuses it): "
+                          + "; ".join(f"{lines.where(k)}: error: {msg}" for k, msg in errors[:8]))
+
+
+def _physical_rows(preprocessed: str) -> str:
+    """glslang -E's output with one row per physical line of its input (it writes ``#line N``
+    where it skips lines, as after a multi-line macro call)."""
+    out: list[str] = []
+    for row in preprocessed.split("\n"):
+        m = _LINE.match(row)
+        if m:
+            want = int(m.group(1)) - 1
+            out.extend([""] * max(0, want - len(out)))
+            continue
+        out.append(row)
+    return "\n".join(out)
 
 
 def _format_errors(stage: str, log: str, lines: LineMap) -> str:
