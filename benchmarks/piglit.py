@@ -31,6 +31,7 @@ def reason_class(reason: str) -> str:
     r = re.sub(r"[^\s]*\.shader_test:\d+:\s*", "", r)
     if r.startswith("the CPU model:"):
         m = re.search(r"\((the built-in \w+)\) is not supported", r) or \
+            re.search(r"(the built-in \w+\(\)) \(SPIR-V \w+\) is not supported", r) or \
             re.search(r"(the built-in \w+ [\w_]+|writing gl_\w+|Op\w+|[a-z][^:;(]{8,80}) (?:is|are) not supported", r)
         return "model: " + (m.group(1) if m else r[15:90])
     if r.startswith("the command"):
