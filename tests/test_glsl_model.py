@@ -947,6 +947,7 @@ _MESA_ACCEPTS = {
     "deprecated_lod_cube": ("uniform samplerCube u_cube;\n", "    f_color.rgb += textureCubeLod(u_cube, n, 0.0).rgb * 0.25;\n"),
     "long_identifier": (f"uniform float u_{_LONG};\n",
                         f"    float {_LONG} = 0.5 + u_{_LONG};\n    f_color.r *= {_LONG};\n"),
+    "per_vertex_redeclared": ("", ""),      # (phong.vert: below)
     "unnamed_declaration": ("float[2];\n", "    const vec3[3];\n    int[2];\n    f_color.g *= 0.5;\n"),
 }
 
@@ -960,6 +961,8 @@ def test_valid_shaders_glslang_refused_as_the_driver(tmp_path, gl_context, monke
     head, tail = _MESA_ACCEPTS[edit]
     edits = {edit: [("phong.frag", '#include "lighting.glsl"', head + '#include "lighting.glsl"'),
                     ("phong.frag", _PHONG_END, _PHONG_END + tail)]}
+    if edit == "per_vertex_redeclared":         # GLSL 1.50's built-in block, a subset of it
+        edits[edit] = [("phong.vert", "void main()\n", "out gl_PerVertex { vec4 gl_Position; };\nvoid main()\n")]
     d = edited_shaders(tmp_path, edit, edits)
     scene = _edit_scene("phong")
     gl = glpipe.render(scene, 48, 48, backend="gl", shaders=d)

@@ -300,6 +300,11 @@ def mesa_accepts(text: str, log: str, renamed: dict) -> "str | None":
             # (builtin_functions.cpp: v130 for the TEX_OFFSET sampler2DArrayShadow variant);
             # glslang from 4.30 only
             changed |= _set_version(rows, 430)
+        elif "'built-in block redeclaration' : not supported" in msg:
+            # `out gl_PerVertex { vec4 gl_Position; };`: Mesa from GLSL 1.50 (the built-in
+            # blocks came with geometry shaders; ast_to_hir.cpp, the gl_PerVertex
+            # redeclaration), glslang from 4.10 or with GL_ARB_separate_shader_objects
+            changed |= _set_version(rows, 410)
         elif "no matching overloaded function found" in msg:
             name = re.match(r"'(\w+)'", msg)
             name = name.group(1) if name else ""
