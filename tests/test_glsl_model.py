@@ -1032,3 +1032,15 @@ def test_invalid_shaders_glslang_accepts_are_refused_as_the_driver(tmp_path, gl_
     at = (tail.split("\n")[0] if edit.startswith("reserved") else (tail or head).split("\n")[-2])
     line = (d / "phong.frag").read_text().split("\n").index(at) + 1
     assert words in msg and f"phong.frag:{line}" in msg, msg
+
+
+def test_division_by_the_constant_zero_is_any_value_in_conformance_mode(tmp_path, gl_context):
+    """GLSL leaves x / 0.0 unspecified: conformance mode (what the specification allows) takes
+    the driver's frame, whatever its undef gave, where the exact model refuses the shader."""
+    from glpipe.reference import conformance as model
+    from glpipe.testing import conformance
+    p, _ = phong_with_line(tmp_path / "div", "    f_color.r = clamp(pos_eye.x / 0.0, 0.0, 1.0);")
+    scene = _edit_scene("phong")
+    frame = glpipe.render(scene, 32, 32, shaders=p.parent)
+    result = conformance.check(frame, model.allowed(scene, 32, 32, shaders=p.parent))
+    assert result.ok and result.widths["max_width"] == 255, result

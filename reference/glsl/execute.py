@@ -195,6 +195,7 @@ class Machine:
                         if d is not None:
                             self.over_const[ins.result] = d
         self.zero_over = {}     # FDiv result -> (k,) bool: components whose dividend is the constant +0.0
+        self.undefined_division = set()     # results with a constant +0.0 divisor, refused when run
         for f in module.functions.values():
             for blk in f.blocks.values():
                 for ins in blk.body:
@@ -213,7 +214,9 @@ class Machine:
         holds, so the same shader gave 0.0 on one build and NaN or inf on another (measured
         through transform feedback and a float framebuffer), as GLSL allows (3.30 section 4.1.4:
         division by zero results in an unspecified value). Nothing can reproduce that, so the
-        model refuses it; a zero from a uniform is an ordinary IEEE division on both. glslang
+        model refuses it when a lane runs it (conformance mode's intervals, which allow what
+        GLSL allows, are not refused); a zero from a uniform is an ordinary IEEE division on
+        both. glslang
         keeps such a division as an OpFDiv with the constant operand, except ``m / 0.0`` on a
         matrix, which it writes as m * (1 / 0.0) with the reciprocal folded to +inf."""
         if ins.op == "MatrixTimesScalar" and ins.operands[1] in self.consts:
@@ -221,7 +224,7 @@ class Machine:
             row = rows[ins.line - 1] if ins.line and 0 < ins.line <= len(rows) else ""
             if (isinstance(c, np.ndarray) and c.dtype == F32 and np.isposinf(c).all()
                     and _ZERO_DIVISOR.search(row)):
-                self._undefined_division(ins)
+                self.undefined_division.add(ins.result)
             return
         if ins.op != "FDiv":
             return
@@ -229,7 +232,7 @@ class Machine:
         if a is not None and b is not None:
             return              # constant / constant: folded by both front ends alike
         if isinstance(b, np.ndarray) and b.dtype == F32 and (b.view(np.uint32) == 0).any():
-            self._undefined_division(ins)
+            self.undefined_division.add(ins.result)
         if isinstance(a, np.ndarray) and a.dtype == F32 and (a.view(np.uint32) == 0).any():
             self.zero_over[ins.result] = (a.view(np.uint32) == 0).reshape(-1)
 
@@ -542,6 +545,8 @@ class Machine:
         op = ins.op
         o = ins.operands
         V = self.vals
+        if ins.result in self.undefined_division:
+            self._undefined_division(ins)
         if op == "MatrixTimesScalar":
             if o[1] in self.over:
                 return _bi.matrix_over_scalar(V[o[0]], V[self.over[o[1]]])
