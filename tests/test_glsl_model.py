@@ -917,7 +917,8 @@ def test_gpu_shader5_as_the_driver(tmp_path, gl_context):
     extension's built-ins; glslang, which knows the extension only in part, refused fma() as
     an unknown function ("the GL driver would refuse it too")."""
     edits = {"gs5": _GPU_SHADER5 + [("phong.frag", _PHONG_END, _PHONG_END +
-                                     "    f_color.rg = vec2(fma(f_color.r, 0.5, 0.25), ldexp(f_color.g, -1));\n")]}
+                                     "    f_color.rg = vec2(fma(f_color.r, 0.5, 0.25), ldexp(f_color.g, -1));\n"
+                                     "    f_color.b *= float(bitCount(int(pos_eye.x * 1000.0)) + findMSB(int(pos_eye.y * 99.0))) * 0.05;\n")]}
     d = edited_shaders(tmp_path, "gs5", edits)
     scene = _edit_scene("phong")
     gl = glpipe.render(scene, 64, 64, backend="gl", shaders=d)
@@ -930,12 +931,13 @@ def test_gpu_shader5_function_the_model_lacks_is_named(tmp_path, gl_context):
     edits = {"gs5": _GPU_SHADER5}
     d = edited_shaders(tmp_path, "gs5", edits)
     p = d / "phong.frag"
-    text = p.read_text().replace(_PHONG_END, _PHONG_END + "    f_color.g = float(bitCount(int(pos_eye.x * 100.0))) * 0.1;\n")
+    edit = "    f_color.g = interpolateAtCentroid(v_w) * 0.1;"
+    text = p.read_text().replace(_PHONG_END, _PHONG_END + edit + "\n")
     p.write_text(text)
-    line = text.split("\n").index("    f_color.g = float(bitCount(int(pos_eye.x * 100.0))) * 0.1;") + 1
+    line = text.split("\n").index(edit) + 1
     glpipe.render(_edit_scene("phong"), 16, 16, backend="gl", shaders=d)       # the driver compiles it
     msg = _reference_error(d)
-    assert f"{p}:{line}:" in msg and "bitCount()" in msg and "not supported" in msg, msg
+    assert f"{p}:{line}:" in msg and "the built-in interpolateAtCentroid()" in msg and "not supported" in msg, msg
 
 
 _LONG = "a" * 1100
@@ -1044,3 +1046,13 @@ def test_division_by_the_constant_zero_is_any_value_in_conformance_mode(tmp_path
     frame = glpipe.render(scene, 32, 32, shaders=p.parent)
     result = conformance.check(frame, model.allowed(scene, 32, 32, shaders=p.parent))
     assert result.ok and result.widths["max_width"] == 255, result
+
+
+def test_bitfield_outside_the_word_is_refused_by_name(tmp_path, gl_context):
+    """bitfieldExtract with offset + bits > 32: GLSL leaves the result undefined; the model names it."""
+    edits = {"gs5": _GPU_SHADER5 + [("phong.frag", _PHONG_END, _PHONG_END +
+                                     "    f_color.g *= float(bitfieldExtract(int(pos_eye.x * 100.0), 30, 8) & 1);\n")]}
+    d = edited_shaders(tmp_path, "gs5", edits)
+    glpipe.render(_edit_scene("phong"), 16, 16, backend="gl", shaders=d)       # the driver compiles it
+    msg = _reference_error(d)
+    assert "the built-in bitfieldExtract()" in msg and "offset + bits > 32" in msg and "phong.frag:" in msg, msg

@@ -475,7 +475,11 @@ class Machine:
                 self._fail(ins, f"Op{ins.op} with a constant index outside its array, vector or matrix (GLSL "
                                 "leaves the value undefined; the driver's is its own)")
             except (Unsupported, KeyError) as e:
-                self._fail(ins, self._construct(ins) + (f" ({e})" if isinstance(e, Unsupported) and str(e) else ""))
+                what = self._construct(ins)
+                detail = str(e) if isinstance(e, Unsupported) else ""
+                if detail and not (what.startswith("the built-in") and detail.startswith("the built-in")):
+                    what += f" ({detail})"
+                self._fail(ins, what)
             if ins.result is None:
                 continue
             if merge_old and ins.result in vals and not isinstance(v, tuple) and v is not None:
@@ -862,7 +866,106 @@ def _shift_mask(b):
     return (b.astype(np.int64) & 31).astype(np.uint32)
 
 
+# GLSL 4.00 / GL_ARB_gpu_shader5's integer built-ins. Exact where GLSL defines them; where it
+# does not (bitfieldExtract/Insert with offset < 0, bits < 0 or offset + bits > 32) the shader
+# is refused by name, as glpipe cannot know what the driver's code does there.
+def _u32(a):
+    return np.asarray(a).astype(np.uint32)
+
+
+def _popcount(a):
+    v = _u32(a)
+    v = v - ((v >> np.uint32(1)) & np.uint32(0x55555555))
+    v = (v & np.uint32(0x33333333)) + ((v >> np.uint32(2)) & np.uint32(0x33333333))
+    v = (v + (v >> np.uint32(4))) & np.uint32(0x0F0F0F0F)
+    return ((v * np.uint32(0x01010101)) >> np.uint32(24)).astype(np.int32)
+
+
+def _bit_reverse(a):
+    v = _u32(a)
+    for shift, mask in ((1, 0x55555555), (2, 0x33333333), (4, 0x0F0F0F0F), (8, 0x00FF00FF)):
+        m = np.uint32(mask)
+        v = ((v >> np.uint32(shift)) & m) | ((v & m) << np.uint32(shift))
+    v = (v >> np.uint32(16)) | (v << np.uint32(16))
+    return v.astype(np.asarray(a).dtype)
+
+
+def _field(offset, bits):
+    off = np.asarray(offset).astype(np.int64)
+    n = np.asarray(bits).astype(np.int64)
+    if np.any((off < 0) | (n < 0) | (off + n > 32)):
+        raise Unsupported("bitfieldExtract/bitfieldInsert with offset < 0, bits < 0 or offset + bits > 32 "
+                          "(GLSL leaves the value undefined; the driver's is its own)")
+    mask = ((np.int64(1) << n) - 1).astype(np.uint64) << off.astype(np.uint64)
+    return off, n, mask
+
+
+def _bitfield_insert(base, insert, offset, bits):
+    off, n, mask = _field(offset, bits)
+    b, i = _u32(base).astype(np.uint64), _u32(insert).astype(np.uint64)
+    out = (b & ~mask & np.uint64(0xFFFFFFFF)) | ((i << off.astype(np.uint64)) & mask)
+    return out.astype(np.uint32).astype(np.asarray(base).dtype)
+
+
+def _bitfield_extract(signed):
+    def f(base, offset, bits):
+        off, n, mask = _field(offset, bits)
+        v = (_u32(base).astype(np.uint64) & mask) >> off.astype(np.uint64)
+        if signed:      # the field's top bit, copied up (bits == 0: 0)
+            top = np.where(n > 0, (v >> np.maximum(n - 1, 0).astype(np.uint64)) & np.uint64(1), 0)
+            v = np.where(top == 1, v | (~((np.uint64(1) << n.astype(np.uint64)) - np.uint64(1))
+                                        & np.uint64(0xFFFFFFFF)), v)
+        return (v & np.uint64(0xFFFFFFFF)).astype(np.uint32).astype(np.asarray(base).dtype)
+    return f
+
+
+def _find_lsb(a):
+    v = _u32(a).astype(np.int64)
+    low = v & -v
+    out = np.where(v == 0, -1, np.log2(np.maximum(low, 1)).astype(np.int64))
+    return out.astype(np.int32)
+
+
+def _find_umsb(a):
+    v = _u32(a).astype(np.int64)
+    out = np.full(v.shape, -1, np.int64)
+    for k in range(32):
+        out = np.where((v >> k) & 1 == 1, k, out)
+    return out.astype(np.int32)
+
+
+def _find_smsb(a):
+    v = np.asarray(a).astype(np.int32)
+    return _find_umsb(np.where(v < 0, ~v, v))
+
+
+def _add_carry(a, b):
+    s = _u32(a).astype(np.uint64) + _u32(b).astype(np.uint64)
+    return [(s & np.uint64(0xFFFFFFFF)).astype(np.uint32), (s >> np.uint64(32)).astype(np.uint32)]
+
+
+def _sub_borrow(a, b):
+    x, y = _u32(a), _u32(b)
+    return [x - y, (x < y).astype(np.uint32)]
+
+
+def _mul_extended(signed):
+    def f(a, b):
+        if signed:
+            p = np.asarray(a).astype(np.int64) * np.asarray(b).astype(np.int64)
+            u = p.astype(np.uint64)
+            return [(u & np.uint64(0xFFFFFFFF)).astype(np.uint32).astype(np.int32),
+                    (u >> np.uint64(32)).astype(np.uint32).astype(np.int32)]
+        p = _u32(a).astype(np.uint64) * _u32(b).astype(np.uint64)
+        return [(p & np.uint64(0xFFFFFFFF)).astype(np.uint32), (p >> np.uint64(32)).astype(np.uint32)]
+    return f
+
+
 _OPS = {
+    "BitCount": _popcount, "BitReverse": _bit_reverse, "BitFieldInsert": _bitfield_insert,
+    "BitFieldSExtract": _bitfield_extract(True), "BitFieldUExtract": _bitfield_extract(False),
+    "IAddCarry": _add_carry, "ISubBorrow": _sub_borrow, "UMulExtended": _mul_extended(False),
+    "SMulExtended": _mul_extended(True),
     "FAdd": _fadd, "FSub": _fsub, "FMul": _fmul, "FDiv": _fdiv, "FNegate": np.negative,
     "FMod": _fmod, "FRem": _frem,
     "IAdd": lambda a, b: a + b, "ISub": lambda a, b: a - b, "IMul": lambda a, b: a * b,
@@ -991,4 +1094,5 @@ _EXT = {
     "Length": _bi.length, "Distance": _bi.distance, "Cross": _cross, "Normalize": _bi.normalize,
     "FaceForward": _bi.faceforward, "Reflect": _bi.reflect, "Refract": _bi.refract,
     "Ldexp": lambda x, e: ftz(np.ldexp(x, e).astype(F32)),
+    "FindILsb": _find_lsb, "FindUMsb": _find_umsb, "FindSMsb": _find_smsb,
 }
