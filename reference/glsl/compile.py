@@ -13,6 +13,13 @@ the resolved text, which ``LineMap`` maps back to (file, line) through those sam
 with empty lines after the joined line to keep the numbering: GLSL 4.20 added them and Mesa
 accepts them in every version, glslang only from 420.
 
+Where the two front ends disagree on what a shader is (docs/glsl-front-end.md): a text
+glslang refuses and Mesa accepts is handed to glslang again as Mesa reads it
+(``mesa_accepts``: GL_ARB_gpu_shader5 and a few constructs glslang has only at a later
+version, deprecated texture lookups, long names, unnamed array declarations); layout(shared)
+and layout(packed) are given as std140; and a text glslang accepts is checked for the compile
+errors Mesa raises and glslang does not (``reference/glsl/mesa_rules.py``).
+
 The passes are spirv-opt's -O list without ``simplify-instructions`` and ``if-conversion``:
 ``simplify-instructions`` (spirv-opt 2023.1) rewrites ``a * b + c`` into ``Fma``, a fused
 operation llvmpipe does not make (see glpipe/scene/procedural.py), so the CPU model would
