@@ -998,7 +998,7 @@ class GLBackend:
         if buf is None:
             size = ctypes.c_int()
             gl["glGetActiveUniformBlockiv"](self.program.glo, block, 0x8A40, ctypes.byref(size))  # DATA_SIZE
-            buf = self._blocks[block] = self.ctx.buffer(reserve=max(size.value, 16))
+            buf = self._blocks[block] = self.ctx.buffer(bytes(max(size.value, 16)))     # zeros, as piglit's
             self._objs.append(buf)
             gl["glUniformBlockBinding"](self.program.glo, block, block)
             buf.bind_to_uniform_block(block)

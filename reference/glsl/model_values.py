@@ -151,7 +151,15 @@ def uniform_inputs(stage, values: dict, sampler_for=None) -> dict:
         t = m.types[leaf]
         want = t.n * (m.types[t.of[0]].n if t.kind == "matrix" else 1) if t.kind in ("vector", "matrix") else 1
         if np.asarray(val).size != want:
-            continue        # glUniform* of another size: GL_INVALID_OPERATION, the value stays
+            if m.variables[vid][1] != "Uniform":
+                continue    # glUniform* of another size: GL_INVALID_OPERATION, the value stays
+            # a uniform block's member is bytes in a buffer, which shader_runner writes as the
+            # command's type says (`uniform vec2 s.x 0.1` into a float): the first values go
+            # to the member (the buffer starts as zeros; what would spill over is dropped)
+            flat = np.zeros(want, np.asarray(val).dtype)
+            given = np.asarray(val).reshape(-1)[:want]
+            flat[:given.size] = given
+            val = flat
         try:
             v = _convert(m, leaf, val, gl_name, stage.file)
         except (ValueError, IndexError) as e:
