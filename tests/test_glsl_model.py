@@ -869,3 +869,190 @@ def test_frag_depth_and_clip_distance_are_refused_not_ignored(tmp_path):
     msg = _reference_error(d)
     assert f"{v}:{text.split(chr(10)).index('    gl_ClipDistance[0] = a_position.x;') + 1}:" in msg
     assert "gl_ClipDistance" in msg
+
+
+# a quantity that is exactly 0.0 on about half the fragments, and not a constant to either compiler
+_HALF_ZERO = "floor(fract(pos_eye.x * 4.0) * 2.0)"
+_DIVISION_EDITS = {
+    # llvmpipe: 0.0 / x is +0.0 for every x; IEEE (the model before): NaN where x is 0
+    "zero_dividend": [("phong.frag", _PHONG_END, _PHONG_END +
+                       f"    f_color.r = isnan(0.0 / {_HALF_ZERO}) ? 1.0 : 0.2;\n")],
+    # -0.0 is not the constant llvmpipe tests for: an IEEE division on both, ±inf and NaN
+    "negative_zero_divisor": [("phong.frag", _PHONG_END, _PHONG_END +
+                               f"    float q = {_HALF_ZERO} / -0.0;\n"
+                               "    f_color.rg = vec2(isnan(q) ? 1.0 : 0.1, isinf(q) ? 1.0 : 0.3);\n")],
+}
+
+
+@pytest.mark.parametrize("edit", list(_DIVISION_EDITS))
+def test_division_by_a_literal_zero_as_the_driver(tmp_path, gl_context, edit):
+    d = edited_shaders(tmp_path, edit, _DIVISION_EDITS)
+    scene = _edit_scene("phong")
+    gl = glpipe.render(scene, 64, 64, backend="gl", shaders=d)
+    ref = glpipe.render(scene, 64, 64, backend="reference", shaders=d)
+    result = glpipe.compare(gl, ref, **policy_for(scene))
+    assert result and result.exact_fraction > 0.995, result.summary()
+    if edit == "zero_dividend":
+        drawn = gl.color[..., 3] > 0
+        assert not (gl.color[..., 0][drawn] == 255).any()      # never NaN on the driver
+
+
+@pytest.mark.parametrize("expr", ["pos_eye.x / 0.0", "((pos_eye + 1.0) / 0.).y", "(vec2(pos_eye.x, 1.0) / vec2(0.0, 2.0)).x",
+                                  "(mat2(pos_eye.x) / 0.0)[1].y"])
+def test_division_by_the_constant_zero_is_refused(tmp_path, gl_context, expr):
+    """x / 0.0: the driver compiles it, to LLVM's undef (0.0 in one shader, NaN or inf in another:
+    execute.Machine._literal_zero_division); the model cannot reproduce a register's leftovers,
+    so it refuses, at the line, rather than give IEEE's ±inf (what it did)."""
+    p, line = phong_with_line(tmp_path / "div", f"    f_color.r += 0.001 * {expr};")
+    glpipe.render(_edit_scene("phong"), 16, 16, backend="gl", shaders=p.parent)      # the driver compiles it
+    msg = _reference_error(p.parent)
+    assert f"{p}:{line}:" in msg and "division by the constant 0.0" in msg, msg
+
+
+_GPU_SHADER5 = [("phong.frag", "#include \"lighting.glsl\"", "#extension GL_ARB_gpu_shader5 : enable\n#include \"lighting.glsl\"")]
+
+
+def test_gpu_shader5_as_the_driver(tmp_path, gl_context):
+    """`#extension GL_ARB_gpu_shader5 : enable` under #version 330: Mesa gives the shader the
+    extension's built-ins; glslang, which knows the extension only in part, refused fma() as
+    an unknown function ("the GL driver would refuse it too")."""
+    edits = {"gs5": _GPU_SHADER5 + [("phong.frag", _PHONG_END, _PHONG_END +
+                                     "    f_color.rg = vec2(fma(f_color.r, 0.5, 0.25), ldexp(f_color.g, -1));\n"
+                                     "    f_color.b *= float(bitCount(int(pos_eye.x * 1000.0)) + findMSB(int(pos_eye.y * 99.0))) * 0.05;\n")]}
+    d = edited_shaders(tmp_path, "gs5", edits)
+    scene = _edit_scene("phong")
+    gl = glpipe.render(scene, 64, 64, backend="gl", shaders=d)
+    ref = glpipe.render(scene, 64, 64, backend="reference", shaders=d)
+    result = glpipe.compare(gl, ref, **policy_for(scene))
+    assert result and result.exact_fraction > 0.995, result.summary()
+
+
+def test_gpu_shader5_function_the_model_lacks_is_named(tmp_path, gl_context):
+    edits = {"gs5": _GPU_SHADER5}
+    d = edited_shaders(tmp_path, "gs5", edits)
+    p = d / "phong.frag"
+    edit = "    f_color.g = interpolateAtCentroid(v_w) * 0.1;"
+    text = p.read_text().replace(_PHONG_END, _PHONG_END + edit + "\n")
+    p.write_text(text)
+    line = text.split("\n").index(edit) + 1
+    glpipe.render(_edit_scene("phong"), 16, 16, backend="gl", shaders=d)       # the driver compiles it
+    msg = _reference_error(d)
+    assert f"{p}:{line}:" in msg and "the built-in interpolateAtCentroid()" in msg and "not supported" in msg, msg
+
+
+_LONG = "a" * 1100
+_MESA_ACCEPTS = {
+    # (declarations before the includes, lines at the end of main)
+    # (one sampler type a shader: the untextured draw leaves every sampler on unit 0)
+    "deprecated_lod_2d": ("", "    f_color.rgb = mix(f_color.rgb, texture2DLod(u_tex_color, pos_eye.xy, 0.0).rgb, 0.5)\n"
+                              "        + texture2D(u_tex_color, n.xy).rgb * 0.1;\n"),
+    "deprecated_lod_cube": ("uniform samplerCube u_cube;\n", "    f_color.rgb += textureCubeLod(u_cube, n, 0.0).rgb * 0.25;\n"),
+    "long_identifier": (f"uniform float u_{_LONG};\n",
+                        f"    float {_LONG} = 0.5 + u_{_LONG};\n    f_color.r *= {_LONG};\n"),
+    "per_vertex_redeclared": ("", ""),      # (phong.vert: below)
+    "unnamed_declaration": ("float[2];\n", "    const vec3[3];\n    int[2];\n    f_color.g *= 0.5;\n"),
+}
+
+
+@pytest.mark.parametrize("edit", list(_MESA_ACCEPTS))
+def test_valid_shaders_glslang_refused_as_the_driver(tmp_path, gl_context, monkeypatch, edit):
+    """Shaders Mesa compiles and glslang 12 refused ("the GL driver would refuse it too"):
+    compile.mesa_accepts hands glslang the text it reads as Mesa does. The model's own
+    verdict (no driver validation) and its pixels against the driver's."""
+    from glpipe.reference.glsl import program as P
+    head, tail = _MESA_ACCEPTS[edit]
+    edits = {edit: [("phong.frag", '#include "lighting.glsl"', head + '#include "lighting.glsl"'),
+                    ("phong.frag", _PHONG_END, _PHONG_END + tail)]}
+    if edit == "per_vertex_redeclared":         # GLSL 1.50's built-in block, a subset of it
+        edits[edit] = [("phong.vert", "void main()\n", "out gl_PerVertex { vec4 gl_Position; };\nvoid main()\n")]
+    d = edited_shaders(tmp_path, edit, edits)
+    scene = _edit_scene("phong")
+    gl = glpipe.render(scene, 48, 48, backend="gl", shaders=d)
+    monkeypatch.setattr(P, "VALIDATORS", [])
+    P._models.clear()
+    ref = glpipe.render(scene, 48, 48, backend="reference", shaders=d)
+    result = glpipe.compare(gl, ref, **policy_for(scene))
+    assert result and result.exact_fraction > 0.995, result.summary()
+
+
+def test_texture_offset_on_an_array_shadow_sampler_is_a_construct_not_a_compile_error(tmp_path, gl_context,
+                                                                                        monkeypatch):
+    """textureOffset(sampler2DArrayShadow, ...) is GLSL 1.30 in Mesa, 4.30 in glslang: the model
+    compiles it and then names what it cannot run (glpipe binds no array textures)."""
+    from glpipe.reference.glsl import program as P
+    edits = {"ofs": [("phong.frag", '#include "lighting.glsl"', 'uniform sampler2DArrayShadow u_layers;\n#include "lighting.glsl"'),
+                     ("phong.frag", _PHONG_END, _PHONG_END +
+                      "    f_color.r += textureOffset(u_layers, vec4(pos_eye, 0.5), ivec2(1, 0));\n")]}
+    d = edited_shaders(tmp_path, "ofs", edits)
+    glpipe.render(_edit_scene("phong"), 16, 16, backend="gl", shaders=d)          # the driver compiles it
+    monkeypatch.setattr(P, "VALIDATORS", [])
+    P._models.clear()
+    msg = _reference_error(d)
+    text = (d / "phong.frag").read_text().split("\n")
+    line = next(k for k, t in enumerate(text, 1) if "textureOffset(u_layers" in t)
+    assert f"phong.frag:{line}:" in msg and "does not compile" not in msg and "offsets" in msg, msg
+
+
+# (declarations before phong.frag's includes, lines at the end of its main, Mesa's words)
+_MESA_REFUSES = {
+    "precision_first": ("highp in vec3 v_pos_eye_again;\n", "", "precision qualifiers must come last"),
+    "precision_parameter": ("float scaled(highp in float x) { return 2.0 * x; }\n", "",
+                            "precision qualifiers must come last"),
+    "prototype_in_body": ("", "    float helper(float x);\n", "declaration of function `helper' not allowed within function body"),
+    "extension_late": ("float early_global = 1.0;\n#extension GL_ARB_gpu_shader5 : enable\n", "",
+                       "#extension directive is not allowed in the middle of a shader"),
+    "reserved_image1DShadow": ("", "    float image1DShadow = 0.5;\n    f_color.r *= image1DShadow;\n",
+                               "illegal use of reserved word `image1DShadow'"),
+    "reserved_packed": ("", "    float packed = 0.5;\n    f_color.r *= packed;\n", "unexpected PACKED_TOK"),
+    "hidden_builtin": ("int sin(int x) { return x; }\n", "    f_color.r = sin(f_color.r) + f_color.g;\n",
+                       "no matching function for call to `sin"),
+    "invariant_all_fragment": ("#pragma STDGL invariant(all)\n", "", "pragma `invariant(all)' cannot be used in a fragment shader"),
+}
+
+
+@pytest.mark.parametrize("with_driver", [True, False], ids=["driver", "model-only"])
+@pytest.mark.parametrize("edit", list(_MESA_REFUSES))
+def test_invalid_shaders_glslang_accepts_are_refused_as_the_driver(tmp_path, gl_context, monkeypatch, edit,
+                                                                   with_driver):
+    """Compile errors of Mesa's front end that glslang lets through (reference/glsl/mesa_rules.py):
+    GL refuses the edit; the reference refuses it too, with a GL context (the driver's verdict)
+    and without one (the model's own check), in the driver's words at phong.frag's line."""
+    from glpipe.reference.glsl import program as P
+    head, tail, words = _MESA_REFUSES[edit]
+    edits = {edit: [("phong.frag", '#include "lighting.glsl"', head + '#include "lighting.glsl"')]
+             + ([("phong.frag", _PHONG_END, _PHONG_END + tail)] if tail else [])}
+    d = edited_shaders(tmp_path, edit, edits)
+    scene = _edit_scene("phong")
+    with pytest.raises(ShaderError) as e:
+        glpipe.render(scene, 16, 16, backend="gl", shaders=d)
+    assert words in str(e.value), str(e.value)
+    if not with_driver:
+        monkeypatch.setattr(P, "VALIDATORS", [])
+    P._models.clear()
+    msg = _reference_error(d)
+    # the line Mesa names: the edit's last line, but the declaration for a reserved word
+    at = (tail.split("\n")[0] if edit.startswith("reserved") else (tail or head).split("\n")[-2])
+    line = (d / "phong.frag").read_text().split("\n").index(at) + 1
+    assert words in msg and f"phong.frag:{line}" in msg, msg
+
+
+def test_division_by_the_constant_zero_is_any_value_in_conformance_mode(tmp_path, gl_context):
+    """GLSL leaves x / 0.0 unspecified: conformance mode (what the specification allows) takes
+    the driver's frame, whatever its undef gave, where the exact model refuses the shader."""
+    from glpipe.reference import conformance as model
+    from glpipe.testing import conformance
+    p, _ = phong_with_line(tmp_path / "div", "    f_color.r = clamp(pos_eye.x / 0.0, 0.0, 1.0);")
+    scene = _edit_scene("phong")
+    frame = glpipe.render(scene, 32, 32, shaders=p.parent)
+    result = conformance.check(frame, model.allowed(scene, 32, 32, shaders=p.parent))
+    assert result.ok and result.widths["max_width"] == 255, result
+
+
+def test_bitfield_outside_the_word_is_refused_by_name(tmp_path, gl_context):
+    """bitfieldExtract with offset + bits > 32: GLSL leaves the result undefined; the model names it."""
+    edits = {"gs5": _GPU_SHADER5 + [("phong.frag", _PHONG_END, _PHONG_END +
+                                     "    f_color.g *= float(bitfieldExtract(int(pos_eye.x * 100.0), 30, 8) & 1);\n")]}
+    d = edited_shaders(tmp_path, "gs5", edits)
+    glpipe.render(_edit_scene("phong"), 16, 16, backend="gl", shaders=d)       # the driver compiles it
+    msg = _reference_error(d)
+    assert "the built-in bitfieldExtract()" in msg and "offset + bits > 32" in msg and "phong.frag:" in msg, msg
