@@ -94,7 +94,8 @@ def fragment_alpha(obj: Object, slots, columns: dict | None, n: int) -> np.ndarr
             if slot.texture.use == use and slot.kind == 0:
                 st = columns.get("st", columns.get("st_affine"))
                 st_affine = columns.get("st_affine", st)
-                a *= texture.lookup(slot, texture.lookup_coords(slot, st, st_affine))[:, 3]
+                a *= texture.lookup(slot, texture.lookup_coords(slot, st, st_affine),
+                                    texture.quad_coords(slot, columns.get("quad")))[:, 3]
     return a
 
 

@@ -239,6 +239,8 @@ def fragment_colors(draw: DrawCall, prep: Prepared, outs: VertexOutputs, slots, 
                             y if y is not None else _fragment_y(runs, len(x)), texture.needs_partner_quads(slots))
     if columns is not None:
         columns.update(col)
+        # the quad lanes too: a blended object's alpha looks up the same mipmapped textures
+        columns["quad"] = quad
     facing = front[tri][:, None] if obj.two_sided else None
     L, ga = prep.lights, prep.global_ambient
     if obj.shading == "phong":

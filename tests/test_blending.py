@@ -481,3 +481,33 @@ def test_blending_in_small_chunks_is_the_same(monkeypatch):
         small = glpipe.render(s, backend="reference")
         assert (small.color == w.color).all() and (small.depth == w.depth).all()
         assert (small.color == glpipe.render(s).color).all()
+
+
+def _mipmapped(scene: Scene, seed: int) -> Scene:
+    """``scene`` with each textured layer's leaf sampled through glpipe's mip chain (a filter
+    of the same family for minification and magnification, so the CPU model runs it too)."""
+    rng = np.random.default_rng(seed)
+    objs = []
+    for o in scene.objects:
+        textures = tuple(dataclasses.replace(
+            t, min_filter=str(rng.choice(["linear_mipmap_linear", "linear_mipmap_nearest"]
+                                         if t.filter == "linear" else
+                                         ["nearest_mipmap_nearest", "nearest_mipmap_linear"])))
+            for t in o.textures)
+        objs.append(dataclasses.replace(o, textures=textures))
+    return dataclasses.replace(scene, objects=objs)
+
+
+@pytest.mark.parametrize("seed", [2, 6, 7, 9])
+def test_blended_layers_with_mipmapped_alpha_exact(seed):
+    """A blended layer's alpha read from a minified, mipmapped RGBA texture: the level of detail
+    from each fragment's 2x2 quad, as for its colour (the blend stage once sampled level 0's
+    path without a quad and was refused), the same bits on both backends, 1 and 4 samples."""
+    scene = _mipmapped(random_stack(seed), seed)
+    assert any(t.min_filter and "mipmap" in t.min_filter for o in scene.objects for t in o.textures), \
+        "the seed draws no textured layer"
+    for samples in (1, 4):
+        gl = glpipe.render(scene, backend="gl", samples=samples)
+        ref = glpipe.render(scene, backend="reference", samples=samples)
+        assert (gl.color == ref.color).all(), f"{int((gl.color != ref.color).any(-1).sum())} pixels differ"
+        assert (gl.depth == ref.depth).all()
