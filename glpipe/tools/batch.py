@@ -388,6 +388,17 @@ def _client_for(args):
 
 
 def cmd_batch(args) -> int:
+    if args.cluster:
+        if args.dask or args.dask_local:
+            raise UsageError("--cluster replaces --dask and --dask-local: give one of them")
+        from glpipe.distributed import cmd_cluster
+        return cmd_cluster(args)
+    for opt, given in (("--job-file", args.job_file), ("--verify", args.verify is not None),
+                       ("--resources", args.resources), ("--redo", args.redo)):
+        if given:
+            raise UsageError(f"{opt} needs --cluster ADDRESS or --cluster local:N")
+    if not args.scenes:
+        raise UsageError("glpipe batch: give the scene files to render")
     t0 = time.perf_counter()
     paths = [Path(p) for p in args.scenes]
     out = Path(args.output)
@@ -445,7 +456,8 @@ def add_parser(sub, size_type, shaders_opt, parents=(), output_dir=str, jobs_typ
                        help="render many scene files in parallel (one GL context per core)",
                        description="Render many scene files in parallel, one process and GL "
                                    "context per core.")
-    b.add_argument("scenes", nargs="+", metavar="SCENE", help="scene files (.toml)")
+    b.add_argument("scenes", nargs="*", metavar="SCENE", help="scene files (.toml); with --cluster, "
+                   "each is one job of its own camera (beside --job-file's)")
     b.add_argument("-o", "--output", required=True, metavar="DIR", type=output_dir,
                    help="where the PNGs go")
     b.add_argument("--size", type=size_type, metavar="WxH",
@@ -465,5 +477,17 @@ def add_parser(sub, size_type, shaders_opt, parents=(), output_dir=str, jobs_typ
                    "(workers must see the scene files and DIR at the same paths)")
     d.add_argument("--dask-local", type=jobs_type, metavar="N", help="run on a local Dask cluster of N "
                    "worker processes")
+    c = b.add_argument_group("jobs on a Dask cluster (docs/distributed.md)")
+    c.add_argument("--cluster", metavar="ADDRESS", help="submit jobs to the Dask scheduler at ADDRESS, "
+                   "or to a local cluster of N worker processes (local:N); writes DIR/manifest.jsonl "
+                   "and skips the jobs it records as done")
+    c.add_argument("--job-file", metavar="FILE", help="JSON lines, one job each: scene, output, cameras, "
+                   "size, backend, passes, samples, shaders, id (with --cluster)")
+    c.add_argument("--verify", nargs="?", const="all", metavar="N|all", help="after the run, re-render N "
+                   "finished jobs (or all) with the reference on the cluster and report disagreements")
+    c.add_argument("--resources", metavar="NAME=N", help="worker resources each job needs, as GPU=1 "
+                   "(workers started with --resources GPU=1)")
+    c.add_argument("--redo", action="store_true", help="render every job again, even those the "
+                   "manifest records as done")
     shaders_opt(b)
     b.set_defaults(func=cmd_batch)
