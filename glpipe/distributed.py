@@ -620,7 +620,7 @@ def _distributed():
     return Client, LocalCluster
 
 
-def _sweep_temps(out_dir: Path, jobs, everything: bool) -> list[Path]:
+def sweep_temps(out_dir: Path, jobs, everything: bool) -> list[Path]:
     """Remove the temporary files beside the jobs' outputs: every one (``everything``: no task
     of the run is running any more), else those of dead processes of this machine."""
     from glpipe.formats.files import remove_stale_temps
@@ -650,6 +650,19 @@ def _sweep_temps(out_dir: Path, jobs, everything: bool) -> list[Path]:
     return removed
 
 
+def pending_jobs(jobs, out_dir, specs: dict | None = None) -> tuple[list, list]:
+    """(the jobs to render, the ids of those complete in ``out_dir``'s manifest)."""
+    done = read_manifest(out_dir)
+    hashes = FileHashes()
+    todo, skipped = [], []
+    for j in jobs:
+        if entry_complete(j, done.get(j.id), out_dir, hashes, (specs or {}).get(j.id)):
+            skipped.append(j.id)
+        else:
+            todo.append(j)
+    return todo, skipped
+
+
 def run_jobs(jobs: Iterable[Job], out_dir, client, resources: dict | None = None, redo: bool = False,
              on_result: Callable[[int, int, dict], None] | None = None) -> RunReport:
     """Render ``jobs`` on the cluster of ``client`` (a ``distributed.Client``) into ``out_dir``.
@@ -674,14 +687,7 @@ def run_jobs(jobs: Iterable[Job], out_dir, client, resources: dict | None = None
     scene_shas = {j.id: scene_hash(j.scene) for j in jobs if isinstance(j.scene, Scene)}
     todo = jobs
     if not redo:
-        done = read_manifest(out_dir)
-        hashes = FileHashes()
-        todo = []
-        for j in jobs:
-            if entry_complete(j, done.get(j.id), out_dir, hashes, specs[j.id]):
-                report.skipped.append(j.id)
-            else:
-                todo.append(j)
+        todo, report.skipped = pending_jobs(jobs, out_dir, specs)
     out_dir.mkdir(parents=True, exist_ok=True)
     if not todo:
         report.seconds = time.perf_counter() - t0
@@ -713,12 +719,12 @@ def run_jobs(jobs: Iterable[Job], out_dir, client, resources: dict | None = None
             client.cancel([f for f in futs if not f.done()], force=True)
         # running tasks finish their current file (each rename is whole); only dead
         # processes' temporary files can be removed now
-        _sweep_temps(out_dir, todo, everything=False)
+        sweep_temps(out_dir, todo, everything=False)
         manifest.close()
         raise
     manifest.close()
     # every task of the run has ended: a temporary file beside an output is a killed worker's
-    _sweep_temps(out_dir, todo, everything=True)
+    sweep_temps(out_dir, todo, everything=True)
     report.seconds = time.perf_counter() - t0
     return report
 
@@ -885,6 +891,10 @@ def cmd_cluster(args) -> int:
         elif done % progress_every == 0 or done == total:
             print(f"  {done}/{total} jobs", flush=True)
 
+    if args.verify is None and not args.redo and not pending_jobs(jobs, out.absolute())[0]:
+        print(f"all {len(jobs)} job(s) are done in {out}/ (its manifest says so and every output's "
+              "hash matches); nothing to render (--redo renders them again)")
+        return 0
     try:
         with connect(args.cluster) as client:
             report = run_jobs(jobs, out, client, resources=resources, redo=args.redo, on_result=on_result)
@@ -913,6 +923,9 @@ def cmd_cluster(args) -> int:
                 print(f"verified {len(results)} job(s) against the reference: {len(results) - len(bad)} agree"
                       + (f", {len(bad)} disagree" if bad else ""))
     except KeyboardInterrupt:
+        # closing a local cluster ends its workers, a task maybe in the middle of a file:
+        # the temporary files of processes that are gone (the final names are whole)
+        sweep_temps(out.absolute(), jobs, everything=False)
         print(f"\nglpipe batch: interrupted after {time.perf_counter() - t0:.1f} s; the jobs not done "
               "were cancelled (run the same command again to resume)", file=sys.stderr, flush=True)
         return 130
@@ -930,5 +943,5 @@ def _verify_count(text: str) -> int:
 
 
 __all__ = ["Job", "RunReport", "SceneCache", "run_jobs", "verify_jobs", "render_job", "verify_job",
-           "load_job_file", "read_manifest", "entry_complete", "local_cluster", "orbit_cameras",
+           "load_job_file", "read_manifest", "pending_jobs", "sweep_temps", "entry_complete", "local_cluster", "orbit_cameras",
            "worker_stats", "MANIFEST", "JOB_FIELDS", "PASSES"]

@@ -1,0 +1,124 @@
+"""Jobs per second on Dask's distributed scheduler (glpipe.distributed) with 1 and 2 workers,
+against a local loop doing the same work in this process, measured side by side in one run:
+
+  local loop          render_job(job) for each job here: render_views, PNG encoding, hashing
+                      and the atomic writes, exactly a worker's work, without Dask
+  render_views only   glpipe.render_views(scene, cameras) for each job: the frames alone
+  1 worker, 2 workers run_jobs on a LocalCluster of that many worker processes (1 thread
+                      each), the manifest written, every job rendered (redo=True)
+
+Every configuration renders the same jobs (default 200 jobs of 10 views each at 64x64, four
+example scenes in turn) after a warm-up round (the GL context made, the scenes loaded on
+every worker). llvmpipe runs one thread per context everywhere (LP_NUM_THREADS=1, unless
+--lp-threads says otherwise), so 2 workers against 1 is the scaling of worker processes.
+The per-job overhead is (1 worker's seconds - the local loop's) / jobs. Best of --repeat.
+
+    PYTHONPATH=. .venv/bin/python benchmarks/distributed.py [--jobs 200] [--views 10] [--size 64] [--repeat 3]
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+SCENES = ["sphere_30_45_25.toml", "torus_spot.toml", "barn.toml", "red_in_green.toml"]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--jobs", type=int, default=200)
+    ap.add_argument("--views", type=int, default=10)
+    ap.add_argument("--size", type=int, default=64)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--lp-threads", default="1", help="LP_NUM_THREADS for every GL context (default 1)")
+    args = ap.parse_args(argv)
+    os.environ["LP_NUM_THREADS"] = args.lp_threads      # before any GL context, here or in a worker
+
+    import glpipe
+    from glpipe.distributed import Job, job_cameras, local_cluster, render_job, run_jobs
+
+    scenes = [str(ROOT / "examples" / s) for s in SCENES]
+    jobs = [Job(scene=scenes[i % len(scenes)], output=f"j{i:04d}", cameras=args.views,
+                size=(args.size, args.size)) for i in range(args.jobs)]
+    warm = [Job(scene=s, output=f"warm{i}", cameras=1, size=(args.size, args.size)) for i, s in enumerate(scenes)]
+    tmp = Path(tempfile.mkdtemp(prefix="glpipe-bench-distributed-"))
+    rows = {}
+    try:
+        def local_loop():
+            out = tmp / "local"
+            shutil.rmtree(out, ignore_errors=True)
+            out.mkdir()
+            t0 = time.perf_counter()
+            for j in jobs:
+                e = render_job(j, out)
+                if "error" in e:
+                    raise SystemExit(f"job {j.id} failed: {e['error']}")
+            return time.perf_counter() - t0
+
+        loaded = {s: glpipe.load_scene(s) for s in scenes}
+
+        def views_only():
+            t0 = time.perf_counter()
+            for j in jobs:
+                scene = loaded[j.scene]
+                glpipe.render_views(scene, job_cameras(j, scene), args.size, args.size)
+            return time.perf_counter() - t0
+
+        for j in warm:
+            render_job(j, tmp / "warm-local")
+        rows["local loop"] = min(local_loop() for _ in range(args.repeat))
+        rows["render_views only"] = min(views_only() for _ in range(args.repeat))
+        for n in (1, 2):
+            with local_cluster(n) as client:
+                client.wait_for_workers(n, timeout=120)
+                # warm every worker: each renders every scene once (its context, its scene cache)
+                for w in range(n):
+                    addr = sorted(client.scheduler_info()["workers"])[w]
+                    futs = [client.submit(render_job, j, str(tmp / f"warm{n}"), key=f"warm-{n}-{w}-{j.id}",
+                                          workers=[addr], pure=False) for j in warm]
+                    client.gather(futs)
+                best = None
+                for r in range(args.repeat):
+                    out = tmp / f"cluster{n}-{r}"
+                    t0 = time.perf_counter()
+                    report = run_jobs(jobs, out, client, redo=True)
+                    dt = time.perf_counter() - t0
+                    if not report.ok:
+                        raise SystemExit(f"{len(report.failed)} job(s) failed: {report.failed[0]['error']}")
+                    best = dt if best is None else min(best, dt)
+                    shutil.rmtree(out, ignore_errors=True)
+                rows[f"{n} worker{'s' if n > 1 else ''}"] = best
+        rows["local loop (again)"] = min(local_loop() for _ in range(args.repeat))
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+    n = len(jobs)
+    try:
+        load = "%.1f %.1f %.1f" % os.getloadavg()
+    except OSError:
+        load = "?"
+    print(f"{n} jobs of {args.views} views at {args.size}x{args.size}, LP_NUM_THREADS={args.lp_threads}, "
+          f"{os.cpu_count()} CPUs, load average {load}; best of {args.repeat}")
+    print()
+    print("| configuration | seconds | jobs/s | ms/job |")
+    print("|---|---:|---:|---:|")
+    for name, s in rows.items():
+        print(f"| {name} | {s:.3f} | {n / s:.1f} | {1000 * s / n:.2f} |")
+    local = min(rows["local loop"], rows["local loop (again)"])
+    print()
+    speedup = rows["1 worker"] / rows["2 workers"]
+    overhead = 1000 * (rows["1 worker"] - local) / n
+    print(f"2 workers / 1 worker: {speedup:.2f}x (target >= 1.8x)")
+    print(f"per-job overhead of 1 worker over the local loop: {overhead:.2f} ms/job (target <= 5 ms)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
