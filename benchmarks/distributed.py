@@ -26,6 +26,10 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+# run as a script, this file's folder is sys.path[0], and this file would shadow the
+# `distributed` package itself
+HERE = Path(__file__).resolve().parent
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != HERE]
 sys.path.insert(0, str(ROOT))
 
 SCENES = ["sphere_30_45_25.toml", "torus_spot.toml", "barn.toml", "red_in_green.toml"]

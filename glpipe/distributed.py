@@ -459,6 +459,37 @@ def _worker_name() -> str:
     return f"{socket.gethostname()}:{os.getpid()}"
 
 
+def write_atomic(path: Path, data: bytes) -> None:
+    """Write ``data`` to a temporary name beside ``path`` and rename it into place (a reader
+    sees the old file or the new one, never part of one); on a failure the temporary file is
+    removed. The temporary name is glpipe.formats.files' (``.<name>.<host>-<pid>-<random>.tmp``).
+
+    Not files.write_bytes: that globs the folder for dead writers' temporary files on every
+    write, which costs O(files in the folder) per file, O(n^2) for a run's folder of n views;
+    run_jobs sweeps them once at the end instead. Not fsynced (an fsync costs ~9 ms per file
+    on a disk, benchmarks/concurrent_writes.py): the manifest's hashes find a file a crash
+    emptied, and resuming renders it again."""
+    from glpipe.errors import WriteError
+    from glpipe.formats.files import unique_suffix
+    tmp = path.with_name(f".{path.name}.{unique_suffix()}.tmp")
+    try:
+        try:
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+        except FileNotFoundError:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException as e:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        if isinstance(e, OSError):
+            raise WriteError(f"{path}: writing failed ({e.strerror or e}); check the output folder "
+                             "is writable and has space", e.errno) from None
+        raise
+
+
 def render_job(job: Job, out_dir, spec_sha: str | None = None, scene_sha: str | None = None) -> dict:
     """Render ``job`` and write its files into ``out_dir``; never raises. Returns its manifest
     entry: {"job", "inputs": {"spec", "files"}, "outputs": {name: sha256}, "renderer",
@@ -466,13 +497,15 @@ def render_job(job: Job, out_dir, spec_sha: str | None = None, scene_sha: str | 
 
     Runs on a worker (or here: the benchmark's local loop). Each file is written to a
     temporary name in its folder and renamed into place, so no reader ever sees half a file."""
-    from glpipe.formats.files import encode_frame_image, write_bytes
+    from glpipe.formats.files import encode_frame_image, refuse_inputs
     t0 = time.perf_counter()
     out_dir = Path(out_dir)
     entry = {"job": job.id, "inputs": {"spec": spec_sha or spec_hash(job)}, "worker": _worker_name()}
     try:
         scene, files = _CACHE.get(job, scene_sha)
         entry["inputs"]["files"] = files
+        # before rendering: a texture or mesh in the output folder may carry an output's name
+        refuse_inputs([out_dir / n for n in job.output_names()], files)
         frames = _render_views(scene, job_cameras(job, scene), job)
         outputs = {}
         names = iter(job.output_names())
@@ -481,9 +514,7 @@ def render_job(job: Job, out_dir, spec_sha: str | None = None, scene_sha: str | 
                 name = next(names)
                 data = encode_frame_image(out_dir / name, frame, what)
                 outputs[name] = hashlib.sha256(data).hexdigest()
-                # not fsynced (an fsync costs ~9 ms per file on a disk): the manifest's
-                # hashes find a file a crash emptied, and resuming renders it again
-                write_bytes(out_dir / name, data, fsync=False)
+                write_atomic(out_dir / name, data)
         entry.update(outputs=outputs, renderer=frames[0].renderer, backend=frames[0].backend,
                      views=len(frames))
     except GlpipeError as e:

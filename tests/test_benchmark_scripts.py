@@ -21,6 +21,7 @@ SCRIPTS = [
     ("reference_threads.py", ["--frames", "1", "--threads", "2", "sphere-1k:64:gouraud"], "| sphere-1k 64² gouraud |"),
     ("conformance_property.py", ["--scenes", "2", "--backends", "reference,default", "--size", "24x16"],
      "llvmpipe"),
+    ("distributed.py", ["--jobs", "4", "--views", "2", "--size", "16", "--repeat", "1"], "| 2 workers |"),
 ]
 
 

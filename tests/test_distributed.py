@@ -409,7 +409,9 @@ def test_ctrl_c_of_the_client_cancels_cleanly(client, scenes, tmp_path, capsys):
                                       "size": [8, 8]}) + "\n" for i in range(12)), encoding="utf-8")
     out = tmp_path / "out"
     env = dict(os.environ, PYTHONPATH=str(ROOT), LP_NUM_THREADS="1")
-    p = subprocess.Popen([sys.executable, "-m", "glpipe", "batch", "--cluster", "local:2", "--job-file",
+    # local:1: a local cluster's worker and nanny processes are in the client's process group
+    # too, as under a terminal, and one of each is cheaper to start than two
+    p = subprocess.Popen([sys.executable, "-m", "glpipe", "batch", "--cluster", "local:1", "--job-file",
                           str(jf), "-o", str(out)], env=env, cwd=tmp_path, start_new_session=True,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
