@@ -42,6 +42,7 @@ def main(argv=None) -> int:
     ap.add_argument("--size", type=int, default=64)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--lp-threads", default="1", help="LP_NUM_THREADS for every GL context (default 1)")
+    ap.add_argument("--trim", help="MALLOC_TRIM_THRESHOLD_ for the workers (Dask's nanny sets 65536)")
     args = ap.parse_args(argv)
     os.environ["LP_NUM_THREADS"] = args.lp_threads      # before any GL context, here or in a worker
 
@@ -53,7 +54,11 @@ def main(argv=None) -> int:
                 size=(args.size, args.size)) for i in range(args.jobs)]
     warm = [Job(scene=s, output=f"warm{i}", cameras=1, size=(args.size, args.size)) for i, s in enumerate(scenes)]
     tmp = Path(tempfile.mkdtemp(prefix="glpipe-bench-distributed-"))
+    cluster_kw = {}
+    if args.trim is not None:
+        cluster_kw["env"] = {"MALLOC_TRIM_THRESHOLD_": args.trim}
     rows = {}
+    in_worker = {}      # the jobs' own seconds on their workers (the manifest's), summed
     try:
         def local_loop():
             out = tmp / "local"
@@ -80,7 +85,7 @@ def main(argv=None) -> int:
         rows["local loop"] = min(local_loop() for _ in range(args.repeat))
         rows["render_views only"] = min(views_only() for _ in range(args.repeat))
         for n in (1, 2):
-            with local_cluster(n) as client:
+            with local_cluster(n, **cluster_kw) as client:
                 client.wait_for_workers(n, timeout=120)
                 # warm every worker: each renders every scene once (its context, its scene cache)
                 for w in range(n):
@@ -96,9 +101,11 @@ def main(argv=None) -> int:
                     dt = time.perf_counter() - t0
                     if not report.ok:
                         raise SystemExit(f"{len(report.failed)} job(s) failed: {report.failed[0]['error']}")
-                    best = dt if best is None else min(best, dt)
+                    if best is None or dt < best[0]:
+                        best = (dt, sum(e["seconds"] for e in report.rendered))
                     shutil.rmtree(out, ignore_errors=True)
-                rows[f"{n} worker{'s' if n > 1 else ''}"] = best
+                rows[f"{n} worker{'s' if n > 1 else ''}"] = best[0]
+                in_worker[f"{n} worker{'s' if n > 1 else ''}"] = best[1]
         rows["local loop (again)"] = min(local_loop() for _ in range(args.repeat))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -111,16 +118,23 @@ def main(argv=None) -> int:
     print(f"{n} jobs of {args.views} views at {args.size}x{args.size}, LP_NUM_THREADS={args.lp_threads}, "
           f"{os.cpu_count()} CPUs, load average {load}; best of {args.repeat}")
     print()
-    print("| configuration | seconds | jobs/s | ms/job |")
-    print("|---|---:|---:|---:|")
+    print("| configuration | seconds | jobs/s | ms/job | ms/job on the worker |")
+    print("|---|---:|---:|---:|---:|")
     for name, s in rows.items():
-        print(f"| {name} | {s:.3f} | {n / s:.1f} | {1000 * s / n:.2f} |")
+        w = f"{1000 * in_worker[name] / n:.2f}" if name in in_worker else ""
+        print(f"| {name} | {s:.3f} | {n / s:.1f} | {1000 * s / n:.2f} | {w} |")
     local = min(rows["local loop"], rows["local loop (again)"])
     print()
     speedup = rows["1 worker"] / rows["2 workers"]
     overhead = 1000 * (rows["1 worker"] - local) / n
     print(f"2 workers / 1 worker: {speedup:.2f}x (target >= 1.8x)")
     print(f"per-job overhead of 1 worker over the local loop: {overhead:.2f} ms/job (target <= 5 ms)")
+    # one worker runs its jobs one after another: what its wall time has beyond the jobs' own
+    # seconds is the scheduler's, the transfers' and the client's (the manifest) per job
+    gap = 1000 * (rows["1 worker"] - in_worker["1 worker"]) / n
+    slower = 1000 * (in_worker["1 worker"] - local) / n
+    print(f"  of which between jobs (scheduler, transfers, client): {gap:.2f} ms/job; "
+          f"the job itself slower on the worker than here: {slower:.2f} ms/job")
     return 0
 
 

@@ -285,13 +285,18 @@ def load_job_file(path) -> list[Job]:
 
 
 def check_jobs(jobs: Iterable[Job]) -> list[Job]:
-    """The jobs as a list; a UsageError where two share an id or an output prefix."""
+    """The jobs as a list, their scene and shader paths made absolute (a worker's working
+    folder need not be this one); a UsageError where two share an id or an output prefix."""
     jobs = list(jobs)
     ids: dict[str, Job] = {}
     outs: dict[str, Job] = {}
-    for j in jobs:
+    for i, j in enumerate(jobs):
         if not isinstance(j, Job):
             raise UsageError(f"run_jobs: expected glpipe.distributed.Job, got {type(j).__name__}")
+        absolute = {k: os.path.abspath(getattr(j, k)) for k in ("scene", "shaders")
+                    if isinstance(getattr(j, k), str) and not os.path.isabs(getattr(j, k))}
+        if absolute:
+            j = jobs[i] = dataclasses.replace(j, **absolute)
         if j.id in ids:
             raise UsageError(f"two jobs have the id {j.id!r}; give each its own")
         if j.output in outs:
@@ -613,10 +618,13 @@ class RunReport:
         return not self.failed and not self.cancelled
 
 
-def local_cluster(workers: int, threads: int = 1, **kw):
+def local_cluster(workers: int, threads: int = 1, processes: bool = True, **kw):
     """A context manager: a ``distributed.Client`` on a LocalCluster of ``workers`` worker
     processes with ``threads`` threads each (llvmpipe threads = cores / workers unless
-    $LP_NUM_THREADS is set). Closes both on exit."""
+    $LP_NUM_THREADS is set). Closes both on exit. ``processes=False`` runs the workers as
+    threads of this process (sharing its GL context: for trying things out; a script that
+    starts worker processes must guard its top level with ``if __name__ == "__main__":``,
+    as every multiprocessing program). Other keywords go to ``LocalCluster``."""
     Client, LocalCluster = _distributed()
     if workers < 1:
         raise UsageError(f"a local cluster needs at least 1 worker, got {workers}")
@@ -624,13 +632,16 @@ def local_cluster(workers: int, threads: int = 1, **kw):
     env = {}
     if "LP_NUM_THREADS" not in os.environ:
         env["LP_NUM_THREADS"] = str(max(1, default_jobs() // workers))
-    kw.setdefault("dashboard_address", None)
+    # a free port: with None the scheduler's HTTP server still tries 8787, and warns when
+    # another cluster holds it
+    kw.setdefault("dashboard_address", ":0")
     kw.setdefault("silence_logs", 40)   # logging.ERROR: a restarted worker is reported by run_jobs
 
     @contextlib.contextmanager
     def cm():
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=threads, processes=True,
-                               env=env, **kw)
+        if processes:
+            kw["env"] = {**env, **kw.get("env", {})}
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=threads, processes=processes, **kw)
         try:
             client = Client(cluster)
             try:

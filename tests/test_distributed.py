@@ -251,6 +251,22 @@ def test_a_failing_job_is_reported_and_the_others_render(client, scenes, tmp_pat
     assert [e["job"] for e in again.failed] == ["syntax"]
 
 
+def test_an_output_over_one_of_its_jobs_inputs_is_refused_unwritten(client, tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    texture = out / "wall.0000.png"
+    texture.write_bytes((ROOT / "examples" / "textures" / "barn_wall.png").read_bytes())
+    scene = tmp_path / "textured.toml"
+    scene.write_text(SCENE.format(mesh="cube", shading="flat", colour="[1, 1, 1]")
+                     + f'\n[[objects.textures]]\nsource = "{texture}"\nuse = "diffuse"\n', encoding="utf-8")
+    before = texture.read_bytes()
+    report = run_jobs([Job(scene=str(scene), output="wall", size=(16, 16)),
+                       Job(scene=str(scene), output="other", size=(16, 16))], out, client)
+    assert [e["job"] for e in report.failed] == ["wall"] and [e["job"] for e in report.rendered] == ["other"]
+    assert str(texture) in report.failed[0]["error"]
+    assert texture.read_bytes() == before
+
+
 def test_verify_re_renders_with_the_reference_and_reports_by_job(client, scenes, tmp_path):
     out = tmp_path / "out"
     jobs = [Job(scene=str(scenes[k]), output=k, cameras=2, size=(24, 24)) for k in ("sphere", "torus", "cube")]
