@@ -62,7 +62,8 @@ JOB_FIELDS = ("id", "scene", "output", "cameras", "size", "backend", "passes", "
 class Job:
     """One unit of work: render ``scene`` through ``cameras`` and write the views under ``output``.
 
-    scene:   a scene file's path (the workers must see it there) or a ``glpipe.Scene``
+    scene:   a scene file's path (the workers must see it there), a mesh file on its own
+             (framed as `glpipe render` frames it), or a ``glpipe.Scene``
     output:  the output prefix, a relative path inside the run's folder ("a/b" writes
              a/b.0000.png, ...); no "..", not absolute
     cameras: None (the scene's own camera, one view), a sequence of ``glpipe.Camera``, or an
@@ -379,20 +380,22 @@ class SceneCache:
                 self._scenes.move_to_end(key)
                 self._trim()
                 return got[0], self._hash_all(shaders_files)
-            key = ("file", os.path.abspath(job.scene))
+            from glpipe.formats.scenefile import is_mesh_path, load_scene_or_mesh
+            path = os.path.abspath(job.scene)
+            # a mesh file on its own is framed for the job's size, as `glpipe render` frames it
+            key = ("mesh", path, job.size) if is_mesh_path(path) else ("file", path)
             got = self._scenes.get(key)
             if got is not None and all(_stamp(p) == s for p, s in got[1]):
                 self.hits += 1
                 self._scenes.move_to_end(key)
                 scene, stamps = got
             else:
-                import glpipe
                 from glpipe.tools.watch import scene_dependencies
-                stamps_before = _stamp(key[1])
-                scene = glpipe.load_scene(key[1])
+                stamps_before = _stamp(path)
+                scene = load_scene_or_mesh(path, job.size)
                 self.loads += 1
-                deps = sorted(str(p) for p in scene_dependencies(key[1], scene))
-                stamps = tuple((p, stamps_before if p == key[1] else _stamp(p)) for p in deps)
+                deps = sorted(str(p) for p in scene_dependencies(path, scene))
+                stamps = tuple((p, stamps_before if p == path else _stamp(p)) for p in deps)
                 self._scenes[key] = (scene, stamps)
                 self._scenes.move_to_end(key)
                 self._trim()

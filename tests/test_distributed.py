@@ -149,7 +149,8 @@ def test_jobs_on_a_local_cluster_give_the_local_renders(gl_context, client, scen
     jobs = [Job(scene=str(scenes["sphere"]), output="sphere/orbit", cameras=3, size=(20, 16)),
             Job(scene=str(scenes["cube"]), output="cube", cameras=cams, passes=("object_id", "normal")),
             Job(scene=torus_scene, output="torus_ref", backend="reference", id="torus in memory"),
-            Job(scene=str(scenes["torus"]), output="torus_msaa", samples=4)]
+            Job(scene=str(scenes["torus"]), output="torus_msaa", samples=4),
+            Job(scene=str(ROOT / "examples" / "models" / "vase.obj"), output="vase", size=(24, 20))]
     report = run_jobs(jobs, out, client)
     assert report.ok and not report.skipped, report.failed
     assert sorted(e["job"] for e in report.rendered) == sorted(j.id for j in jobs)
@@ -170,6 +171,10 @@ def test_jobs_on_a_local_cluster_give_the_local_renders(gl_context, client, scen
                                   glpipe.render(torus_scene, backend="reference").color)
     np.testing.assert_array_equal(png(out / "torus_msaa.0000.png"),
                                   glpipe.render(torus_scene, samples=4).color)
+
+    from glpipe.formats.scenefile import load_scene_or_mesh     # a mesh file framed as `render` does
+    vase = load_scene_or_mesh(ROOT / "examples" / "models" / "vase.obj", (24, 20))
+    np.testing.assert_array_equal(png(out / "vase.0000.png"), glpipe.render(vase, 24, 20).color)
 
     entries = read_manifest(out)
     assert entries["torus in memory"]["renderer"] == "glpipe reference (NumPy)"
