@@ -59,17 +59,25 @@ def main(argv=None) -> int:
         cluster_kw["env"] = {"MALLOC_TRIM_THRESHOLD_": args.trim}
     rows = {}
     in_worker = {}      # the jobs' own seconds on their workers (the manifest's), summed
+    job_cpu = {}        # the jobs' threads' CPU seconds (the manifest's cpu_seconds), summed
+    client_cpu = {}     # this process's CPU seconds during run_jobs: the client and the scheduler
     try:
         def local_loop():
             out = tmp / "local"
             shutil.rmtree(out, ignore_errors=True)
             out.mkdir()
             t0 = time.perf_counter()
+            cpu = 0.0
             for j in jobs:
                 e = render_job(j, out)
                 if "error" in e:
                     raise SystemExit(f"job {j.id} failed: {e['error']}")
-            return time.perf_counter() - t0
+                cpu += e["cpu_seconds"]
+            return time.perf_counter() - t0, cpu
+
+        def best_local(name):
+            runs = [local_loop() for _ in range(args.repeat)]
+            rows[name], job_cpu[name] = min(runs)
 
         loaded = {s: glpipe.load_scene(s) for s in scenes}
 
@@ -82,7 +90,7 @@ def main(argv=None) -> int:
 
         for j in warm:
             render_job(j, tmp / "warm-local")
-        rows["local loop"] = min(local_loop() for _ in range(args.repeat))
+        best_local("local loop")
         rows["render_views only"] = min(views_only() for _ in range(args.repeat))
         for n in (1, 2):
             with local_cluster(n, **cluster_kw) as client:
@@ -96,17 +104,19 @@ def main(argv=None) -> int:
                 best = None
                 for r in range(args.repeat):
                     out = tmp / f"cluster{n}-{r}"
-                    t0 = time.perf_counter()
+                    t0, c0 = time.perf_counter(), time.process_time()
                     report = run_jobs(jobs, out, client, redo=True)
-                    dt = time.perf_counter() - t0
+                    dt, dc = time.perf_counter() - t0, time.process_time() - c0
                     if not report.ok:
                         raise SystemExit(f"{len(report.failed)} job(s) failed: {report.failed[0]['error']}")
                     if best is None or dt < best[0]:
-                        best = (dt, sum(e["seconds"] for e in report.rendered))
+                        best = (dt, sum(e["seconds"] for e in report.rendered),
+                                sum(e["cpu_seconds"] for e in report.rendered), dc)
                     shutil.rmtree(out, ignore_errors=True)
                 rows[f"{n} worker{'s' if n > 1 else ''}"] = best[0]
-                in_worker[f"{n} worker{'s' if n > 1 else ''}"] = best[1]
-        rows["local loop (again)"] = min(local_loop() for _ in range(args.repeat))
+                name = f"{n} worker{'s' if n > 1 else ''}"
+                in_worker[name], job_cpu[name], client_cpu[name] = best[1:]
+        best_local("local loop (again)")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
@@ -118,11 +128,15 @@ def main(argv=None) -> int:
     print(f"{n} jobs of {args.views} views at {args.size}x{args.size}, LP_NUM_THREADS={args.lp_threads}, "
           f"{os.cpu_count()} CPUs, load average {load}; best of {args.repeat}")
     print()
-    print("| configuration | seconds | jobs/s | ms/job | ms/job on the worker |")
-    print("|---|---:|---:|---:|---:|")
+    print("| configuration | seconds | jobs/s | ms/job | ms/job on the worker | job thread CPU ms/job "
+          "| client + scheduler CPU ms/job |")
+    print("|---|---:|---:|---:|---:|---:|---:|")
+
+    def ms(d, name):
+        return f"{1000 * d[name] / n:.2f}" if name in d else ""
     for name, s in rows.items():
-        w = f"{1000 * in_worker[name] / n:.2f}" if name in in_worker else ""
-        print(f"| {name} | {s:.3f} | {n / s:.1f} | {1000 * s / n:.2f} | {w} |")
+        print(f"| {name} | {s:.3f} | {n / s:.1f} | {1000 * s / n:.2f} | {ms(in_worker, name)} | "
+              f"{ms(job_cpu, name)} | {ms(client_cpu, name)} |")
     local = min(rows["local loop"], rows["local loop (again)"])
     print()
     speedup = rows["1 worker"] / rows["2 workers"]

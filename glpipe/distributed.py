@@ -506,7 +506,7 @@ def render_job(job: Job, out_dir, spec_sha: str | None = None, scene_sha: str | 
     Runs on a worker (or here: the benchmark's local loop). Each file is written to a
     temporary name in its folder and renamed into place, so no reader ever sees half a file."""
     from glpipe.formats.files import encode_frame_image, refuse_inputs
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.thread_time()
     out_dir = Path(out_dir)
     entry = {"job": job.id, "inputs": {"spec": spec_sha or spec_hash(job)}, "worker": _worker_name()}
     try:
@@ -531,6 +531,9 @@ def render_job(job: Job, out_dir, spec_sha: str | None = None, scene_sha: str | 
         entry["error"] = (f"unexpected {type(e).__name__}: {e}\n"
                           + "".join(traceback.format_exception(e)).rstrip())
     entry["seconds"] = round(time.perf_counter() - t0, 6)
+    # this thread's CPU seconds (llvmpipe's rasterizer threads not counted): beside "seconds",
+    # how much of the job's time it ran rather than waited for a core
+    entry["cpu_seconds"] = round(time.thread_time() - cpu0, 6)
     return entry
 
 
