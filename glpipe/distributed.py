@@ -745,9 +745,10 @@ def run_jobs(jobs: Iterable[Job], out_dir, client, resources: dict | None = None
     run = os.urandom(4).hex()
     futs = []
     try:
-        for j in todo:
-            futs.append(client.submit(render_job, j, str(out_dir), specs[j.id], scene_shas.get(j.id),
-                                      key=f"glpipe-job-{j.id}-{run}", pure=False, resources=resources))
+        # one map, not a submit per job: one message to the scheduler for the whole run
+        futs = client.map(render_job, todo, [str(out_dir)] * len(todo), [specs[j.id] for j in todo],
+                          [scene_shas.get(j.id) for j in todo], key=[f"glpipe-job-{j.id}-{run}" for j in todo],
+                          pure=False, resources=resources)
         by_key = {f.key: j for f, j in zip(futs, todo)}
         n = len(futs)
         for count, f in enumerate(as_completed(futs), 1):
