@@ -20,11 +20,25 @@ def unit_normals(normal_eye: np.ndarray, covered: np.ndarray) -> np.ndarray:
     x, y, z in order. GLSL's normalize() in llvmpipe differed from this and from v / sqrt(...) by
     up to 2^-23 in up to 1 drawn pixel in 14 of the examples (benchmarks/passes_agreement.py), so the
     shaders write the normal unnormalised and the renderers agree exactly."""
-    v = np.asarray(normal_eye, np.float32)
-    d = (v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1] + v[..., 2] * v[..., 2]).astype(np.float32)
-    with np.errstate(invalid="ignore", divide="ignore"):     # empty pixels: 0 * inf, dropped
-        rsq = (np.float32(1) / np.sqrt(d)).astype(np.float32)
-        return np.where(covered[..., None], v * rsq[..., None], np.float32(0)).astype(np.float32)
+    v = np.asarray(normal_eye, np.float32)        # (H, W, 3), or (H, W, 4) whose 4th is ignored
+    # component planes: float32 arithmetic on contiguous arrays; on the interleaved (and
+    # GL's row-flipped) components it took 4x as long
+    p = np.empty((3,) + v.shape[:-1], np.float32)
+    for k in range(3):
+        p[k] = v[..., k]
+    d = p[0] * p[0]
+    t = p[1] * p[1]
+    d += t
+    np.multiply(p[2], p[2], out=t)
+    d += t
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):   # empty pixels: 0 * inf, dropped
+        np.sqrt(d, out=d)
+        np.divide(np.float32(1), d, out=d)
+        p *= d
+    # zeroed on the planes, before they are interleaved: a mask over the interleaved (H, W, 3)
+    # cost 5x the rest together
+    np.copyto(p, np.float32(0), where=~np.asarray(covered, bool))
+    return np.stack(p, axis=-1)
 
 
 def check_passes(passes, depth_only: bool = False) -> tuple:

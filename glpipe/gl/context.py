@@ -184,6 +184,24 @@ class GLContext:
         if getattr(_tls, "current", None) is self:
             _tls.current = None
 
+    def gl_function(self, name: str, restype, *argtypes):
+        """A GL entry point moderngl does not wrap (glClearBufferiv), as a ctypes function,
+        looked up once through the library this context came from (OSMesaGetProcAddress or
+        eglGetProcAddress: core functions too, EGL_KHR_client_get_all_proc_addresses). Call it
+        with the context current."""
+        fns = self.__dict__.setdefault("_gl_functions", {})
+        fn = fns.get(name)
+        if fn is None:
+            if self.backend == "osmesa":
+                addr = self._keepalive[0].OSMesaGetProcAddress(name.encode())
+            else:
+                addr = egl_library().eglGetProcAddress(name.encode())
+            if not addr:
+                raise BackendError(f"{self.backend}: the driver ({self.renderer}) has no {name}; "
+                                   "glpipe needs OpenGL 3.3")
+            fn = fns[name] = ctypes.CFUNCTYPE(restype, *argtypes)(addr)
+        return fn
+
     def make_current(self):
         """Make this context current in the calling thread until ``release_current()``
         (for moderngl calls of your own on ``.ctx``; glpipe's renders need no call)."""

@@ -5,6 +5,7 @@ Same signature and output as ``reference.render``: ``render(scene, width, height
 """
 from __future__ import annotations
 
+import ctypes
 import dataclasses
 import os
 import sys
@@ -113,8 +114,8 @@ def _gl_texture(gl: GLContext, tex) -> moderngl.Texture:
 
 
 # The passes' colour attachments 1..4 (the fragment outputs of shaders/*.frag under PASSES):
-# (name, components, dtype, clear value). Textures, not renderbuffers: moderngl clears with
-# glClear, whose result on an integer buffer is undefined, so they are cleared by an upload.
+# (name, components, dtype, clear value). moderngl clears with glClear, whose result on an
+# integer buffer is undefined, so each is cleared with glClearBuffer{i,f}v (_clear_passes).
 PASS_ATTACHMENTS = (("object_id", 1, "i4", -1), ("face_id", 1, "i4", -1),
                     ("normal", 4, "f4", 0.0), ("texcoord", 4, "f4", 0.0))
 
@@ -181,27 +182,47 @@ def _framebuffer(gl: GLContext, width: int, height: int, samples: int = 1, passe
     return fbo
 
 
-def _clear_passes(fbo: moderngl.Framebuffer, width: int, height: int) -> None:
-    for tex, (_, comps, dtype, value) in zip(fbo.color_attachments[1:], PASS_ATTACHMENTS):
-        tex.write(np.full((height, width, comps), value, np.dtype(dtype)).tobytes())
+_GL_COLOR = 0x1800
+# glClearBuffer*v's values per attachment (4 components each, the spec reads all four)
+_PASS_CLEAR_VALUES = tuple(((ctypes.c_int32 if dtype == "i4" else ctypes.c_float) * 4)(*(value,) * 4)
+                           for _, _, dtype, value in PASS_ATTACHMENTS)
+
+
+def _clear_passes(gl: GLContext) -> None:
+    """Clear the bound passes framebuffer's attachments 1..4 to their clear values with
+    glClearBufferiv / glClearBufferfv, which obey the colour mask and scissor as glClear does (all
+    on; off, as the frame's ctx.clear has them). A
+    full-frame array uploaded per attachment cost 0.55 s of 0.72 s for 30 frames at 640x480."""
+    clear_i = gl.gl_function("glClearBufferiv", None, ctypes.c_uint, ctypes.c_int, ctypes.c_void_p)
+    clear_f = gl.gl_function("glClearBufferfv", None, ctypes.c_uint, ctypes.c_int, ctypes.c_void_p)
+    for i, ((_, _, dtype, _), value) in enumerate(zip(PASS_ATTACHMENTS, _PASS_CLEAR_VALUES), start=1):
+        (clear_i if dtype == "i4" else clear_f)(_GL_COLOR, i, ctypes.addressof(value))
 
 
 def _read_passes(fbo: moderngl.Framebuffer, width: int, height: int, passes) -> dict:
-    """The asked passes, row 0 = top, as Frame fields (normal (H, W, 3), texcoord (H, W, 2))."""
+    """The asked passes, row 0 = top, as Frame fields (normal (H, W, 3), texcoord (H, W, 2)).
+    Each read into an array of its own layout and row-flipped by a contiguous copy: the
+    strided copies of one component out of four cost more than the reads."""
     out = {}
+    ids = None
     for i, (name, comps, dtype, _) in enumerate(PASS_ATTACHMENTS, start=1):
-        if name not in passes:
+        if name not in passes and not (name == "object_id" and "normal" in passes):
             continue
-        arr = np.empty((height, width, comps), np.dtype(dtype))
-        fbo.read_into(arr, components=comps, attachment=i, alignment=1, dtype=dtype)
-        arr = arr[::-1]
-        out[name] = {"object_id": lambda a: a[..., 0], "face_id": lambda a: a[..., 0],
-                     "normal": lambda a: a[..., :3], "texcoord": lambda a: a[..., :2]}[name](arr).copy()
-    if "normal" in out:
-        # where drawn: the object id attachment is written with every fragment
-        ids = np.empty((height, width, 1), np.int32)
-        fbo.read_into(ids, components=1, attachment=1, alignment=1, dtype="i4")
-        out["normal"] = unit_normals(out["normal"], ids[::-1, :, 0] >= 0)
+        if name in ("object_id", "face_id"):
+            arr = np.empty((height, width), np.int32)
+            fbo.read_into(arr, components=1, attachment=i, alignment=1, dtype="i4")
+            if name == "object_id":
+                ids = arr           # where drawn: the object id attachment is written with every fragment
+        elif name == "normal":
+            arr = np.empty((height, width, 4), np.float32)
+            fbo.read_into(arr, components=4, attachment=i, alignment=1, dtype="f4")
+        else:
+            arr = np.empty((height, width, 2), np.float32)
+            fbo.read_into(arr, components=2, attachment=i, alignment=1, dtype="f4")
+        if name == "normal":
+            out[name] = unit_normals(arr[::-1], ids[::-1] >= 0)
+        elif name in passes:
+            out[name] = arr[::-1].copy()
     return out
 
 
@@ -929,7 +950,7 @@ def _draw(gl: GLContext, scene: Scene, prep: Prepared, shaders, depth_only: bool
     bg = prep.background
     ctx.clear(float(bg[0]), float(bg[1]), float(bg[2]), 0.0, depth=1.0)
     if passes:
-        _clear_passes(fbo, prep.width, prep.height)
+        _clear_passes(gl)
     if depth_only:
         fbo.color_mask = (False,) * 4
         fbo.use()                    # moderngl applies a framebuffer's mask when it is bound

@@ -1,0 +1,82 @@
+"""What the passes cost on GL (issue 22 item 7): views per second of a plain render (colour and
+depth) against one with all four passes (object_id, face_id, normal, texcoord), 640x480, a
+~1.6k-triangle and a ~100k-triangle sphere, a ring of cameras. Per row: ROUNDS rounds, each
+rendering every camera once plain and once with the passes, alternating view by view (A B A B
+...) so a shared machine's load falls on both; the row's views/s are the medians over the rounds,
+the ratio is median(passes time / plain time) over the rounds (target: <= 1.3x).
+
+The loop is ``glpipe.render(scene, camera=c, passes=...)``, which every glpipe version has, so
+the same script measures another checkout's glpipe (PYTHONPATH=/tmp/base) for a before/after.
+
+    PYTHONPATH=. .venv/bin/python benchmarks/passes_speed.py [--views 30] [--rounds 5] [--size 640x480]
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import statistics
+import time
+
+import glpipe
+from glpipe import Camera, Light, Material, Object, Scene, primitives
+from glpipe.frame import PASSES
+
+MESHES = {"sphere-1.6k": (40, 21), "sphere-100k": (250, 201)}    # 2 * slices * (stacks - 1) triangles
+TARGET = 1.3
+
+
+def make_scene(slices: int, stacks: int, width: int, height: int) -> Scene:
+    mesh = primitives.sphere(slices, stacks)
+    mat = Material(ambient=(0.2, 0.1, 0.1), diffuse=(0.8, 0.2, 0.2), specular=(0.5, 0.5, 0.5), shininess=30.0)
+    return Scene(objects=(Object(mesh, mat, shading="gouraud"),),
+                 lights=(Light(position=(4.0, 5.0, 6.0), ambient=(0.1, 0.1, 0.1)),),
+                 global_ambient=(0.2, 0.2, 0.2), background=(0.0, 0.0, 0.0), width=width, height=height)
+
+
+def make_cameras(n: int) -> list:
+    return [Camera(eye=(3.5 * math.cos(2 * math.pi * i / n), 1.0 + math.sin(5.0 * i / n),
+                        3.5 * math.sin(2 * math.pi * i / n)), target=(0, 0, 0), fov_y=45.0, near=0.5, far=20.0)
+            for i in range(n)]
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--views", type=int, default=30)
+    ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--size", default="640x480")
+    args = ap.parse_args()
+    w, h = (int(v) for v in args.size.split("x"))
+    cameras = make_cameras(args.views)
+    print(f"glpipe from {os.path.dirname(glpipe.__file__)}; load average before: "
+          f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    print(f"| mesh | triangles | size | plain views/s | 4 passes views/s | passes/plain (median of {args.rounds} "
+          "rounds) | lowest | highest |")
+    print("|---|---|---|---|---|---|---|---|")
+    for label, (slices, stacks) in MESHES.items():
+        scene = make_scene(slices, stacks, w, h)
+        for c in cameras[:2]:               # programs compiled, buffers uploaded
+            glpipe.render(scene, camera=c)
+            glpipe.render(scene, camera=c, passes=PASSES)
+        plain_vps, passes_vps, ratios = [], [], []
+        for _ in range(args.rounds):
+            tp = tq = 0.0
+            for c in cameras:
+                t = time.perf_counter()
+                glpipe.render(scene, camera=c)
+                tp += time.perf_counter() - t
+                t = time.perf_counter()
+                glpipe.render(scene, camera=c, passes=PASSES)
+                tq += time.perf_counter() - t
+            plain_vps.append(len(cameras) / tp)
+            passes_vps.append(len(cameras) / tq)
+            ratios.append(tq / tp)
+        r = statistics.median(ratios)
+        print(f"| {label} | {scene.objects[0].mesh.n_faces:,} | {w}x{h} | {statistics.median(plain_vps):.1f} | "
+              f"{statistics.median(passes_vps):.1f} | {r:.2f}x {'PASS' if r <= TARGET else 'MISS'} | "
+              f"{min(ratios):.2f}x | {max(ratios):.2f}x |", flush=True)
+    print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+
+
+if __name__ == "__main__":
+    main()
