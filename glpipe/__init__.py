@@ -8,23 +8,20 @@ Importing glpipe does not import OpenGL; the GL path is loaded on the first GL r
 """
 from __future__ import annotations
 
-import dataclasses
 
 from glpipe.errors import (BackendError, GlpipeError, MeshError, OutOfMemoryError, SceneError, ShaderError,
                            UsageError)
 from glpipe.frame import PASSES, Frame
+from glpipe.request import BACKEND_NAMES, MSAA_DEPTH, RenderRequest
 from glpipe.scene.model import Camera, Light, Material, MATERIAL_PRESETS, Mesh, Object, Scene, Texture
 from glpipe.scene import primitives
 
 __version__ = "0.1.0"
 
-BACKEND_NAMES = ("gl", "egl", "egl-surfaceless", "osmesa", "reference")
-
-
 def render(scene: Scene, width: int | None = None, height: int | None = None,
            backend: str = "gl", shaders=None, depth_only: bool = False,
            camera: Camera | None = None, passes=(), samples: int | None = None,
-           device: int | None = None) -> Frame:
+           device: int | None = None, msaa_depth: str = "center") -> Frame:
     """Render ``scene`` at width x height (default: the scene's size).
 
     backend: "gl" (EGL unless $GLPIPE_BACKEND says "osmesa"), "egl", "osmesa", or
@@ -38,47 +35,41 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
     ``passes``: any of "object_id", "face_id", "normal", "texcoord" (``glpipe.frame.PASSES``),
     drawn in the same render and returned as the frame's fields of those names.
     ``samples``: multisample anti-aliasing, 1, 2 or 4 samples per pixel (None: the scene's ``samples``, 1 by default);
-    the colour is resolved, ``frame.depth`` is sample 0's; passes are never
-    anti-aliased: with ``samples`` > 1 they come from a single-sample render of the same scene.
-    ``device`` renders on
+    the colour is resolved; passes are never anti-aliased: with ``samples`` > 1 they come from a
+    single-sample render of the same scene, at the pixel centres. ``msaa_depth`` says what
+    ``frame.depth`` holds with ``samples`` > 1: "center" (default) the depth at the pixel centre,
+    the point the passes describe; "nearest" the nearest of the pixel's samples; "sample0" sample 0's
+    (a depth blit's, as pyrender gives it). ``device`` renders on
     that EGL device (``glpipe doctor`` lists them; default $GLPIPE_EGL_DEVICE, else the
     first device that works), GL backends only.
+
+    The options become one checked ``glpipe.RenderRequest``, which ``render_request`` draws.
     """
-    gl_render = _gl_render[0]
-    if gl_render is not None and backend == "gl" and camera is None and samples is None and not passes:
-        # the common call, once the GL path is loaded: what the lines below would do, in one call
-        try:
-            return gl_render(scene, width, height, None, shaders, depth_only, None, (), None, device)
-        except MemoryError as e:
-            _out_of_memory(e, scene, width, height, backend)
-    if camera is not None:
-        if not isinstance(camera, Camera):
-            raise SceneError(f"render: camera must be a glpipe.Camera, got {type(camera).__name__}")
-        if not isinstance(scene, Scene):
-            raise SceneError(f"render: scene must be a glpipe.Scene, got {type(scene).__name__}")
-        # a camera with intrinsics brings its image size (K is in that image's pixels)
-        size = {"width": None, "height": None} if camera.intrinsics_size else {}
-        scene = dataclasses.replace(scene, camera=camera, **size)
-    if samples is not None:
-        from glpipe.scene.model import check_samples
-        samples = check_samples(samples, "render: samples")
-    _check_backend(backend, device)
+    request = RenderRequest(scene, width, height, camera, backend, passes, samples, shaders, depth_only, device,
+                            msaa_depth)
     try:
-        if passes and (samples if samples is not None else scene.samples) > 1:
-            # passes are never anti-aliased: they come from a single-sample render
-            frame = _draw(scene, width, height, backend, shaders, depth_only, (), samples, device)
-            ids = _draw(scene, width, height, backend, shaders, False, passes, 1, device)
-            return dataclasses.replace(frame, **{p: getattr(ids, p) for p in PASSES})
-        return _draw(scene, width, height, backend, shaders, depth_only, passes, samples, device)
+        return _draw(request)
     except MemoryError as e:
-        _out_of_memory(e, scene, width, height, backend)
+        _out_of_memory(e, request)
+
+
+def render_request(request: RenderRequest) -> Frame:
+    """Render a ``glpipe.RenderRequest`` (what ``render`` builds from its arguments) on its backend."""
+    if not isinstance(request, RenderRequest):
+        raise UsageError(f"render_request: request must be a glpipe.RenderRequest, got {type(request).__name__}")
+    try:
+        return _draw(request)
+    except MemoryError as e:
+        _out_of_memory(e, request)
 
 
 def render_views(scene: Scene, cameras, width: int | None = None, height: int | None = None,
                  backend: str = "gl", shaders=None, depth_only: bool = False,
-                 device: int | None = None) -> list[Frame]:
+                 device: int | None = None, passes=(), samples: int | None = None,
+                 msaa_depth: str = "center") -> list[Frame]:
     """Render ``scene`` once per camera of ``cameras`` (an iterable of ``glpipe.Camera``):
-    a list of Frames, the i-th identical to ``render(scene, camera=cameras[i], ...)``.
+    a list of Frames, the i-th identical to ``render(scene, camera=cameras[i], ...)`` with the
+    same options (``passes``, ``samples``, ``msaa_depth`` included).
 
     On GL the meshes, textures and compiled programs are uploaded once and only the
     view-dependent uniforms change between views; the context is held for the whole list
@@ -91,51 +82,38 @@ def render_views(scene: Scene, cameras, width: int | None = None, height: int | 
     for i, cam in enumerate(cameras):
         if not isinstance(cam, Camera):
             raise SceneError(f"render_views: cameras[{i}] must be a glpipe.Camera, got {type(cam).__name__}")
-    _check_backend(backend, device)
+    request = RenderRequest(scene, width, height, backend=backend, passes=passes, samples=samples, shaders=shaders,
+                            depth_only=depth_only, device=device, msaa_depth=msaa_depth, caller="render_views")
     try:
-        if backend == "reference":
-            from glpipe import reference
-            return [reference.render(dataclasses.replace(scene, camera=cam), width, height,
-                                     depth_only=depth_only, shaders=shaders) for cam in cameras]
-        from glpipe.gl.renderer import render_views as gl_views
-        return gl_views(scene, cameras, width, height, backend=None if backend == "gl" else backend,
-                        shaders=shaders, depth_only=depth_only, device=device)
+        if request.backend == "reference":
+            from glpipe.reference.render import render_request as reference_render
+            return [reference_render(request.with_camera(cam)) for cam in cameras]
+        from glpipe.gl.renderer import render_views_request
+        return render_views_request(request, cameras)
     except MemoryError as e:
-        _out_of_memory(e, scene, width, height, backend)
+        _out_of_memory(e, request)
 
 
-def _check_backend(backend, device) -> None:
-    if backend not in BACKEND_NAMES:
-        raise BackendError(f"unknown backend {backend!r}; use one of {', '.join(BACKEND_NAMES)}")
-    if device is not None and backend == "reference":
-        raise BackendError(f"device={device!r} selects an EGL device, and backend 'reference' uses none; "
-                           "drop device= or use backend='gl'")
-
-
-def _out_of_memory(e: MemoryError, scene, width, height, backend):
+def _out_of_memory(e: MemoryError, request: RenderRequest):
     """Called in the except clause of a MemoryError: re-raise it as one line saying what to do."""
     if isinstance(e, GlpipeError):
         raise e
     # NumPy's _ArrayMemoryError or the GL upload's MemoryError under a memory limit
     # (ulimit -v, a container): say which render and what to do, not where it broke
-    w, h = width or getattr(scene, "width", "?"), height or getattr(scene, "height", "?")
-    raise OutOfMemoryError(f"{getattr(scene, 'name', None) or 'scene'}: out of memory rendering "
-                           f"{w}x{h} with backend {backend!r}; render at a smaller size or "
-                           "give the process more memory") from e
+    raise OutOfMemoryError(f"{request.scene.name or 'scene'}: out of memory rendering "
+                           f"{request.width}x{request.height} with backend {request.backend!r}; render at a "
+                           "smaller size or give the process more memory") from e
 
 
-def _draw(scene, width, height, backend, shaders, depth_only, passes, samples, device=None) -> Frame:
-    if backend == "reference":
-        from glpipe import reference
-        return reference.render(scene, width, height, depth_only=depth_only, passes=passes, samples=samples,
-                                shaders=shaders)
+def _draw(request: RenderRequest) -> Frame:
+    if request.backend == "reference":
+        from glpipe.reference.render import render_request as reference_render
+        return reference_render(request)
     gl_render = _gl_render[0]
     if gl_render is None:       # the GL path is imported on the first GL render
-        from glpipe.gl.renderer import render as gl_render
+        from glpipe.gl.renderer import render_request as gl_render
         _gl_render[0] = gl_render
-    # positional: render(scene, width, height, backend, shaders, depth_only, context, passes, samples, device)
-    return gl_render(scene, width, height, None if backend == "gl" else backend, shaders, depth_only, None,
-                     passes, samples, device)
+    return gl_render(request)
 
 
 _gl_render: list = [None]
@@ -193,6 +171,6 @@ def compare(a: Frame, b, mode: str | None = None, scene=None, shaders=None, **po
     return compare_frames(a, b, scene=scene, shaders=shaders, **policy)
 
 
-__all__ = ["render", "render_views", "probe", "load_scene", "compare", "Frame", "Scene", "Object", "Mesh", "Material", "Texture",
+__all__ = ["render", "render_request", "RenderRequest", "render_views", "probe", "load_scene", "compare", "Frame", "Scene", "Object", "Mesh", "Material", "Texture",
            "Light", "Camera", "MATERIAL_PRESETS", "primitives", "GlpipeError", "SceneError",
            "MeshError", "ShaderError", "BackendError", "UsageError", "OutOfMemoryError"]

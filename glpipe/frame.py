@@ -86,6 +86,9 @@ class Frame:
       a multisampled frame come from a single-sample render. None: unknown.
     sample_positions: multisampled, the driver's sample positions ((x, y) in pixels from the
       pixel's lower-left corner, y up, as gl_SamplePosition reads them); None where unknown.
+    msaa_depth: multisampled, what ``depth`` holds (``glpipe.RenderRequest.msaa_depth``):
+      "center" (the pixel centre's, as the passes), "nearest" (the nearest sample's) or
+      "sample0"; None for a single-sample frame or where unknown.
     """
 
     color: np.ndarray
@@ -103,6 +106,7 @@ class Frame:
     subpixel_bits: int | None = None
     samples: int | None = None
     sample_positions: tuple | None = None
+    msaa_depth: str | None = None
 
     @property
     def width(self) -> int:

@@ -232,7 +232,8 @@ class Allowed:
         where a sample surely is, NOT_COVERED where none may be
     depth_lo, depth_hi: (H, W) float64 window depth in [0, 1], the interval the winning
         fragment's depth may have (1.0, the clear value, where nothing may be drawn);
-        multisampled: the hull of the pixel's samples' (the depth resolve's freedom)
+        multisampled: the hull of the pixel's samples' (the depth resolve's freedom), or
+        with ``msaa_depth="center"`` the single-sample set's (the depth at the pixel centre)
     color_lo, color_hi: (H, W, 3) uint8, per channel the inclusive interval of 8-bit values
     reason: (H, W) uint16, bit set of the flags above (``reason_text``)
     value: (H, W, 3) float32, the colour the unperturbed shading gives in [0, 1] (for reports)
@@ -333,7 +334,8 @@ def sample_positions_for(samples: int, sample_positions=None) -> np.ndarray:
 def allowed(scene, width: int | None = None, height: int | None = None,
             subpixel_bits: int = SUBPIXEL_BITS, samples: int = 1, sample_positions=None,
             resolve: str = "mean", ids: bool = False, shading_position: str = "anywhere",
-            lit_as_back: bool = False, shaders=None, colour: str | None = None) -> Allowed:
+            lit_as_back: bool = False, shaders=None, colour: str | None = None,
+            msaa_depth: str = "sample0") -> Allowed:
     """The allowed set of a colour render of ``scene`` (see the module).
 
     subpixel_bits: the driver's GL_SUBPIXEL_BITS (the specification's minimum, 4, the
@@ -346,6 +348,9 @@ def allowed(scene, width: int | None = None, height: int | None = None,
     shading_position (samples > 1): "anywhere" in the pixel (the specification), or the
     "centre" (``SHADING_POSITIONS``).
     ids: also the passes' sets (``Allowed.ids``; single-sample, as the passes are).
+    msaa_depth (samples > 1): what the frame's depth holds (``Frame.msaa_depth``): "center",
+    the single-sample render's, so its intervals are the single-sample set's; "nearest" or
+    "sample0", a resolve of the samples, within the hull of their intervals.
     lit_as_back: not what the specification allows but what softpipe's defect makes
     (``DRIVER_DEFECTS``): every fragment of a two-sided Phong object lit as a back face
     (its normal negated), whichever way it faces; culling still follows the true facing.
@@ -402,9 +407,13 @@ def allowed(scene, width: int | None = None, height: int | None = None,
         out = _resolve(parts, W, H, background, ids=ids)
         return dataclasses.replace(out, scene=scene, subpixel_bits=int(subpixel_bits))
     out = _resolve_samples(parts, colour_parts, W, H, background, samples, resolve)
-    if ids:
-        single = allowed(scene, width, height, subpixel_bits, ids=True)   # the passes: single-sample
-        out = dataclasses.replace(out, ids=single.ids)
+    if ids or msaa_depth == "center":
+        # the passes, and the depth at the pixel centres: a single-sample render's
+        single = allowed(scene, width, height, subpixel_bits, ids=ids)
+        if ids:
+            out = dataclasses.replace(out, ids=single.ids)
+        if msaa_depth == "center":
+            out = dataclasses.replace(out, depth_lo=single.depth_lo, depth_hi=single.depth_hi)
     return dataclasses.replace(out, scene=scene, subpixel_bits=int(subpixel_bits))
 
 

@@ -212,6 +212,18 @@ def resolve(fb: SampleFrameBuffer):
     return color, depth_img
 
 
+def resolve_nearest(fb: SampleFrameBuffer):
+    """``resolve`` with the depth of each pixel the smallest over its samples (msaa_depth
+    "nearest"): GL's pass fetches every sample (``fetched_depth``), takes the minimum and
+    writes it as a fragment depth, as the depth blit writes sample 0's; the fetch is
+    monotonic, so that is the fetch of the smallest stored value."""
+    h, w = fb.height, fb.width
+    color = resolve_samples(fb.rgba).reshape(h, w, 4)[::-1]
+    nearest = fetched_depth(fb.zbuf.min(axis=0))
+    depth_img = depth.to_window_depth(depth.quantize(nearest)).reshape(h, w)[::-1]
+    return color, depth_img
+
+
 def sample_images(fb: SampleFrameBuffer):
     """Unresolved: (S, H, W, 4) uint8 colour and (S, H, W) float32 depth as ``texelFetch``
     reads them (``fetched_depth``), top row first."""

@@ -12,7 +12,8 @@ import time
 import numpy as np
 
 from glpipe.errors import BackendError, UsageError
-from glpipe.frame import Frame, check_passes
+from glpipe.frame import Frame
+from glpipe.request import RenderRequest, draw_with_centres
 from glpipe.scene.geometry import vertex_input
 from glpipe.scene.prepare import DrawCall, Prepared, prepare, texture_slots
 from glpipe.scene.model import Scene, check_samples
@@ -592,32 +593,42 @@ def uses_glsl(shaders) -> bool:
 
 
 def render(scene: Scene, width: int | None = None, height: int | None = None,
-           depth_only: bool = False, passes=(), samples: int | None = None, shaders=None) -> Frame:
+           depth_only: bool = False, passes=(), samples: int | None = None, shaders=None,
+           msaa_depth: str = "center") -> Frame:
     """Render ``scene`` with the NumPy pipeline. Returns a ``Frame`` like the GL path's
-    (``passes``: see ``reference.passes``).
+    (``passes``: see ``reference.passes``); the options are ``glpipe.request.RenderRequest``'s
+    (``render_request`` draws one).
 
     shaders: a directory of GLSL files (None: $GLPIPE_SHADERS, else the shipped ones); with
     one given, the vertex and fragment stages are the CPU model of those shaders
     (``reference.glsl``).
 
     samples: multisample anti-aliasing, 1, 2 or 4 samples per pixel (None: the scene's);
-    the colour is resolved, the depth is sample 0's (see ``msaa``); passes are single-sample only."""
+    the colour is resolved, the depth as ``msaa_depth`` says (see ``msaa``); passes come from
+    a single-sample render."""
+    return render_request(RenderRequest(scene, width, height, backend="reference", depth_only=depth_only,
+                                        passes=passes, samples=samples, shaders=shaders, msaa_depth=msaa_depth))
+
+
+def render_request(request: RenderRequest) -> Frame:
+    """Render ``request`` (a checked ``glpipe.request.RenderRequest``) with the NumPy pipeline."""
     tune_allocator()
-    samples = check_samples(scene.samples if samples is None else samples)
+    scene, width, height = request.scene, request.width, request.height
+    depth_only, passes, samples, shaders = request.depth_only, request.passes, request.samples, request.shaders
     glsl = uses_glsl(shaders)
     if glsl and (samples > 1 or passes):
         raise UsageError("the reference's CPU model of edited shaders draws single-sample colour and "
                          "depth only: render it with samples=1 and no passes (the GL backends do both)")
     if samples > 1:
-        if passes:
-            raise UsageError("passes are single-sample (never anti-aliased): render them with samples=1 "
-                             "(glpipe.render does so itself)")
-        color, depth_img, timings = _render_samples(scene, width, height, depth_only, samples, msaa.resolve)
+        if passes or request.msaa_depth == "center":
+            return draw_with_centres(request, render_request)
+        read = msaa.resolve_nearest if request.msaa_depth == "nearest" else msaa.resolve
+        color, depth_img, timings = _render_samples(scene, width, height, depth_only, samples, read)
         return Frame(color, depth_img, "reference", RENDERER, scene.camera.near, scene.camera.far, timings,
                      projection=scene.camera.projection, subpixel_bits=rasterize.SUBPIXEL_BITS,
-                     samples=samples, sample_positions=msaa.SAMPLE_POSITIONS[samples])
+                     samples=samples, sample_positions=msaa.SAMPLE_POSITIONS[samples],
+                     msaa_depth=request.msaa_depth)
     timings: dict = {}
-    passes = check_passes(passes, depth_only)
     prep = prepare(scene, width, height, depth_only)
     try:
         fb = FrameBuffer(prep)

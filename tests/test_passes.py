@@ -220,8 +220,8 @@ def test_cli_passes_write_files_beside_the_image(tmp_path):
 @pytest.mark.parametrize("backend", ["gl", "reference"])
 def test_passes_of_an_antialiased_render_are_the_single_sample_ones(backend, request):
     """Passes are never anti-aliased: with samples=4 the colour is the resolved MSAA image and
-    the passes are those of the single-sample render; the backends' own renderers refuse the
-    pair rather than guess."""
+    the passes are those of the single-sample render; the backends' own renderers take the same
+    RenderRequest and give the same frame."""
     if backend == "gl":
         request.getfixturevalue("gl_context")
     scene = glpipe.load_scene(ROOT / "examples" / "interpenetrating.toml")
@@ -231,9 +231,13 @@ def test_passes_of_an_antialiased_render_are_the_single_sample_ones(backend, req
     assert np.array_equal(aa.color, msaa.color) and not np.array_equal(aa.color, single.color)
     assert np.array_equal(aa.object_id, single.object_id)
     assert np.array_equal(aa.normal, single.normal)
-    with pytest.raises(glpipe.UsageError, match="single-sample"):
-        from glpipe import reference
-        reference.render(scene, 48, 40, samples=4, passes=("object_id",))
+    if backend == "gl":
+        from glpipe.gl.renderer import render as own
+    else:
+        from glpipe.reference.render import render as own
+    direct = own(scene, 48, 40, samples=4, passes=("object_id", "normal"))
+    for name in ("color", "depth", "object_id", "normal"):
+        assert np.array_equal(getattr(direct, name), getattr(aa, name)), name
 
 
 def test_passes_of_a_vertex_coloured_mesh(gl_context):

@@ -18,10 +18,11 @@ import numpy as np
 
 from . import calibrate
 from glpipe.errors import BackendError, OutOfMemoryError, ShaderError, UsageError
-from glpipe.frame import Frame, check_passes, unit_normals
+from glpipe.frame import Frame, unit_normals
 from glpipe.scene.geometry import vertex_input, vertex_tangents
 from glpipe.scene.prepare import Prepared, prepare, texture_slots
-from glpipe.scene.model import MAX_LIGHTS, Scene, check_samples
+from glpipe.scene.model import MAX_LIGHTS, Scene
+from glpipe.request import RenderRequest, draw_with_centres
 from glpipe.gl.shaders import WATCH, files_stamp, format_compile_error, load_shader, source_files
 from glpipe.gl.context import GLContext, get_context
 from glpipe.gl.programs import (PROGRAMS, QUALIFIER, light_defines, program_defines, texture_defines,
@@ -445,43 +446,54 @@ def _draw_plan(gl: GLContext, prep: Prepared, shaders, passes: bool) -> list:
 def render(scene: Scene, width: int | None = None, height: int | None = None,
            backend: str | None = None, shaders=None, depth_only: bool = False,
            context: GLContext | None = None, passes=(), samples: int | None = None,
-           device: int | None = None) -> Frame:
+           device: int | None = None, msaa_depth: str = "center") -> Frame:
     """Draw ``scene`` with OpenGL. Returns a ``Frame`` (colour row 0 = top, window depth).
+    The options are ``glpipe.request.RenderRequest``'s (``render_request`` draws one);
     ``passes``: names from ``glpipe.frame.PASSES``, drawn in the same draws as the colour.
 
     samples: multisample anti-aliasing, 1, 2 or 4 (None: the scene's): drawn into a
-    multisample framebuffer, the colour resolved by a blit, the depth that of sample 0.
+    multisample framebuffer, the colour resolved by a blit, the depth as ``msaa_depth`` says.
     Thread-safe: renders share the process's context for ``backend``, one at a time
     (``context`` draws on one of your own from ``glpipe.gl.context.create_context``).
     ``device``: the EGL device to render on (see ``glpipe.gl.context.egl_devices``)."""
+    return render_request(RenderRequest(scene, width, height, backend=backend or "gl", shaders=shaders,
+                                        depth_only=depth_only, passes=passes, samples=samples, device=device,
+                                        msaa_depth=msaa_depth), context)
+
+
+def render_request(request: RenderRequest, context: GLContext | None = None) -> Frame:
+    """Draw ``request`` (a checked ``glpipe.request.RenderRequest``) with OpenGL, on
+    ``context`` (one of your own) or the process's context for its backend and device."""
     t0 = time.perf_counter()
-    plain = not passes and not depth_only
+    if request.samples > 1 and (request.passes or request.msaa_depth == "center"):
+        return draw_with_centres(request, lambda r: render_request(r, context))
+    scene = request.scene
+    backend = None if request.backend == "gl" else request.backend
+    if backend == "reference":
+        raise UsageError("glpipe.gl.renderer draws with OpenGL: a request for backend 'reference' goes to "
+                         "glpipe.reference.render.render_request (glpipe.render picks it)")
+    plain = not request.passes and not request.depth_only
     if plain:
-        args = (width, height, backend, shaders, context, samples, device)
+        args = (request.width, request.height, backend, request.shaders, context, request.samples, request.device)
         again = _repeat[0]
         if again is not None and again.scene() is scene and again.args == args:
             frame = _render_again(again, scene, t0)
             if frame is not None:
                 return frame
-    passes = check_passes(passes, depth_only)
-    samples = check_samples(scene.samples if samples is None else samples)
-    if passes and samples > 1:
-        raise UsageError("passes are single-sample (never anti-aliased): render them with samples=1 "
-                         "(glpipe.render does so itself)")
     remember = None
-    if plain and samples == 1:
+    if plain and request.samples == 1:
         # kept from the second full render of a scene on: a loop over cameras or scenes, each
         # drawn once, does not pay for keeping what it never replays
         last = _last_full[0]
         if last is not None and last[0]() is scene and last[1] == args:
-            remember = (args, _inputs(backend, shaders, context, device))
+            remember = (args, _inputs(backend, request.shaders, context, request.device))
         else:
             _last_full[0] = (weakref.ref(scene), args)
-    gl = context if context is not None else get_context(backend, device=device)
+    gl = context if context is not None else get_context(backend, device=request.device)
     calibrate.ensure(gl)
-    prep = prepare(scene, width, height, depth_only)
+    prep = prepare(scene, request.width, request.height, request.depth_only)
     with gl.bound():
-        return _draw(gl, scene, prep, shaders, depth_only, t0, samples, passes, remember)
+        return _draw(gl, request, prep, t0, remember)
 
 
 # ---------------------------------------------------------------- the same render again
@@ -689,15 +701,15 @@ def render_samples(scene: Scene, width: int | None = None, height: int | None = 
     """The unresolved sample buffers of a multisample render, read sample by sample with
     ``texelFetch``: (S, H, W, 4) uint8 colour and (S, H, W) float32 depth, top row first
     (``glpipe.reference.render.render_samples`` computes the same)."""
-    samples = check_samples(scene.samples if samples is None else samples)
+    request = RenderRequest(scene, width, height, backend=backend or "gl", shaders=shaders, depth_only=depth_only,
+                            samples=samples, msaa_depth="sample0")
     gl = context if context is not None else get_context(backend)
-    prep = prepare(scene, width, height, depth_only)
+    prep = prepare(scene, request.width, request.height, depth_only)
     with gl.bound():
-        if samples == 1:
-            frame = _draw(gl, scene, prep, shaders, depth_only, time.perf_counter(), 1)
+        frame = _draw(gl, request, prep, time.perf_counter())
+        if request.samples == 1:
             return frame.color[None], frame.depth[None]
-        _draw(gl, scene, prep, shaders, depth_only, time.perf_counter(), samples)
-        return read_samples(gl, gl.framebuffers[(prep.width, prep.height, samples)])
+        return read_samples(gl, gl.framebuffers[(prep.width, prep.height, request.samples)])
 
 
 _FULLSCREEN_VS = """#version 330
@@ -715,6 +727,43 @@ _COUNT_FS = """#version 400
 out vec4 o_color;
 void main() { o_color = vec4(float(gl_NumSamples) / 255.0); }
 """
+
+
+_NEAREST_DEPTH_FS = """#version 330
+uniform sampler2DMS u_samples; uniform int u_count;
+void main() {
+    ivec2 p = ivec2(gl_FragCoord.xy);
+    float z = texelFetch(u_samples, p, 0).r;
+    for (int s = 1; s < u_count; ++s) z = min(z, texelFetch(u_samples, p, s).r);
+    gl_FragDepth = z;
+}
+"""
+
+
+def _nearest_depth(gl: GLContext, fbo: moderngl.Framebuffer, resolved: moderngl.Framebuffer) -> None:
+    """msaa_depth "nearest": ``resolved``'s depth made, per pixel, the smallest of ``fbo``'s
+    sample depths, written as a fragment depth as the depth blit writes sample 0's (each
+    sample fetched as float, ``reference.msaa.fetched_depth``, then stored as 24-bit depth);
+    the colour, resolved already, is masked off."""
+    ctx = gl.ctx
+    tex = fbo.depth_attachment
+    (width, height), samples = tex.size, tex.samples
+    prog = _helper_program(gl, _NEAREST_DEPTH_FS)
+    resolved.color_mask = (False,) * 4
+    resolved.use()                    # moderngl applies a framebuffer's mask when it is bound
+    ctx.viewport = (0, 0, width, height)
+    tex.use(location=0)
+    prog["u_samples"].value = 0
+    prog["u_count"].value = samples
+    ctx.enable_only(moderngl.DEPTH_TEST)   # the test on (GL_ALWAYS): with it off no depth is written
+    ctx.depth_func = "1"
+    ctx.depth_mask = True
+    vao = ctx.vertex_array(prog, [])
+    try:
+        vao.render(moderngl.TRIANGLES, vertices=3)
+    finally:
+        vao.release()
+    resolved.color_mask = (True,) * 4
 
 
 def _helper_program(gl: GLContext, fs: str) -> moderngl.Program:
@@ -852,20 +901,36 @@ def driver_sample_positions(gl: GLContext, samples: int):
 
 def render_views(scene: Scene, cameras, width: int | None = None, height: int | None = None,
                  backend: str | None = None, shaders=None, depth_only: bool = False,
-                 context: GLContext | None = None, device: int | None = None) -> list:
-    """``render`` of ``scene`` through each camera of ``cameras``, one Frame per camera.
+                 context: GLContext | None = None, device: int | None = None, passes=(),
+                 samples: int | None = None, msaa_depth: str = "center") -> list:
+    """``render`` of ``scene`` through each camera of ``cameras``, one Frame per camera
+    (``render_views_request`` with the options as a ``RenderRequest``)."""
+    request = RenderRequest(scene, width, height, backend=backend or "gl", shaders=shaders, depth_only=depth_only,
+                            passes=passes, samples=samples, device=device, msaa_depth=msaa_depth,
+                            caller="render_views")
+    return render_views_request(request, cameras, context)
+
+
+def render_views_request(request: RenderRequest, cameras, context: GLContext | None = None) -> list:
+    """``render_request`` of ``request`` through each camera of ``cameras`` (each view is
+    ``request.with_camera(camera)``), one Frame per camera.
 
     The context is bound once for the whole list (other threads' renders wait until it
     ends), and the meshes, textures and programs uploaded for the first view serve every
     view: between views only the uniforms whose values change are written (modelview,
     normal matrix and the eye-space light positions and spot directions)."""
     t0 = time.perf_counter()
-    gl = context if context is not None else get_context(backend, device=device)
+    views = [request.with_camera(c) for c in cameras]
+    backend = None if request.backend == "gl" else request.backend
+    gl = context if context is not None else get_context(backend, device=request.device)
+    calibrate.ensure(gl)
     frames = []
+
+    def draw(view):
+        return _draw(gl, view, prepare(view.scene, view.width, view.height, view.depth_only), t0)
     with gl.bound():
-        for camera in cameras:
-            view = dataclasses.replace(scene, camera=camera)
-            frames.append(_draw(gl, view, prepare(view, width, height, depth_only), shaders, depth_only, t0))
+        for view in views:
+            frames.append(draw_with_centres(view, draw))
             t0 = time.perf_counter()
     return frames
 
@@ -915,9 +980,16 @@ _STALE = ("a GL error ({}) was pending before glpipe started rendering; "
           "check the moderngl calls made on this context before render()")
 
 
-def _draw(gl: GLContext, scene: Scene, prep: Prepared, shaders, depth_only: bool, t0: float,
-          samples: int = 1, passes=(), remember: tuple | None = None) -> Frame:
-    """remember: (render's arguments, their _inputs) to keep this render for _render_again."""
+def _draw(gl: GLContext, request: RenderRequest, prep: Prepared, t0: float, remember: tuple | None = None) -> Frame:
+    """One framebuffer's render of ``request`` (``prep``: its scene prepared at its size): a
+    single-sample one, or a multisample one without passes and with ``msaa_depth``
+    "sample0" or "nearest" (``glpipe.request.draw_with_centres`` splits the others).
+    remember: (render's arguments, their _inputs) to keep this render for _render_again."""
+    scene, shaders, depth_only = request.scene, request.shaders, request.depth_only
+    samples, passes = request.samples, request.passes
+    if samples > 1 and (passes or request.msaa_depth == "center"):
+        raise UsageError("a multisample draw has no passes and no centre depth: they come from a "
+                         "single-sample render (glpipe.request.draw_with_centres)")
     ctx = gl.ctx
     gl.generation += 1         # what it looks up may replace what an earlier render used
     stale = ctx.error          # reading it clears a GL error someone else left behind
@@ -976,6 +1048,8 @@ def _draw(gl: GLContext, scene: Scene, prep: Prepared, shaders, depth_only: bool
         # (Mesa's blitter: util_make_fs_msaa_resolve; the depth blit fetches sample 0)
         resolved.color_mask = (True,) * 4
         ctx.copy_framebuffer(resolved, fbo)
+        if request.msaa_depth == "nearest":
+            _nearest_depth(gl, fbo, resolved)
         fbo = resolved
         fbo.use()
     fbo.read_into(color, components=4, alignment=1)
@@ -990,4 +1064,4 @@ def _draw(gl: GLContext, scene: Scene, prep: Prepared, shaders, depth_only: bool
     return Frame(color[::-1], depth[::-1], gl.backend, gl.renderer, scene.camera.near,
                  scene.camera.far, {"setup": t1 - t0, "draw": t2 - t1, "readback": t3 - t2},
                  projection=scene.camera.projection, subpixel_bits=gl.subpixel_bits, samples=samples,
-                 sample_positions=positions, **fields)
+                 sample_positions=positions, msaa_depth=request.msaa_depth if samples > 1 else None, **fields)

@@ -113,7 +113,7 @@ def frame_subpixel_bits(frame) -> int:
 def allowed_for(scene, frame=None, width=None, height=None, subpixel_bits: int | None = None,
                 samples: int | None = None, sample_positions=None, resolve: str = "mean",
                 ids: bool | None = None, shading_position: str = "anywhere", shaders=None,
-                colour: str | None = None) -> Allowed:
+                colour: str | None = None, msaa_depth: str | None = None) -> Allowed:
     """The allowed set of ``scene`` at the frame's size (or width x height).
 
     subpixel_bits: default the frame's driver's (``frame_subpixel_bits``), 4 without a frame;
@@ -123,7 +123,9 @@ def allowed_for(scene, frame=None, width=None, height=None, subpixel_bits: int |
     resolve and shading_position: see ``glpipe.reference.conformance.allowed``. shaders: the
     shader directory the frame was rendered with (None: $GLPIPE_SHADERS, else the shipped
     shaders); the colour intervals come from the interval execution of those shaders
-    (colour: "glsl" or "hull", see ``glpipe.reference.conformance.allowed``)."""
+    (colour: "glsl" or "hull", see ``glpipe.reference.conformance.allowed``). msaa_depth:
+    what a multisampled frame's depth holds, default the frame's (``Frame.msaa_depth``),
+    else "sample0" (a depth blit's)."""
     if frame is not None:
         height, width = frame.color.shape[:2]
     if subpixel_bits is None:
@@ -137,7 +139,8 @@ def allowed_for(scene, frame=None, width=None, height=None, subpixel_bits: int |
                                      or getattr(frame, "face_id", None) is not None)
     return model.allowed(scene, width, height, subpixel_bits, samples=samples,
                          sample_positions=sample_positions, resolve=resolve, ids=ids,
-                         shading_position=shading_position, shaders=shaders, colour=colour)
+                         shading_position=shading_position, shaders=shaders, colour=colour,
+                         msaa_depth=msaa_depth or getattr(frame, "msaa_depth", None) or "sample0")
 
 
 def check(frame, expected, subpixel_bits: int | None = None, **allowed_options) -> Conformance:

@@ -1,0 +1,141 @@
+"""One description of a render: ``RenderRequest``, built and checked once where a call enters
+(``glpipe.render``, ``glpipe.render_views``, the backends' own ``render``) and taken as it is
+by every layer below and by both backends (``glpipe.gl.renderer.render_request``,
+``glpipe.reference.render.render_request``). An option added later touches this dataclass,
+its check and the backends that draw it.
+
+Imports nothing from OpenGL: the reference and the scene model use it too.
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+from dataclasses import dataclass
+
+from glpipe.errors import BackendError, SceneError, UsageError
+from glpipe.frame import PASSES, Frame, check_passes
+from glpipe.scene.model import Camera, Scene, check_samples, check_size
+
+BACKEND_NAMES = ("gl", "egl", "egl-surfaceless", "osmesa", "reference")
+# What frame.depth holds when samples > 1 (RenderRequest.msaa_depth).
+MSAA_DEPTH = ("center", "nearest", "sample0")
+
+
+@dataclass(frozen=True, eq=False)
+class RenderRequest:
+    """Everything one render draws, checked: build it with keyword arguments, as
+    ``glpipe.render`` takes them (``RenderRequest(scene, width=64, passes=("object_id",))``);
+    a bad value raises the glpipe error ``glpipe.render`` raises for it. Frozen: derive
+    another with ``dataclasses.replace(request, camera=...)``, which checks it again.
+    Compared by identity (``eq=False``): its scene holds NumPy arrays."""
+
+    scene: Scene
+    """The scene drawn (``glpipe.Scene``). Where ``camera`` is given, the request holds
+    ``dataclasses.replace(scene, camera=camera)`` here (and, for a camera with intrinsics,
+    the scene's size cleared so the camera's image size is used)."""
+    width: int | None = None
+    """Image width in pixels; None: the scene's (``Scene.width``, or its camera's intrinsics
+    size). After the check: the resolved int."""
+    height: int | None = None
+    """Image height in pixels; None: the scene's. After the check: the resolved int."""
+    camera: Camera | None = None
+    """A ``glpipe.Camera`` to render through instead of the scene's own; None: the scene's.
+    Already applied to ``scene``; kept to say what was asked."""
+    backend: str = "gl"
+    """"gl" (EGL unless $GLPIPE_BACKEND says otherwise), "egl", "egl-surfaceless", "osmesa",
+    or "reference" (the NumPy renderer); one of ``BACKEND_NAMES``."""
+    passes: tuple = ()
+    """Per-pixel outputs drawn with the colour: any of ``glpipe.frame.PASSES`` ("object_id",
+    "face_id", "normal", "texcoord"), or a comma-separated string; after the check a tuple,
+    each name once, in the order given. Never anti-aliased: with ``samples`` > 1 they come from
+    a single-sample render of the same scene (the pixel centres)."""
+    samples: int | None = None
+    """Multisample anti-aliasing: 1, 2 or 4 samples per pixel; None: the scene's ``samples``
+    (1 unless it says). After the check: the resolved int."""
+    shaders: str | os.PathLike | None = None
+    """A directory of GLSL files to draw with instead of the shipped ones; None: $GLPIPE_SHADERS,
+    else the shipped ones. With "reference", its vertex and fragment stages are the CPU model
+    of those shaders (single-sample colour and depth only)."""
+    depth_only: bool = False
+    """Draw depth only: the colour is the background with alpha 0; no passes."""
+    device: int | None = None
+    """The EGL device index to render on (``glpipe doctor`` lists them); None:
+    $GLPIPE_EGL_DEVICE, else the first that works. GL backends only."""
+    msaa_depth: str = "center"
+    """What ``frame.depth`` holds when ``samples`` > 1 (one of ``MSAA_DEPTH``; ignored at 1 sample):
+    "center" (the default): the depth at the pixel centre, from the single-sample render the
+    passes come from, so depth, object ids and the other passes describe the same point;
+    "nearest": per pixel the nearest (smallest) depth over the pixel's samples;
+    "sample0": sample 0's depth, as a depth blit of the multisample buffer leaves it (what
+    pyrender returns), about (-0.125, +0.375) px from the centre on llvmpipe."""
+    caller: str = dataclasses.field(default="render", repr=False)
+    """The call that built it ("render", "render_views"), named in its error messages."""
+
+    def __post_init__(self):
+        caller, scene, camera = self.caller, self.scene, self.camera
+        if camera is not None:
+            if not isinstance(camera, Camera):
+                raise SceneError(f"{caller}: camera must be a glpipe.Camera, got {type(camera).__name__}")
+            if not isinstance(scene, Scene):
+                raise SceneError(f"{caller}: scene must be a glpipe.Scene, got {type(scene).__name__}")
+            if scene.camera is not camera:
+                # a camera with intrinsics brings its image size (K is in that image's pixels)
+                size = {"width": None, "height": None} if camera.intrinsics_size else {}
+                scene = dataclasses.replace(scene, camera=camera, **size)
+                object.__setattr__(self, "scene", scene)
+        elif not isinstance(scene, Scene):
+            raise SceneError(f"{caller}: scene must be a glpipe.Scene, got {type(scene).__name__}")
+        samples = self.samples
+        if samples is not None:
+            samples = check_samples(samples, f"{caller}: samples")
+        backend, device = self.backend, self.device
+        if backend not in BACKEND_NAMES:
+            raise BackendError(f"unknown backend {backend!r}; use one of {', '.join(BACKEND_NAMES)}")
+        if device is not None and backend == "reference":
+            raise BackendError(f"device={device!r} selects an EGL device, and backend 'reference' uses none; "
+                               "drop device= or use backend='gl'")
+        if self.msaa_depth not in MSAA_DEPTH:
+            raise UsageError(f"{caller}: msaa_depth must be one of {', '.join(map(repr, MSAA_DEPTH))} "
+                             f"(what frame.depth holds under multisampling), got {self.msaa_depth!r}")
+        passes = check_passes(self.passes, self.depth_only) if self.passes else ()
+        samples = check_samples(scene.samples if samples is None else samples)
+        width, height = check_size(scene.width if self.width is None else self.width,
+                                   scene.height if self.height is None else self.height)
+        set_ = object.__setattr__
+        set_(self, "passes", passes)
+        set_(self, "samples", samples)
+        set_(self, "width", width)
+        set_(self, "height", height)
+        set_(self, "depth_only", bool(self.depth_only))
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(width, height) in pixels."""
+        return self.width, self.height
+
+    def with_camera(self, camera: Camera) -> "RenderRequest":
+        """The same render through ``camera`` (checked as the constructor checks it)."""
+        return dataclasses.replace(self, camera=camera)
+
+
+def draw_with_centres(request: RenderRequest, draw) -> Frame:
+    """``request`` drawn by ``draw`` (a backend's one-framebuffer render: ``draw(request)``
+    for a single-sample request, or a multisample one with no passes and ``msaa_depth``
+    "nearest" or "sample0"). A multisample request with passes, or with ``msaa_depth``
+    "center", is two draws: the multisample one gives the colour (and the depth, for
+    "nearest" and "sample0"), a single-sample one the passes (and the depth, for "center"),
+    both of the same scene at the same size, so the passes and the centre depth describe
+    the pixel centres the single-sample rasterizer samples."""
+    if request.samples == 1 or (not request.passes and request.msaa_depth != "center"):
+        return draw(request)
+    centre = request.msaa_depth == "center"
+    replace = dataclasses.replace
+    frame = draw(replace(request, passes=(), msaa_depth="sample0" if centre else request.msaa_depth))
+    one = draw(replace(request, samples=1))
+    fields = {p: getattr(one, p) for p in PASSES}
+    if centre:
+        fields["depth"] = one.depth
+    timings = dict(frame.timings)
+    for stage, t in one.timings.items():
+        timings[stage] = timings.get(stage, 0.0) + t
+    return replace(frame, timings=timings, msaa_depth=request.msaa_depth, **fields)
