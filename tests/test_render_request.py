@@ -162,3 +162,24 @@ def test_msaa_depth_conforms(backend):
     for mode in ("center", "nearest", "sample0"):
         frame = glpipe.render(scene, 32, 24, backend=backend, samples=4, msaa_depth=mode)
         assert glpipe.compare(frame, scene, mode="conformance"), mode
+
+
+def test_cli_msaa_depth_option(tmp_path, gl_context):
+    """`glpipe render --samples 4 --passes depth,object_id [--msaa-depth M]`: the depth written
+    is the request's (the centre's by default)."""
+    from glpipe.tools.cli import main
+    path = ROOT / "examples" / "interpenetrating.toml"
+    scene = glpipe.load_scene(path)
+    for mode in (None, "sample0", "nearest"):
+        out = tmp_path / f"{mode}.png"
+        extra = [] if mode is None else ["--msaa-depth", mode]
+        assert main(["render", str(path), "-o", str(out), "--size", "96x80", "--samples", "4",
+                     "--passes", "depth,object_id", *extra]) == 0
+        expect = glpipe.render(scene, 96, 80, samples=4, msaa_depth=mode or "center")
+        assert np.array_equal(np.load(tmp_path / f"{mode}.depth.npy"), expect.depth), mode
+        ids = np.load(tmp_path / f"{mode}.object_id.npy")
+        far_with_id = _far_with_an_id(dataclasses.replace(expect, object_id=ids))
+        if mode is None:
+            assert far_with_id == 0
+        elif mode == "sample0":
+            assert far_with_id > 0          # the issue's symptom, asked for

@@ -120,10 +120,13 @@ def output_dir(text: str) -> str:
 SAMPLES_HELP = "multisample anti-aliasing: 1, 2 or 4 samples per pixel (default: the scene's samples, 1 unless it says)"
 
 
-def _render(scene, size, backend, shaders, passes=(), samples=None):
+def _render(scene, size, backend, shaders, **options):
+    """The command's render: one glpipe.RenderRequest, ``options`` its fields as the command's
+    options give them (passes, samples, msaa_depth, ...), so an option of the request needs no
+    change here."""
     import glpipe
     w, h = size or (scene.width, scene.height)
-    return glpipe.render(scene, w, h, backend=backend, shaders=shaders, passes=passes, samples=samples)
+    return glpipe.render_request(glpipe.RenderRequest(scene, w, h, backend=backend, shaders=shaders, **options))
 
 
 # `glpipe render --passes`: the render passes, and "depth" and "linear_depth" (the window depth
@@ -153,7 +156,8 @@ def cmd_render(args) -> int:
     image_format(out)
     t = time.perf_counter()
     frame = _render(scene, args.size, args.backend, args.shaders,
-                    tuple(p for p in beside if p not in _FROM_DEPTH), args.samples)
+                    passes=tuple(p for p in beside if p not in _FROM_DEPTH), samples=args.samples,
+                    msaa_depth=args.msaa_depth)
     written = save_frame_set(out, frame, beside)[1:] if beside else []
     if not beside:
         save_image(out, frame.color[..., :3])
@@ -429,6 +433,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help=GL_HELP + "; or reference, the NumPy renderer")
     r.add_argument("--size", type=_size, metavar="WxH", help=SIZE_HELP)
     r.add_argument("--samples", type=int, choices=[1, 2, 4], help=SAMPLES_HELP)
+    r.add_argument("--msaa-depth", choices=["center", "nearest", "sample0"], default="center",
+                   help="with --samples 2 or 4, what the depth holds: center (default) the pixel centre's, "
+                        "where the passes are; nearest the nearest of the pixel's samples; sample0 sample 0's "
+                        "(a depth blit's, pyrender's)")
     r.add_argument("--passes", type=_passes, metavar="LIST",
                    help="also write these, comma-separated, beside the image (out.png -> out.<name>.npy): "
                         "object_id, face_id, normal, texcoord; depth writes the window depth (pseudodepth "
