@@ -183,3 +183,14 @@ def test_cli_msaa_depth_option(tmp_path, gl_context):
             assert far_with_id == 0
         elif mode == "sample0":
             assert far_with_id > 0          # the issue's symptom, asked for
+
+
+def test_rendering_api_page_runs(tmp_path, monkeypatch):
+    """docs/rendering-api.md: each ```python block runs as written, from the repository root."""
+    import re
+    page = (ROOT / "docs" / "rendering-api.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", page, re.S)
+    assert len(blocks) >= 4
+    monkeypatch.chdir(ROOT)
+    for i, block in enumerate(blocks):
+        exec(compile(block, f"docs/rendering-api.md (python block {i + 1})", "exec"), {})
