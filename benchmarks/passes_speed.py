@@ -1,9 +1,10 @@
 """What the passes cost on GL (issue 22 item 7): views per second of a plain render (colour and
-depth) against one with all four passes (object_id, face_id, normal, texcoord), 640x480, a
-~1.6k-triangle and a ~100k-triangle sphere, a ring of cameras. Per row: ROUNDS rounds, each
-rendering every camera once plain and once with the passes, alternating view by view (A B A B
-...) so a shared machine's load falls on both; the row's views/s are the medians over the rounds,
-the ratio is median(passes time / plain time) over the rounds (target: <= 1.3x).
+depth) against one with object_id alone and one with all four passes (object_id, face_id, normal,
+texcoord), 640x480, a ~1.6k-triangle and a ~100k-triangle sphere, a ring of cameras. Per row:
+ROUNDS rounds, each rendering every camera plain, with object_id and with the four, alternating
+view by view (A B C A B C ...) so a shared machine's load falls on all; the row's views/s are the
+medians over the rounds, the ratios median(time / plain time) over the rounds (target: all four
+<= 1.3x).
 
 The loop is ``glpipe.render(scene, camera=c, passes=...)``, which every glpipe version has, so
 the same script measures another checkout's glpipe (PYTHONPATH=/tmp/base) for a before/after.
@@ -24,6 +25,7 @@ from glpipe.frame import PASSES
 
 MESHES = {"sphere-1.6k": (40, 21), "sphere-100k": (250, 201)}    # 2 * slices * (stacks - 1) triangles
 TARGET = 1.3
+CASES = ((), ("object_id",), PASSES)      # plain, the id mask alone, all four (the target's)
 
 
 def make_scene(slices: int, stacks: int, width: int, height: int) -> Scene:
@@ -50,31 +52,31 @@ def main():
     cameras = make_cameras(args.views)
     print(f"glpipe from {os.path.dirname(glpipe.__file__)}; load average before: "
           f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}")
-    print(f"| mesh | triangles | size | plain views/s | 4 passes views/s | passes/plain (median of {args.rounds} "
-          "rounds) | lowest | highest |")
-    print("|---|---|---|---|---|---|---|---|")
+    print(f"| mesh | triangles | size | plain views/s | object_id views/s | 4 passes views/s | object_id/plain | "
+          f"4 passes/plain (median of {args.rounds} rounds) | lowest | highest |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for label, (slices, stacks) in MESHES.items():
         scene = make_scene(slices, stacks, w, h)
         for c in cameras[:2]:               # programs compiled, buffers uploaded
-            glpipe.render(scene, camera=c)
-            glpipe.render(scene, camera=c, passes=PASSES)
-        plain_vps, passes_vps, ratios = [], [], []
+            for passes in CASES:
+                glpipe.render(scene, camera=c, passes=passes)
+        vps = {passes: [] for passes in CASES}
+        ratios = {passes: [] for passes in CASES}
         for _ in range(args.rounds):
-            tp = tq = 0.0
+            spent = dict.fromkeys(CASES, 0.0)
             for c in cameras:
-                t = time.perf_counter()
-                glpipe.render(scene, camera=c)
-                tp += time.perf_counter() - t
-                t = time.perf_counter()
-                glpipe.render(scene, camera=c, passes=PASSES)
-                tq += time.perf_counter() - t
-            plain_vps.append(len(cameras) / tp)
-            passes_vps.append(len(cameras) / tq)
-            ratios.append(tq / tp)
-        r = statistics.median(ratios)
-        print(f"| {label} | {scene.objects[0].mesh.n_faces:,} | {w}x{h} | {statistics.median(plain_vps):.1f} | "
-              f"{statistics.median(passes_vps):.1f} | {r:.2f}x {'PASS' if r <= TARGET else 'MISS'} | "
-              f"{min(ratios):.2f}x | {max(ratios):.2f}x |", flush=True)
+                for passes in CASES:
+                    t = time.perf_counter()
+                    glpipe.render(scene, camera=c, passes=passes)
+                    spent[passes] += time.perf_counter() - t
+            for passes in CASES:
+                vps[passes].append(len(cameras) / spent[passes])
+                ratios[passes].append(spent[passes] / spent[()])
+        med = {p: statistics.median(v) for p, v in vps.items()}
+        r1, r4 = statistics.median(ratios[CASES[1]]), statistics.median(ratios[PASSES])
+        print(f"| {label} | {scene.objects[0].mesh.n_faces:,} | {w}x{h} | {med[()]:.1f} | {med[CASES[1]]:.1f} | "
+              f"{med[PASSES]:.1f} | {r1:.2f}x | {r4:.2f}x {'PASS' if r4 <= TARGET else 'MISS'} | "
+              f"{min(ratios[PASSES]):.2f}x | {max(ratios[PASSES]):.2f}x |", flush=True)
     print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 

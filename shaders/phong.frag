@@ -29,12 +29,22 @@ INTERP in vec3 v_rgb;
 // render(passes=...): extra colour attachments of the same draw, so the depth test picks one
 // fragment for the colour and every pass alike (see glpipe/gl/renderer.py, PASS_ATTACHMENTS)
 layout(location = 0) out vec4 f_color;
+// each pass compiled in only where asked (glpipe defines PASS_<NAME> with PASSES): one left
+// out costs no output, no varying and, for face_id, no gl_PrimitiveID
+#ifdef PASS_OBJECT_ID
 layout(location = 1) out int f_object_id;
-layout(location = 2) out int f_face_id;       // gl_PrimitiveID: the face's index in the draw
-layout(location = 3) out vec4 f_normal;       // eye space, as interpolated (glpipe normalises it)
-layout(location = 4) out vec4 f_texcoord;
 uniform int u_object_id;
+#endif
+#ifdef PASS_FACE_ID
+layout(location = 2) out int f_face_id;       // gl_PrimitiveID: the face's index in the draw
+#endif
+#ifdef PASS_NORMAL
+layout(location = 3) out vec4 f_normal;       // eye space, as interpolated (glpipe normalises it)
+#endif
+#ifdef PASS_TEXCOORD
+layout(location = 4) out vec4 f_texcoord;
 smooth in vec2 v_pass_st;
+#endif
 #else
 out vec4 f_color;
 #endif
@@ -60,10 +70,16 @@ void main()
 #else
     f_color = vec4(phong_lighting(pos_eye, n), 1.0);
 #endif
-#ifdef PASSES
+#ifdef PASS_OBJECT_ID
     f_object_id = u_object_id;
+#endif
+#ifdef PASS_FACE_ID
     f_face_id = gl_PrimitiveID;
+#endif
+#ifdef PASS_NORMAL
     f_normal = vec4(normal_eye, 0.0);
+#endif
+#ifdef PASS_TEXCOORD
     f_texcoord = vec4(v_pass_st, 0.0, 0.0);
 #endif
 }

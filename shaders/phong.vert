@@ -27,8 +27,8 @@ INTERP out vec3 v_tangent_s;
 INTERP out vec3 v_tangent_t;
 #endif
 
-#ifdef PASSES
-// the normal and texcoord passes (glpipe's render(passes=...)): st always perspective-correct
+#ifdef PASS_TEXCOORD
+// the texcoord pass (glpipe's render(passes=...)): st always perspective-correct
 #ifndef TEXTURED
 in vec2 a_texcoord;
 #endif
@@ -49,7 +49,7 @@ void main()
     v_tangent_t = mat3(u_modelview) * a_tangent_t;
 #endif
     v_w = gl_Position.w;
-#ifdef PASSES
+#ifdef PASS_TEXCOORD
     v_pass_st = a_texcoord;
 #endif
 #ifdef VERTEX_COLOR

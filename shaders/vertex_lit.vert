@@ -46,13 +46,15 @@ INTERP out vec3 v_rgb;              // applied per fragment with the textured ma
 #endif
 #endif
 
-#ifdef PASSES
 // the normal and texcoord passes (glpipe's render(passes=...)): the normal interpolated like the
 // colour (INTERP, value·w under SCREEN_LINEAR), st always perspective-correct
+#ifdef PASS_NORMAL
+INTERP out vec3 v_pass_normal;
+#endif
+#ifdef PASS_TEXCOORD
 #ifndef TEXTURED
 in vec2 a_texcoord;
 #endif
-INTERP out vec3 v_pass_normal;
 smooth out vec2 v_pass_st;
 #endif
 
@@ -86,8 +88,10 @@ void main()
 #endif
 #endif
     v_w = gl_Position.w;
-#ifdef PASSES
+#ifdef PASS_NORMAL
     v_pass_normal = normal_eye;
+#endif
+#ifdef PASS_TEXCOORD
     v_pass_st = a_texcoord;
 #endif
 #if defined(VERTEX_COLOR) && defined(TEXTURED)
@@ -97,7 +101,7 @@ void main()
 #endif
 #endif
 #ifdef SCREEN_LINEAR
-#ifdef PASSES
+#ifdef PASS_NORMAL
     v_pass_normal *= gl_Position.w;
 #endif
 #ifdef TEXTURED

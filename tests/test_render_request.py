@@ -194,3 +194,29 @@ def test_rendering_api_page_runs(tmp_path, monkeypatch):
     monkeypatch.chdir(ROOT)
     for i, block in enumerate(blocks):
         exec(compile(block, f"docs/rendering-api.md (python block {i + 1})", "exec"), {})
+
+
+def test_only_the_asked_passes_are_drawn_and_old_shader_copies_still_work(tmp_path, gl_context):
+    """GL draws and attaches only the passes asked (each output under its PASS_<NAME>); a shader
+    copy written before those defines (every output under PASSES) still gives the same passes:
+    its outputs past the attachments are discarded."""
+    import shutil
+    from glpipe.gl.shaders import packaged_shader_dir
+    old = tmp_path / "old-shaders"
+    shutil.copytree(packaged_shader_dir(), old)
+    for f in old.iterdir():
+        text = f.read_text()
+        for name in PASSES:
+            text = text.replace(f"#ifdef PASS_{name.upper()}", "#ifdef PASSES")
+        f.write_text(text)
+    scene = _scene()
+    full = glpipe.render(scene, 48, 40, passes=PASSES)
+    for asked in (("object_id",), ("face_id",), ("normal",), ("texcoord",), ("face_id", "texcoord"), PASSES):
+        for shaders in (None, old):
+            f = glpipe.render(scene, 48, 40, passes=asked, shaders=shaders)
+            assert np.array_equal(f.color, full.color) and np.array_equal(f.depth, full.depth), (asked, shaders)
+            for name in PASSES:
+                got = getattr(f, name)
+                assert (got is None) == (name not in asked), (asked, name)
+                if got is not None:
+                    assert np.array_equal(got, getattr(full, name)), (asked, name, shaders)

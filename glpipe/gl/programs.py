@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from glpipe.frame import PASSES as PASS_NAMES
 from glpipe.scene.model import MAX_LIGHTS
 
 # "linear" is not GLSL noperspective: the shaders send value·w and w, perspective-correct, and
@@ -74,14 +75,17 @@ def light_defines(lights) -> dict:
 
 
 def program_defines(shading: str, interpolation: str, slots=(), light_defs: dict | None = None,
-                    passes: bool = False, colored: bool = False, two_sided: bool = True) -> dict:
+                    passes=(), colored: bool = False, two_sided: bool = True) -> dict:
     """All the defines of an object's program (``light_defs``: ``light_defines(lights)``;
-    ``passes``: the ID/normal/texcoord outputs; ``colored``: the mesh has per-vertex colours).
+    ``passes``: the ID/normal/texcoord outputs drawn, names from ``glpipe.frame.PASSES`` (True:
+    all four), each compiled in by its PASS_<NAME>; ``colored``: the mesh has per-vertex colours).
     Each is compiled in only where it is used, so every other program keeps its exact text."""
     qualifier = "flat" if shading == "flat" else QUALIFIER[interpolation]
     defines = {"INTERP": qualifier, **texture_defines(slots)}
     if passes:
         defines["PASSES"] = "1"
+        for name in (PASS_NAMES if passes is True else passes):
+            defines[f"PASS_{name.upper()}"] = "1"
     if colored:
         defines["VERTEX_COLOR"] = "1"
     if shading != "flat" and interpolation == "linear":

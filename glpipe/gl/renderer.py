@@ -34,14 +34,14 @@ _QUALIFIER, _PROGRAMS = QUALIFIER, PROGRAMS
 
 
 def _program(gl: GLContext, shading: str, interpolation: str, shader_dir,
-             slots=(), lights=None, passes: bool = False, colored: bool = False,
+             slots=(), lights=None, passes=(), colored: bool = False,
              two_sided: bool = True) -> moderngl.Program:
     return gl.program(*_program_sources(gl, shading, interpolation, shader_dir, slots, lights, passes, colored,
                                         two_sided))
 
 
 def _program_sources(gl: GLContext, shading: str, interpolation: str, shader_dir,
-                     slots=(), lights=None, passes: bool = False, colored: bool = False,
+                     slots=(), lights=None, passes=(), colored: bool = False,
                      two_sided: bool = True):
     """The program's cache key (its resolved vertex and fragment ShaderSources) and a function
     that compiles it."""
@@ -115,21 +115,40 @@ def _gl_texture(gl: GLContext, tex) -> moderngl.Texture:
 
 
 # The passes' colour attachments 1..4 (the fragment outputs of shaders/*.frag under PASSES):
-# (name, components, dtype, clear value). moderngl clears with glClear, whose result on an
-# integer buffer is undefined, so each is cleared with glClearBuffer{i,f}v (_clear_passes).
+# (name, components, dtype, clear value), attachment i + 1 at fragment output location i + 1.
+# moderngl clears with glClear, whose result on an integer buffer is undefined, so each is
+# cleared with glClearBuffer{i,f}v (_clear_passes). A render attaches the first k, up to the
+# last pass it draws (drawn_passes): a shader copy that writes all four outputs (written before
+# each pass had its PASS_<NAME> define) then loses the writes past them, as GL discards an
+# output with no draw buffer. texcoord is RG: (s, t), half the bytes of RGBA to clear and read.
 PASS_ATTACHMENTS = (("object_id", 1, "i4", -1), ("face_id", 1, "i4", -1),
-                    ("normal", 4, "f4", 0.0), ("texcoord", 4, "f4", 0.0))
+                    ("normal", 4, "f4", 0.0), ("texcoord", 2, "f4", 0.0))
+_PASS_INDEX = {name: i for i, (name, *_) in enumerate(PASS_ATTACHMENTS)}
 
 
-def _framebuffer(gl: GLContext, width: int, height: int, samples: int = 1, passes: bool = False,
+def drawn_passes(passes) -> tuple:
+    """The passes a render with ``passes`` asked draws, in attachment order: those asked, and
+    object_id with the normal (its mask of drawn pixels)."""
+    want = set(passes)
+    if "normal" in want:
+        want.add("object_id")
+    return tuple(name for name, *_ in PASS_ATTACHMENTS if name in want)
+
+
+def pass_attachments(drawn) -> int:
+    """How many of PASS_ATTACHMENTS a render drawing ``drawn`` attaches: up to its last."""
+    return 1 + max(_PASS_INDEX[name] for name in drawn) if drawn else 0
+
+
+def _framebuffer(gl: GLContext, width: int, height: int, samples: int = 1, passes: int = 0,
                  keep=()) -> moderngl.Framebuffer:
     """The framebuffer for renders at width x height (with ``samples`` > 1: multisample
     textures, which the resolve blits from and ``render_samples`` reads sample by sample;
-    with ``passes``: the passes' attachments too, single-sample only).
+    with ``passes`` > 0: the first that many of PASS_ATTACHMENTS too, single-sample only).
     keep: keys of cached framebuffers that must outlive this one's creation."""
     key = (width, height) if samples == 1 else (width, height, samples)
     if passes:
-        key = key + ("passes",)
+        key = key + ("passes", passes)
     fbo = gl.framebuffers.get(key)
     if fbo is None:
         if width > gl.max_size or height > gl.max_size:
@@ -148,7 +167,7 @@ def _framebuffer(gl: GLContext, width: int, height: int, samples: int = 1, passe
             else:
                 color = gl.ctx.texture((width, height), 4, samples=samples)
                 depth = gl.ctx.depth_texture((width, height), samples=samples)
-            for _, comps, dtype, _ in (PASS_ATTACHMENTS if passes else ()):
+            for _, comps, dtype, _ in PASS_ATTACHMENTS[:passes]:
                 extra.append(gl.ctx.texture((width, height), comps, dtype=dtype))
                 extra[-1].filter = (moderngl.NEAREST, moderngl.NEAREST)
             fbo = gl.ctx.framebuffer(color_attachments=[color, *extra], depth_attachment=depth)
@@ -189,14 +208,14 @@ _PASS_CLEAR_VALUES = tuple(((ctypes.c_int32 if dtype == "i4" else ctypes.c_float
                            for _, _, dtype, value in PASS_ATTACHMENTS)
 
 
-def _clear_passes(gl: GLContext) -> None:
-    """Clear the bound passes framebuffer's attachments 1..4 to their clear values with
+def _clear_passes(gl: GLContext, attached: int) -> None:
+    """Clear the bound passes framebuffer's attachments 1..attached to their clear values with
     glClearBufferiv / glClearBufferfv, which obey the colour mask and scissor as glClear does (all
     on; off, as the frame's ctx.clear has them). A
     full-frame array uploaded per attachment cost 0.55 s of 0.72 s for 30 frames at 640x480."""
     clear_i = gl.gl_function("glClearBufferiv", None, ctypes.c_uint, ctypes.c_int, ctypes.c_void_p)
     clear_f = gl.gl_function("glClearBufferfv", None, ctypes.c_uint, ctypes.c_int, ctypes.c_void_p)
-    for i, ((_, _, dtype, _), value) in enumerate(zip(PASS_ATTACHMENTS, _PASS_CLEAR_VALUES), start=1):
+    for i, ((_, _, dtype, _), value) in enumerate(zip(PASS_ATTACHMENTS[:attached], _PASS_CLEAR_VALUES), start=1):
         (clear_i if dtype == "i4" else clear_f)(_GL_COLOR, i, ctypes.addressof(value))
 
 
@@ -312,12 +331,12 @@ def _upload_uniforms(gl: GLContext, prog, prep: Prepared, draw, slots) -> None:
     gl.uniforms_from[id(prog)] = (weakref.ref(prep), weakref.ref(draw))
 
 
-def _vertex_array(gl: GLContext, prog, obj, slots, passes: bool = False) -> moderngl.VertexArray:
+def _vertex_array(gl: GLContext, prog, obj, slots, passes=()) -> moderngl.VertexArray:
     """The program bound to the object's mesh buffers, cached while the mesh lives."""
     if prog.get("a_position", None) is None:
         raise ShaderError(f"the {obj.shading} program must declare `in vec3 a_position`; "
                           "check your shader copy")
-    textured = bool(slots) or passes     # the texcoord pass reads a_texcoord
+    textured = bool(slots) or "texcoord" in passes     # the texcoord pass reads a_texcoord
 
     def build(mesh):
         return gl.ctx.vertex_array(prog, _vertex_buffers(gl, prog, mesh, textured),
@@ -364,7 +383,7 @@ def _keep_shape(gl: GLContext, key, objects, files, stamp, full) -> None:
         gl.plan_shapes.pop(next(iter(gl.plan_shapes)))
 
 
-def _draw_plan(gl: GLContext, prep: Prepared, shaders, passes: bool) -> list:
+def _draw_plan(gl: GLContext, prep: Prepared, shaders, passes=()) -> list:
     """Per drawn object of ``prep``: (object_id, draw, slots, program, vertex array). Kept per
     Prepared (which a scene keeps per size), so an unchanged scene drawn again does not derive
     its texture slots and defines, resolve its shaders or look up its vertex arrays: it stats
@@ -1009,7 +1028,8 @@ def _draw(gl: GLContext, request: RenderRequest, prep: Prepared, t0: float, reme
         resolved = _framebuffer(gl, prep.width, prep.height)
         fbo = _framebuffer(gl, prep.width, prep.height, samples, keep=((prep.width, prep.height),))
     else:
-        fbo = _framebuffer(gl, prep.width, prep.height, passes=bool(passes))
+        drawn = drawn_passes(passes)
+        fbo = _framebuffer(gl, prep.width, prep.height, passes=pass_attachments(drawn))
     if passes:
         fbo.color_mask = ((True,) * 4,) * len(fbo.color_attachments)   # moderngl: one per attachment
     else:
@@ -1022,12 +1042,12 @@ def _draw(gl: GLContext, request: RenderRequest, prep: Prepared, t0: float, reme
     bg = prep.background
     ctx.clear(float(bg[0]), float(bg[1]), float(bg[2]), 0.0, depth=1.0)
     if passes:
-        _clear_passes(gl)
+        _clear_passes(gl, len(fbo.color_attachments) - 1)
     if depth_only:
         fbo.color_mask = (False,) * 4
         fbo.use()                    # moderngl applies a framebuffer's mask when it is bound
     t1 = time.perf_counter()
-    for object_id, draw, slots, prog, vao in _draw_plan(gl, prep, shaders, bool(passes)):
+    for object_id, draw, slots, prog, vao in _draw_plan(gl, prep, shaders, drawn_passes(passes)):
         obj = draw.obj
         _upload_uniforms(gl, prog, prep, draw, slots)
         if passes:
