@@ -691,7 +691,7 @@ def test_texel_fetch_gl_matches_cpu_model(tmp_path, gl_context):
     shutil.copytree(STOCK, d)
     p = d / "phong.frag"
     text = p.read_text()
-    end = "#ifdef PASSES\n    f_object_id"          # after both branches: the textured one runs
+    end = "#ifdef PASS_OBJECT_ID\n    f_object_id"          # after both branches: the textured one runs
     assert end in text
     p.write_text(text.replace(end, "#ifdef TEXTURED\n    ivec2 texel = ivec2(floor(gl_FragCoord.xy / 6.0)) - ivec2(2);\n"
                               "    f_color.rgb = mix(f_color.rgb, texelFetch(u_tex_color, texel, 0).rgb, 0.8);\n"

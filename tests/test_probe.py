@@ -233,7 +233,7 @@ def test_discarding_shader_probes_the_fragment_behind_the_cut(tmp_path):
     d = tmp_path / "cut"
     shutil.copytree(packaged_shader_dir(), d)
     frag = d / "phong.frag"
-    end = "#ifdef PASSES\n    f_object_id"
+    end = "#ifdef PASS_OBJECT_ID\n    f_object_id"
     text = frag.read_text()
     assert text.count(end) == 1
     frag.write_text(text.replace(end, "    if (fract(pos_eye.x * 3.0) < 0.3)\n        discard;\n" + end))
