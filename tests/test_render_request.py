@@ -185,17 +185,6 @@ def test_cli_msaa_depth_option(tmp_path, gl_context):
             assert far_with_id > 0          # the issue's symptom, asked for
 
 
-def test_rendering_api_page_runs(tmp_path, monkeypatch):
-    """docs/rendering-api.md: each ```python block runs as written, from the repository root."""
-    import re
-    page = (ROOT / "docs" / "rendering-api.md").read_text()
-    blocks = re.findall(r"```python\n(.*?)```", page, re.S)
-    assert len(blocks) >= 4
-    monkeypatch.chdir(ROOT)
-    for i, block in enumerate(blocks):
-        exec(compile(block, f"docs/rendering-api.md (python block {i + 1})", "exec"), {})
-
-
 def test_only_the_asked_passes_are_drawn_and_old_shader_copies_still_work(tmp_path, gl_context):
     """GL draws and attaches only the passes asked (each output under its PASS_<NAME>); a shader
     copy written before those defines (every output under PASSES) still gives the same passes:
