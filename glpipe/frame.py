@@ -13,32 +13,34 @@ from glpipe.errors import UsageError
 PASSES = ("object_id", "face_id", "normal", "texcoord")
 
 
-def unit_normals(normal_eye: np.ndarray, covered: np.ndarray) -> np.ndarray:
+def unit_normals(normal_eye: np.ndarray, covered: np.ndarray, flip_rows: bool = False) -> np.ndarray:
     """The normal pass from the interpolated eye-space normals both renderers read back
     (bit for bit the same): (H, W, 3) float32 scaled to unit length where ``covered``, 0
     elsewhere. Done here, once for both, in float32: v * (1 / sqrt(dot(v, v))), the dot summed
     x, y, z in order. GLSL's normalize() in llvmpipe differed from this and from v / sqrt(...) by
     up to 2^-23 in up to 1 drawn pixel in 14 of the examples (benchmarks/passes_agreement.py), so the
-    shaders write the normal unnormalised and the renderers agree exactly."""
-    v = np.asarray(normal_eye, np.float32)        # (H, W, 3), or (H, W, 4) whose 4th is ignored
-    # component planes: float32 arithmetic on contiguous arrays; on the interleaved (and
-    # GL's row-flipped) components it took 4x as long
-    p = np.empty((3,) + v.shape[:-1], np.float32)
-    for k in range(3):
-        p[k] = v[..., k]
-    d = p[0] * p[0]
-    t = p[1] * p[1]
-    d += t
-    np.multiply(p[2], p[2], out=t)
-    d += t
-    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):   # empty pixels: 0 * inf, dropped
-        np.sqrt(d, out=d)
-        np.divide(np.float32(1), d, out=d)
-        p *= d
-    # zeroed on the planes, before they are interleaved: a mask over the interleaved (H, W, 3)
-    # cost 5x the rest together
-    np.copyto(p, np.float32(0), where=~np.asarray(covered, bool))
-    return np.stack(p, axis=-1)
+    shaders write the normal unnormalised and the renderers agree exactly.
+
+    ``normal_eye`` is (H, W, 3) or (H, W, 4) (the 4th ignored); ``flip_rows``: it and
+    ``covered`` are bottom row first (as GL reads them back) and the result is top row first.
+    Only the covered pixels are computed (a mask over the whole interleaved image, and strided
+    arithmetic on it, took 4 to 5 times as long at 640x480 with a quarter covered)."""
+    v = np.ascontiguousarray(normal_eye, np.float32)
+    h, w, c = v.shape
+    idx = np.flatnonzero(np.asarray(covered, bool))
+    g = np.take(v.reshape(-1, c), idx, axis=0)
+    x, y, z = g[:, 0], g[:, 1], g[:, 2]
+    d = x * x
+    d += y * y
+    d += z * z
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):   # a zero normal: 0 * inf
+        rsq = np.float32(1) / np.sqrt(d)
+        unit = g[:, :3] * rsq[:, None]
+    out = np.zeros((h * w, 3), np.float32)
+    if flip_rows:
+        idx = (h - 1 - idx // w) * w + idx % w
+    out[idx] = unit
+    return out.reshape(h, w, 3)
 
 
 def check_passes(passes, depth_only: bool = False) -> tuple:

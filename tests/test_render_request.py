@@ -209,3 +209,24 @@ def test_only_the_asked_passes_are_drawn_and_old_shader_copies_still_work(tmp_pa
                 assert (got is None) == (name not in asked), (asked, name)
                 if got is not None:
                     assert np.array_equal(got, getattr(full, name)), (asked, name, shaders)
+
+
+def test_unit_normals_is_the_plain_formula_bit_for_bit():
+    """frame.unit_normals (covered pixels only, optionally row-flipped) against the formula it
+    stands for, v * (1 / sqrt(x*x + y*y + z*z)) in float32, 0 where not covered."""
+    from glpipe.frame import unit_normals
+    rng = np.random.default_rng(7)
+    v = rng.standard_normal((37, 53, 4)).astype(np.float32)
+    v[3, 4] = 0                                     # a covered zero normal: nan, as the formula gives
+    v[5, :5, :3] = np.float32(1e-30)                # tiny: the dot underflows
+    covered = rng.random((37, 53)) < 0.4
+    covered[3, 4] = covered[5, :5] = True
+    f32 = np.float32
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    with np.errstate(all="ignore"):
+        d = (x * x + y * y) + z * z
+        expect = np.where(covered[..., None], v[..., :3] * (f32(1) / np.sqrt(d))[..., None], f32(0))
+    for got in (unit_normals(v, covered), unit_normals(v[::-1], covered[::-1], flip_rows=True),
+                unit_normals(v[..., :3], covered)):
+        assert got.dtype == np.float32 and got.shape == (37, 53, 3)
+        assert np.array_equal(got.view(np.uint32), expect.astype(np.float32).view(np.uint32))

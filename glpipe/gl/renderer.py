@@ -240,7 +240,7 @@ def _read_passes(fbo: moderngl.Framebuffer, width: int, height: int, passes) -> 
             arr = np.empty((height, width, 2), np.float32)
             fbo.read_into(arr, components=2, attachment=i, alignment=1, dtype="f4")
         if name == "normal":
-            out[name] = unit_normals(arr[::-1], ids[::-1] >= 0)
+            out[name] = unit_normals(arr, ids >= 0, flip_rows=True)
         elif name in passes:
             out[name] = arr[::-1].copy()
     return out
