@@ -221,8 +221,8 @@ def _clear_passes(gl: GLContext, attached: int) -> None:
 
 def _read_passes(fbo: moderngl.Framebuffer, width: int, height: int, passes) -> dict:
     """The asked passes, row 0 = top, as Frame fields (normal (H, W, 3), texcoord (H, W, 2)).
-    Each read into an array of its own layout and row-flipped by a contiguous copy: the
-    strided copies of one component out of four cost more than the reads."""
+    Each read into an array of its own layout (a strided copy of one component out of four
+    cost more than the read) and returned as a row-flipped view, as the colour is."""
     out = {}
     ids = None
     for i, (name, comps, dtype, _) in enumerate(PASS_ATTACHMENTS, start=1):
@@ -242,7 +242,7 @@ def _read_passes(fbo: moderngl.Framebuffer, width: int, height: int, passes) -> 
         if name == "normal":
             out[name] = unit_normals(arr, ids >= 0, flip_rows=True)
         elif name in passes:
-            out[name] = arr[::-1].copy()
+            out[name] = arr[::-1]       # a view, top row first, as frame.color is
     return out
 
 
