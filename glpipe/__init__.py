@@ -8,7 +8,6 @@ Importing glpipe does not import OpenGL; the GL path is loaded on the first GL r
 """
 from __future__ import annotations
 
-
 from glpipe.errors import (BackendError, GlpipeError, MeshError, OutOfMemoryError, SceneError, ShaderError,
                            UsageError)
 from glpipe.frame import PASSES, Frame
@@ -17,6 +16,7 @@ from glpipe.scene.model import Camera, Light, Material, MATERIAL_PRESETS, Mesh, 
 from glpipe.scene import primitives
 
 __version__ = "0.1.0"
+
 
 def render(scene: Scene, width: int | None = None, height: int | None = None,
            backend: str = "gl", shaders=None, depth_only: bool = False,

@@ -211,8 +211,8 @@ _PASS_CLEAR_VALUES = tuple(((ctypes.c_int32 if dtype == "i4" else ctypes.c_float
 def _clear_passes(gl: GLContext, attached: int) -> None:
     """Clear the bound passes framebuffer's attachments 1..attached to their clear values with
     glClearBufferiv / glClearBufferfv, which obey the colour mask and scissor as glClear does (all
-    on; off, as the frame's ctx.clear has them). A
-    full-frame array uploaded per attachment cost 0.55 s of 0.72 s for 30 frames at 640x480."""
+    on; off, as the frame's ctx.clear has them). Uploading a full-frame array per attachment
+    instead cost 0.55 s of 0.72 s for 30 frames at 640x480."""
     clear_i = gl.gl_function("glClearBufferiv", None, ctypes.c_uint, ctypes.c_int, ctypes.c_void_p)
     clear_f = gl.gl_function("glClearBufferfv", None, ctypes.c_uint, ctypes.c_int, ctypes.c_void_p)
     for i, ((_, _, dtype, _), value) in enumerate(zip(PASS_ATTACHMENTS[:attached], _PASS_CLEAR_VALUES), start=1):
@@ -1047,7 +1047,7 @@ def _draw(gl: GLContext, request: RenderRequest, prep: Prepared, t0: float, reme
         fbo.color_mask = (False,) * 4
         fbo.use()                    # moderngl applies a framebuffer's mask when it is bound
     t1 = time.perf_counter()
-    for object_id, draw, slots, prog, vao in _draw_plan(gl, prep, shaders, drawn_passes(passes)):
+    for object_id, draw, slots, prog, vao in _draw_plan(gl, prep, shaders, drawn_passes(passes) if passes else ()):
         obj = draw.obj
         _upload_uniforms(gl, prog, prep, draw, slots)
         if passes:
