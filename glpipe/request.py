@@ -137,7 +137,9 @@ def draw_with_centres(request: RenderRequest, draw) -> Frame:
     centre = request.msaa_depth == "center"
     replace = dataclasses.replace
     frame = draw(replace(request, passes=(), msaa_depth="sample0" if centre else request.msaa_depth))
-    one = draw(replace(request, samples=1))
+    # without passes only its depth is used: drawn depth-only, which spares the shading (the
+    # depth is the same, tests/test_render_request.py)
+    one = draw(replace(request, samples=1, depth_only=request.depth_only or not request.passes))
     fields = {p: getattr(one, p) for p in PASSES}
     if centre:
         fields["depth"] = one.depth
