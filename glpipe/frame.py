@@ -28,18 +28,25 @@ def unit_normals(normal_eye: np.ndarray, covered: np.ndarray, flip_rows: bool = 
     v = np.ascontiguousarray(normal_eye, np.float32)
     h, w, c = v.shape
     idx = np.flatnonzero(np.asarray(covered, bool))
-    g = np.take(v.reshape(-1, c), idx, axis=0)
-    x, y, z = g[:, 0], g[:, 1], g[:, 2]
+    # one contiguous array per component of the covered pixels: 1-D gathers and scatters cost
+    # less than row indexing of the (n, c) block and arithmetic on its strided columns
+    flat, src = v.reshape(-1), idx * c
+    x, y, z = np.take(flat, src), np.take(flat, src + 1), np.take(flat, src + 2)
     d = x * x
     d += y * y
     d += z * z
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):   # a zero normal: 0 * inf
         rsq = np.float32(1) / np.sqrt(d)
-        unit = g[:, :3] * rsq[:, None]
-    out = np.zeros((h * w, 3), np.float32)
+        x *= rsq
+        y *= rsq
+        z *= rsq
+    out = np.zeros(h * w * 3, np.float32)
     if flip_rows:
         idx = (h - 1 - idx // w) * w + idx % w
-    out[idx] = unit
+    dst = idx * 3
+    np.put(out, dst, x)
+    np.put(out, dst + 1, y)
+    np.put(out, dst + 2, z)
     return out.reshape(h, w, 3)
 
 
