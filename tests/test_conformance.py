@@ -18,6 +18,7 @@ from glpipe.reference import conformance as model
 from glpipe.testing import conformance
 
 ROOT = Path(__file__).resolve().parent.parent
+
 EXAMPLES = sorted((ROOT / "examples").glob("*.toml"))
 SIZE = 64
 

@@ -124,7 +124,8 @@ def test_all_examples_present():
 
 
 # Scenes that cross the view volume on purpose (they show clipping or a receding floor).
-CLIPPING_EXAMPLES = {"interpolation", "checker_floor", "barn_textured", "vase_obj"}
+CLIPPING_EXAMPLES = {"interpolation", "checker_floor", "barn_textured", "vase_obj", "checker_floor_bilinear",
+                     "checker_floor_trilinear", "terrain_bilinear", "terrain_trilinear"}
 
 
 def test_examples_inside_frustum_and_camera_outside_objects():
@@ -472,7 +473,8 @@ def test_schema_keys():
                                       "cull", "two_sided", "depth_func", "translate", "rotate", "scale",
                                       "textures", "model"}
     assert set(SCHEMA["textures"]) == {"source", "use", "filter", "wrap", "interpolation", "scale",
-                                       "params", "bump_height"}
+                                       "params", "bump_height", "min_filter", "mag_filter", "mipmaps",
+                                       "max_anisotropy"}
     assert SCHEMA["objects"]["mesh"][1] is REQUIRED
 
 

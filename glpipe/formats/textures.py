@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from glpipe.errors import SceneError
-from glpipe.formats.inputs import check_regular, open_input
+from glpipe.formats.inputs import check_regular, image_read_problem, open_input
 
 # Refuse before decoding: a 16k x 16k texture is 4 GiB as float32 RGBA.
 MAX_TEXTURE_PIXELS = 64 * 1024 * 1024
@@ -114,7 +114,9 @@ def load_image(path: str | os.PathLike) -> np.ndarray:
     except SceneError:
         raise
     except Exception as e:  # Pillow raises many types for corrupt or unsupported files
-        raise SceneError(f"texture image {shown} cannot be read: {e}") from None
+        raise SceneError(f"texture image {shown} cannot be read: {image_read_problem(p, e)}; "
+                         "save a PNG, JPEG or other image Pillow reads there, or name another "
+                         "file") from None
     texels.setflags(write=False)
     if texels.nbytes <= budget:
         with _cache_lock:
