@@ -13,18 +13,41 @@ from glpipe.errors import UsageError
 PASSES = ("object_id", "face_id", "normal", "texcoord")
 
 
-def unit_normals(normal_eye: np.ndarray, covered: np.ndarray) -> np.ndarray:
+def unit_normals(normal_eye: np.ndarray, covered: np.ndarray, flip_rows: bool = False) -> np.ndarray:
     """The normal pass from the interpolated eye-space normals both renderers read back
     (bit for bit the same): (H, W, 3) float32 scaled to unit length where ``covered``, 0
     elsewhere. Done here, once for both, in float32: v * (1 / sqrt(dot(v, v))), the dot summed
     x, y, z in order. GLSL's normalize() in llvmpipe differed from this and from v / sqrt(...) by
     up to 2^-23 in up to 1 drawn pixel in 14 of the examples (benchmarks/passes_agreement.py), so the
-    shaders write the normal unnormalised and the renderers agree exactly."""
-    v = np.asarray(normal_eye, np.float32)
-    d = (v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1] + v[..., 2] * v[..., 2]).astype(np.float32)
-    with np.errstate(invalid="ignore", divide="ignore"):     # empty pixels: 0 * inf, dropped
-        rsq = (np.float32(1) / np.sqrt(d)).astype(np.float32)
-        return np.where(covered[..., None], v * rsq[..., None], np.float32(0)).astype(np.float32)
+    shaders write the normal unnormalised and the renderers agree exactly.
+
+    ``normal_eye`` is (H, W, 3) or (H, W, 4) (the 4th ignored); ``flip_rows``: it and
+    ``covered`` are bottom row first (as GL reads them back) and the result is top row first.
+    Only the covered pixels are computed (a mask over the whole interleaved image, and strided
+    arithmetic on it, took 4 to 5 times as long at 640x480 with a quarter covered)."""
+    v = np.ascontiguousarray(normal_eye, np.float32)
+    h, w, c = v.shape
+    idx = np.flatnonzero(np.asarray(covered, bool))
+    # one contiguous array per component of the covered pixels: 1-D gathers and scatters cost
+    # less than row indexing of the (n, c) block and arithmetic on its strided columns
+    flat, src = v.reshape(-1), idx * c
+    x, y, z = np.take(flat, src), np.take(flat, src + 1), np.take(flat, src + 2)
+    d = x * x
+    d += y * y
+    d += z * z
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):   # a zero normal: 0 * inf
+        rsq = np.float32(1) / np.sqrt(d)
+        x *= rsq
+        y *= rsq
+        z *= rsq
+    out = np.zeros(h * w * 3, np.float32)
+    if flip_rows:
+        idx = (h - 1 - idx // w) * w + idx % w
+    dst = idx * 3
+    np.put(out, dst, x)
+    np.put(out, dst + 1, y)
+    np.put(out, dst + 2, z)
+    return out.reshape(h, w, 3)
 
 
 def check_passes(passes, depth_only: bool = False) -> tuple:
@@ -72,6 +95,9 @@ class Frame:
       a multisampled frame come from a single-sample render. None: unknown.
     sample_positions: multisampled, the driver's sample positions ((x, y) in pixels from the
       pixel's lower-left corner, y up, as gl_SamplePosition reads them); None where unknown.
+    msaa_depth: multisampled, what ``depth`` holds (``glpipe.RenderRequest.msaa_depth``):
+      "center" (the pixel centre's, as the passes), "nearest" (the nearest sample's) or
+      "sample0"; None for a single-sample frame or where unknown.
     """
 
     color: np.ndarray
@@ -89,6 +115,7 @@ class Frame:
     subpixel_bits: int | None = None
     samples: int | None = None
     sample_positions: tuple | None = None
+    msaa_depth: str | None = None
 
     @property
     def width(self) -> int:
