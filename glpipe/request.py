@@ -141,8 +141,11 @@ def draw_with_centres(request: RenderRequest, draw) -> Frame:
     replace = dataclasses.replace
     frame = draw(replace(request, passes=(), msaa_depth="sample0" if centre else request.msaa_depth))
     # without passes only its depth is used: drawn depth-only, which spares the shading (the
-    # depth is the same, tests/test_render_request.py)
-    one = draw(replace(request, samples=1, depth_only=request.depth_only or not request.passes))
+    # depth is the same, tests/test_render_request.py), unless a cut-out's depth depends on
+    # the alpha it shades
+    cut_out = any(o.alpha_cutoff > 0 for o in request.scene.objects)
+    one = draw(replace(request, samples=1,
+                       depth_only=request.depth_only or not (request.passes or cut_out)))
     fields = {p: getattr(one, p) for p in PASSES}
     if centre:
         fields["depth"] = one.depth
