@@ -65,6 +65,8 @@ nav:
       - Meshes from arrays and files: how-to/meshes.md
       - Anti-aliasing: how-to/anti-aliasing.md
       - Many views: how-to/many-views.md
+      - The render API, passes and MSAA depth: rendering-api.md
+      - Many machines with Dask: distributed.md
       - Golden images in pytest: how-to/goldens.md
       - One golden for every driver: how-to/one-golden-every-driver.md
       - Shader experiments and the probe: how-to/shader-experiments.md
@@ -84,5 +86,8 @@ nav:
       - piglit's shader tests: explanation/piglit.md
       - The lighting model: explanation/lighting.md
       - Textures: explanation/textures.md
+      - Mipmapped textures: mipmaps.md
+      - Blending and transparency: blending.md
+      - The CPU model's front end and Mesa's: glsl-front-end.md
       - Performance and benchmarks: explanation/performance.md
       - Robustness: explanation/robustness.md
