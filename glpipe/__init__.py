@@ -157,6 +157,13 @@ def compare(a: Frame, b, mode: str | None = None, scene=None, shaders=None, **po
     conformance mode always and in exact mode when ``scene`` (the scene both render; ``shaders``
     the directory ``b`` was rendered with, None for $GLPIPE_SHADERS or the shipped ones) is given."""
     from glpipe.testing import conformance
+    if not isinstance(a, Frame):
+        raise UsageError(f"compare: the first argument is the frame to check (a glpipe.Frame from "
+                         f"glpipe.render), got {type(a).__name__}")
+    if not isinstance(b, (Frame, conformance.Allowed, Scene)):
+        raise UsageError(f"compare: the second argument is what the frame should be: a glpipe.Frame "
+                         f"(mode='exact'), or the Scene or its allowed set (mode='conformance'), got "
+                         f"{type(b).__name__}; to compare image files use `glpipe compare A.png B.png`")
     if mode is None:
         mode = ("conformance" if isinstance(b, (conformance.Allowed, Scene))
                 else conformance.default_mode(a))

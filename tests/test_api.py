@@ -11,7 +11,7 @@ from PIL import Image
 
 import glpipe
 from conftest import render_pair
-from glpipe import Camera, Light, Material, Mesh, Object, Scene, SceneError, Texture
+from glpipe import Camera, Light, Material, Mesh, Object, Scene, SceneError, Texture, UsageError
 from glpipe.formats.textures import load_image
 from glpipe.scene import primitives, transforms
 
@@ -167,6 +167,16 @@ def test_render_camera_override_must_be_a_camera():
 
 
 # ---------------------------------------------------------------------- compare
+def test_compare_of_what_is_not_a_frame_says_what_it_takes():
+    """glpipe.compare(frame, "golden.png") raised AttributeError ('str' object has no attribute
+    'color'); either argument of the wrong kind is a UsageError naming what is expected."""
+    a = glpipe.render(_lit_sphere_scene(), 8, 8, backend="reference")
+    with pytest.raises(UsageError, match="second argument .* got str.*glpipe compare"):
+        glpipe.compare(a, "golden.png")
+    with pytest.raises(UsageError, match="first argument is the frame .* got ndarray"):
+        glpipe.compare(a.color, a)
+
+
 def test_compare_of_two_sizes_answers_in_api_terms():
     scene = _lit_sphere_scene()
     a = glpipe.render(scene, 16, 12, backend="reference")
