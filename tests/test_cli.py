@@ -395,6 +395,32 @@ def test_camera_options_render_as_the_scene_files_camera(backend, tmp_path, caps
     assert not np.array_equal(opts_img, png(tmp_path / "plain.png"))
 
 
+@pytest.mark.parametrize("case", ["eye", "world-to-camera npy"])
+def test_check_and_probe_take_the_camera_options(tmp_path, capsys, case):
+    """`glpipe check` and `glpipe probe` take render's camera options, with the same meaning:
+    the check's report and the probe's values through the options are those through the same
+    [camera] in the scene file (they were "unrecognized arguments")."""
+    opts, camera, size = CAMERA_CASES[case]
+    opts = [o.format(**_matrix_files(tmp_path)) for o in opts]
+    base = tmp_path / "base.toml"
+    base.write_text(CAMERA_SCENE.format(camera=BASE_CAMERA))
+    same = tmp_path / "same.toml"
+    same.write_text(CAMERA_SCENE.format(camera=camera))
+    reports = []
+    for scene, extra in ((base, opts), (same, []), (base, [])):
+        assert main(["check", str(scene), *extra]) == 0
+        reports.append(capsys.readouterr().out.replace(str(scene), "SCENE"))
+    assert reports[0] == reports[1] and reports[0] != reports[2]
+    values = []
+    for k, (scene, extra) in enumerate(((base, opts), (same, []), (base, []))):
+        out = tmp_path / f"v{k}.npy"
+        assert main(["probe", str(scene), "--var", "v_w", "-o", str(out), "--npy", *extra]) == 0
+        values.append(np.load(out))
+    capsys.readouterr()
+    assert np.array_equal(values[0], values[1], equal_nan=True)
+    assert not np.array_equal(values[0], values[2], equal_nan=True)
+
+
 def test_camera_options_on_a_mesh_file(tmp_path, capsys):
     """A mesh file on its own: the options change its framing camera, keeping what they do not
     name (here the target, up, near and far of the framing)."""

@@ -182,10 +182,12 @@ def cmd_check(args) -> int:
     from glpipe.formats.scenefile import load_scene_or_mesh
     # a diff image only where asked: check writes nothing into the working directory by itself
     diff_path = check_output(args.diff) if args.diff is not None else None
-    scene = load_scene_or_mesh(args.scene, args.size)
+    scene = camera_options.with_camera(args, load_scene_or_mesh(args.scene, args.size))
     if diff_path is not None:
-        refuse_inputs([diff_path], watch.run_inputs(args.scene, scene, args.shaders, args.gl_backend),
-                      what="diff image")
+        inputs = watch.run_inputs(args.scene, scene, args.shaders, args.gl_backend)
+        if args.world_to_camera is not None:
+            inputs = [*inputs, Path(args.world_to_camera)]
+        refuse_inputs([diff_path], inputs, what="diff image")
         image_format(diff_path)
     gl = _render(scene, args.size, args.gl_backend, args.shaders, samples=args.samples)
     from glpipe.testing.conformance import default_mode
@@ -475,6 +477,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="conformance mode: the GL_SUBPIXEL_BITS to allow for (default: the driver's own; "
                         "at least 4, the GL minimum)")
     shaders_opt(c)
+    camera_options.add_options(c)
     c.set_defaults(func=cmd_check)
 
     m = add("compare", help="compare two images pixel by pixel",

@@ -615,6 +615,8 @@ def add_parser(sub, size_type, parents, output_file):
     p.add_argument("--shaders", metavar="DIR",
                    help="probe the CPU model of the GLSL files in DIR (default: $GLPIPE_SHADERS or the "
                         "shipped ones)")
+    from glpipe.tools import camera_options
+    camera_options.add_options(p)
     p.set_defaults(func=cmd_probe)
     return p
 
@@ -634,7 +636,8 @@ def cmd_probe(args) -> int:
                          f"(got {args.output}), or drop --npy for an image")
     from glpipe.formats.scenefile import load_scene_or_mesh
     # a mesh file on its own, framed as `glpipe render` frames it
-    scene = load_scene_or_mesh(args.scene, args.size)
+    from glpipe.tools import camera_options
+    scene = camera_options.with_camera(args, load_scene_or_mesh(args.scene, args.size))
     w, h = args.size or (None, None)
     if args.var is None:
         print(probe(scene, *args.pixel, w, h, args.shaders).format())
