@@ -23,7 +23,7 @@ SCRIPTS = [
     ("blending.py", ["--sizes", "32", "--frames", "1"], "| quads-4 | 32² |"),
     ("conformance_property.py", ["--scenes", "2", "--backends", "reference,default", "--size", "24x16"],
      "llvmpipe"),
-    ("distributed.py", ["--jobs", "4", "--views", "2", "--size", "16", "--repeat", "1"], "| 2 workers |"),
+    ("dask_jobs.py", ["--jobs", "4", "--views", "2", "--size", "16", "--repeat", "1"], "| 2 workers |"),
 ]
 
 

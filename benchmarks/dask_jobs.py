@@ -13,7 +13,7 @@ every worker). llvmpipe runs one thread per context everywhere (LP_NUM_THREADS=1
 --lp-threads says otherwise), so 2 workers against 1 is the scaling of worker processes.
 The per-job overhead is (1 worker's seconds - the local loop's) / jobs. Best of --repeat.
 
-    PYTHONPATH=. .venv/bin/python benchmarks/distributed.py [--jobs 200] [--views 10] [--size 64] [--repeat 3]
+    PYTHONPATH=. .venv/bin/python benchmarks/dask_jobs.py [--jobs 200] [--views 10] [--size 64] [--repeat 3]
 """
 from __future__ import annotations
 
