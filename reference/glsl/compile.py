@@ -28,7 +28,7 @@ from pathlib import Path
 
 from glpipe.errors import BackendError, ShaderError
 
-from . import spirv
+from . import constfold, spirv
 
 _LINE = re.compile(r"^\s*#\s*line\s+(\d+)(?:\s+(\d+))?\s*$")
 # glslang: "ERROR: stdin:91: 'x' : undeclared identifier" (the name is "stdin" or a string number)
@@ -185,8 +185,15 @@ def compile_stage(source, stage: str, optimise: bool = True) -> tuple[spirv.Modu
     opt = _tool("spirv-opt", "spirv-tools")
     with tempfile.TemporaryDirectory(prefix="glpipe-glsl-") as tmp:
         raw, simple = Path(tmp) / "raw.spv", Path(tmp) / "opt.spv"
-        p = subprocess.run([glslang, "-G", "--aml", "--amb", "-g", "--stdin", "-S", STAGES[stage], "-o", str(raw)],
-                           input=glslang_text(source.text, lines), capture_output=True, text=True)
+        text = glslang_text(source.text, lines)
+        # float literals hidden from glslang's double folding (constfold); the text as it is
+        # when that cannot compile, for glslang's messages on the user's own lines
+        opaque = constfold.opaque_literals(text, STAGES[stage], glslang)
+        for attempt in ((opaque, text) if opaque is not None else (text,)):
+            p = subprocess.run([glslang, "-G", "--aml", "--amb", "-g", "--stdin", "-S", STAGES[stage], "-o",
+                                str(raw)], input=attempt, capture_output=True, text=True)
+            if p.returncode == 0 and raw.is_file():
+                break
         if p.returncode != 0 or not raw.is_file():
             raise ShaderError(_format_errors(stage, p.stdout + p.stderr, lines))
         q = subprocess.run([opt, "--skip-validation", *PASSES, str(raw), "-o", str(simple)],
