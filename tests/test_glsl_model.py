@@ -283,6 +283,15 @@ EDITS = {
                     "    f_color.rgb *= smoothstep(-1.0, 0.8, pos_eye.y);\n")],
     "frag_coord": [("phong.frag", _PHONG_END, _PHONG_END +
                     "    if (mod(gl_FragCoord.x, 8.0) < 4.0)\n        f_color.rgb *= 0.5;\n")],
+    # issue 26: Mesa folds a constant expression in float32 per operation from the literal's
+    # float32 value, so k is 965.899963 and not 965.9 (965.900024, glslang's 64-bit folding)
+    "const_fold": [("phong.frag", _PHONG_END, _PHONG_END +
+                    "    const float k = float(123 * 6 + 5) * 1.3;\n"
+                    "    f_color.rgb *= (k == 965.9) ? 0.5 : 0.8;\n")],
+    # constant built-ins folded with glibc's float functions: cosf's 0.49999997, expf's exp(1.3)
+    "const_builtin": [("phong.frag", _PHONG_END, _PHONG_END +
+                       "    const float half_ = cos(-1.0471975511966);\n"
+                       "    f_color.rgb *= (half_ < 0.5 ? 0.5 : 0.8) + (exp(1.3) == 3.6692965 ? 0.1 : 0.2);\n")],
     "hemisphere": [("vertex_lit.vert", "    v_color = phong_lighting(pos_eye.xyz, normal_eye);\n",
                     "    float up = 0.5 + 0.5 * normalize(normal_eye).y;\n"
                     "    v_color = mix(vec3(0.1, 0.1, 0.25), vec3(0.9, 0.85, 0.6), up);\n")],

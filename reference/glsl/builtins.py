@@ -169,7 +169,8 @@ def _d2(a, b, c, d):
     return _sub(_mul(a, b), _mul(c, d))
 
 
-def determinant(m):
+def determinant(m, dot4=None):
+    """dot4: the dot of the 4x4 case (``constfold.dot_f`` where Mesa folds a constant)."""
     n = m.shape[0]
     if n == 2:
         return _d2(m[0][0], m[1][1], m[1][0], m[0][1])
@@ -180,7 +181,7 @@ def determinant(m):
         return _add(_sub(_mul(m[0][0], f1), _mul(m[0][1], f2)), _mul(m[0][2], f3))
     sf = _subfactors(m)
     adj0 = np.stack(np.broadcast_arrays(*_adj4(m, sf, rows=(0,))[0]))
-    return dot(m[0], adj0)
+    return (dot4 or dot)(m[0], adj0)
 
 
 def _subfactors(m):
@@ -228,7 +229,8 @@ def _adj4(m, sf, rows=(0, 1, 2, 3)):
     return cols
 
 
-def inverse(m):
+def inverse(m, dot4=None):
+    """dot4: as in ``determinant``, for the 4x4 determinant."""
     n = m.shape[0]
     if n == 2:
         adj = [[m[1][1], -m[0][1]], [-m[1][0], m[0][0]]]
@@ -248,6 +250,8 @@ def inverse(m):
         det = _mul(m[0][3], adj[3][0])
         for k in (2, 1, 0):
             det = _add(_mul(m[0][k], adj[k][0]), det)
+        if dot4 is not None:
+            det = dot4(m[0], np.stack(np.broadcast_arrays(*[adj[k][0] for k in range(4)])))
     cols = [np.stack(np.broadcast_arrays(*[_div(v, det) for v in col])) for col in adj]
     return np.stack(np.broadcast_arrays(*cols))
 

@@ -155,3 +155,110 @@ def opaque_literals(text: str, stage: str, glslang: str) -> str | None:
             break
     out_rows[first] = decls + " " + out_rows[first]
     return "\n".join(out_rows)
+
+
+# ---------------------------------------------------------------------- Mesa's folding
+_libm = ctypes.CDLL(ctypes.util.find_library("m"))
+
+
+def _cfloat(name: str, nargs: int = 1):
+    """glibc's float function ``name`` (sinf, powf, ...) on float32 arrays, element by element:
+    what ir_constant_expression.cpp's C expressions call."""
+    f = getattr(_libm, name)
+    f.restype = ctypes.c_float
+    f.argtypes = (ctypes.c_float,) * nargs
+
+    def apply(*args):
+        args = np.broadcast_arrays(*[np.asarray(a, F32) for a in args])
+        out = np.empty(args[0].shape, F32)
+        for idx in np.ndindex(out.shape):
+            out[idx] = f(*[float(a[idx]) for a in args])
+        return out
+    apply.__name__ = name
+    return apply
+
+
+sinf, cosf, expf, logf, exp2f = (_cfloat(n) for n in ("sinf", "cosf", "expf", "logf", "exp2f"))
+log2f, sqrtf, atanf = (_cfloat(n) for n in ("log2f", "sqrtf", "atanf"))
+powf, atan2f = _cfloat("powf", 2), _cfloat("atan2f", 2)
+
+
+def _f(x):
+    return np.asarray(x, F32)
+
+
+def dot_f(a, b):
+    """ir_constant_expression.cpp dot_f: products summed from the first component up."""
+    if a.ndim == 1:
+        return _f(a * b)
+    s = _f(a[0] * b[0])
+    for k in range(1, a.shape[0]):
+        s = _f(s + _f(a[k] * b[k]))
+    return s
+
+
+def rsq_f(x):
+    return _f(F32(1) / sqrtf(x))
+
+
+def length_f(v):
+    return np.abs(v) if v.ndim == 1 else sqrtf(dot_f(v, v))
+
+
+def sign_f(x):
+    return np.where(x > 0, F32(1), np.where(x < 0, F32(-1), F32(0))).astype(F32)
+
+
+def _exp_pair(x, plus: bool):
+    a, b = expf(x), expf(-x)
+    return _f(F32(0.5) * _f(a + b if plus else a - b))
+
+
+def tanh_f(x):
+    t = np.where(x > F32(-10), x, F32(-10)).astype(F32)
+    t = np.where(t < F32(10), t, F32(10)).astype(F32)
+    a, b = expf(t), expf(-t)
+    return _f(_f(a - b) / _f(a + b))
+
+
+FOLDS = {
+    # GLSL.std.450 name -> Mesa's fold of the built-in with constant operands
+    "Sin": sinf, "Cos": cosf, "Tan": lambda x: _f(sinf(x) / cosf(x)),
+    "Atan": atanf, "Atan2": atan2f,
+    "Exp": expf, "Log": logf, "Exp2": exp2f, "Log2": log2f, "Pow": powf, "Sqrt": sqrtf,
+    "InverseSqrt": rsq_f,
+    "Sinh": lambda x: _exp_pair(x, False), "Cosh": lambda x: _exp_pair(x, True), "Tanh": tanh_f,
+    "Asinh": lambda x: _f(sign_f(x) * logf(_f(np.abs(x) + sqrtf(_f(_f(x * x) + F32(1)))))),
+    "Acosh": lambda x: logf(_f(x + sqrtf(_f(_f(x * x) - F32(1))))),
+    "Atanh": lambda x: _f(F32(0.5) * logf(_f(_f(F32(1) + x) / _f(F32(1) - x)))),
+    "Length": length_f, "Distance": lambda a, b: length_f(_f(a - b)),
+    "Normalize": lambda v: sign_f(v) if v.ndim == 1 else _f(v * rsq_f(dot_f(v, v))),
+    "FMix": lambda x, y, a: _f(_f(x * _f(F32(1) - a)) + _f(y * a)),
+}
+
+
+def _vec_mat_f(v, m):
+    return np.stack(np.broadcast_arrays(*[dot_f(v, m[c]) for c in range(m.shape[0])]))
+
+
+def _refract_f(i, n, eta):
+    d = dot_f(n, i)
+    k = _f(F32(1) - _f(eta * _f(eta * _f(F32(1) - _f(d * d)))))
+    r = _f(_f(eta * i) - _f(_f(_f(eta * d) + sqrtf(np.maximum(k, F32(0)))) * n))
+    return np.where(k < 0, F32(0), r).astype(F32)
+
+
+def _builtin_folds():
+    from . import builtins as bi
+    FOLDS.update({
+        "Determinant": lambda m: bi.determinant(m, dot4=dot_f),
+        "MatrixInverse": lambda m: bi.inverse(m, dot4=dot_f),
+        "Reflect": lambda i, n: _f(i - _f(F32(2) * _f(dot_f(n, i) * n))),
+        "Refract": _refract_f,
+        "FaceForward": lambda n, i, nref: np.where(dot_f(nref, i) < 0, n, -n).astype(F32),
+    })
+
+
+_builtin_folds()
+# SPIR-V operations (not GLSL.std.450) whose fold differs from the run-time arithmetic
+OP_FOLDS = {"Dot": dot_f, "VectorTimesMatrix": _vec_mat_f}

@@ -172,6 +172,15 @@ class Machine:
                             self.over_const[ins.result] = d
         self.discards = any(b.terminator is not None and b.terminator.op in ("Kill", "TerminateInvocation")
                             for b in fn.blocks.values())
+        # what Mesa folds at compile time, computed once as it folds (``fold``), then constants
+        if module.folded is None:
+            module.folded = fold(self if type(self) is Machine else Machine(module, lines, stage_file, calls))
+        for rid, v in module.folded.items():
+            self.consts[rid] = self._folded(v)
+
+    def _folded(self, v):
+        """A value ``fold`` computed, as this machine holds values (the interval model: a point)."""
+        return v
 
     # ------------------------------------------------------------------ errors
     def _fail(self, ins, what: str):
@@ -191,6 +200,21 @@ class Machine:
             return self.zero(type_id, 1)
         if isinstance(raw, bool):
             return np.array([raw])
+        if raw and raw[0] == "op":
+            # OpSpecConstantOp: a structural operation (CompositeExtract, VectorShuffle, ...) on
+            # constants, run once as the instruction it names
+            ins = raw[1]
+            for c in _value_ids(ins):
+                if c not in self.consts:
+                    self.consts[c] = self._constant(c)
+            saved, self.vals = getattr(self, "vals", None), self.consts
+            try:
+                return Machine._exec(self, ins, None)
+            except (Unsupported, KeyError, IndexError) as e:
+                raise ShaderError(f"{self.lines.where(ins.line)}: OpSpecConstantOp {ins.op} is not supported "
+                                  f"by the reference's CPU model ({self.file}): {e}") from None
+            finally:
+                self.vals = saved
         if raw and raw[0] == "composite":
             parts = [self.consts[c] if c in self.consts else self._constant(c) for c in raw[1:]]
             if t.kind in ("vector", "matrix"):
@@ -379,7 +403,12 @@ class Machine:
         full = bool(mask.all())
         merge_old = self.depth > 0 and not full
         vals = self.vals
+        folded = self.m.folded
         for ins in block.body:
+            if ins.result in folded:
+                if self.trace is not None:
+                    self.trace.value(self, ins, vals[ins.result], mask)
+                continue
             try:
                 if ins.op == "Phi":
                     v = self._phi(ins, got)
@@ -620,6 +649,65 @@ class Machine:
             bits = lo.astype(np.int64) & 0xFFFFFFFF
             return np.where(hi, bits ^ 0x80000000, bits).astype(np.uint32)
         return x.astype(dt)
+
+
+# ---------------------------------------------------------------------- Mesa's constant folding
+# SPIR-V operations that compute a value from their operands alone: with constant operands,
+# Mesa folds them at compile time (ir_constant_expression.cpp, nir_opt_constant_folding)
+_PURE = {
+    "CompositeExtract", "CompositeInsert", "CompositeConstruct", "VectorShuffle", "VectorExtractDynamic",
+    "VectorInsertDynamic", "CopyObject", "Select", "ExtInst", "ConvertFToS", "ConvertFToU", "ConvertSToF",
+    "ConvertUToF", "Bitcast", "SConvert", "UConvert", "FConvert"}
+_LITERAL_TAIL = {"CompositeExtract": 1, "CompositeInsert": 2, "VectorShuffle": 2}
+
+
+def _value_ids(ins):
+    """The operands of ``ins`` that are ids of values (not literals, not the ExtInst set)."""
+    o = ins.operands
+    if ins.op == "ExtInst":
+        return o[2:]
+    k = _LITERAL_TAIL.get(ins.op)
+    return o if k is None else o[:k]
+
+
+def fold(machine) -> dict:
+    """id -> value of every instruction whose operands are all constants (the module's, glslang's
+    specialization constants for the float literals (constfold), and results of such
+    instructions), computed as Mesa folds it: float32 per operation, the built-ins of
+    ``constfold.FOLDS`` with glibc's float functions and the IR's own expansions, the rest with
+    the run-time arithmetic, which Mesa's fold equals there. A value Mesa folds only after
+    propagating it through a variable, a phi or an unrolled loop is computed at run time (as
+    gallivm would: the model's known difference)."""
+    from . import constfold
+    m = machine.m
+    known = set(machine.consts)
+    machine.vals = vals = dict(machine.consts)
+    machine.mem = {}
+    out = {}
+    body = [ins for f in m.functions.values() for b in f.blocks.values() for ins in b.body]
+    with np.errstate(all="ignore"):
+        for ins in body:
+            if ins.result is None or (ins.op not in _PURE and ins.op not in _OPS):
+                continue
+            ids = _value_ids(ins)
+            if not all(i in known for i in ids):
+                continue
+            args = [vals[i] for i in ids]
+            try:
+                g = constfold.OP_FOLDS.get(ins.op)
+                if ins.op == "ExtInst":
+                    name = GLSL_STD_450.get(ins.operands[1], "")
+                    if ins.operands[0] != m.ext_glsl or name in ("Modf", "Frexp"):
+                        continue
+                    g = constfold.FOLDS.get(name)
+                v = g(*args) if g is not None else machine._exec(ins, None)
+            except (Unsupported, KeyError, IndexError, TypeError, ValueError):
+                continue        # left to run time, which says what it does not support
+            if v is None or isinstance(v, tuple):
+                continue
+            vals[ins.result] = out[ins.result] = v
+            known.add(ins.result)
+    return out
 
 
 # ---------------------------------------------------------------------- values by path

@@ -908,6 +908,10 @@ class IntervalMachine(Machine):
     def _constant(self, cid):
         return to_model(super()._constant(cid))
 
+    def _folded(self, v):
+        # a value Mesa folds at compile time (execute.fold) is that float32 value, exactly
+        return to_model(v)
+
     def zero(self, type_id, n):
         return to_model(super().zero(type_id, n))
 

@@ -82,7 +82,7 @@ class Function:
 @dataclass
 class Module:
     types: dict = field(default_factory=dict)
-    constants: dict = field(default_factory=dict)   # id -> (type id, raw words or composite ids)
+    constants: dict = field(default_factory=dict)   # id -> (type id, raw words, composite ids or ("op", ins))
     names: dict = field(default_factory=dict)
     member_names: dict = field(default_factory=dict)
     decorations: dict = field(default_factory=dict)   # id -> {decoration: operands}
@@ -98,6 +98,7 @@ class Module:
     line_of: dict = field(default_factory=dict)       # id -> physical line where it was defined
     param_types: dict = field(default_factory=dict)   # function parameter id -> its type id
     initializers: dict = field(default_factory=dict)  # global variable id -> its initializer's id
+    folded: dict | None = None                        # id -> value Mesa folds it to (execute.fold)
 
     def name(self, i: int) -> str:
         return self.names.get(i, f"%{i}")
@@ -202,6 +203,11 @@ def parse(binary: bytes) -> Module:
             m.constants[result] = (type_id, False)
         elif name in ("ConstantComposite", "SpecConstantComposite"):
             m.constants[result] = (type_id, ("composite",) + rest)
+        elif name == "SpecConstantOp":
+            # glslang's operation on the specialization constants that stand for the shader's
+            # float literals (compile.py, constfold), such as a component of a vec4(bvec3, 1.0)
+            op_name = OPCODES.get(rest[0], (f"opcode {rest[0]}", 0, 0))[0]
+            m.constants[result] = (type_id, ("op", Instruction(op_name, type_id, result, tuple(rest[1:]), line)))
         elif name in ("ConstantNull", "Undef") and fn is None:
             m.constants[result] = (type_id, None)
         elif name == "Variable" and fn is None:
