@@ -30,6 +30,7 @@ import numpy as np
 from glpipe.errors import ShaderError
 from glpipe.scene.procedural import flush_subnormals
 
+from . import algebraic
 from . import builtins as _bi
 from .optable import GLSL_STD_450
 
@@ -175,6 +176,8 @@ class Machine:
         # what Mesa folds at compile time, computed once as it folds (``fold``), then constants
         if module.folded is None:
             module.folded = fold(self if type(self) is Machine else Machine(module, lines, stage_file, calls))
+            # NIR's reassociation of a constant in an add / mul chain (algebraic), once per module
+            algebraic.propagate_constants(module, set(module.constants) | set(module.folded))
         for rid, v in module.folded.items():
             self.consts[rid] = self._folded(v)
 
@@ -204,7 +207,7 @@ class Machine:
             # OpSpecConstantOp: a structural operation (CompositeExtract, VectorShuffle, ...) on
             # constants, run once as the instruction it names
             ins = raw[1]
-            for c in _value_ids(ins):
+            for c in value_ids(ins):
                 if c not in self.consts:
                     self.consts[c] = self._constant(c)
             saved, self.vals = getattr(self, "vals", None), self.consts
@@ -661,7 +664,7 @@ _PURE = {
 _LITERAL_TAIL = {"CompositeExtract": 1, "CompositeInsert": 2, "VectorShuffle": 2}
 
 
-def _value_ids(ins):
+def value_ids(ins):
     """The operands of ``ins`` that are ids of values (not literals, not the ExtInst set)."""
     o = ins.operands
     if ins.op == "ExtInst":
@@ -689,7 +692,7 @@ def fold(machine) -> dict:
         for ins in body:
             if ins.result is None or (ins.op not in _PURE and ins.op not in _OPS):
                 continue
-            ids = _value_ids(ins)
+            ids = value_ids(ins)
             if not all(i in known for i in ids):
                 continue
             args = [vals[i] for i in ids]
