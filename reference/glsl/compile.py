@@ -28,7 +28,7 @@ from pathlib import Path
 
 from glpipe.errors import BackendError, ShaderError
 
-from . import constfold, spirv
+from . import constfold, glslang_fixups, spirv
 
 _LINE = re.compile(r"^\s*#\s*line\s+(\d+)(?:\s+(\d+))?\s*$")
 # glslang: "ERROR: stdin:91: 'x' : undeclared identifier" (the name is "stdin" or a string number)
@@ -196,6 +196,7 @@ def compile_stage(source, stage: str, optimise: bool = True) -> tuple[spirv.Modu
                 break
         if p.returncode != 0 or not raw.is_file():
             raise ShaderError(_format_errors(stage, p.stdout + p.stderr, lines))
+        raw.write_bytes(glslang_fixups.out_argument_order(raw.read_bytes()))
         q = subprocess.run([opt, "--skip-validation", *PASSES, str(raw), "-o", str(simple)],
                            capture_output=True, text=True) if optimise else None
         if q is None:
