@@ -455,6 +455,18 @@ def test_unsupported_construct_names_file_line_and_construct(tmp_path):
     assert f"{p}:{line}:" in msg and "offsets or gradients" in msg and "not supported" in msg
 
 
+def test_a_reached_call_to_an_undefined_function_is_refused(tmp_path, monkeypatch):
+    # declared, never defined: the driver links it only where every call is dead code
+    # (tests/data/shader_tests/undefined-function-in-dead-code.shader_test); this one is reached
+    p, line = phong_with_line(tmp_path / "undefined", "    f_color.rgb *= undefined_tint(n);")
+    p.write_text(p.read_text().replace("void main()\n", "vec3 undefined_tint(vec3 n);\nvoid main()\n", 1))
+    from glpipe.reference.glsl import program as P
+    monkeypatch.setattr(P, "VALIDATORS", [])     # the model's own verdict, not the driver's
+    P._models.clear()
+    msg = _reference_error(p.parent)
+    assert f"{p}:{line + 1}:" in msg and "undefined_tint" in msg and "never defined" in msg
+
+
 def test_check_with_edited_shaders_compares_gl_with_their_cpu_model(tmp_path, capsys, gl_context):
     from glpipe.tools.cli import main
     d = edited_shaders(tmp_path, "toon")

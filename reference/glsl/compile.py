@@ -189,14 +189,29 @@ def compile_stage(source, stage: str, optimise: bool = True) -> tuple[spirv.Modu
         # float literals hidden from glslang's double folding (constfold); the text as it is
         # when that cannot compile, for glslang's messages on the user's own lines
         opaque = constfold.opaque_literals(text, STAGES[stage], glslang)
-        for attempt in ((opaque, text) if opaque is not None else (text,)):
-            p = subprocess.run([glslang, "-G", "--aml", "--amb", "-g", "--stdin", "-S", STAGES[stage], "-o",
+        def run(attempt):
+            raw.unlink(missing_ok=True)
+            q = subprocess.run([glslang, "-G", "--aml", "--amb", "-g", "--stdin", "-S", STAGES[stage], "-o",
                                 str(raw)], input=attempt, capture_output=True, text=True)
-            if p.returncode == 0 and raw.is_file():
+            return q, q.returncode == 0 and raw.is_file()
+
+        no_body: set = set()
+        for attempt in ((opaque, text) if opaque is not None else (text,)):
+            p, ok = run(attempt)
+            stubbed = None if ok else glslang_fixups.stub_bodies(attempt, p.stdout + p.stderr)
+            if stubbed is not None:
+                q, ok = run(stubbed[0])
+                if ok:
+                    p, no_body = q, stubbed[1]
+            if ok:
                 break
-        if p.returncode != 0 or not raw.is_file():
+        if not ok:
             raise ShaderError(_format_errors(stage, p.stdout + p.stderr, lines))
-        raw.write_bytes(glslang_fixups.out_argument_order(raw.read_bytes()))
+        binary = glslang_fixups.out_argument_order(raw.read_bytes())
+        stubs: dict = {}
+        if no_body:
+            binary, stubs = glslang_fixups.dont_inline(binary, no_body)
+        raw.write_bytes(binary)
         q = subprocess.run([opt, "--skip-validation", *PASSES, str(raw), "-o", str(simple)],
                            capture_output=True, text=True) if optimise else None
         if q is None:
@@ -205,6 +220,7 @@ def compile_stage(source, stage: str, optimise: bool = True) -> tuple[spirv.Modu
             raise ShaderError(f"{stage} shader {source.files[0]}: spirv-opt failed on glslang's output "
                               f"({(q.stderr or q.stdout).strip()[:300]}); report this with the shader")
         module = spirv.parse(simple.read_bytes())
+        module.no_body = stubs
     if len(_cache) > 64:
         _cache.clear()
     _cache[key] = (module, lines)

@@ -149,7 +149,7 @@ class Machine:
         for f in module.functions.values():
             for b in f.blocks.values():
                 for ins in b.body:
-                    if ins.op == "FunctionCall" and not calls:
+                    if ins.op == "FunctionCall" and not calls and ins.operands[0] not in module.no_body:
                         self._fail(ins, "a function call the optimiser could not inline (recursion?)")
         self.fn = fn
         # glslang writes m / s as OpMatrixTimesScalar(m, OpFDiv(1.0, s)); Mesa divides each
@@ -441,6 +441,13 @@ class Machine:
         """OpFunctionCall on ``mask`` lanes: the callee's CFG walked like the entry point's, its
         parameters bound to the arguments (glslang passes every parameter as a pointer to a
         Function variable, so out/inout write through), ReturnValue gathered per lane."""
+        name = self.m.no_body.get(ins.operands[0])
+        if name is not None:
+            # glslang_fixups.stub_bodies: Mesa links a declared, never defined function only
+            # where its optimiser removed every call; this one is reached
+            raise ShaderError(f"{self.lines.where(ins.line)}: the function {name} is declared but never "
+                              f"defined, and this call to it is not dead code the compiler removes "
+                              f"({self.file}); the driver refuses to link it: define {name}")
         fn = self.m.functions[ins.operands[0]]
         for param, arg in zip(fn.params, ins.operands[1:]):
             # a global variable passed as it is (glslang passes a sampler, an opaque type, by its

@@ -14,6 +14,8 @@ computation (its loads and the integer arithmetic on them) to where Mesa evaluat
 """
 from __future__ import annotations
 
+import re
+
 import numpy as np
 
 _NAME, _FUNCTION_CALL, _LOAD, _STORE, _LABEL = 5, 57, 61, 62, 248
@@ -125,3 +127,55 @@ def _slice(ins, where, rid, inside) -> list:
         chain.add(pos)
         todo.extend(w[3:4] if code == _LOAD else w[3:])
     return sorted(chain)
+
+
+# ---------------------------------------------------------------------- prototypes without a body
+# A function declared but never defined links on Mesa as long as every call to it is dead code
+# that the compiler removes (piglit's glsl-const-folding-01: `if (degrees(0.0) != 0.0)
+# undefined();`); glslang's linker wants the body regardless. So the CPU model gives such a
+# prototype an empty body that spirv-opt may not inline (DontInline), and the executor refuses
+# the program where a call to it is reached (``execute.Machine``), as the driver's linker
+# refuses a call its optimiser could not remove.
+_MISSING = re.compile(r"No function definition \(body\) found:\s*\n\s*(\S+)")
+_OP_FUNCTION = 54
+_DONT_INLINE = 0x2
+
+
+def stub_bodies(text: str, log: str):
+    """(the text with an empty definition after it for each prototype glslang's linker found
+    no body for, their mangled names) or None when the log names none or a prototype is not
+    found."""
+    mangled = _MISSING.findall(log)
+    if not mangled:
+        return None
+    stubs = []
+    for m in dict.fromkeys(mangled):
+        name = m.split("(", 1)[0]
+        protos = re.findall(rf"(?m)^[ \t]*((?:\w+[ \t]+)*?\w+(?:\[\d*\])?)[ \t]+{re.escape(name)}[ \t]*\(([^)]*)\)[ \t]*;",
+                            text)
+        if not protos:
+            return None
+        for ret, params in protos:
+            ret = ret.strip()
+            body = "" if ret.split()[-1] == "void" else f" {ret.split()[-1]} _glp_r; return _glp_r;"
+            stubs.append(f"{ret} {name}({params}) {{{body} }}")
+    return text + "\n" + " ".join(stubs), set(mangled)
+
+
+def dont_inline(binary: bytes, mangled: set) -> tuple[bytes, dict]:
+    """The module with DontInline on the functions OpName calls ``mangled`` (glslang's
+    "name(types;"), and their ids -> the GLSL names."""
+    words = np.frombuffer(binary, dtype="<u4").copy()
+    names, i = {}, 5
+    while i < len(words):
+        count, code = int(words[i]) >> 16, int(words[i]) & 0xFFFF
+        if count == 0:
+            break
+        if code == _NAME:
+            s = _string(words[i + 2:i + count])
+            if s in mangled:
+                names[int(words[i + 1])] = s.split("(", 1)[0]
+        elif code == _OP_FUNCTION and int(words[i + 2]) in names:
+            words[i + 3] |= _DONT_INLINE
+        i += count
+    return words.tobytes(), names

@@ -99,6 +99,7 @@ class Module:
     param_types: dict = field(default_factory=dict)   # function parameter id -> its type id
     initializers: dict = field(default_factory=dict)  # global variable id -> its initializer's id
     folded: dict | None = None                        # id -> value Mesa folds it to (execute.fold)
+    no_body: dict = field(default_factory=dict)       # function id -> name: declared, never defined
 
     def name(self, i: int) -> str:
         return self.names.get(i, f"%{i}")
