@@ -18,9 +18,17 @@ is 0.7 on llvmpipe, 0.70000005 in SPIR-V's order), ``(a - b) + 0.7`` as ``(a + 0
 ``a * b * 0.3`` as ``(a * 0.3) * b``. "Used once" counts the SPIR-V uses of the value (NIR's
 uses after the same CSE); a value ``precise`` marks (NoContraction) is left alone.
 
-Not followed (a known difference): GLSL IR's opt_rebalance_tree, which rebalances a chain of
-three or more operations of one kind holding at most one constant and no array or struct
-access (``a.z + b.z + c.z + -1.0`` is ``(a.z + b.z) + (c.z + -1.0)`` on llvmpipe).
+Before NIR, GLSL IR's opt_rebalance_tree (``rebalance_trees``): a tree of three or more float
+adds, or muls, of one result type, whose leaves are variables, their components and at most
+one constant, with no array or struct element and no other operation in it, is rebuilt by
+the Day-Stout-Warren algorithm (``dsw``, the pass's tree_to_vine and vine_to_tree): ``a + b +
+c + d`` is ``(a + b) + (c + d)`` on llvmpipe, five terms ``(a + b) + ((c + d) + e)``
+(measured, 4 to 7 terms); over ``arr[i]`` elements, with a product among the terms, or
+``precise``, the order stays. The SPIR-V view of the IR's tree: an inner node is an
+operation used once; a value used more than once stands for a variable (a leaf); any other
+operation used once is an expression grafted into the tree, which is then no reduction.
+Where glslang's SPIR-V and Mesa's IR cut a tree differently (tree grafting, which this does
+not model), the model may still differ.
 """
 from __future__ import annotations
 
@@ -52,6 +60,7 @@ def propagate_constants(module, constants) -> int:
     exact = {i for i, d in module.decorations.items() if DECORATION_NO_CONTRACTION in d}
     defs = {ins.result: ins for f in module.functions.values() for b in f.blocks.values()
             for ins in b.body if ins.result is not None}
+    types = _types(module, defs)
     done = 0
     changed = True
     while changed:
@@ -80,8 +89,8 @@ def propagate_constants(module, constants) -> int:
                 new_inner_op = outer.op
                 if outer.op == "VectorTimesScalar" or inner.op == "VectorTimesScalar":
                     # the scalar factor must stay the second operand of a VectorTimesScalar
-                    new_inner_op = "VectorTimesScalar" if _is_scalar(module, k) else "FMul"
-                    new_outer_op = "VectorTimesScalar" if _is_scalar(module, b) else "FMul"
+                    new_inner_op = "VectorTimesScalar" if _is_scalar(module, k, types) else "FMul"
+                    new_outer_op = "VectorTimesScalar" if _is_scalar(module, b, types) else "FMul"
                 else:
                     new_outer_op = inner.op
                 inner.op, inner.operands = new_inner_op, (a, k)
@@ -92,15 +101,206 @@ def propagate_constants(module, constants) -> int:
     return done
 
 
-def _is_scalar(module, vid) -> bool:
-    tid = module.constants[vid][0] if vid in module.constants else _type_of(module, vid)
+def _is_scalar(module, vid, types) -> bool:
+    tid = types.get(vid)
     return tid is not None and module.types[tid].kind == "float"
 
 
-def _type_of(module, vid):
+# ---------------------------------------------------------------------- GLSL IR's tree rebalancing
+class _Node:
+    __slots__ = ("left", "right", "ins")
+
+    def __init__(self, left, right, ins=None):
+        self.left, self.right, self.ins = left, right, ins
+
+
+def _tree_to_vine(root) -> int:
+    size, tail, rest = 0, root, root.right
+    while rest is not None:
+        rest_left = rest.left if isinstance(rest, _Node) and isinstance(rest.left, _Node) else None
+        if rest_left is None:
+            tail = rest
+            rest = rest.right if isinstance(rest, _Node) else None
+            size += 1
+        else:
+            rest.left = rest_left.right
+            rest_left.right = rest
+            rest = rest_left
+            tail.right = rest_left
+    return size
+
+
+def _compression(root, count: int) -> None:
+    scanner = root
+    for _ in range(count):
+        child = scanner.right
+        scanner.right = child.right
+        scanner = scanner.right
+        child.right = scanner.left
+        scanner.left = child
+
+
+def dsw(tree):
+    """opt_rebalance_tree.cpp's tree_to_vine + vine_to_tree (Day-Stout-Warren) on ``tree``
+    (``_Node``s, leaves anything else), as Mesa runs it under a pseudo root; the new tree."""
+    pseudo = _Node(None, tree)
+    size = _tree_to_vine(pseudo)
+    n = size - 1
+    m = n // 2
+    while m > 0:
+        _compression(pseudo, m)
+        n -= m + 1
+        m = n // 2
+    return pseudo.right
+
+
+_REDUCTION = {"FAdd": "add", "FMul": "mul", "VectorTimesScalar": "mul"}
+
+
+def rebalance_trees(module, constants) -> int:
+    """GLSL IR's opt_rebalance_tree on the module's float add and mul chains (see the module):
+    a tree of one operation and one result type, of three or more operations, whose leaves are
+    variables, swizzles of them and at most one constant (no array or struct element, no other
+    expression), rebuilt as Mesa's Day-Stout-Warren rebalancing builds it. In SPIR-V terms an
+    inner node is an operation used once; a value used more than once is a variable of the IR
+    (a leaf); any other operation used once is an expression grafted into the tree, which is
+    then no reduction. Returns the number of trees rebuilt."""
+    uses = _uses(module)
+    exact = {i for i, d in module.decorations.items() if DECORATION_NO_CONTRACTION in d}
+    if any(18 in d for d in module.decorations.values()):
+        return 0          # invariant: Mesa's pass bails on assignments to invariant variables
+    done = 0
     for f in module.functions.values():
-        for b in f.blocks.values():
-            for ins in b.body:
-                if ins.result == vid:
-                    return ins.type_id
-    return None
+        for blk in f.blocks.values():
+            defs = {ins.result: ins for ins in blk.body if ins.result is not None}
+            alldefs = {ins.result: ins for b in f.blocks.values() for ins in b.body if ins.result is not None}
+            inner_of = set()
+            for ins in blk.body:
+                if ins.op in _REDUCTION:
+                    for o in ins.operands:
+                        d = defs.get(o)
+                        if d is not None and _REDUCTION.get(d.op) == _REDUCTION[ins.op] and uses.get(o, 0) == 1:
+                            inner_of.add(o)
+            for root in list(blk.body):
+                if root.op not in _REDUCTION or root.result in inner_of:
+                    continue
+                tree = _collect(module, root, defs, alldefs, uses, exact, constants)
+                if tree is None:
+                    continue
+                nodes, shape = tree
+                if len(nodes) <= 2:
+                    continue
+                _rewrite(blk, root, nodes, dsw(shape), _types(module, alldefs), module)
+                done += 1
+    return done
+
+
+def _types(module, alldefs) -> dict:
+    t = {i: c[0] for i, c in module.constants.items()}
+    t.update(module.param_types)
+    t.update({i: d.type_id for i, d in alldefs.items()})
+    return t
+
+
+def _collect(module, root, defs, alldefs, uses, exact, constants):
+    """(the inner instructions, the tree as _Nodes) of the reduction rooted at ``root``, or None."""
+    kind = _REDUCTION[root.op]
+    rtype = root.type_id
+    nodes = []
+    state = {"consts": 0}
+
+    def build(ins):
+        if ins.result in exact:
+            raise _NotReduction
+        nodes.append(ins)
+        kids = []
+        for o in ins.operands:
+            d = defs.get(o)
+            if (d is not None and _REDUCTION.get(d.op) == kind and uses.get(o, 0) == 1):
+                if d.type_id != rtype:
+                    raise _NotReduction
+                kids.append(build(d))
+            else:
+                _leaf(module, o, alldefs, uses, constants, state)
+                kids.append(o)
+        return _Node(kids[0], kids[1], ins)
+
+    try:
+        shape = build(root)
+    except _NotReduction:
+        return None
+    return nodes, shape
+
+
+class _NotReduction(Exception):
+    pass
+
+
+def _leaf(module, vid, alldefs, uses, constants, state):
+    if vid in constants:
+        state["consts"] += 1
+        if state["consts"] > 1:
+            raise _NotReduction
+        return
+    d = alldefs.get(vid)
+    if d is None:
+        return                  # a function parameter
+    if uses.get(vid, 0) > 1:
+        return                  # a value used twice: a variable of the IR
+    if d.op == "Load":
+        ptr = d.operands[0]
+        if ptr in module.variables:
+            return
+        chain = alldefs.get(ptr)
+        if chain is not None and chain.op in ("AccessChain", "InBoundsAccessChain") and len(chain.operands) == 2 \
+                and chain.operands[0] in module.variables \
+                and module.types[module.pointee(module.variables[chain.operands[0]][0])].kind == "vector":
+            return              # a component of a vector variable: a swizzle
+        raise _NotReduction     # an array or struct element
+    if d.op in ("CompositeExtract", "VectorShuffle"):
+        src_id = d.operands[0]
+        src = alldefs.get(src_id)
+        if src is None:
+            return              # a swizzle of a parameter
+        t = module.types.get(src.type_id)
+        variable = (src.op == "Load" and src.operands[0] in module.variables) or src.op == "Phi" \
+            or uses.get(src_id, 0) > 1
+        if t is not None and t.kind == "vector" and variable:
+            return              # a swizzle of a variable
+        raise _NotReduction     # of an expression, or an array or struct element
+    if d.op == "Phi":
+        return
+    raise _NotReduction         # an expression grafted into the tree
+
+
+def _rewrite(blk, root, nodes, new, types, module):
+    """The instructions of ``nodes`` given the operands of tree ``new``, in post-order just
+    before ``root``, which keeps its result id (each inner node is used once, in the tree, so
+    the others' ids and places are free). A product's type follows its operands, as Mesa's
+    update_types sets it: vector * scalar is a VectorTimesScalar, the vector first."""
+    spare = [n for n in nodes if n is not root]
+    placed = []
+    scalars = {k for k, v in module.types.items() if v.kind == "float"}
+
+    def walk(t):
+        if not isinstance(t, _Node):
+            return t
+        a, b = walk(t.left), walk(t.right)
+        ins = root if t is new else spare.pop()
+        if ins.op in ("FMul", "VectorTimesScalar"):
+            ta, tb = types.get(a), types.get(b)
+            scalar = scalars.__contains__
+            if scalar(ta) and not scalar(tb):
+                a, b, ta, tb = b, a, tb, ta
+            ins.op = "VectorTimesScalar" if scalar(tb) and not scalar(ta) else "FMul"
+            ins.type_id = ta if ta is not None else ins.type_id
+        ins.operands = (a, b)
+        types[ins.result] = ins.type_id
+        placed.append(ins)
+        return ins.result
+
+    walk(new)
+    inner = {n.result for n in nodes if n is not root}
+    blk.body = [ins for ins in blk.body if ins.result not in inner]
+    at = blk.body.index(root)
+    blk.body[at:at + 1] = placed

@@ -176,8 +176,11 @@ class Machine:
         # what Mesa folds at compile time, computed once as it folds (``fold``), then constants
         if module.folded is None:
             module.folded = fold(self if type(self) is Machine else Machine(module, lines, stage_file, calls))
-            # NIR's reassociation of a constant in an add / mul chain (algebraic), once per module
-            algebraic.propagate_constants(module, set(module.constants) | set(module.folded))
+            # GLSL IR's rebalancing of add / mul trees, then NIR's reassociation of a constant in
+            # an add / mul chain (algebraic), once per module
+            known = set(module.constants) | set(module.folded)
+            algebraic.rebalance_trees(module, known)
+            algebraic.propagate_constants(module, known)
         for rid, v in module.folded.items():
             self.consts[rid] = self._folded(v)
 
