@@ -304,3 +304,81 @@ def _rewrite(blk, root, nodes, new, types, module):
     blk.body = [ins for ins in blk.body if ins.result not in inner]
     at = blk.body.index(root)
     blk.body[at:at + 1] = placed
+
+
+# ---------------------------------------------------------------------- constants folded together
+def _const_pair(ins, values, adds: bool):
+    """(constant id, the other operand, the constant's sign) of an add or mul with one constant
+    operand, else None; x - K is x + (-K) and K - x is K + (-x) (sign of x: -1)."""
+    p, q = ins.operands
+    if adds and ins.op == "FSub":
+        if q in values and p not in values:
+            return q, p, -1, 1
+        if p in values and q not in values:
+            return p, q, 1, -1
+        return None
+    if q in values and p not in values:
+        return q, p, 1, 1
+    if p in values and q not in values and ins.op != "VectorTimesScalar":
+        return p, q, 1, 1
+    return None
+
+
+def reassociate_constants(module, values) -> dict:
+    """NIR's "reassociate constants in add/mul chains so they can be folded together"
+    (nir_opt_algebraic.py), ``('~fadd', '#a', ('fadd', 'b(is_not_const)', '#c')) ->
+    ('fadd', ('fadd', a, c), b)`` and the same for fmul: ``(x + 0.3) + 0.7`` is ``x + 1.0`` on
+    llvmpipe, ``(x * 0.3) * 0.7`` is ``x * 0.21000001`` (measured, 12 of 12), the two constants
+    folded in float32; run to a fixed point with ``propagate_constants``. ``values``: the
+    constants' values (id -> float32 array), extended by the new ones. Returns the new constants
+    (id -> value)."""
+    import numpy as np
+    exact = {i for i, d in module.decorations.items() if DECORATION_NO_CONTRACTION in d}
+    defs = {ins.result: ins for f in module.functions.values() for b in f.blocks.values()
+            for ins in b.body if ins.result is not None}
+    types = _types(module, defs)
+    labels = [lab for f in module.functions.values() for lab in f.blocks]
+    next_id = max([*module.types, *module.constants, *module.variables, *module.functions, *labels, *defs,
+                   *module.param_types, *values, 0]) + 1
+    new: dict = {}
+    rounds = 0
+    while True:
+        changed = propagate_constants(module, set(values)) > 0
+        for outer in defs.values():
+            adds = outer.op in _ADD
+            if not adds and outer.op not in _MUL or outer.result in exact:
+                continue
+            got = _const_pair(outer, values, adds)
+            if got is None:
+                continue
+            k1, x, s1, sx = got
+            inner = defs.get(x)
+            if inner is None or sx != 1 or (inner.op in _ADD) != adds or inner.op not in _ADD + _MUL:
+                continue
+            got2 = _const_pair(inner, values, adds)
+            if got2 is None:
+                continue
+            k2, b, s2, sb = got2
+            with np.errstate(all="ignore"):
+                a_v, c_v = values[k1], values[k2]
+                if adds:
+                    v = np.asarray((a_v if s1 > 0 else -a_v) + (c_v if s2 > 0 else -c_v), np.float32)
+                else:
+                    v = np.asarray(a_v * c_v, np.float32)
+            from .execute import ftz
+            v = ftz(v)
+            kid = next_id
+            next_id += 1
+            ta, tc = types.get(k1), types.get(k2)
+            types[kid] = ta if ta is not None and module.types[ta].kind != "float" else tc
+            values[kid] = new[kid] = v
+            if adds:
+                outer.op, outer.operands = ("FAdd", (b, kid)) if sb > 0 else ("FSub", (kid, b))
+            else:
+                vec_b = not _is_scalar(module, b, types)
+                outer.op = "VectorTimesScalar" if vec_b and _is_scalar(module, kid, types) else "FMul"
+                outer.operands = (b, kid)
+            changed = True
+        rounds += 1
+        if not changed or rounds > 64:
+            return new

@@ -174,13 +174,15 @@ class Machine:
         self.discards = any(b.terminator is not None and b.terminator.op in ("Kill", "TerminateInvocation")
                             for b in fn.blocks.values())
         # what Mesa folds at compile time, computed once as it folds (``fold``), then constants
+        if module.folded is None and type(self) is not Machine:
+            Machine(module, lines, stage_file, calls)      # folds and rewrites the module, once
         if module.folded is None:
-            module.folded = fold(self if type(self) is Machine else Machine(module, lines, stage_file, calls))
-            # GLSL IR's rebalancing of add / mul trees, then NIR's reassociation of a constant in
-            # an add / mul chain (algebraic), once per module
-            known = set(module.constants) | set(module.folded)
-            algebraic.rebalance_trees(module, known)
-            algebraic.propagate_constants(module, known)
+            module.folded = fold(self)
+            # GLSL IR's rebalancing of add / mul trees, then NIR's reassociations of constants in
+            # add / mul chains (algebraic), once per module
+            values = {**self.consts, **module.folded}
+            algebraic.rebalance_trees(module, set(values))
+            module.folded.update(algebraic.reassociate_constants(module, values))
         for rid, v in module.folded.items():
             self.consts[rid] = self._folded(v)
 
