@@ -382,3 +382,36 @@ def reassociate_constants(module, values) -> dict:
         rounds += 1
         if not changed or rounds > 64:
             return new
+
+
+# ---------------------------------------------------------------------- pow with a constant
+# nir_opt_algebraic.py: ('~fpow', a, 1.0) -> a, ('~fpow', a, 2.0) -> a * a,
+# ('~fpow', a, 4.0) -> (a * a) * (a * a), ('~fpow', 2.0, a) -> fexp2(a); measured on llvmpipe
+# (8 of 8 each, where gallivm's exp2(log2(a) * y) differs for 2.0 and 4.0). glslang marks no
+# built-in call NoContraction, so a `precise` pow is rewritten here too (on Mesa it stays exact).
+POW_FORMS = {1.0: "one", 2.0: "square", 4.0: "fourth"}
+
+
+def pow_forms(module, values) -> dict:
+    """OpExtInst Pow result id -> the form NIR rewrites it to ("one", "square", "fourth",
+    "exp2"), for the Pows with such a constant operand (not ``precise``)."""
+    import numpy as np
+    from .optable import GLSL_STD_450
+    exact = {i for i, d in module.decorations.items() if DECORATION_NO_CONTRACTION in d}
+    out = {}
+    for f in module.functions.values():
+        for b in f.blocks.values():
+            for ins in b.body:
+                if ins.op != "ExtInst" or ins.operands[0] != module.ext_glsl or ins.result in exact \
+                        or GLSL_STD_450.get(ins.operands[1]) != "Pow":
+                    continue
+                x, y = ins.operands[2], ins.operands[3]
+                if x in values:
+                    if y not in values and np.all(np.asarray(values[x]) == 2.0):
+                        out[ins.result] = "exp2"
+                    continue
+                if y in values:
+                    v = np.unique(np.asarray(values[y]))
+                    if v.size == 1 and float(v[0]) in POW_FORMS:
+                        out[ins.result] = POW_FORMS[float(v[0])]
+    return out

@@ -183,6 +183,7 @@ class Machine:
             values = {**self.consts, **module.folded}
             algebraic.rebalance_trees(module, set(values))
             module.folded.update(algebraic.reassociate_constants(module, values))
+            module.pow_forms = algebraic.pow_forms(module, values)
         for rid, v in module.folded.items():
             self.consts[rid] = self._folded(v)
 
@@ -573,6 +574,16 @@ class Machine:
                 return a
             if name in ("ModfStruct", "FrexpStruct"):
                 return list((_modf if name == "ModfStruct" else _frexp)(V[o[2]]))
+            form = self.m.pow_forms.get(ins.result) if name == "Pow" else None
+            if form is not None:
+                # NIR's rewrite of pow by a constant (algebraic.pow_forms)
+                x, y = V[o[2]], V[o[3]]
+                if form == "exp2":
+                    return _bi.exp2(y)
+                if form == "one":
+                    return x
+                sq = _fmul(x, x)
+                return sq if form == "square" else _fmul(sq, sq)
             g = _EXT.get(name)
             if g is None:
                 raise Unsupported(f"the built-in {name}")

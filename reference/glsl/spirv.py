@@ -100,6 +100,7 @@ class Module:
     initializers: dict = field(default_factory=dict)  # global variable id -> its initializer's id
     folded: dict | None = None                        # id -> value Mesa folds it to (execute.fold)
     no_body: dict = field(default_factory=dict)       # function id -> name: declared, never defined
+    pow_forms: dict = field(default_factory=dict)     # Pow result id -> NIR's rewrite (algebraic.pow_forms)
 
     def name(self, i: int) -> str:
         return self.names.get(i, f"%{i}")
