@@ -283,6 +283,15 @@ EDITS = {
                     "    f_color.rgb *= smoothstep(-1.0, 0.8, pos_eye.y);\n")],
     "frag_coord": [("phong.frag", _PHONG_END, _PHONG_END +
                     "    if (mod(gl_FragCoord.x, 8.0) < 4.0)\n        f_color.rgb *= 0.5;\n")],
+    # issue 26: Mesa folds a constant expression in float32 per operation from the literal's
+    # float32 value, so k is 965.899963 and not 965.9 (965.900024, glslang's 64-bit folding)
+    "const_fold": [("phong.frag", _PHONG_END, _PHONG_END +
+                    "    const float k = float(123 * 6 + 5) * 1.3;\n"
+                    "    f_color.rgb *= (k == 965.9) ? 0.5 : 0.8;\n")],
+    # constant built-ins folded with glibc's float functions: cosf's 0.49999997, expf's exp(1.3)
+    "const_builtin": [("phong.frag", _PHONG_END, _PHONG_END +
+                       "    const float half_ = cos(-1.0471975511966);\n"
+                       "    f_color.rgb *= (half_ < 0.5 ? 0.5 : 0.8) + (exp(1.3) == 3.6692965 ? 0.1 : 0.2);\n")],
     "hemisphere": [("vertex_lit.vert", "    v_color = phong_lighting(pos_eye.xyz, normal_eye);\n",
                     "    float up = 0.5 + 0.5 * normalize(normal_eye).y;\n"
                     "    v_color = mix(vec3(0.1, 0.1, 0.25), vec3(0.9, 0.85, 0.6), up);\n")],
@@ -444,6 +453,18 @@ def test_unsupported_construct_names_file_line_and_construct(tmp_path):
                               "    f_color.rgb += textureOffset(u_tex_color, pos_eye.xy, ivec2(1, 0)).rgb;")
     msg = _reference_error(p.parent)
     assert f"{p}:{line}:" in msg and "offsets or gradients" in msg and "not supported" in msg
+
+
+def test_a_reached_call_to_an_undefined_function_is_refused(tmp_path, monkeypatch):
+    # declared, never defined: the driver links it only where every call is dead code
+    # (tests/data/shader_tests/undefined-function-in-dead-code.shader_test); this one is reached
+    p, line = phong_with_line(tmp_path / "undefined", "    f_color.rgb *= undefined_tint(n);")
+    p.write_text(p.read_text().replace("void main()\n", "vec3 undefined_tint(vec3 n);\nvoid main()\n", 1))
+    from glpipe.reference.glsl import program as P
+    monkeypatch.setattr(P, "VALIDATORS", [])     # the model's own verdict, not the driver's
+    P._models.clear()
+    msg = _reference_error(p.parent)
+    assert f"{p}:{line + 1}:" in msg and "undefined_tint" in msg and "never defined" in msg
 
 
 def test_check_with_edited_shaders_compares_gl_with_their_cpu_model(tmp_path, capsys, gl_context):

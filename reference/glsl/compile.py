@@ -31,11 +31,12 @@ import re
 import shutil
 import subprocess
 import tempfile
+import warnings
 from pathlib import Path
 
 from glpipe.errors import BackendError, ShaderError
 
-from . import mesa_rules, spirv
+from . import constfold, glslang_fixups, mesa_rules, spirv
 
 _LINE = re.compile(r"^\s*#\s*line\s+(\d+)(?:\s+(\d+))?\s*$")
 # glslang: "ERROR: stdin:91: 'x' : undeclared identifier" (the name is "stdin" or a string number)
@@ -233,18 +234,57 @@ def compile_stage(source, stage: str, optimise: bool = True) -> tuple[spirv.Modu
     with tempfile.TemporaryDirectory(prefix="glpipe-glsl-") as tmp:
         raw, simple = Path(tmp) / "raw.spv", Path(tmp) / "opt.spv"
         text, renamed = glslang_text(source.text, lines), {}
-        for _ in range(8):
-            p = subprocess.run([glslang, "-G", "--aml", "--amb", "-g", "-i", "--stdin", "-S", STAGES[stage],
-                                "-o", str(raw)], input=text, capture_output=True, text=True)
-            if p.returncode == 0 and raw.is_file():
-                break
-            retried = mesa_accepts(text, p.stdout + p.stderr, renamed)
-            if retried is None:
+
+        def run(attempt):
+            """glslang on ``attempt``; where it wants the body of a function only dead code calls
+            (Mesa removes the call first), again with an empty one (glslang_fixups.stub_bodies)."""
+            raw.unlink(missing_ok=True)
+            cmd = [glslang, "-G", "--aml", "--amb", "-g", "-i", "--stdin", "-S", STAGES[stage], "-o", str(raw)]
+            q = subprocess.run(cmd, input=attempt, capture_output=True, text=True)
+            if q.returncode == 0 and raw.is_file():
+                return q, True, set()
+            stubbed = glslang_fixups.stub_bodies(attempt, q.stdout + q.stderr)
+            if stubbed is not None:
+                r = subprocess.run(cmd, input=stubbed[0], capture_output=True, text=True)
+                if r.returncode == 0 and raw.is_file():
+                    return r, True, stubbed[1]
+            return q, False, set()
+
+        # float literals hidden from glslang's double folding (constfold), so constant
+        # expressions fold in float32 per operation as Mesa folds them
+        opaque = constfold.opaque_literals(text, STAGES[stage], glslang)
+        p, ok, no_body = run(opaque) if opaque is not None else (None, False, set())
+        if not ok:
+            # the text itself, and where glslang refuses what Mesa accepts, as Mesa reads it
+            # (mesa_accepts), for glslang's messages on the user's own lines
+            for _ in range(8):
+                p, ok, no_body = run(text)
+                if ok:
+                    break
+                retried = mesa_accepts(text, p.stdout + p.stderr, renamed)
+                if retried is None:
+                    raise ShaderError(_format_errors(stage, p.stdout + p.stderr, lines))
+                text = retried
+            else:
                 raise ShaderError(_format_errors(stage, p.stdout + p.stderr, lines))
-            text = retried
-        else:
-            raise ShaderError(_format_errors(stage, p.stdout + p.stderr, lines))
+            again = constfold.opaque_literals(text, STAGES[stage], glslang) if opaque is not None else None
+            if again is not None:
+                q, ok_again, nb = run(again)
+                if ok_again:
+                    p, no_body = q, nb
+                else:
+                    run(text)
+                    warnings.warn(f"{stage} shader {source.files[0]}: its constant expressions are folded "
+                                  "as glslang folds them (in double precision), not as Mesa does (float32 "
+                                  "per operation): the text with opaque literals did not compile "
+                                  f"({(q.stdout + q.stderr).strip()[:200]}); report this with the shader",
+                                  stacklevel=2)
         _mesa_rules(glslang, stage, text, p.stdout, lines)
+        binary = glslang_fixups.out_argument_order(raw.read_bytes())
+        stubs: dict = {}
+        if no_body:
+            binary, stubs = glslang_fixups.dont_inline(binary, no_body)
+        raw.write_bytes(binary)
         q = subprocess.run([opt, "--skip-validation", *PASSES, str(raw), "-o", str(simple)],
                            capture_output=True, text=True) if optimise else None
         if q is None:
@@ -253,6 +293,7 @@ def compile_stage(source, stage: str, optimise: bool = True) -> tuple[spirv.Modu
             raise ShaderError(f"{stage} shader {source.files[0]}: spirv-opt failed on glslang's output "
                               f"({(q.stderr or q.stdout).strip()[:300]}); report this with the shader")
         module = spirv.parse(simple.read_bytes())
+    module.no_body = stubs
     for table in (module.names, module.member_names):
         for k, v in table.items():
             if v in renamed:

@@ -30,6 +30,7 @@ import numpy as np
 from glpipe.errors import ShaderError
 from glpipe.scene.procedural import flush_subnormals
 
+from . import algebraic
 from . import builtins as _bi
 from .optable import GLSL_STD_450
 
@@ -172,7 +173,7 @@ class Machine:
         for f in module.functions.values():
             for b in f.blocks.values():
                 for ins in b.body:
-                    if ins.op == "FunctionCall" and not calls:
+                    if ins.op == "FunctionCall" and not calls and ins.operands[0] not in module.no_body:
                         self._fail(ins, "a function call the optimiser could not inline (recursion?)")
         self.fn = fn
         # glslang writes m / s as OpMatrixTimesScalar(m, OpFDiv(1.0, s)); Mesa divides each
@@ -202,6 +203,23 @@ class Machine:
                     self._literal_zero_division(ins, rows)
         self.discards = any(b.terminator is not None and b.terminator.op in ("Kill", "TerminateInvocation")
                             for b in fn.blocks.values())
+        # what Mesa folds at compile time, computed once as it folds (``fold``), then constants
+        if module.folded is None and type(self) is not Machine:
+            Machine(module, lines, stage_file, calls)      # folds and rewrites the module, once
+        if module.folded is None:
+            module.folded = fold(self)
+            # GLSL IR's rebalancing of add / mul trees, then NIR's reassociations of constants in
+            # add / mul chains (algebraic), once per module
+            values = {**self.consts, **module.folded}
+            algebraic.rebalance_trees(module, set(values))
+            module.folded.update(algebraic.reassociate_constants(module, values))
+            module.pow_forms = algebraic.pow_forms(module, values)
+        for rid, v in module.folded.items():
+            self.consts[rid] = self._folded(v)
+
+    def _folded(self, v):
+        """A value ``fold`` computed, as this machine holds values (the interval model: a point)."""
+        return v
 
     def _literal_zero_division(self, ins, rows):
         """Division with a constant +0.0 operand, as llvmpipe compiles it. gallivm's
@@ -270,6 +288,21 @@ class Machine:
             return self.zero(type_id, 1)
         if isinstance(raw, bool):
             return np.array([raw])
+        if raw and raw[0] == "op":
+            # OpSpecConstantOp: a structural operation (CompositeExtract, VectorShuffle, ...) on
+            # constants, run once as the instruction it names
+            ins = raw[1]
+            for c in value_ids(ins):
+                if c not in self.consts:
+                    self.consts[c] = self._constant(c)
+            saved, self.vals = getattr(self, "vals", None), self.consts
+            try:
+                return Machine._exec(self, ins, None)
+            except (Unsupported, KeyError, IndexError) as e:
+                raise ShaderError(f"{self.lines.where(ins.line)}: OpSpecConstantOp {ins.op} is not supported "
+                                  f"by the reference's CPU model ({self.file}): {e}") from None
+            finally:
+                self.vals = saved
         if raw and raw[0] == "composite":
             parts = [self.consts[c] if c in self.consts else self._constant(c) for c in raw[1:]]
             if t.kind in ("vector", "matrix"):
@@ -458,7 +491,12 @@ class Machine:
         full = bool(mask.all())
         merge_old = self.depth > 0 and not full
         vals = self.vals
+        folded = self.m.folded
         for ins in block.body:
+            if ins.result in folded:
+                if self.trace is not None:
+                    self.trace.value(self, ins, vals[ins.result], mask)
+                continue
             try:
                 if ins.op == "Phi":
                     v = self._phi(ins, got)
@@ -492,6 +530,13 @@ class Machine:
         """OpFunctionCall on ``mask`` lanes: the callee's CFG walked like the entry point's, its
         parameters bound to the arguments (glslang passes every parameter as a pointer to a
         Function variable, so out/inout write through), ReturnValue gathered per lane."""
+        name = self.m.no_body.get(ins.operands[0])
+        if name is not None:
+            # glslang_fixups.stub_bodies: Mesa links a declared, never defined function only
+            # where its optimiser removed every call; this one is reached
+            raise ShaderError(f"{self.lines.where(ins.line)}: the function {name} is declared but never "
+                              f"defined, and this call to it is not dead code the compiler removes "
+                              f"({self.file}); the driver refuses to link it: define {name}")
         fn = self.m.functions[ins.operands[0]]
         for param, arg in zip(fn.params, ins.operands[1:]):
             # a global variable passed as it is (glslang passes a sampler, an opaque type, by its
@@ -617,6 +662,16 @@ class Machine:
                 return a
             if name in ("ModfStruct", "FrexpStruct"):
                 return list((_modf if name == "ModfStruct" else _frexp)(V[o[2]]))
+            form = self.m.pow_forms.get(ins.result) if name == "Pow" else None
+            if form is not None:
+                # NIR's rewrite of pow by a constant (algebraic.pow_forms)
+                x, y = V[o[2]], V[o[3]]
+                if form == "exp2":
+                    return _bi.exp2(y)
+                if form == "one":
+                    return x
+                sq = _fmul(x, x)
+                return sq if form == "square" else _fmul(sq, sq)
             g = _EXT.get(name)
             if g is None:
                 raise Unsupported(f"the built-in {name}")
@@ -719,6 +774,65 @@ class Machine:
             bits = lo.astype(np.int64) & 0xFFFFFFFF
             return np.where(hi, bits ^ 0x80000000, bits).astype(np.uint32)
         return x.astype(dt)
+
+
+# ---------------------------------------------------------------------- Mesa's constant folding
+# SPIR-V operations that compute a value from their operands alone: with constant operands,
+# Mesa folds them at compile time (ir_constant_expression.cpp, nir_opt_constant_folding)
+_PURE = {
+    "CompositeExtract", "CompositeInsert", "CompositeConstruct", "VectorShuffle", "VectorExtractDynamic",
+    "VectorInsertDynamic", "CopyObject", "Select", "ExtInst", "ConvertFToS", "ConvertFToU", "ConvertSToF",
+    "ConvertUToF", "Bitcast", "SConvert", "UConvert", "FConvert"}
+_LITERAL_TAIL = {"CompositeExtract": 1, "CompositeInsert": 2, "VectorShuffle": 2}
+
+
+def value_ids(ins):
+    """The operands of ``ins`` that are ids of values (not literals, not the ExtInst set)."""
+    o = ins.operands
+    if ins.op == "ExtInst":
+        return o[2:]
+    k = _LITERAL_TAIL.get(ins.op)
+    return o if k is None else o[:k]
+
+
+def fold(machine) -> dict:
+    """id -> value of every instruction whose operands are all constants (the module's, glslang's
+    specialization constants for the float literals (constfold), and results of such
+    instructions), computed as Mesa folds it: float32 per operation, the built-ins of
+    ``constfold.FOLDS`` with glibc's float functions and the IR's own expansions, the rest with
+    the run-time arithmetic, which Mesa's fold equals there. A value Mesa folds only after
+    propagating it through a variable, a phi or an unrolled loop is computed at run time (as
+    gallivm would: the model's known difference)."""
+    from . import constfold
+    m = machine.m
+    known = set(machine.consts)
+    machine.vals = vals = dict(machine.consts)
+    machine.mem = {}
+    out = {}
+    body = [ins for f in m.functions.values() for b in f.blocks.values() for ins in b.body]
+    with np.errstate(all="ignore"):
+        for ins in body:
+            if ins.result is None or (ins.op not in _PURE and ins.op not in _OPS):
+                continue
+            ids = value_ids(ins)
+            if not all(i in known for i in ids):
+                continue
+            args = [vals[i] for i in ids]
+            try:
+                g = constfold.OP_FOLDS.get(ins.op)
+                if ins.op == "ExtInst":
+                    name = GLSL_STD_450.get(ins.operands[1], "")
+                    if ins.operands[0] != m.ext_glsl or name in ("Modf", "Frexp"):
+                        continue
+                    g = constfold.FOLDS.get(name)
+                v = g(*args) if g is not None else machine._exec(ins, None)
+            except (Unsupported, KeyError, IndexError, TypeError, ValueError):
+                continue        # left to run time, which says what it does not support
+            if v is None or isinstance(v, tuple):
+                continue
+            vals[ins.result] = out[ins.result] = v
+            known.add(ins.result)
+    return out
 
 
 # ---------------------------------------------------------------------- values by path
