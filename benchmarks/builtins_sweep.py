@@ -156,6 +156,20 @@ def _cases():
                     (-100, 100), outputs=2, width=2 * n))
         c.append(_c(f"determinant(mat{n})", f"r0.x = determinant({m});\n", (-10, 10), outputs=1, width=1))
         c.append(_c(f"inverse(mat{n})", _mat_out(n, f"inverse({m})"), (-10, 10), outputs=n))
+    # a two-term sum used once by an addition: Mesa's late NIR reassociates the addition into
+    # it (reference/glsl/execute.py, _last_additions); three terms, g - x and a sum used twice
+    # are left alone
+    c.append(_c("dot(vec2)+g", "r0.x = dot(x0.xy, x1.xy) + x2.x;\nr0.y = x2.y - dot(x0.zw, x1.zw);\n"
+                "r0.z = dot(x3.xy, x4.xy) + dot(x3.zw, x4.zw);\nr0.w = dot(x5.xyz, x6.xyz) - x2.z;\n"
+                "{ float d_ = dot(x7.xy, x6.zw); r1.x = d_ + x2.w; r1.y = d_; }\n", (-10, 10), outputs=2))
+    c.append(_c("distance(dot(vec2),g)", "r0.x = distance(dot(x0.xy, x1.xy), x2.x);\n"
+                "r0.y = distance(x2.y, dot(x0.zw, x1.zw));\n"
+                "r0.z = distance(x3.xy * mat2(x4.xy, x4.zw), x5.xy);\n", (-10, 10), outputs=1, width=3))
+    c.append(_c("mat2*vec2-g", "r0.xy = mat2(x0.xy, x0.zw) * x1.xy - x2.xy;\n"
+                "r0.zw = x1.zw * mat2(x3.xy, x3.zw) + x2.zw;\n"
+                "r1 = mat2x4(x4, x5) * x6.xy + x7;\n", (-10, 10), outputs=2))
+    c.append(_c("mat2*mat2-mat2", "{ mat2 m_ = mat2(x0.xy, x0.zw) * mat2(x1.xy, x1.zw) - mat2(x2.xy, x2.zw);\n"
+                "r0 = vec4(m_[0], m_[1]); }\n", (-10, 10), outputs=1))
     return {k.name: k for k in c}
 
 

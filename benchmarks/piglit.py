@@ -2,6 +2,7 @@
 
     GLPIPE_PIGLIT=/path/to/piglit PYTHONPATH=. python benchmarks/piglit.py [--json OUT] [FOLDER...]
     GLPIPE_PIGLIT=/path/to/piglit PYTHONPATH=. python benchmarks/piglit.py --generated GENDIR
+    ... --generated GENDIR --tolerance-zero [-k atan] [--fs-only] [--version 1.10]
 
 Runs every ``.shader_test`` under ``tests/spec/glsl-1.10`` ... ``glsl-4.60``'s ``execution/``
 folders (or the folders given, relative to the checkout) with ``glpipe.testing.shader_test`` on
@@ -44,9 +45,26 @@ def reason_class(reason: str) -> str:
     return r[:90]
 
 
-def one(path: str, name: str) -> dict:
+_TOLERANCE = re.compile(r"^(\s*uniform\s+float\s+tolerance\s+)\S+", re.M)
+
+
+def tolerance_zero_copy(path: str, folder: str) -> str:
+    """A copy of piglit's test in ``folder`` whose ``tolerance`` uniforms are all 0.0: each float
+    result then passes only when it equals the expected float32, so the colour shows whether the
+    value was rounded or approximated as the test's expectation (the copy is never kept)."""
+    src = Path(path)
+    dst = Path(folder) / src.name
+    dst.write_text(_TOLERANCE.sub(r"\g<1>0.0", src.read_text(encoding="utf-8", errors="replace")))
+    return str(dst)
+
+
+def one(path: str, name: str, tolerance_zero: bool = False) -> dict:
     """One test on both backends -> its record (in the worker process)."""
     from glpipe.testing import shader_test as st
+    if tolerance_zero:
+        import tempfile
+        with tempfile.TemporaryDirectory(prefix="glpipe-piglit-") as tmp:
+            return one(tolerance_zero_copy(path, tmp), name)
     try:
         cmp = st.run(path, "both")
         gl, ref = cmp.gl, cmp.reference
@@ -62,8 +80,9 @@ class _Isolated:
     """Tests run in one worker process (spawned: it starts GL itself), replaced when a test kills
     it (Mesa's compiler crashes on glsl-fs-inline-explosion) or runs past the timeout."""
 
-    def __init__(self, timeout):
+    def __init__(self, timeout, tolerance_zero=False):
         self.timeout = timeout
+        self.tolerance_zero = tolerance_zero
         self.pool = None
 
     def run(self, path, name):
@@ -71,7 +90,7 @@ class _Isolated:
         import multiprocessing as mp
         if self.pool is None:
             self.pool = cf.ProcessPoolExecutor(1, mp_context=mp.get_context("spawn"))
-        fut = self.pool.submit(one, path, name)
+        fut = self.pool.submit(one, path, name, self.tolerance_zero)
         try:
             return fut.result(timeout=self.timeout)
         except (cf.process.BrokenProcessPool, cf.TimeoutError) as e:
@@ -93,6 +112,14 @@ def main(argv=None) -> int:
                     help="instead: the fs- and vs- tests of GLSL 1.10-1.50 that piglit's "
                          "generated_tests/gen_builtin_uniform_tests.py wrote under DIR (run it in DIR; "
                          "under numpy 2 with np.set_printoptions(legacy='1.25') first)")
+    ap.add_argument("--tolerance-zero", action="store_true",
+                    help="with --generated: run each test with its `tolerance` uniforms set to 0.0 "
+                         "(in a temporary copy) and list the tests whose pixels differ between the backends")
+    ap.add_argument("-k", dest="keyword", action="append", default=[],
+                    help="only tests whose file name contains this (repeatable: any of them)")
+    ap.add_argument("--stage", choices=("fs", "vs"), help="with --generated: only this stage's tests")
+    ap.add_argument("--version", action="append", default=[],
+                    help="with --generated: only this GLSL version (1.10 ... 1.50; repeatable)")
     ap.add_argument("--timeout", type=float, default=300, help="seconds a test may take (then: a crash)")
     ap.add_argument("-v", "--verbose", action="store_true", help="each test's outcome on stderr")
     args = ap.parse_args(argv)
@@ -108,9 +135,9 @@ def main(argv=None) -> int:
     if args.generated:
         root = Path(args.generated)
         folders = [root / "spec" / f"glsl-{v}" / "execution" / "built-in-functions"
-                   for v in ("1.10", "1.20", "1.30", "1.40", "1.50")]
-        pick = ("fs-", "vs-")
-    runner = _Isolated(args.timeout)
+                   for v in (args.version or ("1.10", "1.20", "1.30", "1.40", "1.50"))]
+        pick = (args.stage + "-",) if args.stage else ("fs-", "vs-")
+    runner = _Isolated(args.timeout, args.tolerance_zero)
     rows, records = [], []
     skips_all = collections.Counter()
     t0 = time.time()
@@ -120,6 +147,8 @@ def main(argv=None) -> int:
         tests = st.collect([folder])
         if pick:
             tests = [t for t in tests if t.name.startswith(pick)]
+        if args.keyword:
+            tests = [t for t in tests if any(k in t.name for k in args.keyword)]
         if args.limit:
             tests = tests[:args.limit]
         c = collections.Counter()
@@ -163,6 +192,12 @@ def main(argv=None) -> int:
     print("|---|---|")
     for reason, k in skips_all.most_common():
         print(f"| {reason} | {k} |")
+    differ = [r for r in records if r["equal"] is False]
+    if differ:
+        print(f"\n{len(differ)} tests where the model's pixels differ from llvmpipe's"
+              + (" (tolerance 0)" if args.tolerance_zero else "") + ":")
+        for r in differ:
+            print(f"  {r['test']}: gl {r['gl']} model {r['ref']}: {r['difference'][:200]}")
     print(f"\n({len(records)} tests in {time.time() - t0:.0f} s)")
     if args.json:
         Path(args.json).write_text(json.dumps(records, indent=1))

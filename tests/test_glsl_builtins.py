@@ -152,3 +152,17 @@ def test_polynomials_on_the_cpu_path_without_fma(gl_context):
     assert "fused multiply-add: False" in run.stdout, run.stdout
     rows = [line for line in run.stdout.splitlines() if line.startswith("| `")]
     assert len(rows) == len(names) and all("| 100.0000 | 0 |" in r for r in rows), run.stdout
+
+
+@pytest.mark.parametrize("name", ["dot(vec2)+g", "distance(dot(vec2),g)", "mat2*vec2-g", "mat2*mat2-mat2"])
+def test_last_addition_reassociated_as_the_driver_does(name, driver, monkeypatch):
+    """x + g with x a used-once two-term sum (dot(vec2), a matrix product of inner size 2) is
+    llvmpipe's a*b + (c*d + g) (nir_opt_algebraic_late's DPH reassociation); the model's
+    plain (a*b + c*d) + g differs from the driver (piglit's fs-dot-vec2-vec2 and
+    fs-op-mult-vec2-mat2 at tolerance 0 told them apart)."""
+    r = sweep.sweep(sweep.CASES[name], N, seed=3, driver=driver)
+    assert r.same == r.n, (name, r.percent, r.worst)
+    from glpipe.reference.glsl import execute
+    monkeypatch.setattr(execute, "_last_additions", lambda module: {})
+    plain = sweep.sweep(sweep.CASES[name], N, seed=3, driver=driver)
+    assert plain.same < plain.n, f"{name}: the plain sum is the driver's too (the case tells nothing apart)"

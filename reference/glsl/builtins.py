@@ -16,7 +16,11 @@ set no ``fuse_ffma32``, and gallivm emits plain LLVM fmul/fadd with no fast-math
 LLVM's default ``-fp-contract=on`` for a JIT (``AllowFPOpFusion = Standard``) leaves apart.
 gallivm's own ``lp_build_fmuladd`` (llvm.fmuladd, fused on an FMA3 CPU:
 ``reference.driver.current().fused``) is used only outside the shader's arithmetic (plane
-evaluation, viewport transform), so nothing here depends on it.
+evaluation, viewport transform), so nothing here depends on it. What does depend on the
+surrounding expression is the order of a sum: a used-once two-term dot or matrix product
+added to g is a*b + (c*d + g) on the driver (nir_opt_algebraic_late's DPH reassociation, on
+the ffma that lowering builds before lower_ffma32 splits it); execute.py's ``_last_additions``
+applies it where glslang's SPIR-V has that addition.
 
 The sources read: Mesa 22.3's lp_screen.c (gallivm_nir_options with lower_fdot, lower_ffma32,
 lower_flrp32, lower_fsat, lower_fmod; no fuse_ffma); builtin_functions.cpp as of Mesa

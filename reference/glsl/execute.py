@@ -170,6 +170,7 @@ class Machine:
                         d = _divisor(self.consts[ins.operands[1]], row)
                         if d is not None:
                             self.over_const[ins.result] = d
+        self.last_add = _last_additions(module)
         self.discards = any(b.terminator is not None and b.terminator.op in ("Kill", "TerminateInvocation")
                             for b in fn.blocks.values())
 
@@ -471,6 +472,10 @@ class Machine:
                 return _bi.matrix_over_scalar(V[o[0]], V[self.over[o[1]]])
             if ins.result in self.over_const:
                 return _bi.matrix_over_scalar(V[o[0]], self.over_const[ins.result])
+        if ins.result in self.last_add:
+            r = self._last_addition(ins)
+            if r is not None:
+                return r
         f = _OPS.get(op)
         if f is not None:
             return f(*[V[i] for i in o])
@@ -593,6 +598,21 @@ class Machine:
                 raise Unsupported("derivatives (dFdx, dFdy, fwidth) outside a fragment shader's 2x2 quads")
             return _DERIVATIVES[op](V[o[0]])
         raise Unsupported("")
+
+    def _last_addition(self, ins):
+        """``x + g`` (or ``x - g``) where x is a two-term sum a + b of a built-in product (see
+        ``_last_additions``), as Mesa's late NIR reassociates it: outer + (inner + g)."""
+        x_id, g_id, negate, prod = self.last_add[ins.result]
+        V = self.vals
+        g = V[g_id]
+        if negate:
+            g = np.negative(g)
+        terms = _two_terms(prod, V)
+        if terms is None:
+            return None
+        outer, inner = terms
+        r = _fadd(outer, _fadd(inner, g))
+        return _bi.length(r) if ins.op == "ExtInst" else r
 
     def _convert(self, op, type_id, x):
         t = self.m.types[type_id]
@@ -721,6 +741,97 @@ def _fmul(a, b):
 
 def _fdiv(a, b):
     return ftz(a / b)
+
+
+# ---------------------------------------------------------------------- the last addition
+# A sum of two products that llvmpipe's NIR builds as an ffma (dot(vec2) lowered by lower_fdot,
+# a matrix product of inner size 2), used once by an addition ``x + g``, is reassociated by
+# nir_opt_algebraic_late's "reassociate the last addition into the first multiplication"
+# (``('~fadd', ('ffma(is_used_once)', a, b, ('fmul', e, f)), g) -> ('ffma', a, b, ('ffma', e, f, g))``)
+# and the ffmas split again (lower_ffma32): a*b + (e*f + g). Measured on llvmpipe (Mesa 22.3.6)
+# by transform feedback: which product stays outside is the first of a dot and the second
+# (the last column's) of a matrix times a vector; ``g - x`` is left alone (the fneg between
+# them stops the match), three- and four-term sums are left alone, and so is a sum used
+# twice. tests/test_glsl_builtins.py: test_last_addition_reassociated_as_the_driver_does.
+_TWO_TERM_OPS = ("Dot", "VectorTimesMatrix", "MatrixTimesVector", "MatrixTimesMatrix")
+
+
+def _last_additions(module) -> dict:
+    """FAdd/FSub result id -> (sum id, other operand id, negate it, (op, operand ids, column))
+    for each addition whose operand is a used-once built-in two-term sum."""
+    uses: dict = {}
+    prods: dict = {}
+    extracts: dict = {}
+    adds = []
+    for f in module.functions.values():
+        for blk in f.blocks.values():
+            for ins in blk.body + ([blk.terminator] if blk.terminator is not None else []):
+                ids = ins.operands
+                if ins.op == "ExtInst":
+                    ids = ids[2:]                     # the set and the instruction number
+                elif ins.op in ("CompositeExtract", "VectorShuffle"):
+                    ids = ids[:1 if ins.op == "CompositeExtract" else 2]     # then literal indices
+                for i in ids:
+                    if isinstance(i, int):
+                        uses[i] = uses.get(i, 0) + 1
+                if ins.op in _TWO_TERM_OPS:
+                    prods[ins.result] = (ins.op, ins.operands, None)
+                elif ins.op == "CompositeExtract" and len(ins.operands) == 2:
+                    extracts[ins.result] = ins.operands
+                elif ins.op in ("FAdd", "FSub"):
+                    adds.append(ins)
+                elif ins.op == "ExtInst" and ins.operands[0] == module.ext_glsl and \
+                        GLSL_STD_450.get(ins.operands[1]) == "Distance":
+                    adds.append(ins)          # distance(x, g): length(x - g), Mesa's _distance
+    # a column of a matrix product read once, the product read only by such column reads
+    cols = {}
+    for eid, (mid, c) in extracts.items():
+        if mid in prods and prods[mid][0] == "MatrixTimesMatrix":
+            cols.setdefault(mid, []).append((eid, c))
+    for mid, es in cols.items():
+        if uses.get(mid, 0) == len(es) and len({c for _, c in es}) == len(es):
+            for eid, c in es:
+                prods[eid] = ("MatrixTimesMatrix", prods[mid][1], c)
+    out = {}
+    for ins in adds:
+        a, b = ins.operands[-2:]
+        sub = ins.op != "FAdd"
+        for x, g, neg in ((a, b, sub), (b, a, False)):
+            if sub and x == b:
+                continue                  # g - x: fadd(g, fneg(x)), no match
+            p = prods.get(x)
+            if p is not None and uses.get(x, 0) == 1 and (p[2] is None or p[0] == "MatrixTimesMatrix"):
+                if p[0] == "MatrixTimesMatrix" and p[2] is None:
+                    continue              # a whole matrix added: glslang adds by columns
+                out[ins.result] = (x, g, neg, p)
+                break
+    return out
+
+
+def _two_terms(prod, V):
+    """(outer, inner) products of a two-term built-in sum, or None where it has more terms."""
+    op, o, col = prod
+    if op == "Dot":
+        a, b = V[o[0]], V[o[1]]
+        if a.shape[0] != 2:
+            return None
+        return _fmul(a[0], b[0]), _fmul(a[1], b[1])
+    if op == "VectorTimesMatrix":
+        v, m = V[o[0]], V[o[1]]
+        if v.shape[0] != 2:
+            return None
+        outer = np.stack(np.broadcast_arrays(*[_fmul(v[0], m[c][0]) for c in range(m.shape[0])]))
+        inner = np.stack(np.broadcast_arrays(*[_fmul(v[1], m[c][1]) for c in range(m.shape[0])]))
+        return outer, inner
+    if op == "MatrixTimesVector":
+        m, v = V[o[0]], V[o[1]]
+        if m.shape[0] != 2:
+            return None
+        return _fmul(m[1], v[1]), _fmul(m[0], v[0])
+    a, b = V[o[0]], V[o[1]]
+    if a.shape[0] != 2:
+        return None
+    return _fmul(a[1], b[col][1]), _fmul(a[0], b[col][0])
 
 
 def _mat_vec(m, v):
