@@ -10,8 +10,9 @@ count as identical, whatever their payloads), the largest distance in ulps (orde
 bit patterns; a NaN against a number counts as 2^32) and one worst input.
 
 Inputs: half uniform in ulps over the case's domain, half uniform in value over it, with about
-2% special values (+-0, subnormals, +-inf, NaN) where the case allows them. The driver reads a
-subnormal input as 0 (DAZ), and so does the model.
+2% special values (+-0, subnormals, +-inf, NaN) where the case allows them. The driver's
+arithmetic reads a subnormal as 0 (DAZ) while its moves and bit operations keep it, and so
+does the model.
 
 tests/test_glsl_builtins.py runs every case at a few thousand inputs against the driver.
 """
@@ -170,6 +171,10 @@ def _cases():
                 "r1 = mat2x4(x4, x5) * x6.xy + x7;\n", (-10, 10), outputs=2))
     c.append(_c("mat2*mat2-mat2", "{ mat2 m_ = mat2(x0.xy, x0.zw) * mat2(x1.xy, x1.zw) - mat2(x2.xy, x2.zw);\n"
                 "r0 = vec4(m_[0], m_[1]); }\n", (-10, 10), outputs=1))
+    # a subnormal input under DAZ: bits kept by moves, bit operations and x * +-1.0 (which NIR
+    # turns into a move or a negation), read as 0 by arithmetic
+    c.append(_c("subnormal bits", "r0 = intBitsToFloat(floatBitsToInt(x0) + 1);\nr1 = x1 * -1.0;\n"
+                "r2 = x2 * 1.0;\nr3 = x2 * 2.0 + x3;\n", [(-1e-37, 1e-37)] * 16))
     return {k.name: k for k in c}
 
 

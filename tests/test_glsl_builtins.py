@@ -19,16 +19,10 @@ from glpipe.reference.glsl import builtins as bi  # noqa: E402
 N = 2000
 
 # Where the model is not yet the driver's to the bit, and why (README, "The CPU model of the
-# shaders"). Each is expected to fail: a fix shows as an unexpected pass.
-KNOWN = {
-    # the driver keeps a subnormal input's bits where no arithmetic touches it (abs, a
-    # select); the model reads every input through DAZ
-    "abs": "a subnormal input's bits kept by the driver's bitwise abs",
-    "faceforward": "a subnormal input's bits kept by the driver's select",
-    "negate": "a subnormal input's bits kept by the driver's sign flip",
-    "mix(bvec)": "a subnormal input's bits kept by the driver's select",
-    "transpose": "a subnormal input's bits kept by the driver's moves",
-}
+# shaders"). Each is expected to fail: a fix shows as an unexpected pass. None now: abs,
+# negation, selects (mix(bvec), faceforward's N) and transpose keep a subnormal input's bits,
+# as the driver's bitwise instructions and moves do under DAZ (execute.py, Machine._args).
+KNOWN: dict = {}
 
 
 @pytest.fixture(scope="module")

@@ -62,6 +62,15 @@ def _daz(v):
     return v
 
 
+def _has_subnormal(v) -> bool:
+    if isinstance(v, list):
+        return any(_has_subnormal(x) for x in v)
+    if isinstance(v, np.ndarray) and v.dtype == np.float32 and v.size:
+        a = np.abs(v)
+        return bool(((a < F32(1.1754944e-38)) & (a > 0)).any())
+    return False
+
+
 def _where(mask, new, old):
     """new on ``mask`` lanes, old elsewhere, through lists (arrays, structs). A mask with a
     ``where`` of its own (the interval model's may/must lanes, ``intervals.Lanes``) decides."""
@@ -171,6 +180,10 @@ class Machine:
                         if d is not None:
                             self.over_const[ins.result] = d
         self.last_add = _last_additions(module)
+        # values that may be subnormal without an input saying so: a float constant or a bitcast
+        self.subnormal_sources = any(_has_subnormal(c) for c in self.consts.values()) or any(
+            ins.op == "Bitcast" for f in module.functions.values() for b in f.blocks.values()
+            for ins in b.body)
         self.discards = any(b.terminator is not None and b.terminator.op in ("Kill", "TerminateInvocation")
                             for b in fn.blocks.values())
 
@@ -209,8 +222,28 @@ class Machine:
         return zero(self.m, type_id, n)
 
     # ------------------------------------------------------------------ run
+    # llvmpipe runs shaders with MXCSR's DAZ and FTZ set (util_fpstate_set_denorms_to_zero:
+    # lp_rast.c's rasterizer threads, draw_pt.c's draw_vbo for the vertex stage). DAZ is an
+    # arithmetic instruction's rule: addps, mulps, cmpps, minps, cvttps2dq... read a subnormal
+    # operand as 0, while bitwise ones and moves keep its bits: abs (andps), negation (xorps),
+    # a select (blendvps: mix(bvec), ?:, faceforward's choice of N or -N), transpose and every
+    # copy. So a subnormal input reaches an output unchanged through those and as 0 through
+    # arithmetic. The model loads inputs as they are and flushes the operands of each
+    # arithmetic operation (``_args``); where nothing can be subnormal it skips that pass.
+    DAZ_PER_OPERATION = True
+
+    def _args(self, ids):
+        V = self.vals
+        if self.daz_args:
+            return [_daz(V[i]) for i in ids]
+        return [V[i] for i in ids]
+
     def run(self, inputs: dict, uniforms: dict, samplers: dict, n: int):
         self.n = n
+        per_op = self.DAZ_PER_OPERATION and FLUSH_SUBNORMALS
+        load = (lambda v: v) if per_op else _daz
+        self.daz_args = per_op and (self.subnormal_sources or any(
+            _has_subnormal(v) for v in list(inputs.values()) + list(uniforms.values())))
         self.vals = dict(self.consts)
         self.mem: dict = {}          # variable id -> value (every storage class)
         for vid, (ptype, storage) in self.m.variables.items():
@@ -218,14 +251,14 @@ class Machine:
             if storage == "Input":
                 if vid not in inputs:
                     raise ShaderError(f"{self.file}: input {self.m.name(vid)} has no value")
-                self.mem[vid] = _daz(inputs[vid])
+                self.mem[vid] = load(inputs[vid])
             elif storage == "UniformConstant" and self.m.types[tid].kind in ("sampled_image", "image"):
                 self.mem[vid] = samplers.get(vid)
             elif storage in ("UniformConstant", "Uniform"):
                 # a uniform the program does not set keeps its initializer (`uniform int u = 1;`,
                 # GLSL 1.20 4.3.5: the value at link time), else 0, as in GL
                 if vid in uniforms:
-                    self.mem[vid] = _daz(uniforms[vid])
+                    self.mem[vid] = load(uniforms[vid])
                 elif vid in self.m.initializers:
                     self.mem[vid] = self.consts[self.m.initializers[vid]]
                 else:
@@ -469,16 +502,25 @@ class Machine:
         V = self.vals
         if op == "MatrixTimesScalar":
             if o[1] in self.over:
-                return _bi.matrix_over_scalar(V[o[0]], V[self.over[o[1]]])
+                return _bi.matrix_over_scalar(*self._args((o[0], self.over[o[1]])))
             if ins.result in self.over_const:
-                return _bi.matrix_over_scalar(V[o[0]], self.over_const[ins.result])
+                return _bi.matrix_over_scalar(self._args(o[:1])[0], self.over_const[ins.result])
         if ins.result in self.last_add:
             r = self._last_addition(ins)
             if r is not None:
                 return r
+        if self.daz_args and op in ("FMul", "VectorTimesScalar"):
+            # nir_opt_algebraic's exact ('fmul', a, 1.0) -> a and ('fmul', a, -1.0) -> ('fneg', a):
+            # no multiply is left, so a subnormal a keeps its bits (negated: xorps)
+            for k in (0, 1):
+                c = self.consts.get(o[1 - k])
+                if isinstance(c, np.ndarray) and c.dtype == F32 and c.size and (np.all(c == 1) or np.all(c == -1)):
+                    return V[o[k]] if c.flat[0] == 1 else np.negative(V[o[k]])
         f = _OPS.get(op)
         if f is not None:
-            return f(*[V[i] for i in o])
+            if op in _KEEPS_BITS:
+                return f(*[V[i] for i in o])
+            return f(*self._args(o))
         if op == "Load":
             return self._load(o[0])
         if op in ("AccessChain", "InBoundsAccessChain"):
@@ -537,7 +579,12 @@ class Machine:
             g = _EXT.get(name)
             if g is None:
                 raise Unsupported(f"the built-in {name}")
-            return g(*[V[i] for i in o[2:]])
+            if name == "FAbs":
+                return g(V[o[2]])                       # andps: the bits kept
+            if name == "FaceForward":
+                # dot(Nref, I) < 0 ? N : -N: the dot reads through DAZ, N is selected as it is
+                return g(V[o[2]], *self._args(o[3:]))
+            return g(*self._args(o[2:]))
         if op in ("ConvertFToS", "ConvertFToU", "ConvertSToF", "ConvertUToF", "Bitcast", "SConvert",
                   "UConvert", "FConvert"):
             return self._convert(op, ins.type_id, V[o[0]])
@@ -596,7 +643,7 @@ class Machine:
         if op in _DERIVATIVES:
             if self.n % 4:
                 raise Unsupported("derivatives (dFdx, dFdy, fwidth) outside a fragment shader's 2x2 quads")
-            return _DERIVATIVES[op](V[o[0]])
+            return _DERIVATIVES[op](*self._args(o[:1]))
         raise Unsupported("")
 
     def _last_addition(self, ins):
@@ -604,6 +651,8 @@ class Machine:
         ``_last_additions``), as Mesa's late NIR reassociates it: outer + (inner + g)."""
         x_id, g_id, negate, prod = self.last_add[ins.result]
         V = self.vals
+        if self.daz_args:
+            V = {i: _daz(V[i]) for i in (g_id, *prod[1])}
         g = V[g_id]
         if negate:
             g = np.negative(g)
@@ -832,6 +881,10 @@ def _two_terms(prod, V):
     if a.shape[0] != 2:
         return None
     return _fmul(a[1], b[col][1]), _fmul(a[0], b[col][0])
+
+
+# _OPS whose x86 instruction is bitwise or a move (DAZ does not apply; see Machine._args)
+_KEEPS_BITS = frozenset({"FNegate", "Transpose"})
 
 
 def _mat_vec(m, v):

@@ -911,6 +911,8 @@ class IntervalMachine(Machine):
     def zero(self, type_id, n):
         return to_model(super().zero(type_id, n))
 
+    DAZ_PER_OPERATION = False       # intervals read inputs through DAZ at load (bounds, not bits)
+
     def run(self, inputs, uniforms, samplers, n):
         self.compared = np.zeros(n, bool)
         self.texel = np.zeros(n, bool)
