@@ -263,6 +263,68 @@ class Driver:
         return np.concatenate(outs) if outs else np.zeros((0, 16), F32)
 
 
+_FS_WIDTH = 512             # pixels a row of the fragment sweep's render target
+
+
+def fragment_shader_text(case: Case) -> str:
+    """The case's body in a fragment shader: pixel (x, y) reads its inputs x0..x7 from texels
+    (8x + k, y) of an RGBA32F texture (texelFetch: a load, every bit kept) and writes r0..r3
+    to four RGBA32F colour attachments."""
+    head = ("#version 400 core\nuniform sampler2D u_inputs;\n"
+            + "".join(f"layout(location = {k}) out vec4 o{k};\n" for k in range(4)))
+    fetch = "ivec2 p_ = ivec2(gl_FragCoord.xy);\n" + "".join(
+        f"vec4 x{k} = texelFetch(u_inputs, ivec2({NIN} * p_.x + {k}, p_.y), 0);\n" for k in range(NIN))
+    return (head + "void main() {\n" + fetch + "".join(f"vec4 r{k} = vec4(0.0);\n" for k in range(4))
+            + case.body + "".join(f"o{k} = r{k};\n" for k in range(4)) + "}\n")
+
+
+_FS_VS = ("#version 330 core\nin vec2 in_pos;\nvoid main() { gl_Position = vec4(in_pos, 0.0, 1.0); }\n")
+
+
+class FragmentDriver(Driver):
+    """The fragment stage: one pixel per input row on a full-window rectangle, its results
+    read from RGBA32F attachments (the fragment path: 2x2 quads, the pixel shader's own
+    NIR and LLVM, the colour stores)."""
+
+    def run(self, text: str, x: np.ndarray, chunk: int = 1 << 16) -> np.ndarray:
+        ctx = self.ctx
+        if self.make_current is not None:
+            self.make_current()
+        prog = self._progs.get(text)
+        if prog is None:
+            prog = self._progs[text] = ctx.program(vertex_shader=_FS_VS, fragment_shader=text)
+        quad = np.array([-1, -1, 1, -1, -1, 1, 1, 1], F32)
+        vbo = ctx.buffer(quad.tobytes())
+        vao = ctx.vertex_array(prog, [(vbo, "2f", "in_pos")])
+        outs = []
+        for s in range(0, len(x), chunk):
+            part = x[s:s + chunk]
+            n = len(part)
+            w = _FS_WIDTH
+            h = -(-n // w)
+            pad = np.zeros((w * h, 4 * NIN), F32)
+            pad[:n] = part
+            tex = ctx.texture((NIN * w, h), 4, pad.reshape(h, w * NIN, 4).tobytes(), dtype="f4")
+            tex.filter = (self.moderngl.NEAREST, self.moderngl.NEAREST)
+            rts = [ctx.texture((w, h), 4, dtype="f4") for _ in range(4)]
+            fbo = ctx.framebuffer(color_attachments=rts)
+            fbo.use()
+            fbo.viewport = (0, 0, w, h)
+            tex.use(0)
+            if "u_inputs" in prog:
+                prog["u_inputs"].value = 0
+            vao.render(self.moderngl.TRIANGLE_STRIP)
+            cols = [np.frombuffer(fbo.read(components=4, attachment=k, dtype="f4"), F32).reshape(w * h, 4)
+                    for k in range(4)]
+            outs.append(np.hstack(cols)[:n].copy())
+            for o in (fbo, tex, *rts):
+                o.release()
+        for o in (vao, vbo):
+            o.release()
+        ctx.detect_framebuffer(0).use()
+        return np.concatenate(outs) if outs else np.zeros((0, 16), F32)
+
+
 def model_stage(text: str):
     from glpipe.gl.shaders import ShaderSource
     from glpipe.reference.glsl.program import Stage
@@ -335,11 +397,15 @@ def _filled_columns(case: Case):
 
 
 def sweep(case: Case, n: int, seed: int = 0, driver: Driver | None = None) -> Result:
+    """The driver's results (by transform feedback, or from the fragment stage for a
+    ``FragmentDriver``) against the CPU model's of the same body. The model runs the vertex
+    text for both: its arithmetic does not depend on the stage (no case takes derivatives)."""
     x = inputs(case, n, seed)
     text = shader_text(case)
     driver = driver or Driver()
+    gl_text = fragment_shader_text(case) if isinstance(driver, FragmentDriver) else text
     with np.errstate(all="ignore"):
-        return compare(case, x, driver.run(text, x), model_run(text, x))
+        return compare(case, x, driver.run(gl_text, x), model_run(text, x))
 
 
 def main(argv=None) -> int:
@@ -347,10 +413,14 @@ def main(argv=None) -> int:
     ap.add_argument("--n", type=int, default=1_000_000, help="input vertices per case (32 floats each)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--markdown", action="store_true", help="print the table as Markdown")
+    ap.add_argument("--stage", choices=("vertex", "fragment"), default="vertex",
+                    help="read the driver's floats by transform feedback (vertex) or from RGBA32F "
+                         "render targets (fragment)")
     ap.add_argument("names", nargs="*", help="cases (default: all)")
     args = ap.parse_args(argv)
-    driver = Driver()
-    print(f"{driver.ctx.info['GL_RENDERER']}; {args.n} input vectors per case, seed {args.seed}")
+    driver = FragmentDriver() if args.stage == "fragment" else Driver()
+    print(f"{driver.ctx.info['GL_RENDERER']}; {args.n} input vectors per case, seed {args.seed}, "
+          f"{args.stage} stage")
     from glpipe.reference import driver as arith
     print(f"fused multiply-add: {arith.current().fused} ({arith.current().source})")
     names = args.names or list(CASES)

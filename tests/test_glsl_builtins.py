@@ -160,3 +160,35 @@ def test_last_addition_reassociated_as_the_driver_does(name, driver, monkeypatch
     monkeypatch.setattr(execute, "_last_additions", lambda module: {})
     plain = sweep.sweep(sweep.CASES[name], N, seed=3, driver=driver)
     assert plain.same < plain.n, f"{name}: the plain sum is the driver's too (the case tells nothing apart)"
+
+
+@pytest.fixture(scope="module")
+def fragment_driver(gl_context):
+    d = sweep.FragmentDriver(gl_context.ctx, gl_context.make_current)
+    yield d
+    gl_context.make_current()
+    for prog in d._progs.values():
+        prog.release()
+
+
+@pytest.mark.parametrize("name", list(sweep.CASES))
+def test_builtin_bit_identical_in_the_fragment_stage(name, fragment_driver):
+    """The same cases read from RGBA32F render targets: llvmpipe's fragment shader (its own
+    NIR and LLVM, 2x2 quads, the colour stores) computes what the model does, bit for bit."""
+    r = sweep.sweep(sweep.CASES[name], 1000, seed=4, driver=fragment_driver)
+    assert r.same == r.n, (f"{name}: {r.percent:.4f}% bit-identical, max {r.max_ulp} ulp; worst "
+                           f"component {r.worst[1]}: driver {r.worst[2]!r}, model {r.worst[3]!r} "
+                           f"for inputs {r.worst[0]}")
+
+
+def test_fragment_harness_sees_a_one_ulp_difference(fragment_driver, monkeypatch):
+    """The fragment comparison can fail too (the old in-order dot(vec3))."""
+    def in_order(a, b):
+        s = bi._mul(a[0], b[0])
+        for k in range(1, a.shape[0]):
+            s = bi._add(s, bi._mul(a[k], b[k]))
+        return s
+    from glpipe.reference.glsl import execute
+    monkeypatch.setitem(execute._OPS, "Dot", in_order)
+    r = sweep.sweep(sweep.CASES["dot(vec3)"], N, seed=1, driver=fragment_driver)
+    assert 0 < r.same < r.n and r.max_ulp >= 1
