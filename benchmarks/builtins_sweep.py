@@ -175,6 +175,9 @@ def _cases():
     # turns into a move or a negation), read as 0 by arithmetic
     c.append(_c("subnormal bits", "r0 = intBitsToFloat(floatBitsToInt(x0) + 1);\nr1 = x1 * -1.0;\n"
                 "r2 = x2 * 1.0;\nr3 = x2 * 2.0 + x3;\n", [(-1e-37, 1e-37)] * 16))
+    # min/max: minps reads a subnormal as a signed zero and returns it; the NaN select keeps bits
+    c.append(_c("min/max(subnormal)", "r0 = min(x0, x1);\nr1 = max(x2, x3);\nr2 = clamp(x4, x5, x6);\n",
+                [(-1e-37, 1e-37)] * 16, outputs=3))
     return {k.name: k for k in c}
 
 

@@ -18,10 +18,11 @@ from glpipe.reference.glsl import builtins as bi  # noqa: E402
 
 N = 2000
 
-# Where the model is not yet the driver's to the bit, and why (README, "The CPU model of the
-# shaders"). Each is expected to fail: a fix shows as an unexpected pass. None now: abs,
-# negation, selects (mix(bvec), faceforward's N) and transpose keep a subnormal input's bits,
-# as the driver's bitwise instructions and moves do under DAZ (execute.py, Machine._args).
+# Where the model is not yet the driver's to the bit, and why (docs/explanation/cpu-model.md,
+# "Still not the driver's"). Each is expected to fail: a fix shows as an unexpected pass. None
+# now: abs, negation, selects (mix(bvec), faceforward's N) and transpose keep a subnormal
+# input's bits, as the driver's bitwise instructions and moves do under DAZ (execute.py,
+# Machine._args).
 KNOWN: dict = {}
 
 

@@ -191,7 +191,7 @@ class Machine:
     def _fail(self, ins, what: str):
         line = ins.line if ins is not None else None
         raise ShaderError(f"{self.lines.where(line)}: {what} is not supported by the reference's CPU "
-                          f"model of the shaders ({self.file}); rewrite it with the constructs the README "
+                          f"model of the shaders ({self.file}); rewrite it with the constructs docs/explanation/cpu-model.md "
                           "lists, or render with --backend gl")
 
     # ------------------------------------------------------------------ constants
@@ -581,6 +581,8 @@ class Machine:
                 raise Unsupported(f"the built-in {name}")
             if name == "FAbs":
                 return g(V[o[2]])                       # andps: the bits kept
+            if self.daz_args and name in _MIN_MAX_BITS:
+                return _MIN_MAX_BITS[name](*[V[i] for i in o[2:]])
             if name == "FaceForward":
                 # dot(Nref, I) < 0 ? N : -N: the dot reads through DAZ, N is selected as it is
                 return g(V[o[2]], *self._args(o[3:]))
@@ -883,6 +885,23 @@ def _two_terms(prod, V):
     return _fmul(a[1], b[col][1]), _fmul(a[0], b[col][0])
 
 
+def _min_bits(a, b):
+    """min as the driver computes it under DAZ: ``isnan(b) ? a : minps(a, b)`` (gallivm's
+    lp_build_min_ext, NaN returns the other): minps reads a subnormal as a signed zero and
+    returns that zero, while the select for a NaN b keeps a's bits (measured:
+    min(-1.17e-38, -7e-31) is -0.0, min(1e-40, NaN) is 1e-40)."""
+    return np.where(b != b, a, _driver_min(_daz(a), _daz(b)))
+
+
+def _max_bits(a, b):
+    return np.where(b != b, a, _driver_max(_daz(a), _daz(b)))
+
+
+_MIN_MAX_BITS = {"FMin": _min_bits, "NMin": _min_bits, "FMax": _max_bits, "NMax": _max_bits,
+                 "FClamp": lambda x, a, b: _min_bits(_max_bits(x, a), b),
+                 "NClamp": lambda x, a, b: _min_bits(_max_bits(x, a), b)}
+
+
 # _OPS whose x86 instruction is bitwise or a move (DAZ does not apply; see Machine._args)
 _KEEPS_BITS = frozenset({"FNegate", "Transpose"})
 
@@ -913,8 +932,8 @@ def _frem(x, y):
 
 
 # Integer division and remainder as llvmpipe computes them where GLSL leaves the result undefined
-# (measured by tests/test_glsl_model.py::test_undefined_arithmetic_as_the_driver; README "CPU
-# model"): gallivm's do_int_divide (lp_bld_nir.c) gives 0 for a signed and 0xFFFFFFFF for an
+# (measured by tests/test_glsl_model.py::test_undefined_arithmetic_as_the_driver; docs/explanation/
+# cpu-model.md): gallivm's do_int_divide (lp_bld_nir.c) gives 0 for a signed and 0xFFFFFFFF for an
 # unsigned division by zero, do_int_mod 0xFFFFFFFF for either remainder by zero; INT_MIN / -1
 # wraps to INT_MIN. GLSL's `%` on int (SPIR-V OpSMod from glslang) reaches the driver from Mesa's
 # GLSL compiler as an unsigned remainder of the two's-complement bit patterns (7 % -2 == 7,
