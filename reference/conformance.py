@@ -114,7 +114,7 @@ import numpy as np
 from glpipe.scene.geometry import vertex_input
 from glpipe.scene.prepare import prepare, texture_slots
 
-from . import clip, shade, transform
+from . import clip, shade, texture, transform
 
 F32 = np.float32
 
@@ -160,6 +160,8 @@ UNDEFINED = 64      # the shading is NaN: the specification leaves the result un
 DRIVER_DEFECT = 128  # a known defect of the driver (reported, not copied): DRIVER_DEFECTS
 UNDEFINED_NORMALIZE = 256   # normalize of a vector whose length may be 0: any value
 UNDEFINED_INDEX = 512       # an index out of bounds: any value
+BLEND = 1024        # blended layers: each layer's result either 8-bit neighbour of the exact blend
+DISCARD = 2048      # the shader may or may not discard the fragment (a cut-out's alpha near its cutoff)
 REASONS = {EDGE: "triangle edge", DEPTH_TIE: "depth tie", LIGHT_GATE: "a comparison either way (specular gate, spot cutoff, step)",
            SAMPLE_POSITION: "sampling position", TEXEL: "texture filtering", ROUNDING: "rounding tie",
            UNDEFINED: "undefined by the specification (NaN: 0/0, inf - inf, x/0, log or sqrt of a negative; any value)",
@@ -167,7 +169,10 @@ REASONS = {EDGE: "triangle edge", DEPTH_TIE: "depth tie", LIGHT_GATE: "a compari
            UNDEFINED_NORMALIZE: "undefined by the specification: normalize of a zero vector (its length may be 0 in "
                                 "float32; GLSL 4.60 §8.5; any value)",
            UNDEFINED_INDEX: "undefined by the specification: an array or vector index out of bounds (GLSL 4.60 §5.9, "
-                            "robust access not required; any value)"}
+                            "robust access not required; any value)",
+           DISCARD: "the shader may or may not discard (alpha_cutoff, discard): the fragment may be missing",
+           BLEND: "blended layers (GL 4.6 §17.3.6: the blend as if in floating point, each layer's result "
+                  "either 8-bit value nearest it)"}
 
 def _draws_nothing_with_primitive_id(frame, allowed) -> np.ndarray:
     """softpipe rasterizes nothing for a fragment shader that reads gl_PrimitiveID without
@@ -232,7 +237,8 @@ class Allowed:
         where a sample surely is, NOT_COVERED where none may be
     depth_lo, depth_hi: (H, W) float64 window depth in [0, 1], the interval the winning
         fragment's depth may have (1.0, the clear value, where nothing may be drawn);
-        multisampled: the hull of the pixel's samples' (the depth resolve's freedom)
+        multisampled: the hull of the pixel's samples' (the depth resolve's freedom), or
+        with ``msaa_depth="center"`` the single-sample set's (the depth at the pixel centre)
     color_lo, color_hi: (H, W, 3) uint8, per channel the inclusive interval of 8-bit values
     reason: (H, W) uint16, bit set of the flags above (``reason_text``)
     value: (H, W, 3) float32, the colour the unperturbed shading gives in [0, 1] (for reports)
@@ -296,6 +302,8 @@ class Allowed:
                "p99_width": int(np.percentile(wc, 99, method="higher")) if wc.size else 0,
                "max_width": int(wc.max()) if wc.size else 0}
         if self.edge_distance is not None:
+            # a fragment the shader may discard is "either" along the cut-out's outline, not an edge
+            either = either & ((self.reason & DISCARD) == 0)
             off = int((either & ~(self.edge_distance <= EDGE_REACH)).sum())
             runs = 0
             for axis, (a, b) in ((1, (np.s_[:, :-1], np.s_[:, 1:])), (0, (np.s_[:-1, :], np.s_[1:, :]))):
@@ -333,7 +341,8 @@ def sample_positions_for(samples: int, sample_positions=None) -> np.ndarray:
 def allowed(scene, width: int | None = None, height: int | None = None,
             subpixel_bits: int = SUBPIXEL_BITS, samples: int = 1, sample_positions=None,
             resolve: str = "mean", ids: bool = False, shading_position: str = "anywhere",
-            lit_as_back: bool = False, shaders=None, colour: str | None = None) -> Allowed:
+            lit_as_back: bool = False, shaders=None, colour: str | None = None,
+            msaa_depth: str = "sample0") -> Allowed:
     """The allowed set of a colour render of ``scene`` (see the module).
 
     subpixel_bits: the driver's GL_SUBPIXEL_BITS (the specification's minimum, 4, the
@@ -346,18 +355,25 @@ def allowed(scene, width: int | None = None, height: int | None = None,
     shading_position (samples > 1): "anywhere" in the pixel (the specification), or the
     "centre" (``SHADING_POSITIONS``).
     ids: also the passes' sets (``Allowed.ids``; single-sample, as the passes are).
+    msaa_depth (samples > 1): what the frame's depth holds (``Frame.msaa_depth``): "center",
+    the single-sample render's, so its intervals are the single-sample set's; "nearest" or
+    "sample0", a resolve of the samples, within the hull of their intervals.
     lit_as_back: not what the specification allows but what softpipe's defect makes
     (``DRIVER_DEFECTS``): every fragment of a two-sided Phong object lit as a back face
     (its normal negated), whichever way it faces; culling still follows the true facing.
     shaders: the shader directory the GL render used (None: $GLPIPE_SHADERS, else the shipped
     shaders). colour: "glsl" (the interval execution of the shaders, a proven bound) or
     "hull" (the perturbed stock shading, stock shaders only); None: ``COLOUR_MODEL`` for a
-    single-sample render, "hull" for a multisampled one, and always "glsl" with edited shaders."""
+    single-sample render, "hull" for a multisampled one or a scene with a mipmapped texture
+    (its levels allowed per lookup: ``_level_variants``), and always "glsl" with edited shaders."""
     from glpipe.errors import UsageError
+    from glpipe.scene import blending
     from .render import uses_glsl
     edited = bool(shaders) or uses_glsl(shaders)
     if colour is None:
         colour = "hull" if int(samples) > 1 and not edited else COLOUR_MODEL
+        if not edited and _has_mipmaps(scene):
+            colour = "hull"         # the interval execution has no level of detail (docs/mipmaps.md)
     if colour not in ("glsl", "hull"):
         raise UsageError(f"conformance: colour={colour!r}; use 'glsl' or 'hull'")
     if edited:
@@ -379,9 +395,20 @@ def allowed(scene, width: int | None = None, height: int | None = None,
     snap = vertex_snap(subpixel_bits)
     prep = prepare(scene, width, height, False)
     W, H = prep.width, prep.height
-    parts, colour_parts = [], []
+    draw_order = blending.draw_order(scene, prep)
+    _check_blending(scene, draw_order, samples, colour, ids)
+    parts, colour_parts, blended_parts = [], [], []
     order = edge_base = colours = 0
-    for object_index, draw in enumerate(prep.draws):
+    for object_index in draw_order:
+        draw = prep.draws[object_index]
+        if draw.obj.blended:
+            for f in _draw_fragments(draw, prep, W, H, snap, offsets, snap, lit_as_back, colour, shaders):
+                blended_parts.append({"pixel": f["pixel"], "order": f["order"] + order,
+                                      "mode": np.full(len(f["pixel"]), BLEND_MODES.index(draw.obj.blend)),
+                                      "sure": f["definite"], "z_lo": f["z_lo"], "z_hi": f["z_hi"],
+                                      "c_lo": f["c_lo"], "c_hi": f["c_hi"], "a_lo": f["a_lo"], "a_hi": f["a_hi"]})
+            order += draw.obj.mesh.n_faces
+            continue
         top = edge_base
         for f in _draw_fragments(draw, prep, W, H, snap, offsets,
                                  snap + (0.5 if shading_position == "anywhere" else 0.0), lit_as_back, colour, shaders):
@@ -400,12 +427,57 @@ def allowed(scene, width: int | None = None, height: int | None = None,
     background = np.asarray(prep.background, np.float64)
     if samples == 1:
         out = _resolve(parts, W, H, background, ids=ids)
+        if blended_parts:
+            from . import conformance_blend
+            frags = {k: np.concatenate([q[k] for q in blended_parts]) for k in blended_parts[0]}
+            out = conformance_blend.apply_layers(out, frags, list(BLEND_MODES), W, H)
         return dataclasses.replace(out, scene=scene, subpixel_bits=int(subpixel_bits))
     out = _resolve_samples(parts, colour_parts, W, H, background, samples, resolve)
-    if ids:
-        single = allowed(scene, width, height, subpixel_bits, ids=True)   # the passes: single-sample
-        out = dataclasses.replace(out, ids=single.ids)
+    if ids or msaa_depth == "center":
+        # the passes, and the depth at the pixel centres: a single-sample render's
+        single = allowed(scene, width, height, subpixel_bits, ids=ids)
+        if ids:
+            out = dataclasses.replace(out, ids=single.ids)
+        if msaa_depth == "center":
+            out = dataclasses.replace(out, depth_lo=single.depth_lo, depth_hi=single.depth_hi)
     return dataclasses.replace(out, scene=scene, subpixel_bits=int(subpixel_bits))
+
+
+BLEND_MODES = ("alpha", "premultiplied", "additive", "multiply")
+
+
+def _check_blending(scene, draw_order, samples: int, colour: str, ids: bool) -> None:
+    """Refuse what conformance mode does not model of blending and cut-outs
+    (``reference.conformance_blend``), saying why."""
+    from glpipe.errors import UsageError
+    from glpipe.scene.blending import per_fragment
+    objs = scene.objects
+    special = [i for i in draw_order if per_fragment(objs[i])]
+    if not special:
+        return
+    why = None
+    if samples > 1:
+        why = "multisampled (per-sample blending is modelled single-sample only)"
+    elif colour != "glsl":
+        why = "colour='hull' (the alpha and the cut-out's discard come from the interval execution, colour='glsl')"
+    elif ids:
+        why = "the passes (refused for such objects)"
+    else:
+        bad = [i for i in special if objs[i].blended and objs[i].depth_write]
+        if bad:
+            why = f"blended objects that write depth (objects {bad[:5]}; set depth_write = false)"
+        bad = [i for i in special if not objs[i].blended and not objs[i].depth_write]
+        if bad and why is None:
+            why = f"opaque objects that write no depth (objects {bad[:5]})"
+        first = next((k for k, i in enumerate(draw_order) if objs[i].blended), len(draw_order))
+        late = [i for i in draw_order[first:] if not objs[i].blended]
+        if late and why is None:
+            why = (f"opaque objects drawn after blended ones (objects {late[:5]}; use transparency = "
+                   "\"sorted\" or list the blended objects last)")
+    if why is not None:
+        raise UsageError(f"conformance mode does not model blending with {why}: check the scene in exact "
+                         "mode, where the reference reproduces llvmpipe's blending bit for bit "
+                         "(see docs/blending.md)")
 
 
 def _light_variants(prep):
@@ -426,11 +498,32 @@ def _light_variants(prep):
     return out
 
 
+def _has_mipmaps(scene) -> bool:
+    return any(not t.is_procedural and t.mipmapped for o in scene.objects for t in o.textures)
+
+
+def refuse_level_of_detail(slots, glsl: bool = False) -> None:
+    """Conformance mode's set for a mipmapped lookup is the hull of the levels GL 4.6 §8.14 allows
+    (``_level_variants``), for the hand-written shading with the same minification and
+    magnification image filter only; a texture whose filters differ, or any mipmapped texture
+    under colour="glsl" (the interval execution), is refused, not answered with the driver's one
+    value."""
+    from glpipe.errors import UsageError
+    for s in slots:
+        t = s.texture
+        if not s.kind and (t.single_filter is None and (glsl or t.min_filter.split("_")[0] != t.mag_filter)):
+            raise UsageError(f"conformance: texture {t.source!r} has min_filter {t.min_filter!r} and mag_filter "
+                             f"{t.mag_filter!r}; conformance mode supports mipmaps only with the same image filter for "
+                             "minification and magnification, and not with colour=\"glsl\"; compare this scene "
+                             "against the reference in exact mode (docs/mipmaps.md)")
+
+
 def _draw_fragments(draw, prep, W, H, snap, offsets=None, shading_reach=None, lit_as_back=False, colour="hull", shaders=None):
     """Candidate fragments of one object: dicts of per-fragment arrays (see ``_resolve``)."""
     obj = draw.obj
     mesh = obj.mesh
     slots = texture_slots(obj)
+    refuse_level_of_detail(slots, glsl=colour == "glsl")
     vin = vertex_input(mesh)
     T = mesh.n_faces
     stage = None
@@ -547,6 +640,7 @@ def _draw_fragments(draw, prep, W, H, snap, offsets=None, shading_reach=None, li
                 edist, ek = edist[keep], ek[keep]
                 definite = definite & ~k_may
                 amb = amb | k_may
+                reason[k_may] |= DISCARD
                 if not len(t):
                     lo = hi
                     continue
@@ -908,7 +1002,9 @@ def _colour_interval(draw, preps, outs, slots, window, vals, front, K, tri, x, y
                 nv[:, :, cs.start] += F32(es) * scale
                 nv[:, :, cs.start + 1] += F32(et) * scale
             variants.append(colours(preps[0], base, nv))
+            variants += _level_variants(slots, lambda nv=nv: colours(preps[0], base, nv))
         groups[TEXEL] = variants
+        groups[TEXEL] += _level_variants(slots, lambda: colours(preps[0], base, v0))
     lo, hi = value.copy(), value.copy()
     reason = np.zeros(len(tri), np.uint16)
     nan = np.isnan(value).any(axis=1)
@@ -942,6 +1038,18 @@ def _colour_interval_glsl(stage, ivo, window, vals, front, amb, tri, x, y, snap,
     reason[flags["undef_normalize"]] |= UNDEFINED_NORMALIZE
     reason[flags["undef_index"]] |= UNDEFINED_INDEX
     return c_lo, c_hi, reason, value, k_may, k_must
+
+
+def _level_variants(slots, colours) -> list:
+    """The colours with each mipmapped lookup reading one level alone wherever GL 4.6 §8.14 allows
+    that level for it (texture.forcing_level), one variant per level: their hull holds every
+    blend of two allowed levels (linear mip filter) and every allowed level (nearest)."""
+    n_levels = max((len(s.texture.levels) for s in slots if not s.kind and s.texture.mipmapped), default=0)
+    out = []
+    for k in range(n_levels):
+        with texture.forcing_level(k):
+            out.append(colours())
+    return out
 
 
 def _st_nudge(slots) -> float:

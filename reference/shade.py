@@ -25,7 +25,7 @@ import numpy as np
 from glpipe.scene.prepare import DrawCall, Prepared
 
 from . import lighting, texture
-from .interpolate import depth_and_perspective_planes, evaluate_perspective
+from .interpolate import Planes, depth_and_perspective_planes, evaluate_perspective
 from .transform import mat_vec
 
 F32 = np.float32
@@ -156,8 +156,51 @@ def depth_and_fragment_planes(outs: VertexOutputs, window, values, pixel_offset:
     return depth_and_perspective_planes(window, values, pixel_offset, depth)
 
 
+def _fragment_y(runs, n: int) -> np.ndarray:
+    return np.repeat(runs.y, runs.length) if runs.index is None else np.take(runs.y, runs.index)
+
+
+def _quad_coords(outs: VertexOutputs, values, planes, tri, x, y, partner: bool = False) -> list:
+    """(st_persp, st_affine) at the top-left, top-right and bottom-left lanes of each fragment's
+    2x2 quad (llvmpipe shades whole quads; the lanes outside the triangle are helpers that read
+    the same plane equations), from which the driver's level of detail is derived. Only the
+    texture coordinates' planes (and w's, which divides the screen-linear ones) are evaluated."""
+    px = np.floor(x)
+    py = np.floor(y)
+    x0 = (x - np.mod(px, 2)).astype(np.float64)
+    y0 = (y - np.mod(py, 2)).astype(np.float64)
+    smooth = np.flatnonzero(~outs.flat)
+    index = np.arange(values.shape[2])
+    names = [n for n in ("st", "st_affine") if n in outs.columns]
+    st_cols = {n: [int(c) for c in index[outs.columns[n]]] for n in names}
+    linear = any(outs.linear[c] for cols in st_cols.values() for c in cols)
+    w_cols = [int(c) for c in index[outs.columns["w"]]] if linear else []
+    need = sorted({c for cols in st_cols.values() for c in cols} | set(w_cols))
+    channel = {int(c): k for k, c in enumerate(smooth)}
+    pick = [channel[c] for c in need] + [planes.origin.shape[1] - 1]        # and 1/w, the last
+    sub = Planes(planes.origin[:, pick], planes.dadx[:, pick], planes.dady[:, pick])
+    where = {c: k for k, c in enumerate(need)}
+    positions = [(x0, y0), (x0 + 1, y0), (x0, y0 + 1)]
+    if partner:
+        # the other quad of the 4x2 pixels one 256-bit SIMD vector shades (texture.sample_min_mag)
+        xp = np.where(np.mod(np.floor(x0), 4) == 0, x0 + 2, x0 - 2)
+        positions += [(xp, y0), (xp + 1, y0), (xp, y0 + 1)]
+    lanes = []
+    for lx, ly in positions:
+        v = evaluate_perspective(sub, tri, lx, ly)
+        col = {}
+        for n in names:
+            # a screen-linear column holds a*w: divided by w as fragment_colors divides it
+            col[n] = np.stack([v[:, where[c]] / v[:, where[w_cols[0]]] if outs.linear[c] else v[:, where[c]]
+                               for c in st_cols[n]], axis=1).astype(F32)
+        st, sta = col.get("st"), col.get("st_affine")
+        lanes.append((st if st is not None else sta, sta if sta is not None else st))
+    return lanes
+
+
 def fragment_colors(draw: DrawCall, prep: Prepared, outs: VertexOutputs, slots, window, values,
-                    front, tri, x, y, pixel_offset: float = 0.5, planes=None, runs=None) -> np.ndarray:
+                    front, tri, x, y, pixel_offset: float = 0.5, planes=None, runs=None,
+                    columns: dict | None = None) -> np.ndarray:
     """Colours (n, 3) of visible fragments (tri, x, y) of set-up triangles.
 
     window (T, 3, 4) and values (T, 3, K) are in set-up corner order; front (T,) bool.
@@ -166,7 +209,8 @@ def fragment_colors(draw: DrawCall, prep: Prepared, outs: VertexOutputs, slots, 
     triangles, if the caller has them. runs: the same fragments as ``interpolate.Runs``
     (each run's triangle and row read once), or None; with runs, tri and y may be None:
     each fragment's triangle is then expanded from the runs only if a flat column or
-    two-sided facing needs it.
+    two-sided facing needs it. columns: a dict to fill with the interpolated values by name
+    (``reference.blend`` reads the texture coordinates from it).
     """
     obj = draw.obj
     if tri is None:
@@ -189,6 +233,14 @@ def fragment_colors(draw: DrawCall, prep: Prepared, outs: VertexOutputs, slots, 
     col = {name: v[:, s] for name, s in outs.columns.items()}
     col.setdefault("st", col.get("st_affine"))
     col.setdefault("st_affine", col.get("st"))
+    quad = None
+    if slots and texture.needs_quads(slots):
+        quad = _quad_coords(outs, values, planes, tri if tri is not None else runs.fragment_tri(), x,
+                            y if y is not None else _fragment_y(runs, len(x)), texture.needs_partner_quads(slots))
+    if columns is not None:
+        columns.update(col)
+        # the quad lanes too: a blended object's alpha looks up the same mipmapped textures
+        columns["quad"] = quad
     facing = front[tri][:, None] if obj.two_sided else None
     L, ga = prep.lights, prep.global_ambient
     if obj.shading == "phong":
@@ -199,15 +251,15 @@ def fragment_colors(draw: DrawCall, prep: Prepared, outs: VertexOutputs, slots, 
             return lighting.phong_lighting(col["pos"], normal, obj.material, L, ga, col.get("rgb"))
         if "tangent_s" in col:
             normal = texture.bump_normal(slots, normal, col["tangent_s"], col["tangent_t"], col["st"],
-                                         col["st_affine"])
+                                         col["st_affine"], quad)
         rho_a, rho_d, rho_s, emission = texture.textured_material(slots, obj.material, col["st"],
-                                                                  col["st_affine"], col.get("rgb"))
+                                                                  col["st_affine"], col.get("rgb"), quad)
         A, D, S = lighting.light_terms(col["pos"], normal, obj.material.shininess, L)
         return lighting.combine_lighting(A, D, S, rho_a, rho_d, rho_s, emission, ga)
     if not slots:
         return np.where(facing, col["color"], col["color_back"]) if obj.two_sided else col["color"]
     rho_a, rho_d, rho_s, emission = texture.textured_material(slots, obj.material, col["st"],
-                                                              col["st_affine"], col.get("rgb"))
+                                                              col["st_affine"], col.get("rgb"), quad)
     front_c = lighting.combine_lighting(col["A"], col["D"], col["S"], rho_a, rho_d, rho_s, emission, ga)
     if not obj.two_sided:
         return front_c

@@ -11,7 +11,7 @@ from PIL import Image
 
 import glpipe
 from conftest import render_pair
-from glpipe import Camera, Light, Material, Mesh, Object, Scene, SceneError, Texture
+from glpipe import Camera, Light, Material, Mesh, Object, Scene, SceneError, Texture, UsageError
 from glpipe.formats.textures import load_image
 from glpipe.scene import primitives, transforms
 
@@ -47,6 +47,24 @@ def test_texture_path_renders_like_the_scene_file_texture(image_file):
     a = glpipe.render(loaded, 32, 32, backend="reference")
     b = glpipe.render(dataclasses.replace(loaded, objects=(by_path,)), 32, 32, backend="reference")
     assert np.array_equal(a.color, b.color) and a.color[..., 0].max() > 100
+
+
+def test_unreadable_texture_says_what_is_wrong_not_pillows_file_object(tmp_path):
+    """A 0-byte or non-image texture file: the message said "cannot identify image file
+    <_io.BufferedReader name=3>" (Pillow's repr of the open file), which tells the user
+    neither that the file is empty nor what to put there."""
+    empty = tmp_path / "empty.png"
+    empty.write_bytes(b"")
+    with pytest.raises(SceneError) as e:
+        load_image(empty)
+    msg = str(e.value)
+    assert "BufferedReader" not in msg and "empty (0 bytes)" in msg and "empty.png" in msg, msg
+    junk = tmp_path / "junk.png"
+    junk.write_text("not an image\n")
+    with pytest.raises(SceneError) as e:
+        load_image(junk)
+    msg = str(e.value)
+    assert "BufferedReader" not in msg and "not an image file" in msg and "PNG" in msg, msg
 
 
 def test_texture_path_that_is_no_file_says_where_it_looked(tmp_path, monkeypatch):
@@ -149,6 +167,16 @@ def test_render_camera_override_must_be_a_camera():
 
 
 # ---------------------------------------------------------------------- compare
+def test_compare_of_what_is_not_a_frame_says_what_it_takes():
+    """glpipe.compare(frame, "golden.png") raised AttributeError ('str' object has no attribute
+    'color'); either argument of the wrong kind is a UsageError naming what is expected."""
+    a = glpipe.render(_lit_sphere_scene(), 8, 8, backend="reference")
+    with pytest.raises(UsageError, match="second argument .* got str.*glpipe compare"):
+        glpipe.compare(a, "golden.png")
+    with pytest.raises(UsageError, match="first argument is the frame .* got ndarray"):
+        glpipe.compare(a.color, a)
+
+
 def test_compare_of_two_sizes_answers_in_api_terms():
     scene = _lit_sphere_scene()
     a = glpipe.render(scene, 16, 12, backend="reference")

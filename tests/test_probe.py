@@ -238,7 +238,7 @@ def test_discarding_shader_probes_the_fragment_behind_the_cut(tmp_path):
     d = tmp_path / "cut"
     shutil.copytree(packaged_shader_dir(), d)
     frag = d / "phong.frag"
-    end = "#ifdef PASSES\n    f_object_id"
+    end = "#ifdef PASS_OBJECT_ID\n    f_object_id"
     text = frag.read_text()
     assert text.count(end) == 1
     frag.write_text(text.replace(end, "    if (fract(pos_eye.x * 3.0) < 0.3)\n        discard;\n" + end))
@@ -296,7 +296,8 @@ def test_watch_line_says_where_gl_differs_from_the_model(tmp_path, monkeypatch, 
     assert "in x 20..22, y 10..11 (row 0 = top)" in line and "--pixel 20,10" in line, line
 
 
-@pytest.mark.parametrize("example", ["brick_bump", "checker_floor", "radial_sphere", "barn_textured"])
+@pytest.mark.parametrize("example", ["brick_bump", "checker_floor", "radial_sphere", "barn_textured",
+                                     "terrain_trilinear"])
 def test_textured_examples_probe_and_var_equal_the_reference(tmp_path, example):
     """The stock textured scenes: the probe's module passes a sampler to a function by its
     global variable (texturing.glsl), which the model refused (OpFunctionCall, KeyError)."""

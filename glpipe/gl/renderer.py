@@ -5,6 +5,7 @@ Same signature and output as ``reference.render``: ``render(scene, width, height
 """
 from __future__ import annotations
 
+import ctypes
 import dataclasses
 import os
 import sys
@@ -17,13 +18,15 @@ import numpy as np
 
 from . import calibrate
 from glpipe.errors import BackendError, OutOfMemoryError, ShaderError, UsageError
-from glpipe.frame import Frame, check_passes, unit_normals
+from glpipe.frame import Frame, unit_normals
 from glpipe.scene.geometry import vertex_input, vertex_tangents
 from glpipe.scene.prepare import Prepared, prepare, texture_slots
-from glpipe.scene.model import MAX_LIGHTS, Scene, check_samples
+from glpipe.scene import blending
+from glpipe.scene.model import MAX_LIGHTS, Scene
+from glpipe.request import RenderRequest, draw_with_centres
 from glpipe.gl.shaders import WATCH, files_stamp, format_compile_error, load_shader, source_files
 from glpipe.gl.context import GLContext, get_context
-from glpipe.gl.programs import (PROGRAMS, QUALIFIER, light_defines, program_defines, texture_defines,
+from glpipe.gl.programs import (PROGRAMS, QUALIFIER, alpha_defines, light_defines, program_defines, texture_defines,
                                 uniform_values)
 
 # the program definitions (files, defines, uniform values) are shared with the reference's CPU
@@ -32,21 +35,21 @@ _QUALIFIER, _PROGRAMS = QUALIFIER, PROGRAMS
 
 
 def _program(gl: GLContext, shading: str, interpolation: str, shader_dir,
-             slots=(), lights=None, passes: bool = False, colored: bool = False,
+             slots=(), lights=None, passes=(), colored: bool = False,
              two_sided: bool = True) -> moderngl.Program:
     return gl.program(*_program_sources(gl, shading, interpolation, shader_dir, slots, lights, passes, colored,
                                         two_sided))
 
 
 def _program_sources(gl: GLContext, shading: str, interpolation: str, shader_dir,
-                     slots=(), lights=None, passes: bool = False, colored: bool = False,
-                     two_sided: bool = True):
+                     slots=(), lights=None, passes=(), colored: bool = False,
+                     two_sided: bool = True, alpha_defs: dict | None = None):
     """The program's cache key (its resolved vertex and fragment ShaderSources) and a function
     that compiles it."""
     base = _PROGRAMS[shading]
     defines = program_defines(shading, interpolation, slots,
                               None if lights is None else light_defines(lights), passes=passes, colored=colored,
-                              two_sided=two_sided)
+                              two_sided=two_sided, alpha_defs=alpha_defs)
     vs = load_shader(f"{base}.vert", shader_dir, defines)
     fs = load_shader(f"{base}.frag", shader_dir, defines)
 
@@ -93,7 +96,11 @@ def _color_vbo(gl: GLContext, mesh):
     return gl.mesh_buffer(("color", mesh), build, key_object=mesh)
 
 
-_FILTERS = {"nearest": moderngl.NEAREST, "linear": moderngl.LINEAR}
+_FILTERS = {"nearest": moderngl.NEAREST, "linear": moderngl.LINEAR,
+            "nearest_mipmap_nearest": moderngl.NEAREST_MIPMAP_NEAREST,
+            "linear_mipmap_nearest": moderngl.LINEAR_MIPMAP_NEAREST,
+            "nearest_mipmap_linear": moderngl.NEAREST_MIPMAP_LINEAR,
+            "linear_mipmap_linear": moderngl.LINEAR_MIPMAP_LINEAR}
 
 
 def _gl_texture(gl: GLContext, tex) -> moderngl.Texture:
@@ -104,30 +111,68 @@ def _gl_texture(gl: GLContext, tex) -> moderngl.Texture:
             raise BackendError(f"texture {t.source!r} is {w}x{h}, larger than the driver's maximum "
                                f"texture size {gl.max_texture_size}; scale the image down")
         obj = gl.ctx.texture((w, h), 4, np.ascontiguousarray(t.image, np.float32).tobytes(), dtype="f4")
+        if t.levels:
+            upload_levels(obj, t.levels)
         return obj
     gtex = gl.mesh_buffer(("image", tex), build, key_object=tex)
-    gtex.filter = (_FILTERS[tex.filter], _FILTERS[tex.filter])
+    gtex.filter = (_FILTERS[tex.min_filter], _FILTERS[tex.mag_filter])
     # mirror is folded into [0, 1] by the shader, then looked up clamped
     gtex.repeat_x = gtex.repeat_y = tex.wrap == "repeat"
     return gtex
 
 
+def upload_levels(obj: moderngl.Texture, levels) -> None:
+    """glpipe's mip chain (glpipe.scene.mipmaps) into texture ``obj`` level by level.
+
+    moderngl 5.13 allocates only level 0 and has no call that allocates the others but
+    build_mipmaps (glGenerateMipmap): it is used for the storage only, and every level it
+    wrote is overwritten here, so the driver samples glpipe's texels
+    (tests/test_mipmaps.py reads each level back)."""
+    obj.build_mipmaps(0, len(levels) - 1)
+    for k, level in enumerate(levels):
+        obj.write(np.ascontiguousarray(level, np.float32).tobytes(), level=k)
+
+
 # The passes' colour attachments 1..4 (the fragment outputs of shaders/*.frag under PASSES):
-# (name, components, dtype, clear value). Textures, not renderbuffers: moderngl clears with
-# glClear, whose result on an integer buffer is undefined, so they are cleared by an upload.
+# (name, components, dtype, clear value), attachment i + 1 at fragment output location i + 1.
+# moderngl clears with glClear, whose result on an integer buffer is undefined, so each is
+# cleared with glClearBuffer{i,f}v (_clear_passes). A render attaches the first k, up to the
+# last pass it draws (drawn_passes): a shader copy that writes all four outputs (written before
+# each pass had its PASS_<NAME> define) then loses the writes past them, as GL discards an
+# output with no draw buffer. texcoord is RG: (s, t), half the bytes of RGBA to clear and read.
 PASS_ATTACHMENTS = (("object_id", 1, "i4", -1), ("face_id", 1, "i4", -1),
-                    ("normal", 4, "f4", 0.0), ("texcoord", 4, "f4", 0.0))
+                    ("normal", 4, "f4", 0.0), ("texcoord", 2, "f4", 0.0))
+_PASS_INDEX = {name: i for i, (name, *_) in enumerate(PASS_ATTACHMENTS)}
 
 
-def _framebuffer(gl: GLContext, width: int, height: int, samples: int = 1, passes: bool = False,
+# glpipe.scene.blending's factor names
+_GL_FACTORS = {"zero": moderngl.ZERO, "one": moderngl.ONE, "src_alpha": moderngl.SRC_ALPHA,
+               "one_minus_src_alpha": moderngl.ONE_MINUS_SRC_ALPHA, "dst_color": moderngl.DST_COLOR}
+
+
+def drawn_passes(passes) -> tuple:
+    """The passes a render with ``passes`` asked draws, in attachment order: those asked, and
+    object_id with the normal (its mask of drawn pixels)."""
+    want = set(passes)
+    if "normal" in want:
+        want.add("object_id")
+    return tuple(name for name, *_ in PASS_ATTACHMENTS if name in want)
+
+
+def pass_attachments(drawn) -> int:
+    """How many of PASS_ATTACHMENTS a render drawing ``drawn`` attaches: up to its last."""
+    return 1 + max(_PASS_INDEX[name] for name in drawn) if drawn else 0
+
+
+def _framebuffer(gl: GLContext, width: int, height: int, samples: int = 1, passes: int = 0,
                  keep=()) -> moderngl.Framebuffer:
     """The framebuffer for renders at width x height (with ``samples`` > 1: multisample
     textures, which the resolve blits from and ``render_samples`` reads sample by sample;
-    with ``passes``: the passes' attachments too, single-sample only).
+    with ``passes`` > 0: the first that many of PASS_ATTACHMENTS too, single-sample only).
     keep: keys of cached framebuffers that must outlive this one's creation."""
     key = (width, height) if samples == 1 else (width, height, samples)
     if passes:
-        key = key + ("passes",)
+        key = key + ("passes", passes)
     fbo = gl.framebuffers.get(key)
     if fbo is None:
         if width > gl.max_size or height > gl.max_size:
@@ -146,7 +191,7 @@ def _framebuffer(gl: GLContext, width: int, height: int, samples: int = 1, passe
             else:
                 color = gl.ctx.texture((width, height), 4, samples=samples)
                 depth = gl.ctx.depth_texture((width, height), samples=samples)
-            for _, comps, dtype, _ in (PASS_ATTACHMENTS if passes else ()):
+            for _, comps, dtype, _ in PASS_ATTACHMENTS[:passes]:
                 extra.append(gl.ctx.texture((width, height), comps, dtype=dtype))
                 extra[-1].filter = (moderngl.NEAREST, moderngl.NEAREST)
             fbo = gl.ctx.framebuffer(color_attachments=[color, *extra], depth_attachment=depth)
@@ -181,27 +226,47 @@ def _framebuffer(gl: GLContext, width: int, height: int, samples: int = 1, passe
     return fbo
 
 
-def _clear_passes(fbo: moderngl.Framebuffer, width: int, height: int) -> None:
-    for tex, (_, comps, dtype, value) in zip(fbo.color_attachments[1:], PASS_ATTACHMENTS):
-        tex.write(np.full((height, width, comps), value, np.dtype(dtype)).tobytes())
+_GL_COLOR = 0x1800
+# glClearBuffer*v's values per attachment (4 components each, the spec reads all four)
+_PASS_CLEAR_VALUES = tuple(((ctypes.c_int32 if dtype == "i4" else ctypes.c_float) * 4)(*(value,) * 4)
+                           for _, _, dtype, value in PASS_ATTACHMENTS)
+
+
+def _clear_passes(gl: GLContext, attached: int) -> None:
+    """Clear the bound passes framebuffer's attachments 1..attached to their clear values with
+    glClearBufferiv / glClearBufferfv, which obey the colour mask and scissor as glClear does (all
+    on; off, as the frame's ctx.clear has them). Uploading a full-frame array per attachment
+    instead cost 0.55 s of 0.72 s for 30 frames at 640x480."""
+    clear_i = gl.gl_function("glClearBufferiv", None, ctypes.c_uint, ctypes.c_int, ctypes.c_void_p)
+    clear_f = gl.gl_function("glClearBufferfv", None, ctypes.c_uint, ctypes.c_int, ctypes.c_void_p)
+    for i, ((_, _, dtype, _), value) in enumerate(zip(PASS_ATTACHMENTS[:attached], _PASS_CLEAR_VALUES), start=1):
+        (clear_i if dtype == "i4" else clear_f)(_GL_COLOR, i, ctypes.addressof(value))
 
 
 def _read_passes(fbo: moderngl.Framebuffer, width: int, height: int, passes) -> dict:
-    """The asked passes, row 0 = top, as Frame fields (normal (H, W, 3), texcoord (H, W, 2))."""
+    """The asked passes, row 0 = top, as Frame fields (normal (H, W, 3), texcoord (H, W, 2)).
+    Each read into an array of its own layout (a strided copy of one component out of four
+    cost more than the read) and returned as a row-flipped view, as the colour is."""
     out = {}
+    ids = None
     for i, (name, comps, dtype, _) in enumerate(PASS_ATTACHMENTS, start=1):
-        if name not in passes:
+        if name not in passes and not (name == "object_id" and "normal" in passes):
             continue
-        arr = np.empty((height, width, comps), np.dtype(dtype))
-        fbo.read_into(arr, components=comps, attachment=i, alignment=1, dtype=dtype)
-        arr = arr[::-1]
-        out[name] = {"object_id": lambda a: a[..., 0], "face_id": lambda a: a[..., 0],
-                     "normal": lambda a: a[..., :3], "texcoord": lambda a: a[..., :2]}[name](arr).copy()
-    if "normal" in out:
-        # where drawn: the object id attachment is written with every fragment
-        ids = np.empty((height, width, 1), np.int32)
-        fbo.read_into(ids, components=1, attachment=1, alignment=1, dtype="i4")
-        out["normal"] = unit_normals(out["normal"], ids[::-1, :, 0] >= 0)
+        if name in ("object_id", "face_id"):
+            arr = np.empty((height, width), np.int32)
+            fbo.read_into(arr, components=1, attachment=i, alignment=1, dtype="i4")
+            if name == "object_id":
+                ids = arr           # where drawn: the object id attachment is written with every fragment
+        elif name == "normal":
+            arr = np.empty((height, width, 4), np.float32)
+            fbo.read_into(arr, components=4, attachment=i, alignment=1, dtype="f4")
+        else:
+            arr = np.empty((height, width, 2), np.float32)
+            fbo.read_into(arr, components=2, attachment=i, alignment=1, dtype="f4")
+        if name == "normal":
+            out[name] = unit_normals(arr, ids >= 0, flip_rows=True)
+        elif name in passes:
+            out[name] = arr[::-1]       # a view, top row first, as frame.color is
     return out
 
 
@@ -290,12 +355,12 @@ def _upload_uniforms(gl: GLContext, prog, prep: Prepared, draw, slots) -> None:
     gl.uniforms_from[id(prog)] = (weakref.ref(prep), weakref.ref(draw))
 
 
-def _vertex_array(gl: GLContext, prog, obj, slots, passes: bool = False) -> moderngl.VertexArray:
+def _vertex_array(gl: GLContext, prog, obj, slots, passes=()) -> moderngl.VertexArray:
     """The program bound to the object's mesh buffers, cached while the mesh lives."""
     if prog.get("a_position", None) is None:
         raise ShaderError(f"the {obj.shading} program must declare `in vec3 a_position`; "
                           "check your shader copy")
-    textured = bool(slots) or passes     # the texcoord pass reads a_texcoord
+    textured = bool(slots) or "texcoord" in passes     # the texcoord pass reads a_texcoord
 
     def build(mesh):
         return gl.ctx.vertex_array(prog, _vertex_buffers(gl, prog, mesh, textured),
@@ -342,7 +407,7 @@ def _keep_shape(gl: GLContext, key, objects, files, stamp, full) -> None:
         gl.plan_shapes.pop(next(iter(gl.plan_shapes)))
 
 
-def _draw_plan(gl: GLContext, prep: Prepared, shaders, passes: bool) -> list:
+def _draw_plan(gl: GLContext, prep: Prepared, shaders, passes=()) -> list:
     """Per drawn object of ``prep``: (object_id, draw, slots, program, vertex array). Kept per
     Prepared (which a scene keeps per size), so an unchanged scene drawn again does not derive
     its texture slots and defines, resolve its shaders or look up its vertex arrays: it stats
@@ -392,14 +457,16 @@ def _draw_plan(gl: GLContext, prep: Prepared, shaders, passes: bool) -> list:
                     continue
                 slots = texture_slots(obj)
                 key, build = _program_sources(gl, obj.shading, obj.interpolation, shaders, slots, prep.lights,
-                                              passes, obj.mesh.colors is not None, obj.two_sided)
+                                              passes, obj.mesh.colors is not None, obj.two_sided,
+                                              alpha_defines(obj))
                 items.append((object_id, draw, slots, key, build))
             # stamped before the programs are looked up again: an edit after this stamp is seen by
             # the next render, one before it by load_shader now (then the keys differ: once more)
             files = source_files([s for it in items for s in it[3]])
             stamp = files_stamp(files)
             again = [_program_sources(gl, d.obj.shading, d.obj.interpolation, shaders, sl, prep.lights, passes,
-                                      d.obj.mesh.colors is not None, d.obj.two_sided)[0] for _, d, sl, _, _ in items]
+                                      d.obj.mesh.colors is not None, d.obj.two_sided,
+                                      alpha_defines(d.obj))[0] for _, d, sl, _, _ in items]
             if again == [it[3] for it in items]:
                 break
         full = []
@@ -424,43 +491,56 @@ def _draw_plan(gl: GLContext, prep: Prepared, shaders, passes: bool) -> list:
 def render(scene: Scene, width: int | None = None, height: int | None = None,
            backend: str | None = None, shaders=None, depth_only: bool = False,
            context: GLContext | None = None, passes=(), samples: int | None = None,
-           device: int | None = None) -> Frame:
+           device: int | None = None, msaa_depth: str = "center") -> Frame:
     """Draw ``scene`` with OpenGL. Returns a ``Frame`` (colour row 0 = top, window depth).
+    The options are ``glpipe.request.RenderRequest``'s (``render_request`` draws one);
     ``passes``: names from ``glpipe.frame.PASSES``, drawn in the same draws as the colour.
 
     samples: multisample anti-aliasing, 1, 2 or 4 (None: the scene's): drawn into a
-    multisample framebuffer, the colour resolved by a blit, the depth that of sample 0.
+    multisample framebuffer, the colour resolved by a blit, the depth as ``msaa_depth`` says.
     Thread-safe: renders share the process's context for ``backend``, one at a time
     (``context`` draws on one of your own from ``glpipe.gl.context.create_context``).
     ``device``: the EGL device to render on (see ``glpipe.gl.context.egl_devices``)."""
+    return render_request(RenderRequest(scene, width, height, backend=backend or "gl", shaders=shaders,
+                                        depth_only=depth_only, passes=passes, samples=samples, device=device,
+                                        msaa_depth=msaa_depth), context)
+
+
+def render_request(request: RenderRequest, context: GLContext | None = None) -> Frame:
+    """Draw ``request`` (a checked ``glpipe.request.RenderRequest``) with OpenGL, on
+    ``context`` (one of your own) or the process's context for its backend and device."""
     t0 = time.perf_counter()
-    plain = not passes and not depth_only
+    if request.samples > 1 and (request.passes or request.msaa_depth == "center"):
+        return draw_with_centres(request, lambda r: render_request(r, context))
+    scene = request.scene
+    backend = None if request.backend == "gl" else request.backend
+    if backend == "reference":
+        raise UsageError("glpipe.gl.renderer draws with OpenGL: a request for backend 'reference' goes to "
+                         "glpipe.reference.render.render_request (glpipe.render picks it)")
+    plain = not request.passes and not request.depth_only
     if plain:
-        args = (width, height, backend, shaders, context, samples, device)
+        args = (request.width, request.height, backend, request.shaders, context, request.samples, request.device)
         again = _repeat[0]
         if again is not None and again.scene() is scene and again.args == args:
             frame = _render_again(again, scene, t0)
             if frame is not None:
                 return frame
-    passes = check_passes(passes, depth_only)
-    samples = check_samples(scene.samples if samples is None else samples)
-    if passes and samples > 1:
-        raise UsageError("passes are single-sample (never anti-aliased): render them with samples=1 "
-                         "(glpipe.render does so itself)")
     remember = None
-    if plain and samples == 1:
+    # the replay (_draw_again) sets no blend state, depth mask or draw order: scenes with blended,
+    # cut-out or depth-mask-off objects are drawn in full every time
+    if plain and request.samples == 1 and not any(blending.per_fragment(o) for o in scene.objects):
         # kept from the second full render of a scene on: a loop over cameras or scenes, each
         # drawn once, does not pay for keeping what it never replays
         last = _last_full[0]
         if last is not None and last[0]() is scene and last[1] == args:
-            remember = (args, _inputs(backend, shaders, context, device))
+            remember = (args, _inputs(backend, request.shaders, context, request.device))
         else:
             _last_full[0] = (weakref.ref(scene), args)
-    gl = context if context is not None else get_context(backend, device=device)
+    gl = context if context is not None else get_context(backend, device=request.device)
     calibrate.ensure(gl)
-    prep = prepare(scene, width, height, depth_only)
+    prep = prepare(scene, request.width, request.height, request.depth_only)
     with gl.bound():
-        return _draw(gl, scene, prep, shaders, depth_only, t0, samples, passes, remember)
+        return _draw(gl, request, prep, t0, remember)
 
 
 # ---------------------------------------------------------------- the same render again
@@ -668,15 +748,15 @@ def render_samples(scene: Scene, width: int | None = None, height: int | None = 
     """The unresolved sample buffers of a multisample render, read sample by sample with
     ``texelFetch``: (S, H, W, 4) uint8 colour and (S, H, W) float32 depth, top row first
     (``glpipe.reference.render.render_samples`` computes the same)."""
-    samples = check_samples(scene.samples if samples is None else samples)
+    request = RenderRequest(scene, width, height, backend=backend or "gl", shaders=shaders, depth_only=depth_only,
+                            samples=samples, msaa_depth="sample0")
     gl = context if context is not None else get_context(backend)
-    prep = prepare(scene, width, height, depth_only)
+    prep = prepare(scene, request.width, request.height, depth_only)
     with gl.bound():
-        if samples == 1:
-            frame = _draw(gl, scene, prep, shaders, depth_only, time.perf_counter(), 1)
+        frame = _draw(gl, request, prep, time.perf_counter())
+        if request.samples == 1:
             return frame.color[None], frame.depth[None]
-        _draw(gl, scene, prep, shaders, depth_only, time.perf_counter(), samples)
-        return read_samples(gl, gl.framebuffers[(prep.width, prep.height, samples)])
+        return read_samples(gl, gl.framebuffers[(prep.width, prep.height, request.samples)])
 
 
 _FULLSCREEN_VS = """#version 330
@@ -694,6 +774,43 @@ _COUNT_FS = """#version 400
 out vec4 o_color;
 void main() { o_color = vec4(float(gl_NumSamples) / 255.0); }
 """
+
+
+_NEAREST_DEPTH_FS = """#version 330
+uniform sampler2DMS u_samples; uniform int u_count;
+void main() {
+    ivec2 p = ivec2(gl_FragCoord.xy);
+    float z = texelFetch(u_samples, p, 0).r;
+    for (int s = 1; s < u_count; ++s) z = min(z, texelFetch(u_samples, p, s).r);
+    gl_FragDepth = z;
+}
+"""
+
+
+def _nearest_depth(gl: GLContext, fbo: moderngl.Framebuffer, resolved: moderngl.Framebuffer) -> None:
+    """msaa_depth "nearest": ``resolved``'s depth made, per pixel, the smallest of ``fbo``'s
+    sample depths, written as a fragment depth as the depth blit writes sample 0's (each
+    sample fetched as float, ``reference.msaa.fetched_depth``, then stored as 24-bit depth);
+    the colour, resolved already, is masked off."""
+    ctx = gl.ctx
+    tex = fbo.depth_attachment
+    (width, height), samples = tex.size, tex.samples
+    prog = _helper_program(gl, _NEAREST_DEPTH_FS)
+    resolved.color_mask = (False,) * 4
+    resolved.use()                    # moderngl applies a framebuffer's mask when it is bound
+    ctx.viewport = (0, 0, width, height)
+    tex.use(location=0)
+    prog["u_samples"].value = 0
+    prog["u_count"].value = samples
+    ctx.enable_only(moderngl.DEPTH_TEST)   # the test on (GL_ALWAYS): with it off no depth is written
+    ctx.depth_func = "1"
+    ctx.depth_mask = True
+    vao = ctx.vertex_array(prog, [])
+    try:
+        vao.render(moderngl.TRIANGLES, vertices=3)
+    finally:
+        vao.release()
+    resolved.color_mask = (True,) * 4
 
 
 def _helper_program(gl: GLContext, fs: str) -> moderngl.Program:
@@ -831,20 +948,36 @@ def driver_sample_positions(gl: GLContext, samples: int):
 
 def render_views(scene: Scene, cameras, width: int | None = None, height: int | None = None,
                  backend: str | None = None, shaders=None, depth_only: bool = False,
-                 context: GLContext | None = None, device: int | None = None) -> list:
-    """``render`` of ``scene`` through each camera of ``cameras``, one Frame per camera.
+                 context: GLContext | None = None, device: int | None = None, passes=(),
+                 samples: int | None = None, msaa_depth: str = "center") -> list:
+    """``render`` of ``scene`` through each camera of ``cameras``, one Frame per camera
+    (``render_views_request`` with the options as a ``RenderRequest``)."""
+    request = RenderRequest(scene, width, height, backend=backend or "gl", shaders=shaders, depth_only=depth_only,
+                            passes=passes, samples=samples, device=device, msaa_depth=msaa_depth,
+                            caller="render_views")
+    return render_views_request(request, cameras, context)
+
+
+def render_views_request(request: RenderRequest, cameras, context: GLContext | None = None) -> list:
+    """``render_request`` of ``request`` through each camera of ``cameras`` (each view is
+    ``request.with_camera(camera)``), one Frame per camera.
 
     The context is bound once for the whole list (other threads' renders wait until it
     ends), and the meshes, textures and programs uploaded for the first view serve every
     view: between views only the uniforms whose values change are written (modelview,
     normal matrix and the eye-space light positions and spot directions)."""
     t0 = time.perf_counter()
-    gl = context if context is not None else get_context(backend, device=device)
+    views = [request.with_camera(c) for c in cameras]
+    backend = None if request.backend == "gl" else request.backend
+    gl = context if context is not None else get_context(backend, device=request.device)
+    calibrate.ensure(gl)
     frames = []
+
+    def draw(view):
+        return _draw(gl, view, prepare(view.scene, view.width, view.height, view.depth_only), t0)
     with gl.bound():
-        for camera in cameras:
-            view = dataclasses.replace(scene, camera=camera)
-            frames.append(_draw(gl, view, prepare(view, width, height, depth_only), shaders, depth_only, t0))
+        for view in views:
+            frames.append(draw_with_centres(view, draw))
             t0 = time.perf_counter()
     return frames
 
@@ -894,9 +1027,16 @@ _STALE = ("a GL error ({}) was pending before glpipe started rendering; "
           "check the moderngl calls made on this context before render()")
 
 
-def _draw(gl: GLContext, scene: Scene, prep: Prepared, shaders, depth_only: bool, t0: float,
-          samples: int = 1, passes=(), remember: tuple | None = None) -> Frame:
-    """remember: (render's arguments, their _inputs) to keep this render for _render_again."""
+def _draw(gl: GLContext, request: RenderRequest, prep: Prepared, t0: float, remember: tuple | None = None) -> Frame:
+    """One framebuffer's render of ``request`` (``prep``: its scene prepared at its size): a
+    single-sample one, or a multisample one without passes and with ``msaa_depth``
+    "sample0" or "nearest" (``glpipe.request.draw_with_centres`` splits the others).
+    remember: (render's arguments, their _inputs) to keep this render for _render_again."""
+    scene, shaders, depth_only = request.scene, request.shaders, request.depth_only
+    samples, passes = request.samples, request.passes
+    if samples > 1 and (passes or request.msaa_depth == "center"):
+        raise UsageError("a multisample draw has no passes and no centre depth: they come from a "
+                         "single-sample render (glpipe.request.draw_with_centres)")
     ctx = gl.ctx
     gl.generation += 1         # what it looks up may replace what an earlier render used
     stale = ctx.error          # reading it clears a GL error someone else left behind
@@ -916,7 +1056,8 @@ def _draw(gl: GLContext, scene: Scene, prep: Prepared, shaders, depth_only: bool
         resolved = _framebuffer(gl, prep.width, prep.height)
         fbo = _framebuffer(gl, prep.width, prep.height, samples, keep=((prep.width, prep.height),))
     else:
-        fbo = _framebuffer(gl, prep.width, prep.height, passes=bool(passes))
+        drawn = drawn_passes(passes)
+        fbo = _framebuffer(gl, prep.width, prep.height, passes=pass_attachments(drawn))
     if passes:
         fbo.color_mask = ((True,) * 4,) * len(fbo.color_attachments)   # moderngl: one per attachment
     else:
@@ -929,25 +1070,41 @@ def _draw(gl: GLContext, scene: Scene, prep: Prepared, shaders, depth_only: bool
     bg = prep.background
     ctx.clear(float(bg[0]), float(bg[1]), float(bg[2]), 0.0, depth=1.0)
     if passes:
-        _clear_passes(fbo, prep.width, prep.height)
+        _clear_passes(gl, len(fbo.color_attachments) - 1)
     if depth_only:
         fbo.color_mask = (False,) * 4
         fbo.use()                    # moderngl applies a framebuffer's mask when it is bound
     t1 = time.perf_counter()
-    for object_id, draw, slots, prog, vao in _draw_plan(gl, prep, shaders, bool(passes)):
+    plan = _draw_plan(gl, prep, shaders, drawn_passes(passes) if passes else ())
+    if scene.transparency != "ordered":
+        rank = {k: i for i, k in enumerate(blending.draw_order(scene, prep))}
+        plan = sorted(plan, key=lambda item: rank[item[0]])
+    for object_id, draw, slots, prog, vao in plan:
         obj = draw.obj
         _upload_uniforms(gl, prog, prep, draw, slots)
         if passes:
             _set(prog, "u_object_id", object_id)     # the object's index in scene.objects
         # enable_only: blending or rasterizer discard left on by other moderngl code would change the image
+        flags = moderngl.DEPTH_TEST | (moderngl.BLEND if obj.blended else 0)
         if obj.cull == "none":
-            ctx.enable_only(moderngl.DEPTH_TEST)
+            ctx.enable_only(flags)
         else:
-            ctx.enable_only(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
+            ctx.enable_only(flags | moderngl.CULL_FACE)
             ctx.cull_face = obj.cull
         ctx.depth_func = "<" if obj.depth_func == "less" else "<="
+        if obj.blended:
+            ctx.blend_equation = moderngl.FUNC_ADD
+            ctx.blend_func = tuple(_GL_FACTORS[f] for f in blending.BLEND_FACTORS[obj.blend])
+        if fbo.depth_mask != obj.depth_write:
+            # moderngl keeps the depth mask per framebuffer and sets glDepthMask from it (the
+            # Context has none); glClear obeys it, so it is back to True after the draws
+            fbo.depth_mask = obj.depth_write
+            fbo.use()
         _bind_textures(gl, slots)
         vao.render(moderngl.TRIANGLES)
+    if not fbo.depth_mask:
+        fbo.depth_mask = True
+        fbo.use()
     t2 = time.perf_counter()
     color, depth = readback_arrays(gl, prep.width, prep.height)
     if resolved is not None:
@@ -955,6 +1112,8 @@ def _draw(gl: GLContext, scene: Scene, prep: Prepared, shaders, depth_only: bool
         # (Mesa's blitter: util_make_fs_msaa_resolve; the depth blit fetches sample 0)
         resolved.color_mask = (True,) * 4
         ctx.copy_framebuffer(resolved, fbo)
+        if request.msaa_depth == "nearest":
+            _nearest_depth(gl, fbo, resolved)
         fbo = resolved
         fbo.use()
     fbo.read_into(color, components=4, alignment=1)
@@ -969,4 +1128,4 @@ def _draw(gl: GLContext, scene: Scene, prep: Prepared, shaders, depth_only: bool
     return Frame(color[::-1], depth[::-1], gl.backend, gl.renderer, scene.camera.near,
                  scene.camera.far, {"setup": t1 - t0, "draw": t2 - t1, "readback": t3 - t2},
                  projection=scene.camera.projection, subpixel_bits=gl.subpixel_bits, samples=samples,
-                 sample_positions=positions, **fields)
+                 sample_positions=positions, msaa_depth=request.msaa_depth if samples > 1 else None, **fields)

@@ -25,9 +25,15 @@ DEPTH_FUNCS = ("less", "lequal")
 MAX_LIGHTS = 8
 TEXTURE_USES = ("color", "ambient", "diffuse", "specular", "bump")
 TEXTURE_FILTERS = ("nearest", "linear")
+# GL's minification filters; "trilinear" is another name for linear_mipmap_linear
+TEXTURE_MIN_FILTERS = ("nearest", "linear", "nearest_mipmap_nearest", "linear_mipmap_nearest",
+                       "nearest_mipmap_linear", "linear_mipmap_linear", "trilinear")
 TEXTURE_WRAPS = ("repeat", "clamp", "mirror")
 TEXTURE_INTERPOLATIONS = ("perspective", "affine")
 PROCEDURAL_TEXTURES = ("radial", "checker", "bricks", "wood")
+# How an object's fragments combine with the frame (glpipe.scene.blending says what each does)
+BLEND_MODES = ("opaque", "alpha", "premultiplied", "additive", "multiply")
+TRANSPARENCY_ORDERS = ("ordered", "sorted")
 
 
 # Both renderers compute in float32: a number beyond its range would be inf there.
@@ -380,13 +386,16 @@ def newell_normal(polygon: np.ndarray) -> np.ndarray:
 @dataclass(frozen=True)
 class Material:
     """The lecture's 9 reflection coefficients (RGB ambient, diffuse, specular),
-    the Phong exponent f and an emitted colour, all in linear [0, 1] units."""
+    the Phong exponent f and an emitted colour, all in linear [0, 1] units; ``opacity``
+    in [0, 1] is the fragments' alpha (times a colour or diffuse texture's alpha), which
+    only an object with a ``blend`` other than "opaque" or an ``alpha_cutoff`` uses."""
 
     ambient: tuple = (0.2, 0.2, 0.2)
     diffuse: tuple = (0.8, 0.8, 0.8)
     specular: tuple = (0.0, 0.0, 0.0)
     shininess: float = 32.0
     emission: tuple = (0.0, 0.0, 0.0)
+    opacity: float = 1.0
 
     def __post_init__(self):
         for k in ("ambient", "diffuse", "specular", "emission"):
@@ -395,6 +404,10 @@ class Material:
         if f < 0:
             raise SceneError(f"material.shininess must be >= 0 (the Phong exponent), got {f}")
         object.__setattr__(self, "shininess", f)
+        a = _finite("material.opacity", self.opacity)
+        if not 0.0 <= a <= 1.0:
+            raise SceneError(f"material.opacity must be in [0, 1] (0: invisible, 1: opaque), got {a}")
+        object.__setattr__(self, "opacity", a)
 
 
 MATERIAL_PRESETS: dict[str, Material] = {
@@ -421,7 +434,16 @@ class Texture:
     use:    color     added to the surface colour as emission (the face glows);
             ambient | diffuse | specular: multiplies those reflection coefficients;
             bump      the red channel is a height field tilting the normal (Blinn)
-    filter: nearest | linear;  wrap: repeat | clamp | mirror
+    filter: nearest | linear: shorthand for both min_filter and mag_filter
+    min_filter: GL's minification filter (nearest, linear, nearest_mipmap_nearest,
+            linear_mipmap_nearest, nearest_mipmap_linear, linear_mipmap_linear, also
+            spelled trilinear); None: ``filter``. The mipmap ones sample glpipe's mip chain
+            (glpipe.scene.mipmaps), kept as ``levels``
+    mag_filter: nearest | linear; None: ``filter``
+    mipmaps: the levels 1..n of the chain, each half the last down to 1x1 ((H, W, 4)
+            arrays); empty: glpipe's 2x2 box chain (glpipe.scene.mipmaps.box_chain)
+    max_anisotropy: 1 only (anisotropic filtering is refused: see docs/mipmaps.md)
+    wrap: repeat | clamp | mirror
     interpolation: perspective (hyperbolic) or affine (screen-linear) texture coordinates
     scale:  repetitions along s and t (the coordinates are multiplied by it)
     params: the procedural texture's parameters (see glpipe.scene.procedural)
@@ -437,6 +459,10 @@ class Texture:
     scale: tuple = (1.0, 1.0)
     params: dict = field(default_factory=dict)
     bump_height: float = 1.0
+    min_filter: str | None = None
+    mag_filter: str | None = None
+    mipmaps: tuple = ()
+    max_anisotropy: float = 1.0
 
     def __post_init__(self):
         if isinstance(self.source, os.PathLike):
@@ -446,6 +472,20 @@ class Texture:
                              f"name or an image file), got {self.source!r}")
         _choice("texture.use", self.use, TEXTURE_USES)
         _choice("texture.filter", self.filter, TEXTURE_FILTERS)
+        object.__setattr__(self, "min_filter", "linear_mipmap_linear" if self.min_filter == "trilinear" else
+                           _choice("texture.min_filter", self.filter if self.min_filter is None
+                                   else self.min_filter, TEXTURE_MIN_FILTERS))
+        object.__setattr__(self, "mag_filter", _choice("texture.mag_filter", self.filter if self.mag_filter is None
+                                                       else self.mag_filter, TEXTURE_FILTERS))
+        if isinstance(self.max_anisotropy, bool) or not isinstance(self.max_anisotropy, (int, float)) \
+                or self.max_anisotropy != 1:
+            # llvmpipe's anisotropic filter (lp_build_pmin and its sample loop) is not modelled
+            # by the reference, so the two backends would disagree: refused, not approximated
+            raise SceneError(f"texture.max_anisotropy must be 1 (anisotropic filtering is not supported: the "
+                             f"reference does not reproduce llvmpipe's anisotropic filter, so the backends "
+                             f"would disagree); got {self.max_anisotropy!r}. Use min_filter = "
+                             f"\"linear_mipmap_linear\" for filtered minification")
+        object.__setattr__(self, "mipmaps", tuple(_items("texture.mipmaps", self.mipmaps)))
         _choice("texture.wrap", self.wrap, TEXTURE_WRAPS)
         _choice("texture.interpolation", self.interpolation, TEXTURE_INTERPOLATIONS)
         object.__setattr__(self, "scale", _vec("texture.scale", self.scale, 2))
@@ -485,6 +525,29 @@ class Texture:
             if not np.isfinite(img).all():
                 raise SceneError(f"texture {self.source!r}: image has non-finite texels")
             object.__setattr__(self, "image", img)
+        if self.image is None and self.mipmapped:
+            raise SceneError(f"texture.min_filter {self.min_filter!r} needs an image: procedural textures "
+                             f"({self.source!r}) are computed in the shader, with no texels to mipmap")
+        if self.mipmaps and not self.mipmapped:
+            raise SceneError(f"texture.mipmaps: given, but min_filter {self.min_filter!r} samples level 0 "
+                             "only; use a *_mipmap_* min_filter or leave mipmaps out")
+        levels = ()
+        if self.mipmapped:
+            from glpipe.scene import mipmaps
+            levels = (mipmaps.given_chain(self.source, self.image, self.mipmaps) if self.mipmaps
+                      else mipmaps.box_chain(self.image))
+        object.__setattr__(self, "levels", levels)
+
+    @property
+    def mipmapped(self) -> bool:
+        """Whether the minification filter reads the mip chain."""
+        return "mipmap" in self.min_filter
+
+    @property
+    def single_filter(self) -> str | None:
+        """The one filter of a texture minified and magnified alike from level 0 (the
+        bilinear/nearest lookups of reference.texture.sample_image), else None."""
+        return self.min_filter if self.min_filter == self.mag_filter else None
 
     @property
     def is_procedural(self) -> bool:
@@ -836,6 +899,9 @@ class Object:
     depth_func: str = "less"
     textures: tuple | None = None          # None: the mesh's own (Mesh.textures), else ()
     model: tuple | None = None
+    blend: str = "opaque"
+    alpha_cutoff: float = 0.0        # fragments whose alpha is below it are discarded
+    depth_write: bool | None = None  # None: True for opaque objects, False for blended ones
 
     def __post_init__(self):
         if not isinstance(self.mesh, Mesh):
@@ -877,6 +943,22 @@ class Object:
         if not isinstance(self.two_sided, bool):
             raise SceneError(f"object.two_sided must be true or false, got {self.two_sided!r}")
         _choice("object.depth_func", self.depth_func, DEPTH_FUNCS)
+        _choice("object.blend", self.blend, BLEND_MODES)
+        cut = _finite("object.alpha_cutoff", self.alpha_cutoff)
+        if not 0.0 <= cut <= 1.0:
+            raise SceneError(f"object.alpha_cutoff must be in [0, 1] (fragments of lower alpha are "
+                             f"discarded; 0 keeps all), got {cut}")
+        object.__setattr__(self, "alpha_cutoff", cut)
+        if self.depth_write is None:
+            object.__setattr__(self, "depth_write", self.blend == "opaque")
+        if not isinstance(self.depth_write, (bool, np.bool_)):
+            raise SceneError(f"object.depth_write must be true or false, got {self.depth_write!r}")
+        object.__setattr__(self, "depth_write", bool(self.depth_write))
+
+    @property
+    def blended(self) -> bool:
+        """Whether the object's fragments are blended into the frame (blend != "opaque")."""
+        return self.blend != "opaque"
 
     def model_matrix(self) -> np.ndarray:
         if self.model is not None:
@@ -939,9 +1021,11 @@ class Scene:
     name: str = "scene"
     description: str = ""
     samples: int = 1
+    transparency: str = "ordered"    # or "sorted": blended objects last, back to front
 
     def __post_init__(self):
         object.__setattr__(self, "samples", check_samples(self.samples, "scene.samples"))
+        _choice("scene.transparency", self.transparency, TRANSPARENCY_ORDERS)
         object.__setattr__(self, "objects", _items("objects", self.objects))
         object.__setattr__(self, "lights", _items("lights", self.lights))
         if not isinstance(self.camera, Camera):

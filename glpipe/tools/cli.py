@@ -23,7 +23,7 @@ from glpipe.testing.comparison import policy_for
 from glpipe.errors import GlpipeError, UsageError
 from glpipe.formats.files import (beside_paths, check_output, copy_file, image_format, refuse_inputs,
                                   save_frame_set, save_image)
-from glpipe.formats.inputs import open_input
+from glpipe.formats.inputs import image_read_problem, open_input
 from glpipe.tools import batch, camera_options, doctor, gallery, probe, progress, watch
 
 DESCRIPTION = ("Render scene files with GLSL on headless OpenGL and with the NumPy reference, "
@@ -121,10 +121,13 @@ def output_dir(text: str) -> str:
 SAMPLES_HELP = "multisample anti-aliasing: 1, 2 or 4 samples per pixel (default: the scene's samples, 1 unless it says)"
 
 
-def _render(scene, size, backend, shaders, passes=(), samples=None):
+def _render(scene, size, backend, shaders, **options):
+    """The command's render: one glpipe.RenderRequest, ``options`` its fields as the command's
+    options give them (passes, samples, msaa_depth, ...), so an option of the request needs no
+    change here."""
     import glpipe
     w, h = size or (scene.width, scene.height)
-    return glpipe.render(scene, w, h, backend=backend, shaders=shaders, passes=passes, samples=samples)
+    return glpipe.render_request(glpipe.RenderRequest(scene, w, h, backend=backend, shaders=shaders, **options))
 
 
 # `glpipe render --passes`: the render passes, and "depth" and "linear_depth" (the window depth
@@ -159,7 +162,8 @@ def cmd_render(args) -> int:
     image_format(out)
     t = time.perf_counter()
     frame = _render(scene, args.size, args.backend, args.shaders,
-                    tuple(p for p in beside if p not in _FROM_DEPTH), args.samples)
+                    passes=tuple(p for p in beside if p not in _FROM_DEPTH), samples=args.samples,
+                    msaa_depth=args.msaa_depth)
     written = save_frame_set(out, frame, beside)[1:] if beside else []
     if not beside:
         save_image(out, frame.color[..., :3])
@@ -178,10 +182,12 @@ def cmd_check(args) -> int:
     from glpipe.formats.scenefile import load_scene_or_mesh
     # a diff image only where asked: check writes nothing into the working directory by itself
     diff_path = check_output(args.diff) if args.diff is not None else None
-    scene = load_scene_or_mesh(args.scene, args.size)
+    scene = camera_options.with_camera(args, load_scene_or_mesh(args.scene, args.size))
     if diff_path is not None:
-        refuse_inputs([diff_path], watch.run_inputs(args.scene, scene, args.shaders, args.gl_backend),
-                      what="diff image")
+        inputs = watch.run_inputs(args.scene, scene, args.shaders, args.gl_backend)
+        if args.world_to_camera is not None:
+            inputs = [*inputs, Path(args.world_to_camera)]
+        refuse_inputs([diff_path], inputs, what="diff image")
         image_format(diff_path)
     gl = _render(scene, args.size, args.gl_backend, args.shaders, samples=args.samples)
     from glpipe.testing.conformance import default_mode
@@ -262,7 +268,7 @@ def load_compare_image(path) -> tuple:
         raise GlpipeError(f"{path}: refusing to decode it: {e}; compare smaller images "
                           "(or crops)") from None
     except OSError as e:  # PIL.UnidentifiedImageError is an OSError
-        raise GlpipeError(f"{path}: cannot read the image ({e})") from None
+        raise GlpipeError(f"{path}: cannot read the image ({image_read_problem(path, e)})") from None
 
 
 def cmd_compare(args) -> int:
@@ -439,6 +445,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help=GL_HELP + "; or reference, the NumPy renderer")
     r.add_argument("--size", type=_size, metavar="WxH", help=SIZE_HELP)
     r.add_argument("--samples", type=int, choices=[1, 2, 4], help=SAMPLES_HELP)
+    r.add_argument("--msaa-depth", choices=["center", "nearest", "sample0"], default="center",
+                   help="with --samples 2 or 4, what the depth holds: center (default) the pixel centre's, "
+                        "where the passes are; nearest the nearest of the pixel's samples; sample0 sample 0's "
+                        "(a depth blit's, pyrender's)")
     r.add_argument("--passes", type=_passes, metavar="LIST",
                    help="also write these, comma-separated, beside the image (out.png -> out.<name>.npy): "
                         "object_id, face_id, normal, texcoord; depth writes the window depth (pseudodepth "
@@ -467,6 +477,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="conformance mode: the GL_SUBPIXEL_BITS to allow for (default: the driver's own; "
                         "at least 4, the GL minimum)")
     shaders_opt(c)
+    camera_options.add_options(c)
     c.set_defaults(func=cmd_check)
 
     m = add("compare", help="compare two images pixel by pixel",

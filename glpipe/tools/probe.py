@@ -282,7 +282,9 @@ def _debug_stage(model):
 def _run_debug(rec, stage, outs, window, values, front, tri, x, y, only=None):
     """The unoptimised fragment shader on fragments (tri, x, y) (on their whole 2x2 quads when it
     takes derivatives, as the render does) -> (trace, inputs, outputs, pick: each fragment's lane)."""
-    if stage.derivatives:
+    from glpipe.reference.texture import needs_quads
+    quads = stage.derivatives or (stage.samples_levels and needs_quads(rec.slots))     # mipmaps: as the render
+    if quads:
         tri, x, y, pick = quad_lanes(tri, x, y)
     else:
         pick = np.arange(len(tri))
@@ -290,7 +292,8 @@ def _run_debug(rec, stage, outs, window, values, front, tri, x, y, only=None):
     uvals = uniform_values(rec.prep, rec.draw, rec.slots)
     trace = Trace(stage.module, stage.lines, only, lane=int(pick[0]))
     machine = Machine(stage.module, stage.lines, str(stage.file), calls=True, trace=trace)
-    res = machine.run(inputs, stage.uniforms(uvals), stage.samplers(uvals, rec.slots), len(tri))
+    res = machine.run(inputs, stage.uniforms(uvals), stage.samplers(uvals, rec.slots, len(tri) if quads else None),
+                      len(tri))
     return trace, inputs, res, pick
 
 
@@ -612,6 +615,8 @@ def add_parser(sub, size_type, parents, output_file):
     p.add_argument("--shaders", metavar="DIR",
                    help="probe the CPU model of the GLSL files in DIR (default: $GLPIPE_SHADERS or the "
                         "shipped ones)")
+    from glpipe.tools import camera_options
+    camera_options.add_options(p)
     p.set_defaults(func=cmd_probe)
     return p
 
@@ -631,7 +636,8 @@ def cmd_probe(args) -> int:
                          f"(got {args.output}), or drop --npy for an image")
     from glpipe.formats.scenefile import load_scene_or_mesh
     # a mesh file on its own, framed as `glpipe render` frames it
-    scene = load_scene_or_mesh(args.scene, args.size)
+    from glpipe.tools import camera_options
+    scene = camera_options.with_camera(args, load_scene_or_mesh(args.scene, args.size))
     w, h = args.size or (None, None)
     if args.var is None:
         print(probe(scene, *args.pixel, w, h, args.shaders).format())

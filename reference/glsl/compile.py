@@ -13,6 +13,13 @@ the resolved text, which ``LineMap`` maps back to (file, line) through those sam
 with empty lines after the joined line to keep the numbering: GLSL 4.20 added them and Mesa
 accepts them in every version, glslang only from 420.
 
+Where the two front ends disagree on what a shader is (docs/glsl-front-end.md): a text
+glslang refuses and Mesa accepts is handed to glslang again as Mesa reads it
+(``mesa_accepts``: GL_ARB_gpu_shader5 and a few constructs glslang has only at a later
+version, deprecated texture lookups, long names, unnamed array declarations); layout(shared)
+and layout(packed) are given as std140; and a text glslang accepts is checked for the compile
+errors Mesa raises and glslang does not (``reference/glsl/mesa_rules.py``).
+
 The passes are spirv-opt's -O list without ``simplify-instructions`` and ``if-conversion``:
 ``simplify-instructions`` (spirv-opt 2023.1) rewrites ``a * b + c`` into ``Fma``, a fused
 operation llvmpipe does not make (see glpipe/scene/procedural.py), so the CPU model would
@@ -28,7 +35,7 @@ from pathlib import Path
 
 from glpipe.errors import BackendError, ShaderError
 
-from . import spirv
+from . import mesa_rules, spirv
 
 _LINE = re.compile(r"^\s*#\s*line\s+(\d+)(?:\s+(\d+))?\s*$")
 # glslang: "ERROR: stdin:91: 'x' : undeclared identifier" (the name is "stdin" or a string number)
@@ -120,6 +127,45 @@ def _expand_defined(row: str, macros: dict) -> str:
     return row
 
 
+_VERSION = re.compile(r"^\s*#\s*version\s+(\d+)\b")
+_GPU_SHADER5 = re.compile(r"^\s*#\s*extension\s+GL_ARB_gpu_shader5\s*:\s*(enable|require|warn)\b")
+
+
+def _gpu_shader5_version(rows: list) -> None:
+    """GL_ARB_gpu_shader5 enabled under ``#version`` < 400: glslang 12 accepts the directive but
+    knows only part of the extension (\"extension is only partially supported\"), without its
+    built-ins (fma, bitCount, findMSB, ldexp, frexp, bitfieldExtract, textureGather ...), which
+    Mesa gives such a shader (its builtin_functions.cpp: gpu_shader5 or GLSL 4.00). The
+    extension is the GLSL 4.00 feature set below 4.00, so glslang reads the shader as
+    ``#version 400 core``, in place (the line numbers stay). Without a GL context, the model
+    then also accepts the rest of 4.00 (double, subroutines ...), which the driver refuses at
+    a lower version; with one, glpipe.gl.validate has the driver's verdict first."""
+    if not any(_GPU_SHADER5.match(r) for r in rows):
+        return
+    for k, r in enumerate(rows):
+        m = _VERSION.match(r)
+        if m:
+            if int(m.group(1)) < 400:
+                rows[k] = "#version 400 core"
+            return
+
+
+_LAYOUT = re.compile(r"\blayout\s*\(([^()]*)\)")
+_SHARED_PACKED = re.compile(r"\b(shared|packed)\b")
+
+
+def _block_layouts(row: str) -> str:
+    """``layout(shared)`` and ``layout(packed)`` (a block's, or ``layout(shared) uniform;``)
+    as ``std140``: glslang refuses both for SPIR-V ("not allowed when generating SPIR-V"), and
+    std430 on a uniform block below GLSL 4.30. The driver lays such a block out as std430
+    (Mesa 22.3: glGetActiveUniformsiv's offsets, tests/test_shader_test.py), but the CPU model
+    reads a block's members by name and never by offset, so any layout glslang takes gives it
+    the same values."""
+    if "layout" not in row:
+        return row
+    return _LAYOUT.sub(lambda m: "layout(" + _SHARED_PACKED.sub("std140", m.group(1)) + ")", row)
+
+
 def glslang_text(text: str, lines: "LineMap | None" = None) -> str:
     """The resolved text as glslang reads it: #line directives blanked, continuations joined,
     and (given the text's LineMap) ``__LINE__`` and ``__FILE__`` replaced by the numbers GLSL
@@ -129,6 +175,7 @@ def glslang_text(text: str, lines: "LineMap | None" = None) -> str:
     ``__FILE__`` without an extension). A macro whose body names either is expanded where it
     is used, which this replacement cannot follow: that is refused by name."""
     rows = text.split("\n")
+    _gpu_shader5_version(rows)
     macros = _defined_macros(rows)
     out = []
     i = 0
@@ -151,7 +198,7 @@ def glslang_text(text: str, lines: "LineMap | None" = None) -> str:
                                   "#define, not of each use); write __LINE__ / __FILE__ where it is used")
             string, line = lines.map.get(first, (0, first))
             cur = _PREDEFINED.sub(lambda m: str(line if m.group(1) == "LINE" else (string or 0)), cur)
-        out.append(cur)
+        out.append(_block_layouts(cur))
         out.extend([""] * joined)
         i += 1
     return "\n".join(out)
@@ -185,10 +232,19 @@ def compile_stage(source, stage: str, optimise: bool = True) -> tuple[spirv.Modu
     opt = _tool("spirv-opt", "spirv-tools")
     with tempfile.TemporaryDirectory(prefix="glpipe-glsl-") as tmp:
         raw, simple = Path(tmp) / "raw.spv", Path(tmp) / "opt.spv"
-        p = subprocess.run([glslang, "-G", "--aml", "--amb", "-g", "--stdin", "-S", STAGES[stage], "-o", str(raw)],
-                           input=glslang_text(source.text, lines), capture_output=True, text=True)
-        if p.returncode != 0 or not raw.is_file():
+        text, renamed = glslang_text(source.text, lines), {}
+        for _ in range(8):
+            p = subprocess.run([glslang, "-G", "--aml", "--amb", "-g", "-i", "--stdin", "-S", STAGES[stage],
+                                "-o", str(raw)], input=text, capture_output=True, text=True)
+            if p.returncode == 0 and raw.is_file():
+                break
+            retried = mesa_accepts(text, p.stdout + p.stderr, renamed)
+            if retried is None:
+                raise ShaderError(_format_errors(stage, p.stdout + p.stderr, lines))
+            text = retried
+        else:
             raise ShaderError(_format_errors(stage, p.stdout + p.stderr, lines))
+        _mesa_rules(glslang, stage, text, p.stdout, lines)
         q = subprocess.run([opt, "--skip-validation", *PASSES, str(raw), "-o", str(simple)],
                            capture_output=True, text=True) if optimise else None
         if q is None:
@@ -197,10 +253,131 @@ def compile_stage(source, stage: str, optimise: bool = True) -> tuple[spirv.Modu
             raise ShaderError(f"{stage} shader {source.files[0]}: spirv-opt failed on glslang's output "
                               f"({(q.stderr or q.stdout).strip()[:300]}); report this with the shader")
         module = spirv.parse(simple.read_bytes())
+    for table in (module.names, module.member_names):
+        for k, v in table.items():
+            if v in renamed:
+                table[k] = renamed[v]       # the user's own long name, as GL names it
     if len(_cache) > 64:
         _cache.clear()
     _cache[key] = (module, lines)
     return module, lines
+
+
+# Shaders Mesa's front end accepts and glslang 12 refuses, each found by glslang's message and
+# handed to glslang again with the one change that makes glslang read what Mesa reads. Only
+# a refused text is changed: a shader glslang takes is compiled as it is.
+_GLSLANG_ERROR = re.compile(r"^ERROR:\s*(?:[^:\s]+:(\d+):)?\s*(.*)$", re.M)
+# the texture functions GLSL 1.30 deprecated: Mesa keeps them in a core profile below GLSL
+# 4.20 (builtin_functions.cpp, deprecated_texture: "moved to compat profile in GLSL 4.20"),
+# texture2DLod and textureCubeLod in the fragment stage too (lod_exists_in_stage: GLSL 1.30
+# on); glslang keeps them only in a compatibility profile. Each is the GLSL 1.30 function.
+_DEPRECATED_TEXTURE = {f"texture{d}{suffix}": f"texture{suffix}" for d in ("1D", "2D", "3D", "Cube")
+                       for suffix in ("", "Lod", "Proj", "ProjLod") if not (d == "Cube" and "Proj" in suffix)}
+_LONG_NAME = re.compile(r"\b[A-Za-z_]\w{1023,}")
+
+
+def mesa_accepts(text: str, log: str, renamed: dict) -> "str | None":
+    """``text`` (what glslang read) changed so that glslang accepts what Mesa accepts, given
+    glslang's error ``log``; None if no error in it is one of those. ``renamed`` collects
+    short name -> the shader's name for the identifiers renamed here."""
+    rows = text.split("\n")
+    changed = False
+    for m in _GLSLANG_ERROR.finditer(log):
+        line, msg = (int(m.group(1)) if m.group(1) else None), m.group(2)
+        if "name too long" in msg:
+            # glslang's limit is 1024 characters (MaxTokenLength); Mesa's lexer has none. The
+            # long names become short unique ones, and the module's names the user's again.
+            def short(n):
+                key = next((k for k, v in renamed.items() if v == n.group(0)), None)
+                if key is None:
+                    key = f"glpipe_long_name_{len(renamed)}_"
+                    renamed[key] = n.group(0)
+                return key
+            new = [_LONG_NAME.sub(short, r) for r in rows]
+            changed |= new != rows
+            rows = new
+        elif "expect an array name" in msg and line and 0 < line <= len(rows):
+            # an unnamed declaration of an array type, `float[2];` (Mesa: "empty declaration",
+            # a warning; ast_to_hir.cpp): glslang takes `float;`, the same nothing
+            new = _UNNAMED_ARRAY.sub(r"\1\2;", rows[line - 1])
+            changed |= new != rows[line - 1]
+            rows[line - 1] = new
+        elif "TextureOffset does not support sampler2DArrayShadow" in msg:
+            # Mesa has textureOffset(sampler2DArrayShadow, ...) from GLSL 1.30
+            # (builtin_functions.cpp: v130 for the TEX_OFFSET sampler2DArrayShadow variant);
+            # glslang from 4.30 only
+            changed |= _set_version(rows, 430)
+        elif "'built-in block redeclaration' : not supported" in msg:
+            # `out gl_PerVertex { vec4 gl_Position; };`: Mesa from GLSL 1.50 (the built-in
+            # blocks came with geometry shaders; ast_to_hir.cpp, the gl_PerVertex
+            # redeclaration), glslang from 4.10 or with GL_ARB_separate_shader_objects
+            changed |= _set_version(rows, 410)
+        elif "no matching overloaded function found" in msg:
+            name = re.match(r"'(\w+)'", msg)
+            name = name.group(1) if name else ""
+            if name in _DEPRECATED_TEXTURE and _version(rows) < 420 and not _declares(rows, name):
+                new = [re.sub(rf"\b{name}(?=\s*\()", _DEPRECATED_TEXTURE[name], r) for r in rows]
+                changed |= new != rows
+                rows = new
+    return "\n".join(rows) if changed else None
+
+
+# `float[2];`, `const S[3];` as a statement of their own: a type, an array size, nothing else
+_UNNAMED_ARRAY = re.compile(r"(^|[;{}])(\s*(?:[A-Za-z_]\w*\s+)*[A-Za-z_]\w*)\s*\[[^\[\];]*\]\s*;")
+
+
+def _version(rows) -> int:
+    for r in rows:
+        m = _VERSION.match(r)
+        if m:
+            return int(m.group(1))
+    return 110
+
+
+def _set_version(rows, version: int) -> bool:
+    for k, r in enumerate(rows):
+        m = _VERSION.match(r)
+        if m:
+            if int(m.group(1)) >= version:
+                return False
+            rows[k] = f"#version {version} core"
+            return True
+    return False
+
+
+def _declares(rows, name: str) -> bool:
+    """The shader declares a function ``name`` of its own (then it is not the built-in)."""
+    pattern = re.compile(rf"(?<![\w.])(?!return\b)[A-Za-z_]\w*\s+{name}\s*\(")
+    return any(pattern.search(r) for r in rows)
+
+
+def _mesa_rules(glslang: str, stage: str, text: str, ast: str, lines: LineMap) -> None:
+    """Mesa's compile errors that glslang lets through (reference/glsl/mesa_rules.py), on
+    glslang's preprocessed ``text``, as a ShaderError at each file:line."""
+    if not mesa_rules.may_apply(text):
+        return
+    pre = subprocess.run([glslang, "-E", "--stdin", "-S", STAGES[stage]], input=text, capture_output=True, text=True)
+    if pre.returncode != 0:
+        return              # glslang compiled this text: -E cannot fail on it but by a tool fault
+    errors = mesa_rules.check(_physical_rows(pre.stdout), ast, stage)
+    if errors:
+        raise ShaderError(f"{stage} shader does not compile (a rule of Mesa's GLSL compiler that glslang does not "
+                          "check; the GL driver refuses it): "
+                          + "; ".join(f"{lines.where(k)}: error: {msg}" for k, msg in errors[:8]))
+
+
+def _physical_rows(preprocessed: str) -> str:
+    """glslang -E's output with one row per physical line of its input (it writes ``#line N``
+    where it skips lines, as after a multi-line macro call)."""
+    out: list[str] = []
+    for row in preprocessed.split("\n"):
+        m = _LINE.match(row)
+        if m:
+            want = int(m.group(1)) - 1
+            out.extend([""] * max(0, want - len(out)))
+            continue
+        out.append(row)
+    return "\n".join(out)
 
 
 def _format_errors(stage: str, log: str, lines: LineMap) -> str:

@@ -124,8 +124,32 @@ def _divisor(c, row: str):
     return None
 
 
+# "/ 0.0", "/ 0.", "/ (0.0)", "/ 0e0": a literal zero divisor on a source line
+_ZERO_DIVISOR = re.compile(r"/\s*\(?\s*(?:0+\.?0*|\.0+)(?:[eE][+-]?\d+)?[fF]?(?![\w.])")
+
+
+def _zero_components(r, zero):
+    """r with the components ``zero`` ((k,) bool; a scalar's k is 1) set to +0.0."""
+    if r.ndim == 1:
+        return np.where(zero[0], F32(0), r).astype(F32)
+    return np.where(zero.reshape(-1, 1), F32(0), r).astype(F32)
+
+
 def _is_one(c) -> bool:
     return isinstance(c, np.ndarray) and c.dtype == F32 and c.shape == (1,) and c[0] == 1
+
+
+# SPIR-V instruction or GLSL.std.450 name -> the GLSL built-in glslang made it from
+GLSL_FUNCTIONS = {
+    "BitCount": "bitCount()", "BitReverse": "bitfieldReverse()", "BitFieldInsert": "bitfieldInsert()",
+    "BitFieldSExtract": "bitfieldExtract()", "BitFieldUExtract": "bitfieldExtract()",
+    "IAddCarry": "uaddCarry()", "ISubBorrow": "usubBorrow()", "UMulExtended": "umulExtended()",
+    "SMulExtended": "imulExtended()", "ImageGather": "textureGather()", "ImageDrefGather": "textureGather()",
+    "FindILsb": "findLSB()", "FindSMsb": "findMSB()", "FindUMsb": "findMSB()",
+    "PackSnorm4x8": "packSnorm4x8()", "PackUnorm4x8": "packUnorm4x8()", "UnpackSnorm4x8": "unpackSnorm4x8()",
+    "UnpackUnorm4x8": "unpackUnorm4x8()", "InterpolateAtCentroid": "interpolateAtCentroid()",
+    "InterpolateAtSample": "interpolateAtSample()", "InterpolateAtOffset": "interpolateAtOffset()",
+}
 
 
 class Unsupported(Exception):
@@ -179,6 +203,12 @@ class Machine:
                         d = _divisor(self.consts[ins.operands[1]], row)
                         if d is not None:
                             self.over_const[ins.result] = d
+        self.zero_over = {}     # FDiv result -> (k,) bool: components whose dividend is the constant +0.0
+        self.undefined_division = set()     # results with a constant +0.0 divisor, refused when run
+        for f in module.functions.values():
+            for blk in f.blocks.values():
+                for ins in blk.body:
+                    self._literal_zero_division(ins, rows)
         self.last_add = _last_additions(module)
         # values that may be subnormal without an input saying so: a float constant or a bitcast
         self.subnormal_sources = any(_has_subnormal(c) for c in self.consts.values()) or any(
@@ -187,7 +217,56 @@ class Machine:
         self.discards = any(b.terminator is not None and b.terminator.op in ("Kill", "TerminateInvocation")
                             for b in fn.blocks.values())
 
+    def _literal_zero_division(self, ins, rows):
+        """Division with a constant +0.0 operand, as llvmpipe compiles it. gallivm's
+        ``lp_build_div`` (src/gallium/auxiliary/gallivm/lp_bld_arit.c, Mesa 22.3) tests each
+        channel's operands for the LLVM constant null (+0.0; -0.0 is another constant) before it
+        divides: ``a == bld->zero`` returns +0.0 and ``b == bld->zero`` returns LLVM ``undef``.
+        Mesa's GLSL front end folds ``0.0 / x`` to +0.0 before that (opt_algebraic.cpp), the same
+        value. So ``0.0 / x`` is +0.0 for every x (0, NaN and inf included: IEEE says NaN or
+        -0.0), and ``x / 0.0`` has no value at all: LLVM fills an undef with whatever a register
+        holds, so the same shader gave 0.0 on one build and NaN or inf on another (measured
+        through transform feedback and a float framebuffer), as GLSL allows (3.30 section 4.1.4:
+        division by zero results in an unspecified value). Nothing can reproduce that, so the
+        model refuses it when a lane runs it (conformance mode's intervals, which allow what
+        GLSL allows, are not refused); a zero from a uniform is an ordinary IEEE division on
+        both. glslang
+        keeps such a division as an OpFDiv with the constant operand, except ``m / 0.0`` on a
+        matrix, which it writes as m * (1 / 0.0) with the reciprocal folded to +inf."""
+        if ins.op == "MatrixTimesScalar" and ins.operands[1] in self.consts:
+            c = self.consts[ins.operands[1]]
+            row = rows[ins.line - 1] if ins.line and 0 < ins.line <= len(rows) else ""
+            if (isinstance(c, np.ndarray) and c.dtype == F32 and np.isposinf(c).all()
+                    and _ZERO_DIVISOR.search(row)):
+                self.undefined_division.add(ins.result)
+            return
+        if ins.op != "FDiv":
+            return
+        a, b = (self.consts.get(i) for i in ins.operands)
+        if a is not None and b is not None:
+            return              # constant / constant: folded by both front ends alike
+        if isinstance(b, np.ndarray) and b.dtype == F32 and (b.view(np.uint32) == 0).any():
+            self.undefined_division.add(ins.result)
+        if isinstance(a, np.ndarray) and a.dtype == F32 and (a.view(np.uint32) == 0).any():
+            self.zero_over[ins.result] = (a.view(np.uint32) == 0).reshape(-1)
+
+    def _undefined_division(self, ins):
+        raise ShaderError(f"{self.lines.where(ins.line)}: a division by the constant 0.0 has no defined value on "
+                          "the GL driver (llvmpipe compiles it to LLVM's undef: 0.0, NaN or inf depending on the "
+                          "code around it; GLSL leaves it unspecified), so the reference's CPU model of the shaders "
+                          f"({self.file}) cannot reproduce it; divide by a uniform, or write the value you mean "
+                          "(e.g. 1.0 / 0.0 for +inf, folded to a constant by both compilers)")
+
     # ------------------------------------------------------------------ errors
+    def _construct(self, ins) -> str:
+        """The GLSL built-in an instruction is, where SPIR-V names it otherwise (GLSL 4.00 and
+        GL_ARB_gpu_shader5's functions), else the instruction."""
+        name = ins.op
+        if ins.op == "ExtInst" and len(ins.operands) > 1 and ins.operands[0] == self.m.ext_glsl:
+            name = GLSL_STD_450.get(ins.operands[1], "")
+        glsl = GLSL_FUNCTIONS.get(name)
+        return f"the built-in {glsl} (SPIR-V {name})" if glsl else f"Op{ins.op}"
+
     def _fail(self, ins, what: str):
         line = ins.line if ins is not None else None
         raise ShaderError(f"{self.lines.where(line)}: {what} is not supported by the reference's CPU "
@@ -430,7 +509,11 @@ class Machine:
                 self._fail(ins, f"Op{ins.op} with a constant index outside its array, vector or matrix (GLSL "
                                 "leaves the value undefined; the driver's is its own)")
             except (Unsupported, KeyError) as e:
-                self._fail(ins, f"Op{ins.op}" + (f" ({e})" if isinstance(e, Unsupported) and str(e) else ""))
+                what = self._construct(ins)
+                detail = str(e) if isinstance(e, Unsupported) else ""
+                if detail and not (what.startswith("the built-in") and detail.startswith("the built-in")):
+                    what += f" ({detail})"
+                self._fail(ins, what)
             if ins.result is None:
                 continue
             if merge_old and ins.result in vals and not isinstance(v, tuple) and v is not None:
@@ -500,6 +583,8 @@ class Machine:
         op = ins.op
         o = ins.operands
         V = self.vals
+        if ins.result in self.undefined_division:
+            self._undefined_division(ins)
         if op == "MatrixTimesScalar":
             if o[1] in self.over:
                 return _bi.matrix_over_scalar(*self._args((o[0], self.over[o[1]])))
@@ -518,9 +603,10 @@ class Machine:
                     return V[o[k]] if c.flat[0] == 1 else np.negative(V[o[k]])
         f = _OPS.get(op)
         if f is not None:
-            if op in _KEEPS_BITS:
-                return f(*[V[i] for i in o])
-            return f(*self._args(o))
+            r = f(*[V[i] for i in o]) if op in _KEEPS_BITS else f(*self._args(o))
+            if op == "FDiv" and ins.result in self.zero_over:
+                r = _zero_components(r, self.zero_over[ins.result])
+            return r
         if op == "Load":
             return self._load(o[0])
         if op in ("AccessChain", "InBoundsAccessChain"):
@@ -597,8 +683,17 @@ class Machine:
         if op in ("ImageSampleImplicitLod", "ImageSampleExplicitLod"):
             sampler = V[o[0]]
             coords = V[o[1]]
-            if len(o) > 2 and o[2] & ~0x3:      # Bias 0x1, Lod 0x2: no mipmaps in glpipe, no effect
-                raise Unsupported("texture() with offsets or gradients")
+            mask = o[2] if len(o) > 2 else 0
+            lod_sampler = getattr(sampler, "lod", False)
+            if mask & ~0x3 and not (mask == 0x4 and lod_sampler):
+                raise Unsupported("texture() with offsets or gradients (gradients: on mipmapped textures only)")
+            if mask and lod_sampler:
+                # Bias 0x1, Lod 0x2, Grad 0x4 (then two operands): the level of detail as given
+                extra = {0x1: "bias", 0x2: "lod"}.get(mask)
+                if extra is not None:
+                    return sampler.explicit(coords, **{extra: V[o[3]]})
+                return sampler.explicit(coords, grad=(V[o[3]], V[o[4]]))
+            # Bias and Lod have no effect on a texture without a level of detail (one level, one filter)
             return _sample(sampler, coords)
         if op in ("ImageSampleDrefImplicitLod", "ImageSampleDrefExplicitLod", "ImageSampleProjDrefImplicitLod",
                   "ImageSampleProjDrefExplicitLod"):
@@ -626,6 +721,8 @@ class Machine:
             sampler, coords = V[o[0]], V[o[1]]
             if len(o) > 2 and o[2] & ~0x3:
                 raise Unsupported("textureProj() with offsets or gradients")
+            if len(o) > 2 and o[2] & 0x3 and getattr(sampler, "lod", False):
+                raise Unsupported("textureProjLod() or a bias on a texture with mipmaps (not modelled yet)")
             rq = _fdiv(F32(1), coords[-1])
             return _sample(sampler, np.stack([_fmul(coords[0], rq), _fmul(coords[1], rq)]))
         if op == "ImageFetch":
@@ -961,7 +1058,106 @@ def _shift_mask(b):
     return (b.astype(np.int64) & 31).astype(np.uint32)
 
 
+# GLSL 4.00 / GL_ARB_gpu_shader5's integer built-ins. Exact where GLSL defines them; where it
+# does not (bitfieldExtract/Insert with offset < 0, bits < 0 or offset + bits > 32) the shader
+# is refused by name, as glpipe cannot know what the driver's code does there.
+def _u32(a):
+    return np.asarray(a).astype(np.uint32)
+
+
+def _popcount(a):
+    v = _u32(a)
+    v = v - ((v >> np.uint32(1)) & np.uint32(0x55555555))
+    v = (v & np.uint32(0x33333333)) + ((v >> np.uint32(2)) & np.uint32(0x33333333))
+    v = (v + (v >> np.uint32(4))) & np.uint32(0x0F0F0F0F)
+    return ((v * np.uint32(0x01010101)) >> np.uint32(24)).astype(np.int32)
+
+
+def _bit_reverse(a):
+    v = _u32(a)
+    for shift, mask in ((1, 0x55555555), (2, 0x33333333), (4, 0x0F0F0F0F), (8, 0x00FF00FF)):
+        m = np.uint32(mask)
+        v = ((v >> np.uint32(shift)) & m) | ((v & m) << np.uint32(shift))
+    v = (v >> np.uint32(16)) | (v << np.uint32(16))
+    return v.astype(np.asarray(a).dtype)
+
+
+def _field(offset, bits):
+    off = np.asarray(offset).astype(np.int64)
+    n = np.asarray(bits).astype(np.int64)
+    if np.any((off < 0) | (n < 0) | (off + n > 32)):
+        raise Unsupported("bitfieldExtract/bitfieldInsert with offset < 0, bits < 0 or offset + bits > 32 "
+                          "(GLSL leaves the value undefined; the driver's is its own)")
+    mask = ((np.int64(1) << n) - 1).astype(np.uint64) << off.astype(np.uint64)
+    return off, n, mask
+
+
+def _bitfield_insert(base, insert, offset, bits):
+    off, n, mask = _field(offset, bits)
+    b, i = _u32(base).astype(np.uint64), _u32(insert).astype(np.uint64)
+    out = (b & ~mask & np.uint64(0xFFFFFFFF)) | ((i << off.astype(np.uint64)) & mask)
+    return out.astype(np.uint32).astype(np.asarray(base).dtype)
+
+
+def _bitfield_extract(signed):
+    def f(base, offset, bits):
+        off, n, mask = _field(offset, bits)
+        v = (_u32(base).astype(np.uint64) & mask) >> off.astype(np.uint64)
+        if signed:      # the field's top bit, copied up (bits == 0: 0)
+            top = np.where(n > 0, (v >> np.maximum(n - 1, 0).astype(np.uint64)) & np.uint64(1), 0)
+            v = np.where(top == 1, v | (~((np.uint64(1) << n.astype(np.uint64)) - np.uint64(1))
+                                        & np.uint64(0xFFFFFFFF)), v)
+        return (v & np.uint64(0xFFFFFFFF)).astype(np.uint32).astype(np.asarray(base).dtype)
+    return f
+
+
+def _find_lsb(a):
+    v = _u32(a).astype(np.int64)
+    low = v & -v
+    out = np.where(v == 0, -1, np.log2(np.maximum(low, 1)).astype(np.int64))
+    return out.astype(np.int32)
+
+
+def _find_umsb(a):
+    v = _u32(a).astype(np.int64)
+    out = np.full(v.shape, -1, np.int64)
+    for k in range(32):
+        out = np.where((v >> k) & 1 == 1, k, out)
+    return out.astype(np.int32)
+
+
+def _find_smsb(a):
+    v = np.asarray(a).astype(np.int32)
+    return _find_umsb(np.where(v < 0, ~v, v))
+
+
+def _add_carry(a, b):
+    s = _u32(a).astype(np.uint64) + _u32(b).astype(np.uint64)
+    return [(s & np.uint64(0xFFFFFFFF)).astype(np.uint32), (s >> np.uint64(32)).astype(np.uint32)]
+
+
+def _sub_borrow(a, b):
+    x, y = _u32(a), _u32(b)
+    return [x - y, (x < y).astype(np.uint32)]
+
+
+def _mul_extended(signed):
+    def f(a, b):
+        if signed:
+            p = np.asarray(a).astype(np.int64) * np.asarray(b).astype(np.int64)
+            u = p.astype(np.uint64)
+            return [(u & np.uint64(0xFFFFFFFF)).astype(np.uint32).astype(np.int32),
+                    (u >> np.uint64(32)).astype(np.uint32).astype(np.int32)]
+        p = _u32(a).astype(np.uint64) * _u32(b).astype(np.uint64)
+        return [(p & np.uint64(0xFFFFFFFF)).astype(np.uint32), (p >> np.uint64(32)).astype(np.uint32)]
+    return f
+
+
 _OPS = {
+    "BitCount": _popcount, "BitReverse": _bit_reverse, "BitFieldInsert": _bitfield_insert,
+    "BitFieldSExtract": _bitfield_extract(True), "BitFieldUExtract": _bitfield_extract(False),
+    "IAddCarry": _add_carry, "ISubBorrow": _sub_borrow, "UMulExtended": _mul_extended(False),
+    "SMulExtended": _mul_extended(True),
     "FAdd": _fadd, "FSub": _fsub, "FMul": _fmul, "FDiv": _fdiv, "FNegate": np.negative,
     "FMod": _fmod, "FRem": _frem,
     "IAdd": lambda a, b: a + b, "ISub": lambda a, b: a - b, "IMul": lambda a, b: a * b,
@@ -1090,4 +1286,5 @@ _EXT = {
     "Length": _bi.length, "Distance": _bi.distance, "Cross": _cross, "Normalize": _bi.normalize,
     "FaceForward": _bi.faceforward, "Reflect": _bi.reflect, "Refract": _bi.refract,
     "Ldexp": lambda x, e: ftz(np.ldexp(x, e).astype(F32)),
+    "FindILsb": _find_lsb, "FindUMsb": _find_umsb, "FindSMsb": _find_smsb,
 }
