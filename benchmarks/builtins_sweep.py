@@ -10,8 +10,9 @@ count as identical, whatever their payloads), the largest distance in ulps (orde
 bit patterns; a NaN against a number counts as 2^32) and one worst input.
 
 Inputs: half uniform in ulps over the case's domain, half uniform in value over it, with about
-2% special values (+-0, subnormals, +-inf, NaN) where the case allows them. The driver reads a
-subnormal input as 0 (DAZ), and so does the model.
+2% special values (+-0, subnormals, +-inf, NaN) where the case allows them. The driver's
+arithmetic reads a subnormal as 0 (DAZ) while its moves and bit operations keep it, and so
+does the model.
 
 tests/test_glsl_builtins.py runs every case at a few thousand inputs against the driver.
 """
@@ -156,6 +157,27 @@ def _cases():
                     (-100, 100), outputs=2, width=2 * n))
         c.append(_c(f"determinant(mat{n})", f"r0.x = determinant({m});\n", (-10, 10), outputs=1, width=1))
         c.append(_c(f"inverse(mat{n})", _mat_out(n, f"inverse({m})"), (-10, 10), outputs=n))
+    # a two-term sum used once by an addition: Mesa's late NIR reassociates the addition into
+    # it (reference/glsl/execute.py, _last_additions); three terms, g - x and a sum used twice
+    # are left alone
+    c.append(_c("dot(vec2)+g", "r0.x = dot(x0.xy, x1.xy) + x2.x;\nr0.y = x2.y - dot(x0.zw, x1.zw);\n"
+                "r0.z = dot(x3.xy, x4.xy) + dot(x3.zw, x4.zw);\nr0.w = dot(x5.xyz, x6.xyz) - x2.z;\n"
+                "{ float d_ = dot(x7.xy, x6.zw); r1.x = d_ + x2.w; r1.y = d_; }\n", (-10, 10), outputs=2))
+    c.append(_c("distance(dot(vec2),g)", "r0.x = distance(dot(x0.xy, x1.xy), x2.x);\n"
+                "r0.y = distance(x2.y, dot(x0.zw, x1.zw));\n"
+                "r0.z = distance(x3.xy * mat2(x4.xy, x4.zw), x5.xy);\n", (-10, 10), outputs=1, width=3))
+    c.append(_c("mat2*vec2-g", "r0.xy = mat2(x0.xy, x0.zw) * x1.xy - x2.xy;\n"
+                "r0.zw = x1.zw * mat2(x3.xy, x3.zw) + x2.zw;\n"
+                "r1 = mat2x4(x4, x5) * x6.xy + x7;\n", (-10, 10), outputs=2))
+    c.append(_c("mat2*mat2-mat2", "{ mat2 m_ = mat2(x0.xy, x0.zw) * mat2(x1.xy, x1.zw) - mat2(x2.xy, x2.zw);\n"
+                "r0 = vec4(m_[0], m_[1]); }\n", (-10, 10), outputs=1))
+    # a subnormal input under DAZ: bits kept by moves, bit operations and x * +-1.0 (which NIR
+    # turns into a move or a negation), read as 0 by arithmetic
+    c.append(_c("subnormal bits", "r0 = intBitsToFloat(floatBitsToInt(x0) + 1);\nr1 = x1 * -1.0;\n"
+                "r2 = x2 * 1.0;\nr3 = x2 * 2.0 + x3;\n", [(-1e-37, 1e-37)] * 16))
+    # min/max: minps reads a subnormal as a signed zero and returns it; the NaN select keeps bits
+    c.append(_c("min/max(subnormal)", "r0 = min(x0, x1);\nr1 = max(x2, x3);\nr2 = clamp(x4, x5, x6);\n",
+                [(-1e-37, 1e-37)] * 16, outputs=3))
     return {k.name: k for k in c}
 
 
@@ -244,6 +266,68 @@ class Driver:
         return np.concatenate(outs) if outs else np.zeros((0, 16), F32)
 
 
+_FS_WIDTH = 512             # pixels a row of the fragment sweep's render target
+
+
+def fragment_shader_text(case: Case) -> str:
+    """The case's body in a fragment shader: pixel (x, y) reads its inputs x0..x7 from texels
+    (8x + k, y) of an RGBA32F texture (texelFetch: a load, every bit kept) and writes r0..r3
+    to four RGBA32F colour attachments."""
+    head = ("#version 400 core\nuniform sampler2D u_inputs;\n"
+            + "".join(f"layout(location = {k}) out vec4 o{k};\n" for k in range(4)))
+    fetch = "ivec2 p_ = ivec2(gl_FragCoord.xy);\n" + "".join(
+        f"vec4 x{k} = texelFetch(u_inputs, ivec2({NIN} * p_.x + {k}, p_.y), 0);\n" for k in range(NIN))
+    return (head + "void main() {\n" + fetch + "".join(f"vec4 r{k} = vec4(0.0);\n" for k in range(4))
+            + case.body + "".join(f"o{k} = r{k};\n" for k in range(4)) + "}\n")
+
+
+_FS_VS = ("#version 330 core\nin vec2 in_pos;\nvoid main() { gl_Position = vec4(in_pos, 0.0, 1.0); }\n")
+
+
+class FragmentDriver(Driver):
+    """The fragment stage: one pixel per input row on a full-window rectangle, its results
+    read from RGBA32F attachments (the fragment path: 2x2 quads, the pixel shader's own
+    NIR and LLVM, the colour stores)."""
+
+    def run(self, text: str, x: np.ndarray, chunk: int = 1 << 16) -> np.ndarray:
+        ctx = self.ctx
+        if self.make_current is not None:
+            self.make_current()
+        prog = self._progs.get(text)
+        if prog is None:
+            prog = self._progs[text] = ctx.program(vertex_shader=_FS_VS, fragment_shader=text)
+        quad = np.array([-1, -1, 1, -1, -1, 1, 1, 1], F32)
+        vbo = ctx.buffer(quad.tobytes())
+        vao = ctx.vertex_array(prog, [(vbo, "2f", "in_pos")])
+        outs = []
+        for s in range(0, len(x), chunk):
+            part = x[s:s + chunk]
+            n = len(part)
+            w = _FS_WIDTH
+            h = -(-n // w)
+            pad = np.zeros((w * h, 4 * NIN), F32)
+            pad[:n] = part
+            tex = ctx.texture((NIN * w, h), 4, pad.reshape(h, w * NIN, 4).tobytes(), dtype="f4")
+            tex.filter = (self.moderngl.NEAREST, self.moderngl.NEAREST)
+            rts = [ctx.texture((w, h), 4, dtype="f4") for _ in range(4)]
+            fbo = ctx.framebuffer(color_attachments=rts)
+            fbo.use()
+            fbo.viewport = (0, 0, w, h)
+            tex.use(0)
+            if "u_inputs" in prog:
+                prog["u_inputs"].value = 0
+            vao.render(self.moderngl.TRIANGLE_STRIP)
+            cols = [np.frombuffer(fbo.read(components=4, attachment=k, dtype="f4"), F32).reshape(w * h, 4)
+                    for k in range(4)]
+            outs.append(np.hstack(cols)[:n].copy())
+            for o in (fbo, tex, *rts):
+                o.release()
+        for o in (vao, vbo):
+            o.release()
+        ctx.detect_framebuffer(0).use()
+        return np.concatenate(outs) if outs else np.zeros((0, 16), F32)
+
+
 def model_stage(text: str):
     from glpipe.gl.shaders import ShaderSource
     from glpipe.reference.glsl.program import Stage
@@ -316,11 +400,15 @@ def _filled_columns(case: Case):
 
 
 def sweep(case: Case, n: int, seed: int = 0, driver: Driver | None = None) -> Result:
+    """The driver's results (by transform feedback, or from the fragment stage for a
+    ``FragmentDriver``) against the CPU model's of the same body. The model runs the vertex
+    text for both: its arithmetic does not depend on the stage (no case takes derivatives)."""
     x = inputs(case, n, seed)
     text = shader_text(case)
     driver = driver or Driver()
+    gl_text = fragment_shader_text(case) if isinstance(driver, FragmentDriver) else text
     with np.errstate(all="ignore"):
-        return compare(case, x, driver.run(text, x), model_run(text, x))
+        return compare(case, x, driver.run(gl_text, x), model_run(text, x))
 
 
 def main(argv=None) -> int:
@@ -328,10 +416,14 @@ def main(argv=None) -> int:
     ap.add_argument("--n", type=int, default=1_000_000, help="input vertices per case (32 floats each)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--markdown", action="store_true", help="print the table as Markdown")
+    ap.add_argument("--stage", choices=("vertex", "fragment"), default="vertex",
+                    help="read the driver's floats by transform feedback (vertex) or from RGBA32F "
+                         "render targets (fragment)")
     ap.add_argument("names", nargs="*", help="cases (default: all)")
     args = ap.parse_args(argv)
-    driver = Driver()
-    print(f"{driver.ctx.info['GL_RENDERER']}; {args.n} input vectors per case, seed {args.seed}")
+    driver = FragmentDriver() if args.stage == "fragment" else Driver()
+    print(f"{driver.ctx.info['GL_RENDERER']}; {args.n} input vectors per case, seed {args.seed}, "
+          f"{args.stage} stage")
     from glpipe.reference import driver as arith
     print(f"fused multiply-add: {arith.current().fused} ({arith.current().source})")
     names = args.names or list(CASES)

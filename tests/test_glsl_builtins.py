@@ -19,16 +19,11 @@ from glpipe.reference.glsl import builtins as bi  # noqa: E402
 N = 2000
 
 # Where the model is not yet the driver's to the bit, and why (docs/explanation/cpu-model.md,
-# "Still not the driver's"). Each is expected to fail: a fix shows as an unexpected pass.
-KNOWN = {
-    # the driver keeps a subnormal input's bits where no arithmetic touches it (abs, a
-    # select); the model reads every input through DAZ
-    "abs": "a subnormal input's bits kept by the driver's bitwise abs",
-    "faceforward": "a subnormal input's bits kept by the driver's select",
-    "negate": "a subnormal input's bits kept by the driver's sign flip",
-    "mix(bvec)": "a subnormal input's bits kept by the driver's select",
-    "transpose": "a subnormal input's bits kept by the driver's moves",
-}
+# "Still not the driver's"). Each is expected to fail: a fix shows as an unexpected pass. None
+# now: abs, negation, selects (mix(bvec), faceforward's N) and transpose keep a subnormal
+# input's bits, as the driver's bitwise instructions and moves do under DAZ (execute.py,
+# Machine._args).
+KNOWN: dict = {}
 
 
 @pytest.fixture(scope="module")
@@ -152,3 +147,49 @@ def test_polynomials_on_the_cpu_path_without_fma(gl_context):
     assert "fused multiply-add: False" in run.stdout, run.stdout
     rows = [line for line in run.stdout.splitlines() if line.startswith("| `")]
     assert len(rows) == len(names) and all("| 100.0000 | 0 |" in r for r in rows), run.stdout
+
+
+@pytest.mark.parametrize("name", ["dot(vec2)+g", "distance(dot(vec2),g)", "mat2*vec2-g", "mat2*mat2-mat2"])
+def test_last_addition_reassociated_as_the_driver_does(name, driver, monkeypatch):
+    """x + g with x a used-once two-term sum (dot(vec2), a matrix product of inner size 2) is
+    llvmpipe's a*b + (c*d + g) (nir_opt_algebraic_late's DPH reassociation); the model's
+    plain (a*b + c*d) + g differs from the driver (piglit's fs-dot-vec2-vec2 and
+    fs-op-mult-vec2-mat2 at tolerance 0 told them apart)."""
+    r = sweep.sweep(sweep.CASES[name], N, seed=3, driver=driver)
+    assert r.same == r.n, (name, r.percent, r.worst)
+    from glpipe.reference.glsl import execute
+    monkeypatch.setattr(execute, "_last_additions", lambda module: {})
+    plain = sweep.sweep(sweep.CASES[name], N, seed=3, driver=driver)
+    assert plain.same < plain.n, f"{name}: the plain sum is the driver's too (the case tells nothing apart)"
+
+
+@pytest.fixture(scope="module")
+def fragment_driver(gl_context):
+    d = sweep.FragmentDriver(gl_context.ctx, gl_context.make_current)
+    yield d
+    gl_context.make_current()
+    for prog in d._progs.values():
+        prog.release()
+
+
+@pytest.mark.parametrize("name", list(sweep.CASES))
+def test_builtin_bit_identical_in_the_fragment_stage(name, fragment_driver):
+    """The same cases read from RGBA32F render targets: llvmpipe's fragment shader (its own
+    NIR and LLVM, 2x2 quads, the colour stores) computes what the model does, bit for bit."""
+    r = sweep.sweep(sweep.CASES[name], 1000, seed=4, driver=fragment_driver)
+    assert r.same == r.n, (f"{name}: {r.percent:.4f}% bit-identical, max {r.max_ulp} ulp; worst "
+                           f"component {r.worst[1]}: driver {r.worst[2]!r}, model {r.worst[3]!r} "
+                           f"for inputs {r.worst[0]}")
+
+
+def test_fragment_harness_sees_a_one_ulp_difference(fragment_driver, monkeypatch):
+    """The fragment comparison can fail too (the old in-order dot(vec3))."""
+    def in_order(a, b):
+        s = bi._mul(a[0], b[0])
+        for k in range(1, a.shape[0]):
+            s = bi._add(s, bi._mul(a[k], b[k]))
+        return s
+    from glpipe.reference.glsl import execute
+    monkeypatch.setitem(execute._OPS, "Dot", in_order)
+    r = sweep.sweep(sweep.CASES["dot(vec3)"], N, seed=1, driver=fragment_driver)
+    assert 0 < r.same < r.n and r.max_ulp >= 1

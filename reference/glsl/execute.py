@@ -63,6 +63,15 @@ def _daz(v):
     return v
 
 
+def _has_subnormal(v) -> bool:
+    if isinstance(v, list):
+        return any(_has_subnormal(x) for x in v)
+    if isinstance(v, np.ndarray) and v.dtype == np.float32 and v.size:
+        a = np.abs(v)
+        return bool(((a < F32(1.1754944e-38)) & (a > 0)).any())
+    return False
+
+
 def _where(mask, new, old):
     """new on ``mask`` lanes, old elsewhere, through lists (arrays, structs). A mask with a
     ``where`` of its own (the interval model's may/must lanes, ``intervals.Lanes``) decides."""
@@ -201,6 +210,11 @@ class Machine:
             for blk in f.blocks.values():
                 for ins in blk.body:
                     self._literal_zero_division(ins, rows)
+        self.last_add = _last_additions(module)
+        # values that may be subnormal without an input saying so: a float constant or a bitcast
+        self.subnormal_sources = any(_has_subnormal(c) for c in self.consts.values()) or any(
+            ins.op == "Bitcast" for f in module.functions.values() for b in f.blocks.values()
+            for ins in b.body)
         self.discards = any(b.terminator is not None and b.terminator.op in ("Kill", "TerminateInvocation")
                             for b in fn.blocks.values())
         # what Mesa folds at compile time, computed once as it folds (``fold``), then constants
@@ -320,8 +334,28 @@ class Machine:
         return zero(self.m, type_id, n)
 
     # ------------------------------------------------------------------ run
+    # llvmpipe runs shaders with MXCSR's DAZ and FTZ set (util_fpstate_set_denorms_to_zero:
+    # lp_rast.c's rasterizer threads, draw_pt.c's draw_vbo for the vertex stage). DAZ is an
+    # arithmetic instruction's rule: addps, mulps, cmpps, minps, cvttps2dq... read a subnormal
+    # operand as 0, while bitwise ones and moves keep its bits: abs (andps), negation (xorps),
+    # a select (blendvps: mix(bvec), ?:, faceforward's choice of N or -N), transpose and every
+    # copy. So a subnormal input reaches an output unchanged through those and as 0 through
+    # arithmetic. The model loads inputs as they are and flushes the operands of each
+    # arithmetic operation (``_args``); where nothing can be subnormal it skips that pass.
+    DAZ_PER_OPERATION = True
+
+    def _args(self, ids):
+        V = self.vals
+        if self.daz_args:
+            return [_daz(V[i]) for i in ids]
+        return [V[i] for i in ids]
+
     def run(self, inputs: dict, uniforms: dict, samplers: dict, n: int):
         self.n = n
+        per_op = self.DAZ_PER_OPERATION and FLUSH_SUBNORMALS
+        load = (lambda v: v) if per_op else _daz
+        self.daz_args = per_op and (self.subnormal_sources or any(
+            _has_subnormal(v) for v in list(inputs.values()) + list(uniforms.values())))
         self.vals = dict(self.consts)
         self.mem: dict = {}          # variable id -> value (every storage class)
         for vid, (ptype, storage) in self.m.variables.items():
@@ -329,14 +363,14 @@ class Machine:
             if storage == "Input":
                 if vid not in inputs:
                     raise ShaderError(f"{self.file}: input {self.m.name(vid)} has no value")
-                self.mem[vid] = _daz(inputs[vid])
+                self.mem[vid] = load(inputs[vid])
             elif storage == "UniformConstant" and self.m.types[tid].kind in ("sampled_image", "image"):
                 self.mem[vid] = samplers.get(vid)
             elif storage in ("UniformConstant", "Uniform"):
                 # a uniform the program does not set keeps its initializer (`uniform int u = 1;`,
                 # GLSL 1.20 4.3.5: the value at link time), else 0, as in GL
                 if vid in uniforms:
-                    self.mem[vid] = _daz(uniforms[vid])
+                    self.mem[vid] = load(uniforms[vid])
                 elif vid in self.m.initializers:
                     self.mem[vid] = self.consts[self.m.initializers[vid]]
                 else:
@@ -598,12 +632,23 @@ class Machine:
             self._undefined_division(ins)
         if op == "MatrixTimesScalar":
             if o[1] in self.over:
-                return _bi.matrix_over_scalar(V[o[0]], V[self.over[o[1]]])
+                return _bi.matrix_over_scalar(*self._args((o[0], self.over[o[1]])))
             if ins.result in self.over_const:
-                return _bi.matrix_over_scalar(V[o[0]], self.over_const[ins.result])
+                return _bi.matrix_over_scalar(self._args(o[:1])[0], self.over_const[ins.result])
+        if ins.result in self.last_add:
+            r = self._last_addition(ins)
+            if r is not None:
+                return r
+        if self.daz_args and op in ("FMul", "VectorTimesScalar"):
+            # nir_opt_algebraic's exact ('fmul', a, 1.0) -> a and ('fmul', a, -1.0) -> ('fneg', a):
+            # no multiply is left, so a subnormal a keeps its bits (negated: xorps)
+            for k in (0, 1):
+                c = self.consts.get(o[1 - k])
+                if isinstance(c, np.ndarray) and c.dtype == F32 and c.size and (np.all(c == 1) or np.all(c == -1)):
+                    return V[o[k]] if c.flat[0] == 1 else np.negative(V[o[k]])
         f = _OPS.get(op)
         if f is not None:
-            r = f(*[V[i] for i in o])
+            r = f(*[V[i] for i in o]) if op in _KEEPS_BITS else f(*self._args(o))
             if op == "FDiv" and ins.result in self.zero_over:
                 r = _zero_components(r, self.zero_over[ins.result])
             return r
@@ -675,7 +720,14 @@ class Machine:
             g = _EXT.get(name)
             if g is None:
                 raise Unsupported(f"the built-in {name}")
-            return g(*[V[i] for i in o[2:]])
+            if name == "FAbs":
+                return g(V[o[2]])                       # andps: the bits kept
+            if self.daz_args and name in _MIN_MAX_BITS:
+                return _MIN_MAX_BITS[name](*[V[i] for i in o[2:]])
+            if name == "FaceForward":
+                # dot(Nref, I) < 0 ? N : -N: the dot reads through DAZ, N is selected as it is
+                return g(V[o[2]], *self._args(o[3:]))
+            return g(*self._args(o[2:]))
         if op in ("ConvertFToS", "ConvertFToU", "ConvertSToF", "ConvertUToF", "Bitcast", "SConvert",
                   "UConvert", "FConvert"):
             return self._convert(op, ins.type_id, V[o[0]])
@@ -745,8 +797,25 @@ class Machine:
         if op in _DERIVATIVES:
             if self.n % 4:
                 raise Unsupported("derivatives (dFdx, dFdy, fwidth) outside a fragment shader's 2x2 quads")
-            return _DERIVATIVES[op](V[o[0]])
+            return _DERIVATIVES[op](*self._args(o[:1]))
         raise Unsupported("")
+
+    def _last_addition(self, ins):
+        """``x + g`` (or ``x - g``) where x is a two-term sum a + b of a built-in product (see
+        ``_last_additions``), as Mesa's late NIR reassociates it: outer + (inner + g)."""
+        x_id, g_id, negate, prod = self.last_add[ins.result]
+        V = self.vals
+        if self.daz_args:
+            V = {i: _daz(V[i]) for i in (g_id, *prod[1])}
+        g = V[g_id]
+        if negate:
+            g = np.negative(g)
+        terms = _two_terms(prod, V)
+        if terms is None:
+            return None
+        outer, inner = terms
+        r = _fadd(outer, _fadd(inner, g))
+        return _bi.length(r) if ins.op == "ExtInst" else r
 
     def _convert(self, op, type_id, x):
         t = self.m.types[type_id]
@@ -934,6 +1003,118 @@ def _fmul(a, b):
 
 def _fdiv(a, b):
     return ftz(a / b)
+
+
+# ---------------------------------------------------------------------- the last addition
+# A sum of two products that llvmpipe's NIR builds as an ffma (dot(vec2) lowered by lower_fdot,
+# a matrix product of inner size 2), used once by an addition ``x + g``, is reassociated by
+# nir_opt_algebraic_late's "reassociate the last addition into the first multiplication"
+# (``('~fadd', ('ffma(is_used_once)', a, b, ('fmul', e, f)), g) -> ('ffma', a, b, ('ffma', e, f, g))``)
+# and the ffmas split again (lower_ffma32): a*b + (e*f + g). Measured on llvmpipe (Mesa 22.3.6)
+# by transform feedback: which product stays outside is the first of a dot and the second
+# (the last column's) of a matrix times a vector; ``g - x`` is left alone (the fneg between
+# them stops the match), three- and four-term sums are left alone, and so is a sum used
+# twice. tests/test_glsl_builtins.py: test_last_addition_reassociated_as_the_driver_does.
+_TWO_TERM_OPS = ("Dot", "VectorTimesMatrix", "MatrixTimesVector", "MatrixTimesMatrix")
+
+
+def _last_additions(module) -> dict:
+    """FAdd/FSub result id -> (sum id, other operand id, negate it, (op, operand ids, column))
+    for each addition whose operand is a used-once built-in two-term sum."""
+    uses: dict = {}
+    prods: dict = {}
+    extracts: dict = {}
+    adds = []
+    for f in module.functions.values():
+        for blk in f.blocks.values():
+            for ins in blk.body + ([blk.terminator] if blk.terminator is not None else []):
+                ids = ins.operands
+                if ins.op == "ExtInst":
+                    ids = ids[2:]                     # the set and the instruction number
+                elif ins.op in ("CompositeExtract", "VectorShuffle"):
+                    ids = ids[:1 if ins.op == "CompositeExtract" else 2]     # then literal indices
+                for i in ids:
+                    if isinstance(i, int):
+                        uses[i] = uses.get(i, 0) + 1
+                if ins.op in _TWO_TERM_OPS:
+                    prods[ins.result] = (ins.op, ins.operands, None)
+                elif ins.op == "CompositeExtract" and len(ins.operands) == 2:
+                    extracts[ins.result] = ins.operands
+                elif ins.op in ("FAdd", "FSub"):
+                    adds.append(ins)
+                elif ins.op == "ExtInst" and ins.operands[0] == module.ext_glsl and \
+                        GLSL_STD_450.get(ins.operands[1]) == "Distance":
+                    adds.append(ins)          # distance(x, g): length(x - g), Mesa's _distance
+    # a column of a matrix product read once, the product read only by such column reads
+    cols = {}
+    for eid, (mid, c) in extracts.items():
+        if mid in prods and prods[mid][0] == "MatrixTimesMatrix":
+            cols.setdefault(mid, []).append((eid, c))
+    for mid, es in cols.items():
+        if uses.get(mid, 0) == len(es) and len({c for _, c in es}) == len(es):
+            for eid, c in es:
+                prods[eid] = ("MatrixTimesMatrix", prods[mid][1], c)
+    out = {}
+    for ins in adds:
+        a, b = ins.operands[-2:]
+        sub = ins.op != "FAdd"
+        for x, g, neg in ((a, b, sub), (b, a, False)):
+            if sub and x == b:
+                continue                  # g - x: fadd(g, fneg(x)), no match
+            p = prods.get(x)
+            if p is not None and uses.get(x, 0) == 1 and (p[2] is None or p[0] == "MatrixTimesMatrix"):
+                if p[0] == "MatrixTimesMatrix" and p[2] is None:
+                    continue              # a whole matrix added: glslang adds by columns
+                out[ins.result] = (x, g, neg, p)
+                break
+    return out
+
+
+def _two_terms(prod, V):
+    """(outer, inner) products of a two-term built-in sum, or None where it has more terms."""
+    op, o, col = prod
+    if op == "Dot":
+        a, b = V[o[0]], V[o[1]]
+        if a.shape[0] != 2:
+            return None
+        return _fmul(a[0], b[0]), _fmul(a[1], b[1])
+    if op == "VectorTimesMatrix":
+        v, m = V[o[0]], V[o[1]]
+        if v.shape[0] != 2:
+            return None
+        outer = np.stack(np.broadcast_arrays(*[_fmul(v[0], m[c][0]) for c in range(m.shape[0])]))
+        inner = np.stack(np.broadcast_arrays(*[_fmul(v[1], m[c][1]) for c in range(m.shape[0])]))
+        return outer, inner
+    if op == "MatrixTimesVector":
+        m, v = V[o[0]], V[o[1]]
+        if m.shape[0] != 2:
+            return None
+        return _fmul(m[1], v[1]), _fmul(m[0], v[0])
+    a, b = V[o[0]], V[o[1]]
+    if a.shape[0] != 2:
+        return None
+    return _fmul(a[1], b[col][1]), _fmul(a[0], b[col][0])
+
+
+def _min_bits(a, b):
+    """min as the driver computes it under DAZ: ``isnan(b) ? a : minps(a, b)`` (gallivm's
+    lp_build_min_ext, NaN returns the other): minps reads a subnormal as a signed zero and
+    returns that zero, while the select for a NaN b keeps a's bits (measured:
+    min(-1.17e-38, -7e-31) is -0.0, min(1e-40, NaN) is 1e-40)."""
+    return np.where(b != b, a, _driver_min(_daz(a), _daz(b)))
+
+
+def _max_bits(a, b):
+    return np.where(b != b, a, _driver_max(_daz(a), _daz(b)))
+
+
+_MIN_MAX_BITS = {"FMin": _min_bits, "NMin": _min_bits, "FMax": _max_bits, "NMax": _max_bits,
+                 "FClamp": lambda x, a, b: _min_bits(_max_bits(x, a), b),
+                 "NClamp": lambda x, a, b: _min_bits(_max_bits(x, a), b)}
+
+
+# _OPS whose x86 instruction is bitwise or a move (DAZ does not apply; see Machine._args)
+_KEEPS_BITS = frozenset({"FNegate", "Transpose"})
 
 
 def _mat_vec(m, v):
