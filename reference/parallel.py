@@ -50,8 +50,16 @@ _pool_lock = threading.Lock()
 _local = threading.local()
 
 
+# Set by ``reference.processes`` while the calling process draws its band of a frame beside
+# worker processes: each process on its own core, with one thread.
+THREADS_OVERRIDE: contextvars.ContextVar = contextvars.ContextVar("glpipe_reference_threads", default=None)
+
+
 def threads() -> int:
     """How many threads work on one frame's blocks (GLPIPE_REFERENCE_THREADS)."""
+    override = THREADS_OVERRIDE.get()
+    if override is not None:
+        return override
     text = os.environ.get(THREADS_ENV, "").strip()
     if not text:
         return max(os.cpu_count() or 1, 1)

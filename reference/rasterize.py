@@ -19,6 +19,7 @@ What makes it match llvmpipe pixel for pixel:
 """
 from __future__ import annotations
 
+import contextvars
 import dataclasses
 from dataclasses import dataclass
 
@@ -260,6 +261,11 @@ COVERING_SAMPLE = 1024
 COVERING_KEEP = 0.8
 
 
+# (y0, y1): the window rows y0 <= y < y1 that ``setup`` keeps, in the process drawing one
+# band of a frame (``reference.processes``); None (the default) keeps every row.
+ROW_BAND: contextvars.ContextVar = contextvars.ContextVar("glpipe_reference_row_band", default=None)
+
+
 def setup(window: np.ndarray, width: int, height: int, cull: str = "none",
           corner_vertex: np.ndarray | None = None, fixed=None,
           float_cull: np.ndarray | None = None, covering: bool = False) -> TriangleSetup:
@@ -348,6 +354,18 @@ def setup(window: np.ndarray, width: int, height: int, cull: str = "none",
     bbox = np.stack([np.maximum(x0, 0), np.maximum(y0, 0),
                      np.minimum((xs.max(axis=0) - 1) >> SUBPIXEL_BITS, width - 1),
                      np.minimum((ys.max(axis=0) - 1 + adj) >> SUBPIXEL_BITS, height - 1)])
+    band = ROW_BAND.get()
+    if band is not None:
+        # a band of a frame drawn over processes (reference.processes): only its rows are
+        # spanned, and a triangle with none of them is dropped; each kept row's spans are
+        # the whole frame's (the edge functions are evaluated per row, in integers)
+        np.maximum(bbox[1], band[0], out=bbox[1])
+        np.minimum(bbox[3], band[1] - 1, out=bbox[3])
+        in_band = bbox[1] <= bbox[3]
+        if not in_band.all():
+            k = np.flatnonzero(in_band)
+            idx, cv_setup, corners, swap = idx[k], cv_setup[:, k], corners[:, k], swap[k]
+            c, dcdx, dcdy, bbox = c[:, k], dcdx[:, k], dcdy[:, k], bbox[:, k]
     source = idx if rows is None else np.take(rows, idx)
     return TriangleSetup(source, corners.T, cv_setup.T, np.take(window, cv_setup.T, axis=0), swap,
                          c.T, (dcdx << SUBPIXEL_BITS).T, (dcdy << SUBPIXEL_BITS).T, bbox.T)

@@ -19,7 +19,7 @@ from glpipe.scene.prepare import DrawCall, Prepared, prepare, texture_slots
 from glpipe.scene import blending
 from glpipe.scene.model import Scene, check_samples
 
-from . import blend, clip, depth, msaa, output, parallel, passes as passes_mod, rasterize, shade, transform
+from . import blend, clip, depth, msaa, output, parallel, passes as passes_mod, processes, rasterize, shade, transform
 from .memory import available_memory, room_for, tune_allocator
 from .interpolate import SHORT_RUNS, Runs, evaluate, evaluate_runs, plane_setup
 
@@ -665,18 +665,12 @@ def render_request(request: RenderRequest) -> Frame:
     timings: dict = {}
     prep = prepare(scene, width, height, depth_only)
     try:
-        fb = FrameBuffer(prep)
         pass_buffers = passes_mod.PassBuffers(prep.width * prep.height, passes) if passes else None
-        order_base = 0
-        for object_id in blending.draw_order(scene, prep):
-            draw = prep.draws[object_id]
-            if depth_only and not _depth_only_draws(draw, glsl):
-                continue
-            program = None
-            if glsl and draw.obj.mesh.n_faces:
-                from .glsl import program_model
-                program = program_model(draw, prep, texture_slots(draw.obj), shaders)
-            order_base += draw_object(fb, draw, prep, order_base, timings, pass_buffers, object_id, program)
+        if pass_buffers is None and not glsl and processes.wanted(prep.width, prep.height):
+            fb = processes.draw_frame_in_bands(scene, prep, depth_only, timings)
+        else:
+            fb = FrameBuffer(prep)
+            draw_frame(fb, prep, scene, depth_only, shaders, timings, pass_buffers)
         t = time.perf_counter()
         color, depth_img = output.resolve(fb)
     except MemoryError:
@@ -691,6 +685,24 @@ def render_request(request: RenderRequest) -> Frame:
     return Frame(color, depth_img, "reference", RENDERER, scene.camera.near, scene.camera.far, timings,
                  projection=scene.camera.projection, subpixel_bits=rasterize.SUBPIXEL_BITS, samples=1,
                  **fields)
+
+
+def draw_frame(fb: FrameBuffer, prep: Prepared, scene: Scene, depth_only: bool, shaders, timings: dict,
+               pass_buffers=None) -> None:
+    """Every object of a single-sample render into ``fb``, in draw order: the whole frame, or
+    in a process drawing one band of it (``reference.processes``, rasterize.ROW_BAND set),
+    that band's rows, the same code either way."""
+    glsl = uses_glsl(shaders)
+    order_base = 0
+    for object_id in blending.draw_order(scene, prep):
+        draw = prep.draws[object_id]
+        if depth_only and not _depth_only_draws(draw, glsl):
+            continue
+        program = None
+        if glsl and draw.obj.mesh.n_faces:
+            from .glsl import program_model
+            program = program_model(draw, prep, texture_slots(draw.obj), shaders)
+        order_base += draw_object(fb, draw, prep, order_base, timings, pass_buffers, object_id, program)
 
 
 def _depth_only_draws(draw, glsl: bool) -> bool:
