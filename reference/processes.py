@@ -248,7 +248,8 @@ def draw_frame_in_bands(scene, prep, depth_only: bool, timings: dict):
         _lock.release()
 
 
-def _close_all() -> None:
+def stop() -> None:
+    """End the worker processes and drop the shared buffer (at exit, or to start afresh)."""
     with _lock:
         _stop()
         _drop_shared()
@@ -260,7 +261,7 @@ def _forget_in_child() -> None:
     _workers, _shared, _lock = None, None, threading.Lock()
 
 
-atexit.register(_close_all)
+atexit.register(stop)
 if hasattr(os, "register_at_fork"):
     os.register_at_fork(after_in_child=_forget_in_child)
 
