@@ -112,9 +112,16 @@ def fragment_keys(zq: np.ndarray, rank: np.ndarray, out: np.ndarray | None = Non
 class KeyDepthBuffer:
     """The 24-bit depth buffer as keys (H*W,) int64, cleared to 1.0."""
 
-    def __init__(self, n: int):
+    def __init__(self, n: int, clear: tuple[int, int] | None = None):
+        """clear: (a, b), only keys a..b are cleared, the others left unset (see
+        ``render.FrameBuffer``); None: all of them."""
         self.func = "less"
-        self.keys = np.full(n, (DEPTH_MAX << _ORDER_BITS) | _NEUTRAL_RANK["less"], np.int64)
+        cleared = (DEPTH_MAX << _ORDER_BITS) | _NEUTRAL_RANK["less"]
+        if clear is None:
+            self.keys = np.full(n, cleared, np.int64)
+        else:
+            self.keys = np.empty(n, np.int64)
+            self.keys[clear[0]:clear[1]] = cleared
 
     def use(self, func: str) -> None:
         """Make the keys ``func``'s, before a draw with that depth function."""

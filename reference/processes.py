@@ -28,8 +28,13 @@ kept for the process's lifetime and started on the first frame that wants them: 
 and the next ones, until they are up, are drawn by one process. The draw state (the scene,
 its textures' arrays) is pickled once per frame and sent to every worker.
 
-GLPIPE_REFERENCE_PROCESSES: how many processes draw one frame (default: ``os.cpu_count()``;
-1 turns the worker processes off).
+GLPIPE_REFERENCE_PROCESSES: how many processes draw one frame; unset or 1 (the default), one
+process, as before. Opt-in because on the 2-core machine measured, shared with other work
+(75 % of its cores busy), banded frames were slower (0.49-0.89x, benchmarks/
+reference_processes.py): a band waits for the slowest process, and at 512² a band repeats
+most of the frame's per-vertex and set-up work (its CPU 0.8-0.97 of the whole frame's on one
+thread). Less the hand-offs, the longest band's CPU gives 1.3-1.6x at 1024²-2048² on free
+cores (docs/reference-processes.md).
 """
 from __future__ import annotations
 
@@ -51,24 +56,29 @@ from glpipe.errors import BackendError, UsageError
 
 PROCESSES_ENV = "GLPIPE_REFERENCE_PROCESSES"
 # Frames with fewer pixels than this are drawn by one process: below it the repeated vertex
-# stage, the pickling of the scene and the hand-offs cost more than the second core gives
-# (benchmarks/reference_processes.py).
-MIN_PIXELS = 512 * 512
+# stage and set-up leave a band most of the frame's work (a 1k- or 100k-triangle sphere at
+# 512²: one thread's CPU over the longest band's 1.03-1.25x, before the hand-offs; at 1024²
+# 1.30-1.32x; benchmarks/reference_processes.py).
+MIN_PIXELS = 1024 * 1024
 
 # What a worker process runs (not ``-m``: the package imports this module before runpy would
 # run it a second time as __main__).
 WORKER_COMMAND = "from glpipe.reference.processes import worker_main; worker_main()"
 
+# (y0, y1, CPU seconds) of each band of the last frame drawn over processes, this process's
+# first: for benchmarks (the critical path of a frame on free cores is the longest band)
+last_bands: list = []
 _lock = threading.Lock()
 _workers: list | None = None
 _shared = None          # (path, mmap, n_pixels) of the buffer the workers write their bands into
 
 
 def processes() -> int:
-    """How many processes draw one frame (GLPIPE_REFERENCE_PROCESSES; default the CPU count)."""
+    """How many processes draw one frame (GLPIPE_REFERENCE_PROCESSES; default 1: opt-in, see
+    the module's note)."""
     text = os.environ.get(PROCESSES_ENV, "").strip()
     if not text:
-        return max(os.cpu_count() or 1, 1)
+        return 1
     if not text.isdigit() or int(text) < 1:
         raise UsageError(f"{PROCESSES_ENV}={text!r}: give a whole number of processes >= 1 "
                          "(1 draws every frame in the calling process)")
@@ -206,17 +216,20 @@ def draw_frame_in_bands(scene, prep, depth_only: bool, timings: dict):
     the processes; by this process alone while the workers are starting, or while another
     thread of this process has them."""
     from .render import FrameBuffer, draw_frame
-    fb = FrameBuffer(prep)
     k = processes()
     if not _lock.acquire(blocking=False):
+        fb = FrameBuffer(prep)
         draw_frame(fb, prep, scene, depth_only, None, timings)
         return fb
     try:
         if not _start(k, wait=False):
+            fb = FrameBuffer(prep)
             draw_frame(fb, prep, scene, depth_only, None, timings)
             return fb
         rows = bands(prep.height, k)
         w, n = prep.width, prep.width * prep.height
+        # this process clears its own band only: the others' pixels are copied in
+        fb = FrameBuffer(prep, clear=(rows[0][0] * w, rows[0][1] * w))
         path, buf, n_buffer = _shared_buffer(n)
         payload = pickle.dumps((scene, prep.width, prep.height, depth_only), protocol=pickle.HIGHEST_PROTOCOL)
         busy = []
@@ -224,10 +237,12 @@ def draw_frame_in_bands(scene, prep, depth_only: bool, timings: dict):
             worker.send((payload, y0, y1, path, n_buffer))
             busy.append((worker, y0, y1))
         error = None
+        c = time.process_time()
         try:
             draw_band(fb, prep, scene, depth_only, *rows[0], timings)
         except BaseException as exc:       # the workers' answers are read all the same
             error = exc
+        cpu = [(*rows[0], time.process_time() - c)]
         t = time.perf_counter()
         keys, rgba = _views(buf, n_buffer, n)
         for worker, y0, y1 in busy:
@@ -235,6 +250,7 @@ def draw_frame_in_bands(scene, prep, depth_only: bool, timings: dict):
             if status != "ok":
                 error = error or value
                 continue
+            cpu.append((y0, y1, value))
             a, b = y0 * w, y1 * w
             fb.depth.keys[a:b] = keys[a:b]
             fb.rgba[a:b] = rgba[a:b]
@@ -243,9 +259,24 @@ def draw_frame_in_bands(scene, prep, depth_only: bool, timings: dict):
         timings["bands"] = timings.get("bands", 0.0) + time.perf_counter() - t
         if error is not None:
             raise error
+        last_bands[:] = cpu
         return fb
     finally:
         _lock.release()
+
+
+def worker_cpu_seconds() -> float:
+    """CPU seconds the running worker processes have used (/proc/PID/stat; 0 without /proc):
+    for benchmarks, which count a frame's CPU in every process."""
+    total = 0.0
+    for w in _workers or ():
+        try:
+            with open(f"/proc/{w.proc.pid}/stat", encoding="ascii") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+            total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        except (OSError, ValueError, IndexError):
+            pass
+    return total
 
 
 def stop() -> None:
@@ -268,7 +299,7 @@ if hasattr(os, "register_at_fork"):
 
 def worker_main() -> None:
     """A worker's loop: (payload, y0, y1, path, n_buffer) in on stdin, the band drawn and
-    copied into the shared buffer, ("ok", timings) or ("error", exception) out on stdout."""
+    copied into the shared buffer, ("ok", the band's CPU seconds) or ("error", exception) out on stdout."""
     out = os.fdopen(os.dup(1), "wb")
     os.dup2(2, 1)            # a print anywhere must not corrupt the answers
     inp = sys.stdin.buffer
@@ -294,9 +325,9 @@ def worker_main() -> None:
             del payload
             scene, width, height, depth_only = last[1]
             prep = prepare(scene, width, height, depth_only)
-            fb = FrameBuffer(prep)
-            timings: dict = {}
-            draw_band(fb, prep, scene, depth_only, y0, y1, timings)
+            fb = FrameBuffer(prep, clear=(y0 * width, y1 * width))
+            c = time.process_time()
+            draw_band(fb, prep, scene, depth_only, y0, y1, {})
             if path not in mapped:
                 for old in mapped.values():
                     old.close()
@@ -307,7 +338,7 @@ def worker_main() -> None:
             keys[a:b] = fb.depth.keys[a:b]
             rgba[a:b] = fb.rgba[a:b]
             del keys, rgba, fb
-            answer = ("ok", timings)
+            answer = ("ok", time.process_time() - c)
         except BaseException as exc:   # sent to the calling process, which raises it
             try:
                 pickle.dumps(exc)

@@ -289,6 +289,18 @@ def setup(window: np.ndarray, width: int, height: int, cull: str = "none",
     snapped = _snapped(window if fixed is None else None, fixed)
     x_v, y_v, ok = snapped.x, snapped.y, snapped.ok
     rows = None
+    band = ROW_BAND.get()
+    if band is not None and len(corner_vertex):
+        # a band's process: the triangles whose corners all lie below or all above its rows
+        # (by two sub-pixels more than any box rule reaches) are not set up at all
+        y_c = np.take(y_v, corner_vertex)
+        near = ((y_c.max(axis=1) >= (band[0] << SUBPIXEL_BITS) - 2)
+                & (y_c.min(axis=1) <= (band[1] << SUBPIXEL_BITS) + 2))
+        if not near.all():
+            rows = np.flatnonzero(near)
+            corner_vertex = np.take(corner_vertex, rows, axis=0)
+            if float_cull is not None:
+                float_cull = np.take(float_cull, rows)
     if covering:
         if snapped.cells is None:
             snapped = snap_vertices(None, width, height, fixed=(np.stack([x_v, y_v], axis=1), ok))
@@ -296,10 +308,11 @@ def setup(window: np.ndarray, width: int, height: int, cull: str = "none",
         # pixels) the test would only cost time
         sample = corner_vertex[:COVERING_SAMPLE]
         if len(covering_rows(snapped, sample)) < COVERING_KEEP * len(sample):
-            rows = covering_rows(snapped, corner_vertex)
-            corner_vertex = np.take(corner_vertex, rows, axis=0)
+            kept = covering_rows(snapped, corner_vertex)
+            corner_vertex = np.take(corner_vertex, kept, axis=0)
             if float_cull is not None:
-                float_cull = np.take(float_cull, rows)
+                float_cull = np.take(float_cull, kept)
+            rows = kept if rows is None else np.take(rows, kept)
     # component-major (3, T): every step below is a whole row of T values
     cv = np.ascontiguousarray(corner_vertex.T)
     x, y = np.take(x_v, cv), np.take(y_v, cv)
@@ -354,7 +367,6 @@ def setup(window: np.ndarray, width: int, height: int, cull: str = "none",
     bbox = np.stack([np.maximum(x0, 0), np.maximum(y0, 0),
                      np.minimum((xs.max(axis=0) - 1) >> SUBPIXEL_BITS, width - 1),
                      np.minimum((ys.max(axis=0) - 1 + adj) >> SUBPIXEL_BITS, height - 1)])
-    band = ROW_BAND.get()
     if band is not None:
         # a band of a frame drawn over processes (reference.processes): only its rows are
         # spanned, and a triangle with none of them is dropped; each kept row's spans are

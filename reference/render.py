@@ -65,7 +65,10 @@ class FrameBuffer:
     """The colour buffer, RGBA8 packed in one uint32 per pixel (alpha 0 until a fragment
     is written), and the 24-bit depth buffer as keys (``depth.KeyDepthBuffer``); row 0 = bottom."""
 
-    def __init__(self, prep: Prepared):
+    def __init__(self, prep: Prepared, clear: tuple[int, int] | None = None):
+        """clear: (a, b), only pixels a..b are cleared (a process drawing one band of the
+        frame, ``reference.processes``, reads and writes no others: their pages are never
+        touched); None: all of them."""
         n = prep.width * prep.height
         need = memory_needed(prep.width, prep.height)
         avail = room_for(need)
@@ -76,8 +79,12 @@ class FrameBuffer:
         self.width, self.height = prep.width, prep.height
         # on the calling thread: the first touch of the new pages is most of the work, and
         # touching them from two threads took 3x as long (2048²: 9.6 -> 30 ms)
-        self.rgba = np.full(n, output.pack_pixel(prep.background, alpha=0), np.uint32)
-        self.depth = depth.KeyDepthBuffer(n)
+        if clear is None:
+            self.rgba = np.full(n, output.pack_pixel(prep.background, alpha=0), np.uint32)
+        else:
+            self.rgba = np.empty(n, np.uint32)
+            self.rgba[clear[0]:clear[1]] = output.pack_pixel(prep.background, alpha=0)
+        self.depth = depth.KeyDepthBuffer(n, clear)
         # the fragments of the draw of a blended or cut-out object, shaded and kept until the
         # draw's end (reference.blend then tests and blends them in primitive order); else None
         self.collect = None

@@ -95,8 +95,9 @@ def test_bands_start_at_even_rows():
 
 def test_small_frames_and_one_process_are_not_banded(monkeypatch):
     monkeypatch.delenv(processes.PROCESSES_ENV, raising=False)
-    monkeypatch.setattr(processes.os, "cpu_count", lambda: 2)
-    assert not processes.wanted(256, 256) and processes.wanted(512, 512)
+    assert not processes.wanted(2048, 2048), "opt-in: one process unless asked"
+    monkeypatch.setenv(processes.PROCESSES_ENV, "2")
+    assert not processes.wanted(512, 512) and processes.wanted(1024, 1024)
     monkeypatch.setenv(processes.PROCESSES_ENV, "1")
     assert not processes.wanted(2048, 2048)
     monkeypatch.setenv(processes.PROCESSES_ENV, "two")
