@@ -293,9 +293,11 @@ def setup(window: np.ndarray, width: int, height: int, cull: str = "none",
     if band is not None and len(corner_vertex):
         # a band's process: the triangles whose corners all lie below or all above its rows
         # (by two sub-pixels more than any box rule reaches) are not set up at all
-        y_c = np.take(y_v, corner_vertex)
-        near = ((y_c.max(axis=1) >= (band[0] << SUBPIXEL_BITS) - 2)
-                & (y_c.min(axis=1) <= (band[1] << SUBPIXEL_BITS) + 2))
+        # per vertex 1 below the band, 2 above: a triangle whose corners share a bit is out
+        side = (y_v < (band[0] << SUBPIXEL_BITS) - 2).view(np.uint8) | (
+            (y_v > (band[1] << SUBPIXEL_BITS) + 2).view(np.uint8) << 1)
+        near = (np.take(side, corner_vertex[:, 0]) & np.take(side, corner_vertex[:, 1])
+                & np.take(side, corner_vertex[:, 2])) == 0
         if not near.all():
             rows = np.flatnonzero(near)
             corner_vertex = np.take(corner_vertex, rows, axis=0)
