@@ -19,6 +19,8 @@ SCRIPTS = [
     ("builtins_sweep.py", ["--n", "300", "--markdown", "pow", "normalize(vec3)"], "| `pow` | 2,400 | 100.0000 | 0 |"),
     ("small_frames.py", ["--rounds", "1", "--frames", "2"], "| sphere-10k | 512² | textured |"),
     ("reference_threads.py", ["--frames", "1", "--threads", "2", "sphere-1k:64:gouraud"], "| sphere-1k 64² gouraud |"),
+    ("reference_processes.py", ["--frames", "1", "--processes", "2", "--min-pixels", "0", "sphere-1k:64:gouraud"],
+     "| yes | yes |"),
     ("mipmaps.py", ["--size", "32", "--tessellation", "4", "--frames", "1"], "| linear_mipmap_linear |"),
     ("blending.py", ["--sizes", "32", "--frames", "1"], "| quads-4 | 32² |"),
     ("conformance_property.py", ["--scenes", "2", "--backends", "reference,default", "--size", "24x16"],
