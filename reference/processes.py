@@ -132,15 +132,21 @@ class _Worker:
         return self.ready
 
     def send(self, message) -> None:
-        pickle.dump(message, self.proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
-        self.proc.stdin.flush()
+        try:
+            pickle.dump(message, self.proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
+            self.proc.stdin.flush()
+        except OSError:
+            raise BackendError(f"a reference worker process (pid {self.proc.pid}) has exited (code "
+                               f"{self.proc.wait()}); the next frame starts a new one ({PROCESSES_ENV}=1: "
+                               "draw in one process)") from None
 
     def receive(self):
         try:
             return pickle.load(self.proc.stdout)
         except EOFError:
             raise BackendError(f"a reference worker process (pid {self.proc.pid}) exited mid-frame "
-                               f"(code {self.proc.wait()}); set {PROCESSES_ENV}=1 to draw in one process") from None
+                               f"(code {self.proc.wait()}); the next frame starts a new one ({PROCESSES_ENV}=1: draw in one "
+                               "process)") from None
 
     def close(self) -> None:
         try:
@@ -233,9 +239,13 @@ def draw_frame_in_bands(scene, prep, depth_only: bool, timings: dict):
         path, buf, n_buffer = _shared_buffer(n)
         payload = pickle.dumps((scene, prep.width, prep.height, depth_only), protocol=pickle.HIGHEST_PROTOCOL)
         busy = []
-        for worker, (y0, y1) in zip(_workers, rows[1:]):
-            worker.send((payload, y0, y1, path, n_buffer))
-            busy.append((worker, y0, y1))
+        try:
+            for worker, (y0, y1) in zip(_workers, rows[1:]):
+                worker.send((payload, y0, y1, path, n_buffer))
+                busy.append((worker, y0, y1))
+        except BackendError:
+            _stop()
+            raise
         error = None
         c = time.process_time()
         try:
@@ -245,8 +255,15 @@ def draw_frame_in_bands(scene, prep, depth_only: bool, timings: dict):
         cpu = [(*rows[0], time.process_time() - c)]
         t = time.perf_counter()
         keys, rgba = _views(buf, n_buffer, n)
-        for worker, y0, y1 in busy:
-            status, value = worker.receive()
+        try:
+            answers = [worker.receive() for worker, _, _ in busy]
+        except BaseException:
+            # interrupted, or a worker gone: answers left unread would be taken for the next
+            # frame's, so the workers are ended (the next frame starts new ones)
+            del keys, rgba
+            _stop()
+            raise
+        for (worker, y0, y1), (status, value) in zip(busy, answers):
             if status != "ok":
                 error = error or value
                 continue
@@ -263,6 +280,11 @@ def draw_frame_in_bands(scene, prep, depth_only: bool, timings: dict):
         return fb
     finally:
         _lock.release()
+
+
+def worker_pids() -> list[int]:
+    """The process ids of the running workers."""
+    return [w.proc.pid for w in _workers or ()]
 
 
 def worker_cpu_seconds() -> float:

@@ -5,7 +5,10 @@ places. The threshold is lowered so that small frames take the banded path; each
 checked to have taken it (its timings hold the wait for the bands)."""
 from __future__ import annotations
 
+import os
+import signal
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -115,4 +118,30 @@ def test_an_error_in_a_worker_is_raised_here(workers, monkeypatch):
     with pytest.raises(Exception):
         both(monkeypatch, scene, 64, 48)
     monkeypatch.setattr(processes, "bands", real)
+    same(*both(monkeypatch, scene, 64, 48))
+
+
+def test_msaa_and_passes_are_drawn_by_one_process(workers, monkeypatch):
+    """Not banded: multisampling (its own sample buffers) and passes (their buffers are not
+    shared); their frames are today's."""
+    monkeypatch.setattr(processes, "MIN_PIXELS", 0)
+    monkeypatch.setenv(processes.PROCESSES_ENV, "2")
+    assert processes.start(2, wait=True)
+    scene = glpipe.load_scene(ROOT / "examples" / "barn_textured.toml")
+    for kw in ({"samples": 4, "msaa_depth": "sample0"}, {"passes": ("object_id",)}):
+        frame = glpipe.render(scene, 64, 48, backend="reference", **kw)
+        assert "bands" not in frame.timings, kw
+
+
+def test_a_killed_worker_is_a_clear_error_and_replaced(workers, monkeypatch):
+    scene = glpipe.load_scene(ROOT / "examples" / "barn_textured.toml")
+    same(*both(monkeypatch, scene, 64, 48))
+    pid = processes.worker_pids()[0]
+    os.kill(pid, signal.SIGKILL)
+    for _ in range(200):                 # until it is gone (a zombie until the next frame reaps it)
+        if open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0] == "Z":
+            break
+        time.sleep(0.01)
+    with pytest.raises(glpipe.BackendError, match="worker process .* exited"):
+        glpipe.render(scene, 64, 48, backend="reference")
     same(*both(monkeypatch, scene, 64, 48))
