@@ -33,8 +33,9 @@ process, as before. Opt-in because on the 2-core machine measured, shared with o
 (75 % of its cores busy), banded frames were slower (0.49-0.89x, benchmarks/
 reference_processes.py): a band waits for the slowest process, and at 512² a band repeats
 most of the frame's per-vertex and set-up work (its CPU 0.8-0.97 of the whole frame's on one
-thread). Less the hand-offs, the longest band's CPU gives 1.3-1.6x at 1024²-2048² on free
-cores (docs/reference-processes.md).
+thread). Where a core was free, today's threads already gave 1.5-1.7x at 2048² and banded
+frames measured 0.58-1.12x of them: the longest band costs one thread's frame over 1.2-1.8,
+and the hand-offs add 10-20 ms (docs/reference-processes.md).
 """
 from __future__ import annotations
 
