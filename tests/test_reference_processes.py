@@ -145,3 +145,27 @@ def test_a_killed_worker_is_a_clear_error_and_replaced(workers, monkeypatch):
     with pytest.raises(glpipe.BackendError, match="worker process .* exited"):
         glpipe.render(scene, 64, 48, backend="reference")
     same(*both(monkeypatch, scene, 64, 48))
+
+
+def test_a_forked_child_starts_its_own_workers(workers, monkeypatch):
+    """A child forked after the workers started must not write into its parent's pipes (the
+    answers would go astray): it forgets them, and its first banded frame starts its own
+    (drawn by the child alone until they are up)."""
+    scene = glpipe.load_scene(ROOT / "examples" / "barn_textured.toml")
+    one, _ = both(monkeypatch, scene, 64, 48)
+    parent_workers = processes.worker_pids()
+    pid = os.fork()
+    if pid == 0:
+        code = 1
+        try:
+            ok = processes.worker_pids() == []
+            frame = glpipe.render(scene, 64, 48, backend="reference")
+            ok &= np.array_equal(frame.color, one.color) and processes.worker_pids() != parent_workers
+            processes.stop()
+            code = 0 if ok else 3
+        finally:
+            os._exit(code)
+    _, status = os.waitpid(pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0
+    assert processes.worker_pids() == parent_workers
+    same(*both(monkeypatch, scene, 64, 48))
