@@ -33,9 +33,9 @@ process, as before. Opt-in because on the 2-core machine measured, shared with o
 (75 % of its cores busy), banded frames were slower (0.49-0.89x, benchmarks/
 reference_processes.py): a band waits for the slowest process, and at 512² a band repeats
 most of the frame's per-vertex and set-up work (its CPU 0.8-0.97 of the whole frame's on one
-thread). Where a core was free, today's threads already gave 1.5-1.7x at 2048² and banded
-frames measured 0.58-1.12x of them: the longest band costs one thread's frame over 1.2-1.8,
-and the hand-offs add 10-20 ms (docs/reference-processes.md).
+thread). On the same machine nearly idle, banded 2048² frames measured 1.08-1.32x of one
+process's (its threads), a 1920x1080 triangle soup 1.95x, a textured 4096² plane 1.71x: turn
+it on where cores are free (docs/reference-processes.md).
 """
 from __future__ import annotations
 
@@ -56,11 +56,12 @@ import numpy as np
 from glpipe.errors import BackendError, UsageError
 
 PROCESSES_ENV = "GLPIPE_REFERENCE_PROCESSES"
-# Frames with fewer pixels than this are drawn by one process: below it the repeated vertex
-# stage and set-up leave a band most of the frame's work (a 1k- or 100k-triangle sphere at
-# 512²: one thread's CPU over the longest band's 1.03-1.25x, before the hand-offs; at 1024²
-# 1.30-1.32x; benchmarks/reference_processes.py).
-MIN_PIXELS = 1024 * 1024
+# Frames with fewer pixels than this (about 1920x1080) are drawn by one process: below it the
+# repeated vertex stage and set-up leave a band most of the frame's work, and with two free
+# cores a banded 1024² frame measured 0.90-0.95x of one process's (its threads), a 2048² one
+# 1.08-1.32x, a 1920x1080 triangle soup 1.95x (benchmarks/reference_processes.py,
+# docs/reference-processes.md).
+MIN_PIXELS = 2_000_000
 
 # What a worker process runs (not ``-m``: the package imports this module before runpy would
 # run it a second time as __main__).

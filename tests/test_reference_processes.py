@@ -100,7 +100,7 @@ def test_small_frames_and_one_process_are_not_banded(monkeypatch):
     monkeypatch.delenv(processes.PROCESSES_ENV, raising=False)
     assert not processes.wanted(2048, 2048), "opt-in: one process unless asked"
     monkeypatch.setenv(processes.PROCESSES_ENV, "2")
-    assert not processes.wanted(512, 512) and processes.wanted(1024, 1024)
+    assert not processes.wanted(1024, 1024) and processes.wanted(1920, 1080) and processes.wanted(2048, 2048)
     monkeypatch.setenv(processes.PROCESSES_ENV, "1")
     assert not processes.wanted(2048, 2048)
     monkeypatch.setenv(processes.PROCESSES_ENV, "two")
