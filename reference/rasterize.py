@@ -19,6 +19,7 @@ What makes it match llvmpipe pixel for pixel:
 """
 from __future__ import annotations
 
+import contextvars
 import dataclasses
 from dataclasses import dataclass
 
@@ -260,6 +261,11 @@ COVERING_SAMPLE = 1024
 COVERING_KEEP = 0.8
 
 
+# (y0, y1): the window rows y0 <= y < y1 that ``setup`` keeps, in the process drawing one
+# band of a frame (``reference.processes``); None (the default) keeps every row.
+ROW_BAND: contextvars.ContextVar = contextvars.ContextVar("glpipe_reference_row_band", default=None)
+
+
 def setup(window: np.ndarray, width: int, height: int, cull: str = "none",
           corner_vertex: np.ndarray | None = None, fixed=None,
           float_cull: np.ndarray | None = None, covering: bool = False) -> TriangleSetup:
@@ -283,6 +289,20 @@ def setup(window: np.ndarray, width: int, height: int, cull: str = "none",
     snapped = _snapped(window if fixed is None else None, fixed)
     x_v, y_v, ok = snapped.x, snapped.y, snapped.ok
     rows = None
+    band = ROW_BAND.get()
+    if band is not None and len(corner_vertex):
+        # a band's process: the triangles whose corners all lie below or all above its rows
+        # (by two sub-pixels more than any box rule reaches) are not set up at all
+        # per vertex 1 below the band, 2 above: a triangle whose corners share a bit is out
+        side = (y_v < (band[0] << SUBPIXEL_BITS) - 2).view(np.uint8) | (
+            (y_v > (band[1] << SUBPIXEL_BITS) + 2).view(np.uint8) << 1)
+        near = (np.take(side, corner_vertex[:, 0]) & np.take(side, corner_vertex[:, 1])
+                & np.take(side, corner_vertex[:, 2])) == 0
+        if not near.all():
+            rows = np.flatnonzero(near)
+            corner_vertex = np.take(corner_vertex, rows, axis=0)
+            if float_cull is not None:
+                float_cull = np.take(float_cull, rows)
     if covering:
         if snapped.cells is None:
             snapped = snap_vertices(None, width, height, fixed=(np.stack([x_v, y_v], axis=1), ok))
@@ -290,10 +310,11 @@ def setup(window: np.ndarray, width: int, height: int, cull: str = "none",
         # pixels) the test would only cost time
         sample = corner_vertex[:COVERING_SAMPLE]
         if len(covering_rows(snapped, sample)) < COVERING_KEEP * len(sample):
-            rows = covering_rows(snapped, corner_vertex)
-            corner_vertex = np.take(corner_vertex, rows, axis=0)
+            kept = covering_rows(snapped, corner_vertex)
+            corner_vertex = np.take(corner_vertex, kept, axis=0)
             if float_cull is not None:
-                float_cull = np.take(float_cull, rows)
+                float_cull = np.take(float_cull, kept)
+            rows = kept if rows is None else np.take(rows, kept)
     # component-major (3, T): every step below is a whole row of T values
     cv = np.ascontiguousarray(corner_vertex.T)
     x, y = np.take(x_v, cv), np.take(y_v, cv)
@@ -348,6 +369,17 @@ def setup(window: np.ndarray, width: int, height: int, cull: str = "none",
     bbox = np.stack([np.maximum(x0, 0), np.maximum(y0, 0),
                      np.minimum((xs.max(axis=0) - 1) >> SUBPIXEL_BITS, width - 1),
                      np.minimum((ys.max(axis=0) - 1 + adj) >> SUBPIXEL_BITS, height - 1)])
+    if band is not None:
+        # a band of a frame drawn over processes (reference.processes): only its rows are
+        # spanned, and a triangle with none of them is dropped; each kept row's spans are
+        # the whole frame's (the edge functions are evaluated per row, in integers)
+        np.maximum(bbox[1], band[0], out=bbox[1])
+        np.minimum(bbox[3], band[1] - 1, out=bbox[3])
+        in_band = bbox[1] <= bbox[3]
+        if not in_band.all():
+            k = np.flatnonzero(in_band)
+            idx, cv_setup, corners, swap = idx[k], cv_setup[:, k], corners[:, k], swap[k]
+            c, dcdx, dcdy, bbox = c[:, k], dcdx[:, k], dcdy[:, k], bbox[:, k]
     source = idx if rows is None else np.take(rows, idx)
     return TriangleSetup(source, corners.T, cv_setup.T, np.take(window, cv_setup.T, axis=0), swap,
                          c.T, (dcdx << SUBPIXEL_BITS).T, (dcdy << SUBPIXEL_BITS).T, bbox.T)

@@ -19,7 +19,7 @@ from glpipe.scene.prepare import DrawCall, Prepared, prepare, texture_slots
 from glpipe.scene import blending
 from glpipe.scene.model import Scene, check_samples
 
-from . import blend, clip, depth, msaa, output, parallel, passes as passes_mod, rasterize, shade, transform
+from . import blend, clip, depth, msaa, output, parallel, passes as passes_mod, processes, rasterize, shade, transform
 from .memory import available_memory, room_for, tune_allocator
 from .interpolate import SHORT_RUNS, Runs, evaluate, evaluate_runs, plane_setup
 
@@ -65,7 +65,10 @@ class FrameBuffer:
     """The colour buffer, RGBA8 packed in one uint32 per pixel (alpha 0 until a fragment
     is written), and the 24-bit depth buffer as keys (``depth.KeyDepthBuffer``); row 0 = bottom."""
 
-    def __init__(self, prep: Prepared):
+    def __init__(self, prep: Prepared, clear: tuple[int, int] | None = None):
+        """clear: (a, b), only pixels a..b are cleared (a process drawing one band of the
+        frame, ``reference.processes``, reads and writes no others: their pages are never
+        touched); None: all of them."""
         n = prep.width * prep.height
         need = memory_needed(prep.width, prep.height)
         avail = room_for(need)
@@ -76,8 +79,12 @@ class FrameBuffer:
         self.width, self.height = prep.width, prep.height
         # on the calling thread: the first touch of the new pages is most of the work, and
         # touching them from two threads took 3x as long (2048²: 9.6 -> 30 ms)
-        self.rgba = np.full(n, output.pack_pixel(prep.background, alpha=0), np.uint32)
-        self.depth = depth.KeyDepthBuffer(n)
+        if clear is None:
+            self.rgba = np.full(n, output.pack_pixel(prep.background, alpha=0), np.uint32)
+        else:
+            self.rgba = np.empty(n, np.uint32)
+            self.rgba[clear[0]:clear[1]] = output.pack_pixel(prep.background, alpha=0)
+        self.depth = depth.KeyDepthBuffer(n, clear)
         # the fragments of the draw of a blended or cut-out object, shaded and kept until the
         # draw's end (reference.blend then tests and blends them in primitive order); else None
         self.collect = None
@@ -665,18 +672,12 @@ def render_request(request: RenderRequest) -> Frame:
     timings: dict = {}
     prep = prepare(scene, width, height, depth_only)
     try:
-        fb = FrameBuffer(prep)
         pass_buffers = passes_mod.PassBuffers(prep.width * prep.height, passes) if passes else None
-        order_base = 0
-        for object_id in blending.draw_order(scene, prep):
-            draw = prep.draws[object_id]
-            if depth_only and not _depth_only_draws(draw, glsl):
-                continue
-            program = None
-            if glsl and draw.obj.mesh.n_faces:
-                from .glsl import program_model
-                program = program_model(draw, prep, texture_slots(draw.obj), shaders)
-            order_base += draw_object(fb, draw, prep, order_base, timings, pass_buffers, object_id, program)
+        if pass_buffers is None and not glsl and processes.wanted(prep.width, prep.height):
+            fb = processes.draw_frame_in_bands(scene, prep, depth_only, timings)
+        else:
+            fb = FrameBuffer(prep)
+            draw_frame(fb, prep, scene, depth_only, shaders, timings, pass_buffers)
         t = time.perf_counter()
         color, depth_img = output.resolve(fb)
     except MemoryError:
@@ -691,6 +692,24 @@ def render_request(request: RenderRequest) -> Frame:
     return Frame(color, depth_img, "reference", RENDERER, scene.camera.near, scene.camera.far, timings,
                  projection=scene.camera.projection, subpixel_bits=rasterize.SUBPIXEL_BITS, samples=1,
                  **fields)
+
+
+def draw_frame(fb: FrameBuffer, prep: Prepared, scene: Scene, depth_only: bool, shaders, timings: dict,
+               pass_buffers=None) -> None:
+    """Every object of a single-sample render into ``fb``, in draw order: the whole frame, or
+    in a process drawing one band of it (``reference.processes``, rasterize.ROW_BAND set),
+    that band's rows, the same code either way."""
+    glsl = uses_glsl(shaders)
+    order_base = 0
+    for object_id in blending.draw_order(scene, prep):
+        draw = prep.draws[object_id]
+        if depth_only and not _depth_only_draws(draw, glsl):
+            continue
+        program = None
+        if glsl and draw.obj.mesh.n_faces:
+            from .glsl import program_model
+            program = program_model(draw, prep, texture_slots(draw.obj), shaders)
+        order_base += draw_object(fb, draw, prep, order_base, timings, pass_buffers, object_id, program)
 
 
 def _depth_only_draws(draw, glsl: bool) -> bool:
