@@ -89,5 +89,8 @@ nav:
       - Mipmapped textures: mipmaps.md
       - Blending and transparency: blending.md
       - The CPU model's front end and Mesa's: glsl-front-end.md
+      - Constant folding and reassociation as Mesa's compiler does them: cpu-model-mesa-compiler.md
+      - The built-ins, bit for bit: glsl-builtins.md
+      - One reference frame on several processes: reference-processes.md
       - Performance and benchmarks: explanation/performance.md
       - Robustness: explanation/robustness.md
