@@ -204,12 +204,6 @@ class Machine:
                         d = _divisor(self.consts[ins.operands[1]], row)
                         if d is not None:
                             self.over_const[ins.result] = d
-        self.zero_over = {}     # FDiv result -> (k,) bool: components whose dividend is the constant +0.0
-        self.undefined_division = set()     # results with a constant +0.0 divisor, refused when run
-        for f in module.functions.values():
-            for blk in f.blocks.values():
-                for ins in blk.body:
-                    self._literal_zero_division(ins, rows)
         self.last_add = _last_additions(module)
         # values that may be subnormal without an input saying so: a float constant or a bitcast
         self.subnormal_sources = any(_has_subnormal(c) for c in self.consts.values()) or any(
@@ -217,6 +211,10 @@ class Machine:
             for ins in b.body)
         self.discards = any(b.terminator is not None and b.terminator.op in ("Kill", "TerminateInvocation")
                             for b in fn.blocks.values())
+        # the compiler folds on the application's thread, without the rasterizer's DAZ (run()
+        # sets it for the shader's own arithmetic)
+        self.daz_args = False
+        self.zero_over, self.undefined_division = {}, set()     # filled after the folding, below
         # what Mesa folds at compile time, computed once as it folds (``fold``), then constants
         if module.folded is None and type(self) is not Machine:
             Machine(module, lines, stage_file, calls)      # folds and rewrites the module, once
@@ -230,6 +228,14 @@ class Machine:
             module.pow_forms = algebraic.pow_forms(module, values)
         for rid, v in module.folded.items():
             self.consts[rid] = self._folded(v)
+        # after the folding: a literal 0.0 is a folded specialization constant (constfold), and
+        # glslang's splat of it into a vector, or its 1 / 0.0 for a matrix, folded values
+        self.zero_over = {}     # FDiv result -> (k,) bool: components whose dividend is the constant +0.0
+        self.undefined_division = set()     # results with a constant +0.0 divisor, refused when run
+        for f in module.functions.values():
+            for blk in f.blocks.values():
+                for ins in blk.body:
+                    self._literal_zero_division(ins, rows)
 
     def _folded(self, v):
         """A value ``fold`` computed, as this machine holds values (the interval model: a point)."""
