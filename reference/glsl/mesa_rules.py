@@ -173,15 +173,21 @@ def _is_prototype(toks, i) -> bool:
     """toks[i] a type, then a name, then a parenthesised list, then ``;``."""
     if i + 2 >= len(toks) or not re.match(r"[A-Za-z_]\w*$", toks[i + 1][1]) or toks[i + 2][1] != "(":
         return False
+    return _followed_by(toks, i + 2, ";")
+
+
+def _followed_by(toks, k, what: str) -> bool:
+    """toks[k] is ``(``: its matching ``)`` comes before any ``;``, ``{`` or ``}`` and is
+    followed by ``what``."""
     level = 0
-    for k in range(i + 2, len(toks)):
-        t = toks[k][1]
+    for j in range(k, len(toks)):
+        t = toks[j][1]
         if t == "(":
             level += 1
         elif t == ")":
             level -= 1
             if level == 0:
-                return k + 1 < len(toks) and toks[k + 1][1] == ";"
+                return j + 1 < len(toks) and toks[j + 1][1] == what
         elif t in (";", "{", "}"):
             return False
     return False
@@ -236,15 +242,4 @@ def _closing_line(toks, k) -> int:
 
 def _opens_body(toks, k) -> bool:
     """toks[k] is ``(``: its matching ``)`` is followed by ``{``."""
-    level = 0
-    for j in range(k, len(toks)):
-        t = toks[j][1]
-        if t == "(":
-            level += 1
-        elif t == ")":
-            level -= 1
-            if level == 0:
-                return j + 1 < len(toks) and toks[j + 1][1] == "{"
-        elif t in (";", "{", "}"):
-            return False
-    return False
+    return _followed_by(toks, k, "{")
