@@ -173,6 +173,13 @@ class Machine:
         self._ret = None
         self.lines = lines
         self.file = stage_file
+        # the compiler folds on the application's thread, without the rasterizer's DAZ (run()
+        # sets it for the shader's own arithmetic)
+        self.daz_args = False
+        self.zero_over, self.undefined_division = {}, set()     # filled after the folding, below
+        # a spec constant's operation runs through the ops below: their state exists first
+        self.over, self.over_const = {}, {}
+        self.last_add = _last_additions(module)
         self.consts: dict = {}
         for cid in module.constants:
             self.consts[cid] = self._constant(cid)
@@ -189,8 +196,6 @@ class Machine:
         # component, so such a product is run as the division (reference/glsl/builtins.py).
         # The SPIR-V of a written m * (1.0 / s) is the same; its source line shows the literal
         # reciprocal, and that product stays a product, as on the driver.
-        self.over = {}
-        self.over_const = {}
         rows = getattr(lines, "rows", None) or []
         for f in module.functions.values():
             for blk in f.blocks.values():
@@ -204,17 +209,12 @@ class Machine:
                         d = _divisor(self.consts[ins.operands[1]], row)
                         if d is not None:
                             self.over_const[ins.result] = d
-        self.last_add = _last_additions(module)
         # values that may be subnormal without an input saying so: a float constant or a bitcast
         self.subnormal_sources = any(_has_subnormal(c) for c in self.consts.values()) or any(
             ins.op == "Bitcast" for f in module.functions.values() for b in f.blocks.values()
             for ins in b.body)
         self.discards = any(b.terminator is not None and b.terminator.op in ("Kill", "TerminateInvocation")
                             for b in fn.blocks.values())
-        # the compiler folds on the application's thread, without the rasterizer's DAZ (run()
-        # sets it for the shader's own arithmetic)
-        self.daz_args = False
-        self.zero_over, self.undefined_division = {}, set()     # filled after the folding, below
         # what Mesa folds at compile time, computed once as it folds (``fold``), then constants
         if module.folded is None and type(self) is not Machine:
             Machine(module, lines, stage_file, calls)      # folds and rewrites the module, once
