@@ -395,3 +395,18 @@ def test_every_texture_use_exact(use, gl_context):
     plain = glpipe.render(Scene(objects=[dataclasses.replace(scene.objects[0], textures=())], camera=scene.camera,
                                 lights=scene.lights), 160, 120, backend="reference")
     assert (plain.color != gl.color).any(axis=-1).mean() > 0.1, "the texture should show"
+
+
+def test_replacing_the_filter_shorthand_filters_again():
+    """dataclasses.replace(texture, filter="nearest") changes both filters it stands for (it kept
+    the linear ones derived at construction: a glTF test's nearest texture rendered bilinear),
+    and leaves a filter given on its own as given."""
+    import dataclasses
+    from glpipe.scene.model import Texture
+    t = Texture("checker")
+    n = dataclasses.replace(t, filter="nearest")
+    assert (n.min_filter, n.mag_filter) == ("nearest", "nearest")
+    assert dataclasses.replace(n, filter="linear").min_filter == "linear"
+    own = dataclasses.replace(Texture("t", image=np.zeros((4, 4, 4), np.float32), min_filter="trilinear"),
+                              filter="nearest")
+    assert (own.min_filter, own.mag_filter) == ("linear_mipmap_linear", "nearest")

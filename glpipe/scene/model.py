@@ -463,6 +463,9 @@ class Texture:
     mag_filter: str | None = None
     mipmaps: tuple = ()
     max_anisotropy: float = 1.0
+    # which of min_filter / mag_filter came from ``filter`` (and their value then), so that
+    # dataclasses.replace(texture, filter="nearest") derives them again rather than keeping them
+    _from_filter: tuple = field(default=(), repr=False, compare=False)
 
     def __post_init__(self):
         if isinstance(self.source, os.PathLike):
@@ -472,11 +475,14 @@ class Texture:
                              f"name or an image file), got {self.source!r}")
         _choice("texture.use", self.use, TEXTURE_USES)
         _choice("texture.filter", self.filter, TEXTURE_FILTERS)
+        derived = [name for name in ("min_filter", "mag_filter")
+                   if getattr(self, name) is None or (name, getattr(self, name)) in self._from_filter]
+        for name in derived:
+            object.__setattr__(self, name, self.filter)
+        object.__setattr__(self, "_from_filter", tuple((name, self.filter) for name in derived))
         object.__setattr__(self, "min_filter", "linear_mipmap_linear" if self.min_filter == "trilinear" else
-                           _choice("texture.min_filter", self.filter if self.min_filter is None
-                                   else self.min_filter, TEXTURE_MIN_FILTERS))
-        object.__setattr__(self, "mag_filter", _choice("texture.mag_filter", self.filter if self.mag_filter is None
-                                                       else self.mag_filter, TEXTURE_FILTERS))
+                           _choice("texture.min_filter", self.min_filter, TEXTURE_MIN_FILTERS))
+        object.__setattr__(self, "mag_filter", _choice("texture.mag_filter", self.mag_filter, TEXTURE_FILTERS))
         if isinstance(self.max_anisotropy, bool) or not isinstance(self.max_anisotropy, (int, float)) \
                 or self.max_anisotropy != 1:
             # llvmpipe's anisotropic filter (lp_build_pmin and its sample loop) is not modelled
