@@ -176,9 +176,9 @@ def _is_prototype(toks, i) -> bool:
     return _followed_by(toks, i + 2, ";")
 
 
-def _followed_by(toks, k, what: str) -> bool:
-    """toks[k] is ``(``: its matching ``)`` comes before any ``;``, ``{`` or ``}`` and is
-    followed by ``what``."""
+def _matching(toks, k, stop=()) -> int | None:
+    """The index of the ``)`` matching the ``(`` at toks[k]; None when a token of ``stop`` or the
+    end comes first."""
     level = 0
     for j in range(k, len(toks)):
         t = toks[j][1]
@@ -187,10 +187,17 @@ def _followed_by(toks, k, what: str) -> bool:
         elif t == ")":
             level -= 1
             if level == 0:
-                return j + 1 < len(toks) and toks[j + 1][1] == what
-        elif t in (";", "{", "}"):
-            return False
-    return False
+                return j
+        elif t in stop:
+            return None
+    return None
+
+
+def _followed_by(toks, k, what: str) -> bool:
+    """toks[k] is ``(``: its matching ``)`` comes before any ``;``, ``{`` or ``}`` and is
+    followed by ``what``."""
+    j = _matching(toks, k, (";", "{", "}"))
+    return j is not None and j + 1 < len(toks) and toks[j + 1][1] == what
 
 
 def _hidden_builtins(toks, ast: str) -> list[tuple[int, str]]:
@@ -228,16 +235,8 @@ def _hidden_builtins(toks, ast: str) -> list[tuple[int, str]]:
 
 def _closing_line(toks, k) -> int:
     """The line of the ``)`` matching the ``(`` at toks[k]."""
-    level = 0
-    for j in range(k, len(toks)):
-        t = toks[j][1]
-        if t == "(":
-            level += 1
-        elif t == ")":
-            level -= 1
-            if level == 0:
-                return toks[j][0]
-    return toks[-1][0]
+    j = _matching(toks, k)
+    return toks[j if j is not None else -1][0]
 
 
 def _opens_body(toks, k) -> bool:
