@@ -13,6 +13,7 @@ import numpy as np
 
 import glpipe
 from glpipe.frame import PASSES
+from glpipe.scene.blending import per_fragment
 
 
 def main() -> None:
@@ -25,6 +26,10 @@ def main() -> None:
           f"{'colour same':>11s}")
     for path in sorted(glob.glob("examples/*.toml")):
         scene = glpipe.load_scene(path)
+        if any(per_fragment(o) for o in scene.objects):
+            # passes are refused with blended and cut-out objects (glpipe.scene.blending.check_samples)
+            print(f"{path.split('/')[-1]:24s} {len(scene.objects):7d} {'(blended or cut-out objects: no passes)':>40s}")
+            continue
         g = glpipe.render(scene, n, n, passes=PASSES)
         r = glpipe.render(scene, n, n, backend="reference", passes=PASSES)
         plain = glpipe.render(scene, n, n)

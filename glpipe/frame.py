@@ -14,12 +14,12 @@ PASSES = ("object_id", "face_id", "normal", "texcoord")
 
 
 def unit_normals(normal_eye: np.ndarray, covered: np.ndarray, flip_rows: bool = False) -> np.ndarray:
-    """The normal pass from the interpolated eye-space normals both renderers read back
-    (bit for bit the same): (H, W, 3) float32 scaled to unit length where ``covered``, 0
-    elsewhere. Done here, once for both, in float32: v * (1 / sqrt(dot(v, v))), the dot summed
-    x, y, z in order. GLSL's normalize() in llvmpipe differed from this and from v / sqrt(...) by
-    up to 2^-23 in up to 1 drawn pixel in 14 of the examples (benchmarks/passes_agreement.py), so the
-    shaders write the normal unnormalised and the renderers agree exactly.
+    """The normal pass from the interpolated eye-space normals (bit for bit the driver's): (H, W,
+    3) float32 scaled to unit length where ``covered``, 0 elsewhere, in float32: v * (1 /
+    sqrt(dot(v, v))), the dot summed x, y, z in order. The reference calls it; the shaders compute
+    the same arithmetic per fragment (pass_unit_normal, with ``precise``), so the renderers agree
+    exactly. GLSL's normalize() in llvmpipe differed from this and from v / sqrt(...) by up to
+    2^-23 in up to 1 drawn pixel in 14 of the examples (benchmarks/passes_agreement.py).
 
     ``normal_eye`` is (H, W, 3) or (H, W, 4) (the 4th ignored); ``flip_rows``: it and
     ``covered`` are bottom row first (as GL reads them back) and the result is top row first.

@@ -8,8 +8,8 @@ attachments of the same draw (shaders/*.frag under PASSES).
   — what ``gl_PrimitiveID`` counts in an indexed draw of the faces in order.
 * normal: the eye-space normal interpolated as the colour is (flat: the provoking vertex's;
   smooth or screen-linear with the object's interpolation), bit for bit the value the
-  shaders write, then normalised by ``glpipe.frame.unit_normals`` for both renderers; not
-  flipped for back faces.
+  shaders interpolate, then normalised by ``glpipe.frame.unit_normals``, the arithmetic the
+  shaders' pass_unit_normal does per fragment; not flipped for back faces.
 * texcoord: the mesh's (s, t), always perspective-correct (GLSL ``smooth``).
 """
 from __future__ import annotations

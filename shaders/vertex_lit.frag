@@ -3,6 +3,10 @@
 // on), or with TEXTURED the light terms v_A/v_D/v_S, combined here with the textured material; value·w
 // varyings (see vertex_lit.vert) are divided by v_w here.
 // A bump map needs a normal per fragment, so under flat and Gouraud shading it has no effect.
+#ifdef PASS_NORMAL
+// precise (GLSL 4.00, here from ARB_gpu_shader5): the normal pass's arithmetic as written
+#extension GL_ARB_gpu_shader5 : require
+#endif
 #include "lighting.glsl"
 #include "texturing.glsl"
 #include "alpha.glsl"
@@ -48,7 +52,7 @@ uniform int u_object_id;
 layout(location = 2) out int f_face_id;       // gl_PrimitiveID: the face's index in the draw
 #endif
 #ifdef PASS_NORMAL
-layout(location = 3) out vec4 f_normal;       // eye space, as interpolated (glpipe normalises it)
+layout(location = 3) out vec4 f_normal;       // eye space, as interpolated, unit length (pass_unit_normal)
 INTERP in vec3 v_pass_normal;
 #endif
 #ifdef PASS_TEXCOORD
@@ -57,6 +61,21 @@ smooth in vec2 v_pass_st;
 #endif
 #else
 out vec4 f_color;
+#endif
+
+#ifdef PASS_NORMAL
+// unit length as glpipe.frame.unit_normals computes it in float32 on the reference, so both
+// agree bit for bit: v * (1 / sqrt(x*x + y*y + z*z)), summed in that order. precise forbids
+// the compiler to fuse the sum into fma's or to approximate 1/sqrt (without it the examples
+// agreed too, but nothing promised it); GLSL's normalize() in llvmpipe differed from this by
+// up to 3 x 2^-24 (benchmarks/passes_agreement.py)
+vec3 pass_unit_normal(vec3 v)
+{
+    precise float len2 = v.x * v.x + v.y * v.y + v.z * v.z;
+    precise float inv_len = 1.0 / sqrt(len2);
+    precise vec3 unit = v * inv_len;
+    return unit;
+}
 #endif
 
 void main()
@@ -105,7 +124,7 @@ void main()
     f_face_id = gl_PrimitiveID;
 #endif
 #ifdef PASS_NORMAL
-    f_normal = vec4(SCREEN(v_pass_normal), 0.0);
+    f_normal = vec4(pass_unit_normal(SCREEN(v_pass_normal)), 0.0);
 #endif
 #ifdef PASS_TEXCOORD
     f_texcoord = vec4(v_pass_st, 0.0, 0.0);

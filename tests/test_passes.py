@@ -4,9 +4,9 @@ passes; to_pil and _repr_png_ for notebooks.
 
 Tolerance: the ids, and also the normals and texcoords, are identical between the backends
 (measured 0 over every example at 256x256 by benchmarks/passes_agreement.py): the reference
-reproduces the driver's interpolation bit for bit, and the normal is made unit length by one
-NumPy function for both (glpipe.frame.unit_normals), not by GLSL's normalize(), which in
-llvmpipe differed from it by up to 2^-23.
+reproduces the driver's interpolation bit for bit, and the normal is made unit length by the
+same float32 arithmetic on both (glpipe.frame.unit_normals; the shaders' pass_unit_normal), not
+by GLSL's normalize(), which in llvmpipe differed from it by up to 2^-23.
 """
 from __future__ import annotations
 
@@ -256,3 +256,49 @@ def test_passes_of_a_vertex_coloured_mesh(gl_context):
         assert glpipe.compare(gl, ref), shading
         for name in ("object_id", "face_id", "normal"):
             assert np.array_equal(getattr(gl, name), getattr(ref, name)), (shading, name)
+
+
+def test_only_the_asked_passes_are_attached_cleared_and_read(gl_context):
+    """A render attaches, clears and reads back only the passes asked: texcoord alone is one
+    extra attachment (not the four up to it), the normal no object id beside it; the values are
+    those of the render with all four, and the normal is unit length with no id to mask it."""
+    from glpipe.gl.renderer import PASS_ATTACHMENTS
+    scene = overlapping_scene()
+    full = glpipe.render(scene, 96, 80, passes=PASSES)
+    sizes = {name: comps * 4 for name, comps, *_ in PASS_ATTACHMENTS}
+    for asked in (("texcoord",), ("normal",), ("face_id", "texcoord"), ("object_id",)):
+        f = glpipe.render(scene, 96, 80, passes=asked)
+        (fbo,) = gl_context.framebuffers.values()
+        # the colour, then one attachment per asked pass of its own size
+        assert len(fbo.color_attachments) == 1 + len(asked), asked
+        assert [a.components * 4 for a in fbo.color_attachments[1:]] == [sizes[n] for n in PASSES if n in asked]
+        for name in PASSES:
+            got = getattr(f, name)
+            assert (got is None) == (name not in asked), (asked, name)
+            if got is not None:
+                assert np.array_equal(got, getattr(full, name)), (asked, name)
+        assert np.array_equal(f.color, full.color) and np.array_equal(f.depth, full.depth), asked
+
+
+def test_a_shader_copy_writing_the_normal_unnormalised_is_refused(tmp_path, gl_context):
+    """The shaders write the normal pass unit length (pass_unit_normal, the arithmetic of
+    glpipe.frame.unit_normals); a copy exported before that writes it as interpolated, which
+    would come back unnormalised, unlike the reference's: a ShaderError names the file and what
+    to copy, and the copy's other passes still draw."""
+    import shutil
+    from glpipe.errors import ShaderError
+    from glpipe.gl.shaders import packaged_shader_dir
+    old = tmp_path / "old-shaders"
+    shutil.copytree(packaged_shader_dir(), old)
+    for f in old.glob("*.frag"):
+        text = f.read_text()
+        assert "pass_unit_normal(" in text
+        f.write_text(text.replace("f_normal = vec4(pass_unit_normal(", "f_normal = vec4((")
+                     .replace("vec3 pass_unit_normal(vec3 v)", "vec3 unused_unit_normal(vec3 v)"))
+    scene = overlapping_scene()
+    with pytest.raises(ShaderError, match=r"phong\.frag: the normal pass .* pass_unit_normal") as e:
+        glpipe.render(scene, 48, 40, passes=("normal",), shaders=old)
+    assert "glpipe shaders export" in str(e.value)
+    f = glpipe.render(scene, 48, 40, passes=("object_id", "texcoord"), shaders=old)
+    g = glpipe.render(scene, 48, 40, passes=("object_id", "texcoord"))
+    assert np.array_equal(f.object_id, g.object_id) and np.array_equal(f.texcoord, g.texcoord)

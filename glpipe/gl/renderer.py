@@ -8,6 +8,7 @@ from __future__ import annotations
 import ctypes
 import dataclasses
 import os
+import re
 import sys
 import threading
 import time
@@ -18,7 +19,7 @@ import numpy as np
 
 from . import calibrate
 from glpipe.errors import BackendError, OutOfMemoryError, ShaderError, UsageError
-from glpipe.frame import Frame, unit_normals
+from glpipe.frame import Frame
 from glpipe.scene.geometry import vertex_input, vertex_tangents
 from glpipe.scene.prepare import Prepared, prepare, texture_slots
 from glpipe.scene import blending
@@ -32,6 +33,12 @@ from glpipe.gl.programs import (PROGRAMS, QUALIFIER, alpha_defines, light_define
 # the program definitions (files, defines, uniform values) are shared with the reference's CPU
 # model of the shaders: glpipe.gl.programs
 _QUALIFIER, _PROGRAMS = QUALIFIER, PROGRAMS
+
+
+# the shaders' function that makes the normal pass unit length, bit for bit as
+# glpipe.frame.unit_normals does on the reference
+NORMAL_PASS_FUNCTION = "pass_unit_normal"
+_COMMENT = re.compile(r"//[^\n]*|/\*.*?\*/", re.S)
 
 
 def _program(gl: GLContext, shading: str, interpolation: str, shader_dir,
@@ -52,6 +59,14 @@ def _program_sources(gl: GLContext, shading: str, interpolation: str, shader_dir
                               two_sided=two_sided, alpha_defs=alpha_defs)
     vs = load_shader(f"{base}.vert", shader_dir, defines)
     fs = load_shader(f"{base}.frag", shader_dir, defines)
+    if (passes is True or "normal" in passes) and \
+            f"{NORMAL_PASS_FUNCTION}(" not in _COMMENT.sub("", fs.text):
+        # a copy from before the shaders made the normal unit length: its pass would come
+        # back unnormalised, and unlike the reference's
+        raise ShaderError(f"{fs.files[0]}: the normal pass (PASS_NORMAL) must be written unit length by "
+                          f"{NORMAL_PASS_FUNCTION}(), as the shipped {base}.frag does, and this shader "
+                          f"has no {NORMAL_PASS_FUNCTION}: copy the function and its f_normal line from "
+                          "the shipped shaders (glpipe shaders export DIR), or render without the normal pass")
 
     def build():
         try:
@@ -133,13 +148,16 @@ def upload_levels(obj: moderngl.Texture, levels) -> None:
         obj.write(np.ascontiguousarray(level, np.float32).tobytes(), level=k)
 
 
-# The passes' colour attachments 1..4 (the fragment outputs of shaders/*.frag under PASSES):
-# (name, components, dtype, clear value), attachment i + 1 at fragment output location i + 1.
-# moderngl clears with glClear, whose result on an integer buffer is undefined, so each is
-# cleared with glClearBuffer{i,f}v (_clear_passes). A render attaches the first k, up to the
-# last pass it draws (drawn_passes): a shader copy that writes all four outputs (written before
-# each pass had its PASS_<NAME> define) then loses the writes past them, as GL discards an
-# output with no draw buffer. texcoord is RG: (s, t), half the bytes of RGBA to clear and read.
+# The passes' outputs (of shaders/*.frag under PASSES): (name, components, dtype, clear value),
+# the fragment output at location i + 1. A render attaches only the passes it draws
+# (drawn_passes), each as its own texture, and routes location i + 1 to its attachment with
+# glDrawBuffers, GL_NONE for the locations not drawn: a shader copy that writes all four outputs
+# (written before each pass had its PASS_<NAME> define) then loses the writes not asked for, as
+# GL discards an output with no draw buffer, and an attachment not asked is neither cleared,
+# written nor read (llvmpipe clears, stores and reads back every byte of every attachment).
+# moderngl clears with glClear, whose result on an integer buffer is undefined, and re-applies
+# its own draw buffers on every clear and use(): so a passes framebuffer is cleared with
+# glClearBuffer{i,f}v (_clear_passes). texcoord is RG: (s, t), half the bytes of RGBA.
 PASS_ATTACHMENTS = (("object_id", 1, "i4", -1), ("face_id", 1, "i4", -1),
                     ("normal", 4, "f4", 0.0), ("texcoord", 2, "f4", 0.0))
 _PASS_INDEX = {name: i for i, (name, *_) in enumerate(PASS_ATTACHMENTS)}
@@ -151,24 +169,32 @@ _GL_FACTORS = {"zero": moderngl.ZERO, "one": moderngl.ONE, "src_alpha": moderngl
 
 
 def drawn_passes(passes) -> tuple:
-    """The passes a render with ``passes`` asked draws, in attachment order: those asked, and
-    object_id with the normal (its mask of drawn pixels)."""
+    """The passes a render with ``passes`` asked draws, in attachment order (attachment k + 1
+    is the k-th of them)."""
     want = set(passes)
-    if "normal" in want:
-        want.add("object_id")
     return tuple(name for name, *_ in PASS_ATTACHMENTS if name in want)
 
 
-def pass_attachments(drawn) -> int:
-    """How many of PASS_ATTACHMENTS a render drawing ``drawn`` attaches: up to its last."""
-    return 1 + max(_PASS_INDEX[name] for name in drawn) if drawn else 0
+_GL_NONE, _GL_COLOR_ATTACHMENT0 = 0, 0x8CE0
 
 
-def _framebuffer(gl: GLContext, width: int, height: int, samples: int = 1, passes: int = 0,
+def pass_draw_buffers(drawn) -> tuple:
+    """glDrawBuffers' list for a render drawing the passes ``drawn`` (drawn_passes): draw
+    buffer i takes fragment output location i; the colour at 0, each drawn pass at its
+    location, routed to its attachment, GL_NONE for a location not drawn (up to the last one
+    drawn)."""
+    last = max(_PASS_INDEX[name] for name in drawn)
+    return (_GL_COLOR_ATTACHMENT0,) + tuple(
+        _GL_COLOR_ATTACHMENT0 + 1 + drawn.index(name) if name in drawn else _GL_NONE
+        for name, *_ in PASS_ATTACHMENTS[:last + 1])
+
+
+def _framebuffer(gl: GLContext, width: int, height: int, samples: int = 1, passes: tuple = (),
                  keep=()) -> moderngl.Framebuffer:
     """The framebuffer for renders at width x height (with ``samples`` > 1: multisample
     textures, which the resolve blits from and ``render_samples`` reads sample by sample;
-    with ``passes`` > 0: the first that many of PASS_ATTACHMENTS too, single-sample only).
+    with ``passes`` (drawn_passes' names): an attachment for each of them too, in that order,
+    single-sample only).
     keep: keys of cached framebuffers that must outlive this one's creation."""
     key = (width, height) if samples == 1 else (width, height, samples)
     if passes:
@@ -191,7 +217,7 @@ def _framebuffer(gl: GLContext, width: int, height: int, samples: int = 1, passe
             else:
                 color = gl.ctx.texture((width, height), 4, samples=samples)
                 depth = gl.ctx.depth_texture((width, height), samples=samples)
-            for _, comps, dtype, _ in PASS_ATTACHMENTS[:passes]:
+            for _, comps, dtype, _ in (PASS_ATTACHMENTS[_PASS_INDEX[name]] for name in passes):
                 extra.append(gl.ctx.texture((width, height), comps, dtype=dtype))
                 extra[-1].filter = (moderngl.NEAREST, moderngl.NEAREST)
             fbo = gl.ctx.framebuffer(color_attachments=[color, *extra], depth_attachment=depth)
@@ -226,47 +252,53 @@ def _framebuffer(gl: GLContext, width: int, height: int, samples: int = 1, passe
     return fbo
 
 
-_GL_COLOR = 0x1800
-# glClearBuffer*v's values per attachment (4 components each, the spec reads all four)
-_PASS_CLEAR_VALUES = tuple(((ctypes.c_int32 if dtype == "i4" else ctypes.c_float) * 4)(*(value,) * 4)
-                           for _, _, dtype, value in PASS_ATTACHMENTS)
+_GL_COLOR, _GL_DEPTH = 0x1800, 0x1801
+# glClearBuffer*v's values per pass (4 components each, the spec reads all four)
+_PASS_CLEAR_VALUES = {name: ((ctypes.c_int32 if dtype == "i4" else ctypes.c_float) * 4)(*(value,) * 4)
+                      for name, _, dtype, value in PASS_ATTACHMENTS}
+_DEPTH_CLEAR = (ctypes.c_float * 1)(1.0)
 
 
-def _clear_passes(gl: GLContext, attached: int) -> None:
-    """Clear the bound passes framebuffer's attachments 1..attached to their clear values with
-    glClearBufferiv / glClearBufferfv, which obey the colour mask and scissor as glClear does (all
-    on; off, as the frame's ctx.clear has them). Uploading a full-frame array per attachment
-    instead cost 0.55 s of 0.72 s for 30 frames at 640x480."""
+def _use_passes(gl: GLContext, fbo: moderngl.Framebuffer, draw_buffers) -> None:
+    """Bind the passes framebuffer with its locations routed by ``draw_buffers``
+    (pass_draw_buffers): moderngl's use() sets one draw buffer per attachment, in order."""
+    fbo.use()
+    bufs = (ctypes.c_uint * len(draw_buffers))(*draw_buffers)
+    gl.gl_function("glDrawBuffers", None, ctypes.c_int, ctypes.c_void_p)(len(draw_buffers), ctypes.addressof(bufs))
+
+
+def _clear_passes(gl: GLContext, draw_buffers, background) -> None:
+    """Clear the bound passes framebuffer (routed by ``draw_buffers``, _use_passes): the colour to
+    ``background`` with alpha 0, the depth to 1 and each pass to its clear value, with
+    glClearBuffer{f,i}v, which obey the colour and depth masks and the scissor as glClear does
+    (all on; off). Not with moderngl's clear: it re-routes every attachment and glClear's result
+    on an integer buffer is undefined (clearing them all twice cost a full frame's write per
+    pass). Uploading a full-frame array per attachment instead cost 0.55 s of 0.72 s for 30
+    frames at 640x480."""
     clear_i = gl.gl_function("glClearBufferiv", None, ctypes.c_uint, ctypes.c_int, ctypes.c_void_p)
     clear_f = gl.gl_function("glClearBufferfv", None, ctypes.c_uint, ctypes.c_int, ctypes.c_void_p)
-    for i, ((_, _, dtype, _), value) in enumerate(zip(PASS_ATTACHMENTS[:attached], _PASS_CLEAR_VALUES), start=1):
-        (clear_i if dtype == "i4" else clear_f)(_GL_COLOR, i, ctypes.addressof(value))
+    colour = (ctypes.c_float * 4)(float(background[0]), float(background[1]), float(background[2]), 0.0)
+    clear_f(_GL_COLOR, 0, ctypes.addressof(colour))
+    clear_f(_GL_DEPTH, 0, ctypes.addressof(_DEPTH_CLEAR))
+    for location, (name, _, dtype, _) in enumerate(PASS_ATTACHMENTS, start=1):
+        if location < len(draw_buffers) and draw_buffers[location] != _GL_NONE:
+            (clear_i if dtype == "i4" else clear_f)(_GL_COLOR, location, ctypes.addressof(_PASS_CLEAR_VALUES[name]))
 
 
-def _read_passes(fbo: moderngl.Framebuffer, width: int, height: int, passes) -> dict:
-    """The asked passes, row 0 = top, as Frame fields (normal (H, W, 3), texcoord (H, W, 2)).
-    Each read into an array of its own layout (a strided copy of one component out of four
-    cost more than the read) and returned as a row-flipped view, as the colour is."""
+def _read_passes(fbo: moderngl.Framebuffer, width: int, height: int, drawn) -> dict:
+    """The passes ``drawn`` (drawn_passes, attachment k + 1 the k-th), row 0 = top, as Frame
+    fields (normal (H, W, 3), texcoord (H, W, 2)): each read with the format and type of its
+    attachment (Mesa's glReadPixels then copies rows; any other pair converts pixel by pixel)
+    into an array of its layout, and returned as a row-flipped view, as the colour is. The
+    normal is unit length already (the shaders' pass_unit_normal); its attachment is RGBA, so
+    the field is a view of the first three components."""
     out = {}
-    ids = None
-    for i, (name, comps, dtype, _) in enumerate(PASS_ATTACHMENTS, start=1):
-        if name not in passes and not (name == "object_id" and "normal" in passes):
-            continue
-        if name in ("object_id", "face_id"):
-            arr = np.empty((height, width), np.int32)
-            fbo.read_into(arr, components=1, attachment=i, alignment=1, dtype="i4")
-            if name == "object_id":
-                ids = arr           # where drawn: the object id attachment is written with every fragment
-        elif name == "normal":
-            arr = np.empty((height, width, 4), np.float32)
-            fbo.read_into(arr, components=4, attachment=i, alignment=1, dtype="f4")
-        else:
-            arr = np.empty((height, width, 2), np.float32)
-            fbo.read_into(arr, components=2, attachment=i, alignment=1, dtype="f4")
-        if name == "normal":
-            out[name] = unit_normals(arr, ids >= 0, flip_rows=True)
-        elif name in passes:
-            out[name] = arr[::-1]       # a view, top row first, as frame.color is
+    for k, name in enumerate(drawn, start=1):
+        _, comps, dtype, _ = PASS_ATTACHMENTS[_PASS_INDEX[name]]
+        shape = (height, width) if comps == 1 else (height, width, comps)
+        arr = np.empty(shape, np.int32 if dtype == "i4" else np.float32)
+        fbo.read_into(arr, components=comps, attachment=k, alignment=1, dtype=dtype)
+        out[name] = arr[::-1, :, :3] if name == "normal" else arr[::-1]
     return out
 
 
@@ -1057,25 +1089,28 @@ def _draw(gl: GLContext, request: RenderRequest, prep: Prepared, t0: float, reme
         fbo = _framebuffer(gl, prep.width, prep.height, samples, keep=((prep.width, prep.height),))
     else:
         drawn = drawn_passes(passes)
-        fbo = _framebuffer(gl, prep.width, prep.height, passes=pass_attachments(drawn))
+        fbo = _framebuffer(gl, prep.width, prep.height, passes=drawn)
     if passes:
+        draw_buffers = pass_draw_buffers(drawn)
         fbo.color_mask = ((True,) * 4,) * len(fbo.color_attachments)   # moderngl: one per attachment
+        _use_passes(gl, fbo, draw_buffers)
     else:
         fbo.color_mask = (True,) * 4     # glClear obeys the colour mask
-    fbo.use()
+        fbo.use()
     ctx.viewport = (0, 0, prep.width, prep.height)
     ctx.provoking_vertex = moderngl.FIRST_VERTEX_CONVENTION
     ctx.front_face = "ccw"
     ctx.depth_mask = True
     bg = prep.background
-    ctx.clear(float(bg[0]), float(bg[1]), float(bg[2]), 0.0, depth=1.0)
     if passes:
-        _clear_passes(gl, len(fbo.color_attachments) - 1)
+        _clear_passes(gl, draw_buffers, bg)
+    else:
+        ctx.clear(float(bg[0]), float(bg[1]), float(bg[2]), 0.0, depth=1.0)
     if depth_only:
         fbo.color_mask = (False,) * 4
         fbo.use()                    # moderngl applies a framebuffer's mask when it is bound
     t1 = time.perf_counter()
-    plan = _draw_plan(gl, prep, shaders, drawn_passes(passes) if passes else ())
+    plan = _draw_plan(gl, prep, shaders, drawn if passes else ())
     if scene.transparency != "ordered":
         rank = {k: i for i, k in enumerate(blending.draw_order(scene, prep))}
         plan = sorted(plan, key=lambda item: rank[item[0]])
@@ -1099,7 +1134,10 @@ def _draw(gl: GLContext, request: RenderRequest, prep: Prepared, t0: float, reme
             # moderngl keeps the depth mask per framebuffer and sets glDepthMask from it (the
             # Context has none); glClear obeys it, so it is back to True after the draws
             fbo.depth_mask = obj.depth_write
-            fbo.use()
+            if passes:
+                _use_passes(gl, fbo, draw_buffers)
+            else:
+                fbo.use()
         _bind_textures(gl, slots)
         vao.render(moderngl.TRIANGLES)
     if not fbo.depth_mask:
@@ -1118,7 +1156,7 @@ def _draw(gl: GLContext, request: RenderRequest, prep: Prepared, t0: float, reme
         fbo.use()
     fbo.read_into(color, components=4, alignment=1)
     fbo.read_into(depth, components=1, attachment=-1, alignment=1, dtype="f4")
-    fields = _read_passes(fbo, prep.width, prep.height, passes) if passes else {}
+    fields = _read_passes(fbo, prep.width, prep.height, drawn) if passes else {}
     err = ctx.error
     if err != "GL_NO_ERROR":
         raise BackendError(f"OpenGL reported {err} while rendering {scene.name!r}")
