@@ -4,7 +4,9 @@ texcoord), 640x480, a ~1.6k-triangle and a ~100k-triangle sphere, a ring of came
 ROUNDS rounds, each rendering every camera plain, with object_id and with the four, alternating
 view by view (A B C A B C ...) so a shared machine's load falls on all; the row's views/s are the
 medians over the rounds, the ratios median(time / plain time) over the rounds (target: all four
-<= 1.3x).
+<= 1.3x). The last column is the same ratio of CPU time (time.process_time: every thread of the
+process, llvmpipe's rasterizer threads included), which other processes' load on a shared
+machine changes less than the wall-clock time.
 
 The loop is ``glpipe.render(scene, camera=c, passes=...)``, which every glpipe version has, so
 the same script measures another checkout's glpipe (PYTHONPATH=/tmp/base) for a before/after.
@@ -53,8 +55,8 @@ def main():
     print(f"glpipe from {os.path.dirname(glpipe.__file__)}; load average before: "
           f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     print(f"| mesh | triangles | size | plain views/s | object_id views/s | 4 passes views/s | object_id/plain | "
-          f"4 passes/plain (median of {args.rounds} rounds) | lowest | highest |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+          f"4 passes/plain (median of {args.rounds} rounds) | lowest | highest | 4 passes/plain, CPU time |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for label, (slices, stacks) in MESHES.items():
         scene = make_scene(slices, stacks, w, h)
         for c in cameras[:2]:               # programs compiled, buffers uploaded
@@ -62,21 +64,25 @@ def main():
                 glpipe.render(scene, camera=c, passes=passes)
         vps = {passes: [] for passes in CASES}
         ratios = {passes: [] for passes in CASES}
+        cpu_ratios = []
         for _ in range(args.rounds):
             spent = dict.fromkeys(CASES, 0.0)
+            cpu = dict.fromkeys(CASES, 0.0)
             for c in cameras:
                 for passes in CASES:
-                    t = time.perf_counter()
+                    t, t_cpu = time.perf_counter(), time.process_time()
                     glpipe.render(scene, camera=c, passes=passes)
                     spent[passes] += time.perf_counter() - t
+                    cpu[passes] += time.process_time() - t_cpu
             for passes in CASES:
                 vps[passes].append(len(cameras) / spent[passes])
                 ratios[passes].append(spent[passes] / spent[()])
+            cpu_ratios.append(cpu[PASSES] / cpu[()])
         med = {p: statistics.median(v) for p, v in vps.items()}
         r1, r4 = statistics.median(ratios[CASES[1]]), statistics.median(ratios[PASSES])
         print(f"| {label} | {scene.objects[0].mesh.n_faces:,} | {w}x{h} | {med[()]:.1f} | {med[CASES[1]]:.1f} | "
               f"{med[PASSES]:.1f} | {r1:.2f}x | {r4:.2f}x {'PASS' if r4 <= TARGET else 'MISS'} | "
-              f"{min(ratios[PASSES]):.2f}x | {max(ratios[PASSES]):.2f}x |", flush=True)
+              f"{min(ratios[PASSES]):.2f}x | {max(ratios[PASSES]):.2f}x | {statistics.median(cpu_ratios):.2f}x |", flush=True)
     print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 

@@ -267,22 +267,26 @@ def _use_passes(gl: GLContext, fbo: moderngl.Framebuffer, draw_buffers) -> None:
     gl.gl_function("glDrawBuffers", None, ctypes.c_int, ctypes.c_void_p)(len(draw_buffers), ctypes.addressof(bufs))
 
 
-def _clear_passes(gl: GLContext, draw_buffers, background) -> None:
-    """Clear the bound passes framebuffer (routed by ``draw_buffers``, _use_passes): the colour to
-    ``background`` with alpha 0, the depth to 1 and each pass to its clear value, with
-    glClearBuffer{f,i}v, which obey the colour and depth masks and the scissor as glClear does
-    (all on; off). Not with moderngl's clear: it re-routes every attachment and glClear's result
-    on an integer buffer is undefined (clearing them all twice cost a full frame's write per
-    pass). Uploading a full-frame array per attachment instead cost 0.55 s of 0.72 s for 30
-    frames at 640x480."""
+def _clear_passes(gl: GLContext, drawn, draw_buffers, background) -> None:
+    """Clear the bound passes framebuffer (``drawn``: drawn_passes, routed by ``draw_buffers``,
+    _use_passes): the colour to ``background`` with alpha 0, the depth to 1 and each pass to its
+    clear value, with glClearBuffer{f,i}v, which obey the colour and depth masks and the scissor
+    as glClear does (all on; off). Not with moderngl's clear: it re-routes every attachment and
+    glClear's result on an integer buffer is undefined (clearing them all twice cost a full
+    frame's write per pass). Uploading a full-frame array built each frame for every
+    attachment cost 0.55 s of 0.72 s for 30 frames at 640x480; uploading a kept one for the
+    RGBA32F normal alone (which llvmpipe clears pixel by pixel, util_fill_rect: 1.0-1.3 ms at
+    640x480, the 4- and 8-byte formats row by row: 0.1 ms) cost more than the clear in a frame,
+    as the upload waits for the queued clears on the calling thread."""
     clear_i = gl.gl_function("glClearBufferiv", None, ctypes.c_uint, ctypes.c_int, ctypes.c_void_p)
     clear_f = gl.gl_function("glClearBufferfv", None, ctypes.c_uint, ctypes.c_int, ctypes.c_void_p)
     colour = (ctypes.c_float * 4)(float(background[0]), float(background[1]), float(background[2]), 0.0)
     clear_f(_GL_COLOR, 0, ctypes.addressof(colour))
     clear_f(_GL_DEPTH, 0, ctypes.addressof(_DEPTH_CLEAR))
-    for location, (name, _, dtype, _) in enumerate(PASS_ATTACHMENTS, start=1):
-        if location < len(draw_buffers) and draw_buffers[location] != _GL_NONE:
-            (clear_i if dtype == "i4" else clear_f)(_GL_COLOR, location, ctypes.addressof(_PASS_CLEAR_VALUES[name]))
+    for name in drawn:
+        _, _, dtype, _ = PASS_ATTACHMENTS[_PASS_INDEX[name]]
+        location = _PASS_INDEX[name] + 1         # the draw buffer routed to the pass's attachment
+        (clear_i if dtype == "i4" else clear_f)(_GL_COLOR, location, ctypes.addressof(_PASS_CLEAR_VALUES[name]))
 
 
 def _read_passes(fbo: moderngl.Framebuffer, width: int, height: int, drawn) -> dict:
@@ -1103,7 +1107,7 @@ def _draw(gl: GLContext, request: RenderRequest, prep: Prepared, t0: float, reme
     ctx.depth_mask = True
     bg = prep.background
     if passes:
-        _clear_passes(gl, draw_buffers, bg)
+        _clear_passes(gl, drawn, draw_buffers, bg)
     else:
         ctx.clear(float(bg[0]), float(bg[1]), float(bg[2]), 0.0, depth=1.0)
     if depth_only:
