@@ -4,8 +4,14 @@
 // varyings (see vertex_lit.vert) are divided by v_w here.
 // A bump map needs a normal per fragment, so under flat and Gouraud shading it has no effect.
 #ifdef PASS_NORMAL
-// precise (GLSL 4.00, here from ARB_gpu_shader5): the normal pass's arithmetic as written
-#extension GL_ARB_gpu_shader5 : require
+// precise (GLSL 4.00, here from ARB_gpu_shader5): the normal pass's arithmetic as written; a
+// driver without the extension computes it as it compiles it (llvmpipe has it)
+#extension GL_ARB_gpu_shader5 : enable
+#ifdef GL_ARB_gpu_shader5
+#define PASS_PRECISE precise
+#else
+#define PASS_PRECISE
+#endif
 #endif
 #include "lighting.glsl"
 #include "texturing.glsl"
@@ -71,9 +77,9 @@ out vec4 f_color;
 // up to 3 x 2^-24 (benchmarks/passes_agreement.py)
 vec3 pass_unit_normal(vec3 v)
 {
-    precise float len2 = v.x * v.x + v.y * v.y + v.z * v.z;
-    precise float inv_len = 1.0 / sqrt(len2);
-    precise vec3 unit = v * inv_len;
+    PASS_PRECISE float len2 = v.x * v.x + v.y * v.y + v.z * v.z;
+    PASS_PRECISE float inv_len = 1.0 / sqrt(len2);
+    PASS_PRECISE vec3 unit = v * inv_len;
     return unit;
 }
 #endif
