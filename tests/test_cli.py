@@ -515,6 +515,142 @@ def test_fov_on_an_orthographic_scene_is_an_error_not_ignored(tmp_path, capsys):
     assert not out.exists()
 
 
+# ------------------------------------------- camera options of watch and batch (issue 22.10)
+def _exit_code(argv) -> int:
+    try:
+        return main(argv)
+    except SystemExit as e:
+        return e.code
+
+
+@pytest.mark.parametrize("case", ["eye", "intrinsics", "world-to-camera + intrinsics"])
+def test_watch_and_batch_camera_options_render_as_the_scene_files_camera(backend, tmp_path, capsys, case):
+    """`glpipe watch` and `glpipe batch` take render's camera options with render's meaning: their
+    image through the options is the one through the same [camera] in the scene file (they were
+    "unrecognized arguments")."""
+    opts, camera, size = CAMERA_CASES[case]
+    opts = [o.format(**_matrix_files(tmp_path)) for o in opts]
+    base = tmp_path / "base.toml"
+    base.write_text(CAMERA_SCENE.format(camera=BASE_CAMERA))
+    same = tmp_path / "same.toml"
+    same.write_text(CAMERA_SCENE.format(camera=camera))
+    run = ["--backend", backend]
+    assert main(["render", str(same), "-o", str(tmp_path / "file.png"), *run]) == 0
+    assert main(["render", str(base), "-o", str(tmp_path / "plain.png"), *run]) == 0
+    assert main(["watch", str(base), "-o", str(tmp_path / "watch.png"), "--once", *run, *opts]) == 0
+    assert main(["batch", str(base), "-o", str(tmp_path / "batch"), "-j", "1", *run, *opts]) == 0
+    capsys.readouterr()
+    file_img = png(tmp_path / "file.png")
+    assert not np.array_equal(file_img, png(tmp_path / "plain.png"))
+    for got in (tmp_path / "watch.png", tmp_path / "batch" / "base.png"):
+        img = png(got)
+        assert np.array_equal(img, file_img), (got.name, int((img != file_img).any(axis=2).sum()))
+
+
+def test_batch_camera_options_apply_to_every_scene(tmp_path, capsys):
+    """Every scene of a batch takes the options alike, what they leave out staying its own: each
+    image is `glpipe render`'s of that scene with the same options, in worker processes too (the
+    options and the matrix read from the file travel to them)."""
+    files = _matrix_files(tmp_path)
+    scenes = [tmp_path / "base.toml", tmp_path / "other.toml"]
+    scenes[0].write_text(CAMERA_SCENE.format(camera=BASE_CAMERA))
+    scenes[1].write_text(CAMERA_SCENE.format(camera=BASE_CAMERA.replace("50.0", "35.0")).replace(
+        "red_plastic", "shiny"))
+    for opts in (["--eye=-1,1.5,3.5"], ["--world-to-camera", str(files["npy"]), "--intrinsics", "70,70,31.5,23.5",
+                                         "--size", "64x48"]):
+        out = tmp_path / ("batch" + str(len(opts)))
+        assert main(["batch", *map(str, scenes), "-o", str(out), "-j", "2", "--backend", "reference", *opts]) == 0
+        images = []
+        for s in scenes:
+            one = tmp_path / f"{s.stem}.{len(opts)}.png"
+            assert main(["render", str(s), "-o", str(one), "--backend", "reference", *opts]) == 0
+            images.append(png(one))
+            assert np.array_equal(png(out / f"{s.stem}.png"), images[-1]), (opts, s.name)
+        # the part the options leave out is each scene's own (here the field of view, the material)
+        assert not np.array_equal(*images)
+    capsys.readouterr()
+
+
+@pytest.mark.parametrize("command", ["watch", "batch"])
+@pytest.mark.parametrize("opts, says", [
+    (["--eye", "1,2,3", "--world-to-camera", "{npy}"], "--eye is not with --world-to-camera"),
+    (["--intrinsics", "50,50,32,24", "--size", "64x48", "--fov", "40"], "--fov is not with --intrinsics"),
+    (["--intrinsics", "50,50,32,24"], "--intrinsics needs --size WxH"),
+    (["--axes", "opengl"], "--axes says the axes of --world-to-camera"),
+    (["--eye", "1,2"], "argument --eye: needs 3 comma-separated numbers"),
+    (["--world-to-camera", "{missing}"], "no.npy: no such --world-to-camera matrix file"),
+    (["--world-to-camera", "{nan}"], "nan.txt: entry [1][2] is nan"),
+])
+def test_watch_and_batch_camera_option_errors_are_usage_errors(tmp_path, capsys, command, opts, says):
+    """What is wrong with the options themselves (a conflict, a bad value, a bad matrix file) is a
+    usage error before anything renders: exit 2, one line naming the option or the file, nothing
+    written (not a watch waiting for a change that cannot mend it, nor a batch of failed scenes)."""
+    scene = tmp_path / "s.toml"
+    scene.write_text(CAMERA_SCENE.format(camera=BASE_CAMERA))
+    np.save(tmp_path / "pose.npy", POSE_CV)
+    (tmp_path / "nan.txt").write_text("1 0 0 0\n0 1 nan 0\n0 0 1 0\n0 0 0 1\n")
+    names = {"npy": tmp_path / "pose.npy", "missing": tmp_path / "no.npy", "nan": tmp_path / "nan.txt"}
+    opts = [o.format(**names) for o in opts]
+    out = tmp_path / ("o.png" if command == "watch" else "out")
+    extra = ["--once"] if command == "watch" else ["-j", "1"]
+    assert _exit_code([command, str(scene), "-o", str(out), "--backend", "reference", *extra, *opts]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert says in err, err
+    assert not out.exists()
+
+
+def test_batch_camera_options_are_not_with_cluster(tmp_path, capsys):
+    """--cluster jobs carry their own cameras (the job file's "cameras"): camera options there
+    are a usage error naming the option, not dropped."""
+    scene = tmp_path / "s.toml"
+    scene.write_text(CAMERA_SCENE.format(camera=BASE_CAMERA))
+    out = tmp_path / "out"
+    assert _exit_code(["batch", str(scene), "-o", str(out), "--cluster", "local:1", "--fov", "30"]) == 2
+    err = capsys.readouterr().err
+    assert "--fov is not with --cluster" in err and "--job-file" in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_a_camera_wrong_for_one_scene_fails_that_scene_and_watch_waits(tmp_path, capsys):
+    """What depends on the scene (--fov on an orthographic camera) fails that scene: batch
+    reports it as an ERROR that names the option and renders the others (exit 1); watch prints
+    it and waits for a change, as for a broken scene (--once: exit 1)."""
+    ortho = tmp_path / "ortho.toml"
+    ortho.write_text('[camera]\nprojection = "orthographic"\northo_height = 3.0\n[[objects]]\nmesh = "sphere"\n')
+    persp = tmp_path / "persp.toml"
+    persp.write_text(CAMERA_SCENE.format(camera=BASE_CAMERA))
+    out = tmp_path / "out"
+    assert main(["batch", str(ortho), str(persp), "-o", str(out), "-j", "1", "--backend", "reference",
+                 "--size", "32x24", "--fov", "30"]) == 1
+    text = capsys.readouterr().out
+    line = next(ln for ln in text.splitlines() if ln.startswith("ERROR"))
+    assert "ortho" in line and "--fov 30" in line and "orthographic" in line, text
+    assert (out / "persp.png").exists() and not (out / "ortho.png").exists()
+    assert main(["watch", str(ortho), "-o", str(tmp_path / "w.png"), "--once", "--backend", "reference",
+                 "--fov", "30"]) == 1
+    err = capsys.readouterr().err
+    assert "--fov 30" in err and "waiting for the next change" in err, err
+    assert not (tmp_path / "w.png").exists()
+
+
+def test_outputs_never_overwrite_the_pose_file(tmp_path, capsys):
+    """The --world-to-camera file is an input: watch's -o on it and a batch whose output would
+    replace it are refused, the file kept."""
+    scene = tmp_path / "s.toml"
+    scene.write_text(CAMERA_SCENE.format(camera=BASE_CAMERA))
+    pose = tmp_path / "s.png"           # a text pose that batch's s.png would replace
+    pose.write_text("\n".join(" ".join(repr(float(v)) for v in row) for row in POSE_CV) + "\n")
+    before = pose.read_bytes()
+    assert _exit_code(["watch", str(scene), "-o", str(pose), "--once", "--backend", "reference",
+                       "--world-to-camera", str(pose)]) == 2
+    assert _exit_code(["batch", str(scene), "-o", str(tmp_path), "-j", "1", "--backend", "reference",
+                       "--world-to-camera", str(pose)]) == 2
+    err = capsys.readouterr().err
+    assert err.count(f"the output would overwrite {pose}, an input of this run") == 2, err
+    assert pose.read_bytes() == before
+
+
 def test_a_negative_camera_value_without_equals_says_how(tmp_path, capsys):
     """argparse takes `-1,2,3` in `--eye -1,2,3` for an option: the error says to write --eye=-1,2,3."""
     with pytest.raises(SystemExit) as e:

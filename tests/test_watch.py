@@ -342,3 +342,56 @@ def test_watch_does_not_rerender_on_its_own_log(tmp_path):
         except subprocess.TimeoutExpired:
             p.kill()
             p.wait()
+
+
+def test_watch_rerenders_when_the_pose_file_changes(tmp_path):
+    """`watch --world-to-camera FILE`: the pose file is watched with the scene and read again for
+    each render, so an edited pose is the next image (each image the one `glpipe render` makes
+    with that pose)."""
+    import argparse
+    from glpipe.tools.camera_options import CameraOptions
+    shutil.copy(EX / "red_in_green.toml", tmp_path / "s.toml")
+    pose = tmp_path / "pose.txt"
+
+    def write_pose(z):
+        # OpenCV axes: the camera at (0, 0, z) in the world, looking at the origin
+        pose.write_text(f"1 0 0 0\n0 -1 0 0\n0 0 -1 {z}\n0 0 0 1\n")
+    write_pose(4.0)
+    camera = CameraOptions.from_args(argparse.Namespace(world_to_camera=str(pose), size=(48, 40)))
+    out = tmp_path / "w.png"
+    stop = threading.Event()
+    first = {}
+
+    def edit():
+        deadline = time.monotonic() + WAIT
+        while not out.exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        first["img"] = png(out)
+        write_pose(6.0)
+
+    editor = threading.Thread(target=edit)
+    editor.start()
+    timer = threading.Timer(WAIT, stop.set)      # a bound, should the change go unseen
+    timer.start()
+    lines = []
+
+    class Sink:
+        def write(self, s):
+            lines.append(s)
+
+        def flush(self):
+            pass
+    try:
+        w = watch(tmp_path / "s.toml", out, size=(48, 40), backend="reference", stop_event=stop, max_renders=2,
+                  poll=0.2, notify=False, out=Sink(), err=Sink(), camera=camera)
+    finally:
+        timer.cancel()
+        editor.join()
+    assert not stop.is_set(), "the pose file's change was not picked up:\n" + "".join(lines)
+    assert (w.renders, w.good, w.last_ok) == (2, 2, True), "".join(lines)
+    for z, img in ((4.0, first["img"]), (6.0, png(out))):
+        write_pose(z)
+        assert main(["render", str(tmp_path / "s.toml"), "-o", str(tmp_path / "r.png"), "--size", "48x40",
+                     "--backend", "reference", "--world-to-camera", str(pose)]) == 0
+        assert np.array_equal(img, png(tmp_path / "r.png")), z
+    assert not np.array_equal(first["img"], png(out))

@@ -70,8 +70,10 @@ def output_names(stem: str, backend: str) -> list[str]:
     return [f"{stem}.png"]
 
 
-def render_one(path, out_dir, size=None, backend="gl", shaders=None, gl_backend="gl") -> dict:
-    """Render one scene file and write its PNGs into ``out_dir``; never raises.
+def render_one(path, out_dir, size=None, backend="gl", shaders=None, gl_backend="gl", camera=None) -> dict:
+    """Render one scene file and write its PNGs into ``out_dir``; never raises. ``camera``:
+    the command line's ``glpipe.tools.camera_options.CameraOptions``, applied to the scene's
+    camera (a camera they make wrong for this scene fails it, as a bad scene does).
 
     Returns {"scene": stem, "path", "ok", "error", "paths", "figures", "meta", "inputs"}:
     ``ok`` is False when the scene failed (``error`` says why) or, for
@@ -93,10 +95,14 @@ def render_one(path, out_dir, size=None, backend="gl", shaders=None, gl_backend=
     try:
         # a mesh file on its own, framed as `glpipe render` frames it
         scene = load_scene_or_mesh(path, size)
+        if camera is not None:
+            scene = camera.apply(scene)
         w, h = size or (scene.width, scene.height)
         meta = {"description": scene.description}
         names = output_names(path.stem, backend)
         inputs = run_inputs(path, scene, shaders, "reference" if backend == "reference" else "gl")
+        if camera is not None and camera.world_to_camera is not None:
+            inputs.add(Path(camera.world_to_camera).absolute())
         res["inputs"] = sorted(str(p) for p in inputs)
         # before rendering: a texture or mesh beside the scene may carry an output's name
         refuse_inputs([out_dir / n for n in names], inputs)
@@ -278,7 +284,8 @@ def _refuse_cross_scene(paths, out_dir: Path, backend: str, shaders, size=None) 
 
 def render_batch(paths: Iterable, out_dir, size=None, backend: str = "gl", jobs: int | None = None,
                  client=None, shaders=None, gl_backend: str = "gl",
-                 on_result: Callable[[int, int, int, dict], None] | None = None) -> list[dict]:
+                 on_result: Callable[[int, int, int, dict], None] | None = None,
+                 camera=None) -> list[dict]:
     """Render every scene file in ``paths`` into ``out_dir``; one result dict per scene,
     in the order of ``paths`` (see ``render_one`` for the keys).
 
@@ -287,7 +294,9 @@ def render_batch(paths: Iterable, out_dir, size=None, backend: str = "gl", jobs:
     in this process). client: a ``distributed.Client``; the scenes then run on its
     cluster instead of a local pool. on_result(done, total, index, result) is called in
     this process as each scene finishes (in finishing order; ``index`` into ``paths``),
-    for progress displays.
+    for progress displays. camera: ``glpipe.tools.camera_options.CameraOptions`` (the command
+    line's camera options), applied to every scene's camera alike; what they do not give stays
+    each scene's own. Their matrix file is read once, here, and handed to the workers.
     """
     if backend not in BACKENDS:
         raise UsageError(f"unknown batch backend {backend!r}; use one of {', '.join(BACKENDS)}")
@@ -299,14 +308,15 @@ def render_batch(paths: Iterable, out_dir, size=None, backend: str = "gl", jobs:
     if out_dir.exists() and not out_dir.is_dir():
         raise OutputPathError(f"{out_dir}: is a file; the output must be a folder (new or existing)")
     # one scene's PNG over another scene file (each scene's own textures: in render_one)
-    refuse_inputs([out_dir / n for p in paths for n in output_names(p.stem, backend)], paths)
+    pose = [] if camera is None or camera.world_to_camera is None else [Path(camera.world_to_camera)]
+    refuse_inputs([out_dir / n for p in paths for n in output_names(p.stem, backend)], [*paths, *pose])
     if shaders is not None:
         from glpipe.gl.shaders import shader_dir
         shaders = str(shader_dir(shaders))   # absolute, checked once here
     _refuse_cross_scene(paths, out_dir, backend, shaders, size)
     out_dir.mkdir(parents=True, exist_ok=True)
     kw = dict(size=tuple(size) if size else None, backend=backend, shaders=shaders,
-              gl_backend=gl_backend)
+              gl_backend=gl_backend, camera=camera)
     n = len(paths)
     results: list = [None] * n
     done = 0
@@ -440,9 +450,13 @@ def _client_for(args):
 
 
 def cmd_batch(args) -> int:
+    from glpipe.tools.camera_options import CameraOptions, given
     if args.cluster:
         if args.dask or args.dask_local:
             raise UsageError("--cluster replaces --dask and --dask-local: give one of them")
+        if given(args):
+            raise UsageError(f"{given(args)[0]} is not with --cluster: there each job has its own "
+                             "cameras; give them in the --job-file (\"cameras\")")
         from glpipe.distributed import cmd_cluster
         return cmd_cluster(args)
     for opt, given in (("--job-file", args.job_file), ("--verify", args.verify is not None),
@@ -452,6 +466,9 @@ def cmd_batch(args) -> int:
     if not args.scenes:
         raise UsageError("glpipe batch: give the scene files to render")
     t0 = time.perf_counter()
+    # the same camera options for every scene: their conflicts and the matrix file are usage
+    # errors now, before any scene is rendered
+    camera = CameraOptions.from_args(args)
     paths = [Path(p) for p in args.scenes]
     out = Path(args.output)
     progress = Progress(label="glpipe batch")
@@ -459,7 +476,7 @@ def cmd_batch(args) -> int:
     try:
         results = render_batch(paths, out, size=args.size, backend=args.backend, jobs=args.jobs,
                                client=client, shaders=args.shaders, gl_backend=args.gl_backend,
-                               on_result=progress)
+                               on_result=progress, camera=camera)
     except KeyboardInterrupt:
         print("\nglpipe batch: interrupted", file=sys.stderr)
         return 130
@@ -544,4 +561,8 @@ def add_parser(sub, size_type, shaders_opt, parents=(), output_dir=str, jobs_typ
     c.add_argument("--redo", action="store_true", help="render every job again, even those the "
                    "manifest records as done")
     shaders_opt(b)
+    from glpipe.tools import camera_options
+    camera_options.add_options(b, "Applied to every scene of the batch alike (what they do not give stays "
+                                  "each scene's own); a camera they make wrong for one scene fails that "
+                                  "scene; not with --cluster")
     b.set_defaults(func=cmd_batch)

@@ -68,12 +68,13 @@ def number(text: str) -> float:
     return _numbers(text, 1, "one number")[0]
 
 
-def add_options(parser) -> None:
-    """The camera options on ``parser`` (`glpipe render`)."""
+def add_options(parser, note: str = "") -> None:
+    """The camera options on ``parser`` (`glpipe render`, check, probe, watch, batch); ``note``:
+    what the command does with them, said after the group's description."""
     g = parser.add_argument_group(
         "camera", "the scene file's [camera] fields (docs/cli-cameras.md); each replaces that part of "
         "the scene's camera (or a mesh file's framing camera), the rest is kept. Negative numbers "
-        "need the = form: --eye=-1,2,3")
+        "need the = form: --eye=-1,2,3" + (f". {note}" if note else ""))
     g.add_argument("--eye", type=vec3, metavar="X,Y,Z", help="camera position, world space")
     g.add_argument("--target", type=vec3, metavar="X,Y,Z", help="the point it looks at, world space")
     g.add_argument("--up", type=vec3, metavar="X,Y,Z", help="up direction, not parallel to target - eye")
@@ -93,10 +94,73 @@ def add_options(parser) -> None:
                         "y up, looking down -z: a GL view matrix)")
 
 
+_NAMES = ("eye", "target", "up", "fov", "near", "far", "intrinsics", "world_to_camera", "axes")
+
+
 def given(args) -> list[str]:
     """The camera options given, as their option strings."""
-    names = ("eye", "target", "up", "fov", "near", "far", "intrinsics", "world_to_camera", "axes")
-    return [f"--{n.replace('_', '-')}" for n in names if getattr(args, n, None) is not None]
+    return [f"--{n.replace('_', '-')}" for n in _NAMES if getattr(args, n, None) is not None]
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class CameraOptions:
+    """The camera options of one command line, checked against each other (not yet against a
+    scene) and with the --world-to-camera file read: what `glpipe watch` keeps between renders
+    and `glpipe batch` hands every worker (it pickles; a worker need not see the file).
+    ``world_to_camera`` is the file's name, ``matrix`` its 4x4; ``size`` the command's --size."""
+
+    eye: tuple | None = None
+    target: tuple | None = None
+    up: tuple | None = None
+    fov: float | None = None
+    near: float | None = None
+    far: float | None = None
+    intrinsics: tuple | None = None
+    world_to_camera: str | None = None
+    axes: str | None = None
+    size: tuple | None = None
+    matrix: np.ndarray | None = None
+
+    @classmethod
+    def from_args(cls, args) -> "CameraOptions | None":
+        """The options in ``args`` (argparse's namespace), or None when none is given. Conflicts
+        and a bad matrix file are UsageErrors naming the options, before any scene is read."""
+        if not given(args):
+            return None
+        opts = cls(**{n: getattr(args, n, None) for n in _NAMES},
+                   size=None if getattr(args, "size", None) is None else tuple(args.size))
+        place = [o for o in ("--eye", "--target", "--up") if o in opts.given()]
+        if opts.world_to_camera is not None and place:
+            raise UsageError(f"{place[0]} is not with --world-to-camera: the matrix says where the camera "
+                             "is and where it looks; give one or the other")
+        if opts.axes is not None and opts.world_to_camera is None:
+            raise UsageError("--axes says the axes of --world-to-camera; give the matrix too")
+        if opts.intrinsics is not None and opts.fov is not None:
+            raise UsageError("--fov is not with --intrinsics: fy sets the field of view")
+        if opts.intrinsics is not None and opts.size is None:
+            raise UsageError("--intrinsics needs --size WxH: fx, fy, cx, cy are pixels of one image size")
+        return opts.reread()
+
+    def given(self) -> list[str]:
+        """The options given, as their option strings."""
+        return given(self)
+
+    def reread(self) -> "CameraOptions":
+        """These options with the --world-to-camera file read again (watch: an edited pose is
+        the next render's); themselves without one."""
+        if self.world_to_camera is None:
+            return self
+        return dataclasses.replace(self, matrix=read_matrix(self.world_to_camera))
+
+    def camera(self, scene):
+        """``scene``'s camera changed by these options; a UsageError where the scene's camera
+        and the options do not go together (--fov on an orthographic camera, a camera the scene
+        model refuses)."""
+        return _camera(self, scene)
+
+    def apply(self, scene):
+        """``scene`` with the camera these options make."""
+        return dataclasses.replace(scene, camera=self.camera(scene))
 
 
 def read_matrix(path) -> np.ndarray:
@@ -149,49 +213,43 @@ def read_matrix(path) -> np.ndarray:
 
 
 def camera(args, scene):
-    """The scene's camera changed by the camera options in ``args``, or None when none is
-    given. Conflicts and bad values are UsageErrors naming the options."""
+    """The scene's camera changed by the camera options in ``args`` (argparse's namespace), or
+    None when none is given. Conflicts and bad values are UsageErrors naming the options."""
+    opts = CameraOptions.from_args(args)
+    return None if opts is None else opts.camera(scene)
+
+
+def _camera(options: CameraOptions, scene):
     from glpipe.scene import Camera
-    opts = given(args)
-    if not opts:
-        return None
+    opts = options.given()
     place = [o for o in ("--eye", "--target", "--up") if o in opts]
-    if args.world_to_camera is not None and place:
-        raise UsageError(f"{place[0]} is not with --world-to-camera: the matrix says where the camera "
-                         "is and where it looks; give one or the other")
-    if args.axes is not None and args.world_to_camera is None:
-        raise UsageError("--axes says the axes of --world-to-camera; give the matrix too")
-    if args.intrinsics is not None and args.fov is not None:
-        raise UsageError("--fov is not with --intrinsics: fy sets the field of view")
-    if args.intrinsics is not None and args.size is None:
-        raise UsageError("--intrinsics needs --size WxH: fx, fy, cx, cy are pixels of one image size")
     base = scene.camera
-    if args.fov is not None and base.projection == "orthographic":
-        raise UsageError(f"--fov {args.fov:g}: the scene's camera is orthographic (a parallel "
+    if options.fov is not None and base.projection == "orthographic":
+        raise UsageError(f"--fov {options.fov:g}: the scene's camera is orthographic (a parallel "
                          "projection, no field of view); its view height is camera.ortho_height "
                          f"({base.ortho_height:g}) in the scene file")
     kw = dict(near=base.near, far=base.far, projection=base.projection, ortho_height=base.ortho_height)
-    if args.near is not None:
-        kw["near"] = args.near
-    if args.far is not None:
-        kw["far"] = args.far
+    if options.near is not None:
+        kw["near"] = options.near
+    if options.far is not None:
+        kw["far"] = options.far
     # the lens
-    if args.intrinsics is not None:
-        kw.update(intrinsics=args.intrinsics, intrinsics_size=tuple(args.size))
-    elif args.fov is not None:
-        kw["fov_y"] = args.fov
+    if options.intrinsics is not None:
+        kw.update(intrinsics=options.intrinsics, intrinsics_size=tuple(options.size))
+    elif options.fov is not None:
+        kw["fov_y"] = options.fov
     elif base.intrinsics is not None:
         kw.update(intrinsics=base.intrinsics, intrinsics_size=base.intrinsics_size)
     else:
         kw["fov_y"] = base.fov_y
     # where it is
-    if args.world_to_camera is not None:
-        kw.update(world_to_camera=read_matrix(args.world_to_camera), axes=args.axes or "opencv")
+    if options.world_to_camera is not None:
+        kw.update(world_to_camera=options.matrix, axes=options.axes or "opencv")
     elif place or (base.camera_to_world is None and base.world_to_camera is None
                    and base.intrinsics is None):
         # a look-at: the options given, the rest the scene camera's (derived from its pose, for
         # a posed camera); with intrinsics, its view matrix (intrinsics alone mean the origin)
-        look = {k: getattr(args, k) if getattr(args, k) is not None else getattr(base, k) for k in _PLACE}
+        look = {k: getattr(options, k) if getattr(options, k) is not None else getattr(base, k) for k in _PLACE}
         if "intrinsics" in kw:
             from glpipe.scene.transforms import look_at
             kw.update(world_to_camera=_checked_look_at(look, look_at), axes="opengl")
@@ -215,6 +273,9 @@ def _checked_look_at(look: dict, look_at) -> np.ndarray:
 
 
 def with_camera(args, scene):
-    """``scene`` with the camera the options in ``args`` make (the scene itself without any)."""
-    cam = camera(args, scene)
-    return scene if cam is None else dataclasses.replace(scene, camera=cam)
+    """``scene`` with the camera the options in ``args`` make (the scene itself without any);
+    ``args``: argparse's namespace, or CameraOptions (None: no options)."""
+    if args is None:
+        return scene
+    opts = args if isinstance(args, CameraOptions) else CameraOptions.from_args(args)
+    return scene if opts is None else opts.apply(scene)

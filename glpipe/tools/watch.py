@@ -167,8 +167,14 @@ def where_differ(r, scene_path="SCENE") -> str:
 class Watcher:
     """The render loop's state: what the scene depends on and what was last rendered."""
 
-    def __init__(self, scene_path, output, size=None, backend="gl", shaders=None, out=None, err=None):
+    def __init__(self, scene_path, output, size=None, backend="gl", shaders=None, out=None, err=None,
+                 camera=None):
         self.scene_path = Path(scene_path).absolute()
+        # glpipe.tools.camera_options.CameraOptions: each render's scene camera changed by them,
+        # their --world-to-camera file read again and watched
+        self.camera = camera
+        self.pose_file = (None if camera is None or camera.world_to_camera is None
+                          else Path(camera.world_to_camera).absolute())
         self.output = Path(output).absolute()
         self.size = size
         self.backend = backend
@@ -189,6 +195,8 @@ class Watcher:
         """Every file to watch -> whether to checksum it: what the last load looked for
         (all it read when it failed) and the shaders, less watch's own outputs."""
         files = dict.fromkeys(self.scene_deps, True)
+        if self.pose_file is not None:
+            files[self.pose_file] = True
         if _reads_shaders(self.backend, self.shaders):
             files.update(dict.fromkeys(shader_dependencies(self.shaders)[0], True))
         return {p: check for p, check in files.items() if not self.is_own(p)}
@@ -262,6 +270,9 @@ class Watcher:
         # (or right after it writes the image) then shows up as a change
         self.loaded_stamps = self.stamps()
         try:
+            if self.camera is not None:
+                # the pose file as it is now (an edit is a change like the scene's)
+                scene = self.camera.reread().apply(scene)
             w, h = self.size or (scene.width, scene.height)
             if self.backend == "reference":
                 frame = glpipe.render(scene, w, h, backend="reference", shaders=self.shaders)
@@ -283,7 +294,8 @@ class Watcher:
                     figures += "  (reference: the CPU model of the shaders in use)"
                 figures += where_differ(r, self.scene_path)
             # the scene may have come to name the output as a texture since the start
-            refuse_inputs([self.output], run_inputs(self.scene_path, scene, self.shaders, self.backend))
+            refuse_inputs([self.output], run_inputs(self.scene_path, scene, self.shaders, self.backend)
+                          | ({self.pose_file} if self.pose_file is not None else set()))
             save_image(self.output, frame.color[..., :3])
         except Exception as e:
             return self._failed(n, e)
@@ -311,13 +323,15 @@ class Watcher:
 
 def watch(scene_path, output, size=None, backend: str = "gl", shaders=None, *,
           stop_event=None, max_renders: int | None = None, poll: float = 0.5,
-          notify: bool = True, out=None, err=None) -> Watcher:
+          notify: bool = True, out=None, err=None, camera=None) -> Watcher:
     """Render ``scene_path`` to ``output`` now and after every change, until
     ``stop_event`` (anything with ``is_set()``) is set, ``max_renders`` attempts were
     made, or Ctrl-C (KeyboardInterrupt propagates to the caller). ``notify=False``
     polls every ``poll`` seconds instead of using watchfiles' change notification
-    (also what happens when watchfiles is not installed). Returns the Watcher
-    (``renders``, ``good``, ``last_ok``)."""
+    (also what happens when watchfiles is not installed). ``camera``: the command line's
+    ``glpipe.tools.camera_options.CameraOptions`` (render's), applied to every render, its
+    --world-to-camera file watched with the scene. Returns the Watcher (``renders``, ``good``,
+    ``last_ok``)."""
     watchfiles = None
     if notify:
         try:
@@ -328,9 +342,10 @@ def watch(scene_path, output, size=None, backend: str = "gl", shaders=None, *,
         from glpipe.gl.shaders import shader_dir
         shaders = str(shader_dir(shaders))     # a missing folder is an error up front
     from glpipe.formats.files import check_output, image_format, refuse_inputs
-    refuse_inputs([check_output(output)], [scene_path])   # a folder or the scene: refused now
+    pose = [] if camera is None or camera.world_to_camera is None else [camera.world_to_camera]
+    refuse_inputs([check_output(output)], [scene_path, *pose])   # a folder or the scene: refused now
     image_format(output)                                  # so is an unknown extension
-    w = Watcher(scene_path, output, size, backend, shaders, out, err)
+    w = Watcher(scene_path, output, size, backend, shaders, out, err, camera=camera)
 
     def stopped() -> bool:
         return bool((stop_event is not None and stop_event.is_set())
@@ -379,9 +394,13 @@ def _sleeps(poll: float, stop_event):
 
 
 def cmd_watch(args) -> int:
+    from glpipe.tools.camera_options import CameraOptions
+    # conflicting options and a bad matrix file: usage errors now; what depends on the scene
+    # (--fov on an orthographic camera) is a render's error, reported as the scene's are
+    camera = CameraOptions.from_args(args)
     try:
         w = watch(args.scene, args.output, size=args.size, backend=args.backend, shaders=args.shaders,
-                  max_renders=1 if args.once else None)
+                  max_renders=1 if args.once else None, camera=camera)
     except KeyboardInterrupt:
         print("\nglpipe watch: stopped", file=sys.stderr)
         return 0
@@ -407,4 +426,7 @@ def add_parser(sub, size_type, shaders_opt, parents=(), output_file=str) -> None
                         "reference: the NumPy renderer")
     p.add_argument("--once", action="store_true", help="render once and exit (1 if it failed)")
     shaders_opt(p)
+    from glpipe.tools import camera_options
+    camera_options.add_options(p, "Applied to every render; the --world-to-camera file is watched "
+                                  "with the scene and read again when it changes")
     p.set_defaults(func=cmd_watch)
