@@ -58,7 +58,12 @@ uniform int u_object_id;
 layout(location = 2) out int f_face_id;       // gl_PrimitiveID: the face's index in the draw
 #endif
 #ifdef PASS_NORMAL
-layout(location = 3) out vec4 f_normal;       // eye space, as interpolated, unit length (pass_unit_normal)
+// eye space, as interpolated, unit length (pass_unit_normal): x, y and z one float attachment
+// each, a 4-byte texel llvmpipe clears a row at a time (an RGBA32F one pixel by pixel); texcoord
+// keeps location 4
+layout(location = 3) out float f_normal_x;
+layout(location = 5) out float f_normal_y;
+layout(location = 6) out float f_normal_z;
 INTERP in vec3 v_pass_normal;
 #endif
 #ifdef PASS_TEXCOORD
@@ -130,7 +135,10 @@ void main()
     f_face_id = gl_PrimitiveID;
 #endif
 #ifdef PASS_NORMAL
-    f_normal = vec4(pass_unit_normal(SCREEN(v_pass_normal)), 0.0);
+    vec3 unit_normal = pass_unit_normal(SCREEN(v_pass_normal));
+    f_normal_x = unit_normal.x;
+    f_normal_y = unit_normal.y;
+    f_normal_z = unit_normal.z;
 #endif
 #ifdef PASS_TEXCOORD
     f_texcoord = vec4(v_pass_st, 0.0, 0.0);

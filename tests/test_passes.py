@@ -262,16 +262,17 @@ def test_only_the_asked_passes_are_attached_cleared_and_read(gl_context):
     """A render attaches, clears and reads back only the passes asked: texcoord alone is one
     extra attachment (not the four up to it), the normal no object id beside it; the values are
     those of the render with all four, and the normal is unit length with no id to mask it."""
-    from glpipe.gl.renderer import PASS_ATTACHMENTS
     scene = overlapping_scene()
     full = glpipe.render(scene, 96, 80, passes=PASSES)
-    sizes = {name: comps * 4 for name, comps, *_ in PASS_ATTACHMENTS}
-    for asked in (("texcoord",), ("normal",), ("face_id", "texcoord"), ("object_id",)):
+    # each pass's attachments' bytes per pixel: the normal as three R32F planes (no 16-byte
+    # texel, which llvmpipe clears pixel by pixel)
+    sizes = {"object_id": [4], "face_id": [4], "normal": [4, 4, 4], "texcoord": [8]}
+    for asked in (("texcoord",), ("normal",), ("face_id", "texcoord"), ("object_id",), PASSES):
         f = glpipe.render(scene, 96, 80, passes=asked)
         (fbo,) = gl_context.framebuffers.values()
-        # the colour, then one attachment per asked pass of its own size
-        assert len(fbo.color_attachments) == 1 + len(asked), asked
-        assert [a.components * 4 for a in fbo.color_attachments[1:]] == [sizes[n] for n in PASSES if n in asked]
+        # the colour, then the asked passes' attachments and no others
+        got = sorted(a.components * 4 for a in fbo.color_attachments[1:])
+        assert got == sorted(n for p in asked for n in sizes[p]), asked
         for name in PASSES:
             got = getattr(f, name)
             assert (got is None) == (name not in asked), (asked, name)
@@ -293,7 +294,7 @@ def test_a_shader_copy_writing_the_normal_unnormalised_is_refused(tmp_path, gl_c
     for f in old.glob("*.frag"):
         text = f.read_text()
         assert "pass_unit_normal(" in text
-        f.write_text(text.replace("f_normal = vec4(pass_unit_normal(", "f_normal = vec4((")
+        f.write_text(text.replace("unit_normal = pass_unit_normal(", "unit_normal = (")
                      .replace("vec3 pass_unit_normal(vec3 v)", "vec3 unused_unit_normal(vec3 v)"))
     scene = overlapping_scene()
     with pytest.raises(ShaderError, match=r"phong\.frag: the normal pass .* pass_unit_normal") as e:

@@ -65,8 +65,9 @@ def _program_sources(gl: GLContext, shading: str, interpolation: str, shader_dir
         # back unnormalised, and unlike the reference's
         raise ShaderError(f"{fs.files[0]}: the normal pass (PASS_NORMAL) must be written unit length by "
                           f"{NORMAL_PASS_FUNCTION}(), as the shipped {base}.frag does, and this shader "
-                          f"has no {NORMAL_PASS_FUNCTION}: copy the function and its f_normal line from "
-                          "the shipped shaders (glpipe shaders export DIR), or render without the normal pass")
+                          f"has no {NORMAL_PASS_FUNCTION}: copy the function and its f_normal_x/y/z lines "
+                          "from the shipped shaders (glpipe shaders export DIR), or render without the "
+                          "normal pass")
 
     def build():
         try:
@@ -148,19 +149,22 @@ def upload_levels(obj: moderngl.Texture, levels) -> None:
         obj.write(np.ascontiguousarray(level, np.float32).tobytes(), level=k)
 
 
-# The passes' outputs (of shaders/*.frag under PASSES): (name, components, dtype, clear value),
-# the fragment output at location i + 1. A render attaches only the passes it draws
-# (drawn_passes), each as its own texture, and routes location i + 1 to its attachment with
-# glDrawBuffers, GL_NONE for the locations not drawn: a shader copy that writes all four outputs
-# (written before each pass had its PASS_<NAME> define) then loses the writes not asked for, as
-# GL discards an output with no draw buffer, and an attachment not asked is neither cleared,
-# written nor read (llvmpipe clears, stores and reads back every byte of every attachment).
-# moderngl clears with glClear, whose result on an integer buffer is undefined, and re-applies
-# its own draw buffers on every clear and use(): so a passes framebuffer is cleared with
-# glClearBuffer{i,f}v (_clear_passes). texcoord is RG: (s, t), half the bytes of RGBA.
-PASS_ATTACHMENTS = (("object_id", 1, "i4", -1), ("face_id", 1, "i4", -1),
-                    ("normal", 4, "f4", 0.0), ("texcoord", 2, "f4", 0.0))
-_PASS_INDEX = {name: i for i, (name, *_) in enumerate(PASS_ATTACHMENTS)}
+# The passes' fragment outputs (shaders/*.frag under PASSES), one attachment each, in location
+# order: (pass, output location, components, dtype, clear value). The normal is three R32F
+# outputs, x, y and z: llvmpipe clears a tile of a 1-, 2-, 4- or 8-byte format a row at a time
+# but any other pixel by pixel (Mesa's util_fill_rect), which cost 1.0-1.3 ms a frame at 640x480
+# for an RGBA32F normal, and the frame's (H, W, 3) normal is a view of the three planes read
+# back. A render attaches only the passes it draws (drawn_passes) and routes each location to its
+# attachment with glDrawBuffers, GL_NONE for the locations not drawn: a shader copy that writes
+# every output (written before each pass had its PASS_<NAME> define) then loses the writes not
+# asked for, as GL discards an output with no draw buffer, and an attachment not asked is
+# neither cleared, written nor read (llvmpipe clears, stores and reads back every byte of every
+# attachment). moderngl clears with glClear, whose result on an integer buffer is undefined, and
+# re-applies its own draw buffers on every clear and use(): so a passes framebuffer is cleared
+# with glClearBuffer{i,f}v (_clear_passes). texcoord is RG: (s, t).
+PASS_ATTACHMENTS = (("object_id", 1, 1, "i4", -1), ("face_id", 2, 1, "i4", -1), ("normal", 3, 1, "f4", 0.0),
+                    ("texcoord", 4, 2, "f4", 0.0), ("normal", 5, 1, "f4", 0.0), ("normal", 6, 1, "f4", 0.0))
+_PASS_ORDER = {name: i for i, name in enumerate(("object_id", "face_id", "normal", "texcoord"))}
 
 
 # glpipe.scene.blending's factor names
@@ -169,10 +173,16 @@ _GL_FACTORS = {"zero": moderngl.ZERO, "one": moderngl.ONE, "src_alpha": moderngl
 
 
 def drawn_passes(passes) -> tuple:
-    """The passes a render with ``passes`` asked draws, in attachment order (attachment k + 1
-    is the k-th of them)."""
+    """The passes a render with ``passes`` asked draws, in a fixed order (the cache key of
+    their framebuffer)."""
     want = set(passes)
-    return tuple(name for name, *_ in PASS_ATTACHMENTS if name in want)
+    return tuple(name for name in _PASS_ORDER if name in want)
+
+
+def pass_attachments(drawn) -> tuple:
+    """The entries of PASS_ATTACHMENTS a render drawing ``drawn`` attaches, in location order:
+    colour attachment k + 1 is the k-th."""
+    return tuple(a for a in PASS_ATTACHMENTS if a[0] in drawn)
 
 
 _GL_NONE, _GL_COLOR_ATTACHMENT0 = 0, 0x8CE0
@@ -180,21 +190,19 @@ _GL_NONE, _GL_COLOR_ATTACHMENT0 = 0, 0x8CE0
 
 def pass_draw_buffers(drawn) -> tuple:
     """glDrawBuffers' list for a render drawing the passes ``drawn`` (drawn_passes): draw
-    buffer i takes fragment output location i; the colour at 0, each drawn pass at its
-    location, routed to its attachment, GL_NONE for a location not drawn (up to the last one
-    drawn)."""
-    last = max(_PASS_INDEX[name] for name in drawn)
+    buffer i takes fragment output location i; the colour at 0, each drawn output routed to its
+    attachment, GL_NONE for a location not drawn (up to the last one drawn)."""
+    attached = {a[1]: k for k, a in enumerate(pass_attachments(drawn), start=1)}
     return (_GL_COLOR_ATTACHMENT0,) + tuple(
-        _GL_COLOR_ATTACHMENT0 + 1 + drawn.index(name) if name in drawn else _GL_NONE
-        for name, *_ in PASS_ATTACHMENTS[:last + 1])
+        _GL_COLOR_ATTACHMENT0 + attached[loc] if loc in attached else _GL_NONE
+        for loc in range(1, max(attached) + 1))
 
 
 def _framebuffer(gl: GLContext, width: int, height: int, samples: int = 1, passes: tuple = (),
                  keep=()) -> moderngl.Framebuffer:
     """The framebuffer for renders at width x height (with ``samples`` > 1: multisample
     textures, which the resolve blits from and ``render_samples`` reads sample by sample;
-    with ``passes`` (drawn_passes' names): an attachment for each of them too, in that order,
-    single-sample only).
+    with ``passes`` (drawn_passes' names): their pass_attachments too, single-sample only).
     keep: keys of cached framebuffers that must outlive this one's creation."""
     key = (width, height) if samples == 1 else (width, height, samples)
     if passes:
@@ -217,7 +225,7 @@ def _framebuffer(gl: GLContext, width: int, height: int, samples: int = 1, passe
             else:
                 color = gl.ctx.texture((width, height), 4, samples=samples)
                 depth = gl.ctx.depth_texture((width, height), samples=samples)
-            for _, comps, dtype, _ in (PASS_ATTACHMENTS[_PASS_INDEX[name]] for name in passes):
+            for _, _, comps, dtype, _ in pass_attachments(passes):
                 extra.append(gl.ctx.texture((width, height), comps, dtype=dtype))
                 extra[-1].filter = (moderngl.NEAREST, moderngl.NEAREST)
             fbo = gl.ctx.framebuffer(color_attachments=[color, *extra], depth_attachment=depth)
@@ -255,7 +263,7 @@ def _framebuffer(gl: GLContext, width: int, height: int, samples: int = 1, passe
 _GL_COLOR, _GL_DEPTH = 0x1800, 0x1801
 # glClearBuffer*v's values per pass (4 components each, the spec reads all four)
 _PASS_CLEAR_VALUES = {name: ((ctypes.c_int32 if dtype == "i4" else ctypes.c_float) * 4)(*(value,) * 4)
-                      for name, _, dtype, value in PASS_ATTACHMENTS}
+                      for name, _, _, dtype, value in PASS_ATTACHMENTS}
 _DEPTH_CLEAR = (ctypes.c_float * 1)(1.0)
 
 
@@ -267,42 +275,47 @@ def _use_passes(gl: GLContext, fbo: moderngl.Framebuffer, draw_buffers) -> None:
     gl.gl_function("glDrawBuffers", None, ctypes.c_int, ctypes.c_void_p)(len(draw_buffers), ctypes.addressof(bufs))
 
 
-def _clear_passes(gl: GLContext, drawn, draw_buffers, background) -> None:
-    """Clear the bound passes framebuffer (``drawn``: drawn_passes, routed by ``draw_buffers``,
-    _use_passes): the colour to ``background`` with alpha 0, the depth to 1 and each pass to its
-    clear value, with glClearBuffer{f,i}v, which obey the colour and depth masks and the scissor
-    as glClear does (all on; off). Not with moderngl's clear: it re-routes every attachment and
-    glClear's result on an integer buffer is undefined (clearing them all twice cost a full
-    frame's write per pass). Uploading a full-frame array built each frame for every
-    attachment cost 0.55 s of 0.72 s for 30 frames at 640x480; uploading a kept one for the
-    RGBA32F normal alone (which llvmpipe clears pixel by pixel, util_fill_rect: 1.0-1.3 ms at
-    640x480, the 4- and 8-byte formats row by row: 0.1 ms) cost more than the clear in a frame,
-    as the upload waits for the queued clears on the calling thread."""
+def _clear_passes(gl: GLContext, drawn, background) -> None:
+    """Clear the bound passes framebuffer (drawing the passes ``drawn``, routed as
+    pass_draw_buffers says, _use_passes): the colour to ``background`` with alpha 0, the depth to
+    1 and each pass to its clear value, with glClearBuffer{f,i}v, which obey the colour and depth
+    masks and the scissor as glClear does (all on; off). Not with moderngl's clear: it re-routes
+    every attachment and glClear's result on an integer buffer is undefined (clearing them all
+    twice cost a full frame's write per pass). Uploading a full-frame array built each frame for
+    every attachment cost 0.55 s of 0.72 s for 30 frames at 640x480; uploading a kept one cost
+    more than the clear in a frame, as the upload waits for the queued clears on the calling
+    thread."""
     clear_i = gl.gl_function("glClearBufferiv", None, ctypes.c_uint, ctypes.c_int, ctypes.c_void_p)
     clear_f = gl.gl_function("glClearBufferfv", None, ctypes.c_uint, ctypes.c_int, ctypes.c_void_p)
     colour = (ctypes.c_float * 4)(float(background[0]), float(background[1]), float(background[2]), 0.0)
     clear_f(_GL_COLOR, 0, ctypes.addressof(colour))
     clear_f(_GL_DEPTH, 0, ctypes.addressof(_DEPTH_CLEAR))
-    for name in drawn:
-        _, _, dtype, _ = PASS_ATTACHMENTS[_PASS_INDEX[name]]
-        location = _PASS_INDEX[name] + 1         # the draw buffer routed to the pass's attachment
+    for name, location, _, dtype, _ in pass_attachments(drawn):
+        # the draw buffer of the output's location is the one routed to its attachment
         (clear_i if dtype == "i4" else clear_f)(_GL_COLOR, location, ctypes.addressof(_PASS_CLEAR_VALUES[name]))
 
 
 def _read_passes(fbo: moderngl.Framebuffer, width: int, height: int, drawn) -> dict:
-    """The passes ``drawn`` (drawn_passes, attachment k + 1 the k-th), row 0 = top, as Frame
-    fields (normal (H, W, 3), texcoord (H, W, 2)): each read with the format and type of its
-    attachment (Mesa's glReadPixels then copies rows; any other pair converts pixel by pixel)
-    into an array of its layout, and returned as a row-flipped view, as the colour is. The
-    normal is unit length already (the shaders' pass_unit_normal); its attachment is RGBA, so
-    the field is a view of the first three components."""
+    """The passes ``drawn`` (pass_attachments' order), row 0 = top, as Frame fields (normal (H,
+    W, 3), texcoord (H, W, 2)): each attachment read with its own format and type (Mesa's
+    glReadPixels then copies rows; any other pair converts pixel by pixel) into an array of its
+    layout, returned as a row-flipped view, as the colour is. The normal (unit length already:
+    the shaders' pass_unit_normal) is read plane by plane into one (3, H, W) array and returned
+    as its (H, W, 3) view: no copy."""
     out = {}
-    for k, name in enumerate(drawn, start=1):
-        _, comps, dtype, _ = PASS_ATTACHMENTS[_PASS_INDEX[name]]
+    planes = np.empty((3, height, width), np.float32) if "normal" in drawn else None
+    axis = 0                    # x, y, z: the normal's attachments come in that order
+    for k, (name, _, comps, dtype, _) in enumerate(pass_attachments(drawn), start=1):
+        if name == "normal":
+            fbo.read_into(planes[axis], components=1, attachment=k, alignment=1, dtype=dtype)
+            axis += 1
+            continue
         shape = (height, width) if comps == 1 else (height, width, comps)
         arr = np.empty(shape, np.int32 if dtype == "i4" else np.float32)
         fbo.read_into(arr, components=comps, attachment=k, alignment=1, dtype=dtype)
-        out[name] = arr[::-1, :, :3] if name == "normal" else arr[::-1]
+        out[name] = arr[::-1]
+    if planes is not None:
+        out["normal"] = planes.transpose(1, 2, 0)[::-1]
     return out
 
 
@@ -1107,7 +1120,7 @@ def _draw(gl: GLContext, request: RenderRequest, prep: Prepared, t0: float, reme
     ctx.depth_mask = True
     bg = prep.background
     if passes:
-        _clear_passes(gl, drawn, draw_buffers, bg)
+        _clear_passes(gl, drawn, bg)
     else:
         ctx.clear(float(bg[0]), float(bg[1]), float(bg[2]), 0.0, depth=1.0)
     if depth_only:
