@@ -5,10 +5,10 @@
    threads included) per view, plain and with each pass alone and all four, interleaved view by
    view, and each over plain.
 2. The driver's floor at the size, with a minimal program of glpipe's context drawing the
-   1.6k-triangle sphere: what one more colour attachment of each pass's format costs to clear
-   and to clear and store (least over the repeats, above the plain draw's), and what reading
-   each back costs (glReadPixels with the attachment's own format and type, and the normal
-   attachment read as RGB, which Mesa converts pixel by pixel), beside NumPy's memcpy rate.
+   1.6k-triangle sphere: what each pass's attachments (and the RGBA32F normal glpipe had before)
+   cost to clear and to clear and store (least over the repeats, above the plain draw's), and
+   what reading one back costs (glReadPixels with the attachment's own format and type, and an
+   RGBA32F read as RGB, which Mesa converts pixel by pixel), beside NumPy's memcpy rate.
 
     PYTHONPATH=. .venv/bin/python benchmarks/passes_cost.py [--views 20] [--rounds 3] [--size 640x480]
 """
@@ -66,16 +66,21 @@ out vec3 v_n;
 void main() { v_n = p; gl_Position = vec4(0.6 * p.x * 0.75, 0.6 * p.y, 0.3 * p.z, 1.0); }"""
 
 
-def _fs(out_type: str | None) -> str:
-    extra = "" if out_type is None else f"layout(location = 1) out {out_type} o;\n"
-    value = "" if out_type is None else f"    o = {out_type}({'1' if out_type.startswith('i') else 'v_n.x'});\n"
+def _fs(out_types) -> str:
+    extra = "".join(f"layout(location = {i + 1}) out {t} o{i};\n" for i, t in enumerate(out_types))
+    value = "".join(f"    o{i} = {t}({'1' if t.startswith('i') else 'v_n.x'});\n" for i, t in enumerate(out_types))
     return (f"#version 330\nin vec3 v_n;\nlayout(location = 0) out vec4 c;\n{extra}"
             f"void main() {{\n    c = vec4(v_n, 1.0);\n{value}}}")
 
 
-# each pass's attachment (glpipe.gl.renderer.PASS_ATTACHMENTS): output type, components, dtype
-FORMATS = {"R32I (object_id, face_id)": ("int", 1, "i4"), "RG32F (texcoord)": ("vec2", 2, "f4"),
-           "RGBA32F (normal)": ("vec4", 4, "f4")}
+# attachments beside the colour: (output type, components, dtype) each; glpipe's
+# (glpipe.gl.renderer.PASS_ATTACHMENTS) and the RGBA32F normal it had before
+FORMATS = {"R32I (object_id, face_id)": [("int", 1, "i4")], "RG32F (texcoord)": [("vec2", 2, "f4")],
+           "3 x R32F (normal)": [("float", 1, "f4")] * 3,
+           "RGBA32F (the normal before)": [("vec4", 4, "f4")],
+           "all four: 2 x R32I, 3 x R32F, RG32F": [("int", 1, "i4")] * 2 + [("float", 1, "f4")] * 3
+           + [("vec2", 2, "f4")],
+           "all four before: 2 x R32I, RGBA32F, RG32F": [("int", 1, "i4")] * 2 + [("vec4", 4, "f4"), ("vec2", 2, "f4")]}
 
 
 def driver_floor(w: int, h: int, repeats: int = 40) -> None:
@@ -91,12 +96,11 @@ def driver_floor(w: int, h: int, repeats: int = 40) -> None:
             vbo = ctx.buffer(pos.tobytes())
             made.append(vbo)
             setups = {}
-            for label, spec in {"plain": None, **FORMATS}.items():
-                prog = ctx.program(vertex_shader=_VS, fragment_shader=_fs(None if spec is None else spec[0]))
+            for label, spec in {"plain": [], **FORMATS}.items():
+                prog = ctx.program(vertex_shader=_VS, fragment_shader=_fs([t for t, _, _ in spec]))
                 vao = ctx.vertex_array(prog, [(vbo, "3f", "p")])
                 atts = [ctx.renderbuffer((w, h), 4)]
-                if spec is not None:
-                    atts.append(ctx.texture((w, h), spec[1], dtype=spec[2]))
+                atts += [ctx.texture((w, h), comps, dtype=dtype) for _, comps, dtype in spec]
                 fbo = ctx.framebuffer(color_attachments=atts, depth_attachment=ctx.depth_renderbuffer((w, h)))
                 made += [prog, vao, *atts, fbo.depth_attachment, fbo]
                 setups[label] = (spec, vao, fbo)
@@ -109,25 +113,26 @@ def driver_floor(w: int, h: int, repeats: int = 40) -> None:
                         t = time.perf_counter()
                         clear_f(0x1800, 0, ctypes.addressof(zero))          # GL_COLOR
                         clear_f(0x1801, 0, ctypes.addressof(one))           # GL_DEPTH
-                        if spec is not None:
-                            if spec[2] == "i4":
-                                clear_i(0x1800, 1, ctypes.addressof(minus_one))
+                        for i, (_, _, dtype) in enumerate(spec, start=1):
+                            if dtype == "i4":
+                                clear_i(0x1800, i, ctypes.addressof(minus_one))
                             else:
-                                clear_f(0x1800, 1, ctypes.addressof(zero))
+                                clear_f(0x1800, i, ctypes.addressof(zero))
                         if mode == "clear and store":
                             ctx.enable_only(moderngl.DEPTH_TEST)
                             vao.render(moderngl.TRIANGLES)
                         ctx.finish()
                         times[label, mode].append(time.perf_counter() - t)
-            print(f"\n{w}x{h}, one more attachment beside the colour and depth (least of {repeats}), "
+            print(f"\n{w}x{h}, attachments beside the colour and depth (least of {repeats}), "
                   "over the plain draw's:")
             print("| attachment | bytes/pixel | clear ms | clear and store ms |")
             print("|---|---|---|---|")
             base = {m: min(times["plain", m]) for m in ("clear", "clear and store")}
             print(f"| (plain: colour RGBA8 + depth) | 8 | {base['clear'] * 1e3:.2f} | {base['clear and store'] * 1e3:.2f} |")
             for label, (spec, _, _) in setups.items():
-                if spec is not None:
-                    print(f"| {label} | {spec[1] * 4} | +{(min(times[label, 'clear']) - base['clear']) * 1e3:.2f} | "
+                if spec:
+                    print(f"| {label} | {sum(c * 4 for _, c, _ in spec)} | "
+                          f"+{(min(times[label, 'clear']) - base['clear']) * 1e3:.2f} | "
                           f"+{(min(times[label, 'clear and store']) - base['clear and store']) * 1e3:.2f} |")
             print(f"\nreadback at {w}x{h} (least of {repeats}, after the draw):")
             print("| read | MB | ms | GB/s |")
@@ -136,11 +141,12 @@ def driver_floor(w: int, h: int, repeats: int = 40) -> None:
                      ("depth as float", setups["plain"][2], np.empty((h, w), np.float32),
                       {"components": 1, "attachment": -1, "dtype": "f4"})]
             for label, (spec, _, fbo) in setups.items():
-                if spec is not None:
-                    shape = (h, w) if spec[1] == 1 else (h, w, spec[1])
-                    reads.append((label, fbo, np.empty(shape, np.int32 if spec[2] == "i4" else np.float32),
-                                  {"components": spec[1], "attachment": 1, "dtype": spec[2]}))
-            normal_fbo = setups["RGBA32F (normal)"][2]
+                if len(spec) == 1:
+                    _, comps, dtype = spec[0]
+                    shape = (h, w) if comps == 1 else (h, w, comps)
+                    reads.append((label, fbo, np.empty(shape, np.int32 if dtype == "i4" else np.float32),
+                                  {"components": comps, "attachment": 1, "dtype": dtype}))
+            normal_fbo = setups["RGBA32F (the normal before)"][2]
             reads.append(("RGBA32F read as RGB (converted)", normal_fbo, np.empty((h, w, 3), np.float32),
                           {"components": 3, "attachment": 1, "dtype": "f4"}))
             for label, fbo, arr, kw in reads:
