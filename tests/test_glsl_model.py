@@ -1053,7 +1053,10 @@ def test_invalid_shaders_glslang_accepts_are_refused_as_the_driver(tmp_path, gl_
     msg = _reference_error(d)
     # the line Mesa names: the edit's last line, but the declaration for a reserved word
     at = (tail.split("\n")[0] if edit.startswith("reserved") else (tail or head).split("\n")[-2])
-    line = (d / "phong.frag").read_text().split("\n").index(at) + 1
+    text = (d / "phong.frag").read_text().split("\n")
+    # searched from the edit's first line on: the shader has an #extension line of its own above
+    start = text.index('#include "lighting.glsl"') - len(head.split("\n")) + 1
+    line = text.index(at, start) + 1
     assert words in msg and f"phong.frag:{line}" in msg, msg
 
 
