@@ -269,7 +269,7 @@ def test_only_the_asked_passes_are_attached_cleared_and_read(gl_context):
     sizes = {"object_id": [4], "face_id": [4], "normal": [4, 4, 4], "texcoord": [8]}
     for asked in (("texcoord",), ("normal",), ("face_id", "texcoord"), ("object_id",), PASSES):
         f = glpipe.render(scene, 96, 80, passes=asked)
-        (fbo,) = gl_context.framebuffers.values()
+        (fbo,) = [f for k, f in gl_context.framebuffers.items() if "passes" in k]
         # the colour, then the asked passes' attachments and no others
         got = sorted(a.components * 4 for a in fbo.color_attachments[1:])
         assert got == sorted(n for p in asked for n in sizes[p]), asked
@@ -303,3 +303,26 @@ def test_a_shader_copy_writing_the_normal_unnormalised_is_refused(tmp_path, gl_c
     f = glpipe.render(scene, 48, 40, passes=("object_id", "texcoord"), shaders=old)
     g = glpipe.render(scene, 48, 40, passes=("object_id", "texcoord"))
     assert np.array_equal(f.object_id, g.object_id) and np.array_equal(f.texcoord, g.texcoord)
+
+
+def test_renders_alternating_plain_and_passes_keep_their_framebuffers(gl_context):
+    """At one size the plain framebuffer, the multisample one and one passes framebuffer stay
+    (a colour, then a mask of the same view; samples=4 with passes draws both each frame): no
+    framebuffer is made again while they alternate. Another size, or other passes, replace them."""
+    scene = overlapping_scene()
+
+    def held():
+        return {k: id(f) for k, f in gl_context.framebuffers.items()}
+    glpipe.render(scene, 96, 80, passes=("object_id",), samples=4)
+    glpipe.render(scene, 96, 80)
+    kept = held()
+    assert len(kept) >= 3 and any("passes" in k for k in kept), kept
+    for _ in range(2):
+        glpipe.render(scene, 96, 80, passes=("object_id",), samples=4)
+        glpipe.render(scene, 96, 80, passes=("object_id",))
+        glpipe.render(scene, 96, 80)
+        assert held() == kept
+    glpipe.render(scene, 96, 80, passes=("normal",))
+    assert sum("passes" in k for k in held()) == 1             # one passes framebuffer at a time
+    glpipe.render(scene, 48, 40)
+    assert list(held()) == [(48, 40)]                           # one size at a time

@@ -248,9 +248,12 @@ def _framebuffer(gl: GLContext, width: int, height: int, samples: int = 1, passe
         # Bind the new one before freeing the old: moderngl re-binds the previously bound
         # framebuffer after creating one, which must not be a deleted name.
         fbo.use()
-        # One framebuffer at a time (with its resolve target under multisampling) bounds
-        # memory over renders of many sizes.
-        for old_key in [k for k in gl.framebuffers if k not in keep]:
+        # One size at a time bounds memory over renders of many sizes; at that size the plain,
+        # the multisample ones and one passes framebuffer stay, so renders that alternate plain
+        # and passes (a colour, then a mask of the same view) allocate nothing each time (a new
+        # one is fresh memory the driver faults in as it clears it).
+        for old_key in [k for k in gl.framebuffers if k not in keep
+                        and (k[:2] != (width, height) or ("passes" in k and passes))]:
             old = gl.framebuffers.pop(old_key)
             for a in old.color_attachments:
                 a.release()
