@@ -45,8 +45,8 @@ def render(scene: Scene, width: int | None = None, height: int | None = None,
 
     The options become one checked ``glpipe.RenderRequest``, which ``render_request`` draws.
     """
-    request = RenderRequest(scene, width, height, camera, backend, passes, samples, shaders, depth_only, device,
-                            msaa_depth)
+    request = RenderRequest(scene, width, height, camera=camera, backend=backend, passes=passes, samples=samples,
+                            shaders=shaders, depth_only=depth_only, device=device, msaa_depth=msaa_depth)
     try:
         return _draw(request)
     except MemoryError as e:
