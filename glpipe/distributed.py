@@ -469,33 +469,11 @@ def _worker_name() -> str:
 
 def write_atomic(path: Path, data: bytes) -> None:
     """Write ``data`` to a temporary name beside ``path`` and rename it into place (a reader
-    sees the old file or the new one, never part of one); on a failure the temporary file is
-    removed. The temporary name is glpipe.formats.files' (``.<name>.<host>-<pid>-<random>.tmp``).
-
-    Not files.write_bytes: that globs the folder for dead writers' temporary files on every
-    write, which costs O(files in the folder) per file, O(n^2) for a run's folder of n views;
-    run_jobs sweeps them once at the end instead. Not fsynced (an fsync costs ~9 ms per file
-    on a disk, benchmarks/concurrent_writes.py): the manifest's hashes find a file a crash
-    emptied, and resuming renders it again."""
-    from glpipe.errors import WriteError
-    from glpipe.formats.files import unique_suffix
-    tmp = path.with_name(f".{path.name}.{unique_suffix()}.tmp")
-    try:
-        try:
-            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
-        except FileNotFoundError:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException as e:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        if isinstance(e, OSError):
-            raise WriteError(f"{path}: writing failed ({e.strerror or e}); check the output folder "
-                             "is writable and has space", e.errno) from None
-        raise
+    sees the old file or the new one, never part of one): ``files.write_bytes`` without its
+    fsyncs (an fsync costs ~9 ms per file on a disk, benchmarks/concurrent_writes.py: the
+    manifest's hashes find a file a crash emptied, and resuming renders it again)."""
+    from glpipe.formats.files import write_bytes
+    write_bytes(path, data, fsync=False)
 
 
 def render_job(job: Job, out_dir, spec_sha: str | None = None, scene_sha: str | None = None) -> dict:

@@ -524,3 +524,33 @@ def test_gallery_img_src_is_url_quoted(tmp_path, scene):
         parts = urllib.parse.urlsplit(url)
         assert not parts.query and not parts.fragment, url
         assert Path(urllib.request.url2pathname(parts.path)).is_file(), url
+
+
+def _dead_pid() -> int:
+    p = subprocess.Popen(["true"])
+    p.wait()
+    return p.pid
+
+
+def test_a_dead_writers_temporary_files_are_swept_at_the_first_write_into_a_folder(tmp_path, monkeypatch):
+    # names as files.unique_suffix makes them: <host>-<pid>-<random>
+    host = files.unique_suffix().split("-")[0]
+    dead = tmp_path / f".old.png.{host}-{_dead_pid()}-0123abcd.tmp"
+    alive = tmp_path / f".other.png.{host}-{os.getppid()}-0123abcd.tmp"
+    foreign = tmp_path / f".x.png.ffffff-{_dead_pid()}-0123abcd.tmp"     # another machine's pid
+    for p in (dead, alive, foreign):
+        p.write_bytes(b"partial")
+    scans = []
+    real_scandir = os.scandir
+    monkeypatch.setattr(files.os, "scandir", lambda d: scans.append(d) or real_scandir(d))
+    files.write_bytes(tmp_path / "new.png", b"data", fsync=False)
+    assert not dead.exists(), "a dead writer's temporary file (of another name) was left"
+    assert alive.exists() and foreign.exists()
+    for i in range(5):
+        files.write_bytes(tmp_path / f"v{i}.png", b"data", fsync=False)
+    # once per folder and process: a listing per write made n writes into one folder O(n^2)
+    assert len(scans) == 1, scans
+    later = tmp_path / f".late.png.{host}-{_dead_pid()}-0123abcd.tmp"
+    later.write_bytes(b"partial")
+    files.write_bytes(tmp_path / "v9.png", b"data", fsync=False)
+    assert later.exists()       # swept by the next process's first write, not by every write

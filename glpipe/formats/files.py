@@ -29,6 +29,7 @@ import re
 import secrets
 import shutil
 import socket
+import threading
 from pathlib import Path
 from typing import Iterable
 
@@ -82,7 +83,8 @@ def stale_owner_dead(name: str) -> bool:
 
 
 def remove_stale_temps(path) -> list[Path]:
-    """Remove temporary files left beside ``path`` by a dead process of this machine."""
+    """Remove temporary files left beside ``path`` by a dead process of this machine (a glob
+    of the folder: O(files in it); ``write_temp`` sweeps each folder once per process instead)."""
     path = Path(path)
     removed = []
     try:
@@ -94,6 +96,36 @@ def remove_stale_temps(path) -> list[Path]:
             with contextlib.suppress(FileNotFoundError):
                 tmp.unlink()
                 removed.append(tmp)
+    return removed
+
+
+# (pid, folder) pairs this process has swept of dead writers' temporary files. Once per
+# folder and process, not once per write: a glob per write made writing n files into one
+# folder O(n^2) (10,000 files: 103 s, the last write 16 ms). A writer that dies after the
+# sweep leaves its file for the next process's sweep (or run_jobs' own, at a run's end).
+_SWEPT: set = set()
+_SWEPT_LOCK = threading.Lock()
+
+
+def sweep_folder_once(folder) -> list[Path]:
+    """Remove every temporary file in ``folder`` left by a dead process of this machine, the
+    first time this process writes into that folder; later calls return [] at once."""
+    key = (os.getpid(), os.path.abspath(folder))     # a forked child sweeps again
+    with _SWEPT_LOCK:
+        if key in _SWEPT:
+            return []
+        _SWEPT.add(key)
+    removed = []
+    try:
+        with os.scandir(folder) as entries:
+            candidates = [e.name for e in entries if e.name.startswith(".") and e.name.endswith(".tmp")]
+    except OSError:
+        return removed
+    for name in candidates:
+        if stale_owner_dead(name):
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(os.path.join(folder, name))
+                removed.append(Path(folder) / name)
     return removed
 
 
@@ -136,7 +168,7 @@ def write_temp(path, data: bytes, writer=None, fsync: bool = True) -> Path:
     ``writer(file, data)`` does the writing (a test seam)."""
     path = check_output(path)
     _mkdir_parent(path)
-    remove_stale_temps(path)
+    sweep_folder_once(path.parent)
     tmp = path.with_name(f".{path.name}.{unique_suffix()}.tmp")
     try:
         fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)   # honours the umask
