@@ -86,8 +86,9 @@ def blend_rgba8(mode: str, src: np.ndarray, dst: np.ndarray) -> np.ndarray:
 def fragment_alpha(obj: Object, slots, columns: dict | None, n: int) -> np.ndarray:
     """(n,) float32 alpha of an object's fragments, as alpha.glsl computes it: the material's
     opacity times the alpha of the diffuse, then the color image texture (procedural ones
-    are opaque). columns: the fragments' interpolated values (``shade.fragment_colors``'
-    ``columns``), read for the texture coordinates."""
+    are opaque), then (RGBA vertex colours) the interpolated vertex alpha, in that order of
+    float32 products as the shaders. columns: the fragments' interpolated values
+    (``shade.fragment_colors``' ``columns``), read for the texture coordinates and "alpha"."""
     a = np.full(n, F32(obj.material.opacity), F32)
     for use in ("diffuse", "color"):
         for slot in slots:
@@ -96,11 +97,16 @@ def fragment_alpha(obj: Object, slots, columns: dict | None, n: int) -> np.ndarr
                 st_affine = columns.get("st_affine", st)
                 a *= texture.lookup(slot, texture.lookup_coords(slot, st, st_affine),
                                     texture.quad_coords(slot, columns.get("quad")))[:, 3]
+    if columns is not None and "alpha" in columns:
+        a *= columns["alpha"][:, 0]
     return a
 
 
 def alpha_is_uniform(obj: Object, slots) -> bool:
     """Whether every fragment of the object has the material's opacity as its alpha."""
+    colors = obj.mesh.colors
+    if colors is not None and colors.shape[1] == 4:
+        return False
     return not any(s.texture.use in ("diffuse", "color") and s.kind == 0 for s in slots)
 
 

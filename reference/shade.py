@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from glpipe.scene.blending import needs_alpha
 from glpipe.scene.prepare import DrawCall, Prepared
 
 from . import lighting, texture
@@ -87,6 +88,9 @@ def vertex_outputs(draw: DrawCall, prep: Prepared, verts, vin, mesh, slots,
             back = lighting.phong_lighting(verts.pos_eye, -verts.normal_eye, obj.material, prep.lights,
                                            prep.global_ambient, colors)
             parts += [("color_back", back, "object")]
+    if vin.alphas is not None and needs_alpha(obj):
+        # RGBA vertex colours: the alpha interpolated as the colour is (v_alpha, INTERP)
+        parts += [("alpha", vin.alphas[:, None], "object")]
     if any(not s.affine for s in slots):
         parts += [("st", vin.texcoords, "smooth")]
     if any(s.affine for s in slots):

@@ -2,7 +2,8 @@
 // the diffuse and color image textures (procedural textures are opaque); expects texturing.glsl before it.
 // glpipe defines ALPHA_OUT for a blended object (main() writes the alpha to f_color.a) and ALPHA_CUTOFF for
 // a cut-out one (main() discards fragments whose alpha is below u_alpha_cutoff); with neither, nothing here
-// is compiled in and an opaque object's program is what it was.
+// is compiled in and an opaque object's program is what it was. With VERTEX_ALPHA (RGBA vertex colours) main()
+// multiplies fragment_alpha()'s result by the interpolated vertex alpha.
 #if defined(ALPHA_OUT) || defined(ALPHA_CUTOFF)
 uniform float u_opacity;
 uniform float u_alpha_cutoff;

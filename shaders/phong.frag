@@ -20,6 +20,9 @@ smooth in float v_w;
 #ifdef VERTEX_COLOR
 INTERP in vec3 v_rgb;
 #endif
+#ifdef VERTEX_ALPHA
+INTERP in float v_alpha;          // the vertex colour's alpha (value·w under SCREEN_LINEAR)
+#endif
 #ifdef SCREEN_LINEAR
 #define SCREEN(v) ((v) / v_w)
 #else
@@ -77,6 +80,9 @@ void main()
     float alpha = fragment_alpha(v_st, st_affine);
 #else
     float alpha = fragment_alpha();
+#endif
+#ifdef VERTEX_ALPHA
+    alpha *= SCREEN(v_alpha);       // after the opacity and the textures' alpha (reference/blend.py)
 #endif
 #ifdef ALPHA_CUTOFF
     if (alpha < u_alpha_cutoff)

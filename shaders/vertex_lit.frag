@@ -28,6 +28,9 @@ smooth in float v_w;
 #if defined(VERTEX_COLOR) && defined(TEXTURED)
 INTERP in vec3 v_rgb;
 #endif
+#ifdef VERTEX_ALPHA
+INTERP in float v_alpha;          // the vertex colour's alpha (value·w under SCREEN_LINEAR)
+#endif
 #ifdef SCREEN_LINEAR
 #define SCREEN(v) ((v) / v_w)
 #else
@@ -89,6 +92,9 @@ void main()
     float alpha = fragment_alpha(v_st, v_st_affine / v_w);
 #else
     float alpha = fragment_alpha();
+#endif
+#ifdef VERTEX_ALPHA
+    alpha *= SCREEN(v_alpha);       // after the opacity and the textures' alpha (reference/blend.py)
 #endif
 #ifdef ALPHA_CUTOFF
     if (alpha < u_alpha_cutoff)

@@ -58,6 +58,11 @@ in vec2 a_texcoord;
 smooth out vec2 v_pass_st;
 #endif
 
+#ifdef VERTEX_ALPHA
+in float a_alpha;                   // the vertex colour's alpha (RGBA colours; alpha.glsl's ALPHA_OUT/CUTOFF)
+INTERP out float v_alpha;
+#endif
+
 void main()
 {
     vec4 pos_eye = u_modelview * vec4(a_position, 1.0);
@@ -93,6 +98,12 @@ void main()
 #endif
 #ifdef PASS_TEXCOORD
     v_pass_st = a_texcoord;
+#endif
+#ifdef VERTEX_ALPHA
+    v_alpha = a_alpha;
+#ifdef SCREEN_LINEAR
+    v_alpha *= gl_Position.w;
+#endif
 #endif
 #if defined(VERTEX_COLOR) && defined(TEXTURED)
     v_rgb = a_color;

@@ -511,3 +511,129 @@ def test_blended_layers_with_mipmapped_alpha_exact(seed):
         ref = glpipe.render(scene, backend="reference", samples=samples)
         assert (gl.color == ref.color).all(), f"{int((gl.color != ref.color).any(-1).sum())} pixels differ"
         assert (gl.depth == ref.depth).all()
+
+
+# ---------------------------------------------------------------- vertex-colour alpha
+_QUAD = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], float)
+_QUAD_RGBA = np.array([[1, 0, 0, 0.2], [0, 1, 0, 0.5], [0, 0, 1, 0.9], [1, 1, 1, 0.0]])
+
+
+def _rgba_quad_scene(**obj_kw) -> Scene:
+    """A quad with RGBA vertex colours (alpha 0..0.9 across it) over a checker floor."""
+    mesh = glpipe.Mesh.from_arrays(_QUAD, [[0, 1, 2, 3]], colors=_QUAD_RGBA,
+                                   texcoords=[[0, 0], [1, 0], [1, 1], [0, 1]], name="rgba_quad")
+    floor = Object(primitives.make("plane"), rotate=(90, 0, 0), translate=(0, 0, -0.5), scale=2.0,
+                   textures=(glpipe.Texture("checker", use="diffuse", scale=(8.0, 8.0)),))
+    obj = Object(mesh, rotate=(20, 30, 0), **{"material": Material(opacity=0.8), **obj_kw})
+    return Scene(objects=[floor, obj], lights=(Light(direction=(0, 0, -1)),), camera=Camera(eye=(0, 0, 3)),
+                 width=48, height=40)
+
+
+def _as_rgb(scene: Scene) -> Scene:
+    """The scene with the quad's vertex colours cut to RGB (what glpipe drew before alpha)."""
+    floor, obj = scene.objects
+    rgb = dataclasses.replace(obj.mesh, colors=np.asarray(obj.mesh.colors)[:, :3])
+    return dataclasses.replace(scene, objects=[floor, dataclasses.replace(obj, mesh=rgb)])
+
+
+@pytest.mark.parametrize("shading", ["flat", "gouraud", "phong"])
+@pytest.mark.parametrize("interpolation", ["perspective", "linear"])
+@pytest.mark.parametrize("blend, cutoff", [("alpha", 0.0), ("premultiplied", 0.0), ("opaque", 0.4),
+                                           ("alpha", 0.3)])
+def test_vertex_colour_alpha_exact(shading, interpolation, blend, cutoff):
+    """RGBA vertex colours: the alpha, interpolated as the colour, multiplies the opacity, the
+    same bits on both backends; the frame is not the RGB quad's (the alpha is used)."""
+    scene = _rgba_quad_scene(blend=blend, alpha_cutoff=cutoff, shading=shading, interpolation=interpolation)
+    assert scene.objects[1].mesh.colors.shape == (4, 4)
+    gl, ref = glpipe.render(scene), glpipe.render(scene, backend="reference")
+    assert (gl.color == ref.color).all(), f"{int((gl.color != ref.color).any(-1).sum())} pixels differ"
+    assert (gl.depth == ref.depth).all()
+    assert (gl.color != glpipe.render(_as_rgb(scene)).color).any(-1).sum() > 100
+
+
+def test_vertex_colour_alpha_with_textures_samples_and_cpu_model():
+    """RGBA vertex colours times an RGBA texture's alpha, at 4 samples too, and through the CPU
+    model of the shipped shaders (their a_alpha input): the driver's bits."""
+    from conftest import ROOT
+    from glpipe.formats.textures import load_image
+    from glpipe.gl.shaders import packaged_shader_dir
+    leaf = load_image(ROOT / "examples" / "textures" / "leaf.png")
+    for shading in ("gouraud", "phong"):
+        scene = _rgba_quad_scene(blend="alpha", shading=shading,
+                                 textures=(glpipe.Texture("leaf.png", image=leaf, use="diffuse"),))
+        gl = glpipe.render(scene)
+        assert (gl.color == glpipe.render(scene, backend="reference").color).all()
+        cpu = glpipe.render(scene, backend="reference", shaders=str(packaged_shader_dir()))
+        assert (gl.color == cpu.color).all() and (gl.depth == cpu.depth).all()
+        gl4, ref4 = glpipe.render(scene, samples=4), glpipe.render(scene, backend="reference", samples=4)
+        assert (gl4.color == ref4.color).all() and (gl4.depth == ref4.depth).all()
+        assert (gl.color != glpipe.render(_as_rgb(scene)).color).any()
+
+
+def test_opaque_rgba_colours_are_rgb():
+    """An alpha of 1 at every vertex is an RGB mesh (the same arrays, the same programs, the same
+    frame); an opaque object ignores the alpha (as its opacity) and draws as the RGB mesh."""
+    from glpipe.gl.programs import alpha_defines
+    ones = np.concatenate([_QUAD_RGBA[:, :3], np.ones((4, 1))], axis=1)
+    mesh = glpipe.Mesh.from_arrays(_QUAD, [[0, 1, 2, 3]], colors=ones)
+    assert mesh.colors.shape == (4, 3)
+    assert glpipe.Mesh.from_arrays(_QUAD, [[0, 1, 2, 3]], colors=(ones * 255).astype(np.uint8)).colors.shape == (4, 3)
+    scene = _rgba_quad_scene(blend="alpha")
+    assert "VERTEX_ALPHA" in alpha_defines(scene.objects[1])
+    assert "VERTEX_ALPHA" not in alpha_defines(_as_rgb(scene).objects[1])
+    opaque = _rgba_quad_scene()
+    assert alpha_defines(opaque.objects[1]) == {}
+    for backend in ("gl", "reference"):
+        assert (glpipe.render(opaque, backend=backend).color == glpipe.render(_as_rgb(opaque), backend=backend).color).all()
+
+
+def test_vertex_alpha_validation():
+    from glpipe.errors import MeshError
+    bad = _QUAD_RGBA.copy()
+    bad[1, 3] = 1.5
+    with pytest.raises(MeshError, match=r"colors\[1\] has alpha 1.5, above 1"):
+        glpipe.Mesh.from_arrays(_QUAD, [[0, 1, 2, 3]], colors=bad)
+    with pytest.raises(MeshError, match=r"shape \(n, 3 or 4\)"):
+        glpipe.Mesh(_QUAD, _QUAD, [[0, 1, 2]], [[0, 1, 2]], colors=np.ones((4, 5)))
+
+
+def test_ply_and_trimesh_vertex_alpha(tmp_path):
+    """A PLY file's vertex alpha property and trimesh's RGBA vertex_colors reach Mesh.colors; a
+    PLY without alpha (trimesh gives it 255) stays RGB. Drawn blended, both backends exact."""
+    pytest.importorskip("trimesh")
+    import trimesh
+    from glpipe.formats.meshes import load_mesh_file
+    rows = [(-1, -1, 0, 255, 0, 0, 51), (1, -1, 0, 0, 255, 0, 128), (1, 1, 0, 0, 0, 255, 230),
+            (-1, 1, 0, 255, 255, 255, 0)]
+    head = ("ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\nproperty float y\nproperty float z\n"
+            "property uchar red\nproperty uchar green\nproperty uchar blue\n{alpha}element face 2\n"
+            "property list uchar int vertex_indices\nend_header\n")
+    faces = "3 0 1 2\n3 0 2 3\n"
+    (tmp_path / "rgba.ply").write_text(head.format(alpha="property uchar alpha\n")
+                                       + "".join(" ".join(map(str, r)) + "\n" for r in rows) + faces)
+    (tmp_path / "rgb.ply").write_text(head.format(alpha="")
+                                      + "".join(" ".join(map(str, r[:6])) + "\n" for r in rows) + faces)
+    mesh = load_mesh_file(tmp_path / "rgba.ply")[0].mesh
+    assert mesh.colors.shape == (4, 4)
+    assert np.array_equal(mesh.colors[:, 3], np.float32(np.array([51, 128, 230, 0]) / 255.0))
+    assert load_mesh_file(tmp_path / "rgb.ply")[0].mesh.colors.shape == (4, 3)
+    tm = trimesh.Trimesh(_QUAD, [[0, 1, 2], [0, 2, 3]], process=False,
+                         vertex_colors=np.round(_QUAD_RGBA * 255).astype(np.uint8))
+    assert np.array_equal(glpipe.Mesh.from_trimesh(tm).colors[:, 3],
+                          np.float32(np.round(_QUAD_RGBA[:, 3] * 255) / 255.0))
+    scene = _rgba_quad_scene(blend="alpha")
+    scene = dataclasses.replace(scene, objects=[scene.objects[0], dataclasses.replace(scene.objects[1], mesh=mesh)])
+    gl = glpipe.render(scene)
+    assert (gl.color == glpipe.render(scene, backend="reference").color).all()
+    assert (gl.color != glpipe.render(_as_rgb(scene)).color).any()
+
+
+def test_conformance_vertex_alpha_inside_and_rgb_frame_outside():
+    """Conformance mode bounds the vertex alpha too (the interval execution reads a_alpha): the
+    frames are inside, the RGB quad's frame (alpha 0.8 everywhere) is not."""
+    from glpipe.reference.conformance import allowed, outside
+    scene = _rgba_quad_scene(blend="alpha")
+    spec = allowed(scene)
+    for backend in ("gl", "reference"):
+        assert not outside(glpipe.render(scene, backend=backend), spec)["any"].any(), backend
+    assert outside(glpipe.render(_as_rgb(scene)), spec)["any"].sum() > 100

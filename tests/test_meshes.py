@@ -81,7 +81,8 @@ def test_from_arrays_closedness_and_given_attributes():
     np.testing.assert_allclose(m.normals, v / np.sqrt(3), rtol=1e-6)
     np.testing.assert_array_equal(m.face_normals, m.face_positions)
     np.testing.assert_allclose(m.texcoords[m.face_texcoords], st[m.face_positions])
-    np.testing.assert_allclose(m.colors, np.tile([1.0, 0.0, 0.2], (8, 1)), rtol=1e-6)   # 8-bit / 255
+    # 8-bit / 255, the alpha kept (RGBA vertex colours: docs/blending.md)
+    np.testing.assert_allclose(m.colors, np.tile([1.0, 0.0, 0.2, 7 / 255], (8, 1)), rtol=1e-6)
     assert not m.colors.flags.writeable
 
 

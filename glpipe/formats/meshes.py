@@ -18,11 +18,12 @@ What is kept
   neither ``smooth`` nor ``crease_angle`` is given; otherwise computed as the OBJ loader
   computes them (``glpipe.formats.objfile.compute_normals``; smooth by default);
 * texture coordinates (trimesh turns glTF's top-left origin into OBJ's bottom-left);
-* per-vertex colours (PLY red/green/blue, glTF COLOR_0, OFF's) as ``Mesh.colors``,
-  8-bit values divided by 255;
-* face colours (``visual.face_colors``: PLY face red/green/blue, OFF's), flat per face:
+* per-vertex colours (PLY red/green/blue and alpha, glTF COLOR_0, OFF's) as ``Mesh.colors``,
+  8-bit values divided by 255; an alpha other than 255 somewhere is kept (RGBA colours,
+  whose alpha a blended or cut-out object uses: docs/blending.md);
+* face colours (``visual.face_colors``: PLY face red/green/blue/alpha, OFF's), flat per face:
   each triangle gets three corners of its own with its face's colour in ``Mesh.colors``
-  (the normals stay shared, so smooth shading stays smooth); alpha dropped;
+  (the normals stay shared, so smooth shading stays smooth), alpha as for vertex colours;
 * the material and base-colour texture as ``Mesh.material`` / ``Mesh.textures``, which
   an ``Object`` given no material / textures draws with (``load_mesh_file`` also returns
   them in each MeshPart).
@@ -311,7 +312,8 @@ def mesh_from_trimesh(tm, smooth: bool | None = None, crease_angle: float | None
     if colors is not None:
         colors = vertex_colors(colors, len(tm.vertices), f"mesh {name!r}")
         if factor is not None:
-            colors = (colors * factor).astype(np.float32)
+            colors = colors.copy()
+            colors[:, :3] = (colors[:, :3] * factor).astype(np.float32)
     material, textures = material_from_trimesh(getattr(visual, "material", None), source or name)
     if textures and uv is None:
         textures = ()               # a texture without coordinates cannot be looked up

@@ -76,12 +76,18 @@ def light_defines(lights) -> dict:
 
 def alpha_defines(obj) -> dict:
     """The defines of alpha.glsl an object needs: ALPHA_OUT for a blended one, ALPHA_CUTOFF for
-    a cut-out one (glpipe.scene.blending); none for others, whose programs keep their text."""
+    a cut-out one (glpipe.scene.blending), VERTEX_ALPHA with either where the mesh's colours are
+    RGBA; none for others, whose programs keep their text."""
     defines = {}
     if obj.blended:
         defines["ALPHA_OUT"] = "1"
     if obj.alpha_cutoff > 0:
         defines["ALPHA_CUTOFF"] = "1"
+    colors = obj.mesh.colors
+    if defines and colors is not None and colors.shape[1] == 4:
+        # RGBA vertex colours: their alpha, interpolated as a_alpha -> v_alpha, multiplies the
+        # fragment's (an opaque object's program, and an RGB mesh's, keep their text)
+        defines["VERTEX_ALPHA"] = "1"
     return defines
 
 

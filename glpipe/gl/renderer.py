@@ -96,6 +96,13 @@ def _color_vbo(gl: GLContext, mesh):
     return gl.mesh_buffer(("color", mesh), build, key_object=mesh)
 
 
+def _alpha_vbo(gl: GLContext, mesh):
+    """The alpha of RGBA vertex colours of the distinct vertices (V' float32)."""
+    def build(m):
+        return gl.ctx.buffer(np.ascontiguousarray(vertex_input(m).alphas, dtype=np.float32))
+    return gl.mesh_buffer(("alpha", mesh), build, key_object=mesh)
+
+
 _FILTERS = {"nearest": moderngl.NEAREST, "linear": moderngl.LINEAR,
             "nearest_mipmap_nearest": moderngl.NEAREST_MIPMAP_NEAREST,
             "linear_mipmap_nearest": moderngl.LINEAR_MIPMAP_NEAREST,
@@ -314,6 +321,7 @@ def _write_uniform(u, name: str, value) -> None:
 BASE_LAYOUT = (("a_position", 3), ("a_normal", 3))
 TEXTURE_LAYOUT = (("a_texcoord", 2), ("a_tangent_s", 3), ("a_tangent_t", 3))
 COLOR_LAYOUT = (("a_color", 3),)
+ALPHA_LAYOUT = (("a_alpha", 1),)
 
 
 def buffer_format(prog, layout):
@@ -339,6 +347,9 @@ def _vertex_buffers(gl: GLContext, prog, mesh, textured: bool):
         extra = buffer_format(prog, COLOR_LAYOUT)
         if extra:
             out.append((_color_vbo(gl, mesh), *extra))
+        extra = buffer_format(prog, ALPHA_LAYOUT) if mesh.colors.shape[1] == 4 else None
+        if extra:
+            out.append((_alpha_vbo(gl, mesh), *extra))
     return out
 
 

@@ -23,6 +23,7 @@ class VertexInput:
     corner_vertex: (3F,) int64, the distinct vertex of each face corner (the index buffer)
     positions (V', 3), normals (V', 3), texcoords (V', 2): float32, object space
     colors (V', 3) float32, or None for a mesh without per-vertex colours
+    alphas (V',) float32, the vertex colours' alpha, or None for RGB colours (or none)
     """
 
     corner_vertex: np.ndarray
@@ -30,6 +31,7 @@ class VertexInput:
     normals: np.ndarray
     texcoords: np.ndarray
     colors: np.ndarray | None = None
+    alphas: np.ndarray | None = None
 
 
 def vertex_input(mesh) -> VertexInput:
@@ -49,10 +51,12 @@ def vertex_input(mesh) -> VertexInput:
     tex = (mesh.texcoords[ft[first]] if has_tex else np.zeros((len(uniq), 2), F32))
     # colours belong to positions, so the (position, normal, texcoord) key already tells them apart
     colors = getattr(mesh, "colors", None)
+    rgba = None if colors is None else colors[fp[first]]
     out = VertexInput(corner_vertex.reshape(-1).astype(np.int64), mesh.positions[fp[first]],
                       mesh.normals[fn[first]], np.ascontiguousarray(tex, F32),
-                      None if colors is None else np.ascontiguousarray(colors[fp[first]], F32))
-    for a in (out.corner_vertex, out.positions, out.normals, out.texcoords, out.colors):
+                      None if rgba is None else np.ascontiguousarray(rgba[:, :3], F32),
+                      None if rgba is None or rgba.shape[1] == 3 else np.ascontiguousarray(rgba[:, 3], F32))
+    for a in (out.corner_vertex, out.positions, out.normals, out.texcoords, out.colors, out.alphas):
         if a is not None:
             a.setflags(write=False)
     _cache[mesh] = out

@@ -111,7 +111,11 @@ class Mesh:
                     True or False says so, e.g. False for a closed mesh seen from inside
     colors:         (V, 3) float32 per position, or None: per-vertex colours, used as the
                     ambient and diffuse coefficients in place of the material's (GL's colour
-                    material, GL_AMBIENT_AND_DIFFUSE); linear, >= 0
+                    material, GL_AMBIENT_AND_DIFFUSE); linear, >= 0. (V, 4) RGBA: the
+                    fourth column, in [0, 1], multiplies the fragments' alpha (the
+                    material's opacity) of a blended or cut-out object, interpolated as the
+                    colour is (docs/blending.md); an alpha of 1 at every vertex changes
+                    nothing and is stored as (V, 3)
     material:       the Material the mesh came with (``from_trimesh``: the file's), or None;
                     an Object given no material draws with it
     textures:       the Textures it came with (a glTF base-colour texture), drawn by an
@@ -149,6 +153,8 @@ class Mesh:
 
         def arr(attr, dtype, cols):
             value = getattr(self, attr)
+            allowed = cols if isinstance(cols, tuple) else (cols,)
+            cols = " or ".join(map(str, allowed))
             what = "integer indices" if dtype is np.int32 else "numbers"
             try:
                 a = np.asarray(value)
@@ -176,7 +182,7 @@ class Mesh:
                     raise
                 raise MeshError(f"mesh {self.name!r}: {attr} must be an (n, {cols}) array of {what}, "
                                 f"got {value!r:.80}") from None
-            if a.ndim != 2 or a.shape[1] != cols:
+            if a.ndim != 2 or a.shape[1] not in allowed:
                 raise MeshError(f"mesh {self.name!r}: {attr} must have shape (n, {cols}), got {a.shape}")
             object.__setattr__(self, attr, a)
             return a
@@ -194,7 +200,7 @@ class Mesh:
             f = arr("face_texcoords", np.int32, 3)
             _check_indices(self.name, "face_texcoords", f, "texcoords", len(tex))
         if self.colors is not None:
-            col = arr("colors", np.float32, 3)
+            col = arr("colors", np.float32, (3, 4))
             if len(col) != len(pos):
                 raise MeshError(f"mesh {self.name!r}: colors has {len(col)} rows but positions has "
                                 f"{len(pos)}; give one colour per position")
@@ -203,6 +209,14 @@ class Mesh:
                 if np.isfinite(col[i]).all():
                     raise MeshError(f"mesh {self.name!r}: colors[{i}] = {col[i].tolist()} is negative; "
                                     "colours are reflection coefficients, >= 0")
+            if col.shape[1] == 4:
+                if col.size and (col[:, 3] > 1).any():
+                    i = int(np.argmax(col[:, 3] > 1))
+                    raise MeshError(f"mesh {self.name!r}: colors[{i}] has alpha {float(col[i, 3])}, above 1; "
+                                    "a vertex colour's alpha (its fourth column) is in [0, 1]")
+                if (col[:, 3] == 1).all():
+                    # opaque everywhere: the RGB mesh it is, drawn by the same programs, bit for bit
+                    object.__setattr__(self, "colors", np.ascontiguousarray(col[:, :3]))
         if len(self.face_normals) != len(self.face_positions):
             raise MeshError(f"mesh {self.name!r}: face_normals has {len(self.face_normals)} faces, "
                             f"face_positions {len(self.face_positions)}")
@@ -241,8 +255,8 @@ class Mesh:
         (``smooth=False``: one Newell normal per face; ``smooth=True``: per vertex, the
         normalised sum of the area-weighted face normals around it; ``crease_angle``
         degrees: smooth except across sharper edges); texcoords: (V, 2) or None;
-        colors: (V, 3) or (V, 4) per vertex (alpha dropped), floats in [0, 1] or
-        integers 0..255 (divided by 255), or None; closed: None detects it.
+        colors: (V, 3) or (V, 4) per vertex (RGBA: the alpha kept, see ``Mesh.colors``),
+        floats in [0, 1] or integers 0..255 (divided by 255), or None; closed: None detects it.
         """
         from glpipe.formats.objfile import compute_normals
         what = f"Mesh.from_arrays ({name!r})"
@@ -313,7 +327,9 @@ class Mesh:
 
 
 def vertex_colors(colors, n: int, what: str = "mesh") -> np.ndarray:
-    """(n, 3) float32 colours from (n, 3) or (n, 4) floats in [0, 1] or integers 0..255."""
+    """(n, 3) or (n, 4) float32 colours from (n, 3) or (n, 4) floats in [0, 1] or integers
+    0..255: RGBA keeps its alpha unless it is 1 everywhere (trimesh gives every coloured mesh
+    an alpha channel, 255 where the file has none), which changes nothing."""
     try:
         c = np.asarray(colors)
     except (TypeError, ValueError):
@@ -321,10 +337,11 @@ def vertex_colors(colors, n: int, what: str = "mesh") -> np.ndarray:
     if c.ndim != 2 or c.shape[1] not in (3, 4) or c.shape[0] != n or (c.size and c.dtype.kind not in "fiu"):
         raise MeshError(f"{what}: colors must have shape ({n}, 3) or ({n}, 4) (one per position), "
                         f"got {c.shape} of {c.dtype}")
+    keep = 4 if c.shape[1] == 4 and c.size and not (c[:, 3] == (255 if c.dtype.kind in "iu" else 1)).all() else 3
     if c.dtype.kind in "iu":
         # 8-bit colours, as PLY files and trimesh store them
-        return (c[:, :3].astype(np.float64) / 255.0).astype(np.float32)
-    return c[:, :3].astype(np.float32)
+        return (c[:, :keep].astype(np.float64) / 255.0).astype(np.float32)
+    return c[:, :keep].astype(np.float32)
 
 
 def is_closed(face_positions: np.ndarray, positions: np.ndarray) -> bool:

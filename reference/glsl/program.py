@@ -598,6 +598,8 @@ class ProgramModel:
         data = {"a_position": vin.positions, "a_normal": vin.normals}
         if vin.colors is not None:
             data["a_color"] = vin.colors
+        if vin.alphas is not None:
+            data["a_alpha"] = vin.alphas[:, None]
         if slots:
             from glpipe.scene.geometry import vertex_tangents
             ts, tt = vertex_tangents(mesh)
