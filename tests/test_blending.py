@@ -637,3 +637,155 @@ def test_conformance_vertex_alpha_inside_and_rgb_frame_outside():
     for backend in ("gl", "reference"):
         assert not outside(glpipe.render(scene, backend=backend), spec)["any"].any(), backend
     assert outside(glpipe.render(_as_rgb(scene)), spec)["any"].sum() > 100
+
+
+# ---------------------------------------------------------------- formats: glTF alphaMode, MTL d/Tr
+def _gltf_quad(path, material: dict, texture_alpha=None):
+    """A one-quad .gltf (positions, normals, uv; data-URI buffer) with ``material``; with
+    texture_alpha (2x2 alphas, 8-bit) a base-colour RGBA PNG texture of those alphas."""
+    import base64
+    import io
+    import json
+    from PIL import Image
+    pos = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], np.float32)
+    nrm = np.tile(np.float32([0, 0, 1]), (4, 1))
+    uv = np.array([[0, 1], [1, 1], [1, 0], [0, 0]], np.float32)
+    idx = np.array([0, 1, 2, 0, 2, 3], np.uint16)
+    blob = pos.tobytes() + nrm.tobytes() + uv.tobytes() + idx.tobytes()
+    views = [{"buffer": 0, "byteOffset": 0, "byteLength": 48}, {"buffer": 0, "byteOffset": 48, "byteLength": 48},
+             {"buffer": 0, "byteOffset": 96, "byteLength": 32}, {"buffer": 0, "byteOffset": 128, "byteLength": 12}]
+    accessors = [{"bufferView": 0, "componentType": 5126, "count": 4, "type": "VEC3",
+                  "min": [-1, -1, 0], "max": [1, 1, 0]},
+                 {"bufferView": 1, "componentType": 5126, "count": 4, "type": "VEC3"},
+                 {"bufferView": 2, "componentType": 5126, "count": 4, "type": "VEC2"},
+                 {"bufferView": 3, "componentType": 5123, "count": 6, "type": "SCALAR"}]
+    doc = {"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}], "nodes": [{"mesh": 0}],
+           "meshes": [{"primitives": [{"attributes": {"POSITION": 0, "NORMAL": 1, "TEXCOORD_0": 2},
+                                       "indices": 3, "material": 0}]}],
+           "materials": [material], "accessors": accessors, "bufferViews": views,
+           "buffers": [{"byteLength": len(blob),
+                        "uri": "data:application/octet-stream;base64," + base64.b64encode(blob).decode()}]}
+    if texture_alpha is not None:
+        rgba = np.full((2, 2, 4), 200, np.uint8)
+        rgba[..., 3] = texture_alpha
+        png = io.BytesIO()
+        Image.fromarray(rgba, "RGBA").save(png, format="PNG")
+        doc["images"] = [{"uri": "data:image/png;base64," + base64.b64encode(png.getvalue()).decode()}]
+        doc["textures"] = [{"source": 0, "sampler": 0}]
+        doc["samplers"] = [{"magFilter": 9728, "minFilter": 9728}]
+        material.setdefault("pbrMetallicRoughness", {})["baseColorTexture"] = {"index": 0}
+    path.write_text(json.dumps(doc))
+    return path
+
+
+def _scene_with(tmp_path, mesh_name: str, extra: str = "") -> Scene:
+    (tmp_path / "scene.toml").write_text(f'''
+width = 48
+height = 40
+transparency = "sorted"
+[camera]
+eye = [0, 0, 3]
+[[lights]]
+direction = [0, 0, -1]
+[[objects]]
+mesh = "plane"
+rotate = [90, 0, 0]
+translate = [0, 0, -0.5]
+scale = 2.0
+textures = [{{ source = "checker", use = "diffuse", scale = [8.0, 8.0] }}]
+[[objects]]
+mesh = "{mesh_name}"
+rotate = [20, 30, 0]
+{extra}
+''')
+    return glpipe.load_scene(tmp_path / "scene.toml")
+
+
+def _exact(scene: Scene):
+    gl, ref = glpipe.render(scene), glpipe.render(scene, backend="reference")
+    assert (gl.color == ref.color).all(), f"{int((gl.color != ref.color).any(-1).sum())} pixels differ"
+    assert (gl.depth == ref.depth).all()
+    return gl.color
+
+
+def test_gltf_alpha_modes(tmp_path):
+    """glTF alphaMode: OPAQUE draws opaque whatever the alpha, MASK cuts out below alphaCutoff
+    (0.5 by default), BLEND blends "alpha"; baseColorFactor's alpha is the opacity, the base
+    colour texture's alpha multiplies it. Both backends exact; each mode its own image."""
+    pytest.importorskip("trimesh")
+    from glpipe.formats.meshes import load_mesh_file
+    pbr = {"baseColorFactor": [0.9, 0.6, 0.2, 0.6], "metallicFactor": 0.0}
+    texture_alpha = [[255, 40], [128, 200]]
+    frames = {}
+    for mode, extra in (("OPAQUE", {}), ("MASK", {}), ("MASK", {"alphaCutoff": 0.3}), ("BLEND", {}), (None, {})):
+        material = {"pbrMetallicRoughness": dict(pbr), **({"alphaMode": mode} if mode else {}), **extra}
+        name = f"{mode}{extra.get('alphaCutoff', '')}.gltf"
+        part, = load_mesh_file(_gltf_quad(tmp_path / name, material, texture_alpha))
+        want = {"OPAQUE": ("opaque", 0.0), "MASK": ("opaque", extra.get("alphaCutoff", 0.5)),
+                "BLEND": ("alpha", 0.0), None: ("opaque", 0.0)}[mode]
+        assert (part.blend, part.alpha_cutoff) == want
+        assert part.material.opacity == pytest.approx(0.6, abs=1 / 510)   # trimesh's 8-bit factor
+        scene = _scene_with(tmp_path, name)
+        obj = scene.objects[1]
+        assert (obj.blend, obj.alpha_cutoff, obj.depth_write) == (want[0], want[1], want[0] == "opaque")
+        frames[name] = _exact(scene)
+    assert (frames["OPAQUE.gltf"] == frames["None.gltf"]).all()
+    names = ["OPAQUE.gltf", "MASK.gltf", "MASK0.3.gltf", "BLEND.gltf"]
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            assert (frames[a] != frames[b]).any(-1).sum() > 50, (a, b)
+    # the scene's own keys win over the file's
+    assert _scene_with(tmp_path, "BLEND.gltf", 'blend = "additive"').objects[1].blend == "additive"
+    assert _scene_with(tmp_path, "MASK.gltf", "alpha_cutoff = 0.1").objects[1].alpha_cutoff == 0.1
+    bad = _gltf_quad(tmp_path / "bad.gltf", {"alphaMode": "MASK", "alphaCutoff": 1.5})
+    with pytest.raises(glpipe.errors.MeshError, match=r"bad.gltf: glTF material .*alphaCutoff 1.5 is outside"):
+        load_mesh_file(bad)
+
+
+def test_gltf_blend_texture_alpha_is_used(tmp_path):
+    """BLEND with the texture's alpha: not the frame of the same file with an opaque texture."""
+    pytest.importorskip("trimesh")
+    material = {"pbrMetallicRoughness": {"baseColorFactor": [1, 1, 1, 1]}, "alphaMode": "BLEND"}
+    _gltf_quad(tmp_path / "a.gltf", dict(material), [[255, 0], [60, 200]])
+    _gltf_quad(tmp_path / "b.gltf", dict(material), [[255, 255], [255, 255]])
+    a, b = _exact(_scene_with(tmp_path, "a.gltf")), _exact(_scene_with(tmp_path, "b.gltf"))
+    assert (a != b).any(-1).sum() > 100
+
+
+def _obj_quad(tmp_path, mtl: str, name="quad"):
+    (tmp_path / f"{name}.mtl").write_text(mtl)
+    (tmp_path / f"{name}.obj").write_text(f"mtllib {name}.mtl\nv -1 -1 0\nv 1 -1 0\nv 1 1 0\nv -1 1 0\n"
+                                          "vn 0 0 1\nusemtl glass\nf 1//1 2//1 3//1 4//1\n")
+    return f"{name}.obj"
+
+
+def test_mtl_dissolve_and_transparency(tmp_path):
+    """MTL d is the opacity, Tr 1 - d, blend "alpha" below 1 (the scene's blend key wins);
+    both backends exact; d and Tr that disagree: d, with a warning; bad values refused."""
+    import warnings
+    from glpipe.formats.objfile import load_mtl
+    d = _scene_with(tmp_path, _obj_quad(tmp_path, "newmtl glass\nKd 0.2 0.4 0.9\nd 0.4\n", "d"))
+    assert d.objects[1].material.opacity == pytest.approx(0.4) and d.objects[1].blend == "alpha"
+    assert not d.objects[1].depth_write
+    tr = _scene_with(tmp_path, _obj_quad(tmp_path, "newmtl glass\nKd 0.2 0.4 0.9\nTr 0.6\n", "tr"))
+    assert tr.objects[1].material.opacity == pytest.approx(0.4) and tr.objects[1].blend == "alpha"
+    solid = _scene_with(tmp_path, _obj_quad(tmp_path, "newmtl glass\nKd 0.2 0.4 0.9\nd 1\n", "solid"))
+    assert solid.objects[1].blend == "opaque"
+    frame = _exact(d)
+    assert (frame == _exact(tr)).all()
+    assert (frame != _exact(solid)).any(-1).sum() > 100
+    assert _scene_with(tmp_path, "d.obj", 'blend = "additive"').objects[1].blend == "additive"
+    (tmp_path / "both.mtl").write_text("newmtl m\nd 0.3\nTr 0.3\n")
+    with pytest.warns(UserWarning, match=r"both.mtl:3: material 'm': Tr 0.3 ignored: d 0.3 \(line 2\)"):
+        assert load_mtl(tmp_path / "both.mtl")["m"].material.opacity == pytest.approx(0.3)
+    (tmp_path / "same.mtl").write_text("newmtl m\nd 0.3\nTr 0.7\n")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        load_mtl(tmp_path / "same.mtl")
+    for text, match in (("d 1.5", r"bad.mtl:2: d \(the dissolve: the opacity\) must be between 0 and 1"),
+                        ("Tr -0.1", r"bad.mtl:2: Tr \(the transparency: 1 - the opacity\) must be between"),
+                        ("d -halo 0.5", r"bad.mtl:2: d -halo .* is not supported"),
+                        ("d", r'bad.mtl:2: d needs 1 number')):
+        (tmp_path / "bad.mtl").write_text(f"newmtl m\n{text}\n")
+        with pytest.raises(glpipe.errors.MeshError, match=match):
+            load_mtl(tmp_path / "bad.mtl")

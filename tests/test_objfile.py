@@ -443,7 +443,10 @@ def test_mtl_mapping_and_map_options(tmp_path):
     assert list(lib) == ["m", "plain"]
     m = lib["m"]
     assert isinstance(m, MtlMaterial)
-    assert m.material == Material((0.1, 0.2, 0.3), (0.4, 0.4, 0.4), (1.0, 1.0, 1.0), 64.0, (0.0, 0.5, 0.0))
+    # d 0.5 (and Tr 0.5 = 1 - d) is the opacity (docs/blending.md)
+    assert m.material == Material((0.1, 0.2, 0.3), (0.4, 0.4, 0.4), (1.0, 1.0, 1.0), 64.0, (0.0, 0.5, 0.0),
+                                  opacity=0.5)
+    assert m.blend == "alpha" and lib["plain"].blend == "opaque"
     assert m.maps == {"diffuse": os.path.join(str(tmp_path), "maps", "diffuse map.png"),
                       "ambient": str(tmp_path / "amb.png"), "specular": str(tmp_path / "spec.png"),
                       "bump": str(tmp_path / "b.png"), "color": "/abs/glow.png"}

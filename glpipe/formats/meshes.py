@@ -38,8 +38,13 @@ base colour b (baseColorFactor, which trimesh stores as 8-bit), metallic m, roug
 * specular rho_s = 0.04 * (1 - m) + b * m   (the reflectance at normal incidence, F0)
 * shininess f = 2 / alpha^2 - 2, alpha = r^2, at least 1 (the Blinn-Phong exponent whose
   highlight matches a Beckmann lobe of that width, Walter et al. 2007)
-* emission = emissiveFactor; baseColorFactor's alpha and alphaMode are not read (give the
-  object a blend or an alpha_cutoff and the material an opacity in the scene: docs/blending.md).
+* emission = emissiveFactor;
+* opacity = baseColorFactor's alpha (8-bit, as trimesh keeps the factor: within 1/510 of the
+  file's value); the base-colour texture's alpha and COLOR_0's multiply it as they multiply
+  the colour (a blended or cut-out object's alpha: docs/blending.md);
+* alphaMode (``MeshPart.blend`` / ``alpha_cutoff``, ``alpha_mode_from_trimesh``): OPAQUE ->
+  an opaque object (the alpha unused), MASK -> alpha_cutoff = alphaCutoff (default 0.5),
+  BLEND -> blend "alpha".
 
 The baseColorTexture is kept as the "diffuse" and "ambient" textures (they multiply rho_d
 and rho_a), texel = value / 255 like every glpipe image texture (no sRGB decoding). The
@@ -62,6 +67,7 @@ from glpipe.formats.inputs import check_regular, read_bytes
 from glpipe.scene.model import Material, Mesh, Texture
 
 __all__ = ["MESH_FORMATS", "MeshPart", "load_mesh_file", "mesh_from_trimesh", "material_from_trimesh",
+           "alpha_mode_from_trimesh",
            "is_mesh_file", "require_trimesh"]
 
 # read through trimesh (OBJ has glpipe's own loader, glpipe.formats.objfile)
@@ -87,11 +93,16 @@ def require_trimesh(what: str = "reading PLY, STL, OFF and glTF/GLB meshes"):
 @dataclass(frozen=True, eq=False)
 class MeshPart:
     """One geometry of a mesh file: its Mesh, its material (None: the file gives none;
-    use the scene's) and its textures (Texture objects, empty if none)."""
+    use the scene's), its textures (Texture objects, empty if none), and the blend and
+    alpha_cutoff its material's glTF ``alphaMode`` asks of the Object drawing it
+    (``alpha_mode_from_trimesh``): ``Object(part.mesh, blend=part.blend,
+    alpha_cutoff=part.alpha_cutoff)``, as a scene file's ``mesh = "file.glb"`` does."""
 
     mesh: Mesh
     material: Material | None = None
     textures: tuple = ()
+    blend: str = "opaque"
+    alpha_cutoff: float = 0.0
 
 
 def _resolver_class(trimesh):
@@ -162,7 +173,8 @@ def load_mesh_file(path, smooth: bool | None = None, crease_angle: float | None 
         mesh = mesh_from_trimesh(tm, smooth=smooth, crease_angle=crease_angle, closed=closed,
                                  name=label, source=str(p.resolve()))
         object.__setattr__(mesh, "source", str(p.resolve()))
-        parts.append(MeshPart(mesh, mesh.material, mesh.textures))
+        blend, cutoff = alpha_mode_from_trimesh(getattr(tm.visual, "material", None), p.absolute())
+        parts.append(MeshPart(mesh, mesh.material, mesh.textures, blend=blend, alpha_cutoff=cutoff))
     if not parts:
         raise MeshError(f"{p.absolute()}: no triangles; a mesh file needs faces (point clouds and "
                         "lines are not drawn)")
@@ -349,6 +361,38 @@ def _pbr(material):
     return rgb, min(max(m, 0.0), 1.0), min(max(r, 0.0), 1.0)
 
 
+def alpha_mode_from_trimesh(material, where="mesh") -> tuple[str, float]:
+    """(blend, alpha_cutoff) of an Object drawn with a glTF material (trimesh's PBRMaterial keeps
+    ``alphaMode`` and ``alphaCutoff``): OPAQUE (the default) -> ("opaque", 0); MASK ->
+    ("opaque", alphaCutoff, default 0.5): a cut-out; BLEND -> ("alpha", 0). Any other material
+    is opaque. ``where`` names the file in the error for a cutoff outside [0, 1]."""
+    import trimesh
+    if not isinstance(material, trimesh.visual.material.PBRMaterial):
+        return "opaque", 0.0
+    mode = material.alphaMode or "OPAQUE"
+    if mode == "BLEND":
+        return "alpha", 0.0
+    if mode == "MASK":
+        cutoff = 0.5 if material.alphaCutoff is None else float(material.alphaCutoff)
+        if not 0.0 <= cutoff <= 1.0:
+            raise MeshError(f"{where}: glTF material {material.name!r}: alphaCutoff {cutoff} is outside "
+                            "[0, 1]; an alpha cutoff compares with alpha values")
+        return "opaque", cutoff
+    return "opaque", 0.0
+
+
+def _pbr_opacity(material) -> float:
+    """baseColorFactor's alpha (1 without one), to 1/255 as trimesh stores the factor (8-bit),
+    like its colour."""
+    base = material.baseColorFactor
+    if base is None:
+        return 1.0
+    base = np.asarray(base)
+    if len(base) < 4:
+        return 1.0
+    return float(base[3] / 255.0) if base.dtype.kind in "iu" else float(np.clip(base[3], 0.0, 1.0))
+
+
 def _pbr_diffuse(material):
     import trimesh
     if isinstance(material, trimesh.visual.material.PBRMaterial):
@@ -372,7 +416,8 @@ def material_from_trimesh(material, source: str = "mesh"):
         emission = (np.zeros(3) if material.emissiveFactor is None
                     else np.clip(np.asarray(material.emissiveFactor, np.float64)[:3], 0, None))
         mat = Material(ambient=tuple(diffuse), diffuse=tuple(diffuse), specular=tuple(specular),
-                       shininess=min(shininess, 1024.0), emission=tuple(emission))
+                       shininess=min(shininess, 1024.0), emission=tuple(emission),
+                       opacity=_pbr_opacity(material))
         image = material.baseColorTexture
     elif isinstance(material, mat_mod.SimpleMaterial):
         def c(v):

@@ -52,6 +52,10 @@ Decisions
   watertight surface), else False.
 * ``usemtl`` names must be defined by the file's mtllib libraries when it has any;
   without mtllib the names are kept as labels (``materials`` is then empty).
+* MTL transparency: ``d`` (dissolve, 0..1) is the material's opacity, ``Tr`` 1 - opacity
+  (``d`` wins where both are given and disagree, with a warning naming the lines);
+  ``MtlMaterial.blend`` is "alpha" below 1. ``map_d`` (a dissolve map) and ``d -halo``
+  are not modelled: the map is ignored, ``-halo`` is an error.
 * Every malformed line is a MeshError ``file:line: what was wrong and what was
   expected``; of several bad lines the first in the file is reported.
 
@@ -152,6 +156,11 @@ class MtlMaterial:
     bump_height: the bump map's ``-bm`` value (1.0 without it)
     scales:      texture use -> (s, t) repetitions from a map's ``-s`` option
     where:       "file.mtl:line" of the newmtl statement
+
+    ``d`` (dissolve) is the material's opacity, ``Tr`` (transparency) 1 - opacity; with both,
+    ``d`` is used (a warning says so where they disagree). ``blend`` is "alpha" for an opacity
+    below 1, else "opaque": what an Object drawing the material takes (a scene file's
+    ``mesh = "file.obj"`` does).
     """
 
     name: str
@@ -160,6 +169,10 @@ class MtlMaterial:
     bump_height: float = 1.0
     scales: dict = field(default_factory=dict)
     where: str = ""
+
+    @property
+    def blend(self) -> str:
+        return "alpha" if self.material.opacity < 1 else "opaque"
 
 
 @dataclass(frozen=True)
@@ -1023,10 +1036,10 @@ def _groups(p: _ObjParser, poly_line, tri_poly) -> tuple:
 _MAP_USES = {"map_kd": "diffuse", "map_ka": "ambient", "map_ks": "specular", "map_ke": "color",
              "map_bump": "bump", "bump": "bump"}
 _COLORS = {"ka": "ambient", "kd": "diffuse", "ks": "specular", "ke": "emission"}
-# Accepted and ignored: transparency, illumination model, optical density, transmission
-# filter, other maps, PBR extensions.
+# Accepted and ignored: illumination model, optical density, transmission filter, other
+# maps (map_d, the dissolve map, among them), PBR extensions.
 _MTL_IGNORED = frozenset(
-    "d tr illum ni tf sharpness map_ns map_d map_tr map_opacity disp decal refl map_refl norm "
+    "illum ni tf sharpness map_ns map_d map_tr map_opacity disp decal refl map_refl norm "
     "map_norm pr pm ps pc pcr aniso anisor map_pr map_pm map_ps map_rma map_orm".split())
 # map options: name -> number of arguments (o/s/t take 1 to 3 numbers)
 _MAP_OPTIONS = {"-blendu": 1, "-blendv": 1, "-bm": 1, "-boost": 1, "-cc": 1, "-clamp": 1,
@@ -1045,6 +1058,16 @@ def load_mtl(path) -> dict[str, MtlMaterial]:
     def finish():
         if cur is None:
             return
+        given = cur["opacity"]
+        if "d" in given:
+            cur["values"]["opacity"] = given["d"][0]
+            if "tr" in given and abs((1.0 - given["tr"][0]) - given["d"][0]) > 1e-6:
+                warnings.warn(f"{src.label}:{src.lineno(given['tr'][1])}: material {cur['name']!r}: Tr "
+                              f"{given['tr'][0]:g} ignored: d {given['d'][0]:g} (line "
+                              f"{src.lineno(given['d'][1])}) gives the opacity, and Tr should be 1 - d; "
+                              "remove one of them", stacklevel=3)
+        elif "tr" in given:
+            cur["values"]["opacity"] = 1.0 - given["tr"][0]
         try:
             mat = Material(**cur["values"])
         except SceneError as e:
@@ -1069,9 +1092,9 @@ def load_mtl(path) -> dict[str, MtlMaterial]:
                 raise src.error(i, f'newmtl needs a material name like "newmtl red", got "{text}"')
             if name in out:
                 raise src.error(i, f"material {name!r} is defined twice (first at {out[name].where})")
-            cur = dict(name=name, line=i, values={}, maps={}, bump=1.0, scales={})
+            cur = dict(name=name, line=i, values={}, maps={}, bump=1.0, scales={}, opacity={})
             continue
-        if w not in _COLORS and w != "ns" and w not in _MAP_USES and w not in _MTL_IGNORED:
+        if w not in _COLORS and w not in ("ns", "d", "tr") and w not in _MAP_USES and w not in _MTL_IGNORED:
             raise src.error(i, f'unknown statement "{word}" in "{text}"; expected an MTL statement: '
                                f"{_MTL_STATEMENTS}, or a # comment")
         if w in _MTL_IGNORED:
@@ -1089,6 +1112,16 @@ def load_mtl(path) -> dict[str, MtlMaterial]:
             if any(x < 0 for x in vals):
                 raise src.error(i, f'{word} must not be negative, got "{text}"')
             cur["values"][_COLORS[w]] = tuple(vals)
+        elif w in ("d", "tr"):
+            what = "the dissolve: the opacity" if w == "d" else "the transparency: 1 - the opacity"
+            if w == "d" and args and args[0].lower() == b"-halo":
+                raise src.error(i, f'd -halo (a dissolve that depends on the view) is not supported; '
+                                   f'give a constant like "d 0.5", got "{text}"')
+            (f,) = _mtl_numbers(src, i, word, args, (1,), f'{word} needs 1 number ({what}, 0 to 1) '
+                                f'like "{word} 0.5"')
+            if not 0.0 <= f <= 1.0:
+                raise src.error(i, f'{word} ({what}) must be between 0 and 1, got "{text}"')
+            cur["opacity"][w] = (f, i)
         elif w == "ns":
             (f,) = _mtl_numbers(src, i, word, args, (1,), f'{word} needs 1 number (the Phong exponent) '
                                 f'like "{word} 32"')

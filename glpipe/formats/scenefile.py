@@ -330,10 +330,11 @@ _MATERIAL_KEYS = {
 
 _OBJECT_KEYS = {
     "mesh": (MESH, REQUIRED, "Built-in mesh name, or a Wavefront .obj file (path relative to the "
-             "scene file; one object per usemtl material, with the MTL's materials and maps), or a "
+             "scene file; one object per usemtl material, with the MTL's materials and maps, "
+             "d/Tr as the opacity and blend \"alpha\" below 1), or a "
              "PLY, STL, OFF, glTF or GLB file read by trimesh (`pip install 'glpipe[formats]'`; one "
              "object per geometry, with the file's vertex colours, materials and base colour "
-             "texture: see glpipe.formats.meshes)."),
+             "texture, glTF's alphaMode as blend/alpha_cutoff: see glpipe.formats.meshes)."),
     "mesh_params": (TABLE, {}, "Parameters for the mesh (see mesh_params.<mesh>)."),
     "material": (MATERIAL_REF, None,
                  "Material name ([materials] first, then presets) or inline table; default: grey "
@@ -742,9 +743,11 @@ class _Loader:
             return [_model(path, Object, dict(mesh=mesh, **kw))]
         from glpipe.formats.meshes import MeshPart
         if mesh and isinstance(mesh[0], MeshPart):
-            # the file's material and textures unless the scene gives its own
+            # the file's material and textures unless the scene gives its own; its alphaMode
+            # (blend, alpha_cutoff) with its material, unless the scene gives those keys
             return [_model(path, Object, dict(kw, mesh=part.mesh, **(
-                {"material": part.material} if part.material is not None and "material" not in t else {}),
+                {"material": part.material, **_file_alpha(t, part.blend, part.alpha_cutoff)}
+                if part.material is not None and "material" not in t else {}),
                 **({"textures": list(part.textures)} if part.textures and not textures else {})))
                 for part in mesh]
         objects = []
@@ -752,6 +755,7 @@ class _Loader:
             okw = dict(kw)
             if mtl is not None and "material" not in t:
                 okw["material"] = mtl.material
+                okw.update(_file_alpha(t, mtl.blend, 0.0))
             if mtl is not None and not textures and m.face_texcoords is not None:
                 texs = []
                 for use, img in mtl.maps.items():
@@ -768,6 +772,17 @@ class _Loader:
                 okw["textures"] = texs
             objects.append(_model(path, Object, dict(mesh=m, **okw)))
         return objects
+
+
+def _file_alpha(t: dict, blend: str, alpha_cutoff: float) -> dict:
+    """The blend and alpha_cutoff a mesh file's material asks for (glTF alphaMode, MTL d/Tr),
+    as Object keywords, each unless the [[objects]] table gives its own."""
+    out = {}
+    if "blend" not in t and blend != "opaque":
+        out["blend"] = blend
+    if "alpha_cutoff" not in t and alpha_cutoff > 0:
+        out["alpha_cutoff"] = alpha_cutoff
+    return out
 
 
 _TOML_POS = re.compile(r"\(at line (\d+), column (\d+)\)")
