@@ -89,7 +89,9 @@ Freedoms modelled, and why:
 
 Multisampled frames take their colour intervals from the ``colour="hull"`` model (stock
 shaders only; edited shaders with samples > 1 are refused): the interval execution's sampling
-box is the single-sample ±snap one.
+box is the single-sample ±snap one. Blended objects are the exception: their colour and alpha
+come from the interval execution over the pixel's whole shading reach
+(``_sample_fragments_glsl``), blended per sample (``conformance_blend``).
 
 Not modelled (out of scope here): multisampled renders with edited shaders, the normal and
 texcoord passes, and lines/points.
@@ -402,11 +404,15 @@ def allowed(scene, width: int | None = None, height: int | None = None,
     for object_index in draw_order:
         draw = prep.draws[object_index]
         if draw.obj.blended:
-            for f in _draw_fragments(draw, prep, W, H, snap, offsets, snap, lit_as_back, colour, shaders):
+            # the colour and alpha from the interval execution whatever ``colour`` (multisampled,
+            # the opaque objects' is the hull model's): over the pixel's shading reach
+            reach = snap + (0.5 if samples > 1 and shading_position == "anywhere" else 0.0)
+            for f in _draw_fragments(draw, prep, W, H, snap, offsets, reach, lit_as_back, "glsl", shaders):
                 blended_parts.append({"pixel": f["pixel"], "order": f["order"] + order,
                                       "mode": np.full(len(f["pixel"]), BLEND_MODES.index(draw.obj.blend)),
                                       "sure": f["definite"], "z_lo": f["z_lo"], "z_hi": f["z_hi"],
-                                      "c_lo": f["c_lo"], "c_hi": f["c_hi"], "a_lo": f["a_lo"], "a_hi": f["a_hi"]})
+                                      "c_lo": f["c_lo"], "c_hi": f["c_hi"], "a_lo": f["a_lo"], "a_hi": f["a_hi"],
+                                      **({"sample": f["sample"]} if "sample" in f else {})})
             order += draw.obj.mesh.n_faces
             continue
         top = edge_base
@@ -432,7 +438,10 @@ def allowed(scene, width: int | None = None, height: int | None = None,
             frags = {k: np.concatenate([q[k] for q in blended_parts]) for k in blended_parts[0]}
             out = conformance_blend.apply_layers(out, frags, list(BLEND_MODES), W, H)
         return dataclasses.replace(out, scene=scene, subpixel_bits=int(subpixel_bits))
-    out = _resolve_samples(parts, colour_parts, W, H, background, samples, resolve)
+    blended = None
+    if blended_parts:
+        blended = {k: np.concatenate([q[k] for q in blended_parts]) for k in blended_parts[0]}
+    out = _resolve_samples(parts, colour_parts, W, H, background, samples, resolve, blended)
     if ids or msaa_depth == "center":
         # the passes, and the depth at the pixel centres: a single-sample render's
         single = allowed(scene, width, height, subpixel_bits, ids=ids)
@@ -456,9 +465,10 @@ def _check_blending(scene, draw_order, samples: int, colour: str, ids: bool) -> 
     if not special:
         return
     why = None
-    if samples > 1:
-        why = "multisampled (per-sample blending is modelled single-sample only)"
-    elif colour != "glsl":
+    if samples > 1 and any(not objs[i].blended for i in special):
+        why = ("multisampled cut-out objects, or objects that write no depth (the multisampled opaque "
+               "objects' colour model has no alpha test)")
+    elif samples == 1 and colour != "glsl":
         why = "colour='hull' (the alpha and the cut-out's discard come from the interval execution, colour='glsl')"
     elif ids:
         why = "the passes (refused for such objects)"
@@ -652,6 +662,10 @@ def _draw_fragments(draw, prep, W, H, snap, offsets=None, shading_reach=None, li
                    "a_lo": c_lo[:, 3] if c_lo.shape[1] == 4 else np.ones(len(t)),
                    "a_hi": c_hi[:, 3] if c_hi.shape[1] == 4 else np.ones(len(t)),
                    "edge_dist": edist, "edge_near": edge_id[t, ek], "edge_axis": crossing[t, ek]}
+        elif stage is not None:
+            yield from _sample_fragments_glsl(stage, ivo, window, vals, lit_front, source, xy, area2, ambiguous,
+                                              edge_id, tri, px, py, slack, snap, offsets, W, H, shading_reach,
+                                              werr)
         else:
             yield from _sample_fragments(draw, preps, outs, slots, window, vals, lit_front, K, source, xy, area2,
                                          ambiguous, edge_id, edge_side, tri, px, py, slack, snap, offsets, W,
@@ -702,6 +716,50 @@ def _sample_fragments(draw, preps, outs, slots, window, vals, front, K, source, 
     out = {k: np.concatenate([f[k] for f in frags]) for k in frags[0]}
     out["colour"] = colour
     yield out
+
+
+def _sample_fragments_glsl(stage, ivo, window, vals, front, source, xy, area2, ambiguous, edge_id, tri, px,
+                           py, slack, snap, offsets, W, H, shading_reach, werr):
+    """``_sample_fragments`` of a blended object, its colour and alpha from the interval execution
+    of its shaders (``_colour_interval_glsl``): one interval per candidate (triangle, pixel) over
+    every point the shading may be evaluated at -- anywhere within the pixel (GL 4.6 §14.6.6),
+    ``shading_reach`` px from the centre, plus where the centre lies outside the triangle the
+    snapped corners' reach on the extrapolated planes, snap·Σ|b_i| (b: the centre's
+    barycentrics) as the hull model has it; then each covered sample a fragment of its own with
+    that interval (the driver shades once per pixel and blends every covered sample). A
+    fragment the shader may discard may be missing; one it must is none."""
+    per = []
+    for s, (ox, oy) in enumerate(offsets):
+        f = _classify(xy, area2, ambiguous, edge_id, tri, px, py, slack, snap, ox, oy)
+        if f is not None:
+            per.append((s, ox, oy, f))
+    if not per:
+        return
+    union = np.unique(np.concatenate([f[0] for _, _, _, f in per]))
+    t, fx, fy = tri[union], px[union], py[union]
+    amb = ambiguous[t]
+    # the interval execution takes one box for a batch: fragments grouped by a reach rounded up
+    # to a power of two of the centre-inside one (a sliver's far outside centre, alone)
+    base = shading_reach
+    reach = shading_reach - snap + snap * np.maximum(_barycentric_sum(window, t, fx, fy), 1.0)
+    step = np.ceil(np.log2(np.maximum(reach / base, 1.0))).astype(np.int64)
+    c_lo, c_hi = np.zeros((len(t), 4)), np.zeros((len(t), 4))
+    k_may, k_must = np.zeros(len(t), bool), np.zeros(len(t), bool)
+    for k in np.unique(step):
+        g = np.flatnonzero(step == k)
+        c_lo[g], c_hi[g], _, _, k_may[g], k_must[g] = _colour_interval_glsl(
+            stage, ivo, window, vals, front, amb[g], t[g], fx[g], fy[g], base * 2.0 ** int(k), W + H)
+    frags = []
+    for s, ox, oy, (c, definite, _near, _amb, _d, _k) in per:
+        ci = np.searchsorted(union, c)
+        keep = np.flatnonzero(~k_must[ci])
+        c, ci, definite = c[keep], ci[keep], definite[keep]
+        ts = tri[c]
+        z_lo, z_hi = _depth_interval(window, ts, px[c], py[c], snap, ox, oy, werr, max(W, H))
+        frags.append({"pixel": py[c] * W + px[c], "sample": np.full(len(c), s, np.int8), "order": source[ts],
+                      "definite": definite & ~k_may[ci], "z_lo": z_lo, "z_hi": z_hi,
+                      "c_lo": c_lo[ci, :3], "c_hi": c_hi[ci, :3], "a_lo": c_lo[ci, 3], "a_hi": c_hi[ci, 3]})
+    yield {k: np.concatenate([f[k] for f in frags]) for k in frags[0]}
 
 
 def _edge_ids(window):
@@ -1163,9 +1221,12 @@ def _resolve(parts, W, H, background, ids: bool = False):
                    ids=id_set, **edges, **drawn)
 
 
-def _resolve_samples(parts, colour_parts, W, H, background, samples, resolve):
+def _resolve_samples(parts, colour_parts, W, H, background, samples, resolve, blended=None):
     """Multisampled: each sample resolved as a pixel of its own (its candidates, depth winners,
-    watertight pairs), then the pixel's resolved colour, alpha and depth from its samples'."""
+    watertight pairs), then the pixel's resolved colour, alpha and depth from its samples'.
+    blended: the blended objects' candidate fragments of every sample (``sample`` says which),
+    applied to each sample's set as to a single-sample pixel's (``conformance_blend.apply_layers``:
+    the driver blends every covered sample on its own) before the samples are resolved."""
     colour = {k: np.concatenate([c[k] for c in colour_parts]) for k in ("c_lo", "c_hi", "reason", "value")} \
         if colour_parts else None
     per = []
@@ -1181,6 +1242,18 @@ def _resolve_samples(parts, colour_parts, W, H, background, samples, resolve):
                 f[k] = colour[k][ci]
             fs.append(f)
         per.append(_resolve(fs, W, H, background))
+    if blended is not None:
+        from . import conformance_blend
+        return conformance_blend.resolve_blended_samples(per, blended, list(BLEND_MODES), W, H, samples, resolve)
+    return combine_samples(per, samples, resolve)
+
+
+def combine_samples(per, samples, resolve, alpha_s=None):
+    """The pixel's set from its samples' sets ``per`` (an ``Allowed`` each, single-sample
+    classes), resolved by ``resolve`` ("mean" or "hull", ``RESOLVES``). alpha_s: None, every
+    sample's alpha 255 where surely covered, 0 where surely not, either else; or the samples'
+    (lo, hi) (S, H, W) 8-bit alpha sets (blended samples: ``conformance_blend``), resolved as
+    the colour is, the pixel covered where its resolved alpha is surely > 0."""
     cov_s = np.stack([a.coverage for a in per])
     lo_s = np.stack([a.color_lo for a in per]).astype(np.float64)
     hi_s = np.stack([a.color_hi for a in per]).astype(np.float64)
@@ -1190,12 +1263,23 @@ def _resolve_samples(parts, colour_parts, W, H, background, samples, resolve):
         # each sample an 8-bit value, their mean converted back as any colour (either
         # neighbour at a tie)
         lo, hi = to_8bit_interval(lo_s.mean(axis=0) / 255.0, hi_s.mean(axis=0) / 255.0)
-        a_lo, a_hi = to_8bit_interval(sure / samples, maybe / samples)
+        if alpha_s is None:
+            a_lo, a_hi = to_8bit_interval(sure / samples, maybe / samples)
+        else:
+            a_lo, a_hi = to_8bit_interval(alpha_s[0].mean(axis=0) / 255.0, alpha_s[1].mean(axis=0) / 255.0)
     else:
         lo, hi = lo_s.min(axis=0).astype(np.uint8), hi_s.max(axis=0).astype(np.uint8)
-        a_lo = np.where(sure == samples, 255, 0).astype(np.uint8)
-        a_hi = np.where(maybe > 0, 255, 0).astype(np.uint8)
-    cov = np.where(sure > 0, COVERED, np.where(maybe > 0, EITHER, NOT_COVERED)).astype(np.uint8)
+        if alpha_s is None:
+            a_lo = np.where(sure == samples, 255, 0).astype(np.uint8)
+            a_hi = np.where(maybe > 0, 255, 0).astype(np.uint8)
+        else:
+            a_lo, a_hi = alpha_s[0].min(axis=0).astype(np.uint8), alpha_s[1].max(axis=0).astype(np.uint8)
+    if alpha_s is None:
+        cov = np.where(sure > 0, COVERED, np.where(maybe > 0, EITHER, NOT_COVERED)).astype(np.uint8)
+    else:
+        # what ``outside`` reads coverage from: the frame's alpha (an additive layer covers
+        # nothing; a sample's coverage may round away in the mean)
+        cov = np.where(a_lo > 0, COVERED, np.where(a_hi == 0, NOT_COVERED, EITHER)).astype(np.uint8)
     reason = np.bitwise_or.reduce(np.stack([a.reason for a in per]), axis=0)
     reason[(maybe > sure) & (cov != NOT_COVERED)] |= EDGE
     z_lo = np.min([a.depth_lo for a in per], axis=0)

@@ -26,10 +26,16 @@ discard, a depth test either way) widens the set by them (the hull of blended an
 sets are per channel intervals: every blend mode is monotone in the source and destination
 colours and linear in the alpha, so the extremes are at the intervals' ends.
 
-What this models (else ``allowed`` refuses): single-sample frames; blended objects that write
-no depth (their depth test is against the opaque objects' depth only), none drawn before an
-opaque object; cut-outs of opaque objects go through the opaque resolve (a possible discard
-makes a fragment "may be missing").
+Multisampled frames (``resolve_blended_samples``): each sample's set as a pixel's above, the
+layers that cover the sample applied to the sample's opaque set, each with the pixel's colour
+interval (the driver shades once per pixel and blends every covered sample), then the samples
+resolved as an opaque multisampled pixel is (``conformance.combine_samples``).
+
+What this models (else ``allowed`` refuses): blended objects that write no depth (their depth
+test is against the opaque objects' depth only), none drawn before an opaque object;
+single-sample, cut-outs of opaque objects go through the opaque resolve (a possible discard
+makes a fragment "may be missing"); multisampled, opaque cut-outs are refused (the
+multisampled opaque colour model, the hull one, has no alpha test).
 """
 from __future__ import annotations
 
@@ -164,3 +170,23 @@ def apply_layers(allowed, frags: dict, modes: list, W: int, H: int):
     return dataclasses.replace(allowed, coverage=flip(new_cov), color_lo=flip(lo[:, :3]), color_hi=flip(hi[:, :3]),
                                drawn_alpha_lo=flip(lo[:, 3]), drawn_alpha_hi=flip(hi[:, 3]),
                                reason=flip(reason), depth_lo=flip(z_lo), depth_hi=flip(z_hi))
+
+
+def resolve_blended_samples(per, frags: dict, modes: list, W: int, H: int, samples: int, resolve: str):
+    """Multisampled: each sample's set ``per[s]`` (the opaque objects', ``conformance._resolve``
+    of that sample's candidates) with the blended candidates of that sample (``frags["sample"]``)
+    applied as ``apply_layers`` applies them to a single-sample pixel -- the driver blends every
+    covered sample on its own, the fragment's colour shaded once for the pixel, so each
+    sample's candidate carries the pixel's colour interval -- then the pixel resolved from its
+    samples' colour and alpha sets as an opaque multisampled pixel is
+    (``conformance.combine_samples``: the mean of the samples' 8-bit values, either neighbour
+    of it, or their hull: GL 4.6 §18.3.1 leaves the resolve to the implementation)."""
+    from .conformance import combine_samples
+    layered, a_lo, a_hi = [], [], []
+    for s, allowed in enumerate(per):
+        keep = np.flatnonzero(frags["sample"] == s)
+        a = apply_layers(allowed, {k: v[keep] for k, v in frags.items() if k != "sample"}, modes, W, H)
+        layered.append(a)
+        a_lo.append(a.drawn_alpha_lo)
+        a_hi.append(a.drawn_alpha_hi)
+    return combine_samples(layered, samples, resolve, (np.stack(a_lo), np.stack(a_hi)))

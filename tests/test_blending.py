@@ -164,8 +164,9 @@ def test_refusals():
         with pytest.raises(UsageError, match="passes"):
             glpipe.render(scene, backend=backend, passes=("object_id",))
     from glpipe.reference.conformance import allowed
-    with pytest.raises(UsageError, match="conformance mode does not model blending with multisampled"):
-        allowed(scene, samples=4)
+    allowed(scene, samples=4)           # blended multisampled frames are modelled (below)
+    with pytest.raises(UsageError, match="conformance mode does not model blending with multisampled cut-out"):
+        allowed(Scene(objects=[Object(m, alpha_cutoff=0.5)], width=16, height=16), samples=4)
     with pytest.raises(UsageError, match="blended objects that write depth"):
         allowed(Scene(objects=[Object(m, blend="alpha", depth_write=True)], width=16, height=16))
     late = Scene(objects=[Object(m, blend="alpha"), Object(m, translate=(0, 0, -2))], width=16, height=16)
@@ -637,6 +638,10 @@ def test_conformance_vertex_alpha_inside_and_rgb_frame_outside():
     for backend in ("gl", "reference"):
         assert not outside(glpipe.render(scene, backend=backend), spec)["any"].any(), backend
     assert outside(glpipe.render(_as_rgb(scene)), spec)["any"].sum() > 100
+    spec4 = allowed(scene, samples=4, msaa_depth="center")
+    for backend in ("gl", "reference"):
+        assert not outside(glpipe.render(scene, backend=backend, samples=4), spec4)["any"].any(), backend
+    assert outside(glpipe.render(_as_rgb(scene), samples=4), spec4)["any"].sum() > 100
 
 
 # ---------------------------------------------------------------- formats: glTF alphaMode, MTL d/Tr
@@ -789,3 +794,58 @@ def test_mtl_dissolve_and_transparency(tmp_path):
         (tmp_path / "bad.mtl").write_text(f"newmtl m\n{text}\n")
         with pytest.raises(glpipe.errors.MeshError, match=match):
             load_mtl(tmp_path / "bad.mtl")
+
+
+# ---------------------------------------------------------------- conformance mode, multisampled
+@pytest.mark.parametrize("seed", range(4))
+def test_conformance_multisampled_stacks_sound_and_mutations_fail(seed, monkeypatch):
+    """At 4 samples each sample's set is the blend of its layers (the pixel's colour interval,
+    each covered sample blended on its own), the pixel the resolve of its samples' sets: both
+    backends' frames inside; the blended objects drawn in the opposite order, every green +2/255,
+    or a partly covered pixel's alpha +2/255, outside."""
+    from glpipe.reference.conformance import allowed, outside
+    scene = _conformance_scene(random_stack(seed, size=32))
+    spec = allowed(scene, samples=4, msaa_depth="center")       # Frame.msaa_depth of both backends
+    gl, ref = glpipe.render(scene, samples=4), glpipe.render(scene, backend="reference", samples=4)
+    assert gl.msaa_depth == ref.msaa_depth == "center"
+    assert not outside(gl, spec)["any"].any() and not outside(ref, spec)["any"].any()
+    plus2 = ref.color.copy()
+    plus2[..., 1] = np.where(plus2[..., 1] <= 253, plus2[..., 1] + 2, plus2[..., 1] - 2)
+    assert outside(dataclasses.replace(ref, color=plus2), spec)["any"].sum() > 50
+    alpha2 = ref.color.copy()
+    part = (alpha2[..., 3] > 0) & (alpha2[..., 3] < 250)
+    alpha2[..., 3][part] += 2
+    assert outside(dataclasses.replace(ref, color=alpha2), spec)["alpha"].sum() > 50
+    real = blending.draw_order
+    monkeypatch.setattr(blending, "draw_order", lambda s, p: [real(s, p)[0]] + real(s, p)[1:][::-1])
+    swapped = glpipe.render(scene, backend="reference", samples=4)
+    assert (swapped.color != ref.color).any(-1).sum() > 100
+    assert outside(swapped, spec)["any"].sum() > 100
+
+
+@pytest.mark.parametrize("name", ["glass_over_checker", "additive_glow"])
+def test_conformance_multisampled_examples_inside(name):
+    from conftest import ROOT
+    from glpipe.testing.conformance import allowed_for
+    from glpipe.reference.conformance import outside
+    scene = _conformance_scene(glpipe.load_scene(ROOT / "examples" / f"{name}.toml"), (96, 72))
+    for backend in ("gl", "reference"):
+        frame = glpipe.render(scene, backend=backend, samples=4)
+        assert not outside(frame, allowed_for(scene, frame))["any"].any(), backend
+
+
+def test_conformance_multisampled_resolve_is_the_samples_mean():
+    """The pixel's set is the resolve of its samples' blended sets: a frame whose edge pixels
+    show one sample's value (no resolve) leaves it; "hull" (anything between the samples)
+    is wider than "mean" and still holds the frames."""
+    from glpipe.gl.renderer import render_samples
+    from glpipe.reference.conformance import allowed, outside
+    scene = _conformance_scene(random_stack(0, size=32))
+    mean = allowed(scene, samples=4, msaa_depth="center")
+    hull = allowed(scene, samples=4, msaa_depth="center", resolve="hull")
+    gl = glpipe.render(scene, samples=4)
+    assert not outside(gl, hull)["any"].any()
+    assert (hull.color_hi.astype(int) - hull.color_lo).sum() > (mean.color_hi.astype(int) - mean.color_lo).sum()
+    colour, _ = render_samples(scene, samples=4)
+    one = dataclasses.replace(gl, color=colour[0])
+    assert outside(one, mean)["any"].sum() > 20

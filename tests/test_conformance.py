@@ -69,7 +69,7 @@ PASSES = ("object_id", "face_id")
 
 def blends(scene) -> bool:
     """Whether the scene has blended or cut-out objects: no passes there (refused), and
-    conformance mode models them single-sample only (tests/test_blending.py)."""
+    conformance mode models cut-outs single-sample only (tests/test_blending.py)."""
     from glpipe.scene.blending import per_fragment
     return any(per_fragment(o) for o in scene.objects)
 
@@ -127,13 +127,15 @@ def test_llvmpipe_conforms(name, scene, gl_context):
 @pytest.mark.parametrize("name, scene", cases(), ids=[c[0] for c in cases()])
 def test_llvmpipe_msaa_conforms(name, scene, gl_context):
     """4x MSAA: per-sample coverage and depth at the standard positions, the resolved colour
-    and alpha (the covered fraction), and the single-sample passes beside them; a scene with
-    blended or cut-out objects is refused, saying why."""
-    if blends(scene):
-        with pytest.raises(glpipe.errors.UsageError, match="does not model blending with multisampled"):
+    and alpha (the covered fraction), and the single-sample passes beside them; blended
+    layers per sample, then resolved (no passes there); a scene with opaque cut-out objects is
+    refused, saying why."""
+    from glpipe.scene.blending import per_fragment
+    if any(per_fragment(o) and not o.blended for o in scene.objects):
+        with pytest.raises(glpipe.errors.UsageError, match="does not model blending with multisampled cut-out"):
             glpipe.compare(glpipe.render(scene, SIZE, SIZE, samples=4), scene)
         return
-    frame = glpipe.render(scene, SIZE, SIZE, samples=4, passes=PASSES)
+    frame = glpipe.render(scene, SIZE, SIZE, samples=4, passes=() if blends(scene) else PASSES)
     result = glpipe.compare(frame, scene)
     assert frame.samples == result.samples == 4
     assert result, result.summary()
