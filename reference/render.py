@@ -190,7 +190,8 @@ def _vertex_stage(draw, prep, vin, mesh, slots, passes: bool, lazy: bool = False
     def block(a, b):
         part = vin if (a, b) == (0, n) else dataclasses.replace(
             vin, positions=vin.positions[a:b], normals=vin.normals[a:b], texcoords=vin.texcoords[a:b],
-            colors=None if vin.colors is None else vin.colors[a:b])
+            colors=None if vin.colors is None else vin.colors[a:b],
+            alphas=None if vin.alphas is None else vin.alphas[a:b])
         verts = transform.vertex_stage(part.positions, part.normals, draw.modelview, draw.projection,
                                        draw.normal_matrix)
         return verts, shade.vertex_outputs(draw, prep, verts, part, mesh, slots, passes=passes)
@@ -253,7 +254,8 @@ class _LazyOutputs:
         v, vin = self.verts, self.vin
         verts = transform.Vertices(_rows(v.pos_eye, ids), _rows(v.normal_eye, ids), _rows(v.pos_clip, ids))
         part = dataclasses.replace(vin, positions=None, normals=None, texcoords=_rows(vin.texcoords, ids),
-                                   colors=None if vin.colors is None else _rows(vin.colors, ids))
+                                   colors=None if vin.colors is None else _rows(vin.colors, ids),
+                                   alphas=None if vin.alphas is None else _rows(vin.alphas, ids))
         return shade.vertex_outputs(draw, prep, verts, part, mesh, slots, passes=passes)
 
     def need(self, vertex_ids: np.ndarray) -> None:

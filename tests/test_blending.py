@@ -849,3 +849,22 @@ def test_conformance_multisampled_resolve_is_the_samples_mean():
     colour, _ = render_samples(scene, samples=4)
     one = dataclasses.replace(gl, color=colour[0])
     assert outside(one, mean)["any"].sum() > 20
+
+
+def test_vertex_alpha_of_a_large_mesh_in_blocks_and_lazily():
+    """A mesh of more vertices than a vertex block (reference.render.VERTICES_PER_BLOCK), of more
+    faces than pixels (Gouraud's outputs made lazily): each block's, each lazily lit vertex's,
+    alpha is its own; the driver's bits."""
+    import importlib
+    ref_render = importlib.import_module("glpipe.reference.render")     # the module, not its render()
+    sphere = primitives.make("sphere", slices=256, stacks=160)
+    assert len(sphere.positions) > ref_render.VERTICES_PER_BLOCK
+    rng = np.random.default_rng(5)
+    rgba = np.concatenate([rng.uniform(0, 1, (len(sphere.positions), 3)),
+                           rng.uniform(0.1, 0.9, (len(sphere.positions), 1))], axis=1)
+    mesh = dataclasses.replace(sphere, colors=rgba)
+    for shading in ("gouraud", "phong"):
+        scene = _rgba_quad_scene(shading=shading, blend="alpha")
+        scene = dataclasses.replace(scene, objects=[scene.objects[0], dataclasses.replace(scene.objects[1], mesh=mesh)])
+        gl = glpipe.render(scene)
+        assert (gl.color == glpipe.render(scene, backend="reference").color).all(), shading
