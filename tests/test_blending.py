@@ -742,6 +742,10 @@ def test_gltf_alpha_modes(tmp_path):
     # the scene's own keys win over the file's
     assert _scene_with(tmp_path, "BLEND.gltf", 'blend = "additive"').objects[1].blend == "additive"
     assert _scene_with(tmp_path, "MASK.gltf", "alpha_cutoff = 0.1").objects[1].alpha_cutoff == 0.1
+    # a mesh file on its own (`glpipe render model.gltf`): its blended parts sorted after the opaque
+    from glpipe.formats.scenefile import scene_from_mesh_file
+    assert scene_from_mesh_file(tmp_path / "BLEND.gltf", 32, 32).transparency == "sorted"
+    assert scene_from_mesh_file(tmp_path / "MASK.gltf", 32, 32).transparency == "ordered"
     bad = _gltf_quad(tmp_path / "bad.gltf", {"alphaMode": "MASK", "alphaCutoff": 1.5})
     with pytest.raises(glpipe.errors.MeshError, match=r"bad.gltf: glTF material .*alphaCutoff 1.5 is outside"):
         load_mesh_file(bad)

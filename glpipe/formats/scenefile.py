@@ -891,7 +891,8 @@ def scene_from_mesh_file(path, width: int = 512, height: int = 512) -> Scene:
       of view with a 5% margin; near = (d - r)/2, far = d + 2r;
     * one directional light from over the camera's upper left shoulder (white, with
       ambient 0.3 so the unlit side still shows the material);
-    * background black, no global ambient.
+    * background black, no global ambient;
+    * transparency "sorted" where the file has blended materials (glTF BLEND, MTL d < 1).
     """
     import dataclasses
     p = Path(os.fspath(path))
@@ -928,5 +929,8 @@ def scene_from_mesh_file(path, width: int = 512, height: int = 512) -> Scene:
                     near=(dist - radius) / 2, far=dist + 2 * radius)
     light = Light(direction=tuple(-towards_light / np.linalg.norm(towards_light)),
                   ambient=(0.3, 0.3, 0.3), diffuse=(1.0, 1.0, 1.0), specular=(1.0, 1.0, 1.0))
-    return dataclasses.replace(scene, camera=camera, lights=(light,),
+    # a file's blended geometries (glTF BLEND, MTL d < 1) drawn after its opaque ones, back to
+    # front, as viewers of such files draw them
+    transparency = "sorted" if any(o.blended for o in scene.objects) else scene.transparency
+    return dataclasses.replace(scene, camera=camera, lights=(light,), transparency=transparency,
                                description=f"{p.name}, framed by glpipe render")
