@@ -592,7 +592,13 @@ def test_vertex_alpha_validation():
     from glpipe.errors import MeshError
     bad = _QUAD_RGBA.copy()
     bad[1, 3] = 1.5
-    with pytest.raises(MeshError, match=r"colors\[1\] has alpha 1.5, above 1"):
+    with pytest.raises(MeshError, match=r"colors\[1\] has alpha 1.5, outside \[0, 1\]"):
+        glpipe.Mesh.from_arrays(_QUAD, [[0, 1, 2, 3]], colors=bad)
+    bad[1, 3] = -0.25
+    with pytest.raises(MeshError, match=r"colors\[1\] has alpha -0.25, outside \[0, 1\]"):
+        glpipe.Mesh.from_arrays(_QUAD, [[0, 1, 2, 3]], colors=bad)
+    bad[1, 3] = np.nan
+    with pytest.raises(MeshError, match=r"colors\[1\] = .* is not finite"):
         glpipe.Mesh.from_arrays(_QUAD, [[0, 1, 2, 3]], colors=bad)
     with pytest.raises(MeshError, match=r"shape \(n, 3 or 4\)"):
         glpipe.Mesh(_QUAD, _QUAD, [[0, 1, 2]], [[0, 1, 2]], colors=np.ones((4, 5)))

@@ -204,19 +204,18 @@ class Mesh:
             if len(col) != len(pos):
                 raise MeshError(f"mesh {self.name!r}: colors has {len(col)} rows but positions has "
                                 f"{len(pos)}; give one colour per position")
+            if col.shape[1] == 4 and col.size and ((col[:, 3] > 1) | (col[:, 3] < 0)).any():
+                i = int(np.argmax((col[:, 3] > 1) | (col[:, 3] < 0)))
+                raise MeshError(f"mesh {self.name!r}: colors[{i}] has alpha {float(col[i, 3])}, outside [0, 1]; "
+                                "a vertex colour's alpha (its fourth column) is in [0, 1]")
             if col.size and not (col >= 0).all():      # NaN fails too; said as non-finite below
                 i = int(np.argmax(~(col >= 0).all(axis=1)))
                 if np.isfinite(col[i]).all():
                     raise MeshError(f"mesh {self.name!r}: colors[{i}] = {col[i].tolist()} is negative; "
                                     "colours are reflection coefficients, >= 0")
-            if col.shape[1] == 4:
-                if col.size and (col[:, 3] > 1).any():
-                    i = int(np.argmax(col[:, 3] > 1))
-                    raise MeshError(f"mesh {self.name!r}: colors[{i}] has alpha {float(col[i, 3])}, above 1; "
-                                    "a vertex colour's alpha (its fourth column) is in [0, 1]")
-                if (col[:, 3] == 1).all():
-                    # opaque everywhere: the RGB mesh it is, drawn by the same programs, bit for bit
-                    object.__setattr__(self, "colors", np.ascontiguousarray(col[:, :3]))
+            if col.shape[1] == 4 and (col[:, 3] == 1).all():
+                # opaque everywhere: the RGB mesh it is, drawn by the same programs, bit for bit
+                object.__setattr__(self, "colors", np.ascontiguousarray(col[:, :3]))
         if len(self.face_normals) != len(self.face_positions):
             raise MeshError(f"mesh {self.name!r}: face_normals has {len(self.face_normals)} faces, "
                             f"face_positions {len(self.face_positions)}")
