@@ -164,8 +164,9 @@ def test_refusals():
         with pytest.raises(UsageError, match="passes"):
             glpipe.render(scene, backend=backend, passes=("object_id",))
     from glpipe.reference.conformance import allowed
-    with pytest.raises(UsageError, match="conformance mode does not model blending with multisampled"):
-        allowed(scene, samples=4)
+    allowed(scene, samples=4)           # blended multisampled frames are modelled (below)
+    with pytest.raises(UsageError, match="conformance mode does not model blending with multisampled cut-out"):
+        allowed(Scene(objects=[Object(m, alpha_cutoff=0.5)], width=16, height=16), samples=4)
     with pytest.raises(UsageError, match="blended objects that write depth"):
         allowed(Scene(objects=[Object(m, blend="alpha", depth_write=True)], width=16, height=16))
     late = Scene(objects=[Object(m, blend="alpha"), Object(m, translate=(0, 0, -2))], width=16, height=16)
@@ -511,3 +512,369 @@ def test_blended_layers_with_mipmapped_alpha_exact(seed):
         ref = glpipe.render(scene, backend="reference", samples=samples)
         assert (gl.color == ref.color).all(), f"{int((gl.color != ref.color).any(-1).sum())} pixels differ"
         assert (gl.depth == ref.depth).all()
+
+
+# ---------------------------------------------------------------- vertex-colour alpha
+_QUAD = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], float)
+_QUAD_RGBA = np.array([[1, 0, 0, 0.2], [0, 1, 0, 0.5], [0, 0, 1, 0.9], [1, 1, 1, 0.0]])
+
+
+def _rgba_quad_scene(**obj_kw) -> Scene:
+    """A quad with RGBA vertex colours (alpha 0..0.9 across it) over a checker floor."""
+    mesh = glpipe.Mesh.from_arrays(_QUAD, [[0, 1, 2, 3]], colors=_QUAD_RGBA,
+                                   texcoords=[[0, 0], [1, 0], [1, 1], [0, 1]], name="rgba_quad")
+    floor = Object(primitives.make("plane"), rotate=(90, 0, 0), translate=(0, 0, -0.5), scale=2.0,
+                   textures=(glpipe.Texture("checker", use="diffuse", scale=(8.0, 8.0)),))
+    obj = Object(mesh, rotate=(20, 30, 0), **{"material": Material(opacity=0.8), **obj_kw})
+    return Scene(objects=[floor, obj], lights=(Light(direction=(0, 0, -1)),), camera=Camera(eye=(0, 0, 3)),
+                 width=48, height=40)
+
+
+def _as_rgb(scene: Scene) -> Scene:
+    """The scene with the quad's vertex colours cut to RGB (what glpipe drew before alpha)."""
+    floor, obj = scene.objects
+    rgb = dataclasses.replace(obj.mesh, colors=np.asarray(obj.mesh.colors)[:, :3])
+    return dataclasses.replace(scene, objects=[floor, dataclasses.replace(obj, mesh=rgb)])
+
+
+@pytest.mark.parametrize("shading", ["flat", "gouraud", "phong"])
+@pytest.mark.parametrize("interpolation", ["perspective", "linear"])
+@pytest.mark.parametrize("blend, cutoff", [("alpha", 0.0), ("premultiplied", 0.0), ("opaque", 0.4),
+                                           ("alpha", 0.3)])
+def test_vertex_colour_alpha_exact(shading, interpolation, blend, cutoff):
+    """RGBA vertex colours: the alpha, interpolated as the colour, multiplies the opacity, the
+    same bits on both backends; the frame is not the RGB quad's (the alpha is used)."""
+    scene = _rgba_quad_scene(blend=blend, alpha_cutoff=cutoff, shading=shading, interpolation=interpolation)
+    assert scene.objects[1].mesh.colors.shape == (4, 4)
+    gl, ref = glpipe.render(scene), glpipe.render(scene, backend="reference")
+    assert (gl.color == ref.color).all(), f"{int((gl.color != ref.color).any(-1).sum())} pixels differ"
+    assert (gl.depth == ref.depth).all()
+    assert (gl.color != glpipe.render(_as_rgb(scene)).color).any(-1).sum() > 100
+
+
+def test_vertex_colour_alpha_with_textures_samples_and_cpu_model():
+    """RGBA vertex colours times an RGBA texture's alpha, at 4 samples too, and through the CPU
+    model of the shipped shaders (their a_alpha input): the driver's bits."""
+    from conftest import ROOT
+    from glpipe.formats.textures import load_image
+    from glpipe.gl.shaders import packaged_shader_dir
+    leaf = load_image(ROOT / "examples" / "textures" / "leaf.png")
+    for shading in ("gouraud", "phong"):
+        scene = _rgba_quad_scene(blend="alpha", shading=shading,
+                                 textures=(glpipe.Texture("leaf.png", image=leaf, use="diffuse"),))
+        gl = glpipe.render(scene)
+        assert (gl.color == glpipe.render(scene, backend="reference").color).all()
+        cpu = glpipe.render(scene, backend="reference", shaders=str(packaged_shader_dir()))
+        assert (gl.color == cpu.color).all() and (gl.depth == cpu.depth).all()
+        gl4, ref4 = glpipe.render(scene, samples=4), glpipe.render(scene, backend="reference", samples=4)
+        assert (gl4.color == ref4.color).all() and (gl4.depth == ref4.depth).all()
+        assert (gl.color != glpipe.render(_as_rgb(scene)).color).any()
+
+
+def test_opaque_rgba_colours_are_rgb():
+    """An alpha of 1 at every vertex is an RGB mesh (the same arrays, the same programs, the same
+    frame); an opaque object ignores the alpha (as its opacity) and draws as the RGB mesh."""
+    from glpipe.gl.programs import alpha_defines
+    ones = np.concatenate([_QUAD_RGBA[:, :3], np.ones((4, 1))], axis=1)
+    mesh = glpipe.Mesh.from_arrays(_QUAD, [[0, 1, 2, 3]], colors=ones)
+    assert mesh.colors.shape == (4, 3)
+    assert glpipe.Mesh.from_arrays(_QUAD, [[0, 1, 2, 3]], colors=(ones * 255).astype(np.uint8)).colors.shape == (4, 3)
+    scene = _rgba_quad_scene(blend="alpha")
+    assert "VERTEX_ALPHA" in alpha_defines(scene.objects[1])
+    assert "VERTEX_ALPHA" not in alpha_defines(_as_rgb(scene).objects[1])
+    opaque = _rgba_quad_scene()
+    assert alpha_defines(opaque.objects[1]) == {}
+    for backend in ("gl", "reference"):
+        assert (glpipe.render(opaque, backend=backend).color == glpipe.render(_as_rgb(opaque), backend=backend).color).all()
+
+
+def test_vertex_alpha_validation():
+    from glpipe.errors import MeshError
+    bad = _QUAD_RGBA.copy()
+    bad[1, 3] = 1.5
+    with pytest.raises(MeshError, match=r"colors\[1\] has alpha 1.5, outside \[0, 1\]"):
+        glpipe.Mesh.from_arrays(_QUAD, [[0, 1, 2, 3]], colors=bad)
+    bad[1, 3] = -0.25
+    with pytest.raises(MeshError, match=r"colors\[1\] has alpha -0.25, outside \[0, 1\]"):
+        glpipe.Mesh.from_arrays(_QUAD, [[0, 1, 2, 3]], colors=bad)
+    bad[1, 3] = np.nan
+    with pytest.raises(MeshError, match=r"colors\[1\] = .* is not finite"):
+        glpipe.Mesh.from_arrays(_QUAD, [[0, 1, 2, 3]], colors=bad)
+    with pytest.raises(MeshError, match=r"shape \(n, 3 or 4\)"):
+        glpipe.Mesh(_QUAD, _QUAD, [[0, 1, 2]], [[0, 1, 2]], colors=np.ones((4, 5)))
+
+
+def test_ply_and_trimesh_vertex_alpha(tmp_path):
+    """A PLY file's vertex alpha property and trimesh's RGBA vertex_colors reach Mesh.colors; a
+    PLY without alpha (trimesh gives it 255) stays RGB. Drawn blended, both backends exact."""
+    pytest.importorskip("trimesh")
+    import trimesh
+    from glpipe.formats.meshes import load_mesh_file
+    rows = [(-1, -1, 0, 255, 0, 0, 51), (1, -1, 0, 0, 255, 0, 128), (1, 1, 0, 0, 0, 255, 230),
+            (-1, 1, 0, 255, 255, 255, 0)]
+    head = ("ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\nproperty float y\nproperty float z\n"
+            "property uchar red\nproperty uchar green\nproperty uchar blue\n{alpha}element face 2\n"
+            "property list uchar int vertex_indices\nend_header\n")
+    faces = "3 0 1 2\n3 0 2 3\n"
+    (tmp_path / "rgba.ply").write_text(head.format(alpha="property uchar alpha\n")
+                                       + "".join(" ".join(map(str, r)) + "\n" for r in rows) + faces)
+    (tmp_path / "rgb.ply").write_text(head.format(alpha="")
+                                      + "".join(" ".join(map(str, r[:6])) + "\n" for r in rows) + faces)
+    mesh = load_mesh_file(tmp_path / "rgba.ply")[0].mesh
+    assert mesh.colors.shape == (4, 4)
+    assert np.array_equal(mesh.colors[:, 3], np.float32(np.array([51, 128, 230, 0]) / 255.0))
+    assert load_mesh_file(tmp_path / "rgb.ply")[0].mesh.colors.shape == (4, 3)
+    tm = trimesh.Trimesh(_QUAD, [[0, 1, 2], [0, 2, 3]], process=False,
+                         vertex_colors=np.round(_QUAD_RGBA * 255).astype(np.uint8))
+    assert np.array_equal(glpipe.Mesh.from_trimesh(tm).colors[:, 3],
+                          np.float32(np.round(_QUAD_RGBA[:, 3] * 255) / 255.0))
+    scene = _rgba_quad_scene(blend="alpha")
+    scene = dataclasses.replace(scene, objects=[scene.objects[0], dataclasses.replace(scene.objects[1], mesh=mesh)])
+    gl = glpipe.render(scene)
+    assert (gl.color == glpipe.render(scene, backend="reference").color).all()
+    assert (gl.color != glpipe.render(_as_rgb(scene)).color).any()
+
+
+def test_conformance_vertex_alpha_inside_and_rgb_frame_outside():
+    """Conformance mode bounds the vertex alpha too (the interval execution reads a_alpha): the
+    frames are inside, the RGB quad's frame (alpha 0.8 everywhere) is not."""
+    from glpipe.reference.conformance import allowed, outside
+    scene = _rgba_quad_scene(blend="alpha")
+    spec = allowed(scene)
+    for backend in ("gl", "reference"):
+        assert not outside(glpipe.render(scene, backend=backend), spec)["any"].any(), backend
+    assert outside(glpipe.render(_as_rgb(scene)), spec)["any"].sum() > 100
+    spec4 = allowed(scene, samples=4, msaa_depth="center")
+    for backend in ("gl", "reference"):
+        assert not outside(glpipe.render(scene, backend=backend, samples=4), spec4)["any"].any(), backend
+    assert outside(glpipe.render(_as_rgb(scene), samples=4), spec4)["any"].sum() > 100
+
+
+# ---------------------------------------------------------------- formats: glTF alphaMode, MTL d/Tr
+def _gltf_quad(path, material: dict, texture_alpha=None):
+    """A one-quad .gltf (positions, normals, uv; data-URI buffer) with ``material``; with
+    texture_alpha (2x2 alphas, 8-bit) a base-colour RGBA PNG texture of those alphas."""
+    import base64
+    import io
+    import json
+    from PIL import Image
+    pos = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], np.float32)
+    nrm = np.tile(np.float32([0, 0, 1]), (4, 1))
+    uv = np.array([[0, 1], [1, 1], [1, 0], [0, 0]], np.float32)
+    idx = np.array([0, 1, 2, 0, 2, 3], np.uint16)
+    blob = pos.tobytes() + nrm.tobytes() + uv.tobytes() + idx.tobytes()
+    views = [{"buffer": 0, "byteOffset": 0, "byteLength": 48}, {"buffer": 0, "byteOffset": 48, "byteLength": 48},
+             {"buffer": 0, "byteOffset": 96, "byteLength": 32}, {"buffer": 0, "byteOffset": 128, "byteLength": 12}]
+    accessors = [{"bufferView": 0, "componentType": 5126, "count": 4, "type": "VEC3",
+                  "min": [-1, -1, 0], "max": [1, 1, 0]},
+                 {"bufferView": 1, "componentType": 5126, "count": 4, "type": "VEC3"},
+                 {"bufferView": 2, "componentType": 5126, "count": 4, "type": "VEC2"},
+                 {"bufferView": 3, "componentType": 5123, "count": 6, "type": "SCALAR"}]
+    doc = {"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}], "nodes": [{"mesh": 0}],
+           "meshes": [{"primitives": [{"attributes": {"POSITION": 0, "NORMAL": 1, "TEXCOORD_0": 2},
+                                       "indices": 3, "material": 0}]}],
+           "materials": [material], "accessors": accessors, "bufferViews": views,
+           "buffers": [{"byteLength": len(blob),
+                        "uri": "data:application/octet-stream;base64," + base64.b64encode(blob).decode()}]}
+    if texture_alpha is not None:
+        rgba = np.full((2, 2, 4), 200, np.uint8)
+        rgba[..., 3] = texture_alpha
+        png = io.BytesIO()
+        Image.fromarray(rgba, "RGBA").save(png, format="PNG")
+        doc["images"] = [{"uri": "data:image/png;base64," + base64.b64encode(png.getvalue()).decode()}]
+        doc["textures"] = [{"source": 0, "sampler": 0}]
+        doc["samplers"] = [{"magFilter": 9728, "minFilter": 9728}]
+        material.setdefault("pbrMetallicRoughness", {})["baseColorTexture"] = {"index": 0}
+    path.write_text(json.dumps(doc))
+    return path
+
+
+def _scene_with(tmp_path, mesh_name: str, extra: str = "") -> Scene:
+    (tmp_path / "scene.toml").write_text(f'''
+width = 48
+height = 40
+transparency = "sorted"
+[camera]
+eye = [0, 0, 3]
+[[lights]]
+direction = [0, 0, -1]
+[[objects]]
+mesh = "plane"
+rotate = [90, 0, 0]
+translate = [0, 0, -0.5]
+scale = 2.0
+textures = [{{ source = "checker", use = "diffuse", scale = [8.0, 8.0] }}]
+[[objects]]
+mesh = "{mesh_name}"
+rotate = [20, 30, 0]
+{extra}
+''')
+    return glpipe.load_scene(tmp_path / "scene.toml")
+
+
+def _exact(scene: Scene):
+    gl, ref = glpipe.render(scene), glpipe.render(scene, backend="reference")
+    assert (gl.color == ref.color).all(), f"{int((gl.color != ref.color).any(-1).sum())} pixels differ"
+    assert (gl.depth == ref.depth).all()
+    return gl.color
+
+
+def test_gltf_alpha_modes(tmp_path):
+    """glTF alphaMode: OPAQUE draws opaque whatever the alpha, MASK cuts out below alphaCutoff
+    (0.5 by default), BLEND blends "alpha"; baseColorFactor's alpha is the opacity, the base
+    colour texture's alpha multiplies it. Both backends exact; each mode its own image."""
+    pytest.importorskip("trimesh")
+    from glpipe.formats.meshes import load_mesh_file
+    pbr = {"baseColorFactor": [0.9, 0.6, 0.2, 0.6], "metallicFactor": 0.0}
+    texture_alpha = [[255, 40], [128, 200]]
+    frames = {}
+    for mode, extra in (("OPAQUE", {}), ("MASK", {}), ("MASK", {"alphaCutoff": 0.3}), ("BLEND", {}), (None, {})):
+        material = {"pbrMetallicRoughness": dict(pbr), **({"alphaMode": mode} if mode else {}), **extra}
+        name = f"{mode}{extra.get('alphaCutoff', '')}.gltf"
+        part, = load_mesh_file(_gltf_quad(tmp_path / name, material, texture_alpha))
+        want = {"OPAQUE": ("opaque", 0.0), "MASK": ("opaque", extra.get("alphaCutoff", 0.5)),
+                "BLEND": ("alpha", 0.0), None: ("opaque", 0.0)}[mode]
+        assert (part.blend, part.alpha_cutoff) == want
+        assert part.material.opacity == pytest.approx(0.6, abs=1 / 510)   # trimesh's 8-bit factor
+        scene = _scene_with(tmp_path, name)
+        obj = scene.objects[1]
+        assert (obj.blend, obj.alpha_cutoff, obj.depth_write) == (want[0], want[1], want[0] == "opaque")
+        frames[name] = _exact(scene)
+    assert (frames["OPAQUE.gltf"] == frames["None.gltf"]).all()
+    names = ["OPAQUE.gltf", "MASK.gltf", "MASK0.3.gltf", "BLEND.gltf"]
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            assert (frames[a] != frames[b]).any(-1).sum() > 50, (a, b)
+    # the scene's own keys win over the file's
+    assert _scene_with(tmp_path, "BLEND.gltf", 'blend = "additive"').objects[1].blend == "additive"
+    assert _scene_with(tmp_path, "MASK.gltf", "alpha_cutoff = 0.1").objects[1].alpha_cutoff == 0.1
+    # a mesh file on its own (`glpipe render model.gltf`): its blended parts sorted after the opaque
+    from glpipe.formats.scenefile import scene_from_mesh_file
+    assert scene_from_mesh_file(tmp_path / "BLEND.gltf", 32, 32).transparency == "sorted"
+    assert scene_from_mesh_file(tmp_path / "MASK.gltf", 32, 32).transparency == "ordered"
+    bad = _gltf_quad(tmp_path / "bad.gltf", {"alphaMode": "MASK", "alphaCutoff": 1.5})
+    with pytest.raises(glpipe.errors.MeshError, match=r"bad.gltf: glTF material .*alphaCutoff 1.5 is outside"):
+        load_mesh_file(bad)
+
+
+def test_gltf_blend_texture_alpha_is_used(tmp_path):
+    """BLEND with the texture's alpha: not the frame of the same file with an opaque texture."""
+    pytest.importorskip("trimesh")
+    material = {"pbrMetallicRoughness": {"baseColorFactor": [1, 1, 1, 1]}, "alphaMode": "BLEND"}
+    _gltf_quad(tmp_path / "a.gltf", dict(material), [[255, 0], [60, 200]])
+    _gltf_quad(tmp_path / "b.gltf", dict(material), [[255, 255], [255, 255]])
+    a, b = _exact(_scene_with(tmp_path, "a.gltf")), _exact(_scene_with(tmp_path, "b.gltf"))
+    assert (a != b).any(-1).sum() > 100
+
+
+def _obj_quad(tmp_path, mtl: str, name="quad"):
+    (tmp_path / f"{name}.mtl").write_text(mtl)
+    (tmp_path / f"{name}.obj").write_text(f"mtllib {name}.mtl\nv -1 -1 0\nv 1 -1 0\nv 1 1 0\nv -1 1 0\n"
+                                          "vn 0 0 1\nusemtl glass\nf 1//1 2//1 3//1 4//1\n")
+    return f"{name}.obj"
+
+
+def test_mtl_dissolve_and_transparency(tmp_path):
+    """MTL d is the opacity, Tr 1 - d, blend "alpha" below 1 (the scene's blend key wins);
+    both backends exact; d and Tr that disagree: d, with a warning; bad values refused."""
+    import warnings
+    from glpipe.formats.objfile import load_mtl
+    d = _scene_with(tmp_path, _obj_quad(tmp_path, "newmtl glass\nKd 0.2 0.4 0.9\nd 0.4\n", "d"))
+    assert d.objects[1].material.opacity == pytest.approx(0.4) and d.objects[1].blend == "alpha"
+    assert not d.objects[1].depth_write
+    tr = _scene_with(tmp_path, _obj_quad(tmp_path, "newmtl glass\nKd 0.2 0.4 0.9\nTr 0.6\n", "tr"))
+    assert tr.objects[1].material.opacity == pytest.approx(0.4) and tr.objects[1].blend == "alpha"
+    solid = _scene_with(tmp_path, _obj_quad(tmp_path, "newmtl glass\nKd 0.2 0.4 0.9\nd 1\n", "solid"))
+    assert solid.objects[1].blend == "opaque"
+    frame = _exact(d)
+    assert (frame == _exact(tr)).all()
+    assert (frame != _exact(solid)).any(-1).sum() > 100
+    assert _scene_with(tmp_path, "d.obj", 'blend = "additive"').objects[1].blend == "additive"
+    (tmp_path / "both.mtl").write_text("newmtl m\nd 0.3\nTr 0.3\n")
+    with pytest.warns(UserWarning, match=r"both.mtl:3: material 'm': Tr 0.3 ignored: d 0.3 \(line 2\)"):
+        assert load_mtl(tmp_path / "both.mtl")["m"].material.opacity == pytest.approx(0.3)
+    (tmp_path / "same.mtl").write_text("newmtl m\nd 0.3\nTr 0.7\n")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        load_mtl(tmp_path / "same.mtl")
+    for text, match in (("d 1.5", r"bad.mtl:2: d \(the dissolve: the opacity\) must be between 0 and 1"),
+                        ("Tr -0.1", r"bad.mtl:2: Tr \(the transparency: 1 - the opacity\) must be between"),
+                        ("d -halo 0.5", r"bad.mtl:2: d -halo .* is not supported"),
+                        ("d", r'bad.mtl:2: d needs 1 number')):
+        (tmp_path / "bad.mtl").write_text(f"newmtl m\n{text}\n")
+        with pytest.raises(glpipe.errors.MeshError, match=match):
+            load_mtl(tmp_path / "bad.mtl")
+
+
+# ---------------------------------------------------------------- conformance mode, multisampled
+@pytest.mark.parametrize("seed", range(4))
+def test_conformance_multisampled_stacks_sound_and_mutations_fail(seed, monkeypatch):
+    """At 4 samples each sample's set is the blend of its layers (the pixel's colour interval,
+    each covered sample blended on its own), the pixel the resolve of its samples' sets: both
+    backends' frames inside; the blended objects drawn in the opposite order, every green +2/255,
+    or a partly covered pixel's alpha +2/255, outside."""
+    from glpipe.reference.conformance import allowed, outside
+    scene = _conformance_scene(random_stack(seed, size=32))
+    spec = allowed(scene, samples=4, msaa_depth="center")       # Frame.msaa_depth of both backends
+    gl, ref = glpipe.render(scene, samples=4), glpipe.render(scene, backend="reference", samples=4)
+    assert gl.msaa_depth == ref.msaa_depth == "center"
+    assert not outside(gl, spec)["any"].any() and not outside(ref, spec)["any"].any()
+    plus2 = ref.color.copy()
+    plus2[..., 1] = np.where(plus2[..., 1] <= 253, plus2[..., 1] + 2, plus2[..., 1] - 2)
+    assert outside(dataclasses.replace(ref, color=plus2), spec)["any"].sum() > 50
+    alpha2 = ref.color.copy()
+    part = (alpha2[..., 3] > 0) & (alpha2[..., 3] < 250)
+    alpha2[..., 3][part] += 2
+    assert outside(dataclasses.replace(ref, color=alpha2), spec)["alpha"].sum() > 50
+    real = blending.draw_order
+    monkeypatch.setattr(blending, "draw_order", lambda s, p: [real(s, p)[0]] + real(s, p)[1:][::-1])
+    swapped = glpipe.render(scene, backend="reference", samples=4)
+    assert (swapped.color != ref.color).any(-1).sum() > 100
+    assert outside(swapped, spec)["any"].sum() > 100
+
+
+@pytest.mark.parametrize("name", ["glass_over_checker", "additive_glow"])
+def test_conformance_multisampled_examples_inside(name):
+    from conftest import ROOT
+    from glpipe.testing.conformance import allowed_for
+    from glpipe.reference.conformance import outside
+    scene = _conformance_scene(glpipe.load_scene(ROOT / "examples" / f"{name}.toml"), (96, 72))
+    for backend in ("gl", "reference"):
+        frame = glpipe.render(scene, backend=backend, samples=4)
+        assert not outside(frame, allowed_for(scene, frame))["any"].any(), backend
+
+
+def test_conformance_multisampled_resolve_is_the_samples_mean():
+    """The pixel's set is the resolve of its samples' blended sets: a frame whose edge pixels
+    show one sample's value (no resolve) leaves it; "hull" (anything between the samples)
+    is wider than "mean" and still holds the frames."""
+    from glpipe.gl.renderer import render_samples
+    from glpipe.reference.conformance import allowed, outside
+    scene = _conformance_scene(random_stack(0, size=32))
+    mean = allowed(scene, samples=4, msaa_depth="center")
+    hull = allowed(scene, samples=4, msaa_depth="center", resolve="hull")
+    gl = glpipe.render(scene, samples=4)
+    assert not outside(gl, hull)["any"].any()
+    assert (hull.color_hi.astype(int) - hull.color_lo).sum() > (mean.color_hi.astype(int) - mean.color_lo).sum()
+    colour, _ = render_samples(scene, samples=4)
+    one = dataclasses.replace(gl, color=colour[0])
+    assert outside(one, mean)["any"].sum() > 20
+
+
+def test_vertex_alpha_of_a_large_mesh_in_blocks_and_lazily():
+    """A mesh of more vertices than a vertex block (reference.render.VERTICES_PER_BLOCK), of more
+    faces than pixels (Gouraud's outputs made lazily): each block's, each lazily lit vertex's,
+    alpha is its own; the driver's bits."""
+    import importlib
+    ref_render = importlib.import_module("glpipe.reference.render")     # the module, not its render()
+    sphere = primitives.make("sphere", slices=256, stacks=160)
+    assert len(sphere.positions) > ref_render.VERTICES_PER_BLOCK
+    rng = np.random.default_rng(5)
+    rgba = np.concatenate([rng.uniform(0, 1, (len(sphere.positions), 3)),
+                           rng.uniform(0.1, 0.9, (len(sphere.positions), 1))], axis=1)
+    mesh = dataclasses.replace(sphere, colors=rgba)
+    for shading in ("gouraud", "phong"):
+        scene = _rgba_quad_scene(shading=shading, blend="alpha")
+        scene = dataclasses.replace(scene, objects=[scene.objects[0], dataclasses.replace(scene.objects[1], mesh=mesh)])
+        gl = glpipe.render(scene)
+        assert (gl.color == glpipe.render(scene, backend="reference").color).all(), shading
