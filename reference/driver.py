@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import contextlib
 import contextvars
+import dataclasses
 import os
 from dataclasses import dataclass
 from functools import lru_cache
@@ -47,45 +48,58 @@ _NO_FMA_CAPS = ("nosse", "sse", "sse2", "sse3", "ssse3", "sse4.1")
 
 
 @lru_cache(maxsize=None)
-def _predicted(caps: str) -> Arithmetic:
-    flags = set()
+def _cpu_flags() -> tuple[bool, frozenset | None]:
+    """(readable, flags): /proc/cpuinfo's flags (None: it has no flags line), read once:
+    they do not change while the process runs, and reading the file at every lookup cost
+    ~0.1 ms a call, ten calls a frame (a 1k-triangle 256² frame: ~15 % of it)."""
     try:
         with open("/proc/cpuinfo") as f:
             for line in f:
                 if line.startswith("flags"):
-                    flags = set(line.split(":", 1)[1].split())
-                    break
+                    return True, frozenset(line.split(":", 1)[1].split())
     except OSError:
+        return False, None
+    return True, None
+
+
+@lru_cache(maxsize=None)
+def _predicted(caps: str) -> Arithmetic:
+    readable, flags = _cpu_flags()
+    if not readable:
         return Arithmetic(True, "predicted: /proc/cpuinfo unreadable, FMA3 assumed")
     if caps in _NO_FMA_CAPS:
         return Arithmetic(False, f"predicted: GALLIUM_OVERRIDE_CPU_CAPS={caps} clears FMA3")
-    if "fma" not in flags:
+    if "fma" not in (flags or ()):
         return Arithmetic(False, "predicted: the CPU has no FMA3")
     return Arithmetic(True, "predicted: the CPU has FMA3")
 
 
 def predicted() -> Arithmetic:
-    import dataclasses
     caps = os.environ.get("GALLIUM_OVERRIDE_CPU_CAPS", "").strip()
-    return dataclasses.replace(_predicted(caps), vector_bits=predicted_vector_bits(caps))
+    return _predicted_with_width(caps, os.environ.get("LP_NATIVE_VECTOR_WIDTH", "").strip())
+
+
+@lru_cache(maxsize=None)
+def _predicted_with_width(caps: str, width: str) -> Arithmetic:
+    # keyed by the two variables' values: a change of either is a new prediction
+    return dataclasses.replace(_predicted(caps), vector_bits=_vector_bits(caps, width))
 
 
 def predicted_vector_bits(caps: str) -> int:
     """lp_native_vector_width: $LP_NATIVE_VECTOR_WIDTH, else 256 with AVX (not cleared by
     GALLIUM_OVERRIDE_CPU_CAPS), else 128 (gallivm lp_bld_init.c, util/u_cpu_detect.c)."""
-    raw = os.environ.get("LP_NATIVE_VECTOR_WIDTH", "").strip()
-    if raw.isdigit():
-        return min(int(raw), 256)
+    return _vector_bits(caps, os.environ.get("LP_NATIVE_VECTOR_WIDTH", "").strip())
+
+
+def _vector_bits(caps: str, width: str) -> int:
+    if width.isdigit():
+        return min(int(width), 256)
     if caps in _NO_FMA_CAPS:
         return 128
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("flags"):
-                    return 256 if "avx" in line.split(":", 1)[1].split() else 128
-    except OSError:
-        pass
-    return 256
+    flags = _cpu_flags()[1]
+    if flags is None:          # unreadable, or no flags line
+        return 256
+    return 256 if "avx" in flags else 128
 
 
 def vector_bits_of(renderer: str) -> int | None:
