@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from glpipe.scene.prepare import Lights
+from glpipe.scene.procedural import flush_subnormals
 from glpipe.scene.model import Material
 
 F32 = np.float32
@@ -43,8 +44,120 @@ def _normalize(v: np.ndarray) -> np.ndarray:
 def _pow(x: np.ndarray, y) -> np.ndarray:
     """GLSL pow as llvmpipe computes it, exp2(y * log2(x)) by gallivm's polynomials
     (reference/glsl/builtins.py pow), not powf."""
-    from .glsl.builtins import pow as driver_pow
     return driver_pow(x, F32(y))
+
+
+def driver_pow(x: np.ndarray, y: np.float32) -> np.ndarray:
+    """``reference.glsl.builtins.pow(x, y)`` of a 1-D float32 array and a float32 scalar, bit
+    for bit (tests/test_reference_shading_exact.py), in about half its time: the same float32
+    steps in the same order, each multiply-add fused as that ``fused_multiply_add`` fuses it,
+    with the float64 operands widened once and the scratch arrays reused (the specular power
+    was ~40 % of a Phong fragment's shading, its ten multiply-adds most of that). Where the
+    driver does not fuse, or the model's flushing is off, it is that function itself."""
+    from .glsl import builtins, execute
+    from . import driver
+    x = np.ascontiguousarray(x, F32)
+    if x.ndim != 1 or not driver.current().fused or not execute.FLUSH_SUBNORMALS:
+        return builtins.pow(x, y)
+    return DriverPow(len(x)).pow(x, F32(y))
+
+
+# gallivm's EXP_POLY_DEGREE 5 and LOG_POLY_DEGREE 4 polynomials (lp_bld_arit.c), as
+# reference/glsl/builtins.py has them (the test above compares the two pows)
+_EXP2_POLY = tuple(F32(c) for c in (
+    1.0, 0.693153073200168932794, 0.240153617044375388211, 0.0558263180532956664775,
+    0.00898934009049466391101, 0.00187757667519147912699))
+_LOG2_POLY = tuple(F32(c) for c in (
+    2.88539009343309178325, 0.961791550404184197881, 0.577440339438736392009,
+    0.403343858251329912514, 0.406718052498846252698))
+_LOW29 = np.uint64(0x1FFFFFFF)
+_HALF29 = np.uint64(0x10000000)
+
+
+class DriverPow:
+    """``driver_pow`` of n values, with its scratch arrays."""
+
+    def __init__(self, n: int):
+        self.s = np.empty(n)                    # a multiply-add's float64 sum
+        self.low = np.empty(n, np.uint64)       # its low 29 bits (the halfway test)
+        self.mid = np.empty(n, bool)
+        self.x64 = np.empty(n)                  # a polynomial's argument, widened once
+        self.x2_64 = np.empty(n)
+
+    def fma(self, a64, a, b, c, out):
+        """out = fused_multiply_add(a, b, c, flush=False): a float32 (n,) array and a64 the
+        same values in float64; b, c float32 (n,) arrays or scalars; out a float32 (n,)
+        array that is neither b nor c (the halfway case reads them after it is written)."""
+        s = np.multiply(a64, b, out=self.s)     # exact: two float32 factors
+        s += c
+        np.copyto(out, s, casting="same_kind")
+        np.bitwise_and(s.view(np.uint64), _LOW29, out=self.low)
+        mid = np.equal(self.low, _HALF29, out=self.mid)
+        if mid.any():
+            # the float64 sum exactly halfway between two float32 values: where it is not
+            # exact, the exact error decides (builtins.fused_multiply_add's TwoSum). Exact
+            # ties are common (a product of short mantissas), so the few are gathered by index
+            at = np.flatnonzero(mid)
+            pm = np.multiply(np.take(a, at), np.take(np.broadcast_to(b, a.shape), at), dtype=np.float64)
+            cm = np.take(np.broadcast_to(np.asarray(c, np.float64), a.shape), at)
+            sm = np.take(s, at)
+            bb = sm - pm
+            err = (pm - (sm - bb)) + (cm - bb)
+            nudged = np.where(err == 0, sm, np.nextafter(sm, np.where(err > 0, np.inf, -np.inf)))
+            out[at] = nudged.astype(F32)
+        return out
+
+    def polynomial(self, x, coeffs):
+        """builtins._polynomial(x, coeffs, fused=True): Horner in x^2 for the even and the odd
+        coefficients, then odd * x + even; the steps unflushed, the result flushed."""
+        n = len(x)
+        x64 = self.x64
+        np.copyto(x64, x)
+        x2 = flush_subnormals(np.multiply(x, x))
+        x2_64 = self.x2_64
+        np.copyto(x2_64, x2)
+        even = odd = None
+        for i in range(len(coeffs) - 1, -1, -1):
+            c = coeffs[i]
+            if i % 2 == 0:
+                even = c if even is None else self.fma(x2_64, x2, even, c, np.empty(n, F32))
+            else:
+                odd = c if odd is None else self.fma(x2_64, x2, odd, c, np.empty(n, F32))
+        # odd * x + even: odd is the array operand here, x the widened one (a product commutes)
+        return flush_subnormals(self.fma(x64, x, odd, even, np.empty(n, F32)))
+
+    def log2(self, x):
+        """builtins.log2 (lp_build_log2_safe)."""
+        i = x.view(np.uint32)
+        logexp = (((i & np.uint32(0x7F800000)) >> np.uint32(23)).astype(np.int32) - 127).astype(F32)
+        mant = ((i & np.uint32(0x007FFFFF)) | np.uint32(0x3F800000)).view(F32)
+        y = flush_subnormals(flush_subnormals(mant - F32(1)) / flush_subnormals(mant + F32(1)))
+        p = self.polynomial(flush_subnormals(y * y), _LOG2_POLY)
+        y64 = self.x2_64
+        np.copyto(y64, y)
+        res = flush_subnormals(self.fma(y64, y, p, logexp, np.empty(len(x), F32)))
+        # the special values as builtins.log2's np.where's set them, in the same order
+        np.copyto(res, F32(np.inf), where=x >= np.inf)
+        np.copyto(res, F32(-np.inf), where=x == 0)
+        np.copyto(res, F32(np.nan), where=(x < 0) | (x != x))
+        return res
+
+    def exp2(self, x):
+        """builtins.exp2 (lp_build_exp2)."""
+        x = np.minimum(np.maximum(x, F32(-126.99999)), F32(128.0))      # NaN stays NaN
+        ipart = np.floor(x)
+        fpart = flush_subnormals(x - ipart)
+        e = ((ipart.astype(np.int32) + np.int32(127)) << np.int32(23)).view(F32)
+        return flush_subnormals(e * self.polynomial(fpart, _EXP2_POLY))
+
+    def pow(self, x, y):
+        """builtins.pow: exp2(log2(x) * y), 0 where x == 0 or x is NaN."""
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore", under="ignore"):
+            r = self.exp2(flush_subnormals(self.log2(x) * y))
+            if not r.flags.writeable or r.base is not None:
+                r = np.array(r)
+            np.copyto(r, F32(0), where=(x == 0) | (x != x))
+            return r
 
 
 def _dot_into(a: np.ndarray, b: np.ndarray, out: np.ndarray, tmp: np.ndarray) -> np.ndarray:

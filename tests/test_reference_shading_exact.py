@@ -222,6 +222,58 @@ def test_light_terms_are_the_formula(lights, shininess, all_lit):
         assert same_bits(np.ascontiguousarray(g), np.ascontiguousarray(w)), name
 
 
+_POW_SPECIALS = np.array([0.0, -0.0, np.inf, -np.inf, np.nan, 1.0, -1.0, 1e-45, 1e-39, -1e-39,
+                          1.17549435e-38, 3e38, 0.5, 2.0, 0.065, 1.0 - 2 ** -24], F32)
+
+
+@pytest.mark.parametrize("fused", [True, False])
+@pytest.mark.parametrize("y", [32.0, 1.0, 0.5, 2.0, 7.5, 128.0, 1e-3, 100.5, 1e-30, 0.0, -2.0])
+def test_driver_pow_is_the_models_pow(y, fused):
+    """lighting.driver_pow, the model's pow with its float64 operands widened once and its
+    halfway cases gathered by index, against reference.glsl.builtins.pow: on values in [0, 1]
+    (the specular and spot powers'), small ones (whose powers underflow), signed ones, every
+    bit pattern and the special values; and on the unfused driver."""
+    from glpipe.reference import driver
+    from glpipe.reference.glsl.builtins import pow as model_pow
+    rng = np.random.default_rng(int(y * 10) % 1000 + 7)
+    n = 1 << 15
+    xs = [rng.random(n, dtype=F32), (rng.random(n) ** 8).astype(F32), rng.standard_normal(n).astype(F32) * 10,
+          rng.integers(0, 2 ** 32, n, dtype=np.uint64).astype(np.uint32).view(F32), _POW_SPECIALS,
+          # short mantissas: their products' float64 sums are often exactly halfway (ties)
+          (rng.integers(0, 4096, n) / 4096).astype(F32)]
+    with driver.using(driver.Arithmetic(fused)), np.errstate(all="ignore"):
+        for x in xs:
+            assert same_bits(lighting.driver_pow(x, F32(y)), model_pow(x, F32(y)))
+
+
+def test_driver_pow_multiply_add_is_the_models():
+    """DriverPow.fma against builtins.fused_multiply_add (unflushed): random operands, exact
+    ties, and sums whose float64 rounding lands exactly halfway between two float32 values
+    without being exact (a*b = 2^-24 - 2^-54 added to 1 + 2^-23: the float64 sum rounds up to
+    the halfway point, the exact one is below it), which only the halfway fix-up gets right."""
+    from glpipe.reference.glsl.builtins import fused_multiply_add
+    rng = np.random.default_rng(11)
+    n = 4096
+    a = rng.standard_normal(n).astype(F32)
+    b = rng.standard_normal(n).astype(F32)
+    c = rng.standard_normal(n).astype(F32)
+    a[:100] = F32((1 + 2 ** -15) * 2 ** -12)
+    b[:100] = F32((1 - 2 ** -15) * 2 ** -12)
+    c[:50] = F32(1 + 2 ** -23)
+    c[50:100] = -F32(1 + 2 ** -23)
+    a[100:200] = (rng.integers(0, 64, 100) / 64).astype(F32)     # ties
+    b[100:200] = (rng.integers(0, 64, 100) / 64).astype(F32)
+    p = lighting.DriverPow(n)
+    got = p.fma(a.astype(np.float64), a, b, c, np.empty(n, F32))
+    want = fused_multiply_add(a, b, c, flush=False)
+    assert same_bits(got, want)
+    # the fix-up decides: the float64 sum rounded once more is another float32 there
+    naive = (a.astype(np.float64) * b + c).astype(F32)
+    assert not same_bits(naive[:100], want[:100])
+    got_scalar = p.fma(a.astype(np.float64), a, F32(0.75), c, np.empty(n, F32))
+    assert same_bits(got_scalar, fused_multiply_add(a, F32(0.75), c, flush=False))
+
+
 def test_combine_lighting_is_the_formula():
     rng = np.random.default_rng(3)
     n = 2000
