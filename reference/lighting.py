@@ -88,7 +88,12 @@ class DriverPow:
         """out = fused_multiply_add(a, b, c, flush=False): a float32 (n,) array and a64 the
         same values in float64; b, c float32 (n,) arrays or scalars; out a float32 (n,)
         array that is neither b nor c (the halfway case reads them after it is written)."""
-        s = np.multiply(a64, b, out=self.s)     # exact: two float32 factors
+        s = self.s
+        if np.ndim(b):
+            np.copyto(s, b)                     # widened apart: a mixed multiply costs 2.5x
+            s *= a64                            # exact: two float32 factors
+        else:
+            np.multiply(a64, b, out=s)
         s += c
         np.copyto(out, s, casting="same_kind")
         np.bitwise_and(s.view(np.uint64), _LOW29, out=self.low)
@@ -107,13 +112,14 @@ class DriverPow:
             out[at] = nudged.astype(F32)
         return out
 
-    def polynomial(self, x, coeffs):
-        """builtins._polynomial(x, coeffs, fused=True): Horner in x^2 for the even and the odd
-        coefficients, then odd * x + even; the steps unflushed, the result flushed."""
+    def polynomial(self, x, coeffs, x2):
+        """builtins._polynomial(x, coeffs, fused=True), x2 its flushed x * x: Horner in x^2 for
+        the even and the odd coefficients, then odd * x + even, the steps unflushed. Its
+        result is flushed there; here it is >= the first coefficient (every coefficient is
+        positive and x2 >= 0) or NaN, never subnormal, and not flushed."""
         n = len(x)
         x64 = self.x64
         np.copyto(x64, x)
-        x2 = flush_subnormals(np.multiply(x, x))
         x2_64 = self.x2_64
         np.copyto(x2_64, x2)
         even = odd = None
@@ -124,39 +130,52 @@ class DriverPow:
             else:
                 odd = c if odd is None else self.fma(x2_64, x2, odd, c, np.empty(n, F32))
         # odd * x + even: odd is the array operand here, x the widened one (a product commutes)
-        return flush_subnormals(self.fma(x64, x, odd, even, np.empty(n, F32)))
+        return self.fma(x64, x, odd, even, np.empty(n, F32))
 
-    def log2(self, x):
-        """builtins.log2 (lp_build_log2_safe)."""
+    def log2(self, x, plain: bool):
+        """builtins.log2 (lp_build_log2_safe). Its flushes of m - 1, m + 1, their quotient y,
+        y * y, y^4 and the result are left out: the mantissa m is in [1, 2) whatever x is, so
+        m - 1 is 0 or >= 2^-23, m + 1 in [2, 3), y 0 or >= 2^-25, y^4 0 or >= 2^-100, and
+        the result y * P(y^2) + e (P >= 2.8, e an integer) 0 or a multiple of 2^-70 (y's and
+        P's last bits): none is subnormal. plain: every x is finite and >= 0 (the caller checked),
+        so no special value is set but the -inf at 0, which ``pow`` overwrites."""
         i = x.view(np.uint32)
         logexp = (((i & np.uint32(0x7F800000)) >> np.uint32(23)).astype(np.int32) - 127).astype(F32)
         mant = ((i & np.uint32(0x007FFFFF)) | np.uint32(0x3F800000)).view(F32)
-        y = flush_subnormals(flush_subnormals(mant - F32(1)) / flush_subnormals(mant + F32(1)))
-        p = self.polynomial(flush_subnormals(y * y), _LOG2_POLY)
+        y = np.subtract(mant, F32(1))
+        y /= np.add(mant, F32(1), out=mant)
+        y2 = np.multiply(y, y)
+        p = self.polynomial(y2, _LOG2_POLY, np.multiply(y2, y2))
         y64 = self.x2_64
         np.copyto(y64, y)
-        res = flush_subnormals(self.fma(y64, y, p, logexp, np.empty(len(x), F32)))
-        # the special values as builtins.log2's np.where's set them, in the same order
-        np.copyto(res, F32(np.inf), where=x >= np.inf)
-        np.copyto(res, F32(-np.inf), where=x == 0)
-        np.copyto(res, F32(np.nan), where=(x < 0) | (x != x))
+        res = self.fma(y64, y, p, logexp, y2)
+        if not plain:
+            # the special values as builtins.log2's np.where's set them, in the same order
+            np.copyto(res, F32(np.inf), where=x >= np.inf)
+            np.copyto(res, F32(-np.inf), where=x == 0)
+            np.copyto(res, F32(np.nan), where=(x < 0) | (x != x))
         return res
 
     def exp2(self, x):
-        """builtins.exp2 (lp_build_exp2)."""
+        """builtins.exp2 (lp_build_exp2) of a flushed x. Its flushes of the fraction and the
+        result are left out: x is 0, NaN or normal, so x - floor(x) is x, 1 - |x| (>= 2^-24)
+        or a multiple of x's ulp >= 2^-23 (|x| >= 1), and the result 2^floor(x) (0 below
+        2^-126, else normal) times the polynomial in [1, 2), or NaN."""
         x = np.minimum(np.maximum(x, F32(-126.99999)), F32(128.0))      # NaN stays NaN
         ipart = np.floor(x)
-        fpart = flush_subnormals(x - ipart)
+        fpart = np.subtract(x, ipart, out=x)
         e = ((ipart.astype(np.int32) + np.int32(127)) << np.int32(23)).view(F32)
-        return flush_subnormals(e * self.polynomial(fpart, _EXP2_POLY))
+        r = self.polynomial(fpart, _EXP2_POLY, flush_subnormals(np.multiply(fpart, fpart)))
+        r *= e
+        return r
 
     def pow(self, x, y):
         """builtins.pow: exp2(log2(x) * y), 0 where x == 0 or x is NaN."""
         with np.errstate(invalid="ignore", divide="ignore", over="ignore", under="ignore"):
-            r = self.exp2(flush_subnormals(self.log2(x) * y))
-            if not r.flags.writeable or r.base is not None:
-                r = np.array(r)
-            np.copyto(r, F32(0), where=(x == 0) | (x != x))
+            # one reduction each (NaN fails both): the specular power's x in [0, 1] is plain
+            plain = len(x) > 0 and bool(x.min() >= 0) and bool(x.max() < np.inf)
+            r = self.exp2(flush_subnormals(self.log2(x, plain) * y))
+            np.copyto(r, F32(0), where=(x == 0) if plain else (x == 0) | (x != x))
             return r
 
 
