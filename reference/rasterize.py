@@ -660,6 +660,14 @@ BOX_COLUMNS = 8
 BOX_ROWS = 16
 _BOX_WIDTHS = (1, 2, 4, 8)
 _BOX_HEIGHTS = (1, 2, 4, 8, 16)
+# Small boxes are tested centre by centre only when a set-up has at least this many: each
+# group of boxes of one size costs some 25 NumPy calls whatever its count, and with fewer
+# (a few large triangles, or a few thousand small ones) the scanline bounds of all of them
+# took a third to a half of the time (1k triangles at 256²: 560 -> 230 us, 10k at 256²:
+# 1.9 -> 0.6 ms, 10k at 512²: 2.4 -> 0.9 ms; 100k at 256², 26k small boxes: 2.5 and 2.7 ms;
+# 1M at 256², 108k: 4.5 against 13 ms). Either way a triangle's row is one span of the same
+# pixels; only the order of the spans differs, which no image depends on.
+BOX_MIN_TRIANGLES = 8192
 # Box groups wider than this many columns test all their columns in one set of NumPy calls
 # (``_box_spans``); narrower ones column by column, cheaper for the many 1- and 2-column
 # boxes of sub-pixel triangles (100k triangles at 512²: 17 -> 19 ms rasterizing all at once)
@@ -667,14 +675,17 @@ WIDE_BOX = 2
 
 
 def _all_spans(tris: TriangleSetup) -> Spans:
-    """The non-empty spans of set-up triangles: small boxes by ``_box_spans``, the others by
-    ``_spans`` (scanline bounds), concatenated (spans come in no particular order)."""
+    """The non-empty spans of set-up triangles: small boxes by ``_box_spans`` (when there
+    are BOX_MIN_TRIANGLES of them), the others by ``_spans`` (scanline bounds), concatenated
+    (spans come in no particular order)."""
     x0, y0, x1, y1 = (tris.bbox[:, i] for i in range(4))
     w, h = x1 - x0 + 1, y1 - y0 + 1
-    small = (w <= BOX_COLUMNS) & (h <= BOX_ROWS)
     nonempty = (w > 0) & (h > 0)
-    big = np.flatnonzero(~small & nonempty)
+    small = (w <= BOX_COLUMNS) & (h <= BOX_ROWS)
     small &= nonempty
+    if np.count_nonzero(small) < BOX_MIN_TRIANGLES:
+        small[:] = False
+    big = np.flatnonzero(nonempty & ~small)
     parts = []
     if small.any():
         parts.append(_box_spans(tris, w, h, small))

@@ -401,6 +401,7 @@ def test_spans_equal_the_edge_test_at_every_pixel(monkeypatch, huge, float_divis
     integer division when the edge values could exceed float64's exact range) = the
     per-pixel edge-function test."""
     monkeypatch.setattr(rasterize, "WIDE_BOX", wide_box)
+    monkeypatch.setattr(rasterize, "BOX_MIN_TRIANGLES", 0)     # boxes tested however few
     if not float_division:
         monkeypatch.setattr(rasterize, "_FLOAT_EXACT", 0.0)
     if not boxes:
