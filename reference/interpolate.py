@@ -206,9 +206,10 @@ def _expander(runs: Runs, n: int):
     """A function (R,) per-run values, slot (0 or 1) -> (n,) the values of the runs' fragments.
 
     Gathered through a run index, they are written into one of two (n,) float64 arrays
-    (slot), reused from call to call (np.take with out= and mode="clip": the index is made
-    here or by the caller from the runs, so in range; a gather into an array it is given
-    costs a fifth less than into a new one); np.repeat makes a new array."""
+    (slot), reused from call to call (np.take with out= and mode="wrap": the index is made
+    here or by the caller from the runs, so in range, where wrapping changes nothing and
+    costs less than clipping or checking, 25 against 40-50 us a 2^16 gather; a gather into
+    an array it is given costs a fifth less than into a new one); np.repeat makes a new array."""
     if runs.index is not None:
         index = runs.index
     elif n < SHORT_RUNS * len(runs.length):
@@ -216,7 +217,7 @@ def _expander(runs: Runs, n: int):
     else:
         return lambda values, slot: np.repeat(values, runs.length)
     scratch = (np.empty(n), np.empty(n))
-    return lambda values, slot: np.take(values, index, out=scratch[slot], mode="clip")
+    return lambda values, slot: np.take(values, index, out=scratch[slot], mode="wrap")
 
 
 def _run_channel(dadx, origin, dady_y, expand, fx, inner, out) -> None:

@@ -487,7 +487,8 @@ def _draw_band(fb, draw, prep, outs, slots, piece, spans, pass_buffers, object_i
             # spans take this way on one thread too (a repeat costs a few ns a span): the
             # index made once serves the depth plane and every shading channel
             span = np.repeat(np.arange(r1 - r0), run)
-            expand = lambda v: np.take(v, span)      # noqa: E731
+            # in range by construction: "wrap" changes nothing and costs less than the check
+            expand = lambda v: np.take(v, span, mode="wrap")      # noqa: E731
         else:
             span = None
             expand = lambda v: np.repeat(v, run)     # noqa: E731
