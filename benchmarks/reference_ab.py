@@ -20,7 +20,10 @@ directional; vertex colours; MSAA 2 and 4; the id/normal/texcoord passes) with b
 compares colour, depth and the passes with ``np.array_equal`` (NaN equal to NaN).
 time: per row (mesh:size:shading as benchmarks/run.py builds it), ``--frames`` frames of
 each, interleaved (base, new, base, new, ...), CPU time (``time.process_time``) and the
-per-stage ``frame.timings``, medians; best run with GLPIPE_REFERENCE_THREADS=1.
+per-stage ``frame.timings``, medians; best run with GLPIPE_REFERENCE_THREADS=1. With
+``--gl`` glpipe's GL frames are interleaved too (GL twice, the second timed, base, new, ...)
+and the wall-time medians and each reference's ratio to GL are printed beside (issue 24's
+ref/GL target, side by side).
 """
 from __future__ import annotations
 
@@ -198,8 +201,9 @@ def time_rows(base, new, args) -> int:
     from glpipe.scene.primitives import sphere
     print(f"load average {' '.join(f'{v:.2f}' for v in os.getloadavg())}; {os.cpu_count()} CPUs; "
           f"GLPIPE_REFERENCE_THREADS={os.environ.get('GLPIPE_REFERENCE_THREADS', '(all)')}")
-    print("| row | fragments | base CPU ms | new CPU ms | new/base | stage: base -> new ms (ns/fragment) |")
-    print("|---|---|---|---|---|---|")
+    gl_cols = "GL ms | base wall ms | new wall ms | base/GL | new/GL | " if args.gl else ""
+    print(f"| row | fragments | {gl_cols}base CPU ms | new CPU ms | new/base | stage: base -> new ms (ns/fragment) |")
+    print("|---|---|" + "---|" * (5 if args.gl else 0) + "---|---|---|---|")
     for row in args.rows:
         label, size, shading = row.split(":")
         size = int(size)
@@ -217,17 +221,35 @@ def time_rows(base, new, args) -> int:
         else:
             scene = build_scene(sphere(*SPHERES[mesh_label]), "sphere", glshading, tex, image)
         results = {"base": [], "new": []}
+        walls = {"gl": [], "base": [], "new": []}
+        renderers = [("base", base.render), ("new", new.render)]
+        if args.gl:
+            import glpipe
+            renderers.insert(0, ("gl", lambda scene, w, h: glpipe.render(scene, w, h, backend="gl")))
         frames = {}
-        for who, r in (("base", base), ("new", new)):        # warm-up
-            frames[who] = r.render(scene, size, size)
+        for who, r in renderers:        # warm-up
+            frames[who] = r(scene, size, size)
         same = not _same(frames["base"], frames["new"])
         n_frag = int((frames["new"].color[..., 3] > 0).sum())
         for _ in range(args.frames):
-            for who, r in (("base", base), ("new", new)):
-                c = time.process_time()
-                f = r.render(scene, size, size)
-                results[who].append((time.process_time() - c, f.timings))
+            # interleaved (GL, base, new, GL, ...): load from other processes hits all alike
+            for who, r in renderers:
+                if who == "gl":
+                    # an untimed GL frame first: after the references' frames llvmpipe's threads
+                    # are asleep and its state out of the caches, which made the next GL frame
+                    # 2-5x slower than in a loop of its own (benchmarks/run.py times GL so)
+                    r(scene, size, size)
+                w, c = time.perf_counter(), time.process_time()
+                f = r(scene, size, size)
+                walls[who].append(time.perf_counter() - w)
+                if who != "gl":
+                    results[who].append((time.process_time() - c, f.timings))
         med = {who: statistics.median(t for t, _ in v) for who, v in results.items()}
+        gl_cells = ""
+        if args.gl:
+            wm = {who: statistics.median(v) for who, v in walls.items()}
+            gl_cells = (f"{1e3 * wm['gl']:.2f} | {1e3 * wm['base']:.1f} | {1e3 * wm['new']:.1f} | "
+                        f"{wm['base'] / wm['gl']:.1f} | {wm['new'] / wm['gl']:.1f} | ")
         stages = []
         for s in STAGES:
             b = statistics.median(tm.get(s, 0.0) for _, tm in results["base"])
@@ -235,7 +257,7 @@ def time_rows(base, new, args) -> int:
             if max(b, n) > 0.002:
                 stages.append(f"{s} {1e3 * b:.0f} -> {1e3 * n:.0f} ({1e9 * b / n_frag:.0f} -> "
                               f"{1e9 * n / n_frag:.0f})")
-        print(f"| {row} | {n_frag} | {1e3 * med['base']:.0f} | {1e3 * med['new']:.0f} | "
+        print(f"| {row} | {n_frag} | {gl_cells}{1e3 * med['base']:.0f} | {1e3 * med['new']:.0f} | "
               f"{med['new'] / med['base']:.2f} | {'; '.join(stages)}{'' if same else ' | IMAGES DIFFER'} |",
               flush=True)
     print(f"load average {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
@@ -257,6 +279,10 @@ def main():
     t.add_argument("rows", nargs="+", help="mesh:size:shading, e.g. sphere-1k:2048:textured, terrain-obj-500k:2048:gouraud "
                                             "(shadings: gouraud, phong, textured, image)")
     t.add_argument("--frames", type=int, default=5)
+    t.add_argument("--gl", action="store_true",
+                   help="GL frames too, interleaved with both references' (GL twice, the second timed, base, "
+                        "new, ...): their "
+                        "median wall ms and each reference's ratio to GL, side by side in one process")
     args = ap.parse_args()
     base, new = load_base(Path(args.base)), new_render()
     if getattr(args, "block", None):
