@@ -147,11 +147,14 @@ def random_scenes(rng, count):
 
 def example_scenes():
     import glpipe
+    from glpipe.scene.blending import per_fragment
     out = []
     for path in sorted((ROOT / "examples").glob("*.toml")):
         scene = glpipe.load_scene(path)
         out.append((f"example {path.name}", scene, 160, 120, {}))
-        out.append((f"example {path.name} passes", scene, 97, 61, {"passes": PASSES}))
+        # passes are refused beside blended, cut-out or depth-less objects (not defined there)
+        if not any(per_fragment(o) for o in scene.objects):
+            out.append((f"example {path.name} passes", scene, 97, 61, {"passes": PASSES}))
     return out
 
 
