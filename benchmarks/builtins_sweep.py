@@ -171,6 +171,19 @@ def _cases():
                 "r1 = mat2x4(x4, x5) * x6.xy + x7;\n", (-10, 10), outputs=2))
     c.append(_c("mat2*mat2-mat2", "{ mat2 m_ = mat2(x0.xy, x0.zw) * mat2(x1.xy, x1.zw) - mat2(x2.xy, x2.zw);\n"
                 "r0 = vec4(m_[0], m_[1]); }\n", (-10, 10), outputs=1))
+    # sums of products (reference/glsl/algebraic.py, products_outermost): NIR's (a*b + c*d) + g
+    # -> (a*b + g) + c*d, with subtractions, negated, vector and swizzled products; a third
+    # product, g - (a*b + c*d), dot(vec2) + a*b and a sum used twice are left as written. No
+    # product twice: spirv-opt would merge them, and a merged product read as a variable makes
+    # GLSL IR's rebalancing (algebraic.rebalance_trees) take a sum of products for a reduction
+    c.append(_c("a*b+c*d+g", "r0.x = x0.x * x0.y + x0.z * x0.w + x1.x;\nr0.y = x1.y * x1.z - x2.x * x2.y + x1.w;\n"
+                "r0.z = -(x2.z * x2.w) + x3.x * x3.y - x3.z;\nr0.w = x3.w - (x4.x * x4.y + x4.z * x4.w);\n"
+                "r1 = x5 * x6 + x7 * x0.x + x1;\n"
+                "r2.x = x2.x * x2.z + x2.y * x2.w + x3.x * x3.w + x3.z;\n"
+                "r2.y = (x4 * x5).y + (x6 * x7).z + x0.w;\nr2.z = dot(x1.xy, x2.xy) + x3.z * x3.w;\n"
+                "{ float s_ = x6.x * x6.y + x6.z * x6.w; r2.w = s_ + x7.x; r3.x = s_; }\n"
+                "r3.y = x0.y * x0.z + x0.y * x0.w + x0.x;\nr3.z = x4.x * x4.z + x4.y * x4.w + (x5.x + x5.y);\n",
+                (-10, 10), outputs=4, width=15))
     # a subnormal input under DAZ: bits kept by moves, bit operations and x * +-1.0 (which NIR
     # turns into a move or a negation), read as 0 by arithmetic
     c.append(_c("subnormal bits", "r0 = intBitsToFloat(floatBitsToInt(x0) + 1);\nr1 = x1 * -1.0;\n"

@@ -163,6 +163,35 @@ def test_last_addition_reassociated_as_the_driver_does(name, driver, monkeypatch
     assert plain.same < plain.n, f"{name}: the plain sum is the driver's too (the case tells nothing apart)"
 
 
+def test_sum_of_products_reassociated_as_the_driver_does(driver, monkeypatch):
+    """(a*b + c*d) + g is llvmpipe's (a*b + g) + c*d (nir_opt_algebraic's "reassociate add
+    chains for more MAD/FMA-friendly code", algebraic.products_outermost); the model's
+    written order differs from the driver on the same inputs."""
+    case = sweep.CASES["a*b+c*d+g"]
+    r = sweep.sweep(case, N, seed=3, driver=driver)
+    assert r.same == r.n, (r.percent, r.worst)
+    from glpipe.reference.glsl import algebraic, execute
+    monkeypatch.setattr(algebraic, "products_outermost", lambda module: 0)
+    monkeypatch.setattr(execute.algebraic, "is_product", lambda module, vid, defs: False)
+    plain = sweep.sweep(case, N, seed=3, driver=driver)
+    assert plain.same < plain.n, "the written order is the driver's too (the case tells nothing apart)"
+
+
+def test_sum_of_products_on_the_cpu_path_without_fma(gl_context):
+    """NIR's reassociation does not depend on the CPU (llvmpipe lowers every ffma, fusing none:
+    lower_ffma32, no fuse_ffma32): the same bits with GALLIUM_OVERRIDE_CPU_CAPS=sse4.1."""
+    import os
+    import subprocess
+    env = dict(os.environ, PYTHONPATH=str(ROOT), GALLIUM_OVERRIDE_CPU_CAPS="sse4.1")
+    run = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "builtins_sweep.py"), "--n", "2000",
+                          "--markdown", "a*b+c*d+g", "dot(vec2)+g"], cwd=ROOT, env=env, capture_output=True,
+                         text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert "fused multiply-add: False" in run.stdout, run.stdout
+    rows = [line for line in run.stdout.splitlines() if line.startswith("| `")]
+    assert len(rows) == 2 and all("| 100.0000 | 0 |" in r for r in rows), run.stdout
+
+
 @pytest.fixture(scope="module")
 def fragment_driver(gl_context):
     d = sweep.FragmentDriver(gl_context.ctx, gl_context.make_current)

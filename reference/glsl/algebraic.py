@@ -343,7 +343,8 @@ def reassociate_constants(module, values) -> dict:
     new: dict = {}
     rounds = 0
     while True:
-        changed = propagate_constants(module, set(values)) > 0
+        changed = products_outermost(module) > 0
+        changed = propagate_constants(module, set(values)) > 0 or changed
         made = factor_products(module, defs, exact, next_id)
         next_id += made
         changed = changed or made > 0
@@ -455,4 +456,83 @@ def factor_products(module, defs, exact, next_id) -> int:
                 outer.op, outer.operands = "FMul", (a, rid)
                 k += 1
                 done += 1
+    return done
+
+
+# ---------------------------------------------------------------------- (a*b + c*d) + g
+_PRODUCT = ("FMul", "VectorTimesScalar")
+
+
+def is_product(module, vid, defs) -> bool:
+    """nir_search_helpers.h's ``is_fmul``: the value is an fmul, an fneg of one, or (NIR reads
+    an ALU source through its swizzle) a component or swizzle of one."""
+    d = defs.get(vid)
+    while d is not None:
+        if d.op in _PRODUCT:
+            return True
+        if d.op == "FNegate" or d.op == "CompositeExtract" and len(d.operands) == 2 \
+                and module.types[d.type_id].kind == "float":
+            d = defs.get(d.operands[0])
+        elif d.op == "VectorShuffle" and d.operands[0] == d.operands[1]:
+            d = defs.get(d.operands[0])
+        else:
+            return False
+    return False
+
+
+def products_outermost(module) -> int:
+    """nir_opt_algebraic.py's "Reassociate add chains for more MAD/FMA-friendly code" (Mesa
+    22.3, in the main ``optimizations`` list)::
+
+        ('~fadd', ('fadd(is_used_once)', 'a(is_fmul)', 'b(is_fmul)'), 'c(is_not_fmul)')
+            -> ('fadd', ('fadd', a, c), b)
+
+    ``a*b + c*d + g`` is ``(a*b + g) + c*d`` on llvmpipe, ``a*b - c*d + g`` is ``(a*b + g) -
+    c*d``, ``a*b + c*d - g`` is ``(a*b - g) + c*d`` (x - y is fadd(x, fneg(y)); an fneg of a
+    product is a product to ``is_fmul``). NIR's matcher tries the sources in their order
+    first, so ``a`` is the inner sum's first operand and the inner sum the outer's first
+    operand where both could be. The rule leaves ``g - (a*b + c*d)`` (an fneg between them),
+    ``a*b + c*d + e*f`` (c a product) and ``a*b + c*d + e*f + g`` (the inner sum's first
+    operand a sum) alone, and so a sum used twice and a ``precise`` one. nir_algebraic works
+    from a block's last instruction up, so in ``(a*b + a*c) + g`` this rule takes the sum
+    before the factoring ``a*b + a*c -> a*(b + c)`` could (measured: ``(a*b + g) + a*c``). The
+    inner instruction moves to just before the outer one (``g`` may be computed after it).
+    Returns the number of rewrites."""
+    uses = _uses(module)
+    exact = {i for i, d in module.decorations.items() if DECORATION_NO_CONTRACTION in d}
+    defs = {ins.result: ins for f in module.functions.values() for b in f.blocks.values()
+            for ins in b.body if ins.result is not None}
+    where = {ins.result: b for f in module.functions.values() for b in f.blocks.values()
+             for ins in b.body if ins.result is not None}
+    done = 0
+    changed = True
+    while changed:
+        changed = False
+        for f in module.functions.values():
+            for blk in f.blocks.values():
+                for outer in reversed(list(blk.body)):
+                    if outer.op not in _ADD or outer.result in exact:
+                        continue
+                    p, q = outer.operands
+                    # (inner, c, c negated): fadd is commutative to the matcher, fsub x - y is
+                    # fadd(x, fneg(y)) whose fneg is no sum
+                    tries = [(p, q, outer.op == "FSub")] + ([(q, p, False)] if outer.op == "FAdd" else [])
+                    for x, c, c_neg in tries:
+                        inner = defs.get(x)
+                        if inner is None or inner.op not in _ADD or x in exact or uses.get(x, 0) != 1:
+                            continue
+                        a, b = inner.operands
+                        if not (is_product(module, a, defs) and is_product(module, b, defs)) \
+                                or is_product(module, c, defs):
+                            continue
+                        b_neg = inner.op == "FSub"
+                        inner.op, inner.operands = ("FSub" if c_neg else "FAdd"), (a, c)
+                        outer.op, outer.operands = ("FSub" if b_neg else "FAdd"), (x, b)
+                        home = where[x]
+                        home.body.remove(inner)
+                        blk.body.insert(blk.body.index(outer), inner)
+                        where[x] = blk
+                        done += 1
+                        changed = True
+                        break
     return done

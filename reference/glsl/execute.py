@@ -228,6 +228,8 @@ class Machine:
             module.pow_forms = algebraic.pow_forms(module, values)
         for rid, v in module.folded.items():
             self.consts[rid] = self._folded(v)
+        # the sums as the rewrites above left them (the first machine of a module read them before)
+        self.last_add = _last_additions(module)
         # after the folding: a literal 0.0 is a folded specialization constant (constfold), and
         # glslang's splat of it into a vector, or its 1 / 0.0 for a matrix, folded values
         self.zero_over = {}     # FDiv result -> (k,) bool: components whose dividend is the constant +0.0
@@ -1012,15 +1014,17 @@ def _fdiv(a, b):
 
 
 # ---------------------------------------------------------------------- the last addition
-# A sum of two products that llvmpipe's NIR builds as an ffma (dot(vec2) lowered by lower_fdot,
-# a matrix product of inner size 2), used once by an addition ``x + g``, is reassociated by
-# nir_opt_algebraic_late's "reassociate the last addition into the first multiplication"
-# (``('~fadd', ('ffma(is_used_once)', a, b, ('fmul', e, f)), g) -> ('ffma', a, b, ('ffma', e, f, g))``)
-# and the ffmas split again (lower_ffma32): a*b + (e*f + g). Measured on llvmpipe (Mesa 22.3.6)
-# by transform feedback: which product stays outside is the first of a dot and the second
-# (the last column's) of a matrix times a vector; ``g - x`` is left alone (the fneg between
-# them stops the match), three- and four-term sums are left alone, and so is a sum used
-# twice. tests/test_glsl_builtins.py: test_last_addition_reassociated_as_the_driver_does.
+# A built-in sum of two products (dot(vec2) lowered by lower_fdot to fadd(a.y*b.y, a.x*b.x),
+# a matrix product of inner size 2), used once by an addition ``x + g``, meets
+# nir_opt_algebraic's "Reassociate add chains for more MAD/FMA-friendly code",
+# ``('~fadd', ('fadd(is_used_once)', 'a(is_fmul)', 'b(is_fmul)'), 'c(is_not_fmul)') ->
+# ('fadd', ('fadd', a, c), b)``, as the user's own ``a*b + c*d + g`` does
+# (algebraic.products_outermost): a*b + (e*f + g). Measured on llvmpipe (Mesa 22.3.6) by
+# transform feedback: which product stays outside is the first of a dot and the second (the
+# last column's) of a matrix times a vector; ``g - x`` is left alone (the fneg between them
+# stops the match), three- and four-term sums are left alone (the inner sum's first operand
+# is a sum), and so is a sum used twice and ``x + a*b`` (c a product: dot(u, v) + a*b is the
+# plain sum). tests/test_glsl_builtins.py: test_last_addition_reassociated_as_the_driver_does.
 _TWO_TERM_OPS = ("Dot", "VectorTimesMatrix", "MatrixTimesVector", "MatrixTimesMatrix")
 
 
@@ -1060,6 +1064,8 @@ def _last_additions(module) -> dict:
         if uses.get(mid, 0) == len(es) and len({c for _, c in es}) == len(es):
             for eid, c in es:
                 prods[eid] = ("MatrixTimesMatrix", prods[mid][1], c)
+    defs = {ins.result: ins for f in module.functions.values() for blk in f.blocks.values()
+            for ins in blk.body if ins.result is not None}
     out = {}
     for ins in adds:
         a, b = ins.operands[-2:]
@@ -1067,6 +1073,8 @@ def _last_additions(module) -> dict:
         for x, g, neg in ((a, b, sub), (b, a, False)):
             if sub and x == b:
                 continue                  # g - x: fadd(g, fneg(x)), no match
+            if algebraic.is_product(module, g, defs):
+                continue                  # the rule's c(is_not_fmul): x + a*b stays as written
             p = prods.get(x)
             if p is not None and uses.get(x, 0) == 1 and (p[2] is None or p[0] == "MatrixTimesMatrix"):
                 if p[0] == "MatrixTimesMatrix" and p[2] is None:
