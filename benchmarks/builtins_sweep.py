@@ -184,6 +184,12 @@ def _cases():
                 "{ float s_ = x6.x * x6.y + x6.z * x6.w; r2.w = s_ + x7.x; r3.x = s_; }\n"
                 "r3.y = x0.y * x0.z + x0.y * x0.w + x0.x;\nr3.z = x4.x * x4.z + x4.y * x4.w + (x5.x + x5.y);\n",
                 (-10, 10), outputs=4, width=15))
+    # a constant 0.0 or 1.0 operand (algebraic.identities, execute.constant_channels): x + 0.0,
+    # x - 0.0 and x * 1.0 keep x's bits (-0.0, subnormals), 0.0 - x is -x, x * 0.0 is +0.0 for
+    # inf and NaN too, per channel of a vector constant; x - x is +0.0 (inexact)
+    c.append(_c("x+0.0, x*0.0", "r0 = x0 + 0.0;\nr1 = x1 * vec4(0.0, 1.0, -0.0, -1.0);\n"
+                "r2 = vec4(0.0, -0.0, 1.0, 0.0) - x2;\nr3.x = x3.x * 0.0 + x3.y;\nr3.y = x3.z / 1.0;\n"
+                "r3.z = x3.w - x3.w;\nr3.w = x4.x + (1.0 - 1.0);\n"))
     # a subnormal input under DAZ: bits kept by moves, bit operations and x * +-1.0 (which NIR
     # turns into a move or a negation), read as 0 by arithmetic
     c.append(_c("subnormal bits", "r0 = intBitsToFloat(floatBitsToInt(x0) + 1);\nr1 = x1 * -1.0;\n"

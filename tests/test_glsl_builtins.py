@@ -177,19 +177,34 @@ def test_sum_of_products_reassociated_as_the_driver_does(driver, monkeypatch):
     assert plain.same < plain.n, "the written order is the driver's too (the case tells nothing apart)"
 
 
+def test_constant_zero_and_one_operands_as_the_driver_computes_them(driver, monkeypatch):
+    """x + 0.0, x * 0.0, x * 1.0, 0.0 - x ... (whole vectors and single channels) are llvmpipe's
+    moves, negations and +0.0 (algebraic.identities, execute.constant_channels); IEEE
+    arithmetic under DAZ gives other bits for -0.0, subnormals, inf and NaN."""
+    case = sweep.CASES["x+0.0, x*0.0"]
+    r = sweep.sweep(case, N, seed=3, driver=driver)
+    assert r.same == r.n, (r.percent, r.worst)
+    from glpipe.reference.glsl import algebraic, execute
+    monkeypatch.setattr(algebraic, "identities", lambda module, values: {})
+    monkeypatch.setattr(execute, "constant_channels", lambda module, consts: {})
+    plain = sweep.sweep(case, N, seed=3, driver=driver)
+    assert plain.same < plain.n, "IEEE arithmetic is the driver's too (the case tells nothing apart)"
+
+
 def test_sum_of_products_on_the_cpu_path_without_fma(gl_context):
     """NIR's reassociation does not depend on the CPU (llvmpipe lowers every ffma, fusing none:
-    lower_ffma32, no fuse_ffma32): the same bits with GALLIUM_OVERRIDE_CPU_CAPS=sse4.1."""
+    lower_ffma32, no fuse_ffma32), nor do the constant 0.0 / 1.0 operands: the same bits with
+    GALLIUM_OVERRIDE_CPU_CAPS=sse4.1 (128-bit vectors, no FMA3)."""
     import os
     import subprocess
     env = dict(os.environ, PYTHONPATH=str(ROOT), GALLIUM_OVERRIDE_CPU_CAPS="sse4.1")
     run = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "builtins_sweep.py"), "--n", "2000",
-                          "--markdown", "a*b+c*d+g", "dot(vec2)+g"], cwd=ROOT, env=env, capture_output=True,
+                          "--markdown", "a*b+c*d+g", "dot(vec2)+g", "x+0.0, x*0.0"], cwd=ROOT, env=env, capture_output=True,
                          text=True, timeout=300)
     assert run.returncode == 0, run.stderr[-2000:]
     assert "fused multiply-add: False" in run.stdout, run.stdout
     rows = [line for line in run.stdout.splitlines() if line.startswith("| `")]
-    assert len(rows) == 2 and all("| 100.0000 | 0 |" in r for r in rows), run.stdout
+    assert len(rows) == 3 and all("| 100.0000 | 0 |" in r for r in rows), run.stdout
 
 
 @pytest.fixture(scope="module")

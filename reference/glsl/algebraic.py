@@ -536,3 +536,137 @@ def products_outermost(module) -> int:
                         changed = True
                         break
     return done
+
+
+# ---------------------------------------------------------------------- x + 0.0, x * 0.0, x - x
+def _all_equal(values, vid, to: float) -> bool:
+    import numpy as np
+    v = values.get(vid)
+    return isinstance(v, np.ndarray) and v.dtype == np.float32 and v.size > 0 and bool(np.all(v == to))
+
+
+def _same_value(defs, p, q) -> bool:
+    """p and q are one SSA value to NIR (after its CSE): the same id, or the same component
+    of the same id."""
+    if p == q:
+        return True
+    dp, dq = defs.get(p), defs.get(q)
+    return (dp is not None and dq is not None and dp.op == dq.op == "CompositeExtract"
+            and dp.operands == dq.operands)
+
+
+def identities(module, values) -> dict:
+    """GLSL IR's opt_algebraic identities on float adds, subtractions, products and
+    quotients with a constant operand every component of which is 0.0 (-0.0 too) or 1.0
+    (src/compiler/glsl/opt_algebraic.cpp, Mesa 22.3, ``is_vec_zero`` / ``is_vec_one``; it does
+    not look at ``precise``), rewritten in place: ``x + 0.0``, ``0.0 + x``, ``x - 0.0`` and
+    ``x / 1.0`` and ``x * 1.0`` are ``x``, ``0.0 - x`` and ``x * -1.0`` are ``-x``, ``x * 0.0``
+    and ``0.0 * x`` (a matrix too) are the constant +0.0. ``values``: the constants' and Mesa's folded values, id -> float32
+    array, extended by the new zeros (returned, id -> value). A zero folded from constants
+    (``x + (2.0 - 2.0)``) counts; a zero from a uniform does not.
+
+    The values are those the executor gives such a channel anyway (``execute.constant_channels``,
+    gallivm's per-channel shortcuts, which also cover a vector constant with only some zero
+    or one channels); what this adds is the shape Mesa's later passes see: the operation is
+    gone, so ``x1.z + 0.0 + x1.w + x2.x``, rebalanced first (do_rebalance_tree runs before
+    do_algebraic), is ``x1.z + (x1.w + x2.x)`` on llvmpipe (measured), and ``x * 0.0 + c * d + g``
+    meets NIR's rules as ``c * d + g``.
+
+    NIR's ``(('~fadd', a, ('fneg', a)), 0.0)`` (nir_opt_algebraic.py): ``x - x`` and ``-x + x``
+    are +0.0 (inf and NaN included), unless ``precise`` (measured: precise keeps the NaN)."""
+    import numpy as np
+    from .execute import zero
+    exact = {i for i, d in module.decorations.items() if DECORATION_NO_CONTRACTION in d}
+    defs = {ins.result: ins for f in module.functions.values() for b in f.blocks.values()
+            for ins in b.body if ins.result is not None}
+    types = _types(module, defs)
+    labels = [lab for f in module.functions.values() for lab in f.blocks]
+    next_id = max([*module.types, *module.constants, *module.variables, *module.functions, *labels, *defs,
+                   *module.param_types, *values, 0]) + 1
+    new: dict = {}
+
+    def zero_of(ins):
+        # the product is a constant from here on (GLSL IR puts an ir_constant in its place):
+        # x + 0.0 * y is x
+        nonlocal next_id
+        kid = next_id
+        next_id += 1
+        values[kid] = new[kid] = zero(module, ins.type_id, 1)
+        types[kid] = ins.type_id
+        gone[ins.result] = kid
+
+    gone: dict = {}             # result id -> the id that stands for it now
+
+    def keep(ins, vid):
+        if types.get(vid) != ins.type_id:
+            return False        # a scalar kept for a vector result: GLSL IR would splat it
+        gone[ins.result] = gone.get(vid, vid)
+        return True
+
+    for ins in defs.values():
+        if ins.op not in ("FAdd", "FSub", "FMul", "VectorTimesScalar", "MatrixTimesScalar", "FDiv") \
+                or len(ins.operands) != 2:
+            continue
+        ins.operands = tuple(gone.get(o, o) for o in ins.operands)
+        p, q = ins.operands
+        if p in values and q in values:
+            continue            # folded
+        if ins.op == "FAdd":
+            if _all_equal(values, p, 0.0):
+                keep(ins, q)
+            elif _all_equal(values, q, 0.0):
+                keep(ins, p)
+            elif ins.result not in exact:
+                dp, dq = defs.get(p), defs.get(q)
+                if (dp is not None and dp.op == "FNegate" and _same_value(defs, dp.operands[0], q)) or \
+                        (dq is not None and dq.op == "FNegate" and _same_value(defs, dq.operands[0], p)):
+                    zero_of(ins)
+        elif ins.op == "FSub":
+            if _all_equal(values, p, 0.0):
+                ins.op, ins.operands = "FNegate", (q,)
+            elif _all_equal(values, q, 0.0):
+                keep(ins, p)
+            elif ins.result not in exact and _same_value(defs, p, q):
+                zero_of(ins)
+        elif ins.op == "FDiv":
+            if _all_equal(values, q, 1.0):
+                keep(ins, p)
+        elif _all_equal(values, p, 1.0):
+            keep(ins, q)
+        elif _all_equal(values, q, 1.0):
+            keep(ins, p)
+        elif _all_equal(values, p, 0.0) or _all_equal(values, q, 0.0):
+            zero_of(ins)
+        elif _all_equal(values, p, -1.0) and types.get(q) == ins.type_id:
+            ins.op, ins.operands = "FNegate", (q,)
+        elif _all_equal(values, q, -1.0) and types.get(p) == ins.type_id:
+            ins.op, ins.operands = "FNegate", (p,)
+    if gone:
+        replace_uses(module, gone)
+    return new
+
+
+def replace_uses(module, gone: dict) -> None:
+    """Each use of a result id in ``gone`` made a use of the id it maps to, and the
+    instructions that computed them removed (what Mesa's rewrite leaves: the operand itself
+    in the expression's place)."""
+    from .execute import value_ids
+    for f in module.functions.values():
+        for b in f.blocks.values():
+            b.body = [ins for ins in b.body if ins.result not in gone]
+            for ins in b.body + ([b.terminator] if b.terminator is not None else []):
+                o = list(ins.operands)
+                if ins.op == "Phi":
+                    at = range(0, len(o), 2)
+                elif ins is b.terminator:
+                    at = range(min(1, len(o)))       # ReturnValue's value, a branch's condition
+                elif ins.op.startswith("Image") and len(o) > 2:
+                    at = [k for k in range(len(o)) if k != 2]    # the image operands mask
+                elif ins.op == "ExtInst":
+                    at = range(2, len(o))                # after the set and the instruction
+                else:
+                    at = range(len(value_ids(ins)))      # the ids come first, then literals
+                for k in at:
+                    if isinstance(o[k], int) and o[k] in gone:
+                        o[k] = gone[o[k]]
+                ins.operands = tuple(o)

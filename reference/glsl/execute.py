@@ -129,6 +129,71 @@ def _divisor(c, row: str):
 _ZERO_DIVISOR = re.compile(r"/\s*\(?\s*(?:0+\.?0*|\.0+)(?:[eE][+-]?\d+)?[fF]?(?![\w.])")
 
 
+# ---------------------------------------------------------------------- a constant channel
+# llvmpipe builds each channel of a vector operation on its own (SoA: a vec4 is four LLVM
+# values), and gallivm's lp_build_add / lp_build_sub / lp_build_mul / lp_build_div
+# (src/gallium/auxiliary/gallivm/lp_bld_arit.c, Mesa 22.3) return an operand itself where the
+# other is the constant 0.0 or 1.0 (``a == bld->zero`` ... ``return b``), LLVM folds the exact
+# x * -1.0 (fneg), x + -0.0 and x / 1.0, and NIR's exact fmul a -1.0 -> fneg a does the same.
+# Measured per channel through transform feedback, for x in +-0, +-1e-40, +-inf, NaN, 1.5,
+# with constants mixing 0.0, -0.0, 1.0, -1.0 and others, `precise` or not: a channel whose
+# constant is +-0.0 gives x (add, x - k) or -x (k - x) with every bit kept (no addps: a
+# subnormal and -0.0 survive DAZ), and +0.0 for a product (NaN and inf x too); a channel whose
+# constant is 1.0 (product, quotient) gives x, -1.0 (product) -x. The other channels compute.
+_KEEP, _NEG, _ZERO = 1, 2, 3
+
+
+def constant_channels(module, consts) -> dict:
+    """result id -> (the other operand, (k,) int8 codes per channel: 0 computed, _KEEP,
+    _NEG, _ZERO) for the float adds, subtractions, products and quotients with one constant
+    operand that has such a channel."""
+    out = {}
+    for f in module.functions.values():
+        for blk in f.blocks.values():
+            for ins in blk.body:
+                op = ins.op
+                if op not in ("FAdd", "FSub", "FMul", "VectorTimesScalar", "MatrixTimesScalar", "FDiv") \
+                        or len(ins.operands) != 2:
+                    continue
+                p, q = ins.operands
+                cp, cq = consts.get(p), consts.get(q)
+                if (cp is None) == (cq is None):
+                    continue
+                k_left = cp is not None
+                k, x = (cp, q) if k_left else (cq, p)
+                if not (isinstance(k, np.ndarray) and k.dtype == F32 and k.size):
+                    continue
+                if op == "MatrixTimesScalar" and k.size != 1:
+                    continue
+                kc = k.reshape(-1)
+                codes = np.zeros(kc.shape, np.int8)
+                if op == "FAdd" or op == "FSub" and not k_left:
+                    codes[kc == 0] = _KEEP
+                elif op == "FSub":
+                    codes[kc == 0] = _NEG
+                elif op == "FDiv":
+                    if k_left:
+                        continue        # 0.0 / x and 1.0 / x: zero_over and over
+                    codes[kc == 1] = _KEEP
+                else:
+                    codes[kc == 0] = _ZERO
+                    codes[kc == 1] = _KEEP
+                    codes[kc == -1] = _NEG
+                if codes.any():
+                    out[ins.result] = (x, codes)
+    return out
+
+
+def _channels(r, x, codes):
+    """r with each channel of ``codes`` replaced by x's (raw), -x's or +0.0."""
+    # one code for a scalar constant (a scalar, or every channel of VectorTimesScalar and
+    # MatrixTimesScalar), else one per vector channel (k, 1) against (k, lanes)
+    c = codes[0] if codes.size == 1 else codes.reshape(-1, 1)
+    out = np.where(c == _KEEP, x, r)
+    out = np.where(c == _NEG, np.negative(x), out)
+    return np.where(c == _ZERO, F32(0), out).astype(F32)
+
+
 def _zero_components(r, zero):
     """r with the components ``zero`` ((k,) bool; a scalar's k is 1) set to +0.0."""
     if r.ndim == 1:
@@ -180,6 +245,7 @@ class Machine:
         # a spec constant's operation runs through the ops below: their state exists first
         self.over, self.over_const = {}, {}
         self.last_add = _last_additions(module)
+        self.identities, self._in_identity = {}, False
         self.consts: dict = {}
         for cid in module.constants:
             self.consts[cid] = self._constant(cid)
@@ -220,16 +286,20 @@ class Machine:
             Machine(module, lines, stage_file, calls)      # folds and rewrites the module, once
         if module.folded is None:
             module.folded = fold(self)
-            # GLSL IR's rebalancing of add / mul trees, then NIR's reassociations of constants in
-            # add / mul chains (algebraic), once per module
+            # GLSL IR's rebalancing of add / mul trees (do_rebalance_tree) and the identities of its
+            # opt_algebraic that runs next (x + 0.0, x * 0.0), then NIR's reassociations of
+            # constants in add / mul chains (algebraic), once per module
             values = {**self.consts, **module.folded}
             algebraic.rebalance_trees(module, set(values))
+            module.folded.update(algebraic.identities(module, values))
             module.folded.update(algebraic.reassociate_constants(module, values))
             module.pow_forms = algebraic.pow_forms(module, values)
         for rid, v in module.folded.items():
             self.consts[rid] = self._folded(v)
         # the sums as the rewrites above left them (the first machine of a module read them before)
         self.last_add = _last_additions(module)
+        self.identities = constant_channels(module, self.consts)
+        self._in_identity = False
         # after the folding: a literal 0.0 is a folded specialization constant (constfold), and
         # glslang's splat of it into a vector, or its 1 / 0.0 for a matrix, folded values
         self.zero_over = {}     # FDiv result -> (k,) bool: components whose dividend is the constant +0.0
@@ -638,6 +708,14 @@ class Machine:
         V = self.vals
         if ins.result in self.undefined_division:
             self._undefined_division(ins)
+        if ins.result in self.identities and not self._in_identity:
+            x_id, codes = self.identities[ins.result]
+            self._in_identity = True
+            try:
+                r = self._exec(ins, mask)
+            finally:
+                self._in_identity = False
+            return _channels(r, V[x_id], codes)
         if op == "MatrixTimesScalar":
             if o[1] in self.over:
                 return _bi.matrix_over_scalar(*self._args((o[0], self.over[o[1]])))
@@ -647,13 +725,6 @@ class Machine:
             r = self._last_addition(ins)
             if r is not None:
                 return r
-        if self.daz_args and op in ("FMul", "VectorTimesScalar"):
-            # nir_opt_algebraic's exact ('fmul', a, 1.0) -> a and ('fmul', a, -1.0) -> ('fneg', a):
-            # no multiply is left, so a subnormal a keeps its bits (negated: xorps)
-            for k in (0, 1):
-                c = self.consts.get(o[1 - k])
-                if isinstance(c, np.ndarray) and c.dtype == F32 and c.size and (np.all(c == 1) or np.all(c == -1)):
-                    return V[o[k]] if c.flat[0] == 1 else np.negative(V[o[k]])
         f = _OPS.get(op)
         if f is not None:
             r = f(*[V[i] for i in o]) if op in _KEEPS_BITS else f(*self._args(o))
