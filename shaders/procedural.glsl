@@ -9,20 +9,20 @@
 //   wood:    p0.xy ring centre, p0.z ring count, p0.w wobble
 //   p1:      reserved (zeros)
 //
-// Exactness: only +, -, *, /, sqrt, floor, fract, min, comparisons and integer ops are used. Every one of
-// these is correctly rounded IEEE float32 on llvmpipe (fract(x) is exactly x - floor(x), so fract of a tiny
-// negative number is 1.0), and Mesa 22.3 / LLVM 15 llvmpipe does NOT contract a*b+c into a fused
-// multiply-add (checked with random operands: every a*b+c, a*b+c*d, dot(), mix() matched the two-rounding
-// NumPy result on all pixels, fma emulation on only ~75%). llvmpipe also flushes subnormal operands and
-// results to zero (DAZ/FTZ: floor(-1e-45) is 0 here); the NumPy mirror flushes them too. Keep each
-// expression's evaluation order as it is written here: the NumPy mirror evaluates the same operations
-// in the same order. No mix(), smoothstep(), mod(), pow() or transcendental functions: their lowering
-// is the driver's choice.
+// Exactness: only +, -, *, /, sqrt, floor, fract, min, mix, smoothstep, comparisons and integer ops are
+// used. The arithmetic ones are correctly rounded IEEE float32 on llvmpipe (fract(x) is exactly
+// x - floor(x), so fract of a tiny negative number is 1.0), and Mesa 22.3 / LLVM 15 llvmpipe does NOT
+// contract a*b+c into a fused multiply-add (it lowers every ffma). mix(a, b, v) is gallivm's lerp,
+// a + (b - a) * v, and smoothstep(0.0, 1.0, x) Mesa's t * (t * (3 - 2 t)) with t = clamp(x, 0, 1); the CPU
+// model of user GLSL computes both as the driver does (reference/glsl/builtins.py). llvmpipe also
+// flushes subnormal operands and results to zero (DAZ/FTZ: floor(-1e-45) is 0 here); the NumPy mirror
+// flushes them too. Keep each expression's evaluation order as it is written here: the NumPy mirror
+// evaluates the same operations in the same order. No pow() or transcendental functions: gallivm's
+// polynomials for them are not a mirror's plain NumPy.
 
-// a + (b - a) * v, written out (mix() may be lowered differently by another driver).
 vec3 _proc_blend(vec3 a, vec3 b, float v)
 {
-    return a + (b - a) * v;
+    return mix(a, b, v);
 }
 
 // The lecture's tex(s, t): r = distance to the cell's centre; 1 - r/radius inside, `outside` beyond.
@@ -52,13 +52,13 @@ vec3 _proc_bricks(vec2 st, vec4 p0, vec3 color_a, vec3 color_b)
     float x = st.x / p0.x;
     if ((int(row) & 1) == 1)
         x = x + 0.5;
-    float bx = (x - floor(x)) * p0.x;           // position inside the brick, in st units
+    float bx = fract(x) * p0.x;                 // position inside the brick, in st units
     float by = (y - row) * p0.y;
     return (bx < p0.z || by < p0.z) ? color_b : color_a;
 }
 
 // Concentric rings around the centre, bent by a polynomial wobble; dark at each ring boundary, light
-// in the middle of a ring, with a smoothstep-shaped blend in between. Repeats once per unit of st.
+// in the middle of a ring, with a smoothstep blend in between. Repeats once per unit of st.
 vec3 _proc_wood(vec2 st, vec4 p0, vec3 color_a, vec3 color_b)
 {
     vec2 f = fract(st);
@@ -73,9 +73,9 @@ vec3 _proc_wood(vec2 st, vec4 p0, vec3 color_a, vec3 color_b)
     float wt = f.y * (1.0 - f.y) * (2.0 * f.y - 1.0);
     float rb = r + p0.w * 5.1875 * (ws + wt);
     float ring = rb * p0.z;
-    float x = ring - floor(ring);               // position across the ring, [0, 1)
+    float x = fract(ring);                      // position across the ring, [0, 1)
     float tri = 2.0 * min(x, 1.0 - x);          // 0 at the ring boundary, 1 mid-ring
-    float value = tri * tri * (3.0 - 2.0 * tri);
+    float value = smoothstep(0.0, 1.0, tri);
     return _proc_blend(color_b, color_a, value);
 }
 

@@ -215,7 +215,8 @@ def _fract(x):
 
 
 def _blend(a, b, v):
-    """a + (b - a) * v per pixel: a, b (3,), v (n,) -> (n, 3)."""
+    """mix(a, b, v) per pixel as gallivm's lerp computes it, a + (b - a) * v: a, b (3,), v (n,)
+    -> (n, 3)."""
     return _add(_z(a)[None, :], _mul(_sub(_z(b), _z(a))[None, :], v[:, None]))
 
 
@@ -259,7 +260,9 @@ def _wood(s, t, p0, ca, cb):
     ring = _mul(rb, p0[2])
     x = _sub(ring, np.floor(ring))
     tri = _mul(_TWO, np.minimum(x, _sub(_ONE, x)))
-    value = _mul(_mul(tri, tri), _sub(_THREE, _mul(_TWO, tri)))
+    # smoothstep(0.0, 1.0, tri) as Mesa lowers it: t * (t * (3 - 2 t)); t = clamp((tri - 0.0) /
+    # (1.0 - 0.0), 0, 1) is tri itself (x - 0.0 and x / 1.0 are x on llvmpipe, tri is in [0, 1])
+    value = _mul(tri, _mul(tri, _sub(_THREE, _mul(_TWO, tri))))
     return _blend(cb, ca, value)
 
 
