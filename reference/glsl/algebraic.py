@@ -357,12 +357,16 @@ def reassociate_constants(module, values) -> dict:
                 continue
             k1, x, s1, sx = got
             inner = defs.get(x)
-            if inner is None or sx != 1 or (inner.op in _ADD) != adds or inner.op not in _ADD + _MUL:
+            if inner is None or (sx != 1 and not adds) or (inner.op in _ADD) != adds \
+                    or inner.op not in _ADD + _MUL:
                 continue
             got2 = _const_pair(inner, values, adds)
             if got2 is None:
                 continue
             k2, b, s2, sb = got2
+            # K - (b + C): NIR's fneg of a sum is the sum of the fnegs, so the same rule folds
+            # K + (-C) and leaves -b: 2.0 - (x + 0.5) is 1.5 - x, -1.0 - (x - 1.0) is -x (measured)
+            s2, sb = s2 * sx, sb * sx
             with np.errstate(all="ignore"):
                 a_v, c_v = values[k1], values[k2]
                 if adds:
