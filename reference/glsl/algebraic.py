@@ -29,6 +29,11 @@ operation used once; a value used more than once stands for a variable (a leaf);
 operation used once is an expression grafted into the tree, which is then no reduction.
 Where glslang's SPIR-V and Mesa's IR cut a tree differently (tree grafting, which this does
 not model), the model may still differ.
+
+Also here: NIR's "Reassociate add chains for more MAD/FMA-friendly code" (``(a*b + c*d) + g``
+-> ``(a*b + g) + c*d``, ``products_outermost``), NIR's factoring (``factor_products``) and
+rewrites of pow by a constant (``pow_forms``), and GLSL IR's identities with a constant 0.0 or
+1.0 operand plus NIR's ``x - x -> 0.0`` (``identities``).
 """
 from __future__ import annotations
 
