@@ -29,6 +29,11 @@ operation used once; a value used more than once stands for a variable (a leaf);
 operation used once is an expression grafted into the tree, which is then no reduction.
 Where glslang's SPIR-V and Mesa's IR cut a tree differently (tree grafting, which this does
 not model), the model may still differ.
+
+Also here: NIR's "Reassociate add chains for more MAD/FMA-friendly code" (``(a*b + c*d) + g``
+-> ``(a*b + g) + c*d``, ``products_outermost``), NIR's factoring (``factor_products``) and
+rewrites of pow by a constant (``pow_forms``), and GLSL IR's identities with a constant 0.0 or
+1.0 operand plus NIR's ``x - x -> 0.0`` (``identities``).
 """
 from __future__ import annotations
 
@@ -343,7 +348,8 @@ def reassociate_constants(module, values) -> dict:
     new: dict = {}
     rounds = 0
     while True:
-        changed = propagate_constants(module, set(values)) > 0
+        changed = products_outermost(module) > 0
+        changed = propagate_constants(module, set(values)) > 0 or changed
         made = factor_products(module, defs, exact, next_id)
         next_id += made
         changed = changed or made > 0
@@ -356,12 +362,16 @@ def reassociate_constants(module, values) -> dict:
                 continue
             k1, x, s1, sx = got
             inner = defs.get(x)
-            if inner is None or sx != 1 or (inner.op in _ADD) != adds or inner.op not in _ADD + _MUL:
+            if inner is None or (sx != 1 and not adds) or (inner.op in _ADD) != adds \
+                    or inner.op not in _ADD + _MUL:
                 continue
             got2 = _const_pair(inner, values, adds)
             if got2 is None:
                 continue
             k2, b, s2, sb = got2
+            # K - (b + C): NIR's fneg of a sum is the sum of the fnegs, so the same rule folds
+            # K + (-C) and leaves -b: 2.0 - (x + 0.5) is 1.5 - x, -1.0 - (x - 1.0) is -x (measured)
+            s2, sb = s2 * sx, sb * sx
             with np.errstate(all="ignore"):
                 a_v, c_v = values[k1], values[k2]
                 if adds:
@@ -456,3 +466,216 @@ def factor_products(module, defs, exact, next_id) -> int:
                 k += 1
                 done += 1
     return done
+
+
+# ---------------------------------------------------------------------- (a*b + c*d) + g
+_PRODUCT = ("FMul", "VectorTimesScalar")
+
+
+def is_product(module, vid, defs) -> bool:
+    """nir_search_helpers.h's ``is_fmul``: the value is an fmul, an fneg of one, or (NIR reads
+    an ALU source through its swizzle) a component or swizzle of one."""
+    d = defs.get(vid)
+    while d is not None:
+        if d.op in _PRODUCT:
+            return True
+        if d.op == "FNegate" or d.op == "CompositeExtract" and len(d.operands) == 2 \
+                and module.types[d.type_id].kind == "float":
+            d = defs.get(d.operands[0])
+        elif d.op == "VectorShuffle" and d.operands[0] == d.operands[1]:
+            d = defs.get(d.operands[0])
+        else:
+            return False
+    return False
+
+
+def products_outermost(module) -> int:
+    """nir_opt_algebraic.py's "Reassociate add chains for more MAD/FMA-friendly code" (Mesa
+    22.3, in the main ``optimizations`` list)::
+
+        ('~fadd', ('fadd(is_used_once)', 'a(is_fmul)', 'b(is_fmul)'), 'c(is_not_fmul)')
+            -> ('fadd', ('fadd', a, c), b)
+
+    ``a*b + c*d + g`` is ``(a*b + g) + c*d`` on llvmpipe, ``a*b - c*d + g`` is ``(a*b + g) -
+    c*d``, ``a*b + c*d - g`` is ``(a*b - g) + c*d`` (x - y is fadd(x, fneg(y)); an fneg of a
+    product is a product to ``is_fmul``). NIR's matcher tries the sources in their order
+    first, so ``a`` is the inner sum's first operand and the inner sum the outer's first
+    operand where both could be. The rule leaves ``g - (a*b + c*d)`` (an fneg between them),
+    ``a*b + c*d + e*f`` (c a product) and ``a*b + c*d + e*f + g`` (the inner sum's first
+    operand a sum) alone, and so a sum used twice and a ``precise`` one. nir_algebraic works
+    from a block's last instruction up, so in ``(a*b + a*c) + g`` this rule takes the sum
+    before the factoring ``a*b + a*c -> a*(b + c)`` could (measured: ``(a*b + g) + a*c``). The
+    inner instruction moves to just before the outer one (``g`` may be computed after it).
+    Returns the number of rewrites."""
+    uses = _uses(module)
+    exact = {i for i, d in module.decorations.items() if DECORATION_NO_CONTRACTION in d}
+    defs = {ins.result: ins for f in module.functions.values() for b in f.blocks.values()
+            for ins in b.body if ins.result is not None}
+    where = {ins.result: b for f in module.functions.values() for b in f.blocks.values()
+             for ins in b.body if ins.result is not None}
+    done = 0
+    changed = True
+    while changed:
+        changed = False
+        for f in module.functions.values():
+            for blk in f.blocks.values():
+                for outer in reversed(list(blk.body)):
+                    if outer.op not in _ADD or outer.result in exact:
+                        continue
+                    p, q = outer.operands
+                    # (inner, c, c negated): fadd is commutative to the matcher, fsub x - y is
+                    # fadd(x, fneg(y)) whose fneg is no sum
+                    tries = [(p, q, outer.op == "FSub")] + ([(q, p, False)] if outer.op == "FAdd" else [])
+                    for x, c, c_neg in tries:
+                        inner = defs.get(x)
+                        if inner is None or inner.op not in _ADD or x in exact or uses.get(x, 0) != 1:
+                            continue
+                        a, b = inner.operands
+                        if not (is_product(module, a, defs) and is_product(module, b, defs)) \
+                                or is_product(module, c, defs):
+                            continue
+                        b_neg = inner.op == "FSub"
+                        inner.op, inner.operands = ("FSub" if c_neg else "FAdd"), (a, c)
+                        outer.op, outer.operands = ("FSub" if b_neg else "FAdd"), (x, b)
+                        home = where[x]
+                        home.body.remove(inner)
+                        blk.body.insert(blk.body.index(outer), inner)
+                        where[x] = blk
+                        done += 1
+                        changed = True
+                        break
+    return done
+
+
+# ---------------------------------------------------------------------- x + 0.0, x * 0.0, x - x
+def _all_equal(values, vid, to: float) -> bool:
+    import numpy as np
+    v = values.get(vid)
+    return isinstance(v, np.ndarray) and v.dtype == np.float32 and v.size > 0 and bool(np.all(v == to))
+
+
+def _same_value(defs, p, q) -> bool:
+    """p and q are one SSA value to NIR (after its CSE): the same id, or the same component
+    of the same id."""
+    if p == q:
+        return True
+    dp, dq = defs.get(p), defs.get(q)
+    return (dp is not None and dq is not None and dp.op == dq.op == "CompositeExtract"
+            and dp.operands == dq.operands)
+
+
+def identities(module, values) -> dict:
+    """GLSL IR's opt_algebraic identities on float adds, subtractions, products and
+    quotients with a constant operand every component of which is 0.0 (-0.0 too) or 1.0
+    (src/compiler/glsl/opt_algebraic.cpp, Mesa 22.3, ``is_vec_zero`` / ``is_vec_one``; it does
+    not look at ``precise``), rewritten in place: ``x + 0.0``, ``0.0 + x``, ``x - 0.0`` and
+    ``x / 1.0`` and ``x * 1.0`` are ``x``, ``0.0 - x`` and ``x * -1.0`` are ``-x``, ``x * 0.0``
+    and ``0.0 * x`` (a matrix too) are the constant +0.0. ``values``: the constants' and Mesa's folded values, id -> float32
+    array, extended by the new zeros (returned, id -> value). A zero folded from constants
+    (``x + (2.0 - 2.0)``) counts; a zero from a uniform does not.
+
+    The values are those the executor gives such a channel anyway (``execute.constant_channels``,
+    gallivm's per-channel shortcuts, which also cover a vector constant with only some zero
+    or one channels); what this adds is the shape Mesa's later passes see: the operation is
+    gone, so ``x1.z + 0.0 + x1.w + x2.x``, rebalanced first (do_rebalance_tree runs before
+    do_algebraic), is ``x1.z + (x1.w + x2.x)`` on llvmpipe (measured), and ``x * 0.0 + c * d + g``
+    meets NIR's rules as ``c * d + g``.
+
+    NIR's ``(('~fadd', a, ('fneg', a)), 0.0)`` (nir_opt_algebraic.py): ``x - x`` and ``-x + x``
+    are +0.0 (inf and NaN included), unless ``precise`` (measured: precise keeps the NaN)."""
+    import numpy as np
+    from .execute import zero
+    exact = {i for i, d in module.decorations.items() if DECORATION_NO_CONTRACTION in d}
+    defs = {ins.result: ins for f in module.functions.values() for b in f.blocks.values()
+            for ins in b.body if ins.result is not None}
+    types = _types(module, defs)
+    labels = [lab for f in module.functions.values() for lab in f.blocks]
+    next_id = max([*module.types, *module.constants, *module.variables, *module.functions, *labels, *defs,
+                   *module.param_types, *values, 0]) + 1
+    new: dict = {}
+
+    def zero_of(ins):
+        # the product is a constant from here on (GLSL IR puts an ir_constant in its place):
+        # x + 0.0 * y is x
+        nonlocal next_id
+        kid = next_id
+        next_id += 1
+        values[kid] = new[kid] = zero(module, ins.type_id, 1)
+        types[kid] = ins.type_id
+        gone[ins.result] = kid
+
+    gone: dict = {}             # result id -> the id that stands for it now
+
+    def keep(ins, vid):
+        if types.get(vid) != ins.type_id:
+            return False        # a scalar kept for a vector result: GLSL IR would splat it
+        gone[ins.result] = gone.get(vid, vid)
+        return True
+
+    for ins in defs.values():
+        if ins.op not in ("FAdd", "FSub", "FMul", "VectorTimesScalar", "MatrixTimesScalar", "FDiv") \
+                or len(ins.operands) != 2:
+            continue
+        ins.operands = tuple(gone.get(o, o) for o in ins.operands)
+        p, q = ins.operands
+        if p in values and q in values:
+            continue            # folded
+        if ins.op == "FAdd":
+            if _all_equal(values, p, 0.0):
+                keep(ins, q)
+            elif _all_equal(values, q, 0.0):
+                keep(ins, p)
+            elif ins.result not in exact:
+                dp, dq = defs.get(p), defs.get(q)
+                if (dp is not None and dp.op == "FNegate" and _same_value(defs, dp.operands[0], q)) or \
+                        (dq is not None and dq.op == "FNegate" and _same_value(defs, dq.operands[0], p)):
+                    zero_of(ins)
+        elif ins.op == "FSub":
+            if _all_equal(values, p, 0.0):
+                ins.op, ins.operands = "FNegate", (q,)
+            elif _all_equal(values, q, 0.0):
+                keep(ins, p)
+            elif ins.result not in exact and _same_value(defs, p, q):
+                zero_of(ins)
+        elif ins.op == "FDiv":
+            if _all_equal(values, q, 1.0):
+                keep(ins, p)
+        elif _all_equal(values, p, 1.0):
+            keep(ins, q)
+        elif _all_equal(values, q, 1.0):
+            keep(ins, p)
+        elif _all_equal(values, p, 0.0) or _all_equal(values, q, 0.0):
+            zero_of(ins)
+        elif _all_equal(values, p, -1.0) and types.get(q) == ins.type_id:
+            ins.op, ins.operands = "FNegate", (q,)
+        elif _all_equal(values, q, -1.0) and types.get(p) == ins.type_id:
+            ins.op, ins.operands = "FNegate", (p,)
+    if gone:
+        replace_uses(module, gone)
+    return new
+
+
+def replace_uses(module, gone: dict) -> None:
+    """Each use of a result id in ``gone`` made a use of the id it maps to, and the
+    instructions that computed them removed (what Mesa's rewrite leaves: the operand itself
+    in the expression's place)."""
+    from .execute import value_ids
+    for f in module.functions.values():
+        for b in f.blocks.values():
+            b.body = [ins for ins in b.body if ins.result not in gone]
+            for ins in b.body + ([b.terminator] if b.terminator is not None else []):
+                o = list(ins.operands)
+                if ins.op == "Phi":
+                    at = range(0, len(o), 2)
+                elif ins is b.terminator:
+                    at = range(min(1, len(o)))       # ReturnValue's value, a branch's condition
+                elif ins.op.startswith("Image") and len(o) > 2:
+                    at = [k for k in range(len(o)) if k != 2]    # the image operands mask
+                elif ins.op == "ExtInst":
+                    at = range(2, len(o))                # after the set and the instruction
+                else:
+                    at = range(len(value_ids(ins)))      # the ids come first, then literals
+                for k in at:
+                    if isinstance(o[k], int) and o[k] in gone:
+                        o[k] = gone[o[k]]
+                ins.operands = tuple(o)
