@@ -166,3 +166,37 @@ def test_texture_errors(tmp_path):
         load_image(tmp_path / "bad.png")
     with pytest.raises(glpipe.SceneError, match=f"{tmp_path / 'missing.png'}: no such texture image"):
         load_image(tmp_path / "missing.png")
+
+
+def test_integer_image_arrays_are_texels_as_the_file_gives_them(tmp_path):
+    """image= of a decoded 8- or 16-bit image (what Pillow's np.asarray gives) is value / 255 or
+    / 65535, bit for bit what load_image reads from the same file: before, the integers went in
+    as they were, 0..255, and a dark red texture drew saturated red on both backends."""
+    rgba = np.random.default_rng(3).integers(0, 256, (5, 7, 4), dtype=np.uint8)
+    Image.fromarray(rgba).save(tmp_path / "t.png")
+    from_file = load_image(tmp_path / "t.png")
+    given = Texture("t", image=rgba[::-1])           # image= rows are bottom first, as GL's t
+    assert given.image.dtype == np.float32 and np.array_equal(given.image, from_file)
+    g16 = np.array([[[0, 65535, 32768, 1]]], np.uint16)
+    assert Texture("g", image=g16).image[0, 0].tolist() == [np.float32(v) / np.float32(65535)
+                                                           for v in (0, 65535, 32768, 1)]
+    with pytest.raises(glpipe.SceneError, match=r"integer texels must be uint8 .* got int64"):
+        Texture("i", image=np.zeros((2, 2, 4), np.int64))
+
+
+def test_texels_outside_0_1_are_refused():
+    """Floats 0..255 (an 8-bit image not divided) would draw saturated: refused, saying how."""
+    img = np.full((2, 2, 4), 200.0, np.float32)
+    with pytest.raises(glpipe.SceneError, match=r"texture 'x': image: texels must be in \[0, 1\], "
+                                                r"got 200\.\.200; divide .* by 255"):
+        Texture("x", image=img)
+    with pytest.raises(glpipe.SceneError, match=r"texels must be in \[0, 1\], got -0\.5\.\.1; texels are fractions"):
+        Texture("x", image=np.array([[[-0.5, 0, 0.5, 1]]]))
+    levels = [np.full((h, w, 4), 0.5, np.float32) for w, h in ((2, 2), (1, 1))]
+    levels[0][0, 0, 0] = 255
+    with pytest.raises(glpipe.SceneError, match=r"texture.mipmaps: level 1 of 'x': texels must be in \[0, 1\]"):
+        Texture("x", image=np.full((4, 4, 4), 0.5), min_filter="trilinear", mipmaps=levels)
+    # the edges are texels: 0 and 1 are fine, and so are 8-bit levels of a chain
+    Texture("x", image=np.array([[[0.0, 1.0, 0.0, 1.0]]]))
+    Texture("x", image=np.full((4, 4, 4), 128, np.uint8), min_filter="trilinear",
+            mipmaps=[np.full((2, 2, 4), 128, np.uint8), np.full((1, 1, 4), 128, np.uint8)])

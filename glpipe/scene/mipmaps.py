@@ -62,17 +62,11 @@ def given_chain(source: str, image: np.ndarray, mipmaps) -> tuple[np.ndarray, ..
     """Level 0 ``image`` and the user's levels 1..n (``mipmaps``: (H, W, 4) arrays), checked:
     each must be half the last (GL's floor halving, at least 1), and the chain must reach
     1 x 1 (a complete texture; glpipe does not fill in the rest)."""
+    from glpipe.scene.model import check_texel_range, texel_array
     levels = [image]
     want = level_sizes(image.shape[1], image.shape[0])
     for k, m in enumerate(mipmaps, start=1):
-        try:
-            a = np.asarray(m)
-            if a.dtype.kind not in "fiu":
-                raise TypeError(a.dtype)
-            a = np.ascontiguousarray(a, F32)
-        except (TypeError, ValueError, OverflowError):
-            raise SceneError(f"texture.mipmaps: level {k} of {source!r} must be an (H, W, 4) array of "
-                             f"numbers, got {m!r:.80}") from None
+        a = texel_array(m, f"texture.mipmaps: level {k} of {source!r}")
         if k >= len(want):
             raise SceneError(f"texture.mipmaps: {source!r} has {len(mipmaps)} levels after level 0, but "
                              f"its chain ends at 1x1 after {len(want) - 1}; drop the extra levels")
@@ -82,8 +76,7 @@ def given_chain(source: str, image: np.ndarray, mipmaps) -> tuple[np.ndarray, ..
                              f"{k - 1}, {want[k - 1][0]}x{want[k - 1][1]}, rounded down), got "
                              f"{'x'.join(map(str, a.shape[1::-1][:2])) if a.ndim >= 2 else a.shape}"
                              + ("" if a.ndim == 3 and a.shape[2] == 4 else f" (shape {a.shape}, want (H, W, 4))"))
-        if not np.isfinite(a).all():
-            raise SceneError(f"texture.mipmaps: level {k} of {source!r} has non-finite texels")
+        check_texel_range(a, f"texture.mipmaps: level {k} of {source!r}")
         levels.append(a)
     if len(levels) != len(want):
         raise SceneError(f"texture.mipmaps: {source!r} gives levels 1..{len(levels) - 1} but a complete "

@@ -428,7 +428,8 @@ class Texture:
     """A texture and what it does to the surface (the lecture's three uses).
 
     source: a procedural texture's name (radial, checker, bricks, wood) or an image path
-    image:  (H, W, 4) float32 texels in [0, 1] (tex = col / max), row 0 = the image's
+    image:  (H, W, 4) float32 texels in [0, 1] (tex = col / max; uint8 and uint16 arrays
+            are divided by 255 and 65535, as an image file is read), row 0 = the image's
             bottom, so s = x / x_max and t = y / y_max with (0, 0) at the bottom-left, as
             in OpenGL; None for procedural textures
     use:    color     added to the surface colour as emission (the face glows);
@@ -517,19 +518,10 @@ class Texture:
             from glpipe.scene.procedural import pack_params
             pack_params(self.source, self.params)      # bad parameters fail here, not at render
         else:
-            try:
-                img = np.asarray(self.image)
-                if img.dtype.kind not in "fiu":
-                    raise TypeError(img.dtype)
-                with np.errstate(over="ignore", invalid="ignore"):   # inf is reported below
-                    img = np.ascontiguousarray(img, dtype=np.float32)
-            except (TypeError, ValueError, OverflowError):
-                raise SceneError(f"texture {self.source!r}: image must be an (H, W, 4) array of "
-                                 f"numbers, got {self.image!r:.80}") from None
+            img = texel_array(self.image, f"texture {self.source!r}: image")
             if img.ndim != 3 or img.shape[2] != 4 or img.shape[0] < 1 or img.shape[1] < 1:
                 raise SceneError(f"texture {self.source!r}: image must be (H, W, 4), got {img.shape}")
-            if not np.isfinite(img).all():
-                raise SceneError(f"texture {self.source!r}: image has non-finite texels")
+            check_texel_range(img, f"texture {self.source!r}: image")
             object.__setattr__(self, "image", img)
         if self.image is None and self.mipmapped:
             raise SceneError(f"texture.min_filter {self.min_filter!r} needs an image: procedural textures "
@@ -558,6 +550,39 @@ class Texture:
     @property
     def is_procedural(self) -> bool:
         return self.image is None
+
+
+def texel_array(value, what: str) -> np.ndarray:
+    """float32 texels from an array a user gives: floats as they are; 8- and 16-bit integers
+    (what Pillow and imageio hand back) divided by 255 and 65535 in float32, as
+    glpipe.formats.textures.load_image reads the same image from a file, so ``image=`` of a
+    decoded PNG draws as the PNG does. Other integer types and non-numbers are refused."""
+    try:
+        img = np.asarray(value)
+        if img.dtype.kind not in "fiu":
+            raise TypeError(img.dtype)
+    except (TypeError, ValueError, OverflowError):
+        raise SceneError(f"{what} must be an (H, W, 4) array of numbers, got {value!r:.80}") from None
+    if img.dtype.kind in "iu":
+        full = {np.dtype(np.uint8): 255, np.dtype(np.uint16): 65535}.get(img.dtype)
+        if full is None:
+            raise SceneError(f"{what}: integer texels must be uint8 (0..255) or uint16 (0..65535), "
+                             f"got {img.dtype}; give floats in [0, 1] (texel = value / max)")
+        return np.ascontiguousarray(np.divide(img, np.float32(full), dtype=np.float32))
+    with np.errstate(over="ignore", invalid="ignore"):     # inf is reported by check_texel_range
+        return np.ascontiguousarray(img, dtype=np.float32)
+
+
+def check_texel_range(img: np.ndarray, what: str) -> None:
+    """Texels are in [0, 1] (the lecture's tex = col / max): an 8-bit image passed as floats
+    0..255 would otherwise draw saturated, a silently wrong image."""
+    if not np.isfinite(img).all():
+        raise SceneError(f"{what} has non-finite texels")
+    if img.size and (img.min() < 0 or img.max() > 1):
+        hint = ("divide an 8-bit image's values by 255 (or pass it as uint8)" if img.max() > 1
+                else "texels are fractions of full intensity, 0 to 1")
+        raise SceneError(f"{what}: texels must be in [0, 1], got {float(img.min()):.6g}.."
+                         f"{float(img.max()):.6g}; {hint}")
 
 
 # -------------------------------------------------------------------------- light
