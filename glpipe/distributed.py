@@ -244,6 +244,8 @@ def load_job_file(path) -> list[Job]:
         raise UsageError(f"{path}: the job file is not UTF-8 text ({e.reason} at byte {e.start})") from None
     base = path.absolute().parent
     jobs = []
+    ids: dict[str, int] = {}          # id / output -> the line that has it
+    outputs: dict[str, int] = {}
     for n, line in enumerate(text.splitlines(), 1):
         if not line.strip() or line.lstrip().startswith("#"):
             continue
@@ -279,9 +281,15 @@ def load_job_file(path) -> list[Job]:
         elif isinstance(size, list):
             kw["size"] = tuple(size)
         try:
-            jobs.append(Job(**kw))
-        except UsageError as e:
+            job = Job(**kw)
+        except GlpipeError as e:        # a SceneError too (samples are checked by the scene model's rule)
             raise UsageError(f"{where}: {e}") from None
+        for what, key, seen in (("id", job.id, ids), ("output", job.output, outputs)):
+            if key in seen:
+                raise UsageError(f"{where}: the job's {what} {key!r} is also line {seen[key]}'s; "
+                                 f"give each job its own {what}")
+            seen[key] = n
+        jobs.append(job)
     return jobs
 
 
@@ -321,11 +329,15 @@ def _stamp(path: str):
         st = os.stat(path)
     except OSError:
         return None
-    return (st.st_ino, st.st_size, st.st_mtime_ns)
+    # the status-change time too, as load_image's cache keys: a file rewritten in place with
+    # the same size and modification time (cp -p, tar x, rsync -t onto it) keeps its inode,
+    # size and mtime, and a worker would render the scene it loaded before, recording the
+    # old file's hash for the new one
+    return (st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)
 
 
 class FileHashes:
-    """sha256 of files, kept while each file's (inode, size, mtime) stays the same."""
+    """sha256 of files, kept while each file's (inode, size, mtime, ctime) stays the same."""
 
     def __init__(self):
         self._known: dict[str, tuple] = {}
@@ -352,7 +364,7 @@ class SceneCache:
     its meshes, textures and programs uploaded to the process's GL context) once.
 
     A scene file's entry is kept while the scene file and every file it read keep their
-    (inode, size, mtime): an edited mesh reloads the scene. An in-memory Scene is keyed by
+    (inode, size, mtime, ctime): an edited mesh reloads the scene. An in-memory Scene is keyed by
     its pickle's hash (each job carries a fresh unpickled copy; the first one is kept, so
     GL keeps its uploads). At most ``limit`` scenes are held, the least recently used
     dropped first."""

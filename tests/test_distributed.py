@@ -494,3 +494,47 @@ def test_job_definitions_are_checked_with_clear_errors(scenes, capsys):
                     Job(scene=str(scenes["cube"]), output="x", id="b")])
     assert main(["batch", str(scenes["sphere"]), "-o", "/tmp/never", "--verify"]) != 0
     assert "--verify needs --cluster" in capsys.readouterr().err
+
+
+def test_a_scene_rewritten_with_its_size_and_mtime_is_loaded_again(tmp_path):
+    """cp -p, tar x or rsync -t onto a scene file keep its inode, size and modification time:
+    the worker's scene cache and file hashes must still see the new content (keyed on the
+    status-change time too, as load_image's cache is). Before, the worker rendered the scene
+    it had loaded, and recorded the old file's hash for the new one."""
+    from glpipe.distributed import SceneCache
+    scene = write_scene(tmp_path, "s", colour="[0.8, 0.2, 0.1]")
+    cache = SceneCache()
+    job = Job(scene=str(scene), output="x", size=(16, 16), backend="reference")
+    first, hashes = cache.get(job)
+    st = os.stat(scene)
+    time.sleep(0.05)                   # a later ctime on a filesystem with coarse timestamps
+    with open(scene, "r+b") as f:      # in place: the same inode
+        text = f.read().replace(b"0.8, 0.2, 0.1", b"0.1, 0.2, 0.8")
+        f.seek(0)
+        f.write(text)
+    os.utime(scene, ns=(st.st_atime_ns, st.st_mtime_ns))
+    after = os.stat(scene)
+    assert (after.st_ino, after.st_size, after.st_mtime_ns) == (st.st_ino, st.st_size, st.st_mtime_ns)
+    second, hashes2 = cache.get(job)
+    assert second.objects[0].material.diffuse == pytest.approx((0.1, 0.2, 0.8))
+    assert first.objects[0].material.diffuse == pytest.approx((0.8, 0.2, 0.1))
+    assert hashes2[str(scene)] == hashlib.sha256(text).hexdigest() != hashes[str(scene)]
+
+
+def test_job_file_errors_name_the_line(scenes, tmp_path):
+    """Every refusal of a job file names the file and line, before anything runs: a bad
+    `samples` (checked by the scene model's rule) was reported at run time with exit 1 and no
+    line, and two jobs sharing an id or an output named neither line."""
+    from glpipe.distributed import load_job_file
+    from glpipe.errors import UsageError
+    jf = tmp_path / "jobs.jsonl"
+    s = json.dumps(str(scenes["sphere"]))
+    jf.write_text(f'{{"scene": {s}, "output": "a"}}\n{{"scene": {s}, "output": "b", "samples": 3}}\n')
+    with pytest.raises(UsageError, match=r"jobs\.jsonl:2: job 'b': samples must be 1, 2 or 4"):
+        load_job_file(jf)
+    jf.write_text(f'{{"scene": {s}, "output": "a"}}\n\n{{"id": "a", "scene": {s}, "output": "b"}}\n')
+    with pytest.raises(UsageError, match=r"jobs\.jsonl:3: the job's id 'a' is also line 1's"):
+        load_job_file(jf)
+    jf.write_text(f'{{"id": "x", "scene": {s}, "output": "o"}}\n{{"id": "y", "scene": {s}, "output": "./o"}}\n')
+    with pytest.raises(UsageError, match=r"jobs\.jsonl:2: the job's output 'o' is also line 1's"):
+        load_job_file(jf)

@@ -167,6 +167,25 @@ def test_loader_cached_but_notices_edits(tmp_path):
     assert load_shader("x.frag", tmp_path, {"K": "1"}).text != third.text
 
 
+
+def test_loader_notices_a_rewrite_that_keeps_size_and_mtime(tmp_path):
+    """cp -p / rsync -t onto a shader keep its size and modification time; the status-change
+    time still moves, and the cache (load_shader's and files_stamp's, which decide whether
+    GL's programs are current) must see the edit. Before, the old source was served."""
+    import time
+    from glpipe.gl.shaders import files_stamp
+    p = write(tmp_path, "y.frag", "float one;\n")
+    first = load_shader("y.frag", tmp_path)
+    stamp = files_stamp([str(p)])
+    st = p.stat()
+    time.sleep(0.05)
+    p.write_text("float two;\n", encoding="utf-8")                  # same size
+    os.utime(p, ns=(st.st_atime_ns, st.st_mtime_ns))                 # same mtime
+    assert (p.stat().st_size, p.stat().st_mtime_ns) == (st.st_size, st.st_mtime_ns)
+    assert files_stamp([str(p)]) != stamp
+    second = load_shader("y.frag", tmp_path)
+    assert "float two;" in second.text and "float one;" in first.text
+
 # ---------------------------------------------------------- format_compile_error (no GL)
 def test_format_compile_error_maps_string_and_line(tmp_path):
     write(tmp_path, "m.frag", '// m1\n#include "inc.glsl"\nvoid main() {}\n')

@@ -112,7 +112,8 @@ def _stamp(files) -> tuple:
     for p in files:
         try:
             st = p.stat()
-            out.append((str(p), st.st_mtime_ns, st.st_size))
+            # ctime too: a file rewritten with its size and mtime kept (cp -p, rsync -t) is edited
+            out.append((str(p), st.st_mtime_ns, st.st_size, st.st_ctime_ns))
         except OSError:
             out.append((str(p), None, None))
     return tuple(out)
@@ -162,13 +163,13 @@ def source_files(sources) -> list[str]:
 
 
 def files_stamp(files) -> tuple:
-    """(mtime_ns, size) per file of ``files`` (strings; None for one that is gone), one stat
-    each: equal stamps at two times mean ``load_shader`` gives the same sources at both."""
+    """(mtime_ns, size, ctime_ns) per file of ``files`` (strings; None for one that is gone),
+    one stat each: equal stamps at two times mean ``load_shader`` gives the same sources at both."""
     out = []
     for f in files:
         try:
             st = os.stat(f)
-            out.append((st.st_mtime_ns, st.st_size))
+            out.append((st.st_mtime_ns, st.st_size, st.st_ctime_ns))
         except OSError:
             out.append(None)
     return tuple(out)
