@@ -231,6 +231,14 @@ def test_pose_errors_name_the_key():
     proj[3, 2] = -1
     with pytest.raises(SceneError, match=r"camera.camera_to_world must have the last row \[0, 0, 0, 1\]"):
         Camera.from_pose(camera_to_world=proj)
+    # a rotation written with 4 decimals is 7.5e-5 off: the message gives the limit and the repair
+    a = np.radians(37)
+    rounded = np.eye(4)
+    rounded[:3, :3] = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]]).round(4)
+    with pytest.raises(SceneError, match=r"7\.48e-05 from orthonormal \(max \|R\^T R - I\|, at most 1e-05 "
+                                         r"allowed\) with determinant 1; it is close to a rotation: write "
+                                         r"its entries with more digits .*numpy\.linalg\.svd"):
+        Camera.from_pose(world_to_camera=rounded)
     with pytest.raises(SceneError, match="exactly one of camera_to_world or world_to_camera"):
         Camera.from_pose()
     with pytest.raises(SceneError, match=r"camera.axes must be one of opengl, opencv"):

@@ -72,6 +72,14 @@ def test_texture_refusals(kw, words):
         Texture("x", image=noise(8, 8), **kw)
 
 
+def test_max_anisotropy_one_as_a_numpy_number_is_accepted():
+    """1 read from an array (np.float32(1), np.int64(1)) is 1: it was refused as not 1."""
+    for one in (np.float32(1), np.int64(1), 1, 1.0):
+        assert Texture("x", image=noise(8, 8), min_filter="trilinear", max_anisotropy=one).mipmapped
+    with pytest.raises(SceneError, match="texture.max_anisotropy must be 1"):
+        Texture("x", image=noise(8, 8), max_anisotropy=np.float32(2))
+
+
 def test_procedural_texture_refuses_mipmaps():
     with pytest.raises(SceneError, match="procedural textures"):
         Texture("checker", min_filter="trilinear")

@@ -484,7 +484,8 @@ class Texture:
         object.__setattr__(self, "min_filter", "linear_mipmap_linear" if self.min_filter == "trilinear" else
                            _choice("texture.min_filter", self.min_filter, TEXTURE_MIN_FILTERS))
         object.__setattr__(self, "mag_filter", _choice("texture.mag_filter", self.mag_filter, TEXTURE_FILTERS))
-        if isinstance(self.max_anisotropy, bool) or not isinstance(self.max_anisotropy, (int, float)) \
+        if isinstance(self.max_anisotropy, (bool, np.bool_)) \
+                or not isinstance(self.max_anisotropy, (int, float, np.integer, np.floating)) \
                 or self.max_anisotropy != 1:
             # llvmpipe's anisotropic filter (lp_build_pmin and its sample loop) is not modelled
             # by the reference, so the two backends would disagree: refused, not approximated
@@ -686,9 +687,16 @@ def _rigid_view(name: str, m: np.ndarray, world_to_camera: bool) -> np.ndarray:
     r = m[:3, :3]
     off = float(np.abs(r.T @ r - np.eye(3)).max())
     if off > POSE_TOLERANCE or np.linalg.det(r) < 0:
+        det = np.linalg.det(r)
+        # a rotation written with few digits (0.7986 for cos 37°) is a few 1e-5 off: say how far
+        # the limit is and how to repair it, rather than only that it is not a rotation
+        fix = ("; it is close to a rotation: write its entries with more digits (at least 6), or "
+               "make it orthonormal (U @ Vt of numpy.linalg.svd of the 3x3)"
+               if off < 0.01 and det > 0 else "")
         raise SceneError(f"{name} must have a rotation as its upper 3x3 (orthonormal, determinant "
                          f"+1: a camera pose has no scale, shear or mirroring), got one {off:.3g} "
-                         f"from orthonormal with determinant {np.linalg.det(r):.3g}")
+                         f"from orthonormal (max |R^T R - I|, at most {POSE_TOLERANCE:g} allowed) with "
+                         f"determinant {det:.3g}{fix}")
     if world_to_camera:
         return m.copy()
     view = np.eye(4)
