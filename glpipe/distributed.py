@@ -861,6 +861,10 @@ def parse_cluster(value: str):
         if n < 1:
             raise UsageError(f"--cluster {value!r}: a local cluster needs at least 1 worker")
         return "local", n
+    if value.lower() in ("local", "localhost") or value.lower().startswith("local:"):
+        # Dask would say "missing port number in address 'local'", naming neither form
+        raise UsageError(f"--cluster {value!r}: write local:N for a local cluster of N worker processes "
+                         "(as local:2), or a scheduler's address (tcp://HOST:8786)")
     return "address", value
 
 

@@ -538,3 +538,14 @@ def test_job_file_errors_name_the_line(scenes, tmp_path):
     jf.write_text(f'{{"id": "x", "scene": {s}, "output": "o"}}\n{{"id": "y", "scene": {s}, "output": "./o"}}\n')
     with pytest.raises(UsageError, match=r"jobs\.jsonl:2: the job's output 'o' is also line 1's"):
         load_job_file(jf)
+
+
+def test_cluster_local_without_a_count_says_local_n():
+    """--cluster local was handed to Dask, which said "missing port number in address 'local'"."""
+    from glpipe.distributed import parse_cluster
+    from glpipe.errors import UsageError
+    assert parse_cluster("local:2") == ("local", 2)
+    assert parse_cluster("tcp://10.0.0.5:8786") == ("address", "tcp://10.0.0.5:8786")
+    for value in ("local", "LOCAL", "localhost"):
+        with pytest.raises(UsageError, match=r"write local:N for a local cluster of N worker processes"):
+            parse_cluster(value)
