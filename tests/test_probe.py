@@ -155,6 +155,21 @@ def test_nothing_drawn_is_one_line_exit_1(tmp_path):
     assert "nearest drawn pixel is --pixel" in lines[0]
 
 
+def test_a_blended_pixel_is_said_to_be_a_blend(tmp_path):
+    """Under a glass sphere the pixel's colour is the floor's fragment blended with the
+    sphere's: probe said "nothing is drawn ... the nearest drawn pixel is --pixel" the same
+    pixel. It says what the pixel is, and an opaque pixel beside it still probes."""
+    scene = glpipe.load_scene(EXAMPLES / "glass_over_checker.toml")
+    ref = glpipe.render(scene, 48, 36, backend="reference")
+    assert ref.color[18, 24, 3] > 0                        # drawn
+    with pytest.raises(glpipe.SceneError, match=r"pixel \(24, 18\) \(row 0 = top\) is a blend of the "
+                                                r"fragments of objects \[0, 1\] \(objects \[1\] have blend = alpha\)"):
+        glpipe.probe(scene, 24, 18, 48, 36)
+    r = glpipe.probe(scene, 2, 34, 48, 36)                 # the floor alone, near the bottom left
+    assert r.object_index == 0
+    assert np.array_equal(r.color.view(np.uint32), r.model_color.view(np.uint32))
+
+
 def test_gouraud_probe_lists_the_interpolated_colour():
     scene = glpipe.load_scene(EXAMPLES / "red_in_green.toml")
     r = glpipe.probe(scene, *PIXEL, SIZE, SIZE)

@@ -411,6 +411,17 @@ def probe(scene, x: int, y: int, width: int | None = None, height: int | None = 
     found = [f for r in recs if r is not None for f in r.found]
     win = _winner(found, fb, p, lambda f: prep.draws[f.draw_index].obj.depth_func)
     if win is None:
+        # a blended pixel holds no one fragment's colour (nor, where blended objects write no
+        # depth, its depth): it was reported as the background, with itself as the nearest
+        # drawn pixel
+        covering = sorted({f.draw_index for f in found if not f.killed})
+        blended = [i for i in covering if prep.draws[i].obj.blended]
+        if blended:
+            modes = ", ".join(sorted({prep.draws[i].obj.blend for i in blended}))
+            raise SceneError(f"{scene.name or 'scene'}: pixel ({x}, {y}) (row 0 = top) is a blend of the "
+                             f"fragments of objects {covering} (objects {blended} have blend = {modes}), "
+                             "so its colour is no one fragment's output and probe has none to trace; probe "
+                             "a pixel no blended object covers, or give those objects blend = \"opaque\"")
         raise SceneError(f"{scene.name or 'scene'}: nothing is drawn at pixel ({x}, {y}) (row 0 = top): "
                          f"it shows the background{_nearest(fb, W, H, x, yb)}")
     rec = win.recorder
