@@ -170,6 +170,16 @@ def test_a_blended_pixel_is_said_to_be_a_blend(tmp_path):
     assert np.array_equal(r.color.view(np.uint32), r.model_color.view(np.uint32))
 
 
+def test_var_assigned_only_in_blended_fragments_is_refused():
+    """glass_over_checker's floor is Gouraud (no lambert per fragment) and its spheres blend:
+    --var lambert wrote an image of NaN alone and said "0 pixels drawn", exit 0."""
+    from glpipe.tools.probe import probe_variable
+    scene = glpipe.load_scene(EXAMPLES / "glass_over_checker.toml")
+    with pytest.raises(glpipe.SceneError, match=r"--var lambert: assigned only in fragments that are "
+                                                r"blended \(objects \[1, 2\]"):
+        probe_variable(scene, "lambert", 48, 36)
+
+
 def test_gouraud_probe_lists_the_interpolated_colour():
     scene = glpipe.load_scene(EXAMPLES / "red_in_green.toml")
     r = glpipe.probe(scene, *PIXEL, SIZE, SIZE)

@@ -530,7 +530,9 @@ def probe_variable(scene, name: str, width: int | None = None, height: int | Non
                    shaders=None) -> np.ndarray:
     """The last value stored to the fragment shader's variable ``name`` (or the input of that
     name) in the fragment that won each pixel: (H, W) or (H, W, C) float32, row 0 = top, NaN
-    where no fragment was drawn or the variable was not assigned."""
+    where no fragment was drawn, the variable was not assigned, or the pixel is a blend of
+    several fragments (a blended object covers it: no one fragment won it). A SceneError where
+    the variable is assigned only in such pixels, rather than an image of NaN alone."""
     prep0 = prepare(scene, width, height, True)
     W, H = prep0.width, prep0.height
     var = _Variable(name, W)
@@ -547,6 +549,13 @@ def probe_variable(scene, name: str, width: int | None = None, height: int | Non
             # of equal fragments the first drawn won: write this part only where none is yet
             sel = sel[np.isnan(img[pixel[sel], 0])]
         img[pixel[sel], :val.shape[0]] = val[:, sel].T
+    if np.isnan(img[:, 0]).all():
+        blended = sorted({i for i, d in enumerate(prep.draws) if d.obj.blended})
+        if blended:
+            raise SceneError(f"--var {name}: assigned only in fragments that are blended (objects "
+                             f"{blended} have a blend other than \"opaque\"), whose pixels hold no one "
+                             "fragment's values; probe a variable of the opaque objects, or give those "
+                             "objects blend = \"opaque\"")
     img = img.reshape(H, W, comps)[::-1]
     return np.ascontiguousarray(img[..., 0] if comps == 1 else img)
 
