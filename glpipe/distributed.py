@@ -54,6 +54,8 @@ from glpipe.scene.model import Camera, Scene
 
 MANIFEST = "manifest.jsonl"
 JOB_BACKENDS = ("gl", "egl", "egl-surfaceless", "osmesa", "reference")
+# a file name's bytes on Linux's and macOS's filesystems (NAME_MAX); longer ones fail with ENAMETOOLONG
+NAME_MAX = 255
 JOB_FIELDS = ("id", "scene", "output", "cameras", "size", "backend", "passes", "samples", "shaders")
 
 
@@ -99,6 +101,19 @@ class Job:
         if out.is_absolute() or ".." in out.parts or Path(self.output).is_absolute():
             raise UsageError(f"{where}: output {self.output!r} must stay inside the run's folder "
                              "(a relative path without '..')")
+        bad = sorted({repr(c) for c in self.output if ord(c) < 32 or ord(c) == 127})
+        if bad:
+            # a NUL failed deep in the worker as a raw ValueError; a newline makes names no
+            # shell or listing shows as one
+            raise UsageError(f"{where}: output {self.output!r} holds control characters ({', '.join(bad)}); "
+                             "use printable names")
+        if out.name in ("", "."):
+            raise UsageError(f"{where}: output {self.output!r} names a folder, not a file prefix (its views "
+                             "would be hidden files '..0000.png'); end it with a name, as 'barn/view'")
+        longest = len(out.name.encode("utf-8", "surrogateescape")) + len(".00000.texcoord.npy")
+        if longest > NAME_MAX or any(len(part.encode("utf-8", "surrogateescape")) > NAME_MAX for part in out.parts):
+            raise UsageError(f"{where}: output {self.output[:40]!r}... is too long: a file name is at most "
+                             f"{NAME_MAX} bytes, and the last part gets '.0000.texcoord.npy' after it; shorten it")
         object.__setattr__(self, "output", str(out))
         if self.id is None:
             object.__setattr__(self, "id", str(out))

@@ -549,3 +549,22 @@ def test_cluster_local_without_a_count_says_local_n():
     for value in ("local", "LOCAL", "localhost"):
         with pytest.raises(UsageError, match=r"write local:N for a local cluster of N worker processes"):
             parse_cluster(value)
+
+
+def test_job_outputs_that_cannot_be_file_names_are_refused_up_front(scenes):
+    """A NUL in output crashed the worker with a raw ValueError, a 300-character output with a
+    raw ENAMETOOLONG OSError, and "." wrote hidden files named "..0000.png"."""
+    from glpipe.errors import UsageError
+    scene = str(scenes["sphere"])
+    with pytest.raises(UsageError, match=r"holds control characters \('\\x00'\)"):
+        Job(scene=scene, output="a\x00b")
+    with pytest.raises(UsageError, match=r"holds control characters \('\\n'\)"):
+        Job(scene=scene, output="a\nb")
+    with pytest.raises(UsageError, match="names a folder, not a file prefix"):
+        Job(scene=scene, output=".")
+    with pytest.raises(UsageError, match="is too long: a file name is at most 255 bytes"):
+        Job(scene=scene, output="x" * 300)
+    with pytest.raises(UsageError, match="is too long"):
+        Job(scene=scene, output="d/" + "x" * 240)
+    assert Job(scene=scene, output="d/" + "x" * 230).output == "d/" + "x" * 230
+    assert Job(scene=scene, output="a/./b/").output == "a/b"
