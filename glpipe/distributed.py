@@ -928,6 +928,15 @@ def cmd_cluster(args) -> int:
     if args.job_file:
         jobs += load_job_file(args.job_file)
     backend = args.gl_backend if args.backend == "gl" else args.backend
+    stems: dict[str, Path] = {}
+    for p in args.scenes:
+        # a scene file's job is named by its stem: two of one stem were refused as "two jobs
+        # have the id 'barn'; give each its own", an id the command line cannot give
+        other = stems.setdefault(Path(p).stem, Path(p).absolute())
+        if other != Path(p).absolute() or args.scenes.count(p) > 1:
+            raise UsageError(f"{other} and {Path(p).absolute()} would write the same files ({Path(p).stem}.*): "
+                             "a scene file's views are named by its stem; render them into different "
+                             "output folders, or list them in a --job-file with outputs of their own")
     for p in args.scenes:
         jobs.append(Job(scene=str(Path(p).absolute()), output=Path(p).stem,
                         size=tuple(args.size) if args.size else None, backend=backend,

@@ -568,3 +568,15 @@ def test_job_outputs_that_cannot_be_file_names_are_refused_up_front(scenes):
         Job(scene=scene, output="d/" + "x" * 240)
     assert Job(scene=scene, output="d/" + "x" * 230).output == "d/" + "x" * 230
     assert Job(scene=scene, output="a/./b/").output == "a/b"
+
+
+def test_cluster_scene_files_of_one_stem_are_refused_naming_both(scenes, tmp_path, capsys):
+    """Two scene files a/barn.toml and b/barn.toml (or one given twice) were refused as "two jobs
+    have the id 'barn'; give each its own", an id the command line has no way to give."""
+    other = write_scene(tmp_path / "b", "sphere")
+    for pair in ((scenes["sphere"], other), (scenes["sphere"], scenes["sphere"])):
+        assert main(["batch", "--cluster", "local:1", str(pair[0]), str(pair[1]), "-o", str(tmp_path / "out")]) == 2
+        err = capsys.readouterr().err
+        assert f"{pair[0]} and {pair[1]} would write the same files (sphere.*)" in err, err
+        assert "--job-file" in err
+    assert not (tmp_path / "out").exists()
