@@ -577,13 +577,16 @@ def texel_array(value, what: str) -> np.ndarray:
 def check_texel_range(img: np.ndarray, what: str) -> None:
     """Texels are in [0, 1] (the lecture's tex = col / max): an 8-bit image passed as floats
     0..255 would otherwise draw saturated, a silently wrong image."""
-    if not np.isfinite(img).all():
+    if not img.size:
+        return
+    # two passes, not three: min and max propagate a NaN, and an inf is an extreme
+    lo, hi = float(img.min()), float(img.max())
+    if not (math.isfinite(lo) and math.isfinite(hi)):
         raise SceneError(f"{what} has non-finite texels")
-    if img.size and (img.min() < 0 or img.max() > 1):
-        hint = ("divide an 8-bit image's values by 255 (or pass it as uint8)" if img.max() > 1
+    if lo < 0 or hi > 1:
+        hint = ("divide an 8-bit image's values by 255 (or pass it as uint8)" if hi > 1
                 else "texels are fractions of full intensity, 0 to 1")
-        raise SceneError(f"{what}: texels must be in [0, 1], got {float(img.min()):.6g}.."
-                         f"{float(img.max()):.6g}; {hint}")
+        raise SceneError(f"{what}: texels must be in [0, 1], got {lo:.6g}..{hi:.6g}; {hint}")
 
 
 # -------------------------------------------------------------------------- light
