@@ -948,6 +948,12 @@ def cmd_cluster(args) -> int:
     if args.verify is not None:
         verify = None if args.verify == "all" else _verify_count(args.verify)
     resources = parse_resources(args.resources)
+    if resources and parse_cluster(args.cluster)[0] == "local":
+        # the workers local:N starts have no resources: Dask would hold every job, forever, silently
+        raise UsageError(f"--resources {args.resources}: the workers of --cluster {args.cluster} have no "
+                         "resources, so no job could ever start; drop --resources, or start workers with "
+                         f"`dask worker SCHEDULER --resources {args.resources}` and give --cluster that "
+                         "scheduler's address")
     out = Path(args.output)
     progress_every = max(1, len(jobs) // 20)
 

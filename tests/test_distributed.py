@@ -580,3 +580,14 @@ def test_cluster_scene_files_of_one_stem_are_refused_naming_both(scenes, tmp_pat
         assert f"{pair[0]} and {pair[1]} would write the same files (sphere.*)" in err, err
         assert "--job-file" in err
     assert not (tmp_path / "out").exists()
+
+
+def test_resources_on_a_local_cluster_are_refused_rather_than_waiting_forever(scenes, tmp_path, capsys):
+    """--resources GPU=1 with --cluster local:1 waited forever without a word (the local
+    workers have no resources, so Dask never starts a job): refused before any cluster starts."""
+    t0 = time.monotonic()
+    assert main(["batch", "--cluster", "local:1", "--resources", "GPU=1", str(scenes["sphere"]),
+                 "-o", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "--resources GPU=1: the workers of --cluster local:1 have no resources" in err, err
+    assert time.monotonic() - t0 < 30 and not (tmp_path / "out").exists()
