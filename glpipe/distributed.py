@@ -222,7 +222,15 @@ def orbit_cameras(camera: Camera, n: int) -> list[Camera]:
     for i in range(n):
         a = 2 * math.pi * i / n
         e = target + along + radial * math.cos(a) + side * math.sin(a)
-        cams.append(dataclasses.replace(camera, eye=tuple(float(x) for x in e)))
+        view = dataclasses.replace(camera, eye=tuple(float(x) for x in e))
+        if i and np.allclose(view.view_matrix(), camera.view_matrix()):
+            # a pose (camera_to_world / world_to_camera) or intrinsics without one fix where the
+            # camera is, whatever eye says: the orbit's views were all the first, silently
+            raise UsageError(f"cameras={n}: an orbit moves the camera's eye around its target, but this "
+                             "camera is placed by camera_to_world, world_to_camera or intrinsics (which "
+                             "fix where it is), so every view would be the same image; give a list of "
+                             "cameras instead, or a look-at camera (eye, target, up)")
+        cams.append(view)
     return cams
 
 

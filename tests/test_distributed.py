@@ -591,3 +591,19 @@ def test_resources_on_a_local_cluster_are_refused_rather_than_waiting_forever(sc
     err = capsys.readouterr().err
     assert "--resources GPU=1: the workers of --cluster local:1 have no resources" in err, err
     assert time.monotonic() - t0 < 30 and not (tmp_path / "out").exists()
+
+
+def test_an_orbit_of_a_posed_camera_is_refused_not_n_copies_of_one_view():
+    """cameras=N on examples/opencv_camera.toml (a camera_to_world pose) gave N identical
+    views: replacing eye does not move a posed camera. A look-at camera still orbits."""
+    from glpipe.distributed import orbit_cameras
+    from glpipe.errors import UsageError
+    posed = glpipe.load_scene(ROOT / "examples" / "opencv_camera.toml").camera
+    with pytest.raises(UsageError, match=r"cameras=3: an orbit moves the camera's eye .* placed by "
+                                         r"camera_to_world, world_to_camera or intrinsics"):
+        orbit_cameras(posed, 3)
+    with pytest.raises(UsageError, match="every view would be the same image"):
+        orbit_cameras(glpipe.Camera.from_intrinsics(60, 60, 31.5, 23.5, 64, 48), 2)
+    assert len(orbit_cameras(posed, 1)) == 1                 # one view: the camera itself
+    views = orbit_cameras(glpipe.Camera(eye=(0, 1, 4)), 4)
+    assert len({tuple(np.round(v.eye, 6)) for v in views}) == 4
