@@ -54,6 +54,8 @@ from glpipe.scene.model import Camera, Scene
 
 MANIFEST = "manifest.jsonl"
 JOB_BACKENDS = ("gl", "egl", "egl-surfaceless", "osmesa", "reference")
+# a file name's bytes on Linux's and macOS's filesystems (NAME_MAX); longer ones fail with ENAMETOOLONG
+NAME_MAX = 255
 JOB_FIELDS = ("id", "scene", "output", "cameras", "size", "backend", "passes", "samples", "shaders")
 
 
@@ -99,6 +101,19 @@ class Job:
         if out.is_absolute() or ".." in out.parts or Path(self.output).is_absolute():
             raise UsageError(f"{where}: output {self.output!r} must stay inside the run's folder "
                              "(a relative path without '..')")
+        bad = sorted({repr(c) for c in self.output if ord(c) < 32 or ord(c) == 127})
+        if bad:
+            # a NUL failed deep in the worker as a raw ValueError; a newline makes names no
+            # shell or listing shows as one
+            raise UsageError(f"{where}: output {self.output!r} holds control characters ({', '.join(bad)}); "
+                             "use printable names")
+        if out.name in ("", "."):
+            raise UsageError(f"{where}: output {self.output!r} names a folder, not a file prefix (its views "
+                             "would be hidden files '..0000.png'); end it with a name, as 'barn/view'")
+        longest = len(out.name.encode("utf-8", "surrogateescape")) + len(".00000.texcoord.npy")
+        if longest > NAME_MAX or any(len(part.encode("utf-8", "surrogateescape")) > NAME_MAX for part in out.parts):
+            raise UsageError(f"{where}: output {self.output[:40]!r}... is too long: a file name is at most "
+                             f"{NAME_MAX} bytes, and the last part gets '.0000.texcoord.npy' after it; shorten it")
         object.__setattr__(self, "output", str(out))
         if self.id is None:
             object.__setattr__(self, "id", str(out))
@@ -207,7 +222,15 @@ def orbit_cameras(camera: Camera, n: int) -> list[Camera]:
     for i in range(n):
         a = 2 * math.pi * i / n
         e = target + along + radial * math.cos(a) + side * math.sin(a)
-        cams.append(dataclasses.replace(camera, eye=tuple(float(x) for x in e)))
+        view = dataclasses.replace(camera, eye=tuple(float(x) for x in e))
+        if i and np.allclose(view.view_matrix(), camera.view_matrix()):
+            # a pose (camera_to_world / world_to_camera) or intrinsics without one fix where the
+            # camera is, whatever eye says: the orbit's views were all the first, silently
+            raise UsageError(f"cameras={n}: an orbit moves the camera's eye around its target, but this "
+                             "camera is placed by camera_to_world, world_to_camera or intrinsics (which "
+                             "fix where it is), so every view would be the same image; give a list of "
+                             "cameras instead, or a look-at camera (eye, target, up)")
+        cams.append(view)
     return cams
 
 
@@ -244,6 +267,8 @@ def load_job_file(path) -> list[Job]:
         raise UsageError(f"{path}: the job file is not UTF-8 text ({e.reason} at byte {e.start})") from None
     base = path.absolute().parent
     jobs = []
+    ids: dict[str, int] = {}          # id / output -> the line that has it
+    outputs: dict[str, int] = {}
     for n, line in enumerate(text.splitlines(), 1):
         if not line.strip() or line.lstrip().startswith("#"):
             continue
@@ -279,9 +304,15 @@ def load_job_file(path) -> list[Job]:
         elif isinstance(size, list):
             kw["size"] = tuple(size)
         try:
-            jobs.append(Job(**kw))
-        except UsageError as e:
+            job = Job(**kw)
+        except GlpipeError as e:        # a SceneError too (samples are checked by the scene model's rule)
             raise UsageError(f"{where}: {e}") from None
+        for what, key, seen in (("id", job.id, ids), ("output", job.output, outputs)):
+            if key in seen:
+                raise UsageError(f"{where}: the job's {what} {key!r} is also line {seen[key]}'s; "
+                                 f"give each job its own {what}")
+            seen[key] = n
+        jobs.append(job)
     return jobs
 
 
@@ -321,11 +352,15 @@ def _stamp(path: str):
         st = os.stat(path)
     except OSError:
         return None
-    return (st.st_ino, st.st_size, st.st_mtime_ns)
+    # the status-change time too, as load_image's cache keys: a file rewritten in place with
+    # the same size and modification time (cp -p, tar x, rsync -t onto it) keeps its inode,
+    # size and mtime, and a worker would render the scene it loaded before, recording the
+    # old file's hash for the new one
+    return (st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)
 
 
 class FileHashes:
-    """sha256 of files, kept while each file's (inode, size, mtime) stays the same."""
+    """sha256 of files, kept while each file's (inode, size, mtime, ctime) stays the same."""
 
     def __init__(self):
         self._known: dict[str, tuple] = {}
@@ -352,7 +387,7 @@ class SceneCache:
     its meshes, textures and programs uploaded to the process's GL context) once.
 
     A scene file's entry is kept while the scene file and every file it read keep their
-    (inode, size, mtime): an edited mesh reloads the scene. An in-memory Scene is keyed by
+    (inode, size, mtime, ctime): an edited mesh reloads the scene. An in-memory Scene is keyed by
     its pickle's hash (each job carries a fresh unpickled copy; the first one is kept, so
     GL keeps its uploads). At most ``limit`` scenes are held, the least recently used
     dropped first."""
@@ -849,6 +884,10 @@ def parse_cluster(value: str):
         if n < 1:
             raise UsageError(f"--cluster {value!r}: a local cluster needs at least 1 worker")
         return "local", n
+    if value.lower() in ("local", "localhost") or value.lower().startswith("local:"):
+        # Dask would say "missing port number in address 'local'", naming neither form
+        raise UsageError(f"--cluster {value!r}: write local:N for a local cluster of N worker processes "
+                         "(as local:2), or a scheduler's address (tcp://HOST:8786)")
     return "address", value
 
 
@@ -897,6 +936,15 @@ def cmd_cluster(args) -> int:
     if args.job_file:
         jobs += load_job_file(args.job_file)
     backend = args.gl_backend if args.backend == "gl" else args.backend
+    stems: dict[str, Path] = {}
+    for p in args.scenes:
+        # a scene file's job is named by its stem: two of one stem were refused as "two jobs
+        # have the id 'barn'; give each its own", an id the command line cannot give
+        other = stems.setdefault(Path(p).stem, Path(p).absolute())
+        if other != Path(p).absolute() or args.scenes.count(p) > 1:
+            raise UsageError(f"{other} and {Path(p).absolute()} would write the same files ({Path(p).stem}.*): "
+                             "a scene file's views are named by its stem; render them into different "
+                             "output folders, or list them in a --job-file with outputs of their own")
     for p in args.scenes:
         jobs.append(Job(scene=str(Path(p).absolute()), output=Path(p).stem,
                         size=tuple(args.size) if args.size else None, backend=backend,
@@ -908,6 +956,12 @@ def cmd_cluster(args) -> int:
     if args.verify is not None:
         verify = None if args.verify == "all" else _verify_count(args.verify)
     resources = parse_resources(args.resources)
+    if resources and parse_cluster(args.cluster)[0] == "local":
+        # the workers local:N starts have no resources: Dask would hold every job, forever, silently
+        raise UsageError(f"--resources {args.resources}: the workers of --cluster {args.cluster} have no "
+                         "resources, so no job could ever start; drop --resources, or start workers with "
+                         f"`dask worker SCHEDULER --resources {args.resources}` and give --cluster that "
+                         "scheduler's address")
     out = Path(args.output)
     progress_every = max(1, len(jobs) // 20)
 

@@ -494,3 +494,116 @@ def test_job_definitions_are_checked_with_clear_errors(scenes, capsys):
                     Job(scene=str(scenes["cube"]), output="x", id="b")])
     assert main(["batch", str(scenes["sphere"]), "-o", "/tmp/never", "--verify"]) != 0
     assert "--verify needs --cluster" in capsys.readouterr().err
+
+
+def test_a_scene_rewritten_with_its_size_and_mtime_is_loaded_again(tmp_path):
+    """cp -p, tar x or rsync -t onto a scene file keep its inode, size and modification time:
+    the worker's scene cache and file hashes must still see the new content (keyed on the
+    status-change time too, as load_image's cache is). Before, the worker rendered the scene
+    it had loaded, and recorded the old file's hash for the new one."""
+    from glpipe.distributed import SceneCache
+    scene = write_scene(tmp_path, "s", colour="[0.8, 0.2, 0.1]")
+    cache = SceneCache()
+    job = Job(scene=str(scene), output="x", size=(16, 16), backend="reference")
+    first, hashes = cache.get(job)
+    st = os.stat(scene)
+    time.sleep(0.05)                   # a later ctime on a filesystem with coarse timestamps
+    with open(scene, "r+b") as f:      # in place: the same inode
+        text = f.read().replace(b"0.8, 0.2, 0.1", b"0.1, 0.2, 0.8")
+        f.seek(0)
+        f.write(text)
+    os.utime(scene, ns=(st.st_atime_ns, st.st_mtime_ns))
+    after = os.stat(scene)
+    assert (after.st_ino, after.st_size, after.st_mtime_ns) == (st.st_ino, st.st_size, st.st_mtime_ns)
+    second, hashes2 = cache.get(job)
+    assert second.objects[0].material.diffuse == pytest.approx((0.1, 0.2, 0.8))
+    assert first.objects[0].material.diffuse == pytest.approx((0.8, 0.2, 0.1))
+    assert hashes2[str(scene)] == hashlib.sha256(text).hexdigest() != hashes[str(scene)]
+
+
+def test_job_file_errors_name_the_line(scenes, tmp_path):
+    """Every refusal of a job file names the file and line, before anything runs: a bad
+    `samples` (checked by the scene model's rule) was reported at run time with exit 1 and no
+    line, and two jobs sharing an id or an output named neither line."""
+    from glpipe.distributed import load_job_file
+    from glpipe.errors import UsageError
+    jf = tmp_path / "jobs.jsonl"
+    s = json.dumps(str(scenes["sphere"]))
+    jf.write_text(f'{{"scene": {s}, "output": "a"}}\n{{"scene": {s}, "output": "b", "samples": 3}}\n')
+    with pytest.raises(UsageError, match=r"jobs\.jsonl:2: job 'b': samples must be 1, 2 or 4"):
+        load_job_file(jf)
+    jf.write_text(f'{{"scene": {s}, "output": "a"}}\n\n{{"id": "a", "scene": {s}, "output": "b"}}\n')
+    with pytest.raises(UsageError, match=r"jobs\.jsonl:3: the job's id 'a' is also line 1's"):
+        load_job_file(jf)
+    jf.write_text(f'{{"id": "x", "scene": {s}, "output": "o"}}\n{{"id": "y", "scene": {s}, "output": "./o"}}\n')
+    with pytest.raises(UsageError, match=r"jobs\.jsonl:2: the job's output 'o' is also line 1's"):
+        load_job_file(jf)
+
+
+def test_cluster_local_without_a_count_says_local_n():
+    """--cluster local was handed to Dask, which said "missing port number in address 'local'"."""
+    from glpipe.distributed import parse_cluster
+    from glpipe.errors import UsageError
+    assert parse_cluster("local:2") == ("local", 2)
+    assert parse_cluster("tcp://10.0.0.5:8786") == ("address", "tcp://10.0.0.5:8786")
+    for value in ("local", "LOCAL", "localhost"):
+        with pytest.raises(UsageError, match=r"write local:N for a local cluster of N worker processes"):
+            parse_cluster(value)
+
+
+def test_job_outputs_that_cannot_be_file_names_are_refused_up_front(scenes):
+    """A NUL in output crashed the worker with a raw ValueError, a 300-character output with a
+    raw ENAMETOOLONG OSError, and "." wrote hidden files named "..0000.png"."""
+    from glpipe.errors import UsageError
+    scene = str(scenes["sphere"])
+    with pytest.raises(UsageError, match=r"holds control characters \('\\x00'\)"):
+        Job(scene=scene, output="a\x00b")
+    with pytest.raises(UsageError, match=r"holds control characters \('\\n'\)"):
+        Job(scene=scene, output="a\nb")
+    with pytest.raises(UsageError, match="names a folder, not a file prefix"):
+        Job(scene=scene, output=".")
+    with pytest.raises(UsageError, match="is too long: a file name is at most 255 bytes"):
+        Job(scene=scene, output="x" * 300)
+    with pytest.raises(UsageError, match="is too long"):
+        Job(scene=scene, output="d/" + "x" * 240)
+    assert Job(scene=scene, output="d/" + "x" * 230).output == "d/" + "x" * 230
+    assert Job(scene=scene, output="a/./b/").output == "a/b"
+
+
+def test_cluster_scene_files_of_one_stem_are_refused_naming_both(scenes, tmp_path, capsys):
+    """Two scene files a/barn.toml and b/barn.toml (or one given twice) were refused as "two jobs
+    have the id 'barn'; give each its own", an id the command line has no way to give."""
+    other = write_scene(tmp_path / "b", "sphere")
+    for pair in ((scenes["sphere"], other), (scenes["sphere"], scenes["sphere"])):
+        assert main(["batch", "--cluster", "local:1", str(pair[0]), str(pair[1]), "-o", str(tmp_path / "out")]) == 2
+        err = capsys.readouterr().err
+        assert f"{pair[0]} and {pair[1]} would write the same files (sphere.*)" in err, err
+        assert "--job-file" in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_resources_on_a_local_cluster_are_refused_rather_than_waiting_forever(scenes, tmp_path, capsys):
+    """--resources GPU=1 with --cluster local:1 waited forever without a word (the local
+    workers have no resources, so Dask never starts a job): refused before any cluster starts."""
+    t0 = time.monotonic()
+    assert main(["batch", "--cluster", "local:1", "--resources", "GPU=1", str(scenes["sphere"]),
+                 "-o", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "--resources GPU=1: the workers of --cluster local:1 have no resources" in err, err
+    assert time.monotonic() - t0 < 30 and not (tmp_path / "out").exists()
+
+
+def test_an_orbit_of_a_posed_camera_is_refused_not_n_copies_of_one_view():
+    """cameras=N on examples/opencv_camera.toml (a camera_to_world pose) gave N identical
+    views: replacing eye does not move a posed camera. A look-at camera still orbits."""
+    from glpipe.distributed import orbit_cameras
+    from glpipe.errors import UsageError
+    posed = glpipe.load_scene(ROOT / "examples" / "opencv_camera.toml").camera
+    with pytest.raises(UsageError, match=r"cameras=3: an orbit moves the camera's eye .* placed by "
+                                         r"camera_to_world, world_to_camera or intrinsics"):
+        orbit_cameras(posed, 3)
+    with pytest.raises(UsageError, match="every view would be the same image"):
+        orbit_cameras(glpipe.Camera.from_intrinsics(60, 60, 31.5, 23.5, 64, 48), 2)
+    assert len(orbit_cameras(posed, 1)) == 1                 # one view: the camera itself
+    views = orbit_cameras(glpipe.Camera(eye=(0, 1, 4)), 4)
+    assert len({tuple(np.round(v.eye, 6)) for v in views}) == 4
