@@ -276,3 +276,26 @@ def test_camera_fov_too_narrow_for_float32_is_refused():
         with pytest.raises(glpipe.SceneError, match="camera.fov_y .* too narrow"):
             glpipe.Camera(fov_y=fov)
     glpipe.render(glpipe.Scene(camera=glpipe.Camera(fov_y=1e-27)), 8, 8, backend="reference")
+
+
+@pytest.mark.parametrize("make", [
+    lambda: glpipe.Material(opacity="0.5"),
+    lambda: glpipe.Material(shininess="32"),
+    lambda: glpipe.Material(shininess=b"32"),
+    lambda: glpipe.Object(glpipe.primitives.sphere(8, 5), alpha_cutoff="0.5"),
+    lambda: glpipe.Light(position=(1.0, 2.0, 3.0), attenuation=("1", 0.0, 0.0)),
+], ids=["opacity", "shininess", "bytes", "alpha_cutoff", "attenuation"])
+def test_numbers_given_as_strings_are_refused_as_scene_files_refuse_them(make):
+    with pytest.raises(glpipe.SceneError, match="must be a number"):
+        make()
+
+
+def test_opacity_on_an_opaque_object_is_said_to_have_no_effect():
+    glass = glpipe.Material(opacity=0.2)
+    with pytest.warns(UserWarning, match="opacity 0.2 has no effect on an opaque object"):
+        glpipe.Object(glpipe.primitives.sphere(8, 5), glass)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        glpipe.Object(glpipe.primitives.sphere(8, 5), glass, blend="alpha")
+        glpipe.Object(glpipe.primitives.sphere(8, 5), glass, alpha_cutoff=0.5)
+        glpipe.Object(glpipe.primitives.sphere(8, 5), glpipe.Material())

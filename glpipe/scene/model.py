@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import functools
 import math
+import warnings
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,7 +42,8 @@ MAX_FLOAT = float(np.finfo(np.float32).max)
 
 
 def _finite(name: str, value) -> float:
-    if isinstance(value, (bool, np.bool_)):
+    # float("0.5") would take a string: scene files refuse one, so does Python
+    if isinstance(value, (bool, np.bool_, str, bytes)):
         raise SceneError(f"{name} must be a number, got {value!r}")
     try:
         v = float(value)
@@ -1007,6 +1009,12 @@ class Object:
             raise SceneError(f"object.alpha_cutoff must be in [0, 1] (fragments of lower alpha are "
                              f"discarded; 0 keeps all), got {cut}")
         object.__setattr__(self, "alpha_cutoff", cut)
+        if self.blend == "opaque" and cut == 0.0 and self.material.opacity < 1.0:
+            # an opaque object ignores its alpha, as GL does without blending: say so once here
+            # rather than draw a "transparent" material solid without a word
+            warnings.warn(f"object (mesh {self.mesh.name!r}): material.opacity {self.material.opacity:g} "
+                          "has no effect on an opaque object; give the object blend = \"alpha\" "
+                          "(or alpha_cutoff) to use it", stacklevel=3)
         if self.depth_write is None:
             object.__setattr__(self, "depth_write", self.blend == "opaque")
         if not isinstance(self.depth_write, (bool, np.bool_)):
