@@ -572,7 +572,7 @@ def test_vertex_colour_alpha_with_textures_samples_and_cpu_model():
 
 
 # the opaque quad keeps _rgba_quad_scene's opacity 0.8 on purpose: it must not show
-@pytest.mark.filterwarnings("ignore:object .mesh 'rgba_quad'.: material.opacity 0.8 has no effect")
+@pytest.mark.filterwarnings("ignore:object .mesh 'rgba_quad'.. material.opacity 0.8 has no effect")
 def test_opaque_rgba_colours_are_rgb():
     """An alpha of 1 at every vertex is an RGB mesh (the same arrays, the same programs, the same
     frame); an opaque object ignores the alpha (as its opacity) and draws as the RGB mesh."""
