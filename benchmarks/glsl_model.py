@@ -1,7 +1,7 @@
 """The reference's CPU model of the stock shaders (glpipe.reference.glsl) against its hand-written
 model of them, on the benchmark's 100k-triangle sphere (benchmarks/run.py build_scene).
 
-    PYTHONPATH=. .venv/bin/python benchmarks/glsl_model.py [--size 512] [--runs 5]
+    PYTHONPATH=. .venv/bin/python benchmarks/glsl_model.py [--size 512] [--runs 5] [--rows ...]
 
 Per shading: the median of N reference renders after a warm-up render (which compiles the
 program: glslang + spirv-opt, cached afterwards), each path's vertex and shade stage times
@@ -21,7 +21,9 @@ sys.path.insert(0, str(HERE))
 
 import numpy as np  # noqa: E402
 
-from run import SPHERES, build_scene, texture_of  # noqa: E402
+from run import CACHE, IMAGE_SIZE, SPHERES, build_scene, texture_of, write_image  # noqa: E402
+
+ROWS = ("gouraud", "phong", "textured", "image")
 
 
 def main(argv=None) -> int:
@@ -29,6 +31,8 @@ def main(argv=None) -> int:
     ap.add_argument("--size", type=int, default=512)
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--mesh", default="sphere-100k", choices=list(SPHERES))
+    ap.add_argument("--rows", nargs="+", default=list(ROWS), choices=ROWS,
+                    help="image = Phong + a 1024² image texture, as benchmarks/run.py's image rows")
     args = ap.parse_args(argv)
     from glpipe.scene import primitives
     from glpipe.gl.shaders import packaged_shader_dir
@@ -39,9 +43,13 @@ def main(argv=None) -> int:
           "runs after a warm-up")
     print(f"{'shading':10} {'hand-written':>12} {'CPU model':>10} {'ratio':>6}   "
           f"{'vertex h/m':>13} {'shade h/m':>13}  images")
-    for row in ("gouraud", "phong", "textured"):
+    image_path = CACHE / f"image-{IMAGE_SIZE}.png"
+    if "image" in args.rows and not image_path.exists():
+        CACHE.mkdir(exist_ok=True)
+        write_image(image_path, IMAGE_SIZE)
+    for row in args.rows:
         shading, tex = texture_of(row)
-        scene = build_scene(mesh, "sphere", shading, tex)
+        scene = build_scene(mesh, "sphere", shading, tex, str(image_path))
         times = {"hand": [], "model": []}
         stages = {"hand": [], "model": []}
         frames = {}

@@ -32,6 +32,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import driver
+
 F32 = np.float32
 
 
@@ -271,7 +273,6 @@ def matrix_over_scalar(m, s):
 # on a CPU with FMA3, a multiply and an add where llvmpipe runs without it. Which one the
 # current driver does is ``reference.driver.current().fused``; these follow it.
 def _fused() -> bool:
-    from .. import driver
     return driver.current().fused
 
 

@@ -63,6 +63,14 @@ def _daz(v):
     return v
 
 
+def _copy_value(v):
+    """A value (an array, or the lists of an array or struct) as a copy: a constant shared by
+    the runs of a module must not be changed through one run's outputs."""
+    if isinstance(v, list):
+        return [_copy_value(x) for x in v]
+    return v.copy() if isinstance(v, np.ndarray) else v
+
+
 def _has_subnormal(v) -> bool:
     if isinstance(v, list):
         return any(_has_subnormal(x) for x in v)
@@ -238,6 +246,17 @@ class Machine:
         self._ret = None
         self.lines = lines
         self.file = stage_file
+        # Everything below depends on the module alone once it is folded (the first machine of
+        # a module folds and rewrites it): later machines, one per run, copy it from the
+        # module (1.7 ms a run, of a 5 ms fragment run's fixed cost, for the stock Phong
+        # shader). _last_additions is in the key: a test replaces it.
+        key = (type(self), calls, _last_additions)
+        static = module.machine_static.get(key) if module.folded is not None else None
+        if static is not None:
+            self.__dict__.update(static)
+            self.consts = {cid: _copy_value(v) for cid, v in static["consts"].items()}
+            return
+        was_folded = module.folded is not None
         # the compiler folds on the application's thread, without the rasterizer's DAZ (run()
         # sets it for the shader's own arithmetic)
         self.daz_args = False
@@ -308,6 +327,13 @@ class Machine:
             for blk in f.blocks.values():
                 for ins in blk.body:
                     self._literal_zero_division(ins, rows)
+        if was_folded:
+            module.machine_static[key] = {
+                "daz_args": False, "last_add": self.last_add, "fn": self.fn, "over": self.over,
+                "over_const": self.over_const, "subnormal_sources": self.subnormal_sources,
+                "discards": self.discards, "zero_over": self.zero_over,
+                "undefined_division": self.undefined_division,
+                "consts": {cid: _copy_value(v) for cid, v in self.consts.items()}}
 
     def _folded(self, v):
         """A value ``fold`` computed, as this machine holds values (the interval model: a point)."""

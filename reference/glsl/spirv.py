@@ -101,6 +101,7 @@ class Module:
     folded: dict | None = None                        # id -> value Mesa folds it to (execute.fold)
     no_body: dict = field(default_factory=dict)       # function id -> name: declared, never defined
     pow_forms: dict = field(default_factory=dict)     # Pow result id -> NIR's rewrite (algebraic.pow_forms)
+    machine_static: dict = field(default_factory=dict)   # execute.Machine's analyses of the folded module
 
     def name(self, i: int) -> str:
         return self.names.get(i, f"%{i}")
