@@ -352,16 +352,20 @@ def _draw_faces(fb, draw, prep, outs, slots, verts, per_vertex, a, b, order_base
                                covering=True)
         parts.append((tris, source[tris.source], clipped.values.reshape(-1, clipped.values.shape[2]), None))
         t = _lap(timings, "rasterize", t)
+    shading = None if program is None else _ProgramShading(fb, draw, prep, outs, slots, program)
     for tris, source, vertex_values, spans in parts:
         _draw_setup(fb, draw, prep, outs, slots, tris, source, vertex_values, a, order_base, timings,
-                    pass_buffers, object_id, program, spans)
+                    pass_buffers, object_id, program, spans, shading)
+    if shading is not None:
+        shading.flush(timings)
 
 
 def _draw_setup(fb, draw, prep, outs, slots, tris, source, vertex_values, a, order_base, timings,
-                pass_buffers, object_id, program, spans=None):
+                pass_buffers, object_id, program, spans=None, shading=None):
     """Set-up triangles of faces a.. (``source``: each one's face, from a) with their
     values per vertex (``tris.corner_vertex`` rows): coverage, depth test, shading.
-    spans: all of their spans, if made already (``rasterize.setup_parts``)."""
+    spans: all of their spans, if made already (``rasterize.setup_parts``). shading: the
+    ``_ProgramShading`` the CPU model's visible fragments wait in."""
     t = time.perf_counter()
     win = tris.window
     order_tri = order_base + a + source
@@ -377,7 +381,7 @@ def _draw_setup(fb, draw, prep, outs, slots, tris, source, vertex_values, a, ord
             if vals is None:
                 vals = _corner_values(vertex_values, tris.corner_vertex)
             t = _program_fragments(fb, draw, prep, outs, slots, win_p, vals[lo:hi], tris.front[lo:hi],
-                                   frags, zq, pixel, order, program, timings, t)
+                                   frags, zq, pixel, order, program, timings, t, shading)
         return
     shading = not prep.depth_only
     if shading:
@@ -539,11 +543,12 @@ def _draw_band(fb, draw, prep, outs, slots, piece, spans, pass_buffers, object_i
 
 
 def _program_fragments(fb, draw, prep, outs, slots, win, vals, front, frags, zq, pixel, order, program,
-                       timings, t) -> float:
+                       timings, t, shading=None) -> float:
     """Depth test and fragment shader of the CPU model on one piece of a draw (its triangles'
     ``win``, ``vals``, ``front``). A shader that can discard runs before the depth test (a
     discarded fragment writes no depth, so a farther one may win the pixel); one that cannot
-    runs on the visible fragments only, as the hand-written path does."""
+    runs on the visible fragments only, as the hand-written path does, later, with the other
+    pieces' (``shading``, a ``_ProgramShading``; None: now)."""
     rank = depth.key_ranks(order, draw.obj.depth_func)
 
     def shade_batch(f):
@@ -575,9 +580,45 @@ def _program_fragments(fb, draw, prep, outs, slots, win, vals, front, frags, zq,
     t = _lap(timings, "depth", t)
     if not prep.depth_only and len(visible):
         for f in (visible[i:i + FRAGMENTS_PER_BATCH] for i in range(0, len(visible), FRAGMENTS_PER_BATCH)):
+            if shading is not None:
+                shading.add(win, vals, front, frags.tri[f], frags.x[f], frags.y[f], pixel[f], timings)
+                continue
             rgba, _ = shade_batch(f)
             write_colors(fb, pixel[f], rgba)
     return _lap(timings, "shade", t)
+
+
+class _ProgramShading:
+    """The visible fragments of a draw's pieces, depth-tested, waiting to be shaded by the CPU
+    model in one run of the fragment shader (``ProgramModel.fragments``) of up to
+    FRAGMENTS_PER_BATCH fragments: a run's fixed cost (~5 ms of Python for the stock Phong
+    shader) was paid per piece, three pieces a frame for 100k triangles at 512². Their colours
+    are written piece after piece, in the order they were depth-tested, so a pixel a later
+    piece won takes its colour; a colour is read by nothing before (a blended draw and a
+    shader that discards do not come here)."""
+
+    def __init__(self, fb, draw, prep, outs, slots, program):
+        self.fb, self.draw, self.prep, self.outs, self.slots, self.program = fb, draw, prep, outs, slots, program
+        self.batches, self.pixels, self.n = [], [], 0
+
+    def add(self, win, vals, front, tri, x, y, pixel, timings):
+        if self.n + len(tri) > FRAGMENTS_PER_BATCH:
+            self.flush(timings)
+        self.batches.append((win, vals, front, tri, x, y))
+        self.pixels.append(pixel)
+        self.n += len(tri)
+
+    def flush(self, timings):
+        if not self.batches:
+            return
+        t = time.perf_counter()
+        rgba, _ = self.program.fragments(self.draw, self.prep, self.outs, self.slots, self.batches)
+        a = 0
+        for pixel in self.pixels:
+            write_colors(self.fb, pixel, rgba[a:a + len(pixel)])
+            a += len(pixel)
+        self.batches, self.pixels, self.n = [], [], 0
+        _lap(timings, "shade", t)
 
 
 def write_colors(fb, pixel: np.ndarray, colors: np.ndarray) -> None:

@@ -274,6 +274,11 @@ class _Recorder:
             self.variable.collect(self, outs, window, values, front, tri, x, y, killed, packed)
         return rgba, killed
 
+    def fragments(self, draw, prep, outs, slots, batches):
+        """``ProgramModel.fragments``: each batch through ``fragment`` (its fragments recorded)."""
+        parts = [self.fragment(draw, prep, outs, slots, *batch) for batch in batches]
+        return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+
 
 def _debug_stage(model):
     return Stage(model.sources[1], "fragment", optimise=False)

@@ -20,7 +20,7 @@ from glpipe.errors import ShaderError
 from glpipe.gl.programs import alpha_defines, program_defines, program_files, light_defines, uniform_values
 from glpipe.gl.shaders import load_shader
 
-from ..interpolate import interpolate
+from ..interpolate import evaluate_perspective, interpolate, perspective_planes
 from ..shade import VertexOutputs
 from ..texture import needs_quads, sample_image, sample_mipmapped
 from . import spirv
@@ -668,20 +668,38 @@ class ProgramModel:
     # ------------------------------------------------------------------ fragment stage
     def fragment(self, draw, prep, outs, slots, window, values, front, tri, x, y):
         """-> (rgba (n, 4) float32, killed (n,) bool) for fragments (tri, x, y)."""
-        n = len(tri)
+        return self.fragments(draw, prep, outs, slots, [(window, values, front, tri, x, y)])
+
+    def fragments(self, draw, prep, outs, slots, batches):
+        """``fragment`` of several pieces of one draw in one run of the fragment shader:
+        batches, a list of (window, values, front, tri, x, y) each as ``fragment`` takes them
+        (tri indexing its own window, values and front) -> (rgba (n, 4), killed (n,)) of all
+        their fragments, one batch after another. Every lane computes alone (a quad's lanes
+        are of one batch), so the bits are those of one run per batch; one run costs a
+        shader's fixed cost (~5 ms of Python for the stock Phong shader) once, not per piece."""
+        batches = list(batches)
+        n = sum(len(b[3]) for b in batches)
         st = self.fs
         quads = st.derivatives or (st.samples_levels and needs_quads(slots))
-        tri4, x4, y4, pick = quad_lanes(tri, x, y) if quads else (tri, x, y, None)
-        inputs = self.fragment_inputs(outs, window, values, front, tri4, x4, y4)
+        picks, lanes = [], []
+        if quads:
+            off = 0
+            for k, (window, values, front, tri, x, y) in enumerate(batches):
+                tri4, x4, y4, pick = quad_lanes(tri, x, y)
+                batches[k] = (window, values, front, tri4, x4, y4)
+                picks.append(pick + off)
+                off += len(tri4)
+        inputs = self._fragment_inputs(outs, [b + (None,) for b in batches])
+        m = sum(len(b[3]) for b in batches)
         uvals = uniform_values(prep, draw, slots)
-        res, killed = st.run(inputs, st.uniforms(uvals), st.samplers(uvals, slots, len(tri4) if quads else None),
-                             len(tri4))
+        res, killed = st.run(inputs, st.uniforms(uvals), st.samplers(uvals, slots, m if quads else None), m)
         if self.frag_out is None:
             raise ShaderError(self._no_output)
         c = res[self.frag_out]
         comps = c.shape[0] if c.ndim == 2 else 1
-        c = np.broadcast_to(c.reshape(comps, -1), (comps, len(tri4)))
-        if pick is not None:
+        c = np.broadcast_to(c.reshape(comps, -1), (comps, m))
+        if quads:
+            pick = np.concatenate(picks) if len(picks) > 1 else picks[0]
             c, killed = c[:, pick], killed[pick]
         rgba = np.zeros((n, 4), F32)
         rgba[:, 3] = 1
@@ -694,15 +712,23 @@ class ProgramModel:
         compilation of the same fragment shader (the probe's unoptimised one), whose variables
         have other ids: its inputs are matched by name. primitive: per set-up triangle, its
         primitive's index in the draw (gl_PrimitiveID without a geometry shader), if known."""
-        n = len(tri)
-        v = np.empty((n, values.shape[2]), F32, order="F")
-        smooth = ~outs.flat
-        if smooth.any():
-            v[:, smooth] = interpolate(window, values[:, :, smooth], tri, x, y)
-        if outs.linear.any():
-            v[:, outs.linear] /= v[:, outs.columns[W_CLIP]]
-        if outs.flat.any():
-            v[:, outs.flat] = values[tri, 0][:, outs.flat]      # corner 0 is the provoking vertex
+        return self._fragment_inputs(outs, [(window, values, front, tri, x, y, primitive)], stage)
+
+    # Fragments interpolated at a time: a channel's float64 temporaries (three of this many
+    # values) stay in the cache; over a whole batch (10^5 fragments and more) every pass of
+    # the evaluation went to memory.
+    INTERPOLATION_BLOCK = 1 << 14
+
+    def _fragment_inputs(self, outs, batches, stage=None) -> dict:
+        """``fragment_inputs`` of the fragments of several batches (window, values, front, tri,
+        x, y, primitive), one after another in the lanes."""
+        n = sum(len(b[3]) for b in batches)
+        v = np.empty((n, batches[0][1].shape[2]), F32, order="F")
+        a = 0
+        for window, values, _, tri, x, y, _ in batches:
+            b = a + len(tri)
+            self._interpolate(outs, window, values, tri, x, y, v[a:b])
+            a = b
         st = self.fs if stage is None else stage
         inputs = {}
         for name, vid, _, comps, _ in self.varyings:
@@ -723,6 +749,14 @@ class ProgramModel:
                     col = col.view(dt)
                 val = _set(val, path, col if comps else np.ascontiguousarray(col[0]), None)
             inputs[vid] = val
+
+        def joined(per_batch):
+            parts = [per_batch(*b) for b in batches]
+            return parts[0] if len(parts) == 1 else np.concatenate(parts, axis=-1)
+
+        def frag_coord(window, values, front, tri, x, y, primitive):
+            zw = interpolate(window, window[:, :, 2:4], tri, x, y, perspective=False)
+            return np.stack([(x + F32(0.5)).astype(F32), (y + F32(0.5)).astype(F32), zw[:, 0], zw[:, 1]])
         for vid, (ptype, storage) in st.module.variables.items():
             if storage != "Input":
                 continue
@@ -732,18 +766,38 @@ class ProgramModel:
                 t = st.module.types[st.type_of(vid)]
                 inputs[vid] = np.zeros((t.n, 1) if t.kind == "vector" else 1, F32)
             if b == "FrontFacing":
-                inputs[vid] = front[tri]
+                inputs[vid] = joined(lambda window, values, front, tri, x, y, primitive: front[tri])
             elif b == "FragCoord":
-                zw = interpolate(window, window[:, :, 2:4], tri, x, y, perspective=False)
-                inputs[vid] = np.stack([(x + F32(0.5)).astype(F32), (y + F32(0.5)).astype(F32),
-                                        zw[:, 0], zw[:, 1]])
-            elif b == "PrimitiveId" and primitive is not None:
+                inputs[vid] = joined(frag_coord)
+            elif b == "PrimitiveId" and all(batch[6] is not None for batch in batches):
                 # primitive: (T,) the index in its draw of each set-up triangle's primitive
-                inputs[vid] = np.asarray(primitive)[tri].astype(np.int32)
+                inputs[vid] = joined(lambda window, values, front, tri, x, y, primitive:
+                                     np.asarray(primitive)[tri].astype(np.int32))
             elif b is not None:
                 raise ShaderError(f"{st.lines.where(st.module.first_use_line(vid))}: the built-in input "
                                   f"{st.module.glsl_builtin(vid)} is not supported by the reference's CPU model")
         return inputs
+
+    def _interpolate(self, outs, window, values, tri, x, y, v):
+        """The varyings' columns of fragments (tri, x, y) into v (n, K), column-major: smooth
+        ones perspective-correct (set up once, evaluated in blocks of INTERPOLATION_BLOCK
+        fragments), noperspective ones divided by the interpolated clip w, flat ones the
+        provoking vertex's."""
+        n = len(tri)
+        smooth = ~outs.flat
+        if smooth.any():
+            planes = perspective_planes(window, values[:, :, smooth] if not smooth.all() else values)
+            step = self.INTERPOLATION_BLOCK
+            for a in range(0, n, step):
+                b = min(n, a + step)
+                if smooth.all():
+                    evaluate_perspective(planes, tri[a:b], x[a:b], y[a:b], out=v[a:b])
+                else:
+                    v[a:b, smooth] = evaluate_perspective(planes, tri[a:b], x[a:b], y[a:b])
+        if outs.linear.any():
+            v[:, outs.linear] /= v[:, outs.columns[W_CLIP]]
+        if outs.flat.any():
+            v[:, outs.flat] = values[tri, 0][:, outs.flat]      # corner 0 is the provoking vertex
 
 
 def quad_lanes(tri, x, y):
