@@ -181,6 +181,9 @@ def flush_subnormals(x: np.ndarray) -> np.ndarray:
     """Subnormal float32 values flushed to (signed) zero, as llvmpipe's DAZ/FTZ does (Mesa
     util_fpstate_set_denorms_to_zero, set for its vertex and fragment stages); the dtype is
     kept, so integer values pass unchanged."""
+    if isinstance(x, np.ndarray) and x.dtype == _F and x.ndim:
+        if not has_subnormal(x):
+            return x
     sub = np.abs(x) < _TINY
     if sub.any():
         sub &= x != 0
@@ -188,6 +191,18 @@ def flush_subnormals(x: np.ndarray) -> np.ndarray:
             # copysign, not x * 0: the same signed zero, without 0 * inf's warning where x is infinite
             x = np.where(sub, np.copysign(np.zeros_like(x), x), x)
     return x
+
+
+def has_subnormal(x: np.ndarray) -> bool:
+    """Whether a float32 array holds a subnormal value: its magnitude's bits minus one are
+    below 0x7FFFFF exactly for the subnormals (0 wraps to the largest uint32), so one
+    reduction answers, where ``0 < |x| < FLT_MIN`` took two comparisons, a mask and two
+    reductions wherever x held a zero (most arrays of a shader: max(x, 0.0), clamps)."""
+    if x.size == 0:
+        return False
+    bits = np.abs(x).view(np.uint32)
+    bits -= np.uint32(1)
+    return bool(bits.min() < np.uint32(0x007FFFFF))
 
 
 def _z(x):

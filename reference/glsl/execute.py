@@ -28,7 +28,7 @@ import re
 import numpy as np
 
 from glpipe.errors import ShaderError
-from glpipe.scene.procedural import flush_subnormals
+from glpipe.scene.procedural import flush_subnormals, has_subnormal
 
 from . import algebraic
 from . import builtins as _bi
@@ -75,8 +75,7 @@ def _has_subnormal(v) -> bool:
     if isinstance(v, list):
         return any(_has_subnormal(x) for x in v)
     if isinstance(v, np.ndarray) and v.dtype == np.float32 and v.size:
-        a = np.abs(v)
-        return bool(((a < F32(1.1754944e-38)) & (a > 0)).any())
+        return has_subnormal(v.reshape(-1))
     return False
 
 
@@ -832,6 +831,8 @@ class Machine:
             if name == "FaceForward":
                 # dot(Nref, I) < 0 ? N : -N: the dot reads through DAZ, N is selected as it is
                 return g(V[o[2]], *self._args(o[3:]))
+            if name in _ON_ACTIVE_LANES and type(mask) is np.ndarray:
+                return _on_lanes(g, self._args(o[2:]), mask)
             return g(*self._args(o[2:]))
         if op in ("ConvertFToS", "ConvertFToU", "ConvertSToF", "ConvertUToF", "Bitcast", "SConvert",
                   "UConvert", "FConvert"):
@@ -936,6 +937,8 @@ class Machine:
             t_ = np.trunc(x)
             bad = ~np.isfinite(t_) | (t_ >= 2.0 ** 31) | (t_ < -(2.0 ** 31))
             if elem.signed:
+                if not bad.any():
+                    return t_.astype(np.int32)
                 return np.where(bad, np.int32(-2 ** 31), np.where(bad, 0, t_).astype(np.int32))
             # LLVM's fptoui on x86 (gallivm emits LLVMBuildFPToUI for f2u32): below 2^31 the signed
             # cvttps2dq (a negative value keeps its two's-complement bits, uint(-1.0) == 0xFFFFFFFF),
@@ -1085,13 +1088,23 @@ def _driver_min(a, b):
     paths (measured with GALLIUM_OVERRIDE_CPU_CAPS). Not np.fmin: which zero it returns depends
     on NumPy's SIMD kernel, so on the CPU and on where in the array the value lies (the
     vectorised body and the scalar tail of one call disagree)."""
+    if _few_lanes_not_nan(b):
+        return np.where(a < b, a, b)        # max(x, 0.0), clamp's bounds: no NaN b to select for
     return np.where(b != b, a, np.where(a < b, a, b))
 
 
 def _driver_max(a, b):
     """GLSL max as llvmpipe computes it: ``maxps(a, b)`` then ``isnan(b) ? a : that``; see
     ``_driver_min``."""
+    if _few_lanes_not_nan(b):
+        return np.where(a > b, a, b)
     return np.where(b != b, a, np.where(a > b, a, b))
+
+
+def _few_lanes_not_nan(b) -> bool:
+    """b is a uniform value (one lane: a constant, a uniform) without a NaN: then min and max
+    need no NaN select, a pass over all lanes saved (checking more lanes would cost one)."""
+    return isinstance(b, np.ndarray) and b.shape[-1:] == (1,) and b.size <= 16 and not np.isnan(b).any()
 
 
 def _fadd(a, b):
@@ -1478,6 +1491,35 @@ def _modf(x):
 def _frexp(x):
     m, e = np.frexp(x)
     return m.astype(F32), e.astype(np.int32)
+
+
+# Built-ins computed on the lanes that run them only, where a selection leaves out enough of
+# them (``_on_lanes``): each is tens of passes over its lanes (gallivm's polynomials), so
+# gathering the operands and scattering the result pays. Lighting's ``if (lambert > 0.0)
+# spec = pow(phong, shininess)`` is one: the lanes facing away from the light skip the pow.
+_ON_ACTIVE_LANES = frozenset({"Pow", "Exp", "Exp2", "Log", "Log2", "Sin", "Cos", "Tan", "Asin", "Acos",
+                              "Atan", "Atan2", "Sinh", "Cosh", "Tanh", "Asinh", "Acosh", "Atanh"})
+# ... when at most this fraction of the lanes runs them (the gather and scatter cost ~4 passes)
+ON_LANES_FRACTION = 0.8
+
+
+def _on_lanes(g, args, mask):
+    """g(*args), elementwise over the lanes, computed on the ``mask`` lanes only: the other
+    lanes of the result are 0. A lane outside the mask of the block an instruction runs in
+    never reads its result (its Phi takes another edge's value; in a loop the lane keeps its
+    previous value, ``Machine._block``), so only the bits of the mask lanes matter, and an
+    elementwise function gives them from those lanes alone."""
+    n = mask.shape[-1]
+    if n < 2 or not any(isinstance(a, np.ndarray) and a.shape[-1:] == (n,) for a in args):
+        return g(*args)
+    lanes = np.flatnonzero(mask)
+    if len(lanes) > ON_LANES_FRACTION * n:
+        return g(*args)
+    r = g(*[np.take(a, lanes, axis=-1) if isinstance(a, np.ndarray) and a.shape[-1:] == (n,) else a
+            for a in args])
+    out = np.zeros(r.shape[:-1] + (n,), r.dtype)
+    out[..., lanes] = r
+    return out
 
 
 _RAD = F32(np.pi / 180)
