@@ -453,8 +453,13 @@ class Machine:
             return [_daz(V[i]) for i in ids]
         return [V[i] for i in ids]
 
-    def run(self, inputs: dict, uniforms: dict, samplers: dict, n: int):
+    def run(self, inputs: dict, uniforms: dict, samplers: dict, n: int, unread_outputs=frozenset()):
+        """unread_outputs: Output variable ids the caller does not read (a vertex shader's
+        varyings the fragment shader does not declare): the instructions that compute only
+        them are not run (``unread_instructions``), as Mesa's linker removes such varyings
+        (nir_remove_unused_varyings); those outputs are then left at zero."""
         self.n = n
+        self.skip = unread_instructions(self.m, unread_outputs) if unread_outputs else frozenset()
         per_op = self.DAZ_PER_OPERATION and FLUSH_SUBNORMALS
         load = (lambda v: v) if per_op else _daz
         self.daz_args = per_op and (self.subnormal_sources or any(
@@ -629,7 +634,10 @@ class Machine:
         merge_old = self.depth > 0 and not full
         vals = self.vals
         folded = self.m.folded
+        skip = getattr(self, "skip", ())
         for ins in block.body:
+            if skip and id(ins) in skip:
+                continue
             if ins.result in folded:
                 if self.trace is not None:
                     self.trace.value(self, ins, vals[ins.result], mask)
@@ -1009,6 +1017,75 @@ def fold(machine) -> dict:
                 continue
             vals[ins.result] = out[ins.result] = v
             known.add(ins.result)
+    return out
+
+
+# Instructions that only compute a value (no store, no call, no discard): ``unread_instructions``
+# may leave them out. Any other instruction is kept with everything it reads.
+_VALUE_ONLY = frozenset({"Load", "AccessChain", "InBoundsAccessChain", "Phi", "Variable", "Undef", "Image",
+                         "SampledImage", "ImageSampleImplicitLod", "ImageSampleExplicitLod",
+                         "ImageSampleProjImplicitLod", "ImageSampleProjExplicitLod", "ImageFetch",
+                         "ImageQuerySize", "ImageQuerySizeLod"})
+
+
+def unread_instructions(module, unread_outputs) -> frozenset:
+    """The ``id()`` of each instruction of ``module`` that only computes what is stored to the
+    Output variables ``unread_outputs`` (set of ids): their stores, and the values nothing else
+    reads. An output the shader loads back (``v *= w`` on an output) is kept. Computed once
+    per module and set of outputs."""
+    key = ("unread", frozenset(unread_outputs))
+    hit = module.machine_static.get(key)
+    if hit is not None:
+        return hit
+    defs, body, terms = {}, [], []
+    for f in module.functions.values():
+        for blk in f.blocks.values():
+            body.extend(blk.body)
+            if blk.terminator is not None:
+                terms.append(blk.terminator)
+    for ins in body:
+        if ins.result is not None:
+            defs[ins.result] = ins
+
+    def root(pid):
+        while pid in defs and defs[pid].op in ("AccessChain", "InBoundsAccessChain"):
+            pid = defs[pid].operands[0]
+        return pid
+
+    def reads(ins):
+        return value_ids(ins) if ins.op in _LITERAL_TAIL or ins.op == "ExtInst" else ins.operands
+
+    unread = set(unread_outputs)
+    while True:
+        needed, work = set(), []
+
+        def need(ins):
+            for i in reads(ins):
+                if isinstance(i, int) and i not in needed:
+                    needed.add(i)
+                    work.append(i)
+        skip = set()
+        for ins in body:
+            if ins.op == "Store" and root(ins.operands[0]) in unread:
+                skip.add(id(ins))
+            elif ins.op == "Store" or not (ins.op in _VALUE_ONLY or ins.op in _OPS or ins.op in _PURE
+                                           or ins.op in _DERIVATIVES) or (
+                    ins.op == "ExtInst" and GLSL_STD_450.get(ins.operands[1]) in ("Modf", "Frexp")):
+                need(ins)
+                if ins.result is not None:
+                    needed.add(ins.result)
+        for t in terms:
+            need(t)
+        while work:
+            d = defs.get(work.pop())
+            if d is not None:
+                need(d)
+        loaded_back = {root(ins.operands[0]) for ins in body if ins.op == "Load" and ins.result in needed} & unread
+        if not loaded_back:
+            break
+        unread -= loaded_back
+    skip |= {id(ins) for ins in body if ins.result is not None and ins.result not in needed}
+    module.machine_static[key] = out = frozenset(skip)
     return out
 
 

@@ -51,9 +51,12 @@ class Stage:
             key = module.builtin(vid) or module.name(vid)
             self.vars[(storage, key)] = vid
 
-    def run(self, inputs, uniforms, samplers, n, machine=Machine):
-        """machine: the executor class (``intervals.IntervalMachine`` for conformance mode)."""
+    def run(self, inputs, uniforms, samplers, n, machine=Machine, unread_outputs=frozenset()):
+        """machine: the executor class (``intervals.IntervalMachine`` for conformance mode).
+        unread_outputs: see ``execute.Machine.run``."""
         machine = machine(self.module, self.lines, str(self.file))
+        if unread_outputs:
+            return machine.run(inputs, uniforms, samplers, n, unread_outputs), machine.killed
         return machine.run(inputs, uniforms, samplers, n), machine.killed
 
     def type_of(self, vid):
@@ -337,6 +340,14 @@ class ProgramModel:
                 self.noperspective.add(name)
             self.varyings.append((name, vid, vs_vid, comps, spirv.DECORATION_FLAT in deco))
         self._refuse_unmodelled(depth_used, clip_distances)
+        # the vertex shader's outputs no fragment input reads (a tangent the shading without a
+        # bump map declares and never uses): the vertex stage does not compute them, as the
+        # driver's linker removes them; the built-ins (gl_Position, gl_ClipDistance) stay
+        vm = self.vs.module
+        read = {vs_vid for _, _, vs_vid, _, _ in self.varyings} | {c[2] for c in self.composites}
+        self.unread_outputs = frozenset(vid for vid, (ptype, storage) in vm.variables.items()
+                                        if storage == "Output" and vid not in read and not vm.builtin(vid)
+                                        and not self._builtin_block(vm, ptype))
         self.frag_out = None
         for vid, (ptype, storage) in fm.variables.items():
             if storage == "Output" and not fm.builtin(vid):
@@ -370,6 +381,12 @@ class ProgramModel:
                     raise ShaderError(f"{st.lines.where(line)}: writing "
                                       f"{spirv.GLSL_BUILTINS.get(b, b)} is not supported by the reference's "
                                       "CPU model (the driver acts on it; the model would ignore it)")
+
+    @staticmethod
+    def _builtin_block(m, ptype) -> bool:
+        """A pointer type to a struct with built-in members (gl_PerVertex)."""
+        t = m.types[m.pointee(ptype)]
+        return t.kind == "struct" and any(m.builtin(m.pointee(ptype), k) for k in range(t.n))
 
     @staticmethod
     def _member_written(m, vid, member):
@@ -479,7 +496,7 @@ class ProgramModel:
         enabled gl_ClipDistance[i], added as the columns (" clip", i) for the clipper."""
         st = self.vs
         inputs, uniforms, samplers, n = self.vertex_inputs(draw, prep, slots, vin, mesh)
-        outs, _ = st.run(inputs, uniforms, samplers, n)
+        outs, _ = st.run(inputs, uniforms, samplers, n, unread_outputs=self.unread_outputs)
         pos = self._position(outs, n)
         copies = self.uniform_copies(inputs, uniforms, samplers, n)
         parts, columns, flat, linear, k = [], {}, [], [], 0
