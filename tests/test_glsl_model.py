@@ -172,6 +172,113 @@ def test_stock_model_equals_hand_written_one_sided_screen_linear(monkeypatch):
         assert_model_equals_hand_written(scene, monkeypatch)
 
 
+def test_model_in_pieces_flushes_and_lane_blocks_keeps_the_bits(monkeypatch):
+    """The model's fragment shader runs once over a draw's depth-tested pieces (render's
+    _ProgramShading, colours written piece after piece) and in blocks of whole quads over the
+    threads (ProgramModel._lane_blocks). Cut into many pieces, several runs per draw and many
+    lane blocks, overlapping two-sided faces with a bump map (quads) keep every colour: the
+    hand-written model's, and the frame of one run per draw."""
+    from glpipe.reference.glsl.program import ProgramModel
+    scene = _variant_scene("phong", "mixed", "bump", seed=3)
+    whole = assert_model_equals_hand_written(scene, monkeypatch, 128, 96)
+    runs = []
+    real_fragments, real_blocks = ProgramModel.fragments, ProgramModel._lane_blocks.__func__
+
+    def fragments(self, draw, prep, outs, slots, batches):
+        runs.append(len(batches))
+        return real_fragments(self, draw, prep, outs, slots, batches)
+
+    def lane_blocks(cls, m):
+        blocks = real_blocks(cls, m)
+        assert all(a % 4 == 0 for a, _ in blocks) and blocks[-1][1] == m
+        runs.append(-len(blocks))
+        return blocks
+    monkeypatch.setenv("GLPIPE_REFERENCE_THREADS", "2")
+    monkeypatch.setattr(ProgramModel, "fragments", fragments)
+    monkeypatch.setattr(ProgramModel, "_lane_blocks", classmethod(lane_blocks))
+    monkeypatch.setattr(ProgramModel, "LANES_PER_BLOCK", 64)
+    monkeypatch.setattr(ProgramModel, "INTERPOLATION_BLOCK", 100)
+    monkeypatch.setattr(R, "FRAGMENTS_PER_CHUNK", 300)
+    monkeypatch.setattr(R, "FRAGMENTS_PER_BATCH", 2000)
+    cut = assert_model_equals_hand_written(scene, monkeypatch, 128, 96)
+    assert np.array_equal(whole.color, cut.color)
+    batches = [r for r in runs if r > 0]
+    assert max(batches) > 1 and len(batches) > len(scene.objects), runs      # pieces joined, flushed again
+    assert min(runs) < -1, runs                                               # lanes in blocks
+
+
+def test_unread_vertex_outputs_are_skipped_unless_loaded_back(tmp_path):
+    """A vertex output no fragment input reads (the tangents of a shading without a bump map)
+    is not computed (execute.unread_instructions, as Mesa's linker removes the varying); one the
+    vertex shader loads back keeps its store, and the outputs read are the same bits either way."""
+    scene = _variant_scene("phong", "point", "procedural", seed=4)
+    readback = {"readback": [("phong.vert", "v_w = gl_Position.w;", "v_w = gl_Position.w + v_tangent_s.x;")]}
+    prep = prepare(scene, 96, 96)
+    draw = prep.draws[0]
+    slots, mesh = texture_slots(draw.obj), draw.obj.mesh
+    vin = vertex_input(mesh)
+    for shaders, loaded_back in ((STOCK, False), (edited_shaders(tmp_path, "readback", readback), True)):
+        model = program_model(draw, prep, slots, shaders)
+        vm = model.vs.module
+        assert {vm.name(v) for v in model.unread_outputs} == {"v_tangent_s", "v_tangent_t"}
+        skipped = execute.unread_instructions(vm, model.unread_outputs)
+        stores = {vm.name(ins.operands[0]): id(ins) in skipped for f in vm.functions.values()
+                  for b in f.blocks.values() for ins in b.body if ins.op == "Store"}
+        assert stores["v_tangent_t"] and stores["v_tangent_s"] != loaded_back, stores
+        assert not stores["v_pos_eye"] and not stores["v_w"]
+        pos, outs = model.vertex(draw, prep, slots, vin, mesh)
+        model.unread_outputs = frozenset()
+        try:
+            pos_all, outs_all = model.vertex(draw, prep, slots, vin, mesh)
+        finally:
+            del model.unread_outputs
+            model.__init__(*model.sources)
+        assert _same(pos, pos_all) and _same(outs.unique, outs_all.unique)
+
+
+def test_subnormal_check_and_builtins_on_active_lanes():
+    """has_subnormal answers 0 < |x| < FLT_MIN for every bit pattern near both bounds, either
+    sign, wherever the value lies in the array; the built-ins computed on a block's lanes only
+    (execute.on_lanes) give those lanes the bits of computing every lane; min/max with a
+    one-lane bound (no NaN select, execute._driver_min) keep the driver's zeros."""
+    from glpipe.scene.procedural import has_subnormal
+    tiny = np.finfo(np.float32).tiny
+    bits = np.concatenate([np.arange(0, 1 << 24, 97, dtype=np.uint32), np.arange(0x7F000000, 0x80000000, 4099, dtype=np.uint32),
+                           np.array([0x007FFFFF, 0x00800000, 1, 0], np.uint32)])
+    for sign in (0, 0x80000000):
+        x = (bits | np.uint32(sign)).view(np.float32)
+        want = (np.abs(x) < tiny) & (x != 0)
+        for k in range(0, len(x), 997):
+            block = x[k:k + 997]
+            assert has_subnormal(block) == bool(want[k:k + 997].any())
+            assert has_subnormal(block[::-1].reshape(1, -1).T) == bool(want[k:k + 997].any())
+    assert not has_subnormal(np.zeros(0, np.float32))
+    rng = np.random.default_rng(7)
+    n = 5000
+    special = np.array([0, -0.0, 1e-40, -1e-40, np.inf, -np.inf, np.nan, 1, -1, 88.7, -103.0], np.float32)
+    x = np.where(rng.random(n) < 0.1, rng.choice(special, n), rng.normal(0, 3, n)).astype(np.float32)
+    y = np.where(rng.random(n) < 0.1, rng.choice(special, n), rng.normal(0, 3, n)).astype(np.float32)
+    mask = rng.random(n) < 0.4
+    for name in sorted(execute.ON_ACTIVE_LANES):
+        g = execute._EXT[name]
+        args = (x, y) if name in ("Pow", "Atan2") else (x,)
+        with np.errstate(all="ignore"):
+            full, part = g(*args), execute.on_lanes(g, args, mask)
+            vec = execute.on_lanes(g, tuple(np.stack([a, a[::-1]]) for a in args), mask)
+        # a NaN's sign and payload come from NumPy's loops, which take operands in another order
+        # in a SIMD body than in its scalar tail (so by position in the array, with or without
+        # this): NaN lanes compare as NaN
+        for got in (part, vec[0]):
+            nan = np.isnan(full[mask])
+            assert np.array_equal(np.isnan(got[mask]), nan), name
+            assert np.array_equal(_bits(full)[mask][~nan], _bits(got)[mask][~nan]), name
+    for a, b, want_min, want_max in ((-0.0, 0.0, 0.0, 0.0), (0.0, -0.0, -0.0, -0.0), (np.nan, 1.0, 1.0, 1.0)):
+        av = np.full(33, a, np.float32)
+        lo = execute._EXT["FMin"](av, np.array([b], np.float32))
+        hi = execute._EXT["FMax"](av, np.array([b], np.float32))
+        assert (_bits(lo) == _bits(np.float32(want_min))).all() and (_bits(hi) == _bits(np.float32(want_max))).all()
+
+
 def _transform_feedback(gl_context, vs_text, fs_text, names, sizes, values, attributes):
     """The GL program's vertex outputs ``names`` for vertices ``attributes`` (name -> (n, k))."""
     import moderngl

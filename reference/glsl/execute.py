@@ -839,8 +839,8 @@ class Machine:
             if name == "FaceForward":
                 # dot(Nref, I) < 0 ? N : -N: the dot reads through DAZ, N is selected as it is
                 return g(V[o[2]], *self._args(o[3:]))
-            if name in _ON_ACTIVE_LANES and type(mask) is np.ndarray:
-                return _on_lanes(g, self._args(o[2:]), mask)
+            if name in ON_ACTIVE_LANES and type(mask) is np.ndarray:
+                return on_lanes(g, self._args(o[2:]), mask)
             return g(*self._args(o[2:]))
         if op in ("ConvertFToS", "ConvertFToU", "ConvertSToF", "ConvertUToF", "Bitcast", "SConvert",
                   "UConvert", "FConvert"):
@@ -1571,16 +1571,16 @@ def _frexp(x):
 
 
 # Built-ins computed on the lanes that run them only, where a selection leaves out enough of
-# them (``_on_lanes``): each is tens of passes over its lanes (gallivm's polynomials), so
+# them (``on_lanes``): each is tens of passes over its lanes (gallivm's polynomials), so
 # gathering the operands and scattering the result pays. Lighting's ``if (lambert > 0.0)
 # spec = pow(phong, shininess)`` is one: the lanes facing away from the light skip the pow.
-_ON_ACTIVE_LANES = frozenset({"Pow", "Exp", "Exp2", "Log", "Log2", "Sin", "Cos", "Tan", "Asin", "Acos",
+ON_ACTIVE_LANES = frozenset({"Pow", "Exp", "Exp2", "Log", "Log2", "Sin", "Cos", "Tan", "Asin", "Acos",
                               "Atan", "Atan2", "Sinh", "Cosh", "Tanh", "Asinh", "Acosh", "Atanh"})
 # ... when at most this fraction of the lanes runs them (the gather and scatter cost ~4 passes)
 ON_LANES_FRACTION = 0.8
 
 
-def _on_lanes(g, args, mask):
+def on_lanes(g, args, mask):
     """g(*args), elementwise over the lanes, computed on the ``mask`` lanes only: the other
     lanes of the result are 0. A lane outside the mask of the block an instruction runs in
     never reads its result (its Phi takes another edge's value; in a loop the lane keeps its

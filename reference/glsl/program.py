@@ -20,6 +20,7 @@ from glpipe.errors import ShaderError
 from glpipe.gl.programs import alpha_defines, program_defines, program_files, light_defines, uniform_values
 from glpipe.gl.shaders import load_shader
 
+from .. import parallel
 from ..interpolate import evaluate_perspective, interpolate, perspective_planes
 from ..shade import VertexOutputs
 from ..texture import needs_quads, sample_image, sample_mipmapped
@@ -709,12 +710,23 @@ class ProgramModel:
         inputs = self._fragment_inputs(outs, [b + (None,) for b in batches])
         m = sum(len(b[3]) for b in batches)
         uvals = uniform_values(prep, draw, slots)
-        res, killed = st.run(inputs, st.uniforms(uvals), st.samplers(uvals, slots, m if quads else None), m)
+        uniforms = st.uniforms(uvals)
         if self.frag_out is None:
             raise ShaderError(self._no_output)
-        c = res[self.frag_out]
-        comps = c.shape[0] if c.ndim == 2 else 1
-        c = np.broadcast_to(c.reshape(comps, -1), (comps, m))
+        blocks = self._lane_blocks(m)
+        parts = [None] * len(blocks)
+
+        def run_block(i, _unused):
+            a, b = blocks[i]
+            ins = inputs if len(blocks) == 1 else {vid: _lanes_of(v, a, b, m) for vid, v in inputs.items()}
+            res, killed = st.run(ins, uniforms, st.samplers(uvals, slots, b - a if quads else None), b - a)
+            c = res[self.frag_out]
+            comps = c.shape[0] if c.ndim == 2 else 1
+            parts[i] = (np.broadcast_to(c.reshape(comps, -1), (comps, b - a)), killed)
+        parallel.run_blocks(run_block, [(i, None) for i in range(len(blocks))])
+        c = parts[0][0] if len(parts) == 1 else np.concatenate([p[0] for p in parts], axis=1)
+        killed = parts[0][1] if len(parts) == 1 else np.concatenate([p[1] for p in parts])
+        comps = c.shape[0]
         if quads:
             pick = np.concatenate(picks) if len(picks) > 1 else picks[0]
             c, killed = c[:, pick], killed[pick]
@@ -722,6 +734,23 @@ class ProgramModel:
         rgba[:, 3] = 1
         rgba[:, :min(comps, 4)] = c[:4].T
         return rgba, killed
+
+    # Lanes of one run of the fragment shader at least, where a draw's lanes are run in blocks
+    # over the reference's threads (``parallel.run_blocks``; a run's arithmetic releases the
+    # GIL, its Python dispatch, ~2 ms a run, does not)
+    LANES_PER_BLOCK = 1 << 15
+
+    @classmethod
+    def _lane_blocks(cls, m):
+        """0..m in ranges of whole 2x2 quads (multiples of 4 lanes: a quad's lanes run together
+        for derivatives and levels of detail), as many as run_blocks spreads over the
+        threads, else one: each lane computes alone, so the bits do not depend on the split."""
+        k = m // cls.LANES_PER_BLOCK
+        if parallel.threads() < 2 or k < parallel.MIN_BLOCKS_FOR_THREADS:
+            return [(0, m)]
+        k = min(k, 2 * parallel.threads())
+        cuts = [0] + [4 * ((m * i // k) // 4) for i in range(1, k)] + [m]
+        return list(zip(cuts, cuts[1:]))
 
     def fragment_inputs(self, outs, window, values, front, tri, x, y, stage=None, primitive=None) -> dict:
         """The fragment shader's inputs (Input variable id -> value) for fragments (tri, x, y):
@@ -815,6 +844,15 @@ class ProgramModel:
             v[:, outs.linear] /= v[:, outs.columns[W_CLIP]]
         if outs.flat.any():
             v[:, outs.flat] = values[tri, 0][:, outs.flat]      # corner 0 is the provoking vertex
+
+
+def _lanes_of(v, a, b, n):
+    """Lanes a..b of a run's value with n lanes (a one-lane value is every lane's)."""
+    if isinstance(v, list):
+        return [_lanes_of(e, a, b, n) for e in v]
+    if isinstance(v, np.ndarray) and v.ndim and v.shape[-1] == n:
+        return v[..., a:b]
+    return v
 
 
 def quad_lanes(tri, x, y):
