@@ -681,7 +681,10 @@ class ProgramModel:
             raise ShaderError(f"{self.vs.file}: the vertex shader writes no gl_Position")
         if raw:
             return np.broadcast_to(p, (4, n))
-        return np.ascontiguousarray(np.broadcast_to(p, (4, n)).T, F32)
+        # (n, 4) column-major, as transform.mat_vec gives the hand-written path's: clip codes,
+        # the finite test and the viewport transform read it by coordinate (row-major, their
+        # passes over 4-wide rows took 8 ms more at 51k vertices)
+        return np.ascontiguousarray(np.broadcast_to(p, (4, n)), F32).T
 
     # ------------------------------------------------------------------ fragment stage
     def fragment(self, draw, prep, outs, slots, window, values, front, tri, x, y):
@@ -707,18 +710,20 @@ class ProgramModel:
                 batches[k] = (window, values, front, tri4, x4, y4)
                 picks.append(pick + off)
                 off += len(tri4)
-        inputs = self._fragment_inputs(outs, [b + (None,) for b in batches])
+        batches = [b + (None,) for b in batches]
         m = sum(len(b[3]) for b in batches)
         uvals = uniform_values(prep, draw, slots)
         uniforms = st.uniforms(uvals)
         if self.frag_out is None:
             raise ShaderError(self._no_output)
+        planes = [self._planes(outs, b[0], b[1]) for b in batches]
         blocks = self._lane_blocks(m)
         parts = [None] * len(blocks)
 
         def run_block(i, _unused):
+            # each block interpolates its own lanes' inputs (on its thread) and runs them
             a, b = blocks[i]
-            ins = inputs if len(blocks) == 1 else {vid: _lanes_of(v, a, b, m) for vid, v in inputs.items()}
+            ins = self._fragment_inputs(outs, batches, lanes=(a, b), planes=planes)
             res, killed = st.run(ins, uniforms, st.samplers(uvals, slots, b - a if quads else None), b - a)
             c = res[self.frag_out]
             comps = c.shape[0] if c.ndim == 2 else 1
@@ -746,7 +751,8 @@ class ProgramModel:
         for derivatives and levels of detail), as many as run_blocks spreads over the
         threads, else one: each lane computes alone, so the bits do not depend on the split."""
         k = m // cls.LANES_PER_BLOCK
-        if parallel.threads() < 2 or k < parallel.MIN_BLOCKS_FOR_THREADS:
+        # (threads() asks the system for the core count, ~0.1-0.6 ms: not for a small run)
+        if k < parallel.MIN_BLOCKS_FOR_THREADS or parallel.threads() < 2:
             return [(0, m)]
         k = min(k, 2 * parallel.threads())
         cuts = [0] + [4 * ((m * i // k) // 4) for i in range(1, k)] + [m]
@@ -765,15 +771,28 @@ class ProgramModel:
     # the evaluation went to memory.
     INTERPOLATION_BLOCK = 1 << 14
 
-    def _fragment_inputs(self, outs, batches, stage=None) -> dict:
+    def _fragment_inputs(self, outs, batches, stage=None, lanes=None, planes=None) -> dict:
         """``fragment_inputs`` of the fragments of several batches (window, values, front, tri,
-        x, y, primitive), one after another in the lanes."""
+        x, y, primitive), one after another in the lanes; lanes: (a, b), those lanes only;
+        planes: each batch's ``_planes``, if made already."""
+        if planes is None:
+            planes = [None] * len(batches)
+        if lanes is not None:
+            a, b = lanes
+            cut, off = [], 0
+            for batch, pl in zip(batches, planes):
+                window, values, front, tri, x, y, primitive = batch
+                s, e = max(a - off, 0), min(b - off, len(tri))
+                if e > s:
+                    cut.append(((window, values, front, tri[s:e], x[s:e], y[s:e], primitive), pl))
+                off += len(tri)
+            batches, planes = [c for c, _ in cut], [p for _, p in cut]
         n = sum(len(b[3]) for b in batches)
         v = np.empty((n, batches[0][1].shape[2]), F32, order="F")
         a = 0
-        for window, values, _, tri, x, y, _ in batches:
+        for (window, values, _, tri, x, y, _), pl in zip(batches, planes):
             b = a + len(tri)
-            self._interpolate(outs, window, values, tri, x, y, v[a:b])
+            self._interpolate(outs, window, values, tri, x, y, v[a:b], pl)
             a = b
         st = self.fs if stage is None else stage
         inputs = {}
@@ -824,15 +843,24 @@ class ProgramModel:
                                   f"{st.module.glsl_builtin(vid)} is not supported by the reference's CPU model")
         return inputs
 
-    def _interpolate(self, outs, window, values, tri, x, y, v):
+    @staticmethod
+    def _planes(outs, window, values):
+        """The perspective planes of the smooth varyings' columns (None: all are flat)."""
+        smooth = ~outs.flat
+        if not smooth.any():
+            return None
+        return perspective_planes(window, values[:, :, smooth] if not smooth.all() else values)
+
+    def _interpolate(self, outs, window, values, tri, x, y, v, planes=None):
         """The varyings' columns of fragments (tri, x, y) into v (n, K), column-major: smooth
         ones perspective-correct (set up once, evaluated in blocks of INTERPOLATION_BLOCK
         fragments), noperspective ones divided by the interpolated clip w, flat ones the
-        provoking vertex's."""
+        provoking vertex's. planes: ``_planes`` of these triangles, if made already."""
         n = len(tri)
         smooth = ~outs.flat
         if smooth.any():
-            planes = perspective_planes(window, values[:, :, smooth] if not smooth.all() else values)
+            if planes is None:
+                planes = self._planes(outs, window, values)
             step = self.INTERPOLATION_BLOCK
             for a in range(0, n, step):
                 b = min(n, a + step)
@@ -844,15 +872,6 @@ class ProgramModel:
             v[:, outs.linear] /= v[:, outs.columns[W_CLIP]]
         if outs.flat.any():
             v[:, outs.flat] = values[tri, 0][:, outs.flat]      # corner 0 is the provoking vertex
-
-
-def _lanes_of(v, a, b, n):
-    """Lanes a..b of a run's value with n lanes (a one-lane value is every lane's)."""
-    if isinstance(v, list):
-        return [_lanes_of(e, a, b, n) for e in v]
-    if isinstance(v, np.ndarray) and v.ndim and v.shape[-1] == n:
-        return v[..., a:b]
-    return v
 
 
 def quad_lanes(tri, x, y):
