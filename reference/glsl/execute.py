@@ -795,8 +795,15 @@ class Machine:
             return parts
         if op == "VectorShuffle":
             a, b = V[o[0]], V[o[1]]
-            both = np.concatenate(np.broadcast_arrays(a, b) if a.shape[-1] != b.shape[-1] else (a, b))
             sel = [k if k != 0xFFFFFFFF else 0 for k in o[2:]]
+            if max(sel) < len(a) or min(sel) >= len(a):
+                # components of one operand (v.xyz, v.yx): taken from it alone, a run of them
+                # as a view (values are never written in place), not from a copy of both
+                src, sel = (a, sel) if max(sel) < len(a) else (b, [k - len(a) for k in sel])
+                if sel == list(range(sel[0], sel[0] + len(sel))):
+                    return src[sel[0]:sel[0] + len(sel)]
+                return src[sel]
+            both = np.concatenate(np.broadcast_arrays(a, b) if a.shape[-1] != b.shape[-1] else (a, b))
             return both[sel]
         if op == "VectorExtractDynamic":
             v, i = V[o[0]], V[o[1]]

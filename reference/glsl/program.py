@@ -109,7 +109,8 @@ class Sampler:
         if self.lod:
             return self._with_lod(coords)
         u = np.ascontiguousarray(coords[:2].T, F32)
-        return sample_image(self.tex.image, u, self.tex.single_filter, self.wrap).T
+        # (4, n) row-major: the shader's arithmetic on a texel's components reads whole rows
+        return np.ascontiguousarray(sample_image(self.tex.image, u, self.tex.single_filter, self.wrap).T)
 
     def explicit(self, coords, lod=None, bias=None, grad=None):
         """textureLod (lod), texture with a bias, textureGrad (grad: d/dx, d/dy, each (2, lanes))
