@@ -767,10 +767,11 @@ class ProgramModel:
         primitive's index in the draw (gl_PrimitiveID without a geometry shader), if known."""
         return self._fragment_inputs(outs, [(window, values, front, tri, x, y, primitive)], stage)
 
-    # Fragments interpolated at a time: a channel's float64 temporaries (three of this many
-    # values) stay in the cache; over a whole batch (10^5 fragments and more) every pass of
-    # the evaluation went to memory.
-    INTERPOLATION_BLOCK = 1 << 14
+    # Fragments interpolated at a time (the reference's parallel.BLOCK_FRAGMENTS): a channel's
+    # float64 temporaries stay in the L2 cache. 2^14 cost more in calls than it saved (the
+    # 512² textured frame's evaluation: 2^14 28-38 ms, 2^15-2^16 18-33 ms, all at once 22-37
+    # ms, min-median of 9 on a loaded machine)
+    INTERPOLATION_BLOCK = 1 << 16
 
     def _fragment_inputs(self, outs, batches, stage=None, lanes=None, planes=None) -> dict:
         """``fragment_inputs`` of the fragments of several batches (window, values, front, tri,
