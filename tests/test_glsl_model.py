@@ -243,7 +243,8 @@ def test_subnormal_check_and_builtins_on_active_lanes():
     one-lane bound (no NaN select, execute._driver_min) keep the driver's zeros."""
     from glpipe.scene.procedural import has_subnormal
     tiny = np.finfo(np.float32).tiny
-    bits = np.concatenate([np.arange(0, 1 << 24, 97, dtype=np.uint32), np.arange(0x7F000000, 0x80000000, 4099, dtype=np.uint32),
+    bits = np.concatenate([np.arange(0, 1 << 24, 97, dtype=np.uint32),
+                           np.arange(0x7F000000, 0x80000000, 4099, dtype=np.uint32),
                            np.array([0x007FFFFF, 0x00800000, 1, 0], np.uint32)])
     for sign in (0, 0x80000000):
         x = (bits | np.uint32(sign)).view(np.float32)
