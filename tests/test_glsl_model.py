@@ -172,39 +172,27 @@ def test_stock_model_equals_hand_written_one_sided_screen_linear(monkeypatch):
         assert_model_equals_hand_written(scene, monkeypatch)
 
 
-def test_model_in_pieces_flushes_and_lane_blocks_keeps_the_bits(monkeypatch):
+def test_model_in_pieces_and_flushes_keeps_the_bits(monkeypatch):
     """The model's fragment shader runs once over a draw's depth-tested pieces (render's
-    _ProgramShading, colours written piece after piece) and in blocks of whole quads over the
-    threads (ProgramModel._lane_blocks). Cut into many pieces, several runs per draw and many
-    lane blocks, overlapping two-sided faces with a bump map (quads) keep every colour: the
-    hand-written model's, and the frame of one run per draw."""
+    _ProgramShading, colours written piece after piece), in runs of up to FRAGMENTS_PER_BATCH.
+    Cut into many pieces and several runs per draw, overlapping two-sided faces with a bump
+    map (quads) keep every colour: the hand-written model's, and the frame of one run per draw."""
     from glpipe.reference.glsl.program import ProgramModel
     scene = _variant_scene("phong", "mixed", "bump", seed=3)
     whole = assert_model_equals_hand_written(scene, monkeypatch, 128, 96)
     runs = []
-    real_fragments, real_blocks = ProgramModel.fragments, ProgramModel._lane_blocks.__func__
+    real_fragments = ProgramModel.fragments
 
     def fragments(self, draw, prep, outs, slots, batches):
         runs.append(len(batches))
         return real_fragments(self, draw, prep, outs, slots, batches)
-
-    def lane_blocks(cls, m):
-        blocks = real_blocks(cls, m)
-        assert all(a % 4 == 0 for a, _ in blocks) and blocks[-1][1] == m
-        runs.append(-len(blocks))
-        return blocks
-    monkeypatch.setenv("GLPIPE_REFERENCE_THREADS", "2")
     monkeypatch.setattr(ProgramModel, "fragments", fragments)
-    monkeypatch.setattr(ProgramModel, "_lane_blocks", classmethod(lane_blocks))
-    monkeypatch.setattr(ProgramModel, "LANES_PER_BLOCK", 64)
     monkeypatch.setattr(ProgramModel, "INTERPOLATION_BLOCK", 100)
     monkeypatch.setattr(R, "FRAGMENTS_PER_CHUNK", 300)
     monkeypatch.setattr(R, "FRAGMENTS_PER_BATCH", 2000)
     cut = assert_model_equals_hand_written(scene, monkeypatch, 128, 96)
     assert np.array_equal(whole.color, cut.color)
-    batches = [r for r in runs if r > 0]
-    assert max(batches) > 1 and len(batches) > len(scene.objects), runs      # pieces joined, flushed again
-    assert min(runs) < -1, runs                                               # lanes in blocks
+    assert max(runs) > 1 and len(runs) > len(scene.objects), runs      # pieces joined, flushed again
 
 
 def test_unread_vertex_outputs_are_skipped_unless_loaded_back(tmp_path):

@@ -20,7 +20,6 @@ from glpipe.errors import ShaderError
 from glpipe.gl.programs import alpha_defines, program_defines, program_files, light_defines, uniform_values
 from glpipe.gl.shaders import load_shader
 
-from .. import parallel
 from ..interpolate import evaluate_perspective, interpolate, perspective_planes
 from ..shade import VertexOutputs
 from ..texture import needs_quads, sample_image, sample_mipmapped
@@ -698,12 +697,12 @@ class ProgramModel:
         (tri indexing its own window, values and front) -> (rgba (n, 4), killed (n,)) of all
         their fragments, one batch after another. Every lane computes alone (a quad's lanes
         are of one batch), so the bits are those of one run per batch; one run costs a
-        shader's fixed cost (~5 ms of Python for the stock Phong shader) once, not per piece."""
+        shader's fixed cost (~2 ms of Python for the stock Phong shader) once, not per piece."""
         batches = list(batches)
         n = sum(len(b[3]) for b in batches)
         st = self.fs
         quads = st.derivatives or (st.samples_levels and needs_quads(slots))
-        picks, lanes = [], []
+        picks = []
         if quads:
             off = 0
             for k, (window, values, front, tri, x, y) in enumerate(batches):
@@ -717,22 +716,14 @@ class ProgramModel:
         uniforms = st.uniforms(uvals)
         if self.frag_out is None:
             raise ShaderError(self._no_output)
-        planes = [self._planes(outs, b[0], b[1]) for b in batches]
-        blocks = self._lane_blocks(m)
-        parts = [None] * len(blocks)
-
-        def run_block(i, _unused):
-            # each block interpolates its own lanes' inputs (on its thread) and runs them
-            a, b = blocks[i]
-            ins = self._fragment_inputs(outs, batches, lanes=(a, b), planes=planes)
-            res, killed = st.run(ins, uniforms, st.samplers(uvals, slots, b - a if quads else None), b - a)
-            c = res[self.frag_out]
-            comps = c.shape[0] if c.ndim == 2 else 1
-            parts[i] = (np.broadcast_to(c.reshape(comps, -1), (comps, b - a)), killed)
-        parallel.run_blocks(run_block, [(i, None) for i in range(len(blocks))])
-        c = parts[0][0] if len(parts) == 1 else np.concatenate([p[0] for p in parts], axis=1)
-        killed = parts[0][1] if len(parts) == 1 else np.concatenate([p[1] for p in parts])
-        comps = c.shape[0]
+        # one run over every lane: cut into blocks on the reference's threads (parallel.run_blocks)
+        # it took longer, the runs' Python dispatch and small NumPy calls waiting for each other's
+        # GIL (512² textured, 2 threads on 2 cores: the fragment stage 36 ms against 32 on one)
+        inputs = self._fragment_inputs(outs, batches)
+        res, killed = st.run(inputs, uniforms, st.samplers(uvals, slots, m if quads else None), m)
+        c = res[self.frag_out]
+        comps = c.shape[0] if c.ndim == 2 else 1
+        c = np.broadcast_to(c.reshape(comps, -1), (comps, m))
         if quads:
             pick = np.concatenate(picks) if len(picks) > 1 else picks[0]
             c, killed = c[:, pick], killed[pick]
@@ -740,24 +731,6 @@ class ProgramModel:
         rgba[:, 3] = 1
         rgba[:, :min(comps, 4)] = c[:4].T
         return rgba, killed
-
-    # Lanes of one run of the fragment shader at least, where a draw's lanes are run in blocks
-    # over the reference's threads (``parallel.run_blocks``; a run's arithmetic releases the
-    # GIL, its Python dispatch, ~2 ms a run, does not)
-    LANES_PER_BLOCK = 1 << 15
-
-    @classmethod
-    def _lane_blocks(cls, m):
-        """0..m in ranges of whole 2x2 quads (multiples of 4 lanes: a quad's lanes run together
-        for derivatives and levels of detail), as many as run_blocks spreads over the
-        threads, else one: each lane computes alone, so the bits do not depend on the split."""
-        k = m // cls.LANES_PER_BLOCK
-        # (threads() asks the system for the core count, ~0.1-0.6 ms: not for a small run)
-        if k < parallel.MIN_BLOCKS_FOR_THREADS or parallel.threads() < 2:
-            return [(0, m)]
-        k = min(k, 2 * parallel.threads())
-        cuts = [0] + [4 * ((m * i // k) // 4) for i in range(1, k)] + [m]
-        return list(zip(cuts, cuts[1:]))
 
     def fragment_inputs(self, outs, window, values, front, tri, x, y, stage=None, primitive=None) -> dict:
         """The fragment shader's inputs (Input variable id -> value) for fragments (tri, x, y):
@@ -773,28 +746,15 @@ class ProgramModel:
     # ms, min-median of 9 on a loaded machine)
     INTERPOLATION_BLOCK = 1 << 16
 
-    def _fragment_inputs(self, outs, batches, stage=None, lanes=None, planes=None) -> dict:
+    def _fragment_inputs(self, outs, batches, stage=None) -> dict:
         """``fragment_inputs`` of the fragments of several batches (window, values, front, tri,
-        x, y, primitive), one after another in the lanes; lanes: (a, b), those lanes only;
-        planes: each batch's ``_planes``, if made already."""
-        if planes is None:
-            planes = [None] * len(batches)
-        if lanes is not None:
-            a, b = lanes
-            cut, off = [], 0
-            for batch, pl in zip(batches, planes):
-                window, values, front, tri, x, y, primitive = batch
-                s, e = max(a - off, 0), min(b - off, len(tri))
-                if e > s:
-                    cut.append(((window, values, front, tri[s:e], x[s:e], y[s:e], primitive), pl))
-                off += len(tri)
-            batches, planes = [c for c, _ in cut], [p for _, p in cut]
+        x, y, primitive), one after another in the lanes."""
         n = sum(len(b[3]) for b in batches)
         v = np.empty((n, batches[0][1].shape[2]), F32, order="F")
         a = 0
-        for (window, values, _, tri, x, y, _), pl in zip(batches, planes):
+        for window, values, _, tri, x, y, _ in batches:
             b = a + len(tri)
-            self._interpolate(outs, window, values, tri, x, y, v[a:b], pl)
+            self._interpolate(outs, window, values, tri, x, y, v[a:b])
             a = b
         st = self.fs if stage is None else stage
         inputs = {}
@@ -845,24 +805,15 @@ class ProgramModel:
                                   f"{st.module.glsl_builtin(vid)} is not supported by the reference's CPU model")
         return inputs
 
-    @staticmethod
-    def _planes(outs, window, values):
-        """The perspective planes of the smooth varyings' columns (None: all are flat)."""
-        smooth = ~outs.flat
-        if not smooth.any():
-            return None
-        return perspective_planes(window, values[:, :, smooth] if not smooth.all() else values)
-
-    def _interpolate(self, outs, window, values, tri, x, y, v, planes=None):
+    def _interpolate(self, outs, window, values, tri, x, y, v):
         """The varyings' columns of fragments (tri, x, y) into v (n, K), column-major: smooth
         ones perspective-correct (set up once, evaluated in blocks of INTERPOLATION_BLOCK
         fragments), noperspective ones divided by the interpolated clip w, flat ones the
-        provoking vertex's. planes: ``_planes`` of these triangles, if made already."""
+        provoking vertex's."""
         n = len(tri)
         smooth = ~outs.flat
         if smooth.any():
-            if planes is None:
-                planes = self._planes(outs, window, values)
+            planes = perspective_planes(window, values[:, :, smooth] if not smooth.all() else values)
             step = self.INTERPOLATION_BLOCK
             for a in range(0, n, step):
                 b = min(n, a + step)
