@@ -63,6 +63,10 @@ def _daz(v):
     return v
 
 
+# Machine attributes of one machine or one run, never taken from another machine of the module
+_PER_MACHINE = frozenset({"m", "trace", "_ret", "lines", "file", "vals", "mem"})
+
+
 def _copy_value(v):
     """A value (an array, or the lists of an array or struct) as a copy: a constant shared by
     the runs of a module must not be changed through one run's outputs."""
@@ -327,12 +331,10 @@ class Machine:
                 for ins in blk.body:
                     self._literal_zero_division(ins, rows)
         if was_folded:
-            module.machine_static[key] = {
-                "daz_args": False, "last_add": self.last_add, "fn": self.fn, "over": self.over,
-                "over_const": self.over_const, "subnormal_sources": self.subnormal_sources,
-                "discards": self.discards, "zero_over": self.zero_over,
-                "undefined_division": self.undefined_division,
-                "consts": {cid: _copy_value(v) for cid, v in self.consts.items()}}
+            # every attribute made above (whatever a later analysis adds), less one run's state
+            static = {k: v for k, v in self.__dict__.items() if k not in _PER_MACHINE}
+            static["consts"] = {cid: _copy_value(v) for cid, v in self.consts.items()}
+            module.machine_static[key] = static
 
     def _folded(self, v):
         """A value ``fold`` computed, as this machine holds values (the interval model: a point)."""
