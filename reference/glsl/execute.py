@@ -252,8 +252,10 @@ class Machine:
         # Everything below depends on the module alone once it is folded (the first machine of
         # a module folds and rewrites it): later machines, one per run, copy it from the
         # module (1.7 ms a run, of a 5 ms fragment run's fixed cost, for the stock Phong
-        # shader). _last_additions is in the key: a test replaces it.
-        key = (type(self), calls, _last_additions)
+        # shader). The module-level analyses below are in the key, so one a test replaces
+        # (monkeypatch) is run again: _last_additions, the algebraic.is_product it asks, and
+        # constant_channels; an analysis added below that a test replaces belongs here too.
+        key = (type(self), calls, _last_additions, algebraic.is_product, constant_channels)
         static = module.machine_static.get(key) if module.folded is not None else None
         if static is not None:
             self.__dict__.update(static)
