@@ -28,7 +28,7 @@ import re
 import numpy as np
 
 from glpipe.errors import ShaderError
-from glpipe.scene.procedural import flush_subnormals
+from glpipe.scene.procedural import flush_subnormals, has_subnormal
 
 from . import algebraic
 from . import builtins as _bi
@@ -63,12 +63,23 @@ def _daz(v):
     return v
 
 
+# Machine attributes of one machine or one run, never taken from another machine of the module
+_PER_MACHINE = frozenset({"m", "trace", "_ret", "lines", "file", "vals", "mem"})
+
+
+def _copy_value(v):
+    """A value (an array, or the lists of an array or struct) as a copy: a constant shared by
+    the runs of a module must not be changed through one run's outputs."""
+    if isinstance(v, list):
+        return [_copy_value(x) for x in v]
+    return v.copy() if isinstance(v, np.ndarray) else v
+
+
 def _has_subnormal(v) -> bool:
     if isinstance(v, list):
         return any(_has_subnormal(x) for x in v)
     if isinstance(v, np.ndarray) and v.dtype == np.float32 and v.size:
-        a = np.abs(v)
-        return bool(((a < F32(1.1754944e-38)) & (a > 0)).any())
+        return has_subnormal(v.reshape(-1))
     return False
 
 
@@ -238,6 +249,19 @@ class Machine:
         self._ret = None
         self.lines = lines
         self.file = stage_file
+        # Everything below depends on the module alone once it is folded (the first machine of
+        # a module folds and rewrites it): later machines, one per run, copy it from the
+        # module (1.7 ms a run, of a 5 ms fragment run's fixed cost, for the stock Phong
+        # shader). The module-level analyses below are in the key, so one a test replaces
+        # (monkeypatch) is run again: _last_additions, the algebraic.is_product it asks, and
+        # constant_channels; an analysis added below that a test replaces belongs here too.
+        key = (type(self), calls, _last_additions, algebraic.is_product, constant_channels)
+        static = module.machine_static.get(key) if module.folded is not None else None
+        if static is not None:
+            self.__dict__.update(static)
+            self.consts = {cid: _copy_value(v) for cid, v in static["consts"].items()}
+            return
+        was_folded = module.folded is not None
         # the compiler folds on the application's thread, without the rasterizer's DAZ (run()
         # sets it for the shader's own arithmetic)
         self.daz_args = False
@@ -308,6 +332,11 @@ class Machine:
             for blk in f.blocks.values():
                 for ins in blk.body:
                     self._literal_zero_division(ins, rows)
+        if was_folded:
+            # every attribute made above (whatever a later analysis adds), less one run's state
+            static = {k: v for k, v in self.__dict__.items() if k not in _PER_MACHINE}
+            static["consts"] = {cid: _copy_value(v) for cid, v in self.consts.items()}
+            module.machine_static[key] = static
 
     def _folded(self, v):
         """A value ``fold`` computed, as this machine holds values (the interval model: a point)."""
@@ -428,8 +457,13 @@ class Machine:
             return [_daz(V[i]) for i in ids]
         return [V[i] for i in ids]
 
-    def run(self, inputs: dict, uniforms: dict, samplers: dict, n: int):
+    def run(self, inputs: dict, uniforms: dict, samplers: dict, n: int, unread_outputs=frozenset()):
+        """unread_outputs: Output variable ids the caller does not read (a vertex shader's
+        varyings the fragment shader does not declare): the instructions that compute only
+        them are not run (``unread_instructions``), as Mesa's linker removes such varyings
+        (nir_remove_unused_varyings); those outputs are then left at zero."""
         self.n = n
+        self.skip = unread_instructions(self.m, unread_outputs) if unread_outputs else frozenset()
         per_op = self.DAZ_PER_OPERATION and FLUSH_SUBNORMALS
         load = (lambda v: v) if per_op else _daz
         self.daz_args = per_op and (self.subnormal_sources or any(
@@ -604,7 +638,10 @@ class Machine:
         merge_old = self.depth > 0 and not full
         vals = self.vals
         folded = self.m.folded
+        skip = getattr(self, "skip", ())
         for ins in block.body:
+            if skip and id(ins) in skip:
+                continue
             if ins.result in folded:
                 if self.trace is not None:
                     self.trace.value(self, ins, vals[ins.result], mask)
@@ -762,8 +799,15 @@ class Machine:
             return parts
         if op == "VectorShuffle":
             a, b = V[o[0]], V[o[1]]
-            both = np.concatenate(np.broadcast_arrays(a, b) if a.shape[-1] != b.shape[-1] else (a, b))
             sel = [k if k != 0xFFFFFFFF else 0 for k in o[2:]]
+            if max(sel) < len(a) or min(sel) >= len(a):
+                # components of one operand (v.xyz, v.yx): taken from it alone, a run of them
+                # as a view (values are never written in place), not from a copy of both
+                src, sel = (a, sel) if max(sel) < len(a) else (b, [k - len(a) for k in sel])
+                if sel == list(range(sel[0], sel[0] + len(sel))):
+                    return src[sel[0]:sel[0] + len(sel)]
+                return src[sel]
+            both = np.concatenate(np.broadcast_arrays(a, b) if a.shape[-1] != b.shape[-1] else (a, b))
             return both[sel]
         if op == "VectorExtractDynamic":
             v, i = V[o[0]], V[o[1]]
@@ -806,6 +850,8 @@ class Machine:
             if name == "FaceForward":
                 # dot(Nref, I) < 0 ? N : -N: the dot reads through DAZ, N is selected as it is
                 return g(V[o[2]], *self._args(o[3:]))
+            if name in ON_ACTIVE_LANES and type(mask) is np.ndarray:
+                return on_lanes(g, self._args(o[2:]), mask)
             return g(*self._args(o[2:]))
         if op in ("ConvertFToS", "ConvertFToU", "ConvertSToF", "ConvertUToF", "Bitcast", "SConvert",
                   "UConvert", "FConvert"):
@@ -910,6 +956,8 @@ class Machine:
             t_ = np.trunc(x)
             bad = ~np.isfinite(t_) | (t_ >= 2.0 ** 31) | (t_ < -(2.0 ** 31))
             if elem.signed:
+                if not bad.any():
+                    return t_.astype(np.int32)
                 return np.where(bad, np.int32(-2 ** 31), np.where(bad, 0, t_).astype(np.int32))
             # LLVM's fptoui on x86 (gallivm emits LLVMBuildFPToUI for f2u32): below 2^31 the signed
             # cvttps2dq (a negative value keeps its two's-complement bits, uint(-1.0) == 0xFFFFFFFF),
@@ -980,6 +1028,75 @@ def fold(machine) -> dict:
                 continue
             vals[ins.result] = out[ins.result] = v
             known.add(ins.result)
+    return out
+
+
+# Instructions that only compute a value (no store, no call, no discard): ``unread_instructions``
+# may leave them out. Any other instruction is kept with everything it reads.
+_VALUE_ONLY = frozenset({"Load", "AccessChain", "InBoundsAccessChain", "Phi", "Variable", "Undef", "Image",
+                         "SampledImage", "ImageSampleImplicitLod", "ImageSampleExplicitLod",
+                         "ImageSampleProjImplicitLod", "ImageSampleProjExplicitLod", "ImageFetch",
+                         "ImageQuerySize", "ImageQuerySizeLod"})
+
+
+def unread_instructions(module, unread_outputs) -> frozenset:
+    """The ``id()`` of each instruction of ``module`` that only computes what is stored to the
+    Output variables ``unread_outputs`` (set of ids): their stores, and the values nothing else
+    reads. An output the shader loads back (``v *= w`` on an output) is kept. Computed once
+    per module and set of outputs."""
+    key = ("unread", frozenset(unread_outputs))
+    hit = module.machine_static.get(key)
+    if hit is not None:
+        return hit
+    defs, body, terms = {}, [], []
+    for f in module.functions.values():
+        for blk in f.blocks.values():
+            body.extend(blk.body)
+            if blk.terminator is not None:
+                terms.append(blk.terminator)
+    for ins in body:
+        if ins.result is not None:
+            defs[ins.result] = ins
+
+    def root(pid):
+        while pid in defs and defs[pid].op in ("AccessChain", "InBoundsAccessChain"):
+            pid = defs[pid].operands[0]
+        return pid
+
+    def reads(ins):
+        return value_ids(ins) if ins.op in _LITERAL_TAIL or ins.op == "ExtInst" else ins.operands
+
+    unread = set(unread_outputs)
+    while True:
+        needed, work = set(), []
+
+        def need(ins):
+            for i in reads(ins):
+                if isinstance(i, int) and i not in needed:
+                    needed.add(i)
+                    work.append(i)
+        skip = set()
+        for ins in body:
+            if ins.op == "Store" and root(ins.operands[0]) in unread:
+                skip.add(id(ins))
+            elif ins.op == "Store" or not (ins.op in _VALUE_ONLY or ins.op in _OPS or ins.op in _PURE
+                                           or ins.op in _DERIVATIVES) or (
+                    ins.op == "ExtInst" and GLSL_STD_450.get(ins.operands[1]) in ("Modf", "Frexp")):
+                need(ins)
+                if ins.result is not None:
+                    needed.add(ins.result)
+        for t in terms:
+            need(t)
+        while work:
+            d = defs.get(work.pop())
+            if d is not None:
+                need(d)
+        loaded_back = {root(ins.operands[0]) for ins in body if ins.op == "Load" and ins.result in needed} & unread
+        if not loaded_back:
+            break
+        unread -= loaded_back
+    skip |= {id(ins) for ins in body if ins.result is not None and ins.result not in needed}
+    module.machine_static[key] = out = frozenset(skip)
     return out
 
 
@@ -1059,13 +1176,23 @@ def _driver_min(a, b):
     paths (measured with GALLIUM_OVERRIDE_CPU_CAPS). Not np.fmin: which zero it returns depends
     on NumPy's SIMD kernel, so on the CPU and on where in the array the value lies (the
     vectorised body and the scalar tail of one call disagree)."""
+    if _few_lanes_not_nan(b):
+        return np.where(a < b, a, b)        # max(x, 0.0), clamp's bounds: no NaN b to select for
     return np.where(b != b, a, np.where(a < b, a, b))
 
 
 def _driver_max(a, b):
     """GLSL max as llvmpipe computes it: ``maxps(a, b)`` then ``isnan(b) ? a : that``; see
     ``_driver_min``."""
+    if _few_lanes_not_nan(b):
+        return np.where(a > b, a, b)
     return np.where(b != b, a, np.where(a > b, a, b))
+
+
+def _few_lanes_not_nan(b) -> bool:
+    """b is a uniform value (one lane: a constant, a uniform) without a NaN: then min and max
+    need no NaN select, a pass over all lanes saved (checking more lanes would cost one)."""
+    return isinstance(b, np.ndarray) and b.shape[-1:] == (1,) and b.size <= 16 and not np.isnan(b).any()
 
 
 def _fadd(a, b):
@@ -1452,6 +1579,35 @@ def _modf(x):
 def _frexp(x):
     m, e = np.frexp(x)
     return m.astype(F32), e.astype(np.int32)
+
+
+# Built-ins computed on the lanes that run them only, where a selection leaves out enough of
+# them (``on_lanes``): each is tens of passes over its lanes (gallivm's polynomials), so
+# gathering the operands and scattering the result pays. Lighting's ``if (lambert > 0.0)
+# spec = pow(phong, shininess)`` is one: the lanes facing away from the light skip the pow.
+ON_ACTIVE_LANES = frozenset({"Pow", "Exp", "Exp2", "Log", "Log2", "Sin", "Cos", "Tan", "Asin", "Acos",
+                              "Atan", "Atan2", "Sinh", "Cosh", "Tanh", "Asinh", "Acosh", "Atanh"})
+# ... when at most this fraction of the lanes runs them (the gather and scatter cost ~4 passes)
+ON_LANES_FRACTION = 0.8
+
+
+def on_lanes(g, args, mask):
+    """g(*args), elementwise over the lanes, computed on the ``mask`` lanes only: the other
+    lanes of the result are 0. A lane outside the mask of the block an instruction runs in
+    never reads its result (its Phi takes another edge's value; in a loop the lane keeps its
+    previous value, ``Machine._block``), so only the bits of the mask lanes matter, and an
+    elementwise function gives them from those lanes alone."""
+    n = mask.shape[-1]
+    if n < 2 or not any(isinstance(a, np.ndarray) and a.shape[-1:] == (n,) for a in args):
+        return g(*args)
+    lanes = np.flatnonzero(mask)
+    if len(lanes) > ON_LANES_FRACTION * n:
+        return g(*args)
+    r = g(*[np.take(a, lanes, axis=-1) if isinstance(a, np.ndarray) and a.shape[-1:] == (n,) else a
+            for a in args])
+    out = np.zeros(r.shape[:-1] + (n,), r.dtype)
+    out[..., lanes] = r
+    return out
 
 
 _RAD = F32(np.pi / 180)
