@@ -673,6 +673,18 @@ def _draw_fragments(draw, prep, W, H, snap, offsets=None, shading_reach=None, li
         lo = hi
 
 
+def _classified_samples(xy, area2, ambiguous, edge_id, tri, px, py, slack, snap, offsets):
+    """Each sample's classification at its offset ``[(sample, ox, oy, _classify's tuple)]``
+    for the samples some candidate may cover, and the union of those candidates' indices."""
+    per = []
+    for s, (ox, oy) in enumerate(offsets):
+        f = _classify(xy, area2, ambiguous, edge_id, tri, px, py, slack, snap, ox, oy)
+        if f is not None:
+            per.append((s, ox, oy, f))
+    union = np.unique(np.concatenate([f[0] for _, _, _, f in per])) if per else None
+    return per, union
+
+
 def _sample_fragments(draw, preps, outs, slots, window, vals, front, K, source, xy, area2, ambiguous,
                       edge_id, edge_side, tri, px, py, slack, snap, offsets, W, shading_reach, werr=None, size=None):
     """One chunk of box pixels, multisampled: each sample classified at its position (its
@@ -681,14 +693,9 @@ def _sample_fragments(draw, preps, outs, slots, window, vals, front, K, source, 
     associated data "anywhere within the pixel including the fragment center or any of the
     sample locations", so the sampling position moves by half a pixel (plus the snapping);
     ``shading_reach`` px in x and y from the centre."""
-    per = []
-    for s, (ox, oy) in enumerate(offsets):
-        f = _classify(xy, area2, ambiguous, edge_id, tri, px, py, slack, snap, ox, oy)
-        if f is not None:
-            per.append((s, ox, oy, f))
+    per, union = _classified_samples(xy, area2, ambiguous, edge_id, tri, px, py, slack, snap, offsets)
     if not per:
         return
-    union = np.unique(np.concatenate([f[0] for _, _, _, f in per]))
     t, fx, fy = tri[union], px[union], py[union]
     # rings of evaluation points: the box's corners alone miss what a texture aliased
     # within the pixel (a checker far off) shows nearer the centre, so also at a half and at
@@ -728,14 +735,9 @@ def _sample_fragments_glsl(stage, ivo, window, vals, front, source, xy, area2, a
     barycentrics) as the hull model has it; then each covered sample a fragment of its own with
     that interval (the driver shades once per pixel and blends every covered sample). A
     fragment the shader may discard may be missing; one it must is none."""
-    per = []
-    for s, (ox, oy) in enumerate(offsets):
-        f = _classify(xy, area2, ambiguous, edge_id, tri, px, py, slack, snap, ox, oy)
-        if f is not None:
-            per.append((s, ox, oy, f))
+    per, union = _classified_samples(xy, area2, ambiguous, edge_id, tri, px, py, slack, snap, offsets)
     if not per:
         return
-    union = np.unique(np.concatenate([f[0] for _, _, _, f in per]))
     t, fx, fy = tri[union], px[union], py[union]
     amb = ambiguous[t]
     # the interval execution takes one box for a batch: fragments grouped by a reach rounded up
