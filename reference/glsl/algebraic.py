@@ -207,6 +207,19 @@ def _types(module, alldefs) -> dict:
     return t
 
 
+def _rewrite_state(module, values):
+    """What a rewriting pass starts from: the ids marked ``precise`` (NoContraction), each
+    result id's instruction, the result types, and the first id free for new constants."""
+    exact = {i for i, d in module.decorations.items() if DECORATION_NO_CONTRACTION in d}
+    defs = {ins.result: ins for f in module.functions.values() for b in f.blocks.values()
+            for ins in b.body if ins.result is not None}
+    types = _types(module, defs)
+    labels = [lab for f in module.functions.values() for lab in f.blocks]
+    next_id = max([*module.types, *module.constants, *module.variables, *module.functions, *labels, *defs,
+                   *module.param_types, *values, 0]) + 1
+    return exact, defs, types, next_id
+
+
 def _collect(module, root, defs, alldefs, uses, exact, constants):
     """(the inner instructions, the tree as _Nodes) of the reduction rooted at ``root``, or None."""
     kind = _REDUCTION[root.op]
@@ -338,13 +351,7 @@ def reassociate_constants(module, values) -> dict:
     constants' values (id -> float32 array), extended by the new ones. Returns the new constants
     (id -> value)."""
     import numpy as np
-    exact = {i for i, d in module.decorations.items() if DECORATION_NO_CONTRACTION in d}
-    defs = {ins.result: ins for f in module.functions.values() for b in f.blocks.values()
-            for ins in b.body if ins.result is not None}
-    types = _types(module, defs)
-    labels = [lab for f in module.functions.values() for lab in f.blocks]
-    next_id = max([*module.types, *module.constants, *module.variables, *module.functions, *labels, *defs,
-                   *module.param_types, *values, 0]) + 1
+    exact, defs, types, next_id = _rewrite_state(module, values)
     new: dict = {}
     rounds = 0
     while True:
@@ -585,13 +592,7 @@ def identities(module, values) -> dict:
     are +0.0 (inf and NaN included), unless ``precise`` (measured: precise keeps the NaN)."""
     import numpy as np
     from .execute import zero
-    exact = {i for i, d in module.decorations.items() if DECORATION_NO_CONTRACTION in d}
-    defs = {ins.result: ins for f in module.functions.values() for b in f.blocks.values()
-            for ins in b.body if ins.result is not None}
-    types = _types(module, defs)
-    labels = [lab for f in module.functions.values() for lab in f.blocks]
-    next_id = max([*module.types, *module.constants, *module.variables, *module.functions, *labels, *defs,
-                   *module.param_types, *values, 0]) + 1
+    exact, defs, types, next_id = _rewrite_state(module, values)
     new: dict = {}
 
     def zero_of(ins):
