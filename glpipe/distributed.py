@@ -511,6 +511,24 @@ def write_atomic(path: Path, data: bytes) -> None:
     write_bytes(path, data, fsync=False)
 
 
+def tune_worker_allocator() -> bool:
+    """glibc's malloc thresholds raised in a Dask worker as the reference raises them
+    (``reference.memory.tune_allocator``), the nanny's own MALLOC_TRIM_THRESHOLD_ not taken
+    for the user's. The nanny's 64 KiB trim threshold fixes glibc's mmap threshold at 128 KiB,
+    so zlib's deflate state of every PNG came from a fresh mmap, faulted in and zeroed: 350
+    minor faults and ~3.5 ms of the job thread's CPU per job of 10 views at 64x64 (18.1 against
+    21.6 ms, getrusage; test_a_worker_job_faults_no_pages_in_after_the_first), the job's time
+    over a local loop's. Once per process; False where the user's own tunables stand."""
+    nanny_env = {}
+    try:
+        import dask
+        nanny_env = dict(dask.config.get("distributed.nanny.pre-spawn-environ", {}) or {})
+    except Exception:        # no Dask here (the local loop): nothing set by a nanny
+        pass
+    from glpipe.reference.memory import tune_allocator
+    return tune_allocator(not_the_users=nanny_env)
+
+
 def render_job(job: Job, out_dir, spec_sha: str | None = None, scene_sha: str | None = None) -> dict:
     """Render ``job`` and write its files into ``out_dir``; never raises. Returns its manifest
     entry: {"job", "inputs": {"spec", "files"}, "outputs": {name: sha256}, "renderer",
@@ -519,6 +537,7 @@ def render_job(job: Job, out_dir, spec_sha: str | None = None, scene_sha: str | 
     Runs on a worker (or here: the benchmark's local loop). Each file is written to a
     temporary name in its folder and renamed into place, so no reader ever sees half a file."""
     from glpipe.formats.files import encode_frame_image, refuse_inputs
+    tune_worker_allocator()
     t0, cpu0 = time.perf_counter(), time.thread_time()
     out_dir = Path(out_dir)
     entry = {"job": job.id, "inputs": {"spec": spec_sha or spec_hash(job)}, "worker": _worker_name()}
@@ -803,6 +822,7 @@ def verify_job(job: Job, out_dir, scene_sha: str | None = None) -> dict:
     import glpipe
     from glpipe.testing.comparison import policy_for
     out = {"job": job.id, "ok": False, "views": [], "error": None, "worker": _worker_name()}
+    tune_worker_allocator()
     try:
         scene, _ = _CACHE.get(job, scene_sha)
         cams = job_cameras(job, scene)

@@ -173,27 +173,31 @@ MALLOC_MMAP_BYTES = 32 << 20
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3          # glibc's <malloc.h>
 _GLIBC_MALLOC_ENV = ("MALLOC_TRIM_THRESHOLD_", "MALLOC_MMAP_THRESHOLD_", "MALLOC_TOP_PAD_",
                      "MALLOC_MMAP_MAX_")
-_allocator: dict = {}            # "tuned": the outcome of tune_allocator's first call
+_allocator: dict = {}            # the outcome of tune_allocator's first call per not_the_users
 _allocator_lock = threading.Lock()
 
 
-def tune_allocator() -> bool:
+def tune_allocator(not_the_users: dict | None = None) -> bool:
     """Raise glibc's malloc trim and mmap thresholds once per process (see MALLOC_TRIM_BYTES);
     True when they are raised, False where they are left (not glibc, GLPIPE_REFERENCE_MALLOC=0,
-    the user's own malloc tunables)."""
+    the user's own malloc tunables). ``not_the_users``: {variable: value} set by the program
+    that started this process, not by the user (a Dask nanny's MALLOC_TRIM_THRESHOLD_=65536),
+    which do not count as the user's own."""
+    key = tuple(sorted((not_the_users or {}).items()))
     with _allocator_lock:
-        if "tuned" not in _allocator:
-            _allocator["tuned"] = _set_malloc_thresholds()
-        return _allocator["tuned"]
+        if True not in _allocator.values() and key not in _allocator:
+            _allocator[key] = _set_malloc_thresholds(dict(key))
+        return True in _allocator.values()
 
 
-def _set_malloc_thresholds() -> bool:
+def _set_malloc_thresholds(not_the_users: dict) -> bool:
     text = os.environ.get(MALLOC_ENV, "").strip()
     if text not in ("", "0", "1"):
         raise UsageError(f"{MALLOC_ENV}={text!r}: give 1 (raise glibc's malloc trim and mmap thresholds "
                          "so a frame's temporaries reuse freed pages, the default) or 0 (leave them)")
-    if text == "0" or any(k in os.environ for k in _GLIBC_MALLOC_ENV) \
-            or "glibc.malloc." in os.environ.get("GLIBC_TUNABLES", ""):
+    users = [k for k in _GLIBC_MALLOC_ENV if k in os.environ
+             and str(not_the_users.get(k, "")) != os.environ[k]]
+    if text == "0" or users or "glibc.malloc." in os.environ.get("GLIBC_TUNABLES", ""):
         return False
     try:
         import ctypes

@@ -86,6 +86,42 @@ def test_the_users_own_malloc_tunables_are_left_alone(monkeypatch):
     assert M.tune_allocator() is False
 
 
+def test_a_dask_nannys_trim_threshold_is_not_taken_for_the_users(monkeypatch):
+    # the nanny's MALLOC_TRIM_THRESHOLD_=65536 fixed glibc's mmap threshold at 128 KiB in every
+    # worker: zlib's deflate state of each PNG a fresh mmap, 350 page faults a job
+    monkeypatch.setattr(M, "_allocator", {})
+    monkeypatch.delenv(M.MALLOC_ENV, raising=False)
+    monkeypatch.setenv("MALLOC_TRIM_THRESHOLD_", "65536")
+    assert M.tune_allocator() is False
+    assert M.tune_allocator(not_the_users={"MALLOC_TRIM_THRESHOLD_": 65536}) is True
+    assert M.tune_allocator() is True          # raised for the process
+    monkeypatch.setattr(M, "_allocator", {})
+    assert M.tune_allocator(not_the_users={"MALLOC_TRIM_THRESHOLD_": 4096}) is False   # the user's value
+
+
+def test_a_worker_job_faults_no_pages_in_after_the_first(tmp_path):
+    """A job on a Dask worker (its nanny's MALLOC_TRIM_THRESHOLD_ set) faults pages in no more
+    than the same job here: glpipe.distributed raises the worker's malloc thresholds."""
+    pytest.importorskip("distributed")
+    from glpipe.distributed import local_cluster
+    with local_cluster(1) as client:
+        faults = client.submit(_job_faults, str(tmp_path), pure=False).result()
+    assert faults < 60, f"{faults} minor page faults a job on the worker (about 350 before)"
+
+
+def _job_faults(out: str) -> float:
+    import resource
+    from glpipe.distributed import Job, render_job
+    scene = str(Path(__file__).resolve().parent.parent / "examples" / "sphere_30_45_25.toml")
+    jobs = [Job(scene=scene, output=f"j{i}", cameras=10, size=(64, 64)) for i in range(12)]
+    for j in jobs[:4]:
+        render_job(j, out)
+    before = resource.getrusage(resource.RUSAGE_THREAD).ru_minflt
+    for j in jobs[4:]:
+        render_job(j, out)
+    return (resource.getrusage(resource.RUSAGE_THREAD).ru_minflt - before) / len(jobs[4:])
+
+
 def test_the_memory_check_reuses_a_recent_reading_only_for_a_small_need(monkeypatch):
     reads = []
     monkeypatch.setattr(M, "_free_physical", lambda: reads.append(1) or 1000)
