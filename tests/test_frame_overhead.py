@@ -398,7 +398,8 @@ def test_replay_stats_the_shader_files_where_they_are_not_watched(gl_context, tm
 
 def test_replay_watches_a_shader_file_replaced_at_the_same_path(gl_context, tmp_path, monkeypatch):
     # an editor that writes a new file and renames it over the old one, with the old time and
-    # size (cp -p): the stamps agree, so the replay goes on, and must watch the new file from then on
+    # size (cp -p): its status-change time differs, so that render reloads the shaders (the same
+    # text: the same image), the next one replays again, and it must watch the new file from then on
     d = tmp_path / "sh"
     shutil.copytree(packaged_shader_dir(), d)
     scene = _scene("phong")
@@ -416,7 +417,9 @@ def test_replay_watches_a_shader_file_replaced_at_the_same_path(gl_context, tmp_
     os.utime(fresh, ns=(st.st_atime_ns, st.st_mtime_ns))
     os.replace(fresh, light)
     same = glpipe.render(scene, backend="gl", shaders=d)
-    assert replays == [1, 1] and _same(same, before)
+    assert replays == [1] and _same(same, before)
+    again = glpipe.render(scene, backend="gl", shaders=d)
+    assert replays == [1, 1] and _same(again, before)
     text = _redden(light)
     with open(light, "r+", encoding="utf-8") as f:        # in place: the new file's inode
         f.write(text)

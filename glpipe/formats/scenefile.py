@@ -745,7 +745,8 @@ class _Loader:
         if mesh and isinstance(mesh[0], MeshPart):
             # the file's material and textures unless the scene gives its own; its alphaMode
             # (blend, alpha_cutoff) with its material, unless the scene gives those keys
-            return [_model(path, Object, dict(kw, mesh=part.mesh, **(
+            return [(_file_opaque_object if part.material is not None and "material" not in t
+                     and "blend" not in t else _model)(path, Object, dict(kw, mesh=part.mesh, **(
                 {"material": part.material, **_file_alpha(t, part.blend, part.alpha_cutoff)}
                 if part.material is not None and "material" not in t else {}),
                 **({"textures": list(part.textures)} if part.textures and not textures else {})))
@@ -772,6 +773,16 @@ class _Loader:
                 okw["textures"] = texs
             objects.append(_model(path, Object, dict(mesh=m, **okw)))
         return objects
+
+
+def _file_opaque_object(path: str, build, kw: dict):
+    """``_model`` of an object whose material and blend are a mesh file's: a glTF OPAQUE
+    material's baseColorFactor alpha is unused by glTF's own rule, so the model's warning that
+    an opaque object's opacity has no effect is not the file's reader's to hear."""
+    import warnings
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=r"object \(mesh .*\): material\.opacity .* has no effect")
+        return _model(path, build, kw)
 
 
 def _file_alpha(t: dict, blend: str, alpha_cutoff: float) -> dict:
