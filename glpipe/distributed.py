@@ -743,6 +743,24 @@ def pending_jobs(jobs, out_dir, specs: dict | None = None) -> tuple[list, list]:
     return todo, skipped
 
 
+def check_resources(client, resources: dict | None) -> None:
+    """Refuse ``resources`` no worker of ``client``'s cluster holds: Dask would hold every job
+    until such a worker joins, without a word. A cluster with no workers yet (still starting,
+    or adaptive) is let wait."""
+    if not resources:
+        return
+    workers = client.scheduler_info().get("workers", {})
+    if not workers:
+        return
+    held = {w.get("name", addr): dict(w.get("resources") or {}) for addr, w in workers.items()}
+    if not any(all(r.get(k, 0) >= v for k, v in resources.items()) for r in held.values()):
+        asked = ",".join(f"{k}={v:g}" for k, v in resources.items())
+        have = "; ".join(f"{n}: {r or 'none'}" for n, r in list(held.items())[:5])
+        raise UsageError(f"resources {asked}: no worker of the cluster holds them ({have}), so no job "
+                         f"could start; start workers with `dask worker SCHEDULER --resources {asked}`, "
+                         "or drop the resources")
+
+
 def run_jobs(jobs: Iterable[Job], out_dir, client, resources: dict | None = None, redo: bool = False,
              on_result: Callable[[int, int, dict], None] | None = None) -> RunReport:
     """Render ``jobs`` on the cluster of ``client`` (a ``distributed.Client``) into ``out_dir``.
@@ -773,6 +791,7 @@ def run_jobs(jobs: Iterable[Job], out_dir, client, resources: dict | None = None
         report.seconds = time.perf_counter() - t0
         return report
     from distributed import as_completed
+    check_resources(client, resources)
     manifest = _Manifest(out_dir / MANIFEST)
     run = os.urandom(4).hex()
     futs = []
@@ -865,6 +884,7 @@ def verify_jobs(jobs: Iterable[Job], out_dir, client, sample: int | None = None,
     (chosen at random with ``seed``; None: all of them), in the jobs' order. A job not
     complete is not verified (run it first)."""
     jobs = check_jobs(jobs)
+    check_resources(client, resources)
     out_dir = Path(out_dir).absolute()
     done = read_manifest(out_dir)
     hashes = FileHashes()

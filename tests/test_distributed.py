@@ -607,3 +607,17 @@ def test_an_orbit_of_a_posed_camera_is_refused_not_n_copies_of_one_view():
     assert len(orbit_cameras(posed, 1)) == 1                 # one view: the camera itself
     views = orbit_cameras(glpipe.Camera(eye=(0, 1, 4)), 4)
     assert len({tuple(np.round(v.eye, 6)) for v in views}) == 4
+
+
+def test_resources_no_worker_holds_are_refused_from_python(scenes, tmp_path):
+    """run_jobs(resources={"GPU": 1}) on a cluster none of whose workers holds a GPU waited
+    forever without a word (only the CLI's local:N case was refused)."""
+    from glpipe.distributed import Job, local_cluster, run_jobs
+    from glpipe.errors import UsageError
+    jobs = [Job(scene=str(scenes["sphere"]), output="a", size=(16, 16))]
+    with local_cluster(1) as client:
+        t0 = time.monotonic()
+        with pytest.raises(UsageError, match=r"resources GPU=1: no worker of the cluster holds them"):
+            run_jobs(jobs, tmp_path / "out", client, resources={"GPU": 1})
+        assert time.monotonic() - t0 < 30
+        assert run_jobs(jobs, tmp_path / "out", client).ok      # without them it renders
